@@ -1,0 +1,12 @@
+"""FourBarVision: a Gymnasium environment and tools for vision-based virtual force sensors.
+
+Importing the package registers ``FourBarVision-v0`` with Gymnasium.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from vsensor_env.mechanism import FourBarMechanism  # noqa: E402
+
+__all__ = ["FourBarMechanism", "__version__"]

@@ -1,0 +1,1 @@
+"""Benchmarks run by ``vsensor bench TARGET``; each prints its figures (medians)."""

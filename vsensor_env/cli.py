@@ -1,0 +1,66 @@
+"""The ``vsensor`` command line: a thin layer over the Python API.
+
+Each subcommand lives in its own module under :mod:`vsensor_env.commands` (or in ``zoo``) with
+``add_parser(subparsers)`` and ``run(args) -> int``; heavy imports (torch, cv2) happen inside
+``run`` so that ``vsensor --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> module providing ``add_parser(subparsers)`` and ``run(args)``.
+COMMANDS: dict[str, str] = {
+    "bench": "vsensor_env.commands.bench",
+    "generate": "vsensor_env.commands.generate",
+    "train": "zoo.commands.train",
+    "tune": "zoo.commands.tune",
+    "evaluate": "vsensor_env.commands.evaluate",
+    "reproduce": "vsensor_env.commands.reproduce",
+    "render": "vsensor_env.commands.render",
+    "track": "vsensor_env.commands.track",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="vsensor",
+        description="FourBarVision: vision-based virtual force sensors for a four-bar linkage.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name and module_name.startswith(exc.name):
+                continue  # command not built yet
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    module = importlib.import_module(COMMANDS[args.command])
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError) as exc:
+        # Bad input: a clear message instead of a traceback.
+        print(f"vsensor {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of the ``vsensor`` command line (see :mod:`vsensor_env.cli`)."""

@@ -1,0 +1,38 @@
+"""``vsensor bench TARGET``: benchmarks that print fidelity, speed and accuracy figures.
+
+Each target is a module with ``main(argv) -> int`` that parses its own options, so that
+``vsensor bench physics --help`` lists the physics benchmark's options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+#: target -> module with ``main(argv)``.
+TARGETS: dict[str, str] = {
+    "physics": "vsensor_env.benchmarks.physics",
+    "env": "vsensor_env.benchmarks.env",
+    "datasets": "vsensor_env.benchmarks.datasets",
+    "zoo": "zoo.bench",
+    "video": "vsensor_env.benchmarks.video",
+    "rl": "vsensor_env.benchmarks.rl",
+}
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="run a benchmark (physics, env, datasets, zoo, video, rl)",
+        description=__doc__,
+    )
+    p.add_argument("target", choices=sorted(TARGETS), help="what to benchmark")
+    p.add_argument("options", nargs=argparse.REMAINDER, help="options of the target")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        module = importlib.import_module(TARGETS[args.target])
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"benchmark {args.target!r} is not available: {exc}") from exc
+    return int(module.main(list(args.options)) or 0)

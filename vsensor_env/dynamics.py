@@ -1,0 +1,295 @@
+"""Closed-form kinematics and Newton-Euler inverse dynamics of the four-bar, vectorised over time.
+
+This is the independent reference against which the pymunk simulation is checked, and the core
+of the paper's multibody virtual sensor (:mod:`vsensor_env.baselines`).
+
+Unknowns of the planar Newton-Euler system (9 linear equations, 3 per body):
+
+* ``F_A`` (2): force of the ground on the crank at A,
+* ``F_12`` (2): force of the crank on the coupler at P1,
+* ``F_23`` (2): force of the coupler on the rocker at P2,
+* ``F_B`` (2): force of the ground on the rocker at B,
+* ``tau`` (1): driving torque the motor applies to the crank [N m].
+
+:func:`solve_newton_euler` eliminates them in closed form (moments about each body's joint);
+:func:`newton_euler_matrix` assembles the full 9 x 9 system for checking. Both work on Python
+floats and on numpy arrays of any shape, so the simulation reuses the same code per frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsensor_env.mechanism import FourBarMechanism
+
+
+def _cross(ax, ay, bx, by):
+    return ax * by - ay * bx
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Positions [m], angles [rad], rates [rad/s] and accelerations [rad/s^2] of the linkage.
+
+    Every field is an array with the shape of the crank angle given to :func:`kinematics`.
+    ``coupler_angle`` is the direction of P1->P2, ``rocker_angle`` that of B->P2, both from +x.
+    ``com_acc`` holds the (x, y) accelerations [m/s^2] of the crank, coupler and rocker centres
+    of mass, shape (..., 3, 2); ``com_pos`` their positions [m], same shape.
+    """
+
+    crank_angle: np.ndarray
+    crank_speed: np.ndarray
+    crank_acceleration: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+    coupler_angle: np.ndarray
+    coupler_speed: np.ndarray
+    coupler_acceleration: np.ndarray
+    rocker_angle: np.ndarray
+    rocker_speed: np.ndarray
+    rocker_acceleration: np.ndarray
+    com_pos: np.ndarray
+    com_vel: np.ndarray
+    com_acc: np.ndarray
+
+
+@dataclass(frozen=True)
+class InverseDynamics:
+    """Forces [N] and torque [N m] from :func:`inverse_dynamics`.
+
+    ``reactions`` is ``[F_xA, F_yA, F_xB, F_yB]``, the force the ground exerts on the mechanism
+    at A and at B, shape (..., 4). ``joint_p1`` is the force of the crank on the coupler and
+    ``joint_p2`` that of the coupler on the rocker, shape (..., 2). ``torque`` is the torque the
+    driver applies to the crank.
+    """
+
+    reactions: np.ndarray
+    joint_p1: np.ndarray
+    joint_p2: np.ndarray
+    torque: np.ndarray
+
+
+def kinematics(mechanism: FourBarMechanism, crank_angle, crank_speed=0.0,
+               crank_acceleration=0.0) -> Kinematics:
+    """Positions, velocities and accelerations of every link from the crank state.
+
+    Arguments broadcast against each other; angles in rad from +x (counter-clockwise positive),
+    speed in rad/s, acceleration in rad/s^2.
+    """
+    th, w, al = np.broadcast_arrays(
+        np.asarray(crank_angle, dtype=float),
+        np.asarray(crank_speed, dtype=float),
+        np.asarray(crank_acceleration, dtype=float),
+    )
+    if not (np.all(np.isfinite(th)) and np.all(np.isfinite(w)) and np.all(np.isfinite(al))):
+        raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+    m = mechanism
+    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+    bx, by = m.pivot_b
+    ct, st = np.cos(th), np.sin(th)
+    p1x, p1y = a * ct, a * st
+    dx, dy = bx - p1x, by - p1y
+    dist = np.hypot(dx, dy)
+    ex, ey = dx / dist, dy / dist
+    s = (c * c - r * r + dist * dist) / (2.0 * dist)
+    h = np.sqrt(np.maximum(c * c - s * s, 0.0))
+    p2x = p1x + s * ex - m.branch * h * ey
+    p2y = p1y + s * ey + m.branch * h * ex
+    phi2 = np.arctan2(p2y - p1y, p2x - p1x)
+    phi3 = np.arctan2(p2y - by, p2x - bx)
+
+    # Loop closure a e^{i th} + c e^{i phi2} - r e^{i phi3} = B, differentiated once and twice.
+    s32 = np.sin(phi3 - phi2)
+    w2 = a * w * np.sin(th - phi3) / (c * s32)
+    w3 = a * w * np.sin(th - phi2) / (r * s32)
+    # c al2 e^{i phi2} - r al3 e^{i phi3} = q, with q below (from the second derivative).
+    c2, s2, c3, s3 = np.cos(phi2), np.sin(phi2), np.cos(phi3), np.sin(phi3)
+    rx = a * w * w * ct + c * w2 * w2 * c2 - r * w3 * w3 * c3 + a * al * st
+    ry = a * w * w * st + c * w2 * w2 * s2 - r * w3 * w3 * s3 - a * al * ct
+    # q = -i (R) where R = i(...) terms moved right; expanded: q = (Ry, -Rx) with R as below.
+    qx, qy = ry, -rx
+    # Im(q e^{-i phi3}) = qy c3 - qx s3 ; Im(q e^{-i phi2}) = qy c2 - qx s2
+    al2 = (qy * c3 - qx * s3) / (c * np.sin(phi2 - phi3))
+    al3 = (qy * c2 - qx * s2) / (r * np.sin(phi2 - phi3))
+
+    f1, f2, f3 = m.com_fractions
+    # Centres of mass and their velocities/accelerations (rigid-body formulas).
+    com_pos = np.stack(
+        [
+            np.stack([f1 * p1x, f1 * p1y], -1),
+            np.stack([p1x + f2 * c * c2, p1y + f2 * c * s2], -1),
+            np.stack([bx + f3 * r * c3, by + f3 * r * s3], -1),
+        ],
+        -2,
+    )
+    v1 = np.stack([-a * w * st, a * w * ct], -1)
+    a1 = np.stack([-a * al * st - a * w * w * ct, a * al * ct - a * w * w * st], -1)
+    v2 = v1 + f2 * c * np.stack([-w2 * s2, w2 * c2], -1)
+    acc2 = a1 + f2 * c * np.stack([-al2 * s2 - w2 * w2 * c2, al2 * c2 - w2 * w2 * s2], -1)
+    v3 = f3 * r * np.stack([-w3 * s3, w3 * c3], -1)
+    acc3 = f3 * r * np.stack([-al3 * s3 - w3 * w3 * c3, al3 * c3 - w3 * w3 * s3], -1)
+    com_vel = np.stack([f1 * v1, v2, v3], -2)
+    com_acc = np.stack([f1 * a1, acc2, acc3], -2)
+    return Kinematics(
+        crank_angle=th,
+        crank_speed=w,
+        crank_acceleration=al,
+        p1=np.stack([p1x, p1y], -1),
+        p2=np.stack([p2x, p2y], -1),
+        coupler_angle=phi2,
+        coupler_speed=w2,
+        coupler_acceleration=al2,
+        rocker_angle=phi3,
+        rocker_speed=w3,
+        rocker_acceleration=al3,
+        com_pos=com_pos,
+        com_vel=com_vel,
+        com_acc=com_acc,
+    )
+
+
+def solve_newton_euler(mechanism: FourBarMechanism, lever_arms, com_acc, angular_acc):
+    """Solve the 9 Newton-Euler equations by elimination; floats or arrays.
+
+    Arguments:
+        mechanism: masses, inertias and gravity are taken from it.
+        lever_arms: a mapping of vectors from each body's centre of mass [m], each a pair
+            ``(x, y)`` of floats or arrays:
+            ``"crank_a"``, ``"crank_p1"`` (crank), ``"coupler_p1"``, ``"coupler_p2"`` (coupler),
+            ``"rocker_p2"``, ``"rocker_b"`` (rocker). Each body uses its own arms, so a simulator
+            whose joints have drifted apart by a few micrometres stays self-consistent.
+        com_acc: ``((ax1, ay1), (ax2, ay2), (ax3, ay3))`` centre-of-mass accelerations [m/s^2].
+        angular_acc: ``(al1, al2, al3)`` angular accelerations [rad/s^2].
+
+    Returns:
+        ``(F_A, F_12, F_23, F_B, tau)`` with each force a pair ``(x, y)``.
+    """
+    m1, m2, m3 = mechanism.masses
+    i1, i2, i3 = mechanism.inertias
+    gx, gy = mechanism.gravity
+    (ax1, ay1), (ax2, ay2), (ax3, ay3) = com_acc
+    al1, al2, al3 = angular_acc
+    # Net force each body needs beyond gravity: m (a - g).
+    n1x, n1y = m1 * (ax1 - gx), m1 * (ay1 - gy)
+    n2x, n2y = m2 * (ax2 - gx), m2 * (ay2 - gy)
+    n3x, n3y = m3 * (ax3 - gx), m3 * (ay3 - gy)
+    ax_, ay_ = lever_arms["crank_a"]
+    cpx, cpy = lever_arms["crank_p1"]
+    q1x, q1y = lever_arms["coupler_p1"]
+    q2x, q2y = lever_arms["coupler_p2"]
+    r2x, r2y = lever_arms["rocker_p2"]
+    rbx, rby = lever_arms["rocker_b"]
+
+    # Rocker, moments about its own B: (P2 - B) x F_23 = I3 al3 + (c3 - B) x n3.
+    u3x, u3y = r2x - rbx, r2y - rby
+    mom3 = i3 * al3 + _cross(-rbx, -rby, n3x, n3y)
+    # Coupler, moments about its own P1: -(P2 - P1) x F_23 = I2 al2 + (c2 - P1) x n2.
+    u2x, u2y = q2x - q1x, q2y - q1y
+    mom2 = i2 * al2 + _cross(-q1x, -q1y, n2x, n2y)
+    # u3 x F = mom3 and -(u2 x F) = mom2, a 2 x 2 system in F_23.
+    det = _cross(u2x, u2y, u3x, u3y)
+    f23x = -(mom3 * u2x + mom2 * u3x) / det
+    f23y = -(mom3 * u2y + mom2 * u3y) / det
+    fbx, fby = n3x - f23x, n3y - f23y
+    f12x, f12y = n2x + f23x, n2y + f23y
+    fax, fay = n1x + f12x, n1y + f12y
+    # Crank moments about its centre: arm_A x F_A + arm_P1 x (-F_12) + tau = I1 al1.
+    tau = i1 * al1 - _cross(ax_, ay_, fax, fay) + _cross(cpx, cpy, f12x, f12y)
+    return (fax, fay), (f12x, f12y), (f23x, f23y), (fbx, fby), tau
+
+
+def newton_euler_matrix(mechanism: FourBarMechanism, lever_arms, com_acc, angular_acc):
+    """The assembled 9 x 9 system ``M z = b`` for one configuration (floats), for checks.
+
+    ``z = [F_Ax, F_Ay, F_12x, F_12y, F_23x, F_23y, F_Bx, F_By, tau]``.
+    """
+    m1, m2, m3 = mechanism.masses
+    i1, i2, i3 = mechanism.inertias
+    gx, gy = mechanism.gravity
+    la = {k: np.asarray(v, dtype=float) for k, v in lever_arms.items()}
+    acc = np.asarray(com_acc, dtype=float)
+    al = np.asarray(angular_acc, dtype=float)
+    M = np.zeros((9, 9))
+    b = np.zeros(9)
+
+    def moment_row(arm):  # coefficients of r x F in (Fx, Fy)
+        return np.array([-arm[1], arm[0]])
+
+    # crank: F_A - F_12 + m1 g = m1 a1 ; arm_A x F_A - arm_P1 x F_12 + tau = I1 al1
+    M[0, 0], M[0, 2] = 1, -1
+    M[1, 1], M[1, 3] = 1, -1
+    M[2, 0:2] = moment_row(la["crank_a"])
+    M[2, 2:4] = -moment_row(la["crank_p1"])
+    M[2, 8] = 1
+    b[0:2] = m1 * (acc[0] - (gx, gy))
+    b[2] = i1 * al[0]
+    # coupler: F_12 - F_23 + m2 g = m2 a2 ; arm_P1 x F_12 - arm_P2 x F_23 = I2 al2
+    M[3, 2], M[3, 4] = 1, -1
+    M[4, 3], M[4, 5] = 1, -1
+    M[5, 2:4] = moment_row(la["coupler_p1"])
+    M[5, 4:6] = -moment_row(la["coupler_p2"])
+    b[3:5] = m2 * (acc[1] - (gx, gy))
+    b[5] = i2 * al[1]
+    # rocker: F_23 + F_B + m3 g = m3 a3 ; arm_P2 x F_23 + arm_B x F_B = I3 al3
+    M[6, 4], M[6, 6] = 1, 1
+    M[7, 5], M[7, 7] = 1, 1
+    M[8, 4:6] = moment_row(la["rocker_p2"])
+    M[8, 6:8] = moment_row(la["rocker_b"])
+    b[6:8] = m3 * (acc[2] - (gx, gy))
+    b[8] = i3 * al[2]
+    return M, b
+
+
+def lever_arms_from_kinematics(kin: Kinematics, mechanism: FourBarMechanism) -> dict:
+    """Lever arms (joint minus centre of mass) of the ideal, closed linkage."""
+    ax_, ay_ = mechanism.pivot_a
+    bx, by = mechanism.pivot_b
+    c = kin.com_pos
+    p1, p2 = kin.p1, kin.p2
+    return {
+        "crank_a": (ax_ - c[..., 0, 0], ay_ - c[..., 0, 1]),
+        "crank_p1": (p1[..., 0] - c[..., 0, 0], p1[..., 1] - c[..., 0, 1]),
+        "coupler_p1": (p1[..., 0] - c[..., 1, 0], p1[..., 1] - c[..., 1, 1]),
+        "coupler_p2": (p2[..., 0] - c[..., 1, 0], p2[..., 1] - c[..., 1, 1]),
+        "rocker_p2": (p2[..., 0] - c[..., 2, 0], p2[..., 1] - c[..., 2, 1]),
+        "rocker_b": (bx - c[..., 2, 0], by - c[..., 2, 1]),
+    }
+
+
+def inverse_dynamics(mechanism: FourBarMechanism, crank_angle, crank_speed=0.0,
+                     crank_acceleration=0.0) -> InverseDynamics:
+    """Ground reactions, inner joint forces and driving torque for a crank state.
+
+    Vectorised: the arguments broadcast, and every output gains a trailing axis of size 4
+    (reactions) or 2 (joint forces).
+    """
+    kin = kinematics(mechanism, crank_angle, crank_speed, crank_acceleration)
+    arms = lever_arms_from_kinematics(kin, mechanism)
+    acc = kin.com_acc
+    fa, f12, f23, fb, tau = solve_newton_euler(
+        mechanism,
+        arms,
+        ((acc[..., 0, 0], acc[..., 0, 1]), (acc[..., 1, 0], acc[..., 1, 1]),
+         (acc[..., 2, 0], acc[..., 2, 1])),
+        (kin.crank_acceleration, kin.coupler_acceleration, kin.rocker_acceleration),
+    )
+    return InverseDynamics(
+        reactions=np.stack([fa[0], fa[1], fb[0], fb[1]], -1),
+        joint_p1=np.stack(f12, -1),
+        joint_p2=np.stack(f23, -1),
+        torque=np.asarray(tau),
+    )
+
+
+def mechanical_energy(mechanism: FourBarMechanism, kin: Kinematics) -> np.ndarray:
+    """Kinetic plus gravitational potential energy [J] (zero potential at y = 0)."""
+    gx, gy = mechanism.gravity
+    masses = np.asarray(mechanism.masses)
+    inertias = np.asarray(mechanism.inertias)
+    v2 = np.sum(kin.com_vel**2, axis=-1)  # (..., 3)
+    w = np.stack([kin.crank_speed, kin.coupler_speed, kin.rocker_speed], -1)
+    kinetic = 0.5 * np.sum(masses * v2 + inertias * w**2, axis=-1)
+    potential = -np.sum(masses * (kin.com_pos[..., 0] * gx + kin.com_pos[..., 1] * gy), axis=-1)
+    return kinetic + potential

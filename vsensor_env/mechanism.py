@@ -1,0 +1,188 @@
+"""The four-bar linkage: geometry, inertia and the checks that it can run as a crank-rocker.
+
+Conventions (shared by the whole package):
+
+* The mechanism plane has x to the right and y up; gravity acts along -y by default.
+* A (``P0``) is the crank's ground pivot, at the origin. B is the rocker's ground pivot, at
+  ``(ground_length, 0)``.
+* P1 is the crank-coupler joint, P2 the coupler-rocker joint.
+* All quantities are SI: metres, kilograms, kg m^2, m/s^2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+#: Density of steel [kg/m^3] used for the default links.
+STEEL_DENSITY = 7850.0
+#: Default bar section, in-plane width x thickness [m] (30 x 12 mm).
+DEFAULT_SECTION = (0.030, 0.012)
+
+LINK_NAMES = ("crank", "coupler", "rocker")
+
+
+def uniform_bar(length: float, section: tuple[float, float] = DEFAULT_SECTION,
+                density: float = STEEL_DENSITY) -> tuple[float, float]:
+    """Mass [kg] and centroidal inertia [kg m^2] of a uniform rectangular bar.
+
+    The bar lies in the mechanism plane with in-plane width ``section[0]``; the inertia is about
+    the axis normal to the plane, ``m (L^2 + w^2) / 12``.
+    """
+    width, thickness = section
+    mass = density * width * thickness * length
+    inertia = mass * (length**2 + width**2) / 12.0
+    return mass, inertia
+
+
+def _default_masses_inertias() -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    props = [uniform_bar(length) for length in (0.08, 0.30, 0.25)]
+    return (tuple(p[0] for p in props), tuple(p[1] for p in props))  # type: ignore[return-value]
+
+
+_DEFAULT_MASSES, _DEFAULT_INERTIAS = _default_masses_inertias()
+
+
+@dataclass(frozen=True)
+class FourBarMechanism:
+    """A planar four-bar linkage driven at the crank.
+
+    Arguments:
+        ground_length: distance AB between the ground pivots [m].
+        crank_length: A-P1 [m].
+        coupler_length: P1-P2 [m].
+        rocker_length: B-P2 [m].
+        masses: (crank, coupler, rocker) masses [kg].
+        inertias: (crank, coupler, rocker) inertias about each centre of mass [kg m^2].
+        com_fractions: (crank, coupler, rocker) position of each centre of mass as the fraction
+            of the way along the link from its first joint (A for the crank, P1 for the coupler,
+            B for the rocker). 0.5 is the middle of a uniform bar.
+        gravity: gravity vector in the mechanism plane [m/s^2].
+        branch: assembly branch, +1 or -1. +1 puts P2 on the left of the directed line P1 -> B
+            (for the default linkage, the "open" configuration with P2 above the ground line).
+
+    The defaults are a Grashof crank-rocker of uniform steel bars with a 30 x 12 mm section:
+    AB = 0.30 m, crank 0.08 m, coupler 0.30 m, rocker 0.25 m.
+
+    Raises:
+        ValueError: when a length, mass or inertia is not positive, when the linkage cannot be
+            assembled, or when the crank cannot turn a full revolution.
+    """
+
+    ground_length: float = 0.30
+    crank_length: float = 0.08
+    coupler_length: float = 0.30
+    rocker_length: float = 0.25
+    masses: tuple[float, float, float] = field(default=_DEFAULT_MASSES)
+    inertias: tuple[float, float, float] = field(default=_DEFAULT_INERTIAS)
+    com_fractions: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    gravity: tuple[float, float] = (0.0, -9.81)
+    branch: int = 1
+
+    def __post_init__(self) -> None:
+        # Normalise sequences to float tuples so that the dataclass stays hashable and comparable.
+        for name, size in (("masses", 3), ("inertias", 3), ("com_fractions", 3), ("gravity", 2)):
+            value = getattr(self, name)
+            try:
+                items = tuple(float(v) for v in value)
+            except TypeError as exc:
+                raise ValueError(f"{name}={value!r} must be a sequence of {size} numbers") from exc
+            if len(items) != size:
+                raise ValueError(f"{name}={value!r} must have {size} entries, got {len(items)}")
+            object.__setattr__(self, name, items)
+        for name in ("ground_length", "crank_length", "coupler_length", "rocker_length"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        self._validate()
+
+    # ------------------------------------------------------------------ validation
+    def _validate(self) -> None:
+        for name in ("ground_length", "crank_length", "coupler_length", "rocker_length"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}={value!r} m must be a positive finite length")
+        for name in ("masses", "inertias"):
+            for link, value in zip(LINK_NAMES, getattr(self, name)):
+                if not math.isfinite(value) or value <= 0:
+                    raise ValueError(
+                        f"{name}[{link}]={value!r} must be positive and finite "
+                        f"({'kg' if name == 'masses' else 'kg m^2'})"
+                    )
+        for link, value in zip(LINK_NAMES, self.com_fractions):
+            if not math.isfinite(value):
+                raise ValueError(f"com_fractions[{link}]={value!r} must be finite")
+        if not all(math.isfinite(g) for g in self.gravity):
+            raise ValueError(f"gravity={self.gravity!r} must be finite")
+        if self.branch not in (1, -1):
+            raise ValueError(f"branch={self.branch!r} must be +1 or -1")
+
+        g, a, c, r = self.ground_length, self.crank_length, self.coupler_length, self.rocker_length
+        # |P1 - B| sweeps [|g - a|, g + a] over a crank revolution; the dyad closes only when
+        # that distance lies in [|c - r|, c + r].
+        d_min, d_max = abs(g - a), g + a
+        lo, hi = abs(c - r), c + r
+        if d_max < lo or d_min > hi:
+            raise ValueError(
+                f"the linkage cannot be assembled at any crank angle: with ground_length={g}, "
+                f"crank_length={a}, coupler_length={c}, rocker_length={r} the distance P1-B "
+                f"ranges over [{d_min:.4g}, {d_max:.4g}] m but the coupler and rocker only "
+                f"reach [{lo:.4g}, {hi:.4g}] m"
+            )
+        # Strict inequalities with a small margin keep the crank away from toggle positions,
+        # where the coupler and rocker align and the joint forces become unbounded.
+        margin = 1e-6 * max(g, a, c, r)
+        if d_max > hi - margin or d_min < lo + margin:
+            lengths = sorted([g, a, c, r])
+            grashof = lengths[0] + lengths[3] <= lengths[1] + lengths[2]
+            kind = "Grashof" if grashof else "non-Grashof"
+            raise ValueError(
+                f"the crank cannot turn fully: this {kind} linkage (ground_length={g}, "
+                f"crank_length={a}, coupler_length={c}, rocker_length={r}) needs "
+                f"ground_length + crank_length < coupler_length + rocker_length "
+                f"({d_max:.4g} < {hi:.4g}) and |ground_length - crank_length| > "
+                f"|coupler_length - rocker_length| ({d_min:.4g} > {lo:.4g})"
+            )
+
+    # ------------------------------------------------------------------ derived values
+    @property
+    def pivot_a(self) -> tuple[float, float]:
+        """Crank ground pivot A (P0) [m], the origin."""
+        return (0.0, 0.0)
+
+    @property
+    def pivot_b(self) -> tuple[float, float]:
+        """Rocker ground pivot B [m]."""
+        return (self.ground_length, 0.0)
+
+    @property
+    def total_mass(self) -> float:
+        return float(sum(self.masses))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable SI description of the mechanism."""
+        return {
+            "ground_length": self.ground_length,
+            "crank_length": self.crank_length,
+            "coupler_length": self.coupler_length,
+            "rocker_length": self.rocker_length,
+            "masses": list(self.masses),
+            "inertias": list(self.inertias),
+            "com_fractions": list(self.com_fractions),
+            "pivot_a": list(self.pivot_a),
+            "pivot_b": list(self.pivot_b),
+            "gravity": list(self.gravity),
+            "branch": self.branch,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FourBarMechanism:
+        """Inverse of :meth:`to_dict`; ``pivot_a``/``pivot_b`` are checked, not stored."""
+        known = {
+            "ground_length", "crank_length", "coupler_length", "rocker_length", "masses",
+            "inertias", "com_fractions", "gravity", "branch",
+        }
+        mech = cls(**{k: (tuple(v) if isinstance(v, list) else v)
+                      for k, v in data.items() if k in known})
+        if "pivot_b" in data and tuple(data["pivot_b"]) != mech.pivot_b:
+            raise ValueError(f"pivot_b={data['pivot_b']!r} disagrees with ground_length")
+        return mech

@@ -1,0 +1,297 @@
+"""Crank-speed laws: the paper's training (multi-sine) and test (steps) motions, and helpers.
+
+Every law maps time t [s] to the crank speed [rad/s] and its time derivative [rad/s^2]. Laws are
+vectorised over t and describe themselves with ``to_dict()`` so that datasets can record them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: One revolution per second in rad/s.
+REV_PER_S = 2.0 * math.pi
+
+
+class MotionLaw:
+    """Base class: ``speed(t)`` [rad/s] and ``acceleration(t)`` [rad/s^2], vectorised."""
+
+    def speed(self, t):
+        raise NotImplementedError
+
+    def acceleration(self, t):
+        raise NotImplementedError
+
+    def __call__(self, t):
+        return self.speed(t)
+
+    def to_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+
+def _check_finite(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be finite")
+    return value
+
+
+@dataclass(frozen=True)
+class ConstantSpeed(MotionLaw):
+    """A constant crank speed [rad/s]."""
+
+    value: float = 2.0 * REV_PER_S
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "value", _check_finite("value", self.value))
+
+    def speed(self, t):
+        return np.full(np.shape(t), self.value) if np.ndim(t) else self.value
+
+    def acceleration(self, t):
+        return np.zeros(np.shape(t)) if np.ndim(t) else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "constant", "value": self.value}
+
+
+@dataclass(frozen=True)
+class MultiSine(MotionLaw):
+    """``mean + sum_k amplitude_k sin(2 pi frequency_k t + phase_k)`` [rad/s].
+
+    The paper's training law (its Figure 6). Use :meth:`random` for a seeded draw that stays
+    inside speed bounds.
+    """
+
+    mean: float
+    amplitudes: tuple[float, ...]
+    frequencies: tuple[float, ...]
+    phases: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mean", _check_finite("mean", self.mean))
+        arrays = {}
+        for name in ("amplitudes", "frequencies", "phases"):
+            values = tuple(float(v) for v in getattr(self, name))
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{name}={values!r} must be finite")
+            object.__setattr__(self, name, values)
+            arrays[name] = values
+        n = {len(v) for v in arrays.values()}
+        if len(n) != 1:
+            raise ValueError(
+                "amplitudes, frequencies and phases must have the same length, got "
+                f"{[len(v) for v in arrays.values()]}"
+            )
+        if any(f < 0 for f in self.frequencies):
+            raise ValueError(f"frequencies={self.frequencies!r} Hz must be non-negative")
+
+    @classmethod
+    def random(cls, seed: int | None = None, *, n_components: int = 8,
+               min_speed: float = 0.5 * REV_PER_S, max_speed: float = 3.0 * REV_PER_S,
+               min_frequency: float = 0.005, max_frequency: float = 0.5) -> MultiSine:
+        """A seeded random multi-sine that never leaves ``[min_speed, max_speed]`` [rad/s].
+
+        Frequencies [Hz] are log-uniform in ``[min_frequency, max_frequency]``, phases uniform,
+        and the random amplitudes are scaled so that their sum is half the speed range, which
+        bounds the law by construction.
+        """
+        if not (0 < min_speed < max_speed):
+            raise ValueError(
+                f"need 0 < min_speed < max_speed, got min_speed={min_speed}, max_speed={max_speed}"
+            )
+        if not (0 < min_frequency <= max_frequency):
+            raise ValueError(
+                f"need 0 < min_frequency <= max_frequency, got {min_frequency}, {max_frequency}"
+            )
+        if n_components < 1:
+            raise ValueError(f"n_components={n_components} must be at least 1")
+        rng = np.random.default_rng(seed)
+        freqs = np.exp(rng.uniform(np.log(min_frequency), np.log(max_frequency), n_components))
+        weights = rng.uniform(0.2, 1.0, n_components)
+        amps = weights / weights.sum() * (max_speed - min_speed) / 2.0
+        phases = rng.uniform(0.0, 2.0 * np.pi, n_components)
+        return cls(
+            mean=(max_speed + min_speed) / 2.0,
+            amplitudes=tuple(amps),
+            frequencies=tuple(freqs),
+            phases=tuple(phases),
+        )
+
+    def _arg(self, t):
+        t = np.asarray(t, dtype=float)
+        f = np.asarray(self.frequencies)
+        return 2.0 * np.pi * f * t[..., None] + np.asarray(self.phases)
+
+    def speed(self, t):
+        out = self.mean + np.sin(self._arg(t)) @ np.asarray(self.amplitudes)
+        return float(out) if np.ndim(t) == 0 else out
+
+    def acceleration(self, t):
+        gain = 2.0 * np.pi * np.asarray(self.frequencies) * np.asarray(self.amplitudes)
+        out = np.cos(self._arg(t)) @ gain
+        return float(out) if np.ndim(t) == 0 else out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "type": "multisine",
+            "mean": self.mean,
+            "amplitudes": list(self.amplitudes),
+            "frequencies": list(self.frequencies),
+            "phases": list(self.phases),
+        }
+
+
+def _step(x, x0, h0, x1, h1):
+    """RecurDyn/ADAMS STEP: cubic from h0 at x0 to h1 at x1, flat outside. Value, derivative."""
+    d = np.clip((x - x0) / (x1 - x0), 0.0, 1.0)
+    inside = (x > x0) & (x < x1)
+    value = h0 + (h1 - h0) * d * d * (3.0 - 2.0 * d)
+    deriv = np.where(inside, (h1 - h0) * 6.0 * d * (1.0 - d) / (x1 - x0), 0.0)
+    return value, deriv
+
+
+@dataclass(frozen=True)
+class Steps(MotionLaw):
+    """Piecewise-constant speed levels [rad/s] joined by smooth cubic STEP transitions.
+
+    The paper's test law (its Figure 7) uses RecurDyn's STEP function. Level ``k`` holds for
+    ``hold`` seconds, then the speed moves to level ``k+1`` in ``transition`` seconds along
+    ``h0 + (h1 - h0) d^2 (3 - 2 d)``. After the last level the speed stays constant.
+    """
+
+    levels: tuple[float, ...] = tuple(
+        REV_PER_S * v for v in (1.0, 2.5, 1.5, 2.8, 0.8, 2.0, 1.2)
+    )
+    hold: float = 1.2
+    transition: float = 0.9
+
+    def __post_init__(self) -> None:
+        levels = tuple(float(v) for v in self.levels)
+        if len(levels) < 1 or not all(math.isfinite(v) for v in levels):
+            raise ValueError(f"levels={self.levels!r} must be a non-empty sequence of finite speeds")
+        object.__setattr__(self, "levels", levels)
+        for name in ("hold", "transition"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}={value!r} s must be positive")
+            object.__setattr__(self, name, value)
+
+    @property
+    def duration(self) -> float:
+        """Time [s] at which the last level is reached and held."""
+        return (len(self.levels) - 1) * (self.hold + self.transition) + self.hold
+
+    def _eval(self, t):
+        t = np.asarray(t, dtype=float)
+        value = np.full(t.shape, self.levels[0])
+        deriv = np.zeros(t.shape)
+        period = self.hold + self.transition
+        for k in range(len(self.levels) - 1):
+            x0 = k * period + self.hold
+            v, d = _step(t, x0, 0.0, x0 + self.transition, self.levels[k + 1] - self.levels[k])
+            value = value + v
+            deriv = deriv + d
+        return value, deriv
+
+    def speed(self, t):
+        out = self._eval(t)[0]
+        return float(out) if np.ndim(t) == 0 else out
+
+    def acceleration(self, t):
+        out = self._eval(t)[1]
+        return float(out) if np.ndim(t) == 0 else out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "steps", "levels": list(self.levels), "hold": self.hold,
+                "transition": self.transition}
+
+
+@dataclass(frozen=True)
+class CallableLaw(MotionLaw):
+    """Any user function ``t -> speed`` [rad/s], with an optional derivative.
+
+    Without ``derivative``, the acceleration is a central difference with step ``dt`` [s].
+    """
+
+    function: Callable[[Any], Any]
+    derivative: Callable[[Any], Any] | None = None
+    dt: float = 1e-5
+    name: str = field(default="callable")
+
+    def __post_init__(self) -> None:
+        if not callable(self.function):
+            raise ValueError(f"function={self.function!r} must be callable t -> speed [rad/s]")
+        if self.derivative is not None and not callable(self.derivative):
+            raise ValueError(f"derivative={self.derivative!r} must be callable or None")
+
+    def speed(self, t):
+        out = self.function(t)
+        arr = np.asarray(out, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"the motion law {self.name!r} returned a non-finite speed at t={t}")
+        return float(arr) if np.ndim(t) == 0 else np.broadcast_to(arr, np.shape(t)).copy()
+
+    def acceleration(self, t):
+        if self.derivative is not None:
+            out = np.asarray(self.derivative(t), dtype=float)
+        else:
+            t_arr = np.asarray(t, dtype=float)
+            out = (np.asarray(self.function(t_arr + self.dt), dtype=float)
+                   - np.asarray(self.function(t_arr - self.dt), dtype=float)) / (2 * self.dt)
+        return float(out) if np.ndim(t) == 0 else np.broadcast_to(out, np.shape(t)).copy()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "callable", "name": self.name}
+
+
+def law_from_dict(data: dict[str, Any]) -> MotionLaw:
+    """Rebuild a law from :meth:`MotionLaw.to_dict` (callables cannot be rebuilt)."""
+    kind = data.get("type")
+    if kind == "constant":
+        return ConstantSpeed(data["value"])
+    if kind == "multisine":
+        return MultiSine(data["mean"], tuple(data["amplitudes"]), tuple(data["frequencies"]),
+                         tuple(data["phases"]))
+    if kind == "steps":
+        return Steps(tuple(data["levels"]), data["hold"], data["transition"])
+    raise ValueError(
+        f"cannot rebuild a motion law of type {kind!r}; known: 'constant', 'multisine', 'steps'"
+    )
+
+
+def as_law(law: MotionLaw | Callable[[Any], Any] | float) -> MotionLaw:
+    """Accept a law, a callable ``t -> speed`` or a constant speed [rad/s]."""
+    if isinstance(law, MotionLaw):
+        return law
+    if callable(law):
+        return CallableLaw(law)
+    if isinstance(law, (int, float)):
+        return ConstantSpeed(float(law))
+    raise ValueError(
+        f"motion law {law!r} must be a MotionLaw, a callable t -> speed [rad/s] or a number"
+    )
+
+
+def spectrum(signal: Sequence[float] | np.ndarray, dt: float, *, detrend: bool = True):
+    """Single-sided amplitude spectrum of a uniformly sampled signal.
+
+    Returns ``(frequencies [Hz], amplitudes [signal units])``; with ``detrend`` the mean is
+    removed first so that the DC bin does not dwarf the plot, as in the paper's Figures 6-7.
+    """
+    x = np.asarray(signal, dtype=float)
+    if x.ndim != 1 or x.size < 2:
+        raise ValueError(f"signal must be 1-D with at least 2 samples, got shape {x.shape}")
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt={dt!r} s must be positive")
+    if detrend:
+        x = x - x.mean()
+    amp = np.abs(np.fft.rfft(x)) / x.size
+    amp[1:] *= 2.0
+    if x.size % 2 == 0:
+        amp[-1] /= 2.0
+    return np.fft.rfftfreq(x.size, dt), amp
