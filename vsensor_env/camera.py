@@ -1,0 +1,520 @@
+"""Camera models of the paper's section 2.2: world points (mm) to pixels and back.
+
+The paper replicates Autodesk Inventor Studio's *orthographic* camera: the camera looks from
+``C = (Xc, Yc, Zc)`` at the target ``T = (Xt, Yt, Zt)``; the image plane is orthogonal to the
+line C -> T and centred on T; a world point is projected orthogonally onto that plane. The
+horizontal angular field of view (AFOV) fixes the visible width ``2 d tan(AFOV / 2)`` at the
+target distance ``d = |T - C|``, so moving the camera away zooms out even though the projection
+is orthographic. At the Table 1 pose the view is about 1.52 m wide (about 0.68 mm/px).
+
+Conventions (used by :mod:`vsensor_env.render` and :mod:`vsensor_env.tracking` too):
+
+* World frame: X right, Y away from the standard camera (into the scene), **Z up**; mm.
+* The mechanism plane (x right, y up, metres, A at the origin) maps to the world plane
+  ``Y = Yt = 15 mm`` with X = X0 + 1000 x and Z = Z0 + 1000 y (see :func:`mechanism_to_world`).
+* Pixels: u runs right, v runs down, the origin is the **top-left corner of the image**, and
+  the pixel in row ``i``, column ``j`` covers ``[j, j + 1) x [i, i + 1)``, so **pixel centres
+  are at half-integer coordinates** ``(j + 0.5, i + 0.5)``. The image spans ``[0, W] x [0, H]``
+  and the target projects to the exact image centre ``(W / 2, H / 2)``. (OpenCV draws and
+  measures with pixel centres at integers; render and tracking convert with a 0.5 px shift.)
+* Camera axes: ``forward = normalize(T - C)``, ``right = normalize(forward x Z)``,
+  ``up = right x forward``. The standard camera looks along +Y, so right = +X and up = +Z.
+  A view along +-Z has no defined right vector and raises ``ValueError``.
+* Roll (degrees): a **positive roll turns the camera counter-clockwise about its viewing axis**,
+  as seen by someone standing behind the camera and looking along ``forward`` (a right-handed
+  rotation about ``-forward``). The image content therefore appears rotated **clockwise**: at
+  roll = +90 deg a point to the world's +X of the target appears *below* the image centre.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.dynamics import kinematics
+from vsensor_env.mechanism import FourBarMechanism
+
+#: World Y of the mechanism plane [mm] (Table 1's target Y: the target lies in that plane).
+MECHANISM_PLANE_Y_MM = 15.0
+
+_POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Camera position, target and roll, as Inventor Studio defines them (Table 1).
+
+    Positions in mm in the world frame, ``roll`` in degrees (sign: see the module docstring).
+    """
+
+    Xc: float
+    Yc: float
+    Zc: float
+    roll: float
+    Xt: float
+    Yt: float
+    Zt: float
+
+    def __post_init__(self) -> None:
+        for key in _POSE_KEYS:
+            value = getattr(self, key)
+            try:
+                number = float(value)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"CameraPose.{key}={value!r} must be a number") from exc
+            if not math.isfinite(number):
+                unit = "deg" if key == "roll" else "mm"
+                raise ValueError(f"CameraPose.{key}={value!r} {unit} must be finite")
+            object.__setattr__(self, key, number)
+
+    def to_dict(self) -> dict[str, float]:
+        """``{"Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt"}`` in mm and degrees."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> CameraPose:
+        missing = [k for k in _POSE_KEYS if k not in data]
+        extra = [k for k in data if k not in _POSE_KEYS]
+        if missing or extra:
+            raise ValueError(
+                f"camera pose dict needs exactly the keys {list(_POSE_KEYS)}; "
+                f"missing {missing}, unexpected {extra}"
+            )
+        return cls(**{k: data[k] for k in _POSE_KEYS})
+
+    def offset(
+        self,
+        dXc: float = 0.0,
+        dYc: float = 0.0,
+        dZc: float = 0.0,
+        droll: float = 0.0,
+        dXt: float = 0.0,
+        dZt: float = 0.0,
+    ) -> CameraPose:
+        """This pose moved by the paper's six deviations (mm, degrees).
+
+        The target moves only in X and Z: the paper keeps it in the mechanism plane.
+        """
+        return replace(
+            self,
+            Xc=self.Xc + dXc,
+            Yc=self.Yc + dYc,
+            Zc=self.Zc + dZc,
+            roll=self.roll + droll,
+            Xt=self.Xt + dXt,
+            Zt=self.Zt + dZt,
+        )
+
+    @property
+    def camera_mm(self) -> np.ndarray:
+        return np.array([self.Xc, self.Yc, self.Zc])
+
+    @property
+    def target_mm(self) -> np.ndarray:
+        return np.array([self.Xt, self.Yt, self.Zt])
+
+
+#: Table 1: the standard configuration of the camera.
+STANDARD_POSE = CameraPose(
+    Xc=45.55, Yc=-3041.43, Zc=80.14, roll=0.0, Xt=45.55, Yt=MECHANISM_PLANE_Y_MM, Zt=80.14
+)
+
+
+def camera_basis(pose: CameraPose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(right, up, forward)`` unit vectors of the camera in the world, roll applied.
+
+    Raises:
+        ValueError: when the camera sits on its target or looks straight up or down (the right
+            vector ``forward x Z`` is undefined).
+    """
+    delta = pose.target_mm - pose.camera_mm
+    dist = float(np.linalg.norm(delta))
+    if not dist > 1e-6:
+        raise ValueError(
+            f"camera position ({pose.Xc}, {pose.Yc}, {pose.Zc}) mm coincides with the target "
+            f"({pose.Xt}, {pose.Yt}, {pose.Zt}) mm: the viewing direction is undefined"
+        )
+    forward = delta / dist
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    norm = float(np.linalg.norm(right))
+    if norm < 1e-9:
+        raise ValueError(
+            f"the camera looks along the world Z axis (forward={forward.round(6).tolist()}): "
+            "its right vector forward x Z is undefined; tilt the camera off vertical"
+        )
+    right /= norm
+    up = np.cross(right, forward)
+    # Camera turned counter-clockwise (seen from behind) by roll: right tilts towards up.
+    th = math.radians(pose.roll)
+    c, s = math.cos(th), math.sin(th)
+    return c * right + s * up, -s * right + c * up, forward
+
+
+def _points(array: Any, size: int, name: str) -> np.ndarray:
+    pts = np.asarray(array, dtype=float)
+    if pts.ndim == 0 or pts.shape[-1] != size:
+        raise ValueError(f"{name} must have shape ({size},) or (..., {size}); got {pts.shape}")
+    return pts
+
+
+def _check_resolution(width: int, height: int) -> tuple[int, int]:
+    out = []
+    for name, value in (("width", width), ("height", height)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name}={value!r} px must be a positive integer")
+        out.append(int(value))
+    return out[0], out[1]
+
+
+class _Camera:
+    """Shared pose handling: basis, resolution, image-plane coordinates."""
+
+    pose: CameraPose
+    width: int
+    height: int
+
+    def _setup(self, pose: CameraPose, width: int, height: int) -> None:
+        if not isinstance(pose, CameraPose):
+            raise ValueError(f"pose={pose!r} must be a CameraPose")
+        self.pose = pose
+        self.width, self.height = _check_resolution(width, height)
+        self.right, self.up, self.forward = camera_basis(pose)
+        self._target = pose.target_mm
+        self._camera = pose.camera_mm
+        # Rows: right, up, forward; plane coordinates of p are _rot @ (p - origin).
+        self._rot = np.stack([self.right, self.up, self.forward])
+
+    @property
+    def distance_mm(self) -> float:
+        """Camera-target distance d [mm]."""
+        return float(np.linalg.norm(self._target - self._camera))
+
+    @property
+    def image_centre_px(self) -> tuple[float, float]:
+        """``(W / 2, H / 2)``: where the target projects."""
+        return (self.width / 2.0, self.height / 2.0)
+
+    def _plane_to_px(self, x_mm: np.ndarray, y_mm: np.ndarray, scale: float) -> np.ndarray:
+        return np.stack([self.width / 2.0 + x_mm / scale, self.height / 2.0 - y_mm / scale], -1)
+
+    def _px_to_plane(self, points_px: Any) -> tuple[np.ndarray, np.ndarray]:
+        px = _points(points_px, 2, "points_px")
+        return px[..., 0] - self.width / 2.0, self.height / 2.0 - px[..., 1]
+
+    def _intersect_plane(
+        self, origin: np.ndarray, direction: np.ndarray, plane_y_mm: float
+    ) -> np.ndarray:
+        if not math.isfinite(plane_y_mm):
+            raise ValueError(f"plane_y_mm={plane_y_mm!r} must be finite")
+        dy = direction[..., 1]
+        if np.any(np.abs(dy) < 1e-12):
+            raise ValueError(
+                "the viewing ray is parallel to the plane Y = "
+                f"{plane_y_mm} mm (forward={self.forward.round(6).tolist()}): no intersection"
+            )
+        t = (plane_y_mm - origin[..., 1]) / dy
+        return origin + t[..., None] * direction
+
+    def visible(self, points_px: Any, margin_px: float = 0.0) -> np.ndarray:
+        """See :func:`markers_visible`."""
+        return markers_visible(self, points_px, margin_px)
+
+
+class OrthographicCamera(_Camera):
+    """Inventor Studio's orthographic camera (paper section 2.2).
+
+    Arguments:
+        pose: camera position, target and roll (mm, degrees).
+        afov_deg: horizontal angular field of view [deg], in (0, 180).
+        width, height: resolution [px]. Pixels are square: the vertical extent is
+            ``height * scale_mm_per_px``.
+
+    Raises:
+        ValueError: for a non-positive resolution, an AFOV outside (0, 180) deg, or a
+            degenerate pose (camera on the target, or looking along Z).
+    """
+
+    def __init__(
+        self,
+        pose: CameraPose = STANDARD_POSE,
+        afov_deg: float = 28.0,
+        width: int = 2240,
+        height: int = 1200,
+    ) -> None:
+        afov = float(afov_deg)
+        if not 0.0 < afov < 180.0:
+            raise ValueError(f"afov_deg={afov_deg!r} must lie in (0, 180) degrees")
+        self.afov_deg = afov
+        self._setup(pose, width, height)
+        self._scale = self.visible_width_mm / self.width
+
+    def __repr__(self) -> str:
+        return (
+            f"OrthographicCamera(pose={self.pose!r}, afov_deg={self.afov_deg}, "
+            f"width={self.width}, height={self.height})"
+        )
+
+    @property
+    def visible_width_mm(self) -> float:
+        """``2 d tan(AFOV / 2)`` [mm], the width of the image plane that fills the frame."""
+        return 2.0 * self.distance_mm * math.tan(math.radians(self.afov_deg) / 2.0)
+
+    @property
+    def visible_height_mm(self) -> float:
+        return self.height * self._scale
+
+    @property
+    def scale_mm_per_px(self) -> float:
+        """Size of one (square) pixel on the image plane [mm/px]."""
+        return self._scale
+
+    def with_pose(self, pose: CameraPose) -> OrthographicCamera:
+        """The same intrinsics (AFOV, resolution) at another pose."""
+        return OrthographicCamera(pose, self.afov_deg, self.width, self.height)
+
+    def pixel_scaled(self, width: int, height: int) -> OrthographicCamera:
+        """The same pose and AFOV at another resolution (e.g. for fast low-resolution frames).
+
+        The visible width is kept; the scale becomes ``visible_width_mm / width``.
+        """
+        return OrthographicCamera(self.pose, self.afov_deg, width, height)
+
+    def project(self, points_world_mm: Any) -> np.ndarray:
+        """World points [mm], shape (3,) or (..., 3), to pixels (u, v), shape (2,) or (..., 2)."""
+        pts = _points(points_world_mm, 3, "points_world_mm")
+        rel = pts - self._target
+        x = rel @ self.right
+        y = rel @ self.up
+        return self._plane_to_px(x, y, self._scale)
+
+    def unproject_to_plane(self, points_px: Any, plane_y_mm: float = MECHANISM_PLANE_Y_MM):
+        """Pixels (..., 2) to the world points (..., 3) [mm] they show in the plane Y = plane_y.
+
+        The pixel's point on the image plane is moved along the viewing direction until it meets
+        the plane: the exact inverse of :meth:`project` for points in that plane.
+        """
+        x, y = self._px_to_plane(points_px)
+        x, y = x * self._scale, y * self._scale
+        on_image_plane = self._target + x[..., None] * self.right + y[..., None] * self.up
+        return self._intersect_plane(on_image_plane, self.forward, float(plane_y_mm))
+
+
+class PinholeCamera(_Camera):
+    """An ideal perspective (pinhole) camera with the same pose convention, for real footage.
+
+    Arguments:
+        pose: camera centre, target (on the optical axis) and roll (mm, degrees).
+        focal_px: focal length in pixels; by default from ``afov_deg``:
+            ``(width / 2) / tan(AFOV / 2)``.
+        focal_mm, pixel_pitch_mm: alternatively a lens focal length and the sensor's pixel
+            pitch, both in mm (``focal_px = focal_mm / pixel_pitch_mm``).
+        afov_deg: horizontal field of view [deg] used when no focal length is given.
+        width, height: resolution [px].
+        principal_px: principal point (u, v) [px]; by default the image centre ``(W/2, H/2)``.
+
+    No lens distortion is modelled. Points at or behind the camera project to NaN.
+    """
+
+    def __init__(
+        self,
+        pose: CameraPose = STANDARD_POSE,
+        focal_px: float | None = None,
+        *,
+        focal_mm: float | None = None,
+        pixel_pitch_mm: float | None = None,
+        afov_deg: float = 28.0,
+        width: int = 2240,
+        height: int = 1200,
+        principal_px: tuple[float, float] | None = None,
+    ) -> None:
+        self._setup(pose, width, height)
+        if focal_px is not None and focal_mm is not None:
+            raise ValueError(f"give focal_px={focal_px!r} or focal_mm={focal_mm!r}, not both")
+        if focal_mm is not None:
+            if pixel_pitch_mm is None or not float(pixel_pitch_mm) > 0:
+                raise ValueError(
+                    f"pixel_pitch_mm={pixel_pitch_mm!r} must be a positive pitch in mm "
+                    "when focal_mm is given"
+                )
+            focal_px = float(focal_mm) / float(pixel_pitch_mm)
+        if focal_px is None:
+            afov = float(afov_deg)
+            if not 0.0 < afov < 180.0:
+                raise ValueError(f"afov_deg={afov_deg!r} must lie in (0, 180) degrees")
+            focal_px = (self.width / 2.0) / math.tan(math.radians(afov) / 2.0)
+        focal_px = float(focal_px)
+        if not (math.isfinite(focal_px) and focal_px > 0):
+            raise ValueError(f"focal length {focal_px!r} px must be positive and finite")
+        self.focal_px = focal_px
+        if principal_px is None:
+            principal_px = (self.width / 2.0, self.height / 2.0)
+        cu, cv = (float(v) for v in principal_px)
+        if not (math.isfinite(cu) and math.isfinite(cv)):
+            raise ValueError(f"principal_px={principal_px!r} must be finite")
+        self.principal_px = (cu, cv)
+
+    def __repr__(self) -> str:
+        return (
+            f"PinholeCamera(pose={self.pose!r}, focal_px={self.focal_px:.6g}, "
+            f"width={self.width}, height={self.height}, principal_px={self.principal_px})"
+        )
+
+    @property
+    def afov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan(self.width / 2.0 / self.focal_px))
+
+    @property
+    def scale_mm_per_px(self) -> float:
+        """Pixel footprint [mm/px] at the target distance (it varies with depth)."""
+        return self.distance_mm / self.focal_px
+
+    def with_pose(self, pose: CameraPose) -> PinholeCamera:
+        return PinholeCamera(
+            pose, self.focal_px, width=self.width, height=self.height,
+            principal_px=self.principal_px,
+        )  # fmt: skip
+
+    def pixel_scaled(self, width: int, height: int) -> PinholeCamera:
+        """Same pose and field of view at another resolution (focal and principal scaled)."""
+        width, height = _check_resolution(width, height)
+        k = width / self.width
+        return PinholeCamera(
+            self.pose, self.focal_px * k, width=width, height=height,
+            principal_px=(self.principal_px[0] * k, self.principal_px[1] * height / self.height),
+        )  # fmt: skip
+
+    def project(self, points_world_mm: Any) -> np.ndarray:
+        """World points [mm] (..., 3) to pixels (..., 2); NaN for points not in front."""
+        pts = _points(points_world_mm, 3, "points_world_mm")
+        cam = (pts - self._camera) @ self._rot.T
+        depth = cam[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(depth > 1e-9, 1.0 / depth, np.nan)
+        cu, cv = self.principal_px
+        return np.stack(
+            [cu + self.focal_px * cam[..., 0] * inv, cv - self.focal_px * cam[..., 1] * inv], -1
+        )
+
+    def unproject_to_plane(self, points_px: Any, plane_y_mm: float = MECHANISM_PLANE_Y_MM):
+        """Pixels (..., 2) to world points (..., 3) [mm]: the pixel's ray met with Y = plane_y.
+
+        Rays that meet the plane behind the camera give NaN.
+        """
+        px = _points(points_px, 2, "points_px")
+        cu, cv = self.principal_px
+        x = (px[..., 0] - cu) / self.focal_px
+        y = (cv - px[..., 1]) / self.focal_px
+        direction = x[..., None] * self.right + y[..., None] * self.up + self.forward
+        origin = np.broadcast_to(self._camera, direction.shape)
+        hit = self._intersect_plane(origin, direction, float(plane_y_mm))
+        behind = (plane_y_mm - self._camera[1]) / direction[..., 1] <= 0
+        return np.where(behind[..., None], np.nan, hit)
+
+
+Camera = OrthographicCamera | PinholeCamera
+
+
+def markers_visible(camera: _Camera, points_px: Any, margin_px: float = 0.0) -> np.ndarray:
+    """True where a pixel position lies in ``[m, W - m) x [m, H - m)`` (NaN counts as hidden).
+
+    Returns a bool array with the leading shape of ``points_px`` (..., 2).
+    """
+    margin = float(margin_px)
+    if not math.isfinite(margin) or margin < 0:
+        raise ValueError(f"margin_px={margin_px!r} must be a non-negative finite number of px")
+    px = _points(points_px, 2, "points_px")
+    u, v = px[..., 0], px[..., 1]
+    with np.errstate(invalid="ignore"):
+        return (
+            (u >= margin)
+            & (u < camera.width - margin)
+            & (v >= margin)
+            & (v < camera.height - margin)
+        )
+
+
+# ---------------------------------------------------------------------- mechanism placement
+@lru_cache(maxsize=64)
+def swept_bounds_m(mechanism: FourBarMechanism, samples: int = 4096) -> tuple[float, ...]:
+    """``(xmin, xmax, ymin, ymax)`` [m] of the pivots, the P1 circle and the P2 arc."""
+    a = mechanism.crank_length
+    theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    p2 = kinematics(mechanism, theta).p2
+    bx, by = mechanism.pivot_b
+    xs = np.concatenate([p2[:, 0], [0.0, bx, -a, a]])
+    ys = np.concatenate([p2[:, 1], [0.0, by, -a, a]])
+    return (float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max()))
+
+
+def placement_origin_mm(
+    mechanism: FourBarMechanism, target_mm: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """World ``(X0, Z0)`` [mm] of pivot A that centres the swept area on the target.
+
+    The swept area's bounding box (see :func:`swept_bounds_m`) is centred on the standard
+    target ``(Xt, Zt)`` of Table 1 unless ``target_mm = (X, Z)`` is given.
+    """
+    xmin, xmax, ymin, ymax = swept_bounds_m(mechanism)
+    tx, tz = (STANDARD_POSE.Xt, STANDARD_POSE.Zt) if target_mm is None else target_mm
+    return (tx - 500.0 * (xmin + xmax), tz - 500.0 * (ymin + ymax))
+
+
+def mechanism_to_world(
+    points_m: Any,
+    mechanism: FourBarMechanism,
+    *,
+    origin_mm: tuple[float, float] | None = None,
+    plane_y_mm: float = MECHANISM_PLANE_Y_MM,
+) -> np.ndarray:
+    """Mechanism-plane points [m], (2,) or (..., 2), to world points [mm], (3,) or (..., 3).
+
+    x -> X = X0 + 1000 x, y -> Z = Z0 + 1000 y, Y = plane_y_mm. ``origin_mm = (X0, Z0)`` is the
+    world position of pivot A, by default :func:`placement_origin_mm`.
+    """
+    pts = _points(points_m, 2, "points_m")
+    x0, z0 = placement_origin_mm(mechanism) if origin_mm is None else origin_mm
+    out = np.empty(pts.shape[:-1] + (3,))
+    out[..., 0] = x0 + 1000.0 * pts[..., 0]
+    out[..., 1] = plane_y_mm
+    out[..., 2] = z0 + 1000.0 * pts[..., 1]
+    return out
+
+
+def world_to_mechanism(
+    points_world_mm: Any,
+    mechanism: FourBarMechanism,
+    *,
+    origin_mm: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Inverse of :func:`mechanism_to_world`: world (..., 3) [mm] to mechanism (..., 2) [m].
+
+    World Y (the distance from the plane) is ignored.
+    """
+    pts = _points(points_world_mm, 3, "points_world_mm")
+    x0, z0 = placement_origin_mm(mechanism) if origin_mm is None else origin_mm
+    return np.stack([(pts[..., 0] - x0) / 1000.0, (pts[..., 2] - z0) / 1000.0], -1)
+
+
+def joint_points_px(
+    camera: _Camera,
+    mechanism: FourBarMechanism,
+    p1_m: Any,
+    p2_m: Any,
+    *,
+    origin_mm: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Pixels of ``[P0 (= A), P1, P2, B]``, shape (..., 4, 2), from P1, P2 (..., 2) [m].
+
+    The order is the one :meth:`vsensor_env.render.FrameRenderer.render` takes.
+    """
+    p1 = _points(p1_m, 2, "p1_m")
+    p2 = _points(p2_m, 2, "p2_m")
+    p1, p2 = np.broadcast_arrays(p1, p2)
+    a = np.broadcast_to(np.asarray(mechanism.pivot_a, dtype=float), p1.shape)
+    b = np.broadcast_to(np.asarray(mechanism.pivot_b, dtype=float), p1.shape)
+    joints = np.stack([a, p1, p2, b], -2)
+    return camera.project(mechanism_to_world(joints, mechanism, origin_mm=origin_mm))
