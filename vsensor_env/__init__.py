@@ -10,3 +10,17 @@ __version__ = "0.1.0"
 from vsensor_env.mechanism import FourBarMechanism  # noqa: E402
 
 __all__ = ["FourBarMechanism", "__version__"]
+
+
+def _register() -> None:
+    from gymnasium.envs.registration import register, registry
+
+    if "FourBarVision-v0" not in registry:
+        register(
+            id="FourBarVision-v0",
+            entry_point="vsensor_env.env:FourBarVisionEnv",
+            max_episode_steps=1800,
+        )
+
+
+_register()

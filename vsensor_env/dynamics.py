@@ -71,8 +71,9 @@ class InverseDynamics:
     torque: np.ndarray
 
 
-def kinematics(mechanism: FourBarMechanism, crank_angle, crank_speed=0.0,
-               crank_acceleration=0.0) -> Kinematics:
+def kinematics(
+    mechanism: FourBarMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
+) -> Kinematics:
     """Positions, velocities and accelerations of every link from the crank state.
 
     Arguments broadcast against each other; angles in rad from +x (counter-clockwise positive),
@@ -258,8 +259,9 @@ def lever_arms_from_kinematics(kin: Kinematics, mechanism: FourBarMechanism) -> 
     }
 
 
-def inverse_dynamics(mechanism: FourBarMechanism, crank_angle, crank_speed=0.0,
-                     crank_acceleration=0.0) -> InverseDynamics:
+def inverse_dynamics(
+    mechanism: FourBarMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
+) -> InverseDynamics:
     """Ground reactions, inner joint forces and driving torque for a crank state.
 
     Vectorised: the arguments broadcast, and every output gains a trailing axis of size 4
@@ -271,8 +273,11 @@ def inverse_dynamics(mechanism: FourBarMechanism, crank_angle, crank_speed=0.0,
     fa, f12, f23, fb, tau = solve_newton_euler(
         mechanism,
         arms,
-        ((acc[..., 0, 0], acc[..., 0, 1]), (acc[..., 1, 0], acc[..., 1, 1]),
-         (acc[..., 2, 0], acc[..., 2, 1])),
+        (
+            (acc[..., 0, 0], acc[..., 0, 1]),
+            (acc[..., 1, 0], acc[..., 1, 1]),
+            (acc[..., 2, 0], acc[..., 2, 1]),
+        ),
         (kin.crank_acceleration, kin.coupler_acceleration, kin.rocker_acceleration),
     )
     return InverseDynamics(

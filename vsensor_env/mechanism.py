@@ -23,8 +23,9 @@ DEFAULT_SECTION = (0.030, 0.012)
 LINK_NAMES = ("crank", "coupler", "rocker")
 
 
-def uniform_bar(length: float, section: tuple[float, float] = DEFAULT_SECTION,
-                density: float = STEEL_DENSITY) -> tuple[float, float]:
+def uniform_bar(
+    length: float, section: tuple[float, float] = DEFAULT_SECTION, density: float = STEEL_DENSITY
+) -> tuple[float, float]:
     """Mass [kg] and centroidal inertia [kg m^2] of a uniform rectangular bar.
 
     The bar lies in the mechanism plane with in-plane width ``section[0]``; the inertia is about
@@ -178,11 +179,19 @@ class FourBarMechanism:
     def from_dict(cls, data: dict[str, Any]) -> FourBarMechanism:
         """Inverse of :meth:`to_dict`; ``pivot_a``/``pivot_b`` are checked, not stored."""
         known = {
-            "ground_length", "crank_length", "coupler_length", "rocker_length", "masses",
-            "inertias", "com_fractions", "gravity", "branch",
+            "ground_length",
+            "crank_length",
+            "coupler_length",
+            "rocker_length",
+            "masses",
+            "inertias",
+            "com_fractions",
+            "gravity",
+            "branch",
         }
-        mech = cls(**{k: (tuple(v) if isinstance(v, list) else v)
-                      for k, v in data.items() if k in known})
+        mech = cls(
+            **{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in known}
+        )
         if "pivot_b" in data and tuple(data["pivot_b"]) != mech.pivot_b:
             raise ValueError(f"pivot_b={data['pivot_b']!r} disagrees with ground_length")
         return mech

@@ -91,9 +91,16 @@ class MultiSine(MotionLaw):
             raise ValueError(f"frequencies={self.frequencies!r} Hz must be non-negative")
 
     @classmethod
-    def random(cls, seed: int | None = None, *, n_components: int = 8,
-               min_speed: float = 0.5 * REV_PER_S, max_speed: float = 3.0 * REV_PER_S,
-               min_frequency: float = 0.005, max_frequency: float = 0.5) -> MultiSine:
+    def random(
+        cls,
+        seed: int | None = None,
+        *,
+        n_components: int = 8,
+        min_speed: float = 0.5 * REV_PER_S,
+        max_speed: float = 3.0 * REV_PER_S,
+        min_frequency: float = 0.005,
+        max_frequency: float = 0.5,
+    ) -> MultiSine:
         """A seeded random multi-sine that never leaves ``[min_speed, max_speed]`` [rad/s].
 
         Frequencies [Hz] are log-uniform in ``[min_frequency, max_frequency]``, phases uniform,
@@ -164,16 +171,16 @@ class Steps(MotionLaw):
     ``h0 + (h1 - h0) d^2 (3 - 2 d)``. After the last level the speed stays constant.
     """
 
-    levels: tuple[float, ...] = tuple(
-        REV_PER_S * v for v in (1.0, 2.5, 1.5, 2.8, 0.8, 2.0, 1.2)
-    )
+    levels: tuple[float, ...] = tuple(REV_PER_S * v for v in (1.0, 2.5, 1.5, 2.8, 0.8, 2.0, 1.2))
     hold: float = 1.2
     transition: float = 0.9
 
     def __post_init__(self) -> None:
         levels = tuple(float(v) for v in self.levels)
         if len(levels) < 1 or not all(math.isfinite(v) for v in levels):
-            raise ValueError(f"levels={self.levels!r} must be a non-empty sequence of finite speeds")
+            raise ValueError(
+                f"levels={self.levels!r} must be a non-empty sequence of finite speeds"
+            )
         object.__setattr__(self, "levels", levels)
         for name in ("hold", "transition"):
             value = float(getattr(self, name))
@@ -207,8 +214,12 @@ class Steps(MotionLaw):
         return float(out) if np.ndim(t) == 0 else out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"type": "steps", "levels": list(self.levels), "hold": self.hold,
-                "transition": self.transition}
+        return {
+            "type": "steps",
+            "levels": list(self.levels),
+            "hold": self.hold,
+            "transition": self.transition,
+        }
 
 
 @dataclass(frozen=True)
@@ -241,8 +252,10 @@ class CallableLaw(MotionLaw):
             out = np.asarray(self.derivative(t), dtype=float)
         else:
             t_arr = np.asarray(t, dtype=float)
-            out = (np.asarray(self.function(t_arr + self.dt), dtype=float)
-                   - np.asarray(self.function(t_arr - self.dt), dtype=float)) / (2 * self.dt)
+            out = (
+                np.asarray(self.function(t_arr + self.dt), dtype=float)
+                - np.asarray(self.function(t_arr - self.dt), dtype=float)
+            ) / (2 * self.dt)
         return float(out) if np.ndim(t) == 0 else np.broadcast_to(out, np.shape(t)).copy()
 
     def to_dict(self) -> dict[str, Any]:
@@ -255,8 +268,12 @@ def law_from_dict(data: dict[str, Any]) -> MotionLaw:
     if kind == "constant":
         return ConstantSpeed(data["value"])
     if kind == "multisine":
-        return MultiSine(data["mean"], tuple(data["amplitudes"]), tuple(data["frequencies"]),
-                         tuple(data["phases"]))
+        return MultiSine(
+            data["mean"],
+            tuple(data["amplitudes"]),
+            tuple(data["frequencies"]),
+            tuple(data["phases"]),
+        )
     if kind == "steps":
         return Steps(tuple(data["levels"]), data["hold"], data["transition"])
     raise ValueError(

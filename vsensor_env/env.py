@@ -1,0 +1,492 @@
+"""``FourBarVision-v0``: a four-bar linkage watched by a camera, with its true ground reactions.
+
+The data flow of one step (see ``docs/architecture.md``)::
+
+    action -> crank drive -> pymunk four-bar -> reactions, crank state          -> info
+                                     |
+                                     v
+       joint positions (m) -> world (mm) -> camera -> pixels -> [render -> HSV tracker]
+                                                                   |
+                     centroid offsets (uncertainty wrappers) ->    v
+                                        px -> mm calibration (crank length) -> observation
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces, utils
+
+from vsensor_env.camera import (
+    STANDARD_POSE,
+    CameraPose,
+    OrthographicCamera,
+    mechanism_to_world,
+)
+from vsensor_env.measurement import calibrate_mm_per_px
+from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.motion import REV_PER_S, MotionLaw, as_law
+from vsensor_env.simulation import FourBarSimulation, FrameState
+
+OBS_MODES = ("points", "pixels", "dict")
+CONTROLS = ("speed", "torque")
+LOST_MARKER_POLICIES = ("nan", "hold")
+#: Marker names, in the order of ``points_px`` rows.
+MARKERS = ("P0", "P1", "P2")
+
+
+def _as_pose(pose: CameraPose | dict[str, float] | None) -> CameraPose:
+    if pose is None:
+        return STANDARD_POSE
+    if isinstance(pose, CameraPose):
+        return pose
+    if isinstance(pose, dict):
+        allowed = set(STANDARD_POSE.to_dict())
+        unknown = set(pose) - allowed
+        if unknown:
+            raise ValueError(
+                f"camera_pose has unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}"
+            )
+        return CameraPose(**{**STANDARD_POSE.to_dict(), **pose})
+    raise ValueError(f"camera_pose={pose!r} must be a CameraPose, a dict or None")
+
+
+def _plane_homography(camera, mechanism: FourBarMechanism) -> tuple[float, ...]:
+    """3 x 3 homography (row-major) from mechanism-plane metres to pixels.
+
+    Orthographic and pinhole cameras both map a plane by a homography, so the per-step
+    projection of three points costs a few float operations instead of numpy calls.
+    """
+    src = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.1], [0.1, 0.1]])
+    dst = np.asarray(camera.project(mechanism_to_world(src, mechanism)), dtype=float)
+    rows = []
+    rhs = []
+    for (x, y), (u, v) in zip(src, dst):
+        rows.append([x, y, 1, 0, 0, 0, -u * x, -u * y])
+        rows.append([0, 0, 0, x, y, 1, -v * x, -v * y])
+        rhs.extend([u, v])
+    h = np.linalg.solve(np.array(rows), np.array(rhs))
+    return tuple(float(v) for v in h) + (1.0,)
+
+
+class FourBarVisionEnv(gym.Env, utils.EzPickle):
+    r"""A crank-driven four-bar linkage seen by a camera; the task is to know its ground forces.
+
+    ## Description
+    A pymunk model of a planar four-bar linkage (:class:`~vsensor_env.mechanism.FourBarMechanism`)
+    whose crank is driven by a speed command (as the paper imposes a motion law) or by a motor
+    torque. An analytic orthographic camera (the paper's Table 1 pose) watches it; markers at
+    the crank pivot P0, the crank-coupler joint P1 and the coupler-rocker joint P2 are located in
+    pixels, calibrated to millimetres with the known crank length, and expressed relative to P0.
+    ``info["reactions"]`` holds the true ground reactions, the quantity a virtual sensor
+    estimates from the observations.
+
+    ## Action Space
+    ``Box(-1, 1, (1,), float32)``.
+
+    * ``control="speed"`` (default): a crank-speed command. ``a`` maps linearly onto
+      ``[min_crank_speed, max_crank_speed]`` rad/s (default 0 to 4 rev/s); the crank speed ramps
+      linearly from its current value to the command over the frame.
+    * ``control="torque"``: a motor torque ``a * max_torque`` N m on the crank.
+
+    Out-of-range actions act exactly like the clipped action; NaN or infinite actions raise
+    ``ValueError``.
+
+    ## Observation Space
+    * ``obs_mode="points"`` (default): ``Box(float32, (4,))`` ``[x1, y1, x2, y2]``, the measured P1
+      and P2 relative to the measured P0 in mm (x right, y up in the image), the paper's per-frame
+      model input. Computed from the analytic projection without rendering (the fast path).
+    * ``obs_mode="pixels"``: the rendered ``uint8`` frame ``(height, width, 3)``; the tracked
+      points are in ``info["points"]``.
+    * ``obs_mode="dict"``: ``{"points": ..., "pixels": ...}``.
+
+    A marker outside the frame (or not found by the tracker) is flagged in ``info["visible"]``;
+    with ``lost_marker="nan"`` (default) the affected coordinates are NaN, with ``"hold"`` they
+    keep their last measured value.
+
+    ## Rewards
+    Speed tracking, a simple default for control experiments:
+    ``reward = -((crank_speed - target_speed(t)) / speed_scale)^2
+    - reaction_penalty * sum(reactions^2) / reaction_scale^2`` with ``speed_scale`` = 1 rev/s
+    and ``reaction_scale`` = 10 N. ``target_speed`` defaults to a constant 2 rev/s and
+    ``reaction_penalty`` to 0.
+
+    ## Starting State
+    The crank angle is uniform in [0, 2 pi) (from the env's seeded generator), the crank speed
+    is ``initial_crank_speed`` and its acceleration zero; the coupler and rocker start with the
+    consistent velocities. ``reset(options={"crank_angle": ..., "crank_speed": ...})`` overrides
+    both. The physics is rebuilt on every reset.
+
+    ## Episode End
+    The episode never terminates; ``gym.make`` truncates it after ``max_episode_steps`` (1800
+    frames = 30 s at 60 fps).
+
+    ## Arguments
+    ``gym.make("FourBarVision-v0", **kwargs)`` accepts:
+
+    | argument | default | meaning |
+    |---|---|---|
+    | ``mechanism`` | default linkage | a ``FourBarMechanism`` or its ``to_dict()`` |
+    | ``obs_mode`` | ``"points"`` | ``"points"``, ``"pixels"`` or ``"dict"`` |
+    | ``control`` | ``"speed"`` | ``"speed"`` or ``"torque"`` |
+    | ``render_mode`` | ``None`` | ``"rgb_array"`` |
+    | ``frame_rate`` | 60 | camera frames per second [Hz], one step per frame |
+    | ``width``, ``height`` | 2240, 1200 | image resolution [px] (the AFOV stays 28 deg) |
+    | ``camera_pose`` | Table 1 | :class:`~vsensor_env.camera.CameraPose` or dict (mm, deg) |
+    | ``min_crank_speed``, ``max_crank_speed`` | 0, 8 pi | speed-command range [rad/s] |
+    | ``max_torque`` | 3.0 | torque for ``a = 1`` [N m] |
+    | ``initial_crank_speed`` | 4 pi | crank speed at reset [rad/s] |
+    | ``target_speed`` | 4 pi | reward target: rad/s, a callable or a ``MotionLaw`` |
+    | ``reaction_penalty`` | 0.0 | weight of the reaction term of the reward |
+    | ``lost_marker`` | ``"nan"`` | ``"nan"`` or ``"hold"`` for markers that are not seen |
+    | ``substeps``, ``iterations`` | 20, 10 | pymunk substeps per frame and solver iterations |
+
+    ## Info
+    ``reactions`` (4,) [F_xA, F_yA, F_xB, F_yB] N (ground on mechanism); ``crank``:
+    ``{"angle" [rad, unwrapped], "speed" [rad/s], "acceleration" [rad/s^2]}`` at the same instant;
+    ``motor_torque`` [N m]; ``time`` [s]; ``points_px`` (3, 2) true pixel positions of P0, P1, P2;
+    ``points`` (4,) measured [x1, y1, x2, y2] mm; ``visible`` (3,) bool; ``camera`` (the pose in
+    force: Xc, Yc, Zc, roll, Xt, Yt, Zt in mm and deg); ``mm_per_px`` (the calibration);
+    ``loop_closure_error`` [m].
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
+
+    def __init__(
+        self,
+        mechanism: FourBarMechanism | dict[str, Any] | None = None,
+        obs_mode: str = "points",
+        control: str = "speed",
+        render_mode: str | None = None,
+        frame_rate: float = 60.0,
+        width: int = 2240,
+        height: int = 1200,
+        camera_pose: CameraPose | dict[str, float] | None = None,
+        min_crank_speed: float = 0.0,
+        max_crank_speed: float = 4.0 * REV_PER_S,
+        max_torque: float = 3.0,
+        initial_crank_speed: float = 2.0 * REV_PER_S,
+        target_speed: float | MotionLaw | Any = 2.0 * REV_PER_S,
+        reaction_penalty: float = 0.0,
+        lost_marker: str = "nan",
+        substeps: int = 20,
+        iterations: int = 10,
+    ) -> None:
+        utils.EzPickle.__init__(
+            self,
+            mechanism,
+            obs_mode,
+            control,
+            render_mode,
+            frame_rate,
+            width,
+            height,
+            camera_pose,
+            min_crank_speed,
+            max_crank_speed,
+            max_torque,
+            initial_crank_speed,
+            target_speed,
+            reaction_penalty,
+            lost_marker,
+            substeps,
+            iterations,
+        )
+        if isinstance(mechanism, dict):
+            mechanism = FourBarMechanism.from_dict(mechanism)
+        self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
+        if not isinstance(self.mechanism, FourBarMechanism):
+            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism, dict or None")
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode={obs_mode!r} must be one of {OBS_MODES}")
+        if control not in CONTROLS:
+            raise ValueError(f"control={control!r} must be one of {CONTROLS}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode={render_mode!r} must be None or one of "
+                f"{self.metadata['render_modes']}"
+            )
+        if lost_marker not in LOST_MARKER_POLICIES:
+            raise ValueError(f"lost_marker={lost_marker!r} must be one of {LOST_MARKER_POLICIES}")
+        for name, value in (("width", width), ("height", height)):
+            if int(value) != value or value < 16:
+                raise ValueError(f"{name}={value!r} px must be an integer >= 16")
+        for name, value in (("frame_rate", frame_rate), ("max_torque", max_torque)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r} must be positive and finite")
+        if not (
+            math.isfinite(min_crank_speed)
+            and math.isfinite(max_crank_speed)
+            and min_crank_speed < max_crank_speed
+        ):
+            raise ValueError(
+                f"need finite min_crank_speed < max_crank_speed, got {min_crank_speed}, "
+                f"{max_crank_speed} rad/s"
+            )
+        if not math.isfinite(initial_crank_speed):
+            raise ValueError(f"initial_crank_speed={initial_crank_speed!r} must be finite")
+        if not (math.isfinite(reaction_penalty) and reaction_penalty >= 0):
+            raise ValueError(f"reaction_penalty={reaction_penalty!r} must be >= 0")
+
+        self.obs_mode = obs_mode
+        self.control = control
+        self.render_mode = render_mode
+        self.frame_rate = float(frame_rate)
+        self.dt = 1.0 / self.frame_rate
+        self.metadata = {**type(self).metadata, "render_fps": int(round(self.frame_rate))}
+        self.width, self.height = int(width), int(height)
+        self.min_crank_speed = float(min_crank_speed)
+        self.max_crank_speed = float(max_crank_speed)
+        self.max_torque = float(max_torque)
+        self.initial_crank_speed = float(initial_crank_speed)
+        self.target_speed = as_law(target_speed)
+        self.reaction_penalty = float(reaction_penalty)
+        self.lost_marker = lost_marker
+
+        self.simulation = FourBarSimulation(
+            self.mechanism,
+            frame_rate=self.frame_rate,
+            substeps=substeps,
+            iterations=iterations,
+            control=control,
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        reach_mm = 4000.0 * (
+            self.mechanism.ground_length
+            + self.mechanism.coupler_length
+            + self.mechanism.rocker_length
+            + self.mechanism.crank_length
+        )
+        points_space = spaces.Box(-reach_mm, reach_mm, shape=(4,), dtype=np.float32)
+        pixels_space = spaces.Box(0, 255, shape=(self.height, self.width, 3), dtype=np.uint8)
+        if obs_mode == "points":
+            self.observation_space = points_space
+        elif obs_mode == "pixels":
+            self.observation_space = pixels_space
+        else:
+            self.observation_space = spaces.Dict({"points": points_space, "pixels": pixels_space})
+
+        self._assumed_crank_length = self.mechanism.crank_length
+        self._centroid_offsets: np.ndarray | None = None
+        self._renderer = None
+        self._tracker = None
+        self._frame: np.ndarray | None = None
+        self._last_points = np.full(4, np.nan)
+        self._state: FrameState | None = None
+        self.set_camera_pose(_as_pose(camera_pose))
+
+    # ------------------------------------------------------------------ public helpers
+    def mechanism_to_world(self, points_m) -> np.ndarray:
+        """(n, 2) mechanism-plane points [m] -> (n, 3) world points [mm] (X = x, Z = y)."""
+        return mechanism_to_world(points_m, self.mechanism)
+
+    @property
+    def camera(self):
+        """The camera in force, with ``project(points_world_mm) -> (n, 2)`` px."""
+        return self._camera
+
+    @property
+    def camera_pose(self) -> CameraPose:
+        return self._camera.pose
+
+    @property
+    def mm_per_px(self) -> float:
+        """Scale of the px -> mm calibration (from the assumed crank length)."""
+        return self._mm_per_px
+
+    def set_camera_pose(self, pose: CameraPose | dict[str, float]) -> None:
+        """Move the camera; the px -> mm calibration is redone at once.
+
+        Used by :class:`~vsensor_env.wrappers.CameraPoseUncertainty` before each reset.
+        """
+        self._camera = OrthographicCamera(_as_pose(pose), width=self.width, height=self.height)
+        self._h = _plane_homography(self._camera, self.mechanism)
+        self._pose_dict = self._camera.pose.to_dict()
+        self._renderer = None
+        self._calibrate()
+
+    def set_calibration_length(self, crank_length_m: float) -> None:
+        """The crank length [m] that the px -> mm calibration assumes (true length + error)."""
+        value = float(crank_length_m)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"crank_length_m={crank_length_m!r} must be positive and finite")
+        self._assumed_crank_length = value
+        self._calibrate()
+
+    def set_centroid_offsets(self, offsets_px) -> None:
+        """Pixel offsets (3, 2) added to the detected P0, P1, P2 of the next observation only.
+
+        This is where :class:`~vsensor_env.wrappers.CentroidNoise` injects detection noise,
+        before the px -> mm conversion, in both observation modes.
+        """
+        arr = np.asarray(offsets_px, dtype=float)
+        if arr.shape != (3, 2) or not np.all(np.isfinite(arr)):
+            raise ValueError(
+                f"centroid offsets must be a finite (3, 2) array of px, got shape {arr.shape}"
+            )
+        self._centroid_offsets = arr
+
+    def action_for_speed(self, crank_speed: float) -> np.ndarray:
+        """The speed-control action that commands ``crank_speed`` [rad/s] (may exceed [-1, 1])."""
+        span = self.max_crank_speed - self.min_crank_speed
+        return np.array([2.0 * (crank_speed - self.min_crank_speed) / span - 1.0], np.float32)
+
+    # ------------------------------------------------------------------ calibration
+    def _calibrate(self) -> None:
+        self._mm_per_px = calibrate_mm_per_px(
+            self._camera, self.mechanism, self._assumed_crank_length
+        )
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"crank_angle", "crank_speed"}
+        if unknown:
+            raise ValueError(
+                f"unknown reset options {sorted(unknown)}; allowed: 'crank_angle', 'crank_speed'"
+            )
+        angle = options.get("crank_angle")
+        if angle is None:
+            angle = float(self.np_random.uniform(0.0, 2.0 * np.pi))
+        speed = options.get("crank_speed", self.initial_crank_speed)
+        self._state = self.simulation.reset(float(angle), float(speed), 0.0)
+        self._last_points = np.full(4, np.nan)
+        if self._tracker is not None:
+            self._tracker.reset()
+        obs, info = self._observe(self._state)
+        return obs, info
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.size != 1:
+            raise ValueError(f"action must have 1 element, got shape {np.shape(action)}")
+        value = float(a[0])
+        if not math.isfinite(value):
+            raise ValueError(f"action={action!r} must be finite; allowed range is [-1, 1]")
+        value = min(1.0, max(-1.0, value))
+        if self.control == "speed":
+            command = self.min_crank_speed + (value + 1.0) * 0.5 * (
+                self.max_crank_speed - self.min_crank_speed
+            )
+            state = self.simulation.step_speed(command)
+        else:
+            state = self.simulation.step_torque(value * self.max_torque)
+        self._state = state
+        obs, info = self._observe(state)
+        reward = self._reward(state)
+        return obs, reward, False, False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._frame is None or self.obs_mode == "points":
+            self._frame = self._render_frame(self._true_px_all(self._state))
+        return self._frame.copy()
+
+    def close(self) -> None:
+        self._renderer = None
+        self._tracker = None
+        self._frame = None
+
+    # ------------------------------------------------------------------ internals
+    def _reward(self, state: FrameState) -> float:
+        target = float(self.target_speed.speed(state.time))
+        err = (state.crank_speed - target) / REV_PER_S
+        reward = -err * err
+        if self.reaction_penalty:
+            fx1, fy1, fx2, fy2 = state.reactions
+            reward -= (
+                self.reaction_penalty * (fx1 * fx1 + fy1 * fy1 + fx2 * fx2 + fy2 * fy2) / 100.0
+            )
+        return float(reward)
+
+    def _to_px(self, x: float, y: float) -> tuple[float, float]:
+        h = self._h
+        w = h[6] * x + h[7] * y + 1.0
+        return ((h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w)
+
+    def _true_px_all(self, state: FrameState) -> np.ndarray:
+        """True pixel positions of P0, P1, P2 and B, (4, 2)."""
+        a = self._to_px(0.0, 0.0)
+        b = self._to_px(self.mechanism.ground_length, 0.0)
+        return np.array([a, self._to_px(*state.p1), self._to_px(*state.p2), b])
+
+    def _render_frame(self, px_all: np.ndarray) -> np.ndarray:
+        if self._renderer is None:
+            from vsensor_env.render import FrameRenderer
+
+            self._renderer = FrameRenderer(self._camera, self.mechanism)
+        return self._renderer.render(px_all)
+
+    def _observe(self, state: FrameState):
+        w, h = self.width, self.height
+        true = [self._to_px(0.0, 0.0), self._to_px(*state.p1), self._to_px(*state.p2)]
+        in_frame = [0.0 <= u < w and 0.0 <= v < h for u, v in true]
+        frame = None
+        if self.obs_mode == "points":
+            # Fast path: analytic projection in plain floats, no rendering.
+            measured = [list(p) for p in true]
+            visible = in_frame
+        else:
+            frame = self._render_frame(
+                np.array(true + [self._to_px(self.mechanism.ground_length, 0.0)])
+            )
+            if self._tracker is None:
+                from vsensor_env.tracking import MarkerTracker
+
+                self._tracker = MarkerTracker()
+            result = self._tracker.track(frame)
+            measured = np.asarray(result.centroids, dtype=float).tolist()
+            visible = [bool(v) and f for v, f in zip(result.visible, in_frame)]
+            self._frame = frame
+        offsets = self._centroid_offsets
+        if offsets is not None:
+            for i in range(3):
+                measured[i][0] += offsets[i, 0]
+                measured[i][1] += offsets[i, 1]
+            self._centroid_offsets = None
+        nan = math.nan
+        for i in range(3):
+            if not visible[i]:
+                measured[i] = [nan, nan]
+        s = self._mm_per_px
+        (u0, v0), (u1, v1), (u2, v2) = measured
+        points = np.array([(u1 - u0) * s, (v0 - v1) * s, (u2 - u0) * s, (v0 - v2) * s])
+        if self.lost_marker == "hold" and not all(visible):
+            bad = np.isnan(points)
+            points[bad] = self._last_points[bad]
+        self._last_points = points
+        points32 = points.astype(np.float32)
+        if self.obs_mode == "points":
+            obs = points32
+        elif self.obs_mode == "pixels":
+            obs = frame.copy()
+        else:
+            obs = {"points": points32, "pixels": frame.copy()}
+        info = {
+            "reactions": np.array(state.reactions),
+            "crank": {
+                "angle": state.crank_angle,
+                "speed": state.crank_speed,
+                "acceleration": state.crank_acceleration,
+            },
+            "motor_torque": state.motor_torque,
+            "time": state.time,
+            "points_px": np.array(true),
+            "points": points,
+            "measured_px": np.array(measured),
+            "visible": np.array(visible, dtype=bool),
+            "camera": dict(self._pose_dict),
+            "mm_per_px": s,
+            "loop_closure_error": state.loop_closure_error,
+        }
+        return obs, info
