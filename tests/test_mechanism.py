@@ -1,0 +1,129 @@
+"""FourBarMechanism: validation, derived values and the JSON description."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from vsensor_env.mechanism import FourBarMechanism, uniform_bar
+
+REQUIRED_KEYS = {
+    "ground_length",
+    "crank_length",
+    "coupler_length",
+    "rocker_length",
+    "masses",
+    "inertias",
+    "com_fractions",
+    "pivot_a",
+    "pivot_b",
+    "gravity",
+    "branch",
+}
+
+
+def test_defaults_are_uniform_steel_bars():
+    m = FourBarMechanism()
+    for length, mass, inertia in zip((0.08, 0.30, 0.25), m.masses, m.inertias):
+        assert mass == pytest.approx(7850 * 0.030 * 0.012 * length)
+        assert inertia == pytest.approx(mass * (length**2 + 0.030**2) / 12)
+    assert m.total_mass == pytest.approx(sum(m.masses))
+    assert m.pivot_a == (0.0, 0.0)
+    assert m.pivot_b == (0.30, 0.0)
+    assert uniform_bar(1.0, (0.01, 0.01), 1000.0) == pytest.approx((0.1, 0.1 * (1 + 1e-4) / 12))
+
+
+def test_sequences_are_normalised_to_float_tuples():
+    m = FourBarMechanism(masses=[1, 2, 3], gravity=[0, -9.81])
+    assert m.masses == (1.0, 2.0, 3.0) and all(isinstance(v, float) for v in m.masses)
+    assert m.gravity == (0.0, -9.81)
+    hash(m)  # frozen and hashable
+
+
+@pytest.mark.parametrize(
+    "name", ["ground_length", "crank_length", "coupler_length", "rocker_length"]
+)
+@pytest.mark.parametrize("value", [0.0, -0.1, math.nan, math.inf])
+def test_non_positive_or_non_finite_length_is_rejected(name, value):
+    with pytest.raises(ValueError, match=name):
+        FourBarMechanism(**{name: value})
+
+
+@pytest.mark.parametrize("name", ["masses", "inertias"])
+@pytest.mark.parametrize("index", [0, 1, 2])
+@pytest.mark.parametrize("value", [0.0, -1.0, math.nan])
+def test_non_positive_mass_or_inertia_is_rejected(name, index, value):
+    values = list(getattr(FourBarMechanism(), name))
+    values[index] = value
+    link = ("crank", "coupler", "rocker")[index]
+    with pytest.raises(ValueError, match=rf"{name}\[{link}\]"):
+        FourBarMechanism(**{name: tuple(values)})
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"masses": (1.0, 2.0)}, "masses.*3 entries"),
+        ({"masses": 3.0}, "masses.*sequence"),
+        ({"gravity": (0.0, -9.81, 0.0)}, "gravity.*2 entries"),
+        ({"gravity": (0.0, math.nan)}, "gravity"),
+        ({"com_fractions": (0.5, math.inf, 0.5)}, r"com_fractions\[coupler\]"),
+        ({"branch": 0}, "branch"),
+        ({"branch": 2}, "branch"),
+    ],
+)
+def test_bad_sequences_and_branch_are_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FourBarMechanism(**kwargs)
+
+
+def test_unassemblable_linkage_is_rejected():
+    # Coupler + rocker reach at most 0.1 m but P1 is always at least 0.22 m from B.
+    with pytest.raises(ValueError, match="cannot be assembled"):
+        FourBarMechanism(coupler_length=0.05, rocker_length=0.05)
+
+
+def test_non_grashof_linkage_is_rejected():
+    # s + l = 0.25 + 0.30 > p + q = 0.26 + 0.28: the crank meets a toggle position.
+    with pytest.raises(ValueError, match="crank cannot turn fully: this non-Grashof"):
+        FourBarMechanism(
+            ground_length=0.30, crank_length=0.25, coupler_length=0.28, rocker_length=0.26
+        )
+
+
+def test_grashof_double_rocker_is_rejected():
+    # Grashof, but the shortest link is the coupler, so the input link only rocks.
+    with pytest.raises(ValueError, match="crank cannot turn fully: this Grashof"):
+        FourBarMechanism(
+            ground_length=0.30, crank_length=0.25, coupler_length=0.08, rocker_length=0.28
+        )
+
+
+def test_drag_link_with_fully_turning_crank_is_accepted():
+    FourBarMechanism(ground_length=0.08, crank_length=0.30, coupler_length=0.30, rocker_length=0.25)
+
+
+def test_to_dict_is_json_serialisable_and_round_trips():
+    m = FourBarMechanism(
+        crank_length=0.07,
+        masses=(0.3, 0.9, 0.8),
+        com_fractions=(0.4, 0.5, 0.6),
+        gravity=(0.5, -9.7),
+        branch=-1,
+    )
+    data = m.to_dict()
+    assert set(data) == REQUIRED_KEYS
+    text = json.dumps(data)
+    back = FourBarMechanism.from_dict(json.loads(text))
+    assert back == m
+    assert data["pivot_a"] == [0.0, 0.0] and data["pivot_b"] == [0.30, 0.0]
+    assert data["branch"] == -1
+
+
+def test_from_dict_rejects_inconsistent_pivot_b():
+    data = FourBarMechanism().to_dict()
+    data["pivot_b"] = [0.31, 0.0]
+    with pytest.raises(ValueError, match="pivot_b"):
+        FourBarMechanism.from_dict(data)

@@ -1,0 +1,127 @@
+"""Crank-speed laws and the amplitude spectrum."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vsensor_env.motion import (
+    REV_PER_S,
+    CallableLaw,
+    ConstantSpeed,
+    MultiSine,
+    Steps,
+    as_law,
+    law_from_dict,
+    spectrum,
+)
+
+LAWS = {
+    "constant": ConstantSpeed(7.0),
+    "multisine": MultiSine.random(5),
+    "steps": Steps(),
+    "callable": CallableLaw(lambda t: 10 + np.sin(3 * t), lambda t: 3 * np.cos(3 * t)),
+    "callable_fd": CallableLaw(lambda t: 10 + np.sin(3 * t)),
+}
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_random_multisine_stays_within_bounds(seed):
+    law = MultiSine.random(seed, min_speed=1.0, max_speed=15.0)
+    t = np.arange(0, 600, 0.01)
+    w = law.speed(t)
+    assert w.min() >= 1.0 - 1e-9 and w.max() <= 15.0 + 1e-9
+    assert np.ptp(w) > 2.0  # it does move
+    assert all(0.005 <= f <= 0.5 for f in law.frequencies)
+    assert law == MultiSine.random(seed, min_speed=1.0, max_speed=15.0)
+    assert law != MultiSine.random(seed + 100, min_speed=1.0, max_speed=15.0)
+
+
+@pytest.mark.parametrize("name", sorted(LAWS))
+def test_acceleration_matches_finite_difference(name):
+    law = LAWS[name]
+    t = np.linspace(0.0, 14.0, 1401)
+    d = 1e-6
+    fd = (law.speed(t + d) - law.speed(t - d)) / (2 * d)
+    np.testing.assert_allclose(law.acceleration(t), fd, rtol=1e-5, atol=1e-4)
+    # Scalars give floats, arrays keep their shape.
+    assert isinstance(law.speed(0.3), float) and isinstance(law.acceleration(0.3), float)
+    assert law.speed(t.reshape(1401, 1)).shape == (1401, 1)
+
+
+def test_steps_is_the_recurdyn_cubic():
+    law = Steps(levels=(2.0, 8.0, 5.0), hold=1.0, transition=0.5)
+    assert law.duration == pytest.approx(2 * 1.5 + 1.0)
+    # Holds are flat.
+    np.testing.assert_allclose(law.speed(np.linspace(0, 1.0, 11)), 2.0)
+    np.testing.assert_allclose(law.speed(np.linspace(1.5, 2.5, 11)), 8.0)
+    np.testing.assert_allclose(law.speed(np.linspace(3.0, 9.0, 11)), 5.0)
+    # First transition, t in [1.0, 1.5]: h0 + (h1 - h0) d^2 (3 - 2 d).
+    d = np.linspace(0, 1, 21)
+    np.testing.assert_allclose(law.speed(1.0 + 0.5 * d), 2.0 + 6.0 * d**2 * (3 - 2 * d), rtol=1e-12)
+    np.testing.assert_allclose(
+        law.acceleration(1.0 + 0.5 * d), 6.0 * 6 * d * (1 - d) / 0.5, rtol=1e-12, atol=1e-12
+    )
+    assert law.speed(1.25) == pytest.approx(5.0)  # midpoint is the average level
+    assert law.acceleration(0.5) == 0.0 and law.acceleration(2.0) == 0.0
+
+
+def test_spectrum_finds_a_known_sine():
+    dt = 1 / 60
+    t = np.arange(600) * dt  # 10 s: 2 Hz falls exactly on a bin
+    freqs, amps = spectrum(3.0 + 0.7 * np.sin(2 * np.pi * 2.0 * t + 0.4), dt)
+    k = int(np.argmax(amps))
+    assert freqs[k] == pytest.approx(2.0)
+    assert amps[k] == pytest.approx(0.7, rel=1e-9)
+    assert amps[0] == pytest.approx(0.0, abs=1e-12)  # detrended
+    _, raw = spectrum(3.0 + 0.7 * np.sin(2 * np.pi * 2.0 * t), dt, detrend=False)
+    assert raw[0] == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("name", ["constant", "multisine", "steps"])
+def test_to_dict_round_trips(name):
+    law = LAWS[name]
+    assert law_from_dict(law.to_dict()) == law
+
+
+def test_as_law_accepts_laws_callables_and_numbers():
+    assert as_law(LAWS["steps"]) is LAWS["steps"]
+    assert as_law(3).speed(1.0) == 3.0
+    assert as_law(lambda t: 2 * t).speed(2.0) == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: ConstantSpeed(math.nan), "value"),
+        (lambda: MultiSine(math.inf, (1.0,), (0.1,), (0.0,)), "mean"),
+        (lambda: MultiSine(1.0, (1.0, 2.0), (0.1,), (0.0,)), "same length"),
+        (lambda: MultiSine(1.0, (1.0,), (-0.1,), (0.0,)), "frequencies"),
+        (lambda: MultiSine(1.0, (math.nan,), (0.1,), (0.0,)), "amplitudes"),
+        (lambda: MultiSine.random(0, min_speed=5.0, max_speed=2.0), "min_speed"),
+        (lambda: MultiSine.random(0, min_speed=0.0), "min_speed"),
+        (lambda: MultiSine.random(0, min_frequency=0.0), "min_frequency"),
+        (lambda: MultiSine.random(0, n_components=0), "n_components"),
+        (lambda: Steps(levels=()), "levels"),
+        (lambda: Steps(levels=(1.0, math.nan)), "levels"),
+        (lambda: Steps(hold=0.0), "hold"),
+        (lambda: Steps(transition=-1.0), "transition"),
+        (lambda: CallableLaw(3.0), "callable"),
+        (lambda: CallableLaw(np.sin, derivative=2.0), "derivative"),
+        (lambda: CallableLaw(lambda t: np.nan * t).speed(1.0), "non-finite"),
+        (lambda: law_from_dict({"type": "sawtooth"}), "sawtooth"),
+        (lambda: as_law("fast"), "motion law"),
+        (lambda: spectrum([1.0], 0.1), "at least 2"),
+        (lambda: spectrum(np.zeros((3, 3)), 0.1), "1-D"),
+        (lambda: spectrum([1.0, 2.0], 0.0), "dt"),
+    ],
+)
+def test_bad_parameters_raise_value_error(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_default_steps_levels_are_in_revolutions_per_second():
+    assert Steps().levels[1] == pytest.approx(2.5 * REV_PER_S)
