@@ -1,0 +1,149 @@
+"""The multibody virtual sensor and the camera self-calibration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vsensor_env.baselines import (
+    MultibodySensor,
+    fit_plane_calibration,
+    self_calibrate_points,
+)
+from vsensor_env.camera import STANDARD_POSE, OrthographicCamera
+from vsensor_env.evaluation import FORCE_NAMES, force_metrics
+from vsensor_env.measurement import calibrate_mm_per_px, joints_px, px_to_points_mm
+from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.motion import Steps
+from vsensor_env.simulation import simulate_law
+
+MECH = FourBarMechanism()
+#: The paper's Table 5 camera deviations (mm, deg) and crank-length error [m].
+TABLE5 = dict(dXc=-809.8, dYc=-388.9, dZc=915.1, droll=4.6, dXt=76.8, dZt=-281.3)
+TABLE5_DL = -0.34e-3
+SKIP = 30  # frames of filter start-up left out of the accuracy checks
+
+
+@pytest.fixture(scope="module")
+def run():
+    """6 s of the paper's step test law (three speed levels), simulated once."""
+    law = Steps(levels=tuple(2 * np.pi * v for v in (1.0, 2.5, 1.5)), hold=1.2, transition=0.9)
+    return simulate_law(law, 6.0, mechanism=MECH)
+
+
+def _exact_points(run):
+    return 1000.0 * np.hstack([run["p1"], run["p2"]])
+
+
+def _camera_points(run, seed=0, noise_px=2.0):
+    cam = OrthographicCamera(STANDARD_POSE.offset(**TABLE5))
+    scale = calibrate_mm_per_px(cam, MECH, MECH.crank_length + TABLE5_DL)
+    px = joints_px(cam, MECH, run["p1"], run["p2"])
+    px = px + np.random.default_rng(seed).normal(0.0, noise_px, px.shape)
+    return px_to_points_mm(px, scale)
+
+
+def test_noise_free_points_match_ground_truth(run):
+    pts = _exact_points(run)
+    ref = run["reactions"][SKIP:]
+    # Default filter: the remaining error is the filter lag during speed changes.
+    m = force_metrics(ref, MultibodySensor(MECH).predict_points(pts)[SKIP:])
+    for f in FORCE_NAMES:
+        assert m[f]["nrmse_pct"] < 1.5, (f, m[f])
+        assert m[f]["r2"] > 0.99
+    # A wide filter leaves only the differencing error: the dynamics chain itself is exact.
+    wide = MultibodySensor(MECH, cutoff_hz=25.0).predict_points(pts)[SKIP:]
+    m = force_metrics(ref, wide)
+    assert max(m[f]["nrmse_pct"] for f in FORCE_NAMES) < 0.4, m
+
+
+def test_crank_state_of_a_steady_crank():
+    # 1.5 rev/s from angle 0.3 rad: exact speed after start-up, zero acceleration.
+    w = 3 * np.pi
+    t = np.arange(120) / 60.0
+    th = 0.3 + w * t
+    pts = np.stack([80 * np.cos(th), 80 * np.sin(th), 0 * th, 0 * th], axis=1)
+    state = MultibodySensor(MECH).crank_state(pts)
+    np.testing.assert_allclose(state[:, 0], th, atol=1e-9)  # unwrapped, not lagged
+    np.testing.assert_allclose(state[1:, 1], w, rtol=1e-9)  # filter starts at rest on w
+    np.testing.assert_allclose(state[:, 2], 0.0, atol=1e-6)
+    assert state[0, 1] == 0.0  # frame 0 has no history
+
+
+@pytest.mark.parametrize("self_calibrate", [False, True])
+def test_streaming_equals_batch(run, self_calibrate):
+    pts = _camera_points(run)[:300].copy()
+    pts[100:103] = np.nan  # lost markers are bridged the same way
+    sensor = MultibodySensor(MECH, self_calibrate=self_calibrate, calibration_frames=(20, 50))
+    batch = sensor.predict_points(pts)
+    sensor.reset()
+    stream = np.array([sensor.update(row) for row in pts])
+    assert np.all(np.isfinite(batch))
+    np.testing.assert_allclose(stream, batch, rtol=1e-9, atol=1e-9)
+
+
+def test_sensor_is_causal(run):
+    pts = _camera_points(run)[:200]
+    changed = pts.copy()
+    changed[150:] += 5.0
+    for cal in (False, True):
+        sensor = MultibodySensor(MECH, self_calibrate=cal, calibration_frames=(40, 100))
+        a, b = sensor.predict_points(pts), sensor.predict_points(changed)
+        np.testing.assert_array_equal(a[:150], b[:150])
+        assert not np.allclose(a[150:], b[150:])
+
+
+def test_calibration_recovers_a_known_affine_map(run):
+    true = _exact_points(run)[:240]
+    m = np.array([[0.97, 0.06], [-0.05, 1.02]])
+    t = np.array([1.5, -2.0])
+    measured = np.hstack([true[:, :2] @ m.T + t, true[:, 2:] @ m.T + t])
+    cal = fit_plane_calibration(measured, MECH)
+    np.testing.assert_allclose(cal.matrix, m, atol=1e-5)
+    np.testing.assert_allclose(cal.offset, t, atol=1e-3)
+    # pymunk joints sit within about 0.01 mm of the ideal linkage.
+    np.testing.assert_allclose(cal.to_mechanism(measured), true, atol=0.01)
+    # Per-episode mapping: each episode gets its own map.
+    both = np.vstack([measured, true])
+    episode = np.repeat([0, 1], 240)
+    out = self_calibrate_points(both, MECH, episode=episode, calibration_frames=(60, 120))
+    np.testing.assert_allclose(out[120:240], true[120:], atol=0.01)
+    np.testing.assert_allclose(out[240 + 120 :], true[120:], atol=0.01)
+
+
+def test_self_calibration_removes_the_camera_error(run):
+    pts = _camera_points(run, seed=1)
+    ref = run["reactions"][SKIP:]
+    plain = force_metrics(ref, MultibodySensor(MECH).predict_points(pts)[SKIP:])
+    calib = force_metrics(
+        ref, MultibodySensor(MECH, self_calibrate=True).predict_points(pts)[SKIP:]
+    )
+    # Measured on this run: about 2.2 % -> 1.6 % mean NRMSE.
+    assert calib["mean"]["nrmse_pct"] < 0.85 * plain["mean"]["nrmse_pct"], (plain, calib)
+    roll = fit_plane_calibration(pts[:240], MECH).roll_deg
+    assert abs(roll) > 1.0  # the Table 5 roll is visible to the fit
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"cutoff_hz": 30.0}, "Nyquist"),
+        ({"cutoff_hz": -1.0}, "cutoff_hz"),
+        ({"order": 0}, "order"),
+        ({"frame_rate": 0.0}, "frame_rate"),
+        ({"calibration_frames": (60, 30)}, "calibration_frames"),
+    ],
+)
+def test_bad_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MultibodySensor(MECH, **kwargs)
+
+
+def test_bad_points():
+    sensor = MultibodySensor(MECH)
+    with pytest.raises(ValueError, match="shape"):
+        sensor.predict_points(np.zeros((10, 3)))
+    with pytest.raises(ValueError, match="4 values"):
+        sensor.update([1.0, 2.0])
+    with pytest.raises(ValueError, match="at least 8"):
+        fit_plane_calibration(np.full((20, 4), np.nan), MECH)

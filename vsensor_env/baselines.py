@@ -1,0 +1,422 @@
+"""The paper's multibody virtual sensor (section 3.3) and a camera self-calibration.
+
+Multibody virtual sensor. The tracked crank joint P1 (mm, relative to P0) gives the crank angle
+``theta = atan2(y1, x1)``, unwrapped over revolutions. Numerical derivatives give the speed and
+the acceleration; a causal low-pass filter (a Butterworth filter run in streaming form, so the
+output at frame k uses only frames <= k) smooths them, because differentiation amplifies the
+camera's centroid noise. The closed-form Newton-Euler model
+(:func:`vsensor_env.dynamics.inverse_dynamics`) then turns ``(theta, omega, alpha)`` into the
+ground reactions.
+
+Filter (per frame, ``fs`` = frame rate [Hz]):
+
+* ``omega_raw[k] = (theta[k] - theta[k-1]) * fs`` for k >= 1;
+* ``omega[k] = LP(omega_raw)[k]``, a Butterworth low-pass of ``order`` and ``cutoff_hz``, its
+  state started at rest on ``omega_raw[1]`` (no start-up transient for a steady crank);
+* ``alpha[k] = (omega[k] - omega[k-1]) * fs``. The filter is linear and time-invariant, so this
+  equals low-pass filtering the second difference of theta with the same filter;
+* the angle itself is used unfiltered: it is not differentiated, so its noise stays small, and
+  any lag on it would shift every force by ``omega * lag``.
+* Frame 0 has no history: it reports the static reactions (omega = alpha = 0).
+
+Default cutoff: :data:`DEFAULT_CUTOFF_HZ`, chosen on Dataset-3-like data (the Steps law, Table 5
+camera, 2 px centroid noise); see docs/results.md for the sweep of accuracy against lag.
+
+Camera self-calibration (our improvement, not in the paper). An orthographic camera maps the
+mechanism plane to the image by an affine map, and the px -> mm calibration on the crank length
+only fixes its mean scale; camera roll and tilt remain, so the measured crank angle is offset
+and distorted and the sensor cannot know by how much. The mechanism's known kinematics fix the
+map: measured points are ``q = M p + t`` with ``p1`` on the crank circle and ``p2 = f(theta)``
+given by the linkage, so :func:`fit_plane_calibration` estimates ``M`` (2 x 2) and ``t`` [mm]
+by least squares over a stretch of frames, and :meth:`PlaneCalibration.to_mechanism` maps
+measured points back into the mechanism frame. The online version refits on frames 0..k at a few
+frames k (``calibration_frames``) and then freezes, so it stays causal.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import butter, lfilter, lfilter_zi
+
+from vsensor_env.dynamics import inverse_dynamics, kinematics
+from vsensor_env.mechanism import FourBarMechanism
+
+#: Default low-pass cutoff [Hz] of the multibody sensor (see the module docstring).
+DEFAULT_CUTOFF_HZ = 4.0
+#: Frame counts after which the online self-calibration refits (then it freezes).
+DEFAULT_CALIBRATION_FRAMES: tuple[int, ...] = (30, 60, 120, 240)
+#: Centroid noise [mm] assumed by the calibration fit, which weighs the prior against the data.
+_CAL_NOISE_MM = 1.5
+#: Prior standard deviations of the calibration: matrix entries [-] and offset [mm]. They only
+#: regularise fits on short stretches of data (a fraction of a revolution).
+_CAL_PRIOR_STD = (0.2, 20.0)
+
+
+def _as_points(points: Any) -> np.ndarray:
+    arr = np.asarray(points, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"points must have shape (n, 4) as [x1, y1, x2, y2] mm, got {arr.shape}")
+    return arr
+
+
+# ====================================================================== self-calibration
+@dataclass(frozen=True)
+class PlaneCalibration:
+    """Affine map between mechanism-plane points and measured points, both in mm.
+
+    ``measured = matrix @ true + offset``. The identity is "trust the camera" (the paper).
+    """
+
+    matrix: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0))
+    offset: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def roll_deg(self) -> float:
+        """Rotation part of the map [deg] (polar decomposition), positive counter-clockwise."""
+        m = np.asarray(self.matrix)
+        u, _, vt = np.linalg.svd(m)
+        r = u @ vt
+        return float(math.degrees(math.atan2(r[1, 0], r[0, 0])))
+
+    def to_mechanism(self, points_mm: Any) -> np.ndarray:
+        """Measured points (n, 4) [x1, y1, x2, y2] mm to the mechanism frame (n, 4) mm."""
+        pts = _as_points(points_mm)
+        inv = np.linalg.inv(np.asarray(self.matrix))
+        t = np.asarray(self.offset)
+        out = np.empty_like(pts)
+        out[:, 0:2] = (pts[:, 0:2] - t) @ inv.T
+        out[:, 2:4] = (pts[:, 2:4] - t) @ inv.T
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "matrix": [list(r) for r in self.matrix],
+            "offset": list(self.offset),
+            "roll_deg": self.roll_deg,
+        }
+
+
+IDENTITY = PlaneCalibration()
+
+
+def fit_plane_calibration(
+    points_mm: Any, mechanism: FourBarMechanism, initial: PlaneCalibration | None = None
+) -> PlaneCalibration:
+    """Fit the measured = M @ true + t map from tracked points and the linkage's kinematics.
+
+    For given ``(M, t)`` the crank angle of each frame is that of ``M^-1 (q1 - t)``; the model
+    then predicts both joints, ``M p1(theta) + t`` and ``M p2(theta) + t``, and the six numbers
+    are found by least squares on both joints' residuals [mm] plus a weak prior around
+    ``initial`` (identity by default). P1 alone leaves a rotation unresolved (a circle looks the
+    same rotated); P2, whose path depends on where B is, resolves it. Rows with NaN are skipped.
+
+    Raises:
+        ValueError: when fewer than 8 finite frames are given.
+    """
+    pts = _as_points(points_mm)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if pts.shape[0] < 8:
+        raise ValueError(f"need at least 8 finite frames to calibrate, got {pts.shape[0]}")
+    init = IDENTITY if initial is None else initial
+    p0 = np.concatenate([np.ravel(init.matrix), init.offset])
+    prior_std = np.array([_CAL_PRIOR_STD[0]] * 4 + [_CAL_PRIOR_STD[1]] * 2)
+    q1, q2 = pts[:, 0:2], pts[:, 2:4]
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        m = p[:4].reshape(2, 2)
+        t = p[4:]
+        u = np.linalg.solve(m, (q1 - t).T).T
+        kin = kinematics(mechanism, np.arctan2(u[:, 1], u[:, 0]))
+        r1 = q1 - (1000.0 * kin.p1 @ m.T + t)
+        r2 = q2 - (1000.0 * kin.p2 @ m.T + t)
+        prior = (p - p0) / prior_std * _CAL_NOISE_MM
+        return np.concatenate([r1.ravel(), r2.ravel(), prior])
+
+    sol = least_squares(residuals, p0, x_scale=np.array([0.05] * 4 + [2.0] * 2), method="lm")
+    m = sol.x[:4].reshape(2, 2)
+    return PlaneCalibration(
+        ((float(m[0, 0]), float(m[0, 1])), (float(m[1, 0]), float(m[1, 1]))),
+        (float(sol.x[4]), float(sol.x[5])),
+    )
+
+
+def _check_schedule(frames: Sequence[int]) -> tuple[int, ...]:
+    sched = tuple(int(f) for f in frames)
+    if not sched or any(f < 8 for f in sched) or list(sched) != sorted(set(sched)):
+        raise ValueError(
+            f"calibration_frames={tuple(frames)!r} must be increasing frame counts >= 8"
+        )
+    return sched
+
+
+def online_calibrations(
+    points_mm: Any,
+    mechanism: FourBarMechanism,
+    calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
+) -> list[tuple[int, PlaneCalibration]]:
+    """The causal calibration schedule of one run: ``[(first_frame, calibration), ...]``.
+
+    The calibration fitted on frames ``0..f-1`` applies from frame ``f - 1`` on (it is available
+    once frame ``f - 1`` has arrived); frames before the first fit use the identity. Each fit
+    starts from the previous one. A run shorter than a scheduled count stops refitting there.
+    """
+    pts = _as_points(points_mm)
+    sched = _check_schedule(calibration_frames)
+    out: list[tuple[int, PlaneCalibration]] = [(0, IDENTITY)]
+    current = IDENTITY
+    for f in sched:
+        if f > pts.shape[0]:
+            break
+        try:
+            current = fit_plane_calibration(pts[:f], mechanism, initial=current)
+        except ValueError:
+            continue  # too many lost markers so far: keep the previous map
+        out.append((f - 1, current))
+    return out
+
+
+def self_calibrate_points(
+    points_mm: Any,
+    mechanism: FourBarMechanism,
+    *,
+    episode: Any = None,
+    calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
+) -> np.ndarray:
+    """Map measured points (n, 4) mm into the mechanism frame, causally, per episode.
+
+    Each episode (a run with its own camera pose) gets its own online calibration (see
+    :func:`online_calibrations`); frame k is mapped with the calibration available at frame k.
+    This is the preprocessing that lets a model trained on ideal coordinates read a real camera.
+    """
+    pts = _as_points(points_mm)
+    ep = np.zeros(pts.shape[0], dtype=int) if episode is None else np.asarray(episode)
+    if ep.shape != (pts.shape[0],):
+        raise ValueError(f"episode must have shape ({pts.shape[0]},), got {ep.shape}")
+    out = np.empty_like(pts)
+    # Episodes are contiguous runs of equal ids.
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    ends = np.r_[starts[1:], pts.shape[0]]
+    for s, e in zip(starts, ends, strict=True):
+        seg = pts[s:e]
+        sched = online_calibrations(seg, mechanism, calibration_frames)
+        bounds = [k for k, _ in sched[1:]] + [e - s]
+        for (k0, cal), k1 in zip(sched, bounds, strict=True):
+            out[s + k0 : s + k1] = cal.to_mechanism(seg[k0:k1])
+    return out
+
+
+# ====================================================================== multibody sensor
+class MultibodySensor:
+    """The paper's multibody virtual sensor: tracked points -> filtered crank state -> forces.
+
+    Arguments:
+        mechanism: the linkage model used for the inverse dynamics.
+        frame_rate: camera frame rate [Hz].
+        cutoff_hz: low-pass cutoff [Hz] for the speed and acceleration, below Nyquist.
+        order: Butterworth order (1-8).
+        self_calibrate: map the points into the mechanism frame first, with the online
+            self-calibration (our improvement; the paper's sensor trusts the camera).
+        calibration_frames: frame counts after which the self-calibration refits.
+
+    ``predict_points(points)`` processes a whole run; ``reset()`` then ``update(row)`` does the
+    same one frame at a time, with the same results.
+    """
+
+    def __init__(
+        self,
+        mechanism: FourBarMechanism | None = None,
+        frame_rate: float = 60.0,
+        cutoff_hz: float = DEFAULT_CUTOFF_HZ,
+        order: int = 2,
+        *,
+        self_calibrate: bool = False,
+        calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
+    ) -> None:
+        self.mechanism = FourBarMechanism() if mechanism is None else mechanism
+        fs = float(frame_rate)
+        if not (math.isfinite(fs) and fs > 0):
+            raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
+        fc = float(cutoff_hz)
+        if not (math.isfinite(fc) and 0 < fc < fs / 2):
+            raise ValueError(f"cutoff_hz={cutoff_hz!r} must lie in (0, {fs / 2}) Hz (Nyquist)")
+        if int(order) != order or not 1 <= order <= 8:
+            raise ValueError(f"order={order!r} must be an integer in 1..8")
+        self.frame_rate = fs
+        self.cutoff_hz = fc
+        self.order = int(order)
+        self.self_calibrate = bool(self_calibrate)
+        self.calibration_frames = _check_schedule(calibration_frames)
+        b, a = butter(self.order, fc, btype="low", fs=fs)
+        self._b, self._a = b, a
+        self._zi_unit = lfilter_zi(b, a)
+        self.reset()
+
+    def __repr__(self) -> str:
+        return (
+            f"MultibodySensor(cutoff_hz={self.cutoff_hz}, order={self.order}, "
+            f"frame_rate={self.frame_rate}, self_calibrate={self.self_calibrate})"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "estimator": "multibody",
+            "frame_rate_hz": self.frame_rate,
+            "cutoff_hz": self.cutoff_hz,
+            "order": self.order,
+            "self_calibrate": self.self_calibrate,
+            "calibration_frames": list(self.calibration_frames),
+        }
+
+    # ------------------------------------------------------------------ batch
+    def crank_state(self, points_mm: Any) -> np.ndarray:
+        """Estimated (n, 3) crank angle [rad], speed [rad/s], acceleration [rad/s^2]."""
+        pts = _as_points(points_mm)
+        if not self.self_calibrate:
+            return self._state_batch(pts)
+        n = pts.shape[0]
+        out = np.empty((n, 3))
+        sched = online_calibrations(pts, self.mechanism, self.calibration_frames)
+        bounds = [k for k, _ in sched[1:]] + [n]
+        for (k0, cal), k1 in zip(sched, bounds, strict=True):
+            # Like the streaming sensor, which replays its history through each new map, the
+            # states of frames k0..k1-1 come from the whole history 0..k1-1 mapped with cal.
+            out[k0:k1] = self._state_batch(cal.to_mechanism(pts[:k1]))[k0:k1]
+        return out
+
+    def predict_points(self, points_mm: Any) -> np.ndarray:
+        """Reactions (n, 4) [N] for every frame of a run of tracked points (n, 4) mm."""
+        state = self.crank_state(points_mm)
+        return inverse_dynamics(self.mechanism, state[:, 0], state[:, 1], state[:, 2]).reactions
+
+    def _state_batch(self, pts: np.ndarray) -> np.ndarray:
+        n = pts.shape[0]
+        theta = self._angles_batch(pts)
+        fs = self.frame_rate
+        omega = np.zeros(n)
+        alpha = np.zeros(n)
+        if n >= 2:
+            raw = np.diff(theta) * fs
+            omega[1:], _ = lfilter(self._b, self._a, raw, zi=self._zi_unit * raw[0])
+            alpha[2:] = np.diff(omega[1:]) * fs
+        return np.stack([theta, omega, alpha], axis=1)
+
+    @staticmethod
+    def _angles_batch(pts: np.ndarray) -> np.ndarray:
+        raw = np.arctan2(pts[:, 1], pts[:, 0])
+        if np.all(np.isfinite(raw)):
+            d = (np.diff(raw) + np.pi) % (2.0 * np.pi) - np.pi
+            return np.cumsum(np.concatenate([raw[:1], d]))
+        # Lost markers: the same sequential rule as the streaming sensor.
+        theta = np.empty(raw.shape[0])
+        prev = prev2 = None
+        for k, r in enumerate(raw):
+            prev, prev2, theta[k] = _next_angle(r, prev, prev2)
+        return theta
+
+    # ------------------------------------------------------------------ streaming
+    def reset(self) -> None:
+        """Forget the history: the next :meth:`update` is frame 0 of a new run."""
+        self._frame = 0
+        self._history: list[np.ndarray] = []
+        self._cal = IDENTITY
+        self._sched = list(self.calibration_frames) if self.self_calibrate else []
+        self._clear_filter()
+
+    def _clear_filter(self) -> None:
+        self._theta: float | None = None
+        self._theta_prev2: float | None = None
+        self._omega = 0.0
+        self._zi: np.ndarray | None = None
+        self._n_seen = 0
+
+    def _advance(self, row: np.ndarray) -> tuple[float, float, float]:
+        """One frame of angle -> unwrap -> derivative -> filter; returns (theta, omega, alpha)."""
+        r = math.atan2(row[1], row[0]) if np.all(np.isfinite(row[:2])) else math.nan
+        prev = self._theta
+        self._theta, self._theta_prev2, theta = _next_angle(r, self._theta, self._theta_prev2)
+        k = self._n_seen
+        self._n_seen += 1
+        if k == 0:
+            return theta, 0.0, 0.0
+        raw = (theta - prev) * self.frame_rate
+        b, a = self._b, self._a
+        if self._zi is None:
+            self._zi = self._zi_unit * raw
+        zi = self._zi
+        # Direct form II transposed, as scipy.signal.lfilter computes it.
+        y = b[0] * raw + zi[0]
+        for i in range(len(zi) - 1):
+            zi[i] = b[i + 1] * raw + zi[i + 1] - a[i + 1] * y
+        zi[-1] = b[-1] * raw - a[-1] * y
+        alpha = 0.0 if k == 1 else (y - self._omega) * self.frame_rate
+        self._omega = y
+        return theta, y, alpha
+
+    def update_state(self, points_row: Any) -> np.ndarray:
+        """Feed one frame [x1, y1, x2, y2] mm; returns (angle, speed, acceleration) now."""
+        row = np.asarray(points_row, dtype=float).reshape(-1)
+        if row.shape != (4,):
+            raise ValueError(f"points_row must have 4 values [x1, y1, x2, y2] mm, got {row.shape}")
+        k = self._frame
+        self._frame += 1
+        if not self.self_calibrate:
+            return np.array(self._advance(row))
+        self._history.append(row.copy())
+        if self._sched and k + 1 == self._sched[0]:
+            self._sched.pop(0)
+            hist = np.array(self._history)
+            try:
+                self._cal = fit_plane_calibration(hist, self.mechanism, initial=self._cal)
+            except ValueError:
+                pass  # keep the previous map, as the batch path does
+            else:
+                # Replay the history through the new map so that the derivatives do not jump.
+                self._clear_filter()
+                mapped = self._cal.to_mechanism(hist)
+                for r in mapped[:-1]:
+                    self._advance(r)
+                state = self._advance(mapped[-1])
+                if not self._sched:
+                    self._history = []
+                return np.array(state)
+        if not self._sched:
+            self._history = []
+        return np.array(self._advance(self._cal.to_mechanism(row[None, :])[0]))
+
+    def update(self, points_row: Any) -> np.ndarray:
+        """Feed one frame [x1, y1, x2, y2] mm; returns the reactions (4,) [N] at this frame."""
+        s = self.update_state(points_row)
+        return np.asarray(inverse_dynamics(self.mechanism, s[0], s[1], s[2]).reactions)
+
+    @property
+    def calibration(self) -> PlaneCalibration:
+        """The calibration the streaming sensor uses now (identity without self-calibration)."""
+        return self._cal
+
+
+def _next_angle(
+    raw: float, prev: float | None, prev2: float | None
+) -> tuple[float, float | None, float]:
+    """Unwrap one angle sample; a lost sample (NaN) extrapolates at the last raw speed.
+
+    Returns ``(new prev, new prev2, theta)``.
+    """
+    if prev is None:
+        theta = 0.0 if not math.isfinite(raw) else raw
+        return theta, None, theta
+    if math.isfinite(raw):
+        d = (raw - _wrap_ref(prev) + math.pi) % (2.0 * math.pi) - math.pi
+        theta = prev + d
+    else:
+        theta = prev + (prev - prev2 if prev2 is not None else 0.0)
+    return theta, prev, theta
+
+
+def _wrap_ref(theta: float) -> float:
+    return math.atan2(math.sin(theta), math.cos(theta))
