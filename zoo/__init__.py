@@ -1,0 +1,50 @@
+"""FourBarVision model zoo: virtual-sensor regressors from tracked joint windows to the four
+ground reactions ``[F_xA, F_yA, F_xB, F_yB]`` [N].
+
+>>> import zoo
+>>> model = zoo.make("mlp", n_layers=10, n_neurons=88)   # the paper's Table 4 Model 2
+>>> model.fit(X, y).predict(X_new)                        # X: (batch, window, 4) mm
+>>> model.save("model2.pt"); same = zoo.load("model2.pt")
+
+Attributes are imported lazily (PEP 562) so that ``vsensor --help``, which imports
+``zoo.commands``, does not pay for importing torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: public name -> module defining it
+_EXPORTS: dict[str, str] = {
+    "make": "zoo.models",
+    "available": "zoo.models",
+    "register": "zoo.models",
+    "model_class": "zoo.models",
+    "MLPRegressor": "zoo.models",
+    "CNN1DRegressor": "zoo.models",
+    "GRURegressor": "zoo.models",
+    "ZooRegressor": "zoo.base",
+    "MinMaxScaler": "zoo.base",
+    "OPTIMIZER_NAMES": "zoo.base",
+    "save": "zoo.checkpoint",
+    "load": "zoo.checkpoint",
+    "cross_validate": "zoo.validation",
+    "kfold_indices": "zoo.validation",
+    "PAPER_TABLE4": "zoo.presets",
+    "preset": "zoo.presets",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'zoo' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,0 +1,44 @@
+"""Hyperparameter presets, including the paper's Table 4 (window of 5 frames, MAE in
+normalised units)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+#: Paper Table 4: the hyperparameters selected by the Bayesian search, and the MAE reached.
+#: Model 1 was trained on the ideal simulation data (Dataset 1), Model 2 on the data with
+#: camera uncertainties (Dataset 2). "nl" = n_layers, "nn" = n_neurons.
+PAPER_TABLE4: dict[str, dict[str, Any]] = {
+    "paper-model1": {
+        "model": "mlp",
+        "window": 5,
+        "params": {
+            "optimizer": "Adadelta",
+            "batch_size": 134,
+            "lr": 0.0541,
+            "n_layers": 5,
+            "n_neurons": 116,
+        },
+        "paper_mae_normalised": 0.00386,
+    },
+    "paper-model2": {
+        "model": "mlp",
+        "window": 5,
+        "params": {
+            "optimizer": "Adam",
+            "batch_size": 3127,
+            "lr": 0.00032,
+            "n_layers": 10,
+            "n_neurons": 88,
+        },
+        "paper_mae_normalised": 0.00554,
+    },
+}
+
+
+def preset(name: str) -> dict[str, Any]:
+    """A copy of preset ``name`` ("paper-model1", "paper-model2")."""
+    if name not in PAPER_TABLE4:
+        raise ValueError(f"unknown preset {name!r}; available: {', '.join(PAPER_TABLE4)}")
+    entry = PAPER_TABLE4[name]
+    return {**entry, "params": dict(entry["params"])}
