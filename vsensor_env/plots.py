@@ -1,0 +1,144 @@
+"""The paper's figures as PNG files (matplotlib, Agg backend, no display needed).
+
+* :func:`plot_motion_law`: a crank-speed law and its FFT (Figures 6 and 7);
+* :func:`plot_force_predictions`: estimated against reference reactions, with each force's
+  RMSE in its subplot title (Figures 8 and 9);
+* :func:`plot_r2_comparison`: R^2 per force for several estimators, as bars (Figure 10).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: CI and servers have no display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from vsensor_env.evaluation import FORCE_NAMES, force_metrics  # noqa: E402
+from vsensor_env.motion import REV_PER_S, spectrum  # noqa: E402
+
+_LABELS = {"F_xA": "$F_{xA}$", "F_yA": "$F_{yA}$", "F_xB": "$F_{xB}$", "F_yB": "$F_{yB}$"}
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_motion_law(
+    time_s: Any,
+    speed_rad_s: Any,
+    path: str | Path,
+    *,
+    title: str = "",
+    max_frequency_hz: float | None = 2.0,
+) -> Path:
+    """Crank speed against time and its amplitude spectrum, side by side (paper Figs. 6-7).
+
+    Speeds are shown in rev/s; the spectrum has the mean removed (see
+    :func:`vsensor_env.motion.spectrum`). ``max_frequency_hz`` crops the frequency axis.
+    """
+    t = np.asarray(time_s, dtype=float)
+    w = np.asarray(speed_rad_s, dtype=float)
+    if t.ndim != 1 or t.shape != w.shape or t.size < 2:
+        raise ValueError(f"time_s {t.shape} and speed_rad_s {w.shape} must be equal 1-D arrays")
+    dt = float(np.median(np.diff(t)))
+    freq, amp = spectrum(w / REV_PER_S, dt)
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 3.4))
+    a0.plot(t, w / REV_PER_S, lw=0.8)
+    a0.set_xlabel("time [s]")
+    a0.set_ylabel("crank speed [rev/s]")
+    a0.grid(alpha=0.3)
+    a1.plot(freq, amp, lw=0.8)
+    a1.set_xlabel("frequency [Hz]")
+    a1.set_ylabel("amplitude [rev/s]")
+    if max_frequency_hz is not None:
+        a1.set_xlim(0, max_frequency_hz)
+    a1.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_force_predictions(
+    time_s: Any,
+    y_true: Any,
+    y_pred: Any,
+    path: str | Path,
+    *,
+    label: str = "estimate",
+    title: str = "",
+) -> Path:
+    """The four reactions [N]: reference against an estimate, RMSE in each title (Figs. 8-9)."""
+    t = np.asarray(time_s, dtype=float)
+    ref = np.asarray(y_true, dtype=float)
+    est = np.asarray(y_pred, dtype=float)
+    if ref.shape != est.shape or ref.shape != (t.size, 4):
+        raise ValueError(
+            f"y_true {ref.shape} and y_pred {est.shape} must both be ({t.size}, 4) for "
+            f"{t.size} times"
+        )
+    m = force_metrics(ref, est)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+    for i, (ax, name) in enumerate(zip(axes.ravel(), FORCE_NAMES, strict=True)):
+        ax.plot(t, ref[:, i], lw=1.2, color="k", label="reference")
+        ax.plot(t, est[:, i], lw=0.8, color="tab:red", label=label)
+        ax.set_title(f"{_LABELS[name]}: RMSE = {m[name]['rmse']:.3f} N")
+        ax.set_ylabel("force [N]")
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("time [s]")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_r2_comparison(
+    results: Mapping[str, Mapping[str, Mapping[str, float]]],
+    path: str | Path,
+    *,
+    title: str = "R² on the test dataset",
+    floor: float | None = None,
+) -> Path:
+    """Grouped bars of R^2 per force, one colour per estimator (paper Figure 10).
+
+    ``results`` maps estimator names to :func:`vsensor_env.evaluation.force_metrics` outputs.
+    The y axis starts at ``floor`` (default: a little below the lowest R^2, at most 0.9) so that
+    differences near 1 stay visible.
+    """
+    if not results:
+        raise ValueError("results must name at least one estimator")
+    names = list(results)
+    r2 = np.array([[results[n][f]["r2"] for f in FORCE_NAMES] for n in names])
+    lo = float(min(0.9, r2.min() - 0.02)) if floor is None else float(floor)
+    x = np.arange(len(FORCE_NAMES))
+    width = 0.8 / len(names)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(names) + 5), 3.8))
+    for k, name in enumerate(names):
+        bars = ax.bar(x + (k - (len(names) - 1) / 2) * width, r2[k], width, label=name)
+        for b, v in zip(bars, r2[k], strict=True):
+            ax.text(
+                b.get_x() + b.get_width() / 2,
+                max(v, lo),
+                f"{v:.3f}",
+                ha="center",
+                va="bottom",
+                fontsize=7,
+                rotation=90,
+            )
+    ax.set_xticks(x, [_LABELS[f] for f in FORCE_NAMES])
+    ax.set_ylim(lo, 1.0 + 0.25 * (1.0 - lo))
+    ax.set_ylabel("R² [-]")
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8, ncol=2)
+    return _save(fig, path)
