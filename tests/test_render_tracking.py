@@ -1,0 +1,293 @@
+"""Frames, the HSV marker tracker and the px -> mm calibration."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from vsensor_env.camera import (
+    STANDARD_POSE,
+    OrthographicCamera,
+    joint_points_px,
+    placement_origin_mm,
+)
+from vsensor_env.dynamics import kinematics
+from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.render import FrameRenderer, bench_render_track
+from vsensor_env.tracking import MarkerColor, MarkerTracker, PixelCalibration
+
+MECH = FourBarMechanism()
+CAM = OrthographicCamera()
+
+
+@pytest.fixture(scope="module")
+def renderer() -> FrameRenderer:
+    return FrameRenderer(CAM, MECH)
+
+
+def revolution_px(n: int = 60, camera=CAM) -> np.ndarray:
+    kin = kinematics(MECH, np.linspace(0.0, 2 * np.pi, n, endpoint=False))
+    return joint_points_px(camera, MECH, kin.p1, kin.p2)
+
+
+def random_points(rng: np.random.Generator) -> np.ndarray:
+    """Joints of the default linkage at a random angle, shifted by a random sub-pixel amount."""
+    kin = kinematics(MECH, rng.uniform(0, 2 * np.pi))
+    px = joint_points_px(CAM, MECH, kin.p1, kin.p2)
+    return px + rng.uniform(-60, 60, 2)
+
+
+# ---------------------------------------------------------------------- render
+def test_frame_layout_and_colours(renderer):
+    px = revolution_px(4)[1]
+    frame = renderer.render(px)
+    assert frame.shape == (1200, 2240, 3) and frame.dtype == np.uint8
+    for (u, v), color in zip(px[:3], [(255, 0, 0), (0, 255, 0), (0, 0, 255)]):
+        # The pixel whose centre is nearest the marker centre (half-integer centres).
+        assert tuple(frame[int(v), int(u)]) == color
+    assert tuple(frame[5, 5]) == (36, 36, 36)
+    mid = (px[1] + px[2]) / 2
+    assert tuple(frame[int(mid[1]), int(mid[0])]) == (150, 150, 150)
+    # Only the markers carry colour: every other pixel is grey.
+    chroma = frame.max(2).astype(int) - frame.min(2)
+    coloured = chroma > 0
+    near = np.zeros_like(coloured)
+    vv, uu = np.mgrid[0:1200, 0:2240] + 0.5
+    for u, v in px[:3]:
+        near |= (uu - u) ** 2 + (vv - v) ** 2 < (renderer.marker_radius_px + 2) ** 2
+    assert not (coloured & ~near).any()
+
+
+def test_dirty_rectangles_match_full_render(renderer):
+    rng = np.random.default_rng(3)
+    frames = revolution_px(24)
+    for k in range(24):
+        pts = frames[k] + rng.uniform(-200, 200, 2)
+        if k % 7 == 3:
+            pts[2] = [5000.0, -3000.0]  # far out of frame: clipped, never drawn
+        fast = renderer.render(pts)
+        np.testing.assert_array_equal(fast, renderer.render_full(pts))
+
+
+def test_returned_buffer_semantics(renderer):
+    a, b = revolution_px(4)[:2]
+    shared = renderer.render(a)
+    assert not shared.flags.writeable
+    own = renderer.render(a, copy=True)
+    out = np.zeros_like(own)
+    assert renderer.render(b, out=out) is out
+    assert renderer.render(b) is shared  # the persistent buffer, overwritten
+    assert (own != shared).any() and (out == shared).all()
+    kin = kinematics(MECH, 1.0)
+    np.testing.assert_array_equal(
+        renderer.render_state(kin.p1, kin.p2, full=True),
+        renderer.render_full(joint_points_px(CAM, MECH, kin.p1, kin.p2)),
+    )
+
+
+def test_renderer_rejects_bad_inputs(renderer):
+    with pytest.raises(ValueError, match="points_px"):
+        renderer.render(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"marker_colors\[1\]"):
+        FrameRenderer(CAM, marker_colors=[(255, 0, 0), (20, 200, 20), (0, 0, 255)])
+    with pytest.raises(ValueError, match="60 deg"):
+        FrameRenderer(CAM, marker_colors=[(255, 0, 0), (255, 40, 0), (0, 0, 255)])
+    with pytest.raises(ValueError, match="background"):
+        FrameRenderer(CAM, background=(200, 40, 40))
+    with pytest.raises(ValueError, match="link_width_px"):
+        FrameRenderer(CAM, link_width_px=2.5)
+    with pytest.raises(ValueError, match="out has shape"):
+        renderer.render(revolution_px(1)[0], out=np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(ValueError, match="mechanism"):
+        FrameRenderer(CAM).render_state([0.1, 0], [0.2, 0.2])
+
+
+# ---------------------------------------------------------------------- tracking
+def test_tracking_is_subpixel_accurate(renderer):
+    rng = np.random.default_rng(0)
+    tracker = MarkerTracker(expected_radius_px=renderer.marker_radius_px)
+    errors = []
+    for _ in range(150):
+        pts = random_points(rng)
+        result = tracker.track(renderer.render(pts), predicted_px=pts[:3] + rng.normal(0, 4, 2))
+        assert result.all_visible, result.method
+        errors.append(result.centroids - pts[:3])
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    assert rms < 0.1, rms
+    assert rms < 0.03  # what cv2's anti-aliased discs and chroma weighting actually give
+
+
+def test_tracking_small_markers_at_low_resolution():
+    cam = CAM.pixel_scaled(560, 300)
+    renderer = FrameRenderer(cam, MECH)
+    tracker = MarkerTracker()
+    errors = []
+    for pts in revolution_px(40, cam):
+        result = tracker.track(renderer.render(pts))
+        assert result.all_visible, result.method
+        errors.append(result.centroids - pts[:3])
+    assert np.sqrt(np.mean(np.square(errors))) < 0.1
+
+
+def test_track_follows_a_revolution_and_recovers_from_jumps(renderer):
+    tracker = MarkerTracker()
+    frames = revolution_px(30)
+    methods = []
+    for k, pts in enumerate(frames):
+        if k == 15:
+            pts = pts + [400.0, -150.0]  # the whole scene jumps: the ROIs miss
+        result = tracker.track(renderer.render(pts))
+        assert result.all_visible
+        np.testing.assert_allclose(result.centroids, pts[:3], atol=0.1)
+        methods.append(result.method)
+    assert methods[0] == ("search",) * 3
+    assert methods[5] == ("roi",) * 3
+    assert "search" in methods[15]
+
+
+def test_marker_out_of_frame_is_flagged(renderer):
+    tracker = MarkerTracker()
+    pts = revolution_px(4)[0].copy()
+    tracker.track(renderer.render(pts))
+    pts[2] = [2400.0, 300.0]
+    result = tracker.track(renderer.render(pts))
+    assert result.visible.tolist() == [True, True, False]
+    assert np.isnan(result.centroids[2]).all() and result.method[2] == "missing"
+    # Half cut by the right edge: flagged, not measured wrongly.
+    pts[2] = [2240.0 - 3.0, 300.0]
+    result = tracker.track(renderer.render(pts))
+    assert not result.visible[2] and result.method[2] == "border"
+    assert np.isnan(result.centroids[2]).all()
+    # Back in view: found again by the full-frame search.
+    pts[2] = [2000.0, 300.0]
+    result = tracker.track(renderer.render(pts))
+    assert result.visible[2] and result.method[2] == "search"
+    np.testing.assert_allclose(result.centroids[2], pts[2], atol=0.1)
+
+
+def test_occluded_markers_are_flagged(renderer):
+    pts = revolution_px(4)[2]
+    tracker = MarkerTracker(expected_radius_px=renderer.marker_radius_px)
+    frame = renderer.render(pts, copy=True)
+    assert tracker.track(frame).all_visible
+    (u1, v1), (u2, v2) = pts[1], pts[2]
+    r = int(renderer.marker_radius_px) + 3
+    # P1 fully hidden by a grey occluder, P2 half hidden.
+    cv2.rectangle(frame, (int(u1) - r, int(v1) - r), (int(u1) + r, int(v1) + r), (90, 90, 90), -1)
+    cv2.rectangle(frame, (int(u2), int(v2) - r), (int(u2) + r, int(v2) + r), (90, 90, 90), -1)
+    result = tracker.track(frame)
+    assert result.visible.tolist() == [True, False, False]
+    assert result.method[1:] == ("missing", "partial")
+    assert np.isnan(result.centroids[1:]).all()
+    assert not result.lost[0]
+
+
+def test_two_blobs_of_one_colour_are_ambiguous(renderer):
+    pts = revolution_px(4)[0]
+    frame = renderer.render(pts, copy=True)
+    u, v = pts[1]
+    cv2.circle(frame, (int(u) + 30, int(v)), 12, (0, 255, 0), -1)
+    result = MarkerTracker().track(frame, predicted_px=pts[:3])
+    assert not result.visible[1] and result.method[1] == "ambiguous"
+
+
+def test_learnt_reference_area_flags_partial():
+    renderer = FrameRenderer(CAM)
+    tracker = MarkerTracker()  # no expected radius: the area is learnt
+    pts = revolution_px(4)[0]
+    for _ in range(3):
+        assert tracker.track(renderer.render(pts)).all_visible
+    frame = renderer.render(pts, copy=True)
+    u, v = pts[0]
+    cv2.rectangle(frame, (int(u) - 20, int(v)), (int(u) + 20, int(v) + 20), (36, 36, 36), -1)
+    assert tracker.track(frame).method[0] == "partial"
+
+
+def test_custom_colours_and_opencv_ranges():
+    colors = [(255, 255, 0), (0, 255, 255), (255, 0, 255)]  # yellow, cyan, magenta
+    renderer = FrameRenderer(CAM, marker_colors=colors)
+    tracker = MarkerTracker(
+        colors=(
+            MarkerColor.from_opencv_hsv_range("yellow", (20, 100, 100), (40, 255, 255)),
+            MarkerColor("cyan", 180.0),
+            MarkerColor.from_opencv_hsv_range("magenta", (140, 60, 60), (160, 255, 255)),
+        )
+    )
+    pts = revolution_px(4)[3]
+    result = tracker.track(renderer.render(pts))
+    assert result.all_visible
+    # A saturation floor drops the faint anti-aliased rim: a slight loss of precision only.
+    np.testing.assert_allclose(result.centroids, pts[:3], atol=0.15)
+    red = MarkerColor.from_opencv_hsv_range("red", (170, 80, 80), (10, 255, 255))
+    assert red.hue_deg == pytest.approx(0.0) and red.hue_tol_deg == pytest.approx(20.0)
+
+
+def test_tracker_rejects_bad_inputs():
+    tracker = MarkerTracker()
+    with pytest.raises(ValueError, match="frame_rgb"):
+        tracker.track(np.zeros((10, 10), np.uint8))
+    with pytest.raises(ValueError, match="frame_rgb"):
+        tracker.track(np.zeros((10, 10, 3), np.float32))
+    with pytest.raises(ValueError, match="predicted_px"):
+        tracker.track(np.zeros((10, 10, 3), np.uint8), predicted_px=np.zeros(2))
+    with pytest.raises(ValueError, match="hue_deg"):
+        MarkerColor("x", 400.0)
+    with pytest.raises(ValueError, match="search_stride"):
+        MarkerTracker(search_stride=0)
+    with pytest.raises(ValueError, match="colors"):
+        MarkerTracker(colors=(MarkerColor("x", 0.0),))
+    blank = MarkerTracker().track(np.zeros((50, 80, 3), np.uint8))
+    assert not blank.visible.any() and np.isnan(blank.centroids).all()
+
+
+# ---------------------------------------------------------------------- calibration
+def test_calibration_from_a_revolution():
+    theta = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    p0 = np.array([1000.0, 600.0])
+    p1 = p0 + 100.0 * np.column_stack([np.cos(theta), -np.sin(theta)])
+    p1[5] = np.nan  # a lost sample is ignored
+    cal = PixelCalibration.from_crank_revolution(p0, p1, 80.0)
+    assert cal.scale_mm_per_px == pytest.approx(0.8)
+    # L + dL scales every point by (L + dL) / L.
+    cal2 = PixelCalibration.from_crank_revolution(p0, p1, 80.5)
+    pts = np.array([p0, p0 + [10.0, -20.0], p0 + [-5.0, 40.0]])
+    np.testing.assert_allclose(cal.to_mechanism_mm(pts), [[8.0, 16.0], [-4.0, -32.0]])
+    np.testing.assert_allclose(cal2.to_mechanism_mm(pts), cal.to_mechanism_mm(pts) * 80.5 / 80)
+    assert cal.to_mechanism_mm(np.stack([pts, pts])).shape == (2, 2, 2)
+    with pytest.raises(ValueError, match="crank_length_mm"):
+        PixelCalibration.from_crank_revolution(p0, p1, 0.0)
+    with pytest.raises(ValueError, match="p1_px_samples"):
+        PixelCalibration.from_crank_revolution(p0, p1[0], 80.0)
+    with pytest.raises(ValueError, match="points_px"):
+        cal.to_mechanism_mm(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="scale_mm_per_px"):
+        PixelCalibration(-1.0)
+
+
+@pytest.mark.parametrize("roll_deg", [0.0, 4.0])
+def test_pipeline_recovers_mechanism_mm(roll_deg):
+    """Render -> track -> calibrate gives P1, P2 in mm, rotated by -roll (not corrected)."""
+    cam = OrthographicCamera(STANDARD_POSE.offset(droll=roll_deg))
+    renderer = FrameRenderer(cam, MECH)
+    tracker = MarkerTracker()
+    kin = kinematics(MECH, np.linspace(0, 2 * np.pi, 36, endpoint=False))
+    truth_px = joint_points_px(cam, MECH, kin.p1, kin.p2)
+    tracked = np.stack([tracker.track(renderer.render(p)).centroids for p in truth_px])
+    cal = PixelCalibration.from_crank_revolution(tracked[:, 0], tracked[:, 1], 80.0)
+    assert cal.scale_mm_per_px == pytest.approx(cam.scale_mm_per_px, rel=1e-4)
+    mm = cal.to_mechanism_mm(tracked)
+    c, s = math.cos(math.radians(-roll_deg)), math.sin(math.radians(-roll_deg))
+    rot = np.array([[c, -s], [s, c]])
+    expected = np.stack([kin.p1, kin.p2], 1) * 1000.0 @ rot.T
+    np.testing.assert_allclose(mm, expected, atol=0.05)
+    assert placement_origin_mm(MECH)  # cached placement is reused by the renderer
+
+
+def test_bench_render_track_reports_figures():
+    stats = bench_render_track(n_frames=40, width=1120, height=600)
+    assert set(stats) >= {"render_ms", "track_ms", "total_ms", "fps", "rms_px"}
+    assert stats["rms_px"] < 0.1 and stats["lost_fraction"] == 0.0
+    assert stats["total_ms"] > 0

@@ -1,0 +1,377 @@
+"""Synthetic camera frames of the four-bar: background, links, ground pivots and three markers.
+
+The frames feed the HSV tracker (:mod:`vsensor_env.tracking`), so they are drawn for it:
+
+* The markers at P0 (= A), P1 and P2 are fully saturated discs of distinct hues (red, green,
+  blue by default); everything else (background, links, pivots) is grey, with no chroma. An
+  anti-aliased marker pixel is then ``alpha * marker + (1 - alpha) * grey``, whose chroma
+  ``max(R, G, B) - min(R, G, B)`` is exactly ``alpha * 255`` whatever the grey: the tracker
+  weighs pixels by it and gets the centroid of the disc's coverage to about 0.02 px.
+* Drawing uses ``cv2.LINE_AA`` with :data:`SHIFT` fractional bits, so positions are sub-pixel.
+* Pixel coordinates follow :mod:`vsensor_env.camera`: pixel centres at half-integers, so a
+  point ``(u, v)`` is drawn by OpenCV at ``(u - 0.5, v - 0.5)``.
+
+Speed: a 2240 x 1200 RGB frame is 8 MB, and filling or copying it costs about 1 ms, more than
+drawing. :meth:`FrameRenderer.render` therefore keeps one persistent frame and, each call,
+restores the background only inside the rectangles the previous frame drew on, then draws the
+new frame. The array it returns **is that persistent buffer and is overwritten by the next
+call**; pass ``copy=True`` or ``out=`` for a frame of your own, or use
+:meth:`FrameRenderer.render_full` (a fresh full frame, for ``render_mode="rgb_array"``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+
+from vsensor_env.camera import (
+    STANDARD_POSE,
+    OrthographicCamera,
+    PinholeCamera,
+    joint_points_px,
+)
+from vsensor_env.mechanism import FourBarMechanism
+
+#: Fractional bits of the fixed-point coordinates passed to OpenCV (1/256 px).
+SHIFT = 8
+_ONE = 1 << SHIFT
+#: Marker colours (RGB) at P0, P1, P2.
+DEFAULT_MARKER_COLORS: tuple[tuple[int, int, int], ...] = ((255, 0, 0), (0, 255, 0), (0, 0, 255))
+#: Marker radius [mm] and link width [mm] used when the pixel sizes are not given.
+DEFAULT_MARKER_RADIUS_MM = 9.0
+DEFAULT_LINK_WIDTH_MM = 20.0
+# Coordinates are clipped to this many px around the frame before the int32 fixed-point cast.
+_CLIP_PAD_PX = 64.0
+
+
+def _rgb(value: Any, name: str) -> tuple[int, int, int]:
+    try:
+        rgb = tuple(int(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}={value!r} must be an (R, G, B) triple of 0..255") from exc
+    if len(rgb) != 3 or not all(0 <= v <= 255 for v in rgb):
+        raise ValueError(f"{name}={value!r} must be an (R, G, B) triple of 0..255")
+    return rgb  # type: ignore[return-value]
+
+
+def _hue_deg(rgb: tuple[int, int, int]) -> float:
+    hsv = cv2.cvtColor(np.array([[rgb]], np.uint8), cv2.COLOR_RGB2HSV_FULL)[0, 0]
+    return float(hsv[0]) * 360.0 / 256.0
+
+
+def _hue_distance(a: float, b: float) -> float:
+    d = abs(a - b) % 360.0
+    return min(d, 360.0 - d)
+
+
+class FrameRenderer:
+    """Draws frames of the linkage from its joints' pixel positions.
+
+    Arguments:
+        camera: gives the resolution and, for the default sizes, the scale (mm/px). Default:
+            the Table 1 orthographic camera.
+        mechanism: optional; lets :meth:`render_state` take mechanism-plane positions [m].
+        marker_radius_px: marker disc radius [px]; default :data:`DEFAULT_MARKER_RADIUS_MM`
+            at the camera's scale (about 13 px at Table 1), at least 2 px.
+        link_width_px: link thickness [px] (an integer for OpenCV); default
+            :data:`DEFAULT_LINK_WIDTH_MM` at the camera's scale, at least 1.
+        pivot_radius_px: ground-pivot disc radius [px]; default 0.8 x the link width.
+        background: an RGB colour or an (H, W, 3) uint8 RGB image.
+        link_color, pivot_color: RGB colours of the links and of the ground pivots.
+        marker_colors: three RGB colours for P0, P1, P2, of pairwise distinct hues.
+
+    Raises:
+        ValueError: for bad sizes or colours; in particular when a marker colour is not fully
+            saturated (the tracker's coverage weighting needs ``max - min == 255``), when two
+            markers' hues are closer than 60 deg, or when the background, links or pivots have
+            colour (chroma above 24 of 255) of a hue within 40 deg of a marker's.
+    """
+
+    def __init__(
+        self,
+        camera: OrthographicCamera | PinholeCamera | None = None,
+        mechanism: FourBarMechanism | None = None,
+        *,
+        marker_radius_px: float | None = None,
+        link_width_px: int | None = None,
+        pivot_radius_px: float | None = None,
+        background: Any = (36, 36, 36),
+        link_color: Any = (150, 150, 150),
+        pivot_color: Any = (95, 95, 95),
+        marker_colors: Any = DEFAULT_MARKER_COLORS,
+    ) -> None:
+        self.camera = OrthographicCamera(STANDARD_POSE) if camera is None else camera
+        self.mechanism = mechanism
+        self.width, self.height = self.camera.width, self.camera.height
+        scale = self.camera.scale_mm_per_px
+        if marker_radius_px is None:
+            marker_radius_px = max(2.0, DEFAULT_MARKER_RADIUS_MM / scale)
+        if link_width_px is None:
+            link_width_px = max(1, round(DEFAULT_LINK_WIDTH_MM / scale))
+        marker_radius_px = float(marker_radius_px)
+        if not (math.isfinite(marker_radius_px) and marker_radius_px >= 1.0):
+            raise ValueError(f"marker_radius_px={marker_radius_px!r} must be at least 1 px")
+        if isinstance(link_width_px, bool) or int(link_width_px) != link_width_px:
+            raise ValueError(f"link_width_px={link_width_px!r} must be a positive integer")
+        if not 1 <= int(link_width_px) <= 1000:
+            raise ValueError(f"link_width_px={link_width_px!r} must lie in 1..1000 px")
+        if pivot_radius_px is None:
+            pivot_radius_px = max(1.5, 0.8 * int(link_width_px))
+        pivot_radius_px = float(pivot_radius_px)
+        if not (math.isfinite(pivot_radius_px) and pivot_radius_px > 0):
+            raise ValueError(f"pivot_radius_px={pivot_radius_px!r} must be a positive size")
+        self.marker_radius_px = marker_radius_px
+        self.link_width_px = int(link_width_px)
+        self.pivot_radius_px = pivot_radius_px
+
+        self.marker_colors = self._check_marker_colors(marker_colors)
+        self.link_color = _rgb(link_color, "link_color")
+        self.pivot_color = _rgb(pivot_color, "pivot_color")
+        for name, color in (("link_color", self.link_color), ("pivot_color", self.pivot_color)):
+            self._check_not_marker_hue(color, name)
+
+        if isinstance(background, np.ndarray) and background.ndim == 3:
+            if background.shape != (self.height, self.width, 3) or background.dtype != np.uint8:
+                raise ValueError(
+                    f"background image of shape {background.shape} and dtype "
+                    f"{background.dtype} must be ({self.height}, {self.width}, 3) uint8 RGB"
+                )
+            self.background = np.ascontiguousarray(background).copy()
+            self.background_color = None
+        else:
+            self.background_color = _rgb(background, "background")
+            self._check_not_marker_hue(self.background_color, "background")
+            self.background = np.empty((self.height, self.width, 3), np.uint8)
+            self.background[:] = self.background_color
+        self.background.setflags(write=False)
+        self._buffer = self.background.copy()
+        # Rectangles (x0, y0, x1, y1) drawn on by the last render() / the current _draw().
+        self._dirty: list[tuple[int, int, int, int]] = []
+        self._rects: list[tuple[int, int, int, int]] = []
+        # Extra pixels around each primitive's exact extent that anti-aliasing may touch.
+        self._pad = 3
+
+    # ------------------------------------------------------------------ validation
+    def _check_marker_colors(self, colors: Any) -> tuple[tuple[int, int, int], ...]:
+        try:
+            items = [_rgb(c, f"marker_colors[{i}]") for i, c in enumerate(colors)]
+        except TypeError as exc:
+            raise ValueError(f"marker_colors={colors!r} must be three RGB triples") from exc
+        if len(items) != 3:
+            raise ValueError(f"marker_colors={colors!r} must be three RGB triples (P0, P1, P2)")
+        for i, c in enumerate(items):
+            if max(c) - min(c) != 255:
+                raise ValueError(
+                    f"marker_colors[{i}]={c} must be fully saturated (max - min = 255, e.g. "
+                    "(255, 0, 0)) so that anti-aliased coverage can be read back from chroma"
+                )
+        hues = [_hue_deg(c) for c in items]
+        for i in range(3):
+            for j in range(i + 1, 3):
+                if _hue_distance(hues[i], hues[j]) < 60.0:
+                    raise ValueError(
+                        f"marker_colors[{i}]={items[i]} and [{j}]={items[j]} have hues "
+                        f"{hues[i]:.0f} and {hues[j]:.0f} deg: they must be >= 60 deg apart"
+                    )
+        self._marker_hues = hues
+        return tuple(items)
+
+    def _check_not_marker_hue(self, color: tuple[int, int, int], name: str) -> None:
+        if max(color) - min(color) <= 24:
+            return
+        hue = _hue_deg(color)
+        for i, mhue in enumerate(self._marker_hues):
+            if _hue_distance(hue, mhue) < 40.0:
+                raise ValueError(
+                    f"{name}={color} has hue {hue:.0f} deg, within 40 deg of marker {i} "
+                    f"({self.marker_colors[i]}); use a grey or another hue"
+                )
+
+    # ------------------------------------------------------------------ drawing
+    def _check_points(self, points_px: Any) -> np.ndarray:
+        pts = np.asarray(points_px, dtype=float)
+        if pts.shape != (4, 2):
+            raise ValueError(
+                f"points_px must have shape (4, 2) for P0 (= A), P1, P2, B; got {pts.shape}"
+            )
+        return pts
+
+    def _fixed(self, u: float, v: float) -> tuple[int, int]:
+        # Half-integer pixel centres -> OpenCV's integer centres, in 1/256 px.
+        return (round((u - 0.5) * _ONE), round((v - 0.5) * _ONE))
+
+    def _clip_segment(self, p: np.ndarray, q: np.ndarray, pad: float):
+        """Liang-Barsky clip of segment p-q to the frame grown by pad; None when outside."""
+        lo = np.array([-pad, -pad])
+        hi = np.array([self.width + pad, self.height + pad])
+        d = q - p
+        t0, t1 = 0.0, 1.0
+        for k in range(2):
+            if d[k] == 0.0:
+                if p[k] < lo[k] or p[k] > hi[k]:
+                    return None
+                continue
+            ta, tb = (lo[k] - p[k]) / d[k], (hi[k] - p[k]) / d[k]
+            if ta > tb:
+                ta, tb = tb, ta
+            t0, t1 = max(t0, ta), min(t1, tb)
+            if t0 > t1:
+                return None
+        return p + t0 * d, p + t1 * d
+
+    def _rect(self, umin: float, vmin: float, umax: float, vmax: float, grow: float) -> None:
+        x0 = max(0, int(math.floor(umin - grow)) - self._pad)
+        y0 = max(0, int(math.floor(vmin - grow)) - self._pad)
+        x1 = min(self.width, int(math.ceil(umax + grow)) + self._pad)
+        y1 = min(self.height, int(math.ceil(vmax + grow)) + self._pad)
+        if x0 < x1 and y0 < y1:
+            self._rects.append((x0, y0, x1, y1))
+
+    def _line(self, img: np.ndarray, p: np.ndarray, q: np.ndarray, color, width: int) -> None:
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            return
+        clipped = self._clip_segment(p, q, _CLIP_PAD_PX + width)
+        if clipped is None:
+            return
+        p, q = clipped
+        cv2.line(img, self._fixed(*p), self._fixed(*q), color, width, cv2.LINE_AA, SHIFT)
+        half = width / 2.0 + 1.0
+        self._rect(min(p[0], q[0]), min(p[1], q[1]), max(p[0], q[0]), max(p[1], q[1]), half)
+
+    def _disc(self, img: np.ndarray, c: np.ndarray, radius: float, color) -> None:
+        if not np.all(np.isfinite(c)):
+            return
+        if not (
+            -radius - 2 < c[0] < self.width + radius + 2
+            and -radius - 2 < c[1] < self.height + radius + 2
+        ):
+            return
+        cv2.circle(img, self._fixed(*c), round(radius * _ONE), color, -1, cv2.LINE_AA, SHIFT)
+        self._rect(c[0], c[1], c[0], c[1], radius + 1.0)
+
+    def _draw(self, img: np.ndarray, pts: np.ndarray) -> None:
+        a, p1, p2, b = pts
+        w = self.link_width_px
+        self._rects = []
+        self._line(img, a, p1, self.link_color, w)
+        self._line(img, p1, p2, self.link_color, w)
+        self._line(img, p2, b, self.link_color, w)
+        self._disc(img, a, self.pivot_radius_px, self.pivot_color)
+        self._disc(img, b, self.pivot_radius_px, self.pivot_color)
+        for point, color in zip((a, p1, p2), self.marker_colors):
+            self._disc(img, point, self.marker_radius_px, color)
+
+    def render(
+        self, points_px: Any, *, out: np.ndarray | None = None, copy: bool = False
+    ) -> np.ndarray:
+        """Frame (H, W, 3) uint8 RGB of the joints ``[P0 (= A), P1, P2, B]`` in px, shape (4, 2).
+
+        Fast path: redraws only what changed on a persistent buffer. The returned array is
+        that buffer (read-only, overwritten by the next call) unless ``copy=True`` (a new
+        array) or ``out`` (an (H, W, 3) uint8 array the frame is copied into, and returned).
+        Non-finite points are not drawn, nor the links that end at them.
+        """
+        pts = self._check_points(points_px)
+        buf = self._buffer
+        buf.setflags(write=True)
+        bg = self.background
+        for x0, y0, x1, y1 in self._dirty:
+            buf[y0:y1, x0:x1] = bg[y0:y1, x0:x1]
+        self._draw(buf, pts)
+        self._dirty = self._rects
+        buf.setflags(write=False)
+        if out is not None:
+            if out.shape != buf.shape or out.dtype != np.uint8:
+                raise ValueError(
+                    f"out has shape {out.shape} and dtype {out.dtype}; it must be {buf.shape} uint8"
+                )
+            np.copyto(out, buf)
+            return out
+        return buf.copy() if copy else buf
+
+    def render_full(self, points_px: Any) -> np.ndarray:
+        """A new frame drawn from scratch on a copy of the background (no shared state)."""
+        pts = self._check_points(points_px)
+        img = self.background.copy()
+        self._draw(img, pts)  # its rectangles are ignored: render() keeps its own _dirty
+        return img
+
+    def render_state(self, p1_m: Any, p2_m: Any, *, full: bool = False, **kwargs: Any):
+        """Frame from mechanism-plane joint positions [m] (needs ``mechanism``).
+
+        The mechanism is placed as :func:`vsensor_env.camera.mechanism_to_world` does by
+        default; ``full=True`` uses :meth:`render_full`, otherwise :meth:`render` (``kwargs``).
+        """
+        if self.mechanism is None:
+            raise ValueError("render_state needs the FrameRenderer's mechanism; none was given")
+        px = joint_points_px(self.camera, self.mechanism, p1_m, p2_m)
+        return self.render_full(px) if full else self.render(px, **kwargs)
+
+
+def _median_ms(samples: list[float]) -> float:
+    return float(np.median(samples) * 1e3) if samples else float("nan")
+
+
+def bench_render_track(
+    n_frames: int = 600,
+    width: int = 2240,
+    height: int = 1200,
+    *,
+    seed: int = 0,
+    crank_speed_rad_s: float = 2.0 * math.pi,
+    fps: float = 60.0,
+) -> dict[str, float]:
+    """Render and track ``n_frames`` frames of the default linkage at the Table 1 pose.
+
+    The crank turns at ``crank_speed_rad_s`` sampled at ``fps``, with a random start angle and a
+    random sub-pixel jitter of the whole image (so that positions do not repeat). Returns the
+    median milliseconds per frame for ``render_ms``, ``track_ms`` and ``total_ms``, ``fps``
+    (1000 / total_ms), the tracking error against the projected truth (``rms_px`` over the
+    visible markers' coordinates, ``max_px``), the fraction of markers reported lost, and the
+    frame size.
+    """
+    from vsensor_env.dynamics import kinematics
+    from vsensor_env.tracking import MarkerTracker
+
+    if int(n_frames) != n_frames or n_frames < 1:
+        raise ValueError(f"n_frames={n_frames!r} must be a positive integer")
+    rng = np.random.default_rng(seed)
+    mech = FourBarMechanism()
+    camera = OrthographicCamera().pixel_scaled(width, height)
+    renderer = FrameRenderer(camera, mech)
+    tracker = MarkerTracker(expected_radius_px=renderer.marker_radius_px)
+    theta = rng.uniform(0, 2 * math.pi) + crank_speed_rad_s * np.arange(n_frames) / fps
+    kin = kinematics(mech, theta)
+    px = joint_points_px(camera, mech, kin.p1, kin.p2)
+    px = px + rng.uniform(-0.5, 0.5, (n_frames, 1, 2))
+    t_render, t_track, t_total, errors, lost = [], [], [], [], 0
+    for k in range(n_frames):
+        t0 = time.perf_counter()
+        frame = renderer.render(px[k])
+        t1 = time.perf_counter()
+        result = tracker.track(frame)
+        t2 = time.perf_counter()
+        t_render.append(t1 - t0)
+        t_track.append(t2 - t1)
+        t_total.append(t2 - t0)
+        vis = result.visible
+        lost += int((~vis).sum())
+        errors.append((result.centroids[vis] - px[k, :3][vis]).ravel())
+    err = np.concatenate(errors) if errors else np.empty(0)
+    total = _median_ms(t_total)
+    return {
+        "render_ms": _median_ms(t_render),
+        "track_ms": _median_ms(t_track),
+        "total_ms": total,
+        "fps": 1e3 / total,
+        "rms_px": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        "max_px": float(np.abs(err).max()) if err.size else float("nan"),
+        "lost_fraction": lost / (3 * n_frames),
+        "n_frames": int(n_frames),
+        "width": int(width),
+        "height": int(height),
+    }
