@@ -68,6 +68,8 @@ def test_dirty_rectangles_match_full_render(renderer):
         pts = frames[k] + rng.uniform(-200, 200, 2)
         if k % 7 == 3:
             pts[2] = [5000.0, -3000.0]  # far out of frame: clipped, never drawn
+        if k % 7 == 5:
+            pts[1] = np.nan  # e.g. behind a pinhole camera: neither it nor its links drawn
         fast = renderer.render(pts)
         np.testing.assert_array_equal(fast, renderer.render_full(pts))
 
