@@ -1,0 +1,680 @@
+"""Reproduce the paper's section 3 end to end: datasets, Models 1-2, the multibody sensor, report.
+
+Stages (each prints a progress line):
+
+1. generate Datasets 1-3 (:func:`vsensor_env.datasets.generate`), cached under ``DIR/datasets``;
+2. train Model 1 on Dataset 1 and Model 2 on Dataset 2 with the paper's Table 4
+   hyperparameters (5-frame MLPs), or with tuned ones;
+3. train our zoo models (1-D CNN and GRU over longer windows) on Dataset 2, reading points that
+   the camera self-calibration has mapped into the mechanism frame;
+4. run the multibody virtual sensor (the paper's, and ours with self-calibration) on Dataset 3;
+5. evaluate everything on the same Dataset 3 frames and write ``report.md``, ``report.json``,
+   ``predictions.npz`` and the paper's figures as PNGs.
+
+Profiles: ``smoke`` (seconds, for tests), ``quick`` (a few minutes on 2 cores) and ``full`` (the
+paper's scale: 3000 s training datasets, up to 1000 epochs with patience 50).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.baselines import DEFAULT_CUTOFF_HZ, MultibodySensor, self_calibrate_points
+from vsensor_env.evaluation import (
+    FORCE_NAMES,
+    PAPER_TABLE6_RMSE,
+    common_finite_mask,
+    force_metrics,
+    metrics_table,
+    paper_ratio,
+)
+from vsensor_env.mechanism import FourBarMechanism
+
+
+@dataclass(frozen=True)
+class ZooSpec:
+    """One extra zoo model of the comparison: name, registry model, window [frames], params."""
+
+    label: str
+    model: str
+    window: int
+    params: dict[str, Any] = field(default_factory=dict)
+    calibrate: bool = True
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Sizes of one reproduction run.
+
+    ``train_seconds``: length [s] of Datasets 1 and 2; ``test_seconds``: Dataset 3 (None: the
+    generator's default, the paper's 15 s scenario). ``max_epochs``/``patience`` apply to every
+    model; ``zoo_max_epochs`` caps the CNN and GRU separately (they cost more per epoch).
+    """
+
+    name: str
+    train_seconds: float
+    test_seconds: float | None
+    max_epochs: int
+    patience: int
+    zoo_max_epochs: int
+    zoo: tuple[ZooSpec, ...]
+    workers: int = 1
+
+
+_CNN = {
+    "n_layers": 3,
+    "n_neurons": 48,
+    "kernel_size": 5,
+    "optimizer": "Adam",
+    "lr": 2e-3,
+    "batch_size": 256,
+}
+_GRU = {"n_layers": 1, "n_neurons": 64, "optimizer": "Adam", "lr": 3e-3, "batch_size": 256}
+
+PROFILES: dict[str, Profile] = {
+    # Tiny: exercises every stage in seconds (tests, CI).
+    "smoke": Profile(
+        "smoke",
+        40.0,
+        6.0,
+        2,
+        2,
+        2,
+        (
+            ZooSpec("CNN1D-w15-cal", "cnn1d", 15, {**_CNN, "n_neurons": 16}),
+            ZooSpec("GRU-w15-cal", "gru", 15, {**_GRU, "n_neurons": 16}),
+        ),
+    ),
+    # A few minutes on a 2-core laptop.
+    "quick": Profile(
+        "quick",
+        300.0,
+        None,
+        60,
+        10,
+        25,
+        (ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
+    ),
+    # The paper's scale: 3000 s datasets, 1000 epochs with patience 50 for Models 1 and 2.
+    "full": Profile(
+        "full",
+        3000.0,
+        None,
+        1000,
+        50,
+        60,
+        (ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
+    ),
+}
+
+#: Table 4 preset names of the paper's two models.
+PAPER_MODELS = {"Model 1": ("paper-model1", 1), "Model 2": ("paper-model2", 2)}
+
+
+def _log(msg: str, t0: float) -> None:
+    print(f"[reproduce {time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------- datasets
+def _datasets_module() -> Any:
+    try:
+        from vsensor_env import datasets
+    except ModuleNotFoundError as exc:  # pragma: no cover - only before datasets.py exists
+        raise ValueError(f"vsensor_env.datasets is needed to generate data: {exc}") from exc
+    return datasets
+
+
+def load_or_generate(
+    out_dir: Path,
+    dataset: int,
+    *,
+    seed: int,
+    seconds: float | None,
+    workers: int,
+    log: Callable[[str], None],
+) -> dict[str, Any]:
+    """Dataset ``dataset`` from the cache ``out_dir/datasets``, generating it when missing.
+
+    A cached file is reused only when its recorded request (dataset, seed, seconds) matches.
+    """
+    ds = _datasets_module()
+    cache = out_dir / "datasets"
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"dataset{dataset}.npz"
+    key_path = cache / f"dataset{dataset}.request.json"
+    request = {"dataset": dataset, "seed": seed, "seconds": seconds}
+    if path.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == request:
+        log(f"Dataset {dataset}: cached {path}")
+        return ds.load(path)
+    log(f"Dataset {dataset}: generating ({seconds or 'default'} s, seed {seed})")
+    data = ds.generate(
+        dataset, seed=seed, seconds=seconds, mode="points", workers=workers, progress=False
+    )
+    ds.save(path, data)
+    key_path.write_text(json.dumps(request))
+    return data
+
+
+def mechanism_of(data: Mapping[str, Any]) -> FourBarMechanism:
+    meta = data.get("metadata") or {}
+    mech = meta.get("mechanism") if isinstance(meta, Mapping) else None
+    return FourBarMechanism.from_dict(mech) if mech else FourBarMechanism()
+
+
+def frame_rate_of(data: Mapping[str, Any]) -> float:
+    t = np.asarray(data["time"], dtype=float)
+    return float(round(1.0 / np.median(np.diff(t)), 6)) if t.size > 1 else 60.0
+
+
+def window_end_frames(episode: Any, n: int, window: int) -> np.ndarray:
+    """Frame index of each window's last frame, in :func:`make_windows` order."""
+    ep = np.zeros(n, dtype=int) if episode is None else np.asarray(episode)
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    ends = np.r_[starts[1:], n]
+    idx = [
+        np.arange(s + window - 1, e) for s, e in zip(starts, ends, strict=True) if e - s >= window
+    ]
+    return np.concatenate(idx) if idx else np.zeros(0, dtype=int)
+
+
+def model_points(data: Mapping[str, Any], calibrate: bool) -> np.ndarray:
+    """The points a model reads: as measured, or mapped by the causal self-calibration."""
+    pts = np.asarray(data["points"], dtype=float)
+    if not calibrate:
+        return pts
+    return self_calibrate_points(pts, mechanism_of(data), episode=data.get("episode"))
+
+
+def predict_frames(model: Any, data: Mapping[str, Any], *, calibrate: bool) -> np.ndarray:
+    """A zoo model's reactions (n, 4) [N] for every frame; NaN before its first full window."""
+    from vsensor_env.datasets import make_windows
+
+    pts = model_points(data, calibrate)
+    n = pts.shape[0]
+    window = int(model.window_)
+    X, _ = make_windows(
+        pts, np.asarray(data["reactions"]), episode=data.get("episode"), window=window
+    )
+    ends = window_end_frames(data.get("episode"), n, window)
+    if ends.size != X.shape[0]:
+        raise ValueError(f"{X.shape[0]} windows but {ends.size} window end frames")
+    out = np.full((n, 4), np.nan)
+    out[ends] = model.predict(X)
+    return out
+
+
+# ---------------------------------------------------------------------- training
+def _train(
+    model_name: str,
+    window: int,
+    params: Mapping[str, Any],
+    data: Mapping[str, Any],
+    *,
+    calibrate: bool,
+    max_epochs: int,
+    patience: int,
+    seed: int,
+    threads: int,
+) -> Any:
+    import zoo
+    from vsensor_env.datasets import make_windows
+
+    pts = model_points(data, calibrate)
+    X, y = make_windows(
+        pts, np.asarray(data["reactions"]), episode=data.get("episode"), window=window
+    )
+    model = zoo.make(
+        model_name,
+        **{
+            **params,
+            "max_epochs": max_epochs,
+            "patience": patience,
+            "seed": seed,
+            "threads": threads,
+        },
+    )
+    return model.fit(X, y)
+
+
+def _paper_params(which: str, tuned: Mapping[str, Any] | None) -> tuple[str, int, dict]:
+    """(model, window, params) of Model 1 / Model 2: Table 4, or the tuned ones if given."""
+    import zoo
+
+    preset_name, _ = PAPER_MODELS[which]
+    p = zoo.preset(preset_name)
+    model, window, params = p["model"], int(p["window"]), dict(p["params"])
+    if tuned:
+        key = {"Model 1": "model1", "Model 2": "model2"}[which]
+        entry = tuned.get(key) or tuned.get(preset_name)
+        if entry:
+            params.update(entry.get("params", entry))
+            params.pop("window", None)
+            window = int(entry.get("window", window))
+            model = entry.get("model", model)
+    params.pop("model", None)
+    return model, window, params
+
+
+def read_tuned(path: str | Path) -> dict[str, Any]:
+    """Tuned hyperparameters: ``{"model1": {...}, "model2": {...}}``; each entry is a params
+    dict, or ``{"model", "window", "params"}`` (the shape of a ``zoo.preset``)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"tuned parameters file {str(p)!r} does not exist")
+    data = json.loads(p.read_text())
+    if not isinstance(data, dict) or not ({"model1", "model2"} & set(data)):
+        raise ValueError(
+            f"{str(p)!r} must hold a JSON object with 'model1' and/or 'model2' entries"
+        )
+    return data
+
+
+# ---------------------------------------------------------------------- main entry
+@dataclass
+class EstimatorResult:
+    label: str
+    description: str
+    trained_on: str | None
+    window: int | None
+    predictions: np.ndarray
+    settings: dict[str, Any] = field(default_factory=dict)
+    train_seconds: float | None = None
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def reproduce(
+    out_dir: str | Path,
+    *,
+    profile: str | Profile = "quick",
+    seed: int = 0,
+    tuned: Mapping[str, Any] | None = None,
+    threads: int | None = None,
+    max_epochs: int | None = None,
+    cutoff_hz: float = DEFAULT_CUTOFF_HZ,
+    plots: bool = True,
+) -> dict[str, Any]:
+    """Run the whole reproduction into ``out_dir``; returns the report dict (also saved)."""
+    t0 = time.perf_counter()
+    prof = PROFILES[profile] if isinstance(profile, str) else profile
+    if isinstance(profile, str) and profile not in PROFILES:
+        raise ValueError(f"profile={profile!r} must be one of {sorted(PROFILES)}")
+    if max_epochs is not None:
+        prof = replace(
+            prof,
+            max_epochs=int(max_epochs),
+            zoo_max_epochs=min(prof.zoo_max_epochs, int(max_epochs)),
+        )
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def log(msg: str) -> None:
+        _log(msg, t0)
+
+    import torch
+
+    n_threads = int(threads) if threads is not None else min(2, os.cpu_count() or 1)
+    if n_threads < 1:
+        raise ValueError(f"threads={threads!r} must be at least 1")
+    torch.set_num_threads(n_threads)  # on purpose: 2-core CI and shared machines
+    log(f"profile {prof.name!r}, seed {seed}, torch threads {n_threads}, output {out}")
+
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    data = {
+        k: load_or_generate(
+            out,
+            k,
+            seed=seed + k - 1,
+            seconds=prof.train_seconds if k < 3 else prof.test_seconds,
+            workers=prof.workers,
+            log=log,
+        )
+        for k in (1, 2, 3)
+    }
+    timings["datasets_s"] = time.perf_counter() - t
+    test = data[3]
+    mech = mechanism_of(test)
+    n_test = np.asarray(test["points"]).shape[0]
+    estimators: list[EstimatorResult] = []
+    models_dir = out / "models"
+
+    for label in ("Model 1", "Model 2"):
+        model_name, window, params = _paper_params(label, tuned)
+        k = PAPER_MODELS[label][1]
+        log(f"{label}: training {model_name} (window {window}, {params}) on Dataset {k}")
+        t = time.perf_counter()
+        model = _train(
+            model_name,
+            window,
+            params,
+            data[k],
+            calibrate=False,
+            max_epochs=prof.max_epochs,
+            patience=prof.patience,
+            seed=seed,
+            threads=n_threads,
+        )
+        dt = time.perf_counter() - t
+        hist = getattr(model, "history_", {})
+        log(f"{label}: {hist.get('n_epochs')} epochs ({hist.get('stop_reason')}) in {dt:.1f} s")
+        model.save(models_dir / f"{label.replace(' ', '').lower()}.pt")
+        estimators.append(
+            EstimatorResult(
+                label,
+                f"paper protocol: {model_name} on Dataset {k}, Table 4 "
+                f"{'(tuned)' if tuned else ''}".strip(),
+                f"Dataset {k}",
+                window,
+                predict_frames(model, test, calibrate=False),
+                {
+                    "model": model_name,
+                    **params,
+                    "epochs": hist.get("n_epochs"),
+                    "stop_reason": hist.get("stop_reason"),
+                },
+                dt,
+            )
+        )
+
+    for spec in prof.zoo:
+        log(
+            f"{spec.label}: training {spec.model} (window {spec.window}) on Dataset 2"
+            f"{' (self-calibrated points)' if spec.calibrate else ''}"
+        )
+        t = time.perf_counter()
+        model = _train(
+            spec.model,
+            spec.window,
+            spec.params,
+            data[2],
+            calibrate=spec.calibrate,
+            max_epochs=prof.zoo_max_epochs,
+            patience=prof.patience,
+            seed=seed,
+            threads=n_threads,
+        )
+        dt = time.perf_counter() - t
+        hist = getattr(model, "history_", {})
+        log(
+            f"{spec.label}: {hist.get('n_epochs')} epochs ({hist.get('stop_reason')}) in {dt:.1f} s"
+        )
+        model.save(models_dir / f"{spec.label.lower()}.pt")
+        (models_dir / f"{spec.label.lower()}.json").write_text(
+            json.dumps(
+                {
+                    "preprocess": "self-calibrate" if spec.calibrate else "none",
+                    "window": spec.window,
+                }
+            )
+        )
+        estimators.append(
+            EstimatorResult(
+                spec.label,
+                f"ours: {spec.model} over {spec.window} frames on Dataset 2"
+                + (", camera self-calibrated points" if spec.calibrate else ""),
+                "Dataset 2",
+                spec.window,
+                predict_frames(model, test, calibrate=spec.calibrate),
+                {
+                    "model": spec.model,
+                    **spec.params,
+                    "epochs": hist.get("n_epochs"),
+                    "stop_reason": hist.get("stop_reason"),
+                },
+                dt,
+            )
+        )
+
+    fs = frame_rate_of(test)
+    for label, cal, desc in (
+        (
+            "Multibody",
+            False,
+            "paper sec. 3.3: crank angle from P1, Butterworth-filtered "
+            "derivatives, closed-form inverse dynamics",
+        ),
+        ("Multibody-cal", True, "ours: the same with the online camera self-calibration"),
+    ):
+        sensor = MultibodySensor(mech, frame_rate=fs, cutoff_hz=cutoff_hz, self_calibrate=cal)
+        t = time.perf_counter()
+        pred = sensor.predict_points(test["points"])
+        estimators.append(
+            EstimatorResult(
+                label, desc, None, None, pred, sensor.to_dict(), time.perf_counter() - t
+            )
+        )
+    log("evaluating on Dataset 3")
+
+    ref = np.asarray(test["reactions"], dtype=float)
+    mask = common_finite_mask(*(e.predictions for e in estimators))
+    for e in estimators:
+        e.metrics = force_metrics(ref[mask], e.predictions[mask])
+    results = {e.label: e.metrics for e in estimators}
+    findings = summarise(results)
+    timings["total_s"] = time.perf_counter() - t0
+
+    np.savez_compressed(
+        out / "predictions.npz",
+        time=np.asarray(test["time"]),
+        reference=ref,
+        mask=mask,
+        **{e.label: e.predictions for e in estimators},
+    )
+    figures: list[str] = []
+    if plots:
+        figures = _figures(out, data, estimators, mask, results)
+    report = {
+        "profile": asdict(prof),
+        "seed": seed,
+        "threads": n_threads,
+        "cutoff_hz": cutoff_hz,
+        "tuned": dict(tuned) if tuned else None,
+        "test": {
+            "frames": int(n_test),
+            "evaluated_frames": int(mask.sum()),
+            "frame_rate_hz": fs,
+            "metadata": _jsonable(test.get("metadata", {})),
+        },
+        "estimators": {
+            e.label: {
+                "description": e.description,
+                "trained_on": e.trained_on,
+                "window": e.window,
+                "settings": _jsonable(e.settings),
+                "seconds": e.train_seconds,
+                "metrics": e.metrics,
+            }
+            for e in estimators
+        },
+        "paper_table6_rmse": {
+            k: dict(zip(FORCE_NAMES, v, strict=True)) for k, v in PAPER_TABLE6_RMSE.items()
+        },
+        "findings": findings,
+        "figures": figures,
+        "timings": timings,
+        "platform": {
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+            "cpus": os.cpu_count(),
+        },
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    (out / "report.md").write_text(render_markdown(report))
+    log(f"done in {timings['total_s']:.1f} s: {out / 'report.md'}")
+    return report
+
+
+def summarise(results: Mapping[str, Mapping[str, Mapping[str, float]]]) -> dict[str, Any]:
+    """The paper's qualitative claims, checked on our numbers."""
+    m1, m2 = results["Model 1"], results["Model 2"]
+    beats = {f: m2[f]["rmse"] < m1[f]["rmse"] for f in FORCE_NAMES}
+    zoo_labels = [
+        k for k in results if k not in ("Model 1", "Model 2") and not k.startswith("Multibody")
+    ]
+    best_zoo = (
+        min(zoo_labels, key=lambda k: results[k]["mean"]["nrmse_pct"]) if zoo_labels else None
+    )
+    out: dict[str, Any] = {
+        "model2_beats_model1": beats,
+        "model2_beats_model1_on_all": all(beats.values()),
+        "rmse_ratio_model2_over_model1": {f: m2[f]["rmse"] / m1[f]["rmse"] for f in FORCE_NAMES},
+        "paper_rmse_ratio_model2_over_model1": dict(zip(FORCE_NAMES, paper_ratio(), strict=True)),
+    }
+    if "Multibody" in results:
+        mb = results["Multibody"]
+        out["multibody_r2_minus_model2_r2"] = {f: mb[f]["r2"] - m2[f]["r2"] for f in FORCE_NAMES}
+    if best_zoo is not None:
+        ratio = {f: results[best_zoo][f]["nrmse_pct"] / m2[f]["nrmse_pct"] for f in FORCE_NAMES}
+        out.update(
+            best_zoo=best_zoo,
+            best_zoo_nrmse_over_model2=ratio,
+            best_zoo_at_most_half_of_model2=all(v <= 0.5 for v in ratio.values()),
+        )
+    return out
+
+
+def _jsonable(value: Any) -> Any:
+    return json.loads(
+        json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
+    )
+
+
+def _figures(
+    out: Path,
+    data: Mapping[int, Mapping[str, Any]],
+    estimators: list[EstimatorResult],
+    mask: np.ndarray,
+    results: Mapping[str, Any],
+) -> list[str]:
+    from vsensor_env import plots
+
+    files = []
+    for k, fig, what in ((1, 6, "training"), (3, 7, "test")):
+        d = data[k]
+        crank = d.get("crank")
+        if crank is None:
+            continue
+        t = np.asarray(d["time"], dtype=float)
+        ep = d.get("episode")
+        sel = slice(None) if ep is None else np.asarray(ep) == np.asarray(ep)[0]
+        files.append(
+            plots.plot_motion_law(
+                t[sel],
+                np.asarray(crank)[sel, 1],
+                out / f"fig{fig}_motion_law_dataset{k}.png",
+                title=f"Dataset {k} ({what}) crank speed and its FFT",
+            ).name
+        )
+    t3 = np.asarray(data[3]["time"], dtype=float)[mask]
+    ref = np.asarray(data[3]["reactions"], dtype=float)[mask]
+    for e in estimators:
+        slug = e.label.lower().replace(" ", "")
+        files.append(
+            plots.plot_force_predictions(
+                t3,
+                ref,
+                e.predictions[mask],
+                out / f"forces_{slug}.png",
+                label=e.label,
+                title=f"{e.label} on Dataset 3",
+            ).name
+        )
+    files.append(
+        plots.plot_r2_comparison(results, out / "fig10_r2.png", title="R² on Dataset 3").name
+    )
+    return files
+
+
+def render_markdown(report: Mapping[str, Any]) -> str:
+    """``report.md``: the tables, the comparison with the paper and the findings, in words."""
+    results = {k: v["metrics"] for k, v in report["estimators"].items()}
+    f = report["findings"]
+    prof = report["profile"]
+    lines = [
+        "# Reproduction of the paper's section 3 (FourBarVision)",
+        "",
+        f"Profile **{prof['name']}**: Datasets 1-2 of {prof['train_seconds']:g} s, Dataset 3 "
+        f"of {report['test']['frames']} frames ({report['test']['evaluated_frames']} evaluated, "
+        f"the same frames for every estimator), seed {report['seed']}, "
+        f"{report['threads']} torch thread(s), total {report['timings']['total_s']:.0f} s.",
+        "",
+        "## Estimators",
+        "",
+        "| estimator | what | trained on | window [frames] |",
+        "|---|---|---|---:|",
+    ]
+    for name, e in report["estimators"].items():
+        lines.append(
+            f"| {name} | {e['description']} | {e['trained_on'] or '-'} | {e['window'] or '-'} |"
+        )
+    lines += [
+        "",
+        "## Table 6 layout: RMSE on Dataset 3",
+        "",
+        metrics_table(results, "rmse", reference=PAPER_TABLE6_RMSE),
+        "",
+        "The paper's rows are its own mechanism, so compare newtons only loosely; the "
+        "normalised error and R² below are the comparable figures.",
+        "",
+        "## NRMSE (% of each force's peak-to-peak in the reference)",
+        "",
+        metrics_table(results, "nrmse_pct"),
+        "",
+        "## R² (paper Figure 10)",
+        "",
+        metrics_table(results, "r2"),
+        "",
+        "## MAE",
+        "",
+        metrics_table(results, "mae"),
+        "",
+        "## Findings",
+        "",
+    ]
+    beats = f["model2_beats_model1"]
+    ratio = f["rmse_ratio_model2_over_model1"]
+    pr = f["paper_rmse_ratio_model2_over_model1"]
+    lines.append(
+        "- Paper: Model 2 beats Model 1 on every force (RMSE ratio Model 2 / Model 1: "
+        + ", ".join(f"{k} {pr[k]:.2f}" for k in FORCE_NAMES)
+        + "). Here: "
+        + (
+            "**yes, on all four**"
+            if f["model2_beats_model1_on_all"]
+            else "**no**, only on " + (", ".join(k for k, v in beats.items() if v) or "none")
+        )
+        + " (ratio "
+        + ", ".join(f"{k} {ratio[k]:.2f}" for k in FORCE_NAMES)
+        + ")."
+    )
+    if "multibody_r2_minus_model2_r2" in f:
+        d = f["multibody_r2_minus_model2_r2"]
+        better = [k for k in FORCE_NAMES if d[k] > 0]
+        lines.append(
+            "- Paper: the multibody sensor and Model 2 agree well, both with high R². Here the "
+            "multibody sensor's R² minus Model 2's is "
+            + ", ".join(f"{k} {d[k]:+.4f}" for k in FORCE_NAMES)
+            + f" (multibody better on {', '.join(better) if better else 'no force'})."
+        )
+    if "best_zoo" in f:
+        r = f["best_zoo_nrmse_over_model2"]
+        lines.append(
+            f"- Goal: the best zoo model ({f['best_zoo']}) at most half of Model 2's NRMSE on "
+            "every force: "
+            + ("**met**" if f["best_zoo_at_most_half_of_model2"] else "**not met**")
+            + " (ratio "
+            + ", ".join(f"{k} {r[k]:.2f}" for k in FORCE_NAMES)
+            + ")."
+        )
+    lines += ["", "## Figures", ""] + [f"![{p}]({p})" for p in report["figures"]]
+    return "\n".join(lines) + "\n"
