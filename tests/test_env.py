@@ -218,3 +218,33 @@ def test_async_vector_env():
         assert info["reactions"].shape == (2, 4)
     finally:
         envs.close()
+
+
+def test_pixels_mode_tracks_the_same_points_as_the_fast_path():
+    fast = gym.make("FourBarVision-v0")
+    pix = gym.make("FourBarVision-v0", obs_mode="dict", render_mode="rgb_array")
+    o_fast, _ = fast.reset(seed=4)
+    o_pix, info = pix.reset(seed=4)
+    for k in range(10):
+        a = np.array([0.5 * np.cos(k)], np.float32)
+        o_fast, *_ = fast.step(a)
+        o_pix, _, _, _, info = pix.step(a)
+        assert o_pix["pixels"].shape == (1200, 2240, 3) and o_pix["pixels"].dtype == np.uint8
+        # Sub-pixel tracking: 0.05 px at 0.68 mm/px is about 0.03 mm.
+        np.testing.assert_allclose(o_pix["points"], o_fast, atol=0.05)
+        assert np.max(np.abs(info["measured_px"] - info["points_px"])) < 0.05
+    frame = pix.render()
+    np.testing.assert_array_equal(frame, o_pix["pixels"])
+
+
+def test_marker_out_of_frame_is_flagged_not_silent():
+    # Aim the camera far to the side so that part of the mechanism leaves the frame.
+    pose = {"Xt": 45.55 + 900.0, "Xc": 45.55 + 900.0}
+    for mode in ("points", "pixels"):
+        env = FourBarVisionEnv(obs_mode=mode, camera_pose=pose)
+        obs, info = env.reset(seed=0)
+        assert not np.all(info["visible"])
+        assert np.isnan(info["points"]).any()
+        held = FourBarVisionEnv(obs_mode=mode, camera_pose=pose, lost_marker="hold")
+        _, info_h = held.reset(seed=0)
+        assert not np.all(info_h["visible"])

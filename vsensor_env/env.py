@@ -308,7 +308,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._camera = OrthographicCamera(_as_pose(pose), width=self.width, height=self.height)
         self._h = _plane_homography(self._camera, self.mechanism)
         self._pose_dict = self._camera.pose.to_dict()
+        # Marker sizes in px follow the camera's scale: rebuild the renderer and tracker.
         self._renderer = None
+        self._tracker = None
         self._calibrate()
 
     def set_calibration_length(self, crank_length_m: float) -> None:
@@ -443,7 +445,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             if self._tracker is None:
                 from vsensor_env.tracking import MarkerTracker
 
-                self._tracker = MarkerTracker()
+                self._tracker = MarkerTracker(expected_radius_px=self._renderer.marker_radius_px)
             result = self._tracker.track(frame)
             measured = np.asarray(result.centroids, dtype=float).tolist()
             visible = [bool(v) and f for v, f in zip(result.visible, in_frame)]
