@@ -50,9 +50,13 @@ class ConstantSpeed(MotionLaw):
         object.__setattr__(self, "value", _check_finite("value", self.value))
 
     def speed(self, t):
+        if isinstance(t, (float, int)):  # fast path: the env asks once per step
+            return self.value
         return np.full(np.shape(t), self.value) if np.ndim(t) else self.value
 
     def acceleration(self, t):
+        if isinstance(t, (float, int)):
+            return 0.0
         return np.zeros(np.shape(t)) if np.ndim(t) else 0.0
 
     def to_dict(self) -> dict[str, Any]:
