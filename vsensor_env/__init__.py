@@ -21,6 +21,13 @@ def _register() -> None:
             entry_point="vsensor_env.env:FourBarVisionEnv",
             max_episode_steps=1800,
         )
+    # The paper's randomised measurement (Table 3) in one id; see vsensor_env.wrappers.
+    if "FourBarVisionPaper-v0" not in registry:
+        register(
+            id="FourBarVisionPaper-v0",
+            entry_point="vsensor_env.wrappers:make_uncertain_env",
+            max_episode_steps=1800,
+        )
 
 
 _register()

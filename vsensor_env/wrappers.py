@@ -1,0 +1,762 @@
+"""Gymnasium wrappers: the paper's thirteen measurement-uncertainty sources and a law follower.
+
+Uncertainty sources (paper section 2.3, Tables 3 and 5), each a wrapper usable on its own:
+
+* :class:`CameraPoseUncertainty`: camera position ``dXc, dYc, dZc`` [mm], roll ``droll`` [deg]
+  and target ``dXt, dZt`` [mm], drawn at reset and held for the episode;
+* :class:`CentroidNoise`: detected-centroid offsets ``du1, dv1, du2, dv2, du3, dv3`` [px] of
+  P0, P1, P2, drawn for every observation (the reset one included) and added before px -> mm;
+* :class:`CrankLengthError`: the error ``dL`` [mm] of the crank length that the px -> mm
+  calibration assumes, drawn at reset;
+* :class:`MeasurementUncertainty`: all thirteen at once, Table 3 by default.
+
+**Specs.** Every source takes a *spec*: ``Gaussian(std, mean=0.0)``, ``Fixed(value)``, or
+``None`` / ``"off"``. A bare number is read as ``Gaussian(std=number)``. Units are those of the
+source (mm, deg or px, as in the paper's tables). :data:`TABLE3` holds the paper's training
+distributions and :data:`TABLE5` the fixed values of its test dataset;
+:meth:`MeasurementUncertainty.paper_test` builds the Table 5 configuration.
+
+**What is never touched.** The wrappers only call the env's measurement hooks
+(``set_camera_pose``, ``set_calibration_length``, ``set_centroid_offsets``); the physics, the
+ground-truth ``info["reactions"]`` and ``info["crank"]`` are those of the unwrapped env.
+
+**Seeding.** Each source has its own generator,
+``np.random.default_rng(np.random.SeedSequence([seed, STREAM_KEYS[source]]))``, rebuilt
+whenever ``reset(seed=seed)`` gets an integer seed; ``reset()`` without a seed continues the
+stream (a first unseeded reset uses fresh OS entropy), as Gymnasium does for ``np_random``.
+The base env's ``np_random`` is never drawn from, so wrapping does not change the physics
+stream. Every draw takes standard normals in a fixed order whatever the specs (six per pose
+attempt, one for dL, six per frame for the centroids), so switching one source off or fixing
+it leaves the other sources' values unchanged. The same seed gives the same values with the
+individual wrappers stacked or with :class:`MeasurementUncertainty`.
+
+**Reported values.** ``info["uncertainty"]`` gathers what the active sources applied:
+``camera_offset`` (dict dXc, dYc, dZc [mm], droll [deg], dXt, dZt [mm]), ``pose_resamples``
+(rejected draws this episode), ``pose_in_frame`` (bool), ``crank_length_error_mm`` and
+``centroid_offsets_px`` ((3, 2) rows P0, P1, P2, columns du, dv).
+
+**Out-of-frame poses.** About 20 % of Table 3 poses push a marker out of the 2240 x 1200 frame
+at some point of a crank revolution (for the default mechanism). With
+``out_of_frame="resample"`` (default) a pose is accepted only if P0, the whole P1 circle and
+the whole P2 arc stay at least one marker radius inside the frame (:func:`pose_in_frame`); it
+is redrawn otherwise, at most ``max_attempts`` times. ``out_of_frame="keep"`` keeps every
+pose, and the env flags hidden markers in ``info["visible"]`` (their coordinates are NaN).
+
+**Ready-made env.** ``gym.make("FourBarVisionPaper-v0")`` is ``FourBarVision-v0`` wrapped in
+:class:`MeasurementUncertainty` with Table 3; ``gym.make("FourBarVisionPaper-v0",
+uncertainty="paper_test")`` uses Table 5, and ``uncertainty={...}`` passes keyword arguments
+to :class:`MeasurementUncertainty`. See :func:`make_uncertain_env`.
+
+:class:`MotionLawFollower` runs a crank-speed law (e.g. the paper's ``Steps`` test law) as a
+sequence of speed actions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from vsensor_env.camera import CameraPose, mechanism_to_world
+from vsensor_env.dynamics import kinematics
+from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.motion import ConstantSpeed, MotionLaw, MultiSine, Steps, as_law
+
+# ---------------------------------------------------------------------------------- specs
+
+
+@dataclass(frozen=True)
+class Gaussian:
+    """A normal distribution ``N(mean, std^2)`` in the source's unit (mm, deg or px)."""
+
+    std: float
+    mean: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("std", "mean"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise ValueError(f"Gaussian {name}={value!r} must be a number")
+            if not math.isfinite(value):
+                raise ValueError(f"Gaussian {name}={value!r} must be finite")
+            object.__setattr__(self, name, float(value))
+        if self.std < 0:
+            raise ValueError(f"Gaussian std={self.std!r} must be >= 0")
+
+    def from_normal(self, z: Any) -> Any:
+        """The value for standard-normal draw(s) ``z``."""
+        return self.mean + self.std * z
+
+    @property
+    def is_random(self) -> bool:
+        return self.std > 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "gaussian", "std": self.std, "mean": self.mean}
+
+
+@dataclass(frozen=True)
+class Fixed:
+    """A fixed deviation in the source's unit (for instance a Table 5 value)."""
+
+    value: float
+
+    def __post_init__(self) -> None:
+        value = self.value
+        if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+            raise ValueError(f"Fixed value={value!r} must be a number")
+        if not math.isfinite(value):
+            raise ValueError(f"Fixed value={value!r} must be finite")
+        object.__setattr__(self, "value", float(value))
+
+    def from_normal(self, z: Any) -> Any:
+        return np.full(np.shape(z), self.value) if np.ndim(z) else self.value
+
+    @property
+    def is_random(self) -> bool:
+        return False
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "fixed", "value": self.value}
+
+
+Spec = Gaussian | Fixed | None
+SpecLike = Gaussian | Fixed | float | int | str | Mapping[str, Any] | None
+
+
+def as_spec(value: SpecLike, name: str = "spec") -> Spec:
+    """Normalise a spec: a number is a Gaussian std; ``None``/``"off"`` is off.
+
+    Also accepts the dicts of ``Gaussian.to_dict()`` / ``Fixed.to_dict()`` (as stored in
+    dataset metadata) and ``{"type": "off"}``.
+    """
+    if value is None or (isinstance(value, str) and value == "off"):
+        return None
+    if isinstance(value, Gaussian | Fixed):
+        return value
+    if isinstance(value, Mapping):
+        kind = value.get("type")
+        rest = {k: v for k, v in value.items() if k != "type"}
+        try:
+            if kind == "gaussian":
+                return Gaussian(**rest)
+            if kind == "fixed":
+                return Fixed(**rest)
+        except TypeError as exc:
+            raise ValueError(f"{name}={dict(value)!r}: {exc}") from exc
+        if kind == "off":
+            return None
+        raise ValueError(f"{name}={dict(value)!r}: type must be 'gaussian', 'fixed' or 'off'")
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise ValueError(
+            f"{name}={value!r} must be Gaussian(std), Fixed(value), a number (the std of a "
+            "Gaussian), None or 'off'"
+        )
+    try:
+        return Gaussian(std=float(value))
+    except ValueError as exc:
+        raise ValueError(f"{name}={value!r}: {exc}") from exc
+
+
+def spec_to_dict(spec: Spec) -> dict[str, Any]:
+    return {"type": "off"} if spec is None else spec.to_dict()
+
+
+def _apply(spec: Spec, z: Any) -> Any:
+    if spec is None:
+        return np.zeros(np.shape(z)) if np.ndim(z) else 0.0
+    return spec.from_normal(z)
+
+
+#: Names of the camera-pose deviations, in draw order: mm, mm, mm, deg, mm, mm.
+POSE_OFFSETS = ("dXc", "dYc", "dZc", "droll", "dXt", "dZt")
+#: Names of the centroid offsets [px], in draw order ((3, 2) row-major: P0, P1, P2 x du, dv).
+CENTROID_OFFSETS = ("du1", "dv1", "du2", "dv2", "du3", "dv3")
+
+#: Table 3 (paper): the distributions of the thirteen sources for Dataset 2. Camera offsets and
+#: dL in mm, roll in degrees, centroids in px. ``centroid`` applies to all six coordinates.
+TABLE3: dict[str, Gaussian] = {
+    "dXc": Gaussian(1000.0),
+    "dYc": Gaussian(1000.0),
+    "dZc": Gaussian(1000.0),
+    "droll": Gaussian(5.0),
+    "dXt": Gaussian(200.0),
+    "dZt": Gaussian(200.0),
+    "centroid": Gaussian(2.0),
+    "delta_L_mm": Gaussian(0.5),
+}
+
+#: Table 5 (paper): the values sampled for the test dataset (mm, deg). The paper gives no
+#: centroid values; its test data draws them per frame (Table 3's 2 px std).
+TABLE5: dict[str, float] = {
+    "dXc": -809.8,
+    "dYc": -388.9,
+    "dZc": 915.1,
+    "dXt": 76.8,
+    "dZt": -281.3,
+    "droll": 4.6,
+    "delta_L_mm": -0.34,
+}
+
+#: Per-source constants mixed with the reset seed: every source has its own stream.
+STREAM_KEYS: dict[str, int] = {
+    "camera_pose": 0xCA3E7A,
+    "crank_length": 0x1E6C7A,
+    "centroid": 0xCE7701,
+}
+
+OUT_OF_FRAME_POLICIES = ("resample", "keep")
+#: Crank angles checked by :func:`pose_in_frame` over one revolution.
+FRAME_CHECK_SAMPLES = 360
+
+
+def source_rng(seed: int | None, source: str) -> np.random.Generator:
+    """The generator of one source for a reset seed (``None``: fresh OS entropy)."""
+    if seed is None:
+        return np.random.default_rng()
+    return np.random.default_rng(np.random.SeedSequence([_check_seed(seed), STREAM_KEYS[source]]))
+
+
+def _check_seed(seed: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be None or a non-negative integer")
+    return int(seed)
+
+
+# --------------------------------------------------------------------------- frame check
+def _marker_radius_mm() -> float:
+    try:  # the renderer defines the marker size; keep working without it (no cv2)
+        from vsensor_env.render import DEFAULT_MARKER_RADIUS_MM
+    except ImportError:
+        return 9.0
+    return float(DEFAULT_MARKER_RADIUS_MM)
+
+
+def swept_marker_points_mm(
+    mechanism: FourBarMechanism, samples: int = FRAME_CHECK_SAMPLES
+) -> np.ndarray:
+    """World points [mm] of P0, the P1 circle and the P2 arc over one crank revolution."""
+    theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    kin = kinematics(mechanism, theta)
+    pts = np.vstack([[[0.0, 0.0]], np.asarray(kin.p1), np.asarray(kin.p2)])
+    return mechanism_to_world(pts, mechanism)
+
+
+def pose_in_frame(
+    camera, mechanism: FourBarMechanism, margin_px: float | None = None, *, _swept=None
+) -> bool:
+    """True when every marker stays inside the frame over a whole crank revolution.
+
+    ``margin_px`` defaults to the marker radius (the renderer's 9 mm at this camera's scale),
+    so that a marker disc is never cut by the frame edge.
+    """
+    swept = swept_marker_points_mm(mechanism) if _swept is None else _swept
+    margin = _marker_radius_mm() / camera.scale_mm_per_px if margin_px is None else margin_px
+    px = camera.project(swept)
+    return bool(np.all(camera.visible(px, margin)))
+
+
+# ------------------------------------------------------------------------------- sources
+class CameraPoseSource:
+    """Draws camera-pose deviations around a base pose (the engine of the pose wrapper).
+
+    Also used directly by :mod:`vsensor_env.datasets`, so that datasets and wrapped envs draw
+    the same values for the same seed.
+    """
+
+    name = "camera_pose"
+
+    def __init__(
+        self,
+        specs: Mapping[str, SpecLike],
+        *,
+        out_of_frame: str = "resample",
+        margin_px: float | None = None,
+        max_attempts: int = 1000,
+    ) -> None:
+        unknown = set(specs) - set(POSE_OFFSETS)
+        if unknown:
+            raise ValueError(f"unknown camera offsets {sorted(unknown)}; allowed: {POSE_OFFSETS}")
+        self.specs: dict[str, Spec] = {k: as_spec(specs.get(k), k) for k in POSE_OFFSETS}
+        if out_of_frame not in OUT_OF_FRAME_POLICIES:
+            raise ValueError(
+                f"out_of_frame={out_of_frame!r} must be one of {OUT_OF_FRAME_POLICIES}"
+            )
+        if margin_px is not None and not (math.isfinite(margin_px) and margin_px >= 0):
+            raise ValueError(f"margin_px={margin_px!r} must be None or a finite number >= 0 px")
+        if isinstance(max_attempts, bool) or int(max_attempts) != max_attempts or max_attempts < 1:
+            raise ValueError(f"max_attempts={max_attempts!r} must be a positive integer")
+        self.out_of_frame = out_of_frame
+        self.margin_px = margin_px
+        self.max_attempts = int(max_attempts)
+        self.rng: np.random.Generator | None = None
+        self._camera = None
+
+    def bind(self, camera, mechanism: FourBarMechanism) -> None:
+        """Deviations are taken around ``camera.pose``, with its intrinsics."""
+        self._camera = camera
+        self.base_pose: CameraPose = camera.pose
+        self._mechanism = mechanism
+        self._swept = swept_marker_points_mm(mechanism)
+
+    def seed(self, seed: int | None) -> None:
+        if seed is not None or self.rng is None:
+            self.rng = source_rng(seed, self.name)
+
+    def draw(self) -> tuple[CameraPose, dict[str, float], int, bool]:
+        """``(pose, offsets, resamples, in_frame)`` for one episode."""
+        if self._camera is None:
+            raise RuntimeError("CameraPoseSource.bind(camera, mechanism) must be called first")
+        if self.rng is None:
+            self.seed(None)
+        random = any(s is not None and s.is_random for s in self.specs.values())
+        for attempt in range(self.max_attempts):
+            z = self.rng.standard_normal(len(POSE_OFFSETS))
+            offsets = {k: float(_apply(self.specs[k], z[i])) for i, k in enumerate(POSE_OFFSETS)}
+            pose = self.base_pose.offset(**offsets)
+            try:
+                camera = self._camera.with_pose(pose)
+            except ValueError:  # degenerate pose (e.g. looking straight down)
+                if self.out_of_frame == "keep" or not random:
+                    raise
+                continue
+            inside = pose_in_frame(camera, self._mechanism, self.margin_px, _swept=self._swept)
+            if inside or self.out_of_frame == "keep":
+                return pose, offsets, attempt, inside
+            if not random:
+                raise ValueError(
+                    f"the fixed camera offsets {offsets} put a marker out of the frame during a "
+                    "crank revolution and cannot be resampled; pass out_of_frame='keep' to use "
+                    "them anyway"
+                )
+        raise ValueError(
+            f"no in-frame camera pose in {self.max_attempts} draws of "
+            f"{ {k: spec_to_dict(s) for k, s in self.specs.items()} }; reduce the deviations, "
+            "raise max_attempts, or pass out_of_frame='keep'"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            **{k: spec_to_dict(s) for k, s in self.specs.items()},
+            "out_of_frame": self.out_of_frame,
+            "margin_px": self.margin_px,
+            "max_attempts": self.max_attempts,
+        }
+
+
+class CrankLengthSource:
+    """Draws the error dL [mm] of the crank length assumed by the px -> mm calibration."""
+
+    name = "crank_length"
+
+    def __init__(self, spec: SpecLike) -> None:
+        self.spec = as_spec(spec, "delta_L_mm")
+        self.rng: np.random.Generator | None = None
+
+    def seed(self, seed: int | None) -> None:
+        if seed is not None or self.rng is None:
+            self.rng = source_rng(seed, self.name)
+
+    def draw(self) -> float:
+        if self.rng is None:
+            self.seed(None)
+        return float(_apply(self.spec, self.rng.standard_normal()))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"delta_L_mm": spec_to_dict(self.spec)}
+
+
+class CentroidSource:
+    """Draws detected-centroid offsets (3, 2) [px] per frame: rows P0, P1, P2; columns du, dv."""
+
+    name = "centroid"
+
+    def __init__(self, spec: SpecLike | Mapping[str, SpecLike]) -> None:
+        if isinstance(spec, Mapping) and "type" not in spec:
+            unknown = set(spec) - set(CENTROID_OFFSETS)
+            if unknown:
+                raise ValueError(
+                    f"unknown centroid offsets {sorted(unknown)}; allowed: {CENTROID_OFFSETS}"
+                )
+            specs = [as_spec(spec.get(k), k) for k in CENTROID_OFFSETS]
+        else:
+            specs = [as_spec(spec, "centroid")] * len(CENTROID_OFFSETS)
+        self.specs: list[Spec] = specs
+        # Vectorised spec application: value = mean + std * z, or the fixed value.
+        self._scale = np.array([s.std if isinstance(s, Gaussian) else 0.0 for s in specs])
+        self._shift = np.array(
+            [
+                s.mean if isinstance(s, Gaussian) else (s.value if isinstance(s, Fixed) else 0.0)
+                for s in specs
+            ]
+        )
+        self.rng: np.random.Generator | None = None
+
+    def seed(self, seed: int | None) -> None:
+        if seed is not None or self.rng is None:
+            self.rng = source_rng(seed, self.name)
+
+    def draw(self, n: int) -> np.ndarray:
+        """Offsets for the next ``n`` frames, (n, 3, 2) px (the same stream as n single draws)."""
+        if self.rng is None:
+            self.seed(None)
+        z = self.rng.standard_normal((n, len(CENTROID_OFFSETS)))
+        return (self._shift + self._scale * z).reshape(n, 3, 2)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: spec_to_dict(s) for k, s in zip(CENTROID_OFFSETS, self.specs)}
+
+
+# ------------------------------------------------------------------------------ wrappers
+_HOOKS = (
+    "set_camera_pose",
+    "set_calibration_length",
+    "set_centroid_offsets",
+    "camera",
+    "mechanism",
+)
+
+
+class _UncertaintyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Applies a list of sources through the env's measurement hooks and reports them."""
+
+    def __init__(self, env: gym.Env, *, pose=None, length=None, centroid=None) -> None:
+        gym.Wrapper.__init__(self, env)
+        base = env.unwrapped
+        missing = [h for h in _HOOKS if not hasattr(base, h)]
+        if missing:
+            raise ValueError(
+                f"{type(self).__name__} needs a FourBarVisionEnv (hooks {list(_HOOKS)}); "
+                f"{type(base).__name__} lacks {missing}"
+            )
+        self._pose: CameraPoseSource | None = pose
+        self._length: CrankLengthSource | None = length
+        self._centroid: CentroidSource | None = centroid
+        if pose is not None:
+            pose.bind(base.camera, base.mechanism)
+        self._base_length_m = float(base.mechanism.crank_length)
+        self._report: dict[str, Any] = {}
+
+    def _sources(self):
+        return [s for s in (self._pose, self._length, self._centroid) if s is not None]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            _check_seed(seed)
+        for source in self._sources():
+            source.seed(seed)
+        base = self.env.unwrapped
+        report: dict[str, Any] = {}
+        if self._pose is not None:
+            pose, offsets, resamples, inside = self._pose.draw()
+            base.set_camera_pose(pose)
+            report.update(camera_offset=offsets, pose_resamples=resamples, pose_in_frame=inside)
+        if self._length is not None:
+            dl_mm = self._length.draw()
+            base.set_calibration_length(self._base_length_m + dl_mm / 1000.0)
+            report["crank_length_error_mm"] = dl_mm
+        self._report = report
+        self._set_centroids()
+        obs, info = self.env.reset(seed=seed, options=options)
+        return obs, self._add_report(info)
+
+    def step(self, action):
+        self._set_centroids()
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, self._add_report(info)
+
+    def _set_centroids(self) -> None:
+        if self._centroid is not None:
+            offsets = self._centroid.draw(1)[0]
+            self.env.unwrapped.set_centroid_offsets(offsets)
+            self._offsets = offsets
+
+    def _add_report(self, info: dict[str, Any]) -> dict[str, Any]:
+        out = info.setdefault("uncertainty", {})
+        for key, value in self._report.items():
+            out[key] = dict(value) if isinstance(value, dict) else value
+        if self._centroid is not None:
+            out["centroid_offsets_px"] = self._offsets.copy()
+        return info
+
+    @property
+    def uncertainty_config(self) -> dict[str, Any]:
+        """The specs of the active sources, JSON-serialisable."""
+        out: dict[str, Any] = {}
+        for source in self._sources():
+            out[source.name] = source.to_dict()
+        return out
+
+
+class CameraPoseUncertainty(_UncertaintyWrapper):
+    """Camera position [mm], roll [deg] and target [mm] deviations, drawn at each reset.
+
+    Deviations are taken around the pose the env has when the wrapper is built (Table 1 for
+    the default env), so they never accumulate over episodes. Defaults: Table 3.
+
+    Arguments:
+        dXc, dYc, dZc: camera position deviations [mm] (specs, see the module docstring).
+        droll: roll deviation [deg] (sign convention: :mod:`vsensor_env.camera`).
+        dXt, dZt: target deviations [mm]; the target stays in the mechanism plane.
+        out_of_frame: ``"resample"`` (default) or ``"keep"``.
+        margin_px: frame margin of the in-frame check [px]; default the marker radius.
+        max_attempts: draws tried per reset before a ``ValueError``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        dXc: SpecLike = TABLE3["dXc"],
+        dYc: SpecLike = TABLE3["dYc"],
+        dZc: SpecLike = TABLE3["dZc"],
+        droll: SpecLike = TABLE3["droll"],
+        dXt: SpecLike = TABLE3["dXt"],
+        dZt: SpecLike = TABLE3["dZt"],
+        *,
+        out_of_frame: str = "resample",
+        margin_px: float | None = None,
+        max_attempts: int = 1000,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt,
+            out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts,
+        )  # fmt: skip
+        specs = dict(dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt)
+        source = CameraPoseSource(
+            specs, out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts
+        )
+        super().__init__(env, pose=source)
+
+
+class CentroidNoise(_UncertaintyWrapper):
+    """Pixel offsets on the detected P0, P1, P2, drawn for every observation.
+
+    ``noise`` is one spec for all six coordinates (default Table 3: 2 px std) or a mapping
+    ``{"du1": ..., "dv3": ...}`` (names of :data:`CENTROID_OFFSETS`; missing ones are off).
+    The offsets go through ``set_centroid_offsets`` before px -> mm, in both observation modes.
+    """
+
+    def __init__(
+        self, env: gym.Env, noise: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"]
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, noise=noise)
+        super().__init__(env, centroid=CentroidSource(noise))
+
+
+class CrankLengthError(_UncertaintyWrapper):
+    """Error dL [mm] of the crank length used by the px -> mm calibration, drawn at reset.
+
+    The calibration assumes ``L + dL``, so every measured point is scaled by ``(L + dL) / L``.
+    Default: Table 3 (0.5 mm std).
+    """
+
+    def __init__(self, env: gym.Env, delta_L_mm: SpecLike = TABLE3["delta_L_mm"]) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, delta_L_mm=delta_L_mm)
+        super().__init__(env, length=CrankLengthSource(delta_L_mm))
+
+
+class MeasurementUncertainty(_UncertaintyWrapper):
+    """All thirteen sources of the paper at once; defaults are Table 3.
+
+    Each argument takes a spec (``Gaussian(std)``, ``Fixed(value)``, a number = std, or
+    ``None``/``"off"``). ``centroid`` may also be a mapping per coordinate (see
+    :class:`CentroidNoise`). Draws equal those of the three single wrappers for the same seed.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        dXc: SpecLike = TABLE3["dXc"],
+        dYc: SpecLike = TABLE3["dYc"],
+        dZc: SpecLike = TABLE3["dZc"],
+        droll: SpecLike = TABLE3["droll"],
+        dXt: SpecLike = TABLE3["dXt"],
+        dZt: SpecLike = TABLE3["dZt"],
+        centroid: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"],
+        delta_L_mm: SpecLike = TABLE3["delta_L_mm"],
+        *,
+        out_of_frame: str = "resample",
+        margin_px: float | None = None,
+        max_attempts: int = 1000,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt, centroid=centroid,
+            delta_L_mm=delta_L_mm, out_of_frame=out_of_frame, margin_px=margin_px,
+            max_attempts=max_attempts,
+        )  # fmt: skip
+        pose = CameraPoseSource(
+            dict(dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt),
+            out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts,
+        )  # fmt: skip
+        super().__init__(
+            env, pose=pose, length=CrankLengthSource(delta_L_mm), centroid=CentroidSource(centroid)
+        )
+
+    @classmethod
+    def paper_test(
+        cls,
+        env: gym.Env,
+        centroid: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"],
+        **kwargs: Any,
+    ) -> MeasurementUncertainty:
+        """Table 5: the paper's fixed test camera offsets and dL, plus per-frame centroid noise."""
+        fixed = {k: Fixed(v) for k, v in TABLE5.items()}
+        return cls(env, centroid=centroid, **{**fixed, **kwargs})
+
+
+def paper_test_kwargs() -> dict[str, Any]:
+    """Keyword arguments of :class:`MeasurementUncertainty` for Table 5 (fixed values)."""
+    return {**{k: Fixed(v) for k, v in TABLE5.items()}, "centroid": TABLE3["centroid"]}
+
+
+#: Named configurations accepted by :func:`make_uncertain_env`.
+PRESETS = ("paper", "paper_test", "none")
+
+
+def make_uncertain_env(
+    uncertainty: str | Mapping[str, Any] | None = "paper", **env_kwargs: Any
+) -> gym.Env:
+    """Entry point of ``FourBarVisionPaper-v0``: a ``FourBarVisionEnv`` with uncertainty.
+
+    Arguments:
+        uncertainty: ``"paper"`` (Table 3, default), ``"paper_test"`` (Table 5 fixed camera and
+            dL, 2 px centroid noise), ``None``/``"none"`` (no wrapper), or a mapping of
+            :class:`MeasurementUncertainty` keyword arguments (missing ones keep Table 3).
+        env_kwargs: passed to :class:`~vsensor_env.env.FourBarVisionEnv`.
+
+    ``gym.make`` adds its usual wrappers (checker, order enforcing, time limit) outside.
+    """
+    from vsensor_env.env import FourBarVisionEnv
+
+    env = FourBarVisionEnv(**env_kwargs)
+    if uncertainty is None or uncertainty == "none":
+        return env
+    if uncertainty == "paper":
+        return MeasurementUncertainty(env)
+    if uncertainty == "paper_test":
+        return MeasurementUncertainty.paper_test(env)
+    if isinstance(uncertainty, Mapping):
+        return MeasurementUncertainty(env, **dict(uncertainty))
+    raise ValueError(
+        f"uncertainty={uncertainty!r} must be one of {PRESETS}, None, or a dict of "
+        "MeasurementUncertainty arguments"
+    )
+
+
+# ----------------------------------------------------------------------- law following
+def law_speed_bounds(
+    law: MotionLaw, start: float = 0.0, horizon_s: float = 3600.0, frame_rate: float = 60.0
+) -> tuple[float, float]:
+    """``(min, max)`` crank speed [rad/s] of a law: exact for constant and step laws, a bound
+    for multi-sines (tightened by sampling when the bound is loose), sampled otherwise."""
+    if isinstance(law, ConstantSpeed):
+        return law.value, law.value
+    if isinstance(law, Steps):  # the cubic STEP never overshoots its levels
+        return min(law.levels), max(law.levels)
+    if isinstance(law, MultiSine):
+        reach = float(np.sum(np.abs(law.amplitudes)))
+        return law.mean - reach, law.mean + reach
+    t = start + np.arange(int(math.ceil(horizon_s * frame_rate)) + 1) / frame_rate
+    v = np.asarray(law.speed(t), dtype=float)
+    return float(v.min()), float(v.max())
+
+
+def follower_speed_commands(
+    law: MotionLaw,
+    time_offset: float,
+    n_steps: int,
+    frame_rate: float,
+    min_crank_speed: float,
+    max_crank_speed: float,
+) -> np.ndarray:
+    """The crank-speed commands [rad/s] that ``n_steps`` steps of :class:`MotionLawFollower`
+    produce inside the env, vectorised (float32 actions and clipping included).
+
+    Used by :mod:`vsensor_env.datasets` to reproduce the env's physics without stepping it.
+    """
+    t = time_offset + np.arange(1, n_steps + 1) / frame_rate
+    speed = np.asarray(law.speed(t), dtype=float)
+    span = max_crank_speed - min_crank_speed
+    # Same arithmetic as env.action_for_speed (float32 action) and env.step (clip, map back).
+    action = (2.0 * (speed - min_crank_speed) / span - 1.0).astype(np.float32).astype(float)
+    action = np.clip(action, -1.0, 1.0)
+    return min_crank_speed + (action + 1.0) * 0.5 * (max_crank_speed - min_crank_speed)
+
+
+class MotionLawFollower(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Runs a crank-speed law as speed actions: the incoming action is ignored.
+
+    At reset the crank starts at ``law.speed(t0)`` (override with ``options["crank_speed"]``);
+    each ``step(action)`` discards ``action`` (pass anything, e.g. ``None``) and commands
+    ``law.speed(t0 + (k + 1) / frame_rate)`` through ``action_for_speed``, so that frame
+    ``k + 1`` ends at the law's speed. ``t0`` is ``time_offset`` or
+    ``reset(options={"time_offset": t0})`` (for running a long law as several episodes).
+    ``info["law_time"]`` [s] and ``info["commanded_speed"]`` [rad/s] are added.
+
+    The env's crank speed ramps linearly between commands over each frame, so the motion is
+    the law sampled at the frame instants and interpolated linearly in between.
+
+    Raises:
+        ValueError: if the env is not speed-controlled, or the law's speed range leaves the
+            env's ``[min_crank_speed, max_crank_speed]`` (actions are clipped to [-1, 1]).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        law: MotionLaw | Any,
+        *,
+        time_offset: float = 0.0,
+        check_horizon_s: float = 3600.0,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, law=law, time_offset=time_offset, check_horizon_s=check_horizon_s
+        )
+        gym.Wrapper.__init__(self, env)
+        base = env.unwrapped
+        if getattr(base, "control", None) != "speed" or not hasattr(base, "action_for_speed"):
+            raise ValueError(
+                f"MotionLawFollower needs a speed-controlled FourBarVisionEnv "
+                f"(control='speed'), got control={getattr(base, 'control', None)!r}"
+            )
+        if not math.isfinite(time_offset):
+            raise ValueError(f"time_offset={time_offset!r} s must be finite")
+        self.law = as_law(law)
+        self.time_offset = float(time_offset)
+        lo, hi = law_speed_bounds(self.law, self.time_offset, check_horizon_s, base.frame_rate)
+        vmin, vmax = base.min_crank_speed, base.max_crank_speed
+        tol = 1e-9 * max(1.0, abs(vmin), abs(vmax))
+        if lo < vmin - tol or hi > vmax + tol:
+            raise ValueError(
+                f"the law's crank speed spans [{lo:.6g}, {hi:.6g}] rad/s, outside the env's "
+                f"speed-command range [{vmin:.6g}, {vmax:.6g}] rad/s (actions are clipped to "
+                "[-1, 1]); build the env with min_crank_speed/max_crank_speed covering the law"
+            )
+        self._t0 = self.time_offset
+        self._k = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        t0 = float(options.pop("time_offset", self.time_offset))
+        if not math.isfinite(t0):
+            raise ValueError(f"time_offset={t0!r} s must be finite")
+        options.setdefault("crank_speed", float(self.law.speed(t0)))
+        self._t0, self._k = t0, 0
+        obs, info = self.env.reset(seed=seed, options=options)
+        info["law_time"] = t0
+        info["commanded_speed"] = options["crank_speed"]
+        return obs, info
+
+    def step(self, action: Any = None):
+        base = self.env.unwrapped
+        t = self._t0 + (self._k + 1) / base.frame_rate
+        speed = float(self.law.speed(t))
+        obs, reward, terminated, truncated, info = self.env.step(base.action_for_speed(speed))
+        self._k += 1
+        info["law_time"] = t
+        info["commanded_speed"] = speed
+        return obs, reward, terminated, truncated, info
