@@ -1,0 +1,84 @@
+"""``vsensor generate``: write the paper's Dataset 1, 2 or 3 to a ``.npz`` file.
+
+Examples::
+
+    vsensor generate --dataset 2 --out data/d2.npz            # 3000 s, Table 3, ~10 s
+    vsensor generate --dataset 3 --out data/d3.npz --seed 1   # 15 s steps law, Table 5
+    vsensor generate --dataset 2 --out d2_px.npz --mode pixels --seconds 60 --workers 2
+
+See :mod:`vsensor_env.datasets` for the contents and the file format.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "generate",
+        help="generate Dataset 1, 2 or 3 of the paper",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--dataset",
+        type=int,
+        choices=(1, 2, 3),
+        required=True,
+        help="1: ideal training, 2: Table 3 uncertainties, 3: Table 5 test",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output file (.npz)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the training law and of every draw (default 0)"
+    )
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help="duration in s (default: the paper's 3000, 3000, 15)",
+    )
+    p.add_argument(
+        "--episode-seconds",
+        type=float,
+        default=None,
+        help="episode length in s (default: 30 for Dataset 2, one episode otherwise)",
+    )
+    p.add_argument(
+        "--workers", type=int, default=1, help="processes to spread the episodes over (default 1)"
+    )
+    p.add_argument(
+        "--mode",
+        choices=("points", "pixels"),
+        default="points",
+        help="points: analytic projection (fast); pixels: render + HSV tracking",
+    )
+    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    from vsensor_env import datasets
+
+    out: Path = args.out
+    if out.exists() and not args.force:
+        raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
+    if args.seed < 0:
+        raise ValueError(f"--seed {args.seed} must be a non-negative integer")
+    start = time.perf_counter()
+    data = datasets.generate(
+        args.dataset, seed=args.seed, seconds=args.seconds, episode_seconds=args.episode_seconds,
+        mode=args.mode, workers=args.workers, progress=not args.no_progress,
+    )  # fmt: skip
+    generated = time.perf_counter() - start
+    datasets.save(out, data)
+    meta = data["metadata"]
+    size_mb = out.stat().st_size / 1e6
+    print(
+        f"wrote {out}: dataset {meta['dataset']}, {meta['frames']} frames, "
+        f"{meta['episodes']} episode(s), mode {args.mode}, seed {args.seed}; "
+        f"generated in {generated:.1f} s, {size_mb:.1f} MB"
+    )
+    return 0
