@@ -139,6 +139,18 @@ def default_storage(out: str | os.PathLike) -> str:
     return str(out.with_name(out.stem + ".optuna-journal.log"))
 
 
+def rdb_url(url: str) -> str:
+    """``postgresql://`` made explicit about its driver: SQLAlchemy >= 2.1 means psycopg 3 by a
+    bare ``postgresql://``, while the project installs psycopg2(-binary); use whichever exists."""
+    import importlib.util
+
+    scheme, sep, rest = url.partition("://")
+    if scheme in ("postgresql", "postgres"):
+        driver = "psycopg" if importlib.util.find_spec("psycopg") else "psycopg2"
+        return f"postgresql+{driver}://{rest}"
+    return url
+
+
 def make_storage(spec: str) -> Any:
     """An Optuna storage from a URL (RDB) or a file path (journal file)."""
     import optuna
@@ -148,7 +160,7 @@ def make_storage(spec: str) -> Any:
         if spec.startswith("sqlite"):
             # sqlite under several processes: wait for locks instead of failing at once
             return optuna.storages.RDBStorage(spec, engine_kwargs={"connect_args": {"timeout": 60}})
-        return optuna.storages.RDBStorage(spec, engine_kwargs={"pool_pre_ping": True})
+        return optuna.storages.RDBStorage(rdb_url(spec), engine_kwargs={"pool_pre_ping": True})
     path = Path(spec)
     path.parent.mkdir(parents=True, exist_ok=True)
     return JournalStorage(JournalFileBackend(str(path)))

@@ -1,0 +1,104 @@
+"""Distributed tuning: two worker processes on one study in a real PostgreSQL server.
+
+Uses ``VSENSOR_TEST_POSTGRES_URL`` (exported by ``.ci/postgres``); if it is unset, tries to
+start a throw-away server itself; skips only if neither works.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import optuna
+import pytest
+
+from zoo.synthetic import synthetic_windows
+from zoo.tuning import SearchSpace, TuneConfig, run_study
+
+pytestmark = pytest.mark.postgres
+
+
+def _pg_bin() -> Path | None:
+    candidates = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"))
+    if candidates:
+        return candidates[-1].parent
+    found = shutil.which("initdb")
+    return Path(found).parent if found else None
+
+
+def _start_server() -> tuple[str, callable] | None:
+    bindir = _pg_bin()
+    if bindir is None:
+        return None
+    root = os.geteuid() == 0
+    as_owner = ["runuser", "-u", "postgres", "--"] if root else []
+    tmp = Path(tempfile.mkdtemp(prefix="vsensor-pg-test."))
+    if root:
+        shutil.chown(tmp, "postgres", "postgres")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+
+    def run(*cmd: str) -> None:
+        subprocess.run([*as_owner, *cmd], check=True, capture_output=True, timeout=60)
+
+    def stop() -> None:
+        subprocess.run(
+            [*as_owner, str(bindir / "pg_ctl"), "-D", str(tmp / "data"), "-m", "immediate", "stop"],
+            capture_output=True,
+        )
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    try:
+        run(str(bindir / "initdb"), "-D", str(tmp / "data"), "-U", "postgres", "-A", "trust",
+            "--no-sync")  # fmt: skip
+        opts = f"-c listen_addresses=127.0.0.1 -p {port} -k {tmp} -c fsync=off"
+        run(str(bindir / "pg_ctl"), "-D", str(tmp / "data"), "-l", str(tmp / "log"), "-w",
+            "-o", opts, "start")  # fmt: skip
+        run(str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "vt")
+    except (subprocess.SubprocessError, OSError):
+        stop()
+        return None
+    return f"postgresql://postgres@127.0.0.1:{port}/vt", stop
+
+
+@pytest.fixture(scope="module")
+def postgres_url() -> Iterator[str]:
+    url = os.environ.get("VSENSOR_TEST_POSTGRES_URL")
+    if url:
+        yield url
+        return
+    started = _start_server()
+    if started is None:
+        pytest.skip(
+            "no PostgreSQL: VSENSOR_TEST_POSTGRES_URL is unset and no server could be started "
+            "(run `source .ci/postgres` as root, or install postgresql)"
+        )
+    url, stop = started
+    try:
+        yield url
+    finally:
+        stop()
+
+
+def test_two_workers_share_one_study_in_postgres(postgres_url: str) -> None:
+    X, y = synthetic_windows(n_frames=600, window=5, n_episodes=1, seed=5)
+    name = f"pg-{uuid.uuid4().hex[:8]}"  # a reused CI database must not resume an old study
+    cfg = TuneConfig(
+        model="mlp", X=X, y=y, storage=postgres_url, study_name=name,
+        space=SearchSpace(batch_size=(32, 64), lr=(1e-3, 1e-2), n_layers=(1, 2), n_neurons=(8, 16)),
+        fixed_params={"max_epochs": 3, "patience": 3}, n_startup_trials=2, threads=1, k=2,
+    )  # fmt: skip
+    study = run_study(cfg, n_trials=2, workers=2)  # one trial per worker process
+    assert len(study.trials) == 2
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    pids = {t.user_attrs["worker_pid"] for t in study.trials}
+    assert len(pids) == 2 and os.getpid() not in pids  # two separate worker processes
+    # resuming from another "machine" (a fresh storage object) continues the count
+    assert len(run_study(cfg, n_trials=1).trials) == 3
