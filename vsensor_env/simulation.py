@@ -2,9 +2,9 @@
 
 The crank is driven in one of two ways:
 
-* ``control="speed"``: the crank is a kinematic body whose angular velocity is prescribed at every
-  substep, so it follows a motion law exactly (the paper imposes a motion law on the crank). The
-  coupler and rocker are dynamic bodies held by pymunk pivot joints.
+* ``control="speed"``: the crank is a kinematic body that follows a motion law exactly (the paper
+  imposes a motion law on the crank). The coupler and rocker are dynamic bodies held by pymunk
+  pivot joints.
 * ``control="torque"``: the crank is a dynamic body pinned to the ground at A, and a motor torque
   is applied to it; this is the mode for reinforcement learning.
 
@@ -13,13 +13,29 @@ from pymunk's own dynamics: each dynamic body's velocity before and after the la
 its linear and angular acceleration, and the same 9 Newton-Euler equations as the closed form
 (:func:`vsensor_env.dynamics.solve_newton_euler`) are solved with those accelerations and the
 bodies' own lever arms. The crank's acceleration is the prescribed one (speed control) or its own
-velocity change (torque control). Forces are sampled at the frame instant, not averaged over the
-frame.
+velocity change (torque control). Forces are sampled at the frame instant, not averaged.
 
-Fidelity settings (measured with ``vsensor bench physics``): ``error_bias=0`` makes pymunk remove
-the whole joint error at every substep (its default leaves joints drifting by about a millimetre);
-20 substeps of 60 Hz keep the loop-closure error below 0.01 mm, and 10 solver iterations converge
-the three pivot joints. The substep length is constant, because pymunk's warm start assumes it.
+Time staggering. pymunk moves the bodies with their current velocities first and then solves the
+joints for the new velocities (symplectic Euler). After a substep the positions belong to its end
+instant and the velocities to half a substep later, so the velocity change over the last substep
+is the acceleration at the frame instant, and the torque-mode crank speed is reported as the mean
+of its speeds before and after the last substep.
+
+Kinematic crank. Its reference point is the joint P1 and it is placed exactly on the circle about
+A before every substep, with the velocity of the chord it will travel in the *next* substep. The
+joint solve hands that chord velocity to the coupler, so the coupler's end of P1 travels the same
+chord instead of the tangent: this removes the crank's centripetal term (a w^2) from the joint
+drift, which otherwise dominates the loop-closure error. What remains is the coupler's and
+rocker's own rotation over a substep, ``h^2 w^2 r / 2``.
+
+Fidelity settings (``vsensor bench physics``): ``error_bias=0`` makes pymunk remove the whole joint
+error at every substep; 20 substeps of a 60 Hz frame and 10 solver iterations keep the
+reactions within 0.01 % RMS of the closed form and the joints within 0.01 mm up to 3 rev/s. The
+substep length is constant, because pymunk's warm start assumes it.
+
+Speed. The per-substep calls go straight to pymunk's C functions (``pymunk._chipmunk_cffi.lib``):
+``Space.step`` and the property setters only add Python bookkeeping this model does not use
+(no shapes, callbacks or additions during a step), and skipping them halves the frame time.
 """
 
 from __future__ import annotations
@@ -29,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pymunk
+from pymunk._chipmunk_cffi import lib as _cp
 
 from vsensor_env.dynamics import kinematics, solve_newton_euler
 from vsensor_env.mechanism import FourBarMechanism
@@ -37,6 +54,12 @@ from vsensor_env.motion import MotionLaw
 CONTROLS = ("speed", "torque")
 #: Frames of a motion law evaluated per vectorised call (amortises numpy overhead).
 _LAW_BLOCK = 128
+
+
+class SimulationUsageError(ValueError, RuntimeError):
+    """A simulation used out of order (before :meth:`FourBarSimulation.reset`) or with the wrong
+    control method. A ``ValueError`` for the command line, and a ``RuntimeError`` for callers
+    that treat misuse as a state error."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,22 +106,34 @@ class FourBarSimulation:
         error_bias: pymunk joint error left after one second; 0 corrects it fully each step.
         control: ``"speed"`` (kinematic crank following a speed law) or ``"torque"``.
 
-    The physics is built afresh by :meth:`reset`, which must be called first.
+    The physics is built afresh by :meth:`reset`, which must be called first. Stepping before
+    it, or with the method of the other control mode, raises :class:`SimulationUsageError`.
     """
 
-    def __init__(self, mechanism: FourBarMechanism | None = None, *, frame_rate: float = 60.0,
-                 substeps: int = 20, iterations: int = 10, error_bias: float = 0.0,
-                 control: str = "speed") -> None:
+    def __init__(
+        self,
+        mechanism: FourBarMechanism | None = None,
+        *,
+        frame_rate: float = 60.0,
+        substeps: int = 20,
+        iterations: int = 10,
+        error_bias: float = 0.0,
+        control: str = "speed",
+    ) -> None:
         self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
         if not isinstance(self.mechanism, FourBarMechanism):
             raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
         frame_rate = _finite("frame_rate", frame_rate)
         if frame_rate <= 0:
             raise ValueError(f"frame_rate={frame_rate} Hz must be positive")
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"substeps={substeps!r} must be a positive integer")
-        if int(iterations) != iterations or iterations < 1:
-            raise ValueError(f"iterations={iterations!r} must be a positive integer")
+        for name, value in (("substeps", substeps), ("iterations", iterations)):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, np.integer, float))
+                or value != int(value)
+                or value < 1
+            ):
+                raise ValueError(f"{name}={value!r} must be a positive integer")
         error_bias = _finite("error_bias", error_bias)
         if not 0.0 <= error_bias <= 1.0:
             raise ValueError(f"error_bias={error_bias} must lie in [0, 1]")
@@ -114,23 +149,43 @@ class FourBarSimulation:
         self._space: pymunk.Space | None = None
         self._state: FrameState | None = None
         self._law: MotionLaw | None = None
-        self._law_cache: tuple[int, list, list, list] | None = None
+        self._law_cache: tuple | None = None
+
+        # Body-local anchor abscissae [m] (every anchor lies on its link's x axis), constant.
+        m = self.mechanism
+        a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+        f1, f2, f3 = m.com_fractions
+        self._k_p1, self._k_p2 = -f2 * c, (1.0 - f2) * c  # coupler, from its centre of mass
+        self._r_p2, self._r_b = (1.0 - f3) * r, -f3 * r  # rocker, from its centre of mass
+        self._c_a, self._c_p1 = -f1 * a, (1.0 - f1) * a  # dynamic crank, from its centre
 
     # ------------------------------------------------------------------ building
-    def reset(self, crank_angle: float = 0.0, crank_speed: float = 0.0,
-              crank_acceleration: float = 0.0) -> FrameState:
+    def reset(
+        self, crank_angle: float = 0.0, crank_speed: float = 0.0, crank_acceleration: float = 0.0
+    ) -> FrameState:
         """Build a fresh pymunk space with the linkage assembled at the given crank state.
 
-        The dynamic bodies start with the velocities that the crank state implies, so no
-        transient is excited. Time restarts at 0.
+        The dynamic bodies start with the velocities that the crank state implies (in speed
+        mode half a substep ahead, as pymunk's integrator expects), so no transient is excited.
+        In torque mode ``crank_acceleration`` only sets the reported initial state. Time
+        restarts at 0.
         """
         angle = _finite("crank_angle", crank_angle)
         speed = _finite("crank_speed", crank_speed)
         accel = _finite("crank_acceleration", crank_acceleration)
         m = self.mechanism
-        a, c, r = m.crank_length, m.coupler_length, m.rocker_length
-        f1, f2, f3 = m.com_fractions
+        a = m.crank_length
+        h = self.dt
         kin = kinematics(m, angle, speed, accel)
+        if self.control == "speed":
+            # Velocities half a substep ahead of the positions (see the module notes).
+            half = kinematics(
+                m, angle + 0.5 * h * speed + 0.125 * h * h * accel, speed + 0.5 * h * accel, accel
+            )
+        else:
+            # The torque, and so the acceleration, is unknown until the first step: staggering
+            # with a guessed acceleration would put the mechanism on another energy level.
+            half = kin
 
         space = pymunk.Space()
         space.gravity = m.gravity
@@ -138,59 +193,69 @@ class FourBarSimulation:
 
         if self.control == "speed":
             crank = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-            crank.position = m.pivot_a
+            # Reference point at P1: the crank's only joint is at its origin (module notes).
+            crank.position = (a * math.cos(angle), a * math.sin(angle))
             crank.angle = angle
             crank.angular_velocity = speed
-            self._crank_a_local = (0.0, 0.0)
-            self._crank_p1_local = (a, 0.0)
+            crank_p1_local = (0.0, 0.0)
         else:
             crank = pymunk.Body(m.masses[0], m.inertias[0])
             crank.position = tuple(kin.com_pos[0])
             crank.angle = angle
-            crank.velocity = tuple(kin.com_vel[0])
-            crank.angular_velocity = speed
-            self._crank_a_local = (-f1 * a, 0.0)
-            self._crank_p1_local = ((1.0 - f1) * a, 0.0)
+            crank.velocity = tuple(half.com_vel[0])
+            crank.angular_velocity = float(half.crank_speed)
+            crank_p1_local = (self._c_p1, 0.0)
         coupler = pymunk.Body(m.masses[1], m.inertias[1])
         coupler.position = tuple(kin.com_pos[1])
         coupler.angle = float(kin.coupler_angle)
-        coupler.velocity = tuple(kin.com_vel[1])
-        coupler.angular_velocity = float(kin.coupler_speed)
+        coupler.velocity = tuple(half.com_vel[1])
+        coupler.angular_velocity = float(half.coupler_speed)
         rocker = pymunk.Body(m.masses[2], m.inertias[2])
         rocker.position = tuple(kin.com_pos[2])
         rocker.angle = float(kin.rocker_angle)
-        rocker.velocity = tuple(kin.com_vel[2])
-        rocker.angular_velocity = float(kin.rocker_speed)
+        rocker.velocity = tuple(half.com_vel[2])
+        rocker.angular_velocity = float(half.rocker_speed)
 
-        self._coupler_p1_local = (-f2 * c, 0.0)
-        self._coupler_p2_local = ((1.0 - f2) * c, 0.0)
-        self._rocker_p2_local = ((1.0 - f3) * r, 0.0)
-        self._rocker_b_local = (-f3 * r, 0.0)
         joints = [
-            pymunk.PivotJoint(crank, coupler, self._crank_p1_local, self._coupler_p1_local),
-            pymunk.PivotJoint(coupler, rocker, self._coupler_p2_local, self._rocker_p2_local),
-            pymunk.PivotJoint(space.static_body, rocker, m.pivot_b, self._rocker_b_local),
+            pymunk.PivotJoint(crank, coupler, crank_p1_local, (self._k_p1, 0.0)),
+            pymunk.PivotJoint(coupler, rocker, (self._k_p2, 0.0), (self._r_p2, 0.0)),
+            pymunk.PivotJoint(space.static_body, rocker, m.pivot_b, (self._r_b, 0.0)),
         ]
         if self.control == "torque":
-            joints.append(pymunk.PivotJoint(space.static_body, crank, m.pivot_a,
-                                            self._crank_a_local))
+            joints.append(pymunk.PivotJoint(space.static_body, crank, m.pivot_a, (self._c_a, 0.0)))
         for joint in joints:
             joint.error_bias = self.error_bias
         space.add(crank, coupler, rocker, *joints)
 
         self._space, self._crank, self._coupler, self._rocker = space, crank, coupler, rocker
-        self._time = 0.0
+        self._cp_space = space._space
+        self._cp_crank, self._cp_coupler, self._cp_rocker = crank._body, coupler._body, rocker._body
         self._frame = 0
+        self._theta = angle  # speed mode: the crank angle at the frame instant [rad]
         self._speed = speed
+        self._accel = accel
         self._law = None
         self._law_cache = None
+        if self.control == "speed":
+            # The first substep's chord needs the speed half a substep in: assume the state's
+            # acceleration holds until the first command says otherwise.
+            self._place_crank(angle, speed + 0.5 * h * accel)
         # Accelerations at t=0 come from the closed form: no pymunk step has happened yet.
         acc = kin.com_acc
         self._state = self._make_state(
-            ((float(acc[0, 0]), float(acc[0, 1])), (float(acc[1, 0]), float(acc[1, 1])),
-             (float(acc[2, 0]), float(acc[2, 1]))),
-            (accel, float(kin.coupler_acceleration), float(kin.rocker_acceleration)),
-            angle, speed, accel, applied_torque=None,
+            float(acc[0, 0]),
+            float(acc[0, 1]),
+            float(acc[1, 0]),
+            float(acc[1, 1]),
+            float(acc[2, 0]),
+            float(acc[2, 1]),
+            accel,
+            float(kin.coupler_acceleration),
+            float(kin.rocker_acceleration),
+            angle,
+            speed,
+            accel,
+            None,
         )
         return self._state
 
@@ -199,7 +264,7 @@ class FourBarSimulation:
     def state(self) -> FrameState:
         """The state at the current frame instant."""
         if self._state is None:
-            raise RuntimeError("call reset() before using the simulation")
+            raise SimulationUsageError("call reset() before using the simulation")
         return self._state
 
     @property
@@ -214,7 +279,7 @@ class FourBarSimulation:
     @property
     def space(self) -> pymunk.Space:
         if self._space is None:
-            raise RuntimeError("call reset() before using the simulation")
+            raise SimulationUsageError("call reset() before using the simulation")
         return self._space
 
     # ------------------------------------------------------------------ stepping
@@ -227,161 +292,267 @@ class FourBarSimulation:
         """
         self._require("speed")
         target = _finite("target_speed", target_speed)
-        start = self._speed
-        n = self.substeps
-        step = (target - start) / n
-        speeds = [start + step * (k + 0.5) for k in range(n)]
-        return self._advance_kinematic(speeds, target, (target - start) * self.frame_rate)
+        start, n, h = self._speed, self.substeps, self.dt
+        inc = (target - start) / n
+        # Boundary angles of a linear ramp, theta_j = theta_0 + h (start j + inc j^2 / 2), for
+        # j = 1..n+1; the last one extrapolates the ramp for the next chord (see _run_crank).
+        th0, a = self._theta, self.mechanism.crank_length
+        cos, sin = math.cos, math.sin
+        pts = []
+        for j in range(1, n + 2):
+            th = th0 + h * j * (start + 0.5 * inc * j)
+            pts.append((a * cos(th), a * sin(th)))
+        theta_end = th0 + h * n * (start + 0.5 * inc * n)
+        self._law_cache = None  # a law's precomputed angles assume it drove the crank
+        return self._run_crank(
+            _chords(pts, h), theta_end, target, (target - start) * self.frame_rate
+        )
 
     def step_law(self, law: MotionLaw) -> FrameState:
         """Advance one frame with the crank following ``law`` exactly.
 
-        The kinematic crank turns at the law's speed at each substep midpoint, which integrates
-        the angle to second order; the reported speed and acceleration are the law's values at
-        the frame instant. Laws are evaluated in vectorised blocks of frames for speed.
+        The crank angle integrates the law's speed at the substep midpoints (second order); the
+        reported speed and acceleration are the law's values at the frame instant. Laws are
+        evaluated in vectorised blocks of frames for speed.
         """
         self._require("speed")
-        speeds, end_speed, end_acc = self._law_samples(law)
-        return self._advance_kinematic(speeds, end_speed, end_acc)
+        plan, theta_end, end_speed, end_acc = self._law_plan(law)
+        return self._run_crank(plan, theta_end, end_speed, end_acc)
 
     def step_torque(self, torque: float) -> FrameState:
-        """Advance one frame with a constant motor torque [N m] on the crank (``torque`` mode)."""
+        """Advance one frame with a constant motor torque [N m] on the crank (``torque`` mode).
+
+        The reported crank acceleration is the crank's own velocity change over the last
+        substep, and its speed the mean of the speeds around that substep (the frame instant).
+        """
         self._require("torque")
         torque = _finite("torque", torque)
-        crank, coupler, rocker, space, dt = (self._crank, self._coupler, self._rocker,
-                                             self._space, self.dt)
+        sp, h, step, set_torque = self._cp_space, self.dt, _cp.cpSpaceStep, _cp.cpBodySetTorque
+        cb, kb, rb = self._cp_crank, self._cp_coupler, self._cp_rocker
+        get_v, get_w = _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
         for _ in range(self.substeps - 1):
-            crank.torque = torque
-            space.step(dt)
-        v1, w1 = crank.velocity, crank.angular_velocity
-        v2, w2 = coupler.velocity, coupler.angular_velocity
-        v3, w3 = rocker.velocity, rocker.angular_velocity
-        crank.torque = torque
-        space.step(dt)
+            set_torque(cb, torque)  # pymunk clears body torques after every step
+            step(sp, h)
+        v1, w1 = get_v(cb), get_w(cb)
+        v2, w2 = get_v(kb), get_w(kb)
+        v3, w3 = get_v(rb), get_w(rb)
+        set_torque(cb, torque)
+        step(sp, h)
         self._frame += 1
-        nv1, nw1 = crank.velocity, crank.angular_velocity
-        nv2, nv3 = coupler.velocity, rocker.velocity
-        com_acc = (((nv1.x - v1.x) / dt, (nv1.y - v1.y) / dt),
-                   ((nv2.x - v2.x) / dt, (nv2.y - v2.y) / dt),
-                   ((nv3.x - v3.x) / dt, (nv3.y - v3.y) / dt))
-        alphas = ((nw1 - w1) / dt, (coupler.angular_velocity - w2) / dt,
-                  (rocker.angular_velocity - w3) / dt)
-        self._speed = nw1
-        self._state = self._make_state(com_acc, alphas, crank.angle, nw1, alphas[0],
-                                       applied_torque=torque)
+        nv1, nw1 = get_v(cb), get_w(cb)
+        nv2, nv3 = get_v(kb), get_v(rb)
+        al1 = (nw1 - w1) / h
+        speed = 0.5 * (w1 + nw1)
+        self._speed, self._accel = speed, al1
+        self._state = self._make_state(
+            (nv1.x - v1.x) / h,
+            (nv1.y - v1.y) / h,
+            (nv2.x - v2.x) / h,
+            (nv2.y - v2.y) / h,
+            (nv3.x - v3.x) / h,
+            (nv3.y - v3.y) / h,
+            al1,
+            (get_w(kb) - w2) / h,
+            (get_w(rb) - w3) / h,
+            _cp.cpBodyGetAngle(cb),
+            speed,
+            al1,
+            torque,
+        )
         return self._state
 
     # ------------------------------------------------------------------ internals
     def _require(self, control: str) -> None:
         if self._space is None:
-            raise RuntimeError("call reset() before stepping the simulation")
+            raise SimulationUsageError("call reset() before stepping the simulation")
         if self.control != control:
             method = {"speed": "step_speed()/step_law()", "torque": "step_torque()"}[self.control]
-            raise RuntimeError(
+            raise SimulationUsageError(
                 f"this simulation has control={self.control!r}; use {method}, or build it with "
                 f"control={control!r}"
             )
 
-    def _law_samples(self, law: MotionLaw) -> tuple[list, float, float]:
+    def _place_crank(self, theta: float, next_speed: float) -> None:
+        """Put the kinematic crank's P1 on the circle at ``theta`` with the chord velocity of a
+        substep at ``next_speed``; used at reset, before any plan exists."""
+        a, h = self.mechanism.crank_length, self.dt
+        nxt = theta + h * next_speed
+        p = (a * math.cos(theta), a * math.sin(theta))
+        q = (a * math.cos(nxt), a * math.sin(nxt))
+        v = ((q[0] - p[0]) / h, (q[1] - p[1]) / h)
+        _cp.cpBodySetPosition(self._cp_crank, p)
+        _cp.cpBodySetVelocity(self._cp_crank, v)
+
+    def _law_plan(self, law: MotionLaw) -> tuple[list, float, float, float]:
         frame = self._frame
         cache = self._law_cache
         if law is not self._law or cache is None or not (cache[0] <= frame < cache[0] + _LAW_BLOCK):
-            n = self.substeps
-            frames = frame + np.arange(_LAW_BLOCK)
-            t_mid = (frames[:, None] * n + np.arange(n) + 0.5) * self.dt
-            t_end = (frames + 1) * self.frame_dt
-            mid = np.asarray(law.speed(t_mid.ravel()), dtype=float).reshape(_LAW_BLOCK, n)
-            end_speed = np.asarray(law.speed(t_end), dtype=float)
-            end_acc = np.asarray(law.acceleration(t_end), dtype=float)
-            if not (np.all(np.isfinite(mid)) and np.all(np.isfinite(end_speed))
-                    and np.all(np.isfinite(end_acc))):
-                raise ValueError(
-                    f"motion law {law!r} returned a non-finite speed or acceleration between "
-                    f"t={frame * self.frame_dt:.4f} s and t={t_end[-1]:.4f} s"
-                )
-            cache = (frame, mid.tolist(), end_speed.tolist(), end_acc.tolist())
+            cache = self._build_law_block(law, frame)
             self._law, self._law_cache = law, cache
         i = frame - cache[0]
-        return cache[1][i], cache[2][i], cache[3][i]
+        return cache[1][i], cache[2][i], cache[3][i], cache[4][i]
 
-    def _advance_kinematic(self, speeds: list, end_speed: float, end_acc: float) -> FrameState:
-        crank, coupler, rocker, space, dt = (self._crank, self._coupler, self._rocker,
-                                             self._space, self.dt)
-        for w in speeds[:-1]:
-            crank.angular_velocity = w
-            space.step(dt)
-        v2, w2 = coupler.velocity, coupler.angular_velocity
-        v3, w3 = rocker.velocity, rocker.angular_velocity
-        crank.angular_velocity = speeds[-1]
-        space.step(dt)
+    def _build_law_block(self, law: MotionLaw, frame: int) -> tuple:
+        """Crank placements for ``_LAW_BLOCK`` frames of ``law`` from the current angle."""
+        n, h, a, nb = self.substeps, self.dt, self.mechanism.crank_length, _LAW_BLOCK
+        # Substep midpoints of the block plus one (the chord after the block's last substep).
+        t_mid = (frame * n + np.arange(nb * n + 1) + 0.5) * h
+        mid = np.asarray(law.speed(t_mid), dtype=float)
+        t_end = (frame + 1 + np.arange(nb)) * self.frame_dt
+        end_speed = np.asarray(law.speed(t_end), dtype=float)
+        end_acc = np.asarray(law.acceleration(t_end), dtype=float)
+        if not (
+            np.all(np.isfinite(mid))
+            and np.all(np.isfinite(end_speed))
+            and np.all(np.isfinite(end_acc))
+        ):
+            raise ValueError(
+                f"motion law {law!r} returned a non-finite speed or acceleration between "
+                f"t={frame * self.frame_dt:.4f} s and t={t_end[-1]:.4f} s"
+            )
+        theta = self._theta + np.concatenate(([0.0], np.cumsum(h * mid)))  # boundaries 0..nb*n+1
+        px, py = a * np.cos(theta), a * np.sin(theta)
+        # Substep j: set P1 to 2 P(j+1) - P(j+2), velocity (P(j+2) - P(j+1)) / h.
+        vx, vy = (px[2:] - px[1:-1]) / h, (py[2:] - py[1:-1]) / h
+        sx, sy = px[1:-1] - h * vx, py[1:-1] - h * vy
+        pos = list(zip(sx.tolist(), sy.tolist()))
+        vel = list(zip(vx.tolist(), vy.tolist()))
+        plans = [(pos[k * n : (k + 1) * n], vel[k * n : (k + 1) * n]) for k in range(nb)]
+        theta_end = theta[n::n][:nb].tolist()
+        return frame, plans, theta_end, end_speed.tolist(), end_acc.tolist()
+
+    def _run_crank(
+        self, plan: tuple[list, list], theta_end: float, end_speed: float, end_acc: float
+    ) -> FrameState:
+        """Step one frame with the kinematic crank placed per ``plan``: lists of positions and
+        velocities, one per substep, where position + h velocity is the exact P1 at the
+        substep's end and velocity is the chord of the following substep."""
+        sp, h, step = self._cp_space, self.dt, _cp.cpSpaceStep
+        cb, kb, rb = self._cp_crank, self._cp_coupler, self._cp_rocker
+        set_p, set_v = _cp.cpBodySetPosition, _cp.cpBodySetVelocity
+        get_v, get_w = _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
+        pos, vel = plan
+        last = len(pos) - 1
+        for p, v in zip(pos[:last], vel[:last]):
+            set_p(cb, p)
+            set_v(cb, v)
+            step(sp, h)
+        v2, w2 = get_v(kb), get_w(kb)
+        v3, w3 = get_v(rb), get_w(rb)
+        set_p(cb, pos[last])
+        set_v(cb, vel[last])
+        step(sp, h)
+        # The crank's rotation does not act on its joint (at its origin); keep it in step for
+        # anyone who draws the pymunk space.
+        _cp.cpBodySetAngle(cb, theta_end)
+        _cp.cpBodySetAngularVelocity(cb, end_speed)
         self._frame += 1
-        nv2, nv3 = coupler.velocity, rocker.velocity
-        angle = crank.angle
-        m = self.mechanism
-        f1a = m.com_fractions[0] * m.crank_length
-        ct, st = math.cos(angle), math.sin(angle)
+        self._theta, self._speed, self._accel = theta_end, end_speed, end_acc
+        nv2, nv3 = get_v(kb), get_v(rb)
+        f1a = self.mechanism.com_fractions[0] * self.mechanism.crank_length
+        ct, st = math.cos(theta_end), math.sin(theta_end)
         w = end_speed
-        com_acc = ((f1a * (-end_acc * st - w * w * ct), f1a * (end_acc * ct - w * w * st)),
-                   ((nv2.x - v2.x) / dt, (nv2.y - v2.y) / dt),
-                   ((nv3.x - v3.x) / dt, (nv3.y - v3.y) / dt))
-        alphas = (end_acc, (coupler.angular_velocity - w2) / dt,
-                  (rocker.angular_velocity - w3) / dt)
-        self._speed = end_speed
-        self._state = self._make_state(com_acc, alphas, angle, end_speed, end_acc,
-                                       applied_torque=None)
+        self._state = self._make_state(
+            f1a * (-end_acc * st - w * w * ct),
+            f1a * (end_acc * ct - w * w * st),
+            (nv2.x - v2.x) / h,
+            (nv2.y - v2.y) / h,
+            (nv3.x - v3.x) / h,
+            (nv3.y - v3.y) / h,
+            end_acc,
+            (get_w(kb) - w2) / h,
+            (get_w(rb) - w3) / h,
+            theta_end,
+            end_speed,
+            end_acc,
+            None,
+        )
         return self._state
 
-    def _make_state(self, com_acc, alphas, angle, speed, accel, applied_torque) -> FrameState:
+    def _make_state(
+        self, a1x, a1y, a2x, a2y, a3x, a3y, al1, al2, al3, angle, speed, accel, applied_torque
+    ) -> FrameState:
         m = self.mechanism
-        crank, coupler, rocker = self._crank, self._coupler, self._rocker
-        cc, cr, rr = crank.position, coupler.position, rocker.position
-        # World positions of every anchor, from each body's own pose.
-        ca = crank.local_to_world(self._crank_a_local)
-        cp1 = crank.local_to_world(self._crank_p1_local)
-        kp1 = coupler.local_to_world(self._coupler_p1_local)
-        kp2 = coupler.local_to_world(self._coupler_p2_local)
-        rp2 = rocker.local_to_world(self._rocker_p2_local)
-        rb = rocker.local_to_world(self._rocker_b_local)
+        get_p, get_a = _cp.cpBodyGetPosition, _cp.cpBodyGetAngle
+        cos, sin, hypot = math.cos, math.sin, math.hypot
+        # World anchors from each body's own pose: anchor = position + x_local (cos, sin).
+        kp, kth = get_p(self._cp_coupler), get_a(self._cp_coupler)
+        rp, rth = get_p(self._cp_rocker), get_a(self._cp_rocker)
+        kc, ks, rc, rs = cos(kth), sin(kth), cos(rth), sin(rth)
+        k1x, k1y = self._k_p1 * kc, self._k_p1 * ks  # coupler P1 arm
+        k2x, k2y = self._k_p2 * kc, self._k_p2 * ks  # coupler P2 arm
+        r2x, r2y = self._r_p2 * rc, self._r_p2 * rs  # rocker P2 arm
+        rbx, rby = self._r_b * rc, self._r_b * rs  # rocker B arm
+        cp = get_p(self._cp_crank)
+        cth = get_a(self._cp_crank)
+        cc, cs = cos(cth), sin(cth)
         if self.control == "speed":
-            # The kinematic crank's reference point is A; its centre of mass is along the link.
-            f1 = m.com_fractions[0]
-            c1x, c1y = ca.x + f1 * (cp1.x - ca.x), ca.y + f1 * (cp1.y - ca.y)
+            # Reference point P1; A is a crank length behind it, the centre a fraction along.
+            a, f1 = m.crank_length, m.com_fractions[0]
+            p1x, p1y = cp.x, cp.y
+            ax, ay = p1x - a * cc, p1y - a * cs
+            cax, cay = -f1 * a * cc, -f1 * a * cs  # crank A arm
+            c1x, c1y = (1.0 - f1) * a * cc, (1.0 - f1) * a * cs  # crank P1 arm
         else:
-            c1x, c1y = cc.x, cc.y
+            cax, cay = self._c_a * cc, self._c_a * cs
+            c1x, c1y = self._c_p1 * cc, self._c_p1 * cs
+            ax, ay = cp.x + cax, cp.y + cay
+            p1x, p1y = cp.x + c1x, cp.y + c1y
         arms = {
-            "crank_a": (ca.x - c1x, ca.y - c1y),
-            "crank_p1": (cp1.x - c1x, cp1.y - c1y),
-            "coupler_p1": (kp1.x - cr.x, kp1.y - cr.y),
-            "coupler_p2": (kp2.x - cr.x, kp2.y - cr.y),
-            "rocker_p2": (rp2.x - rr.x, rp2.y - rr.y),
-            "rocker_b": (rb.x - rr.x, rb.y - rr.y),
+            "crank_a": (cax, cay),
+            "crank_p1": (c1x, c1y),
+            "coupler_p1": (k1x, k1y),
+            "coupler_p2": (k2x, k2y),
+            "rocker_p2": (r2x, r2y),
+            "rocker_b": (rbx, rby),
         }
-        fa, f12, f23, fb, tau = solve_newton_euler(m, arms, com_acc, alphas)
-        ax_, ay_ = m.pivot_a
+        fa, f12, f23, fb, tau = solve_newton_euler(
+            m, arms, ((a1x, a1y), (a2x, a2y), (a3x, a3y)), (al1, al2, al3)
+        )
+        q1x, q1y = kp.x + k1x, kp.y + k1y  # coupler's end of P1
+        q2x, q2y = kp.x + k2x, kp.y + k2y  # coupler's end of P2
+        s2x, s2y = rp.x + r2x, rp.y + r2y  # rocker's end of P2
         bx, by = m.pivot_b
         loop = max(
-            math.hypot(cp1.x - kp1.x, cp1.y - kp1.y),
-            math.hypot(kp2.x - rp2.x, kp2.y - rp2.y),
-            math.hypot(rb.x - bx, rb.y - by),
-            math.hypot(ca.x - ax_, ca.y - ay_),
+            hypot(p1x - q1x, p1y - q1y),
+            hypot(q2x - s2x, q2y - s2y),
+            hypot(rp.x + rbx - bx, rp.y + rby - by),
+            hypot(ax, ay),  # A is the origin
         )
+        # Positional: keyword construction of a frozen dataclass costs twice as much.
         return FrameState(
-            time=self._frame * self.frame_dt,
-            crank_angle=angle,
-            crank_speed=speed,
-            crank_acceleration=accel,
-            reactions=(fa[0], fa[1], fb[0], fb[1]),
-            joint_p1=f12,
-            joint_p2=f23,
-            motor_torque=tau if applied_torque is None else applied_torque,
-            p1=((cp1.x + kp1.x) / 2, (cp1.y + kp1.y) / 2),
-            p2=((kp2.x + rp2.x) / 2, (kp2.y + rp2.y) / 2),
-            loop_closure_error=loop,
+            self._frame * self.frame_dt,
+            angle,
+            speed,
+            accel,
+            (fa[0], fa[1], fb[0], fb[1]),
+            f12,
+            f23,
+            tau if applied_torque is None else applied_torque,
+            (0.5 * (p1x + q1x), 0.5 * (p1y + q1y)),
+            (0.5 * (q2x + s2x), 0.5 * (q2y + s2y)),
+            loop,
         )
 
 
-def simulate_law(law: MotionLaw, duration: float, *, mechanism: FourBarMechanism | None = None,
-                 initial_angle: float = 0.0, **settings) -> dict[str, np.ndarray]:
+def _chords(points: list, h: float) -> tuple[list, list]:
+    """Crank placements from the P1 positions at substep ends 1..n+1 (see :meth:`_run_crank`)."""
+    pos, vel = [], []
+    for (px, py), (qx, qy) in zip(points[:-1], points[1:]):
+        vx, vy = (qx - px) / h, (qy - py) / h
+        pos.append((px - h * vx, py - h * vy))
+        vel.append((vx, vy))
+    return pos, vel
+
+
+def simulate_law(
+    law: MotionLaw,
+    duration: float,
+    *,
+    mechanism: FourBarMechanism | None = None,
+    initial_angle: float = 0.0,
+    **settings,
+) -> dict[str, np.ndarray]:
     """Run a speed-controlled simulation of ``law`` for ``duration`` seconds.
 
     Returns per-frame arrays (frames 0..n, n = round(duration * frame_rate)): ``time``,
