@@ -126,6 +126,9 @@ def test_save_load_round_trip_and_regenerate(small2, tmp_path):
     with np.load(path, allow_pickle=False) as z:
         assert json.loads(bytes(z["metadata_json"]))["dataset"] == 2
     assert [p.name for p in tmp_path.iterdir()] == ["d2.npz"]  # no temporary left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
 
 
 def test_load_errors_name_the_file(small2, tmp_path):

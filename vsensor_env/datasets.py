@@ -546,6 +546,10 @@ def save(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
+        # mkstemp creates 0600; give the file the permissions a plain open() would have
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:  # Ctrl-C included: never leave the temporary file behind
         try:
