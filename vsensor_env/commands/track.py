@@ -1,0 +1,94 @@
+"""``vsensor track``: ground reactions from a video (see vsensor_env.video.track_video)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "track",
+        help="track the markers in a video and estimate the ground reactions",
+        description=(
+            "Read VIDEO with OpenCV, HSV-track the P0, P1, P2 markers, calibrate px -> mm from "
+            "the crank length (mean |P1 - P0| over the first revolution), run MODEL frame by "
+            "frame and write the forces CSV (time, F_xA..F_yB [N], tracking flags, px, mm). "
+            "A video that ends early or a lost marker gives partial results and a warning."
+        ),
+    )
+    p.add_argument("video", help="video file")
+    p.add_argument("--model", required=True, help="zoo checkpoint path, or 'multibody'")
+    p.add_argument("--out", required=True, help="forces CSV to write")
+    p.add_argument("--crank-length-mm", type=float, default=80.0, help="crank length [mm]")
+    p.add_argument(
+        "--marker-colors",
+        default="red,green,blue",
+        help="P0,P1,P2 colours: names, hues [deg] or #RRGGBB (default red,green,blue)",
+    )
+    p.add_argument("--plot", default=None, help="PNG of the forces over time")
+    p.add_argument("--fps", type=float, default=None, help="frame rate [Hz]; default: the file's")
+    p.add_argument("--truth", default=None, help="ground-truth CSV (vsensor render) to compare")
+    p.add_argument(
+        "--calibration-revolutions", type=float, default=1.0, help="crank turns averaged"
+    )
+    p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
+    p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from vsensor_env.video import (
+        FORCE_COLUMNS,
+        plot_forces,
+        read_csv_columns,
+        track_video,
+        write_forces_csv,
+    )
+
+    report = track_video(
+        args.video,
+        args.model,
+        crank_length_mm=args.crank_length_mm,
+        marker_colors=args.marker_colors,
+        fps=args.fps,
+        calibration_revolutions=args.calibration_revolutions,
+        hue_tol_deg=args.hue_tol_deg,
+        min_chroma=args.min_chroma,
+        max_frames=args.max_frames,
+    )
+    write_forces_csv(report, args.out)
+    for message in report.messages:
+        print(f"vsensor track: warning: {message}", file=sys.stderr)
+    n = report.n_frames
+    print(
+        f"{report.video}: {n} frames at {report.fps:g} fps, {report.mm_per_px:.4f} mm/px "
+        f"(from {report.calibration_frames} frames), estimator {report.estimator}"
+    )
+    print(
+        f"decode + track {n / report.decode_track_s:.0f} frames/s, "
+        f"end to end {n / report.total_s:.0f} frames/s; forces: {args.out}"
+    )
+    if args.truth:
+        truth = read_csv_columns(args.truth)
+        m = min(n, truth["time_s"].shape[0])
+        true = np.stack([truth[c][:m] for c in FORCE_COLUMNS], axis=1)
+        err = report.forces[:m] - true
+        ok = np.isfinite(err).all(axis=1)
+        if ok.any():
+            rmse = np.sqrt(np.mean(err[ok] ** 2, axis=0))
+            spans = np.ptp(true[ok], axis=0)
+            print(
+                f"RMSE vs truth over {int(ok.sum())} frames: "
+                + ", ".join(
+                    f"{c[:-2]} {r:.3f} N ({100 * r / s:.1f} % p-p)"
+                    for c, r, s in zip(FORCE_COLUMNS, rmse, spans)
+                )
+            )
+    if args.plot:
+        plot_forces(report, args.plot, truth_csv=args.truth)
+        print(f"plot: {args.plot}")
+    # Partial results are results; only a run with no estimate at all is a failure.
+    return 0 if np.isfinite(report.forces).any() else 1

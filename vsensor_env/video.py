@@ -1,0 +1,605 @@
+"""Video in and out: render the env to a compressed video, and measure forces from a video.
+
+``render_video`` runs ``FourBarVision-v0`` along a crank-speed law, draws every frame with
+:class:`~vsensor_env.render.FrameRenderer` at the chosen camera, and writes
+
+* ``<stem>.mp4`` (OpenCV ``VideoWriter``, ``mp4v`` codec: lossy, 4:2:0 chroma, like real footage),
+* ``<stem>_truth.csv``: per frame the time, the true reactions, the crank state, the true pixel
+  positions of P0, P1, P2 and the ideal points in mm,
+* ``<stem>_meta.json``: camera (model, pose, focal length), law, mechanism, marker colours.
+
+``track_video`` reads a video with OpenCV, HSV-tracks the three markers
+(:class:`~vsensor_env.tracking.MarkerTracker`), calibrates px -> mm from the known crank length,
+runs a force estimator frame by frame (a zoo model or the multibody sensor, through
+:func:`vsensor_env.sensor.as_estimator`), and returns everything in a :class:`TrackReport`.
+
+**Calibration rule.** ``mm_per_px = crank_length_mm / mean |P1 - P0|`` over the frames of the
+first ``calibration_revolutions`` crank revolution(s) in which both markers are tracked (the end
+of a revolution is where the unwrapped image angle of ``P1 - P0`` has turned by 2 pi). Averaging
+over whole turns evens out the foreshortening of a tilted view. If the video holds less than
+that, all tracked frames are used and a message says so. The one scale converts every frame,
+the earlier ones included (offline processing; a live system would wait one revolution).
+
+**Uncertainty in a video.** Of the paper's sources only the camera pose can be baked into
+pixels: ``uncertainty="paper"`` draws a Table 3 pose (kept in frame), ``"paper_test"`` uses the
+Table 5 pose. Centroid noise is what tracking a compressed video produces by itself, and the
+crank-length error is whatever ``crank_length_mm`` the tracker is given.
+
+**Failure handling.** A video that ends early or stops decoding, a marker that is lost for good
+or never found: the frames read so far are processed, the affected forces are NaN, and
+:attr:`TrackReport.messages` says what happened. Only a file that cannot be opened at all, or
+that yields no frame, raises (``FileNotFoundError`` / ``ValueError``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.motion import REV_PER_S, MotionLaw, MultiSine, as_law
+
+CAMERA_MODELS = ("orthographic", "pinhole")
+UNCERTAINTIES = ("none", "paper", "paper_test")
+MARKERS = ("P0", "P1", "P2")
+FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")
+PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")
+MM_COLUMNS = ("x1_mm", "y1_mm", "x2_mm", "y2_mm")
+#: Colour names accepted for markers, as hue [deg].
+COLOR_HUES_DEG = {
+    "red": 0.0,
+    "orange": 30.0,
+    "yellow": 60.0,
+    "green": 120.0,
+    "cyan": 180.0,
+    "blue": 240.0,
+    "magenta": 300.0,
+}
+DEFAULT_MARKER_HUES = ("red", "green", "blue")
+
+
+def truth_paths(video: str | Path) -> tuple[Path, Path]:
+    """``(<stem>_truth.csv, <stem>_meta.json)`` next to a video."""
+    video = Path(video)
+    return (
+        video.with_name(video.stem + "_truth.csv"),
+        video.with_name(video.stem + "_meta.json"),
+    )
+
+
+# ====================================================================== rendering
+@dataclass(frozen=True)
+class RenderReport:
+    video: Path
+    truth_csv: Path
+    meta_json: Path
+    n_frames: int
+    fps: float
+    width: int
+    height: int
+    camera_model: str
+    camera_pose: dict[str, float]
+    wall_s: float
+
+
+def _camera(model: str, pose, width: int, height: int, focal_length_px: float | None):
+    from vsensor_env.camera import OrthographicCamera, PinholeCamera
+
+    if model == "orthographic":
+        if focal_length_px is not None:
+            raise ValueError("focal_length_px only applies to camera='pinhole'")
+        return OrthographicCamera(pose, width=width, height=height)
+    # Default focal length: the same 28 deg horizontal field of view as the orthographic view.
+    return PinholeCamera(pose, focal_px=focal_length_px, width=width, height=height)
+
+
+def _build_env(uncertainty: str, width: int, height: int, fps: float, law: MotionLaw):
+    from vsensor_env.env import FourBarVisionEnv
+    from vsensor_env.wrappers import (
+        POSE_OFFSETS,
+        TABLE5,
+        CameraPoseUncertainty,
+        Fixed,
+        MotionLawFollower,
+        law_speed_bounds,
+    )
+
+    lo, hi = law_speed_bounds(law, 0.0, 3600.0, fps)
+    env = FourBarVisionEnv(
+        control="speed",
+        width=width,
+        height=height,
+        frame_rate=fps,
+        min_crank_speed=min(0.0, lo),
+        max_crank_speed=max(4.0 * REV_PER_S, hi),
+    )
+    if uncertainty == "paper":
+        env = CameraPoseUncertainty(env)
+    elif uncertainty == "paper_test":
+        fixed = {k: Fixed(TABLE5[k]) for k in POSE_OFFSETS}
+        env = CameraPoseUncertainty(env, **fixed)
+    return MotionLawFollower(env, law)
+
+
+def render_video(
+    out: str | Path,
+    seconds: float,
+    *,
+    uncertainty: str = "none",
+    camera: str = "orthographic",
+    focal_length_px: float | None = None,
+    width: int = 2240,
+    height: int = 1200,
+    fps: float = 60.0,
+    seed: int = 0,
+    law: MotionLaw | Any = None,
+) -> RenderReport:
+    """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
+
+    Arguments:
+        out: the video path (``.mp4``; OpenCV picks the container from the suffix).
+        seconds: duration [s]; ``round(seconds * fps)`` frames, frame k at ``t = k / fps``.
+        uncertainty: ``"none"``, ``"paper"`` (Table 3 camera pose) or ``"paper_test"`` (Table 5).
+        camera: ``"orthographic"`` (the env's camera) or ``"pinhole"`` (perspective, same pose).
+        focal_length_px: pinhole focal length [px]; default: a 28 deg horizontal field of view.
+        width, height: resolution [px]. fps: frame rate [Hz]; also the physics frame rate.
+        seed: seeds the law (when ``law`` is None), the start angle and the pose draw.
+        law: crank-speed law; default a random multi-sine (0.5 to 3 rev/s, the paper's kind).
+    """
+    import cv2
+
+    from vsensor_env.camera import joint_points_px
+    from vsensor_env.measurement import calibrate_mm_per_px, in_frame
+    from vsensor_env.render import DEFAULT_MARKER_COLORS, FrameRenderer
+
+    if uncertainty not in UNCERTAINTIES:
+        raise ValueError(f"uncertainty={uncertainty!r} must be one of {UNCERTAINTIES}")
+    if camera not in CAMERA_MODELS:
+        raise ValueError(f"camera={camera!r} must be one of {CAMERA_MODELS}")
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds={seconds!r} must be positive")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps={fps!r} Hz must be positive")
+    out = Path(out)
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"output folder {str(out.parent)!r} does not exist")
+    n_frames = max(1, int(round(seconds * fps)))
+    law = (
+        MultiSine.random(seed, min_speed=0.5 * REV_PER_S, max_speed=3.0 * REV_PER_S)
+        if law is None
+        else as_law(law)
+    )
+    start = time.perf_counter()
+    env = _build_env(uncertainty, int(width), int(height), float(fps), law)
+    base = env.unwrapped
+    mech = base.mechanism
+    _, info = env.reset(seed=seed)
+    pose = base.camera_pose
+    cam = _camera(camera, pose, base.width, base.height, focal_length_px)
+    renderer = FrameRenderer(cam, mech)
+    mm_per_px = calibrate_mm_per_px(cam, mech)
+    writer = cv2.VideoWriter(
+        str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (base.width, base.height)
+    )
+    if not writer.isOpened():
+        raise ValueError(f"OpenCV cannot write {str(out)!r} with the mp4v codec")
+    truth_csv, meta_json = truth_paths(out)
+    bgr = np.empty((base.height, base.width, 3), np.uint8)
+    header = ["frame", "time_s", *FORCE_COLUMNS, "crank_angle_rad", "crank_speed_rad_s"]
+    header += [*PX_COLUMNS, "in_frame_P0", "in_frame_P1", "in_frame_P2", *MM_COLUMNS]
+    try:
+        with truth_csv.open("w", newline="") as fh:
+            rows = csv.writer(fh)
+            rows.writerow(header)
+            for k in range(n_frames):
+                if k:
+                    _, _, _, _, info = env.step(None)
+                state = base.simulation.state
+                px = joint_points_px(cam, mech, state.p1, state.p2)  # (4, 2): P0, P1, P2, B
+                cv2.cvtColor(renderer.render(px), cv2.COLOR_RGB2BGR, dst=bgr)
+                writer.write(bgr)
+                seen = in_frame(px[:3], base.width, base.height)
+                rel = (px[1:3] - px[0]) * mm_per_px
+                rel[:, 1] *= -1.0  # image v runs down, y up
+                crank = info["crank"]
+                rows.writerow(
+                    [k, f"{info['time']:.6f}"]
+                    + [f"{v:.6f}" for v in info["reactions"]]
+                    + [f"{crank['angle']:.6f}", f"{crank['speed']:.6f}"]
+                    + [f"{v:.4f}" for v in px[:3].ravel()]
+                    + [int(v) for v in seen]
+                    + [f"{v:.4f}" for v in rel.ravel()]
+                )
+    finally:
+        writer.release()
+        env.close()
+    meta = {
+        "video": out.name,
+        "n_frames": n_frames,
+        "fps": float(fps),
+        "width": base.width,
+        "height": base.height,
+        "codec": "mp4v",
+        "camera_model": camera,
+        "camera_pose": pose.to_dict(),
+        "focal_length_px": getattr(cam, "focal_px", None),
+        "uncertainty": uncertainty,
+        "seed": seed,
+        "law": law.to_dict(),
+        "mechanism": mech.to_dict(),
+        "crank_length_mm": mech.crank_length * 1000.0,
+        "mm_per_px": mm_per_px,
+        "marker_radius_px": renderer.marker_radius_px,
+        "marker_colors_rgb": [list(c) for c in DEFAULT_MARKER_COLORS],
+        "pixel_convention": "pixel centres at half-integers, u right, v down",
+    }
+    meta_json.write_text(json.dumps(meta, indent=2))
+    return RenderReport(
+        out,
+        truth_csv,
+        meta_json,
+        n_frames,
+        float(fps),
+        base.width,
+        base.height,
+        camera,
+        pose.to_dict(),
+        time.perf_counter() - start,
+    )
+
+
+# ====================================================================== tracking
+def parse_marker_colors(spec: str | Sequence[Any] | None) -> tuple[float, float, float]:
+    """Three marker hues [deg] from ``"red,green,blue"``, hue numbers or ``#RRGGBB`` items."""
+    if spec is None:
+        spec = DEFAULT_MARKER_HUES
+    items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
+    if len(items) != 3:
+        raise ValueError(
+            f"marker colours {spec!r}: need three (P0, P1, P2), e.g. 'red,green,blue', "
+            "'0,120,240' (hue in deg) or '#ff0000,#00ff00,#0000ff'"
+        )
+    hues = []
+    for item in items:
+        hue = _hue_of(item)
+        if hue is None:
+            raise ValueError(
+                f"marker colour {item!r} is not a name ({', '.join(COLOR_HUES_DEG)}), a hue in "
+                "[0, 360) deg or a saturated #RRGGBB"
+            )
+        hues.append(hue)
+    return tuple(hues)  # type: ignore[return-value]
+
+
+def _hue_of(item: Any) -> float | None:
+    if isinstance(item, int | float):
+        value = float(item)
+        return value if 0.0 <= value < 360.0 else None
+    text = str(item).strip().lower()
+    if text in COLOR_HUES_DEG:
+        return COLOR_HUES_DEG[text]
+    if text.startswith("#") and len(text) == 7:
+        try:
+            r, g, b = (int(text[i : i + 2], 16) for i in (1, 3, 5))
+        except ValueError:
+            return None
+        hi, lo = max(r, g, b), min(r, g, b)
+        if hi - lo < 64:
+            return None  # too grey to segment by hue
+        d = float(hi - lo)
+        if hi == r:
+            h = ((g - b) / d) % 6.0
+        elif hi == g:
+            h = (b - r) / d + 2.0
+        else:
+            h = (r - g) / d + 4.0
+        return (60.0 * h) % 360.0
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if 0.0 <= value < 360.0 else None
+
+
+@dataclass
+class TrackReport:
+    """What :func:`track_video` measured; arrays have one row per decoded frame."""
+
+    video: Path
+    fps: float
+    time_s: np.ndarray
+    points_px: np.ndarray  # (n, 3, 2) tracked P0, P1, P2, NaN where lost
+    visible: np.ndarray  # (n, 3) bool
+    points_mm: np.ndarray  # (n, 4) [x1, y1, x2, y2] mm relative to P0
+    forces: np.ndarray  # (n, 4) [F_xA, F_yA, F_xB, F_yB] N, NaN where no estimate
+    mm_per_px: float
+    calibration_frames: int
+    expected_frames: int | None
+    estimator: str
+    messages: list[str] = field(default_factory=list)
+    decode_track_s: float = math.nan
+    total_s: float = math.nan
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.time_s.shape[0])
+
+    @property
+    def complete(self) -> bool:
+        """All expected frames were decoded and every marker was tracked in every frame."""
+        ended_early = self.expected_frames is not None and self.n_frames < self.expected_frames
+        return not ended_early and bool(self.visible.all())
+
+
+def _bgr_colors(hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float):
+    from vsensor_env.tracking import MarkerColor
+
+    # OpenCV decodes to BGR. Reading BGR as RGB swaps R and B, which maps hue h to 240 - h and
+    # keeps chroma, S and V: tracking the BGR frame with mapped hues saves a full-frame
+    # conversion (about 3 ms at 2240 x 1200) per frame.
+    return tuple(
+        MarkerColor(name, (240.0 - h) % 360.0, hue_tol_deg=hue_tol_deg, min_chroma=min_chroma)
+        for name, h in zip(MARKERS, hues_deg)
+    )
+
+
+def _open(video: str | Path):
+    import cv2
+
+    path = Path(video)
+    if not path.is_file():
+        raise FileNotFoundError(f"video {str(path)!r} does not exist")
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, 1])
+    if not cap.isOpened():
+        cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise ValueError(
+            f"OpenCV cannot open {str(path)!r} as a video (a truncated .mp4 loses its index, "
+            "the moov atom, and cannot be read at all; .mkv and .avi recordings stay readable "
+            "up to the cut)"
+        )
+    return cap
+
+
+def calibration_window(p0_px: np.ndarray, p1_px: np.ndarray, revolutions: float) -> np.ndarray:
+    """Indices of the frames used by the px -> mm calibration (see the module docstring)."""
+    ok = np.isfinite(p0_px).all(axis=1) & np.isfinite(p1_px).all(axis=1)
+    idx = np.flatnonzero(ok)
+    if idx.size < 2:
+        return idx
+    d = p1_px[idx] - p0_px[idx]
+    phi = np.unwrap(np.arctan2(-d[:, 1], d[:, 0]))
+    turned = np.abs(phi - phi[0])
+    done = np.flatnonzero(turned >= 2.0 * np.pi * revolutions)
+    return idx if done.size == 0 else idx[: done[0] + 1]
+
+
+def _estimator_for(model: Any, fps: float):
+    from vsensor_env.sensor import as_estimator
+
+    if isinstance(model, str) and model == "multibody":
+        from vsensor_env.baselines import MultibodySensor
+
+        return as_estimator(MultibodySensor(frame_rate=fps)), "multibody"
+    name = str(model) if isinstance(model, str | Path) else type(model).__name__
+    return as_estimator(model), name
+
+
+def track_video(
+    video: str | Path,
+    model: Any = "multibody",
+    *,
+    crank_length_mm: float = 80.0,
+    marker_colors: str | Sequence[Any] | None = None,
+    fps: float | None = None,
+    calibration_revolutions: float = 1.0,
+    hue_tol_deg: float = 25.0,
+    min_chroma: float = 40.0,
+    max_frames: int | None = None,
+) -> TrackReport:
+    """Track a video and estimate the reactions at every frame (see the module docstring).
+
+    Arguments:
+        video: a video file OpenCV can read.
+        model: ``"multibody"``, a zoo checkpoint path, or a fitted zoo model / estimator.
+        crank_length_mm: the crank length [mm] that calibrates px -> mm.
+        marker_colors: hues of the P0, P1, P2 markers (:func:`parse_marker_colors`).
+        fps: frame rate [Hz]; default the container's.
+        calibration_revolutions: crank turns averaged by the calibration.
+        hue_tol_deg, min_chroma: colour gates of the tracker; ``min_chroma`` (0..255) is
+            higher than for synthetic frames because compression smears colour into the grey.
+        max_frames: stop after this many frames (None: the whole video).
+    """
+    import cv2
+
+    from vsensor_env.tracking import MarkerTracker, PixelCalibration
+
+    if not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
+        raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
+    if not (math.isfinite(calibration_revolutions) and calibration_revolutions > 0):
+        raise ValueError(f"calibration_revolutions={calibration_revolutions!r} must be positive")
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
+    hues = parse_marker_colors(marker_colors)
+    start = time.perf_counter()
+    cap = _open(video)
+    messages: list[str] = []
+    container_fps = cap.get(cv2.CAP_PROP_FPS)
+    if fps is None:
+        if not (math.isfinite(container_fps) and container_fps > 0):
+            raise ValueError(f"{str(video)!r} does not state its frame rate; pass fps")
+        fps = float(container_fps)
+    elif not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps={fps!r} Hz must be positive")
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    expected = count if count > 0 else None
+    if max_frames is not None and expected is not None:
+        expected = min(expected, int(max_frames))
+    tracker = MarkerTracker(colors=_bgr_colors(hues, hue_tol_deg, min_chroma))
+    centroids, visible = [], []
+    frame = None
+    try:
+        while max_frames is None or len(centroids) < max_frames:
+            try:
+                ok, frame = cap.read(frame)
+            except cv2.error as exc:  # a damaged stream may raise instead of returning False
+                messages.append(f"decoding stopped at frame {len(centroids)}: {exc}")
+                break
+            if not ok or frame is None:
+                break
+            if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+                messages.append(f"frame {len(centroids)} is not 8-bit colour; stopping there")
+                break
+            result = tracker.track(frame)
+            centroids.append(result.centroids)
+            visible.append(result.visible)
+    finally:
+        cap.release()
+    decode_track_s = time.perf_counter() - start
+    n = len(centroids)
+    if n == 0:
+        raise ValueError(f"no frame could be decoded from {str(video)!r}")
+    if expected is not None and n < expected:
+        messages.append(
+            f"the video ended early: {n} of {expected} frames decoded "
+            f"({n / fps:.2f} of {expected / fps:.2f} s); results cover the frames read"
+        )
+    px = np.array(centroids)
+    vis = np.array(visible)
+    messages += _lost_marker_messages(vis, fps)
+
+    # px -> mm from the crank length over the first revolution(s).
+    cal_idx = calibration_window(px[:, 0], px[:, 1], calibration_revolutions)
+    mm_per_px = math.nan
+    if cal_idx.size >= 3:
+        d = px[cal_idx, 1] - px[cal_idx, 0]
+        phi = np.unwrap(np.arctan2(-d[:, 1], d[:, 0]))
+        turned = abs(phi[-1] - phi[0]) / (2.0 * np.pi)
+        if turned < calibration_revolutions * (1.0 - 1e-9):
+            messages.append(
+                f"only {turned:.2f} crank revolution(s) tracked; the px -> mm calibration uses "
+                f"all {cal_idx.size} frames with P0 and P1 (biased by foreshortening)"
+            )
+        cal = PixelCalibration.from_crank_revolution(
+            px[cal_idx, 0], px[cal_idx, 1], crank_length_mm
+        )
+        mm_per_px = cal.scale_mm_per_px
+        points_mm = cal.to_mechanism_mm(px).reshape(n, 4)
+    else:
+        messages.append(
+            f"P0 and P1 are tracked together in only {cal_idx.size} frame(s); cannot calibrate "
+            "px -> mm, so no forces are estimated"
+        )
+        points_mm = np.full((n, 4), np.nan)
+
+    estimator, name = _estimator_for(model, fps)
+    estimator.reset()
+    forces = np.array([estimator.update(row) for row in points_mm])
+    if not np.isfinite(forces).any():
+        messages.append("no frame gave a force estimate")
+    return TrackReport(
+        video=Path(video),
+        fps=float(fps),
+        time_s=np.arange(n) / fps,
+        points_px=px,
+        visible=vis,
+        points_mm=points_mm,
+        forces=forces,
+        mm_per_px=mm_per_px,
+        calibration_frames=int(cal_idx.size),
+        expected_frames=expected,
+        estimator=name,
+        messages=messages,
+        decode_track_s=decode_track_s,
+        total_s=time.perf_counter() - start,
+    )
+
+
+def _lost_marker_messages(vis: np.ndarray, fps: float) -> list[str]:
+    out = []
+    n = vis.shape[0]
+    for i, name in enumerate(MARKERS):
+        seen = np.flatnonzero(vis[:, i])
+        if seen.size == 0:
+            out.append(f"marker {name} was never found (check the marker colours)")
+            continue
+        last = int(seen[-1])
+        if last < n - 1:
+            out.append(
+                f"marker {name} lost for good from frame {last + 1} (t = {(last + 1) / fps:.2f} s)"
+                f" to the end ({n - 1 - last} frames): forces there are NaN"
+            )
+        lost = int(n - seen.size)
+        if lost and lost != n - 1 - last:
+            out.append(f"marker {name} not tracked in {lost} of {n} frames in total")
+    return out
+
+
+def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
+    """``frame, time_s, F_xA_N..F_yB_N, visible_P0..P2, u0_px..v2_px, x1_mm..y2_mm``."""
+    path = Path(path)
+    with path.open("w", newline="") as fh:
+        rows = csv.writer(fh)
+        rows.writerow(
+            ["frame", "time_s", *FORCE_COLUMNS]
+            + [f"visible_{m}" for m in MARKERS]
+            + [*PX_COLUMNS, *MM_COLUMNS]
+        )
+        for k in range(report.n_frames):
+            rows.writerow(
+                [k, f"{report.time_s[k]:.6f}"]
+                + [_fmt(v) for v in report.forces[k]]
+                + [int(v) for v in report.visible[k]]
+                + [_fmt(v, 4) for v in report.points_px[k].ravel()]
+                + [_fmt(v, 4) for v in report.points_mm[k]]
+            )
+    return path
+
+
+def _fmt(value: float, digits: int = 6) -> str:
+    return f"{value:.{digits}f}" if math.isfinite(value) else "nan"
+
+
+def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:
+    """A numeric CSV as ``{column: float array}`` ("nan" cells are NaN)."""
+    with Path(path).open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise ValueError(f"{str(path)!r} is empty")
+    header, body = rows[0], rows[1:]
+    data = np.array([[float(v) for v in r] for r in body], dtype=float).reshape(-1, len(header))
+    return {name: data[:, j] for j, name in enumerate(header)}
+
+
+def plot_forces(report: TrackReport, path: str | Path, truth_csv: str | Path | None = None):
+    """PNG of the four estimated reactions over time (and the truth, if given)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    truth = read_csv_columns(truth_csv) if truth_csv is not None else None
+    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+    for j, (ax, col) in enumerate(zip(axes, FORCE_COLUMNS)):
+        if truth is not None:
+            ax.plot(truth["time_s"], truth[col], color="0.6", lw=2, label="truth")
+        ax.plot(report.time_s, report.forces[:, j], color="C0", lw=1, label=report.estimator)
+        lost = ~report.visible.all(axis=1)
+        if lost.any():
+            ax.plot(report.time_s[lost], np.zeros(lost.sum()), "r|", ms=6, label="marker lost")
+        ax.set_ylabel(col.replace("_N", " [N]"))
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{report.video.name}: ground reactions from video ({report.estimator})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
