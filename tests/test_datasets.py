@@ -226,8 +226,9 @@ def test_pixels_mode_tracks_the_same_points():
     pts = ds.generate(3, seconds=0.1, mode="points", progress=False)
     assert pix["metadata"]["generation"]["mode"] == "pixels"
     np.testing.assert_array_equal(pix["reactions"], pts["reactions"])
-    # the tracker finds the rendered discs to a few hundredths of a pixel (~0.02 mm)
-    np.testing.assert_allclose(pix["points"], pts["points"], atol=0.1)
+    # the tracker finds the rendered discs to a few hundredths of a pixel; the noise is the same
+    np.testing.assert_allclose(pix["measured_px"], pts["measured_px"], atol=0.1)
+    np.testing.assert_allclose(pix["points"], pts["points"], atol=0.25)  # 0.1 px ~ 0.09 mm
 
 
 def test_cli_generate(tmp_path, capsys):
