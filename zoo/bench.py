@@ -1,0 +1,156 @@
+"""``vsensor bench zoo``: inference latency and throughput of the zoo models (and training time).
+
+Per model (the paper's Table 4 Model 2 MLP, 10 x 88 over a window of 5; ``cnn1d`` and ``gru``
+with their defaults), it prints single-frame latency p50/p99 of
+
+* ``predict(X[None])``: the torch path (``inference_mode``), what a batch API costs per call;
+* ``predict_one(window)``: the numpy fast path meant for real time;
+* ``stream_step(frame)`` (GRU): one recurrent step with a carried state,
+
+as medians over ``--rounds`` rounds of ``--repeats`` calls, then the batch throughput of
+``predict`` in samples/s. ``--train-data PATH`` also times training Table 4 Model 2 on that
+dataset. Latency runs use ``--threads`` torch threads (default 1: for one sample, more threads
+only add synchronisation). Target: p50 <= 100 us for the MLP and for the GRU streaming step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+TARGET_US = 100.0
+
+
+def _latency(fn: Callable[[], Any], repeats: int, rounds: int) -> tuple[float, float]:
+    """(p50, p99) in microseconds: the median over rounds of each round's percentiles."""
+    for _ in range(min(200, repeats)):
+        fn()  # warm up caches and lazy initialisation
+    p50s, p99s = [], []
+    clock = time.perf_counter_ns
+    for _ in range(rounds):
+        samples = np.empty(repeats)
+        for i in range(repeats):
+            t0 = clock()
+            fn()
+            samples[i] = clock() - t0
+        p50s.append(np.percentile(samples, 50) / 1e3)
+        p99s.append(np.percentile(samples, 99) / 1e3)
+    return statistics.median(p50s), statistics.median(p99s)
+
+
+def _throughput(model: Any, X: np.ndarray, rounds: int) -> float:
+    model.predict(X[:256])
+    best = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        model.predict(X)
+        best.append(len(X) / (time.perf_counter() - t0))
+    return statistics.median(best)
+
+
+def _models(X: np.ndarray, y: np.ndarray, threads: int) -> dict[str, Any]:
+    import zoo
+    from zoo.presets import preset
+
+    m2 = preset("paper-model2")["params"]
+    common = {"max_epochs": 1, "threads": threads, "batch_size": 256}
+    # One epoch: the weights' values do not change the cost, but the scalers must be fitted.
+    return {
+        "mlp (Table 4 Model 2, 10x88)": zoo.make(
+            "mlp", n_layers=m2["n_layers"], n_neurons=m2["n_neurons"], **common
+        ).fit(X, y),
+        "cnn1d (2x32, k=3)": zoo.make("cnn1d", **common).fit(X, y),
+        "gru (1x32)": zoo.make("gru", **common).fit(X, y),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="vsensor bench zoo", description=__doc__)
+    parser.add_argument("--repeats", type=int, default=2000, help="calls per round")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds (medians are reported)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for latency")
+    parser.add_argument("--batch", type=int, default=8192, help="throughput batch size")
+    parser.add_argument("--train-data", default=None, help="dataset to time Model 2 training")
+    parser.add_argument("--train-epochs", type=int, default=1000, help="paper: 1000")
+    parser.add_argument("--json", default=None, help="also write the figures to this file")
+    args = parser.parse_args(argv)
+    if args.repeats < 10 or args.rounds < 1:
+        raise ValueError("--repeats must be >= 10 and --rounds >= 1")
+
+    import torch
+
+    from zoo.synthetic import synthetic_windows
+
+    torch.set_num_threads(args.threads)  # on purpose: 1 thread is fastest for single samples
+    X, y = synthetic_windows(n_frames=max(2000, args.batch + 4), window=5, seed=0)
+    models = _models(X[:2000], y[:2000], args.threads)
+    window, frame = X[0].copy(), X[0, -1].copy()
+    one = X[:1].copy()  # preallocated: the loop measures the model, not array creation
+    results: dict[str, Any] = {"threads": args.threads, "torch": str(torch.__version__)}
+    print(
+        f"zoo inference latency, torch {torch.__version__}, {args.threads} thread(s); "
+        f"median of {args.rounds} rounds x {args.repeats} calls"
+    )
+    print(f"{'model':30s} {'path':22s} {'p50 us':>9s} {'p99 us':>9s}")
+    for name, model in models.items():
+        paths: dict[str, Callable[[], Any]] = {
+            "predict (torch)": lambda m=model: m.predict(one),
+            "predict_one (numpy)": lambda m=model: m.predict_one(window),
+        }
+        if model.name == "gru":
+            model.reset_stream()
+            paths["stream_step (numpy)"] = lambda m=model: m.stream_step(frame)
+        for path, fn in paths.items():
+            p50, p99 = _latency(fn, args.repeats, args.rounds)
+            results[f"{model.name}/{path}"] = {"p50_us": p50, "p99_us": p99}
+            print(f"{name:30s} {path:22s} {p50:9.1f} {p99:9.1f}")
+
+    print(f"\nbatch throughput, predict() on {args.batch} windows ({args.threads} thread(s))")
+    for name, model in models.items():
+        sps = _throughput(model, X[: args.batch], args.rounds)
+        results[f"{model.name}/throughput_sps"] = sps
+        print(f"{name:30s} {sps:14,.0f} samples/s")
+
+    checks = [("mlp", "predict_one (numpy)"), ("gru", "stream_step (numpy)")]
+    for model_name, path in checks:
+        p50 = results[f"{model_name}/{path}"]["p50_us"]
+        verdict = "ok" if p50 <= TARGET_US else "MISSED"
+        print(f"target p50 <= {TARGET_US:.0f} us, {model_name} {path}: {p50:.1f} us {verdict}")
+
+    if args.train_data:
+        from zoo.data import load_windows
+        from zoo.models import make
+        from zoo.presets import preset
+
+        Xd, yd, _ = load_windows(args.train_data, window=5)
+        model = make("mlp", **preset("paper-model2")["params"], max_epochs=args.train_epochs)
+        model.set_params(threads=torch.get_num_threads())
+        t0 = time.perf_counter()
+        model.fit(Xd, yd)
+        wall = time.perf_counter() - t0
+        h = model.history_
+        results["train_model2"] = {
+            "wall_s": wall,
+            "epochs": h["n_epochs"],
+            "windows": len(Xd),
+            "val_mae_normalised": model.best_val_loss_,
+        }
+        print(
+            f"\ntrain Table 4 Model 2 on {len(Xd)} windows: {wall:.1f} s, {h['n_epochs']} epochs "
+            f"({wall / h['n_epochs']:.3f} s/epoch, stop: {h['stop_reason']}), "
+            f"val MAE {model.best_val_loss_:.5f} (normalised)"
+        )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
