@@ -140,6 +140,7 @@ def render_video(
     fps: float = 60.0,
     seed: int = 0,
     law: MotionLaw | Any = None,
+    marker_colors: Sequence[Any] | str | None = None,
 ) -> RenderReport:
     """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
 
@@ -152,6 +153,8 @@ def render_video(
         width, height: resolution [px]. fps: frame rate [Hz]; also the physics frame rate.
         seed: seeds the law (when ``law`` is None), the start angle and the pose draw.
         law: crank-speed law; default a random multi-sine (0.5 to 3 rev/s, the paper's kind).
+        marker_colors: P0, P1, P2 colours: RGB triples, or names / ``#RRGGBB`` as in
+            :func:`marker_rgb`; default red, green, blue.
     """
     import cv2
 
@@ -183,7 +186,8 @@ def render_video(
     _, info = env.reset(seed=seed)
     pose = base.camera_pose
     cam = _camera(camera, pose, base.width, base.height, focal_length_px)
-    renderer = FrameRenderer(cam, mech)
+    colors = DEFAULT_MARKER_COLORS if marker_colors is None else marker_rgb(marker_colors)
+    renderer = FrameRenderer(cam, mech, marker_colors=colors)
     mm_per_px = calibrate_mm_per_px(cam, mech)
     writer = cv2.VideoWriter(
         str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (base.width, base.height)
@@ -237,7 +241,7 @@ def render_video(
         "crank_length_mm": mech.crank_length * 1000.0,
         "mm_per_px": mm_per_px,
         "marker_radius_px": renderer.marker_radius_px,
-        "marker_colors_rgb": [list(c) for c in DEFAULT_MARKER_COLORS],
+        "marker_colors_rgb": [list(c) for c in renderer.marker_colors],
         "pixel_convention": "pixel centres at half-integers, u right, v down",
     }
     meta_json.write_text(json.dumps(meta, indent=2))
@@ -256,16 +260,55 @@ def render_video(
 
 
 # ====================================================================== tracking
-def parse_marker_colors(spec: str | Sequence[Any] | None) -> tuple[float, float, float]:
-    """Three marker hues [deg] from ``"red,green,blue"``, hue numbers or ``#RRGGBB`` items."""
-    if spec is None:
-        spec = DEFAULT_MARKER_HUES
+#: Saturated RGB of the colour names (the renderer needs max - min = 255).
+COLOR_RGB = {
+    "red": (255, 0, 0),
+    "orange": (255, 128, 0),
+    "yellow": (255, 255, 0),
+    "green": (0, 255, 0),
+    "cyan": (0, 255, 255),
+    "blue": (0, 0, 255),
+    "magenta": (255, 0, 255),
+}
+
+
+def _split3(spec: str | Sequence[Any]) -> list[Any]:
     items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
     if len(items) != 3:
         raise ValueError(
             f"marker colours {spec!r}: need three (P0, P1, P2), e.g. 'red,green,blue', "
             "'0,120,240' (hue in deg) or '#ff0000,#00ff00,#0000ff'"
         )
+    return items
+
+
+def marker_rgb(spec: str | Sequence[Any]) -> tuple[tuple[int, int, int], ...]:
+    """Three RGB triples from names, ``#RRGGBB`` strings or RGB triples (for rendering)."""
+    out = []
+    for item in _split3(spec):
+        if isinstance(item, str):
+            text = item.strip().lower()
+            if text in COLOR_RGB:
+                out.append(COLOR_RGB[text])
+                continue
+            if text.startswith("#") and len(text) == 7:
+                try:
+                    out.append(tuple(int(text[i : i + 2], 16) for i in (1, 3, 5)))
+                    continue
+                except ValueError:
+                    pass
+            raise ValueError(
+                f"marker colour {item!r} is not a name ({', '.join(COLOR_RGB)}) or #RRGGBB"
+            )
+        out.append(tuple(int(v) for v in item))
+    return tuple(out)  # type: ignore[return-value]
+
+
+def parse_marker_colors(spec: str | Sequence[Any] | None) -> tuple[float, float, float]:
+    """Three marker hues [deg] from ``"red,green,blue"``, hue numbers or ``#RRGGBB`` items."""
+    if spec is None:
+        spec = DEFAULT_MARKER_HUES
+    items = _split3(spec)
     hues = []
     for item in items:
         hue = _hue_of(item)
@@ -501,7 +544,11 @@ def track_video(
 
     estimator, name = _estimator_for(model, fps)
     estimator.reset()
-    forces = np.array([estimator.update(row) for row in points_mm])
+    if math.isfinite(mm_per_px):
+        forces = np.array([estimator.update(row) for row in points_mm])
+    else:
+        # No points at all: NaN, not whatever an estimator extrapolates from nothing.
+        forces = np.full((n, 4), np.nan)
     if not np.isfinite(forces).any():
         messages.append("no frame gave a force estimate")
     return TrackReport(

@@ -34,6 +34,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--height", type=int, default=1200, help="[px]")
     p.add_argument("--fps", type=float, default=60.0, help="frame rate [Hz]")
     p.add_argument("--seed", type=int, default=0, help="seeds the law, start angle and pose")
+    p.add_argument(
+        "--marker-colors",
+        default=None,
+        help="P0,P1,P2 marker colours: names or #RRGGBB, saturated (default red,green,blue)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         height=args.height,
         fps=args.fps,
         seed=args.seed,
+        marker_colors=args.marker_colors,
     )
     print(
         f"wrote {report.video} ({report.n_frames} frames, {report.width}x{report.height} px, "
