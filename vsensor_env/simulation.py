@@ -29,13 +29,15 @@ drift, which otherwise dominates the loop-closure error. What remains is the cou
 rocker's own rotation over a substep, ``h^2 w^2 r / 2``.
 
 Fidelity settings (``vsensor bench physics``): ``error_bias=0`` makes pymunk remove the whole joint
-error at every substep; 20 substeps of a 60 Hz frame and 10 solver iterations keep the
-reactions within 0.01 % RMS of the closed form and the joints within 0.01 mm up to 3 rev/s. The
-substep length is constant, because pymunk's warm start assumes it.
+error at every substep; 20 substeps of a 60 Hz frame and 10 solver iterations keep the speed-mode
+reactions within 0.01 % RMS (0.05 % max) of the closed form and the joints within 0.003 mm at
+3 rev/s. Torque mode is less exact, about 0.08 % RMS under PD control at 2 rev/s, falling as
+1 / substeps^2; it needs the 10 iterations (5 give 0.7 %). The substep length is constant,
+because pymunk's warm start assumes it.
 
 Speed. The per-substep calls go straight to pymunk's C functions (``pymunk._chipmunk_cffi.lib``):
-``Space.step`` and the property setters only add Python bookkeeping this model does not use
-(no shapes, callbacks or additions during a step), and skipping them halves the frame time.
+``Space.step`` and the property wrappers only add Python bookkeeping that this model does not
+use (no shapes, callbacks or additions during a step), about 0.5 us of a 1 us substep.
 """
 
 from __future__ import annotations
@@ -195,6 +197,7 @@ class FourBarSimulation:
             crank = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
             # Reference point at P1: the crank's only joint is at its origin (module notes).
             crank.position = (a * math.cos(angle), a * math.sin(angle))
+            crank.velocity = (-a * speed * math.sin(angle), a * speed * math.cos(angle))
             crank.angle = angle
             crank.angular_velocity = speed
             crank_p1_local = (0.0, 0.0)
@@ -236,10 +239,6 @@ class FourBarSimulation:
         self._accel = accel
         self._law = None
         self._law_cache = None
-        if self.control == "speed":
-            # The first substep's chord needs the speed half a substep in: assume the state's
-            # acceleration holds until the first command says otherwise.
-            self._place_crank(angle, speed + 0.5 * h * accel)
         # Accelerations at t=0 come from the closed form: no pymunk step has happened yet.
         acc = kin.com_acc
         self._state = self._make_state(
@@ -371,17 +370,6 @@ class FourBarSimulation:
                 f"this simulation has control={self.control!r}; use {method}, or build it with "
                 f"control={control!r}"
             )
-
-    def _place_crank(self, theta: float, next_speed: float) -> None:
-        """Put the kinematic crank's P1 on the circle at ``theta`` with the chord velocity of a
-        substep at ``next_speed``; used at reset, before any plan exists."""
-        a, h = self.mechanism.crank_length, self.dt
-        nxt = theta + h * next_speed
-        p = (a * math.cos(theta), a * math.sin(theta))
-        q = (a * math.cos(nxt), a * math.sin(nxt))
-        v = ((q[0] - p[0]) / h, (q[1] - p[1]) / h)
-        _cp.cpBodySetPosition(self._cp_crank, p)
-        _cp.cpBodySetVelocity(self._cp_crank, v)
 
     def _law_plan(self, law: MotionLaw) -> tuple[list, float, float, float]:
         frame = self._frame
