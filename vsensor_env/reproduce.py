@@ -322,7 +322,9 @@ def reproduce(
 
     import torch
 
-    n_threads = int(threads) if threads is not None else min(2, os.cpu_count() or 1)
+    # One thread by default: these small networks are call-overhead bound, and on a shared
+    # 2-core machine two torch threads measured 10-20x slower per step than one.
+    n_threads = 1 if threads is None else int(threads)
     if n_threads < 1:
         raise ValueError(f"threads={threads!r} must be at least 1")
     torch.set_num_threads(n_threads)  # on purpose: 2-core CI and shared machines

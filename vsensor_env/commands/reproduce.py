@@ -28,7 +28,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="tuned hyperparameters {'model1': {...}, 'model2': {...}} instead of Table 4",
     )
     p.add_argument(
-        "--threads", type=int, default=None, help="torch threads (default: min(2, CPU count))"
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default 1: small networks run faster on one)",
     )
     p.add_argument(
         "--max-epochs",

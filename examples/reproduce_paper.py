@@ -1,0 +1,132 @@
+"""Reproduce the paper's section 3 in one readable file (CleanRL style: top to bottom).
+
+    python examples/reproduce_paper.py --smoke          # seconds, for CI
+    python examples/reproduce_paper.py                  # a few minutes (300 s datasets)
+    python examples/reproduce_paper.py --seconds 3000 --max-epochs 1000 --patience 50  # paper
+
+Steps: generate Datasets 1-3; train Model 1 (Dataset 1) and Model 2 (Dataset 2) with the
+paper's Table 4 hyperparameters; run the multibody virtual sensor; compare RMSE (Table 6),
+NRMSE and R^2 (Figure 10) on Dataset 3. ``vsensor reproduce`` does the same and more (our CNN
+and GRU models, caching, figures, JSON report).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+import zoo
+from vsensor_env import datasets
+from vsensor_env.baselines import DEFAULT_CUTOFF_HZ, MultibodySensor
+from vsensor_env.evaluation import (
+    PAPER_TABLE6_RMSE,
+    common_finite_mask,
+    force_metrics,
+    metrics_table,
+)
+from vsensor_env.reproduce import mechanism_of, window_end_frames
+
+
+@dataclass
+class Args:
+    seed: int = 0
+    """base seed; Dataset k uses seed + k - 1"""
+    seconds: float = 300.0
+    """length of Datasets 1 and 2 [s] (paper: 3000)"""
+    max_epochs: int = 60
+    """epoch limit of Models 1 and 2 (paper: 1000)"""
+    patience: int = 10
+    """early-stopping patience [epochs] (paper: 50)"""
+    cutoff_hz: float = DEFAULT_CUTOFF_HZ
+    """low-pass cutoff of the multibody sensor [Hz]"""
+    threads: int = 1
+    """torch threads (set on purpose: small MLPs are fastest on one)"""
+    smoke: bool = False
+    """tiny sizes that finish in seconds (CI)"""
+
+
+def parse_args() -> Args:
+    """argparse generated from the dataclass fields (tyro-like, without the dependency)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            parser.add_argument(flag, action="store_true")
+        else:
+            kind = float if f.type in ("float", float) else int
+            parser.add_argument(flag, type=kind, default=f.default)
+    return Args(**vars(parser.parse_args()))
+
+
+args = parse_args()
+if args.smoke:
+    args.seconds, args.max_epochs, args.patience = 40.0, 2, 2
+torch.set_num_threads(args.threads)
+t0 = time.perf_counter()
+
+# 1. Datasets (paper 3.1-3.2): 1 ideal, 2 with Table 3 uncertainties, 3 the steps test law.
+data = {
+    k: datasets.generate(
+        k, seed=args.seed + k - 1, seconds=args.seconds if k < 3 else None, progress=False
+    )
+    for k in (1, 2, 3)
+}
+test = data[3]
+print(
+    f"datasets ready in {time.perf_counter() - t0:.1f} s "
+    f"({len(data[1]['time'])}, {len(data[2]['time'])}, {len(test['time'])} frames)"
+)
+
+# 2. Models 1 and 2: 5-frame MLPs with the Table 4 hyperparameters.
+predictions: dict[str, np.ndarray] = {}
+for label, preset, k in (("Model 1", "paper-model1", 1), ("Model 2", "paper-model2", 2)):
+    p = zoo.preset(preset)
+    X, y = datasets.make_windows(
+        data[k]["points"], data[k]["reactions"], episode=data[k]["episode"], window=p["window"]
+    )
+    model = zoo.make(
+        p["model"],
+        **p["params"],
+        max_epochs=args.max_epochs,
+        patience=args.patience,
+        seed=args.seed,
+        threads=args.threads,
+    )
+    model.fit(X, y)
+    print(f"{label}: {model.history_['n_epochs']} epochs, t = {time.perf_counter() - t0:.1f} s")
+    # Predict Dataset 3; the first window - 1 frames have no prediction (NaN).
+    X3, _ = datasets.make_windows(
+        test["points"], test["reactions"], episode=test["episode"], window=p["window"]
+    )
+    pred = np.full((len(test["time"]), 4), np.nan)
+    pred[window_end_frames(test["episode"], len(test["time"]), p["window"])] = model.predict(X3)
+    predictions[label] = pred
+
+# 3. The multibody virtual sensor (paper 3.3): angle -> filtered derivatives -> dynamics.
+sensor = MultibodySensor(mechanism_of(test), cutoff_hz=args.cutoff_hz)
+predictions["Multibody"] = sensor.predict_points(test["points"])
+
+# 4. Metrics on the same frames for everyone.
+mask = common_finite_mask(*predictions.values())
+ref = np.asarray(test["reactions"])[mask]
+results = {name: force_metrics(ref, pred[mask]) for name, pred in predictions.items()}
+print()
+print(metrics_table(results, "rmse", reference=PAPER_TABLE6_RMSE))
+print()
+print(metrics_table(results, "nrmse_pct"))
+print()
+print(metrics_table(results, "r2"))
+better = [
+    f
+    for f in results["Model 1"]
+    if f != "mean" and results["Model 2"][f]["rmse"] < results["Model 1"][f]["rmse"]
+]
+print(
+    f"\nModel 2 beats Model 1 on: {', '.join(better) or 'no force'} "
+    f"(paper: all four). Total {time.perf_counter() - t0:.1f} s."
+)
