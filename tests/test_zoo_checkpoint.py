@@ -72,7 +72,11 @@ def test_malicious_pickle_is_refused_without_running(how, tmp_path: Path) -> Non
         with open(path, "wb") as f:
             pickle.dump(payload, f, protocol=int(how[-1]))
     # protocol 4 is rejected even earlier (unsupported opcode) with a "not readable" message
-    match = "refused to load.*may be malicious.*posix.system" if how != "pickle-protocol-4" else ""
+    match = (
+        "refused to load.*may be malicious.*posix.system"
+        if how != "pickle-protocol-4"
+        else "not a readable zoo model file.*Unsupported operand"
+    )
     with pytest.raises(ValueError, match=match):
         zoo.load(path)
     assert not marker.exists()
