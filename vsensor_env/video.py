@@ -393,7 +393,7 @@ def _bgr_colors(hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float
     )
 
 
-def _open(video: str | Path):
+def open_video(video: str | Path):
     import cv2
 
     path = Path(video)
@@ -472,7 +472,7 @@ def track_video(
         raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
     hues = parse_marker_colors(marker_colors)
     start = time.perf_counter()
-    cap = _open(video)
+    cap = open_video(video)
     messages: list[str] = []
     container_fps = cap.get(cv2.CAP_PROP_FPS)
     if fps is None:
