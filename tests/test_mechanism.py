@@ -127,3 +127,16 @@ def test_from_dict_rejects_inconsistent_pivot_b():
     data["pivot_b"] = [0.31, 0.0]
     with pytest.raises(ValueError, match="pivot_b"):
         FourBarMechanism.from_dict(data)
+
+
+@pytest.mark.parametrize("branch", [True, 1.0, 0, 2])
+def test_branch_must_be_the_integer_plus_or_minus_one(branch):
+    with pytest.raises(ValueError, match="branch"):
+        FourBarMechanism(branch=branch)
+
+
+def test_from_dict_rejects_a_moved_pivot_a():
+    data = FourBarMechanism().to_dict()
+    data["pivot_a"] = [0.01, 0.0]
+    with pytest.raises(ValueError, match="pivot_a"):
+        FourBarMechanism.from_dict(data)

@@ -29,7 +29,12 @@ from vsensor_env.camera import (
 from vsensor_env.measurement import calibrate_mm_per_px
 from vsensor_env.mechanism import FourBarMechanism
 from vsensor_env.motion import REV_PER_S, MotionLaw, as_law
-from vsensor_env.simulation import FourBarSimulation, FrameState
+from vsensor_env.simulation import (
+    DEFAULT_ITERATIONS,
+    DEFAULT_SUBSTEPS,
+    FourBarSimulation,
+    FrameState,
+)
 
 OBS_MODES = ("points", "pixels", "dict")
 CONTROLS = ("speed", "torque")
@@ -175,8 +180,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         target_speed: float | MotionLaw | Any = 2.0 * REV_PER_S,
         reaction_penalty: float = 0.0,
         lost_marker: str = "nan",
-        substeps: int = 20,
-        iterations: int = 10,
+        substeps: int = DEFAULT_SUBSTEPS,
+        iterations: int = DEFAULT_ITERATIONS,
     ) -> None:
         utils.EzPickle.__init__(
             self,

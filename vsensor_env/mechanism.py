@@ -114,7 +114,11 @@ class FourBarMechanism:
                 raise ValueError(f"com_fractions[{link}]={value!r} must be finite")
         if not all(math.isfinite(g) for g in self.gravity):
             raise ValueError(f"gravity={self.gravity!r} must be finite")
-        if self.branch not in (1, -1):
+        if (
+            isinstance(self.branch, bool)
+            or not isinstance(self.branch, int)
+            or self.branch not in (1, -1)
+        ):
             raise ValueError(f"branch={self.branch!r} must be +1 or -1")
 
         g, a, c, r = self.ground_length, self.crank_length, self.coupler_length, self.rocker_length
@@ -192,6 +196,8 @@ class FourBarMechanism:
         mech = cls(
             **{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in known}
         )
+        if "pivot_a" in data and tuple(data["pivot_a"]) != mech.pivot_a:
+            raise ValueError(f"pivot_a={data['pivot_a']!r} must be the origin (0, 0)")
         if "pivot_b" in data and tuple(data["pivot_b"]) != mech.pivot_b:
             raise ValueError(f"pivot_b={data['pivot_b']!r} disagrees with ground_length")
         return mech

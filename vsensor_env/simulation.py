@@ -54,6 +54,9 @@ from vsensor_env.mechanism import FourBarMechanism
 from vsensor_env.motion import MotionLaw
 
 CONTROLS = ("speed", "torque")
+#: Default pymunk steps per frame and solver iterations (see ``vsensor bench physics --sweep``).
+DEFAULT_SUBSTEPS = 20
+DEFAULT_ITERATIONS = 10
 #: Frames of a motion law evaluated per vectorised call (amortises numpy overhead).
 _LAW_BLOCK = 128
 
@@ -117,8 +120,8 @@ class FourBarSimulation:
         mechanism: FourBarMechanism | None = None,
         *,
         frame_rate: float = 60.0,
-        substeps: int = 20,
-        iterations: int = 10,
+        substeps: int = DEFAULT_SUBSTEPS,
+        iterations: int = DEFAULT_ITERATIONS,
         error_bias: float = 0.0,
         control: str = "speed",
     ) -> None:
