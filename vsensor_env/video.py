@@ -471,16 +471,23 @@ def track_video(
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
     hues = parse_marker_colors(marker_colors)
-    start = time.perf_counter()
     cap = open_video(video)
     messages: list[str] = []
-    container_fps = cap.get(cv2.CAP_PROP_FPS)
-    if fps is None:
-        if not (math.isfinite(container_fps) and container_fps > 0):
-            raise ValueError(f"{str(video)!r} does not state its frame rate; pass fps")
-        fps = float(container_fps)
-    elif not (math.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps={fps!r} Hz must be positive")
+    try:
+        container_fps = cap.get(cv2.CAP_PROP_FPS)
+        if fps is None:
+            if not (math.isfinite(container_fps) and container_fps > 0):
+                raise ValueError(f"{str(video)!r} does not state its frame rate; pass fps")
+            fps = float(container_fps)
+        elif not (math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps={fps!r} Hz must be positive")
+        # Load the model before decoding: a bad checkpoint fails at once, and the one-time
+        # import and load costs stay out of the frame rates.
+        estimator, name = _estimator_for(model, fps)
+    except BaseException:
+        cap.release()
+        raise
+    start = time.perf_counter()
     count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     expected = count if count > 0 else None
     if max_frames is not None and expected is not None:
@@ -542,7 +549,6 @@ def track_video(
         )
         points_mm = np.full((n, 4), np.nan)
 
-    estimator, name = _estimator_for(model, fps)
     estimator.reset()
     if math.isfinite(mm_per_px):
         forces = np.array([estimator.update(row) for row in points_mm])
