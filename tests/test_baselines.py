@@ -49,7 +49,7 @@ def test_noise_free_points_match_ground_truth(run):
     # Default filter: the remaining error is the filter lag during speed changes.
     m = force_metrics(ref, MultibodySensor(MECH).predict_points(pts)[SKIP:])
     for f in FORCE_NAMES:
-        assert m[f]["nrmse_pct"] < 1.5, (f, m[f])
+        assert m[f]["nrmse_pct"] < 2.0, (f, m[f])
         assert m[f]["r2"] > 0.99
     # A wide filter leaves only the differencing error: the dynamics chain itself is exact.
     wide = MultibodySensor(MECH, cutoff_hz=25.0).predict_points(pts)[SKIP:]

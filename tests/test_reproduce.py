@@ -19,7 +19,9 @@ ESTIMATORS = {"Model 1", "Model 2", "Multibody", "Multibody-cal"} | {
 @pytest.fixture(scope="module")
 def smoke_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--smoke", "--out", str(out), "--threads", "1"]) == 0
+    # A tiny time budget stops every model after its first epoch: that path is exercised too.
+    args = ["reproduce", "--smoke", "--out", str(out), "--threads", "1", "--time-budget", "1e-6"]
+    assert main(args) == 0
     return out
 
 
@@ -31,6 +33,9 @@ def test_reproduce_smoke_writes_every_artefact(smoke_dir):
             for metric in METRIC_NAMES:
                 assert np.isfinite(entry["metrics"][force][metric]), (name, force, metric)
     assert report["threads"] == 1
+    for name in ("Model 1", "GRU-w15-cal"):
+        settings = report["estimators"][name]["settings"]
+        assert settings["stop_reason"] == "time_budget" and settings["epochs"] == 1
     assert set(report["findings"]["model2_beats_model1"]) == set(FORCE_NAMES)
     assert report["findings"]["best_zoo"] in ESTIMATORS
     md = (smoke_dir / "report.md").read_text()

@@ -48,7 +48,7 @@ from vsensor_env.dynamics import inverse_dynamics, kinematics
 from vsensor_env.mechanism import FourBarMechanism
 
 #: Default low-pass cutoff [Hz] of the multibody sensor (see the module docstring).
-DEFAULT_CUTOFF_HZ = 4.0
+DEFAULT_CUTOFF_HZ = 3.0
 #: Frame counts after which the online self-calibration refits (then it freezes).
 DEFAULT_CALIBRATION_FRAMES: tuple[int, ...] = (30, 60, 120, 240)
 #: Centroid noise [mm] assumed by the calibration fit, which weighs the prior against the data.

@@ -17,7 +17,9 @@ paper's scale: 3000 s training datasets, up to 1000 epochs with patience 50).
 
 from __future__ import annotations
 
+import copy
 import json
+import math
 import os
 import platform
 import sys
@@ -59,6 +61,8 @@ class Profile:
     ``train_seconds``: length [s] of Datasets 1 and 2; ``test_seconds``: Dataset 3 (None: the
     generator's default, the paper's 15 s scenario). ``max_epochs``/``patience`` apply to every
     model; ``zoo_max_epochs`` caps the CNN and GRU separately (they cost more per epoch).
+    ``time_budget_s`` [s] caps each model's training time: training stops after the epoch that
+    crosses it and keeps the best validation epoch, as early stopping does.
     """
 
     name: str
@@ -69,6 +73,7 @@ class Profile:
     zoo_max_epochs: int
     zoo: tuple[ZooSpec, ...]
     workers: int = 1
+    time_budget_s: float | None = None
 
 
 _CNN = {
@@ -87,33 +92,36 @@ PROFILES: dict[str, Profile] = {
         "smoke",
         40.0,
         6.0,
-        2,
-        2,
-        2,
-        (
+        max_epochs=2,
+        patience=2,
+        zoo_max_epochs=2,
+        zoo=(
             ZooSpec("CNN1D-w15-cal", "cnn1d", 15, {**_CNN, "n_neurons": 16}),
             ZooSpec("GRU-w15-cal", "gru", 15, {**_GRU, "n_neurons": 16}),
         ),
     ),
-    # A few minutes on a 2-core laptop.
+    # A few minutes on a 2-core laptop. Model 2's large batches make few steps per epoch, so
+    # the MLPs get more epochs than the CNN and GRU.
     "quick": Profile(
         "quick",
         300.0,
         None,
-        60,
-        10,
-        25,
-        (ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
+        max_epochs=400,
+        patience=20,
+        zoo_max_epochs=25,
+        zoo=(ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
     ),
-    # The paper's scale: 3000 s datasets, 1000 epochs with patience 50 for Models 1 and 2.
+    # The paper's scale: 3000 s datasets, 1000 epochs with patience 50, each model also capped
+    # in wall time (best validation epoch kept) so that the run fits about 40 min on 2 cores.
     "full": Profile(
         "full",
         3000.0,
         None,
-        1000,
-        50,
-        60,
-        (ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
+        max_epochs=1000,
+        patience=50,
+        zoo_max_epochs=1000,
+        zoo=(ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
+        time_budget_s=540.0,
     ),
 }
 
@@ -225,6 +233,7 @@ def _train(
     patience: int,
     seed: int,
     threads: int,
+    time_budget_s: float | None = None,
 ) -> Any:
     import zoo
     from vsensor_env.datasets import make_windows
@@ -243,7 +252,40 @@ def _train(
             "threads": threads,
         },
     )
-    return model.fit(X, y)
+    if time_budget_s is None:
+        return model.fit(X, y)
+    # Wall-time cap: the zoo's early stopping only counts epochs, so keep the best weights
+    # here and stop from the epoch callback once the budget is spent.
+    start = time.perf_counter()
+    best: dict[str, Any] = {"loss": math.inf, "state": None, "epoch": -1}
+    hist: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
+
+    def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
+        hist["train_loss"].append(train_loss)
+        hist["val_loss"].append(val_loss)
+        if math.isfinite(val_loss) and val_loss < best["loss"]:
+            best.update(loss=val_loss, epoch=epoch, state=copy.deepcopy(model.module_.state_dict()))
+        if time.perf_counter() - start > time_budget_s:
+            raise _TimeUp
+
+    try:
+        return model.fit(X, y, epoch_callback=on_epoch)
+    except _TimeUp:
+        if best["state"] is not None:
+            model.module_.load_state_dict(best["state"])
+        model.module_.eval()
+        model.best_val_loss_ = best["loss"]
+        model.history_ = {
+            **hist,
+            "best_epoch": best["epoch"],
+            "n_epochs": len(hist["train_loss"]),
+            "stop_reason": "time_budget",
+        }
+        return model
+
+
+class _TimeUp(Exception):
+    """Raised from the epoch callback when a model's training time budget is spent."""
 
 
 def _paper_params(which: str, tuned: Mapping[str, Any] | None) -> tuple[str, int, dict]:
@@ -300,6 +342,7 @@ def reproduce(
     tuned: Mapping[str, Any] | None = None,
     threads: int | None = None,
     max_epochs: int | None = None,
+    time_budget_s: float | None = None,
     cutoff_hz: float = DEFAULT_CUTOFF_HZ,
     plots: bool = True,
 ) -> dict[str, Any]:
@@ -308,6 +351,10 @@ def reproduce(
     prof = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
         raise ValueError(f"profile={profile!r} must be one of {sorted(PROFILES)}")
+    if time_budget_s is not None:
+        if not time_budget_s > 0:
+            raise ValueError(f"time_budget_s={time_budget_s!r} must be positive (seconds)")
+        prof = replace(prof, time_budget_s=float(time_budget_s))
     if max_epochs is not None:
         prof = replace(
             prof,
@@ -363,6 +410,7 @@ def reproduce(
             calibrate=False,
             max_epochs=prof.max_epochs,
             patience=prof.patience,
+            time_budget_s=prof.time_budget_s,
             seed=seed,
             threads=n_threads,
         )
@@ -402,6 +450,7 @@ def reproduce(
             calibrate=spec.calibrate,
             max_epochs=prof.zoo_max_epochs,
             patience=prof.patience,
+            time_budget_s=prof.time_budget_s,
             seed=seed,
             threads=n_threads,
         )

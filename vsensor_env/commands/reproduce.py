@@ -40,6 +40,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="override the profile's epoch limit (all models)",
     )
     p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="wall-time cap per model [s] (full profile default 540; best epoch kept)",
+    )
+    p.add_argument(
         "--cutoff-hz", type=float, default=None, help="multibody sensor low-pass cutoff [Hz]"
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -57,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         tuned=read_tuned(args.tuned) if args.tuned else None,
         threads=args.threads,
         max_epochs=args.max_epochs,
+        time_budget_s=args.time_budget,
         cutoff_hz=DEFAULT_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz,
         plots=not args.no_plots,
     )
