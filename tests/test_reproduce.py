@@ -99,3 +99,22 @@ def test_example_script_runs_in_smoke_mode():
     assert done.returncode == 0, done.stderr[-2000:]
     assert "| Model 2 (paper) | 2.384 |" in done.stdout
     assert "Model 2 beats Model 1 on:" in done.stdout
+
+
+def test_tuned_parameters_override_table4(tmp_path):
+    from vsensor_env.reproduce import _paper_params, read_tuned
+
+    export = {"model": "mlp", "params": {"lr": 0.002, "n_layers": 3, "max_epochs": 5}}
+    path = tmp_path / "best.json"
+    path.write_text(json.dumps(export))
+    tuned = read_tuned(path)  # a single `vsensor tune` export is Model 2's
+    model, window, params = _paper_params("Model 2", tuned)
+    assert (model, window) == ("mlp", 5)
+    assert params["lr"] == 0.002 and params["n_layers"] == 3 and params["n_neurons"] == 88
+    assert "max_epochs" not in params  # the profile decides the epochs
+    assert _paper_params("Model 1", tuned)[2]["optimizer"] == "Adadelta"  # untouched
+    path.write_text("[]")
+    with pytest.raises(ValueError, match="JSON object"):
+        read_tuned(path)
+    with pytest.raises(FileNotFoundError):
+        read_tuned(tmp_path / "missing.json")

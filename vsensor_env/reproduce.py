@@ -217,7 +217,9 @@ def predict_frames(model: Any, data: Mapping[str, Any], *, calibrate: bool) -> n
     if ends.size != X.shape[0]:
         raise ValueError(f"{X.shape[0]} windows but {ends.size} window end frames")
     out = np.full((n, 4), np.nan)
-    out[ends] = model.predict(X)
+    ok = np.all(np.isfinite(X), axis=(1, 2))  # windows with a lost marker get no estimate
+    if ok.any():
+        out[ends[ok]] = model.predict(X[ok])
     return out
 
 
@@ -252,6 +254,8 @@ def _train(
             "threads": threads,
         },
     )
+    ok = np.all(np.isfinite(X), axis=(1, 2))  # lost markers: train on complete windows only
+    X, y = X[ok], y[ok]
     if time_budget_s is None:
         return model.fit(X, y)
     # Wall-time cap: the zoo's early stopping only counts epochs, so keep the best weights
@@ -288,6 +292,10 @@ class _TimeUp(Exception):
     """Raised from the epoch callback when a model's training time budget is spent."""
 
 
+#: Training-run settings that the profile decides, dropped from tuned parameters.
+_RUN_KEYS = ("max_epochs", "patience", "seed", "threads", "verbose", "window", "model")
+
+
 def _paper_params(which: str, tuned: Mapping[str, Any] | None) -> tuple[str, int, dict]:
     """(model, window, params) of Model 1 / Model 2: Table 4, or the tuned ones if given."""
     import zoo
@@ -295,30 +303,34 @@ def _paper_params(which: str, tuned: Mapping[str, Any] | None) -> tuple[str, int
     preset_name, _ = PAPER_MODELS[which]
     p = zoo.preset(preset_name)
     model, window, params = p["model"], int(p["window"]), dict(p["params"])
-    if tuned:
-        key = {"Model 1": "model1", "Model 2": "model2"}[which]
-        entry = tuned.get(key) or tuned.get(preset_name)
-        if entry:
-            params.update(entry.get("params", entry))
-            params.pop("window", None)
-            window = int(entry.get("window", window))
-            model = entry.get("model", model)
-    params.pop("model", None)
+    key = {"Model 1": "model1", "Model 2": "model2"}[which]
+    entry = (tuned or {}).get(key)
+    if entry:
+        raw = entry.get("params", entry)
+        params.update({k: v for k, v in raw.items() if k not in _RUN_KEYS})
+        window = int(entry.get("window", raw.get("window", window)))
+        model = entry.get("model", model)
     return model, window, params
 
 
 def read_tuned(path: str | Path) -> dict[str, Any]:
-    """Tuned hyperparameters: ``{"model1": {...}, "model2": {...}}``; each entry is a params
-    dict, or ``{"model", "window", "params"}`` (the shape of a ``zoo.preset``)."""
+    """Tuned hyperparameters for Models 1 and 2 from a JSON file.
+
+    Accepted: ``{"model1": ENTRY, "model2": ENTRY}`` (either may be missing), or one ENTRY
+    alone, which is taken as Model 2's (it is the model trained on Dataset 2, what
+    ``vsensor tune --data ds2.npz`` tunes). ENTRY is a plain params dict, or an export of
+    ``vsensor tune`` / a ``zoo.preset``: ``{"model", "window", "params": {...}}``. Epoch limits,
+    patience and seeds in it are ignored: the profile sets them.
+    """
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"tuned parameters file {str(p)!r} does not exist")
     data = json.loads(p.read_text())
-    if not isinstance(data, dict) or not ({"model1", "model2"} & set(data)):
-        raise ValueError(
-            f"{str(p)!r} must hold a JSON object with 'model1' and/or 'model2' entries"
-        )
-    return data
+    if not isinstance(data, dict) or not data:
+        raise ValueError(f"{str(p)!r} must hold a non-empty JSON object of hyperparameters")
+    if {"model1", "model2"} & set(data):
+        return {k: data[k] for k in ("model1", "model2") if k in data}
+    return {"model2": data}
 
 
 # ---------------------------------------------------------------------- main entry
@@ -399,6 +411,7 @@ def reproduce(
 
     for label in ("Model 1", "Model 2"):
         model_name, window, params = _paper_params(label, tuned)
+        key = {"Model 1": "model1", "Model 2": "model2"}[label]
         k = PAPER_MODELS[label][1]
         log(f"{label}: training {model_name} (window {window}, {params}) on Dataset {k}")
         t = time.perf_counter()
@@ -421,8 +434,8 @@ def reproduce(
         estimators.append(
             EstimatorResult(
                 label,
-                f"paper protocol: {model_name} on Dataset {k}, Table 4 "
-                f"{'(tuned)' if tuned else ''}".strip(),
+                f"paper protocol: {model_name} on Dataset {k}, "
+                + ("tuned hyperparameters" if (tuned or {}).get(key) else "Table 4"),
                 f"Dataset {k}",
                 window,
                 predict_frames(model, test, calibrate=False),
