@@ -10,9 +10,17 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from vsensor_env.motion import REV_PER_S
-from vsensor_env.rl import TASK_ID, evaluate_policy, make_speed_tracking_env
+from vsensor_env.rl import (
+    TASK_ID,
+    evaluate_policy,
+    make_speed_tracking_env,
+    speed_tracking_rms,
+)
 
 
+# The observation bounds are infinite on purpose (the features are unbounded, scaled to ~1).
+@pytest.mark.filterwarnings("ignore:.*infinity:UserWarning")
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped:UserWarning")
 def test_registered_and_passes_the_env_checker():
     env = gym.make(TASK_ID)
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -87,6 +95,11 @@ def test_same_seed_same_returns_and_force_estimates_in_the_obs():
     r1 = evaluate_policy(policy, env, 2, seed=7)[2]
     r2 = evaluate_policy(policy, env, 2, seed=7)[2]
     assert r1 == r2
+    # Feedback on the camera's speed error tracks better than no torque at all.
+    zero = lambda obs: np.zeros(1, np.float32)  # noqa: E731
+    assert speed_tracking_rms(policy, env, 2, seed=7) < 0.5 * speed_tracking_rms(
+        zero, env, 2, seed=7
+    )
 
 
 def test_bad_arguments():

@@ -274,3 +274,19 @@ def evaluate_policy(
             done = terminated or truncated
         returns.append(total)
     return float(np.mean(returns)), float(np.std(returns)), returns
+
+
+def speed_tracking_rms(policy: Any, env: gym.Env, episodes: int, *, seed: int = 0) -> float:
+    """RMS crank-speed error ``omega - omega*`` [rev/s] of ``policy`` over seeded episodes
+    (the true speed from ``info``; same episodes as :func:`evaluate_policy`)."""
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
+    errors = []
+    for i in range(int(episodes)):
+        obs, _ = env.reset(seed=seed + i)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy(obs))
+            errors.append((info["crank"]["speed"] - info["target_speed"]) / REV_PER_S)
+            done = terminated or truncated
+    return float(np.sqrt(np.mean(np.square(errors))))

@@ -45,7 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    from vsensor_env.rl import TASK_ID, evaluate_policy, make_speed_tracking_env
+    from vsensor_env.rl import (
+        TASK_ID,
+        evaluate_policy,
+        make_speed_tracking_env,
+        speed_tracking_rms,
+    )
 
     torch.set_num_threads(args.threads)
     vec_env = make_vec_env(make_speed_tracking_env, n_envs=args.n_envs, seed=args.seed)
@@ -69,13 +74,14 @@ def main(argv: list[str] | None = None) -> int:
 
     env = make_speed_tracking_env()
     rng = np.random.default_rng(args.seed)
-    results = {}
+    results, rms = {}, {}
     for name, policy in (
         ("trained", lambda obs: model.predict(obs, deterministic=True)[0]),
         ("zero", lambda obs: np.zeros(1, np.float32)),
         ("random", lambda obs: rng.uniform(-1.0, 1.0, 1).astype(np.float32)),
     ):
         results[name] = evaluate_policy(policy, env, args.episodes, seed=10_000)[:2]
+        rms[name] = speed_tracking_rms(policy, env, args.episodes, seed=10_000)
 
     print(f"{TASK_ID}: PPO, {args.steps} steps, {args.n_envs} envs, {args.threads} thread(s)")
     print(f"training wall time: {train_s:.1f} s ({args.steps / train_s:.0f} steps/s)")
@@ -84,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         "(per-step reward in [-1, 0]):"
     )
     for name, (mean, std) in results.items():
-        print(f"  {name:8s} {mean:9.2f} +- {std:.2f}")
+        print(f"  {name:8s} {mean:9.2f} +- {std:.2f}   RMS speed error {rms[name]:7.3f} rev/s")
     best_baseline = max(results["zero"][0], results["random"][0])
     needed = best_baseline + args.margin * abs(best_baseline)
     ok = results["trained"][0] > needed
