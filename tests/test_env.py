@@ -248,3 +248,20 @@ def test_marker_out_of_frame_is_flagged_not_silent():
         held = FourBarVisionEnv(obs_mode=mode, camera_pose=pose, lost_marker="hold")
         _, info_h = held.reset(seed=0)
         assert not np.all(info_h["visible"])
+
+
+def test_pinhole_camera_option():
+    env = gym.make("FourBarVision-v0", camera_model="pinhole")
+    obs, info = env.reset(seed=2, options={"crank_angle": 1.1})
+    kin = kinematics(env.unwrapped.mechanism, info["crank"]["angle"])
+    # Perpendicular view of the plane: perspective is a similarity, calibration is exact.
+    np.testing.assert_allclose(obs, 1000.0 * np.concatenate([kin.p1, kin.p2]), atol=2e-3)
+    tilted = FourBarVisionEnv(camera_model="pinhole", camera_pose={"Xc": 1045.55})
+    o_t, _ = tilted.reset(seed=2, options={"crank_angle": 1.1})
+    assert np.max(np.abs(o_t - obs)) > 1.0  # perspective distortion of an oblique view
+    clone = pickle.loads(pickle.dumps(tilted))
+    np.testing.assert_array_equal(clone.reset(seed=2, options={"crank_angle": 1.1})[0], o_t)
+    with pytest.raises(ValueError, match="camera_model"):
+        FourBarVisionEnv(camera_model="fisheye")
+    with pytest.raises(ValueError, match="pinhole"):
+        FourBarVisionEnv(focal_length_px=1000.0)

@@ -1,6 +1,10 @@
 """FourBarVision: a Gymnasium environment and tools for vision-based virtual force sensors.
 
-Importing the package registers ``FourBarVision-v0`` with Gymnasium.
+Importing the package registers with Gymnasium:
+
+* ``FourBarVision-v0``: the standard camera of the paper's Table 1, no measurement uncertainty;
+* ``FourBarVisionPaper-v0``: the same with the paper's thirteen uncertainty sources (Table 3);
+* ``FourBarVisionSpeedTracking-v0``: a torque-control RL task (:mod:`vsensor_env.rl`).
 """
 
 from __future__ import annotations
@@ -27,6 +31,13 @@ def _register() -> None:
             id="FourBarVisionPaper-v0",
             entry_point="vsensor_env.wrappers:make_uncertain_env",
             max_episode_steps=1800,
+        )
+    # Reinforcement-learning task (torque control, speed tracking); the factory adds its own
+    # time limit. See vsensor_env.rl.
+    if "FourBarVisionSpeedTracking-v0" not in registry:
+        register(
+            id="FourBarVisionSpeedTracking-v0",
+            entry_point="vsensor_env.rl:make_speed_tracking_env",
         )
 
 

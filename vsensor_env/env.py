@@ -24,6 +24,7 @@ from vsensor_env.camera import (
     STANDARD_POSE,
     CameraPose,
     OrthographicCamera,
+    PinholeCamera,
     mechanism_to_world,
 )
 from vsensor_env.measurement import calibrate_mm_per_px
@@ -37,6 +38,7 @@ from vsensor_env.simulation import (
 )
 
 OBS_MODES = ("points", "pixels", "dict")
+CAMERA_MODELS = ("orthographic", "pinhole")
 CONTROLS = ("speed", "torque")
 LOST_MARKER_POLICIES = ("nan", "hold")
 #: Marker names, in the order of ``points_px`` rows.
@@ -141,6 +143,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``frame_rate`` | 60 | camera frames per second [Hz], one step per frame |
     | ``width``, ``height`` | 2240, 1200 | image resolution [px] (the AFOV stays 28 deg) |
     | ``camera_pose`` | Table 1 | :class:`~vsensor_env.camera.CameraPose` or dict (mm, deg) |
+    | ``camera_model`` | ``"orthographic"`` | the paper's camera, or ``"pinhole"`` (perspective) |
+    | ``focal_length_px`` | ``None`` | pinhole focal length [px]; default from the 28 deg AFOV |
     | ``min_crank_speed``, ``max_crank_speed`` | 0, 8 pi | speed-command range [rad/s] |
     | ``max_torque`` | 3.0 | torque for ``a = 1`` [N m] |
     | ``initial_crank_speed`` | 4 pi | crank speed at reset [rad/s] |
@@ -158,7 +162,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     ``loop_closure_error`` [m].
 
     ## Version History
-    * v0: initial version.
+    * v0: initial version (orthographic camera of the paper; optional pinhole camera).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
@@ -173,6 +177,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         width: int = 2240,
         height: int = 1200,
         camera_pose: CameraPose | dict[str, float] | None = None,
+        camera_model: str = "orthographic",
+        focal_length_px: float | None = None,
         min_crank_speed: float = 0.0,
         max_crank_speed: float = 4.0 * REV_PER_S,
         max_torque: float = 3.0,
@@ -193,6 +199,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             width,
             height,
             camera_pose,
+            camera_model,
+            focal_length_px,
             min_crank_speed,
             max_crank_speed,
             max_torque,
@@ -217,6 +225,15 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
                 f"render_mode={render_mode!r} must be None or one of "
                 f"{self.metadata['render_modes']}"
             )
+        if camera_model not in CAMERA_MODELS:
+            raise ValueError(f"camera_model={camera_model!r} must be one of {CAMERA_MODELS}")
+        if focal_length_px is not None:
+            if camera_model != "pinhole":
+                raise ValueError(
+                    f"focal_length_px={focal_length_px!r} needs camera_model='pinhole'"
+                )
+            if not (math.isfinite(focal_length_px) and focal_length_px > 0):
+                raise ValueError(f"focal_length_px={focal_length_px!r} px must be positive")
         if lost_marker not in LOST_MARKER_POLICIES:
             raise ValueError(f"lost_marker={lost_marker!r} must be one of {LOST_MARKER_POLICIES}")
         for name, value in (("width", width), ("height", height)):
@@ -253,6 +270,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self.target_speed = as_law(target_speed)
         self.reaction_penalty = float(reaction_penalty)
         self.lost_marker = lost_marker
+        self.camera_model = camera_model
+        self.focal_length_px = focal_length_px
 
         self.simulation = FourBarSimulation(
             self.mechanism,
@@ -310,7 +329,13 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
         Used by :class:`~vsensor_env.wrappers.CameraPoseUncertainty` before each reset.
         """
-        self._camera = OrthographicCamera(_as_pose(pose), width=self.width, height=self.height)
+        if self.camera_model == "pinhole":
+            # Same pose and AFOV; a focal length, if given, overrides the AFOV.
+            self._camera = PinholeCamera(
+                _as_pose(pose), self.focal_length_px, width=self.width, height=self.height
+            )
+        else:
+            self._camera = OrthographicCamera(_as_pose(pose), width=self.width, height=self.height)
         self._h = _plane_homography(self._camera, self.mechanism)
         self._pose_dict = self._camera.pose.to_dict()
         # Marker sizes in px follow the camera's scale: rebuild the renderer and tracker.
