@@ -20,21 +20,26 @@ EXAMPLES = ROOT / "examples"
 KNOWN: dict[str, tuple[list[str], list[str]]] = {
     "sb3_speed_tracking.py": ([], ["PPO,", "trained", "zero", "random"]),
     "track_video.py": (["--out-dir", "{tmp}/tv"], ["tracking error", "RMSE"]),
-    "train_zoo_model.py": (["--out", "{tmp}/m.pt"], ["test MAE"]),
-    "reproduce_paper.py": ([], ["Multibody", "R²"]),
+    "train_zoo_model.py": (["--out", "{tmp}/m.pt"], ["test MAE", "streamed"]),
+    "reproduce_paper.py": (
+        [],
+        ["Multibody", "R²", "| Model 2 (paper) | 2.384 |", "Model 2 beats Model 1 on:"],
+    ),
 }
 
 
 def _scripts() -> list[str]:
-    found = sorted(p.name for p in EXAMPLES.glob("*.py")) if EXAMPLES.is_dir() else []
-    return sorted(set(found) | set(KNOWN))
+    return sorted(p.name for p in EXAMPLES.glob("*.py"))
+
+
+def test_every_documented_example_exists() -> None:
+    missing = sorted(set(KNOWN) - set(_scripts()))
+    assert not missing, f"examples listed in KNOWN but missing from examples/: {missing}"
 
 
 @pytest.mark.parametrize("name", _scripts())
 def test_example_runs_with_its_smoke_flag(name: str, tmp_path: Path) -> None:
     script = EXAMPLES / name
-    if not script.is_file():
-        pytest.skip(f"examples/{name} does not exist yet (another engineer's, in progress)")
     extra, expected = KNOWN.get(name, ([], []))
     args = [a.replace("{tmp}", str(tmp_path)) for a in extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import torch
@@ -26,15 +24,3 @@ def test_bench_prints_latency_and_throughput(tmp_path: Path, capsys) -> None:
     for key in ("mlp/predict_one (numpy)", "gru/stream_step (numpy)", "cnn1d/predict (torch)"):
         assert 0 < res[key]["p50_us"] <= res[key]["p99_us"]
     assert res["mlp/throughput_sps"] > 0
-
-
-def test_example_smoke_run(tmp_path: Path) -> None:
-    out = tmp_path / "m.pt"
-    script = ROOT / "examples" / "train_zoo_model.py"
-    proc = subprocess.run(
-        [sys.executable, str(script), "--smoke", "--out", str(out)],
-        capture_output=True, text=True, timeout=120, cwd=tmp_path,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
-    assert "test MAE" in proc.stdout and "streamed" in proc.stdout
-    assert out.is_file()
