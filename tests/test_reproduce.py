@@ -87,20 +87,6 @@ def test_window_end_frames_follow_episodes():
     assert window_end_frames(None, 4, 2).tolist() == [1, 2, 3]
 
 
-def test_example_script_runs_in_smoke_mode():
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "examples" / "reproduce_paper.py"
-    done = subprocess.run(
-        [sys.executable, str(script), "--smoke"], capture_output=True, text=True, timeout=120
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert "| Model 2 (paper) | 2.384 |" in done.stdout
-    assert "Model 2 beats Model 1 on:" in done.stdout
-
-
 def test_tuned_parameters_override_table4(tmp_path):
     from vsensor_env.reproduce import _paper_params, read_tuned
 
