@@ -14,7 +14,7 @@ from vsensor_env.camera import STANDARD_POSE, OrthographicCamera
 from vsensor_env.evaluation import FORCE_NAMES, force_metrics
 from vsensor_env.measurement import calibrate_mm_per_px, joints_px, px_to_points_mm
 from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import Steps
+from vsensor_env.motion import MultiSine, Steps
 from vsensor_env.simulation import simulate_law
 
 MECH = FourBarMechanism()
@@ -73,13 +73,14 @@ def test_crank_state_of_a_steady_crank():
 @pytest.mark.parametrize("self_calibrate", [False, True])
 def test_streaming_equals_batch(run, self_calibrate):
     pts = _camera_points(run)[:300].copy()
-    pts[100:103] = np.nan  # lost markers are bridged the same way
+    pts[100:103] = np.nan  # lost markers are bridged the same way, and reported as NaN
     sensor = MultibodySensor(MECH, self_calibrate=self_calibrate, calibration_frames=(20, 50))
     batch = sensor.predict_points(pts)
     sensor.reset()
     stream = np.array([sensor.update(row) for row in pts])
-    assert np.all(np.isfinite(batch))
-    np.testing.assert_allclose(stream, batch, rtol=1e-9, atol=1e-9)
+    assert np.isnan(batch[100:103]).all()
+    assert np.isfinite(np.delete(batch, [100, 101, 102], axis=0)).all()
+    np.testing.assert_allclose(stream, batch, rtol=1e-9, atol=1e-9, equal_nan=True)
 
 
 def test_sensor_is_causal(run):
@@ -147,3 +148,19 @@ def test_bad_points():
         sensor.update([1.0, 2.0])
     with pytest.raises(ValueError, match="at least 8"):
         fit_plane_calibration(np.full((20, 4), np.nan), MECH)
+
+
+def test_frames_without_a_measured_crank_get_nan_forces_batch_and_streaming():
+    d = simulate_law(MultiSine.random(4), 2.0)
+    pts = np.hstack([d["p1"], d["p2"]]) * 1000.0
+    pts[:3] = np.nan  # nothing seen yet
+    pts[50:55, :2] = np.nan  # P1 lost for a few frames
+    for cal in (False, True):
+        sensor = MultibodySensor(self_calibrate=cal)
+        batch = sensor.predict_points(pts)
+        sensor.reset()
+        stream = np.array([sensor.update(row) for row in pts])
+        np.testing.assert_array_equal(np.isnan(batch), np.isnan(stream))
+        assert np.isnan(batch[:3]).all() and np.isnan(batch[50:55]).all()
+        assert np.isfinite(batch[3:50]).all() and np.isfinite(batch[55:]).all()
+        np.testing.assert_allclose(batch[55:], stream[55:], atol=1e-9)

@@ -290,9 +290,16 @@ class MultibodySensor:
         return out
 
     def predict_points(self, points_mm: Any) -> np.ndarray:
-        """Reactions (n, 4) [N] for every frame of a run of tracked points (n, 4) mm."""
-        state = self.crank_state(points_mm)
-        return inverse_dynamics(self.mechanism, state[:, 0], state[:, 1], state[:, 2]).reactions
+        """Reactions (n, 4) [N] for every frame of a run of tracked points (n, 4) mm.
+
+        A frame whose P1 was not measured (NaN) gets NaN forces: the filter bridges the gap by
+        extrapolating the angle, but that guess is not reported as a measurement.
+        """
+        pts = _as_points(points_mm)
+        state = self.crank_state(pts)
+        forces = inverse_dynamics(self.mechanism, state[:, 0], state[:, 1], state[:, 2]).reactions
+        forces[~np.isfinite(pts[:, :2]).all(axis=1)] = np.nan
+        return forces
 
     def _state_batch(self, pts: np.ndarray) -> np.ndarray:
         n = pts.shape[0]
@@ -390,8 +397,14 @@ class MultibodySensor:
         return np.array(self._advance(self._cal.to_mechanism(row[None, :])[0]))
 
     def update(self, points_row: Any) -> np.ndarray:
-        """Feed one frame [x1, y1, x2, y2] mm; returns the reactions (4,) [N] at this frame."""
+        """Feed one frame [x1, y1, x2, y2] mm; returns the reactions (4,) [N] at this frame.
+
+        NaN when this frame's P1 is not measured (see :meth:`predict_points`).
+        """
         s = self.update_state(points_row)
+        row = np.asarray(points_row, dtype=float).reshape(-1)
+        if not np.isfinite(row[:2]).all():
+            return np.full(4, np.nan)
         return np.asarray(inverse_dynamics(self.mechanism, s[0], s[1], s[2]).reactions)
 
     @property
