@@ -409,19 +409,25 @@ def reproduce(
     estimators: list[EstimatorResult] = []
     models_dir = out / "models"
 
-    for label in ("Model 1", "Model 2"):
-        model_name, window, params = _paper_params(label, tuned)
-        key = {"Model 1": "model1", "Model 2": "model2"}[label]
-        k = PAPER_MODELS[label][1]
-        log(f"{label}: training {model_name} (window {window}, {params}) on Dataset {k}")
+    def fit_and_predict(
+        label: str,
+        model_name: str,
+        window: int,
+        params: Mapping[str, Any],
+        k: int,
+        calibrate: bool,
+        max_epochs: int,
+        file_stem: str,
+    ) -> tuple[np.ndarray, dict[str, Any], float]:
+        """Train on Dataset k, log, save the model; Dataset 3 predictions, settings, seconds."""
         t = time.perf_counter()
         model = _train(
             model_name,
             window,
             params,
             data[k],
-            calibrate=False,
-            max_epochs=prof.max_epochs,
+            calibrate=calibrate,
+            max_epochs=max_epochs,
             patience=prof.patience,
             time_budget_s=prof.time_budget_s,
             seed=seed,
@@ -430,7 +436,24 @@ def reproduce(
         dt = time.perf_counter() - t
         hist = getattr(model, "history_", {})
         log(f"{label}: {hist.get('n_epochs')} epochs ({hist.get('stop_reason')}) in {dt:.1f} s")
-        model.save(models_dir / f"{label.replace(' ', '').lower()}.pt")
+        model.save(models_dir / f"{file_stem}.pt")
+        settings = {
+            "model": model_name,
+            **params,
+            "epochs": hist.get("n_epochs"),
+            "stop_reason": hist.get("stop_reason"),
+        }
+        return predict_frames(model, test, calibrate=calibrate), settings, dt
+
+    for label in ("Model 1", "Model 2"):
+        model_name, window, params = _paper_params(label, tuned)
+        key = {"Model 1": "model1", "Model 2": "model2"}[label]
+        k = PAPER_MODELS[label][1]
+        log(f"{label}: training {model_name} (window {window}, {params}) on Dataset {k}")
+        pred, settings, dt = fit_and_predict(
+            label, model_name, window, params, k, False, prof.max_epochs,
+            label.replace(" ", "").lower(),
+        )  # fmt: skip
         estimators.append(
             EstimatorResult(
                 label,
@@ -438,13 +461,8 @@ def reproduce(
                 + ("tuned hyperparameters" if (tuned or {}).get(key) else "Table 4"),
                 f"Dataset {k}",
                 window,
-                predict_frames(model, test, calibrate=False),
-                {
-                    "model": model_name,
-                    **params,
-                    "epochs": hist.get("n_epochs"),
-                    "stop_reason": hist.get("stop_reason"),
-                },
+                pred,
+                settings,
                 dt,
             )
         )
@@ -454,25 +472,10 @@ def reproduce(
             f"{spec.label}: training {spec.model} (window {spec.window}) on Dataset 2"
             f"{' (self-calibrated points)' if spec.calibrate else ''}"
         )
-        t = time.perf_counter()
-        model = _train(
-            spec.model,
-            spec.window,
-            spec.params,
-            data[2],
-            calibrate=spec.calibrate,
-            max_epochs=prof.zoo_max_epochs,
-            patience=prof.patience,
-            time_budget_s=prof.time_budget_s,
-            seed=seed,
-            threads=n_threads,
-        )
-        dt = time.perf_counter() - t
-        hist = getattr(model, "history_", {})
-        log(
-            f"{spec.label}: {hist.get('n_epochs')} epochs ({hist.get('stop_reason')}) in {dt:.1f} s"
-        )
-        model.save(models_dir / f"{spec.label.lower()}.pt")
+        pred, settings, dt = fit_and_predict(
+            spec.label, spec.model, spec.window, spec.params, 2, spec.calibrate,
+            prof.zoo_max_epochs, spec.label.lower(),
+        )  # fmt: skip
         (models_dir / f"{spec.label.lower()}.json").write_text(
             json.dumps(
                 {
@@ -488,13 +491,8 @@ def reproduce(
                 + (", camera self-calibrated points" if spec.calibrate else ""),
                 "Dataset 2",
                 spec.window,
-                predict_frames(model, test, calibrate=spec.calibrate),
-                {
-                    "model": spec.model,
-                    **spec.params,
-                    "epochs": hist.get("n_epochs"),
-                    "stop_reason": hist.get("stop_reason"),
-                },
+                pred,
+                settings,
                 dt,
             )
         )
