@@ -233,3 +233,12 @@ def test_bad_names_and_hyperparameters_raise() -> None:
         zoo.make("cnn1d", kernel_size=4).fit(X, y)
     with pytest.raises(ValueError, match=r"val_fraction=1.5 must be a number in \[0, 1\)"):
         zoo.make("gru", val_fraction=1.5).fit(X, y)
+
+
+def test_corrupt_data_file_gets_the_dataset_loaders_message(tmp_path):
+    from zoo.data import load_windows
+
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not an archive")
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        load_windows(bad)

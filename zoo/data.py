@@ -55,8 +55,8 @@ def _load_windows_raw(path: Path, window: int) -> tuple[np.ndarray, np.ndarray, 
             with np.load(path, allow_pickle=False) as z:
                 if "X" in z.files and "y" in z.files:
                     return np.asarray(z["X"]), np.asarray(z["y"]), {"source": str(path)}
-        except (OSError, ValueError, EOFError) as exc:
-            raise ValueError(f"{str(path)!r} is not a readable .npz file: {exc}") from exc
+        except (OSError, ValueError, EOFError):
+            pass  # not a windows file: the dataset loader below says what is wrong with it
     from vsensor_env.datasets import load
 
     d = load(path)
