@@ -89,18 +89,15 @@ class RenderReport:
     wall_s: float
 
 
-def _camera(model: str, pose, width: int, height: int, focal_length_px: float | None):
-    from vsensor_env.camera import OrthographicCamera, PinholeCamera
-
-    if model == "orthographic":
-        if focal_length_px is not None:
-            raise ValueError("focal_length_px only applies to camera='pinhole'")
-        return OrthographicCamera(pose, width=width, height=height)
-    # Default focal length: the same 28 deg horizontal field of view as the orthographic view.
-    return PinholeCamera(pose, focal_px=focal_length_px, width=width, height=height)
-
-
-def _build_env(uncertainty: str, width: int, height: int, fps: float, law: MotionLaw):
+def _build_env(
+    uncertainty: str,
+    width: int,
+    height: int,
+    fps: float,
+    law: MotionLaw,
+    camera_model: str,
+    focal_length_px: float | None,
+):
     from vsensor_env.env import FourBarVisionEnv
     from vsensor_env.wrappers import (
         POSE_OFFSETS,
@@ -119,6 +116,8 @@ def _build_env(uncertainty: str, width: int, height: int, fps: float, law: Motio
         frame_rate=fps,
         min_crank_speed=min(0.0, lo),
         max_crank_speed=max(4.0 * REV_PER_S, hi),
+        camera_model=camera_model,
+        focal_length_px=focal_length_px,
     )
     if uncertainty == "paper":
         env = CameraPoseUncertainty(env)
@@ -159,7 +158,7 @@ def render_video(
     import cv2
 
     from vsensor_env.camera import joint_points_px
-    from vsensor_env.measurement import calibrate_mm_per_px, in_frame
+    from vsensor_env.measurement import in_frame, px_to_points_mm
     from vsensor_env.render import DEFAULT_MARKER_COLORS, FrameRenderer
 
     if uncertainty not in UNCERTAINTIES:
@@ -180,15 +179,16 @@ def render_video(
         else as_law(law)
     )
     start = time.perf_counter()
-    env = _build_env(uncertainty, int(width), int(height), float(fps), law)
+    env = _build_env(uncertainty, int(width), int(height), float(fps), law, camera, focal_length_px)
     base = env.unwrapped
     mech = base.mechanism
     _, info = env.reset(seed=seed)
+    # The env's camera (pose drawn by the wrapper at reset) and its crank-length calibration.
     pose = base.camera_pose
-    cam = _camera(camera, pose, base.width, base.height, focal_length_px)
+    cam = base.camera
+    mm_per_px = base.mm_per_px
     colors = DEFAULT_MARKER_COLORS if marker_colors is None else marker_rgb(marker_colors)
     renderer = FrameRenderer(cam, mech, marker_colors=colors)
-    mm_per_px = calibrate_mm_per_px(cam, mech)
     writer = cv2.VideoWriter(
         str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (base.width, base.height)
     )
@@ -210,8 +210,7 @@ def render_video(
                 cv2.cvtColor(renderer.render(px), cv2.COLOR_RGB2BGR, dst=bgr)
                 writer.write(bgr)
                 seen = in_frame(px[:3], base.width, base.height)
-                rel = (px[1:3] - px[0]) * mm_per_px
-                rel[:, 1] *= -1.0  # image v runs down, y up
+                rel = px_to_points_mm(px[None, :3], mm_per_px)[0]
                 crank = info["crank"]
                 rows.writerow(
                     [k, f"{info['time']:.6f}"]
