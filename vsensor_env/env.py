@@ -41,8 +41,6 @@ OBS_MODES = ("points", "pixels", "dict")
 CAMERA_MODELS = ("orthographic", "pinhole")
 CONTROLS = ("speed", "torque")
 LOST_MARKER_POLICIES = ("nan", "hold")
-#: Marker names, in the order of ``points_px`` rows.
-MARKERS = ("P0", "P1", "P2")
 
 
 def _as_pose(pose: CameraPose | dict[str, float] | None) -> CameraPose:
@@ -469,9 +467,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             measured = [list(p) for p in true]
             visible = in_frame
         else:
-            frame = self._render_frame(
-                np.array(true + [self._to_px(self.mechanism.ground_length, 0.0)])
-            )
+            frame = self._render_frame(self._true_px_all(state))
             if self._tracker is None:
                 from vsensor_env.tracking import MarkerTracker
 
