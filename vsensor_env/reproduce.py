@@ -134,14 +134,6 @@ def _log(msg: str, t0: float) -> None:
 
 
 # ---------------------------------------------------------------------- datasets
-def _datasets_module() -> Any:
-    try:
-        from vsensor_env import datasets
-    except ModuleNotFoundError as exc:  # pragma: no cover - only before datasets.py exists
-        raise ValueError(f"vsensor_env.datasets is needed to generate data: {exc}") from exc
-    return datasets
-
-
 def load_or_generate(
     out_dir: Path,
     dataset: int,
@@ -155,7 +147,8 @@ def load_or_generate(
 
     A cached file is reused only when its recorded request (dataset, seed, seconds) matches.
     """
-    ds = _datasets_module()
+    from vsensor_env import datasets as ds
+
     cache = out_dir / "datasets"
     cache.mkdir(parents=True, exist_ok=True)
     path = cache / f"dataset{dataset}.npz"
