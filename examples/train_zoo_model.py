@@ -1,9 +1,9 @@
 """Train a zoo virtual-sensor model end to end, in one readable file (CleanRL style).
 
-    python examples/train_zoo_model.py --smoke                  # seconds, synthetic data
+    python examples/train_zoo_model.py --smoke                  # seconds, a short Dataset 2
     python examples/train_zoo_model.py --data ds2.npz --model mlp --n-layers 10 --n-neurons 88
 
-Steps: load (or synthesise) joint tracks -> cut windows of 5 frames -> split the time series
+Steps: load (or generate) joint tracks -> cut windows of 5 frames -> split the time series
 (train | validation tail | test tail, no shuffling across time) -> fit with MAE loss and early
 stopping -> report MAE in normalised units (paper Table 4) and in newtons -> save one model
 file -> reload it and stream frames through it as a real-time sensor would.
@@ -20,14 +20,14 @@ import numpy as np
 import torch
 
 import zoo
-from zoo.data import load_windows
-from zoo.synthetic import synthetic_windows
+from vsensor_env import datasets
+from vsensor_env.datasets import load_windows
 
 
 @dataclass
 class Args:
     data: str = ""
-    """dataset .npz from vsensor generate (or X/y windows); empty: synthetic four-bar data"""
+    """dataset .npz from vsensor generate (or X/y windows); empty: generate Dataset 2 here"""
     model: str = "mlp"
     """zoo model: mlp, cnn1d or gru"""
     window: int = 5
@@ -55,7 +55,7 @@ class Args:
     out: str = "runs/zoo_model.pt"
     """where to save the model file"""
     smoke: bool = False
-    """tiny synthetic run that finishes in seconds (CI)"""
+    """tiny run on 50 s of Dataset 2 that finishes in seconds (CI)"""
 
 
 def parse_args() -> Args:
@@ -87,9 +87,10 @@ def main() -> None:
         X, y, meta = load_windows(args.data, window=args.window)
         print(f"{len(X)} windows from {args.data} ({meta.get('dropped_windows', 0)} dropped)")
     else:
-        n_frames = 3000 if args.smoke else 30000
-        X, y = synthetic_windows(n_frames=n_frames, window=args.window, n_episodes=2, seed=1)
-        print(f"{len(X)} windows of synthetic four-bar data")
+        seconds = 50.0 if args.smoke else 500.0
+        d = datasets.generate(2, seed=args.seed, seconds=seconds, progress=False)
+        X, y = datasets.make_windows(d["points"], d["reactions"], d["episode"], window=args.window)
+        print(f"{len(X)} windows of a {seconds:g} s Dataset 2 (Table 3 uncertainty)")
 
     # 2. split in time: the test tail is never seen; fit() holds out the validation tail
     n_test = int(round(len(X) * args.test_fraction))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from zoo import bench
+from vsensor_env.benchmarks import zoo as bench
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]

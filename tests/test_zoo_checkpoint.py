@@ -9,16 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from real_data import real_windows
 
 import zoo
-from zoo.synthetic import synthetic_windows
 
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
 def data() -> tuple[np.ndarray, np.ndarray]:
-    return synthetic_windows(n_frames=800, window=5, n_episodes=1, seed=2)
+    return real_windows(800, window=5, n_episodes=1, seed=2)
 
 
 @pytest.mark.parametrize(

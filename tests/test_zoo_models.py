@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from real_data import real_frames, real_windows
 
 import zoo
-from zoo.synthetic import make_synthetic, synthetic_windows
+from vsensor_env import datasets
 
 torch.set_num_threads(1)
 
@@ -23,7 +24,7 @@ HPARAMS = {
 
 @pytest.fixture(scope="module")
 def data() -> tuple[np.ndarray, np.ndarray]:
-    return synthetic_windows(n_frames=2400, window=5, n_episodes=2, seed=1)
+    return real_windows(2400, window=5, n_episodes=2, seed=1)
 
 
 @pytest.fixture(scope="module")
@@ -40,14 +41,14 @@ def test_registry_lists_models() -> None:
 
 
 @pytest.mark.parametrize("name", sorted(HPARAMS))
-def test_model_fits_synthetic_problem(name, data, fitted) -> None:
+def test_model_fits_real_problem(name, data, fitted) -> None:
     X, y = data
     model = fitted[name]
     ev = model.evaluate(X[2000:], y[2000:])  # held-out tail of the time series
-    assert ev["mae_normalised"] < 0.035, ev  # measured 0.018-0.023
+    assert ev["mae_normalised"] < 0.02, ev  # measured 0.007-0.009 on Dataset 1
     pred, yt = model.predict(X[2000:]), y[2000:]
     r2 = 1 - ((pred - yt) ** 2).sum(0) / ((yt - yt.mean(0)) ** 2).sum(0)
-    assert (r2 > 0.85).all(), r2  # every force explained, measured 0.93-0.97
+    assert (r2 > 0.97).all(), r2  # every force explained, measured 0.986-0.999
     assert ev["mae_newton"] == pytest.approx(
         np.mean(np.abs(model.predict(X[2000:]) - y[2000:])), rel=1e-9
     )
@@ -74,8 +75,8 @@ def test_gru_stream_step_equals_predict_on_window_after_reset(data, fitted) -> N
 
 
 def test_window_stream_matches_predict_on_consecutive_frames(fitted) -> None:
-    d = make_synthetic(n_frames=60, n_episodes=1, seed=7)
-    X, _ = zoo.data.make_windows(d["points"], d["reactions"], d["episode"], window=5)
+    d = real_frames(60, seed=7)
+    X, _ = datasets.make_windows(d["points"], d["reactions"], d["episode"], window=5)
     for model in (fitted["mlp"], fitted["gru"]):
         model.reset_stream()
         step = model.stream_step if model.name == "mlp" else model.stream_window_step
@@ -236,7 +237,7 @@ def test_bad_names_and_hyperparameters_raise() -> None:
 
 
 def test_corrupt_data_file_gets_the_dataset_loaders_message(tmp_path):
-    from zoo.data import load_windows
+    from vsensor_env.datasets import load_windows
 
     bad = tmp_path / "bad.npz"
     bad.write_text("not an archive")

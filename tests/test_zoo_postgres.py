@@ -17,8 +17,8 @@ from pathlib import Path
 
 import optuna
 import pytest
+from real_data import real_windows
 
-from zoo.synthetic import synthetic_windows
 from zoo.tuning import SearchSpace, TuneConfig, run_study
 
 pytestmark = pytest.mark.postgres
@@ -88,7 +88,7 @@ def postgres_url() -> Iterator[str]:
 
 
 def test_two_workers_share_one_study_in_postgres(postgres_url: str) -> None:
-    X, y = synthetic_windows(n_frames=600, window=5, n_episodes=1, seed=5)
+    X, y = real_windows(600, window=5, n_episodes=1, seed=5)
     name = f"pg-{uuid.uuid4().hex[:8]}"  # a reused CI database must not resume an old study
     cfg = TuneConfig(
         model="mlp", X=X, y=y, storage=postgres_url, study_name=name,

@@ -10,11 +10,11 @@ import numpy as np
 import optuna
 import pytest
 import torch
+from real_data import real_windows
 
 import zoo
-from zoo.commands import train as train_cmd
-from zoo.commands import tune as tune_cmd
-from zoo.synthetic import synthetic_windows
+from vsensor_env.commands import train as train_cmd
+from vsensor_env.commands import tune as tune_cmd
 from zoo.tuning import SearchSpace, TuneConfig, aggregate_folds, best_summary, run_study
 
 torch.set_num_threads(1)
@@ -26,7 +26,7 @@ FIXED = {"max_epochs": 4, "patience": 4, "threads": 1}
 
 @pytest.fixture(scope="module")
 def data() -> tuple[np.ndarray, np.ndarray]:
-    return synthetic_windows(n_frames=700, window=5, n_episodes=1, seed=4)
+    return real_windows(700, window=5, n_episodes=1, seed=4)
 
 
 def _cfg(data, storage: str, **kw) -> TuneConfig:

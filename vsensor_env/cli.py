@@ -1,6 +1,6 @@
 """The ``vsensor`` command line: a thin layer over the Python API.
 
-Each subcommand lives in its own module under :mod:`vsensor_env.commands` (or in ``zoo``) with
+Each subcommand lives in its own module under :mod:`vsensor_env.commands` with
 ``add_parser(subparsers)`` and ``run(args) -> int``; heavy imports (torch, cv2) happen inside
 ``run`` so that ``vsensor --help`` stays fast.
 """
@@ -15,8 +15,8 @@ import sys
 COMMANDS: dict[str, str] = {
     "bench": "vsensor_env.commands.bench",
     "generate": "vsensor_env.commands.generate",
-    "train": "zoo.commands.train",
-    "tune": "zoo.commands.tune",
+    "train": "vsensor_env.commands.train",
+    "tune": "vsensor_env.commands.tune",
     "evaluate": "vsensor_env.commands.evaluate",
     "reproduce": "vsensor_env.commands.reproduce",
     "render": "vsensor_env.commands.render",

@@ -645,3 +645,49 @@ def make_windows(
         raise ValueError(f"no episode has {window} or more frames (n={n})")
     idx = ends[:, None] + np.arange(1 - window, 1)
     return pts[idx].astype(np.float32), reac[ends].astype(np.float32)
+
+
+# ------------------------------------------------------------------ windows from files
+def drop_nonfinite(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Remove windows with NaN/inf (e.g. frames where a marker was lost); returns the count."""
+    ok = np.isfinite(X).all(axis=(1, 2)) & np.isfinite(y).all(axis=1)
+    n_bad = int((~ok).sum())
+    return (X[ok], y[ok], n_bad) if n_bad else (X, y, 0)
+
+
+def load_windows(path: str | Path, window: int = 5) -> tuple[np.ndarray, np.ndarray, dict]:
+    """``(X, y, metadata)`` from a file, without windows that contain NaN/inf.
+
+    Accepted: a ``.npz`` holding ready windows ``X`` (m, window, features) and ``y`` (m, 4), or a
+    dataset (per-frame ``points``/``reactions``/``episode``) read by
+    ``vsensor_env.datasets.load`` and cut into windows of ``window`` frames. Windows with lost
+    markers (NaN) are dropped; ``metadata["dropped_windows"]`` says how many.
+    """
+    X, y, meta = _load_windows_raw(Path(path), window)
+    X, y, n_bad = drop_nonfinite(X, y)
+    meta["dropped_windows"] = n_bad
+    if len(X) == 0:
+        raise ValueError(f"{str(path)!r}: every window contains NaN/inf values")
+    return X, y, meta
+
+
+def _load_windows_raw(path: Path, window: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    if not path.is_file():
+        raise FileNotFoundError(f"data file {str(path)!r} does not exist")
+    if path.suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "X" in z.files and "y" in z.files:
+                    return np.asarray(z["X"]), np.asarray(z["y"]), {"source": str(path)}
+        except (OSError, ValueError, EOFError):
+            pass  # not a windows file: the dataset loader below says what is wrong with it
+    d = load(path)
+    missing = [k for k in ("points", "reactions") if k not in d]
+    if missing:
+        raise ValueError(
+            f"{str(path)!r} has no {', '.join(missing)}; expected a dataset (points, reactions, "
+            "episode) or windows (X, y)"
+        )
+    X, y = make_windows(d["points"], d["reactions"], d.get("episode"), window=window)
+    meta = d.get("metadata", {})
+    return X, y, dict(meta) if isinstance(meta, dict) else {"metadata": str(meta)}

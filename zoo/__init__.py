@@ -6,8 +6,8 @@ ground reactions ``[F_xA, F_yA, F_xB, F_yB]`` [N].
 >>> model.fit(X, y).predict(X_new)                        # X: (batch, window, 4) mm
 >>> model.save("model2.pt"); same = zoo.load("model2.pt")
 
-Attributes are imported lazily (PEP 562) so that ``vsensor --help``, which imports
-``zoo.commands``, does not pay for importing torch.
+The zoo is a leaf library: it imports nothing from ``vsensor_env``. Attributes are imported
+lazily (PEP 562) so that importing ``zoo`` for its presets does not pay for importing torch.
 """
 
 from __future__ import annotations

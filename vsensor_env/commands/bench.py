@@ -14,7 +14,7 @@ TARGETS: dict[str, str] = {
     "physics": "vsensor_env.benchmarks.physics",
     "env": "vsensor_env.benchmarks.env",
     "datasets": "vsensor_env.benchmarks.datasets",
-    "zoo": "zoo.bench",
+    "zoo": "vsensor_env.benchmarks.zoo",
     "video": "vsensor_env.benchmarks.video",
     "rl": "vsensor_env.benchmarks.rl",
 }

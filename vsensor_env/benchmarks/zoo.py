@@ -85,10 +85,13 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from zoo.synthetic import synthetic_windows
+    from vsensor_env import datasets
 
     torch.set_num_threads(args.threads)  # on purpose: 1 thread is fastest for single samples
-    X, y = synthetic_windows(n_frames=max(2000, args.batch + 4), window=5, seed=0)
+    # Real windows (a short Dataset 2) so that the fitted weights are realistic.
+    seconds = max(2000, args.batch + 4) / 60.0
+    d = datasets.generate(2, seed=0, seconds=seconds, episode_seconds=seconds, progress=False)
+    X, y = datasets.make_windows(d["points"], d["reactions"], d["episode"], window=5)
     models = _models(X[:2000], y[:2000], args.threads)
     window, frame = X[0].copy(), X[0, -1].copy()
     one = X[:1].copy()  # preallocated: the loop measures the model, not array creation
@@ -124,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"target p50 <= {TARGET_US:.0f} us, {model_name} {path}: {p50:.1f} us {verdict}")
 
     if args.train_data:
-        from zoo.data import load_windows
+        from vsensor_env.datasets import load_windows
         from zoo.models import make
         from zoo.presets import preset
 
