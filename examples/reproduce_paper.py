@@ -22,14 +22,14 @@ import torch
 
 import zoo
 from vsensor_env import datasets
-from vsensor_env.baselines import DEFAULT_CUTOFF_HZ, MultibodySensor
-from vsensor_env.evaluation import (
+from vsensor_env.apps.reproduce import mechanism_of, window_end_frames
+from vsensor_env.evaluation.metrics import (
     PAPER_TABLE6_RMSE,
     common_finite_mask,
     force_metrics,
     metrics_table,
 )
-from vsensor_env.reproduce import mechanism_of, window_end_frames
+from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ, MultibodySensor
 
 
 @dataclass

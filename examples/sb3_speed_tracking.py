@@ -74,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    from vsensor_env.rl import evaluate_policy, make_speed_tracking_env
+    from vsensor_env.apps.rl import evaluate_policy
+    from vsensor_env.envs.speed_tracking_v0 import make_speed_tracking_env
 
     torch.set_num_threads(args.threads)
     env_kwargs = {

@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import torch
 
-    from vsensor_env.video import (
+    from vsensor_env.apps.video import (
         FORCE_COLUMNS,
         PX_COLUMNS,
         plot_forces,

@@ -21,7 +21,7 @@ import torch
 
 import zoo
 from vsensor_env import datasets
-from vsensor_env.datasets import load_windows
+from vsensor_env.datasets.windows import load_windows
 
 
 @dataclass

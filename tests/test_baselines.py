@@ -5,17 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsensor_env.baselines import (
-    MultibodySensor,
-    fit_plane_calibration,
-    self_calibrate_points,
-)
-from vsensor_env.camera import STANDARD_POSE, OrthographicCamera
-from vsensor_env.evaluation import FORCE_NAMES, force_metrics
-from vsensor_env.measurement import calibrate_mm_per_px, joints_px, px_to_points_mm
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import MultiSine, Steps
-from vsensor_env.simulation import simulate_law
+from vsensor_env.evaluation.metrics import FORCE_NAMES, force_metrics
+from vsensor_env.measurement.chain import calibrate_mm_per_px, joints_px, px_to_points_mm
+from vsensor_env.measurement.self_calibration import fit_plane_calibration, self_calibrate_points
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import MultiSine, Steps
+from vsensor_env.physics.simulation import simulate_law
+from vsensor_env.sensors.multibody import MultibodySensor
+from vsensor_env.vision.camera import STANDARD_POSE, OrthographicCamera
 
 MECH = FourBarMechanism()
 #: The paper's Table 5 camera deviations (mm, deg) and crank-length error [m].

@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from vsensor_env.camera import (
+from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.vision.camera import (
     MECHANISM_PLANE_Y_MM,
     STANDARD_POSE,
     CameraPose,
@@ -20,8 +22,6 @@ from vsensor_env.camera import (
     swept_bounds_m,
     world_to_mechanism,
 )
-from vsensor_env.dynamics import kinematics
-from vsensor_env.mechanism import FourBarMechanism
 
 TARGET = np.array([45.55, 15.0, 80.14])
 # d = 15 + 3041.43 mm; visible width 2 d tan(14 deg) over 2240 px.

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from vsensor_env import datasets as ds
-from vsensor_env.env import FourBarVisionEnv
-from vsensor_env.motion import MultiSine, Steps, law_from_dict
-from vsensor_env.wrappers import TABLE5, MeasurementUncertainty, MotionLawFollower
+from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+from vsensor_env.envs.wrappers import MeasurementUncertainty, MotionLawFollower
+from vsensor_env.physics.motion import MultiSine, Steps, law_from_dict
+from vsensor_env.uncertainty.tables import TABLE5
 
 
 @pytest.fixture(scope="module")
@@ -172,7 +173,7 @@ def test_interrupted_save_leaves_the_old_file(small2, tmp_path, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(ds.np, "savez", interrupted)
+    monkeypatch.setattr(ds.format.np, "savez", interrupted)
     with pytest.raises(KeyboardInterrupt):
         ds.save(path, small2)
     assert path.read_bytes() == before
@@ -221,7 +222,6 @@ def test_bad_arguments():
 
 
 def test_pixels_mode_tracks_the_same_points():
-    pytest.importorskip("vsensor_env.tracking")
     pix = ds.generate(3, seconds=0.1, mode="pixels", progress=False)
     pts = ds.generate(3, seconds=0.1, mode="points", progress=False)
     assert pix["metadata"]["generation"]["mode"] == "pixels"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsensor_env.dynamics import (
+from vsensor_env.physics.dynamics import (
     inverse_dynamics,
     kinematics,
     lever_arms_from_kinematics,
@@ -13,7 +13,7 @@ from vsensor_env.dynamics import (
     newton_euler_matrix,
     solve_newton_euler,
 )
-from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.physics.mechanism import FourBarMechanism
 
 MECHANISMS = {
     "default": FourBarMechanism(),

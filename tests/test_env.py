@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import vsensor_env  # noqa: F401  (registers the env)
-from vsensor_env.dynamics import inverse_dynamics, kinematics
-from vsensor_env.env import FourBarVisionEnv
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import REV_PER_S
+from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+from vsensor_env.physics.dynamics import inverse_dynamics, kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import REV_PER_S
 
 
 def _rollout(env, n=20, seed=3, action=0.2):

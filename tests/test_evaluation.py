@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from vsensor_env.evaluation import (
+from vsensor_env.evaluation.metrics import (
     FORCE_NAMES,
     PAPER_TABLE6_RMSE,
     common_finite_mask,

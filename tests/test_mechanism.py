@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from vsensor_env.mechanism import FourBarMechanism, uniform_bar
+from vsensor_env.physics.mechanism import FourBarMechanism, uniform_bar
 
 REQUIRED_KEYS = {
     "ground_length",

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from vsensor_env.motion import (
+from vsensor_env.physics.motion import (
     REV_PER_S,
     CallableLaw,
     ConstantSpeed,

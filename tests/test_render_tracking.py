@@ -8,16 +8,16 @@ import cv2
 import numpy as np
 import pytest
 
-from vsensor_env.camera import (
+from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.vision.camera import (
     STANDARD_POSE,
     OrthographicCamera,
     joint_points_px,
     placement_origin_mm,
 )
-from vsensor_env.dynamics import kinematics
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.render import FrameRenderer, bench_render_track
-from vsensor_env.tracking import MarkerColor, MarkerTracker, PixelCalibration
+from vsensor_env.vision.render import FrameRenderer, bench_render_track
+from vsensor_env.vision.tracking import MarkerColor, MarkerTracker, PixelCalibration
 
 MECH = FourBarMechanism()
 CAM = OrthographicCamera()

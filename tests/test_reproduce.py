@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from vsensor_env.apps.reproduce import PROFILES, window_end_frames
 from vsensor_env.cli import main
-from vsensor_env.evaluation import FORCE_NAMES, METRIC_NAMES, force_metrics
-from vsensor_env.reproduce import PROFILES, window_end_frames
+from vsensor_env.evaluation.metrics import FORCE_NAMES, METRIC_NAMES, force_metrics
 
 ESTIMATORS = {"Model 1", "Model 2", "Multibody", "Multibody-cal"} | {
     z.label for z in PROFILES["smoke"].zoo
@@ -88,7 +88,7 @@ def test_window_end_frames_follow_episodes():
 
 
 def test_tuned_parameters_override_table4(tmp_path):
-    from vsensor_env.reproduce import _paper_params, read_tuned
+    from vsensor_env.apps.reproduce import _paper_params, read_tuned
 
     export = {"model": "mlp", "params": {"lr": 0.002, "n_layers": 3, "max_epochs": 5}}
     path = tmp_path / "best.json"

@@ -9,13 +9,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from vsensor_env.motion import REV_PER_S
-from vsensor_env.rl import (
-    TASK_ID,
-    evaluate_policy,
-    make_speed_tracking_env,
-    speed_tracking_rms,
-)
+from vsensor_env.apps.rl import evaluate_policy, speed_tracking_rms
+from vsensor_env.envs.speed_tracking_v0 import TASK_ID, make_speed_tracking_env
+from vsensor_env.physics.motion import REV_PER_S
 
 
 # The observation bounds are infinite on purpose (the features are unbounded, scaled to ~1).

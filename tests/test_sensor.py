@@ -12,9 +12,9 @@ import torch
 
 import vsensor_env  # noqa: F401  (registers FourBarVision-v0)
 import zoo
-from vsensor_env.baselines import MultibodySensor
-from vsensor_env.motion import REV_PER_S
-from vsensor_env.sensor import (
+from vsensor_env.physics.motion import REV_PER_S
+from vsensor_env.sensors.multibody import MultibodySensor
+from vsensor_env.sensors.online import (
     RecurrentModelEstimator,
     VirtualForceSensor,
     WindowModelEstimator,

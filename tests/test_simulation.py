@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from vsensor_env.dynamics import inverse_dynamics
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import REV_PER_S, ConstantSpeed, MultiSine, Steps
-from vsensor_env.simulation import (
+from vsensor_env.physics.dynamics import inverse_dynamics
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import REV_PER_S, ConstantSpeed, MultiSine, Steps
+from vsensor_env.physics.simulation import (
     FourBarSimulation,
     FrameState,
     SimulationUsageError,
@@ -81,7 +81,7 @@ def test_loop_closure_at_the_fastest_law_speed():
     out = simulate_law(ConstantSpeed(3 * REV_PER_S), 2.0)
     assert out["loop_closure_error"].max() < LOOP_TARGET
     # Joints are where the closed form puts them.
-    from vsensor_env.dynamics import kinematics
+    from vsensor_env.physics.dynamics import kinematics
 
     kin = kinematics(MECH, out["crank"][:, 0])
     assert np.abs(out["p1"] - kin.p1).max() < LOOP_TARGET
@@ -133,7 +133,7 @@ def test_torque_mode_matches_closed_form_under_pd_control():
 
 
 def test_torque_mode_conserves_energy_without_torque_or_gravity():
-    from vsensor_env.dynamics import kinematics, mechanical_energy
+    from vsensor_env.physics.dynamics import kinematics, mechanical_energy
 
     mech = FourBarMechanism(gravity=(0.0, 0.0))
     sim = FourBarSimulation(mech, control="torque")
@@ -252,6 +252,6 @@ def test_bad_commands_raise_value_error():
 
 
 def _nan_law():
-    from vsensor_env.motion import CallableLaw
+    from vsensor_env.physics.motion import CallableLaw
 
     return CallableLaw(lambda t: np.where(np.asarray(t) > 0.5, np.nan, 1.0), lambda t: 0.0 * t)

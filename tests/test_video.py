@@ -10,16 +10,16 @@ import cv2
 import numpy as np
 import pytest
 
-from vsensor_env.cli import main
-from vsensor_env.video import (
+from vsensor_env.apps.video import (
     FORCE_COLUMNS,
     MM_COLUMNS,
     PX_COLUMNS,
-    parse_marker_colors,
     read_csv_columns,
     render_video,
     track_video,
 )
+from vsensor_env.cli import main
+from vsensor_env.vision.markers import parse_marker_colors
 
 W, H = 1120, 600  # half resolution: marker radius ~6.6 px, fast enough for CI
 

@@ -10,21 +10,19 @@ import numpy as np
 import pytest
 
 import vsensor_env  # noqa: F401  (registers the envs)
-from vsensor_env.camera import STANDARD_POSE
-from vsensor_env.env import FourBarVisionEnv
-from vsensor_env.motion import REV_PER_S, ConstantSpeed, MultiSine, Steps
-from vsensor_env.wrappers import (
-    TABLE5,
-    CameraPoseSource,
+from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+from vsensor_env.envs.wrappers import (
     CameraPoseUncertainty,
     CentroidNoise,
     CrankLengthError,
-    Fixed,
-    Gaussian,
     MeasurementUncertainty,
     MotionLawFollower,
-    as_spec,
 )
+from vsensor_env.physics.motion import REV_PER_S, ConstantSpeed, MultiSine, Steps
+from vsensor_env.uncertainty.sources import CameraPoseSource
+from vsensor_env.uncertainty.specs import Fixed, Gaussian, as_spec
+from vsensor_env.uncertainty.tables import TABLE5
+from vsensor_env.vision.camera import STANDARD_POSE
 
 OFF = dict(dXc=None, dYc=None, dZc=None, droll=None, dXt=None, dZt=None)
 ALL_OFF = dict(OFF, centroid=None, delta_L_mm=None)
@@ -287,7 +285,6 @@ def test_follower_checks_the_speed_range():
 
 
 def test_pixels_mode_pose_and_centroid_noise():
-    pytest.importorskip("vsensor_env.tracking")
     base = FourBarVisionEnv(obs_mode="pixels")
     frame0, info0 = _reset(base)
     env = MeasurementUncertainty(FourBarVisionEnv(obs_mode="pixels"),

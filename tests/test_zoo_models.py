@@ -237,7 +237,7 @@ def test_bad_names_and_hyperparameters_raise() -> None:
 
 
 def test_corrupt_data_file_gets_the_dataset_loaders_message(tmp_path):
-    from vsensor_env.datasets import load_windows
+    from vsensor_env.datasets.windows import load_windows
 
     bad = tmp_path / "bad.npz"
     bad.write_text("not an archive")

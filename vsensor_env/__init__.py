@@ -4,14 +4,15 @@ Importing the package registers with Gymnasium:
 
 * ``FourBarVision-v0``: the standard camera of the paper's Table 1, no measurement uncertainty;
 * ``FourBarVisionPaper-v0``: the same with the paper's thirteen uncertainty sources (Table 3);
-* ``FourBarVisionSpeedTracking-v0``: a torque-control RL task (:mod:`vsensor_env.rl`).
+* ``FourBarVisionSpeedTracking-v0``: a torque-control RL task
+  (:mod:`vsensor_env.envs.speed_tracking_v0`).
 """
 
 from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from vsensor_env.mechanism import FourBarMechanism  # noqa: E402
+from vsensor_env.physics.mechanism import FourBarMechanism  # noqa: E402
 
 __all__ = ["FourBarMechanism", "__version__"]
 
@@ -22,23 +23,28 @@ def _register() -> None:
     if "FourBarVision-v0" not in registry:
         register(
             id="FourBarVision-v0",
-            entry_point="vsensor_env.env:FourBarVisionEnv",
+            entry_point="vsensor_env.envs.fourbar_v0:FourBarVisionEnv",
             max_episode_steps=1800,
         )
-    # The paper's randomised measurement (Table 3) in one id; see vsensor_env.wrappers.
+    # The paper's randomised measurement (Table 3) in one id; see vsensor_env.envs.paper_v0.
     if "FourBarVisionPaper-v0" not in registry:
         register(
             id="FourBarVisionPaper-v0",
-            entry_point="vsensor_env.wrappers:make_uncertain_env",
+            entry_point="vsensor_env.envs.paper_v0:make_uncertain_env",
             max_episode_steps=1800,
         )
     # Reinforcement-learning task (torque control, speed tracking); the factory adds its own
-    # time limit. See vsensor_env.rl.
+    # time limit. See vsensor_env.envs.speed_tracking_v0.
     if "FourBarVisionSpeedTracking-v0" not in registry:
         register(
             id="FourBarVisionSpeedTracking-v0",
-            entry_point="vsensor_env.rl:make_speed_tracking_env",
+            entry_point="vsensor_env.envs.speed_tracking_v0:make_speed_tracking_env",
         )
 
 
 _register()
+
+# Old module paths (vsensor_env.motion, vsensor_env.wrappers, ...) keep working, with a warning.
+from vsensor_env import _compat  # noqa: E402
+
+_compat.install()

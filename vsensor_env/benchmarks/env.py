@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cv2.setNumThreads(1)
 
-    from vsensor_env.render import bench_render_track
+    from vsensor_env.vision.render import bench_render_track
 
     sps = _points_mode_steps_per_s(args.steps, args.repeats)
     rt = [bench_render_track(n_frames=args.frames, seed=r) for r in range(args.repeats)]

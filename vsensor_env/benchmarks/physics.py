@@ -34,7 +34,7 @@ COMPONENTS = ("F_xA", "F_yA", "F_xB", "F_yB")
 
 def _errors(arrays: dict, mechanism, skip: int = 0) -> dict[str, list[float]]:
     """RMS and max error [% of half peak-to-peak] of each reaction component."""
-    from vsensor_env.dynamics import inverse_dynamics
+    from vsensor_env.physics.dynamics import inverse_dynamics
 
     crank = arrays["crank"][skip:]
     ref = inverse_dynamics(mechanism, crank[:, 0], crank[:, 1], crank[:, 2]).reactions
@@ -48,13 +48,13 @@ def _errors(arrays: dict, mechanism, skip: int = 0) -> dict[str, list[float]]:
 
 
 def _run_law(law, seconds: float, settings: dict) -> dict:
-    from vsensor_env.simulation import simulate_law
+    from vsensor_env.physics.simulation import simulate_law
 
     return simulate_law(law, seconds, **settings)
 
 
 def _run_speed_commands(law, seconds: float, settings: dict) -> dict:
-    from vsensor_env.simulation import FourBarSimulation, states_to_arrays
+    from vsensor_env.physics.simulation import FourBarSimulation, states_to_arrays
 
     sim = FourBarSimulation(control="speed", **settings)
     states = [sim.reset(0.0, law.speed(0.0), law.acceleration(0.0))]
@@ -66,8 +66,8 @@ def _run_speed_commands(law, seconds: float, settings: dict) -> dict:
 
 def _run_torque_pd(seconds: float, settings: dict, speed: float = 4 * math.pi) -> dict:
     """PD control of the crank angle about a 2 rev/s ramp, plus gravity compensation."""
-    from vsensor_env.dynamics import inverse_dynamics
-    from vsensor_env.simulation import FourBarSimulation, states_to_arrays
+    from vsensor_env.physics.dynamics import inverse_dynamics
+    from vsensor_env.physics.simulation import FourBarSimulation, states_to_arrays
 
     sim = FourBarSimulation(control="torque", **settings)
     mech, fr = sim.mechanism, sim.frame_rate
@@ -101,7 +101,7 @@ def _run_torque_pd(seconds: float, settings: dict, speed: float = 4 * math.pi) -
 
 def _max_loop(law, hours: float, settings: dict) -> tuple[float, float]:
     """Largest loop-closure error [mm] over ``hours`` of ``law``, and the largest speed."""
-    from vsensor_env.simulation import FourBarSimulation
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     sim = FourBarSimulation(control="speed", **settings)
     worst = sim.reset(0.0, law.speed(0.0), law.acceleration(0.0)).loop_closure_error
@@ -118,7 +118,7 @@ def _max_loop(law, hours: float, settings: dict) -> tuple[float, float]:
 
 def _throughput(law, frames: int, repeats: int, settings: dict, mode: str = "law") -> dict:
     """Frames/s of one simulation stepping ``frames`` frames, median over ``repeats``."""
-    from vsensor_env.simulation import FourBarSimulation
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     control = "torque" if mode == "torque" else "speed"
     sim = FourBarSimulation(control=control, **settings)
@@ -176,8 +176,8 @@ def _print_fidelity(
 
 
 def _sweep(law, seconds: float, settings: dict) -> list[dict[str, Any]]:
-    from vsensor_env.mechanism import FourBarMechanism
-    from vsensor_env.motion import REV_PER_S, ConstantSpeed
+    from vsensor_env.physics.mechanism import FourBarMechanism
+    from vsensor_env.physics.motion import REV_PER_S, ConstantSpeed
 
     mech = FourBarMechanism()
     rows = []
@@ -252,9 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.seconds <= 0 or args.hours <= 0 or args.repeats < 1 or args.frames < 1:
         raise ValueError("--seconds, --hours, --repeats and --frames must be positive")
 
-    from vsensor_env.mechanism import FourBarMechanism
-    from vsensor_env.motion import MultiSine, Steps
-    from vsensor_env.simulation import FourBarSimulation
+    from vsensor_env.physics.mechanism import FourBarMechanism
+    from vsensor_env.physics.motion import MultiSine, Steps
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     settings = {
         k: v

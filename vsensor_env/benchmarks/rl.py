@@ -45,12 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    from vsensor_env.rl import (
-        TASK_ID,
-        evaluate_policy,
-        make_speed_tracking_env,
-        speed_tracking_rms,
-    )
+    from vsensor_env.apps.rl import evaluate_policy, speed_tracking_rms
+    from vsensor_env.envs.speed_tracking_v0 import TASK_ID, make_speed_tracking_env
 
     torch.set_num_threads(args.threads)
     vec_env = make_vec_env(make_speed_tracking_env, n_envs=args.n_envs, seed=args.seed)

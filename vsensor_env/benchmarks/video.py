@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import torch
 
-    from vsensor_env.video import (
+    from vsensor_env.apps.video import (
         PX_COLUMNS,
         open_video,
         read_csv_columns,

@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"target p50 <= {TARGET_US:.0f} us, {model_name} {path}: {p50:.1f} us {verdict}")
 
     if args.train_data:
-        from vsensor_env.datasets import load_windows
+        from vsensor_env.datasets.windows import load_windows
         from zoo.models import make
         from zoo.presets import preset
 

@@ -48,14 +48,14 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from vsensor_env import datasets
-    from vsensor_env.baselines import DEFAULT_CUTOFF_HZ, MultibodySensor
-    from vsensor_env.evaluation import (
+    from vsensor_env.apps.reproduce import frame_rate_of, mechanism_of, predict_frames
+    from vsensor_env.evaluation.metrics import (
         common_finite_mask,
         force_metrics,
         metrics_table,
         write_metrics,
     )
-    from vsensor_env.reproduce import frame_rate_of, mechanism_of, predict_frames
+    from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ, MultibodySensor
 
     path = Path(args.data)
     if not path.is_file():

@@ -42,7 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsensor_env.video import render_video
+    from vsensor_env.apps.video import render_video
 
     report = render_video(
         args.out,

@@ -53,8 +53,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsensor_env.baselines import DEFAULT_CUTOFF_HZ
-    from vsensor_env.reproduce import read_tuned, reproduce
+    from vsensor_env.apps.reproduce import read_tuned, reproduce
+    from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
 
     profile = "smoke" if args.smoke else "quick" if args.quick else "full"
     report = reproduce(

@@ -40,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from vsensor_env.video import (
+    from vsensor_env.apps.video import (
         FORCE_COLUMNS,
         plot_forces,
         read_csv_columns,

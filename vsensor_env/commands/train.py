@@ -97,7 +97,7 @@ def resolve_params(args: argparse.Namespace) -> tuple[str, dict[str, Any], int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsensor_env.datasets import load_windows
+    from vsensor_env.datasets.windows import load_windows
     from zoo.models import make
 
     model_name, params, window = resolve_params(args)

@@ -56,7 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsensor_env.datasets import load_windows
+    from vsensor_env.datasets.windows import load_windows
     from zoo.models import model_class
     from zoo.tuning import (
         SearchSpace,

@@ -49,9 +49,9 @@ import numpy as np
 import pymunk
 from pymunk._chipmunk_cffi import lib as _cp
 
-from vsensor_env.dynamics import kinematics, solve_newton_euler
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import MotionLaw
+from vsensor_env.physics.dynamics import kinematics, solve_newton_euler
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import MotionLaw
 
 CONTROLS = ("speed", "torque")
 #: Default pymunk steps per frame and solver iterations (see ``vsensor bench physics --sweep``).

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vsensor_env.camera import mechanism_to_world
-from vsensor_env.dynamics import kinematics
-from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.vision.camera import mechanism_to_world
 
 #: Crank angles sampled for the px -> mm calibration revolution.
 CALIBRATION_SAMPLES = 72

@@ -28,21 +28,19 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vsensor_env.camera import (
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.vision.camera import (
     STANDARD_POSE,
     OrthographicCamera,
     PinholeCamera,
     joint_points_px,
 )
-from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.vision.markers import DEFAULT_MARKER_COLORS, DEFAULT_MARKER_RADIUS_MM
 
 #: Fractional bits of the fixed-point coordinates passed to OpenCV (1/256 px).
 SHIFT = 8
 _ONE = 1 << SHIFT
-#: Marker colours (RGB) at P0, P1, P2.
-DEFAULT_MARKER_COLORS: tuple[tuple[int, int, int], ...] = ((255, 0, 0), (0, 255, 0), (0, 0, 255))
-#: Marker radius [mm] and link width [mm] used when the pixel sizes are not given.
-DEFAULT_MARKER_RADIUS_MM = 9.0
+#: Link width [mm] used when the pixel size is not given.
 DEFAULT_LINK_WIDTH_MM = 20.0
 # Coordinates are clipped to this many px around the frame before the int32 fixed-point cast.
 _CLIP_PAD_PX = 64.0
@@ -334,8 +332,8 @@ def bench_render_track(
     visible markers' coordinates, ``max_px``), the fraction of markers reported lost, and the
     frame size.
     """
-    from vsensor_env.dynamics import kinematics
-    from vsensor_env.tracking import MarkerTracker
+    from vsensor_env.physics.dynamics import kinematics
+    from vsensor_env.vision.tracking import MarkerTracker
 
     if int(n_frames) != n_frames or n_frames < 1:
         raise ValueError(f"n_frames={n_frames!r} must be a positive integer")

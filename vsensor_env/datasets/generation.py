@@ -1,18 +1,4 @@
-"""The paper's Datasets 1-3: generation, a self-describing file format, loading and windows.
-
-Datasets (paper sections 3.1 and 3.2):
-
-=====  ===================================  =======  ===========  ===============================
-id     motion law                           seconds  episodes     measurement
-=====  ===================================  =======  ===========  ===============================
-1      multi-sine (Fig. 6), seeded          3000     1 of 3000 s  ideal: Table 1 camera, no noise
-2      the same multi-sine                  3000     100 of 30 s  Table 3: pose and dL per episode,
-                                                                  centroid noise per frame
-3      ``Steps`` (Fig. 7)                   15       1            Table 5 pose and dL (fixed),
-                                                                  2 px centroid noise per frame
-=====  ===================================  =======  ===========  ===============================
-
-At 60 fps, 3000 s are 180,000 frames (Dataset 1 gives 179,996 windows of 5 frames).
+"""Dataset generation: the paper's Datasets 1-3 through the env's own physics and measurement.
 
 **Episodes.** A dataset is a sequence of episodes; each one is exactly one episode of
 ``FourBarVision-v0`` wrapped in :class:`~vsensor_env.wrappers.MeasurementUncertainty` (with the
@@ -33,133 +19,37 @@ wrappers' own sources and seeds, and applies the vectorised measurement chain
 (:mod:`vsensor_env.measurement`). The result equals the wrapped env's ``info`` to ~1e-9 mm (a
 test checks it). ``mode="pixels"`` renders every frame and runs the HSV tracker instead of the
 analytic projection (about 20-30 ms per 2240 x 1200 frame); the images are not stored.
-
-**File format** (``FORMAT_VERSION`` 1): an uncompressed ``.npz`` (numpy's zip of ``.npy``
-arrays, readable with ``np.load(path, allow_pickle=False)``) holding the arrays of
-:data:`FRAME_ARRAYS` (one row per frame) and :data:`EPISODE_ARRAYS` (one row per episode), and
-``metadata_json``, a uint8 array of UTF-8 JSON (decode with
-``json.loads(bytes(z["metadata_json"]))``). The metadata records the format, the dataset id,
-the package version, the mechanism, camera and env settings, the motion law, the uncertainty
-specs, the seeds and the generation arguments; ``generate(**metadata["generation"])``
-regenerates the same arrays. Per-episode values are expanded per frame with
-``data["episode_camera_offset"][data["episode"]]``. Files are written to a temporary file in the
-target directory and moved into place, so an interrupted write never leaves a partial file.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
-import os
-import tempfile
-import zipfile
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vsensor_env.camera import CameraPose, joint_points_px
-from vsensor_env.measurement import (
-    calibrate_mm_per_px,
-    in_frame,
-    joints_px,
-    px_to_points_mm,
-)
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import MotionLaw, MultiSine, Steps, law_from_dict
-from vsensor_env.simulation import FourBarSimulation, states_to_arrays
-from vsensor_env.wrappers import (
-    POSE_OFFSETS,
-    TABLE3,
-    CameraPoseSource,
-    CentroidSource,
-    CrankLengthSource,
-    follower_speed_commands,
-    law_speed_bounds,
-    paper_test_kwargs,
-    spec_to_dict,
-)
+from vsensor_env.datasets.definitions import dataset_definition
+from vsensor_env.datasets.format import EPISODE_ARRAYS, FORMAT, FORMAT_VERSION, FRAME_ARRAYS
+from vsensor_env.envs.wrappers import follower_speed_commands
+from vsensor_env.measurement.chain import calibrate_mm_per_px, in_frame, joints_px, px_to_points_mm
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import MotionLaw, MultiSine, law_from_dict, law_speed_bounds
+from vsensor_env.physics.simulation import FourBarSimulation, states_to_arrays
+from vsensor_env.uncertainty.sources import CameraPoseSource, CentroidSource, CrankLengthSource
+from vsensor_env.uncertainty.specs import spec_to_dict
+from vsensor_env.uncertainty.tables import POSE_OFFSETS
+from vsensor_env.vision.camera import CameraPose, joint_points_px
 
-FORMAT = "fourbarvision-dataset"
-FORMAT_VERSION = 1
 MODES = ("points", "pixels")
-
-#: Per-frame arrays: name -> (trailing shape, dtype, description with unit).
-FRAME_ARRAYS: dict[str, tuple[tuple[int, ...], str, str]] = {
-    "time": ((), "float64", "law time [s] of the frame (t0 of its episode + k / frame_rate)"),
-    "episode": ((), "int32", "episode index of the frame (0-based, non-decreasing)"),
-    "points": (
-        (4,),
-        "float64",
-        "measured [x1, y1, x2, y2] mm of P1, P2 relative to P0 (NaN: lost)",
-    ),
-    "measured_px": ((3, 2), "float64", "measured centroids (u, v) px of P0, P1, P2 (NaN: lost)"),
-    "true_px": ((3, 2), "float64", "true projected centroids (u, v) px of P0, P1, P2"),
-    "visible": ((3,), "bool", "marker found in the frame, per P0, P1, P2"),
-    "centroid_offsets_px": ((3, 2), "float64", "centroid noise (du, dv) px added to P0, P1, P2"),
-    "reactions": ((4,), "float64", "ground reactions [F_xA, F_yA, F_xB, F_yB] N (ground truth)"),
-    "crank": ((3,), "float64", "crank angle [rad, unwrapped], speed [rad/s], accel. [rad/s^2]"),
-}
-#: Per-episode arrays: name -> (trailing shape, dtype, description with unit).
-EPISODE_ARRAYS: dict[str, tuple[tuple[int, ...], str, str]] = {
-    "episode_start": ((), "int64", "index of the episode's first frame"),
-    "episode_seed": ((), "int64", "reset seed of the episode (all sources derive from it)"),
-    "episode_time_offset": ((), "float64", "law time t0 [s] at the episode's first frame"),
-    "episode_crank_angle0": ((), "float64", "crank angle [rad] at the episode's first frame"),
-    "episode_camera_offset": ((6,), "float64", "dXc, dYc, dZc mm, droll deg, dXt, dZt mm"),
-    "episode_camera_pose": ((7,), "float64", "camera pose Xc, Yc, Zc mm, roll deg, Xt, Yt, Zt mm"),
-    "episode_pose_resamples": ((), "int64", "out-of-frame camera draws rejected"),
-    "episode_crank_length_error_mm": ((), "float64", "dL [mm] assumed by the calibration"),
-    "episode_mm_per_px": ((), "float64", "px -> mm scale of the calibration [mm/px]"),
-}
-#: Keys every loaded dataset has (the zoo relies on them).
-REQUIRED_KEYS = ("time", "points", "reactions", "episode")
 
 _POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
 
 
-# ------------------------------------------------------------------------- definitions
-def _training_law(seed: int) -> MultiSine:
-    """The Fig. 6 training law: a seeded multi-sine within [0.5, 3] rev/s (0.005-0.5 Hz)."""
-    return MultiSine.random(seed)
-
-
-def dataset_definition(dataset: int, seed: int) -> dict[str, Any]:
-    """Law, duration, episode length and uncertainty specs of Dataset 1, 2 or 3."""
-    if dataset == 1:
-        return {
-            "law": _training_law(seed),
-            "seconds": 3000.0,
-            "episode_seconds": None,
-            "uncertainty": None,
-            "description": "Dataset 1: ideal training data (multi-sine law, Table 1 camera)",
-        }
-    if dataset == 2:
-        return {
-            "law": _training_law(seed),
-            "seconds": 3000.0,
-            "episode_seconds": 30.0,
-            "uncertainty": dict(TABLE3),
-            "description": "Dataset 2: training data with Table 3 uncertainties "
-            "(pose and dL per episode, centroid noise per frame)",
-        }
-    if dataset == 3:
-        return {
-            "law": Steps(),
-            "seconds": 15.0,
-            "episode_seconds": None,
-            "uncertainty": paper_test_kwargs(),
-            "description": "Dataset 3: test data (steps law, Table 5 camera and dL, "
-            "2 px centroid noise per frame)",
-        }
-    raise ValueError(f"dataset={dataset!r} must be 1, 2 or 3")
-
-
 def _env_settings(mechanism: FourBarMechanism) -> dict[str, Any]:
     """The settings of a default ``FourBarVisionEnv``: the fast path must use the same."""
-    from vsensor_env.env import FourBarVisionEnv
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
 
     env = FourBarVisionEnv(mechanism=mechanism)
     cam = env.camera
@@ -203,7 +93,7 @@ def _ramp_angles(law: MotionLaw, angle0: float, n_frames: int, settings: dict) -
 
 # ------------------------------------------------------------------------ one episode
 def _camera(settings: dict, pose: CameraPose):
-    from vsensor_env.camera import OrthographicCamera
+    from vsensor_env.vision.camera import OrthographicCamera
 
     cam = settings["camera"]
     if cam["model"] != "OrthographicCamera":
@@ -291,8 +181,8 @@ def _run_episode(task: dict[str, Any], progress: Callable[[int], None] | None = 
 def _track_frames(camera, mech: FourBarMechanism, phys: dict, progress) -> tuple:
     """Render every frame and run the HSV tracker: (measured (n, 3, 2) px, found (n, 3))."""
     try:
-        from vsensor_env.render import FrameRenderer
-        from vsensor_env.tracking import MarkerTracker
+        from vsensor_env.vision.render import FrameRenderer
+        from vsensor_env.vision.tracking import MarkerTracker
     except ImportError as exc:
         raise ValueError(f"mode='pixels' needs the renderer and the tracker: {exc}") from exc
     renderer = FrameRenderer(camera, mech)
@@ -500,194 +390,3 @@ def regenerate(metadata: Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
     args = dict(metadata["generation"])
     args.update(overrides)
     return generate(args.pop("dataset"), **args)
-
-
-# ------------------------------------------------------------------------ save / load
-def _validate(data: Mapping[str, Any], source: str) -> None:
-    missing = [k for k in (*FRAME_ARRAYS, *EPISODE_ARRAYS, "metadata") if k not in data]
-    if missing:
-        raise ValueError(f"{source}: missing arrays {missing}")
-    n = np.shape(data["time"])[0] if np.ndim(data["time"]) == 1 else -1
-    if n < 1:
-        raise ValueError(
-            f"{source}: 'time' must be a non-empty 1-D array, got {np.shape(data['time'])}"
-        )
-    e = np.shape(data["episode_start"])[0] if np.ndim(data["episode_start"]) == 1 else -1
-    for names, rows in ((FRAME_ARRAYS, n), (EPISODE_ARRAYS, e)):
-        for name, (shape, _, _) in names.items():
-            got = np.shape(data[name])
-            if got != (rows, *shape):
-                raise ValueError(
-                    f"{source}: array {name!r} has shape {got}, expected {(rows, *shape)}"
-                )
-    ep = np.asarray(data["episode"])
-    if e < 1 or ep[0] != 0 or np.any(np.diff(ep) < 0) or ep[-1] != e - 1:
-        raise ValueError(f"{source}: 'episode' must rise from 0 to {e - 1} without decreasing")
-    meta = data["metadata"]
-    if not isinstance(meta, Mapping):
-        raise ValueError(f"{source}: metadata must be a dict, got {type(meta).__name__}")
-    if meta.get("frames") not in (None, n):
-        raise ValueError(f"{source}: metadata says {meta.get('frames')} frames, arrays have {n}")
-
-
-def save(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
-    """Write a dataset to ``path`` (``.npz``, see the module docstring), atomically."""
-    path = Path(path)
-    _validate(data, str(path))
-    arrays = {name: np.asarray(data[name]) for name in (*FRAME_ARRAYS, *EPISODE_ARRAYS)}
-    meta = json.dumps(data["metadata"], sort_keys=True, allow_nan=True)
-    arrays["metadata_json"] = np.frombuffer(meta.encode("utf-8"), dtype=np.uint8)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise FileNotFoundError(f"directory {str(directory)!r} of {str(path)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        # mkstemp creates 0600; give the file the permissions a plain open() would have
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:  # Ctrl-C included: never leave the temporary file behind
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
-def load(path: str | os.PathLike) -> dict[str, Any]:
-    """Read a dataset written by :func:`save`; arrays plus the ``metadata`` dict.
-
-    Raises:
-        FileNotFoundError: no such file.
-        ValueError: the file is not a readable dataset (truncated, corrupt, wrong format or
-            version, missing arrays or inconsistent shapes); the message names the file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"dataset file {str(path)!r} does not exist")
-    name = str(path)
-    if not zipfile.is_zipfile(path):  # also catches truncation: the zip directory is at the end
-        raise ValueError(f"{name}: truncated or corrupt dataset file (not a complete .npz archive)")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            files = set(z.files)
-            if "metadata_json" not in files:
-                raise ValueError(f"{name}: no 'metadata_json' entry; not a FourBarVision dataset")
-            meta = json.loads(bytes(z["metadata_json"]).decode("utf-8"))
-            if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-                raise ValueError(f"{name}: metadata format is not {FORMAT!r}")
-            version = meta.get("format_version")
-            if version != FORMAT_VERSION:
-                raise ValueError(
-                    f"{name}: format_version {version!r} is not supported (this package reads "
-                    f"version {FORMAT_VERSION}); regenerate it or upgrade fourbarvision"
-                )
-            data: dict[str, Any] = {}
-            for key in (*FRAME_ARRAYS, *EPISODE_ARRAYS):
-                if key not in files:
-                    raise ValueError(f"{name}: missing array {key!r}")
-                data[key] = z[key]
-    except (zipfile.BadZipFile, OSError, EOFError, KeyError, UnicodeDecodeError, ValueError) as exc:
-        if isinstance(exc, ValueError) and str(exc).startswith(name):
-            raise  # one of ours, already explicit
-        raise ValueError(f"{name}: truncated or corrupt dataset file ({exc})") from exc
-    for key, (_, dtype, _) in {**FRAME_ARRAYS, **EPISODE_ARRAYS}.items():
-        if data[key].dtype != np.dtype(dtype):
-            raise ValueError(f"{name}: array {key!r} has dtype {data[key].dtype}, expected {dtype}")
-    data["metadata"] = meta
-    _validate(data, name)
-    return data
-
-
-# ----------------------------------------------------------------------------- windows
-def make_windows(
-    points: np.ndarray,
-    reactions: np.ndarray,
-    episode: np.ndarray | None = None,
-    window: int = 5,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sliding windows of ``window`` frames that never cross an episode boundary.
-
-    Returns ``X`` (m, window, 4) float32, the points of frames ``i - window + 1 .. i``, and
-    ``y`` (m, 4) float32, the reactions of frame ``i``, in frame order. One episode of n frames
-    gives ``n - window + 1`` windows (179,996 for 180,000 frames and window 5); the paper's
-    flat (m, 20) input is ``X.reshape(m, -1)``. Episodes are runs of equal ``episode`` ids;
-    episodes shorter than ``window`` give none. Windows with lost markers keep their NaNs.
-
-    Raises:
-        ValueError: bad shapes or window, or no episode with ``window`` frames.
-    """
-    if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
-        raise ValueError(f"window={window!r} must be an integer >= 1")
-    window = int(window)
-    pts = np.asarray(points)
-    reac = np.asarray(reactions)
-    if pts.ndim != 2 or reac.ndim != 2 or reac.shape[0] != pts.shape[0]:
-        raise ValueError(
-            f"points (n, 4) and reactions (n, 4) expected, got {pts.shape} and {reac.shape}"
-        )
-    n = pts.shape[0]
-    ep = np.zeros(n, np.int64) if episode is None else np.asarray(episode)
-    if ep.shape != (n,):
-        raise ValueError(f"episode must have shape ({n},), got {ep.shape}")
-    # start index of the run each frame belongs to
-    new_run = np.ones(n, bool)
-    new_run[1:] = ep[1:] != ep[:-1]
-    run_start = np.maximum.accumulate(np.where(new_run, np.arange(n), 0))
-    ends = np.flatnonzero(np.arange(n) - run_start >= window - 1)
-    if ends.size == 0:
-        raise ValueError(f"no episode has {window} or more frames (n={n})")
-    idx = ends[:, None] + np.arange(1 - window, 1)
-    return pts[idx].astype(np.float32), reac[ends].astype(np.float32)
-
-
-# ------------------------------------------------------------------ windows from files
-def drop_nonfinite(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Remove windows with NaN/inf (e.g. frames where a marker was lost); returns the count."""
-    ok = np.isfinite(X).all(axis=(1, 2)) & np.isfinite(y).all(axis=1)
-    n_bad = int((~ok).sum())
-    return (X[ok], y[ok], n_bad) if n_bad else (X, y, 0)
-
-
-def load_windows(path: str | Path, window: int = 5) -> tuple[np.ndarray, np.ndarray, dict]:
-    """``(X, y, metadata)`` from a file, without windows that contain NaN/inf.
-
-    Accepted: a ``.npz`` holding ready windows ``X`` (m, window, features) and ``y`` (m, 4), or a
-    dataset (per-frame ``points``/``reactions``/``episode``) read by
-    ``vsensor_env.datasets.load`` and cut into windows of ``window`` frames. Windows with lost
-    markers (NaN) are dropped; ``metadata["dropped_windows"]`` says how many.
-    """
-    X, y, meta = _load_windows_raw(Path(path), window)
-    X, y, n_bad = drop_nonfinite(X, y)
-    meta["dropped_windows"] = n_bad
-    if len(X) == 0:
-        raise ValueError(f"{str(path)!r}: every window contains NaN/inf values")
-    return X, y, meta
-
-
-def _load_windows_raw(path: Path, window: int) -> tuple[np.ndarray, np.ndarray, dict]:
-    if not path.is_file():
-        raise FileNotFoundError(f"data file {str(path)!r} does not exist")
-    if path.suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                if "X" in z.files and "y" in z.files:
-                    return np.asarray(z["X"]), np.asarray(z["y"]), {"source": str(path)}
-        except (OSError, ValueError, EOFError):
-            pass  # not a windows file: the dataset loader below says what is wrong with it
-    d = load(path)
-    missing = [k for k in ("points", "reactions") if k not in d]
-    if missing:
-        raise ValueError(
-            f"{str(path)!r} has no {', '.join(missing)}; expected a dataset (points, reactions, "
-            "episode) or windows (X, y)"
-        )
-    X, y = make_windows(d["points"], d["reactions"], d.get("episode"), window=window)
-    meta = d.get("metadata", {})
-    return X, y, dict(meta) if isinstance(meta, dict) else {"metadata": str(meta)}

@@ -20,21 +20,21 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces, utils
 
-from vsensor_env.camera import (
+from vsensor_env.measurement.chain import calibrate_mm_per_px
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import REV_PER_S, MotionLaw, as_law
+from vsensor_env.physics.simulation import (
+    DEFAULT_ITERATIONS,
+    DEFAULT_SUBSTEPS,
+    FourBarSimulation,
+    FrameState,
+)
+from vsensor_env.vision.camera import (
     STANDARD_POSE,
     CameraPose,
     OrthographicCamera,
     PinholeCamera,
     mechanism_to_world,
-)
-from vsensor_env.measurement import calibrate_mm_per_px
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import REV_PER_S, MotionLaw, as_law
-from vsensor_env.simulation import (
-    DEFAULT_ITERATIONS,
-    DEFAULT_SUBSTEPS,
-    FourBarSimulation,
-    FrameState,
 )
 
 OBS_MODES = ("points", "pixels", "dict")
@@ -452,7 +452,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
     def _render_frame(self, px_all: np.ndarray) -> np.ndarray:
         if self._renderer is None:
-            from vsensor_env.render import FrameRenderer
+            from vsensor_env.vision.render import FrameRenderer
 
             self._renderer = FrameRenderer(self._camera, self.mechanism)
         return self._renderer.render(px_all)
@@ -469,7 +469,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         else:
             frame = self._render_frame(self._true_px_all(state))
             if self._tracker is None:
-                from vsensor_env.tracking import MarkerTracker
+                from vsensor_env.vision.tracking import MarkerTracker
 
                 self._tracker = MarkerTracker(expected_radius_px=self._renderer.marker_radius_px)
             result = self._tracker.track(frame)

@@ -18,8 +18,8 @@ matplotlib.use("Agg")  # files only: CI and servers have no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from vsensor_env.evaluation import FORCE_NAMES, force_metrics  # noqa: E402
-from vsensor_env.motion import REV_PER_S, spectrum  # noqa: E402
+from vsensor_env.evaluation.metrics import FORCE_NAMES, force_metrics  # noqa: E402
+from vsensor_env.physics.motion import REV_PER_S, spectrum  # noqa: E402
 
 _LABELS = {"F_xA": "$F_{xA}$", "F_yA": "$F_{yA}$", "F_xB": "$F_{xB}$", "F_yB": "$F_{yB}$"}
 

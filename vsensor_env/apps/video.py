@@ -44,7 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.motion import REV_PER_S, MotionLaw, MultiSine, as_law
+from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
+from vsensor_env.vision.markers import marker_rgb, parse_marker_colors
 
 CAMERA_MODELS = ("orthographic", "pinhole")
 UNCERTAINTIES = ("none", "paper", "paper_test")
@@ -52,17 +53,6 @@ MARKERS = ("P0", "P1", "P2")
 FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")
 PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")
 MM_COLUMNS = ("x1_mm", "y1_mm", "x2_mm", "y2_mm")
-#: Colour names accepted for markers, as hue [deg].
-COLOR_HUES_DEG = {
-    "red": 0.0,
-    "orange": 30.0,
-    "yellow": 60.0,
-    "green": 120.0,
-    "cyan": 180.0,
-    "blue": 240.0,
-    "magenta": 300.0,
-}
-DEFAULT_MARKER_HUES = ("red", "green", "blue")
 
 
 def truth_paths(video: str | Path) -> tuple[Path, Path]:
@@ -98,15 +88,11 @@ def _build_env(
     camera_model: str,
     focal_length_px: float | None,
 ):
-    from vsensor_env.env import FourBarVisionEnv
-    from vsensor_env.wrappers import (
-        POSE_OFFSETS,
-        TABLE5,
-        CameraPoseUncertainty,
-        Fixed,
-        MotionLawFollower,
-        law_speed_bounds,
-    )
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+    from vsensor_env.envs.wrappers import CameraPoseUncertainty, MotionLawFollower
+    from vsensor_env.physics.motion import law_speed_bounds
+    from vsensor_env.uncertainty.specs import Fixed
+    from vsensor_env.uncertainty.tables import POSE_OFFSETS, TABLE5
 
     lo, hi = law_speed_bounds(law, 0.0, 3600.0, fps)
     env = FourBarVisionEnv(
@@ -157,9 +143,9 @@ def render_video(
     """
     import cv2
 
-    from vsensor_env.camera import joint_points_px
-    from vsensor_env.measurement import in_frame, px_to_points_mm
-    from vsensor_env.render import DEFAULT_MARKER_COLORS, FrameRenderer
+    from vsensor_env.measurement.chain import in_frame, px_to_points_mm
+    from vsensor_env.vision.camera import joint_points_px
+    from vsensor_env.vision.render import DEFAULT_MARKER_COLORS, FrameRenderer
 
     if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty={uncertainty!r} must be one of {UNCERTAINTIES}")
@@ -259,97 +245,6 @@ def render_video(
 
 
 # ====================================================================== tracking
-#: Saturated RGB of the colour names (the renderer needs max - min = 255).
-COLOR_RGB = {
-    "red": (255, 0, 0),
-    "orange": (255, 128, 0),
-    "yellow": (255, 255, 0),
-    "green": (0, 255, 0),
-    "cyan": (0, 255, 255),
-    "blue": (0, 0, 255),
-    "magenta": (255, 0, 255),
-}
-
-
-def _split3(spec: str | Sequence[Any]) -> list[Any]:
-    items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
-    if len(items) != 3:
-        raise ValueError(
-            f"marker colours {spec!r}: need three (P0, P1, P2), e.g. 'red,green,blue', "
-            "'0,120,240' (hue in deg) or '#ff0000,#00ff00,#0000ff'"
-        )
-    return items
-
-
-def marker_rgb(spec: str | Sequence[Any]) -> tuple[tuple[int, int, int], ...]:
-    """Three RGB triples from names, ``#RRGGBB`` strings or RGB triples (for rendering)."""
-    out = []
-    for item in _split3(spec):
-        if isinstance(item, str):
-            text = item.strip().lower()
-            if text in COLOR_RGB:
-                out.append(COLOR_RGB[text])
-                continue
-            if text.startswith("#") and len(text) == 7:
-                try:
-                    out.append(tuple(int(text[i : i + 2], 16) for i in (1, 3, 5)))
-                    continue
-                except ValueError:
-                    pass
-            raise ValueError(
-                f"marker colour {item!r} is not a name ({', '.join(COLOR_RGB)}) or #RRGGBB"
-            )
-        out.append(tuple(int(v) for v in item))
-    return tuple(out)  # type: ignore[return-value]
-
-
-def parse_marker_colors(spec: str | Sequence[Any] | None) -> tuple[float, float, float]:
-    """Three marker hues [deg] from ``"red,green,blue"``, hue numbers or ``#RRGGBB`` items."""
-    if spec is None:
-        spec = DEFAULT_MARKER_HUES
-    items = _split3(spec)
-    hues = []
-    for item in items:
-        hue = _hue_of(item)
-        if hue is None:
-            raise ValueError(
-                f"marker colour {item!r} is not a name ({', '.join(COLOR_HUES_DEG)}), a hue in "
-                "[0, 360) deg or a saturated #RRGGBB"
-            )
-        hues.append(hue)
-    return tuple(hues)  # type: ignore[return-value]
-
-
-def _hue_of(item: Any) -> float | None:
-    if isinstance(item, int | float):
-        value = float(item)
-        return value if 0.0 <= value < 360.0 else None
-    text = str(item).strip().lower()
-    if text in COLOR_HUES_DEG:
-        return COLOR_HUES_DEG[text]
-    if text.startswith("#") and len(text) == 7:
-        try:
-            r, g, b = (int(text[i : i + 2], 16) for i in (1, 3, 5))
-        except ValueError:
-            return None
-        hi, lo = max(r, g, b), min(r, g, b)
-        if hi - lo < 64:
-            return None  # too grey to segment by hue
-        d = float(hi - lo)
-        if hi == r:
-            h = ((g - b) / d) % 6.0
-        elif hi == g:
-            h = (b - r) / d + 2.0
-        else:
-            h = (r - g) / d + 4.0
-        return (60.0 * h) % 360.0
-    try:
-        value = float(text)
-    except ValueError:
-        return None
-    return value if 0.0 <= value < 360.0 else None
-
-
 @dataclass
 class TrackReport:
     """What :func:`track_video` measured; arrays have one row per decoded frame."""
@@ -381,7 +276,7 @@ class TrackReport:
 
 
 def _bgr_colors(hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float):
-    from vsensor_env.tracking import MarkerColor
+    from vsensor_env.vision.tracking import MarkerColor
 
     # OpenCV decodes to BGR. Reading BGR as RGB swaps R and B, which maps hue h to 240 - h and
     # keeps chroma, S and V: tracking the BGR frame with mapped hues saves a full-frame
@@ -424,10 +319,10 @@ def calibration_window(p0_px: np.ndarray, p1_px: np.ndarray, revolutions: float)
 
 
 def _estimator_for(model: Any, fps: float):
-    from vsensor_env.sensor import as_estimator
+    from vsensor_env.sensors.online import as_estimator
 
     if isinstance(model, str) and model == "multibody":
-        from vsensor_env.baselines import MultibodySensor
+        from vsensor_env.sensors.multibody import MultibodySensor
 
         return as_estimator(MultibodySensor(frame_rate=fps)), "multibody"
     name = str(model) if isinstance(model, str | Path) else type(model).__name__
@@ -461,7 +356,7 @@ def track_video(
     """
     import cv2
 
-    from vsensor_env.tracking import MarkerTracker, PixelCalibration
+    from vsensor_env.vision.tracking import MarkerTracker, PixelCalibration
 
     if not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
         raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")

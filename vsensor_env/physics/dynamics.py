@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.physics.mechanism import FourBarMechanism
 
 
 def _cross(ax, ay, bx, by):

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.dynamics import kinematics
-from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism
 
 #: World Y of the mechanism plane [mm] (Table 1's target Y: the target lies in that plane).
 MECHANISM_PLANE_Y_MM = 15.0

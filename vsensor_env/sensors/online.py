@@ -174,7 +174,7 @@ class _GenericEstimator:
 
 
 def _multibody(env: gym.Env | None) -> Any:
-    from vsensor_env import baselines
+    from vsensor_env.sensors import multibody as baselines
 
     if env is None:
         return baselines.MultibodySensor()

@@ -316,3 +316,20 @@ def spectrum(signal: Sequence[float] | np.ndarray, dt: float, *, detrend: bool =
     if x.size % 2 == 0:
         amp[-1] /= 2.0
     return np.fft.rfftfreq(x.size, dt), amp
+
+
+def law_speed_bounds(
+    law: MotionLaw, start: float = 0.0, horizon_s: float = 3600.0, frame_rate: float = 60.0
+) -> tuple[float, float]:
+    """``(min, max)`` crank speed [rad/s] of a law: exact for constant and step laws, a bound
+    for multi-sines (tightened by sampling when the bound is loose), sampled otherwise."""
+    if isinstance(law, ConstantSpeed):
+        return law.value, law.value
+    if isinstance(law, Steps):  # the cubic STEP never overshoots its levels
+        return min(law.levels), max(law.levels)
+    if isinstance(law, MultiSine):
+        reach = float(np.sum(np.abs(law.amplitudes)))
+        return law.mean - reach, law.mean + reach
+    t = start + np.arange(int(math.ceil(horizon_s * frame_rate)) + 1) / frame_rate
+    v = np.asarray(law.speed(t), dtype=float)
+    return float(v.min()), float(v.max())

@@ -31,8 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.baselines import DEFAULT_CUTOFF_HZ, MultibodySensor, self_calibrate_points
-from vsensor_env.evaluation import (
+from vsensor_env.evaluation.metrics import (
     FORCE_NAMES,
     PAPER_TABLE6_RMSE,
     common_finite_mask,
@@ -40,7 +39,9 @@ from vsensor_env.evaluation import (
     metrics_table,
     paper_ratio,
 )
-from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.measurement.self_calibration import self_calibrate_points
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ, MultibodySensor
 
 
 @dataclass(frozen=True)
@@ -198,7 +199,7 @@ def model_points(data: Mapping[str, Any], calibrate: bool) -> np.ndarray:
 
 def predict_frames(model: Any, data: Mapping[str, Any], *, calibrate: bool) -> np.ndarray:
     """A zoo model's reactions (n, 4) [N] for every frame; NaN before its first full window."""
-    from vsensor_env.datasets import make_windows
+    from vsensor_env.datasets.windows import make_windows
 
     pts = model_points(data, calibrate)
     n = pts.shape[0]
@@ -231,7 +232,7 @@ def _train(
     time_budget_s: float | None = None,
 ) -> Any:
     import zoo
-    from vsensor_env.datasets import make_windows
+    from vsensor_env.datasets.windows import make_windows
 
     pts = model_points(data, calibrate)
     X, y = make_windows(
@@ -611,7 +612,7 @@ def _figures(
     mask: np.ndarray,
     results: Mapping[str, Any],
 ) -> list[str]:
-    from vsensor_env import plots
+    from vsensor_env.evaluation import plots
 
     files = []
     for k, fig, what in ((1, 6, "training"), (3, 7, "test")):

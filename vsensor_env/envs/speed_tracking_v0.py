@@ -48,7 +48,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from vsensor_env.motion import REV_PER_S, MotionLaw, MultiSine, as_law
+from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
 
 TASK_ID = "FourBarVisionSpeedTracking-v0"
 #: Scale of the point observations [mm].
@@ -208,7 +208,7 @@ def make_speed_tracking_env(
     sensor's estimates to the observation. Other keyword arguments go to
     :class:`~vsensor_env.env.FourBarVisionEnv` (``obs_mode`` and ``control`` are fixed).
     """
-    from vsensor_env.env import FourBarVisionEnv
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
 
     for name in ("obs_mode", "control"):
         if name in env_kwargs:
@@ -224,7 +224,7 @@ def make_speed_tracking_env(
     )
     force_key = None
     if force_estimator is not None:
-        from vsensor_env.sensor import VirtualForceSensor
+        from vsensor_env.sensors.online import VirtualForceSensor
 
         env = VirtualForceSensor(env, estimator=force_estimator)
         force_key = env.key
@@ -240,53 +240,3 @@ def make_speed_tracking_env(
     )
     steps = max(1, int(round(episode_seconds * env.unwrapped.frame_rate)))
     return gym.wrappers.TimeLimit(env, max_episode_steps=steps)
-
-
-def register() -> None:
-    """Register ``FourBarVisionSpeedTracking-v0`` (idempotent)."""
-    from gymnasium.envs.registration import register as gym_register
-    from gymnasium.envs.registration import registry
-
-    if TASK_ID not in registry:
-        gym_register(id=TASK_ID, entry_point="vsensor_env.rl:make_speed_tracking_env")
-
-
-register()
-
-
-# ---------------------------------------------------------------------- evaluation helpers
-def evaluate_policy(
-    policy: Any, env: gym.Env, episodes: int, *, seed: int = 0
-) -> tuple[float, float, list[float]]:
-    """Mean and std of the episode return of ``policy(obs) -> action`` over seeded episodes.
-
-    Episode ``i`` is reset with ``seed + i``, so different policies see the same profiles.
-    """
-    if int(episodes) != episodes or episodes < 1:
-        raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
-    returns = []
-    for i in range(int(episodes)):
-        obs, _ = env.reset(seed=seed + i)
-        total, done = 0.0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(policy(obs))
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns)), float(np.std(returns)), returns
-
-
-def speed_tracking_rms(policy: Any, env: gym.Env, episodes: int, *, seed: int = 0) -> float:
-    """RMS crank-speed error ``omega - omega*`` [rev/s] of ``policy`` over seeded episodes
-    (the true speed from ``info``; same episodes as :func:`evaluate_policy`)."""
-    if int(episodes) != episodes or episodes < 1:
-        raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
-    errors = []
-    for i in range(int(episodes)):
-        obs, _ = env.reset(seed=seed + i)
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy(obs))
-            errors.append((info["crank"]["speed"] - info["target_speed"]) / REV_PER_S)
-            done = terminated or truncated
-    return float(np.sqrt(np.mean(np.square(errors))))

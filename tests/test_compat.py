@@ -1,0 +1,52 @@
+"""The first release's module paths still import, warn with the new place, and give the very
+same objects (so isinstance checks and pickles keep working)."""
+
+from __future__ import annotations
+
+import importlib
+import pickle
+import sys
+
+import gymnasium as gym
+import pytest
+
+from vsensor_env import _compat
+
+
+@pytest.mark.parametrize("old", sorted(_compat.MOVED))
+def test_old_path_warns_and_resolves(old: str) -> None:
+    sys.modules.pop(old, None)
+    with pytest.warns(DeprecationWarning, match=_compat.MOVED[old][0].replace(".", r"\.")):
+        module = importlib.import_module(old)
+    for target in _compat.MOVED[old]:
+        new = importlib.import_module(target)
+        for name in getattr(new, "__all__", ())[:5]:
+            assert getattr(module, name) is getattr(new, name)
+
+
+def test_documented_old_imports() -> None:
+    for old in ("vsensor_env.motion", "vsensor_env.wrappers"):
+        sys.modules.pop(old, None)
+    with pytest.warns(DeprecationWarning):
+        from vsensor_env.motion import Steps
+        from vsensor_env.wrappers import TABLE5, MeasurementUncertainty, make_uncertain_env
+    from vsensor_env.envs.paper_v0 import make_uncertain_env as new_factory
+    from vsensor_env.envs.wrappers import MeasurementUncertainty as NewWrapper
+    from vsensor_env.physics.motion import Steps as NewSteps
+    from vsensor_env.uncertainty.tables import TABLE5 as NEW_TABLE5
+
+    assert Steps is NewSteps and TABLE5 is NEW_TABLE5
+    assert MeasurementUncertainty is NewWrapper and make_uncertain_env is new_factory
+
+
+def test_unknown_name_of_a_split_module_says_where_it_went() -> None:
+    sys.modules.pop("vsensor_env.wrappers", None)
+    with pytest.warns(DeprecationWarning):
+        wrappers = importlib.import_module("vsensor_env.wrappers")
+    with pytest.raises(AttributeError, match="moved to vsensor_env.envs.wrappers"):
+        _ = wrappers.no_such_name
+
+
+def test_envs_pickle_under_the_new_path() -> None:
+    env = gym.make("FourBarVision-v0").unwrapped
+    assert type(pickle.loads(pickle.dumps(env))).__module__ == "vsensor_env.envs.fourbar_v0"

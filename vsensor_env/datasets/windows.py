@@ -1,0 +1,101 @@
+"""Episode runs and sliding windows of per-frame data (the input of window models).
+
+Episodes are runs of equal ``episode`` ids; windows never cross an episode boundary.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vsensor_env.datasets.format import load
+
+__all__ = ["drop_nonfinite", "load_windows", "make_windows"]
+
+
+def make_windows(
+    points: np.ndarray,
+    reactions: np.ndarray,
+    episode: np.ndarray | None = None,
+    window: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sliding windows of ``window`` frames that never cross an episode boundary.
+
+    Returns ``X`` (m, window, 4) float32, the points of frames ``i - window + 1 .. i``, and
+    ``y`` (m, 4) float32, the reactions of frame ``i``, in frame order. One episode of n frames
+    gives ``n - window + 1`` windows (179,996 for 180,000 frames and window 5); the paper's
+    flat (m, 20) input is ``X.reshape(m, -1)``. Episodes are runs of equal ``episode`` ids;
+    episodes shorter than ``window`` give none. Windows with lost markers keep their NaNs.
+
+    Raises:
+        ValueError: bad shapes or window, or no episode with ``window`` frames.
+    """
+    if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
+        raise ValueError(f"window={window!r} must be an integer >= 1")
+    window = int(window)
+    pts = np.asarray(points)
+    reac = np.asarray(reactions)
+    if pts.ndim != 2 or reac.ndim != 2 or reac.shape[0] != pts.shape[0]:
+        raise ValueError(
+            f"points (n, 4) and reactions (n, 4) expected, got {pts.shape} and {reac.shape}"
+        )
+    n = pts.shape[0]
+    ep = np.zeros(n, np.int64) if episode is None else np.asarray(episode)
+    if ep.shape != (n,):
+        raise ValueError(f"episode must have shape ({n},), got {ep.shape}")
+    # start index of the run each frame belongs to
+    new_run = np.ones(n, bool)
+    new_run[1:] = ep[1:] != ep[:-1]
+    run_start = np.maximum.accumulate(np.where(new_run, np.arange(n), 0))
+    ends = np.flatnonzero(np.arange(n) - run_start >= window - 1)
+    if ends.size == 0:
+        raise ValueError(f"no episode has {window} or more frames (n={n})")
+    idx = ends[:, None] + np.arange(1 - window, 1)
+    return pts[idx].astype(np.float32), reac[ends].astype(np.float32)
+
+
+# ------------------------------------------------------------------ windows from files
+def drop_nonfinite(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Remove windows with NaN/inf (e.g. frames where a marker was lost); returns the count."""
+    ok = np.isfinite(X).all(axis=(1, 2)) & np.isfinite(y).all(axis=1)
+    n_bad = int((~ok).sum())
+    return (X[ok], y[ok], n_bad) if n_bad else (X, y, 0)
+
+
+def load_windows(path: str | Path, window: int = 5) -> tuple[np.ndarray, np.ndarray, dict]:
+    """``(X, y, metadata)`` from a file, without windows that contain NaN/inf.
+
+    Accepted: a ``.npz`` holding ready windows ``X`` (m, window, features) and ``y`` (m, 4), or a
+    dataset (per-frame ``points``/``reactions``/``episode``) read by
+    ``vsensor_env.datasets.load`` and cut into windows of ``window`` frames. Windows with lost
+    markers (NaN) are dropped; ``metadata["dropped_windows"]`` says how many.
+    """
+    X, y, meta = _load_windows_raw(Path(path), window)
+    X, y, n_bad = drop_nonfinite(X, y)
+    meta["dropped_windows"] = n_bad
+    if len(X) == 0:
+        raise ValueError(f"{str(path)!r}: every window contains NaN/inf values")
+    return X, y, meta
+
+
+def _load_windows_raw(path: Path, window: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    if not path.is_file():
+        raise FileNotFoundError(f"data file {str(path)!r} does not exist")
+    if path.suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "X" in z.files and "y" in z.files:
+                    return np.asarray(z["X"]), np.asarray(z["y"]), {"source": str(path)}
+        except (OSError, ValueError, EOFError):
+            pass  # not a windows file: the dataset loader below says what is wrong with it
+    d = load(path)
+    missing = [k for k in ("points", "reactions") if k not in d]
+    if missing:
+        raise ValueError(
+            f"{str(path)!r} has no {', '.join(missing)}; expected a dataset (points, reactions, "
+            "episode) or windows (X, y)"
+        )
+    X, y = make_windows(d["points"], d["reactions"], d.get("episode"), window=window)
+    meta = d.get("metadata", {})
+    return X, y, dict(meta) if isinstance(meta, dict) else {"metadata": str(meta)}

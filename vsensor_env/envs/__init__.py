@@ -1,0 +1,32 @@
+"""The registered Gymnasium environments (one module per id and version) and their wrappers.
+
+* ``FourBarVision-v0``: :class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv`;
+* ``FourBarVisionPaper-v0``: :func:`~vsensor_env.envs.paper_v0.make_uncertain_env`;
+* ``FourBarVisionSpeedTracking-v0``:
+  :func:`~vsensor_env.envs.speed_tracking_v0.make_speed_tracking_env`;
+* :mod:`~vsensor_env.envs.wrappers`: the uncertainty wrappers and the motion-law follower.
+"""
+
+from __future__ import annotations
+
+from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+from vsensor_env.envs.paper_v0 import make_uncertain_env
+from vsensor_env.envs.speed_tracking_v0 import make_speed_tracking_env
+from vsensor_env.envs.wrappers import (
+    CameraPoseUncertainty,
+    CentroidNoise,
+    CrankLengthError,
+    MeasurementUncertainty,
+    MotionLawFollower,
+)
+
+__all__ = [
+    "CameraPoseUncertainty",
+    "CentroidNoise",
+    "CrankLengthError",
+    "FourBarVisionEnv",
+    "MeasurementUncertainty",
+    "MotionLawFollower",
+    "make_speed_tracking_env",
+    "make_uncertain_env",
+]

@@ -1,0 +1,194 @@
+"""Camera self-calibration from the known kinematics (our addition, not in the paper).
+
+An orthographic camera maps the mechanism plane to the image by an affine map, and the
+px -> mm calibration on the crank length only fixes its mean scale; camera roll and tilt
+remain, so the measured crank angle is offset and distorted. The mechanism's known kinematics
+fix the map: measured points are ``q = M p + t`` with ``p1`` on the crank circle and
+``p2 = f(theta)`` given by the linkage, so :func:`fit_plane_calibration` estimates ``M``
+(2 x 2) and ``t`` [mm] by least squares over a stretch of frames, and
+:meth:`PlaneCalibration.to_mechanism` maps measured points back into the mechanism frame.
+The online version (:func:`online_calibrations`) refits on frames 0..k at a few frames k
+(``calibration_frames``) and then freezes, so it stays causal.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism
+
+__all__ = [
+    "DEFAULT_CALIBRATION_FRAMES",
+    "IDENTITY",
+    "PlaneCalibration",
+    "fit_plane_calibration",
+    "online_calibrations",
+    "self_calibrate_points",
+]
+
+#: Frame counts after which the online self-calibration refits (then it freezes).
+DEFAULT_CALIBRATION_FRAMES: tuple[int, ...] = (30, 60, 120, 240)
+#: Centroid noise [mm] assumed by the calibration fit, which weighs the prior against the data.
+_CAL_NOISE_MM = 1.5
+#: Prior standard deviations of the calibration: matrix entries [-] and offset [mm]. They only
+#: regularise fits on short stretches of data (a fraction of a revolution).
+_CAL_PRIOR_STD = (0.2, 20.0)
+
+
+def _as_points(points: Any) -> np.ndarray:
+    arr = np.asarray(points, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"points must have shape (n, 4) as [x1, y1, x2, y2] mm, got {arr.shape}")
+    return arr
+
+
+@dataclass(frozen=True)
+class PlaneCalibration:
+    """Affine map between mechanism-plane points and measured points, both in mm.
+
+    ``measured = matrix @ true + offset``. The identity is "trust the camera" (the paper).
+    """
+
+    matrix: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0))
+    offset: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def roll_deg(self) -> float:
+        """Rotation part of the map [deg] (polar decomposition), positive counter-clockwise."""
+        m = np.asarray(self.matrix)
+        u, _, vt = np.linalg.svd(m)
+        r = u @ vt
+        return float(math.degrees(math.atan2(r[1, 0], r[0, 0])))
+
+    def to_mechanism(self, points_mm: Any) -> np.ndarray:
+        """Measured points (n, 4) [x1, y1, x2, y2] mm to the mechanism frame (n, 4) mm."""
+        pts = _as_points(points_mm)
+        inv = np.linalg.inv(np.asarray(self.matrix))
+        t = np.asarray(self.offset)
+        out = np.empty_like(pts)
+        out[:, 0:2] = (pts[:, 0:2] - t) @ inv.T
+        out[:, 2:4] = (pts[:, 2:4] - t) @ inv.T
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "matrix": [list(r) for r in self.matrix],
+            "offset": list(self.offset),
+            "roll_deg": self.roll_deg,
+        }
+
+
+IDENTITY = PlaneCalibration()
+
+
+def fit_plane_calibration(
+    points_mm: Any, mechanism: FourBarMechanism, initial: PlaneCalibration | None = None
+) -> PlaneCalibration:
+    """Fit the measured = M @ true + t map from tracked points and the linkage's kinematics.
+
+    For given ``(M, t)`` the crank angle of each frame is that of ``M^-1 (q1 - t)``; the model
+    then predicts both joints, ``M p1(theta) + t`` and ``M p2(theta) + t``, and the six numbers
+    are found by least squares on both joints' residuals [mm] plus a weak prior around
+    ``initial`` (identity by default). P1 alone leaves a rotation unresolved (a circle looks the
+    same rotated); P2, whose path depends on where B is, resolves it. Rows with NaN are skipped.
+
+    Raises:
+        ValueError: when fewer than 8 finite frames are given.
+    """
+    pts = _as_points(points_mm)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if pts.shape[0] < 8:
+        raise ValueError(f"need at least 8 finite frames to calibrate, got {pts.shape[0]}")
+    init = IDENTITY if initial is None else initial
+    p0 = np.concatenate([np.ravel(init.matrix), init.offset])
+    prior_std = np.array([_CAL_PRIOR_STD[0]] * 4 + [_CAL_PRIOR_STD[1]] * 2)
+    q1, q2 = pts[:, 0:2], pts[:, 2:4]
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        m = p[:4].reshape(2, 2)
+        t = p[4:]
+        u = np.linalg.solve(m, (q1 - t).T).T
+        kin = kinematics(mechanism, np.arctan2(u[:, 1], u[:, 0]))
+        r1 = q1 - (1000.0 * kin.p1 @ m.T + t)
+        r2 = q2 - (1000.0 * kin.p2 @ m.T + t)
+        prior = (p - p0) / prior_std * _CAL_NOISE_MM
+        return np.concatenate([r1.ravel(), r2.ravel(), prior])
+
+    sol = least_squares(residuals, p0, x_scale=np.array([0.05] * 4 + [2.0] * 2), method="lm")
+    m = sol.x[:4].reshape(2, 2)
+    return PlaneCalibration(
+        ((float(m[0, 0]), float(m[0, 1])), (float(m[1, 0]), float(m[1, 1]))),
+        (float(sol.x[4]), float(sol.x[5])),
+    )
+
+
+def _check_schedule(frames: Sequence[int]) -> tuple[int, ...]:
+    sched = tuple(int(f) for f in frames)
+    if not sched or any(f < 8 for f in sched) or list(sched) != sorted(set(sched)):
+        raise ValueError(
+            f"calibration_frames={tuple(frames)!r} must be increasing frame counts >= 8"
+        )
+    return sched
+
+
+def online_calibrations(
+    points_mm: Any,
+    mechanism: FourBarMechanism,
+    calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
+) -> list[tuple[int, PlaneCalibration]]:
+    """The causal calibration schedule of one run: ``[(first_frame, calibration), ...]``.
+
+    The calibration fitted on frames ``0..f-1`` applies from frame ``f - 1`` on (it is available
+    once frame ``f - 1`` has arrived); frames before the first fit use the identity. Each fit
+    starts from the previous one. A run shorter than a scheduled count stops refitting there.
+    """
+    pts = _as_points(points_mm)
+    sched = _check_schedule(calibration_frames)
+    out: list[tuple[int, PlaneCalibration]] = [(0, IDENTITY)]
+    current = IDENTITY
+    for f in sched:
+        if f > pts.shape[0]:
+            break
+        try:
+            current = fit_plane_calibration(pts[:f], mechanism, initial=current)
+        except ValueError:
+            continue  # too many lost markers so far: keep the previous map
+        out.append((f - 1, current))
+    return out
+
+
+def self_calibrate_points(
+    points_mm: Any,
+    mechanism: FourBarMechanism,
+    *,
+    episode: Any = None,
+    calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
+) -> np.ndarray:
+    """Map measured points (n, 4) mm into the mechanism frame, causally, per episode.
+
+    Each episode (a run with its own camera pose) gets its own online calibration (see
+    :func:`online_calibrations`); frame k is mapped with the calibration available at frame k.
+    This is the preprocessing that lets a model trained on ideal coordinates read a real camera.
+    """
+    pts = _as_points(points_mm)
+    ep = np.zeros(pts.shape[0], dtype=int) if episode is None else np.asarray(episode)
+    if ep.shape != (pts.shape[0],):
+        raise ValueError(f"episode must have shape ({pts.shape[0]},), got {ep.shape}")
+    out = np.empty_like(pts)
+    # Episodes are contiguous runs of equal ids.
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    ends = np.r_[starts[1:], pts.shape[0]]
+    for s, e in zip(starts, ends, strict=True):
+        seg = pts[s:e]
+        sched = online_calibrations(seg, mechanism, calibration_frames)
+        bounds = [k for k, _ in sched[1:]] + [e - s]
+        for (k0, cal), k1 in zip(sched, bounds, strict=True):
+            out[s + k0 : s + k1] = cal.to_mechanism(seg[k0:k1])
+    return out

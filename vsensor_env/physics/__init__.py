@@ -1,0 +1,43 @@
+"""Physics of the four-bar: the linkage, crank motion laws, closed-form dynamics, pymunk model.
+
+* :mod:`~vsensor_env.physics.mechanism`: :class:`FourBarMechanism` (lengths, inertia, checks);
+* :mod:`~vsensor_env.physics.motion`: crank-speed laws (constant, multi-sine, steps, ...);
+* :mod:`~vsensor_env.physics.dynamics`: kinematics and Newton-Euler inverse dynamics;
+* :mod:`~vsensor_env.physics.simulation`: the pymunk model stepped one camera frame at a time.
+"""
+
+from __future__ import annotations
+
+from vsensor_env.physics.dynamics import InverseDynamics, Kinematics, inverse_dynamics, kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism, uniform_bar
+from vsensor_env.physics.motion import (
+    REV_PER_S,
+    CallableLaw,
+    ConstantSpeed,
+    MotionLaw,
+    MultiSine,
+    Steps,
+    as_law,
+    law_from_dict,
+)
+from vsensor_env.physics.simulation import FourBarSimulation, FrameState, simulate_law
+
+__all__ = [
+    "REV_PER_S",
+    "CallableLaw",
+    "ConstantSpeed",
+    "FourBarMechanism",
+    "FourBarSimulation",
+    "FrameState",
+    "InverseDynamics",
+    "Kinematics",
+    "MotionLaw",
+    "MultiSine",
+    "Steps",
+    "as_law",
+    "inverse_dynamics",
+    "kinematics",
+    "law_from_dict",
+    "simulate_law",
+    "uniform_bar",
+]

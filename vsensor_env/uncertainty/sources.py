@@ -1,0 +1,249 @@
+"""Seeded random sources of the measurement uncertainty (the engines of the env wrappers).
+
+* :class:`CameraPoseSource`: camera-pose deviations around a base pose, drawn per episode,
+  with out-of-frame poses resampled (:func:`pose_in_frame`);
+* :class:`CrankLengthSource`: the crank-length error dL [mm] of the px -> mm calibration;
+* :class:`CentroidSource`: detected-centroid offsets (3, 2) [px] per frame.
+
+**Seeding.** Each source has its own generator,
+``np.random.default_rng(np.random.SeedSequence([seed, STREAM_KEYS[source]]))``, rebuilt whenever
+it is seeded with an integer; ``seed(None)`` keeps the stream (a first unseeded use takes fresh
+OS entropy). Every draw takes standard normals in a fixed order whatever the specs (six per
+pose attempt, one for dL, six per frame for the centroids), so switching one source off or
+fixing it leaves the other sources' values unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.uncertainty.specs import (
+    Fixed,
+    Gaussian,
+    Spec,
+    SpecLike,
+    _apply,
+    as_spec,
+    spec_to_dict,
+)
+from vsensor_env.uncertainty.tables import CENTROID_OFFSETS, POSE_OFFSETS
+from vsensor_env.vision.camera import CameraPose, mechanism_to_world
+from vsensor_env.vision.markers import DEFAULT_MARKER_RADIUS_MM
+
+__all__ = [
+    "FRAME_CHECK_SAMPLES",
+    "OUT_OF_FRAME_POLICIES",
+    "STREAM_KEYS",
+    "CameraPoseSource",
+    "CentroidSource",
+    "CrankLengthSource",
+    "pose_in_frame",
+    "source_rng",
+    "swept_marker_points_mm",
+]
+
+#: Per-source constants mixed with the reset seed: every source has its own stream.
+STREAM_KEYS: dict[str, int] = {
+    "camera_pose": 0xCA3E7A,
+    "crank_length": 0x1E6C7A,
+    "centroid": 0xCE7701,
+}
+
+OUT_OF_FRAME_POLICIES = ("resample", "keep")
+#: Crank angles checked by :func:`pose_in_frame` over one revolution.
+FRAME_CHECK_SAMPLES = 360
+
+
+def source_rng(seed: int | None, source: str) -> np.random.Generator:
+    """The generator of one source for a reset seed (``None``: fresh OS entropy)."""
+    if seed is None:
+        return np.random.default_rng()
+    return np.random.default_rng(np.random.SeedSequence([_check_seed(seed), STREAM_KEYS[source]]))
+
+
+def _check_seed(seed: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be None or a non-negative integer")
+    return int(seed)
+
+
+# --------------------------------------------------------------------------- frame check
+def swept_marker_points_mm(
+    mechanism: FourBarMechanism, samples: int = FRAME_CHECK_SAMPLES
+) -> np.ndarray:
+    """World points [mm] of P0, the P1 circle and the P2 arc over one crank revolution."""
+    theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    kin = kinematics(mechanism, theta)
+    pts = np.vstack([[[0.0, 0.0]], np.asarray(kin.p1), np.asarray(kin.p2)])
+    return mechanism_to_world(pts, mechanism)
+
+
+def pose_in_frame(
+    camera, mechanism: FourBarMechanism, margin_px: float | None = None, *, _swept=None
+) -> bool:
+    """True when every marker stays inside the frame over a whole crank revolution.
+
+    ``margin_px`` defaults to the marker radius (the renderer's 9 mm at this camera's scale),
+    so that a marker disc is never cut by the frame edge.
+    """
+    swept = swept_marker_points_mm(mechanism) if _swept is None else _swept
+    margin = DEFAULT_MARKER_RADIUS_MM / camera.scale_mm_per_px if margin_px is None else margin_px
+    px = camera.project(swept)
+    return bool(np.all(camera.visible(px, margin)))
+
+
+# ------------------------------------------------------------------------------- sources
+class CameraPoseSource:
+    """Draws camera-pose deviations around a base pose (the engine of the pose wrapper).
+
+    Also used directly by :mod:`vsensor_env.datasets`, so that datasets and wrapped envs draw
+    the same values for the same seed.
+    """
+
+    name = "camera_pose"
+
+    def __init__(
+        self,
+        specs: Mapping[str, SpecLike],
+        *,
+        out_of_frame: str = "resample",
+        margin_px: float | None = None,
+        max_attempts: int = 1000,
+    ) -> None:
+        unknown = set(specs) - set(POSE_OFFSETS)
+        if unknown:
+            raise ValueError(f"unknown camera offsets {sorted(unknown)}; allowed: {POSE_OFFSETS}")
+        self.specs: dict[str, Spec] = {k: as_spec(specs.get(k), k) for k in POSE_OFFSETS}
+        if out_of_frame not in OUT_OF_FRAME_POLICIES:
+            raise ValueError(
+                f"out_of_frame={out_of_frame!r} must be one of {OUT_OF_FRAME_POLICIES}"
+            )
+        if margin_px is not None and not (math.isfinite(margin_px) and margin_px >= 0):
+            raise ValueError(f"margin_px={margin_px!r} must be None or a finite number >= 0 px")
+        if isinstance(max_attempts, bool) or int(max_attempts) != max_attempts or max_attempts < 1:
+            raise ValueError(f"max_attempts={max_attempts!r} must be a positive integer")
+        self.out_of_frame = out_of_frame
+        self.margin_px = margin_px
+        self.max_attempts = int(max_attempts)
+        self.rng: np.random.Generator | None = None
+        self._camera = None
+
+    def bind(self, camera, mechanism: FourBarMechanism) -> None:
+        """Deviations are taken around ``camera.pose``, with its intrinsics."""
+        self._camera = camera
+        self.base_pose: CameraPose = camera.pose
+        self._mechanism = mechanism
+        self._swept = swept_marker_points_mm(mechanism)
+
+    def seed(self, seed: int | None) -> None:
+        if seed is not None or self.rng is None:
+            self.rng = source_rng(seed, self.name)
+
+    def draw(self) -> tuple[CameraPose, dict[str, float], int, bool]:
+        """``(pose, offsets, resamples, in_frame)`` for one episode."""
+        if self._camera is None:
+            raise RuntimeError("CameraPoseSource.bind(camera, mechanism) must be called first")
+        if self.rng is None:
+            self.seed(None)
+        random = any(s is not None and s.is_random for s in self.specs.values())
+        for attempt in range(self.max_attempts):
+            z = self.rng.standard_normal(len(POSE_OFFSETS))
+            offsets = {k: float(_apply(self.specs[k], z[i])) for i, k in enumerate(POSE_OFFSETS)}
+            pose = self.base_pose.offset(**offsets)
+            try:
+                camera = self._camera.with_pose(pose)
+            except ValueError:  # degenerate pose (e.g. looking straight down)
+                if self.out_of_frame == "keep" or not random:
+                    raise
+                continue
+            inside = pose_in_frame(camera, self._mechanism, self.margin_px, _swept=self._swept)
+            if inside or self.out_of_frame == "keep":
+                return pose, offsets, attempt, inside
+            if not random:
+                raise ValueError(
+                    f"the fixed camera offsets {offsets} put a marker out of the frame during a "
+                    "crank revolution and cannot be resampled; pass out_of_frame='keep' to use "
+                    "them anyway"
+                )
+        raise ValueError(
+            f"no in-frame camera pose in {self.max_attempts} draws of "
+            f"{ {k: spec_to_dict(s) for k, s in self.specs.items()} }; reduce the deviations, "
+            "raise max_attempts, or pass out_of_frame='keep'"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            **{k: spec_to_dict(s) for k, s in self.specs.items()},
+            "out_of_frame": self.out_of_frame,
+            "margin_px": self.margin_px,
+            "max_attempts": self.max_attempts,
+        }
+
+
+class CrankLengthSource:
+    """Draws the error dL [mm] of the crank length assumed by the px -> mm calibration."""
+
+    name = "crank_length"
+
+    def __init__(self, spec: SpecLike) -> None:
+        self.spec = as_spec(spec, "delta_L_mm")
+        self.rng: np.random.Generator | None = None
+
+    def seed(self, seed: int | None) -> None:
+        if seed is not None or self.rng is None:
+            self.rng = source_rng(seed, self.name)
+
+    def draw(self) -> float:
+        if self.rng is None:
+            self.seed(None)
+        return float(_apply(self.spec, self.rng.standard_normal()))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"delta_L_mm": spec_to_dict(self.spec)}
+
+
+class CentroidSource:
+    """Draws detected-centroid offsets (3, 2) [px] per frame: rows P0, P1, P2; columns du, dv."""
+
+    name = "centroid"
+
+    def __init__(self, spec: SpecLike | Mapping[str, SpecLike]) -> None:
+        if isinstance(spec, Mapping) and "type" not in spec:
+            unknown = set(spec) - set(CENTROID_OFFSETS)
+            if unknown:
+                raise ValueError(
+                    f"unknown centroid offsets {sorted(unknown)}; allowed: {CENTROID_OFFSETS}"
+                )
+            specs = [as_spec(spec.get(k), k) for k in CENTROID_OFFSETS]
+        else:
+            specs = [as_spec(spec, "centroid")] * len(CENTROID_OFFSETS)
+        self.specs: list[Spec] = specs
+        # Vectorised spec application: value = mean + std * z, or the fixed value.
+        self._scale = np.array([s.std if isinstance(s, Gaussian) else 0.0 for s in specs])
+        self._shift = np.array(
+            [
+                s.mean if isinstance(s, Gaussian) else (s.value if isinstance(s, Fixed) else 0.0)
+                for s in specs
+            ]
+        )
+        self.rng: np.random.Generator | None = None
+
+    def seed(self, seed: int | None) -> None:
+        if seed is not None or self.rng is None:
+            self.rng = source_rng(seed, self.name)
+
+    def draw(self, n: int) -> np.ndarray:
+        """Offsets for the next ``n`` frames, (n, 3, 2) px (the same stream as n single draws)."""
+        if self.rng is None:
+            self.seed(None)
+        z = self.rng.standard_normal((n, len(CENTROID_OFFSETS)))
+        return (self._shift + self._scale * z).reshape(n, 3, 2)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: spec_to_dict(s) for k, s in zip(CENTROID_OFFSETS, self.specs)}

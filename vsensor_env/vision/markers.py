@@ -1,0 +1,127 @@
+"""Marker colours: names, ``#RRGGBB`` strings, RGB triples and hues, for rendering and tracking.
+
+The renderer needs fully saturated RGB colours (:func:`marker_rgb`); the HSV tracker needs hues
+(:func:`parse_marker_colors`). Both accept the same names, so one ``--marker-colors`` string
+describes a video on the way in and on the way out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = [
+    "COLOR_HUES_DEG",
+    "DEFAULT_MARKER_COLORS",
+    "DEFAULT_MARKER_RADIUS_MM",
+    "COLOR_RGB",
+    "DEFAULT_MARKER_HUES",
+    "marker_rgb",
+    "parse_marker_colors",
+]
+
+#: Marker colours (RGB) at P0, P1, P2.
+DEFAULT_MARKER_COLORS: tuple[tuple[int, int, int], ...] = ((255, 0, 0), (0, 255, 0), (0, 0, 255))
+#: Marker disc radius [mm] on the mechanism (the renderer draws it, the frame check keeps it in).
+DEFAULT_MARKER_RADIUS_MM = 9.0
+#: Colour names accepted for markers, as hue [deg].
+COLOR_HUES_DEG = {
+    "red": 0.0,
+    "orange": 30.0,
+    "yellow": 60.0,
+    "green": 120.0,
+    "cyan": 180.0,
+    "blue": 240.0,
+    "magenta": 300.0,
+}
+DEFAULT_MARKER_HUES = ("red", "green", "blue")
+
+#: Saturated RGB of the colour names (the renderer needs max - min = 255).
+COLOR_RGB = {
+    "red": (255, 0, 0),
+    "orange": (255, 128, 0),
+    "yellow": (255, 255, 0),
+    "green": (0, 255, 0),
+    "cyan": (0, 255, 255),
+    "blue": (0, 0, 255),
+    "magenta": (255, 0, 255),
+}
+
+
+def _split3(spec: str | Sequence[Any]) -> list[Any]:
+    items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
+    if len(items) != 3:
+        raise ValueError(
+            f"marker colours {spec!r}: need three (P0, P1, P2), e.g. 'red,green,blue', "
+            "'0,120,240' (hue in deg) or '#ff0000,#00ff00,#0000ff'"
+        )
+    return items
+
+
+def marker_rgb(spec: str | Sequence[Any]) -> tuple[tuple[int, int, int], ...]:
+    """Three RGB triples from names, ``#RRGGBB`` strings or RGB triples (for rendering)."""
+    out = []
+    for item in _split3(spec):
+        if isinstance(item, str):
+            text = item.strip().lower()
+            if text in COLOR_RGB:
+                out.append(COLOR_RGB[text])
+                continue
+            if text.startswith("#") and len(text) == 7:
+                try:
+                    out.append(tuple(int(text[i : i + 2], 16) for i in (1, 3, 5)))
+                    continue
+                except ValueError:
+                    pass
+            raise ValueError(
+                f"marker colour {item!r} is not a name ({', '.join(COLOR_RGB)}) or #RRGGBB"
+            )
+        out.append(tuple(int(v) for v in item))
+    return tuple(out)  # type: ignore[return-value]
+
+
+def parse_marker_colors(spec: str | Sequence[Any] | None) -> tuple[float, float, float]:
+    """Three marker hues [deg] from ``"red,green,blue"``, hue numbers or ``#RRGGBB`` items."""
+    if spec is None:
+        spec = DEFAULT_MARKER_HUES
+    items = _split3(spec)
+    hues = []
+    for item in items:
+        hue = _hue_of(item)
+        if hue is None:
+            raise ValueError(
+                f"marker colour {item!r} is not a name ({', '.join(COLOR_HUES_DEG)}), a hue in "
+                "[0, 360) deg or a saturated #RRGGBB"
+            )
+        hues.append(hue)
+    return tuple(hues)  # type: ignore[return-value]
+
+
+def _hue_of(item: Any) -> float | None:
+    if isinstance(item, int | float):
+        value = float(item)
+        return value if 0.0 <= value < 360.0 else None
+    text = str(item).strip().lower()
+    if text in COLOR_HUES_DEG:
+        return COLOR_HUES_DEG[text]
+    if text.startswith("#") and len(text) == 7:
+        try:
+            r, g, b = (int(text[i : i + 2], 16) for i in (1, 3, 5))
+        except ValueError:
+            return None
+        hi, lo = max(r, g, b), min(r, g, b)
+        if hi - lo < 64:
+            return None  # too grey to segment by hue
+        d = float(hi - lo)
+        if hi == r:
+            h = ((g - b) / d) % 6.0
+        elif hi == g:
+            h = (b - r) / d + 2.0
+        else:
+            h = (r - g) / d + 4.0
+        return (60.0 * h) % 360.0
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if 0.0 <= value < 360.0 else None
