@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vsensor_env.evaluation.metrics import FORCE_NAMES, force_metrics
-from vsensor_env.measurement.chain import calibrate_mm_per_px, joints_px, px_to_points_mm
+from vsensor_env.measurement.chain import calibrate_mm_per_px, px_to_points_mm, stack_px
 from vsensor_env.measurement.self_calibration import fit_plane_calibration, self_calibrate_points
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MultiSine, Steps
@@ -34,8 +34,9 @@ def _exact_points(run):
 
 def _camera_points(run, seed=0, noise_px=2.0):
     cam = OrthographicCamera(STANDARD_POSE.offset(**TABLE5))
-    scale = calibrate_mm_per_px(cam, MECH, MECH.crank_length + TABLE5_DL)
-    px = joints_px(cam, MECH, run["p1"], run["p2"])
+    proj = cam.plane_projection(MECH)
+    scale = calibrate_mm_per_px(proj, MECH, MECH.crank_length + TABLE5_DL)
+    px = stack_px(proj.joints(*run["p1"].T, *run["p2"].T))
     px = px + np.random.default_rng(seed).normal(0.0, noise_px, px.shape)
     return px_to_points_mm(px, scale)
 

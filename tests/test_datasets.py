@@ -1,4 +1,4 @@
-"""Datasets 1-3: fast path == wrapped env, file format, errors, windows."""
+"""Datasets 1-3: generation is the env itself, file format, errors, windows."""
 
 from __future__ import annotations
 
@@ -41,7 +41,8 @@ def _env_rollout(data, e):
     return infos
 
 
-def test_fast_path_equals_wrapped_env(small2):
+def test_dataset_is_the_env_stepped_frame_by_frame(small2):
+    """Generation batches the env (step_many): the same numbers as stepping it one by one."""
     assert small2["episode_start"].tolist() == [0, 15, 30, 45]
     for e in range(4):
         sl = small2["episode"] == e

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from vsensor_env.measurement.chain import px_to_points_mm, revolution_window, scale_from_revolution
 from vsensor_env.physics.dynamics import kinematics
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.vision.camera import (
@@ -17,7 +18,7 @@ from vsensor_env.vision.camera import (
     placement_origin_mm,
 )
 from vsensor_env.vision.render import FrameRenderer, bench_render_track
-from vsensor_env.vision.tracking import MarkerColor, MarkerTracker, PixelCalibration
+from vsensor_env.vision.tracking import MarkerColor, MarkerTracker
 
 MECH = FourBarMechanism()
 CAM = OrthographicCamera()
@@ -251,22 +252,35 @@ def test_calibration_from_a_revolution():
     p0 = np.array([1000.0, 600.0])
     p1 = p0 + 100.0 * np.column_stack([np.cos(theta), -np.sin(theta)])
     p1[5] = np.nan  # a lost sample is ignored
-    cal = PixelCalibration.from_crank_revolution(p0, p1, 80.0)
-    assert cal.scale_mm_per_px == pytest.approx(0.8)
+    scale = scale_from_revolution(p0, p1, 80.0)
+    assert scale == pytest.approx(0.8)
     # L + dL scales every point by (L + dL) / L.
-    cal2 = PixelCalibration.from_crank_revolution(p0, p1, 80.5)
+    scale2 = scale_from_revolution(p0, p1, 80.5)
     pts = np.array([p0, p0 + [10.0, -20.0], p0 + [-5.0, 40.0]])
-    np.testing.assert_allclose(cal.to_mechanism_mm(pts), [[8.0, 16.0], [-4.0, -32.0]])
-    np.testing.assert_allclose(cal2.to_mechanism_mm(pts), cal.to_mechanism_mm(pts) * 80.5 / 80)
-    assert cal.to_mechanism_mm(np.stack([pts, pts])).shape == (2, 2, 2)
+    np.testing.assert_allclose(px_to_points_mm(pts, scale), [8.0, 16.0, -4.0, -32.0])
+    np.testing.assert_allclose(
+        px_to_points_mm(pts, scale2), px_to_points_mm(pts, scale) * 80.5 / 80
+    )
+    assert px_to_points_mm(np.stack([pts, pts]), scale).shape == (2, 4)
     with pytest.raises(ValueError, match="crank_length_mm"):
-        PixelCalibration.from_crank_revolution(p0, p1, 0.0)
-    with pytest.raises(ValueError, match="p1_px_samples"):
-        PixelCalibration.from_crank_revolution(p0, p1[0], 80.0)
-    with pytest.raises(ValueError, match="points_px"):
-        cal.to_mechanism_mm(np.zeros((2, 2)))
-    with pytest.raises(ValueError, match="scale_mm_per_px"):
-        PixelCalibration(-1.0)
+        scale_from_revolution(p0, p1, 0.0)
+    with pytest.raises(ValueError, match="p1_px"):
+        scale_from_revolution(p0, p1[0], 80.0)
+    with pytest.raises(ValueError, match="pixel positions must have shape"):
+        px_to_points_mm(np.zeros((2, 2)), scale)
+    with pytest.raises(ValueError, match="mm_per_px"):
+        px_to_points_mm(pts, -1.0)
+
+
+def test_revolution_window_stops_after_one_turn():
+    theta = np.linspace(0, 4 * np.pi, 181)
+    p0 = np.zeros((181, 2))
+    p1 = 100.0 * np.column_stack([np.cos(theta), -np.sin(theta)])
+    p1[3] = np.nan  # lost frames are skipped
+    idx, turns = revolution_window(p0, p1, 1.0)
+    assert idx[0] == 0 and 3 not in idx and idx[-1] == 90 and turns == pytest.approx(1.0)
+    idx, turns = revolution_window(p0[:40], p1[:40], 1.0)  # a short run: all it has
+    assert idx.size == 39 and turns == pytest.approx(39 / 90)
 
 
 @pytest.mark.parametrize("roll_deg", [0.0, 4.0])
@@ -278,9 +292,9 @@ def test_pipeline_recovers_mechanism_mm(roll_deg):
     kin = kinematics(MECH, np.linspace(0, 2 * np.pi, 36, endpoint=False))
     truth_px = joint_points_px(cam, MECH, kin.p1, kin.p2)
     tracked = np.stack([tracker.track(renderer.render(p)).centroids for p in truth_px])
-    cal = PixelCalibration.from_crank_revolution(tracked[:, 0], tracked[:, 1], 80.0)
-    assert cal.scale_mm_per_px == pytest.approx(cam.scale_mm_per_px, rel=1e-4)
-    mm = cal.to_mechanism_mm(tracked)
+    scale = scale_from_revolution(tracked[:, 0], tracked[:, 1], 80.0)
+    assert scale == pytest.approx(cam.scale_mm_per_px, rel=1e-4)
+    mm = px_to_points_mm(tracked, scale).reshape(-1, 2, 2)
     c, s = math.cos(math.radians(-roll_deg)), math.sin(math.radians(-roll_deg))
     rot = np.array([[c, -s], [s, c]])
     expected = np.stack([kin.p1, kin.p2], 1) * 1000.0 @ rot.T

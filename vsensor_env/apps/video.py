@@ -143,8 +143,6 @@ def render_video(
     """
     import cv2
 
-    from vsensor_env.measurement.chain import in_frame, px_to_points_mm
-    from vsensor_env.vision.camera import joint_points_px
     from vsensor_env.vision.render import DEFAULT_MARKER_COLORS, FrameRenderer
 
     if uncertainty not in UNCERTAINTIES:
@@ -191,20 +189,17 @@ def render_video(
             for k in range(n_frames):
                 if k:
                     _, _, _, _, info = env.step(None)
-                state = base.simulation.state
-                px = joint_points_px(cam, mech, state.p1, state.p2)  # (4, 2): P0, P1, P2, B
-                cv2.cvtColor(renderer.render(px), cv2.COLOR_RGB2BGR, dst=bgr)
+                # The env's own projection (P0, P1, P2, B) and its noise-free measurement.
+                cv2.cvtColor(renderer.render(base.joint_pixels()), cv2.COLOR_RGB2BGR, dst=bgr)
                 writer.write(bgr)
-                seen = in_frame(px[:3], base.width, base.height)
-                rel = px_to_points_mm(px[None, :3], mm_per_px)[0]
                 crank = info["crank"]
                 rows.writerow(
                     [k, f"{info['time']:.6f}"]
                     + [f"{v:.6f}" for v in info["reactions"]]
                     + [f"{crank['angle']:.6f}", f"{crank['speed']:.6f}"]
-                    + [f"{v:.4f}" for v in px[:3].ravel()]
-                    + [int(v) for v in seen]
-                    + [f"{v:.4f}" for v in rel.ravel()]
+                    + [f"{v:.4f}" for v in info["points_px"].ravel()]
+                    + [int(v) for v in info["visible"]]
+                    + [_fmt(v, 4) for v in info["points"]]
                 )
     finally:
         writer.release()
@@ -305,19 +300,6 @@ def open_video(video: str | Path):
     return cap
 
 
-def calibration_window(p0_px: np.ndarray, p1_px: np.ndarray, revolutions: float) -> np.ndarray:
-    """Indices of the frames used by the px -> mm calibration (see the module docstring)."""
-    ok = np.isfinite(p0_px).all(axis=1) & np.isfinite(p1_px).all(axis=1)
-    idx = np.flatnonzero(ok)
-    if idx.size < 2:
-        return idx
-    d = p1_px[idx] - p0_px[idx]
-    phi = np.unwrap(np.arctan2(-d[:, 1], d[:, 0]))
-    turned = np.abs(phi - phi[0])
-    done = np.flatnonzero(turned >= 2.0 * np.pi * revolutions)
-    return idx if done.size == 0 else idx[: done[0] + 1]
-
-
 def _estimator_for(model: Any, fps: float):
     from vsensor_env.sensors.online import as_estimator
 
@@ -356,7 +338,12 @@ def track_video(
     """
     import cv2
 
-    from vsensor_env.vision.tracking import MarkerTracker, PixelCalibration
+    from vsensor_env.measurement.chain import (
+        px_to_points_mm,
+        revolution_window,
+        scale_from_revolution,
+    )
+    from vsensor_env.vision.tracking import MarkerTracker
 
     if not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
         raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
@@ -420,22 +407,16 @@ def track_video(
     messages += _lost_marker_messages(vis, fps)
 
     # px -> mm from the crank length over the first revolution(s).
-    cal_idx = calibration_window(px[:, 0], px[:, 1], calibration_revolutions)
+    cal_idx, turned = revolution_window(px[:, 0], px[:, 1], calibration_revolutions)
     mm_per_px = math.nan
     if cal_idx.size >= 3:
-        d = px[cal_idx, 1] - px[cal_idx, 0]
-        phi = np.unwrap(np.arctan2(-d[:, 1], d[:, 0]))
-        turned = abs(phi[-1] - phi[0]) / (2.0 * np.pi)
         if turned < calibration_revolutions * (1.0 - 1e-9):
             messages.append(
                 f"only {turned:.2f} crank revolution(s) tracked; the px -> mm calibration uses "
                 f"all {cal_idx.size} frames with P0 and P1 (biased by foreshortening)"
             )
-        cal = PixelCalibration.from_crank_revolution(
-            px[cal_idx, 0], px[cal_idx, 1], crank_length_mm
-        )
-        mm_per_px = cal.scale_mm_per_px
-        points_mm = cal.to_mechanism_mm(px).reshape(n, 4)
+        mm_per_px = scale_from_revolution(px[cal_idx, 0], px[cal_idx, 1], crank_length_mm)
+        points_mm = px_to_points_mm(px, mm_per_px)
     else:
         messages.append(
             f"P0 and P1 are tracked together in only {cal_idx.size} frame(s); cannot calibrate "

@@ -18,7 +18,7 @@ from vsensor_env.datasets.format import (
     load,
     save,
 )
-from vsensor_env.datasets.generation import MODES, generate, regenerate
+from vsensor_env.datasets.generation import MODES, generate, regenerate, simulate_dataset
 from vsensor_env.datasets.windows import drop_nonfinite, load_windows, make_windows
 
 __all__ = [
@@ -36,4 +36,5 @@ __all__ = [
     "make_windows",
     "regenerate",
     "save",
+    "simulate_dataset",
 ]

@@ -1,24 +1,26 @@
-"""Dataset generation: the paper's Datasets 1-3 through the env's own physics and measurement.
+"""Dataset generation: runs of the env itself, recorded frame by frame.
 
-**Episodes.** A dataset is a sequence of episodes; each one is exactly one episode of
-``FourBarVision-v0`` wrapped in :class:`~vsensor_env.wrappers.MeasurementUncertainty` (with the
-dataset's specs) and :class:`~vsensor_env.wrappers.MotionLawFollower`, reset with
-``seed=episode_seed[e]`` and ``options={"time_offset": t0_e, "crank_angle": angle_e}``, then
-stepped ``frames - 1`` times. Episode ``e`` covers law time ``t0_e = e * episode_seconds``; its
-crank angle starts where one continuous run of the law would be (the frame-by-frame linear
-speed ramps integrated exactly), so consecutive episodes join up in time and angle and the
-whole law is used once. Dataset 2 uses 30 s episodes: 100 camera poses (and dL draws) for the
-3000 s law, as many as the physics restarts cost nothing. The physics restarts at each episode
-start from the law's state (consistent velocities, zero acceleration at that first frame);
-windows never cross an episode boundary.
+**One path.** Every episode of a dataset is one episode of ``FourBarVision-v0``, wrapped in
+:class:`~vsensor_env.envs.wrappers.MeasurementUncertainty` (with the dataset's specs) and
+:class:`~vsensor_env.envs.wrappers.MotionLawFollower`, reset with ``seed=episode_seed[e]`` and
+``options={"time_offset": t0_e, "crank_angle": angle_e}``, then advanced ``frames - 1`` steps
+with :meth:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv.step_many`: the env's own physics
+calls, uncertainty draws and measurement chain, batched over the frames. Any env setting works
+(``env_kwargs``: pinhole camera, another resolution or frame rate, another mechanism).
+``mode="pixels"`` renders every frame and runs the HSV tracker (about 1-2 ms per 2240 x 1200
+frame); the images are not stored.
 
-**Fast path.** :func:`generate` does not step the gym env: per episode it runs the pymunk
-simulation with the very speed commands the follower would send
-(:func:`~vsensor_env.wrappers.follower_speed_commands`), draws the uncertainties with the
-wrappers' own sources and seeds, and applies the vectorised measurement chain
-(:mod:`vsensor_env.measurement`). The result equals the wrapped env's ``info`` to ~1e-9 mm (a
-test checks it). ``mode="pixels"`` renders every frame and runs the HSV tracker instead of the
-analytic projection (about 20-30 ms per 2240 x 1200 frame); the images are not stored.
+**Episodes.** Episode ``e`` covers law time ``t0_e = e * episode_seconds``; its crank angle
+starts where one continuous run of the law would be (the commanded speed ramps integrated as
+the kinematic crank moves, :func:`~vsensor_env.physics.simulation.speed_ramp_angles`), so
+consecutive episodes join up in time and angle and the whole law is used once. The physics
+restarts at each episode start from the law's state (consistent velocities, zero acceleration
+at that first frame); windows never cross an episode boundary.
+
+Two entry points: :func:`generate` for the paper's Datasets 1-3
+(:mod:`~vsensor_env.datasets.definitions`) and :func:`simulate_dataset` for any law and
+uncertainty (the benchmark's scenarios use it). Both record in the metadata everything
+:func:`regenerate` needs to produce the same arrays again.
 """
 
 from __future__ import annotations
@@ -32,326 +34,92 @@ import numpy as np
 
 from vsensor_env.datasets.definitions import dataset_definition
 from vsensor_env.datasets.format import EPISODE_ARRAYS, FORMAT, FORMAT_VERSION, FRAME_ARRAYS
-from vsensor_env.envs.wrappers import follower_speed_commands
-from vsensor_env.measurement.chain import calibrate_mm_per_px, in_frame, joints_px, px_to_points_mm
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MotionLaw, MultiSine, law_from_dict, law_speed_bounds
-from vsensor_env.physics.simulation import FourBarSimulation, states_to_arrays
-from vsensor_env.uncertainty.sources import CameraPoseSource, CentroidSource, CrankLengthSource
-from vsensor_env.uncertainty.specs import spec_to_dict
+from vsensor_env.physics.simulation import speed_ramp_angles
+from vsensor_env.uncertainty.specs import as_spec, spec_to_dict
 from vsensor_env.uncertainty.tables import POSE_OFFSETS
-from vsensor_env.vision.camera import CameraPose, joint_points_px
+
+__all__ = ["MODES", "generate", "regenerate", "simulate_dataset"]
 
 MODES = ("points", "pixels")
 
 _POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
-
-
-def _env_settings(mechanism: FourBarMechanism) -> dict[str, Any]:
-    """The settings of a default ``FourBarVisionEnv``: the fast path must use the same."""
-    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
-
-    env = FourBarVisionEnv(mechanism=mechanism)
-    cam = env.camera
-    return {
-        "frame_rate": env.frame_rate,
-        "width": env.width,
-        "height": env.height,
-        "min_crank_speed": env.min_crank_speed,
-        "max_crank_speed": env.max_crank_speed,
-        "substeps": env.simulation.substeps,
-        "iterations": env.simulation.iterations,
-        "error_bias": env.simulation.error_bias,
-        "camera": {
-            "model": type(cam).__name__,
-            "pose": cam.pose.to_dict(),
-            "afov_deg": cam.afov_deg,
-            "width": cam.width,
-            "height": cam.height,
-        },
-    }
-
-
-def _ramp_angles(law: MotionLaw, angle0: float, n_frames: int, settings: dict) -> np.ndarray:
-    """Crank angle [rad] at every frame of one continuous follower run from ``angle0``.
-
-    The crank speed ramps linearly from command to command over each frame, so the angle
-    increment of a frame is the trapezoid ``(w_k + w_{k+1}) / 2 * dt`` exactly.
-    """
-    cmd = follower_speed_commands(
-        law,
-        0.0,
-        n_frames - 1,
-        settings["frame_rate"],
-        settings["min_crank_speed"],
-        settings["max_crank_speed"],
-    )
-    w = np.concatenate([[float(law.speed(0.0))], cmd])
-    inc = 0.5 * (w[:-1] + w[1:]) / settings["frame_rate"]
-    return angle0 + np.concatenate([[0.0], np.cumsum(inc)])
-
-
-# ------------------------------------------------------------------------ one episode
-def _camera(settings: dict, pose: CameraPose):
-    from vsensor_env.vision.camera import OrthographicCamera
-
-    cam = settings["camera"]
-    if cam["model"] != "OrthographicCamera":
-        raise ValueError(f"camera model {cam['model']!r} is not supported; only orthographic")
-    return OrthographicCamera(pose, cam["afov_deg"], cam["width"], cam["height"])
-
-
-def _run_episode(task: dict[str, Any], progress: Callable[[int], None] | None = None) -> dict:
-    """One episode through the fast path (a top-level function, so workers can run it)."""
-    mech = FourBarMechanism.from_dict(task["mechanism"])
-    law = law_from_dict(task["law"])
-    st = task["settings"]
-    n, t0, seed = task["frames"], task["time_offset"], task["seed"]
-    base_camera = _camera(st, CameraPose.from_dict(st["camera"]["pose"]))
-    unc = task["uncertainty"]
-
-    # Uncertainties, drawn exactly as the wrappers draw them at reset (same sources, seeds).
-    pose, offsets, resamples = base_camera.pose, dict.fromkeys(POSE_OFFSETS, 0.0), 0
-    dl_mm = 0.0
-    centroid = np.zeros((n, 3, 2))
-    if unc is not None:
-        pose_src = CameraPoseSource({k: unc[k] for k in POSE_OFFSETS}, **task["pose_options"])
-        pose_src.bind(base_camera, mech)
-        pose_src.seed(seed)
-        pose, offsets, resamples, _ = pose_src.draw()
-        length_src = CrankLengthSource(unc["delta_L_mm"])
-        length_src.seed(seed)
-        dl_mm = length_src.draw()
-        centroid_src = CentroidSource(unc["centroid"])
-        centroid_src.seed(seed)
-        centroid = centroid_src.draw(n)  # reset observation, then one per step
-    camera = base_camera.with_pose(pose)
-    mm_per_px = calibrate_mm_per_px(camera, mech, mech.crank_length + dl_mm / 1000.0)
-
-    # Physics: the env's speed-control path with the follower's commands.
-    sim = FourBarSimulation(
-        mech,
-        frame_rate=st["frame_rate"],
-        substeps=st["substeps"],
-        iterations=st["iterations"],
-        error_bias=st["error_bias"],
-        control="speed",
-    )
-    commands = follower_speed_commands(
-        law, t0, n - 1, st["frame_rate"], st["min_crank_speed"], st["max_crank_speed"]
-    ).tolist()
-    states = [sim.reset(task["crank_angle0"], float(law.speed(t0)), 0.0)]
-    step = sim.step_speed
-    block = 2000
-    for i in range(0, len(commands), block):
-        states.extend([step(c) for c in commands[i : i + block]])
-        if progress is not None and task["mode"] == "points":
-            progress(min(block, len(commands) - i))
-    phys = states_to_arrays(states)
-
-    true_px = joints_px(camera, mech, phys["p1"], phys["p2"])
-    visible = in_frame(true_px, camera.width, camera.height)
-    if task["mode"] == "points":
-        measured = true_px + centroid
-    else:
-        measured, tracked = _track_frames(camera, mech, phys, progress)
-        visible &= tracked
-        measured = measured + centroid
-    measured[~visible] = np.nan
-    points = px_to_points_mm(measured, mm_per_px)
-    if progress is not None and task["mode"] == "points":
-        progress(1)  # the reset frame
-    return {
-        "time": t0 + np.arange(n) / st["frame_rate"],
-        "points": points,
-        "measured_px": measured,
-        "true_px": true_px,
-        "visible": visible,
-        "centroid_offsets_px": centroid,
-        "reactions": phys["reactions"],
-        "crank": phys["crank"],
-        "episode_camera_offset": np.array([offsets[k] for k in POSE_OFFSETS]),
-        "episode_camera_pose": np.array([pose.to_dict()[k] for k in _POSE_KEYS]),
-        "episode_pose_resamples": resamples,
-        "episode_crank_length_error_mm": dl_mm,
-        "episode_mm_per_px": mm_per_px,
-    }
-
-
-def _track_frames(camera, mech: FourBarMechanism, phys: dict, progress) -> tuple:
-    """Render every frame and run the HSV tracker: (measured (n, 3, 2) px, found (n, 3))."""
-    try:
-        from vsensor_env.vision.render import FrameRenderer
-        from vsensor_env.vision.tracking import MarkerTracker
-    except ImportError as exc:
-        raise ValueError(f"mode='pixels' needs the renderer and the tracker: {exc}") from exc
-    renderer = FrameRenderer(camera, mech)
-    tracker = MarkerTracker()
-    px_all = joint_points_px(camera, mech, phys["p1"], phys["p2"])  # P0, P1, P2, B
-    n = px_all.shape[0]
-    measured = np.empty((n, 3, 2))
-    found = np.empty((n, 3), bool)
-    for k in range(n):
-        result = tracker.track(renderer.render(px_all[k]))
-        measured[k] = np.asarray(result.centroids, dtype=float)
-        found[k] = np.asarray(result.visible, dtype=bool)
-        if progress is not None and (k % 50 == 49 or k == n - 1):
-            progress(50 if k % 50 == 49 else (k + 1) % 50)
-    return measured, found
-
-
-# --------------------------------------------------------------------------- generate
-def generate(
-    dataset: int,
-    *,
-    seed: int = 0,
-    seconds: float | None = None,
-    episode_seconds: float | None = None,
-    mode: str = "points",
-    workers: int = 1,
-    progress: bool = True,
-    mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
-    """Generate Dataset 1, 2 or 3 (see the module docstring) and return it as a dict.
-
-    Arguments:
-        dataset: 1, 2 or 3.
-        seed: non-negative integer; fixes the training law (Datasets 1 and 2 share it) and
-            every episode's uncertainty draws.
-        seconds: duration [s]; default the paper's (3000, 3000, 15).
-        episode_seconds: episode length [s]; default 30 for Dataset 2, one episode otherwise.
-        mode: ``"points"`` (analytic projection) or ``"pixels"`` (render + HSV tracking).
-        workers: processes to spread the episodes over (one episode runs in one process).
-        progress: show a tqdm progress bar.
-        mechanism: linkage (default ``FourBarMechanism()``).
-
-    Returns:
-        A dict of per-frame arrays (:data:`FRAME_ARRAYS`), per-episode arrays
-        (:data:`EPISODE_ARRAYS`) and ``metadata``.
-    """
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed={seed!r} must be a non-negative integer")
-    seed = int(seed)
-    if mode not in MODES:
-        raise ValueError(f"mode={mode!r} must be one of {MODES}")
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise ValueError(f"workers={workers!r} must be a positive integer")
-    if isinstance(mechanism, Mapping):
-        mechanism = FourBarMechanism.from_dict(dict(mechanism))
-    mech = mechanism if mechanism is not None else FourBarMechanism()
-    definition = dataset_definition(dataset, seed)
-    law: MotionLaw = definition["law"]
-    seconds = definition["seconds"] if seconds is None else float(seconds)
-    if episode_seconds is None:
-        episode_seconds = definition["episode_seconds"]
-    settings = _env_settings(mech)
-    fps = settings["frame_rate"]
-    n_frames = int(round(seconds * fps)) if math.isfinite(seconds) else 0
-    if n_frames < 1:
-        raise ValueError(f"seconds={seconds!r} must give at least one frame at {fps} fps")
-    ep_frames = n_frames if episode_seconds is None else int(round(float(episode_seconds) * fps))
-    if ep_frames < 1:
-        raise ValueError(f"episode_seconds={episode_seconds!r} must give at least one frame")
-    lo, hi = law_speed_bounds(law, 0.0, seconds, fps)
-    if lo < settings["min_crank_speed"] or hi > settings["max_crank_speed"]:
-        raise ValueError(
-            f"the law's speed range [{lo:.4g}, {hi:.4g}] rad/s exceeds the env's command range "
-            f"[{settings['min_crank_speed']:.4g}, {settings['max_crank_speed']:.4g}] rad/s"
-        )
-
-    starts = np.arange(0, n_frames, ep_frames)
-    n_eps = len(starts)
-    sizes = np.diff(np.append(starts, n_frames))
-    ep_seeds = np.random.SeedSequence([seed, dataset]).generate_state(n_eps, np.uint32)
-    angles = _ramp_angles(law, 0.0, n_frames, settings)[starts]
-    unc = definition["uncertainty"]
-    unc_dicts = None if unc is None else {k: _spec_json(v) for k, v in unc.items()}
-    pose_options = {"out_of_frame": "resample", "margin_px": None, "max_attempts": 1000}
-    tasks = [
-        {
-            "mechanism": mech.to_dict(),
-            "law": law.to_dict(),
-            "settings": settings,
-            "frames": int(sizes[e]),
-            "time_offset": float(starts[e] / fps),
-            "crank_angle0": float(angles[e]),
-            "seed": int(ep_seeds[e]),
-            "mode": mode,
-            "uncertainty": unc_dicts,
-            "pose_options": pose_options,
-        }
-        for e in range(n_eps)
-    ]
-    results = _run_tasks(tasks, workers, progress, n_frames, f"Dataset {dataset} ({mode})")
-
-    data: dict[str, Any] = {}
-    for name in FRAME_ARRAYS:
-        if name == "episode":
-            continue
-        data[name] = np.concatenate([r[name] for r in results])
-    data["episode"] = np.repeat(np.arange(n_eps, dtype=np.int32), sizes)
-    for name in EPISODE_ARRAYS:
-        if name in results[0]:
-            data[name] = np.array([r[name] for r in results])
-    data["episode_start"] = starts.astype(np.int64)
-    data["episode_seed"] = ep_seeds.astype(np.int64)
-    data["episode_time_offset"] = starts / fps
-    data["episode_crank_angle0"] = angles
-    for name, (_, dtype, _) in {**FRAME_ARRAYS, **EPISODE_ARRAYS}.items():
-        data[name] = np.ascontiguousarray(data[name], dtype=dtype)
-
-    from vsensor_env import __version__
-
-    data["metadata"] = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "dataset": int(dataset),
-        "description": definition["description"],
-        "package_version": __version__,
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "generation": {
-            "dataset": int(dataset),
-            "seed": seed,
-            "seconds": seconds,
-            "episode_seconds": episode_seconds,
-            "mode": mode,
-            "mechanism": mech.to_dict(),
-        },
-        "frames": n_frames,
-        "episodes": n_eps,
-        "episode_frames": ep_frames,
-        "frame_rate": fps,
-        "mechanism": mech.to_dict(),
-        "env": settings,
-        "camera": settings["camera"],
-        "law": law.to_dict(),
-        "law_seed": seed if isinstance(law, MultiSine) else None,
-        "uncertainty": unc_dicts,
-        "camera_offset_columns": list(POSE_OFFSETS),
-        "camera_pose_columns": list(_POSE_KEYS),
-        "out_of_frame": pose_options,
-        "seeding": "episode_seed = SeedSequence([seed, dataset]).generate_state(episodes); "
-        "each source draws from SeedSequence([episode_seed, "
-        "vsensor_env.wrappers.STREAM_KEYS[source]])",
-        "physics": "FourBarSimulation speed control with MotionLawFollower commands: the crank "
-        "speed ramps linearly to law.speed(t_{k+1}) over each frame; physics "
-        "restarts at each episode start",
-        "arrays": {
-            name: {"per": "frame", "shape": ["n", *shape], "dtype": dtype, "doc": doc}
-            for name, (shape, dtype, doc) in FRAME_ARRAYS.items()
-        }
-        | {
-            name: {"per": "episode", "shape": ["episodes", *shape], "dtype": dtype, "doc": doc}
-            for name, (shape, dtype, doc) in EPISODE_ARRAYS.items()
-        },
-    }
-    return data
+#: Env arguments a dataset may not set: generation decides them.
+_FIXED_ENV_KEYS = ("obs_mode", "control", "render_mode", "mechanism")
+#: Frames per step_many call (bounds memory; the progress bar moves per block).
+_BLOCK = 2000
 
 
 def _spec_json(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {k: spec_to_dict(v) for k, v in value.items()}
-    return spec_to_dict(value)
+    """A spec (or a per-coordinate mapping of specs, for centroids) as JSON."""
+    if isinstance(value, Mapping) and "type" not in value:
+        return {k: spec_to_dict(as_spec(v, k)) for k, v in value.items()}
+    return spec_to_dict(as_spec(value))
+
+
+def _episode_env(task: Mapping[str, Any]):
+    """The wrapped env of one episode (a top-level function, so workers can build it)."""
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+    from vsensor_env.envs.wrappers import MeasurementUncertainty, MotionLawFollower
+
+    obs_mode = "points" if task["mode"] == "points" else "pixels"
+    env = FourBarVisionEnv(
+        mechanism=task["mechanism"], obs_mode=obs_mode, control="speed", **task["env_kwargs"]
+    )
+    if task["uncertainty"] is not None:
+        env = MeasurementUncertainty(env, **task["uncertainty"], **task["pose_options"])
+    return MotionLawFollower(env, law_from_dict(task["law"]), check_horizon_s=task["seconds"])
+
+
+def _run_episode(task: dict[str, Any], progress: Callable[[int], None] | None = None) -> dict:
+    """One episode: reset the wrapped env, then ``step_many`` to the end."""
+    env = _episode_env(task)
+    options = {"time_offset": task["time_offset"], "crank_angle": task["crank_angle0"]}
+    _, first = env.reset(seed=task["seed"], options=options)
+    infos = []
+    left = task["frames"] - 1
+    while left > 0:
+        n = min(_BLOCK, left)
+        infos.append(env.step_many(n, observations=False)[-1])
+        left -= n
+        if progress is not None:
+            progress(n)
+    if progress is not None:
+        progress(1)  # the reset frame
+    env.close()
+
+    def frames(key: str, get=lambda i, k: i[k]) -> np.ndarray:
+        head = np.asarray(get(first, key))[None]
+        return np.concatenate([head, *(np.asarray(get(i, key)) for i in infos)])
+
+    unc = first.get("uncertainty", {})
+    offsets = unc.get("camera_offset", dict.fromkeys(POSE_OFFSETS, 0.0))
+    crank = np.stack(
+        [frames(k, lambda i, key: i["crank"][key]) for k in ("angle", "speed", "acceleration")],
+        -1,
+    )
+    n = task["frames"]
+    centroid = (
+        frames("centroid_offsets_px", lambda i, k: i["uncertainty"][k])
+        if "centroid_offsets_px" in unc
+        else np.zeros((n, 3, 2))
+    )
+    return {
+        "time": task["time_offset"] + np.arange(n) / task["frame_rate"],
+        "points": frames("points"),
+        "measured_px": frames("measured_px"),
+        "true_px": frames("points_px"),
+        "visible": frames("visible"),
+        "centroid_offsets_px": centroid,
+        "reactions": frames("reactions"),
+        "crank": crank,
+        "episode_camera_offset": np.array([offsets[k] for k in POSE_OFFSETS]),
+        "episode_camera_pose": np.array([first["camera"][k] for k in _POSE_KEYS]),
+        "episode_pose_resamples": unc.get("pose_resamples", 0),
+        "episode_crank_length_error_mm": unc.get("crank_length_error_mm", 0.0),
+        "episode_mm_per_px": first["mm_per_px"],
+    }
 
 
 def _run_tasks(tasks: list[dict], workers: int, progress: bool, total: int, label: str) -> list:
@@ -365,15 +133,13 @@ def _run_tasks(tasks: list[dict], workers: int, progress: bool, total: int, labe
             update = bar.update if bar is not None else None
             return [_run_episode(t, update) for t in tasks]
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         # spawn: no inherited state (threads, open files) in the workers.
         ctx = mp.get_context("spawn")
         results: list[Any] = [None] * len(tasks)
         with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
             futures = {pool.submit(_run_episode, t): i for i, t in enumerate(tasks)}
-            from concurrent.futures import as_completed
-
             for fut in as_completed(futures):
                 i = futures[fut]
                 results[i] = fut.result()
@@ -385,8 +151,258 @@ def _run_tasks(tasks: list[dict], workers: int, progress: bool, total: int, labe
             bar.close()
 
 
+def _check_common(seed: Any, mode: str, workers: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be a non-negative integer")
+    if mode not in MODES:
+        raise ValueError(f"mode={mode!r} must be one of {MODES}")
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers={workers!r} must be a positive integer")
+    return int(seed)
+
+
+def simulate_dataset(
+    law: MotionLaw,
+    *,
+    seconds: float,
+    episode_seconds: float | None = None,
+    uncertainty: Mapping[str, Any] | None = None,
+    mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    mode: str = "points",
+    workers: int = 1,
+    progress: bool = False,
+    description: str = "",
+    dataset: int = 0,
+) -> dict[str, Any]:
+    """Record ``seconds`` of ``law`` through the env (see the module docstring).
+
+    Arguments:
+        law: the crank-speed law (a :class:`~vsensor_env.physics.motion.MotionLaw` that
+            ``to_dict()`` describes, so that the dataset can be regenerated).
+        seconds: duration [s]; ``round(seconds * frame_rate)`` frames.
+        episode_seconds: episode length [s]; None for one episode.
+        uncertainty: :class:`~vsensor_env.envs.wrappers.MeasurementUncertainty` keyword
+            arguments (specs; missing ones keep Table 3, so pass ``"off"`` to switch a source
+            off), or None for the ideal measurement.
+        mechanism: the linkage (default ``FourBarMechanism()``).
+        env_kwargs: further :class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` arguments
+            (``frame_rate``, ``width``, ``height``, ``camera_model``, ``camera_pose``,
+            ``focal_length_px``, ``min_crank_speed``, ``max_crank_speed``, ``substeps``, ...).
+        seed: non-negative integer; every episode's seed derives from it.
+        mode: ``"points"`` (analytic projection) or ``"pixels"`` (render + HSV tracking).
+        workers: processes to spread the episodes over (one episode runs in one process).
+        progress: show a tqdm progress bar.
+        description: one line for the metadata.
+        dataset: the paper's dataset number (0 for others); it enters the episode seeds.
+
+    Returns:
+        A dict of per-frame arrays (:data:`~vsensor_env.datasets.format.FRAME_ARRAYS`),
+        per-episode arrays (:data:`~vsensor_env.datasets.format.EPISODE_ARRAYS`) and
+        ``metadata``.
+    """
+    seed = _check_common(seed, mode, workers)
+    if not isinstance(law, MotionLaw):
+        raise ValueError(f"law={law!r} must be a MotionLaw (vsensor_env.physics.motion)")
+    law_from_dict(law.to_dict())  # fails now for laws that cannot be recorded (callables)
+    if isinstance(mechanism, Mapping):
+        mechanism = FourBarMechanism.from_dict(dict(mechanism))
+    mech = mechanism if mechanism is not None else FourBarMechanism()
+    kwargs = dict(env_kwargs or {})
+    fixed = sorted(set(kwargs) & set(_FIXED_ENV_KEYS))
+    if fixed:
+        raise ValueError(f"env_kwargs may not set {fixed}: generation decides them")
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+
+    probe = FourBarVisionEnv(mechanism=mech, **kwargs)  # checks every setting before any work
+    fps = probe.frame_rate
+    seconds = float(seconds)
+    n_frames = int(round(seconds * fps)) if math.isfinite(seconds) else 0
+    if n_frames < 1:
+        raise ValueError(f"seconds={seconds!r} must give at least one frame at {fps} fps")
+    ep_frames = n_frames if episode_seconds is None else int(round(float(episode_seconds) * fps))
+    if ep_frames < 1:
+        raise ValueError(f"episode_seconds={episode_seconds!r} must give at least one frame")
+    lo, hi = law_speed_bounds(law, 0.0, seconds, fps)
+    if lo < probe.min_crank_speed or hi > probe.max_crank_speed:
+        raise ValueError(
+            f"the law's speed range [{lo:.4g}, {hi:.4g}] rad/s exceeds the env's command range "
+            f"[{probe.min_crank_speed:.4g}, {probe.max_crank_speed:.4g}] rad/s; pass "
+            "env_kwargs={'min_crank_speed': ..., 'max_crank_speed': ...}"
+        )
+
+    starts = np.arange(0, n_frames, ep_frames)
+    n_eps = len(starts)
+    sizes = np.diff(np.append(starts, n_frames))
+    ep_seeds = np.random.SeedSequence([seed, int(dataset)]).generate_state(n_eps, np.uint32)
+    # Start angles: the follower's commands integrated as the kinematic crank moves.
+    t = np.arange(1, n_frames) / fps
+    commands = probe.command_for_action(probe.action_for_speed(np.asarray(law.speed(t)))[:, 0])
+    speeds = np.concatenate([[float(law.speed(0.0))], commands])
+    angles = speed_ramp_angles(0.0, speeds, fps)[starts]
+    unc_json = None if uncertainty is None else {k: _spec_json(v) for k, v in uncertainty.items()}
+    pose_options = {"out_of_frame": "resample", "margin_px": None, "max_attempts": 1000}
+    task_common = {
+        "mechanism": mech.to_dict(),
+        "law": law.to_dict(),
+        "env_kwargs": kwargs,
+        "frame_rate": fps,
+        "seconds": seconds,
+        "mode": mode,
+        "uncertainty": unc_json,
+        "pose_options": pose_options,
+    }
+    tasks = [
+        {
+            **task_common,
+            "frames": int(sizes[e]),
+            "time_offset": float(starts[e] / fps),
+            "crank_angle0": float(angles[e]),
+            "seed": int(ep_seeds[e]),
+        }
+        for e in range(n_eps)
+    ]
+    label = f"Dataset {dataset} ({mode})" if dataset else f"{description or 'dataset'} ({mode})"
+    results = _run_tasks(tasks, workers, progress, n_frames, label)
+
+    data: dict[str, Any] = {}
+    for name in FRAME_ARRAYS:
+        if name != "episode":
+            data[name] = np.concatenate([r[name] for r in results])
+    data["episode"] = np.repeat(np.arange(n_eps, dtype=np.int32), sizes)
+    for name in EPISODE_ARRAYS:
+        if name in results[0]:
+            data[name] = np.array([r[name] for r in results])
+    data["episode_start"] = starts.astype(np.int64)
+    data["episode_seed"] = ep_seeds.astype(np.int64)
+    data["episode_time_offset"] = starts / fps
+    data["episode_crank_angle0"] = angles
+    for name, (_, dtype, _) in {**FRAME_ARRAYS, **EPISODE_ARRAYS}.items():
+        data[name] = np.ascontiguousarray(data[name], dtype=dtype)
+
+    from vsensor_env import __version__
+
+    cam = probe.camera
+    camera = {
+        "model": type(cam).__name__,
+        "pose": cam.pose.to_dict(),
+        "afov_deg": cam.afov_deg,
+        "width": cam.width,
+        "height": cam.height,
+        "focal_px": getattr(cam, "focal_px", None),
+    }
+    generation = {
+        "law": law.to_dict(),
+        "seconds": seconds,
+        "episode_seconds": episode_seconds,
+        "uncertainty": unc_json,
+        "mechanism": mech.to_dict(),
+        "env_kwargs": kwargs,
+        "seed": seed,
+        "mode": mode,
+        "description": description,
+        "dataset": int(dataset),
+    }
+    data["metadata"] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "dataset": int(dataset),
+        "description": description,
+        "package_version": __version__,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "generation": generation,
+        "frames": n_frames,
+        "episodes": n_eps,
+        "episode_frames": ep_frames,
+        "frame_rate": fps,
+        "mechanism": mech.to_dict(),
+        "env": {
+            **kwargs,
+            "frame_rate": fps,
+            "width": probe.width,
+            "height": probe.height,
+            "min_crank_speed": probe.min_crank_speed,
+            "max_crank_speed": probe.max_crank_speed,
+            "substeps": probe.simulation.substeps,
+            "iterations": probe.simulation.iterations,
+            "error_bias": probe.simulation.error_bias,
+            "camera": camera,
+        },
+        "camera": camera,
+        "law": law.to_dict(),
+        "law_seed": seed if isinstance(law, MultiSine) else None,
+        "uncertainty": unc_json,
+        "camera_offset_columns": list(POSE_OFFSETS),
+        "camera_pose_columns": list(_POSE_KEYS),
+        "out_of_frame": pose_options,
+        "seeding": "episode_seed = SeedSequence([seed, dataset]).generate_state(episodes); "
+        "each source draws from SeedSequence([episode_seed, "
+        "vsensor_env.uncertainty.STREAM_KEYS[source]])",
+        "physics": "FourBarVisionEnv.step_many with MotionLawFollower commands: the crank "
+        "speed ramps linearly to law.speed(t_{k+1}) over each frame; physics restarts at each "
+        "episode start",
+        "arrays": {
+            name: {"per": "frame", "shape": ["n", *shape], "dtype": dtype, "doc": doc}
+            for name, (shape, dtype, doc) in FRAME_ARRAYS.items()
+        }
+        | {
+            name: {"per": "episode", "shape": ["episodes", *shape], "dtype": dtype, "doc": doc}
+            for name, (shape, dtype, doc) in EPISODE_ARRAYS.items()
+        },
+    }
+    return data
+
+
+def generate(
+    dataset: int,
+    *,
+    seed: int = 0,
+    seconds: float | None = None,
+    episode_seconds: float | None = None,
+    mode: str = "points",
+    workers: int = 1,
+    progress: bool = True,
+    mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Generate the paper's Dataset 1, 2 or 3 (:mod:`~vsensor_env.datasets.definitions`).
+
+    Arguments:
+        dataset: 1, 2 or 3.
+        seed: non-negative integer; fixes the training law (Datasets 1 and 2 share it) and
+            every episode's uncertainty draws.
+        seconds: duration [s]; default the paper's (3000, 3000, 15).
+        episode_seconds: episode length [s]; default 30 for Dataset 2, one episode otherwise.
+        mode, workers, progress, mechanism, env_kwargs: see :func:`simulate_dataset`.
+    """
+    seed = _check_common(seed, mode, workers)
+    definition = dataset_definition(dataset, seed)
+    data = simulate_dataset(
+        definition["law"],
+        seconds=definition["seconds"] if seconds is None else seconds,
+        episode_seconds=(
+            definition["episode_seconds"] if episode_seconds is None else episode_seconds
+        ),
+        uncertainty=definition["uncertainty"],
+        mechanism=mechanism,
+        env_kwargs=env_kwargs,
+        seed=seed,
+        mode=mode,
+        workers=workers,
+        progress=progress,
+        description=definition["description"],
+        dataset=int(dataset),
+    )
+    return data
+
+
 def regenerate(metadata: Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
-    """Generate a dataset again from its metadata (``generate(**metadata["generation"])``)."""
+    """Generate a dataset again from its metadata (the same arrays; ``overrides`` change
+    arguments of :func:`simulate_dataset`, e.g. ``workers``)."""
     args = dict(metadata["generation"])
+    if "law" not in args:  # format 1 files of the paper's datasets record only the request
+        args.update(overrides)
+        return generate(args.pop("dataset"), **args)
     args.update(overrides)
-    return generate(args.pop("dataset"), **args)
+    return simulate_dataset(law_from_dict(args.pop("law")), **args)

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces, utils
 
-from vsensor_env.measurement.chain import calibrate_mm_per_px
+from vsensor_env.measurement.chain import calibrate_mm_per_px, measure, stack_px, unstack_px
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, as_law
 from vsensor_env.physics.simulation import (
@@ -57,24 +57,6 @@ def _as_pose(pose: CameraPose | dict[str, float] | None) -> CameraPose:
             )
         return CameraPose(**{**STANDARD_POSE.to_dict(), **pose})
     raise ValueError(f"camera_pose={pose!r} must be a CameraPose, a dict or None")
-
-
-def _plane_homography(camera, mechanism: FourBarMechanism) -> tuple[float, ...]:
-    """3 x 3 homography (row-major) from mechanism-plane metres to pixels.
-
-    Orthographic and pinhole cameras both map a plane by a homography, so the per-step
-    projection of three points costs a few float operations instead of numpy calls.
-    """
-    src = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.1], [0.1, 0.1]])
-    dst = np.asarray(camera.project(mechanism_to_world(src, mechanism)), dtype=float)
-    rows = []
-    rhs = []
-    for (x, y), (u, v) in zip(src, dst):
-        rows.append([x, y, 1, 0, 0, 0, -u * x, -u * y])
-        rows.append([0, 0, 0, x, y, 1, -v * x, -v * y])
-        rhs.extend([u, v])
-    h = np.linalg.solve(np.array(rows), np.array(rhs))
-    return tuple(float(v) for v in h) + (1.0,)
 
 
 class FourBarVisionEnv(gym.Env, utils.EzPickle):
@@ -167,6 +149,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
     def __init__(
         self,
+        *,
         mechanism: FourBarMechanism | dict[str, Any] | None = None,
         obs_mode: str = "points",
         control: str = "speed",
@@ -189,25 +172,25 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     ) -> None:
         utils.EzPickle.__init__(
             self,
-            mechanism,
-            obs_mode,
-            control,
-            render_mode,
-            frame_rate,
-            width,
-            height,
-            camera_pose,
-            camera_model,
-            focal_length_px,
-            min_crank_speed,
-            max_crank_speed,
-            max_torque,
-            initial_crank_speed,
-            target_speed,
-            reaction_penalty,
-            lost_marker,
-            substeps,
-            iterations,
+            mechanism=mechanism,
+            obs_mode=obs_mode,
+            control=control,
+            render_mode=render_mode,
+            frame_rate=frame_rate,
+            width=width,
+            height=height,
+            camera_pose=camera_pose,
+            camera_model=camera_model,
+            focal_length_px=focal_length_px,
+            min_crank_speed=min_crank_speed,
+            max_crank_speed=max_crank_speed,
+            max_torque=max_torque,
+            initial_crank_speed=initial_crank_speed,
+            target_speed=target_speed,
+            reaction_penalty=reaction_penalty,
+            lost_marker=lost_marker,
+            substeps=substeps,
+            iterations=iterations,
         )
         if isinstance(mechanism, dict):
             mechanism = FourBarMechanism.from_dict(mechanism)
@@ -334,7 +317,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             )
         else:
             self._camera = OrthographicCamera(_as_pose(pose), width=self.width, height=self.height)
-        self._h = _plane_homography(self._camera, self.mechanism)
+        self._projection = self._camera.plane_projection(self.mechanism)
         self._pose_dict = self._camera.pose.to_dict()
         # Marker sizes in px follow the camera's scale: rebuild the renderer and tracker.
         self._renderer = None
@@ -350,27 +333,47 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._calibrate()
 
     def set_centroid_offsets(self, offsets_px) -> None:
-        """Pixel offsets (3, 2) added to the detected P0, P1, P2 of the next observation only.
+        """Pixel offsets added to the detected P0, P1, P2 of the next observation(s) only.
 
-        This is where :class:`~vsensor_env.wrappers.CentroidNoise` injects detection noise,
-        before the px -> mm conversion, in both observation modes.
+        ``(3, 2)`` for the next observation, or ``(n, 3, 2)`` for the next ``n`` of a
+        :meth:`step_many` call (rows P0, P1, P2; columns du, dv). This is where
+        :class:`~vsensor_env.envs.wrappers.CentroidNoise` injects detection noise, before the
+        px -> mm conversion, in every observation mode.
         """
         arr = np.asarray(offsets_px, dtype=float)
-        if arr.shape != (3, 2) or not np.all(np.isfinite(arr)):
+        if arr.shape[-2:] != (3, 2) or arr.ndim not in (2, 3) or not np.all(np.isfinite(arr)):
             raise ValueError(
-                f"centroid offsets must be a finite (3, 2) array of px, got shape {arr.shape}"
+                "centroid offsets must be a finite (3, 2) or (n, 3, 2) array of px, got shape "
+                f"{arr.shape}"
             )
         self._centroid_offsets = arr
 
-    def action_for_speed(self, crank_speed: float) -> np.ndarray:
-        """The speed-control action that commands ``crank_speed`` [rad/s] (may exceed [-1, 1])."""
+    def action_for_speed(self, crank_speed: Any) -> np.ndarray:
+        """The float32 speed-control action(s) that command ``crank_speed`` [rad/s] (may exceed
+        [-1, 1]): shape (1,) for a number, ``(n, 1)`` for n speeds."""
         span = self.max_crank_speed - self.min_crank_speed
-        return np.array([2.0 * (crank_speed - self.min_crank_speed) / span - 1.0], np.float32)
+        speed = np.asarray(crank_speed, dtype=float)
+        action = (2.0 * (speed - self.min_crank_speed) / span - 1.0).astype(np.float32)
+        return action.reshape(1) if action.ndim == 0 else action.reshape(-1, 1)
+
+    def command_for_action(self, action: Any) -> Any:
+        """The crank-speed command [rad/s] (speed control) or motor torque [N m] (torque
+        control) that an action in [-1, 1] gives; larger actions act as the clipped ones.
+        A float for a float, an array for an array: :meth:`step` and :meth:`step_many` use it."""
+        if isinstance(action, float):
+            a = min(1.0, max(-1.0, action))
+        else:
+            a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        if self.control == "speed":
+            return self.min_crank_speed + (a + 1.0) * 0.5 * (
+                self.max_crank_speed - self.min_crank_speed
+            )
+        return a * self.max_torque
 
     # ------------------------------------------------------------------ calibration
     def _calibrate(self) -> None:
         self._mm_per_px = calibrate_mm_per_px(
-            self._camera, self.mechanism, self._assumed_crank_length
+            self._projection, self.mechanism, self._assumed_crank_length
         )
 
     # ------------------------------------------------------------------ gym API
@@ -394,26 +397,51 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         return obs, info
 
     def step(self, action):
-        if self._state is None:
-            raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.size != 1:
-            raise ValueError(f"action must have 1 element, got shape {np.shape(action)}")
-        value = float(a[0])
-        if not math.isfinite(value):
-            raise ValueError(f"action={action!r} must be finite; allowed range is [-1, 1]")
-        value = min(1.0, max(-1.0, value))
-        if self.control == "speed":
-            command = self.min_crank_speed + (value + 1.0) * 0.5 * (
-                self.max_crank_speed - self.min_crank_speed
-            )
-            state = self.simulation.step_speed(command)
-        else:
-            state = self.simulation.step_torque(value * self.max_torque)
-        self._state = state
+        state = self._advance(action)
         obs, info = self._observe(state)
-        reward = self._reward(state)
-        return obs, reward, False, False, info
+        return obs, self._reward(state), False, False, info
+
+    def step_many(self, actions: Any, *, observations: bool = True):
+        """``n`` steps at once: the same physics calls as ``n`` :meth:`step` calls, and one pass
+        of the measurement chain over all ``n`` frames (the fast path of dataset generation).
+
+        Arguments:
+            actions: ``(n, 1)`` or ``(n,)`` actions.
+            observations: False returns ``obs=None`` and keeps no frame (pixels mode then
+                only measures: what dataset generation needs, without n full frames in memory).
+
+        Returns:
+            ``(obs, rewards, terminated, truncated, info)`` stacked over the n frames: ``obs``
+            (n, ...) as the observation space (points, frames or a dict of both), the rest
+            (n,), and ``info`` with the keys of :meth:`step`'s info, each with a leading axis
+            of n (``camera`` and ``mm_per_px`` are the episode's). Equal to the n single steps
+            (a test checks it).
+        """
+        acts = np.asarray(actions, dtype=np.float64)
+        if acts.ndim == 2 and acts.shape[1] == 1:
+            acts = acts[:, 0]
+        if acts.ndim != 1:
+            raise ValueError(f"actions must have shape (n, 1) or (n,), got {np.shape(actions)}")
+        offsets = self._centroid_offsets
+        if offsets is not None and offsets.ndim == 3 and offsets.shape[0] != acts.shape[0]:
+            raise ValueError(
+                f"{offsets.shape[0]} centroid offsets were set for {acts.shape[0]} steps"
+            )
+        states, frames, tracked = [], [], []
+        for a in acts:
+            state = self._advance(a)
+            states.append(state)
+            if self.obs_mode != "points":
+                frame, result = self._render_and_track(state)
+                if observations:
+                    frames.append(frame.copy())
+                tracked.append(result)
+        obs, info = self._observe_many(states, frames, tracked)
+        if not observations:
+            obs = None
+        rewards = np.array([self._reward(s) for s in states])
+        done = np.zeros(len(states), dtype=bool)
+        return obs, rewards, done, done.copy(), info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -428,6 +456,24 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._frame = None
 
     # ------------------------------------------------------------------ internals
+    def _advance(self, action: Any) -> FrameState:
+        """One frame of physics for one action (the one path of step and step_many)."""
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.size != 1:
+            raise ValueError(f"action must have 1 element, got shape {np.shape(action)}")
+        value = float(a[0])
+        if not math.isfinite(value):
+            raise ValueError(f"action={action!r} must be finite; allowed range is [-1, 1]")
+        command = self.command_for_action(value)
+        if self.control == "speed":
+            state = self.simulation.step_speed(command)
+        else:
+            state = self.simulation.step_torque(command)
+        self._state = state
+        return state
+
     def _reward(self, state: FrameState) -> float:
         target = float(self.target_speed.speed(state.time))
         err = (state.crank_speed - target) / REV_PER_S
@@ -439,16 +485,16 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             )
         return float(reward)
 
-    def _to_px(self, x: float, y: float) -> tuple[float, float]:
-        h = self._h
-        w = h[6] * x + h[7] * y + 1.0
-        return ((h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w)
+    def joint_pixels(self) -> np.ndarray:
+        """True pixel positions (4, 2) of P0 (= A), P1, P2 and B now (what the renderer draws)."""
+        if self._state is None:
+            raise RuntimeError("call reset() before joint_pixels()")
+        return self._true_px_all(self._state)
 
     def _true_px_all(self, state: FrameState) -> np.ndarray:
         """True pixel positions of P0, P1, P2 and B, (4, 2)."""
-        a = self._to_px(0.0, 0.0)
-        b = self._to_px(self.mechanism.ground_length, 0.0)
-        return np.array([a, self._to_px(*state.p1), self._to_px(*state.p2), b])
+        u0, v0, u1, v1, u2, v2 = self._projection.joints(*state.p1, *state.p2)
+        return np.array([(u0, v0), (u1, v1), (u2, v2), self._projection.pivot_b_px])
 
     def _render_frame(self, px_all: np.ndarray) -> np.ndarray:
         if self._renderer is None:
@@ -457,49 +503,41 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             self._renderer = FrameRenderer(self._camera, self.mechanism)
         return self._renderer.render(px_all)
 
-    def _observe(self, state: FrameState):
-        w, h = self.width, self.height
-        true = [self._to_px(0.0, 0.0), self._to_px(*state.p1), self._to_px(*state.p2)]
-        in_frame = [0.0 <= u < w and 0.0 <= v < h for u, v in true]
-        frame = None
-        if self.obs_mode == "points":
-            # Fast path: analytic projection in plain floats, no rendering.
-            measured = [list(p) for p in true]
-            visible = in_frame
-        else:
-            frame = self._render_frame(self._true_px_all(state))
-            if self._tracker is None:
-                from vsensor_env.vision.tracking import MarkerTracker
+    def _render_and_track(self, state: FrameState):
+        """The rendered frame (the renderer's buffer) and the tracker's result on it."""
+        frame = self._render_frame(self._true_px_all(state))
+        if self._tracker is None:
+            from vsensor_env.vision.tracking import MarkerTracker
 
-                self._tracker = MarkerTracker(expected_radius_px=self._renderer.marker_radius_px)
-            result = self._tracker.track(frame)
-            measured = np.asarray(result.centroids, dtype=float).tolist()
-            visible = [bool(v) and f for v, f in zip(result.visible, in_frame)]
-            self._frame = frame
-        offsets = self._centroid_offsets
-        if offsets is not None:
-            for i in range(3):
-                measured[i][0] += offsets[i, 0]
-                measured[i][1] += offsets[i, 1]
-            self._centroid_offsets = None
-        nan = math.nan
-        for i in range(3):
-            if not visible[i]:
-                measured[i] = [nan, nan]
-        s = self._mm_per_px
-        (u0, v0), (u1, v1), (u2, v2) = measured
-        points = np.array([(u1 - u0) * s, (v0 - v1) * s, (u2 - u0) * s, (v0 - v2) * s])
-        if self.lost_marker == "hold" and not all(visible):
+            self._tracker = MarkerTracker(expected_radius_px=self._renderer.marker_radius_px)
+        self._frame = frame
+        return frame, self._tracker.track(frame)
+
+    def _take_offsets(self, n: int | None):
+        offsets, self._centroid_offsets = self._centroid_offsets, None
+        if offsets is None:
+            return None
+        if n is None:
+            return tuple(float(v) for v in offsets.reshape(-1, 6)[0])
+        flat = np.broadcast_to(offsets, (n, 3, 2)).reshape(n, 6)
+        return tuple(flat[:, k] for k in range(6))
+
+    def _observe(self, state: FrameState):
+        true = self._projection.joints(*state.p1, *state.p2)
+        frame, found, source = None, None, true
+        if self.obs_mode != "points":
+            frame, result = self._render_and_track(state)
+            source = tuple(float(v) for v in np.asarray(result.centroids, dtype=float).ravel())
+            found = tuple(bool(v) for v in result.visible)
+        m = measure(
+            source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
+            offsets_px=self._take_offsets(None), found=found,
+        )  # fmt: skip
+        points = np.array(m.points)
+        if self.lost_marker == "hold" and not all(m.visible):
             bad = np.isnan(points)
             points[bad] = self._last_points[bad]
         self._last_points = points
-        points32 = points.astype(np.float32)
-        if self.obs_mode == "points":
-            obs = points32
-        elif self.obs_mode == "pixels":
-            obs = frame.copy()
-        else:
-            obs = {"points": points32, "pixels": frame.copy()}
         info = {
             "reactions": np.array(state.reactions),
             "crank": {
@@ -509,12 +547,68 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             },
             "motor_torque": state.motor_torque,
             "time": state.time,
-            "points_px": np.array(true),
+            "points_px": np.array(true).reshape(3, 2),
             "points": points,
-            "measured_px": np.array(measured),
-            "visible": np.array(visible, dtype=bool),
+            "measured_px": np.array(m.measured_px).reshape(3, 2),
+            "visible": np.array(m.visible, dtype=bool),
             "camera": dict(self._pose_dict),
-            "mm_per_px": s,
+            "mm_per_px": self._mm_per_px,
             "loop_closure_error": state.loop_closure_error,
         }
-        return obs, info
+        return self._obs(points.astype(np.float32), frame), info
+
+    def _observe_many(self, states: list[FrameState], frames: list, tracked: list):
+        n = len(states)
+        p1 = np.array([s.p1 for s in states]).reshape(n, 2)
+        p2 = np.array([s.p2 for s in states]).reshape(n, 2)
+        true = self._projection.joints(p1[:, 0], p1[:, 1], p2[:, 0], p2[:, 1])
+        source, found = true, None
+        if self.obs_mode != "points":
+            centroids = np.array([np.asarray(r.centroids, dtype=float) for r in tracked])
+            source = unstack_px(centroids.reshape(n, 3, 2))
+            vis = np.array([r.visible for r in tracked], dtype=bool).reshape(n, 3)
+            found = (vis[:, 0], vis[:, 1], vis[:, 2])
+        m = measure(
+            source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
+            offsets_px=self._take_offsets(n), found=found,
+        )  # fmt: skip
+        points = np.stack(m.points, -1)
+        if self.lost_marker == "hold":
+            points = _hold_last(points, self._last_points)
+        if n:
+            self._last_points = points[-1].copy()
+        info = {
+            "reactions": np.array([s.reactions for s in states]).reshape(n, 4),
+            "crank": {
+                "angle": np.array([s.crank_angle for s in states]),
+                "speed": np.array([s.crank_speed for s in states]),
+                "acceleration": np.array([s.crank_acceleration for s in states]),
+            },
+            "motor_torque": np.array([s.motor_torque for s in states]),
+            "time": np.array([s.time for s in states]),
+            "points_px": stack_px(true),
+            "points": points,
+            "measured_px": stack_px(m.measured_px),
+            "visible": np.stack(m.visible, -1).astype(bool),
+            "camera": dict(self._pose_dict),
+            "mm_per_px": self._mm_per_px,
+            "loop_closure_error": np.array([s.loop_closure_error for s in states]),
+        }
+        pixels = np.array(frames) if frames else None
+        return self._obs(points.astype(np.float32), pixels), info
+
+    def _obs(self, points32: np.ndarray, pixels: np.ndarray | None):
+        if self.obs_mode == "points" or pixels is None:
+            return points32
+        if self.obs_mode == "pixels":
+            return pixels.copy()
+        return {"points": points32, "pixels": pixels.copy()}
+
+
+def _hold_last(points: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Forward-fill NaN coordinates of (n, 4) points from the previous frame (``last`` before
+    the first), as ``lost_marker="hold"`` does frame by frame."""
+    out = np.vstack([last[None, :], points])
+    idx = np.where(np.isnan(out), 0, np.arange(out.shape[0])[:, None])
+    np.maximum.accumulate(idx, axis=0, out=idx)
+    return out[idx, np.arange(out.shape[1])][1:]

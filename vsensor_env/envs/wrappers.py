@@ -76,7 +76,6 @@ __all__ = [
     "CrankLengthError",
     "MeasurementUncertainty",
     "MotionLawFollower",
-    "follower_speed_commands",
 ]
 
 
@@ -138,9 +137,17 @@ class _UncertaintyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, reward, terminated, truncated, self._add_report(info)
 
-    def _set_centroids(self) -> None:
+    def step_many(self, actions: Any, **kwargs: Any):
+        """``n`` steps at once (see ``FourBarVisionEnv.step_many``), with the same draws as n
+        :meth:`step` calls; ``info["uncertainty"]["centroid_offsets_px"]`` is (n, 3, 2)."""
+        self._set_centroids(len(actions))
+        obs, reward, terminated, truncated, info = self.env.step_many(actions, **kwargs)
+        return obs, reward, terminated, truncated, self._add_report(info)
+
+    def _set_centroids(self, n: int | None = None) -> None:
         if self._centroid is not None:
-            offsets = self._centroid.draw(1)[0]
+            offsets = self._centroid.draw(1 if n is None else n)
+            offsets = offsets[0] if n is None else offsets
             self.env.unwrapped.set_centroid_offsets(offsets)
             self._offsets = offsets
 
@@ -277,28 +284,6 @@ class MeasurementUncertainty(_UncertaintyWrapper):
         return cls(env, centroid=centroid, **{**fixed, **kwargs})
 
 
-def follower_speed_commands(
-    law: MotionLaw,
-    time_offset: float,
-    n_steps: int,
-    frame_rate: float,
-    min_crank_speed: float,
-    max_crank_speed: float,
-) -> np.ndarray:
-    """The crank-speed commands [rad/s] that ``n_steps`` steps of :class:`MotionLawFollower`
-    produce inside the env, vectorised (float32 actions and clipping included).
-
-    Used by :mod:`vsensor_env.datasets` to reproduce the env's physics without stepping it.
-    """
-    t = time_offset + np.arange(1, n_steps + 1) / frame_rate
-    speed = np.asarray(law.speed(t), dtype=float)
-    span = max_crank_speed - min_crank_speed
-    # Same arithmetic as env.action_for_speed (float32 action) and env.step (clip, map back).
-    action = (2.0 * (speed - min_crank_speed) / span - 1.0).astype(np.float32).astype(float)
-    action = np.clip(action, -1.0, 1.0)
-    return min_crank_speed + (action + 1.0) * 0.5 * (max_crank_speed - min_crank_speed)
-
-
 class MotionLawFollower(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Runs a crank-speed law as speed actions: the incoming action is ignored.
 
@@ -372,3 +357,28 @@ class MotionLawFollower(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info["law_time"] = t
         info["commanded_speed"] = speed
         return obs, reward, terminated, truncated, info
+
+    def step_many(self, n_steps: int, **kwargs: Any):
+        """The next ``n_steps`` steps of the law at once, through ``step_many`` of the env
+        below (equal to n :meth:`step` calls; ``kwargs`` go to it); ``info["law_time"]`` and
+        ``info["commanded_speed"]`` are (n,) arrays."""
+        if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer) or n_steps < 0:
+            raise ValueError(f"n_steps={n_steps!r} must be a non-negative integer")
+        base = self.env.unwrapped
+        t = self._t0 + (self._k + 1 + np.arange(int(n_steps))) / base.frame_rate
+        speed = np.asarray(self.law.speed(t), dtype=float)
+        obs, reward, terminated, truncated, info = self.env.step_many(
+            base.action_for_speed(speed), **kwargs
+        )
+        self._k += int(n_steps)
+        info["law_time"] = t
+        info["commanded_speed"] = speed
+        return obs, reward, terminated, truncated, info
+
+    def commanded_speeds(self, n_steps: int, *, time_offset: float | None = None) -> np.ndarray:
+        """The crank speeds [rad/s] that frames 1..n of an episode from ``time_offset`` end at:
+        the law through the env's own action mapping (float32 actions, clipping)."""
+        base = self.env.unwrapped
+        t0 = self.time_offset if time_offset is None else float(time_offset)
+        t = t0 + np.arange(1, int(n_steps) + 1) / base.frame_rate
+        return base.command_for_action(base.action_for_speed(np.asarray(self.law.speed(t)))[:, 0])

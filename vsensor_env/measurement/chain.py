@@ -1,70 +1,206 @@
-"""The vision measurement chain, vectorised over frames: pixels -> calibrated mm.
+"""The vision measurement chain: true pixels -> centroid noise -> visibility -> px -> mm.
 
-Shared by the environment (one frame at a time) and by dataset generation (whole runs at once),
-so that both produce the same numbers. The chain is the paper's section 2.3:
+This is the paper's section 2.3 (Figure 4 c-d), and the one implementation of it. The env
+(one frame per step), dataset generation and vector envs (whole runs or batches of envs) and
+the video tracker all call these functions:
 
-1. project P0, P1, P2 with the camera (true pixel centroids);
-2. add the detected-centroid offsets (uncertainty sources Delta u, Delta v) in pixels;
-3. convert px -> mm with the scale calibrated on the crank length (assumed length L + Delta L)
-   and reference the points to the measured P0, with x right and y up.
+1. the true pixel centroids of P0, P1, P2 come from the camera
+   (:class:`~vsensor_env.vision.camera.PlaneProjection`), or from the HSV tracker on a frame;
+2. :func:`measure` adds the detected-centroid offsets (uncertainty sources Delta u, Delta v),
+   hides markers that are out of frame or were not found (NaN), and
+3. converts px -> mm with the crank-length scale and references P1, P2 to the measured P0,
+   x right and y up (:func:`points_mm`).
+
+The scale is ``mm_per_px = L / mean |P1 - P0|_px`` over a crank revolution
+(:func:`scale_from_revolution`): fitted on tracked frames of a video, or on the camera's
+projection of a calibration revolution (:func:`calibrate_mm_per_px`). An error dL in the assumed
+length L scales every measured point by ``(L + dL) / L``.
+
+The per-frame functions use plain arithmetic on the six pixel components
+``(u0, v0, u1, v1, u2, v2)``, so they take Python floats or numpy arrays of any shape and give
+the same numbers for both; that is what lets the env stay fast without a second copy.
 """
 
 from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from vsensor_env.physics.dynamics import kinematics
 from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.vision.camera import mechanism_to_world
+from vsensor_env.vision.camera import PlaneProjection, in_frame
 
-#: Crank angles sampled for the px -> mm calibration revolution.
+__all__ = [
+    "CALIBRATION_SAMPLES",
+    "Measurement",
+    "calibrate_mm_per_px",
+    "measure",
+    "points_mm",
+    "px_to_points_mm",
+    "revolution_window",
+    "scale_from_revolution",
+    "stack_px",
+    "unstack_px",
+]
+
+#: Crank angles sampled for the analytic px -> mm calibration revolution.
 CALIBRATION_SAMPLES = 72
 
 
-def calibrate_mm_per_px(
-    camera, mechanism: FourBarMechanism, assumed_crank_length_m: float | None = None
-) -> float:
-    """Scale [mm/px] from a calibration revolution of the crank.
+class Measurement(NamedTuple):
+    """What the chain measured for one frame (floats) or many (arrays of one shape).
 
-    P1 is swept over one turn (72 angles), projected, and the mean distance |P1 - P0| in px is
-    set equal to the assumed crank length: ``mm_per_px = L_assumed / mean|P1 - P0|_px``. An error
-    Delta L in the assumed length therefore scales every measured point by ``(L + dL) / L``.
+    ``measured_px``: ``(u0, v0, u1, v1, u2, v2)`` [px] after noise, NaN where hidden;
+    ``visible``: ``(P0, P1, P2)`` bools; ``points``: ``(x1, y1, x2, y2)`` [mm] of P1, P2
+    relative to the measured P0, x right, y up (NaN where a marker is hidden).
+    """
+
+    measured_px: tuple[Any, Any, Any, Any, Any, Any]
+    visible: tuple[Any, Any, Any]
+    points: tuple[Any, Any, Any, Any]
+
+
+def _hide(value: Any, visible: Any) -> Any:
+    if visible is True or visible is np.True_:
+        return value
+    if visible is False or visible is np.False_:
+        return math.nan
+    return np.where(visible, value, np.nan)
+
+
+def points_mm(px: tuple[Any, ...], mm_per_px: float) -> tuple[Any, Any, Any, Any]:
+    """``(x1, y1, x2, y2)`` [mm] relative to P0 from ``(u0, v0, u1, v1, u2, v2)`` [px].
+
+    Image v runs down and the mechanism's y up, so v is flipped. NaN pixels stay NaN.
+    """
+    u0, v0, u1, v1, u2, v2 = px
+    s = mm_per_px
+    return ((u1 - u0) * s, (v0 - v1) * s, (u2 - u0) * s, (v0 - v2) * s)
+
+
+def measure(
+    true_px: tuple[Any, ...],
+    *,
+    width: int,
+    height: int,
+    mm_per_px: float,
+    offsets_px: tuple[Any, ...] | None = None,
+    found: tuple[Any, Any, Any] | None = None,
+) -> Measurement:
+    """One pass of the chain (module docstring) over floats or arrays.
+
+    Arguments:
+        true_px: ``(u0, v0, u1, v1, u2, v2)`` [px]: the projected centroids, or the tracked
+            ones (pixels mode).
+        width, height: the frame [px]; a centroid outside ``[0, W) x [0, H)`` is not visible.
+        mm_per_px: the crank-length scale.
+        offsets_px: detected-centroid offsets ``(du1, dv1, du2, dv2, du3, dv3)`` [px] (the
+            paper's names: P0, P1, P2 in order), added before px -> mm; None for none.
+        found: per marker, whether the tracker found it (None: all found).
+    """
+    u = list(true_px)
+    vis = [in_frame(u[2 * i], u[2 * i + 1], width, height) for i in range(3)]
+    if found is not None:
+        vis = [v & f for v, f in zip(vis, found, strict=True)]
+    if offsets_px is not None:
+        u = [a + b for a, b in zip(u, offsets_px, strict=True)]
+    measured = tuple(_hide(u[k], vis[k // 2]) for k in range(6))
+    return Measurement(measured, tuple(vis), points_mm(measured, mm_per_px))  # type: ignore[arg-type]
+
+
+def stack_px(px: tuple[Any, ...]) -> np.ndarray:
+    """Six pixel components of shape S -> one array of shape ``S + (3, 2)`` (P0, P1, P2)."""
+    return np.stack([np.stack(px[0:2], -1), np.stack(px[2:4], -1), np.stack(px[4:6], -1)], -2)
+
+
+def unstack_px(px: Any) -> tuple[np.ndarray, ...]:
+    """Inverse of :func:`stack_px`: ``(..., 3, 2)`` -> ``(u0, v0, u1, v1, u2, v2)``."""
+    arr = np.asarray(px, dtype=float)
+    if arr.ndim < 2 or arr.shape[-2:] != (3, 2):
+        raise ValueError(
+            f"pixel positions must have shape (..., 3, 2) for P0, P1, P2; got {arr.shape}"
+        )
+    return tuple(arr[..., i, j] for i in range(3) for j in range(2))
+
+
+def px_to_points_mm(measured_px: Any, mm_per_px: float) -> np.ndarray:
+    """(..., 3, 2) measured P0, P1, P2 [px] -> (..., 4) ``[x1, y1, x2, y2]`` mm relative to P0."""
+    if not (math.isfinite(mm_per_px) and mm_per_px > 0):
+        raise ValueError(f"mm_per_px={mm_per_px!r} must be a positive scale")
+    return np.stack(points_mm(unstack_px(measured_px), mm_per_px), -1)
+
+
+def scale_from_revolution(p0_px: Any, p1_px: Any, crank_length_mm: float) -> float:
+    """``mm_per_px = crank_length_mm / mean |P1 - P0|`` [mm/px] over crank samples.
+
+    Arguments:
+        p0_px: the crank pivot P0 [px], (2,) or one per sample (n, 2).
+        p1_px: P1 [px] over (ideally) whole revolutions, (n, 2); NaN rows (lost markers) are
+            ignored. Averaging over revolutions evens out the foreshortening of a tilted view.
+        crank_length_mm: the crank length L [mm] as measured; passing ``L + dL`` scales every
+            converted point by ``(L + dL) / L`` (the paper's crank-length error).
+
+    Raises:
+        ValueError: a non-positive length, fewer than 3 finite samples, or P1 on P0.
+    """
+    p1 = np.asarray(p1_px, dtype=float)
+    if p1.ndim != 2 or p1.shape[1] != 2:
+        raise ValueError(f"p1_px must have shape (n, 2); got {p1.shape}")
+    p0 = np.asarray(p0_px, dtype=float)
+    if p0.shape not in ((2,), p1.shape):
+        raise ValueError(f"p0_px must have shape (2,) or {p1.shape}; got {p0.shape}")
+    length = float(crank_length_mm)
+    if not (math.isfinite(length) and length > 0):
+        raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
+    radius = np.linalg.norm(p1 - p0, axis=-1)
+    radius = radius[np.isfinite(radius)]
+    if radius.size < 3:
+        raise ValueError(f"only {radius.size} finite P1 samples; a calibration needs at least 3")
+    mean = float(radius.mean())
+    if not mean > 0:
+        raise ValueError("P1 coincides with P0 in every sample: the crank is not visible")
+    return length / mean
+
+
+def calibrate_mm_per_px(
+    projection: PlaneProjection,
+    mechanism: FourBarMechanism,
+    assumed_crank_length_m: float | None = None,
+) -> float:
+    """The analytic calibration: :func:`scale_from_revolution` on the camera's projection of
+    one crank revolution (:data:`CALIBRATION_SAMPLES` angles) and of P0.
+
+    ``assumed_crank_length_m`` is the length the calibration believes [m] (default the true
+    one); the env's crank-length error source sets it to ``L + dL``.
     """
     length = mechanism.crank_length if assumed_crank_length_m is None else assumed_crank_length_m
     if not (np.isfinite(length) and length > 0):
         raise ValueError(f"assumed_crank_length_m={length!r} must be positive and finite")
     angles = np.linspace(0.0, 2.0 * np.pi, CALIBRATION_SAMPLES, endpoint=False)
     p1 = kinematics(mechanism, angles).p1
-    px = np.asarray(camera.project(mechanism_to_world(np.vstack([[0.0, 0.0], p1]), mechanism)))
-    radius_px = float(np.mean(np.hypot(*(px[1:] - px[0]).T)))
-    return float(length) * 1000.0 / radius_px
+    u1, v1 = projection(p1[:, 0], p1[:, 1])
+    return scale_from_revolution(projection(0.0, 0.0), np.stack([u1, v1], -1), 1000.0 * length)
 
 
-def joints_px(camera, mechanism: FourBarMechanism, p1_m, p2_m) -> np.ndarray:
-    """True pixel positions (n, 3, 2) of P0, P1, P2 from joint positions (n, 2) [m]."""
-    p1 = np.atleast_2d(np.asarray(p1_m, dtype=float))
-    p2 = np.atleast_2d(np.asarray(p2_m, dtype=float))
-    if p1.shape != p2.shape or p1.shape[-1] != 2:
-        raise ValueError(f"p1_m and p2_m must both be (n, 2), got {p1.shape} and {p2.shape}")
-    n = p1.shape[0]
-    pts = np.stack([np.zeros((n, 2)), p1, p2], axis=1).reshape(-1, 2)
-    return np.asarray(camera.project(mechanism_to_world(pts, mechanism))).reshape(n, 3, 2)
+def revolution_window(p0_px: Any, p1_px: Any, revolutions: float = 1.0) -> tuple[np.ndarray, float]:
+    """Frames of the first ``revolutions`` crank turn(s) in which P0 and P1 were both tracked.
 
-
-def px_to_points_mm(measured_px, mm_per_px: float) -> np.ndarray:
-    """(n, 3, 2) measured P0, P1, P2 in px -> (n, 4) [x1, y1, x2, y2] mm relative to P0.
-
-    Image v runs down, so y = -(v - v0) * scale. NaN pixels (lost markers) stay NaN.
+    A turn ends where the unwrapped image angle of ``P1 - P0`` has moved by 2 pi. Returns the
+    frame indices and the turns they cover (less than ``revolutions`` if the run is shorter).
     """
-    px = np.asarray(measured_px, dtype=float)
-    if px.ndim != 3 or px.shape[1:] != (3, 2):
-        raise ValueError(f"measured_px must have shape (n, 3, 2), got {px.shape}")
-    rel = (px[:, 1:, :] - px[:, :1, :]) * mm_per_px
-    rel[..., 1] *= -1.0
-    return rel.reshape(-1, 4)
-
-
-def in_frame(points_px, width: int, height: int) -> np.ndarray:
-    """Boolean (..., 3): which pixel positions lie inside the [0, W) x [0, H) frame."""
-    px = np.asarray(points_px, dtype=float)
-    return (px[..., 0] >= 0) & (px[..., 0] < width) & (px[..., 1] >= 0) & (px[..., 1] < height)
+    if not (math.isfinite(revolutions) and revolutions > 0):
+        raise ValueError(f"revolutions={revolutions!r} must be positive")
+    p0 = np.asarray(p0_px, dtype=float)
+    p1 = np.asarray(p1_px, dtype=float)
+    ok = np.isfinite(p0).all(axis=1) & np.isfinite(p1).all(axis=1)
+    idx = np.flatnonzero(ok)
+    if idx.size < 2:
+        return idx, 0.0
+    d = p1[idx] - p0[idx]
+    phi = np.unwrap(np.arctan2(-d[:, 1], d[:, 0]))
+    turned = np.abs(phi - phi[0])
+    done = np.flatnonzero(turned >= 2.0 * np.pi * revolutions)
+    end = idx.size if done.size == 0 else done[0] + 1
+    return idx[:end], float(turned[end - 1] / (2.0 * np.pi))

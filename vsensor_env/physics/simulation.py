@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pymunk
@@ -304,7 +305,7 @@ class FourBarSimulation:
         for j in range(1, n + 2):
             th = th0 + h * j * (start + 0.5 * inc * j)
             pts.append((a * cos(th), a * sin(th)))
-        theta_end = th0 + h * n * (start + 0.5 * inc * n)
+        theta_end = th0 + _ramp_increment(start, target, self.frame_dt)
         self._law_cache = None  # a law's precomputed angles assume it drove the crank
         return self._run_crank(
             _chords(pts, h), theta_end, target, (target - start) * self.frame_rate
@@ -524,6 +525,22 @@ class FourBarSimulation:
             (0.5 * (q2x + s2x), 0.5 * (q2y + s2y)),
             loop,
         )
+
+
+def _ramp_increment(start: Any, target: Any, frame_dt: float) -> Any:
+    """Crank-angle change [rad] over a frame whose speed ramps linearly from ``start`` to
+    ``target`` [rad/s] (floats or arrays): the integral :meth:`FourBarSimulation.step_speed`
+    moves the kinematic crank by."""
+    return 0.5 * (start + target) * frame_dt
+
+
+def speed_ramp_angles(angle0: float, speeds: Any, frame_rate: float) -> np.ndarray:
+    """Crank angles [rad] at frames 0..n of a kinematic crank commanded per frame, as
+    :meth:`FourBarSimulation.step_speed` moves it: ``speeds`` (n + 1,) are the crank speeds
+    [rad/s] at the frame instants (the first one the start speed), linear in between."""
+    w = np.asarray(speeds, dtype=float)
+    inc = _ramp_increment(w[:-1], w[1:], 1.0 / float(frame_rate))
+    return float(angle0) + np.concatenate([[0.0], np.cumsum(inc)])
 
 
 def _chords(points: list, h: float) -> tuple[list, list]:

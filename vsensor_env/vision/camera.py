@@ -223,6 +223,12 @@ class _Camera:
         """See :func:`markers_visible`."""
         return markers_visible(self, points_px, margin_px)
 
+    def plane_projection(
+        self, mechanism: FourBarMechanism, *, origin_mm: tuple[float, float] | None = None
+    ) -> PlaneProjection:
+        """See :class:`PlaneProjection`."""
+        return PlaneProjection.of(self, mechanism, origin_mm=origin_mm)
+
 
 class OrthographicCamera(_Camera):
     """Inventor Studio's orthographic camera (paper section 2.2).
@@ -418,23 +424,24 @@ class PinholeCamera(_Camera):
 Camera = OrthographicCamera | PinholeCamera
 
 
-def markers_visible(camera: _Camera, points_px: Any, margin_px: float = 0.0) -> np.ndarray:
-    """True where a pixel position lies in ``[m, W - m) x [m, H - m)`` (NaN counts as hidden).
+def in_frame(u: Any, v: Any, width: int, height: int, margin_px: float = 0.0) -> Any:
+    """True where the pixel position ``(u, v)`` lies in ``[m, W - m) x [m, H - m)``.
 
-    Returns a bool array with the leading shape of ``points_px`` (..., 2).
+    The one in-frame test of the package (the env, the datasets, the pose check and the video
+    truth use it). Plain comparisons, so it takes Python floats (the env's per-step path) or
+    numpy arrays of any shape; NaN counts as outside.
     """
+    return (u >= margin_px) & (u < width - margin_px) & (v >= margin_px) & (v < height - margin_px)
+
+
+def markers_visible(camera: _Camera, points_px: Any, margin_px: float = 0.0) -> np.ndarray:
+    """:func:`in_frame` for pixel positions ``(..., 2)``; a bool array of the leading shape."""
     margin = float(margin_px)
     if not math.isfinite(margin) or margin < 0:
         raise ValueError(f"margin_px={margin_px!r} must be a non-negative finite number of px")
     px = _points(points_px, 2, "points_px")
-    u, v = px[..., 0], px[..., 1]
     with np.errstate(invalid="ignore"):
-        return (
-            (u >= margin)
-            & (u < camera.width - margin)
-            & (v >= margin)
-            & (v < camera.height - margin)
-        )
+        return np.asarray(in_frame(px[..., 0], px[..., 1], camera.width, camera.height, margin))
 
 
 # ---------------------------------------------------------------------- mechanism placement
@@ -499,6 +506,73 @@ def world_to_mechanism(
     return np.stack([(pts[..., 0] - x0) / 1000.0, (pts[..., 2] - z0) / 1000.0], -1)
 
 
+@dataclass(frozen=True)
+class PlaneProjection:
+    """Mechanism-plane points [m] to pixels [px] for one camera and one placement of the linkage.
+
+    Both camera models map a plane to the image by a homography (the orthographic one by an
+    affine map), so projecting the mechanism plane takes nine numbers. They are computed once
+    from the camera's own :meth:`project` (see :meth:`of`), so this is the camera's projection
+    restricted to the plane, not a second camera model. :meth:`__call__` is plain arithmetic:
+    it takes Python floats (the env, one frame per step) or numpy arrays of any shape
+    (datasets, vector envs) and gives the same numbers for both.
+    """
+
+    h: tuple[float, float, float, float, float, float, float, float, float]
+    width: int
+    height: int
+    ground_length: float
+
+    @classmethod
+    def of(
+        cls,
+        camera: _Camera,
+        mechanism: FourBarMechanism,
+        *,
+        origin_mm: tuple[float, float] | None = None,
+    ) -> PlaneProjection:
+        """The projection of ``mechanism``'s plane, placed as :func:`mechanism_to_world` does."""
+        src = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.1], [0.1, 0.1]])
+        dst = np.asarray(camera.project(mechanism_to_world(src, mechanism, origin_mm=origin_mm)))
+        if not np.all(np.isfinite(dst)):
+            raise ValueError(
+                f"the mechanism plane is not in front of the camera at pose {camera.pose}: "
+                "its points project to NaN"
+            )
+        rows, rhs = [], []
+        for (x, y), (u, v) in zip(src, dst, strict=True):
+            rows.append([x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y])
+            rows.append([0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y])
+            rhs.extend([u, v])
+        h = np.linalg.solve(np.array(rows), np.array(rhs))
+        return cls(
+            tuple(float(v) for v in h) + (1.0,),  # type: ignore[arg-type]
+            camera.width,
+            camera.height,
+            mechanism.ground_length,
+        )
+
+    def __call__(self, x: Any, y: Any) -> tuple[Any, Any]:
+        """Pixels ``(u, v)`` of the plane point ``(x, y)`` [m] (floats or arrays)."""
+        h = self.h
+        w = h[6] * x + h[7] * y + h[8]
+        return (h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w
+
+    def joints(self, p1x: Any, p1y: Any, p2x: Any, p2y: Any) -> tuple[Any, ...]:
+        """``(u0, v0, u1, v1, u2, v2)``: the true pixels of P0 (= A), P1 and P2."""
+        u1, v1 = self(p1x, p1y)
+        u2, v2 = self(p2x, p2y)
+        u0, v0 = self(0.0, 0.0)
+        if isinstance(u1, np.ndarray):
+            u0, v0 = np.full_like(u1, u0), np.full_like(v1, v0)
+        return u0, v0, u1, v1, u2, v2
+
+    @property
+    def pivot_b_px(self) -> tuple[float, float]:
+        """Pixels of the rocker pivot B."""
+        return self(self.ground_length, 0.0)
+
+
 def joint_points_px(
     camera: _Camera,
     mechanism: FourBarMechanism,
@@ -509,12 +583,17 @@ def joint_points_px(
 ) -> np.ndarray:
     """Pixels of ``[P0 (= A), P1, P2, B]``, shape (..., 4, 2), from P1, P2 (..., 2) [m].
 
-    The order is the one :meth:`vsensor_env.render.FrameRenderer.render` takes.
+    The order is the one :meth:`vsensor_env.vision.render.FrameRenderer.render` takes.
     """
     p1 = _points(p1_m, 2, "p1_m")
     p2 = _points(p2_m, 2, "p2_m")
     p1, p2 = np.broadcast_arrays(p1, p2)
-    a = np.broadcast_to(np.asarray(mechanism.pivot_a, dtype=float), p1.shape)
-    b = np.broadcast_to(np.asarray(mechanism.pivot_b, dtype=float), p1.shape)
-    joints = np.stack([a, p1, p2, b], -2)
-    return camera.project(mechanism_to_world(joints, mechanism, origin_mm=origin_mm))
+    proj = PlaneProjection.of(camera, mechanism, origin_mm=origin_mm)
+    u0, v0, u1, v1, u2, v2 = proj.joints(p1[..., 0], p1[..., 1], p2[..., 0], p2[..., 1])
+    ub, vb = proj.pivot_b_px
+    out = np.empty(p1.shape[:-1] + (4, 2))
+    out[..., 0, 0], out[..., 0, 1] = u0, v0
+    out[..., 1, 0], out[..., 1, 1] = u1, v1
+    out[..., 2, 0], out[..., 2, 1] = u2, v2
+    out[..., 3, 0], out[..., 3, 1] = ub, vb
+    return out

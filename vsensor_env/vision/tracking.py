@@ -1,8 +1,8 @@
-"""HSV colour-segmentation tracking of the three markers and the px -> mm calibration.
+"""HSV colour-segmentation tracking of the three markers.
 
 This is the paper's computer-vision step (section 2.3, Figure 4c-d): find the centroids of
-the markers at P0, P1 and P2 in each frame, then convert them to millimetres relative to P0
-with the scale given by the known crank length.
+the markers at P0, P1 and P2 in each frame. Converting them to millimetres relative to P0
+is the measurement chain's job (:mod:`vsensor_env.measurement.chain`).
 
 Tracking, per marker:
 
@@ -375,66 +375,3 @@ class MarkerTracker:
                 self._history[i] = []
             methods.append(method)
         return TrackResult(centroids, visible, areas, tuple(methods))  # type: ignore[arg-type]
-
-
-# ---------------------------------------------------------------------- calibration
-@dataclass(frozen=True)
-class PixelCalibration:
-    """Pixels -> millimetres in the mechanism's frame, from the known crank length.
-
-    ``scale_mm_per_px`` multiplies pixel distances. Pixel v runs down, the mechanism's y up, so
-    v is flipped. The camera roll is deliberately not corrected: it is one of the paper's
-    uncertainty sources.
-    """
-
-    scale_mm_per_px: float
-
-    def __post_init__(self) -> None:
-        s = self.scale_mm_per_px
-        if not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
-            raise ValueError(f"scale_mm_per_px={s!r} must be a positive finite number")
-
-    @classmethod
-    def from_crank_revolution(
-        cls, p0_px: Any, p1_px_samples: Any, crank_length_mm: float
-    ) -> PixelCalibration:
-        """Scale = ``crank_length_mm / mean |P1 - P0|`` over a calibration revolution [mm/px].
-
-        Arguments:
-            p0_px: the crank pivot P0 [px], (2,) or one per sample (n, 2).
-            p1_px_samples: P1 [px] over (ideally) a whole revolution, (n, 2); NaN rows (lost
-                markers) are ignored. Averaging over a revolution evens out the foreshortening
-                of a tilted view.
-            crank_length_mm: the crank length L [mm] as measured; passing ``L + dL`` scales
-                every converted point by ``(L + dL) / L`` (the paper's crank-length error).
-        """
-        p1 = np.asarray(p1_px_samples, dtype=float)
-        if p1.ndim != 2 or p1.shape[1] != 2:
-            raise ValueError(f"p1_px_samples must have shape (n, 2); got {p1.shape}")
-        p0 = np.asarray(p0_px, dtype=float)
-        if p0.shape not in ((2,), p1.shape):
-            raise ValueError(f"p0_px must have shape (2,) or {p1.shape}; got {p0.shape}")
-        length = float(crank_length_mm)
-        if not (math.isfinite(length) and length > 0):
-            raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
-        radius = np.linalg.norm(p1 - p0, axis=-1)
-        radius = radius[np.isfinite(radius)]
-        if radius.size < 3:
-            raise ValueError(
-                f"only {radius.size} finite P1 samples; a calibration needs at least 3"
-            )
-        mean = float(radius.mean())
-        if not mean > 0:
-            raise ValueError("P1 coincides with P0 in every sample: the crank is not visible")
-        return cls(length / mean)
-
-    def to_mechanism_mm(self, points_px: Any) -> np.ndarray:
-        """``[P0, P1, P2]`` [px], (..., 3, 2), to ``[P1, P2]`` relative to P0 [mm], (..., 2, 2).
-
-        x right, y up (v flipped). P0 is the measured one, per frame; NaN propagates.
-        """
-        pts = np.asarray(points_px, dtype=float)
-        if pts.ndim < 2 or pts.shape[-2:] != (3, 2):
-            raise ValueError(f"points_px must have shape (..., 3, 2); got {pts.shape}")
-        rel = pts[..., 1:, :] - pts[..., :1, :]
-        return rel * np.array([self.scale_mm_per_px, -self.scale_mm_per_px])
