@@ -22,14 +22,14 @@ import torch
 
 import zoo
 from vsensor_env import datasets
-from vsensor_env.apps.reproduce import mechanism_of, window_end_frames
 from vsensor_env.evaluation.metrics import (
     PAPER_TABLE6_RMSE,
     common_finite_mask,
     force_metrics,
     metrics_table,
 )
-from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ, MultibodySensor
+from vsensor_env.sensors import make_sensor, sensor_from_regressor
+from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
 
 
 @dataclass
@@ -82,13 +82,11 @@ print(
     f"({len(data[1]['time'])}, {len(data[2]['time'])}, {len(test['time'])} frames)"
 )
 
-# 2. Models 1 and 2: 5-frame MLPs with the Table 4 hyperparameters.
+# 2. Models 1 and 2: 5-frame MLPs with the Table 4 hyperparameters, as sensors that read the
+#    points as measured (the paper's protocol: no preprocessing).
 predictions: dict[str, np.ndarray] = {}
 for label, preset, k in (("Model 1", "paper-model1", 1), ("Model 2", "paper-model2", 2)):
     p = zoo.preset(preset)
-    X, y = datasets.make_windows(
-        data[k]["points"], data[k]["reactions"], episode=data[k]["episode"], window=p["window"]
-    )
     model = zoo.make(
         p["model"],
         **p["params"],
@@ -97,19 +95,16 @@ for label, preset, k in (("Model 1", "paper-model1", 1), ("Model 2", "paper-mode
         seed=args.seed,
         threads=args.threads,
     )
-    model.fit(X, y)
+    sensor = sensor_from_regressor(model, preprocess="none", window=p["window"], name=label)
+    sensor.fit(data[k]["points"], data[k]["reactions"], episode=data[k]["episode"])
     print(f"{label}: {model.history_['n_epochs']} epochs, t = {time.perf_counter() - t0:.1f} s")
-    # Predict Dataset 3; the first window - 1 frames have no prediction (NaN).
-    X3, _ = datasets.make_windows(
-        test["points"], test["reactions"], episode=test["episode"], window=p["window"]
-    )
-    pred = np.full((len(test["time"]), 4), np.nan)
-    pred[window_end_frames(test["episode"], len(test["time"]), p["window"])] = model.predict(X3)
-    predictions[label] = pred
+    # Forces at every frame of Dataset 3; the first window - 1 frames have none (NaN).
+    predictions[label] = sensor.predict_dataset(test)
 
 # 3. The multibody virtual sensor (paper 3.3): angle -> filtered derivatives -> dynamics.
-sensor = MultibodySensor(mechanism_of(test), cutoff_hz=args.cutoff_hz)
-predictions["Multibody"] = sensor.predict_points(test["points"])
+multibody = make_sensor("multibody", mechanism=datasets.dataset_mechanism(test),
+                        cutoff_hz=args.cutoff_hz)  # fmt: skip
+predictions["Multibody"] = multibody.predict_dataset(test)
 
 # 4. Metrics on the same frames for everyone.
 mask = common_finite_mask(*predictions.values())

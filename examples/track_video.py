@@ -4,12 +4,12 @@ CleanRL-style: one readable file, run top to bottom.
 
     python examples/track_video.py                          # 10 s at 2240 x 1200, multibody
     python examples/track_video.py --camera pinhole --uncertainty paper_test
-    python examples/track_video.py --model runs/zoo_model.pt  # a zoo model (window of 5 mm rows)
+    python examples/track_video.py --sensor runs/sensor.pt   # a trained sensor file
     python examples/track_video.py --smoke                  # seconds, for CI
 
 Steps: 1. ``render_video`` writes ``<out-dir>/demo.mp4`` (mp4v) with its ground truth;
 2. ``track_video`` decodes it, HSV-tracks the markers, calibrates px -> mm on the crank length
-and runs the estimator frame by frame; 3. the tracked pixels and the forces are compared with
+and runs the sensor; 3. the tracked pixels and the forces are compared with
 the truth, and a plot is written. The same as ``vsensor render`` then ``vsensor track``.
 """
 
@@ -32,10 +32,8 @@ class Args:
     """orthographic or pinhole"""
     uncertainty: str = "none"
     """camera pose: none (Table 1), paper (a Table 3 draw) or paper_test (Table 5)"""
-    model: str = "multibody"
-    """'multibody' or a zoo checkpoint (e.g. from examples/train_zoo_model.py)"""
-    crank_length_mm: float = 80.0
-    """the crank length the calibration uses [mm]"""
+    sensor: str = "multibody-cal"
+    """a built-in sensor name (vsensor sensors) or a sensor file (examples/train_sensor.py)"""
     seed: int = 0
     out_dir: str = "runs/track_video"
     threads: int = 1
@@ -94,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"rendered {rendered.video} ({rendered.n_frames} frames) in {rendered.wall_s:.1f} s")
 
     # 2. Track: decode, find the markers, px -> mm from the crank length, estimate the forces.
-    report = track_video(rendered.video, args.model, crank_length_mm=args.crank_length_mm)
+    report = track_video(rendered.video, args.sensor)
     write_forces_csv(report, out_dir / "forces.csv")
     for message in report.messages:
         print(f"warning: {message}")

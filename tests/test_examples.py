@@ -20,7 +20,7 @@ EXAMPLES = ROOT / "examples"
 KNOWN: dict[str, tuple[list[str], list[str]]] = {
     "sb3_speed_tracking.py": ([], ["PPO,", "trained", "zero", "random"]),
     "track_video.py": (["--out-dir", "{tmp}/tv"], ["tracking error", "RMSE"]),
-    "train_zoo_model.py": (["--out", "{tmp}/m.pt"], ["test MAE", "streamed"]),
+    "train_sensor.py": (["--out", "{tmp}/s.pt"], ["NRMSE", "equal to batch"]),
     "reproduce_paper.py": (
         [],
         ["Multibody", "R²", "| Model 2 (paper) | 2.384 |", "Model 2 beats Model 1 on:"],

@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from vsensor_env.apps.reproduce import PROFILES, window_end_frames
+from vsensor_env.apps.reproduce import PROFILES
 from vsensor_env.cli import main
+from vsensor_env.datasets import episode_runs
 from vsensor_env.evaluation.metrics import FORCE_NAMES, METRIC_NAMES, force_metrics
 
 ESTIMATORS = {"Model 1", "Model 2", "Multibody", "Multibody-cal"} | {
@@ -67,24 +68,25 @@ def test_evaluate_command_on_the_smoke_outputs(smoke_dir, tmp_path, capsys):
     assert "| RMSE | F_xA [N]" in (out / "metrics.md").read_text()
 
     out = tmp_path / "m2"
-    model = smoke_dir / "models" / "model2.pt"
-    assert main(["evaluate", "--model", str(model), "--data", str(data), "--out", str(out)]) == 0
+    sensor = smoke_dir / "models" / "model2.pt"
+    assert main(["evaluate", "--sensor", str(sensor), "--data", str(data), "--out", str(out)]) == 0
     res = json.loads((out / "metrics.json").read_text())
-    assert res["meta"]["window"] == 5 and res["meta"]["evaluated_frames"] == len(pred["mask"]) - 4
+    assert res["meta"]["sensor_description"]["estimator"]["window"] == 5
+    assert res["meta"]["evaluated_frames"] == len(pred["mask"]) - 4
     m2 = pred["Model 2"]
     ok = np.isfinite(m2).all(axis=1)
-    want = force_metrics(pred["reference"][ok], m2[ok])
-    for force in FORCE_NAMES:
-        assert res["results"]["model2"][force] == pytest.approx(want[force], rel=1e-5)
-    # A wrong window is refused with the value that would work.
-    assert main(["evaluate", "--model", str(model), "--data", str(data), "--window", "7"]) == 2
-    assert "trained on 5-frame windows" in capsys.readouterr().err
+    # The same sensor file gives the very numbers reproduce reported.
+    assert res["results"]["model2"] == force_metrics(pred["reference"][ok], m2[ok])
+    # A sensor records its preprocessing: saying another one is refused.
+    args = ["evaluate", "--sensor", str(sensor), "--data", str(data), "--preprocess", "none"]
+    assert main(args) == 2
+    assert "records its own preprocessing" in capsys.readouterr().err
 
 
-def test_window_end_frames_follow_episodes():
+def test_episode_runs_split_frames_into_episodes():
     ep = np.array([0, 0, 0, 1, 1, 1, 1, 2])
-    assert window_end_frames(ep, 8, 3).tolist() == [2, 5, 6]
-    assert window_end_frames(None, 4, 2).tolist() == [1, 2, 3]
+    assert episode_runs(ep, 8) == [(0, 3), (3, 7), (7, 8)]
+    assert episode_runs(None, 4) == [(0, 4)]
 
 
 def test_tuned_parameters_override_table4(tmp_path):
@@ -104,3 +106,45 @@ def test_tuned_parameters_override_table4(tmp_path):
         read_tuned(path)
     with pytest.raises(FileNotFoundError):
         read_tuned(tmp_path / "missing.json")
+
+
+def test_one_sensor_file_gives_the_same_forces_in_every_tool(smoke_dir, tmp_path):
+    """The self-calibrated GRU that reproduce trained: its file, `vsensor evaluate` and the
+    streaming VirtualForceSensor on the very frames of Dataset 3 agree to 1e-6 N."""
+    import gymnasium as gym
+
+    from vsensor_env import datasets
+    from vsensor_env.envs.wrappers import MeasurementUncertainty, MotionLawFollower
+    from vsensor_env.physics.motion import law_from_dict
+    from vsensor_env.sensors import SensorPipeline, VirtualForceSensor
+
+    label = next(z.label for z in PROFILES["smoke"].zoo if z.model == "gru")
+    path = smoke_dir / "models" / f"{label.lower()}.pt"
+    copy = tmp_path / "any-name"
+    copy.write_bytes(path.read_bytes())
+    data_path = smoke_dir / "datasets" / "dataset3.npz"
+    test = datasets.load(data_path)
+    reported = np.load(smoke_dir / "predictions.npz")[label]
+    batch = SensorPipeline.load(copy).predict_dataset(test)
+    np.testing.assert_allclose(batch, reported, rtol=0, atol=1e-6, equal_nan=True)
+
+    out = tmp_path / "eval"
+    assert (
+        main(["evaluate", "--sensor", str(copy), "--data", str(data_path), "--out", str(out)]) == 0
+    )
+    got = json.loads((out / "metrics.json").read_text())["results"]["any-name"]
+    report = json.loads((smoke_dir / "report.json").read_text())
+    ok = np.isfinite(reported).all(axis=1)
+    assert got == force_metrics(test["reactions"][ok], reported[ok])
+    assert report["estimators"][label]["metrics"]["mean"]["nrmse_pct"] > 0
+
+    # Streaming: the env that generated Dataset 3, rebuilt from its metadata and stepped.
+    meta = test["metadata"]
+    env = MeasurementUncertainty(gym.make("FourBarVision-v0").unwrapped, **meta["uncertainty"])
+    env = VirtualForceSensor(MotionLawFollower(env, law_from_dict(meta["law"])), sensor=copy)
+    options = {"time_offset": 0.0, "crank_angle": float(test["episode_crank_angle0"][0])}
+    _, info = env.reset(seed=int(test["episode_seed"][0]), options=options)
+    online = [info["reactions_estimate"]]
+    for _ in range(len(test["time"]) - 1):
+        online.append(env.step(None)[-1]["reactions_estimate"])
+    np.testing.assert_allclose(np.array(online), reported, rtol=0, atol=1e-6, equal_nan=True)

@@ -81,7 +81,7 @@ def test_episodes_truncate_and_profiles_are_seeded():
 
 
 def test_same_seed_same_returns_and_force_estimates_in_the_obs():
-    env = make_speed_tracking_env(episode_seconds=0.5, force_estimator="multibody")
+    env = make_speed_tracking_env(episode_seconds=0.5, force_sensor="multibody")
     assert env.observation_space.shape == (22,)
     obs, info = env.reset(seed=0)
     for _ in range(3):

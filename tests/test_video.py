@@ -103,9 +103,14 @@ def test_cli_round_trip_with_a_zoo_model_and_custom_colours(tmp_path, capsys):
     model.fit(np.ascontiguousarray(windows), _forces(truth)[4:])
     zoo.save(model, tmp_path / "m.pt")
     out, plot = tmp_path / "f.csv", tmp_path / "f.png"
+    # A bare regressor file does not say how its inputs were preprocessed: never guessed.
+    rc = main(["track", str(video), "--model", str(tmp_path / "m.pt"), "--out", str(out)])
+    assert rc == 2 and "bare zoo regressor checkpoint" in capsys.readouterr().err
+    assert not out.exists()
     rc = main(
-        ["track", str(video), "--model", str(tmp_path / "m.pt"), "--out", str(out)]
-        + ["--marker-colors", colors, "--plot", str(plot), "--truth", str(truth_csv)]
+        ["track", str(video), "--model", str(tmp_path / "m.pt"), "--preprocess", "none"]
+        + ["--out", str(out), "--marker-colors", colors, "--plot", str(plot)]
+        + ["--truth", str(truth_csv)]
     )
     assert rc == 0
     printed = capsys.readouterr().out
@@ -116,7 +121,9 @@ def test_cli_round_trip_with_a_zoo_model_and_custom_colours(tmp_path, capsys):
     assert (forces["visible_P2"] == 1).all()
     assert plot.stat().st_size > 10_000
     # The default colours do not match these markers: a clear message, no forces, rc 1.
-    rc = main(["track", str(video), "--model", "multibody", "--out", str(out)])
+    rc = main(["track", str(video), "--sensor", "multibody", "--out", str(out)])
+    assert rc == 2 and "exists; pass --force" in capsys.readouterr().err  # nothing overwritten
+    rc = main(["track", str(video), "--sensor", "multibody", "--out", str(out), "--force"])
     assert rc == 1
     assert "never found" in capsys.readouterr().err
 

@@ -15,6 +15,7 @@ from real_data import real_windows
 import zoo
 from vsensor_env.commands import train as train_cmd
 from vsensor_env.commands import tune as tune_cmd
+from vsensor_env.sensors import SensorPipeline
 from zoo.tuning import SearchSpace, TuneConfig, aggregate_folds, best_summary, run_study
 
 torch.set_num_threads(1)
@@ -129,7 +130,7 @@ def test_cli_tune_then_train_from_best_json(data, tmp_path: Path, capsys) -> Non
     model_path = tmp_path / "model.pt"
     train = ["train", "--data", str(windows), "--params", str(out), "--out", str(model_path)]
     assert train_cmd.run(_parser().parse_args([*train, "--quiet", "--test-fraction", "0.2"])) == 0
-    model = zoo.load(model_path)
+    model = SensorPipeline.load(model_path).estimator.regressor  # a sensor file
     assert {k: model.get_params()[k] for k in best["params"]} == best["params"]
     assert "test (" in capsys.readouterr().out
 
@@ -144,7 +145,7 @@ def test_cli_train_paper_preset_and_overrides(data, tmp_path: Path) -> None:
         "--max-epochs", "2", "--threads", "1", "--quiet", "--out", str(out),
     ]  # fmt: skip
     assert train_cmd.run(_parser().parse_args(argv)) == 0
-    p = zoo.load(out).get_params()
+    p = SensorPipeline.load(out).estimator.regressor.get_params()
     # Table 4 Model 1, with one override
     assert (p["optimizer"], p["batch_size"], p["lr"], p["n_layers"]) == ("Adadelta", 134, 0.0541, 5)
     assert p["n_neurons"] == 12 and p["max_epochs"] == 2

@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "reproduce": "vsensor_env.commands.reproduce",
     "render": "vsensor_env.commands.render",
     "track": "vsensor_env.commands.track",
+    "sensors": "vsensor_env.commands.sensors",
 }
 
 

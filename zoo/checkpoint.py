@@ -76,13 +76,13 @@ def _history(history: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def save(model: ZooRegressor, path: str | os.PathLike) -> Path:
-    """Write ``model`` (fitted) to ``path`` atomically; returns the path."""
+def to_payload(model: ZooRegressor) -> dict[str, Any]:
+    """The checkpoint of a fitted ``model`` as a dict of tensors and plain values (what
+    :func:`save` writes; a sensor file embeds it)."""
     if not isinstance(model, ZooRegressor):
         raise ValueError(f"expected a zoo model, got {type(model).__name__}")
     model._check_fitted()
-    path = Path(path)
-    payload = {
+    return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "model": model.name,
@@ -96,6 +96,12 @@ def save(model: ZooRegressor, path: str | os.PathLike) -> Path:
         "best_val_loss": float(getattr(model, "best_val_loss_", math.nan)),
         "versions": _versions(),
     }
+
+
+def save(model: ZooRegressor, path: str | os.PathLike) -> Path:
+    """Write ``model`` (fitted) to ``path`` atomically; returns the path."""
+    payload = to_payload(model)
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # write-then-rename: a crash never leaves a half-written model under the final name
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
@@ -143,31 +149,39 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
             f"{str(path)!r} is not a readable zoo model file (corrupt, truncated or not a torch "
             f"checkpoint): {type(exc).__name__}: {_unpickler_reason(exc)}"
         ) from exc
+    _check_payload(payload, repr(str(path)))
+    return payload
+
+
+def _check_payload(payload: Any, source: str) -> None:
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ValueError(
-            f"{str(path)!r} is a torch file but not a zoo model (no format={FORMAT!r} entry)"
-        )
+        raise ValueError(f"{source} is a torch file but not a zoo model (no format={FORMAT!r})")
     version = payload.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
         raise ValueError(
-            f"{str(path)!r} has format_version {version!r}; this zoo reads up to "
+            f"{source} has format_version {version!r}; this zoo reads up to "
             f"{FORMAT_VERSION} (upgrade fourbarvision)"
         )
     required = ("model", "params", "window", "n_features", "state_dict", "x_scaler", "y_scaler")
     missing = [k for k in required if k not in payload]
     if missing:
-        raise ValueError(f"{str(path)!r} is missing checkpoint entries: {', '.join(missing)}")
-    return payload
+        raise ValueError(f"{source} is missing checkpoint entries: {', '.join(missing)}")
 
 
 def load(path: str | os.PathLike) -> ZooRegressor:
     """The fitted model saved in ``path`` (see module docstring for the safety guarantees)."""
+    return from_payload(read_checkpoint(path), source=repr(str(path)))
+
+
+def from_payload(payload: dict[str, Any], *, source: str = "the checkpoint") -> ZooRegressor:
+    """The fitted model of a checkpoint dict (:func:`to_payload`); ``source`` names it in
+    error messages."""
     from zoo.models import make
 
-    payload = read_checkpoint(path)
+    _check_payload(payload, source)
     params = payload["params"]
     if not isinstance(params, dict):
-        raise ValueError(f"{str(path)!r}: 'params' must be a dict, got {type(params).__name__}")
+        raise ValueError(f"{source}: 'params' must be a dict, got {type(params).__name__}")
     model = make(payload["model"], **params)
     model._check_params()
     model.window_ = int(payload["window"])
@@ -179,7 +193,7 @@ def load(path: str | os.PathLike) -> ZooRegressor:
         model.module_.load_state_dict(payload["state_dict"], strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:
         raise ValueError(
-            f"{str(path)!r}: weights do not fit a {payload['model']!r} with {params}: "
+            f"{source}: weights do not fit a {payload['model']!r} with {params}: "
             f"{str(exc).splitlines()[0]}"
         ) from exc
     model.module_.eval()

@@ -17,9 +17,7 @@ paper's scale: 3000 s training datasets, up to 1000 epochs with patience 50).
 
 from __future__ import annotations
 
-import copy
 import json
-import math
 import os
 import platform
 import sys
@@ -31,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env.datasets.format import dataset_frame_rate, dataset_mechanism
 from vsensor_env.evaluation.metrics import (
     FORCE_NAMES,
     PAPER_TABLE6_RMSE,
@@ -39,20 +38,21 @@ from vsensor_env.evaluation.metrics import (
     metrics_table,
     paper_ratio,
 )
-from vsensor_env.measurement.self_calibration import self_calibrate_points
-from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ, MultibodySensor
+from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
+from vsensor_env.sensors.registry import make_sensor, sensor_from_regressor
+from vsensor_env.sensors.training import train_sensor
 
 
 @dataclass(frozen=True)
 class ZooSpec:
-    """One extra zoo model of the comparison: name, registry model, window [frames], params."""
+    """One extra learned sensor of the comparison: label, zoo model, window [frames], its
+    parameters and the preprocessing (``"self-calibrate"`` or ``"none"``)."""
 
     label: str
     model: str
     window: int
     params: dict[str, Any] = field(default_factory=dict)
-    calibrate: bool = True
+    preprocess: str = "self-calibrate"
 
 
 @dataclass(frozen=True)
@@ -167,125 +167,6 @@ def load_or_generate(
     return data
 
 
-def mechanism_of(data: Mapping[str, Any]) -> FourBarMechanism:
-    meta = data.get("metadata") or {}
-    mech = meta.get("mechanism") if isinstance(meta, Mapping) else None
-    return FourBarMechanism.from_dict(mech) if mech else FourBarMechanism()
-
-
-def frame_rate_of(data: Mapping[str, Any]) -> float:
-    t = np.asarray(data["time"], dtype=float)
-    return float(round(1.0 / np.median(np.diff(t)), 6)) if t.size > 1 else 60.0
-
-
-def window_end_frames(episode: Any, n: int, window: int) -> np.ndarray:
-    """Frame index of each window's last frame, in :func:`make_windows` order."""
-    ep = np.zeros(n, dtype=int) if episode is None else np.asarray(episode)
-    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
-    ends = np.r_[starts[1:], n]
-    idx = [
-        np.arange(s + window - 1, e) for s, e in zip(starts, ends, strict=True) if e - s >= window
-    ]
-    return np.concatenate(idx) if idx else np.zeros(0, dtype=int)
-
-
-def model_points(data: Mapping[str, Any], calibrate: bool) -> np.ndarray:
-    """The points a model reads: as measured, or mapped by the causal self-calibration."""
-    pts = np.asarray(data["points"], dtype=float)
-    if not calibrate:
-        return pts
-    return self_calibrate_points(pts, mechanism_of(data), episode=data.get("episode"))
-
-
-def predict_frames(model: Any, data: Mapping[str, Any], *, calibrate: bool) -> np.ndarray:
-    """A zoo model's reactions (n, 4) [N] for every frame; NaN before its first full window."""
-    from vsensor_env.datasets.windows import make_windows
-
-    pts = model_points(data, calibrate)
-    n = pts.shape[0]
-    window = int(model.window_)
-    X, _ = make_windows(
-        pts, np.asarray(data["reactions"]), episode=data.get("episode"), window=window
-    )
-    ends = window_end_frames(data.get("episode"), n, window)
-    if ends.size != X.shape[0]:
-        raise ValueError(f"{X.shape[0]} windows but {ends.size} window end frames")
-    out = np.full((n, 4), np.nan)
-    ok = np.all(np.isfinite(X), axis=(1, 2))  # windows with a lost marker get no estimate
-    if ok.any():
-        out[ends[ok]] = model.predict(X[ok])
-    return out
-
-
-# ---------------------------------------------------------------------- training
-def _train(
-    model_name: str,
-    window: int,
-    params: Mapping[str, Any],
-    data: Mapping[str, Any],
-    *,
-    calibrate: bool,
-    max_epochs: int,
-    patience: int,
-    seed: int,
-    threads: int,
-    time_budget_s: float | None = None,
-) -> Any:
-    import zoo
-    from vsensor_env.datasets.windows import make_windows
-
-    pts = model_points(data, calibrate)
-    X, y = make_windows(
-        pts, np.asarray(data["reactions"]), episode=data.get("episode"), window=window
-    )
-    model = zoo.make(
-        model_name,
-        **{
-            **params,
-            "max_epochs": max_epochs,
-            "patience": patience,
-            "seed": seed,
-            "threads": threads,
-        },
-    )
-    ok = np.all(np.isfinite(X), axis=(1, 2))  # lost markers: train on complete windows only
-    X, y = X[ok], y[ok]
-    if time_budget_s is None:
-        return model.fit(X, y)
-    # Wall-time cap: the zoo's early stopping only counts epochs, so keep the best weights
-    # here and stop from the epoch callback once the budget is spent.
-    start = time.perf_counter()
-    best: dict[str, Any] = {"loss": math.inf, "state": None, "epoch": -1}
-    hist: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
-
-    def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
-        hist["train_loss"].append(train_loss)
-        hist["val_loss"].append(val_loss)
-        if math.isfinite(val_loss) and val_loss < best["loss"]:
-            best.update(loss=val_loss, epoch=epoch, state=copy.deepcopy(model.module_.state_dict()))
-        if time.perf_counter() - start > time_budget_s:
-            raise _TimeUp
-
-    try:
-        return model.fit(X, y, epoch_callback=on_epoch)
-    except _TimeUp:
-        if best["state"] is not None:
-            model.module_.load_state_dict(best["state"])
-        model.module_.eval()
-        model.best_val_loss_ = best["loss"]
-        model.history_ = {
-            **hist,
-            "best_epoch": best["epoch"],
-            "n_epochs": len(hist["train_loss"]),
-            "stop_reason": "time_budget",
-        }
-        return model
-
-
-class _TimeUp(Exception):
-    """Raised from the epoch callback when a model's training time budget is spent."""
-
-
 #: Training-run settings that the profile decides, dropped from tuned parameters.
 _RUN_KEYS = ("max_epochs", "patience", "seed", "threads", "verbose", "window", "model")
 
@@ -398,10 +279,11 @@ def reproduce(
     }
     timings["datasets_s"] = time.perf_counter() - t
     test = data[3]
-    mech = mechanism_of(test)
+    mech, fs = dataset_mechanism(test), dataset_frame_rate(test)
     n_test = np.asarray(test["points"]).shape[0]
     estimators: list[EstimatorResult] = []
     models_dir = out / "models"
+    models_dir.mkdir(parents=True, exist_ok=True)
 
     def fit_and_predict(
         label: str,
@@ -409,35 +291,37 @@ def reproduce(
         window: int,
         params: Mapping[str, Any],
         k: int,
-        calibrate: bool,
+        preprocess: str,
         max_epochs: int,
         file_stem: str,
     ) -> tuple[np.ndarray, dict[str, Any], float]:
-        """Train on Dataset k, log, save the model; Dataset 3 predictions, settings, seconds."""
-        t = time.perf_counter()
-        model = _train(
+        """Train a sensor on Dataset k, log, save it; Dataset 3 forces, settings, seconds."""
+        import zoo
+
+        regressor = zoo.make(
             model_name,
-            window,
-            params,
-            data[k],
-            calibrate=calibrate,
-            max_epochs=max_epochs,
-            patience=prof.patience,
-            time_budget_s=prof.time_budget_s,
-            seed=seed,
-            threads=n_threads,
-        )
+            **{**params, "max_epochs": max_epochs, "patience": prof.patience, "seed": seed,
+               "threads": n_threads},
+        )  # fmt: skip
+        sensor = sensor_from_regressor(
+            regressor, preprocess=preprocess, mechanism=dataset_mechanism(data[k]),
+            frame_rate=dataset_frame_rate(data[k]), window=window, name=label,
+        )  # fmt: skip
+        t = time.perf_counter()
+        train_sensor(sensor, data[k], time_budget_s=prof.time_budget_s, source=f"Dataset {k}")
         dt = time.perf_counter() - t
-        hist = getattr(model, "history_", {})
-        log(f"{label}: {hist.get('n_epochs')} epochs ({hist.get('stop_reason')}) in {dt:.1f} s")
-        model.save(models_dir / f"{file_stem}.pt")
+        info = sensor.info
+        log(f"{label}: {info['epochs']} epochs ({info['stop_reason']}) in {dt:.1f} s")
+        sensor.save(models_dir / f"{file_stem}.pt")
         settings = {
             "model": model_name,
             **params,
-            "epochs": hist.get("n_epochs"),
-            "stop_reason": hist.get("stop_reason"),
+            "preprocess": preprocess,
+            "epochs": info["epochs"],
+            "stop_reason": info["stop_reason"],
+            "sensor_file": f"models/{file_stem}.pt",
         }
-        return predict_frames(model, test, calibrate=calibrate), settings, dt
+        return sensor.predict_dataset(test), settings, dt
 
     for label in ("Model 1", "Model 2"):
         model_name, window, params = _paper_params(label, tuned)
@@ -445,7 +329,7 @@ def reproduce(
         k = PAPER_MODELS[label][1]
         log(f"{label}: training {model_name} (window {window}, {params}) on Dataset {k}")
         pred, settings, dt = fit_and_predict(
-            label, model_name, window, params, k, False, prof.max_epochs,
+            label, model_name, window, params, k, "none", prof.max_epochs,
             label.replace(" ", "").lower(),
         )  # fmt: skip
         estimators.append(
@@ -462,27 +346,20 @@ def reproduce(
         )
 
     for spec in prof.zoo:
+        cal = spec.preprocess == "self-calibrate"
         log(
             f"{spec.label}: training {spec.model} (window {spec.window}) on Dataset 2"
-            f"{' (self-calibrated points)' if spec.calibrate else ''}"
+            f"{' (self-calibrated points)' if cal else ''}"
         )
         pred, settings, dt = fit_and_predict(
-            spec.label, spec.model, spec.window, spec.params, 2, spec.calibrate,
+            spec.label, spec.model, spec.window, spec.params, 2, spec.preprocess,
             prof.zoo_max_epochs, spec.label.lower(),
         )  # fmt: skip
-        (models_dir / f"{spec.label.lower()}.json").write_text(
-            json.dumps(
-                {
-                    "preprocess": "self-calibrate" if spec.calibrate else "none",
-                    "window": spec.window,
-                }
-            )
-        )
         estimators.append(
             EstimatorResult(
                 spec.label,
                 f"ours: {spec.model} over {spec.window} frames on Dataset 2"
-                + (", camera self-calibrated points" if spec.calibrate else ""),
+                + (", camera self-calibrated points" if cal else ""),
                 "Dataset 2",
                 spec.window,
                 pred,
@@ -491,19 +368,18 @@ def reproduce(
             )
         )
 
-    fs = frame_rate_of(test)
-    for label, cal, desc in (
+    for label, name, desc in (
         (
             "Multibody",
-            False,
+            "multibody",
             "paper sec. 3.3: crank angle from P1, Butterworth-filtered "
             "derivatives, closed-form inverse dynamics",
         ),
-        ("Multibody-cal", True, "ours: the same with the online camera self-calibration"),
+        ("Multibody-cal", "multibody-cal", "ours: the same with the camera self-calibration"),
     ):
-        sensor = MultibodySensor(mech, frame_rate=fs, cutoff_hz=cutoff_hz, self_calibrate=cal)
+        sensor = make_sensor(name, mechanism=mech, frame_rate=fs, cutoff_hz=cutoff_hz)
         t = time.perf_counter()
-        pred = sensor.predict_points(test["points"])
+        pred = sensor.predict_dataset(test)
         estimators.append(
             EstimatorResult(
                 label, desc, None, None, pred, sensor.to_dict(), time.perf_counter() - t

@@ -10,8 +10,8 @@
 
 ``track_video`` reads a video with OpenCV, HSV-tracks the three markers
 (:class:`~vsensor_env.tracking.MarkerTracker`), calibrates px -> mm from the known crank length,
-runs a force estimator frame by frame (a zoo model or the multibody sensor, through
-:func:`vsensor_env.sensor.as_estimator`), and returns everything in a :class:`TrackReport`.
+runs a sensor (:class:`~vsensor_env.sensors.pipeline.SensorPipeline`: a sensor file or a
+built-in name) on the measured points, and returns everything in a :class:`TrackReport`.
 
 **Calibration rule.** ``mm_per_px = crank_length_mm / mean |P1 - P0|`` over the frames of the
 first ``calibration_revolutions`` crank revolution(s) in which both markers are tracked (the end
@@ -254,7 +254,7 @@ class TrackReport:
     mm_per_px: float
     calibration_frames: int
     expected_frames: int | None
-    estimator: str
+    sensor: str
     messages: list[str] = field(default_factory=list)
     decode_track_s: float = math.nan
     total_s: float = math.nan
@@ -300,22 +300,12 @@ def open_video(video: str | Path):
     return cap
 
 
-def _estimator_for(model: Any, fps: float):
-    from vsensor_env.sensors.online import as_estimator
-
-    if isinstance(model, str) and model == "multibody":
-        from vsensor_env.sensors.multibody import MultibodySensor
-
-        return as_estimator(MultibodySensor(frame_rate=fps)), "multibody"
-    name = str(model) if isinstance(model, str | Path) else type(model).__name__
-    return as_estimator(model), name
-
-
 def track_video(
     video: str | Path,
-    model: Any = "multibody",
+    sensor: Any = "multibody",
     *,
-    crank_length_mm: float = 80.0,
+    preprocess: str | None = None,
+    crank_length_mm: float | None = None,
     marker_colors: str | Sequence[Any] | None = None,
     fps: float | None = None,
     calibration_revolutions: float = 1.0,
@@ -327,8 +317,12 @@ def track_video(
 
     Arguments:
         video: a video file OpenCV can read.
-        model: ``"multibody"``, a zoo checkpoint path, or a fitted zoo model / estimator.
-        crank_length_mm: the crank length [mm] that calibrates px -> mm.
+        sensor: a sensor (:class:`~vsensor_env.sensors.pipeline.SensorPipeline`), a sensor
+            file or a built-in name (``vsensor sensors``); made for the video's frame rate.
+        preprocess: only for a bare zoo regressor file: its preprocessing (see
+            :func:`~vsensor_env.sensors.registry.load_sensor`).
+        crank_length_mm: the crank length [mm] that calibrates px -> mm; default the
+            sensor's mechanism's.
         marker_colors: hues of the P0, P1, P2 markers (:func:`parse_marker_colors`).
         fps: frame rate [Hz]; default the container's.
         calibration_revolutions: crank turns averaged by the calibration.
@@ -343,9 +337,10 @@ def track_video(
         revolution_window,
         scale_from_revolution,
     )
+    from vsensor_env.sensors.registry import load_sensor
     from vsensor_env.vision.tracking import MarkerTracker
 
-    if not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
+    if crank_length_mm is not None and not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
         raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
     if not (math.isfinite(calibration_revolutions) and calibration_revolutions > 0):
         raise ValueError(f"calibration_revolutions={calibration_revolutions!r} must be positive")
@@ -362,9 +357,19 @@ def track_video(
             fps = float(container_fps)
         elif not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps={fps!r} Hz must be positive")
-        # Load the model before decoding: a bad checkpoint fails at once, and the one-time
+        # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
-        estimator, name = _estimator_for(model, fps)
+        pipeline = load_sensor(
+            sensor, frame_rate=fps, source=f"{str(video)!r}", preprocess=preprocess
+        )
+        name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
+        if pipeline.requires:
+            raise ValueError(
+                f"sensor {pipeline.name!r} needs {list(pipeline.requires)} (the true crank "
+                "state); a video does not have it"
+            )
+        if crank_length_mm is None:
+            crank_length_mm = 1000.0 * pipeline.mechanism.crank_length
     except BaseException:
         cap.release()
         raise
@@ -424,9 +429,8 @@ def track_video(
         )
         points_mm = np.full((n, 4), np.nan)
 
-    estimator.reset()
     if math.isfinite(mm_per_px):
-        forces = np.array([estimator.update(row) for row in points_mm])
+        forces = pipeline.predict(points_mm)
     else:
         # No points at all: NaN, not whatever an estimator extrapolates from nothing.
         forces = np.full((n, 4), np.nan)
@@ -443,7 +447,7 @@ def track_video(
         mm_per_px=mm_per_px,
         calibration_frames=int(cal_idx.size),
         expected_frames=expected,
-        estimator=name,
+        sensor=name,
         messages=messages,
         decode_track_s=decode_track_s,
         total_s=time.perf_counter() - start,
@@ -518,7 +522,7 @@ def plot_forces(report: TrackReport, path: str | Path, truth_csv: str | Path | N
     for j, (ax, col) in enumerate(zip(axes, FORCE_COLUMNS)):
         if truth is not None:
             ax.plot(truth["time_s"], truth[col], color="0.6", lw=2, label="truth")
-        ax.plot(report.time_s, report.forces[:, j], color="C0", lw=1, label=report.estimator)
+        ax.plot(report.time_s, report.forces[:, j], color="C0", lw=1, label=report.sensor)
         lost = ~report.visible.all(axis=1)
         if lost.any():
             ax.plot(report.time_s[lost], np.zeros(lost.sum()), "r|", ms=6, label="marker lost")
@@ -526,7 +530,7 @@ def plot_forces(report: TrackReport, path: str | Path, truth_csv: str | Path | N
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{report.video.name}: ground reactions from video ({report.estimator})")
+    fig.suptitle(f"{report.video.name}: ground reactions from video ({report.sensor})")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

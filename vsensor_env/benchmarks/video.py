@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         med = statistics.median
         print(f"decode only:        {med(decode):7.1f} frames/s")
         print(f"decode + track:     {med(decode_track):7.1f} frames/s (target >= 60)")
-        print(f"end to end ({report.estimator}): {med(end_to_end):7.1f} frames/s")
+        print(f"end to end ({report.sensor}): {med(end_to_end):7.1f} frames/s")
         print(
             f"tracking error after compression: RMS {np.sqrt(np.nanmean(err**2)):.3f} px, "
             f"max {np.nanmax(np.abs(err)):.3f} px, lost markers "

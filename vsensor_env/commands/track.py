@@ -1,4 +1,4 @@
-"""``vsensor track``: ground reactions from a video (see vsensor_env.video.track_video)."""
+"""``vsensor track``: ground reactions from a video (see vsensor_env.apps.video.track_video)."""
 
 from __future__ import annotations
 
@@ -12,15 +12,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="track the markers in a video and estimate the ground reactions",
         description=(
             "Read VIDEO with OpenCV, HSV-track the P0, P1, P2 markers, calibrate px -> mm from "
-            "the crank length (mean |P1 - P0| over the first revolution), run MODEL frame by "
-            "frame and write the forces CSV (time, F_xA..F_yB [N], tracking flags, px, mm). "
+            "the crank length (mean |P1 - P0| over the first revolution), run the SENSOR (a "
+            "sensor file or a built-in name: vsensor sensors) and write the forces CSV (time, "
+            "F_xA..F_yB [N], tracking flags, px, mm). "
             "A video that ends early or a lost marker gives partial results and a warning."
         ),
     )
     p.add_argument("video", help="video file")
-    p.add_argument("--model", required=True, help="zoo checkpoint path, or 'multibody'")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--sensor", help="sensor file, or a built-in name (vsensor sensors)")
+    what.add_argument("--model", help=argparse.SUPPRESS)  # old name of --sensor
+    p.add_argument(
+        "--preprocess",
+        choices=("none", "self-calibrate"),
+        default=None,
+        help="only for a bare zoo regressor checkpoint: the preprocessing it was trained with",
+    )
     p.add_argument("--out", required=True, help="forces CSV to write")
-    p.add_argument("--crank-length-mm", type=float, default=80.0, help="crank length [mm]")
+    p.add_argument("--force", action="store_true", help="overwrite existing --out/--plot files")
+    p.add_argument(
+        "--crank-length-mm", type=float, default=None,
+        help="crank length [mm] for the px -> mm calibration (default: the sensor's mechanism)",
+    )  # fmt: skip
     p.add_argument(
         "--marker-colors",
         default="red,green,blue",
@@ -47,10 +60,15 @@ def run(args: argparse.Namespace) -> int:
         track_video,
         write_forces_csv,
     )
+    from vsensor_env.commands._io import check_output
 
+    check_output(args.out, force=args.force)  # before the work, not after it
+    if args.plot:
+        check_output(args.plot, force=args.force)
     report = track_video(
         args.video,
-        args.model,
+        args.sensor or args.model,
+        preprocess=args.preprocess,
         crank_length_mm=args.crank_length_mm,
         marker_colors=args.marker_colors,
         fps=args.fps,
@@ -65,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     n = report.n_frames
     print(
         f"{report.video}: {n} frames at {report.fps:g} fps, {report.mm_per_px:.4f} mm/px "
-        f"(from {report.calibration_frames} frames), estimator {report.estimator}"
+        f"(from {report.calibration_frames} frames), sensor {report.sensor}"
     )
     print(
         f"decode + track {n / report.decode_track_s:.0f} frames/s, "

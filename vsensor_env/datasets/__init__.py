@@ -15,11 +15,13 @@ from vsensor_env.datasets.format import (
     FORMAT_VERSION,
     FRAME_ARRAYS,
     REQUIRED_KEYS,
+    dataset_frame_rate,
+    dataset_mechanism,
     load,
     save,
 )
 from vsensor_env.datasets.generation import MODES, generate, regenerate, simulate_dataset
-from vsensor_env.datasets.windows import drop_nonfinite, load_windows, make_windows
+from vsensor_env.datasets.windows import drop_nonfinite, episode_runs, load_windows, make_windows
 
 __all__ = [
     "EPISODE_ARRAYS",
@@ -29,7 +31,10 @@ __all__ = [
     "MODES",
     "REQUIRED_KEYS",
     "dataset_definition",
+    "dataset_frame_rate",
+    "dataset_mechanism",
     "drop_nonfinite",
+    "episode_runs",
     "generate",
     "load",
     "load_windows",

@@ -30,6 +30,8 @@ __all__ = [
     "FORMAT_VERSION",
     "FRAME_ARRAYS",
     "REQUIRED_KEYS",
+    "dataset_frame_rate",
+    "dataset_mechanism",
     "load",
     "save",
 ]
@@ -172,3 +174,21 @@ def load(path: str | os.PathLike) -> dict[str, Any]:
     data["metadata"] = meta
     _validate(data, name)
     return data
+
+
+def dataset_mechanism(data: Mapping[str, Any]):
+    """The linkage a dataset (a dict from :func:`load` or generation) was recorded on."""
+    from vsensor_env.physics.mechanism import FourBarMechanism
+
+    meta = data.get("metadata") or {}
+    mech = meta.get("mechanism") if isinstance(meta, Mapping) else None
+    return FourBarMechanism.from_dict(mech) if mech else FourBarMechanism()
+
+
+def dataset_frame_rate(data: Mapping[str, Any]) -> float:
+    """The camera frame rate [Hz] of a dataset: its metadata's, else from its time stamps."""
+    meta = data.get("metadata") or {}
+    if isinstance(meta, Mapping) and meta.get("frame_rate"):
+        return float(meta["frame_rate"])
+    t = np.asarray(data["time"], dtype=float)
+    return float(round(1.0 / np.median(np.diff(t)), 6)) if t.size > 1 else 60.0

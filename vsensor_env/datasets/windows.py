@@ -6,12 +6,31 @@ Episodes are runs of equal ``episode`` ids; windows never cross an episode bound
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from vsensor_env.datasets.format import load
 
-__all__ = ["drop_nonfinite", "load_windows", "make_windows"]
+__all__ = ["drop_nonfinite", "episode_runs", "load_windows", "make_windows"]
+
+
+def episode_runs(episode: Any, n: int) -> list[tuple[int, int]]:
+    """``[(start, end), ...]`` of the runs of equal ids in ``episode`` (None: one run of n).
+
+    The one place that splits per-frame data into episodes: windows, sensors and the
+    self-calibration all use it.
+    """
+    if episode is None:
+        return [(0, n)] if n else []
+    ep = np.asarray(episode)
+    if ep.shape != (n,):
+        raise ValueError(f"episode must have shape ({n},), got {ep.shape}")
+    if n == 0:
+        return []
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    ends = np.r_[starts[1:], n]
+    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
 
 
 def make_windows(
@@ -41,14 +60,9 @@ def make_windows(
             f"points (n, 4) and reactions (n, 4) expected, got {pts.shape} and {reac.shape}"
         )
     n = pts.shape[0]
-    ep = np.zeros(n, np.int64) if episode is None else np.asarray(episode)
-    if ep.shape != (n,):
-        raise ValueError(f"episode must have shape ({n},), got {ep.shape}")
-    # start index of the run each frame belongs to
-    new_run = np.ones(n, bool)
-    new_run[1:] = ep[1:] != ep[:-1]
-    run_start = np.maximum.accumulate(np.where(new_run, np.arange(n), 0))
-    ends = np.flatnonzero(np.arange(n) - run_start >= window - 1)
+    runs = episode_runs(episode, n)
+    ends = np.concatenate([np.arange(s + window - 1, e) for s, e in runs] or [np.zeros(0, int)])
+    ends = ends.astype(np.int64)
     if ends.size == 0:
         raise ValueError(f"no episode has {window} or more frames (n={n})")
     idx = ends[:, None] + np.arange(1 - window, 1)

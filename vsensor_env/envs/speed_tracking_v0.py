@@ -19,7 +19,7 @@ does not hold a constant speed: the torque has to follow the crank angle.
   difference (one frame of points cannot give a speed);
 * the target: ``omega*(t) / (1 rev/s)``, ``(omega*(t + dt) - omega*(t)) / (1 rev/s)`` (where
   the profile goes next) and the error ``(omega*(t) - omega_cam) / (1 rev/s)``;
-* with ``force_estimator``: the virtual sensor's estimate ``[F_xA, F_yA, F_xB, F_yB] / 10 N``
+* with ``force_sensor``: the virtual sensor's estimate ``[F_xA, F_yA, F_xB, F_yB] / 10 N``
   (0 until its window is full), from :class:`~vsensor_env.sensor.VirtualForceSensor`.
 
 ## Actions
@@ -199,12 +199,13 @@ def make_speed_tracking_env(
     max_torque: float = 2.0,
     reaction_penalty: float = 0.01,
     reward_clip: float = 4.0,
-    force_estimator: Any = None,
+    force_sensor: Any = None,
     **env_kwargs: Any,
 ) -> gym.Env:
     """The speed-tracking task (see the module docstring).
 
-    ``force_estimator`` (a zoo model, ``"multibody"``, a checkpoint path...) adds the virtual
+    ``force_sensor`` (a sensor: a built-in name such as ``"multibody"``, a sensor file or a
+    :class:`~vsensor_env.sensors.pipeline.SensorPipeline`) adds the virtual
     sensor's estimates to the observation. Other keyword arguments go to
     :class:`~vsensor_env.env.FourBarVisionEnv` (``obs_mode`` and ``control`` are fixed).
     """
@@ -223,10 +224,10 @@ def make_speed_tracking_env(
         **env_kwargs,
     )
     force_key = None
-    if force_estimator is not None:
+    if force_sensor is not None:
         from vsensor_env.sensors.online import VirtualForceSensor
 
-        env = VirtualForceSensor(env, estimator=force_estimator)
+        env = VirtualForceSensor(env, sensor=force_sensor)
         force_key = env.key
     env = SpeedTrackingObservation(
         env,

@@ -22,7 +22,6 @@ from vsensor_env.measurement.chain import (
 from vsensor_env.measurement.self_calibration import (
     PlaneCalibration,
     fit_plane_calibration,
-    online_calibrations,
 )
 
 __all__ = [
@@ -32,7 +31,6 @@ __all__ = [
     "calibrate_mm_per_px",
     "fit_plane_calibration",
     "measure",
-    "online_calibrations",
     "points_mm",
     "px_to_points_mm",
     "revolution_window",

@@ -7,8 +7,9 @@ fix the map: measured points are ``q = M p + t`` with ``p1`` on the crank circle
 ``p2 = f(theta)`` given by the linkage, so :func:`fit_plane_calibration` estimates ``M``
 (2 x 2) and ``t`` [mm] by least squares over a stretch of frames, and
 :meth:`PlaneCalibration.to_mechanism` maps measured points back into the mechanism frame.
-The online version (:func:`online_calibrations`) refits on frames 0..k at a few frames k
-(``calibration_frames``) and then freezes, so it stays causal.
+Online, the sensor pipeline's :class:`~vsensor_env.sensors.pipeline.SelfCalibration` step
+refits on frames 0..k at a few frames k (``calibration_frames``) and then freezes, so it stays
+causal.
 """
 
 from __future__ import annotations
@@ -29,8 +30,6 @@ __all__ = [
     "IDENTITY",
     "PlaneCalibration",
     "fit_plane_calibration",
-    "online_calibrations",
-    "self_calibrate_points",
 ]
 
 #: Frame counts after which the online self-calibration refits (then it freezes).
@@ -136,59 +135,3 @@ def _check_schedule(frames: Sequence[int]) -> tuple[int, ...]:
             f"calibration_frames={tuple(frames)!r} must be increasing frame counts >= 8"
         )
     return sched
-
-
-def online_calibrations(
-    points_mm: Any,
-    mechanism: FourBarMechanism,
-    calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
-) -> list[tuple[int, PlaneCalibration]]:
-    """The causal calibration schedule of one run: ``[(first_frame, calibration), ...]``.
-
-    The calibration fitted on frames ``0..f-1`` applies from frame ``f - 1`` on (it is available
-    once frame ``f - 1`` has arrived); frames before the first fit use the identity. Each fit
-    starts from the previous one. A run shorter than a scheduled count stops refitting there.
-    """
-    pts = _as_points(points_mm)
-    sched = _check_schedule(calibration_frames)
-    out: list[tuple[int, PlaneCalibration]] = [(0, IDENTITY)]
-    current = IDENTITY
-    for f in sched:
-        if f > pts.shape[0]:
-            break
-        try:
-            current = fit_plane_calibration(pts[:f], mechanism, initial=current)
-        except ValueError:
-            continue  # too many lost markers so far: keep the previous map
-        out.append((f - 1, current))
-    return out
-
-
-def self_calibrate_points(
-    points_mm: Any,
-    mechanism: FourBarMechanism,
-    *,
-    episode: Any = None,
-    calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
-) -> np.ndarray:
-    """Map measured points (n, 4) mm into the mechanism frame, causally, per episode.
-
-    Each episode (a run with its own camera pose) gets its own online calibration (see
-    :func:`online_calibrations`); frame k is mapped with the calibration available at frame k.
-    This is the preprocessing that lets a model trained on ideal coordinates read a real camera.
-    """
-    pts = _as_points(points_mm)
-    ep = np.zeros(pts.shape[0], dtype=int) if episode is None else np.asarray(episode)
-    if ep.shape != (pts.shape[0],):
-        raise ValueError(f"episode must have shape ({pts.shape[0]},), got {ep.shape}")
-    out = np.empty_like(pts)
-    # Episodes are contiguous runs of equal ids.
-    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
-    ends = np.r_[starts[1:], pts.shape[0]]
-    for s, e in zip(starts, ends, strict=True):
-        seg = pts[s:e]
-        sched = online_calibrations(seg, mechanism, calibration_frames)
-        bounds = [k for k, _ in sched[1:]] + [e - s]
-        for (k0, cal), k1 in zip(sched, bounds, strict=True):
-            out[s + k0 : s + k1] = cal.to_mechanism(seg[k0:k1])
-    return out

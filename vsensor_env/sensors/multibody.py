@@ -1,12 +1,12 @@
-"""The paper's multibody virtual sensor (section 3.3) and a camera self-calibration.
+"""The paper's multibody virtual sensor (section 3.3): filtered crank derivatives, inverse dynamics.
 
 Multibody virtual sensor. The tracked crank joint P1 (mm, relative to P0) gives the crank angle
 ``theta = atan2(y1, x1)``, unwrapped over revolutions. Numerical derivatives give the speed and
 the acceleration; a causal low-pass filter (a Butterworth filter run in streaming form, so the
 output at frame k uses only frames <= k) smooths them, because differentiation amplifies the
 camera's centroid noise. The closed-form Newton-Euler model
-(:func:`vsensor_env.dynamics.inverse_dynamics`) then turns ``(theta, omega, alpha)`` into the
-ground reactions.
+(:func:`vsensor_env.physics.dynamics.inverse_dynamics`) then turns ``(theta, omega, alpha)``
+into the ground reactions.
 
 Filter (per frame, ``fs`` = frame rate [Hz]):
 
@@ -22,37 +22,23 @@ Filter (per frame, ``fs`` = frame rate [Hz]):
 Default cutoff: :data:`DEFAULT_CUTOFF_HZ`, chosen on Dataset-3-like data (the Steps law, Table 5
 camera, 2 px centroid noise); see docs/results.md for the sweep of accuracy against lag.
 
-Camera self-calibration (our improvement, not in the paper). An orthographic camera maps the
-mechanism plane to the image by an affine map, and the px -> mm calibration on the crank length
-only fixes its mean scale; camera roll and tilt remain, so the measured crank angle is offset
-and distorted and the sensor cannot know by how much. The mechanism's known kinematics fix the
-map: measured points are ``q = M p + t`` with ``p1`` on the crank circle and ``p2 = f(theta)``
-given by the linkage, so :func:`fit_plane_calibration` estimates ``M`` (2 x 2) and ``t`` [mm]
-by least squares over a stretch of frames, and :meth:`PlaneCalibration.to_mechanism` maps
-measured points back into the mechanism frame. The online version refits on frames 0..k at a few
-frames k (``calibration_frames``) and then freezes, so it stays causal.
+The camera self-calibration is a pipeline step of its own
+(:class:`~vsensor_env.sensors.pipeline.SelfCalibration`): ``multibody-cal`` is that step plus
+this estimator (:func:`~vsensor_env.sensors.registry.make_sensor`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.signal import butter, lfilter, lfilter_zi
 
-from vsensor_env.measurement.self_calibration import (
-    DEFAULT_CALIBRATION_FRAMES,
-    IDENTITY,
-    PlaneCalibration,
-    _as_points,
-    _check_schedule,
-    fit_plane_calibration,
-    online_calibrations,
-)
 from vsensor_env.physics.dynamics import inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.sensors.pipeline import Estimator, _as_points, _as_row
 
 __all__ = ["DEFAULT_CUTOFF_HZ", "MultibodySensor"]
 
@@ -60,8 +46,7 @@ __all__ = ["DEFAULT_CUTOFF_HZ", "MultibodySensor"]
 DEFAULT_CUTOFF_HZ = 3.0
 
 
-# ====================================================================== multibody sensor
-class MultibodySensor:
+class MultibodySensor(Estimator):
     """The paper's multibody virtual sensor: tracked points -> filtered crank state -> forces.
 
     Arguments:
@@ -69,23 +54,23 @@ class MultibodySensor:
         frame_rate: camera frame rate [Hz].
         cutoff_hz: low-pass cutoff [Hz] for the speed and acceleration, below Nyquist.
         order: Butterworth order (1-8).
-        self_calibrate: map the points into the mechanism frame first, with the online
-            self-calibration (our improvement; the paper's sensor trusts the camera).
-        calibration_frames: frame counts after which the self-calibration refits.
 
-    ``predict_points(points)`` processes a whole run; ``reset()`` then ``update(row)`` does the
-    same one frame at a time, with the same results.
+    :meth:`predict_run` processes a whole run; :meth:`reset` then :meth:`update` does the same
+    one frame at a time, with the same results. A frame whose P1 was not measured (NaN) gets
+    NaN forces: the filter bridges the gap by extrapolating the angle, but that guess is not
+    reported as a measurement.
     """
+
+    type_name: ClassVar[str] = "multibody"
+    kind: ClassVar[str] = "physics"
 
     def __init__(
         self,
         mechanism: FourBarMechanism | None = None,
+        *,
         frame_rate: float = 60.0,
         cutoff_hz: float = DEFAULT_CUTOFF_HZ,
         order: int = 2,
-        *,
-        self_calibrate: bool = False,
-        calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
     ) -> None:
         self.mechanism = FourBarMechanism() if mechanism is None else mechanism
         fs = float(frame_rate)
@@ -99,8 +84,6 @@ class MultibodySensor:
         self.frame_rate = fs
         self.cutoff_hz = fc
         self.order = int(order)
-        self.self_calibrate = bool(self_calibrate)
-        self.calibration_frames = _check_schedule(calibration_frames)
         b, a = butter(self.order, fc, btype="low", fs=fs)
         self._b, self._a = b, a
         self._zi_unit = lfilter_zi(b, a)
@@ -109,48 +92,29 @@ class MultibodySensor:
     def __repr__(self) -> str:
         return (
             f"MultibodySensor(cutoff_hz={self.cutoff_hz}, order={self.order}, "
-            f"frame_rate={self.frame_rate}, self_calibrate={self.self_calibrate})"
+            f"frame_rate={self.frame_rate})"
         )
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "estimator": "multibody",
-            "frame_rate_hz": self.frame_rate,
-            "cutoff_hz": self.cutoff_hz,
-            "order": self.order,
-            "self_calibrate": self.self_calibrate,
-            "calibration_frames": list(self.calibration_frames),
-        }
+    def config(self) -> dict[str, Any]:
+        return {"cutoff_hz": self.cutoff_hz, "order": self.order}
+
+    @classmethod
+    def from_config(
+        cls,
+        config: Mapping[str, Any],
+        *,
+        mechanism: FourBarMechanism,
+        frame_rate: float,
+        state: Mapping[str, Any] | None = None,
+    ) -> MultibodySensor:
+        return cls(
+            mechanism, frame_rate=frame_rate, cutoff_hz=config["cutoff_hz"], order=config["order"]
+        )
 
     # ------------------------------------------------------------------ batch
     def crank_state(self, points_mm: Any) -> np.ndarray:
         """Estimated (n, 3) crank angle [rad], speed [rad/s], acceleration [rad/s^2]."""
         pts = _as_points(points_mm)
-        if not self.self_calibrate:
-            return self._state_batch(pts)
-        n = pts.shape[0]
-        out = np.empty((n, 3))
-        sched = online_calibrations(pts, self.mechanism, self.calibration_frames)
-        bounds = [k for k, _ in sched[1:]] + [n]
-        for (k0, cal), k1 in zip(sched, bounds, strict=True):
-            # Like the streaming sensor, which replays its history through each new map, the
-            # states of frames k0..k1-1 come from the whole history 0..k1-1 mapped with cal.
-            out[k0:k1] = self._state_batch(cal.to_mechanism(pts[:k1]))[k0:k1]
-        return out
-
-    def predict_points(self, points_mm: Any) -> np.ndarray:
-        """Reactions (n, 4) [N] for every frame of a run of tracked points (n, 4) mm.
-
-        A frame whose P1 was not measured (NaN) gets NaN forces: the filter bridges the gap by
-        extrapolating the angle, but that guess is not reported as a measurement.
-        """
-        pts = _as_points(points_mm)
-        state = self.crank_state(pts)
-        forces = inverse_dynamics(self.mechanism, state[:, 0], state[:, 1], state[:, 2]).reactions
-        forces[~np.isfinite(pts[:, :2]).all(axis=1)] = np.nan
-        return forces
-
-    def _state_batch(self, pts: np.ndarray) -> np.ndarray:
         n = pts.shape[0]
         theta = self._angles_batch(pts)
         fs = self.frame_rate
@@ -161,6 +125,14 @@ class MultibodySensor:
             omega[1:], _ = lfilter(self._b, self._a, raw, zi=self._zi_unit * raw[0])
             alpha[2:] = np.diff(omega[1:]) * fs
         return np.stack([theta, omega, alpha], axis=1)
+
+    def predict_run(self, points: Any, *, return_std: bool = False, **inputs: Any) -> np.ndarray:
+        """Reactions (n, 4) [N] for every frame of a run of tracked points (n, 4) mm."""
+        pts = _as_points(points)
+        state = self.crank_state(pts)
+        forces = inverse_dynamics(self.mechanism, state[:, 0], state[:, 1], state[:, 2]).reactions
+        forces[~np.isfinite(pts[:, :2]).all(axis=1)] = np.nan
+        return forces
 
     @staticmethod
     def _angles_batch(pts: np.ndarray) -> np.ndarray:
@@ -178,28 +150,22 @@ class MultibodySensor:
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
         """Forget the history: the next :meth:`update` is frame 0 of a new run."""
-        self._frame = 0
-        self._history: list[np.ndarray] = []
-        self._cal = IDENTITY
-        self._sched = list(self.calibration_frames) if self.self_calibrate else []
-        self._clear_filter()
-
-    def _clear_filter(self) -> None:
         self._theta: float | None = None
         self._theta_prev2: float | None = None
         self._omega = 0.0
         self._zi: np.ndarray | None = None
         self._n_seen = 0
 
-    def _advance(self, row: np.ndarray) -> tuple[float, float, float]:
-        """One frame of angle -> unwrap -> derivative -> filter; returns (theta, omega, alpha)."""
+    def update_state(self, points_row: Any) -> np.ndarray:
+        """Feed one frame [x1, y1, x2, y2] mm; returns (angle, speed, acceleration) now."""
+        row = _as_row(points_row)
         r = math.atan2(row[1], row[0]) if np.all(np.isfinite(row[:2])) else math.nan
         prev = self._theta
         self._theta, self._theta_prev2, theta = _next_angle(r, self._theta, self._theta_prev2)
         k = self._n_seen
         self._n_seen += 1
         if k == 0:
-            return theta, 0.0, 0.0
+            return np.array([theta, 0.0, 0.0])
         raw = (theta - prev) * self.frame_rate
         b, a = self._b, self._a
         if self._zi is None:
@@ -212,54 +178,15 @@ class MultibodySensor:
         zi[-1] = b[-1] * raw - a[-1] * y
         alpha = 0.0 if k == 1 else (y - self._omega) * self.frame_rate
         self._omega = y
-        return theta, y, alpha
+        return np.array([theta, y, alpha])
 
-    def update_state(self, points_row: Any) -> np.ndarray:
-        """Feed one frame [x1, y1, x2, y2] mm; returns (angle, speed, acceleration) now."""
-        row = np.asarray(points_row, dtype=float).reshape(-1)
-        if row.shape != (4,):
-            raise ValueError(f"points_row must have 4 values [x1, y1, x2, y2] mm, got {row.shape}")
-        k = self._frame
-        self._frame += 1
-        if not self.self_calibrate:
-            return np.array(self._advance(row))
-        self._history.append(row.copy())
-        if self._sched and k + 1 == self._sched[0]:
-            self._sched.pop(0)
-            hist = np.array(self._history)
-            try:
-                self._cal = fit_plane_calibration(hist, self.mechanism, initial=self._cal)
-            except ValueError:
-                pass  # keep the previous map, as the batch path does
-            else:
-                # Replay the history through the new map so that the derivatives do not jump.
-                self._clear_filter()
-                mapped = self._cal.to_mechanism(hist)
-                for r in mapped[:-1]:
-                    self._advance(r)
-                state = self._advance(mapped[-1])
-                if not self._sched:
-                    self._history = []
-                return np.array(state)
-        if not self._sched:
-            self._history = []
-        return np.array(self._advance(self._cal.to_mechanism(row[None, :])[0]))
-
-    def update(self, points_row: Any) -> np.ndarray:
-        """Feed one frame [x1, y1, x2, y2] mm; returns the reactions (4,) [N] at this frame.
-
-        NaN when this frame's P1 is not measured (see :meth:`predict_points`).
-        """
-        s = self.update_state(points_row)
-        row = np.asarray(points_row, dtype=float).reshape(-1)
-        if not np.isfinite(row[:2]).all():
+    def update(self, row: Any, *, return_std: bool = False, **inputs: Any) -> np.ndarray:
+        """Feed one frame [x1, y1, x2, y2] mm; returns the reactions (4,) [N] at this frame."""
+        r = _as_row(row)
+        s = self.update_state(r)
+        if not np.isfinite(r[:2]).all():
             return np.full(4, np.nan)
         return np.asarray(inverse_dynamics(self.mechanism, s[0], s[1], s[2]).reactions)
-
-    @property
-    def calibration(self) -> PlaneCalibration:
-        """The calibration the streaming sensor uses now (identity without self-calibration)."""
-        return self._cal
 
 
 def _next_angle(

@@ -1,5 +1,5 @@
-"""VirtualForceSensor: online estimates equal the batch predictions, state is carried and reset,
-and the wrapper works inside sync and async vector envs."""
+"""VirtualForceSensor: online estimates equal the sensor's batch predictions, state is carried
+and reset, and the wrapper works inside sync and async vector envs."""
 
 from __future__ import annotations
 
@@ -12,14 +12,15 @@ import torch
 
 import vsensor_env  # noqa: F401  (registers FourBarVision-v0)
 import zoo
+from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S
-from vsensor_env.sensors.multibody import MultibodySensor
-from vsensor_env.sensors.online import (
-    RecurrentModelEstimator,
+from vsensor_env.sensors import (
+    SensorPipeline,
     VirtualForceSensor,
-    WindowModelEstimator,
-    as_estimator,
+    make_sensor,
+    sensor_from_regressor,
 )
+from vsensor_env.sensors.learned import ZooEstimator
 
 WINDOW = 5
 KEY = "reactions_estimate"
@@ -71,16 +72,23 @@ def gru(data):
     return zoo.make("gru", n_neurons=8, max_epochs=3, batch_size=64).fit(X, y)
 
 
+def _sensor(model, **kwargs) -> SensorPipeline:
+    return sensor_from_regressor(model, preprocess="none", **kwargs)
+
+
 def test_window_model_streaming_equals_batch_predictions(mlp):
-    env = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=mlp)
+    sensor = _sensor(mlp)
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=sensor)
     pts, est = _run(env, 40, seed=1)
     assert np.isnan(est[: WINDOW - 1]).all()  # no padding: NaN until the window is full
-    batch = mlp.predict(_windows(pts, WINDOW))
+    # The sensor reads info["points"]; its batch path on the same frames is identical.
+    np.testing.assert_array_equal(est, sensor.predict(pts))
+    batch = mlp.predict(_windows(pts, WINDOW))  # and it is the regressor's prediction
     np.testing.assert_allclose(est[WINDOW - 1 :], batch, rtol=1e-4, atol=1e-3)
 
 
 def test_gru_carries_its_hidden_state(gru):
-    env = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=gru)
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=_sensor(gru, mode="carry"))
     pts, est = _run(env, 30, seed=2)
     assert np.isnan(est[: WINDOW - 1]).all()
     # The first estimate is exactly predict() on the first window (zero initial state) ...
@@ -93,21 +101,23 @@ def test_gru_carries_its_hidden_state(gru):
     np.testing.assert_allclose(est[WINDOW - 1 :], full[WINDOW - 1 :], rtol=1e-4, atol=1e-3)
     windowed = gru.predict(_windows(pts, WINDOW))
     assert np.abs(est[-1] - windowed[-1]).max() > 1e-3  # carrying differs from re-windowing
+    sensor = _sensor(gru, mode="carry")
+    np.testing.assert_array_equal(est, sensor.predict(pts))
 
 
 def test_gru_window_mode_equals_batch_predictions(gru):
-    env = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=gru, gru_mode="window")
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=_sensor(gru))
     pts, est = _run(env, 20, seed=3)
     np.testing.assert_allclose(est[WINDOW - 1 :], gru.predict(_windows(pts, WINDOW)), atol=1e-3)
 
 
 @pytest.mark.parametrize("name", ["mlp", "gru"])
 def test_reset_clears_the_streaming_state(name, request):
-    model = request.getfixturevalue(name)
-    env = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=model)
+    sensor = _sensor(request.getfixturevalue(name), mode="carry" if name == "gru" else "window")
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=sensor)
     _run(env, 25, seed=7)  # leave state behind
     _, again = _run(env, 12, seed=4)
-    _, fresh = _run(VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=model), 12, 4)
+    _, fresh = _run(VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=sensor), 12, 4)
     assert np.isnan(again[: WINDOW - 1]).all()
     np.testing.assert_array_equal(again, fresh)
 
@@ -115,15 +125,16 @@ def test_reset_clears_the_streaming_state(name, request):
 def test_lost_marker_gives_nan_and_restarts_the_window(mlp, gru):
     rows = np.random.default_rng(0).normal(50.0, 30.0, (12, 4))
     rows[6, 2] = np.nan
-    for est in (WindowModelEstimator(mlp), RecurrentModelEstimator(gru)):
+    for est in (ZooEstimator(mlp), ZooEstimator(gru, mode="carry")):
         out = np.array([est.update(r) for r in rows])
         finite = np.isfinite(out).all(axis=1)
         # frames 4, 5 valid; 6 lost; 7..10 refill the window; 11 valid again
         assert finite.tolist() == [False] * 4 + [True, True] + [False] * 5 + [True]
+        np.testing.assert_array_equal(out, est.predict_run(rows))
 
 
 def test_add_to_obs_points_and_dict_modes(mlp):
-    env = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=mlp, add_to_obs=True)
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=_sensor(mlp), add_to_obs=True)
     assert env.observation_space.shape == (8,)
     obs, info = env.reset(seed=0)
     assert obs.shape == (8,) and obs.dtype == np.float32
@@ -136,7 +147,7 @@ def test_add_to_obs_points_and_dict_modes(mlp):
 
     denv = VirtualForceSensor(
         gym.make("FourBarVision-v0", obs_mode="dict", width=448, height=240),
-        estimator=mlp,
+        sensor=_sensor(mlp),
         add_to_obs=True,
     )
     assert set(denv.observation_space.spaces) == {"points", "pixels", KEY}
@@ -147,38 +158,36 @@ def test_add_to_obs_points_and_dict_modes(mlp):
 def test_pixels_mode_reads_the_tracked_points():
     env = VirtualForceSensor(
         gym.make("FourBarVision-v0", obs_mode="pixels", width=448, height=240),
-        estimator="multibody",
+        sensor="multibody",
         add_to_obs=True,
     )
     assert set(env.observation_space.spaces) == {"pixels", KEY}
     pts, est = _run(env, 10, seed=5)
-    expected = MultibodySensor(env.unwrapped.mechanism).predict_points(pts)
+    expected = make_sensor("multibody").predict(pts)
     np.testing.assert_allclose(est, expected, rtol=1e-9, atol=1e-9)
 
 
-def test_multibody_estimator_streams_like_its_batch_path():
-    env = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator="multibody")
+def test_multibody_sensor_streams_like_its_batch_path():
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator="multibody")  # old name
     pts, est = _run(env, 60, seed=6)
-    # In points mode the sensor reads the float32 observation, not the float64 info["points"].
-    pts32 = pts.astype(np.float32).astype(np.float64)
-    expected = MultibodySensor(env.unwrapped.mechanism, frame_rate=60.0).predict_points(pts32)
-    np.testing.assert_allclose(est, expected, rtol=1e-9, atol=1e-9)
-    # An existing sensor object is adapted too (and deep-copied, so it is not consumed).
-    sensor = MultibodySensor()
-    _, est2 = _run(VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=sensor), 60, 6)
-    np.testing.assert_allclose(est2, expected, rtol=1e-9, atol=1e-9)
-    assert sensor._frame == 0
+    expected = make_sensor("multibody").predict(pts)
+    np.testing.assert_allclose(est, expected, rtol=0, atol=1e-9)  # lfilter vs its recursion
+    # A sensor object is used too (and deep-copied, so it is not consumed).
+    sensor = make_sensor("multibody-cal")
+    _, est2 = _run(VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=sensor), 60, 6)
+    np.testing.assert_allclose(est2, sensor.predict(pts), rtol=0, atol=1e-9)
+    assert sensor._count == 0
 
 
 @pytest.mark.parametrize("mode", ["sync", "async"])
-def test_make_vec_with_partial_and_with_a_checkpoint_path(mode, gru, tmp_path):
-    path = tmp_path / "gru.pt"
-    zoo.save(gru, path)
-    single = VirtualForceSensor(gym.make("FourBarVision-v0"), estimator=gru)
+def test_make_vec_with_partial_and_with_a_sensor_file(mode, gru, tmp_path):
+    sensor = _sensor(gru, mode="carry")
+    path = sensor.save(tmp_path / "gru.sensor")
+    single = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=sensor)
     refs = [_run(single, 8, seed=s)[1] for s in (10, 11)]
     for wrapper in (
-        partial(VirtualForceSensor, estimator=gru),
-        partial(VirtualForceSensor, estimator_path=str(path)),
+        partial(VirtualForceSensor, sensor=sensor),
+        partial(VirtualForceSensor, sensor=str(path)),
     ):
         envs = gym.make_vec(
             "FourBarVision-v0", num_envs=2, vectorization_mode=mode, wrappers=[wrapper]
@@ -195,18 +204,21 @@ def test_make_vec_with_partial_and_with_a_checkpoint_path(mode, gru, tmp_path):
             envs.close()
         est = np.array(est)  # (steps + 1, env, 4)
         for i in range(2):
-            np.testing.assert_allclose(est[:, i], refs[i], rtol=1e-5, atol=1e-4)
+            np.testing.assert_array_equal(est[:, i], refs[i])
 
 
 def test_bad_arguments_raise_clear_errors(mlp, tmp_path):
     env = gym.make("FourBarVision-v0")
-    with pytest.raises(ValueError, match="exactly one"):
+    with pytest.raises(ValueError, match="give sensor="):
         VirtualForceSensor(env)
-    with pytest.raises(ValueError, match="gru_mode"):
-        VirtualForceSensor(env, estimator=mlp, gru_mode="magic")
-    with pytest.raises(FileNotFoundError, match="does not exist"):
-        VirtualForceSensor(env, estimator_path=tmp_path / "missing.pt")
-    with pytest.raises(ValueError, match="not usable"):
-        as_estimator(object())
-    with pytest.raises(ValueError, match="points_row"):
-        WindowModelEstimator(mlp).update(np.zeros(3))
+    with pytest.raises(ValueError, match="not a sensor: a bare regressor"):
+        VirtualForceSensor(env, sensor=mlp)
+    with pytest.raises(FileNotFoundError, match="neither a file nor a built-in"):
+        VirtualForceSensor(env, sensor=tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="made for 60 fps but this env is at 30 fps"):
+        VirtualForceSensor(gym.make("FourBarVision-v0", frame_rate=30.0), sensor=_sensor(mlp))
+    other = FourBarMechanism(crank_length=0.07)
+    with pytest.raises(ValueError, match="another mechanism than this env.*crank_length"):
+        VirtualForceSensor(gym.make("FourBarVision-v0", mechanism=other), sensor=_sensor(mlp))
+    with pytest.raises(ValueError, match="4 values"):
+        ZooEstimator(mlp).update(np.zeros(3))

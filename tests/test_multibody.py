@@ -1,4 +1,4 @@
-"""The multibody virtual sensor and the camera self-calibration."""
+"""The multibody virtual sensor, alone and after the camera self-calibration step."""
 
 from __future__ import annotations
 
@@ -7,11 +7,12 @@ import pytest
 
 from vsensor_env.evaluation.metrics import FORCE_NAMES, force_metrics
 from vsensor_env.measurement.chain import calibrate_mm_per_px, px_to_points_mm, stack_px
-from vsensor_env.measurement.self_calibration import fit_plane_calibration, self_calibrate_points
+from vsensor_env.measurement.self_calibration import fit_plane_calibration
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MultiSine, Steps
 from vsensor_env.physics.simulation import simulate_law
 from vsensor_env.sensors.multibody import MultibodySensor
+from vsensor_env.sensors.pipeline import SelfCalibration, SensorPipeline
 from vsensor_env.vision.camera import STANDARD_POSE, OrthographicCamera
 
 MECH = FourBarMechanism()
@@ -19,6 +20,12 @@ MECH = FourBarMechanism()
 TABLE5 = dict(dXc=-809.8, dYc=-388.9, dZc=915.1, droll=4.6, dXt=76.8, dZt=-281.3)
 TABLE5_DL = -0.34e-3
 SKIP = 30  # frames of filter start-up left out of the accuracy checks
+
+
+def _sensor(calibrate: bool, frames=(30, 60, 120, 240)) -> SensorPipeline:
+    """multibody or multibody-cal (the self-calibration step, refitting after ``frames``)."""
+    steps = (SelfCalibration(MECH, calibration_frames=frames),) if calibrate else ()
+    return SensorPipeline(MultibodySensor(MECH), mechanism=MECH, frame_rate=60.0, steps=steps)
 
 
 @pytest.fixture(scope="module")
@@ -45,12 +52,12 @@ def test_noise_free_points_match_ground_truth(run):
     pts = _exact_points(run)
     ref = run["reactions"][SKIP:]
     # Default filter: the remaining error is the filter lag during speed changes.
-    m = force_metrics(ref, MultibodySensor(MECH).predict_points(pts)[SKIP:])
+    m = force_metrics(ref, MultibodySensor(MECH).predict_run(pts)[SKIP:])
     for f in FORCE_NAMES:
         assert m[f]["nrmse_pct"] < 2.0, (f, m[f])
         assert m[f]["r2"] > 0.99
     # A wide filter leaves only the differencing error: the dynamics chain itself is exact.
-    wide = MultibodySensor(MECH, cutoff_hz=25.0).predict_points(pts)[SKIP:]
+    wide = MultibodySensor(MECH, cutoff_hz=25.0).predict_run(pts)[SKIP:]
     m = force_metrics(ref, wide)
     assert max(m[f]["nrmse_pct"] for f in FORCE_NAMES) < 0.4, m
 
@@ -72,8 +79,8 @@ def test_crank_state_of_a_steady_crank():
 def test_streaming_equals_batch(run, self_calibrate):
     pts = _camera_points(run)[:300].copy()
     pts[100:103] = np.nan  # lost markers are bridged the same way, and reported as NaN
-    sensor = MultibodySensor(MECH, self_calibrate=self_calibrate, calibration_frames=(20, 50))
-    batch = sensor.predict_points(pts)
+    sensor = _sensor(self_calibrate, (20, 50))
+    batch = sensor.predict(pts)
     sensor.reset()
     stream = np.array([sensor.update(row) for row in pts])
     assert np.isnan(batch[100:103]).all()
@@ -86,8 +93,8 @@ def test_sensor_is_causal(run):
     changed = pts.copy()
     changed[150:] += 5.0
     for cal in (False, True):
-        sensor = MultibodySensor(MECH, self_calibrate=cal, calibration_frames=(40, 100))
-        a, b = sensor.predict_points(pts), sensor.predict_points(changed)
+        sensor = _sensor(cal, (40, 100))
+        a, b = sensor.predict(pts), sensor.predict(changed)
         np.testing.assert_array_equal(a[:150], b[:150])
         assert not np.allclose(a[150:], b[150:])
 
@@ -102,21 +109,20 @@ def test_calibration_recovers_a_known_affine_map(run):
     np.testing.assert_allclose(cal.offset, t, atol=1e-3)
     # pymunk joints sit within about 0.01 mm of the ideal linkage.
     np.testing.assert_allclose(cal.to_mechanism(measured), true, atol=0.01)
-    # Per-episode mapping: each episode gets its own map.
+    # Per-episode mapping: each episode gets its own map (the last map of each run here).
     both = np.vstack([measured, true])
     episode = np.repeat([0, 1], 240)
-    out = self_calibrate_points(both, MECH, episode=episode, calibration_frames=(60, 120))
-    np.testing.assert_allclose(out[120:240], true[120:], atol=0.01)
-    np.testing.assert_allclose(out[240 + 120 :], true[120:], atol=0.01)
+    runs = _sensor(True, (60, 120)).training_runs(both, np.zeros((480, 4)), episode=episode)
+    assert [k0 for _, _, k0 in runs] == [0, 59, 119, 0, 59, 119]
+    np.testing.assert_allclose(runs[2][0][120:], true[120:], atol=0.01)
+    np.testing.assert_allclose(runs[5][0][120:], true[120:], atol=0.01)
 
 
 def test_self_calibration_removes_the_camera_error(run):
     pts = _camera_points(run, seed=1)
     ref = run["reactions"][SKIP:]
-    plain = force_metrics(ref, MultibodySensor(MECH).predict_points(pts)[SKIP:])
-    calib = force_metrics(
-        ref, MultibodySensor(MECH, self_calibrate=True).predict_points(pts)[SKIP:]
-    )
+    plain = force_metrics(ref, MultibodySensor(MECH).predict_run(pts)[SKIP:])
+    calib = force_metrics(ref, _sensor(True).predict(pts)[SKIP:])
     # Measured on this run: about 2.2 % -> 1.6 % mean NRMSE.
     assert calib["mean"]["nrmse_pct"] < 0.85 * plain["mean"]["nrmse_pct"], (plain, calib)
     roll = fit_plane_calibration(pts[:240], MECH).roll_deg
@@ -130,18 +136,19 @@ def test_self_calibration_removes_the_camera_error(run):
         ({"cutoff_hz": -1.0}, "cutoff_hz"),
         ({"order": 0}, "order"),
         ({"frame_rate": 0.0}, "frame_rate"),
-        ({"calibration_frames": (60, 30)}, "calibration_frames"),
     ],
 )
 def test_bad_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         MultibodySensor(MECH, **kwargs)
+    with pytest.raises(ValueError, match="calibration_frames"):
+        SelfCalibration(MECH, calibration_frames=(60, 30))
 
 
 def test_bad_points():
     sensor = MultibodySensor(MECH)
     with pytest.raises(ValueError, match="shape"):
-        sensor.predict_points(np.zeros((10, 3)))
+        sensor.predict_run(np.zeros((10, 3)))
     with pytest.raises(ValueError, match="4 values"):
         sensor.update([1.0, 2.0])
     with pytest.raises(ValueError, match="at least 8"):
@@ -154,8 +161,8 @@ def test_frames_without_a_measured_crank_get_nan_forces_batch_and_streaming():
     pts[:3] = np.nan  # nothing seen yet
     pts[50:55, :2] = np.nan  # P1 lost for a few frames
     for cal in (False, True):
-        sensor = MultibodySensor(self_calibrate=cal)
-        batch = sensor.predict_points(pts)
+        sensor = _sensor(cal)
+        batch = sensor.predict(pts)
         sensor.reset()
         stream = np.array([sensor.update(row) for row in pts])
         np.testing.assert_array_equal(np.isnan(batch), np.isnan(stream))

@@ -1,0 +1,21 @@
+"""Output-path rules shared by every command: checked before any work, never overwritten
+without ``--force``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["check_output"]
+
+
+def check_output(path: str | Path, *, force: bool) -> Path:
+    """The output file ``path``, checked before the work: its folder exists, it is not a
+    folder itself, and an existing file is only replaced with ``--force``."""
+    out = Path(path)
+    if out.is_dir():
+        raise ValueError(f"{str(out)!r} is a directory; give a file name")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"folder {str(out.parent)!r} of {str(out)!r} does not exist")
+    if out.exists() and not force:
+        raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
+    return out

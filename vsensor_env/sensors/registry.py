@@ -1,0 +1,246 @@
+"""Sensors by name: the built-in ones, the shipped pretrained files, and any sensor file.
+
+>>> from vsensor_env.sensors import make_sensor, load_sensor, available_sensors
+>>> sensor = make_sensor("multibody-cal")                 # a built-in, for the default linkage
+>>> same = load_sensor("runs/gru.pt", frame_rate=60.0)    # a file, checked against the data
+
+``vsensor sensors`` prints :func:`available_sensors`: name, kind (``physics``, ``learned`` or
+``reference``) and a short description.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.sensors.pipeline import KINDS, SelfCalibration, SensorFileError, SensorPipeline
+
+__all__ = [
+    "PREPROCESS",
+    "SensorEntry",
+    "available_sensors",
+    "load_sensor",
+    "make_sensor",
+    "register_sensor",
+    "sensor_from_regressor",
+]
+
+#: Preprocessing choices for a regressor turned into a sensor.
+PREPROCESS = ("none", "self-calibrate")
+
+
+@dataclass(frozen=True)
+class SensorEntry:
+    """A sensor available by name: built by ``build(mechanism, frame_rate)`` or read from
+    ``path`` (a shipped, pretrained sensor file)."""
+
+    name: str
+    kind: str
+    description: str
+    build: Callable[..., SensorPipeline] | None = None
+    path: Path | None = None
+
+
+_REGISTRY: dict[str, SensorEntry] = {}
+
+
+def register_sensor(
+    name: str,
+    *,
+    kind: str,
+    description: str,
+    build: Callable[..., SensorPipeline] | None = None,
+    path: str | os.PathLike | None = None,
+) -> None:
+    """Make a sensor available by ``name`` (give ``build`` or ``path``)."""
+    if kind not in KINDS:
+        raise ValueError(f"kind={kind!r} must be one of {KINDS}")
+    if (build is None) == (path is None):
+        raise ValueError("give exactly one of build= and path=")
+    where = None if path is None else Path(path)
+    _REGISTRY[name] = SensorEntry(name, kind, description, build, where)
+
+
+def available_sensors() -> list[SensorEntry]:
+    """Every sensor available by name, in registration order."""
+    return list(_REGISTRY.values())
+
+
+def make_sensor(
+    name: str,
+    *,
+    mechanism: FourBarMechanism | None = None,
+    frame_rate: float = 60.0,
+    **options: Any,
+) -> SensorPipeline:
+    """The sensor ``name`` for ``mechanism`` (default linkage) at ``frame_rate`` [Hz];
+    ``options`` go to its estimator (e.g. ``cutoff_hz`` of the multibody sensors)."""
+    entry = _REGISTRY.get(name)
+    if entry is None:
+        raise ValueError(
+            f"unknown sensor {name!r}; available: {', '.join(_REGISTRY)} (or give a sensor file)"
+        )
+    mech = FourBarMechanism() if mechanism is None else mechanism
+    if entry.build is not None:
+        return entry.build(mech, float(frame_rate), **options)
+    if options:
+        raise ValueError(f"sensor {name!r} is a trained file: it takes no options {options}")
+    sensor = SensorPipeline.load(entry.path)
+    sensor.check_compatible(mechanism=mech, frame_rate=frame_rate, source="the request")
+    return sensor
+
+
+def load_sensor(
+    spec: Any,
+    *,
+    mechanism: FourBarMechanism | None = None,
+    frame_rate: float | None = None,
+    source: str = "the data",
+    preprocess: str | None = None,
+) -> SensorPipeline:
+    """A sensor from a :class:`SensorPipeline`, a built-in name or a sensor file, checked to
+    be made for ``mechanism`` and ``frame_rate`` (a one-line error names both otherwise).
+
+    ``preprocess`` (``"none"`` or ``"self-calibrate"``) is only for a bare zoo regressor
+    checkpoint (the first release's model files), which does not record its preprocessing:
+    without it such a file is refused, never silently taken as one or the other.
+    """
+    if preprocess is not None and preprocess not in PREPROCESS:
+        raise ValueError(f"preprocess={preprocess!r} must be one of {PREPROCESS}")
+    if isinstance(spec, SensorPipeline):
+        sensor = spec
+    elif isinstance(spec, str) and spec in _REGISTRY:
+        if preprocess is not None:
+            raise ValueError(f"preprocess is only for bare regressor files, not for {spec!r}")
+        return make_sensor(spec, mechanism=mechanism, frame_rate=frame_rate or 60.0)
+    elif isinstance(spec, str | os.PathLike):
+        try:
+            sensor = SensorPipeline.load(spec)
+        except SensorFileError as exc:
+            if preprocess is None or "bare zoo regressor" not in str(exc):
+                raise
+            import zoo
+
+            sensor = sensor_from_regressor(
+                zoo.load(spec), preprocess=preprocess, mechanism=mechanism,
+                frame_rate=60.0 if frame_rate is None else frame_rate, name=Path(spec).stem,
+            )  # fmt: skip
+        else:
+            if preprocess is not None:
+                raise ValueError(
+                    f"preprocess is only for bare regressor files; {str(spec)!r} is a sensor "
+                    "that records its own preprocessing"
+                )
+    else:
+        raise ValueError(
+            f"sensor={spec!r} must be a SensorPipeline, a sensor file or a built-in name "
+            f"({', '.join(_REGISTRY)})"
+        )
+    sensor.check_compatible(mechanism=mechanism, frame_rate=frame_rate, source=source)
+    return sensor
+
+
+def sensor_from_regressor(
+    regressor: Any,
+    *,
+    preprocess: str,
+    mechanism: FourBarMechanism | None = None,
+    frame_rate: float = 60.0,
+    window: int | None = None,
+    mode: str = "window",
+    name: str | None = None,
+    description: str = "",
+    info: dict[str, Any] | None = None,
+) -> SensorPipeline:
+    """A learned sensor around a zoo regressor (fitted, or to be trained with ``fit``).
+
+    ``preprocess`` must be said, because the regressor alone does not know it: ``"none"``
+    (points as measured, the paper's protocol) or ``"self-calibrate"`` (the camera
+    self-calibration step first).
+    """
+    from vsensor_env.sensors.learned import ZooEstimator
+
+    if preprocess not in PREPROCESS:
+        raise ValueError(f"preprocess={preprocess!r} must be one of {PREPROCESS}")
+    mech = FourBarMechanism() if mechanism is None else mechanism
+    steps = (SelfCalibration(mech),) if preprocess == "self-calibrate" else ()
+    estimator = ZooEstimator(regressor, window=window, mode=mode)
+    label = name or f"{regressor.name}-w{estimator.window}" + ("-cal" if steps else "")
+    return SensorPipeline(
+        estimator,
+        mechanism=mech,
+        frame_rate=frame_rate,
+        steps=steps,
+        name=label,
+        description=description
+        or f"zoo {regressor.name} over {estimator.window} frames"
+        + (", self-calibrated points" if steps else ""),
+        info=info,
+    )
+
+
+# ---------------------------------------------------------------------- built-in sensors
+def _multibody(calibrate: bool) -> Callable[..., SensorPipeline]:
+    def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
+        from vsensor_env.sensors.multibody import MultibodySensor
+
+        entry = _REGISTRY["multibody-cal" if calibrate else "multibody"]
+        return SensorPipeline(
+            MultibodySensor(mechanism, frame_rate=frame_rate, **options),
+            mechanism=mechanism,
+            frame_rate=frame_rate,
+            steps=(SelfCalibration(mechanism),) if calibrate else (),
+            name=entry.name,
+            description=entry.description,
+        )
+
+    return build
+
+
+def _oracle(angle_only: bool) -> Callable[..., SensorPipeline]:
+    def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
+        from vsensor_env.sensors.reference import OracleAngleEstimator, OracleEstimator
+
+        cls = OracleAngleEstimator if angle_only else OracleEstimator
+        entry = _REGISTRY["oracle-angle" if angle_only else "oracle"]
+        return SensorPipeline(
+            cls(mechanism, frame_rate=frame_rate, **options),
+            mechanism=mechanism,
+            frame_rate=frame_rate,
+            name=entry.name,
+            description=entry.description,
+        )
+
+    return build
+
+
+register_sensor(
+    "multibody",
+    kind="physics",
+    description="the paper's multibody sensor: crank angle from P1, Butterworth-filtered "
+    "derivatives (3 Hz), closed-form inverse dynamics",
+    build=_multibody(False),
+)
+register_sensor(
+    "multibody-cal",
+    kind="physics",
+    description="the multibody sensor on self-calibrated points (the camera's distortion of "
+    "the plane fitted from the known kinematics)",
+    build=_multibody(True),
+)
+register_sensor(
+    "oracle",
+    kind="reference",
+    description="closed-form reactions of the TRUE crank state: zero error, checks the pipeline",
+    build=_oracle(False),
+)
+register_sensor(
+    "oracle-angle",
+    kind="reference",
+    description="the multibody sensor's differentiation on the TRUE crank angle: its lag alone",
+    build=_oracle(True),
+)
