@@ -128,11 +128,11 @@ env = MotionLawFollower(
 )
 env = VirtualForceSensor(env, sensor=args.out)
 obs, info = env.reset(seed=1)
-points, online = [obs], [info["reactions_estimate"]]
+points, online = [info["points"]], [info["reactions_estimate"]]  # the float64 measurement
 t0 = time.perf_counter()
 for _ in range(300):
     obs, _, _, _, info = env.step(None)
-    points.append(obs)
+    points.append(info["points"])
     online.append(info["reactions_estimate"])
 dt = (time.perf_counter() - t0) / 300
 offline = sensor.predict(np.array(points))
