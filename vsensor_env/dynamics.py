@@ -14,11 +14,19 @@ Unknowns of the planar Newton-Euler system (9 linear equations, 3 per body):
 :func:`solve_newton_euler` eliminates them in closed form (moments about each body's joint);
 :func:`newton_euler_matrix` assembles the full 9 x 9 system for checking. Both work on Python
 floats and on numpy arrays of any shape, so the simulation reuses the same code per frame.
+
+The inverse dynamics is linear in the crank acceleration at a fixed angle and speed, so the same
+pass also gives the crank's equation of motion (:func:`crank_equation`) and its forward dynamics
+(:func:`forward_dynamics`, the acceleration a torque produces), which the analytic backend
+(:mod:`vsensor_env.physics.analytic`) integrates. One private function, ``_loop``, solves the
+loop closure and its derivatives for all of them; it avoids stacking and angles so that batches
+of a thousand linkages cost about 0.2 ms.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -62,13 +70,103 @@ class InverseDynamics:
     ``reactions`` is ``[F_xA, F_yA, F_xB, F_yB]``, the force the ground exerts on the mechanism
     at A and at B, shape (..., 4). ``joint_p1`` is the force of the crank on the coupler and
     ``joint_p2`` that of the coupler on the rocker, shape (..., 2). ``torque`` is the torque the
-    driver applies to the crank.
+    driver applies to the crank. ``p1`` and ``p2`` are the joint positions [m] the forces were
+    solved at, shape (..., 2) (the same as :func:`kinematics` gives).
     """
 
     reactions: np.ndarray
     joint_p1: np.ndarray
     joint_p2: np.ndarray
     torque: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+
+
+class _Loop(NamedTuple):
+    """Flat closed-form solution of the loop at a crank state (arrays, or floats).
+
+    ``(c2, s2)`` and ``(c3, s3)`` are the unit vectors P1->P2 and B->P2; ``acc`` holds the
+    centre-of-mass accelerations ``(ax1, ay1, ax2, ay2, ax3, ay3)`` [m/s^2]. Positions and
+    velocities have the shape of the crank angle and speed, the accelerations that of their
+    broadcast with the crank acceleration.
+    """
+
+    ct: np.ndarray
+    st: np.ndarray
+    p1x: np.ndarray
+    p1y: np.ndarray
+    p2x: np.ndarray
+    p2y: np.ndarray
+    c2: np.ndarray
+    s2: np.ndarray
+    c3: np.ndarray
+    s3: np.ndarray
+    w2: np.ndarray
+    w3: np.ndarray
+    al2: np.ndarray
+    al3: np.ndarray
+    acc: tuple
+
+
+def _loop(m: FourBarMechanism, th, w, al) -> _Loop:
+    """The one implementation of the closed-form kinematics, without stacking or angles.
+
+    Only the terms with ``al`` take its shape, so an acceleration with a leading axis (e.g.
+    ``[0, 1]``, see :func:`crank_equation`) reuses the geometry and velocities of ``th, w``.
+    """
+    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+    bx, by = m.pivot_b
+    ct, st = np.cos(th), np.sin(th)
+    p1x, p1y = a * ct, a * st
+    dx, dy = bx - p1x, by - p1y
+    d2 = dx * dx + dy * dy
+    dist = np.sqrt(d2)
+    # P2 where the circles of radius c about P1 and r about B meet, on the chosen branch.
+    s = (c * c - r * r + d2) / (2.0 * dist)
+    h = m.branch * np.sqrt(np.maximum(c * c - s * s, 0.0)) / dist
+    s /= dist
+    p2x = p1x + s * dx - h * dy
+    p2y = p1y + s * dy + h * dx
+    c2, s2 = (p2x - p1x) / c, (p2y - p1y) / c  # cos, sin of the coupler angle phi2
+    c3, s3 = (p2x - bx) / r, (p2y - by) / r  # cos, sin of the rocker angle phi3
+
+    # Loop closure a e^{i th} + c e^{i phi2} - r e^{i phi3} = B, differentiated once and twice.
+    s32 = s3 * c2 - c3 * s2  # sin(phi3 - phi2)
+    aw = a * w
+    w2 = aw * (st * c3 - ct * s3) / (c * s32)  # a w sin(th - phi3) / (c sin(phi3 - phi2))
+    w3 = aw * (st * c2 - ct * s2) / (r * s32)  # a w sin(th - phi2) / (r sin(phi3 - phi2))
+    ww, ww2, ww3 = w * w, w2 * w2, w3 * w3
+    # i (c al2 e^{i phi2} - r al3 e^{i phi3}) = R = c w2^2 e^{i phi2} - r w3^2 e^{i phi3} - A1,
+    # A1 the acceleration of P1; the imaginary parts after e^{-i phi3}, e^{-i phi2} give al2, al3.
+    a1x = -a * (al * st + ww * ct)  # acceleration of P1
+    a1y = a * (al * ct - ww * st)
+    rx = c * ww2 * c2 - r * ww3 * c3 - a1x
+    ry = c * ww2 * s2 - r * ww3 * s3 - a1y
+    al2 = (rx * c3 + ry * s3) / (c * s32)
+    al3 = (rx * c2 + ry * s2) / (r * s32)
+
+    f1, f2, f3 = m.com_fractions
+    k2, k3 = f2 * c, f3 * r
+    acc = (
+        f1 * a1x,
+        f1 * a1y,
+        a1x - k2 * (al2 * s2 + ww2 * c2),
+        a1y + k2 * (al2 * c2 - ww2 * s2),
+        -k3 * (al3 * s3 + ww3 * c3),
+        k3 * (al3 * c3 - ww3 * s3),
+    )
+    return _Loop(ct, st, p1x, p1y, p2x, p2y, c2, s2, c3, s3, w2, w3, al2, al3, acc)
+
+
+def _finite_state(crank_angle, crank_speed, third, third_name="crank_acceleration"):
+    th = np.asarray(crank_angle, dtype=float)
+    w = np.asarray(crank_speed, dtype=float)
+    x = np.asarray(third, dtype=float)
+    if not (th.shape == w.shape == x.shape):
+        th, w, x = np.broadcast_arrays(th, w, x)
+    if not (np.all(np.isfinite(th)) and np.all(np.isfinite(w)) and np.all(np.isfinite(x))):
+        raise ValueError(f"crank_angle, crank_speed and {third_name} must be finite")
+    return th, w, x
 
 
 def kinematics(
@@ -79,72 +177,46 @@ def kinematics(
     Arguments broadcast against each other; angles in rad from +x (counter-clockwise positive),
     speed in rad/s, acceleration in rad/s^2.
     """
-    th, w, al = np.broadcast_arrays(
-        np.asarray(crank_angle, dtype=float),
-        np.asarray(crank_speed, dtype=float),
-        np.asarray(crank_acceleration, dtype=float),
-    )
-    if not (np.all(np.isfinite(th)) and np.all(np.isfinite(w)) and np.all(np.isfinite(al))):
-        raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+    th, w, al = _finite_state(crank_angle, crank_speed, crank_acceleration)
     m = mechanism
-    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+    a, r = m.crank_length, m.rocker_length
     bx, by = m.pivot_b
-    ct, st = np.cos(th), np.sin(th)
-    p1x, p1y = a * ct, a * st
-    dx, dy = bx - p1x, by - p1y
-    dist = np.hypot(dx, dy)
-    ex, ey = dx / dist, dy / dist
-    s = (c * c - r * r + dist * dist) / (2.0 * dist)
-    h = np.sqrt(np.maximum(c * c - s * s, 0.0))
-    p2x = p1x + s * ex - m.branch * h * ey
-    p2y = p1y + s * ey + m.branch * h * ex
-    phi2 = np.arctan2(p2y - p1y, p2x - p1x)
-    phi3 = np.arctan2(p2y - by, p2x - bx)
-
-    # Loop closure a e^{i th} + c e^{i phi2} - r e^{i phi3} = B, differentiated once and twice.
-    s32 = np.sin(phi3 - phi2)
-    w2 = a * w * np.sin(th - phi3) / (c * s32)
-    w3 = a * w * np.sin(th - phi2) / (r * s32)
-    # c al2 e^{i phi2} - r al3 e^{i phi3} = q, with q below (from the second derivative).
-    c2, s2, c3, s3 = np.cos(phi2), np.sin(phi2), np.cos(phi3), np.sin(phi3)
-    rx = a * w * w * ct + c * w2 * w2 * c2 - r * w3 * w3 * c3 + a * al * st
-    ry = a * w * w * st + c * w2 * w2 * s2 - r * w3 * w3 * s3 - a * al * ct
-    # q = -i (R) where R = i(...) terms moved right; expanded: q = (Ry, -Rx) with R as below.
-    qx, qy = ry, -rx
-    # Im(q e^{-i phi3}) = qy c3 - qx s3 ; Im(q e^{-i phi2}) = qy c2 - qx s2
-    al2 = (qy * c3 - qx * s3) / (c * np.sin(phi2 - phi3))
-    al3 = (qy * c2 - qx * s2) / (r * np.sin(phi2 - phi3))
-
+    lp = _loop(m, th, w, al)
+    ct, st, c2, s2, c3, s3 = lp.ct, lp.st, lp.c2, lp.s2, lp.c3, lp.s3
     f1, f2, f3 = m.com_fractions
-    # Centres of mass and their velocities/accelerations (rigid-body formulas).
+    k2 = f2 * m.coupler_length
+    # Centres of mass and their velocities (rigid-body formulas).
     com_pos = np.stack(
         [
-            np.stack([f1 * p1x, f1 * p1y], -1),
-            np.stack([p1x + f2 * c * c2, p1y + f2 * c * s2], -1),
+            np.stack([f1 * lp.p1x, f1 * lp.p1y], -1),
+            np.stack([lp.p1x + k2 * c2, lp.p1y + k2 * s2], -1),
             np.stack([bx + f3 * r * c3, by + f3 * r * s3], -1),
         ],
         -2,
     )
-    v1 = np.stack([-a * w * st, a * w * ct], -1)
-    a1 = np.stack([-a * al * st - a * w * w * ct, a * al * ct - a * w * w * st], -1)
-    v2 = v1 + f2 * c * np.stack([-w2 * s2, w2 * c2], -1)
-    acc2 = a1 + f2 * c * np.stack([-al2 * s2 - w2 * w2 * c2, al2 * c2 - w2 * w2 * s2], -1)
-    v3 = f3 * r * np.stack([-w3 * s3, w3 * c3], -1)
-    acc3 = f3 * r * np.stack([-al3 * s3 - w3 * w3 * c3, al3 * c3 - w3 * w3 * s3], -1)
-    com_vel = np.stack([f1 * v1, v2, v3], -2)
-    com_acc = np.stack([f1 * a1, acc2, acc3], -2)
+    v1x, v1y = -a * w * st, a * w * ct
+    com_vel = np.stack(
+        [
+            np.stack([f1 * v1x, f1 * v1y], -1),
+            np.stack([v1x - k2 * lp.w2 * s2, v1y + k2 * lp.w2 * c2], -1),
+            np.stack([-f3 * r * lp.w3 * s3, f3 * r * lp.w3 * c3], -1),
+        ],
+        -2,
+    )
+    acc = lp.acc
+    com_acc = np.stack([np.stack(acc[0:2], -1), np.stack(acc[2:4], -1), np.stack(acc[4:6], -1)], -2)
     return Kinematics(
         crank_angle=th,
         crank_speed=w,
         crank_acceleration=al,
-        p1=np.stack([p1x, p1y], -1),
-        p2=np.stack([p2x, p2y], -1),
-        coupler_angle=phi2,
-        coupler_speed=w2,
-        coupler_acceleration=al2,
-        rocker_angle=phi3,
-        rocker_speed=w3,
-        rocker_acceleration=al3,
+        p1=np.stack([lp.p1x, lp.p1y], -1),
+        p2=np.stack([lp.p2x, lp.p2y], -1),
+        coupler_angle=np.arctan2(s2, c2),
+        coupler_speed=lp.w2,
+        coupler_acceleration=lp.al2,
+        rocker_angle=np.arctan2(s3, c3),
+        rocker_speed=lp.w3,
+        rocker_acceleration=lp.al3,
         com_pos=com_pos,
         com_vel=com_vel,
         com_acc=com_acc,
@@ -259,32 +331,96 @@ def lever_arms_from_kinematics(kin: Kinematics, mechanism: FourBarMechanism) -> 
     }
 
 
+def _ideal_arms(m: FourBarMechanism, lp: _Loop) -> dict:
+    """Lever arms (joint minus centre of mass) of the closed linkage, from the unit vectors."""
+    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+    f1, f2, f3 = m.com_fractions
+    ka, k1 = f1 * a, (1.0 - f1) * a
+    q1, q2 = f2 * c, (1.0 - f2) * c
+    r2, rb = (1.0 - f3) * r, f3 * r
+    ct, st, c2, s2, c3, s3 = lp.ct, lp.st, lp.c2, lp.s2, lp.c3, lp.s3
+    return {
+        "crank_a": (-ka * ct, -ka * st),
+        "crank_p1": (k1 * ct, k1 * st),
+        "coupler_p1": (-q1 * c2, -q1 * s2),
+        "coupler_p2": (q2 * c2, q2 * s2),
+        "rocker_p2": (r2 * c3, r2 * s3),
+        "rocker_b": (-rb * c3, -rb * s3),
+    }
+
+
+def _forces(m: FourBarMechanism, lp: _Loop, al):
+    acc = lp.acc
+    return solve_newton_euler(
+        m, _ideal_arms(m, lp), (acc[0:2], acc[2:4], acc[4:6]), (al, lp.al2, lp.al3)
+    )
+
+
 def inverse_dynamics(
     mechanism: FourBarMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
 ) -> InverseDynamics:
     """Ground reactions, inner joint forces and driving torque for a crank state.
 
     Vectorised: the arguments broadcast, and every output gains a trailing axis of size 4
-    (reactions) or 2 (joint forces).
+    (reactions) or 2 (joint forces, joint positions).
     """
-    kin = kinematics(mechanism, crank_angle, crank_speed, crank_acceleration)
-    arms = lever_arms_from_kinematics(kin, mechanism)
-    acc = kin.com_acc
-    fa, f12, f23, fb, tau = solve_newton_euler(
-        mechanism,
-        arms,
-        (
-            (acc[..., 0, 0], acc[..., 0, 1]),
-            (acc[..., 1, 0], acc[..., 1, 1]),
-            (acc[..., 2, 0], acc[..., 2, 1]),
-        ),
-        (kin.crank_acceleration, kin.coupler_acceleration, kin.rocker_acceleration),
-    )
+    th, w, al = _finite_state(crank_angle, crank_speed, crank_acceleration)
+    lp = _loop(mechanism, th, w, al)
+    fa, f12, f23, fb, tau = _forces(mechanism, lp, al)
     return InverseDynamics(
         reactions=np.stack([fa[0], fa[1], fb[0], fb[1]], -1),
         joint_p1=np.stack(f12, -1),
         joint_p2=np.stack(f23, -1),
         torque=np.asarray(tau),
+        p1=np.stack([lp.p1x, lp.p1y], -1),
+        p2=np.stack([lp.p2x, lp.p2y], -1),
+    )
+
+
+def _unit_pass(m: FourBarMechanism, th: np.ndarray, w: np.ndarray):
+    """Forces at crank accelerations 0 and 1 (leading axis of 2), geometry solved once."""
+    unit = np.array([0.0, 1.0]).reshape((2,) + (1,) * th.ndim)
+    lp = _loop(m, th, w, unit)
+    return lp, _forces(m, lp, unit)
+
+
+def crank_equation(mechanism: FourBarMechanism, crank_angle, crank_speed=0.0):
+    """The crank's equation of motion ``tau = inertia * alpha + bias`` at a crank state.
+
+    The inverse dynamics is linear in the crank acceleration ``alpha`` at a fixed angle and
+    speed, so ``bias`` [N m] is its torque at ``alpha = 0`` (``C(theta) w^2 + G(theta)``, the
+    speed and gravity terms) and ``inertia`` [kg m^2] the torque per unit acceleration (the
+    reduced inertia ``M(theta)``). Both take the broadcast shape of the arguments.
+    """
+    th, w, _ = _finite_state(crank_angle, crank_speed, 0.0)
+    tau = _unit_pass(mechanism, th, w)[1][4]
+    return tau[1] - tau[0], tau[0]
+
+
+def forward_dynamics(
+    mechanism: FourBarMechanism, crank_angle, crank_speed, torque
+) -> tuple[np.ndarray, InverseDynamics]:
+    """Crank acceleration [rad/s^2] that a driving torque [N m] produces, and the forces then.
+
+    Solves ``tau = M(theta) alpha + C(theta) w^2 + G(theta)`` (see :func:`crank_equation`) and
+    returns ``(alpha, forces)`` where ``forces`` equals ``inverse_dynamics(mechanism,
+    crank_angle, crank_speed, alpha)`` up to rounding (one geometry pass: every force is linear
+    in ``alpha``) and ``forces.torque`` is ``torque``. Arguments broadcast.
+    """
+    th, w, tau = _finite_state(crank_angle, crank_speed, torque, "torque")
+    lp, (fa, f12, f23, fb, t) = _unit_pass(mechanism, th, w)
+    alpha = (tau - t[0]) / (t[1] - t[0])
+
+    def at(pair):
+        return pair[0] + alpha * (pair[1] - pair[0])
+
+    return alpha, InverseDynamics(
+        reactions=np.stack([at(fa[0]), at(fa[1]), at(fb[0]), at(fb[1])], -1),
+        joint_p1=np.stack([at(f12[0]), at(f12[1])], -1),
+        joint_p2=np.stack([at(f23[0]), at(f23[1])], -1),
+        torque=tau,
+        p1=np.stack([lp.p1x, lp.p1y], -1),
+        p2=np.stack([lp.p2x, lp.p2y], -1),
     )
 
 
