@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vsensor_env.benchmarks.analytic import reaction_errors, run_pd, run_speed_commands
 from vsensor_env.dynamics import (
     _ideal_arms,
     _loop,
@@ -16,7 +17,7 @@ from vsensor_env.dynamics import (
     mechanical_energy,
 )
 from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import REV_PER_S, MultiSine, Steps
+from vsensor_env.motion import MultiSine, Steps
 from vsensor_env.physics.analytic import (
     TABLE_SIZE,
     AnalyticBatch,
@@ -46,32 +47,8 @@ OTHER = FourBarMechanism(
 
 def _pct(value, ref):
     """RMS and max |value - ref| per component, % of ref's half peak-to-peak."""
-    err = np.asarray(value) - np.asarray(ref)
-    half = np.ptp(ref, axis=0) / 2
-    return np.sqrt(np.mean(err**2, axis=0)) / half * 100, np.max(np.abs(err), axis=0) / half * 100
-
-
-def _speed_commands(sim, law, frames):
-    states = [sim.reset(0.0, law.speed(0.0), law.acceleration(0.0))]
-    for k in range(frames):
-        states.append(sim.step_speed(law.speed((k + 1) / sim.frame_rate)))
-    return states_to_arrays(states)
-
-
-def _pd(sim, seconds=4.0, w_ref=2 * REV_PER_S):
-    """The PD + gravity compensation loop of ``vsensor bench physics`` (about 2 rev/s)."""
-    state = sim.reset(0.3, w_ref, 0.0)
-    states = [state]
-    for k in range(int(seconds * sim.frame_rate)):
-        gravity = float(inverse_dynamics(sim.mechanism, state.crank_angle, 0.0, 0.0).torque)
-        torque = (
-            1.0 * (0.3 + w_ref * k / sim.frame_rate - state.crank_angle)
-            + 0.1 * (w_ref - state.crank_speed)
-            + gravity
-        )
-        state = sim.step_torque(torque)
-        states.append(state)
-    return states_to_arrays(states)
+    fig = reaction_errors(value, ref)
+    return np.array(fig["rms_pct"]), np.array(fig["max_pct"])
 
 
 # ---------------------------------------------------------------------- against pymunk
@@ -82,8 +59,8 @@ def _pd(sim, seconds=4.0, w_ref=2 * REV_PER_S):
 )
 def test_speed_control_matches_pymunk(law, seconds):
     frames = int(round(seconds * 60))
-    ref = _speed_commands(FourBarSimulation(), law, frames)
-    out = _speed_commands(AnalyticSimulation(), law, frames)
+    ref = run_speed_commands(FourBarSimulation(), law, frames)
+    out = run_speed_commands(AnalyticSimulation(), law, frames)
     # Same crank: pymunk's kinematic crank follows the ramp exactly too.
     np.testing.assert_allclose(out["crank"], ref["crank"], rtol=1e-12, atol=1e-12)
     rms, mx = _pct(ref["reactions"], out["reactions"])
@@ -102,10 +79,10 @@ def test_torque_control_is_pymunks_limit_under_pd_control():
     320 substeps it is within 0.1 %, halving the step halves the error, and the Richardson
     extrapolation of the two finest runs lands on the analytic reactions.
     """
-    out = _pd(AnalyticSimulation(control="torque"))["reactions"][1:]
-    fine = {
-        n: _pd(FourBarSimulation(control="torque", substeps=n))["reactions"][1:] for n in (160, 320)
-    }
+    out = run_pd(AnalyticSimulation(control="torque"), 4.0)["reactions"][1:]
+    fine = {}
+    for n in (160, 320):
+        fine[n] = run_pd(FourBarSimulation(control="torque", substeps=n), 4.0)["reactions"][1:]
     rms320, _ = _pct(fine[320], out)
     rms160, _ = _pct(fine[160], out)
     assert np.all(rms320 < 0.1), rms320
@@ -214,7 +191,7 @@ def test_torque_state_satisfies_the_closed_form():
 
 def test_rk4_converges_at_fourth_order():
     def run(substeps):
-        return _pd(AnalyticSimulation(control="torque", substeps=substeps), seconds=2.0)
+        return run_pd(AnalyticSimulation(control="torque", substeps=substeps), 2.0)
 
     ref = run(32)["reactions"]
     err = [np.max(_pct(run(n)["reactions"], ref)[0]) for n in (2, 4)]

@@ -12,6 +12,7 @@ import importlib
 #: target -> module with ``main(argv)``.
 TARGETS: dict[str, str] = {
     "physics": "vsensor_env.benchmarks.physics",
+    "analytic": "vsensor_env.benchmarks.analytic",
     "env": "vsensor_env.benchmarks.env",
     "datasets": "vsensor_env.benchmarks.datasets",
     "zoo": "vsensor_env.benchmarks.zoo",
@@ -23,7 +24,7 @@ TARGETS: dict[str, str] = {
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
-        help="run a benchmark (physics, env, datasets, zoo, video, rl)",
+        help="run a benchmark (physics, analytic, env, datasets, zoo, video, rl)",
         description=__doc__,
     )
     p.add_argument("target", choices=sorted(TARGETS), help="what to benchmark")

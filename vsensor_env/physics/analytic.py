@@ -19,20 +19,31 @@ by construction.
   ``w^2`` at a fixed angle, so ``M`` is the torque per unit acceleration, ``G`` the torque at rest
   and ``C`` the torque per unit squared speed, without a formula of their own). The torque is
   constant over the frame. ``(theta, w)`` is integrated by classical Runge-Kutta (RK4) with
-  ``substeps`` equal steps per frame: explicit, 4 evaluations per step, global error O(h^4),
-  energy drift O(h^4) too (``tests/test_analytic.py`` measures the order). A symplectic scheme
-  would bound the energy error for ever, but for ``M(theta)`` (a non-separable Hamiltonian) it
-  is implicit; the frames are short and a controller acts every frame, so RK4's accuracy per
-  evaluation wins. 4 steps per 60 Hz frame keep the reactions within 0.002 % RMS of a 32-step
-  solution at 2 rev/s; the error grows as (w h)^4. At the frame instant the acceleration and every
-  force come from the closed form (:func:`~vsensor_env.dynamics.forward_dynamics`), so the
-  reported state satisfies the inverse dynamics with the applied torque exactly.
+  ``substeps`` equal steps per frame: explicit, 4 evaluations per step, global error O(h^4), and
+  the energy of a free linkage drifts at least as fast down (h^4 to h^5 measured, see
+  ``tests/test_analytic.py``). A symplectic scheme would bound the energy error for ever, but with
+  ``M(theta)`` (a non-separable Hamiltonian) it is implicit, or explicit and of order 1 like
+  pymunk's; frames are short and a controller acts every frame, so accuracy per evaluation wins.
+  With 4 steps per 60 Hz frame the reactions under PD control are within 0.0016 % RMS of a
+  32-step solution at 2 rev/s, 0.02 % at 4 rev/s and 0.1 % at 6 rev/s (the error grows as
+  ``(w h)^4``; raise ``substeps`` for faster cranks: 8 give 0.01 % at 6 rev/s). At the frame
+  instant the acceleration and every force come from the closed form
+  (:func:`~vsensor_env.dynamics.forward_dynamics`), so the reported state satisfies the inverse
+  dynamics with the applied torque exactly.
+
+  pymunk in torque mode converges to this trajectory at first order in its substep (symplectic
+  Euler): under the same PD loop at 2 rev/s its reactions are up to 1.3 % RMS off (worst
+  component) at its default 20 substeps, 0.08 % at 320, and the Richardson extrapolation of 160
+  and 320 substeps is within 0.003 % (``vsensor bench analytic``). pymunk's 0.08 % figure is the consistency of its
+  reactions with its own crank state, not the accuracy of the trajectory.
 
 Inside the RK4 stages ``1/M``, ``C/M`` and ``G/M`` are read from a per-mechanism table of
 :data:`TABLE_SIZE` angles over a revolution, sampled from ``crank_equation`` and interpolated
-linearly (relative error about 2e-8, a thousand times below the scheme's error at 4 steps): a
-stage then costs a few array operations instead of a closed-form pass (8 times faster at
-N = 1024). The table only steers the integration; what is reported is the closed form.
+linearly (relative error below 4e-7; the reactions under PD control move by 2e-5 % RMS, a
+hundred times below the scheme's error at 4 steps). A stage then costs about ten array operations
+instead of a closed-form pass: a torque step at N = 1024 takes 0.8 ms instead of 5 ms. 2^14
+angles (0.8 MB) stay in a core's L2 cache; 2^16 were 35 % slower for a 20 times smaller error
+that nothing needs. The table only steers the integration; what is reported is the closed form.
 
 Which backend where. :class:`~vsensor_env.simulation.FourBarSimulation` (pymunk) stays the single
 env's default: it is an independent multibody model, the check that the closed form and the
