@@ -222,7 +222,7 @@ def test_energy_is_conserved_to_the_schemes_order():
 # ---------------------------------------------------------------------- batch == single runs
 @pytest.mark.parametrize("control", ["speed", "torque"])
 def test_batch_equals_single_runs_exactly(control):
-    n, frames = 5, 40
+    n, frames = 19, 30  # two full 8-wide SIMD vectors and a tail: no lane-dependent rounding
     rng = np.random.default_rng(7)
     angles, speeds = rng.uniform(-3, 3, n), rng.uniform(2, 20, n)
     if control == "speed":
