@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from vsensor_env.benchmarks.analytic import reaction_errors, run_pd, run_speed_commands
-from vsensor_env.dynamics import (
+from vsensor_env.physics.analytic import (
+    TABLE_SIZE,
+    AnalyticBatch,
+    AnalyticSimulation,
+    BatchState,
+    _crank_table,
+)
+from vsensor_env.physics.dynamics import (
     _ideal_arms,
     _loop,
     crank_equation,
@@ -16,16 +23,9 @@ from vsensor_env.dynamics import (
     lever_arms_from_kinematics,
     mechanical_energy,
 )
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import MultiSine, Steps
-from vsensor_env.physics.analytic import (
-    TABLE_SIZE,
-    AnalyticBatch,
-    AnalyticSimulation,
-    BatchState,
-    _crank_table,
-)
-from vsensor_env.simulation import (
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import MultiSine, Steps
+from vsensor_env.physics.simulation import (
     FourBarSimulation,
     FrameState,
     SimulationUsageError,

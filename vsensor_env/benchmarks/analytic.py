@@ -38,7 +38,7 @@ SIZES = (1, 64, 1024, 4096)
 
 def run_speed_commands(sim, law, frames: int) -> dict[str, np.ndarray]:
     """Drive ``sim`` (either backend) with ``law``'s speed at each next frame instant."""
-    from vsensor_env.simulation import states_to_arrays
+    from vsensor_env.physics.simulation import states_to_arrays
 
     states = [sim.reset(0.0, law.speed(0.0), law.acceleration(0.0))]
     fr = sim.frame_rate
@@ -49,8 +49,8 @@ def run_speed_commands(sim, law, frames: int) -> dict[str, np.ndarray]:
 def run_pd(sim, seconds: float, speed: float = 4 * math.pi) -> dict[str, np.ndarray]:
     """PD control of ``sim``'s crank angle about a ramp at ``speed`` [rad/s], plus gravity
     compensation: the torque-mode loop of ``vsensor bench physics``, for either backend."""
-    from vsensor_env.dynamics import inverse_dynamics
-    from vsensor_env.simulation import states_to_arrays
+    from vsensor_env.physics.dynamics import inverse_dynamics
+    from vsensor_env.physics.simulation import states_to_arrays
 
     mech, fr = sim.mechanism, sim.frame_rate
     state = sim.reset(0.3, speed, 0.0)
@@ -88,9 +88,9 @@ def _print_errors(name: str, fig: dict, target: float | None = None) -> bool:
 
 
 def _speed_fidelity(seconds: float, seed: int) -> dict[str, Any]:
-    from vsensor_env.motion import MultiSine, Steps
     from vsensor_env.physics.analytic import AnalyticSimulation
-    from vsensor_env.simulation import FourBarSimulation
+    from vsensor_env.physics.motion import MultiSine, Steps
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     out = {}
     for name, law in (("multisine", MultiSine.random(seed)), ("steps", Steps())):
@@ -107,7 +107,7 @@ def _speed_fidelity(seconds: float, seed: int) -> dict[str, Any]:
 
 def _torque_fidelity(seconds: float) -> dict[str, Any]:
     from vsensor_env.physics.analytic import AnalyticSimulation
-    from vsensor_env.simulation import FourBarSimulation
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     ana = run_pd(AnalyticSimulation(control="torque"), seconds)["reactions"][1:]
     pym = {
@@ -154,7 +154,7 @@ def _throughput(control: str, n: int, frames: int, repeats: int) -> dict[str, fl
 
 def _pymunk_reference(frames: int, repeats: int) -> dict[str, float]:
     """One pymunk env's step_speed and step_torque, for scale (frames/s, CPU time)."""
-    from vsensor_env.simulation import FourBarSimulation
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     out = {}
     for control in ("speed", "torque"):

@@ -2,20 +2,20 @@
 
 Model. The four-bar has one degree of freedom, the crank angle ``theta``. Everything at a frame
 instant follows from the crank state ``(theta, w, alpha)`` through the closed form of
-:mod:`vsensor_env.dynamics`: joint positions from the loop closure, link velocities and
+:mod:`~vsensor_env.physics.dynamics`: joint positions from the loop closure, link velocities and
 accelerations from its derivatives, the nine Newton-Euler unknowns (ground reactions, joint forces,
 driving torque) by elimination. There are no joints to drift apart: the loop closure error is zero
 by construction.
 
 * ``control="speed"``: the crank is kinematic and follows the command exactly as
-  :meth:`FourBarSimulation.step_speed <vsensor_env.simulation.FourBarSimulation.step_speed>` makes
+  :meth:`FourBarSimulation.step_speed <vsensor_env.physics.simulation.FourBarSimulation.step_speed>` makes
   it: the speed ramps linearly from its current value to the target over the frame, the angle is
   the ramp's exact integral ``theta + T (w_0 + w_1) / 2``, and the reported acceleration is the
   ramp's slope ``(w_1 - w_0) / T`` (the left limit at the frame instant). The reactions are
-  :func:`~vsensor_env.dynamics.inverse_dynamics` at that state. No time stepping happens, so the
+  ``dynamics.inverse_dynamics`` at that state. No time stepping happens, so the
   result is exact to rounding; pymunk's substeps approximate the same thing.
 * ``control="torque"``: the crank obeys ``M(theta) alpha + C(theta) w^2 + G(theta) = tau``
-  (:func:`~vsensor_env.dynamics.crank_equation`: the inverse dynamics is linear in ``alpha`` and in
+  (``dynamics.crank_equation``: the inverse dynamics is linear in ``alpha`` and in
   ``w^2`` at a fixed angle, so ``M`` is the torque per unit acceleration, ``G`` the torque at rest
   and ``C`` the torque per unit squared speed, without a formula of their own). The torque is
   constant over the frame. ``(theta, w)`` is integrated by classical Runge-Kutta (RK4) with
@@ -28,14 +28,15 @@ by construction.
   32-step solution at 2 rev/s, 0.02 % at 4 rev/s and 0.1 % at 6 rev/s (the error grows as
   ``(w h)^4``; raise ``substeps`` for faster cranks: 8 give 0.01 % at 6 rev/s). At the frame
   instant the acceleration and every force come from the closed form
-  (:func:`~vsensor_env.dynamics.forward_dynamics`), so the reported state satisfies the inverse
+  (``dynamics.forward_dynamics``), so the reported state satisfies the inverse
   dynamics with the applied torque exactly.
 
   pymunk in torque mode converges to this trajectory at first order in its substep (symplectic
   Euler): under the same PD loop at 2 rev/s its reactions are up to 1.3 % RMS off (worst
   component) at its default 20 substeps, 0.08 % at 320, and the Richardson extrapolation of 160
-  and 320 substeps is within 0.003 % (``vsensor bench analytic``). pymunk's 0.08 % figure is the consistency of its
-  reactions with its own crank state, not the accuracy of the trajectory.
+  and 320 substeps is within 0.003 % (``vsensor bench analytic``). pymunk's 0.08 % figure is
+  the consistency of its reactions with its own crank state, not the accuracy of the
+  trajectory.
 
 Inside the RK4 stages ``1/M``, ``C/M`` and ``G/M`` are read from a per-mechanism table of
 :data:`TABLE_SIZE` angles over a revolution, sampled from ``crank_equation`` and interpolated
@@ -45,7 +46,7 @@ instead of a closed-form pass: a torque step at N = 1024 takes 0.8 ms instead of
 angles (0.8 MB) stay in a core's L2 cache; 2^16 were 35 % slower for a 20 times smaller error
 that nothing needs. The table only steers the integration; what is reported is the closed form.
 
-Which backend where. :class:`~vsensor_env.simulation.FourBarSimulation` (pymunk) stays the single
+Which backend where. :class:`~vsensor_env.physics.simulation.FourBarSimulation` (pymunk) stays the single
 env's default: it is an independent multibody model, the check that the closed form and the
 sensors built on it are right. This module is exact for the kinematic crank and is the fast path
 for vector envs and dataset generation: :class:`AnalyticBatch` steps N linkages per numpy call,
@@ -61,10 +62,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from vsensor_env.dynamics import crank_equation, forward_dynamics, inverse_dynamics
-from vsensor_env.mechanism import FourBarMechanism
-from vsensor_env.motion import MotionLaw
-from vsensor_env.simulation import (
+from vsensor_env.physics.dynamics import crank_equation, forward_dynamics, inverse_dynamics
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import MotionLaw
+from vsensor_env.physics.simulation import (
     CONTROLS,
     DEFAULT_SUBSTEPS,
     FrameState,
@@ -166,7 +167,7 @@ class AnalyticBatch:
             ``"torque"`` (motor torque on the crank).
 
     :meth:`reset` must come first; stepping before it, or with the other control mode's method,
-    raises :class:`~vsensor_env.simulation.SimulationUsageError`. Commands are arrays of shape
+    raises :class:`~vsensor_env.physics.simulation.SimulationUsageError`. Commands are arrays of shape
     (N,) (a scalar applies to all); non-finite values and other shapes raise ``ValueError``.
     """
 
@@ -391,7 +392,7 @@ def _fields(state: BatchState) -> tuple:
 
 
 class AnalyticSimulation:
-    """One analytic linkage behind :class:`~vsensor_env.simulation.FourBarSimulation`'s interface.
+    """One analytic linkage behind :class:`~vsensor_env.physics.simulation.FourBarSimulation`'s interface.
 
     A batch of one (:class:`AnalyticBatch`), so a single env on this backend equals env ``i`` of a
     vector env bit for bit. ``substeps``: RK4 steps per frame in torque control (default
