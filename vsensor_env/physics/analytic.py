@@ -8,7 +8,7 @@ driving torque) by elimination. There are no joints to drift apart: the loop clo
 by construction.
 
 * ``control="speed"``: the crank is kinematic and follows the command exactly as
-  :meth:`FourBarSimulation.step_speed <vsensor_env.physics.simulation.FourBarSimulation.step_speed>` makes
+  ``FourBarSimulation.step_speed`` makes
   it: the speed ramps linearly from its current value to the target over the frame, the angle is
   the ramp's exact integral ``theta + T (w_0 + w_1) / 2``, and the reported acceleration is the
   ramp's slope ``(w_1 - w_0) / T`` (the left limit at the frame instant). The reactions are
@@ -46,7 +46,7 @@ instead of a closed-form pass: a torque step at N = 1024 takes 0.8 ms instead of
 angles (0.8 MB) stay in a core's L2 cache; 2^16 were 35 % slower for a 20 times smaller error
 that nothing needs. The table only steers the integration; what is reported is the closed form.
 
-Which backend where. :class:`~vsensor_env.physics.simulation.FourBarSimulation` (pymunk) stays the single
+Which backend where. ``FourBarSimulation`` (pymunk) stays the single
 env's default: it is an independent multibody model, the check that the closed form and the
 sensors built on it are right. This module is exact for the kinematic crank and is the fast path
 for vector envs and dataset generation: :class:`AnalyticBatch` steps N linkages per numpy call,
@@ -167,7 +167,7 @@ class AnalyticBatch:
             ``"torque"`` (motor torque on the crank).
 
     :meth:`reset` must come first; stepping before it, or with the other control mode's method,
-    raises :class:`~vsensor_env.physics.simulation.SimulationUsageError`. Commands are arrays of shape
+    raises ``SimulationUsageError``. Commands are arrays of shape
     (N,) (a scalar applies to all); non-finite values and other shapes raise ``ValueError``.
     """
 
@@ -392,7 +392,7 @@ def _fields(state: BatchState) -> tuple:
 
 
 class AnalyticSimulation:
-    """One analytic linkage behind :class:`~vsensor_env.physics.simulation.FourBarSimulation`'s interface.
+    """One analytic linkage behind ``FourBarSimulation``'s interface.
 
     A batch of one (:class:`AnalyticBatch`), so a single env on this backend equals env ``i`` of a
     vector env bit for bit. ``substeps``: RK4 steps per frame in torque control (default
