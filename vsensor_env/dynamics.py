@@ -18,6 +18,7 @@ floats and on numpy arrays of any shape, so the simulation reuses the same code 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,84 +72,148 @@ class InverseDynamics:
     torque: np.ndarray
 
 
+#: Elementary functions for one crank state given as Python floats (fast, no numpy overhead)
+#: and for arrays; :func:`_link_terms` runs the same formulas on either.
+_SCALAR_FNS = (math.cos, math.sin, math.sqrt, math.hypot, math.atan2, max)
+_ARRAY_FNS = (np.cos, np.sin, np.sqrt, np.hypot, np.arctan2, np.maximum)
+_SCALAR_TYPES = (float, int, np.float64)
+
+
+def _crank_inputs(crank_angle, crank_speed, crank_acceleration):
+    """``(th, w, al, fns)``: floats and the scalar functions, or broadcast arrays and numpy's."""
+    values = (crank_angle, crank_speed, crank_acceleration)
+    if all(type(v) in _SCALAR_TYPES for v in values):
+        th, w, al = float(crank_angle), float(crank_speed), float(crank_acceleration)
+        if not (math.isfinite(th) and math.isfinite(w) and math.isfinite(al)):
+            raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+        return th, w, al, _SCALAR_FNS
+    th, w, al = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in values))
+    if not (np.all(np.isfinite(th)) and np.all(np.isfinite(w)) and np.all(np.isfinite(al))):
+        raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+    return th, w, al, _ARRAY_FNS
+
+
+def _joint_positions(m: FourBarMechanism, th, fns):
+    """P1, P2 [m] and the coupler and rocker angles [rad] (floats or arrays)."""
+    cos, sin, sqrt, hypot, atan2, maximum = fns
+    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+    bx, by = m.pivot_b
+    ct, st = cos(th), sin(th)
+    p1x, p1y = a * ct, a * st
+    dx, dy = bx - p1x, by - p1y
+    dist = hypot(dx, dy)
+    ex, ey = dx / dist, dy / dist
+    s = (c * c - r * r + dist * dist) / (2.0 * dist)
+    h = sqrt(maximum(c * c - s * s, 0.0))
+    p2x = p1x + s * ex - m.branch * h * ey
+    p2y = p1y + s * ey + m.branch * h * ex
+    phi2 = atan2(p2y - p1y, p2x - p1x)
+    phi3 = atan2(p2y - by, p2x - bx)
+    return ct, st, p1x, p1y, p2x, p2y, phi2, phi3
+
+
+def _link_rates(m: FourBarMechanism, th, w, phi2, phi3, fns):
+    """Coupler and rocker angular speeds [rad/s] for crank speed ``w``, by loop closure."""
+    sin = fns[1]
+    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+    # Loop closure a e^{i th} + c e^{i phi2} - r e^{i phi3} = B, differentiated once.
+    s32 = sin(phi3 - phi2)
+    w2 = a * w * sin(th - phi3) / (c * s32)
+    w3 = a * w * sin(th - phi2) / (r * s32)
+    return w2, w3
+
+
+def _link_terms(m: FourBarMechanism, th, w, al, fns) -> tuple:
+    """Every kinematic quantity as separate components (floats or arrays), in the order
+    unpacked by :func:`kinematics` and :func:`inverse_dynamics`."""
+    cos, sin = fns[0], fns[1]
+    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
+    bx, by = m.pivot_b
+    ct, st, p1x, p1y, p2x, p2y, phi2, phi3 = _joint_positions(m, th, fns)
+    w2, w3 = _link_rates(m, th, w, phi2, phi3, fns)
+    # The loop closure differentiated twice: c al2 e^{i phi2} - r al3 e^{i phi3} = q, with q
+    # below (the terms that do not involve al2, al3 moved right).
+    c2, s2, c3, s3 = cos(phi2), sin(phi2), cos(phi3), sin(phi3)
+    rx = a * w * w * ct + c * w2 * w2 * c2 - r * w3 * w3 * c3 + a * al * st
+    ry = a * w * w * st + c * w2 * w2 * s2 - r * w3 * w3 * s3 - a * al * ct
+    qx, qy = ry, -rx
+    # Im(q e^{-i phi3}) = qy c3 - qx s3 ; Im(q e^{-i phi2}) = qy c2 - qx s2
+    s23 = sin(phi2 - phi3)
+    al2 = (qy * c3 - qx * s3) / (c * s23)
+    al3 = (qy * c2 - qx * s2) / (r * s23)
+
+    f1, f2, f3 = m.com_fractions
+    # Centres of mass and their velocities/accelerations (rigid-body formulas).
+    com = (f1 * p1x, f1 * p1y, p1x + f2 * c * c2, p1y + f2 * c * s2, bx + f3 * r * c3,
+           by + f3 * r * s3)  # fmt: skip
+    v1x, v1y = -a * w * st, a * w * ct
+    a1x, a1y = -a * al * st - a * w * w * ct, a * al * ct - a * w * w * st
+    vel = (f1 * v1x, f1 * v1y, v1x + f2 * c * (-w2 * s2), v1y + f2 * c * (w2 * c2),
+           f3 * r * (-w3 * s3), f3 * r * (w3 * c3))  # fmt: skip
+    acc = (
+        f1 * a1x,
+        f1 * a1y,
+        a1x + f2 * c * (-al2 * s2 - w2 * w2 * c2),
+        a1y + f2 * c * (al2 * c2 - w2 * w2 * s2),
+        f3 * r * (-al3 * s3 - w3 * w3 * c3),
+        f3 * r * (al3 * c3 - w3 * w3 * s3),
+    )
+    return p1x, p1y, p2x, p2y, phi2, w2, al2, phi3, w3, al3, com, vel, acc
+
+
+def _pairs(values: tuple, scalar: bool) -> np.ndarray:
+    """Components ``(x0, y0, x1, y1, ...)`` -> array (..., n, 2)."""
+    if scalar:
+        return np.array(values).reshape(-1, 2)
+    return np.stack([np.stack(values[i : i + 2], -1) for i in range(0, len(values), 2)], -2)
+
+
 def kinematics(
     mechanism: FourBarMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
 ) -> Kinematics:
     """Positions, velocities and accelerations of every link from the crank state.
 
     Arguments broadcast against each other; angles in rad from +x (counter-clockwise positive),
-    speed in rad/s, acceleration in rad/s^2.
+    speed in rad/s, acceleration in rad/s^2. Python floats take a fast path (no numpy
+    overhead) through the same formulas; its fields are 0-d numpy scalars and small arrays.
     """
-    th, w, al = np.broadcast_arrays(
-        np.asarray(crank_angle, dtype=float),
-        np.asarray(crank_speed, dtype=float),
-        np.asarray(crank_acceleration, dtype=float),
+    th, w, al, fns = _crank_inputs(crank_angle, crank_speed, crank_acceleration)
+    p1x, p1y, p2x, p2y, phi2, w2, al2, phi3, w3, al3, com, vel, acc = _link_terms(
+        mechanism, th, w, al, fns
     )
-    if not (np.all(np.isfinite(th)) and np.all(np.isfinite(w)) and np.all(np.isfinite(al))):
-        raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
-    m = mechanism
-    a, c, r = m.crank_length, m.coupler_length, m.rocker_length
-    bx, by = m.pivot_b
-    ct, st = np.cos(th), np.sin(th)
-    p1x, p1y = a * ct, a * st
-    dx, dy = bx - p1x, by - p1y
-    dist = np.hypot(dx, dy)
-    ex, ey = dx / dist, dy / dist
-    s = (c * c - r * r + dist * dist) / (2.0 * dist)
-    h = np.sqrt(np.maximum(c * c - s * s, 0.0))
-    p2x = p1x + s * ex - m.branch * h * ey
-    p2y = p1y + s * ey + m.branch * h * ex
-    phi2 = np.arctan2(p2y - p1y, p2x - p1x)
-    phi3 = np.arctan2(p2y - by, p2x - bx)
-
-    # Loop closure a e^{i th} + c e^{i phi2} - r e^{i phi3} = B, differentiated once and twice.
-    s32 = np.sin(phi3 - phi2)
-    w2 = a * w * np.sin(th - phi3) / (c * s32)
-    w3 = a * w * np.sin(th - phi2) / (r * s32)
-    # c al2 e^{i phi2} - r al3 e^{i phi3} = q, with q below (from the second derivative).
-    c2, s2, c3, s3 = np.cos(phi2), np.sin(phi2), np.cos(phi3), np.sin(phi3)
-    rx = a * w * w * ct + c * w2 * w2 * c2 - r * w3 * w3 * c3 + a * al * st
-    ry = a * w * w * st + c * w2 * w2 * s2 - r * w3 * w3 * s3 - a * al * ct
-    # q = -i (R) where R = i(...) terms moved right; expanded: q = (Ry, -Rx) with R as below.
-    qx, qy = ry, -rx
-    # Im(q e^{-i phi3}) = qy c3 - qx s3 ; Im(q e^{-i phi2}) = qy c2 - qx s2
-    al2 = (qy * c3 - qx * s3) / (c * np.sin(phi2 - phi3))
-    al3 = (qy * c2 - qx * s2) / (r * np.sin(phi2 - phi3))
-
-    f1, f2, f3 = m.com_fractions
-    # Centres of mass and their velocities/accelerations (rigid-body formulas).
-    com_pos = np.stack(
-        [
-            np.stack([f1 * p1x, f1 * p1y], -1),
-            np.stack([p1x + f2 * c * c2, p1y + f2 * c * s2], -1),
-            np.stack([bx + f3 * r * c3, by + f3 * r * s3], -1),
-        ],
-        -2,
-    )
-    v1 = np.stack([-a * w * st, a * w * ct], -1)
-    a1 = np.stack([-a * al * st - a * w * w * ct, a * al * ct - a * w * w * st], -1)
-    v2 = v1 + f2 * c * np.stack([-w2 * s2, w2 * c2], -1)
-    acc2 = a1 + f2 * c * np.stack([-al2 * s2 - w2 * w2 * c2, al2 * c2 - w2 * w2 * s2], -1)
-    v3 = f3 * r * np.stack([-w3 * s3, w3 * c3], -1)
-    acc3 = f3 * r * np.stack([-al3 * s3 - w3 * w3 * c3, al3 * c3 - w3 * w3 * s3], -1)
-    com_vel = np.stack([f1 * v1, v2, v3], -2)
-    com_acc = np.stack([f1 * a1, acc2, acc3], -2)
+    scalar = fns is _SCALAR_FNS
+    cast = np.float64 if scalar else np.asarray
+    p = _pairs((p1x, p1y, p2x, p2y), scalar)
     return Kinematics(
-        crank_angle=th,
-        crank_speed=w,
-        crank_acceleration=al,
-        p1=np.stack([p1x, p1y], -1),
-        p2=np.stack([p2x, p2y], -1),
-        coupler_angle=phi2,
-        coupler_speed=w2,
-        coupler_acceleration=al2,
-        rocker_angle=phi3,
-        rocker_speed=w3,
-        rocker_acceleration=al3,
-        com_pos=com_pos,
-        com_vel=com_vel,
-        com_acc=com_acc,
+        crank_angle=cast(th),
+        crank_speed=cast(w),
+        crank_acceleration=cast(al),
+        p1=p[..., 0, :],
+        p2=p[..., 1, :],
+        coupler_angle=cast(phi2),
+        coupler_speed=cast(w2),
+        coupler_acceleration=cast(al2),
+        rocker_angle=cast(phi3),
+        rocker_speed=cast(w3),
+        rocker_acceleration=cast(al3),
+        com_pos=_pairs(com, scalar),
+        com_vel=_pairs(vel, scalar),
+        com_acc=_pairs(acc, scalar),
     )
+
+
+def joint_path(mechanism: FourBarMechanism, crank_angle) -> tuple:
+    """P1 and P2 [m] and their derivatives with respect to the crank angle [m/rad].
+
+    Returns the components ``(p1x, p1y, p2x, p2y, dp1x, dp1y, dp2x, dp2y)``: floats for a float
+    angle (the fast path, for per-frame state estimators), arrays of its shape otherwise.
+    """
+    th, _, _, fns = _crank_inputs(crank_angle, 0.0, 0.0)
+    _, _, p1x, p1y, p2x, p2y, phi2, phi3 = _joint_positions(mechanism, th, fns)
+    _, w3 = _link_rates(mechanism, th, 1.0, phi2, phi3, fns)
+    r = mechanism.rocker_length
+    # P1 turns about A with the crank, P2 about B with the rocker (w3 per unit crank speed).
+    return p1x, p1y, p2x, p2y, -p1y, p1x, -r * w3 * fns[1](phi3), r * w3 * fns[0](phi3)
 
 
 def solve_newton_euler(mechanism: FourBarMechanism, lever_arms, com_acc, angular_acc):
@@ -243,20 +308,27 @@ def newton_euler_matrix(mechanism: FourBarMechanism, lever_arms, com_acc, angula
     return M, b
 
 
-def lever_arms_from_kinematics(kin: Kinematics, mechanism: FourBarMechanism) -> dict:
-    """Lever arms (joint minus centre of mass) of the ideal, closed linkage."""
+def _lever_arms(mechanism: FourBarMechanism, p1x, p1y, p2x, p2y, com) -> dict:
+    """Joint minus centre of mass for each body's joints (floats or arrays); ``com`` as
+    ``(x1, y1, x2, y2, x3, y3)``."""
     ax_, ay_ = mechanism.pivot_a
     bx, by = mechanism.pivot_b
-    c = kin.com_pos
-    p1, p2 = kin.p1, kin.p2
+    c1x, c1y, c2x, c2y, c3x, c3y = com
     return {
-        "crank_a": (ax_ - c[..., 0, 0], ay_ - c[..., 0, 1]),
-        "crank_p1": (p1[..., 0] - c[..., 0, 0], p1[..., 1] - c[..., 0, 1]),
-        "coupler_p1": (p1[..., 0] - c[..., 1, 0], p1[..., 1] - c[..., 1, 1]),
-        "coupler_p2": (p2[..., 0] - c[..., 1, 0], p2[..., 1] - c[..., 1, 1]),
-        "rocker_p2": (p2[..., 0] - c[..., 2, 0], p2[..., 1] - c[..., 2, 1]),
-        "rocker_b": (bx - c[..., 2, 0], by - c[..., 2, 1]),
+        "crank_a": (ax_ - c1x, ay_ - c1y),
+        "crank_p1": (p1x - c1x, p1y - c1y),
+        "coupler_p1": (p1x - c2x, p1y - c2y),
+        "coupler_p2": (p2x - c2x, p2y - c2y),
+        "rocker_p2": (p2x - c3x, p2y - c3y),
+        "rocker_b": (bx - c3x, by - c3y),
     }
+
+
+def lever_arms_from_kinematics(kin: Kinematics, mechanism: FourBarMechanism) -> dict:
+    """Lever arms (joint minus centre of mass) of the ideal, closed linkage."""
+    c, p1, p2 = kin.com_pos, kin.p1, kin.p2
+    com = (c[..., 0, 0], c[..., 0, 1], c[..., 1, 0], c[..., 1, 1], c[..., 2, 0], c[..., 2, 1])
+    return _lever_arms(mechanism, p1[..., 0], p1[..., 1], p2[..., 0], p2[..., 1], com)
 
 
 def inverse_dynamics(
@@ -265,21 +337,22 @@ def inverse_dynamics(
     """Ground reactions, inner joint forces and driving torque for a crank state.
 
     Vectorised: the arguments broadcast, and every output gains a trailing axis of size 4
-    (reactions) or 2 (joint forces).
+    (reactions) or 2 (joint forces). Python floats take a fast path (no numpy overhead until
+    the outputs are packed), through the same formulas.
     """
-    kin = kinematics(mechanism, crank_angle, crank_speed, crank_acceleration)
-    arms = lever_arms_from_kinematics(kin, mechanism)
-    acc = kin.com_acc
+    th, w, al, fns = _crank_inputs(crank_angle, crank_speed, crank_acceleration)
+    p1x, p1y, p2x, p2y, _, _, al2, _, _, al3, com, _, acc = _link_terms(mechanism, th, w, al, fns)
+    arms = _lever_arms(mechanism, p1x, p1y, p2x, p2y, com)
     fa, f12, f23, fb, tau = solve_newton_euler(
-        mechanism,
-        arms,
-        (
-            (acc[..., 0, 0], acc[..., 0, 1]),
-            (acc[..., 1, 0], acc[..., 1, 1]),
-            (acc[..., 2, 0], acc[..., 2, 1]),
-        ),
-        (kin.crank_acceleration, kin.coupler_acceleration, kin.rocker_acceleration),
+        mechanism, arms, ((acc[0], acc[1]), (acc[2], acc[3]), (acc[4], acc[5])), (al, al2, al3)
     )
+    if fns is _SCALAR_FNS:
+        return InverseDynamics(
+            reactions=np.array((fa[0], fa[1], fb[0], fb[1])),
+            joint_p1=np.array(f12),
+            joint_p2=np.array(f23),
+            torque=np.float64(tau),
+        )
     return InverseDynamics(
         reactions=np.stack([fa[0], fa[1], fb[0], fb[1]], -1),
         joint_p1=np.stack(f12, -1),
