@@ -81,13 +81,21 @@ _SCALAR_TYPES = (float, int, np.float64)
 
 def _crank_inputs(crank_angle, crank_speed, crank_acceleration):
     """``(th, w, al, fns)``: floats and the scalar functions, or broadcast arrays and numpy's."""
-    values = (crank_angle, crank_speed, crank_acceleration)
-    if all(type(v) in _SCALAR_TYPES for v in values):
+    types = _SCALAR_TYPES
+    if (
+        type(crank_angle) in types
+        and type(crank_speed) in types
+        and type(crank_acceleration) in types
+    ):
         th, w, al = float(crank_angle), float(crank_speed), float(crank_acceleration)
         if not (math.isfinite(th) and math.isfinite(w) and math.isfinite(al)):
             raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
         return th, w, al, _SCALAR_FNS
-    th, w, al = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in values))
+    th, w, al = np.broadcast_arrays(
+        np.asarray(crank_angle, dtype=float),
+        np.asarray(crank_speed, dtype=float),
+        np.asarray(crank_acceleration, dtype=float),
+    )
     if not (np.all(np.isfinite(th)) and np.all(np.isfinite(w)) and np.all(np.isfinite(al))):
         raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
     return th, w, al, _ARRAY_FNS
@@ -331,6 +339,17 @@ def lever_arms_from_kinematics(kin: Kinematics, mechanism: FourBarMechanism) -> 
     return _lever_arms(mechanism, p1[..., 0], p1[..., 1], p2[..., 0], p2[..., 1], com)
 
 
+def _newton_euler_terms(mechanism: FourBarMechanism, crank_angle, crank_speed, crank_acceleration):
+    """``(F_A, F_12, F_23, F_B, tau, scalar)`` for a crank state: floats or arrays."""
+    th, w, al, fns = _crank_inputs(crank_angle, crank_speed, crank_acceleration)
+    p1x, p1y, p2x, p2y, _, _, al2, _, _, al3, com, _, acc = _link_terms(mechanism, th, w, al, fns)
+    arms = _lever_arms(mechanism, p1x, p1y, p2x, p2y, com)
+    out = solve_newton_euler(
+        mechanism, arms, ((acc[0], acc[1]), (acc[2], acc[3]), (acc[4], acc[5])), (al, al2, al3)
+    )
+    return (*out, fns is _SCALAR_FNS)
+
+
 def inverse_dynamics(
     mechanism: FourBarMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
 ) -> InverseDynamics:
@@ -340,13 +359,10 @@ def inverse_dynamics(
     (reactions) or 2 (joint forces). Python floats take a fast path (no numpy overhead until
     the outputs are packed), through the same formulas.
     """
-    th, w, al, fns = _crank_inputs(crank_angle, crank_speed, crank_acceleration)
-    p1x, p1y, p2x, p2y, _, _, al2, _, _, al3, com, _, acc = _link_terms(mechanism, th, w, al, fns)
-    arms = _lever_arms(mechanism, p1x, p1y, p2x, p2y, com)
-    fa, f12, f23, fb, tau = solve_newton_euler(
-        mechanism, arms, ((acc[0], acc[1]), (acc[2], acc[3]), (acc[4], acc[5])), (al, al2, al3)
+    fa, f12, f23, fb, tau, scalar = _newton_euler_terms(
+        mechanism, crank_angle, crank_speed, crank_acceleration
     )
-    if fns is _SCALAR_FNS:
+    if scalar:
         return InverseDynamics(
             reactions=np.array((fa[0], fa[1], fb[0], fb[1])),
             joint_p1=np.array(f12),
@@ -359,6 +375,18 @@ def inverse_dynamics(
         joint_p2=np.stack(f23, -1),
         torque=np.asarray(tau),
     )
+
+
+def ground_reactions(
+    mechanism: FourBarMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
+) -> tuple:
+    """``(F_xA, F_yA, F_xB, F_yB)`` [N] as separate components: floats for a float state (the
+    lean per-frame path of state estimators, without packing arrays), arrays otherwise.
+    Equal to ``inverse_dynamics(...).reactions`` column by column."""
+    fa, _, _, fb, _, _ = _newton_euler_terms(
+        mechanism, crank_angle, crank_speed, crank_acceleration
+    )
+    return fa[0], fa[1], fb[0], fb[1]
 
 
 def mechanical_energy(mechanism: FourBarMechanism, kin: Kinematics) -> np.ndarray:

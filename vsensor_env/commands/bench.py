@@ -17,6 +17,7 @@ TARGETS: dict[str, str] = {
     "zoo": "vsensor_env.benchmarks.zoo",
     "video": "vsensor_env.benchmarks.video",
     "rl": "vsensor_env.benchmarks.rl",
+    "sensors": "vsensor_env.benchmarks.sensors",
 }
 
 

@@ -1,0 +1,241 @@
+"""The Kalman state-estimation sensor and the fast scalar path of the dynamics it relies on."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from vsensor_env.dynamics import ground_reactions, inverse_dynamics, joint_path, kinematics
+from vsensor_env.evaluation import force_metrics
+from vsensor_env.mechanism import FourBarMechanism
+from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator, force_std
+
+MECH = FourBarMechanism()
+OTHER = FourBarMechanism(
+    crank_length=0.07,
+    coupler_length=0.32,
+    rocker_length=0.22,
+    masses=(0.3, 0.9, 0.6),
+    inertias=(2e-4, 8e-3, 4e-3),
+    com_fractions=(0.3, 0.6, 0.45),
+    gravity=(1.5, -9.7),
+    branch=-1,
+)
+FS = 60.0
+SIGMA_MM = 1.5  # centroid noise per marker coordinate
+
+
+def _points(mech, theta, rng, sigma_mm=SIGMA_MM):
+    """Noisy [x1, y1, x2, y2] mm of P1, P2 relative to P0, each marker with its own noise."""
+    p1x, p1y, p2x, p2y, *_ = joint_path(mech, np.asarray(theta, dtype=float))
+    clean = 1000.0 * np.stack([p1x, p1y, p2x, p2y], axis=1)
+    n0, n1, n2 = rng.normal(0.0, sigma_mm, size=(3, len(theta), 2))
+    return clean + np.concatenate([n1 - n0, n2 - n0], axis=1)
+
+
+def _smooth_motion(n, fs=FS):
+    """A crank speeding up and down (rad, rad/s, rad/s^2), 6-20 rad/s."""
+    t = np.arange(n) / fs
+    om = 2 * np.pi * 0.4
+    speed = 13.0 + 7.0 * np.sin(om * t)
+    angle = 0.3 + 13.0 * t + 7.0 / om * (1.0 - np.cos(om * t))
+    return angle, speed, 7.0 * om * np.cos(om * t)
+
+
+def _one_mode(q):
+    return [{"kind": "accelerating", "q": q, "sojourn_s": 1.0}]
+
+
+# --------------------------------------------------------------------- fast scalar dynamics
+@pytest.mark.parametrize("mech", [MECH, OTHER], ids=["default", "other"])
+def test_scalar_dynamics_path_equals_array_path(mech):
+    rng = np.random.default_rng(0)
+    th, w, al = rng.uniform(-7, 7, 50), rng.uniform(-25, 25, 50), rng.uniform(-40, 40, 50)
+    kin, dyn = kinematics(mech, th, w, al), inverse_dynamics(mech, th, w, al)
+    path = joint_path(mech, th)
+    for k in range(0, 50, 7):
+        one = (float(th[k]), float(w[k]), float(al[k]))
+        kin1, dyn1 = kinematics(mech, *one), inverse_dynamics(mech, *one)
+        for f in dataclasses.fields(kin1):
+            np.testing.assert_allclose(getattr(kin1, f.name), getattr(kin, f.name)[k], atol=1e-12)
+        for f in dataclasses.fields(dyn1):
+            np.testing.assert_allclose(getattr(dyn1, f.name), getattr(dyn, f.name)[k], atol=1e-12)
+        np.testing.assert_allclose(joint_path(mech, one[0]), [c[k] for c in path], atol=1e-12)
+        np.testing.assert_allclose(ground_reactions(mech, *one), dyn.reactions[k], atol=1e-12)
+    np.testing.assert_array_equal(np.stack(ground_reactions(mech, th, w, al), -1), dyn.reactions)
+    # The per-frame paths stay in floats.
+    assert isinstance(joint_path(mech, 0.5)[0], float)
+    assert isinstance(ground_reactions(mech, 0.5, 1.0, 2.0)[0], float)
+
+
+def test_joint_path_derivatives_match_the_kinematic_velocities():
+    th = np.linspace(-3, 3, 41)
+    _, _, _, _, d1x, d1y, d2x, d2y = joint_path(OTHER, th)
+    h = 1e-6
+    plus, minus = kinematics(OTHER, th + h), kinematics(OTHER, th - h)
+    np.testing.assert_allclose(np.stack([d1x, d1y], 1), (plus.p1 - minus.p1) / (2 * h), atol=1e-8)
+    np.testing.assert_allclose(np.stack([d2x, d2y], 1), (plus.p2 - minus.p2) / (2 * h), atol=1e-8)
+
+
+# --------------------------------------------------------------------- known answers
+def test_constant_speed_reaches_the_steady_state_of_the_linear_model():
+    """P1 only: the reduced angle measurement has a constant variance s / J, J = a^2 / 2 mm^2,
+    so a one-mode filter is a linear time-invariant Kalman filter whose covariance converges to
+    the solution of the discrete algebraic Riccati equation."""
+    n, q, speed = 1500, 50.0, 11.0
+    theta = 0.2 + speed * np.arange(n) / FS
+    pts = _points(MECH, theta, np.random.default_rng(1))
+    pts[:, 2:] = np.nan
+    est = KalmanEstimator(MECH, frame_rate=FS, modes=_one_mode(q))
+    run = est.crank_state_run(pts)
+    noise = run["noise_std_mm"][-1]
+    assert noise == pytest.approx(SIGMA_MM, rel=0.05)  # set from the residuals, not given
+    dt, a_mm = 1.0 / FS, 1000.0 * MECH.crank_length
+    F = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    G = np.array([[dt * dt / 2], [dt], [1.0]])
+    H = np.array([[1.0, 0.0, 0.0]])
+    r = noise**2 / (a_mm**2 / 2.0)
+    prior = scipy.linalg.solve_discrete_are(F.T, H.T, q * dt * (G @ G.T), np.array([[r]]))
+    post = prior - prior @ H.T @ H @ prior / (prior[0, 0] + r)
+    np.testing.assert_allclose(run["cov"][-1], post, rtol=1e-3)
+    err = run["state"][500:] - np.stack([theta, np.full(n, speed), np.zeros(n)], 1)[500:]
+    ratio = np.sqrt(np.mean(err**2, axis=0) / np.diag(post))
+    # The angle error is as predicted; speed and acceleration err less than the random-walk
+    # model allows, because this crank's acceleration does not wander.
+    assert 0.85 < ratio[0] < 1.15 and np.all(ratio[1:] < 1.15), ratio
+
+
+def test_filter_locks_onto_a_noisy_crank_and_beats_finite_differences():
+    n = 900
+    th, w, al = _smooth_motion(n)
+    pts = _points(MECH, th, np.random.default_rng(2))
+    state = KalmanEstimator(MECH, frame_rate=FS).crank_state_run(pts)["state"]
+    raw = np.unwrap(np.arctan2(pts[:, 1], pts[:, 0]))  # P1 alone, frame by frame
+    rms = np.sqrt(np.mean((state[60:] - np.stack([th, w, al], 1)[60:]) ** 2, axis=0))
+    assert rms[0] < 0.6 * np.sqrt(np.mean((raw[60:] - th[60:]) ** 2))
+    assert rms[1] < 0.4 * np.sqrt(np.mean((np.gradient(raw)[60:] * FS - w[60:]) ** 2))
+    assert rms[2] < 0.4 * np.std(al)
+
+
+# --------------------------------------------------------------------- streaming and batch
+def test_batch_equals_streaming_with_lost_markers():
+    n = 400
+    th, _, _ = _smooth_motion(n)
+    pts = _points(MECH, th, np.random.default_rng(3))
+    pts[:3, :2] = np.nan  # no angle to start from yet
+    pts[100:110, 2:] = np.nan
+    pts[150:154] = np.nan
+    est = KalmanEstimator(MECH, frame_rate=FS)
+    forces, std = est.predict_run(pts, return_std=True)
+    est.reset()
+    out = [est.update(row, return_std=True) for row in pts]
+    np.testing.assert_allclose(np.array([o[0] for o in out]), forces, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(np.array([o[1] for o in out]), std, rtol=1e-9, atol=1e-9)
+    est.reset()
+    np.testing.assert_allclose(np.array([est.update(row) for row in pts]), forces, rtol=1e-12)
+    assert np.isnan(forces[:3]).all() and np.isfinite(forces[3:]).all()
+    assert est.window == 1 and est.causal
+
+
+def test_lost_markers_widen_the_interval_and_recover():
+    n = 600
+    th, w, al = _smooth_motion(n)
+    truth = inverse_dynamics(MECH, th, w, al).reactions
+    full = _points(MECH, th, np.random.default_rng(4))
+    pts = full.copy()
+    pts[300:312] = np.nan  # both joints lost for 12 frames
+    pts[400:430, :2] = np.nan  # P1 lost for 30 frames
+    est = KalmanEstimator(MECH, frame_rate=FS)
+    forces, std = est.predict_run(pts, return_std=True)
+    ref_forces, ref_std = est.predict_run(full, return_std=True)
+    ratio = std / ref_std  # the same frames without the gaps
+    assert np.all(ratio[299] < 1.01)
+    assert np.all(ratio[311] > 1.5)  # wider at the end of the gap
+    assert np.all(ratio[330:340] < 1.2)  # and narrow again within a few frames after it
+    assert np.all(ratio[400:430].mean(axis=0) > 1.05)  # one joint alone measures less
+    assert np.isfinite(forces).all()  # estimates through the gaps, from the prediction
+    late = slice(330, 390)
+    err = np.sqrt(np.mean((forces[late] - truth[late]) ** 2, axis=0))
+    ref = np.sqrt(np.mean((ref_forces[late] - truth[late]) ** 2, axis=0))
+    assert np.all(err < 1.3 * ref), (err, ref)
+
+
+# --------------------------------------------------------------------- smoother and std
+def test_smoother_beats_the_filter_and_is_offline():
+    n = 600
+    th, w, al = _smooth_motion(n)
+    truth = inverse_dynamics(MECH, th, w, al).reactions
+    pts = _points(MECH, th, np.random.default_rng(5))
+    filt = KalmanEstimator(MECH, frame_rate=FS).predict_run(pts)
+    smoother = KalmanEstimator(MECH, frame_rate=FS, smoother=True)
+    smooth = smoother.predict_run(pts)
+    mf = force_metrics(truth[30:], filt[30:])
+    ms = force_metrics(truth[30:], smooth[30:])
+    for f in ("F_xA", "F_yA", "F_xB", "F_yB"):
+        assert ms[f]["nrmse_pct"] < 0.7 * mf[f]["nrmse_pct"]
+    assert not smoother.causal
+    with pytest.raises(RuntimeError, match="offline"):
+        smoother.update(pts[0])
+
+
+@pytest.mark.parametrize("smoother", [False, True], ids=["filter", "smoother"])
+def test_std_covers_the_error(smoother):
+    n = 900
+    th, w, al = _smooth_motion(n)
+    truth = inverse_dynamics(MECH, th, w, al).reactions
+    pts = _points(MECH, th, np.random.default_rng(6))
+    forces, std = KalmanEstimator(MECH, frame_rate=FS, smoother=smoother).predict_run(
+        pts, return_std=True
+    )
+    z = np.abs(forces[30:] - truth[30:]) / std[30:]
+    one, two = (z <= 1).mean(axis=0), (z <= 2).mean(axis=0)
+    if smoother:
+        # Conservative on this smooth motion: the random-walk model does not know that the
+        # acceleration is a sinusoid.
+        assert np.all((one > 0.6) & (two > 0.9)), (one, two)
+    else:
+        assert np.all((one > 0.55) & (one < 0.85)), one
+        assert np.all((two > 0.85) & (two < 0.995)), two
+
+
+def test_force_std_matches_a_numerical_jacobian():
+    rng = np.random.default_rng(7)
+    state = np.array([0.7, 12.0, -5.0])
+    a = rng.normal(size=(3, 3)) * [0.01, 0.2, 3.0]
+    cov = a @ a.T
+    jac = np.empty((4, 3))
+    for i, h in enumerate((1e-6, 1e-5, 1e-4)):
+        step = np.zeros(3)
+        step[i] = h
+        hi = inverse_dynamics(MECH, *(state + step)).reactions
+        lo = inverse_dynamics(MECH, *(state - step)).reactions
+        jac[:, i] = (hi - lo) / (2 * h)
+    expected = np.sqrt(np.einsum("ia,ab,ib->i", jac, cov, jac))
+    np.testing.assert_allclose(force_std(MECH, state, cov), expected, rtol=1e-4)
+    batch = force_std(MECH, np.tile(state, (3, 1)), np.tile(cov, (3, 1, 1)))
+    np.testing.assert_allclose(batch, np.tile(expected, (3, 1)), rtol=1e-4)
+
+
+# --------------------------------------------------------------------- configuration
+def test_config_round_trip_and_errors():
+    est = KalmanEstimator(MECH, frame_rate=30.0, smoother=True)
+    config = json.loads(json.dumps(est.to_dict()))
+    back = KalmanEstimator.from_dict(config, mechanism=MECH, frame_rate=30.0)
+    assert back.to_dict() == est.to_dict() and back.smoother and back.frame_rate == 30.0
+    assert [m["q"] for m in back.modes] == [m["q"] for m in DEFAULT_MODES]
+    with pytest.raises(ValueError, match="kind"):
+        KalmanEstimator(MECH, modes=[{"kind": "jerk", "q": 1.0, "sojourn_s": 1.0}])
+    with pytest.raises(ValueError, match="sojourn_s"):
+        KalmanEstimator(MECH, modes=[{"kind": "accelerating", "q": 1.0, "sojourn_s": 0}])
+    with pytest.raises(ValueError, match="frame_rate"):
+        KalmanEstimator(MECH, frame_rate=-1.0)
+    with pytest.raises(ValueError, match="estimator"):
+        KalmanEstimator.from_dict({"estimator": "multibody"}, mechanism=MECH, frame_rate=FS)
+    with pytest.raises(ValueError, match="4 values"):
+        KalmanEstimator(MECH).update([1.0, 2.0])
+    assert math.isclose(sum(KalmanEstimator(MECH).mode_probabilities), 1.0)

@@ -1,0 +1,113 @@
+"""``vsensor bench sensors``: streaming latency of the physics-based force sensors.
+
+Feeds Dataset 3 (``generate(3, seed=0)``, 900 frames) one frame at a time to each sensor's
+``update(row)`` and prints the per-frame latency p50/p99 [us] (one thread; the median over
+repeats of each repeat's percentile), with and without ``return_std``:
+
+* ``kalman``: :class:`vsensor_env.sensors.kalman.KalmanEstimator` (the causal IMM filter), on
+  the points mapped into the mechanism frame by the online self-calibration, as its pipeline
+  feeds it;
+* ``multibody``: the paper's multibody sensor (:class:`vsensor_env.baselines.MultibodySensor`)
+  on the raw points, and ``multibody-cal`` with its online self-calibration (its p99 includes
+  the calibration refits at frames 30, 60, 120 and 240).
+
+Targets (issue 13): Kalman ``update`` p50 <= 50 us per frame with forces; with ``return_std``
+at most 2x that.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+
+TARGET_P50_US = 50.0
+TARGET_STD_RATIO = 2.0
+
+
+def _latencies_us(sensor: Any, rows: list[np.ndarray], **kwargs: Any) -> np.ndarray:
+    """Per-frame wall time [us] of ``sensor.update(row, **kwargs)`` over one run."""
+    sensor.reset()
+    out = np.empty(len(rows))
+    clock = time.perf_counter_ns
+    update = sensor.update
+    for k, row in enumerate(rows):
+        t0 = clock()
+        update(row, **kwargs)
+        out[k] = clock() - t0
+    return out * 1e-3
+
+
+def _percentiles(sensor: Any, rows: list[np.ndarray], repeats: int, **kwargs: Any) -> dict:
+    runs = [_latencies_us(sensor, rows, **kwargs) for _ in range(repeats)]
+    return {
+        "p50_us": statistics.median(float(np.percentile(r, 50)) for r in runs),
+        "p99_us": statistics.median(float(np.percentile(r, 99)) for r in runs),
+    }
+
+
+def _status(ok: bool) -> str:
+    return "PASS" if ok else "FAIL"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="vsensor bench sensors",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--repeats", type=int, default=7, help="runs per sensor (median)")
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be positive")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+    from vsensor_env.baselines import MultibodySensor, self_calibrate_points
+    from vsensor_env.datasets import generate
+    from vsensor_env.mechanism import FourBarMechanism
+    from vsensor_env.sensors.kalman import KalmanEstimator
+
+    data = generate(3, seed=0, progress=False)
+    mech = FourBarMechanism.from_dict(data["metadata"]["mechanism"])
+    fs = float(data["metadata"]["frame_rate"])
+    raw = list(data["points"])
+    mapped = list(self_calibrate_points(data["points"], mech))
+    cases = {
+        "kalman": (KalmanEstimator(mech, frame_rate=fs), mapped, True),
+        "multibody": (MultibodySensor(mech, frame_rate=fs), raw, False),
+        "multibody-cal": (MultibodySensor(mech, frame_rate=fs, self_calibrate=True), raw, False),
+    }
+    figures: dict[str, Any] = {"frames": len(raw), "repeats": args.repeats}
+    print(
+        f"sensor update() latency on Dataset 3 ({len(raw)} frames, one thread, "
+        f"medians of {args.repeats} repeats)"
+    )
+    print(f"  {'sensor':14s} {'p50 us':>8s} {'p99 us':>8s} {'std p50':>8s} {'std p99':>8s}")
+    for name, (sensor, rows, has_std) in cases.items():
+        fig = {"plain": _percentiles(sensor, rows, args.repeats)}
+        if has_std:
+            fig["return_std"] = _percentiles(sensor, rows, args.repeats, return_std=True)
+        figures[name] = fig
+        std = fig.get("return_std")
+        print(
+            f"  {name:14s} {fig['plain']['p50_us']:8.1f} {fig['plain']['p99_us']:8.1f} "
+            + (f"{std['p50_us']:8.1f} {std['p99_us']:8.1f}" if std else f"{'n/a':>8s} {'n/a':>8s}")
+        )
+    k = figures["kalman"]
+    p50, ratio = k["plain"]["p50_us"], k["return_std"]["p50_us"] / k["plain"]["p50_us"]
+    ok_p50, ok_ratio = p50 <= TARGET_P50_US, ratio <= TARGET_STD_RATIO
+    figures["kalman_std_ratio_p50"] = ratio
+    print(
+        f"  kalman p50 {p50:.1f} us (target <= {TARGET_P50_US:.0f}) {_status(ok_p50)}; "
+        f"with std {ratio:.2f}x (target <= {TARGET_STD_RATIO:.0f}x) {_status(ok_ratio)}"
+    )
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(figures, fh, indent=2)
+    return 0 if ok_p50 and ok_ratio else 1

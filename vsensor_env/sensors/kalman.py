@@ -1,0 +1,705 @@
+"""State-estimation virtual sensor: an adaptive Kalman filter (causal) and smoother (offline).
+
+The four-bar has one degree of freedom, so its ground reactions are a closed-form function of
+the crank angle, speed and acceleration (:func:`vsensor_env.dynamics.inverse_dynamics`).
+:class:`KalmanEstimator` estimates that state from the tracked joints and turns it into forces.
+
+Model (frame k at t = k / fps, dt = 1 / fps; docs/kalman.md has the derivation):
+
+* State ``x = (theta, omega, alpha)``: crank angle [rad, unwrapped], speed [rad/s] and the
+  acceleration over the last frame interval [rad/s^2] (the env's drive ramps the speed linearly
+  over each frame, so the acceleration is constant between frames).
+* Motion modes, mixed by an interacting multiple model (IMM) filter:
+
+  - ``constant_speed``: ``alpha = 0``, the speed drifts as white acceleration noise ``q``;
+  - ``accelerating``: ``alpha`` is a random walk with increments of variance ``q dt`` at each
+    frame (``theta += omega dt + alpha dt^2/2``, ``omega += alpha dt`` with the new ``alpha``).
+
+  Each mode has a mean sojourn time; the mode probabilities follow the innovation likelihoods,
+  so the process noise adapts online: low in holds, high through fast transitions.
+* Measurement: P1 and P2 [mm] through the exact kinematics,
+  ``z = 1000 (p1(theta), p2(theta)) + v``. Points are P - P0, so the centroid noise of P0 is in
+  all four coordinates: ``cov(v) = s R0`` with ``R0 = [[2I, I], [I, 2I]]`` (equal, independent
+  noise on each marker). The measurement depends on the angle only, so the extended Kalman
+  update reduces to one scalar measurement of the angle (Gauss-Newton on the frame's points,
+  linearised at the predicted angle): ``y = theta_lin + b / J`` with variance ``s / J``, where
+  ``J = g' R0^-1 g`` and ``g = dz/dtheta``. What the angle cannot explain (the residual
+  orthogonal to ``g``, 3 degrees of freedom) is pure measurement noise, and its running mean
+  sets ``s`` from the data.
+* Lost markers (NaN): a joint that is lost drops out of the measurement; with both lost the
+  filter predicts. Estimates are still given, with a wider standard deviation.
+* Forces: ``inverse_dynamics(theta, omega, alpha)`` of the combined state. Their standard
+  deviation propagates each mode's mean and covariance through the Jacobian of the inverse
+  dynamics (linear in ``alpha`` and in ``omega^2`` at a fixed angle, so two of its three
+  columns are exact) and reports the mixture's mean-absolute-deviation scale
+  (see :func:`_mixture_std`).
+
+The smoother (``smoother=True``, offline) runs the IMM forwards and backwards in time, takes the
+normalised product of the two mode probabilities as each frame's smoothed mode probability and
+their expected process noise as a first guess, runs a Rauch-Tung-Striebel smoother on the
+accelerating model with it, then refits the process noise of each frame from the smoothed
+acceleration increments (one expectation-maximisation step, pooled over a 0.1 s window) and
+smooths again.
+
+Why no library: pykalman, filterpy and simdkalman were considered. simdkalman vectorises many
+linear filters and has no nonlinear measurement or adaptive noise; pykalman is linear or
+unscented with offline EM for the noise; filterpy has an EKF and an IMM but runs generic numpy
+matrices (tens of microseconds per step for 3 x 3 matrices, several times the 50 us budget with
+three modes) and is unmaintained since 2018. The reduction to a scalar angle measurement makes
+the filter a few hundred float operations, written here in plain Python.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.dynamics import ground_reactions, inverse_dynamics, joint_path
+from vsensor_env.mechanism import FourBarMechanism
+
+__all__ = ["DEFAULT_MODES", "MODE_KINDS", "KalmanEstimator", "force_std"]
+
+MODE_KINDS = ("constant_speed", "accelerating")
+#: The IMM's motion modes: kind, process noise q and mean sojourn time [s]. ``q`` is the
+#: spectral density of the white acceleration [rad^2/s^3] (constant_speed) or of the
+#: acceleration's random walk [rad^2/s^5] (accelerating). See docs/kalman.md for the choice.
+DEFAULT_MODES: tuple[dict[str, Any], ...] = (
+    {"kind": "constant_speed", "q": 1e-4, "sojourn_s": 10.0},
+    {"kind": "accelerating", "q": 100.0, "sojourn_s": 0.83},
+    {"kind": "accelerating", "q": 2000.0, "sojourn_s": 0.33},
+)
+#: Prior of the centroid-noise variance s [mm^2] per marker coordinate: its std [mm] and its
+#: weight in degrees of freedom (one frame of both joints has 3). It only matters for the
+#: first frames; the data take over after that.
+_NOISE_PRIOR_MM = 1.0
+_NOISE_PRIOR_DOF = 3.0
+#: Initial standard deviations of speed [rad/s] and acceleration [rad/s^2].
+_INITIAL_STD = (30.0, 50.0)
+#: Gauss-Newton on the frame's points re-linearises while its step exceeds this [rad]: at
+#: start-up, when the predicted angle is still uncertain. Below it the linearisation error is
+#: about step^3 / 6 (1e-4 rad), far below the angle noise of one frame (~0.02 rad).
+_RELINEARISE_RAD = 0.1
+_MAX_ITERATIONS = 6
+#: Step [rad] of the finite difference of the forces in the angle.
+_ANGLE_STEP = 1e-6
+#: Variance kept on the pinned acceleration of the constant-speed mode [rad^2/s^4].
+_PINNED_VAR = 1e-10
+#: Smoother: the process noise [rad^2/s^5] that stands for the constant-speed mode in the
+#: Rauch-Tung-Striebel pass (all modes become random-walk accelerations there), the number of
+#: expectation-maximisation refits of the per-frame process noise, the std [s] of the
+#: Gaussian window that pools the smoothed increments, and the floor of the refitted noise.
+_SMOOTH_CV_Q = 0.01
+_EM_ITERATIONS = 1
+_EM_WINDOW_S = 0.1
+_EM_FLOOR_Q = 1e-3
+#: Upper-triangle entries of a 3 x 3 covariance, in the order the filter stores them.
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _check_modes(modes: Sequence[Mapping[str, Any]]) -> tuple[dict[str, Any], ...]:
+    out = []
+    for i, mode in enumerate(modes):
+        kind, q, tau = mode.get("kind"), mode.get("q"), mode.get("sojourn_s")
+        if kind not in MODE_KINDS:
+            raise ValueError(f"modes[{i}]['kind']={kind!r} must be one of {MODE_KINDS}")
+        for name, value in (("q", q), ("sojourn_s", tau)):
+            if not isinstance(value, int | float) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"modes[{i}][{name!r}]={value!r} must be a positive number")
+        out.append({"kind": kind, "q": float(q), "sojourn_s": float(tau)})
+    if not out:
+        raise ValueError("modes must hold at least one motion mode")
+    return tuple(out)
+
+
+def force_std(mechanism: FourBarMechanism, state, cov) -> np.ndarray:
+    """1-sigma std [N] of the reactions for Gaussian crank states ``(theta, omega, alpha)``
+    with covariance ``cov``: ``(3,)``/``(3, 3)`` give ``(4,)``, ``(n, 3)``/``(n, 3, 3)`` give
+    ``(n, 4)``. First-order propagation through the inverse dynamics (see :func:`_jacobian`).
+    """
+    state = np.asarray(state, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    if state.ndim == 1:
+        th, w, al = (float(v) for v in state)
+        comps = [(1.0, 0.0, 0.0, 0.0, *(float(cov[a, b]) for a, b in _UPPER))]
+        return _forces_and_std(mechanism, th, w, al, comps)[1]
+    return _mixture_std_batch(mechanism, state, state[:, None, :], cov[:, None], None)
+
+
+def _mixture_std_batch(mechanism, state, mode_states, mode_covs, weights) -> np.ndarray:
+    """Arrays: combined states (n, 3), per-mode means (n, M, 3), covariances (n, M, 3, 3) and
+    weights (n, M) (None: one mode) -> std (n, 4)."""
+    th, w, al = state[:, 0], state[:, 1], state[:, 2]
+    samples = (np.stack(s, -1) for s in _jacobian_samples(mechanism, th, w, al))
+    d = _jacobian(*samples, np.where(w != 0.0, w, 1.0)[:, None])
+    comps = []
+    for j in range(mode_states.shape[1]):
+        dx = mode_states[:, j] - state
+        mu = 1.0 if weights is None else weights[:, j, None]
+        # Each entry as a column, to broadcast against the (n, 4) forces.
+        c = [mode_covs[:, j, a, b, None] for a, b in _UPPER]
+        comps.append((mu, dx[:, 0, None], dx[:, 1, None], dx[:, 2, None], *c))
+    return _mixture_std(d, comps)
+
+
+def _jacobian_samples(mechanism: FourBarMechanism, th, w, al) -> tuple:
+    """Reactions at the state, with alpha + 1, with omega = 0 and with theta + step: each a
+    tuple of 4 components (floats, or arrays for array states)."""
+    return (
+        ground_reactions(mechanism, th, w, al),
+        ground_reactions(mechanism, th, w, al + 1.0),
+        ground_reactions(mechanism, th, 0.0 * w, al),
+        ground_reactions(mechanism, th + _ANGLE_STEP, w, al),
+    )
+
+
+def _jacobian(f0, fa, fw, ft, w_safe) -> tuple:
+    """``(dF/dtheta, dF/domega, dF/dalpha)`` from the samples (floats or arrays).
+
+    The reactions are ``A(theta) alpha + B(theta) omega^2 + C(theta)``, so ``dF/dalpha =
+    F(alpha + 1) - F`` and ``dF/domega = 2 (F - F(omega = 0)) / omega`` are exact (0 when omega
+    is 0, with ``w_safe`` = 1 there); dF/dtheta is a forward difference.
+    """
+    return (ft - f0) / _ANGLE_STEP, 2.0 * (f0 - fw) / w_safe, fa - f0
+
+
+def _mixture_std(d, comps):
+    """Scale of a reaction under a mixture of Gaussian states (floats or arrays).
+
+    ``comps``: per mode ``(weight, dtheta, domega, dalpha, c00, c01, c02, c11, c12, c22)``, its
+    mean minus the combined state and its covariance. Returns ``sum_j w_j sqrt(v_j + m_j^2)``
+    (``m_j``, ``v_j``: mode j's offset and variance of the force): the Gaussian-equivalent std
+    of the mixture's mean absolute deviation. For one mode it is the usual std; for the IMM it
+    is not dominated by improbable modes, as the mixture variance is (their spread gives the
+    mixture heavy tails, and a Gaussian interval from its variance covers far more than 68 %).
+    """
+    d_th, d_w, d_al = d
+    total = 0.0
+    for mu, e_th, e_w, e_al, c00, c01, c02, c11, c12, c22 in comps:
+        m = d_th * e_th + d_w * e_w + d_al * e_al
+        v = (
+            d_th * d_th * c00
+            + d_w * d_w * c11
+            + d_al * d_al * c22
+            + 2.0 * (d_th * d_w * c01 + d_th * d_al * c02 + d_w * d_al * c12)
+        )
+        total = total + mu * (v + m * m) ** 0.5
+    return total
+
+
+def _forces_and_std(
+    mechanism: FourBarMechanism, th: float, w: float, al: float, comps: list[tuple]
+) -> tuple[np.ndarray, np.ndarray]:
+    """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic."""
+    f0, fa, fw, ft = _jacobian_samples(mechanism, th, w, al)
+    w_safe = w if w != 0.0 else 1.0
+    std = [_mixture_std(_jacobian(f0[i], fa[i], fw[i], ft[i], w_safe), comps) for i in range(4)]
+    return np.array(f0), np.array(std)
+
+
+class KalmanEstimator:
+    """Crank-state estimator (IMM extended Kalman filter, or its smoother) -> ground reactions.
+
+    Arguments:
+        mechanism: the linkage model (kinematics and inverse dynamics).
+        frame_rate: camera frame rate [Hz].
+        smoother: offline fixed-interval smoother over a whole run instead of the causal filter.
+        modes: the IMM's motion modes, each ``{"kind", "q", "sojourn_s"}`` (see
+            :data:`DEFAULT_MODES`); one configuration for every motion.
+
+    Input rows are ``[x1, y1, x2, y2]`` mm in the mechanism frame (after the camera
+    self-calibration), NaN for a lost joint. ``update(row)`` streams one frame (the filter
+    only); ``predict_run(points)`` processes one run and equals streaming for the filter.
+    """
+
+    def __init__(
+        self,
+        mechanism: FourBarMechanism,
+        *,
+        frame_rate: float = 60.0,
+        smoother: bool = False,
+        modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
+    ) -> None:
+        if not isinstance(mechanism, FourBarMechanism):
+            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
+        fs = frame_rate
+        if (
+            isinstance(fs, bool)
+            or not isinstance(fs, int | float)
+            or not (math.isfinite(fs) and fs > 0)
+        ):
+            raise ValueError(f"frame_rate={frame_rate!r} Hz must be a positive number")
+        self.mechanism = mechanism
+        self.frame_rate = float(fs)
+        self.smoother = bool(smoother)
+        self.modes = _check_modes(modes)
+        self.window = 1
+        self.causal = not self.smoother
+        dt = 1.0 / self.frame_rate
+        self._dt = dt
+        n_modes = len(self.modes)
+        # Mode transitions: stay with probability exp(-dt / sojourn), else move evenly.
+        stay = [math.exp(-dt / m["sojourn_s"]) for m in self.modes]
+        self._trans = [
+            [
+                stay[i] if i == j else (1.0 - stay[i]) / (n_modes - 1) if n_modes > 1 else 0.0
+                for j in range(n_modes)
+            ]
+            for i in range(n_modes)
+        ]
+        if n_modes == 1:
+            self._trans = [[1.0]]
+        # Per mode: transition probabilities into it (a column), and its process noise terms.
+        self._into = [[self._trans[i][j] for i in range(n_modes)] for j in range(n_modes)]
+        h = 0.5 * dt * dt
+        self._noise_terms = []
+        for m in self.modes:
+            q = m["q"]
+            if m["kind"] == "accelerating":  # q dt G G' with G = (dt^2/2, dt, 1)
+                qd = q * dt
+                terms = (qd * h * h, qd * h * dt, qd * h, qd * dt * dt, qd * dt, qd)
+            else:  # white acceleration on (theta, omega); alpha pinned
+                terms = (q * dt**3 / 3.0, q * dt * dt / 2.0, 0.0, q * dt, 0.0, _PINNED_VAR)
+            self._noise_terms.append((m["kind"] == "accelerating", terms))
+        self.reset()
+
+    def __repr__(self) -> str:
+        return (
+            f"KalmanEstimator(frame_rate={self.frame_rate}, smoother={self.smoother}, "
+            f"modes={len(self.modes)})"
+        )
+
+    # ------------------------------------------------------------------ config
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able configuration (the mechanism and frame rate are stored by the caller)."""
+        return {
+            "estimator": "kalman",
+            "smoother": self.smoother,
+            "modes": [dict(m) for m in self.modes],
+        }
+
+    @classmethod
+    def from_dict(
+        cls, config: Mapping[str, Any], *, mechanism: FourBarMechanism, frame_rate: float
+    ) -> KalmanEstimator:
+        """Rebuild from :meth:`to_dict`."""
+        if config.get("estimator", "kalman") != "kalman":
+            raise ValueError(f"config['estimator']={config.get('estimator')!r} must be 'kalman'")
+        return cls(
+            mechanism,
+            frame_rate=frame_rate,
+            smoother=bool(config.get("smoother", False)),
+            modes=config.get("modes", DEFAULT_MODES),
+        )
+
+    # ------------------------------------------------------------------ streaming
+    def reset(self) -> None:
+        """Forget the run: the next :meth:`update` is its frame 0."""
+        self._x: list[list[float]] | None = None  # per mode: state and covariance (_step)
+        self._mu: list[float] = [1.0 / len(self.modes)] * len(self.modes)
+        self._noise_sum = _NOISE_PRIOR_MM**2 * _NOISE_PRIOR_DOF
+        self._noise_dof = _NOISE_PRIOR_DOF
+        self._state: tuple[float, float, float] | None = None
+        self._cov: tuple[float, ...] | None = None
+
+    def update(self, row: Any, *, return_std: bool = False):
+        """One frame ``[x1, y1, x2, y2]`` mm -> reactions (4,) N [, their 1-sigma std (4,) N].
+
+        NaN before the first frame whose P1 is seen. The smoother raises (it is offline).
+        """
+        if self.smoother:
+            raise RuntimeError(
+                "the Kalman smoother is offline: it needs the whole run, use predict_run(points)"
+            )
+        z = np.asarray(row, dtype=float).reshape(-1)
+        if z.shape != (4,):
+            raise ValueError(f"row must have 4 values [x1, y1, x2, y2] mm, got {np.shape(row)}")
+        self._step(z.tolist())
+        if self._state is None:
+            nan = np.full(4, np.nan)
+            return (nan, nan.copy()) if return_std else nan
+        th, w, al = self._state
+        if not return_std:
+            return np.array(ground_reactions(self.mechanism, th, w, al))
+        comps = [(m, x[0] - th, x[1] - w, x[2] - al, *x[3:]) for m, x in zip(self._mu, self._x)]
+        return _forces_and_std(self.mechanism, th, w, al, comps)
+
+    @property
+    def noise_std_mm(self) -> float:
+        """Current estimate of the centroid noise per marker coordinate [mm]."""
+        return math.sqrt(self._noise_sum / self._noise_dof)
+
+    @property
+    def mode_probabilities(self) -> tuple[float, ...]:
+        """Current IMM mode probabilities, in the order of ``modes``."""
+        return tuple(self._mu)
+
+    # ------------------------------------------------------------------ batch
+    def crank_state_run(self, points: Any) -> dict[str, np.ndarray]:
+        """One run (n, 4) mm -> ``{"state": (n, 3) angle rad, speed rad/s, acceleration
+        rad/s^2, "cov": (n, 3, 3), "mode_probabilities": (n, modes), "noise_std_mm": (n,)}``.
+
+        The filter adds each mode's ``"mode_states"`` (n, modes, 3) and ``"mode_covs"``
+        (n, modes, 3, 3); the smoother its per-frame ``"process_noise"`` (n,) [rad^2/s^5].
+        Rows before the first frame with P1 seen are NaN.
+        """
+        pts = _as_points(points)
+        fwd = self._forward(pts)
+        if not self.smoother:
+            return fwd
+        return self._smooth(pts, fwd)
+
+    def predict_run(self, points: Any, *, return_std: bool = False):
+        """One run (n, 4) mm -> reactions (n, 4) N [, 1-sigma std (n, 4) N]."""
+        run = self.crank_state_run(points)
+        state, cov = run["state"], run["cov"]
+        ok = np.isfinite(state[:, 0])
+        forces = np.full((state.shape[0], 4), np.nan)
+        std = np.full((state.shape[0], 4), np.nan)
+        if ok.any():
+            s = state[ok]
+            forces[ok] = inverse_dynamics(self.mechanism, s[:, 0], s[:, 1], s[:, 2]).reactions
+            if return_std and "mode_states" in run:
+                std[ok] = _mixture_std_batch(
+                    self.mechanism,
+                    s,
+                    run["mode_states"][ok],
+                    run["mode_covs"][ok],
+                    run["mode_probabilities"][ok],
+                )
+            elif return_std:
+                std[ok] = force_std(self.mechanism, s, cov[ok])
+        return (forces, std) if return_std else forces
+
+    def _forward(self, pts: np.ndarray) -> dict[str, np.ndarray]:
+        """The causal filter over a run, from a fresh state (leaves the streaming state
+        untouched)."""
+        saved = self.__dict__.copy()
+        try:
+            self.reset()
+            n = pts.shape[0]
+            state = np.full((n, 3), np.nan)
+            cov = np.full((n, 3, 3), np.nan)
+            n_modes = len(self.modes)
+            mu = np.full((n, n_modes), np.nan)
+            moments = np.full((n, n_modes, 9), np.nan)
+            noise = np.full(n, np.nan)
+            for k, row in enumerate(pts.tolist()):
+                self._step(row)
+                if self._state is not None:
+                    state[k] = self._state
+                    cov[k] = _full_cov(self._cov)
+                    mu[k] = self._mu
+                    moments[k] = self._x
+                    noise[k] = self.noise_std_mm
+        finally:
+            self.__dict__.update(saved)
+        return {
+            "state": state,
+            "cov": cov,
+            "mode_probabilities": mu,
+            "mode_states": moments[:, :, :3],
+            "mode_covs": _full_cov(tuple(moments[:, :, 3 + i] for i in range(6))),
+            "noise_std_mm": noise,
+        }
+
+    # ------------------------------------------------------------------ one frame
+    def _measure(self, row: list[float], theta: float, noise_var: float | None):
+        """Reduce a frame to a measurement of the angle, linearised at ``theta``.
+
+        Returns ``(y, r)`` [rad, rad^2] or None when no joint is seen; accumulates the
+        orthogonal residual into the noise estimate unless ``noise_var`` is given.
+        """
+        x1, y1, x2, y2 = row
+        see1 = math.isfinite(x1) and math.isfinite(y1)
+        see2 = math.isfinite(x2) and math.isfinite(y2)
+        if not (see1 or see2):
+            return None
+        mech = self.mechanism
+        lin = theta
+        iterations = _MAX_ITERATIONS if see1 else 1
+        for it in range(iterations):
+            p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y = joint_path(mech, lin)
+            e1x, e1y = x1 - 1000.0 * p1x, y1 - 1000.0 * p1y
+            e2x, e2y = x2 - 1000.0 * p2x, y2 - 1000.0 * p2y
+            g1x, g1y, g2x, g2y = 1000.0 * g1x, 1000.0 * g1y, 1000.0 * g2x, 1000.0 * g2y
+            if see1 and see2:
+                # Quadratic forms in R0^-1 = [[2I, -I], [-I, 2I]] / 3.
+                jj = (2.0 * (g1x * g1x + g1y * g1y + g2x * g2x + g2y * g2y)
+                      - 2.0 * (g1x * g2x + g1y * g2y)) / 3.0  # fmt: skip
+                b = (2.0 * (g1x * e1x + g1y * e1y + g2x * e2x + g2y * e2y)
+                     - (g1x * e2x + g1y * e2y + g2x * e1x + g2y * e1y)) / 3.0  # fmt: skip
+                ee = (2.0 * (e1x * e1x + e1y * e1y + e2x * e2x + e2y * e2y)
+                      - 2.0 * (e1x * e2x + e1y * e2y)) / 3.0  # fmt: skip
+                dof = 3.0
+            elif see1:
+                jj = 0.5 * (g1x * g1x + g1y * g1y)
+                b = 0.5 * (g1x * e1x + g1y * e1y)
+                ee = 0.5 * (e1x * e1x + e1y * e1y)
+                dof = 1.0
+            else:
+                jj = 0.5 * (g2x * g2x + g2y * g2y)
+                b = 0.5 * (g2x * e2x + g2y * e2y)
+                ee = 0.5 * (e2x * e2x + e2y * e2y)
+                dof = 1.0
+            step = b / jj
+            if abs(step) <= _RELINEARISE_RAD or it == iterations - 1:
+                break
+            lin += step
+        if noise_var is None:
+            self._noise_sum += max(ee - b * step, 0.0)
+            self._noise_dof += dof
+            noise_var = self._noise_sum / self._noise_dof
+        return lin + step, noise_var / jj
+
+    def _step(self, row: list[float]) -> None:
+        """Advance the IMM filter by one frame (floats only: this is the hot path).
+
+        Each mode's moments are a flat list ``[theta, omega, alpha, p00, p01, p02, p11, p12,
+        p22]`` (the upper triangle of its covariance).
+        """
+        n_modes = len(self.modes)
+        if self._x is None:
+            if not (math.isfinite(row[0]) and math.isfinite(row[1])):
+                return  # no angle to start from before P1 is seen
+            y, r = self._measure(row, math.atan2(row[1], row[0]), None)  # type: ignore[misc]
+            sw, sa = _INITIAL_STD
+            self._x = [
+                [y, 0.0, 0.0, r, 0.0, 0.0, sw * sw, 0.0, sa * sa if ca else _PINNED_VAR]
+                for ca, _ in self._noise_terms
+            ]
+            self._combine()
+            return
+        dt = self._dt
+        h = 0.5 * dt * dt
+        X, mu = self._x, self._mu
+        c = [0.0] * n_modes
+        pred = []
+        theta_lin = 0.0
+        for j in range(n_modes):
+            # 1. Mixing: each mode starts from the probability-weighted blend of all modes.
+            into = self._into[j]
+            cj = 0.0
+            for i in range(n_modes):
+                cj += into[i] * mu[i]
+            c[j] = cj
+            if n_modes == 1:
+                th, om, al, p00, p01, p02, p11, p12, p22 = X[0]
+            else:
+                th = om = al = 0.0
+                ws = [into[i] * mu[i] / cj for i in range(n_modes)]
+                for i in range(n_modes):
+                    wi, xi = ws[i], X[i]
+                    th += wi * xi[0]
+                    om += wi * xi[1]
+                    al += wi * xi[2]
+                p00 = p01 = p02 = p11 = p12 = p22 = 0.0
+                for i in range(n_modes):
+                    wi, xi = ws[i], X[i]
+                    d0, d1, d2 = xi[0] - th, xi[1] - om, xi[2] - al
+                    p00 += wi * (xi[3] + d0 * d0)
+                    p01 += wi * (xi[4] + d0 * d1)
+                    p02 += wi * (xi[5] + d0 * d2)
+                    p11 += wi * (xi[6] + d1 * d1)
+                    p12 += wi * (xi[7] + d1 * d2)
+                    p22 += wi * (xi[8] + d2 * d2)
+            # 2. Prediction with the mode's motion model.
+            ca, (q00, q01, q02, q11, q12, q22) = self._noise_terms[j]
+            if ca:  # F = [[1, dt, h], [0, 1, dt], [0, 0, 1]]
+                r00 = p00 + dt * p01 + h * p02
+                r01 = p01 + dt * p11 + h * p12
+                r02 = p02 + dt * p12 + h * p22
+                r12 = p12 + dt * p22
+                x = [
+                    th + om * dt + al * h,
+                    om + al * dt,
+                    al,
+                    r00 + dt * r01 + h * r02 + q00,
+                    r01 + dt * r02 + q01,
+                    r02 + q02,
+                    p11 + dt * p12 + dt * r12 + q11,
+                    r12 + q12,
+                    p22 + q22,
+                ]
+            else:  # F = [[1, dt, 0], [0, 1, 0], [0, 0, 0]]
+                x = [
+                    th + om * dt,
+                    om,
+                    0.0,
+                    p00 + 2.0 * dt * p01 + dt * dt * p11 + q00,
+                    p01 + dt * p11 + q01,
+                    0.0,
+                    p11 + q11,
+                    0.0,
+                    q22,
+                ]
+            pred.append(x)
+            theta_lin += cj * x[0]
+        # 3. One scalar angle measurement for all modes, linearised at the predicted angle.
+        meas = self._measure(row, theta_lin, None)
+        if meas is None:
+            self._x, self._mu = pred, c
+            self._combine()
+            return
+        y, r = meas
+        logl = [0.0] * n_modes
+        for j in range(n_modes):
+            x = pred[j]
+            s = x[3] + r
+            nu = y - x[0]
+            k0, k1, k2 = x[3] / s, x[4] / s, x[5] / s
+            a0, a1, a2 = x[3], x[4], x[5]
+            x[0] += k0 * nu
+            x[1] += k1 * nu
+            x[2] += k2 * nu
+            x[3] -= k0 * a0
+            x[4] -= k0 * a1
+            x[5] -= k0 * a2
+            x[6] -= k1 * a1
+            x[7] -= k1 * a2
+            x[8] -= k2 * a2
+            logl[j] = -0.5 * (nu * nu / s + math.log(s))
+        top = max(logl)
+        post = [c[j] * math.exp(logl[j] - top) for j in range(n_modes)]
+        total = sum(post)
+        self._x = pred
+        self._mu = [v / total for v in post] if total > 0 else c
+        self._combine()
+
+    def _combine(self) -> None:
+        """Moment-matched state and covariance of the mode mixture."""
+        X, mu = self._x, self._mu
+        if len(mu) == 1:
+            x = X[0]
+            self._state = (x[0], x[1], x[2])
+            self._cov = tuple(x[3:])
+            return
+        th = om = al = 0.0
+        for m, x in zip(mu, X):
+            th += m * x[0]
+            om += m * x[1]
+            al += m * x[2]
+        p00 = p01 = p02 = p11 = p12 = p22 = 0.0
+        for m, x in zip(mu, X):
+            d0, d1, d2 = x[0] - th, x[1] - om, x[2] - al
+            p00 += m * (x[3] + d0 * d0)
+            p01 += m * (x[4] + d0 * d1)
+            p02 += m * (x[5] + d0 * d2)
+            p11 += m * (x[6] + d1 * d1)
+            p12 += m * (x[7] + d1 * d2)
+            p22 += m * (x[8] + d2 * d2)
+        self._state = (th, om, al)
+        self._cov = (p00, p01, p02, p11, p12, p22)
+
+    # ------------------------------------------------------------------ smoother
+    def _smooth(self, pts: np.ndarray, fwd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Fixed-interval smoother: smoothed mode probabilities -> process noise per frame ->
+        Rauch-Tung-Striebel on the accelerating model, then expectation-maximisation of that
+        process noise from the smoothed acceleration increments."""
+        # The same filter backwards in time (the model is reversible: omega changes sign).
+        bwd = self._forward(pts[::-1].copy())
+        mu_f, mu_b = fwd["mode_probabilities"], bwd["mode_probabilities"][::-1]
+        both = mu_f * mu_b
+        total = both.sum(axis=1, keepdims=True)
+        mu_s = np.where(total > 0, both / np.where(total > 0, total, 1.0), mu_f)
+        q_modes = np.array(
+            [m["q"] if m["kind"] == "accelerating" else _SMOOTH_CV_Q for m in self.modes]
+        )
+        q = mu_s @ q_modes
+        q = np.where(np.isfinite(q), q, float(q_modes.max()))
+        # Noise from the whole run (offline): the forward filter's last estimate.
+        finite = fwd["noise_std_mm"][np.isfinite(fwd["noise_std_mm"])]
+        noise_var = float(finite[-1]) ** 2 if finite.size else _NOISE_PRIOR_MM**2
+        out = self._rts(pts, q, noise_var)
+        if out is None:
+            return {**fwd, "mode_probabilities": mu_s}
+        dt = self._dt
+        width = max(_EM_WINDOW_S * self.frame_rate, 1.0)
+        kernel = np.exp(-0.5 * (np.arange(-3 * width, 3 * width + 1) / width) ** 2)
+        for _ in range(_EM_ITERATIONS):
+            xs, ps, cross = out
+            # E[(alpha_k - alpha_{k-1})^2 | all frames], the increment into frame k.
+            du = np.diff(xs[:, 2])
+            u2 = du * du + ps[1:, 2, 2] + ps[:-1, 2, 2] - 2.0 * cross[1:, 2, 2]
+            u2 = np.where(np.isfinite(u2), u2, 0.0)
+            ok = np.isfinite(du).astype(float)
+            local = np.convolve(u2, kernel, "same") / np.maximum(
+                np.convolve(ok, kernel, "same"), 1e-12
+            )
+            q = np.maximum(np.r_[local[:1], local] / dt, _EM_FLOOR_Q)
+            out = self._rts(pts, q, noise_var)
+        xs, ps, _ = out  # type: ignore[misc]
+        return {
+            "state": xs,
+            "cov": ps,
+            "mode_probabilities": mu_s,
+            "process_noise": q,
+            "noise_std_mm": np.where(np.isfinite(xs[:, 0]), math.sqrt(noise_var), np.nan),
+        }
+
+    def _rts(self, pts: np.ndarray, q: np.ndarray, noise_var: float):
+        """Kalman filter and Rauch-Tung-Striebel smoother on the accelerating model with the
+        process noise ``q[k]`` [rad^2/s^5] into frame k. Returns the smoothed means (n, 3),
+        covariances (n, 3, 3) and lag-one covariances cov(x_k, x_{k-1}) (n, 3, 3), or None when
+        P1 is never seen."""
+        n = pts.shape[0]
+        dt = self._dt
+        h = 0.5 * dt * dt
+        F = np.array([[1.0, dt, h], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        G = np.array([h, dt, 1.0])
+        GG = np.outer(G, G)
+        xf = np.full((n, 3), np.nan)
+        pf = np.full((n, 3, 3), np.nan)
+        xp = np.full((n, 3), np.nan)
+        pp = np.full((n, 3, 3), np.nan)
+        x = p = None
+        start = None
+        for k, row in enumerate(pts.tolist()):
+            if x is None:
+                if not (math.isfinite(row[0]) and math.isfinite(row[1])):
+                    continue
+                y, r = self._measure(row, math.atan2(row[1], row[0]), noise_var)  # type: ignore[misc]
+                x = np.array([y, 0.0, 0.0])
+                p = np.diag([r, _INITIAL_STD[0] ** 2, _INITIAL_STD[1] ** 2])
+                xp[k], pp[k], xf[k], pf[k] = x, p, x, p
+                start = k
+                continue
+            x = F @ x
+            p = F @ p @ F.T + (q[k] * dt) * GG
+            xp[k], pp[k] = x, p
+            meas = self._measure(row, float(x[0]), noise_var)
+            if meas is not None:
+                y, r = meas
+                s = p[0, 0] + r
+                gain = p[:, 0] / s
+                x = x + gain * (y - x[0])
+                p = p - np.outer(gain, p[0, :])
+            xf[k], pf[k] = x, p
+        if start is None:
+            return None
+        xs, ps = xf.copy(), pf.copy()
+        cross = np.full((n, 3, 3), np.nan)
+        for k in range(n - 2, start - 1, -1):
+            gain = np.linalg.solve(pp[k + 1].T, (pf[k] @ F.T).T).T
+            xs[k] = xf[k] + gain @ (xs[k + 1] - xp[k + 1])
+            ps[k] = pf[k] + gain @ (ps[k + 1] - pp[k + 1]) @ gain.T
+            cross[k + 1] = ps[k + 1] @ gain.T
+        return xs, ps, cross
+
+
+def _full_cov(p) -> np.ndarray:
+    """Upper triangle (6 floats, or 6 arrays of one shape) -> covariance (..., 3, 3)."""
+    p00, p01, p02, p11, p12, p22 = p
+    if isinstance(p00, float):
+        return np.array(((p00, p01, p02), (p01, p11, p12), (p02, p12, p22)))
+    rows = [np.stack(r, -1) for r in ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))]
+    return np.stack(rows, -2)
+
+
+def _as_points(points: Any) -> np.ndarray:
+    arr = np.asarray(points, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"points must have shape (n, 4) as [x1, y1, x2, y2] mm, got {arr.shape}")
+    return arr
