@@ -102,11 +102,17 @@ _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 def _check_modes(modes: Sequence[Mapping[str, Any]]) -> tuple[dict[str, Any], ...]:
     out = []
     for i, mode in enumerate(modes):
+        if not isinstance(mode, Mapping):
+            raise ValueError(f"modes[{i}]={mode!r} must be a dict with kind, q and sojourn_s")
         kind, q, tau = mode.get("kind"), mode.get("q"), mode.get("sojourn_s")
         if kind not in MODE_KINDS:
             raise ValueError(f"modes[{i}]['kind']={kind!r} must be one of {MODE_KINDS}")
         for name, value in (("q", q), ("sojourn_s", tau)):
-            if not isinstance(value, int | float) or not (math.isfinite(value) and value > 0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not (math.isfinite(value) and value > 0)
+            ):
                 raise ValueError(f"modes[{i}][{name!r}]={value!r} must be a positive number")
         out.append({"kind": kind, "q": float(q), "sojourn_s": float(tau)})
     if not out:
@@ -176,15 +182,13 @@ def _mixture_std(d, comps):
     mixture heavy tails, and a Gaussian interval from its variance covers far more than 68 %).
     """
     d_th, d_w, d_al = d
+    # The quadratic form d' P d from the products of d, shared by the modes.
+    tt, ww, aa = d_th * d_th, d_w * d_w, d_al * d_al
+    tw, ta, wa = 2.0 * d_th * d_w, 2.0 * d_th * d_al, 2.0 * d_w * d_al
     total = 0.0
     for mu, e_th, e_w, e_al, c00, c01, c02, c11, c12, c22 in comps:
         m = d_th * e_th + d_w * e_w + d_al * e_al
-        v = (
-            d_th * d_th * c00
-            + d_w * d_w * c11
-            + d_al * d_al * c22
-            + 2.0 * (d_th * d_w * c01 + d_th * d_al * c02 + d_w * d_al * c12)
-        )
+        v = tt * c00 + ww * c11 + aa * c22 + tw * c01 + ta * c02 + wa * c12
         total = total + mu * (v + m * m) ** 0.5
     return total
 
@@ -243,14 +247,11 @@ class KalmanEstimator:
         # Mode transitions: stay with probability exp(-dt / sojourn), else move evenly.
         stay = [math.exp(-dt / m["sojourn_s"]) for m in self.modes]
         self._trans = [
-            [
-                stay[i] if i == j else (1.0 - stay[i]) / (n_modes - 1) if n_modes > 1 else 0.0
-                for j in range(n_modes)
-            ]
+            [stay[i] if i == j else (1.0 - stay[i]) / max(n_modes - 1, 1) for j in range(n_modes)]
             for i in range(n_modes)
         ]
         if n_modes == 1:
-            self._trans = [[1.0]]
+            self._trans = [[1.0]]  # nowhere else to go
         # Per mode: transition probabilities into it (a column), and its process noise terms.
         self._into = [[self._trans[i][j] for i in range(n_modes)] for j in range(n_modes)]
         h = 0.5 * dt * dt
