@@ -14,6 +14,13 @@ Unknowns of the planar Newton-Euler system (9 linear equations, 3 per body):
 :func:`solve_newton_euler` eliminates them in closed form (moments about each body's joint);
 :func:`newton_euler_matrix` assembles the full 9 x 9 system for checking. Both work on Python
 floats and on numpy arrays of any shape, so the simulation reuses the same code per frame.
+
+One crank state given as Python floats takes a fast path: :func:`kinematics` and
+:func:`inverse_dynamics` run the same formula body with ``math`` functions instead of numpy's
+(chosen from the input type), so one sample costs microseconds instead of numpy's per-call
+overhead. :func:`ground_reactions` (the reactions alone) and :func:`joint_path` (P1, P2 and their
+derivatives in the crank angle) return floats for floats, for per-frame state estimators
+(:mod:`vsensor_env.sensors.kalman`).
 """
 
 from __future__ import annotations
