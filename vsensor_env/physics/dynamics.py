@@ -21,10 +21,17 @@ pass also gives the crank's equation of motion (:func:`crank_equation`) and its 
 (:mod:`vsensor_env.physics.analytic`) integrates. One private function, ``_loop``, solves the
 loop closure and its derivatives for all of them; it avoids stacking and angles so that batches
 of a thousand linkages cost about 0.2 ms.
+
+One crank state given as Python floats takes a fast path through the same formulas: ``_loop``
+uses ``math``'s elementary functions instead of numpy's (chosen from the input type), so one
+sample costs microseconds instead of numpy's per-call overhead. :func:`ground_reactions` (the
+reactions alone) and :func:`joint_path` (P1, P2 and their derivatives in the crank angle)
+return floats for floats, for per-frame state estimators (:mod:`vsensor_env.sensors.kalman`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -108,22 +115,31 @@ class _Loop(NamedTuple):
     acc: tuple
 
 
-def _loop(m: FourBarMechanism, th, w, al) -> _Loop:
+#: Elementary functions for one crank state given as Python floats (no numpy overhead) and for
+#: arrays; ``_loop`` runs the same formulas on either.
+_SCALAR_FNS = (math.cos, math.sin, math.sqrt, max)
+_ARRAY_FNS = (np.cos, np.sin, np.sqrt, np.maximum)
+_SCALAR_TYPES = (float, int, np.float64)
+
+
+def _loop(m: FourBarMechanism, th, w, al, fns=_ARRAY_FNS) -> _Loop:
     """The one implementation of the closed-form kinematics, without stacking or angles.
 
     Only the terms with ``al`` take its shape, so an acceleration with a leading axis (e.g.
     ``[0, 1]``, see :func:`crank_equation`) reuses the geometry and velocities of ``th, w``.
+    ``fns`` are the elementary functions (:data:`_SCALAR_FNS` for floats).
     """
+    cos, sin, sqrt, maximum = fns
     a, c, r = m.crank_length, m.coupler_length, m.rocker_length
     bx, by = m.pivot_b
-    ct, st = np.cos(th), np.sin(th)
+    ct, st = cos(th), sin(th)
     p1x, p1y = a * ct, a * st
     dx, dy = bx - p1x, by - p1y
     d2 = dx * dx + dy * dy
-    dist = np.sqrt(d2)
+    dist = sqrt(d2)
     # P2 where the circles of radius c about P1 and r about B meet, on the chosen branch.
     s = (c * c - r * r + d2) / (2.0 * dist)
-    h = m.branch * np.sqrt(np.maximum(c * c - s * s, 0.0)) / dist
+    h = m.branch * sqrt(maximum(c * c - s * s, 0.0)) / dist
     s /= dist
     p2x = p1x + s * dx - h * dy
     p2y = p1y + s * dy + h * dx
@@ -156,6 +172,17 @@ def _loop(m: FourBarMechanism, th, w, al) -> _Loop:
         k3 * (al3 * c3 - ww3 * s3),
     )
     return _Loop(ct, st, p1x, p1y, p2x, p2y, c2, s2, c3, s3, w2, w3, al2, al3, acc)
+
+
+def _scalar_state(crank_angle, crank_speed, third, third_name="crank_acceleration"):
+    """Three Python floats, checked finite, or None when any argument is not a plain number."""
+    types = _SCALAR_TYPES
+    if not (type(crank_angle) in types and type(crank_speed) in types and type(third) in types):
+        return None
+    th, w, x = float(crank_angle), float(crank_speed), float(third)
+    if not (math.isfinite(th) and math.isfinite(w) and math.isfinite(x)):
+        raise ValueError(f"crank_angle, crank_speed and {third_name} must be finite")
+    return th, w, x
 
 
 def _finite_state(crank_angle, crank_speed, third, third_name="crank_acceleration"):
@@ -364,6 +391,19 @@ def inverse_dynamics(
     Vectorised: the arguments broadcast, and every output gains a trailing axis of size 4
     (reactions) or 2 (joint forces, joint positions).
     """
+    scalar = _scalar_state(crank_angle, crank_speed, crank_acceleration)
+    if scalar is not None:  # one sample: floats all the way, arrays only for the outputs
+        th, w, al = scalar
+        lp = _loop(mechanism, th, w, al, _SCALAR_FNS)
+        fa, f12, f23, fb, tau = _forces(mechanism, lp, al)
+        return InverseDynamics(
+            reactions=np.array((fa[0], fa[1], fb[0], fb[1])),
+            joint_p1=np.array(f12),
+            joint_p2=np.array(f23),
+            torque=np.float64(tau),
+            p1=np.array((lp.p1x, lp.p1y)),
+            p2=np.array((lp.p2x, lp.p2y)),
+        )
     th, w, al = _finite_state(crank_angle, crank_speed, crank_acceleration)
     lp = _loop(mechanism, th, w, al)
     fa, f12, f23, fb, tau = _forces(mechanism, lp, al)
@@ -375,6 +415,41 @@ def inverse_dynamics(
         p1=np.stack([lp.p1x, lp.p1y], -1),
         p2=np.stack([lp.p2x, lp.p2y], -1),
     )
+
+
+def ground_reactions(
+    mechanism: FourBarMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
+) -> tuple:
+    """``(F_xA, F_yA, F_xB, F_yB)`` [N] as separate components: floats for a float state (the
+    lean per-frame path of state estimators, without packing arrays), arrays otherwise.
+    Equal to ``inverse_dynamics(...).reactions`` column by column."""
+    scalar = _scalar_state(crank_angle, crank_speed, crank_acceleration)
+    if scalar is not None:
+        th, w, al = scalar
+        lp = _loop(mechanism, th, w, al, _SCALAR_FNS)
+    else:
+        th, w, al = _finite_state(crank_angle, crank_speed, crank_acceleration)
+        lp = _loop(mechanism, th, w, al)
+    fa, _, _, fb, _ = _forces(mechanism, lp, al)
+    return fa[0], fa[1], fb[0], fb[1]
+
+
+def joint_path(mechanism: FourBarMechanism, crank_angle) -> tuple:
+    """P1 and P2 [m] and their derivatives with respect to the crank angle [m/rad].
+
+    Returns the components ``(p1x, p1y, p2x, p2y, dp1x, dp1y, dp2x, dp2y)``: floats for a float
+    angle (the fast path, for per-frame state estimators), arrays of its shape otherwise.
+    """
+    scalar = _scalar_state(crank_angle, 1.0, 0.0)
+    if scalar is not None:
+        lp = _loop(mechanism, scalar[0], 1.0, 0.0, _SCALAR_FNS)
+    else:
+        th, w, al = _finite_state(crank_angle, 1.0, 0.0)
+        lp = _loop(mechanism, th, w, al)
+    r = mechanism.rocker_length
+    # P1 turns about A with the crank, P2 about B with the rocker (w3 per unit crank speed).
+    return (lp.p1x, lp.p1y, lp.p2x, lp.p2y, -lp.p1y, lp.p1x, -r * lp.w3 * lp.s3,
+            r * lp.w3 * lp.c3)  # fmt: skip
 
 
 def _unit_pass(m: FourBarMechanism, th: np.ndarray, w: np.ndarray):

@@ -74,6 +74,7 @@ N_FORCES = 4
 ESTIMATOR_TYPES: dict[str, str] = {
     "multibody": "vsensor_env.sensors.multibody:MultibodySensor",
     "zoo": "vsensor_env.sensors.learned:ZooEstimator",
+    "kalman": "vsensor_env.sensors.kalman:KalmanEstimator",
     "oracle": "vsensor_env.sensors.reference:OracleEstimator",
     "oracle-angle": "vsensor_env.sensors.reference:OracleAngleEstimator",
 }

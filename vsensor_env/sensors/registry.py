@@ -232,6 +232,38 @@ register_sensor(
     "the plane fitted from the known kinematics)",
     build=_multibody(True),
 )
+
+
+def _kalman(smoother: bool) -> Callable[..., SensorPipeline]:
+    def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
+        from vsensor_env.sensors.kalman import KalmanEstimator
+
+        entry = _REGISTRY["kalman-smoother" if smoother else "kalman"]
+        return SensorPipeline(
+            KalmanEstimator(mechanism, frame_rate=frame_rate, smoother=smoother, **options),
+            mechanism=mechanism,
+            frame_rate=frame_rate,
+            steps=(SelfCalibration(mechanism),),
+            name=entry.name,
+            description=entry.description,
+        )
+
+    return build
+
+
+register_sensor(
+    "kalman",
+    kind="physics",
+    description="IMM extended Kalman filter on the crank state (P1 and P2 through the exact "
+    "kinematics, self-calibrated points), closed-form inverse dynamics; causal, with std",
+    build=_kalman(False),
+)
+register_sensor(
+    "kalman-smoother",
+    kind="physics",
+    description="the Kalman model smoothed over the whole run (RTS, offline: recorded video)",
+    build=_kalman(True),
+)
 register_sensor(
     "oracle",
     kind="reference",
