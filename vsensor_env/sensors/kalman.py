@@ -271,12 +271,6 @@ class KalmanEstimator(Estimator):
             self._noise_terms.append((m["kind"] == "accelerating", terms))
         self.reset()
 
-    def __repr__(self) -> str:
-        return (
-            f"KalmanEstimator(frame_rate={self.frame_rate}, smoother={self.smoother}, "
-            f"modes={len(self.modes)})"
-        )
-
     # ------------------------------------------------------------------ config
     def config(self) -> dict[str, Any]:
         """JSON-able configuration (the mechanism and frame rate are stored by the sensor)."""

@@ -30,7 +30,6 @@ this estimator (:func:`~vsensor_env.sensors.registry.make_sensor`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -89,27 +88,8 @@ class MultibodySensor(Estimator):
         self._zi_unit = lfilter_zi(b, a)
         self.reset()
 
-    def __repr__(self) -> str:
-        return (
-            f"MultibodySensor(cutoff_hz={self.cutoff_hz}, order={self.order}, "
-            f"frame_rate={self.frame_rate})"
-        )
-
     def config(self) -> dict[str, Any]:
         return {"cutoff_hz": self.cutoff_hz, "order": self.order}
-
-    @classmethod
-    def from_config(
-        cls,
-        config: Mapping[str, Any],
-        *,
-        mechanism: FourBarMechanism,
-        frame_rate: float,
-        state: Mapping[str, Any] | None = None,
-    ) -> MultibodySensor:
-        return cls(
-            mechanism, frame_rate=frame_rate, cutoff_hz=config["cutoff_hz"], order=config["order"]
-        )
 
     # ------------------------------------------------------------------ batch
     def crank_state(self, points_mm: Any) -> np.ndarray:

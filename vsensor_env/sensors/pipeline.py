@@ -206,7 +206,8 @@ class Estimator:
         return out
 
     def config(self) -> dict[str, Any]:
-        """JSON-able settings (everything to rebuild it except the mechanism and frame rate)."""
+        """JSON-able settings: the keyword arguments that rebuild it beside the mechanism and
+        frame rate (the default :meth:`from_config` passes them back to the constructor)."""
         return {}
 
     def state(self) -> dict[str, Any]:
@@ -222,7 +223,12 @@ class Estimator:
         frame_rate: float,
         state: Mapping[str, Any] | None = None,
     ) -> Estimator:
-        raise NotImplementedError
+        """Rebuild from :meth:`config` (and :meth:`state` for fitted estimators)."""
+        return cls(mechanism, frame_rate=frame_rate, **config)
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.config().items())
+        return f"{type(self).__name__}({args})"
 
 
 def _estimator_class(type_name: str) -> type:

@@ -13,7 +13,6 @@ which only a simulation has; the points are ignored.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -58,17 +57,6 @@ class OracleEstimator(Estimator):
         c = _crank(inputs["crank"], ())
         return np.asarray(inverse_dynamics(self.mechanism, c[0], c[1], c[2]).reactions)
 
-    @classmethod
-    def from_config(
-        cls,
-        config: Mapping[str, Any],
-        *,
-        mechanism: FourBarMechanism,
-        frame_rate: float,
-        state: Mapping[str, Any] | None = None,
-    ) -> OracleEstimator:
-        return cls(mechanism, frame_rate=frame_rate)
-
 
 class OracleAngleEstimator(Estimator):
     """The multibody sensor's differentiation on the true crank angle (module docstring)."""
@@ -106,14 +94,3 @@ class OracleAngleEstimator(Estimator):
 
     def config(self) -> dict[str, Any]:
         return {"cutoff_hz": self._multibody.cutoff_hz}
-
-    @classmethod
-    def from_config(
-        cls,
-        config: Mapping[str, Any],
-        *,
-        mechanism: FourBarMechanism,
-        frame_rate: float,
-        state: Mapping[str, Any] | None = None,
-    ) -> OracleAngleEstimator:
-        return cls(mechanism, frame_rate=frame_rate, cutoff_hz=config["cutoff_hz"])
