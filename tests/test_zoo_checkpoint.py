@@ -117,3 +117,54 @@ def test_wrong_and_corrupt_files_give_clear_errors(data, tmp_path: Path) -> None
         zoo.load(tmp_path / "future.pt")
     with pytest.raises(ValueError, match="not fitted"):
         zoo.make("mlp").save(tmp_path / "unfitted.pt")
+
+
+def test_directory_is_named_as_such(tmp_path: Path) -> None:
+    with pytest.raises(IsADirectoryError, match=r"'.*' is a directory, not a checkpoint file"):
+        zoo.load(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "entry, key, index, value",
+    [
+        ("state_dict", "net.3.weight", (3, 1), float("nan")),
+        ("state_dict", "net.5.bias", (2,), float("inf")),
+        ("x_scaler", "range", (1,), float("inf")),
+        ("y_scaler", "min", (0,), float("nan")),
+    ],
+)
+def test_nan_or_inf_weights_and_scalers_are_refused(entry, key, index, value, data, tmp_path):
+    X, y = data
+    good = tmp_path / "good.pt"
+    model = zoo.make("mlp", n_layers=2, n_neurons=8, max_epochs=1, threads=1).fit(X, y)
+    model.save(good)
+    raw = torch.load(good, weights_only=True)
+    raw[entry][key][index] = value
+    bad = tmp_path / "diverged.pt"
+    torch.save(raw, bad)
+    with pytest.raises(ValueError) as info:
+        zoo.load(bad)
+    msg = str(info.value)
+    assert "\n" not in msg  # one line
+    assert msg.startswith(f"refused to load {str(bad)!r}: tensor {entry}.{key} has 1 NaN/inf")
+    # and such a model is not written in the first place
+    with torch.no_grad():
+        model.module_.net[1].weight[0, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"refused to save .*tensor state_dict.net.1.weight"):
+        model.save(tmp_path / "nan.pt")
+    assert not (tmp_path / "nan.pt").exists()
+
+
+@pytest.mark.parametrize("name", ["gru", "mlp"])
+def test_format_version_1_files_still_load(name) -> None:
+    """Files written by the zoo before format 2 (commit b46df03), kept in tests/data."""
+    here = Path(__file__).parent / "data"
+    path = here / f"zoo_v1_{name}.pt"
+    assert torch.load(path, weights_only=True)["format_version"] == 1
+    model = zoo.load(path)
+    expected = np.load(here / f"zoo_v1_{name}_expected.npz")
+    np.testing.assert_allclose(model.predict(expected["X"]), expected["pred"], rtol=1e-6)
+    assert model.fit_mode_ == "windows" and model.window_ == 5
+    assert model.get_params()["n_neurons"] == 8
+    if name == "gru":  # parameters that did not exist then get their defaults
+        assert model.get_params()["burn_in"] == 30

@@ -122,7 +122,7 @@ def test_early_stopping_restores_best_weights(data) -> None:
         patience=5,
         threads=1,
     )
-    model.fit(Xtr, ytr, Xtr, y_bad, epoch_callback=lambda e, tr, va: seen.append(va))
+    model.fit(Xtr, ytr, X_val=Xtr, y_val=y_bad, epoch_callback=lambda e, tr, va: seen.append(va))
     h = model.history_
     assert h["stop_reason"] == "patience"
     assert h["n_epochs"] == h["best_epoch"] + 1 + 5 < 200

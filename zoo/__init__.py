@@ -5,9 +5,14 @@ ground reactions ``[F_xA, F_yA, F_xB, F_yB]`` [N].
 >>> model = zoo.make("mlp", n_layers=10, n_neurons=88)   # the paper's Table 4 Model 2
 >>> model.fit(X, y).predict(X_new)                        # X: (batch, window, 4) mm
 >>> model.save("model2.pt"); same = zoo.load("model2.pt")
+>>> gru = zoo.make("gru", n_neurons=64, burn_in=30).fit_sequences(runs)  # whole runs, TBPTT
+>>> gru.predict_sequences([points])[0]                     # (n, 4) N, NaN for 29 frames
 
-The zoo is a leaf library: it imports nothing from ``vsensor_env``. Attributes are imported
-lazily (PEP 562) so that importing ``zoo`` for its presets does not pay for importing torch.
+The zoo is a leaf library: it imports nothing from ``vsensor_env``. Its modules form a chain
+without cycles: ``checkpoint`` (file format) <- ``base`` (machinery) <- ``models`` (models,
+registry, ``load``); ``validation`` uses ``base``; ``presets`` is plain data. Optional
+arguments are keyword-only throughout. Attributes are imported lazily (PEP 562) so that
+importing ``zoo`` for its presets does not pay for importing torch.
 """
 
 from __future__ import annotations
@@ -25,10 +30,11 @@ _EXPORTS: dict[str, str] = {
     "CNN1DRegressor": "zoo.models",
     "GRURegressor": "zoo.models",
     "ZooRegressor": "zoo.base",
+    "RecurrentRegressor": "zoo.base",
     "MinMaxScaler": "zoo.base",
     "OPTIMIZER_NAMES": "zoo.base",
-    "save": "zoo.checkpoint",
-    "load": "zoo.checkpoint",
+    "save": "zoo.models",
+    "load": "zoo.models",
     "cross_validate": "zoo.validation",
     "kfold_indices": "zoo.validation",
     "PAPER_TABLE4": "zoo.presets",

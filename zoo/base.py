@@ -1,14 +1,17 @@
-"""Common machinery of every zoo model: input checks, min-max scalers, the training loop.
+"""Common machinery of every zoo model: input checks, min-max scalers, the training loops.
 
-Conventions (skorch / scikit-learn style):
+Conventions (scikit-learn / skorch style, duck-typed: scikit-learn is not needed at run time,
+but :func:`sklearn.base.clone` and friends work on zoo models):
 
-* constructor arguments are stored unchanged as attributes and returned by :meth:`get_params`;
-  they are only validated when :meth:`ZooRegressor.fit` runs;
+* constructor arguments are keyword-only, stored unchanged as attributes and returned by
+  :meth:`ZooRegressor.get_params`; they are only validated when a ``fit`` method runs;
 * everything learned ends in ``_``: ``module_`` (the torch network), ``x_scaler_``,
-  ``y_scaler_``, ``history_``, ``window_``, ``n_features_``, ``best_val_loss_``.
+  ``y_scaler_``, ``history_``, ``window_``, ``n_features_``, ``best_val_loss_``, ``fit_mode_``.
 
 Shapes: ``X`` is ``(batch, window, features)`` (for this project features are the tracked
 ``[x1, y1, x2, y2]`` in mm), ``y`` is ``(batch, 4)``: ``[F_xA, F_yA, F_xB, F_yB]`` in N.
+Recurrent models (:class:`RecurrentRegressor`) can also be trained on whole runs, a list of
+``(points (n, features), reactions (n, 4))`` pairs (:meth:`RecurrentRegressor.fit_sequences`).
 
 Normalisation (paper Eq. 1): inputs and outputs are min-max scaled to [0, 1] with statistics of
 the *training* data. Inputs are scaled **per feature** (x1, y1, x2, y2) with the minimum and
@@ -19,6 +22,9 @@ model (GRU) needs. Outputs are scaled per column. A constant column gets a range
 
 Losses and ``history_`` are MAE in normalised units (the paper's Table 4 figures 0.004-0.006);
 :meth:`ZooRegressor.evaluate` also gives MAE in newtons.
+
+Module graph: this module imports :mod:`zoo.checkpoint` (the file format) and nothing else of
+the zoo; :mod:`zoo.models` builds on it and holds the registry and :func:`zoo.load`.
 """
 
 from __future__ import annotations
@@ -26,12 +32,30 @@ from __future__ import annotations
 import copy
 import inspect
 import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
 from torch import nn
+
+from zoo.checkpoint import FIT_MODES, write_checkpoint
+
+__all__ = [
+    "N_OUTPUTS",
+    "OPTIMIZERS",
+    "OPTIMIZER_NAMES",
+    "EpochCallback",
+    "MinMaxScaler",
+    "RecurrentRegressor",
+    "ZooRegressor",
+    "check_X",
+    "check_runs",
+    "check_y",
+    "resolve_optimizer",
+]
 
 #: Optimizers of the paper (Table 2), lower-case name -> torch class name.
 OPTIMIZERS: dict[str, str] = {
@@ -49,6 +73,9 @@ N_OUTPUTS = 4
 #: Signature of the per-epoch hook: (epoch, train_loss, val_loss) in normalised MAE.
 EpochCallback = Callable[[int, float, float], None]
 
+#: Samples (windows) or frames per inference call: bounds the memory of predict.
+_INFERENCE_CHUNK = 65536
+
 
 def resolve_optimizer(name: str) -> str:
     """Canonical torch name of an optimizer given case-insensitively ("adam" -> "Adam")."""
@@ -59,16 +86,21 @@ def resolve_optimizer(name: str) -> str:
     return OPTIMIZERS[name.lower()]
 
 
-def check_X(
-    X: Any, name: str = "X", window: int | None = None, n_features: int | None = None
-) -> np.ndarray:
-    """Validate windows ``(batch, window, features)`` and return them as float32."""
+def _as_numeric(a: Any, name: str) -> np.ndarray:
     try:
-        arr = np.asarray(X)
+        arr = np.asarray(a)
     except Exception as exc:  # ragged lists and the like
         raise ValueError(f"{name} cannot be read as an array: {exc}") from exc
     if arr.dtype.kind not in "fiub":
         raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}")
+    return arr
+
+
+def check_X(
+    X: Any, *, name: str = "X", window: int | None = None, n_features: int | None = None
+) -> np.ndarray:
+    """Validate windows ``(batch, window, features)`` and return them as float32."""
+    arr = _as_numeric(X, name)
     if arr.ndim != 3:
         hint = " (one window? use X[None])" if arr.ndim == 2 else ""
         raise ValueError(
@@ -87,11 +119,9 @@ def check_X(
     return arr
 
 
-def check_y(y: Any, n: int, name: str = "y") -> np.ndarray:
+def check_y(y: Any, n: int, *, name: str = "y") -> np.ndarray:
     """Validate targets ``(n, 4)`` and return them as float64 (newtons)."""
-    arr = np.asarray(y)
-    if arr.dtype.kind not in "fiub":
-        raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}")
+    arr = _as_numeric(y, name)
     if arr.ndim != 2 or arr.shape[1] != N_OUTPUTS:
         raise ValueError(
             f"{name} must have shape (batch, {N_OUTPUTS}) = [F_xA, F_yA, F_xB, F_yB], "
@@ -102,6 +132,54 @@ def check_y(y: Any, n: int, name: str = "y") -> np.ndarray:
     arr = arr.astype(np.float64, copy=False)
     _check_finite(arr, name)
     return arr
+
+
+def _check_points(points: Any, name: str, n_features: int | None) -> np.ndarray:
+    """One run's points ``(n, features)``, finite, as float32."""
+    arr = _as_numeric(points, name)
+    if arr.ndim != 2 or arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ValueError(f"{name} must have shape (frames, features), got shape {arr.shape}")
+    if n_features is not None and arr.shape[1] != n_features:
+        raise ValueError(
+            f"{name} has {arr.shape[1]} features, the model was fitted with {n_features}"
+        )
+    arr = arr.astype(np.float32, copy=False)
+    _check_finite(arr, name)
+    return arr
+
+
+def check_runs(
+    runs: Any, *, name: str = "runs", n_features: int | None = None, targets: bool = True
+) -> list[tuple[np.ndarray, np.ndarray]] | list[np.ndarray]:
+    """Validate whole runs for sequence training or prediction.
+
+    With ``targets`` each run is a pair ``(points (n, features) mm, reactions (n, 4) N)``,
+    returned as (float32, float64) arrays; without, each run is a points array. Runs must be
+    finite: split them at lost markers (NaN points) first.
+    """
+    if isinstance(runs, np.ndarray) or not isinstance(runs, Sequence) or len(runs) == 0:
+        what = "(points, reactions) pairs" if targets else "points arrays (frames, features)"
+        raise ValueError(f"{name} must be a non-empty list of {what}, got {type(runs).__name__}")
+    out: list[Any] = []
+    for i, run in enumerate(runs):
+        if not targets:
+            out.append(_check_points(run, f"{name}[{i}]", n_features))
+            continue
+        if not isinstance(run, Sequence) or len(run) != 2:
+            raise ValueError(f"{name}[{i}] must be a (points, reactions) pair")
+        pts = _check_points(run[0], f"{name}[{i}] points", n_features)
+        y = _as_numeric(run[1], f"{name}[{i}] reactions")
+        if y.shape != (pts.shape[0], N_OUTPUTS):
+            raise ValueError(
+                f"{name}[{i}] reactions must have shape ({pts.shape[0]}, {N_OUTPUTS}) "
+                f"= [F_xA, F_yA, F_xB, F_yB] per frame, got shape {y.shape}"
+            )
+        y = y.astype(np.float64, copy=False)
+        _check_finite(y, f"{name}[{i}] reactions")
+        out.append((pts, y))
+    if n_features is None and len({r[0].shape[1] if targets else r.shape[1] for r in out}) > 1:
+        raise ValueError(f"the runs of {name} have different numbers of features")
+    return out
 
 
 def _check_finite(arr: np.ndarray, name: str) -> None:
@@ -116,11 +194,11 @@ def _check_finite(arr: np.ndarray, name: str) -> None:
 
 
 class MinMaxScaler:
-    """Per-column min-max scaling to [0, 1] (paper Eq. 1), columns on the last axis."""
+    """Per-column min-max scaling to [0, 1] (paper Eq. 1), columns on the last axis.
 
-    def __init__(self, min_: np.ndarray | None = None, range_: np.ndarray | None = None) -> None:
-        self.min_ = None if min_ is None else np.asarray(min_, dtype=np.float64)
-        self.range_ = None if range_ is None else np.asarray(range_, dtype=np.float64)
+    Learned: ``min_`` and ``range_`` (per column), set by :meth:`fit` or
+    :meth:`from_state_dict`.
+    """
 
     def fit(self, a: np.ndarray) -> MinMaxScaler:
         a = np.asarray(a, dtype=np.float64).reshape(-1, np.shape(a)[-1])
@@ -132,7 +210,7 @@ class MinMaxScaler:
         return self
 
     def _fitted(self) -> None:
-        if self.min_ is None or self.range_ is None:
+        if not hasattr(self, "min_") or not hasattr(self, "range_"):
             raise ValueError("scaler is not fitted")
 
     def transform(self, a: np.ndarray) -> np.ndarray:
@@ -157,9 +235,13 @@ class MinMaxScaler:
             raise ValueError(f"bad scaler state: {exc!r}") from exc
         if lo.shape != rng.shape or lo.ndim != 1 or not (rng > 0).all():
             raise ValueError(f"bad scaler state: min {lo.shape}, range {rng.shape}")
-        return cls(lo, rng)
+        scaler = cls()
+        scaler.min_, scaler.range_ = lo, rng
+        return scaler
 
     def __repr__(self) -> str:
+        if not hasattr(self, "min_"):
+            return "MinMaxScaler()"
         return f"MinMaxScaler(min_={self.min_}, range_={self.range_})"
 
 
@@ -181,10 +263,11 @@ def _require_positive_float(name: str, value: Any) -> float:
 class ZooRegressor:
     """Base class of the zoo: window regressors trained with MAE as in the paper (sec. 2.4).
 
-    Training parameters (shared by all models):
+    Training parameters (keyword-only, shared by all models):
 
     optimizer: one of SGD, Adam, RMSprop, Adadelta, Adagrad (case-insensitive).
-    lr: learning rate. batch_size: samples per step (clamped to the training-set size).
+    lr: learning rate. batch_size: samples per step (clamped to the training-set size); for
+        :meth:`RecurrentRegressor.fit_sequences`, runs per step.
     max_epochs: epoch limit (paper: 1000).
     patience: early stopping; training stops after ``patience`` epochs without a new best
         validation loss and the best weights are restored (paper: 50). ``None`` disables it
@@ -229,9 +312,13 @@ class ZooRegressor:
     # ------------------------------------------------------------------ parameters
     @classmethod
     def param_names(cls) -> list[str]:
-        """Constructor argument names: the model's own first, then the training ones."""
+        """Constructor argument names: the model's own first, then its bases' ones."""
         names: list[str] = []
-        for klass in (cls, ZooRegressor):
+        for klass in cls.__mro__:
+            if not (isinstance(klass, type) and issubclass(klass, ZooRegressor)):
+                continue
+            if "__init__" not in vars(klass):
+                continue
             for p in inspect.signature(klass.__init__).parameters.values():
                 if p.name == "self" or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
                     continue
@@ -239,11 +326,16 @@ class ZooRegressor:
                     names.append(p.name)
         return names
 
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments as given (scikit-learn style)."""
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """Constructor arguments as given (scikit-learn protocol).
+
+        No zoo parameter is itself an estimator, so ``deep`` changes nothing; it is part of the
+        protocol that :func:`sklearn.base.clone` and grid searches call.
+        """
         return {k: getattr(self, k) for k in self.param_names()}
 
     def set_params(self, **params: Any) -> ZooRegressor:
+        """Set constructor arguments (validated at the next fit); returns ``self``."""
         allowed = self.param_names()
         for k, v in params.items():
             if k not in allowed:
@@ -294,9 +386,9 @@ class ZooRegressor:
         self,
         X: Any,
         y: Any,
+        *,
         X_val: Any = None,
         y_val: Any = None,
-        *,
         epoch_callback: EpochCallback | None = None,
     ) -> ZooRegressor:
         """Train on windows ``X`` (batch, window, features) and forces ``y`` (batch, 4) [N].
@@ -307,13 +399,13 @@ class ZooRegressor:
         ``TrialPruned``) propagate. Returns ``self``.
         """
         self._check_params()
-        X = check_X(X, "X")
-        y = check_y(y, X.shape[0], "y")
+        X = check_X(X, name="X")
+        y = check_y(y, X.shape[0], name="y")
         if (X_val is None) != (y_val is None):
             raise ValueError("give both X_val and y_val, or neither")
         if X_val is not None:
-            X_val = check_X(X_val, "X_val", window=X.shape[1], n_features=X.shape[2])
-            y_val = check_y(y_val, X_val.shape[0], "y_val")
+            X_val = check_X(X_val, name="X_val", window=X.shape[1], n_features=X.shape[2])
+            y_val = check_y(y_val, X_val.shape[0], name="y_val")
         elif self.val_fraction > 0:
             n_val = max(1, int(round(X.shape[0] * self.val_fraction)))
             if X.shape[0] - n_val < 1:
@@ -325,19 +417,37 @@ class ZooRegressor:
             y, y_val = y[:-n_val], y[-n_val:]
         self._set_threads()
         _, window, n_features = X.shape
-        self.window_, self.n_features_ = int(window), int(n_features)
+        self._start_fit(int(window), int(n_features), "windows")
         self.x_scaler_ = MinMaxScaler().fit(X.reshape(-1, n_features))
         self.y_scaler_ = MinMaxScaler().fit(y)
-        self._fast = None
         Xt, yt = self._to_tensors(X, y)
         Xv, yv = (None, None) if X_val is None else self._to_tensors(X_val, y_val)
 
+        def run_epoch(opt: torch.optim.Optimizer, gen: torch.Generator) -> float:
+            return self._window_epoch(Xt, yt, opt, gen)
+
+        val = None if Xv is None else (lambda: self._eval_loss(Xv, yv))
+        return self._fit_module(run_epoch, val, epoch_callback)
+
+    def _start_fit(self, window: int, n_features: int, fit_mode: str) -> None:
+        self.window_, self.n_features_, self.fit_mode_ = window, n_features, fit_mode
+        self._fast = None
+        self.reset_stream()
+
+    def _fit_module(
+        self,
+        run_epoch: Callable[[torch.optim.Optimizer, torch.Generator], float],
+        val_loss: Callable[[], float] | None,
+        epoch_callback: EpochCallback | None,
+    ) -> ZooRegressor:
+        """Build the network and train it epoch by epoch under the model's seed."""
         # fork_rng: seed for reproducibility without disturbing the caller's global RNG.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.seed))
             self.module_ = self._build_module(self.window_, self.n_features_)
             gen = torch.Generator().manual_seed(int(self.seed))
-            self.history_ = self._train_loop(Xt, yt, Xv, yv, gen, epoch_callback)
+            opt = self._make_optimizer()
+            self.history_ = self._train_loop(lambda: run_epoch(opt, gen), val_loss, epoch_callback)
         return self
 
     def _to_tensors(self, X: np.ndarray, y: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -349,20 +459,36 @@ class ZooRegressor:
         cls = getattr(torch.optim, resolve_optimizer(self.optimizer))
         return cls(self.module_.parameters(), lr=float(self.lr))
 
-    def _train_loop(
-        self,
-        Xt: torch.Tensor,
-        yt: torch.Tensor,
-        Xv: torch.Tensor | None,
-        yv: torch.Tensor | None,
-        gen: torch.Generator,
-        epoch_callback: EpochCallback | None,
-    ) -> dict[str, Any]:
-        from tqdm.auto import tqdm  # lazy: only training needs it
-
-        module, opt, loss_fn = self.module_, self._make_optimizer(), nn.L1Loss()
+    def _window_epoch(
+        self, Xt: torch.Tensor, yt: torch.Tensor, opt: torch.optim.Optimizer, gen: torch.Generator
+    ) -> float:
+        """One shuffled pass over the training windows; returns the mean training loss."""
+        module, loss_fn = self.module_, nn.L1Loss()
+        module.train()
         n = Xt.shape[0]
         bs = min(int(self.batch_size), n)
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for start in range(0, n, bs):
+            idx = perm[start : start + bs]
+            opt.zero_grad(set_to_none=True)
+            loss = loss_fn(module(Xt[idx]), yt[idx])
+            loss.backward()
+            opt.step()
+            total += loss.item() * idx.shape[0]
+        return total / n
+
+    def _train_loop(
+        self,
+        run_epoch: Callable[[], float],
+        val_loss_fn: Callable[[], float] | None,
+        epoch_callback: EpochCallback | None,
+    ) -> dict[str, Any]:
+        """Epochs with early stopping on the validation loss (or the training loss without a
+        validation set); restores the best epoch's weights. Returns the history."""
+        from tqdm.auto import tqdm  # lazy: only training needs it
+
+        module = self.module_
         history: dict[str, Any] = {"train_loss": [], "val_loss": []}
         best, best_epoch, best_state, since_best = math.inf, -1, None, 0
         stop_reason = "max_epochs"
@@ -370,18 +496,8 @@ class ZooRegressor:
             range(int(self.max_epochs)), desc=self.name, unit="epoch", disable=not self.verbose
         )
         for epoch in bar:
-            module.train()
-            perm = torch.randperm(n, generator=gen)
-            total = 0.0
-            for start in range(0, n, bs):
-                idx = perm[start : start + bs]
-                opt.zero_grad(set_to_none=True)
-                loss = loss_fn(module(Xt[idx]), yt[idx])
-                loss.backward()
-                opt.step()
-                total += loss.item() * idx.shape[0]
-            train_loss = total / n
-            val_loss = self._eval_loss(Xv, yv) if Xv is not None else train_loss
+            train_loss = run_epoch()
+            val_loss = val_loss_fn() if val_loss_fn is not None else train_loss
             history["train_loss"].append(train_loss)
             history["val_loss"].append(val_loss)
             bar.set_postfix(train=f"{train_loss:.4g}", val=f"{val_loss:.4g}", refresh=False)
@@ -411,9 +527,9 @@ class ZooRegressor:
     def _eval_loss(self, Xv: torch.Tensor, yv: torch.Tensor) -> float:
         self.module_.eval()
         total = 0.0
-        for start in range(0, Xv.shape[0], 65536):
-            pred = self.module_(Xv[start : start + 65536])
-            total += (pred - yv[start : start + 65536]).abs().sum().item()
+        for start in range(0, Xv.shape[0], _INFERENCE_CHUNK):
+            pred = self.module_(Xv[start : start + _INFERENCE_CHUNK])
+            total += (pred - yv[start : start + _INFERENCE_CHUNK]).abs().sum().item()
         return total / (Xv.shape[0] * N_OUTPUTS)
 
     # ------------------------------------------------------------------ inference
@@ -424,14 +540,15 @@ class ZooRegressor:
     def predict(self, X: Any) -> np.ndarray:
         """Forces ``(batch, 4)`` [N] for windows ``X`` (batch, window, features)."""
         self._check_fitted()
-        X = check_X(X, "X", window=self.window_, n_features=self.n_features_)
+        X = check_X(X, name="X", window=self.window_, n_features=self.n_features_)
         self._set_threads()
         xs = torch.from_numpy(self.x_scaler_.transform(X).astype(np.float32))
         self.module_.eval()
         out = np.empty((X.shape[0], N_OUTPUTS), dtype=np.float32)
         with torch.inference_mode():
-            for start in range(0, X.shape[0], 65536):
-                out[start : start + 65536] = self.module_(xs[start : start + 65536]).numpy()
+            for start in range(0, X.shape[0], _INFERENCE_CHUNK):
+                chunk = xs[start : start + _INFERENCE_CHUNK]
+                out[start : start + _INFERENCE_CHUNK] = self.module_(chunk).numpy()
         return self.y_scaler_.inverse_transform(out)
 
     def _fast_state(self) -> dict[str, Any]:
@@ -471,8 +588,16 @@ class ZooRegressor:
 
     def reset_stream(self) -> None:
         """Forget the frames given to :meth:`stream_step`."""
-        self._stream_buf = None
+        self._stream_buf: np.ndarray | None = None
         self._stream_count = 0
+
+    def _stream_frame(self, frame: Any) -> np.ndarray:
+        f = np.asarray(frame, dtype=np.float32)
+        if f.shape != (self.n_features_,):
+            raise ValueError(f"frame must have shape ({self.n_features_},), got {f.shape}")
+        if not np.isfinite(f).all():
+            raise ValueError("frame contains NaN/inf values")
+        return f
 
     def stream_step(self, frame: Any) -> np.ndarray:
         """Feed ONE frame ``(features,)`` and get the forces ``(4,)`` [N] at that frame.
@@ -480,12 +605,10 @@ class ZooRegressor:
         Window models keep the last ``window_`` frames in a ring buffer and run
         :meth:`predict_one` on it, so the result equals ``predict`` on the window ending at this
         frame. Until ``window_`` frames have arrived since :meth:`reset_stream` the result is
-        all-NaN (no full window yet). The GRU overrides this with a carried recurrent state.
+        all-NaN (no full window yet). Recurrent models carry a state instead.
         """
         self._check_fitted()
-        f = np.asarray(frame, dtype=np.float32)
-        if f.shape != (self.n_features_,):
-            raise ValueError(f"frame must have shape ({self.n_features_},), got {f.shape}")
+        f = self._stream_frame(frame)
         buf = getattr(self, "_stream_buf", None)
         if buf is None:
             buf = self._stream_buf = np.zeros((self.window_, self.n_features_), np.float32)
@@ -501,7 +624,7 @@ class ZooRegressor:
         """MAE of the predictions: normalised (paper units, with the model's output scaler),
         in newtons overall and per output ``[F_xA, F_yA, F_xB, F_yB]``."""
         pred = self.predict(X)
-        y = check_y(y, pred.shape[0], "y")
+        y = check_y(y, pred.shape[0], name="y")
         err_n = np.abs(pred - y)
         err_norm = err_n / self.y_scaler_.range_
         return {
@@ -512,8 +635,342 @@ class ZooRegressor:
         }
 
     # ------------------------------------------------------------------ persistence
-    def save(self, path: Any) -> None:
-        """Write ONE file with architecture, hyperparameters, weights, scalers and versions."""
-        from zoo.checkpoint import save
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write ONE file with architecture, hyperparameters, weights, scalers and versions
+        (format: :mod:`zoo.checkpoint`; read back with :func:`zoo.load`). Returns the path."""
+        self._check_fitted()
+        return write_checkpoint(
+            path,
+            {
+                "model": self.name,
+                "params": self.get_params(deep=False),
+                "fit_mode": self.fit_mode_,
+                "window": int(self.window_),
+                "n_features": int(self.n_features_),
+                "state_dict": {k: v.detach().clone() for k, v in self.module_.state_dict().items()},
+                "x_scaler": self.x_scaler_.state_dict(),
+                "y_scaler": self.y_scaler_.state_dict(),
+                "history": getattr(self, "history_", {}),
+                "best_val_loss": float(getattr(self, "best_val_loss_", math.nan)),
+            },
+        )
 
-        save(self, path)
+    def _load_state(self, payload: dict[str, Any], source: str) -> ZooRegressor:
+        """Set the learned state from a checkpoint dict read by
+        :func:`zoo.checkpoint.read_checkpoint` (``source`` names the file in errors)."""
+        self._check_params()
+        fit_mode = payload["fit_mode"]
+        if fit_mode not in FIT_MODES:
+            raise ValueError(f"{source}: fit_mode {fit_mode!r}; allowed: {', '.join(FIT_MODES)}")
+        if fit_mode == "sequences" and not isinstance(self, RecurrentRegressor):
+            raise ValueError(f"{source}: a {self.name!r} model cannot be sequence-trained")
+        self._start_fit(int(payload["window"]), int(payload["n_features"]), fit_mode)
+        self.x_scaler_ = MinMaxScaler.from_state_dict(payload["x_scaler"])
+        self.y_scaler_ = MinMaxScaler.from_state_dict(payload["y_scaler"])
+        self.module_ = self._build_module(self.window_, self.n_features_)
+        try:
+            self.module_.load_state_dict(payload["state_dict"], strict=True)
+        except (RuntimeError, TypeError, AttributeError) as exc:
+            raise ValueError(
+                f"{source}: weights do not fit a {self.name!r} with {payload['params']}: "
+                f"{str(exc).splitlines()[0]}"
+            ) from exc
+        self.module_.eval()
+        self.history_ = dict(payload.get("history", {}))
+        self.best_val_loss_ = float(payload.get("best_val_loss", math.nan))
+        self.versions_ = dict(payload.get("versions", {}))
+        return self
+
+
+# ====================================================================== recurrent models
+def _pad(arrays: Sequence[np.ndarray], length: int) -> torch.Tensor:
+    """Stack ``(n_i, c)`` arrays into ``(len(arrays), length, c)`` float32, zero-padded at
+    the end."""
+    out = np.zeros((len(arrays), length, arrays[0].shape[1]), np.float32)
+    for i, a in enumerate(arrays):
+        out[i, : a.shape[0]] = a
+    return torch.from_numpy(out)
+
+
+def _split_tail(
+    runs: list[tuple[np.ndarray, np.ndarray]], fraction: float
+) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[tuple[np.ndarray, np.ndarray]]]:
+    """Hold out the last ``fraction`` of all frames (in the given order) for validation.
+
+    The run the cut falls in is split in two; its tail starts a validation run of its own.
+    """
+    total = sum(p.shape[0] for p, _ in runs)
+    cut = total - max(1, int(round(total * fraction)))
+    train: list[tuple[np.ndarray, np.ndarray]] = []
+    val: list[tuple[np.ndarray, np.ndarray]] = []
+    start = 0
+    for p, y in runs:
+        end = start + p.shape[0]
+        if end <= cut:
+            train.append((p, y))
+        elif start >= cut:
+            val.append((p, y))
+        else:
+            k = cut - start
+            train.append((p[:k], y[:k]))
+            val.append((p[k:], y[k:]))
+        start = end
+    return train, val
+
+
+class RecurrentRegressor(ZooRegressor):
+    """A zoo model with a recurrent state: trainable on windows (:meth:`fit`) or on whole runs
+    with truncated backpropagation through time (:meth:`fit_sequences`), and streamed one frame
+    at a time with a carried state (:meth:`stream_step`).
+
+    burn_in: for :meth:`fit_sequences` only: the frames a run must have seen before the first
+        estimate, which becomes ``window_``. The state starts from zero at every run start;
+        the outputs at the first ``burn_in - 1`` frames of a run are left out of the loss and
+        are NaN in :meth:`predict_sequences` and :meth:`stream_step`, so the first estimate is
+        at frame ``burn_in - 1``, as for a window model with ``window_ = burn_in``.
+        (:meth:`fit` takes ``window_`` from ``X`` and ignores it.)
+    tbptt_steps: for :meth:`fit_sequences` only: frames per truncated-BPTT chunk. Each run is
+        walked in chunks of this length; the state is carried from chunk to chunk (detached,
+        so gradients flow back at most ``tbptt_steps`` frames) and the optimizer steps once
+        per chunk. A run shorter than a chunk is one (partial) chunk. The default, 30 frames
+        (0.5 s at 60 fps), is the history the 30-frame window GRU sees: a longer horizon (60)
+        fitted Dataset 2 better but did worse on Dataset 3, whose speed law differs.
+
+    Subclass contract: ``_build_module`` returns a network with ``forward(x)`` ->
+    ``(batch, 4)`` (output at the last frame, zero initial state) and
+    ``forward_sequence(x, h)`` -> ``(outputs (batch, frames, 4), state)`` (``h=None``: zero
+    state); ``_numpy_zero_state``, ``_numpy_advance`` and ``_numpy_readout`` are the same
+    network one frame at a time in plain numpy (the real-time path).
+    """
+
+    def __init__(self, *, burn_in: int = 30, tbptt_steps: int = 30, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.burn_in = burn_in
+        self.tbptt_steps = tbptt_steps
+
+    def _check_params(self) -> None:
+        super()._check_params()
+        _require_int("burn_in", self.burn_in, 1)
+        _require_int("tbptt_steps", self.tbptt_steps, 1)
+
+    # ------------------------------------------------------------------ subclass hooks
+    def _numpy_zero_state(self, params: Any) -> Any:
+        """The state at a run start."""
+        raise NotImplementedError
+
+    def _numpy_advance(self, params: Any, xs: np.ndarray, state: Any) -> Any:
+        """The state after one scaled frame ``(features,)``."""
+        raise NotImplementedError
+
+    def _numpy_readout(self, params: Any, state: Any) -> np.ndarray:
+        """Scaled forces ``(4,)`` from a state."""
+        raise NotImplementedError
+
+    def _numpy_forward(self, params: Any, xs: np.ndarray) -> np.ndarray:
+        state = self._numpy_zero_state(params)
+        for t in range(xs.shape[0]):
+            state = self._numpy_advance(params, xs[t], state)
+        return self._numpy_readout(params, state)
+
+    # ------------------------------------------------------------------ sequence training
+    def fit_sequences(
+        self,
+        runs: Sequence[tuple[Any, Any]],
+        *,
+        val_runs: Sequence[tuple[Any, Any]] | None = None,
+        epoch_callback: EpochCallback | None = None,
+    ) -> RecurrentRegressor:
+        """Train on whole runs with truncated backpropagation through time.
+
+        runs: ``(points (n, features) mm, reactions (n, 4) N)`` per run, frames in time order,
+            no NaN (split runs at lost markers). Runs are independent: the state starts from
+            zero at each run's first frame, exactly as :meth:`stream_step` after
+            :meth:`reset_stream` and :meth:`predict_sequences` do at inference.
+        val_runs: validation runs for early stopping; without them the last ``val_fraction``
+            of all frames (in the given order; the run the cut falls in is split) is held out.
+            ``val_fraction=0`` monitors the training loss.
+        epoch_callback: as in :meth:`fit`.
+
+        Each epoch visits every training run once: runs are shuffled (under ``seed``), grouped
+        ``batch_size`` runs at a time (similar lengths together, shorter ones zero-padded and
+        masked) and walked in chunks of ``tbptt_steps`` frames, one optimizer step per chunk.
+        Loss: MAE in normalised units over the frames from ``burn_in - 1`` on. Scalers: inputs
+        per feature over all training frames, outputs over the trained frames. Runs with fewer
+        than ``burn_in`` frames have no trained frame and are skipped. Sets ``window_ =
+        burn_in`` and ``fit_mode_ = "sequences"``. Returns ``self``.
+        """
+        self._check_params()
+        runs = check_runs(runs, name="runs")
+        n_features = runs[0][0].shape[1]
+        if val_runs is not None:
+            val = check_runs(val_runs, name="val_runs", n_features=n_features)
+        elif self.val_fraction > 0:
+            runs, val = _split_tail(runs, float(self.val_fraction))
+        else:
+            val = None
+        w = int(self.burn_in)
+        train = [r for r in runs if r[0].shape[0] >= w]
+        if not train:
+            raise ValueError(
+                f"no training run has at least burn_in={w} frames (longest: "
+                f"{max(r[0].shape[0] for r in runs)}); give longer runs or a smaller burn_in"
+            )
+        if val is not None:
+            val = [r for r in val if r[0].shape[0] >= w]
+            if not val:
+                raise ValueError(
+                    f"no validation run has at least burn_in={w} frames; give longer runs, "
+                    "val_runs, or another val_fraction"
+                )
+        self._set_threads()
+        self._start_fit(w, int(n_features), "sequences")
+        self.x_scaler_ = MinMaxScaler().fit(np.concatenate([p for p, _ in train]))
+        self.y_scaler_ = MinMaxScaler().fit(np.concatenate([y[w - 1 :] for _, y in train]))
+        xs = [self.x_scaler_.transform(p).astype(np.float32) for p, _ in train]
+        ys = [self.y_scaler_.transform(y).astype(np.float32) for _, y in train]
+
+        def run_epoch(opt: torch.optim.Optimizer, gen: torch.Generator) -> float:
+            return self._sequence_epoch(xs, ys, opt, gen)
+
+        val_loss = None
+        if val is not None:
+            vx = [self.x_scaler_.transform(p).astype(np.float32) for p, _ in val]
+            vy = [self.y_scaler_.transform(y) for _, y in val]
+
+            def val_loss() -> float:
+                return self._sequence_loss(vx, vy)
+
+        return self._fit_module(run_epoch, val_loss, epoch_callback)
+
+    def _sequence_epoch(
+        self,
+        xs: list[np.ndarray],
+        ys: list[np.ndarray],
+        opt: torch.optim.Optimizer,
+        gen: torch.Generator,
+    ) -> float:
+        """One TBPTT pass over the scaled training runs; returns the mean training loss."""
+        module = self.module_
+        module.train()
+        lengths = np.array([x.shape[0] for x in xs])
+        perm = torch.randperm(len(xs), generator=gen).numpy()
+        # Similar lengths in one group keep the padding small; the shuffle breaks ties.
+        order = perm[np.argsort(-lengths[perm], kind="stable")]
+        bs = min(int(self.batch_size), len(xs))
+        groups = [order[i : i + bs] for i in range(0, len(order), bs)]
+        chunk, skip = int(self.tbptt_steps), int(self.window_) - 1
+        total, count = 0.0, 0.0
+        for g in torch.randperm(len(groups), generator=gen).tolist():
+            idx = groups[g]
+            n_frames = int(lengths[idx].max())
+            x = _pad([xs[i] for i in idx], n_frames)
+            y = _pad([ys[i] for i in idx], n_frames)
+            t = torch.arange(n_frames)
+            mask = ((t >= skip) & (t < torch.from_numpy(lengths[idx])[:, None])).float()
+            h = None
+            for t0 in range(0, n_frames, chunk):
+                m = mask[:, t0 : t0 + chunk]
+                k = float(m.sum())
+                if k == 0:  # the whole chunk is burn-in (or padding): just advance the state
+                    with torch.no_grad():
+                        _, h = module.forward_sequence(x[:, t0 : t0 + chunk], h)
+                    continue
+                out, h = module.forward_sequence(x[:, t0 : t0 + chunk], h)
+                err = ((out - y[:, t0 : t0 + chunk]).abs().sum(-1) * m).sum()
+                opt.zero_grad(set_to_none=True)
+                (err / (k * N_OUTPUTS)).backward()
+                opt.step()
+                h = h.detach()  # truncation: no gradient into earlier chunks
+                total += err.item()
+                count += k
+        return total / (count * N_OUTPUTS)
+
+    @torch.inference_mode()
+    def _sequence_outputs(self, xs: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Scaled outputs ``(n_i, 4)`` of every frame of the scaled runs, zero state at each
+        run start (the batch twin of :meth:`stream_step`)."""
+        module = self.module_
+        module.eval()
+        lengths = np.array([x.shape[0] for x in xs])
+        outs: list[np.ndarray] = [np.empty(0)] * len(xs)
+        order = np.argsort(-lengths, kind="stable")
+        lanes = 64
+        step = max(1, _INFERENCE_CHUNK // lanes)  # frames per lane and call: bounded memory
+        for i in range(0, len(order), lanes):
+            idx = order[i : i + lanes]
+            n_frames = int(lengths[idx].max())
+            x = _pad([xs[j] for j in idx], n_frames)
+            out = torch.empty(len(idx), n_frames, N_OUTPUTS)
+            h = None
+            for t0 in range(0, n_frames, step):
+                out[:, t0 : t0 + step], h = module.forward_sequence(x[:, t0 : t0 + step], h)
+            for lane, j in enumerate(idx):
+                outs[j] = out[lane, : lengths[j]].numpy()
+        return outs
+
+    def _sequence_loss(self, xs: list[np.ndarray], ys: list[np.ndarray]) -> float:
+        """MAE (normalised) over the frames from ``window_ - 1`` on of scaled runs."""
+        skip = int(self.window_) - 1
+        outs = self._sequence_outputs(xs)
+        err = sum(float(np.abs(o[skip:] - y[skip:]).sum()) for o, y in zip(outs, ys))
+        count = sum(max(0, y.shape[0] - skip) for y in ys)
+        return err / (count * N_OUTPUTS)
+
+    def predict_sequences(self, runs: Sequence[Any]) -> list[np.ndarray]:
+        """Forces ``(n, 4)`` [N] at every frame of each run of points ``(n, features)`` mm.
+
+        The state starts from zero at each run's first frame and is carried through the run,
+        so the result equals :meth:`stream_step` after :meth:`reset_stream` frame by frame (up
+        to float32 rounding): NaN for the first ``window_ - 1`` frames, then an estimate per
+        frame. Works for models fitted either way.
+        """
+        self._check_fitted()
+        pts = check_runs(runs, name="runs", n_features=self.n_features_, targets=False)
+        self._set_threads()
+        outs = self._sequence_outputs([self.x_scaler_.transform(p).astype(np.float32) for p in pts])
+        forces = [self.y_scaler_.inverse_transform(o) for o in outs]
+        for f in forces:
+            f[: int(self.window_) - 1] = np.nan
+        return forces
+
+    # ------------------------------------------------------------------ streaming
+    def reset_stream(self) -> None:
+        """Zero the carried state (and the window buffer of stream_window_step)."""
+        super().reset_stream()
+        self._stream_state: Any = None
+        self._stream_frames = 0
+
+    def stream_step(self, frame: Any) -> np.ndarray:
+        """Advance the carried state by ONE frame ``(features,)`` [mm]; forces ``(4,)`` [N].
+
+        One recurrent step in plain numpy. After :meth:`reset_stream` the state starts from
+        zero, and the result is NaN until ``window_`` frames have arrived (as for window
+        models); then:
+
+        * the output at the ``window_``-th frame equals ``predict`` on those frames (the
+          training windows also start from a zero state);
+        * later outputs summarise the whole history since the reset. That is what a model
+          trained with :meth:`fit_sequences` was trained for (and equals
+          :meth:`predict_sequences`); a window-trained model never saw histories longer than
+          its window: use :meth:`stream_window_step` (``window_`` steps per frame) for its
+          exact windowed prediction at every frame.
+        """
+        fast = self._fast_state()
+        f = self._stream_frame(frame)
+        params = fast["params"]
+        state = getattr(self, "_stream_state", None)
+        if state is None:
+            state = self._numpy_zero_state(params)
+            self._stream_frames = 0
+        self._stream_state = state = self._numpy_advance(
+            params, (f - fast["x_min"]) * fast["x_inv"], state
+        )
+        self._stream_frames += 1
+        if self._stream_frames < self.window_:
+            return np.full(N_OUTPUTS, np.nan)
+        return self._numpy_readout(params, state) * fast["y_range"] + fast["y_min"]
+
+    def stream_window_step(self, frame: Any) -> np.ndarray:
+        """Exact windowed streaming: equals ``predict`` on the window ending at this frame
+        (NaN until ``window_`` frames arrived). This is the base class's ring buffer."""
+        return ZooRegressor.stream_step(self, frame)

@@ -1,38 +1,62 @@
-"""One-file model checkpoints: ``save(model, path)`` and ``load(path)``.
+"""The zoo's one-file checkpoint format: writing, safe reading, checks and upgrades.
+
+This module knows the file format only; it imports nothing else from the zoo, so the module
+graph stays acyclic (``checkpoint`` <- ``base`` <- ``models``). Models write themselves with
+:meth:`zoo.ZooRegressor.save`; :func:`zoo.load` (in :mod:`zoo.models`, next to the registry that
+maps the stored name to a class) reads them back.
 
 The file is a ``torch.save`` zip holding only tensors and plain containers (dict, list, str,
 int, float, bool, None), Lightning-style::
 
-    {"format": "fourbarvision-zoo", "format_version": 1,
-     "model": "mlp", "params": {...constructor args...},
-     "window": 5, "n_features": 4,
+    {"format": "fourbarvision-zoo", "format_version": 2,
+     "model": "gru", "params": {...constructor args...},
+     "fit_mode": "windows" | "sequences",
+     "window": 30, "n_features": 4,
      "state_dict": {...weights...},
      "x_scaler": {"min": tensor, "range": tensor}, "y_scaler": {...},
      "history": {...}, "best_val_loss": float,
      "versions": {"fourbarvision": ..., "torch": ..., "numpy": ..., "python": ...}}
 
+Version history: 1 had no ``fit_mode`` (every model was trained on windows); 2 adds it for
+models trained on whole runs (:meth:`zoo.models.GRURegressor.fit_sequences`). Version 1 files
+are upgraded on reading.
+
 Loading uses ``torch.load(weights_only=True)``: the unpickler only rebuilds those types, so a
 file carrying other Python objects (e.g. a pickle whose ``__reduce__`` calls ``os.system``) is
-refused with a ``ValueError`` before anything in it runs.
+refused with a ``ValueError`` before anything in it runs. Weights or scalers holding NaN/inf (a
+diverged training) are refused too, at saving and at loading: such a model predicts all-NaN.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import pickle
 import platform
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from zoo.base import MinMaxScaler, ZooRegressor
+__all__ = [
+    "FIT_MODES",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "check_finite_tensors",
+    "read_checkpoint",
+    "write_checkpoint",
+]
 
 FORMAT = "fourbarvision-zoo"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: How a model was trained: on windows ``(batch, window, features)`` or on whole runs.
+FIT_MODES = ("windows", "sequences")
+
+_REQUIRED = ("model", "params", "window", "n_features", "state_dict", "x_scaler", "y_scaler")
+#: Entries holding tensors that must all be finite for the model to predict anything.
+_TENSOR_ENTRIES = ("state_dict", "x_scaler", "y_scaler")
 
 
 def _versions() -> dict[str, str]:
@@ -64,7 +88,7 @@ def _primitive(name: str, value: Any) -> Any:
     raise ValueError(f"hyperparameter {name}={value!r} cannot be stored (not a plain value)")
 
 
-def _history(history: dict[str, Any]) -> dict[str, Any]:
+def _history(history: Mapping[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in history.items():
         if isinstance(v, list):
@@ -76,32 +100,53 @@ def _history(history: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def save(model: ZooRegressor, path: str | os.PathLike) -> Path:
-    """Write ``model`` (fitted) to ``path`` atomically; returns the path."""
-    if not isinstance(model, ZooRegressor):
-        raise ValueError(f"expected a zoo model, got {type(model).__name__}")
-    model._check_fitted()
+def check_finite_tensors(payload: Mapping[str, Any], source: str) -> None:
+    """Raise a one-line ``ValueError`` naming ``source`` and the first tensor with NaN/inf."""
+    for entry in _TENSOR_ENTRIES:
+        tensors = payload.get(entry)
+        if not isinstance(tensors, Mapping):
+            continue
+        for key, value in tensors.items():
+            if not isinstance(value, torch.Tensor) or not value.is_floating_point():
+                continue
+            bad = int((~torch.isfinite(value)).sum())
+            if bad:
+                raise ValueError(
+                    f"{source}: tensor {entry}.{key} has {bad} NaN/inf value(s) of "
+                    f"{value.numel()}; this model would predict NaN (diverged training?)"
+                )
+
+
+def write_checkpoint(path: str | os.PathLike, payload: Mapping[str, Any]) -> Path:
+    """Write one checkpoint atomically; returns the path.
+
+    ``payload`` holds the entries of the module docstring except ``format``,
+    ``format_version`` and ``versions``, which are added here. Hyperparameters must be plain
+    values; weights and scalers must be finite.
+    """
     path = Path(path)
-    payload = {
+    missing = [k for k in _REQUIRED if k not in payload]
+    if missing:
+        raise ValueError(f"checkpoint payload is missing entries: {', '.join(missing)}")
+    fit_mode = payload.get("fit_mode", "windows")
+    if fit_mode not in FIT_MODES:
+        raise ValueError(f"fit_mode={fit_mode!r}; allowed: {', '.join(FIT_MODES)}")
+    full = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "model": model.name,
-        "params": {k: _primitive(k, v) for k, v in model.get_params().items()},
-        "window": int(model.window_),
-        "n_features": int(model.n_features_),
-        "state_dict": {k: v.detach().clone() for k, v in model.module_.state_dict().items()},
-        "x_scaler": model.x_scaler_.state_dict(),
-        "y_scaler": model.y_scaler_.state_dict(),
-        "history": _history(getattr(model, "history_", {})),
-        "best_val_loss": float(getattr(model, "best_val_loss_", math.nan)),
+        **payload,
+        "fit_mode": fit_mode,
+        "params": {k: _primitive(k, v) for k, v in payload["params"].items()},
+        "history": _history(payload.get("history", {})),
         "versions": _versions(),
     }
+    check_finite_tensors(full, f"refused to save {str(path)!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
     # write-then-rename: a crash never leaves a half-written model under the final name
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        torch.save(payload, tmp)
+        torch.save(full, tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -118,13 +163,9 @@ def _unpickler_reason(exc: BaseException) -> str:
     return lines[-1] if lines else type(exc).__name__
 
 
-def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """The raw checkpoint dict, loaded safely (``weights_only=True``) and format-checked."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"model file {str(path)!r} does not exist")
+def _torch_load(path: Path) -> Any:
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         reason = _unpickler_reason(exc)
         if "GLOBAL" in reason:
@@ -143,48 +184,48 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
             f"{str(path)!r} is not a readable zoo model file (corrupt, truncated or not a torch "
             f"checkpoint): {type(exc).__name__}: {_unpickler_reason(exc)}"
         ) from exc
+
+
+def _upgrade(payload: dict[str, Any]) -> dict[str, Any]:
+    """Bring an older format version to the current one."""
+    if payload["format_version"] == 1:
+        payload = {**payload, "format_version": 2, "fit_mode": "windows"}
+    return payload
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """The checkpoint dict, loaded safely (``weights_only=True``), checked and upgraded.
+
+    Raises ``FileNotFoundError`` for a missing path, ``IsADirectoryError`` for a directory and
+    a one-line ``ValueError`` for anything that is not a usable zoo checkpoint: unsafe pickle,
+    corrupt or foreign file, newer format, missing entries, NaN/inf weights or scalers.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"model file {str(path)!r} is a directory, not a checkpoint file")
+    if not path.is_file():
+        raise FileNotFoundError(f"model file {str(path)!r} does not exist")
+    payload = _torch_load(path)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(
             f"{str(path)!r} is a torch file but not a zoo model (no format={FORMAT!r} entry)"
         )
     version = payload.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version:
+        raise ValueError(f"{str(path)!r} has an invalid format_version {version!r}")
+    if version > FORMAT_VERSION:
         raise ValueError(
             f"{str(path)!r} has format_version {version!r}; this zoo reads up to "
             f"{FORMAT_VERSION} (upgrade fourbarvision)"
         )
-    required = ("model", "params", "window", "n_features", "state_dict", "x_scaler", "y_scaler")
-    missing = [k for k in required if k not in payload]
+    missing = [k for k in _REQUIRED if k not in payload]
     if missing:
         raise ValueError(f"{str(path)!r} is missing checkpoint entries: {', '.join(missing)}")
-    return payload
-
-
-def load(path: str | os.PathLike) -> ZooRegressor:
-    """The fitted model saved in ``path`` (see module docstring for the safety guarantees)."""
-    from zoo.models import make
-
-    payload = read_checkpoint(path)
-    params = payload["params"]
-    if not isinstance(params, dict):
-        raise ValueError(f"{str(path)!r}: 'params' must be a dict, got {type(params).__name__}")
-    model = make(payload["model"], **params)
-    model._check_params()
-    model.window_ = int(payload["window"])
-    model.n_features_ = int(payload["n_features"])
-    model.x_scaler_ = MinMaxScaler.from_state_dict(payload["x_scaler"])
-    model.y_scaler_ = MinMaxScaler.from_state_dict(payload["y_scaler"])
-    model.module_ = model._build_module(model.window_, model.n_features_)
-    try:
-        model.module_.load_state_dict(payload["state_dict"], strict=True)
-    except (RuntimeError, TypeError, AttributeError) as exc:
+    payload = _upgrade(payload)
+    if payload.get("fit_mode") not in FIT_MODES:
         raise ValueError(
-            f"{str(path)!r}: weights do not fit a {payload['model']!r} with {params}: "
-            f"{str(exc).splitlines()[0]}"
-        ) from exc
-    model.module_.eval()
-    model.history_ = dict(payload.get("history", {}))
-    model.best_val_loss_ = float(payload.get("best_val_loss", math.nan))
-    model.versions_ = dict(payload.get("versions", {}))
-    model._fast = None
-    return model
+            f"{str(path)!r} has fit_mode {payload.get('fit_mode')!r}; "
+            f"allowed: {', '.join(FIT_MODES)}"
+        )
+    check_finite_tensors(payload, f"refused to load {str(path)!r}")
+    return payload

@@ -1,28 +1,50 @@
-"""The zoo's models and their registry: ``make("mlp", **hparams)``, ``available()``.
+"""The zoo's models, their registry and checkpoint loading: ``make("mlp", **hparams)``,
+``available()``, ``load(path)``.
 
 All models take windows ``(batch, window, features)`` and predict the four ground reactions;
 ``n_layers`` and ``n_neurons`` mean the same kind of thing everywhere (depth and width), so one
-search space (paper Table 2) serves every model.
+search space (paper Table 2) serves every model. Every constructor argument is keyword-only.
 
 * ``mlp``: the paper's network (sec. 2.4): the window flattened to ``window*features`` inputs,
   ``n_layers`` hidden layers of ``n_neurons`` ReLU units, a linear output layer of 4.
   Defaults are the paper's Table 4 Model 2.
 * ``cnn1d``: ``n_layers`` temporal convolutions (``n_neurons`` channels, odd ``kernel_size``,
   zero "same" padding, ReLU) over the window, flattened into a linear output layer.
-* ``gru``: ``n_layers`` stacked GRU layers of ``n_neurons`` units run over the window from a
-  zero state; a linear layer maps the last step's hidden state to the forces. It can stream
-  one frame at a time with a carried state (:meth:`GRURegressor.stream_step`).
+* ``gru``: ``n_layers`` stacked GRU layers of ``n_neurons`` units and a linear head. Trained on
+  windows (:meth:`~zoo.base.ZooRegressor.fit`: the state starts from zero at every window, the
+  last frame's output is the estimate) or on whole runs with truncated backpropagation through
+  time (:meth:`~zoo.base.RecurrentRegressor.fit_sequences`: one estimate per frame, the state
+  carried through the run, as at inference); it streams one frame at a time with a carried
+  state (:meth:`~zoo.base.RecurrentRegressor.stream_step`).
+
+Module graph: ``zoo.checkpoint`` (format) <- ``zoo.base`` (machinery) <- ``zoo.models``
+(models, registry, :func:`load`); nothing here is imported by the modules below it.
 """
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from zoo.base import N_OUTPUTS, ZooRegressor, _require_int
+from zoo.base import N_OUTPUTS, RecurrentRegressor, ZooRegressor, _require_int
+from zoo.checkpoint import read_checkpoint
+
+__all__ = [
+    "CNN1DRegressor",
+    "GRURegressor",
+    "MLPRegressor",
+    "available",
+    "load",
+    "make",
+    "model_class",
+    "register",
+    "save",
+]
 
 _REGISTRY: dict[str, type[ZooRegressor]] = {}
 
@@ -48,8 +70,8 @@ def model_class(name: str) -> type[ZooRegressor]:
     return _REGISTRY[key]
 
 
-def make(name: str, **hparams: Any) -> ZooRegressor:
-    """A new, unfitted model ``name`` with the given hyperparameters.
+def make(name: str, /, **hparams: Any) -> ZooRegressor:
+    """A new, unfitted model ``name`` with the given (keyword) hyperparameters.
 
     Unknown hyperparameter names raise ``ValueError`` listing the allowed ones.
     """
@@ -62,6 +84,32 @@ def make(name: str, **hparams: Any) -> ZooRegressor:
             f"allowed: {', '.join(allowed)}"
         )
     return cls(**hparams)
+
+
+def save(model: ZooRegressor, path: str | os.PathLike) -> Path:
+    """Write a fitted ``model`` to ONE file (same as ``model.save(path)``); returns the path."""
+    if not isinstance(model, ZooRegressor):
+        raise ValueError(f"expected a zoo model, got {type(model).__name__}")
+    return model.save(path)
+
+
+def load(path: str | os.PathLike) -> ZooRegressor:
+    """The fitted model saved in ``path``.
+
+    Safe: the file is read with ``torch.load(weights_only=True)`` and checked (format, version,
+    finite weights and scalers) by :func:`zoo.checkpoint.read_checkpoint`, which also upgrades
+    older format versions. Errors are one line naming the file.
+    """
+    payload = read_checkpoint(path)
+    source = repr(str(path))
+    params = payload["params"]
+    if not isinstance(params, dict):
+        raise ValueError(f"{source}: 'params' must be a dict, got {type(params).__name__}")
+    try:
+        model = make(payload["model"], **params)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{source}: {exc}") from exc
+    return model._load_state(payload, source)
 
 
 # ---------------------------------------------------------------------------------- MLP
@@ -92,9 +140,9 @@ class MLPRegressor(ZooRegressor):
 
     def __init__(
         self,
+        *,
         n_layers: int = 10,
         n_neurons: int = 88,
-        *,
         optimizer: str = "Adam",
         lr: float = 0.00032,
         batch_size: int = 3127,
@@ -163,7 +211,7 @@ class CNN1DRegressor(ZooRegressor):
     name = "cnn1d"
 
     def __init__(
-        self, n_layers: int = 2, n_neurons: int = 32, kernel_size: int = 3, **kwargs: Any
+        self, *, n_layers: int = 2, n_neurons: int = 32, kernel_size: int = 3, **kwargs: Any
     ) -> None:
         super().__init__(**kwargs)
         self.n_layers = n_layers
@@ -225,6 +273,14 @@ class _GRU(nn.Module):
         out, _ = self.gru(x)  # zero initial state at the start of every window
         return self.head(out[:, -1])
 
+    def forward_sequence(
+        self, x: torch.Tensor, h: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Outputs at every frame ``(batch, frames, 4)`` and the final state, from ``h``
+        (``None``: zero)."""
+        out, h = self.gru(x, h)
+        return self.head(out), h
+
 
 def _sigmoid(a: np.ndarray) -> np.ndarray:
     # tanh form: no overflow warnings for large |a|, same values as 1/(1+exp(-a)).
@@ -232,24 +288,27 @@ def _sigmoid(a: np.ndarray) -> np.ndarray:
 
 
 @register
-class GRURegressor(ZooRegressor):
-    """Recurrent model over the window that can also stream frame by frame.
+class GRURegressor(RecurrentRegressor):
+    """Recurrent model trainable on windows or whole runs, streaming frame by frame.
 
-    n_layers: stacked GRU layers. n_neurons: hidden units per layer.
+    n_layers: stacked GRU layers. n_neurons: hidden units per layer. burn_in, tbptt_steps:
+    sequence training (:meth:`fit_sequences`), see :class:`zoo.base.RecurrentRegressor`.
 
-    Streaming semantics: :meth:`stream_step` advances a carried hidden state by ONE frame (one
-    GRU step per layer, plain numpy) and returns the head's output. After
-    :meth:`reset_stream`, the prediction after feeding frames ``f_0 .. f_{w-1}`` equals
-    ``predict`` on the window ``[f_0 .. f_{w-1}]`` (the training windows also start from a zero
-    state). If you keep streaming past the training window length the state summarises the
-    whole history since the last reset, which the model never saw in training; for the exact
-    windowed prediction at every frame use :meth:`stream_window_step` (costs ``window_`` GRU
-    steps per frame) or call :meth:`reset_stream` every ``window_`` frames.
+    Two ways to train, one inference path:
+
+    * ``fit(X, y)`` on windows: every window starts from a zero state, the estimate is the
+      output at its last frame. Each frame is read once per overlapping window.
+    * ``fit_sequences(runs)`` on whole runs (truncated BPTT): the state is carried through each
+      run and every frame from ``burn_in - 1`` on is an estimate; each frame is read once per
+      epoch, and training matches streaming inference exactly.
+
+    :meth:`stream_step` advances a carried hidden state by ONE frame (one GRU step per layer,
+    plain numpy): NaN until ``window_`` frames since :meth:`reset_stream`, then the estimate.
     """
 
     name = "gru"
 
-    def __init__(self, n_layers: int = 1, n_neurons: int = 32, **kwargs: Any) -> None:
+    def __init__(self, *, n_layers: int = 1, n_neurons: int = 32, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.n_layers = n_layers
         self.n_neurons = n_neurons
@@ -297,41 +356,15 @@ class GRURegressor(ZooRegressor):
         n = np.tanh(gi[2 * n_h :] + r * gh[2 * n_h :])
         return n + z * (h - n)  # == (1 - z) * n + z * h
 
-    def _numpy_forward(self, params: Any, xs: np.ndarray) -> np.ndarray:
-        hs = [np.zeros(params["hidden"], np.float32) for _ in params["layers"]]
-        for t in range(xs.shape[0]):
-            inp = xs[t]
-            for k, layer in enumerate(params["layers"]):
-                hs[k] = inp = self._cell(layer, inp, hs[k])
-        return hs[-1] @ params["head_w"] + params["head_b"]
+    def _numpy_zero_state(self, params: Any) -> list[np.ndarray]:
+        return [np.zeros(params["hidden"], np.float32) for _ in params["layers"]]
 
-    def reset_stream(self) -> None:
-        """Zero the carried hidden state (and the window buffer of stream_window_step)."""
-        super().reset_stream()
-        self._stream_h: list[np.ndarray] | None = None
+    def _numpy_advance(self, params: Any, xs: np.ndarray, state: Any) -> list[np.ndarray]:
+        inp, new = xs, []
+        for layer, h in zip(params["layers"], state):
+            inp = self._cell(layer, inp, h)
+            new.append(inp)
+        return new
 
-    def stream_step(self, frame: Any) -> np.ndarray:
-        """Advance the carried state by ONE frame ``(features,)`` [mm]; forces ``(4,)`` [N].
-
-        See the class docstring for the exact semantics versus :meth:`predict`.
-        """
-        fast = self._fast_state()
-        f = np.asarray(frame, dtype=np.float32)
-        if f.shape != (self.n_features_,):
-            raise ValueError(f"frame must have shape ({self.n_features_},), got {f.shape}")
-        if not np.isfinite(f).all():
-            raise ValueError("frame contains NaN/inf values")
-        params = fast["params"]
-        hs = getattr(self, "_stream_h", None)
-        if hs is None:
-            hs = self._stream_h = [np.zeros(params["hidden"], np.float32) for _ in params["layers"]]
-        inp = (f - fast["x_min"]) * fast["x_inv"]
-        for k, layer in enumerate(params["layers"]):
-            hs[k] = inp = self._cell(layer, inp, hs[k])
-        out = hs[-1] @ params["head_w"] + params["head_b"]
-        return out * fast["y_range"] + fast["y_min"]
-
-    def stream_window_step(self, frame: Any) -> np.ndarray:
-        """Exact windowed streaming: equals ``predict`` on the window ending at this frame
-        (NaN until ``window_`` frames arrived). This is the base class's ring buffer."""
-        return ZooRegressor.stream_step(self, frame)
+    def _numpy_readout(self, params: Any, state: Any) -> np.ndarray:
+        return state[-1] @ params["head_w"] + params["head_b"]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
+__all__ = ["PAPER_TABLE4", "preset"]
+
 #: Paper Table 4: the hyperparameters selected by the Bayesian search, and the MAE reached.
 #: Model 1 was trained on the ideal simulation data (Dataset 1), Model 2 on the data with
 #: camera uncertainties (Dataset 2). "nl" = n_layers, "nn" = n_neurons.

@@ -16,12 +16,18 @@ import numpy as np
 
 from zoo.base import ZooRegressor, check_X, check_y
 
+__all__ = ["FoldEpochCallback", "cross_validate", "kfold_indices"]
+
 #: (fold, epoch, train_loss, val_loss) hook, e.g. to report to an Optuna pruner.
 FoldEpochCallback = Callable[[int, int, float, float], None]
 
 
 def kfold_indices(n: int, k: int = 3) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``(train_idx, test_idx)`` per fold; test blocks are contiguous and cover ``range(n)``."""
+    """``(train_idx, test_idx)`` per fold; test blocks are contiguous and cover ``range(n)``.
+
+    ``k`` (the number of folds) is this splitter's primary parameter and may be given
+    positionally, as ``n_splits`` of scikit-learn's ``KFold(n_splits=5, *, ...)``.
+    """
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 2:
         raise ValueError(f"k={k!r} must be an integer >= 2")
     if n < 2 * k:
@@ -38,6 +44,7 @@ def cross_validate(
     make_model: Callable[[], ZooRegressor],
     X: Any,
     y: Any,
+    *,
     k: int = 3,
     seed: int = 0,
     units: str = "normalised",
