@@ -126,3 +126,23 @@ def test_a_regressor_needs_its_preprocessing_said():
         sensor_from_regressor(reg, preprocess="auto", window=5)
     with pytest.raises(ValueError, match="give window="):
         sensor_from_regressor(reg, preprocess="none")
+
+
+def test_sequence_trained_gru_sensor_carries_its_state_through_the_pipeline(d3, tmp_path):
+    """mode='carry' trains on whole runs (TBPTT) through the steps and streams the same."""
+    from vsensor_env.sensors.training import train_sensor
+
+    d2 = datasets.generate(2, seed=3, seconds=90.0, episode_seconds=30.0, progress=False)
+    reg = zoo.make("gru", n_neurons=8, max_epochs=2, batch_size=4, threads=1)
+    sensor = sensor_from_regressor(reg, preprocess="self-calibrate", mode="carry")
+    train_sensor(sensor, d2)
+    assert reg.fit_mode_ == "sequences" and sensor.window == reg.burn_in
+    batch = sensor.predict_dataset(d3)
+    sensor.reset()
+    stream = np.array([sensor.update(r) for r in d3["points"]])
+    np.testing.assert_array_equal(stream, batch)
+    assert np.isnan(batch[: reg.burn_in - 1]).all() and np.isfinite(batch[reg.burn_in :]).all()
+    loaded = SensorPipeline.load(sensor.save(tmp_path / "seq.pt"))
+    np.testing.assert_array_equal(loaded.predict_dataset(d3), batch)
+    with pytest.raises(ValueError, match="trained on whole runs: it runs with mode='carry'"):
+        sensor_from_regressor(reg, preprocess="none")

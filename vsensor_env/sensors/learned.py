@@ -42,9 +42,10 @@ class ZooEstimator(Estimator):
     Arguments:
         regressor: a zoo model (``zoo.make(...)``, fitted or not).
         window: frames per window; default the fitted regressor's ``window_`` (required for
-            an unfitted one).
-        mode: ``"window"`` (the exact window prediction at every frame) or ``"carry"`` (a
-            recurrent model's carried state; needs ``stream_step``).
+            an unfitted window model). In ``carry`` mode: the frames before the first estimate,
+            the regressor's ``burn_in`` (its default).
+        mode: ``"window"`` (the exact window prediction at every frame, trained on windows) or
+            ``"carry"`` (a recurrent model's carried state, trained on whole runs).
     """
 
     type_name: ClassVar[str] = "zoo"
@@ -53,9 +54,15 @@ class ZooEstimator(Estimator):
     def __init__(self, regressor: Any, *, window: int | None = None, mode: str = "window") -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} must be one of {MODES}")
-        if mode == "carry" and not hasattr(regressor, "stream_window_step"):
+        if mode == "carry" and not hasattr(regressor, "fit_sequences"):
             raise ValueError(f"mode='carry' needs a recurrent regressor, got {regressor.name!r}")
+        if getattr(regressor, "fit_mode_", "windows") == "sequences" and mode != "carry":
+            raise ValueError(
+                f"this {regressor.name!r} was trained on whole runs: it runs with mode='carry'"
+            )
         fitted = getattr(regressor, "window_", None)
+        if window is None and fitted is None and mode == "carry":
+            window = regressor.burn_in
         if window is None and fitted is None:
             raise ValueError("give window= for an unfitted regressor (frames per window)")
         w = int(fitted if window is None else window)
@@ -158,15 +165,39 @@ class ZooEstimator(Estimator):
             raise ValueError("every training window holds a lost marker (NaN)")
         return X[ok], y[ok]
 
+    @staticmethod
+    def training_sequences(
+        runs: Sequence[tuple[np.ndarray, np.ndarray, int]],
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Whole runs for sequence training: the last segment of each run of the pipeline's
+        training runs (the whole run under its final step maps, what a carried state sees
+        after the steps' last refit), split at lost markers."""
+        out = []
+        for i, (points, reactions, _) in enumerate(runs):
+            if i + 1 < len(runs) and runs[i + 1][2] != 0:
+                continue  # a later segment of the same run follows: it holds this one
+            finite = np.isfinite(points).all(axis=1) & np.isfinite(reactions).all(axis=1)
+            edges = np.flatnonzero(np.diff(np.r_[0, finite.astype(np.int8), 0]))
+            out += [(points[a:b], reactions[a:b]) for a, b in zip(edges[::2], edges[1::2])]
+        if not out:
+            raise ValueError("no training run without lost markers: nothing to train on")
+        return out
+
     def fit_runs(
         self,
         runs: Sequence[tuple[np.ndarray, np.ndarray, int]],
         *,
         epoch_callback: Callable[[int, float, float], None] | None = None,
     ) -> ZooEstimator:
-        """Train the regressor on windows of the pipeline's training runs."""
-        X, y = self.training_windows(runs)
-        self.regressor.fit(X, y, epoch_callback=epoch_callback)
+        """Train the regressor on the pipeline's training runs: on windows (``mode="window"``)
+        or, for ``mode="carry"``, on whole runs with truncated backpropagation through time
+        (``fit_sequences``), which is what a carried state sees at inference."""
+        if self.mode == "carry":
+            seqs = self.training_sequences(runs)
+            self.regressor.fit_sequences(seqs, epoch_callback=epoch_callback)
+        else:
+            X, y = self.training_windows(runs)
+            self.regressor.fit(X, y, epoch_callback=epoch_callback)
         self.window = int(self.regressor.window_)
         self._buf = np.zeros((2 * self.window, 4), np.float32)
         self.reset()
@@ -179,9 +210,7 @@ class ZooEstimator(Estimator):
         return {"mode": self.mode, "window": self.window, "model": reg.name, "params": params}
 
     def state(self) -> dict[str, Any]:
-        from zoo.checkpoint import to_payload
-
-        return {"checkpoint": to_payload(self.regressor)}
+        return {"checkpoint": self.regressor.to_checkpoint()}
 
     @classmethod
     def from_config(
@@ -192,9 +221,9 @@ class ZooEstimator(Estimator):
         frame_rate: float,
         state: Mapping[str, Any] | None = None,
     ) -> ZooEstimator:
-        from zoo.checkpoint import from_payload
+        from zoo.models import from_checkpoint
 
         if not state or "checkpoint" not in state:
             raise ValueError("a learned sensor file must hold its regressor's checkpoint")
-        regressor = from_payload(state["checkpoint"], source="the sensor's regressor")
+        regressor = from_checkpoint(state["checkpoint"], source="the sensor's regressor")
         return cls(regressor, window=config.get("window"), mode=config.get("mode", "window"))
