@@ -34,7 +34,7 @@ def test_reproduce_smoke_writes_every_artefact(smoke_dir):
             for metric in METRIC_NAMES:
                 assert np.isfinite(entry["metrics"][force][metric]), (name, force, metric)
     assert report["threads"] == 1
-    for name in ("Model 1", "GRU-w15-cal"):
+    for name in ("Model 1", "GRU-seq-cal"):
         settings = report["estimators"][name]["settings"]
         assert settings["stop_reason"] == "time_budget" and settings["epochs"] == 1
     assert set(report["findings"]["model2_beats_model1"]) == set(FORCE_NAMES)

@@ -39,20 +39,25 @@ from vsensor_env.evaluation.metrics import (
     paper_ratio,
 )
 from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
+from vsensor_env.sensors.pipeline import SensorPipeline
 from vsensor_env.sensors.registry import make_sensor, sensor_from_regressor
 from vsensor_env.sensors.training import train_sensor
 
 
 @dataclass(frozen=True)
 class ZooSpec:
-    """One extra learned sensor of the comparison: label, zoo model, window [frames], its
-    parameters and the preprocessing (``"self-calibrate"`` or ``"none"``)."""
+    """One extra learned sensor of the comparison: label, zoo model, window [frames] (the
+    burn-in for ``mode="carry"``), its parameters, the preprocessing (``"self-calibrate"`` or
+    ``"none"``), how it trains and runs (``"window"``: on overlapping windows; ``"carry"``: a
+    recurrent model on whole runs with a carried state) and an epoch limit of its own."""
 
     label: str
     model: str
     window: int
     params: dict[str, Any] = field(default_factory=dict)
     preprocess: str = "self-calibrate"
+    mode: str = "window"
+    max_epochs: int | None = None
 
 
 @dataclass(frozen=True)
@@ -86,6 +91,9 @@ _CNN = {
     "batch_size": 256,
 }
 _GRU = {"n_layers": 1, "n_neurons": 64, "optimizer": "Adam", "lr": 3e-3, "batch_size": 256}
+#: The same GRU trained on whole runs (TBPTT over 30-frame chunks, 30-frame burn-in): every
+#: frame is read once per epoch instead of 30 times, about 20x less time per epoch.
+_GRU_SEQ = {**_GRU, "burn_in": 30, "tbptt_steps": 30}
 
 PROFILES: dict[str, Profile] = {
     # Tiny: exercises every stage in seconds (tests, CI).
@@ -98,7 +106,9 @@ PROFILES: dict[str, Profile] = {
         zoo_max_epochs=2,
         zoo=(
             ZooSpec("CNN1D-w15-cal", "cnn1d", 15, {**_CNN, "n_neurons": 16}),
-            ZooSpec("GRU-w15-cal", "gru", 15, {**_GRU, "n_neurons": 16}),
+            ZooSpec(
+                "GRU-seq-cal", "gru", 15, {**_GRU_SEQ, "n_neurons": 16, "burn_in": 15}, mode="carry"
+            ),
         ),
     ),
     # A few minutes on a 2-core laptop. Model 2's large batches make few steps per epoch, so
@@ -110,7 +120,10 @@ PROFILES: dict[str, Profile] = {
         max_epochs=400,
         patience=20,
         zoo_max_epochs=25,
-        zoo=(ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
+        zoo=(
+            ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN),
+            ZooSpec("GRU-seq-cal", "gru", 30, _GRU_SEQ, mode="carry", max_epochs=300),
+        ),
     ),
     # The paper's scale: 3000 s datasets, 1000 epochs with patience 50, each model also capped
     # in wall time (best validation epoch kept) so that the run fits about 40 min on 2 cores.
@@ -121,7 +134,10 @@ PROFILES: dict[str, Profile] = {
         max_epochs=1000,
         patience=50,
         zoo_max_epochs=1000,
-        zoo=(ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN), ZooSpec("GRU-w30-cal", "gru", 30, _GRU)),
+        zoo=(
+            ZooSpec("CNN1D-w30-cal", "cnn1d", 30, _CNN),
+            ZooSpec("GRU-seq-cal", "gru", 30, _GRU_SEQ, mode="carry"),
+        ),
         time_budget_s=540.0,
     ),
 }
@@ -165,6 +181,65 @@ def load_or_generate(
     ds.save(path, data)
     key_path.write_text(json.dumps(request))
     return data
+
+
+def _train_job(job: Mapping[str, Any]) -> dict[str, Any]:
+    """One learned sensor: train it on its cached dataset and save it (a top-level function,
+    so worker processes can run it)."""
+    import torch
+
+    import zoo
+    from vsensor_env.datasets.format import load
+
+    torch.set_num_threads(int(job["threads"]))  # on purpose: one thread per worker
+    data = load(Path(job["cache"]) / f"dataset{job['dataset']}.npz")
+    regressor = zoo.make(
+        job["model"],
+        **{**job["params"], "max_epochs": job["max_epochs"], "patience": job["patience"],
+           "seed": job["seed"], "threads": job["threads"]},
+    )  # fmt: skip
+    sensor = sensor_from_regressor(
+        regressor, preprocess=job["preprocess"], mechanism=dataset_mechanism(data),
+        frame_rate=dataset_frame_rate(data), window=job["window"], mode=job["mode"],
+        name=job["label"], description=job["description"],
+    )  # fmt: skip
+    train_sensor(
+        sensor, data, time_budget_s=job["time_budget_s"], source=f"Dataset {job['dataset']}"
+    )
+    sensor.save(Path(job["models"]) / job["file"])
+    return dict(sensor.info)
+
+
+def _run_training_jobs(
+    jobs: list[dict[str, Any]], workers: int, log: Callable[[str], None]
+) -> list[dict[str, Any]]:
+    """Run :func:`_train_job` for every job, in ``workers`` spawned processes (1: inline)."""
+
+    def report(job: Mapping[str, Any], info: Mapping[str, Any]) -> None:
+        log(
+            f"{job['label']}: {info['epochs']} epochs ({info['stop_reason']}) in "
+            f"{info['train_seconds']:.1f} s"
+        )
+
+    if workers == 1:
+        out = []
+        for job in jobs:
+            log(f"{job['label']}: training {job['model']} on Dataset {job['dataset']}")
+            out.append(_train_job(job))
+            report(job, out[-1])
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    # spawn: no inherited torch threads or open files in the workers.
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(_train_job, job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            results[i] = fut.result()
+            report(jobs[i], results[i])
+    return results  # type: ignore[return-value]
 
 
 #: Training-run settings that the profile decides, dropped from tuned parameters.
@@ -232,8 +307,12 @@ def reproduce(
     time_budget_s: float | None = None,
     cutoff_hz: float = DEFAULT_CUTOFF_HZ,
     plots: bool = True,
+    jobs: int = 1,
 ) -> dict[str, Any]:
-    """Run the whole reproduction into ``out_dir``; returns the report dict (also saved)."""
+    """Run the whole reproduction into ``out_dir``; returns the report dict (also saved).
+
+    ``jobs`` learned sensors train at once, each in its own process with ``threads`` torch
+    threads (the 2-core default machine: ``jobs=2``)."""
     t0 = time.perf_counter()
     prof = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
@@ -248,6 +327,8 @@ def reproduce(
             max_epochs=int(max_epochs),
             zoo_max_epochs=min(prof.zoo_max_epochs, int(max_epochs)),
         )
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs={jobs!r} must be a positive integer (training processes)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -285,86 +366,61 @@ def reproduce(
     models_dir = out / "models"
     models_dir.mkdir(parents=True, exist_ok=True)
 
-    def fit_and_predict(
-        label: str,
-        model_name: str,
-        window: int,
-        params: Mapping[str, Any],
-        k: int,
-        preprocess: str,
-        max_epochs: int,
-        file_stem: str,
-    ) -> tuple[np.ndarray, dict[str, Any], float]:
-        """Train a sensor on Dataset k, log, save it; Dataset 3 forces, settings, seconds."""
-        import zoo
-
-        regressor = zoo.make(
-            model_name,
-            **{**params, "max_epochs": max_epochs, "patience": prof.patience, "seed": seed,
-               "threads": n_threads},
-        )  # fmt: skip
-        sensor = sensor_from_regressor(
-            regressor, preprocess=preprocess, mechanism=dataset_mechanism(data[k]),
-            frame_rate=dataset_frame_rate(data[k]), window=window, name=label,
-        )  # fmt: skip
-        t = time.perf_counter()
-        train_sensor(sensor, data[k], time_budget_s=prof.time_budget_s, source=f"Dataset {k}")
-        dt = time.perf_counter() - t
-        info = sensor.info
-        log(f"{label}: {info['epochs']} epochs ({info['stop_reason']}) in {dt:.1f} s")
-        sensor.save(models_dir / f"{file_stem}.pt")
-        settings = {
-            "model": model_name,
-            **params,
-            "preprocess": preprocess,
-            "epochs": info["epochs"],
-            "stop_reason": info["stop_reason"],
-            "sensor_file": f"models/{file_stem}.pt",
-        }
-        return sensor.predict_dataset(test), settings, dt
-
+    # Every learned sensor is one training job; jobs run in `jobs` worker processes (one
+    # torch thread each), so the paper-scale run trains its models to patience in about the
+    # time one core took for half of them.
+    cache = out / "datasets"
+    train_jobs: list[dict[str, Any]] = []
     for label in ("Model 1", "Model 2"):
         model_name, window, params = _paper_params(label, tuned)
         key = {"Model 1": "model1", "Model 2": "model2"}[label]
         k = PAPER_MODELS[label][1]
-        log(f"{label}: training {model_name} (window {window}, {params}) on Dataset {k}")
-        pred, settings, dt = fit_and_predict(
-            label, model_name, window, params, k, "none", prof.max_epochs,
-            label.replace(" ", "").lower(),
-        )  # fmt: skip
-        estimators.append(
-            EstimatorResult(
-                label,
-                f"paper protocol: {model_name} on Dataset {k}, "
+        train_jobs.append(
+            {
+                "label": label, "model": model_name, "window": window, "params": params,
+                "dataset": k, "preprocess": "none", "mode": "window",
+                "max_epochs": prof.max_epochs, "file": f"{label.replace(' ', '').lower()}.pt",
+                "description": f"paper protocol: {model_name} on Dataset {k}, "
                 + ("tuned hyperparameters" if (tuned or {}).get(key) else "Table 4"),
-                f"Dataset {k}",
-                window,
-                pred,
-                settings,
-                dt,
-            )
-        )
-
+            }
+        )  # fmt: skip
     for spec in prof.zoo:
         cal = spec.preprocess == "self-calibrate"
-        log(
-            f"{spec.label}: training {spec.model} (window {spec.window}) on Dataset 2"
-            f"{' (self-calibrated points)' if cal else ''}"
-        )
-        pred, settings, dt = fit_and_predict(
-            spec.label, spec.model, spec.window, spec.params, 2, spec.preprocess,
-            prof.zoo_max_epochs, spec.label.lower(),
+        how = "whole runs (TBPTT)" if spec.mode == "carry" else f"{spec.window}-frame windows"
+        train_jobs.append(
+            {
+                "label": spec.label, "model": spec.model, "window": spec.window,
+                "params": dict(spec.params), "dataset": 2, "preprocess": spec.preprocess,
+                "mode": spec.mode, "max_epochs": spec.max_epochs or prof.zoo_max_epochs,
+                "file": f"{spec.label.lower()}.pt",
+                "description": f"ours: {spec.model} on Dataset 2, trained on {how}"
+                + (", camera self-calibrated points" if cal else ""),
+            }
         )  # fmt: skip
+    common = {"patience": prof.patience, "seed": seed, "threads": n_threads,
+              "time_budget_s": prof.time_budget_s, "cache": str(cache),
+              "models": str(models_dir)}  # fmt: skip
+    n_jobs = min(jobs, len(train_jobs))
+    log(f"training {len(train_jobs)} sensors in {n_jobs} process(es)")
+    t = time.perf_counter()
+    done = _run_training_jobs([{**j, **common} for j in train_jobs], n_jobs, log)
+    timings["training_s"] = time.perf_counter() - t
+    for job, result in zip(train_jobs, done, strict=True):
+        sensor = SensorPipeline.load(models_dir / job["file"])
+        settings = {
+            "model": job["model"], **job["params"], "preprocess": job["preprocess"],
+            "mode": job["mode"], "epochs": result["epochs"], "stop_reason": result["stop_reason"],
+            "sensor_file": f"models/{job['file']}",
+        }  # fmt: skip
         estimators.append(
             EstimatorResult(
-                spec.label,
-                f"ours: {spec.model} over {spec.window} frames on Dataset 2"
-                + (", camera self-calibrated points" if cal else ""),
-                "Dataset 2",
-                spec.window,
-                pred,
+                job["label"],
+                job["description"],
+                f"Dataset {job['dataset']}",
+                sensor.window,
+                sensor.predict_dataset(test),
                 settings,
-                dt,
+                result["train_seconds"],
             )
         )
 

@@ -4,6 +4,7 @@ sensor, our zoo models) with a report comparing against its Table 6 and Figure 1
 from __future__ import annotations
 
 import argparse
+import os
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +50,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--cutoff-hz", type=float, default=None, help="multibody sensor low-pass cutoff [Hz]"
     )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="learned sensors trained at once, one process each (default: 2, or 1 on one core)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 
@@ -67,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         time_budget_s=args.time_budget,
         cutoff_hz=DEFAULT_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz,
         plots=not args.no_plots,
+        jobs=args.jobs if args.jobs is not None else min(2, os.cpu_count() or 1),
     )
     f = report["findings"]
     print(f"report: {args.out}/report.md")
