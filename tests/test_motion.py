@@ -10,11 +10,14 @@ import pytest
 from vsensor_env.physics.motion import (
     REV_PER_S,
     CallableLaw,
+    Chirp,
     ConstantSpeed,
     MultiSine,
+    PiecewiseLinear,
     Steps,
     as_law,
     law_from_dict,
+    law_speed_bounds,
     spectrum,
 )
 
@@ -24,6 +27,8 @@ LAWS = {
     "steps": Steps(),
     "callable": CallableLaw(lambda t: 10 + np.sin(3 * t), lambda t: 3 * np.cos(3 * t)),
     "callable_fd": CallableLaw(lambda t: 10 + np.sin(3 * t)),
+    "chirp": Chirp(12.0, 4.0, 0.1, 1.0, duration=10.0, start=1.0, phase=0.3),
+    "chirp_exp": Chirp(12.0, 4.0, 0.1, 1.0, duration=10.0, sweep="exponential"),
 }
 
 
@@ -80,7 +85,51 @@ def test_spectrum_finds_a_known_sine():
     assert raw[0] == pytest.approx(3.0)
 
 
-@pytest.mark.parametrize("name", ["constant", "multisine", "steps"])
+def test_chirp_frequency_sweeps_and_integrates_to_the_phase():
+    law = Chirp(10.0, 3.0, 0.2, 1.2, duration=5.0, start=2.0)
+    assert law.frequency(0.0) == 0.2 and law.frequency(7.0) == 1.2 and law.frequency(9.0) == 1.2
+    assert law.frequency(4.5) == pytest.approx(0.7)
+    # Upward crossings of the mean count the cycles. The phase is the frequency's integral from
+    # the start: -0.2 * 2 = -0.4 cycles at t = 0, then (0.2 + 1.2) / 2 * 5 + 1.2 * 3 = 7.1
+    # cycles at t = 10 s; upward crossings at 0, 1, ..., 7 cycles.
+    t = np.linspace(0.0, 10.0, 200001)
+    x = law.speed(t) - 10.0
+    rising = np.count_nonzero((x[:-1] < 0) & (x[1:] >= 0))
+    assert rising == 8
+    exp = Chirp(10.0, 3.0, 0.1, 1.0, duration=10.0, sweep="exponential")
+    assert exp.frequency(5.0) == pytest.approx(math.sqrt(0.1 * 1.0))
+    lo, hi = law_speed_bounds(law, 0.0, 10.0)
+    assert (lo, hi) == (7.0, 13.0) and law.speed(t).min() >= lo and law.speed(t).max() <= hi
+    # The acceleration peaks at 2 pi A f1 once the sweep is done.
+    assert np.abs(law.acceleration(t)).max() == pytest.approx(2 * np.pi * 3.0 * 1.2, rel=1e-3)
+
+
+def test_piecewise_linear_interpolates_and_holds():
+    law = PiecewiseLinear((1.0, 2.0, 4.0), (5.0, 7.0, 3.0))
+    assert law.speed(0.0) == 5.0 and law.speed(1.5) == pytest.approx(6.0)
+    assert law.speed(3.0) == pytest.approx(5.0) and law.speed(9.0) == 3.0
+    np.testing.assert_allclose(law.acceleration(np.array([0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0])),
+                               [0.0, 2.0, 2.0, -2.0, -2.0, 0.0, 0.0])  # fmt: skip
+    assert law_speed_bounds(law) == (3.0, 7.0)
+    assert PiecewiseLinear((0.0,), (4.0,)).acceleration(1.0) == 0.0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_piecewise_linear_respects_its_bounds(seed):
+    kwargs = dict(duration=30.0, min_speed=2.0, max_speed=15.0, max_acceleration=12.0)
+    law = PiecewiseLinear.random(seed, **kwargs)
+    assert law == PiecewiseLinear.random(seed, **kwargs)
+    assert law != PiecewiseLinear.random(seed + 1, **kwargs)
+    assert law.times[0] == 0.0 and law.times[-1] >= 30.0
+    seg = np.diff(law.times)
+    assert seg.min() >= 0.5 and seg.max() <= 2.5
+    assert min(law.speeds) >= 2.0 and max(law.speeds) <= 15.0
+    slopes = np.abs(np.diff(law.speeds) / seg)
+    assert slopes.max() <= 12.0 + 1e-9 and np.ptp(law.speeds) > 3.0
+    assert np.any(slopes == 0.0) or seed % 2  # holds happen (probability 0.3 per segment)
+
+
+@pytest.mark.parametrize("name", ["constant", "multisine", "steps", "chirp", "chirp_exp"])
 def test_to_dict_round_trips(name):
     law = LAWS[name]
     assert law_from_dict(law.to_dict()) == law
@@ -112,6 +161,14 @@ def test_as_law_accepts_laws_callables_and_numbers():
         (lambda: CallableLaw(np.sin, derivative=2.0), "derivative"),
         (lambda: CallableLaw(lambda t: np.nan * t).speed(1.0), "non-finite"),
         (lambda: law_from_dict({"type": "sawtooth"}), "sawtooth"),
+        (lambda: Chirp(1.0, 1.0, 0.1, 1.0, duration=0.0), "duration"),
+        (lambda: Chirp(1.0, 1.0, -0.1, 1.0, duration=1.0), "non-negative"),
+        (lambda: Chirp(1.0, 1.0, 0.0, 1.0, duration=1.0, sweep="exponential"), "positive"),
+        (lambda: Chirp(1.0, 1.0, 0.1, 1.0, duration=1.0, sweep="log"), "sweep"),
+        (lambda: PiecewiseLinear((0.0, 0.0), (1.0, 2.0)), "increasing"),
+        (lambda: PiecewiseLinear((0.0, 1.0), (1.0,)), "same length"),
+        (lambda: PiecewiseLinear.random(0, min_segment=0.0), "min_segment"),
+        (lambda: PiecewiseLinear.random(0, start_speed=100.0), "start_speed"),
         (lambda: as_law("fast"), "motion law"),
         (lambda: spectrum([1.0], 0.1), "at least 2"),
         (lambda: spectrum(np.zeros((3, 3)), 0.1), "1-D"),

@@ -1,7 +1,7 @@
 """Physics of the four-bar: the linkage, crank motion laws, closed-form dynamics, pymunk model.
 
 * :mod:`~vsensor_env.physics.mechanism`: :class:`FourBarMechanism` (lengths, inertia, checks);
-* :mod:`~vsensor_env.physics.motion`: crank-speed laws (constant, multi-sine, steps, ...);
+* :mod:`~vsensor_env.physics.motion`: crank-speed laws (constant, multi-sine, steps, chirp, ramps);
 * :mod:`~vsensor_env.physics.dynamics`: kinematics and Newton-Euler inverse dynamics;
 * :mod:`~vsensor_env.physics.simulation`: the pymunk model stepped one camera frame at a time.
 """
@@ -13,9 +13,11 @@ from vsensor_env.physics.mechanism import FourBarMechanism, uniform_bar
 from vsensor_env.physics.motion import (
     REV_PER_S,
     CallableLaw,
+    Chirp,
     ConstantSpeed,
     MotionLaw,
     MultiSine,
+    PiecewiseLinear,
     Steps,
     as_law,
     law_from_dict,
@@ -25,6 +27,7 @@ from vsensor_env.physics.simulation import FourBarSimulation, FrameState, simula
 __all__ = [
     "REV_PER_S",
     "CallableLaw",
+    "Chirp",
     "ConstantSpeed",
     "FourBarMechanism",
     "FourBarSimulation",
@@ -33,6 +36,7 @@ __all__ = [
     "Kinematics",
     "MotionLaw",
     "MultiSine",
+    "PiecewiseLinear",
     "Steps",
     "as_law",
     "inverse_dynamics",

@@ -1,4 +1,5 @@
-"""Crank-speed laws: the paper's training (multi-sine) and test (steps) motions, and helpers.
+"""Crank-speed laws: the paper's training (multi-sine) and test (steps) motions, chirps,
+piecewise-linear ramps, and helpers.
 
 Every law maps time t [s] to the crank speed [rad/s] and its time derivative [rad/s^2]. Laws are
 vectorised over t and describe themselves with ``to_dict()`` so that datasets can record them.
@@ -12,6 +13,22 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+__all__ = [
+    "CHIRP_SWEEPS",
+    "REV_PER_S",
+    "CallableLaw",
+    "Chirp",
+    "ConstantSpeed",
+    "MotionLaw",
+    "MultiSine",
+    "PiecewiseLinear",
+    "Steps",
+    "as_law",
+    "law_from_dict",
+    "law_speed_bounds",
+    "spectrum",
+]
 
 #: One revolution per second in rad/s.
 REV_PER_S = 2.0 * math.pi
@@ -226,6 +243,189 @@ class Steps(MotionLaw):
         }
 
 
+CHIRP_SWEEPS = ("linear", "exponential")
+
+
+@dataclass(frozen=True)
+class Chirp(MotionLaw):
+    """``mean + amplitude sin(phi(t) + phase)`` [rad/s] whose frequency sweeps ``f0 -> f1``.
+
+    The instantaneous frequency [Hz] (:meth:`frequency`) is ``f0`` until ``start``, sweeps to
+    ``f1`` over ``duration`` seconds (``sweep="linear"``: ``f0 + (f1 - f0) tau / duration``;
+    ``"exponential"``: ``f0 (f1 / f0)^(tau / duration)``, both frequencies positive), then
+    stays at ``f1``; ``phi`` is its integral, so speed and acceleration are smooth everywhere.
+    The speed never leaves ``mean +- |amplitude|`` and the acceleration peaks at about
+    ``2 pi |amplitude| max(f0, f1)`` [rad/s^2].
+    """
+
+    mean: float
+    amplitude: float
+    f0: float
+    f1: float
+    duration: float
+    sweep: str = "linear"
+    phase: float = 0.0
+    start: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("mean", "amplitude", "f0", "f1", "duration", "phase", "start"):
+            object.__setattr__(self, name, _check_finite(name, getattr(self, name)))
+        if self.duration <= 0:
+            raise ValueError(f"duration={self.duration!r} s must be positive")
+        if self.sweep not in CHIRP_SWEEPS:
+            raise ValueError(f"sweep={self.sweep!r} must be one of {CHIRP_SWEEPS}")
+        low = 0.0 if self.sweep == "linear" else 1e-12
+        if self.f0 < low or self.f1 < low:
+            need = "non-negative" if self.sweep == "linear" else "positive (exponential sweep)"
+            raise ValueError(f"f0={self.f0!r}, f1={self.f1!r} Hz must be {need}")
+
+    def _tau(self, t):
+        return np.clip(np.asarray(t, dtype=float) - self.start, 0.0, self.duration)
+
+    def frequency(self, t):
+        """Instantaneous frequency [Hz] at ``t`` [s]."""
+        x = self._tau(t) / self.duration
+        if self.sweep == "linear":
+            out = self.f0 + (self.f1 - self.f0) * x
+        else:
+            out = self.f0 * (self.f1 / self.f0) ** x
+        return float(out) if np.ndim(t) == 0 else out
+
+    def _phi(self, t):
+        t = np.asarray(t, dtype=float)
+        tau, d = self._tau(t), self.duration
+        if self.sweep == "linear":
+            swept = self.f0 * tau + (self.f1 - self.f0) * tau * tau / (2.0 * d)
+        elif self.f0 == self.f1:
+            swept = self.f0 * tau
+        else:
+            rate = math.log(self.f1 / self.f0) / d
+            swept = self.f0 * np.expm1(rate * tau) / rate
+        before = np.minimum(t - self.start, 0.0) * self.f0
+        after = np.maximum(t - self.start - d, 0.0) * self.f1
+        return 2.0 * np.pi * (before + swept + after) + self.phase
+
+    def speed(self, t):
+        out = self.mean + self.amplitude * np.sin(self._phi(t))
+        return float(out) if np.ndim(t) == 0 else out
+
+    def acceleration(self, t):
+        f = np.asarray(self.frequency(t), dtype=float)
+        out = self.amplitude * np.cos(self._phi(t)) * 2.0 * np.pi * f
+        return float(out) if np.ndim(t) == 0 else out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "type": "chirp",
+            "mean": self.mean,
+            "amplitude": self.amplitude,
+            "f0": self.f0,
+            "f1": self.f1,
+            "duration": self.duration,
+            "sweep": self.sweep,
+            "phase": self.phase,
+            "start": self.start,
+        }
+
+
+@dataclass(frozen=True)
+class PiecewiseLinear(MotionLaw):
+    """Speed [rad/s] linear between knots ``(times[k], speeds[k])``: ramps and holds.
+
+    Constant at ``speeds[0]`` before the first knot and at ``speeds[-1]`` after the last. The
+    acceleration is the slope of the segment that holds ``t`` (right-continuous: at a knot it
+    is the next segment's), zero outside; it jumps at the knots. :meth:`random` draws a seeded
+    profile within speed and acceleration bounds.
+    """
+
+    times: tuple[float, ...]
+    speeds: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        times = tuple(float(v) for v in self.times)
+        speeds = tuple(float(v) for v in self.speeds)
+        if len(times) < 1 or len(times) != len(speeds):
+            raise ValueError(
+                f"times ({len(times)}) and speeds ({len(speeds)}) must be non-empty and of "
+                "the same length"
+            )
+        if not all(math.isfinite(v) for v in times + speeds):
+            raise ValueError(f"times={times!r} and speeds={speeds!r} must be finite")
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ValueError(f"times={times!r} s must be strictly increasing")
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "speeds", speeds)
+
+    @classmethod
+    def random(
+        cls,
+        seed: int | None = None,
+        *,
+        duration: float = 30.0,
+        min_speed: float = 0.5 * REV_PER_S,
+        max_speed: float = 3.0 * REV_PER_S,
+        min_segment: float = 0.5,
+        max_segment: float = 2.5,
+        max_acceleration: float = 40.0,
+        hold_probability: float = 0.3,
+        start_speed: float | None = None,
+    ) -> PiecewiseLinear:
+        """A seeded random profile over ``[0, duration]`` s.
+
+        Segment lengths [s] are uniform in ``[min_segment, max_segment]``; each segment holds
+        the speed with probability ``hold_probability``, else ramps to a speed uniform in
+        ``[min_speed, max_speed]`` [rad/s], pulled towards the previous one so that
+        ``|slope| <= max_acceleration`` [rad/s^2]. ``start_speed`` defaults to a uniform draw.
+        """
+        if not (0 < min_speed < max_speed):
+            raise ValueError(
+                f"need 0 < min_speed < max_speed, got min_speed={min_speed}, max_speed={max_speed}"
+            )
+        if not (0 < min_segment <= max_segment):
+            raise ValueError(
+                f"need 0 < min_segment <= max_segment, got {min_segment}, {max_segment} s"
+            )
+        if not (duration > 0 and max_acceleration > 0 and 0 <= hold_probability <= 1):
+            raise ValueError(
+                f"need duration > 0, max_acceleration > 0 and 0 <= hold_probability <= 1, got "
+                f"{duration}, {max_acceleration}, {hold_probability}"
+            )
+        rng = np.random.default_rng(seed)
+        v = rng.uniform(min_speed, max_speed) if start_speed is None else float(start_speed)
+        if not min_speed <= v <= max_speed:
+            raise ValueError(f"start_speed={v!r} must lie in [{min_speed}, {max_speed}] rad/s")
+        times, speeds = [0.0], [v]
+        while times[-1] < duration:
+            dt = rng.uniform(min_segment, max_segment)
+            hold = rng.uniform() < hold_probability
+            target = rng.uniform(min_speed, max_speed)
+            if not hold:
+                reach = max_acceleration * dt
+                v = float(np.clip(target, v - reach, v + reach))
+            times.append(times[-1] + dt)
+            speeds.append(v)
+        return cls(tuple(times), tuple(speeds))
+
+    def speed(self, t):
+        out = np.interp(np.asarray(t, dtype=float), self.times, self.speeds)
+        return float(out) if np.ndim(t) == 0 else out
+
+    def acceleration(self, t):
+        t = np.asarray(t, dtype=float)
+        knots = np.asarray(self.times)
+        if knots.size < 2:
+            out = np.zeros(t.shape)
+        else:
+            slopes = np.diff(self.speeds) / np.diff(knots)
+            k = np.searchsorted(knots, t, side="right") - 1
+            inside = (k >= 0) & (k < slopes.size)
+            out = np.where(inside, slopes[np.clip(k, 0, slopes.size - 1)], 0.0)
+        return float(out) if np.ndim(t) == 0 else out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "piecewise_linear", "times": list(self.times), "speeds": list(self.speeds)}
+
+
 @dataclass(frozen=True)
 class CallableLaw(MotionLaw):
     """Any user function ``t -> speed`` [rad/s], with an optional derivative.
@@ -280,8 +480,13 @@ def law_from_dict(data: dict[str, Any]) -> MotionLaw:
         )
     if kind == "steps":
         return Steps(tuple(data["levels"]), data["hold"], data["transition"])
+    if kind == "chirp":
+        return Chirp(**{k: v for k, v in data.items() if k != "type"})
+    if kind == "piecewise_linear":
+        return PiecewiseLinear(tuple(data["times"]), tuple(data["speeds"]))
     raise ValueError(
-        f"cannot rebuild a motion law of type {kind!r}; known: 'constant', 'multisine', 'steps'"
+        f"cannot rebuild a motion law of type {kind!r}; known: 'constant', 'multisine', "
+        "'steps', 'chirp', 'piecewise_linear'"
     )
 
 
@@ -330,6 +535,10 @@ def law_speed_bounds(
     if isinstance(law, MultiSine):
         reach = float(np.sum(np.abs(law.amplitudes)))
         return law.mean - reach, law.mean + reach
+    if isinstance(law, Chirp):
+        return law.mean - abs(law.amplitude), law.mean + abs(law.amplitude)
+    if isinstance(law, PiecewiseLinear):  # linear pieces: the extremes are knots
+        return min(law.speeds), max(law.speeds)
     t = start + np.arange(int(math.ceil(horizon_s * frame_rate)) + 1) / frame_rate
     v = np.asarray(law.speed(t), dtype=float)
     return float(v.min()), float(v.max())
