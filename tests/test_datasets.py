@@ -243,3 +243,22 @@ def test_cli_generate(tmp_path, capsys):
     assert loaded["time"].shape == (30,) and loaded["metadata"]["generation"]["seed"] == 1
     assert "d3.npz" in capsys.readouterr().out
     assert main(["generate", "--dataset", "3", "--seconds", "0.5", "--out", str(out)]) == 2
+
+
+def test_dropouts_and_start_angle_are_recorded_and_regenerate(tmp_path):
+    from vsensor_env.uncertainty.tables import paper_test_kwargs
+
+    unc = {**paper_test_kwargs(), "dropout": {"rate_hz": 3.0, "mean_duration_s": 0.1}}
+    data = ds.simulate_dataset(Steps(), seconds=3.0, uncertainty=unc, seed=2, crank_angle=1.25)
+    meta = data["metadata"]
+    assert meta["uncertainty"]["dropout"]["type"] == "bursts"
+    assert data["crank"][0, 0] == pytest.approx(1.25)
+    assert 0 < (~data["visible"]).any(axis=1).mean() < 0.6
+    again = ds.regenerate(meta)
+    for key in ("points", "visible", "reactions", "crank"):
+        np.testing.assert_array_equal(again[key], data[key])
+    ds.save(tmp_path / "d.npz", data)
+    np.testing.assert_array_equal(ds.regenerate(ds.load(tmp_path / "d.npz")["metadata"])["points"],
+                                  data["points"])  # fmt: skip
+    with pytest.raises(ValueError, match="mode='pixels'"):
+        ds.simulate_dataset(Steps(), seconds=1.0, env_kwargs={"exposure_s": 0.005})

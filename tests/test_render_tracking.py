@@ -307,3 +307,71 @@ def test_bench_render_track_reports_figures():
     assert set(stats) >= {"render_ms", "track_ms", "total_ms", "fps", "rms_px"}
     assert stats["rms_px"] < 0.1 and stats["lost_fraction"] == 0.0
     assert stats["total_ms"] > 0
+
+
+# ---------------------------------------------------------------------- imaging effects
+def test_motion_blur_is_the_average_of_the_exposure():
+    renderer = FrameRenderer(CAM, MECH)
+    pts = revolution_px(360)[:9]  # 8 degrees of crank travel: a 16 px smear
+    sharp = renderer.render(pts[0], copy=True)
+    np.testing.assert_array_equal(renderer.render(np.stack([pts[0]] * 5)), sharp)
+    blurred = renderer.render(pts, copy=True)
+    mean = np.mean([FrameRenderer(CAM, MECH).render_full(p).astype(float) for p in pts], 0)
+    assert np.abs(blurred - mean).max() <= 0.5 + 1e-9  # the rounded mean of the 9 frames
+    # The chroma-weighted centroid of the smeared marker is the mean of its positions.
+    tracker = MarkerTracker(expected_radius_px=renderer.marker_radius_px)
+    result = tracker.track(blurred, predicted_px=pts[:, :3].mean(0))
+    assert result.all_visible
+    np.testing.assert_allclose(result.centroids, pts[:, :3].mean(0), atol=0.05)
+    # The next sharp frame restores everything the blurred one touched.
+    np.testing.assert_array_equal(renderer.render(pts[0]), sharp)
+
+
+def test_sensor_noise_is_seeded_gaussian():
+    def frames(seed):
+        r = FrameRenderer(CAM, MECH, read_noise=3.0, noise_rng=np.random.default_rng(seed))
+        pts = revolution_px(8)
+        return [r.render(p, copy=True) for p in pts[:2]]
+
+    a, b, c = frames(1), frames(1), frames(2)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert not np.array_equal(a[0], c[0]) and not np.array_equal(a[0], a[1])
+    clean = FrameRenderer(CAM, MECH).render_full(revolution_px(8)[0])
+    diff = a[0].astype(float) - clean
+    bg = clean == 36  # background grey: far from saturation
+    assert abs(diff[bg].mean()) < 0.01 and diff[bg].std() == pytest.approx(3.0, rel=0.02)
+    with pytest.raises(ValueError, match="read_noise"):
+        FrameRenderer(CAM, MECH, read_noise=-1.0)
+
+
+def test_env_exposure_lags_by_half_the_exposure_and_pulls_inwards():
+    """The measured blur effect (vision.render docstring): at 3 rev/s and e = 1/120 s the crank
+    pin's centroid lags by e / 2 and sits r (1 - sinc(w e / 2)) ~ 0.12 px inside its circle."""
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+    from vsensor_env.envs.wrappers import MotionLawFollower
+    from vsensor_env.physics.motion import REV_PER_S, ConstantSpeed
+
+    w, e = 3 * REV_PER_S, 1 / 120
+    env = FourBarVisionEnv(obs_mode="pixels", exposure_s=e, pixel_noise=1.0)
+    follow = MotionLawFollower(env, ConstantSpeed(w))
+    follow.reset(seed=0, options={"crank_angle": 0.5})
+    info = follow.step_many(40, observations=False)[-1]
+    c = info["points_px"][0, 0]
+    true, meas = info["points_px"][:, 1] - c, info["measured_px"][:, 1] - c
+
+    def angle(p):
+        return np.arctan2(-p[:, 1], p[:, 0])  # v points down
+
+    lag = np.mean(np.angle(np.exp(1j * (angle(true) - angle(meas))))) / w
+    assert lag == pytest.approx(e / 2, rel=0.01)
+    r = np.hypot(*true.T).mean()
+    pull = np.hypot(*meas.T).mean() - r
+    assert pull == pytest.approx(r * (math.sin(w * e / 2) / (w * e / 2) - 1), abs=0.02)
+    # Same seed, same frames (noise included); an exposure longer than a frame is refused.
+    again = MotionLawFollower(FourBarVisionEnv(obs_mode="pixels", exposure_s=e, pixel_noise=1.0),
+                              ConstantSpeed(w))  # fmt: skip
+    again.reset(seed=0, options={"crank_angle": 0.5})
+    np.testing.assert_array_equal(again.step_many(40, observations=False)[-1]["measured_px"],
+                                  info["measured_px"])  # fmt: skip
+    with pytest.raises(ValueError, match="exposure_s"):
+        FourBarVisionEnv(exposure_s=0.02)

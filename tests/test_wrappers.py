@@ -15,11 +15,12 @@ from vsensor_env.envs.wrappers import (
     CameraPoseUncertainty,
     CentroidNoise,
     CrankLengthError,
+    MarkerDropout,
     MeasurementUncertainty,
     MotionLawFollower,
 )
 from vsensor_env.physics.motion import REV_PER_S, ConstantSpeed, MultiSine, Steps
-from vsensor_env.uncertainty.sources import CameraPoseSource
+from vsensor_env.uncertainty.sources import CameraPoseSource, MarkerDropoutSource, dropout_spec
 from vsensor_env.uncertainty.specs import Fixed, Gaussian, as_spec
 from vsensor_env.uncertainty.tables import TABLE5
 from vsensor_env.vision.camera import STANDARD_POSE
@@ -298,3 +299,72 @@ def test_pixels_mode_pose_and_centroid_noise():
     frame2, info2 = _reset(noisy)
     np.testing.assert_array_equal(frame2, frame0)  # noise is on the centroids, not the image
     np.testing.assert_allclose(info2["measured_px"], info0["measured_px"] + 1.5, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- dropouts
+def test_dropout_bursts_follow_the_burst_model():
+    src = MarkerDropoutSource(rate_hz=2.0, mean_duration_s=0.1, markers=(1, 2))
+    src.bind(60.0)
+    src.seed(7)
+    lost = src.draw(60 * 600)  # 10 minutes of frames
+    assert not lost[:, 0].any() and lost.sum(axis=1).max() == 1  # one marker at a time
+    any_lost = lost.any(axis=1)
+    edges = np.diff(np.r_[0, any_lost.astype(int), 0])
+    lengths = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+    # Renewal: bursts of mean 6 frames (geometric), then a gap with a start chance p = 1/30
+    # per frame (mean 29 frames). A burst starting right after one (chance p) merges with it.
+    p = 2.0 / 60.0
+    assert lengths.mean() == pytest.approx(6.0 / (1 - p), rel=0.1)
+    assert any_lost.mean() == pytest.approx(6.0 / 35.0, rel=0.1)
+    assert lengths.size == pytest.approx(lost.shape[0] * (1 - p) / 35.0, rel=0.1)
+    # n single draws give the same flags as one draw of n; reseeding restarts the stream.
+    src.seed(7)
+    one = np.array([src.draw(1)[0] for _ in range(500)])
+    np.testing.assert_array_equal(one, lost[:500])
+
+
+def test_dropout_hides_markers_and_keeps_the_other_streams():
+    spec = {"rate_hz": 3.0, "mean_duration_s": 0.2}
+    plain = MotionLawFollower(MeasurementUncertainty.paper_test(FourBarVisionEnv()), Steps())
+    drops = MotionLawFollower(
+        MeasurementUncertainty.paper_test(FourBarVisionEnv(), dropout=spec), Steps()
+    )
+    wrapped = MotionLawFollower(MarkerDropout(FourBarVisionEnv(), **spec), Steps())
+    for env in (plain, drops, wrapped):
+        env.reset(seed=3, options={"crank_angle": 0.2})
+    a = plain.step_many(600)[-1]
+    b = drops.step_many(600)[-1]
+    c = wrapped.step_many(600)[-1]
+    lost = b["uncertainty"]["lost_markers"]
+    np.testing.assert_array_equal(lost, c["uncertainty"]["lost_markers"])  # same stream alone
+    assert 0.05 < lost.any(axis=1).mean() < 0.6
+    np.testing.assert_array_equal(b["visible"], ~lost)
+    np.testing.assert_array_equal(
+        a["uncertainty"]["centroid_offsets_px"], b["uncertainty"]["centroid_offsets_px"]
+    )
+    hidden1 = lost[:, 0] | lost[:, 1]  # P0 or P1 lost: x1, y1 are NaN
+    hidden2 = lost[:, 0] | lost[:, 2]
+    np.testing.assert_array_equal(np.isnan(b["points"][:, 0]), hidden1)
+    np.testing.assert_array_equal(np.isnan(b["points"][:, 2]), hidden2)
+    ok = ~lost.any(axis=1)
+    np.testing.assert_array_equal(a["points"][ok], b["points"][ok])
+    np.testing.assert_array_equal(a["reactions"], b["reactions"])
+
+
+def test_dropout_specs_are_checked():
+    assert dropout_spec(None) is None and dropout_spec("off") is None
+    assert dropout_spec({"type": "off"}) is None
+    spec = dropout_spec({"rate_hz": 1, "mean_duration_s": 0.5})
+    assert spec == {"type": "bursts", "rate_hz": 1.0, "mean_duration_s": 0.5, "markers": [0, 1, 2]}
+    for bad, match in (
+        ({"rate_hz": 1.0}, "mean_duration_s"),
+        ({"rate_hz": -1.0, "mean_duration_s": 0.1}, "rate_hz"),
+        ({"rate_hz": 1.0, "mean_duration_s": 0.0}, "mean_duration_s"),
+        ({"rate_hz": 1.0, "mean_duration_s": 0.1, "markers": [3]}, "markers"),
+        ({"rate_hz": 1.0, "mean_duration_s": 0.1, "spam": 1}, "allowed"),
+        (3.0, "mapping"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            dropout_spec(bad)
+    with pytest.raises(ValueError, match="bool"):
+        FourBarVisionEnv().set_lost_markers([1, 0, 0])

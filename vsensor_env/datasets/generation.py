@@ -37,6 +37,7 @@ from vsensor_env.datasets.format import EPISODE_ARRAYS, FORMAT, FORMAT_VERSION, 
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MotionLaw, MultiSine, law_from_dict, law_speed_bounds
 from vsensor_env.physics.simulation import speed_ramp_angles
+from vsensor_env.uncertainty.sources import dropout_spec
 from vsensor_env.uncertainty.specs import as_spec, spec_to_dict
 from vsensor_env.uncertainty.tables import POSE_OFFSETS
 
@@ -51,8 +52,10 @@ _FIXED_ENV_KEYS = ("obs_mode", "control", "render_mode", "mechanism")
 _BLOCK = 2000
 
 
-def _spec_json(value: Any) -> Any:
+def _spec_json(value: Any, key: str = "") -> Any:
     """A spec (or a per-coordinate mapping of specs, for centroids) as JSON."""
+    if key == "dropout":
+        return dropout_spec(value) or {"type": "off"}
     if isinstance(value, Mapping) and "type" not in value:
         return {k: spec_to_dict(as_spec(v, k)) for k, v in value.items()}
     return spec_to_dict(as_spec(value))
@@ -175,6 +178,7 @@ def simulate_dataset(
     progress: bool = False,
     description: str = "",
     dataset: int = 0,
+    crank_angle: float = 0.0,
 ) -> dict[str, Any]:
     """Record ``seconds`` of ``law`` through the env (see the module docstring).
 
@@ -196,6 +200,7 @@ def simulate_dataset(
         progress: show a tqdm progress bar.
         description: one line for the metadata.
         dataset: the paper's dataset number (0 for others); it enters the episode seeds.
+        crank_angle: crank angle [rad] at t = 0 of the law (the first episode's start).
 
     Returns:
         A dict of per-frame arrays (:data:`~vsensor_env.datasets.format.FRAME_ARRAYS`),
@@ -213,6 +218,12 @@ def simulate_dataset(
     fixed = sorted(set(kwargs) & set(_FIXED_ENV_KEYS))
     if fixed:
         raise ValueError(f"env_kwargs may not set {fixed}: generation decides them")
+    imaging = sorted(k for k in ("exposure_s", "pixel_noise") if kwargs.get(k))
+    if imaging and mode != "pixels":
+        raise ValueError(f"env_kwargs {imaging} act on rendered frames: use mode='pixels'")
+    crank_angle = float(crank_angle)
+    if not math.isfinite(crank_angle):
+        raise ValueError(f"crank_angle={crank_angle!r} rad must be finite")
     from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
 
     probe = FourBarVisionEnv(mechanism=mech, **kwargs)  # checks every setting before any work
@@ -240,8 +251,10 @@ def simulate_dataset(
     t = np.arange(1, n_frames) / fps
     commands = probe.command_for_action(probe.action_for_speed(np.asarray(law.speed(t)))[:, 0])
     speeds = np.concatenate([[float(law.speed(0.0))], commands])
-    angles = speed_ramp_angles(0.0, speeds, fps)[starts]
-    unc_json = None if uncertainty is None else {k: _spec_json(v) for k, v in uncertainty.items()}
+    angles = speed_ramp_angles(crank_angle, speeds, fps)[starts]
+    unc_json = (
+        None if uncertainty is None else {k: _spec_json(v, k) for k, v in uncertainty.items()}
+    )
     pose_options = {"out_of_frame": "resample", "margin_px": None, "max_attempts": 1000}
     task_common = {
         "mechanism": mech.to_dict(),
@@ -303,6 +316,7 @@ def simulate_dataset(
         "mode": mode,
         "description": description,
         "dataset": int(dataset),
+        "crank_angle": crank_angle,
     }
     data["metadata"] = {
         "format": FORMAT,

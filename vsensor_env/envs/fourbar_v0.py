@@ -132,6 +132,17 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``reaction_penalty`` | 0.0 | weight of the reaction term of the reward |
     | ``lost_marker`` | ``"nan"`` | ``"nan"`` or ``"hold"`` for markers that are not seen |
     | ``substeps``, ``iterations`` | 20, 10 | pymunk substeps per frame and solver iterations |
+    | ``exposure_s`` | 0.0 | exposure [s] of rendered frames (<= 1 / ``frame_rate``): blur |
+    | ``pixel_noise`` | 0.0 | Gaussian sensor noise of rendered frames [grey levels, std] |
+
+    ``exposure_s`` and ``pixel_noise`` act on rendered frames only (``obs_mode`` "pixels" or
+    "dict", and ``render()``): the exposure is ``[t - exposure_s, t]``, ending at the frame
+    instant, and the frame is the average over it (:mod:`vsensor_env.vision.render`); the
+    crank angle at the sub-frame instants follows from the frame's crank state (exact for the
+    speed ramp of speed control, second order in torque control), the joints from the
+    closed-form kinematics. The tracked centroid is then the marker's time-averaged position: a
+    lag of about half the exposure and a small pull towards the centre of a circular path. The
+    noise generator is seeded by ``reset(seed=...)`` (its own stream).
 
     ## Info
     ``reactions`` (4,) [F_xA, F_yA, F_xB, F_yB] N (ground on mechanism); ``crank``:
@@ -169,6 +180,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         lost_marker: str = "nan",
         substeps: int = DEFAULT_SUBSTEPS,
         iterations: int = DEFAULT_ITERATIONS,
+        exposure_s: float = 0.0,
+        pixel_noise: float = 0.0,
     ) -> None:
         utils.EzPickle.__init__(
             self,
@@ -191,6 +204,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             lost_marker=lost_marker,
             substeps=substeps,
             iterations=iterations,
+            exposure_s=exposure_s,
+            pixel_noise=pixel_noise,
         )
         if isinstance(mechanism, dict):
             mechanism = FourBarMechanism.from_dict(mechanism)
@@ -236,6 +251,13 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             raise ValueError(f"initial_crank_speed={initial_crank_speed!r} must be finite")
         if not (math.isfinite(reaction_penalty) and reaction_penalty >= 0):
             raise ValueError(f"reaction_penalty={reaction_penalty!r} must be >= 0")
+        if not (math.isfinite(exposure_s) and 0.0 <= exposure_s <= 1.0 / frame_rate):
+            raise ValueError(
+                f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = "
+                f"{1.0 / frame_rate:.6g}]"
+            )
+        if not (math.isfinite(pixel_noise) and 0.0 <= pixel_noise <= 64.0):
+            raise ValueError(f"pixel_noise={pixel_noise!r} grey levels must lie in [0, 64]")
 
         self.obs_mode = obs_mode
         self.control = control
@@ -253,6 +275,10 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self.lost_marker = lost_marker
         self.camera_model = camera_model
         self.focal_length_px = focal_length_px
+        self.exposure_s = float(exposure_s)
+        self.pixel_noise = float(pixel_noise)
+        self._noise_rng: np.random.Generator | None = None
+        self._lost: np.ndarray | None = None
 
         self.simulation = FourBarSimulation(
             self.mechanism,
@@ -348,6 +374,17 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             )
         self._centroid_offsets = arr
 
+    def set_lost_markers(self, lost: Any) -> None:
+        """Markers to report lost (as if the tracker missed them) in the next observation(s)
+        only: ``(3,)`` bool for P0, P1, P2, or ``(n, 3)`` for the next ``n`` of a
+        :meth:`step_many` call. :class:`~vsensor_env.envs.wrappers.MarkerDropout` uses it."""
+        arr = np.asarray(lost)
+        if arr.dtype != bool or arr.shape[-1:] != (3,) or arr.ndim not in (1, 2):
+            raise ValueError(
+                f"lost markers must be a (3,) or (n, 3) bool array, got {arr.dtype} {arr.shape}"
+            )
+        self._lost = arr
+
     def action_for_speed(self, crank_speed: Any) -> np.ndarray:
         """The float32 speed-control action(s) that command ``crank_speed`` [rad/s] (may exceed
         [-1, 1]): shape (1,) for a number, ``(n, 1)`` for n speeds."""
@@ -389,6 +426,12 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         if angle is None:
             angle = float(self.np_random.uniform(0.0, 2.0 * np.pi))
         speed = options.get("crank_speed", self.initial_crank_speed)
+        if self.pixel_noise > 0 and (seed is not None or self._noise_rng is None):
+            from vsensor_env.uncertainty.sources import source_rng
+
+            self._noise_rng = source_rng(seed, "pixel_noise")
+            if self._renderer is not None:
+                self._renderer.set_noise_rng(self._noise_rng)
         self._state = self.simulation.reset(float(angle), float(speed), 0.0)
         self._last_points = np.full(4, np.nan)
         if self._tracker is not None:
@@ -427,6 +470,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             raise ValueError(
                 f"{offsets.shape[0]} centroid offsets were set for {acts.shape[0]} steps"
             )
+        lost = self._lost
+        if lost is not None and lost.ndim == 2 and lost.shape[0] != acts.shape[0]:
+            raise ValueError(f"{lost.shape[0]} lost-marker rows were set for {acts.shape[0]} steps")
         states, frames, tracked = [], [], []
         for a in acts:
             state = self._advance(a)
@@ -447,7 +493,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         if self.render_mode != "rgb_array":
             return None
         if self._frame is None or self.obs_mode == "points":
-            self._frame = self._render_frame(self._true_px_all(self._state))
+            self._frame = self._render_frame(self._frame_px(self._state))
         return self._frame.copy()
 
     def close(self) -> None:
@@ -496,22 +542,67 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         u0, v0, u1, v1, u2, v2 = self._projection.joints(*state.p1, *state.p2)
         return np.array([(u0, v0), (u1, v1), (u2, v2), self._projection.pivot_b_px])
 
-    def _render_frame(self, px_all: np.ndarray) -> np.ndarray:
+    def _frame_px(self, state: FrameState) -> np.ndarray:
+        """The joints to draw: (4, 2) px at the frame instant, or (m, 4, 2) at m midpoints of
+        the exposure ``[t - exposure_s, t]``, about 2 px of marker motion apart."""
+        if self.exposure_s <= 0:
+            return self._true_px_all(state)
+        from vsensor_env.physics.dynamics import kinematics
+
+        e, w, a = self.exposure_s, state.crank_speed, state.crank_acceleration
+
+        def joints(tau: np.ndarray) -> np.ndarray:
+            # The crank ramps at constant acceleration over the frame: exact in speed control.
+            kin = kinematics(self.mechanism, state.crank_angle - w * tau + 0.5 * a * tau * tau)
+            p1, p2 = np.asarray(kin.p1), np.asarray(kin.p2)
+            u0, v0, u1, v1, u2, v2 = self._projection.joints(p1[:, 0], p1[:, 1], p2[:, 0], p2[:, 1])
+            ub, vb = self._projection.pivot_b_px
+            out = np.empty((tau.size, 4, 2))
+            out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = u0, v0, u1, v1
+            out[:, 2, 0], out[:, 2, 1], out[:, 3, 0], out[:, 3, 1] = u2, v2, ub, vb
+            return out
+
+        ends = joints(np.array([0.0, e]))
+        travel = float(np.max(np.hypot(*(ends[1, 1:3] - ends[0, 1:3]).T)))
+        m = int(min(32, max(2, math.ceil(travel / 2.0) + 1)))
+        return joints(e * (np.arange(m) + 0.5) / m)
+
+    def _render_frame(self, px: np.ndarray) -> np.ndarray:
         if self._renderer is None:
             from vsensor_env.vision.render import FrameRenderer
 
-            self._renderer = FrameRenderer(self._camera, self.mechanism)
-        return self._renderer.render(px_all)
+            if self.pixel_noise > 0 and self._noise_rng is None:
+                from vsensor_env.uncertainty.sources import source_rng
+
+                self._noise_rng = source_rng(None, "pixel_noise")
+            self._renderer = FrameRenderer(
+                self._camera, self.mechanism, read_noise=self.pixel_noise,
+                noise_rng=self._noise_rng,
+            )  # fmt: skip
+        return self._renderer.render(px)
 
     def _render_and_track(self, state: FrameState):
         """The rendered frame (the renderer's buffer) and the tracker's result on it."""
-        frame = self._render_frame(self._true_px_all(state))
+        frame = self._render_frame(self._frame_px(state))
         if self._tracker is None:
             from vsensor_env.vision.tracking import MarkerTracker
 
             self._tracker = MarkerTracker(expected_radius_px=self._renderer.marker_radius_px)
         self._frame = frame
         return frame, self._tracker.track(frame)
+
+    def _take_found(self, found: Any, n: int | None):
+        """The tracker's verdicts (or all True) less the markers set lost for these frames."""
+        lost, self._lost = self._lost, None
+        if lost is None:
+            return found
+        if n is None:
+            keep = ~lost.reshape(-1, 3)[0]
+            base = (True, True, True) if found is None else found
+            return tuple(bool(f) and bool(k) for f, k in zip(base, keep))
+        keep = ~np.broadcast_to(lost, (n, 3))
+        base = (np.ones(n, bool),) * 3 if found is None else found
+        return tuple(np.asarray(f, bool) & keep[:, i] for i, f in enumerate(base))
 
     def _take_offsets(self, n: int | None):
         offsets, self._centroid_offsets = self._centroid_offsets, None
@@ -531,7 +622,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             found = tuple(bool(v) for v in result.visible)
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
-            offsets_px=self._take_offsets(None), found=found,
+            offsets_px=self._take_offsets(None), found=self._take_found(found, None),
         )  # fmt: skip
         points = np.array(m.points)
         if self.lost_marker == "hold" and not all(m.visible):
@@ -570,7 +661,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             found = (vis[:, 0], vis[:, 1], vis[:, 2])
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
-            offsets_px=self._take_offsets(n), found=found,
+            offsets_px=self._take_offsets(n), found=self._take_found(found, n),
         )  # fmt: skip
         points = np.stack(m.points, -1)
         if self.lost_marker == "hold":

@@ -8,7 +8,10 @@ Uncertainty sources (paper section 2.3, Tables 3 and 5), each a wrapper usable o
   P0, P1, P2, drawn for every observation (the reset one included) and added before px -> mm;
 * :class:`CrankLengthError`: the error ``dL`` [mm] of the crank length that the px -> mm
   calibration assumes, drawn at reset;
-* :class:`MeasurementUncertainty`: all thirteen at once, Table 3 by default.
+* :class:`MeasurementUncertainty`: all thirteen at once, Table 3 by default (plus, optionally,
+  the marker dropouts);
+* :class:`MarkerDropout`: bursts of frames in which one marker is lost (not one of the paper's
+  sources; off unless asked for).
 
 **Specs.** Every source takes a *spec*: ``Gaussian(std, mean=0.0)``, ``Fixed(value)``, or
 ``None`` / ``"off"``. A bare number is read as ``Gaussian(std=number)``. Units are those of the
@@ -65,7 +68,9 @@ from vsensor_env.uncertainty.sources import (
     CameraPoseSource,
     CentroidSource,
     CrankLengthSource,
+    MarkerDropoutSource,
     _check_seed,
+    dropout_spec,
 )
 from vsensor_env.uncertainty.specs import Fixed, SpecLike
 from vsensor_env.uncertainty.tables import TABLE3, TABLE5
@@ -74,6 +79,7 @@ __all__ = [
     "CameraPoseUncertainty",
     "CentroidNoise",
     "CrankLengthError",
+    "MarkerDropout",
     "MeasurementUncertainty",
     "MotionLawFollower",
 ]
@@ -92,25 +98,33 @@ _HOOKS = (
 class _UncertaintyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Applies a list of sources through the env's measurement hooks and reports them."""
 
-    def __init__(self, env: gym.Env, *, pose=None, length=None, centroid=None) -> None:
+    def __init__(
+        self, env: gym.Env, *, pose=None, length=None, centroid=None, dropout=None
+    ) -> None:
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        missing = [h for h in _HOOKS if not hasattr(base, h)]
+        hooks = _HOOKS + (("set_lost_markers", "frame_rate") if dropout is not None else ())
+        missing = [h for h in hooks if not hasattr(base, h)]
         if missing:
             raise ValueError(
-                f"{type(self).__name__} needs a FourBarVisionEnv (hooks {list(_HOOKS)}); "
+                f"{type(self).__name__} needs a FourBarVisionEnv (hooks {list(hooks)}); "
                 f"{type(base).__name__} lacks {missing}"
             )
         self._pose: CameraPoseSource | None = pose
         self._length: CrankLengthSource | None = length
         self._centroid: CentroidSource | None = centroid
+        self._dropout: MarkerDropoutSource | None = dropout
         if pose is not None:
             pose.bind(base.camera, base.mechanism)
+        if dropout is not None:
+            dropout.bind(base.frame_rate)
         self._base_length_m = float(base.mechanism.crank_length)
         self._report: dict[str, Any] = {}
 
     def _sources(self):
-        return [s for s in (self._pose, self._length, self._centroid) if s is not None]
+        return [
+            s for s in (self._pose, self._length, self._centroid, self._dropout) if s is not None
+        ]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None:
@@ -145,11 +159,17 @@ class _UncertaintyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, reward, terminated, truncated, self._add_report(info)
 
     def _set_centroids(self, n: int | None = None) -> None:
+        """Per-frame draws for the next observation (``n=None``) or ``n`` of them."""
         if self._centroid is not None:
             offsets = self._centroid.draw(1 if n is None else n)
             offsets = offsets[0] if n is None else offsets
             self.env.unwrapped.set_centroid_offsets(offsets)
             self._offsets = offsets
+        if self._dropout is not None:
+            lost = self._dropout.draw(1 if n is None else n)
+            lost = lost[0] if n is None else lost
+            self.env.unwrapped.set_lost_markers(lost)
+            self._lost = lost
 
     def _add_report(self, info: dict[str, Any]) -> dict[str, Any]:
         out = info.setdefault("uncertainty", {})
@@ -157,6 +177,8 @@ class _UncertaintyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             out[key] = dict(value) if isinstance(value, dict) else value
         if self._centroid is not None:
             out["centroid_offsets_px"] = self._offsets.copy()
+        if self._dropout is not None:
+            out["lost_markers"] = self._lost.copy()
         return info
 
     @property
@@ -235,12 +257,42 @@ class CrankLengthError(_UncertaintyWrapper):
         super().__init__(env, length=CrankLengthSource(delta_L_mm))
 
 
+class MarkerDropout(_UncertaintyWrapper):
+    """Bursts of frames in which one marker is lost, drawn per frame (reset frame included).
+
+    A lost marker is what the tracker reports for a marker it cannot see: ``info["visible"]``
+    is False for it and its coordinates are NaN (or held, with ``lost_marker="hold"``).
+    ``info["uncertainty"]["lost_markers"]`` holds the (3,) flags drawn. See
+    :class:`~vsensor_env.uncertainty.sources.MarkerDropoutSource` for the burst model.
+
+    Arguments:
+        rate_hz: burst starts per second of burst-free time [1/s].
+        mean_duration_s: mean burst length [s].
+        markers: which markers may be lost (0 = P0, 1 = P1, 2 = P2).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        rate_hz: float = 0.5,
+        mean_duration_s: float = 0.2,
+        markers: Any = (0, 1, 2),
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, rate_hz=rate_hz, mean_duration_s=mean_duration_s, markers=markers
+        )
+        super().__init__(env, dropout=MarkerDropoutSource(rate_hz, mean_duration_s, markers))
+
+
 class MeasurementUncertainty(_UncertaintyWrapper):
     """All thirteen sources of the paper at once; defaults are Table 3.
 
     Each argument takes a spec (``Gaussian(std)``, ``Fixed(value)``, a number = std, or
     ``None``/``"off"``). ``centroid`` may also be a mapping per coordinate (see
     :class:`CentroidNoise`). Draws equal those of the three single wrappers for the same seed.
+    ``dropout`` (default off) adds the marker dropouts of :class:`MarkerDropout`, as a mapping
+    ``{"rate_hz": ..., "mean_duration_s": ...[, "markers": ...]}``, so that datasets
+    (whose ``uncertainty`` are these arguments) can carry them.
     """
 
     def __init__(
@@ -255,22 +307,28 @@ class MeasurementUncertainty(_UncertaintyWrapper):
         centroid: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"],
         delta_L_mm: SpecLike = TABLE3["delta_L_mm"],
         *,
+        dropout: Mapping[str, Any] | str | None = None,
         out_of_frame: str = "resample",
         margin_px: float | None = None,
         max_attempts: int = 1000,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt, centroid=centroid,
-            delta_L_mm=delta_L_mm, out_of_frame=out_of_frame, margin_px=margin_px,
-            max_attempts=max_attempts,
+            delta_L_mm=delta_L_mm, dropout=dropout, out_of_frame=out_of_frame,
+            margin_px=margin_px, max_attempts=max_attempts,
         )  # fmt: skip
         pose = CameraPoseSource(
             dict(dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt),
             out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts,
         )  # fmt: skip
+        spec = dropout_spec(dropout)
+        drops = None if spec is None else MarkerDropoutSource(
+            spec["rate_hz"], spec["mean_duration_s"], spec["markers"]
+        )  # fmt: skip
         super().__init__(
-            env, pose=pose, length=CrankLengthSource(delta_L_mm), centroid=CentroidSource(centroid)
-        )
+            env, pose=pose, length=CrankLengthSource(delta_L_mm),
+            centroid=CentroidSource(centroid), dropout=drops,
+        )  # fmt: skip
 
     @classmethod
     def paper_test(

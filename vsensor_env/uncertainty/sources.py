@@ -3,14 +3,16 @@
 * :class:`CameraPoseSource`: camera-pose deviations around a base pose, drawn per episode,
   with out-of-frame poses resampled (:func:`pose_in_frame`);
 * :class:`CrankLengthSource`: the crank-length error dL [mm] of the px -> mm calibration;
-* :class:`CentroidSource`: detected-centroid offsets (3, 2) [px] per frame.
+* :class:`CentroidSource`: detected-centroid offsets (3, 2) [px] per frame;
+* :class:`MarkerDropoutSource`: bursts of frames in which one marker is lost (occlusion,
+  glare), drawn per frame.
 
 **Seeding.** Each source has its own generator,
 ``np.random.default_rng(np.random.SeedSequence([seed, STREAM_KEYS[source]]))``, rebuilt whenever
 it is seeded with an integer; ``seed(None)`` keeps the stream (a first unseeded use takes fresh
 OS entropy). Every draw takes standard normals in a fixed order whatever the specs (six per
-pose attempt, one for dL, six per frame for the centroids), so switching one source off or
-fixing it leaves the other sources' values unchanged.
+pose attempt, one for dL, six per frame for the centroids, three uniforms per frame for the
+dropouts), so switching one source off or fixing it leaves the other sources' values unchanged.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ __all__ = [
     "CameraPoseSource",
     "CentroidSource",
     "CrankLengthSource",
+    "MarkerDropoutSource",
+    "dropout_spec",
     "pose_in_frame",
     "source_rng",
     "swept_marker_points_mm",
@@ -53,6 +57,8 @@ STREAM_KEYS: dict[str, int] = {
     "camera_pose": 0xCA3E7A,
     "crank_length": 0x1E6C7A,
     "centroid": 0xCE7701,
+    "dropout": 0xD20F07,
+    "pixel_noise": 0x9A15E0,
 }
 
 OUT_OF_FRAME_POLICIES = ("resample", "keep")
@@ -247,3 +253,111 @@ class CentroidSource:
 
     def to_dict(self) -> dict[str, Any]:
         return {k: spec_to_dict(s) for k, s in zip(CENTROID_OFFSETS, self.specs)}
+
+
+#: Keys of a marker-dropout spec (:func:`dropout_spec`).
+DROPOUT_KEYS = ("rate_hz", "mean_duration_s", "markers")
+
+
+def dropout_spec(value: Any) -> dict[str, Any] | None:
+    """Normalise a marker-dropout spec: None / ``"off"`` / ``{"type": "off"}`` is off, else a
+    mapping ``{"rate_hz", "mean_duration_s"[, "markers"]}`` (see :class:`MarkerDropoutSource`)
+    checked and returned as a JSON-able dict with ``"type": "bursts"``."""
+    if value is None or value == "off":
+        return None
+    if isinstance(value, MarkerDropoutSource):
+        return value.to_dict()
+    if not isinstance(value, Mapping):
+        raise ValueError(
+            f"dropout={value!r} must be None, 'off' or a mapping with {list(DROPOUT_KEYS)}"
+        )
+    rest = {k: v for k, v in value.items() if k != "type"}
+    if value.get("type", "bursts") == "off":
+        return None
+    if value.get("type", "bursts") != "bursts":
+        raise ValueError(f"dropout type {value.get('type')!r} must be 'bursts' or 'off'")
+    unknown = set(rest) - set(DROPOUT_KEYS)
+    if unknown or not {"rate_hz", "mean_duration_s"} <= set(rest):
+        raise ValueError(
+            f"dropout={dict(value)!r} needs rate_hz and mean_duration_s (optional markers); "
+            f"allowed keys: {list(DROPOUT_KEYS)}"
+        )
+    return MarkerDropoutSource(**rest).to_dict()
+
+
+class MarkerDropoutSource:
+    """Bursts of frames in which one marker is lost (NaN, as a marker the tracker misses).
+
+    While no burst runs, a burst starts at each frame with probability ``rate_hz / fps``; it
+    hides one marker, picked uniformly from ``markers`` (0 = P0, 1 = P1, 2 = P2; losing P0
+    loses both points, which are relative to it), for a geometric number of frames of mean
+    ``mean_duration_s * fps`` (at least one). Every frame takes three uniforms (start, marker,
+    length) whether or not they are used, so the stream does not depend on the state. A reset
+    (:meth:`seed`) ends the running burst. :meth:`bind` gives the frame rate [Hz].
+
+    Arguments:
+        rate_hz: burst starts per second of burst-free time [1/s], >= 0.
+        mean_duration_s: mean burst length [s], > 0.
+        markers: the markers that may be lost.
+    """
+
+    name = "dropout"
+
+    def __init__(self, rate_hz: float, mean_duration_s: float, markers: Any = (0, 1, 2)) -> None:
+        rate, mean = float(rate_hz), float(mean_duration_s)
+        if not (math.isfinite(rate) and rate >= 0):
+            raise ValueError(f"rate_hz={rate_hz!r} must be a finite number >= 0 bursts/s")
+        if not (math.isfinite(mean) and mean > 0):
+            raise ValueError(f"mean_duration_s={mean_duration_s!r} s must be positive")
+        try:
+            chosen = tuple(int(m) for m in markers)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"markers={markers!r} must be a sequence of 0, 1, 2") from exc
+        if not chosen or any(m not in (0, 1, 2) for m in chosen) or len(set(chosen)) != len(chosen):
+            raise ValueError(f"markers={markers!r} must be distinct marker indices among 0, 1, 2")
+        self.rate_hz, self.mean_duration_s, self.markers = rate, mean, chosen
+        self.rng: np.random.Generator | None = None
+        self.frame_rate: float | None = None
+        self._marker, self._left = 0, 0
+
+    def bind(self, frame_rate: float) -> None:
+        """The camera frame rate [Hz] the per-frame probabilities are taken at."""
+        fps = float(frame_rate)
+        if not (math.isfinite(fps) and fps > 0):
+            raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
+        self.frame_rate = fps
+
+    def seed(self, seed: int | None) -> None:
+        if seed is not None or self.rng is None:
+            self.rng = source_rng(seed, self.name)
+        self._marker, self._left = 0, 0
+
+    def draw(self, n: int) -> np.ndarray:
+        """Lost-marker flags (n, 3) bool for the next ``n`` frames (the same as n single draws)."""
+        if self.frame_rate is None:
+            raise RuntimeError("MarkerDropoutSource.bind(frame_rate) must be called first")
+        if self.rng is None:
+            self.seed(None)
+        u = self.rng.random((n, 3))
+        p_start = min(1.0, self.rate_hz / self.frame_rate)
+        q = min(1.0, 1.0 / (self.mean_duration_s * self.frame_rate))  # ends per frame
+        lost = np.zeros((n, 3), dtype=bool)
+        marker, left = self._marker, self._left
+        for k in range(n):
+            if left == 0 and u[k, 0] < p_start:
+                marker = self.markers[min(int(u[k, 1] * len(self.markers)), len(self.markers) - 1)]
+                # Geometric length >= 1 with mean 1 / q (inverse CDF of the uniform).
+                left = 1 if q >= 1.0 else 1 + int(math.log1p(-u[k, 2]) / math.log1p(-q))
+            if left > 0:
+                lost[k, marker] = True
+                left -= 1
+        self._marker, self._left = marker, left
+        return lost
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "type": "bursts",
+            "rate_hz": self.rate_hz,
+            "mean_duration_s": self.mean_duration_s,
+            "markers": list(self.markers),
+        }

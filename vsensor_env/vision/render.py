@@ -11,6 +11,27 @@ The frames feed the HSV tracker (:mod:`vsensor_env.tracking`), so they are drawn
 * Pixel coordinates follow :mod:`vsensor_env.camera`: pixel centres at half-integers, so a
   point ``(u, v)`` is drawn by OpenCV at ``(u - 0.5, v - 0.5)``.
 
+**Imaging effects** (both off by default):
+
+* *Motion blur.* :meth:`FrameRenderer.render` also takes the joints at ``m`` instants spread
+  over the exposure, ``(m, 4, 2)``, and returns the average of the ``m`` frames (a box filter in
+  time, rounded to uint8): what a sensor integrating light over the exposure records. Since a
+  marker pixel's chroma is linear in its coverage (above), the tracker's chroma-weighted
+  centroid of a blurred marker is the time average of the marker's position over the exposure
+  (less the faint tails under the tracker's ``min_chroma``). For a marker moving at angular
+  speed ``w`` on a circle of radius ``r`` with the exposure ``[t - e, t]``, that average lags
+  the position at ``t`` by ``w e / 2`` of arc (half the exposure) and lies at radius
+  ``r sin(w e / 2) / (w e / 2) ~ r (1 - (w e)^2 / 24)``: a small pull towards the centre
+  (0.12 px for the crank pin at 3 rev/s and e = 1/120 s). The env computes the instants from
+  the crank state (:class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` ``exposure_s``).
+* *Sensor noise.* ``read_noise`` [grey levels]: zero-mean Gaussian noise added to every
+  channel of every pixel, then clipped to 0..255 (saturation). Drawing 8 M fresh normals per
+  2240 x 1200 frame costs about 40 ms, so the renderer draws a seeded bank of rounded normals
+  once (one frame plus 2^20 values, at the first noisy frame after :meth:`set_noise_rng`) and
+  takes each frame's noise as a window of it at a seeded random offset: Gaussian and
+  independent across the pixels of a frame, and across frames except where two offsets nearly
+  coincide (about a marker-sized patch in 10^4 frames).
+
 Speed: a 2240 x 1200 RGB frame is 8 MB, and filling or copying it costs about 1 ms, more than
 drawing. :meth:`FrameRenderer.render` therefore keeps one persistent frame and, each call,
 restores the background only inside the rectangles the previous frame drew on, then draws the
@@ -81,6 +102,8 @@ class FrameRenderer:
         background: an RGB colour or an (H, W, 3) uint8 RGB image.
         link_color, pivot_color: RGB colours of the links and of the ground pivots.
         marker_colors: three RGB colours for P0, P1, P2, of pairwise distinct hues.
+        read_noise: std [grey levels] of the Gaussian sensor noise (module docstring); 0: off.
+        noise_rng: the generator of the noise (seeded by the caller); default fresh entropy.
 
     Raises:
         ValueError: for bad sizes or colours; in particular when a marker colour is not fully
@@ -101,6 +124,8 @@ class FrameRenderer:
         link_color: Any = (150, 150, 150),
         pivot_color: Any = (95, 95, 95),
         marker_colors: Any = DEFAULT_MARKER_COLORS,
+        read_noise: float = 0.0,
+        noise_rng: np.random.Generator | None = None,
     ) -> None:
         self.camera = OrthographicCamera(STANDARD_POSE) if camera is None else camera
         self.mechanism = mechanism
@@ -152,6 +177,17 @@ class FrameRenderer:
         self._rects: list[tuple[int, int, int, int]] = []
         # Extra pixels around each primitive's exact extent that anti-aliasing may touch.
         self._pad = 3
+        self.read_noise = float(read_noise)
+        if not (math.isfinite(self.read_noise) and 0.0 <= self.read_noise <= 64.0):
+            raise ValueError(f"read_noise={read_noise!r} grey levels must lie in [0, 64]")
+        self._noisy: np.ndarray | None = None
+        self.set_noise_rng(noise_rng)
+
+    def set_noise_rng(self, rng: np.random.Generator | None) -> None:
+        """Use ``rng`` for the sensor noise from the next frame on (the bank is redrawn)."""
+        self._noise_rng = np.random.default_rng() if rng is None else rng
+        self._bank_pos: np.ndarray | None = None
+        self._bank_neg: np.ndarray | None = None
 
     # ------------------------------------------------------------------ validation
     def _check_marker_colors(self, colors: Any) -> tuple[tuple[int, int, int], ...]:
@@ -190,12 +226,16 @@ class FrameRenderer:
                 )
 
     # ------------------------------------------------------------------ drawing
-    def _check_points(self, points_px: Any) -> np.ndarray:
+    def _check_points(self, points_px: Any, *, exposure: bool = False) -> np.ndarray:
         pts = np.asarray(points_px, dtype=float)
-        if pts.shape != (4, 2):
+        if pts.shape != (4, 2) and not (exposure and pts.ndim == 3 and pts.shape[1:] == (4, 2)):
             raise ValueError(
-                f"points_px must have shape (4, 2) for P0 (= A), P1, P2, B; got {pts.shape}"
+                "points_px must have shape (4, 2) for P0 (= A), P1, P2, B"
+                + (" or (m, 4, 2) over an exposure" if exposure else "")
+                + f"; got {pts.shape}"
             )
+        if pts.ndim == 3 and pts.shape[0] < 1:
+            raise ValueError("points_px over an exposure needs at least one instant")
         return pts
 
     def _fixed(self, u: float, v: float) -> tuple[int, int]:
@@ -263,25 +303,82 @@ class FrameRenderer:
         for point, color in zip((a, p1, p2), self.marker_colors):
             self._disc(img, point, self.marker_radius_px, color)
 
+    def _restore(self, buf: np.ndarray) -> None:
+        bg = self.background
+        for x0, y0, x1, y1 in self._dirty:
+            buf[y0:y1, x0:x1] = bg[y0:y1, x0:x1]
+
+    def _extent(self, pts: np.ndarray) -> tuple[int, int, int, int] | None:
+        """The rectangle (x0, y0, x1, y1) that drawing any of the joint sets ``pts`` touches."""
+        finite = pts[np.all(np.isfinite(pts), axis=-1)]
+        if finite.size == 0:
+            return None
+        grow = max(self.marker_radius_px, self.pivot_radius_px, self.link_width_px / 2.0) + 2.0
+        self._rects = []
+        self._rect(*finite.min(axis=0), *finite.max(axis=0), grow)
+        return self._rects[0] if self._rects else None
+
+    def _blur(self, buf: np.ndarray, pts: np.ndarray) -> None:
+        """Draw the average of the frames of ``pts`` (m, 4, 2) into ``buf`` (motion blur)."""
+        box = self._extent(pts)
+        if box is None:
+            self._rects = []
+            return
+        x0, y0, x1, y1 = box
+        acc = np.zeros((y1 - y0, x1 - x0, 3), np.uint16)  # m <= 257 frames of 0..255 fit
+        for sub in pts:
+            self._restore(buf)
+            self._draw(buf, sub)
+            self._dirty = self._rects
+            np.add(acc, buf[y0:y1, x0:x1], out=acc, casting="unsafe")
+        self._restore(buf)
+        m = pts.shape[0]
+        buf[y0:y1, x0:x1] = (acc + m // 2) // m  # rounded mean
+        self._rects = [box]
+
+    def _add_noise(self, buf: np.ndarray) -> np.ndarray:
+        """``buf`` plus the sensor noise, saturated, in a second persistent buffer."""
+        size = buf.size
+        if self._bank_pos is None:
+            bank = self._noise_rng.standard_normal(size + (1 << 20), dtype=np.float32)
+            bank = np.rint(bank * self.read_noise)
+            # Two saturating uint8 adds are exact since one of them is 0 at each pixel.
+            self._bank_pos = np.clip(bank, 0, 255).astype(np.uint8)
+            self._bank_neg = np.clip(-bank, 0, 255).astype(np.uint8)
+        k = int(self._noise_rng.integers(0, self._bank_pos.size - size + 1))
+        if self._noisy is None:
+            self._noisy = np.empty_like(buf)
+        noisy = self._noisy
+        noisy.setflags(write=True)
+        cv2.add(buf, self._bank_pos[k : k + size].reshape(buf.shape), dst=noisy)
+        cv2.subtract(noisy, self._bank_neg[k : k + size].reshape(buf.shape), dst=noisy)
+        noisy.setflags(write=False)
+        return noisy
+
     def render(
         self, points_px: Any, *, out: np.ndarray | None = None, copy: bool = False
     ) -> np.ndarray:
         """Frame (H, W, 3) uint8 RGB of the joints ``[P0 (= A), P1, P2, B]`` in px, shape (4, 2).
 
-        Fast path: redraws only what changed on a persistent buffer. The returned array is
-        that buffer (read-only, overwritten by the next call) unless ``copy=True`` (a new
+        ``points_px`` of shape (m, 4, 2), the joints at m instants over the exposure, gives the
+        motion-blurred frame (their average, module docstring); ``read_noise`` adds the sensor
+        noise. Fast path: redraws only what changed on a persistent buffer. The returned array
+        is that buffer (read-only, overwritten by the next call) unless ``copy=True`` (a new
         array) or ``out`` (an (H, W, 3) uint8 array the frame is copied into, and returned).
         Non-finite points are not drawn, nor the links that end at them.
         """
-        pts = self._check_points(points_px)
+        pts = self._check_points(points_px, exposure=True)
         buf = self._buffer
         buf.setflags(write=True)
-        bg = self.background
-        for x0, y0, x1, y1 in self._dirty:
-            buf[y0:y1, x0:x1] = bg[y0:y1, x0:x1]
-        self._draw(buf, pts)
+        if pts.ndim == 3 and pts.shape[0] > 1:
+            self._blur(buf, pts)
+        else:
+            self._restore(buf)
+            self._draw(buf, pts.reshape(4, 2))
         self._dirty = self._rects
         buf.setflags(write=False)
+        if self.read_noise > 0:
+            buf = self._add_noise(buf)
         if out is not None:
             if out.shape != buf.shape or out.dtype != np.uint8:
                 raise ValueError(
@@ -292,7 +389,8 @@ class FrameRenderer:
         return buf.copy() if copy else buf
 
     def render_full(self, points_px: Any) -> np.ndarray:
-        """A new frame drawn from scratch on a copy of the background (no shared state)."""
+        """A new frame drawn from scratch on a copy of the background (no shared state), of
+        one instant and without sensor noise: the ideal image."""
         pts = self._check_points(points_px)
         img = self.background.copy()
         self._draw(img, pts)  # its rectangles are ignored: render() keeps its own _dirty
