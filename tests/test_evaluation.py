@@ -11,11 +11,15 @@ import pytest
 from vsensor_env.evaluation.metrics import (
     FORCE_NAMES,
     PAPER_TABLE6_RMSE,
+    calibration_metrics,
+    calibration_table,
     common_finite_mask,
     force_metrics,
+    gaussian_coverage,
     metrics_table,
     paper_ratio,
     ratio_rows,
+    reliability_curve,
     write_metrics,
 )
 
@@ -105,3 +109,83 @@ def test_tables_ratios_and_files(tmp_path):
     loaded = json.loads(js.read_text())
     assert math.isclose(loaded["results"]["A"]["F_xA"]["rmse"], 1.0)
     assert loaded["meta"]["data"] == "x.npz"
+
+
+# ----------------------------------------------------------------------------- calibration
+def _gaussian_case(n=200_000, scale=1.0, seed=0):
+    """Errors drawn with std (0.5, 1, 2, 4) N, reported std ``scale`` times the true one."""
+    rng = np.random.default_rng(seed)
+    std = np.array([0.5, 1.0, 2.0, 4.0])
+    y_true = rng.normal(0.0, 10.0, (n, 4))
+    y_pred = y_true + rng.standard_normal((n, 4)) * std
+    return y_true, y_pred, np.broadcast_to(scale * std, (n, 4))
+
+
+def test_calibrated_gaussian_covers_683_and_954_percent():
+    m = calibration_metrics(*_gaussian_case())
+    assert gaussian_coverage(1) == pytest.approx(0.682689, abs=1e-6)
+    assert gaussian_coverage(2) == pytest.approx(0.954500, abs=1e-6)
+    for i, f in enumerate(FORCE_NAMES):
+        std = (0.5, 1.0, 2.0, 4.0)[i]
+        assert m[f]["coverage_1sigma"] == pytest.approx(0.6827, abs=0.003)
+        assert m[f]["coverage_2sigma"] == pytest.approx(0.9545, abs=0.002)
+        assert m[f]["width_1sigma"] == pytest.approx(2 * std)
+        assert m[f]["width_2sigma"] == pytest.approx(4 * std)
+        # E[NLL] = 0.5 log(2 pi s^2) + 0.5 for a calibrated Gaussian.
+        assert m[f]["nll"] == pytest.approx(0.5 * math.log(2 * math.pi * std**2) + 0.5, abs=0.01)
+    assert m["mean"]["coverage_1sigma"] == pytest.approx(0.6827, abs=0.003)
+
+
+def test_overconfidence_lowers_coverage_and_raises_nll():
+    good = calibration_metrics(*_gaussian_case())
+    over = calibration_metrics(*_gaussian_case(scale=0.5))  # std reported half the true one
+    under = calibration_metrics(*_gaussian_case(scale=2.0))
+    # Half the std: the 1-sigma interval is the true 0.5-sigma one, 38.3 % coverage.
+    assert over["F_xA"]["coverage_1sigma"] == pytest.approx(gaussian_coverage(0.5), abs=0.004)
+    assert under["F_xA"]["coverage_1sigma"] == pytest.approx(gaussian_coverage(2.0), abs=0.003)
+    for f in FORCE_NAMES:
+        assert over[f]["nll"] > good[f]["nll"] and under[f]["nll"] > good[f]["nll"]
+    table = calibration_table(over)
+    assert "| F_xA | 38." in table and "68.3 %" in table
+
+
+def test_reliability_curve_is_the_diagonal_when_calibrated():
+    curve = reliability_curve(*_gaussian_case(), levels=(0.1, 0.5, 0.9, 0.99))
+    assert curve["levels"] == [0.1, 0.5, 0.9, 0.99]
+    np.testing.assert_allclose(curve["mean"], curve["levels"], atol=0.003)
+    over = reliability_curve(*_gaussian_case(scale=0.5), levels=(0.5, 0.9))
+    assert all(o < lv - 0.1 for o, lv in zip(over["F_yB"], (0.5, 0.9)))
+
+
+def test_calibration_rejects_bad_input():
+    t, p, s = (a[:10] for a in _gaussian_case(n=10))
+    with pytest.raises(ValueError, match="positive"):
+        calibration_metrics(t, p, np.zeros_like(s))
+    with pytest.raises(ValueError, match="non-finite"):
+        calibration_metrics(t, np.full_like(p, np.nan), s)
+    with pytest.raises(ValueError, match="same shape"):
+        calibration_metrics(t, p[:5], s)
+    with pytest.raises(ValueError, match="levels"):
+        reliability_curve(t, p, s, levels=(0.5, 1.0))
+
+
+def test_evaluate_reports_calibration_for_sensors_with_std(tmp_path):
+    from vsensor_env import datasets
+    from vsensor_env.cli import main
+
+    datasets.save(tmp_path / "d3.npz", datasets.generate(3, seconds=5.0, progress=False))
+    assert main(["evaluate", "--sensor", "kalman", "--data", str(tmp_path / "d3.npz"),
+                 "--out", str(tmp_path / "ev")]) == 0  # fmt: skip
+    res = json.loads((tmp_path / "ev" / "metrics.json").read_text())["results"]["kalman"]
+    for f in (*FORCE_NAMES, "mean"):
+        assert 0.3 < res[f]["coverage_1sigma"] <= res[f]["coverage_2sigma"] <= 1.0
+        assert res[f]["width_2sigma"] == pytest.approx(2 * res[f]["width_1sigma"])
+    assert (tmp_path / "ev" / "reliability.png").stat().st_size > 10_000
+    assert "2σ coverage" in (tmp_path / "ev" / "metrics.md").read_text()
+    # A sensor without std gets none of it.
+    assert main(["evaluate", "--sensor", "multibody", "--data", str(tmp_path / "d3.npz"),
+                 "--out", str(tmp_path / "mb")]) == 0  # fmt: skip
+    res = json.loads((tmp_path / "mb" / "metrics.json").read_text())["results"]["multibody"]
+    assert (
+        "coverage_1sigma" not in res["F_xA"] and not (tmp_path / "mb" / "reliability.png").exists()
+    )

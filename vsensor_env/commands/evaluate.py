@@ -7,6 +7,11 @@ The sensor is a sensor file (``vsensor train`` writes them) or a built-in name
     vsensor evaluate --sensor runs/gru-w30-cal.pt --data ds3.npz --out runs/eval
     vsensor evaluate --sensor multibody-cal --data ds3.npz
 
+For a sensor that reports a standard deviation (``kalman``, ``kalman-smoother``), the
+calibration of that std is added per force (coverage of the 1- and 2-sigma intervals, their
+mean widths, the Gaussian NLL; ``vsensor_env.evaluation.metrics.calibration_metrics``), and
+``--out`` also gets ``reliability.png``, the observed against nominal coverage.
+
 ``--model`` and ``--estimator`` are the first release's names for ``--sensor``. A bare zoo
 regressor checkpoint is not a sensor (it does not record its preprocessing): pass
 ``--preprocess none`` or ``--preprocess self-calibrate`` with it to say which.
@@ -47,9 +52,13 @@ def run(args: argparse.Namespace) -> int:
 
     from vsensor_env import datasets
     from vsensor_env.evaluation.metrics import (
+        FORCE_NAMES,
+        calibration_metrics,
+        calibration_table,
         common_finite_mask,
         force_metrics,
         metrics_table,
+        reliability_curve,
         write_metrics,
     )
     from vsensor_env.sensors.registry import load_sensor
@@ -69,13 +78,23 @@ def run(args: argparse.Namespace) -> int:
         frame_rate=datasets.dataset_frame_rate(data),
         source=path.name,
     )
-    pred = sensor.predict_dataset(data)
+    has_std = bool(getattr(sensor.estimator, "supports_std", False))
+    if has_std:
+        pred, std = sensor.predict_dataset(data, return_std=True)
+    else:
+        pred, std = sensor.predict_dataset(data), None
     ref = data["reactions"]
-    mask = common_finite_mask(pred)
+    mask = common_finite_mask(pred) if std is None else common_finite_mask(pred, std)
     if mask.sum() < 2:
         raise ValueError(f"sensor {sensor.name!r} gave fewer than 2 estimates on {path.name}")
     label = Path(spec).stem if Path(spec).is_file() else spec
     results = {label: force_metrics(ref[mask], pred[mask])}
+    curve = None
+    if std is not None:
+        calib = calibration_metrics(ref[mask], pred[mask], std[mask])
+        curve = reliability_curve(ref[mask], pred[mask], std[mask])
+        for force in (*FORCE_NAMES, "mean"):
+            results[label][force].update(calib[force])
     meta = {
         "data": str(path),
         "sensor": str(spec),
@@ -85,7 +104,21 @@ def run(args: argparse.Namespace) -> int:
     for metric in ("rmse", "nrmse_pct", "r2", "mae"):
         print(metrics_table(results, metric))
         print()
+    if std is not None:
+        print(calibration_table(results[label]))
+        print()
     if args.out:
         md, js = write_metrics(args.out, results, title=f"{label} on {path.name}", meta=meta)
         print(f"wrote {md} and {js}")
+        if curve is not None:
+            from vsensor_env.evaluation.plots import plot_reliability
+
+            with md.open("a") as fh:
+                fh.write("\n" + calibration_table(results[label]))
+                fh.write("\n\n![reliability](reliability.png)\n")
+            png = plot_reliability(
+                {label: curve}, Path(args.out) / "reliability.png",
+                title=f"{label} on {path.name}: reliability of the std",
+            )  # fmt: skip
+            print(f"wrote {png}")
     return 0

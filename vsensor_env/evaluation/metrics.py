@@ -8,12 +8,26 @@ Every metric is computed per force, in the order ``[F_xA, F_yA, F_xB, F_yB]`` [N
 * ``r2`` [-]: coefficient of determination ``1 - SS_res / SS_tot`` (paper Figure 10);
 * ``mae`` [N]: mean absolute error.
 
+For sensors that also give a 1-sigma standard deviation (``supports_std``),
+:func:`calibration_metrics` says whether it can be trusted, per force:
+
+* ``coverage_1sigma``, ``coverage_2sigma`` [-]: fraction of frames whose true force lies
+  within ``estimate +- 1 std`` (``+- 2 std``); a calibrated Gaussian gives 0.683 and 0.954;
+* ``width_1sigma``, ``width_2sigma`` [N]: mean width of those intervals (2 and 4 std);
+* ``nll`` [nats]: mean Gaussian negative log-likelihood of the true force,
+  ``0.5 log(2 pi std^2) + 0.5 (error / std)^2`` (lower is better; it punishes both
+  over- and under-confidence);
+
+and :func:`reliability_curve` gives the observed coverage over a range of nominal levels (the
+reliability diagram of :func:`vsensor_env.evaluation.plots.plot_reliability`).
+
 Results are plain dicts so that they go straight into JSON reports.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +40,17 @@ FORCE_NAMES: tuple[str, ...] = ("F_xA", "F_yA", "F_xB", "F_yB")
 METRIC_NAMES: tuple[str, ...] = ("rmse", "nrmse_pct", "r2", "mae")
 #: Units of each metric, for table headers.
 METRIC_UNITS: dict[str, str] = {"rmse": "N", "nrmse_pct": "%", "r2": "-", "mae": "N"}
+
+#: Metric names that :func:`calibration_metrics` reports for each force.
+CALIBRATION_NAMES: tuple[str, ...] = (
+    "coverage_1sigma",
+    "coverage_2sigma",
+    "width_1sigma",
+    "width_2sigma",
+    "nll",
+)
+#: Nominal central-interval levels of :func:`reliability_curve` by default.
+RELIABILITY_LEVELS: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 20)) + (0.99,)
 
 #: The paper's Table 6: RMSE [N] on Dataset 3 for F_xA, F_yA, F_xB, F_yB.
 PAPER_TABLE6_RMSE: dict[str, tuple[float, float, float, float]] = {
@@ -92,6 +117,115 @@ def force_metrics(y_true: Any, y_pred: Any) -> dict[str, dict[str, float]]:
         }
     out["mean"] = {m: float(np.mean([out[f][m] for f in FORCE_NAMES])) for m in METRIC_NAMES}
     return out
+
+
+def _check_std_inputs(y_true: Any, y_pred: Any, y_std: Any) -> tuple[np.ndarray, ...]:
+    t, p, s = (_as_forces(n, a) for n, a in (("y_true", y_true), ("y_pred", y_pred),
+                                             ("y_std", y_std)))  # fmt: skip
+    if not (t.shape == p.shape == s.shape):
+        raise ValueError(
+            f"y_true {t.shape}, y_pred {p.shape} and y_std {s.shape} must have the same shape"
+        )
+    if t.shape[0] < 1:
+        raise ValueError("need at least 1 frame to compute calibration metrics")
+    for name, arr in (("y_true", t), ("y_pred", p), ("y_std", s)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise ValueError(
+                f"{name} has {int(bad.sum())} non-finite values; select finite frames first "
+                "(see common_finite_mask)"
+            )
+    if np.any(s <= 0):
+        raise ValueError(f"y_std has {int(np.sum(s <= 0))} values <= 0; a std must be positive")
+    return t, p, s
+
+
+def calibration_metrics(y_true: Any, y_pred: Any, y_std: Any) -> dict[str, dict[str, float]]:
+    """Per-force coverage of the 1- and 2-sigma intervals, their mean widths [N] and the mean
+    Gaussian NLL [nats] (module docstring).
+
+    Arguments:
+        y_true: reference reactions (n, 4) [N].
+        y_pred: estimated reactions (n, 4) [N].
+        y_std: their 1-sigma standard deviations (n, 4) [N], positive.
+
+    Returns:
+        ``{"F_xA": {name: value for name in CALIBRATION_NAMES}, ..., "mean": {...}}``.
+    """
+    t, p, s = _check_std_inputs(y_true, y_pred, y_std)
+    z = np.abs(p - t) / s
+    nll = 0.5 * np.log(2.0 * np.pi * s * s) + 0.5 * z * z
+    out: dict[str, dict[str, float]] = {}
+    for i, name in enumerate(FORCE_NAMES):
+        out[name] = {
+            "coverage_1sigma": float(np.mean(z[:, i] <= 1.0)),
+            "coverage_2sigma": float(np.mean(z[:, i] <= 2.0)),
+            "width_1sigma": float(2.0 * np.mean(s[:, i])),
+            "width_2sigma": float(4.0 * np.mean(s[:, i])),
+            "nll": float(np.mean(nll[:, i])),
+        }
+    out["mean"] = {m: float(np.mean([out[f][m] for f in FORCE_NAMES])) for m in CALIBRATION_NAMES}
+    return out
+
+
+def reliability_curve(
+    y_true: Any, y_pred: Any, y_std: Any, levels: Sequence[float] = RELIABILITY_LEVELS
+) -> dict[str, Any]:
+    """Observed against nominal coverage of central Gaussian intervals, per force.
+
+    For each nominal level ``p`` the interval is ``estimate +- z_p std`` with
+    ``z_p = Phi^-1((1 + p) / 2)`` (``p = 0.683`` gives 1 std); the observed coverage is the
+    fraction of frames whose true force lies inside. A calibrated sensor lies on the diagonal,
+    an overconfident one below it.
+
+    Returns:
+        ``{"levels": [...], "F_xA": [...], ..., "mean": [...]}`` (fractions).
+    """
+    from statistics import NormalDist
+
+    t, p, s = _check_std_inputs(y_true, y_pred, y_std)
+    lv = [float(v) for v in levels]
+    if not lv or not all(0.0 < v < 1.0 for v in lv):
+        raise ValueError(f"levels={levels!r} must be nominal coverages in (0, 1)")
+    z = np.abs(p - t) / s
+    zq = np.array([NormalDist().inv_cdf((1.0 + v) / 2.0) for v in lv])
+    observed = np.mean(z[None, :, :] <= zq[:, None, None], axis=1)  # (levels, 4)
+    out: dict[str, Any] = {"levels": lv}
+    for i, name in enumerate(FORCE_NAMES):
+        out[name] = [float(v) for v in observed[:, i]]
+    out["mean"] = [float(v) for v in observed.mean(axis=1)]
+    return out
+
+
+def calibration_table(metrics: Mapping[str, Mapping[str, float]]) -> str:
+    """Markdown table of one sensor's :func:`calibration_metrics`: a row per force and the
+    mean, a column per metric (coverages in %)."""
+    head = {
+        "coverage_1sigma": "1σ coverage [%]",
+        "coverage_2sigma": "2σ coverage [%]",
+        "width_1sigma": "1σ width [N]",
+        "width_2sigma": "2σ width [N]",
+        "nll": "NLL [nats]",
+    }
+    lines = [
+        "| calibration | " + " | ".join(head[n] for n in CALIBRATION_NAMES) + " |",
+        "|---|" + "---:|" * len(CALIBRATION_NAMES),
+    ]
+    for force in (*FORCE_NAMES, "mean"):
+        cells = [
+            f"{100 * metrics[force][n]:.1f}"
+            if n.startswith("coverage")
+            else f"{metrics[force][n]:.3f}"
+            for n in CALIBRATION_NAMES
+        ]
+        lines.append(f"| {force} | " + " | ".join(cells) + " |")
+    lines += ["", "A calibrated Gaussian std covers 68.3 % (1σ) and 95.4 % (2σ)."]
+    return "\n".join(lines)
+
+
+def gaussian_coverage(k_sigma: float) -> float:
+    """Coverage of ``+- k_sigma`` std for a Gaussian: 0.6827 for 1, 0.9545 for 2."""
+    return math.erf(float(k_sigma) / math.sqrt(2.0))
 
 
 def common_finite_mask(*arrays: Any) -> np.ndarray:

@@ -3,7 +3,9 @@
 * :func:`plot_motion_law`: a crank-speed law and its FFT (Figures 6 and 7);
 * :func:`plot_force_predictions`: estimated against reference reactions, with each force's
   RMSE in its subplot title (Figures 8 and 9);
-* :func:`plot_r2_comparison`: R^2 per force for several estimators, as bars (Figure 10).
+* :func:`plot_r2_comparison`: R^2 per force for several estimators, as bars (Figure 10);
+* :func:`plot_reliability`: observed against nominal coverage of a sensor's std intervals
+  (reliability diagram, from :func:`vsensor_env.evaluation.metrics.reliability_curve`).
 """
 
 from __future__ import annotations
@@ -141,4 +143,35 @@ def plot_r2_comparison(
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="lower right", fontsize=8, ncol=2)
+    return _save(fig, path)
+
+
+def plot_reliability(
+    curves: Mapping[str, Mapping[str, Any]],
+    path: str | Path,
+    *,
+    title: str = "Reliability of the reported std",
+) -> Path:
+    """Observed against nominal coverage, one panel per force, one line per curve.
+
+    ``curves`` maps a label (a sensor, a scenario) to a
+    :func:`~vsensor_env.evaluation.metrics.reliability_curve` result. The diagonal is a
+    calibrated std; below it the sensor is overconfident.
+    """
+    if not curves:
+        raise ValueError("curves must hold at least one reliability curve")
+    fig, axes = plt.subplots(1, len(FORCE_NAMES), figsize=(13, 3.6), sharey=True)
+    for ax, name in zip(axes, FORCE_NAMES, strict=True):
+        ax.plot([0, 1], [0, 1], color="k", lw=0.8, ls="--", label="calibrated")
+        for label, curve in curves.items():
+            ax.plot(curve["levels"], curve[name], marker=".", lw=1.0, label=label)
+        ax.set_title(_LABELS[name])
+        ax.set_xlabel("nominal coverage")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("observed coverage")
+    axes[0].legend(loc="upper left", fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
     return _save(fig, path)
