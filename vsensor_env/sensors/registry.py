@@ -265,6 +265,13 @@ register_sensor(
     build=_kalman(True),
 )
 register_sensor(
+    "paper-model2",
+    kind="learned",
+    description="the paper's Model 2, pretrained and shipped: Table 4 MLP (10 x 88, window 5) "
+    "on the points as measured, trained on Dataset 2 (60 fps, default linkage)",
+    path=Path(__file__).resolve().parent / "pretrained" / "paper-model2.pt",
+)
+register_sensor(
     "oracle",
     kind="reference",
     description="closed-form reactions of the TRUE crank state: zero error, checks the pipeline",
