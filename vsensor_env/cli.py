@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "render": "vsensor_env.commands.render",
     "track": "vsensor_env.commands.track",
     "sensors": "vsensor_env.commands.sensors",
+    "benchmark": "vsensor_env.commands.benchmark",
 }
 
 

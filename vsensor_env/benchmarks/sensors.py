@@ -5,14 +5,16 @@ Feeds Dataset 3 (``generate(3, seed=0)``, 900 frames) one frame at a time to eac
 repeats of each repeat's percentile), with and without ``return_std``:
 
 * ``kalman``: :class:`vsensor_env.sensors.kalman.KalmanEstimator` (the causal IMM filter), on
-  the points mapped into the mechanism frame by the online self-calibration, as its pipeline
-  feeds it;
-* ``multibody``: the paper's multibody sensor (:class:`vsensor_env.baselines.MultibodySensor`)
-  on the raw points, and ``multibody-cal`` with its online self-calibration (its p99 includes
-  the calibration refits at frames 30, 60, 120 and 240).
+  the points mapped into the mechanism frame by the self-calibration map (fitted on the run),
+  as its pipeline feeds it after the last refit;
+* ``multibody``: the paper's multibody sensor
+  (:class:`vsensor_env.sensors.multibody.MultibodySensor`) on the raw points, and
+  ``multibody-cal``, its pipeline with the online self-calibration step (its p99 includes the
+  calibration refits at frames 30, 60, 120 and 240).
 
 Targets (issue 13): Kalman ``update`` p50 <= 50 us per frame with forces; with ``return_std``
-at most 2x that.
+at most 2x that. :func:`latency_percentiles` is the timing helper; ``vsensor benchmark`` uses
+it for every sensor's streaming ``update``.
 """
 
 from __future__ import annotations
@@ -22,29 +24,51 @@ import json
 import os
 import statistics
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
+__all__ = ["latency_percentiles", "main"]
 
 TARGET_P50_US = 50.0
 TARGET_STD_RATIO = 2.0
 
 
-def _latencies_us(sensor: Any, rows: list[np.ndarray], **kwargs: Any) -> np.ndarray:
-    """Per-frame wall time [us] of ``sensor.update(row, **kwargs)`` over one run."""
+def _latencies_us(
+    sensor: Any,
+    rows: list[np.ndarray],
+    frame_inputs: Mapping[str, Any] | None = None,
+    **kwargs: Any,
+) -> np.ndarray:
+    """Per-frame wall time [us] of ``sensor.update(row, **kwargs)`` over one run; row k also
+    gets ``frame_inputs[name][k]`` (e.g. the true crank state of a reference sensor)."""
     sensor.reset()
     out = np.empty(len(rows))
     clock = time.perf_counter_ns
     update = sensor.update
+    per_frame = [
+        {name: values[k] for name, values in (frame_inputs or {}).items()} for k in range(len(rows))
+    ]
     for k, row in enumerate(rows):
+        extra = per_frame[k]
         t0 = clock()
-        update(row, **kwargs)
+        update(row, **extra, **kwargs)
         out[k] = clock() - t0
     return out * 1e-3
 
 
-def _percentiles(sensor: Any, rows: list[np.ndarray], repeats: int, **kwargs: Any) -> dict:
-    runs = [_latencies_us(sensor, rows, **kwargs) for _ in range(repeats)]
+def latency_percentiles(
+    sensor: Any,
+    rows: list[np.ndarray],
+    repeats: int,
+    *,
+    frame_inputs: Mapping[str, Any] | None = None,
+    **kwargs: Any,
+) -> dict:
+    """p50 and p99 [us] of the per-frame ``update`` time over a run, each the median over
+    ``repeats`` runs (``vsensor bench sensors`` and ``vsensor benchmark`` use it)."""
+    runs = [_latencies_us(sensor, rows, frame_inputs, **kwargs) for _ in range(repeats)]
     return {
         "p50_us": statistics.median(float(np.percentile(r, 50)) for r in runs),
         "p99_us": statistics.median(float(np.percentile(r, 99)) for r in runs),
@@ -69,20 +93,23 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     from vsensor_env.datasets.generation import generate
-    from vsensor_env.measurement.self_calibration import self_calibrate_points
+    from vsensor_env.measurement.self_calibration import fit_plane_calibration
     from vsensor_env.physics.mechanism import FourBarMechanism
     from vsensor_env.sensors.kalman import KalmanEstimator
     from vsensor_env.sensors.multibody import MultibodySensor
+    from vsensor_env.sensors.registry import make_sensor
 
     data = generate(3, seed=0, progress=False)
     mech = FourBarMechanism.from_dict(data["metadata"]["mechanism"])
     fs = float(data["metadata"]["frame_rate"])
     raw = list(data["points"])
-    mapped = list(self_calibrate_points(data["points"], mech))
+    # The kalman estimator alone, on points in the mechanism frame (the self-calibration map
+    # fitted on the run, as the pipeline's step gives after its last refit).
+    mapped = list(fit_plane_calibration(data["points"], mech).to_mechanism(data["points"]))
     cases = {
         "kalman": (KalmanEstimator(mech, frame_rate=fs), mapped, True),
         "multibody": (MultibodySensor(mech, frame_rate=fs), raw, False),
-        "multibody-cal": (MultibodySensor(mech, frame_rate=fs, self_calibrate=True), raw, False),
+        "multibody-cal": (make_sensor("multibody-cal", mechanism=mech, frame_rate=fs), raw, False),
     }
     figures: dict[str, Any] = {"frames": len(raw), "repeats": args.repeats}
     print(
@@ -91,9 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"  {'sensor':14s} {'p50 us':>8s} {'p99 us':>8s} {'std p50':>8s} {'std p99':>8s}")
     for name, (sensor, rows, has_std) in cases.items():
-        fig = {"plain": _percentiles(sensor, rows, args.repeats)}
+        fig = {"plain": latency_percentiles(sensor, rows, args.repeats)}
         if has_std:
-            fig["return_std"] = _percentiles(sensor, rows, args.repeats, return_std=True)
+            fig["return_std"] = latency_percentiles(sensor, rows, args.repeats, return_std=True)
         figures[name] = fig
         std = fig.get("return_std")
         print(

@@ -41,7 +41,7 @@ from vsensor_env.uncertainty.sources import dropout_spec
 from vsensor_env.uncertainty.specs import as_spec, spec_to_dict
 from vsensor_env.uncertainty.tables import POSE_OFFSETS
 
-__all__ = ["MODES", "generate", "regenerate", "simulate_dataset"]
+__all__ = ["MODES", "generate", "regenerate", "simulate_dataset", "uncertainty_json"]
 
 MODES = ("points", "pixels")
 
@@ -59,6 +59,14 @@ def _spec_json(value: Any, key: str = "") -> Any:
     if isinstance(value, Mapping) and "type" not in value:
         return {k: spec_to_dict(as_spec(v, k)) for k, v in value.items()}
     return spec_to_dict(as_spec(value))
+
+
+def uncertainty_json(uncertainty: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The ``uncertainty`` argument of :func:`simulate_dataset` as the JSON its metadata records
+    (specs as dicts; the same datasets for both)."""
+    if uncertainty is None:
+        return None
+    return {k: _spec_json(v, k) for k, v in uncertainty.items()}
 
 
 def _episode_env(task: Mapping[str, Any]):
@@ -252,9 +260,7 @@ def simulate_dataset(
     commands = probe.command_for_action(probe.action_for_speed(np.asarray(law.speed(t)))[:, 0])
     speeds = np.concatenate([[float(law.speed(0.0))], commands])
     angles = speed_ramp_angles(crank_angle, speeds, fps)[starts]
-    unc_json = (
-        None if uncertainty is None else {k: _spec_json(v, k) for k, v in uncertainty.items()}
-    )
+    unc_json = uncertainty_json(uncertainty)
     pose_options = {"out_of_frame": "resample", "margin_px": None, "max_attempts": 1000}
     task_common = {
         "mechanism": mech.to_dict(),

@@ -20,7 +20,11 @@ matplotlib.use("Agg")  # files only: CI and servers have no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from vsensor_env.evaluation.metrics import FORCE_NAMES, force_metrics  # noqa: E402
+from vsensor_env.evaluation.metrics import (  # noqa: E402
+    FORCE_NAMES,
+    common_finite_mask,
+    force_metrics,
+)
 from vsensor_env.physics.motion import REV_PER_S, spectrum  # noqa: E402
 
 _LABELS = {"F_xA": "$F_{xA}$", "F_yA": "$F_{yA}$", "F_xB": "$F_{xB}$", "F_yB": "$F_{yB}$"}
@@ -78,7 +82,10 @@ def plot_force_predictions(
     label: str = "estimate",
     title: str = "",
 ) -> Path:
-    """The four reactions [N]: reference against an estimate, RMSE in each title (Figs. 8-9)."""
+    """The four reactions [N]: reference against an estimate, RMSE in each title (Figs. 8-9).
+
+    Frames where the estimate is NaN (no estimate: a warm-up, a lost marker) are gaps in its
+    line, and the RMSE is over the other frames."""
     t = np.asarray(time_s, dtype=float)
     ref = np.asarray(y_true, dtype=float)
     est = np.asarray(y_pred, dtype=float)
@@ -87,7 +94,10 @@ def plot_force_predictions(
             f"y_true {ref.shape} and y_pred {est.shape} must both be ({t.size}, 4) for "
             f"{t.size} times"
         )
-    m = force_metrics(ref, est)
+    ok = common_finite_mask(est)
+    if ok.sum() < 2:
+        raise ValueError("y_pred has fewer than 2 frames with an estimate to plot")
+    m = force_metrics(ref[ok], est[ok])
     fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
     for i, (ax, name) in enumerate(zip(axes.ravel(), FORCE_NAMES, strict=True)):
         ax.plot(t, ref[:, i], lw=1.2, color="k", label="reference")

@@ -1,0 +1,740 @@
+"""The scenario benchmark: virtual sensors scored on a fixed, versioned suite of conditions.
+
+One 15 s test (Dataset 3) says little about a sensor that users run on their own motion and
+cameras. :func:`run_benchmark` scores sensors on a suite of scenarios, each a dataset generated
+from a seed on the one dataset path (:func:`vsensor_env.datasets.simulate_dataset`), and writes:
+
+* ``leaderboard.md``: the worst-force NRMSE per sensor and scenario, the mean last, then the
+  streaming latency, the calibration of the reported std (for sensors that give one) and the
+  scenario list;
+* ``leaderboard.json``: per force NRMSE, RMSE, R² and MAE, the fraction of frames with an
+  estimate, the calibration metrics and reliability curves, the per-frame ``update`` latency
+  (p50/p99, one core), the suite version and every scenario's full description (what
+  :func:`Scenario.generate` needs to regenerate it exactly);
+* ``forces_<scenario>.png`` (the best non-reference sensor against the truth) and
+  ``reliability_<sensor>.png`` (observed against nominal coverage, all scenarios pooled).
+
+Scenarios are cached under ``DIR/scenarios`` as dataset files and regenerated when their
+description (or the suite version) changes.
+
+**Scoring.** Each sensor is scored on the frames after a fixed warm-up of
+:data:`WARMUP_FRAMES` frames from the start of each run where it gives an estimate, and the
+fraction of those frames with an estimate is reported beside, so that a sensor that gives NaN
+through a dropout is not rewarded for skipping it. NRMSE is in % of each force's peak-to-peak
+on the frames scored (:func:`vsensor_env.evaluation.force_metrics`); "worst" is the largest of
+the four. A sensor made for one frame rate (a trained file) is not applicable to scenarios at
+another: those cells are ``n/a``, and its mean is over the scenarios it ran.
+
+**Reference rows**, always added: ``oracle`` (the closed-form reactions of the true crank
+state: zero error, checks the pipeline), ``oracle-angle`` (the multibody sensor's
+differentiation on the true crank angle: its lag alone), the paper's Model 2
+(``paper-model2``, shipped pretrained) and the paper's ``multibody`` sensor.
+
+**Suites** (:data:`SUITE_VERSION` changes whenever a scenario does): ``default`` (all of
+:func:`default_scenarios`), ``quick`` (a subset for CI and the README, under 2 minutes on one
+core) and a hidden ``smoke`` suite of two short scenarios for tests.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.evaluation.metrics import (
+    FORCE_NAMES,
+    calibration_metrics,
+    force_metrics,
+    reliability_curve,
+)
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.motion import (
+    REV_PER_S,
+    Chirp,
+    ConstantSpeed,
+    MotionLaw,
+    PiecewiseLinear,
+    Steps,
+    law_from_dict,
+)
+from vsensor_env.uncertainty.specs import Fixed
+from vsensor_env.uncertainty.tables import TABLE3, TABLE5, paper_test_kwargs
+
+__all__ = [
+    "REFERENCE_SENSORS",
+    "SUITES",
+    "SUITE_VERSION",
+    "WARMUP_FRAMES",
+    "Scenario",
+    "default_scenarios",
+    "leaderboard_table",
+    "render_leaderboard",
+    "run_benchmark",
+    "suite_scenarios",
+]
+
+#: Version of the scenario suites; bumped whenever a scenario's definition changes.
+SUITE_VERSION = 1
+#: Frames from the start of each run that no sensor is scored on.
+WARMUP_FRAMES = 30
+#: Public suites (``smoke`` is a hidden one for tests).
+SUITES = ("default", "quick")
+#: Rows every leaderboard has, after the sensors asked for.
+REFERENCE_SENSORS = ("oracle", "oracle-angle", "paper-model2", "multibody")
+#: Scenarios of the quick suite (a subset of the default one).
+QUICK = ("D3-s0", "steps-fast", "chirp", "cam-1", "dropout")
+#: Latency runs per sensor (the median of their percentiles).
+DEFAULT_REPEATS = 3
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One benchmark condition: a dataset generated from a seed, and what it tests.
+
+    Arguments are those of :func:`~vsensor_env.datasets.simulate_dataset` (``law`` as its
+    ``to_dict()``, ``uncertainty`` as the JSON specs its metadata records), plus ``name``
+    (the leaderboard column) and ``title`` (one line: what the scenario changes).
+    """
+
+    name: str
+    title: str
+    law: dict[str, Any]
+    seconds: float
+    seed: int = 0
+    uncertainty: dict[str, Any] | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    mode: str = "points"
+    crank_angle: float = 0.0
+    dataset: int = 0
+
+    @property
+    def frame_rate(self) -> float:
+        return float(self.env_kwargs.get("frame_rate", 60.0))
+
+    def description(self) -> dict[str, Any]:
+        """Everything that defines the scenario, as JSON (the cache key, and what the
+        leaderboard records)."""
+        desc = {
+            "name": self.name,
+            "title": self.title,
+            "suite_version": SUITE_VERSION,
+            "law": self.law,
+            "seconds": self.seconds,
+            "seed": self.seed,
+            "uncertainty": self.uncertainty,
+            "env_kwargs": self.env_kwargs,
+            "mode": self.mode,
+            "crank_angle": self.crank_angle,
+            "dataset": self.dataset,
+        }
+        return json.loads(json.dumps(desc))
+
+    @classmethod
+    def from_description(cls, desc: Mapping[str, Any]) -> Scenario:
+        """The scenario of a :meth:`description` (as ``leaderboard.json`` records it)."""
+        if desc.get("suite_version") != SUITE_VERSION:
+            raise ValueError(
+                f"scenario {desc.get('name')!r} is from suite version "
+                f"{desc.get('suite_version')!r}; this fourbarvision defines version "
+                f"{SUITE_VERSION} (its definition still regenerates with Scenario(...))"
+            )
+        keys = ("name", "title", "law", "seconds", "seed", "uncertainty", "env_kwargs", "mode",
+                "crank_angle", "dataset")  # fmt: skip
+        return cls(**{k: desc[k] for k in keys})
+
+    def generate(self) -> dict[str, Any]:
+        """The scenario's dataset (the same arrays every time: a test checks it)."""
+        from vsensor_env.datasets.generation import simulate_dataset
+
+        return simulate_dataset(
+            law_from_dict(self.law),
+            seconds=self.seconds,
+            uncertainty=self.uncertainty,
+            env_kwargs=self.env_kwargs,
+            seed=self.seed,
+            mode=self.mode,
+            crank_angle=self.crank_angle,
+            dataset=self.dataset,
+            description=f"benchmark scenario {self.name}: {self.title}",
+        )
+
+
+def _scenario(name: str, title: str, law: MotionLaw, seconds: float, *, uncertainty=None,
+              **kwargs: Any) -> Scenario:  # fmt: skip
+    from vsensor_env.datasets.generation import uncertainty_json
+
+    unc = paper_test_kwargs() if uncertainty is None else uncertainty
+    return Scenario(name, title, law.to_dict(), float(seconds), uncertainty=uncertainty_json(unc),
+                    **kwargs)  # fmt: skip
+
+
+def _start_angle(seed: int) -> float:
+    """A seeded crank angle [rad] at t = 0 (seed 0: 0, Dataset 3's own start)."""
+    if seed == 0:
+        return 0.0
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA4613]))
+    return float(rng.uniform(0.0, 2.0 * math.pi))
+
+
+def default_scenarios() -> list[Scenario]:
+    """The default suite, version :data:`SUITE_VERSION` (names are the leaderboard columns).
+
+    Unless said otherwise a scenario is the paper's test condition: the ``Steps`` law (15 s),
+    the Table 5 camera pose and crank-length error, 2 px Gaussian centroid noise per frame,
+    60 fps, the orthographic camera, points mode; each scenario changes one thing.
+    """
+    rev = REV_PER_S
+    steps = Steps()
+    table5_camera = {k: Fixed(v) for k, v in TABLE5.items()}
+    out = [
+        _scenario(
+            f"D3-s{s}",
+            "Dataset 3, the paper's test"
+            + (f" (seed {s}: centroid noise, start angle)" if s else " exactly"),
+            steps,
+            15.0,
+            seed=s,
+            dataset=3,
+            crank_angle=_start_angle(s),
+        )  # fmt: skip
+        for s in range(5)
+    ]
+    out += [
+        _scenario("steps-fast", "Steps with 0.3 s transitions (3x the acceleration)",
+                  Steps(transition=0.3), 12.0),
+        _scenario("chirp", "speed chirp 2 +- 0.8 rev/s, 0.1 -> 1.0 Hz over 20 s",
+                  Chirp(2.0 * rev, 0.8 * rev, 0.1, 1.0, duration=20.0), 20.0),
+        _scenario("const-1rps", "constant 1 rev/s", ConstantSpeed(1.0 * rev), 10.0),
+        _scenario("const-3rps", "constant 3 rev/s", ConstantSpeed(3.0 * rev), 10.0),
+        _scenario("ramps", "random piecewise-linear speed, 0.5-3 rev/s, |accel| <= 40 rad/s^2",
+                  PiecewiseLinear.random(1, duration=20.0, max_acceleration=40.0), 20.0),
+    ]  # fmt: skip
+    out += [
+        _scenario(f"cam-{k}", f"Steps with a fresh Table 3 camera and dL draw (seed {k})",
+                  steps, 15.0, seed=k, uncertainty=dict(TABLE3), crank_angle=_start_angle(k))
+        for k in range(1, 6)
+    ]  # fmt: skip
+    out += [
+        _scenario("pinhole", "pinhole (perspective) camera at the Table 5 pose", steps, 15.0,
+                  env_kwargs={"camera_model": "pinhole"}),
+        _scenario(
+            "pixels-blur",
+            "rendered frames + HSV tracking, 1/120 s exposure (motion blur), 2 grey-level "
+            "sensor noise; no added centroid noise",
+            steps, 15.0, mode="pixels", env_kwargs={"exposure_s": 1.0 / 120.0, "pixel_noise": 2.0},
+            uncertainty={**table5_camera, "centroid": "off"},
+        ),
+        _scenario("dropout", "marker dropouts: 1 burst/s, 0.1 s mean, one marker lost",
+                  steps, 15.0, uncertainty={**paper_test_kwargs(),
+                                            "dropout": {"rate_hz": 1.0, "mean_duration_s": 0.1}}),
+        _scenario("30fps", "a 30 fps camera", steps, 15.0, env_kwargs={"frame_rate": 30.0}),
+        _scenario("120fps", "a 120 fps camera", steps, 15.0, env_kwargs={"frame_rate": 120.0}),
+    ]  # fmt: skip
+    return out
+
+
+def _smoke_scenarios() -> list[Scenario]:
+    spec = {**paper_test_kwargs(), "dropout": {"rate_hz": 2.0, "mean_duration_s": 0.1}}
+    return [
+        _scenario("D3-4s", "the first 4 s of Dataset 3", Steps(), 4.0, dataset=3),
+        _scenario("dropout-4s", "4 s of Steps with marker dropouts", Steps(), 4.0,
+                  uncertainty=spec, seed=1),
+    ]  # fmt: skip
+
+
+def suite_scenarios(suite: str = "default", names: Sequence[str] | None = None) -> list[Scenario]:
+    """The scenarios of ``suite`` (``default``, ``quick``), or only ``names`` of them."""
+    if suite == "default":
+        scenarios = default_scenarios()
+    elif suite == "quick":
+        scenarios = [s for s in default_scenarios() if s.name in QUICK]
+    elif suite == "smoke":
+        scenarios = _smoke_scenarios()
+    else:
+        raise ValueError(f"suite={suite!r} must be one of {SUITES}")
+    if names:
+        known = {s.name: s for s in scenarios}
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ValueError(
+                f"unknown scenario(s) {unknown} in suite {suite!r}; available: {', '.join(known)}"
+            )
+        scenarios = [known[n] for n in dict.fromkeys(names)]
+    return scenarios
+
+
+# ------------------------------------------------------------------------------- sensors
+@dataclass
+class _Entry:
+    """A leaderboard row: how to get the sensor for a frame rate, and what it is."""
+
+    label: str
+    spec: str
+    kind: str
+    description: str
+    reference: bool
+    build: Callable[[float], Any]
+    frame_rate: float | None  # None: built for any frame rate
+    supports_std: bool
+    causal: bool
+
+
+def _resolve(specs: Sequence[Any], mechanism: FourBarMechanism) -> list[_Entry]:
+    """Rows for the requested sensors and the reference ones, checked before any work."""
+    from vsensor_env.sensors.pipeline import SensorPipeline
+    from vsensor_env.sensors.registry import available_sensors, load_sensor, make_sensor
+
+    buildable = {e.name for e in available_sensors() if e.build is not None}
+    rows: list[_Entry] = []
+    seen: dict[str, str] = {}
+    requested = [(s, False) for s in specs]
+    requested += [(r, True) for r in REFERENCE_SENSORS if r not in specs]
+    for spec, reference in requested:
+        if isinstance(spec, str) and spec in buildable:
+            sample = make_sensor(spec, mechanism=mechanism)
+
+            def build(fps: float, name: str = spec) -> Any:
+                return make_sensor(name, mechanism=mechanism, frame_rate=fps)
+
+            label, rate = spec, None
+        else:
+            sample = load_sensor(spec, mechanism=mechanism, source="the benchmark's linkage")
+
+            def build(fps: float, sensor: SensorPipeline = sample) -> Any:
+                return sensor
+
+            label = spec if isinstance(spec, str) and not os.path.exists(spec) else sample.name
+            rate = sample.frame_rate
+        if label in seen:
+            raise ValueError(
+                f"two sensors are both labelled {label!r} ({seen[label]!r} and {str(spec)!r}); "
+                "give each file its own name"
+            )
+        seen[label] = str(spec)
+        rows.append(
+            _Entry(
+                label,
+                str(spec) if not isinstance(spec, SensorPipeline) else spec.name,
+                sample.kind,
+                sample.description,
+                reference,
+                build,
+                rate,
+                bool(getattr(sample.estimator, "supports_std", False)),
+                sample.causal,
+            )  # fmt: skip
+        )
+    return rows
+
+
+# ----------------------------------------------------------------------------- scenarios
+def _load_or_generate(scenario: Scenario, cache: Path, log: Callable[[str], None]):
+    """The scenario's dataset from the cache, or generated (and cached); seconds spent."""
+    from vsensor_env import datasets
+
+    path = cache / f"{scenario.name}.npz"
+    desc = scenario.description()
+    if path.is_file():
+        try:
+            data = datasets.load(path)
+        except ValueError:
+            data = None
+        if data is not None and data["metadata"].get("benchmark_scenario") == desc:
+            return data, 0.0, True
+    t0 = time.perf_counter()
+    data = scenario.generate()
+    seconds = time.perf_counter() - t0
+    data["metadata"]["benchmark_scenario"] = desc
+    datasets.save(path, data)
+    log(f"generated {scenario.name} ({len(data['time'])} frames, {scenario.mode}) in "
+        f"{seconds:.1f} s")  # fmt: skip
+    return data, seconds, False
+
+
+def _facts(data: Mapping[str, Any]) -> dict[str, Any]:
+    """What a generated scenario turned out to be (not part of its definition)."""
+    crank = np.asarray(data["crank"], dtype=float)
+    visible = np.asarray(data["visible"], dtype=bool)
+    return {
+        "frames": int(crank.shape[0]),
+        "frame_rate_hz": float(data["metadata"]["frame_rate"]),
+        "speed_range_rev_s": [
+            float(crank[:, 1].min() / REV_PER_S),
+            float(crank[:, 1].max() / REV_PER_S),
+        ],  # fmt: skip
+        "peak_crank_acceleration_rad_s2": float(np.abs(crank[:, 2]).max()),
+        "frames_with_a_lost_marker": float(np.mean(~visible.all(axis=1))),
+    }
+
+
+def _scored_frames(data: Mapping[str, Any]) -> np.ndarray:
+    """Frames at least :data:`WARMUP_FRAMES` after the start of their run."""
+    episode = np.asarray(data["episode"])
+    start = np.asarray(data["episode_start"])[episode]
+    return np.arange(episode.size) - start >= WARMUP_FRAMES
+
+
+def _score(entry: _Entry, sensor: Any, data: Mapping[str, Any]) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    if entry.supports_std:
+        pred, std = sensor.predict_dataset(data, return_std=True)
+    else:
+        pred, std = sensor.predict_dataset(data), None
+    seconds = time.perf_counter() - t0
+    ref = np.asarray(data["reactions"], dtype=float)
+    scored = _scored_frames(data)
+    valid = scored & np.all(np.isfinite(pred), axis=1)
+    if std is not None:
+        valid &= np.all(np.isfinite(std) & (std > 0), axis=1)
+    out: dict[str, Any] = {
+        "applicable": True,
+        "scored_frames": int(scored.sum()),
+        "estimate_fraction": float(valid.sum() / max(1, scored.sum())),
+        "predict_seconds": seconds,
+    }
+    if valid.sum() < 2:
+        out.update(applicable=False, reason="fewer than 2 estimates after the warm-up")
+        return out
+    m = force_metrics(ref[valid], pred[valid])
+    worst = max(FORCE_NAMES, key=lambda f: m[f]["nrmse_pct"])
+    out.update(metrics=m, worst_force=worst, worst_nrmse_pct=m[worst]["nrmse_pct"])
+    if std is not None:
+        out["calibration"] = calibration_metrics(ref[valid], pred[valid], std[valid])
+        out["reliability"] = reliability_curve(ref[valid], pred[valid], std[valid])
+        out["_z"] = np.abs(pred[valid] - ref[valid]) / std[valid]  # pooled, not written
+    out["_pred"], out["_valid"] = pred, valid
+    return out
+
+
+def _latency(entry: _Entry, sensor: Any, data: Mapping[str, Any], repeats: int) -> dict:
+    from vsensor_env.benchmarks.sensors import latency_percentiles
+
+    rows = list(np.asarray(data["points"], dtype=float))
+    inputs = {k: np.asarray(data[k], dtype=float) for k in sensor.requires}
+    figs = latency_percentiles(sensor, rows, repeats, frame_inputs=inputs)
+    return {**figs, "frames": len(rows), "repeats": repeats, "frame_rate_hz": sensor.frame_rate}
+
+
+def _pooled_reliability(z: list[np.ndarray]) -> dict[str, Any]:
+    zz = np.vstack(z)
+    return reliability_curve(np.zeros_like(zz), zz, np.ones_like(zz))
+
+
+# ------------------------------------------------------------------------------- running
+def run_benchmark(
+    sensors: Sequence[Any],
+    out_dir: str | os.PathLike,
+    *,
+    suite: str = "default",
+    scenarios: Sequence[str] | None = None,
+    repeats: int = DEFAULT_REPEATS,
+    plots: bool = True,
+    threads: int = 1,
+    command: str | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Score ``sensors`` (built-in names, sensor files or :class:`SensorPipeline` objects) and
+    the reference rows on a suite; write the leaderboard into ``out_dir`` (module docstring).
+
+    Returns the leaderboard dict (also ``leaderboard.json``). Everything is checked before any
+    work: sensor names and files (made for the suite's linkage), suite and scenario names.
+    """
+    t_start = time.perf_counter()
+    say = log or (lambda msg: None)
+    if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
+        raise ValueError(f"repeats={repeats!r} must be a positive integer")
+    if isinstance(threads, bool) or int(threads) != threads or threads < 1:
+        raise ValueError(f"threads={threads!r} must be a positive integer")
+    chosen = suite_scenarios(suite, scenarios)
+    mechanism = FourBarMechanism()
+    entries = _resolve(list(sensors), mechanism)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a file; give a folder for the leaderboard")
+    cache = out / "scenarios"
+    cache.mkdir(parents=True, exist_ok=True)
+
+    import torch
+
+    torch.set_num_threads(int(threads))  # on purpose: per-frame latency is measured on one core
+    say(f"suite {suite!r} v{SUITE_VERSION}: {len(chosen)} scenarios, {len(entries)} sensors")
+    results: dict[str, dict[str, Any]] = {e.label: {} for e in entries}
+    latency: dict[str, Any] = {}
+    z_pool: dict[str, list[np.ndarray]] = {e.label: [] for e in entries}
+    described, timings = [], {"generate_s": {}, "score_s": {}}
+    plot_data: dict[str, tuple] = {}
+    for scenario in chosen:
+        data, gen_s, cached = _load_or_generate(scenario, cache, say)
+        timings["generate_s"][scenario.name] = gen_s
+        described.append({**scenario.description(), "measured": _facts(data), "cached": cached})
+        t0 = time.perf_counter()
+        fps = scenario.frame_rate
+        for e in entries:
+            if e.frame_rate is not None and not math.isclose(e.frame_rate, fps, rel_tol=1e-6):
+                results[e.label][scenario.name] = {
+                    "applicable": False,
+                    "reason": f"made for {e.frame_rate:g} fps, the scenario is at {fps:g} fps",
+                }
+                continue
+            sensor = e.build(fps)
+            try:
+                res = _score(e, sensor, data)
+            except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:
+                first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                say(f"warning: {e.label} failed on {scenario.name}: {first}")
+                results[e.label][scenario.name] = {
+                    "applicable": False,
+                    "reason": f"failed: {first}",
+                }
+                continue
+            if "_z" in res:
+                z_pool[e.label].append(res.pop("_z"))
+            pred, valid = res.pop("_pred", None), res.pop("_valid", None)
+            results[e.label][scenario.name] = res
+            if pred is not None and not e.reference:
+                best = plot_data.get(scenario.name)
+                if best is None or res["worst_nrmse_pct"] < best[1]:
+                    plot_data[scenario.name] = (e.label, res["worst_nrmse_pct"], pred, valid)
+            if e.label not in latency and e.causal and math.isclose(fps, 60.0):
+                latency[e.label] = {**_latency(e, sensor, data, repeats), "scenario": scenario.name}
+        timings["score_s"][scenario.name] = time.perf_counter() - t0
+        say(f"scored {scenario.name} in {timings['score_s'][scenario.name]:.1f} s")
+
+    from vsensor_env import __version__
+
+    report: dict[str, Any] = {
+        "format": "fourbarvision-leaderboard",
+        "suite": {
+            "name": suite,
+            "version": SUITE_VERSION,
+            "warmup_frames": WARMUP_FRAMES,
+            "scenarios": described,
+        },
+        "command": command,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "package_version": __version__,
+        "platform": {
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+            "cpus": os.cpu_count(),
+            "torch_threads": int(threads),
+        },
+        "sensors": {},
+        "results": results,
+        "summary": {},
+        "figures": [],
+        "timings": timings,
+    }
+    for e in entries:
+        cells = [r for r in results[e.label].values() if r.get("worst_nrmse_pct") is not None]
+        calib = [r["calibration"]["mean"] for r in results[e.label].values() if "calibration" in r]
+        report["sensors"][e.label] = {
+            "spec": e.spec,
+            "kind": e.kind,
+            "description": e.description,
+            "reference": e.reference,
+            "frame_rate_hz": e.frame_rate,
+            "supports_std": e.supports_std,
+            "causal": e.causal,
+            "latency_us": latency.get(e.label),
+        }
+        report["summary"][e.label] = {
+            "mean_worst_nrmse_pct": (
+                float(np.mean([r["worst_nrmse_pct"] for r in cells])) if cells else None
+            ),
+            "scenarios_scored": len(cells),
+            "scenarios": len(chosen),
+            "min_estimate_fraction": (
+                float(min(r["estimate_fraction"] for r in cells)) if cells else None
+            ),
+        }
+        if calib:
+            report["summary"][e.label]["mean_coverage_1sigma"] = float(
+                np.mean([c["coverage_1sigma"] for c in calib])
+            )
+            report["summary"][e.label]["mean_coverage_2sigma"] = float(
+                np.mean([c["coverage_2sigma"] for c in calib])
+            )
+            report["summary"][e.label]["reliability_pooled"] = _pooled_reliability(z_pool[e.label])
+    if plots:
+        report["figures"] = _figures(out, chosen, cache, plot_data, report)
+    timings["total_s"] = time.perf_counter() - t_start
+    (out / "leaderboard.json").write_text(json.dumps(report, indent=2, default=_json_default))
+    (out / "leaderboard.md").write_text(render_leaderboard(report))
+    say(f"done in {timings['total_s']:.1f} s: {out / 'leaderboard.md'}")
+    return report
+
+
+def _figures(out: Path, chosen, cache: Path, plot_data, report) -> list[str]:
+    from vsensor_env import datasets
+    from vsensor_env.evaluation import plots
+
+    files = []
+    for scenario in chosen:
+        if scenario.name not in plot_data:
+            continue
+        label, worst, pred, valid = plot_data[scenario.name]
+        data = datasets.load(cache / f"{scenario.name}.npz")
+        scored = _scored_frames(data)
+        shown = np.where(valid[:, None], pred, np.nan)[scored]  # gaps where it gave none
+        files.append(
+            plots.plot_force_predictions(
+                np.asarray(data["time"])[scored], np.asarray(data["reactions"])[scored],
+                shown, out / f"forces_{scenario.name}.png", label=label,
+                title=f"{scenario.name}: {label} (best non-reference sensor, worst-force NRMSE "
+                f"{worst:.2f} %)",
+            ).name
+        )  # fmt: skip
+    curves = {
+        label: s["reliability_pooled"]
+        for label, s in report["summary"].items()
+        if "reliability_pooled" in s
+    }
+    for label, curve in curves.items():
+        files.append(
+            plots.plot_reliability(
+                {label: curve}, out / f"reliability_{label}.png",
+                title=f"{label}: reliability of the reported std over the suite",
+            ).name
+        )  # fmt: skip
+    return files
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+# ------------------------------------------------------------------------------- markdown
+def _cell(res: Mapping[str, Any] | None) -> str:
+    if res is None or not res.get("applicable", False):
+        return "n/a"
+    text = f"{res['worst_nrmse_pct']:.2f}"
+    if res["estimate_fraction"] < 0.9995:
+        text += f" ({100 * res['estimate_fraction']:.0f} %)"
+    return text
+
+
+def leaderboard_table(report: Mapping[str, Any]) -> str:
+    """The main table: a row per sensor, a column per scenario, the mean last."""
+    names = [s["name"] for s in report["suite"]["scenarios"]]
+    lines = [
+        "| sensor | kind | " + " | ".join(names) + " | mean |",
+        "|---|---|" + "---:|" * (len(names) + 1),
+    ]
+    for label, info in report["sensors"].items():
+        summary = report["summary"][label]
+        mean = summary["mean_worst_nrmse_pct"]
+        mean_txt = "n/a" if mean is None else f"**{mean:.2f}**"
+        if mean is not None and summary["scenarios_scored"] < summary["scenarios"]:
+            mean_txt += f" ({summary['scenarios_scored']}/{summary['scenarios']})"
+        kind = info["kind"] + (
+            " (ref.)" if info["reference"] and info["kind"] != "reference" else ""
+        )
+        cells = [_cell(report["results"][label].get(n)) for n in names]
+        lines.append(f"| {label} | {kind} | " + " | ".join(cells) + f" | {mean_txt} |")
+    return "\n".join(lines)
+
+
+def render_leaderboard(report: Mapping[str, Any]) -> str:
+    """``leaderboard.md`` from the leaderboard dict."""
+    suite = report["suite"]
+    names = [s["name"] for s in suite["scenarios"]]
+    total = report["timings"].get("total_s")
+    lines = [
+        f"# Virtual-sensor benchmark: suite `{suite['name']}` (version {suite['version']})",
+        "",
+    ]
+    if report.get("command"):
+        lines += [f"Made with `{report['command']}`", ""]
+    lines += [
+        f"{len(names)} scenarios, fourbarvision {report['package_version']}, "
+        f"{report['created_utc']}" + (f", {total:.0f} s in all" if total is not None else "") + ".",
+        "",
+        "Worst-force NRMSE [% of each force's peak-to-peak] over the frames after a warm-up of "
+        f"{suite['warmup_frames']} frames where the sensor gives an estimate; in brackets the "
+        "share of those frames that have one, when below 100 %. n/a: the sensor is made for "
+        "another frame rate. The mean is over the scenarios scored (a count when not all). "
+        "Rows of kind reference and those marked (ref.) are added to every leaderboard.",
+        "",
+        leaderboard_table(report),
+        "",
+        "## Streaming latency and coverage",
+        "",
+        "Per-frame `update` time on one core (p50/p99 over the first 60 fps scenario, median "
+        "of repeats; offline sensors have no streaming update), and the smallest share of "
+        "frames with an estimate over the scenarios.",
+        "",
+        "| sensor | p50 [µs] | p99 [µs] | frames with an estimate (min) |",
+        "|---|---:|---:|---:|",
+    ]
+    for label, info in report["sensors"].items():
+        lat = info["latency_us"]
+        frac = report["summary"][label]["min_estimate_fraction"]
+        p50, p99 = ("-", "-") if lat is None else (f"{lat['p50_us']:.0f}", f"{lat['p99_us']:.0f}")
+        lines.append(
+            f"| {label} | {p50} | {p99} | "
+            + ("-" if frac is None else f"{100 * frac:.1f} %")
+            + " |"
+        )
+    std_rows = [label for label, info in report["sensors"].items() if info["supports_std"]]
+    if std_rows:
+        lines += [
+            "",
+            "## Calibration of the reported std",
+            "",
+            "Coverage [%] of the 1σ / 2σ intervals, mean over the four forces (a calibrated "
+            "Gaussian std gives 68.3 / 95.4).",
+            "",
+            "| sensor | " + " | ".join(names) + " | mean |",
+            "|---|" + "---:|" * (len(names) + 1),
+        ]
+        for label in std_rows:
+            cells = []
+            for n in names:
+                c = report["results"][label].get(n, {}).get("calibration")
+                m = None if c is None else c["mean"]
+                cells.append(
+                    "n/a" if m is None
+                    else f"{100 * m['coverage_1sigma']:.0f} / {100 * m['coverage_2sigma']:.0f}"
+                )  # fmt: skip
+            s = report["summary"][label]
+            mean = (
+                f"{100 * s['mean_coverage_1sigma']:.1f} / {100 * s['mean_coverage_2sigma']:.1f}"
+                if "mean_coverage_1sigma" in s else "n/a"
+            )  # fmt: skip
+            lines.append(f"| {label} | " + " | ".join(cells) + f" | {mean} |")
+    lines += [
+        "",
+        "## Scenarios",
+        "",
+        "| scenario | what | law | frames | fps | peak crank accel. [rad/s²] |",
+        "|---|---|---|---:|---:|---:|",
+    ]
+    for s in suite["scenarios"]:
+        m = s["measured"]
+        lines.append(
+            f"| {s['name']} | {s['title']} | {s['law']['type']} | {m['frames']} | "
+            f"{m['frame_rate_hz']:g} | {m['peak_crank_acceleration_rad_s2']:.1f} |"
+        )
+    lines += [
+        "",
+        "Every scenario's full definition (law, uncertainty specs, env settings, seed, start "
+        "angle) is in `leaderboard.json`; `vsensor_env.apps.benchmark.Scenario.from_description"
+        "(definition).generate()` regenerates it.",
+    ]
+    if report.get("figures"):
+        lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in report["figures"]]
+    return "\n".join(lines) + "\n"

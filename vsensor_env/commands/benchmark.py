@@ -1,0 +1,95 @@
+"""``vsensor benchmark``: score virtual sensors on a fixed, versioned suite of scenarios.
+
+Each sensor (a built-in name, ``vsensor sensors`` lists them, or a sensor file) is scored on
+every scenario of the suite next to the reference rows (oracle, oracle-angle, the paper's
+Model 2 and the multibody sensor), and ``--out`` gets ``leaderboard.md``, ``leaderboard.json``
+and the figures; the scenarios' datasets are cached in ``--out``/scenarios::
+
+    vsensor benchmark --sensor multibody-cal --sensor runs/gru.pt --suite quick --out runs/bench
+    vsensor benchmark --sensor kalman --scenario chirp --scenario dropout --out runs/bench
+
+``--suite quick`` is a five-scenario subset (under 2 minutes on one core); ``default`` the
+whole suite. See ``vsensor_env.apps.benchmark`` for the scenarios and the scoring.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "benchmark",
+        help="score sensors on a versioned suite of scenarios (leaderboard)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--sensor",
+        action="append",
+        required=True,
+        metavar="S",
+        help="sensor file or built-in name; repeat for several",
+    )
+    p.add_argument("--out", required=True, help="folder for the leaderboard and the cache")
+    # "smoke" is a hidden two-scenario suite for tests.
+    p.add_argument(
+        "--suite", choices=("default", "quick", "smoke"), default="default",
+        help="default: every scenario; quick: a subset for CI (default: default)",
+    )  # fmt: skip
+    p.add_argument(
+        "--scenario", action="append", default=None, metavar="NAME",
+        help="only these scenarios of the suite (repeat)",
+    )  # fmt: skip
+    p.add_argument(
+        "--repeats", type=int, default=3, help="latency runs per sensor (median, default 3)"
+    )
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--force", action="store_true", help="overwrite an existing leaderboard in --out"
+    )
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The canonical command that reproduces this run (recorded in the leaderboard)."""
+    parts = ["vsensor", "benchmark"]
+    for s in args.sensor:
+        parts += ["--sensor", s]
+    parts += ["--suite", args.suite]
+    for s in args.scenario or ():
+        parts += ["--scenario", s]
+    parts += ["--out", args.out]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from vsensor_env.apps.benchmark import run_benchmark
+    from vsensor_env.commands._io import check_output
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {args.out!r} is a file; give a folder for the leaderboard")
+    if out.is_dir():
+        for name in ("leaderboard.md", "leaderboard.json"):
+            check_output(out / name, force=args.force)
+    report = run_benchmark(
+        args.sensor,
+        out,
+        suite=args.suite,
+        scenarios=args.scenario,
+        repeats=args.repeats,
+        plots=not args.no_plots,
+        threads=args.threads,
+        command=command_line(args),
+        log=lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True),
+    )
+    from vsensor_env.apps.benchmark import leaderboard_table
+
+    print(leaderboard_table(report))
+    print(f"wrote {out / 'leaderboard.md'} and {out / 'leaderboard.json'}")
+    return 0
