@@ -49,6 +49,13 @@ def test_reproduce_smoke_writes_every_artefact(smoke_dir):
     )
     for k in (1, 2, 3):
         assert (smoke_dir / "datasets" / f"dataset{k}.npz").is_file()
+    # The short scenario leaderboard: every trained sensor, multibody-cal and the references.
+    board = report["leaderboard"]
+    assert board["suite"] == "smoke" and (smoke_dir / board["file"]).is_file()
+    assert ESTIMATORS - {"Multibody", "Multibody-cal"} | {"multibody-cal", "oracle"} <= set(
+        board["mean_worst_nrmse_pct"]
+    )
+    assert "Beyond Dataset 3" in md and "| GRU-w15-cal | learned |" in md
     # The multibody sensor needs no training: its report figures must be reproducible here.
     pred = np.load(smoke_dir / "predictions.npz")
     mask = pred["mask"]

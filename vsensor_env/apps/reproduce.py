@@ -9,7 +9,10 @@ Stages (each prints a progress line):
    the camera self-calibration has mapped into the mechanism frame;
 4. run the multibody virtual sensor (the paper's, and ours with self-calibration) on Dataset 3;
 5. evaluate everything on the same Dataset 3 frames and write ``report.md``, ``report.json``,
-   ``predictions.npz`` and the paper's figures as PNGs.
+   ``predictions.npz`` and the paper's figures as PNGs;
+6. score the trained sensors and multibody-cal on the quick scenario suite of
+   :mod:`vsensor_env.apps.benchmark` (``DIR/benchmark``; the smoke profile uses its two-scenario
+   suite) and add that short leaderboard to the report.
 
 Profiles: ``smoke`` (seconds, for tests), ``quick`` (a few minutes on 2 cores) and ``full`` (the
 paper's scale: 3000 s training datasets, up to 1000 epochs with patience 50).
@@ -405,6 +408,9 @@ def reproduce(
     figures: list[str] = []
     if plots:
         figures = _figures(out, data, estimators, mask, results)
+    trained = [out / e.settings["sensor_file"] for e in estimators if "sensor_file" in e.settings]
+    suite = "smoke" if prof.name == "smoke" else "quick"
+    leaderboard = _leaderboard(out, trained, suite, plots, log)
     report = {
         "profile": asdict(prof),
         "seed": seed,
@@ -433,6 +439,7 @@ def reproduce(
         },
         "findings": findings,
         "figures": figures,
+        "leaderboard": leaderboard,
         "timings": timings,
         "platform": {
             "python": platform.python_version(),
@@ -444,6 +451,18 @@ def reproduce(
     (out / "report.md").write_text(render_markdown(report))
     log(f"done in {timings['total_s']:.1f} s: {out / 'report.md'}")
     return report
+
+
+def _leaderboard(out: Path, files: list[Path], suite: str, plots: bool, log) -> dict[str, Any]:
+    """The trained sensors and multibody-cal on a scenario suite (``out/benchmark``)."""
+    from vsensor_env.apps.benchmark import leaderboard_table, run_benchmark
+
+    sensors = [str(f) for f in files] + ["multibody-cal"]
+    board = run_benchmark(sensors, out / "benchmark", suite=suite, repeats=1, plots=plots,
+                          log=lambda msg: log(f"benchmark: {msg}"))  # fmt: skip
+    summary = {k: v["mean_worst_nrmse_pct"] for k, v in board["summary"].items()}
+    return {"suite": suite, "file": "benchmark/leaderboard.md", "mean_worst_nrmse_pct": summary,
+            "table": leaderboard_table(board)}  # fmt: skip
 
 
 def summarise(results: Mapping[str, Mapping[str, Mapping[str, float]]]) -> dict[str, Any]:
@@ -608,5 +627,16 @@ def render_markdown(report: Mapping[str, Any]) -> str:
             + ", ".join(f"{k} {r[k]:.2f}" for k in FORCE_NAMES)
             + ")."
         )
+    if report.get("leaderboard"):
+        board = report["leaderboard"]
+        lines += [
+            "",
+            f"## Beyond Dataset 3: the `{board['suite']}` scenario suite",
+            "",
+            "Worst-force NRMSE [%] per scenario (`vsensor benchmark`; definitions, latency and "
+            f"per-force figures in [{board['file']}]({board['file']})):",
+            "",
+            board["table"],
+        ]
     lines += ["", "## Figures", ""] + [f"![{p}]({p})" for p in report["figures"]]
     return "\n".join(lines) + "\n"
