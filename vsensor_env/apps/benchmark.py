@@ -215,8 +215,10 @@ def default_scenarios() -> list[Scenario]:
                   Chirp(2.0 * rev, 0.8 * rev, 0.1, 1.0, duration=20.0), 20.0),
         _scenario("const-1rps", "constant 1 rev/s", ConstantSpeed(1.0 * rev), 10.0),
         _scenario("const-3rps", "constant 3 rev/s", ConstantSpeed(3.0 * rev), 10.0),
-        _scenario("ramps", "random piecewise-linear speed, 0.5-3 rev/s, |accel| <= 40 rad/s^2",
-                  PiecewiseLinear.random(1, duration=20.0, max_acceleration=40.0), 20.0),
+        _scenario("ramps", "random ramps and holds of 0.3-1.5 s within 0.5-3 rev/s (seed 1): "
+                  "jumps in acceleration",
+                  PiecewiseLinear.random(1, duration=20.0, min_segment=0.3, max_segment=1.5,
+                                         max_acceleration=40.0), 20.0),
     ]  # fmt: skip
     out += [
         _scenario(f"cam-{k}", f"Steps with a fresh Table 3 camera and dL draw (seed {k})",
@@ -724,9 +726,9 @@ def render_leaderboard(report: Mapping[str, Any]) -> str:
         "|---|---|---|---:|---:|---:|",
     ]
     for s in suite["scenarios"]:
-        m = s["measured"]
+        m, title = s["measured"], s["title"].replace("|", "/")  # a | would split the cell
         lines.append(
-            f"| {s['name']} | {s['title']} | {s['law']['type']} | {m['frames']} | "
+            f"| {s['name']} | {title} | {s['law']['type']} | {m['frames']} | "
             f"{m['frame_rate_hz']:g} | {m['peak_crank_acceleration_rad_s2']:.1f} |"
         )
     lines += [
