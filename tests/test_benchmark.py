@@ -126,8 +126,9 @@ def test_bad_requests_give_one_line_errors(tmp_path, capsys):
     assert main(["benchmark", "--sensor", str(path), "--suite", "smoke", "--out", out]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "another mechanism" in err and "crank_length" in err
-    with pytest.raises(ValueError, match="suite="):
-        bench.suite_scenarios("huge")
+    assert main(["benchmark", "--sensor", "multibody", "--suite", "huge", "--out", out]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "'huge'" in err and "('default', 'quick')" in err
     with pytest.raises(ValueError, match="suite version"):
         bench.Scenario.from_description({**bench._smoke_scenarios()[0].description(),
                                          "suite_version": 0})  # fmt: skip

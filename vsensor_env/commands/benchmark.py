@@ -33,9 +33,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="sensor file or built-in name; repeat for several",
     )
     p.add_argument("--out", required=True, help="folder for the leaderboard and the cache")
-    # "smoke" is a hidden two-scenario suite for tests.
+    # Checked by the library, so that the hidden two-scenario "smoke" suite (tests) stays out
+    # of the help.
     p.add_argument(
-        "--suite", choices=("default", "quick", "smoke"), default="default",
+        "--suite", default="default", metavar="{default,quick}",
         help="default: every scenario; quick: a subset for CI (default: default)",
     )  # fmt: skip
     p.add_argument(
