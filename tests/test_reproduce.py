@@ -55,7 +55,7 @@ def test_reproduce_smoke_writes_every_artefact(smoke_dir):
     assert ESTIMATORS - {"Multibody", "Multibody-cal"} | {"multibody-cal", "oracle"} <= set(
         board["mean_worst_nrmse_pct"]
     )
-    assert "Beyond Dataset 3" in md and "| GRU-w15-cal | learned |" in md
+    assert "Beyond Dataset 3" in md and "| GRU-seq-cal | learned |" in md
     # The multibody sensor needs no training: its report figures must be reproducible here.
     pred = np.load(smoke_dir / "predictions.npz")
     mask = pred["mask"]
