@@ -7,8 +7,10 @@ the video tracker all call these functions:
 1. the true pixel centroids of P0, P1, P2 come from the camera
    (:class:`~vsensor_env.vision.camera.PlaneProjection`), or from the HSV tracker on a frame;
 2. :func:`measure` adds the detected-centroid offsets (uncertainty sources Delta u, Delta v),
-   hides markers that are out of frame or were not found (NaN), and
-3. converts px -> mm with the crank-length scale and references P1, P2 to the measured P0,
+   hides markers that are out of frame or were not found (NaN),
+3. undistorts the measured centroids when the lens distorts (``undistort``: the camera's
+   :meth:`~vsensor_env.vision.camera.PlaneProjection.undistort`, OpenCV's inverse), and
+4. converts px -> mm with the crank-length scale and references P1, P2 to the measured P0,
    x right and y up (:func:`points_mm`).
 
 The scale is ``mm_per_px = L / mean |P1 - P0|_px`` over a crank revolution
@@ -24,6 +26,7 @@ the same numbers for both; that is what lets the env stay fast without a second 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -88,6 +91,7 @@ def measure(
     mm_per_px: float,
     offsets_px: tuple[Any, ...] | None = None,
     found: tuple[Any, Any, Any] | None = None,
+    undistort: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None = None,
 ) -> Measurement:
     """One pass of the chain (module docstring) over floats or arrays.
 
@@ -99,6 +103,8 @@ def measure(
         offsets_px: detected-centroid offsets ``(du1, dv1, du2, dv2, du3, dv3)`` [px] (the
             paper's names: P0, P1, P2 in order), added before px -> mm; None for none.
         found: per marker, whether the tracker found it (None: all found).
+        undistort: maps the six measured image components to those of the ideal lens before
+            px -> mm (None: an ideal lens). ``measured_px`` stays in image pixels.
     """
     u = list(true_px)
     vis = [in_frame(u[2 * i], u[2 * i + 1], width, height) for i in range(3)]
@@ -107,7 +113,8 @@ def measure(
     if offsets_px is not None:
         u = [a + b for a, b in zip(u, offsets_px, strict=True)]
     measured = tuple(_hide(u[k], vis[k // 2]) for k in range(6))
-    return Measurement(measured, tuple(vis), points_mm(measured, mm_per_px))  # type: ignore[arg-type]
+    ideal = measured if undistort is None else undistort(measured)
+    return Measurement(measured, tuple(vis), points_mm(ideal, mm_per_px))  # type: ignore[arg-type]
 
 
 def stack_px(px: tuple[Any, ...]) -> np.ndarray:
@@ -170,7 +177,8 @@ def calibrate_mm_per_px(
     assumed_crank_length_m: float | None = None,
 ) -> float:
     """The analytic calibration: :func:`scale_from_revolution` on the camera's projection of
-    one crank revolution (:data:`CALIBRATION_SAMPLES` angles) and of P0.
+    one crank revolution (:data:`CALIBRATION_SAMPLES` angles) and of P0, through an ideal lens
+    (the chain converts undistorted centroids).
 
     ``assumed_crank_length_m`` is the length the calibration believes [m] (default the true
     one); the env's crank-length error source sets it to ``L + dL``.
@@ -178,6 +186,7 @@ def calibrate_mm_per_px(
     length = mechanism.crank_length if assumed_crank_length_m is None else assumed_crank_length_m
     if not (np.isfinite(length) and length > 0):
         raise ValueError(f"assumed_crank_length_m={length!r} must be positive and finite")
+    projection = projection.undistorted  # the scale converts undistorted centroids
     angles = np.linspace(0.0, 2.0 * np.pi, CALIBRATION_SAMPLES, endpoint=False)
     p1 = kinematics(mechanism, angles).p1
     u1, v1 = projection(p1[:, 0], p1[:, 1])

@@ -24,13 +24,20 @@ Conventions (used by :mod:`vsensor_env.render` and :mod:`vsensor_env.tracking` t
   as seen by someone standing behind the camera and looking along ``forward`` (a right-handed
   rotation about ``-forward``). The image content therefore appears rotated **clockwise**: at
   roll = +90 deg a point to the world's +X of the target appears *below* the image centre.
+* Lens distortion (pinhole only, :class:`Lens`): OpenCV's radial-tangential model with the
+  coefficients ``k1, k2, p1, p2, k3``, applied in normalised coordinates
+  ``x = (u - cu) / f, y = (v - cv) / f`` after the ideal projection, by one function
+  (:func:`distort_normalized`) that both :meth:`PinholeCamera.project` and
+  :class:`PlaneProjection` call. Its inverse is OpenCV's ``cv2.undistortPoints``
+  (:meth:`Lens.undistort`). OpenCV's principal point ``(cx, cy)`` is ours minus 0.5 px, since
+  OpenCV puts pixel centres at integers; the normalised coordinates are the same.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -40,6 +47,8 @@ from vsensor_env.physics.mechanism import FourBarMechanism
 
 #: World Y of the mechanism plane [mm] (Table 1's target Y: the target lies in that plane).
 MECHANISM_PLANE_Y_MM = 15.0
+#: OpenCV's names of the distortion coefficients, in its order.
+DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
 
 _POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
 
@@ -170,12 +179,129 @@ def _check_resolution(width: int, height: int) -> tuple[int, int]:
     return out[0], out[1]
 
 
+def distort_normalized(x: Any, y: Any, k1: float, k2: float, p1: float, p2: float, k3: float):
+    """OpenCV's radial-tangential distortion of normalised image coordinates.
+
+    ``(x, y)`` are ideal coordinates ``((u - cu) / f, (v - cv) / f)`` (v down, as OpenCV's);
+    returns the distorted ones. Plain arithmetic: floats give floats, arrays give arrays. The
+    one distortion function of the package (the camera and the plane projection call it).
+    """
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xy2 = 2.0 * x * y
+    return (
+        x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x),
+        y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2,
+    )
+
+
+#: Iterations and tolerance of cv2.undistortPoints: its default (5 iterations, no check)
+#: leaves about 4e-4 px at k1 = -0.2; iterating to 1e-12 costs 11 us for three points.
+_UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2.TERM_CRITERIA_COUNT | EPS, count, eps
+
+
+@dataclass(frozen=True)
+class Lens:
+    """A pinhole camera's intrinsics and lens distortion (OpenCV's model, module docstring).
+
+    Arguments:
+        focal_px: focal length [px] (square pixels).
+        principal_px: principal point ``(cu, cv)`` [px] in this package's convention (pixel
+            centres at half-integers): OpenCV's ``(cx + 0.5, cy + 0.5)``.
+        k1, k2, p1, p2, k3: distortion coefficients in OpenCV's order and meaning.
+    """
+
+    focal_px: float
+    principal_px: tuple[float, float]
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
+
+    def __post_init__(self) -> None:
+        for key in ("focal_px", *DISTORTION_KEYS):
+            value = float(getattr(self, key))
+            if not math.isfinite(value):
+                raise ValueError(f"Lens.{key}={getattr(self, key)!r} must be finite")
+            object.__setattr__(self, key, value)
+        if not self.focal_px > 0:
+            raise ValueError(f"Lens.focal_px={self.focal_px!r} must be positive")
+        cu, cv = (float(v) for v in self.principal_px)
+        object.__setattr__(self, "principal_px", (cu, cv))
+
+    @property
+    def coefficients(self) -> tuple[float, float, float, float, float]:
+        """``(k1, k2, p1, p2, k3)``, OpenCV's ``distCoeffs``."""
+        return (self.k1, self.k2, self.p1, self.p2, self.k3)
+
+    @property
+    def is_ideal(self) -> bool:
+        """True when every coefficient is zero (no distortion)."""
+        return not any(self.coefficients)
+
+    def opencv_matrix(self) -> np.ndarray:
+        """OpenCV's camera matrix ``K`` (its principal point is ours minus 0.5 px)."""
+        cu, cv = self.principal_px
+        f = self.focal_px
+        return np.array([[f, 0.0, cu - 0.5], [0.0, f, cv - 0.5], [0.0, 0.0, 1.0]])
+
+    def distort(self, u: Any, v: Any) -> tuple[Any, Any]:
+        """Ideal pixels ``(u, v)`` -> the pixels the lens shows them at (floats or arrays)."""
+        cu, cv = self.principal_px
+        f = self.focal_px
+        xd, yd = distort_normalized((u - cu) / f, (v - cv) / f, *self.coefficients)
+        return cu + f * xd, cv + f * yd
+
+    @cached_property
+    def _opencv(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.opencv_matrix(), np.array(self.coefficients)
+
+    def undistort_flat(self, src_px: np.ndarray) -> np.ndarray:
+        """Finite image pixels (n, 2) -> ideal-lens pixels (n, 2): one ``cv2.undistortPoints``
+        call (with OpenCV's pixel centres at integers: our coordinates minus 0.5)."""
+        import cv2
+
+        k, d = self._opencv
+        src = np.ascontiguousarray(src_px, dtype=np.float64).reshape(-1, 1, 2) - 0.5
+        dst = cv2.undistortPoints(src, k, d, P=k, criteria=_UNDISTORT_CRITERIA)
+        return dst.reshape(-1, 2) + 0.5
+
+    def undistort(self, u: Any, v: Any) -> tuple[Any, Any]:
+        """Inverse of :meth:`distort` by ``cv2.undistortPoints`` (floats give floats; NaN stays
+        NaN): the pixels of the ideal camera with the same focal length and principal point."""
+        scalar = not isinstance(u, np.ndarray) and not isinstance(v, np.ndarray)
+        uu, vv = np.broadcast_arrays(np.asarray(u, dtype=float), np.asarray(v, dtype=float))
+        out_u, out_v = np.full(uu.shape, np.nan), np.full(uu.shape, np.nan)
+        ok = np.isfinite(uu) & np.isfinite(vv)
+        if ok.any():
+            dst = self.undistort_flat(np.stack([uu[ok], vv[ok]], -1))
+            out_u[ok], out_v[ok] = dst[:, 0], dst[:, 1]
+        if scalar:
+            return float(out_u), float(out_v)
+        return out_u, out_v
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "focal_px": self.focal_px,
+            "principal_px": list(self.principal_px),
+            **dict(zip(DISTORTION_KEYS, self.coefficients)),
+        }
+
+
 class _Camera:
     """Shared pose handling: basis, resolution, image-plane coordinates."""
 
     pose: CameraPose
     width: int
     height: int
+    #: Lens distortion (pinhole cameras only); None for an ideal lens.
+    lens: Lens | None = None
+
+    @property
+    def ideal(self) -> _Camera:
+        """The same camera with an ideal lens (itself when it has no distortion)."""
+        return self
 
     def _setup(self, pose: CameraPose, width: int, height: int) -> None:
         if not isinstance(pose, CameraPose):
@@ -309,6 +435,29 @@ class OrthographicCamera(_Camera):
         return self._intersect_plane(on_image_plane, self.forward, float(plane_y_mm))
 
 
+def _distortion_coefficients(distortion: Any) -> tuple[float, ...]:
+    """``(k1, k2, p1, p2, k3)`` from None, a sequence of 4 or 5 numbers or a mapping."""
+    if distortion is None:
+        return (0.0,) * 5
+    if isinstance(distortion, Lens):
+        return distortion.coefficients
+    if isinstance(distortion, dict):
+        unknown = sorted(set(distortion) - set(DISTORTION_KEYS))
+        if unknown:
+            raise ValueError(f"distortion has unknown keys {unknown}; allowed: {DISTORTION_KEYS}")
+        values = [distortion.get(k, 0.0) for k in DISTORTION_KEYS]
+    else:
+        values = list(np.asarray(distortion, dtype=float).ravel())
+        if len(values) not in (4, 5):
+            raise ValueError(
+                f"distortion={distortion!r} must hold 4 or 5 coefficients (k1, k2, p1, p2[, k3])"
+            )
+    out = tuple(float(v) for v in values) + (0.0,) * (5 - len(values))
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"distortion={distortion!r} must be finite")
+    return out
+
+
 class PinholeCamera(_Camera):
     """An ideal perspective (pinhole) camera with the same pose convention, for real footage.
 
@@ -321,8 +470,11 @@ class PinholeCamera(_Camera):
         afov_deg: horizontal field of view [deg] used when no focal length is given.
         width, height: resolution [px].
         principal_px: principal point (u, v) [px]; by default the image centre ``(W/2, H/2)``.
+            This package's convention (pixel centres at half-integers): OpenCV's ``cx + 0.5``.
+        distortion: lens distortion ``(k1, k2, p1, p2, k3)`` in OpenCV's order, or a mapping
+            with those keys (missing ones are 0); None or all zero for an ideal lens.
 
-    No lens distortion is modelled. Points at or behind the camera project to NaN.
+    Points at or behind the camera project to NaN.
     """
 
     def __init__(
@@ -336,6 +488,7 @@ class PinholeCamera(_Camera):
         width: int = 2240,
         height: int = 1200,
         principal_px: tuple[float, float] | None = None,
+        distortion: Any = None,
     ) -> None:
         self._setup(pose, width, height)
         if focal_px is not None and focal_mm is not None:
@@ -362,12 +515,37 @@ class PinholeCamera(_Camera):
         if not (math.isfinite(cu) and math.isfinite(cv)):
             raise ValueError(f"principal_px={principal_px!r} must be finite")
         self.principal_px = (cu, cv)
+        lens = Lens(focal_px, (cu, cv), *_distortion_coefficients(distortion))
+        self.lens = None if lens.is_ideal else lens
 
     def __repr__(self) -> str:
+        lens = "" if self.lens is None else f", distortion={self.distortion}"
         return (
             f"PinholeCamera(pose={self.pose!r}, focal_px={self.focal_px:.6g}, "
-            f"width={self.width}, height={self.height}, principal_px={self.principal_px})"
+            f"width={self.width}, height={self.height}, principal_px={self.principal_px}{lens})"
         )
+
+    @property
+    def distortion(self) -> tuple[float, float, float, float, float]:
+        """``(k1, k2, p1, p2, k3)`` (all zero for an ideal lens)."""
+        return (0.0,) * 5 if self.lens is None else self.lens.coefficients
+
+    @property
+    def ideal(self) -> PinholeCamera:
+        """The same pose and intrinsics without lens distortion."""
+        if self.lens is None:
+            return self
+        return PinholeCamera(
+            self.pose, self.focal_px, width=self.width, height=self.height,
+            principal_px=self.principal_px,
+        )  # fmt: skip
+
+    def undistort_px(self, points_px: Any) -> np.ndarray:
+        """Image pixels (..., 2) -> the pixels of :attr:`ideal` (``cv2.undistortPoints``)."""
+        px = _points(points_px, 2, "points_px")
+        if self.lens is None:
+            return px.copy()
+        return np.stack(self.lens.undistort(px[..., 0], px[..., 1]), -1)
 
     @property
     def afov_deg(self) -> float:
@@ -379,18 +557,21 @@ class PinholeCamera(_Camera):
         return self.distance_mm / self.focal_px
 
     def with_pose(self, pose: CameraPose) -> PinholeCamera:
+        """The same intrinsics and lens at another pose."""
         return PinholeCamera(
             pose, self.focal_px, width=self.width, height=self.height,
-            principal_px=self.principal_px,
+            principal_px=self.principal_px, distortion=self.distortion,
         )  # fmt: skip
 
     def pixel_scaled(self, width: int, height: int) -> PinholeCamera:
-        """Same pose and field of view at another resolution (focal and principal scaled)."""
+        """Same pose, field of view and lens at another resolution (focal and principal
+        scaled; the distortion coefficients act on normalised coordinates and stay)."""
         width, height = _check_resolution(width, height)
         k = width / self.width
         return PinholeCamera(
             self.pose, self.focal_px * k, width=width, height=height,
             principal_px=(self.principal_px[0] * k, self.principal_px[1] * height / self.height),
+            distortion=self.distortion,
         )  # fmt: skip
 
     def project(self, points_world_mm: Any) -> np.ndarray:
@@ -401,16 +582,19 @@ class PinholeCamera(_Camera):
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.where(depth > 1e-9, 1.0 / depth, np.nan)
         cu, cv = self.principal_px
-        return np.stack(
-            [cu + self.focal_px * cam[..., 0] * inv, cv - self.focal_px * cam[..., 1] * inv], -1
-        )
+        u = cu + self.focal_px * cam[..., 0] * inv
+        v = cv - self.focal_px * cam[..., 1] * inv
+        if self.lens is not None:
+            u, v = self.lens.distort(u, v)
+        return np.stack([u, v], -1)
 
     def unproject_to_plane(self, points_px: Any, plane_y_mm: float = MECHANISM_PLANE_Y_MM):
         """Pixels (..., 2) to world points (..., 3) [mm]: the pixel's ray met with Y = plane_y.
 
-        Rays that meet the plane behind the camera give NaN.
+        Rays that meet the plane behind the camera give NaN. Distorted pixels are undistorted
+        first (:meth:`undistort_px`).
         """
-        px = _points(points_px, 2, "points_px")
+        px = self.undistort_px(points_px)
         cu, cv = self.principal_px
         x = (px[..., 0] - cu) / self.focal_px
         y = (cv - px[..., 1]) / self.focal_px
@@ -422,6 +606,38 @@ class PinholeCamera(_Camera):
 
 
 Camera = OrthographicCamera | PinholeCamera
+#: Camera models by name (env argument ``camera_model``, machine file ``camera.model``).
+CAMERA_MODELS = ("orthographic", "pinhole")
+
+
+def make_camera(
+    model: str,
+    pose: CameraPose = STANDARD_POSE,
+    *,
+    width: int = 2240,
+    height: int = 1200,
+    afov_deg: float = 28.0,
+    focal_px: float | None = None,
+    principal_px: tuple[float, float] | None = None,
+    distortion: Any = None,
+) -> Camera:
+    """A camera by model name (the env and machine files build theirs here).
+
+    ``focal_px``, ``principal_px`` and ``distortion`` are for the pinhole model only (see
+    :class:`PinholeCamera`); the orthographic camera's view is set by ``afov_deg`` alone.
+    """
+    if model not in CAMERA_MODELS:
+        raise ValueError(f"camera model {model!r} must be one of {CAMERA_MODELS}")
+    if model == "orthographic":
+        extra = {"focal_px": focal_px, "principal_px": principal_px, "distortion": distortion}
+        given = [k for k, v in extra.items() if v is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)} need the pinhole camera model")
+        return OrthographicCamera(pose, afov_deg, width, height)
+    return PinholeCamera(
+        pose, focal_px, afov_deg=afov_deg, width=width, height=height,
+        principal_px=principal_px, distortion=distortion,
+    )  # fmt: skip
 
 
 def in_frame(u: Any, v: Any, width: int, height: int, margin_px: float = 0.0) -> Any:
@@ -513,15 +729,18 @@ class PlaneProjection:
     Both camera models map a plane to the image by a homography (the orthographic one by an
     affine map), so projecting the mechanism plane takes nine numbers. They are computed once
     from the camera's own :meth:`project` (see :meth:`of`), so this is the camera's projection
-    restricted to the plane, not a second camera model. :meth:`__call__` is plain arithmetic:
-    it takes Python floats (the env, one frame per step) or numpy arrays of any shape
-    (datasets, vector envs) and gives the same numbers for both.
+    restricted to the plane, not a second camera model. A lens with distortion is applied after
+    the homography, which is fitted to the ideal (undistorted) projection, by the same
+    :meth:`Lens.distort` as the camera's. :meth:`__call__` is plain arithmetic: it takes Python
+    floats (the env, one frame per step) or numpy arrays of any shape (datasets, vector envs)
+    and gives the same numbers for both.
     """
 
     h: tuple[float, float, float, float, float, float, float, float, float]
     width: int
     height: int
     ground_length: float
+    lens: Lens | None = None
 
     @classmethod
     def of(
@@ -533,7 +752,8 @@ class PlaneProjection:
     ) -> PlaneProjection:
         """The projection of ``mechanism``'s plane, placed as :func:`mechanism_to_world` does."""
         src = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.1], [0.1, 0.1]])
-        dst = np.asarray(camera.project(mechanism_to_world(src, mechanism, origin_mm=origin_mm)))
+        world = mechanism_to_world(src, mechanism, origin_mm=origin_mm)
+        dst = np.asarray(camera.ideal.project(world))
         if not np.all(np.isfinite(dst)):
             raise ValueError(
                 f"the mechanism plane is not in front of the camera at pose {camera.pose}: "
@@ -550,13 +770,42 @@ class PlaneProjection:
             camera.width,
             camera.height,
             mechanism.ground_length,
+            camera.lens,
         )
 
     def __call__(self, x: Any, y: Any) -> tuple[Any, Any]:
         """Pixels ``(u, v)`` of the plane point ``(x, y)`` [m] (floats or arrays)."""
         h = self.h
         w = h[6] * x + h[7] * y + h[8]
-        return (h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w
+        u, v = (h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w
+        if self.lens is None:
+            return u, v
+        return self.lens.distort(u, v)
+
+    @property
+    def undistorted(self) -> PlaneProjection:
+        """The projection of the same camera with an ideal lens (itself without distortion)."""
+        return self if self.lens is None else replace(self, lens=None)
+
+    def undistort(self, px: tuple[Any, ...]) -> tuple[Any, ...]:
+        """Image pixels ``(u0, v0, u1, v1, ...)`` -> those of the ideal lens (floats or arrays;
+        unchanged without distortion). The measurement chain calls it on measured centroids."""
+        if self.lens is None:
+            return tuple(px)
+        if not any(isinstance(c, np.ndarray) for c in px):
+            # The env's per-frame path: floats in, floats out, one cv2 call (~15 us).
+            flat = np.array(px, dtype=float).reshape(-1, 2)
+            if np.isfinite(flat).all():
+                return tuple(self.lens.undistort_flat(flat).ravel().tolist())
+        # One cv2 call for all the points.
+        us = np.stack(np.broadcast_arrays(*(np.asarray(c, dtype=float) for c in px[0::2])))
+        vs = np.stack(np.broadcast_arrays(*(np.asarray(c, dtype=float) for c in px[1::2])))
+        uu, vv = self.lens.undistort(us, vs)
+        scalar = not any(isinstance(c, np.ndarray) for c in px)
+        out: list[Any] = []
+        for i in range(us.shape[0]):
+            out.extend((float(uu[i]), float(vv[i])) if scalar else (uu[i], vv[i]))
+        return tuple(out)
 
     def joints(self, p1x: Any, p1y: Any, p2x: Any, p2y: Any) -> tuple[Any, ...]:
         """``(u0, v0, u1, v1, u2, v2)``: the true pixels of P0 (= A), P1 and P2."""

@@ -18,6 +18,7 @@ __all__ = [
     "DEFAULT_MARKER_HUES",
     "marker_rgb",
     "parse_marker_colors",
+    "rgb_hue_deg",
 ]
 
 #: Marker colours (RGB) at P0, P1, P2.
@@ -97,6 +98,22 @@ def parse_marker_colors(spec: str | Sequence[Any] | None) -> tuple[float, float,
     return tuple(hues)  # type: ignore[return-value]
 
 
+def rgb_hue_deg(rgb: Sequence[int]) -> float:
+    """Hue [deg, 0..360) of an RGB triple (0 for a grey)."""
+    r, g, b = (int(v) for v in rgb)
+    hi, lo = max(r, g, b), min(r, g, b)
+    if hi == lo:
+        return 0.0
+    d = float(hi - lo)
+    if hi == r:
+        h = ((g - b) / d) % 6.0
+    elif hi == g:
+        h = (b - r) / d + 2.0
+    else:
+        h = (r - g) / d + 4.0
+    return (60.0 * h) % 360.0
+
+
 def _hue_of(item: Any) -> float | None:
     if isinstance(item, int | float):
         value = float(item)
@@ -109,17 +126,9 @@ def _hue_of(item: Any) -> float | None:
             r, g, b = (int(text[i : i + 2], 16) for i in (1, 3, 5))
         except ValueError:
             return None
-        hi, lo = max(r, g, b), min(r, g, b)
-        if hi - lo < 64:
+        if max(r, g, b) - min(r, g, b) < 64:
             return None  # too grey to segment by hue
-        d = float(hi - lo)
-        if hi == r:
-            h = ((g - b) / d) % 6.0
-        elif hi == g:
-            h = (b - r) / d + 2.0
-        else:
-            h = (r - g) / d + 4.0
-        return (60.0 * h) % 360.0
+        return rgb_hue_deg((r, g, b))
     try:
         value = float(text)
     except ValueError:

@@ -11,6 +11,14 @@ The frames feed the HSV tracker (:mod:`vsensor_env.tracking`), so they are drawn
 * Pixel coordinates follow :mod:`vsensor_env.camera`: pixel centres at half-integers, so a
   point ``(u, v)`` is drawn by OpenCV at ``(u - 0.5, v - 0.5)``.
 
+**Lens distortion.** With a distorting lens (:class:`~vsensor_env.vision.camera.Lens`) the
+frame is drawn for the ideal lens on a canvas large enough for everything the lens shows, then
+remapped through the lens (:class:`LensWarp`: ``cv2.remap``, bilinear, with the maps from
+``cv2.undistortPoints`` at every pixel centre), so that marker discs, links and the background
+take the distorted shapes a real lens gives them. Bilinear resampling keeps a blob's
+coverage-weighted centroid where the lens maps the disc's, to the curvature of the map across
+one disc (below 0.01 px for k1 = -0.2 at 1920 x 1080; the tests measure it).
+
 Speed: a 2240 x 1200 RGB frame is 8 MB, and filling or copying it costs about 1 ms, more than
 drawing. :meth:`FrameRenderer.render` therefore keeps one persistent frame and, each call,
 restores the background only inside the rectangles the previous frame drew on, then draws the
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+from functools import lru_cache
 from typing import Any
 
 import cv2
@@ -31,6 +40,7 @@ import numpy as np
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.vision.camera import (
     STANDARD_POSE,
+    Lens,
     OrthographicCamera,
     PinholeCamera,
     joint_points_px,
@@ -44,6 +54,120 @@ _ONE = 1 << SHIFT
 DEFAULT_LINK_WIDTH_MM = 20.0
 # Coordinates are clipped to this many px around the frame before the int32 fixed-point cast.
 _CLIP_PAD_PX = 64.0
+# Tile size [px] on which LensWarp merges the regions it warps again.
+_WARP_TILE_PX = 32
+
+
+class LensWarp:
+    """What a distorting lens shows, from a frame drawn for the ideal lens.
+
+    The ideal frame is drawn on a *canvas*: the ideal camera with its principal point moved by
+    :attr:`offset`, sized to hold the ideal position of every image pixel (a barrel lens sees
+    more than the ideal frame). :meth:`warp` samples it at those positions (``cv2.remap``).
+    Build it with :func:`lens_warp` (cached per lens and resolution: the maps cost about 1 s
+    at 1920 x 1080 and do not depend on the camera pose).
+    """
+
+    def __init__(self, lens: Lens, width: int, height: int) -> None:
+        self.lens, self.width, self.height = lens, int(width), int(height)
+        ju, iv = np.meshgrid(np.arange(self.width) + 0.5, np.arange(self.height) + 0.5)
+        ideal_u, ideal_v = lens.undistort(ju, iv)
+        if not (np.isfinite(ideal_u).all() and np.isfinite(ideal_v).all()):
+            raise ValueError(f"the lens {lens.coefficients} cannot be inverted over the frame")
+        pad = 3  # bilinear taps and anti-aliasing
+        x0 = int(math.floor(ideal_u.min())) - pad
+        y0 = int(math.floor(ideal_v.min())) - pad
+        x1 = int(math.ceil(ideal_u.max())) + pad
+        y1 = int(math.ceil(ideal_v.max())) + pad
+        #: Canvas pixel = ideal pixel + offset.
+        self.offset = (float(-x0), float(-y0))
+        self.canvas_size = (x1 - x0, y1 - y0)
+        # OpenCV samples with pixel centres at integers.
+        self._map_u = (ideal_u - x0 - 0.5).astype(np.float32)
+        self._map_v = (ideal_v - y0 - 0.5).astype(np.float32)
+
+    def canvas_camera(self, camera: PinholeCamera) -> PinholeCamera:
+        """The ideal camera of ``camera`` on the canvas (same pose and focal length)."""
+        cu, cv = camera.principal_px
+        w, h = self.canvas_size
+        return PinholeCamera(
+            camera.pose, camera.focal_px, width=w, height=h,
+            principal_px=(cu + self.offset[0], cv + self.offset[1]),
+        )  # fmt: skip
+
+    def to_canvas(self, points_px: Any) -> np.ndarray:
+        """Image pixels (..., 2) (what the lens shows) -> canvas pixels (..., 2)."""
+        pts = np.asarray(points_px, dtype=float)
+        u, v = self.lens.undistort(pts[..., 0], pts[..., 1])
+        return np.stack([u + self.offset[0], v + self.offset[1]], -1)
+
+    def canvas_background(self, image: np.ndarray) -> np.ndarray:
+        """An image as the lens shows it -> the canvas (undistorted, ``cv2.remap``)."""
+        w, h = self.canvas_size
+        k = self.lens.opencv_matrix()
+        k_canvas = k.copy()
+        k_canvas[0, 2] += self.offset[0]
+        k_canvas[1, 2] += self.offset[1]
+        maps = cv2.initUndistortRectifyMap(
+            k, np.array(self.lens.coefficients), None, k_canvas, (w, h), cv2.CV_32FC1
+        )
+        return cv2.remap(image, *maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def warp_regions(self, canvas: np.ndarray, rects: list, out: np.ndarray) -> None:
+        """Redo ``out`` (the warped frame) wherever it samples one of the canvas rectangles
+        ``(x0, y0, x1, y1)``: the fast path of :meth:`FrameRenderer.render`, which changes the
+        canvas only inside such rectangles. The rectangles' images under the lens are merged
+        on a grid of 32 px tiles, and each run of tiles along a row is remapped once."""
+        if not rects:
+            return
+        r = np.asarray(rects, dtype=float)
+        # Each rectangle's outline as the lens shows it (edges bow: 9 samples per edge).
+        t = np.linspace(0.0, 1.0, 9)
+        x0, y0, x1, y1 = (r[:, i : i + 1] for i in range(4))
+        xs = np.hstack([x0 + (x1 - x0) * t, x1 + 0 * t, x0 + (x1 - x0) * t, x0 + 0 * t])
+        ys = np.hstack([y0 + 0 * t, y0 + (y1 - y0) * t, y1 + 0 * t, y0 + (y1 - y0) * t])
+        u, v = self.lens.distort(xs - self.offset[0], ys - self.offset[1])
+        tile = _WARP_TILE_PX
+        tx0 = np.clip((np.floor(u.min(1)) - 2) // tile, 0, None).astype(int)
+        ty0 = np.clip((np.floor(v.min(1)) - 2) // tile, 0, None).astype(int)
+        tx1 = (np.ceil(u.max(1)) + 2) // tile + 1
+        ty1 = (np.ceil(v.max(1)) + 2) // tile + 1
+        nx, ny = -(-self.width // tile), -(-self.height // tile)
+        mask = np.zeros((ny, nx), bool)
+        for a, b, c, d in zip(tx0, ty0, np.minimum(tx1, nx).astype(int), np.minimum(ty1, ny)):
+            mask[b : int(d), a:c] = True
+        for row in np.flatnonzero(mask.any(1)):
+            edges = np.diff(np.concatenate([[0], mask[row].astype(np.int8), [0]]))
+            oy0, oy1 = row * tile, min(self.height, (row + 1) * tile)
+            for c0, c1 in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+                ox0, ox1 = c0 * tile, min(self.width, c1 * tile)
+                out[oy0:oy1, ox0:ox1] = cv2.remap(
+                    canvas, self._map_u[oy0:oy1, ox0:ox1], self._map_v[oy0:oy1, ox0:ox1],
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
+                )  # fmt: skip
+
+    def warp(self, canvas: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The frame the lens shows (H, W, ...) from a canvas image."""
+        w, h = self.canvas_size
+        if canvas.shape[:2] != (h, w):
+            raise ValueError(f"canvas of shape {canvas.shape} must be ({h}, {w}, ...)")
+        return cv2.remap(
+            canvas, self._map_u, self._map_v, cv2.INTER_LINEAR, dst=out,
+            borderMode=cv2.BORDER_REPLICATE,
+        )  # fmt: skip
+
+
+@lru_cache(maxsize=4)
+def _cached_warp(lens: Lens, width: int, height: int) -> LensWarp:
+    return LensWarp(lens, width, height)
+
+
+def lens_warp(camera: Any) -> LensWarp | None:
+    """The :class:`LensWarp` of a camera's lens and resolution, or None for an ideal lens."""
+    lens = getattr(camera, "lens", None)
+    if lens is None:
+        return None
+    return _cached_warp(lens, int(camera.width), int(camera.height))
 
 
 def _rgb(value: Any, name: str) -> tuple[int, int, int]:
@@ -66,6 +190,32 @@ def _hue_distance(a: float, b: float) -> float:
     return min(d, 360.0 - d)
 
 
+def check_marker_colors(colors: Any) -> tuple[tuple[int, int, int], ...]:
+    """Three RGB marker colours for P0, P1, P2, checked as the tracker needs them: fully
+    saturated (``max - min == 255``) and with hues at least 60 deg apart."""
+    try:
+        items = [_rgb(c, f"marker_colors[{i}]") for i, c in enumerate(colors)]
+    except TypeError as exc:
+        raise ValueError(f"marker_colors={colors!r} must be three RGB triples") from exc
+    if len(items) != 3:
+        raise ValueError(f"marker_colors={colors!r} must be three RGB triples (P0, P1, P2)")
+    for i, c in enumerate(items):
+        if max(c) - min(c) != 255:
+            raise ValueError(
+                f"marker_colors[{i}]={c} must be fully saturated (max - min = 255, e.g. "
+                "(255, 0, 0)) so that anti-aliased coverage can be read back from chroma"
+            )
+    hues = [_hue_deg(c) for c in items]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            if _hue_distance(hues[i], hues[j]) < 60.0:
+                raise ValueError(
+                    f"marker_colors[{i}]={items[i]} and [{j}]={items[j]} have hues "
+                    f"{hues[i]:.0f} and {hues[j]:.0f} deg: they must be >= 60 deg apart"
+                )
+    return tuple(items)  # type: ignore[return-value]
+
+
 class FrameRenderer:
     """Draws frames of the linkage from its joints' pixel positions.
 
@@ -78,7 +228,7 @@ class FrameRenderer:
         link_width_px: link thickness [px] (an integer for OpenCV); default
             :data:`DEFAULT_LINK_WIDTH_MM` at the camera's scale, at least 1.
         pivot_radius_px: ground-pivot disc radius [px]; default 0.8 x the link width.
-        background: an RGB colour or an (H, W, 3) uint8 RGB image.
+        background: an RGB colour or an (H, W, 3) uint8 RGB image (as the camera sees it).
         link_color, pivot_color: RGB colours of the links and of the ground pivots.
         marker_colors: three RGB colours for P0, P1, P2, of pairwise distinct hues.
 
@@ -105,6 +255,11 @@ class FrameRenderer:
         self.camera = OrthographicCamera(STANDARD_POSE) if camera is None else camera
         self.mechanism = mechanism
         self.width, self.height = self.camera.width, self.camera.height
+        # With a distorting lens, drawing happens on the ideal canvas, then is warped.
+        self._warp = lens_warp(self.camera)
+        self._draw_w, self._draw_h = (
+            (self.width, self.height) if self._warp is None else self._warp.canvas_size
+        )
         scale = self.camera.scale_mm_per_px
         if marker_radius_px is None:
             marker_radius_px = max(2.0, DEFAULT_MARKER_RADIUS_MM / scale)
@@ -146,7 +301,17 @@ class FrameRenderer:
             self.background = np.empty((self.height, self.width, 3), np.uint8)
             self.background[:] = self.background_color
         self.background.setflags(write=False)
-        self._buffer = self.background.copy()
+        # What is drawn on: the frame itself, or the lens's ideal canvas.
+        if self._warp is None:
+            self._canvas_background = self.background
+        elif self.background_color is not None:
+            self._canvas_background = np.empty((self._draw_h, self._draw_w, 3), np.uint8)
+            self._canvas_background[:] = self.background_color
+        else:
+            self._canvas_background = self._warp.canvas_background(self.background)
+        self._canvas_background.setflags(write=False)
+        self._buffer = self._canvas_background.copy()
+        self._frame = None if self._warp is None else self._warp.warp(self._buffer)
         # Rectangles (x0, y0, x1, y1) drawn on by the last render() / the current _draw().
         self._dirty: list[tuple[int, int, int, int]] = []
         self._rects: list[tuple[int, int, int, int]] = []
@@ -155,28 +320,9 @@ class FrameRenderer:
 
     # ------------------------------------------------------------------ validation
     def _check_marker_colors(self, colors: Any) -> tuple[tuple[int, int, int], ...]:
-        try:
-            items = [_rgb(c, f"marker_colors[{i}]") for i, c in enumerate(colors)]
-        except TypeError as exc:
-            raise ValueError(f"marker_colors={colors!r} must be three RGB triples") from exc
-        if len(items) != 3:
-            raise ValueError(f"marker_colors={colors!r} must be three RGB triples (P0, P1, P2)")
-        for i, c in enumerate(items):
-            if max(c) - min(c) != 255:
-                raise ValueError(
-                    f"marker_colors[{i}]={c} must be fully saturated (max - min = 255, e.g. "
-                    "(255, 0, 0)) so that anti-aliased coverage can be read back from chroma"
-                )
-        hues = [_hue_deg(c) for c in items]
-        for i in range(3):
-            for j in range(i + 1, 3):
-                if _hue_distance(hues[i], hues[j]) < 60.0:
-                    raise ValueError(
-                        f"marker_colors[{i}]={items[i]} and [{j}]={items[j]} have hues "
-                        f"{hues[i]:.0f} and {hues[j]:.0f} deg: they must be >= 60 deg apart"
-                    )
-        self._marker_hues = hues
-        return tuple(items)
+        items = check_marker_colors(colors)
+        self._marker_hues = [_hue_deg(c) for c in items]
+        return items
 
     def _check_not_marker_hue(self, color: tuple[int, int, int], name: str) -> None:
         if max(color) - min(color) <= 24:
@@ -196,7 +342,7 @@ class FrameRenderer:
             raise ValueError(
                 f"points_px must have shape (4, 2) for P0 (= A), P1, P2, B; got {pts.shape}"
             )
-        return pts
+        return pts if self._warp is None else self._warp.to_canvas(pts)
 
     def _fixed(self, u: float, v: float) -> tuple[int, int]:
         # Half-integer pixel centres -> OpenCV's integer centres, in 1/256 px.
@@ -205,7 +351,7 @@ class FrameRenderer:
     def _clip_segment(self, p: np.ndarray, q: np.ndarray, pad: float):
         """Liang-Barsky clip of segment p-q to the frame grown by pad; None when outside."""
         lo = np.array([-pad, -pad])
-        hi = np.array([self.width + pad, self.height + pad])
+        hi = np.array([self._draw_w + pad, self._draw_h + pad])
         d = q - p
         t0, t1 = 0.0, 1.0
         for k in range(2):
@@ -224,8 +370,8 @@ class FrameRenderer:
     def _rect(self, umin: float, vmin: float, umax: float, vmax: float, grow: float) -> None:
         x0 = max(0, int(math.floor(umin - grow)) - self._pad)
         y0 = max(0, int(math.floor(vmin - grow)) - self._pad)
-        x1 = min(self.width, int(math.ceil(umax + grow)) + self._pad)
-        y1 = min(self.height, int(math.ceil(vmax + grow)) + self._pad)
+        x1 = min(self._draw_w, int(math.ceil(umax + grow)) + self._pad)
+        y1 = min(self._draw_h, int(math.ceil(vmax + grow)) + self._pad)
         if x0 < x1 and y0 < y1:
             self._rects.append((x0, y0, x1, y1))
 
@@ -238,14 +384,19 @@ class FrameRenderer:
         p, q = clipped
         cv2.line(img, self._fixed(*p), self._fixed(*q), color, width, cv2.LINE_AA, SHIFT)
         half = width / 2.0 + 1.0
-        self._rect(min(p[0], q[0]), min(p[1], q[1]), max(p[0], q[0]), max(p[1], q[1]), half)
+        # Behind a lens every changed pixel is warped again: cover a long diagonal link with
+        # short pieces' rectangles rather than its whole bounding box.
+        pieces = 1 if self._warp is None else max(1, int(np.hypot(*(q - p)) // 48.0))
+        for k in range(pieces):
+            a, b = p + (q - p) * (k / pieces), p + (q - p) * ((k + 1) / pieces)
+            self._rect(min(a[0], b[0]), min(a[1], b[1]), max(a[0], b[0]), max(a[1], b[1]), half)
 
     def _disc(self, img: np.ndarray, c: np.ndarray, radius: float, color) -> None:
         if not np.all(np.isfinite(c)):
             return
         if not (
-            -radius - 2 < c[0] < self.width + radius + 2
-            and -radius - 2 < c[1] < self.height + radius + 2
+            -radius - 2 < c[0] < self._draw_w + radius + 2
+            and -radius - 2 < c[1] < self._draw_h + radius + 2
         ):
             return
         cv2.circle(img, self._fixed(*c), round(radius * _ONE), color, -1, cv2.LINE_AA, SHIFT)
@@ -276,12 +427,19 @@ class FrameRenderer:
         pts = self._check_points(points_px)
         buf = self._buffer
         buf.setflags(write=True)
-        bg = self.background
+        bg = self._canvas_background
         for x0, y0, x1, y1 in self._dirty:
             buf[y0:y1, x0:x1] = bg[y0:y1, x0:x1]
         self._draw(buf, pts)
+        changed = self._dirty + self._rects
         self._dirty = self._rects
         buf.setflags(write=False)
+        if self._warp is not None:
+            # Warp only where the canvas changed (a full 1920 x 1080 remap is about 40 ms).
+            self._frame.setflags(write=True)
+            self._warp.warp_regions(buf, changed, self._frame)
+            self._frame.setflags(write=False)
+            buf = self._frame
         if out is not None:
             if out.shape != buf.shape or out.dtype != np.uint8:
                 raise ValueError(
@@ -294,9 +452,9 @@ class FrameRenderer:
     def render_full(self, points_px: Any) -> np.ndarray:
         """A new frame drawn from scratch on a copy of the background (no shared state)."""
         pts = self._check_points(points_px)
-        img = self.background.copy()
+        img = self._canvas_background.copy()
         self._draw(img, pts)  # its rectangles are ignored: render() keeps its own _dirty
-        return img
+        return img if self._warp is None else self._warp.warp(img)
 
     def render_state(self, p1_m: Any, p2_m: Any, *, full: bool = False, **kwargs: Any):
         """Frame from mechanism-plane joint positions [m] (needs ``mechanism``).

@@ -106,6 +106,18 @@ DEFAULT_COLORS: tuple[MarkerColor, ...] = (
 )
 
 
+def tracker_colors(
+    rgb_colors: Any, *, hue_tol_deg: float = 25.0, min_chroma: float = 12.0
+) -> tuple[MarkerColor, ...]:
+    """The three :class:`MarkerColor` of P0, P1, P2 for the renderer's RGB marker colours."""
+    from vsensor_env.vision.markers import marker_rgb, rgb_hue_deg
+
+    return tuple(
+        MarkerColor(name, rgb_hue_deg(rgb), hue_tol_deg=hue_tol_deg, min_chroma=min_chroma)
+        for name, rgb in zip(("P0", "P1", "P2"), marker_rgb(rgb_colors))
+    )
+
+
 @dataclass(frozen=True)
 class TrackResult:
     """Outcome of :meth:`MarkerTracker.track` for P0, P1, P2.
