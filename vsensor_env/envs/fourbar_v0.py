@@ -32,8 +32,7 @@ from vsensor_env.physics.simulation import (
 from vsensor_env.vision.camera import (
     STANDARD_POSE,
     CameraPose,
-    OrthographicCamera,
-    PinholeCamera,
+    make_camera,
     mechanism_to_world,
 )
 
@@ -125,6 +124,12 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``camera_pose`` | Table 1 | :class:`~vsensor_env.camera.CameraPose` or dict (mm, deg) |
     | ``camera_model`` | ``"orthographic"`` | the paper's camera, or ``"pinhole"`` (perspective) |
     | ``focal_length_px`` | ``None`` | pinhole focal length [px]; default from the 28 deg AFOV |
+    | ``afov_deg`` | 28 | horizontal field of view [deg] (pinhole: when no focal length) |
+    | ``principal_px`` | ``None`` | pinhole principal point (u, v) [px]; default image centre |
+    | ``distortion`` | ``None`` | pinhole lens ``(k1, k2, p1, p2, k3)`` (OpenCV's model) |
+    | ``marker_colors`` | red, green, blue | P0, P1, P2 marker colours (names or RGB) |
+    | ``machine`` | ``None`` | a machine file or ``Machine`` (``vsensor init``): sets the |
+    | | | mechanism, camera, frame rate, crank-speed range and marker colours |
     | ``min_crank_speed``, ``max_crank_speed`` | 0, 8 pi | speed-command range [rad/s] |
     | ``max_torque`` | 3.0 | torque for ``a = 1`` [N m] |
     | ``initial_crank_speed`` | 4 pi | crank speed at reset [rad/s] |
@@ -150,6 +155,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     def __init__(
         self,
         *,
+        machine: Any = None,
         mechanism: FourBarMechanism | dict[str, Any] | None = None,
         obs_mode: str = "points",
         control: str = "speed",
@@ -169,9 +175,14 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         lost_marker: str = "nan",
         substeps: int = DEFAULT_SUBSTEPS,
         iterations: int = DEFAULT_ITERATIONS,
+        afov_deg: float = 28.0,
+        principal_px: tuple[float, float] | None = None,
+        distortion: Any = None,
+        marker_colors: Any = None,
     ) -> None:
         utils.EzPickle.__init__(
             self,
+            machine=machine,
             mechanism=mechanism,
             obs_mode=obs_mode,
             control=control,
@@ -191,7 +202,19 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             lost_marker=lost_marker,
             substeps=substeps,
             iterations=iterations,
+            afov_deg=afov_deg,
+            principal_px=principal_px,
+            distortion=distortion,
+            marker_colors=marker_colors,
         )
+        if machine is not None:  # the machine file sets these; an argument may not contradict it
+            from vsensor_env.machine import MACHINE_ENV_KEYS, merge_machine_kwargs
+
+            given = {k: v for k, v in locals().items() if k in MACHINE_ENV_KEYS}
+            kw = merge_machine_kwargs(machine, given)
+            (mechanism, frame_rate, width, height, camera_pose, camera_model, focal_length_px,
+             afov_deg, principal_px, distortion, marker_colors, min_crank_speed,
+             max_crank_speed) = (kw[k] for k in MACHINE_ENV_KEYS)  # fmt: skip
         if isinstance(mechanism, dict):
             mechanism = FourBarMechanism.from_dict(mechanism)
         self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
@@ -215,6 +238,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
                 )
             if not (math.isfinite(focal_length_px) and focal_length_px > 0):
                 raise ValueError(f"focal_length_px={focal_length_px!r} px must be positive")
+        for name, value in (("principal_px", principal_px), ("distortion", distortion)):
+            if value is not None and camera_model != "pinhole":
+                raise ValueError(f"{name}={value!r} needs camera_model='pinhole'")
         if lost_marker not in LOST_MARKER_POLICIES:
             raise ValueError(f"lost_marker={lost_marker!r} must be one of {LOST_MARKER_POLICIES}")
         for name, value in (("width", width), ("height", height)):
@@ -253,6 +279,14 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self.lost_marker = lost_marker
         self.camera_model = camera_model
         self.focal_length_px = focal_length_px
+        self.afov_deg = float(afov_deg)
+        self.principal_px = None if principal_px is None else tuple(principal_px)
+        self.distortion = distortion
+        self.marker_colors = None
+        if marker_colors is not None:
+            from vsensor_env.vision.markers import marker_rgb
+
+            self.marker_colors = marker_rgb(marker_colors)
 
         self.simulation = FourBarSimulation(
             self.mechanism,
@@ -310,14 +344,15 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
         Used by :class:`~vsensor_env.wrappers.CameraPoseUncertainty` before each reset.
         """
-        if self.camera_model == "pinhole":
-            # Same pose and AFOV; a focal length, if given, overrides the AFOV.
-            self._camera = PinholeCamera(
-                _as_pose(pose), self.focal_length_px, width=self.width, height=self.height
-            )
-        else:
-            self._camera = OrthographicCamera(_as_pose(pose), width=self.width, height=self.height)
+        # Same intrinsics at every pose; a pinhole focal length, if given, overrides the AFOV.
+        self._camera = make_camera(
+            self.camera_model, _as_pose(pose), width=self.width, height=self.height,
+            afov_deg=self.afov_deg, focal_px=self.focal_length_px,
+            principal_px=self.principal_px, distortion=self.distortion,
+        )  # fmt: skip
         self._projection = self._camera.plane_projection(self.mechanism)
+        # Measured centroids are undistorted before px -> mm (None: an ideal lens).
+        self._undistort = None if self._projection.lens is None else self._projection.undistort
         self._pose_dict = self._camera.pose.to_dict()
         # Marker sizes in px follow the camera's scale: rebuild the renderer and tracker.
         self._renderer = None
@@ -500,16 +535,20 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         if self._renderer is None:
             from vsensor_env.vision.render import FrameRenderer
 
-            self._renderer = FrameRenderer(self._camera, self.mechanism)
+            colors = {} if self.marker_colors is None else {"marker_colors": self.marker_colors}
+            self._renderer = FrameRenderer(self._camera, self.mechanism, **colors)
         return self._renderer.render(px_all)
 
     def _render_and_track(self, state: FrameState):
         """The rendered frame (the renderer's buffer) and the tracker's result on it."""
         frame = self._render_frame(self._true_px_all(state))
         if self._tracker is None:
-            from vsensor_env.vision.tracking import MarkerTracker
+            from vsensor_env.vision.tracking import DEFAULT_COLORS, MarkerTracker, tracker_colors
 
-            self._tracker = MarkerTracker(expected_radius_px=self._renderer.marker_radius_px)
+            # A distorting lens changes the discs' areas across the frame: learn them instead.
+            radius = None if self._camera.lens is not None else self._renderer.marker_radius_px
+            colors = tracker_colors(self.marker_colors) if self.marker_colors else DEFAULT_COLORS
+            self._tracker = MarkerTracker(colors=colors, expected_radius_px=radius)
         self._frame = frame
         return frame, self._tracker.track(frame)
 
@@ -531,7 +570,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             found = tuple(bool(v) for v in result.visible)
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
-            offsets_px=self._take_offsets(None), found=found,
+            offsets_px=self._take_offsets(None), found=found, undistort=self._undistort,
         )  # fmt: skip
         points = np.array(m.points)
         if self.lost_marker == "hold" and not all(m.visible):
@@ -570,7 +609,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             found = (vis[:, 0], vis[:, 1], vis[:, 2])
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
-            offsets_px=self._take_offsets(n), found=found,
+            offsets_px=self._take_offsets(n), found=found, undistort=self._undistort,
         )  # fmt: skip
         points = np.stack(m.points, -1)
         if self.lost_marker == "hold":

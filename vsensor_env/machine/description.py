@@ -1,0 +1,601 @@
+"""The :class:`Machine`: a validated machine description and what the rest of the package
+takes from it (the mechanism, the env's arguments, the camera, the marker colours)."""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.machine.schema import (
+    FORMAT,
+    FORMAT_VERSION,
+    LENGTH_KEYS,
+    POSE_KEYS,
+    SCHEMA,
+    MachineFileError,
+    Reader,
+)
+from vsensor_env.physics.mechanism import (
+    DEFAULT_SECTION,
+    STEEL_DENSITY,
+    FourBarMechanism,
+    uniform_bar,
+)
+from vsensor_env.physics.motion import REV_PER_S
+from vsensor_env.vision.camera import DISTORTION_KEYS, STANDARD_POSE, CameraPose, make_camera
+
+__all__ = [
+    "MACHINE_ENV_KEYS",
+    "Machine",
+    "as_machine",
+    "check_machine_matches",
+    "dataset_arguments",
+    "grashof_class",
+    "merge_machine_kwargs",
+    "sensor_machine_warning",
+]
+
+#: Env arguments a machine sets, in the order ``FourBarVisionEnv`` unpacks them.
+MACHINE_ENV_KEYS = (
+    "mechanism",
+    "frame_rate",
+    "width",
+    "height",
+    "camera_pose",
+    "camera_model",
+    "focal_length_px",
+    "afov_deg",
+    "principal_px",
+    "distortion",
+    "marker_colors",
+    "min_crank_speed",
+    "max_crank_speed",
+)
+
+_DEFAULT_COLORS = ["red", "green", "blue"]
+
+
+def grashof_class(
+    ground_length: float, crank_length: float, coupler_length: float, rocker_length: float
+) -> tuple[str, bool]:
+    """``(description, grashof)``: the linkage's class by Grashof's rule (shortest ``s`` plus
+    longest ``l`` against the other two, ``p + q``) and which link is the shortest."""
+    links = {
+        "ground": ground_length,
+        "crank": crank_length,
+        "coupler": coupler_length,
+        "rocker": rocker_length,
+    }
+    ordered = sorted(links.values())
+    s_l, p_q = ordered[0] + ordered[3], ordered[1] + ordered[2]
+    if s_l > p_q:
+        return f"non-Grashof (s + l = {s_l:.4g} > p + q = {p_q:.4g} m): no link turns fully", False
+    kind = {
+        "crank": "crank-rocker",
+        "ground": "double-crank (drag link)",
+        "coupler": "double-rocker",
+        "rocker": "rocker-crank",
+    }[min(links, key=links.get)]
+    return f"Grashof {kind} (s + l = {s_l:.4g} <= p + q = {p_q:.4g} m)", True
+
+
+class Machine:
+    """One machine description, validated (:mod:`vsensor_env.machine`, :data:`SCHEMA`).
+
+    Build it with :meth:`from_file`, :meth:`from_dict` or :meth:`default`. Attributes:
+    ``mechanism`` (:class:`~vsensor_env.physics.mechanism.FourBarMechanism`), ``frame_rate``
+    [Hz], ``marker_colors`` (three RGB triples), ``name``, ``source`` (where it was read).
+
+    Raises:
+        MachineFileError: (a ``ValueError``) naming the key and what it allows, for an
+            unknown key, a value out of range, a linkage whose crank cannot turn, a lens that
+            cannot be inverted over the frame, or a camera that cannot see the linkage.
+    """
+
+    def __init__(self, data: Mapping[str, Any], *, source: str = "machine") -> None:
+        r = Reader(source)
+        self.source = source
+        self._data = self._normalise(r, data)
+        self.mechanism = self._build_mechanism(r, self._data["mechanism"])
+        self.frame_rate = self._data["camera"]["frame_rate"]
+        self.marker_colors = self._build_colors(r, self._data["markers"]["colors"])
+        self._check_drive(r)
+        self._check_camera(r)
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def default(cls) -> Machine:
+        """The default linkage and the paper's Table 1 camera (what ``vsensor init`` writes)."""
+        return cls({}, source="the default machine")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, source: str = "machine") -> Machine:
+        """A machine from a description (a machine file's contents, or :meth:`to_dict`)."""
+        return cls(data, source=source)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike) -> Machine:
+        """Read a ``.toml`` machine file (``.json`` with the same structure works too)."""
+        from vsensor_env.machine.files import read_machine_data
+
+        return cls(read_machine_data(path), source=str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The full description, every default filled in, as TOML/JSON values; it loads back
+        to an equal machine."""
+        return copy.deepcopy(self._data)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Machine) and self._data == other._data
+
+    def __hash__(self) -> int:
+        return hash(repr(self._data))
+
+    def __repr__(self) -> str:
+        return f"Machine({self.name!r}, source={self.source!r})"
+
+    def with_camera(self, **values: Any) -> Machine:
+        """A copy with ``[camera]`` keys replaced (a None value removes the key)."""
+        data = self.to_dict()
+        for key, value in values.items():
+            if value is None:
+                data["camera"].pop(key, None)
+            else:
+                data["camera"][key] = value
+        return Machine(data, source=self.source)
+
+    # ------------------------------------------------------------------ views
+    @property
+    def name(self) -> str:
+        return self._data["name"]
+
+    @property
+    def camera_model(self) -> str:
+        return self._data["camera"]["model"]
+
+    @property
+    def distortion(self) -> tuple[float, float, float, float, float] | None:
+        """``(k1, k2, p1, p2, k3)``, or None for an ideal lens."""
+        coeffs = tuple(self._data["camera"]["distortion"][k] for k in DISTORTION_KEYS)
+        return coeffs if any(coeffs) else None  # type: ignore[return-value]
+
+    @property
+    def crank_speed_range(self) -> tuple[float, float]:
+        """The drive's command range ``(min, max)`` [rad/s]."""
+        d = self._data["drive"]
+        return (d["min_crank_speed_rev_s"] * REV_PER_S, d["max_crank_speed_rev_s"] * REV_PER_S)
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """:class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` arguments, as JSON values:
+        ``FourBarVisionEnv(**machine.env_kwargs())`` is the machine's env. Those of the default
+        machine build exactly the default env."""
+        from vsensor_env.vision.markers import DEFAULT_MARKER_COLORS
+
+        cam = self._data["camera"]
+        principal = cam.get("principal_px")
+        lo, hi = self.crank_speed_range
+        colors = self.marker_colors
+        return {
+            "mechanism": self.mechanism.to_dict(),
+            "frame_rate": cam["frame_rate"],
+            "width": cam["width"],
+            "height": cam["height"],
+            "camera_pose": dict(cam["pose"]),
+            "camera_model": cam["model"],
+            "focal_length_px": cam.get("focal_px"),
+            "afov_deg": cam["afov_deg"],
+            # The file holds OpenCV's principal point; the package's pixel centres are +0.5.
+            "principal_px": None if principal is None else [c + 0.5 for c in principal],
+            "distortion": None if self.distortion is None else list(self.distortion),
+            "marker_colors": None if colors == DEFAULT_MARKER_COLORS else [list(c) for c in colors],
+            "min_crank_speed": lo,
+            "max_crank_speed": hi,
+        }
+
+    def camera(self):
+        """The machine's camera (:func:`~vsensor_env.vision.camera.make_camera`, as the env
+        builds it)."""
+        kw = self.env_kwargs()
+        return make_camera(
+            kw["camera_model"], CameraPose.from_dict(kw["camera_pose"]), width=kw["width"],
+            height=kw["height"], afov_deg=kw["afov_deg"], focal_px=kw["focal_length_px"],
+            principal_px=kw["principal_px"], distortion=kw["distortion"],
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ reading
+    def _normalise(self, r: Reader, data: Mapping[str, Any]) -> dict[str, Any]:
+        top = r.table(data, "")
+        if top.get("format", FORMAT) != FORMAT:
+            raise r.fail("format", f"{top['format']!r}; allowed: {FORMAT!r}")
+        if top.get("version", FORMAT_VERSION) != FORMAT_VERSION:
+            raise r.fail("version", f"{top['version']!r}; allowed: {FORMAT_VERSION}")
+        name = top.get("name", "machine" if "mechanism" in top else "default linkage")
+        if not isinstance(name, str):
+            raise r.fail("name", f"{name!r}; allowed: a string")
+        return {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "name": name,
+            "mechanism": self._read_mechanism(r, top.get("mechanism")),
+            "camera": self._read_camera(r, top.get("camera", {})),
+            "drive": self._read_drive(r, top.get("drive", {})),
+            "markers": self._read_markers(r, top.get("markers", {})),
+        }
+
+    @staticmethod
+    def _read_mechanism(r: Reader, raw: Any) -> dict[str, Any]:
+        default = FourBarMechanism()
+        if raw is None:  # no [mechanism] at all: the default linkage of uniform steel bars
+            raw = {k: getattr(default, k) for k in LENGTH_KEYS}
+        m = r.table(raw, "mechanism")
+        if "pivot_a" in m and r.numbers("mechanism.pivot_a", m["pivot_a"], 2) != [0.0, 0.0]:
+            raise r.fail(
+                "mechanism.pivot_a",
+                f"{m['pivot_a']!r}; allowed: [0, 0] (A, the crank's pivot, is the origin)",
+            )
+        if "pivot_b" in m:
+            bx, by = r.numbers("mechanism.pivot_b", m["pivot_b"], 2)
+            if by != 0.0 or ("ground_length" in m and not math.isclose(bx, m["ground_length"])):
+                raise r.fail(
+                    "mechanism.pivot_b",
+                    f"{m['pivot_b']!r}; allowed: [ground_length, 0] (x runs along A -> B; "
+                    "give a tilted ground line by turning mechanism.gravity)",
+                )
+            m.setdefault("ground_length", bx)
+        out: dict[str, Any] = {}
+        for key in LENGTH_KEYS:
+            if key not in m:
+                raise r.fail(f"mechanism.{key}", f"missing; allowed: {SCHEMA['mechanism'][key]}")
+            out[key] = r.number(f"mechanism.{key}", m[key], 0.0, 50.0)
+        branch = m.get("branch", 1)
+        if isinstance(branch, bool) or branch not in (1, -1):
+            raise r.fail("mechanism.branch", f"{branch!r}; allowed: +1 or -1")
+        out["branch"] = int(branch)
+        gravity = r.numbers(
+            "mechanism.gravity", m.get("gravity", list(default.gravity)), 2, -100.0, 100.0,
+            closed=True,
+        )  # fmt: skip
+        if math.hypot(*gravity) > 100.0:
+            raise r.fail(
+                "mechanism.gravity", f"{gravity!r}; allowed: {SCHEMA['mechanism']['gravity']}"
+            )
+        out["gravity"] = gravity
+        explicit = [k for k in ("masses", "inertias", "com_fractions") if k in m]
+        if explicit and "bars" in m:
+            raise r.fail(
+                "mechanism.bars",
+                f"given together with mechanism.{explicit[0]}; allowed: EITHER "
+                "[mechanism.bars] (uniform bars) OR masses and inertias (and com_fractions)",
+            )
+        if explicit:
+            for key in ("masses", "inertias"):
+                if key not in m:
+                    raise r.fail(
+                        f"mechanism.{key}",
+                        f"missing (masses and inertias go together); allowed: "
+                        f"{SCHEMA['mechanism'][key]}",
+                    )
+                out[key] = r.numbers(f"mechanism.{key}", m[key], 3, 0.0, 1e5)
+            out["com_fractions"] = r.numbers(
+                "mechanism.com_fractions", m.get("com_fractions", [0.5] * 3), 3, -1.0, 2.0,
+                closed=True,
+            )  # fmt: skip
+        else:
+            bars = r.table(m.get("bars", {}), "mechanism.bars")
+            section = bars.get("section", list(DEFAULT_SECTION))
+            out["bars"] = {
+                "section": r.numbers("mechanism.bars.section", section, 2, 0.0, 1.0),
+                "density": r.number(
+                    "mechanism.bars.density", bars.get("density", STEEL_DENSITY), 0.0, 30000.0
+                ),
+            }
+        return out
+
+    @staticmethod
+    def _build_mechanism(r: Reader, m: dict[str, Any]) -> FourBarMechanism:
+        lengths = {k: m[k] for k in LENGTH_KEYS}
+        if "bars" in m:
+            section, density = tuple(m["bars"]["section"]), m["bars"]["density"]
+            links = ("crank_length", "coupler_length", "rocker_length")
+            props = [uniform_bar(lengths[k], section, density) for k in links]
+            masses, inertias = tuple(p[0] for p in props), tuple(p[1] for p in props)
+            com = (0.5, 0.5, 0.5)
+        else:
+            masses, inertias, com = (tuple(m[k]) for k in ("masses", "inertias", "com_fractions"))
+        text, grashof = grashof_class(*lengths.values())
+        listing = ", ".join(f"{k} = {v:g}" for k, v in lengths.items())
+        if not grashof:
+            raise r.fail(
+                "mechanism",
+                f"{text} ({listing}): the crank cannot turn full revolutions; allowed: a "
+                "Grashof linkage (shortest + longest link <= the sum of the other two) whose "
+                "crank or ground link is the shortest",
+            )
+        try:
+            return FourBarMechanism(
+                **lengths, masses=masses, inertias=inertias, com_fractions=com,
+                gravity=tuple(m["gravity"]), branch=m["branch"],
+            )  # fmt: skip
+        except ValueError as exc:
+            raise r.fail(
+                "mechanism",
+                f"{text}: {exc}; allowed: lengths with which the crank turns full revolutions "
+                "(Grashof, the crank or the ground link the shortest, off the change point)",
+            ) from None
+
+    @staticmethod
+    def _read_camera(r: Reader, raw: Any) -> dict[str, Any]:
+        c = r.table(raw, "camera")
+        model = c.get("model", "orthographic")
+        if model not in ("orthographic", "pinhole"):
+            raise r.fail("camera.model", f"{model!r}; allowed: {SCHEMA['camera']['model']}")
+        out: dict[str, Any] = {"model": model}
+        out["width"] = r.integer("camera.width", c.get("width", 2240), 16, 16384)
+        out["height"] = r.integer("camera.height", c.get("height", 1200), 16, 16384)
+        out["frame_rate"] = r.number("camera.frame_rate", c.get("frame_rate", 60.0), 0.0, 1e4)
+        out["afov_deg"] = r.number("camera.afov_deg", c.get("afov_deg", 28.0), 0.0, 180.0)
+        if out["afov_deg"] == 180.0:
+            raise r.fail("camera.afov_deg", f"180.0; allowed: {SCHEMA['camera']['afov_deg']}")
+        for key in ("focal_px", "principal_px"):
+            if key in c and model != "pinhole":
+                raise r.fail(
+                    f"camera.{key}", f"given for camera.model = {model!r}; allowed: only with "
+                    "camera.model = 'pinhole'",
+                )  # fmt: skip
+        if "focal_px" in c:
+            out["focal_px"] = r.number("camera.focal_px", c["focal_px"], 0.0, 1e6)
+        if "principal_px" in c:
+            principal = r.numbers("camera.principal_px", c["principal_px"], 2)
+            for i, (v, size) in enumerate(zip(principal, (out["width"], out["height"]))):
+                if not -0.5 <= v <= size - 0.5:
+                    raise r.fail(
+                        f"camera.principal_px[{i}]", f"{v!r} px is outside the image; allowed: "
+                        f"[-0.5, {size - 0.5}] (OpenCV's convention: pixel centres at integers)",
+                    )  # fmt: skip
+            out["principal_px"] = principal
+        dist = r.table(c.get("distortion", {}), "camera.distortion")
+        out["distortion"] = {
+            k: r.number(f"camera.distortion.{k}", dist.get(k, 0.0), -10.0, 10.0, closed=True)
+            for k in DISTORTION_KEYS
+        }
+        bent = [k for k, v in out["distortion"].items() if v != 0.0]
+        if bent and model != "pinhole":
+            raise r.fail(
+                f"camera.distortion.{bent[0]}", f"{out['distortion'][bent[0]]!r} for "
+                f"camera.model = {model!r}; allowed: 0 (lens distortion needs 'pinhole')",
+            )  # fmt: skip
+        pose = r.table(c.get("pose", {}), "camera.pose")
+        base = STANDARD_POSE.to_dict()
+        out["pose"] = {k: r.number(f"camera.pose.{k}", pose.get(k, base[k])) for k in POSE_KEYS}
+        if "calibration" in c:
+            out["calibration"] = r.table(c["calibration"], "camera.calibration")
+        return out
+
+    @staticmethod
+    def _read_drive(r: Reader, raw: Any) -> dict[str, Any]:
+        d = r.table(raw, "drive")
+        return {
+            key: r.number(f"drive.{key}", d.get(key, default))
+            for key, default in (("min_crank_speed_rev_s", 0.0), ("max_crank_speed_rev_s", 4.0))
+        }
+
+    @staticmethod
+    def _read_markers(r: Reader, raw: Any) -> dict[str, Any]:
+        mk = r.table(raw, "markers")
+        colors = mk.get("colors", _DEFAULT_COLORS)
+        if not isinstance(colors, list | tuple) or len(colors) != 3:
+            raise r.fail("markers.colors", f"{colors!r}; allowed: {SCHEMA['markers']['colors']}")
+        return {"colors": [list(c) if isinstance(c, list | tuple) else c for c in colors]}
+
+    @staticmethod
+    def _build_colors(r: Reader, colors: list) -> tuple[tuple[int, int, int], ...]:
+        from vsensor_env.vision.markers import marker_rgb
+        from vsensor_env.vision.render import check_marker_colors
+
+        try:
+            return check_marker_colors(marker_rgb(colors))
+        except (ValueError, TypeError) as exc:
+            text = SCHEMA["markers"]["colors"]
+            raise r.fail("markers.colors", f"{exc}; allowed: {text}") from None
+
+    # ------------------------------------------------------------------ checks
+    def _check_drive(self, r: Reader) -> None:
+        d = self._data["drive"]
+        lo, hi = d["min_crank_speed_rev_s"], d["max_crank_speed_rev_s"]
+        half = self.frame_rate / 2.0
+        if not hi < half:
+            raise r.fail(
+                "drive.max_crank_speed_rev_s",
+                f"{hi!r} rev/s turns the crank half a revolution or more per frame at "
+                f"{self.frame_rate:g} fps (the camera cannot tell which way it turns); "
+                f"allowed: (min_crank_speed_rev_s, {half:g}) rev/s",
+            )
+        if not -half < lo < hi:
+            raise r.fail(
+                "drive.min_crank_speed_rev_s",
+                f"{lo!r} rev/s; allowed: (-{half:g}, max_crank_speed_rev_s = {hi:g}) rev/s",
+            )
+
+    def _check_camera(self, r: Reader) -> None:
+        from vsensor_env.uncertainty.sources import pose_in_frame
+
+        try:
+            camera = self.camera()
+            camera.plane_projection(self.mechanism)
+        except ValueError as exc:
+            raise r.fail(
+                "camera.pose",
+                f"{exc}; allowed: a camera in front of the mechanism plane, looking at it",
+            ) from None
+        if camera.lens is not None:
+            self._check_lens(r, camera)
+        if not pose_in_frame(camera, self.mechanism):
+            raise r.fail(
+                "camera.pose",
+                f"the camera cannot see the whole linkage: {_swept_text(camera, self.mechanism)};"
+                " allowed: a pose and field of view that keep P0, the P1 circle and the P2 arc "
+                "a marker radius inside the frame (move the camera back: camera.pose.Yc; widen "
+                "the view: camera.focal_px or afov_deg; aim it: camera.pose.Xt, Zt)",
+            )
+
+    @staticmethod
+    def _check_lens(r: Reader, camera) -> None:
+        """Undistortion and the renderer need a lens that can be inverted over the frame: its
+        radius grows monotonically out to the corners, and OpenCV's inverse gets the border
+        back to 1e-3 px."""
+        lens = camera.lens
+        w, h = camera.width, camera.height
+        cu, cv = lens.principal_px
+        r_corner = max(math.hypot(u - cu, v - cv) for u in (0, w) for v in (0, h)) / lens.focal_px
+        rr = np.linspace(0.0, 4.0 * r_corner, 4001)
+        rd = rr * (1.0 + rr**2 * (lens.k1 + rr**2 * (lens.k2 + rr**2 * lens.k3)))
+        grows = np.diff(rd) > 0
+        reach = np.flatnonzero(rd >= 1.02 * r_corner)
+        coeffs = ", ".join(f"{k} = {v:g}" for k, v in zip(DISTORTION_KEYS, lens.coefficients))
+        if reach.size == 0 or not grows[: reach[0]].all():
+            stop = rr[int(np.argmin(grows))] if not grows.all() else rr[-1]
+            raise r.fail(
+                "camera.distortion",
+                f"{coeffs}: the distorted radius stops growing at r = {stop:.3g} (normalised), "
+                f"before the frame corner at {r_corner:.3g}, so the lens folds the image; "
+                "allowed: a distortion whose radius grows monotonically out to the corners",
+            )
+        t = np.linspace(0.0, 1.0, 64)
+        zero, one = 0.0 * t, 0.0 * t + 1.0
+        edges = [(t, zero), (t, one), (zero, t), (one, t)]
+        border = np.concatenate([np.stack(e, -1) for e in edges]) * (w, h)
+        back = np.stack(lens.distort(*lens.undistort(border[:, 0], border[:, 1])), -1)
+        err = float(np.max(np.abs(back - border))) if np.isfinite(back).all() else math.inf
+        if not err < 1e-3:
+            raise r.fail(
+                "camera.distortion",
+                f"{coeffs}: OpenCV cannot invert this lens over the frame (the border comes "
+                f"back {err:.3g} px off); allowed: a distortion invertible out to the border",
+            )
+
+
+def _swept_text(camera, mechanism: FourBarMechanism) -> str:
+    """Where P0, the P1 circle and the P2 arc land in the frame, in words."""
+    from vsensor_env.uncertainty.sources import FRAME_CHECK_SAMPLES, swept_marker_points_mm
+
+    px = camera.project(swept_marker_points_mm(mechanism))
+    n = FRAME_CHECK_SAMPLES
+    parts = []
+    for name, sel in (("P0", slice(0, 1)), ("P1", slice(1, 1 + n)), ("P2", slice(1 + n, None))):
+        p = px[sel]
+        if not np.isfinite(p).all():
+            parts.append(f"{name} is behind the camera")
+        else:
+            parts.append(
+                f"{name} spans u {p[:, 0].min():.0f}..{p[:, 0].max():.0f}, "
+                f"v {p[:, 1].min():.0f}..{p[:, 1].max():.0f} px"
+            )
+    return f"{'; '.join(parts)} of a {camera.width} x {camera.height} px frame"
+
+
+def as_machine(machine: Machine | str | os.PathLike | Mapping[str, Any]) -> Machine:
+    """A :class:`Machine` from itself, a machine file path or a description dict."""
+    if isinstance(machine, Machine):
+        return machine
+    if isinstance(machine, str | os.PathLike):
+        return Machine.from_file(machine)
+    if isinstance(machine, Mapping):
+        return Machine.from_dict(machine)
+    raise ValueError(f"machine={machine!r} must be a Machine, a machine file or a dict")
+
+
+def _differs(value: Any, default: Any) -> bool:
+    if value is default:
+        return False
+    try:
+        return bool(np.any(np.asarray(value, dtype=object) != np.asarray(default, dtype=object)))
+    except (TypeError, ValueError):
+        return value != default
+
+
+def merge_machine_kwargs(machine: Any, given: Mapping[str, Any]) -> dict[str, Any]:
+    """``machine``'s env arguments (:meth:`Machine.env_kwargs`) for ``FourBarVisionEnv``;
+    ``given`` holds the env's own values of those arguments, which must be the defaults
+    (the machine file says them, an argument may not contradict it)."""
+    import inspect
+
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+
+    m = as_machine(machine)
+    params = inspect.signature(FourBarVisionEnv.__init__).parameters
+    clash = [k for k, v in given.items() if _differs(v, params[k].default)]
+    if clash:
+        raise ValueError(
+            f"the machine {m.source!r} sets {', '.join(clash)}; do not also pass "
+            f"{clash[0]}={given[clash[0]]!r} (edit the machine file instead)"
+        )
+    return m.env_kwargs()
+
+
+def dataset_arguments(
+    machine: Machine, dataset: int, *, seed: int = 0, seconds: float | None = None
+) -> dict[str, Any]:
+    """``mechanism`` and ``env_kwargs`` for :func:`vsensor_env.datasets.generate` of the paper's
+    Dataset ``dataset`` on ``machine``, after checking that its law fits the drive range."""
+    from vsensor_env.datasets.definitions import dataset_definition
+    from vsensor_env.physics.motion import law_speed_bounds
+
+    definition = dataset_definition(dataset, seed)
+    span = definition["seconds"] if seconds is None else seconds
+    lo, hi = law_speed_bounds(definition["law"], 0.0, span, machine.frame_rate)
+    have_lo, have_hi = machine.crank_speed_range
+    if lo < have_lo or hi > have_hi:
+        raise MachineFileError(
+            f"{machine.source}: drive: Dataset {dataset}'s law runs the crank at "
+            f"{lo / REV_PER_S:.3g}..{hi / REV_PER_S:.3g} rev/s, outside the drive range "
+            f"{have_lo / REV_PER_S:g}..{have_hi / REV_PER_S:g} rev/s; allowed: a range that "
+            "covers it (drive.min_crank_speed_rev_s, drive.max_crank_speed_rev_s)"
+        )
+    kwargs = machine.env_kwargs()
+    return {"mechanism": kwargs.pop("mechanism"), "env_kwargs": kwargs}
+
+
+def check_machine_matches(machine: Any, data: Any, source: str) -> None:
+    """Raise a one-line ``ValueError`` when a dataset was made for another machine than
+    ``machine`` (another mechanism or frame rate, or a recorded machine that differs)."""
+    from vsensor_env.datasets.format import dataset_frame_rate, dataset_mechanism
+
+    recorded = (data.get("metadata") or {}).get("machine")
+    if recorded is not None and recorded != machine.to_dict():
+        raise ValueError(
+            f"{source} was generated for the machine {recorded.get('name')!r}, not for "
+            f"{machine.source!r} ({machine.name!r}); generate it with --machine {machine.source}"
+        )
+    if dataset_mechanism(data) != machine.mechanism:
+        raise ValueError(
+            f"{source} holds another mechanism than the machine {machine.source!r}; generate "
+            f"it with --machine {machine.source}"
+        )
+    fps = dataset_frame_rate(data)
+    if abs(fps - machine.frame_rate) > 1e-6 * machine.frame_rate:
+        raise ValueError(
+            f"{source} is at {fps:g} fps but the machine {machine.source!r} at "
+            f"{machine.frame_rate:g} fps; generate it with --machine {machine.source}"
+        )
+
+
+def sensor_machine_warning(sensor: Any, machine: Any) -> str | None:
+    """A warning when a sensor file records another machine description than ``machine``
+    (same mechanism and frame rate, or :meth:`SensorPipeline.check_compatible` would have
+    refused it, but e.g. another camera or lens); None when they agree or none is recorded."""
+    recorded = getattr(sensor, "machine", None)
+    if machine is None or recorded is None or recorded == machine.to_dict():
+        return None
+    diff = sorted(
+        k for k in set(recorded) | set(machine.to_dict())
+        if recorded.get(k) != machine.to_dict().get(k)
+    )  # fmt: skip
+    return (
+        f"sensor {sensor.name!r} was trained for the machine {recorded.get('name')!r}, whose "
+        f"description differs from {machine.source!r} in [{', '.join(diff)}]"
+    )

@@ -1,0 +1,163 @@
+"""Machine files on disk: read TOML (``tomllib``) or JSON, write a commented TOML file."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from vsensor_env.machine.description import Machine
+from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, POSE_KEYS, MachineFileError
+from vsensor_env.vision.camera import DISTORTION_KEYS
+
+__all__ = ["machine_toml", "read_machine_data", "write_machine"]
+
+
+def read_machine_data(path: str | os.PathLike) -> dict[str, Any]:
+    """The contents of a machine file: TOML, or JSON for a ``.json`` suffix."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(
+            f"machine file {str(p)!r} does not exist (vsensor init --out FILE writes a template)"
+        )
+    text = p.read_text(encoding="utf-8")
+    is_json = p.suffix.lower() == ".json"
+    try:
+        if is_json:
+            return json.loads(text)
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # Python 3.10
+            import tomli as tomllib  # type: ignore[no-redef]
+        return tomllib.loads(text)
+    except ValueError as exc:  # TOMLDecodeError and JSONDecodeError are ValueErrors
+        raise MachineFileError(f"{p}: not valid {'JSON' if is_json else 'TOML'}: {exc}") from None
+
+
+def _value(value: Any) -> str:
+    """A TOML value (the types a machine description holds)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{value!r} cannot be written to TOML")
+        return repr(value)  # the shortest text that reads back to the same float
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    raise ValueError(f"{value!r} cannot be written to TOML")
+
+
+def _line(key: str, value: Any, note: str = "", *, off: bool = False) -> str:
+    """``key = value  # note``, commented out when ``off``."""
+    text = ("# " if off else "") + f"{key} = {_value(value)}"
+    return f"{text:<34} # {note}" if note else text
+
+
+def machine_toml(machine: Machine, *, header: str = "") -> str:
+    """The machine as a commented TOML file; it reads back to an equal machine.
+
+    ``vsensor init`` writes the default machine with it, ``vsensor calibrate-camera`` the
+    calibrated one (``header`` adds comment lines at the top).
+    """
+    d = machine.to_dict()
+    m, c, drive = d["mechanism"], d["camera"], d["drive"]
+    mech = machine.mechanism
+    explicit = "masses" in m
+    out = [
+        "# FourBarVision machine file: one four-bar linkage, its camera and its markers.",
+        "# Check it with `vsensor check FILE`. Keys and ranges: docs/your_machine.md.",
+        "# SI units (m, kg, s) unless a key or its comment says otherwise; unknown keys are",
+        "# errors.",
+        *(f"# {h}" for h in header.splitlines()),
+        _line("format", FORMAT),
+        _line("version", FORMAT_VERSION),
+        _line("name", d["name"]),
+        "",
+        "[mechanism]",
+        "# The mechanism plane has x right along A -> B and y up; A (P0, the crank's pivot)",
+        "# is the origin, B (the rocker's) is at (ground_length, 0).",
+        _line("ground_length", m["ground_length"], "[m] A to B"),
+        _line("crank_length", m["crank_length"], "[m] A to P1"),
+        _line("coupler_length", m["coupler_length"], "[m] P1 to P2"),
+        _line("rocker_length", m["rocker_length"], "[m] B to P2"),
+        _line("branch", m["branch"], "+1: P2 left of the line P1 -> B (open), -1 crossed"),
+        _line("gravity", m["gravity"], "[m/s^2] in the plane (tilted ground: turn it)"),
+        _line("pivot_a", [0.0, 0.0], "[m] the origin"),
+        _line("pivot_b", [m["ground_length"], 0.0], "[m] must be [ground_length, 0]"),
+        "# Masses and inertias: EITHER uniform bars ([mechanism.bars] below: masses and",
+        "# inertias from physics.mechanism.uniform_bar, centres of mass mid-link) OR these",
+        "# three keys (then delete [mechanism.bars]):",
+    ]
+    values = {
+        "masses": m["masses"] if explicit else [float(f"{v:.6g}") for v in mech.masses],
+        "inertias": m["inertias"] if explicit else [float(f"{v:.6g}") for v in mech.inertias],
+        "com_fractions": m["com_fractions"] if explicit else list(mech.com_fractions),
+    }
+    notes = {
+        "masses": "[kg] crank, coupler, rocker",
+        "inertias": "[kg m^2] about each centre of mass",
+        "com_fractions": "along each link from A, P1, B",
+    }
+    out += [_line(k, v, notes[k], off=not explicit) for k, v in values.items()]
+    if not explicit:
+        out += [
+            "",
+            "[mechanism.bars]",
+            _line("section", m["bars"]["section"], "[m] in-plane width x thickness"),
+            _line("density", m["bars"]["density"], "[kg/m^3] steel 7850, aluminium 2700"),
+        ]
+    pinhole = c["model"] == "pinhole"
+    # Commented-out examples show the values in force: the AFOV's focal length, the centre.
+    focal = c.get("focal_px", round(c["width"] / 2 / math.tan(math.radians(c["afov_deg"]) / 2), 1))
+    centre = c.get("principal_px", [(c["width"] - 1) / 2, (c["height"] - 1) / 2])
+    out += [
+        "",
+        "[camera]",
+        _line("model", c["model"], '"orthographic" (the paper\'s) or "pinhole"'),
+        _line("width", c["width"], "[px]"),
+        _line("height", c["height"], "[px]"),
+        _line("frame_rate", c["frame_rate"], "[Hz]"),
+        _line("afov_deg", c["afov_deg"], "[deg] horizontal view (pinhole: if no focal_px)"),
+        _line("focal_px", focal, "[px] pinhole only", off="focal_px" not in c),
+        _line("principal_px", centre, "[px] pinhole (cx, cy), OpenCV's convention",
+              off="principal_px" not in c),
+        "# (principal_px: OpenCV's pixel centres are integers; default: the image centre)",
+        "",
+        "[camera.distortion]  # OpenCV's k1, k2, p1, p2, k3" + ("" if pinhole else " (pinhole)"),
+        *(_line(k, c["distortion"][k]) for k in DISTORTION_KEYS),
+        "",
+        "[camera.pose]  # camera C, roll, target T as in the paper's Table 1",
+        *(_line(k, c["pose"][k], "[deg]" if k == "roll" else "[mm]") for k in POSE_KEYS),
+    ]  # fmt: skip
+    if "calibration" in c:
+        out += ["", "[camera.calibration]  # what vsensor calibrate-camera measured"]
+        out += [_line(k, v) for k, v in c["calibration"].items()]
+    out += [
+        "",
+        "[drive]",
+        _line("min_crank_speed_rev_s", drive["min_crank_speed_rev_s"], "[rev/s] command range"),
+        _line("max_crank_speed_rev_s", drive["max_crank_speed_rev_s"], "[rev/s] < fps / 2"),
+        "",
+        "[markers]",
+        _line("colors", d["markers"]["colors"], "P0, P1, P2: names, #RRGGBB, [R, G, B]"),
+    ]
+    return "\n".join(out) + "\n"
+
+
+def write_machine(machine: Machine, path: str | os.PathLike, *, header: str = "") -> Path:
+    """Write ``machine`` to ``path`` (atomically): commented TOML, or JSON for ``.json``."""
+    p = Path(path)
+    if p.suffix.lower() == ".json":
+        text = json.dumps(machine.to_dict(), indent=2) + "\n"
+    else:
+        text = machine_toml(machine, header=header)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, p)
+    return p
