@@ -22,6 +22,9 @@ COMMANDS: dict[str, str] = {
     "render": "vsensor_env.commands.render",
     "track": "vsensor_env.commands.track",
     "sensors": "vsensor_env.commands.sensors",
+    "init": "vsensor_env.commands.init",
+    "check": "vsensor_env.commands.check",
+    "calibrate-camera": "vsensor_env.commands.calibrate_camera",
 }
 
 

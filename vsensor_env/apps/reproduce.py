@@ -143,10 +143,13 @@ def load_or_generate(
     seconds: float | None,
     workers: int,
     log: Callable[[str], None],
+    machine: Any = None,
 ) -> dict[str, Any]:
     """Dataset ``dataset`` from the cache ``out_dir/datasets``, generating it when missing.
 
-    A cached file is reused only when its recorded request (dataset, seed, seconds) matches.
+    A cached file is reused only when its recorded request (dataset, seed, seconds, machine)
+    matches. ``machine`` (a :class:`~vsensor_env.machine.Machine`) generates it for that
+    machine instead of the default linkage and camera.
     """
     from vsensor_env import datasets as ds
 
@@ -155,13 +158,22 @@ def load_or_generate(
     path = cache / f"dataset{dataset}.npz"
     key_path = cache / f"dataset{dataset}.request.json"
     request = {"dataset": dataset, "seed": seed, "seconds": seconds}
+    extra: dict[str, Any] = {}
+    if machine is not None:
+        from vsensor_env.machine import dataset_arguments
+
+        request["machine"] = machine.to_dict()
+        extra = dataset_arguments(machine, dataset, seed=seed, seconds=seconds)
     if path.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == request:
         log(f"Dataset {dataset}: cached {path}")
         return ds.load(path)
     log(f"Dataset {dataset}: generating ({seconds or 'default'} s, seed {seed})")
     data = ds.generate(
-        dataset, seed=seed, seconds=seconds, mode="points", workers=workers, progress=False
-    )
+        dataset, seed=seed, seconds=seconds, mode="points", workers=workers, progress=False,
+        **extra,
+    )  # fmt: skip
+    if machine is not None:
+        data["metadata"]["machine"] = machine.to_dict()
     ds.save(path, data)
     key_path.write_text(json.dumps(request))
     return data
@@ -232,8 +244,13 @@ def reproduce(
     time_budget_s: float | None = None,
     cutoff_hz: float = DEFAULT_CUTOFF_HZ,
     plots: bool = True,
+    machine: Any = None,
 ) -> dict[str, Any]:
-    """Run the whole reproduction into ``out_dir``; returns the report dict (also saved)."""
+    """Run the whole reproduction into ``out_dir``; returns the report dict (also saved).
+
+    ``machine`` (a :class:`~vsensor_env.machine.Machine`) runs the paper's protocol on that
+    machine's linkage and camera; the paper's numbers are then only loosely comparable.
+    """
     t0 = time.perf_counter()
     prof = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
@@ -274,6 +291,7 @@ def reproduce(
             seconds=prof.train_seconds if k < 3 else prof.test_seconds,
             workers=prof.workers,
             log=log,
+            machine=machine,
         )
         for k in (1, 2, 3)
     }
@@ -312,6 +330,8 @@ def reproduce(
         dt = time.perf_counter() - t
         info = sensor.info
         log(f"{label}: {info['epochs']} epochs ({info['stop_reason']}) in {dt:.1f} s")
+        if machine is not None:
+            sensor.machine = machine.to_dict()
         sensor.save(models_dir / f"{file_stem}.pt")
         settings = {
             "model": model_name,
@@ -408,6 +428,7 @@ def reproduce(
     report = {
         "profile": asdict(prof),
         "seed": seed,
+        "machine": None if machine is None else machine.to_dict(),
         "threads": n_threads,
         "cutoff_hz": cutoff_hz,
         "tuned": dict(tuned) if tuned else None,
@@ -540,6 +561,14 @@ def render_markdown(report: Mapping[str, Any]) -> str:
         f"the same frames for every estimator), seed {report['seed']}, "
         f"{report['threads']} torch thread(s), total {report['timings']['total_s']:.0f} s.",
         "",
+    ]
+    if report.get("machine"):
+        lines += [
+            f"Machine **{report['machine']['name']}** (`--machine`): the paper's datasets and "
+            "protocol on that linkage and camera.",
+            "",
+        ]
+    lines += [
         "## Estimators",
         "",
         "| estimator | what | trained on | window [frames] |",

@@ -5,13 +5,23 @@
 
 * ``<stem>.mp4`` (OpenCV ``VideoWriter``, ``mp4v`` codec: lossy, 4:2:0 chroma, like real footage),
 * ``<stem>_truth.csv``: per frame the time, the true reactions, the crank state, the true pixel
-  positions of P0, P1, P2 and the ideal points in mm,
-* ``<stem>_meta.json``: camera (model, pose, focal length), law, mechanism, marker colours.
+  positions of P0, P1, P2 (and, behind a distorting lens, where an ideal lens would put them:
+  ``u0_undist_px`` ...) and the ideal points in mm,
+* ``<stem>_meta.json``: camera (model, pose, focal length, lens), law, mechanism, marker
+  colours, and the machine description when rendered for one.
+
+With ``machine=`` (a machine file, :mod:`vsensor_env.machine`) the video shows that machine:
+its linkage, camera (lens distortion included: frames are drawn through the lens, see
+:class:`~vsensor_env.vision.render.LensWarp`), frame rate and marker colours.
 
 ``track_video`` reads a video with OpenCV, HSV-tracks the three markers
 (:class:`~vsensor_env.tracking.MarkerTracker`), calibrates px -> mm from the known crank length,
 runs a sensor (:class:`~vsensor_env.sensors.pipeline.SensorPipeline`: a sensor file or a
 built-in name) on the measured points, and returns everything in a :class:`TrackReport`.
+
+**Lens.** With a machine whose lens distorts, the tracked centroids are undistorted
+(``cv2.undistortPoints``, back to the pixels of the same camera with an ideal lens) before the
+calibration and the px -> mm conversion: the chain then sees what the training data saw.
 
 **Calibration rule.** ``mm_per_px = crank_length_mm / mean |P1 - P0|`` over the frames of the
 first ``calibration_revolutions`` crank revolution(s) in which both markers are tracked (the end
@@ -52,6 +62,8 @@ UNCERTAINTIES = ("none", "paper", "paper_test")
 MARKERS = ("P0", "P1", "P2")
 FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")
 PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")
+#: Pixels of the ideal lens (undistorted), written when the camera's lens distorts.
+UNDIST_PX_COLUMNS = tuple(c.replace("_px", "_undist_px") for c in PX_COLUMNS)
 MM_COLUMNS = ("x1_mm", "y1_mm", "x2_mm", "y2_mm")
 
 
@@ -79,32 +91,31 @@ class RenderReport:
     wall_s: float
 
 
-def _build_env(
-    uncertainty: str,
-    width: int,
-    height: int,
-    fps: float,
-    law: MotionLaw,
-    camera_model: str,
-    focal_length_px: float | None,
-):
+def _build_env(uncertainty: str, law: MotionLaw, seconds: float, machine: Any, camera: dict):
     from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
     from vsensor_env.envs.wrappers import CameraPoseUncertainty, MotionLawFollower
     from vsensor_env.physics.motion import law_speed_bounds
     from vsensor_env.uncertainty.specs import Fixed
     from vsensor_env.uncertainty.tables import POSE_OFFSETS, TABLE5
 
-    lo, hi = law_speed_bounds(law, 0.0, 3600.0, fps)
-    env = FourBarVisionEnv(
-        control="speed",
-        width=width,
-        height=height,
-        frame_rate=fps,
-        min_crank_speed=min(0.0, lo),
-        max_crank_speed=max(4.0 * REV_PER_S, hi),
-        camera_model=camera_model,
-        focal_length_px=focal_length_px,
-    )
+    if machine is not None:
+        lo, hi = law_speed_bounds(law, 0.0, seconds, machine.frame_rate)
+        have_lo, have_hi = machine.crank_speed_range
+        if lo < have_lo or hi > have_hi:
+            raise ValueError(
+                f"{machine.source}: drive: the law runs the crank at {lo / REV_PER_S:.3g}.."
+                f"{hi / REV_PER_S:.3g} rev/s, outside the drive range {have_lo / REV_PER_S:g}.."
+                f"{have_hi / REV_PER_S:g} rev/s; allowed: a range that covers it"
+            )
+        env = FourBarVisionEnv(control="speed", machine=machine)
+    else:
+        lo, hi = law_speed_bounds(law, 0.0, 3600.0, camera["frame_rate"])
+        env = FourBarVisionEnv(
+            control="speed",
+            min_crank_speed=min(0.0, lo),
+            max_crank_speed=max(4.0 * REV_PER_S, hi),
+            **camera,
+        )
     if uncertainty == "paper":
         env = CameraPoseUncertainty(env)
     elif uncertainty == "paper_test":
@@ -118,14 +129,15 @@ def render_video(
     seconds: float,
     *,
     uncertainty: str = "none",
-    camera: str = "orthographic",
+    camera: str | None = None,
     focal_length_px: float | None = None,
-    width: int = 2240,
-    height: int = 1200,
-    fps: float = 60.0,
+    width: int | None = None,
+    height: int | None = None,
+    fps: float | None = None,
     seed: int = 0,
     law: MotionLaw | Any = None,
     marker_colors: Sequence[Any] | str | None = None,
+    machine: Any = None,
 ) -> RenderReport:
     """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
 
@@ -133,20 +145,39 @@ def render_video(
         out: the video path (``.mp4``; OpenCV picks the container from the suffix).
         seconds: duration [s]; ``round(seconds * fps)`` frames, frame k at ``t = k / fps``.
         uncertainty: ``"none"``, ``"paper"`` (Table 3 camera pose) or ``"paper_test"`` (Table 5).
-        camera: ``"orthographic"`` (the env's camera) or ``"pinhole"`` (perspective, same pose).
+        camera: ``"orthographic"`` (default: the env's camera) or ``"pinhole"`` (perspective,
+            same pose).
         focal_length_px: pinhole focal length [px]; default: a 28 deg horizontal field of view.
-        width, height: resolution [px]. fps: frame rate [Hz]; also the physics frame rate.
+        width, height: resolution [px] (default 2240 x 1200). fps: frame rate [Hz] (default
+            60); also the physics frame rate.
         seed: seeds the law (when ``law`` is None), the start angle and the pose draw.
         law: crank-speed law; default a random multi-sine (0.5 to 3 rev/s, the paper's kind).
         marker_colors: P0, P1, P2 colours: RGB triples, or names / ``#RRGGBB`` as in
             :func:`marker_rgb`; default red, green, blue.
+        machine: a machine file or :class:`~vsensor_env.machine.Machine`: its linkage, camera,
+            frame rate, drive range and marker colours (then leave the camera arguments out).
     """
     import cv2
 
-    from vsensor_env.vision.render import DEFAULT_MARKER_COLORS, FrameRenderer
+    from vsensor_env.vision.render import FrameRenderer
 
     if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty={uncertainty!r} must be one of {UNCERTAINTIES}")
+    given = {"camera": camera, "focal_length_px": focal_length_px, "width": width,
+             "height": height, "fps": fps, "marker_colors": marker_colors}  # fmt: skip
+    if machine is not None:
+        from vsensor_env.machine import as_machine
+
+        machine = as_machine(machine)
+        clash = [k for k, v in given.items() if v is not None]
+        if clash:
+            raise ValueError(
+                f"the machine {machine.source!r} sets the camera; do not also give "
+                f"{', '.join(clash)} (edit the machine file instead)"
+            )
+        fps = machine.frame_rate
+    camera = camera or "orthographic"
+    fps = 60.0 if fps is None else fps
     if camera not in CAMERA_MODELS:
         raise ValueError(f"camera={camera!r} must be one of {CAMERA_MODELS}")
     if not (math.isfinite(seconds) and seconds > 0):
@@ -163,7 +194,15 @@ def render_video(
         else as_law(law)
     )
     start = time.perf_counter()
-    env = _build_env(uncertainty, int(width), int(height), float(fps), law, camera, focal_length_px)
+    env_camera = {
+        "width": 2240 if width is None else int(width),
+        "height": 1200 if height is None else int(height),
+        "frame_rate": float(fps),
+        "camera_model": camera,
+        "focal_length_px": focal_length_px,
+        "marker_colors": None if marker_colors is None else marker_rgb(marker_colors),
+    }
+    env = _build_env(uncertainty, law, float(seconds), machine, env_camera)
     base = env.unwrapped
     mech = base.mechanism
     _, info = env.reset(seed=seed)
@@ -171,8 +210,8 @@ def render_video(
     pose = base.camera_pose
     cam = base.camera
     mm_per_px = base.mm_per_px
-    colors = DEFAULT_MARKER_COLORS if marker_colors is None else marker_rgb(marker_colors)
-    renderer = FrameRenderer(cam, mech, marker_colors=colors)
+    colors = {} if base.marker_colors is None else {"marker_colors": base.marker_colors}
+    renderer = FrameRenderer(cam, mech, **colors)
     writer = cv2.VideoWriter(
         str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (base.width, base.height)
     )
@@ -182,6 +221,8 @@ def render_video(
     bgr = np.empty((base.height, base.width, 3), np.uint8)
     header = ["frame", "time_s", *FORCE_COLUMNS, "crank_angle_rad", "crank_speed_rad_s"]
     header += [*PX_COLUMNS, "in_frame_P0", "in_frame_P1", "in_frame_P2", *MM_COLUMNS]
+    if cam.lens is not None:
+        header += list(UNDIST_PX_COLUMNS)
     try:
         with truth_csv.open("w", newline="") as fh:
             rows = csv.writer(fh)
@@ -193,7 +234,7 @@ def render_video(
                 cv2.cvtColor(renderer.render(base.joint_pixels()), cv2.COLOR_RGB2BGR, dst=bgr)
                 writer.write(bgr)
                 crank = info["crank"]
-                rows.writerow(
+                row = (
                     [k, f"{info['time']:.6f}"]
                     + [f"{v:.6f}" for v in info["reactions"]]
                     + [f"{crank['angle']:.6f}", f"{crank['speed']:.6f}"]
@@ -201,6 +242,9 @@ def render_video(
                     + [int(v) for v in info["visible"]]
                     + [_fmt(v, 4) for v in info["points"]]
                 )
+                if cam.lens is not None:  # where an ideal lens would show the markers
+                    row += [f"{v:.4f}" for v in cam.undistort_px(info["points_px"]).ravel()]
+                rows.writerow(row)
     finally:
         writer.release()
         env.close()
@@ -211,9 +255,12 @@ def render_video(
         "width": base.width,
         "height": base.height,
         "codec": "mp4v",
-        "camera_model": camera,
+        "camera_model": base.camera_model,
         "camera_pose": pose.to_dict(),
         "focal_length_px": getattr(cam, "focal_px", None),
+        "principal_px": getattr(cam, "principal_px", None),
+        "distortion": None if cam.lens is None else list(cam.lens.coefficients),
+        "machine": None if machine is None else machine.to_dict(),
         "uncertainty": uncertainty,
         "seed": seed,
         "law": law.to_dict(),
@@ -233,7 +280,7 @@ def render_video(
         float(fps),
         base.width,
         base.height,
-        camera,
+        base.camera_model,
         pose.to_dict(),
         time.perf_counter() - start,
     )
@@ -247,7 +294,7 @@ class TrackReport:
     video: Path
     fps: float
     time_s: np.ndarray
-    points_px: np.ndarray  # (n, 3, 2) tracked P0, P1, P2, NaN where lost
+    points_px: np.ndarray  # (n, 3, 2) tracked P0, P1, P2 in the image, NaN where lost
     visible: np.ndarray  # (n, 3) bool
     points_mm: np.ndarray  # (n, 4) [x1, y1, x2, y2] mm relative to P0
     forces: np.ndarray  # (n, 4) [F_xA, F_yA, F_xB, F_yB] N, NaN where no estimate
@@ -258,6 +305,9 @@ class TrackReport:
     messages: list[str] = field(default_factory=list)
     decode_track_s: float = math.nan
     total_s: float = math.nan
+    #: (n, 3, 2) the tracked centroids undistorted (pixels of an ideal lens), or None when
+    #: the camera has no lens distortion; the forces come from these.
+    undistorted_px: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -312,6 +362,7 @@ def track_video(
     hue_tol_deg: float = 25.0,
     min_chroma: float = 40.0,
     max_frames: int | None = None,
+    machine: Any = None,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -323,8 +374,13 @@ def track_video(
             :func:`~vsensor_env.sensors.registry.load_sensor`).
         crank_length_mm: the crank length [mm] that calibrates px -> mm; default the
             sensor's mechanism's.
-        marker_colors: hues of the P0, P1, P2 markers (:func:`parse_marker_colors`).
-        fps: frame rate [Hz]; default the container's.
+        marker_colors: hues of the P0, P1, P2 markers (:func:`parse_marker_colors`); default
+            the machine's, else red, green, blue.
+        fps: frame rate [Hz]; default the machine's, else the container's.
+        machine: a machine file or :class:`~vsensor_env.machine.Machine`: built-in sensors are
+            made for its mechanism, a sensor file must match it, its marker colours and frame
+            rate are the defaults, the video must have its camera's resolution, and a
+            distorting lens is undistorted (module docstring).
         calibration_revolutions: crank turns averaged by the calibration.
         hue_tol_deg, min_chroma: colour gates of the tracker; ``min_chroma`` (0..255) is
             higher than for synthetic frames because compression smears colour into the grey.
@@ -346,23 +402,54 @@ def track_video(
         raise ValueError(f"calibration_revolutions={calibration_revolutions!r} must be positive")
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
+    camera = None
+    if machine is not None:
+        from vsensor_env.machine import as_machine
+        from vsensor_env.vision.markers import rgb_hue_deg
+
+        machine = as_machine(machine)
+        camera = machine.camera()
+        if marker_colors is None:
+            marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
     hues = parse_marker_colors(marker_colors)
     cap = open_video(video)
     messages: list[str] = []
     try:
         container_fps = cap.get(cv2.CAP_PROP_FPS)
+        if fps is None and machine is not None:
+            fps = machine.frame_rate
+            if math.isfinite(container_fps) and abs(container_fps - fps) > 1e-3 * fps:
+                messages.append(
+                    f"the video's container says {container_fps:g} fps, the machine file "
+                    f"{fps:g} fps; the machine's is used (pass fps to override)"
+                )
         if fps is None:
             if not (math.isfinite(container_fps) and container_fps > 0):
                 raise ValueError(f"{str(video)!r} does not state its frame rate; pass fps")
             fps = float(container_fps)
         elif not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps={fps!r} Hz must be positive")
+        if camera is not None:
+            size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+            if size != (camera.width, camera.height) and all(size):
+                raise ValueError(
+                    f"{str(video)!r} is {size[0]} x {size[1]} px but the machine's camera "
+                    f"(camera.width, camera.height) is {camera.width} x {camera.height} px; "
+                    "the intrinsics are for that resolution"
+                )
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
         pipeline = load_sensor(
-            sensor, frame_rate=fps, source=f"{str(video)!r}", preprocess=preprocess
-        )
+            sensor, frame_rate=fps, source=f"{str(video)!r}", preprocess=preprocess,
+            mechanism=None if machine is None else machine.mechanism,
+        )  # fmt: skip
         name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
+        if machine is not None:
+            from vsensor_env.machine import sensor_machine_warning
+
+            warning = sensor_machine_warning(pipeline, machine)
+            if warning:
+                messages.append(warning)
         if pipeline.requires:
             raise ValueError(
                 f"sensor {pipeline.name!r} needs {list(pipeline.requires)} (the true crank "
@@ -407,9 +494,14 @@ def track_video(
             f"the video ended early: {n} of {expected} frames decoded "
             f"({n / fps:.2f} of {expected / fps:.2f} s); results cover the frames read"
         )
-    px = np.array(centroids)
+    image_px = np.array(centroids)
     vis = np.array(visible)
     messages += _lost_marker_messages(vis, fps)
+    # Behind a distorting lens, the chain reads the centroids an ideal lens would show.
+    undistorted = None
+    if camera is not None and camera.lens is not None:
+        undistorted = camera.undistort_px(image_px)
+    px = image_px if undistorted is None else undistorted
 
     # px -> mm from the crank length over the first revolution(s).
     cal_idx, turned = revolution_window(px[:, 0], px[:, 1], calibration_revolutions)
@@ -440,7 +532,7 @@ def track_video(
         video=Path(video),
         fps=float(fps),
         time_s=np.arange(n) / fps,
-        points_px=px,
+        points_px=image_px,
         visible=vis,
         points_mm=points_mm,
         forces=forces,
@@ -451,6 +543,7 @@ def track_video(
         messages=messages,
         decode_track_s=decode_track_s,
         total_s=time.perf_counter() - start,
+        undistorted_px=undistorted,
     )
 
 
@@ -475,14 +568,17 @@ def _lost_marker_messages(vis: np.ndarray, fps: float) -> list[str]:
 
 
 def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
-    """``frame, time_s, F_xA_N..F_yB_N, visible_P0..P2, u0_px..v2_px, x1_mm..y2_mm``."""
+    """``frame, time_s, F_xA_N..F_yB_N, visible_P0..P2, u0_px..v2_px, x1_mm..y2_mm`` (and
+    ``u0_undist_px..v2_undist_px`` after them when the centroids were undistorted)."""
     path = Path(path)
+    und = report.undistorted_px
     with path.open("w", newline="") as fh:
         rows = csv.writer(fh)
         rows.writerow(
             ["frame", "time_s", *FORCE_COLUMNS]
             + [f"visible_{m}" for m in MARKERS]
             + [*PX_COLUMNS, *MM_COLUMNS]
+            + ([] if und is None else list(UNDIST_PX_COLUMNS))
         )
         for k in range(report.n_frames):
             rows.writerow(
@@ -491,6 +587,7 @@ def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
                 + [int(v) for v in report.visible[k]]
                 + [_fmt(v, 4) for v in report.points_px[k].ravel()]
                 + [_fmt(v, 4) for v in report.points_mm[k]]
+                + ([] if und is None else [_fmt(v, 4) for v in und[k].ravel()])
             )
     return path
 

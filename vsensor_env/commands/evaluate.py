@@ -6,6 +6,7 @@ The sensor is a sensor file (``vsensor train`` writes them) or a built-in name
 
     vsensor evaluate --sensor runs/gru-w30-cal.pt --data ds3.npz --out runs/eval
     vsensor evaluate --sensor multibody-cal --data ds3.npz
+    vsensor evaluate --sensor kalman --data mine_d3.npz --machine machine.toml
 
 ``--model`` and ``--estimator`` are the first release's names for ``--sensor``. A bare zoo
 regressor checkpoint is not a sensor (it does not record its preprocessing): pass
@@ -15,7 +16,10 @@ regressor checkpoint is not a sensor (it does not record its preprocessing): pas
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -40,6 +44,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", default=None, help="folder for metrics.md and metrics.json (default: print only)"
     )
+    add_machine_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         metrics_table,
         write_metrics,
     )
+    from vsensor_env.machine import check_machine_matches, sensor_machine_warning
     from vsensor_env.sensors.registry import load_sensor
 
     if args.threads < 1:
@@ -61,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {args.out!r} is a file; give a folder for metrics.md/.json")
     path = Path(args.data)
     data = datasets.load(path)
+    machine = machine_from_args(args)
+    if machine is not None:
+        check_machine_matches(machine, data, path.name)
     spec = args.sensor or args.model or args.estimator
     sensor = load_sensor(
         spec,
@@ -69,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
         frame_rate=datasets.dataset_frame_rate(data),
         source=path.name,
     )
+    warning = sensor_machine_warning(sensor, machine)
+    if warning:
+        print(f"vsensor evaluate: warning: {warning}", file=sys.stderr)
     pred = sensor.predict_dataset(data)
     ref = data["reactions"]
     mask = common_finite_mask(pred)

@@ -5,6 +5,7 @@ Examples::
     vsensor generate --dataset 2 --out data/d2.npz            # 3000 s, Table 3, ~10 s
     vsensor generate --dataset 3 --out data/d3.npz --seed 1   # 15 s steps law, Table 5
     vsensor generate --dataset 2 --out d2_px.npz --mode pixels --seconds 60 --workers 2
+    vsensor generate --dataset 2 --machine machine.toml --out mine_d2.npz   # your machine
 
 See :mod:`vsensor_env.datasets` for the contents and the file format.
 """
@@ -14,6 +15,8 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -57,28 +60,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")  # fmt: skip
+    add_machine_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env import datasets
+    from vsensor_env.machine import dataset_arguments
 
     out: Path = args.out
     if out.exists() and not args.force:
         raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed} must be a non-negative integer")
+    machine = machine_from_args(args)
+    extra = {}
+    if machine is not None:
+        extra = dataset_arguments(machine, args.dataset, seed=args.seed, seconds=args.seconds)
     start = time.perf_counter()
     data = datasets.generate(
         args.dataset, seed=args.seed, seconds=args.seconds, episode_seconds=args.episode_seconds,
-        mode=args.mode, workers=args.workers, progress=not args.no_progress,
+        mode=args.mode, workers=args.workers, progress=not args.no_progress, **extra,
     )  # fmt: skip
+    if machine is not None:
+        data["metadata"]["machine"] = machine.to_dict()
     generated = time.perf_counter() - start
     datasets.save(out, data)
     meta = data["metadata"]
     size_mb = out.stat().st_size / 1e6
     print(
         f"wrote {out}: dataset {meta['dataset']}, {meta['frames']} frames, "
-        f"{meta['episodes']} episode(s), mode {args.mode}, seed {args.seed}; "
+        f"{meta['episodes']} episode(s), mode {args.mode}, seed {args.seed}"
+        + (f", machine {machine.name!r}" if machine is not None else "")
+        + "; "
         f"generated in {generated:.1f} s, {size_mb:.1f} MB"
     )
     return 0

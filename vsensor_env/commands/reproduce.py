@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -50,6 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--cutoff-hz", type=float, default=None, help="multibody sensor low-pass cutoff [Hz]"
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    add_machine_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -67,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         time_budget_s=args.time_budget,
         cutoff_hz=DEFAULT_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz,
         plots=not args.no_plots,
+        machine=machine_from_args(args),
     )
     f = report["findings"]
     print(f"report: {args.out}/report.md")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -15,7 +17,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "the crank length (mean |P1 - P0| over the first revolution), run the SENSOR (a "
             "sensor file or a built-in name: vsensor sensors) and write the forces CSV (time, "
             "F_xA..F_yB [N], tracking flags, px, mm). "
-            "A video that ends early or a lost marker gives partial results and a warning."
+            "A video that ends early or a lost marker gives partial results and a warning. "
+            "With --machine, built-in sensors are made for its mechanism, and a distorting "
+            "lens is undistorted (cv2.undistortPoints) before the measurement chain."
         ),
     )
     p.add_argument("video", help="video file")
@@ -36,11 +40,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--marker-colors",
-        default="red,green,blue",
-        help="P0,P1,P2 colours: names, hues [deg] or #RRGGBB (default red,green,blue)",
+        default=None,
+        help="P0,P1,P2 colours: names, hues [deg] or #RRGGBB (default: the machine's, else "
+        "red,green,blue)",
     )
     p.add_argument("--plot", default=None, help="PNG of the forces over time")
-    p.add_argument("--fps", type=float, default=None, help="frame rate [Hz]; default: the file's")
+    p.add_argument(
+        "--fps", type=float, default=None,
+        help="frame rate [Hz]; default: the machine's, else the file's",
+    )  # fmt: skip
     p.add_argument("--truth", default=None, help="ground-truth CSV (vsensor render) to compare")
     p.add_argument(
         "--calibration-revolutions", type=float, default=1.0, help="crank turns averaged"
@@ -48,6 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    add_machine_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.out, force=args.force)  # before the work, not after it
     if args.plot:
         check_output(args.plot, force=args.force)
+    machine = machine_from_args(args)
     report = track_video(
         args.video,
         args.sensor or args.model,
@@ -76,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         hue_tol_deg=args.hue_tol_deg,
         min_chroma=args.min_chroma,
         max_frames=args.max_frames,
+        machine=machine,
     )
     write_forces_csv(report, args.out)
     for message in report.messages:
@@ -84,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{report.video}: {n} frames at {report.fps:g} fps, {report.mm_per_px:.4f} mm/px "
         f"(from {report.calibration_frames} frames), sensor {report.sensor}"
+        + (f", machine {machine.name!r}" if machine is not None else "")
+        + (", centroids undistorted" if report.undistorted_px is not None else "")
     )
     print(
         f"decode + track {n / report.decode_track_s:.0f} frames/s, "
@@ -92,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.truth:
         truth = read_csv_columns(args.truth)
         m = min(n, truth["time_s"].shape[0])
+        _print_centroid_errors(report, truth, m)
         true = np.stack([truth[c][:m] for c in FORCE_COLUMNS], axis=1)
         err = report.forces[:m] - true
         ok = np.isfinite(err).all(axis=1)
@@ -110,3 +124,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"plot: {args.plot}")
     # Partial results are results; only a run with no estimate at all is a failure.
     return 0 if np.isfinite(report.forces).any() else 1
+
+
+def _print_centroid_errors(report, truth: dict, m: int) -> None:
+    """RMS of the tracked centroids against the render's truth [px] (and of the undistorted
+    ones against where an ideal lens puts the markers, when both are there)."""
+    import numpy as np
+
+    from vsensor_env.apps.video import PX_COLUMNS, UNDIST_PX_COLUMNS
+
+    pairs = [("tracked", report.points_px, PX_COLUMNS)]
+    if report.undistorted_px is not None and UNDIST_PX_COLUMNS[0] in truth:
+        pairs.append(("undistorted", report.undistorted_px, UNDIST_PX_COLUMNS))
+    for label, measured, columns in pairs:
+        true = np.stack([truth[c][:m] for c in columns], axis=1).reshape(-1, 3, 2)
+        err = (measured[:m] - true)[np.isfinite(measured[:m]).all(axis=2)]
+        if err.size:
+            rms = float(np.sqrt(np.mean(err**2)))
+            print(
+                f"{label} centroids vs truth: {rms:.4f} px RMS per coordinate ({len(err)} markers)"
+            )

@@ -13,6 +13,12 @@ name=value`` and the explicit training flags. Examples::
     vsensor train --data ds2.npz --model gru --window 30 --preprocess self-calibrate \
         --set n_neurons=64 --max-epochs 200 --out gru-w30-cal.pt
     vsensor train --data ds2.npz --params runs/best.json --out tuned.pt
+    vsensor train --data mine_d2.npz --machine machine.toml --preprocess self-calibrate \
+        --model gru --window 30 --out sensor.pt     # a sensor for your machine
+
+With ``--machine`` the dataset must have been generated for that machine (``vsensor generate
+--machine``), and the sensor file records the machine description; a dataset generated with
+``--machine`` passes its machine on to the sensor by itself.
 
 The last ``--val-fraction`` of the windows (the latest frames) is the validation set for
 early stopping; ``--test-fraction`` holds out a further tail of episodes, reported at the end.
@@ -25,6 +31,8 @@ import json
 import time
 from pathlib import Path
 from typing import Any
+
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -66,6 +74,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_machine_argument(p)
 
 
 def _parse_value(text: str) -> Any:
@@ -147,6 +156,11 @@ def _train_on_windows(args: argparse.Namespace, model: Any, windows: tuple, wind
     from vsensor_env.sensors.registry import sensor_from_regressor
 
     X, y = windows
+    if getattr(args, "machine", None) is not None:
+        raise ValueError(
+            f"{args.data!r} holds ready windows, which record no mechanism or camera; for "
+            "--machine train on a dataset from vsensor generate --machine"
+        )
     if args.preprocess != "none":
         raise ValueError(
             f"--preprocess {args.preprocess} needs per-frame data (a dataset from vsensor "
@@ -194,6 +208,11 @@ def _train_on_dataset(args: argparse.Namespace, model: Any, window: int):
     from vsensor_env.sensors.training import train_sensor
 
     data = datasets.load(args.data)
+    machine = machine_from_args(args)
+    if machine is not None:
+        from vsensor_env.machine import check_machine_matches
+
+        check_machine_matches(machine, data, repr(str(args.data)))
     mech, fps = datasets.dataset_mechanism(data), datasets.dataset_frame_rate(data)
     n_eps = int(data["episode"][-1]) + 1
     n_test = int(round(n_eps * args.test_fraction))
@@ -206,6 +225,10 @@ def _train_on_dataset(args: argparse.Namespace, model: Any, window: int):
         model, preprocess=args.preprocess, mechanism=mech, frame_rate=fps, window=window,
         name=Path(args.out).stem,
     )  # fmt: skip
+    # The sensor records the machine it is for: the one given, else the dataset's.
+    recorded = machine.to_dict() if machine is not None else data["metadata"].get("machine")
+    if recorded is not None:
+        sensor.machine = recorded
     print(
         f"training {model!r} (window {window}, preprocess {args.preprocess}) on "
         f"{int(train_sel.sum())} frames of {args.data}"
