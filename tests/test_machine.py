@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import cv2
 import gymnasium as gym
@@ -209,7 +208,8 @@ def test_datasets_and_sensors_record_and_check_the_machine(tmp_path, capsys):
     other = tmp_path / "d_default.npz"
     assert main([*base, "--out", str(other)]) == 0
     capsys.readouterr()
-    rc = main([*train[:2], str(other), *train[3:-1], str(tmp_path / "x.pt"), "--machine", str(path)])
+    refused = [*train[:2], str(other), *train[3:-1], str(tmp_path / "x.pt")]
+    rc = main([*refused, "--machine", str(path)])
     assert rc == 2 and "generate it with --machine" in capsys.readouterr().err
     rc = main(["evaluate", "--sensor", "kalman", "--data", str(other), "--machine", str(path)])
     assert rc == 2 and "generate it with --machine" in capsys.readouterr().err
@@ -220,3 +220,20 @@ def test_datasets_and_sensors_record_and_check_the_machine(tmp_path, capsys):
     )
     assert main([*base, "--machine", str(slow), "--out", str(tmp_path / "no.npz")]) == 2
     assert "drive: Dataset 1's law" in capsys.readouterr().err
+
+
+def test_reproduce_runs_the_paper_protocol_on_the_machine(tmp_path, capsys):
+    from vsensor_env import datasets
+    from vsensor_env.sensors import SensorPipeline
+
+    path = write_machine(Machine.from_dict(PRESS), tmp_path / "press.toml")
+    out = tmp_path / "rep"
+    args = ["reproduce", "--smoke", "--out", str(out), "--time-budget", "1e-6", "--no-plots"]
+    assert main([*args, "--machine", str(path)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["machine"]["name"] == "press"
+    assert "Machine **press**" in (out / "report.md").read_text()
+    test = datasets.load(out / "datasets" / "dataset3.npz")
+    assert datasets.dataset_frame_rate(test) == 30.0
+    assert test["metadata"]["machine"] == Machine.from_dict(PRESS).to_dict()
+    assert SensorPipeline.load(out / "models" / "model2.pt").machine["name"] == "press"
