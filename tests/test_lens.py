@@ -136,3 +136,20 @@ def test_checkerboard_calibration_recovers_the_lens():
     assert np.allclose(result.principal_px, np.array(cam.principal_px) - 0.5, atol=3.0)
     with pytest.raises(ValueError, match="at least 5 views"):
         calibrate([np.full((540, 960), 36, np.uint8)] * 5, board)
+
+
+def test_env_pixels_mode_tracks_through_the_lens_like_points_mode():
+    kw = dict(camera_model="pinhole", width=960, height=540, focal_length_px=1200.0,
+              camera_pose=POSE.to_dict(), mechanism=MECH, frame_rate=30.0)  # fmt: skip
+    kw["distortion"] = LENS
+    points, pixels = FourBarVisionEnv(**kw), FourBarVisionEnv(**kw, obs_mode="pixels")
+    op, _ = points.reset(seed=4)
+    _, ix = pixels.reset(seed=4)
+    for _ in range(8):
+        op, _, _, _, ip = points.step(np.array([0.2], np.float32))
+        frame, _, _, _, ix = pixels.step(np.array([0.2], np.float32))
+    assert frame.shape == (540, 960, 3) and ix["visible"].all()
+    # Tracked in the distorted frame, undistorted, converted: the analytic points to 0.05 mm
+    # (about 0.04 px at 1.33 mm/px).
+    np.testing.assert_allclose(ix["points"], op, atol=0.05)
+    assert np.abs(ix["measured_px"] - ip["points_px"]).max() < 0.1
