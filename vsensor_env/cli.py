@@ -23,6 +23,9 @@ COMMANDS: dict[str, str] = {
     "track": "vsensor_env.commands.track",
     "sensors": "vsensor_env.commands.sensors",
     "benchmark": "vsensor_env.commands.benchmark",
+    "init": "vsensor_env.commands.init",
+    "check": "vsensor_env.commands.check",
+    "calibrate-camera": "vsensor_env.commands.calibrate_camera",
 }
 
 

@@ -115,10 +115,21 @@ class Scenario:
     mode: str = "points"
     crank_angle: float = 0.0
     dataset: int = 0
+    mechanism: dict[str, Any] | None = None
 
     @property
     def frame_rate(self) -> float:
         return float(self.env_kwargs.get("frame_rate", 60.0))
+
+    def on_machine(self, machine: Any) -> Scenario:
+        """The same condition on a machine's linkage and camera (:mod:`vsensor_env.machine`):
+        its env settings first, the scenario's own changes (frame rate, camera model, pixels
+        mode options) on top."""
+        kwargs = machine.env_kwargs()
+        mech = kwargs.pop("mechanism")
+        from dataclasses import replace
+
+        return replace(self, env_kwargs={**kwargs, **self.env_kwargs}, mechanism=mech)
 
     def description(self) -> dict[str, Any]:
         """Everything that defines the scenario, as JSON (the cache key, and what the
@@ -135,6 +146,7 @@ class Scenario:
             "mode": self.mode,
             "crank_angle": self.crank_angle,
             "dataset": self.dataset,
+            "mechanism": self.mechanism,
         }
         return json.loads(json.dumps(desc))
 
@@ -149,7 +161,7 @@ class Scenario:
             )
         keys = ("name", "title", "law", "seconds", "seed", "uncertainty", "env_kwargs", "mode",
                 "crank_angle", "dataset")  # fmt: skip
-        return cls(**{k: desc[k] for k in keys})
+        return cls(**{k: desc[k] for k in keys}, mechanism=desc.get("mechanism"))
 
     def generate(self) -> dict[str, Any]:
         """The scenario's dataset (the same arrays every time: a test checks it)."""
@@ -158,6 +170,7 @@ class Scenario:
         return simulate_dataset(
             law_from_dict(self.law),
             seconds=self.seconds,
+            mechanism=self.mechanism,
             uncertainty=self.uncertainty,
             env_kwargs=self.env_kwargs,
             seed=self.seed,
@@ -290,8 +303,13 @@ class _Entry:
     causal: bool
 
 
-def _resolve(specs: Sequence[Any], mechanism: FourBarMechanism) -> list[_Entry]:
-    """Rows for the requested sensors and the reference ones, checked before any work."""
+def _resolve(
+    specs: Sequence[Any],
+    mechanism: FourBarMechanism,
+    log: Callable[[str], None] = lambda msg: None,
+) -> list[_Entry]:
+    """Rows for the requested sensors and the reference ones, checked before any work (a
+    reference file made for another linkage is left out, with a note)."""
     from vsensor_env.sensors.pipeline import SensorPipeline
     from vsensor_env.sensors.registry import available_sensors, load_sensor, make_sensor
 
@@ -309,7 +327,13 @@ def _resolve(specs: Sequence[Any], mechanism: FourBarMechanism) -> list[_Entry]:
 
             label, rate = spec, None
         else:
-            sample = load_sensor(spec, mechanism=mechanism, source="the benchmark's linkage")
+            try:
+                sample = load_sensor(spec, mechanism=mechanism, source="the benchmark's linkage")
+            except ValueError as exc:
+                if not reference:
+                    raise
+                log(f"reference {spec} left out: {exc}")
+                continue
 
             def build(fps: float, sensor: SensorPipeline = sample) -> Any:
                 return sensor
@@ -443,12 +467,15 @@ def run_benchmark(
     threads: int = 1,
     command: str | None = None,
     log: Callable[[str], None] | None = None,
+    machine: Any = None,
 ) -> dict[str, Any]:
     """Score ``sensors`` (built-in names, sensor files or :class:`SensorPipeline` objects) and
     the reference rows on a suite; write the leaderboard into ``out_dir`` (module docstring).
 
     Returns the leaderboard dict (also ``leaderboard.json``). Everything is checked before any
     work: sensor names and files (made for the suite's linkage), suite and scenario names.
+    ``machine`` (a :class:`~vsensor_env.machine.Machine`) runs every scenario on that machine's
+    linkage and camera, and builds the physics sensors for its mechanism.
     """
     t_start = time.perf_counter()
     say = log or (lambda msg: None)
@@ -457,8 +484,10 @@ def run_benchmark(
     if isinstance(threads, bool) or int(threads) != threads or threads < 1:
         raise ValueError(f"threads={threads!r} must be a positive integer")
     chosen = suite_scenarios(suite, scenarios)
-    mechanism = FourBarMechanism()
-    entries = _resolve(list(sensors), mechanism)
+    mechanism = FourBarMechanism() if machine is None else machine.mechanism
+    if machine is not None:
+        chosen = [sc.on_machine(machine) for sc in chosen]
+    entries = _resolve(list(sensors), mechanism, say)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file; give a folder for the leaderboard")

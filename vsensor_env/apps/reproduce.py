@@ -162,10 +162,13 @@ def load_or_generate(
     seconds: float | None,
     workers: int,
     log: Callable[[str], None],
+    machine: Any = None,
 ) -> dict[str, Any]:
     """Dataset ``dataset`` from the cache ``out_dir/datasets``, generating it when missing.
 
-    A cached file is reused only when its recorded request (dataset, seed, seconds) matches.
+    A cached file is reused only when its recorded request (dataset, seed, seconds, machine)
+    matches. ``machine`` (a :class:`~vsensor_env.machine.Machine`) generates it for that
+    machine instead of the default linkage and camera.
     """
     from vsensor_env import datasets as ds
 
@@ -174,13 +177,22 @@ def load_or_generate(
     path = cache / f"dataset{dataset}.npz"
     key_path = cache / f"dataset{dataset}.request.json"
     request = {"dataset": dataset, "seed": seed, "seconds": seconds}
+    extra: dict[str, Any] = {}
+    if machine is not None:
+        from vsensor_env.machine import dataset_arguments
+
+        request["machine"] = machine.to_dict()
+        extra = dataset_arguments(machine, dataset, seed=seed, seconds=seconds)
     if path.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == request:
         log(f"Dataset {dataset}: cached {path}")
         return ds.load(path)
     log(f"Dataset {dataset}: generating ({seconds or 'default'} s, seed {seed})")
     data = ds.generate(
-        dataset, seed=seed, seconds=seconds, mode="points", workers=workers, progress=False
-    )
+        dataset, seed=seed, seconds=seconds, mode="points", workers=workers, progress=False,
+        **extra,
+    )  # fmt: skip
+    if machine is not None:
+        data["metadata"]["machine"] = machine.to_dict()
     ds.save(path, data)
     key_path.write_text(json.dumps(request))
     return data
@@ -209,6 +221,7 @@ def _train_job(job: Mapping[str, Any]) -> dict[str, Any]:
     train_sensor(
         sensor, data, time_budget_s=job["time_budget_s"], source=f"Dataset {job['dataset']}"
     )
+    sensor.machine = job.get("machine")
     sensor.save(Path(job["models"]) / job["file"])
     return dict(sensor.info)
 
@@ -311,11 +324,15 @@ def reproduce(
     cutoff_hz: float = DEFAULT_CUTOFF_HZ,
     plots: bool = True,
     jobs: int = 1,
+    machine: Any = None,
 ) -> dict[str, Any]:
     """Run the whole reproduction into ``out_dir``; returns the report dict (also saved).
 
     ``jobs`` learned sensors train at once, each in its own process with ``threads`` torch
-    threads (the 2-core default machine: ``jobs=2``)."""
+    threads (the 2-core default machine: ``jobs=2``). ``machine`` (a
+    :class:`~vsensor_env.machine.Machine`) runs the paper's protocol on that machine's linkage
+    and camera; the paper's numbers are then only loosely comparable.
+    """
     t0 = time.perf_counter()
     prof = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
@@ -358,6 +375,7 @@ def reproduce(
             seconds=prof.train_seconds if k < 3 else prof.test_seconds,
             workers=prof.workers,
             log=log,
+            machine=machine,
         )
         for k in (1, 2, 3)
     }
@@ -402,7 +420,8 @@ def reproduce(
         )  # fmt: skip
     common = {"patience": prof.patience, "seed": seed, "threads": n_threads,
               "time_budget_s": prof.time_budget_s, "cache": str(cache),
-              "models": str(models_dir)}  # fmt: skip
+              "models": str(models_dir),
+              "machine": None if machine is None else machine.to_dict()}  # fmt: skip
     n_jobs = min(jobs, len(train_jobs))
     log(f"training {len(train_jobs)} sensors in {n_jobs} process(es)")
     t = time.perf_counter()
@@ -466,10 +485,11 @@ def reproduce(
         figures = _figures(out, data, estimators, mask, results)
     trained = [out / e.settings["sensor_file"] for e in estimators if "sensor_file" in e.settings]
     suite = "smoke" if prof.name == "smoke" else "quick"
-    leaderboard = _leaderboard(out, trained, suite, plots, log)
+    leaderboard = _leaderboard(out, trained, suite, plots, log, machine)
     report = {
         "profile": asdict(prof),
         "seed": seed,
+        "machine": None if machine is None else machine.to_dict(),
         "threads": n_threads,
         "cutoff_hz": cutoff_hz,
         "tuned": dict(tuned) if tuned else None,
@@ -509,13 +529,16 @@ def reproduce(
     return report
 
 
-def _leaderboard(out: Path, files: list[Path], suite: str, plots: bool, log) -> dict[str, Any]:
-    """The trained sensors and multibody-cal on a scenario suite (``out/benchmark``)."""
+def _leaderboard(
+    out: Path, files: list[Path], suite: str, plots: bool, log, machine: Any = None
+) -> dict[str, Any]:
+    """The trained sensors and multibody-cal on a scenario suite (``out/benchmark``), on the
+    machine's linkage and camera when there is one."""
     from vsensor_env.apps.benchmark import leaderboard_table, run_benchmark
 
     sensors = [str(f) for f in files] + ["multibody-cal"]
     board = run_benchmark(sensors, out / "benchmark", suite=suite, repeats=1, plots=plots,
-                          log=lambda msg: log(f"benchmark: {msg}"))  # fmt: skip
+                          log=lambda msg: log(f"benchmark: {msg}"), machine=machine)  # fmt: skip
     summary = {k: v["mean_worst_nrmse_pct"] for k, v in board["summary"].items()}
     return {"suite": suite, "file": "benchmark/leaderboard.md", "mean_worst_nrmse_pct": summary,
             "table": leaderboard_table(board)}  # fmt: skip
@@ -615,6 +638,14 @@ def render_markdown(report: Mapping[str, Any]) -> str:
         f"the same frames for every estimator), seed {report['seed']}, "
         f"{report['threads']} torch thread(s), total {report['timings']['total_s']:.0f} s.",
         "",
+    ]
+    if report.get("machine"):
+        lines += [
+            f"Machine **{report['machine']['name']}** (`--machine`): the paper's datasets and "
+            "protocol on that linkage and camera.",
+            "",
+        ]
+    lines += [
         "## Estimators",
         "",
         "| estimator | what | trained on | window [frames] |",

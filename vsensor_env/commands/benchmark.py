@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import shlex
 
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -51,6 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--force", action="store_true", help="overwrite an existing leaderboard in --out"
     )
+    add_machine_argument(p)
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -62,6 +65,8 @@ def command_line(args: argparse.Namespace) -> str:
     for s in args.scenario or ():
         parts += ["--scenario", s]
     parts += ["--out", args.out]
+    if getattr(args, "machine", None):
+        parts += ["--machine", args.machine]
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -88,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         command=command_line(args),
         log=lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True),
+        machine=machine_from_args(args),
     )
     from vsensor_env.apps.benchmark import leaderboard_table
 

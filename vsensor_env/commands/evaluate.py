@@ -6,6 +6,7 @@ The sensor is a sensor file (``vsensor train`` writes them) or a built-in name
 
     vsensor evaluate --sensor runs/gru-w30-cal.pt --data ds3.npz --out runs/eval
     vsensor evaluate --sensor multibody-cal --data ds3.npz
+    vsensor evaluate --sensor kalman --data mine_d3.npz --machine machine.toml
 
 For a sensor that reports a standard deviation (``kalman``, ``kalman-smoother``), the
 calibration of that std is added per force (coverage of the 1- and 2-sigma intervals, their
@@ -20,7 +21,10 @@ regressor checkpoint is not a sensor (it does not record its preprocessing): pas
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -45,6 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", default=None, help="folder for metrics.md and metrics.json (default: print only)"
     )
+    add_machine_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         reliability_curve,
         write_metrics,
     )
+    from vsensor_env.machine import check_machine_matches, sensor_machine_warning
     from vsensor_env.sensors.registry import load_sensor
 
     if args.threads < 1:
@@ -70,6 +76,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {args.out!r} is a file; give a folder for metrics.md/.json")
     path = Path(args.data)
     data = datasets.load(path)
+    machine = machine_from_args(args)
+    if machine is not None:
+        check_machine_matches(machine, data, path.name)
     spec = args.sensor or args.model or args.estimator
     sensor = load_sensor(
         spec,
@@ -78,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
         frame_rate=datasets.dataset_frame_rate(data),
         source=path.name,
     )
+    warning = sensor_machine_warning(sensor, machine)
+    if warning:
+        print(f"vsensor evaluate: warning: {warning}", file=sys.stderr)
     has_std = bool(getattr(sensor.estimator, "supports_std", False))
     if has_std:
         pred, std = sensor.predict_dataset(data, return_std=True)

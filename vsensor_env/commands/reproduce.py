@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -57,6 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="learned sensors trained at once, one process each (default: 2, or 1 on one core)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    add_machine_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         cutoff_hz=DEFAULT_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz,
         plots=not args.no_plots,
         jobs=args.jobs if args.jobs is not None else min(2, os.cpu_count() or 1),
+        machine=machine_from_args(args),
     )
     f = report["findings"]
     print(f"report: {args.out}/report.md")
