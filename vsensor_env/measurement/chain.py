@@ -24,6 +24,7 @@ the same numbers for both; that is what lets the env stay fast without a second 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -112,7 +113,8 @@ def measure(
 
 def stack_px(px: tuple[Any, ...]) -> np.ndarray:
     """Six pixel components of shape S -> one array of shape ``S + (3, 2)`` (P0, P1, P2)."""
-    return np.stack([np.stack(px[0:2], -1), np.stack(px[2:4], -1), np.stack(px[4:6], -1)], -2)
+    out = np.stack(px, -1)  # (u0, v0, u1, v1, u2, v2) are rows P0..P2, columns u, v
+    return out.reshape(out.shape[:-1] + (3, 2))
 
 
 def unstack_px(px: Any) -> tuple[np.ndarray, ...]:
@@ -178,10 +180,18 @@ def calibrate_mm_per_px(
     length = mechanism.crank_length if assumed_crank_length_m is None else assumed_crank_length_m
     if not (np.isfinite(length) and length > 0):
         raise ValueError(f"assumed_crank_length_m={length!r} must be positive and finite")
-    angles = np.linspace(0.0, 2.0 * np.pi, CALIBRATION_SAMPLES, endpoint=False)
-    p1 = kinematics(mechanism, angles).p1
+    p1 = _calibration_revolution(mechanism)
     u1, v1 = projection(p1[:, 0], p1[:, 1])
     return scale_from_revolution(projection(0.0, 0.0), np.stack([u1, v1], -1), 1000.0 * length)
+
+
+@lru_cache(maxsize=16)
+def _calibration_revolution(mechanism: FourBarMechanism) -> np.ndarray:
+    """P1 [m] at the calibration angles, read-only (every camera pose of an env reuses it)."""
+    angles = np.linspace(0.0, 2.0 * np.pi, CALIBRATION_SAMPLES, endpoint=False)
+    p1 = kinematics(mechanism, angles).p1
+    p1.flags.writeable = False
+    return p1
 
 
 def revolution_window(p0_px: Any, p1_px: Any, revolutions: float = 1.0) -> tuple[np.ndarray, float]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -74,6 +75,13 @@ def _check_seed(seed: Any) -> int:
 
 
 # --------------------------------------------------------------------------- frame check
+@lru_cache(maxsize=16)
+def _swept_cached(mechanism: FourBarMechanism, samples: int) -> np.ndarray:
+    pts = swept_marker_points_mm(mechanism, samples)
+    pts.flags.writeable = False
+    return pts
+
+
 def swept_marker_points_mm(
     mechanism: FourBarMechanism, samples: int = FRAME_CHECK_SAMPLES
 ) -> np.ndarray:
@@ -139,7 +147,7 @@ class CameraPoseSource:
         self._camera = camera
         self.base_pose: CameraPose = camera.pose
         self._mechanism = mechanism
-        self._swept = swept_marker_points_mm(mechanism)
+        self._swept = _swept_cached(mechanism, FRAME_CHECK_SAMPLES)  # one per mechanism
 
     def seed(self, seed: int | None) -> None:
         if seed is not None or self.rng is None:

@@ -29,7 +29,7 @@ Conventions (used by :mod:`vsensor_env.render` and :mod:`vsensor_env.tracking` t
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
@@ -73,7 +73,7 @@ class CameraPose:
 
     def to_dict(self) -> dict[str, float]:
         """``{"Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt"}`` in mm and degrees."""
-        return asdict(self)
+        return {key: getattr(self, key) for key in _POSE_KEYS}  # asdict() deep-copies: slow
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CameraPose:
@@ -139,7 +139,10 @@ def camera_basis(pose: CameraPose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             f"({pose.Xt}, {pose.Yt}, {pose.Zt}) mm: the viewing direction is undefined"
         )
     forward = delta / dist
-    right = np.cross(forward, (0.0, 0.0, 1.0))
+    # Cross products written out (np.cross costs ~20 us a call; the vector env resets cameras
+    # by the thousand): right = forward x Z, up = right x forward.
+    fx, fy, fz = (float(v) for v in forward)
+    right = np.array([fy, -fx, 0.0])
     norm = float(np.linalg.norm(right))
     if norm < 1e-9:
         raise ValueError(
@@ -147,7 +150,8 @@ def camera_basis(pose: CameraPose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             "its right vector forward x Z is undefined; tilt the camera off vertical"
         )
     right /= norm
-    up = np.cross(right, forward)
+    rx, ry, rz = (float(v) for v in right)
+    up = np.array([ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx])
     # Camera turned counter-clockwise (seen from behind) by roll: right tilts towards up.
     th = math.radians(pose.roll)
     c, s = math.cos(th), math.sin(th)
