@@ -5,6 +5,7 @@ Examples::
     vsensor generate --dataset 2 --out data/d2.npz            # 3000 s, Table 3, ~10 s
     vsensor generate --dataset 3 --out data/d3.npz --seed 1   # 15 s steps law, Table 5
     vsensor generate --dataset 2 --out d2_px.npz --mode pixels --seconds 60 --workers 2
+    vsensor generate --dataset 2 --out data/d2.npz --physics analytic   # closed form, ~1 s
 
 See :mod:`vsensor_env.datasets` for the contents and the file format.
 """
@@ -55,6 +56,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="points",
         help="points: analytic projection (fast); pixels: render + HSV tracking",
     )
+    p.add_argument(
+        "--physics",
+        choices=("pymunk", "analytic"),
+        default=None,
+        help="physics backend (default the env's: pymunk; analytic: closed form, ~10x faster)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")  # fmt: skip
 
@@ -71,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     data = datasets.generate(
         args.dataset, seed=args.seed, seconds=args.seconds, episode_seconds=args.episode_seconds,
         mode=args.mode, workers=args.workers, progress=not args.no_progress,
+        physics=args.physics,
     )  # fmt: skip
     generated = time.perf_counter() - start
     datasets.save(out, data)

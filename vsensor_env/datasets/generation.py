@@ -10,6 +10,12 @@ calls, uncertainty draws and measurement chain, batched over the frames. Any env
 ``mode="pixels"`` renders every frame and runs the HSV tracker (about 1-2 ms per 2240 x 1200
 frame); the images are not stored.
 
+**Physics.** ``physics="pymunk"`` (the env's default) or ``"analytic"`` (the same as
+``env_kwargs={"physics": ...}``). With the analytic backend the episode's ``step_many`` computes
+the physics of all its frames in one closed-form pass (the commands are known in advance), and
+Dataset 2 takes about a second on one core instead of about ten; its reactions agree with
+pymunk's within 0.01 % RMS of each component's half peak-to-peak (``vsensor bench datasets``).
+
 **Episodes.** Episode ``e`` covers law time ``t0_e = e * episode_seconds``; its crank angle
 starts where one continuous run of the law would be (the commanded speed ramps integrated as
 the kinematic crank moves, :func:`~vsensor_env.physics.simulation.speed_ramp_angles`), so
@@ -169,6 +175,7 @@ def simulate_dataset(
     uncertainty: Mapping[str, Any] | None = None,
     mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    physics: str | None = None,
     seed: int = 0,
     mode: str = "points",
     workers: int = 1,
@@ -190,6 +197,8 @@ def simulate_dataset(
         env_kwargs: further :class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` arguments
             (``frame_rate``, ``width``, ``height``, ``camera_model``, ``camera_pose``,
             ``focal_length_px``, ``min_crank_speed``, ``max_crank_speed``, ``substeps``, ...).
+        physics: ``"pymunk"`` or ``"analytic"`` (module docstring); None keeps
+            ``env_kwargs``'s choice, else the env's default (pymunk).
         seed: non-negative integer; every episode's seed derives from it.
         mode: ``"points"`` (analytic projection) or ``"pixels"`` (render + HSV tracking).
         workers: processes to spread the episodes over (one episode runs in one process).
@@ -210,6 +219,12 @@ def simulate_dataset(
         mechanism = FourBarMechanism.from_dict(dict(mechanism))
     mech = mechanism if mechanism is not None else FourBarMechanism()
     kwargs = dict(env_kwargs or {})
+    if physics is not None:
+        if kwargs.get("physics", physics) != physics:
+            raise ValueError(
+                f"physics={physics!r} contradicts env_kwargs['physics']={kwargs['physics']!r}"
+            )
+        kwargs["physics"] = physics
     fixed = sorted(set(kwargs) & set(_FIXED_ENV_KEYS))
     if fixed:
         raise ValueError(f"env_kwargs may not set {fixed}: generation decides them")
@@ -324,9 +339,10 @@ def simulate_dataset(
             "height": probe.height,
             "min_crank_speed": probe.min_crank_speed,
             "max_crank_speed": probe.max_crank_speed,
+            "physics": probe.physics,
             "substeps": probe.simulation.substeps,
-            "iterations": probe.simulation.iterations,
-            "error_bias": probe.simulation.error_bias,
+            "iterations": getattr(probe.simulation, "iterations", None),
+            "error_bias": getattr(probe.simulation, "error_bias", None),
             "camera": camera,
         },
         "camera": camera,
@@ -365,6 +381,7 @@ def generate(
     progress: bool = True,
     mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    physics: str | None = None,
 ) -> dict[str, Any]:
     """Generate the paper's Dataset 1, 2 or 3 (:mod:`~vsensor_env.datasets.definitions`).
 
@@ -374,7 +391,7 @@ def generate(
             every episode's uncertainty draws.
         seconds: duration [s]; default the paper's (3000, 3000, 15).
         episode_seconds: episode length [s]; default 30 for Dataset 2, one episode otherwise.
-        mode, workers, progress, mechanism, env_kwargs: see :func:`simulate_dataset`.
+        mode, workers, progress, mechanism, env_kwargs, physics: see :func:`simulate_dataset`.
     """
     seed = _check_common(seed, mode, workers)
     definition = dataset_definition(dataset, seed)
@@ -387,6 +404,7 @@ def generate(
         uncertainty=definition["uncertainty"],
         mechanism=mechanism,
         env_kwargs=env_kwargs,
+        physics=physics,
         seed=seed,
         mode=mode,
         workers=workers,

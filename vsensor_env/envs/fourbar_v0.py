@@ -21,6 +21,7 @@ import numpy as np
 from gymnasium import spaces, utils
 
 from vsensor_env.measurement.chain import calibrate_mm_per_px, measure, stack_px, unstack_px
+from vsensor_env.physics.analytic import AnalyticSimulation, BatchState
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, as_law
 from vsensor_env.physics.simulation import (
@@ -41,6 +42,8 @@ OBS_MODES = ("points", "pixels", "dict")
 CAMERA_MODELS = ("orthographic", "pinhole")
 CONTROLS = ("speed", "torque")
 LOST_MARKER_POLICIES = ("nan", "hold")
+#: Physics backends: the pymunk multibody model (default) or the closed form (fast path).
+PHYSICS = ("pymunk", "analytic")
 
 
 def _as_pose(pose: CameraPose | dict[str, float] | None) -> CameraPose:
@@ -101,6 +104,17 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     and ``reaction_scale`` = 10 N. ``target_speed`` defaults to a constant 2 rev/s and
     ``reaction_penalty`` to 0.
 
+    ## Physics
+    ``physics="pymunk"`` (default) steps a pymunk multibody model
+    (:class:`~vsensor_env.physics.simulation.FourBarSimulation`): an independent check of the
+    closed-form dynamics that the sensors rely on. ``physics="analytic"`` uses
+    :class:`~vsensor_env.physics.analytic.AnalyticSimulation`: in speed control the exact
+    kinematic crank with closed-form reactions (within 0.006 % RMS of pymunk's), in torque
+    control RK4 on the crank's equation of motion (pymunk converges to it as its substep
+    shrinks). It is the backend of the vector env (:mod:`vsensor_env.envs.vector`), whose env
+    ``i`` equals this env with ``physics="analytic"`` and the same seed, and it lets
+    :meth:`step_many` compute the physics of all frames at once in speed control.
+
     ## Starting State
     The crank angle is uniform in [0, 2 pi) (from the env's seeded generator), the crank speed
     is ``initial_crank_speed`` and its acceleration zero; the coupler and rocker start with the
@@ -131,7 +145,10 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``target_speed`` | 4 pi | reward target: rad/s, a callable or a ``MotionLaw`` |
     | ``reaction_penalty`` | 0.0 | weight of the reaction term of the reward |
     | ``lost_marker`` | ``"nan"`` | ``"nan"`` or ``"hold"`` for markers that are not seen |
-    | ``substeps``, ``iterations`` | 20, 10 | pymunk substeps per frame and solver iterations |
+    | ``physics`` | ``"pymunk"`` | ``"pymunk"`` or ``"analytic"`` (see Physics) |
+    | ``substeps`` | ``None`` | pymunk substeps per frame (default 20); analytic: RK4 steps |
+    | | | per frame in torque control (default 4) |
+    | ``iterations`` | 10 | pymunk solver iterations (pymunk only) |
 
     ## Info
     ``reactions`` (4,) [F_xA, F_yA, F_xB, F_yB] N (ground on mechanism); ``crank``:
@@ -167,7 +184,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         target_speed: float | MotionLaw | Any = 2.0 * REV_PER_S,
         reaction_penalty: float = 0.0,
         lost_marker: str = "nan",
-        substeps: int = DEFAULT_SUBSTEPS,
+        physics: str = "pymunk",
+        substeps: int | None = None,
         iterations: int = DEFAULT_ITERATIONS,
     ) -> None:
         utils.EzPickle.__init__(
@@ -189,6 +207,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             target_speed=target_speed,
             reaction_penalty=reaction_penalty,
             lost_marker=lost_marker,
+            physics=physics,
             substeps=substeps,
             iterations=iterations,
         )
@@ -215,6 +234,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
                 )
             if not (math.isfinite(focal_length_px) and focal_length_px > 0):
                 raise ValueError(f"focal_length_px={focal_length_px!r} px must be positive")
+        if physics not in PHYSICS:
+            raise ValueError(f"physics={physics!r} must be one of {PHYSICS}")
         if lost_marker not in LOST_MARKER_POLICIES:
             raise ValueError(f"lost_marker={lost_marker!r} must be one of {LOST_MARKER_POLICIES}")
         for name, value in (("width", width), ("height", height)):
@@ -254,13 +275,19 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self.camera_model = camera_model
         self.focal_length_px = focal_length_px
 
-        self.simulation = FourBarSimulation(
-            self.mechanism,
-            frame_rate=self.frame_rate,
-            substeps=substeps,
-            iterations=iterations,
-            control=control,
-        )
+        self.physics = physics
+        if physics == "analytic":
+            self.simulation = AnalyticSimulation(
+                self.mechanism, frame_rate=self.frame_rate, substeps=substeps, control=control
+            )
+        else:
+            self.simulation = FourBarSimulation(
+                self.mechanism,
+                frame_rate=self.frame_rate,
+                substeps=DEFAULT_SUBSTEPS if substeps is None else substeps,
+                iterations=iterations,
+                control=control,
+            )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         reach_mm = 4000.0 * (
             self.mechanism.ground_length
@@ -269,13 +296,15 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             + self.mechanism.crank_length
         )
         points_space = spaces.Box(-reach_mm, reach_mm, shape=(4,), dtype=np.float32)
-        pixels_space = spaces.Box(0, 255, shape=(self.height, self.width, 3), dtype=np.uint8)
-        if obs_mode == "points":
+        if obs_mode == "points":  # no frame-sized bound arrays (8 MB each) in points mode
             self.observation_space = points_space
-        elif obs_mode == "pixels":
-            self.observation_space = pixels_space
         else:
-            self.observation_space = spaces.Dict({"points": points_space, "pixels": pixels_space})
+            pixels_space = spaces.Box(0, 255, shape=(self.height, self.width, 3), dtype=np.uint8)
+            self.observation_space = (
+                pixels_space
+                if obs_mode == "pixels"
+                else spaces.Dict({"points": points_space, "pixels": pixels_space})
+            )
 
         self._assumed_crank_length = self.mechanism.crank_length
         self._centroid_offsets: np.ndarray | None = None
@@ -303,6 +332,10 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     @property
     def mm_per_px(self) -> float:
         """Scale of the px -> mm calibration (from the assumed crank length)."""
+        if self._mm_per_px is None:  # computed once per camera pose and length
+            self._mm_per_px = calibrate_mm_per_px(
+                self._projection, self.mechanism, self._assumed_crank_length
+            )
         return self._mm_per_px
 
     def set_camera_pose(self, pose: CameraPose | dict[str, float]) -> None:
@@ -372,9 +405,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
     # ------------------------------------------------------------------ calibration
     def _calibrate(self) -> None:
-        self._mm_per_px = calibrate_mm_per_px(
-            self._projection, self.mechanism, self._assumed_crank_length
-        )
+        # Lazy: a reset that moves the camera and changes the length calibrates once.
+        self._mm_per_px = None
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -427,20 +459,19 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             raise ValueError(
                 f"{offsets.shape[0]} centroid offsets were set for {acts.shape[0]} steps"
             )
-        states, frames, tracked = [], [], []
-        for a in acts:
-            state = self._advance(a)
-            states.append(state)
-            if self.obs_mode != "points":
-                frame, result = self._render_and_track(state)
+        states = self._advance_many(acts)
+        frames, tracked = [], []
+        if self.obs_mode != "points":
+            for k in range(acts.shape[0]):
+                frame, result = self._render_and_track(states.frame_state(k))
                 if observations:
                     frames.append(frame.copy())
                 tracked.append(result)
         obs, info = self._observe_many(states, frames, tracked)
         if not observations:
             obs = None
-        rewards = np.array([self._reward(s) for s in states])
-        done = np.zeros(len(states), dtype=bool)
+        rewards = np.asarray(self._reward(states), dtype=float).reshape(-1)
+        done = np.zeros(acts.shape[0], dtype=bool)
         return obs, rewards, done, done.copy(), info
 
     def render(self):
@@ -474,16 +505,35 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._state = state
         return state
 
-    def _reward(self, state: FrameState) -> float:
-        target = float(self.target_speed.speed(state.time))
-        err = (state.crank_speed - target) / REV_PER_S
+    def _advance_many(self, acts: np.ndarray) -> BatchState:
+        """The frames of ``acts`` (n,): the analytic backend computes all n at once in speed
+        control (bit for bit its n single steps), otherwise one :meth:`_advance` per action."""
+        batched = getattr(self.simulation, "step_speeds", None)
+        if batched is None or self.control != "speed" or acts.size == 0:
+            return BatchState.from_frames([self._advance(a) for a in acts])
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        if not np.all(np.isfinite(acts)):
+            bad = acts[~np.isfinite(acts)][0]
+            raise ValueError(f"action={bad!r} must be finite; allowed range is [-1, 1]")
+        states = batched(self.command_for_action(acts))
+        self._state = self.simulation.state
+        return states
+
+    def _reward(self, state: FrameState | BatchState) -> Any:
+        """The reward of one frame (a float) or of a :class:`BatchState` (an array): the same
+        arithmetic, so the vector env and :meth:`step_many` share it."""
+        reactions = state.reactions
+        single = isinstance(reactions, tuple)
+        target = self.target_speed.speed(state.time)
+        err = (state.crank_speed - (float(target) if single else target)) / REV_PER_S
         reward = -err * err
         if self.reaction_penalty:
-            fx1, fy1, fx2, fy2 = state.reactions
+            fx1, fy1, fx2, fy2 = reactions if single else reactions.T
             reward -= (
                 self.reaction_penalty * (fx1 * fx1 + fy1 * fy1 + fx2 * fx2 + fy2 * fy2) / 100.0
             )
-        return float(reward)
+        return float(reward) if single else reward
 
     def joint_pixels(self) -> np.ndarray:
         """True pixel positions (4, 2) of P0 (= A), P1, P2 and B now (what the renderer draws)."""
@@ -530,7 +580,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             source = tuple(float(v) for v in np.asarray(result.centroids, dtype=float).ravel())
             found = tuple(bool(v) for v in result.visible)
         m = measure(
-            source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
+            source, width=self.width, height=self.height, mm_per_px=self.mm_per_px,
             offsets_px=self._take_offsets(None), found=found,
         )  # fmt: skip
         points = np.array(m.points)
@@ -552,15 +602,14 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             "measured_px": np.array(m.measured_px).reshape(3, 2),
             "visible": np.array(m.visible, dtype=bool),
             "camera": dict(self._pose_dict),
-            "mm_per_px": self._mm_per_px,
+            "mm_per_px": self.mm_per_px,
             "loop_closure_error": state.loop_closure_error,
         }
         return self._obs(points.astype(np.float32), frame), info
 
-    def _observe_many(self, states: list[FrameState], frames: list, tracked: list):
-        n = len(states)
-        p1 = np.array([s.p1 for s in states]).reshape(n, 2)
-        p2 = np.array([s.p2 for s in states]).reshape(n, 2)
+    def _observe_many(self, states: BatchState, frames: list, tracked: list):
+        n = states.time.shape[0]
+        p1, p2 = states.p1, states.p2
         true = self._projection.joints(p1[:, 0], p1[:, 1], p2[:, 0], p2[:, 1])
         source, found = true, None
         if self.obs_mode != "points":
@@ -569,7 +618,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             vis = np.array([r.visible for r in tracked], dtype=bool).reshape(n, 3)
             found = (vis[:, 0], vis[:, 1], vis[:, 2])
         m = measure(
-            source, width=self.width, height=self.height, mm_per_px=self._mm_per_px,
+            source, width=self.width, height=self.height, mm_per_px=self.mm_per_px,
             offsets_px=self._take_offsets(n), found=found,
         )  # fmt: skip
         points = np.stack(m.points, -1)
@@ -578,21 +627,21 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         if n:
             self._last_points = points[-1].copy()
         info = {
-            "reactions": np.array([s.reactions for s in states]).reshape(n, 4),
+            "reactions": states.reactions,
             "crank": {
-                "angle": np.array([s.crank_angle for s in states]),
-                "speed": np.array([s.crank_speed for s in states]),
-                "acceleration": np.array([s.crank_acceleration for s in states]),
+                "angle": states.crank_angle,
+                "speed": states.crank_speed,
+                "acceleration": states.crank_acceleration,
             },
-            "motor_torque": np.array([s.motor_torque for s in states]),
-            "time": np.array([s.time for s in states]),
+            "motor_torque": states.motor_torque,
+            "time": states.time,
             "points_px": stack_px(true),
             "points": points,
             "measured_px": stack_px(m.measured_px),
             "visible": np.stack(m.visible, -1).astype(bool),
             "camera": dict(self._pose_dict),
-            "mm_per_px": self._mm_per_px,
-            "loop_closure_error": np.array([s.loop_closure_error for s in states]),
+            "mm_per_px": self.mm_per_px,
+            "loop_closure_error": states.loop_closure_error,
         }
         pixels = np.array(frames) if frames else None
         return self._obs(points.astype(np.float32), pixels), info

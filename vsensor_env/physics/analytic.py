@@ -110,6 +110,29 @@ class BatchState:
     p2: np.ndarray
     loop_closure_error: np.ndarray
 
+    @classmethod
+    def from_frames(cls, states: list[FrameState]) -> BatchState:
+        """Stack :class:`FrameState` records (e.g. ``n`` frames of one linkage) along axis 0."""
+        n = len(states)
+
+        def col(name: str, width: int = 0) -> np.ndarray:
+            arr = np.array([getattr(s, name) for s in states], dtype=float)
+            return arr.reshape((n, width) if width else (n,))
+
+        return cls(
+            col("time"),
+            col("crank_angle"),
+            col("crank_speed"),
+            col("crank_acceleration"),
+            col("reactions", 4),
+            col("joint_p1", 2),
+            col("joint_p2", 2),
+            col("motor_torque"),
+            col("p1", 2),
+            col("p2", 2),
+            col("loop_closure_error"),
+        )
+
     def frame_state(self, index: int) -> FrameState:
         """Linkage ``index`` as a :class:`FrameState` of Python floats."""
         i = int(index)
@@ -458,6 +481,55 @@ class AnalyticSimulation:
         """Advance one frame with a constant motor torque [N m] on the crank."""
         self._batch._require("torque")
         return self._keep(self._batch.step_torque(_finite("torque", torque)))
+
+    def step_speeds(self, target_speeds) -> BatchState:
+        """``n`` frames of :meth:`step_speed` at once, for per-frame targets (n,) [rad/s].
+
+        The commands are known in advance, so the angles are one cumulative sum of the ramp
+        integrals and the forces one closed-form pass over the n frame instants. Returns the
+        n states as a :class:`BatchState` along time (frame after frame), bit for bit the
+        states of n :meth:`step_speed` calls, and leaves the linkage at the last one.
+        """
+        b = self._batch
+        b._require("speed")
+        target = np.array(target_speeds, dtype=float).reshape(-1)
+        finite = np.isfinite(target)
+        if not finite.all():
+            bad = np.flatnonzero(~finite)
+            raise ValueError(
+                f"target_speeds must be finite; got {target[bad[:5]].tolist()} at frames "
+                f"{bad[:5].tolist()}"
+            )
+        n = target.size
+        if n == 0:
+            return BatchState.from_frames([])
+        start = np.empty(n)
+        start[0] = b.state.crank_speed[0]
+        start[1:] = target[:-1]
+        accel = (target - start) * b.frame_rate
+        # The same additions, in the same order, as n calls of AnalyticBatch.step_speed.
+        increments = (0.5 * b.frame_dt) * (start + target)
+        increments[0] += b.state.crank_angle[0]
+        angle = np.add.accumulate(increments)
+        frames = b._frame[0] + 1 + np.arange(n)
+        forces = inverse_dynamics(self.mechanism, angle, target, accel)
+        states = BatchState(
+            frames * b.frame_dt,
+            angle,
+            target,
+            accel,
+            forces.reactions,
+            forces.joint_p1,
+            forces.joint_p2,
+            forces.torque,
+            forces.p1,
+            forces.p2,
+            np.zeros(n),
+        )
+        b._frame = frames[-1:].copy()
+        b._state = BatchState(*(arr[-1:] for arr in _fields(states)))
+        self._state = states.frame_state(n - 1)
+        return states
 
     def step_law(self, law: MotionLaw) -> FrameState:
         """Advance one frame with the crank following ``law``: the angle integrates the law's
