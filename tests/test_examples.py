@@ -19,6 +19,7 @@ EXAMPLES = ROOT / "examples"
 #: script -> (extra arguments after --smoke, with {tmp} for a scratch folder; expected output)
 KNOWN: dict[str, tuple[list[str], list[str]]] = {
     "sb3_speed_tracking.py": ([], ["PPO,", "trained", "zero", "random"]),
+    "sb3_vector_env.py": ([], ["env steps/s", "PPO,", "trained", "2 rev/s", "random"]),
     "track_video.py": (["--out-dir", "{tmp}/tv"], ["tracking error", "RMSE"]),
     "train_sensor.py": (["--out", "{tmp}/s.pt"], ["NRMSE", "equal to batch"]),
     "reproduce_paper.py": (

@@ -14,8 +14,9 @@ from typing import Any
 import gymnasium as gym
 
 from vsensor_env.envs.wrappers import MeasurementUncertainty
+from vsensor_env.uncertainty.tables import paper_test_kwargs
 
-__all__ = ["PRESETS", "make_uncertain_env"]
+__all__ = ["PRESETS", "make_uncertain_env", "uncertainty_kwargs"]
 
 #: Named configurations accepted by :func:`make_uncertain_env`.
 PRESETS = ("paper", "paper_test", "none")
@@ -36,15 +37,22 @@ def make_uncertain_env(
     """
     from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
 
+    kwargs = uncertainty_kwargs(uncertainty)
     env = FourBarVisionEnv(**env_kwargs)
+    return env if kwargs is None else MeasurementUncertainty(env, **kwargs)
+
+
+def uncertainty_kwargs(uncertainty: str | Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The :class:`MeasurementUncertainty` keyword arguments of a preset or mapping (None: no
+    uncertainty); what :func:`make_uncertain_env` and the vector env apply."""
     if uncertainty is None or uncertainty == "none":
-        return env
+        return None
     if uncertainty == "paper":
-        return MeasurementUncertainty(env)
+        return {}
     if uncertainty == "paper_test":
-        return MeasurementUncertainty.paper_test(env)
+        return paper_test_kwargs()
     if isinstance(uncertainty, Mapping):
-        return MeasurementUncertainty(env, **dict(uncertainty))
+        return dict(uncertainty)
     raise ValueError(
         f"uncertainty={uncertainty!r} must be one of {PRESETS}, None, or a dict of "
         "MeasurementUncertainty arguments"

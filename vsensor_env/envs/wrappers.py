@@ -76,6 +76,7 @@ __all__ = [
     "CrankLengthError",
     "MeasurementUncertainty",
     "MotionLawFollower",
+    "measurement_sources",
 ]
 
 
@@ -264,13 +265,12 @@ class MeasurementUncertainty(_UncertaintyWrapper):
             delta_L_mm=delta_L_mm, out_of_frame=out_of_frame, margin_px=margin_px,
             max_attempts=max_attempts,
         )  # fmt: skip
-        pose = CameraPoseSource(
-            dict(dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt),
-            out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts,
+        pose, length, centroid_source = measurement_sources(
+            dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt, centroid=centroid,
+            delta_L_mm=delta_L_mm, out_of_frame=out_of_frame, margin_px=margin_px,
+            max_attempts=max_attempts,
         )  # fmt: skip
-        super().__init__(
-            env, pose=pose, length=CrankLengthSource(delta_L_mm), centroid=CentroidSource(centroid)
-        )
+        super().__init__(env, pose=pose, length=length, centroid=centroid_source)
 
     @classmethod
     def paper_test(
@@ -282,6 +282,29 @@ class MeasurementUncertainty(_UncertaintyWrapper):
         """Table 5: the paper's fixed test camera offsets and dL, plus per-frame centroid noise."""
         fixed = {k: Fixed(v) for k, v in TABLE5.items()}
         return cls(env, centroid=centroid, **{**fixed, **kwargs})
+
+
+def measurement_sources(
+    dXc: SpecLike = TABLE3["dXc"],
+    dYc: SpecLike = TABLE3["dYc"],
+    dZc: SpecLike = TABLE3["dZc"],
+    droll: SpecLike = TABLE3["droll"],
+    dXt: SpecLike = TABLE3["dXt"],
+    dZt: SpecLike = TABLE3["dZt"],
+    centroid: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"],
+    delta_L_mm: SpecLike = TABLE3["delta_L_mm"],
+    *,
+    out_of_frame: str = "resample",
+    margin_px: float | None = None,
+    max_attempts: int = 1000,
+) -> tuple[CameraPoseSource, CrankLengthSource, CentroidSource]:
+    """The camera-pose, crank-length and centroid sources of :class:`MeasurementUncertainty`
+    for its keyword arguments: one set per linkage (the vector env builds N of them)."""
+    pose = CameraPoseSource(
+        dict(dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt),
+        out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts,
+    )  # fmt: skip
+    return pose, CrankLengthSource(delta_L_mm), CentroidSource(centroid)
 
 
 class MotionLawFollower(gym.Wrapper, gym.utils.RecordConstructorArgs):
