@@ -2,6 +2,9 @@
 
 * Dataset 2 in points mode (180,000 frames, 100 episodes) on one core: median of
   ``--repeats`` runs against the 30 s target; also the save time and the file size.
+* The same with ``physics="analytic"`` (issue 17: <= 2 s on one core), and its agreement with
+  the pymunk run: reactions RMS and max % of each component's half peak-to-peak (target RMS
+  <= 0.01 %), crank state and measured points.
 * Pixels mode (render + HSV tracking of every 2240 x 1200 frame): frames/s over a short run.
 """
 
@@ -13,8 +16,26 @@ import statistics
 import tempfile
 import time
 
+import numpy as np
+
 #: Target for Dataset 2 in points mode on one core [s].
 TARGET_S = 30.0
+#: Targets for Dataset 2 on the analytic backend: seconds on one core, reactions RMS [%].
+TARGET_ANALYTIC_S = 2.0
+TARGET_ANALYTIC_RMS_PCT = 0.01
+
+
+def _timed_dataset2(seconds: float, repeats: int, physics: str):
+    """``(data, wall medians and all, CPU median)`` of Dataset 2 generated ``repeats`` times."""
+    from vsensor_env import datasets
+
+    wall, cpu, data = [], [], None
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        data = datasets.generate(2, seconds=seconds, workers=1, progress=False, physics=physics)
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return data, wall, statistics.median(cpu)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,13 +64,9 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError("--repeats, --seconds, --pixel-seconds and --workers must be positive")
 
     from vsensor_env import datasets
+    from vsensor_env.benchmarks.analytic import reaction_errors
 
-    times = []
-    data = None
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        data = datasets.generate(2, seconds=args.seconds, workers=1, progress=False)
-        times.append(time.perf_counter() - start)
+    data, times, cpu = _timed_dataset2(args.seconds, args.repeats, "pymunk")
     med = statistics.median(times)
     frames = data["metadata"]["frames"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -65,10 +82,37 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"Dataset 2, points mode, 1 core: {frames} frames, {data['metadata']['episodes']} "
         f"episodes; median {med:.2f} s of {args.repeats} "
-        f"({', '.join(f'{t:.2f}' for t in times)}), {frames / med:,.0f} frames/s; "
-        f"target {TARGET_S * args.seconds / 3000.0:.1f} s: {verdict}"
+        f"({', '.join(f'{t:.2f}' for t in times)}), CPU {cpu:.2f} s, {frames / med:,.0f} "
+        f"frames/s; target {TARGET_S * args.seconds / 3000.0:.1f} s: {verdict}"
     )
     print(f"  save {save_s:.2f} s, load {load_s:.2f} s, file {size_mb:.1f} MB")
+
+    fast, fast_times, fast_cpu = _timed_dataset2(args.seconds, args.repeats, "analytic")
+    fast_med = statistics.median(fast_times)
+    target = TARGET_ANALYTIC_S * args.seconds / 3000.0
+    # CPU time is the per-core figure on a shared machine; wall time is printed with it.
+    fast_ok = fast_cpu <= target
+    print(
+        f"Dataset 2, points mode, physics='analytic', 1 core: median {fast_med:.2f} s wall "
+        f"({', '.join(f'{t:.2f}' for t in fast_times)}), CPU {fast_cpu:.2f} s, "
+        f"{frames / fast_cpu:,.0f} frames/s; target CPU <= {target:.1f} s: "
+        f"{'PASS' if fast_ok else 'FAIL'}"
+    )
+    err = reaction_errors(fast["reactions"], data["reactions"])
+    fid_ok = max(err["rms_pct"]) <= TARGET_ANALYTIC_RMS_PCT
+    print(
+        "  against the pymunk run: reactions RMS % of half peak-to-peak "
+        + " / ".join(f"{v:.4f}" for v in err["rms_pct"])
+        + f" (max {max(err['max_pct']):.3f} %), target RMS <= {TARGET_ANALYTIC_RMS_PCT} %: "
+        + ("PASS" if fid_ok else "FAIL")
+    )
+    print(
+        f"  crank state max |diff| {np.max(np.abs(fast['crank'] - data['crank'])):.1e}, "
+        f"measured points max |diff| {np.nanmax(np.abs(fast['points'] - data['points'])):.4f} "
+        f"mm, identical uncertainty draws: "
+        f"{np.array_equal(fast['centroid_offsets_px'], data['centroid_offsets_px'])}"
+    )
+    verdict = "PASS" if verdict == "PASS" and fast_ok and fid_ok else "FAIL"
 
     start = time.perf_counter()
     pix = datasets.generate(2, seconds=args.pixel_seconds, mode="pixels", progress=False)

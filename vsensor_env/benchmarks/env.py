@@ -3,12 +3,21 @@
 Prints (medians of repeats):
 
 * steps/s through ``gym.make("FourBarVision-v0")`` with its default wrappers, points mode;
+* single env and native vector env side by side, points mode, for ``FourBarVision-v0`` and
+  ``FourBarVisionPaper-v0`` (all thirteen uncertainty sources): the single env through
+  ``gym.make`` on its default pymunk physics and with ``physics="analytic"``, and
+  ``gym.make_vec(..., num_envs=N)`` (the native vector env, analytic backend). The vector env
+  runs whole episodes of 1800 steps, so each timed window includes one autoreset of all N
+  envs (new camera poses, dL, calibrations). Process CPU time (steadier on a shared machine)
+  and wall time;
 * render + track frames/s at full resolution (2240 x 1200), for the renderer and tracker alone
   and through the env in pixels mode (physics included);
 * the noise-free tracking error against the projected truth, in px RMS.
 
-Targets (issue 3, one core): >= 10,000 steps/s in points mode, >= 240 frames/s render + track,
-<= 0.1 px RMS.
+Targets (one core): >= 10,000 steps/s in points mode (issue 3), >= 240 frames/s render +
+track, <= 0.1 px RMS; vector env (issue 17) >= 1,000,000 env steps/s for
+``FourBarVisionPaper-v0`` at N = 1024 and >= 100x the single env's steps/s (same id, default
+physics) at N = 1024 for both ids.
 """
 
 from __future__ import annotations
@@ -24,6 +33,9 @@ import numpy as np
 TARGET_POINTS_SPS = 10_000.0
 TARGET_PIXELS_FPS = 240.0
 TARGET_TRACK_RMS_PX = 0.1
+TARGET_VECTOR_SPS = 1_000_000.0
+TARGET_VECTOR_RATIO = 100.0
+VECTOR_IDS = ("FourBarVision-v0", "FourBarVisionPaper-v0")
 
 
 def _points_mode_steps_per_s(steps: int, repeats: int) -> list[float]:
@@ -46,6 +58,94 @@ def _points_mode_steps_per_s(steps: int, repeats: int) -> list[float]:
         rates.append(steps / (time.perf_counter() - t0))
     env.close()
     return rates
+
+
+def _single_env_steps_per_s(
+    env_id: str, physics: str, steps: int, repeats: int
+) -> dict[str, float]:
+    """One env through ``gym.make`` (default wrappers, autoreset by hand at truncation)."""
+    import gymnasium as gym
+
+    import vsensor_env  # noqa: F401
+
+    env = gym.make(env_id, physics=physics)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, 1)).astype(np.float32)
+    cpu, wall = [], []
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        for k in range(steps):
+            if env.step(actions[k])[3]:
+                env.reset()
+        cpu.append(steps / max(time.process_time() - c0, 1e-9))
+        wall.append(steps / (time.perf_counter() - w0))
+    env.close()
+    return {"cpu": statistics.median(cpu), "wall": statistics.median(wall)}
+
+
+def _vector_env_steps_per_s(env_id: str, num_envs: int, repeats: int) -> dict[str, float]:
+    """The native vector env over windows of one whole episode (1800 steps), each with one
+    autoreset of every env; the first window (no autoreset yet) is a warm-up."""
+    import gymnasium as gym
+
+    import vsensor_env  # noqa: F401
+
+    env = gym.make_vec(env_id, num_envs=num_envs)
+    steps = env.unwrapped.max_episode_steps
+    c0 = time.process_time()
+    env.reset(seed=0)
+    reset_cpu = time.process_time() - c0
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(64, num_envs, 1)).astype(np.float32)
+    cpu, wall = [], []
+    for r in range(repeats + 1):
+        w0, c0 = time.perf_counter(), time.process_time()
+        for k in range(steps):
+            env.step(actions[k % 64])
+        if r:
+            cpu.append(steps * num_envs / max(time.process_time() - c0, 1e-9))
+            wall.append(steps * num_envs / (time.perf_counter() - w0))
+    env.close()
+    return {
+        "cpu": statistics.median(cpu),
+        "wall": statistics.median(wall),
+        "cpu_range": (min(cpu), max(cpu)),
+        "episode_steps": steps,
+        "first_reset_cpu_s": reset_cpu,
+    }
+
+
+def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
+    n, ok = args.num_envs, True
+    print(
+        f"\nsingle env vs native vector env, points mode, one core (env steps/s; median CPU "
+        f"time, wall in brackets; vector: N = {n}, {args.vector_repeats} whole episodes)"
+    )
+    print(f"  {'id':24s} {'single pymunk':>15s} {'single analytic':>17s} {'vector':>16s} {'x':>7s}")
+    out: dict = {}
+    for env_id in VECTOR_IDS:
+        pym = _single_env_steps_per_s(env_id, "pymunk", args.steps, args.repeats)
+        ana = _single_env_steps_per_s(env_id, "analytic", args.steps, args.repeats)
+        vec = _vector_env_steps_per_s(env_id, n, args.vector_repeats)
+        ratio = vec["cpu"] / pym["cpu"]
+        ok_ratio = ratio >= TARGET_VECTOR_RATIO
+        ok_sps = env_id != "FourBarVisionPaper-v0" or vec["cpu"] >= TARGET_VECTOR_SPS
+        ok &= ok_ratio and ok_sps
+        print(
+            f"  {env_id:24s} {pym['cpu']:>15,.0f} {ana['cpu']:>17,.0f} {vec['cpu']:>16,.0f} "
+            f"{ratio:>6.0f}x  {_status(ok_ratio and ok_sps)}"
+        )
+        walls = [f"[{fig['wall']:,.0f}]" for fig in (pym, ana, vec)]
+        print(
+            f"  {'':24s} {walls[0]:>15s} {walls[1]:>17s} {walls[2]:>16s} "
+            f"{vec['wall'] / pym['wall']:>6.0f}x"
+        )
+        out[env_id] = {"single_pymunk": pym, "single_analytic": ana, "vector": vec}
+    print(
+        f"  targets: vector FourBarVisionPaper-v0 >= {TARGET_VECTOR_SPS:,.0f} env steps/s; "
+        f">= {TARGET_VECTOR_RATIO:.0f}x the single env (default physics, CPU time) for both ids"
+    )
+    return out, ok
 
 
 def _pixels_mode(steps: int, repeats: int) -> tuple[list[float], float, float]:
@@ -82,15 +182,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=6000, help="points-mode steps per repeat")
     parser.add_argument("--frames", type=int, default=600, help="pixels-mode frames per repeat")
     parser.add_argument("--repeats", type=int, default=5, help="repeats (the median is quoted)")
+    parser.add_argument("--num-envs", type=int, default=1024, help="vector env size N")
+    parser.add_argument(
+        "--vector-repeats", type=int, default=3, help="vector-env episodes timed (median)"
+    )
+    parser.add_argument(
+        "--vector-only", action="store_true", help="only the single-vs-vector comparison"
+    )
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = parser.parse_args(argv)
-    if args.steps < 1 or args.frames < 1 or args.repeats < 1:
-        parser.error("--steps, --frames and --repeats must be positive")
+    if min(args.steps, args.frames, args.repeats, args.num_envs, args.vector_repeats) < 1:
+        parser.error(
+            "--steps, --frames, --repeats, --num-envs and --vector-repeats must be positive"
+        )
     # One core, on purpose: the targets are per core.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import cv2
 
     cv2.setNumThreads(1)
+
+    if args.vector_only:
+        vector, ok = _vector_report(args)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump({"vector": vector}, fh, indent=2)
+        return 0 if ok else 1
 
     from vsensor_env.vision.render import bench_render_track
 
@@ -128,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         f"(env: {env_rms:.4f} RMS, {env_max:.4f} max; target <= {TARGET_TRACK_RMS_PX})  "
         f"{_status(max(figures['render_track_rms_px'], env_rms) <= TARGET_TRACK_RMS_PX)}"
     )
+    figures["vector"], ok = _vector_report(args)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(figures, fh, indent=2)
-    return 0
+    return 0 if ok else 1
