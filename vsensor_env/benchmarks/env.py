@@ -38,28 +38,6 @@ TARGET_VECTOR_RATIO = 100.0
 VECTOR_IDS = ("FourBarVision-v0", "FourBarVisionPaper-v0")
 
 
-def _points_mode_steps_per_s(steps: int, repeats: int) -> list[float]:
-    import gymnasium as gym
-
-    import vsensor_env  # noqa: F401
-
-    env = gym.make("FourBarVision-v0")
-    env.reset(seed=0)
-    rates = []
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, size=(steps, 1)).astype(np.float32)
-    for _ in range(repeats):
-        env.reset(seed=0)
-        t0 = time.perf_counter()
-        for k in range(steps):
-            _, _, _, truncated, _ = env.step(actions[k])
-            if truncated:
-                env.reset()
-        rates.append(steps / (time.perf_counter() - t0))
-    env.close()
-    return rates
-
-
 def _single_env_steps_per_s(
     env_id: str, physics: str, steps: int, repeats: int
 ) -> dict[str, float]:
@@ -115,8 +93,10 @@ def _vector_env_steps_per_s(env_id: str, num_envs: int, repeats: int) -> dict[st
     }
 
 
-def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
+def _vector_report(args: argparse.Namespace, singles: dict | None = None) -> tuple[dict, bool]:
+    """Single env and vector env side by side; ``singles`` holds figures already measured."""
     n, ok = args.num_envs, True
+    singles = dict(singles or {})
     print(
         f"\nsingle env vs native vector env, points mode, one core (env steps/s; median CPU "
         f"time, wall in brackets; vector: N = {n}, {args.vector_repeats} whole episodes)"
@@ -124,7 +104,9 @@ def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
     print(f"  {'id':24s} {'single pymunk':>15s} {'single analytic':>17s} {'vector':>16s} {'x':>7s}")
     out: dict = {}
     for env_id in VECTOR_IDS:
-        pym = _single_env_steps_per_s(env_id, "pymunk", args.steps, args.repeats)
+        pym = singles.get((env_id, "pymunk")) or _single_env_steps_per_s(
+            env_id, "pymunk", args.steps, args.repeats
+        )
         ana = _single_env_steps_per_s(env_id, "analytic", args.steps, args.repeats)
         vec = _vector_env_steps_per_s(env_id, n, args.vector_repeats)
         ratio = vec["cpu"] / pym["cpu"]
@@ -210,11 +192,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from vsensor_env.vision.render import bench_render_track
 
-    sps = _points_mode_steps_per_s(args.steps, args.repeats)
+    sps = _single_env_steps_per_s("FourBarVision-v0", "pymunk", args.steps, args.repeats)
     rt = [bench_render_track(n_frames=args.frames, seed=r) for r in range(args.repeats)]
     env_fps, env_rms, env_max = _pixels_mode(args.frames, max(1, args.repeats // 2))
     figures = {
-        "points_steps_per_s": statistics.median(sps),
+        "points_steps_per_s": sps["cpu"],
+        "points_steps_per_s_wall": sps["wall"],
         "render_ms": statistics.median(r["render_ms"] for r in rt),
         "track_ms": statistics.median(r["track_ms"] for r in rt),
         "render_track_fps": statistics.median(r["fps"] for r in rt),
@@ -223,17 +206,22 @@ def main(argv: list[str] | None = None) -> int:
         "pixels_env_rms_px": env_rms,
         "pixels_env_max_px": env_max,
     }
+    checks = [
+        figures["points_steps_per_s"] >= TARGET_POINTS_SPS,
+        figures["render_track_fps"] >= TARGET_PIXELS_FPS,
+        max(figures["render_track_rms_px"], env_rms) <= TARGET_TRACK_RMS_PX,
+    ]
     print(f"FourBarVision-v0 benchmark (one core, medians of {args.repeats} repeats)")
     print(
         f"  points mode via gym.make : {figures['points_steps_per_s']:>10,.0f} steps/s  "
-        f"(target >= {TARGET_POINTS_SPS:,.0f})  "
-        f"{_status(figures['points_steps_per_s'] >= TARGET_POINTS_SPS)}"
+        f"(CPU time; wall {sps['wall']:,.0f}; target >= {TARGET_POINTS_SPS:,.0f})  "
+        f"{_status(checks[0])}"
     )
     print(
         f"  render + track 2240x1200 : {figures['render_track_fps']:>10,.0f} frames/s "
         f"(render {figures['render_ms']:.2f} ms, track {figures['track_ms']:.2f} ms; "
         f"target >= {TARGET_PIXELS_FPS:.0f})  "
-        f"{_status(figures['render_track_fps'] >= TARGET_PIXELS_FPS)}"
+        f"{_status(checks[1])}"
     )
     print(
         f"  pixels mode env step     : {figures['pixels_env_steps_per_s']:>10,.0f} steps/s "
@@ -242,10 +230,10 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  tracking error           : {figures['render_track_rms_px']:.4f} px RMS "
         f"(env: {env_rms:.4f} RMS, {env_max:.4f} max; target <= {TARGET_TRACK_RMS_PX})  "
-        f"{_status(max(figures['render_track_rms_px'], env_rms) <= TARGET_TRACK_RMS_PX)}"
+        f"{_status(checks[2])}"
     )
-    figures["vector"], ok = _vector_report(args)
+    figures["vector"], ok = _vector_report(args, {("FourBarVision-v0", "pymunk"): sps})
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(figures, fh, indent=2)
-    return 0 if ok else 1
+    return 0 if ok and all(checks) else 1

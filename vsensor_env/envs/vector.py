@@ -175,7 +175,7 @@ class FourBarVisionVectorEnv(VectorEnv):
         self._refresh_camera()
 
         self._np_randoms: list[np.random.Generator | None] = [None] * n
-        self._cbuf = np.zeros((CENTROID_BLOCK, n, 3, 2))  # frame-major: one step is one slice
+        self._cbuf = np.zeros((n, CENTROID_BLOCK, 3, 2))  # env-major: refilled in place
         self._cpos = np.full(n, CENTROID_BLOCK, dtype=np.int64)
         self._envs = np.arange(n)
         self._elapsed = np.zeros(n, dtype=np.int64)
@@ -380,15 +380,15 @@ class FourBarVisionVectorEnv(VectorEnv):
         pos, buf = self._cpos, self._cbuf
         envs = self._envs if mask is None else np.flatnonzero(mask)
         for i in envs[pos[envs] >= CENTROID_BLOCK]:
-            buf[:, i] = self._centroid_sources[i].draw(CENTROID_BLOCK)
+            self._centroid_sources[i].draw(CENTROID_BLOCK, out=buf[i])
             pos[i] = 0
         if mask is None:
             first = pos[0]
             # Envs usually stay in step (same episode lengths): then a step is one slice.
-            out = buf[first].copy() if (pos == first).all() else buf[pos, envs]
+            out = buf[:, first].copy() if (pos == first).all() else buf[envs, pos]
         else:
             out = np.zeros((self.num_envs, 3, 2))
-            out[envs] = buf[pos[envs], envs]
+            out[envs] = buf[envs, pos[envs]]
         pos[envs] += 1
         return out
 

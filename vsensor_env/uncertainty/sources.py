@@ -246,12 +246,23 @@ class CentroidSource:
         if seed is not None or self.rng is None:
             self.rng = source_rng(seed, self.name)
 
-    def draw(self, n: int) -> np.ndarray:
-        """Offsets for the next ``n`` frames, (n, 3, 2) px (the same stream as n single draws)."""
+    def draw(self, n: int, *, out: np.ndarray | None = None) -> np.ndarray:
+        """Offsets for the next ``n`` frames, (n, 3, 2) px (the same stream as n single draws).
+
+        ``out``: a C-contiguous float64 (n, 3, 2) array to fill instead of a new one (the same
+        numbers; the vector env refills its per-env blocks in place this way).
+        """
         if self.rng is None:
             self.seed(None)
-        z = self.rng.standard_normal((n, len(CENTROID_OFFSETS)))
-        return (self._shift + self._scale * z).reshape(n, 3, 2)
+        if out is None:
+            z = self.rng.standard_normal((n, len(CENTROID_OFFSETS)))
+            return (self._shift + self._scale * z).reshape(n, 3, 2)
+        z = out.view()
+        z.shape = (n, len(CENTROID_OFFSETS))  # raises if out is not contiguous (no copy)
+        self.rng.standard_normal(out=z)
+        z *= self._scale
+        z += self._shift  # shift + scale z, in place
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {k: spec_to_dict(s) for k, s in zip(CENTROID_OFFSETS, self.specs)}

@@ -543,12 +543,15 @@ class PlaneProjection:
                 f"the mechanism plane is not in front of the camera at pose {camera.pose}: "
                 "its points project to NaN"
             )
-        rows, rhs = [], []
-        for (x, y), (u, v) in zip(src, dst, strict=True):
-            rows.append([x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y])
-            rows.append([0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y])
-            rhs.extend([u, v])
-        h = np.linalg.solve(np.array(rows), np.array(rhs))
+        # Two rows per point correspondence, built with array operations (the same numbers as
+        # row by row, in a tenth of the time: vector envs build one projection per env reset).
+        x, y, u, v = src[:, 0], src[:, 1], dst[:, 0], dst[:, 1]
+        one, zero = np.ones(4), np.zeros(4)
+        rows = np.empty((8, 8))
+        rows[0::2] = np.stack([x, y, one, zero, zero, zero, -u * x, -u * y], -1)
+        rows[1::2] = np.stack([zero, zero, zero, x, y, one, -v * x, -v * y], -1)
+        rhs = np.stack([u, v], -1).reshape(8)
+        h = np.linalg.solve(rows, rhs)
         return cls(
             tuple(float(v) for v in h) + (1.0,),  # type: ignore[arg-type]
             camera.width,
