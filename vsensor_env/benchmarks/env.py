@@ -38,10 +38,9 @@ TARGET_VECTOR_RATIO = 100.0
 VECTOR_IDS = ("FourBarVision-v0", "FourBarVisionPaper-v0")
 
 
-def _single_env_steps_per_s(
-    env_id: str, physics: str, steps: int, repeats: int
-) -> dict[str, float]:
-    """One env through ``gym.make`` (default wrappers, autoreset by hand at truncation)."""
+def _single_runner(env_id: str, physics: str, steps: int):
+    """One env through ``gym.make`` (default wrappers, reset by hand at truncation): a function
+    that times ``steps`` steps and returns ``(steps/s CPU, steps/s wall)``."""
     import gymnasium as gym
 
     import vsensor_env  # noqa: F401
@@ -49,66 +48,77 @@ def _single_env_steps_per_s(
     env = gym.make(env_id, physics=physics)
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, 1)).astype(np.float32)
-    cpu, wall = [], []
-    for _ in range(repeats):
+
+    def run() -> tuple[float, float]:
         w0, c0 = time.perf_counter(), time.process_time()
         for k in range(steps):
             if env.step(actions[k])[3]:
                 env.reset()
-        cpu.append(steps / max(time.process_time() - c0, 1e-9))
-        wall.append(steps / (time.perf_counter() - w0))
-    env.close()
-    return {"cpu": statistics.median(cpu), "wall": statistics.median(wall)}
+        return steps / max(time.process_time() - c0, 1e-9), steps / (time.perf_counter() - w0)
+
+    return run
 
 
-def _vector_env_steps_per_s(env_id: str, num_envs: int, repeats: int) -> dict[str, float]:
-    """The native vector env over windows of one whole episode (1800 steps), each with one
-    autoreset of every env; the first window (no autoreset yet) is a warm-up."""
+def _vector_runner(env_id: str, num_envs: int):
+    """The native vector env: a function that times one whole episode (1800 steps), which
+    includes one autoreset of every env (the first episode runs here, untimed)."""
     import gymnasium as gym
 
     import vsensor_env  # noqa: F401
 
     env = gym.make_vec(env_id, num_envs=num_envs)
     steps = env.unwrapped.max_episode_steps
-    c0 = time.process_time()
     env.reset(seed=0)
-    reset_cpu = time.process_time() - c0
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, size=(64, num_envs, 1)).astype(np.float32)
-    cpu, wall = [], []
-    for r in range(repeats + 1):
+    actions = np.random.default_rng(0).uniform(-1, 1, (64, num_envs, 1)).astype(np.float32)
+
+    def run() -> tuple[float, float]:
         w0, c0 = time.perf_counter(), time.process_time()
         for k in range(steps):
             env.step(actions[k % 64])
-        if r:
-            cpu.append(steps * num_envs / max(time.process_time() - c0, 1e-9))
-            wall.append(steps * num_envs / (time.perf_counter() - w0))
-    env.close()
+        n = steps * num_envs
+        return n / max(time.process_time() - c0, 1e-9), n / (time.perf_counter() - w0)
+
+    run()  # warm-up: the first episode has no autoreset
+    return run
+
+
+def _interleaved(runners: dict, rounds: int) -> dict[str, dict[str, float]]:
+    """Medians of ``rounds`` runs of each runner, taken in turn, so that every figure sees the
+    same load on a shared machine (their ratios are the steadier for it)."""
+    runs: dict[str, list] = {name: [] for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            runs[name].append(run())
     return {
-        "cpu": statistics.median(cpu),
-        "wall": statistics.median(wall),
-        "cpu_range": (min(cpu), max(cpu)),
-        "episode_steps": steps,
-        "first_reset_cpu_s": reset_cpu,
+        name: {
+            "cpu": statistics.median(r[0] for r in rs),
+            "wall": statistics.median(r[1] for r in rs),
+            "cpu_range": [min(r[0] for r in rs), max(r[0] for r in rs)],
+        }
+        for name, rs in runs.items()
     }
 
 
-def _vector_report(args: argparse.Namespace, singles: dict | None = None) -> tuple[dict, bool]:
-    """Single env and vector env side by side; ``singles`` holds figures already measured."""
+def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
+    """Single env and vector env side by side, measured in turn."""
     n, ok = args.num_envs, True
-    singles = dict(singles or {})
     print(
         f"\nsingle env vs native vector env, points mode, one core (env steps/s; median CPU "
-        f"time, wall in brackets; vector: N = {n}, {args.vector_repeats} whole episodes)"
+        f"time, wall in brackets; {args.vector_repeats} rounds, each of {args.steps} single-env "
+        f"steps and one whole vector-env episode with its autoreset, N = {n})"
     )
     print(f"  {'id':24s} {'single pymunk':>15s} {'single analytic':>17s} {'vector':>16s} {'x':>7s}")
     out: dict = {}
     for env_id in VECTOR_IDS:
-        pym = singles.get((env_id, "pymunk")) or _single_env_steps_per_s(
-            env_id, "pymunk", args.steps, args.repeats
+        figs = _interleaved(
+            {
+                "single_pymunk": _single_runner(env_id, "pymunk", args.steps),
+                "single_analytic": _single_runner(env_id, "analytic", args.steps),
+                "vector": _vector_runner(env_id, n),
+            },
+            args.vector_repeats,
         )
-        ana = _single_env_steps_per_s(env_id, "analytic", args.steps, args.repeats)
-        vec = _vector_env_steps_per_s(env_id, n, args.vector_repeats)
+        pym, ana, vec = figs["single_pymunk"], figs["single_analytic"], figs["vector"]
         ratio = vec["cpu"] / pym["cpu"]
         ok_ratio = ratio >= TARGET_VECTOR_RATIO
         ok_sps = env_id != "FourBarVisionPaper-v0" or vec["cpu"] >= TARGET_VECTOR_SPS
@@ -122,7 +132,7 @@ def _vector_report(args: argparse.Namespace, singles: dict | None = None) -> tup
             f"  {'':24s} {walls[0]:>15s} {walls[1]:>17s} {walls[2]:>16s} "
             f"{vec['wall'] / pym['wall']:>6.0f}x"
         )
-        out[env_id] = {"single_pymunk": pym, "single_analytic": ana, "vector": vec}
+        out[env_id] = {**figs, "ratio_cpu": ratio, "num_envs": n}
     print(
         f"  targets: vector FourBarVisionPaper-v0 >= {TARGET_VECTOR_SPS:,.0f} env steps/s; "
         f">= {TARGET_VECTOR_RATIO:.0f}x the single env (default physics, CPU time) for both ids"
@@ -166,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=5, help="repeats (the median is quoted)")
     parser.add_argument("--num-envs", type=int, default=1024, help="vector env size N")
     parser.add_argument(
-        "--vector-repeats", type=int, default=3, help="vector-env episodes timed (median)"
+        "--vector-repeats", type=int, default=5, help="rounds of the side-by-side (median)"
     )
     parser.add_argument(
         "--vector-only", action="store_true", help="only the single-vs-vector comparison"
@@ -192,7 +202,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from vsensor_env.vision.render import bench_render_track
 
-    sps = _single_env_steps_per_s("FourBarVision-v0", "pymunk", args.steps, args.repeats)
+    points = _single_runner("FourBarVision-v0", "pymunk", args.steps)
+    runs = [points() for _ in range(args.repeats)]
+    sps = {
+        "cpu": statistics.median(r[0] for r in runs),
+        "wall": statistics.median(r[1] for r in runs),
+    }
     rt = [bench_render_track(n_frames=args.frames, seed=r) for r in range(args.repeats)]
     env_fps, env_rms, env_max = _pixels_mode(args.frames, max(1, args.repeats // 2))
     figures = {
@@ -232,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         f"(env: {env_rms:.4f} RMS, {env_max:.4f} max; target <= {TARGET_TRACK_RMS_PX})  "
         f"{_status(checks[2])}"
     )
-    figures["vector"], ok = _vector_report(args, {("FourBarVision-v0", "pymunk"): sps})
+    figures["vector"], ok = _vector_report(args)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(figures, fh, indent=2)

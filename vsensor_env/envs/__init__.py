@@ -4,7 +4,9 @@
 * ``FourBarVisionPaper-v0``: :func:`~vsensor_env.envs.paper_v0.make_uncertain_env`;
 * ``FourBarVisionSpeedTracking-v0``:
   :func:`~vsensor_env.envs.speed_tracking_v0.make_speed_tracking_env`;
-* :mod:`~vsensor_env.envs.wrappers`: the uncertainty wrappers and the motion-law follower.
+* :mod:`~vsensor_env.envs.wrappers`: the uncertainty wrappers and the motion-law follower;
+* :mod:`~vsensor_env.envs.vector`: the native vector env of both ids (``gym.make_vec``), and
+  :mod:`~vsensor_env.envs.sb3` its stable-baselines3 ``VecEnv`` adapter.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
 from vsensor_env.envs.paper_v0 import make_uncertain_env
 from vsensor_env.envs.speed_tracking_v0 import make_speed_tracking_env
+from vsensor_env.envs.vector import FourBarVisionVectorEnv
 from vsensor_env.envs.wrappers import (
     CameraPoseUncertainty,
     CentroidNoise,
@@ -25,6 +28,7 @@ __all__ = [
     "CentroidNoise",
     "CrankLengthError",
     "FourBarVisionEnv",
+    "FourBarVisionVectorEnv",
     "MeasurementUncertainty",
     "MotionLawFollower",
     "make_speed_tracking_env",

@@ -377,18 +377,22 @@ class FourBarVisionVectorEnv(VectorEnv):
         others' rows are zero and their streams untouched), refilling blocks as needed."""
         if self._centroid_sources is None:
             return None
-        pos, buf = self._cpos, self._cbuf
-        envs = self._envs if mask is None else np.flatnonzero(mask)
-        for i in envs[pos[envs] >= CENTROID_BLOCK]:
-            self._centroid_sources[i].draw(CENTROID_BLOCK, out=buf[i])
-            pos[i] = 0
+        pos, buf, sources = self._cpos, self._cbuf, self._centroid_sources
         if mask is None:
+            for i in np.flatnonzero(pos >= CENTROID_BLOCK):
+                sources[i].draw(CENTROID_BLOCK, out=buf[i])
+                pos[i] = 0
             first = pos[0]
             # Envs usually stay in step (same episode lengths): then a step is one slice.
-            out = buf[:, first].copy() if (pos == first).all() else buf[envs, pos]
-        else:
-            out = np.zeros((self.num_envs, 3, 2))
-            out[envs] = buf[envs, pos[envs]]
+            out = buf[:, first].copy() if (pos == first).all() else buf[self._envs, pos]
+            pos += 1
+            return out
+        envs = np.flatnonzero(mask)
+        for i in envs[pos[envs] >= CENTROID_BLOCK]:
+            sources[i].draw(CENTROID_BLOCK, out=buf[i])
+            pos[i] = 0
+        out = np.zeros((self.num_envs, 3, 2))
+        out[envs] = buf[envs, pos[envs]]
         pos[envs] += 1
         return out
 
@@ -398,9 +402,8 @@ class FourBarVisionVectorEnv(VectorEnv):
         p1, p2 = state.p1, state.p2
         true = self._projection.joints(p1[:, 0], p1[:, 1], p2[:, 0], p2[:, 1])
         offsets_px = None
-        if offsets is not None:
-            flat = offsets.reshape(self.num_envs, 6)
-            offsets_px = tuple(flat[:, k] for k in range(6))
+        if offsets is not None:  # six contiguous (N,) rows: du1, dv1, ..., dv3
+            offsets_px = tuple(offsets.reshape(self.num_envs, 6).T.copy())
         m = measure(
             true, width=proto.width, height=proto.height, mm_per_px=self._mm,
             offsets_px=offsets_px,

@@ -107,7 +107,9 @@ def measure(
         vis = [v & f for v, f in zip(vis, found, strict=True)]
     if offsets_px is not None:
         u = [a + b for a, b in zip(u, offsets_px, strict=True)]
-    measured = tuple(_hide(u[k], vis[k // 2]) for k in range(6))
+    # A marker seen in every frame (or env) hides nothing: skip its np.where.
+    hide = [v if not isinstance(v, np.ndarray) or not v.all() else True for v in vis]
+    measured = tuple(_hide(u[k], hide[k // 2]) for k in range(6))
     return Measurement(measured, tuple(vis), points_mm(measured, mm_per_px))  # type: ignore[arg-type]
 
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -565,12 +565,17 @@ class PlaneProjection:
         w = h[6] * x + h[7] * y + h[8]
         return (h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w
 
+    @cached_property
+    def origin_px(self) -> tuple[Any, Any]:
+        """Pixels of P0 (= A, the plane's origin), computed once per projection."""
+        return self(0.0, 0.0)
+
     def joints(self, p1x: Any, p1y: Any, p2x: Any, p2y: Any) -> tuple[Any, ...]:
         """``(u0, v0, u1, v1, u2, v2)``: the true pixels of P0 (= A), P1 and P2."""
         u1, v1 = self(p1x, p1y)
         u2, v2 = self(p2x, p2y)
-        u0, v0 = self(0.0, 0.0)
-        if isinstance(u1, np.ndarray):
+        u0, v0 = self.origin_px
+        if isinstance(u1, np.ndarray) and np.shape(u0) != u1.shape:
             u0, v0 = np.full_like(u1, u0), np.full_like(v1, v0)
         return u0, v0, u1, v1, u2, v2
 
