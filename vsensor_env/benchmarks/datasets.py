@@ -82,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"Dataset 2, points mode, 1 core: {frames} frames, {data['metadata']['episodes']} "
         f"episodes; median {med:.2f} s of {args.repeats} "
-        f"({', '.join(f'{t:.2f}' for t in times)}), CPU {cpu:.2f} s, {frames / med:,.0f} "
-        f"frames/s; target {TARGET_S * args.seconds / 3000.0:.1f} s: {verdict}"
+        f"({', '.join(f'{t:.2f}' for t in times)}), CPU {cpu:.2f} s ({frames / cpu:,.0f} "
+        f"frames/s); target {TARGET_S * args.seconds / 3000.0:.1f} s: {verdict}"
     )
     print(f"  save {save_s:.2f} s, load {load_s:.2f} s, file {size_mb:.1f} MB")
 
@@ -94,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     fast_ok = fast_cpu <= target
     print(
         f"Dataset 2, points mode, physics='analytic', 1 core: median {fast_med:.2f} s wall "
-        f"({', '.join(f'{t:.2f}' for t in fast_times)}), CPU {fast_cpu:.2f} s, "
-        f"{frames / fast_cpu:,.0f} frames/s; target CPU <= {target:.1f} s: "
+        f"({', '.join(f'{t:.2f}' for t in fast_times)}), CPU {fast_cpu:.2f} s "
+        f"({frames / fast_cpu:,.0f} frames/s, {cpu / fast_cpu:.0f}x pymunk's); "
+        f"target CPU <= {target:.2f} s: "
         f"{'PASS' if fast_ok else 'FAIL'}"
     )
     err = reaction_errors(fast["reactions"], data["reactions"])

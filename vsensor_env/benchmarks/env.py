@@ -35,6 +35,7 @@ TARGET_PIXELS_FPS = 240.0
 TARGET_TRACK_RMS_PX = 0.1
 TARGET_VECTOR_SPS = 1_000_000.0
 TARGET_VECTOR_RATIO = 100.0
+TARGET_VECTOR_ENVS = 1024
 VECTOR_IDS = ("FourBarVision-v0", "FourBarVisionPaper-v0")
 
 
@@ -120,12 +121,14 @@ def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
         )
         pym, ana, vec = figs["single_pymunk"], figs["single_analytic"], figs["vector"]
         ratio = vec["cpu"] / pym["cpu"]
-        ok_ratio = ratio >= TARGET_VECTOR_RATIO
-        ok_sps = env_id != "FourBarVisionPaper-v0" or vec["cpu"] >= TARGET_VECTOR_SPS
-        ok &= ok_ratio and ok_sps
+        passed = ratio >= TARGET_VECTOR_RATIO and (
+            env_id != "FourBarVisionPaper-v0" or vec["cpu"] >= TARGET_VECTOR_SPS
+        )
+        judged = n == TARGET_VECTOR_ENVS  # the targets are set at N = 1024
+        ok &= passed or not judged
         print(
             f"  {env_id:24s} {pym['cpu']:>15,.0f} {ana['cpu']:>17,.0f} {vec['cpu']:>16,.0f} "
-            f"{ratio:>6.0f}x  {_status(ok_ratio and ok_sps)}"
+            f"{ratio:>6.0f}x  {_status(passed) if judged else '-'}"
         )
         walls = [f"[{fig['wall']:,.0f}]" for fig in (pym, ana, vec)]
         print(
@@ -134,8 +137,9 @@ def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
         )
         out[env_id] = {**figs, "ratio_cpu": ratio, "num_envs": n}
     print(
-        f"  targets: vector FourBarVisionPaper-v0 >= {TARGET_VECTOR_SPS:,.0f} env steps/s; "
-        f">= {TARGET_VECTOR_RATIO:.0f}x the single env (default physics, CPU time) for both ids"
+        f"  targets at N = {TARGET_VECTOR_ENVS}: vector FourBarVisionPaper-v0 >= "
+        f"{TARGET_VECTOR_SPS:,.0f} env steps/s; >= {TARGET_VECTOR_RATIO:.0f}x the single env "
+        "(default physics, CPU time) for both ids"
     )
     return out, ok
 

@@ -49,9 +49,14 @@ that nothing needs. The table only steers the integration; what is reported is t
 Which backend where. ``FourBarSimulation`` (pymunk) stays the single
 env's default: it is an independent multibody model, the check that the closed form and the
 sensors built on it are right. This module is exact for the kinematic crank and is the fast path
-for vector envs and dataset generation: :class:`AnalyticBatch` steps N linkages per numpy call,
-:class:`AnalyticSimulation` is one linkage behind ``FourBarSimulation``'s interface, and env ``i``
-of a batch equals an :class:`AnalyticSimulation` driven with the same commands, bit for bit.
+for vector envs and dataset generation: :class:`AnalyticBatch` steps N linkages per numpy call
+(the physics of :mod:`vsensor_env.envs.vector`), :class:`AnalyticSimulation` is one linkage
+behind ``FourBarSimulation``'s interface (``FourBarVisionEnv(physics="analytic")``; its
+:meth:`~AnalyticSimulation.step_speeds` computes a whole run of speed commands in one pass, the
+fast path of ``step_many``), and env ``i`` of a batch equals an :class:`AnalyticSimulation`
+driven with the same commands, bit for bit. One linkage as arrays of one costs numpy's
+per-call overhead: the single analytic env is slower than pymunk's (about 6k against 17k
+steps/s); it is the vector env's reference, not a speed path.
 """
 
 from __future__ import annotations
