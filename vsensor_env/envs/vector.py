@@ -184,7 +184,6 @@ class FourBarVisionVectorEnv(VectorEnv):
         self._obs: np.ndarray | None = None
         self._all = _read_only(np.ones(n, dtype=bool))
         self._none = _read_only(np.zeros(n, dtype=bool))
-        self._zeros = _read_only(np.zeros(n))
 
     # ------------------------------------------------------------------ gym API
     def reset(
