@@ -3,12 +3,21 @@
 Prints (medians of repeats):
 
 * steps/s through ``gym.make("FourBarVision-v0")`` with its default wrappers, points mode;
+* single env and native vector env side by side, points mode, for ``FourBarVision-v0`` and
+  ``FourBarVisionPaper-v0`` (all thirteen uncertainty sources): the single env through
+  ``gym.make`` on its default pymunk physics and with ``physics="analytic"``, and
+  ``gym.make_vec(..., num_envs=N)`` (the native vector env, analytic backend). The vector env
+  runs whole episodes of 1800 steps, so each timed window includes one autoreset of all N
+  envs (new camera poses, dL, calibrations). Process CPU time (steadier on a shared machine)
+  and wall time;
 * render + track frames/s at full resolution (2240 x 1200), for the renderer and tracker alone
   and through the env in pixels mode (physics included);
 * the noise-free tracking error against the projected truth, in px RMS.
 
-Targets (issue 3, one core): >= 10,000 steps/s in points mode, >= 240 frames/s render + track,
-<= 0.1 px RMS.
+Targets (one core): >= 10,000 steps/s in points mode (issue 3), >= 240 frames/s render +
+track, <= 0.1 px RMS; vector env (issue 17) >= 1,000,000 env steps/s for
+``FourBarVisionPaper-v0`` at N = 1024 and >= 100x the single env's steps/s (same id, default
+physics) at N = 1024 for both ids.
 """
 
 from __future__ import annotations
@@ -24,28 +33,115 @@ import numpy as np
 TARGET_POINTS_SPS = 10_000.0
 TARGET_PIXELS_FPS = 240.0
 TARGET_TRACK_RMS_PX = 0.1
+TARGET_VECTOR_SPS = 1_000_000.0
+TARGET_VECTOR_RATIO = 100.0
+TARGET_VECTOR_ENVS = 1024
+VECTOR_IDS = ("FourBarVision-v0", "FourBarVisionPaper-v0")
 
 
-def _points_mode_steps_per_s(steps: int, repeats: int) -> list[float]:
+def _single_runner(env_id: str, physics: str, steps: int):
+    """One env through ``gym.make`` (default wrappers, reset by hand at truncation): a function
+    that times ``steps`` steps and returns ``(steps/s CPU, steps/s wall)``."""
     import gymnasium as gym
 
     import vsensor_env  # noqa: F401
 
-    env = gym.make("FourBarVision-v0")
+    env = gym.make(env_id, physics=physics)
     env.reset(seed=0)
-    rates = []
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, size=(steps, 1)).astype(np.float32)
-    for _ in range(repeats):
-        env.reset(seed=0)
-        t0 = time.perf_counter()
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, 1)).astype(np.float32)
+
+    def run() -> tuple[float, float]:
+        w0, c0 = time.perf_counter(), time.process_time()
         for k in range(steps):
-            _, _, _, truncated, _ = env.step(actions[k])
-            if truncated:
+            if env.step(actions[k])[3]:
                 env.reset()
-        rates.append(steps / (time.perf_counter() - t0))
-    env.close()
-    return rates
+        return steps / max(time.process_time() - c0, 1e-9), steps / (time.perf_counter() - w0)
+
+    return run
+
+
+def _vector_runner(env_id: str, num_envs: int):
+    """The native vector env: a function that times one whole episode (1800 steps), which
+    includes one autoreset of every env (the first episode runs here, untimed)."""
+    import gymnasium as gym
+
+    import vsensor_env  # noqa: F401
+
+    env = gym.make_vec(env_id, num_envs=num_envs)
+    steps = env.unwrapped.max_episode_steps
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (64, num_envs, 1)).astype(np.float32)
+
+    def run() -> tuple[float, float]:
+        w0, c0 = time.perf_counter(), time.process_time()
+        for k in range(steps):
+            env.step(actions[k % 64])
+        n = steps * num_envs
+        return n / max(time.process_time() - c0, 1e-9), n / (time.perf_counter() - w0)
+
+    run()  # warm-up: the first episode has no autoreset
+    return run
+
+
+def _interleaved(runners: dict, rounds: int) -> dict[str, dict[str, float]]:
+    """Medians of ``rounds`` runs of each runner, taken in turn, so that every figure sees the
+    same load on a shared machine (their ratios are the steadier for it)."""
+    runs: dict[str, list] = {name: [] for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            runs[name].append(run())
+    return {
+        name: {
+            "cpu": statistics.median(r[0] for r in rs),
+            "wall": statistics.median(r[1] for r in rs),
+            "cpu_range": [min(r[0] for r in rs), max(r[0] for r in rs)],
+        }
+        for name, rs in runs.items()
+    }
+
+
+def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
+    """Single env and vector env side by side, measured in turn."""
+    n, ok = args.num_envs, True
+    print(
+        f"\nsingle env vs native vector env, points mode, one core (env steps/s; median CPU "
+        f"time, wall in brackets; {args.vector_repeats} rounds, each of {args.steps} single-env "
+        f"steps and one whole vector-env episode with its autoreset, N = {n})"
+    )
+    print(f"  {'id':24s} {'single pymunk':>15s} {'single analytic':>17s} {'vector':>16s} {'x':>7s}")
+    out: dict = {}
+    for env_id in VECTOR_IDS:
+        figs = _interleaved(
+            {
+                "single_pymunk": _single_runner(env_id, "pymunk", args.steps),
+                "single_analytic": _single_runner(env_id, "analytic", args.steps),
+                "vector": _vector_runner(env_id, n),
+            },
+            args.vector_repeats,
+        )
+        pym, ana, vec = figs["single_pymunk"], figs["single_analytic"], figs["vector"]
+        ratio = vec["cpu"] / pym["cpu"]
+        passed = ratio >= TARGET_VECTOR_RATIO and (
+            env_id != "FourBarVisionPaper-v0" or vec["cpu"] >= TARGET_VECTOR_SPS
+        )
+        judged = n == TARGET_VECTOR_ENVS  # the targets are set at N = 1024
+        ok &= passed or not judged
+        print(
+            f"  {env_id:24s} {pym['cpu']:>15,.0f} {ana['cpu']:>17,.0f} {vec['cpu']:>16,.0f} "
+            f"{ratio:>6.0f}x  {_status(passed) if judged else '-'}"
+        )
+        walls = [f"[{fig['wall']:,.0f}]" for fig in (pym, ana, vec)]
+        print(
+            f"  {'':24s} {walls[0]:>15s} {walls[1]:>17s} {walls[2]:>16s} "
+            f"{vec['wall'] / pym['wall']:>6.0f}x"
+        )
+        out[env_id] = {**figs, "ratio_cpu": ratio, "num_envs": n}
+    print(
+        f"  targets at N = {TARGET_VECTOR_ENVS}: vector FourBarVisionPaper-v0 >= "
+        f"{TARGET_VECTOR_SPS:,.0f} env steps/s; >= {TARGET_VECTOR_RATIO:.0f}x the single env "
+        "(default physics, CPU time) for both ids"
+    )
+    return out, ok
 
 
 def _pixels_mode(steps: int, repeats: int) -> tuple[list[float], float, float]:
@@ -82,23 +178,45 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=6000, help="points-mode steps per repeat")
     parser.add_argument("--frames", type=int, default=600, help="pixels-mode frames per repeat")
     parser.add_argument("--repeats", type=int, default=5, help="repeats (the median is quoted)")
+    parser.add_argument("--num-envs", type=int, default=1024, help="vector env size N")
+    parser.add_argument(
+        "--vector-repeats", type=int, default=5, help="rounds of the side-by-side (median)"
+    )
+    parser.add_argument(
+        "--vector-only", action="store_true", help="only the single-vs-vector comparison"
+    )
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = parser.parse_args(argv)
-    if args.steps < 1 or args.frames < 1 or args.repeats < 1:
-        parser.error("--steps, --frames and --repeats must be positive")
+    if min(args.steps, args.frames, args.repeats, args.num_envs, args.vector_repeats) < 1:
+        parser.error(
+            "--steps, --frames, --repeats, --num-envs and --vector-repeats must be positive"
+        )
     # One core, on purpose: the targets are per core.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import cv2
 
     cv2.setNumThreads(1)
 
+    if args.vector_only:
+        vector, ok = _vector_report(args)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump({"vector": vector}, fh, indent=2)
+        return 0 if ok else 1
+
     from vsensor_env.vision.render import bench_render_track
 
-    sps = _points_mode_steps_per_s(args.steps, args.repeats)
+    points = _single_runner("FourBarVision-v0", "pymunk", args.steps)
+    runs = [points() for _ in range(args.repeats)]
+    sps = {
+        "cpu": statistics.median(r[0] for r in runs),
+        "wall": statistics.median(r[1] for r in runs),
+    }
     rt = [bench_render_track(n_frames=args.frames, seed=r) for r in range(args.repeats)]
     env_fps, env_rms, env_max = _pixels_mode(args.frames, max(1, args.repeats // 2))
     figures = {
-        "points_steps_per_s": statistics.median(sps),
+        "points_steps_per_s": sps["cpu"],
+        "points_steps_per_s_wall": sps["wall"],
         "render_ms": statistics.median(r["render_ms"] for r in rt),
         "track_ms": statistics.median(r["track_ms"] for r in rt),
         "render_track_fps": statistics.median(r["fps"] for r in rt),
@@ -107,17 +225,22 @@ def main(argv: list[str] | None = None) -> int:
         "pixels_env_rms_px": env_rms,
         "pixels_env_max_px": env_max,
     }
+    checks = [
+        figures["points_steps_per_s"] >= TARGET_POINTS_SPS,
+        figures["render_track_fps"] >= TARGET_PIXELS_FPS,
+        max(figures["render_track_rms_px"], env_rms) <= TARGET_TRACK_RMS_PX,
+    ]
     print(f"FourBarVision-v0 benchmark (one core, medians of {args.repeats} repeats)")
     print(
         f"  points mode via gym.make : {figures['points_steps_per_s']:>10,.0f} steps/s  "
-        f"(target >= {TARGET_POINTS_SPS:,.0f})  "
-        f"{_status(figures['points_steps_per_s'] >= TARGET_POINTS_SPS)}"
+        f"(CPU time; wall {sps['wall']:,.0f}; target >= {TARGET_POINTS_SPS:,.0f})  "
+        f"{_status(checks[0])}"
     )
     print(
         f"  render + track 2240x1200 : {figures['render_track_fps']:>10,.0f} frames/s "
         f"(render {figures['render_ms']:.2f} ms, track {figures['track_ms']:.2f} ms; "
         f"target >= {TARGET_PIXELS_FPS:.0f})  "
-        f"{_status(figures['render_track_fps'] >= TARGET_PIXELS_FPS)}"
+        f"{_status(checks[1])}"
     )
     print(
         f"  pixels mode env step     : {figures['pixels_env_steps_per_s']:>10,.0f} steps/s "
@@ -126,9 +249,10 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  tracking error           : {figures['render_track_rms_px']:.4f} px RMS "
         f"(env: {env_rms:.4f} RMS, {env_max:.4f} max; target <= {TARGET_TRACK_RMS_PX})  "
-        f"{_status(max(figures['render_track_rms_px'], env_rms) <= TARGET_TRACK_RMS_PX)}"
+        f"{_status(checks[2])}"
     )
+    figures["vector"], ok = _vector_report(args)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(figures, fh, indent=2)
-    return 0
+    return 0 if ok and all(checks) else 1

@@ -36,7 +36,7 @@ Conventions (used by :mod:`vsensor_env.render` and :mod:`vsensor_env.tracking` t
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from functools import cached_property, lru_cache
 from typing import Any
 
@@ -82,7 +82,7 @@ class CameraPose:
 
     def to_dict(self) -> dict[str, float]:
         """``{"Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt"}`` in mm and degrees."""
-        return asdict(self)
+        return {key: getattr(self, key) for key in _POSE_KEYS}  # asdict() deep-copies: slow
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CameraPose:
@@ -148,7 +148,10 @@ def camera_basis(pose: CameraPose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             f"({pose.Xt}, {pose.Yt}, {pose.Zt}) mm: the viewing direction is undefined"
         )
     forward = delta / dist
-    right = np.cross(forward, (0.0, 0.0, 1.0))
+    # Cross products written out (np.cross costs ~20 us a call; the vector env resets cameras
+    # by the thousand): right = forward x Z, up = right x forward.
+    fx, fy, fz = (float(v) for v in forward)
+    right = np.array([fy, -fx, 0.0])
     norm = float(np.linalg.norm(right))
     if norm < 1e-9:
         raise ValueError(
@@ -156,7 +159,8 @@ def camera_basis(pose: CameraPose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             "its right vector forward x Z is undefined; tilt the camera off vertical"
         )
     right /= norm
-    up = np.cross(right, forward)
+    rx, ry, rz = (float(v) for v in right)
+    up = np.array([ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx])
     # Camera turned counter-clockwise (seen from behind) by roll: right tilts towards up.
     th = math.radians(pose.roll)
     c, s = math.cos(th), math.sin(th)
@@ -759,12 +763,15 @@ class PlaneProjection:
                 f"the mechanism plane is not in front of the camera at pose {camera.pose}: "
                 "its points project to NaN"
             )
-        rows, rhs = [], []
-        for (x, y), (u, v) in zip(src, dst, strict=True):
-            rows.append([x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y])
-            rows.append([0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y])
-            rhs.extend([u, v])
-        h = np.linalg.solve(np.array(rows), np.array(rhs))
+        # Two rows per point correspondence, built with array operations (the same numbers as
+        # row by row, in a tenth of the time: vector envs build one projection per env reset).
+        x, y, u, v = src[:, 0], src[:, 1], dst[:, 0], dst[:, 1]
+        one, zero = np.ones(4), np.zeros(4)
+        rows = np.empty((8, 8))
+        rows[0::2] = np.stack([x, y, one, zero, zero, zero, -u * x, -u * y], -1)
+        rows[1::2] = np.stack([zero, zero, zero, x, y, one, -v * x, -v * y], -1)
+        rhs = np.stack([u, v], -1).reshape(8)
+        h = np.linalg.solve(rows, rhs)
         return cls(
             tuple(float(v) for v in h) + (1.0,),  # type: ignore[arg-type]
             camera.width,
@@ -807,12 +814,17 @@ class PlaneProjection:
             out.extend((float(uu[i]), float(vv[i])) if scalar else (uu[i], vv[i]))
         return tuple(out)
 
+    @cached_property
+    def origin_px(self) -> tuple[Any, Any]:
+        """Pixels of P0 (= A, the plane's origin), computed once per projection."""
+        return self(0.0, 0.0)
+
     def joints(self, p1x: Any, p1y: Any, p2x: Any, p2y: Any) -> tuple[Any, ...]:
         """``(u0, v0, u1, v1, u2, v2)``: the true pixels of P0 (= A), P1 and P2."""
         u1, v1 = self(p1x, p1y)
         u2, v2 = self(p2x, p2y)
-        u0, v0 = self(0.0, 0.0)
-        if isinstance(u1, np.ndarray):
+        u0, v0 = self.origin_px
+        if isinstance(u1, np.ndarray) and np.shape(u0) != u1.shape:
             u0, v0 = np.full_like(u1, u0), np.full_like(v1, v0)
         return u0, v0, u1, v1, u2, v2
 
