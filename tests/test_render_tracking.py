@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from vsensor_env.benchmarks.env import render_track_figures
 from vsensor_env.measurement.chain import px_to_points_mm, revolution_window, scale_from_revolution
 from vsensor_env.physics.dynamics import kinematics
 from vsensor_env.physics.mechanism import FourBarMechanism
@@ -17,7 +18,7 @@ from vsensor_env.vision.camera import (
     joint_points_px,
     placement_origin_mm,
 )
-from vsensor_env.vision.render import FrameRenderer, bench_render_track
+from vsensor_env.vision.render import FrameRenderer
 from vsensor_env.vision.tracking import MarkerColor, MarkerTracker
 
 MECH = FourBarMechanism()
@@ -302,8 +303,8 @@ def test_pipeline_recovers_mechanism_mm(roll_deg):
     assert placement_origin_mm(MECH)  # cached placement is reused by the renderer
 
 
-def test_bench_render_track_reports_figures():
-    stats = bench_render_track(n_frames=40, width=1120, height=600)
+def test_render_track_figures_reports_figures():
+    stats = render_track_figures(n_frames=40, width=1120, height=600)
     assert set(stats) >= {"render_ms", "track_ms", "total_ms", "fps", "rms_px"}
     assert stats["rms_px"] < 0.1 and stats["lost_fraction"] == 0.0
     assert stats["total_ms"] > 0

@@ -11,6 +11,12 @@ import argparse
 import importlib
 import sys
 
+__all__ = [
+    "COMMANDS",
+    "build_parser",
+    "main",
+]
+
 #: subcommand -> module providing ``add_parser(subparsers)`` and ``run(args)``.
 COMMANDS: dict[str, str] = {
     "bench": "vsensor_env.commands.bench",

@@ -46,6 +46,19 @@ from vsensor_env.sensors.pipeline import SensorPipeline
 from vsensor_env.sensors.registry import make_sensor, sensor_from_regressor
 from vsensor_env.sensors.training import train_sensor
 
+__all__ = [
+    "PAPER_MODELS",
+    "PROFILES",
+    "EstimatorResult",
+    "Profile",
+    "ZooSpec",
+    "load_or_generate",
+    "read_tuned",
+    "render_markdown",
+    "reproduce",
+    "summarise",
+]
+
 
 @dataclass(frozen=True)
 class ZooSpec:

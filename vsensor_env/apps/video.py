@@ -55,9 +55,27 @@ from typing import Any
 import numpy as np
 
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
+from vsensor_env.vision.camera import CAMERA_MODELS
 from vsensor_env.vision.markers import marker_rgb, parse_marker_colors
 
-CAMERA_MODELS = ("orthographic", "pinhole")
+__all__ = [
+    "FORCE_COLUMNS",
+    "MARKERS",
+    "MM_COLUMNS",
+    "PX_COLUMNS",
+    "UNCERTAINTIES",
+    "UNDIST_PX_COLUMNS",
+    "RenderReport",
+    "TrackReport",
+    "open_video",
+    "plot_forces",
+    "read_csv_columns",
+    "render_video",
+    "track_video",
+    "truth_paths",
+    "write_forces_csv",
+]
+
 UNCERTAINTIES = ("none", "paper", "paper_test")
 MARKERS = ("P0", "P1", "P2")
 FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")

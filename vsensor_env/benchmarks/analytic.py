@@ -29,6 +29,17 @@ import numpy as np
 
 from vsensor_env.benchmarks.physics import COMPONENTS
 
+__all__ = [
+    "SIZES",
+    "SPEED_RMS_TARGET_PCT",
+    "SPEED_STEP_AIM_S",
+    "TORQUE_RMS_TARGET_PCT",
+    "main",
+    "reaction_errors",
+    "run_pd",
+    "run_speed_commands",
+]
+
 #: Targets of issue 17 (% of half peak-to-peak, and seconds per batched step).
 SPEED_RMS_TARGET_PCT = 0.01
 TORQUE_RMS_TARGET_PCT = 0.1

@@ -18,6 +18,13 @@ import time
 
 import numpy as np
 
+__all__ = [
+    "TARGET_ANALYTIC_RMS_PCT",
+    "TARGET_ANALYTIC_S",
+    "TARGET_S",
+    "main",
+]
+
 #: Target for Dataset 2 in points mode on one core [s].
 TARGET_S = 30.0
 #: Targets for Dataset 2 on the analytic backend: seconds on one core, reactions RMS [%].

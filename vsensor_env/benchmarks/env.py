@@ -24,11 +24,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import time
 
 import numpy as np
+
+__all__ = [
+    "TARGET_PIXELS_FPS",
+    "TARGET_POINTS_SPS",
+    "TARGET_TRACK_RMS_PX",
+    "TARGET_VECTOR_ENVS",
+    "TARGET_VECTOR_RATIO",
+    "TARGET_VECTOR_SPS",
+    "VECTOR_IDS",
+    "main",
+    "render_track_figures",
+]
 
 TARGET_POINTS_SPS = 10_000.0
 TARGET_PIXELS_FPS = 240.0
@@ -37,6 +50,74 @@ TARGET_VECTOR_SPS = 1_000_000.0
 TARGET_VECTOR_RATIO = 100.0
 TARGET_VECTOR_ENVS = 1024
 VECTOR_IDS = ("FourBarVision-v0", "FourBarVisionPaper-v0")
+
+
+def _median_ms(samples: list[float]) -> float:
+    return float(np.median(samples) * 1e3) if samples else float("nan")
+
+
+def render_track_figures(
+    n_frames: int = 600,
+    width: int = 2240,
+    height: int = 1200,
+    *,
+    seed: int = 0,
+    crank_speed_rad_s: float = 2.0 * math.pi,
+    fps: float = 60.0,
+) -> dict[str, float]:
+    """Render and track ``n_frames`` frames of the default linkage at the Table 1 pose.
+
+    The crank turns at ``crank_speed_rad_s`` sampled at ``fps``, with a random start angle and a
+    random sub-pixel jitter of the whole image (so that positions do not repeat). Returns the
+    median milliseconds per frame for ``render_ms``, ``track_ms`` and ``total_ms``, ``fps``
+    (1000 / total_ms), the tracking error against the projected truth (``rms_px`` over the
+    visible markers' coordinates, ``max_px``), the fraction of markers reported lost, and the
+    frame size.
+    """
+    from vsensor_env.physics.dynamics import kinematics
+    from vsensor_env.physics.mechanism import FourBarMechanism
+    from vsensor_env.vision.camera import OrthographicCamera, joint_points_px
+    from vsensor_env.vision.render import FrameRenderer
+    from vsensor_env.vision.tracking import MarkerTracker
+
+    if int(n_frames) != n_frames or n_frames < 1:
+        raise ValueError(f"n_frames={n_frames!r} must be a positive integer")
+    rng = np.random.default_rng(seed)
+    mech = FourBarMechanism()
+    camera = OrthographicCamera().pixel_scaled(width, height)
+    renderer = FrameRenderer(camera, mech)
+    tracker = MarkerTracker(expected_radius_px=renderer.marker_radius_px)
+    theta = rng.uniform(0, 2 * math.pi) + crank_speed_rad_s * np.arange(n_frames) / fps
+    kin = kinematics(mech, theta)
+    px = joint_points_px(camera, mech, kin.p1, kin.p2)
+    px = px + rng.uniform(-0.5, 0.5, (n_frames, 1, 2))
+    t_render, t_track, t_total, errors, lost = [], [], [], [], 0
+    for k in range(n_frames):
+        t0 = time.perf_counter()
+        frame = renderer.render(px[k])
+        t1 = time.perf_counter()
+        result = tracker.track(frame)
+        t2 = time.perf_counter()
+        t_render.append(t1 - t0)
+        t_track.append(t2 - t1)
+        t_total.append(t2 - t0)
+        vis = result.visible
+        lost += int((~vis).sum())
+        errors.append((result.centroids[vis] - px[k, :3][vis]).ravel())
+    err = np.concatenate(errors) if errors else np.empty(0)
+    total = _median_ms(t_total)
+    return {
+        "render_ms": _median_ms(t_render),
+        "track_ms": _median_ms(t_track),
+        "total_ms": total,
+        "fps": 1e3 / total,
+        "rms_px": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        "max_px": float(np.abs(err).max()) if err.size else float("nan"),
+        "lost_fraction": lost / (3 * n_frames),
+        "n_frames": int(n_frames),
+        "width": int(width),
+        "height": int(height),
+    }
 
 
 def _single_runner(env_id: str, physics: str, steps: int):
@@ -204,15 +285,13 @@ def main(argv: list[str] | None = None) -> int:
                 json.dump({"vector": vector}, fh, indent=2)
         return 0 if ok else 1
 
-    from vsensor_env.vision.render import bench_render_track
-
     points = _single_runner("FourBarVision-v0", "pymunk", args.steps)
     runs = [points() for _ in range(args.repeats)]
     sps = {
         "cpu": statistics.median(r[0] for r in runs),
         "wall": statistics.median(r[1] for r in runs),
     }
-    rt = [bench_render_track(n_frames=args.frames, seed=r) for r in range(args.repeats)]
+    rt = [render_track_figures(n_frames=args.frames, seed=r) for r in range(args.repeats)]
     env_fps, env_rms, env_max = _pixels_mode(args.frames, max(1, args.repeats // 2))
     figures = {
         "points_steps_per_s": sps["cpu"],

@@ -23,6 +23,16 @@ from typing import Any
 
 import numpy as np
 
+__all__ = [
+    "COMPONENTS",
+    "FPS_AIM",
+    "FPS_TARGET",
+    "LOOP_TARGET_MM",
+    "MAX_TARGET_PCT",
+    "RMS_TARGET_PCT",
+    "main",
+]
+
 #: Targets of issue 2.
 RMS_TARGET_PCT = 0.1
 MAX_TARGET_PCT = 1.0
@@ -32,17 +42,15 @@ FPS_AIM = 16_000.0  # the target with a margin
 COMPONENTS = ("F_xA", "F_yA", "F_xB", "F_yB")
 
 
-def _errors(arrays: dict, mechanism, skip: int = 0) -> dict[str, list[float]]:
-    """RMS and max error [% of half peak-to-peak] of each reaction component."""
+def _errors(arrays: dict, mechanism, skip: int = 0) -> dict[str, Any]:
+    """RMS and max error [% of half peak-to-peak] of each reaction component, and loop closure."""
+    from vsensor_env.benchmarks.analytic import reaction_errors
     from vsensor_env.physics.dynamics import inverse_dynamics
 
     crank = arrays["crank"][skip:]
     ref = inverse_dynamics(mechanism, crank[:, 0], crank[:, 1], crank[:, 2]).reactions
-    err = arrays["reactions"][skip:] - ref
-    half = np.ptp(ref, axis=0) / 2
     return {
-        "rms_pct": (np.sqrt(np.mean(err**2, axis=0)) / half * 100).tolist(),
-        "max_pct": (np.max(np.abs(err), axis=0) / half * 100).tolist(),
+        **reaction_errors(arrays["reactions"][skip:], ref),
         "loop_max_mm": float(arrays["loop_closure_error"].max() * 1e3),
     }
 
@@ -54,35 +62,22 @@ def _run_law(law, seconds: float, settings: dict) -> dict:
 
 
 def _run_speed_commands(law, seconds: float, settings: dict) -> dict:
-    from vsensor_env.physics.simulation import FourBarSimulation, states_to_arrays
+    from vsensor_env.benchmarks.analytic import run_speed_commands
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     sim = FourBarSimulation(control="speed", **settings)
-    states = [sim.reset(0.0, law.speed(0.0), law.acceleration(0.0))]
-    fr = sim.frame_rate
-    for k in range(int(round(seconds * fr))):
-        states.append(sim.step_speed(law.speed((k + 1) / fr)))
-    return states_to_arrays(states)
+    return run_speed_commands(sim, law, int(round(seconds * sim.frame_rate)))
 
 
 def _run_torque_pd(seconds: float, settings: dict, speed: float = 4 * math.pi) -> dict:
     """PD control of the crank angle about a 2 rev/s ramp, plus gravity compensation."""
+    from vsensor_env.benchmarks.analytic import run_pd
     from vsensor_env.physics.dynamics import inverse_dynamics
-    from vsensor_env.physics.simulation import FourBarSimulation, states_to_arrays
+    from vsensor_env.physics.simulation import FourBarSimulation
 
     sim = FourBarSimulation(control="torque", **settings)
-    mech, fr = sim.mechanism, sim.frame_rate
-    state = sim.reset(0.3, speed, 0.0)
-    states = [state]
-    for k in range(int(round(seconds * fr))):
-        gravity = float(inverse_dynamics(mech, state.crank_angle, 0.0, 0.0).torque)
-        torque = (
-            1.0 * (0.3 + speed * k / fr - state.crank_angle)
-            + 0.1 * (speed - state.crank_speed)
-            + gravity
-        )
-        state = sim.step_torque(torque)
-        states.append(state)
-    out = states_to_arrays(states)
+    mech = sim.mechanism
+    out = run_pd(sim, seconds, speed)
     # Forward-dynamics check of the reported acceleration: tau = J(theta) alpha + b(theta, w).
     th, w, al = out["crank"][1:].T
     bias = inverse_dynamics(mech, th, w, 0.0).torque

@@ -12,6 +12,12 @@ from __future__ import annotations
 import argparse
 import time
 
+__all__ = [
+    "MAX_STEPS",
+    "build_parser",
+    "main",
+]
+
 MAX_STEPS = 200_000
 
 

@@ -21,6 +21,11 @@ import tempfile
 import time
 from pathlib import Path
 
+__all__ = [
+    "build_parser",
+    "main",
+]
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vsensor bench video", description=__doc__)

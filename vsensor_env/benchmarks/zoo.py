@@ -24,6 +24,11 @@ from typing import Any
 
 import numpy as np
 
+__all__ = [
+    "TARGET_US",
+    "main",
+]
+
 TARGET_US = 100.0
 
 

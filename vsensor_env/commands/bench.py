@@ -9,6 +9,12 @@ from __future__ import annotations
 import argparse
 import importlib
 
+__all__ = [
+    "TARGETS",
+    "add_parser",
+    "run",
+]
+
 #: target -> module with ``main(argv)``.
 TARGETS: dict[str, str] = {
     "physics": "vsensor_env.benchmarks.physics",

@@ -19,6 +19,12 @@ import shlex
 
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
+__all__ = [
+    "add_parser",
+    "command_line",
+    "run",
+]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(

@@ -12,6 +12,11 @@ from __future__ import annotations
 
 import argparse
 
+__all__ = [
+    "add_parser",
+    "run",
+]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(

@@ -14,6 +14,11 @@ import argparse
 
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
+__all__ = [
+    "add_parser",
+    "run",
+]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(

@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import argparse
 
+__all__ = [
+    "add_parser",
+    "run",
+]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     sub.add_parser("sensors", help="list the sensors available by name", description=__doc__)

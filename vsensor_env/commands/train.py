@@ -34,6 +34,12 @@ from typing import Any
 
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
+__all__ = [
+    "add_parser",
+    "resolve_params",
+    "run",
+]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from zoo.presets import PAPER_TABLE4  # plain dicts, no torch

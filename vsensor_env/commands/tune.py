@@ -16,6 +16,11 @@ import argparse
 import json
 from pathlib import Path
 
+__all__ = [
+    "add_parser",
+    "run",
+]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(

@@ -25,21 +25,28 @@ from vsensor_env.physics.analytic import AnalyticSimulation, BatchState
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, as_law
 from vsensor_env.physics.simulation import (
+    CONTROLS,
     DEFAULT_ITERATIONS,
     DEFAULT_SUBSTEPS,
     FourBarSimulation,
     FrameState,
 )
 from vsensor_env.vision.camera import (
+    CAMERA_MODELS,
     STANDARD_POSE,
     CameraPose,
     make_camera,
     mechanism_to_world,
 )
 
+__all__ = [
+    "LOST_MARKER_POLICIES",
+    "OBS_MODES",
+    "PHYSICS",
+    "FourBarVisionEnv",
+]
+
 OBS_MODES = ("points", "pixels", "dict")
-CAMERA_MODELS = ("orthographic", "pinhole")
-CONTROLS = ("speed", "torque")
 LOST_MARKER_POLICIES = ("nan", "hold")
 #: Physics backends: the pymunk multibody model (default) or the closed form (fast path).
 PHYSICS = ("pymunk", "analytic")

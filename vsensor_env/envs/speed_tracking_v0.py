@@ -50,6 +50,15 @@ from gymnasium import spaces
 
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
 
+__all__ = [
+    "FORCE_SCALE_N",
+    "N_TARGET_FEATURES",
+    "POINTS_SCALE_MM",
+    "TASK_ID",
+    "SpeedTrackingObservation",
+    "make_speed_tracking_env",
+]
+
 TASK_ID = "FourBarVisionSpeedTracking-v0"
 #: Scale of the point observations [mm].
 POINTS_SCALE_MM = 100.0

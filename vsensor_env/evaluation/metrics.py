@@ -34,6 +34,25 @@ from typing import Any
 
 import numpy as np
 
+__all__ = [
+    "CALIBRATION_NAMES",
+    "FORCE_NAMES",
+    "METRIC_NAMES",
+    "METRIC_UNITS",
+    "PAPER_TABLE6_RMSE",
+    "RELIABILITY_LEVELS",
+    "calibration_metrics",
+    "calibration_table",
+    "common_finite_mask",
+    "force_metrics",
+    "gaussian_coverage",
+    "metrics_table",
+    "paper_ratio",
+    "ratio_rows",
+    "reliability_curve",
+    "write_metrics",
+]
+
 #: Force names, in the column order of ``reactions`` arrays.
 FORCE_NAMES: tuple[str, ...] = ("F_xA", "F_yA", "F_xB", "F_yB")
 #: Metric names that :func:`force_metrics` reports for each force.

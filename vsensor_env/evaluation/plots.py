@@ -16,6 +16,13 @@ from typing import Any
 
 import matplotlib
 
+__all__ = [
+    "plot_force_predictions",
+    "plot_motion_law",
+    "plot_r2_comparison",
+    "plot_reliability",
+]
+
 matplotlib.use("Agg")  # files only: CI and servers have no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402

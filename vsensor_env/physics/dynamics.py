@@ -39,6 +39,21 @@ import numpy as np
 
 from vsensor_env.physics.mechanism import FourBarMechanism
 
+__all__ = [
+    "InverseDynamics",
+    "Kinematics",
+    "crank_equation",
+    "forward_dynamics",
+    "ground_reactions",
+    "inverse_dynamics",
+    "joint_path",
+    "kinematics",
+    "lever_arms_from_kinematics",
+    "mechanical_energy",
+    "newton_euler_matrix",
+    "solve_newton_euler",
+]
+
 
 def _cross(ax, ay, bx, by):
     return ax * by - ay * bx

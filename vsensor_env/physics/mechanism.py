@@ -15,6 +15,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+__all__ = [
+    "DEFAULT_SECTION",
+    "LINK_NAMES",
+    "STEEL_DENSITY",
+    "FourBarMechanism",
+    "uniform_bar",
+]
+
 #: Density of steel [kg/m^3] used for the default links.
 STEEL_DENSITY = 7850.0
 #: Default bar section, in-plane width x thickness [m] (30 x 12 mm).

@@ -54,6 +54,18 @@ from vsensor_env.physics.dynamics import kinematics, solve_newton_euler
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MotionLaw
 
+__all__ = [
+    "CONTROLS",
+    "DEFAULT_ITERATIONS",
+    "DEFAULT_SUBSTEPS",
+    "FourBarSimulation",
+    "FrameState",
+    "SimulationUsageError",
+    "simulate_law",
+    "speed_ramp_angles",
+    "states_to_arrays",
+]
+
 CONTROLS = ("speed", "torque")
 #: Default pymunk steps per frame and solver iterations (see ``vsensor bench physics --sweep``).
 DEFAULT_SUBSTEPS = 20

@@ -45,6 +45,29 @@ import numpy as np
 from vsensor_env.physics.dynamics import kinematics
 from vsensor_env.physics.mechanism import FourBarMechanism
 
+__all__ = [
+    "CAMERA_MODELS",
+    "DISTORTION_KEYS",
+    "MECHANISM_PLANE_Y_MM",
+    "STANDARD_POSE",
+    "Camera",
+    "CameraPose",
+    "Lens",
+    "OrthographicCamera",
+    "PinholeCamera",
+    "PlaneProjection",
+    "camera_basis",
+    "distort_normalized",
+    "in_frame",
+    "joint_points_px",
+    "make_camera",
+    "markers_visible",
+    "mechanism_to_world",
+    "placement_origin_mm",
+    "swept_bounds_m",
+    "world_to_mechanism",
+]
+
 #: World Y of the mechanism plane [mm] (Table 1's target Y: the target lies in that plane).
 MECHANISM_PLANE_Y_MM = 15.0
 #: OpenCV's names of the distortion coefficients, in its order.

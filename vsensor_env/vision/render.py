@@ -51,7 +51,6 @@ call**; pass ``copy=True`` or ``out=`` for a frame of your own, or use
 from __future__ import annotations
 
 import math
-import time
 from functools import lru_cache
 from typing import Any
 
@@ -67,6 +66,15 @@ from vsensor_env.vision.camera import (
     joint_points_px,
 )
 from vsensor_env.vision.markers import DEFAULT_MARKER_COLORS, DEFAULT_MARKER_RADIUS_MM
+
+__all__ = [
+    "DEFAULT_LINK_WIDTH_MM",
+    "SHIFT",
+    "FrameRenderer",
+    "LensWarp",
+    "check_marker_colors",
+    "lens_warp",
+]
 
 #: Fractional bits of the fixed-point coordinates passed to OpenCV (1/256 px).
 SHIFT = 8
@@ -566,68 +574,3 @@ class FrameRenderer:
             raise ValueError("render_state needs the FrameRenderer's mechanism; none was given")
         px = joint_points_px(self.camera, self.mechanism, p1_m, p2_m)
         return self.render_full(px) if full else self.render(px, **kwargs)
-
-
-def _median_ms(samples: list[float]) -> float:
-    return float(np.median(samples) * 1e3) if samples else float("nan")
-
-
-def bench_render_track(
-    n_frames: int = 600,
-    width: int = 2240,
-    height: int = 1200,
-    *,
-    seed: int = 0,
-    crank_speed_rad_s: float = 2.0 * math.pi,
-    fps: float = 60.0,
-) -> dict[str, float]:
-    """Render and track ``n_frames`` frames of the default linkage at the Table 1 pose.
-
-    The crank turns at ``crank_speed_rad_s`` sampled at ``fps``, with a random start angle and a
-    random sub-pixel jitter of the whole image (so that positions do not repeat). Returns the
-    median milliseconds per frame for ``render_ms``, ``track_ms`` and ``total_ms``, ``fps``
-    (1000 / total_ms), the tracking error against the projected truth (``rms_px`` over the
-    visible markers' coordinates, ``max_px``), the fraction of markers reported lost, and the
-    frame size.
-    """
-    from vsensor_env.physics.dynamics import kinematics
-    from vsensor_env.vision.tracking import MarkerTracker
-
-    if int(n_frames) != n_frames or n_frames < 1:
-        raise ValueError(f"n_frames={n_frames!r} must be a positive integer")
-    rng = np.random.default_rng(seed)
-    mech = FourBarMechanism()
-    camera = OrthographicCamera().pixel_scaled(width, height)
-    renderer = FrameRenderer(camera, mech)
-    tracker = MarkerTracker(expected_radius_px=renderer.marker_radius_px)
-    theta = rng.uniform(0, 2 * math.pi) + crank_speed_rad_s * np.arange(n_frames) / fps
-    kin = kinematics(mech, theta)
-    px = joint_points_px(camera, mech, kin.p1, kin.p2)
-    px = px + rng.uniform(-0.5, 0.5, (n_frames, 1, 2))
-    t_render, t_track, t_total, errors, lost = [], [], [], [], 0
-    for k in range(n_frames):
-        t0 = time.perf_counter()
-        frame = renderer.render(px[k])
-        t1 = time.perf_counter()
-        result = tracker.track(frame)
-        t2 = time.perf_counter()
-        t_render.append(t1 - t0)
-        t_track.append(t2 - t1)
-        t_total.append(t2 - t0)
-        vis = result.visible
-        lost += int((~vis).sum())
-        errors.append((result.centroids[vis] - px[k, :3][vis]).ravel())
-    err = np.concatenate(errors) if errors else np.empty(0)
-    total = _median_ms(t_total)
-    return {
-        "render_ms": _median_ms(t_render),
-        "track_ms": _median_ms(t_track),
-        "total_ms": total,
-        "fps": 1e3 / total,
-        "rms_px": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
-        "max_px": float(np.abs(err).max()) if err.size else float("nan"),
-        "lost_fraction": lost / (3 * n_frames),
-        "n_frames": int(n_frames),
-        "width": int(width),
-        "height": int(height),
-    }

@@ -37,6 +37,14 @@ from typing import Any
 import cv2
 import numpy as np
 
+__all__ = [
+    "DEFAULT_COLORS",
+    "MarkerColor",
+    "MarkerTracker",
+    "TrackResult",
+    "tracker_colors",
+]
+
 # Hue in OpenCV's COLOR_RGB2HSV_FULL: 0..255 for 0..360 deg.
 _HUE_UNITS_PER_DEG = 256.0 / 360.0
 
