@@ -170,9 +170,9 @@ def test_markers_visible_margin():
     cam = OrthographicCamera()
     pts = np.array([[0, 0], [10, 10], [2229.9, 1189.9], [2230, 600], [np.nan, 5], [-1, 5]])
     np.testing.assert_array_equal(
-        markers_visible(cam, pts, 10), [False, True, True, False, False, False]
+        markers_visible(cam, pts, margin_px=10), [False, True, True, False, False, False]
     )
-    np.testing.assert_array_equal(markers_visible(cam, pts[:3], 0), [True, True, True])
+    np.testing.assert_array_equal(markers_visible(cam, pts[:3], margin_px=0), [True, True, True])
 
 
 def test_mechanism_placement_centres_the_swept_area():
@@ -193,7 +193,7 @@ def test_mechanism_placement_centres_the_swept_area():
     # The whole default linkage is in the standard frame with a wide margin.
     px = joint_points_px(OrthographicCamera(), mech, kin.p1, kin.p2)
     assert px.shape == (720, 4, 2)
-    assert markers_visible(OrthographicCamera(), px, 200).all()
+    assert markers_visible(OrthographicCamera(), px, margin_px=200).all()
     np.testing.assert_allclose(px[:, 0], np.broadcast_to(px[0, 0], (720, 2)))
 
 
@@ -216,7 +216,7 @@ def test_explicit_origin():
         (lambda: OrthographicCamera(CameraPose(1, 2, 3, 0, 1, 2, 3)), "coincides"),
         (lambda: OrthographicCamera().project([1.0, 2.0]), r"shape \(3,\)"),
         (lambda: OrthographicCamera().unproject_to_plane([[1.0, 2.0, 3.0]]), "points_px"),
-        (lambda: markers_visible(OrthographicCamera(), [[1.0, 2.0]], -1), "margin_px"),
+        (lambda: markers_visible(OrthographicCamera(), [[1.0, 2.0]], margin_px=-1), "margin_px"),
         (lambda: PinholeCamera(focal_px=-5), "focal"),
         (lambda: PinholeCamera(focal_mm=8.0), "pixel_pitch_mm"),
         (lambda: CameraPose.from_dict({"Xc": 1}), "missing"),

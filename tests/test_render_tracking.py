@@ -278,9 +278,9 @@ def test_revolution_window_stops_after_one_turn():
     p0 = np.zeros((181, 2))
     p1 = 100.0 * np.column_stack([np.cos(theta), -np.sin(theta)])
     p1[3] = np.nan  # lost frames are skipped
-    idx, turns = revolution_window(p0, p1, 1.0)
+    idx, turns = revolution_window(p0, p1, revolutions=1.0)
     assert idx[0] == 0 and 3 not in idx and idx[-1] == 90 and turns == pytest.approx(1.0)
-    idx, turns = revolution_window(p0[:40], p1[:40], 1.0)  # a short run: all it has
+    idx, turns = revolution_window(p0[:40], p1[:40], revolutions=1.0)  # a short run: all it has
     assert idx.size == 39 and turns == pytest.approx(39 / 90)
 
 

@@ -56,7 +56,7 @@ def test_spec_parsing():
     with pytest.raises(ValueError, match="unknown camera offsets"):
         CameraPoseSource({"dYt": 1.0})
     with pytest.raises(ValueError, match="unknown centroid offsets"):
-        CentroidNoise(FourBarVisionEnv(), {"du4": 1.0})
+        CentroidNoise(FourBarVisionEnv(), noise={"du4": 1.0})
     with pytest.raises(ValueError, match="out_of_frame"):
         CameraPoseUncertainty(FourBarVisionEnv(), out_of_frame="clip")
 

@@ -266,7 +266,9 @@ def _smoke_scenarios() -> list[Scenario]:
     ]  # fmt: skip
 
 
-def suite_scenarios(suite: str = "default", names: Sequence[str] | None = None) -> list[Scenario]:
+def suite_scenarios(
+    suite: str = "default", *, names: Sequence[str] | None = None
+) -> list[Scenario]:
     """The scenarios of ``suite`` (``default``, ``quick``), or only ``names`` of them."""
     if suite == "default":
         scenarios = default_scenarios()
@@ -483,7 +485,7 @@ def run_benchmark(
         raise ValueError(f"repeats={repeats!r} must be a positive integer")
     if isinstance(threads, bool) or int(threads) != threads or threads < 1:
         raise ValueError(f"threads={threads!r} must be a positive integer")
-    chosen = suite_scenarios(suite, scenarios)
+    chosen = suite_scenarios(suite, names=scenarios)
     mechanism = FourBarMechanism() if machine is None else machine.mechanism
     if machine is not None:
         chosen = [sc.on_machine(machine) for sc in chosen]

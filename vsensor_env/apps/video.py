@@ -522,7 +522,7 @@ def track_video(
     px = image_px if undistorted is None else undistorted
 
     # px -> mm from the crank length over the first revolution(s).
-    cal_idx, turned = revolution_window(px[:, 0], px[:, 1], calibration_revolutions)
+    cal_idx, turned = revolution_window(px[:, 0], px[:, 1], revolutions=calibration_revolutions)
     mm_per_px = math.nan
     if cal_idx.size >= 3:
         if turned < calibration_revolutions * (1.0 - 1e-9):
@@ -625,7 +625,7 @@ def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:
     return {name: data[:, j] for j, name in enumerate(header)}
 
 
-def plot_forces(report: TrackReport, path: str | Path, truth_csv: str | Path | None = None):
+def plot_forces(report: TrackReport, path: str | Path, *, truth_csv: str | Path | None = None):
     """PNG of the four estimated reactions over time (and the truth, if given)."""
     import matplotlib
 

@@ -37,6 +37,7 @@ def make_windows(
     points: np.ndarray,
     reactions: np.ndarray,
     episode: np.ndarray | None = None,
+    *,
     window: int = 5,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sliding windows of ``window`` frames that never cross an episode boundary.
@@ -77,7 +78,7 @@ def drop_nonfinite(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return (X[ok], y[ok], n_bad) if n_bad else (X, y, 0)
 
 
-def load_windows(path: str | Path, window: int = 5) -> tuple[np.ndarray, np.ndarray, dict]:
+def load_windows(path: str | Path, *, window: int = 5) -> tuple[np.ndarray, np.ndarray, dict]:
     """``(X, y, metadata)`` from a file, without windows that contain NaN/inf.
 
     Accepted: a ``.npz`` holding ready windows ``X`` (m, window, features) and ``y`` (m, 4), or a

@@ -23,7 +23,7 @@ PRESETS = ("paper", "paper_test", "none")
 
 
 def make_uncertain_env(
-    uncertainty: str | Mapping[str, Any] | None = "paper", **env_kwargs: Any
+    *, uncertainty: str | Mapping[str, Any] | None = "paper", **env_kwargs: Any
 ) -> gym.Env:
     """Entry point of ``FourBarVisionPaper-v0``: a ``FourBarVisionEnv`` with uncertainty.
 

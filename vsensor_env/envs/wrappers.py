@@ -209,13 +209,13 @@ class CameraPoseUncertainty(_UncertaintyWrapper):
     def __init__(
         self,
         env: gym.Env,
+        *,
         dXc: SpecLike = TABLE3["dXc"],
         dYc: SpecLike = TABLE3["dYc"],
         dZc: SpecLike = TABLE3["dZc"],
         droll: SpecLike = TABLE3["droll"],
         dXt: SpecLike = TABLE3["dXt"],
         dZt: SpecLike = TABLE3["dZt"],
-        *,
         out_of_frame: str = "resample",
         margin_px: float | None = None,
         max_attempts: int = 1000,
@@ -240,7 +240,7 @@ class CentroidNoise(_UncertaintyWrapper):
     """
 
     def __init__(
-        self, env: gym.Env, noise: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"]
+        self, env: gym.Env, *, noise: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"]
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, noise=noise)
         super().__init__(env, centroid=CentroidSource(noise))
@@ -253,7 +253,7 @@ class CrankLengthError(_UncertaintyWrapper):
     Default: Table 3 (0.5 mm std).
     """
 
-    def __init__(self, env: gym.Env, delta_L_mm: SpecLike = TABLE3["delta_L_mm"]) -> None:
+    def __init__(self, env: gym.Env, *, delta_L_mm: SpecLike = TABLE3["delta_L_mm"]) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, delta_L_mm=delta_L_mm)
         super().__init__(env, length=CrankLengthSource(delta_L_mm))
 
@@ -275,6 +275,7 @@ class MarkerDropout(_UncertaintyWrapper):
     def __init__(
         self,
         env: gym.Env,
+        *,
         rate_hz: float = 0.5,
         mean_duration_s: float = 0.2,
         markers: Any = (0, 1, 2),
@@ -282,7 +283,9 @@ class MarkerDropout(_UncertaintyWrapper):
         gym.utils.RecordConstructorArgs.__init__(
             self, rate_hz=rate_hz, mean_duration_s=mean_duration_s, markers=markers
         )
-        super().__init__(env, dropout=MarkerDropoutSource(rate_hz, mean_duration_s, markers))
+        super().__init__(
+            env, dropout=MarkerDropoutSource(rate_hz, mean_duration_s, markers=markers)
+        )
 
 
 class MeasurementUncertainty(_UncertaintyWrapper):
@@ -299,6 +302,7 @@ class MeasurementUncertainty(_UncertaintyWrapper):
     def __init__(
         self,
         env: gym.Env,
+        *,
         dXc: SpecLike = TABLE3["dXc"],
         dYc: SpecLike = TABLE3["dYc"],
         dZc: SpecLike = TABLE3["dZc"],
@@ -307,7 +311,6 @@ class MeasurementUncertainty(_UncertaintyWrapper):
         dZt: SpecLike = TABLE3["dZt"],
         centroid: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"],
         delta_L_mm: SpecLike = TABLE3["delta_L_mm"],
-        *,
         dropout: Mapping[str, Any] | str | None = None,
         out_of_frame: str = "resample",
         margin_px: float | None = None,
@@ -325,7 +328,7 @@ class MeasurementUncertainty(_UncertaintyWrapper):
         )  # fmt: skip
         spec = dropout_spec(dropout)
         drops = None if spec is None else MarkerDropoutSource(
-            spec["rate_hz"], spec["mean_duration_s"], spec["markers"]
+            spec["rate_hz"], spec["mean_duration_s"], markers=spec["markers"]
         )  # fmt: skip
         super().__init__(
             env, pose=pose, length=length, centroid=centroid_source, dropout=drops
@@ -335,6 +338,7 @@ class MeasurementUncertainty(_UncertaintyWrapper):
     def paper_test(
         cls,
         env: gym.Env,
+        *,
         centroid: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"],
         **kwargs: Any,
     ) -> MeasurementUncertainty:
@@ -344,6 +348,7 @@ class MeasurementUncertainty(_UncertaintyWrapper):
 
 
 def measurement_sources(
+    *,
     dXc: SpecLike = TABLE3["dXc"],
     dYc: SpecLike = TABLE3["dYc"],
     dZc: SpecLike = TABLE3["dZc"],
@@ -352,7 +357,6 @@ def measurement_sources(
     dZt: SpecLike = TABLE3["dZt"],
     centroid: SpecLike | Mapping[str, SpecLike] = TABLE3["centroid"],
     delta_L_mm: SpecLike = TABLE3["delta_L_mm"],
-    *,
     out_of_frame: str = "resample",
     margin_px: float | None = None,
     max_attempts: int = 1000,

@@ -188,7 +188,7 @@ def calibration_metrics(y_true: Any, y_pred: Any, y_std: Any) -> dict[str, dict[
 
 
 def reliability_curve(
-    y_true: Any, y_pred: Any, y_std: Any, levels: Sequence[float] = RELIABILITY_LEVELS
+    y_true: Any, y_pred: Any, y_std: Any, *, levels: Sequence[float] = RELIABILITY_LEVELS
 ) -> dict[str, Any]:
     """Observed against nominal coverage of central Gaussian intervals, per force.
 

@@ -205,7 +205,9 @@ def _calibration_revolution(mechanism: FourBarMechanism) -> np.ndarray:
     return p1
 
 
-def revolution_window(p0_px: Any, p1_px: Any, revolutions: float = 1.0) -> tuple[np.ndarray, float]:
+def revolution_window(
+    p0_px: Any, p1_px: Any, *, revolutions: float = 1.0
+) -> tuple[np.ndarray, float]:
     """Frames of the first ``revolutions`` crank turn(s) in which P0 and P1 were both tracked.
 
     A turn ends where the unwrapped image angle of ``P1 - P0`` has moved by 2 pi. Returns the

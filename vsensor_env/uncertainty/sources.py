@@ -322,7 +322,7 @@ class MarkerDropoutSource:
 
     name = "dropout"
 
-    def __init__(self, rate_hz: float, mean_duration_s: float, markers: Any = (0, 1, 2)) -> None:
+    def __init__(self, rate_hz: float, mean_duration_s: float, *, markers: Any = (0, 1, 2)) -> None:
         rate, mean = float(rate_hz), float(mean_duration_s)
         if not (math.isfinite(rate) and rate >= 0):
             raise ValueError(f"rate_hz={rate_hz!r} must be a finite number >= 0 bursts/s")

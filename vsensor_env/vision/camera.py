@@ -374,7 +374,7 @@ class _Camera:
 
     def visible(self, points_px: Any, margin_px: float = 0.0) -> np.ndarray:
         """See :func:`markers_visible`."""
-        return markers_visible(self, points_px, margin_px)
+        return markers_visible(self, points_px, margin_px=margin_px)
 
     def plane_projection(
         self, mechanism: FourBarMechanism, *, origin_mm: tuple[float, float] | None = None
@@ -400,6 +400,7 @@ class OrthographicCamera(_Camera):
     def __init__(
         self,
         pose: CameraPose = STANDARD_POSE,
+        *,
         afov_deg: float = 28.0,
         width: int = 2240,
         height: int = 1200,
@@ -433,14 +434,16 @@ class OrthographicCamera(_Camera):
 
     def with_pose(self, pose: CameraPose) -> OrthographicCamera:
         """The same intrinsics (AFOV, resolution) at another pose."""
-        return OrthographicCamera(pose, self.afov_deg, self.width, self.height)
+        return OrthographicCamera(
+            pose, afov_deg=self.afov_deg, width=self.width, height=self.height
+        )
 
     def pixel_scaled(self, width: int, height: int) -> OrthographicCamera:
         """The same pose and AFOV at another resolution (e.g. for fast low-resolution frames).
 
         The visible width is kept; the scale becomes ``visible_width_mm / width``.
         """
-        return OrthographicCamera(self.pose, self.afov_deg, width, height)
+        return OrthographicCamera(self.pose, afov_deg=self.afov_deg, width=width, height=height)
 
     def project(self, points_world_mm: Any) -> np.ndarray:
         """World points [mm], shape (3,) or (..., 3), to pixels (u, v), shape (2,) or (..., 2)."""
@@ -660,14 +663,14 @@ def make_camera(
         given = [k for k, v in extra.items() if v is not None]
         if given:
             raise ValueError(f"{', '.join(given)} need the pinhole camera model")
-        return OrthographicCamera(pose, afov_deg, width, height)
+        return OrthographicCamera(pose, afov_deg=afov_deg, width=width, height=height)
     return PinholeCamera(
         pose, focal_px, afov_deg=afov_deg, width=width, height=height,
         principal_px=principal_px, distortion=distortion,
     )  # fmt: skip
 
 
-def in_frame(u: Any, v: Any, width: int, height: int, margin_px: float = 0.0) -> Any:
+def in_frame(u: Any, v: Any, width: int, height: int, *, margin_px: float = 0.0) -> Any:
     """True where the pixel position ``(u, v)`` lies in ``[m, W - m) x [m, H - m)``.
 
     The one in-frame test of the package (the env, the datasets, the pose check and the video
@@ -677,19 +680,21 @@ def in_frame(u: Any, v: Any, width: int, height: int, margin_px: float = 0.0) ->
     return (u >= margin_px) & (u < width - margin_px) & (v >= margin_px) & (v < height - margin_px)
 
 
-def markers_visible(camera: _Camera, points_px: Any, margin_px: float = 0.0) -> np.ndarray:
+def markers_visible(camera: _Camera, points_px: Any, *, margin_px: float = 0.0) -> np.ndarray:
     """:func:`in_frame` for pixel positions ``(..., 2)``; a bool array of the leading shape."""
     margin = float(margin_px)
     if not math.isfinite(margin) or margin < 0:
         raise ValueError(f"margin_px={margin_px!r} must be a non-negative finite number of px")
     px = _points(points_px, 2, "points_px")
     with np.errstate(invalid="ignore"):
-        return np.asarray(in_frame(px[..., 0], px[..., 1], camera.width, camera.height, margin))
+        return np.asarray(
+            in_frame(px[..., 0], px[..., 1], camera.width, camera.height, margin_px=margin)
+        )
 
 
 # ---------------------------------------------------------------------- mechanism placement
 @lru_cache(maxsize=64)
-def swept_bounds_m(mechanism: FourBarMechanism, samples: int = 4096) -> tuple[float, ...]:
+def swept_bounds_m(mechanism: FourBarMechanism, *, samples: int = 4096) -> tuple[float, ...]:
     """``(xmin, xmax, ymin, ymax)`` [m] of the pivots, the P1 circle and the P2 arc."""
     a = mechanism.crank_length
     theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
