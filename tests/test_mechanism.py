@@ -140,3 +140,10 @@ def test_from_dict_rejects_a_moved_pivot_a():
     data["pivot_a"] = [0.01, 0.0]
     with pytest.raises(ValueError, match="pivot_a"):
         FourBarMechanism.from_dict(data)
+
+
+def test_from_dict_refuses_misspelt_keys_naming_them_and_the_allowed_ones():
+    # A misspelt key used to be dropped, leaving the default 0.08 m crank silently.
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['crank_lenght'\].*crank_length"):
+        FourBarMechanism.from_dict({"crank_lenght": 0.06})
+    assert FourBarMechanism.from_dict({"crank_length": 0.06}).crank_length == 0.06

@@ -12,6 +12,7 @@ Conventions (shared by the whole package):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -181,8 +182,15 @@ class FourBarMechanism:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FourBarMechanism:
-        """Inverse of :meth:`to_dict`; ``pivot_a``/``pivot_b`` are checked, not stored."""
-        known = {
+        """Inverse of :meth:`to_dict`; ``pivot_a``/``pivot_b`` are checked, not stored.
+
+        Raises:
+            ValueError: an unknown key (a misspelt one would otherwise leave that value at its
+                default silently), or a value the constructor refuses.
+        """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"mechanism {data!r} must be a dict (FourBarMechanism.to_dict())")
+        known = (
             "ground_length",
             "crank_length",
             "coupler_length",
@@ -192,7 +200,13 @@ class FourBarMechanism:
             "com_fractions",
             "gravity",
             "branch",
-        }
+        )
+        unknown = sorted(set(data) - {*known, "pivot_a", "pivot_b"}, key=str)
+        if unknown:
+            raise ValueError(
+                f"mechanism has unknown key(s) {unknown}; allowed: {', '.join(known)} "
+                "(and pivot_a, pivot_b, which are checked)"
+            )
         mech = cls(
             **{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in known}
         )
