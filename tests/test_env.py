@@ -123,6 +123,13 @@ def test_step_before_reset_raises():
         ({"lost_marker": "zero"}, "lost_marker"),
         ({"camera_pose": {"Xq": 1.0}}, "unknown keys"),
         ({"mechanism": 3}, "mechanism"),
+        ({"mechanism": {"crank_lenght": 0.07}}, "crank_lenght"),
+        # The substep stability limit: the speeds and torques a frame rate can resolve.
+        ({"frame_rate": 1e-3}, r"max_crank_speed=25.13 rad/s .* frame_rate >= 12.57 Hz"),
+        ({"frame_rate": 10.0}, r"frame_rate >= 12.57 Hz or substeps >= 26"),
+        ({"initial_crank_speed": 1e4}, "initial_crank_speed"),
+        ({"control": "torque", "max_torque": 1e9}, r"max_torque=1e\+09 N m can change"),
+        ({"control": "torque", "frame_rate": 1e-3}, "max_torque=3 N m"),
     ],
 )
 def test_bad_constructor_arguments(kwargs, match):
@@ -196,6 +203,54 @@ def test_gymnasium_and_sb3_checkers_pass_without_warnings():
             warnings.simplefilter("error")
             check_env(gym.make("FourBarVision-v0", control=control).unwrapped)
             sb3_check_env(FourBarVisionEnv(control=control), warn=True)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: FourBarVisionEnv(),
+        lambda: FourBarVisionEnv(control="torque"),
+        lambda: FourBarVisionEnv(obs_mode="dict", width=560, height=300, lost_marker="hold"),
+        lambda: gym.make("FourBarVisionPaper-v0"),  # wrappers with their own generators
+    ],
+)
+def test_a_copy_made_mid_episode_resumes_exactly(make):
+    import copy
+
+    env = make()
+    env.reset(seed=4)
+    actions = np.random.default_rng(0).uniform(-0.4, 0.4, (60, 1)).astype(np.float32)
+    for a in actions[:20]:
+        env.step(a)
+    for start, duplicate in ((20, lambda e: pickle.loads(pickle.dumps(e))), (40, copy.deepcopy)):
+        clone = duplicate(env)
+        for a in actions[start : start + 20]:
+            obs, reward, _, _, info = env.step(a)
+            obs2, reward2, _, _, info2 = clone.step(a)
+            if isinstance(obs, dict):
+                np.testing.assert_array_equal(obs["pixels"], obs2["pixels"])
+                obs, obs2 = obs["points"], obs2["points"]
+            np.testing.assert_array_equal(obs, obs2)
+            np.testing.assert_array_equal(info["reactions"], info2["reactions"])
+            assert reward == reward2 and info["crank"] == info2["crank"]
+            assert info["time"] == info2["time"] and info["time"] > 0.3
+
+
+def test_info_reports_physics_health_and_warns_once():
+    from vsensor_env.physics.simulation import PhysicsWarning
+
+    env = FourBarVisionEnv(control="torque")
+    _, info = env.reset(seed=0, options={"crank_speed": 0.0})
+    assert info["physics_ok"] is True
+    with pytest.warns(PhysicsWarning, match="came apart") as record:
+        flags = [env.step(np.ones(1, np.float32))[4]["physics_ok"] for _ in range(40)]
+        many = env.step_many(np.ones((5, 1), np.float32))[4]
+    assert len(record) == 1
+    assert flags[0] and not flags[-1]  # full torque for 0.7 s spins the crank up to ~300 rad/s
+    assert many["physics_ok"].shape == (5,) and not many["physics_ok"].all()
+    steady = FourBarVisionEnv()
+    steady.reset(seed=0)
+    assert steady.step_many(np.ones((120, 1), np.float32))[4]["physics_ok"].all()
 
 
 def test_pickle_round_trip_keeps_behaviour():

@@ -255,3 +255,65 @@ def _nan_law():
     from vsensor_env.physics.motion import CallableLaw
 
     return CallableLaw(lambda t: np.where(np.asarray(t) > 0.5, np.nan, 1.0), lambda t: 0.0 * t)
+
+
+def test_speed_limit_is_the_substep_rotation_limit():
+    from vsensor_env.physics.simulation import MAX_SUBSTEP_ROTATION
+
+    sim = FourBarSimulation(frame_rate=60.0, substeps=20)
+    # The default linkage's coupler and rocker turn slower than its crank: the crank limits.
+    assert sim.speed_limit == pytest.approx(MAX_SUBSTEP_ROTATION * 60 * 20)
+    slow = FourBarSimulation(frame_rate=1e-3)
+    with pytest.raises(ValueError, match=r"crank_speed=25.13 rad/s.*frame_rate >= 12.57 Hz"):
+        slow.reset(0.0, 8 * math.pi)
+    # What the message suggests works.
+    FourBarSimulation(frame_rate=1e-3, substeps=251328).reset(0.0, 8 * math.pi)
+
+
+def test_a_torque_that_blows_up_within_a_frame_is_refused():
+    sim = FourBarSimulation(control="torque")
+    sim.check_torque(3.0)
+    with pytest.raises(ValueError, match=r"max_torque=1e\+09 N m .* max_torque <= 15.4 N m"):
+        sim.check_torque(1e9)
+    # At the suggested bound a full-torque frame from rest stays within the speed limit.
+    sim.reset(0.3, 0.0)
+    states = [sim.step_torque(15.4) for _ in range(1)]
+    assert abs(states[-1].crank_speed) < sim.speed_limit
+
+
+def test_physics_health_flags_a_linkage_that_comes_apart():
+    from vsensor_env.physics.simulation import PhysicsHealth, PhysicsWarning
+
+    # Full torque for 0.3 s spins the crank past the substep limit: the loop opens.
+    sim = FourBarSimulation(control="torque")
+    sim.reset(0.3, 0.0)
+    errors = np.array([sim.step_torque(6.0).loop_closure_error for _ in range(18)])
+    health = PhysicsHealth(MECH)
+    assert health.limit_m == pytest.approx(0.01 * MECH.crank_length)
+    assert health.check(float(errors[0])) is True  # healthy at first
+    with pytest.warns(PhysicsWarning, match="came apart at t = 0.2") as record:
+        ok = health.check(errors, np.arange(1, 19) / 60.0)
+        health.check(errors)  # warned once only
+    assert len(record) == 1
+    assert not ok.all() and ok[0] and errors[~ok].min() > health.limit_m
+    assert health.check(math.nan) is False
+
+
+@pytest.mark.parametrize("control", ["speed", "torque"])
+def test_a_copied_simulation_continues_exactly_like_the_original(control):
+    import copy
+    import pickle
+
+    sim = FourBarSimulation(control=control)
+    sim.reset(0.3, 12.0, 0.0)
+    rng = np.random.default_rng(1)
+    commands = 12.0 + 3.0 * rng.standard_normal(120) if control == "speed" else rng.normal(0, 1, 120)
+    step = sim.step_speed if control == "speed" else sim.step_torque
+    for c in commands[:40]:
+        step(c)
+    for start, duplicate in ((40, lambda s: pickle.loads(pickle.dumps(s))), (80, copy.deepcopy)):
+        clone = duplicate(sim)
+        twin_step = clone.step_speed if control == "speed" else clone.step_torque
+        a = [step(c) for c in commands[start : start + 40]]
+        b = [twin_step(c) for c in commands[start : start + 40]]
+        assert a == b  # every field, bit for bit

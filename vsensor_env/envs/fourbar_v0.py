@@ -28,6 +28,7 @@ from vsensor_env.physics.simulation import (
     DEFAULT_SUBSTEPS,
     FourBarSimulation,
     FrameState,
+    PhysicsHealth,
 )
 from vsensor_env.vision.camera import (
     STANDARD_POSE,
@@ -139,7 +140,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     ``motor_torque`` [N m]; ``time`` [s]; ``points_px`` (3, 2) true pixel positions of P0, P1, P2;
     ``points`` (4,) measured [x1, y1, x2, y2] mm; ``visible`` (3,) bool; ``camera`` (the pose in
     force: Xc, Yc, Zc, roll, Xt, Yt, Zt in mm and deg); ``mm_per_px`` (the calibration);
-    ``loop_closure_error`` [m].
+    ``loop_closure_error`` [m]; ``physics_ok`` (False once that error passes 1 % of the crank
+    length: the frame is not physical; a ``PhysicsWarning`` says so once).
 
     ## Version History
     * v0: initial version (orthographic camera of the paper; optional pinhole camera).
@@ -261,6 +263,15 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             iterations=iterations,
             control=control,
         )
+        # The fastest crank this env can drive must be one the substep resolves (at once,
+        # not as NaN observations later); info["physics_ok"] watches what happens at run time.
+        if control == "speed":
+            for name in ("min_crank_speed", "max_crank_speed"):
+                self.simulation.check_speed(getattr(self, name), what=name)
+        else:
+            self.simulation.check_torque(self.max_torque)
+        self.simulation.check_speed(self.initial_crank_speed, what="initial_crank_speed")
+        self._health = PhysicsHealth(self.mechanism)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         reach_mm = 4000.0 * (
             self.mechanism.ground_length
@@ -455,6 +466,16 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._tracker = None
         self._frame = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        # The whole env, mid-episode included: the simulation pickles its pymunk space, so a
+        # copy (pickle, deepcopy) resumes exactly where the original is (not EzPickle's
+        # constructor arguments, which lose the episode). The renderer is a cache of the
+        # background (rebuilt on demand, drawing the same frames).
+        return {**self.__dict__, "_renderer": None}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
     # ------------------------------------------------------------------ internals
     def _advance(self, action: Any) -> FrameState:
         """One frame of physics for one action (the one path of step and step_many)."""
@@ -554,6 +575,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             "camera": dict(self._pose_dict),
             "mm_per_px": self._mm_per_px,
             "loop_closure_error": state.loop_closure_error,
+            "physics_ok": self._health.check(state.loop_closure_error, state.time),
         }
         return self._obs(points.astype(np.float32), frame), info
 
@@ -594,6 +616,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             "mm_per_px": self._mm_per_px,
             "loop_closure_error": np.array([s.loop_closure_error for s in states]),
         }
+        info["physics_ok"] = self._health.check(info["loop_closure_error"], info["time"])
         pixels = np.array(frames) if frames else None
         return self._obs(points.astype(np.float32), pixels), info
 

@@ -43,7 +43,9 @@ use (no shapes, callbacks or additions during a step), about 0.5 us of a 1 us su
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -60,6 +62,71 @@ DEFAULT_SUBSTEPS = 20
 DEFAULT_ITERATIONS = 10
 #: Frames of a motion law evaluated per vectorised call (amortises numpy overhead).
 _LAW_BLOCK = 128
+#: Largest angle [rad] a link may turn in one substep. The joint drift of a substep grows as
+#: its square: with 20 substeps the speed-mode reactions are 0.03 % RMS off the closed form at
+#: 0.021 rad (4 rev/s at 60 fps), 0.5 % at 0.084, 1.2 % at 0.126, 4 % at 0.21 and 49 % at
+#: 0.84 rad. Faster settings are refused (:meth:`FourBarSimulation.check_speed`).
+MAX_SUBSTEP_ROTATION = 0.1
+#: Loop-closure error, as a fraction of the crank length, beyond which a frame's physics is
+#: reported broken (:class:`PhysicsHealth`). A healthy run stays under 1e-4 (4 um at 4 rev/s);
+#: 1 % of the crank means reactions several per cent off, and a blown-up run reaches metres.
+LOOP_CLOSURE_TOLERANCE = 0.01
+
+
+class PhysicsWarning(RuntimeWarning):
+    """The simulated linkage has come apart (loop-closure error past its tolerance): the
+    reactions and observations of those frames are not physical."""
+
+
+@lru_cache(maxsize=64)
+def _speed_scales(mechanism: FourBarMechanism) -> tuple[float, float, float]:
+    """``(link ratio, least reduced inertia [kg m^2], largest static torque [N m])`` over a
+    crank revolution: the fastest link turns ``ratio`` times as fast as the crank (at least
+    1), and the crank equation ``tau = M alpha + G`` at rest bounds the torque's effect."""
+    from vsensor_env.physics.dynamics import crank_equation
+
+    th = np.linspace(0.0, 2.0 * np.pi, 721)
+    kin = kinematics(mechanism, th, np.ones_like(th), np.zeros_like(th))
+    ratio = max(1.0, float(np.abs(kin.coupler_speed).max()), float(np.abs(kin.rocker_speed).max()))
+    inertia, bias = crank_equation(mechanism, th, 0.0)
+    return ratio, float(np.min(inertia)), float(np.max(np.abs(bias)))
+
+
+class PhysicsHealth:
+    """Watches the loop-closure error of a simulation: :meth:`check` says, per frame, whether
+    the linkage still holds together (error within :data:`LOOP_CLOSURE_TOLERANCE` of the crank
+    length, and finite), and warns once (:class:`PhysicsWarning`) the first time it does not."""
+
+    def __init__(self, mechanism: FourBarMechanism) -> None:
+        self.limit_m = LOOP_CLOSURE_TOLERANCE * mechanism.crank_length
+        self.warned = False
+
+    def check(self, loop_closure_error: Any, time_s: Any = None) -> Any:
+        """True where the physics holds; a bool for a float error [m], an array for an array."""
+        if isinstance(loop_closure_error, float):
+            ok = loop_closure_error <= self.limit_m  # NaN compares False
+            if not ok and not self.warned:
+                self._warn(loop_closure_error, time_s)
+            return ok
+        err = np.asarray(loop_closure_error, dtype=float)
+        ok = err <= self.limit_m
+        if not self.warned and not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            self._warn(float(err.flat[i]), None if time_s is None else np.asarray(time_s).flat[i])
+        return ok
+
+    def _warn(self, error: float, time_s: Any) -> None:
+        self.warned = True
+        when = "" if time_s is None else f" at t = {float(time_s):.4g} s"
+        warnings.warn(
+            f"the simulated linkage came apart{when}: loop-closure error {1000 * error:.4g} mm "
+            f"(limit {1000 * self.limit_m:.3g} mm, {100 * LOOP_CLOSURE_TOLERANCE:g} % of the "
+            "crank); reactions and observations from such frames are not physical "
+            "(info['physics_ok'] is False). The crank turns too fast for the substep: lower the "
+            "speeds or torques, or raise substeps (warned once)",
+            PhysicsWarning,
+            stacklevel=5,
+        )
 
 
 class SimulationUsageError(ValueError, RuntimeError):
@@ -165,6 +232,82 @@ class FourBarSimulation:
         self._r_p2, self._r_b = (1.0 - f3) * r, -f3 * r  # rocker, from its centre of mass
         self._c_a, self._c_p1 = -f1 * a, (1.0 - f1) * a  # dynamic crank, from its centre
 
+    # ------------------------------------------------------------------ limits
+    @property
+    def speed_limit(self) -> float:
+        """The fastest crank speed [rad/s] this simulation resolves: no link turns more than
+        :data:`MAX_SUBSTEP_ROTATION` in a substep."""
+        return MAX_SUBSTEP_ROTATION / (self.dt * _speed_scales(self.mechanism)[0])
+
+    def check_speed(self, speed: float, *, what: str = "crank speed") -> None:
+        """Raise ``ValueError`` if a crank speed [rad/s] is beyond :attr:`speed_limit`, naming
+        the frame rate and the substeps that would resolve it."""
+        speed = abs(float(speed))
+        if speed <= self.speed_limit * (1.0 + 1e-12):
+            return
+        per_sub = speed * _speed_scales(self.mechanism)[0] / MAX_SUBSTEP_ROTATION  # substeps/s
+        subs = math.ceil(per_sub / self.frame_rate)
+        raise ValueError(
+            f"{what}={speed:.4g} rad/s is faster than the {self.speed_limit:.4g} rad/s that "
+            f"frame_rate={self.frame_rate:g} Hz with substeps={self.substeps} resolves (a link "
+            f"may turn at most {MAX_SUBSTEP_ROTATION} rad per substep); use frame_rate >= "
+            f"{per_sub / self.substeps:.4g} Hz or substeps >= {subs}"
+        )
+
+    def check_torque(self, max_torque: float) -> None:
+        """Raise ``ValueError`` if ``max_torque`` [N m] (plus gravity) can change the crank
+        speed in one frame by more than :attr:`speed_limit`, from the least reduced inertia
+        over a revolution: such a run blows up within its first frame of full torque."""
+        ratio, inertia, bias = _speed_scales(self.mechanism)
+        gain = (abs(float(max_torque)) + bias) / inertia * self.frame_dt
+        if gain <= self.speed_limit * (1.0 + 1e-12):
+            return
+        torque_ok = self.speed_limit * inertia / self.frame_dt - bias
+        subs = math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * self.frame_rate))
+        # the gain falls as 1 / frame_rate while the limit rises with it
+        fps = self.frame_rate * math.sqrt(gain / self.speed_limit)
+        fix = f"max_torque <= {torque_ok:.3g} N m, " if torque_ok > 0 else ""
+        raise ValueError(
+            f"max_torque={max_torque:g} N m can change the crank speed by {gain:.4g} rad/s in "
+            f"one frame, beyond the {self.speed_limit:.4g} rad/s that frame_rate="
+            f"{self.frame_rate:g} Hz with substeps={self.substeps} resolves (a link may turn at "
+            f"most {MAX_SUBSTEP_ROTATION} rad per substep); use {fix}frame_rate >= {fps:.4g} Hz "
+            f"or substeps >= {subs}"
+        )
+
+    # ------------------------------------------------------------------ copies
+    _CFFI_HANDLES = ("_cp_space", "_cp_crank", "_cp_coupler", "_cp_rocker")
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle and deepcopy support: the pymunk space travels whole (bodies, joints, time
+        step). pymunk does not save its joints' accumulated impulses (the solver's warm start),
+        so a copy would start its next substep cold while the original starts warm; copying
+        therefore restarts the joints of the original too (fresh ones, same order), and the
+        two continue identically. The cost is one cold substep for the original, a change of
+        about 1e-11 N (speed control) to 1e-7 N (torque control) in its next frame."""
+        if self._space is not None:
+            self._restart_joints()
+        return {k: v for k, v in self.__dict__.items() if k not in self._CFFI_HANDLES}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self._space is not None:
+            self._cp_space = self._space._space
+            self._cp_crank = self._crank._body
+            self._cp_coupler = self._coupler._body
+            self._cp_rocker = self._rocker._body
+
+    def _restart_joints(self) -> None:
+        space = self._space
+        old = list(space.constraints)
+        space.remove(*old)
+        fresh = []
+        for joint in old:
+            new = pymunk.PivotJoint(joint.a, joint.b, joint.anchor_a, joint.anchor_b)
+            new.error_bias = joint.error_bias
+            fresh.append(new)
+        space.add(*fresh)
+
     # ------------------------------------------------------------------ building
     def reset(
         self, crank_angle: float = 0.0, crank_speed: float = 0.0, crank_acceleration: float = 0.0
@@ -179,6 +322,7 @@ class FourBarSimulation:
         angle = _finite("crank_angle", crank_angle)
         speed = _finite("crank_speed", crank_speed)
         accel = _finite("crank_acceleration", crank_acceleration)
+        self.check_speed(speed, what="crank_speed")
         m = self.mechanism
         a = m.crank_length
         h = self.dt
