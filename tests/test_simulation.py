@@ -307,7 +307,8 @@ def test_a_copied_simulation_continues_exactly_like_the_original(control):
     sim = FourBarSimulation(control=control)
     sim.reset(0.3, 12.0, 0.0)
     rng = np.random.default_rng(1)
-    commands = 12.0 + 3.0 * rng.standard_normal(120) if control == "speed" else rng.normal(0, 1, 120)
+    noise = rng.standard_normal(120)
+    commands = 12.0 + 3.0 * noise if control == "speed" else noise
     step = sim.step_speed if control == "speed" else sim.step_torque
     for c in commands[:40]:
         step(c)
