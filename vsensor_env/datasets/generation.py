@@ -132,23 +132,85 @@ def _run_tasks(tasks: list[dict], workers: int, progress: bool, total: int, labe
         if workers == 1 or len(tasks) == 1:
             update = bar.update if bar is not None else None
             return [_run_episode(t, update) for t in tasks]
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        # spawn: no inherited state (threads, open files) in the workers.
-        ctx = mp.get_context("spawn")
-        results: list[Any] = [None] * len(tasks)
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
-            futures = {pool.submit(_run_episode, t): i for i, t in enumerate(tasks)}
-            for fut in as_completed(futures):
-                i = futures[fut]
-                results[i] = fut.result()
-                if bar is not None:
-                    bar.update(tasks[i]["frames"])
-        return results
+        return _run_in_processes(tasks, min(workers, len(tasks)), bar)
     finally:
         if bar is not None:
             bar.close()
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C is the parent's to handle (it stops the workers)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_in_processes(tasks: list[dict], workers: int, bar: Any) -> list:
+    """``_run_episode`` over ``tasks`` in ``workers`` spawned processes, in task order.
+
+    Cancellation: a terminal's Ctrl-C reaches the whole process group. The workers never act
+    on it (SIGINT is blocked while they are spawned, so they inherit the block, and ignored by
+    their initializer); the parent's KeyboardInterrupt, or any other failure, terminates them
+    at once instead of waiting for the episodes in flight, so nothing is left running.
+    """
+    import multiprocessing as mp
+    import signal
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: no inherited state (threads, open files) in the workers.
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint
+    )
+    results: list[Any] = [None] * len(tasks)
+    futures: dict = {}
+    masked = hasattr(signal, "pthread_sigmask")
+    try:
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if masked else None
+        try:
+            # Workers are spawned by submit() (spawn context), inside the block.
+            futures = {pool.submit(_run_episode, t): i for i, t in enumerate(tasks)}
+        finally:
+            if masked:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # a held Ctrl-C lands now
+        for fut in as_completed(futures):
+            i = futures[fut]
+            results[i] = fut.result()
+            if bar is not None:
+                bar.update(tasks[i]["frames"])
+    except BaseException:
+        _stop_workers(pool, futures)
+        raise
+    pool.shutdown(wait=True)
+    return results
+
+
+def _stop_workers(pool: Any, futures: dict) -> None:
+    """Terminate a process pool's workers now and wait until they are gone (a second Ctrl-C
+    meanwhile is ignored: the cleanup takes well under a second)."""
+    import signal
+    import threading
+
+    # signal handlers can only be set from the main thread
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        for fut in futures:
+            fut.cancel()
+        # ProcessPoolExecutor has no public way to stop running tasks before Python 3.14
+        # (terminate_workers); its process table is the one handle on them.
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        for proc in processes:
+            if proc.is_alive():
+                proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        for proc in processes:
+            proc.join(timeout=5.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=5.0)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _check_common(seed: Any, mode: str, workers: Any) -> int:
@@ -221,7 +283,10 @@ def simulate_dataset(
     n_frames = int(round(seconds * fps)) if math.isfinite(seconds) else 0
     if n_frames < 1:
         raise ValueError(f"seconds={seconds!r} must give at least one frame at {fps} fps")
-    ep_frames = n_frames if episode_seconds is None else int(round(float(episode_seconds) * fps))
+    ep_frames = n_frames
+    if episode_seconds is not None:
+        ep_s = float(episode_seconds)
+        ep_frames = int(round(ep_s * fps)) if math.isfinite(ep_s) else 0
     if ep_frames < 1:
         raise ValueError(f"episode_seconds={episode_seconds!r} must give at least one frame")
     lo, hi = law_speed_bounds(law, 0.0, seconds, fps)
