@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from vsensor_env._files import replace_on_success
 
 __all__ = [
     "EPISODE_ARRAYS",
@@ -108,26 +109,15 @@ def save(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
     arrays = {name: np.asarray(data[name]) for name in (*FRAME_ARRAYS, *EPISODE_ARRAYS)}
     meta = json.dumps(data["metadata"], sort_keys=True, allow_nan=True)
     arrays["metadata_json"] = np.frombuffer(meta.encode("utf-8"), dtype=np.uint8)
+    if path.is_dir():
+        raise ValueError(f"{str(path)!r} is a directory; give a .npz file name")
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
         raise FileNotFoundError(f"directory {str(directory)!r} of {str(path)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        # mkstemp creates 0600; give the file the permissions a plain open() would have
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:  # Ctrl-C included: never leave the temporary file behind
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    # A temporary file moved into place: an interrupted write (Ctrl-C included) never leaves
+    # a partial file, nor the temporary one.
+    with replace_on_success(path) as (tmp,), tmp.open("wb") as f:
+        np.savez(f, **arrays)
     return path
 
 
@@ -136,10 +126,13 @@ def load(path: str | os.PathLike) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file is not a readable dataset (truncated, corrupt, wrong format or
-            version, missing arrays or inconsistent shapes); the message names the file.
+        ValueError: a directory, or a file that is not a readable dataset (truncated, corrupt,
+            wrong format or version, missing arrays or inconsistent shapes); the message names
+            the file.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"dataset file {str(path)!r} is a directory; give a .npz file")
     if not path.is_file():
         raise FileNotFoundError(f"dataset file {str(path)!r} does not exist")
     name = str(path)

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env._files import replace_on_success
+
 #: Force names, in the column order of ``reactions`` arrays.
 FORCE_NAMES: tuple[str, ...] = ("F_xA", "F_yA", "F_xB", "F_yB")
 #: Metric names that :func:`force_metrics` reports for each force.
@@ -191,11 +193,12 @@ def write_metrics(
     for metric in METRIC_NAMES:
         parts += [metrics_table(results, metric), ""]
     md_path = out / f"{stem}.md"
-    md_path.write_text("\n".join(parts))
     json_path = out / f"{stem}.json"
-    json_path.write_text(
-        json.dumps({"meta": dict(meta or {}), "results": results}, indent=2, default=_json_default)
-    )
+    record = {"meta": dict(meta or {}), "results": results}
+    text = json.dumps(record, indent=2, default=_json_default)
+    with replace_on_success(md_path, json_path) as (md_tmp, json_tmp):  # both whole, or neither
+        md_tmp.write_text("\n".join(parts))
+        json_tmp.write_text(text)
     return md_path, json_path
 
 
