@@ -57,8 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:
-        # Bad input: a clear message instead of a traceback.
+    except (ValueError, OSError) as exc:
+        # Bad input, or a file that cannot be read or written (missing, unreadable, a disk
+        # that is full): a clear message instead of a traceback.
         print(f"vsensor {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -3,14 +3,15 @@ without ``--force``."""
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 __all__ = ["check_output"]
 
 
 def check_output(path: str | Path, *, force: bool) -> Path:
-    """The output file ``path``, checked before the work: its folder exists, it is not a
-    folder itself, and an existing file is only replaced with ``--force``."""
+    """The output file ``path``, checked before the work: its folder exists and takes new
+    files, it is not a folder itself, and an existing file is only replaced with ``--force``."""
     out = Path(path)
     if out.is_dir():
         raise ValueError(f"{str(out)!r} is a directory; give a file name")
@@ -18,4 +19,12 @@ def check_output(path: str | Path, *, force: bool) -> Path:
         raise FileNotFoundError(f"folder {str(out.parent)!r} of {str(out)!r} does not exist")
     if out.exists() and not force:
         raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
+    try:  # the one reliable test (permissions, read-only mounts, root): create a file there
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", suffix=".check"):
+            pass
+    except OSError as exc:
+        raise ValueError(
+            f"cannot write {str(out)!r}: folder {str(out.parent)!r} does not take new files "
+            f"({exc.strerror or exc})"
+        ) from exc
     return out

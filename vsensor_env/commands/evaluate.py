@@ -40,12 +40,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", default=None, help="folder for metrics.md and metrics.json (default: print only)"
     )
+    p.add_argument("--force", action="store_true", help="overwrite metrics files in --out")
 
 
 def run(args: argparse.Namespace) -> int:
     import torch
 
     from vsensor_env import datasets
+    from vsensor_env.commands._io import check_output
     from vsensor_env.evaluation.metrics import (
         common_finite_mask,
         force_metrics,
@@ -59,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out!r} is a file; give a folder for metrics.md/.json")
+    if args.out and Path(args.out).is_dir():  # a new folder is made at the end
+        for name in ("metrics.md", "metrics.json"):
+            check_output(Path(args.out) / name, force=args.force)
     path = Path(args.data)
     data = datasets.load(path)
     spec = args.sensor or args.model or args.estimator

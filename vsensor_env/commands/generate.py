@@ -61,10 +61,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env import datasets
+    from vsensor_env.commands._io import check_output
 
-    out: Path = args.out
-    if out.exists() and not args.force:
-        raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
+    out: Path = check_output(args.out, force=args.force)  # before the work, not after it
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed} must be a non-negative integer")
     start = time.perf_counter()

@@ -126,18 +126,9 @@ def _check_window(window: Any) -> int:
 
 def _windows_file(path: str):
     """``(X, y)`` of a ready-windows ``.npz`` (keys X, y), or None for a dataset file."""
-    import numpy as np
+    from vsensor_env.datasets.windows import read_ready_windows
 
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"data file {str(p)!r} does not exist")
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            if "X" in z.files and "y" in z.files:
-                return np.asarray(z["X"]), np.asarray(z["y"])
-    except (OSError, ValueError, EOFError):
-        pass  # not a windows file: the dataset loader says what is wrong with it
-    return None
+    return read_ready_windows(path)
 
 
 def _train_on_windows(args: argparse.Namespace, model: Any, windows: tuple, window: int):
@@ -236,6 +227,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--test-fraction={args.test_fraction} must be in [0, 1)")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads={args.threads} must be at least 1")
+    if Path(args.data).is_dir():
+        raise ValueError(f"data file {args.data!r} is a directory; give a .npz file")
     if not Path(args.data).is_file():
         raise FileNotFoundError(f"data file {args.data!r} does not exist")
     out = check_output(args.out, force=args.force)

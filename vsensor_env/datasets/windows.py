@@ -5,6 +5,7 @@ Episodes are runs of equal ``episode`` ids; windows never cross an episode bound
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +13,7 @@ import numpy as np
 
 from vsensor_env.datasets.format import load
 
-__all__ = ["drop_nonfinite", "episode_runs", "load_windows", "make_windows"]
+__all__ = ["drop_nonfinite", "episode_runs", "load_windows", "make_windows", "read_ready_windows"]
 
 
 def episode_runs(episode: Any, n: int) -> list[tuple[int, int]]:
@@ -93,16 +94,36 @@ def load_windows(path: str | Path, window: int = 5) -> tuple[np.ndarray, np.ndar
     return X, y, meta
 
 
+def read_ready_windows(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(X, y)`` of a ready-windows ``.npz`` (arrays ``X`` and ``y``), or None when ``path``
+    is anything else (a dataset, or a file no loader can read: :func:`load` then says what is
+    wrong with it, truncation included)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):  # truncated zip: BadZipFile
+        return None
+    if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy array
+        return None
+    try:
+        with z:
+            if "X" in z.files and "y" in z.files:
+                return np.asarray(z["X"]), np.asarray(z["y"])
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        pass
+    return None
+
+
 def _load_windows_raw(path: Path, window: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    if path.is_dir():
+        raise ValueError(f"data file {str(path)!r} is a directory; give a .npz file")
     if not path.is_file():
         raise FileNotFoundError(f"data file {str(path)!r} does not exist")
-    if path.suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                if "X" in z.files and "y" in z.files:
-                    return np.asarray(z["X"]), np.asarray(z["y"]), {"source": str(path)}
-        except (OSError, ValueError, EOFError):
-            pass  # not a windows file: the dataset loader below says what is wrong with it
+    ready = read_ready_windows(path)
+    if ready is not None:
+        return ready[0], ready[1], {"source": str(path)}
     d = load(path)
     missing = [k for k in ("points", "reactions") if k not in d]
     if missing:
