@@ -8,6 +8,9 @@
   positions of P0, P1, P2 and the ideal points in mm,
 * ``<stem>_meta.json``: camera (model, pose, focal length), law, mechanism, marker colours.
 
+The three are written under temporary names and moved into place together at the end, so an
+interrupted render leaves none of them half-written (and an existing set untouched).
+
 ``track_video`` reads a video with OpenCV, HSV-tracks the three markers
 (:class:`~vsensor_env.tracking.MarkerTracker`), calibrates px -> mm from the known crank length,
 runs a sensor (:class:`~vsensor_env.sensors.pipeline.SensorPipeline`: a sensor file or a
@@ -44,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env._files import replace_on_success
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
 from vsensor_env.vision.markers import marker_rgb, parse_marker_colors
 
@@ -53,6 +57,22 @@ MARKERS = ("P0", "P1", "P2")
 FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")
 PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")
 MM_COLUMNS = ("x1_mm", "y1_mm", "x2_mm", "y2_mm")
+#: Highest frame rate [Hz] OpenCV's mp4v encoder accepts (a 16-bit time base).
+MAX_VIDEO_FPS = 65535
+#: Geometry checks of the tracked markers (:func:`check_marker_geometry`). On rendered videos
+#: with the right colours (Table 1, 3 and 5 poses, orthographic and pinhole) P0 moves at most
+#: 0.003 crank lengths, |P1 - P0| spreads by at most 9 % (foreshortening of a tilted view) and
+#: |P2 - P1| is within 4 % of the coupler; a swapped pair of colours gives 28-112 %, 54 % and
+#: 70-93 % off respectively.
+P0_MOTION_LIMIT = 0.1  # 95th-percentile distance of P0 from its median, in crank lengths
+CRANK_RADIUS_SPREAD_LIMIT = 0.25  # (95th - 5th percentile) / median of |P1 - P0|
+COUPLER_LENGTH_TOLERANCE = 0.2  # |P2 - P1| (5th and 95th percentiles) vs the coupler length
+_GEOMETRY_MIN_FRAMES = 10
+
+
+class MarkerGeometryError(ValueError):
+    """The tracked markers do not move like the linkage (swapped or wrong marker colours, or a
+    crank length or mechanism that does not match the video): forces would be wrong."""
 
 
 def truth_paths(video: str | Path) -> tuple[Path, Path]:
@@ -153,7 +173,13 @@ def render_video(
         raise ValueError(f"seconds={seconds!r} must be positive")
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps={fps!r} Hz must be positive")
+    if fps > MAX_VIDEO_FPS:
+        raise ValueError(f"fps={fps!r} Hz: the mp4v encoder takes at most {MAX_VIDEO_FPS} Hz")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be a non-negative integer")
     out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"{str(out)!r} is a directory; give a video file name")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"output folder {str(out.parent)!r} does not exist")
     n_frames = max(1, int(round(seconds * fps)))
@@ -173,58 +199,64 @@ def render_video(
     mm_per_px = base.mm_per_px
     colors = DEFAULT_MARKER_COLORS if marker_colors is None else marker_rgb(marker_colors)
     renderer = FrameRenderer(cam, mech, marker_colors=colors)
-    writer = cv2.VideoWriter(
-        str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (base.width, base.height)
-    )
-    if not writer.isOpened():
-        raise ValueError(f"OpenCV cannot write {str(out)!r} with the mp4v codec")
     truth_csv, meta_json = truth_paths(out)
     bgr = np.empty((base.height, base.width, 3), np.uint8)
     header = ["frame", "time_s", *FORCE_COLUMNS, "crank_angle_rad", "crank_speed_rad_s"]
     header += [*PX_COLUMNS, "in_frame_P0", "in_frame_P1", "in_frame_P2", *MM_COLUMNS]
-    try:
-        with truth_csv.open("w", newline="") as fh:
-            rows = csv.writer(fh)
-            rows.writerow(header)
-            for k in range(n_frames):
-                if k:
-                    _, _, _, _, info = env.step(None)
-                # The env's own projection (P0, P1, P2, B) and its noise-free measurement.
-                cv2.cvtColor(renderer.render(base.joint_pixels()), cv2.COLOR_RGB2BGR, dst=bgr)
-                writer.write(bgr)
-                crank = info["crank"]
-                rows.writerow(
-                    [k, f"{info['time']:.6f}"]
-                    + [f"{v:.6f}" for v in info["reactions"]]
-                    + [f"{crank['angle']:.6f}", f"{crank['speed']:.6f}"]
-                    + [f"{v:.4f}" for v in info["points_px"].ravel()]
-                    + [int(v) for v in info["visible"]]
-                    + [_fmt(v, 4) for v in info["points"]]
+    # Written under temporary names and moved into place only when complete: an interrupted
+    # render (Ctrl-C) leaves neither a partial video nor a partial truth CSV.
+    with replace_on_success(out, truth_csv, meta_json) as (tmp_video, tmp_truth, tmp_meta):
+        writer = cv2.VideoWriter(
+            str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (base.width, base.height)
+        )
+        try:
+            if not writer.isOpened():
+                raise ValueError(
+                    f"OpenCV cannot write {str(out)!r} with the mp4v codec (use a .mp4, .mkv "
+                    "or .avi name)"
                 )
-    finally:
-        writer.release()
-        env.close()
-    meta = {
-        "video": out.name,
-        "n_frames": n_frames,
-        "fps": float(fps),
-        "width": base.width,
-        "height": base.height,
-        "codec": "mp4v",
-        "camera_model": camera,
-        "camera_pose": pose.to_dict(),
-        "focal_length_px": getattr(cam, "focal_px", None),
-        "uncertainty": uncertainty,
-        "seed": seed,
-        "law": law.to_dict(),
-        "mechanism": mech.to_dict(),
-        "crank_length_mm": mech.crank_length * 1000.0,
-        "mm_per_px": mm_per_px,
-        "marker_radius_px": renderer.marker_radius_px,
-        "marker_colors_rgb": [list(c) for c in renderer.marker_colors],
-        "pixel_convention": "pixel centres at half-integers, u right, v down",
-    }
-    meta_json.write_text(json.dumps(meta, indent=2))
+            with tmp_truth.open("w", newline="") as fh:
+                rows = csv.writer(fh)
+                rows.writerow(header)
+                for k in range(n_frames):
+                    if k:
+                        _, _, _, _, info = env.step(None)
+                    # The env's own projection (P0, P1, P2, B) and its noise-free measurement.
+                    cv2.cvtColor(renderer.render(base.joint_pixels()), cv2.COLOR_RGB2BGR, dst=bgr)
+                    writer.write(bgr)
+                    crank = info["crank"]
+                    rows.writerow(
+                        [k, f"{info['time']:.6f}"]
+                        + [f"{v:.6f}" for v in info["reactions"]]
+                        + [f"{crank['angle']:.6f}", f"{crank['speed']:.6f}"]
+                        + [f"{v:.4f}" for v in info["points_px"].ravel()]
+                        + [int(v) for v in info["visible"]]
+                        + [_fmt(v, 4) for v in info["points"]]
+                    )
+        finally:
+            writer.release()
+            env.close()
+        meta = {
+            "video": out.name,
+            "n_frames": n_frames,
+            "fps": float(fps),
+            "width": base.width,
+            "height": base.height,
+            "codec": "mp4v",
+            "camera_model": camera,
+            "camera_pose": pose.to_dict(),
+            "focal_length_px": getattr(cam, "focal_px", None),
+            "uncertainty": uncertainty,
+            "seed": seed,
+            "law": law.to_dict(),
+            "mechanism": mech.to_dict(),
+            "crank_length_mm": mech.crank_length * 1000.0,
+            "mm_per_px": mm_per_px,
+            "marker_radius_px": renderer.marker_radius_px,
+            "marker_colors_rgb": [list(c) for c in renderer.marker_colors],
+            "pixel_convention": "pixel centres at half-integers, u right, v down",
+        }
+        tmp_meta.write_text(json.dumps(meta, indent=2))
     return RenderReport(
         out,
         truth_csv,
@@ -286,6 +318,8 @@ def open_video(video: str | Path):
     import cv2
 
     path = Path(video)
+    if path.is_dir():
+        raise ValueError(f"video {str(path)!r} is a directory; give a video file")
     if not path.is_file():
         raise FileNotFoundError(f"video {str(path)!r} does not exist")
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, 1])
@@ -312,6 +346,7 @@ def track_video(
     hue_tol_deg: float = 25.0,
     min_chroma: float = 40.0,
     max_frames: int | None = None,
+    check_geometry: bool = True,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -329,6 +364,9 @@ def track_video(
         hue_tol_deg, min_chroma: colour gates of the tracker; ``min_chroma`` (0..255) is
             higher than for synthetic frames because compression smears colour into the grey.
         max_frames: stop after this many frames (None: the whole video).
+        check_geometry: before any force is estimated, check that the tracked markers move
+            like the sensor's linkage (:func:`check_marker_geometry`); swapped or wrong marker
+            colours raise :class:`MarkerGeometryError` instead of giving wrong forces.
     """
     import cv2
 
@@ -429,6 +467,14 @@ def track_video(
         )
         points_mm = np.full((n, 4), np.nan)
 
+    if check_geometry and math.isfinite(mm_per_px):
+        check_marker_geometry(
+            px,
+            crank_length_mm=crank_length_mm,
+            coupler_length_mm=1000.0 * pipeline.mechanism.coupler_length,
+            marker_colors=marker_colors,
+            revolutions=calibration_revolutions,
+        )
     if math.isfinite(mm_per_px):
         forces = pipeline.predict(points_mm)
     else:
@@ -451,6 +497,89 @@ def track_video(
         messages=messages,
         decode_track_s=decode_track_s,
         total_s=time.perf_counter() - start,
+    )
+
+
+def _geometry_problem(
+    px: np.ndarray, crank_length_mm: float, coupler_length_mm: float, revolutions: float
+) -> str | None:
+    """What is wrong with ``px`` (n, 3, 2) as P0, P1, P2 of the linkage, or None."""
+    from vsensor_env.measurement.chain import revolution_window, scale_from_revolution
+
+    both = np.isfinite(px).all(axis=(1, 2))
+    if both.sum() < _GEOMETRY_MIN_FRAMES:
+        return None  # too little to judge; the lost-marker messages say why
+    p = px[both]
+    radius = np.linalg.norm(p[:, 1] - p[:, 0], axis=1)
+    r_med = float(np.median(radius))
+    if not r_med > 0:
+        return "markers P0 and P1 are found at the same place"
+    motion = np.linalg.norm(p[:, 0] - np.median(p[:, 0], axis=0), axis=1)
+    moved = float(np.percentile(motion, 95)) / r_med
+    if moved > P0_MOTION_LIMIT:
+        return (
+            f"marker P0 moves by {moved:.2f} crank lengths in the image, but P0 is the fixed "
+            f"crank pivot (limit {P0_MOTION_LIMIT})"
+        )
+    lo, hi = np.percentile(radius, [5, 95])
+    spread = float(hi - lo) / r_med
+    if spread > CRANK_RADIUS_SPREAD_LIMIT:
+        return (
+            f"marker P1 does not circle P0 at a constant radius: |P1 - P0| varies by "
+            f"{100 * spread:.0f} % (limit {100 * CRANK_RADIUS_SPREAD_LIMIT:.0f} %)"
+        )
+    idx, _ = revolution_window(px[:, 0], px[:, 1], revolutions)
+    mm_per_px = scale_from_revolution(px[idx, 0], px[idx, 1], crank_length_mm)
+    coupler = np.linalg.norm(p[:, 2] - p[:, 1], axis=1) * mm_per_px
+    c_lo, c_hi = (float(v) for v in np.percentile(coupler, [5, 95]))
+    tol = COUPLER_LENGTH_TOLERANCE
+    if c_lo < (1 - tol) * coupler_length_mm or c_hi > (1 + tol) * coupler_length_mm:
+        return (
+            f"marker P2 is {c_lo:.4g}-{c_hi:.4g} mm from P1 (with the px -> mm scale of the "
+            f"{crank_length_mm:.4g} mm crank), but the coupler is {coupler_length_mm:.4g} mm "
+            f"(tolerance {100 * tol:.0f} %)"
+        )
+    return None
+
+
+def check_marker_geometry(
+    points_px: np.ndarray,
+    *,
+    crank_length_mm: float,
+    coupler_length_mm: float,
+    marker_colors: str | Sequence[Any] | None = None,
+    revolutions: float = 1.0,
+) -> None:
+    """Raise :class:`MarkerGeometryError` unless the tracked P0, P1, P2 (n, 3, 2) px move like
+    the linkage: P0 (nearly) fixed, P1 circling it at a constant radius, and P2 at the coupler
+    length from P1 with the px -> mm scale fitted on the crank (limits in the module
+    constants). The message names the marker that looks wrong and, when another order of the
+    same colours passes, the ``marker_colors`` to use."""
+    px = np.asarray(points_px, dtype=float)
+    problem = _geometry_problem(px, crank_length_mm, coupler_length_mm, revolutions)
+    if problem is None:
+        return
+    from itertools import permutations
+
+    spec = "red,green,blue" if marker_colors is None else marker_colors
+    tokens = [t.strip() for t in spec.split(",")] if isinstance(spec, str) else list(spec)
+
+    def fits_linkage(order: tuple[int, ...]) -> bool:
+        tracks = px[:, list(order)]
+        return _geometry_problem(tracks, crank_length_mm, coupler_length_mm, revolutions) is None
+
+    fits = [order for order in permutations(range(3)) if order != (0, 1, 2) and fits_linkage(order)]
+    if len(fits) == 1:
+        colors = ",".join(str(tokens[i]) for i in fits[0])
+        hint = f"the colours look swapped: the video fits --marker-colors {colors}"
+    else:
+        hint = (
+            "check --marker-colors (P0,P1,P2 order), --crank-length-mm and the sensor's "
+            f"mechanism (crank {crank_length_mm:.4g} mm, coupler {coupler_length_mm:.4g} mm)"
+        )
+    raise MarkerGeometryError(
+        f"the tracked markers do not move like the linkage ({problem}); {hint}; no forces are "
+        "reported (--no-geometry-check skips this test)"
     )
 
 
@@ -477,7 +606,7 @@ def _lost_marker_messages(vis: np.ndarray, fps: float) -> list[str]:
 def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
     """``frame, time_s, F_xA_N..F_yB_N, visible_P0..P2, u0_px..v2_px, x1_mm..y2_mm``."""
     path = Path(path)
-    with path.open("w", newline="") as fh:
+    with replace_on_success(path) as (tmp,), tmp.open("w", newline="") as fh:
         rows = csv.writer(fh)
         rows.writerow(
             ["frame", "time_s", *FORCE_COLUMNS]

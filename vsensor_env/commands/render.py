@@ -12,7 +12,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Run FourBarVision-v0 along a crank-speed law (a seeded random multi-sine) and write "
             "OUT (mp4v), OUT_truth.csv (time, true reactions, crank state, true marker px) and "
-            "OUT_meta.json (camera, law, mechanism)."
+            "OUT_meta.json (camera, law, mechanism). Existing files are kept unless --force; an "
+            "interrupted render leaves none of the three behind."
         ),
     )
     p.add_argument("--out", required=True, help="video path, e.g. demo.mp4")
@@ -39,11 +40,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="P0,P1,P2 marker colours: names or #RRGGBB, saturated (default red,green,blue)",
     )
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsensor_env.apps.video import render_video
+    from vsensor_env.apps.video import render_video, truth_paths
+    from vsensor_env.commands._io import check_output
 
+    # The video and its two companions, before the work, not after it.
+    for path in (args.out, *truth_paths(args.out)):
+        check_output(path, force=args.force)
     report = render_video(
         args.out,
         args.seconds,

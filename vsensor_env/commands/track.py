@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,23 +49,42 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument(
+        "--no-geometry-check", action="store_true",
+        help="skip the check that the tracked markers move like the linkage (P0 fixed, P1 on a "
+        "circle about it, P2 at the coupler length): it catches swapped marker colours",
+    )  # fmt: skip
+
+
+def _read_truth(path: str) -> dict:
+    """The ground-truth CSV of ``vsensor render`` (time and the four forces), checked."""
+    from vsensor_env.apps.video import FORCE_COLUMNS, read_csv_columns
+
+    if not Path(path).is_file():
+        what = "is a directory" if Path(path).is_dir() else "does not exist"
+        raise FileNotFoundError(f"--truth {path!r} {what}")
+    try:
+        truth = read_csv_columns(path)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(
+            f"--truth {path!r} is not a numeric CSV (the *_truth.csv of vsensor render): {exc}"
+        ) from exc
+    missing = [c for c in ("time_s", *FORCE_COLUMNS) if c not in truth]
+    if missing:
+        raise ValueError(f"--truth {path!r} has no column(s) {missing} (vsensor render's CSV has)")
+    return truth
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from vsensor_env.apps.video import (
-        FORCE_COLUMNS,
-        plot_forces,
-        read_csv_columns,
-        track_video,
-        write_forces_csv,
-    )
+    from vsensor_env.apps.video import FORCE_COLUMNS, plot_forces, track_video, write_forces_csv
     from vsensor_env.commands._io import check_output
 
     check_output(args.out, force=args.force)  # before the work, not after it
     if args.plot:
         check_output(args.plot, force=args.force)
+    truth = _read_truth(args.truth) if args.truth else None  # a bad file fails now too
     report = track_video(
         args.video,
         args.sensor or args.model,
@@ -76,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         hue_tol_deg=args.hue_tol_deg,
         min_chroma=args.min_chroma,
         max_frames=args.max_frames,
+        check_geometry=not args.no_geometry_check,
     )
     write_forces_csv(report, args.out)
     for message in report.messages:
@@ -89,8 +110,7 @@ def run(args: argparse.Namespace) -> int:
         f"decode + track {n / report.decode_track_s:.0f} frames/s, "
         f"end to end {n / report.total_s:.0f} frames/s; forces: {args.out}"
     )
-    if args.truth:
-        truth = read_csv_columns(args.truth)
+    if truth is not None:
         m = min(n, truth["time_s"].shape[0])
         true = np.stack([truth[c][:m] for c in FORCE_COLUMNS], axis=1)
         err = report.forces[:m] - true
