@@ -77,6 +77,45 @@ def test_round_trip_tracks_within_a_pixel_and_recovers_the_forces(clip):
     assert (np.sqrt(np.mean(f_err**2, axis=0)) < 0.05 * spans).all()
 
 
+@pytest.mark.parametrize(
+    "colors, wrong",
+    [
+        ("green,red,blue", "marker P0 moves by 1.1"),  # P0 and P1 swapped: forces 24-63 % off
+        ("blue,green,red", "marker P0 moves by 0.3"),  # P0 and P2 swapped
+        ("red,blue,green", "marker P1 does not circle P0"),  # P1 and P2 swapped
+        ("0,240,120", "marker P1 does not circle P0"),  # hues: the fix keeps the user's form
+    ],
+)
+def test_swapped_marker_colours_are_refused_with_the_fix(clip, colors, wrong):
+    from vsensor_env.apps.video import MarkerGeometryError
+
+    right = "0,120,240" if colors[0].isdigit() else "red,green,blue"
+    with pytest.raises(MarkerGeometryError, match=wrong) as info:
+        track_video(clip.video, "multibody", marker_colors=colors)
+    assert f"the video fits --marker-colors {right};" in str(info.value)
+    # The check can be skipped; the forces then are what the swapped points give.
+    report = track_video(clip.video, "multibody", marker_colors=colors, check_geometry=False)
+    assert np.isfinite(report.forces).any()
+
+
+def test_a_crank_length_that_does_not_match_the_video_is_refused(clip):
+    from vsensor_env.apps.video import MarkerGeometryError
+
+    # The px -> mm scale is fitted on the crank; with 800 mm the coupler comes out 3 m long.
+    with pytest.raises(MarkerGeometryError, match=r"marker P2 is 299\d-30\d\d mm from P1.*--crank"):
+        track_video(clip.video, "multibody", crank_length_mm=800.0)
+
+
+def test_cli_swapped_colours_fail_before_any_force_is_written(clip, tmp_path, capsys):
+    out = tmp_path / "f.csv"
+    args = ["track", str(clip.video), "--sensor", "multibody", "--out", str(out)]
+    assert main([*args, "--marker-colors", "green,red,blue"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--marker-colors red,green,blue" in err
+    assert not out.exists()
+    assert main([*args, "--marker-colors", "green,red,blue", "--no-geometry-check"]) == 0
+
+
 def test_pinhole_camera_with_a_perturbed_pose_still_tracks(tmp_path):
     rep = render_video(
         tmp_path / "p.mkv", 0.5, width=W, height=H, camera="pinhole", uncertainty="paper_test"

@@ -1,0 +1,281 @@
+"""Bad input and faults at the command line (issue 14): Ctrl-C, lost or half-written output,
+late or raw errors. Every failure is a one-line error before the work, or correct behaviour."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vsensor_env import datasets
+from vsensor_env.cli import main
+from vsensor_env.commands._io import check_output
+
+LINUX = sys.platform.startswith("linux")
+
+
+@pytest.fixture(scope="module")
+def d3(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("data") / "d3.npz"
+    return datasets.save(path, datasets.generate(3, seconds=1.0, progress=False))
+
+
+def _no_work(*args, **kwargs):
+    raise AssertionError("the command started its work before checking its input")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+# ------------------------------------------------------------------ Ctrl-C (fault injection)
+def _group_members(pgid: int) -> list[str]:
+    """Live (not zombie) processes of a process group, as their command lines."""
+    out = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+            fields = stat[stat.rindex(")") + 2 :].split()
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                out.append(Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode())
+        except (OSError, ValueError):
+            continue  # exited meanwhile
+    return out
+
+
+@pytest.mark.skipif(not LINUX, reason="process groups and /proc")
+def test_ctrl_c_stops_generate_workers_at_once_and_leaves_nothing(tmp_path):
+    """SIGINT to the whole process group, as a terminal sends it: the command exits within
+    10 s, no worker (nor the resource tracker) outlives it, and no output or temporary file
+    is left. It used to print "interrupted" and wait forever for the workers."""
+    out = tmp_path / "d2.npz"
+    cmd = [sys.executable, "-m", "vsensor_env.cli", "generate", "--dataset", "2",
+           "--seconds", "3000", "--workers", "2", "--out", str(out)]  # fmt: skip
+    log = tmp_path.parent / f"{tmp_path.name}.log"
+    with log.open("w") as fh:
+        proc = subprocess.Popen(
+            cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+            # A terminal's Ctrl-C: SIGINT at its default, whatever the test runner inherited.
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while sum("spawn_main" in c for c in _group_members(proc.pid)) < 2:
+            assert proc.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, "the workers never started"
+            time.sleep(0.1)
+        time.sleep(1.0)  # both workers are inside their first episodes
+        assert proc.poll() is None, "generation ended before the interrupt; make it longer"
+        os.killpg(proc.pid, signal.SIGINT)
+        start = time.monotonic()
+        rc = proc.wait(timeout=10)
+        assert time.monotonic() - start < 10
+        assert rc == 130
+        left = _group_members(proc.pid)
+        for _ in range(50):  # the resource tracker exits once its pipe closes
+            if not left:
+                break
+            time.sleep(0.1)
+            left = _group_members(proc.pid)
+        assert left == []
+        assert list(tmp_path.iterdir()) == []  # no dataset, no temporary file
+        text = log.read_text()
+        assert "interrupted" in text and "Traceback" not in text
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+
+
+# ------------------------------------------------------------------ outputs checked first
+def test_generate_checks_its_output_before_the_work(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(datasets, "generate", _no_work)
+    base = ["generate", "--dataset", "3", "--seconds", "0.5", "--no-progress"]
+    # A folder as --out (even with --force) gave a traceback after the work.
+    assert main([*base, "--out", str(tmp_path), "--force"]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "no" / "d.npz")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "d.npz").write_bytes(b"old")
+    assert main([*base, "--out", str(tmp_path / "d.npz")]) == 2
+    assert "pass --force" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not LINUX, reason="/proc takes no files")
+def test_an_output_folder_that_takes_no_files_is_refused_up_front():
+    with pytest.raises(ValueError, match="does not take new files"):
+        check_output("/proc/d.npz", force=False)
+
+
+def test_generate_episode_seconds_nan_is_a_clear_error():
+    with pytest.raises(ValueError, match="episode_seconds=nan must give at least one frame"):
+        datasets.generate(3, seconds=1.0, episode_seconds=float("nan"), progress=False)
+
+
+# ------------------------------------------------------------------ loaders
+def test_loaders_say_directory_and_truncated(d3, tmp_path, capsys):
+    with pytest.raises(ValueError, match="is a directory"):
+        datasets.load(tmp_path)
+    with pytest.raises(ValueError, match="is a directory"):
+        datasets.save(tmp_path, datasets.load(d3))
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(d3.read_bytes()[:20_000])
+    # load_windows raised a raw zipfile.BadZipFile: now the dataset loader's error.
+    with pytest.raises(ValueError, match="cut.npz: truncated or corrupt dataset file"):
+        datasets.load_windows(cut)
+    X, y = datasets.make_windows(np.zeros((20, 4)), np.zeros((20, 4)), window=5)
+    np.savez(tmp_path / "win.npz", X=X, y=y)
+    cut_windows = tmp_path / "cutwin.npz"
+    cut_windows.write_bytes((tmp_path / "win.npz").read_bytes()[:900])
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        datasets.load_windows(cut_windows)
+    # ... and vsensor train says so too, instead of a BadZipFile traceback.
+    for bad in (cut, cut_windows):
+        assert main(["train", "--data", str(bad), "--out", str(tmp_path / "m.pt")]) == 2
+        assert "truncated or corrupt" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_train_window_is_checked_and_used(d3, tmp_path, capsys):
+    """Fixed on main (a 5-frame model for --window 0; --window 9 ignored on windows); kept."""
+    out = tmp_path / "m.pt"
+    assert main(["train", "--data", str(d3), "--window", "0", "--out", str(out)]) == 2
+    assert "--window 0 must be an integer >= 1" in capsys.readouterr().err
+    X, y = datasets.make_windows(np.ones((40, 4)), np.ones((40, 4)), window=5)
+    np.savez(tmp_path / "win.npz", X=X, y=y)
+    args = ["train", "--data", str(tmp_path / "win.npz"), "--window", "9", "--out", str(out)]
+    assert main(args) == 2
+    assert "holds 5-frame windows" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_sensor_files_get_the_umask_permissions(tmp_path):
+    from vsensor_env.sensors.registry import make_sensor
+
+    path = make_sensor("multibody").save(tmp_path / "mb.pt")
+    assert path.stat().st_mode & 0o777 == 0o666 & ~_umask()  # not mkstemp's 0600
+
+
+# ------------------------------------------------------------------ evaluate, track
+def test_evaluate_never_overwrites_without_force(d3, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    args = ["evaluate", "--sensor", "multibody", "--data", str(d3), "--out"]
+    assert main([*args, str(tmp_path / "file")]) == 2  # fixed on main: no traceback
+    assert "is a file" in capsys.readouterr().err
+    out = tmp_path / "eval"
+    assert main([*args, str(out)]) == 0
+    first = (out / "metrics.json").read_text()
+    (out / "metrics.json").write_text("mine")
+    assert main([*args, str(out)]) == 2
+    assert "pass --force" in capsys.readouterr().err
+    assert (out / "metrics.json").read_text() == "mine"
+    assert main([*args, str(out), "--force"]) == 0
+    assert (out / "metrics.json").read_text() == first
+    assert main(["evaluate", "--sensor", "multibody", "--data", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_track_checks_plot_and_truth_before_tracking(tmp_path, monkeypatch, capsys):
+    import vsensor_env.apps.video as video
+
+    monkeypatch.setattr(video, "track_video", _no_work)
+    clip = tmp_path / "clip.mkv"
+    clip.write_bytes(b"not decoded: the checks come first")
+    args = ["track", str(clip), "--sensor", "multibody", "--out", str(tmp_path / "f.csv")]
+    assert main([*args, "--plot", str(tmp_path / "no" / "p.png")]) == 2  # fixed on main
+    assert "does not exist" in capsys.readouterr().err
+    assert main([*args, "--truth", str(tmp_path / "none.csv")]) == 2
+    assert "--truth" in capsys.readouterr().err
+    (tmp_path / "meta.json").write_text('{\n  "video": "clip.mkv",\n  "fps": 60\n}')
+    assert main([*args, "--truth", str(tmp_path / "meta.json")]) == 2
+    assert "not a numeric CSV" in capsys.readouterr().err
+    (tmp_path / "other.csv").write_text("time_s,F_xA_N\n0,1\n")
+    assert main([*args, "--truth", str(tmp_path / "other.csv")]) == 2
+    assert "has no column(s) ['F_yA_N'" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert main(["track", str(tmp_path), "--sensor", "multibody", "--out", "x.csv"]) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_unreadable_files_give_one_line_errors(d3, monkeypatch, capsys):
+    def denied(path, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(datasets, "load", denied)
+    assert main(["evaluate", "--sensor", "multibody", "--data", str(d3)]) == 2
+    assert "error: [Errno 13] Permission denied" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ render
+RENDER = ["render", "--seconds", "0.2", "--width", "320", "--height", "200"]
+
+
+def test_render_never_overwrites_without_force(tmp_path, capsys):
+    video = tmp_path / "r.mkv"
+    assert main([*RENDER, "--out", str(video)]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["r.mkv", "r_meta.json", "r_truth.csv"]  # no temporary file left
+    for p in tmp_path.iterdir():
+        assert p.stat().st_mode & 0o777 == 0o666 & ~_umask()
+    for name in names:  # any one of the three existing is enough to refuse
+        others = [p for p in tmp_path.iterdir() if p.name != name]
+        for p in others:
+            p.unlink()
+        assert main([*RENDER, "--out", str(video)]) == 2
+        assert f"{name}' exists; pass --force" in capsys.readouterr().err
+        assert main([*RENDER, "--out", str(video), "--force"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == names
+
+
+def test_interrupted_render_leaves_no_partial_files(tmp_path, monkeypatch):
+    from vsensor_env.apps.video import render_video
+    from vsensor_env.vision.render import FrameRenderer
+
+    video = tmp_path / "r.mkv"
+    render_video(video, 0.1, width=320, height=200)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    calls = []
+    draw = FrameRenderer.render
+
+    def ctrl_c_at_frame_5(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return draw(self, *args, **kwargs)
+
+    monkeypatch.setattr(FrameRenderer, "render", ctrl_c_at_frame_5)
+    with pytest.raises(KeyboardInterrupt):
+        render_video(video, 1.0, width=320, height=200, seed=1)
+    # The old set is untouched, and nothing partial or temporary is left beside it.
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+    with pytest.raises(KeyboardInterrupt):
+        calls.clear()
+        render_video(tmp_path / "new.mkv", 1.0, width=320, height=200)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(before)
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--seed", "-1"], "seed=-1 must be a non-negative integer"),
+        (["--fps", "1e6"], "mp4v encoder takes at most 65535 Hz"),
+        (["--fps", "1e-3"], "frame_rate >= 12.57 Hz"),  # the physics limit, not OpenCV's
+        (["--fps", "nan"], "fps=nan Hz must be positive"),
+    ],
+)
+def test_render_numbers_are_checked(tmp_path, capsys, flags, message):
+    assert main([*RENDER, "--out", str(tmp_path / "r.mp4"), *flags]) == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
