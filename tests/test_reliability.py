@@ -4,6 +4,7 @@ late or raw errors. Every failure is a one-line error before the work, or correc
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -51,6 +52,12 @@ def _group_members(pgid: int) -> list[str]:
     return out
 
 
+def _frames_done(log: Path) -> int:
+    """Frames the generate progress bar has counted so far (0 before it shows)."""
+    done = re.findall(r"(\d+)/180000", log.read_text(errors="replace"))
+    return max(map(int, done), default=0)
+
+
 @pytest.mark.skipif(not LINUX, reason="process groups and /proc")
 def test_ctrl_c_stops_generate_workers_at_once_and_leaves_nothing(tmp_path):
     """SIGINT to the whole process group, as a terminal sends it: the command exits within
@@ -67,12 +74,13 @@ def test_ctrl_c_stops_generate_workers_at_once_and_leaves_nothing(tmp_path):
             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )  # fmt: skip
     try:
+        # Wait until both workers run episodes: two are done (the progress bar counts them).
         deadline = time.monotonic() + 120
-        while sum("spawn_main" in c for c in _group_members(proc.pid)) < 2:
+        while _frames_done(log) < 2 * 1800:
             assert proc.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, "the workers never started"
-            time.sleep(0.1)
-        time.sleep(1.0)  # both workers are inside their first episodes
+            assert time.monotonic() < deadline, "the workers never got going"
+            time.sleep(0.05)
+        assert sum("spawn_main" in c for c in _group_members(proc.pid)) == 2
         assert proc.poll() is None, "generation ended before the interrupt; make it longer"
         os.killpg(proc.pid, signal.SIGINT)
         start = time.monotonic()
@@ -279,3 +287,40 @@ def test_render_numbers_are_checked(tmp_path, capsys, flags, message):
     assert main([*RENDER, "--out", str(tmp_path / "r.mp4"), *flags]) == 2
     assert message in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--width", "100000", "--height", "100000"], "at most 8191 px"),  # was a MemoryError
+        (["--camera", "pinhole", "--focal-length-px", "1e-9"], "P0 and P1 would overlap"),
+    ],
+)
+def test_render_refuses_frames_it_cannot_encode_or_track(tmp_path, capsys, flags, message):
+    assert main([*RENDER, "--out", str(tmp_path / "r.mp4"), *flags]) == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate", "reproduce"])
+def test_absurd_thread_counts_are_refused(d3, tmp_path, capsys, command):
+    # torch.set_num_threads(100000) crashed vsensor train with a segmentation fault.
+    args = {
+        "train": ["train", "--data", str(d3), "--out", str(tmp_path / "m.pt")],
+        "evaluate": ["evaluate", "--sensor", "multibody", "--data", str(d3)],
+        "reproduce": ["reproduce", "--smoke", "--out", str(tmp_path / "run")],
+    }[command]
+    assert main([*args, "--threads", "100000"]) == 2
+    assert "--threads=100000 must be between 1 and" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reproduce_does_not_replace_a_previous_run_without_force(tmp_path, monkeypatch, capsys):
+    import vsensor_env.apps.reproduce as app
+
+    (tmp_path / "report.md").write_text("my run")
+    monkeypatch.setattr(app, "reproduce", _no_work)
+    assert main(["reproduce", "--smoke", "--out", str(tmp_path)]) == 2
+    assert "report.md' exists; pass --force" in capsys.readouterr().err
+    with pytest.raises(AssertionError, match="started its work"):
+        main(["reproduce", "--smoke", "--out", str(tmp_path), "--force"])

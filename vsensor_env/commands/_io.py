@@ -3,10 +3,11 @@ without ``--force``."""
 
 from __future__ import annotations
 
+import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["check_output"]
+__all__ = ["check_output", "check_threads"]
 
 
 def check_output(path: str | Path, *, force: bool) -> Path:
@@ -28,3 +29,13 @@ def check_output(path: str | Path, *, force: bool) -> Path:
             f"({exc.strerror or exc})"
         ) from exc
     return out
+
+
+def check_threads(threads: int, *, flag: str = "--threads") -> int:
+    """A torch thread count between 1 and the CPUs this process may use (torch crashes on
+    absurd counts, and more threads than CPUs never help)."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cpus = max(1, cpus or 1)
+    if not 1 <= threads <= cpus:
+        raise ValueError(f"{flag}={threads} must be between 1 and {cpus} (the CPUs available)")
+    return threads

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from vsensor_env import datasets
-    from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import check_output, check_threads
     from vsensor_env.evaluation.metrics import (
         common_finite_mask,
         force_metrics,
@@ -56,8 +56,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from vsensor_env.sensors.registry import load_sensor
 
-    if args.threads < 1:
-        raise ValueError(f"--threads={args.threads} must be at least 1")
+    check_threads(args.threads)
     torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out!r} is a file; give a folder for metrics.md/.json")

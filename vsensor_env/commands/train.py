@@ -218,15 +218,15 @@ def _train_on_dataset(args: argparse.Namespace, model: Any, window: int):
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import check_output, check_threads
     from zoo.models import make
 
     model_name, params, window = resolve_params(args)
     window = _check_window(window)
     if not 0 <= args.test_fraction < 1:
         raise ValueError(f"--test-fraction={args.test_fraction} must be in [0, 1)")
-    if args.threads is not None and args.threads < 1:
-        raise ValueError(f"--threads={args.threads} must be at least 1")
+    if args.threads is not None:
+        check_threads(args.threads)
     if Path(args.data).is_dir():
         raise ValueError(f"data file {args.data!r} is a directory; give a .npz file")
     if not Path(args.data).is_file():
