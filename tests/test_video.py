@@ -235,3 +235,9 @@ def test_marker_colour_parsing():
         parse_marker_colors("red,green,#808080")
     with pytest.raises(ValueError, match="seconds"):
         render_video(Path("x.mp4"), 0.0)
+
+
+def test_an_fps_override_is_reported(clip):
+    report = track_video(clip.video, "multibody", fps=30.0)
+    assert any("overrides the 60 Hz the video states" in m for m in report.messages)
+    assert not any("overrides" in m for m in track_video(clip.video, "multibody").messages)

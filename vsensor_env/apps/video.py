@@ -57,8 +57,10 @@ MARKERS = ("P0", "P1", "P2")
 FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")
 PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")
 MM_COLUMNS = ("x1_mm", "y1_mm", "x2_mm", "y2_mm")
-#: Highest frame rate [Hz] OpenCV's mp4v encoder accepts (a 16-bit time base).
+#: Highest frame rate [Hz] and frame side [px] OpenCV's mp4v encoder accepts (a 16-bit time
+#: base; 13-bit sizes).
 MAX_VIDEO_FPS = 65535
+MAX_VIDEO_SIDE_PX = 8191
 #: Geometry checks of the tracked markers (:func:`check_marker_geometry`). On rendered videos
 #: with the right colours (Table 1, 3 and 5 poses, orthographic and pinhole) P0 moves at most
 #: 0.003 crank lengths, |P1 - P0| spreads by at most 9 % (foreshortening of a tilted view) and
@@ -177,6 +179,11 @@ def render_video(
         raise ValueError(f"fps={fps!r} Hz: the mp4v encoder takes at most {MAX_VIDEO_FPS} Hz")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed={seed!r} must be a non-negative integer")
+    for name, side in (("width", width), ("height", height)):
+        if isinstance(side, int | np.integer) and side > MAX_VIDEO_SIDE_PX:
+            raise ValueError(
+                f"{name}={side} px: the mp4v encoder takes at most {MAX_VIDEO_SIDE_PX} px"
+            )
     out = Path(out)
     if out.is_dir():
         raise ValueError(f"{str(out)!r} is a directory; give a video file name")
@@ -199,6 +206,14 @@ def render_video(
     mm_per_px = base.mm_per_px
     colors = DEFAULT_MARKER_COLORS if marker_colors is None else marker_rgb(marker_colors)
     renderer = FrameRenderer(cam, mech, marker_colors=colors)
+    crank_px = 1000.0 * mech.crank_length / mm_per_px
+    if crank_px < 2.0 * renderer.marker_radius_px + 2.0:
+        env.close()
+        raise ValueError(
+            f"at this camera the crank is {crank_px:.3g} px long, less than two markers "
+            f"({2 * renderer.marker_radius_px:.3g} px): P0 and P1 would overlap; use a longer "
+            "focal length or a larger frame"
+        )
     truth_csv, meta_json = truth_paths(out)
     bgr = np.empty((base.height, base.width, 3), np.uint8)
     header = ["frame", "time_s", *FORCE_COLUMNS, "crank_angle_rad", "crank_speed_rad_s"]
@@ -395,6 +410,12 @@ def track_video(
             fps = float(container_fps)
         elif not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps={fps!r} Hz must be positive")
+        elif math.isfinite(container_fps) and container_fps > 0:
+            if abs(fps / container_fps - 1.0) > 0.01:  # velocities scale with fps, forces ~ fps^2
+                messages.append(
+                    f"fps={fps:g} Hz overrides the {container_fps:g} Hz the video states: "
+                    "speeds and accelerations, so the forces, are computed at that rate"
+                )
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
         pipeline = load_sensor(
