@@ -4,6 +4,7 @@ sensor, our zoo models) with a report comparing against its Table 6 and Figure 1
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -50,12 +51,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--cutoff-hz", type=float, default=None, help="multibody sensor low-pass cutoff [Hz]"
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--force", action="store_true", help="overwrite a previous run in --out")
 
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env.apps.reproduce import read_tuned, reproduce
+    from vsensor_env.commands._io import check_output, check_threads
     from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
 
+    if args.threads is not None:
+        check_threads(args.threads)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {args.out!r} is a file; give a folder for the run")
+    if out.is_dir():  # a previous run is only replaced with --force
+        for name in ("report.md", "report.json"):
+            check_output(out / name, force=args.force)
     profile = "smoke" if args.smoke else "quick" if args.quick else "full"
     report = reproduce(
         args.out,
