@@ -324,3 +324,10 @@ def test_reproduce_does_not_replace_a_previous_run_without_force(tmp_path, monke
     assert "report.md' exists; pass --force" in capsys.readouterr().err
     with pytest.raises(AssertionError, match="started its work"):
         main(["reproduce", "--smoke", "--out", str(tmp_path), "--force"])
+
+
+def test_an_impossible_size_is_a_one_line_error(tmp_path, capsys):
+    out = tmp_path / "big.npz"
+    assert main(["generate", "--dataset", "3", "--seconds", "1e12", "--out", str(out)]) == 2
+    assert "error: out of memory (Unable to allocate" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -62,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
         # that is full): a clear message instead of a traceback.
         print(f"vsensor {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError as exc:  # e.g. --seconds 1e12: numpy names the allocation it refused
+        print(f"vsensor {args.command}: error: out of memory ({exc})", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
