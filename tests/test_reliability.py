@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -39,14 +40,15 @@ def _umask() -> int:
 
 # ------------------------------------------------------------------ Ctrl-C (fault injection)
 def _group_members(pgid: int) -> list[str]:
-    """Live (not zombie) processes of a process group, as their command lines."""
+    """Live (not zombie) processes of a process group, as ``"pid command line"``."""
     out = []
     for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
             stat = Path(f"/proc/{pid}/stat").read_text()
             fields = stat[stat.rindex(")") + 2 :].split()
             if int(fields[2]) == pgid and fields[0] != "Z":
-                out.append(Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode())
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+                out.append(f"{pid} {cmdline.decode()}")
         except (OSError, ValueError):
             continue  # exited meanwhile
     return out
@@ -58,11 +60,23 @@ def _frames_done(log: Path) -> int:
     return max(map(int, done), default=0)
 
 
-@pytest.mark.skipif(not LINUX, reason="process groups and /proc")
-def test_ctrl_c_stops_generate_workers_at_once_and_leaves_nothing(tmp_path):
-    """SIGINT to the whole process group, as a terminal sends it: the command exits within
-    10 s, no worker (nor the resource tracker) outlives it, and no output or temporary file
-    is left. It used to print "interrupted" and wait forever for the workers."""
+def _live_members(pgid: int) -> list[str]:
+    """The group's live processes, after giving the resource tracker 5 s to see its pipe
+    close and exit."""
+    left = _group_members(pgid)
+    for _ in range(50):
+        if not left:
+            break
+        time.sleep(0.1)
+        left = _group_members(pgid)
+    return left
+
+
+@contextmanager
+def _generating(tmp_path: Path):
+    """``vsensor generate --dataset 2 --workers 2`` in its own process group, yielded once
+    both workers run episodes (two are done: the progress bar counts them); killed at the
+    end whatever happened. Yields ``(process, log file)``."""
     out = tmp_path / "d2.npz"
     cmd = [sys.executable, "-m", "vsensor_env.cli", "generate", "--dataset", "2",
            "--seconds", "3000", "--workers", "2", "--out", str(out)]  # fmt: skip
@@ -74,35 +88,51 @@ def test_ctrl_c_stops_generate_workers_at_once_and_leaves_nothing(tmp_path):
             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )  # fmt: skip
     try:
-        # Wait until both workers run episodes: two are done (the progress bar counts them).
         deadline = time.monotonic() + 120
         while _frames_done(log) < 2 * 1800:
             assert proc.poll() is None, log.read_text()
             assert time.monotonic() < deadline, "the workers never got going"
             time.sleep(0.05)
         assert sum("spawn_main" in c for c in _group_members(proc.pid)) == 2
-        assert proc.poll() is None, "generation ended before the interrupt; make it longer"
-        os.killpg(proc.pid, signal.SIGINT)
-        start = time.monotonic()
-        rc = proc.wait(timeout=10)
-        assert time.monotonic() - start < 10
-        assert rc == 130
-        left = _group_members(proc.pid)
-        for _ in range(50):  # the resource tracker exits once its pipe closes
-            if not left:
-                break
-            time.sleep(0.1)
-            left = _group_members(proc.pid)
-        assert left == []
-        assert list(tmp_path.iterdir()) == []  # no dataset, no temporary file
-        text = log.read_text()
-        assert "interrupted" in text and "Traceback" not in text
+        assert proc.poll() is None, "generation ended before the fault; make it longer"
+        yield proc, log
     finally:
         try:
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
         proc.wait()
+
+
+@pytest.mark.skipif(not LINUX, reason="process groups and /proc")
+def test_ctrl_c_stops_generate_workers_at_once_and_leaves_nothing(tmp_path):
+    """SIGINT to the whole process group, as a terminal sends it: the command exits within
+    10 s, no worker (nor the resource tracker) outlives it, and no output or temporary file
+    is left. It used to print "interrupted" and wait forever for the workers."""
+    with _generating(tmp_path) as (proc, log):
+        os.killpg(proc.pid, signal.SIGINT)
+        start = time.monotonic()
+        rc = proc.wait(timeout=10)
+        assert time.monotonic() - start < 10
+        assert rc == 130
+        assert _live_members(proc.pid) == []
+        assert list(tmp_path.iterdir()) == []  # no dataset, no temporary file
+        text = log.read_text()
+        assert "interrupted" in text and "Traceback" not in text
+
+
+@pytest.mark.skipif(not LINUX, reason="process groups and /proc")
+def test_a_killed_worker_stops_generate_with_a_clear_error(tmp_path):
+    """A worker killed from outside (the OOM killer, say): one line, the other worker
+    stopped, nothing written; it used to end in a BrokenProcessPool traceback."""
+    with _generating(tmp_path) as (proc, log):
+        worker = next(m for m in _group_members(proc.pid) if "spawn_main" in m)
+        os.kill(int(worker.split()[0]), signal.SIGKILL)
+        assert proc.wait(timeout=10) == 2
+        assert _live_members(proc.pid) == []
+        assert list(tmp_path.iterdir()) == []
+        text = log.read_text()
+        assert "error: a generation worker died" in text and "Traceback" not in text
 
 
 # ------------------------------------------------------------------ outputs checked first

@@ -156,6 +156,7 @@ def _run_in_processes(tasks: list[dict], workers: int, bar: Any) -> list:
     import multiprocessing as mp
     import signal
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
     # spawn: no inherited state (threads, open files) in the workers.
     pool = ProcessPoolExecutor(
@@ -177,6 +178,11 @@ def _run_in_processes(tasks: list[dict], workers: int, bar: Any) -> list:
             results[i] = fut.result()
             if bar is not None:
                 bar.update(tasks[i]["frames"])
+    except BrokenProcessPool as exc:
+        _stop_workers(pool, futures)
+        raise ChildProcessError(
+            f"a generation worker died ({exc}); if it was killed for memory, use fewer --workers"
+        ) from exc
     except BaseException:
         _stop_workers(pool, futures)
         raise
