@@ -197,6 +197,9 @@ def test_train_window_is_checked_and_used(d3, tmp_path, capsys):
     assert main(args) == 2
     assert "holds 5-frame windows" in capsys.readouterr().err
     assert not out.exists()
+    out.write_text("my model")  # also fixed on main: never overwritten without --force
+    assert main(["train", "--data", str(d3), "--out", str(out)]) == 2
+    assert "pass --force" in capsys.readouterr().err and out.read_text() == "my model"
 
 
 def test_sensor_files_get_the_umask_permissions(tmp_path):
