@@ -243,3 +243,12 @@ def test_cli_generate(tmp_path, capsys):
     assert loaded["time"].shape == (30,) and loaded["metadata"]["generation"]["seed"] == 1
     assert "d3.npz" in capsys.readouterr().out
     assert main(["generate", "--dataset", "3", "--seconds", "0.5", "--out", str(out)]) == 2
+
+
+def test_a_worker_error_reaches_the_caller_as_itself():
+    from vsensor_env.datasets.generation import _run_in_processes
+
+    # Tasks the worker cannot run: its KeyError comes back, with the worker's traceback.
+    with pytest.raises(KeyError, match="mode") as info:
+        _run_in_processes([{"frames": 1}, {"frames": 1}], 2, None)
+    assert "in the generation worker" in str(info.value.__cause__)

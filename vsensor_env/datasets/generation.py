@@ -138,60 +138,101 @@ def _run_tasks(tasks: list[dict], workers: int, progress: bool, total: int, labe
             bar.close()
 
 
-def _ignore_sigint() -> None:
-    """Worker initializer: Ctrl-C is the parent's to handle (it stops the workers)."""
+def _worker_loop(conn: Any) -> None:
+    """A generation worker: run the episodes its pipe sends until it sends None."""
     import signal
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    while (item := conn.recv()) is not None:
+        index, task = item
+        try:
+            reply = (index, _run_episode(task), None)
+        except Exception as exc:  # sent back whole, with the worker's traceback
+            import traceback
+
+            reply = (index, None, (exc, traceback.format_exc()))
+        try:
+            conn.send(reply)
+        except Exception:  # an exception that does not pickle: its text
+            conn.send((index, None, (RuntimeError(repr(reply[2][0])), reply[2][1])))
 
 
 def _run_in_processes(tasks: list[dict], workers: int, bar: Any) -> list:
     """``_run_episode`` over ``tasks`` in ``workers`` spawned processes, in task order.
 
+    Each worker has its own pipe, whose other end only it holds: a worker that dies (killed,
+    out of memory), even half-way through sending a result, gives end-of-file at once, not the
+    hang of a shared result queue (``ProcessPoolExecutor`` blocks forever then).
+
     Cancellation: a terminal's Ctrl-C reaches the whole process group. The workers never act
-    on it (SIGINT is blocked while they are spawned, so they inherit the block, and ignored by
-    their initializer); the parent's KeyboardInterrupt, or any other failure, terminates them
-    at once instead of waiting for the episodes in flight, so nothing is left running.
+    on it (SIGINT is blocked while they are spawned, so they inherit the block, and they
+    ignore it); the parent's KeyboardInterrupt, or any failure, terminates them at once
+    instead of waiting for the episodes in flight, so nothing is left running.
     """
     import multiprocessing as mp
     import signal
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
+    from multiprocessing.connection import wait
 
-    # spawn: no inherited state (threads, open files) in the workers.
-    pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint
-    )
+    ctx = mp.get_context("spawn")  # spawn: no inherited state (threads, open files)
     results: list[Any] = [None] * len(tasks)
-    futures: dict = {}
+    todo = list(range(len(tasks)))[::-1]  # popped from the end: task order
+    procs: dict[Any, Any] = {}  # pipe -> process
     masked = hasattr(signal, "pthread_sigmask")
     try:
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if masked else None
         try:
-            # Workers are spawned by submit() (spawn context), inside the block.
-            futures = {pool.submit(_run_episode, t): i for i, t in enumerate(tasks)}
+            for _ in range(workers):
+                conn, child = ctx.Pipe()
+                proc = ctx.Process(target=_worker_loop, args=(child,), daemon=True)
+                proc.start()
+                child.close()  # the worker holds the only other end
+                procs[conn] = proc
         finally:
             if masked:
                 signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # a held Ctrl-C lands now
-        for fut in as_completed(futures):
-            i = futures[fut]
-            results[i] = fut.result()
-            if bar is not None:
-                bar.update(tasks[i]["frames"])
-    except BrokenProcessPool as exc:
-        _stop_workers(pool, futures)
-        raise ChildProcessError(
-            f"a generation worker died ({exc}); if it was killed for memory, use fewer --workers"
-        ) from exc
+        busy = {}
+        for conn in procs:
+            i = todo.pop()
+            conn.send((i, tasks[i]))
+            busy[conn] = i
+        while busy:
+            for conn in wait(list(busy)):
+                try:
+                    index, result, error = conn.recv()
+                except (EOFError, OSError) as exc:
+                    procs[conn].join(timeout=1.0)
+                    code = procs[conn].exitcode
+                    how = f"killed by signal {-code}" if code and code < 0 else f"exit code {code}"
+                    raise ChildProcessError(
+                        f"a generation worker died ({how}) in episode {busy[conn]}; if it was "
+                        "killed for memory, use fewer --workers"
+                    ) from exc
+                if error is not None:
+                    exc, remote = error
+                    raise exc from RuntimeError(f"in the generation worker:\n{remote}")
+                results[index] = result
+                if bar is not None:
+                    bar.update(tasks[index]["frames"])
+                if todo:
+                    i = todo.pop()
+                    conn.send((i, tasks[i]))
+                    busy[conn] = i
+                else:
+                    conn.send(None)
+                    del busy[conn]
     except BaseException:
-        _stop_workers(pool, futures)
+        _stop_workers(procs.values())
         raise
-    pool.shutdown(wait=True)
+    finally:
+        for conn in procs:
+            conn.close()
+    for proc in procs.values():
+        proc.join()
     return results
 
 
-def _stop_workers(pool: Any, futures: dict) -> None:
-    """Terminate a process pool's workers now and wait until they are gone (a second Ctrl-C
+def _stop_workers(procs: Any) -> None:
+    """Terminate worker processes now and wait until they are gone (a second Ctrl-C
     meanwhile is ignored: the cleanup takes well under a second)."""
     import signal
     import threading
@@ -200,16 +241,10 @@ def _stop_workers(pool: Any, futures: dict) -> None:
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        for fut in futures:
-            fut.cancel()
-        # ProcessPoolExecutor has no public way to stop running tasks before Python 3.14
-        # (terminate_workers); its process table is the one handle on them.
-        processes = list((getattr(pool, "_processes", None) or {}).values())
-        for proc in processes:
+        for proc in procs:
             if proc.is_alive():
                 proc.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-        for proc in processes:
+        for proc in procs:
             proc.join(timeout=5.0)
             if proc.is_alive():
                 proc.kill()
