@@ -262,3 +262,12 @@ def test_dropouts_and_start_angle_are_recorded_and_regenerate(tmp_path):
                                   data["points"])  # fmt: skip
     with pytest.raises(ValueError, match="mode='pixels'"):
         ds.simulate_dataset(Steps(), seconds=1.0, env_kwargs={"exposure_s": 0.005})
+
+
+def test_a_worker_error_reaches_the_caller_as_itself():
+    from vsensor_env.datasets.generation import _run_in_processes
+
+    # Tasks the worker cannot run: its KeyError comes back, with the worker's traceback.
+    with pytest.raises(KeyError, match="mode") as info:
+        _run_in_processes([{"frames": 1}, {"frames": 1}], 2, None)
+    assert "in the generation worker" in str(info.value.__cause__)

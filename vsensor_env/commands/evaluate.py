@@ -55,12 +55,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out", default=None, help="folder for metrics.md and metrics.json (default: print only)"
     )
     add_machine_argument(p)
+    p.add_argument("--force", action="store_true", help="overwrite metrics files in --out")
 
 
 def run(args: argparse.Namespace) -> int:
     import torch
 
     from vsensor_env import datasets
+    from vsensor_env.commands._io import check_output, check_threads
     from vsensor_env.evaluation.metrics import (
         FORCE_NAMES,
         calibration_metrics,
@@ -74,11 +76,13 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env.machine import check_machine_matches, sensor_machine_warning
     from vsensor_env.sensors.registry import load_sensor
 
-    if args.threads < 1:
-        raise ValueError(f"--threads={args.threads} must be at least 1")
+    check_threads(args.threads)
     torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out!r} is a file; give a folder for metrics.md/.json")
+    if args.out and Path(args.out).is_dir():  # a new folder is made at the end
+        for name in ("metrics.md", "metrics.json"):
+            check_output(Path(args.out) / name, force=args.force)
     path = Path(args.data)
     data = datasets.load(path)
     machine = machine_from_args(args)

@@ -77,11 +77,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env import datasets
+    from vsensor_env.commands._io import check_output
     from vsensor_env.machine import dataset_arguments
 
-    out: Path = args.out
-    if out.exists() and not args.force:
-        raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
+    out: Path = check_output(args.out, force=args.force)  # before the work, not after it
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed} must be a non-negative integer")
     machine = machine_from_args(args)

@@ -27,9 +27,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Run FourBarVision-v0 along a crank-speed law (a seeded random multi-sine) and write "
             "OUT (mp4v), OUT_truth.csv (time, true reactions, crank state, true marker px) and "
-            "OUT_meta.json (camera, law, mechanism). With --machine, the video shows that "
-            "machine through its camera and lens. With --checkerboard, write checkerboard views "
-            "for vsensor calibrate-camera instead (OUT: a video, one view per frame, or a "
+            "OUT_meta.json (camera, law, mechanism). Existing files are kept unless --force; an "
+            "interrupted render leaves none of the three behind. With --machine, the video shows "
+            "that machine through its camera and lens. With --checkerboard, write checkerboard "
+            "views for vsensor calibrate-camera instead (OUT: a video, one view per frame, or a "
             "folder of PNG images)."
         ),
         epilog=__doc__,
@@ -59,7 +60,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="P0,P1,P2 marker colours: names or #RRGGBB, saturated (default red,green,blue)",
     )
-    p.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
     add_machine_argument(p)
     board = p.add_argument_group("checkerboard views (--checkerboard)")
     board.add_argument(
@@ -112,7 +113,7 @@ def _checkerboard(args: argparse.Namespace, machine) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsensor_env.apps.video import render_video
+    from vsensor_env.apps.video import render_video, truth_paths
     from vsensor_env.commands._io import check_output
 
     machine = machine_from_args(args)
@@ -120,7 +121,9 @@ def run(args: argparse.Namespace) -> int:
         return _checkerboard(args, machine)
     if args.seconds is None:
         raise ValueError("--seconds is required (the video's duration)")
-    check_output(args.out, force=args.force)
+    # The video and its two companions, before the work, not after it.
+    for path in (args.out, *truth_paths(args.out)):
+        check_output(path, force=args.force)
     report = render_video(
         args.out,
         args.seconds,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
@@ -65,12 +66,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     add_machine_argument(p)
+    p.add_argument("--force", action="store_true", help="overwrite a previous run in --out")
 
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env.apps.reproduce import read_tuned, reproduce
+    from vsensor_env.commands._io import check_output, check_threads
     from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
 
+    if args.threads is not None:
+        check_threads(args.threads)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {args.out!r} is a file; give a folder for the run")
+    if out.is_dir():  # a previous run is only replaced with --force
+        for name in ("report.md", "report.json"):
+            check_output(out / name, force=args.force)
     profile = "smoke" if args.smoke else "quick" if args.quick else "full"
     report = reproduce(
         args.out,
