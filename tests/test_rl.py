@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env
 from vsensor_env.apps.rl import evaluate_policy, speed_tracking_rms
 from vsensor_env.envs.speed_tracking_v0 import TASK_ID, make_speed_tracking_env
 from vsensor_env.physics.motion import REV_PER_S
+from vsensor_env.physics.simulation import PhysicsWarning
 
 
 # The observation bounds are infinite on purpose (the features are unbounded, scaled to ~1).
@@ -55,9 +56,26 @@ def test_reward_is_the_clipped_scaled_base_reward():
     _, reward, _, _, info = env.step(np.array([0.0], np.float32))
     err = (info["crank"]["speed"] - info["target_speed"]) / REV_PER_S
     assert reward == pytest.approx(-min(err * err, 4.0) / 4.0, rel=1e-6)
-    for _ in range(60):  # full torque: the crank runs away, the clip holds the reward at -1
-        _, reward, _, _, info = env.step(np.array([1.0], np.float32))
-    assert info["crank"]["speed"] > 6 * REV_PER_S and reward == -1.0
+    for _ in range(25):  # full torque: the crank runs away, the clip holds the reward at -1
+        _, reward, terminated, _, info = env.step(np.array([1.0], np.float32))
+    assert info["crank"]["speed"] > 6 * REV_PER_S and reward == -1.0 and not terminated
+
+
+def test_an_episode_ends_when_the_physics_no_longer_holds():
+    env = make_speed_tracking_env(reaction_penalty=0.0)
+    env.reset(seed=1)
+    steps, terminated = 0, False
+    with pytest.warns(PhysicsWarning):  # full torque until the substeps cannot follow the crank
+        while not terminated and steps < 120:
+            _, reward, terminated, _, info = env.step(np.array([1.0], np.float32))
+            steps += 1
+    assert terminated and not info["physics_ok"] and reward == -1.0 and 10 < steps < 120
+    env = make_speed_tracking_env(reaction_penalty=0.0, terminate_when_unhealthy=False)
+    env.reset(seed=1)
+    with pytest.warns(PhysicsWarning):
+        for _ in range(steps):
+            _, _, terminated, _, info = env.step(np.array([1.0], np.float32))
+    assert not terminated and not info["physics_ok"]
 
 
 def test_episodes_truncate_and_profiles_are_seeded():

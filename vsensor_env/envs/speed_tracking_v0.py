@@ -35,8 +35,14 @@ the clip keeps a run-away crank (tens of rev/s) from flooding the value function
 numbers while it learns. Error of 0.2 rev/s costs 0.01 per step with the defaults.
 
 ## Episodes
-Start at a uniform random crank angle at the target's initial speed; no termination; truncated
-after ``episode_seconds`` (default 5 s = 300 frames at 60 fps).
+Start at a uniform random crank angle at the target's initial speed; truncated after
+``episode_seconds`` (default 5 s = 300 frames at 60 fps). With ``terminate_when_unhealthy``
+(default, as in Gymnasium's MuJoCo tasks) an episode terminates, with reward -1, at the first
+frame whose physics no longer holds (``info["physics_ok"]`` False: a crank driven so fast that
+the simulator's substeps cannot resolve it); its reactions and points would not be physical.
+
+## Version History
+* v0: initial version; termination on unhealthy physics (``terminate_when_unhealthy``).
 """
 
 from __future__ import annotations
@@ -83,6 +89,8 @@ class SpeedTrackingObservation(gym.Wrapper):
         max_frequency: highest frequency of the random profiles [Hz].
         reward_clip: see the module docstring (> 0).
         force_key: the ``info`` key of the virtual sensor's estimate to append, or ``None``.
+        terminate_when_unhealthy: end the episode (reward -1) once ``info["physics_ok"]`` is
+            False.
     """
 
     def __init__(
@@ -96,6 +104,7 @@ class SpeedTrackingObservation(gym.Wrapper):
         max_frequency: float = 0.5,
         reward_clip: float = 4.0,
         force_key: str | None = None,
+        terminate_when_unhealthy: bool = True,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -123,6 +132,7 @@ class SpeedTrackingObservation(gym.Wrapper):
         self.max_frequency = float(max_frequency)
         self.reward_clip = float(reward_clip)
         self.force_key = force_key
+        self.terminate_when_unhealthy = bool(terminate_when_unhealthy)
         self.dt = base.dt
         n = 4 * self.n_frames + N_TARGET_FEATURES + (4 if force_key else 0)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
@@ -193,6 +203,8 @@ class SpeedTrackingObservation(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         reward = max(float(reward), -self.reward_clip) / self.reward_clip
+        if self.terminate_when_unhealthy and not info.get("physics_ok", True):
+            terminated, reward = True, -1.0
         info["target_speed"] = float(self.target_law.speed(info["time"]))
         return self._observe(obs, info, first=False), reward, terminated, truncated, info
 
@@ -209,6 +221,7 @@ def make_speed_tracking_env(
     reaction_penalty: float = 0.01,
     reward_clip: float = 4.0,
     force_sensor: Any = None,
+    terminate_when_unhealthy: bool = True,
     **env_kwargs: Any,
 ) -> gym.Env:
     """The speed-tracking task (see the module docstring).
@@ -247,6 +260,7 @@ def make_speed_tracking_env(
         max_frequency=max_frequency,
         reward_clip=reward_clip,
         force_key=force_key,
+        terminate_when_unhealthy=terminate_when_unhealthy,
     )
     steps = max(1, int(round(episode_seconds * env.unwrapped.frame_rate)))
     return gym.wrappers.TimeLimit(env, max_episode_steps=steps)

@@ -54,6 +54,7 @@ from vsensor_env.envs.paper_v0 import uncertainty_kwargs
 from vsensor_env.envs.wrappers import measurement_sources
 from vsensor_env.measurement.chain import measure, stack_px
 from vsensor_env.physics.analytic import AnalyticBatch, BatchState
+from vsensor_env.physics.simulation import PhysicsHealth
 from vsensor_env.uncertainty.sources import _check_seed
 from vsensor_env.uncertainty.tables import POSE_OFFSETS
 from vsensor_env.vision.camera import PlaneProjection
@@ -183,6 +184,7 @@ class FourBarVisionVectorEnv(VectorEnv):
         self._last_points = np.full((n, 4), np.nan)
         self._obs: np.ndarray | None = None
         self._all = _read_only(np.ones(n, dtype=bool))
+        self._health = PhysicsHealth(proto.mechanism)
         self._none = _read_only(np.zeros(n, dtype=bool))
 
     # ------------------------------------------------------------------ gym API
@@ -431,6 +433,7 @@ class FourBarVisionVectorEnv(VectorEnv):
             "camera": {**self._camera_info, **{"_" + k: a for k in _POSE_KEYS}},
             "mm_per_px": self._mm_info,
             "loop_closure_error": state.loop_closure_error,
+            "physics_ok": self._health.check(state.loop_closure_error, state.time),
         }
         if self._pose_sources is not None:
             unc = {
