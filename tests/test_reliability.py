@@ -207,6 +207,13 @@ def test_sensor_files_get_the_umask_permissions(tmp_path):
 
     path = make_sensor("multibody").save(tmp_path / "mb.pt")
     assert path.stat().st_mode & 0o777 == 0o666 & ~_umask()  # not mkstemp's 0600
+    from zoo.models import MLPRegressor
+
+    rng = np.random.default_rng(0)
+    model = MLPRegressor(n_layers=1, n_neurons=4, max_epochs=1, batch_size=8, val_fraction=0.2)
+    model.fit(rng.normal(size=(20, 2, 4)), rng.normal(size=(20, 4)))
+    ckpt = model.save(tmp_path / "mlp.pt")
+    assert Path(ckpt).stat().st_mode & 0o777 == 0o666 & ~_umask()
 
 
 # ------------------------------------------------------------------ evaluate, track

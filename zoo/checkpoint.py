@@ -32,13 +32,14 @@ from __future__ import annotations
 import os
 import pickle
 import platform
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from zoo._files import replace_on_success
 
 __all__ = [
     "FIT_MODES",
@@ -150,14 +151,8 @@ def write_checkpoint(path: str | os.PathLike, payload: Mapping[str, Any]) -> Pat
     full = build_checkpoint(payload, source=repr(str(path)))
     path.parent.mkdir(parents=True, exist_ok=True)
     # write-then-rename: a crash never leaves a half-written model under the final name
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with replace_on_success(path) as (tmp,):
         torch.save(full, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 

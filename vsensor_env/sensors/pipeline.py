@@ -33,13 +33,13 @@ import math
 import os
 import pickle
 import platform
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
+from vsensor_env._files import replace_on_success
 from vsensor_env.datasets.windows import episode_runs
 from vsensor_env.measurement.self_calibration import (
     DEFAULT_CALIBRATION_FRAMES,
@@ -591,17 +591,8 @@ class SensorPipeline:
             },
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         }
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
+        with replace_on_success(path) as (tmp,):
             torch.save(payload, tmp)
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)  # as a plain open() would (mkstemp makes 0600)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         return path
 
     @classmethod
