@@ -30,12 +30,20 @@ FS = 60.0
 SIGMA_MM = 1.5  # centroid noise per marker coordinate
 
 
+def _clean(mech, theta):
+    p1x, p1y, p2x, p2y, *_ = joint_path(mech, np.asarray(theta, dtype=float))
+    return 1000.0 * np.stack([p1x, p1y, p2x, p2y], axis=1)
+
+
+def _noise(rng, n, sigma_mm):
+    """Each marker's own centroid noise, seen relative to the noisy P0."""
+    n0, n1, n2 = rng.normal(0.0, sigma_mm, size=(3, n, 2))
+    return np.concatenate([n1 - n0, n2 - n0], axis=1)
+
+
 def _points(mech, theta, rng, sigma_mm=SIGMA_MM):
     """Noisy [x1, y1, x2, y2] mm of P1, P2 relative to P0, each marker with its own noise."""
-    p1x, p1y, p2x, p2y, *_ = joint_path(mech, np.asarray(theta, dtype=float))
-    clean = 1000.0 * np.stack([p1x, p1y, p2x, p2y], axis=1)
-    n0, n1, n2 = rng.normal(0.0, sigma_mm, size=(3, len(theta), 2))
-    return clean + np.concatenate([n1 - n0, n2 - n0], axis=1)
+    return _clean(mech, theta) + _noise(rng, len(theta), sigma_mm)
 
 
 def _smooth_motion(n, fs=FS):
@@ -239,3 +247,52 @@ def test_config_round_trip_and_errors():
     with pytest.raises(ValueError, match="4 values"):
         KalmanEstimator(MECH).update([1.0, 2.0])
     assert math.isclose(sum(KalmanEstimator(MECH).mode_probabilities), 1.0)
+
+
+# --------------------------------------------------------------------- motion blur
+def _blurred_points(mech, angle_at, t, exposure_s, rng, sigma_mm, m=24):
+    """Centroids averaged over the exposure [t - e, t] (what a blurred marker's centroid is:
+    the mean of the joints over m instants), plus noise."""
+    taus = exposure_s * (np.arange(m) + 0.5) / m
+    clean = np.mean([_clean(mech, angle_at(t - tau)) for tau in taus], axis=0)
+    return clean + _noise(rng, len(t), sigma_mm)
+
+
+def test_exposure_model_removes_the_blur_lag():
+    """A 1/120 s exposure lags the centroids by half of it (0.08 rad at 19 rad/s) and pulls
+    them towards the centres of their paths; knowing the exposure, the filter and smoother
+    measure the mean angle over it and are as good as without blur."""
+    n, e = 600, 1.0 / 120.0
+    om = 2 * np.pi * 0.4
+
+    def angle_at(t):
+        return 0.3 + 13.0 * t + 7.0 / om * (1.0 - np.cos(om * t))
+
+    t = np.arange(n) / FS
+    th, w, al = _smooth_motion(n)
+    truth = inverse_dynamics(MECH, th, w, al).reactions
+    rng = np.random.default_rng(8)
+    blurred = _blurred_points(MECH, angle_at, t, e, rng, sigma_mm=0.05)
+    sharp = _points(MECH, th, np.random.default_rng(9), sigma_mm=0.05)
+
+    def worst(pts, **kw):
+        est = KalmanEstimator(MECH, frame_rate=FS, **kw)
+        m = force_metrics(truth[30:], est.predict_run(pts)[30:])
+        return max(m[f]["nrmse_pct"] for f in ("F_xA", "F_yA", "F_xB", "F_yB"))
+
+    for smoother in (False, True):
+        plain = worst(blurred, smoother=smoother)
+        modelled = worst(blurred, smoother=smoother, exposure_s=e)
+        reference = worst(sharp, smoother=smoother)
+        assert plain > 1.0  # the lag alone
+        assert modelled < 0.1 * plain and modelled < 2.0 * reference + 0.02, (
+            plain,
+            modelled,
+            reference,
+        )
+    with pytest.raises(ValueError, match="exposure_s"):
+        KalmanEstimator(MECH, frame_rate=FS, exposure_s=1.0 / 30.0)
+    est = KalmanEstimator(MECH, frame_rate=FS, exposure_s=e)
+    back = KalmanEstimator.from_dict(json.loads(json.dumps(est.to_dict())), mechanism=MECH,
+                                     frame_rate=FS)  # fmt: skip
+    assert back.exposure_s == e

@@ -297,7 +297,7 @@ class _Entry:
     kind: str
     description: str
     reference: bool
-    build: Callable[[float], Any]
+    build: Callable[[float, float], Any]  # (frame rate [Hz], exposure [s]) -> sensor
     frame_rate: float | None  # None: built for any frame rate
     supports_std: bool
     causal: bool
@@ -321,9 +321,13 @@ def _resolve(
     for spec, reference in requested:
         if isinstance(spec, str) and spec in buildable:
             sample = make_sensor(spec, mechanism=mechanism)
+            # Built-in sensors are built for each scenario's camera: its frame rate and, for
+            # those that model motion blur, its exposure.
+            blur = "exposure_s" in sample.estimator.config()
 
-            def build(fps: float, name: str = spec) -> Any:
-                return make_sensor(name, mechanism=mechanism, frame_rate=fps)
+            def build(fps: float, exposure_s: float = 0.0, name: str = spec, blur=blur) -> Any:
+                extra = {"exposure_s": exposure_s} if blur and exposure_s else {}
+                return make_sensor(name, mechanism=mechanism, frame_rate=fps, **extra)
 
             label, rate = spec, None
         else:
@@ -335,7 +339,7 @@ def _resolve(
                 log(f"reference {spec} left out: {exc}")
                 continue
 
-            def build(fps: float, sensor: SensorPipeline = sample) -> Any:
+            def build(fps: float, exposure_s: float = 0.0, sensor: SensorPipeline = sample) -> Any:
                 return sensor
 
             label = spec if isinstance(spec, str) and not os.path.exists(spec) else sample.name
@@ -516,7 +520,7 @@ def run_benchmark(
                     "reason": f"made for {e.frame_rate:g} fps, the scenario is at {fps:g} fps",
                 }
                 continue
-            sensor = e.build(fps)
+            sensor = e.build(fps, float(scenario.env_kwargs.get("exposure_s", 0.0)))
             try:
                 res = _score(e, sensor, data)
             except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:

@@ -86,6 +86,8 @@ _RELINEARISE_RAD = 0.1
 _MAX_ITERATIONS = 6
 #: Step [rad] of the finite difference of the forces in the angle.
 _ANGLE_STEP = 1e-6
+#: Step [rad] of the finite difference of the joint paths' derivatives (their curvature).
+_CURVATURE_STEP = 1e-4
 #: Variance kept on the pinned acceleration of the constant-speed mode [rad^2/s^4].
 _PINNED_VAR = 1e-10
 #: Smoother: the process noise [rad^2/s^5] that stands for the constant-speed mode in the
@@ -230,6 +232,7 @@ class KalmanEstimator(Estimator):
         frame_rate: float = 60.0,
         smoother: bool = False,
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
+        exposure_s: float = 0.0,
     ) -> None:
         if not isinstance(mechanism, FourBarMechanism):
             raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
@@ -240,8 +243,18 @@ class KalmanEstimator(Estimator):
             or not (math.isfinite(fs) and fs > 0)
         ):
             raise ValueError(f"frame_rate={frame_rate!r} Hz must be a positive number")
+        e = exposure_s
+        if (
+            isinstance(e, bool)
+            or not isinstance(e, int | float)
+            or not (math.isfinite(e) and 0.0 <= e <= 1.0 / fs)
+        ):
+            raise ValueError(
+                f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = {1.0 / fs:g}]"
+            )
         self.mechanism = mechanism
         self.frame_rate = float(fs)
+        self.exposure_s = float(e)
         self.smoother = bool(smoother)
         self.modes = _check_modes(modes)
         self.window = 1
@@ -260,6 +273,10 @@ class KalmanEstimator(Estimator):
         # Per mode: transition probabilities into it (a column), and its process noise terms.
         self._into = [[self._trans[i][j] for i in range(n_modes)] for j in range(n_modes)]
         h = 0.5 * dt * dt
+        # Exposure [t - e, t]: the centroid sees the mean angle over it,
+        # theta - omega e / 2 + alpha e^2 / 6 (alpha is constant over the frame interval).
+        self._h = (-0.5 * self.exposure_s, self.exposure_s**2 / 6.0)
+        self._blur = self.exposure_s**2 / 24.0  # (1/2) Var(angle over the exposure) / omega^2
         self._noise_terms = []
         for m in self.modes:
             q = m["q"]
@@ -274,7 +291,11 @@ class KalmanEstimator(Estimator):
     # ------------------------------------------------------------------ config
     def config(self) -> dict[str, Any]:
         """JSON-able configuration (the mechanism and frame rate are stored by the sensor)."""
-        return {"smoother": self.smoother, "modes": [dict(m) for m in self.modes]}
+        return {
+            "smoother": self.smoother,
+            "modes": [dict(m) for m in self.modes],
+            "exposure_s": self.exposure_s,
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """:meth:`config` with the estimator's name."""
@@ -297,6 +318,7 @@ class KalmanEstimator(Estimator):
             frame_rate=frame_rate,
             smoother=bool(config.get("smoother", False)),
             modes=config.get("modes", DEFAULT_MODES),
+            exposure_s=float(config.get("exposure_s", 0.0)),
         )
 
     from_dict = from_config
@@ -380,12 +402,16 @@ class KalmanEstimator(Estimator):
                 std[ok] = force_std(self.mechanism, s, cov[ok])
         return (forces, std) if return_std else forces
 
-    def _forward(self, pts: np.ndarray) -> dict[str, np.ndarray]:
+    def _forward(self, pts: np.ndarray, *, reverse: bool = False) -> dict[str, np.ndarray]:
         """The causal filter over a run, from a fresh state (leaves the streaming state
-        untouched)."""
+        untouched). ``reverse``: the rows are in reverse time order (the smoother's backward
+        pass: the speed changes sign, so the exposure's mean angle is theta - h1 omega + ...).
+        """
         saved = self.__dict__.copy()
         try:
             self.reset()
+            if reverse:
+                self._h = (-self._h[0], self._h[1])
             n = pts.shape[0]
             state = np.full((n, 3), np.nan)
             cov = np.full((n, 3, 3), np.nan)
@@ -413,11 +439,14 @@ class KalmanEstimator(Estimator):
         }
 
     # ------------------------------------------------------------------ one frame
-    def _measure(self, row: list[float], theta: float, noise_var: float | None):
+    def _measure(self, row: list[float], theta: float, noise_var: float | None, omega: float = 0.0):
         """Reduce a frame to a measurement of the angle, linearised at ``theta``.
 
         Returns ``(y, r)`` [rad, rad^2] or None when no joint is seen; accumulates the
-        orthogonal residual into the noise estimate unless ``noise_var`` is given.
+        orthogonal residual into the noise estimate unless ``noise_var`` is given. With an
+        exposure, ``y`` measures the mean angle over it, and the pull of the blurred centroids
+        towards the centres of curvature of their paths (``p'' Var(angle) / 2``, the variance
+        from the speed ``omega``) is taken off the points first.
         """
         x1, y1, x2, y2 = row
         see1 = math.isfinite(x1) and math.isfinite(y1)
@@ -426,6 +455,14 @@ class KalmanEstimator(Estimator):
             return None
         mech = self.mechanism
         lin = theta
+        if self._blur > 0.0 and omega != 0.0:
+            c = 1000.0 * self._blur * omega * omega
+            d0 = joint_path(mech, lin)
+            d1 = joint_path(mech, lin + _CURVATURE_STEP)
+            x1 -= c * (d1[4] - d0[4]) / _CURVATURE_STEP
+            y1 -= c * (d1[5] - d0[5]) / _CURVATURE_STEP
+            x2 -= c * (d1[6] - d0[6]) / _CURVATURE_STEP
+            y2 -= c * (d1[7] - d0[7]) / _CURVATURE_STEP
         iterations = _MAX_ITERATIONS if see1 else 1
         for it in range(iterations):
             p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y = joint_path(mech, lin)
@@ -473,10 +510,13 @@ class KalmanEstimator(Estimator):
                 return  # no angle to start from before P1 is seen
             y, r = self._measure(row, math.atan2(row[1], row[0]), None)  # type: ignore[misc]
             sw, sa = _INITIAL_STD
-            self._x = [
-                [y, 0.0, 0.0, r, 0.0, 0.0, sw * sw, 0.0, sa * sa if ca else _PINNED_VAR]
-                for ca, _ in self._noise_terms
-            ]
+            h1, h2 = self._h
+            self._x = []
+            for ca, _ in self._noise_terms:
+                # theta = y - h1 omega - h2 alpha, with omega and alpha still unknown.
+                va = sa * sa if ca else _PINNED_VAR
+                p00 = r + h1 * h1 * sw * sw + h2 * h2 * va
+                self._x.append([y, 0.0, 0.0, p00, -h1 * sw * sw, -h2 * va, sw * sw, 0.0, va])
             self._combine()
             return
         dt = self._dt
@@ -544,8 +584,17 @@ class KalmanEstimator(Estimator):
                 ]
             pred.append(x)
             theta_lin += cj * x[0]
-        # 3. One scalar angle measurement for all modes, linearised at the predicted angle.
-        meas = self._measure(row, theta_lin, None)
+        h1, h2 = self._h
+        if h1 != 0.0:  # the exposure's mean angle theta + h1 omega + h2 alpha
+            omega = 0.0
+            for j in range(n_modes):
+                x = pred[j]
+                theta_lin += c[j] * (h1 * x[1] + h2 * x[2])
+                omega += c[j] * x[1]
+            meas = self._measure(row, theta_lin, None, omega)
+        else:
+            # 3. One scalar angle measurement for all modes, linearised at the predicted angle.
+            meas = self._measure(row, theta_lin, None)
         if meas is None:
             self._x, self._mu = pred, c
             self._combine()
@@ -554,10 +603,17 @@ class KalmanEstimator(Estimator):
         logl = [0.0] * n_modes
         for j in range(n_modes):
             x = pred[j]
-            s = x[3] + r
-            nu = y - x[0]
-            k0, k1, k2 = x[3] / s, x[4] / s, x[5] / s
-            a0, a1, a2 = x[3], x[4], x[5]
+            if h1 != 0.0:  # P H' with H = (1, h1, h2)
+                a0 = x[3] + h1 * x[4] + h2 * x[5]
+                a1 = x[4] + h1 * x[6] + h2 * x[7]
+                a2 = x[5] + h1 * x[7] + h2 * x[8]
+                s = a0 + h1 * a1 + h2 * a2 + r
+                nu = y - x[0] - h1 * x[1] - h2 * x[2]
+            else:
+                a0, a1, a2 = x[3], x[4], x[5]
+                s = a0 + r
+                nu = y - x[0]
+            k0, k1, k2 = a0 / s, a1 / s, a2 / s
             x[0] += k0 * nu
             x[1] += k1 * nu
             x[2] += k2 * nu
@@ -606,7 +662,7 @@ class KalmanEstimator(Estimator):
         Rauch-Tung-Striebel on the accelerating model, then expectation-maximisation of that
         process noise from the smoothed acceleration increments."""
         # The same filter backwards in time (the model is reversible: omega changes sign).
-        bwd = self._forward(pts[::-1].copy())
+        bwd = self._forward(pts[::-1].copy(), reverse=True)
         mu_f, mu_b = fwd["mode_probabilities"], bwd["mode_probabilities"][::-1]
         both = mu_f * mu_b
         total = both.sum(axis=1, keepdims=True)
@@ -657,6 +713,7 @@ class KalmanEstimator(Estimator):
         F = np.array([[1.0, dt, h], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
         G = np.array([h, dt, 1.0])
         GG = np.outer(G, G)
+        H = np.array([1.0, *self._h])  # the angle, or its mean over the exposure
         xf = np.full((n, 3), np.nan)
         pf = np.full((n, 3, 3), np.nan)
         xp = np.full((n, 3), np.nan)
@@ -669,20 +726,25 @@ class KalmanEstimator(Estimator):
                     continue
                 y, r = self._measure(row, math.atan2(row[1], row[0]), noise_var)  # type: ignore[misc]
                 x = np.array([y, 0.0, 0.0])
-                p = np.diag([r, _INITIAL_STD[0] ** 2, _INITIAL_STD[1] ** 2])
+                # theta = y - h1 omega - h2 alpha, with omega and alpha still unknown.
+                p = np.diag([0.0, _INITIAL_STD[0] ** 2, _INITIAL_STD[1] ** 2])
+                p[0, 0] = r + H[1] ** 2 * p[1, 1] + H[2] ** 2 * p[2, 2]
+                p[0, 1] = p[1, 0] = -H[1] * p[1, 1]
+                p[0, 2] = p[2, 0] = -H[2] * p[2, 2]
                 xp[k], pp[k], xf[k], pf[k] = x, p, x, p
                 start = k
                 continue
             x = F @ x
             p = F @ p @ F.T + (q[k] * dt) * GG
             xp[k], pp[k] = x, p
-            meas = self._measure(row, float(x[0]), noise_var)
+            meas = self._measure(row, float(H @ x), noise_var, float(x[1]))
             if meas is not None:
                 y, r = meas
-                s = p[0, 0] + r
-                gain = p[:, 0] / s
-                x = x + gain * (y - x[0])
-                p = p - np.outer(gain, p[0, :])
+                ph = p @ H
+                s = float(H @ ph) + r
+                gain = ph / s
+                x = x + gain * (y - float(H @ x))
+                p = p - np.outer(gain, ph)
             xf[k], pf[k] = x, p
         if start is None:
             return None
