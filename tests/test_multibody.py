@@ -8,6 +8,7 @@ import pytest
 from vsensor_env.evaluation.metrics import FORCE_NAMES, force_metrics
 from vsensor_env.measurement.chain import calibrate_mm_per_px, px_to_points_mm, stack_px
 from vsensor_env.measurement.self_calibration import fit_plane_calibration
+from vsensor_env.physics.dynamics import inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MultiSine, Steps
 from vsensor_env.physics.simulation import simulate_law
@@ -169,3 +170,86 @@ def test_frames_without_a_measured_crank_get_nan_forces_batch_and_streaming():
         assert np.isnan(batch[:3]).all() and np.isnan(batch[50:55]).all()
         assert np.isfinite(batch[3:50]).all() and np.isfinite(batch[55:]).all()
         np.testing.assert_allclose(batch[55:], stream[55:], atol=1e-9)
+
+
+# --------------------------------------------------------------------- uncertainty (issue 18)
+def _p1_points(theta, rng, sigma_mm):
+    """P1 (on the crank circle) with noise on P1 and P0, P2 lost: the raw angle's noise."""
+    a = 1000.0 * MECH.crank_length
+    p1 = a * np.stack([np.cos(theta), np.sin(theta)], 1)
+    p1 += rng.normal(0, sigma_mm, p1.shape) - rng.normal(0, sigma_mm, p1.shape)
+    return np.hstack([p1, np.full_like(p1, np.nan)])
+
+
+def test_noise_part_of_the_error_model_is_exact_at_constant_speed():
+    """White angle noise through the linear filter chain: the state errors' covariance is
+    s2 N, s2 measured from the data; the forces' std from it covers as a Gaussian."""
+    n, speed, sigma = 6000, 14.0, 1.2
+    theta = 0.4 + speed * np.arange(n) / 60.0
+    pts = _p1_points(theta, np.random.default_rng(10), sigma)
+    sensor = MultibodySensor(MECH)
+    err = (sensor.crank_state(pts) - np.stack([theta, np.full(n, speed), np.zeros(n)], 1))[SKIP:]
+    s2, _, _ = sensor._std_features(pts, sensor.crank_state(pts))
+    true_var = 2 * sigma**2 / (1000.0 * MECH.crank_length) ** 2  # tangential, P1 and P0
+    assert s2[-1] == pytest.approx(true_var, rel=0.05)
+    n00, n01, n02, n11, n12, n22 = sensor._gains["N"]
+    model = s2[-1] * np.array([[n00, n01, n02], [n01, n11, n12], [n02, n12, n22]])
+    np.testing.assert_allclose(np.cov(err.T), model, rtol=0.1)
+    truth = inverse_dynamics(MECH, theta, np.full(n, speed), np.zeros(n)).reactions
+    # The noise part alone (the lag terms, here only noise, are off):
+    noise_only = MultibodySensor(MECH, error_model={"speed_lag_scale": 0, "accel_lag_scale": 0})
+    forces, std = noise_only.predict_run(pts, return_std=True)
+    z = np.abs(forces - truth)[SKIP:] / std[SKIP:]
+    assert np.all(np.abs((z <= 1).mean(0) - 0.683) < 0.04), (z <= 1).mean(0)
+    assert np.all(np.abs((z <= 2).mean(0) - 0.954) < 0.02), (z <= 2).mean(0)
+
+
+def test_lag_part_is_the_filter_group_delay():
+    """On a steady ramp the speed lags by the filter's group delay times the acceleration."""
+    n, alpha = 600, 8.0
+    t = np.arange(n) / 60.0
+    theta = 5.0 * t + 0.5 * alpha * t * t
+    pts = _p1_points(theta, np.random.default_rng(11), 0.0)
+    sensor = MultibodySensor(MECH)
+    lag = (5.0 + alpha * t - sensor.crank_state(pts)[:, 1])[200:]
+    assert np.allclose(lag / alpha, sensor._gains["delay_s"], rtol=0.02), lag.mean() / alpha
+
+
+def test_std_batch_equals_streaming_and_is_saved(tmp_path):
+    d = simulate_law(MultiSine.random(4), 3.0)
+    pts = _camera_points({"p1": d["p1"], "p2": d["p2"]})
+    pts[50:55, :2] = np.nan  # P1 lost: no force, no std
+    for cal in (False, True):
+        sensor = _sensor(cal)
+        forces, std = sensor.predict(pts, return_std=True)
+        sensor.reset()
+        out = [sensor.update(row, return_std=True) for row in pts]
+        np.testing.assert_allclose(np.array([o[0] for o in out]), forces, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.array([o[1] for o in out]), std, rtol=1e-7, atol=1e-12)
+        assert np.isnan(std[0]).all() and np.isnan(std[50:55]).all()
+        assert np.isfinite(std[1:50]).all() and (std[1:50] > 0).all()
+    sensor = _sensor(True)
+    sensor.estimator.error_model["speed_lag_scale"] = 2.5
+    back = SensorPipeline.load(sensor.save(tmp_path / "mb.pt"))
+    assert back.estimator.error_model == sensor.estimator.error_model
+    assert back.estimator.supports_std
+    plain = MultibodySensor(MECH, error_model=None)
+    assert not plain.supports_std
+    with pytest.raises(ValueError, match="error model"):
+        plain.predict_run(pts, return_std=True)
+    with pytest.raises(ValueError, match="unknown keys"):
+        MultibodySensor(MECH, error_model={"noise": 1.0})
+
+
+def test_fit_runs_fits_the_lag_scales_through_the_pipeline(run):
+    """Fitting on the step law through the self-calibration: the lag scales move to where
+    the data put them and the std then covers the error."""
+    pts = _camera_points(run, seed=3)
+    sensor = _sensor(True)
+    sensor.estimator.error_model.update(speed_lag_scale=50.0, accel_lag_scale=50.0)
+    sensor.fit(pts, run["reactions"])
+    em = sensor.estimator.error_model
+    assert em["noise_scale"] == 1.0 and em["speed_lag_scale"] < 5.0, em
+    forces, std = sensor.predict(pts, return_std=True)
+    z = (np.abs(forces - run["reactions"]) / std)[SKIP:]
+    assert np.all(((z <= 2).mean(0) > 0.88) & ((z <= 2).mean(0) < 0.99)), (z <= 2).mean(0)

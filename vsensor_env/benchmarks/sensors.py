@@ -12,8 +12,8 @@ repeats of each repeat's percentile), with and without ``return_std``:
   ``multibody-cal``, its pipeline with the online self-calibration step (its p99 includes the
   calibration refits at frames 30, 60, 120 and 240).
 
-Targets (issue 13): Kalman ``update`` p50 <= 50 us per frame with forces; with ``return_std``
-at most 2x that. :func:`latency_percentiles` is the timing helper; ``vsensor benchmark`` uses
+Targets: Kalman ``update`` p50 <= 50 us per frame with forces (issue 13); with ``return_std``
+at most 2x that, for the Kalman and the multibody sensor (issue 18). :func:`latency_percentiles` is the timing helper; ``vsensor benchmark`` uses
 it for every sensor's streaming ``update``.
 """
 
@@ -108,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     mapped = list(fit_plane_calibration(data["points"], mech).to_mechanism(data["points"]))
     cases = {
         "kalman": (KalmanEstimator(mech, frame_rate=fs), mapped, True),
-        "multibody": (MultibodySensor(mech, frame_rate=fs), raw, False),
-        "multibody-cal": (make_sensor("multibody-cal", mechanism=mech, frame_rate=fs), raw, False),
+        "multibody": (MultibodySensor(mech, frame_rate=fs), raw, True),
+        "multibody-cal": (make_sensor("multibody-cal", mechanism=mech, frame_rate=fs), raw, True),
     }
     figures: dict[str, Any] = {"frames": len(raw), "repeats": args.repeats}
     print(
@@ -128,13 +128,19 @@ def main(argv: list[str] | None = None) -> int:
             + (f"{std['p50_us']:8.1f} {std['p99_us']:8.1f}" if std else f"{'n/a':>8s} {'n/a':>8s}")
         )
     k = figures["kalman"]
-    p50, ratio = k["plain"]["p50_us"], k["return_std"]["p50_us"] / k["plain"]["p50_us"]
-    ok_p50, ok_ratio = p50 <= TARGET_P50_US, ratio <= TARGET_STD_RATIO
-    figures["kalman_std_ratio_p50"] = ratio
-    print(
-        f"  kalman p50 {p50:.1f} us (target <= {TARGET_P50_US:.0f}) {_status(ok_p50)}; "
-        f"with std {ratio:.2f}x (target <= {TARGET_STD_RATIO:.0f}x) {_status(ok_ratio)}"
-    )
+    p50 = k["plain"]["p50_us"]
+    ok_p50 = p50 <= TARGET_P50_US
+    print(f"  kalman p50 {p50:.1f} us (target <= {TARGET_P50_US:.0f}) {_status(ok_p50)}")
+    ok_ratio = True
+    for name in ("kalman", "multibody"):
+        fig = figures[name]
+        ratio = fig["return_std"]["p50_us"] / fig["plain"]["p50_us"]
+        figures[f"{name}_std_ratio_p50"] = ratio
+        ok_ratio &= ratio <= TARGET_STD_RATIO
+        print(
+            f"  {name} with std {ratio:.2f}x its p50 (target <= {TARGET_STD_RATIO:.0f}x) "
+            f"{_status(ratio <= TARGET_STD_RATIO)}"
+        )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(figures, fh, indent=2)

@@ -57,11 +57,18 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics, joint_path
+from vsensor_env.physics.dynamics import (
+    _SCALAR_FNS,
+    _forces,
+    _loop,
+    ground_reactions,
+    inverse_dynamics,
+    joint_path,
+)
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import Estimator
 
-__all__ = ["DEFAULT_MODES", "MODE_KINDS", "KalmanEstimator", "force_std"]
+__all__ = ["DEFAULT_MODES", "MODE_KINDS", "KalmanEstimator", "force_std", "reaction_jacobian"]
 
 MODE_KINDS = ("constant_speed", "accelerating")
 #: The IMM's motion modes: kind, process noise q and mean sojourn time [s]. ``q`` is the
@@ -133,16 +140,105 @@ def force_std(mechanism: FourBarMechanism, state, cov) -> np.ndarray:
     if state.ndim == 1:
         th, w, al = (float(v) for v in state)
         comps = [(1.0, 0.0, 0.0, 0.0, *(float(cov[a, b]) for a, b in _UPPER))]
-        return _forces_and_std(mechanism, th, w, al, comps)[1]
-    return _mixture_std_batch(mechanism, state, state[:, None, :], cov[:, None], None)
+        _, dth, dw, dal = reaction_jacobian(mechanism, th, w, al)
+        return np.array([_mixture_std((dth[i], dw[i], dal[i]), comps) for i in range(4)])
+    _, dth, dw, dal = reaction_jacobian(mechanism, state[:, 0], state[:, 1], state[:, 2])
+    d = tuple(np.stack(c, -1) for c in (dth, dw, dal))
+    return _mixture_std_batch(d, state, state[:, None, :], cov[:, None], None)
 
 
-def _mixture_std_batch(mechanism, state, mode_states, mode_covs, weights) -> np.ndarray:
-    """Arrays: combined states (n, 3), per-mode means (n, M, 3), covariances (n, M, 3, 3) and
-    weights (n, M) (None: one mode) -> std (n, 4)."""
-    th, w, al = state[:, 0], state[:, 1], state[:, 2]
-    samples = (np.stack(s, -1) for s in _jacobian_samples(mechanism, th, w, al))
-    d = _jacobian(*samples, np.where(w != 0.0, w, 1.0)[:, None])
+_TABLES: dict[str, ReactionTable] = {}
+
+
+def reaction_table(mechanism: FourBarMechanism) -> ReactionTable:
+    """The :class:`ReactionTable` of a mechanism, built once per process (25 ms)."""
+    key = repr(sorted(mechanism.to_dict().items()))
+    table = _TABLES.get(key)
+    if table is None:
+        if len(_TABLES) >= 16:  # a few linkages per process at most; keep it bounded
+            _TABLES.clear()
+        table = _TABLES[key] = ReactionTable(mechanism)
+    return table
+
+
+def reaction_jacobian(mechanism: FourBarMechanism, theta, omega, alpha) -> tuple:
+    """Reactions and their derivatives in the crank state: ``(F, dF/dtheta, dF/domega,
+    dF/dalpha)``, each a tuple of the 4 components (floats for float states, arrays of the
+    state's shape otherwise). ``dF/domega`` and ``dF/dalpha`` are exact (see
+    :func:`_jacobian`), ``dF/dtheta`` a forward difference."""
+    f0, fa, fw, ft = _jacobian_samples(mechanism, theta, omega, alpha)
+    if isinstance(omega, float):
+        w_safe = omega if omega != 0.0 else 1.0
+    else:
+        w_safe = np.where(np.asarray(omega) != 0.0, omega, 1.0)
+    d = [_jacobian(f0[i], fa[i], fw[i], ft[i], w_safe) for i in range(4)]
+    return f0, tuple(x[0] for x in d), tuple(x[1] for x in d), tuple(x[2] for x in d)
+
+
+class ReactionTable:
+    """The reactions' coefficients over one crank revolution, for a fast Jacobian.
+
+    At a fixed angle the reactions are ``A(theta) alpha + B(theta) omega^2 + C(theta)``; this
+    tabulates ``A, B, C`` and their angle derivatives at ``size`` angles over ``[0, 2 pi)``
+    (exact closed form, derivatives by a 1e-6 rad forward difference) and interpolates them
+    linearly, so the Jacobian ``(dF/dtheta, dF/domega, dF/dalpha)`` of a frame costs a table
+    look-up instead of four evaluations of the inverse dynamics. With 4096 angles the
+    interpolation error is below 1e-5 of each derivative's range.
+    """
+
+    def __init__(self, mechanism: FourBarMechanism, *, size: int = 4096) -> None:
+        self.size = int(size)
+        th = np.arange(self.size) * (2.0 * math.pi / self.size)
+        cols = []
+        for t in (th, th + _ANGLE_STEP):
+            c = np.stack(ground_reactions(mechanism, t, 0.0 * t, 0.0 * t), -1)
+            a = np.stack(ground_reactions(mechanism, t, 0.0 * t, 0.0 * t + 1.0), -1) - c
+            b = np.stack(ground_reactions(mechanism, t, 0.0 * t + 1.0, 0.0 * t), -1) - c
+            cols.append(np.concatenate([a, b, c], axis=1))
+        values = np.concatenate([cols[0], (cols[1] - cols[0]) / _ANGLE_STEP], axis=1)  # (n, 24)
+        values = np.vstack([values, values[:1]])  # one more row: the revolution wraps
+        self._values = values
+        self._slopes = np.diff(values, axis=0)
+        self._rows = [tuple(r) for r in values[:-1].tolist()]
+        self._drows = [tuple(r) for r in self._slopes.tolist()]
+        self._scale = self.size / (2.0 * math.pi)
+
+    def jacobian(self, theta: float, omega: float, alpha: float) -> tuple:
+        """One state (floats) -> ``(dF/dtheta, dF/domega, dF/dalpha)``, each 4 floats."""
+        u = (theta % (2.0 * math.pi)) * self._scale
+        i = int(u)
+        if i >= self.size:  # theta a hair below 2 pi
+            i = self.size - 1
+        f = u - i
+        v = [r + f * d for r, d in zip(self._rows[i], self._drows[i])]
+        w2 = omega * omega
+        two_w = 2.0 * omega
+        return (
+            tuple(v[12 + k] * alpha + v[16 + k] * w2 + v[20 + k] for k in range(4)),
+            tuple(two_w * v[4 + k] for k in range(4)),
+            tuple(v[:4]),
+        )
+
+    def jacobian_batch(self, theta, omega, alpha) -> tuple:
+        """Arrays (n,) -> ``(dF/dtheta, dF/domega, dF/dalpha)``, each (n, 4); the same numbers
+        as :meth:`jacobian` frame by frame."""
+        th = np.asarray(theta, dtype=float)
+        u = np.mod(th, 2.0 * math.pi) * self._scale
+        i = np.minimum(u.astype(int), self.size - 1)
+        f = (u - i)[:, None]
+        v = self._values[i] + f * self._slopes[i]
+        w = np.asarray(omega, dtype=float)[:, None]
+        al = np.asarray(alpha, dtype=float)[:, None]
+        return (
+            v[:, 12:16] * al + v[:, 16:20] * (w * w) + v[:, 20:24],
+            2.0 * w * v[:, 4:8],
+            v[:, 0:4],
+        )
+
+
+def _mixture_std_batch(d, state, mode_states, mode_covs, weights) -> np.ndarray:
+    """Arrays: the Jacobian ``d`` (3 arrays (n, 4)), combined states (n, 3), per-mode means
+    (n, M, 3), covariances (n, M, 3, 3) and weights (n, M) (None: one mode) -> std (n, 4)."""
     comps = []
     for j in range(mode_states.shape[1]):
         dx = mode_states[:, j] - state
@@ -156,6 +252,13 @@ def _mixture_std_batch(mechanism, state, mode_states, mode_covs, weights) -> np.
 def _jacobian_samples(mechanism: FourBarMechanism, th, w, al) -> tuple:
     """Reactions at the state, with alpha + 1, with omega = 0 and with theta + step: each a
     tuple of 4 components (floats, or arrays for array states)."""
+    if isinstance(th, float) and isinstance(w, float) and isinstance(al, float):
+        # ground_reactions' float path without its input checks, four times a frame.
+        out = []
+        for t, ww, a in ((th, w, al), (th, w, al + 1.0), (th, 0.0, al), (th + _ANGLE_STEP, w, al)):
+            fa, _, _, fb, _ = _forces(mechanism, _loop(mechanism, t, ww, a, _SCALAR_FNS), a)
+            out.append((fa[0], fa[1], fb[0], fb[1]))
+        return tuple(out)
     return (
         ground_reactions(mechanism, th, w, al),
         ground_reactions(mechanism, th, w, al + 1.0),
@@ -197,13 +300,18 @@ def _mixture_std(d, comps):
 
 
 def _forces_and_std(
-    mechanism: FourBarMechanism, th: float, w: float, al: float, comps: list[tuple]
+    mechanism: FourBarMechanism,
+    table: ReactionTable,
+    th: float,
+    w: float,
+    al: float,
+    comps: list[tuple],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic."""
-    f0, fa, fw, ft = _jacobian_samples(mechanism, th, w, al)
-    w_safe = w if w != 0.0 else 1.0
-    std = [_mixture_std(_jacobian(f0[i], fa[i], fw[i], ft[i], w_safe), comps) for i in range(4)]
-    return np.array(f0), np.array(std)
+    """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic (the
+    Jacobian from the table)."""
+    dth, dw, dal = table.jacobian(th, w, al)
+    std = [_mixture_std((dth[i], dw[i], dal[i]), comps) for i in range(4)]
+    return np.array(ground_reactions(mechanism, th, w, al)), np.array(std)
 
 
 class KalmanEstimator(Estimator):
@@ -288,6 +396,12 @@ class KalmanEstimator(Estimator):
             self._noise_terms.append((m["kind"] == "accelerating", terms))
         self.reset()
 
+    def _reaction_table(self) -> ReactionTable:
+        table = self.__dict__.get("_table")
+        if table is None:
+            table = self._table = reaction_table(self.mechanism)
+        return table
+
     # ------------------------------------------------------------------ config
     def config(self) -> dict[str, Any]:
         """JSON-able configuration (the mechanism and frame rate are stored by the sensor)."""
@@ -353,7 +467,7 @@ class KalmanEstimator(Estimator):
         if not return_std:
             return np.array(ground_reactions(self.mechanism, th, w, al))
         comps = [(m, x[0] - th, x[1] - w, x[2] - al, *x[3:]) for m, x in zip(self._mu, self._x)]
-        return _forces_and_std(self.mechanism, th, w, al, comps)
+        return _forces_and_std(self.mechanism, self._reaction_table(), th, w, al, comps)
 
     @property
     def noise_std_mm(self) -> float:
@@ -391,8 +505,9 @@ class KalmanEstimator(Estimator):
             s = state[ok]
             forces[ok] = inverse_dynamics(self.mechanism, s[:, 0], s[:, 1], s[:, 2]).reactions
             if return_std and "mode_states" in run:
+                d = self._reaction_table().jacobian_batch(s[:, 0], s[:, 1], s[:, 2])
                 std[ok] = _mixture_std_batch(
-                    self.mechanism,
+                    d,
                     s,
                     run["mode_states"][ok],
                     run["mode_covs"][ok],

@@ -22,6 +22,28 @@ Filter (per frame, ``fs`` = frame rate [Hz]):
 Default cutoff: :data:`DEFAULT_CUTOFF_HZ`, chosen on Dataset-3-like data (the Steps law, Table 5
 camera, 2 px centroid noise); see docs/results.md for the sweep of accuracy against lag.
 
+Uncertainty (issue 18): an error model of the estimated crank state, propagated to the forces
+through the Jacobian of the inverse dynamics (:func:`~vsensor_env.sensors.kalman.
+reaction_jacobian`), gives a 1-sigma std per force (``return_std=True``):
+
+* **noise**: the raw angle carries white noise of variance ``s2`` [rad^2], measured from the
+  data (the running mean of ``(second difference of the raw angle)^2 / 6`` over frames with P1
+  seen, after a weak prior); the filter chain is linear, so the state errors it causes have
+  the covariance ``s2 N``, ``N`` the sum of the outer products of the chain's impulse responses
+  (angle, speed, acceleration), exact for this frame rate, cutoff and order;
+* **lag**: the Butterworth filter delays the speed and the acceleration by its group delay
+  ``tau`` at low frequency [s], so the speed is off by about ``tau alpha`` and the acceleration
+  by ``tau jerk``; their squares, with ``alpha^2`` and ``jerk^2`` estimated from the sensor's own
+  acceleration (the jerk over 0.1 s) less the part that noise explains, enter as variances;
+* the three terms are scaled by ``noise_scale`` (1: the noise part is exact, the data's
+  error covariance at constant speed matches ``s2 N`` within 10 %), ``speed_lag_scale`` and
+  ``accel_lag_scale``, the two lag scales fitted by Gaussian maximum likelihood on generated
+  data (:meth:`MultibodySensor.fit_runs`, through the pipeline's steps;
+  :func:`fit_default_error_models` made :data:`DEFAULT_ERROR_MODELS`) and stored in the
+  sensor's configuration (``error_model``), hence in its file.
+
+Frame 0 (no speed yet) has no std (NaN), nor has a frame whose P1 is lost.
+
 The camera self-calibration is a pipeline step of its own
 (:class:`~vsensor_env.sensors.pipeline.SelfCalibration`): ``multibody-cal`` is that step plus
 this estimator (:func:`~vsensor_env.sensors.registry.make_sensor`).
@@ -30,19 +52,88 @@ this estimator (:func:`~vsensor_env.sensors.registry.make_sensor`).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy.signal import butter, lfilter, lfilter_zi
+from scipy.signal import butter, group_delay, lfilter, lfilter_zi
 
 from vsensor_env.physics.dynamics import inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import Estimator, _as_points, _as_row
 
-__all__ = ["DEFAULT_CUTOFF_HZ", "MultibodySensor"]
+__all__ = [
+    "DEFAULT_CUTOFF_HZ",
+    "DEFAULT_ERROR_MODEL",
+    "DEFAULT_ERROR_MODELS",
+    "ERROR_MODEL_KEYS",
+    "MultibodySensor",
+    "error_model_training_data",
+    "fit_default_error_models",
+]
 
 #: Default low-pass cutoff [Hz] of the multibody sensor (see the module docstring).
 DEFAULT_CUTOFF_HZ = 3.0
+#: Keys of an error model (module docstring): the three fitted scales, and the prior of the
+#: angle noise: its std [rad] and its weight [frames].
+ERROR_MODEL_KEYS = (
+    "noise_scale",
+    "speed_lag_scale",
+    "accel_lag_scale",
+    "noise_prior_rad",
+    "noise_prior_frames",
+)
+#: The error models of the built-in sensors, fitted by :func:`fit_default_error_models` on
+#: :func:`error_model_training_data` (the noise scale stays 1: that part is exact):
+#: ``python -c "from vsensor_env.sensors.multibody import fit_default_error_models as f;
+#: print(f())"``. ``multibody`` does not model the camera's distortion of the plane (that is
+#: what ``multibody-cal``'s self-calibration removes), so its std is too small there.
+DEFAULT_ERROR_MODELS: dict[str, dict[str, float]] = {
+    "multibody": {
+        "noise_scale": 1.0,
+        "speed_lag_scale": 0.5765,
+        "accel_lag_scale": 1.6734,
+        "noise_prior_rad": 0.03,
+        "noise_prior_frames": 3.0,
+    },
+    "multibody-cal": {
+        "noise_scale": 1.0,
+        "speed_lag_scale": 0.7153,
+        "accel_lag_scale": 0.3984,
+        "noise_prior_rad": 0.03,
+        "noise_prior_frames": 3.0,
+    },
+}
+#: The constructor's default: ``multibody-cal``'s model.
+DEFAULT_ERROR_MODEL: dict[str, float] = DEFAULT_ERROR_MODELS["multibody-cal"]
+#: The speed over which the jerk is estimated for the lag of the acceleration [s].
+_JERK_WINDOW_S = 0.1
+#: Frames from a run's start that fitting skips (the filter's start-up is not modelled).
+_FIT_WARMUP_FRAMES = 30
+#: Length of the impulse responses summed for the noise gains [s].
+_IMPULSE_S = 10.0
+
+
+def _check_error_model(model: Mapping[str, Any] | None) -> dict[str, float] | None:
+    if model is None:
+        return None
+    if not isinstance(model, Mapping):
+        raise ValueError(f"error_model={model!r} must be a dict with keys {ERROR_MODEL_KEYS}")
+    unknown = sorted(set(model) - set(ERROR_MODEL_KEYS))
+    if unknown:
+        raise ValueError(f"error_model has unknown keys {unknown}; allowed: {ERROR_MODEL_KEYS}")
+    out = dict(DEFAULT_ERROR_MODEL)
+    for key, value in model.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not (math.isfinite(value) and value >= 0)
+        ):
+            raise ValueError(f"error_model[{key!r}]={value!r} must be a number >= 0")
+        out[key] = float(value)
+    if out["noise_prior_rad"] <= 0 or out["noise_prior_frames"] <= 0:
+        raise ValueError("error_model's noise_prior_rad and noise_prior_frames must be positive")
+    return out
 
 
 class MultibodySensor(Estimator):
@@ -53,6 +144,8 @@ class MultibodySensor(Estimator):
         frame_rate: camera frame rate [Hz].
         cutoff_hz: low-pass cutoff [Hz] for the speed and acceleration, below Nyquist.
         order: Butterworth order (1-8).
+        error_model: the scales of the error model (:data:`ERROR_MODEL_KEYS`, missing keys
+            from :data:`DEFAULT_ERROR_MODEL`); None: no std (``supports_std`` False).
 
     :meth:`predict_run` processes a whole run; :meth:`reset` then :meth:`update` does the same
     one frame at a time, with the same results. A frame whose P1 was not measured (NaN) gets
@@ -70,6 +163,7 @@ class MultibodySensor(Estimator):
         frame_rate: float = 60.0,
         cutoff_hz: float = DEFAULT_CUTOFF_HZ,
         order: int = 2,
+        error_model: Mapping[str, Any] | None = DEFAULT_ERROR_MODEL,
     ) -> None:
         self.mechanism = FourBarMechanism() if mechanism is None else mechanism
         fs = float(frame_rate)
@@ -86,10 +180,141 @@ class MultibodySensor(Estimator):
         b, a = butter(self.order, fc, btype="low", fs=fs)
         self._b, self._a = b, a
         self._zi_unit = lfilter_zi(b, a)
+        self.error_model = _check_error_model(error_model)
+        self.supports_std = self.error_model is not None
+        self._gains = self._noise_gains()
         self.reset()
 
     def config(self) -> dict[str, Any]:
-        return {"cutoff_hz": self.cutoff_hz, "order": self.order}
+        return {"cutoff_hz": self.cutoff_hz, "order": self.order, "error_model": self.error_model}
+
+    # ------------------------------------------------------------------ error model
+    def _reaction_table(self):
+        table = self.__dict__.get("_table")
+        if table is None:
+            from vsensor_env.sensors.kalman import reaction_table
+
+            table = self._table = reaction_table(self.mechanism)
+        return table
+
+    def _noise_gains(self) -> dict[str, Any]:
+        """What white angle noise of unit variance does to the estimates (module docstring):
+        the covariance ``N`` of (angle, speed, acceleration) as its upper triangle, the
+        variances of the acceleration and of the jerk estimate, and the group delay [s]."""
+        fs = self.frame_rate
+        n = max(int(_IMPULSE_S * fs), 64)
+        imp = np.zeros(n)
+        imp[0] = 1.0
+        speed = lfilter(self._b, self._a, np.diff(imp, prepend=0.0) * fs)
+        accel = np.diff(speed, prepend=0.0) * fs
+        m = max(2, int(round(_JERK_WINDOW_S * fs)))
+        jerk = (accel - np.r_[np.zeros(m), accel[:-m]]) * fs / m
+        v = np.stack([imp, speed, accel])
+        cov = v @ v.T
+        _, delay = group_delay((self._b, self._a), w=[1e-4 * fs], fs=fs)
+        return {
+            "N": tuple(
+                float(cov[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+            ),
+            "accel": float(cov[2, 2]),
+            "jerk": float(jerk @ jerk),
+            "jerk_frames": m,
+            # The backward differences add half a frame each to the filter's own delay.
+            "delay_s": (float(delay[0]) + 0.5) / fs,
+        }
+
+    def _force_var_terms(self, d, s2, alpha, jerk):
+        """Noise, speed-lag and acceleration-lag variances [N^2] of one force (floats or
+        arrays): ``d`` its (dF/dtheta, dF/domega, dF/dalpha), ``s2`` the angle noise variance,
+        ``alpha`` and ``jerk`` the sensor's estimates."""
+        g = self._gains
+        n00, n01, n02, n11, n12, n22 = g["N"]
+        dt_, dw, da = d
+        noise = s2 * (
+            dt_ * dt_ * n00 + dw * dw * n11 + da * da * n22
+            + 2.0 * (dt_ * dw * n01 + dt_ * da * n02 + dw * da * n12)
+        )  # fmt: skip
+        tau = g["delay_s"]
+        a2 = alpha * alpha - s2 * g["accel"]
+        j2 = jerk * jerk - s2 * g["jerk"]
+        if isinstance(a2, float):
+            a2, j2 = max(a2, 0.0), max(j2, 0.0)
+        else:
+            a2, j2 = np.maximum(a2, 0.0), np.maximum(j2, 0.0)
+        return noise, (dw * tau) ** 2 * a2, (da * tau) ** 2 * j2
+
+    def _std_from_terms(self, terms) -> Any:
+        em = self.error_model
+        noise, lag_w, lag_a = terms
+        var = em["noise_scale"] * noise + em["speed_lag_scale"] * lag_w
+        return (var + em["accel_lag_scale"] * lag_a) ** 0.5
+
+    def _noise_prior(self) -> tuple[float, float]:
+        em = self.error_model or DEFAULT_ERROR_MODEL
+        n = em["noise_prior_frames"]
+        return em["noise_prior_rad"] ** 2 * n, n
+
+    def _std_features(self, pts: np.ndarray, state: np.ndarray) -> tuple:
+        """Per frame of one run: the angle noise variance estimate (n,), the jerk estimate
+        (n,) and the Jacobian (each (n, 4)), as the streaming path computes them."""
+        n = state.shape[0]
+        seen = np.isfinite(pts[:, :2]).all(axis=1)
+        theta = state[:, 0]
+        d2 = np.zeros(n)
+        ok = np.zeros(n, dtype=bool)
+        if n >= 3:
+            ok[2:] = seen[2:] & seen[1:-1] & seen[:-2]
+            d2[2:] = np.where(ok[2:], theta[2:] - 2.0 * theta[1:-1] + theta[:-2], 0.0)
+        prior_sum, prior_n = self._noise_prior()
+        s2 = (prior_sum + np.cumsum(d2 * d2 / 6.0)) / (prior_n + np.cumsum(ok))
+        m = self._gains["jerk_frames"]
+        alpha = state[:, 2]
+        jerk = np.zeros(n)
+        jerk[m:] = (alpha[m:] - alpha[:-m]) * self.frame_rate / m
+        jac = self._reaction_table().jacobian_batch(theta, state[:, 1], alpha)
+        return s2, jerk, jac
+
+    def _batch_terms(self, pts: np.ndarray, state: np.ndarray) -> tuple:
+        s2, jerk, jac = self._std_features(pts, state)
+        return self._force_var_terms(jac, s2[:, None], state[:, 2, None], jerk[:, None])
+
+    def fit_runs(self, runs: Sequence[tuple], *, epoch_callback: Any = None) -> None:
+        """Fit the error model's two lag scales by Gaussian maximum likelihood of the true
+        reactions on ``runs`` (``SensorPipeline.training_runs``: points seen through the
+        pipeline's steps, reactions, first frame of each segment); frames in the first
+        :data:`_FIT_WARMUP_FRAMES` of a run are left out. ``SensorPipeline.fit`` calls it."""
+        from scipy.optimize import minimize
+
+        parts: list[list[np.ndarray]] = [[], [], [], []]
+        for points, reactions, k0 in runs:
+            pts = _as_points(points)
+            state = self.crank_state(pts)
+            forces = inverse_dynamics(self.mechanism, state[:, 0], state[:, 1], state[:, 2])
+            terms = self._batch_terms(pts, state)
+            rows = np.arange(pts.shape[0])
+            use = (rows >= max(int(k0), _FIT_WARMUP_FRAMES)) & np.isfinite(pts[:, :2]).all(1)
+            err2 = (forces.reactions - np.asarray(reactions, dtype=float)) ** 2
+            for i, part in enumerate((*terms, err2)):
+                parts[i].append(np.asarray(part)[use].ravel())
+        noise, lag_w, lag_a, err2 = (np.concatenate(p) for p in parts)
+        if err2.size < 10:
+            raise ValueError(f"fitting the error model needs at least 10 frames, got {err2.size}")
+
+        kn = (self.error_model or DEFAULT_ERROR_MODEL)["noise_scale"]
+
+        def nll(log_scales: np.ndarray) -> float:
+            kw, ka = np.exp(log_scales)
+            var = kn * noise + kw * lag_w + ka * lag_a + 1e-300
+            return float(np.mean(np.log(var) + err2 / var))
+
+        start = np.zeros(2)
+        best = minimize(nll, start, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-8})
+        kw, ka = (float(v) for v in np.exp(best.x))
+        model = dict(self.error_model or DEFAULT_ERROR_MODEL)
+        model.update(speed_lag_scale=kw, accel_lag_scale=ka)
+        self.error_model = _check_error_model(model)
+        self.supports_std = True
+        self.reset()
 
     # ------------------------------------------------------------------ batch
     def crank_state(self, points_mm: Any) -> np.ndarray:
@@ -106,13 +331,26 @@ class MultibodySensor(Estimator):
             alpha[2:] = np.diff(omega[1:]) * fs
         return np.stack([theta, omega, alpha], axis=1)
 
-    def predict_run(self, points: Any, *, return_std: bool = False, **inputs: Any) -> np.ndarray:
-        """Reactions (n, 4) [N] for every frame of a run of tracked points (n, 4) mm."""
+    def predict_run(self, points: Any, *, return_std: bool = False, **inputs: Any):
+        """Reactions (n, 4) [N] for every frame of a run of tracked points (n, 4) mm [, and
+        their 1-sigma std (n, 4) N with ``return_std`` (module docstring)]."""
         pts = _as_points(points)
         state = self.crank_state(pts)
         forces = inverse_dynamics(self.mechanism, state[:, 0], state[:, 1], state[:, 2]).reactions
-        forces[~np.isfinite(pts[:, :2]).all(axis=1)] = np.nan
-        return forces
+        lost = ~np.isfinite(pts[:, :2]).all(axis=1)
+        forces[lost] = np.nan
+        if not return_std:
+            return forces
+        self._require_model()
+        std = self._std_from_terms(self._batch_terms(pts, state))
+        std[lost] = np.nan
+        std[:1] = np.nan  # frame 0 has no speed yet
+        return forces, std
+
+    def _require_model(self) -> None:
+        if self.error_model is None:
+            raise ValueError("this multibody sensor has no error model (error_model=None): "
+                             "call it with return_std=False")  # fmt: skip
 
     @staticmethod
     def _angles_batch(pts: np.ndarray) -> np.ndarray:
@@ -135,6 +373,10 @@ class MultibodySensor(Estimator):
         self._omega = 0.0
         self._zi: np.ndarray | None = None
         self._n_seen = 0
+        # Error model: the last two angles (None: P1 lost), the noise sums, past accelerations.
+        self._angles: list[float | None] = [None, None]
+        self._noise_sum, self._noise_n = self._noise_prior()
+        self._alphas: list[float] = []
 
     def update_state(self, points_row: Any) -> np.ndarray:
         """Feed one frame [x1, y1, x2, y2] mm; returns (angle, speed, acceleration) now."""
@@ -160,13 +402,66 @@ class MultibodySensor(Estimator):
         self._omega = y
         return np.array([theta, y, alpha])
 
-    def update(self, row: Any, *, return_std: bool = False, **inputs: Any) -> np.ndarray:
-        """Feed one frame [x1, y1, x2, y2] mm; returns the reactions (4,) [N] at this frame."""
+    def update(self, row: Any, *, return_std: bool = False, **inputs: Any):
+        """Feed one frame [x1, y1, x2, y2] mm; returns the reactions (4,) [N] at this frame
+        [, and their 1-sigma std (4,) N with ``return_std``]."""
         r = _as_row(row)
         s = self.update_state(r)
-        if not np.isfinite(r[:2]).all():
+        seen = math.isfinite(r[0]) and math.isfinite(r[1])
+        if return_std:
+            return self._update_std(s, seen)
+        if self.supports_std:
+            self._track(float(s[0]), float(s[2]), seen)
+        if not seen:
             return np.full(4, np.nan)
         return np.asarray(inverse_dynamics(self.mechanism, s[0], s[1], s[2]).reactions)
+
+    def _track(self, theta: float, alpha: float, seen: bool) -> float:
+        """Advance the error model's statistics by one frame; returns the jerk estimate."""
+        a1, a2 = self._angles
+        if seen and a1 is not None and a2 is not None:
+            d2 = theta - 2.0 * a1 + a2
+            self._noise_sum += d2 * d2 / 6.0
+            self._noise_n += 1.0
+        self._angles = [theta if seen else None, a1]
+        alphas = self._alphas
+        alphas.append(alpha)
+        m = self._gains["jerk_frames"]
+        if len(alphas) > m + 1:
+            del alphas[0]
+        return (alpha - alphas[0]) * self.frame_rate / m if len(alphas) == m + 1 else 0.0
+
+    def _update_std(self, s: np.ndarray, seen: bool):
+        from vsensor_env.physics.dynamics import ground_reactions
+
+        self._require_model()
+        th, w, al = float(s[0]), float(s[1]), float(s[2])
+        jerk = self._track(th, al, seen)
+        if not seen:
+            nan = np.full(4, np.nan)
+            return nan, nan.copy()
+        forces = np.array(ground_reactions(self.mechanism, th, w, al))
+        if self._n_seen == 1:
+            return forces, np.full(4, np.nan)  # frame 0 has no speed yet
+        s2 = self._noise_sum / self._noise_n
+        dth, dw, dal = self._reaction_table().jacobian(th, w, al)
+        # _force_var_terms and _std_from_terms written out for the four forces (hot path).
+        g, em = self._gains, self.error_model
+        n00, n01, n02, n11, n12, n22 = g["N"]
+        tau = g["delay_s"]
+        kn = em["noise_scale"] * s2
+        kw = em["speed_lag_scale"] * tau * tau * max(al * al - s2 * g["accel"], 0.0)
+        ka = em["accel_lag_scale"] * tau * tau * max(jerk * jerk - s2 * g["jerk"], 0.0)
+        std = []
+        for a, b, c in zip(dth, dw, dal):
+            noise = (
+                a * a * n00
+                + b * b * n11
+                + c * c * n22
+                + 2.0 * (a * b * n01 + a * c * n02 + b * c * n12)
+            )
+            std.append((kn * noise + kw * b * b + ka * c * c) ** 0.5)
+        return forces, np.array(std)
 
 
 def _next_angle(
@@ -189,3 +484,65 @@ def _next_angle(
 
 def _wrap_ref(theta: float) -> float:
     return math.atan2(math.sin(theta), math.cos(theta))
+
+
+def error_model_training_data(*, seconds: float = 12.0, seed: int = 101) -> list[dict[str, Any]]:
+    """Generated runs the default error models are fitted on: the Table 5 camera and its
+    crank-length error, 2 px centroid noise, 60 fps, and motion laws other than the benchmark's
+    (seeded Steps with other levels, holds and transitions, chirps, random ramps, a multi-sine,
+    constant speeds), seeds ``seed, seed + 1, ...``. Each item is a dataset dict."""
+    from vsensor_env.datasets.generation import simulate_dataset
+    from vsensor_env.physics.motion import (
+        REV_PER_S,
+        Chirp,
+        ConstantSpeed,
+        MultiSine,
+        PiecewiseLinear,
+        Steps,
+    )
+    from vsensor_env.uncertainty.tables import paper_test_kwargs
+
+    rng = np.random.default_rng(seed)
+
+    def levels() -> tuple[float, ...]:
+        return tuple(float(v) for v in rng.uniform(0.6, 3.0, 6) * REV_PER_S)
+
+    laws = [
+        Steps(levels=levels(), hold=1.0, transition=0.6),
+        Steps(levels=levels(), hold=0.8, transition=0.4),
+        Steps(levels=levels(), hold=1.5, transition=1.2),
+        Chirp(1.8 * REV_PER_S, 0.6 * REV_PER_S, 0.1, 0.8, duration=seconds),
+        PiecewiseLinear.random(seed, duration=seconds, min_segment=0.3, max_segment=1.5),
+        MultiSine.random(seed),
+        ConstantSpeed(0.8 * REV_PER_S),
+        ConstantSpeed(2.4 * REV_PER_S),
+    ]
+    return [
+        simulate_dataset(
+            law,
+            seconds=seconds,
+            uncertainty=paper_test_kwargs(),
+            seed=seed + i,
+            crank_angle=float(rng.uniform(0.0, 2.0 * math.pi)),
+        )  # fmt: skip
+        for i, law in enumerate(laws)
+    ]
+
+
+def fit_default_error_models(data: Sequence[Mapping[str, Any]] | None = None) -> dict:
+    """Fit the error models of the built-in ``multibody`` and ``multibody-cal`` sensors on
+    ``data`` (default: :func:`error_model_training_data`), each through its own pipeline:
+    ``{"multibody": model, "multibody-cal": model}`` (what :data:`DEFAULT_ERROR_MODELS`
+    holds)."""
+    from vsensor_env.sensors.registry import make_sensor
+
+    runs = list(error_model_training_data() if data is None else data)
+    points = np.concatenate([d["points"] for d in runs])
+    reactions = np.concatenate([d["reactions"] for d in runs])
+    episode = np.concatenate([np.full(len(d["points"]), i) for i, d in enumerate(runs)])
+    out = {}
+    for name in ("multibody", "multibody-cal"):
+        sensor = make_sensor(name)
+        sensor.fit(points, reactions, episode=episode)
+        out[name] = {k: round(v, 4) for k, v in sensor.estimator.error_model.items()}
+    return out

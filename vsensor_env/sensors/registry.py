@@ -186,9 +186,10 @@ def sensor_from_regressor(
 # ---------------------------------------------------------------------- built-in sensors
 def _multibody(calibrate: bool) -> Callable[..., SensorPipeline]:
     def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
-        from vsensor_env.sensors.multibody import MultibodySensor
+        from vsensor_env.sensors.multibody import DEFAULT_ERROR_MODELS, MultibodySensor
 
         entry = _REGISTRY["multibody-cal" if calibrate else "multibody"]
+        options.setdefault("error_model", DEFAULT_ERROR_MODELS[entry.name])
         return SensorPipeline(
             MultibodySensor(mechanism, frame_rate=frame_rate, **options),
             mechanism=mechanism,
