@@ -82,9 +82,8 @@ def test_smoke_suite_writes_the_leaderboard(tmp_path, capsys):
     # NaN through dropouts: Model 2 reads P1 and P2 over 5 frames; multibody only P1.
     assert res["paper-model2"]["dropout-4s"]["estimate_fraction"] < 0.97
     assert res["kalman"]["dropout-4s"]["estimate_fraction"] == 1.0  # it predicts through them
-    assert (
-        "calibration" in res["kalman"]["D3-4s"] and "calibration" not in res["multibody"]["D3-4s"]
-    )
+    assert "calibration" in res["kalman"]["D3-4s"] and "calibration" in res["multibody"]["D3-4s"]
+    assert "calibration" not in res["oracle"]["D3-4s"]  # no std
     assert 0.3 < res["kalman"]["D3-4s"]["calibration"]["mean"]["coverage_1sigma"] < 1.0
     assert report["sensors"]["kalman"]["latency_us"]["p50_us"] > 0
     measured = report["suite"]["scenarios"][0]["measured"]
@@ -162,4 +161,8 @@ def test_quick_suite_from_a_fresh_folder(tmp_path):
     cam = report["results"]
     assert cam["multibody-cal"]["cam-1"]["worst_nrmse_pct"] < cam["multibody"]["cam-1"][
         "worst_nrmse_pct"]  # fmt: skip
-    assert len(report["figures"]) == len(bench.QUICK)
+    # A forces figure per scenario, a reliability diagram per sensor with a std.
+    assert sorted(report["figures"]) == sorted(
+        [f"forces_{n}.png" for n in bench.QUICK]
+        + [f"reliability_{s}.png" for s in ("multibody", "multibody-cal")]
+    )

@@ -183,9 +183,9 @@ def test_evaluate_reports_calibration_for_sensors_with_std(tmp_path):
     assert (tmp_path / "ev" / "reliability.png").stat().st_size > 10_000
     assert "2σ coverage" in (tmp_path / "ev" / "metrics.md").read_text()
     # A sensor without std gets none of it.
-    assert main(["evaluate", "--sensor", "multibody", "--data", str(tmp_path / "d3.npz"),
+    assert main(["evaluate", "--sensor", "oracle", "--data", str(tmp_path / "d3.npz"),
                  "--out", str(tmp_path / "mb")]) == 0  # fmt: skip
-    res = json.loads((tmp_path / "mb" / "metrics.json").read_text())["results"]["multibody"]
+    res = json.loads((tmp_path / "mb" / "metrics.json").read_text())["results"]["oracle"]
     assert (
         "coverage_1sigma" not in res["F_xA"] and not (tmp_path / "mb" / "reliability.png").exists()
     )
