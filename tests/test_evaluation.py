@@ -189,3 +189,17 @@ def test_evaluate_reports_calibration_for_sensors_with_std(tmp_path):
     assert (
         "coverage_1sigma" not in res["F_xA"] and not (tmp_path / "mb" / "reliability.png").exists()
     )
+
+
+def test_force_plot_draws_the_two_sigma_band(tmp_path):
+    from vsensor_env.evaluation.plots import plot_force_predictions
+
+    rng = np.random.default_rng(0)
+    t = np.arange(200) / 60.0
+    ref = np.sin(t[:, None] * np.arange(1, 5))
+    est = ref + rng.normal(0, 0.05, ref.shape)
+    plain = plot_force_predictions(t, ref, est, tmp_path / "plain.png")
+    band = plot_force_predictions(t, ref, est, tmp_path / "band.png", y_std=np.full_like(est, 0.05))
+    assert band.stat().st_size > plain.stat().st_size  # the band adds filled areas
+    with pytest.raises(ValueError, match="y_std"):
+        plot_force_predictions(t, ref, est, tmp_path / "bad.png", y_std=np.ones((3, 4)))

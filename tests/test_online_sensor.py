@@ -222,3 +222,24 @@ def test_bad_arguments_raise_clear_errors(mlp, tmp_path):
         VirtualForceSensor(gym.make("FourBarVision-v0", mechanism=other), sensor=_sensor(mlp))
     with pytest.raises(ValueError, match="4 values"):
         ZooEstimator(mlp).update(np.zeros(3))
+
+
+@pytest.mark.parametrize("name", ["kalman", "multibody-cal"])
+def test_std_goes_into_info_like_the_batch_std(name):
+    env = VirtualForceSensor(gym.make("FourBarVisionPaper-v0"), sensor=name)
+    obs, info = env.reset(seed=7)
+    pts, est, std = [info["points"]], [info[KEY]], [info["reactions_std"]]
+    for _ in range(80):
+        obs, _, _, _, info = env.step(np.array([2.0 * REV_PER_S], dtype=np.float32))
+        pts.append(info["points"])
+        est.append(info[KEY])
+        std.append(info["reactions_std"])
+    forces, expected = make_sensor(name).predict(np.array(pts), return_std=True)
+    np.testing.assert_allclose(np.array(est), forces, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.array(std), expected, rtol=1e-7, atol=1e-9)
+    assert np.isfinite(std[-1]).all() and (np.array(std[-1]) > 0).all()
+    # A sensor without std leaves the key out; std_key=None turns it off.
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor="paper-model2")
+    assert "reactions_std" not in env.reset(seed=0)[1]
+    env = VirtualForceSensor(gym.make("FourBarVision-v0"), sensor=name, std_key=None)
+    assert "reactions_std" not in env.reset(seed=0)[1]

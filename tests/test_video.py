@@ -196,3 +196,22 @@ def test_marker_colour_parsing():
         parse_marker_colors("red,green,#808080")
     with pytest.raises(ValueError, match="seconds"):
         render_video(Path("x.mp4"), 0.0)
+
+
+def test_track_writes_the_std_and_plots_its_band(clip, tmp_path):
+    """A sensor with a std (kalman) gets F_*_std_N columns in the CSV; one without, none."""
+    from vsensor_env.apps.video import STD_COLUMNS, plot_forces, write_forces_csv
+
+    report = track_video(clip.video, "kalman")
+    path = write_forces_csv(report, tmp_path / "forces.csv")
+    cols = read_csv_columns(path)
+    std = np.stack([cols[c] for c in STD_COLUMNS], axis=1)
+    np.testing.assert_allclose(std, report.forces_std, atol=1e-6)
+    assert np.isfinite(std[1:]).all() and (std[1:] > 0).all()
+    # The truth lies within the +-2 sigma band on most frames (a 2 s clip, after 30 frames).
+    inside = np.abs(report.forces - _forces(_truth(clip)))[30:] <= 2 * report.forces_std[30:]
+    assert inside.mean() > 0.8, inside.mean(axis=0)
+    assert plot_forces(report, tmp_path / "f.png").stat().st_size > 10_000
+    plain = track_video(clip.video, "paper-model2")
+    assert plain.forces_std is None
+    assert STD_COLUMNS[0] not in read_csv_columns(write_forces_csv(plain, tmp_path / "p.csv"))

@@ -441,7 +441,7 @@ def _score(entry: _Entry, sensor: Any, data: Mapping[str, Any]) -> dict[str, Any
         out["calibration"] = calibration_metrics(ref[valid], pred[valid], std[valid])
         out["reliability"] = reliability_curve(ref[valid], pred[valid], std[valid])
         out["_z"] = np.abs(pred[valid] - ref[valid]) / std[valid]  # pooled, not written
-    out["_pred"], out["_valid"] = pred, valid
+    out["_pred"], out["_valid"], out["_std"] = pred, valid, std
     return out
 
 
@@ -534,11 +534,12 @@ def run_benchmark(
             if "_z" in res:
                 z_pool[e.label].append(res.pop("_z"))
             pred, valid = res.pop("_pred", None), res.pop("_valid", None)
+            std = res.pop("_std", None)
             results[e.label][scenario.name] = res
             if pred is not None and not e.reference:
                 best = plot_data.get(scenario.name)
                 if best is None or res["worst_nrmse_pct"] < best[1]:
-                    plot_data[scenario.name] = (e.label, res["worst_nrmse_pct"], pred, valid)
+                    plot_data[scenario.name] = (e.label, res["worst_nrmse_pct"], pred, valid, std)
             if e.label not in latency and e.causal and math.isclose(fps, 60.0):
                 latency[e.label] = {**_latency(e, sensor, data, repeats), "scenario": scenario.name}
         timings["score_s"][scenario.name] = time.perf_counter() - t0
@@ -617,16 +618,17 @@ def _figures(out: Path, chosen, cache: Path, plot_data, report) -> list[str]:
     for scenario in chosen:
         if scenario.name not in plot_data:
             continue
-        label, worst, pred, valid = plot_data[scenario.name]
+        label, worst, pred, valid, std = plot_data[scenario.name]
         data = datasets.load(cache / f"{scenario.name}.npz")
         scored = _scored_frames(data)
         shown = np.where(valid[:, None], pred, np.nan)[scored]  # gaps where it gave none
+        band = None if std is None else np.where(valid[:, None], std, np.nan)[scored]
         files.append(
             plots.plot_force_predictions(
                 np.asarray(data["time"])[scored], np.asarray(data["reactions"])[scored],
-                shown, out / f"forces_{scenario.name}.png", label=label,
+                shown, out / f"forces_{scenario.name}.png", label=label, y_std=band,
                 title=f"{scenario.name}: {label} (best non-reference sensor, worst-force NRMSE "
-                f"{worst:.2f} %)",
+                f"{worst:.2f} %" + (", ±2σ band" if band is not None else "") + ")",
             ).name
         )  # fmt: skip
     curves = {

@@ -61,6 +61,8 @@ CAMERA_MODELS = ("orthographic", "pinhole")
 UNCERTAINTIES = ("none", "paper", "paper_test")
 MARKERS = ("P0", "P1", "P2")
 FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")
+#: 1-sigma std of each force [N], written after the forces for sensors that report one.
+STD_COLUMNS = tuple(c.replace("_N", "_std_N") for c in FORCE_COLUMNS)
 PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")
 #: Pixels of the ideal lens (undistorted), written when the camera's lens distorts.
 UNDIST_PX_COLUMNS = tuple(c.replace("_px", "_undist_px") for c in PX_COLUMNS)
@@ -308,6 +310,9 @@ class TrackReport:
     #: (n, 3, 2) the tracked centroids undistorted (pixels of an ideal lens), or None when
     #: the camera has no lens distortion; the forces come from these.
     undistorted_px: np.ndarray | None = None
+    #: (n, 4) 1-sigma std of the forces [N] (NaN where none), or None when the sensor does not
+    #: report one (``supports_std``).
+    forces_std: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -521,8 +526,13 @@ def track_video(
         )
         points_mm = np.full((n, 4), np.nan)
 
+    has_std = bool(getattr(pipeline.estimator, "supports_std", False))
+    std = np.full((n, 4), np.nan) if has_std else None
     if math.isfinite(mm_per_px):
-        forces = pipeline.predict(points_mm)
+        if has_std:
+            forces, std = pipeline.predict(points_mm, return_std=True)
+        else:
+            forces = pipeline.predict(points_mm)
     else:
         # No points at all: NaN, not whatever an estimator extrapolates from nothing.
         forces = np.full((n, 4), np.nan)
@@ -544,6 +554,7 @@ def track_video(
         decode_track_s=decode_track_s,
         total_s=time.perf_counter() - start,
         undistorted_px=undistorted,
+        forces_std=std,
     )
 
 
@@ -568,14 +579,17 @@ def _lost_marker_messages(vis: np.ndarray, fps: float) -> list[str]:
 
 
 def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
-    """``frame, time_s, F_xA_N..F_yB_N, visible_P0..P2, u0_px..v2_px, x1_mm..y2_mm`` (and
-    ``u0_undist_px..v2_undist_px`` after them when the centroids were undistorted)."""
+    """``frame, time_s, F_xA_N..F_yB_N, [F_xA_std_N..F_yB_std_N,] visible_P0..P2,
+    u0_px..v2_px, x1_mm..y2_mm`` (the std columns when the sensor reports one, and
+    ``u0_undist_px..v2_undist_px`` last when the centroids were undistorted)."""
     path = Path(path)
     und = report.undistorted_px
+    std = report.forces_std
     with path.open("w", newline="") as fh:
         rows = csv.writer(fh)
         rows.writerow(
             ["frame", "time_s", *FORCE_COLUMNS]
+            + ([] if std is None else list(STD_COLUMNS))
             + [f"visible_{m}" for m in MARKERS]
             + [*PX_COLUMNS, *MM_COLUMNS]
             + ([] if und is None else list(UNDIST_PX_COLUMNS))
@@ -584,6 +598,7 @@ def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
             rows.writerow(
                 [k, f"{report.time_s[k]:.6f}"]
                 + [_fmt(v) for v in report.forces[k]]
+                + ([] if std is None else [_fmt(v) for v in std[k]])
                 + [int(v) for v in report.visible[k]]
                 + [_fmt(v, 4) for v in report.points_px[k].ravel()]
                 + [_fmt(v, 4) for v in report.points_mm[k]]
@@ -608,7 +623,8 @@ def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def plot_forces(report: TrackReport, path: str | Path, truth_csv: str | Path | None = None):
-    """PNG of the four estimated reactions over time (and the truth, if given)."""
+    """PNG of the four estimated reactions over time, with their ±2-sigma band when the
+    sensor reports a std (and the truth, if given)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -620,6 +636,11 @@ def plot_forces(report: TrackReport, path: str | Path, truth_csv: str | Path | N
         if truth is not None:
             ax.plot(truth["time_s"], truth[col], color="0.6", lw=2, label="truth")
         ax.plot(report.time_s, report.forces[:, j], color="C0", lw=1, label=report.sensor)
+        if report.forces_std is not None:
+            two = 2.0 * report.forces_std[:, j]
+            ax.fill_between(report.time_s, report.forces[:, j] - two,
+                            report.forces[:, j] + two, color="C0", alpha=0.25, lw=0,
+                            label="±2σ")  # fmt: skip
         lost = ~report.visible.all(axis=1)
         if lost.any():
             ax.plot(report.time_s[lost], np.zeros(lost.sum()), "r|", ms=6, label="marker lost")

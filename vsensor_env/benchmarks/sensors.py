@@ -13,8 +13,9 @@ repeats of each repeat's percentile), with and without ``return_std``:
   calibration refits at frames 30, 60, 120 and 240).
 
 Targets: Kalman ``update`` p50 <= 50 us per frame with forces (issue 13); with ``return_std``
-at most 2x that, for the Kalman and the multibody sensor (issue 18). :func:`latency_percentiles` is the timing helper; ``vsensor benchmark`` uses
-it for every sensor's streaming ``update``.
+at most 2x that, for the Kalman and the multibody sensor (issue 18).
+:func:`latency_percentiles` is the timing helper; ``vsensor benchmark`` uses it for every
+sensor's streaming ``update``.
 """
 
 from __future__ import annotations

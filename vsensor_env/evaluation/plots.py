@@ -81,11 +81,13 @@ def plot_force_predictions(
     *,
     label: str = "estimate",
     title: str = "",
+    y_std: Any = None,
 ) -> Path:
     """The four reactions [N]: reference against an estimate, RMSE in each title (Figs. 8-9).
 
     Frames where the estimate is NaN (no estimate: a warm-up, a lost marker) are gaps in its
-    line, and the RMSE is over the other frames."""
+    line, and the RMSE is over the other frames. ``y_std`` (n, 4) [N], the estimate's 1-sigma
+    std, is drawn as a ±2-sigma band."""
     t = np.asarray(time_s, dtype=float)
     ref = np.asarray(y_true, dtype=float)
     est = np.asarray(y_pred, dtype=float)
@@ -94,6 +96,9 @@ def plot_force_predictions(
             f"y_true {ref.shape} and y_pred {est.shape} must both be ({t.size}, 4) for "
             f"{t.size} times"
         )
+    std = None if y_std is None else np.asarray(y_std, dtype=float)
+    if std is not None and std.shape != est.shape:
+        raise ValueError(f"y_std {std.shape} must have the shape of y_pred {est.shape}")
     ok = common_finite_mask(est)
     if ok.sum() < 2:
         raise ValueError("y_pred has fewer than 2 frames with an estimate to plot")
@@ -102,6 +107,9 @@ def plot_force_predictions(
     for i, (ax, name) in enumerate(zip(axes.ravel(), FORCE_NAMES, strict=True)):
         ax.plot(t, ref[:, i], lw=1.2, color="k", label="reference")
         ax.plot(t, est[:, i], lw=0.8, color="tab:red", label=label)
+        if std is not None:
+            lo, hi = est[:, i] - 2.0 * std[:, i], est[:, i] + 2.0 * std[:, i]
+            ax.fill_between(t, lo, hi, color="tab:red", alpha=0.25, lw=0, label="±2σ")
         ax.set_title(f"{_LABELS[name]}: RMSE = {m[name]['rmse']:.3f} N")
         ax.set_ylabel("force [N]")
         ax.grid(alpha=0.3)

@@ -8,6 +8,7 @@ on the environment's measured points, frame by frame, and puts its estimate
     env = VirtualForceSensor(gym.make("FourBarVisionPaper-v0"), sensor="multibody-cal")
     obs, info = env.reset(seed=0)
     info["reactions_estimate"]    # NaN until the sensor's window is full, then (4,) N
+    info["reactions_std"]         # its 1-sigma std (4,) N, for sensors that report one
 
 The sensor is a built-in name (``vsensor sensors``), a sensor file, or a pipeline object. It
 is checked against the env: a sensor made for another mechanism or frame rate is refused with
@@ -74,6 +75,8 @@ class VirtualForceSensor(gym.Wrapper):
             :class:`~vsensor_env.sensors.pipeline.SensorPipeline` (deep-copied). ``estimator``
             is its former name and still accepted.
         key: the ``info`` key of the estimate, ``(4,)`` [N], NaN when there is none.
+        std_key: the ``info`` key of its 1-sigma std ``(4,)`` [N], set when the sensor reports
+            one (``supports_std``: the Kalman and multibody sensors); None: never.
         add_to_obs: also put the estimate in the observation: concatenated after the points
             (``Box(8,)``) in points mode, as an extra key of the ``Dict`` in dict mode, and as
             ``Dict(pixels=..., <key>=Box(4,))`` in pixels mode.
@@ -88,12 +91,15 @@ class VirtualForceSensor(gym.Wrapper):
         *,
         estimator: Any = None,
         key: str = "reactions_estimate",
+        std_key: str | None = "reactions_std",
         add_to_obs: bool = False,
         obs_fill: float | None = 0.0,
     ) -> None:
         super().__init__(env)
         if not isinstance(key, str) or not key:
             raise ValueError(f"key={key!r} must be a non-empty string")
+        if std_key is not None and (not isinstance(std_key, str) or not std_key or std_key == key):
+            raise ValueError(f"std_key={std_key!r} must be None or a string other than key")
         if obs_fill is not None and not math.isfinite(float(obs_fill)):
             raise ValueError(f"obs_fill={obs_fill!r} must be finite or None")
         obs_mode = getattr(env.unwrapped, "obs_mode", None)
@@ -110,6 +116,9 @@ class VirtualForceSensor(gym.Wrapper):
             )
         self.obs_mode = obs_mode
         self.key = key
+        supports = bool(getattr(self.sensor.estimator, "supports_std", False))
+        self.std_key = std_key if supports else None
+        self.last_std = np.full(N_FORCES, np.nan)
         self.add_to_obs = bool(add_to_obs)
         self.obs_fill = None if obs_fill is None else float(obs_fill)
         self.last_estimate = np.full(N_FORCES, np.nan)
@@ -135,7 +144,13 @@ class VirtualForceSensor(gym.Wrapper):
         if "crank" in self.sensor.requires:  # reference sensors read the simulator's truth
             c = info["crank"]
             extra["crank"] = np.array([c["angle"], c["speed"], c["acceleration"]])
-        estimate = np.asarray(self.sensor.update(info["points"], **extra), dtype=np.float64)
+        if self.std_key is None:
+            estimate = np.asarray(self.sensor.update(info["points"], **extra), dtype=np.float64)
+        else:
+            out = self.sensor.update(info["points"], return_std=True, **extra)
+            estimate = np.asarray(out[0], dtype=np.float64)
+            self.last_std = np.asarray(out[1], dtype=np.float64)
+            info[self.std_key] = self.last_std
         self.last_estimate = estimate
         info[self.key] = estimate
         if not self.add_to_obs:
