@@ -296,3 +296,32 @@ def test_exposure_model_removes_the_blur_lag():
     back = KalmanEstimator.from_dict(json.loads(json.dumps(est.to_dict())), mechanism=MECH,
                                      frame_rate=FS)  # fmt: skip
     assert back.exposure_s == e
+
+
+# --------------------------------------------------------------------- dropouts (issue 18)
+def test_interval_widens_through_a_dropout_and_narrows_after_it():
+    """The benchmark's dropout scenario (bursts of one lost marker; a lost P0 hides both
+    joints): against the same run without the dropouts, the std grows through every burst
+    that hides both joints for 5 frames or more, and 10 frames after it is narrower than at
+    its end and, over the bursts, back to the std without dropouts (the median ratio)."""
+    from vsensor_env.apps.benchmark import suite_scenarios
+    from vsensor_env.measurement.chain import px_to_points_mm
+    from vsensor_env.sensors.registry import make_sensor
+
+    data = suite_scenarios("default", ["dropout"])[0].generate()
+    full = px_to_points_mm(
+        data["true_px"] + data["centroid_offsets_px"], float(data["episode_mm_per_px"][0])
+    )  # what the camera saw before the markers were hidden
+    sensor = make_sensor("kalman")
+    _, std = sensor.predict(data["points"], return_std=True)
+    _, ref = sensor.predict(full, return_std=True)
+    ratio = std / ref
+    blind = ~data["visible"][:, 0]  # P0 lost: no joint relative to it
+    edges = np.flatnonzero(np.diff(np.r_[0, blind.astype(int), 0])).reshape(-1, 2)
+    bursts = [(a, b) for a, b in edges if b - a >= 5 and b + 10 < len(blind)]
+    assert len(bursts) >= 5
+    end = np.array([ratio[b - 1].min() for _, b in bursts])  # the last lost frame
+    after = np.array([ratio[b + 10].max() for _, b in bursts])  # 10 frames after recovery
+    assert np.all(end > 1.4), end
+    assert np.all(after < end), (after, end)
+    assert np.median(after) < 1.1, after
