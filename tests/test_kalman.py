@@ -325,3 +325,19 @@ def test_interval_widens_through_a_dropout_and_narrows_after_it():
     assert np.all(end > 1.4), end
     assert np.all(after < end), (after, end)
     assert np.median(after) < 1.1, after
+
+
+@pytest.mark.parametrize("mech", [MECH, OTHER], ids=["default", "other"])
+def test_reaction_table_matches_the_exact_jacobian(mech):
+    from vsensor_env.sensors.kalman import ReactionTable, reaction_jacobian
+
+    rng = np.random.default_rng(12)
+    th, w, al = rng.uniform(-9, 9, 300), rng.uniform(-25, 25, 300), rng.uniform(-60, 60, 300)
+    table = ReactionTable(mech)
+    exact = reaction_jacobian(mech, th, w, al)[1:]
+    batch = table.jacobian_batch(th, w, al)
+    for got, want in zip(batch, exact, strict=True):
+        want = np.stack(want, -1)
+        assert np.max(np.abs(got - want) / np.ptp(want, axis=0)) < 1e-5
+    one = table.jacobian(float(th[0]), float(w[0]), float(al[0]))
+    np.testing.assert_allclose(np.array(one), np.array([b[0] for b in batch]), rtol=1e-12)
