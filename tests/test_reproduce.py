@@ -70,8 +70,10 @@ def test_evaluate_command_on_the_smoke_outputs(smoke_dir, tmp_path, capsys):
     assert main(args) == 0
     got = json.loads((out / "metrics.json").read_text())["results"]["multibody"]
     pred = np.load(smoke_dir / "predictions.npz")
-    # No history needed: every frame is evaluated.
-    assert got == force_metrics(pred["reference"], pred["Multibody"])
+    # No history needed: every frame is evaluated (and the std's calibration added).
+    accuracy = {f: {m: v[m] for m in ("rmse", "nrmse_pct", "r2", "mae")} for f, v in got.items()}
+    assert accuracy == force_metrics(pred["reference"], pred["Multibody"])
+    assert 0.3 < got["mean"]["coverage_1sigma"] < 1.0
     assert "| RMSE | F_xA [N]" in (out / "metrics.md").read_text()
 
     out = tmp_path / "m2"

@@ -8,10 +8,11 @@ The sensor is a sensor file (``vsensor train`` writes them) or a built-in name
     vsensor evaluate --sensor multibody-cal --data ds3.npz
     vsensor evaluate --sensor kalman --data mine_d3.npz --machine machine.toml
 
-For a sensor that reports a standard deviation (``kalman``, ``kalman-smoother``), the
-calibration of that std is added per force (coverage of the 1- and 2-sigma intervals, their
-mean widths, the Gaussian NLL; ``vsensor_env.evaluation.metrics.calibration_metrics``), and
-``--out`` also gets ``reliability.png``, the observed against nominal coverage.
+For a sensor that reports a standard deviation (``kalman``, ``kalman-smoother``, ``multibody``,
+``multibody-cal``), the calibration of that std is added per force on the frames that have one
+(coverage of the 1- and 2-sigma intervals, their mean widths, the Gaussian NLL;
+``vsensor_env.evaluation.metrics.calibration_metrics``), and ``--out`` also gets
+``reliability.png``, the observed against nominal coverage.
 
 ``--model`` and ``--estimator`` are the first release's names for ``--sensor``. A bare zoo
 regressor checkpoint is not a sensor (it does not record its preprocessing): pass
@@ -53,6 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
     import torch
 
     from vsensor_env import datasets
@@ -96,27 +98,30 @@ def run(args: argparse.Namespace) -> int:
     else:
         pred, std = sensor.predict_dataset(data), None
     ref = data["reactions"]
-    mask = common_finite_mask(pred) if std is None else common_finite_mask(pred, std)
+    mask = common_finite_mask(pred)
     if mask.sum() < 2:
         raise ValueError(f"sensor {sensor.name!r} gave fewer than 2 estimates on {path.name}")
     label = Path(spec).stem if Path(spec).is_file() else spec
     results = {label: force_metrics(ref[mask], pred[mask])}
     curve = None
-    if std is not None:
-        calib = calibration_metrics(ref[mask], pred[mask], std[mask])
-        curve = reliability_curve(ref[mask], pred[mask], std[mask])
+    # The std's calibration on the frames that have one (e.g. not a multibody run's frame 0).
+    with_std = None if std is None else mask & common_finite_mask(std) & np.all(std > 0, axis=1)
+    if with_std is not None and with_std.any():
+        calib = calibration_metrics(ref[with_std], pred[with_std], std[with_std])
+        curve = reliability_curve(ref[with_std], pred[with_std], std[with_std])
         for force in (*FORCE_NAMES, "mean"):
             results[label][force].update(calib[force])
     meta = {
         "data": str(path),
         "sensor": str(spec),
         "evaluated_frames": int(mask.sum()),
+        **({} if with_std is None else {"frames_with_std": int(with_std.sum())}),
         "sensor_description": sensor.to_dict(),
     }
     for metric in ("rmse", "nrmse_pct", "r2", "mae"):
         print(metrics_table(results, metric))
         print()
-    if std is not None:
+    if curve is not None:
         print(calibration_table(results[label]))
         print()
     if args.out:
