@@ -30,12 +30,20 @@ FS = 60.0
 SIGMA_MM = 1.5  # centroid noise per marker coordinate
 
 
+def _clean(mech, theta):
+    p1x, p1y, p2x, p2y, *_ = joint_path(mech, np.asarray(theta, dtype=float))
+    return 1000.0 * np.stack([p1x, p1y, p2x, p2y], axis=1)
+
+
+def _noise(rng, n, sigma_mm):
+    """Each marker's own centroid noise, seen relative to the noisy P0."""
+    n0, n1, n2 = rng.normal(0.0, sigma_mm, size=(3, n, 2))
+    return np.concatenate([n1 - n0, n2 - n0], axis=1)
+
+
 def _points(mech, theta, rng, sigma_mm=SIGMA_MM):
     """Noisy [x1, y1, x2, y2] mm of P1, P2 relative to P0, each marker with its own noise."""
-    p1x, p1y, p2x, p2y, *_ = joint_path(mech, np.asarray(theta, dtype=float))
-    clean = 1000.0 * np.stack([p1x, p1y, p2x, p2y], axis=1)
-    n0, n1, n2 = rng.normal(0.0, sigma_mm, size=(3, len(theta), 2))
-    return clean + np.concatenate([n1 - n0, n2 - n0], axis=1)
+    return _clean(mech, theta) + _noise(rng, len(theta), sigma_mm)
 
 
 def _smooth_motion(n, fs=FS):
@@ -239,3 +247,97 @@ def test_config_round_trip_and_errors():
     with pytest.raises(ValueError, match="4 values"):
         KalmanEstimator(MECH).update([1.0, 2.0])
     assert math.isclose(sum(KalmanEstimator(MECH).mode_probabilities), 1.0)
+
+
+# --------------------------------------------------------------------- motion blur
+def _blurred_points(mech, angle_at, t, exposure_s, rng, sigma_mm, m=24):
+    """Centroids averaged over the exposure [t - e, t] (what a blurred marker's centroid is:
+    the mean of the joints over m instants), plus noise."""
+    taus = exposure_s * (np.arange(m) + 0.5) / m
+    clean = np.mean([_clean(mech, angle_at(t - tau)) for tau in taus], axis=0)
+    return clean + _noise(rng, len(t), sigma_mm)
+
+
+def test_exposure_model_removes_the_blur_lag():
+    """A 1/120 s exposure lags the centroids by half of it (0.08 rad at 19 rad/s) and pulls
+    them towards the centres of their paths; knowing the exposure, the filter and smoother
+    measure the mean angle over it and are as good as without blur."""
+    n, e = 600, 1.0 / 120.0
+    om = 2 * np.pi * 0.4
+
+    def angle_at(t):
+        return 0.3 + 13.0 * t + 7.0 / om * (1.0 - np.cos(om * t))
+
+    t = np.arange(n) / FS
+    th, w, al = _smooth_motion(n)
+    truth = inverse_dynamics(MECH, th, w, al).reactions
+    rng = np.random.default_rng(8)
+    blurred = _blurred_points(MECH, angle_at, t, e, rng, sigma_mm=0.05)
+    sharp = _points(MECH, th, np.random.default_rng(9), sigma_mm=0.05)
+
+    def worst(pts, **kw):
+        est = KalmanEstimator(MECH, frame_rate=FS, **kw)
+        m = force_metrics(truth[30:], est.predict_run(pts)[30:])
+        return max(m[f]["nrmse_pct"] for f in ("F_xA", "F_yA", "F_xB", "F_yB"))
+
+    for smoother in (False, True):
+        plain = worst(blurred, smoother=smoother)
+        modelled = worst(blurred, smoother=smoother, exposure_s=e)
+        reference = worst(sharp, smoother=smoother)
+        assert plain > 1.0  # the lag alone
+        assert modelled < 0.1 * plain and modelled < 2.0 * reference + 0.02, (
+            plain,
+            modelled,
+            reference,
+        )
+    with pytest.raises(ValueError, match="exposure_s"):
+        KalmanEstimator(MECH, frame_rate=FS, exposure_s=1.0 / 30.0)
+    est = KalmanEstimator(MECH, frame_rate=FS, exposure_s=e)
+    back = KalmanEstimator.from_dict(json.loads(json.dumps(est.to_dict())), mechanism=MECH,
+                                     frame_rate=FS)  # fmt: skip
+    assert back.exposure_s == e
+
+
+# --------------------------------------------------------------------- dropouts (issue 18)
+def test_interval_widens_through_a_dropout_and_narrows_after_it():
+    """The benchmark's dropout scenario (bursts of one lost marker; a lost P0 hides both
+    joints): against the same run without the dropouts, the std grows through every burst
+    that hides both joints for 5 frames or more, and 10 frames after it is narrower than at
+    its end and, over the bursts, back to the std without dropouts (the median ratio)."""
+    from vsensor_env.apps.benchmark import suite_scenarios
+    from vsensor_env.measurement.chain import px_to_points_mm
+    from vsensor_env.sensors.registry import make_sensor
+
+    data = suite_scenarios("default", names=["dropout"])[0].generate()
+    full = px_to_points_mm(
+        data["true_px"] + data["centroid_offsets_px"], float(data["episode_mm_per_px"][0])
+    )  # what the camera saw before the markers were hidden
+    sensor = make_sensor("kalman")
+    _, std = sensor.predict(data["points"], return_std=True)
+    _, ref = sensor.predict(full, return_std=True)
+    ratio = std / ref
+    blind = ~data["visible"][:, 0]  # P0 lost: no joint relative to it
+    edges = np.flatnonzero(np.diff(np.r_[0, blind.astype(int), 0])).reshape(-1, 2)
+    bursts = [(a, b) for a, b in edges if b - a >= 5 and b + 10 < len(blind)]
+    assert len(bursts) >= 5
+    end = np.array([ratio[b - 1].min() for _, b in bursts])  # the last lost frame
+    after = np.array([ratio[b + 10].max() for _, b in bursts])  # 10 frames after recovery
+    assert np.all(end > 1.4), end
+    assert np.all(after < end), (after, end)
+    assert np.median(after) < 1.1, after
+
+
+@pytest.mark.parametrize("mech", [MECH, OTHER], ids=["default", "other"])
+def test_reaction_table_matches_the_exact_jacobian(mech):
+    from vsensor_env.sensors.kalman import ReactionTable, reaction_jacobian
+
+    rng = np.random.default_rng(12)
+    th, w, al = rng.uniform(-9, 9, 300), rng.uniform(-25, 25, 300), rng.uniform(-60, 60, 300)
+    table = ReactionTable(mech)
+    exact = reaction_jacobian(mech, th, w, al)[1:]
+    batch = table.jacobian_batch(th, w, al)
+    for got, want in zip(batch, exact, strict=True):
+        want = np.stack(want, -1)
+        assert np.max(np.abs(got - want) / np.ptp(want, axis=0)) < 1e-5
+    one = table.jacobian(float(th[0]), float(w[0]), float(al[0]))
+    np.testing.assert_allclose(np.array(one), np.array([b[0] for b in batch]), rtol=1e-12)

@@ -241,3 +241,22 @@ def test_an_fps_override_is_reported(clip):
     report = track_video(clip.video, "multibody", fps=30.0)
     assert any("overrides the 60 Hz the video states" in m for m in report.messages)
     assert not any("overrides" in m for m in track_video(clip.video, "multibody").messages)
+
+
+def test_track_writes_the_std_and_plots_its_band(clip, tmp_path):
+    """A sensor with a std (kalman) gets F_*_std_N columns in the CSV; one without, none."""
+    from vsensor_env.apps.video import STD_COLUMNS, plot_forces, write_forces_csv
+
+    report = track_video(clip.video, "kalman")
+    path = write_forces_csv(report, tmp_path / "forces.csv")
+    cols = read_csv_columns(path)
+    std = np.stack([cols[c] for c in STD_COLUMNS], axis=1)
+    np.testing.assert_allclose(std, report.forces_std, atol=1e-6)
+    assert np.isfinite(std[1:]).all() and (std[1:] > 0).all()
+    # The truth lies within the +-2 sigma band on most frames (a 2 s clip, after 30 frames).
+    inside = np.abs(report.forces - _forces(_truth(clip)))[30:] <= 2 * report.forces_std[30:]
+    assert inside.mean() > 0.8, inside.mean(axis=0)
+    assert plot_forces(report, tmp_path / "f.png").stat().st_size > 10_000
+    plain = track_video(clip.video, "paper-model2")
+    assert plain.forces_std is None
+    assert STD_COLUMNS[0] not in read_csv_columns(write_forces_csv(plain, tmp_path / "p.csv"))

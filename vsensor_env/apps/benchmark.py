@@ -299,7 +299,7 @@ class _Entry:
     kind: str
     description: str
     reference: bool
-    build: Callable[[float], Any]
+    build: Callable[[float, float], Any]  # (frame rate [Hz], exposure [s]) -> sensor
     frame_rate: float | None  # None: built for any frame rate
     supports_std: bool
     causal: bool
@@ -323,9 +323,13 @@ def _resolve(
     for spec, reference in requested:
         if isinstance(spec, str) and spec in buildable:
             sample = make_sensor(spec, mechanism=mechanism)
+            # Built-in sensors are built for each scenario's camera: its frame rate and, for
+            # those that model motion blur, its exposure.
+            blur = "exposure_s" in sample.estimator.config()
 
-            def build(fps: float, name: str = spec) -> Any:
-                return make_sensor(name, mechanism=mechanism, frame_rate=fps)
+            def build(fps: float, exposure_s: float = 0.0, name: str = spec, blur=blur) -> Any:
+                extra = {"exposure_s": exposure_s} if blur and exposure_s else {}
+                return make_sensor(name, mechanism=mechanism, frame_rate=fps, **extra)
 
             label, rate = spec, None
         else:
@@ -337,7 +341,7 @@ def _resolve(
                 log(f"reference {spec} left out: {exc}")
                 continue
 
-            def build(fps: float, sensor: SensorPipeline = sample) -> Any:
+            def build(fps: float, exposure_s: float = 0.0, sensor: SensorPipeline = sample) -> Any:
                 return sensor
 
             label = spec if isinstance(spec, str) and not os.path.exists(spec) else sample.name
@@ -439,7 +443,7 @@ def _score(entry: _Entry, sensor: Any, data: Mapping[str, Any]) -> dict[str, Any
         out["calibration"] = calibration_metrics(ref[valid], pred[valid], std[valid])
         out["reliability"] = reliability_curve(ref[valid], pred[valid], std[valid])
         out["_z"] = np.abs(pred[valid] - ref[valid]) / std[valid]  # pooled, not written
-    out["_pred"], out["_valid"] = pred, valid
+    out["_pred"], out["_valid"], out["_std"] = pred, valid, std
     return out
 
 
@@ -518,7 +522,7 @@ def run_benchmark(
                     "reason": f"made for {e.frame_rate:g} fps, the scenario is at {fps:g} fps",
                 }
                 continue
-            sensor = e.build(fps)
+            sensor = e.build(fps, float(scenario.env_kwargs.get("exposure_s", 0.0)))
             try:
                 res = _score(e, sensor, data)
             except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:
@@ -532,11 +536,12 @@ def run_benchmark(
             if "_z" in res:
                 z_pool[e.label].append(res.pop("_z"))
             pred, valid = res.pop("_pred", None), res.pop("_valid", None)
+            std = res.pop("_std", None)
             results[e.label][scenario.name] = res
             if pred is not None and not e.reference:
                 best = plot_data.get(scenario.name)
                 if best is None or res["worst_nrmse_pct"] < best[1]:
-                    plot_data[scenario.name] = (e.label, res["worst_nrmse_pct"], pred, valid)
+                    plot_data[scenario.name] = (e.label, res["worst_nrmse_pct"], pred, valid, std)
             if e.label not in latency and e.causal and math.isclose(fps, 60.0):
                 latency[e.label] = {**_latency(e, sensor, data, repeats), "scenario": scenario.name}
         timings["score_s"][scenario.name] = time.perf_counter() - t0
@@ -615,16 +620,17 @@ def _figures(out: Path, chosen, cache: Path, plot_data, report) -> list[str]:
     for scenario in chosen:
         if scenario.name not in plot_data:
             continue
-        label, worst, pred, valid = plot_data[scenario.name]
+        label, worst, pred, valid, std = plot_data[scenario.name]
         data = datasets.load(cache / f"{scenario.name}.npz")
         scored = _scored_frames(data)
         shown = np.where(valid[:, None], pred, np.nan)[scored]  # gaps where it gave none
+        band = None if std is None else np.where(valid[:, None], std, np.nan)[scored]
         files.append(
             plots.plot_force_predictions(
                 np.asarray(data["time"])[scored], np.asarray(data["reactions"])[scored],
-                shown, out / f"forces_{scenario.name}.png", label=label,
+                shown, out / f"forces_{scenario.name}.png", label=label, y_std=band,
                 title=f"{scenario.name}: {label} (best non-reference sensor, worst-force NRMSE "
-                f"{worst:.2f} %)",
+                f"{worst:.2f} %" + (", ±2σ band" if band is not None else "") + ")",
             ).name
         )  # fmt: skip
     curves = {

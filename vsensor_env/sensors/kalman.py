@@ -57,11 +57,18 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics, joint_path
+from vsensor_env.physics.dynamics import (
+    _SCALAR_FNS,
+    _forces,
+    _loop,
+    ground_reactions,
+    inverse_dynamics,
+    joint_path,
+)
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import Estimator
 
-__all__ = ["DEFAULT_MODES", "MODE_KINDS", "KalmanEstimator", "force_std"]
+__all__ = ["DEFAULT_MODES", "MODE_KINDS", "KalmanEstimator", "force_std", "reaction_jacobian"]
 
 MODE_KINDS = ("constant_speed", "accelerating")
 #: The IMM's motion modes: kind, process noise q and mean sojourn time [s]. ``q`` is the
@@ -86,6 +93,8 @@ _RELINEARISE_RAD = 0.1
 _MAX_ITERATIONS = 6
 #: Step [rad] of the finite difference of the forces in the angle.
 _ANGLE_STEP = 1e-6
+#: Step [rad] of the finite difference of the joint paths' derivatives (their curvature).
+_CURVATURE_STEP = 1e-4
 #: Variance kept on the pinned acceleration of the constant-speed mode [rad^2/s^4].
 _PINNED_VAR = 1e-10
 #: Smoother: the process noise [rad^2/s^5] that stands for the constant-speed mode in the
@@ -131,16 +140,105 @@ def force_std(mechanism: FourBarMechanism, state, cov) -> np.ndarray:
     if state.ndim == 1:
         th, w, al = (float(v) for v in state)
         comps = [(1.0, 0.0, 0.0, 0.0, *(float(cov[a, b]) for a, b in _UPPER))]
-        return _forces_and_std(mechanism, th, w, al, comps)[1]
-    return _mixture_std_batch(mechanism, state, state[:, None, :], cov[:, None], None)
+        _, dth, dw, dal = reaction_jacobian(mechanism, th, w, al)
+        return np.array([_mixture_std((dth[i], dw[i], dal[i]), comps) for i in range(4)])
+    _, dth, dw, dal = reaction_jacobian(mechanism, state[:, 0], state[:, 1], state[:, 2])
+    d = tuple(np.stack(c, -1) for c in (dth, dw, dal))
+    return _mixture_std_batch(d, state, state[:, None, :], cov[:, None], None)
 
 
-def _mixture_std_batch(mechanism, state, mode_states, mode_covs, weights) -> np.ndarray:
-    """Arrays: combined states (n, 3), per-mode means (n, M, 3), covariances (n, M, 3, 3) and
-    weights (n, M) (None: one mode) -> std (n, 4)."""
-    th, w, al = state[:, 0], state[:, 1], state[:, 2]
-    samples = (np.stack(s, -1) for s in _jacobian_samples(mechanism, th, w, al))
-    d = _jacobian(*samples, np.where(w != 0.0, w, 1.0)[:, None])
+_TABLES: dict[str, ReactionTable] = {}
+
+
+def reaction_table(mechanism: FourBarMechanism) -> ReactionTable:
+    """The :class:`ReactionTable` of a mechanism, built once per process (25 ms)."""
+    key = repr(sorted(mechanism.to_dict().items()))
+    table = _TABLES.get(key)
+    if table is None:
+        if len(_TABLES) >= 16:  # a few linkages per process at most; keep it bounded
+            _TABLES.clear()
+        table = _TABLES[key] = ReactionTable(mechanism)
+    return table
+
+
+def reaction_jacobian(mechanism: FourBarMechanism, theta, omega, alpha) -> tuple:
+    """Reactions and their derivatives in the crank state: ``(F, dF/dtheta, dF/domega,
+    dF/dalpha)``, each a tuple of the 4 components (floats for float states, arrays of the
+    state's shape otherwise). ``dF/domega`` and ``dF/dalpha`` are exact (see
+    :func:`_jacobian`), ``dF/dtheta`` a forward difference."""
+    f0, fa, fw, ft = _jacobian_samples(mechanism, theta, omega, alpha)
+    if isinstance(omega, float):
+        w_safe = omega if omega != 0.0 else 1.0
+    else:
+        w_safe = np.where(np.asarray(omega) != 0.0, omega, 1.0)
+    d = [_jacobian(f0[i], fa[i], fw[i], ft[i], w_safe) for i in range(4)]
+    return f0, tuple(x[0] for x in d), tuple(x[1] for x in d), tuple(x[2] for x in d)
+
+
+class ReactionTable:
+    """The reactions' coefficients over one crank revolution, for a fast Jacobian.
+
+    At a fixed angle the reactions are ``A(theta) alpha + B(theta) omega^2 + C(theta)``; this
+    tabulates ``A, B, C`` and their angle derivatives at ``size`` angles over ``[0, 2 pi)``
+    (exact closed form, derivatives by a 1e-6 rad forward difference) and interpolates them
+    linearly, so the Jacobian ``(dF/dtheta, dF/domega, dF/dalpha)`` of a frame costs a table
+    look-up instead of four evaluations of the inverse dynamics. With 4096 angles the
+    interpolation error is below 1e-5 of each derivative's range.
+    """
+
+    def __init__(self, mechanism: FourBarMechanism, *, size: int = 4096) -> None:
+        self.size = int(size)
+        th = np.arange(self.size) * (2.0 * math.pi / self.size)
+        cols = []
+        for t in (th, th + _ANGLE_STEP):
+            c = np.stack(ground_reactions(mechanism, t, 0.0 * t, 0.0 * t), -1)
+            a = np.stack(ground_reactions(mechanism, t, 0.0 * t, 0.0 * t + 1.0), -1) - c
+            b = np.stack(ground_reactions(mechanism, t, 0.0 * t + 1.0, 0.0 * t), -1) - c
+            cols.append(np.concatenate([a, b, c], axis=1))
+        values = np.concatenate([cols[0], (cols[1] - cols[0]) / _ANGLE_STEP], axis=1)  # (n, 24)
+        values = np.vstack([values, values[:1]])  # one more row: the revolution wraps
+        self._values = values
+        self._slopes = np.diff(values, axis=0)
+        self._rows = [tuple(r) for r in values[:-1].tolist()]
+        self._drows = [tuple(r) for r in self._slopes.tolist()]
+        self._scale = self.size / (2.0 * math.pi)
+
+    def jacobian(self, theta: float, omega: float, alpha: float) -> tuple:
+        """One state (floats) -> ``(dF/dtheta, dF/domega, dF/dalpha)``, each 4 floats."""
+        u = (theta % (2.0 * math.pi)) * self._scale
+        i = int(u)
+        if i >= self.size:  # theta a hair below 2 pi
+            i = self.size - 1
+        f = u - i
+        v = [r + f * d for r, d in zip(self._rows[i], self._drows[i])]
+        w2 = omega * omega
+        two_w = 2.0 * omega
+        return (
+            tuple(v[12 + k] * alpha + v[16 + k] * w2 + v[20 + k] for k in range(4)),
+            tuple(two_w * v[4 + k] for k in range(4)),
+            tuple(v[:4]),
+        )
+
+    def jacobian_batch(self, theta, omega, alpha) -> tuple:
+        """Arrays (n,) -> ``(dF/dtheta, dF/domega, dF/dalpha)``, each (n, 4); the same numbers
+        as :meth:`jacobian` frame by frame."""
+        th = np.asarray(theta, dtype=float)
+        u = np.mod(th, 2.0 * math.pi) * self._scale
+        i = np.minimum(u.astype(int), self.size - 1)
+        f = (u - i)[:, None]
+        v = self._values[i] + f * self._slopes[i]
+        w = np.asarray(omega, dtype=float)[:, None]
+        al = np.asarray(alpha, dtype=float)[:, None]
+        return (
+            v[:, 12:16] * al + v[:, 16:20] * (w * w) + v[:, 20:24],
+            2.0 * w * v[:, 4:8],
+            v[:, 0:4],
+        )
+
+
+def _mixture_std_batch(d, state, mode_states, mode_covs, weights) -> np.ndarray:
+    """Arrays: the Jacobian ``d`` (3 arrays (n, 4)), combined states (n, 3), per-mode means
+    (n, M, 3), covariances (n, M, 3, 3) and weights (n, M) (None: one mode) -> std (n, 4)."""
     comps = []
     for j in range(mode_states.shape[1]):
         dx = mode_states[:, j] - state
@@ -154,6 +252,13 @@ def _mixture_std_batch(mechanism, state, mode_states, mode_covs, weights) -> np.
 def _jacobian_samples(mechanism: FourBarMechanism, th, w, al) -> tuple:
     """Reactions at the state, with alpha + 1, with omega = 0 and with theta + step: each a
     tuple of 4 components (floats, or arrays for array states)."""
+    if isinstance(th, float) and isinstance(w, float) and isinstance(al, float):
+        # ground_reactions' float path without its input checks, four times a frame.
+        out = []
+        for t, ww, a in ((th, w, al), (th, w, al + 1.0), (th, 0.0, al), (th + _ANGLE_STEP, w, al)):
+            fa, _, _, fb, _ = _forces(mechanism, _loop(mechanism, t, ww, a, _SCALAR_FNS), a)
+            out.append((fa[0], fa[1], fb[0], fb[1]))
+        return tuple(out)
     return (
         ground_reactions(mechanism, th, w, al),
         ground_reactions(mechanism, th, w, al + 1.0),
@@ -195,13 +300,18 @@ def _mixture_std(d, comps):
 
 
 def _forces_and_std(
-    mechanism: FourBarMechanism, th: float, w: float, al: float, comps: list[tuple]
+    mechanism: FourBarMechanism,
+    table: ReactionTable,
+    th: float,
+    w: float,
+    al: float,
+    comps: list[tuple],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic."""
-    f0, fa, fw, ft = _jacobian_samples(mechanism, th, w, al)
-    w_safe = w if w != 0.0 else 1.0
-    std = [_mixture_std(_jacobian(f0[i], fa[i], fw[i], ft[i], w_safe), comps) for i in range(4)]
-    return np.array(f0), np.array(std)
+    """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic (the
+    Jacobian from the table)."""
+    dth, dw, dal = table.jacobian(th, w, al)
+    std = [_mixture_std((dth[i], dw[i], dal[i]), comps) for i in range(4)]
+    return np.array(ground_reactions(mechanism, th, w, al)), np.array(std)
 
 
 class KalmanEstimator(Estimator):
@@ -230,6 +340,7 @@ class KalmanEstimator(Estimator):
         frame_rate: float = 60.0,
         smoother: bool = False,
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
+        exposure_s: float = 0.0,
     ) -> None:
         if not isinstance(mechanism, FourBarMechanism):
             raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
@@ -240,8 +351,18 @@ class KalmanEstimator(Estimator):
             or not (math.isfinite(fs) and fs > 0)
         ):
             raise ValueError(f"frame_rate={frame_rate!r} Hz must be a positive number")
+        e = exposure_s
+        if (
+            isinstance(e, bool)
+            or not isinstance(e, int | float)
+            or not (math.isfinite(e) and 0.0 <= e <= 1.0 / fs)
+        ):
+            raise ValueError(
+                f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = {1.0 / fs:g}]"
+            )
         self.mechanism = mechanism
         self.frame_rate = float(fs)
+        self.exposure_s = float(e)
         self.smoother = bool(smoother)
         self.modes = _check_modes(modes)
         self.window = 1
@@ -260,6 +381,10 @@ class KalmanEstimator(Estimator):
         # Per mode: transition probabilities into it (a column), and its process noise terms.
         self._into = [[self._trans[i][j] for i in range(n_modes)] for j in range(n_modes)]
         h = 0.5 * dt * dt
+        # Exposure [t - e, t]: the centroid sees the mean angle over it,
+        # theta - omega e / 2 + alpha e^2 / 6 (alpha is constant over the frame interval).
+        self._h = (-0.5 * self.exposure_s, self.exposure_s**2 / 6.0)
+        self._blur = self.exposure_s**2 / 24.0  # (1/2) Var(angle over the exposure) / omega^2
         self._noise_terms = []
         for m in self.modes:
             q = m["q"]
@@ -271,10 +396,20 @@ class KalmanEstimator(Estimator):
             self._noise_terms.append((m["kind"] == "accelerating", terms))
         self.reset()
 
+    def _reaction_table(self) -> ReactionTable:
+        table = self.__dict__.get("_table")
+        if table is None:
+            table = self._table = reaction_table(self.mechanism)
+        return table
+
     # ------------------------------------------------------------------ config
     def config(self) -> dict[str, Any]:
         """JSON-able configuration (the mechanism and frame rate are stored by the sensor)."""
-        return {"smoother": self.smoother, "modes": [dict(m) for m in self.modes]}
+        return {
+            "smoother": self.smoother,
+            "modes": [dict(m) for m in self.modes],
+            "exposure_s": self.exposure_s,
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """:meth:`config` with the estimator's name."""
@@ -297,6 +432,7 @@ class KalmanEstimator(Estimator):
             frame_rate=frame_rate,
             smoother=bool(config.get("smoother", False)),
             modes=config.get("modes", DEFAULT_MODES),
+            exposure_s=float(config.get("exposure_s", 0.0)),
         )
 
     from_dict = from_config
@@ -331,7 +467,7 @@ class KalmanEstimator(Estimator):
         if not return_std:
             return np.array(ground_reactions(self.mechanism, th, w, al))
         comps = [(m, x[0] - th, x[1] - w, x[2] - al, *x[3:]) for m, x in zip(self._mu, self._x)]
-        return _forces_and_std(self.mechanism, th, w, al, comps)
+        return _forces_and_std(self.mechanism, self._reaction_table(), th, w, al, comps)
 
     @property
     def noise_std_mm(self) -> float:
@@ -369,8 +505,9 @@ class KalmanEstimator(Estimator):
             s = state[ok]
             forces[ok] = inverse_dynamics(self.mechanism, s[:, 0], s[:, 1], s[:, 2]).reactions
             if return_std and "mode_states" in run:
+                d = self._reaction_table().jacobian_batch(s[:, 0], s[:, 1], s[:, 2])
                 std[ok] = _mixture_std_batch(
-                    self.mechanism,
+                    d,
                     s,
                     run["mode_states"][ok],
                     run["mode_covs"][ok],
@@ -380,12 +517,16 @@ class KalmanEstimator(Estimator):
                 std[ok] = force_std(self.mechanism, s, cov[ok])
         return (forces, std) if return_std else forces
 
-    def _forward(self, pts: np.ndarray) -> dict[str, np.ndarray]:
+    def _forward(self, pts: np.ndarray, *, reverse: bool = False) -> dict[str, np.ndarray]:
         """The causal filter over a run, from a fresh state (leaves the streaming state
-        untouched)."""
+        untouched). ``reverse``: the rows are in reverse time order (the smoother's backward
+        pass: the speed changes sign, so the exposure's mean angle is theta - h1 omega + ...).
+        """
         saved = self.__dict__.copy()
         try:
             self.reset()
+            if reverse:
+                self._h = (-self._h[0], self._h[1])
             n = pts.shape[0]
             state = np.full((n, 3), np.nan)
             cov = np.full((n, 3, 3), np.nan)
@@ -413,11 +554,14 @@ class KalmanEstimator(Estimator):
         }
 
     # ------------------------------------------------------------------ one frame
-    def _measure(self, row: list[float], theta: float, noise_var: float | None):
+    def _measure(self, row: list[float], theta: float, noise_var: float | None, omega: float = 0.0):
         """Reduce a frame to a measurement of the angle, linearised at ``theta``.
 
         Returns ``(y, r)`` [rad, rad^2] or None when no joint is seen; accumulates the
-        orthogonal residual into the noise estimate unless ``noise_var`` is given.
+        orthogonal residual into the noise estimate unless ``noise_var`` is given. With an
+        exposure, ``y`` measures the mean angle over it, and the pull of the blurred centroids
+        towards the centres of curvature of their paths (``p'' Var(angle) / 2``, the variance
+        from the speed ``omega``) is taken off the points first.
         """
         x1, y1, x2, y2 = row
         see1 = math.isfinite(x1) and math.isfinite(y1)
@@ -426,6 +570,14 @@ class KalmanEstimator(Estimator):
             return None
         mech = self.mechanism
         lin = theta
+        if self._blur > 0.0 and omega != 0.0:
+            c = 1000.0 * self._blur * omega * omega
+            d0 = joint_path(mech, lin)
+            d1 = joint_path(mech, lin + _CURVATURE_STEP)
+            x1 -= c * (d1[4] - d0[4]) / _CURVATURE_STEP
+            y1 -= c * (d1[5] - d0[5]) / _CURVATURE_STEP
+            x2 -= c * (d1[6] - d0[6]) / _CURVATURE_STEP
+            y2 -= c * (d1[7] - d0[7]) / _CURVATURE_STEP
         iterations = _MAX_ITERATIONS if see1 else 1
         for it in range(iterations):
             p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y = joint_path(mech, lin)
@@ -473,10 +625,13 @@ class KalmanEstimator(Estimator):
                 return  # no angle to start from before P1 is seen
             y, r = self._measure(row, math.atan2(row[1], row[0]), None)  # type: ignore[misc]
             sw, sa = _INITIAL_STD
-            self._x = [
-                [y, 0.0, 0.0, r, 0.0, 0.0, sw * sw, 0.0, sa * sa if ca else _PINNED_VAR]
-                for ca, _ in self._noise_terms
-            ]
+            h1, h2 = self._h
+            self._x = []
+            for ca, _ in self._noise_terms:
+                # theta = y - h1 omega - h2 alpha, with omega and alpha still unknown.
+                va = sa * sa if ca else _PINNED_VAR
+                p00 = r + h1 * h1 * sw * sw + h2 * h2 * va
+                self._x.append([y, 0.0, 0.0, p00, -h1 * sw * sw, -h2 * va, sw * sw, 0.0, va])
             self._combine()
             return
         dt = self._dt
@@ -544,8 +699,17 @@ class KalmanEstimator(Estimator):
                 ]
             pred.append(x)
             theta_lin += cj * x[0]
-        # 3. One scalar angle measurement for all modes, linearised at the predicted angle.
-        meas = self._measure(row, theta_lin, None)
+        h1, h2 = self._h
+        if h1 != 0.0:  # the exposure's mean angle theta + h1 omega + h2 alpha
+            omega = 0.0
+            for j in range(n_modes):
+                x = pred[j]
+                theta_lin += c[j] * (h1 * x[1] + h2 * x[2])
+                omega += c[j] * x[1]
+            meas = self._measure(row, theta_lin, None, omega)
+        else:
+            # 3. One scalar angle measurement for all modes, linearised at the predicted angle.
+            meas = self._measure(row, theta_lin, None)
         if meas is None:
             self._x, self._mu = pred, c
             self._combine()
@@ -554,10 +718,17 @@ class KalmanEstimator(Estimator):
         logl = [0.0] * n_modes
         for j in range(n_modes):
             x = pred[j]
-            s = x[3] + r
-            nu = y - x[0]
-            k0, k1, k2 = x[3] / s, x[4] / s, x[5] / s
-            a0, a1, a2 = x[3], x[4], x[5]
+            if h1 != 0.0:  # P H' with H = (1, h1, h2)
+                a0 = x[3] + h1 * x[4] + h2 * x[5]
+                a1 = x[4] + h1 * x[6] + h2 * x[7]
+                a2 = x[5] + h1 * x[7] + h2 * x[8]
+                s = a0 + h1 * a1 + h2 * a2 + r
+                nu = y - x[0] - h1 * x[1] - h2 * x[2]
+            else:
+                a0, a1, a2 = x[3], x[4], x[5]
+                s = a0 + r
+                nu = y - x[0]
+            k0, k1, k2 = a0 / s, a1 / s, a2 / s
             x[0] += k0 * nu
             x[1] += k1 * nu
             x[2] += k2 * nu
@@ -606,7 +777,7 @@ class KalmanEstimator(Estimator):
         Rauch-Tung-Striebel on the accelerating model, then expectation-maximisation of that
         process noise from the smoothed acceleration increments."""
         # The same filter backwards in time (the model is reversible: omega changes sign).
-        bwd = self._forward(pts[::-1].copy())
+        bwd = self._forward(pts[::-1].copy(), reverse=True)
         mu_f, mu_b = fwd["mode_probabilities"], bwd["mode_probabilities"][::-1]
         both = mu_f * mu_b
         total = both.sum(axis=1, keepdims=True)
@@ -657,6 +828,7 @@ class KalmanEstimator(Estimator):
         F = np.array([[1.0, dt, h], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
         G = np.array([h, dt, 1.0])
         GG = np.outer(G, G)
+        H = np.array([1.0, *self._h])  # the angle, or its mean over the exposure
         xf = np.full((n, 3), np.nan)
         pf = np.full((n, 3, 3), np.nan)
         xp = np.full((n, 3), np.nan)
@@ -669,20 +841,25 @@ class KalmanEstimator(Estimator):
                     continue
                 y, r = self._measure(row, math.atan2(row[1], row[0]), noise_var)  # type: ignore[misc]
                 x = np.array([y, 0.0, 0.0])
-                p = np.diag([r, _INITIAL_STD[0] ** 2, _INITIAL_STD[1] ** 2])
+                # theta = y - h1 omega - h2 alpha, with omega and alpha still unknown.
+                p = np.diag([0.0, _INITIAL_STD[0] ** 2, _INITIAL_STD[1] ** 2])
+                p[0, 0] = r + H[1] ** 2 * p[1, 1] + H[2] ** 2 * p[2, 2]
+                p[0, 1] = p[1, 0] = -H[1] * p[1, 1]
+                p[0, 2] = p[2, 0] = -H[2] * p[2, 2]
                 xp[k], pp[k], xf[k], pf[k] = x, p, x, p
                 start = k
                 continue
             x = F @ x
             p = F @ p @ F.T + (q[k] * dt) * GG
             xp[k], pp[k] = x, p
-            meas = self._measure(row, float(x[0]), noise_var)
+            meas = self._measure(row, float(H @ x), noise_var, float(x[1]))
             if meas is not None:
                 y, r = meas
-                s = p[0, 0] + r
-                gain = p[:, 0] / s
-                x = x + gain * (y - x[0])
-                p = p - np.outer(gain, p[0, :])
+                ph = p @ H
+                s = float(H @ ph) + r
+                gain = ph / s
+                x = x + gain * (y - float(H @ x))
+                p = p - np.outer(gain, ph)
             xf[k], pf[k] = x, p
         if start is None:
             return None
