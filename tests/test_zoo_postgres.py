@@ -11,6 +11,7 @@ import shutil
 import socket
 import subprocess
 import tempfile
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,7 +20,7 @@ import optuna
 import pytest
 from real_data import real_windows
 
-from zoo.tuning import SearchSpace, TuneConfig, run_study
+from zoo.tuning import SearchSpace, TuneConfig, check_storage, run_study
 
 pytestmark = pytest.mark.postgres
 
@@ -102,3 +103,30 @@ def test_two_workers_share_one_study_in_postgres(postgres_url: str) -> None:
     assert len(pids) == 2 and os.getpid() not in pids  # two separate worker processes
     # resuming from another "machine" (a fresh storage object) continues the count
     assert len(run_study(cfg, n_trials=1).trials) == 3
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed to be used")
+def test_heartbeat_fails_the_trial_of_a_silent_machine(postgres_url: str) -> None:
+    X, y = real_windows(600, window=5, n_episodes=1, seed=5)
+    name = f"hb-{uuid.uuid4().hex[:8]}"
+    cfg = TuneConfig(
+        model="mlp", X=X, y=y, storage=postgres_url, study_name=name,
+        space=SearchSpace(batch_size=(32, 64), lr=(1e-3, 1e-2), n_layers=(1, 2), n_neurons=(8, 16)),
+        fixed_params={"max_epochs": 2, "patience": 2}, n_startup_trials=1, k=2,
+        heartbeat_interval=1, grace_period=1,
+    )  # fmt: skip
+    storage = cfg.open_storage()
+    study = optuna.create_study(study_name=name, storage=storage)
+    lost = study.ask()  # a worker on another machine that then lost power
+    lost.set_user_attr("worker_host", "elsewhere")
+    lost.set_user_attr("worker_pid", 1)
+    storage.record_heartbeat(lost._trial_id)
+    time.sleep(2.5)
+    study = run_study(cfg, n_trials=1)
+    assert [t.state.name for t in study.trials] == ["FAIL", "COMPLETE"]
+
+
+def test_unknown_database_is_a_one_line_error(postgres_url: str) -> None:
+    url = postgres_url.rsplit("/", 1)[0] + "/no_such_db"
+    with pytest.raises(ValueError, match='cannot open storage .*database "no_such_db" does not'):
+        check_storage(url)

@@ -67,9 +67,14 @@ def test_sqlite_url_storage_also_resumes(data, tmp_path: Path) -> None:
     assert t.value == pytest.approx(np.mean(m) - np.std(m))  # the paper's aggregation
 
 
-def test_hopeless_trial_is_pruned(data, tmp_path: Path) -> None:
+def test_hopeless_trial_is_pruned_by_the_median_pruner(data, tmp_path: Path) -> None:
     storage = str(tmp_path / "prune.log")
-    cfg = _cfg(data, storage, fixed_params={"max_epochs": 14, "patience": 14, "threads": 1})
+    cfg = _cfg(
+        data,
+        storage,
+        fixed_params={"max_epochs": 14, "patience": 14, "threads": 1},
+        pruner="median",
+    )
     study = optuna.create_study(study_name="t", storage=zoo.tuning.make_storage(storage))
     good = {"batch_size": 32, "lr": 1e-2, "n_layers": 2, "n_neurons": 24, "optimizer": "Adam"}
     for _ in range(5):  # the MedianPruner's startup trials
@@ -81,6 +86,33 @@ def test_hopeless_trial_is_pruned(data, tmp_path: Path) -> None:
     assert states[5] == optuna.trial.TrialState.PRUNED
     # pruned after the warm-up (10 steps), in the first fold
     assert 10 <= max(study.trials[5].intermediate_values) < 14
+
+
+def test_successive_halving_prunes_on_fold_0_and_completes_the_full_protocol(
+    data, tmp_path: Path
+) -> None:
+    storage = str(tmp_path / "sha.log")
+    cfg = _cfg(data, storage, fixed_params={"max_epochs": 14, "patience": 14}, pruner="sha")
+    study = optuna.create_study(study_name="t", storage=zoo.tuning.make_storage(storage))
+    good = {"batch_size": 32, "lr": 1e-2, "n_layers": 2, "n_neurons": 24, "optimizer": "Adam"}
+    study.enqueue_trial(good)
+    study.enqueue_trial({**good, "lr": 1e-3, "optimizer": "SGD", "batch_size": 128})
+    study = run_study(cfg, n_trials=2)
+    first, bad = study.trials
+    # the first trial has no competitor: it runs all 3 folds, its value is the full CV MAE
+    assert first.state == optuna.trial.TrialState.COMPLETE
+    assert first.user_attrs["epochs"] == [14, 14, 14]
+    assert first.value == pytest.approx(np.mean(first.user_attrs["fold_mae"]))
+    # only fold 0 is reported, as its best validation loss so far (non-increasing)
+    steps = sorted(first.intermediate_values)
+    assert steps == list(range(14))
+    values = [first.intermediate_values[s] for s in steps]
+    assert values == sorted(values, reverse=True)
+    # the slow SGD trial is worse at the first rung (epoch index 10): pruned there, in fold 0
+    assert bad.state == optuna.trial.TrialState.PRUNED
+    assert max(bad.intermediate_values) == 10 and bad.user_attrs["epochs"] == [11, 0, 0]
+    summary = best_summary(study, cfg)
+    assert (summary["n_complete"], summary["n_pruned"], summary["pruner"]) == (1, 1, "sha")
 
 
 def test_space_overrides_and_errors() -> None:

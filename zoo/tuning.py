@@ -16,28 +16,84 @@
     not the default;
   - ``"mean+std"``: a pessimistic score preferring stable configurations.
 
-* Pruning: every epoch reports the fold model's validation loss at step
-  ``fold * max_epochs + epoch``; a ``MedianPruner`` stops trials whose loss is worse than the
-  median of earlier trials at the same step.
+* Pruning (``pruner``, see :data:`PRUNERS`):
+
+  - ``"median"``: every epoch reports the fold model's validation loss at step
+    ``fold * max_epochs + epoch``; Optuna's ``MedianPruner`` stops trials worse than the
+    median of the completed trials at the same step, once 5 trials have completed;
+  - ``"sha"``: asynchronous successive halving on the first fold. Fold 0 reports its best
+    validation loss so far at step ``epoch``; at the rungs (epochs 10, 30, 90, 270, 810) a
+    trial goes on only if it is in the best third of the trials that reached that rung, and
+    the end of fold 0 is the last rung, so folds 1 and 2 are only trained for configurations
+    that are competitive on fold 0. A trial that completes has run the whole protocol, so its
+    value is the full K-fold CV MAE, comparable with any other pruner's;
+  - ``"none"``: every trial runs all folds to the end.
+
 * Storage: any Optuna storage URL (``sqlite:///x.db``, ``postgresql://user@host/db`` for
   several machines) or a file path, which becomes a ``JournalFileBackend`` log (safe for several
   processes on one host). Studies are created with ``load_if_exists``, so re-running resumes.
+  :func:`check_storage` validates a storage before any work: a bad URL, an unreachable server
+  or a file that is not an Optuna journal is a one-line ``ValueError``; a journal whose last
+  record was cut off by a crash is repaired (the incomplete line is removed under the journal's
+  lock, after a backup copy).
+* Dead workers: each trial records its worker's host, pid and process start time. At the start
+  and end of :func:`run_study`, RUNNING trials whose worker process on this host is gone are
+  marked FAIL (:func:`fail_dead_trials`); RDB storages also get Optuna's heartbeat, which fails
+  the trials of workers on any machine that stopped beating for ``grace_period`` seconds.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import datetime
 import json
+import logging
 import math
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+import shutil
+import signal
+import socket
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from zoo.base import OPTIMIZER_NAMES, resolve_optimizer
+
+__all__ = [
+    "AGGREGATES",
+    "DEFAULT_AGGREGATE",
+    "DEFAULT_PRUNER",
+    "JOURNAL_SUFFIX",
+    "PAPER_SPACE",
+    "PRUNERS",
+    "SearchSpace",
+    "TuneConfig",
+    "WorkerError",
+    "aggregate_folds",
+    "best_summary",
+    "check_out_path",
+    "check_storage",
+    "dashboard_hint",
+    "default_storage",
+    "export_best",
+    "fail_dead_trials",
+    "make_objective",
+    "make_storage",
+    "rdb_url",
+    "run_study",
+    "storage_file",
+    "trial_counts",
+]
+
+_log = logging.getLogger(__name__)
 
 AGGREGATES: dict[str, Callable[[np.ndarray], float]] = {
     "mean": lambda m: float(np.mean(m)),
@@ -133,10 +189,16 @@ PAPER_SPACE = SearchSpace()
 
 
 # ---------------------------------------------------------------------------------- storage
+#: Suffix of the journal file that holds a study when no storage is given.
+JOURNAL_SUFFIX = ".optuna-journal.log"
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+_HEAD_BYTES = 1 << 16  # a journal's first record (CREATE_STUDY) is far shorter
+
+
 def default_storage(out: str | os.PathLike) -> str:
     """The embedded storage used when none is given: a journal file next to ``out``."""
     out = Path(out)
-    return str(out.with_name(out.stem + ".optuna-journal.log"))
+    return str(out.with_name(out.stem + JOURNAL_SUFFIX))
 
 
 def rdb_url(url: str) -> str:
@@ -151,38 +213,405 @@ def rdb_url(url: str) -> str:
     return url
 
 
-def make_storage(spec: str) -> Any:
-    """An Optuna storage from a URL (RDB) or a file path (journal file)."""
+def _is_url(spec: str) -> bool:
+    return "://" in spec
+
+
+def _masked(url: str) -> str:
+    """``url`` for messages, password hidden."""
+    try:
+        from sqlalchemy.engine import make_url
+
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # unparsable: the scheme is all we show
+        return url.partition("://")[0] + "://..."
+
+
+def storage_file(spec: str) -> Path | None:
+    """The local file holding storage ``spec``: the journal path, an SQLite URL's database
+    file, or ``None`` (a server database)."""
+    if not _is_url(spec):
+        return Path(spec)
+    if spec.startswith("sqlite"):
+        try:
+            from sqlalchemy.engine import make_url
+
+            database = make_url(spec).database
+        except Exception:
+            return None
+        if database and database != ":memory:" and not database.startswith("file:"):
+            return Path(database)
+    return None
+
+
+def _one_line(exc: BaseException) -> str:
+    """A database error as one line: the driver's own message without SQLAlchemy's notes."""
+    orig = getattr(exc, "orig", None) or exc
+    lines = [ln.strip() for ln in str(orig).splitlines() if ln.strip()]
+    lines = [ln for ln in lines if not ln.startswith(("(Background on", "[SQL:"))]
+    return " ".join(lines) or type(exc).__name__
+
+
+def _open_rdb(spec: str, heartbeat_interval: int | None, grace_period: int | None) -> Any:
+    import inspect
+
     import optuna
+    import sqlalchemy.exc
+
+    scheme = spec.partition("://")[0]
+    shown = _masked(spec)
+    kwargs: dict[str, Any] = {}
+    if heartbeat_interval is not None:
+        kwargs["heartbeat_interval"] = int(heartbeat_interval)
+        kwargs["grace_period"] = None if grace_period is None else int(grace_period)
+        # optuna >= 4.9 renamed failed_trial_callback (deprecated) to heartbeat_stale_...
+        params = inspect.signature(optuna.storages.RDBStorage).parameters
+        name = (
+            "heartbeat_stale_trial_callback"
+            if "heartbeat_stale_trial_callback" in params
+            else "failed_trial_callback"
+        )
+        kwargs[name] = _log_stale_trial
+    if scheme.startswith("sqlite"):
+        db = storage_file(spec)
+        if db is not None and not db.parent.is_dir():
+            raise ValueError(f"storage {shown}: directory {str(db.parent)!r} does not exist")
+        # sqlite under several processes: wait for locks instead of failing at once
+        url, engine_kwargs = spec, {"connect_args": {"timeout": 60}}
+    else:
+        url, engine_kwargs = rdb_url(spec), {"pool_pre_ping": True}
+        if scheme.startswith("postgres"):
+            # an unreachable host must fail in seconds, not after the OS's TCP timeout
+            engine_kwargs["connect_args"] = {"connect_timeout": 10}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, **kwargs)
+    except sqlalchemy.exc.NoSuchModuleError:
+        raise ValueError(
+            f"storage {shown}: unknown database kind {scheme!r}; use sqlite:///FILE, "
+            "postgresql://USER@HOST/DB, mysql+pymysql://USER@HOST/DB, or a journal file path"
+        ) from None
+    except sqlalchemy.exc.ArgumentError as exc:
+        raise ValueError(f"storage {shown}: bad URL ({_one_line(exc)})") from None
+    except ImportError as exc:
+        raise ValueError(f"storage {shown}: its database driver is not installed ({exc})") from None
+    except sqlalchemy.exc.SQLAlchemyError as exc:
+        raise ValueError(f"cannot open storage {shown}: {_one_line(exc)}") from None
+    except RuntimeError as exc:  # optuna: schema of another version ("optuna storage upgrade")
+        raise ValueError(f"storage {shown}: {_one_line(exc)}") from None
+
+
+def _log_stale_trial(study: Any, trial: Any) -> None:
+    _log.warning("trial %d: its worker stopped sending heartbeats; marked failed", trial.number)
+
+
+def _is_journal_record(line: bytes) -> bool:
+    try:
+        record = json.loads(line)
+    except (UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(record, dict) and "op_code" in record and "worker_id" in record
+
+
+def _check_journal(path: Path) -> list[str]:
+    """Refuse a file that is not an Optuna journal; repair one whose last record was cut off."""
+    try:
+        return _check_journal_file(path)
+    except OSError as exc:
+        raise ValueError(f"cannot use storage {str(path)!r}: {exc.strerror or exc}") from None
+
+
+def _check_journal_file(path: Path) -> list[str]:
+    if path.is_dir():
+        raise ValueError(f"storage {str(path)!r} is a directory; give a journal file or a URL")
+    if not path.exists() or path.stat().st_size == 0:
+        return []
+    with path.open("rb") as f:
+        head = f.read(_HEAD_BYTES)
+    if head.startswith(_SQLITE_MAGIC):
+        raise ValueError(
+            f"storage {str(path)!r} is an SQLite database, not an Optuna journal; "
+            f"use --storage sqlite:///{path.resolve()}"
+        )
+    first, newline, _ = head.partition(b"\n")
+    partial_only = not newline and len(head) < _HEAD_BYTES and first.startswith(b'{"op_code":')
+    if not (partial_only or (newline and _is_journal_record(first))):
+        raise ValueError(
+            f"storage {str(path)!r} is not an Optuna journal (its first line is not a journal "
+            "record); give the journal of a study or a new file name"
+        )
+    return _repair_tail(path)
+
+
+def _repair_tail(path: Path) -> list[str]:
+    """Drop an incomplete last line, which only a write that never finished leaves behind.
+
+    Optuna's writers append whole ``\\n``-terminated records under the journal's lock and its
+    readers skip an unterminated last line, so that line is an operation no process ever saw:
+    removing it loses nothing that the study shows, and it is the only way to make the file
+    appendable again (the next record would be glued onto it and the journal would become
+    unreadable). The check is repeated under the same lock, so a record that a live process is
+    writing right now is never cut. A copy of the original is kept next to it.
+    """
+    from optuna.storages.journal import JournalFileSymlinkLock
+    from optuna.storages.journal._file import get_lock_file
+
+    if _last_byte(path) in (b"", b"\n"):
+        return []
+    with get_lock_file(JournalFileSymlinkLock(str(path))):
+        size = path.stat().st_size
+        if _last_byte(path) in (b"", b"\n"):
+            return []
+        cut = _after_last_newline(path, size)
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        backup = path.with_name(f"{path.name}.{stamp}.bak")
+        shutil.copy2(path, backup)
+        os.truncate(path, cut)
+    return [
+        f"journal {str(path)!r}: removed its incomplete last record ({size - cut} bytes left by "
+        f"a write that never finished, e.g. power loss or a full disk); original kept in "
+        f"{str(backup)!r}"
+    ]
+
+
+def _last_byte(path: Path) -> bytes:
+    with path.open("rb") as f:
+        f.seek(0, os.SEEK_END)
+        if f.tell() == 0:
+            return b""
+        f.seek(-1, os.SEEK_END)
+        return f.read(1)
+
+
+def _after_last_newline(path: Path, size: int) -> int:
+    with path.open("rb") as f:
+        pos = size
+        while pos > 0:
+            step = min(pos, 1 << 16)
+            f.seek(pos - step)
+            found = f.read(step).rfind(b"\n")
+            if found >= 0:
+                return pos - step + found + 1
+            pos -= step
+    return 0
+
+
+def _first_bad_line(path: Path) -> tuple[int, str] | None:
+    """(1-based line number, problem) of the first line that is not a journal record."""
+    with path.open("rb") as f:
+        for number, line in enumerate(f, start=1):
+            if not line.endswith(b"\n"):
+                return number, "the line is incomplete"
+            if not _is_journal_record(line):
+                return number, "the line is not a journal record"
+    return None
+
+
+def _open_journal(path: Path) -> Any:
     from optuna.storages.journal import JournalFileBackend, JournalStorage
 
-    if "://" in spec:
-        if spec.startswith("sqlite"):
-            # sqlite under several processes: wait for locks instead of failing at once
-            return optuna.storages.RDBStorage(spec, engine_kwargs={"connect_args": {"timeout": 60}})
-        return optuna.storages.RDBStorage(rdb_url(spec), engine_kwargs={"pool_pre_ping": True})
-    path = Path(spec)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return JournalStorage(JournalFileBackend(str(path)))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return JournalStorage(JournalFileBackend(str(path)))
+    except OSError as exc:
+        raise ValueError(f"cannot use storage {str(path)!r}: {exc.strerror or exc}") from None
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        bad = _first_bad_line(path)
+        where = f"line {bad[0]}: {bad[1]}" if bad else _one_line(exc)
+        keep = f"head -n {bad[0] - 1} {path} > fixed.log" if bad and bad[0] > 1 else None
+        hint = f"; the records before it can be saved with `{keep}`" if keep else ""
+        raise ValueError(
+            f"journal {str(path)!r} is damaged and cannot be loaded ({where}){hint}"
+        ) from None
+
+
+def check_storage(spec: str) -> list[str]:
+    """Validate storage ``spec`` before any work; returns notes on repairs it made.
+
+    URLs are opened (tables are created if missing) and closed again: an unknown scheme, a
+    missing driver, an unreachable server or a missing SQLite directory is a one-line
+    ``ValueError``. A path must be a new file or an Optuna journal: anything else (a JSON file,
+    a dataset, an SQLite file) is refused, and an incomplete last record is removed (see
+    :func:`_repair_tail`).
+    """
+    if _is_url(spec):
+        storage = _open_rdb(spec, None, None)
+        storage.engine.dispose()
+        return []
+    return _check_journal(Path(spec))
+
+
+def make_storage(
+    spec: str, *, heartbeat_interval: int | None = None, grace_period: int | None = None
+) -> Any:
+    """An Optuna storage from a URL (RDB) or a file path (journal file).
+
+    heartbeat_interval, grace_period: Optuna's heartbeat for RDB storages [s]: a worker
+        refreshes its running trial's heartbeat every ``heartbeat_interval``; a RUNNING trial
+        whose heartbeat is older than ``grace_period`` (default: twice the interval) is marked
+        FAIL by the next worker that starts a trial. Ignored for journal files, which have
+        :func:`fail_dead_trials` instead.
+    """
+    if _is_url(spec):
+        return _open_rdb(spec, heartbeat_interval, grace_period)
+    return _open_journal(Path(spec))
+
+
+def check_out_path(out: str | os.PathLike, storage: str, *, data: str | None = None) -> None:
+    """Refuse an output path for the best-result JSON that would destroy the study or the
+    data: the storage's file (by any path), an existing journal or SQLite file, ``data``."""
+    out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a directory; give a .json file name")
+    if out.name.endswith(JOURNAL_SUFFIX):
+        raise ValueError(
+            f"--out {str(out)!r}: names ending in {JOURNAL_SUFFIX} are for study journals; "
+            "give a .json file name"
+        )
+    target = storage_file(storage)
+    if target is not None and _same_file(out, target):
+        raise ValueError(
+            f"--out {str(out)!r} is the study's storage {storage!r}: writing the best "
+            f"parameters there would destroy the study; give another --out, e.g. "
+            f"{str(out.with_name(out.stem.split('.')[0] + '-best.json'))!r}"
+        )
+    if data is not None and _same_file(out, Path(data)):
+        raise ValueError(f"--out {str(out)!r} is the data file; give another --out")
+    if out.is_file() and out.stat().st_size > 0:
+        with out.open("rb") as f:
+            head = f.read(_HEAD_BYTES)
+        if head.startswith(_SQLITE_MAGIC) or _is_journal_record(head.partition(b"\n")[0]):
+            raise ValueError(
+                f"--out {str(out)!r} holds an Optuna study; writing the best parameters there "
+                "would destroy it; give another --out"
+            )
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
 
 
 def dashboard_hint(storage: str) -> str:
     return f"optuna-dashboard {storage}   (pip install optuna-dashboard; fourbarvision[dashboard])"
 
 
+# ---------------------------------------------------------------------------------- workers
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """(state letter, start time in clock ticks after boot) from /proc, or None without it."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "
+    return fields[0], int(fields[19])
+
+
+def _worker_identity() -> dict[str, Any]:
+    stat = _proc_stat(os.getpid())
+    return {
+        "worker_host": socket.gethostname(),
+        "worker_pid": os.getpid(),
+        "worker_start": None if stat is None else stat[1],
+    }
+
+
+def _process_alive(pid: int, start: int | None) -> bool:
+    """Whether the process ``pid`` started at ``start`` (clock ticks) still runs here."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # it exists, owned by someone else
+    stat = _proc_stat(pid)
+    if stat is None:
+        return not Path("/proc/self/stat").exists()  # no /proc at all: trust kill(0)
+    state, started = stat
+    if state in ("Z", "X"):  # killed but not yet reaped by its parent
+        return False
+    return start is None or started == start  # another start time: the pid was reused
+
+
+def _dead_reason(trial: Any, host: str, now: datetime.datetime, min_age_s: float) -> str | None:
+    attrs = trial.user_attrs
+    if "worker_host" not in attrs and "worker_pid" not in attrs:
+        # a live worker records itself right after creating the trial
+        started = trial.datetime_start
+        if started is not None and (now - started).total_seconds() > min_age_s:
+            return f"no worker recorded itself in {min_age_s:.0f} s"
+        return None
+    if attrs.get("worker_host") != host:
+        return None  # another machine (or a trial from before hosts were recorded)
+    pid = int(attrs["worker_pid"])
+    if _process_alive(pid, attrs.get("worker_start")):
+        return None
+    return f"its worker (pid {pid} on {host}) is gone"
+
+
+def fail_dead_trials(study: Any, *, min_age_s: float = 300.0) -> list[int]:
+    """Mark FAIL the RUNNING trials whose worker is known to be gone; returns their numbers.
+
+    Gone means: recorded by a worker on this host whose process no longer runs (a pid reused
+    by another process counts as gone), or never recorded by a worker although the trial
+    started more than ``min_age_s`` seconds ago. Trials of workers on other hosts are left to
+    the RDB heartbeat. The reason is kept in the trial's ``fail_reason`` user attr.
+    """
+    import optuna
+    from optuna.trial import TrialState
+
+    host = socket.gethostname()
+    now = datetime.datetime.now()
+    failed = []
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        reason = _dead_reason(trial, host, now, min_age_s)
+        if reason is None:
+            continue
+        try:
+            study._storage.set_trial_user_attr(trial._trial_id, "fail_reason", reason)
+            study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue  # finished meanwhile, or failed by another process
+        _log.warning("trial %d marked failed: %s", trial.number, reason)
+        failed.append(trial.number)
+    return failed
+
+
 # ---------------------------------------------------------------------------------- objective
+#: Pruners: see the module docstring.
+PRUNERS: tuple[str, ...] = ("sha", "median", "none")
+DEFAULT_PRUNER = "median"
+#: Successive halving: first rung [epochs of fold 0] and reduction factor.
+SHA_MIN_EPOCHS = 10
+SHA_REDUCTION = 3
+
+
+def _check_pruner(name: str) -> str:
+    if name not in PRUNERS:
+        raise ValueError(f"unknown pruner {name!r}; allowed: {', '.join(PRUNERS)}")
+    return name
+
+
 def make_objective(
     model: str,
     X: np.ndarray,
     y: np.ndarray,
+    *,
     space: SearchSpace = PAPER_SPACE,
     k: int = 3,
     aggregate: str = DEFAULT_AGGREGATE,
     fixed_params: dict[str, Any] | None = None,
     seed: int = 0,
-    prune: bool = True,
+    pruner: str = DEFAULT_PRUNER,
 ) -> Callable[[Any], float]:
-    """The Optuna objective: K-fold CV MAE (normalised) of ``model`` with sampled params."""
+    """The Optuna objective: K-fold CV MAE (normalised) of ``model`` with sampled params.
+
+    Each trial records user attrs: its worker (``worker_host``, ``worker_pid``,
+    ``worker_start``), ``epochs`` per fold, ``cpu_s`` (CPU seconds of the worker) and, when it
+    completes, ``fold_mae``, ``mae_mean`` and ``mae_std``.
+    """
     import optuna
 
     from zoo.models import make, model_class
@@ -192,23 +621,48 @@ def make_objective(
     model_class(model)
     aggregate_folds([0.0], aggregate)
     kfold_indices(len(X), k)
+    _check_pruner(pruner)
     fixed = dict(fixed_params or {})
+    identity = _worker_identity()
 
     def objective(trial: optuna.Trial) -> float:
+        for key, value in identity.items():
+            trial.set_user_attr(key, value)
         params = {**space.suggest(trial), **fixed}
         max_epochs = int(params.get("max_epochs", make(model).max_epochs))
-        trial.set_user_attr("worker_pid", os.getpid())
+        epochs = [0] * k
+        fold0_best = math.inf
+
+        def check(value: float, step: int, where: str) -> None:
+            trial.report(value, step)
+            if trial.should_prune():
+                raise optuna.TrialPruned(f"pruned {where}")
 
         def on_epoch(fold: int, epoch: int, train_loss: float, val_loss: float) -> None:
-            if not prune or not math.isfinite(val_loss):
-                return
-            trial.report(val_loss, fold * max_epochs + epoch)
-            if trial.should_prune():
-                raise optuna.TrialPruned(f"pruned in fold {fold} at epoch {epoch}")
+            nonlocal fold0_best
+            epochs[fold] += 1
+            if pruner == "median":
+                if math.isfinite(val_loss):
+                    check(val_loss, fold * max_epochs + epoch, f"in fold {fold} at epoch {epoch}")
+            elif pruner == "sha":
+                if fold == 0:
+                    if math.isfinite(val_loss):
+                        fold0_best = min(fold0_best, val_loss)
+                    value = fold0_best if math.isfinite(fold0_best) else math.nan
+                    check(value, epoch, f"in fold 0 at epoch {epoch}")
+                elif fold == 1 and epoch == 0 and epochs[0] < max_epochs:
+                    # fold 0 stopped early: its final best meets the remaining rungs
+                    value = fold0_best if math.isfinite(fold0_best) else math.nan
+                    check(value, max_epochs - 1, "after fold 0")
 
-        maes = cross_validate(
-            lambda: make(model, **params), X, y, k=k, seed=seed, on_epoch=on_epoch
-        )
+        cpu0 = time.process_time()
+        try:
+            maes = cross_validate(
+                lambda: make(model, **params), X, y, k=k, seed=seed, on_epoch=on_epoch
+            )
+        finally:
+            trial.set_user_attr("epochs", epochs)
+            trial.set_user_attr("cpu_s", round(time.process_time() - cpu0, 3))
         trial.set_user_attr("fold_mae", [float(m) for m in maes])
         trial.set_user_attr("mae_mean", float(maes.mean()))
         trial.set_user_attr("mae_std", float(maes.std()))
@@ -221,7 +675,13 @@ def make_objective(
 # ---------------------------------------------------------------------------------- studies
 @dataclasses.dataclass
 class TuneConfig:
-    """Everything a worker process needs (picklable for ``spawn``)."""
+    """Everything a worker process needs (picklable for ``spawn``).
+
+    pruner: one of :data:`PRUNERS`. timeout: seconds after which a worker starts no new trial
+    (``None``: no limit). heartbeat_interval, grace_period: Optuna's heartbeat on RDB storages
+    [s] (see :func:`make_storage`). stop_timeout: seconds a worker gets to record its trial
+    after an interrupt before it is killed.
+    """
 
     model: str
     X: np.ndarray
@@ -235,8 +695,33 @@ class TuneConfig:
     seed: int = 0
     threads: int = 1
     n_startup_trials: int = 10
-    prune: bool = True
+    pruner: str = DEFAULT_PRUNER
+    timeout: float | None = None
+    heartbeat_interval: int | None = 60
+    grace_period: int | None = None
+    stop_timeout: float = 10.0
     verbose: bool = False
+
+    def __post_init__(self) -> None:
+        _check_pruner(self.pruner)
+        if self.timeout is not None and not self.timeout > 0:
+            raise ValueError(f"timeout={self.timeout!r} must be > 0 seconds (or None)")
+
+    def open_storage(self) -> Any:
+        return make_storage(
+            self.storage,
+            heartbeat_interval=self.heartbeat_interval,
+            grace_period=self.grace_period,
+        )
+
+
+class WorkerError(RuntimeError):
+    """Some worker processes ended abnormally; the study itself is intact (``.study``)."""
+
+    def __init__(self, problems: list[str], failed_trials: list[int], study: Any) -> None:
+        self.problems, self.failed_trials, self.study = problems, failed_trials, study
+        marked = f"; trial(s) {failed_trials} marked failed" if failed_trials else ""
+        super().__init__(f"tuning worker(s) {', '.join(problems)}{marked}")
 
 
 def _sampler(cfg: TuneConfig, worker: int, offset: int) -> Any:
@@ -250,10 +735,25 @@ def _sampler(cfg: TuneConfig, worker: int, offset: int) -> Any:
     )
 
 
-def _pruner() -> Any:
+def _pruner(name: str) -> Any:
     import optuna
 
-    return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=10)
+    if name == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=10)
+    if name == "sha":
+        return optuna.pruners.SuccessiveHalvingPruner(
+            min_resource=SHA_MIN_EPOCHS, reduction_factor=SHA_REDUCTION
+        )
+    return optuna.pruners.NopPruner()
+
+
+class _NoInterruptTraceback(logging.Filter):
+    """Optuna logs a trial failed by Ctrl-C with a traceback; its one-line message is enough."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and record.exc_info[0] is KeyboardInterrupt:
+            record.exc_info = record.exc_text = None
+        return True
 
 
 def _optimize(cfg: TuneConfig, worker: int, n_trials: int, offset: int) -> None:
@@ -261,42 +761,167 @@ def _optimize(cfg: TuneConfig, worker: int, n_trials: int, offset: int) -> None:
     import torch
 
     torch.set_num_threads(int(cfg.threads))  # on purpose: workers share the host's cores
-    if not cfg.verbose:
-        optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna.logging.set_verbosity(optuna.logging.INFO if cfg.verbose else optuna.logging.WARNING)
+    for handler in logging.getLogger("optuna").handlers:
+        if not any(isinstance(f, _NoInterruptTraceback) for f in handler.filters):
+            handler.addFilter(_NoInterruptTraceback())
     study = optuna.load_study(
         study_name=cfg.study_name,
-        storage=make_storage(cfg.storage),
+        storage=cfg.open_storage(),
         sampler=_sampler(cfg, worker, offset),
-        pruner=_pruner(),
+        pruner=_pruner(cfg.pruner),
     )
     objective = make_objective(
         cfg.model,
         cfg.X,
         cfg.y,
-        cfg.space,
-        cfg.k,
-        cfg.aggregate,
-        cfg.fixed_params,
-        cfg.seed,
-        cfg.prune,
+        space=cfg.space,
+        k=cfg.k,
+        aggregate=cfg.aggregate,
+        fixed_params=cfg.fixed_params,
+        seed=cfg.seed,
+        pruner=cfg.pruner,
     )
     study.optimize(
         objective,
         n_trials=n_trials,
+        timeout=cfg.timeout,
         catch=(ValueError, RuntimeError),  # one bad configuration must not end the search
         show_progress_bar=bool(cfg.verbose) and worker == 0,
     )
 
 
-def _worker_main(cfg: TuneConfig, worker: int, n_trials: int, offset: int) -> None:
-    _optimize(cfg, worker, n_trials, offset)
+def _interrupt_once(signum: int, frame: Any) -> None:
+    """First SIGINT/SIGTERM: KeyboardInterrupt, so Optuna records the trial as failed; later
+    ones are ignored, so that recording is not cut short (the parent kills a stuck worker)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Linux: SIGTERM this worker when its parent dies, even by SIGKILL (no orphans)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    if os.getppid() != parent_pid:  # died before prctl took effect
+        raise KeyboardInterrupt
+
+
+def _worker_main(
+    cfg: TuneConfig, data: str, worker: int, n_trials: int, offset: int, parent_pid: int
+) -> None:
+    signal.signal(signal.SIGINT, _interrupt_once)  # started with SIGINT ignored
+    signal.signal(signal.SIGTERM, _interrupt_once)
+    try:
+        _exit_with_parent(parent_pid)
+        with np.load(data) as z:
+            cfg = dataclasses.replace(cfg, X=z["X"], y=z["y"])
+        _optimize(cfg, worker, n_trials, offset)
+    except KeyboardInterrupt:
+        sys.exit(130)  # the trial cut short is already recorded as failed
+
+
+@contextlib.contextmanager
+def _sigint(handler: Any) -> Iterator[None]:
+    """Set the SIGINT handler for a block (main thread only; elsewhere a no-op)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _stop_workers(procs: Sequence[Any], timeout: float) -> None:
+    """Interrupt live workers, give them ``timeout`` s to record their trials, then kill."""
+    for p in procs:
+        if p.is_alive():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGINT)  # a worker that already got one ignores it
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+        p.join()
+
+
+def _exit_text(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+def _run_workers(cfg: TuneConfig, shares: list[int], offset: int) -> list[str]:
+    """Run ``len(shares)`` spawn workers to the end; returns the abnormal endings."""
+    ctx = multiprocessing.get_context("spawn")  # fork + torch threads can deadlock
+    tmp = Path(tempfile.mkdtemp(prefix="vsensor-tune-"))
+    try:
+        # the data go through a file: a small pickle lets start() return at once
+        data = tmp / "windows.npz"
+        np.savez(data, X=cfg.X, y=cfg.y)
+        light = dataclasses.replace(cfg, X=np.empty(0), y=np.empty(0))
+        procs = [
+            ctx.Process(
+                target=_worker_main,
+                args=(light, str(data), i, s, offset, os.getpid()),
+                name=f"tune-worker-{i}",
+            )
+            for i, s in enumerate(shares)
+        ]
+        try:
+            for p in procs:
+                # children inherit an ignored SIGINT until their own handler is installed,
+                # so a Ctrl-C while they import torch gives no traceback
+                with _sigint(signal.SIG_IGN):
+                    p.start()
+            for p in procs:
+                p.join()
+        except BaseException:
+            with _sigint(signal.SIG_IGN):  # a second Ctrl-C must not leave orphans
+                _stop_workers([p for p in procs if p.pid is not None], cfg.stop_timeout)
+            raise
+        return [f"{p.name} (pid {p.pid}) {_exit_text(p.exitcode)}" for p in procs if p.exitcode]
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def trial_counts(study: Any) -> dict[str, int]:
+    """Trials per state: ``complete``, ``pruned``, ``failed``, ``running``, ``waiting``."""
+    from optuna.trial import TrialState
+
+    names = {
+        TrialState.COMPLETE: "complete",
+        TrialState.PRUNED: "pruned",
+        TrialState.FAIL: "failed",
+        TrialState.RUNNING: "running",
+        TrialState.WAITING: "waiting",
+    }
+    counts = dict.fromkeys(names.values(), 0)
+    for t in study.get_trials(deepcopy=False):
+        counts[names[t.state]] += 1
+    return counts
 
 
 def run_study(cfg: TuneConfig, n_trials: int, workers: int = 1) -> Any:
     """Run ``n_trials`` more trials (split over ``workers`` processes) and return the study.
 
     The study is created if missing and resumed otherwise; ``workers > 1`` starts that many
-    ``spawn`` processes on this host, each with its own share of the trials.
+    ``spawn`` processes on this host, each with its own share of the trials. Before and after
+    the run, trials of dead workers are marked failed (:func:`fail_dead_trials`). On
+    KeyboardInterrupt every worker is stopped (trials cut short are recorded as failed) before
+    it propagates. Raises :class:`WorkerError` if a worker ended abnormally.
     """
     import optuna
 
@@ -306,42 +931,68 @@ def run_study(cfg: TuneConfig, n_trials: int, workers: int = 1) -> Any:
         raise ValueError(f"workers={workers} must be >= 1")
     if not cfg.verbose:
         optuna.logging.set_verbosity(optuna.logging.WARNING)
+    for note in check_storage(cfg.storage):
+        _log.warning(note)
+    storage = cfg.open_storage()
     # Create once here: concurrent create_study calls on an RDB race on the unique name.
     study = optuna.create_study(
-        study_name=cfg.study_name,
-        storage=make_storage(cfg.storage),
-        direction="minimize",
-        load_if_exists=True,
+        study_name=cfg.study_name, storage=storage, direction="minimize", load_if_exists=True
     )
+    fail_dead_trials(study)
+    with warnings.catch_warnings():  # RDB heartbeat; a no-op for journals
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
     offset = len(study.trials)
     shares = [n_trials // workers + (i < n_trials % workers) for i in range(workers)]
     shares = [s for s in shares if s > 0]
-    if len(shares) == 1:
-        _optimize(cfg, 0, shares[0], offset)
-    else:
-        ctx = multiprocessing.get_context("spawn")  # fork + torch threads can deadlock
-        procs = [
-            ctx.Process(target=_worker_main, args=(cfg, i, s, offset), name=f"tune-worker-{i}")
-            for i, s in enumerate(shares)
-        ]
-        for p in procs:
-            p.start()
-        for p in procs:
-            p.join()
-        failed = [p.name for p in procs if p.exitcode != 0]
-        if failed:
-            raise RuntimeError(f"tuning worker(s) failed: {', '.join(failed)} (see stderr)")
-    return optuna.load_study(study_name=cfg.study_name, storage=make_storage(cfg.storage))
+    problems: list[str] = []
+    try:
+        if len(shares) == 1:
+            _optimize(cfg, 0, shares[0], offset)
+        else:
+            problems = _run_workers(cfg, shares, offset)
+    finally:
+        with _sigint(signal.SIG_IGN):
+            failed = fail_dead_trials(study)
+            if len(shares) == 1:  # in-process: nothing of ours runs any more
+                failed += _fail_own_running(study)
+    if problems:
+        raise WorkerError(problems, sorted(failed), study)
+    return study
+
+
+def _fail_own_running(study: Any) -> list[int]:
+    """After an in-process run: a trial of this process still RUNNING was cut short while
+    Optuna recorded its end (e.g. a second Ctrl-C); mark it failed."""
+    import optuna
+    from optuna.trial import TrialState
+
+    me = _worker_identity()
+    failed = []
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        attrs = t.user_attrs
+        if (attrs.get("worker_host"), attrs.get("worker_pid")) != (
+            me["worker_host"],
+            me["worker_pid"],
+        ):
+            continue
+        with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
+            study._storage.set_trial_user_attr(t._trial_id, "fail_reason", "interrupted")
+            study._storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
+            failed.append(t.number)
+    return failed
 
 
 def best_summary(study: Any, cfg: TuneConfig) -> dict[str, Any]:
-    """The JSON-able result: best params (ready for ``vsensor train --params``) and context."""
-    import optuna
-
-    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    if not done:
-        states = sorted({t.state.name for t in study.trials})
-        raise ValueError(f"study {cfg.study_name!r} has no completed trial yet (states: {states})")
+    """The JSON-able result: best params (ready for ``vsensor train --params``) and context,
+    with the number of trials per state (``n_complete``, ``n_pruned``, ``n_failed``,
+    ``n_running``, ``n_waiting``)."""
+    counts = trial_counts(study)
+    if not counts["complete"]:
+        states = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+        raise ValueError(
+            f"study {cfg.study_name!r} has no completed trial yet ({states or 'no trials'})"
+        )
     best = study.best_trial
     return {
         "model": cfg.model,
@@ -351,9 +1002,9 @@ def best_summary(study: Any, cfg: TuneConfig) -> dict[str, Any]:
         "k": cfg.k,
         "fold_mae": best.user_attrs.get("fold_mae"),
         "best_trial": best.number,
-        "n_trials": len(study.trials),
-        "n_complete": len(done),
-        "n_pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in study.trials),
+        "n_trials": sum(counts.values()),
+        **{f"n_{state}": n for state, n in counts.items()},
+        "pruner": cfg.pruner,
         "study_name": cfg.study_name,
         "storage": cfg.storage,
         "space": cfg.space.to_dict(),
@@ -361,7 +1012,11 @@ def best_summary(study: Any, cfg: TuneConfig) -> dict[str, Any]:
 
 
 def export_best(summary: dict[str, Any], path: str | os.PathLike) -> Path:
+    """Write ``summary`` as JSON (atomically: a crash leaves the old file or the new one)."""
     path = Path(path)
+    check_out_path(path, summary["storage"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    os.replace(tmp, path)
     return path

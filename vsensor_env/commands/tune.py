@@ -7,17 +7,25 @@ Example::
     vsensor tune ... --space n_layers=1:3 --space batch_size=16:64 --max-epochs 20  # tiny
 
 Re-running the same command resumes the study (``--trials`` more trials). Without
-``--storage`` the study lives in ``<out stem>.optuna-journal.log`` next to ``--out``.
+``--storage`` the study lives in ``<out stem>.optuna-journal.log`` next to ``--out``. The
+storage is checked before any work; trials of workers that died (killed, power loss) are
+marked failed when a run starts. Ctrl-C stops every worker, records the trials it cut short as
+failed and writes the best result so far.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
+import sys
 from pathlib import Path
+from typing import Any
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from zoo.tuning import DEFAULT_PRUNER, PRUNERS
+
     p = sub.add_parser(
         "tune",
         help="search hyperparameters with Optuna (TPE, K-fold CV MAE)",
@@ -49,30 +57,51 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-epochs", type=int, default=1000, help="per fold (default: 1000)")
     p.add_argument("--patience", type=int, default=50, help="early stopping (default: 50)")
     p.add_argument("--startup-trials", type=int, default=10, help="random trials before TPE")
-    p.add_argument("--no-prune", action="store_true", help="disable the median pruner")
+    p.add_argument(
+        "--pruner",
+        default=DEFAULT_PRUNER,
+        choices=PRUNERS,
+        help=f"sha: successive halving on fold 0; median: Optuna's median pruner; none "
+        f"(default: {DEFAULT_PRUNER}; see zoo.tuning)",
+    )
+    p.add_argument("--no-prune", action="store_true", help="same as --pruner none")
+    p.add_argument(
+        "--timeout", type=float, default=None, help="start no new trial after this many seconds"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsensor_env.datasets import load_windows
     from zoo.models import model_class
     from zoo.tuning import (
         SearchSpace,
         TuneConfig,
-        best_summary,
-        dashboard_hint,
+        WorkerError,
+        check_out_path,
+        check_storage,
         default_storage,
-        export_best,
         run_study,
     )
 
+    _log_notes()
+    # everything that can be checked cheaply is checked before any work
     model = model_class(args.model).name
     space = SearchSpace.for_model(model).with_overrides(args.space)
-    X, y, _ = load_windows(args.data, window=args.window)
+    if args.trials < 1 or args.workers < 1:
+        raise ValueError(f"--trials {args.trials} and --workers {args.workers} must be >= 1")
+    if not Path(args.data).is_file():
+        raise FileNotFoundError(f"data file {args.data!r} does not exist")
     out = Path(args.out)
     storage = args.storage or default_storage(out)
+    check_out_path(out, storage, data=args.data)
+    for note in check_storage(storage):
+        logging.getLogger("zoo.tuning").warning(note)
+
+    from vsensor_env.datasets import load_windows
+
+    X, y, _ = load_windows(args.data, window=args.window)
     cfg = TuneConfig(
         model=model,
         X=X,
@@ -86,23 +115,68 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         n_startup_trials=args.startup_trials,
-        prune=not args.no_prune,
+        pruner="none" if args.no_prune else args.pruner,
+        timeout=args.timeout,
         verbose=not args.quiet,
     )
     if not args.quiet:
         print(
             f"tuning {model} on {len(X)} windows from {args.data}: {args.trials} trial(s), "
-            f"{args.workers} worker(s), study {cfg.study_name!r} in {storage}"
+            f"{args.workers} worker(s), pruner {cfg.pruner}, study {cfg.study_name!r} in {storage}"
         )
-    study = run_study(cfg, n_trials=args.trials, workers=args.workers)
+    try:
+        study = run_study(cfg, n_trials=args.trials, workers=args.workers)
+    except KeyboardInterrupt:
+        _report(_load(cfg), cfg, args, out, stopped="interrupted")
+        raise
+    except WorkerError as exc:
+        _report(exc.study, cfg, args, out, stopped="a worker died")
+        print(f"vsensor tune: error: {exc}; re-run the same command to resume", file=sys.stderr)
+        return 1
+    _report(study, cfg, args, out)
+    return 0
+
+
+class _NoteHandler(logging.Handler):
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"vsensor tune: note: {record.getMessage()}", file=sys.stderr)
+
+
+def _log_notes() -> None:
+    """Show zoo.tuning's warnings (repairs, trials marked failed) as one-line notes."""
+    log = logging.getLogger("zoo.tuning")
+    if not any(isinstance(h, _NoteHandler) for h in log.handlers):
+        log.addHandler(_NoteHandler())
+        log.propagate = False
+
+
+def _load(cfg: Any) -> Any:
+    import optuna
+
+    return optuna.load_study(study_name=cfg.study_name, storage=cfg.open_storage())
+
+
+def _report(study: Any, cfg: Any, args: argparse.Namespace, out: Path, stopped: str = "") -> None:
+    """Export the best trial and print the counts; after a stop, say what is kept."""
+    from zoo.tuning import best_summary, dashboard_hint, export_best, trial_counts
+
+    counts = trial_counts(study)
+    states = ", ".join(f"{n} {state}" for state, n in counts.items() if n or state != "waiting")
+    line = f"{sum(counts.values())} trials in the study ({states})"
+    if not counts["complete"]:
+        where = f"; the study is kept in {cfg.storage}" if stopped else ""
+        print(f"{line}; no completed trial yet, {out} not written{where}", file=sys.stderr)
+        return
     summary = best_summary(study, cfg)
     export_best(summary, out)
+    if stopped:
+        print(
+            f"{stopped}: {line}; best {cfg.aggregate} CV MAE so far {summary['value']:.5f} -> "
+            f"{out}; the study is kept in {cfg.storage}",
+            file=sys.stderr,
+        )
+        return
     print(json.dumps({k: summary[k] for k in ("params", "value", "fold_mae")}, indent=2))
-    print(
-        f"{summary['n_trials']} trials in the study ({summary['n_complete']} complete, "
-        f"{summary['n_pruned']} pruned); best {cfg.aggregate} CV MAE (normalised) "
-        f"{summary['value']:.5f} -> {out}"
-    )
+    print(f"{line}; best {cfg.aggregate} CV MAE (normalised) {summary['value']:.5f} -> {out}")
     print(f"train it: vsensor train --data {args.data} --params {out} --out model.pt")
-    print(f"inspect:  {dashboard_hint(storage)}")
-    return 0
+    print(f"inspect:  {dashboard_hint(cfg.storage)}")
