@@ -185,3 +185,18 @@ def test_cli_train_paper_preset_and_overrides(data, tmp_path: Path) -> None:
         train_cmd.run(bad)
     with pytest.raises(FileNotFoundError):
         train_cmd.run(_parser().parse_args(["train", "--data", "nope.npz", "--out", str(out)]))
+
+
+def test_bench_tune_reports_the_recorded_trial_costs(data, tmp_path: Path, capsys) -> None:
+    from vsensor_env.benchmarks import tune as bench_tune
+
+    storage = str(tmp_path / "study.log")
+    study = run_study(_cfg(data, storage, pruner="sha"), n_trials=3)
+    out = tmp_path / "costs.json"
+    assert bench_tune.main(["--study", storage, "--machines", "1,4", "--json", str(out)]) == 0
+    (r,) = json.loads(out.read_text())["studies"]
+    cpu = [t.user_attrs["cpu_s"] for t in study.trials]
+    assert r["total_cpu_s"] == pytest.approx(sum(cpu)) and r["trials_with_cost"] == 3
+    assert r["projection_days"]["4"] == pytest.approx(1000 * np.mean(cpu) / 4 / 86400)
+    assert r["best"] == pytest.approx(study.best_value) and r["pruner"] == "sha"
+    assert "3 trials with costs" in capsys.readouterr().out

@@ -551,12 +551,14 @@ def _dead_reason(trial: Any, host: str, now: datetime.datetime, min_age_s: float
     return f"its worker (pid {pid} on {host}) is gone"
 
 
-def fail_dead_trials(study: Any, *, min_age_s: float = 300.0) -> list[int]:
+def fail_dead_trials(study: Any, *, min_age_s: float = 300.0, mine: bool = False) -> list[int]:
     """Mark FAIL the RUNNING trials whose worker is known to be gone; returns their numbers.
 
     Gone means: recorded by a worker on this host whose process no longer runs (a pid reused
     by another process counts as gone), or never recorded by a worker although the trial
-    started more than ``min_age_s`` seconds ago. Trials of workers on other hosts are left to
+    started more than ``min_age_s`` seconds ago. ``mine=True`` also fails the trials of this
+    very process, for use after its own ``optimize`` has returned (a trial left RUNNING then
+    was cut short while Optuna recorded its end). Trials of workers on other hosts are left to
     the RDB heartbeat. The reason is kept in the trial's ``fail_reason`` user attr.
     """
     import optuna
@@ -566,7 +568,11 @@ def fail_dead_trials(study: Any, *, min_age_s: float = 300.0) -> list[int]:
     now = datetime.datetime.now()
     failed = []
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        reason = _dead_reason(trial, host, now, min_age_s)
+        attrs = trial.user_attrs
+        if mine and (attrs.get("worker_host"), attrs.get("worker_pid")) == (host, os.getpid()):
+            reason = "interrupted while its end was being recorded"
+        else:
+            reason = _dead_reason(trial, host, now, min_age_s)
         if reason is None:
             continue
         try:
@@ -609,8 +615,8 @@ def make_objective(
     """The Optuna objective: K-fold CV MAE (normalised) of ``model`` with sampled params.
 
     Each trial records user attrs: its worker (``worker_host``, ``worker_pid``,
-    ``worker_start``), ``epochs`` per fold, ``cpu_s`` (CPU seconds of the worker) and, when it
-    completes, ``fold_mae``, ``mae_mean`` and ``mae_std``.
+    ``worker_start``), the ``pruner``, ``epochs`` per fold, ``cpu_s`` (CPU seconds of the
+    worker) and, when it completes, ``fold_mae``, ``mae_mean`` and ``mae_std``.
     """
     import optuna
 
@@ -626,7 +632,7 @@ def make_objective(
     identity = _worker_identity()
 
     def objective(trial: optuna.Trial) -> float:
-        for key, value in identity.items():
+        for key, value in {**identity, "pruner": pruner}.items():
             trial.set_user_attr(key, value)
         params = {**space.suggest(trial), **fixed}
         max_epochs = int(params.get("max_epochs", make(model).max_epochs))
@@ -952,35 +958,11 @@ def run_study(cfg: TuneConfig, n_trials: int, workers: int = 1) -> Any:
         else:
             problems = _run_workers(cfg, shares, offset)
     finally:
-        with _sigint(signal.SIG_IGN):
-            failed = fail_dead_trials(study)
-            if len(shares) == 1:  # in-process: nothing of ours runs any more
-                failed += _fail_own_running(study)
+        with _sigint(signal.SIG_IGN):  # in-process: nothing of ours runs any more
+            failed = fail_dead_trials(study, mine=len(shares) == 1)
     if problems:
         raise WorkerError(problems, sorted(failed), study)
     return study
-
-
-def _fail_own_running(study: Any) -> list[int]:
-    """After an in-process run: a trial of this process still RUNNING was cut short while
-    Optuna recorded its end (e.g. a second Ctrl-C); mark it failed."""
-    import optuna
-    from optuna.trial import TrialState
-
-    me = _worker_identity()
-    failed = []
-    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        attrs = t.user_attrs
-        if (attrs.get("worker_host"), attrs.get("worker_pid")) != (
-            me["worker_host"],
-            me["worker_pid"],
-        ):
-            continue
-        with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
-            study._storage.set_trial_user_attr(t._trial_id, "fail_reason", "interrupted")
-            study._storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
-            failed.append(t.number)
-    return failed
 
 
 def best_summary(study: Any, cfg: TuneConfig) -> dict[str, Any]:

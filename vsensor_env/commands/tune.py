@@ -127,7 +127,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         study = run_study(cfg, n_trials=args.trials, workers=args.workers)
     except KeyboardInterrupt:
-        _report(_load(cfg), cfg, args, out, stopped="interrupted")
+        try:  # keep what was found; the study itself is safe in its storage anyway
+            _report(_load(cfg), cfg, args, out, stopped="interrupted")
+        except Exception:  # e.g. interrupted before the study existed
+            pass
         raise
     except WorkerError as exc:
         _report(exc.study, cfg, args, out, stopped="a worker died")
