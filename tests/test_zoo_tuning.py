@@ -15,7 +15,6 @@ from real_data import real_windows
 import zoo
 from vsensor_env.commands import train as train_cmd
 from vsensor_env.commands import tune as tune_cmd
-from vsensor_env.sensors import SensorPipeline
 from zoo.tuning import SearchSpace, TuneConfig, aggregate_folds, best_summary, run_study
 
 torch.set_num_threads(1)
@@ -68,9 +67,14 @@ def test_sqlite_url_storage_also_resumes(data, tmp_path: Path) -> None:
     assert t.value == pytest.approx(np.mean(m) - np.std(m))  # the paper's aggregation
 
 
-def test_hopeless_trial_is_pruned(data, tmp_path: Path) -> None:
+def test_hopeless_trial_is_pruned_by_the_median_pruner(data, tmp_path: Path) -> None:
     storage = str(tmp_path / "prune.log")
-    cfg = _cfg(data, storage, fixed_params={"max_epochs": 14, "patience": 14, "threads": 1})
+    cfg = _cfg(
+        data,
+        storage,
+        fixed_params={"max_epochs": 14, "patience": 14, "threads": 1},
+        pruner="median",
+    )
     study = optuna.create_study(study_name="t", storage=zoo.tuning.make_storage(storage))
     good = {"batch_size": 32, "lr": 1e-2, "n_layers": 2, "n_neurons": 24, "optimizer": "Adam"}
     for _ in range(5):  # the MedianPruner's startup trials
@@ -82,6 +86,33 @@ def test_hopeless_trial_is_pruned(data, tmp_path: Path) -> None:
     assert states[5] == optuna.trial.TrialState.PRUNED
     # pruned after the warm-up (10 steps), in the first fold
     assert 10 <= max(study.trials[5].intermediate_values) < 14
+
+
+def test_successive_halving_prunes_on_fold_0_and_completes_the_full_protocol(
+    data, tmp_path: Path
+) -> None:
+    storage = str(tmp_path / "sha.log")
+    cfg = _cfg(data, storage, fixed_params={"max_epochs": 14, "patience": 14}, pruner="sha")
+    study = optuna.create_study(study_name="t", storage=zoo.tuning.make_storage(storage))
+    good = {"batch_size": 32, "lr": 1e-2, "n_layers": 2, "n_neurons": 24, "optimizer": "Adam"}
+    study.enqueue_trial(good)
+    study.enqueue_trial({**good, "lr": 1e-3, "optimizer": "SGD", "batch_size": 128})
+    study = run_study(cfg, n_trials=2)
+    first, bad = study.trials
+    # the first trial has no competitor: it runs all 3 folds, its value is the full CV MAE
+    assert first.state == optuna.trial.TrialState.COMPLETE
+    assert first.user_attrs["epochs"] == [14, 14, 14]
+    assert first.value == pytest.approx(np.mean(first.user_attrs["fold_mae"]))
+    # only fold 0 is reported, as its best validation loss so far (non-increasing)
+    steps = sorted(first.intermediate_values)
+    assert steps == list(range(14))
+    values = [first.intermediate_values[s] for s in steps]
+    assert values == sorted(values, reverse=True)
+    # the slow SGD trial is worse at the first rung (epoch index 10): pruned there, in fold 0
+    assert bad.state == optuna.trial.TrialState.PRUNED
+    assert max(bad.intermediate_values) == 10 and bad.user_attrs["epochs"] == [11, 0, 0]
+    summary = best_summary(study, cfg)
+    assert (summary["n_complete"], summary["n_pruned"], summary["pruner"]) == (1, 1, "sha")
 
 
 def test_space_overrides_and_errors() -> None:
@@ -130,7 +161,7 @@ def test_cli_tune_then_train_from_best_json(data, tmp_path: Path, capsys) -> Non
     model_path = tmp_path / "model.pt"
     train = ["train", "--data", str(windows), "--params", str(out), "--out", str(model_path)]
     assert train_cmd.run(_parser().parse_args([*train, "--quiet", "--test-fraction", "0.2"])) == 0
-    model = SensorPipeline.load(model_path).estimator.regressor  # a sensor file
+    model = zoo.load(model_path)
     assert {k: model.get_params()[k] for k in best["params"]} == best["params"]
     assert "test (" in capsys.readouterr().out
 
@@ -145,7 +176,7 @@ def test_cli_train_paper_preset_and_overrides(data, tmp_path: Path) -> None:
         "--max-epochs", "2", "--threads", "1", "--quiet", "--out", str(out),
     ]  # fmt: skip
     assert train_cmd.run(_parser().parse_args(argv)) == 0
-    p = SensorPipeline.load(out).estimator.regressor.get_params()
+    p = zoo.load(out).get_params()
     # Table 4 Model 1, with one override
     assert (p["optimizer"], p["batch_size"], p["lr"], p["n_layers"]) == ("Adadelta", 134, 0.0541, 5)
     assert p["n_neurons"] == 12 and p["max_epochs"] == 2
@@ -154,3 +185,18 @@ def test_cli_train_paper_preset_and_overrides(data, tmp_path: Path) -> None:
         train_cmd.run(bad)
     with pytest.raises(FileNotFoundError):
         train_cmd.run(_parser().parse_args(["train", "--data", "nope.npz", "--out", str(out)]))
+
+
+def test_bench_tune_reports_the_recorded_trial_costs(data, tmp_path: Path, capsys) -> None:
+    from vsensor_env.benchmarks import tune as bench_tune
+
+    storage = str(tmp_path / "study.log")
+    study = run_study(_cfg(data, storage, pruner="sha"), n_trials=3)
+    out = tmp_path / "costs.json"
+    assert bench_tune.main(["--study", storage, "--machines", "1,4", "--json", str(out)]) == 0
+    (r,) = json.loads(out.read_text())["studies"]
+    cpu = [t.user_attrs["cpu_s"] for t in study.trials]
+    assert r["total_cpu_s"] == pytest.approx(sum(cpu)) and r["trials_with_cost"] == 3
+    assert r["projection_days"]["4"] == pytest.approx(1000 * np.mean(cpu) / 4 / 86400)
+    assert r["best"] == pytest.approx(study.best_value) and r["pruner"] == "sha"
+    assert "3 trials with costs" in capsys.readouterr().out

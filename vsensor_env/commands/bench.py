@@ -25,13 +25,14 @@ TARGETS: dict[str, str] = {
     "video": "vsensor_env.benchmarks.video",
     "rl": "vsensor_env.benchmarks.rl",
     "sensors": "vsensor_env.benchmarks.sensors",
+    "tune": "vsensor_env.benchmarks.tune",
 }
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
-        help="run a benchmark (physics, analytic, env, datasets, zoo, video, rl)",
+        help="run a benchmark (" + ", ".join(TARGETS) + ")",
         description=__doc__,
     )
     p.add_argument("target", choices=sorted(TARGETS), help="what to benchmark")
