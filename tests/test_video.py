@@ -260,3 +260,24 @@ def test_track_writes_the_std_and_plots_its_band(clip, tmp_path):
     plain = track_video(clip.video, "paper-model2")
     assert plain.forces_std is None
     assert STD_COLUMNS[0] not in read_csv_columns(write_forces_csv(plain, tmp_path / "p.csv"))
+
+
+def test_offline_tracking_runs_the_smoother_of_the_sensor(clip, tmp_path):
+    """--offline: kalman becomes its smoother (the same forces as 'kalman-smoother', closer to
+    the truth than the causal filter); a sensor without an offline form is refused."""
+    from vsensor_env.cli import main
+
+    truth = _forces(_truth(clip))
+    causal = track_video(clip.video, "kalman")
+    offline = track_video(clip.video, "kalman", offline=True)
+    smoother = track_video(clip.video, "kalman-smoother")
+    np.testing.assert_array_equal(offline.forces, smoother.forces)
+    assert "offline" in offline.sensor
+    rms = [np.sqrt(np.nanmean((r.forces - truth)[30:] ** 2)) for r in (causal, offline)]
+    assert rms[1] < 0.7 * rms[0], rms
+    with pytest.raises(ValueError, match="'paper-model2'.*no offline counterpart"):
+        track_video(clip.video, "paper-model2", offline=True)
+    out = tmp_path / "f.csv"
+    argv = ["track", str(clip.video), "--sensor", "kalman", "--offline", "--out", str(out)]
+    assert main(argv) == 0
+    np.testing.assert_allclose(_forces(read_csv_columns(out)), smoother.forces, atol=1e-5)

@@ -436,6 +436,7 @@ def track_video(
     max_frames: int | None = None,
     machine: Any = None,
     check_geometry: bool = True,
+    offline: bool = False,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -461,6 +462,9 @@ def track_video(
         check_geometry: before any force is estimated, check that the tracked markers move
             like the sensor's linkage (:func:`check_marker_geometry`); swapped or wrong marker
             colours raise :class:`MarkerGeometryError` instead of giving wrong forces.
+        offline: the video is a recording: run the sensor's non-causal counterpart over all
+            of it (:meth:`~vsensor_env.sensors.pipeline.SensorPipeline.offline`; ``kalman``
+            becomes its smoother). A sensor without one raises ``ValueError``.
     """
     import cv2
 
@@ -527,6 +531,9 @@ def track_video(
             mechanism=None if machine is None else machine.mechanism,
         )  # fmt: skip
         name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
+        if offline and pipeline.causal:
+            pipeline = pipeline.offline()
+            name = f"{name} (offline: {pipeline.name})"
         if machine is not None:
             from vsensor_env.machine import sensor_machine_warning
 

@@ -39,6 +39,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="only for a bare zoo regressor checkpoint: the preprocessing it was trained with",
     )
+    p.add_argument(
+        "--offline",
+        action="store_true",
+        help="the video is a recording: use the sensor's non-causal counterpart over all of it "
+        "(kalman -> its RTS smoother, several times more accurate)",
+    )
     p.add_argument("--out", required=True, help="forces CSV to write")
     p.add_argument("--force", action="store_true", help="overwrite existing --out/--plot files")
     p.add_argument(
@@ -114,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         max_frames=args.max_frames,
         machine=machine,
         check_geometry=not args.no_geometry_check,
+        offline=args.offline,
     )
     write_forces_csv(report, args.out)
     for message in report.messages:

@@ -437,6 +437,15 @@ class KalmanEstimator(Estimator):
 
     from_dict = from_config
 
+    def offline(self) -> KalmanEstimator:
+        """The fixed-interval smoother on the same model (itself when it is one)."""
+        if self.smoother:
+            return self
+        return type(self).from_config(
+            {**self.config(), "smoother": True}, mechanism=self.mechanism,
+            frame_rate=self.frame_rate,
+        )  # fmt: skip
+
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
         """Forget the run: the next :meth:`update` is its frame 0."""

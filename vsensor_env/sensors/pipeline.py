@@ -27,6 +27,7 @@ fitted state), training information, and the versions. The file's name does not 
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import importlib
 import math
@@ -205,6 +206,11 @@ class Estimator:
             out = self.update(row, return_std=return_std, **frame_inputs)
         return out
 
+    def offline(self) -> Estimator | None:
+        """The non-causal counterpart for recorded data (e.g. the Kalman filter's smoother),
+        or None when there is none. A non-causal estimator returns itself."""
+        return None if self.causal else self
+
     def config(self) -> dict[str, Any]:
         """JSON-able settings: the keyword arguments that rebuild it beside the mechanism and
         frame rate (the default :meth:`from_config` passes them back to the constructor)."""
@@ -328,6 +334,32 @@ class SensorPipeline:
         return (
             f"SensorPipeline(name={self.name!r}, steps={list(self.steps)}, "
             f"estimator={type(self.estimator).__name__}, frame_rate={self.frame_rate:g})"
+        )
+
+    def offline(self) -> SensorPipeline:
+        """This sensor for recorded data: the same preprocessing with the estimator's
+        non-causal counterpart (:meth:`Estimator.offline`); itself when it is already offline.
+
+        Raises ``ValueError`` for a sensor that has no offline counterpart."""
+        if not self.causal:
+            return self
+        method = getattr(self.estimator, "offline", None)
+        estimator = method() if callable(method) else None
+        if estimator is None:
+            raise ValueError(
+                f"sensor {self.name!r} ({type(self.estimator).__name__}) has no offline "
+                "counterpart; sensors built on the 'kalman' estimator have one (e.g. 'kalman', "
+                "whose offline form is the 'kalman-smoother')"
+            )
+        return SensorPipeline(
+            estimator,
+            mechanism=self.mechanism,
+            frame_rate=self.frame_rate,
+            steps=[copy.deepcopy(s) for s in self.steps],
+            name=f"{self.name}-offline",
+            description=f"{self.description} (offline: non-causal over the whole recording)",
+            info={**self.info, "offline_of": self.name},
+            machine=self.machine,
         )
 
     def check_compatible(
