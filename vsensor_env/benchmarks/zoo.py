@@ -9,7 +9,10 @@ with their defaults), it prints single-frame latency p50/p99 of
 
 as medians over ``--rounds`` rounds of ``--repeats`` calls, then the batch throughput of
 ``predict`` in samples/s. ``--train-data PATH`` also times training Table 4 Model 2 on that
-dataset. Latency runs use ``--threads`` torch threads (default 1: for one sample, more threads
+dataset. ``--gru-epoch-data PATH`` times one training epoch of the full profile's GRU (1 x 64)
+on that dataset both ways: over overlapping 30-frame windows (every frame read 30 times) and on
+whole runs with truncated BPTT (``fit_sequences``; target: >= 10x less time per epoch). Latency
+runs use ``--threads`` torch threads (default 1: for one sample, more threads
 only add synchronisation). Target: p50 <= 100 us for the MLP and for the GRU streaming step.
 """
 
@@ -83,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=8192, help="throughput batch size")
     parser.add_argument("--train-data", default=None, help="dataset to time Model 2 training")
     parser.add_argument("--train-epochs", type=int, default=1000, help="paper: 1000")
+    parser.add_argument(
+        "--gru-epoch-data", default=None, help="dataset to time a GRU epoch: windows vs runs"
+    )
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     args = parser.parse_args(argv)
     if args.repeats < 10 or args.rounds < 1:
@@ -154,10 +160,46 @@ def main(argv: list[str] | None = None) -> int:
             f"({wall / h['n_epochs']:.3f} s/epoch, stop: {h['stop_reason']}), "
             f"val MAE {model.best_val_loss_:.5f} (normalised)"
         )
+    if args.gru_epoch_data:
+        results["gru_epoch"] = _gru_epoch(args.gru_epoch_data, args.rounds)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
     return 0
+
+
+def _gru_epoch(path: str, rounds: int) -> dict[str, Any]:
+    """Seconds per training epoch of the full profile's GRU: 30-frame windows vs whole runs."""
+    from vsensor_env import datasets
+    from vsensor_env.apps.reproduce import _GRU, _GRU_SEQ
+    from vsensor_env.datasets.windows import episode_runs
+    from zoo.models import make
+
+    d = datasets.load(path)
+    points, reactions = d["points"], d["reactions"]
+    runs = []
+    for a, b in episode_runs(d["episode"], len(points)):
+        ok = np.isfinite(points[a:b]).all(axis=1)
+        if ok.all():  # lost markers split a run; the benchmark wants whole ones
+            runs.append((points[a:b], reactions[a:b]))
+    X, y = datasets.make_windows(points, reactions, d["episode"], window=30)
+    once = {"max_epochs": 1, "patience": None, "val_fraction": 0.0, "threads": 1}
+    costs: dict[str, list[float]] = {"windows": [], "sequences": []}
+    for _ in range(max(1, min(rounds, 3))):
+        t0 = time.process_time()
+        make("gru", **_GRU, **once).fit(X, y)
+        costs["windows"].append(time.process_time() - t0)
+        t0 = time.process_time()
+        make("gru", **_GRU_SEQ, **once).fit_sequences(runs)
+        costs["sequences"].append(time.process_time() - t0)
+    win, seq = (statistics.median(costs[k]) for k in ("windows", "sequences"))
+    print(
+        f"\none epoch of the GRU (1 x 64) on {path}, 1 thread, CPU time, median of "
+        f"{len(costs['windows'])}: 30-frame windows ({len(X)} windows) {win:.2f} s, whole runs "
+        f"({len(runs)} runs, TBPTT 30) {seq:.2f} s -> {win / seq:.1f}x less per epoch "
+        f"[{'ok' if win >= 10 * seq else 'MISSED'}: target >= 10x]"
+    )
+    return {"windows_s": win, "sequences_s": seq, "ratio": win / seq, "runs": len(runs)}
 
 
 if __name__ == "__main__":
