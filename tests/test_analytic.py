@@ -330,3 +330,21 @@ def test_batch_input_errors():
     state = batch.step_torque(tau)
     tau[:] = 9.0
     np.testing.assert_array_equal(state.motor_torque, [0.1, 0.2, 0.3])
+
+
+def test_analytic_torque_mode_takes_the_substeps_its_torque_needs_or_refuses_it():
+    """RK4 shares pymunk's 0.1 rad-per-substep bound: a torque that needs more steps gets them
+    (up to 64), a larger one is refused when the env is built, not at its first step."""
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+    from vsensor_env.physics.simulation import torque_substeps
+
+    env = FourBarVisionEnv(control="torque", physics="analytic", max_torque=10.0)
+    need = torque_substeps(env.mechanism, 60.0, 10.0)
+    assert env.simulation.substeps == need > 4
+    env.simulation.check_torque(10.0)  # accepted at the chosen substeps
+    with pytest.raises(ValueError, match=f"substeps >= {need}"):
+        FourBarVisionEnv(control="torque", physics="analytic", max_torque=10.0, substeps=need - 1)
+    with pytest.raises(ValueError, match=r"max_torque=1e\+09 N m .* use max_torque <= "):
+        FourBarVisionEnv(control="torque", physics="analytic", max_torque=1e9)
+    speed = FourBarVisionEnv(physics="analytic", max_crank_speed=400.0)  # exact: no bound
+    assert speed.simulation.control == "speed"

@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces, utils
 
 from vsensor_env.measurement.chain import calibrate_mm_per_px, measure, stack_px, unstack_px
-from vsensor_env.physics.analytic import AnalyticSimulation, BatchState
+from vsensor_env.physics.analytic import DEFAULT_TORQUE_SUBSTEPS, AnalyticSimulation, BatchState
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, as_law
 from vsensor_env.physics.simulation import (
@@ -31,6 +31,7 @@ from vsensor_env.physics.simulation import (
     FourBarSimulation,
     FrameState,
     PhysicsHealth,
+    torque_substeps,
 )
 from vsensor_env.vision.camera import (
     CAMERA_MODELS,
@@ -67,6 +68,11 @@ def _as_pose(pose: CameraPose | dict[str, float] | None) -> CameraPose:
             )
         return CameraPose(**{**STANDARD_POSE.to_dict(), **pose})
     raise ValueError(f"camera_pose={pose!r} must be a CameraPose, a dict or None")
+
+
+#: The most RK4 steps per frame the analytic torque mode picks by itself; a torque that needs
+#: more is refused (pass ``substeps`` to insist).
+_MAX_AUTO_RK4_SUBSTEPS = 64
 
 
 class FourBarVisionEnv(gym.Env, utils.EzPickle):
@@ -160,7 +166,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``lost_marker`` | ``"nan"`` | ``"nan"`` or ``"hold"`` for markers that are not seen |
     | ``physics`` | ``"pymunk"`` | ``"pymunk"`` or ``"analytic"`` (see Physics) |
     | ``substeps`` | ``None`` | pymunk substeps per frame (default 20); analytic: RK4 steps |
-    | | | per frame in torque control (default 4) |
+    | | | per frame in torque control (default 4, more if ``max_torque`` needs them, <= 64) |
     | ``iterations`` | 10 | pymunk solver iterations (pymunk only) |
     | ``exposure_s`` | 0.0 | exposure [s] of rendered frames (<= 1 / ``frame_rate``): blur |
     | ``pixel_noise`` | 0.0 | Gaussian sensor noise of rendered frames [grey levels, std] |
@@ -346,6 +352,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
         self.physics = physics
         if physics == "analytic":
+            if control == "torque" and substeps is None:  # enough RK4 steps for max_torque
+                need = torque_substeps(self.mechanism, self.frame_rate, self.max_torque)
+                substeps = min(max(DEFAULT_TORQUE_SUBSTEPS, need), _MAX_AUTO_RK4_SUBSTEPS)
             self.simulation = AnalyticSimulation(
                 self.mechanism, frame_rate=self.frame_rate, substeps=substeps, control=control
             )
@@ -357,8 +366,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
                 iterations=iterations,
                 control=control,
             )
-            # The fastest crank this env can drive must be one the substep resolves (at once,
-            # not as NaN observations later); the analytic backend's speed mode is exact.
+        # The fastest crank this env can drive must be one the substep resolves (at once, not
+        # as NaN observations later); the analytic backend's speed mode is exact.
+        if physics != "analytic" or control == "torque":
             if control == "speed":
                 for name in ("min_crank_speed", "max_crank_speed"):
                     self.simulation.check_speed(getattr(self, name), what=name)

@@ -75,6 +75,7 @@ from vsensor_env.physics.simulation import (
     DEFAULT_SUBSTEPS,
     FrameState,
     SimulationUsageError,
+    SubstepLimits,
     _finite,
 )
 
@@ -324,19 +325,9 @@ class AnalyticBatch:
         self._require("torque")
         tau = self._commands("torque", torques)
         theta, speed = self._state.crank_angle, self._state.crank_speed
-        h = self.dt
-        half, sixth = 0.5 * h, h / 6.0
-        accel = self._table_acceleration
-        for _ in range(self.substeps):
-            a1 = accel(theta, speed, tau)
-            w2 = speed + half * a1
-            a2 = accel(theta + half * speed, w2, tau)
-            w3 = speed + half * a2
-            a3 = accel(theta + half * w2, w3, tau)
-            w4 = speed + h * a3
-            a4 = accel(theta + h * w3, w4, tau)
-            theta = theta + sixth * (speed + 2.0 * (w2 + w3) + w4)
-            speed = speed + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+        # A blow-up is reported below as one error, not as numpy's overflow warnings.
+        with np.errstate(over="ignore", invalid="ignore"):
+            theta, speed = self._rk4(theta, speed, tau)
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(speed))):
             bad = np.flatnonzero(~(np.isfinite(theta) & np.isfinite(speed)))
             raise FloatingPointError(
@@ -401,6 +392,23 @@ class AnalyticBatch:
             self._zeros,
         )
 
+    def _rk4(self, theta, speed, tau):
+        """``substeps`` RK4 steps of the crank equation; returns the new angle and speed."""
+        h = self.dt
+        half, sixth = 0.5 * h, h / 6.0
+        accel = self._table_acceleration
+        for _ in range(self.substeps):
+            a1 = accel(theta, speed, tau)
+            w2 = speed + half * a1
+            a2 = accel(theta + half * speed, w2, tau)
+            w3 = speed + half * a2
+            a3 = accel(theta + half * w2, w3, tau)
+            w4 = speed + h * a3
+            a4 = accel(theta + h * w3, w4, tau)
+            theta = theta + sixth * (speed + 2.0 * (w2 + w3) + w4)
+            speed = speed + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+        return theta, speed
+
     def _table_acceleration(self, theta, speed, tau):
         """``(tau - C w^2 - G) / M`` from the interpolated crank-equation table."""
         inv_m, d_inv_m, c_m, d_c_m, g_m, d_g_m = self._table
@@ -419,7 +427,7 @@ def _fields(state: BatchState) -> tuple:
     return tuple(getattr(state, f.name) for f in fields(BatchState))
 
 
-class AnalyticSimulation:
+class AnalyticSimulation(SubstepLimits):
     """One analytic linkage behind ``FourBarSimulation``'s interface.
 
     A batch of one (:class:`AnalyticBatch`), so a single env on this backend equals env ``i`` of a

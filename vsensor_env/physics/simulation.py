@@ -63,9 +63,11 @@ __all__ = [
     "FourBarSimulation",
     "FrameState",
     "SimulationUsageError",
+    "SubstepLimits",
     "simulate_law",
     "speed_ramp_angles",
     "states_to_arrays",
+    "torque_substeps",
 ]
 
 CONTROLS = ("speed", "torque")
@@ -77,7 +79,7 @@ _LAW_BLOCK = 128
 #: Largest angle [rad] a link may turn in one substep. The joint drift of a substep grows as
 #: its square: with 20 substeps the speed-mode reactions are 0.03 % RMS off the closed form at
 #: 0.021 rad (4 rev/s at 60 fps), 0.5 % at 0.084, 1.2 % at 0.126, 4 % at 0.21 and 49 % at
-#: 0.84 rad. Faster settings are refused (:meth:`FourBarSimulation.check_speed`).
+#: 0.84 rad. Faster settings are refused (:meth:`SubstepLimits.check_speed`).
 MAX_SUBSTEP_ROTATION = 0.1
 #: Loop-closure error, as a fraction of the crank length, beyond which a frame's physics is
 #: reported broken (:class:`PhysicsHealth`). A healthy run stays under 1e-4 (4 um at 4 rev/s);
@@ -180,7 +182,73 @@ def _finite(name: str, value: float) -> float:
     return value
 
 
-class FourBarSimulation:
+class SubstepLimits:
+    """The speeds and torques a fixed-step simulation resolves: no link may turn more than
+    :data:`MAX_SUBSTEP_ROTATION` in a substep. pymunk's constraint solver and the analytic
+    backend's RK4 share the bound (RK4 on the crank equation: reactions within 0.001 % at
+    0.1 rad per substep, 0.8 % at 0.2 rad, as the crank angle error accumulates).
+
+    Needs ``mechanism``, ``frame_rate``, ``frame_dt``, ``dt`` and ``substeps``.
+    """
+
+    mechanism: FourBarMechanism
+    frame_rate: float
+    frame_dt: float
+    dt: float
+    substeps: int
+
+    @property
+    def speed_limit(self) -> float:
+        """The fastest crank speed [rad/s] this simulation resolves: no link turns more than
+        :data:`MAX_SUBSTEP_ROTATION` in a substep."""
+        return MAX_SUBSTEP_ROTATION / (self.dt * _speed_scales(self.mechanism)[0])
+
+    def check_speed(self, speed: float, *, what: str = "crank speed") -> None:
+        """Raise ``ValueError`` if a crank speed [rad/s] is beyond :attr:`speed_limit`, naming
+        the frame rate and the substeps that would resolve it."""
+        speed = abs(float(speed))
+        if speed <= self.speed_limit * (1.0 + 1e-12):
+            return
+        per_sub = speed * _speed_scales(self.mechanism)[0] / MAX_SUBSTEP_ROTATION  # substeps/s
+        subs = math.ceil(per_sub / self.frame_rate)
+        raise ValueError(
+            f"{what}={speed:.4g} rad/s is faster than the {self.speed_limit:.4g} rad/s that "
+            f"frame_rate={self.frame_rate:g} Hz with substeps={self.substeps} resolves (a link "
+            f"may turn at most {MAX_SUBSTEP_ROTATION} rad per substep); use frame_rate >= "
+            f"{per_sub / self.substeps:.4g} Hz or substeps >= {subs}"
+        )
+
+    def check_torque(self, max_torque: float) -> None:
+        """Raise ``ValueError`` if ``max_torque`` [N m] (plus gravity) can change the crank
+        speed in one frame by more than :attr:`speed_limit`, from the least reduced inertia
+        over a revolution: such a run blows up within its first frame of full torque."""
+        ratio, inertia, bias = _speed_scales(self.mechanism)
+        gain = (abs(float(max_torque)) + bias) / inertia * self.frame_dt
+        if gain <= self.speed_limit * (1.0 + 1e-12):
+            return
+        torque_ok = self.speed_limit * inertia / self.frame_dt - bias
+        subs = math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * self.frame_rate))
+        # the gain falls as 1 / frame_rate while the limit rises with it
+        fps = self.frame_rate * math.sqrt(gain / self.speed_limit)
+        fix = f"max_torque <= {torque_ok:.3g} N m, " if torque_ok > 0 else ""
+        raise ValueError(
+            f"max_torque={max_torque:g} N m can change the crank speed by {gain:.4g} rad/s in "
+            f"one frame, beyond the {self.speed_limit:.4g} rad/s that frame_rate="
+            f"{self.frame_rate:g} Hz with substeps={self.substeps} resolves (a link may turn at "
+            f"most {MAX_SUBSTEP_ROTATION} rad per substep); use {fix}frame_rate >= {fps:.4g} Hz "
+            f"or substeps >= {subs}"
+        )
+
+
+def torque_substeps(mechanism: FourBarMechanism, frame_rate: float, max_torque: float) -> int:
+    """The fewest substeps per frame at which :meth:`SubstepLimits.check_torque` accepts
+    ``max_torque`` [N m] at ``frame_rate`` [Hz]."""
+    ratio, inertia, bias = _speed_scales(mechanism)
+    gain = (abs(float(max_torque)) + bias) / inertia / float(frame_rate)
+    return max(1, math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * float(frame_rate)) - 1e-12))
+
+
+class FourBarSimulation(SubstepLimits):
     """A pymunk four-bar stepped one camera frame at a time.
 
     Arguments:
@@ -243,49 +311,6 @@ class FourBarSimulation:
         self._k_p1, self._k_p2 = -f2 * c, (1.0 - f2) * c  # coupler, from its centre of mass
         self._r_p2, self._r_b = (1.0 - f3) * r, -f3 * r  # rocker, from its centre of mass
         self._c_a, self._c_p1 = -f1 * a, (1.0 - f1) * a  # dynamic crank, from its centre
-
-    # ------------------------------------------------------------------ limits
-    @property
-    def speed_limit(self) -> float:
-        """The fastest crank speed [rad/s] this simulation resolves: no link turns more than
-        :data:`MAX_SUBSTEP_ROTATION` in a substep."""
-        return MAX_SUBSTEP_ROTATION / (self.dt * _speed_scales(self.mechanism)[0])
-
-    def check_speed(self, speed: float, *, what: str = "crank speed") -> None:
-        """Raise ``ValueError`` if a crank speed [rad/s] is beyond :attr:`speed_limit`, naming
-        the frame rate and the substeps that would resolve it."""
-        speed = abs(float(speed))
-        if speed <= self.speed_limit * (1.0 + 1e-12):
-            return
-        per_sub = speed * _speed_scales(self.mechanism)[0] / MAX_SUBSTEP_ROTATION  # substeps/s
-        subs = math.ceil(per_sub / self.frame_rate)
-        raise ValueError(
-            f"{what}={speed:.4g} rad/s is faster than the {self.speed_limit:.4g} rad/s that "
-            f"frame_rate={self.frame_rate:g} Hz with substeps={self.substeps} resolves (a link "
-            f"may turn at most {MAX_SUBSTEP_ROTATION} rad per substep); use frame_rate >= "
-            f"{per_sub / self.substeps:.4g} Hz or substeps >= {subs}"
-        )
-
-    def check_torque(self, max_torque: float) -> None:
-        """Raise ``ValueError`` if ``max_torque`` [N m] (plus gravity) can change the crank
-        speed in one frame by more than :attr:`speed_limit`, from the least reduced inertia
-        over a revolution: such a run blows up within its first frame of full torque."""
-        ratio, inertia, bias = _speed_scales(self.mechanism)
-        gain = (abs(float(max_torque)) + bias) / inertia * self.frame_dt
-        if gain <= self.speed_limit * (1.0 + 1e-12):
-            return
-        torque_ok = self.speed_limit * inertia / self.frame_dt - bias
-        subs = math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * self.frame_rate))
-        # the gain falls as 1 / frame_rate while the limit rises with it
-        fps = self.frame_rate * math.sqrt(gain / self.speed_limit)
-        fix = f"max_torque <= {torque_ok:.3g} N m, " if torque_ok > 0 else ""
-        raise ValueError(
-            f"max_torque={max_torque:g} N m can change the crank speed by {gain:.4g} rad/s in "
-            f"one frame, beyond the {self.speed_limit:.4g} rad/s that frame_rate="
-            f"{self.frame_rate:g} Hz with substeps={self.substeps} resolves (a link may turn at "
-            f"most {MAX_SUBSTEP_ROTATION} rad per substep); use {fix}frame_rate >= {fps:.4g} Hz "
-            f"or substeps >= {subs}"
-        )
 
     # ------------------------------------------------------------------ copies
     _CFFI_HANDLES = ("_cp_space", "_cp_crank", "_cp_coupler", "_cp_rocker")
