@@ -177,10 +177,13 @@ def test_loaders_say_directory_and_truncated(d3, tmp_path, capsys):
     cut_windows.write_bytes((tmp_path / "win.npz").read_bytes()[:900])
     with pytest.raises(ValueError, match="truncated or corrupt"):
         datasets.load_windows(cut_windows)
-    # ... and vsensor train says so too, instead of a BadZipFile traceback.
+    # ... and vsensor train and tune say so too, instead of a BadZipFile traceback.
     for bad in (cut, cut_windows):
         assert main(["train", "--data", str(bad), "--out", str(tmp_path / "m.pt")]) == 2
         assert "truncated or corrupt" in capsys.readouterr().err
+        assert main(["tune", "--data", str(bad), "--out", str(tmp_path / "b.json")]) == 2
+        assert "truncated or corrupt" in capsys.readouterr().err
+    assert not list(tmp_path.glob("b*"))  # no study journal, no result
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
     assert "is a directory" in capsys.readouterr().err
     assert not (tmp_path / "m.pt").exists()
