@@ -14,10 +14,12 @@ from vsensor_env.physics.motion import (
     ConstantSpeed,
     MultiSine,
     PiecewiseLinear,
+    Segments,
     Steps,
     as_law,
     law_from_dict,
     law_speed_bounds,
+    random_mix,
     spectrum,
 )
 
@@ -182,3 +184,46 @@ def test_bad_parameters_raise_value_error(make, match):
 
 def test_default_steps_levels_are_in_revolutions_per_second():
     assert Steps().levels[1] == pytest.approx(2.5 * REV_PER_S)
+
+
+def test_segments_run_each_law_at_its_own_time_and_round_trip():
+    a, b = ConstantSpeed(5.0), PiecewiseLinear((0.0, 2.0), (5.0, 9.0))
+    law = Segments((a, b), (0.0, 3.0))
+    assert law.speed(1.0) == 5.0 and law.speed(4.0) == pytest.approx(7.0)
+    assert law.acceleration(4.0) == pytest.approx(2.0) and law.acceleration(2.9) == 0.0
+    t = np.array([-1.0, 1.0, 3.0, 4.0, 10.0])
+    np.testing.assert_allclose(law.speed(t), [5.0, 5.0, 5.0, 7.0, 9.0])
+    assert law_from_dict(law.to_dict()) == law
+    assert law_speed_bounds(law, 0.0, 10.0) == (5.0, 9.0)
+    with pytest.raises(ValueError, match="begin at 0"):
+        Segments((a, b), (1.0, 3.0))
+    with pytest.raises(ValueError, match="same length"):
+        Segments((a,), (0.0, 3.0))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_mix_joins_up_and_covers_the_benchmark_accelerations(seed):
+    law = random_mix(seed, duration=600.0, max_acceleration=90.0)
+    assert law == random_mix(seed, duration=600.0, max_acceleration=90.0)
+    assert law_from_dict(law.to_dict()) == law
+    assert {type(x).__name__ for x in law.laws} == {"MultiSine", "Steps", "Chirp",
+                                                   "PiecewiseLinear"}  # fmt: skip
+    assert law.starts[-1] < 600.0 <= law.starts[-1] + 16.0
+    t = np.arange(0.0, 600.0, 1.0 / 240.0)
+    w, acc = law.speed(t), law.acceleration(t)
+    lo, hi = law_speed_bounds(law, 0.0, 600.0)
+    assert 0.4 * REV_PER_S - 1e-9 <= lo <= w.min() and w.max() <= hi <= 3.2 * REV_PER_S + 1e-9
+    # Joined in speed: no jump larger than the steepest ramp allows between samples.
+    assert np.abs(np.diff(w)).max() <= 90.0 / 240.0 + 1e-9
+    peak = np.abs(acc).max()
+    assert 60.0 < peak <= 90.0 * (1 + 1e-9)  # the fast steps reach 62.6 rad/s^2
+    assert 0.25 < np.mean(np.abs(acc) < 0.5) < 0.75  # holds and motion both
+
+
+def test_random_mix_checks_its_arguments():
+    with pytest.raises(ValueError, match="subset"):
+        random_mix(0, duration=10.0, families=("sawtooth",))
+    with pytest.raises(ValueError, match="weights"):
+        random_mix(0, duration=10.0, weights=(1.0, 2.0))
+    law = random_mix(0, duration=60.0, families=("steps",))
+    assert all(isinstance(x, Steps) for x in law.laws)

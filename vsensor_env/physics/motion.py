@@ -1,5 +1,6 @@
 """Crank-speed laws: the paper's training (multi-sine) and test (steps) motions, chirps,
-piecewise-linear ramps, and helpers.
+piecewise-linear ramps, laws one after another (:class:`Segments`), the randomised training
+mix (:func:`random_mix`), and helpers.
 
 Every law maps time t [s] to the crank speed [rad/s] and its time derivative [rad/s^2]. Laws are
 vectorised over t and describe themselves with ``to_dict()`` so that datasets can record them.
@@ -7,8 +8,9 @@ vectorised over t and describe themselves with ``to_dict()`` so that datasets ca
 
 from __future__ import annotations
 
+import bisect
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,11 +24,14 @@ __all__ = [
     "ConstantSpeed",
     "MotionLaw",
     "MultiSine",
+    "MIX_FAMILIES",
     "PiecewiseLinear",
+    "Segments",
     "Steps",
     "as_law",
     "law_from_dict",
     "law_speed_bounds",
+    "random_mix",
     "spectrum",
 ]
 
@@ -466,6 +471,202 @@ class CallableLaw(MotionLaw):
         return {"type": "callable", "name": self.name}
 
 
+@dataclass(frozen=True)
+class Segments(MotionLaw):
+    """Laws one after another: ``laws[k]`` drives the speed from ``starts[k]`` [s] to the next
+    start (the last one for ever), at its own time ``t - starts[k]``.
+
+    ``starts[0]`` must be 0. The speed is whatever each law gives, so it jumps at a start unless
+    the laws join up (:func:`random_mix` makes them join in speed; the acceleration may jump).
+    Before 0 the first law runs at negative time.
+    """
+
+    laws: tuple[MotionLaw, ...]
+    starts: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        laws, starts = tuple(self.laws), tuple(float(v) for v in self.starts)
+        if not laws or len(laws) != len(starts):
+            raise ValueError(
+                f"laws ({len(laws)}) and starts ({len(starts)}) must be non-empty and of the "
+                "same length"
+            )
+        if not all(isinstance(law, MotionLaw) for law in laws):
+            raise ValueError("every entry of laws must be a MotionLaw")
+        if starts[0] != 0.0 or any(b <= a for a, b in zip(starts, starts[1:])):
+            raise ValueError(f"starts={starts!r} s must begin at 0 and strictly increase")
+        if not all(math.isfinite(v) for v in starts):
+            raise ValueError(f"starts={starts!r} s must be finite")
+        object.__setattr__(self, "laws", laws)
+        object.__setattr__(self, "starts", starts)
+
+    def _eval(self, t, what: str):
+        if isinstance(t, (float, int)):  # one instant: the env asks once per step
+            k = max(bisect.bisect_right(self.starts, float(t)) - 1, 0)
+            return float(getattr(self.laws[k], what)(float(t) - self.starts[k]))
+        t = np.asarray(t, dtype=float)
+        k = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, None)
+        out = np.empty(t.shape)
+        for i in np.unique(k):
+            sel = k == i
+            out[sel] = getattr(self.laws[i], what)(t[sel] - self.starts[i])
+        return float(out) if np.ndim(t) == 0 else out
+
+    def speed(self, t):
+        return self._eval(t, "speed")
+
+    def acceleration(self, t):
+        return self._eval(t, "acceleration")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "type": "segments",
+            "starts": list(self.starts),
+            "laws": [law.to_dict() for law in self.laws],
+        }
+
+
+#: Families of :func:`random_mix`.
+MIX_FAMILIES = ("multisine", "steps", "chirp", "ramps")
+
+
+def _uniform_log(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+
+def _mix_segment(
+    family: str, rng: np.random.Generator, v0: float, duration: float, p: Mapping[str, Any]
+) -> MotionLaw:
+    """One law of ``family`` over ``duration`` s that starts at speed ``v0`` [rad/s] and stays
+    within the speed bounds and (about) the acceleration bound of ``p``."""
+    lo, hi, amax = p["min_speed"], p["max_speed"], p["max_acceleration"]
+    f_lo, f_hi = p["frequencies_hz"]
+    if family == "steps":
+        hold = rng.uniform(*p["hold_s"])
+        levels = [v0]
+        while True:
+            levels.append(float(rng.uniform(lo, hi)))
+            law = Steps(tuple(levels), hold=hold, transition=1.0)
+            if law.duration >= duration:
+                break
+        # The STEP's peak acceleration is 1.5 dv / transition: keep it within amax.
+        jump = max(abs(b - a) for a, b in zip(levels, levels[1:]))
+        t_min = max(p["transition_s"][0], 1.5 * jump / amax)
+        transition = rng.uniform(t_min, max(t_min, p["transition_s"][1]))
+        return Steps(tuple(levels), hold=hold, transition=transition)
+    if family == "ramps":
+        return PiecewiseLinear.random(
+            int(rng.integers(2**31)), duration=duration, min_speed=lo, max_speed=hi,
+            min_segment=p["ramp_segment_s"][0], max_segment=p["ramp_segment_s"][1],
+            max_acceleration=rng.uniform(0.1, 1.0) * amax,
+            hold_probability=p["ramp_hold_probability"],
+            start_speed=v0,
+        )  # fmt: skip
+    if family == "chirp":
+        amp = rng.uniform(0.05, 0.5) * (hi - lo)
+        # mean within [v0 - amp, v0 + amp] (so that v0 is on the sine) and [lo + amp, hi - amp]
+        m = rng.uniform(max(v0 - amp, lo + amp), min(v0 + amp, hi - amp))
+        phase = math.asin(max(-1.0, min(1.0, (v0 - m) / amp)))
+        if rng.uniform() < 0.5:
+            phase = math.pi - phase  # the other crossing: the acceleration starts the other way
+        top = min(f_hi, amax / (2.0 * math.pi * amp))
+        f0, f1 = (_uniform_log(rng, f_lo, max(f_lo, top)) for _ in range(2))
+        sweep = CHIRP_SWEEPS[int(rng.integers(2))]
+        return Chirp(m, amp, f0, f1, duration=duration, sweep=sweep, phase=phase)
+    if family == "multisine":
+        n = int(rng.integers(3, 9))
+        law = MultiSine.random(
+            int(rng.integers(2**31)), n_components=n, min_speed=lo, max_speed=hi,
+            min_frequency=f_lo, max_frequency=f_hi,
+        )  # fmt: skip
+        amps, phases = np.asarray(law.amplitudes), np.asarray(law.phases)
+        reach, s0 = float(amps.sum()), float(amps @ np.sin(phases))
+        peak = float(2.0 * np.pi * np.asarray(law.frequencies) @ amps)
+        # Scale the amplitudes by c and move the mean so that speed(0) = v0 within bounds.
+        c = min(1.0, amax / peak)
+        if reach + s0 > 0:
+            c = min(c, (v0 - lo) / (reach + s0))
+        if reach - s0 > 0:
+            c = min(c, (hi - v0) / (reach - s0))
+        return MultiSine(v0 - c * s0, tuple(c * amps), law.frequencies, tuple(phases))
+    raise ValueError(f"family={family!r} must be one of {MIX_FAMILIES}")
+
+
+def random_mix(
+    seed: int | None = None,
+    *,
+    duration: float,
+    families: Sequence[str] = MIX_FAMILIES,
+    weights: Sequence[float] | None = None,
+    segment_s: tuple[float, float] = (4.0, 12.0),
+    min_speed: float = 0.4 * REV_PER_S,
+    max_speed: float = 3.2 * REV_PER_S,
+    max_acceleration: float = 90.0,
+    frequencies_hz: tuple[float, float] = (0.02, 2.0),
+    hold_s: tuple[float, float] = (0.2, 2.5),
+    transition_s: tuple[float, float] = (0.15, 1.5),
+    ramp_segment_s: tuple[float, float] = (0.2, 2.5),
+    ramp_hold_probability: float = 0.3,
+) -> Segments:
+    """A seeded randomised training law: segments of random families, joined in speed.
+
+    Each segment lasts ``segment_s`` seconds (uniform) and draws its family from ``families``
+    with probabilities ``weights`` (default uniform): a random multi-sine (3-8 components,
+    log-uniform frequencies in ``frequencies_hz``), random ``Steps`` (random levels, one random
+    hold in ``hold_s`` and transition time in ``transition_s`` per segment), a random ``Chirp``
+    (linear or exponential between two log-uniform frequencies) or random ramps
+    (``PiecewiseLinear.random`` with knots ``ramp_segment_s`` apart, each a hold with
+    probability ``ramp_hold_probability``). Every segment starts at the speed where the
+    previous one ended, stays within ``[min_speed, max_speed]`` [rad/s] and keeps its peak
+    crank acceleration at most ``max_acceleration`` [rad/s^2] (ramps jump in acceleration at
+    their knots).
+    """
+    bad = [f for f in families if f not in MIX_FAMILIES]
+    if bad or not families:
+        raise ValueError(
+            f"families={list(families)!r} must be a non-empty subset of {MIX_FAMILIES}"
+        )
+    if not (0 < min_speed < max_speed):
+        raise ValueError(f"need 0 < min_speed < max_speed, got {min_speed}, {max_speed}")
+    probs = (
+        np.full(len(families), 1.0 / len(families))
+        if weights is None
+        else np.asarray(weights, dtype=float)
+    )
+    if probs.shape != (len(families),) or not (np.all(probs >= 0) and probs.sum() > 0):
+        raise ValueError(f"weights={weights!r} must be one non-negative number per family")
+    probs = probs / probs.sum()
+    if not 0 <= ramp_hold_probability <= 1:
+        raise ValueError(f"ramp_hold_probability={ramp_hold_probability!r} must lie in [0, 1]")
+    if not (duration > 0 and max_acceleration > 0):
+        raise ValueError(f"duration={duration!r} s and max_acceleration={max_acceleration!r} "
+                         "rad/s^2 must be positive")  # fmt: skip
+    for name, (a, b) in (("segment_s", segment_s), ("frequencies_hz", frequencies_hz),
+                         ("hold_s", hold_s), ("transition_s", transition_s),
+                         ("ramp_segment_s", ramp_segment_s)):  # fmt: skip
+        if not (0 < a <= b and math.isfinite(b)):
+            raise ValueError(f"{name}=({a}, {b}) must satisfy 0 < low <= high")
+    params = {
+        "min_speed": float(min_speed), "max_speed": float(max_speed),
+        "max_acceleration": float(max_acceleration), "frequencies_hz": frequencies_hz,
+        "hold_s": hold_s, "transition_s": transition_s, "ramp_segment_s": ramp_segment_s,
+        "ramp_hold_probability": float(ramp_hold_probability),
+    }  # fmt: skip
+    rng = np.random.default_rng(np.random.SeedSequence([0 if seed is None else seed, 0x5E6]))
+    laws: list[MotionLaw] = []
+    starts: list[float] = []
+    t, v = 0.0, float(rng.uniform(min_speed, max_speed))
+    while t < duration:
+        length = float(rng.uniform(*segment_s))
+        family = families[int(rng.choice(len(families), p=probs))]
+        law = _mix_segment(family, rng, v, length, params)
+        laws.append(law)
+        starts.append(t)
+        t += length
+        v = float(np.clip(law.speed(length), min_speed, max_speed))
+    return Segments(tuple(laws), tuple(starts))
+
+
 def law_from_dict(data: dict[str, Any]) -> MotionLaw:
     """Rebuild a law from :meth:`MotionLaw.to_dict` (callables cannot be rebuilt)."""
     kind = data.get("type")
@@ -484,9 +685,12 @@ def law_from_dict(data: dict[str, Any]) -> MotionLaw:
         return Chirp(**{k: v for k, v in data.items() if k != "type"})
     if kind == "piecewise_linear":
         return PiecewiseLinear(tuple(data["times"]), tuple(data["speeds"]))
+    if kind == "segments":
+        laws = tuple(law_from_dict(d) for d in data["laws"])
+        return Segments(laws, tuple(data["starts"]))
     raise ValueError(
         f"cannot rebuild a motion law of type {kind!r}; known: 'constant', 'multisine', "
-        "'steps', 'chirp', 'piecewise_linear'"
+        "'steps', 'chirp', 'piecewise_linear', 'segments'"
     )
 
 
@@ -539,6 +743,11 @@ def law_speed_bounds(
         return law.mean - abs(law.amplitude), law.mean + abs(law.amplitude)
     if isinstance(law, PiecewiseLinear):  # linear pieces: the extremes are knots
         return min(law.speeds), max(law.speeds)
+    if isinstance(law, Segments):  # each law over its own stretch (the last: the horizon)
+        lengths = [*np.diff(law.starts), max(start + horizon_s - law.starts[-1], 1.0)]
+        bounds = [law_speed_bounds(sub, 0.0, float(d), frame_rate)
+                  for sub, d in zip(law.laws, lengths)]  # fmt: skip
+        return min(b[0] for b in bounds), max(b[1] for b in bounds)
     t = start + np.arange(int(math.ceil(horizon_s * frame_rate)) + 1) / frame_rate
     v = np.asarray(law.speed(t), dtype=float)
     return float(v.min()), float(v.max())
