@@ -161,3 +161,24 @@ def test_inverse_dynamics_broadcasts_and_agrees_pointwise():
 def test_non_finite_crank_state_is_rejected():
     with pytest.raises(ValueError, match="finite"):
         kinematics(MECHANISMS["default"], [0.0, np.nan])
+
+
+def test_torch_ground_reactions_equal_numpy_and_are_differentiable(mech):
+    """The torch physics head of the learned sensors is the same closed form (float64)."""
+    torch = pytest.importorskip("torch")
+    from vsensor_env.physics.dynamics import ground_reactions_torch
+
+    rng = np.random.default_rng(7)
+    th, w, al = rng.uniform(-20, 20, 500), rng.uniform(-25, 25, 500), rng.uniform(-150, 150, 500)
+    ref = inverse_dynamics(mech, th, w, al).reactions
+    args = [torch.tensor(v, dtype=torch.float64, requires_grad=True) for v in (th, w, al)]
+    got = ground_reactions_torch(mech, *args)
+    assert got.dtype == torch.float64 and got.shape == (500, 4)
+    rel = np.abs(got.detach().numpy() - ref) / np.abs(ref).max(axis=0)
+    assert rel.max() <= 1e-9, rel.max()
+    # Gradients: the reactions are linear in the acceleration, so dF/dalpha is exact.
+    got[:, 0].sum().backward()
+    dfa = inverse_dynamics(mech, th, w, al + 1.0).reactions[:, 0] - ref[:, 0]
+    np.testing.assert_allclose(args[2].grad.numpy(), dfa, rtol=1e-9, atol=1e-12)
+    small = [a.detach()[:4].clone().requires_grad_() for a in args]
+    assert torch.autograd.gradcheck(lambda a, b, c: ground_reactions_torch(mech, a, b, c), small)

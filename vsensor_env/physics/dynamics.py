@@ -27,6 +27,8 @@ uses ``math``'s elementary functions instead of numpy's (chosen from the input t
 sample costs microseconds instead of numpy's per-call overhead. :func:`ground_reactions` (the
 reactions alone) and :func:`joint_path` (P1, P2 and their derivatives in the crank angle)
 return floats for floats, for per-frame state estimators (:mod:`vsensor_env.sensors.kalman`).
+:func:`ground_reactions_torch` runs the same formulas on torch tensors (differentiable), for
+learned sensors whose network estimates the crank state (:mod:`vsensor_env.sensors.structured`).
 """
 
 from __future__ import annotations
@@ -140,7 +142,7 @@ def _loop(m: FourBarMechanism, th, w, al, fns=_ARRAY_FNS) -> _Loop:
     # P2 where the circles of radius c about P1 and r about B meet, on the chosen branch.
     s = (c * c - r * r + d2) / (2.0 * dist)
     h = m.branch * sqrt(maximum(c * c - s * s, 0.0)) / dist
-    s /= dist
+    s = s / dist  # not in place: torch's autograd needs the s of s * s above
     p2x = p1x + s * dx - h * dy
     p2y = p1y + s * dy + h * dx
     c2, s2 = (p2x - p1x) / c, (p2y - p1y) / c  # cos, sin of the coupler angle phi2
@@ -432,6 +434,27 @@ def ground_reactions(
         lp = _loop(mechanism, th, w, al)
     fa, _, _, fb, _ = _forces(mechanism, lp, al)
     return fa[0], fa[1], fb[0], fb[1]
+
+
+def _torch_fns() -> tuple:
+    import torch
+
+    return (torch.cos, torch.sin, torch.sqrt, lambda a, b: torch.clamp(a, min=b))
+
+
+def ground_reactions_torch(mechanism: FourBarMechanism, crank_angle, crank_speed,
+                           crank_acceleration):  # fmt: skip
+    """``[F_xA, F_yA, F_xB, F_yB]`` [N], shape (..., 4), for torch tensors of the crank state.
+
+    The same closed form as :func:`inverse_dynamics` (``_loop`` and the Newton-Euler
+    elimination run on torch tensors instead of numpy arrays), so it is differentiable in the
+    state: learned sensors train through it. Use float64 tensors to match numpy to rounding.
+    """
+    import torch
+
+    lp = _loop(mechanism, crank_angle, crank_speed, crank_acceleration, _torch_fns())
+    fa, _, _, fb, _ = _forces(mechanism, lp, crank_acceleration)
+    return torch.stack((fa[0], fa[1], fb[0], fb[1]), -1)
 
 
 def joint_path(mechanism: FourBarMechanism, crank_angle) -> tuple:
