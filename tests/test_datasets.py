@@ -262,3 +262,30 @@ def test_dropouts_and_start_angle_are_recorded_and_regenerate(tmp_path):
                                   data["points"])  # fmt: skip
     with pytest.raises(ValueError, match="mode='pixels'"):
         ds.simulate_dataset(Steps(), seconds=1.0, env_kwargs={"exposure_s": 0.005})
+
+
+def test_randomised_training_law_is_recorded_and_regenerates(tmp_path):
+    from vsensor_env.cli import main
+    from vsensor_env.datasets.definitions import RANDOMISED_LAW
+
+    data = ds.generate(2, seed=3, seconds=40.0, training_law="randomised", physics="analytic",
+                       progress=False)  # fmt: skip
+    meta = data["metadata"]
+    record = meta["training_law"]
+    assert record["name"] == "randomised" and record["params"]["seed"] == 3
+    assert record["params"]["max_acceleration"] == RANDOMISED_LAW["max_acceleration"]
+    assert record["segments"] == [d["type"] for d in meta["law"]["laws"]]
+    assert meta["law"]["type"] == "segments" and meta["env"]["physics"] == "analytic"
+    assert "randomised training law" in meta["description"]
+    np.testing.assert_array_equal(ds.regenerate(meta)["reactions"], data["reactions"])
+    paper = ds.generate(2, seed=3, seconds=1.0, episode_seconds=0.5, progress=False)
+    assert paper["metadata"]["training_law"]["name"] == "paper"
+    with pytest.raises(ValueError, match="training_law"):
+        ds.generate(3, training_law="randomised", progress=False)
+    with pytest.raises(ValueError, match="training_law"):
+        ds.generate(2, seconds=1.0, training_law="wild", progress=False)
+    out = tmp_path / "d2r.npz"
+    rc = main(["generate", "--dataset", "2", "--seconds", "2", "--episode-seconds", "1",
+               "--training-law", "randomised", "--physics", "analytic", "--out", str(out),
+               "--no-progress"])  # fmt: skip
+    assert rc == 0 and ds.load(out)["metadata"]["training_law"]["name"] == "randomised"

@@ -7,6 +7,7 @@ Examples::
     vsensor generate --dataset 2 --out d2_px.npz --mode pixels --seconds 60 --workers 2
     vsensor generate --dataset 2 --machine machine.toml --out mine_d2.npz   # your machine
     vsensor generate --dataset 2 --out data/d2.npz --physics analytic   # closed form, ~1 s
+    vsensor generate --dataset 2 --out d2r.npz --training-law randomised   # steps, chirps, ...
 
 See :mod:`vsensor_env.datasets` for the contents and the file format.
 """
@@ -65,6 +66,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="physics backend (default the env's: pymunk; analytic: closed form, ~10x faster)",
     )
+    p.add_argument(
+        "--training-law",
+        choices=("paper", "randomised"),
+        default="paper",
+        help="Datasets 1-2: the paper's multi-sine, or randomised multi-sines, steps, chirps "
+        "and ramps (0.4-3.2 rev/s, up to 90 rad/s^2)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")  # fmt: skip
     add_machine_argument(p)
@@ -82,12 +90,13 @@ def run(args: argparse.Namespace) -> int:
     machine = machine_from_args(args)
     extra = {}
     if machine is not None:
-        extra = dataset_arguments(machine, args.dataset, seed=args.seed, seconds=args.seconds)
+        extra = dataset_arguments(machine, args.dataset, seed=args.seed, seconds=args.seconds,
+                                  training_law=args.training_law)  # fmt: skip
     start = time.perf_counter()
     data = datasets.generate(
         args.dataset, seed=args.seed, seconds=args.seconds, episode_seconds=args.episode_seconds,
         mode=args.mode, workers=args.workers, progress=not args.no_progress,
-        physics=args.physics, **extra,
+        physics=args.physics, training_law=args.training_law, **extra,
     )  # fmt: skip
     if machine is not None:
         data["metadata"]["machine"] = machine.to_dict()

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.datasets.definitions import dataset_definition
+from vsensor_env.datasets.definitions import dataset_definition, training_law_record
 from vsensor_env.datasets.format import EPISODE_ARRAYS, FORMAT, FORMAT_VERSION, FRAME_ARRAYS
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MotionLaw, MultiSine, law_from_dict, law_speed_bounds
@@ -402,6 +402,7 @@ def generate(
     mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
     physics: str | None = None,
+    training_law: str = "paper",
 ) -> dict[str, Any]:
     """Generate the paper's Dataset 1, 2 or 3 (:mod:`~vsensor_env.datasets.definitions`).
 
@@ -412,9 +413,12 @@ def generate(
         seconds: duration [s]; default the paper's (3000, 3000, 15).
         episode_seconds: episode length [s]; default 30 for Dataset 2, one episode otherwise.
         mode, workers, progress, mechanism, env_kwargs, physics: see :func:`simulate_dataset`.
+        training_law: ``"paper"`` (the Fig. 6 multi-sine) or ``"randomised"`` (multi-sines,
+            steps, chirps and ramps; Datasets 1 and 2 only), recorded in the metadata's
+            ``training_law``.
     """
     seed = _check_common(seed, mode, workers)
-    definition = dataset_definition(dataset, seed)
+    definition = dataset_definition(dataset, seed, training_law=training_law, seconds=seconds)
     data = simulate_dataset(
         definition["law"],
         seconds=definition["seconds"] if seconds is None else seconds,
@@ -429,9 +433,14 @@ def generate(
         mode=mode,
         workers=workers,
         progress=progress,
-        description=definition["description"],
+        description=definition["description"]
+        + ("" if training_law == "paper" else f", {training_law} training law"),
         dataset=int(dataset),
     )
+    if dataset in (1, 2):
+        data["metadata"]["training_law"] = training_law_record(
+            training_law, seed, definition["law"]
+        )
     return data
 
 

@@ -538,14 +538,19 @@ def merge_machine_kwargs(machine: Any, given: Mapping[str, Any]) -> dict[str, An
 
 
 def dataset_arguments(
-    machine: Machine, dataset: int, *, seed: int = 0, seconds: float | None = None
+    machine: Machine,
+    dataset: int,
+    *,
+    seed: int = 0,
+    seconds: float | None = None,
+    training_law: str = "paper",
 ) -> dict[str, Any]:
     """``mechanism`` and ``env_kwargs`` for :func:`vsensor_env.datasets.generate` of the paper's
     Dataset ``dataset`` on ``machine``, after checking that its law fits the drive range."""
     from vsensor_env.datasets.definitions import dataset_definition
     from vsensor_env.physics.motion import law_speed_bounds
 
-    definition = dataset_definition(dataset, seed)
+    definition = dataset_definition(dataset, seed, training_law=training_law, seconds=seconds)
     span = definition["seconds"] if seconds is None else seconds
     lo, hi = law_speed_bounds(definition["law"], 0.0, span, machine.frame_rate)
     have_lo, have_hi = machine.crank_speed_range
