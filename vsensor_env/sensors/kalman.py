@@ -343,6 +343,12 @@ class KalmanEstimator(Estimator):
         """Current IMM mode probabilities, in the order of ``modes``."""
         return tuple(self._mu)
 
+    @property
+    def crank_state(self) -> tuple[float, float, float] | None:
+        """Current ``(angle rad, speed rad/s, acceleration rad/s^2)`` estimate after the last
+        :meth:`update`; None before the first frame whose P1 is seen."""
+        return self._state
+
     # ------------------------------------------------------------------ batch
     def crank_state_run(self, points: Any) -> dict[str, np.ndarray]:
         """One run (n, 4) mm -> ``{"state": (n, 3) angle rad, speed rad/s, acceleration
