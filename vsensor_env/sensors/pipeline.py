@@ -75,6 +75,7 @@ ESTIMATOR_TYPES: dict[str, str] = {
     "multibody": "vsensor_env.sensors.multibody:MultibodySensor",
     "zoo": "vsensor_env.sensors.learned:ZooEstimator",
     "kalman": "vsensor_env.sensors.kalman:KalmanEstimator",
+    "structured": "vsensor_env.sensors.structured:StructuredEstimator",
     "oracle": "vsensor_env.sensors.reference:OracleEstimator",
     "oracle-angle": "vsensor_env.sensors.reference:OracleAngleEstimator",
 }

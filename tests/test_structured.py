@@ -1,0 +1,138 @@
+"""The physics-structured learned sensor: kalman + learned correction + closed-form dynamics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from vsensor_env import datasets
+from vsensor_env.physics.mechanism import FourBarMechanism, uniform_bar
+from vsensor_env.physics.motion import Steps
+from vsensor_env.sensors import SensorPipeline, make_sensor
+from vsensor_env.sensors.structured import (
+    INPUTS,
+    StructuredEstimator,
+    _mlp_forward,
+    _module_params,
+    _torch_mlp,
+    retarget_sensor,
+    structured_sensor,
+    train_structured,
+)
+from vsensor_env.uncertainty.tables import paper_test_kwargs
+
+torch.set_num_threads(1)
+
+
+def _randomise(est: StructuredEstimator, seed: int = 0, scale: float = 0.3) -> None:
+    """Random (untrained) weights, a fake std head: every code path gives non-trivial numbers."""
+    rng = np.random.default_rng(seed)
+    est.params = [(rng.normal(0, scale / np.sqrt(w.shape[0]), w.shape), rng.normal(0, 0.1, b.shape))
+                  for w, b in est.params]  # fmt: skip
+    n = est.n_features + 4
+    widths = (n, *est.std_hidden, 4)
+    est.std_params = [(rng.normal(0, 0.3 / np.sqrt(a), (a, b)), np.zeros(b))
+                      for a, b in zip(widths[:-1], widths[1:])]  # fmt: skip
+    est.std_mean, est.std_scale = np.zeros(n), np.full(n, 3.0)
+
+
+def _press() -> FourBarMechanism:
+    """docs/your_machine.md's second linkage: 0.45 / 0.10 / 0.40 / 0.35 m steel bars."""
+    bars = [uniform_bar(length, (0.04, 0.015)) for length in (0.10, 0.40, 0.35)]
+    return FourBarMechanism(ground_length=0.45, crank_length=0.10, coupler_length=0.40,
+                            rocker_length=0.35, masses=tuple(b[0] for b in bars),
+                            inertias=tuple(b[1] for b in bars))  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def dropout_run():
+    unc = {**paper_test_kwargs(), "dropout": {"rate_hz": 2.0, "mean_duration_s": 0.1}}
+    return datasets.simulate_dataset(Steps(), seconds=5.0, uncertainty=unc, seed=4,
+                                     physics="analytic")  # fmt: skip
+
+
+def test_numpy_mlp_equals_the_torch_module():
+    module = _torch_mlp(7, (5, 6), 3)
+    for p in module.parameters():
+        torch.nn.init.normal_(p)
+    x = np.random.default_rng(1).normal(size=(11, 7))
+    with torch.no_grad():
+        ref = module(torch.from_numpy(x)).numpy()
+    params = _module_params(module)
+    np.testing.assert_allclose(_mlp_forward(params, x), ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(_mlp_forward(params, x[3]), ref[3], rtol=1e-12, atol=1e-12)
+
+
+def test_untrained_correction_is_the_kalman_sensor(dropout_run):
+    sensor = structured_sensor()
+    ref = make_sensor("kalman").predict_dataset(dropout_run)
+    np.testing.assert_allclose(sensor.predict_dataset(dropout_run), ref, rtol=0, atol=1e-9)
+    assert sensor.kind == "learned" and sensor.causal and sensor.window == 1
+    assert not sensor.estimator.supports_std
+    with pytest.raises(ValueError, match="uncertainty"):
+        sensor.predict_dataset(dropout_run, return_std=True)
+
+
+@pytest.mark.parametrize("correct", ["state", "forces"])
+def test_batch_equals_streaming_through_dropouts_and_refits(dropout_run, correct):
+    sensor = structured_sensor(correct=correct, history=20, dense=6, stride=3, hidden=(16,),
+                               inputs=INPUTS)  # fmt: skip
+    assert list(sensor.estimator.lags) == [0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 18]
+    _randomise(sensor.estimator)
+    pts = dropout_run["points"]
+    assert np.isnan(pts).any()
+    batch, bstd = sensor.predict(pts, return_std=True)
+    sensor.reset()
+    out = [sensor.update(r, return_std=True) for r in pts]
+    stream, sstd = np.array([o[0] for o in out]), np.array([o[1] for o in out])
+    np.testing.assert_allclose(stream, batch, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sstd, bstd, rtol=1e-9, atol=1e-12)
+    ok = np.isfinite(batch).all(1)
+    assert ok[1:].all() and (bstd[ok] > 0).all()
+    kal = make_sensor("kalman").predict(pts)
+    assert np.abs(batch[ok] - kal[ok]).max() > 1e-3  # the correction does something
+    sensor.reset()
+    plain = np.array([sensor.update(r) for r in pts])
+    np.testing.assert_array_equal(plain, stream)
+
+
+def test_file_round_trip_and_retarget(dropout_run, tmp_path):
+    sensor = structured_sensor(history=8, hidden=(16,), name="s")
+    _randomise(sensor.estimator, seed=3)
+    loaded = SensorPipeline.load(sensor.save(tmp_path / "s.pt"))
+    assert loaded.estimator.config() == sensor.estimator.config() and loaded.estimator.supports_std
+    pts = dropout_run["points"]
+    np.testing.assert_array_equal(loaded.predict(pts, return_std=True)[0],
+                                  sensor.predict(pts, return_std=True)[0])  # fmt: skip
+    # Another linkage: the same networks, its physics head, filter and self-calibration.
+    press = _press()
+    other = retarget_sensor(loaded, mechanism=press)
+    assert other.mechanism == press and other.steps[0].mechanism == press
+    assert [w.tolist() for w, _ in other.estimator.params] == [
+        w.tolist() for w, _ in loaded.estimator.params
+    ]
+    unc = paper_test_kwargs()
+    data = datasets.simulate_dataset(Steps(), seconds=3.0, mechanism=press, uncertainty=unc,
+                                     physics="analytic")  # fmt: skip
+    pred = other.predict_dataset(data)
+    assert np.isfinite(pred[1:]).all()
+    with pytest.raises(ValueError, match="another mechanism"):
+        loaded.predict_dataset(data)
+
+
+def test_training_lowers_the_force_error_and_calibrates_a_std():
+    """A short end-to-end training (force loss through the torch dynamics, auxiliary state
+    loss, NLL std head) on 60 s of randomised motion."""
+    d2 = datasets.generate(2, seed=5, seconds=60.0, episode_seconds=15.0, physics="analytic",
+                           training_law="randomised", progress=False)  # fmt: skip
+    sensor = structured_sensor(history=8, hidden=(16,), std_hidden=(8,))
+    train_structured(sensor, d2, epochs=6, std_epochs=4, val_fraction=0.25, source="test")
+    info = sensor.estimator.training_info
+    assert info["val_force_loss"] < info["val_force_loss_filter"]
+    assert info["epochs"] <= 6 and sensor.info["trained_on"] == "test"
+    assert sensor.estimator.supports_std and len(info["std_calibration"]) == 4
+    pred, std = sensor.predict_dataset(d2, return_std=True)
+    ok = np.isfinite(pred).all(1)
+    z = np.abs(pred[ok] - d2["reactions"][ok]) / std[ok]
+    assert 0.4 < (z < 1).mean() < 0.95
