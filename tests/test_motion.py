@@ -207,7 +207,7 @@ def test_random_mix_joins_up_and_covers_the_benchmark_accelerations(seed):
     assert law == random_mix(seed, duration=600.0, max_acceleration=90.0)
     assert law_from_dict(law.to_dict()) == law
     assert {type(x).__name__ for x in law.laws} == {"MultiSine", "Steps", "Chirp",
-                                                   "PiecewiseLinear"}  # fmt: skip
+                                                   "PiecewiseLinear", "ConstantSpeed"}  # fmt: skip
     assert law.starts[-1] < 600.0 <= law.starts[-1] + 16.0
     t = np.arange(0.0, 600.0, 1.0 / 240.0)
     w, acc = law.speed(t), law.acceleration(t)
@@ -225,5 +225,7 @@ def test_random_mix_checks_its_arguments():
         random_mix(0, duration=10.0, families=("sawtooth",))
     with pytest.raises(ValueError, match="weights"):
         random_mix(0, duration=10.0, weights=(1.0, 2.0))
+    with pytest.raises(ValueError, match="weights"):
+        random_mix(0, duration=10.0, families=("steps", "hold"), weights=(1.0, -1.0))
     law = random_mix(0, duration=60.0, families=("steps",))
     assert all(isinstance(x, Steps) for x in law.laws)

@@ -44,7 +44,7 @@ TRAINING_LAWS = ("paper", "randomised")
 #: Parameters of the randomised training law (:func:`~vsensor_env.physics.motion.random_mix`).
 RANDOMISED_LAW: dict[str, Any] = {
     "families": list(MIX_FAMILIES),
-    "weights": [0.2, 0.4, 0.2, 0.2],
+    "weights": [0.15, 0.35, 0.15, 0.2, 0.15],
     "segment_s": [4.0, 16.0],
     "min_speed": 0.4 * REV_PER_S,
     "max_speed": 3.2 * REV_PER_S,

@@ -527,7 +527,7 @@ class Segments(MotionLaw):
 
 
 #: Families of :func:`random_mix`.
-MIX_FAMILIES = ("multisine", "steps", "chirp", "ramps")
+MIX_FAMILIES = ("multisine", "steps", "chirp", "ramps", "hold")
 
 
 def _uniform_log(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -554,6 +554,8 @@ def _mix_segment(
         t_min = max(p["transition_s"][0], 1.5 * jump / amax)
         transition = rng.uniform(t_min, max(t_min, p["transition_s"][1]))
         return Steps(tuple(levels), hold=hold, transition=transition)
+    if family == "hold":  # a machine running at its speed: constant at v0
+        return ConstantSpeed(v0)
     if family == "ramps":
         return PiecewiseLinear.random(
             int(rng.integers(2**31)), duration=duration, min_speed=lo, max_speed=hi,
@@ -614,12 +616,12 @@ def random_mix(
     with probabilities ``weights`` (default uniform): a random multi-sine (3-8 components,
     log-uniform frequencies in ``frequencies_hz``), random ``Steps`` (random levels, one random
     hold in ``hold_s`` and transition time in ``transition_s`` per segment), a random ``Chirp``
-    (linear or exponential between two log-uniform frequencies) or random ramps
+    (linear or exponential between two log-uniform frequencies), random ramps
     (``PiecewiseLinear.random`` with knots ``ramp_segment_s`` apart, each a hold with
-    probability ``ramp_hold_probability``). Every segment starts at the speed where the
-    previous one ended, stays within ``[min_speed, max_speed]`` [rad/s] and keeps its peak
-    crank acceleration at most ``max_acceleration`` [rad/s^2] (ramps jump in acceleration at
-    their knots).
+    probability ``ramp_hold_probability``) or a hold (constant speed). Every segment starts at
+    the speed where the previous one ended, stays within ``[min_speed, max_speed]`` [rad/s] and
+    keeps its peak crank acceleration at most ``max_acceleration`` [rad/s^2] (ramps jump in
+    acceleration at their knots).
     """
     bad = [f for f in families if f not in MIX_FAMILIES]
     if bad or not families:

@@ -13,9 +13,10 @@ and how the measurement noise hides it. :class:`StructuredEstimator`:
    first estimate repeated before it): per lag its speed minus the newest speed, its
    acceleration and the share of markers seen (``inputs``; optional: its angle minus the
    constant-speed extrapolation of the newest frame, and the innovation of P1's measured angle
-   ``atan2(y1, x1)`` in units of the angle noise), then the filter's mode probabilities and log
-   angle noise (:func:`_features`, one function for batch and streaming). No absolute speed:
-   a correction that depended on it would learn the training law's speed distribution;
+   ``atan2(y1, x1)`` in units of the angle noise), then the filter's mode probabilities, log
+   angle noise and the run's age (:func:`_features`, one function for batch and streaming).
+   No absolute speed: a correction that depended on it would learn the training law's speed
+   distribution;
 3. a small MLP maps them to a correction of the crank state (``correct="state"``: angle, speed
    and acceleration) or of the filter's forces (``correct="forces"``, a hybrid kept for
    comparison);
@@ -230,6 +231,8 @@ class StructuredEstimator(Estimator):
         dense: the newest frames it sees one by one; older ones every ``stride``-th frame.
         stride: frames between the older lags.
         inputs: per-lag inputs, a subset of :data:`INPUTS` (default :data:`DEFAULT_INPUTS`).
+        lags: the frame lags themselves, instead of ``dense`` and ``stride`` (a sensor moved to
+            another frame rate keeps their times: :meth:`retarget`).
         hidden: widths of the correction MLP's hidden layers.
         correct: ``"state"`` (angle, speed, acceleration) or ``"forces"`` (a residual on the
             filter's forces).
@@ -252,6 +255,7 @@ class StructuredEstimator(Estimator):
         dense: int = 24,
         stride: int = 4,
         inputs: Sequence[str] = DEFAULT_INPUTS,
+        lags: Sequence[int] | None = None,
         hidden: Sequence[int] = (64, 64),
         correct: str = "state",
         std_hidden: Sequence[int] = (32,),
@@ -261,7 +265,11 @@ class StructuredEstimator(Estimator):
             raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
         if correct not in CORRECTIONS:
             raise ValueError(f"correct={correct!r} must be one of {CORRECTIONS}")
-        lags = default_lags(history, dense, stride)
+        if lags is None:
+            lags = default_lags(history, dense, stride)
+        lags = tuple(int(v) for v in lags)
+        if not lags or lags[0] != 0 or any(b < a for a, b in zip(lags, lags[1:])):
+            raise ValueError(f"lags={list(lags)!r} must start at 0 and never decrease")
         bad = [i for i in inputs if i not in INPUTS]
         if bad or not inputs or len(set(inputs)) != len(inputs):
             raise ValueError(f"inputs={list(inputs)!r} must be distinct names from {INPUTS}")
@@ -298,7 +306,7 @@ class StructuredEstimator(Estimator):
     # ------------------------------------------------------------------ properties
     @property
     def n_features(self) -> int:
-        return len(self.inputs) * len(self.lags) + 1 + len(self.modes)
+        return len(self.inputs) * len(self.lags) + 2 + len(self.modes)
 
     @property
     def supports_std(self) -> bool:  # type: ignore[override]
@@ -333,7 +341,7 @@ class StructuredEstimator(Estimator):
         idx = np.maximum(k[:, None] - self.lags[None, :], first)
         idx[~valid] = first
         hist = raw[idx]
-        glob = self._globals(run["mode_probabilities"], run["noise_std_mm"])
+        glob = self._globals(run["mode_probabilities"], run["noise_std_mm"], k - first)
         x = _features(hist, glob, self._lag_dt, self.inputs)
         x[~valid] = 0.0
         out["x"] = x
@@ -350,10 +358,13 @@ class StructuredEstimator(Estimator):
         seen = 0.5 * (seen1.astype(float) + seen2.astype(float))
         return np.column_stack([state, nu, seen])
 
-    def _globals(self, mode_probabilities, noise_mm) -> np.ndarray:
+    def _globals(self, mode_probabilities, noise_mm, age) -> np.ndarray:
+        """Mode probabilities, log angle noise and the age of the run (frames since its first
+        estimate over ``history``, at most 1: how much of the history is real)."""
         sigma = _angle_noise(noise_mm, self.mechanism.crank_length)
         log_noise = np.log(np.asarray(sigma) / _THETA_S)[..., None]
-        return np.concatenate([np.asarray(mode_probabilities), log_noise], axis=-1)
+        age = np.minimum(np.asarray(age, dtype=float), self.history)[..., None] / self.history
+        return np.concatenate([np.asarray(mode_probabilities), log_noise, age], axis=-1)
 
     def _head(self, x: np.ndarray, base: np.ndarray) -> np.ndarray:
         """Forces from features and filter states (n, ...) through the correction."""
@@ -389,6 +400,7 @@ class StructuredEstimator(Estimator):
         self._kalman.reset()
         self._hist = np.zeros((int(self.lags[-1]) + 1, _RAW))
         self._started = False
+        self._age = 0
 
     def update(self, row: Any, *, return_std: bool = False, **inputs: Any):
         """One frame ``[x1, y1, x2, y2]`` mm -> reactions (4,) N [, their std (4,) N]."""
@@ -410,7 +422,8 @@ class StructuredEstimator(Estimator):
         else:
             hist[:] = raw
             self._started = True
-        glob = self._globals(kal.mode_probabilities, noise)
+        glob = self._globals(kal.mode_probabilities, noise, self._age)
+        self._age += 1
         x = _features(hist[self.lags], glob, self._lag_dt, self.inputs)
         net = _mlp_forward(self.params, (x - self.x_mean) / self.x_scale)
         th, w, al = st
@@ -429,11 +442,16 @@ class StructuredEstimator(Estimator):
         self, mechanism: FourBarMechanism, *, frame_rate: float | None = None
     ) -> StructuredEstimator:
         """The same trained networks with the physics head (and filter) of another linkage,
-        and optionally another frame rate (``history`` still counts frames)."""
+        and optionally another frame rate: then the lags and the history keep their times
+        (``round(lag * new / old)`` frames; at a lower rate some lags repeat)."""
         fps = self.frame_rate if frame_rate is None else float(frame_rate)
-        new = type(self).from_config(
-            self.config(), mechanism=mechanism, frame_rate=fps, state=self.state()
-        )
+        config = self.config()
+        ratio = fps / self.frame_rate
+        if ratio != 1.0:
+            config["lags"] = [int(round(v * ratio)) for v in self.lags]
+            config["history"] = max(int(round(self.history * ratio)), 1)
+        new = type(self).from_config(config, mechanism=mechanism, frame_rate=fps,
+                                     state=self.state())  # fmt: skip
         new.training_info = {**self.training_info, "retargeted_from": self.mechanism.to_dict()}
         return new
 
@@ -543,6 +561,7 @@ class StructuredEstimator(Estimator):
             "dense": self.dense,
             "stride": self.stride,
             "inputs": list(self.inputs),
+            "lags": [int(v) for v in self.lags],
             "hidden": list(self.hidden),
             "correct": self.correct,
             "std_hidden": list(self.std_hidden),
