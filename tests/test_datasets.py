@@ -289,3 +289,12 @@ def test_randomised_training_law_is_recorded_and_regenerates(tmp_path):
                "--training-law", "randomised", "--physics", "analytic", "--out", str(out),
                "--no-progress"])  # fmt: skip
     assert rc == 0 and ds.load(out)["metadata"]["training_law"]["name"] == "randomised"
+
+
+def test_a_worker_error_reaches_the_caller_as_itself():
+    from vsensor_env.datasets.generation import _run_in_processes
+
+    # Tasks the worker cannot run: its KeyError comes back, with the worker's traceback.
+    with pytest.raises(KeyError, match="mode") as info:
+        _run_in_processes([{"frames": 1}, {"frames": 1}], 2, None)
+    assert "in the generation worker" in str(info.value.__cause__)

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from vsensor_env.benchmarks.env import render_track_figures
 from vsensor_env.measurement.chain import px_to_points_mm, revolution_window, scale_from_revolution
 from vsensor_env.physics.dynamics import kinematics
 from vsensor_env.physics.mechanism import FourBarMechanism
@@ -17,7 +18,7 @@ from vsensor_env.vision.camera import (
     joint_points_px,
     placement_origin_mm,
 )
-from vsensor_env.vision.render import FrameRenderer, bench_render_track
+from vsensor_env.vision.render import FrameRenderer
 from vsensor_env.vision.tracking import MarkerColor, MarkerTracker
 
 MECH = FourBarMechanism()
@@ -277,9 +278,9 @@ def test_revolution_window_stops_after_one_turn():
     p0 = np.zeros((181, 2))
     p1 = 100.0 * np.column_stack([np.cos(theta), -np.sin(theta)])
     p1[3] = np.nan  # lost frames are skipped
-    idx, turns = revolution_window(p0, p1, 1.0)
+    idx, turns = revolution_window(p0, p1, revolutions=1.0)
     assert idx[0] == 0 and 3 not in idx and idx[-1] == 90 and turns == pytest.approx(1.0)
-    idx, turns = revolution_window(p0[:40], p1[:40], 1.0)  # a short run: all it has
+    idx, turns = revolution_window(p0[:40], p1[:40], revolutions=1.0)  # a short run: all it has
     assert idx.size == 39 and turns == pytest.approx(39 / 90)
 
 
@@ -302,8 +303,8 @@ def test_pipeline_recovers_mechanism_mm(roll_deg):
     assert placement_origin_mm(MECH)  # cached placement is reused by the renderer
 
 
-def test_bench_render_track_reports_figures():
-    stats = bench_render_track(n_frames=40, width=1120, height=600)
+def test_render_track_figures_reports_figures():
+    stats = render_track_figures(n_frames=40, width=1120, height=600)
     assert set(stats) >= {"render_ms", "track_ms", "total_ms", "fps", "rms_px"}
     assert stats["rms_px"] < 0.1 and stats["lost_fraction"] == 0.0
     assert stats["total_ms"] > 0

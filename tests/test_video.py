@@ -77,6 +77,45 @@ def test_round_trip_tracks_within_a_pixel_and_recovers_the_forces(clip):
     assert (np.sqrt(np.mean(f_err**2, axis=0)) < 0.05 * spans).all()
 
 
+@pytest.mark.parametrize(
+    "colors, wrong",
+    [
+        ("green,red,blue", "marker P0 moves by 1.1"),  # P0 and P1 swapped: forces 24-63 % off
+        ("blue,green,red", "marker P0 moves by 0.3"),  # P0 and P2 swapped
+        ("red,blue,green", "marker P1 does not circle P0"),  # P1 and P2 swapped
+        ("0,240,120", "marker P1 does not circle P0"),  # hues: the fix keeps the user's form
+    ],
+)
+def test_swapped_marker_colours_are_refused_with_the_fix(clip, colors, wrong):
+    from vsensor_env.apps.video import MarkerGeometryError
+
+    right = "0,120,240" if colors[0].isdigit() else "red,green,blue"
+    with pytest.raises(MarkerGeometryError, match=wrong) as info:
+        track_video(clip.video, "multibody", marker_colors=colors)
+    assert f"the video fits --marker-colors {right};" in str(info.value)
+    # The check can be skipped; the forces then are what the swapped points give.
+    report = track_video(clip.video, "multibody", marker_colors=colors, check_geometry=False)
+    assert np.isfinite(report.forces).any()
+
+
+def test_a_crank_length_that_does_not_match_the_video_is_refused(clip):
+    from vsensor_env.apps.video import MarkerGeometryError
+
+    # The px -> mm scale is fitted on the crank; with 800 mm the coupler comes out 3 m long.
+    with pytest.raises(MarkerGeometryError, match=r"marker P2 is 299\d-30\d\d mm from P1.*--crank"):
+        track_video(clip.video, "multibody", crank_length_mm=800.0)
+
+
+def test_cli_swapped_colours_fail_before_any_force_is_written(clip, tmp_path, capsys):
+    out = tmp_path / "f.csv"
+    args = ["track", str(clip.video), "--sensor", "multibody", "--out", str(out)]
+    assert main([*args, "--marker-colors", "green,red,blue"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--marker-colors red,green,blue" in err
+    assert not out.exists()
+    assert main([*args, "--marker-colors", "green,red,blue", "--no-geometry-check"]) == 0
+
+
 def test_pinhole_camera_with_a_perturbed_pose_still_tracks(tmp_path):
     rep = render_video(
         tmp_path / "p.mkv", 0.5, width=W, height=H, camera="pinhole", uncertainty="paper_test"
@@ -196,3 +235,28 @@ def test_marker_colour_parsing():
         parse_marker_colors("red,green,#808080")
     with pytest.raises(ValueError, match="seconds"):
         render_video(Path("x.mp4"), 0.0)
+
+
+def test_an_fps_override_is_reported(clip):
+    report = track_video(clip.video, "multibody", fps=30.0)
+    assert any("overrides the 60 Hz the video states" in m for m in report.messages)
+    assert not any("overrides" in m for m in track_video(clip.video, "multibody").messages)
+
+
+def test_track_writes_the_std_and_plots_its_band(clip, tmp_path):
+    """A sensor with a std (kalman) gets F_*_std_N columns in the CSV; one without, none."""
+    from vsensor_env.apps.video import STD_COLUMNS, plot_forces, write_forces_csv
+
+    report = track_video(clip.video, "kalman")
+    path = write_forces_csv(report, tmp_path / "forces.csv")
+    cols = read_csv_columns(path)
+    std = np.stack([cols[c] for c in STD_COLUMNS], axis=1)
+    np.testing.assert_allclose(std, report.forces_std, atol=1e-6)
+    assert np.isfinite(std[1:]).all() and (std[1:] > 0).all()
+    # The truth lies within the +-2 sigma band on most frames (a 2 s clip, after 30 frames).
+    inside = np.abs(report.forces - _forces(_truth(clip)))[30:] <= 2 * report.forces_std[30:]
+    assert inside.mean() > 0.8, inside.mean(axis=0)
+    assert plot_forces(report, tmp_path / "f.png").stat().st_size > 10_000
+    plain = track_video(clip.video, "paper-model2")
+    assert plain.forces_std is None
+    assert STD_COLUMNS[0] not in read_csv_columns(write_forces_csv(plain, tmp_path / "p.csv"))

@@ -36,7 +36,8 @@ def _imports(path: Path) -> set[str]:
 def test_zoo_modules_import_no_circle_and_nothing_from_vsensor_env() -> None:
     modules = {f"zoo.{p.stem}": p for p in ZOO_DIR.glob("*.py") if p.stem != "__init__"}
     graph = {m: {i for i in _imports(p) if i in modules and i != m} for m, p in modules.items()}
-    assert graph["zoo.checkpoint"] == set()
+    assert graph["zoo._files"] == set()
+    assert graph["zoo.checkpoint"] == {"zoo._files"}
     assert graph["zoo.base"] == {"zoo.checkpoint"}
     assert graph["zoo.models"] == {"zoo.base", "zoo.checkpoint"}
 

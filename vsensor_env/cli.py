@@ -11,6 +11,12 @@ import argparse
 import importlib
 import sys
 
+__all__ = [
+    "COMMANDS",
+    "build_parser",
+    "main",
+]
+
 #: subcommand -> module providing ``add_parser(subparsers)`` and ``run(args)``.
 COMMANDS: dict[str, str] = {
     "bench": "vsensor_env.commands.bench",
@@ -61,9 +67,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:
-        # Bad input: a clear message instead of a traceback.
+    except (ValueError, OSError) as exc:
+        # Bad input, or a file that cannot be read or written (missing, unreadable, a disk
+        # that is full): a clear message instead of a traceback.
         print(f"vsensor {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except MemoryError as exc:  # e.g. --seconds 1e12: numpy names the allocation it refused
+        print(f"vsensor {args.command}: error: out of memory ({exc})", file=sys.stderr)
         return 2
 
 

@@ -3,14 +3,16 @@ without ``--force``."""
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
-__all__ = ["check_output"]
+__all__ = ["check_output", "check_threads"]
 
 
 def check_output(path: str | Path, *, force: bool) -> Path:
-    """The output file ``path``, checked before the work: its folder exists, it is not a
-    folder itself, and an existing file is only replaced with ``--force``."""
+    """The output file ``path``, checked before the work: its folder exists and takes new
+    files, it is not a folder itself, and an existing file is only replaced with ``--force``."""
     out = Path(path)
     if out.is_dir():
         raise ValueError(f"{str(out)!r} is a directory; give a file name")
@@ -18,4 +20,22 @@ def check_output(path: str | Path, *, force: bool) -> Path:
         raise FileNotFoundError(f"folder {str(out.parent)!r} of {str(out)!r} does not exist")
     if out.exists() and not force:
         raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
+    try:  # the one reliable test (permissions, read-only mounts, root): create a file there
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", suffix=".check"):
+            pass
+    except OSError as exc:
+        raise ValueError(
+            f"cannot write {str(out)!r}: folder {str(out.parent)!r} does not take new files "
+            f"({exc.strerror or exc})"
+        ) from exc
     return out
+
+
+def check_threads(threads: int, *, flag: str = "--threads") -> int:
+    """A torch thread count between 1 and the CPUs this process may use (torch crashes on
+    absurd counts, and more threads than CPUs never help)."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cpus = max(1, cpus or 1)
+    if not 1 <= threads <= cpus:
+        raise ValueError(f"{flag}={threads} must be between 1 and {cpus} (the CPUs available)")
+    return threads

@@ -20,6 +20,11 @@ from pathlib import Path
 
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
+__all__ = [
+    "add_parser",
+    "run",
+]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -80,11 +85,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env import datasets
+    from vsensor_env.commands._io import check_output
     from vsensor_env.machine import dataset_arguments
 
-    out: Path = args.out
-    if out.exists() and not args.force:
-        raise ValueError(f"{str(out)!r} exists; pass --force to overwrite it")
+    out: Path = check_output(args.out, force=args.force)  # before the work, not after it
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed} must be a non-negative integer")
     machine = machine_from_args(args)

@@ -34,6 +34,27 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env._files import replace_on_success
+
+__all__ = [
+    "CALIBRATION_NAMES",
+    "FORCE_NAMES",
+    "METRIC_NAMES",
+    "METRIC_UNITS",
+    "PAPER_TABLE6_RMSE",
+    "RELIABILITY_LEVELS",
+    "calibration_metrics",
+    "calibration_table",
+    "common_finite_mask",
+    "force_metrics",
+    "gaussian_coverage",
+    "metrics_table",
+    "paper_ratio",
+    "ratio_rows",
+    "reliability_curve",
+    "write_metrics",
+]
+
 #: Force names, in the column order of ``reactions`` arrays.
 FORCE_NAMES: tuple[str, ...] = ("F_xA", "F_yA", "F_xB", "F_yB")
 #: Metric names that :func:`force_metrics` reports for each force.
@@ -169,7 +190,7 @@ def calibration_metrics(y_true: Any, y_pred: Any, y_std: Any) -> dict[str, dict[
 
 
 def reliability_curve(
-    y_true: Any, y_pred: Any, y_std: Any, levels: Sequence[float] = RELIABILITY_LEVELS
+    y_true: Any, y_pred: Any, y_std: Any, *, levels: Sequence[float] = RELIABILITY_LEVELS
 ) -> dict[str, Any]:
     """Observed against nominal coverage of central Gaussian intervals, per force.
 
@@ -325,11 +346,12 @@ def write_metrics(
     for metric in METRIC_NAMES:
         parts += [metrics_table(results, metric), ""]
     md_path = out / f"{stem}.md"
-    md_path.write_text("\n".join(parts))
     json_path = out / f"{stem}.json"
-    json_path.write_text(
-        json.dumps({"meta": dict(meta or {}), "results": results}, indent=2, default=_json_default)
-    )
+    record = {"meta": dict(meta or {}), "results": results}
+    text = json.dumps(record, indent=2, default=_json_default)
+    with replace_on_success(md_path, json_path) as (md_tmp, json_tmp):  # both whole, or neither
+        md_tmp.write_text("\n".join(parts))
+        json_tmp.write_text(text)
     return md_path, json_path
 
 
