@@ -136,3 +136,14 @@ def test_training_lowers_the_force_error_and_calibrates_a_std():
     ok = np.isfinite(pred).all(1)
     z = np.abs(pred[ok] - d2["reactions"][ok]) / std[ok]
     assert 0.4 < (z < 1).mean() < 0.95
+    # A fine-tune starts from these weights and input scaling: with lr=0 they stay as they are,
+    # where a fresh training starts from the zero correction.
+    before = [w.copy() for w, _ in sensor.estimator.params]
+    sensor.estimator.x_mean = sensor.estimator.x_mean + 1.0  # not what this data would give
+    x_mean = sensor.estimator.x_mean.copy()
+    train_structured(sensor, d2, epochs=1, std_epochs=1, val_fraction=0.25, lr=0.0,
+                     fine_tune=True)  # fmt: skip
+    assert all(np.array_equal(a, w) for a, (w, _) in zip(before, sensor.estimator.params))
+    np.testing.assert_array_equal(sensor.estimator.x_mean, x_mean)
+    train_structured(sensor, d2, epochs=1, std_epochs=1, val_fraction=0.25, lr=0.0)
+    assert not np.abs(sensor.estimator.params[-1][0]).any()

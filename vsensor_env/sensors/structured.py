@@ -102,6 +102,7 @@ DEFAULT_TRAINING: dict[str, Any] = {
     "patience": 25,
     "seed": 0,
     "std_epochs": 80,
+    "fine_tune": False,
 }
 #: Span [s] of the local peak-to-peak that scales each training frame's force error.
 _LOCAL_SPAN_S = 10.0
@@ -516,7 +517,9 @@ class StructuredEstimator(Estimator):
         auxiliary loss, the true crank states of the same frames (``crank``, one (n, 3) array
         per run; without it the auxiliary loss is off). ``settings`` override
         :data:`DEFAULT_TRAINING`; ``time_budget_s`` [s] caps the wall time of both stages
-        (the force stage gets 80 % of it)."""
+        (the force stage gets 80 % of it). ``fine_tune=True`` starts from the current
+        correction weights and input scaling (e.g. a retargeted sensor on a little data of
+        its new linkage) instead of a zero correction."""
         unknown = sorted(set(settings) - set(DEFAULT_TRAINING))
         if unknown:
             raise ValueError(f"unknown training settings {unknown}; allowed: "
@@ -534,10 +537,11 @@ class StructuredEstimator(Estimator):
             val = train
         self.force_scale = arrays["y"][train].std(axis=0)
         self.force_scale[~(self.force_scale > 0)] = 1.0
-        x = arrays["x"]
-        self.x_mean = x[train].mean(axis=0)
-        self.x_scale = x[train].std(axis=0)
-        self.x_scale[~(self.x_scale > 1e-12)] = 1.0
+        if not cfg["fine_tune"]:  # a fine-tune keeps the input scaling its weights were made for
+            x = arrays["x"]
+            self.x_mean = x[train].mean(axis=0)
+            self.x_scale = x[train].std(axis=0)
+            self.x_scale[~(self.x_scale > 1e-12)] = 1.0
         budget = None if time_budget_s is None else float(time_budget_s)
         info = _train_mean(self, arrays, train, val, cfg, budget and 0.8 * budget, epoch_callback)
         left = None if budget is None else max(budget - (time.perf_counter() - t0), 1.0)
@@ -664,6 +668,8 @@ def _train_mean(est, arrays, train, val, cfg, budget, epoch_callback) -> dict[st
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(cfg["seed"]))
         module = _torch_mlp(est.n_features, est.hidden, 3 if est.correct == "state" else 4)
+        if cfg["fine_tune"]:
+            _load_module(module, est.params)
         gen = torch.Generator().manual_seed(int(cfg["seed"]))
         opt = torch.optim.AdamW(
             module.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg["weight_decay"])
