@@ -273,6 +273,14 @@ register_sensor(
     path=Path(__file__).resolve().parent / "pretrained" / "paper-model2.pt",
 )
 register_sensor(
+    "structured",
+    kind="learned",
+    description="ours, pretrained and shipped: the kalman filter's crank state corrected by a "
+    "small MLP over 96 frames of its output, closed-form inverse dynamics; trained on a "
+    "randomised-law Dataset 2 (60 fps, default linkage; retarget_sensor for another); with std",
+    path=Path(__file__).resolve().parent / "pretrained" / "structured.pt",
+)
+register_sensor(
     "oracle",
     kind="reference",
     description="closed-form reactions of the TRUE crank state: zero error, checks the pipeline",
