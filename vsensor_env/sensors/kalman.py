@@ -456,10 +456,7 @@ class KalmanEstimator(Estimator):
             raise RuntimeError(
                 "the Kalman smoother is offline: it needs the whole run, use predict_run(points)"
             )
-        z = np.asarray(row, dtype=float).reshape(-1)
-        if z.shape != (4,):
-            raise ValueError(f"row must have 4 values [x1, y1, x2, y2] mm, got {np.shape(row)}")
-        self._step(z.tolist())
+        self.advance(row)
         if self._state is None:
             nan = np.full(4, np.nan)
             return (nan, nan.copy()) if return_std else nan
@@ -468,6 +465,14 @@ class KalmanEstimator(Estimator):
             return np.array(ground_reactions(self.mechanism, th, w, al))
         comps = [(m, x[0] - th, x[1] - w, x[2] - al, *x[3:]) for m, x in zip(self._mu, self._x)]
         return _forces_and_std(self.mechanism, self._reaction_table(), th, w, al, comps)
+
+    def advance(self, row: Any) -> None:
+        """Advance the filter by one frame ``[x1, y1, x2, y2]`` mm without computing forces
+        (for a sensor that reads :attr:`crank_state` and makes its own)."""
+        z = np.asarray(row, dtype=float).reshape(-1)
+        if z.shape != (4,):
+            raise ValueError(f"row must have 4 values [x1, y1, x2, y2] mm, got {np.shape(row)}")
+        self._step(z.tolist())
 
     @property
     def noise_std_mm(self) -> float:

@@ -359,6 +359,19 @@ class StructuredEstimator(Estimator):
         seen = 0.5 * (seen1.astype(float) + seen2.astype(float))
         return np.column_stack([state, nu, seen])
 
+    def _raw_row(self, row: np.ndarray, state: tuple[float, float, float], noise_mm: float):
+        """:meth:`_raw_rows` of one frame in floats (the streaming hot path), the same
+        arithmetic."""
+        x1, y1, x2, y2 = row.tolist()
+        seen1 = math.isfinite(x1) and math.isfinite(y1)
+        seen2 = math.isfinite(x2) and math.isfinite(y2)
+        nu = 0.0
+        if seen1:
+            sigma = _angle_noise(noise_mm, self.mechanism.crank_length)
+            nu = float(_wrap(math.atan2(y1, x1) - state[0]) / sigma)
+            nu = nu if math.isfinite(nu) else 0.0
+        return (*state, nu, 0.5 * (float(seen1) + float(seen2)))
+
     def _globals(self, mode_probabilities, noise_mm, age) -> np.ndarray:
         """Mode probabilities, log angle noise and the age of the run (frames since its first
         estimate over ``history``, at most 1: how much of the history is real)."""
@@ -409,13 +422,16 @@ class StructuredEstimator(Estimator):
         if return_std and not self.supports_std:
             raise ValueError("this structured sensor has no trained std head")
         kal = self._kalman
-        out = kal.update(r, return_std=return_std)
+        if return_std:
+            kalman_std = kal.update(r, return_std=True)[1]
+        else:
+            kal.advance(r)  # the filter's own forces are not needed
         st = kal.crank_state
         if st is None:
             nan = _nan_forces()
             return (nan, nan.copy()) if return_std else nan
         noise = kal.noise_std_mm
-        raw = self._raw_rows(r[None, :], np.array([st]), noise)[0]
+        raw = self._raw_row(r, st, noise)
         hist = self._hist
         if self._started:
             hist[1:] = hist[:-1]
@@ -423,7 +439,9 @@ class StructuredEstimator(Estimator):
         else:
             hist[:] = raw
             self._started = True
-        glob = self._globals(kal.mode_probabilities, noise, self._age)
+        sigma = _angle_noise(noise, self.mechanism.crank_length)
+        age = min(float(self._age), self.history) / self.history
+        glob = np.array([*kal.mode_probabilities, math.log(sigma / _THETA_S), age])
         self._age += 1
         x = _features(hist[self.lags], glob, self._lag_dt, self.inputs)
         net = _mlp_forward(self.params, (x - self.x_mean) / self.x_scale)
@@ -436,7 +454,7 @@ class StructuredEstimator(Estimator):
             forces += net * (_FORCE_STEP * self.force_scale)
         if not return_std:
             return forces
-        return forces, self._std(x, out[1])
+        return forces, self._std(x, kalman_std)
 
     # ------------------------------------------------------------------ transfer
     def retarget(
