@@ -7,12 +7,13 @@ import json
 import numpy as np
 import pytest
 
+from vsensor_env import datasets
 from vsensor_env.apps.reproduce import PROFILES
 from vsensor_env.cli import main
 from vsensor_env.datasets import episode_runs
 from vsensor_env.evaluation.metrics import FORCE_NAMES, METRIC_NAMES, force_metrics
 
-ESTIMATORS = {"Model 1", "Model 2", "Multibody", "Multibody-cal"} | {
+ESTIMATORS = {"Model 1", "Model 2", "Multibody", "Multibody-cal", "Ours"} | {
     z.label for z in PROFILES["smoke"].zoo
 }
 
@@ -52,15 +53,25 @@ def test_reproduce_smoke_writes_every_artefact(smoke_dir):
     # The short scenario leaderboard: every trained sensor, multibody-cal and the references.
     board = report["leaderboard"]
     assert board["suite"] == "smoke" and (smoke_dir / board["file"]).is_file()
-    assert ESTIMATORS - {"Multibody", "Multibody-cal"} | {"multibody-cal", "oracle"} <= set(
-        board["mean_worst_nrmse_pct"]
-    )
+    assert ESTIMATORS - {"Multibody", "Multibody-cal", "Ours"} | {
+        "multibody-cal",
+        "oracle",
+        "structured",
+    } <= set(board["mean_worst_nrmse_pct"])
     assert "Beyond Dataset 3" in md and "| GRU-seq-cal | learned |" in md
     # The multibody sensor needs no training: its report figures must be reproducible here.
     pred = np.load(smoke_dir / "predictions.npz")
     mask = pred["mask"]
     again = force_metrics(pred["reference"][mask], pred["Multibody"][mask])
     assert again == report["estimators"]["Multibody"]["metrics"]
+    # "Ours" is the shipped sensor, loaded and not trained: the same file gives the same numbers.
+    from vsensor_env.sensors import make_sensor
+
+    ours = make_sensor("structured").predict_dataset(
+        datasets.load(smoke_dir / "datasets" / "dataset3.npz")
+    )
+    np.testing.assert_array_equal(ours, pred["Ours"])
+    assert report["estimators"]["Ours"]["settings"]["sensor"] == "structured"
 
 
 def test_evaluate_command_on_the_smoke_outputs(smoke_dir, tmp_path, capsys):

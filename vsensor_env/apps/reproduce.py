@@ -7,7 +7,8 @@ Stages (each prints a progress line):
    hyperparameters (5-frame MLPs), or with tuned ones;
 3. train our zoo models (1-D CNN and GRU over longer windows) on Dataset 2, reading points that
    the camera self-calibration has mapped into the mechanism frame;
-4. run the multibody virtual sensor (the paper's, and ours with self-calibration) on Dataset 3;
+4. run the multibody virtual sensor (the paper's, and ours with self-calibration) and our
+   shipped learned sensor (``structured``, loaded, not trained: the "Ours" row) on Dataset 3;
 5. evaluate everything on the same Dataset 3 frames and write ``report.md``, ``report.json``,
    ``predictions.npz`` and the paper's figures as PNGs;
 6. score the trained sensors and multibody-cal on the quick scenario suite of
@@ -41,6 +42,7 @@ from vsensor_env.evaluation.metrics import (
     metrics_table,
     paper_ratio,
 )
+from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
 from vsensor_env.sensors.pipeline import SensorPipeline
 from vsensor_env.sensors.registry import make_sensor, sensor_from_regressor
@@ -159,6 +161,8 @@ PROFILES: dict[str, Profile] = {
 }
 
 #: Table 4 preset names of the paper's two models.
+#: Our best learned sensor, shipped pretrained: the report's "Ours" row.
+OURS = "structured"
 PAPER_MODELS = {"Model 1": ("paper-model1", 1), "Model 2": ("paper-model2", 2)}
 
 
@@ -476,6 +480,7 @@ def reproduce(
                 label, desc, None, None, pred, sensor.to_dict(), time.perf_counter() - t
             )
         )
+    estimators.append(_ours(mech, fs, test))
     log("evaluating on Dataset 3")
 
     ref = np.asarray(test["reactions"], dtype=float)
@@ -542,6 +547,23 @@ def reproduce(
     return report
 
 
+def _ours(mech: FourBarMechanism, fs: float, test: Mapping[str, Any]) -> EstimatorResult:
+    """Our best learned sensor, shipped pretrained (:data:`OURS`): loaded, not trained; on
+    another linkage or frame rate its physics head is retargeted (no retraining)."""
+    from vsensor_env.sensors.structured import retarget_sensor
+
+    sensor = make_sensor(OURS)
+    if sensor.mechanism != mech or sensor.frame_rate != fs:
+        sensor = retarget_sensor(sensor, mechanism=mech, frame_rate=fs)
+    t = time.perf_counter()
+    pred = sensor.predict_dataset(test)
+    desc = f"ours: the shipped `{OURS}` sensor (loaded, not trained): " + sensor.description
+    return EstimatorResult(
+        "Ours", desc, sensor.info.get("trained_on") or None, sensor.window, pred,
+        {"sensor": OURS, **sensor.to_dict()}, time.perf_counter() - t,
+    )  # fmt: skip
+
+
 def _leaderboard(
     out: Path, files: list[Path], suite: str, plots: bool, log, machine: Any = None
 ) -> dict[str, Any]:
@@ -549,7 +571,8 @@ def _leaderboard(
     machine's linkage and camera when there is one."""
     from vsensor_env.apps.benchmark import leaderboard_table, run_benchmark
 
-    sensors = [str(f) for f in files] + ["multibody-cal"]
+    # The shipped sensor is made for the default linkage: a machine's benchmark leaves it out.
+    sensors = [str(f) for f in files] + ["multibody-cal"] + ([OURS] if machine is None else [])
     board = run_benchmark(sensors, out / "benchmark", suite=suite, repeats=1, plots=plots,
                           log=lambda msg: log(f"benchmark: {msg}"), machine=machine)  # fmt: skip
     summary = {k: v["mean_worst_nrmse_pct"] for k, v in board["summary"].items()}
