@@ -24,3 +24,31 @@ def test_shipped_paper_model2_loads_and_estimates_dataset3():
     assert max(nrmse) < 3.0, nrmse  # Model 2 on Dataset 3: about 2 % (README)
     with pytest.raises(ValueError, match="60 fps"):
         make_sensor("paper-model2", frame_rate=30.0)
+
+
+def test_shipped_structured_sensor_gives_the_dataset3_figures_of_the_docs():
+    """The shipped best learned sensor on D3-s0 (Dataset 3 itself), scored as the benchmark
+    scores it: the per-force NRMSE docs/learned.md states, to 0.01 %."""
+    from pathlib import Path
+
+    from vsensor_env.apps.benchmark import _scored_frames, suite_scenarios
+
+    entry = {e.name: e for e in available_sensors()}["structured"]
+    assert entry.kind == "learned" and entry.path.is_file()
+    assert entry.path.stat().st_size < 1_000_000
+    sensor = make_sensor("structured")
+    assert sensor.causal and sensor.estimator.supports_std
+    data = suite_scenarios("default", names=["D3-s0"])[0].generate()
+    pred, std = sensor.predict_dataset(data, return_std=True)
+    ok = _scored_frames(data) & np.isfinite(pred).all(axis=1)
+    assert ok.sum() == 870 and (std[ok] > 0).all()
+    m = force_metrics(data["reactions"][ok], pred[ok])
+    got = [round(m[f]["nrmse_pct"], 2) for f in ("F_xA", "F_yA", "F_xB", "F_yB")]
+    docs = Path(__file__).resolve().parents[1] / "docs" / "learned.md"
+    row = next(line for line in docs.read_text().splitlines() if line.startswith("| D3-s0 |"))
+    stated = [float(v) for v in row.split("|")[2:6]]
+    np.testing.assert_allclose(got, stated, rtol=0, atol=0.011)
+    # Streaming gives the same forces as the batch path.
+    sensor.reset()
+    stream = np.array([sensor.update(r) for r in data["points"][:120]])
+    np.testing.assert_allclose(stream, pred[:120], rtol=0, atol=1e-9)
