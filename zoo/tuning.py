@@ -588,9 +588,9 @@ def fail_dead_trials(study: Any, *, min_age_s: float = 300.0, mine: bool = False
 # ---------------------------------------------------------------------------------- objective
 #: Pruners: see the module docstring.
 PRUNERS: tuple[str, ...] = ("sha", "median", "none")
-DEFAULT_PRUNER = (
-    "sha"  # measured: half the CPU per trial of "median" at a lower best CV MAE (BENCHMARKS.md)
-)
+#: ``"sha"`` halves the CPU per trial (BENCHMARKS.md), but a parent killed mid-run can leave the
+#: journal lock held for Optuna's 30 s grace period (fold 0 writes every epoch).
+DEFAULT_PRUNER = "median"
 #: Successive halving: first rung [epochs of fold 0] and reduction factor.
 SHA_MIN_EPOCHS = 10
 SHA_REDUCTION = 3

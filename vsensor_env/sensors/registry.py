@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,7 +18,13 @@ from pathlib import Path
 from typing import Any
 
 from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.sensors.pipeline import KINDS, SelfCalibration, SensorFileError, SensorPipeline
+from vsensor_env.sensors.pipeline import (
+    KINDS,
+    SelfCalibration,
+    SensorFileError,
+    SensorPipeline,
+    _mechanism_mismatch,
+)
 
 __all__ = [
     "PREPROCESS",
@@ -35,8 +42,8 @@ PREPROCESS = ("none", "self-calibrate")
 
 @dataclass(frozen=True)
 class SensorEntry:
-    """A sensor available by name: built by ``build(mechanism, frame_rate)`` or read from
-    ``path`` (a shipped, pretrained sensor file)."""
+    """A sensor available by name: built by ``build(mechanism, frame_rate)`` and/or read from
+    ``path`` (a shipped, pretrained sensor file; with a ``build``, the one it starts from)."""
 
     name: str
     kind: str
@@ -56,11 +63,13 @@ def register_sensor(
     build: Callable[..., SensorPipeline] | None = None,
     path: str | os.PathLike | None = None,
 ) -> None:
-    """Make a sensor available by ``name`` (give ``build`` or ``path``)."""
+    """Make a sensor available by ``name``: ``build(mechanism, frame_rate, **options)`` makes
+    it, ``path`` is a shipped sensor file used as it is; with both, ``build`` makes it from
+    that file (e.g. retargeted to another linkage or frame rate)."""
     if kind not in KINDS:
         raise ValueError(f"kind={kind!r} must be one of {KINDS}")
-    if (build is None) == (path is None):
-        raise ValueError("give exactly one of build= and path=")
+    if build is None and path is None:
+        raise ValueError("give build=, path=, or both")
     where = None if path is None else Path(path)
     _REGISTRY[name] = SensorEntry(name, kind, description, build, where)
 
@@ -271,6 +280,39 @@ register_sensor(
     description="the paper's Model 2, pretrained and shipped: Table 4 MLP (10 x 88, window 5) "
     "on the points as measured, trained on Dataset 2 (60 fps, default linkage)",
     path=Path(__file__).resolve().parent / "pretrained" / "paper-model2.pt",
+)
+
+
+def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
+    def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
+        if options:
+            raise ValueError(
+                f"sensor 'structured' is a trained file: it takes no options {options}"
+            )
+        sensor = SensorPipeline.load(path)
+        if _mechanism_mismatch(sensor.mechanism, mechanism) or not math.isclose(
+            frame_rate, sensor.frame_rate, rel_tol=1e-6
+        ):
+            from vsensor_env.sensors.structured import retarget_sensor
+
+            # The physics head takes any linkage: same networks, this mechanism's filter,
+            # inverse dynamics and self-calibration; the history keeps its duration.
+            sensor = retarget_sensor(sensor, mechanism=mechanism, frame_rate=frame_rate)
+        return sensor
+
+    return build
+
+
+_STRUCTURED_FILE = Path(__file__).resolve().parent / "pretrained" / "structured.pt"
+register_sensor(
+    "structured",
+    kind="learned",
+    description="ours, pretrained and shipped: the kalman filter's crank state corrected by a "
+    "small MLP over 96 frames of its output, closed-form inverse dynamics; trained on a "
+    "randomised-law Dataset 2 (60 fps, default linkage), retargeted to any other linkage or "
+    "frame rate without retraining; with std",
+    build=_shipped_structured(_STRUCTURED_FILE),
+    path=_STRUCTURED_FILE,
 )
 register_sensor(
     "oracle",
