@@ -50,6 +50,13 @@ def test_reproduce_smoke_writes_every_artefact(smoke_dir):
     )
     for k in (1, 2, 3):
         assert (smoke_dir / "datasets" / f"dataset{k}.npz").is_file()
+    # Models 1-2 train on the paper's Dataset 2, our zoo models on the randomised-law one.
+    wide = datasets.load(smoke_dir / "datasets" / "dataset2-randomised.npz")["metadata"]
+    assert wide["training_law"]["name"] == "randomised" and wide["dataset"] == 2
+    paper = datasets.load(smoke_dir / "datasets" / "dataset2.npz")["metadata"]
+    assert paper["training_law"]["name"] == "paper"
+    assert report["estimators"]["Model 2"]["trained_on"] == "Dataset 2"
+    assert report["estimators"]["GRU-seq-cal"]["trained_on"] == "Dataset 2 (randomised law)"
     # The short scenario leaderboard: every trained sensor, multibody-cal and the references.
     board = report["leaderboard"]
     assert board["suite"] == "smoke" and (smoke_dir / board["file"]).is_file()

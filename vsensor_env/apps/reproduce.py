@@ -5,8 +5,9 @@ Stages (each prints a progress line):
 1. generate Datasets 1-3 (:func:`vsensor_env.datasets.generate`), cached under ``DIR/datasets``;
 2. train Model 1 on Dataset 1 and Model 2 on Dataset 2 with the paper's Table 4
    hyperparameters (5-frame MLPs), or with tuned ones;
-3. train our zoo models (1-D CNN and GRU over longer windows) on Dataset 2, reading points that
-   the camera self-calibration has mapped into the mechanism frame;
+3. train our zoo models (1-D CNN and GRU over longer windows) on a Dataset 2 of the wider
+   randomised motion law (same length, cameras and noise), reading points that the camera
+   self-calibration has mapped into the mechanism frame;
 4. run the multibody virtual sensor (the paper's, and ours with self-calibration) and our
    shipped learned sensor (``structured``, loaded, not trained: the "Ours" row) on Dataset 3;
 5. evaluate everything on the same Dataset 3 frames and write ``report.md``, ``report.json``,
@@ -67,7 +68,9 @@ class ZooSpec:
     """One extra learned sensor of the comparison: label, zoo model, window [frames] (the
     burn-in for ``mode="carry"``), its parameters, the preprocessing (``"self-calibrate"`` or
     ``"none"``), how it trains and runs (``"window"``: on overlapping windows; ``"carry"``: a
-    recurrent model on whole runs with a carried state) and an epoch limit of its own."""
+    recurrent model on whole runs with a carried state), an epoch limit of its own and the
+    motion law of the Dataset 2 it trains on (``training_law``: ``"randomised"``, our wider
+    law, or ``"paper"``; Model 1 and Model 2 always use the paper's)."""
 
     label: str
     model: str
@@ -76,6 +79,7 @@ class ZooSpec:
     preprocess: str = "self-calibrate"
     mode: str = "window"
     max_epochs: int | None = None
+    training_law: str = "randomised"
 
 
 @dataclass(frozen=True)
@@ -180,39 +184,50 @@ def load_or_generate(
     workers: int,
     log: Callable[[str], None],
     machine: Any = None,
+    training_law: str = "paper",
 ) -> dict[str, Any]:
     """Dataset ``dataset`` from the cache ``out_dir/datasets``, generating it when missing.
 
-    A cached file is reused only when its recorded request (dataset, seed, seconds, machine)
-    matches. ``machine`` (a :class:`~vsensor_env.machine.Machine`) generates it for that
-    machine instead of the default linkage and camera.
+    A cached file is reused only when its recorded request (dataset, seed, seconds, machine,
+    training law) matches. ``machine`` (a :class:`~vsensor_env.machine.Machine`) generates it
+    for that machine instead of the default linkage and camera.
     """
     from vsensor_env import datasets as ds
 
     cache = out_dir / "datasets"
     cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"dataset{dataset}.npz"
-    key_path = cache / f"dataset{dataset}.request.json"
-    request = {"dataset": dataset, "seed": seed, "seconds": seconds}
+    stem = dataset_stem(dataset, training_law)
+    path = cache / f"{stem}.npz"
+    key_path = cache / f"{stem}.request.json"
+    request: dict[str, Any] = {"dataset": dataset, "seed": seed, "seconds": seconds}
+    law: dict[str, Any] = {}
+    if training_law != "paper":
+        request["training_law"] = law["training_law"] = training_law
     extra: dict[str, Any] = {}
     if machine is not None:
         from vsensor_env.machine import dataset_arguments
 
         request["machine"] = machine.to_dict()
-        extra = dataset_arguments(machine, dataset, seed=seed, seconds=seconds)
+        extra = dataset_arguments(machine, dataset, seed=seed, seconds=seconds, **law)
+    name = f"Dataset {dataset}" + (f" ({training_law} law)" if law else "")
     if path.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == request:
-        log(f"Dataset {dataset}: cached {path}")
+        log(f"{name}: cached {path}")
         return ds.load(path)
-    log(f"Dataset {dataset}: generating ({seconds or 'default'} s, seed {seed})")
+    log(f"{name}: generating ({seconds or 'default'} s, seed {seed})")
     data = ds.generate(
         dataset, seed=seed, seconds=seconds, mode="points", workers=workers, progress=False,
-        **extra,
+        **law, **extra,
     )  # fmt: skip
     if machine is not None:
         data["metadata"]["machine"] = machine.to_dict()
     ds.save(path, data)
     key_path.write_text(json.dumps(request))
     return data
+
+
+def dataset_stem(dataset: int, training_law: str = "paper") -> str:
+    """The cache file name (without ``.npz``) of Dataset ``dataset`` with ``training_law``."""
+    return f"dataset{dataset}" + ("" if training_law == "paper" else f"-{training_law}")
 
 
 def _train_job(job: Mapping[str, Any]) -> dict[str, Any]:
@@ -224,7 +239,7 @@ def _train_job(job: Mapping[str, Any]) -> dict[str, Any]:
     from vsensor_env.datasets.format import load
 
     torch.set_num_threads(int(job["threads"]))  # on purpose: one thread per worker
-    data = load(Path(job["cache"]) / f"dataset{job['dataset']}.npz")
+    data = load(Path(job["cache"]) / f"{dataset_stem(job['dataset'], job['training_law'])}.npz")
     regressor = zoo.make(
         job["model"],
         **{**job["params"], "max_epochs": job["max_epochs"], "patience": job["patience"],
@@ -235,9 +250,7 @@ def _train_job(job: Mapping[str, Any]) -> dict[str, Any]:
         frame_rate=dataset_frame_rate(data), window=job["window"], mode=job["mode"],
         name=job["label"], description=job["description"],
     )  # fmt: skip
-    train_sensor(
-        sensor, data, time_budget_s=job["time_budget_s"], source=f"Dataset {job['dataset']}"
-    )
+    train_sensor(sensor, data, time_budget_s=job["time_budget_s"], source=job["source"])
     sensor.machine = job.get("machine")
     sensor.save(Path(job["models"]) / job["file"])
     return dict(sensor.info)
@@ -396,6 +409,13 @@ def reproduce(
         )
         for k in (1, 2, 3)
     }
+    # Our zoo models train on the wider randomised law (docs/learned.md: better on every
+    # scenario at equal training time); Models 1-2 keep the paper's Dataset 2.
+    for law in sorted({spec.training_law for spec in prof.zoo} - {"paper"}):
+        load_or_generate(
+            out, 2, seed=seed + 1, seconds=prof.train_seconds, workers=prof.workers, log=log,
+            machine=machine, training_law=law,
+        )  # fmt: skip
     timings["datasets_s"] = time.perf_counter() - t
     test = data[3]
     mech, fs = dataset_mechanism(test), dataset_frame_rate(test)
@@ -416,7 +436,8 @@ def reproduce(
         train_jobs.append(
             {
                 "label": label, "model": model_name, "window": window, "params": params,
-                "dataset": k, "preprocess": "none", "mode": "window",
+                "dataset": k, "training_law": "paper", "source": f"Dataset {k}",
+                "preprocess": "none", "mode": "window",
                 "max_epochs": prof.max_epochs, "file": f"{label.replace(' ', '').lower()}.pt",
                 "description": f"paper protocol: {model_name} on Dataset {k}, "
                 + ("tuned hyperparameters" if (tuned or {}).get(key) else "Table 4"),
@@ -425,13 +446,17 @@ def reproduce(
     for spec in prof.zoo:
         cal = spec.preprocess == "self-calibrate"
         how = "whole runs (TBPTT)" if spec.mode == "carry" else f"{spec.window}-frame windows"
+        source = "Dataset 2" + (
+            "" if spec.training_law == "paper" else f" ({spec.training_law} law)"
+        )
         train_jobs.append(
             {
                 "label": spec.label, "model": spec.model, "window": spec.window,
-                "params": dict(spec.params), "dataset": 2, "preprocess": spec.preprocess,
+                "params": dict(spec.params), "dataset": 2, "training_law": spec.training_law,
+                "source": source, "preprocess": spec.preprocess,
                 "mode": spec.mode, "max_epochs": spec.max_epochs or prof.zoo_max_epochs,
                 "file": f"{spec.label.lower()}.pt",
-                "description": f"ours: {spec.model} on Dataset 2, trained on {how}"
+                "description": f"ours: {spec.model} on {source}, trained on {how}"
                 + (", camera self-calibrated points" if cal else ""),
             }
         )  # fmt: skip
@@ -455,7 +480,7 @@ def reproduce(
             EstimatorResult(
                 job["label"],
                 job["description"],
-                f"Dataset {job['dataset']}",
+                job["source"],
                 sensor.window,
                 sensor.predict_dataset(test),
                 settings,
