@@ -80,3 +80,20 @@ def test_shipped_structured_sensor_is_retargeted_by_name_to_another_linkage_and_
     assert worst < 2.0, worst
     with pytest.raises(ValueError, match="no options"):
         make_sensor("structured", cutoff_hz=3.0)
+
+
+def test_shipped_structured_sensor_takes_the_cameras_exposure_for_its_filter(tmp_path):
+    """exposure_s goes to its Kalman filter (the motion-blur model), the networks stay, and it
+    survives a save/load; the shipped file itself has none."""
+    from vsensor_env.sensors import SensorPipeline
+
+    plain = make_sensor("structured")
+    assert plain.estimator.config()["exposure_s"] == 0.0
+    blurred = make_sensor("structured", exposure_s=1 / 120)
+    assert blurred.estimator._kalman.exposure_s == pytest.approx(1 / 120)
+    for (w0, _), (w1, _) in zip(plain.estimator.params, blurred.estimator.params, strict=True):
+        np.testing.assert_array_equal(w0, w1)
+    again = SensorPipeline.load(blurred.save(tmp_path / "s.pt"))
+    assert again.estimator.exposure_s == pytest.approx(1 / 120)
+    with pytest.raises(ValueError, match="exposure_s"):
+        make_sensor("structured", exposure_s=1.0)  # longer than a 60 fps frame

@@ -10,10 +10,13 @@ repeats of each repeat's percentile), with and without ``return_std``:
 * ``multibody``: the paper's multibody sensor
   (:class:`vsensor_env.sensors.multibody.MultibodySensor`) on the raw points, and
   ``multibody-cal``, its pipeline with the online self-calibration step (its p99 includes the
-  calibration refits at frames 30, 60, 120 and 240).
+  calibration refits at frames 30, 60, 120 and 240);
+* ``structured``: the shipped learned sensor's pipeline (self-calibration, filter, correction
+  network, inverse dynamics).
 
 Targets: Kalman ``update`` p50 <= 50 us per frame with forces (issue 13); with ``return_std``
-at most 2x that, for the Kalman and the multibody sensor (issue 18).
+at most 2x that, for the Kalman and the multibody sensor (issue 18); ``structured`` p50 <= 100
+us (issue 15).
 :func:`latency_percentiles` is the timing helper; ``vsensor benchmark`` uses it for every
 sensor's streaming ``update``.
 """
@@ -34,6 +37,8 @@ __all__ = ["latency_percentiles", "main"]
 
 TARGET_P50_US = 50.0
 TARGET_STD_RATIO = 2.0
+#: Streaming p50 target of the learned structured sensor [us] (issue 15).
+TARGET_LEARNED_P50_US = 100.0
 
 
 def _latencies_us(
@@ -111,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         "kalman": (KalmanEstimator(mech, frame_rate=fs), mapped, True),
         "multibody": (MultibodySensor(mech, frame_rate=fs), raw, True),
         "multibody-cal": (make_sensor("multibody-cal", mechanism=mech, frame_rate=fs), raw, True),
+        "structured": (make_sensor("structured", mechanism=mech, frame_rate=fs), raw, True),
     }
     figures: dict[str, Any] = {"frames": len(raw), "repeats": args.repeats}
     print(
@@ -132,6 +138,12 @@ def main(argv: list[str] | None = None) -> int:
     p50 = k["plain"]["p50_us"]
     ok_p50 = p50 <= TARGET_P50_US
     print(f"  kalman p50 {p50:.1f} us (target <= {TARGET_P50_US:.0f}) {_status(ok_p50)}")
+    learned = figures["structured"]["plain"]["p50_us"]
+    ok_learned = learned <= TARGET_LEARNED_P50_US
+    print(
+        f"  structured p50 {learned:.1f} us (target <= {TARGET_LEARNED_P50_US:.0f}) "
+        f"{_status(ok_learned)}"
+    )
     ok_ratio = True
     for name in ("kalman", "multibody"):
         fig = figures[name]
@@ -145,4 +157,4 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(figures, fh, indent=2)
-    return 0 if ok_p50 and ok_ratio else 1
+    return 0 if ok_p50 and ok_ratio and ok_learned else 1

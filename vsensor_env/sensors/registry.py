@@ -284,10 +284,14 @@ register_sensor(
 
 
 def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
-    def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
+    def build(
+        mechanism: FourBarMechanism, frame_rate: float, *, exposure_s: float | None = None,
+        **options: Any,
+    ) -> SensorPipeline:  # fmt: skip
         if options:
             raise ValueError(
-                f"sensor 'structured' is a trained file: it takes no options {options}"
+                f"sensor 'structured' is a trained file: it takes no options {options} "
+                "(only exposure_s)"
             )
         sensor = SensorPipeline.load(path)
         if _mechanism_mismatch(sensor.mechanism, mechanism) or not math.isclose(
@@ -298,6 +302,13 @@ def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
             # The physics head takes any linkage: same networks, this mechanism's filter,
             # inverse dynamics and self-calibration; the history keeps its duration.
             sensor = retarget_sensor(sensor, mechanism=mechanism, frame_rate=frame_rate)
+        if exposure_s is not None:  # the camera's motion blur, modelled by its filter
+            est = sensor.estimator
+            sensor.estimator = type(est).from_config(
+                {**est.config(), "exposure_s": float(exposure_s)}, mechanism=sensor.mechanism,
+                frame_rate=sensor.frame_rate, state=est.state(),
+            )  # fmt: skip
+            sensor.reset()
         return sensor
 
     return build

@@ -240,6 +240,7 @@ class StructuredEstimator(Estimator):
         std_hidden: widths of the hidden layers of the log-std MLP.
         modes: the filter's IMM motion modes (:data:`~vsensor_env.sensors.kalman.
             DEFAULT_MODES`).
+        exposure_s: the camera's exposure [s] the filter models (motion blur; 0: none).
 
     Untrained, the correction is zero: the forces are the filter's. ``fit_runs`` trains it.
     """
@@ -261,6 +262,7 @@ class StructuredEstimator(Estimator):
         correct: str = "state",
         std_hidden: Sequence[int] = (32,),
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
+        exposure_s: float = 0.0,
     ) -> None:
         if not isinstance(mechanism, FourBarMechanism):
             raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
@@ -288,7 +290,12 @@ class StructuredEstimator(Estimator):
         self.modes = _check_modes(modes)
         self.window = 1
         self.causal = True
-        self._kalman = KalmanEstimator(mechanism, frame_rate=self.frame_rate, modes=self.modes)
+        # The filter models the camera's exposure (motion blur) as the kalman sensor does; the
+        # correction sees its state, so it needs no retraining for it.
+        self._kalman = KalmanEstimator(
+            mechanism, frame_rate=self.frame_rate, modes=self.modes, exposure_s=exposure_s
+        )
+        self.exposure_s = self._kalman.exposure_s
         self._lag_dt = self.lags / self.frame_rate
         n_out = 3 if correct == "state" else N_FORCES
         n_in = self.n_features
@@ -588,6 +595,7 @@ class StructuredEstimator(Estimator):
             "correct": self.correct,
             "std_hidden": list(self.std_hidden),
             "modes": [dict(m) for m in self.modes],
+            "exposure_s": self.exposure_s,
         }
 
     def state(self) -> dict[str, Any]:
