@@ -73,9 +73,9 @@ from vsensor_env.physics.motion import MotionLaw
 from vsensor_env.physics.simulation import (
     CONTROLS,
     DEFAULT_SUBSTEPS,
+    FrameSimulation,
     FrameState,
     SimulationUsageError,
-    SubstepLimits,
     _finite,
 )
 
@@ -427,7 +427,7 @@ def _fields(state: BatchState) -> tuple:
     return tuple(getattr(state, f.name) for f in fields(BatchState))
 
 
-class AnalyticSimulation(SubstepLimits):
+class AnalyticSimulation(FrameSimulation):
     """One analytic linkage behind ``FourBarSimulation``'s interface.
 
     A batch of one (:class:`AnalyticBatch`), so a single env on this backend equals env ``i`` of a
@@ -454,18 +454,6 @@ class AnalyticSimulation(SubstepLimits):
         self.mechanism, self.frame_rate, self.control = b.mechanism, b.frame_rate, b.control
         self.substeps, self.frame_dt, self.dt = b.substeps, b.frame_dt, b.dt
         self._state: FrameState | None = None
-
-    @property
-    def state(self) -> FrameState:
-        """The state at the current frame instant."""
-        if self._state is None:
-            raise SimulationUsageError("call reset() before using the simulation")
-        return self._state
-
-    @property
-    def time(self) -> float:
-        """Simulated time [s] of the current frame (frame index / frame_rate)."""
-        return self.frame * self.frame_dt
 
     @property
     def frame(self) -> int:

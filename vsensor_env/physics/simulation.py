@@ -61,9 +61,9 @@ __all__ = [
     "DEFAULT_ITERATIONS",
     "DEFAULT_SUBSTEPS",
     "FourBarSimulation",
+    "FrameSimulation",
     "FrameState",
     "SimulationUsageError",
-    "SubstepLimits",
     "simulate_law",
     "speed_ramp_angles",
     "states_to_arrays",
@@ -79,7 +79,7 @@ _LAW_BLOCK = 128
 #: Largest angle [rad] a link may turn in one substep. The joint drift of a substep grows as
 #: its square: with 20 substeps the speed-mode reactions are 0.03 % RMS off the closed form at
 #: 0.021 rad (4 rev/s at 60 fps), 0.5 % at 0.084, 1.2 % at 0.126, 4 % at 0.21 and 49 % at
-#: 0.84 rad. Faster settings are refused (:meth:`SubstepLimits.check_speed`).
+#: 0.84 rad. Faster settings are refused (:meth:`FrameSimulation.check_speed`).
 MAX_SUBSTEP_ROTATION = 0.1
 #: Loop-closure error, as a fraction of the crank length, beyond which a frame's physics is
 #: reported broken (:class:`PhysicsHealth`). A healthy run stays under 1e-4 (4 um at 4 rev/s);
@@ -182,13 +182,17 @@ def _finite(name: str, value: float) -> float:
     return value
 
 
-class SubstepLimits:
-    """The speeds and torques a fixed-step simulation resolves: no link may turn more than
-    :data:`MAX_SUBSTEP_ROTATION` in a substep. pymunk's constraint solver and the analytic
-    backend's RK4 share the bound (RK4 on the crank equation: reactions within 0.001 % at
-    0.1 rad per substep, 0.8 % at 0.2 rad, as the crank angle error accumulates).
+class FrameSimulation:
+    """What the two four-bar backends stepped one camera frame at a time share (pymunk's
+    :class:`FourBarSimulation`, the analytic ``AnalyticSimulation``): the current
+    :attr:`state` and :attr:`time`, and the speeds and torques a fixed substep resolves: no
+    link may turn more than :data:`MAX_SUBSTEP_ROTATION` in a substep. pymunk's constraint
+    solver and the analytic backend's RK4 share the bound (RK4 on the crank equation: reactions
+    within 0.001 % at 0.1 rad per substep, 0.8 % at 0.2 rad, as the crank angle error
+    accumulates).
 
-    Needs ``mechanism``, ``frame_rate``, ``frame_dt``, ``dt`` and ``substeps``.
+    Needs ``mechanism``, ``frame_rate``, ``frame_dt``, ``dt``, ``substeps``, ``_state`` and a
+    ``frame`` property.
     """
 
     mechanism: FourBarMechanism
@@ -196,6 +200,23 @@ class SubstepLimits:
     frame_dt: float
     dt: float
     substeps: int
+    _state: FrameState | None
+
+    @property
+    def frame(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def state(self) -> FrameState:
+        """The state at the current frame instant."""
+        if self._state is None:
+            raise SimulationUsageError("call reset() before using the simulation")
+        return self._state
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s] of the current frame (frame index / frame_rate)."""
+        return self.frame * self.frame_dt
 
     @property
     def speed_limit(self) -> float:
@@ -241,14 +262,14 @@ class SubstepLimits:
 
 
 def torque_substeps(mechanism: FourBarMechanism, frame_rate: float, max_torque: float) -> int:
-    """The fewest substeps per frame at which :meth:`SubstepLimits.check_torque` accepts
+    """The fewest substeps per frame at which :meth:`FrameSimulation.check_torque` accepts
     ``max_torque`` [N m] at ``frame_rate`` [Hz]."""
     ratio, inertia, bias = _speed_scales(mechanism)
     gain = (abs(float(max_torque)) + bias) / inertia / float(frame_rate)
     return max(1, math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * float(frame_rate)) - 1e-12))
 
 
-class FourBarSimulation(SubstepLimits):
+class FourBarSimulation(FrameSimulation):
     """A pymunk four-bar stepped one camera frame at a time.
 
     Arguments:
@@ -444,18 +465,6 @@ class FourBarSimulation(SubstepLimits):
         return self._state
 
     # ------------------------------------------------------------------ properties
-    @property
-    def state(self) -> FrameState:
-        """The state at the current frame instant."""
-        if self._state is None:
-            raise SimulationUsageError("call reset() before using the simulation")
-        return self._state
-
-    @property
-    def time(self) -> float:
-        """Simulated time [s] of the current frame (frame index / frame_rate)."""
-        return self._frame * self.frame_dt
-
     @property
     def frame(self) -> int:
         return self._frame
