@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from linkages import OTHER_MECHANISM as OTHER
 
 from vsensor_env.benchmarks.analytic import reaction_errors, run_pd, run_speed_commands
 from vsensor_env.physics.analytic import (
@@ -33,16 +34,6 @@ from vsensor_env.physics.simulation import (
 )
 
 MECH = FourBarMechanism()
-OTHER = FourBarMechanism(
-    crank_length=0.07,
-    coupler_length=0.32,
-    rocker_length=0.22,
-    masses=(0.3, 0.9, 0.6),
-    inertias=(2e-4, 8e-3, 4e-3),
-    com_fractions=(0.3, 0.6, 0.45),
-    gravity=(1.5, -9.7),
-    branch=-1,
-)
 
 
 def _pct(value, ref):

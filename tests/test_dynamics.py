@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from linkages import OTHER_MECHANISM
 
 from vsensor_env.physics.dynamics import (
     inverse_dynamics,
@@ -17,17 +18,7 @@ from vsensor_env.physics.mechanism import FourBarMechanism
 
 MECHANISMS = {
     "default": FourBarMechanism(),
-    # Other branch, off-centre masses and a tilted gravity exercise every term.
-    "other": FourBarMechanism(
-        crank_length=0.07,
-        coupler_length=0.32,
-        rocker_length=0.22,
-        masses=(0.3, 0.9, 0.6),
-        inertias=(2e-4, 8e-3, 4e-3),
-        com_fractions=(0.3, 0.6, 0.45),
-        gravity=(1.5, -9.7),
-        branch=-1,
-    ),
+    "other": OTHER_MECHANISM,
 }
 
 

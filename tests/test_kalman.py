@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from linkages import OTHER_MECHANISM as OTHER
 
 from vsensor_env.evaluation.metrics import force_metrics
 from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics, joint_path, kinematics
@@ -16,16 +17,6 @@ from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator, force_std
 
 MECH = FourBarMechanism()
-OTHER = FourBarMechanism(
-    crank_length=0.07,
-    coupler_length=0.32,
-    rocker_length=0.22,
-    masses=(0.3, 0.9, 0.6),
-    inertias=(2e-4, 8e-3, 4e-3),
-    com_fractions=(0.3, 0.6, 0.45),
-    gravity=(1.5, -9.7),
-    branch=-1,
-)
 FS = 60.0
 SIGMA_MM = 1.5  # centroid noise per marker coordinate
 
