@@ -295,7 +295,6 @@ class StructuredEstimator(Estimator):
         self._kalman = KalmanEstimator(
             mechanism, frame_rate=self.frame_rate, modes=self.modes, exposure_s=exposure_s
         )
-        self.exposure_s = self._kalman.exposure_s
         self._lag_dt = self.lags / self.frame_rate
         n_out = 3 if correct == "state" else N_FORCES
         n_in = self.n_features
@@ -312,6 +311,11 @@ class StructuredEstimator(Estimator):
         self.reset()
 
     # ------------------------------------------------------------------ properties
+    @property
+    def exposure_s(self) -> float:
+        """The camera's exposure [s] its filter models."""
+        return self._kalman.exposure_s
+
     @property
     def n_features(self) -> int:
         return len(self.inputs) * len(self.lags) + 2 + len(self.modes)
