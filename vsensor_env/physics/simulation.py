@@ -243,12 +243,12 @@ class FrameSimulation:
         """Raise ``ValueError`` if ``max_torque`` [N m] (plus gravity) can change the crank
         speed in one frame by more than :attr:`speed_limit`, from the least reduced inertia
         over a revolution: such a run blows up within its first frame of full torque."""
-        ratio, inertia, bias = _speed_scales(self.mechanism)
+        _, inertia, bias = _speed_scales(self.mechanism)
         gain = (abs(float(max_torque)) + bias) / inertia * self.frame_dt
         if gain <= self.speed_limit * (1.0 + 1e-12):
             return
         torque_ok = self.speed_limit * inertia / self.frame_dt - bias
-        subs = math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * self.frame_rate))
+        subs = torque_substeps(self.mechanism, self.frame_rate, max_torque)
         # the gain falls as 1 / frame_rate while the limit rises with it
         fps = self.frame_rate * math.sqrt(gain / self.speed_limit)
         fix = f"max_torque <= {torque_ok:.3g} N m, " if torque_ok > 0 else ""
