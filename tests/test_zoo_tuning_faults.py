@@ -23,6 +23,7 @@ from real_data import real_windows
 from vsensor_env import cli
 from vsensor_env.commands import tune as tune_cmd
 from zoo.tuning import (
+    JournalLock,
     SearchSpace,
     TuneConfig,
     best_summary,
@@ -101,6 +102,28 @@ def test_out_that_would_overwrite_the_study_is_refused_before_any_work(
 
 
 # ------------------------------------------------------------------ 2. cut-off last record
+def test_journal_lock_holds_ctrl_c_and_sigterm_back_until_it_is_released(tmp_path: Path) -> None:
+    link = tmp_path / "j.log.lock"  # Optuna's symlink lock
+    got: list[int] = []
+    old_term = signal.signal(signal.SIGTERM, lambda signum, frame: got.append(signum))
+    try:
+        lock = JournalLock(str(tmp_path / "j.log"))
+        assert lock.acquire() and link.is_symlink()
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # the plain lock raises KeyboardInterrupt here, with the link left
+        assert link.is_symlink() and got == []
+        with pytest.raises(KeyboardInterrupt):
+            lock.release()
+        assert not link.is_symlink() and got == [signal.SIGTERM]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        lock.acquire()  # nothing held back: a quiet release
+        lock.release()
+        assert got == [signal.SIGTERM] and not link.is_symlink()
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+
+
 def test_journal_with_an_incomplete_last_record_is_repaired_and_resumes(
     windows: Path, tmp_path: Path, capsys
 ) -> None:

@@ -72,6 +72,7 @@ __all__ = [
     "DEFAULT_AGGREGATE",
     "DEFAULT_PRUNER",
     "JOURNAL_SUFFIX",
+    "JournalLock",
     "PAPER_SPACE",
     "PRUNERS",
     "SearchSpace",
@@ -344,6 +345,80 @@ def _check_journal_file(path: Path) -> list[str]:
     return _repair_tail(path)
 
 
+class _HeldBackSignals:
+    """Hold SIGINT and SIGTERM back from the moment this is made until :meth:`deliver`.
+
+    Python runs signal handlers in the main thread only, so elsewhere there is nothing to hold.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        import threading
+
+        self._handlers: dict[int, Any] = {}
+        self._caught: list[int] = []
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for signum in self.SIGNALS:
+            handler = signal.getsignal(signum)
+            if handler is not None:  # None: set outside Python, cannot be put back
+                self._handlers[signum] = handler
+                signal.signal(signum, self._record)
+
+    def _record(self, signum: int, frame: Any) -> None:
+        self._caught.append(signum)
+
+    def deliver(self) -> None:
+        """Put the handlers back, then raise the signals that came meanwhile (once each; every
+        handler runs even when an earlier one raised, and the first exception is re-raised)."""
+        for signum, handler in self._handlers.items():
+            signal.signal(signum, handler)
+        first: BaseException | None = None
+        for signum in dict.fromkeys(self._caught):
+            try:
+                signal.raise_signal(signum)
+            except BaseException as exc:  # KeyboardInterrupt, SystemExit, ...
+                first = first or exc
+        if first is not None:
+            raise first
+
+
+class JournalLock:
+    """Optuna's journal lock (``JournalFileSymlinkLock``) that Ctrl-C cannot leave behind.
+
+    Optuna takes the lock with ``acquire(); try: ...; finally: release()``. A KeyboardInterrupt
+    raised just after ``acquire`` made the lock link, or inside ``release`` before it removed
+    it, leaves the link, and every other process then stalls for the lock's 30 s grace period.
+    Here SIGINT and SIGTERM are held back from ``acquire`` to the end of ``release`` and raised
+    right after it, outside the lock. Only SIGKILL can still leave a held lock.
+    """
+
+    def __init__(self, path: str, *, grace_period: int | None = 30) -> None:
+        from optuna.storages.journal import JournalFileSymlinkLock
+
+        self._lock = JournalFileSymlinkLock(path, grace_period=grace_period)
+        self._held_back: _HeldBackSignals | None = None
+
+    def acquire(self) -> bool:
+        held_back = _HeldBackSignals()
+        try:
+            got = self._lock.acquire()
+        except BaseException:
+            held_back.deliver()
+            raise
+        self._held_back = held_back
+        return got
+
+    def release(self) -> None:
+        held_back, self._held_back = self._held_back, None
+        try:
+            self._lock.release()
+        finally:
+            if held_back is not None:
+                held_back.deliver()
+
+
 def _repair_tail(path: Path) -> list[str]:
     """Drop an incomplete last line, which only a write that never finished leaves behind.
 
@@ -354,12 +429,11 @@ def _repair_tail(path: Path) -> list[str]:
     unreadable). The check is repeated under the same lock, so a record that a live process is
     writing right now is never cut. A copy of the original is kept next to it.
     """
-    from optuna.storages.journal import JournalFileSymlinkLock
     from optuna.storages.journal._file import get_lock_file
 
     if _last_byte(path) in (b"", b"\n"):
         return []
-    with get_lock_file(JournalFileSymlinkLock(str(path))):
+    with get_lock_file(JournalLock(str(path))):
         size = path.stat().st_size
         if _last_byte(path) in (b"", b"\n"):
             return []
@@ -413,7 +487,7 @@ def _open_journal(path: Path) -> Any:
 
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        return JournalStorage(JournalFileBackend(str(path)))
+        return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalLock(str(path))))
     except OSError as exc:
         raise ValueError(f"cannot use storage {str(path)!r}: {exc.strerror or exc}") from None
     except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
@@ -588,8 +662,8 @@ def fail_dead_trials(study: Any, *, min_age_s: float = 300.0, mine: bool = False
 # ---------------------------------------------------------------------------------- objective
 #: Pruners: see the module docstring.
 PRUNERS: tuple[str, ...] = ("sha", "median", "none")
-#: ``"sha"`` halves the CPU per trial (BENCHMARKS.md), but a parent killed mid-run can leave the
-#: journal lock held for Optuna's 30 s grace period (fold 0 writes every epoch).
+#: ``"sha"`` halves the CPU per trial (BENCHMARKS.md), but it writes the journal every epoch of
+#: fold 0, so a worker SIGKILLed mid-run is likely to hold its lock (30 s grace period).
 DEFAULT_PRUNER = "median"
 #: Successive halving: first rung [epochs of fold 0] and reduction factor.
 SHA_MIN_EPOCHS = 10
