@@ -345,26 +345,33 @@ def _check_journal_file(path: Path) -> list[str]:
     return _repair_tail(path)
 
 
+@contextlib.contextmanager
+def _signal_handler(handler: Any, signums: Sequence[int] = (signal.SIGINT,)) -> Iterator[None]:
+    """Set the handler of ``signums`` for a block (main thread only; elsewhere a no-op: Python
+    runs handlers in the main thread). A handler set outside Python (``getsignal`` gives None)
+    cannot be put back, so it is left alone."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: h for s in signums if (h := signal.getsignal(s)) is not None}
+    for signum in old:
+        signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        for signum, h in old.items():
+            signal.signal(signum, h)
+
+
 class _HeldBackSignals:
-    """Hold SIGINT and SIGTERM back from the moment this is made until :meth:`deliver`.
-
-    Python runs signal handlers in the main thread only, so elsewhere there is nothing to hold.
-    """
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    """Hold SIGINT and SIGTERM back from the moment this is made until :meth:`deliver`."""
 
     def __init__(self) -> None:
-        import threading
-
-        self._handlers: dict[int, Any] = {}
         self._caught: list[int] = []
-        if threading.current_thread() is not threading.main_thread():
-            return
-        for signum in self.SIGNALS:
-            handler = signal.getsignal(signum)
-            if handler is not None:  # None: set outside Python, cannot be put back
-                self._handlers[signum] = handler
-                signal.signal(signum, self._record)
+        self._handling = contextlib.ExitStack()
+        self._handling.enter_context(_signal_handler(self._record, (signal.SIGINT, signal.SIGTERM)))
 
     def _record(self, signum: int, frame: Any) -> None:
         self._caught.append(signum)
@@ -372,8 +379,7 @@ class _HeldBackSignals:
     def deliver(self) -> None:
         """Put the handlers back, then raise the signals that came meanwhile (once each; every
         handler runs even when an earlier one raised, and the first exception is re-raised)."""
-        for signum, handler in self._handlers.items():
-            signal.signal(signum, handler)
+        self._handling.close()
         first: BaseException | None = None
         for signum in dict.fromkeys(self._caught):
             try:
@@ -906,21 +912,6 @@ def _worker_main(
         sys.exit(130)  # the trial cut short is already recorded as failed
 
 
-@contextlib.contextmanager
-def _sigint(handler: Any) -> Iterator[None]:
-    """Set the SIGINT handler for a block (main thread only; elsewhere a no-op)."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-
-
 def _stop_workers(procs: Sequence[Any], timeout: float) -> None:
     """Interrupt live workers, give them ``timeout`` s to record their trials, then kill."""
     for p in procs:
@@ -966,12 +957,12 @@ def _run_workers(cfg: TuneConfig, shares: list[int], offset: int) -> list[str]:
             for p in procs:
                 # children inherit an ignored SIGINT until their own handler is installed,
                 # so a Ctrl-C while they import torch gives no traceback
-                with _sigint(signal.SIG_IGN):
+                with _signal_handler(signal.SIG_IGN):
                     p.start()
             for p in procs:
                 p.join()
         except BaseException:
-            with _sigint(signal.SIG_IGN):  # a second Ctrl-C must not leave orphans
+            with _signal_handler(signal.SIG_IGN):  # a second Ctrl-C must not leave orphans
                 _stop_workers([p for p in procs if p.pid is not None], cfg.stop_timeout)
             raise
         return [f"{p.name} (pid {p.pid}) {_exit_text(p.exitcode)}" for p in procs if p.exitcode]
@@ -1034,7 +1025,7 @@ def run_study(cfg: TuneConfig, n_trials: int, workers: int = 1) -> Any:
         else:
             problems = _run_workers(cfg, shares, offset)
     finally:
-        with _sigint(signal.SIG_IGN):  # in-process: nothing of ours runs any more
+        with _signal_handler(signal.SIG_IGN):  # in-process: nothing of ours runs any more
             failed = fail_dead_trials(study, mine=len(shares) == 1)
     if problems:
         raise WorkerError(problems, sorted(failed), study)
