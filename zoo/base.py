@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from zoo.checkpoint import FIT_MODES, build_checkpoint, write_checkpoint
+from zoo.checkpoint import build_checkpoint, write_checkpoint
 
 __all__ = [
     "N_OUTPUTS",
@@ -110,9 +110,15 @@ def check_X(
         raise ValueError(f"{name} must not be empty, got shape {arr.shape}")
     if window is not None and arr.shape[1] != window:
         raise ValueError(f"{name} has window {arr.shape[1]}, the model was fitted with {window}")
-    if n_features is not None and arr.shape[2] != n_features:
+    return _finite_features(arr, name, n_features)
+
+
+def _finite_features(arr: np.ndarray, name: str, n_features: int | None) -> np.ndarray:
+    """``arr`` (features on its last axis) as float32, checked finite and, when ``n_features``
+    is given, against the fitted number of features."""
+    if n_features is not None and arr.shape[-1] != n_features:
         raise ValueError(
-            f"{name} has {arr.shape[2]} features, the model was fitted with {n_features}"
+            f"{name} has {arr.shape[-1]} features, the model was fitted with {n_features}"
         )
     arr = arr.astype(np.float32, copy=False)
     _check_finite(arr, name)
@@ -139,13 +145,7 @@ def _check_points(points: Any, name: str, n_features: int | None) -> np.ndarray:
     arr = _as_numeric(points, name)
     if arr.ndim != 2 or arr.shape[0] == 0 or arr.shape[1] == 0:
         raise ValueError(f"{name} must have shape (frames, features), got shape {arr.shape}")
-    if n_features is not None and arr.shape[1] != n_features:
-        raise ValueError(
-            f"{name} has {arr.shape[1]} features, the model was fitted with {n_features}"
-        )
-    arr = arr.astype(np.float32, copy=False)
-    _check_finite(arr, name)
-    return arr
+    return _finite_features(arr, name, n_features)
 
 
 def check_runs(
@@ -571,7 +571,7 @@ class ZooRegressor:
         rounding. Weights are cached on first use; call :meth:`refresh_fast_path` if you
         change ``module_`` by hand.
         """
-        fast = self._fast_state()
+        self._check_fitted()
         x = np.asarray(window, dtype=np.float32)
         if x.shape != (self.window_, self.n_features_):
             raise ValueError(
@@ -579,6 +579,11 @@ class ZooRegressor:
             )
         if not np.isfinite(x).all():
             raise ValueError("window contains NaN/inf values")
+        return self._forward_one(x)
+
+    def _forward_one(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`predict_one` on a float32 window already checked (shape, finite)."""
+        fast = self._fast_state()
         xs = (x - fast["x_min"]) * fast["x_inv"]
         return self._numpy_forward(fast["params"], xs) * fast["y_range"] + fast["y_min"]
 
@@ -618,7 +623,7 @@ class ZooRegressor:
         self._stream_count += 1
         if self._stream_count < self.window_:
             return np.full(N_OUTPUTS, np.nan)
-        return self.predict_one(buf)
+        return self._forward_one(buf)  # the frames were checked as they came
 
     def evaluate(self, X: Any, y: Any) -> dict[str, Any]:
         """MAE of the predictions: normalised (paper units, with the model's output scaler),
@@ -663,12 +668,10 @@ class ZooRegressor:
         )
 
     def _load_state(self, payload: dict[str, Any], source: str) -> ZooRegressor:
-        """Set the learned state from a checkpoint dict read by
-        :func:`zoo.checkpoint.read_checkpoint` (``source`` names the file in errors)."""
+        """Set the learned state from a checkpoint dict checked by
+        :func:`zoo.checkpoint.validate_checkpoint` (``source`` names the file in errors)."""
         self._check_params()
-        fit_mode = payload["fit_mode"]
-        if fit_mode not in FIT_MODES:
-            raise ValueError(f"{source}: fit_mode {fit_mode!r}; allowed: {', '.join(FIT_MODES)}")
+        fit_mode = payload["fit_mode"]  # one of FIT_MODES: validate_checkpoint checked it
         if fit_mode == "sequences" and not isinstance(self, RecurrentRegressor):
             raise ValueError(f"{source}: a {self.name!r} model cannot be sequence-trained")
         self._start_fit(int(payload["window"]), int(payload["n_features"]), fit_mode)

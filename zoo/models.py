@@ -101,13 +101,17 @@ def load(path: str | os.PathLike) -> ZooRegressor:
     finite weights and scalers) by :func:`zoo.checkpoint.read_checkpoint`, which also upgrades
     older format versions. Errors are one line naming the file.
     """
-    return from_checkpoint(read_checkpoint(path), source=repr(str(path)))
+    return _from_valid_checkpoint(read_checkpoint(path), repr(str(path)))
 
 
 def from_checkpoint(payload: dict[str, Any], *, source: str = "the checkpoint") -> ZooRegressor:
     """The fitted model of a checkpoint dict (:meth:`ZooRegressor.to_checkpoint`, or one read
     from a file), checked and upgraded first; ``source`` names it in errors."""
-    payload = validate_checkpoint(payload, source=source)
+    return _from_valid_checkpoint(validate_checkpoint(payload, source=source), source)
+
+
+def _from_valid_checkpoint(payload: dict[str, Any], source: str) -> ZooRegressor:
+    """The model of a payload that :func:`zoo.checkpoint.validate_checkpoint` already checked."""
     params = payload["params"]
     if not isinstance(params, dict):
         raise ValueError(f"{source}: 'params' must be a dict, got {type(params).__name__}")

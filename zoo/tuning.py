@@ -65,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from zoo._files import replace_on_success
 from zoo.base import OPTIMIZER_NAMES, resolve_optimizer
 
 __all__ = [
@@ -1004,8 +1005,9 @@ def run_study(cfg: TuneConfig, n_trials: int, workers: int = 1) -> Any:
         raise ValueError(f"workers={workers} must be >= 1")
     if not cfg.verbose:
         optuna.logging.set_verbosity(optuna.logging.WARNING)
-    for note in check_storage(cfg.storage):
-        _log.warning(note)
+    if not _is_url(cfg.storage):  # a URL is checked by opening it, just below
+        for note in _check_journal(Path(cfg.storage)):
+            _log.warning(note)
     storage = cfg.open_storage()
     # Create once here: concurrent create_study calls on an RDB race on the unique name.
     study = optuna.create_study(
@@ -1032,11 +1034,14 @@ def run_study(cfg: TuneConfig, n_trials: int, workers: int = 1) -> Any:
     return study
 
 
-def best_summary(study: Any, cfg: TuneConfig) -> dict[str, Any]:
+def best_summary(
+    study: Any, cfg: TuneConfig, *, counts: dict[str, int] | None = None
+) -> dict[str, Any]:
     """The JSON-able result: best params (ready for ``vsensor train --params``) and context,
     with the number of trials per state (``n_complete``, ``n_pruned``, ``n_failed``,
-    ``n_running``, ``n_waiting``)."""
-    counts = trial_counts(study)
+    ``n_running``, ``n_waiting``). ``counts``: :func:`trial_counts` of ``study`` when the
+    caller has them already."""
+    counts = trial_counts(study) if counts is None else counts
     if not counts["complete"]:
         states = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
         raise ValueError(
@@ -1065,7 +1070,6 @@ def export_best(summary: dict[str, Any], path: str | os.PathLike) -> Path:
     path = Path(path)
     check_out_path(path, summary["storage"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    os.replace(tmp, path)
+    with replace_on_success(path) as (tmp,):
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
     return path

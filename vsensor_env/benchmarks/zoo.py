@@ -172,17 +172,18 @@ def _gru_epoch(path: str, rounds: int) -> dict[str, Any]:
     """Seconds per training epoch of the full profile's GRU: 30-frame windows vs whole runs."""
     from vsensor_env import datasets
     from vsensor_env.apps.reproduce import _GRU, _GRU_SEQ
-    from vsensor_env.datasets.windows import episode_runs
+    from vsensor_env.datasets.windows import drop_nonfinite, episode_runs
     from zoo.models import make
 
     d = datasets.load(path)
     points, reactions = d["points"], d["reactions"]
     runs = []
     for a, b in episode_runs(d["episode"], len(points)):
-        ok = np.isfinite(points[a:b]).all(axis=1)
-        if ok.all():  # lost markers split a run; the benchmark wants whole ones
+        if np.isfinite(
+            points[a:b]
+        ).all():  # lost markers split a run; the benchmark wants whole ones
             runs.append((points[a:b], reactions[a:b]))
-    X, y = datasets.make_windows(points, reactions, d["episode"], window=30)
+    X, y, _ = drop_nonfinite(*datasets.make_windows(points, reactions, d["episode"], window=30))
     once = {"max_epochs": 1, "patience": None, "val_fraction": 0.0, "threads": 1}
     costs: dict[str, list[float]] = {"windows": [], "sequences": []}
     for _ in range(max(1, min(rounds, 3))):

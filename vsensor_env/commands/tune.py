@@ -175,7 +175,7 @@ def _report(study: Any, cfg: Any, args: argparse.Namespace, out: Path, stopped: 
         where = f"; the study is kept in {cfg.storage}" if stopped else ""
         print(f"{line}; no completed trial yet, {out} not written{where}", file=sys.stderr)
         return
-    summary = best_summary(study, cfg)
+    summary = best_summary(study, cfg, counts=counts)
     export_best(summary, out)
     if stopped:
         print(
