@@ -5,7 +5,14 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PAPER_TABLE4", "preset"]
+__all__ = ["DEFAULT_PRUNER", "PAPER_TABLE4", "PRUNERS", "preset"]
+
+#: Optuna pruners of :mod:`zoo.tuning` (see its docstring); here, without torch, so that the
+#: CLI can list them at start-up.
+PRUNERS: tuple[str, ...] = ("sha", "median", "none")
+#: ``"sha"`` halves the CPU per trial (BENCHMARKS.md), but it writes the journal every epoch of
+#: fold 0, so a worker SIGKILLed mid-run is likely to hold its lock (30 s grace period).
+DEFAULT_PRUNER = "median"
 
 #: Paper Table 4: the hyperparameters selected by the Bayesian search, and the MAE reached.
 #: Model 1 was trained on the ideal simulation data (Dataset 1), Model 2 on the data with

@@ -67,6 +67,7 @@ import numpy as np
 
 from zoo._files import replace_on_success
 from zoo.base import OPTIMIZER_NAMES, resolve_optimizer
+from zoo.presets import DEFAULT_PRUNER, PRUNERS
 
 __all__ = [
     "AGGREGATES",
@@ -667,11 +668,6 @@ def fail_dead_trials(study: Any, *, min_age_s: float = 300.0, mine: bool = False
 
 
 # ---------------------------------------------------------------------------------- objective
-#: Pruners: see the module docstring.
-PRUNERS: tuple[str, ...] = ("sha", "median", "none")
-#: ``"sha"`` halves the CPU per trial (BENCHMARKS.md), but it writes the journal every epoch of
-#: fold 0, so a worker SIGKILLed mid-run is likely to hold its lock (30 s grace period).
-DEFAULT_PRUNER = "median"
 #: Successive halving: first rung [epochs of fold 0] and reduction factor.
 SHA_MIN_EPOCHS = 10
 SHA_REDUCTION = 3

@@ -29,7 +29,7 @@ __all__ = [
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from zoo.tuning import DEFAULT_PRUNER, PRUNERS
+    from zoo.presets import DEFAULT_PRUNER, PRUNERS
 
     p = sub.add_parser(
         "tune",
