@@ -50,8 +50,10 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env._files import replace_on_success
 from vsensor_env.evaluation.metrics import (
     FORCE_NAMES,
+    _json_default,
     calibration_metrics,
     force_metrics,
     reliability_curve,
@@ -606,8 +608,10 @@ def run_benchmark(
     if plots:
         report["figures"] = _figures(out, chosen, cache, plot_data, report)
     timings["total_s"] = time.perf_counter() - t_start
-    (out / "leaderboard.json").write_text(json.dumps(report, indent=2, default=_json_default))
-    (out / "leaderboard.md").write_text(render_leaderboard(report))
+    text = json.dumps(report, indent=2, default=_json_default)
+    with replace_on_success(out / "leaderboard.json", out / "leaderboard.md") as (js, md):
+        js.write_text(text)
+        md.write_text(render_leaderboard(report))
     say(f"done in {timings['total_s']:.1f} s: {out / 'leaderboard.md'}")
     return report
 
@@ -646,14 +650,6 @@ def _figures(out: Path, chosen, cache: Path, plot_data, report) -> list[str]:
             ).name
         )  # fmt: skip
     return files
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return str(value)
 
 
 # ------------------------------------------------------------------------------- markdown

@@ -356,7 +356,8 @@ def write_metrics(
 
 
 def _json_default(value: Any) -> Any:
-    if isinstance(value, (np.floating, np.integer)):
+    """numpy scalars, arrays and paths as JSON; anything else is a bug, not a string."""
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
         return value.item()
     if isinstance(value, np.ndarray):
         return value.tolist()

@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from vsensor_env._files import replace_on_success
 from vsensor_env.machine.description import Machine
 from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, POSE_KEYS, MachineFileError
 from vsensor_env.vision.camera import DISTORTION_KEYS
@@ -157,7 +158,6 @@ def write_machine(machine: Machine, path: str | os.PathLike, *, header: str = ""
         text = json.dumps(machine.to_dict(), indent=2) + "\n"
     else:
         text = machine_toml(machine, header=header)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, p)
+    with replace_on_success(p) as (tmp,):
+        tmp.write_text(text, encoding="utf-8")
     return p
