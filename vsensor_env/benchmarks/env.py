@@ -286,11 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if ok else 1
 
     points = _single_runner("FourBarVision-v0", "pymunk", args.steps)
-    runs = [points() for _ in range(args.repeats)]
-    sps = {
-        "cpu": statistics.median(r[0] for r in runs),
-        "wall": statistics.median(r[1] for r in runs),
-    }
+    sps = _interleaved({"points": points}, args.repeats)["points"]
     rt = [render_track_figures(n_frames=args.frames, seed=r) for r in range(args.repeats)]
     env_fps, env_rms, env_max = _pixels_mode(args.frames, max(1, args.repeats // 2))
     figures = {

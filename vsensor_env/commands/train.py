@@ -139,13 +139,6 @@ def _check_window(window: Any) -> int:
     return window
 
 
-def _windows_file(path: str):
-    """``(X, y)`` of a ready-windows ``.npz`` (keys X, y), or None for a dataset file."""
-    from vsensor_env.datasets.windows import read_ready_windows
-
-    return read_ready_windows(path)
-
-
 def _train_on_windows(args: argparse.Namespace, model: Any, windows: tuple, window: int):
     """A sensor from ready windows: the paper's protocol only (no preprocessing can be applied
     to windows), for the default linkage at 60 fps (windows record neither)."""
@@ -248,6 +241,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from vsensor_env.commands._io import check_output, check_threads
+    from vsensor_env.datasets.windows import read_ready_windows
     from zoo.models import make
 
     model_name, params, window = resolve_params(args)
@@ -265,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
     model.set_params(verbose=0 if args.quiet else 1)
     model._check_params()  # bad hyperparameters fail before the data are read
     torch.set_num_threads(args.threads)  # on purpose: small networks run best on one thread
-    windows = _windows_file(args.data)
+    windows = read_ready_windows(args.data)  # None for a dataset file
     if windows is not None:
         sensor = _train_on_windows(args, model, windows, window)
     else:
