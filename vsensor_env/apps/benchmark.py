@@ -363,7 +363,7 @@ def _resolve(
                 reference,
                 build,
                 rate,
-                bool(getattr(sample.estimator, "supports_std", False)),
+                sample.supports_std,
                 sample.causal,
             )  # fmt: skip
         )

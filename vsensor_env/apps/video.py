@@ -619,7 +619,7 @@ def track_video(
             marker_colors=marker_colors,
             revolutions=calibration_revolutions,
         )
-    has_std = bool(getattr(pipeline.estimator, "supports_std", False))
+    has_std = pipeline.supports_std
     std = np.full((n, 4), np.nan) if has_std else None
     if math.isfinite(mm_per_px):
         if has_std:

@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     warning = sensor_machine_warning(sensor, machine)
     if warning:
         print(f"vsensor evaluate: warning: {warning}", file=sys.stderr)
-    has_std = bool(getattr(sensor.estimator, "supports_std", False))
+    has_std = sensor.supports_std
     if has_std:
         pred, std = sensor.predict_dataset(data, return_std=True)
     else:

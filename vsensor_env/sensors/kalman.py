@@ -51,6 +51,7 @@ the filter a few hundred float operations, written here in plain Python.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
@@ -58,9 +59,6 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.physics.dynamics import (
-    _SCALAR_FNS,
-    _forces,
-    _loop,
     ground_reactions,
     inverse_dynamics,
     joint_path,
@@ -147,18 +145,10 @@ def force_std(mechanism: FourBarMechanism, state, cov) -> np.ndarray:
     return _mixture_std_batch(d, state, state[:, None, :], cov[:, None], None)
 
 
-_TABLES: dict[str, ReactionTable] = {}
-
-
+@functools.lru_cache(maxsize=16)  # a few linkages per process at most; keep it bounded
 def reaction_table(mechanism: FourBarMechanism) -> ReactionTable:
     """The :class:`ReactionTable` of a mechanism, built once per process (25 ms)."""
-    key = repr(sorted(mechanism.to_dict().items()))
-    table = _TABLES.get(key)
-    if table is None:
-        if len(_TABLES) >= 16:  # a few linkages per process at most; keep it bounded
-            _TABLES.clear()
-        table = _TABLES[key] = ReactionTable(mechanism)
-    return table
+    return ReactionTable(mechanism)
 
 
 def reaction_jacobian(mechanism: FourBarMechanism, theta, omega, alpha) -> tuple:
@@ -252,13 +242,6 @@ def _mixture_std_batch(d, state, mode_states, mode_covs, weights) -> np.ndarray:
 def _jacobian_samples(mechanism: FourBarMechanism, th, w, al) -> tuple:
     """Reactions at the state, with alpha + 1, with omega = 0 and with theta + step: each a
     tuple of 4 components (floats, or arrays for array states)."""
-    if isinstance(th, float) and isinstance(w, float) and isinstance(al, float):
-        # ground_reactions' float path without its input checks, four times a frame.
-        out = []
-        for t, ww, a in ((th, w, al), (th, w, al + 1.0), (th, 0.0, al), (th + _ANGLE_STEP, w, al)):
-            fa, _, _, fb, _ = _forces(mechanism, _loop(mechanism, t, ww, a, _SCALAR_FNS), a)
-            out.append((fa[0], fa[1], fb[0], fb[1]))
-        return tuple(out)
     return (
         ground_reactions(mechanism, th, w, al),
         ground_reactions(mechanism, th, w, al + 1.0),
@@ -396,12 +379,6 @@ class KalmanEstimator(Estimator):
             self._noise_terms.append((m["kind"] == "accelerating", terms))
         self.reset()
 
-    def _reaction_table(self) -> ReactionTable:
-        table = self.__dict__.get("_table")
-        if table is None:
-            table = self._table = reaction_table(self.mechanism)
-        return table
-
     # ------------------------------------------------------------------ config
     def config(self) -> dict[str, Any]:
         """JSON-able configuration (the mechanism and frame rate are stored by the sensor)."""
@@ -473,7 +450,7 @@ class KalmanEstimator(Estimator):
         if not return_std:
             return np.array(ground_reactions(self.mechanism, th, w, al))
         comps = [(m, x[0] - th, x[1] - w, x[2] - al, *x[3:]) for m, x in zip(self._mu, self._x)]
-        return _forces_and_std(self.mechanism, self._reaction_table(), th, w, al, comps)
+        return _forces_and_std(self.mechanism, reaction_table(self.mechanism), th, w, al, comps)
 
     def advance(self, row: Any) -> None:
         """Advance the filter by one frame ``[x1, y1, x2, y2]`` mm without computing forces
@@ -516,7 +493,11 @@ class KalmanEstimator(Estimator):
 
     def predict_run(self, points: Any, *, return_std: bool = False):
         """One run (n, 4) mm -> reactions (n, 4) N [, 1-sigma std (n, 4) N]."""
-        run = self.crank_state_run(points)
+        return self.forces_of_run(self.crank_state_run(points), return_std=return_std)
+
+    def forces_of_run(self, run: dict[str, np.ndarray], *, return_std: bool = False):
+        """Reactions (n, 4) N [, 1-sigma std (n, 4) N] of a :meth:`crank_state_run` result
+        (for a caller that has the run already: the filter is not run again)."""
         state, cov = run["state"], run["cov"]
         ok = np.isfinite(state[:, 0])
         forces = np.full((state.shape[0], 4), np.nan)
@@ -525,7 +506,7 @@ class KalmanEstimator(Estimator):
             s = state[ok]
             forces[ok] = inverse_dynamics(self.mechanism, s[:, 0], s[:, 1], s[:, 2]).reactions
             if return_std and "mode_states" in run:
-                d = self._reaction_table().jacobian_batch(s[:, 0], s[:, 1], s[:, 2])
+                d = reaction_table(self.mechanism).jacobian_batch(s[:, 0], s[:, 1], s[:, 2])
                 std[ok] = _mixture_std_batch(
                     d,
                     s,

@@ -58,8 +58,9 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.signal import butter, group_delay, lfilter, lfilter_zi
 
-from vsensor_env.physics.dynamics import inverse_dynamics
+from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.sensors.kalman import reaction_table
 from vsensor_env.sensors.pipeline import Estimator, _as_points, _as_row
 
 __all__ = [
@@ -181,22 +182,18 @@ class MultibodySensor(Estimator):
         self._b, self._a = b, a
         self._zi_unit = lfilter_zi(b, a)
         self.error_model = _check_error_model(error_model)
-        self.supports_std = self.error_model is not None
         self._gains = self._noise_gains()
         self.reset()
+
+    @property
+    def supports_std(self) -> bool:  # type: ignore[override]
+        """True with an error model (the default one, or one fitted by :meth:`fit_runs`)."""
+        return self.error_model is not None
 
     def config(self) -> dict[str, Any]:
         return {"cutoff_hz": self.cutoff_hz, "order": self.order, "error_model": self.error_model}
 
     # ------------------------------------------------------------------ error model
-    def _reaction_table(self):
-        table = self.__dict__.get("_table")
-        if table is None:
-            from vsensor_env.sensors.kalman import reaction_table
-
-            table = self._table = reaction_table(self.mechanism)
-        return table
-
     def _noise_gains(self) -> dict[str, Any]:
         """What white angle noise of unit variance does to the estimates (module docstring):
         the covariance ``N`` of (angle, speed, acceleration) as its upper triangle, the
@@ -271,7 +268,7 @@ class MultibodySensor(Estimator):
         alpha = state[:, 2]
         jerk = np.zeros(n)
         jerk[m:] = (alpha[m:] - alpha[:-m]) * self.frame_rate / m
-        jac = self._reaction_table().jacobian_batch(theta, state[:, 1], alpha)
+        jac = reaction_table(self.mechanism).jacobian_batch(theta, state[:, 1], alpha)
         return s2, jerk, jac
 
     def _batch_terms(self, pts: np.ndarray, state: np.ndarray) -> tuple:
@@ -313,7 +310,6 @@ class MultibodySensor(Estimator):
         model = dict(self.error_model or DEFAULT_ERROR_MODEL)
         model.update(speed_lag_scale=kw, accel_lag_scale=ka)
         self.error_model = _check_error_model(model)
-        self.supports_std = True
         self.reset()
 
     # ------------------------------------------------------------------ batch
@@ -432,8 +428,6 @@ class MultibodySensor(Estimator):
         return (alpha - alphas[0]) * self.frame_rate / m if len(alphas) == m + 1 else 0.0
 
     def _update_std(self, s: np.ndarray, seen: bool):
-        from vsensor_env.physics.dynamics import ground_reactions
-
         self._require_model()
         th, w, al = float(s[0]), float(s[1]), float(s[2])
         jerk = self._track(th, al, seen)
@@ -444,7 +438,7 @@ class MultibodySensor(Estimator):
         if self._n_seen == 1:
             return forces, np.full(4, np.nan)  # frame 0 has no speed yet
         s2 = self._noise_sum / self._noise_n
-        dth, dw, dal = self._reaction_table().jacobian(th, w, al)
+        dth, dw, dal = reaction_table(self.mechanism).jacobian(th, w, al)
         # _force_var_terms and _std_from_terms written out for the four forces (hot path).
         g, em = self._gains, self.error_model
         n00, n01, n02, n11, n12, n22 = g["N"]

@@ -116,7 +116,7 @@ class VirtualForceSensor(gym.Wrapper):
             )
         self.obs_mode = obs_mode
         self.key = key
-        supports = bool(getattr(self.sensor.estimator, "supports_std", False))
+        supports = self.sensor.supports_std
         self.std_key = std_key if supports else None
         self.last_std = np.full(N_FORCES, np.nan)
         self.add_to_obs = bool(add_to_obs)

@@ -331,6 +331,11 @@ class SensorPipeline:
     def requires(self) -> tuple[str, ...]:
         return tuple(getattr(self.estimator, "requires", ()))
 
+    @property
+    def supports_std(self) -> bool:
+        """Whether ``return_std=True`` gives a 1-sigma std (the estimator reports one)."""
+        return bool(getattr(self.estimator, "supports_std", False))
+
     def __repr__(self) -> str:
         return (
             f"SensorPipeline(name={self.name!r}, steps={list(self.steps)}, "
@@ -451,7 +456,7 @@ class SensorPipeline:
         return out
 
     def _check_std(self, return_std: bool) -> None:
-        if return_std and not getattr(self.estimator, "supports_std", False):
+        if return_std and not self.supports_std:
             raise ValueError(
                 f"sensor {self.name!r} ({type(self.estimator).__name__}) does not report an "
                 "uncertainty; call it with return_std=False"

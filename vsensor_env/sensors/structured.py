@@ -343,7 +343,7 @@ class StructuredEstimator(Estimator):
         valid = np.isfinite(state[:, 0])
         out: dict[str, np.ndarray] = {"valid": valid, "state": state}
         if with_std:
-            out["kalman_std"] = kal.predict_run(points, return_std=True)[1]
+            out["kalman_std"] = kal.forces_of_run(run, return_std=True)[1]
         if not valid.any():
             out["x"] = np.zeros((n, self.n_features))
             return out
