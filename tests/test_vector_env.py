@@ -68,6 +68,15 @@ CASES = {
         {"uncertainty": "paper_test", "control": "torque", "reaction_penalty": 0.1},
     ),
     "ideal-same-step": ("FourBarVision-v0", AutoresetMode.SAME_STEP, {"frame_rate": 50.0}),
+    "pinhole-lens": (  # a distorting lens: pixels distorted, then undistorted before px -> mm
+        "FourBarVisionPaper-v0",
+        AutoresetMode.NEXT_STEP,
+        {
+            "camera_model": "pinhole",
+            "distortion": (-0.2, 0.0, 0.0, 0.0, 0.0),
+            "uncertainty": "paper_test",
+        },
+    ),
 }
 
 

@@ -356,9 +356,10 @@ class FourBarVisionVectorEnv(VectorEnv):
         """The batched projection and the info arrays of the cameras in force (new arrays,
         so infos handed out before keep their values)."""
         proto = self.prototype
-        self._projection = PlaneProjection(
-            tuple(self._h), proto.width, proto.height, proto.mechanism.ground_length
-        )
+        self._projection = PlaneProjection(  # a pose moves the camera, the lens stays
+            tuple(self._h), proto.width, proto.height, proto.mechanism.ground_length,
+            lens=proto._projection.lens,
+        )  # fmt: skip
         self._camera_info = {k: _read_only(self._pose[j].copy()) for j, k in enumerate(_POSE_KEYS)}
         self._mm_info = _read_only(self._mm.copy())
         report = {}
@@ -407,7 +408,7 @@ class FourBarVisionVectorEnv(VectorEnv):
             offsets_px = tuple(offsets.reshape(self.num_envs, 6).T.copy())
         m = measure(
             true, width=proto.width, height=proto.height, mm_per_px=self._mm,
-            offsets_px=offsets_px,
+            offsets_px=offsets_px, undistort=proto._undistort,
         )  # fmt: skip
         points = np.stack(m.points, -1)
         if proto.lost_marker == "hold":
