@@ -71,8 +71,6 @@ EPISODE_ARRAYS: dict[str, tuple[tuple[int, ...], str, str]] = {
 #: Keys every loaded dataset has (the zoo relies on them).
 REQUIRED_KEYS = ("time", "points", "reactions", "episode")
 
-_POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
-
 
 # ------------------------------------------------------------------------ save / load
 def _validate(data: Mapping[str, Any], source: str) -> None:

@@ -46,12 +46,12 @@ from vsensor_env.physics.simulation import speed_ramp_angles
 from vsensor_env.uncertainty.sources import dropout_spec
 from vsensor_env.uncertainty.specs import as_spec, spec_to_dict
 from vsensor_env.uncertainty.tables import POSE_OFFSETS
+from vsensor_env.vision.camera import POSE_KEYS
 
 __all__ = ["MODES", "generate", "regenerate", "simulate_dataset", "uncertainty_json"]
 
 MODES = ("points", "pixels")
 
-_POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
 #: Env arguments a dataset may not set: generation decides them.
 _FIXED_ENV_KEYS = ("obs_mode", "control", "render_mode", "mechanism")
 #: Frames per step_many call (bounds memory; the progress bar moves per block).
@@ -132,7 +132,7 @@ def _run_episode(task: dict[str, Any], progress: Callable[[int], None] | None = 
         "reactions": frames("reactions"),
         "crank": crank,
         "episode_camera_offset": np.array([offsets[k] for k in POSE_OFFSETS]),
-        "episode_camera_pose": np.array([first["camera"][k] for k in _POSE_KEYS]),
+        "episode_camera_pose": np.array([first["camera"][k] for k in POSE_KEYS]),
         "episode_pose_resamples": unc.get("pose_resamples", 0),
         "episode_crank_length_error_mm": unc.get("crank_length_error_mm", 0.0),
         "episode_mm_per_px": first["mm_per_px"],
@@ -476,7 +476,7 @@ def simulate_dataset(
         "law_seed": seed if isinstance(law, MultiSine) else None,
         "uncertainty": unc_json,
         "camera_offset_columns": list(POSE_OFFSETS),
-        "camera_pose_columns": list(_POSE_KEYS),
+        "camera_pose_columns": list(POSE_KEYS),
         "out_of_frame": pose_options,
         "seeding": "episode_seed = SeedSequence([seed, dataset]).generate_state(episodes); "
         "each source draws from SeedSequence([episode_seed, "

@@ -57,13 +57,12 @@ from vsensor_env.physics.analytic import AnalyticBatch, BatchState
 from vsensor_env.physics.simulation import PhysicsHealth
 from vsensor_env.uncertainty.sources import _check_seed
 from vsensor_env.uncertainty.tables import POSE_OFFSETS
-from vsensor_env.vision.camera import PlaneProjection
+from vsensor_env.vision.camera import POSE_KEYS, PlaneProjection
 
 __all__ = ["CENTROID_BLOCK", "FourBarVisionVectorEnv", "make_paper_vector_env"]
 
 #: Frames of centroid offsets drawn per env at a time (6 normals each).
 CENTROID_BLOCK = 256
-_POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
 _RESET_OPTIONS = ("crank_angle", "crank_speed", "reset_mask")
 
 
@@ -167,7 +166,7 @@ class FourBarVisionVectorEnv(VectorEnv):
         # Per-env camera and calibration: (9, N) homographies, (N,) scales, (7, N) poses.
         self._h = np.repeat(np.array(proto._projection.h)[:, None], n, axis=1)
         self._mm = np.full(n, proto.mm_per_px)
-        base = [getattr(self._base_pose, k) for k in _POSE_KEYS]
+        base = [getattr(self._base_pose, k) for k in POSE_KEYS]
         self._pose = np.repeat(np.array(base)[:, None], n, axis=1)
         self._offsets = np.zeros((len(POSE_OFFSETS), n))
         self._resamples = np.zeros(n, dtype=np.int64)
@@ -339,7 +338,7 @@ class FourBarVisionVectorEnv(VectorEnv):
                 dl_mm[i] = sources[1].draw()
                 proto.set_calibration_length(self._base_length_m + dl_mm[i] / 1000.0)
                 h[:, i], mm[i] = proto._projection.h, proto.mm_per_px
-                pose[:, i] = [getattr(cam_pose, k) for k in _POSE_KEYS]
+                pose[:, i] = [getattr(cam_pose, k) for k in POSE_KEYS]
                 offsets[:, i] = [off[k] for k in POSE_OFFSETS]
             if angle_opt is None:
                 angles[i] = self._np_randoms[i].uniform(0.0, 2.0 * np.pi)
@@ -360,7 +359,7 @@ class FourBarVisionVectorEnv(VectorEnv):
             tuple(self._h), proto.width, proto.height, proto.mechanism.ground_length,
             lens=proto._projection.lens,
         )  # fmt: skip
-        self._camera_info = {k: _read_only(self._pose[j].copy()) for j, k in enumerate(_POSE_KEYS)}
+        self._camera_info = {k: _read_only(self._pose[j].copy()) for j, k in enumerate(POSE_KEYS)}
         self._mm_info = _read_only(self._mm.copy())
         report = {}
         if self._pose_sources is not None:
@@ -431,7 +430,7 @@ class FourBarVisionVectorEnv(VectorEnv):
             "points": points,
             "measured_px": stack_px(m.measured_px),
             "visible": np.stack(m.visible, -1),
-            "camera": {**self._camera_info, **{"_" + k: a for k in _POSE_KEYS}},
+            "camera": {**self._camera_info, **{"_" + k: a for k in POSE_KEYS}},
             "mm_per_px": self._mm_info,
             "loop_closure_error": state.loop_closure_error,
             "physics_ok": self._health.check(state.loop_closure_error, state.time),

@@ -27,7 +27,13 @@ from vsensor_env.physics.mechanism import (
     uniform_bar,
 )
 from vsensor_env.physics.motion import REV_PER_S
-from vsensor_env.vision.camera import DISTORTION_KEYS, STANDARD_POSE, CameraPose, make_camera
+from vsensor_env.vision.camera import (
+    DISTORTION_KEYS,
+    STANDARD_POSE,
+    CameraPose,
+    distort_normalized,
+    make_camera,
+)
 
 __all__ = [
     "MACHINE_ENV_KEYS",
@@ -453,7 +459,7 @@ class Machine:
         cu, cv = lens.principal_px
         r_corner = max(math.hypot(u - cu, v - cv) for u in (0, w) for v in (0, h)) / lens.focal_px
         rr = np.linspace(0.0, 4.0 * r_corner, 4001)
-        rd = rr * (1.0 + rr**2 * (lens.k1 + rr**2 * (lens.k2 + rr**2 * lens.k3)))
+        rd = distort_normalized(rr, 0.0, lens.k1, lens.k2, 0.0, 0.0, lens.k3)[0]  # radial part
         grows = np.diff(rd) > 0
         reach = np.flatnonzero(rd >= 1.02 * r_corner)
         coeffs = ", ".join(f"{k} = {v:g}" for k, v in zip(DISTORTION_KEYS, lens.coefficients))
@@ -594,12 +600,12 @@ def sensor_machine_warning(sensor: Any, machine: Any) -> str | None:
     (same mechanism and frame rate, or :meth:`SensorPipeline.check_compatible` would have
     refused it, but e.g. another camera or lens); None when they agree or none is recorded."""
     recorded = getattr(sensor, "machine", None)
-    if machine is None or recorded is None or recorded == machine.to_dict():
+    if machine is None or recorded is None:
         return None
-    diff = sorted(
-        k for k in set(recorded) | set(machine.to_dict())
-        if recorded.get(k) != machine.to_dict().get(k)
-    )  # fmt: skip
+    current = machine.to_dict()
+    if recorded == current:
+        return None
+    diff = sorted(k for k in set(recorded) | set(current) if recorded.get(k) != current.get(k))
     return (
         f"sensor {sensor.name!r} was trained for the machine {recorded.get('name')!r}, whose "
         f"description differs from {machine.source!r} in [{', '.join(diff)}]"

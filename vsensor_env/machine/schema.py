@@ -6,7 +6,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from vsensor_env.vision.camera import DISTORTION_KEYS
+from vsensor_env.vision.camera import DISTORTION_KEYS, POSE_KEYS
 
 __all__ = [
     "FORMAT",
@@ -23,7 +23,6 @@ FORMAT = "fourbarvision-machine"
 FORMAT_VERSION = 1
 
 LENGTH_KEYS = ("ground_length", "crank_length", "coupler_length", "rocker_length")
-POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
 
 #: Every key of a machine file: table -> {key: what it allows}. A value ``"table"`` is a
 #: sub-table with an entry of its own. Keys not listed here are errors.

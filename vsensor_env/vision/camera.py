@@ -49,6 +49,7 @@ __all__ = [
     "CAMERA_MODELS",
     "DISTORTION_KEYS",
     "MECHANISM_PLANE_Y_MM",
+    "POSE_KEYS",
     "STANDARD_POSE",
     "Camera",
     "CameraPose",
@@ -73,7 +74,8 @@ MECHANISM_PLANE_Y_MM = 15.0
 #: OpenCV's names of the distortion coefficients, in its order.
 DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
 
-_POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
+#: The camera pose's fields, in order (Table 1): the one list of them in the package.
+POSE_KEYS = ("Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt")
 
 
 @dataclass(frozen=True)
@@ -92,7 +94,7 @@ class CameraPose:
     Zt: float
 
     def __post_init__(self) -> None:
-        for key in _POSE_KEYS:
+        for key in POSE_KEYS:
             value = getattr(self, key)
             try:
                 number = float(value)
@@ -105,18 +107,18 @@ class CameraPose:
 
     def to_dict(self) -> dict[str, float]:
         """``{"Xc", "Yc", "Zc", "roll", "Xt", "Yt", "Zt"}`` in mm and degrees."""
-        return {key: getattr(self, key) for key in _POSE_KEYS}  # asdict() deep-copies: slow
+        return {key: getattr(self, key) for key in POSE_KEYS}  # asdict() deep-copies: slow
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CameraPose:
-        missing = [k for k in _POSE_KEYS if k not in data]
-        extra = [k for k in data if k not in _POSE_KEYS]
+        missing = [k for k in POSE_KEYS if k not in data]
+        extra = [k for k in data if k not in POSE_KEYS]
         if missing or extra:
             raise ValueError(
-                f"camera pose dict needs exactly the keys {list(_POSE_KEYS)}; "
+                f"camera pose dict needs exactly the keys {list(POSE_KEYS)}; "
                 f"missing {missing}, unexpected {extra}"
             )
-        return cls(**{k: data[k] for k in _POSE_KEYS})
+        return cls(**{k: data[k] for k in POSE_KEYS})
 
     def offset(
         self,
