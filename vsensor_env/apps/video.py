@@ -141,14 +141,7 @@ def _build_env(uncertainty: str, law: MotionLaw, seconds: float, machine: Any, c
     from vsensor_env.uncertainty.tables import POSE_OFFSETS, TABLE5
 
     if machine is not None:
-        lo, hi = law_speed_bounds(law, 0.0, seconds, machine.frame_rate)
-        have_lo, have_hi = machine.crank_speed_range
-        if lo < have_lo or hi > have_hi:
-            raise ValueError(
-                f"{machine.source}: drive: the law runs the crank at {lo / REV_PER_S:.3g}.."
-                f"{hi / REV_PER_S:.3g} rev/s, outside the drive range {have_lo / REV_PER_S:g}.."
-                f"{have_hi / REV_PER_S:g} rev/s; allowed: a range that covers it"
-            )
+        machine.check_law(law, seconds)
         env = FourBarVisionEnv(control="speed", machine=machine)
     else:
         lo, hi = law_speed_bounds(law, 0.0, 3600.0, camera["frame_rate"])

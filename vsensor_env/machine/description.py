@@ -176,6 +176,20 @@ class Machine:
         d = self._data["drive"]
         return (d["min_crank_speed_rev_s"] * REV_PER_S, d["max_crank_speed_rev_s"] * REV_PER_S)
 
+    def check_law(self, law: Any, seconds: float, *, what: str = "the law", hint: str = "") -> None:
+        """Raise :class:`MachineFileError` when ``law`` runs the crank outside the drive range
+        over ``[0, seconds]``; ``what`` names the law and ``hint`` ends the message."""
+        from vsensor_env.physics.motion import law_speed_bounds
+
+        lo, hi = law_speed_bounds(law, 0.0, seconds, self.frame_rate)
+        have_lo, have_hi = self.crank_speed_range
+        if lo < have_lo or hi > have_hi:
+            raise MachineFileError(
+                f"{self.source}: drive: {what} runs the crank at {lo / REV_PER_S:.3g}.."
+                f"{hi / REV_PER_S:.3g} rev/s, outside the drive range {have_lo / REV_PER_S:g}.."
+                f"{have_hi / REV_PER_S:g} rev/s; allowed: a range that covers it{hint}"
+            )
+
     def env_kwargs(self) -> dict[str, Any]:
         """:class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` arguments, as JSON values:
         ``FourBarVisionEnv(**machine.env_kwargs())`` is the machine's env. Those of the default
@@ -554,19 +568,14 @@ def dataset_arguments(
     """``mechanism`` and ``env_kwargs`` for :func:`vsensor_env.datasets.generate` of the paper's
     Dataset ``dataset`` on ``machine``, after checking that its law fits the drive range."""
     from vsensor_env.datasets.definitions import dataset_definition
-    from vsensor_env.physics.motion import law_speed_bounds
 
     definition = dataset_definition(dataset, seed, training_law=training_law, seconds=seconds)
-    span = definition["seconds"] if seconds is None else seconds
-    lo, hi = law_speed_bounds(definition["law"], 0.0, span, machine.frame_rate)
-    have_lo, have_hi = machine.crank_speed_range
-    if lo < have_lo or hi > have_hi:
-        raise MachineFileError(
-            f"{machine.source}: drive: Dataset {dataset}'s law runs the crank at "
-            f"{lo / REV_PER_S:.3g}..{hi / REV_PER_S:.3g} rev/s, outside the drive range "
-            f"{have_lo / REV_PER_S:g}..{have_hi / REV_PER_S:g} rev/s; allowed: a range that "
-            "covers it (drive.min_crank_speed_rev_s, drive.max_crank_speed_rev_s)"
-        )
+    machine.check_law(
+        definition["law"],
+        definition["seconds"] if seconds is None else seconds,
+        what=f"Dataset {dataset}'s law",
+        hint=" (drive.min_crank_speed_rev_s, drive.max_crank_speed_rev_s)",
+    )
     kwargs = machine.env_kwargs()
     return {"mechanism": kwargs.pop("mechanism"), "env_kwargs": kwargs}
 
