@@ -51,6 +51,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from vsensor_env.datasets.windows import episode_runs
 from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator, _check_modes
@@ -901,10 +902,14 @@ def train_structured(
     points, episode = data["points"], data.get("episode")
     runs = sensor.training_runs(points, data["reactions"], episode=episode)
     crank = None
-    if data.get("crank") is not None:
-        padded = np.column_stack([np.asarray(data["crank"], dtype=float),
-                                  np.zeros(len(points))])  # fmt: skip
-        crank = [c[:, :3] for _, c, _ in sensor.training_runs(points, padded, episode=episode)]
+    if data.get("crank") is not None:  # the same frames of the true crank state, per segment
+        true_crank = np.asarray(data["crank"], dtype=float)
+        starts = iter(s for s, _ in episode_runs(episode, len(points)))
+        crank, start = [], 0
+        for _, reactions, k0 in runs:
+            if k0 == 0:  # a run's segments come in order, the first from its frame 0
+                start = next(starts)
+            crank.append(true_crank[start : start + len(reactions)])
     sensor.estimator.fit_runs(runs, crank=crank, time_budget_s=time_budget_s, **settings)
     info = sensor.estimator.training_info
     sensor.info.update(
