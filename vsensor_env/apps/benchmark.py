@@ -543,7 +543,11 @@ def run_benchmark(
             if pred is not None and not e.reference:
                 best = plot_data.get(scenario.name)
                 if best is None or res["worst_nrmse_pct"] < best[1]:
-                    plot_data[scenario.name] = (e.label, res["worst_nrmse_pct"], pred, valid, std)
+                    truth = (np.asarray(data["time"]), np.asarray(data["reactions"]),
+                             _scored_frames(data))  # fmt: skip
+                    plot_data[scenario.name] = (
+                        e.label, res["worst_nrmse_pct"], pred, valid, std, *truth,
+                    )  # fmt: skip
             if e.label not in latency and e.causal and math.isclose(fps, 60.0):
                 latency[e.label] = {**_latency(e, sensor, data, repeats), "scenario": scenario.name}
         timings["score_s"][scenario.name] = time.perf_counter() - t0
@@ -606,7 +610,7 @@ def run_benchmark(
             )
             report["summary"][e.label]["reliability_pooled"] = _pooled_reliability(z_pool[e.label])
     if plots:
-        report["figures"] = _figures(out, chosen, cache, plot_data, report)
+        report["figures"] = _figures(out, chosen, plot_data, report)
     timings["total_s"] = time.perf_counter() - t_start
     text = json.dumps(report, indent=2, default=_json_default)
     with replace_on_success(out / "leaderboard.json", out / "leaderboard.md") as (js, md):
@@ -616,22 +620,19 @@ def run_benchmark(
     return report
 
 
-def _figures(out: Path, chosen, cache: Path, plot_data, report) -> list[str]:
-    from vsensor_env import datasets
+def _figures(out: Path, chosen, plot_data, report) -> list[str]:
     from vsensor_env.evaluation import plots
 
     files = []
     for scenario in chosen:
         if scenario.name not in plot_data:
             continue
-        label, worst, pred, valid, std = plot_data[scenario.name]
-        data = datasets.load(cache / f"{scenario.name}.npz")
-        scored = _scored_frames(data)
+        label, worst, pred, valid, std, t, reactions, scored = plot_data[scenario.name]
         shown = np.where(valid[:, None], pred, np.nan)[scored]  # gaps where it gave none
         band = None if std is None else np.where(valid[:, None], std, np.nan)[scored]
         files.append(
             plots.plot_force_predictions(
-                np.asarray(data["time"])[scored], np.asarray(data["reactions"])[scored],
+                t[scored], reactions[scored],
                 shown, out / f"forces_{scenario.name}.png", label=label, y_std=band,
                 title=f"{scenario.name}: {label} (best non-reference sensor, worst-force NRMSE "
                 f"{worst:.2f} %" + (", ±2σ band" if band is not None else "") + ")",
