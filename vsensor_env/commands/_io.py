@@ -7,7 +7,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["check_output", "check_threads"]
+__all__ = ["check_output", "check_output_folder", "check_threads"]
 
 
 def check_output(path: str | Path, *, force: bool) -> Path:
@@ -29,6 +29,19 @@ def check_output(path: str | Path, *, force: bool) -> Path:
             f"({exc.strerror or exc})"
         ) from exc
     return out
+
+
+def check_output_folder(out: str | Path, names: tuple[str, ...], *, force: bool, what: str) -> Path:
+    """The report folder ``out`` (``--out``), checked before the work: not a file, and the
+    report files ``names`` already in it only replaced with ``--force`` (a new folder is made
+    at the end); ``what`` says what the folder is for."""
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a file; give a folder for {what}")
+    if folder.is_dir():
+        for name in names:
+            check_output(folder / name, force=force)
+    return folder
 
 
 def check_threads(threads: int, *, flag: str = "--threads") -> int:

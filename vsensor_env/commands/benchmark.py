@@ -78,17 +78,13 @@ def command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     import sys
-    from pathlib import Path
 
     from vsensor_env.apps.benchmark import run_benchmark
-    from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import check_output_folder
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {args.out!r} is a file; give a folder for the leaderboard")
-    if out.is_dir():
-        for name in ("leaderboard.md", "leaderboard.json"):
-            check_output(out / name, force=args.force)
+    out = check_output_folder(
+        args.out, ("leaderboard.md", "leaderboard.json"), force=args.force, what="the leaderboard"
+    )
     report = run_benchmark(
         args.sensor,
         out,

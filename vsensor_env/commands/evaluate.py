@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from vsensor_env import datasets
-    from vsensor_env.commands._io import check_output, check_threads
+    from vsensor_env.commands._io import check_output_folder, check_threads
     from vsensor_env.evaluation.metrics import (
         FORCE_NAMES,
         calibration_metrics,
@@ -80,11 +80,10 @@ def run(args: argparse.Namespace) -> int:
 
     check_threads(args.threads)
     torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
-    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
-        raise ValueError(f"--out {args.out!r} is a file; give a folder for metrics.md/.json")
-    if args.out and Path(args.out).is_dir():  # a new folder is made at the end
-        for name in ("metrics.md", "metrics.json"):
-            check_output(Path(args.out) / name, force=args.force)
+    if args.out:
+        check_output_folder(
+            args.out, ("metrics.md", "metrics.json"), force=args.force, what="metrics.md/.json"
+        )
     path = Path(args.data)
     data = datasets.load(path)
     machine = machine_from_args(args)

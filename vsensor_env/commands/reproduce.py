@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import os
-from pathlib import Path
 
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
@@ -71,17 +70,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env.apps.reproduce import read_tuned, reproduce
-    from vsensor_env.commands._io import check_output, check_threads
+    from vsensor_env.commands._io import check_output_folder, check_threads
     from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
 
     if args.threads is not None:
         check_threads(args.threads)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {args.out!r} is a file; give a folder for the run")
-    if out.is_dir():  # a previous run is only replaced with --force
-        for name in ("report.md", "report.json"):
-            check_output(out / name, force=args.force)
+    check_output_folder(args.out, ("report.md", "report.json"), force=args.force, what="the run")
     profile = "smoke" if args.smoke else "quick" if args.quick else "full"
     report = reproduce(
         args.out,
