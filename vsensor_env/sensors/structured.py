@@ -371,15 +371,14 @@ class StructuredEstimator(Estimator):
         seen = 0.5 * (seen1.astype(float) + seen2.astype(float))
         return np.column_stack([state, nu, seen])
 
-    def _raw_row(self, row: np.ndarray, state: tuple[float, float, float], noise_mm: float):
+    def _raw_row(self, row: np.ndarray, state: tuple[float, float, float], sigma: float):
         """:meth:`_raw_rows` of one frame in floats (the streaming hot path), the same
-        arithmetic."""
+        arithmetic; ``sigma``: the filter's angle noise [rad] (:func:`_angle_noise`)."""
         x1, y1, x2, y2 = row.tolist()
         seen1 = math.isfinite(x1) and math.isfinite(y1)
         seen2 = math.isfinite(x2) and math.isfinite(y2)
         nu = 0.0
         if seen1:
-            sigma = _angle_noise(noise_mm, self.mechanism.crank_length)
             nu = float(_wrap(math.atan2(y1, x1) - state[0]) / sigma)
             nu = nu if math.isfinite(nu) else 0.0
         return (*state, nu, 0.5 * (float(seen1) + float(seen2)))
@@ -425,8 +424,7 @@ class StructuredEstimator(Estimator):
     def reset(self) -> None:
         self._kalman.reset()
         self._hist = np.zeros((int(self.lags[-1]) + 1, _RAW))
-        self._started = False
-        self._age = 0
+        self._age = 0  # frames with a filter state since the reset
 
     def update(self, row: Any, *, return_std: bool = False, **inputs: Any):
         """One frame ``[x1, y1, x2, y2]`` mm -> reactions (4,) N [, their std (4,) N]."""
@@ -442,16 +440,14 @@ class StructuredEstimator(Estimator):
         if st is None:
             nan = _nan_forces()
             return (nan, nan.copy()) if return_std else nan
-        noise = kal.noise_std_mm
-        raw = self._raw_row(r, st, noise)
+        sigma = _angle_noise(kal.noise_std_mm, self.mechanism.crank_length)
+        raw = self._raw_row(r, st, sigma)
         hist = self._hist
-        if self._started:
+        if self._age:
             hist[1:] = hist[:-1]
             hist[0] = raw
-        else:
+        else:  # the first state fills the history
             hist[:] = raw
-            self._started = True
-        sigma = _angle_noise(noise, self.mechanism.crank_length)
         age = min(float(self._age), self.history) / self.history
         glob = np.array([*kal.mode_probabilities, math.log(sigma / _THETA_S), age])
         self._age += 1
