@@ -54,7 +54,7 @@ import numpy as np
 from vsensor_env.datasets.windows import episode_runs
 from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator, _check_modes
+from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator
 from vsensor_env.sensors.pipeline import (
     N_FORCES,
     Estimator,
@@ -288,13 +288,12 @@ class StructuredEstimator(Estimator):
         self.hidden = tuple(int(h) for h in hidden)
         self.correct = correct
         self.std_hidden = tuple(int(h) for h in std_hidden)
-        self.modes = _check_modes(modes)
         self.window = 1
         self.causal = True
         # The filter models the camera's exposure (motion blur) as the kalman sensor does; the
         # correction sees its state, so it needs no retraining for it.
         self._kalman = KalmanEstimator(
-            mechanism, frame_rate=self.frame_rate, modes=self.modes, exposure_s=exposure_s
+            mechanism, frame_rate=self.frame_rate, modes=modes, exposure_s=exposure_s
         )
         self._lag_dt = self.lags / self.frame_rate
         n_out = 3 if correct == "state" else N_FORCES
@@ -312,6 +311,11 @@ class StructuredEstimator(Estimator):
         self.reset()
 
     # ------------------------------------------------------------------ properties
+    @property
+    def modes(self) -> tuple[dict[str, Any], ...]:
+        """The filter's motion modes (:data:`~vsensor_env.sensors.kalman.DEFAULT_MODES`)."""
+        return self._kalman.modes
+
     @property
     def exposure_s(self) -> float:
         """The camera's exposure [s] its filter models."""
