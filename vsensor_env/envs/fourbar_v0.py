@@ -798,24 +798,10 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             points = _hold_last(points, self._last_points)
         if n:
             self._last_points = points[-1].copy()
-        info = {
-            "reactions": states.reactions,
-            "crank": {
-                "angle": states.crank_angle,
-                "speed": states.crank_speed,
-                "acceleration": states.crank_acceleration,
-            },
-            "motor_torque": states.motor_torque,
-            "time": states.time,
-            "points_px": stack_px(true),
-            "points": points,
-            "measured_px": stack_px(m.measured_px),
-            "visible": np.stack(m.visible, -1).astype(bool),
-            "camera": dict(self._pose_dict),
-            "mm_per_px": self.mm_per_px,
-            "loop_closure_error": states.loop_closure_error,
-        }
-        info["physics_ok"] = self._health.check(info["loop_closure_error"], info["time"])
+        info = _batch_info(
+            states, true, m, points, camera=dict(self._pose_dict), mm_per_px=self.mm_per_px,
+            health=self._health,
+        )  # fmt: skip
         pixels = np.array(frames) if frames else None
         return self._obs(points.astype(np.float32), pixels), info
 
@@ -825,6 +811,38 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         if self.obs_mode == "pixels":
             return pixels.copy()
         return {"points": points32, "pixels": pixels.copy()}
+
+
+def _batch_info(
+    states: BatchState,
+    true: tuple[np.ndarray, ...],
+    m: Any,
+    points: np.ndarray,
+    *,
+    camera: dict[str, Any],
+    mm_per_px: Any,
+    health: PhysicsHealth,
+) -> dict[str, Any]:
+    """The info entries of a batch of frames (one env's steps, or one step of a vector env's
+    envs) from their states, true pixels ``true``, measurement ``m`` and points [mm]."""
+    return {
+        "reactions": states.reactions,
+        "crank": {
+            "angle": states.crank_angle,
+            "speed": states.crank_speed,
+            "acceleration": states.crank_acceleration,
+        },
+        "motor_torque": states.motor_torque,
+        "time": states.time,
+        "points_px": stack_px(true),
+        "points": points,
+        "measured_px": stack_px(m.measured_px),
+        "visible": np.stack(m.visible, -1).astype(bool, copy=False),
+        "camera": camera,
+        "mm_per_px": mm_per_px,
+        "loop_closure_error": states.loop_closure_error,
+        "physics_ok": health.check(states.loop_closure_error, states.time),
+    }
 
 
 def _hold_last(points: np.ndarray, last: np.ndarray) -> np.ndarray:

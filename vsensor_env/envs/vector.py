@@ -49,10 +49,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv, _batch_info
 from vsensor_env.envs.paper_v0 import uncertainty_kwargs
 from vsensor_env.envs.wrappers import measurement_sources
-from vsensor_env.measurement.chain import measure, stack_px
+from vsensor_env.measurement.chain import measure
 from vsensor_env.physics.analytic import AnalyticBatch, BatchState
 from vsensor_env.physics.simulation import PhysicsHealth
 from vsensor_env.uncertainty.sources import _check_seed
@@ -414,27 +414,11 @@ class FourBarVisionVectorEnv(VectorEnv):
             points = np.where(np.isnan(points), self._last_points, points)
         self._last_points = points
         a = self._all
-        info: dict[str, Any] = {
-            "reactions": state.reactions,
-            "crank": {
-                "angle": state.crank_angle,
-                "speed": state.crank_speed,
-                "acceleration": state.crank_acceleration,
-                "_angle": a,
-                "_speed": a,
-                "_acceleration": a,
-            },
-            "motor_torque": state.motor_torque,
-            "time": state.time,
-            "points_px": stack_px(true),
-            "points": points,
-            "measured_px": stack_px(m.measured_px),
-            "visible": np.stack(m.visible, -1),
-            "camera": {**self._camera_info, **{"_" + k: a for k in POSE_KEYS}},
-            "mm_per_px": self._mm_info,
-            "loop_closure_error": state.loop_closure_error,
-            "physics_ok": self._health.check(state.loop_closure_error, state.time),
-        }
+        info = _batch_info(
+            state, true, m, points, camera={**self._camera_info, **{"_" + k: a for k in POSE_KEYS}},
+            mm_per_px=self._mm_info, health=self._health,
+        )  # fmt: skip
+        info["crank"].update({"_" + k: a for k in ("angle", "speed", "acceleration")})
         if self._pose_sources is not None:
             unc = {
                 **self._report,
