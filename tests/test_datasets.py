@@ -298,3 +298,16 @@ def test_a_worker_error_reaches_the_caller_as_itself():
     with pytest.raises(KeyError, match="mode") as info:
         _run_in_processes([{"frames": 1}, {"frames": 1}], 2, None)
     assert "in the generation worker" in str(info.value.__cause__)
+
+
+def test_run_in_processes_keeps_task_order_and_raises_a_task_error_as_itself():
+    import math
+
+    from vsensor_env._processes import run_in_processes
+
+    done: list[int] = []
+    roots = run_in_processes(math.sqrt, [16.0, 1.0, 9.0], 2, on_done=lambda i, r: done.append(i))
+    assert roots == [4.0, 1.0, 3.0] and sorted(done) == [0, 1, 2]
+    with pytest.raises(ValueError, match="math domain error") as info:
+        run_in_processes(math.sqrt, [4.0, -1.0], 2, what="training worker")
+    assert "in the training worker" in str(info.value.__cause__)

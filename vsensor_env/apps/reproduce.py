@@ -274,18 +274,12 @@ def _run_training_jobs(
             out.append(_train_job(job))
             report(job, out[-1])
         return out
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from vsensor_env._processes import run_in_processes
 
-    results: list[dict[str, Any] | None] = [None] * len(jobs)
-    # spawn: no inherited torch threads or open files in the workers.
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = {pool.submit(_train_job, job): i for i, job in enumerate(jobs)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            results[i] = fut.result()
-            report(jobs[i], results[i])
-    return results  # type: ignore[return-value]
+    return run_in_processes(
+        _train_job, jobs, workers, on_done=lambda i, info: report(jobs[i], info),
+        what="training worker", item="job", flag="--jobs",
+    )  # fmt: skip
 
 
 #: Training-run settings that the profile decides, dropped from tuned parameters.

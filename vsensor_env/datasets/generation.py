@@ -155,120 +155,19 @@ def _run_tasks(tasks: list[dict], workers: int, progress: bool, total: int, labe
             bar.close()
 
 
-def _worker_loop(conn: Any) -> None:
-    """A generation worker: run the episodes its pipe sends until it sends None."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    while (item := conn.recv()) is not None:
-        index, task = item
-        try:
-            reply = (index, _run_episode(task), None)
-        except Exception as exc:  # sent back whole, with the worker's traceback
-            import traceback
-
-            reply = (index, None, (exc, traceback.format_exc()))
-        try:
-            conn.send(reply)
-        except Exception:  # an exception that does not pickle: its text
-            conn.send((index, None, (RuntimeError(repr(reply[2][0])), reply[2][1])))
-
-
 def _run_in_processes(tasks: list[dict], workers: int, bar: Any) -> list:
-    """``_run_episode`` over ``tasks`` in ``workers`` spawned processes, in task order.
+    """:func:`_run_episode` over ``tasks`` in ``workers`` spawned processes, in task order
+    (:func:`vsensor_env._processes.run_in_processes`)."""
+    from vsensor_env._processes import run_in_processes
 
-    Each worker has its own pipe, whose other end only it holds: a worker that dies (killed,
-    out of memory), even half-way through sending a result, gives end-of-file at once, not the
-    hang of a shared result queue (``ProcessPoolExecutor`` blocks forever then).
+    def done(index: int, result: Any) -> None:
+        if bar is not None:
+            bar.update(tasks[index]["frames"])
 
-    Cancellation: a terminal's Ctrl-C reaches the whole process group. The workers never act
-    on it (SIGINT is blocked while they are spawned, so they inherit the block, and they
-    ignore it); the parent's KeyboardInterrupt, or any failure, terminates them at once
-    instead of waiting for the episodes in flight, so nothing is left running.
-    """
-    import multiprocessing as mp
-    import signal
-    from multiprocessing.connection import wait
-
-    ctx = mp.get_context("spawn")  # spawn: no inherited state (threads, open files)
-    results: list[Any] = [None] * len(tasks)
-    todo = list(range(len(tasks)))[::-1]  # popped from the end: task order
-    procs: dict[Any, Any] = {}  # pipe -> process
-    masked = hasattr(signal, "pthread_sigmask")
-    try:
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if masked else None
-        try:
-            for _ in range(workers):
-                conn, child = ctx.Pipe()
-                proc = ctx.Process(target=_worker_loop, args=(child,), daemon=True)
-                proc.start()
-                child.close()  # the worker holds the only other end
-                procs[conn] = proc
-        finally:
-            if masked:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # a held Ctrl-C lands now
-        busy = {}
-        for conn in procs:
-            i = todo.pop()
-            conn.send((i, tasks[i]))
-            busy[conn] = i
-        while busy:
-            for conn in wait(list(busy)):
-                try:
-                    index, result, error = conn.recv()
-                except (EOFError, OSError) as exc:
-                    procs[conn].join(timeout=1.0)
-                    code = procs[conn].exitcode
-                    how = f"killed by signal {-code}" if code and code < 0 else f"exit code {code}"
-                    raise ChildProcessError(
-                        f"a generation worker died ({how}) in episode {busy[conn]}; if it was "
-                        "killed for memory, use fewer --workers"
-                    ) from exc
-                if error is not None:
-                    exc, remote = error
-                    raise exc from RuntimeError(f"in the generation worker:\n{remote}")
-                results[index] = result
-                if bar is not None:
-                    bar.update(tasks[index]["frames"])
-                if todo:
-                    i = todo.pop()
-                    conn.send((i, tasks[i]))
-                    busy[conn] = i
-                else:
-                    conn.send(None)
-                    del busy[conn]
-    except BaseException:
-        _stop_workers(procs.values())
-        raise
-    finally:
-        for conn in procs:
-            conn.close()
-    for proc in procs.values():
-        proc.join()
-    return results
-
-
-def _stop_workers(procs: Any) -> None:
-    """Terminate worker processes now and wait until they are gone (a second Ctrl-C
-    meanwhile is ignored: the cleanup takes well under a second)."""
-    import signal
-    import threading
-
-    # signal handlers can only be set from the main thread
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-    try:
-        for proc in procs:
-            if proc.is_alive():
-                proc.terminate()
-        for proc in procs:
-            proc.join(timeout=5.0)
-            if proc.is_alive():
-                proc.kill()
-                proc.join(timeout=5.0)
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
+    return run_in_processes(
+        _run_episode, tasks, workers, on_done=done, what="generation worker", item="episode",
+        flag="--workers",
+    )  # fmt: skip
 
 
 def _check_common(seed: Any, mode: str, workers: Any) -> int:
