@@ -125,7 +125,7 @@ def _study_costs(spec: str, n_trials: int, machines: list[int]) -> dict[str, Any
         "study": name,
         "storage": storage_spec,
         "counts": trial_counts(study),
-        "pruner": study.trials[0].user_attrs.get("pruner"),
+        "pruner": study.get_trials(deepcopy=False)[0].user_attrs.get("pruner"),
         "trials_with_cost": len(trials),
         "median_cpu_s": float(np.median(cpu)),
         "mean_cpu_s": mean,
@@ -134,7 +134,7 @@ def _study_costs(spec: str, n_trials: int, machines: list[int]) -> dict[str, Any
         "by_state": by_state,
         "projection_days": {str(m): n_trials * mean / m / 86400 for m in machines},
         "best_at_cpu_min": {
-            str(b): min((v for s, v in curve if s <= b * 60), default=float("inf"))
+            str(b): _best_within(curve, b * 60)
             for b in (15, 30, 60, 120, 240)
             if b * 60 <= spent * 1.0001
         },
@@ -156,6 +156,11 @@ def _study_costs(spec: str, n_trials: int, machines: list[int]) -> dict[str, Any
     budgets = ", ".join(f"{b} min {v:.5f}" for b, v in result["best_at_cpu_min"].items())
     print(f"  best CV MAE within CPU budgets: {budgets}; at the end {best:.5f}")
     return result
+
+
+def _best_within(curve: list[tuple[float, float]], budget_s: float) -> float:
+    """The best CV MAE a study had reached within ``budget_s`` CPU seconds (inf: none yet)."""
+    return min((v for s, v in curve if s <= budget_s), default=float("inf"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -191,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         common = min(r["total_cpu_s"] for r in results["studies"])
         print(f"\nbest CV MAE within the common CPU budget ({common / 60:.0f} min):")
         for r in results["studies"]:
-            best = min((v for s, v in r["curve"] if s <= common), default=float("inf"))
+            best = _best_within(r["curve"], common)
             r["best_at_common_budget"] = best
             print(f"  {r['storage']} ({r['pruner'] or 'pruner not recorded'}): {best:.5f}")
     if args.json:
