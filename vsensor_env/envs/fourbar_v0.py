@@ -367,14 +367,13 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
                 control=control,
             )
         # The fastest crank this env can drive must be one the substep resolves (at once, not
-        # as NaN observations later); the analytic backend's speed mode is exact.
-        if physics != "analytic" or control == "torque":
-            if control == "speed":
-                for name in ("min_crank_speed", "max_crank_speed"):
-                    self.simulation.check_speed(getattr(self, name), what=name)
-            else:
-                self.simulation.check_torque(self.max_torque)
-            self.simulation.check_speed(self.initial_crank_speed, what="initial_crank_speed")
+        # as NaN observations later); the analytic backend's speed mode has no limit.
+        if control == "speed":
+            for name in ("min_crank_speed", "max_crank_speed"):
+                self.simulation.check_speed(getattr(self, name), what=name)
+        else:
+            self.simulation.check_torque(self.max_torque)
+        self.simulation.check_speed(self.initial_crank_speed, what="initial_crank_speed")
         # info["physics_ok"] watches what happens at run time.
         self._health = PhysicsHealth(self.mechanism)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)

@@ -459,6 +459,12 @@ class AnalyticSimulation(FrameSimulation):
     def frame(self) -> int:
         return int(self._batch._frame[0])
 
+    @property
+    def speed_limit(self) -> float:
+        """The fastest crank speed [rad/s] resolved: any in speed control, where the crank
+        angle is integrated in closed form; in torque control that of the RK4 substep."""
+        return math.inf if self.control == "speed" else super().speed_limit
+
     def reset(
         self, crank_angle: float = 0.0, crank_speed: float = 0.0, crank_acceleration: float = 0.0
     ) -> FrameState:
