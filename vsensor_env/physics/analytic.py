@@ -377,9 +377,10 @@ class AnalyticBatch:
             angle, speed, accel, inverse_dynamics(self.mechanism, angle, speed, accel)
         )
 
-    def _pack(self, angle, speed, accel, forces, applied_torque=None) -> BatchState:
+    def _pack(self, angle, speed, accel, forces, applied_torque=None, *, frames=None) -> BatchState:
+        """The state of the envs at their current frames, or along time at ``frames`` (n,)."""
         return BatchState(
-            self._frame * self.frame_dt,
+            (self._frame if frames is None else frames) * self.frame_dt,
             angle,
             speed,
             accel,
@@ -389,7 +390,7 @@ class AnalyticBatch:
             forces.torque if applied_torque is None else applied_torque,
             forces.p1,
             forces.p2,
-            self._zeros,
+            self._zeros if frames is None else np.zeros(frames.size),
         )
 
     def _rk4(self, theta, speed, tau):
@@ -520,19 +521,7 @@ class AnalyticSimulation(FrameSimulation):
         angle = np.add.accumulate(increments)
         frames = b._frame[0] + 1 + np.arange(n)
         forces = inverse_dynamics(self.mechanism, angle, target, accel)
-        states = BatchState(
-            frames * b.frame_dt,
-            angle,
-            target,
-            accel,
-            forces.reactions,
-            forces.joint_p1,
-            forces.joint_p2,
-            forces.torque,
-            forces.p1,
-            forces.p2,
-            np.zeros(n),
-        )
+        states = b._pack(angle, target, accel, forces, frames=frames)
         b._frame = frames[-1:].copy()
         b._state = BatchState(*(arr[-1:] for arr in _fields(states)))
         self._state = states.frame_state(n - 1)
