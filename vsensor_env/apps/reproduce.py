@@ -203,12 +203,8 @@ def load_or_generate(
     law: dict[str, Any] = {}
     if training_law != "paper":
         request["training_law"] = law["training_law"] = training_law
-    extra: dict[str, Any] = {}
     if machine is not None:
-        from vsensor_env.machine import dataset_arguments
-
         request["machine"] = machine.to_dict()
-        extra = dataset_arguments(machine, dataset, seed=seed, seconds=seconds, **law)
     name = f"Dataset {dataset}" + (f" ({training_law} law)" if law else "")
     if path.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == request:
         log(f"{name}: cached {path}")
@@ -216,10 +212,8 @@ def load_or_generate(
     log(f"{name}: generating ({seconds or 'default'} s, seed {seed})")
     data = ds.generate(
         dataset, seed=seed, seconds=seconds, mode="points", workers=workers, progress=False,
-        **law, **extra,
+        machine=machine, **law,
     )  # fmt: skip
-    if machine is not None:
-        data["metadata"]["machine"] = machine.to_dict()
     ds.save(path, data)
     key_path.write_text(json.dumps(request))
     return data

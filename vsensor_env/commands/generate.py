@@ -86,24 +86,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from vsensor_env import datasets
     from vsensor_env.commands._io import check_output
-    from vsensor_env.machine import dataset_arguments
 
     out: Path = check_output(args.out, force=args.force)  # before the work, not after it
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed} must be a non-negative integer")
     machine = machine_from_args(args)
-    extra = {}
-    if machine is not None:
-        extra = dataset_arguments(machine, args.dataset, seed=args.seed, seconds=args.seconds,
-                                  training_law=args.training_law)  # fmt: skip
     start = time.perf_counter()
     data = datasets.generate(
         args.dataset, seed=args.seed, seconds=args.seconds, episode_seconds=args.episode_seconds,
         mode=args.mode, workers=args.workers, progress=not args.no_progress,
-        physics=args.physics, training_law=args.training_law, **extra,
+        physics=args.physics, training_law=args.training_law, machine=machine,
     )  # fmt: skip
-    if machine is not None:
-        data["metadata"]["machine"] = machine.to_dict()
     generated = time.perf_counter() - start
     datasets.save(out, data)
     meta = data["metadata"]

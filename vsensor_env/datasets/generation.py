@@ -408,6 +408,7 @@ def generate(
     env_kwargs: Mapping[str, Any] | None = None,
     physics: str | None = None,
     training_law: str = "paper",
+    machine: Any = None,
 ) -> dict[str, Any]:
     """Generate the paper's Dataset 1, 2 or 3 (:mod:`~vsensor_env.datasets.definitions`).
 
@@ -421,8 +422,23 @@ def generate(
         training_law: ``"paper"`` (the Fig. 6 multi-sine) or ``"randomised"`` (multi-sines,
             steps, chirps and ramps; Datasets 1 and 2 only), recorded in the metadata's
             ``training_law``.
+        machine: a :class:`~vsensor_env.machine.Machine` to make the dataset on, instead of
+            ``mechanism`` and ``env_kwargs``: its linkage, camera and lens, with the law
+            checked against its drive range (:func:`~vsensor_env.machine.dataset_arguments`);
+            recorded in the metadata's ``machine``.
     """
     seed = _check_common(seed, mode, workers)
+    if machine is not None:
+        if mechanism is not None or env_kwargs is not None:
+            raise ValueError(
+                "give machine= or mechanism= / env_kwargs=, not both: the machine sets them"
+            )
+        from vsensor_env.machine import dataset_arguments
+
+        made_for = dataset_arguments(
+            machine, dataset, seed=seed, seconds=seconds, training_law=training_law
+        )
+        mechanism, env_kwargs = made_for["mechanism"], made_for["env_kwargs"]
     definition = dataset_definition(dataset, seed, training_law=training_law, seconds=seconds)
     data = simulate_dataset(
         definition["law"],
@@ -446,6 +462,8 @@ def generate(
         data["metadata"]["training_law"] = training_law_record(
             training_law, seed, definition["law"]
         )
+    if machine is not None:
+        data["metadata"]["machine"] = machine.to_dict()
     return data
 
 
