@@ -185,7 +185,8 @@ class ReactionTable:
             a = np.stack(ground_reactions(mechanism, t, 0.0 * t, 0.0 * t + 1.0), -1) - c
             b = np.stack(ground_reactions(mechanism, t, 0.0 * t + 1.0, 0.0 * t), -1) - c
             cols.append(np.concatenate([a, b, c], axis=1))
-        values = np.concatenate([cols[0], (cols[1] - cols[0]) / _ANGLE_STEP], axis=1)  # (n, 24)
+        # A, B and the angle derivatives of A, B, C: (n, 20); C itself is never needed
+        values = np.concatenate([cols[0][:, :8], (cols[1] - cols[0]) / _ANGLE_STEP], axis=1)
         values = np.vstack([values, values[:1]])  # one more row: the revolution wraps
         self._values = values
         self._slopes = np.diff(values, axis=0)
@@ -204,7 +205,7 @@ class ReactionTable:
         w2 = omega * omega
         two_w = 2.0 * omega
         return (
-            tuple(v[12 + k] * alpha + v[16 + k] * w2 + v[20 + k] for k in range(4)),
+            tuple(v[8 + k] * alpha + v[12 + k] * w2 + v[16 + k] for k in range(4)),
             tuple(two_w * v[4 + k] for k in range(4)),
             tuple(v[:4]),
         )
@@ -220,7 +221,7 @@ class ReactionTable:
         w = np.asarray(omega, dtype=float)[:, None]
         al = np.asarray(alpha, dtype=float)[:, None]
         return (
-            v[:, 12:16] * al + v[:, 16:20] * (w * w) + v[:, 20:24],
+            v[:, 8:12] * al + v[:, 12:16] * (w * w) + v[:, 16:20],
             2.0 * w * v[:, 4:8],
             v[:, 0:4],
         )
