@@ -3,7 +3,10 @@
 * :mod:`~vsensor_env.physics.mechanism`: :class:`FourBarMechanism` (lengths, inertia, checks);
 * :mod:`~vsensor_env.physics.motion`: crank-speed laws (constant, multi-sine, steps, chirp, ramps);
 * :mod:`~vsensor_env.physics.dynamics`: kinematics and Newton-Euler inverse dynamics;
-* :mod:`~vsensor_env.physics.simulation`: the pymunk model stepped one camera frame at a time.
+* :mod:`~vsensor_env.physics.simulation`: the pymunk model stepped one camera frame at a time;
+* :mod:`~vsensor_env.physics.slider_crank`: :class:`SliderCrankMechanism`, the second mechanism
+  (geometry, closed-form kinematics and inverse dynamics), and
+  :mod:`~vsensor_env.physics.slider_crank_simulation` its pymunk model.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from vsensor_env.physics.motion import (
     law_from_dict,
 )
 from vsensor_env.physics.simulation import FourBarSimulation, FrameState, simulate_law
+from vsensor_env.physics.slider_crank import SliderCrankMechanism
+from vsensor_env.physics.slider_crank_simulation import SliderCrankSimulation
 
 __all__ = [
     "REV_PER_S",
@@ -37,6 +42,8 @@ __all__ = [
     "MotionLaw",
     "MultiSine",
     "PiecewiseLinear",
+    "SliderCrankMechanism",
+    "SliderCrankSimulation",
     "Steps",
     "as_law",
     "inverse_dynamics",

@@ -53,6 +53,7 @@ import pymunk
 from pymunk._chipmunk_cffi import lib as _cp
 
 from vsensor_env.physics.dynamics import kinematics, solve_newton_euler
+from vsensor_env.physics.linkage import DEFAULT_LINKAGE_TYPE
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MotionLaw
 
@@ -63,7 +64,10 @@ __all__ = [
     "FourBarSimulation",
     "FrameSimulation",
     "FrameState",
+    "PymunkCrankSimulation",
     "SimulationUsageError",
+    "pymunk_simulation",
+    "register_simulation",
     "simulate_law",
     "speed_ramp_angles",
     "states_to_arrays",
@@ -206,6 +210,11 @@ class FrameSimulation:
     def frame(self) -> int:
         raise NotImplementedError
 
+    def _scales(self) -> tuple[float, float, float]:
+        """``(link ratio, least reduced inertia, largest static torque)`` of the mechanism (see
+        ``_speed_scales``); a simulation of another mechanism overrides it."""
+        return _speed_scales(self.mechanism)
+
     @property
     def state(self) -> FrameState:
         """The state at the current frame instant."""
@@ -222,7 +231,7 @@ class FrameSimulation:
     def speed_limit(self) -> float:
         """The fastest crank speed [rad/s] this simulation resolves: no link turns more than
         :data:`MAX_SUBSTEP_ROTATION` in a substep."""
-        return MAX_SUBSTEP_ROTATION / (self.dt * _speed_scales(self.mechanism)[0])
+        return MAX_SUBSTEP_ROTATION / (self.dt * self._scales()[0])
 
     def check_speed(self, speed: float, *, what: str = "crank speed") -> None:
         """Raise ``ValueError`` if a crank speed [rad/s] is beyond :attr:`speed_limit`, naming
@@ -230,7 +239,7 @@ class FrameSimulation:
         speed = abs(float(speed))
         if speed <= self.speed_limit * (1.0 + 1e-12):
             return
-        per_sub = speed * _speed_scales(self.mechanism)[0] / MAX_SUBSTEP_ROTATION  # substeps/s
+        per_sub = speed * self._scales()[0] / MAX_SUBSTEP_ROTATION  # substeps/s
         subs = math.ceil(per_sub / self.frame_rate)
         raise ValueError(
             f"{what}={speed:.4g} rad/s is faster than the {self.speed_limit:.4g} rad/s that "
@@ -243,7 +252,7 @@ class FrameSimulation:
         """Raise ``ValueError`` if ``max_torque`` [N m] (plus gravity) can change the crank
         speed in one frame by more than :attr:`speed_limit`, from the least reduced inertia
         over a revolution: such a run blows up within its first frame of full torque."""
-        _, inertia, bias = _speed_scales(self.mechanism)
+        _, inertia, bias = self._scales()
         gain = (abs(float(max_torque)) + bias) / inertia * self.frame_dt
         if gain <= self.speed_limit * (1.0 + 1e-12):
             return
@@ -269,34 +278,17 @@ def torque_substeps(mechanism: FourBarMechanism, frame_rate: float, max_torque: 
     return max(1, math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * float(frame_rate)) - 1e-12))
 
 
-class FourBarSimulation(FrameSimulation):
-    """A pymunk four-bar stepped one camera frame at a time.
+class PymunkCrankSimulation(FrameSimulation):
+    """What the pymunk models of the mechanisms share: the settings, and the kinematic crank
+    driven through its joint P1 along chords (module notes), by a speed ramp
+    (:meth:`step_speed`) or a motion law (:meth:`step_law`).
 
-    Arguments:
-        mechanism: the linkage; defaults to :class:`FourBarMechanism`'s defaults.
-        frame_rate: frames per second [Hz]; one call to a ``step_*`` method advances one frame.
-        substeps: pymunk steps per frame (constant length ``1 / (frame_rate * substeps)``).
-        iterations: pymunk solver iterations per step.
-        error_bias: pymunk joint error left after one second; 0 corrects it fully each step.
-        control: ``"speed"`` (kinematic crank following a speed law) or ``"torque"``.
-
-    The physics is built afresh by :meth:`reset`, which must be called first. Stepping before
-    it, or with the method of the other control mode, raises :class:`SimulationUsageError`.
+    A subclass builds its space in ``reset`` (setting ``_space``, ``_frame``, ``_theta``,
+    ``_speed``, ``_accel``, ``_law``, ``_law_cache``) and implements ``_run_crank(plan,
+    theta_end, end_speed, end_acc)``, which steps one frame with the crank placed per ``plan``.
     """
 
-    def __init__(
-        self,
-        mechanism: FourBarMechanism | None = None,
-        *,
-        frame_rate: float = 60.0,
-        substeps: int = DEFAULT_SUBSTEPS,
-        iterations: int = DEFAULT_ITERATIONS,
-        error_bias: float = 0.0,
-        control: str = "speed",
-    ) -> None:
-        self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
-        if not isinstance(self.mechanism, FourBarMechanism):
-            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
+    def _init_settings(self, frame_rate, substeps, iterations, error_bias, control) -> None:
         frame_rate = _finite("frame_rate", frame_rate)
         if frame_rate <= 0:
             raise ValueError(f"frame_rate={frame_rate} Hz must be positive")
@@ -324,6 +316,158 @@ class FourBarSimulation(FrameSimulation):
         self._state: FrameState | None = None
         self._law: MotionLaw | None = None
         self._law_cache: tuple | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def frame(self) -> int:
+        return self._frame
+
+    @property
+    def space(self) -> pymunk.Space:
+        if self._space is None:
+            raise SimulationUsageError("call reset() before using the simulation")
+        return self._space
+
+    # ------------------------------------------------------------------ stepping
+    def step_speed(self, target_speed: float) -> FrameState:
+        """Advance one frame while the crank speed ramps linearly to ``target_speed`` [rad/s].
+
+        The crank's acceleration is constant over the frame and equals
+        ``(target_speed - speed) * frame_rate``; the state reported at the frame instant takes
+        that value (the left limit, since the next command may change it).
+        """
+        self._require("speed")
+        target = _finite("target_speed", target_speed)
+        start, n, h = self._speed, self.substeps, self.dt
+        inc = (target - start) / n
+        # Boundary angles of a linear ramp, theta_j = theta_0 + h (start j + inc j^2 / 2), for
+        # j = 1..n+1; the last one extrapolates the ramp for the next chord (see _run_crank).
+        th0, a = self._theta, self.mechanism.crank_length
+        cos, sin = math.cos, math.sin
+        pts = []
+        for j in range(1, n + 2):
+            th = th0 + h * j * (start + 0.5 * inc * j)
+            pts.append((a * cos(th), a * sin(th)))
+        theta_end = th0 + _ramp_increment(start, target, self.frame_dt)
+        self._law_cache = None  # a law's precomputed angles assume it drove the crank
+        return self._run_crank(
+            _chords(pts, h), theta_end, target, (target - start) * self.frame_rate
+        )
+
+    def step_law(self, law: MotionLaw) -> FrameState:
+        """Advance one frame with the crank following ``law`` exactly.
+
+        The crank angle integrates the law's speed at the substep midpoints (second order); the
+        reported speed and acceleration are the law's values at the frame instant. Laws are
+        evaluated in vectorised blocks of frames for speed.
+        """
+        self._require("speed")
+        plan, theta_end, end_speed, end_acc = self._law_plan(law)
+        return self._run_crank(plan, theta_end, end_speed, end_acc)
+
+    def _require(self, control: str) -> None:
+        if self._space is None:
+            raise SimulationUsageError("call reset() before stepping the simulation")
+        if self.control != control:
+            method = {"speed": "step_speed()/step_law()", "torque": "step_torque()"}[self.control]
+            raise SimulationUsageError(
+                f"this simulation has control={self.control!r}; use {method}, or build it with "
+                f"control={control!r}"
+            )
+
+    def _law_plan(self, law: MotionLaw) -> tuple[list, float, float, float]:
+        frame = self._frame
+        cache = self._law_cache
+        if law is not self._law or cache is None or not (cache[0] <= frame < cache[0] + _LAW_BLOCK):
+            cache = self._build_law_block(law, frame)
+            self._law, self._law_cache = law, cache
+        i = frame - cache[0]
+        return cache[1][i], cache[2][i], cache[3][i], cache[4][i]
+
+    def _build_law_block(self, law: MotionLaw, frame: int) -> tuple:
+        """Crank placements for ``_LAW_BLOCK`` frames of ``law`` from the current angle."""
+        n, h, a, nb = self.substeps, self.dt, self.mechanism.crank_length, _LAW_BLOCK
+        # Substep midpoints of the block plus one (the chord after the block's last substep).
+        t_mid = (frame * n + np.arange(nb * n + 1) + 0.5) * h
+        mid = np.asarray(law.speed(t_mid), dtype=float)
+        t_end = (frame + 1 + np.arange(nb)) * self.frame_dt
+        end_speed = np.asarray(law.speed(t_end), dtype=float)
+        end_acc = np.asarray(law.acceleration(t_end), dtype=float)
+        if not (
+            np.all(np.isfinite(mid))
+            and np.all(np.isfinite(end_speed))
+            and np.all(np.isfinite(end_acc))
+        ):
+            raise ValueError(
+                f"motion law {law!r} returned a non-finite speed or acceleration between "
+                f"t={frame * self.frame_dt:.4f} s and t={t_end[-1]:.4f} s"
+            )
+        theta = self._theta + np.concatenate(([0.0], np.cumsum(h * mid)))  # boundaries 0..nb*n+1
+        px, py = a * np.cos(theta), a * np.sin(theta)
+        # Substep j: set P1 to 2 P(j+1) - P(j+2), velocity (P(j+2) - P(j+1)) / h.
+        vx, vy = (px[2:] - px[1:-1]) / h, (py[2:] - py[1:-1]) / h
+        sx, sy = px[1:-1] - h * vx, py[1:-1] - h * vy
+        pos = list(zip(sx.tolist(), sy.tolist()))
+        vel = list(zip(vx.tolist(), vy.tolist()))
+        plans = [(pos[k * n : (k + 1) * n], vel[k * n : (k + 1) * n]) for k in range(nb)]
+        theta_end = theta[n::n][:nb].tolist()
+        return frame, plans, theta_end, end_speed.tolist(), end_acc.tolist()
+
+
+# pymunk model class of each linkage type, filled by @register_simulation in each model's module.
+_SIMULATIONS: dict[str, type[PymunkCrankSimulation]] = {}
+
+
+def register_simulation(linkage_type: str):
+    """Class decorator: the pymunk model :func:`pymunk_simulation` builds for ``linkage_type``."""
+
+    def register(cls: type[PymunkCrankSimulation]) -> type[PymunkCrankSimulation]:
+        _SIMULATIONS[linkage_type] = cls
+        return cls
+
+    return register
+
+
+def pymunk_simulation(mechanism: Any = None, **settings: Any) -> PymunkCrankSimulation:
+    """The pymunk model of ``mechanism`` (a four-bar when None), built with ``settings`` (the
+    simulation's keyword arguments: frame_rate, substeps, iterations, error_bias, control)."""
+    tag = getattr(type(mechanism), "type", DEFAULT_LINKAGE_TYPE)
+    cls = _SIMULATIONS.get(tag)
+    if cls is None:
+        raise ValueError(f"no pymunk model for linkage type {tag!r}; have: {sorted(_SIMULATIONS)}")
+    return cls(mechanism, **settings)
+
+
+@register_simulation(DEFAULT_LINKAGE_TYPE)
+class FourBarSimulation(PymunkCrankSimulation):
+    """A pymunk four-bar stepped one camera frame at a time.
+
+    Arguments:
+        mechanism: the linkage; defaults to :class:`FourBarMechanism`'s defaults.
+        frame_rate: frames per second [Hz]; one call to a ``step_*`` method advances one frame.
+        substeps: pymunk steps per frame (constant length ``1 / (frame_rate * substeps)``).
+        iterations: pymunk solver iterations per step.
+        error_bias: pymunk joint error left after one second; 0 corrects it fully each step.
+        control: ``"speed"`` (kinematic crank following a speed law) or ``"torque"``.
+
+    The physics is built afresh by :meth:`reset`, which must be called first. Stepping before
+    it, or with the method of the other control mode, raises :class:`SimulationUsageError`.
+    """
+
+    def __init__(
+        self,
+        mechanism: FourBarMechanism | None = None,
+        *,
+        frame_rate: float = 60.0,
+        substeps: int = DEFAULT_SUBSTEPS,
+        iterations: int = DEFAULT_ITERATIONS,
+        error_bias: float = 0.0,
+        control: str = "speed",
+    ) -> None:
+        self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
+        if not isinstance(self.mechanism, FourBarMechanism):
+            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
+        self._init_settings(frame_rate, substeps, iterations, error_bias, control)
 
         # Body-local anchor abscissae [m] (every anchor lies on its link's x axis), constant.
         m = self.mechanism
@@ -464,54 +608,6 @@ class FourBarSimulation(FrameSimulation):
         )
         return self._state
 
-    # ------------------------------------------------------------------ properties
-    @property
-    def frame(self) -> int:
-        return self._frame
-
-    @property
-    def space(self) -> pymunk.Space:
-        if self._space is None:
-            raise SimulationUsageError("call reset() before using the simulation")
-        return self._space
-
-    # ------------------------------------------------------------------ stepping
-    def step_speed(self, target_speed: float) -> FrameState:
-        """Advance one frame while the crank speed ramps linearly to ``target_speed`` [rad/s].
-
-        The crank's acceleration is constant over the frame and equals
-        ``(target_speed - speed) * frame_rate``; the state reported at the frame instant takes
-        that value (the left limit, since the next command may change it).
-        """
-        self._require("speed")
-        target = _finite("target_speed", target_speed)
-        start, n, h = self._speed, self.substeps, self.dt
-        inc = (target - start) / n
-        # Boundary angles of a linear ramp, theta_j = theta_0 + h (start j + inc j^2 / 2), for
-        # j = 1..n+1; the last one extrapolates the ramp for the next chord (see _run_crank).
-        th0, a = self._theta, self.mechanism.crank_length
-        cos, sin = math.cos, math.sin
-        pts = []
-        for j in range(1, n + 2):
-            th = th0 + h * j * (start + 0.5 * inc * j)
-            pts.append((a * cos(th), a * sin(th)))
-        theta_end = th0 + _ramp_increment(start, target, self.frame_dt)
-        self._law_cache = None  # a law's precomputed angles assume it drove the crank
-        return self._run_crank(
-            _chords(pts, h), theta_end, target, (target - start) * self.frame_rate
-        )
-
-    def step_law(self, law: MotionLaw) -> FrameState:
-        """Advance one frame with the crank following ``law`` exactly.
-
-        The crank angle integrates the law's speed at the substep midpoints (second order); the
-        reported speed and acceleration are the law's values at the frame instant. Laws are
-        evaluated in vectorised blocks of frames for speed.
-        """
-        self._require("speed")
-        plan, theta_end, end_speed, end_acc = self._law_plan(law)
-        return self._run_crank(plan, theta_end, end_speed, end_acc)
-
     def step_torque(self, torque: float) -> FrameState:
         """Advance one frame with a constant motor torque [N m] on the crank (``torque`` mode).
 
@@ -555,54 +651,6 @@ class FourBarSimulation(FrameSimulation):
         return self._state
 
     # ------------------------------------------------------------------ internals
-    def _require(self, control: str) -> None:
-        if self._space is None:
-            raise SimulationUsageError("call reset() before stepping the simulation")
-        if self.control != control:
-            method = {"speed": "step_speed()/step_law()", "torque": "step_torque()"}[self.control]
-            raise SimulationUsageError(
-                f"this simulation has control={self.control!r}; use {method}, or build it with "
-                f"control={control!r}"
-            )
-
-    def _law_plan(self, law: MotionLaw) -> tuple[list, float, float, float]:
-        frame = self._frame
-        cache = self._law_cache
-        if law is not self._law or cache is None or not (cache[0] <= frame < cache[0] + _LAW_BLOCK):
-            cache = self._build_law_block(law, frame)
-            self._law, self._law_cache = law, cache
-        i = frame - cache[0]
-        return cache[1][i], cache[2][i], cache[3][i], cache[4][i]
-
-    def _build_law_block(self, law: MotionLaw, frame: int) -> tuple:
-        """Crank placements for ``_LAW_BLOCK`` frames of ``law`` from the current angle."""
-        n, h, a, nb = self.substeps, self.dt, self.mechanism.crank_length, _LAW_BLOCK
-        # Substep midpoints of the block plus one (the chord after the block's last substep).
-        t_mid = (frame * n + np.arange(nb * n + 1) + 0.5) * h
-        mid = np.asarray(law.speed(t_mid), dtype=float)
-        t_end = (frame + 1 + np.arange(nb)) * self.frame_dt
-        end_speed = np.asarray(law.speed(t_end), dtype=float)
-        end_acc = np.asarray(law.acceleration(t_end), dtype=float)
-        if not (
-            np.all(np.isfinite(mid))
-            and np.all(np.isfinite(end_speed))
-            and np.all(np.isfinite(end_acc))
-        ):
-            raise ValueError(
-                f"motion law {law!r} returned a non-finite speed or acceleration between "
-                f"t={frame * self.frame_dt:.4f} s and t={t_end[-1]:.4f} s"
-            )
-        theta = self._theta + np.concatenate(([0.0], np.cumsum(h * mid)))  # boundaries 0..nb*n+1
-        px, py = a * np.cos(theta), a * np.sin(theta)
-        # Substep j: set P1 to 2 P(j+1) - P(j+2), velocity (P(j+2) - P(j+1)) / h.
-        vx, vy = (px[2:] - px[1:-1]) / h, (py[2:] - py[1:-1]) / h
-        sx, sy = px[1:-1] - h * vx, py[1:-1] - h * vy
-        pos = list(zip(sx.tolist(), sy.tolist()))
-        vel = list(zip(vx.tolist(), vy.tolist()))
-        plans = [(pos[k * n : (k + 1) * n], vel[k * n : (k + 1) * n]) for k in range(nb)]
-        theta_end = theta[n::n][:nb].tolist()
-        return frame, plans, theta_end, end_speed.tolist(), end_acc.tolist()
-
     def _run_crank(
         self, plan: tuple[list, list], theta_end: float, end_speed: float, end_acc: float
     ) -> FrameState:
@@ -747,20 +795,21 @@ def simulate_law(
     law: MotionLaw,
     duration: float,
     *,
-    mechanism: FourBarMechanism | None = None,
+    mechanism: Any = None,
     initial_angle: float = 0.0,
     **settings,
 ) -> dict[str, np.ndarray]:
-    """Run a speed-controlled simulation of ``law`` for ``duration`` seconds.
+    """Run a speed-controlled simulation of ``law`` for ``duration`` seconds on the pymunk
+    model of ``mechanism`` (any registered linkage; a default four-bar when None).
 
     Returns per-frame arrays (frames 0..n, n = round(duration * frame_rate)): ``time``,
-    ``crank`` (angle, speed, acceleration), ``reactions`` (n+1, 4), ``p1``, ``p2`` [m],
-    ``motor_torque`` and ``loop_closure_error``.
+    ``crank`` (angle, speed, acceleration), ``reactions`` (n+1, number of reactions), ``p1``,
+    ``p2`` [m], ``motor_torque`` and ``loop_closure_error``.
     """
     duration = _finite("duration", duration)
     if duration <= 0:
         raise ValueError(f"duration={duration} s must be positive")
-    sim = FourBarSimulation(mechanism, control="speed", **settings)
+    sim = pymunk_simulation(mechanism, control="speed", **settings)
     n = int(round(duration * sim.frame_rate))
     states = [sim.reset(initial_angle, law.speed(0.0), law.acceleration(0.0))]
     step = sim.step_law
