@@ -44,6 +44,7 @@ from torch import nn
 from zoo.checkpoint import build_checkpoint, write_checkpoint
 
 __all__ = [
+    "DEVICES",
     "N_OUTPUTS",
     "OPTIMIZERS",
     "OPTIMIZER_NAMES",
@@ -54,6 +55,7 @@ __all__ = [
     "check_X",
     "check_runs",
     "check_y",
+    "resolve_device",
     "resolve_optimizer",
 ]
 
@@ -75,6 +77,46 @@ EpochCallback = Callable[[int, float, float], None]
 
 #: Samples (windows) or frames per inference call: bounds the memory of predict.
 _INFERENCE_CHUNK = 65536
+
+
+DEVICES = ("cpu", "cuda", "cuda:N", "mps", "auto")
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """The torch device for a zoo ``device`` argument (see :class:`ZooRegressor`).
+
+    Raises:
+        ValueError: an unknown name, or a device this machine does not have (with what to use).
+    """
+    if isinstance(device, torch.device):
+        name = str(device)
+    elif isinstance(device, str):
+        name = device.strip().lower()
+    else:
+        raise ValueError(f"device={device!r} must be a string, one of {', '.join(DEVICES)}")
+    if name == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        mps = getattr(torch.backends, "mps", None)
+        if mps is not None and mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    kind, _, index = name.partition(":")
+    if kind not in ("cpu", "cuda", "mps") or (index and (kind != "cuda" or not index.isdigit())):
+        raise ValueError(f"device={device!r} is not a device; allowed: {', '.join(DEVICES)}")
+    if kind == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0 or (index and int(index) >= n):
+            raise ValueError(
+                f"device={device!r}: this machine has {n} CUDA device(s) (torch "
+                f"{torch.__version__}, CUDA build: {torch.version.cuda is not None}); use "
+                "device='cpu' or 'auto', or install a CUDA build of torch"
+            )
+    if kind == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise ValueError(f"device={device!r}: MPS is not available here; use 'cpu' or 'auto'")
+    return torch.device(name)
 
 
 def resolve_optimizer(name: str) -> str:
@@ -280,6 +322,12 @@ class ZooRegressor:
         the same model.
     threads: if set, ``torch.set_num_threads(threads)`` is called on purpose in ``fit`` and
         ``predict`` (process-wide). ``None`` leaves torch's setting alone.
+    device: where the network trains and runs batched inference: ``"cpu"`` (the default),
+        ``"cuda"``, ``"cuda:N"``, ``"mps"`` or ``"auto"`` (the first of cuda, mps, cpu that is
+        available). Weights are created on the CPU under ``seed`` and then moved, so a CPU fit
+        is exactly as before; checkpoints always hold CPU tensors and load on any machine.
+        :meth:`predict_one` and :meth:`stream_step` always run on the CPU in numpy: one frame
+        is a few microseconds there, less than one transfer to a GPU.
     verbose: 0 silent (the library default), 1 a tqdm progress bar over epochs.
     """
 
@@ -298,6 +346,7 @@ class ZooRegressor:
         seed: int = 0,
         threads: int | None = None,
         verbose: int = 0,
+        device: str = "cpu",
     ) -> None:
         self.optimizer = optimizer
         self.lr = lr
@@ -308,6 +357,7 @@ class ZooRegressor:
         self.seed = seed
         self.threads = threads
         self.verbose = verbose
+        self.device = device
 
     # ------------------------------------------------------------------ parameters
     @classmethod
@@ -363,6 +413,7 @@ class ZooRegressor:
         _require_int("seed", self.seed, 0)
         if self.threads is not None:
             _require_int("threads", self.threads, 1)
+        resolve_device(self.device)
 
     # ------------------------------------------------------------------ subclass hooks
     def _build_module(self, window: int, n_features: int) -> nn.Module:
@@ -444,7 +495,7 @@ class ZooRegressor:
         # fork_rng: seed for reproducibility without disturbing the caller's global RNG.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.seed))
-            self.module_ = self._build_module(self.window_, self.n_features_)
+            self.module_ = self._build_module(self.window_, self.n_features_).to(self._device())
             gen = torch.Generator().manual_seed(int(self.seed))
             opt = self._make_optimizer()
             self.history_ = self._train_loop(lambda: run_epoch(opt, gen), val_loss, epoch_callback)
@@ -453,7 +504,12 @@ class ZooRegressor:
     def _to_tensors(self, X: np.ndarray, y: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         xs = self.x_scaler_.transform(X).astype(np.float32)
         ys = self.y_scaler_.transform(y).astype(np.float32)
-        return torch.from_numpy(xs), torch.from_numpy(ys)
+        dev = self._device()
+        return torch.from_numpy(xs).to(dev), torch.from_numpy(ys).to(dev)
+
+    def _device(self) -> torch.device:
+        """The resolved ``device`` (checked by ``_check_params``)."""
+        return resolve_device(self.device)
 
     def _make_optimizer(self) -> torch.optim.Optimizer:
         cls = getattr(torch.optim, resolve_optimizer(self.optimizer))
@@ -467,7 +523,9 @@ class ZooRegressor:
         module.train()
         n = Xt.shape[0]
         bs = min(int(self.batch_size), n)
-        perm = torch.randperm(n, generator=gen)
+        # The permutation is drawn on the CPU (the seeded generator lives there), so the batches
+        # are the same on every device.
+        perm = torch.randperm(n, generator=gen).to(Xt.device)
         total = 0.0
         for start in range(0, n, bs):
             idx = perm[start : start + bs]
@@ -542,13 +600,14 @@ class ZooRegressor:
         self._check_fitted()
         X = check_X(X, name="X", window=self.window_, n_features=self.n_features_)
         self._set_threads()
-        xs = torch.from_numpy(self.x_scaler_.transform(X).astype(np.float32))
+        dev = next(self.module_.parameters()).device
+        xs = torch.from_numpy(self.x_scaler_.transform(X).astype(np.float32)).to(dev)
         self.module_.eval()
         out = np.empty((X.shape[0], N_OUTPUTS), dtype=np.float32)
         with torch.inference_mode():
             for start in range(0, X.shape[0], _INFERENCE_CHUNK):
                 chunk = xs[start : start + _INFERENCE_CHUNK]
-                out[start : start + _INFERENCE_CHUNK] = self.module_(chunk).numpy()
+                out[start : start + _INFERENCE_CHUNK] = self.module_(chunk).cpu().numpy()
         return self.y_scaler_.inverse_transform(out)
 
     def _fast_state(self) -> dict[str, Any]:
@@ -659,7 +718,9 @@ class ZooRegressor:
                 "fit_mode": self.fit_mode_,
                 "window": int(self.window_),
                 "n_features": int(self.n_features_),
-                "state_dict": {k: v.detach().clone() for k, v in self.module_.state_dict().items()},
+                "state_dict": {
+                    k: v.detach().cpu().clone() for k, v in self.module_.state_dict().items()
+                },
                 "x_scaler": self.x_scaler_.state_dict(),
                 "y_scaler": self.y_scaler_.state_dict(),
                 "history": getattr(self, "history_", {}),
@@ -685,7 +746,7 @@ class ZooRegressor:
                 f"{source}: weights do not fit a {self.name!r} with {payload['params']}: "
                 f"{str(exc).splitlines()[0]}"
             ) from exc
-        self.module_.eval()
+        self.module_.to(self._device()).eval()
         self.history_ = dict(payload.get("history", {}))
         self.best_val_loss_ = float(payload.get("best_val_loss", math.nan))
         self.versions_ = dict(payload.get("versions", {}))
@@ -873,10 +934,11 @@ class RecurrentRegressor(ZooRegressor):
         for g in torch.randperm(len(groups), generator=gen).tolist():
             idx = groups[g]
             n_frames = int(lengths[idx].max())
-            x = _pad([xs[i] for i in idx], n_frames)
-            y = _pad([ys[i] for i in idx], n_frames)
+            dev = next(module.parameters()).device
+            x = _pad([xs[i] for i in idx], n_frames).to(dev)
+            y = _pad([ys[i] for i in idx], n_frames).to(dev)
             t = torch.arange(n_frames)
-            mask = ((t >= skip) & (t < torch.from_numpy(lengths[idx])[:, None])).float()
+            mask = ((t >= skip) & (t < torch.from_numpy(lengths[idx])[:, None])).float().to(dev)
             h = None
             for t0 in range(0, n_frames, chunk):
                 m = mask[:, t0 : t0 + chunk]
@@ -909,13 +971,14 @@ class RecurrentRegressor(ZooRegressor):
         for i in range(0, len(order), lanes):
             idx = order[i : i + lanes]
             n_frames = int(lengths[idx].max())
-            x = _pad([xs[j] for j in idx], n_frames)
-            out = torch.empty(len(idx), n_frames, N_OUTPUTS)
+            dev = next(module.parameters()).device
+            x = _pad([xs[j] for j in idx], n_frames).to(dev)
+            out = torch.empty(len(idx), n_frames, N_OUTPUTS, device=dev)
             h = None
             for t0 in range(0, n_frames, step):
                 out[:, t0 : t0 + step], h = module.forward_sequence(x[:, t0 : t0 + step], h)
             for lane, j in enumerate(idx):
-                outs[j] = out[lane, : lengths[j]].numpy()
+                outs[j] = out[lane, : lengths[j]].cpu().numpy()
         return outs
 
     def _sequence_loss(self, xs: list[np.ndarray], ys: list[np.ndarray]) -> float:

@@ -94,27 +94,34 @@ def save(model: ZooRegressor, path: str | os.PathLike) -> Path:
     return model.save(path)
 
 
-def load(path: str | os.PathLike) -> ZooRegressor:
-    """The fitted model saved in ``path``.
+def load(path: str | os.PathLike, *, device: str = "cpu") -> ZooRegressor:
+    """The fitted model saved in ``path``, on ``device`` (default the CPU, whatever device it
+    was trained on: checkpoints hold CPU tensors).
 
     Safe: the file is read with ``torch.load(weights_only=True)`` and checked (format, version,
     finite weights and scalers) by :func:`zoo.checkpoint.read_checkpoint`, which also upgrades
     older format versions. Errors are one line naming the file.
     """
-    return _from_valid_checkpoint(read_checkpoint(path), repr(str(path)))
+    return _from_valid_checkpoint(read_checkpoint(path), repr(str(path)), device)
 
 
-def from_checkpoint(payload: dict[str, Any], *, source: str = "the checkpoint") -> ZooRegressor:
+def from_checkpoint(
+    payload: dict[str, Any], *, source: str = "the checkpoint", device: str = "cpu"
+) -> ZooRegressor:
     """The fitted model of a checkpoint dict (:meth:`ZooRegressor.to_checkpoint`, or one read
-    from a file), checked and upgraded first; ``source`` names it in errors."""
-    return _from_valid_checkpoint(validate_checkpoint(payload, source=source), source)
+    from a file), checked and upgraded first, on ``device``; ``source`` names it in errors."""
+    return _from_valid_checkpoint(validate_checkpoint(payload, source=source), source, device)
 
 
-def _from_valid_checkpoint(payload: dict[str, Any], source: str) -> ZooRegressor:
-    """The model of a payload that :func:`zoo.checkpoint.validate_checkpoint` already checked."""
+def _from_valid_checkpoint(payload: dict[str, Any], source: str, device: str) -> ZooRegressor:
+    """The model of a payload that :func:`zoo.checkpoint.validate_checkpoint` already checked.
+
+    The stored ``device`` is where it was trained; the model is rebuilt on ``device`` so that a
+    file saved on a GPU loads on a CPU-only machine."""
     params = payload["params"]
     if not isinstance(params, dict):
         raise ValueError(f"{source}: 'params' must be a dict, got {type(params).__name__}")
+    params = {**params, "device": device}
     try:
         model = make(payload["model"], **params)
     except (ValueError, TypeError) as exc:
@@ -175,8 +182,8 @@ class MLPRegressor(ZooRegressor):
         # W transposed and contiguous so that the forward is `h @ W + b` on a row vector.
         return [
             (
-                np.ascontiguousarray(m.weight.detach().numpy().T, dtype=np.float32),
-                m.bias.detach().numpy().astype(np.float32),
+                np.ascontiguousarray(m.weight.detach().cpu().numpy().T, dtype=np.float32),
+                m.bias.detach().cpu().numpy().astype(np.float32),
             )
             for m in lins
         ]
@@ -248,16 +255,16 @@ class CNN1DRegressor(ZooRegressor):
             "convs": [
                 (
                     [
-                        np.ascontiguousarray(c.weight.detach().numpy()[:, :, k])
+                        np.ascontiguousarray(c.weight.detach().cpu().numpy()[:, :, k])
                         for k in range(c.kernel_size[0])
                     ],
-                    c.bias.detach().numpy()[:, None].copy(),
+                    c.bias.detach().cpu().numpy()[:, None].copy(),
                 )
                 for c in convs
             ],
             "pad": int(self.kernel_size) // 2,
-            "head_w": np.ascontiguousarray(self.module_.head.weight.detach().numpy().T),
-            "head_b": self.module_.head.bias.detach().numpy().copy(),
+            "head_w": np.ascontiguousarray(self.module_.head.weight.detach().cpu().numpy().T),
+            "head_b": self.module_.head.bias.detach().cpu().numpy().copy(),
         }
 
     def _numpy_forward(self, params: Any, xs: np.ndarray) -> np.ndarray:
@@ -335,10 +342,10 @@ class GRURegressor(RecurrentRegressor):
         g = self.module_.gru
         layers = []
         for k in range(g.num_layers):
-            w_ih = getattr(g, f"weight_ih_l{k}").detach().numpy()
-            w_hh = getattr(g, f"weight_hh_l{k}").detach().numpy()
-            b_ih = getattr(g, f"bias_ih_l{k}").detach().numpy()
-            b_hh = getattr(g, f"bias_hh_l{k}").detach().numpy()
+            w_ih = getattr(g, f"weight_ih_l{k}").detach().cpu().numpy()
+            w_hh = getattr(g, f"weight_hh_l{k}").detach().cpu().numpy()
+            b_ih = getattr(g, f"bias_ih_l{k}").detach().cpu().numpy()
+            b_hh = getattr(g, f"bias_hh_l{k}").detach().cpu().numpy()
             layers.append(
                 (
                     np.ascontiguousarray(w_ih.T),
@@ -350,8 +357,8 @@ class GRURegressor(RecurrentRegressor):
         return {
             "layers": layers,
             "hidden": g.hidden_size,
-            "head_w": np.ascontiguousarray(self.module_.head.weight.detach().numpy().T),
-            "head_b": self.module_.head.bias.detach().numpy().copy(),
+            "head_w": np.ascontiguousarray(self.module_.head.weight.detach().cpu().numpy().T),
+            "head_b": self.module_.head.bias.detach().cpu().numpy().copy(),
         }
 
     @staticmethod

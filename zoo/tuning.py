@@ -1046,7 +1046,9 @@ def best_summary(
     best = study.best_trial
     return {
         "model": cfg.model,
-        "params": {**best.params, **cfg.fixed_params},
+        # device says where this study ran, not what the model is: train --params must work
+        # on any machine.
+        "params": {**best.params, **{k: v for k, v in cfg.fixed_params.items() if k != "device"}},
         "value": best.value,
         "aggregate": cfg.aggregate,
         "k": cfg.k,

@@ -311,6 +311,8 @@ def _resolve(
     specs: Sequence[Any],
     mechanism: FourBarMechanism,
     log: Callable[[str], None] = lambda msg: None,
+    *,
+    device: str = "cpu",
 ) -> list[_Entry]:
     """Rows for the requested sensors and the reference ones, checked before any work (a
     reference file made for another linkage is left out, with a note)."""
@@ -337,6 +339,8 @@ def _resolve(
         else:
             try:
                 sample = load_sensor(spec, mechanism=mechanism, source="the benchmark's linkage")
+                if device != "cpu":  # leave a caller's own sensor object as it is
+                    sample.to(device)
             except ValueError as exc:
                 if not reference:
                     raise
@@ -473,6 +477,7 @@ def run_benchmark(
     repeats: int = DEFAULT_REPEATS,
     plots: bool = True,
     threads: int = 1,
+    device: str = "cpu",
     command: str | None = None,
     log: Callable[[str], None] | None = None,
     machine: Any = None,
@@ -483,7 +488,8 @@ def run_benchmark(
     Returns the leaderboard dict (also ``leaderboard.json``). Everything is checked before any
     work: sensor names and files (made for the suite's linkage), suite and scenario names.
     ``machine`` (a :class:`~vsensor_env.machine.Machine`) runs every scenario on that machine's
-    linkage and camera, and builds the physics sensors for its mechanism.
+    linkage and camera, and builds the physics sensors for its mechanism. ``device`` runs
+    the learned sensors' batch prediction there (physics sensors are numpy, on the CPU).
     """
     t_start = time.perf_counter()
     say = log or (lambda msg: None)
@@ -495,7 +501,7 @@ def run_benchmark(
     mechanism = FourBarMechanism() if machine is None else machine.mechanism
     if machine is not None:
         chosen = [sc.on_machine(machine) for sc in chosen]
-    entries = _resolve(list(sensors), mechanism, say)
+    entries = _resolve(list(sensors), mechanism, say, device=device)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file; give a folder for the leaderboard")

@@ -237,7 +237,7 @@ def _train_job(job: Mapping[str, Any]) -> dict[str, Any]:
     regressor = zoo.make(
         job["model"],
         **{**job["params"], "max_epochs": job["max_epochs"], "patience": job["patience"],
-           "seed": job["seed"], "threads": job["threads"]},
+           "seed": job["seed"], "threads": job["threads"], "device": job["device"]},
     )  # fmt: skip
     sensor = sensor_from_regressor(
         regressor, preprocess=job["preprocess"], mechanism=dataset_mechanism(data),
@@ -277,7 +277,9 @@ def _run_training_jobs(
 
 
 #: Training-run settings that the profile decides, dropped from tuned parameters.
-_RUN_KEYS = ("max_epochs", "patience", "seed", "threads", "verbose", "window", "model")
+_RUN_KEYS = (
+    "max_epochs", "patience", "seed", "threads", "device", "verbose", "window", "model",
+)  # fmt: skip
 
 
 def _paper_params(which: str, tuned: Mapping[str, Any] | None) -> tuple[str, int, dict]:
@@ -337,6 +339,7 @@ def reproduce(
     seed: int = 0,
     tuned: Mapping[str, Any] | None = None,
     threads: int | None = None,
+    device: str = "cpu",
     max_epochs: int | None = None,
     time_budget_s: float | None = None,
     cutoff_hz: float = DEFAULT_CUTOFF_HZ,
@@ -347,7 +350,8 @@ def reproduce(
     """Run the whole reproduction into ``out_dir``; returns the report dict (also saved).
 
     ``jobs`` learned sensors train at once, each in its own process with ``threads`` torch
-    threads (the 2-core default machine: ``jobs=2``). ``machine`` (a
+    threads (the 2-core default machine: ``jobs=2``), on ``device`` (``"cpu"``, ``"cuda"``,
+    ...: :func:`zoo.base.resolve_device`). ``machine`` (a
     :class:`~vsensor_env.machine.Machine`) runs the paper's protocol on that machine's linkage
     and camera; the paper's numbers are then only loosely comparable.
     """
@@ -448,7 +452,7 @@ def reproduce(
                 + (", camera self-calibrated points" if cal else ""),
             }
         )  # fmt: skip
-    common = {"patience": prof.patience, "seed": seed, "threads": n_threads,
+    common = {"patience": prof.patience, "seed": seed, "threads": n_threads, "device": device,
               "time_budget_s": prof.time_budget_s, "cache": str(cache),
               "models": str(models_dir),
               "machine": None if machine is None else machine.to_dict()}  # fmt: skip

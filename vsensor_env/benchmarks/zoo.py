@@ -14,6 +14,10 @@ on that dataset both ways: over overlapping 30-frame windows (every frame read 3
 whole runs with truncated BPTT (``fit_sequences``; target: >= 10x less time per epoch). Latency
 runs use ``--threads`` torch threads (default 1: for one sample, more threads
 only add synchronisation). Target: p50 <= 100 us for the MLP and for the GRU streaming step.
+
+``--device cuda`` (or ``mps``, ``auto``) puts the torch paths there: ``predict`` latency and
+throughput, and the GRU epochs (then timed in wall-clock seconds, the device's work included,
+next to the same epochs on one CPU core). The numpy paths stay on the CPU.
 """
 
 from __future__ import annotations
@@ -62,12 +66,12 @@ def _throughput(model: Any, X: np.ndarray, rounds: int) -> float:
     return statistics.median(best)
 
 
-def _models(X: np.ndarray, y: np.ndarray, threads: int) -> dict[str, Any]:
+def _models(X: np.ndarray, y: np.ndarray, threads: int, device: str) -> dict[str, Any]:
     import zoo
     from zoo.presets import preset
 
     m2 = preset("paper-model2")["params"]
-    common = {"max_epochs": 1, "threads": threads, "batch_size": 256}
+    common = {"max_epochs": 1, "threads": threads, "batch_size": 256, "device": device}
     # One epoch: the weights' values do not change the cost, but the scalers must be fitted.
     return {
         "mlp (Table 4 Model 2, 10x88)": zoo.make(
@@ -90,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         "--gru-epoch-data", default=None, help="dataset to time a GRU epoch: windows vs runs"
     )
     parser.add_argument("--json", default=None, help="also write the figures to this file")
+    parser.add_argument(
+        "--device", default="cpu", help="torch paths on: cpu (default), cuda, cuda:N, mps, auto"
+    )
     args = parser.parse_args(argv)
     if args.repeats < 10 or args.rounds < 1:
         raise ValueError("--repeats must be >= 10 and --rounds >= 1")
@@ -97,19 +104,23 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from vsensor_env import datasets
+    from zoo.base import resolve_device
 
+    device = str(resolve_device(args.device))
     torch.set_num_threads(args.threads)  # on purpose: 1 thread is fastest for single samples
     # Real windows (a short Dataset 2) so that the fitted weights are realistic.
     seconds = max(2000, args.batch + 4) / 60.0
     d = datasets.generate(2, seed=0, seconds=seconds, episode_seconds=seconds, progress=False)
     X, y = datasets.make_windows(d["points"], d["reactions"], d["episode"], window=5)
-    models = _models(X[:2000], y[:2000], args.threads)
+    models = _models(X[:2000], y[:2000], args.threads, device)
     window, frame = X[0].copy(), X[0, -1].copy()
     one = X[:1].copy()  # preallocated: the loop measures the model, not array creation
-    results: dict[str, Any] = {"threads": args.threads, "torch": str(torch.__version__)}
+    results: dict[str, Any] = {
+        "threads": args.threads, "torch": str(torch.__version__), "device": _device_name(device),
+    }  # fmt: skip
     print(
-        f"zoo inference latency, torch {torch.__version__}, {args.threads} thread(s); "
-        f"median of {args.rounds} rounds x {args.repeats} calls"
+        f"zoo inference latency, torch {torch.__version__}, {args.threads} thread(s), torch "
+        f"paths on {results['device']}; median of {args.rounds} rounds x {args.repeats} calls"
     )
     print(f"{'model':30s} {'path':22s} {'p50 us':>9s} {'p99 us':>9s}")
     for name, model in models.items():
@@ -162,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.gru_epoch_data:
         results["gru_epoch"] = _gru_epoch(args.gru_epoch_data, args.rounds)
+        if device != "cpu":
+            results["gru_epoch_device"] = _gru_epoch_on(args.gru_epoch_data, args.rounds, device)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
@@ -201,6 +214,58 @@ def _gru_epoch(path: str, rounds: int) -> dict[str, Any]:
         f"[{'ok' if win >= 10 * seq else 'MISSED'}: target >= 10x]"
     )
     return {"windows_s": win, "sequences_s": seq, "ratio": win / seq, "runs": len(runs)}
+
+
+def _device_name(device: str) -> str:
+    """``cpu``, or the accelerator's own name (e.g. ``cuda (NVIDIA H100 80GB HBM3)``)."""
+    import torch
+
+    if device.startswith("cuda"):
+        return f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
+    return device
+
+
+def _gru_epoch_on(path: str, rounds: int, device: str) -> dict[str, Any]:
+    """Wall seconds of one GRU epoch on ``device`` against one CPU core, both ways."""
+    import torch
+
+    from vsensor_env import datasets
+    from vsensor_env.apps.reproduce import _GRU, _GRU_SEQ
+    from vsensor_env.datasets.windows import drop_nonfinite, episode_runs
+    from zoo.models import make
+
+    d = datasets.load(path)
+    points, reactions = d["points"], d["reactions"]
+    runs = [
+        (points[a:b], reactions[a:b])
+        for a, b in episode_runs(d["episode"], len(points))
+        if np.isfinite(points[a:b]).all()
+    ]
+    X, y, _ = drop_nonfinite(*datasets.make_windows(points, reactions, d["episode"], window=30))
+    once = {"max_epochs": 1, "patience": None, "val_fraction": 0.0, "threads": 1}
+
+    def wall(fn: Callable[[], Any]) -> float:
+        times = []
+        for _ in range(max(1, min(rounds, 3))):
+            t0 = time.perf_counter()
+            fn()
+            if device.startswith("cuda"):
+                torch.cuda.synchronize()
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times)
+
+    out: dict[str, Any] = {"device": _device_name(device)}
+    for how, fit in (
+        ("windows", lambda dev: make("gru", **_GRU, **once, device=dev).fit(X, y)),
+        ("sequences", lambda dev: make("gru", **_GRU_SEQ, **once, device=dev).fit_sequences(runs)),
+    ):
+        cpu, acc = wall(lambda f=fit: f("cpu")), wall(lambda f=fit: f(device))
+        out[how] = {"cpu_s": cpu, "device_s": acc, "speedup": cpu / acc}
+        print(
+            f"one GRU (1 x 64) epoch on {how}: 1 CPU core {cpu:.2f} s, {out['device']} "
+            f"{acc:.2f} s -> {cpu / acc:.1f}x [{'ok' if cpu >= 5 * acc else 'MISSED'}: >= 5x]"
+        )
+    return out
 
 
 if __name__ == "__main__":

@@ -3,11 +3,18 @@ without ``--force``."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["check_output", "check_output_folder", "check_threads"]
+__all__ = [
+    "add_device_argument",
+    "check_device",
+    "check_output",
+    "check_output_folder",
+    "check_threads",
+]
 
 
 def check_output(path: str | Path, *, force: bool) -> Path:
@@ -42,6 +49,27 @@ def check_output_folder(out: str | Path, names: tuple[str, ...], *, force: bool,
         for name in names:
             check_output(folder / name, force=force)
     return folder
+
+
+def add_device_argument(p: argparse.ArgumentParser, *, what: str = "learned models train") -> None:
+    """``--device``: where torch work runs (``zoo.base.resolve_device`` checks it)."""
+    p.add_argument(
+        "--device",
+        default="cpu",
+        metavar="DEVICE",
+        help=f"where {what}: cpu (default), cuda, cuda:N, mps or auto",
+    )
+
+
+def check_device(device: str) -> str:
+    """``--device``, checked up front (before any work) with the fix in the message."""
+    from zoo.base import resolve_device
+
+    try:
+        resolve_device(device)
+    except ValueError as exc:
+        raise ValueError(f"--device: {exc}") from exc
+    return device
 
 
 def check_threads(threads: int, *, flag: str = "--threads") -> int:

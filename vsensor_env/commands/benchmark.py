@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import shlex
 
+from vsensor_env.commands._io import add_device_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -55,6 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--repeats", type=int, default=3, help="latency runs per sensor (median, default 3)"
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_device_argument(p, what="learned sensors predict (batched)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument(
         "--force", action="store_true", help="overwrite an existing leaderboard in --out"
@@ -80,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from vsensor_env.apps.benchmark import run_benchmark
-    from vsensor_env.commands._io import check_output_folder
+    from vsensor_env.commands._io import check_device, check_output_folder
 
     out = check_output_folder(
         args.out, ("leaderboard.md", "leaderboard.json"), force=args.force, what="the leaderboard"
@@ -93,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         plots=not args.no_plots,
         threads=args.threads,
+        device=check_device(args.device),
         command=command_line(args),
         log=lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True),
         machine=machine_from_args(args),

@@ -25,6 +25,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from vsensor_env.commands._io import add_device_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -52,6 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="only for a bare zoo regressor checkpoint: the preprocessing it was trained with",
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_device_argument(p, what="a learned sensor predicts (batched)")
     p.add_argument(
         "--out", default=None, help="folder for metrics.md and metrics.json (default: print only)"
     )
@@ -64,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from vsensor_env import datasets
-    from vsensor_env.commands._io import check_output_folder, check_threads
+    from vsensor_env.commands._io import check_device, check_output_folder, check_threads
     from vsensor_env.evaluation.metrics import (
         FORCE_NAMES,
         calibration_metrics,
@@ -96,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         mechanism=datasets.dataset_mechanism(data),
         frame_rate=datasets.dataset_frame_rate(data),
         source=path.name,
-    )
+    ).to(check_device(args.device))
     warning = sensor_machine_warning(sensor, machine)
     if warning:
         print(f"vsensor evaluate: warning: {warning}", file=sys.stderr)

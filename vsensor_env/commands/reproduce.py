@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 
+from vsensor_env.commands._io import add_device_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -41,6 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="torch threads (default 1: small networks run faster on one)",
     )
+    add_device_argument(p)
     p.add_argument(
         "--max-epochs",
         type=int,
@@ -70,7 +72,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env.apps.reproduce import read_tuned, reproduce
-    from vsensor_env.commands._io import check_output_folder, check_threads
+    from vsensor_env.commands._io import check_device, check_output_folder, check_threads
     from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ
 
     if args.threads is not None:
@@ -83,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         tuned=read_tuned(args.tuned) if args.tuned else None,
         threads=args.threads,
+        device=check_device(args.device),
         max_epochs=args.max_epochs,
         time_budget_s=args.time_budget,
         cutoff_hz=DEFAULT_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz,

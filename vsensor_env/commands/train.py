@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from vsensor_env.commands._io import add_device_argument, check_device
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -79,6 +80,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_device_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_machine_argument(p)
 
@@ -122,6 +124,7 @@ def resolve_params(args: argparse.Namespace) -> tuple[str, dict[str, Any], int]:
         "val_fraction": args.val_fraction,
         "seed": args.seed,
         "threads": args.threads,
+        "device": check_device(args.device),
     }
     params.update({k: v for k, v in flags.items() if v is not None})
     if args.model:

@@ -22,6 +22,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from vsensor_env.commands._io import add_device_argument, check_device
+
 __all__ = [
     "add_parser",
     "run",
@@ -75,6 +77,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    add_device_argument(p, what="the trials train")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -116,7 +119,11 @@ def run(args: argparse.Namespace) -> int:
         space=space,
         k=args.k,
         aggregate=args.aggregate,
-        fixed_params={"max_epochs": args.max_epochs, "patience": args.patience},
+        fixed_params={
+            "max_epochs": args.max_epochs,
+            "patience": args.patience,
+            "device": check_device(args.device),
+        },
         seed=args.seed,
         threads=args.threads,
         n_startup_trials=args.startup_trials,

@@ -96,9 +96,34 @@ class ZooEstimator(Estimator):
         finite = np.isfinite(pts32).all(axis=1)
         # A window is usable when its w frames are all finite: a run-length test.
         run = np.convolve(finite.astype(np.int64), np.ones(w, np.int64), mode="valid")
-        for k in window_ends(n, w)[run == w]:
+        ends = window_ends(n, w)[run == w]
+        if self._on_accelerator() and ends.size:
+            # One batched call on the device; equal to the numpy path to float32 rounding.
+            windows = np.lib.stride_tricks.sliding_window_view(pts32, w, axis=0)
+            out[ends] = self.regressor.predict(windows[ends - w + 1].transpose(0, 2, 1))
+            return out
+        for k in ends:
             out[k] = self.regressor.predict_one(pts32[k - w + 1 : k + 1])
         return out
+
+    def to(self, device: str) -> ZooEstimator:
+        """Batch prediction (:meth:`predict_run`, window mode) on ``device``; see
+        :meth:`Estimator.to`."""
+        from zoo.base import resolve_device
+
+        resolve_device(device)
+        self.regressor.set_params(device=device)
+        if hasattr(self.regressor, "module_"):
+            self.regressor.module_.to(resolve_device(device))
+        return self
+
+    def _on_accelerator(self) -> bool:
+        device = getattr(self.regressor, "device", "cpu")
+        if device == "cpu":
+            return False
+        from zoo.base import resolve_device
+
+        return resolve_device(device).type != "cpu"
 
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
@@ -206,7 +231,8 @@ class ZooEstimator(Estimator):
     # ------------------------------------------------------------------ persistence
     def config(self) -> dict[str, Any]:
         reg = self.regressor
-        params = {k: v for k, v in reg.get_params().items() if k not in ("verbose",)}
+        # verbose and device say how this process trains, not what the sensor is.
+        params = {k: v for k, v in reg.get_params().items() if k not in ("verbose", "device")}
         return {"mode": self.mode, "window": self.window, "model": reg.name, "params": params}
 
     def state(self) -> dict[str, Any]:

@@ -207,6 +207,14 @@ class Estimator:
             out = self.update(row, return_std=return_std, **frame_inputs)
         return out
 
+    def to(self, device: str) -> Estimator:
+        """Run batched work on ``device`` (``"cpu"``, ``"cuda"``, ...); returns ``self``.
+
+        Physics and reference estimators are numpy and run on the CPU whatever the device: this
+        default does nothing. A learned estimator moves its network (batch prediction only:
+        one frame at a time stays in numpy on the CPU, where it is fastest)."""
+        return self
+
     def offline(self) -> Estimator | None:
         """The non-causal counterpart for recorded data (e.g. the Kalman filter's smoother),
         or None when there is none. A non-causal estimator returns itself."""
@@ -341,6 +349,12 @@ class SensorPipeline:
             f"SensorPipeline(name={self.name!r}, steps={list(self.steps)}, "
             f"estimator={type(self.estimator).__name__}, frame_rate={self.frame_rate:g})"
         )
+
+    def to(self, device: str) -> SensorPipeline:
+        """Batch prediction of a learned estimator on ``device`` (:meth:`Estimator.to`);
+        returns ``self``. Streaming (:meth:`update`) stays on the CPU."""
+        self.estimator.to(device)
+        return self
 
     def offline(self) -> SensorPipeline:
         """This sensor for recorded data: the same preprocessing with the estimator's
