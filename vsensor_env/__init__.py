@@ -5,7 +5,9 @@ Importing the package registers with Gymnasium:
 * ``FourBarVision-v0``: the standard camera of the paper's Table 1, no measurement uncertainty;
 * ``FourBarVisionPaper-v0``: the same with the paper's thirteen uncertainty sources (Table 3);
 * ``FourBarVisionSpeedTracking-v0``: a torque-control RL task
-  (:mod:`vsensor_env.envs.speed_tracking_v0`).
+  (:mod:`vsensor_env.envs.speed_tracking_v0`);
+* ``SliderCrankVision-v0``: the same camera on a slider-crank
+  (:mod:`vsensor_env.envs.slider_crank_v0`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,12 @@ def _register() -> None:
             id="FourBarVisionPaper-v0",
             entry_point="vsensor_env.envs.paper_v0:make_uncertain_env",
             vector_entry_point="vsensor_env.envs.vector:make_paper_vector_env",
+            max_episode_steps=1800,
+        )
+    if "SliderCrankVision-v0" not in registry:
+        register(
+            id="SliderCrankVision-v0",
+            entry_point="vsensor_env.envs.slider_crank_v0:SliderCrankVisionEnv",
             max_episode_steps=1800,
         )
     # Reinforcement-learning task (torque control, speed tracking); the factory adds its own

@@ -14,6 +14,7 @@ The data flow of one step (see ``docs/architecture.md``)::
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -22,15 +23,17 @@ from gymnasium import spaces, utils
 
 from vsensor_env.measurement.chain import calibrate_mm_per_px, measure, stack_px, unstack_px
 from vsensor_env.physics.analytic import DEFAULT_TORQUE_SUBSTEPS, AnalyticSimulation, BatchState
+from vsensor_env.physics.joints import moving_joints
+from vsensor_env.physics.linkage import linkage_from_dict, linkage_types
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, as_law
 from vsensor_env.physics.simulation import (
     CONTROLS,
     DEFAULT_ITERATIONS,
     DEFAULT_SUBSTEPS,
-    FourBarSimulation,
     FrameState,
     PhysicsHealth,
+    pymunk_simulation,
     torque_substeps,
 )
 from vsensor_env.vision.camera import (
@@ -68,6 +71,15 @@ def _as_pose(pose: CameraPose | dict[str, float] | None) -> CameraPose:
             )
         return CameraPose(**{**STANDARD_POSE.to_dict(), **pose})
     raise ValueError(f"camera_pose={pose!r} must be a CameraPose, a dict or None")
+
+
+def _reach_mm(mechanism: Any) -> float:
+    """A bound [mm] on the measured points of ``mechanism``: four times its extent."""
+    if isinstance(mechanism, FourBarMechanism):
+        m = mechanism
+        return 4000.0 * (m.ground_length + m.coupler_length + m.rocker_length + m.crank_length)
+    x0, y0, x1, y1 = mechanism.swept_bounds()
+    return 4000.0 * max(x1 - x0, y1 - y0)
 
 
 #: The most RK4 steps per frame the analytic torque mode picks by itself; a torque that needs
@@ -264,11 +276,14 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             (mechanism, frame_rate, width, height, camera_pose, camera_model, focal_length_px,
              afov_deg, principal_px, distortion, marker_colors, min_crank_speed,
              max_crank_speed) = (kw[k] for k in MACHINE_ENV_KEYS)  # fmt: skip
-        if isinstance(mechanism, dict):
-            mechanism = FourBarMechanism.from_dict(mechanism)
-        self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
-        if not isinstance(self.mechanism, FourBarMechanism):
-            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism, dict or None")
+        if isinstance(mechanism, Mapping):
+            mechanism = linkage_from_dict(mechanism)
+        self.mechanism = mechanism if mechanism is not None else self._default_mechanism()
+        if getattr(type(self.mechanism), "type", None) not in linkage_types():
+            raise ValueError(
+                f"mechanism={mechanism!r} must be a linkage (one of {', '.join(linkage_types())}),"
+                " its to_dict() or None"
+            )
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode={obs_mode!r} must be one of {OBS_MODES}")
         if control not in CONTROLS:
@@ -351,6 +366,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             self.marker_colors = marker_rgb(marker_colors)
 
         self.physics = physics
+        if physics == "analytic" and not isinstance(self.mechanism, FourBarMechanism):
+            raise ValueError(
+                f"physics='analytic' models the four-bar only; use physics='pymunk' for a "
+                f"{self.mechanism.type}"
+            )
         if physics == "analytic":
             if control == "torque" and substeps is None:  # enough RK4 steps for max_torque
                 need = torque_substeps(self.mechanism, self.frame_rate, self.max_torque)
@@ -359,7 +379,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
                 self.mechanism, frame_rate=self.frame_rate, substeps=substeps, control=control
             )
         else:
-            self.simulation = FourBarSimulation(
+            self.simulation = pymunk_simulation(
                 self.mechanism,
                 frame_rate=self.frame_rate,
                 substeps=DEFAULT_SUBSTEPS if substeps is None else substeps,
@@ -377,12 +397,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         # info["physics_ok"] watches what happens at run time.
         self._health = PhysicsHealth(self.mechanism)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        reach_mm = 4000.0 * (
-            self.mechanism.ground_length
-            + self.mechanism.coupler_length
-            + self.mechanism.rocker_length
-            + self.mechanism.crank_length
-        )
+        reach_mm = _reach_mm(self.mechanism)
         points_space = spaces.Box(-reach_mm, reach_mm, shape=(4,), dtype=np.float32)
         if obs_mode == "points":  # no frame-sized bound arrays (8 MB each) in points mode
             self.observation_space = points_space
@@ -403,7 +418,17 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._state: FrameState | None = None
         self.set_camera_pose(_as_pose(camera_pose))
 
+    @staticmethod
+    def _default_mechanism() -> Any:
+        """The linkage when none is given (the env id's own mechanism)."""
+        return FourBarMechanism()
+
     # ------------------------------------------------------------------ public helpers
+    @property
+    def reaction_names(self) -> tuple[str, ...]:
+        """Names of ``info["reactions"]``'s entries, in order (the mechanism's)."""
+        return self.mechanism.reaction_names
+
     def mechanism_to_world(self, points_m) -> np.ndarray:
         """(n, 2) mechanism-plane points [m] -> (n, 3) world points [mm] (X = x, Z = y)."""
         return mechanism_to_world(points_m, self.mechanism)
@@ -629,7 +654,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         control (bit for bit its n single steps), otherwise one :meth:`_advance` per action."""
         batched = getattr(self.simulation, "step_speeds", None)
         if batched is None or self.control != "speed" or acts.size == 0:
-            return BatchState.from_frames([self._advance(a) for a in acts])
+            n = len(self.mechanism.reaction_names)
+            return BatchState.from_frames([self._advance(a) for a in acts], n_reactions=n)
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         if not np.all(np.isfinite(acts)):
@@ -648,10 +674,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         err = (state.crank_speed - (float(target) if single else target)) / REV_PER_S
         reward = -err * err
         if self.reaction_penalty:
-            fx1, fy1, fx2, fy2 = reactions if single else reactions.T
-            reward -= (
-                self.reaction_penalty * (fx1 * fx1 + fy1 * fy1 + fx2 * fx2 + fy2 * fy2) / 100.0
-            )
+            forces = reactions if single else reactions.T
+            squares = forces[0] * forces[0]
+            for force in forces[1:]:  # left to right, as the sum was always written
+                squares = squares + force * force
+            reward -= self.reaction_penalty * squares / 100.0
         return float(reward) if single else reward
 
     def joint_pixels(self) -> np.ndarray:
@@ -670,14 +697,13 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         the exposure ``[t - exposure_s, t]``, about 2 px of marker motion apart."""
         if self.exposure_s <= 0:
             return self._true_px_all(state)
-        from vsensor_env.physics.dynamics import kinematics
-
         e, w, a = self.exposure_s, state.crank_speed, state.crank_acceleration
 
         def joints(tau: np.ndarray) -> np.ndarray:
             # The crank ramps at constant acceleration over the frame: exact in speed control.
-            kin = kinematics(self.mechanism, state.crank_angle - w * tau + 0.5 * a * tau * tau)
-            p1, p2 = np.asarray(kin.p1), np.asarray(kin.p2)
+            p1, p2 = moving_joints(
+                self.mechanism, state.crank_angle - w * tau + 0.5 * a * tau * tau
+            )
             u0, v0, u1, v1, u2, v2 = self._projection.joints(p1[:, 0], p1[:, 1], p2[:, 0], p2[:, 1])
             ub, vb = self._projection.pivot_b_px
             out = np.empty((tau.size, 4, 2))

@@ -32,7 +32,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.joints import moving_joints
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.vision.camera import PlaneProjection, in_frame
 
@@ -200,7 +200,7 @@ def calibrate_mm_per_px(
 def _calibration_revolution(mechanism: FourBarMechanism) -> np.ndarray:
     """P1 [m] at the calibration angles, read-only (every camera pose of an env reuses it)."""
     angles = np.linspace(0.0, 2.0 * np.pi, CALIBRATION_SAMPLES, endpoint=False)
-    p1 = kinematics(mechanism, angles).p1
+    p1 = np.ascontiguousarray(moving_joints(mechanism, angles)[0])
     p1.flags.writeable = False
     return p1
 

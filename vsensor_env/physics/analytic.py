@@ -117,8 +117,9 @@ class BatchState:
     loop_closure_error: np.ndarray
 
     @classmethod
-    def from_frames(cls, states: list[FrameState]) -> BatchState:
-        """Stack :class:`FrameState` records (e.g. ``n`` frames of one linkage) along axis 0."""
+    def from_frames(cls, states: list[FrameState], *, n_reactions: int = 0) -> BatchState:
+        """Stack :class:`FrameState` records (e.g. ``n`` frames of one linkage) along axis 0;
+        ``n_reactions`` is the reactions' width when ``states`` is empty."""
         n = len(states)
 
         def col(name: str, width: int = 0) -> np.ndarray:
@@ -130,7 +131,7 @@ class BatchState:
             col("crank_angle"),
             col("crank_speed"),
             col("crank_acceleration"),
-            col("reactions", 4),
+            col("reactions", len(states[0].reactions) if states else n_reactions),
             col("joint_p1", 2),
             col("joint_p2", 2),
             col("motor_torque"),
@@ -510,7 +511,7 @@ class AnalyticSimulation(FrameSimulation):
             )
         n = target.size
         if n == 0:
-            return BatchState.from_frames([])
+            return BatchState.from_frames([], n_reactions=len(self.mechanism.reaction_names))
         start = np.empty(n)
         start[0] = b.state.crank_speed[0]
         start[1:] = target[:-1]

@@ -14,7 +14,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
+
+from vsensor_env.physics.linkage import register_linkage
 
 __all__ = [
     "DEFAULT_SECTION",
@@ -54,6 +56,7 @@ def _default_masses_inertias() -> tuple[tuple[float, float, float], tuple[float,
 _DEFAULT_MASSES, _DEFAULT_INERTIAS = _default_masses_inertias()
 
 
+@register_linkage
 @dataclass(frozen=True)
 class FourBarMechanism:
     """A planar four-bar linkage driven at the crank.
@@ -79,6 +82,11 @@ class FourBarMechanism:
         ValueError: when a length, mass or inertia is not positive, when the linkage cannot be
             assembled, or when the crank cannot turn a full revolution.
     """
+
+    type: ClassVar[str] = "four-bar"
+    marker_names: ClassVar[tuple[str, ...]] = ("P0", "P1", "P2")
+    fixed_markers: ClassVar[tuple[str, ...]] = ("P0",)
+    reaction_names: ClassVar[tuple[str, ...]] = ("F_xA", "F_yA", "F_xB", "F_yB")
 
     ground_length: float = 0.30
     crank_length: float = 0.08

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.joints import moving_joints
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.uncertainty.specs import (
     Fixed,
@@ -93,8 +93,8 @@ def swept_marker_points_mm(
 ) -> np.ndarray:
     """World points [mm] of P0, the P1 circle and the P2 arc over one crank revolution."""
     theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
-    kin = kinematics(mechanism, theta)
-    pts = np.vstack([[[0.0, 0.0]], np.asarray(kin.p1), np.asarray(kin.p2)])
+    p1, p2 = moving_joints(mechanism, theta)
+    pts = np.vstack([[[0.0, 0.0]], p1, p2])
     return mechanism_to_world(pts, mechanism)
 
 

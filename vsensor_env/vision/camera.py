@@ -697,7 +697,11 @@ def markers_visible(camera: _Camera, points_px: Any, *, margin_px: float = 0.0) 
 # ---------------------------------------------------------------------- mechanism placement
 @lru_cache(maxsize=64)
 def swept_bounds_m(mechanism: FourBarMechanism, *, samples: int = 4096) -> tuple[float, ...]:
-    """``(xmin, xmax, ymin, ymax)`` [m] of the pivots, the P1 circle and the P2 arc."""
+    """``(xmin, xmax, ymin, ymax)`` [m] of the pivots, the P1 circle and the P2 arc (of a
+    four-bar; another linkage's own :meth:`~vsensor_env.physics.linkage.Linkage.swept_bounds`)."""
+    if not isinstance(mechanism, FourBarMechanism):
+        xmin, ymin, xmax, ymax = mechanism.swept_bounds()
+        return (xmin, xmax, ymin, ymax)
     a = mechanism.crank_length
     theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
     p2 = kinematics(mechanism, theta).p2
@@ -806,7 +810,7 @@ class PlaneProjection:
             tuple(float(v) for v in h) + (1.0,),  # type: ignore[arg-type]
             camera.width,
             camera.height,
-            mechanism.ground_length,
+            getattr(mechanism, "ground_length", 0.0),  # a four-bar's B; 0 (A) for others
             camera.lens,
         )
 

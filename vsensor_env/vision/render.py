@@ -58,12 +58,14 @@ import cv2
 import numpy as np
 
 from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.slider_crank import SliderCrankMechanism
 from vsensor_env.vision.camera import (
     STANDARD_POSE,
     Lens,
     OrthographicCamera,
     PinholeCamera,
     joint_points_px,
+    mechanism_to_world,
 )
 from vsensor_env.vision.markers import DEFAULT_MARKER_COLORS, DEFAULT_MARKER_RADIUS_MM
 
@@ -251,7 +253,10 @@ class FrameRenderer:
     Arguments:
         camera: gives the resolution and, for the default sizes, the scale (mm/px). Default:
             the Table 1 orthographic camera.
-        mechanism: optional; lets :meth:`render_state` take mechanism-plane positions [m].
+        mechanism: optional; lets :meth:`render_state` take mechanism-plane positions [m]. A
+            :class:`~vsensor_env.physics.slider_crank.SliderCrankMechanism` is drawn as one:
+            its guide (in the pivot colour) and slider block (in the link colour) instead of
+            the rocker and pivot B (the fourth point is then not drawn).
         marker_radius_px: marker disc radius [px]; default :data:`DEFAULT_MARKER_RADIUS_MM`
             at the camera's scale (about 13 px at Table 1), at least 2 px.
         link_width_px: link thickness [px] (an integer for OpenCV); default
@@ -356,6 +361,45 @@ class FrameRenderer:
             raise ValueError(f"read_noise={read_noise!r} grey levels must lie in [0, 64]")
         self._noisy: np.ndarray | None = None
         self.set_noise_rng(noise_rng)
+        self._slider = None
+        if isinstance(mechanism, SliderCrankMechanism):
+            self._slider = self._slider_geometry(mechanism)
+
+    def _slider_geometry(self, m: SliderCrankMechanism) -> tuple[np.ndarray, ...]:
+        """Canvas pixels of the guide's ends and the slider block's half axes (along and
+        across the guide, at mid-stroke), fixed for a camera: the block moves with P2."""
+        r, l, e = m.crank_length, m.rod_length, m.offset
+        u, n = np.array(m.guide_direction), np.array(m.guide_normal)
+        half_len, half_h = 0.5 * m.slider_size[0], 0.5 * m.slider_size[1]
+        s0, s1 = math.sqrt((l - r) ** 2 - e * e), math.sqrt((l + r) ** 2 - e * e)
+        mid = 0.5 * (s0 + s1) * u + e * n
+        plane = np.array([
+            (s0 - 2.0 * half_len) * u + (e - half_h) * n,  # guide under the block, past
+            (s1 + 2.0 * half_len) * u + (e - half_h) * n,  # both dead centres
+            mid, mid + half_len * u, mid + half_h * n,
+        ])  # fmt: skip
+        px = np.asarray(self.camera.project(mechanism_to_world(plane, m)), dtype=float)
+        if self._warp is not None:
+            px = self._warp.to_canvas(px)
+        return px[0], px[1], px[3] - px[2], px[4] - px[2]
+
+    def _draw_slider(self, img: np.ndarray, pts: np.ndarray) -> None:
+        a, p1, p2 = pts[0], pts[1], pts[2]
+        g0, g1, along, across = self._slider
+        w = self.link_width_px
+        self._rects = []
+        self._line(img, g0, g1, self.pivot_color, w)
+        if np.all(np.isfinite(p2)):
+            corners = np.array([p2 - along - across, p2 + along - across,
+                                p2 + along + across, p2 - along + across])  # fmt: skip
+            fixed = np.array([self._fixed(*c) for c in corners], dtype=np.int32)
+            cv2.fillConvexPoly(img, fixed, self.link_color, cv2.LINE_AA, SHIFT)
+            self._rect(*corners.min(axis=0), *corners.max(axis=0), 1.0)
+        self._line(img, a, p1, self.link_color, w)
+        self._line(img, p1, p2, self.link_color, w)
+        self._disc(img, a, self.pivot_radius_px, self.pivot_color)
+        for point, color in zip((a, p1, p2), self.marker_colors):
+            self._disc(img, point, self.marker_radius_px, color)
 
     def set_noise_rng(self, rng: np.random.Generator | None) -> None:
         """Use ``rng`` for the sensor noise from the next frame on (the bank is redrawn)."""
@@ -452,6 +496,9 @@ class FrameRenderer:
         self._rect(c[0], c[1], c[0], c[1], radius + 1.0)
 
     def _draw(self, img: np.ndarray, pts: np.ndarray) -> None:
+        if self._slider is not None:
+            self._draw_slider(img, pts)
+            return
         a, p1, p2, b = pts
         w = self.link_width_px
         self._rects = []
@@ -474,6 +521,10 @@ class FrameRenderer:
         if finite.size == 0:
             return None
         grow = max(self.marker_radius_px, self.pivot_radius_px, self.link_width_px / 2.0) + 2.0
+        if self._slider is not None:  # the block around P2, and the guide drawn every time
+            g0, g1, along, across = self._slider
+            finite = np.vstack([finite, g0, g1])
+            grow = max(grow, float(np.abs(along).sum() + np.abs(across).sum()) + 2.0)
         self._rects = []
         self._rect(*finite.min(axis=0), *finite.max(axis=0), grow)
         return self._rects[0] if self._rects else None
