@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "init": "vsensor_env.commands.init",
     "check": "vsensor_env.commands.check",
     "calibrate-camera": "vsensor_env.commands.calibrate_camera",
+    "export": "vsensor_env.commands.export",
 }
 
 
