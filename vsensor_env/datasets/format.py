@@ -169,11 +169,12 @@ def load(path: str | os.PathLike) -> dict[str, Any]:
 
 def dataset_mechanism(data: Mapping[str, Any]):
     """The linkage a dataset (a dict from :func:`load` or generation) was recorded on."""
+    from vsensor_env.physics.linkage import linkage_from_dict
     from vsensor_env.physics.mechanism import FourBarMechanism
 
     meta = data.get("metadata") or {}
     mech = meta.get("mechanism") if isinstance(meta, Mapping) else None
-    return FourBarMechanism.from_dict(mech) if mech else FourBarMechanism()
+    return linkage_from_dict(mech) if mech else FourBarMechanism()
 
 
 def dataset_frame_rate(data: Mapping[str, Any]) -> float:

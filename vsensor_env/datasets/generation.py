@@ -40,6 +40,7 @@ import numpy as np
 
 from vsensor_env.datasets.definitions import dataset_definition, training_law_record
 from vsensor_env.datasets.format import EPISODE_ARRAYS, FORMAT, FORMAT_VERSION, FRAME_ARRAYS
+from vsensor_env.physics.linkage import linkage_from_dict
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MotionLaw, MultiSine, law_from_dict, law_speed_bounds
 from vsensor_env.physics.simulation import speed_ramp_angles
@@ -231,7 +232,7 @@ def simulate_dataset(
         raise ValueError(f"law={law!r} must be a MotionLaw (vsensor_env.physics.motion)")
     law_from_dict(law.to_dict())  # fails now for laws that cannot be recorded (callables)
     if isinstance(mechanism, Mapping):
-        mechanism = FourBarMechanism.from_dict(dict(mechanism))
+        mechanism = linkage_from_dict(dict(mechanism))
     mech = mechanism if mechanism is not None else FourBarMechanism()
     kwargs = dict(env_kwargs or {})
     if physics is not None:

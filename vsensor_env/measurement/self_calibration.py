@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.joints import moving_joints
 from vsensor_env.physics.mechanism import FourBarMechanism
 
 __all__ = [
@@ -114,9 +114,9 @@ def fit_plane_calibration(
         m = p[:4].reshape(2, 2)
         t = p[4:]
         u = np.linalg.solve(m, (q1 - t).T).T
-        kin = kinematics(mechanism, np.arctan2(u[:, 1], u[:, 0]))
-        r1 = q1 - (1000.0 * kin.p1 @ m.T + t)
-        r2 = q2 - (1000.0 * kin.p2 @ m.T + t)
+        p1, p2 = moving_joints(mechanism, np.arctan2(u[:, 1], u[:, 0]))
+        r1 = q1 - (1000.0 * p1 @ m.T + t)
+        r2 = q2 - (1000.0 * p2 @ m.T + t)
         prior = (p - p0) / prior_std * _CAL_NOISE_MM
         return np.concatenate([r1.ravel(), r2.ravel(), prior])
 

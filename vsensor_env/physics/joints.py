@@ -1,24 +1,55 @@
-"""Marker positions of any linkage for crank angles: the one place the four-bar's kinematics and
-the linkage protocol's :meth:`~vsensor_env.physics.linkage.Linkage.joint_positions` meet, until
-the four-bar implements the protocol itself (issue 23, part 1)."""
+"""The closed form of any linkage by its type: marker positions, ground reactions and the joint
+path, where the four-bar's functions (:mod:`vsensor_env.physics.dynamics`) and the slider-crank's
+(:mod:`vsensor_env.physics.slider_crank`) meet behind one signature. Sensors, the measurement
+chain and the env call these, so they hold no mechanism of their own; once the four-bar
+implements the linkage protocol itself (issue 23, part 1) they reduce to its methods."""
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics import dynamics, slider_crank
 from vsensor_env.physics.mechanism import FourBarMechanism
 
-__all__ = ["moving_joints"]
+__all__ = ["ground_reactions", "inverse_dynamics", "joint_path", "moving_joints"]
+
+
+def _closed_form(mechanism: Any) -> ModuleType:
+    if isinstance(mechanism, FourBarMechanism):
+        return dynamics
+    if isinstance(mechanism, slider_crank.SliderCrankMechanism):
+        return slider_crank
+    raise ValueError(f"mechanism={mechanism!r} must be a four-bar or a slider-crank")
 
 
 def moving_joints(mechanism: Any, crank_angle: Any) -> tuple[np.ndarray, np.ndarray]:
     """``(p1, p2)`` [m], each of shape ``S + (2,)``, of the two moving markers P1 and P2 of
     ``mechanism`` at crank angles of shape S (P0 is the origin)."""
     if isinstance(mechanism, FourBarMechanism):
-        kin = kinematics(mechanism, crank_angle)
+        kin = dynamics.kinematics(mechanism, crank_angle)
         return np.asarray(kin.p1), np.asarray(kin.p2)
     points = mechanism.joint_positions(crank_angle)
     return points[..., 1, :], points[..., 2, :]
+
+
+def inverse_dynamics(mechanism: Any, crank_angle, crank_speed=0.0, crank_acceleration=0.0):
+    """The mechanism's closed-form ``inverse_dynamics`` (reactions of its own length)."""
+    return _closed_form(mechanism).inverse_dynamics(
+        mechanism, crank_angle, crank_speed, crank_acceleration
+    )
+
+
+def ground_reactions(mechanism: Any, crank_angle, crank_speed=0.0, crank_acceleration=0.0):
+    """The mechanism's reactions as separate components (floats for a float state where the
+    mechanism has that fast path)."""
+    return _closed_form(mechanism).ground_reactions(
+        mechanism, crank_angle, crank_speed, crank_acceleration
+    )
+
+
+def joint_path(mechanism: Any, crank_angle) -> tuple:
+    """``(p1x, p1y, p2x, p2y, dp1x, dp1y, dp2x, dp2y)`` of the mechanism."""
+    return _closed_form(mechanism).joint_path(mechanism, crank_angle)

@@ -50,7 +50,9 @@ __all__ = [
     "SliderCrankKinematics",
     "SliderCrankMechanism",
     "crank_equation",
+    "ground_reactions",
     "inverse_dynamics",
+    "joint_path",
     "kinematics",
     "mechanical_energy",
     "solve_newton_euler",
@@ -485,3 +487,20 @@ def mechanical_energy(mechanism: SliderCrankMechanism, kin: SliderCrankKinematic
     kinetic = 0.5 * (np.sum(masses * v2, -1) + i1 * kin.crank_speed**2 + i2 * kin.rod_speed**2)
     potential = -np.sum(masses * (kin.com_pos[..., 0] * gx + kin.com_pos[..., 1] * gy), -1)
     return kinetic + potential
+
+
+def ground_reactions(
+    mechanism: SliderCrankMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
+) -> tuple:
+    """``(F_xA, F_yA, F_N)`` [N] as separate components (numpy scalars for a scalar state):
+    the four-bar's :func:`vsensor_env.physics.dynamics.ground_reactions` for this mechanism."""
+    r = inverse_dynamics(mechanism, crank_angle, crank_speed, crank_acceleration).reactions
+    return tuple(r[..., i][()] for i in range(r.shape[-1]))
+
+
+def joint_path(mechanism: SliderCrankMechanism, crank_angle) -> tuple:
+    """``(p1x, p1y, p2x, p2y, dp1x, dp1y, dp2x, dp2y)``: P1 and P2 [m] and their derivatives
+    in the crank angle [m/rad], as the four-bar's :func:`vsensor_env.physics.dynamics.
+    joint_path`."""
+    p, d = mechanism.joint_positions(crank_angle), mechanism.joint_jacobian(crank_angle)
+    return tuple(a[..., j, k][()] for a in (p, d) for j in (1, 2) for k in (0, 1))

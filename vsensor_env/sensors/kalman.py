@@ -58,11 +58,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import (
-    ground_reactions,
-    inverse_dynamics,
-    joint_path,
-)
+from vsensor_env.physics.joints import ground_reactions, inverse_dynamics, joint_path
+from vsensor_env.physics.linkage import linkage_types
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import Estimator
 
@@ -139,7 +136,7 @@ def force_std(mechanism: FourBarMechanism, state, cov) -> np.ndarray:
         th, w, al = (float(v) for v in state)
         comps = [(1.0, 0.0, 0.0, 0.0, *(float(cov[a, b]) for a, b in _UPPER))]
         _, dth, dw, dal = reaction_jacobian(mechanism, th, w, al)
-        return np.array([_mixture_std((dth[i], dw[i], dal[i]), comps) for i in range(4)])
+        return np.array([_mixture_std(c, comps) for c in zip(dth, dw, dal)])
     _, dth, dw, dal = reaction_jacobian(mechanism, state[:, 0], state[:, 1], state[:, 2])
     d = tuple(np.stack(c, -1) for c in (dth, dw, dal))
     return _mixture_std_batch(d, state, state[:, None, :], cov[:, None], None)
@@ -161,7 +158,7 @@ def reaction_jacobian(mechanism: FourBarMechanism, theta, omega, alpha) -> tuple
         w_safe = omega if omega != 0.0 else 1.0
     else:
         w_safe = np.where(np.asarray(omega) != 0.0, omega, 1.0)
-    d = [_jacobian(f0[i], fa[i], fw[i], ft[i], w_safe) for i in range(4)]
+    d = [_jacobian(f0[i], fa[i], fw[i], ft[i], w_safe) for i in range(len(f0))]
     return f0, tuple(x[0] for x in d), tuple(x[1] for x in d), tuple(x[2] for x in d)
 
 
@@ -185,8 +182,10 @@ class ReactionTable:
             a = np.stack(ground_reactions(mechanism, t, 0.0 * t, 0.0 * t + 1.0), -1) - c
             b = np.stack(ground_reactions(mechanism, t, 0.0 * t + 1.0, 0.0 * t), -1) - c
             cols.append(np.concatenate([a, b, c], axis=1))
-        # A, B and the angle derivatives of A, B, C: (n, 20); C itself is never needed
-        values = np.concatenate([cols[0][:, :8], (cols[1] - cols[0]) / _ANGLE_STEP], axis=1)
+        # A, B and the angle derivatives of A, B, C: (n, 5 k) for k reactions (20 for the
+        # four-bar's 4); C itself is never needed
+        self._k = k = cols[0].shape[1] // 3
+        values = np.concatenate([cols[0][:, : 2 * k], (cols[1] - cols[0]) / _ANGLE_STEP], axis=1)
         values = np.vstack([values, values[:1]])  # one more row: the revolution wraps
         self._values = values
         self._slopes = np.diff(values, axis=0)
@@ -204,10 +203,11 @@ class ReactionTable:
         v = [r + f * d for r, d in zip(self._rows[i], self._drows[i])]
         w2 = omega * omega
         two_w = 2.0 * omega
+        n = self._k
         return (
-            tuple(v[8 + k] * alpha + v[12 + k] * w2 + v[16 + k] for k in range(4)),
-            tuple(two_w * v[4 + k] for k in range(4)),
-            tuple(v[:4]),
+            tuple(v[2 * n + k] * alpha + v[3 * n + k] * w2 + v[4 * n + k] for k in range(n)),
+            tuple(two_w * v[n + k] for k in range(n)),
+            tuple(v[:n]),
         )
 
     def jacobian_batch(self, theta, omega, alpha) -> tuple:
@@ -220,10 +220,11 @@ class ReactionTable:
         v = self._values[i] + f * self._slopes[i]
         w = np.asarray(omega, dtype=float)[:, None]
         al = np.asarray(alpha, dtype=float)[:, None]
+        n = self._k
         return (
-            v[:, 8:12] * al + v[:, 12:16] * (w * w) + v[:, 16:20],
-            2.0 * w * v[:, 4:8],
-            v[:, 0:4],
+            v[:, 2 * n : 3 * n] * al + v[:, 3 * n : 4 * n] * (w * w) + v[:, 4 * n : 5 * n],
+            2.0 * w * v[:, n : 2 * n],
+            v[:, 0:n],
         )
 
 
@@ -294,7 +295,7 @@ def _forces_and_std(
     """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic (the
     Jacobian from the table)."""
     dth, dw, dal = table.jacobian(th, w, al)
-    std = [_mixture_std((dth[i], dw[i], dal[i]), comps) for i in range(4)]
+    std = [_mixture_std(c, comps) for c in zip(dth, dw, dal)]
     return np.array(ground_reactions(mechanism, th, w, al)), np.array(std)
 
 
@@ -326,8 +327,8 @@ class KalmanEstimator(Estimator):
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
         exposure_s: float = 0.0,
     ) -> None:
-        if not isinstance(mechanism, FourBarMechanism):
-            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
+        if getattr(type(mechanism), "type", None) not in linkage_types():
+            raise ValueError(f"mechanism={mechanism!r} must be a linkage ({linkage_types()})")
         fs = frame_rate
         if (
             isinstance(fs, bool)
@@ -501,8 +502,8 @@ class KalmanEstimator(Estimator):
         (for a caller that has the run already: the filter is not run again)."""
         state, cov = run["state"], run["cov"]
         ok = np.isfinite(state[:, 0])
-        forces = np.full((state.shape[0], 4), np.nan)
-        std = np.full((state.shape[0], 4), np.nan)
+        forces = np.full((state.shape[0], len(self.mechanism.reaction_names)), np.nan)
+        std = np.full_like(forces, np.nan)
         if ok.any():
             s = state[ok]
             forces[ok] = inverse_dynamics(self.mechanism, s[:, 0], s[:, 1], s[:, 2]).reactions

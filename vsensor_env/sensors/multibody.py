@@ -58,7 +58,7 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.signal import butter, group_delay, lfilter, lfilter_zi
 
-from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics
+from vsensor_env.physics.joints import ground_reactions, inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.kalman import reaction_table
 from vsensor_env.sensors.pipeline import Estimator, _as_points, _as_row

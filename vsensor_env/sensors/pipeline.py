@@ -49,6 +49,7 @@ from vsensor_env.measurement.self_calibration import (
     _check_schedule,
     fit_plane_calibration,
 )
+from vsensor_env.physics.linkage import linkage_from_dict, linkage_types
 from vsensor_env.physics.mechanism import FourBarMechanism
 
 __all__ = [
@@ -256,15 +257,19 @@ def _estimator_class(type_name: str) -> type:
     return getattr(importlib.import_module(module), cls)
 
 
-def _nan_forces(n: int | None = None) -> np.ndarray:
-    return np.full(N_FORCES if n is None else (n, N_FORCES), np.nan)
+def _nan_forces(n: int | None = None, width: int = N_FORCES) -> np.ndarray:
+    return np.full(width if n is None else (n, width), np.nan)
 
 
 # ====================================================================== the pipeline
 def _mechanism_mismatch(a: FourBarMechanism, b: FourBarMechanism) -> list[str]:
+    if type(a) is not type(b):
+        return [
+            f"type {a.to_dict().get('type', 'four-bar')} vs {b.to_dict().get('type', 'four-bar')}"
+        ]
     da, db = a.to_dict(), b.to_dict()
     out = []
-    for key in da:
+    for key in (k for k in da if k != "type"):
         va, vb = np.asarray(da[key], dtype=float), np.asarray(db.get(key), dtype=float)
         if va.shape != vb.shape or not np.allclose(va, vb, rtol=1e-9, atol=1e-12):
             out.append(f"{key} {da[key]} vs {db.get(key)}")
@@ -297,8 +302,8 @@ class SensorPipeline:
         info: Mapping[str, Any] | None = None,
         machine: Mapping[str, Any] | None = None,
     ) -> None:
-        if not isinstance(mechanism, FourBarMechanism):
-            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
+        if getattr(type(mechanism), "type", None) not in linkage_types():
+            raise ValueError(f"mechanism={mechanism!r} must be a linkage ({linkage_types()})")
         fps = float(frame_rate)
         if not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
@@ -438,7 +443,8 @@ class SensorPipeline:
 
     def _run(self, points: np.ndarray, inputs: Mapping[str, np.ndarray], return_std: bool):
         n = points.shape[0]
-        forces, std = _nan_forces(n), _nan_forces(n)
+        width = len(self.mechanism.reaction_names)
+        forces, std = _nan_forces(n, width), _nan_forces(n, width)
         segments = self._segments(points)
         bounds = [k for k, _ in segments[1:]] + [n]
         for (k0, maps), k1 in zip(segments, bounds, strict=True):
@@ -487,7 +493,8 @@ class SensorPipeline:
         n = pts.shape[0]
         arrays = self._check_inputs(n, inputs)
         self._check_std(return_std)
-        forces, std = _nan_forces(n), _nan_forces(n)
+        width = len(self.mechanism.reaction_names)
+        forces, std = _nan_forces(n, width), _nan_forces(n, width)
         for s, e in episode_runs(episode, n):
             f, sd = self._run(pts[s:e], {k: v[s:e] for k, v in arrays.items()}, return_std)
             forces[s:e], std[s:e] = f, sd
@@ -651,7 +658,7 @@ class SensorPipeline:
     def load(cls, path: str | os.PathLike) -> SensorPipeline:
         """Read a sensor file (safe loader); any name works, the content decides."""
         payload = _read_payload(Path(path))
-        mech = FourBarMechanism.from_dict(payload["mechanism"])
+        mech = linkage_from_dict(payload["mechanism"])
         fps = float(payload["frame_rate"])
         steps = []
         for entry in payload["steps"]:

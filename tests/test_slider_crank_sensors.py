@@ -1,0 +1,42 @@
+"""Physics sensors built by name for the slider-crank, on a short Dataset-3-like run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vsensor_env.datasets.generation import generate
+from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.slider_crank import SliderCrankMechanism
+from vsensor_env.sensors.registry import make_sensor
+
+MECH = SliderCrankMechanism()
+
+
+@pytest.fixture(scope="module")
+def d3():
+    return generate(3, seed=0, seconds=6.0, mechanism=MECH, progress=False)
+
+
+def _nrmse(pred, true):
+    return np.sqrt(np.nanmean((pred - true) ** 2, 0)) / np.ptp(true, 0) * 100
+
+
+@pytest.mark.parametrize("name, worst", [("kalman", 1.5), ("multibody", 4.0)])
+def test_sensors_by_name_estimate_the_three_reactions(d3, name, worst):
+    sensor = make_sensor(name, mechanism=MECH, frame_rate=60.0)
+    pred, std = sensor.predict_dataset(d3, return_std=True)
+    assert pred.shape == d3["reactions"].shape == (360, 3)
+    assert _nrmse(pred, d3["reactions"]).max() < worst
+    ok = np.isfinite(std).all(1)
+    assert ok.mean() > 0.9 and (std[ok] > 0).all()
+    # Streaming gives the batch's numbers.
+    sensor.reset()
+    rows = np.array([sensor.update(p) for p in d3["points"][:40]])
+    np.testing.assert_allclose(rows, pred[:40], rtol=1e-9, atol=1e-9, equal_nan=True)
+
+
+def test_a_four_bar_sensor_refuses_slider_crank_data(d3):
+    sensor = make_sensor("kalman", mechanism=FourBarMechanism(), frame_rate=60.0)
+    with pytest.raises(ValueError, match="type"):
+        sensor.predict_dataset(d3)
