@@ -133,7 +133,10 @@ class RenderReport:
     wall_s: float
 
 
-def _build_env(uncertainty: str, law: MotionLaw, seconds: float, machine: Any, camera: dict):
+def _build_env(
+    uncertainty: str, law: MotionLaw, seconds: float, machine: Any, camera: dict,
+    exposure_s: float = 0.0,
+):  # fmt: skip
     from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
     from vsensor_env.envs.wrappers import CameraPoseUncertainty, MotionLawFollower
     from vsensor_env.physics.motion import law_speed_bounds
@@ -142,13 +145,14 @@ def _build_env(uncertainty: str, law: MotionLaw, seconds: float, machine: Any, c
 
     if machine is not None:
         machine.check_law(law, seconds)
-        env = FourBarVisionEnv(control="speed", machine=machine)
+        env = FourBarVisionEnv(control="speed", machine=machine, exposure_s=exposure_s)
     else:
         lo, hi = law_speed_bounds(law, 0.0, 3600.0, camera["frame_rate"])
         env = FourBarVisionEnv(
             control="speed",
             min_crank_speed=min(0.0, lo),
             max_crank_speed=max(4.0 * REV_PER_S, hi),
+            exposure_s=exposure_s,
             **camera,
         )
     if uncertainty == "paper":
@@ -173,6 +177,7 @@ def render_video(
     law: MotionLaw | Any = None,
     marker_colors: Sequence[Any] | str | None = None,
     machine: Any = None,
+    imaging: Any = None,
 ) -> RenderReport:
     """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
 
@@ -191,9 +196,13 @@ def render_video(
             :func:`marker_rgb`; default red, green, blue.
         machine: a machine file or :class:`~vsensor_env.machine.Machine`: its linkage, camera,
             frame rate, drive range and marker colours (then leave the camera arguments out).
+        imaging: what a real camera adds (:class:`~vsensor_env.vision.imaging.Imaging`, a
+            spec string such as ``"background=coffee,noise=3,jpeg_quality=30"`` or a dict),
+            seeded by ``seed``; None: the renderer's ideal frames, bit for bit.
     """
     import cv2
 
+    from vsensor_env.vision.imaging import ImagingModel, as_imaging
     from vsensor_env.vision.render import FrameRenderer
 
     if uncertainty not in UNCERTAINTIES:
@@ -234,6 +243,11 @@ def render_video(
     if not out.parent.is_dir():
         raise FileNotFoundError(f"output folder {str(out.parent)!r} does not exist")
     n_frames = max(1, int(round(seconds * fps)))
+    imaging = as_imaging(imaging)
+    if imaging is not None and imaging.exposure_s > 1.0 / fps:
+        raise ValueError(
+            f"imaging exposure_s={imaging.exposure_s:g} s is longer than a frame (1 / {fps:g} Hz)"
+        )
     law = (
         MultiSine.random(seed, min_speed=0.5 * REV_PER_S, max_speed=3.0 * REV_PER_S)
         if law is None
@@ -248,7 +262,8 @@ def render_video(
         "focal_length_px": focal_length_px,
         "marker_colors": None if marker_colors is None else marker_rgb(marker_colors),
     }
-    env = _build_env(uncertainty, law, float(seconds), machine, env_camera)
+    exposure = 0.0 if imaging is None else imaging.exposure_s
+    env = _build_env(uncertainty, law, float(seconds), machine, env_camera, exposure)
     base = env.unwrapped
     mech = base.mechanism
     _, info = env.reset(seed=seed)
@@ -258,6 +273,16 @@ def render_video(
     mm_per_px = base.mm_per_px
     colors = {} if base.marker_colors is None else {"marker_colors": base.marker_colors}
     renderer = FrameRenderer(cam, mech, **colors)
+    model = None
+    if imaging is not None:
+        model = ImagingModel(
+            imaging, width=base.width, height=base.height,
+            marker_radius_px=renderer.marker_radius_px, marker_colors=renderer.marker_colors,
+            seed=seed,
+        )  # fmt: skip
+        if imaging.background is not None or imaging.distractors:
+            scene = model.background(_swept_px(cam, mech), renderer.background_color)
+            renderer = FrameRenderer(cam, mech, background=scene, **colors)
     crank_px = 1000.0 * mech.crank_length / mm_per_px
     if crank_px < 2.0 * renderer.marker_radius_px + 2.0:
         env.close()
@@ -291,7 +316,11 @@ def render_video(
                     if k:
                         _, _, _, _, info = env.step(None)
                     # The env's own projection (P0, P1, P2, B) and its noise-free measurement.
-                    cv2.cvtColor(renderer.render(base.joint_pixels()), cv2.COLOR_RGB2BGR, dst=bgr)
+                    if model is None:
+                        rgb = renderer.render(base.joint_pixels())
+                    else:
+                        rgb = model.render(renderer, base.exposed_joint_pixels, info["time"])
+                    cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR, dst=bgr)
                     writer.write(bgr)
                     crank = info["crank"]
                     row = (
@@ -331,6 +360,8 @@ def render_video(
             "marker_colors_rgb": [list(c) for c in renderer.marker_colors],
             "pixel_convention": "pixel centres at half-integers, u right, v down",
         }
+        if imaging is not None:  # what the camera added, and its seed
+            meta["imaging"] = imaging.to_dict()
         tmp_meta.write_text(json.dumps(meta, indent=2))
     return RenderReport(
         out,
@@ -344,6 +375,13 @@ def render_video(
         pose.to_dict(),
         time.perf_counter() - start,
     )
+
+
+def _swept_px(camera: Any, mechanism: Any) -> np.ndarray:
+    """Pixels of P0, the P1 circle and the P2 arc over a revolution (where markers go)."""
+    from vsensor_env.uncertainty.sources import swept_marker_points_mm
+
+    return np.asarray(camera.project(swept_marker_points_mm(mechanism)), float)
 
 
 # ====================================================================== tracking

@@ -5,6 +5,8 @@ Examples::
 
     vsensor render --out demo.mp4 --seconds 10
     vsensor render --machine machine.toml --out test.mp4 --seconds 20      # your machine
+    vsensor render --out phone.mp4 --seconds 10 --imaging phone            # real-camera effects
+    vsensor render --out rs.mp4 --seconds 10 --imaging readout_s=0.03      # rolling shutter
     vsensor render --machine machine.toml --checkerboard --out board/      # 20 PNG views
 """
 
@@ -59,6 +61,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--marker-colors",
         default=None,
         help="P0,P1,P2 marker colours: names or #RRGGBB, saturated (default red,green,blue)",
+    )
+    p.add_argument(
+        "--imaging",
+        default=None,
+        metavar="SPEC",
+        help="what a real camera adds, seeded by --seed: key=value pairs, e.g. "
+        "'background=coffee,gradient=0.3,noise=3,jpeg_quality=30', or a preset ('phone'); "
+        "keys and units in docs/imaging.md (default: ideal frames)",
     )
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     add_machine_argument(p)
@@ -136,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         marker_colors=args.marker_colors,
         machine=machine,
+        imaging=args.imaging,
     )
     print(
         f"wrote {report.video} ({report.n_frames} frames, {report.width}x{report.height} px, "

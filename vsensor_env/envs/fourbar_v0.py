@@ -692,15 +692,25 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         u0, v0, u1, v1, u2, v2 = self._projection.joints(*state.p1, *state.p2)
         return np.array([(u0, v0), (u1, v1), (u2, v2), self._projection.pivot_b_px])
 
-    def _frame_px(self, state: FrameState) -> np.ndarray:
-        """The joints to draw: (4, 2) px at the frame instant, or (m, 4, 2) at m midpoints of
-        the exposure ``[t - exposure_s, t]``, about 2 px of marker motion apart."""
-        if self.exposure_s <= 0:
+    def exposed_joint_pixels(self, offset_s: float = 0.0) -> np.ndarray:
+        """What the renderer draws for rows read ``offset_s`` [s] after the frame time (a
+        rolling shutter's later rows): the joints (4, 2) px at ``t + offset_s``, or (m, 4, 2)
+        over the exposure ending then when ``exposure_s`` > 0 (motion blur)."""
+        if self._state is None:
+            raise RuntimeError("call reset() before exposed_joint_pixels()")
+        return self._frame_px(self._state, float(offset_s))
+
+    def _frame_px(self, state: FrameState, offset_s: float = 0.0) -> np.ndarray:
+        """The joints to draw: (4, 2) px at the frame instant (plus ``offset_s``), or (m, 4, 2)
+        at m midpoints of the exposure ``[t + offset_s - exposure_s, t + offset_s]``, about
+        2 px of marker motion apart."""
+        if self.exposure_s <= 0 and offset_s == 0.0:
             return self._true_px_all(state)
         e, w, a = self.exposure_s, state.crank_speed, state.crank_acceleration
 
         def joints(tau: np.ndarray) -> np.ndarray:
-            # The crank ramps at constant acceleration over the frame: exact in speed control.
+            # tau: seconds before the frame instant. The crank ramps at constant acceleration
+            # over the frame: exact in speed control.
             p1, p2 = moving_joints(
                 self.mechanism, state.crank_angle - w * tau + 0.5 * a * tau * tau
             )
@@ -711,10 +721,12 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             out[:, 2, 0], out[:, 2, 1], out[:, 3, 0], out[:, 3, 1] = u2, v2, ub, vb
             return out
 
-        ends = joints(np.array([0.0, e]))
+        if e <= 0:
+            return joints(np.array([-offset_s]))[0]
+        ends = joints(np.array([0.0, e]) - offset_s)
         travel = float(np.max(np.hypot(*(ends[1, 1:3] - ends[0, 1:3]).T)))
         m = int(min(32, max(2, math.ceil(travel / 2.0) + 1)))
-        return joints(e * (np.arange(m) + 0.5) / m)
+        return joints(e * (np.arange(m) + 0.5) / m - offset_s)
 
     def _render_frame(self, px: np.ndarray) -> np.ndarray:
         if self._renderer is None:

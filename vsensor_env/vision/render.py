@@ -74,6 +74,7 @@ __all__ = [
     "SHIFT",
     "FrameRenderer",
     "LensWarp",
+    "SensorNoise",
     "check_marker_colors",
     "lens_warp",
 ]
@@ -247,6 +248,36 @@ def check_marker_colors(colors: Any) -> tuple[tuple[int, int, int], ...]:
     return tuple(items)  # type: ignore[return-value]
 
 
+class SensorNoise:
+    """Zero-mean Gaussian sensor noise of ``std`` grey levels added to uint8 frames, saturated.
+
+    Drawing 8 M fresh normals per 2240 x 1200 frame costs about 40 ms, so a seeded bank of
+    rounded normals (one frame plus 2^20 values) is drawn at the first frame and each frame
+    takes a window of it at a seeded random offset (module docstring of
+    :mod:`vsensor_env.vision.render`). ``rng`` defaults to fresh entropy.
+    """
+
+    def __init__(self, std: float, rng: np.random.Generator | None = None) -> None:
+        self.std = float(std)
+        self.rng = np.random.default_rng() if rng is None else rng
+        self._bank_pos: np.ndarray | None = None
+        self._bank_neg: np.ndarray | None = None
+
+    def add(self, frame: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """``out = saturate(frame + noise)`` (``out`` may be ``frame``); returns ``out``."""
+        size = frame.size
+        if self._bank_pos is None or self._bank_pos.size < size + 1:
+            bank = self.rng.standard_normal(size + (1 << 20), dtype=np.float32)
+            bank = np.rint(bank * self.std)
+            # Two saturating uint8 adds are exact since one of them is 0 at each pixel.
+            self._bank_pos = np.clip(bank, 0, 255).astype(np.uint8)
+            self._bank_neg = np.clip(-bank, 0, 255).astype(np.uint8)
+        k = int(self.rng.integers(0, self._bank_pos.size - size + 1))
+        cv2.add(frame, self._bank_pos[k : k + size].reshape(frame.shape), dst=out)
+        cv2.subtract(out, self._bank_neg[k : k + size].reshape(frame.shape), dst=out)
+        return out
+
+
 class FrameRenderer:
     """Draws frames of the linkage from its joints' pixel positions.
 
@@ -403,9 +434,7 @@ class FrameRenderer:
 
     def set_noise_rng(self, rng: np.random.Generator | None) -> None:
         """Use ``rng`` for the sensor noise from the next frame on (the bank is redrawn)."""
-        self._noise_rng = np.random.default_rng() if rng is None else rng
-        self._bank_pos: np.ndarray | None = None
-        self._bank_neg: np.ndarray | None = None
+        self._noise = SensorNoise(self.read_noise, rng)
 
     # ------------------------------------------------------------------ validation
     def _check_marker_colors(self, colors: Any) -> tuple[tuple[int, int, int], ...]:
@@ -549,20 +578,11 @@ class FrameRenderer:
 
     def _add_noise(self, buf: np.ndarray) -> np.ndarray:
         """``buf`` plus the sensor noise, saturated, in a second persistent buffer."""
-        size = buf.size
-        if self._bank_pos is None:
-            bank = self._noise_rng.standard_normal(size + (1 << 20), dtype=np.float32)
-            bank = np.rint(bank * self.read_noise)
-            # Two saturating uint8 adds are exact since one of them is 0 at each pixel.
-            self._bank_pos = np.clip(bank, 0, 255).astype(np.uint8)
-            self._bank_neg = np.clip(-bank, 0, 255).astype(np.uint8)
-        k = int(self._noise_rng.integers(0, self._bank_pos.size - size + 1))
         if self._noisy is None:
             self._noisy = np.empty_like(buf)
         noisy = self._noisy
         noisy.setflags(write=True)
-        cv2.add(buf, self._bank_pos[k : k + size].reshape(buf.shape), dst=noisy)
-        cv2.subtract(noisy, self._bank_neg[k : k + size].reshape(buf.shape), dst=noisy)
+        self._noise.add(buf, noisy)
         noisy.setflags(write=False)
         return noisy
 
