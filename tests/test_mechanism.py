@@ -5,11 +5,15 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
+from vsensor_env.physics.dynamics import inverse_dynamics, joint_path, kinematics
+from vsensor_env.physics.linkage import Linkage, as_linkage, linkage_from_dict, linkage_types
 from vsensor_env.physics.mechanism import FourBarMechanism, uniform_bar
 
 REQUIRED_KEYS = {
+    "type",
     "ground_length",
     "crank_length",
     "coupler_length",
@@ -147,3 +151,47 @@ def test_from_dict_refuses_misspelt_keys_naming_them_and_the_allowed_ones():
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['crank_lenght'\].*crank_length"):
         FourBarMechanism.from_dict({"crank_lenght": 0.06})
     assert FourBarMechanism.from_dict({"crank_length": 0.06}).crank_length == 0.06
+
+
+def test_the_four_bar_implements_the_linkage_protocol_with_the_closed_form():
+    m = FourBarMechanism(crank_length=0.07, branch=-1)
+    assert isinstance(m, Linkage) and "four-bar" in linkage_types()
+    assert m.marker_names == ("P0", "P1", "P2") and m.fixed_markers == ("P0",)
+    assert m.reaction_names == ("F_xA", "F_yA", "F_xB", "F_yB")
+    th = np.linspace(-1.0, 7.0, 13).reshape(13, 1)
+    kin = kinematics(m, th)
+    pos = m.joint_positions(th)
+    assert pos.shape == (13, 1, 3, 2) and not pos[..., 0, :].any()
+    np.testing.assert_array_equal(pos[..., 1, :], kin.p1)
+    np.testing.assert_array_equal(pos[..., 2, :], kin.p2)
+    jac = m.joint_jacobian(th)
+    np.testing.assert_array_equal(jac[..., 2, 0], joint_path(m, th)[6])
+    # The Jacobian is the derivative of the positions (central difference).
+    h = 1e-6
+    fd = (m.joint_positions(th + h) - m.joint_positions(th - h)) / (2 * h)
+    np.testing.assert_allclose(jac, fd, atol=1e-7)
+    ref = inverse_dynamics(m, th, 9.0, -3.0)
+    np.testing.assert_array_equal(m.reactions(th, 9.0, -3.0), ref.reactions)
+    np.testing.assert_array_equal(m.crank_torque(th, 9.0, -3.0), ref.torque)
+    assert m.joint_positions(0.5).shape == (3, 2) and m.reactions(0.5, 1.0, 0.0).shape == (4,)
+    xmin, ymin, xmax, ymax = m.swept_bounds()
+    p = m.joint_positions(np.linspace(0, 2 * np.pi, 720))
+    assert xmin <= p[..., 0].min() and p[..., 0].max() <= xmax
+    assert ymin <= p[..., 1].min() and p[..., 1].max() <= ymax
+    assert (xmin, xmax) == (-0.07, 0.30)
+
+
+def test_linkage_dicts_are_type_tagged_and_untagged_ones_are_four_bars():
+    m = FourBarMechanism(crank_length=0.07)
+    data = m.to_dict()
+    assert data["type"] == "four-bar"
+    assert linkage_from_dict(data) == m == as_linkage(data)
+    old = {k: v for k, v in data.items() if k != "type"}  # format version 1
+    assert linkage_from_dict(old) == m == FourBarMechanism.from_dict(old)
+    assert as_linkage(None) == FourBarMechanism() and as_linkage(m) is m
+    with pytest.raises(ValueError, match="unknown linkage type 'cam'.*four-bar"):
+        linkage_from_dict({**data, "type": "cam"})
+    with pytest.raises(ValueError, match="not a 'four-bar'"):
+        FourBarMechanism.from_dict({**data, "type": "slider-crank"})
+    with pytest.raises(ValueError, match="mechanism=3 must be a linkage"):
+        as_linkage(3)

@@ -1,5 +1,7 @@
-"""Physics of the four-bar: the linkage, crank motion laws, closed-form dynamics, pymunk model.
+"""Physics: the linkage protocol, the four-bar, crank motion laws, closed-form dynamics, pymunk.
 
+* :mod:`~vsensor_env.physics.linkage`: the :class:`Linkage` protocol every mechanism implements,
+  and the registry of their type tags (importing this package registers the built-in ones);
 * :mod:`~vsensor_env.physics.mechanism`: :class:`FourBarMechanism` (lengths, inertia, checks);
 * :mod:`~vsensor_env.physics.motion`: crank-speed laws (constant, multi-sine, steps, chirp, ramps);
 * :mod:`~vsensor_env.physics.dynamics`: kinematics and Newton-Euler inverse dynamics;
@@ -12,6 +14,13 @@
 from __future__ import annotations
 
 from vsensor_env.physics.dynamics import InverseDynamics, Kinematics, inverse_dynamics, kinematics
+from vsensor_env.physics.linkage import (
+    Linkage,
+    as_linkage,
+    linkage_from_dict,
+    linkage_types,
+    register_linkage,
+)
 from vsensor_env.physics.mechanism import FourBarMechanism, uniform_bar
 from vsensor_env.physics.motion import (
     REV_PER_S,
@@ -39,6 +48,7 @@ __all__ = [
     "FrameState",
     "InverseDynamics",
     "Kinematics",
+    "Linkage",
     "MotionLaw",
     "MultiSine",
     "PiecewiseLinear",
@@ -46,9 +56,13 @@ __all__ = [
     "SliderCrankSimulation",
     "Steps",
     "as_law",
+    "as_linkage",
     "inverse_dynamics",
     "kinematics",
     "law_from_dict",
+    "linkage_from_dict",
+    "linkage_types",
+    "register_linkage",
     "simulate_law",
     "uniform_bar",
 ]

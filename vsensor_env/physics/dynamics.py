@@ -35,11 +35,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from vsensor_env.physics.mechanism import FourBarMechanism
+if TYPE_CHECKING:  # the mechanism imports this module for its closed form
+    from vsensor_env.physics.mechanism import FourBarMechanism
 
 __all__ = [
     "InverseDynamics",

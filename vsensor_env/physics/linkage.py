@@ -26,6 +26,7 @@ import numpy as np
 __all__ = [
     "DEFAULT_LINKAGE_TYPE",
     "Linkage",
+    "as_linkage",
     "linkage_from_dict",
     "linkage_types",
     "register_linkage",
@@ -126,3 +127,21 @@ def linkage_from_dict(data: Mapping[str, Any]) -> Linkage:
         )
     body = {k: v for k, v in data.items() if k != "type"}
     return cls.from_dict(body)
+
+
+def as_linkage(value: Any, *, name: str = "mechanism") -> Linkage:
+    """A linkage from itself, its ``to_dict()`` or None (the default four-bar).
+
+    Raises:
+        ValueError: naming ``name`` and what is allowed, for anything else.
+    """
+    if value is None:
+        return _REGISTRY[DEFAULT_LINKAGE_TYPE]()
+    if isinstance(value, Mapping):
+        return linkage_from_dict(value)
+    if isinstance(value, Linkage):
+        return value
+    raise ValueError(
+        f"{name}={value!r} must be a linkage ({', '.join(sorted(_REGISTRY))}), its to_dict() "
+        "or None (the default four-bar)"
+    )

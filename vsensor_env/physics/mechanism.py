@@ -7,6 +7,11 @@ Conventions (shared by the whole package):
   ``(ground_length, 0)``.
 * P1 is the crank-coupler joint, P2 the coupler-rocker joint.
 * All quantities are SI: metres, kilograms, kg m^2, m/s^2.
+
+:class:`FourBarMechanism` is the first implementation of the linkage protocol
+(:class:`~vsensor_env.physics.linkage.Linkage`): its markers are P0, P1, P2 (P0 fixed), its ground
+reactions ``[F_xA, F_yA, F_xB, F_yB]``, computed by the closed form of
+:mod:`~vsensor_env.physics.dynamics`.
 """
 
 from __future__ import annotations
@@ -16,6 +21,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
+
+from vsensor_env.physics import dynamics
 from vsensor_env.physics.linkage import register_linkage
 
 __all__ = [
@@ -180,9 +188,37 @@ class FourBarMechanism:
     def total_mass(self) -> float:
         return float(sum(self.masses))
 
+    # ------------------------------------------------------------------ linkage protocol
+    def joint_positions(self, crank_angle: Any) -> np.ndarray:
+        """P0, P1, P2 [m] for crank angles of shape S: shape ``S + (3, 2)``."""
+        p1x, p1y, p2x, p2y = dynamics.joint_path(self, np.asarray(crank_angle, float))[:4]
+        return _stack_points(np.zeros_like(p1x), (p1x, p1y), (p2x, p2y))
+
+    def joint_jacobian(self, crank_angle: Any) -> np.ndarray:
+        """d(P0, P1, P2)/d(crank angle) [m/rad]: shape ``S + (3, 2)`` (P0 does not move)."""
+        d1x, d1y, d2x, d2y = dynamics.joint_path(self, np.asarray(crank_angle, float))[4:]
+        return _stack_points(np.zeros_like(d1x), (d1x, d1y), (d2x, d2y))
+
+    def reactions(self, crank_angle: Any, crank_speed: Any, crank_acceleration: Any) -> np.ndarray:
+        """``[F_xA, F_yA, F_xB, F_yB]`` [N], shape ``S + (4,)``
+        (:func:`~vsensor_env.physics.dynamics.inverse_dynamics`)."""
+        solved = dynamics.inverse_dynamics(self, crank_angle, crank_speed, crank_acceleration)
+        return solved.reactions
+
+    def crank_torque(
+        self, crank_angle: Any, crank_speed: Any, crank_acceleration: Any
+    ) -> np.ndarray:
+        """Drive torque on the crank [N m], shape S."""
+        return dynamics.inverse_dynamics(self, crank_angle, crank_speed, crank_acceleration).torque
+
+    def swept_bounds(self, *, samples: int = 4096) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` [m] of the pivots, the P1 circle and the P2 arc."""
+        return _swept_bounds(self, samples)
+
     def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable SI description of the mechanism."""
+        """JSON-serialisable SI description of the mechanism, tagged ``"type": "four-bar"``."""
         return {
+            "type": self.type,
             "ground_length": self.ground_length,
             "crank_length": self.crank_length,
             "coupler_length": self.coupler_length,
@@ -198,7 +234,8 @@ class FourBarMechanism:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FourBarMechanism:
-        """Inverse of :meth:`to_dict`; ``pivot_a``/``pivot_b`` are checked, not stored.
+        """Inverse of :meth:`to_dict`; ``pivot_a``/``pivot_b`` are checked, not stored, and
+        ``type`` may be absent (files of format version 1) or ``"four-bar"``.
 
         Raises:
             ValueError: an unknown key (a misspelt one would otherwise leave that value at its
@@ -217,7 +254,12 @@ class FourBarMechanism:
             "gravity",
             "branch",
         )
-        unknown = sorted(set(data) - {*known, "pivot_a", "pivot_b"}, key=str)
+        if data.get("type", cls.type) != cls.type:
+            raise ValueError(
+                f"mechanism type {data['type']!r} is not a {cls.type!r}; load it with "
+                "vsensor_env.physics.linkage_from_dict"
+            )
+        unknown = sorted(set(data) - {*known, "type", "pivot_a", "pivot_b"}, key=str)
         if unknown:
             raise ValueError(
                 f"mechanism has unknown key(s) {unknown}; allowed: {', '.join(known)} "
@@ -231,3 +273,18 @@ class FourBarMechanism:
         if "pivot_b" in data and tuple(data["pivot_b"]) != mech.pivot_b:
             raise ValueError(f"pivot_b={data['pivot_b']!r} disagrees with ground_length")
         return mech
+
+
+def _stack_points(p0: np.ndarray, *points: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """``S + (1 + len(points), 2)`` from a zero P0 and (x, y) component pairs of shape S."""
+    return np.stack([np.stack((p0, p0), -1), *(np.stack(p, -1) for p in points)], -2)
+
+
+def _swept_bounds(mech: FourBarMechanism, samples: int) -> tuple[float, float, float, float]:
+    a = mech.crank_length
+    theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    p2 = dynamics.kinematics(mech, theta).p2
+    bx, by = mech.pivot_b
+    xs = np.concatenate([p2[:, 0], [0.0, bx, -a, a]])
+    ys = np.concatenate([p2[:, 1], [0.0, by, -a, a]])
+    return (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import kinematics
+from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 
 __all__ = [
@@ -696,19 +696,11 @@ def markers_visible(camera: _Camera, points_px: Any, *, margin_px: float = 0.0) 
 
 # ---------------------------------------------------------------------- mechanism placement
 @lru_cache(maxsize=64)
-def swept_bounds_m(mechanism: FourBarMechanism, *, samples: int = 4096) -> tuple[float, ...]:
-    """``(xmin, xmax, ymin, ymax)`` [m] of the pivots, the P1 circle and the P2 arc (of a
-    four-bar; another linkage's own :meth:`~vsensor_env.physics.linkage.Linkage.swept_bounds`)."""
-    if not isinstance(mechanism, FourBarMechanism):
-        xmin, ymin, xmax, ymax = mechanism.swept_bounds()
-        return (xmin, xmax, ymin, ymax)
-    a = mechanism.crank_length
-    theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
-    p2 = kinematics(mechanism, theta).p2
-    bx, by = mechanism.pivot_b
-    xs = np.concatenate([p2[:, 0], [0.0, bx, -a, a]])
-    ys = np.concatenate([p2[:, 1], [0.0, by, -a, a]])
-    return (float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max()))
+def swept_bounds_m(mechanism: Linkage) -> tuple[float, ...]:
+    """``(xmin, xmax, ymin, ymax)`` [m] of everything the linkage sweeps
+    (:meth:`~vsensor_env.physics.linkage.Linkage.swept_bounds`, reordered)."""
+    xmin, ymin, xmax, ymax = mechanism.swept_bounds()
+    return (xmin, xmax, ymin, ymax)
 
 
 def placement_origin_mm(
