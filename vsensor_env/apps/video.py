@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from vsensor_env._files import replace_on_success
+from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
 from vsensor_env.vision.camera import CAMERA_MODELS
 from vsensor_env.vision.markers import marker_rgb, parse_marker_colors
@@ -81,8 +82,9 @@ __all__ = [
 ]
 
 UNCERTAINTIES = ("none", "paper", "paper_test")
-MARKERS = ("P0", "P1", "P2")
-FORCE_COLUMNS = ("F_xA_N", "F_yA_N", "F_xB_N", "F_yB_N")
+#: The default linkage's (the four-bar's) markers and force columns [N].
+MARKERS = FourBarMechanism.marker_names
+FORCE_COLUMNS = tuple(f"{name}_N" for name in FourBarMechanism.reaction_names)
 #: 1-sigma std of each force [N], written after the forces for sensors that report one.
 STD_COLUMNS = tuple(c.replace("_N", "_std_N") for c in FORCE_COLUMNS)
 PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")

@@ -100,13 +100,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from vsensor_env.datasets.generation import generate
     from vsensor_env.measurement.self_calibration import fit_plane_calibration
-    from vsensor_env.physics.mechanism import FourBarMechanism
+    from vsensor_env.physics.linkage import linkage_from_dict
     from vsensor_env.sensors.kalman import KalmanEstimator
     from vsensor_env.sensors.multibody import MultibodySensor
     from vsensor_env.sensors.registry import make_sensor
 
     data = generate(3, seed=0, progress=False)
-    mech = FourBarMechanism.from_dict(data["metadata"]["mechanism"])
+    mech = linkage_from_dict(data["metadata"]["mechanism"])
     fs = float(data["metadata"]["frame_rate"])
     raw = list(data["points"])
     # The kalman estimator alone, on points in the mechanism frame (the self-calibration map

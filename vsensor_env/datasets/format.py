@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from vsensor_env._files import replace_on_success
+from vsensor_env.physics.linkage import as_linkage
 
 __all__ = [
     "EPISODE_ARRAYS",
@@ -169,12 +170,9 @@ def load(path: str | os.PathLike) -> dict[str, Any]:
 
 def dataset_mechanism(data: Mapping[str, Any]):
     """The linkage a dataset (a dict from :func:`load` or generation) was recorded on."""
-    from vsensor_env.physics.linkage import linkage_from_dict
-    from vsensor_env.physics.mechanism import FourBarMechanism
-
     meta = data.get("metadata") or {}
     mech = meta.get("mechanism") if isinstance(meta, Mapping) else None
-    return linkage_from_dict(mech) if mech else FourBarMechanism()
+    return as_linkage(mech or None)
 
 
 def dataset_frame_rate(data: Mapping[str, Any]) -> float:

@@ -40,8 +40,7 @@ import numpy as np
 
 from vsensor_env.datasets.definitions import dataset_definition, training_law_record
 from vsensor_env.datasets.format import EPISODE_ARRAYS, FORMAT, FORMAT_VERSION, FRAME_ARRAYS
-from vsensor_env.physics.linkage import linkage_from_dict
-from vsensor_env.physics.mechanism import FourBarMechanism
+from vsensor_env.physics.linkage import Linkage, as_linkage
 from vsensor_env.physics.motion import MotionLaw, MultiSine, law_from_dict, law_speed_bounds
 from vsensor_env.physics.simulation import speed_ramp_angles
 from vsensor_env.uncertainty.sources import dropout_spec
@@ -187,7 +186,7 @@ def simulate_dataset(
     seconds: float,
     episode_seconds: float | None = None,
     uncertainty: Mapping[str, Any] | None = None,
-    mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
+    mechanism: Linkage | Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
     physics: str | None = None,
     seed: int = 0,
@@ -231,9 +230,7 @@ def simulate_dataset(
     if not isinstance(law, MotionLaw):
         raise ValueError(f"law={law!r} must be a MotionLaw (vsensor_env.physics.motion)")
     law_from_dict(law.to_dict())  # fails now for laws that cannot be recorded (callables)
-    if isinstance(mechanism, Mapping):
-        mechanism = linkage_from_dict(dict(mechanism))
-    mech = mechanism if mechanism is not None else FourBarMechanism()
+    mech = as_linkage(mechanism)
     kwargs = dict(env_kwargs or {})
     if physics is not None:
         if kwargs.get("physics", physics) != physics:
@@ -405,7 +402,7 @@ def generate(
     mode: str = "points",
     workers: int = 1,
     progress: bool = True,
-    mechanism: FourBarMechanism | Mapping[str, Any] | None = None,
+    mechanism: Linkage | Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
     physics: str | None = None,
     training_law: str = "paper",

@@ -14,7 +14,6 @@ The data flow of one step (see ``docs/architecture.md``)::
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -24,7 +23,7 @@ from gymnasium import spaces, utils
 from vsensor_env.measurement.chain import calibrate_mm_per_px, measure, stack_px, unstack_px
 from vsensor_env.physics.analytic import DEFAULT_TORQUE_SUBSTEPS, AnalyticSimulation, BatchState
 from vsensor_env.physics.joints import moving_joints
-from vsensor_env.physics.linkage import linkage_from_dict, linkage_types
+from vsensor_env.physics.linkage import Linkage, as_linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, as_law
 from vsensor_env.physics.simulation import (
@@ -211,7 +210,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self,
         *,
         machine: Any = None,
-        mechanism: FourBarMechanism | dict[str, Any] | None = None,
+        mechanism: Linkage | dict[str, Any] | None = None,
         obs_mode: str = "points",
         control: str = "speed",
         render_mode: str | None = None,
@@ -276,14 +275,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             (mechanism, frame_rate, width, height, camera_pose, camera_model, focal_length_px,
              afov_deg, principal_px, distortion, marker_colors, min_crank_speed,
              max_crank_speed) = (kw[k] for k in MACHINE_ENV_KEYS)  # fmt: skip
-        if isinstance(mechanism, Mapping):
-            mechanism = linkage_from_dict(mechanism)
-        self.mechanism = mechanism if mechanism is not None else self._default_mechanism()
-        if getattr(type(self.mechanism), "type", None) not in linkage_types():
-            raise ValueError(
-                f"mechanism={mechanism!r} must be a linkage (one of {', '.join(linkage_types())}),"
-                " its to_dict() or None"
-            )
+        self.mechanism = self._default_mechanism() if mechanism is None else as_linkage(mechanism)
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode={obs_mode!r} must be one of {OBS_MODES}")
         if control not in CONTROLS:

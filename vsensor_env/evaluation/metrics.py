@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from vsensor_env._files import replace_on_success
+from vsensor_env.physics.mechanism import FourBarMechanism
 
 __all__ = [
     "CALIBRATION_NAMES",
@@ -55,8 +56,9 @@ __all__ = [
     "write_metrics",
 ]
 
-#: Force names, in the column order of ``reactions`` arrays.
-FORCE_NAMES: tuple[str, ...] = ("F_xA", "F_yA", "F_xB", "F_yB")
+#: Force names of the default linkage (the four-bar), in the column order of its ``reactions``
+#: arrays; a linkage names its own (:attr:`~vsensor_env.physics.linkage.Linkage.reaction_names`).
+FORCE_NAMES: tuple[str, ...] = FourBarMechanism.reaction_names
 #: Metric names that :func:`force_metrics` reports for each force.
 METRIC_NAMES: tuple[str, ...] = ("rmse", "nrmse_pct", "r2", "mae")
 #: Units of each metric, for table headers.

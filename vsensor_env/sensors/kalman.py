@@ -59,7 +59,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.physics.joints import ground_reactions, inverse_dynamics, joint_path
-from vsensor_env.physics.linkage import linkage_types
+from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import Estimator
 
@@ -327,8 +327,8 @@ class KalmanEstimator(Estimator):
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
         exposure_s: float = 0.0,
     ) -> None:
-        if getattr(type(mechanism), "type", None) not in linkage_types():
-            raise ValueError(f"mechanism={mechanism!r} must be a linkage ({linkage_types()})")
+        if not isinstance(mechanism, Linkage):
+            raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
         fs = frame_rate
         if (
             isinstance(fs, bool)

@@ -34,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from vsensor_env.sensors.pipeline import N_FORCES, SensorPipeline
+from vsensor_env.sensors.pipeline import SensorPipeline
 
 __all__ = ["VirtualForceSensor"]
 
@@ -118,15 +118,16 @@ class VirtualForceSensor(gym.Wrapper):
         self.key = key
         supports = self.sensor.supports_std
         self.std_key = std_key if supports else None
-        self.last_std = np.full(N_FORCES, np.nan)
+        self.last_std = np.full(self.sensor.n_forces, np.nan)
         self.add_to_obs = bool(add_to_obs)
         self.obs_fill = None if obs_fill is None else float(obs_fill)
-        self.last_estimate = np.full(N_FORCES, np.nan)
+        self.last_estimate = np.full(self.sensor.n_forces, np.nan)
         if self.add_to_obs:
             self.observation_space = self._obs_space(env.observation_space)
 
     def _obs_space(self, inner: spaces.Space) -> spaces.Space:
-        force_space = spaces.Box(-np.inf, np.inf, shape=(N_FORCES,), dtype=np.float32)
+        shape = (self.sensor.n_forces,)
+        force_space = spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
         if self.obs_mode == "points":
             return spaces.Box(
                 np.concatenate([inner.low, force_space.low]).astype(np.float32),

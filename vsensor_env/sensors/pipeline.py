@@ -49,7 +49,7 @@ from vsensor_env.measurement.self_calibration import (
     _check_schedule,
     fit_plane_calibration,
 )
-from vsensor_env.physics.linkage import linkage_from_dict, linkage_types
+from vsensor_env.physics.linkage import Linkage, linkage_from_dict
 from vsensor_env.physics.mechanism import FourBarMechanism
 
 __all__ = [
@@ -69,8 +69,9 @@ FORMAT = "fourbarvision-sensor"
 FORMAT_VERSION = 1
 #: Kinds of sensors, as ``vsensor sensors`` lists them.
 KINDS = ("physics", "learned", "reference")
-#: Number of estimated forces: ``[F_xA, F_yA, F_xB, F_yB]``.
-N_FORCES = 4
+#: Number of forces the default linkage (the four-bar) has, ``[F_xA, F_yA, F_xB, F_yB]``; a
+#: sensor reads its own from its linkage (``len(sensor.mechanism.reaction_names)``).
+N_FORCES = len(FourBarMechanism.reaction_names)
 #: Estimator type name -> "module:Class", imported when a file needs it (torch stays unloaded
 #: for the physics sensors).
 ESTIMATOR_TYPES: dict[str, str] = {
@@ -120,7 +121,7 @@ class SelfCalibration:
 
     def __init__(
         self,
-        mechanism: FourBarMechanism,
+        mechanism: Linkage,
         *,
         calibration_frames: Sequence[int] = DEFAULT_CALIBRATION_FRAMES,
     ) -> None:
@@ -147,9 +148,7 @@ class SelfCalibration:
         return {"calibration_frames": list(self.calibration_frames)}
 
     @classmethod
-    def from_config(
-        cls, config: Mapping[str, Any], *, mechanism: FourBarMechanism
-    ) -> SelfCalibration:
+    def from_config(cls, config: Mapping[str, Any], *, mechanism: Linkage) -> SelfCalibration:
         return cls(mechanism, calibration_frames=config["calibration_frames"])
 
     def __repr__(self) -> str:
@@ -235,7 +234,7 @@ class Estimator:
         cls,
         config: Mapping[str, Any],
         *,
-        mechanism: FourBarMechanism,
+        mechanism: Linkage,
         frame_rate: float,
         state: Mapping[str, Any] | None = None,
     ) -> Estimator:
@@ -257,17 +256,15 @@ def _estimator_class(type_name: str) -> type:
     return getattr(importlib.import_module(module), cls)
 
 
-def _nan_forces(n: int | None = None, width: int = N_FORCES) -> np.ndarray:
-    return np.full(width if n is None else (n, width), np.nan)
+def _nan_forces(n: int | None = None, forces: int = N_FORCES) -> np.ndarray:
+    return np.full(forces if n is None else (n, forces), np.nan)
 
 
 # ====================================================================== the pipeline
-def _mechanism_mismatch(a: FourBarMechanism, b: FourBarMechanism) -> list[str]:
-    if type(a) is not type(b):
-        return [
-            f"type {a.to_dict().get('type', 'four-bar')} vs {b.to_dict().get('type', 'four-bar')}"
-        ]
+def _mechanism_mismatch(a: Linkage, b: Linkage) -> list[str]:
     da, db = a.to_dict(), b.to_dict()
+    if a.type != b.type:
+        return [f"type {a.type!r} vs {b.type!r}"]
     out = []
     for key in (k for k in da if k != "type"):
         va, vb = np.asarray(da[key], dtype=float), np.asarray(db.get(key), dtype=float)
@@ -294,7 +291,7 @@ class SensorPipeline:
         self,
         estimator: Any,
         *,
-        mechanism: FourBarMechanism,
+        mechanism: Linkage,
         frame_rate: float,
         steps: Sequence[Any] = (),
         name: str = "sensor",
@@ -302,8 +299,8 @@ class SensorPipeline:
         info: Mapping[str, Any] | None = None,
         machine: Mapping[str, Any] | None = None,
     ) -> None:
-        if getattr(type(mechanism), "type", None) not in linkage_types():
-            raise ValueError(f"mechanism={mechanism!r} must be a linkage ({linkage_types()})")
+        if not isinstance(mechanism, Linkage):
+            raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
         fps = float(frame_rate)
         if not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
@@ -330,6 +327,15 @@ class SensorPipeline:
     @property
     def kind(self) -> str:
         return self.estimator.kind
+
+    @property
+    def reaction_names(self) -> tuple[str, ...]:
+        """The forces it estimates, in column order: its linkage's ground reactions."""
+        return self.mechanism.reaction_names
+
+    @property
+    def n_forces(self) -> int:
+        return len(self.mechanism.reaction_names)
 
     @property
     def window(self) -> int:
@@ -390,7 +396,7 @@ class SensorPipeline:
     def check_compatible(
         self,
         *,
-        mechanism: FourBarMechanism | None = None,
+        mechanism: Linkage | None = None,
         frame_rate: float | None = None,
         source: str = "the data",
     ) -> None:
@@ -443,8 +449,7 @@ class SensorPipeline:
 
     def _run(self, points: np.ndarray, inputs: Mapping[str, np.ndarray], return_std: bool):
         n = points.shape[0]
-        width = len(self.mechanism.reaction_names)
-        forces, std = _nan_forces(n, width), _nan_forces(n, width)
+        forces, std = _nan_forces(n, self.n_forces), _nan_forces(n, self.n_forces)
         segments = self._segments(points)
         bounds = [k for k, _ in segments[1:]] + [n]
         for (k0, maps), k1 in zip(segments, bounds, strict=True):
@@ -493,8 +498,7 @@ class SensorPipeline:
         n = pts.shape[0]
         arrays = self._check_inputs(n, inputs)
         self._check_std(return_std)
-        width = len(self.mechanism.reaction_names)
-        forces, std = _nan_forces(n, width), _nan_forces(n, width)
+        forces, std = _nan_forces(n, self.n_forces), _nan_forces(n, self.n_forces)
         for s, e in episode_runs(episode, n):
             f, sd = self._run(pts[s:e], {k: v[s:e] for k, v in arrays.items()}, return_std)
             forces[s:e], std[s:e] = f, sd
@@ -567,8 +571,11 @@ class SensorPipeline:
         the estimates for frames ``k0..k1-1`` come from those (mapped) points."""
         pts = _as_points(points)
         reac = np.asarray(reactions, dtype=float)
-        if reac.shape != (pts.shape[0], N_FORCES):
-            raise ValueError(f"reactions must have shape ({pts.shape[0]}, 4), got {reac.shape}")
+        if reac.shape != (pts.shape[0], self.n_forces):
+            raise ValueError(
+                f"reactions must have shape ({pts.shape[0]}, {self.n_forces}) "
+                f"{self.mechanism.reaction_names}, got {reac.shape}"
+            )
         out = []
         for s, e in episode_runs(episode, pts.shape[0]):
             run = pts[s:e]

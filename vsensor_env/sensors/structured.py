@@ -53,6 +53,7 @@ import numpy as np
 
 from vsensor_env.datasets.windows import episode_runs
 from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics
+from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator
 from vsensor_env.sensors.pipeline import (
@@ -265,8 +266,8 @@ class StructuredEstimator(Estimator):
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
         exposure_s: float = 0.0,
     ) -> None:
-        if not isinstance(mechanism, FourBarMechanism):
-            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
+        if not isinstance(mechanism, Linkage):
+            raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
         if correct not in CORRECTIONS:
             raise ValueError(f"correct={correct!r} must be one of {CORRECTIONS}")
         if lags is None:
