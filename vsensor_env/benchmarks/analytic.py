@@ -27,7 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.benchmarks.physics import COMPONENTS
+from vsensor_env.physics.mechanism import FourBarMechanism
+
+#: The reaction components the benchmarks report (the four-bar's).
+COMPONENTS = FourBarMechanism.reaction_names
 
 __all__ = [
     "SIZES",

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env.benchmarks.analytic import COMPONENTS
+
 __all__ = [
     "COMPONENTS",
     "FPS_AIM",
@@ -39,7 +41,6 @@ MAX_TARGET_PCT = 1.0
 LOOP_TARGET_MM = 0.01
 FPS_TARGET = 12_000.0  # 200 x real time at 60 Hz
 FPS_AIM = 16_000.0  # the target with a margin
-COMPONENTS = ("F_xA", "F_yA", "F_xB", "F_yB")
 
 
 def _errors(arrays: dict, mechanism, skip: int = 0) -> dict[str, Any]:

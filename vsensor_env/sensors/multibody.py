@@ -39,8 +39,9 @@ reaction_jacobian`), gives a 1-sigma std per force (``return_std=True``):
   error covariance at constant speed matches ``s2 N`` within 10 %), ``speed_lag_scale`` and
   ``accel_lag_scale``, the two lag scales fitted by Gaussian maximum likelihood on generated
   data (:meth:`MultibodySensor.fit_runs`, through the pipeline's steps;
-  :func:`fit_default_error_models` made :data:`DEFAULT_ERROR_MODELS`) and stored in the
-  sensor's configuration (``error_model``), hence in its file.
+  :func:`~vsensor_env.sensors.error_models.fit_default_error_models` made
+  :data:`DEFAULT_ERROR_MODELS`) and stored in the sensor's configuration (``error_model``),
+  hence in its file.
 
 Frame 0 (no speed yet) has no std (NaN), nor has a frame whose P1 is lost.
 
@@ -69,8 +70,6 @@ __all__ = [
     "DEFAULT_ERROR_MODELS",
     "ERROR_MODEL_KEYS",
     "MultibodySensor",
-    "error_model_training_data",
-    "fit_default_error_models",
 ]
 
 #: Default low-pass cutoff [Hz] of the multibody sensor (see the module docstring).
@@ -84,9 +83,11 @@ ERROR_MODEL_KEYS = (
     "noise_prior_rad",
     "noise_prior_frames",
 )
-#: The error models of the built-in sensors, fitted by :func:`fit_default_error_models` on
-#: :func:`error_model_training_data` (the noise scale stays 1: that part is exact):
-#: ``python -c "from vsensor_env.sensors.multibody import fit_default_error_models as f;
+#: The error models of the built-in sensors, fitted by
+#: :func:`~vsensor_env.sensors.error_models.fit_default_error_models` on the runs of
+#: :func:`~vsensor_env.sensors.error_models.error_model_training_data` (the noise scale stays 1:
+#: that part is exact):
+#: ``python -c "from vsensor_env.sensors.error_models import fit_default_error_models as f;
 #: print(f())"``. ``multibody`` does not model the camera's distortion of the plane (that is
 #: what ``multibody-cal``'s self-calibration removes), so its std is too small there.
 DEFAULT_ERROR_MODELS: dict[str, dict[str, float]] = {
@@ -478,65 +479,3 @@ def _next_angle(
 
 def _wrap_ref(theta: float) -> float:
     return math.atan2(math.sin(theta), math.cos(theta))
-
-
-def error_model_training_data(*, seconds: float = 12.0, seed: int = 101) -> list[dict[str, Any]]:
-    """Generated runs the default error models are fitted on: the Table 5 camera and its
-    crank-length error, 2 px centroid noise, 60 fps, and motion laws other than the benchmark's
-    (seeded Steps with other levels, holds and transitions, chirps, random ramps, a multi-sine,
-    constant speeds), seeds ``seed, seed + 1, ...``. Each item is a dataset dict."""
-    from vsensor_env.datasets.generation import simulate_dataset
-    from vsensor_env.physics.motion import (
-        REV_PER_S,
-        Chirp,
-        ConstantSpeed,
-        MultiSine,
-        PiecewiseLinear,
-        Steps,
-    )
-    from vsensor_env.uncertainty.tables import paper_test_kwargs
-
-    rng = np.random.default_rng(seed)
-
-    def levels() -> tuple[float, ...]:
-        return tuple(float(v) for v in rng.uniform(0.6, 3.0, 6) * REV_PER_S)
-
-    laws = [
-        Steps(levels=levels(), hold=1.0, transition=0.6),
-        Steps(levels=levels(), hold=0.8, transition=0.4),
-        Steps(levels=levels(), hold=1.5, transition=1.2),
-        Chirp(1.8 * REV_PER_S, 0.6 * REV_PER_S, 0.1, 0.8, duration=seconds),
-        PiecewiseLinear.random(seed, duration=seconds, min_segment=0.3, max_segment=1.5),
-        MultiSine.random(seed),
-        ConstantSpeed(0.8 * REV_PER_S),
-        ConstantSpeed(2.4 * REV_PER_S),
-    ]
-    return [
-        simulate_dataset(
-            law,
-            seconds=seconds,
-            uncertainty=paper_test_kwargs(),
-            seed=seed + i,
-            crank_angle=float(rng.uniform(0.0, 2.0 * math.pi)),
-        )  # fmt: skip
-        for i, law in enumerate(laws)
-    ]
-
-
-def fit_default_error_models(data: Sequence[Mapping[str, Any]] | None = None) -> dict:
-    """Fit the error models of the built-in ``multibody`` and ``multibody-cal`` sensors on
-    ``data`` (default: :func:`error_model_training_data`), each through its own pipeline:
-    ``{"multibody": model, "multibody-cal": model}`` (what :data:`DEFAULT_ERROR_MODELS`
-    holds)."""
-    from vsensor_env.sensors.registry import make_sensor
-
-    runs = list(error_model_training_data() if data is None else data)
-    points = np.concatenate([d["points"] for d in runs])
-    reactions = np.concatenate([d["reactions"] for d in runs])
-    episode = np.concatenate([np.full(len(d["points"]), i) for i, d in enumerate(runs)])
-    out = {}
-    for name in ("multibody", "multibody-cal"):
-        sensor = make_sensor(name)
-        sensor.fit(points, reactions, episode=episode)
-        out[name] = {k: round(v, 4) for k, v in sensor.estimator.error_model.items()}
-    return out
