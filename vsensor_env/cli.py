@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "reproduce": "vsensor_env.commands.reproduce",
     "render": "vsensor_env.commands.render",
     "track": "vsensor_env.commands.track",
+    "watch": "vsensor_env.commands.watch",
     "sensors": "vsensor_env.commands.sensors",
     "benchmark": "vsensor_env.commands.benchmark",
     "init": "vsensor_env.commands.init",

@@ -72,12 +72,16 @@ __all__ = [
     "UNDIST_PX_COLUMNS",
     "RenderReport",
     "TrackReport",
+    "calibrate_scale",
+    "forces_csv_header",
+    "forces_csv_row",
     "open_video",
     "plot_forces",
     "read_csv_columns",
     "render_video",
     "track_video",
     "truth_paths",
+    "video_sensor",
     "write_forces_csv",
 ]
 
@@ -455,6 +459,72 @@ def open_video(video: str | Path):
     return cap
 
 
+def video_sensor(
+    sensor: Any,
+    *,
+    fps: float,
+    machine: Any = None,
+    preprocess: str | None = None,
+    offline: bool = False,
+    source: str,
+    messages: list[str],
+) -> tuple[Any, str]:
+    """``(pipeline, name)``: the sensor for footage at ``fps`` [Hz] of ``machine`` (None: the
+    default linkage), its offline form if asked, checked to need nothing but the points; a
+    machine mismatch worth knowing is appended to ``messages``."""
+    from vsensor_env.sensors.registry import load_sensor
+
+    pipeline = load_sensor(
+        sensor, frame_rate=fps, source=source, preprocess=preprocess,
+        mechanism=None if machine is None else machine.mechanism,
+    )  # fmt: skip
+    name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
+    if offline and pipeline.causal:
+        pipeline = pipeline.offline()
+        name = f"{name} (offline: {pipeline.name})"
+    if machine is not None:
+        from vsensor_env.machine import sensor_machine_warning
+
+        warning = sensor_machine_warning(pipeline, machine)
+        if warning:
+            messages.append(warning)
+    if pipeline.requires:
+        raise ValueError(
+            f"sensor {pipeline.name!r} needs {list(pipeline.requires)} (the true crank "
+            "state); a video does not have it"
+        )
+    return pipeline, name
+
+
+def calibrate_scale(
+    px: np.ndarray,
+    crank_length_mm: float,
+    *,
+    revolutions: float = 1.0,
+    messages: list[str] | None = None,
+) -> tuple[float, np.ndarray, float]:
+    """``(mm_per_px, calibration frame indices, turns they cover)`` from the tracked (and
+    undistorted) centroids ``px`` (n, 3, 2): the calibration rule of the module docstring.
+    ``mm_per_px`` is NaN when P0 and P1 are tracked together in fewer than 3 frames; what
+    fell short goes to ``messages``."""
+    from vsensor_env.measurement.chain import revolution_window, scale_from_revolution
+
+    messages = [] if messages is None else messages
+    cal_idx, turned = revolution_window(px[:, 0], px[:, 1], revolutions=revolutions)
+    if cal_idx.size < 3:
+        messages.append(
+            f"P0 and P1 are tracked together in only {cal_idx.size} frame(s); cannot calibrate "
+            "px -> mm, so no forces are estimated"
+        )
+        return math.nan, cal_idx, turned
+    if turned < revolutions * (1.0 - 1e-9):
+        messages.append(
+            f"only {turned:.2f} crank revolution(s) tracked; the px -> mm calibration uses "
+            f"all {cal_idx.size} frames with P0 and P1 (biased by foreshortening)"
+        )
+    return scale_from_revolution(px[cal_idx, 0], px[cal_idx, 1], crank_length_mm), cal_idx, turned
+
+
 def track_video(
     video: str | Path,
     sensor: Any = "multibody",
@@ -501,12 +571,7 @@ def track_video(
     """
     import cv2
 
-    from vsensor_env.measurement.chain import (
-        px_to_points_mm,
-        revolution_window,
-        scale_from_revolution,
-    )
-    from vsensor_env.sensors.registry import load_sensor
+    from vsensor_env.measurement.chain import px_to_points_mm
     from vsensor_env.vision.tracking import MarkerTracker
 
     if crank_length_mm is not None and not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
@@ -559,25 +624,10 @@ def track_video(
                 )
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
-        pipeline = load_sensor(
-            sensor, frame_rate=fps, source=f"{str(video)!r}", preprocess=preprocess,
-            mechanism=None if machine is None else machine.mechanism,
+        pipeline, name = video_sensor(
+            sensor, fps=fps, machine=machine, preprocess=preprocess, offline=offline,
+            source=f"{str(video)!r}", messages=messages,
         )  # fmt: skip
-        name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
-        if offline and pipeline.causal:
-            pipeline = pipeline.offline()
-            name = f"{name} (offline: {pipeline.name})"
-        if machine is not None:
-            from vsensor_env.machine import sensor_machine_warning
-
-            warning = sensor_machine_warning(pipeline, machine)
-            if warning:
-                messages.append(warning)
-        if pipeline.requires:
-            raise ValueError(
-                f"sensor {pipeline.name!r} needs {list(pipeline.requires)} (the true crank "
-                "state); a video does not have it"
-            )
         if crank_length_mm is None:
             crank_length_mm = 1000.0 * pipeline.mechanism.crank_length
     except BaseException:
@@ -627,21 +677,12 @@ def track_video(
     px = image_px if undistorted is None else undistorted
 
     # px -> mm from the crank length over the first revolution(s).
-    cal_idx, turned = revolution_window(px[:, 0], px[:, 1], revolutions=calibration_revolutions)
-    mm_per_px = math.nan
-    if cal_idx.size >= 3:
-        if turned < calibration_revolutions * (1.0 - 1e-9):
-            messages.append(
-                f"only {turned:.2f} crank revolution(s) tracked; the px -> mm calibration uses "
-                f"all {cal_idx.size} frames with P0 and P1 (biased by foreshortening)"
-            )
-        mm_per_px = scale_from_revolution(px[cal_idx, 0], px[cal_idx, 1], crank_length_mm)
+    mm_per_px, cal_idx, _ = calibrate_scale(
+        px, crank_length_mm, revolutions=calibration_revolutions, messages=messages
+    )
+    if math.isfinite(mm_per_px):
         points_mm = px_to_points_mm(px, mm_per_px)
     else:
-        messages.append(
-            f"P0 and P1 are tracked together in only {cal_idx.size} frame(s); cannot calibrate "
-            "px -> mm, so no forces are estimated"
-        )
         points_mm = np.full((n, 4), np.nan)
 
     if check_geometry and math.isfinite(mm_per_px):
@@ -796,24 +837,55 @@ def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
     std = report.forces_std
     with replace_on_success(path) as (tmp,), tmp.open("w", newline="") as fh:
         rows = csv.writer(fh)
-        rows.writerow(
-            ["frame", "time_s", *FORCE_COLUMNS]
-            + ([] if std is None else list(STD_COLUMNS))
-            + [f"visible_{m}" for m in MARKERS]
-            + [*PX_COLUMNS, *MM_COLUMNS]
-            + ([] if und is None else list(UNDIST_PX_COLUMNS))
-        )
+        rows.writerow(forces_csv_header(std is not None, und is not None))
         for k in range(report.n_frames):
             rows.writerow(
-                [k, f"{report.time_s[k]:.6f}"]
-                + [_fmt(v) for v in report.forces[k]]
-                + ([] if std is None else [_fmt(v) for v in std[k]])
-                + [int(v) for v in report.visible[k]]
-                + [_fmt(v, 4) for v in report.points_px[k].ravel()]
-                + [_fmt(v, 4) for v in report.points_mm[k]]
-                + ([] if und is None else [_fmt(v, 4) for v in und[k].ravel()])
+                forces_csv_row(
+                    k,
+                    report.time_s[k],
+                    report.forces[k],
+                    None if std is None else std[k],
+                    report.visible[k],
+                    report.points_px[k],
+                    report.points_mm[k],
+                    None if und is None else und[k],
+                )  # fmt: skip
             )
     return path
+
+
+def forces_csv_header(has_std: bool, undistorted: bool) -> list[str]:
+    """The columns of :func:`write_forces_csv` (also those of a live stream's CSV)."""
+    return (
+        ["frame", "time_s", *FORCE_COLUMNS]
+        + (list(STD_COLUMNS) if has_std else [])
+        + [f"visible_{m}" for m in MARKERS]
+        + [*PX_COLUMNS, *MM_COLUMNS]
+        + (list(UNDIST_PX_COLUMNS) if undistorted else [])
+    )
+
+
+def forces_csv_row(
+    frame: int,
+    time_s: float,
+    forces: np.ndarray,
+    std: np.ndarray | None,
+    visible: np.ndarray,
+    points_px: np.ndarray,
+    points_mm: np.ndarray,
+    undistorted_px: np.ndarray | None = None,
+) -> list:
+    """One row of :func:`forces_csv_header`'s columns, formatted as ``vsensor track`` writes
+    them (forces to 1 uN, pixels and mm to 4 decimals, "nan" where there is none)."""
+    return (
+        [int(frame), f"{time_s:.6f}"]
+        + [_fmt(v) for v in forces]
+        + ([] if std is None else [_fmt(v) for v in std])
+        + [int(v) for v in visible]
+        + [_fmt(v, 4) for v in np.ravel(points_px)]
+        + [_fmt(v, 4) for v in points_mm]
+        + ([] if undistorted_px is None else [_fmt(v, 4) for v in np.ravel(undistorted_px)])
+    )
 
 
 def _fmt(value: float, digits: int = 6) -> str:

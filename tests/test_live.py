@@ -1,0 +1,191 @@
+"""Live sources and the streaming API: a rendered video streamed through an image folder and a
+local HTTP/MJPEG server gives vsensor track's forces; dropped frames are counted and given to
+the sensor as lost frames; JSON lines go to stdout; SIGTERM leaves complete files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from vsensor_env.apps.video import FORCE_COLUMNS, STD_COLUMNS, read_csv_columns, render_video
+from vsensor_env.cli import main
+from vsensor_env.live import LiveSensor
+from vsensor_env.live.sources import FrameGrabber, ImageFolderSource
+
+sys.path.insert(0, str(Path(__file__).parent))
+from live_helpers import MjpegServer, decode_frames  # noqa: E402
+
+W, H = 560, 300  # quarter resolution: every marker still tracked, and fast
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("live")
+    rep = render_video(folder / "clip.mkv", 2.0, width=W, height=H, seed=3)
+    frames = decode_frames(rep.video)
+    pngs = folder / "frames"
+    pngs.mkdir()
+    for k, f in enumerate(frames):  # lossless: the folder holds the video's decoded frames
+        cv2.imwrite(str(pngs / f"frame{k}.png"), f)
+    jpegs = [cv2.imencode(".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes() for f in frames]
+    (folder / "clip.mjpeg").write_bytes(b"".join(jpegs))  # the MJPEG stream as a file
+    return {"report": rep, "pngs": pngs, "jpegs": jpegs, "folder": folder}
+
+
+def _track_csv(video, out, *extra) -> dict:
+    assert main(["track", str(video), "--sensor", "kalman", "--out", str(out), *extra]) == 0
+    return _rows(out)
+
+
+def _rows(path) -> dict:
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: [r[k] for r in rows] for k in rows[0]}
+
+
+def _truth_nrmse(frames, report) -> np.ndarray:
+    truth = read_csv_columns(report.truth_csv)
+    true = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
+    idx = np.array([f.index for f in frames])
+    est = np.array([f.forces for f in frames])
+    keep = idx >= 30  # after the filter's first half second
+    err = est[keep] - true[idx[keep]]
+    return 100 * np.sqrt(np.nanmean(err**2, axis=0)) / np.ptp(true, axis=0)
+
+
+def test_an_image_folder_streams_the_forces_of_vsensor_track(clip, tmp_path, capsys):
+    ref = _track_csv(clip["report"].video, tmp_path / "track.csv")
+    out = tmp_path / "watch.csv"
+    assert main(["watch", str(clip["pngs"]), "--fps", "60", "--csv", str(out), "--quiet"]) == 0
+    got = _rows(out)
+    assert got["frame"] == ref["frame"] and len(ref["frame"]) == 120
+    for col in (*FORCE_COLUMNS, *STD_COLUMNS, "u1_px", "v2_px", "x1_mm", "y2_mm", "time_s"):
+        assert got[col] == ref[col], col  # exactly what vsensor track writes
+    assert set(got["dropped"]) == {"0"} and set(got["calibration"]) == {"calibrated"}
+    assert "120 frames, 0 dropped" in capsys.readouterr().err
+
+
+def test_the_api_gives_the_tracked_forces_to_float_rounding(clip):
+    from vsensor_env.apps.video import track_video
+
+    ref = track_video(clip["report"].video, "kalman")
+    with LiveSensor(str(clip["pngs"] / "*.png"), "kalman", fps=60.0) as live:
+        frames = list(live)
+    assert [f.index for f in frames] == list(range(120)) and live.dropped == 0
+    np.testing.assert_array_equal(np.array([f.points_px for f in frames]), ref.points_px)
+    np.testing.assert_array_equal(np.array([f.points_mm for f in frames]), ref.points_mm)
+    # the sensor's streaming path (update) and batch path (predict): the same arithmetic in
+    # another order (scalar vs vectorised inverse dynamics), equal to 1e-12 N
+    np.testing.assert_allclose(np.array([f.forces for f in frames]), ref.forces, rtol=0, atol=1e-9)
+    f = frames[-1]
+    assert f.calibration.state == "calibrated" and f.calibration.mm_per_px == ref.mm_per_px
+    assert f.visible.all() and f.tracker == ("roi", "roi", "roi") and f.latency_s > 0
+    record = json.loads(json.dumps(f.to_dict(), allow_nan=False))
+    assert record["frame"] == 119 and len(record["forces_N"]) == 4
+
+
+def test_an_mjpeg_stream_over_http_gives_the_forces_of_the_same_file(clip, tmp_path):
+    ref = _track_csv(clip["folder"] / "clip.mjpeg", tmp_path / "track.csv", "--fps", "60")
+    with MjpegServer(clip["jpegs"]) as server:  # unpaced; lossless: TCP waits for us
+        with LiveSensor(server.url, "kalman", fps=60.0, lossless=True) as live:
+            frames = list(live)
+    assert len(frames) == server.sent == 120 and live.dropped == 0
+    forces = [[f"{v:.6f}" for v in fr.forces] for fr in frames]
+    assert forces == [[ref[c][k] for c in FORCE_COLUMNS] for k in range(120)]
+
+
+def test_frames_dropped_when_processing_falls_behind_are_counted_and_lost(clip):
+    def run(delay_s: float) -> tuple[list, LiveSensor, MjpegServer]:
+        with MjpegServer(clip["jpegs"], fps=60.0) as server:
+            with LiveSensor(server.url, "kalman", fps=60.0, max_queue=1) as live:
+                frames = []
+                for f in live:
+                    frames.append(f)
+                    time.sleep(delay_s)  # a consumer slower than the camera
+        return frames, live, server
+
+    frames, live, server = run(0.03)
+    idx = np.array([f.index for f in frames])
+    assert live.dropped > 20 and np.all(np.diff(idx) >= 1)
+    assert live.dropped == live._grabber.dropped == sum(f.dropped for f in frames)
+    assert len(frames) + live.dropped == idx[-1] + 1 == server.sent == 120
+    assert np.array_equal(np.diff(idx) - 1, [f.dropped for f in frames[1:]])
+    full, _, _ = run(0.0)
+    worst_full = _truth_nrmse(full, clip["report"]).max()
+    worst_dropped = _truth_nrmse(frames, clip["report"]).max()
+    assert worst_dropped <= 1.5 * worst_full, (worst_dropped, worst_full)
+
+
+def test_a_video_file_in_real_time_is_paced_at_its_frame_rate(clip):
+    start = time.perf_counter()
+    with LiveSensor(clip["report"].video, "kalman", realtime=True, max_frames=30) as live:
+        frames = list(live)
+    assert len(frames) == 30 and live.dropped == 0
+    assert time.perf_counter() - start >= 29 / 60.0
+    assert [f.time_s for f in frames] == [k / 60.0 for k in range(30)]
+
+
+def test_jsonl_to_stdout_keeps_the_logs_on_stderr(clip, capsys):
+    assert main(["watch", str(clip["pngs"]), "--fps", "60", "--jsonl", "-"]) == 0
+    out, err = capsys.readouterr()
+    lines = [json.loads(line) for line in out.splitlines()]
+    assert [r["frame"] for r in lines] == list(range(120))
+    assert lines[-1]["calibration"]["state"] == "calibrated" and None not in lines[-1]["forces_N"]
+    assert "watching" in err and "frames, 0 dropped" in err
+
+
+def test_sigterm_stops_cleanly_with_complete_files(clip, tmp_path):
+    out, jl = tmp_path / "live.csv", tmp_path / "live.jsonl"
+    cmd = [sys.executable, "-m", "vsensor_env.cli", "watch", str(clip["report"].video),
+           "--realtime", "--csv", str(out), "--jsonl", str(jl), "--quiet"]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.time() + 60
+    while time.time() < deadline and (not jl.exists() or jl.stat().st_size < 200):
+        time.sleep(0.05)  # until frames stream (after the calibration revolution)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=30)[1]
+    assert proc.returncode == 0, err
+    assert "stopped by SIGTERM" in err
+    rows = _rows(out)
+    n = len(rows["frame"])
+    assert 0 < n < 120 and all(v != "" for col in rows.values() for v in col)
+    records = [json.loads(line) for line in jl.read_text().splitlines()]
+    assert len(records) == n
+
+
+def test_bad_sources_are_refused_in_one_line(tmp_path, capsys):
+    assert main(["watch", str(tmp_path / "none.mp4"), "--csv", "-"]) == 2
+    assert "neither a camera index" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["watch", str(tmp_path / "empty"), "--fps", "60", "--csv", "-"]) == 2
+    assert "holds no image" in capsys.readouterr().err
+    assert main(["watch", "http://127.0.0.1:9/none.mjpg", "--fps", "60", "--csv", "-"]) == 2
+    assert "cannot be opened" in capsys.readouterr().err
+    assert main(["watch", str(tmp_path / "empty")]) == 2
+    assert "give at least one output" in capsys.readouterr().err
+
+
+def test_the_grabber_drops_the_oldest_frame_when_full(clip):
+    class Burst(ImageFolderSource):
+        live = True
+
+    grabber = FrameGrabber(Burst(clip["pngs"], fps=60.0), max_queue=3)
+    while not grabber.finished and grabber.read_count < 120:
+        time.sleep(0.01)
+    time.sleep(0.05)
+    got = []
+    while (frame := grabber.get(timeout=1.0)) is not None:
+        got.append(frame.seq)
+    grabber.close()
+    assert got == [117, 118, 119] and grabber.dropped == 117

@@ -1,0 +1,177 @@
+"""``vsensor watch``: forces from a camera, a stream, an image folder or a video in real time,
+streamed per frame (see vsensor_env.live)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+
+from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+
+__all__ = [
+    "add_parser",
+    "run",
+]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "watch",
+        help="forces live from a camera, stream, image folder or video (CSV, JSON lines, MQTT)",
+        description=(
+            "Track the P0, P1, P2 markers in SOURCE as frames arrive and stream the ground "
+            "reactions per frame: SOURCE is a camera index (0), a stream URL (rtsp://..., "
+            "http://.../video.mjpg), a folder or quoted pattern of images, or a video file "
+            "(--realtime plays it at its frame rate). The same tracking, calibration and sensor "
+            "as vsensor track; the first crank revolution calibrates px -> mm before the first "
+            "forces. When processing falls behind, frames are dropped (counted, and given to "
+            "the sensor as lost frames). Ctrl-C or SIGTERM stops cleanly. Logs go to stderr."
+        ),
+    )
+    p.add_argument("source", help="camera index, stream URL, image folder/pattern, or video")
+    p.add_argument("--sensor", default="kalman", help="sensor file or built-in name (causal)")
+    p.add_argument("--csv", default=None, help="CSV of the forces, a row per frame (- : stdout)")
+    p.add_argument("--jsonl", default=None, help="JSON lines, one per frame (- : stdout)")
+    p.add_argument("--mqtt", default=None, help="publish each frame: mqtt://HOST[:PORT]/TOPIC")
+    p.add_argument("--force", action="store_true", help="overwrite existing --csv/--jsonl")
+    p.add_argument(
+        "--fps", type=float, default=None,
+        help="frame rate [Hz]; default the machine's, else what the source states",
+    )  # fmt: skip
+    p.add_argument(
+        "--realtime", action="store_true", help="play a file or folder at its frame rate"
+    )
+    p.add_argument(
+        "--lossless", action="store_true",
+        help="never drop a frame: wait for processing (files, folders, TCP streams)",
+    )  # fmt: skip
+    p.add_argument(
+        "--max-queue", type=int, default=4, help="frames queued before the oldest is dropped"
+    )
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--quiet", action="store_true", help="no status line on stderr")
+    p.add_argument("--crank-length-mm", type=float, default=None, help="crank length [mm]")
+    p.add_argument("--marker-colors", default=None, help="P0,P1,P2 colours (as vsensor track)")
+    p.add_argument(
+        "--calibration-revolutions", type=float, default=1.0, help="crank turns averaged"
+    )
+    p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
+    p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
+    p.add_argument("--no-geometry-check", action="store_true", help="as for vsensor track")
+    add_machine_argument(p)
+
+
+def _outputs(args: argparse.Namespace, live) -> list:
+    from vsensor_env.live.outputs import CsvOutput, JsonLinesOutput, MqttOutput, parse_mqtt_url
+
+    outputs = []
+    try:
+        if args.csv:
+            undistorted = live.camera is not None and live.camera.lens is not None
+            outputs.append(CsvOutput(args.csv, has_std=live.has_std, undistorted=undistorted))
+        if args.jsonl:
+            outputs.append(JsonLinesOutput(args.jsonl))
+        if args.mqtt:
+            host, port, topic = parse_mqtt_url(args.mqtt)
+            outputs.append(MqttOutput(host, port, topic))
+    except BaseException:
+        for out in outputs:
+            out.close()
+        raise
+    return outputs
+
+
+class _Status:
+    """A status line on stderr about once a second."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.latencies: list[float] = []
+        self.start = self.last = time.perf_counter()
+        self.count = 0
+
+    def update(self, frame) -> None:
+        self.count += 1
+        self.latencies.append(frame.latency_s)
+        now = time.perf_counter()
+        if self.quiet or now - self.last < 1.0:
+            return
+        rate = self.count / (now - self.start)
+        p50 = 1000.0 * float(_median(self.latencies[-120:]))
+        forces = " ".join("  nan " if not math.isfinite(v) else f"{v:+6.2f}" for v in frame.forces)
+        print(
+            f"t={frame.time_s:8.2f} s  {rate:5.1f} fps  latency {p50:5.1f} ms  dropped "
+            f"{frame.dropped_total}  lost {frame.markers_lost}  {frame.calibration.state}  "
+            f"F [N] {forces}",
+            file=sys.stderr,
+            flush=True,
+        )
+        self.last = now
+
+
+def _median(values: list[float]) -> float:
+    import numpy as np
+
+    return float(np.median(values)) if values else math.nan
+
+
+def run(args: argparse.Namespace) -> int:
+    from vsensor_env.commands._io import check_output
+    from vsensor_env.live import LiveSensor
+
+    if not (args.csv or args.jsonl or args.mqtt):
+        raise ValueError("give at least one output: --csv, --jsonl or --mqtt")
+    if args.csv and args.csv == args.jsonl and args.csv != "-":
+        raise ValueError(f"--csv and --jsonl are both {args.csv!r}; give two files")
+    if args.csv == "-" and args.jsonl == "-":
+        raise ValueError("--csv - and --jsonl - would mix on stdout; send one to a file")
+    for path in (args.csv, args.jsonl):
+        if path and path != "-":
+            check_output(path, force=args.force)
+    live = LiveSensor(
+        args.source, args.sensor, fps=args.fps, realtime=args.realtime,
+        lossless=True if args.lossless else None, max_queue=args.max_queue,
+        machine=machine_from_args(args), crank_length_mm=args.crank_length_mm,
+        marker_colors=args.marker_colors, calibration_revolutions=args.calibration_revolutions,
+        hue_tol_deg=args.hue_tol_deg, min_chroma=args.min_chroma,
+        check_geometry=not args.no_geometry_check, max_frames=args.max_frames,
+    )  # fmt: skip
+    stopped_by: list[str] = []
+
+    def _stop(signum, _frame) -> None:
+        stopped_by.append(signal.Signals(signum).name)
+        live.stop()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    status = _Status(args.quiet)
+    outputs = []
+    try:
+        outputs = _outputs(args, live)
+        print(
+            f"watching {live.source.name} at {live.fps:g} fps with {live.sensor_name} "
+            "(Ctrl-C stops)",
+            file=sys.stderr,
+            flush=True,
+        )
+        with live:
+            for frame in live:
+                for out in outputs:
+                    out.write(frame)
+                status.update(frame)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for out in outputs:
+            out.close()
+    for message in live.messages:
+        print(f"vsensor watch: warning: {message}", file=sys.stderr)
+    how = f"stopped by {stopped_by[0]}" if stopped_by else "source ended"
+    print(
+        f"{live.source.name}: {live.frames} frames, {live.dropped} dropped, median latency "
+        f"{1000.0 * _median(status.latencies):.1f} ms; {how}",
+        file=sys.stderr,
+    )
+    return 0 if live.frames else 1

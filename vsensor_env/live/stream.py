@@ -1,0 +1,473 @@
+"""The streaming API: forces frame by frame from a live source (:class:`LiveSensor`).
+
+::
+
+    from vsensor_env.live import LiveSensor
+
+    with LiveSensor("rtsp://cam.local/stream", sensor="kalman", fps=60) as live:
+        for frame in live:                       # one LiveFrame per processed frame
+            frame.time_s, frame.forces, frame.forces_std, frame.dropped
+            frame.points_px, frame.visible, frame.confidence, frame.calibration.state
+
+It is ``vsensor track``'s data path, frame by frame: the same decode (OpenCV), the same HSV
+tracker (:class:`~vsensor_env.vision.tracking.MarkerTracker`, reading BGR frames), the same lens
+undistortion, px -> mm calibration (:func:`~vsensor_env.apps.video.calibrate_scale`), marker
+geometry check and sensor (:func:`~vsensor_env.apps.video.video_sensor`), run through the
+sensor's streaming path (``update``), which gives ``predict``'s numbers. On a file read with
+no frame dropped the forces are those of ``vsensor track`` (to the last digit it writes).
+
+**Calibration.** The px -> mm scale needs the first crank revolution (``calibration_revolutions``)
+with P0 and P1 tracked. Until then frames are held (their points only; the ``preview`` callback
+sees each one at once, with NaN forces); when the revolution completes, they are run through
+the sensor and yielded in order, then every frame is yielded as it is processed. If no
+revolution completes within ``calibration_timeout_s`` (a stopped machine), or the source ends
+or is stopped first, the frames so far calibrate as ``vsensor track`` does on a short video
+(a message says so); with fewer than three usable frames the held frames are yielded with NaN
+forces and calibration goes on.
+
+**Dropped frames.** A frame's ``index`` is its number in the source (``seq``; from the source's
+timestamps where it has them). When frames are missing before it (dropped by the grabber because
+processing fell behind, or lost by the source), ``dropped`` says how many, and the sensor is given
+one lost frame (NaN points) for each: its clock stays the source's, a gap is not a shorter step.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vsensor_env.live.sources import FrameGrabber, FrameSource, GrabbedFrame, open_source
+
+__all__ = ["CALIBRATION_STATES", "Calibration", "LiveFrame", "LiveSensor"]
+
+#: States of the px -> mm calibration.
+CALIBRATION_STATES = ("calibrating", "calibrated", "failed")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The px -> mm calibration's state: ``calibrating`` (``revolutions`` seen so far),
+    ``calibrated`` (``mm_per_px`` from ``frames`` frames over ``revolutions`` turns) or
+    ``failed`` (too few frames with P0 and P1 when it had to calibrate)."""
+
+    state: str
+    mm_per_px: float = math.nan
+    frames: int = 0
+    revolutions: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "state": self.state,
+            "mm_per_px": _num(self.mm_per_px),
+            "frames": self.frames,
+            "revolutions": round(self.revolutions, 4),
+        }
+
+
+@dataclass(frozen=True)
+class LiveFrame:
+    """One processed frame (module docstring). Arrays: P0, P1, P2 in rows; forces
+    ``[F_xA, F_yA, F_xB, F_yB]`` [N], NaN where there is no estimate."""
+
+    index: int  # the frame's number in the source
+    time_s: float  # from the source
+    points_px: np.ndarray  # (3, 2) tracked centroids [px], NaN where lost
+    visible: np.ndarray  # (3,) bool
+    #: (3,) tracking confidence per marker in [0, 1] where the tracker reports one, else None
+    confidence: np.ndarray | None
+    tracker: tuple[str, ...]  # per marker: how it was found ("roi", "search") or why it is lost
+    points_mm: np.ndarray  # (4,) [x1, y1, x2, y2] mm relative to P0 (NaN before calibration)
+    forces: np.ndarray  # (4,) N
+    forces_std: np.ndarray | None  # (4,) 1-sigma N, for sensors that report one
+    dropped: int  # frames missing right before this one (each given to the sensor as lost)
+    dropped_total: int  # frames missing since the start
+    calibration: Calibration
+    latency_s: float  # from the frame's arrival to its forces (decode, track, sensor, waits)
+    undistorted_px: np.ndarray | None = None  # (3, 2) behind a distorting lens
+    image: np.ndarray | None = field(default=None, repr=False)  # BGR, the latest frame only
+
+    @property
+    def markers_lost(self) -> int:
+        return int((~self.visible).sum())
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able record (NaN as null)."""
+        out = {
+            "frame": self.index,
+            "time_s": round(self.time_s, 6),
+            "forces_N": _nums(self.forces),
+            "forces_std_N": None if self.forces_std is None else _nums(self.forces_std),
+            "points_px": [_nums(p) for p in self.points_px],
+            "visible": [bool(v) for v in self.visible],
+            "confidence": None if self.confidence is None else _nums(self.confidence),
+            "tracker": list(self.tracker),
+            "points_mm": _nums(self.points_mm),
+            "dropped": self.dropped,
+            "dropped_total": self.dropped_total,
+            "calibration": self.calibration.to_dict(),
+            "latency_ms": round(1000.0 * self.latency_s, 3),
+        }
+        if self.undistorted_px is not None:
+            out["undistorted_px"] = [_nums(p) for p in self.undistorted_px]
+        return out
+
+
+def _num(v: float) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _nums(a: Any) -> list[float | None]:
+    return [_num(v) for v in np.asarray(a, dtype=float).ravel()]
+
+
+def _warm_up(sensor: Any) -> None:
+    """One-time costs (tables, caches) paid now rather than at the first frames."""
+    from vsensor_env.physics.dynamics import kinematics
+
+    k = kinematics(sensor.mechanism, np.zeros(1))
+    row = 1000.0 * np.array([k.p1[0, 0], k.p1[0, 1], k.p2[0, 0], k.p2[0, 1]])
+    for _ in range(max(2, sensor.window)):
+        sensor.update(row, return_std=sensor.supports_std)
+    sensor.reset()
+
+
+@dataclass
+class _Tracked:
+    """A tracked frame waiting for its forces."""
+
+    grabbed: GrabbedFrame
+    index: int
+    px: np.ndarray
+    undist: np.ndarray | None
+    visible: np.ndarray
+    confidence: np.ndarray | None
+    tracker: tuple[str, ...]
+
+
+class LiveSensor:
+    """Forces from a live source, frame by frame (module docstring); iterate over it.
+
+    Arguments:
+        source: a :class:`~vsensor_env.live.sources.FrameSource` or what
+            :func:`~vsensor_env.live.sources.open_source` reads: a camera index, a URL, a
+            folder or pattern of images, a video file.
+        sensor: a built-in sensor name, a sensor file or a pipeline; it must be causal.
+        fps: the source's frame rate [Hz]; default the machine's, else what the source states.
+        realtime: play a file or folder at its frame rate (like a camera) instead of as fast
+            as it is processed.
+        lossless: never drop a frame (wait for processing); default: only for a file or folder
+            read as fast as it is processed. A camera cannot wait: its driver drops instead.
+        max_queue: frames queued between the reading thread and processing (latest win).
+        machine, preprocess, crank_length_mm, marker_colors, calibration_revolutions,
+        hue_tol_deg, min_chroma, check_geometry: as for
+            :func:`~vsensor_env.apps.video.track_video`.
+        calibration_timeout_s: calibrate with what there is when no revolution completes in
+            this time (module docstring).
+        max_frames: stop after this many source frames (None: until the source ends).
+        keep_image: give each yielded frame its image (the latest one only; a copy).
+        preview: called as ``preview(image, frame)`` for every processed frame as soon as it
+            is tracked, held calibration frames included (forces NaN): a dashboard's view.
+    """
+
+    def __init__(
+        self,
+        source: FrameSource | str | int,
+        sensor: Any = "kalman",
+        *,
+        fps: float | None = None,
+        realtime: bool = False,
+        lossless: bool | None = None,
+        max_queue: int = 4,
+        machine: Any = None,
+        preprocess: str | None = None,
+        crank_length_mm: float | None = None,
+        marker_colors: str | Sequence[Any] | None = None,
+        calibration_revolutions: float = 1.0,
+        hue_tol_deg: float = 25.0,
+        min_chroma: float = 40.0,
+        check_geometry: bool = True,
+        calibration_timeout_s: float = 10.0,
+        max_frames: int | None = None,
+        keep_image: bool = False,
+        preview: Callable[[np.ndarray, LiveFrame], None] | None = None,
+    ) -> None:
+        from vsensor_env.apps.video import _bgr_colors, video_sensor
+        from vsensor_env.vision.markers import parse_marker_colors
+        from vsensor_env.vision.tracking import MarkerTracker
+
+        if crank_length_mm is not None and not (
+            math.isfinite(crank_length_mm) and crank_length_mm > 0
+        ):
+            raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
+        if not (math.isfinite(calibration_revolutions) and calibration_revolutions > 0):
+            raise ValueError(
+                f"calibration_revolutions={calibration_revolutions!r} must be positive"
+            )
+        if not calibration_timeout_s > 0:
+            raise ValueError(f"calibration_timeout_s={calibration_timeout_s!r} must be > 0 s")
+        if max_frames is not None and max_frames < 1:
+            raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
+        if fps is not None and not (math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps={fps!r} Hz must be positive")
+        self.messages: list[str] = []
+        self.camera = None
+        if machine is not None:
+            from vsensor_env.machine import as_machine
+            from vsensor_env.vision.markers import rgb_hue_deg
+
+            machine = as_machine(machine)
+            self.camera = machine.camera()
+            if marker_colors is None:
+                marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
+            if fps is None:
+                fps = machine.frame_rate
+        hues = parse_marker_colors(marker_colors)
+        self.machine = machine
+        # The sensor is loaded (and warmed up) before a live source opens: frames that pile up
+        # during seconds of loading would arrive in one burst and be dropped. Only a source
+        # whose frame rate is needed first is opened first.
+        opened = None
+        if fps is None:
+            opened = self._open(source, None, realtime)
+            fps = opened.fps
+            if fps is None:
+                opened.close()
+                raise ValueError(f"{opened.name} does not state its frame rate; give fps (--fps)")
+        self.fps = float(fps)
+        name = opened.name if opened is not None else str(getattr(source, "name", source))
+        try:
+            self.sensor, self.sensor_name = video_sensor(
+                sensor, fps=self.fps, machine=machine, preprocess=preprocess,
+                source=name, messages=self.messages,
+            )  # fmt: skip
+            if not self.sensor.causal:
+                raise ValueError(
+                    f"sensor {self.sensor.name!r} is offline (it needs the whole run); a live "
+                    "source needs a causal sensor (record, then vsensor track --offline)"
+                )
+            _warm_up(self.sensor)
+            self.source = opened or self._open(source, self.fps, realtime)
+        except BaseException:
+            if opened is not None:
+                opened.close()
+            raise
+        self.source.fps = self.source.fps or self.fps
+        self.crank_length_mm = (
+            1000.0 * self.sensor.mechanism.crank_length
+            if crank_length_mm is None
+            else float(crank_length_mm)
+        )
+        self.marker_colors = marker_colors
+        self.revolutions = float(calibration_revolutions)
+        self.check_geometry = bool(check_geometry)
+        self.calibration_timeout_s = float(calibration_timeout_s)
+        self.max_frames = max_frames
+        self.keep_image = bool(keep_image)
+        self.preview = preview
+        self.lossless = (not self.source.live) if lossless is None else bool(lossless)
+        self.max_queue = max_queue
+        self.tracker = MarkerTracker(colors=_bgr_colors(hues, hue_tol_deg, min_chroma))
+        self.calibration = Calibration("calibrating")
+        self.frames = 0  # frames yielded
+        self.dropped = 0  # frames missing (dropped or lost by the source)
+        self._stop = threading.Event()
+        self._grabber: FrameGrabber | None = None
+        self._iterating = False
+
+    @staticmethod
+    def _open(source: Any, fps: float | None, realtime: bool) -> FrameSource:
+        if isinstance(source, FrameSource):
+            return source
+        return open_source(source, fps=fps, realtime=realtime)
+
+    # ------------------------------------------------------------------ control
+    def stop(self) -> None:
+        """Stop after the frame in hand (thread- and signal-safe); the iteration then yields
+        what is held and ends."""
+        self._stop.set()
+
+    def close(self) -> None:
+        self.stop()
+        if self._grabber is not None:
+            self._grabber.close()
+        else:
+            self.source.close()
+
+    def __enter__(self) -> LiveSensor:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    @property
+    def has_std(self) -> bool:
+        return bool(self.sensor.supports_std)
+
+    # ------------------------------------------------------------------ the loop
+    def __iter__(self) -> Iterator[LiveFrame]:
+        if self._iterating:
+            raise RuntimeError("a LiveSensor is iterated once")
+        self._iterating = True
+        self._grabber = FrameGrabber(self.source, max_queue=self.max_queue, lossless=self.lossless)
+        self.sensor.reset()
+        self._held: list[_Tracked] = []
+        self._held_since: float | None = None
+        self._last_index = self._last_slot = -1
+        self._first_time: float | None = None
+        try:
+            while not self._stop.is_set():
+                grabbed = self._grabber.get(timeout=0.1)
+                if grabbed is None:
+                    if self._grabber.finished or self._stop.is_set():
+                        break
+                    continue
+                if self.max_frames is not None and grabbed.seq >= self.max_frames:
+                    break
+                tracked = self._track(grabbed)
+                if self.calibration.state == "calibrated":
+                    yield self._estimate(tracked, image=grabbed.image)
+                else:
+                    yield from self._hold(tracked)
+                self._grabber.recycle(grabbed.image)
+            if self._held:  # the source ended or was stopped during calibration
+                yield from self._calibrate(final=True)
+        finally:
+            self._grabber.close()
+
+    def _index(self, grabbed: GrabbedFrame) -> int:
+        if self.source.timestamps != "source":
+            slot = grabbed.seq
+        else:  # a stream's own clock also shows the frames it lost on the way
+            if self._first_time is None:
+                self._first_time = grabbed.time_s
+            slot = int(round((grabbed.time_s - self._first_time) * self.fps))
+        self._last_slot = slot = max(slot, self._last_slot + 1)
+        return slot
+
+    def _track(self, grabbed: GrabbedFrame) -> _Tracked:
+        image = grabbed.image
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(
+                f"{self.source.name}: frame {grabbed.seq} is not 8-bit colour "
+                f"(shape {image.shape}, {image.dtype})"
+            )
+        cam = self.camera
+        if cam is not None and (image.shape[1], image.shape[0]) != (cam.width, cam.height):
+            raise ValueError(
+                f"{self.source.name} gives {image.shape[1]} x {image.shape[0]} px frames but "
+                f"the machine's camera is {cam.width} x {cam.height} px; the intrinsics are "
+                "for that resolution"
+            )
+        result = self.tracker.track(image)
+        conf = getattr(result, "confidence", None)  # per-marker confidence, where reported
+        undist = None
+        if cam is not None and cam.lens is not None:
+            undist = cam.undistort_px(result.centroids)
+        index = self._index(grabbed)
+        return _Tracked(
+            grabbed, index, result.centroids, undist, result.visible,
+            None if conf is None else np.asarray(conf, dtype=float), tuple(result.method),
+        )  # fmt: skip
+
+    def _frame(self, t: _Tracked, points_mm, forces, std, image=None) -> LiveFrame:
+        gap = t.index - self._last_index - 1
+        self._last_index = t.index
+        self.dropped += gap
+        self.frames += 1
+        return LiveFrame(
+            index=t.index,
+            time_s=t.grabbed.time_s,
+            points_px=t.px,
+            visible=t.visible,
+            confidence=t.confidence,
+            tracker=t.tracker,
+            points_mm=points_mm,
+            forces=forces,
+            forces_std=std,
+            dropped=gap,
+            dropped_total=self.dropped,
+            calibration=self.calibration,
+            latency_s=time.perf_counter() - t.grabbed.arrival,
+            undistorted_px=t.undist,
+            image=None if image is None or not self.keep_image else image.copy(),
+        )
+
+    def _estimate(self, t: _Tracked, image=None) -> LiveFrame:
+        """Forces for a tracked frame, after telling the sensor about the frames missing."""
+        from vsensor_env.measurement.chain import px_to_points_mm
+
+        nan = np.full(4, np.nan)
+        for _ in range(t.index - self._last_index - 1):
+            self.sensor.update(nan, return_std=self.has_std)  # a lost frame
+        px = t.px if t.undist is None else t.undist
+        if math.isfinite(self.calibration.mm_per_px):
+            points = px_to_points_mm(px, self.calibration.mm_per_px)
+            out = self.sensor.update(points, return_std=self.has_std)
+        else:
+            points, out = nan, ((nan, nan) if self.has_std else nan)
+        forces, std = (out[0], out[1]) if self.has_std else (out, None)
+        frame = self._frame(t, points, np.asarray(forces, float), std, image)
+        if self.preview is not None and image is not None:
+            self.preview(image, frame)
+        return frame
+
+    # ------------------------------------------------------------------ calibration
+    def _held_px(self) -> np.ndarray:
+        return np.array([t.px if t.undist is None else t.undist for t in self._held])
+
+    def _hold(self, t: _Tracked) -> Iterator[LiveFrame]:
+        from vsensor_env.measurement.chain import revolution_window
+
+        now = time.perf_counter()
+        if not self._held:
+            self._held_since = now
+        self._held.append(t)
+        px = self._held_px()
+        idx, turned = revolution_window(px[:, 0], px[:, 1], revolutions=self.revolutions)
+        self.calibration = Calibration("calibrating", frames=int(idx.size), revolutions=turned)
+        if self.preview is not None:
+            nan = np.full(4, np.nan)
+            std = nan if self.has_std else None
+            pending = LiveFrame(
+                t.index, t.grabbed.time_s, t.px, t.visible, t.confidence, t.tracker, nan, nan,
+                std, 0, self.dropped, self.calibration, now - t.grabbed.arrival, t.undist,
+            )  # fmt: skip
+            self.preview(t.grabbed.image, pending)
+        done = idx.size >= 3 and turned >= self.revolutions * (1.0 - 1e-9)
+        if done or now - self._held_since > self.calibration_timeout_s:
+            yield from self._calibrate(final=not done)
+
+    def _calibrate(self, *, final: bool) -> Iterator[LiveFrame]:
+        from vsensor_env.apps.video import calibrate_scale, check_marker_geometry
+
+        px = self._held_px()
+        notes: list[str] = []
+        mm, idx, turned = calibrate_scale(
+            px, self.crank_length_mm, revolutions=self.revolutions, messages=notes
+        )
+        held, self._held = self._held, []
+        if not math.isfinite(mm):
+            self.calibration = Calibration("failed", frames=int(idx.size), revolutions=turned)
+            self.messages += [f"{n} in the first {len(held)} frames; retrying" for n in notes]
+        else:
+            self.messages += notes
+            if self.check_geometry:
+                check_marker_geometry(
+                    px, crank_length_mm=self.crank_length_mm,
+                    coupler_length_mm=1000.0 * self.sensor.mechanism.coupler_length,
+                    marker_colors=self.marker_colors, revolutions=self.revolutions,
+                )  # fmt: skip
+            self.calibration = Calibration("calibrated", mm, int(idx.size), turned)
+        for k, t in enumerate(held):
+            # Only the frame in hand still owns its buffer (the others went back to the grabber).
+            last = k == len(held) - 1 and not final
+            yield self._estimate(t, image=t.grabbed.image if last else None)
+        if not math.isfinite(mm):
+            self.calibration = Calibration("calibrating")
