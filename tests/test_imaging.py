@@ -279,3 +279,43 @@ def test_rolling_shutter_sees_each_marker_at_its_row_time(clip):
     assert np.sqrt(np.mean(moving**2)) > 1.0  # a visible effect
     residual = (err - expected)[inner, 1:]
     assert np.sqrt(np.mean(residual**2)) < 0.25 * np.sqrt(np.mean(moving**2))
+
+
+# ------------------------------------------------------------------------- fiducials
+def test_fiducial_markers_render_to_mp4_and_are_found_by_id(tmp_path):
+    from vsensor_env.vision.markers import FiducialMarkers
+
+    fid = FiducialMarkers("DICT_4X4_50", 30.0, (7, 3, 11))
+    rep = render_video(tmp_path / "fid.mp4", 0.5, width=W, height=H, seed=SEED, fiducials=fid,
+                       imaging="noise=2")  # fmt: skip
+    assert json.loads(rep.meta_json.read_text())["markers"] == fid.to_dict()
+    detector = cv2.aruco.ArucoDetector(fid.aruco_dictionary(), cv2.aruco.DetectorParameters())
+    truth = _truth_px(rep)
+    errors = []
+    for k, frame in enumerate(_frames(rep.video)):
+        corners, ids, _ = detector.detectMarkers(cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY))
+        found = {int(i): c[0].mean(axis=0) + 0.5 for c, i in zip(corners, ids.ravel())}
+        assert sorted(found) == [3, 7, 11]
+        errors += [found[marker_id] - truth[k, j] for j, marker_id in enumerate(fid.ids)]
+    assert np.sqrt(np.mean(np.square(errors))) < 0.5  # px: placed where the joints are
+
+
+def test_machine_file_marker_type_and_readout_keys(tmp_path):
+    import tomllib
+
+    from vsensor_env.machine import Machine
+    from vsensor_env.machine.files import machine_toml
+
+    spec = {"markers": {"type": "aruco", "dictionary": "DICT_APRILTAG_36h11", "size_mm": 40,
+                        "ids": [3, 4, 5]}, "camera": {"readout_s": 0.02}}  # fmt: skip
+    machine = Machine(spec)
+    assert machine.fiducials.ids == (3, 4, 5) and machine.readout_s == 0.02
+    again = Machine(tomllib.loads(machine_toml(machine)))
+    assert again.fiducials == machine.fiducials and again.readout_s == 0.02
+    assert Machine.default().fiducials is None and Machine.default().readout_s == 0.0
+    for bad, key in [({"markers": {"type": "qr"}}, "markers.type"),
+                     ({"markers": {"size_mm": 30}}, "markers.size_mm"),
+                     ({"markers": {"type": "aruco", "ids": [0, 0, 1]}}, "markers.ids"),
+                     ({"camera": {"readout_s": 2}}, "camera.readout_s")]:  # fmt: skip
+        with pytest.raises(ValueError, match=key):
+            Machine(bad)

@@ -51,7 +51,7 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -184,6 +184,7 @@ def render_video(
     marker_colors: Sequence[Any] | str | None = None,
     machine: Any = None,
     imaging: Any = None,
+    fiducials: Any = None,
 ) -> RenderReport:
     """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
 
@@ -204,11 +205,15 @@ def render_video(
             frame rate, drive range and marker colours (then leave the camera arguments out).
         imaging: what a real camera adds (:class:`~vsensor_env.vision.imaging.Imaging`, a
             spec string such as ``"background=coffee,noise=3,jpeg_quality=30"`` or a dict),
-            seeded by ``seed``; None: the renderer's ideal frames, bit for bit.
+            seeded by ``seed``; None: the renderer's ideal frames, bit for bit. A machine's
+            ``[camera] readout_s`` renders its rolling shutter.
+        fiducials: printed ArUco/AprilTag markers instead of colour discs
+            (:class:`~vsensor_env.vision.markers.FiducialMarkers`, or ``"aruco"`` for the
+            default ones); default: the machine's ``[markers] type``, else colour discs.
     """
     import cv2
 
-    from vsensor_env.vision.imaging import ImagingModel, as_imaging
+    from vsensor_env.vision.imaging import Imaging, ImagingModel, as_imaging
     from vsensor_env.vision.render import FrameRenderer
 
     if uncertainty not in UNCERTAINTIES:
@@ -250,6 +255,15 @@ def render_video(
         raise FileNotFoundError(f"output folder {str(out.parent)!r} does not exist")
     n_frames = max(1, int(round(seconds * fps)))
     imaging = as_imaging(imaging)
+    fiducials = _as_fiducials(fiducials, machine)
+    readout = 0.0 if machine is None else machine.readout_s
+    if readout > 0:  # the machine's camera has a rolling shutter
+        if imaging is not None and imaging.readout_s not in (0.0, readout):
+            raise ValueError(
+                f"imaging readout_s={imaging.readout_s:g} s contradicts the machine's camera "
+                f"(camera.readout_s = {readout:g} s); edit the machine file instead"
+            )
+        imaging = replace(imaging or Imaging(), readout_s=readout)
     if imaging is not None and imaging.exposure_s > 1.0 / fps:
         raise ValueError(
             f"imaging exposure_s={imaging.exposure_s:g} s is longer than a frame (1 / {fps:g} Hz)"
@@ -278,6 +292,8 @@ def render_video(
     cam = base.camera
     mm_per_px = base.mm_per_px
     colors = {} if base.marker_colors is None else {"marker_colors": base.marker_colors}
+    if fiducials is not None:
+        colors["fiducials"] = fiducials
     renderer = FrameRenderer(cam, mech, **colors)
     model = None
     if imaging is not None:
@@ -366,6 +382,8 @@ def render_video(
             "marker_colors_rgb": [list(c) for c in renderer.marker_colors],
             "pixel_convention": "pixel centres at half-integers, u right, v down",
         }
+        if fiducials is not None:
+            meta["markers"] = fiducials.to_dict()
         if imaging is not None:  # what the camera added, and its seed
             meta["imaging"] = imaging.to_dict()
         tmp_meta.write_text(json.dumps(meta, indent=2))
@@ -381,6 +399,25 @@ def render_video(
         pose.to_dict(),
         time.perf_counter() - start,
     )
+
+
+def _as_fiducials(value: Any, machine: Any):
+    from vsensor_env.vision.markers import FiducialMarkers
+
+    if value is None:
+        return None if machine is None else machine.fiducials
+    if machine is not None:
+        raise ValueError(
+            f"the machine {machine.source!r} sets the markers; do not also give fiducials "
+            '(set [markers] type = "aruco" in the machine file instead)'
+        )
+    if isinstance(value, FiducialMarkers):
+        return value
+    if value == "aruco":
+        return FiducialMarkers()
+    if value == "color":
+        return None
+    raise ValueError(f"fiducials={value!r} must be a FiducialMarkers, 'aruco' or 'color'")
 
 
 def _swept_px(camera: Any, mechanism: Any) -> np.ndarray:

@@ -70,6 +70,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "'background=coffee,gradient=0.3,noise=3,jpeg_quality=30', or a preset ('phone'); "
         "keys and units in docs/imaging.md (default: ideal frames)",
     )
+    p.add_argument(
+        "--marker-type",
+        choices=("color", "aruco"),
+        default=None,
+        help="colour discs (default) or printed ArUco markers (DICT_4X4_50, ids 0, 1, 2, "
+        "30 mm; other dictionaries, sizes and ids: the machine file's [markers])",
+    )
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     add_machine_argument(p)
     board = p.add_argument_group("checkerboard views (--checkerboard)")
@@ -147,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         marker_colors=args.marker_colors,
         machine=machine,
         imaging=args.imaging,
+        fiducials=args.marker_type,
     )
     print(
         f"wrote {report.video} ({report.n_frames} frames, {report.width}x{report.height} px, "

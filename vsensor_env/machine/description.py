@@ -34,6 +34,7 @@ from vsensor_env.vision.camera import (
     distort_normalized,
     make_camera,
 )
+from vsensor_env.vision.markers import MARKER_TYPES
 
 __all__ = [
     "MACHINE_ENV_KEYS",
@@ -110,6 +111,17 @@ class Machine:
         self.mechanism = self._build_mechanism(r, self._data["mechanism"])
         self.frame_rate = self._data["camera"]["frame_rate"]
         self.marker_colors = self._build_colors(r, self._data["markers"]["colors"])
+        #: Printed fiducials at P0, P1, P2 (``[markers] type = "aruco"``), or None: colour discs.
+        self.fiducials = None
+        if self._data["markers"].get("type") == "aruco":
+            from vsensor_env.vision.markers import FiducialMarkers
+
+            mk = self._data["markers"]
+            self.fiducials = FiducialMarkers(
+                **{k: mk[k] for k in ("dictionary", "size_mm", "ids") if k in mk}
+            )
+        #: Rolling-shutter readout time [s] (``[camera] readout_s``; 0: a global shutter).
+        self.readout_s = float(self._data["camera"].get("readout_s", 0.0))
         self._check_drive(r)
         self._check_camera(r)
 
@@ -394,6 +406,8 @@ class Machine:
         out["pose"] = {k: r.number(f"camera.pose.{k}", pose.get(k, base[k])) for k in POSE_KEYS}
         if "calibration" in c:
             out["calibration"] = r.table(c["calibration"], "camera.calibration")
+        if "readout_s" in c:
+            out["readout_s"] = r.number("camera.readout_s", c["readout_s"], 0.0, 1.0, closed=True)
         return out
 
     @staticmethod
@@ -410,7 +424,29 @@ class Machine:
         colors = mk.get("colors", _DEFAULT_COLORS)
         if not isinstance(colors, list | tuple) or len(colors) != 3:
             raise r.fail("markers.colors", f"{colors!r}; allowed: {SCHEMA['markers']['colors']}")
-        return {"colors": [list(c) if isinstance(c, list | tuple) else c for c in colors]}
+        out: dict[str, Any] = {
+            "colors": [list(c) if isinstance(c, list | tuple) else c for c in colors]
+        }
+        kind = mk.get("type", "color")
+        if kind not in MARKER_TYPES:
+            raise r.fail("markers.type", f"{kind!r}; allowed: {SCHEMA['markers']['type']}")
+        fiducial_keys = [k for k in ("dictionary", "size_mm", "ids") if k in mk]
+        if kind == "color":
+            if fiducial_keys:
+                raise r.fail(
+                    f"markers.{fiducial_keys[0]}", 'given for markers.type = "color"; allowed: '
+                    'only with markers.type = "aruco"',
+                )  # fmt: skip
+            return out
+        from vsensor_env.vision.markers import FiducialMarkers
+
+        out.update(type=kind, **{k: mk[k] for k in fiducial_keys})
+        try:
+            FiducialMarkers(**{k: mk[k] for k in fiducial_keys})
+        except ValueError as exc:
+            key = next((k for k in fiducial_keys if k in str(exc).split("=")[0]), "type")
+            raise r.fail(f"markers.{key}", f"{exc}; allowed: {SCHEMA['markers'][key]}") from None
+        return out
 
     @staticmethod
     def _build_colors(r: Reader, colors: list) -> tuple[tuple[int, int, int], ...]:

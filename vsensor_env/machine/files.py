@@ -129,6 +129,8 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
         _line("principal_px", centre, "[px] pinhole (cx, cy), OpenCV's convention",
               off="principal_px" not in c),
         "# (principal_px: OpenCV's pixel centres are integers; default: the image centre)",
+        _line("readout_s", c.get("readout_s", 0.0), "[s] rolling shutter: row v at "
+              "t + readout_s v / height", off="readout_s" not in c),
         "",
         "[camera.distortion]  # OpenCV's k1, k2, p1, p2, k3" + ("" if pinhole else " (pinhole)"),
         *(_line(k, c["distortion"][k]) for k in DISTORTION_KEYS),
@@ -148,6 +150,9 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
         "[markers]",
         _line("colors", d["markers"]["colors"], "P0, P1, P2: names, #RRGGBB, [R, G, B]"),
     ]
+    notes = {"type": '"color" or "aruco"', "dictionary": "cv2.aruco dictionary",
+             "size_mm": "[mm] printed black square", "ids": "P0, P1, P2"}  # fmt: skip
+    out += [_line(k, d["markers"][k], notes[k]) for k in notes if k in d["markers"]]
     return "\n".join(out) + "\n"
 
 

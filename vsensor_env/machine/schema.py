@@ -62,6 +62,8 @@ SCHEMA: dict[str, dict[str, str]] = {
         "distortion": "table",
         "pose": "table",
         "calibration": "table",
+        "readout_s": "a rolling-shutter readout time in [0, 1] s: row v is exposed at "
+        "t + readout_s * v / height (0: a global shutter)",
     },
     "camera.distortion": {k: "a number in [-10, 10] (pinhole only)" for k in DISTORTION_KEYS},
     "camera.pose": {
@@ -81,6 +83,11 @@ SCHEMA: dict[str, dict[str, str]] = {
     "markers": {
         "colors": "3 colours (P0, P1, P2): names, #RRGGBB or [R, G, B]; fully saturated, "
         "hues >= 60 deg apart",
+        "type": '"color" (discs of the colours) or "aruco" (printed ArUco/AprilTag markers)',
+        "dictionary": 'a cv2.aruco dictionary name, e.g. "DICT_4X4_50", "DICT_APRILTAG_36h11" '
+        "(type aruco)",
+        "size_mm": "the printed black square's side in (0, 1000] mm (type aruco)",
+        "ids": "3 distinct marker ids (P0, P1, P2) of the dictionary (type aruco)",
     },
 }
 

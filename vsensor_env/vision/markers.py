@@ -8,9 +8,13 @@ describes a video on the way in and on the way out.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 __all__ = [
+    "DEFAULT_FIDUCIAL_SIZE_MM",
+    "MARKER_TYPES",
+    "FiducialMarkers",
     "COLOR_HUES_DEG",
     "DEFAULT_MARKER_COLORS",
     "DEFAULT_MARKER_RADIUS_MM",
@@ -134,3 +138,69 @@ def _hue_of(item: Any) -> float | None:
     except ValueError:
         return None
     return value if 0.0 <= value < 360.0 else None
+
+
+#: Marker types a machine file's ``[markers] type`` may name.
+MARKER_TYPES = ("color", "aruco")
+#: Default printed side [mm] of a fiducial (its black square, border included).
+DEFAULT_FIDUCIAL_SIZE_MM = 30.0
+
+
+@dataclass(frozen=True)
+class FiducialMarkers:
+    """Printed fiducial markers at P0, P1, P2 instead of colour discs: OpenCV ArUco or
+    AprilTag dictionaries (``cv2.aruco``), drawn by the renderer and found by id.
+
+    Arguments:
+        dictionary: a ``cv2.aruco`` predefined dictionary name, e.g. ``"DICT_4X4_50"`` or
+            ``"DICT_APRILTAG_36h11"``.
+        size_mm: side [mm] of the black square (border bits included); a white quiet zone
+            one cell wide surrounds it.
+        ids: the marker ids at P0, P1, P2 (distinct, within the dictionary).
+
+    Orientation as mounted: P0's marker is on the ground (upright in the image), P1's turns
+    with the crank (its x axis along P0 -> P1), P2's with the rocker (along B -> P2).
+    """
+
+    dictionary: str = "DICT_4X4_50"
+    size_mm: float = DEFAULT_FIDUCIAL_SIZE_MM
+    ids: tuple[int, int, int] = (0, 1, 2)
+
+    def __post_init__(self) -> None:
+        import cv2
+
+        name = str(self.dictionary)
+        if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
+            known = [d for d in dir(cv2.aruco) if d.startswith("DICT_")]
+            raise ValueError(
+                f"marker dictionary {name!r} is not an OpenCV aruco dictionary; e.g. "
+                f"{', '.join(known[:4])}, DICT_APRILTAG_36h11"
+            )
+        size = self.size_mm
+        if isinstance(size, bool) or not isinstance(size, int | float) or not 0 < size <= 1000:
+            raise ValueError(f"marker size_mm={size!r} must be a size in (0, 1000] mm")
+        object.__setattr__(self, "size_mm", float(size))
+        try:
+            ids = tuple(int(i) for i in self.ids)
+        except (TypeError, ValueError):
+            raise ValueError(f"marker ids={self.ids!r} must be three integers") from None
+        count = self.aruco_dictionary().bytesList.shape[0]
+        if len(ids) != 3 or len(set(ids)) != 3 or not all(0 <= i < count for i in ids):
+            raise ValueError(
+                f"marker ids={self.ids!r} must be three distinct ids in [0, {count}) of {name}"
+            )
+        object.__setattr__(self, "ids", ids)
+
+    def aruco_dictionary(self):
+        import cv2
+
+        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+
+    @property
+    def bits(self) -> int:
+        """Cells across the marker's data area (4 for a 4x4 dictionary)."""
+        return int(self.aruco_dictionary().markerSize)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "aruco", "dictionary": self.dictionary, "size_mm": self.size_mm,
+                "ids": list(self.ids)}  # fmt: skip

@@ -67,7 +67,11 @@ from vsensor_env.vision.camera import (
     joint_points_px,
     mechanism_to_world,
 )
-from vsensor_env.vision.markers import DEFAULT_MARKER_COLORS, DEFAULT_MARKER_RADIUS_MM
+from vsensor_env.vision.markers import (
+    DEFAULT_MARKER_COLORS,
+    DEFAULT_MARKER_RADIUS_MM,
+    FiducialMarkers,
+)
 
 __all__ = [
     "DEFAULT_LINK_WIDTH_MM",
@@ -79,6 +83,8 @@ __all__ = [
     "lens_warp",
 ]
 
+#: Grey levels of a printed fiducial's ink and paper.
+_FIDUCIAL_BLACK, _FIDUCIAL_WHITE = 25.0, 235.0
 #: Fractional bits of the fixed-point coordinates passed to OpenCV (1/256 px).
 SHIFT = 8
 _ONE = 1 << SHIFT
@@ -298,6 +304,9 @@ class FrameRenderer:
         marker_colors: three RGB colours for P0, P1, P2, of pairwise distinct hues.
         read_noise: std [grey levels] of the Gaussian sensor noise (module docstring); 0: off.
         noise_rng: the generator of the noise (seeded by the caller); default fresh entropy.
+        fiducials: draw these printed ArUco/AprilTag markers at P0, P1, P2 instead of the
+            colour discs (:class:`~vsensor_env.vision.markers.FiducialMarkers`: dictionary,
+            size in mm at the camera's scale, ids, orientation as mounted).
 
     Raises:
         ValueError: for bad sizes or colours; in particular when a marker colour is not fully
@@ -320,6 +329,7 @@ class FrameRenderer:
         marker_colors: Any = DEFAULT_MARKER_COLORS,
         read_noise: float = 0.0,
         noise_rng: np.random.Generator | None = None,
+        fiducials: FiducialMarkers | None = None,
     ) -> None:
         self.camera = OrthographicCamera(STANDARD_POSE) if camera is None else camera
         self.mechanism = mechanism
@@ -387,6 +397,10 @@ class FrameRenderer:
         # Extra pixels around each primitive's exact extent that anti-aliasing may touch.
         self._pad = 3
 
+        self.fiducials = fiducials
+        self._fiducial_images: list[tuple[np.ndarray, float]] = []
+        if fiducials is not None:
+            self._fiducial_images = self._make_fiducials(fiducials, scale)
         self.read_noise = float(read_noise)
         if not (math.isfinite(self.read_noise) and 0.0 <= self.read_noise <= 64.0):
             raise ValueError(f"read_noise={read_noise!r} grey levels must lie in [0, 64]")
@@ -536,8 +550,70 @@ class FrameRenderer:
         self._line(img, p2, b, self.link_color, w)
         self._disc(img, a, self.pivot_radius_px, self.pivot_color)
         self._disc(img, b, self.pivot_radius_px, self.pivot_color)
+        if self.fiducials is not None:
+            # As mounted: P0 on the ground, P1 on the crank, P2 on the rocker.
+            for k, (point, base) in enumerate(((a, None), (p1, a), (p2, b))):
+                angle = 0.0 if base is None else math.atan2(*(point - base)[::-1])
+                self._fiducial(img, point, angle, self._fiducial_images[k])
+            return
         for point, color in zip((a, p1, p2), self.marker_colors):
             self._disc(img, point, self.marker_radius_px, color)
+
+    @staticmethod
+    def _make_fiducials(
+        fid: FiducialMarkers, scale_mm_per_px: float
+    ) -> list[tuple[np.ndarray, float]]:
+        """Each marker with its one-cell white quiet zone, RGB, at about 2 px per cell more
+        than it shows (warped down bilinearly when drawn)."""
+        cells = fid.bits + 2
+        cell_px = fid.size_mm / scale_mm_per_px / cells
+        if cell_px < 1.5:
+            raise ValueError(
+                f"fiducial size_mm={fid.size_mm:g} is {cell_px * cells:.3g} px at this camera: "
+                f"{cell_px:.2g} px per cell; detection needs at least 1.5 (use larger markers)"
+            )
+        k = max(2, math.ceil(2 * cell_px))
+        out = []
+        for marker_id in fid.ids:
+            black = cv2.aruco.generateImageMarker(fid.aruco_dictionary(), marker_id, cells * k,
+                                                  borderBits=1)  # fmt: skip
+            grey = cv2.copyMakeBorder(black, k, k, k, k, cv2.BORDER_CONSTANT, value=255)
+            # Printed ink and paper: not quite 0 and 255.
+            grey = (
+                (
+                    _FIDUCIAL_BLACK
+                    + grey.astype(np.float32) * ((_FIDUCIAL_WHITE - _FIDUCIAL_BLACK) / 255.0)
+                )
+                .round()
+                .astype(np.uint8)
+            )
+            out.append(np.ascontiguousarray(cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)))
+        scale = cell_px / k  # image px per source px
+        return [(img, scale) for img in out]
+
+    def _fiducial(self, img: np.ndarray, c: np.ndarray, angle: float, marker) -> None:
+        """Draw a fiducial (its image and scale) centred at ``c`` [px], turned by ``angle``
+        [rad, image axes], by a bilinear affine warp into the frame (sub-pixel placement)."""
+        if not np.all(np.isfinite(c)):
+            return
+        src, scale = marker
+        n = src.shape[0]
+        half = 0.5 * n * scale * math.sqrt(2.0) + 2.0
+        x0, y0 = int(math.floor(c[0] - half)), int(math.floor(c[1] - half))
+        x1, y1 = int(math.ceil(c[0] + half)), int(math.ceil(c[1] + half))
+        x0c, y0c = max(0, x0), max(0, y0)
+        x1c, y1c = min(self._draw_w, x1), min(self._draw_h, y1)
+        if x0c >= x1c or y0c >= y1c:
+            return
+        cos, sin = math.cos(angle) * scale, math.sin(angle) * scale
+        # dst = R s (src - centre_src) + c, in OpenCV's integer pixel centres (-0.5 px).
+        m = np.array([[cos, -sin, 0.0], [sin, cos, 0.0]])
+        centre_src = np.array([n / 2.0 - 0.5, n / 2.0 - 0.5])
+        m[:, 2] = (c - 0.5 - np.array([x0c, y0c])) - m[:, :2] @ centre_src
+        roi = img[y0c:y1c, x0c:x1c]
+        cv2.warpAffine(src, m, (x1c - x0c, y1c - y0c), dst=roi, flags=cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_TRANSPARENT)  # fmt: skip
+        self._rects.append((x0c, y0c, x1c, y1c))
 
     def _restore(self, buf: np.ndarray) -> None:
         bg = self._canvas_background
@@ -550,6 +626,8 @@ class FrameRenderer:
         if finite.size == 0:
             return None
         grow = max(self.marker_radius_px, self.pivot_radius_px, self.link_width_px / 2.0) + 2.0
+        for src, scale in self._fiducial_images:  # a turned square: its half-diagonal
+            grow = max(grow, 0.5 * src.shape[0] * scale * math.sqrt(2.0) + 3.0)
         if self._slider is not None:  # the block around P2, and the guide drawn every time
             g0, g1, along, across = self._slider
             finite = np.vstack([finite, g0, g1])
