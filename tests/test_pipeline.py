@@ -146,3 +146,34 @@ def test_sequence_trained_gru_sensor_carries_its_state_through_the_pipeline(d3, 
     np.testing.assert_array_equal(loaded.predict_dataset(d3), batch)
     with pytest.raises(ValueError, match="trained on whole runs: it runs with mode='carry'"):
         sensor_from_regressor(reg, preprocess="none")
+
+
+def test_train_sensor_sets_torch_threads_on_purpose_and_shows_progress(d3, capsys):
+    """Like `vsensor train`: one torch thread while training (torch's default oversubscribes
+    a shared machine: 20 s against 3 s per epoch on 2 cores) and a progress bar; both restored."""
+    from vsensor_env.sensors.training import train_sensor
+
+    seen: list[int] = []
+    reg = zoo.make("mlp", n_neurons=8, n_layers=1, max_epochs=2)
+    sensor = sensor_from_regressor(reg, preprocess="none", window=2)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        reg_fit = reg._train_loop
+
+        def spy(*a, **k):
+            seen.append(torch.get_num_threads())
+            return reg_fit(*a, **k)
+
+        reg._train_loop = spy
+        train_sensor(sensor, d3)
+        assert seen == [1] and torch.get_num_threads() == 2
+        assert reg.verbose == 0  # the constructor argument comes back as given
+        assert "2/2" in capsys.readouterr().err  # tqdm's epoch counter
+        seen.clear()
+        train_sensor(sensor, d3, threads=None, progress=False)
+        assert seen == [2] and capsys.readouterr().err == ""
+        with pytest.raises(ValueError, match="threads=0 must be an integer >= 1"):
+            train_sensor(sensor, d3, threads=0)
+    finally:
+        torch.set_num_threads(before)

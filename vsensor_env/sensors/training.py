@@ -1,6 +1,11 @@
 """Training learned sensors: :func:`train_sensor` fits a sensor pipeline on a dataset, with an
 optional wall-time budget, and records what it did in the sensor's ``info``.
 
+Like ``vsensor train``, it sets torch's thread count on purpose (one thread by default: the
+small zoo networks train several times faster on one thread than on torch's default, which
+oversubscribes a shared machine) and shows a progress bar over epochs; ``threads=None`` and
+``progress=False`` leave torch and the terminal alone.
+
 The budget exists because the paper-scale runs (1000 epochs, patience 50) do not fit a CI or
 laptop time box: training stops after the epoch that crosses ``time_budget_s`` and keeps the
 best validation epoch, exactly as early stopping does.
@@ -8,10 +13,11 @@ best validation epoch, exactly as early stopping does.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -31,6 +37,8 @@ def train_sensor(
     *,
     time_budget_s: float | None = None,
     source: str = "",
+    threads: int | None = 1,
+    progress: bool = True,
 ) -> SensorPipeline:
     """Fit ``sensor`` (a learned one) on a dataset dict; returns it, trained.
 
@@ -40,6 +48,9 @@ def train_sensor(
         data: a dataset (``points``, ``reactions``, ``episode``, ``metadata``).
         time_budget_s: wall-time cap [s] (None: the regressor's own stopping rules only).
         source: what ``data`` is, for ``sensor.info["trained_on"]``.
+        threads: torch threads while training (restored afterwards); the regressor's own
+            ``threads`` parameter wins when it is set. None: torch's current setting.
+        progress: a progress bar over epochs (the regressor's ``verbose=1``) on stderr.
     """
     from vsensor_env.datasets.format import dataset_frame_rate, dataset_mechanism
 
@@ -52,6 +63,42 @@ def train_sensor(
         raise ValueError(f"sensor {sensor.name!r} ({sensor.kind}) has nothing to train")
     if time_budget_s is not None and not (math.isfinite(time_budget_s) and time_budget_s > 0):
         raise ValueError(f"time_budget_s={time_budget_s!r} must be a positive number of seconds")
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ValueError(f"threads={threads!r} must be an integer >= 1 or None")
+    with _training_settings(regressor, threads=threads, progress=progress):
+        _fit(sensor, regressor, data, time_budget_s=time_budget_s, source=source)
+    return sensor
+
+
+@contextlib.contextmanager
+def _training_settings(regressor: Any, *, threads: int | None, progress: bool) -> Iterator[None]:
+    """torch's thread count and the regressor's progress bar for one training, put back after
+    (the regressor's ``verbose`` is a constructor argument, so it must come back as given)."""
+    import torch
+
+    old_threads, old_verbose = torch.get_num_threads(), regressor.verbose
+    want = regressor.threads if regressor.threads is not None else threads
+    try:
+        if want is not None:
+            torch.set_num_threads(int(want))  # on purpose: see the module docstring
+        if progress and not regressor.verbose:
+            regressor.verbose = 1
+        yield
+    finally:
+        regressor.verbose = old_verbose
+        torch.set_num_threads(old_threads)
+
+
+def _fit(
+    sensor: SensorPipeline,
+    regressor: Any,
+    data: Mapping[str, Any],
+    *,
+    time_budget_s: float | None,
+    source: str,
+) -> None:
     start = time.perf_counter()
     best: dict[str, Any] = {"loss": math.inf, "state": None, "epoch": -1}
     hist: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
@@ -93,4 +140,3 @@ def train_sensor(
         best_val_loss=float(getattr(regressor, "best_val_loss_", np.nan)),
         time_budget_s=time_budget_s,
     )
-    return sensor
