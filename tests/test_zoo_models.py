@@ -186,10 +186,12 @@ def test_cross_validate_contiguous_folds(data) -> None:
 def test_bad_shapes_raise_clear_errors(data, fitted) -> None:
     X, y = data
     m = zoo.make("mlp", max_epochs=1)
-    with pytest.raises(ValueError, match=r"shape \(batch, window, features\).*\(5, 4\)"):
+    with pytest.raises(ValueError, match=r"shape \(batch, window, features\).*\(5, 4, 1, 1\)"):
+        m.fit(X[0][..., None, None], y[:5])
+    with pytest.raises(ValueError, match="1 rows but X has 5"):  # 2-D X: one-frame windows
         m.fit(X[0], y[:1])
     with pytest.raises(ValueError, match=r"y must have shape \(batch, 4\)"):
-        m.fit(X[:10], y[:10, :3])
+        m.fit(X[:10], y[:10, :3, None])
     with pytest.raises(ValueError, match="10 rows but X has 9"):
         m.fit(X[:9], y[:10])
     with pytest.raises(ValueError, match="window 4, the model was fitted with 5"):

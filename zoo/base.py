@@ -10,6 +10,9 @@ but :func:`sklearn.base.clone` and friends work on zoo models):
 
 Shapes: ``X`` is ``(batch, window, features)`` (for this project features are the tracked
 ``[x1, y1, x2, y2]`` in mm), ``y`` is ``(batch, 4)``: ``[F_xA, F_yA, F_xB, F_yB]`` in N.
+As for any scikit-learn regressor, a 2-D ``X`` ``(batch, features)`` is a batch of one-frame
+windows, and ``y`` may be 1-D ``(batch,)`` (``predict`` then returns 1-D) or have any number of
+columns; the sensors always use 3-D windows and the four reactions.
 Recurrent models (:class:`RecurrentRegressor`) can also be trained on whole runs, a list of
 ``(points (n, features), reactions (n, 4))`` pairs (:meth:`RecurrentRegressor.fit_sequences`).
 
@@ -128,11 +131,34 @@ def resolve_optimizer(name: str) -> str:
     return OPTIMIZERS[name.lower()]
 
 
+class NotFittedError(ValueError, AttributeError):
+    """Raised by a zoo model used before ``fit``; scikit-learn's own ``NotFittedError`` when
+    scikit-learn is installed (the zoo does not need it), so that its tools recognise it."""
+
+
+def _not_fitted_error(message: str) -> Exception:
+    try:
+        from sklearn.exceptions import NotFittedError as SklearnNotFitted
+    except ImportError:  # scikit-learn is optional
+        return NotFittedError(message)
+    return SklearnNotFitted(message)
+
+
 def _as_numeric(a: Any, name: str) -> np.ndarray:
+    if a is None:
+        raise ValueError(f"this model requires {name} to be passed, but the target {name} is None"
+                         if name.startswith("y") else f"{name} is None; give an array")  # fmt: skip
+    if type(a).__module__.startswith("scipy.sparse"):
+        raise TypeError(f"{name} is a scipy sparse matrix; sparse input is not supported, "
+                        "give a dense array (X.toarray())")  # fmt: skip
     try:
         arr = np.asarray(a)
     except Exception as exc:  # ragged lists and the like
         raise ValueError(f"{name} cannot be read as an array: {exc}") from exc
+    if arr.dtype == object:
+        arr = arr.astype(np.float64)  # numbers held as objects; anything else: TypeError
+    if arr.dtype.kind == "c":
+        raise ValueError(f"{name}: Complex data not supported; give real numbers")
     if arr.dtype.kind not in "fiub":
         raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}")
     return arr
@@ -141,15 +167,23 @@ def _as_numeric(a: Any, name: str) -> np.ndarray:
 def check_X(
     X: Any, *, name: str = "X", window: int | None = None, n_features: int | None = None
 ) -> np.ndarray:
-    """Validate windows ``(batch, window, features)`` and return them as float32."""
+    """Validate windows ``(batch, window, features)`` and return them as float32; a 2-D
+    ``(batch, features)`` is a batch of one-frame windows (scikit-learn's tabular input)."""
     arr = _as_numeric(X, name)
+    if arr.ndim == 2:
+        arr = arr[:, None, :]
     if arr.ndim != 3:
-        hint = " (one window? use X[None])" if arr.ndim == 2 else ""
+        hint = " Reshape your data: X.reshape(-1, 1) (one feature) or X.reshape(1, -1)"
         raise ValueError(
-            f"{name} must have shape (batch, window, features), got shape {arr.shape}{hint}"
+            f"{name} must have shape (batch, window, features) or (batch, features), "
+            f"got shape {arr.shape}.{hint if arr.ndim == 1 else ''}"
         )
     if arr.shape[0] == 0 or arr.shape[1] == 0 or arr.shape[2] == 0:
-        raise ValueError(f"{name} must not be empty, got shape {arr.shape}")
+        what = "sample" if arr.shape[0] == 0 else ("frame" if arr.shape[1] == 0 else "feature")
+        raise ValueError(
+            f"{name} must not be empty: 0 {what}(s) (shape={tuple(np.shape(X))}) while a "
+            "minimum of 1 is required."
+        )
     if window is not None and arr.shape[1] != window:
         raise ValueError(f"{name} has window {arr.shape[1]}, the model was fitted with {window}")
     return _finite_features(arr, name, n_features)
@@ -160,20 +194,25 @@ def _finite_features(arr: np.ndarray, name: str, n_features: int | None) -> np.n
     is given, against the fitted number of features."""
     if n_features is not None and arr.shape[-1] != n_features:
         raise ValueError(
-            f"{name} has {arr.shape[-1]} features, the model was fitted with {n_features}"
+            f"{name} has {arr.shape[-1]} features, but it is expecting {n_features} features "
+            "as input (the number it was fitted with)"
         )
     arr = arr.astype(np.float32, copy=False)
     _check_finite(arr, name)
     return arr
 
 
-def check_y(y: Any, n: int, *, name: str = "y") -> np.ndarray:
-    """Validate targets ``(n, 4)`` and return them as float64 (newtons)."""
+def check_y(y: Any, n: int, *, name: str = "y", n_outputs: int | None = None) -> np.ndarray:
+    """Validate targets ``(n, 4)`` (or ``(n,)``, or ``(n, k)``) and return them as float64
+    (newtons), 2-D; ``n_outputs`` checks the number of columns."""
     arr = _as_numeric(y, name)
-    if arr.ndim != 2 or arr.shape[1] != N_OUTPUTS:
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2 or arr.shape[1] == 0 or (n_outputs is not None and arr.shape[1] != n_outputs):
+        want = N_OUTPUTS if n_outputs is None else n_outputs
         raise ValueError(
-            f"{name} must have shape (batch, {N_OUTPUTS}) = [F_xA, F_yA, F_xB, F_yB], "
-            f"got shape {arr.shape}"
+            f"{name} must have shape (batch, {want}) = [F_xA, F_yA, F_xB, F_yB] (or (batch,) "
+            f"for one output), got shape {arr.shape}"
         )
     if arr.shape[0] != n:
         raise ValueError(f"{name} has {arr.shape[0]} rows but X has {n} windows")
@@ -329,10 +368,20 @@ class ZooRegressor:
         :meth:`predict_one` and :meth:`stream_step` always run on the CPU in numpy: one frame
         is a few microseconds there, less than one transfer to a GPU.
     verbose: 0 silent (the library default), 1 a tqdm progress bar over epochs.
+
+    scikit-learn: ``get_params``/``set_params``, ``score`` (R²), ``n_features_in_`` and
+    ``__sklearn_tags__`` (a multi-output regressor of 2-D and 3-D input), so ``clone``,
+    ``Pipeline``, ``cross_val_score``, ``GridSearchCV`` and ``is_regressor`` work. All of
+    scikit-learn's common checks (``check_estimator``) pass for every model with no expected
+    failure declared: 2-D input ``(batch, features)`` is a batch of one-frame windows and a
+    1-D ``y`` gives 1-D predictions (tests/test_zoo_sklearn.py). Its checks train with the
+    model's own ``max_epochs``: give a small one (the tags declare ``poor_score``).
     """
 
     #: Registry name, set by subclasses.
     name: ClassVar[str] = ""
+    #: scikit-learn < 1.6 reads this; newer versions read :meth:`__sklearn_tags__`.
+    _estimator_type: ClassVar[str] = "regressor"
 
     def __init__(
         self,
@@ -399,6 +448,45 @@ class ZooRegressor:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({args})"
 
+    # ------------------------------------------------------------------ scikit-learn protocol
+    def __sklearn_tags__(self) -> Any:
+        """scikit-learn >= 1.6 estimator tags (only scikit-learn calls this, so only it imports
+        scikit-learn). A regressor that takes 2-D input (one-frame windows) as well as its
+        native 3-D windows, several outputs, and needs ``y``. ``poor_score``: the common checks
+        train with the model's own ``max_epochs``, so give a small one there (few epochs score
+        low on their toy data). ``non_deterministic`` is False: same seed, data and threads
+        give the same model."""
+        from sklearn.utils import InputTags, RegressorTags, Tags, TargetTags
+
+        return Tags(
+            estimator_type="regressor",
+            target_tags=TargetTags(required=True, multi_output=True, single_output=True),
+            regressor_tags=RegressorTags(poor_score=True),
+            input_tags=InputTags(two_d_array=True, three_d_array=True),
+        )
+
+    @property
+    def n_features_in_(self) -> int:
+        """Features per frame seen in ``fit`` (scikit-learn's name for ``n_features_``)."""
+        if not hasattr(self, "n_features_"):
+            raise AttributeError(f"this {type(self).__name__} is not fitted: no n_features_in_")
+        return self.n_features_
+
+    def score(self, X: Any, y: Any, sample_weight: Any = None) -> float:
+        """Coefficient of determination R² of ``predict(X)`` against ``y``, averaged uniformly
+        over the outputs (scikit-learn's regressor score; a constant output column scores 1
+        when predicted exactly, else 0)."""
+        pred = np.asarray(self.predict(X), dtype=np.float64)
+        pred = pred.reshape(pred.shape[0], -1)
+        y = check_y(y, pred.shape[0], name="y", n_outputs=pred.shape[1])
+        w = np.ones(y.shape[0]) if sample_weight is None else np.asarray(sample_weight, float)
+        w = w[:, None]
+        ss_res = (w * (y - pred) ** 2).sum(axis=0)
+        ss_tot = (w * (y - np.average(y, axis=0, weights=w[:, 0])) ** 2).sum(axis=0)
+        r2 = np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0),
+                      np.where(ss_res > 0, 0.0, 1.0))  # fmt: skip
+        return float(r2.mean())
+
     def _check_params(self) -> None:
         """Validate hyperparameters (called by fit); subclasses extend it."""
         resolve_optimizer(self.optimizer)
@@ -451,24 +539,26 @@ class ZooRegressor:
         """
         self._check_params()
         X = check_X(X, name="X")
+        y = _as_numeric(y, "y")
+        y_1d = y.ndim == 1  # scikit-learn style: predict gives back what fit was given
         y = check_y(y, X.shape[0], name="y")
         if (X_val is None) != (y_val is None):
             raise ValueError("give both X_val and y_val, or neither")
         if X_val is not None:
             X_val = check_X(X_val, name="X_val", window=X.shape[1], n_features=X.shape[2])
-            y_val = check_y(y_val, X_val.shape[0], name="y_val")
+            y_val = check_y(y_val, X_val.shape[0], name="y_val", n_outputs=y.shape[1])
         elif self.val_fraction > 0:
             n_val = max(1, int(round(X.shape[0] * self.val_fraction)))
             if X.shape[0] - n_val < 1:
                 raise ValueError(
-                    f"{X.shape[0]} window(s) are too few to hold out val_fraction="
+                    f"{X.shape[0]} sample(s) (windows) are too few to hold out val_fraction="
                     f"{self.val_fraction}; give more data or X_val/y_val"
                 )
             X, X_val = X[:-n_val], X[-n_val:]
             y, y_val = y[:-n_val], y[-n_val:]
         self._set_threads()
         _, window, n_features = X.shape
-        self._start_fit(int(window), int(n_features), "windows")
+        self._start_fit(int(window), int(n_features), "windows", n_outputs=(y.shape[1], y_1d))
         self.x_scaler_ = MinMaxScaler().fit(X.reshape(-1, n_features))
         self.y_scaler_ = MinMaxScaler().fit(y)
         Xt, yt = self._to_tensors(X, y)
@@ -480,8 +570,12 @@ class ZooRegressor:
         val = None if Xv is None else (lambda: self._eval_loss(Xv, yv))
         return self._fit_module(run_epoch, val, epoch_callback)
 
-    def _start_fit(self, window: int, n_features: int, fit_mode: str) -> None:
+    def _start_fit(
+        self, window: int, n_features: int, fit_mode: str, *, n_outputs: tuple[int, bool]
+    ) -> None:
+        """Learned shapes; ``n_outputs`` is (columns of y, whether y was 1-D)."""
         self.window_, self.n_features_, self.fit_mode_ = window, n_features, fit_mode
+        self.n_outputs_, self._y_1d = int(n_outputs[0]), bool(n_outputs[1])
         self._fast = None
         self.reset_stream()
 
@@ -588,12 +682,14 @@ class ZooRegressor:
         for start in range(0, Xv.shape[0], _INFERENCE_CHUNK):
             pred = self.module_(Xv[start : start + _INFERENCE_CHUNK])
             total += (pred - yv[start : start + _INFERENCE_CHUNK]).abs().sum().item()
-        return total / (Xv.shape[0] * N_OUTPUTS)
+        return total / (Xv.shape[0] * self.n_outputs_)
 
     # ------------------------------------------------------------------ inference
     def _check_fitted(self) -> None:
         if not hasattr(self, "module_"):
-            raise ValueError(f"this {type(self).__name__} is not fitted; call fit() or zoo.load()")
+            raise _not_fitted_error(
+                f"this {type(self).__name__} is not fitted; call fit() or zoo.load()"
+            )
 
     def predict(self, X: Any) -> np.ndarray:
         """Forces ``(batch, 4)`` [N] for windows ``X`` (batch, window, features)."""
@@ -603,12 +699,13 @@ class ZooRegressor:
         dev = next(self.module_.parameters()).device
         xs = torch.from_numpy(self.x_scaler_.transform(X).astype(np.float32)).to(dev)
         self.module_.eval()
-        out = np.empty((X.shape[0], N_OUTPUTS), dtype=np.float32)
+        out = np.empty((X.shape[0], self.n_outputs_), dtype=np.float32)
         with torch.inference_mode():
             for start in range(0, X.shape[0], _INFERENCE_CHUNK):
                 chunk = xs[start : start + _INFERENCE_CHUNK]
                 out[start : start + _INFERENCE_CHUNK] = self.module_(chunk).cpu().numpy()
-        return self.y_scaler_.inverse_transform(out)
+        pred = self.y_scaler_.inverse_transform(out)
+        return pred[:, 0] if getattr(self, "_y_1d", False) else pred
 
     def _fast_state(self) -> dict[str, Any]:
         if getattr(self, "_fast", None) is None:
@@ -681,7 +778,7 @@ class ZooRegressor:
         buf[-1] = f
         self._stream_count += 1
         if self._stream_count < self.window_:
-            return np.full(N_OUTPUTS, np.nan)
+            return np.full(self.n_outputs_, np.nan)
         return self._forward_one(buf)  # the frames were checked as they came
 
     def evaluate(self, X: Any, y: Any) -> dict[str, Any]:
@@ -725,8 +822,11 @@ class ZooRegressor:
                 "y_scaler": self.y_scaler_.state_dict(),
                 "history": getattr(self, "history_", {}),
                 "best_val_loss": float(getattr(self, "best_val_loss_", math.nan)),
-            }
-        )
+            },
+            # only for scikit-learn-style targets: the reactions' files stay as they were
+            **({} if (self.n_outputs_, self._y_1d) == (N_OUTPUTS, False)
+               else {"n_outputs": self.n_outputs_, "y_1d": self._y_1d}),
+        )  # fmt: skip
 
     def _load_state(self, payload: dict[str, Any], source: str) -> ZooRegressor:
         """Set the learned state from a checkpoint dict checked by
@@ -735,7 +835,9 @@ class ZooRegressor:
         fit_mode = payload["fit_mode"]  # one of FIT_MODES: validate_checkpoint checked it
         if fit_mode == "sequences" and not isinstance(self, RecurrentRegressor):
             raise ValueError(f"{source}: a {self.name!r} model cannot be sequence-trained")
-        self._start_fit(int(payload["window"]), int(payload["n_features"]), fit_mode)
+        outputs = (int(payload.get("n_outputs", N_OUTPUTS)), bool(payload.get("y_1d", False)))
+        self._start_fit(int(payload["window"]), int(payload["n_features"]), fit_mode,
+                        n_outputs=outputs)  # fmt: skip
         self.x_scaler_ = MinMaxScaler.from_state_dict(payload["x_scaler"])
         self.y_scaler_ = MinMaxScaler.from_state_dict(payload["y_scaler"])
         self.module_ = self._build_module(self.window_, self.n_features_)
@@ -894,7 +996,7 @@ class RecurrentRegressor(ZooRegressor):
                     "val_runs, or another val_fraction"
                 )
         self._set_threads()
-        self._start_fit(w, int(n_features), "sequences")
+        self._start_fit(w, int(n_features), "sequences", n_outputs=(N_OUTPUTS, False))
         self.x_scaler_ = MinMaxScaler().fit(np.concatenate([p for p, _ in train]))
         self.y_scaler_ = MinMaxScaler().fit(np.concatenate([y[w - 1 :] for _, y in train]))
         xs = [self.x_scaler_.transform(p).astype(np.float32) for p, _ in train]
@@ -1040,7 +1142,7 @@ class RecurrentRegressor(ZooRegressor):
         )
         self._stream_frames += 1
         if self._stream_frames < self.window_:
-            return np.full(N_OUTPUTS, np.nan)
+            return np.full(self.n_outputs_, np.nan)
         return self._numpy_readout(params, state) * fast["y_range"] + fast["y_min"]
 
     def stream_window_step(self, frame: Any) -> np.ndarray:

@@ -131,14 +131,14 @@ def _from_valid_checkpoint(payload: dict[str, Any], source: str, device: str) ->
 
 # ---------------------------------------------------------------------------------- MLP
 class _MLP(nn.Module):
-    def __init__(self, n_in: int, n_layers: int, n_neurons: int) -> None:
+    def __init__(self, n_in: int, n_layers: int, n_neurons: int, n_out: int = N_OUTPUTS) -> None:
         super().__init__()
         layers: list[nn.Module] = [nn.Flatten()]
         width = n_in
         for _ in range(n_layers):
             layers += [nn.Linear(width, n_neurons), nn.ReLU()]
             width = n_neurons
-        layers.append(nn.Linear(width, N_OUTPUTS))
+        layers.append(nn.Linear(width, n_out))
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -163,9 +163,27 @@ class MLPRegressor(ZooRegressor):
         optimizer: str = "Adam",
         lr: float = 0.00032,
         batch_size: int = 3127,
-        **kwargs: Any,
+        max_epochs: int = 1000,
+        patience: int | None = 50,
+        val_fraction: float = 0.2,
+        seed: int = 0,
+        threads: int | None = None,
+        verbose: int = 0,
+        device: str = "cpu",
     ) -> None:
-        super().__init__(optimizer=optimizer, lr=lr, batch_size=batch_size, **kwargs)
+        # every argument spelled out (no **kwargs): scikit-learn reads the signature
+        super().__init__(
+            optimizer=optimizer,
+            lr=lr,
+            batch_size=batch_size,
+            max_epochs=max_epochs,
+            patience=patience,
+            val_fraction=val_fraction,
+            seed=seed,
+            threads=threads,
+            verbose=verbose,
+            device=device,
+        )
         self.n_layers = n_layers
         self.n_neurons = n_neurons
 
@@ -175,7 +193,7 @@ class MLPRegressor(ZooRegressor):
         _require_int("n_neurons", self.n_neurons, 1)
 
     def _build_module(self, window: int, n_features: int) -> nn.Module:
-        return _MLP(window * n_features, int(self.n_layers), int(self.n_neurons))
+        return _MLP(window * n_features, int(self.n_layers), int(self.n_neurons), self.n_outputs_)
 
     def _numpy_params(self) -> list[tuple[np.ndarray, np.ndarray]]:
         lins = [m for m in self.module_.net if isinstance(m, nn.Linear)]
@@ -202,7 +220,13 @@ class MLPRegressor(ZooRegressor):
 # ---------------------------------------------------------------------------------- CNN
 class _CNN1D(nn.Module):
     def __init__(
-        self, window: int, n_features: int, n_layers: int, channels: int, kernel_size: int
+        self,
+        window: int,
+        n_features: int,
+        n_layers: int,
+        channels: int,
+        kernel_size: int,
+        n_out: int = N_OUTPUTS,
     ) -> None:
         super().__init__()
         convs: list[nn.Module] = []
@@ -211,7 +235,7 @@ class _CNN1D(nn.Module):
             convs += [nn.Conv1d(c_in, channels, kernel_size, padding=kernel_size // 2), nn.ReLU()]
             c_in = channels
         self.convs = nn.Sequential(*convs)
-        self.head = nn.Linear(channels * window, N_OUTPUTS)
+        self.head = nn.Linear(channels * window, n_out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = self.convs(x.transpose(1, 2))  # (batch, features, window): time on the last axis
@@ -228,9 +252,34 @@ class CNN1DRegressor(ZooRegressor):
     name = "cnn1d"
 
     def __init__(
-        self, *, n_layers: int = 2, n_neurons: int = 32, kernel_size: int = 3, **kwargs: Any
+        self,
+        *,
+        n_layers: int = 2,
+        n_neurons: int = 32,
+        kernel_size: int = 3,
+        optimizer: str = "Adam",
+        lr: float = 1e-3,
+        batch_size: int = 256,
+        max_epochs: int = 1000,
+        patience: int | None = 50,
+        val_fraction: float = 0.2,
+        seed: int = 0,
+        threads: int | None = None,
+        verbose: int = 0,
+        device: str = "cpu",
     ) -> None:
-        super().__init__(**kwargs)
+        super().__init__(
+            optimizer=optimizer,
+            lr=lr,
+            batch_size=batch_size,
+            max_epochs=max_epochs,
+            patience=patience,
+            val_fraction=val_fraction,
+            seed=seed,
+            threads=threads,
+            verbose=verbose,
+            device=device,
+        )
         self.n_layers = n_layers
         self.n_neurons = n_neurons
         self.kernel_size = kernel_size
@@ -245,7 +294,12 @@ class CNN1DRegressor(ZooRegressor):
 
     def _build_module(self, window: int, n_features: int) -> nn.Module:
         return _CNN1D(
-            window, n_features, int(self.n_layers), int(self.n_neurons), int(self.kernel_size)
+            window,
+            n_features,
+            int(self.n_layers),
+            int(self.n_neurons),
+            int(self.kernel_size),
+            self.n_outputs_,
         )
 
     def _numpy_params(self) -> dict[str, Any]:
@@ -281,10 +335,10 @@ class CNN1DRegressor(ZooRegressor):
 
 # ---------------------------------------------------------------------------------- GRU
 class _GRU(nn.Module):
-    def __init__(self, n_features: int, n_layers: int, hidden: int) -> None:
+    def __init__(self, n_features: int, n_layers: int, hidden: int, n_out: int = N_OUTPUTS) -> None:
         super().__init__()
         self.gru = nn.GRU(n_features, hidden, num_layers=n_layers, batch_first=True)
-        self.head = nn.Linear(hidden, N_OUTPUTS)
+        self.head = nn.Linear(hidden, n_out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out, _ = self.gru(x)  # zero initial state at the start of every window
@@ -325,8 +379,38 @@ class GRURegressor(RecurrentRegressor):
 
     name = "gru"
 
-    def __init__(self, *, n_layers: int = 1, n_neurons: int = 32, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
+    def __init__(
+        self,
+        *,
+        n_layers: int = 1,
+        n_neurons: int = 32,
+        burn_in: int = 30,
+        tbptt_steps: int = 30,
+        optimizer: str = "Adam",
+        lr: float = 1e-3,
+        batch_size: int = 256,
+        max_epochs: int = 1000,
+        patience: int | None = 50,
+        val_fraction: float = 0.2,
+        seed: int = 0,
+        threads: int | None = None,
+        verbose: int = 0,
+        device: str = "cpu",
+    ) -> None:
+        super().__init__(
+            burn_in=burn_in,
+            tbptt_steps=tbptt_steps,
+            optimizer=optimizer,
+            lr=lr,
+            batch_size=batch_size,
+            max_epochs=max_epochs,
+            patience=patience,
+            val_fraction=val_fraction,
+            seed=seed,
+            threads=threads,
+            verbose=verbose,
+            device=device,
+        )
         self.n_layers = n_layers
         self.n_neurons = n_neurons
 
@@ -336,7 +420,7 @@ class GRURegressor(RecurrentRegressor):
         _require_int("n_neurons", self.n_neurons, 1)
 
     def _build_module(self, window: int, n_features: int) -> nn.Module:
-        return _GRU(n_features, int(self.n_layers), int(self.n_neurons))
+        return _GRU(n_features, int(self.n_layers), int(self.n_neurons), self.n_outputs_)
 
     def _numpy_params(self) -> dict[str, Any]:
         g = self.module_.gru
