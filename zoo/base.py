@@ -53,6 +53,7 @@ __all__ = [
     "OPTIMIZER_NAMES",
     "EpochCallback",
     "MinMaxScaler",
+    "NotFittedError",
     "RecurrentRegressor",
     "ZooRegressor",
     "check_X",
