@@ -24,7 +24,6 @@ EDITS = {
     r"^crank_length = .*": "crank_length = 0.10",
     r"^coupler_length = .*": "coupler_length = 0.40",
     r"^rocker_length = .*": "rocker_length = 0.35",
-    r"^pivot_b = .*": "pivot_b = [0.45, 0.0]",
     r"^section = .*": "section = [0.04, 0.015]",
     r"^model = .*": 'model = "pinhole"',
     r"^width = .*": "width = 960",

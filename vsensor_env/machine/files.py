@@ -6,12 +6,14 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vsensor_env._files import replace_on_success
-from vsensor_env.machine.description import Machine
 from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, POSE_KEYS, MachineFileError
 from vsensor_env.vision.camera import DISTORTION_KEYS
+
+if TYPE_CHECKING:  # the Machine reads its files with this module
+    from vsensor_env.machine.description import Machine
 
 __all__ = ["machine_toml", "read_machine_data", "write_machine"]
 
@@ -82,15 +84,14 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
         "",
         "[mechanism]",
         "# The mechanism plane has x right along A -> B and y up; A (P0, the crank's pivot)",
-        "# is the origin, B (the rocker's) is at (ground_length, 0).",
+        "# is the origin, B (the rocker's) is at (ground_length, 0): both follow from the",
+        "# lengths (older files may still list pivot_a and pivot_b; they are checked).",
         _line("ground_length", m["ground_length"], "[m] A to B"),
         _line("crank_length", m["crank_length"], "[m] A to P1"),
         _line("coupler_length", m["coupler_length"], "[m] P1 to P2"),
         _line("rocker_length", m["rocker_length"], "[m] B to P2"),
         _line("branch", m["branch"], "+1: P2 left of the line P1 -> B (open), -1 crossed"),
         _line("gravity", m["gravity"], "[m/s^2] in the plane (tilted ground: turn it)"),
-        _line("pivot_a", [0.0, 0.0], "[m] the origin"),
-        _line("pivot_b", [m["ground_length"], 0.0], "[m] must be [ground_length, 0]"),
         "# Masses and inertias: EITHER uniform bars ([mechanism.bars] below: masses and",
         "# inertias from physics.mechanism.uniform_bar, centres of mass mid-link) OR these",
         "# three keys (then delete [mechanism.bars]):",
