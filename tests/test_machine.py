@@ -237,3 +237,35 @@ def test_reproduce_runs_the_paper_protocol_on_the_machine(tmp_path, capsys):
     assert datasets.dataset_frame_rate(test) == 30.0
     assert test["metadata"]["machine"] == Machine.from_dict(PRESS).to_dict()
     assert SensorPipeline.load(out / "models" / "model2.pt").machine["name"] == "press"
+
+
+def test_the_template_derives_pivot_b_and_old_files_with_it_still_load(tmp_path):
+    path = tmp_path / "machine.toml"
+    assert main(["init", "--out", str(path)]) == 0
+    text = path.read_text()
+    assert "\npivot_b" not in text and "\npivot_a" not in text
+    # Editing ground_length alone, as the template's comment invites, moves B with it.
+    path.write_text(re.sub(r"^ground_length = \S+", "ground_length = 0.32", text, flags=re.M))
+    assert main(["check", str(path)]) == 0
+    assert Machine.from_file(path).mechanism.pivot_b == (0.32, 0.0)
+    old = _with(PRESS, "mechanism.pivot_b", [0.45, 0.0])  # a file written before: consistent
+    assert Machine.from_dict(old) == Machine.from_dict(PRESS)
+    with pytest.raises(MachineFileError, match=r"mechanism\.pivot_b.*\[ground_length, 0\]"):
+        Machine.from_dict(_with(PRESS, "mechanism.pivot_b", [0.30, 0.0]))
+
+
+def test_the_machine_is_one_frozen_value_the_env_takes_whole():
+    press = Machine.from_dict(PRESS)
+    with pytest.raises(AttributeError, match="frozen"):
+        press.frame_rate = 25.0
+    env = FourBarVisionEnv(machine=press)
+    assert env.mechanism is press.mechanism  # the linkage itself, not a copy through a dict
+    grouped = FourBarVisionEnv(camera_config=press.camera_config, frame_rate=30.0,
+                               mechanism=press.mechanism)  # fmt: skip
+    assert repr(grouped.camera) == repr(env.camera)
+    with pytest.raises(ValueError, match="sets width; do not also pass width=640"):
+        FourBarVisionEnv(machine=press, camera_config={"width": 640})
+    with pytest.raises(ValueError, match=r"camera_config\['width'\] and width= are both given"):
+        FourBarVisionEnv(width=640, camera_config={"width": 640})
+    with pytest.raises(ValueError, match="unknown key 'fov'; allowed: model, pose"):
+        FourBarVisionEnv(camera_config={"fov": 40})

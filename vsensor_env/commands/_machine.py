@@ -10,7 +10,7 @@ rate, the crank-speed range and the marker colours of whatever the command build
 ``machine.env_kwargs()`` for an env or a dataset, ``machine.mechanism`` and
 ``machine.frame_rate`` for a built-in sensor (``make_sensor(name, mechanism=...,
 frame_rate=...)``), ``machine.camera()`` for a lens to undistort with. The checks of a
-dataset or a sensor against the machine are :func:`vsensor_env.machine.check_machine_matches`
+dataset or a sensor against the machine are :func:`vsensor_env.datasets.check_machine_matches`
 and :func:`vsensor_env.machine.sensor_machine_warning`. Only argparse is imported here, so
 ``vsensor --help`` stays fast.
 """

@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         reliability_curve,
         write_metrics,
     )
-    from vsensor_env.machine import check_machine_matches, sensor_machine_warning
+    from vsensor_env.machine import sensor_machine_warning
     from vsensor_env.sensors.registry import load_sensor
 
     check_threads(args.threads)
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     data = datasets.load(path)
     machine = machine_from_args(args)
     if machine is not None:
-        check_machine_matches(machine, data, path.name)
+        datasets.check_machine_matches(machine, data, path.name)
     spec = args.sensor or args.model or args.estimator
     sensor = load_sensor(
         spec,

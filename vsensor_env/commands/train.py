@@ -203,9 +203,7 @@ def _train_on_dataset(args: argparse.Namespace, model: Any, window: int):
     data = datasets.load(args.data)
     machine = machine_from_args(args)
     if machine is not None:
-        from vsensor_env.machine import check_machine_matches
-
-        check_machine_matches(machine, data, repr(str(args.data)))
+        datasets.check_machine_matches(machine, data, repr(str(args.data)))
     mech, fps = datasets.dataset_mechanism(data), datasets.dataset_frame_rate(data)
     n_eps = int(data["episode"][-1]) + 1
     n_test = int(round(n_eps * args.test_fraction))

@@ -32,6 +32,7 @@ __all__ = [
     "FORMAT_VERSION",
     "FRAME_ARRAYS",
     "REQUIRED_KEYS",
+    "check_machine_matches",
     "dataset_frame_rate",
     "dataset_mechanism",
     "load",
@@ -182,3 +183,26 @@ def dataset_frame_rate(data: Mapping[str, Any]) -> float:
         return float(meta["frame_rate"])
     t = np.asarray(data["time"], dtype=float)
     return float(round(1.0 / np.median(np.diff(t)), 6)) if t.size > 1 else 60.0
+
+
+def check_machine_matches(machine: Any, data: Mapping[str, Any], source: str) -> None:
+    """Raise a one-line ``ValueError`` when a dataset was made for another machine than
+    ``machine`` (a :class:`~vsensor_env.machine.Machine`: another mechanism or frame rate, or
+    a recorded machine description that differs)."""
+    recorded = (data.get("metadata") or {}).get("machine")
+    if recorded is not None and recorded != machine.to_dict():
+        raise ValueError(
+            f"{source} was generated for the machine {recorded.get('name')!r}, not for "
+            f"{machine.source!r} ({machine.name!r}); generate it with --machine {machine.source}"
+        )
+    if dataset_mechanism(data) != machine.mechanism:
+        raise ValueError(
+            f"{source} holds another mechanism than the machine {machine.source!r}; generate "
+            f"it with --machine {machine.source}"
+        )
+    fps = dataset_frame_rate(data)
+    if abs(fps - machine.frame_rate) > 1e-6 * machine.frame_rate:
+        raise ValueError(
+            f"{source} is at {fps:g} fps but the machine {machine.source!r} at "
+            f"{machine.frame_rate:g} fps; generate it with --machine {machine.source}"
+        )

@@ -53,7 +53,7 @@ __all__ = ["MODES", "generate", "regenerate", "simulate_dataset", "uncertainty_j
 MODES = ("points", "pixels")
 
 #: Env arguments a dataset may not set: generation decides them.
-_FIXED_ENV_KEYS = ("obs_mode", "control", "render_mode", "mechanism")
+_FIXED_ENV_KEYS = ("obs_mode", "control", "render_mode", "mechanism", "machine")
 #: Frames per step_many call (bounds memory; the progress bar moves per block).
 _BLOCK = 2000
 
@@ -82,7 +82,7 @@ def _episode_env(task: Mapping[str, Any]):
 
     obs_mode = "points" if task["mode"] == "points" else "pixels"
     env = FourBarVisionEnv(
-        mechanism=task["mechanism"], obs_mode=obs_mode, control="speed", **task["env_kwargs"]
+        **task["plant"], obs_mode=obs_mode, control="speed", **task["env_kwargs"]
     )
     if task["uncertainty"] is not None:
         env = MeasurementUncertainty(env, **task["uncertainty"], **task["pose_options"])
@@ -188,6 +188,7 @@ def simulate_dataset(
     uncertainty: Mapping[str, Any] | None = None,
     mechanism: Linkage | Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    machine: Any = None,
     physics: str | None = None,
     seed: int = 0,
     mode: str = "points",
@@ -211,6 +212,9 @@ def simulate_dataset(
         env_kwargs: further :class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` arguments
             (``frame_rate``, ``width``, ``height``, ``camera_model``, ``camera_pose``,
             ``focal_length_px``, ``min_crank_speed``, ``max_crank_speed``, ``substeps``, ...).
+        machine: a :class:`~vsensor_env.machine.Machine` (the plant: linkage, camera, frame
+            rate, drive range, markers) instead of ``mechanism`` and the env arguments it sets;
+            the env is built on it as it is (``FourBarVisionEnv(machine=machine)``).
         physics: ``"pymunk"`` or ``"analytic"`` (module docstring); None keeps
             ``env_kwargs``'s choice, else the env's default (pymunk).
         seed: non-negative integer; every episode's seed derives from it.
@@ -230,7 +234,10 @@ def simulate_dataset(
     if not isinstance(law, MotionLaw):
         raise ValueError(f"law={law!r} must be a MotionLaw (vsensor_env.physics.motion)")
     law_from_dict(law.to_dict())  # fails now for laws that cannot be recorded (callables)
-    mech = as_linkage(mechanism)
+    if machine is not None and mechanism is not None:
+        raise ValueError("give machine= or mechanism=, not both: the machine sets the mechanism")
+    mech = machine.mechanism if machine is not None else as_linkage(mechanism)
+    plant = {"mechanism": mech} if machine is None else {"machine": machine}
     kwargs = dict(env_kwargs or {})
     if physics is not None:
         if kwargs.get("physics", physics) != physics:
@@ -249,7 +256,7 @@ def simulate_dataset(
         raise ValueError(f"crank_angle={crank_angle!r} rad must be finite")
     from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
 
-    probe = FourBarVisionEnv(mechanism=mech, **kwargs)  # checks every setting before any work
+    probe = FourBarVisionEnv(**plant, **kwargs)  # checks every setting before any work
     fps = probe.frame_rate
     seconds = float(seconds)
     n_frames = int(round(seconds * fps)) if math.isfinite(seconds) else 0
@@ -281,7 +288,7 @@ def simulate_dataset(
     unc_json = uncertainty_json(uncertainty)
     pose_options = {"out_of_frame": "resample", "margin_px": None, "max_attempts": 1000}
     task_common = {
-        "mechanism": mech.to_dict(),
+        "plant": plant,
         "law": law.to_dict(),
         "env_kwargs": kwargs,
         "frame_rate": fps,
@@ -329,6 +336,10 @@ def simulate_dataset(
         "height": cam.height,
         "focal_px": getattr(cam, "focal_px", None),
     }
+    # What regenerate() needs, as JSON values: a machine's env arguments are recorded as such.
+    if machine is not None:
+        made = machine.env_kwargs()
+        kwargs = {**{k: v for k, v in made.items() if k != "mechanism"}, **kwargs}
     generation = {
         "law": law.to_dict(),
         "seconds": seconds,
@@ -422,22 +433,22 @@ def generate(
             ``training_law``.
         machine: a :class:`~vsensor_env.machine.Machine` to make the dataset on, instead of
             ``mechanism`` and ``env_kwargs``: its linkage, camera and lens, with the law
-            checked against its drive range (:func:`~vsensor_env.machine.dataset_arguments`);
+            checked against its drive range (:meth:`~vsensor_env.machine.Machine.check_law`);
             recorded in the metadata's ``machine``.
     """
     seed = _check_common(seed, mode, workers)
+    definition = dataset_definition(dataset, seed, training_law=training_law, seconds=seconds)
     if machine is not None:
         if mechanism is not None or env_kwargs is not None:
             raise ValueError(
                 "give machine= or mechanism= / env_kwargs=, not both: the machine sets them"
             )
-        from vsensor_env.machine import dataset_arguments
-
-        made_for = dataset_arguments(
-            machine, dataset, seed=seed, seconds=seconds, training_law=training_law
+        machine.check_law(
+            definition["law"],
+            definition["seconds"] if seconds is None else seconds,
+            what=f"Dataset {dataset}'s law",
+            hint=" (drive.min_crank_speed_rev_s, drive.max_crank_speed_rev_s)",
         )
-        mechanism, env_kwargs = made_for["mechanism"], made_for["env_kwargs"]
-    definition = dataset_definition(dataset, seed, training_law=training_law, seconds=seconds)
     data = simulate_dataset(
         definition["law"],
         seconds=definition["seconds"] if seconds is None else seconds,
@@ -447,6 +458,7 @@ def generate(
         uncertainty=definition["uncertainty"],
         mechanism=mechanism,
         env_kwargs=env_kwargs,
+        machine=machine,
         physics=physics,
         seed=seed,
         mode=mode,

@@ -14,12 +14,14 @@ The data flow of one step (see ``docs/architecture.md``)::
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces, utils
 
+from vsensor_env.machine import CAMERA_DEFAULTS, DRIVE_DEFAULTS, as_machine
 from vsensor_env.measurement.chain import calibrate_mm_per_px, measure, stack_px, unstack_px
 from vsensor_env.physics.analytic import DEFAULT_TORQUE_SUBSTEPS, AnalyticSimulation, BatchState
 from vsensor_env.physics.joints import moving_joints
@@ -44,10 +46,13 @@ from vsensor_env.vision.camera import (
 )
 
 __all__ = [
+    "CAMERA_CONFIG_KEYS",
     "LOST_MARKER_POLICIES",
     "OBS_MODES",
     "PHYSICS",
+    "PLANT_DEFAULTS",
     "FourBarVisionEnv",
+    "plant_arguments",
 ]
 
 OBS_MODES = ("points", "pixels", "dict")
@@ -79,6 +84,72 @@ def _reach_mm(mechanism: Any) -> float:
         return 4000.0 * (m.ground_length + m.coupler_length + m.rocker_length + m.crank_length)
     x0, y0, x1, y1 = mechanism.swept_bounds()
     return 4000.0 * max(x1 - x0, y1 - y0)
+
+
+#: ``camera_config`` key -> the env argument it stands for (grouped as Gymnasium MuJoCo's
+#: ``default_camera_config``).
+CAMERA_CONFIG_KEYS = {
+    "model": "camera_model",
+    "pose": "camera_pose",
+    "width": "width",
+    "height": "height",
+    "afov_deg": "afov_deg",
+    "focal_length_px": "focal_length_px",
+    "principal_px": "principal_px",
+    "distortion": "distortion",
+}
+#: The plant arguments when neither they nor a machine are given: the default machine's.
+PLANT_DEFAULTS: dict[str, Any] = {
+    "mechanism": None,
+    "frame_rate": CAMERA_DEFAULTS["frame_rate"],
+    "width": CAMERA_DEFAULTS["width"],
+    "height": CAMERA_DEFAULTS["height"],
+    "camera_pose": None,
+    "camera_model": CAMERA_DEFAULTS["model"],
+    "focal_length_px": None,
+    "afov_deg": CAMERA_DEFAULTS["afov_deg"],
+    "principal_px": None,
+    "distortion": None,
+    "marker_colors": None,
+    "min_crank_speed": DRIVE_DEFAULTS["min_crank_speed_rev_s"] * REV_PER_S,
+    "max_crank_speed": DRIVE_DEFAULTS["max_crank_speed_rev_s"] * REV_PER_S,
+}
+
+
+def plant_arguments(
+    machine: Any, camera_config: Mapping[str, Any] | None = None, **given: Any
+) -> dict[str, Any]:
+    """The plant arguments of the env (:data:`PLANT_DEFAULTS`' keys): the machine's when one is
+    given (a :class:`~vsensor_env.machine.Machine`, a machine file or its dict), else ``given``
+    and ``camera_config`` over the defaults. None means "not given".
+
+    Raises:
+        ValueError: an argument given together with a machine (the machine file says it),
+            one given both flat and in ``camera_config``, or an unknown ``camera_config`` key.
+    """
+    given = {k: v for k, v in given.items() if v is not None}
+    if camera_config is not None:
+        if not isinstance(camera_config, Mapping):
+            raise ValueError(f"camera_config={camera_config!r} must be a dict or None")
+        for key, value in camera_config.items():
+            arg = CAMERA_CONFIG_KEYS.get(key)
+            if arg is None:
+                allowed = ", ".join(CAMERA_CONFIG_KEYS)
+                raise ValueError(f"camera_config has unknown key {key!r}; allowed: {allowed}")
+            if arg in given:
+                raise ValueError(f"camera_config[{key!r}] and {arg}= are both given; pass one")
+            if value is not None:
+                given[arg] = value
+    if machine is None:
+        return {**PLANT_DEFAULTS, **given}
+    m = as_machine(machine)
+    if given:  # the machine file sets these; an argument may not contradict it
+        first = next(iter(given))
+        raise ValueError(
+            f"the machine {m.source!r} sets {', '.join(given)}; do not also pass "
+            f"{first}={given[first]!r} (edit the machine file instead)"
+        )
+    return {**m.env_kwargs(), "mechanism": m.mechanism}
 
 
 #: The most RK4 steps per frame the analytic torque mode picks by itself; a torque that needs
@@ -167,8 +238,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``principal_px`` | ``None`` | pinhole principal point (u, v) [px]; default image centre |
     | ``distortion`` | ``None`` | pinhole lens ``(k1, k2, p1, p2, k3)`` (OpenCV's model) |
     | ``marker_colors`` | red, green, blue | P0, P1, P2 marker colours (names or RGB) |
-    | ``machine`` | ``None`` | a machine file or ``Machine`` (``vsensor init``): sets the |
-    | | | mechanism, camera, frame rate, crank-speed range and marker colours |
+    | ``machine`` | ``None`` | the plant: a ``Machine``, a machine file or its dict (``vsensor |
+    | | | init``): sets the mechanism, camera, frame rate, crank-speed range and marker colours |
+    | ``camera_config`` | ``None`` | the camera arguments grouped (as MuJoCo's |
+    | | | ``default_camera_config``): ``model``, ``pose``, ``width``, ``height``, ``afov_deg``, |
+    | | | ``focal_length_px``, ``principal_px``, ``distortion`` (``Machine.camera_config``) |
     | ``min_crank_speed``, ``max_crank_speed`` | 0, 8 pi | speed-command range [rad/s] |
     | ``max_torque`` | 3.0 | torque for ``a = 1`` [N m] |
     | ``initial_crank_speed`` | 4 pi | crank speed at reset [rad/s] |
@@ -181,6 +255,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``iterations`` | 10 | pymunk solver iterations (pymunk only) |
     | ``exposure_s`` | 0.0 | exposure [s] of rendered frames (<= 1 / ``frame_rate``): blur |
     | ``pixel_noise`` | 0.0 | Gaussian sensor noise of rendered frames [grey levels, std] |
+
+    The plant arguments (``mechanism``, ``frame_rate``, the camera's, ``marker_colors``,
+    ``min_crank_speed``, ``max_crank_speed``) default to None, which means the default
+    machine's value listed above (:data:`PLANT_DEFAULTS`); with ``machine`` none of them may be
+    given (the machine file says them).
 
     ``exposure_s`` and ``pixel_noise`` act on rendered frames only (``obs_mode`` "pixels" or
     "dict", and ``render()``): the exposure is ``[t - exposure_s, t]``, ending at the frame
@@ -214,14 +293,14 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         obs_mode: str = "points",
         control: str = "speed",
         render_mode: str | None = None,
-        frame_rate: float = 60.0,
-        width: int = 2240,
-        height: int = 1200,
+        frame_rate: float | None = None,
+        width: int | None = None,
+        height: int | None = None,
         camera_pose: CameraPose | dict[str, float] | None = None,
-        camera_model: str = "orthographic",
+        camera_model: str | None = None,
         focal_length_px: float | None = None,
-        min_crank_speed: float = 0.0,
-        max_crank_speed: float = 4.0 * REV_PER_S,
+        min_crank_speed: float | None = None,
+        max_crank_speed: float | None = None,
         max_torque: float = 3.0,
         initial_crank_speed: float = 2.0 * REV_PER_S,
         target_speed: float | MotionLaw | Any = 2.0 * REV_PER_S,
@@ -232,10 +311,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         iterations: int = DEFAULT_ITERATIONS,
         exposure_s: float = 0.0,
         pixel_noise: float = 0.0,
-        afov_deg: float = 28.0,
+        afov_deg: float | None = None,
         principal_px: tuple[float, float] | None = None,
         distortion: Any = None,
         marker_colors: Any = None,
+        camera_config: Mapping[str, Any] | None = None,
     ) -> None:
         utils.EzPickle.__init__(
             self,
@@ -266,15 +346,32 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             principal_px=principal_px,
             distortion=distortion,
             marker_colors=marker_colors,
+            camera_config=camera_config,
         )
-        if machine is not None:  # the machine file sets these; an argument may not contradict it
-            from vsensor_env.machine import MACHINE_ENV_KEYS, merge_machine_kwargs
-
-            given = {k: v for k, v in locals().items() if k in MACHINE_ENV_KEYS}
-            kw = merge_machine_kwargs(machine, given)
-            (mechanism, frame_rate, width, height, camera_pose, camera_model, focal_length_px,
-             afov_deg, principal_px, distortion, marker_colors, min_crank_speed,
-             max_crank_speed) = (kw[k] for k in MACHINE_ENV_KEYS)  # fmt: skip
+        plant = plant_arguments(
+            machine,
+            camera_config,
+            mechanism=mechanism,
+            frame_rate=frame_rate,
+            width=width,
+            height=height,
+            camera_pose=camera_pose,
+            camera_model=camera_model,
+            focal_length_px=focal_length_px,
+            afov_deg=afov_deg,
+            principal_px=principal_px,
+            distortion=distortion,
+            marker_colors=marker_colors,
+            min_crank_speed=min_crank_speed,
+            max_crank_speed=max_crank_speed,
+        )
+        mechanism, frame_rate = plant["mechanism"], plant["frame_rate"]
+        width, height = plant["width"], plant["height"]
+        camera_model, camera_pose = plant["camera_model"], plant["camera_pose"]
+        focal_length_px, afov_deg = plant["focal_length_px"], plant["afov_deg"]
+        principal_px, distortion = plant["principal_px"], plant["distortion"]
+        marker_colors = plant["marker_colors"]
+        min_crank_speed, max_crank_speed = plant["min_crank_speed"], plant["max_crank_speed"]
         self.mechanism = self._default_mechanism() if mechanism is None else as_linkage(mechanism)
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode={obs_mode!r} must be one of {OBS_MODES}")

@@ -30,34 +30,35 @@ Modules: :mod:`~vsensor_env.machine.schema` (keys and checks),
 from __future__ import annotations
 
 from vsensor_env.machine.description import (
-    MACHINE_ENV_KEYS,
     Machine,
     as_machine,
-    check_machine_matches,
-    dataset_arguments,
     grashof_class,
-    merge_machine_kwargs,
     sensor_machine_warning,
 )
 from vsensor_env.machine.files import machine_toml, read_machine_data, write_machine
 from vsensor_env.machine.report import format_report, machine_report, render_preview
-from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, SCHEMA, MachineFileError
+from vsensor_env.machine.schema import (
+    CAMERA_DEFAULTS,
+    DRIVE_DEFAULTS,
+    FORMAT,
+    FORMAT_VERSION,
+    SCHEMA,
+    MachineFileError,
+)
 
 __all__ = [
+    "CAMERA_DEFAULTS",
+    "DRIVE_DEFAULTS",
     "FORMAT",
     "FORMAT_VERSION",
-    "MACHINE_ENV_KEYS",
     "SCHEMA",
     "Machine",
     "MachineFileError",
     "as_machine",
-    "check_machine_matches",
-    "dataset_arguments",
     "format_report",
     "grashof_class",
     "machine_report",
     "machine_toml",
-    "merge_machine_kwargs",
     "read_machine_data",
     "render_preview",
     "sensor_machine_warning",

@@ -11,7 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env.machine.files import read_machine_data
 from vsensor_env.machine.schema import (
+    CAMERA_DEFAULTS,
+    DRIVE_DEFAULTS,
     FORMAT,
     FORMAT_VERSION,
     LENGTH_KEYS,
@@ -37,32 +40,11 @@ from vsensor_env.vision.camera import (
 from vsensor_env.vision.markers import MARKER_TYPES
 
 __all__ = [
-    "MACHINE_ENV_KEYS",
     "Machine",
     "as_machine",
-    "check_machine_matches",
-    "dataset_arguments",
     "grashof_class",
-    "merge_machine_kwargs",
     "sensor_machine_warning",
 ]
-
-#: Env arguments a machine sets, in the order ``FourBarVisionEnv`` unpacks them.
-MACHINE_ENV_KEYS = (
-    "mechanism",
-    "frame_rate",
-    "width",
-    "height",
-    "camera_pose",
-    "camera_model",
-    "focal_length_px",
-    "afov_deg",
-    "principal_px",
-    "distortion",
-    "marker_colors",
-    "min_crank_speed",
-    "max_crank_speed",
-)
 
 _DEFAULT_COLORS = ["red", "green", "blue"]
 
@@ -92,11 +74,17 @@ def grashof_class(
 
 
 class Machine:
-    """One machine description, validated (:mod:`vsensor_env.machine`, :data:`SCHEMA`).
+    """The plant: one machine description, validated (:mod:`vsensor_env.machine`,
+    :data:`SCHEMA`), and frozen.
 
-    Build it with :meth:`from_file`, :meth:`from_dict` or :meth:`default`. Attributes:
-    ``mechanism`` (:class:`~vsensor_env.physics.mechanism.FourBarMechanism`), ``frame_rate``
-    [Hz], ``marker_colors`` (three RGB triples), ``name``, ``source`` (where it was read).
+    It is built once at the edge (a machine file, ``gym.make(..., machine=...)``, ``--machine``,
+    or Python: :meth:`from_file`, :meth:`from_dict`, :meth:`default`) and passed whole to the
+    env, the vector env, dataset generation, sensors and the benchmark; nothing downstream
+    keeps a copy of one of its fields. Attributes: ``mechanism`` (the linkage, a
+    :class:`~vsensor_env.physics.linkage.Linkage`), ``frame_rate`` [Hz], ``marker_colors``
+    (three RGB triples), ``name``, ``source`` (where it was read); views: :attr:`camera_config`
+    (model, intrinsics, lens, pose), :attr:`crank_speed_range` (the drive), :meth:`camera`.
+    Another machine is made with :meth:`with_camera` or :meth:`from_dict`.
 
     Raises:
         MachineFileError: (a ``ValueError``) naming the key and what it allows, for an
@@ -124,6 +112,15 @@ class Machine:
         self.readout_s = float(self._data["camera"].get("readout_s", 0.0))
         self._check_drive(r)
         self._check_camera(r)
+        self._frozen = True
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if getattr(self, "_frozen", False):
+            raise AttributeError(
+                f"Machine is frozen: cannot set {name!r}; make another with with_camera(...) "
+                "or Machine.from_dict(...)"
+            )
+        object.__setattr__(self, name, value)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -139,8 +136,6 @@ class Machine:
     @classmethod
     def from_file(cls, path: str | os.PathLike) -> Machine:
         """Read a ``.toml`` machine file (``.json`` with the same structure works too)."""
-        from vsensor_env.machine.files import read_machine_data
-
         return cls(read_machine_data(path), source=str(path))
 
     def to_dict(self) -> dict[str, Any]:
@@ -181,6 +176,22 @@ class Machine:
         """``(k1, k2, p1, p2, k3)``, or None for an ideal lens."""
         coeffs = tuple(self._data["camera"]["distortion"][k] for k in DISTORTION_KEYS)
         return coeffs if any(coeffs) else None  # type: ignore[return-value]
+
+    @property
+    def camera_config(self) -> dict[str, Any]:
+        """The camera as the env's ``camera_config`` groups it (model, size, intrinsics, lens,
+        pose; :data:`~vsensor_env.envs.fourbar_v0.CAMERA_CONFIG_KEYS`), as JSON values."""
+        kw = self.env_kwargs()
+        return {
+            "model": kw["camera_model"],
+            "pose": kw["camera_pose"],
+            "width": kw["width"],
+            "height": kw["height"],
+            "afov_deg": kw["afov_deg"],
+            "focal_length_px": kw["focal_length_px"],
+            "principal_px": kw["principal_px"],
+            "distortion": kw["distortion"],
+        }
 
     @property
     def crank_speed_range(self) -> tuple[float, float]:
@@ -363,14 +374,17 @@ class Machine:
     @staticmethod
     def _read_camera(r: Reader, raw: Any) -> dict[str, Any]:
         c = r.table(raw, "camera")
-        model = c.get("model", "orthographic")
+        model = c.get("model", CAMERA_DEFAULTS["model"])
         if model not in ("orthographic", "pinhole"):
             raise r.fail("camera.model", f"{model!r}; allowed: {SCHEMA['camera']['model']}")
         out: dict[str, Any] = {"model": model}
-        out["width"] = r.integer("camera.width", c.get("width", 2240), 16, 16384)
-        out["height"] = r.integer("camera.height", c.get("height", 1200), 16, 16384)
-        out["frame_rate"] = r.number("camera.frame_rate", c.get("frame_rate", 60.0), 0.0, 1e4)
-        out["afov_deg"] = r.number("camera.afov_deg", c.get("afov_deg", 28.0), 0.0, 180.0)
+        default = CAMERA_DEFAULTS
+        out["width"] = r.integer("camera.width", c.get("width", default["width"]), 16, 16384)
+        out["height"] = r.integer("camera.height", c.get("height", default["height"]), 16, 16384)
+        fps = c.get("frame_rate", default["frame_rate"])
+        out["frame_rate"] = r.number("camera.frame_rate", fps, 0.0, 1e4)
+        afov = c.get("afov_deg", default["afov_deg"])
+        out["afov_deg"] = r.number("camera.afov_deg", afov, 0.0, 180.0)
         if out["afov_deg"] == 180.0:
             raise r.fail("camera.afov_deg", f"180.0; allowed: {SCHEMA['camera']['afov_deg']}")
         for key in ("focal_px", "principal_px"):
@@ -415,7 +429,7 @@ class Machine:
         d = r.table(raw, "drive")
         return {
             key: r.number(f"drive.{key}", d.get(key, default))
-            for key, default in (("min_crank_speed_rev_s", 0.0), ("max_crank_speed_rev_s", 4.0))
+            for key, default in DRIVE_DEFAULTS.items()
         }
 
     @staticmethod
@@ -563,81 +577,6 @@ def as_machine(machine: Machine | str | os.PathLike | Mapping[str, Any]) -> Mach
     if isinstance(machine, Mapping):
         return Machine.from_dict(machine)
     raise ValueError(f"machine={machine!r} must be a Machine, a machine file or a dict")
-
-
-def _differs(value: Any, default: Any) -> bool:
-    if value is default:
-        return False
-    try:
-        return bool(np.any(np.asarray(value, dtype=object) != np.asarray(default, dtype=object)))
-    except (TypeError, ValueError):
-        return value != default
-
-
-def merge_machine_kwargs(machine: Any, given: Mapping[str, Any]) -> dict[str, Any]:
-    """``machine``'s env arguments (:meth:`Machine.env_kwargs`) for ``FourBarVisionEnv``;
-    ``given`` holds the env's own values of those arguments, which must be the defaults
-    (the machine file says them, an argument may not contradict it)."""
-    import inspect
-
-    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
-
-    m = as_machine(machine)
-    params = inspect.signature(FourBarVisionEnv.__init__).parameters
-    clash = [k for k, v in given.items() if _differs(v, params[k].default)]
-    if clash:
-        raise ValueError(
-            f"the machine {m.source!r} sets {', '.join(clash)}; do not also pass "
-            f"{clash[0]}={given[clash[0]]!r} (edit the machine file instead)"
-        )
-    return m.env_kwargs()
-
-
-def dataset_arguments(
-    machine: Machine,
-    dataset: int,
-    *,
-    seed: int = 0,
-    seconds: float | None = None,
-    training_law: str = "paper",
-) -> dict[str, Any]:
-    """``mechanism`` and ``env_kwargs`` for :func:`vsensor_env.datasets.generate` of the paper's
-    Dataset ``dataset`` on ``machine``, after checking that its law fits the drive range."""
-    from vsensor_env.datasets.definitions import dataset_definition
-
-    definition = dataset_definition(dataset, seed, training_law=training_law, seconds=seconds)
-    machine.check_law(
-        definition["law"],
-        definition["seconds"] if seconds is None else seconds,
-        what=f"Dataset {dataset}'s law",
-        hint=" (drive.min_crank_speed_rev_s, drive.max_crank_speed_rev_s)",
-    )
-    kwargs = machine.env_kwargs()
-    return {"mechanism": kwargs.pop("mechanism"), "env_kwargs": kwargs}
-
-
-def check_machine_matches(machine: Any, data: Any, source: str) -> None:
-    """Raise a one-line ``ValueError`` when a dataset was made for another machine than
-    ``machine`` (another mechanism or frame rate, or a recorded machine that differs)."""
-    from vsensor_env.datasets.format import dataset_frame_rate, dataset_mechanism
-
-    recorded = (data.get("metadata") or {}).get("machine")
-    if recorded is not None and recorded != machine.to_dict():
-        raise ValueError(
-            f"{source} was generated for the machine {recorded.get('name')!r}, not for "
-            f"{machine.source!r} ({machine.name!r}); generate it with --machine {machine.source}"
-        )
-    if dataset_mechanism(data) != machine.mechanism:
-        raise ValueError(
-            f"{source} holds another mechanism than the machine {machine.source!r}; generate "
-            f"it with --machine {machine.source}"
-        )
-    fps = dataset_frame_rate(data)
-    if abs(fps - machine.frame_rate) > 1e-6 * machine.frame_rate:
-        raise ValueError(
-            f"{source} is at {fps:g} fps but the machine {machine.source!r} at "
-            f"{machine.frame_rate:g} fps; generate it with --machine {machine.source}"
-        )
 
 
 def sensor_machine_warning(sensor: Any, machine: Any) -> str | None:

@@ -9,6 +9,8 @@ from typing import Any
 from vsensor_env.vision.camera import DISTORTION_KEYS, POSE_KEYS
 
 __all__ = [
+    "CAMERA_DEFAULTS",
+    "DRIVE_DEFAULTS",
     "FORMAT",
     "FORMAT_VERSION",
     "LENGTH_KEYS",
@@ -23,6 +25,17 @@ FORMAT = "fourbarvision-machine"
 FORMAT_VERSION = 1
 
 LENGTH_KEYS = ("ground_length", "crank_length", "coupler_length", "rocker_length")
+
+#: What an absent ``[camera]`` key (or env argument) means: the paper's Table 1 camera, 60 fps.
+CAMERA_DEFAULTS: dict[str, Any] = {
+    "model": "orthographic",
+    "width": 2240,
+    "height": 1200,
+    "frame_rate": 60.0,
+    "afov_deg": 28.0,
+}
+#: The drive's command range when ``[drive]`` does not say [rev/s].
+DRIVE_DEFAULTS: dict[str, float] = {"min_crank_speed_rev_s": 0.0, "max_crank_speed_rev_s": 4.0}
 
 #: Every key of a machine file: table -> {key: what it allows}. A value ``"table"`` is a
 #: sub-table with an entry of its own. Keys not listed here are errors.
