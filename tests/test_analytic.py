@@ -13,6 +13,7 @@ from vsensor_env.physics.analytic import (
     AnalyticSimulation,
     BatchState,
     _crank_table,
+    table_acceleration,
 )
 from vsensor_env.physics.dynamics import (
     _ideal_arms,
@@ -162,7 +163,7 @@ def test_table_matches_the_closed_form():
     batch = AnalyticBatch(OTHER, num_envs=th.size, control="torque")
     inertia, bias = crank_equation(OTHER, th, w)
     exact = (tau - bias) / inertia
-    approx = batch._table_acceleration(th, w, tau)
+    approx = table_acceleration(batch._table, th, w, tau)
     assert np.max(np.abs(approx - exact)) < 2e-6 * np.max(np.abs(exact))
     assert _crank_table(OTHER, TABLE_SIZE) is _crank_table(OTHER, TABLE_SIZE)  # one per mechanism
 

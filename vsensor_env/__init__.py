@@ -26,7 +26,7 @@ def _register() -> None:
         register(
             id="FourBarVision-v0",
             entry_point="vsensor_env.envs.fourbar_v0:FourBarVisionEnv",
-            vector_entry_point="vsensor_env.envs.vector:FourBarVisionVectorEnv",
+            vector_entry_point="vsensor_env.envs.vector_entry:vector_env",
             max_episode_steps=1800,
         )
     # The paper's randomised measurement (Table 3) in one id; see vsensor_env.envs.paper_v0.
@@ -34,7 +34,7 @@ def _register() -> None:
         register(
             id="FourBarVisionPaper-v0",
             entry_point="vsensor_env.envs.paper_v0:make_uncertain_env",
-            vector_entry_point="vsensor_env.envs.vector:make_paper_vector_env",
+            vector_entry_point="vsensor_env.envs.vector_entry:paper_vector_env",
             max_episode_steps=1800,
         )
     if "SliderCrankVision-v0" not in registry:

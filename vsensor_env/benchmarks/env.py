@@ -18,6 +18,12 @@ Targets (one core): >= 10,000 steps/s in points mode (issue 3), >= 240 frames/s 
 track, <= 0.1 px RMS; vector env (issue 17) >= 1,000,000 env steps/s for
 ``FourBarVisionPaper-v0`` at N = 1024 and >= 100x the single env's steps/s (same id, default
 physics) at N = 1024 for both ids.
+
+``--backend torch [--device cuda]`` instead times the torch backend of the native vector env
+(``gym.make_vec("FourBarVisionPaper-v0", backend="torch", tensors=True)``: all sources on,
+device-native random numbers off the CPU) against the numpy backend at the same N on one core,
+``--backend-steps`` steps each, wall time (the device synchronised). Targets (issue 27, on a
+GPU): >= 5e7 env steps/s at N = 65536 and >= 20x the numpy backend.
 """
 
 from __future__ import annotations
@@ -34,6 +40,9 @@ import numpy as np
 __all__ = [
     "TARGET_PIXELS_FPS",
     "TARGET_POINTS_SPS",
+    "TARGET_TORCH_ENVS",
+    "TARGET_TORCH_RATIO",
+    "TARGET_TORCH_SPS",
     "TARGET_TRACK_RMS_PX",
     "TARGET_VECTOR_ENVS",
     "TARGET_VECTOR_RATIO",
@@ -50,6 +59,9 @@ TARGET_VECTOR_SPS = 1_000_000.0
 TARGET_VECTOR_RATIO = 100.0
 TARGET_VECTOR_ENVS = 1024
 VECTOR_IDS = ("FourBarVision-v0", "FourBarVisionPaper-v0")
+TARGET_TORCH_SPS = 5e7
+TARGET_TORCH_RATIO = 20.0
+TARGET_TORCH_ENVS = 65536
 
 
 def _median_ms(samples: list[float]) -> float:
@@ -225,6 +237,79 @@ def _vector_report(args: argparse.Namespace) -> tuple[dict, bool]:
     return out, ok
 
 
+def _backend_runner(backend: str, num_envs: int, steps: int, device: str = "cpu"):
+    """The native vector env of ``FourBarVisionPaper-v0`` on a backend: a function that times
+    ``steps`` steps and returns env steps/s (wall, the device synchronised)."""
+    import gymnasium as gym
+
+    import vsensor_env  # noqa: F401
+
+    if backend == "numpy":
+        env = gym.make_vec("FourBarVisionPaper-v0", num_envs=num_envs)
+        actions = np.random.default_rng(0).uniform(-1, 1, (64, num_envs, 1))
+        sync = lambda: None  # noqa: E731
+    else:
+        import torch
+
+        env = gym.make_vec(
+            "FourBarVisionPaper-v0", num_envs=num_envs, backend="torch", device=device,
+            tensors=True,
+        )  # fmt: skip
+        gen = torch.Generator(device=env.device).manual_seed(0)
+        actions = torch.rand((64, num_envs, 1), generator=gen, device=env.device,
+                             dtype=torch.float64) * 2 - 1  # fmt: skip
+        sync = torch.cuda.synchronize if env.device.type == "cuda" else (lambda: None)
+    env.reset(seed=0)
+    for k in range(min(steps, 20)):
+        env.step(actions[k % 64])  # warm-up: allocations, kernels, caches
+
+    def run() -> float:
+        sync()
+        t0 = time.perf_counter()
+        for k in range(steps):
+            env.step(actions[k % 64])
+        sync()
+        return steps * num_envs / (time.perf_counter() - t0)
+
+    return run
+
+
+def _backend_report(args: argparse.Namespace) -> tuple[dict, bool]:
+    """Torch backend on ``--device`` against the numpy backend on one core, same N."""
+    from zoo.base import resolve_device
+
+    device = str(resolve_device(args.device))
+    n, steps = args.num_envs, args.backend_steps
+    name = device
+    if device.startswith("cuda"):
+        import torch
+
+        name = f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
+    runs = {"numpy": [], "torch": []}
+    numpy_run = _backend_runner("numpy", n, steps)
+    torch_run = _backend_runner("torch", n, steps, device)
+    for _ in range(args.vector_repeats):
+        runs["numpy"].append(numpy_run())
+        runs["torch"].append(torch_run())
+    np_sps, t_sps = (statistics.median(runs[k]) for k in ("numpy", "torch"))
+    ratio = t_sps / np_sps
+    judged = n == TARGET_TORCH_ENVS and device.startswith("cuda")
+    ok = t_sps >= TARGET_TORCH_SPS and ratio >= TARGET_TORCH_RATIO
+    verdict = _status(ok) if judged else "-"
+    print(
+        f"\nnative vector env, FourBarVisionPaper-v0 (all sources), N = {n}, {steps} steps, "
+        f"wall time, median of {args.vector_repeats}:"
+    )
+    print(f"  numpy backend, one CPU core : {np_sps:>16,.0f} env steps/s")
+    print(f"  torch backend, {name:13s}: {t_sps:>16,.0f} env steps/s  ({ratio:.1f}x)  {verdict}")
+    print(
+        f"  targets on a GPU at N = {TARGET_TORCH_ENVS}: >= {TARGET_TORCH_SPS:.0e} env steps/s "
+        f"and >= {TARGET_TORCH_RATIO:.0f}x the numpy backend"
+    )
+    return {"device": name, "num_envs": n, "steps": steps, "numpy_sps": np_sps,
+            "torch_sps": t_sps, "ratio": ratio}, ok or not judged  # fmt: skip
+
+
 def _pixels_mode(steps: int, repeats: int) -> tuple[list[float], float, float]:
     import gymnasium as gym
 
@@ -266,6 +351,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--vector-only", action="store_true", help="only the single-vs-vector comparison"
     )
+    parser.add_argument(
+        "--backend", choices=("numpy", "torch"), default="numpy",
+        help="torch: time the vector env's torch backend against numpy (module docstring)",
+    )  # fmt: skip
+    parser.add_argument("--device", default="cpu", help="torch backend's device (cpu, cuda, ...)")
+    parser.add_argument(
+        "--backend-steps", type=int, default=300, help="steps per round of the backend timing"
+    )
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = parser.parse_args(argv)
     if min(args.steps, args.frames, args.repeats, args.num_envs, args.vector_repeats) < 1:
@@ -277,6 +370,16 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
 
     cv2.setNumThreads(1)
+
+    if args.backend == "torch":
+        import torch
+
+        torch.set_num_threads(1)  # on purpose: the CPU figures are per core
+        report, ok = _backend_report(args)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump({"backend": report}, fh, indent=2)
+        return 0 if ok else 1
 
     if args.vector_only:
         vector, ok = _vector_report(args)

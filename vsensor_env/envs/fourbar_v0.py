@@ -22,7 +22,13 @@ import numpy as np
 from gymnasium import spaces, utils
 
 from vsensor_env.machine import CAMERA_DEFAULTS, DRIVE_DEFAULTS, as_machine
-from vsensor_env.measurement.chain import calibrate_mm_per_px, measure, stack_px, unstack_px
+from vsensor_env.measurement.chain import (
+    calibrate_mm_per_px,
+    measure,
+    stack_components,
+    stack_px,
+    unstack_px,
+)
 from vsensor_env.physics.analytic import DEFAULT_TORQUE_SUBSTEPS, AnalyticSimulation, BatchState
 from vsensor_env.physics.joints import moving_joints
 from vsensor_env.physics.linkage import Linkage, as_linkage
@@ -609,6 +615,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         A float for a float, an array for an array: :meth:`step` and :meth:`step_many` use it."""
         if isinstance(action, float):
             a = min(1.0, max(-1.0, action))
+        elif type(action).__module__ == "torch":  # the torch vector env's actions
+            a = action.clamp(-1.0, 1.0)
         else:
             a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
         if self.control == "speed":
@@ -754,12 +762,15 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._state = self.simulation.state
         return states
 
-    def _reward(self, state: FrameState | BatchState) -> Any:
+    def _reward(self, state: FrameState | BatchState, target: Any = None) -> Any:
         """The reward of one frame (a float) or of a :class:`BatchState` (an array): the same
-        arithmetic, so the vector env and :meth:`step_many` share it."""
+        arithmetic, so the vector env and :meth:`step_many` share it. ``target``: the target
+        speed [rad/s] at the state's time when the caller has it (the torch vector env, whose
+        state lives on its device); default ``target_speed`` at ``state.time``."""
         reactions = state.reactions
         single = isinstance(reactions, tuple)
-        target = self.target_speed.speed(state.time)
+        if target is None:
+            target = self.target_speed.speed(state.time)
         err = (state.crank_speed - (float(target) if single else target)) / REV_PER_S
         reward = -err * err
         if self.reaction_penalty:
@@ -950,7 +961,10 @@ def _batch_info(
     health: PhysicsHealth,
 ) -> dict[str, Any]:
     """The info entries of a batch of frames (one env's steps, or one step of a vector env's
-    envs) from their states, true pixels ``true``, measurement ``m`` and points [mm]."""
+    envs) from their states, true pixels ``true``, measurement ``m`` and points [mm]. numpy
+    arrays, or torch tensors for the torch vector env (then ``time`` and the loop-closure error
+    stay numpy: they are known on the CPU)."""
+    visible = stack_components(m.visible, -1)
     return {
         "reactions": states.reactions,
         "crank": {
@@ -963,7 +977,7 @@ def _batch_info(
         "points_px": stack_px(true),
         "points": points,
         "measured_px": stack_px(m.measured_px),
-        "visible": np.stack(m.visible, -1).astype(bool, copy=False),
+        "visible": visible.astype(bool, copy=False) if isinstance(visible, np.ndarray) else visible,
         "camera": camera,
         "mm_per_px": mm_per_px,
         "loop_closure_error": states.loop_closure_error,

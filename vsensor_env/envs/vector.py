@@ -213,6 +213,10 @@ class FourBarVisionVectorEnv(VectorEnv):
         full = mask is None
         mask = self._all if full else mask
         self._reset_envs(mask, seeds, options, full=full)
+        return self._observe_reset(mask, full=full)
+
+    def _observe_reset(self, mask: np.ndarray, *, full: bool) -> tuple[np.ndarray, dict]:
+        """The observations and info after :meth:`_reset_envs` reset the envs of ``mask``."""
         offsets = self._take_centroids(None if full else mask)
         obs, info = self._observe(self._batch.state, offsets)
         self._elapsed = np.where(mask, 0, self._elapsed)

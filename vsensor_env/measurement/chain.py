@@ -26,7 +26,7 @@ the same numbers for both; that is what lets the env stay fast without a second 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import lru_cache
 from typing import Any, NamedTuple
 
@@ -45,6 +45,7 @@ __all__ = [
     "px_to_points_mm",
     "revolution_window",
     "scale_from_revolution",
+    "stack_components",
     "stack_px",
     "unstack_px",
 ]
@@ -71,7 +72,24 @@ def _hide(value: Any, visible: Any) -> Any:
         return value
     if visible is False or visible is np.False_:
         return math.nan
+    if _is_tensor(visible):  # the torch vector env: stay on its device
+        return value.where(visible, value.new_tensor(math.nan))
     return np.where(visible, value, np.nan)
+
+
+def _is_tensor(value: Any) -> bool:
+    # Duck-typed so that this module never imports torch.
+    return type(value).__module__ == "torch" and hasattr(value, "device")
+
+
+def stack_components(parts: Sequence[Any], axis: int = -1) -> Any:
+    """``np.stack`` of arrays, or ``torch.stack`` of tensors (the torch vector env's arrays
+    go through the same chain)."""
+    if _is_tensor(parts[0]):
+        import torch
+
+        return torch.stack(tuple(parts), axis)
+    return np.stack(parts, axis)
 
 
 def points_mm(px: tuple[Any, ...], mm_per_px: float) -> tuple[Any, Any, Any, Any]:
@@ -122,7 +140,7 @@ def measure(
 
 def stack_px(px: tuple[Any, ...]) -> np.ndarray:
     """Six pixel components of shape S -> one array of shape ``S + (3, 2)`` (P0, P1, P2)."""
-    out = np.stack(px, -1)  # (u0, v0, u1, v1, u2, v2) are rows P0..P2, columns u, v
+    out = stack_components(px, -1)  # (u0, v0, u1, v1, u2, v2): rows P0..P2, columns u, v
     return out.reshape(out.shape[:-1] + (3, 2))
 
 

@@ -85,6 +85,8 @@ __all__ = [
     "AnalyticBatch",
     "AnalyticSimulation",
     "BatchState",
+    "rk4_crank",
+    "table_acceleration",
 ]
 
 #: RK4 steps per frame in torque control (see the module notes).
@@ -396,33 +398,44 @@ class AnalyticBatch:
 
     def _rk4(self, theta, speed, tau):
         """``substeps`` RK4 steps of the crank equation; returns the new angle and speed."""
-        h = self.dt
-        half, sixth = 0.5 * h, h / 6.0
-        accel = self._table_acceleration
-        for _ in range(self.substeps):
-            a1 = accel(theta, speed, tau)
-            w2 = speed + half * a1
-            a2 = accel(theta + half * speed, w2, tau)
-            w3 = speed + half * a2
-            a3 = accel(theta + half * w2, w3, tau)
-            w4 = speed + h * a3
-            a4 = accel(theta + h * w3, w4, tau)
-            theta = theta + sixth * (speed + 2.0 * (w2 + w3) + w4)
-            speed = speed + sixth * (a1 + 2.0 * (a2 + a3) + a4)
-        return theta, speed
+        return rk4_crank(self._table, theta, speed, tau, h=self.dt, substeps=self.substeps)
 
-    def _table_acceleration(self, theta, speed, tau):
-        """``(tau - C w^2 - G) / M`` from the interpolated crank-equation table."""
-        inv_m, d_inv_m, c_m, d_c_m, g_m, d_g_m = self._table
-        u = theta * (TABLE_SIZE / (2.0 * math.pi))
+
+def rk4_crank(table: tuple, theta, speed, tau, *, h: float, substeps: int) -> tuple:
+    """``substeps`` RK4 steps of ``h`` [s] of the crank equation under a constant torque, the
+    accelerations read from ``table`` (:func:`_crank_table`); numpy arrays or torch tensors
+    (the torch vector env). Returns the new angle [rad] and speed [rad/s]."""
+    half, sixth = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        a1 = table_acceleration(table, theta, speed, tau)
+        w2 = speed + half * a1
+        a2 = table_acceleration(table, theta + half * speed, w2, tau)
+        w3 = speed + half * a2
+        a3 = table_acceleration(table, theta + half * w2, w3, tau)
+        w4 = speed + h * a3
+        a4 = table_acceleration(table, theta + h * w3, w4, tau)
+        theta = theta + sixth * (speed + 2.0 * (w2 + w3) + w4)
+        speed = speed + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+    return theta, speed
+
+
+def table_acceleration(table: tuple, theta, speed, tau):
+    """``(tau - C w^2 - G) / M`` from the interpolated crank-equation table (numpy arrays, or
+    torch tensors with the table on their device)."""
+    inv_m, d_inv_m, c_m, d_c_m, g_m, d_g_m = table
+    u = theta * (TABLE_SIZE / (2.0 * math.pi))
+    if isinstance(u, np.ndarray):
         cell = np.floor(u)
-        frac = u - cell
         i = cell.astype(np.int64)
-        i &= TABLE_SIZE - 1  # periodic; two's complement makes this right for negative angles
-        m = inv_m.take(i) + frac * d_inv_m.take(i)
-        c = c_m.take(i) + frac * d_c_m.take(i)
-        g = g_m.take(i) + frac * d_g_m.take(i)
-        return tau * m - (c * (speed * speed) + g)
+    else:  # a torch tensor
+        cell = u.floor()
+        i = cell.long()
+    frac = u - cell
+    i &= TABLE_SIZE - 1  # periodic; two's complement makes this right for negative angles
+    m = inv_m.take(i) + frac * d_inv_m.take(i)
+    c = c_m.take(i) + frac * d_c_m.take(i)
+    g = g_m.take(i) + frac * d_g_m.take(i)
+    return tau * m - (c * (speed * speed) + g)
 
 
 def _fields(state: BatchState) -> tuple:
