@@ -319,3 +319,22 @@ def test_machine_file_marker_type_and_readout_keys(tmp_path):
                      ({"camera": {"readout_s": 2}}, "camera.readout_s")]:  # fmt: skip
         with pytest.raises(ValueError, match=key):
             Machine(bad)
+
+
+# ------------------------------------------------------------------------- the suite
+def test_imaging_suite_renders_tracks_and_scores_against_the_clean_video(tmp_path, monkeypatch):
+    from vsensor_env.apps import imaging_suite
+
+    monkeypatch.setattr(imaging_suite, "SECONDS", 1.5)  # short videos; the same code path
+    report = imaging_suite.run_imaging_suite(["kalman"], tmp_path, scenarios=["clean", "noise"])
+    clean, noise = (report["results"]["kalman"][n] for n in ("clean", "noise"))
+    assert clean["located_pct"] == 100.0 and clean["ratio_to_clean"] == 1.0
+    assert 0.0 < clean["worst_nrmse_pct"] < 1.0 and noise["ratio_to_clean"] > 0
+    assert (tmp_path / "videos" / "noise.mp4").is_file()
+    table = (tmp_path / "imaging.md").read_text()
+    assert "| noise | sensor noise, 4 grey levels | 100.0 |" in table
+    # Cached videos are re-tracked, not re-rendered.
+    again = imaging_suite.run_imaging_suite(["kalman"], tmp_path, scenarios=["noise"])
+    assert again["suite"]["scenarios"][0]["render_s"] == 0.0
+    with pytest.raises(ValueError, match="unknown scenario"):
+        imaging_suite.run_imaging_suite(["kalman"], tmp_path, scenarios=["fog"])

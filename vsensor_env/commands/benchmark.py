@@ -45,8 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     # Checked by the library, so that the hidden two-scenario "smoke" suite (tests) stays out
     # of the help.
     p.add_argument(
-        "--suite", default="default", metavar="{default,quick}",
-        help="default: every scenario; quick: a subset for CI (default: default)",
+        "--suite", default="default", metavar="{default,quick,imaging}",
+        help="default: every scenario; quick: a subset for CI; imaging: rendered mp4 videos "
+        "with real-camera effects, tracked (docs/imaging.md) (default: default)",
     )  # fmt: skip
     p.add_argument(
         "--scenario", action="append", default=None, metavar="NAME",
@@ -84,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env.apps.benchmark import run_benchmark
     from vsensor_env.commands._io import check_device, check_output_folder
 
+    if args.suite == "imaging":
+        return _run_imaging(args)
     out = check_output_folder(
         args.out, ("leaderboard.md", "leaderboard.json"), force=args.force, what="the leaderboard"
     )
@@ -104,4 +107,24 @@ def run(args: argparse.Namespace) -> int:
 
     print(leaderboard_table(report))
     print(f"wrote {out / 'leaderboard.md'} and {out / 'leaderboard.json'}")
+    return 0
+
+
+def _run_imaging(args: argparse.Namespace) -> int:
+    import sys
+
+    from vsensor_env.apps.imaging_suite import render_imaging_table, run_imaging_suite
+    from vsensor_env.commands._io import check_output_folder
+
+    if getattr(args, "machine", None):
+        raise ValueError("--suite imaging renders its own cameras; leave --machine out")
+    out = check_output_folder(
+        args.out, ("imaging.md", "imaging.json"), force=args.force, what="the imaging suite"
+    )
+    report = run_imaging_suite(
+        args.sensor, out, scenarios=args.scenario, command=command_line(args),
+        log=lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True),
+    )  # fmt: skip
+    print(render_imaging_table(report))
+    print(f"wrote {out / 'imaging.md'} and {out / 'imaging.json'}")
     return 0
