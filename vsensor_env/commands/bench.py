@@ -23,6 +23,7 @@ TARGETS: dict[str, str] = {
     "datasets": "vsensor_env.benchmarks.datasets",
     "zoo": "vsensor_env.benchmarks.zoo",
     "video": "vsensor_env.benchmarks.video",
+    "live": "vsensor_env.benchmarks.live",
     "rl": "vsensor_env.benchmarks.rl",
     "sensors": "vsensor_env.benchmarks.sensors",
     "tune": "vsensor_env.benchmarks.tune",

@@ -16,11 +16,14 @@ __all__ = [
     "run",
 ]
 
+DEFAULT_DASHBOARD_PORT = 8765
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "watch",
-        help="forces live from a camera, stream, image folder or video (CSV, JSON lines, MQTT)",
+        help="forces live from a camera, stream, image folder or video (CSV, JSON lines, MQTT, "
+        "dashboard)",
         description=(
             "Track the P0, P1, P2 markers in SOURCE as frames arrive and stream the ground "
             "reactions per frame: SOURCE is a camera index (0), a stream URL (rtsp://..., "
@@ -36,6 +39,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--csv", default=None, help="CSV of the forces, a row per frame (- : stdout)")
     p.add_argument("--jsonl", default=None, help="JSON lines, one per frame (- : stdout)")
     p.add_argument("--mqtt", default=None, help="publish each frame: mqtt://HOST[:PORT]/TOPIC")
+    p.add_argument(
+        "--dashboard", nargs="?", type=int, const=DEFAULT_DASHBOARD_PORT, default=None,
+        metavar="PORT", help=f"serve a live page on 127.0.0.1:PORT ({DEFAULT_DASHBOARD_PORT})",
+    )  # fmt: skip
+    p.add_argument(
+        "--host", default="127.0.0.1",
+        help="address the dashboard listens on (0.0.0.0: every interface; no password)",
+    )  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite existing --csv/--jsonl")
     p.add_argument(
         "--fps", type=float, default=None,
@@ -122,8 +133,8 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env.commands._io import check_output
     from vsensor_env.live import LiveSensor
 
-    if not (args.csv or args.jsonl or args.mqtt):
-        raise ValueError("give at least one output: --csv, --jsonl or --mqtt")
+    if not (args.csv or args.jsonl or args.mqtt or args.dashboard is not None):
+        raise ValueError("give at least one output: --csv, --jsonl, --mqtt or --dashboard")
     if args.csv and args.csv == args.jsonl and args.csv != "-":
         raise ValueError(f"--csv and --jsonl are both {args.csv!r}; give two files")
     if args.csv == "-" and args.jsonl == "-":
@@ -131,6 +142,11 @@ def run(args: argparse.Namespace) -> int:
     for path in (args.csv, args.jsonl):
         if path and path != "-":
             check_output(path, force=args.force)
+    dashboard = None
+    if args.dashboard is not None:
+        from vsensor_env.live.dashboard import Dashboard
+
+        dashboard = Dashboard(port=args.dashboard, host=args.host)
     live = LiveSensor(
         args.source, args.sensor, fps=args.fps, realtime=args.realtime,
         lossless=True if args.lossless else None, max_queue=args.max_queue,
@@ -138,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         marker_colors=args.marker_colors, calibration_revolutions=args.calibration_revolutions,
         hue_tol_deg=args.hue_tol_deg, min_chroma=args.min_chroma,
         check_geometry=not args.no_geometry_check, max_frames=args.max_frames,
+        preview=None if dashboard is None else dashboard.show,
     )  # fmt: skip
     stopped_by: list[str] = []
 
@@ -150,6 +167,9 @@ def run(args: argparse.Namespace) -> int:
     outputs = []
     try:
         outputs = _outputs(args, live)
+        if dashboard is not None:
+            dashboard.start(sensor=live.sensor_name, source=live.source.name, fps=live.fps)
+            print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
         print(
             f"watching {live.source.name} at {live.fps:g} fps with {live.sensor_name} "
             "(Ctrl-C stops)",
@@ -166,6 +186,8 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
         for out in outputs:
             out.close()
+        if dashboard is not None:
+            dashboard.close()
     for message in live.messages:
         print(f"vsensor watch: warning: {message}", file=sys.stderr)
     how = f"stopped by {stopped_by[0]}" if stopped_by else "source ended"

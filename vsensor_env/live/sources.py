@@ -18,8 +18,10 @@ it behaves like a camera (frames fall due whether or not processing keeps up).
 :class:`FrameGrabber` reads a source on its own thread into a bounded queue. When processing
 falls behind a live source, the oldest queued frame is dropped on purpose (latest frames win,
 memory stays bounded) and counted; the frame's number in the source (``seq``) keeps the gap, so
-the sensor is told about every lost frame. ``lossless=True`` makes the grabber wait instead (a
-file, a folder or a TCP stream then slows down to the processing, nothing is dropped).
+the sensor is told about every lost frame. A paced file or folder whose reading falls behind
+real time skips the frames that are overdue, as a camera's driver would. ``lossless=True``
+makes the grabber wait instead (a file, a folder or a TCP stream then slows down to the
+processing, nothing is dropped).
 """
 
 from __future__ import annotations
@@ -77,9 +79,10 @@ class FrameSource:
     #: lost frames) or "arrival" (when the frame came)
     timestamps: str = "frame"
 
-    def read(self, out: np.ndarray | None = None) -> tuple[np.ndarray, float, float] | None:
-        """``(image, time_s, arrival)`` of the next frame (into ``out`` when its shape fits),
-        or None at the end."""
+    def read(self, out: np.ndarray | None = None) -> tuple[np.ndarray, float, float, int] | None:
+        """``(image, time_s, arrival, seq)`` of the next frame (into ``out`` when its shape
+        fits; ``seq`` its number in the source, gaps are frames it skipped), or None at the
+        end."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -98,16 +101,22 @@ def _mask(url: str) -> str:
 
 
 class _Pacer:
-    """Holds frame k back until ``start + time_s`` (real-time playback)."""
+    """Holds frame k back until ``start + k / fps`` (real-time playback), and says when the
+    reader is so late that the next frame is due already (then a camera would have lost this
+    one: the source skips it)."""
 
-    def __init__(self) -> None:
+    def __init__(self, fps: float) -> None:
+        self.fps = fps
         self.start: float | None = None
 
-    def due(self, time_s: float) -> float:
+    def late(self, k: int) -> bool:
+        return self.start is not None and time.perf_counter() > self.start + (k + 1) / self.fps
+
+    def due(self, k: int) -> float:
         now = time.perf_counter()
         if self.start is None:
-            self.start = now - time_s
-        due = self.start + time_s
+            self.start = now - k / self.fps
+        due = self.start + k / self.fps
         if due > now:
             time.sleep(due - now)
         return due
@@ -165,6 +174,7 @@ class CaptureSource(FrameSource):
         self._stamps = str(spec).lower().startswith("rtsp")
         self.timestamps = "source" if self._stamps else "arrival"
         self._t0: float | None = None
+        self._k = 0
 
     def read(self, out: np.ndarray | None = None):
         import cv2
@@ -180,7 +190,8 @@ class CaptureSource(FrameSource):
             if self._t0 is None:
                 self._t0 = arrival
             stamp = arrival - self._t0
-        return image, stamp, arrival
+        self._k += 1
+        return image, stamp, arrival, self._k - 1
 
     def close(self) -> None:
         self._cap.release()
@@ -199,20 +210,26 @@ class VideoFileSource(FrameSource):
         stated = self._cap.get(cv2.CAP_PROP_FPS)
         self.fps = fps or (float(stated) if math.isfinite(stated) and stated > 0 else None)
         self.live = bool(realtime)
-        self._pacer = _Pacer() if realtime else None
+        if realtime and not self.fps:
+            raise ValueError(f"{self.name!r} does not state its frame rate; give fps (--fps)")
+        self._pacer = _Pacer(self.fps) if realtime else None
         self._k = 0
 
     def read(self, out: np.ndarray | None = None):
-        t = self._k / self.fps if self.fps else float(self._k)
-        arrival = self._pacer.due(t) if self._pacer is not None else time.perf_counter()
         try:
+            while self._pacer is not None and self._pacer.late(self._k):
+                if not self._cap.grab():  # behind real time: this frame is lost, as a
+                    return None  # camera's would be (grab: no colour conversion)
+                self._k += 1
+            arrival = self._pacer.due(self._k) if self._pacer is not None else time.perf_counter()
             ok, image = self._cap.read(out)
         except Exception:  # a damaged file may raise (cv2.error) instead of returning False
             return None
         if not ok or image is None:
             return None
         self._k += 1
-        return image, t, arrival
+        k = self._k - 1
+        return image, k / self.fps if self.fps else float(k), arrival, k
 
     def close(self) -> None:
         self._cap.release()
@@ -242,22 +259,26 @@ class ImageFolderSource(FrameSource):
         self.files = sorted(files, key=_natural_key)
         self.fps = fps
         self.live = bool(realtime)
-        self._pacer = _Pacer() if realtime else None
+        if realtime and not fps:
+            raise ValueError(f"{spec!r}: images have no frame rate; give fps (--fps)")
+        self._pacer = _Pacer(fps) if realtime else None
         self._k = 0
 
     def read(self, out: np.ndarray | None = None):
         import cv2
 
+        while self._pacer is not None and self._pacer.late(self._k):
+            self._k += 1  # behind real time: this frame is lost, as a camera's would be
         if self._k >= len(self.files):
             return None
-        t = self._k / self.fps if self.fps else float(self._k)
-        arrival = self._pacer.due(t) if self._pacer is not None else time.perf_counter()
+        arrival = self._pacer.due(self._k) if self._pacer is not None else time.perf_counter()
         path = self.files[self._k]
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise ValueError(f"{str(path)!r} is not an image OpenCV can read")
         self._k += 1
-        return image, t, arrival
+        k = self._k - 1
+        return image, k / self.fps if self.fps else float(k), arrival, k
 
 
 def open_source(
@@ -319,8 +340,8 @@ class FrameGrabber:
                 got = self.source.read(buf)
                 if got is None:
                     break
-                image, t, arrival = got
-                frame = GrabbedFrame(image, float(t), self.read_count, arrival)
+                image, t, arrival, seq = got
+                frame = GrabbedFrame(image, float(t), int(seq), arrival)
                 self.read_count += 1
                 with self._cond:
                     while self.lossless and len(self._queue) >= self.max_queue:

@@ -91,6 +91,8 @@ class LiveFrame:
     latency_s: float  # from the frame's arrival to its forces (decode, track, sensor, waits)
     undistorted_px: np.ndarray | None = None  # (3, 2) behind a distorting lens
     image: np.ndarray | None = field(default=None, repr=False)  # BGR, the latest frame only
+    #: it waited for the px -> mm calibration (its latency includes the wait)
+    held: bool = False
 
     @property
     def markers_lost(self) -> int:
@@ -112,6 +114,7 @@ class LiveFrame:
             "dropped_total": self.dropped_total,
             "calibration": self.calibration.to_dict(),
             "latency_ms": round(1000.0 * self.latency_s, 3),
+            "held": self.held,
         }
         if self.undistorted_px is not None:
             out["undistorted_px"] = [_nums(p) for p in self.undistorted_px]
@@ -376,7 +379,7 @@ class LiveSensor:
             None if conf is None else np.asarray(conf, dtype=float), tuple(result.method),
         )  # fmt: skip
 
-    def _frame(self, t: _Tracked, points_mm, forces, std, image=None) -> LiveFrame:
+    def _frame(self, t: _Tracked, points_mm, forces, std, image=None, held=False) -> LiveFrame:
         gap = t.index - self._last_index - 1
         self._last_index = t.index
         self.dropped += gap
@@ -397,9 +400,10 @@ class LiveSensor:
             latency_s=time.perf_counter() - t.grabbed.arrival,
             undistorted_px=t.undist,
             image=None if image is None or not self.keep_image else image.copy(),
+            held=held,
         )
 
-    def _estimate(self, t: _Tracked, image=None) -> LiveFrame:
+    def _estimate(self, t: _Tracked, image=None, held: bool = False) -> LiveFrame:
         """Forces for a tracked frame, after telling the sensor about the frames missing."""
         from vsensor_env.measurement.chain import px_to_points_mm
 
@@ -413,7 +417,7 @@ class LiveSensor:
         else:
             points, out = nan, ((nan, nan) if self.has_std else nan)
         forces, std = (out[0], out[1]) if self.has_std else (out, None)
-        frame = self._frame(t, points, np.asarray(forces, float), std, image)
+        frame = self._frame(t, points, np.asarray(forces, float), std, image, held)
         if self.preview is not None and image is not None:
             self.preview(image, frame)
         return frame
@@ -438,6 +442,7 @@ class LiveSensor:
             pending = LiveFrame(
                 t.index, t.grabbed.time_s, t.px, t.visible, t.confidence, t.tracker, nan, nan,
                 std, 0, self.dropped, self.calibration, now - t.grabbed.arrival, t.undist,
+                held=True,
             )  # fmt: skip
             self.preview(t.grabbed.image, pending)
         done = idx.size >= 3 and turned >= self.revolutions * (1.0 - 1e-9)
@@ -468,6 +473,6 @@ class LiveSensor:
         for k, t in enumerate(held):
             # Only the frame in hand still owns its buffer (the others went back to the grabber).
             last = k == len(held) - 1 and not final
-            yield self._estimate(t, image=t.grabbed.image if last else None)
+            yield self._estimate(t, image=t.grabbed.image if last else None, held=not last)
         if not math.isfinite(mm):
             self.calibration = Calibration("calibrating")

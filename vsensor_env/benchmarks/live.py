@@ -1,0 +1,94 @@
+"""``vsensor bench live``: latency from a frame's arrival to its forces, on a 60 fps source.
+
+Renders a ``--seconds`` long ``--width`` x ``--height`` mp4v video (``vsensor render``) and
+plays it in real time at ``--fps`` (:class:`~vsensor_env.live.LiveSensor` with
+``realtime=True``: each frame falls due at ``k / fps`` like a camera's, and is dropped if
+processing is still behind when the queue is full). On ONE core (the process pinned to one CPU:
+the reading thread and processing share it; OpenCV, torch and the decoder get one thread) it
+prints, over the frames after the calibration revolution, the latency from when a frame was
+due to when its forces were out (decode + track + px -> mm + sensor, waits included): median,
+95th and 99th percentile and maximum of ``--repeats`` runs (each figure the median over runs),
+the frames dropped, and the CPU time per frame (what the latency would be on an idle core).
+Targets for ``kalman`` at 2240 x 1200: p50 <= 10 ms, p99 <= 25 ms, none dropped at 60 fps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from vsensor_env.benchmarks.video import _pin_one_core
+
+__all__ = [
+    "build_parser",
+    "main",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vsensor bench live", description=__doc__)
+    p.add_argument("--seconds", type=float, default=10.0, help="video length [s]")
+    p.add_argument("--width", type=int, default=2240, help="[px]")
+    p.add_argument("--height", type=int, default=1200, help="[px]")
+    p.add_argument("--fps", type=float, default=60.0, help="source frame rate [Hz]")
+    p.add_argument("--sensor", default="kalman", help="a causal sensor (name or file)")
+    p.add_argument("--repeats", type=int, default=3, help="runs (each figure: their median)")
+    p.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.repeats < 1:
+        raise ValueError(f"--repeats={args.repeats} must be >= 1")
+    pin = "not pinned" if args.no_pin else _pin_one_core()
+
+    import cv2
+    import numpy as np
+    import torch
+
+    from vsensor_env.apps.video import render_video
+    from vsensor_env.live import LiveSensor
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        rep = render_video(
+            Path(tmp) / "live.mp4", args.seconds, width=args.width, height=args.height,
+            fps=args.fps, seed=0,
+        )  # fmt: skip
+        print(
+            f"source: {rep.n_frames} frames, {args.width}x{args.height} px mp4v played in real "
+            f"time at {args.fps:g} fps; sensor {args.sensor}; {pin}, 1 OpenCV/torch/decoder "
+            "thread"
+        )
+        figures: dict[str, list[float]] = {"p50": [], "p95": [], "p99": [], "max": []}
+        drops, counts, cpu = [], [], []
+        for _ in range(args.repeats):
+            with LiveSensor(rep.video, args.sensor, realtime=True) as live:
+                start = time.process_time()
+                latency = [f.latency_s for f in live if not f.held]
+                # every frame is decoded (a skipped one too): CPU time per source frame
+                cpu.append(1000.0 * (time.process_time() - start) / rep.n_frames)
+            ms = 1000.0 * np.array(latency)
+            for key, q in (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100)):
+                figures[key].append(float(np.percentile(ms, q)))
+            drops.append(live.dropped)
+            counts.append(len(latency))
+        med = statistics.median
+        print(
+            f"latency arrival -> forces over {med(counts):.0f} frames after calibration "
+            f"(median of {args.repeats} runs): p50 {med(figures['p50']):.2f} ms, p95 "
+            f"{med(figures['p95']):.2f} ms, p99 {med(figures['p99']):.2f} ms, max "
+            f"{med(figures['max']):.2f} ms (targets p50 <= 10, p99 <= 25)"
+        )
+        print(f"frames dropped per run: {drops} of {rep.n_frames} (target 0)")
+        print(
+            f"CPU time per frame (decode + track + sensor, both threads): {med(cpu):.2f} ms "
+            f"(a {args.fps:g} fps source leaves {1000.0 / args.fps:.1f} ms); latency and drops "
+            "also count the time other processes hold the core"
+        )
+    return 0
