@@ -40,3 +40,21 @@ def test_a_four_bar_sensor_refuses_slider_crank_data(d3):
     sensor = make_sensor("kalman", mechanism=FourBarMechanism(), frame_rate=60.0)
     with pytest.raises(ValueError, match="type"):
         sensor.predict_dataset(d3)
+
+
+def test_a_learned_sensor_trains_on_slider_crank_data(d3, tmp_path):
+    import zoo
+    from vsensor_env.sensors.pipeline import SensorPipeline
+    from vsensor_env.sensors.registry import sensor_from_regressor
+    from vsensor_env.sensors.training import train_sensor
+
+    reg = zoo.make("mlp", n_layers=2, n_neurons=16, max_epochs=3, threads=1)
+    sensor = sensor_from_regressor(reg, preprocess="none", mechanism=MECH, window=5)
+    train_sensor(sensor, d3, source="test")
+    assert reg.n_outputs_ == 3  # learned from the mechanism's reactions
+    pred = sensor.predict_dataset(d3)
+    assert pred.shape == (360, 3) and np.isfinite(pred[4:]).all()
+    same = SensorPipeline.load(sensor.save(tmp_path / "m.pt"))
+    np.testing.assert_array_equal(same.predict_dataset(d3), pred)
+    with pytest.raises(ValueError, match="estimates 3 forces but the four-bar has 4"):
+        sensor_from_regressor(reg, preprocess="none", mechanism=FourBarMechanism())

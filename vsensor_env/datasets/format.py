@@ -85,8 +85,10 @@ def _validate(data: Mapping[str, Any], source: str) -> None:
             f"{source}: 'time' must be a non-empty 1-D array, got {np.shape(data['time'])}"
         )
     e = np.shape(data["episode_start"])[0] if np.ndim(data["episode_start"]) == 1 else -1
+    forces = (len(dataset_mechanism(data).reaction_names),)  # the recorded linkage's reactions
     for names, rows in ((FRAME_ARRAYS, n), (EPISODE_ARRAYS, e)):
         for name, (shape, _, _) in names.items():
+            shape = forces if name == "reactions" else shape
             got = np.shape(data[name])
             if got != (rows, *shape):
                 raise ValueError(

@@ -489,18 +489,76 @@ def mechanical_energy(mechanism: SliderCrankMechanism, kin: SliderCrankKinematic
     return kinetic + potential
 
 
+_SCALARS = (float, int, np.float64)
+
+
+def _scalar_state(m: SliderCrankMechanism, th: float, w: float, al: float) -> tuple:
+    """:func:`kinematics`' formulas on Python floats (per-frame state estimators call them
+    thousands of times a second): pins, rod angle rates and centre-of-mass accelerations."""
+    r, l, e = m.crank_length, m.rod_length, m.offset
+    ux, uy = m.guide_direction
+    nx, ny = m.guide_normal
+    ct, st = math.cos(th), math.sin(th)
+    cg, sg = ux, uy  # phi = th - gamma
+    cp, sp = ct * cg + st * sg, st * cg - ct * sg
+    sb = (e - r * sp) / l
+    cb = math.sqrt(1.0 - sb * sb)
+    s = r * cp + l * cb
+    w2 = -r * w * cp / (l * cb)
+    al2 = (r * (sp * w * w - cp * al) + l * sb * w2 * w2) / (l * cb)
+    ds = -r * w * sp - l * sb * w2
+    dds = -r * (sp * al + cp * w * w) - l * (sb * al2 + cb * w2 * w2)
+    cr, sr = cb * ux - sb * uy, sb * ux + cb * uy  # rod direction: guide turned by beta
+    p1 = (r * ct, r * st)
+    p2 = (s * ux + e * nx, s * uy + e * ny)
+    return p1, p2, (cr, sr), w2, al2, ds, dds
+
+
 def ground_reactions(
     mechanism: SliderCrankMechanism, crank_angle, crank_speed=0.0, crank_acceleration=0.0
 ) -> tuple:
-    """``(F_xA, F_yA, F_N)`` [N] as separate components (numpy scalars for a scalar state):
-    the four-bar's :func:`vsensor_env.physics.dynamics.ground_reactions` for this mechanism."""
-    r = inverse_dynamics(mechanism, crank_angle, crank_speed, crank_acceleration).reactions
-    return tuple(r[..., i][()] for i in range(r.shape[-1]))
+    """``(F_xA, F_yA, F_N)`` [N] as separate components (floats for a float state): the
+    four-bar's :func:`vsensor_env.physics.dynamics.ground_reactions` for this mechanism."""
+    state = (crank_angle, crank_speed, crank_acceleration)
+    if not all(type(v) in _SCALARS for v in state):
+        r = inverse_dynamics(mechanism, *state).reactions
+        return tuple(r[..., i] for i in range(r.shape[-1]))
+    th, w, al = (float(v) for v in state)
+    if not (math.isfinite(th) and math.isfinite(w) and math.isfinite(al)):
+        raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+    m = mechanism
+    (p1x, p1y), (p2x, p2y), (cr, sr), w2, al2, _, dds = _scalar_state(m, th, w, al)
+    f1, f2 = m.com_fractions
+    k2 = f2 * m.rod_length
+    a1x = -m.crank_length * (al * math.sin(th) + w * w * math.cos(th))  # acceleration of P1
+    a1y = m.crank_length * (al * math.cos(th) - w * w * math.sin(th))
+    ux, uy = m.guide_direction
+    acc = (
+        (f1 * a1x, f1 * a1y),
+        (a1x + k2 * (-al2 * sr - w2 * w2 * cr), a1y + k2 * (al2 * cr - w2 * w2 * sr)),
+        (dds * ux, dds * uy),
+    )
+    c2x, c2y = p1x + k2 * cr, p1y + k2 * sr
+    arms = {
+        "crank_a": (-f1 * p1x, -f1 * p1y),
+        "crank_p1": ((1.0 - f1) * p1x, (1.0 - f1) * p1y),
+        "rod_p1": (p1x - c2x, p1y - c2y),
+        "rod_p2": (p2x - c2x, p2y - c2y),
+    }
+    fa, _, _, fn, _ = solve_newton_euler(m, arms, acc, (al, al2))
+    return fa[0], fa[1], fn
 
 
 def joint_path(mechanism: SliderCrankMechanism, crank_angle) -> tuple:
     """``(p1x, p1y, p2x, p2y, dp1x, dp1y, dp2x, dp2y)``: P1 and P2 [m] and their derivatives
-    in the crank angle [m/rad], as the four-bar's :func:`vsensor_env.physics.dynamics.
-    joint_path`."""
+    in the crank angle [m/rad] (floats for a float angle), as the four-bar's
+    :func:`vsensor_env.physics.dynamics.joint_path`."""
+    if type(crank_angle) in _SCALARS:
+        th = float(crank_angle)
+        if not math.isfinite(th):
+            raise ValueError("crank_angle must be finite")
+        (p1x, p1y), (p2x, p2y), _, _, _, ds, _ = _scalar_state(mechanism, th, 1.0, 0.0)
+        ux, uy = mechanism.guide_direction
+        return p1x, p1y, p2x, p2y, -p1y, p1x, ds * ux, ds * uy
     p, d = mechanism.joint_positions(crank_angle), mechanism.joint_jacobian(crank_angle)
-    return tuple(a[..., j, k][()] for a in (p, d) for j in (1, 2) for k in (0, 1))
+    return tuple(a[..., j, k] for a in (p, d) for j in (1, 2) for k in (0, 1))

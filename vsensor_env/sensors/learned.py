@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.sensors.pipeline import Estimator, _as_points, _as_row, _nan_forces
+from vsensor_env.sensors.pipeline import N_FORCES, Estimator, _as_points, _as_row, _nan_forces
 
 __all__ = ["MODES", "ZooEstimator"]
 
@@ -76,6 +76,10 @@ class ZooEstimator(Estimator):
         self._buf = np.zeros((2 * w, 4), np.float32)
         self.reset()
 
+    def _nan(self, n: int | None = None) -> np.ndarray:
+        """NaN forces, as many as the regressor estimates (fitted; a four-bar's before)."""
+        return _nan_forces(n, int(getattr(self.regressor, "n_outputs_", N_FORCES)))
+
     def __repr__(self) -> str:
         return f"ZooEstimator({self.regressor.name}, window={self.window}, mode={self.mode!r})"
 
@@ -83,7 +87,7 @@ class ZooEstimator(Estimator):
     def predict_run(self, points: Any, *, return_std: bool = False, **inputs: Any) -> np.ndarray:
         pts = _as_points(points)
         n, w = pts.shape[0], self.window
-        out = _nan_forces(n)
+        out = self._nan(n)
         if self.mode == "carry":
             self.reset()
             for k, row in enumerate(pts):
@@ -138,10 +142,10 @@ class ZooEstimator(Estimator):
         if self.mode == "carry":
             if not np.isfinite(r).all():
                 self.reset()  # a NaN would poison the hidden state for good
-                return _nan_forces()
+                return self._nan()
             out = np.asarray(self.regressor.stream_step(r), dtype=np.float64)
             self._run = min(self._run + 1, w)
-            return out if self._run >= w else _nan_forces()
+            return out if self._run >= w else self._nan()
         # Doubled ring buffer: frame k at slots k mod w and k mod w + w, so the ordered window
         # is the contiguous view buf[i + 1 : i + 1 + w] and no frame is copied again.
         self._index = i = (self._index + 1) % w
@@ -149,10 +153,10 @@ class ZooEstimator(Estimator):
         self._buf[i + w] = r
         if not np.isfinite(r).all():
             self._run = 0
-            return _nan_forces()
+            return self._nan()
         self._run = min(self._run + 1, w)
         if self._run < w:
-            return _nan_forces()
+            return self._nan()
         return np.asarray(self.regressor.predict_one(self._buf[i + 1 : i + 1 + w]), np.float64)
 
     def restart(self, history: np.ndarray, *, return_std: bool = False, **inputs: Any):
@@ -160,7 +164,7 @@ class ZooEstimator(Estimator):
         if self.mode == "carry":
             return super().restart(history)
         self.reset()
-        out = _nan_forces()
+        out = self._nan()
         for row in history[-self.window :]:
             out = self.update(row)
         return out

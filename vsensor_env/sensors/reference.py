@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import inverse_dynamics
+from vsensor_env.physics.joints import inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.multibody import DEFAULT_CUTOFF_HZ, MultibodySensor
 from vsensor_env.sensors.pipeline import Estimator

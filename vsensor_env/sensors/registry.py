@@ -169,13 +169,20 @@ def sensor_from_regressor(
 
     ``preprocess`` must be said, because the regressor alone does not know it: ``"none"``
     (points as measured, the paper's protocol) or ``"self-calibrate"`` (the camera
-    self-calibration step first).
+    self-calibration step first). A fitted regressor must estimate as many forces as the
+    mechanism has reactions (an unfitted one learns that from its training data).
     """
     from vsensor_env.sensors.learned import ZooEstimator
 
     if preprocess not in PREPROCESS:
         raise ValueError(f"preprocess={preprocess!r} must be one of {PREPROCESS}")
     mech = FourBarMechanism() if mechanism is None else mechanism
+    n_forces = len(mech.reaction_names)
+    if getattr(regressor, "n_outputs_", n_forces) != n_forces:
+        raise ValueError(
+            f"this {regressor.name!r} estimates {regressor.n_outputs_} forces but the "
+            f"{mech.type} has {n_forces} ({', '.join(mech.reaction_names)})"
+        )
     steps = (SelfCalibration(mech),) if preprocess == "self-calibrate" else ()
     estimator = ZooEstimator(regressor, window=window, mode=mode)
     label = name or f"{regressor.name}-w{estimator.window}" + ("-cal" if steps else "")
@@ -294,6 +301,12 @@ def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
                 "(only exposure_s)"
             )
         sensor = SensorPipeline.load(path)
+        if type(mechanism) is not type(sensor.mechanism):
+            raise ValueError(
+                f"sensor 'structured' was trained on a {sensor.mechanism.type} and retargets to "
+                f"other {sensor.mechanism.type}s only, not to a {mechanism.type}; use 'kalman' "
+                "or train a learned sensor on this mechanism's data"
+            )
         if _mechanism_mismatch(sensor.mechanism, mechanism) or not math.isclose(
             frame_rate, sensor.frame_rate, rel_tol=1e-6
         ):
