@@ -16,6 +16,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import optuna
 import pytest
 from real_data import real_windows
@@ -130,3 +131,35 @@ def test_unknown_database_is_a_one_line_error(postgres_url: str) -> None:
     url = postgres_url.rsplit("/", 1)[0] + "/no_such_db"
     with pytest.raises(ValueError, match='cannot open storage .*database "no_such_db" does not'):
         check_storage(url)
+
+
+def test_tune_never_prints_or_writes_the_password(postgres_url: str, tmp_path, capsys) -> None:
+    """Issue 26 probe 2: the password was on tune's first line, in the optuna-dashboard hint
+    and in the best-parameters JSON (mode 0644). The server trusts loopback: any password."""
+    import json
+    import stat
+
+    from vsensor_env.cli import main
+
+    X, y = real_windows(120, window=5, n_episodes=1, seed=2)
+    windows = tmp_path / "win.npz"
+    np.savez(windows, X=X, y=y)
+    url = postgres_url.replace("postgres@", "postgres:S3CRET@", 1)
+    out = tmp_path / "best.json"
+    args = ["tune", "--data", str(windows), "--storage", url, "--out", str(out), "--trials", "1",
+            "--k", "2", "--space", "n_layers=1:1", "--space", "n_neurons=4:4",
+            "--max-epochs", "1", "--study-name", f"mask-{os.getpid()}"]  # fmt: skip
+    assert main(args) == 0
+    printed = capsys.readouterr()
+    assert "S3CRET" not in printed.out + printed.err
+    assert "postgres:***@" in printed.out.splitlines()[0]
+    assert "optuna-dashboard postgresql://postgres:***@" in printed.out
+    assert "S3CRET" not in out.read_text()
+    assert json.loads(out.read_text())["storage"].startswith("postgresql://postgres:***@")
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600
+    # vsensor bench tune --study URL@NAME parses the URL (it split at the first @).
+    study = json.loads(out.read_text())["study_name"]
+    assert main(["bench", "tune", "--study", f"{url}@{study}"]) in (0, 2)
+    printed = capsys.readouterr()
+    assert "S3CRET" not in printed.out + printed.err
+    assert "invalid literal for int()" not in printed.err

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 __all__ = [
     "COMMANDS",
@@ -57,6 +59,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``timeout``, systemd, ``docker stop``), raised where Ctrl-C would be, so that
+    every clean-up written for Ctrl-C (no partial or hidden files, workers stopped) runs."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def _handle_sigterm() -> object:
+    """SIGTERM handled like Ctrl-C, unless someone else (an embedding program) already
+    handles it; returns the handler to put back (None: nothing changed)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -64,19 +85,30 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     module = importlib.import_module(COMMANDS[args.command])
+    from vsensor_env._files import printable
+
+    previous = _handle_sigterm()
     try:
         return int(module.run(args) or 0)
+    except Terminated:
+        print("terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except (ValueError, OSError) as exc:
         # Bad input, or a file that cannot be read or written (missing, unreadable, a disk
-        # that is full): a clear message instead of a traceback.
-        print(f"vsensor {args.command}: error: {exc}", file=sys.stderr)
+        # that is full): a clear message instead of a traceback. Printable: messages quote
+        # names read from files.
+        text = "\n".join(printable(line) for line in str(exc).split("\n"))
+        print(f"vsensor {args.command}: error: {text}", file=sys.stderr)
         return 2
     except MemoryError as exc:  # e.g. --seconds 1e12: numpy names the allocation it refused
         print(f"vsensor {args.command}: error: out of memory ({exc})", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

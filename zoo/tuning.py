@@ -90,7 +90,9 @@ __all__ = [
     "fail_dead_trials",
     "make_objective",
     "make_storage",
+    "masked_url",
     "rdb_url",
+    "split_study_spec",
     "run_study",
     "storage_file",
     "trial_counts",
@@ -220,14 +222,60 @@ def _is_url(spec: str) -> bool:
     return "://" in spec
 
 
-def _masked(url: str) -> str:
-    """``url`` for messages, password hidden."""
-    try:
-        from sqlalchemy.engine import make_url
+#: Query parameters that carry credentials in database URLs (libpq, SQLAlchemy drivers).
+_SECRET_QUERY_KEYS = ("password", "passwd", "pwd", "secret", "token", "sslpassword")
 
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:  # unparsable: the scheme is all we show
-        return url.partition("://")[0] + "://..."
+
+def masked_url(spec: str) -> str:
+    """Storage ``spec`` as shown in every message and written file: a URL's password (and
+    any password-like query parameter) replaced by ``***``; a journal path as it is. The one
+    masking function of the package: nothing prints or writes a storage URL without it."""
+    import urllib.parse
+
+    if not _is_url(spec):
+        return spec
+    try:
+        parts = urllib.parse.urlsplit(spec)
+        userinfo, at, host = parts.netloc.rpartition("@")
+        if at and ":" in userinfo:
+            userinfo = userinfo.partition(":")[0] + ":***"
+        pairs = urllib.parse.parse_qsl(parts.query, keep_blank_values=True)
+        secret = [k.lower() in _SECRET_QUERY_KEYS for k, _ in pairs]
+        if not any(secret) and userinfo == parts.netloc.rpartition("@")[0]:
+            return spec  # nothing to hide: exactly as given
+        pairs = [(k, "***" if hide else v) for (k, v), hide in zip(pairs, secret)]
+        query = urllib.parse.urlencode(pairs, safe="*") if any(secret) else parts.query
+        netloc = f"{userinfo}@{host}" if at else host
+        return urllib.parse.urlunsplit(parts._replace(netloc=netloc, query=query))
+    except ValueError:  # unparsable: the scheme is all we show
+        return spec.partition("://")[0] + "://..."
+
+
+def has_credentials(spec: str) -> bool:
+    """Whether storage ``spec`` names a user or a password (then files that record it are
+    written readable by their owner only)."""
+    return masked_url(spec) != spec or ("@" in spec.partition("://")[2].partition("/")[0])
+
+
+def split_study_spec(spec: str) -> tuple[str, str]:
+    """``(storage, study name)`` of ``STORAGE@NAME`` (the name may be empty). A URL is parsed
+    (its user and password are not a study name): the name is an ``@`` after the host, in
+    the path; a journal path that exists is taken whole."""
+    import urllib.parse
+
+    if not _is_url(spec):
+        if Path(spec).exists():
+            return spec, ""
+        storage, at, name = spec.rpartition("@")
+        return (storage, name) if at else (spec, "")
+    try:
+        parts = urllib.parse.urlsplit(spec)
+    except ValueError as exc:
+        raise ValueError(f"--study {masked_url(spec)}: bad URL ({exc})") from None
+    path, at, name = parts.path.rpartition("@")
+    if not at:
+        return spec, ""
+    return urllib.parse.urlunsplit(parts._replace(path=path)), name
 
 
 def storage_file(spec: str) -> Path | None:
@@ -262,7 +310,7 @@ def _open_rdb(spec: str, heartbeat_interval: int | None, grace_period: int | Non
     import sqlalchemy.exc
 
     scheme = spec.partition("://")[0]
-    shown = _masked(spec)
+    shown = masked_url(spec)
     kwargs: dict[str, Any] = {}
     if heartbeat_interval is not None:
         kwargs["heartbeat_interval"] = int(heartbeat_interval)
@@ -554,7 +602,7 @@ def check_out_path(out: str | os.PathLike, storage: str, *, data: str | None = N
     target = storage_file(storage)
     if target is not None and _same_file(out, target):
         raise ValueError(
-            f"--out {str(out)!r} is the study's storage {storage!r}: writing the best "
+            f"--out {str(out)!r} is the study's storage {masked_url(storage)!r}: writing the best "
             f"parameters there would destroy the study; give another --out, e.g. "
             f"{str(out.with_name(out.stem.split('.')[0] + '-best.json'))!r}"
         )
@@ -577,7 +625,11 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def dashboard_hint(storage: str) -> str:
-    return f"optuna-dashboard {storage}   (pip install optuna-dashboard; fourbarvision[dashboard])"
+    hidden = "; put your password back in for ***" if masked_url(storage) != storage else ""
+    return (
+        f"optuna-dashboard {masked_url(storage)}   (pip install optuna-dashboard; "
+        f"fourbarvision[dashboard]{hidden})"
+    )
 
 
 # ---------------------------------------------------------------------------------- workers
@@ -1058,7 +1110,7 @@ def best_summary(
         **{f"n_{state}": n for state, n in counts.items()},
         "pruner": cfg.pruner,
         "study_name": cfg.study_name,
-        "storage": cfg.storage,
+        "storage": masked_url(cfg.storage),  # credentials are never written
         "space": cfg.space.to_dict(),
     }
 
@@ -1068,6 +1120,8 @@ def export_best(summary: dict[str, Any], path: str | os.PathLike) -> Path:
     path = Path(path)
     check_out_path(path, summary["storage"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    with replace_on_success(path) as (tmp,):
+    # Owner-only when it names a database server's user (host and user are not for everyone).
+    private = 0o600 if has_credentials(summary["storage"]) else None
+    with replace_on_success(path, mode=private) as (tmp,):
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     return path

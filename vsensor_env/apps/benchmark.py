@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env._files import replace_on_success
+from vsensor_env._files import file_label, markdown_cell, path_inside, printable, replace_on_success
 from vsensor_env.evaluation.metrics import (
     FORCE_NAMES,
     _json_default,
@@ -481,6 +481,7 @@ def run_benchmark(
     command: str | None = None,
     log: Callable[[str], None] | None = None,
     machine: Any = None,
+    overwrite: bool = True,
 ) -> dict[str, Any]:
     """Score ``sensors`` (built-in names, sensor files or :class:`SensorPipeline` objects) and
     the reference rows on a suite; write the leaderboard into ``out_dir`` (module docstring).
@@ -490,6 +491,9 @@ def run_benchmark(
     ``machine`` (a :class:`~vsensor_env.machine.Machine`) runs every scenario on that machine's
     linkage and camera, and builds the physics sensors for its mechanism. ``device`` runs
     the learned sensors' batch prediction there (physics sensors are numpy, on the CPU).
+    ``overwrite=False``: a leaderboard that another run wrote into ``out_dir`` meanwhile is
+    never replaced (that run keeps its leaderboard and figures; this one raises
+    :class:`~vsensor_env._files.OutputExistsError`).
     """
     t_start = time.perf_counter()
     say = log or (lambda msg: None)
@@ -535,7 +539,7 @@ def run_benchmark(
                 res = _score(e, sensor, data)
             except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:
                 first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                say(f"warning: {e.label} failed on {scenario.name}: {first}")
+                say(printable(f"warning: {e.label} failed on {scenario.name}: {first}"))
                 results[e.label][scenario.name] = {
                     "applicable": False,
                     "reason": f"failed: {first}",
@@ -615,18 +619,29 @@ def run_benchmark(
                 np.mean([c["coverage_2sigma"] for c in calib])
             )
             report["summary"][e.label]["reliability_pooled"] = _pooled_reliability(z_pool[e.label])
+    figures = _figures(out, chosen, plot_data, report) if plots else []
     if plots:
-        report["figures"] = _figures(out, chosen, plot_data, report)
+        report["figures"] = [path.name for path, _ in figures]
     timings["total_s"] = time.perf_counter() - t_start
     text = json.dumps(report, indent=2, default=_json_default)
-    with replace_on_success(out / "leaderboard.json", out / "leaderboard.md") as (js, md):
+    # The leaderboard and its figures are committed together, the leaderboard files
+    # create-exclusive unless overwriting: of two runs into one folder, one wins whole.
+    finals = [out / "leaderboard.json", out / "leaderboard.md", *(p for p, _ in figures)]
+    keep = [overwrite, overwrite] + [True] * len(figures)
+    with replace_on_success(*finals, overwrite=keep) as (js, md, *tmp_figures):
         js.write_text(text)
         md.write_text(render_leaderboard(report))
+        for (_, draw), tmp in zip(figures, tmp_figures):
+            draw(tmp)
     say(f"done in {timings['total_s']:.1f} s: {out / 'leaderboard.md'}")
     return report
 
 
-def _figures(out: Path, chosen, plot_data, report) -> list[str]:
+def _figures(out: Path, chosen, plot_data, report) -> list[tuple[Path, Callable[[Path], Any]]]:
+    """The figures to draw: ``(path, draw)``, every path inside ``out``; ``draw(file)``
+    writes the figure to ``file`` (the plotting functions take the file after the data)."""
+    from functools import partial
+
     from vsensor_env.evaluation import plots
 
     files = []
@@ -636,26 +651,32 @@ def _figures(out: Path, chosen, plot_data, report) -> list[str]:
         label, worst, pred, valid, std, t, reactions, scored = plot_data[scenario.name]
         shown = np.where(valid[:, None], pred, np.nan)[scored]  # gaps where it gave none
         band = None if std is None else np.where(valid[:, None], std, np.nan)[scored]
-        files.append(
-            plots.plot_force_predictions(
-                t[scored], reactions[scored],
-                shown, out / f"forces_{scenario.name}.png", label=label, y_std=band,
-                title=f"{scenario.name}: {label} (best non-reference sensor, worst-force NRMSE "
-                f"{worst:.2f} %" + (", ±2σ band" if band is not None else "") + ")",
-            ).name
+        path = path_inside(out, f"forces_{file_label(scenario.name)}.png")
+        draw = partial(
+            plots.plot_force_predictions, t[scored], reactions[scored], shown,
+            label=label, y_std=band,
+            title=f"{scenario.name}: {label} (best non-reference sensor, worst-force NRMSE "
+            f"{worst:.2f} %" + (", ±2σ band" if band is not None else "") + ")",
         )  # fmt: skip
+        files.append((path, draw))
     curves = {
         label: s["reliability_pooled"]
         for label, s in report["summary"].items()
         if "reliability_pooled" in s
     }
+    taken = {path.name for path, _ in files}
     for label, curve in curves.items():
-        files.append(
-            plots.plot_reliability(
-                {label: curve}, out / f"reliability_{label}.png",
-                title=f"{label}: reliability of the reported std over the suite",
-            ).name
+        # The label may come from a sensor file: a label, never a path (and never two
+        # sensors on one figure file).
+        name = f"reliability_{file_label(label)}"
+        while f"{name}.png" in taken:
+            name += "_"
+        taken.add(f"{name}.png")
+        draw = partial(
+            plots.plot_reliability, {label: curve},
+            title=f"{label}: reliability of the reported std over the suite",
         )  # fmt: skip
+        files.append((path_inside(out, f"{name}.png"), draw))
     return files
 
 
@@ -686,7 +707,8 @@ def leaderboard_table(report: Mapping[str, Any]) -> str:
             " (ref.)" if info["reference"] and info["kind"] != "reference" else ""
         )
         cells = [_cell(report["results"][label].get(n)) for n in names]
-        lines.append(f"| {label} | {kind} | " + " | ".join(cells) + f" | {mean_txt} |")
+        row = f"| {markdown_cell(label)} | {kind} | " + " | ".join(cells)
+        lines.append(row + f" | {mean_txt} |")
     return "\n".join(lines)
 
 
@@ -700,7 +722,7 @@ def render_leaderboard(report: Mapping[str, Any]) -> str:
         "",
     ]
     if report.get("command"):
-        lines += [f"Made with `{report['command']}`", ""]
+        lines += [f"Made with `{printable(report['command'])}`", ""]
     lines += [
         f"{len(names)} scenarios, fourbarvision {report['package_version']}, "
         f"{report['created_utc']}" + (f", {total:.0f} s in all" if total is not None else "") + ".",
@@ -727,7 +749,7 @@ def render_leaderboard(report: Mapping[str, Any]) -> str:
         frac = report["summary"][label]["min_estimate_fraction"]
         p50, p99 = ("-", "-") if lat is None else (f"{lat['p50_us']:.0f}", f"{lat['p99_us']:.0f}")
         lines.append(
-            f"| {label} | {p50} | {p99} | "
+            f"| {markdown_cell(label)} | {p50} | {p99} | "
             + ("-" if frac is None else f"{100 * frac:.1f} %")
             + " |"
         )
@@ -757,7 +779,7 @@ def render_leaderboard(report: Mapping[str, Any]) -> str:
                 f"{100 * s['mean_coverage_1sigma']:.1f} / {100 * s['mean_coverage_2sigma']:.1f}"
                 if "mean_coverage_1sigma" in s else "n/a"
             )  # fmt: skip
-            lines.append(f"| {label} | " + " | ".join(cells) + f" | {mean} |")
+            lines.append(f"| {markdown_cell(label)} | " + " | ".join(cells) + f" | {mean} |")
     lines += [
         "",
         "## Scenarios",

@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env._files import replace_on_success
+from vsensor_env._files import VIDEO_SUFFIXES, replace_on_success
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
 from vsensor_env.vision.camera import CAMERA_MODELS
@@ -249,6 +249,11 @@ def render_video(
                 f"{name}={side} px: the mp4v encoder takes at most {MAX_VIDEO_SIDE_PX} px"
             )
     out = Path(out)
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(
+            f"{str(out)!r}: videos are written as {', '.join(VIDEO_SUFFIXES)} (mp4v); "
+            f"{out.suffix or 'no extension'} is not a video container"
+        )
     if out.is_dir():
         raise ValueError(f"{str(out)!r} is a directory; give a video file name")
     if not out.parent.is_dir():
@@ -359,6 +364,7 @@ def render_video(
         finally:
             writer.release()
             env.close()
+        _check_written_video(tmp_video, out, n_frames)
         meta = {
             "video": out.name,
             "n_frames": n_frames,
@@ -462,6 +468,34 @@ class TrackReport:
         """All expected frames were decoded and every marker was tracked in every frame."""
         ended_early = self.expected_frames is not None and self.n_frames < self.expected_frames
         return not ended_early and bool(self.visible.all())
+
+
+def _check_written_video(path: Path, shown: Path, n_frames: int) -> None:
+    """Re-open the encoded video and check that it holds ``n_frames`` readable frames, the
+    last one included: OpenCV's writer reports no write error (a full disk or a file-size
+    limit leaves a file with fewer frames, or none readable)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        counted = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+        last_ok = False
+        if counted == n_frames:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, n_frames - 1)
+            last_ok = cap.read()[0]
+    finally:
+        cap.release()
+    if counted != n_frames or not last_ok:
+        size = path.stat().st_size if path.exists() else 0
+        found = (
+            f"{counted} of {n_frames} frames" if counted != n_frames
+            else f"its last frame ({n_frames - 1}) unreadable"
+        )  # fmt: skip
+        raise OSError(
+            f"the video {str(shown)!r} could not be written whole: it reads back with {found} "
+            f"({size:,} bytes written; is the disk full, or a file-size limit set?); nothing "
+            "was kept"
+        )
 
 
 def _bgr_colors(hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float):
@@ -968,6 +1002,9 @@ def plot_forces(report: TrackReport, path: str | Path, *, truth_csv: str | Path 
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{report.video.name}: ground reactions from video ({report.sensor})")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        with replace_on_success(path) as (tmp,):  # whole or not at all
+            fig.savefig(tmp, dpi=100, format=Path(path).suffix[1:] or "png")
+    finally:
+        plt.close(fig)
     return Path(path)

@@ -88,11 +88,12 @@ def _epoch_costs(args: argparse.Namespace) -> dict[str, Any]:
 def _study_costs(spec: str, n_trials: int, machines: list[int]) -> dict[str, Any]:
     import optuna
 
-    from zoo.tuning import make_storage, trial_counts
+    from zoo.tuning import make_storage, masked_url, split_study_spec, trial_counts
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage_spec, _, name = spec.partition("@")
+    storage_spec, name = split_study_spec(spec)
     storage = make_storage(storage_spec)
+    storage_spec = masked_url(storage_spec)  # what is printed and written from here on
     names = [s.study_name for s in optuna.get_all_study_summaries(storage)]
     if not name:
         if len(names) != 1:

@@ -6,21 +6,70 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 __all__ = [
+    "IMAGE_SUFFIXES",
+    "PLOT_SUFFIXES",
+    "VIDEO_SUFFIXES",
     "add_device_argument",
     "check_device",
+    "check_not_input",
     "check_output",
     "check_output_folder",
+    "check_suffix",
     "check_threads",
 ]
 
+from vsensor_env._files import VIDEO_SUFFIXES
 
-def check_output(path: str | Path, *, force: bool) -> Path:
+#: Files each writer makes: OpenCV images (previews), matplotlib figures (and mp4v videos).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+#: What commands read: flag -> path (None: not given), or (flag, path) pairs.
+Inputs = Mapping[str, "str | os.PathLike | None"] | Sequence[tuple[str, "str | os.PathLike | None"]]
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` are one file (by any path: links, ``..``, symlinks)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet): compare where they would be
+        return a.resolve() == b.resolve()
+
+
+def check_suffix(path: str | Path, allowed: tuple[str, ...], *, flag: str, what: str) -> None:
+    """Refuse, before the work, an output whose name asks for a format the writer cannot make
+    (``--plot out.csv2``, ``--preview prev.txt``, ``--out demo.gif``)."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in allowed:
+        raise ValueError(
+            f"{flag} {str(path)!r}: {what} can be written as {', '.join(allowed)}; "
+            f"{suffix or 'no extension'} is not one of them"
+        )
+
+
+def check_not_input(out: str | Path, inputs: Inputs, *, flag: str = "--out") -> None:
+    """Refuse an output that is one of the command's inputs (``--force`` or not): writing it
+    would destroy what the command reads."""
+    for name, given in inputs.items() if isinstance(inputs, Mapping) else inputs:
+        if given is not None and _same_file(Path(out), Path(given)):
+            raise ValueError(
+                f"{flag} {str(out)!r} is the {name} file {str(given)!r}: writing it would "
+                f"replace an input; give another {flag}"
+            )
+
+
+def check_output(
+    path: str | Path, *, force: bool, inputs: Inputs | None = None, flag: str = "--out"
+) -> Path:
     """The output file ``path``, checked before the work: its folder exists and takes new
-    files, it is not a folder itself, and an existing file is only replaced with ``--force``."""
+    files, it is not a folder itself, it is none of ``inputs`` (flag -> path of what the
+    command reads), and an existing file is only replaced with ``--force``."""
     out = Path(path)
+    check_not_input(out, inputs or {}, flag=flag)
     if out.is_dir():
         raise ValueError(f"{str(out)!r} is a directory; give a file name")
     if not out.parent.is_dir():
@@ -38,13 +87,17 @@ def check_output(path: str | Path, *, force: bool) -> Path:
     return out
 
 
-def check_output_folder(out: str | Path, names: tuple[str, ...], *, force: bool, what: str) -> Path:
+def check_output_folder(
+    out: str | Path, names: tuple[str, ...], *, force: bool, what: str, inputs: Inputs | None = None
+) -> Path:
     """The report folder ``out`` (``--out``), checked before the work: not a file, and the
     report files ``names`` already in it only replaced with ``--force`` (a new folder is made
-    at the end); ``what`` says what the folder is for."""
+    at the end), none of them one of ``inputs``; ``what`` says what the folder is for."""
     folder = Path(out)
     if folder.exists() and not folder.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file; give a folder for {what}")
+    for name in names:
+        check_not_input(folder / name, inputs or {})
     if folder.is_dir():
         for name in names:
             check_output(folder / name, force=force)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+from pathlib import Path
 
 from vsensor_env.commands._io import add_device_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
@@ -87,9 +88,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.suite == "imaging":
         return _run_imaging(args)
+    sensor_files = [("--sensor", s) for s in args.sensor if Path(s).is_file()]
     out = check_output_folder(
-        args.out, ("leaderboard.md", "leaderboard.json"), force=args.force, what="the leaderboard"
-    )
+        args.out, ("leaderboard.md", "leaderboard.json"), force=args.force,
+        what="the leaderboard", inputs=[*sensor_files, ("--machine", args.machine)],
+    )  # fmt: skip
     report = run_benchmark(
         args.sensor,
         out,
@@ -102,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         command=command_line(args),
         log=lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True),
         machine=machine_from_args(args),
+        overwrite=args.force,  # checked again at commit time: another run's is never replaced
     )
     from vsensor_env.apps.benchmark import leaderboard_table
 

@@ -47,6 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
     from pathlib import Path
 
     from vsensor_env.apps.calibration import calibrate_source, calibrated_machine
@@ -60,11 +61,14 @@ def run(args: argparse.Namespace) -> int:
     if args.out is None:
         out = Path(args.machine)  # in place: that is what the command is for
     else:
-        out = check_output(args.out, force=args.force)
+        out = check_output(args.out, force=args.force, inputs={"source": args.source})
     if not Path(args.source).exists():
         raise FileNotFoundError(f"{args.source!r} does not exist")
     board = board_from_spec(args.board, args.square_mm)
-    result = calibrate_source(args.source, board, every=args.every, fix_k3=not args.k3)
+    result = calibrate_source(
+        args.source, board, every=args.every, fix_k3=not args.k3,
+        log=lambda msg: print(f"[calibrate-camera] {msg}", file=sys.stderr, flush=True),
+    )  # fmt: skip
     updated = calibrated_machine(machine, result, board, args.source)
     header = (
         f"Camera calibrated by vsensor calibrate-camera from {args.source}: "

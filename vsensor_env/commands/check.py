@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import IMAGE_SUFFIXES, check_output, check_suffix
     from vsensor_env.machine import Machine, format_report, machine_report, render_preview
 
     machine = Machine.from_file(args.machine)
@@ -50,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
         path = Path(args.machine)
         preview = path.with_name(path.stem + "_preview.png")  # ours: replaced every check
     else:
-        preview = check_output(args.preview, force=args.force)
+        check_suffix(args.preview, IMAGE_SUFFIXES, flag="--preview", what="the preview image")
+        preview = check_output(args.preview, force=args.force, inputs={"machine": args.machine})
     report = machine_report(machine, speed_rev_s=args.speed)
     render_preview(machine, preview)
     report["preview"] = str(preview)

@@ -83,9 +83,11 @@ def run(args: argparse.Namespace) -> int:
     check_threads(args.threads)
     torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
     if args.out:
+        sensor_file = args.sensor or args.model or args.estimator
         check_output_folder(
-            args.out, ("metrics.md", "metrics.json"), force=args.force, what="metrics.md/.json"
-        )
+            args.out, ("metrics.md", "metrics.json"), force=args.force,
+            what="metrics.md/.json", inputs={"--data": args.data, "--sensor": sensor_file},
+        )  # fmt: skip
     path = Path(args.data)
     data = datasets.load(path)
     machine = machine_from_args(args)
@@ -135,17 +137,24 @@ def run(args: argparse.Namespace) -> int:
         print(calibration_table(results[label]))
         print()
     if args.out:
-        md, js = write_metrics(args.out, results, title=f"{label} on {path.name}", meta=meta)
-        print(f"wrote {md} and {js}")
+        appendix, figures = "", []
         if curve is not None:
+            from functools import partial
+
             from vsensor_env.evaluation.plots import plot_reliability
 
-            with md.open("a") as fh:
-                fh.write("\n" + calibration_table(results[label]))
-                fh.write("\n\n![reliability](reliability.png)\n")
-            png = plot_reliability(
-                {label: curve}, Path(args.out) / "reliability.png",
+            appendix = "\n" + calibration_table(results[label])
+            appendix += "\n\n![reliability](reliability.png)\n"
+            draw = partial(
+                plot_reliability, {label: curve},
                 title=f"{label} on {path.name}: reliability of the std",
             )  # fmt: skip
-            print(f"wrote {png}")
+            figures = [("reliability.png", draw)]
+        md, js = write_metrics(
+            args.out, results, title=f"{label} on {path.name}", meta=meta,
+            appendix=appendix, figures=figures,
+        )  # fmt: skip
+        print(f"wrote {md} and {js}")
+        if figures:
+            print(f"wrote {md.parent / 'reliability.png'}")
     return 0

@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env import datasets
     from vsensor_env.commands._io import check_output
 
-    out: Path = check_output(args.out, force=args.force)  # before the work, not after it
+    out: Path = check_output(args.out, force=args.force, inputs={"--machine": args.machine})
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed} must be a non-negative integer")
     machine = machine_from_args(args)
@@ -98,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         physics=args.physics, training_law=args.training_law, machine=machine,
     )  # fmt: skip
     generated = time.perf_counter() - start
-    datasets.save(out, data)
+    # Checked again at commit time: a run that wrote --out meanwhile is never replaced.
+    datasets.save(out, data, overwrite=args.force)
     meta = data["metadata"]
     size_mb = out.stat().st_size / 1e6
     print(

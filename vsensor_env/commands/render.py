@@ -131,16 +131,17 @@ def _checkerboard(args: argparse.Namespace, machine) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from vsensor_env.apps.video import render_video, truth_paths
-    from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import VIDEO_SUFFIXES, check_output, check_suffix
 
     machine = machine_from_args(args)
     if args.checkerboard:
         return _checkerboard(args, machine)
     if args.seconds is None:
         raise ValueError("--seconds is required (the video's duration)")
+    check_suffix(args.out, VIDEO_SUFFIXES, flag="--out", what="the video (mp4v)")
     # The video and its two companions, before the work, not after it.
     for path in (args.out, *truth_paths(args.out)):
-        check_output(path, force=args.force)
+        check_output(path, force=args.force, inputs={"--machine": args.machine})
     report = render_video(
         args.out,
         args.seconds,

@@ -100,11 +100,16 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from vsensor_env.apps.video import FORCE_COLUMNS, plot_forces, track_video, write_forces_csv
-    from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import PLOT_SUFFIXES, check_not_input, check_output, check_suffix
 
-    check_output(args.out, force=args.force)  # before the work, not after it
+    sensor = args.sensor or args.model
+    inputs = {"video": args.video, "--truth": args.truth, "--machine": args.machine,
+              "--sensor": sensor if sensor and Path(sensor).is_file() else None}  # fmt: skip
     if args.plot:
-        check_output(args.plot, force=args.force)
+        check_suffix(args.plot, PLOT_SUFFIXES, flag="--plot", what="the forces plot")
+        check_not_input(args.plot, {"--out": args.out}, flag="--plot")
+        check_output(args.plot, force=args.force, inputs=inputs, flag="--plot")
+    check_output(args.out, force=args.force, inputs=inputs)  # before the work, not after it
     machine = machine_from_args(args)
     truth = _read_truth(args.truth) if args.truth else None  # a bad file fails now too
     report = track_video(

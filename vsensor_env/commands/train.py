@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from vsensor_env._files import parse_nested, read_text_file
 from vsensor_env.commands._io import add_device_argument, check_device
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
@@ -87,7 +88,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _parse_value(text: str) -> Any:
     try:
-        return json.loads(text)
+        return parse_nested(json.loads, text, source=f"--set value {text[:40]!r}")
     except json.JSONDecodeError:
         return text  # bare words such as Adam
 
@@ -102,9 +103,11 @@ def resolve_params(args: argparse.Namespace) -> tuple[str, dict[str, Any], int]:
         model, window, params = entry["model"], entry["window"], entry["params"]
     if args.params:
         path = Path(args.params)
-        text = path.read_text() if path.suffix == ".json" or path.is_file() else args.params
+        text = args.params
+        if path.suffix == ".json" or path.is_file():
+            text = read_text_file(path, what="--params file")
         try:
-            loaded = json.loads(text)
+            loaded = parse_nested(json.loads, text, source=f"--params {args.params!r}")
         except json.JSONDecodeError as exc:
             raise ValueError(f"--params {args.params!r} is not valid JSON: {exc}") from exc
         if not isinstance(loaded, dict):
@@ -255,7 +258,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"data file {args.data!r} is a directory; give a .npz file")
     if not Path(args.data).is_file():
         raise FileNotFoundError(f"data file {args.data!r} does not exist")
-    out = check_output(args.out, force=args.force)
+    params_file = args.params if args.params and Path(args.params).is_file() else None
+    inputs = {
+        "--data": args.data,
+        "--machine": getattr(args, "machine", None),
+        "--params": params_file,
+    }
+    out = check_output(args.out, force=args.force, inputs=inputs)
     model = make(model_name, **params)
     model.set_params(verbose=0 if args.quiet else 1)
     model._check_params()  # bad hyperparameters fail before the data are read

@@ -90,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         check_out_path,
         check_storage,
         default_storage,
+        masked_url,
         run_study,
     )
 
@@ -134,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(
             f"tuning {model} on {len(X)} windows from {args.data}: {args.trials} trial(s), "
-            f"{args.workers} worker(s), pruner {cfg.pruner}, study {cfg.study_name!r} in {storage}"
+            f"{args.workers} worker(s), pruner {cfg.pruner}, study {cfg.study_name!r} in "
+            f"{masked_url(storage)}"
         )
     try:
         study = run_study(cfg, n_trials=args.trials, workers=args.workers)
@@ -173,13 +175,13 @@ def _load(cfg: Any) -> Any:
 
 def _report(study: Any, cfg: Any, args: argparse.Namespace, out: Path, stopped: str = "") -> None:
     """Export the best trial and print the counts; after a stop, say what is kept."""
-    from zoo.tuning import best_summary, dashboard_hint, export_best, trial_counts
+    from zoo.tuning import best_summary, dashboard_hint, export_best, masked_url, trial_counts
 
     counts = trial_counts(study)
     states = ", ".join(f"{n} {state}" for state, n in counts.items() if n or state != "waiting")
     line = f"{sum(counts.values())} trials in the study ({states})"
     if not counts["complete"]:
-        where = f"; the study is kept in {cfg.storage}" if stopped else ""
+        where = f"; the study is kept in {masked_url(cfg.storage)}" if stopped else ""
         print(f"{line}; no completed trial yet, {out} not written{where}", file=sys.stderr)
         return
     summary = best_summary(study, cfg, counts=counts)
@@ -187,7 +189,7 @@ def _report(study: Any, cfg: Any, args: argparse.Namespace, out: Path, stopped: 
     if stopped:
         print(
             f"{stopped}: {line}; best {cfg.aggregate} CV MAE so far {summary['value']:.5f} -> "
-            f"{out}; the study is kept in {cfg.storage}",
+            f"{out}; the study is kept in {masked_url(cfg.storage)}",
             file=sys.stderr,
         )
         return

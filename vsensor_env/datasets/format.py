@@ -104,8 +104,9 @@ def _validate(data: Mapping[str, Any], source: str) -> None:
         raise ValueError(f"{source}: metadata says {meta.get('frames')} frames, arrays have {n}")
 
 
-def save(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
-    """Write a dataset to ``path`` (``.npz``, see the module docstring), atomically."""
+def save(path: str | os.PathLike, data: Mapping[str, Any], *, overwrite: bool = True) -> Path:
+    """Write a dataset to ``path`` (``.npz``, see the module docstring), atomically;
+    ``overwrite=False``: never replace a file that appeared meanwhile (another writer)."""
     path = Path(path)
     _validate(data, str(path))
     arrays = {name: np.asarray(data[name]) for name in (*FRAME_ARRAYS, *EPISODE_ARRAYS)}
@@ -118,7 +119,7 @@ def save(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
         raise FileNotFoundError(f"directory {str(directory)!r} of {str(path)!r} does not exist")
     # A temporary file moved into place: an interrupted write (Ctrl-C included) never leaves
     # a partial file, nor the temporary one.
-    with replace_on_success(path) as (tmp,), tmp.open("wb") as f:
+    with replace_on_success(path, overwrite=overwrite) as (tmp,), tmp.open("wb") as f:
         np.savez(f, **arrays)
     return path
 

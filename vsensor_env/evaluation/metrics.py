@@ -28,13 +28,13 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vsensor_env._files import replace_on_success
+from vsensor_env._files import path_inside, replace_on_success
 from vsensor_env.physics.mechanism import FourBarMechanism
 
 __all__ = [
@@ -333,8 +333,11 @@ def write_metrics(
     title: str = "Force estimation accuracy",
     meta: Mapping[str, Any] | None = None,
     stem: str = "metrics",
+    appendix: str = "",
+    figures: Sequence[tuple[str, Callable[[Path], Any]]] = (),
 ) -> tuple[Path, Path]:
-    """Write ``<stem>.md`` (RMSE, NRMSE, R^2, MAE tables) and ``<stem>.json`` under ``out_dir``.
+    """Write ``<stem>.md`` (RMSE, NRMSE, R^2, MAE tables, then ``appendix``), ``<stem>.json``
+    and ``figures`` (``(file name, draw(path))``) under ``out_dir``, all whole or none.
 
     Returns the two paths.
     """
@@ -351,9 +354,13 @@ def write_metrics(
     json_path = out / f"{stem}.json"
     record = {"meta": dict(meta or {}), "results": results}
     text = json.dumps(record, indent=2, default=_json_default)
-    with replace_on_success(md_path, json_path) as (md_tmp, json_tmp):  # both whole, or neither
-        md_tmp.write_text("\n".join(parts))
+    figure_paths = [path_inside(out, name) for name, _ in figures]
+    # All whole, or none (a full disk or a file-size limit leaves no truncated figure).
+    with replace_on_success(md_path, json_path, *figure_paths) as (md_tmp, json_tmp, *tmps):
+        md_tmp.write_text("\n".join(parts) + appendix)
         json_tmp.write_text(text)
+        for (_, draw), tmp in zip(figures, tmps):
+            draw(tmp)
     return md_path, json_path
 
 

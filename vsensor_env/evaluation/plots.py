@@ -38,10 +38,17 @@ _LABELS = {"F_xA": "$F_{xA}$", "F_yA": "$F_{yA}$", "F_xB": "$F_{xB}$", "F_yB": "
 
 
 def _save(fig: Any, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` whole or not at all (a full disk or a file-size limit leaves
+    no truncated PNG; an existing one is only replaced by a complete one)."""
+    from vsensor_env._files import replace_on_success
+
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        with replace_on_success(out) as (tmp,):
+            fig.savefig(tmp, dpi=110, bbox_inches="tight", format=out.suffix[1:] or "png")
+    finally:
+        plt.close(fig)
     return out
 
 

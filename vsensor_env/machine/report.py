@@ -131,6 +131,9 @@ def render_preview(machine: Machine, path: str | os.PathLike, *, crank_angle: fl
     for j in (1, 2):  # OpenCV draws with integer pixel centres, here in 1/16 px
         pts = np.round((paths[:, j] - 0.5) * 16).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(frame, [pts], False, (200, 200, 200), 1, cv2.LINE_AA, 4)
-    if not cv2.imwrite(str(path), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)):
-        raise ValueError(f"OpenCV cannot write the preview {str(path)!r}")
+    from vsensor_env._files import replace_on_success
+
+    with replace_on_success(path) as (tmp,):  # whole or not at all
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"OpenCV cannot write the preview {str(path)!r} (disk full?)")
     return Path(path)
