@@ -82,6 +82,14 @@ EpochCallback = Callable[[int, float, float], None]
 #: Samples (windows) or frames per inference call: bounds the memory of predict.
 _INFERENCE_CHUNK = 65536
 
+#: Limits on sizes read from options and files, checked before anything is allocated: far
+#: above any model of the paper (Table 2: up to 10 layers of 100 units), far below what a
+#: crafted file could ask for (10^7 units is 400 TB of weights).
+MAX_LAYERS = 1000
+MAX_WIDTH = 100_000
+MAX_WEIGHTS = 100_000_000  # 400 MB of float32
+MAX_LR = 10.0
+
 
 DEVICES = ("cpu", "cuda", "cuda:N", "mps", "auto")
 
@@ -327,9 +335,11 @@ class MinMaxScaler:
         return f"MinMaxScaler(min_={self.min_}, range_={self.range_})"
 
 
-def _require_int(name: str, value: Any, low: int) -> int:
+def _require_int(name: str, value: Any, low: int, high: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
         raise ValueError(f"{name}={value!r} must be an integer >= {low}")
+    if high is not None and value > high:
+        raise ValueError(f"{name}={value!r} must be an integer between {low} and {high}")
     return int(value)
 
 
@@ -491,7 +501,8 @@ class ZooRegressor:
     def _check_params(self) -> None:
         """Validate hyperparameters (called by fit); subclasses extend it."""
         resolve_optimizer(self.optimizer)
-        _require_positive_float("lr", self.lr)
+        if _require_positive_float("lr", self.lr) > MAX_LR:
+            raise ValueError(f"lr={self.lr!r} must be at most {MAX_LR:g} (a learning rate)")
         _require_int("batch_size", self.batch_size, 1)
         _require_int("max_epochs", self.max_epochs, 1)
         if self.patience is not None:
@@ -508,6 +519,23 @@ class ZooRegressor:
     def _build_module(self, window: int, n_features: int) -> nn.Module:
         """The torch network mapping scaled ``(batch, window, features)`` to ``(batch, 4)``."""
         raise NotImplementedError
+
+    def _check_size(self, window: int, n_features: int) -> dict[str, torch.Size]:
+        """The weight shapes of the network for this input, built on torch's meta device (no
+        memory): refused when above :data:`MAX_WEIGHTS`, before any allocation."""
+        _require_int("window", window, 1, 100_000)
+        _require_int("n_features", n_features, 1, MAX_WIDTH)
+        with torch.device("meta"):
+            module = self._build_module(window, n_features)
+        shapes = {k: v.shape for k, v in module.state_dict().items()}
+        n = sum(math.prod(shape) for shape in shapes.values())
+        if n > MAX_WEIGHTS:
+            raise ValueError(
+                f"a {self.name!r} with {self.get_params(deep=False)} on {window}-frame windows "
+                f"of {n_features} features has {n:,} weights; at most {MAX_WEIGHTS:,} are "
+                "allowed (use fewer layers or neurons)"
+            )
+        return shapes
 
     def _numpy_params(self) -> Any:
         """Weights as numpy arrays for the single-sample fast path (cached)."""
@@ -588,6 +616,7 @@ class ZooRegressor:
     ) -> ZooRegressor:
         """Build the network and train it epoch by epoch under the model's seed."""
         # fork_rng: seed for reproducibility without disturbing the caller's global RNG.
+        self._check_size(self.window_, self.n_features_)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.seed))
             self.module_ = self._build_module(self.window_, self.n_features_).to(self._device())
@@ -841,6 +870,23 @@ class ZooRegressor:
                         n_outputs=outputs)  # fmt: skip
         self.x_scaler_ = MinMaxScaler.from_state_dict(payload["x_scaler"])
         self.y_scaler_ = MinMaxScaler.from_state_dict(payload["y_scaler"])
+        # Shapes compared before the network is allocated: a file's n_neurons=10^7 is refused
+        # here, not after asking for 400 TB.
+        shapes = self._check_size(self.window_, self.n_features_)
+        stored = payload["state_dict"]
+        if not isinstance(stored, dict):
+            raise ValueError(f"{source}: its state_dict is not a dict of weights")
+        wrong = [
+            f"{k} {tuple(getattr(stored.get(k), 'shape', ()))} (expected {tuple(v)})"
+            for k, v in shapes.items()
+            if getattr(stored.get(k), "shape", None) != v
+        ]
+        if wrong or set(stored) != set(shapes):
+            extra = sorted(set(stored) - set(shapes))
+            raise ValueError(
+                f"{source}: weights do not fit a {self.name!r} with {payload['params']}: "
+                + "; ".join(wrong[:3] + ([f"unexpected {extra[:3]}"] if extra else []))
+            )
         self.module_ = self._build_module(self.window_, self.n_features_)
         try:
             self.module_.load_state_dict(payload["state_dict"], strict=True)

@@ -152,7 +152,13 @@ def write_checkpoint(path: str | os.PathLike, payload: Mapping[str, Any]) -> Pat
     path.parent.mkdir(parents=True, exist_ok=True)
     # write-then-rename: a crash never leaves a half-written model under the final name
     with replace_on_success(path) as (tmp,):
-        torch.save(full, tmp)
+        try:
+            torch.save(full, tmp)
+        except RuntimeError as exc:  # torch's writer names no errno: a full disk, a limit
+            raise OSError(
+                f"cannot write {str(path)!r}: {str(exc).splitlines()[0]} (is the disk full, or "
+                "a file-size limit set?); nothing was written"
+            ) from None
     return path
 
 

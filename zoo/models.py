@@ -31,7 +31,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from zoo.base import N_OUTPUTS, RecurrentRegressor, ZooRegressor, _require_int
+from zoo.base import (
+    MAX_LAYERS,
+    MAX_WIDTH,
+    N_OUTPUTS,
+    RecurrentRegressor,
+    ZooRegressor,
+    _require_int,
+)
 from zoo.checkpoint import read_checkpoint, validate_checkpoint
 
 __all__ = [
@@ -189,8 +196,8 @@ class MLPRegressor(ZooRegressor):
 
     def _check_params(self) -> None:
         super()._check_params()
-        _require_int("n_layers", self.n_layers, 1)
-        _require_int("n_neurons", self.n_neurons, 1)
+        _require_int("n_layers", self.n_layers, 1, MAX_LAYERS)
+        _require_int("n_neurons", self.n_neurons, 1, MAX_WIDTH)
 
     def _build_module(self, window: int, n_features: int) -> nn.Module:
         return _MLP(window * n_features, int(self.n_layers), int(self.n_neurons), self.n_outputs_)
@@ -286,9 +293,9 @@ class CNN1DRegressor(ZooRegressor):
 
     def _check_params(self) -> None:
         super()._check_params()
-        _require_int("n_layers", self.n_layers, 1)
-        _require_int("n_neurons", self.n_neurons, 1)
-        k = _require_int("kernel_size", self.kernel_size, 1)
+        _require_int("n_layers", self.n_layers, 1, MAX_LAYERS)
+        _require_int("n_neurons", self.n_neurons, 1, MAX_WIDTH)
+        k = _require_int("kernel_size", self.kernel_size, 1, 1001)
         if k % 2 == 0:
             raise ValueError(f"kernel_size={k} must be odd (same-length padding)")
 
@@ -416,8 +423,8 @@ class GRURegressor(RecurrentRegressor):
 
     def _check_params(self) -> None:
         super()._check_params()
-        _require_int("n_layers", self.n_layers, 1)
-        _require_int("n_neurons", self.n_neurons, 1)
+        _require_int("n_layers", self.n_layers, 1, MAX_LAYERS)
+        _require_int("n_neurons", self.n_neurons, 1, MAX_WIDTH)
 
     def _build_module(self, window: int, n_features: int) -> nn.Module:
         return _GRU(n_features, int(self.n_layers), int(self.n_neurons), self.n_outputs_)

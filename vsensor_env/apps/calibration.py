@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -169,10 +170,27 @@ def read_images(source: str | Path, *, every: int = 1) -> list[np.ndarray]:
 
 
 def calibrate_source(
-    source: str | Path, board: Checkerboard, *, every: int = 1, fix_k3: bool = True
+    source: str | Path,
+    board: Checkerboard,
+    *,
+    every: int = 1,
+    fix_k3: bool = True,
+    log: Callable[[str], None] | None = None,
 ) -> CalibrationResult:
-    """:func:`~vsensor_env.vision.checkerboard.calibrate` on a video or a folder of images."""
-    return calibrate(read_images(source, every=every), board, fix_k3=fix_k3)
+    """:func:`~vsensor_env.vision.checkerboard.calibrate` on a video or a folder of images;
+    ``log`` gets a line per image (board found or not, and how long the search took)."""
+    images = read_images(source, every=every)
+    if log is None:
+        return calibrate(images, board, fix_k3=fix_k3)
+    t0 = [time.perf_counter()]
+
+    def progress(i: int, found: bool) -> None:
+        now = time.perf_counter()
+        what = "board found" if found else "no board"
+        log(f"image {i + 1}/{len(images)}: {what} ({now - t0[0]:.1f} s)")
+        t0[0] = now
+
+    return calibrate(images, board, fix_k3=fix_k3, progress=progress)
 
 
 def calibrated_machine(machine: Any, result: CalibrationResult, board: Checkerboard, source: str):

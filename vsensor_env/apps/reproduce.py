@@ -311,12 +311,31 @@ def read_tuned(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"tuned parameters file {str(p)!r} does not exist")
-    data = json.loads(p.read_text())
+    from vsensor_env._files import parse_nested, read_text_file
+
+    try:
+        data = parse_nested(
+            json.loads, read_text_file(p, what="tuned parameters file"), source=str(p)
+        )
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"tuned parameters file {str(p)!r} is not valid JSON: {exc}") from None
     if not isinstance(data, dict) or not data:
         raise ValueError(f"{str(p)!r} must hold a non-empty JSON object of hyperparameters")
-    if {"model1", "model2"} & set(data):
-        return {k: data[k] for k in ("model1", "model2") if k in data}
-    return {"model2": data}
+    tuned = (
+        {k: data[k] for k in ("model1", "model2") if k in data}
+        if {"model1", "model2"} & set(data)
+        else {"model2": data}
+    )
+    for key, entry in tuned.items():  # checked now, not after the datasets are generated
+        if not isinstance(entry, dict):
+            raise ValueError(
+                f"{str(p)!r}: {key!r} is {type(entry).__name__} {entry!r:.40}; expected a JSON "
+                'object of hyperparameters, or {"model", "window", "params": {...}}'
+            )
+        if not isinstance(entry.get("params", {}), dict):
+            raise ValueError(f'{str(p)!r}: {key!r}\'s "params" must be a JSON object')
+        _paper_params({"model1": "Model 1", "model2": "Model 2"}[key], tuned)
+    return tuned
 
 
 # ---------------------------------------------------------------------- main entry

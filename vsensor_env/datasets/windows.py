@@ -11,9 +11,16 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.datasets.format import load
+from vsensor_env.datasets.format import FRAME_ARRAYS, load
 
-__all__ = ["drop_nonfinite", "episode_runs", "load_windows", "make_windows", "read_ready_windows"]
+__all__ = [
+    "check_ready_windows",
+    "drop_nonfinite",
+    "episode_runs",
+    "load_windows",
+    "make_windows",
+    "read_ready_windows",
+]
 
 
 def episode_runs(episode: Any, n: int) -> list[tuple[int, int]]:
@@ -111,10 +118,34 @@ def read_ready_windows(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None
     try:
         with z:
             if "X" in z.files and "y" in z.files:
-                return np.asarray(z["X"]), np.asarray(z["y"])
+                X, y = np.asarray(z["X"]), np.asarray(z["y"])
+            else:
+                return None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile):
-        pass
-    return None
+        return None
+    return check_ready_windows(X, y, source=repr(str(path)))
+
+
+def check_ready_windows(X: np.ndarray, y: np.ndarray, *, source: str) -> tuple[np.ndarray, ...]:
+    """Ready windows checked like a dataset's arrays: ``X`` (m, window, 4) of
+    ``[x1, y1, x2, y2]`` mm per frame and ``y`` (m, 4) reactions ``[F_xA, F_yA, F_xB, F_yB]``
+    N, numeric, one row of ``y`` per window (a one-line error names what is wrong)."""
+    n_points = FRAME_ARRAYS["points"][0][0]
+    n_forces = FRAME_ARRAYS["reactions"][0][0]
+    for name, a in (("X", X), ("y", y)):
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{source}: windows {name} has dtype {a.dtype}; expected numbers")
+    if X.ndim != 3 or X.shape[2] != n_points or X.shape[0] == 0 or X.shape[1] == 0:
+        raise ValueError(
+            f"{source}: windows X has shape {X.shape}; expected (windows, frames, {n_points}): "
+            "[x1, y1, x2, y2] mm of P1, P2 relative to P0 per frame"
+        )
+    if y.shape != (X.shape[0], n_forces):
+        raise ValueError(
+            f"{source}: windows y has shape {y.shape}; expected ({X.shape[0]}, {n_forces}): "
+            "one [F_xA, F_yA, F_xB, F_yB] N row per window of X"
+        )
+    return X, y
 
 
 def _load_windows_raw(path: Path, window: int) -> tuple[np.ndarray, np.ndarray, dict]:

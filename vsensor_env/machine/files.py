@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from vsensor_env._files import replace_on_success
+from vsensor_env._files import parse_nested, read_text_file, replace_on_success
 from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, POSE_KEYS, MachineFileError
 from vsensor_env.vision.camera import DISTORTION_KEYS
 
@@ -25,18 +25,31 @@ def read_machine_data(path: str | os.PathLike) -> dict[str, Any]:
         raise FileNotFoundError(
             f"machine file {str(p)!r} does not exist (vsensor init --out FILE writes a template)"
         )
-    text = p.read_text(encoding="utf-8")
+    text = read_text_file(p, what="machine file")
     is_json = p.suffix.lower() == ".json"
     try:
         if is_json:
-            return json.loads(text)
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python 3.10
-            import tomli as tomllib  # type: ignore[no-redef]
-        return tomllib.loads(text)
+            data = parse_nested(json.loads, text, source=str(p))
+        else:
+            try:
+                import tomllib
+            except ModuleNotFoundError:  # Python 3.10
+                import tomli as tomllib  # type: ignore[no-redef]
+            data = parse_nested(tomllib.loads, text, source=str(p))
     except ValueError as exc:  # TOMLDecodeError and JSONDecodeError are ValueErrors
+        if "nested too deeply" in str(exc):
+            raise MachineFileError(str(exc)) from None
         raise MachineFileError(f"{p}: not valid {'JSON' if is_json else 'TOML'}: {exc}") from None
+    if not isinstance(data, dict):
+        raise MachineFileError(f"{p}: a machine file holds a table (JSON object), not a list")
+    if not data:
+        # Decided (issue 26): an empty file is a mistake (a truncated copy, the wrong file),
+        # not a request for the default linkage: a machine file says what it describes.
+        raise MachineFileError(
+            f"{p}: the machine file is empty (no key at all), which is refused rather than "
+            "taken as the default machine; vsensor init --out FILE writes a template"
+        )
+    return data
 
 
 def _value(value: Any) -> str:

@@ -40,7 +40,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from vsensor_env._files import replace_on_success
+from vsensor_env._files import printable, replace_on_success
 from vsensor_env.datasets.windows import episode_runs
 from vsensor_env.measurement.self_calibration import (
     DEFAULT_CALIBRATION_FRAMES,
@@ -316,8 +316,9 @@ class SensorPipeline:
         self.mechanism = mechanism
         self.frame_rate = fps
         self.steps = tuple(steps)
-        self.name = str(name)
-        self.description = str(description)
+        # A name read from a file is a label: it never drives the terminal that prints it.
+        self.name = printable(str(name))
+        self.description = printable(str(description))
         self.info = dict(info or {})
         self.machine = None if machine is None else dict(machine)
         self._events = sorted({f for s in self.steps for f in s.refit_frames})
@@ -658,7 +659,13 @@ class SensorPipeline:
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         }
         with replace_on_success(path) as (tmp,):
-            torch.save(payload, tmp)
+            try:
+                torch.save(payload, tmp)
+            except RuntimeError as exc:  # torch's writer names no errno: a full disk, a limit
+                raise OSError(
+                    f"cannot write the sensor {str(path)!r}: {str(exc).splitlines()[0]} (is the "
+                    "disk full, or a file-size limit set?); nothing was written"
+                ) from None
         return path
 
     @classmethod
@@ -677,6 +684,12 @@ class SensorPipeline:
         estimator = _estimator_class(est["type"]).from_config(
             est["config"], mechanism=mech, frame_rate=fps, state=est.get("state") or {}
         )
+        kind = payload.get("kind")
+        if kind is not None and kind != getattr(estimator, "kind", kind):
+            raise SensorFileError(
+                f"{str(path)!r} says kind {kind!r} but its estimator {est['type']!r} makes a "
+                f"{estimator.kind} sensor (a damaged or edited file)"
+            )
         return cls(
             estimator,
             mechanism=mech,
@@ -717,12 +730,56 @@ def _read_payload(path: Path) -> dict[str, Any]:
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise SensorFileError(f"{str(path)!r} is a torch file but not a FourBarVision sensor")
     version = payload.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
+    if isinstance(version, bool) or not isinstance(version, int) or version > FORMAT_VERSION:
         raise SensorFileError(
             f"{str(path)!r} has sensor format_version {version!r}; this fourbarvision reads up "
             f"to {FORMAT_VERSION} (upgrade it)"
         )
+    if version < 1:  # 1 is the first sensor format there ever was
+        raise SensorFileError(
+            f"{str(path)!r} has sensor format_version {version!r}; versions start at 1 (the "
+            "file was not written by vsensor)"
+        )
     missing = [k for k in ("mechanism", "frame_rate", "steps", "estimator") if k not in payload]
     if missing:
         raise SensorFileError(f"{str(path)!r} is missing sensor entries: {', '.join(missing)}")
+    _check_payload_types(path, payload)
     return payload
+
+
+def _check_payload_types(path: Path, payload: Mapping[str, Any]) -> None:
+    """Each entry of a sensor file has the type ``save`` writes (a crafted or damaged file gets
+    one line naming the entry, not a traceback from deep inside the loader)."""
+
+    def bad(entry: str, value: Any, want: str) -> SensorFileError:
+        shown = printable(repr(value))[:80]
+        return SensorFileError(f"{str(path)!r}: sensor entry {entry!r} is {shown}; expected {want}")
+
+    checks = [
+        ("mechanism", payload["mechanism"], dict, "a mechanism dict"),
+        ("estimator", payload["estimator"], dict, "a dict with type, config and state"),
+        ("steps", payload["steps"], list | tuple, "a list of preprocessing steps"),
+        ("name", payload.get("name", ""), str, "a text label"),
+        ("description", payload.get("description", ""), str, "a text"),
+        ("info", payload.get("info") or {}, dict, "a dict"),
+        ("machine", payload.get("machine") or {}, dict, "a machine dict"),
+    ]
+    for entry, value, kind, want in checks:
+        if not isinstance(value, kind):
+            raise bad(entry, value, want)
+    fps = payload["frame_rate"]
+    if isinstance(fps, bool) or not isinstance(fps, int | float):
+        raise bad("frame_rate", fps, "a frame rate in Hz")
+    est = payload["estimator"]
+    if not isinstance(est.get("type"), str):
+        raise bad("estimator.type", est.get("type"), "an estimator type name")
+    if not isinstance(est.get("config"), dict):
+        raise bad("estimator.config", est.get("config"), "a dict")
+    if not isinstance(est.get("state") or {}, dict):
+        raise bad("estimator.state", est.get("state"), "a dict")
+    for i, step in enumerate(payload["steps"]):
+        if not isinstance(step, dict) or not isinstance(step.get("config"), dict):
+            raise bad(f"steps[{i}]", step, "a dict with type and config")
+    kind = payload.get("kind")
+    if kind is not None and kind not in KINDS:
+        raise bad("kind", kind, f"one of {KINDS}")

@@ -16,7 +16,7 @@ the same warp that draws the linkage.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,6 +29,7 @@ __all__ = [
     "BoardPose",
     "CalibrationResult",
     "Checkerboard",
+    "board_in_view",
     "board_views",
     "calibrate",
     "find_corners",
@@ -237,10 +238,29 @@ class CalibrationResult:
         return dict(zip(DISTORTION_KEYS, self.distortion))
 
 
+#: Longest side [px] of the copy the quick board check looks at: the full search on a frame
+#: without a board takes about 19 s at 2240 x 1200 px, the check on a half-size copy 0.25 s.
+QUICK_CHECK_SIDE_PX = 1280
+
+
+def board_in_view(gray: np.ndarray, board: Checkerboard) -> bool:
+    """OpenCV's quick check (``CALIB_CB_FAST_CHECK``) for the board, on a copy scaled down by
+    halves to at most :data:`QUICK_CHECK_SIDE_PX`: False means no full search is needed."""
+    small = gray
+    while max(small.shape) > QUICK_CHECK_SIDE_PX:
+        small = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2),
+                           interpolation=cv2.INTER_AREA)  # fmt: skip
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    return bool(cv2.findChessboardCorners(small, board.pattern, flags=flags)[0])
+
+
 def find_corners(image: np.ndarray, board: Checkerboard) -> np.ndarray | None:
     """The board's inner corners (rows * cols, 2) [px, OpenCV's convention] in an image, or
-    None: ``cv2.findChessboardCorners`` then ``cv2.cornerSubPix``."""
+    None: :func:`board_in_view`, then ``cv2.findChessboardCorners`` and ``cv2.cornerSubPix``
+    at full resolution."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if not board_in_view(gray, board):
+        return None
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     found, corners = cv2.findChessboardCorners(gray, board.pattern, flags=flags)
     if not found:
@@ -261,6 +281,7 @@ def calibrate(
     *,
     fix_k3: bool = True,
     min_views: int = 5,
+    progress: Callable[[int, bool], None] | None = None,
 ) -> CalibrationResult:
     """OpenCV's checkerboard calibration of a camera with square pixels (module docstring).
 
@@ -269,6 +290,7 @@ def calibrate(
         board: the board's inner-corner counts and square size.
         fix_k3: keep ``k3 = 0`` (default); False estimates it too.
         min_views: the least views with the board found.
+        progress: called after each image with its index and whether the board was found.
 
     Raises:
         ValueError: images of different sizes, or fewer than ``min_views`` usable views.
@@ -284,6 +306,8 @@ def calibrate(
                 f"image {i} is {shape[0]} x {shape[1]} px, the first {size[0]} x {size[1]}"
             )
         corners = find_corners(image, board)
+        if progress is not None:
+            progress(i, corners is not None)
         if corners is None:
             skipped.append(i)
             continue
