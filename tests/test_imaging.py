@@ -338,3 +338,48 @@ def test_imaging_suite_renders_tracks_and_scores_against_the_clean_video(tmp_pat
     assert again["suite"]["scenarios"][0]["render_s"] == 0.0
     with pytest.raises(ValueError, match="unknown scenario"):
         imaging_suite.run_imaging_suite(["kalman"], tmp_path, scenarios=["fog"])
+
+
+# ------------------------------------------------------------------------- env and datasets
+def _pixels(imaging, seed=4, steps=3, **kwargs):
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+
+    env = FourBarVisionEnv(obs_mode="pixels", width=560, height=300, imaging=imaging, **kwargs)
+    obs, _ = env.reset(seed=seed)
+    frames = [obs]
+    for _ in range(steps):
+        frames.append(env.step(np.zeros(1))[0])
+    env.close()
+    return np.array(frames)
+
+
+def test_env_pixels_mode_applies_the_imaging_seeded_by_reset():
+    spec = "background=rocket,noise=3,vibration_px=1,jpeg_quality=40"
+    a, b, c = _pixels(spec), _pixels(spec), _pixels(spec, seed=5)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a.astype(int) - c).mean() > 1.0
+    clean = _pixels(None)
+    np.testing.assert_array_equal(_pixels("none"), clean)  # no effect: the exact clean path
+    assert np.abs(a.astype(int) - clean).mean() > 10  # a photo behind the linkage
+    with pytest.raises(ValueError, match="disagree"):
+        _pixels("exposure_s=0.008", exposure_s=0.004)
+
+
+def test_a_dataset_records_and_reproduces_its_imaging():
+    from vsensor_env.datasets.generation import simulate_dataset
+    from vsensor_env.physics.motion import ConstantSpeed
+
+    kwargs = {"width": 560, "height": 300, "imaging": "noise=3,gradient=0.2"}
+    runs = [
+        simulate_dataset(
+            ConstantSpeed(12.0),
+            seconds=0.2,
+            env_kwargs=kwargs,
+            seed=2,
+            mode="pixels",
+            uncertainty={"centroid": "off"},
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    np.testing.assert_array_equal(runs[0]["points"], runs[1]["points"])
+    assert runs[0]["metadata"]["generation"]["env_kwargs"]["imaging"] == kwargs["imaging"]

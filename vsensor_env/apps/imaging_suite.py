@@ -301,9 +301,9 @@ def effect_figure(path: str | Path, *, seed: int = SEED) -> Path:
                                  marker_radius_px=renderer.marker_radius_px,
                                  marker_colors=renderer.marker_colors)  # fmt: skip
             if spec.background is not None or spec.distractors:
-                from vsensor_env.apps.video import _swept_px
+                from vsensor_env.vision.imaging import marker_paths_px
 
-                scene = model.background(_swept_px(cam, mech), renderer.background_color)
+                scene = model.background(marker_paths_px(cam, mech), renderer.background_color)
                 renderer = FrameRenderer(cam, mech, background=scene, fiducials=machine.fiducials)
             for k in range(3):  # a few frames in: flicker, steps and vibration under way
                 frame = model.render(renderer, env.unwrapped.exposed_joint_pixels, t + k / 60)

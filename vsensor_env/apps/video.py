@@ -213,7 +213,7 @@ def render_video(
     """
     import cv2
 
-    from vsensor_env.vision.imaging import Imaging, ImagingModel, as_imaging
+    from vsensor_env.vision.imaging import Imaging, ImagingModel, as_imaging, marker_paths_px
     from vsensor_env.vision.render import FrameRenderer
 
     if uncertainty not in UNCERTAINTIES:
@@ -308,7 +308,7 @@ def render_video(
             seed=seed,
         )  # fmt: skip
         if imaging.background is not None or imaging.distractors:
-            scene = model.background(_swept_px(cam, mech), renderer.background_color)
+            scene = model.background(marker_paths_px(cam, mech), renderer.background_color)
             renderer = FrameRenderer(cam, mech, background=scene, **colors)
     crank_px = 1000.0 * mech.crank_length / mm_per_px
     if crank_px < 2.0 * renderer.marker_radius_px + 2.0:
@@ -424,13 +424,6 @@ def _as_fiducials(value: Any, machine: Any):
     if value == "color":
         return None
     raise ValueError(f"fiducials={value!r} must be a FiducialMarkers, 'aruco' or 'color'")
-
-
-def _swept_px(camera: Any, mechanism: Any) -> np.ndarray:
-    """Pixels of P0, the P1 circle and the P2 arc over a revolution (where markers go)."""
-    from vsensor_env.uncertainty.sources import swept_marker_points_mm
-
-    return np.asarray(camera.project(swept_marker_points_mm(mechanism)), float)
 
 
 # ====================================================================== tracking

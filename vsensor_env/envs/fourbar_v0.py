@@ -261,6 +261,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``iterations`` | 10 | pymunk solver iterations (pymunk only) |
     | ``exposure_s`` | 0.0 | exposure [s] of rendered frames (<= 1 / ``frame_rate``): blur |
     | ``pixel_noise`` | 0.0 | Gaussian sensor noise of rendered frames [grey levels, std] |
+    | ``imaging`` | None | real-camera effects on rendered frames: an ``Imaging``, a spec |
+    | | | string (``"background=coffee,noise=3"``) or a dict (:mod:`~vsensor_env.vision.imaging`), |
+    | | | seeded by ``reset(seed=...)`` |
 
     The plant arguments (``mechanism``, ``frame_rate``, the camera's, ``marker_colors``,
     ``min_crank_speed``, ``max_crank_speed``) default to None, which means the default
@@ -322,6 +325,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         distortion: Any = None,
         marker_colors: Any = None,
         camera_config: Mapping[str, Any] | None = None,
+        imaging: Any = None,
     ) -> None:
         utils.EzPickle.__init__(
             self,
@@ -353,6 +357,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             distortion=distortion,
             marker_colors=marker_colors,
             camera_config=camera_config,
+            imaging=imaging,
         )
         plant = plant_arguments(
             machine,
@@ -423,6 +428,16 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             raise ValueError(f"initial_crank_speed={initial_crank_speed!r} must be finite")
         if not (math.isfinite(reaction_penalty) and reaction_penalty >= 0):
             raise ValueError(f"reaction_penalty={reaction_penalty!r} must be >= 0")
+        from vsensor_env.vision.imaging import as_imaging
+
+        self.imaging = as_imaging(imaging)
+        if self.imaging is not None and self.imaging.exposure_s > 0:
+            if exposure_s not in (0.0, self.imaging.exposure_s):
+                raise ValueError(
+                    f"exposure_s={exposure_s!r} s and imaging exposure_s="
+                    f"{self.imaging.exposure_s!r} s disagree; give one of them"
+                )
+            exposure_s = self.imaging.exposure_s
         if not (math.isfinite(exposure_s) and 0.0 <= exposure_s <= 1.0 / frame_rate):
             raise ValueError(
                 f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = "
@@ -450,6 +465,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self.exposure_s = float(exposure_s)
         self.pixel_noise = float(pixel_noise)
         self._noise_rng: np.random.Generator | None = None
+        self._imaging_seed: int | None = None
+        self._imaging_model = None
         self._lost: np.ndarray | None = None
         self.afov_deg = float(afov_deg)
         self.principal_px = None if principal_px is None else tuple(principal_px)
@@ -649,6 +666,10 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             self._noise_rng = source_rng(seed, "pixel_noise")
             if self._renderer is not None:
                 self._renderer.set_noise_rng(self._noise_rng)
+        if self.imaging is not None and (seed is not None or self._imaging_seed is None):
+            # Like the uncertainty sources: a seeded reset restarts the effects' streams.
+            self._imaging_seed = seed if seed is not None else int(self.np_random.integers(2**31))
+            self._imaging_model = None  # rebuilt with the renderer, seeded
         self._state = self.simulation.reset(float(angle), float(speed), 0.0)
         self._last_points = np.full(4, np.nan)
         if self._tracker is not None:
@@ -709,7 +730,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         if self.render_mode != "rgb_array":
             return None
         if self._frame is None or self.obs_mode == "points":
-            self._frame = self._render_frame(self._frame_px(self._state))
+            self._frame = self._camera_frame(self._state)
         return self._frame.copy()
 
     def close(self) -> None:
@@ -843,9 +864,46 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             )  # fmt: skip
         return self._renderer.render(px)
 
+    def _camera_frame(self, state: FrameState) -> np.ndarray:
+        """The frame the camera gives at ``state``: the renderer's (its buffer), or with
+        ``imaging`` a new array with the real-camera effects."""
+        if self.imaging is None:
+            return self._render_frame(self._frame_px(state))
+        if self._imaging_model is None or self._renderer is None:
+            self._build_imaging()
+        return self._imaging_model.render(
+            self._renderer, lambda offset: self._frame_px(state, offset), state.time
+        )
+
+    def _build_imaging(self) -> None:
+        from vsensor_env.vision.imaging import ImagingModel
+        from vsensor_env.vision.render import FrameRenderer
+
+        if self._imaging_seed is None:  # rendered before any reset
+            self._imaging_seed = int(self.np_random.integers(2**31))
+        self._renderer = None
+        self._render_frame(self._true_px_all(self._state))  # the plain renderer, for its sizes
+        r = self._renderer
+        model = ImagingModel(
+            self.imaging, width=self.width, height=self.height,
+            marker_radius_px=r.marker_radius_px, marker_colors=r.marker_colors,
+            seed=self._imaging_seed,
+        )  # fmt: skip
+        if self.imaging.background is not None or self.imaging.distractors:
+            from vsensor_env.vision.imaging import marker_paths_px
+
+            swept = marker_paths_px(self._camera, self.mechanism)
+            colors = {} if self.marker_colors is None else {"marker_colors": self.marker_colors}
+            self._renderer = FrameRenderer(
+                self._camera, self.mechanism, read_noise=self.pixel_noise,
+                noise_rng=self._noise_rng, background=model.background(swept, r.background_color),
+                **colors,
+            )  # fmt: skip
+        self._imaging_model = model
+
     def _render_and_track(self, state: FrameState):
         """The rendered frame (the renderer's buffer) and the tracker's result on it."""
-        frame = self._render_frame(self._frame_px(state))
+        frame = self._camera_frame(state)
         if self._tracker is None:
             from vsensor_env.vision.tracking import DEFAULT_COLORS, MarkerTracker, tracker_colors
 

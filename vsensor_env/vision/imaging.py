@@ -66,6 +66,7 @@ __all__ = [
     "ImagingModel",
     "as_imaging",
     "background_photo",
+    "marker_paths_px",
 ]
 
 #: Photographs shipped with the package (``vsensor_env/vision/backgrounds``, licences in its
@@ -305,6 +306,14 @@ def background_photo(name: str, width: int, height: int) -> np.ndarray:
     big = cv2.resize(photo, (sw, sh), interpolation=interp)
     x0, y0 = (sw - width) // 2, (sh - height) // 2
     return np.ascontiguousarray(big[y0 : y0 + height, x0 : x0 + width])
+
+
+def marker_paths_px(camera: Any, mechanism: Any) -> np.ndarray:
+    """Pixels (n, 2) of P0, the P1 circle and the P2 arc over a crank revolution: where the
+    markers go (what :meth:`ImagingModel.background` keeps the distractors away from)."""
+    from vsensor_env.uncertainty.sources import swept_marker_points_mm
+
+    return np.asarray(camera.project(swept_marker_points_mm(mechanism)), float)
 
 
 # --------------------------------------------------------------------------- the model
