@@ -177,3 +177,30 @@ def test_train_sensor_sets_torch_threads_on_purpose_and_shows_progress(d3, capsy
             train_sensor(sensor, d3, threads=0)
     finally:
         torch.set_num_threads(before)
+
+
+def test_the_frame_rate_has_one_owner_the_estimator_when_it_has_one():
+    from vsensor_env.sensors.kalman import KalmanEstimator
+
+    sensor = make_sensor("kalman", frame_rate=30.0)
+    assert sensor.frame_rate == sensor.estimator.frame_rate == 30.0
+    # Retargeting rebuilds one thing: a new estimator brings its own frame rate.
+    sensor.estimator = KalmanEstimator(FourBarMechanism(), frame_rate=120.0)
+    assert sensor.frame_rate == 120.0
+    with pytest.raises(ValueError, match="sensor 'kalman' was made for 120 fps"):
+        sensor.check_compatible(frame_rate=60.0)
+    est = KalmanEstimator(FourBarMechanism(), frame_rate=60.0)
+    assert SensorPipeline(est, mechanism=FourBarMechanism()).frame_rate == 60.0
+    with pytest.raises(ValueError, match="frame_rate=30.0 Hz contradicts the estimator's 60.0"):
+        SensorPipeline(est, mechanism=FourBarMechanism(), frame_rate=30.0)
+    with pytest.raises(AttributeError):
+        sensor.frame_rate = 60.0  # no second copy to get out of step
+
+
+def test_a_pipeline_keeps_the_frame_rate_of_an_estimator_without_one(cal_gru):
+    est = cal_gru.estimator
+    assert getattr(est, "frame_rate", None) is None and cal_gru.frame_rate == 60.0
+    with pytest.raises(ValueError, match="frame_rate is required: estimator ZooEstimator"):
+        SensorPipeline(est, mechanism=FourBarMechanism())
+    with pytest.raises(ValueError, match="frame_rate=-1.0 Hz must be positive"):
+        SensorPipeline(est, mechanism=FourBarMechanism(), frame_rate=-1.0)

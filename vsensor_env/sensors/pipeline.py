@@ -261,6 +261,27 @@ def _nan_forces(n: int | None = None, forces: int = N_FORCES) -> np.ndarray:
 
 
 # ====================================================================== the pipeline
+def _own_frame_rate(estimator: Any, frame_rate: float | None) -> float | None:
+    """The frame rate the pipeline keeps itself: None when the estimator owns one (which a
+    given ``frame_rate`` must then equal), else ``frame_rate``, checked."""
+    own = getattr(estimator, "frame_rate", None)
+    if own is not None:
+        if frame_rate is not None and float(frame_rate) != float(own):
+            raise ValueError(
+                f"frame_rate={frame_rate!r} Hz contradicts the estimator's {own!r} Hz (it owns "
+                "the frame rate); leave frame_rate out or build the estimator for it"
+            )
+        return None
+    if frame_rate is None:
+        raise ValueError(
+            f"frame_rate is required: estimator {type(estimator).__name__} has none of its own"
+        )
+    fps = float(frame_rate)
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
+    return fps
+
+
 def _mechanism_mismatch(a: Linkage, b: Linkage) -> list[str]:
     da, db = a.to_dict(), b.to_dict()
     if a.type != b.type:
@@ -279,7 +300,10 @@ class SensorPipeline:
     Arguments:
         estimator: the estimator (:class:`Estimator` interface).
         mechanism: the linkage the sensor is made for.
-        frame_rate: the camera frame rate [Hz] it is made for.
+        frame_rate: the camera frame rate [Hz] it is made for. It has one owner: an estimator
+            with a ``frame_rate`` of its own (the physics ones, which need the frame interval)
+            owns it, and this argument may then be left out (if given it must agree); for one
+            without (a learned network), the pipeline keeps it. :attr:`frame_rate` reads it.
         steps: preprocessing steps, in order (e.g. ``(SelfCalibration(mechanism),)``).
         name: a short name (``vsensor sensors`` lists built-in ones by it).
         description: one line saying what it is.
@@ -292,7 +316,7 @@ class SensorPipeline:
         estimator: Any,
         *,
         mechanism: Linkage,
-        frame_rate: float,
+        frame_rate: float | None = None,
         steps: Sequence[Any] = (),
         name: str = "sensor",
         description: str = "",
@@ -301,9 +325,6 @@ class SensorPipeline:
     ) -> None:
         if not isinstance(mechanism, Linkage):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
-        fps = float(frame_rate)
-        if not (math.isfinite(fps) and fps > 0):
-            raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
         for attr in ("predict_run", "reset", "update", "config"):
             if not callable(getattr(estimator, attr, None)):
                 raise ValueError(
@@ -314,7 +335,7 @@ class SensorPipeline:
             raise ValueError(f"estimator kind {getattr(estimator, 'kind', None)!r} not in {KINDS}")
         self.estimator = estimator
         self.mechanism = mechanism
-        self.frame_rate = fps
+        self._frame_rate = _own_frame_rate(estimator, frame_rate)
         self.steps = tuple(steps)
         # A name read from a file is a label: it never drives the terminal that prints it.
         self.name = printable(str(name))
@@ -328,6 +349,14 @@ class SensorPipeline:
     @property
     def kind(self) -> str:
         return self.estimator.kind
+
+    @property
+    def frame_rate(self) -> float:
+        """The camera frame rate [Hz] the sensor is made for: its estimator's when the estimator
+        has one (then a new estimator, e.g. a retargeted one, brings its own), else the one the
+        pipeline was given."""
+        own = getattr(self.estimator, "frame_rate", None)
+        return float(own) if own is not None else self._frame_rate
 
     @property
     def reaction_names(self) -> tuple[str, ...]:
