@@ -50,3 +50,15 @@ def test_unknown_name_of_a_split_module_says_where_it_went() -> None:
 def test_envs_pickle_under_the_new_path() -> None:
     env = gym.make("FourBarVision-v0").unwrapped
     assert type(pickle.loads(pickle.dumps(env))).__module__ == "vsensor_env.envs.fourbar_v0"
+
+
+def test_renamed_arguments_keep_their_old_spelling_with_a_warning(tmp_path):
+    from vsensor_env._compat import renamed_argument
+    from vsensor_env.apps.video import render_video, track_video
+
+    assert renamed_argument(30.0, None, name="frame_rate", old_name="fps", where="f") == 30.0
+    with pytest.warns(DeprecationWarning, match="f: fps= is deprecated; use frame_rate="):
+        assert renamed_argument(None, 25.0, name="frame_rate", old_name="fps", where="f") == 25.0
+    for call in (render_video, track_video):
+        with pytest.raises(ValueError, match="give frame_rate= only"):
+            call(tmp_path / "x.mp4", 1.0, frame_rate=30.0, fps=30.0)

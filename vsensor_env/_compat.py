@@ -1,4 +1,5 @@
-"""Old module paths of the first release, kept importable with a ``DeprecationWarning``.
+"""Old module paths and argument names of the first release, kept working with a
+``DeprecationWarning`` (:func:`renamed_argument` for arguments).
 
 The package was reorganised so that its folders follow the data path (see
 docs/architecture.md). ``import vsensor_env.wrappers`` and ``from vsensor_env.motion import
@@ -45,6 +46,19 @@ MOVED: dict[str, tuple[str, ...]] = {
     ),
     "vsensor_env.video": ("vsensor_env.apps.video", "vsensor_env.vision.markers"),
 }
+
+
+def renamed_argument(value: Any, old_value: Any, *, name: str, old_name: str, where: str) -> Any:
+    """The value of an argument renamed from ``old_name`` to ``name`` (None: not given): the
+    old spelling still works with a ``DeprecationWarning``; giving both is an error."""
+    if old_value is None:
+        return value
+    if value is not None:
+        raise ValueError(f"{where}: give {name}= only ({old_name}= is its deprecated old name)")
+    warnings.warn(
+        f"{where}: {old_name}= is deprecated; use {name}=", DeprecationWarning, stacklevel=3
+    )
+    return old_value
 
 
 class _Moved(types.ModuleType):

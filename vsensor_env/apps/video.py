@@ -57,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env._compat import renamed_argument
 from vsensor_env._files import VIDEO_SUFFIXES, replace_on_success
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
@@ -178,25 +179,27 @@ def render_video(
     focal_length_px: float | None = None,
     width: int | None = None,
     height: int | None = None,
-    fps: float | None = None,
+    frame_rate: float | None = None,
     seed: int = 0,
     law: MotionLaw | Any = None,
     marker_colors: Sequence[Any] | str | None = None,
     machine: Any = None,
     imaging: Any = None,
     fiducials: Any = None,
+    fps: float | None = None,
 ) -> RenderReport:
     """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
 
     Arguments:
         out: the video path (``.mp4``; OpenCV picks the container from the suffix).
-        seconds: duration [s]; ``round(seconds * fps)`` frames, frame k at ``t = k / fps``.
+        seconds: duration [s]; ``round(seconds * frame_rate)`` frames, frame k at
+            ``t = k / frame_rate``.
         uncertainty: ``"none"``, ``"paper"`` (Table 3 camera pose) or ``"paper_test"`` (Table 5).
         camera: ``"orthographic"`` (default: the env's camera) or ``"pinhole"`` (perspective,
             same pose).
         focal_length_px: pinhole focal length [px]; default: a 28 deg horizontal field of view.
-        width, height: resolution [px] (default 2240 x 1200). fps: frame rate [Hz] (default
-            60); also the physics frame rate.
+        width, height: resolution [px] (default 2240 x 1200). frame_rate: [Hz] (default
+            60; ``fps`` is its deprecated old name); also the physics frame rate.
         seed: seeds the law (when ``law`` is None), the start angle and the pose draw.
         law: crank-speed law; default a random multi-sine (0.5 to 3 rev/s, the paper's kind).
         marker_colors: P0, P1, P2 colours: RGB triples, or names / ``#RRGGBB`` as in
@@ -216,10 +219,11 @@ def render_video(
     from vsensor_env.vision.imaging import Imaging, ImagingModel, as_imaging, marker_paths_px
     from vsensor_env.vision.render import FrameRenderer
 
+    fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="render_video")
     if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty={uncertainty!r} must be one of {UNCERTAINTIES}")
     given = {"camera": camera, "focal_length_px": focal_length_px, "width": width,
-             "height": height, "fps": fps, "marker_colors": marker_colors}  # fmt: skip
+             "height": height, "frame_rate": fps, "marker_colors": marker_colors}  # fmt: skip
     if machine is not None:
         from vsensor_env.machine import as_machine
 
@@ -596,7 +600,7 @@ def track_video(
     preprocess: str | None = None,
     crank_length_mm: float | None = None,
     marker_colors: str | Sequence[Any] | None = None,
-    fps: float | None = None,
+    frame_rate: float | None = None,
     calibration_revolutions: float = 1.0,
     hue_tol_deg: float = 25.0,
     min_chroma: float = 40.0,
@@ -604,6 +608,7 @@ def track_video(
     machine: Any = None,
     check_geometry: bool = True,
     offline: bool = False,
+    fps: float | None = None,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -617,7 +622,8 @@ def track_video(
             sensor's mechanism's.
         marker_colors: hues of the P0, P1, P2 markers (:func:`parse_marker_colors`); default
             the machine's, else red, green, blue.
-        fps: frame rate [Hz]; default the machine's, else the container's.
+        frame_rate: [Hz]; default the machine's, else the container's (``fps`` is its
+            deprecated old name).
         machine: a machine file or :class:`~vsensor_env.machine.Machine`: built-in sensors are
             made for its mechanism, a sensor file must match it, its marker colours and frame
             rate are the defaults, the video must have its camera's resolution, and a
@@ -636,6 +642,8 @@ def track_video(
     import cv2
 
     from vsensor_env.measurement.chain import px_to_points_mm
+
+    fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="track_video")
     from vsensor_env.vision.tracking import MarkerTracker
 
     if crank_length_mm is not None and not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
@@ -664,18 +672,18 @@ def track_video(
             if math.isfinite(container_fps) and abs(container_fps - fps) > 1e-3 * fps:
                 messages.append(
                     f"the video's container says {container_fps:g} fps, the machine file "
-                    f"{fps:g} fps; the machine's is used (pass fps to override)"
+                    f"{fps:g} fps; the machine's is used (pass frame_rate to override)"
                 )
         if fps is None:
             if not (math.isfinite(container_fps) and container_fps > 0):
-                raise ValueError(f"{str(video)!r} does not state its frame rate; pass fps")
+                raise ValueError(f"{str(video)!r} does not state its frame rate; pass frame_rate")
             fps = float(container_fps)
         elif not (math.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps={fps!r} Hz must be positive")
+            raise ValueError(f"frame_rate={fps!r} Hz must be positive")
         elif user_fps and math.isfinite(container_fps) and container_fps > 0:
             if abs(fps / container_fps - 1.0) > 0.01:  # velocities scale with fps, forces ~ fps^2
                 messages.append(
-                    f"fps={fps:g} Hz overrides the {container_fps:g} Hz the video states: "
+                    f"frame_rate={fps:g} Hz overrides the {container_fps:g} Hz the video states: "
                     "speeds and accelerations, so the forces, are computed at that rate"
                 )
         if camera is not None:

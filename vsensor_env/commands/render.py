@@ -55,7 +55,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--focal-length-px", type=float, default=None, help="pinhole focal length [px]")
     p.add_argument("--width", type=int, default=None, help="[px] (default 2240)")
     p.add_argument("--height", type=int, default=None, help="[px] (default 1200)")
-    p.add_argument("--fps", type=float, default=None, help="frame rate [Hz] (default 60)")
+    p.add_argument(
+        "--frame-rate", "--fps", dest="frame_rate", type=float, default=None,
+        help="frame rate [Hz] (default 60; --fps is the old spelling)",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seeds the law, start angle and pose")
     p.add_argument(
         "--marker-colors",
@@ -110,7 +113,7 @@ def _checkerboard(args: argparse.Namespace, machine) -> int:
             args.camera or "orthographic", width=args.width or 2240, height=args.height or 1200,
             focal_px=args.focal_length_px,
         )  # fmt: skip
-        fps = args.fps or 30.0
+        fps = args.frame_rate or 30.0
     board = board_from_spec(args.board, args.square_mm)
     if args.square_mm is None and hasattr(camera, "focal_px"):
         board = default_board(camera, board.cols, board.rows)
@@ -150,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         focal_length_px=args.focal_length_px,
         width=args.width,
         height=args.height,
-        fps=args.fps,
+        frame_rate=args.frame_rate,
         seed=args.seed,
         marker_colors=args.marker_colors,
         machine=machine,

@@ -59,8 +59,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--plot", default=None, help="PNG of the forces over time")
     p.add_argument(
-        "--fps", type=float, default=None,
-        help="frame rate [Hz]; default: the machine's, else the file's",
+        "--frame-rate", "--fps", dest="frame_rate", type=float, default=None,
+        help="frame rate [Hz]; default: the machine's, else the file's (--fps: old spelling)",
     )  # fmt: skip
     p.add_argument("--truth", default=None, help="ground-truth CSV (vsensor render) to compare")
     p.add_argument(
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         preprocess=args.preprocess,
         crank_length_mm=args.crank_length_mm,
         marker_colors=args.marker_colors,
-        fps=args.fps,
+        frame_rate=args.frame_rate,
         calibration_revolutions=args.calibration_revolutions,
         hue_tol_deg=args.hue_tol_deg,
         min_chroma=args.min_chroma,
