@@ -204,3 +204,15 @@ def test_a_pipeline_keeps_the_frame_rate_of_an_estimator_without_one(cal_gru):
         SensorPipeline(est, mechanism=FourBarMechanism())
     with pytest.raises(ValueError, match="frame_rate=-1.0 Hz must be positive"):
         SensorPipeline(est, mechanism=FourBarMechanism(), frame_rate=-1.0)
+
+
+def test_sensors_are_made_for_the_plant_passed_whole():
+    from vsensor_env.machine import Machine
+
+    plant = Machine.default().with_camera(frame_rate=30.0)
+    for sensor in (make_sensor("kalman", machine=plant), load_sensor("kalman", machine=plant)):
+        assert sensor.mechanism is plant.mechanism and sensor.frame_rate == 30.0
+    with pytest.raises(ValueError, match="give machine= or mechanism= / frame_rate=, not both"):
+        make_sensor("kalman", machine=plant, frame_rate=30.0)
+    with pytest.raises(ValueError, match="made for 60 fps but the request is at 30 fps"):
+        load_sensor("paper-model2", machine=plant)

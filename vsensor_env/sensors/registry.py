@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from vsensor_env.machine import CAMERA_DEFAULTS, as_machine
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import (
     KINDS,
@@ -79,20 +80,37 @@ def available_sensors() -> list[SensorEntry]:
     return list(_REGISTRY.values())
 
 
+def _plant(machine: Any, mechanism: Any, frame_rate: float | None) -> tuple[Any, float | None]:
+    """``(mechanism, frame_rate)`` of the plant ``machine`` (a Machine, a machine file or its
+    dict), or the ones given when there is none."""
+    if machine is None:
+        return mechanism, frame_rate
+    if mechanism is not None or frame_rate is not None:
+        raise ValueError(
+            "give machine= or mechanism= / frame_rate=, not both: the machine sets them"
+        )
+    plant = as_machine(machine)
+    return plant.mechanism, plant.frame_rate
+
+
 def make_sensor(
     name: str,
     *,
     mechanism: FourBarMechanism | None = None,
-    frame_rate: float = 60.0,
+    frame_rate: float | None = None,
+    machine: Any = None,
     **options: Any,
 ) -> SensorPipeline:
-    """The sensor ``name`` for ``mechanism`` (default linkage) at ``frame_rate`` [Hz];
-    ``options`` go to its estimator (e.g. ``cutoff_hz`` of the multibody sensors)."""
+    """The sensor ``name`` for ``mechanism`` (default linkage) at ``frame_rate`` [Hz] (default
+    60), or for the plant ``machine`` (its linkage and frame rate); ``options`` go to its
+    estimator (e.g. ``cutoff_hz`` of the multibody sensors)."""
     entry = _REGISTRY.get(name)
     if entry is None:
         raise ValueError(
             f"unknown sensor {name!r}; available: {', '.join(_REGISTRY)} (or give a sensor file)"
         )
+    mechanism, frame_rate = _plant(machine, mechanism, frame_rate)
+    frame_rate = CAMERA_DEFAULTS["frame_rate"] if frame_rate is None else frame_rate
     mech = FourBarMechanism() if mechanism is None else mechanism
     if entry.build is not None:
         return entry.build(mech, float(frame_rate), **options)
@@ -110,9 +128,11 @@ def load_sensor(
     frame_rate: float | None = None,
     source: str = "the data",
     preprocess: str | None = None,
+    machine: Any = None,
 ) -> SensorPipeline:
     """A sensor from a :class:`SensorPipeline`, a built-in name or a sensor file, checked to
-    be made for ``mechanism`` and ``frame_rate`` (a one-line error names both otherwise).
+    be made for ``mechanism`` and ``frame_rate`` (a one-line error names both otherwise), or
+    for the plant ``machine`` (its linkage and frame rate).
 
     ``preprocess`` (``"none"`` or ``"self-calibrate"``) is only for a bare zoo regressor
     checkpoint (the first release's model files), which does not record its preprocessing:
@@ -120,6 +140,7 @@ def load_sensor(
     """
     if preprocess is not None and preprocess not in PREPROCESS:
         raise ValueError(f"preprocess={preprocess!r} must be one of {PREPROCESS}")
+    mechanism, frame_rate = _plant(machine, mechanism, frame_rate)
     if isinstance(spec, SensorPipeline):
         sensor = spec
     elif isinstance(spec, str) and spec in _REGISTRY:
