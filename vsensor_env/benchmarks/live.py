@@ -7,8 +7,11 @@ processing is still behind when the queue is full). On ONE core (the process pin
 the reading thread and processing share it; OpenCV, torch and the decoder get one thread) it
 prints, over the frames after the calibration revolution, the latency from when a frame was
 due to when its forces were out (decode + track + px -> mm + sensor, waits included): median,
-95th and 99th percentile and maximum of ``--repeats`` runs (each figure the median over runs),
-the frames dropped, and the CPU time per frame (what the latency would be on an idle core).
+95th and 99th percentile and maximum of ``--repeats`` runs (each figure the median over runs);
+the same percentiles of each frame's CPU time (decode on the reading thread + track + sensor:
+the latency on a core of its own, which a machine shared with other processes cannot show);
+the frames dropped; the process CPU time per source frame; and each frame's CPU time when the
+file is read as fast as it is processed (every frame, no gap: what keeping up costs).
 Targets for ``kalman`` at 2240 x 1200: p50 <= 10 ms, p99 <= 25 ms, none dropped at 60 fps.
 """
 
@@ -66,16 +69,25 @@ def main(argv: list[str] | None = None) -> int:
             "thread"
         )
         figures: dict[str, list[float]] = {"p50": [], "p95": [], "p99": [], "max": []}
+        own: dict[str, list[float]] = {"p50": [], "p95": [], "p99": [], "max": []}
         drops, counts, cpu = [], [], []
+        steady: dict[str, list[float]] = {"p50": [], "p95": [], "p99": [], "max": []}
         for _ in range(args.repeats):
+            # every frame, none dropped (read as fast as processed): the cost of keeping up
+            with LiveSensor(rep.video, args.sensor) as live:
+                ms = 1000.0 * np.array([f.cpu_s for f in live if not f.held])
+            for key, q in (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100)):
+                steady[key].append(float(np.percentile(ms, q)))
             with LiveSensor(rep.video, args.sensor, realtime=True) as live:
                 start = time.process_time()
-                latency = [f.latency_s for f in live if not f.held]
+                frames = [(f.latency_s, f.cpu_s) for f in live if not f.held]
                 # every frame is decoded (a skipped one too): CPU time per source frame
                 cpu.append(1000.0 * (time.process_time() - start) / rep.n_frames)
-            ms = 1000.0 * np.array(latency)
+            ms = 1000.0 * np.array(frames)
             for key, q in (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100)):
-                figures[key].append(float(np.percentile(ms, q)))
+                figures[key].append(float(np.percentile(ms[:, 0], q)))
+                own[key].append(float(np.percentile(ms[:, 1], q)))
+            latency = frames
             drops.append(live.dropped)
             counts.append(len(latency))
         med = statistics.median
@@ -85,10 +97,20 @@ def main(argv: list[str] | None = None) -> int:
             f"{med(figures['p95']):.2f} ms, p99 {med(figures['p99']):.2f} ms, max "
             f"{med(figures['max']):.2f} ms (targets p50 <= 10, p99 <= 25)"
         )
+        print(
+            f"the same on a core of its own (CPU time per frame: decode + track + sensor): p50 "
+            f"{med(own['p50']):.2f} ms, p95 {med(own['p95']):.2f} ms, p99 "
+            f"{med(own['p99']):.2f} ms, max {med(own['max']):.2f} ms"
+        )
+        print(
+            f"every frame, none dropped (the file read as fast as processed), CPU time per frame: "
+            f"p50 {med(steady['p50']):.2f} ms, p95 {med(steady['p95']):.2f} ms, p99 "
+            f"{med(steady['p99']):.2f} ms, max {med(steady['max']):.2f} ms"
+        )
         print(f"frames dropped per run: {drops} of {rep.n_frames} (target 0)")
         print(
-            f"CPU time per frame (decode + track + sensor, both threads): {med(cpu):.2f} ms "
-            f"(a {args.fps:g} fps source leaves {1000.0 / args.fps:.1f} ms); latency and drops "
-            "also count the time other processes hold the core"
+            f"process CPU time per source frame (everything, both threads): {med(cpu):.2f} ms "
+            f"(a {args.fps:g} fps source leaves {1000.0 / args.fps:.1f} ms); the latency and the "
+            "drops above also count the time other processes hold the core"
         )
     return 0

@@ -64,6 +64,7 @@ class GrabbedFrame:
     time_s: float  # from the source (module docstring)
     seq: int  # its number in the source, 0 for the first: gaps are dropped or lost frames
     arrival: float  # time.perf_counter() when it arrived
+    decode_cpu_s: float = 0.0  # CPU time the reading thread spent on it (decoding)
 
 
 class FrameSource:
@@ -78,6 +79,8 @@ class FrameSource:
     #: what ``time_s`` is: "frame" (k / fps), "source" (the stream's own clock: its gaps are
     #: lost frames) or "arrival" (when the frame came)
     timestamps: str = "frame"
+    #: CPU time the last read spent on frames it skipped (a paced file behind real time)
+    skip_cpu_s: float = 0.0
 
     def read(self, out: np.ndarray | None = None) -> tuple[np.ndarray, float, float, int] | None:
         """``(image, time_s, arrival, seq)`` of the next frame (into ``out`` when its shape
@@ -216,11 +219,13 @@ class VideoFileSource(FrameSource):
         self._k = 0
 
     def read(self, out: np.ndarray | None = None):
+        cpu = time.thread_time()
         try:
             while self._pacer is not None and self._pacer.late(self._k):
                 if not self._cap.grab():  # behind real time: this frame is lost, as a
                     return None  # camera's would be (grab: no colour conversion)
                 self._k += 1
+            self.skip_cpu_s = time.thread_time() - cpu  # not the returned frame's cost
             arrival = self._pacer.due(self._k) if self._pacer is not None else time.perf_counter()
             ok, image = self._cap.read(out)
         except Exception:  # a damaged file may raise (cv2.error) instead of returning False
@@ -337,11 +342,14 @@ class FrameGrabber:
             while not self._stop.is_set():
                 with self._cond:
                     buf = self._spare.pop() if self._spare else None
+                cpu = time.thread_time()
                 got = self.source.read(buf)
+                # sleeps (pacing) and waits do not count, nor frames the source skipped
+                cpu = time.thread_time() - cpu - self.source.skip_cpu_s
                 if got is None:
                     break
                 image, t, arrival, seq = got
-                frame = GrabbedFrame(image, float(t), int(seq), arrival)
+                frame = GrabbedFrame(image, float(t), int(seq), arrival, cpu)
                 self.read_count += 1
                 with self._cond:
                     while self.lossless and len(self._queue) >= self.max_queue:

@@ -93,6 +93,9 @@ class LiveFrame:
     image: np.ndarray | None = field(default=None, repr=False)  # BGR, the latest frame only
     #: it waited for the px -> mm calibration (its latency includes the wait)
     held: bool = False
+    #: CPU time spent on it: decode (reading thread) + track + sensor (the latency it would
+    #: have on a core of its own; latency_s also counts waits and other processes)
+    cpu_s: float = math.nan
 
     @property
     def markers_lost(self) -> int:
@@ -114,6 +117,7 @@ class LiveFrame:
             "dropped_total": self.dropped_total,
             "calibration": self.calibration.to_dict(),
             "latency_ms": round(1000.0 * self.latency_s, 3),
+            "cpu_ms": round(1000.0 * self.cpu_s, 3),
             "held": self.held,
         }
         if self.undistorted_px is not None:
@@ -152,6 +156,7 @@ class _Tracked:
     visible: np.ndarray
     confidence: np.ndarray | None
     tracker: tuple[str, ...]
+    cpu_s: float = 0.0
 
 
 class LiveSensor:
@@ -323,6 +328,7 @@ class LiveSensor:
         self._held: list[_Tracked] = []
         self._held_since: float | None = None
         self._last_index = self._last_slot = -1
+        self._tracks: list[tuple[int, np.ndarray]] = []
         self._first_time: float | None = None
         try:
             while not self._stop.is_set():
@@ -368,18 +374,36 @@ class LiveSensor:
                 f"the machine's camera is {cam.width} x {cam.height} px; the intrinsics are "
                 "for that resolution"
             )
-        result = self.tracker.track(image)
+        cpu = time.thread_time()
+        index = self._index(grabbed)
+        result = self.tracker.track(image, self._predict(index))
         conf = getattr(result, "confidence", None)  # per-marker confidence, where reported
         undist = None
         if cam is not None and cam.lens is not None:
             undist = cam.undistort_px(result.centroids)
-        index = self._index(grabbed)
+        self._remember(index, result.centroids)
+        cpu = grabbed.decode_cpu_s + time.thread_time() - cpu
         return _Tracked(
             grabbed, index, result.centroids, undist, result.visible,
-            None if conf is None else np.asarray(conf, dtype=float), tuple(result.method),
+            None if conf is None else np.asarray(conf, dtype=float), tuple(result.method), cpu,
         )  # fmt: skip
 
-    def _frame(self, t: _Tracked, points_mm, forces, std, image=None, held=False) -> LiveFrame:
+    def _predict(self, index: int) -> np.ndarray | None:
+        """Where the markers are expected after a gap: the tracker's own constant-velocity
+        guess assumes consecutive frames, so after dropped frames it is told how far to
+        extrapolate (None: no gap, the tracker's guess, as in vsensor track)."""
+        last = self._tracks
+        if len(last) < 2 or index == last[-1][0] + 1:
+            return None
+        (i0, p0), (i1, p1) = last
+        return p1 + (p1 - p0) * ((index - i1) / (i1 - i0))
+
+    def _remember(self, index: int, px: np.ndarray) -> None:
+        self._tracks = [*self._tracks[-1:], (index, px)]
+
+    def _frame(
+        self, t: _Tracked, points_mm, forces, std, image=None, held=False, cpu=math.nan
+    ) -> LiveFrame:
         gap = t.index - self._last_index - 1
         self._last_index = t.index
         self.dropped += gap
@@ -401,12 +425,14 @@ class LiveSensor:
             undistorted_px=t.undist,
             image=None if image is None or not self.keep_image else image.copy(),
             held=held,
+            cpu_s=cpu,
         )
 
     def _estimate(self, t: _Tracked, image=None, held: bool = False) -> LiveFrame:
         """Forces for a tracked frame, after telling the sensor about the frames missing."""
         from vsensor_env.measurement.chain import px_to_points_mm
 
+        cpu = time.thread_time()
         nan = np.full(4, np.nan)
         for _ in range(t.index - self._last_index - 1):
             self.sensor.update(nan, return_std=self.has_std)  # a lost frame
@@ -417,7 +443,8 @@ class LiveSensor:
         else:
             points, out = nan, ((nan, nan) if self.has_std else nan)
         forces, std = (out[0], out[1]) if self.has_std else (out, None)
-        frame = self._frame(t, points, np.asarray(forces, float), std, image, held)
+        cpu = t.cpu_s + time.thread_time() - cpu
+        frame = self._frame(t, points, np.asarray(forces, float), std, image, held, cpu)
         if self.preview is not None and image is not None:
             self.preview(image, frame)
         return frame
