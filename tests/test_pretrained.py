@@ -65,7 +65,9 @@ def test_shipped_structured_sensor_is_retargeted_by_name_to_another_linkage_and_
     base = make_sensor("structured")
     moved = make_sensor("structured", mechanism=other, frame_rate=30.0)
     assert moved.mechanism == other and moved.frame_rate == 30.0
-    assert moved.estimator.mechanism == other and moved.steps[0].mechanism == other
+    # the filter (which calibrates the camera itself: no self-calibration step) moves too
+    assert moved.estimator.mechanism == other and moved.estimator._kalman.mechanism == other
+    assert moved.steps == ()
     assert moved.estimator.history == base.estimator.history // 2  # the same 1.6 s
     for (w0, b0), (w1, b1) in zip(base.estimator.params, moved.estimator.params, strict=True):
         np.testing.assert_array_equal(w0, w1)

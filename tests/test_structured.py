@@ -68,7 +68,8 @@ def test_untrained_correction_is_the_kalman_sensor(dropout_run):
     sensor = structured_sensor()
     ref = make_sensor("kalman").predict_dataset(dropout_run)
     np.testing.assert_allclose(sensor.predict_dataset(dropout_run), ref, rtol=0, atol=1e-9)
-    assert sensor.kind == "learned" and sensor.causal and sensor.window == 1
+    # the kalman sensor's start-up window: no estimate before two frames have measured a speed
+    assert sensor.kind == "learned" and sensor.causal and sensor.window == 3
     assert not sensor.estimator.supports_std
     with pytest.raises(ValueError, match="uncertainty"):
         sensor.predict_dataset(dropout_run, return_std=True)
@@ -89,7 +90,7 @@ def test_batch_equals_streaming_through_dropouts_and_refits(dropout_run, correct
     np.testing.assert_allclose(stream, batch, rtol=0, atol=1e-9)
     np.testing.assert_allclose(sstd, bstd, rtol=1e-9, atol=1e-12)
     ok = np.isfinite(batch).all(1)
-    assert ok[1:].all() and (bstd[ok] > 0).all()
+    assert ok[sensor.window - 1 :].all() and (bstd[ok] > 0).all()
     kal = make_sensor("kalman").predict(pts)
     assert np.abs(batch[ok] - kal[ok]).max() > 1e-3  # the correction does something
     sensor.reset()
@@ -105,10 +106,12 @@ def test_file_round_trip_and_retarget(dropout_run, tmp_path):
     pts = dropout_run["points"]
     np.testing.assert_array_equal(loaded.predict(pts, return_std=True)[0],
                                   sensor.predict(pts, return_std=True)[0])  # fmt: skip
-    # Another linkage: the same networks, its physics head, filter and self-calibration.
+    # Another linkage: the same networks, its physics head and filter (which calibrates the
+    # camera itself: no self-calibration step).
     press = _press()
     other = retarget_sensor(loaded, mechanism=press)
-    assert other.mechanism == press and other.steps[0].mechanism == press
+    assert other.mechanism == press and other.estimator._kalman.mechanism == press
+    assert other.steps == () and other.estimator.calibrate
     assert [w.tolist() for w, _ in other.estimator.params] == [
         w.tolist() for w, _ in loaded.estimator.params
     ]
@@ -116,7 +119,7 @@ def test_file_round_trip_and_retarget(dropout_run, tmp_path):
     data = datasets.simulate_dataset(Steps(), seconds=3.0, mechanism=press, uncertainty=unc,
                                      physics="analytic")  # fmt: skip
     pred = other.predict_dataset(data)
-    assert np.isfinite(pred[1:]).all()
+    assert np.isfinite(pred[other.window - 1 :]).all()
     with pytest.raises(ValueError, match="another mechanism"):
         loaded.predict_dataset(data)
 

@@ -252,7 +252,8 @@ def test_track_writes_the_std_and_plots_its_band(clip, tmp_path):
     cols = read_csv_columns(path)
     std = np.stack([cols[c] for c in STD_COLUMNS], axis=1)
     np.testing.assert_allclose(std, report.forces_std, atol=1e-6)
-    assert np.isfinite(std[1:]).all() and (std[1:] > 0).all()
+    # kalman's start-up window: estimates (and their std) from the third frame on
+    assert np.isfinite(std[2:]).all() and (std[2:] > 0).all()
     # The truth lies within the +-2 sigma band on most frames (a 2 s clip, after 30 frames).
     inside = np.abs(report.forces - _forces(_truth(clip)))[30:] <= 2 * report.forces_std[30:]
     assert inside.mean() > 0.8, inside.mean(axis=0)

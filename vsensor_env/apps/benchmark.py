@@ -52,11 +52,9 @@ import numpy as np
 
 from vsensor_env._files import file_label, markdown_cell, path_inside, printable, replace_on_success
 from vsensor_env.evaluation.metrics import (
-    FORCE_NAMES,
     _json_default,
-    calibration_metrics,
-    force_metrics,
     reliability_curve,
+    score_estimates,
 )
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import (
@@ -64,6 +62,7 @@ from vsensor_env.physics.motion import (
     Chirp,
     ConstantSpeed,
     MotionLaw,
+    MultiSine,
     PiecewiseLinear,
     Steps,
     law_from_dict,
@@ -84,8 +83,9 @@ __all__ = [
     "suite_scenarios",
 ]
 
-#: Version of the scenario suites; bumped whenever a scenario's definition changes.
-SUITE_VERSION = 1
+#: Version of the scenario suites; bumped whenever a scenario's definition changes (2: the
+#: edge-of-run scenarios, from ``start-rest`` on).
+SUITE_VERSION = 2
 #: Frames from the start of each run that no sensor is scored on.
 WARMUP_FRAMES = 30
 #: Public suites (``smoke`` is a hidden one for tests).
@@ -256,7 +256,45 @@ def default_scenarios() -> list[Scenario]:
         _scenario("30fps", "a 30 fps camera", steps, 15.0, env_kwargs={"frame_rate": 30.0}),
         _scenario("120fps", "a 120 fps camera", steps, 15.0, env_kwargs={"frame_rate": 120.0}),
     ]  # fmt: skip
-    return out
+    return out + _edge_scenarios()
+
+
+def _edge_scenarios() -> list[Scenario]:
+    """The edges of a run (issue 22): starts, stops, acceleration corners, fast speed content."""
+    rev = REV_PER_S
+    # Rest 1 s, up to 2 rev/s in 1 s, 4 s there, down to rest in 1 s, rest 1 s, up again.
+    start_rest = PiecewiseLinear(
+        (0.0, 1.0, 2.0, 6.0, 7.0, 8.0, 9.0), (0.0, 0.0, 2.0 * rev, 2.0 * rev, 0.0, 0.0, 1.5 * rev)
+    )
+    # 1 <-> 2.8 rev/s ramps of 20 rad/s^2 between 0.8 s holds: the acceleration jumps by
+    # 20 rad/s^2 at every corner.
+    low, high = 1.0 * rev, 2.8 * rev
+    ramp = (high - low) / 20.0
+    times, speeds = [0.0], [low]
+    while times[-1] < 12.0:
+        level = high if len(times) % 4 == 1 else low
+        times += [times[-1] + 0.8, times[-1] + 0.8 + ramp]
+        speeds += [speeds[-1], level]
+    corners = PiecewiseLinear(tuple(times), tuple(speeds))
+    # A cyclic load: each second the speed drops by 0.5 rev/s in 0.1 s and recovers in 0.2 s.
+    t_dip, v_dip = [0.0], [2.0 * rev]
+    for k in range(10):
+        t_dip += [k + 0.5, k + 0.6, k + 0.8]
+        v_dip += [2.0 * rev, 1.5 * rev, 2.0 * rev]
+    return [
+        _scenario("start-rest", "the crank at rest for 1 s, up to 2 rev/s in 1 s, stopped "
+                  "after 4 s, at rest 1 s, started again", start_rest, 10.0),
+        _scenario("turning-short", "3 s of an already-turning crank (2 rev/s from frame 0): "
+                  "the start dominates", ConstantSpeed(2.0 * rev), 3.0, seed=6,
+                  crank_angle=_start_angle(6)),
+        _scenario("accel-corners", "1 <-> 2.8 rev/s ramps of 20 rad/s² between 0.8 s holds: "
+                  "sharp acceleration corners", corners, 12.0),
+        _scenario("ripple-2hz", "2 rev/s with a 0.25 rev/s speed ripple at 2 Hz (a motor "
+                  "under a cyclic load)", MultiSine(2.0 * rev, (0.25 * rev,), (2.0,), (0.0,)),
+                  10.0),
+        _scenario("speed-dip", "2 rev/s with a sharp 0.5 rev/s dip each second (0.1 s down, "
+                  "0.2 s up)", PiecewiseLinear(tuple(t_dip), tuple(v_dip)), 10.0),
+    ]  # fmt: skip
 
 
 def _smoke_scenarios() -> list[Scenario]:
@@ -414,14 +452,30 @@ def _facts(data: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+def run_frames(data: Mapping[str, Any]) -> np.ndarray:
+    """Each frame's index within its run (episode) of a dataset."""
+    episode = np.asarray(data["episode"])
+    return np.arange(episode.size) - np.asarray(data["episode_start"])[episode]
+
+
 def _scored_frames(data: Mapping[str, Any]) -> np.ndarray:
     """Frames at least :data:`WARMUP_FRAMES` after the start of their run."""
-    episode = np.asarray(data["episode"])
-    start = np.asarray(data["episode_start"])[episode]
-    return np.arange(episode.size) - start >= WARMUP_FRAMES
+    return run_frames(data) >= WARMUP_FRAMES
+
+
+def _cell_result(score: Mapping[str, Any]) -> dict[str, Any]:
+    """The JSON part of a :func:`score_estimates` result (its ``candidate_frames`` are the
+    benchmark's ``scored_frames``: the frames past the warm-up, with an estimate or not)."""
+    out = {k: v for k, v in score.items() if k not in ("mask", "scored_frames", "candidate_frames")}
+    out["scored_frames"] = score["candidate_frames"]
+    out["estimated_frames"] = score["scored_frames"]
+    out["applicable"] = "worst_nrmse_pct" in score
+    return out
 
 
 def _score(entry: _Entry, sensor: Any, data: Mapping[str, Any]) -> dict[str, Any]:
+    """Scored after the warm-up (the cell's own keys) and from frame 0 (``from_frame_0``),
+    with the one scoring function of ``vsensor evaluate`` and ``vsensor track --truth``."""
     t0 = time.perf_counter()
     if entry.supports_std:
         pred, std = sensor.predict_dataset(data, return_std=True)
@@ -429,26 +483,19 @@ def _score(entry: _Entry, sensor: Any, data: Mapping[str, Any]) -> dict[str, Any
         pred, std = sensor.predict_dataset(data), None
     seconds = time.perf_counter() - t0
     ref = np.asarray(data["reactions"], dtype=float)
-    scored = _scored_frames(data)
-    valid = scored & np.all(np.isfinite(pred), axis=1)
-    if std is not None:
-        valid &= np.all(np.isfinite(std) & (std > 0), axis=1)
-    out: dict[str, Any] = {
-        "applicable": True,
-        "scored_frames": int(scored.sum()),
-        "estimate_fraction": float(valid.sum() / max(1, scored.sum())),
-        "predict_seconds": seconds,
-    }
+    index = run_frames(data)
+    warm = score_estimates(ref, pred, std, run_frame=index, warmup_frames=WARMUP_FRAMES)
+    first = score_estimates(ref, pred, std, run_frame=index, warmup_frames=0)
+    valid = warm["mask"]
+    out: dict[str, Any] = {"applicable": True, **_cell_result(warm), "predict_seconds": seconds}
+    out["from_frame_0"] = _cell_result(first)
     if valid.sum() < 2:
         out.update(applicable=False, reason="fewer than 2 estimates after the warm-up")
         return out
-    m = force_metrics(ref[valid], pred[valid])
-    worst = max(FORCE_NAMES, key=lambda f: m[f]["nrmse_pct"])
-    out.update(metrics=m, worst_force=worst, worst_nrmse_pct=m[worst]["nrmse_pct"])
     if std is not None:
-        out["calibration"] = calibration_metrics(ref[valid], pred[valid], std[valid])
         out["reliability"] = reliability_curve(ref[valid], pred[valid], std[valid])
-        out["_z"] = np.abs(pred[valid] - ref[valid]) / std[valid]  # pooled, not written
+        ok0 = first["mask"]
+        out["_z"] = np.abs(pred[ok0] - ref[ok0]) / std[ok0]  # pooled from frame 0, not written
     out["_pred"], out["_valid"], out["_std"] = pred, valid, std
     return out
 
@@ -591,6 +638,8 @@ def run_benchmark(
     for e in entries:
         cells = [r for r in results[e.label].values() if r.get("worst_nrmse_pct") is not None]
         calib = [r["calibration"]["mean"] for r in results[e.label].values() if "calibration" in r]
+        firsts = [r["from_frame_0"] for r in cells if "from_frame_0" in r]
+        calib0 = [r["calibration"]["mean"] for r in firsts if "calibration" in r]
         report["sensors"][e.label] = {
             "spec": e.spec,
             "kind": e.kind,
@@ -611,6 +660,14 @@ def run_benchmark(
                 float(min(r["estimate_fraction"] for r in cells)) if cells else None
             ),
         }
+        summary = report["summary"][e.label]
+        scored0 = [r["worst_nrmse_pct"] for r in firsts if "worst_nrmse_pct" in r]
+        summary["mean_worst_nrmse_pct_from_frame_0"] = float(np.mean(scored0)) if scored0 else None
+        if calib0:
+            for k in (1, 2):
+                summary[f"mean_coverage_{k}sigma_from_frame_0"] = float(
+                    np.mean([c[f"coverage_{k}sigma"] for c in calib0])
+                )
         if calib:
             report["summary"][e.label]["mean_coverage_1sigma"] = float(
                 np.mean([c["coverage_1sigma"] for c in calib])
@@ -685,13 +742,19 @@ def _cell(res: Mapping[str, Any] | None) -> str:
     if res is None or not res.get("applicable", False):
         return "n/a"
     text = f"{res['worst_nrmse_pct']:.2f}"
-    if res["estimate_fraction"] < 0.9995:
-        text += f" ({100 * res['estimate_fraction']:.0f} %)"
+    frac = 100.0 * res["estimate_fraction"]
+    if frac < 99.95:  # a start-up window of 2 frames in 900 is 99.8 %, not "100 %"
+        text += f" ({frac:.0f} %)" if frac < 99.5 else f" ({frac:.1f} %)"
     return text
 
 
-def leaderboard_table(report: Mapping[str, Any]) -> str:
-    """The main table: a row per sensor, a column per scenario, the mean last."""
+def _from_frame_0(res: Mapping[str, Any] | None) -> Mapping[str, Any] | None:
+    return None if res is None else res.get("from_frame_0")
+
+
+def leaderboard_table(report: Mapping[str, Any], *, from_frame_0: bool = False) -> str:
+    """The main table: a row per sensor, a column per scenario, the mean last; scored after
+    the warm-up, or with ``from_frame_0`` from the first frame of each run."""
     names = [s["name"] for s in report["suite"]["scenarios"]]
     lines = [
         "| sensor | kind | " + " | ".join(names) + " | mean |",
@@ -699,17 +762,44 @@ def leaderboard_table(report: Mapping[str, Any]) -> str:
     ]
     for label, info in report["sensors"].items():
         summary = report["summary"][label]
-        mean = summary["mean_worst_nrmse_pct"]
+        mean = summary[
+            "mean_worst_nrmse_pct_from_frame_0" if from_frame_0 else "mean_worst_nrmse_pct"
+        ]
         mean_txt = "n/a" if mean is None else f"**{mean:.2f}**"
         if mean is not None and summary["scenarios_scored"] < summary["scenarios"]:
             mean_txt += f" ({summary['scenarios_scored']}/{summary['scenarios']})"
         kind = info["kind"] + (
             " (ref.)" if info["reference"] and info["kind"] != "reference" else ""
         )
-        cells = [_cell(report["results"][label].get(n)) for n in names]
+        results = report["results"][label]
+        pick = _from_frame_0 if from_frame_0 else (lambda r: r)
+        cells = [_cell(pick(results.get(n))) for n in names]
         row = f"| {markdown_cell(label)} | {kind} | " + " | ".join(cells)
         lines.append(row + f" | {mean_txt} |")
     return "\n".join(lines)
+
+
+def _coverage_table(report, rows, names, *, from_frame_0: bool) -> list[str]:
+    lines = ["| sensor | " + " | ".join(names) + " | mean |", "|---|" + "---:|" * (len(names) + 1)]
+    tail = "_from_frame_0" if from_frame_0 else ""
+    for label in rows:
+        cells = []
+        for n in names:
+            res = report["results"][label].get(n, {})
+            c = (res.get("from_frame_0") or {}) if from_frame_0 else res
+            m = c.get("calibration", {}).get("mean")
+            cells.append(
+                "n/a" if m is None
+                else f"{100 * m['coverage_1sigma']:.0f} / {100 * m['coverage_2sigma']:.0f}"
+            )  # fmt: skip
+        s = report["summary"][label]
+        mean = (
+            f"{100 * s['mean_coverage_1sigma' + tail]:.1f} / "
+            f"{100 * s['mean_coverage_2sigma' + tail]:.1f}"
+            if "mean_coverage_1sigma" + tail in s else "n/a"
+        )  # fmt: skip
+        lines.append(f"| {markdown_cell(label)} | " + " | ".join(cells) + f" | {mean} |")
+    return lines
 
 
 def render_leaderboard(report: Mapping[str, Any]) -> str:
@@ -727,11 +817,18 @@ def render_leaderboard(report: Mapping[str, Any]) -> str:
         f"{len(names)} scenarios, fourbarvision {report['package_version']}, "
         f"{report['created_utc']}" + (f", {total:.0f} s in all" if total is not None else "") + ".",
         "",
-        "Worst-force NRMSE [% of each force's peak-to-peak] over the frames after a warm-up of "
-        f"{suite['warmup_frames']} frames where the sensor gives an estimate; in brackets the "
-        "share of those frames that have one, when below 100 %. n/a: the sensor is made for "
-        "another frame rate. The mean is over the scenarios scored (a count when not all). "
-        "Rows of kind reference and those marked (ref.) are added to every leaderboard.",
+        "Worst-force NRMSE [% of each force's peak-to-peak] over the frames where the sensor "
+        "gives an estimate, from the first frame of each run (what a user sees), then after a "
+        f"warm-up of {suite['warmup_frames']} frames; in brackets the share of those frames "
+        "that have one, when below 100 %. n/a: the sensor is made for another frame rate. The "
+        "mean is over the scenarios scored (a count when not all). Rows of kind reference and "
+        "those marked (ref.) are added to every leaderboard.",
+        "",
+        "### From frame 0",
+        "",
+        leaderboard_table(report, from_frame_0=True),
+        "",
+        f"### After the {suite['warmup_frames']}-frame warm-up",
         "",
         leaderboard_table(report),
         "",
@@ -760,26 +857,11 @@ def render_leaderboard(report: Mapping[str, Any]) -> str:
             "## Calibration of the reported std",
             "",
             "Coverage [%] of the 1σ / 2σ intervals, mean over the four forces (a calibrated "
-            "Gaussian std gives 68.3 / 95.4).",
-            "",
-            "| sensor | " + " | ".join(names) + " | mean |",
-            "|---|" + "---:|" * (len(names) + 1),
+            "Gaussian std gives 68.3 / 95.4), from frame 0 and after the warm-up.",
         ]
-        for label in std_rows:
-            cells = []
-            for n in names:
-                c = report["results"][label].get(n, {}).get("calibration")
-                m = None if c is None else c["mean"]
-                cells.append(
-                    "n/a" if m is None
-                    else f"{100 * m['coverage_1sigma']:.0f} / {100 * m['coverage_2sigma']:.0f}"
-                )  # fmt: skip
-            s = report["summary"][label]
-            mean = (
-                f"{100 * s['mean_coverage_1sigma']:.1f} / {100 * s['mean_coverage_2sigma']:.1f}"
-                if "mean_coverage_1sigma" in s else "n/a"
-            )  # fmt: skip
-            lines.append(f"| {markdown_cell(label)} | " + " | ".join(cells) + f" | {mean} |")
+        for first in (True, False):
+            lines += ["", "### " + ("From frame 0" if first else "After the warm-up"), ""]
+            lines += _coverage_table(report, std_rows, names, from_frame_0=first)
     lines += [
         "",
         "## Scenarios",

@@ -741,7 +741,6 @@ def track_video(
         )
     image_px = np.array(centroids)
     vis = np.array(visible)
-    messages += _lost_marker_messages(vis, fps)
     # Behind a distorting lens, the chain reads the centroids an ideal lens would show.
     undistorted = None
     if camera is not None and camera.lens is not None:
@@ -775,6 +774,7 @@ def track_video(
     else:
         # No points at all: NaN, not whatever an estimator extrapolates from nothing.
         forces = np.full((n, 4), np.nan)
+    messages += _lost_marker_messages(vis, fps, forces)
     if not np.isfinite(forces).any():
         messages.append("no frame gave a force estimate")
     return TrackReport(
@@ -880,7 +880,23 @@ def check_marker_geometry(
     )
 
 
-def _lost_marker_messages(vis: np.ndarray, fps: float) -> list[str]:
+def _held_forces(forces: np.ndarray, start: int, fps: float) -> str:
+    """What the output holds from frame ``start`` to the end, in words."""
+    ok = np.isfinite(forces[start:]).all(axis=1)
+    if not ok.any():
+        return "forces there are NaN"
+    if ok.all():
+        return "the sensor still gives forces there, from the markers left or predicted"
+    last = int(np.flatnonzero(ok)[-1])
+    if ok[: last + 1].all():
+        return (
+            f"the sensor predicts forces through its first {last + 1} frames "
+            f"({(last + 1) / fps:.2f} s, not measured), NaN after"
+        )
+    return f"the sensor gives forces on {int(ok.sum())} of them, NaN on the others"
+
+
+def _lost_marker_messages(vis: np.ndarray, fps: float, forces: np.ndarray) -> list[str]:
     out = []
     n = vis.shape[0]
     for i, name in enumerate(MARKERS):
@@ -892,7 +908,7 @@ def _lost_marker_messages(vis: np.ndarray, fps: float) -> list[str]:
         if last < n - 1:
             out.append(
                 f"marker {name} lost for good from frame {last + 1} (t = {(last + 1) / fps:.2f} s)"
-                f" to the end ({n - 1 - last} frames): forces there are NaN"
+                f" to the end ({n - 1 - last} frames): {_held_forces(forces, last + 1, fps)}"
             )
         lost = int(n - seen.size)
         if lost and lost != n - 1 - last:

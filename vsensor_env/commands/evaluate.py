@@ -14,6 +14,11 @@ For a sensor that reports a standard deviation (``kalman``, ``kalman-smoother``,
 ``vsensor_env.evaluation.metrics.calibration_metrics``), and ``--out`` also gets
 ``reliability.png``, the observed against nominal coverage.
 
+Frames: every frame of each run where the sensor gives an estimate, from frame 0 (what a
+user of the sensor gets), or from ``--warmup-frames N`` on; the scoring is the benchmark's own
+(``vsensor_env.evaluation.metrics.score_estimates``) and the first line printed says which
+frames were scored.
+
 ``--model`` and ``--estimator`` are the first release's names for ``--sensor``. A bare zoo
 regressor checkpoint is not a sensor (it does not record its preprocessing): pass
 ``--preprocess none`` or ``--preprocess self-calibrate`` with it to say which.
@@ -52,6 +57,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="only for a bare zoo regressor checkpoint: the preprocessing it was trained with",
     )
+    p.add_argument(
+        "--warmup-frames",
+        type=int,
+        default=0,
+        help="skip this many frames at the start of each run (default 0: score from frame 0; "
+        "the benchmark's warm-up is 30)",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     add_device_argument(p, what="a learned sensor predicts (batched)")
     p.add_argument(
@@ -62,19 +74,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
     import torch
 
     from vsensor_env import datasets
+    from vsensor_env.apps.benchmark import run_frames
     from vsensor_env.commands._io import check_device, check_output_folder, check_threads
     from vsensor_env.evaluation.metrics import (
         FORCE_NAMES,
-        calibration_metrics,
         calibration_table,
-        common_finite_mask,
-        force_metrics,
         metrics_table,
         reliability_curve,
+        score_estimates,
+        scored_frames_text,
         write_metrics,
     )
     from vsensor_env.machine import sensor_machine_warning
@@ -110,23 +121,30 @@ def run(args: argparse.Namespace) -> int:
     else:
         pred, std = sensor.predict_dataset(data), None
     ref = data["reactions"]
-    mask = common_finite_mask(pred)
-    if mask.sum() < 2:
+    index = run_frames(data)
+    score = score_estimates(ref, pred, run_frame=index, warmup_frames=args.warmup_frames)
+    if "metrics" not in score:
         raise ValueError(f"sensor {sensor.name!r} gave fewer than 2 estimates on {path.name}")
     label = Path(spec).stem if Path(spec).is_file() else spec
-    results = {label: force_metrics(ref[mask], pred[mask])}
+    print(f"{label} on {path.name}: scored {scored_frames_text(score)}")
+    print()
+    results = {label: score["metrics"]}
     curve = None
     # The std's calibration on the frames that have one (e.g. not a multibody run's frame 0).
-    with_std = None if std is None else mask & common_finite_mask(std) & np.all(std > 0, axis=1)
-    if with_std is not None and with_std.any():
-        calib = calibration_metrics(ref[with_std], pred[with_std], std[with_std])
+    with_std = None
+    if std is not None:
+        scored = score_estimates(ref, pred, std, run_frame=index, warmup_frames=args.warmup_frames)
+        with_std = scored["mask"]
+    if with_std is not None and "calibration" in scored:
         curve = reliability_curve(ref[with_std], pred[with_std], std[with_std])
         for force in (*FORCE_NAMES, "mean"):
-            results[label][force].update(calib[force])
+            results[label][force].update(scored["calibration"][force])
     meta = {
         "data": str(path),
         "sensor": str(spec),
-        "evaluated_frames": int(mask.sum()),
+        "warmup_frames": int(args.warmup_frames),
+        "first_scored_frame": score["first_frame"],
+        "evaluated_frames": score["scored_frames"],
         **({} if with_std is None else {"frames_with_std": int(with_std.sum())}),
         "sensor_description": sensor.to_dict(),
     }

@@ -101,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
 
     from vsensor_env.apps.video import FORCE_COLUMNS, plot_forces, track_video, write_forces_csv
     from vsensor_env.commands._io import PLOT_SUFFIXES, check_not_input, check_output, check_suffix
+    from vsensor_env.evaluation.metrics import FORCE_NAMES, score_estimates, scored_frames_text
 
     sensor = args.sensor or args.model
     inputs = {"video": args.video, "--truth": args.truth, "--machine": args.machine,
@@ -145,16 +146,15 @@ def run(args: argparse.Namespace) -> int:
         m = min(n, truth["time_s"].shape[0])
         _print_centroid_errors(report, truth, m)
         true = np.stack([truth[c][:m] for c in FORCE_COLUMNS], axis=1)
-        err = report.forces[:m] - true
-        ok = np.isfinite(err).all(axis=1)
-        if ok.any():
-            rmse = np.sqrt(np.mean(err[ok] ** 2, axis=0))
-            spans = np.ptp(true[ok], axis=0)
+        # The benchmark's scoring, from frame 0 (what this run gave).
+        score = score_estimates(true, report.forces[:m])
+        if "metrics" in score:
             print(
-                f"RMSE vs truth over {int(ok.sum())} frames: "
+                f"RMSE vs truth over {scored_frames_text(score)}: "
                 + ", ".join(
-                    f"{c[:-2]} {r:.3f} N ({100 * r / s:.1f} % p-p)"
-                    for c, r, s in zip(FORCE_COLUMNS, rmse, spans)
+                    f"{c[:-2]} {score['metrics'][f]['rmse']:.3f} N "
+                    f"({score['metrics'][f]['nrmse_pct']:.1f} % p-p)"
+                    for c, f in zip(FORCE_COLUMNS, FORCE_NAMES)
                 )
             )
     if args.plot:

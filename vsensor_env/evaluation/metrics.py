@@ -53,6 +53,8 @@ __all__ = [
     "paper_ratio",
     "ratio_rows",
     "reliability_curve",
+    "score_estimates",
+    "scored_frames_text",
     "write_metrics",
 ]
 
@@ -249,6 +251,85 @@ def calibration_table(metrics: Mapping[str, Mapping[str, float]]) -> str:
 def gaussian_coverage(k_sigma: float) -> float:
     """Coverage of ``+- k_sigma`` std for a Gaussian: 0.6827 for 1, 0.9545 for 2."""
     return math.erf(float(k_sigma) / math.sqrt(2.0))
+
+
+def score_estimates(
+    y_true: Any,
+    y_pred: Any,
+    y_std: Any = None,
+    *,
+    run_frame: Any = None,
+    warmup_frames: int = 0,
+) -> dict[str, Any]:
+    """A sensor's estimates scored the one way the benchmark, ``vsensor evaluate`` and
+    ``vsensor track --truth`` score them.
+
+    The frames scored are those at least ``warmup_frames`` from the start of their run
+    (``run_frame`` (n,): each frame's index in its run; None: one run from frame 0) where the
+    estimate is finite (and, with ``y_std``, its std finite and positive). NRMSE is in % of
+    each force's peak-to-peak over those frames (:func:`force_metrics`); "worst" is the
+    largest of the four.
+
+    Returns:
+        ``{"warmup_frames", "first_frame", "candidate_frames", "scored_frames",
+        "estimate_fraction", "mask"}`` (``mask`` (n,): the frames scored; the fraction is of
+        the frames past the warm-up that have an estimate) and, when at least 2 frames are
+        scored, ``"metrics"`` (:func:`force_metrics`), ``"worst_force"``,
+        ``"worst_nrmse_pct"`` and, with a std, ``"calibration"``
+        (:func:`calibration_metrics`).
+    """
+    t = _as_forces("y_true", y_true)
+    p = _as_forces("y_pred", y_pred)
+    if t.shape != p.shape:
+        raise ValueError(f"y_true {t.shape} and y_pred {p.shape} must have the same shape")
+    if isinstance(warmup_frames, bool) or int(warmup_frames) != warmup_frames or warmup_frames < 0:
+        raise ValueError(f"warmup_frames={warmup_frames!r} must be a whole number >= 0")
+    n = t.shape[0]
+    index = np.arange(n) if run_frame is None else np.asarray(run_frame)
+    if index.shape != (n,):
+        raise ValueError(f"run_frame must have shape ({n},), got {index.shape}")
+    candidate = (index >= warmup_frames) & np.all(np.isfinite(t), axis=1)
+    mask = candidate & np.all(np.isfinite(p), axis=1)
+    s = None
+    if y_std is not None:
+        s = _as_forces("y_std", y_std)
+        with np.errstate(invalid="ignore"):
+            mask &= np.all(np.isfinite(s) & (s > 0), axis=1)
+    out: dict[str, Any] = {
+        "warmup_frames": int(warmup_frames),
+        "first_frame": int(np.argmax(mask)) if mask.any() else None,
+        "candidate_frames": int(candidate.sum()),
+        "scored_frames": int(mask.sum()),
+        "estimate_fraction": float(mask.sum() / max(1, candidate.sum())),
+        "mask": mask,
+    }
+    if mask.sum() < 2:
+        return out
+    m = force_metrics(t[mask], p[mask])
+    worst = max(FORCE_NAMES, key=lambda f: m[f]["nrmse_pct"])
+    out.update(metrics=m, worst_force=worst, worst_nrmse_pct=m[worst]["nrmse_pct"])
+    if s is not None:
+        out["calibration"] = calibration_metrics(t[mask], p[mask], s[mask])
+    return out
+
+
+def scored_frames_text(score: Mapping[str, Any]) -> str:
+    """Which frames a :func:`score_estimates` result scored, in words (for messages)."""
+    start = (
+        "from frame 0"
+        if score["warmup_frames"] == 0
+        else f"after a warm-up of {score['warmup_frames']} frames"
+    )
+    first = score["first_frame"]
+    return (
+        f"{score['scored_frames']} frames {start}"
+        + (f" (the first estimate at frame {first})" if first else "")
+        + (
+            f", {100 * score['estimate_fraction']:.1f} % of them with an estimate"
+            if score["estimate_fraction"] < 0.9995
+            else ""
+        )
+    )
 
 
 def common_finite_mask(*arrays: Any) -> np.ndarray:

@@ -63,7 +63,15 @@ from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import Estimator
 
-__all__ = ["DEFAULT_MODES", "MODE_KINDS", "KalmanEstimator", "force_std", "reaction_jacobian"]
+__all__ = [
+    "DEFAULT_MAX_COAST_S",
+    "KALMAN_ONLINE",
+    "DEFAULT_MODES",
+    "MODE_KINDS",
+    "KalmanEstimator",
+    "force_std",
+    "reaction_jacobian",
+]
 
 MODE_KINDS = ("constant_speed", "accelerating")
 #: The IMM's motion modes: kind, process noise q and mean sojourn time [s]. ``q`` is the
@@ -100,6 +108,27 @@ _SMOOTH_CV_Q = 0.01
 _EM_ITERATIONS = 1
 _EM_WINDOW_S = 0.1
 _EM_FLOOR_Q = 1e-3
+#: Joint camera self-calibration (``calibrate=True``): prior std of the entries of the 2 x 2
+#: correction of the plane map [-] (the nominal camera is the identity; the Table 3 draws are
+#: up to about 0.2 off).
+_CAL_PRIOR_STD = 0.2
+#: Gating. A frame is treated as lost when its orthogonal residual (what the angle cannot
+#: explain) exceeds this many times its expected value under the noise and the calibration
+#: uncertainty, or when its angle innovation exceeds ``_GATE_SIGMA`` predicted stds.
+_GATE_RESIDUAL = 25.0
+_GATE_SIGMA = 6.0
+#: After this many consecutive frames rejected by the innovation gate alone (the residual
+#: test passed: the frame is consistent with the linkage) the filter restarts from the data.
+_GATE_RESTART = 5
+#: A coordinate farther than this from P0 [multiples of the linkage's reach] is not a
+#: measurement of this linkage (a glitch, or garbage such as 1e300).
+_RANGE_REACH = 3.0
+#: Default bound [s] of predicting through frames without a measurement; then NaN.
+DEFAULT_MAX_COAST_S = 1.0
+#: The built-in causal ``kalman`` sensor's settings beyond the estimator's defaults: the camera
+#: correction estimated jointly with the crank state from the first frame, and estimates from
+#: the third frame of a run on (two frames measure a speed; one frame does not).
+KALMAN_ONLINE: dict[str, Any] = {"calibrate": True, "window": 3}
 #: Upper-triangle entries of a 3 x 3 covariance, in the order the filter stores them.
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
@@ -308,10 +337,21 @@ class KalmanEstimator(Estimator):
         smoother: offline fixed-interval smoother over a whole run instead of the causal filter.
         modes: the IMM's motion modes, each ``{"kind", "q", "sojourn_s"}`` (see
             :data:`DEFAULT_MODES`); one configuration for every motion.
+        exposure_s: the camera's exposure [s] (motion blur; 0: none).
+        calibrate: estimate the camera's plane correction jointly with the crank state, from
+            the first frame (rows as measured, the nominal camera as the prior); False: rows
+            are already in the mechanism frame (e.g. after a ``SelfCalibration`` step).
+        window: frames from the start of the filter before estimates are given (the first
+            frames measure the angle but not yet the speed: NaN there rather than a guess).
+        max_coast_s: longest stretch [s] without an accepted measurement that is predicted
+            through; after it the estimates are NaN until the markers are measured again
+            (None: no bound).
+        gate: treat a frame as lost when it is inconsistent with the linkage or with the
+            predicted motion (innovation gating) or outside the linkage's reach.
 
-    Input rows are ``[x1, y1, x2, y2]`` mm in the mechanism frame (after the camera
-    self-calibration), NaN for a lost joint. ``update(row)`` streams one frame (the filter
-    only); ``predict_run(points)`` processes one run and equals streaming for the filter.
+    Input rows are ``[x1, y1, x2, y2]`` mm (in the mechanism frame unless ``calibrate``),
+    NaN for a lost joint. ``update(row)`` streams one frame (the filter only);
+    ``predict_run(points)`` processes one run and equals streaming for the filter.
     """
 
     type_name: ClassVar[str] = "kalman"
@@ -326,9 +366,21 @@ class KalmanEstimator(Estimator):
         smoother: bool = False,
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
         exposure_s: float = 0.0,
+        calibrate: bool = False,
+        window: int = 1,
+        max_coast_s: float | None = DEFAULT_MAX_COAST_S,
+        gate: bool = True,
     ) -> None:
         if not isinstance(mechanism, Linkage):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
+        if isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= 60:
+            raise ValueError(f"window={window!r} must be a whole number of frames in [1, 60]")
+        if max_coast_s is not None and (
+            isinstance(max_coast_s, bool)
+            or not isinstance(max_coast_s, int | float)
+            or not (math.isfinite(max_coast_s) and max_coast_s >= 0)
+        ):
+            raise ValueError(f"max_coast_s={max_coast_s!r} s must be None or a number >= 0")
         fs = frame_rate
         if (
             isinstance(fs, bool)
@@ -350,8 +402,16 @@ class KalmanEstimator(Estimator):
         self.exposure_s = float(e)
         self.smoother = bool(smoother)
         self.modes = _check_modes(modes)
-        self.window = 1
+        self.calibrate = bool(calibrate)
+        self.window = int(window)
+        self.max_coast_s = None if max_coast_s is None else float(max_coast_s)
+        self.gate = bool(gate)
         self.causal = not self.smoother
+        # Frames predicted through before the output is NaN (a hair over: 0.5 s at 60 fps is
+        # 30 frames, not 29).
+        self._max_coast = math.inf if max_coast_s is None else math.floor(max_coast_s * fs + 1e-9)
+        reach = max(abs(v) for v in mechanism.swept_bounds())  # from A, where P0 sits
+        self._reach_mm = _RANGE_REACH * 1000.0 * reach
         dt = 1.0 / self.frame_rate
         self._dt = dt
         n_modes = len(self.modes)
@@ -388,6 +448,10 @@ class KalmanEstimator(Estimator):
             "smoother": self.smoother,
             "modes": [dict(m) for m in self.modes],
             "exposure_s": self.exposure_s,
+            "calibrate": self.calibrate,
+            "window": self.window,
+            "max_coast_s": self.max_coast_s,
+            "gate": self.gate,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -403,7 +467,9 @@ class KalmanEstimator(Estimator):
         frame_rate: float,
         state: Mapping[str, Any] | None = None,
     ) -> KalmanEstimator:
-        """Rebuild from :meth:`config` (or :meth:`to_dict`)."""
+        """Rebuild from :meth:`config` (or :meth:`to_dict`). A file written before the joint
+        calibration, the start-up window and the coast bound existed gets their old behaviour
+        (``calibrate=False``, ``window=1``, no coast bound)."""
         if config.get("estimator", "kalman") != "kalman":
             raise ValueError(f"config['estimator']={config.get('estimator')!r} must be 'kalman'")
         return cls(
@@ -412,6 +478,10 @@ class KalmanEstimator(Estimator):
             smoother=bool(config.get("smoother", False)),
             modes=config.get("modes", DEFAULT_MODES),
             exposure_s=float(config.get("exposure_s", 0.0)),
+            calibrate=bool(config.get("calibrate", False)),
+            window=int(config.get("window", 1)),
+            max_coast_s=config.get("max_coast_s"),
+            gate=bool(config.get("gate", True)),
         )
 
     from_dict = from_config
@@ -421,7 +491,7 @@ class KalmanEstimator(Estimator):
         if self.smoother:
             return self
         return type(self).from_config(
-            {**self.config(), "smoother": True}, mechanism=self.mechanism,
+            {**self.config(), "smoother": True, "window": 1}, mechanism=self.mechanism,
             frame_rate=self.frame_rate,
         )  # fmt: skip
 
@@ -434,6 +504,18 @@ class KalmanEstimator(Estimator):
         self._noise_dof = _NOISE_PRIOR_DOF
         self._state: tuple[float, float, float] | None = None
         self._cov: tuple[float, ...] | None = None
+        self._age = 0  # frames since the filter started (its first frame: 0)
+        self._since = 0  # frames since the last accepted measurement
+        self._rejected = 0  # consecutive frames rejected by the innovation gate alone
+        self._accepted = False  # whether the last frame's measurement was used
+        # Joint calibration: the inverse plane map (measured -> mechanism frame), the
+        # information matrix of its correction (4 x 4, the upper triangle in _CAL_UPPER
+        # order) and the angle variance it leaves [rad^2].
+        self._cal_inv = (1.0, 0.0, 0.0, 1.0)
+        self._cal_map = (1.0, 0.0, 0.0, 1.0)
+        prior = 1.0 / _CAL_PRIOR_STD**2
+        self._cal_info = [prior, 0.0, 0.0, 0.0, prior, 0.0, 0.0, prior, 0.0, prior]
+        self._cal_theta_var = 0.0
 
     def update(self, row: Any, *, return_std: bool = False):
         """One frame ``[x1, y1, x2, y2]`` mm -> reactions (4,) N [, their 1-sigma std (4,) N].
@@ -445,13 +527,15 @@ class KalmanEstimator(Estimator):
                 "the Kalman smoother is offline: it needs the whole run, use predict_run(points)"
             )
         self.advance(row)
-        if self._state is None:
-            nan = np.full(4, np.nan)
+        if not self.output_ok:
+            nan = np.full(len(self.mechanism.reaction_names), np.nan)
             return (nan, nan.copy()) if return_std else nan
         th, w, al = self._state
         if not return_std:
             return np.array(ground_reactions(self.mechanism, th, w, al))
-        comps = [(m, x[0] - th, x[1] - w, x[2] - al, *x[3:]) for m, x in zip(self._mu, self._x)]
+        cv = self._cal_theta_var  # the calibration's share of the angle's uncertainty
+        comps = [(m, x[0] - th, x[1] - w, x[2] - al, x[3] + cv, *x[4:])
+                 for m, x in zip(self._mu, self._x)]  # fmt: skip
         return _forces_and_std(self.mechanism, reaction_table(self.mechanism), th, w, al, comps)
 
     def advance(self, row: Any) -> None:
@@ -461,6 +545,28 @@ class KalmanEstimator(Estimator):
         if z.shape != (4,):
             raise ValueError(f"row must have 4 values [x1, y1, x2, y2] mm, got {np.shape(row)}")
         self._step(z.tolist())
+
+    @property
+    def output_ok(self) -> bool:
+        """Whether the current frame has an estimate: the filter has run ``window`` frames
+        and the last accepted measurement is at most ``max_coast_s`` old."""
+        return (
+            self._state is not None
+            and self._age >= self.window - 1
+            and self._since <= self._max_coast
+        )
+
+    @property
+    def measurement_accepted(self) -> bool:
+        """Whether the last frame's measurement was used (False: lost, or gated out)."""
+        return self._accepted
+
+    @property
+    def plane_map(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The joint calibration's current plane map ``measured = M @ true`` (2 x 2; the
+        identity without ``calibrate``)."""
+        a, b, c, d = self._cal_map
+        return ((a, b), (c, d))
 
     @property
     def noise_std_mm(self) -> float:
@@ -491,7 +597,27 @@ class KalmanEstimator(Estimator):
         fwd = self._forward(pts)
         if not self.smoother:
             return fwd
-        return self._smooth(pts, fwd)
+        if not self.calibrate:
+            return self._smooth(pts, fwd)
+        # Offline, the camera correction is the batch fit on the whole run (what the offline
+        # SelfCalibration step fits: the same forces as the built-in kalman-smoother), or the
+        # forward pass's last map when the run is too short to fit.
+        from vsensor_env.measurement.self_calibration import (
+            PlaneCalibration,
+            fit_plane_calibration,
+        )
+
+        try:
+            cal = fit_plane_calibration(pts, self.mechanism)
+        except ValueError:
+            cal = PlaneCalibration(fwd["plane_map"])
+        mapped = cal.to_mechanism(pts)
+        saved = self.calibrate
+        self.calibrate = False
+        try:
+            return {**self._smooth(mapped, self._forward(mapped)), "plane_map": cal.matrix}
+        finally:
+            self.calibrate = saved
 
     def predict_run(self, points: Any, *, return_std: bool = False):
         """One run (n, 4) mm -> reactions (n, 4) N [, 1-sigma std (n, 4) N]."""
@@ -502,6 +628,8 @@ class KalmanEstimator(Estimator):
         (for a caller that has the run already: the filter is not run again)."""
         state, cov = run["state"], run["cov"]
         ok = np.isfinite(state[:, 0])
+        if "output_ok" in run:
+            ok &= run["output_ok"]
         forces = np.full((state.shape[0], len(self.mechanism.reaction_names)), np.nan)
         std = np.full_like(forces, np.nan)
         if ok.any():
@@ -509,12 +637,10 @@ class KalmanEstimator(Estimator):
             forces[ok] = inverse_dynamics(self.mechanism, s[:, 0], s[:, 1], s[:, 2]).reactions
             if return_std and "mode_states" in run:
                 d = reaction_table(self.mechanism).jacobian_batch(s[:, 0], s[:, 1], s[:, 2])
+                covs = run["mode_covs"][ok].copy()
+                covs[:, :, 0, 0] += run["cal_theta_var"][ok, None]
                 std[ok] = _mixture_std_batch(
-                    d,
-                    s,
-                    run["mode_states"][ok],
-                    run["mode_covs"][ok],
-                    run["mode_probabilities"][ok],
+                    d, s, run["mode_states"][ok], covs, run["mode_probabilities"][ok]
                 )
             elif return_std:
                 std[ok] = force_std(self.mechanism, s, cov[ok])
@@ -537,17 +663,28 @@ class KalmanEstimator(Estimator):
             mu = np.full((n, n_modes), np.nan)
             moments = np.full((n, n_modes, 9), np.nan)
             noise = np.full(n, np.nan)
+            output_ok = np.zeros(n, dtype=bool)
+            accepted = np.zeros(n, dtype=bool)
+            cal_var = np.zeros(n)
             for k, row in enumerate(pts.tolist()):
                 self._step(row)
+                accepted[k] = self._accepted
                 if self._state is not None:
                     state[k] = self._state
                     cov[k] = _full_cov(self._cov)
                     mu[k] = self._mu
                     moments[k] = self._x
                     noise[k] = self.noise_std_mm
+                    output_ok[k] = self.output_ok
+                    cal_var[k] = self._cal_theta_var
+            plane_map = self.plane_map
         finally:
             self.__dict__.update(saved)
         return {
+            "output_ok": output_ok,
+            "measurement_accepted": accepted,
+            "cal_theta_var": cal_var,
+            "plane_map": plane_map,
             "state": state,
             "cov": cov,
             "mode_probabilities": mu,
@@ -557,14 +694,18 @@ class KalmanEstimator(Estimator):
         }
 
     # ------------------------------------------------------------------ one frame
-    def _measure(self, row: list[float], theta: float, noise_var: float | None, omega: float = 0.0):
+    def _measure(self, row: list[float], theta: float, omega: float = 0.0):
         """Reduce a frame to a measurement of the angle, linearised at ``theta``.
 
-        Returns ``(y, r)`` [rad, rad^2] or None when no joint is seen; accumulates the
-        orthogonal residual into the noise estimate unless ``noise_var`` is given. With an
-        exposure, ``y`` measures the mean angle over it, and the pull of the blurred centroids
-        towards the centres of curvature of their paths (``p'' Var(angle) / 2``, the variance
-        from the speed ``omega``) is taken off the points first.
+        Returns None when no joint is seen, else ``(y, jj, orth, dof, geom)``: the angle
+        ``y`` [rad] with variance ``s / jj`` (``s``: the centroid noise variance [mm^2]), the
+        residual the angle cannot explain ``orth`` [mm^2, in units of ``R0``] with ``dof``
+        degrees of freedom, and ``geom``: what the calibration update needs,
+        ``(see1, see2, p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y, e1x, e1y, e2x, e2y, b)`` [mm,
+        mm/rad] at the final linearisation (zeros for a joint not seen). With an exposure,
+        ``y`` measures the mean angle over it, and the pull of the blurred centroids towards
+        the centres of curvature of their paths (``p'' Var(angle) / 2``, the variance from
+        the speed ``omega``) is taken off the points first.
         """
         x1, y1, x2, y2 = row
         see1 = math.isfinite(x1) and math.isfinite(y1)
@@ -610,11 +751,62 @@ class KalmanEstimator(Estimator):
             if abs(step) <= _RELINEARISE_RAD or it == iterations - 1:
                 break
             lin += step
-        if noise_var is None:
-            self._noise_sum += max(ee - b * step, 0.0)
-            self._noise_dof += dof
-            noise_var = self._noise_sum / self._noise_dof
-        return lin + step, noise_var / jj
+        if not see1:
+            p1x = p1y = g1x = g1y = e1x = e1y = 0.0
+        if not see2:
+            p2x = p2y = g2x = g2y = e2x = e2y = 0.0
+        geom = (see1, see2, 1000.0 * p1x, 1000.0 * p1y, 1000.0 * p2x, 1000.0 * p2y,
+                g1x, g1y, g2x, g2y, e1x, e1y, e2x, e2y, b)  # fmt: skip
+        return lin + step, jj, max(ee - b * step, 0.0), dof, geom
+
+    def _prepare(self, row: list[float]) -> list[float]:
+        """The physical-range check (a coordinate beyond the linkage's reach loses its joint)
+        and, with ``calibrate``, the current plane map into the mechanism frame."""
+        x1, y1, x2, y2 = row
+        if self.gate:
+            reach = self._reach_mm
+            if not (abs(x1) <= reach and abs(y1) <= reach):  # also NaN and inf
+                x1 = y1 = math.nan
+            if not (abs(x2) <= reach and abs(y2) <= reach):
+                x2 = y2 = math.nan
+        if self.calibrate:
+            a, b, c, d = self._cal_inv
+            x1, y1 = a * x1 + b * y1, c * x1 + d * y1
+            x2, y2 = a * x2 + b * y2, c * x2 + d * y2
+        return [x1, y1, x2, y2]
+
+    def _consistent(self, orth: float, dof: float, geom: tuple) -> bool:
+        """The residual test of the gate: what the angle cannot explain against its expected
+        size under the centroid noise and the calibration's remaining uncertainty."""
+        expected = dof * self._noise_sum / self._noise_dof
+        if self.calibrate:
+            _, _, p1x, p1y, p2x, p2y = geom[:6]
+            info = self._cal_info
+            spread = 4.0 / (info[0] + info[4] + info[7] + info[9])
+            expected += spread * (p1x * p1x + p1y * p1y + p2x * p2x + p2y * p2y)
+        return orth <= _GATE_RESIDUAL * expected
+
+    def _start(self, meas: tuple) -> None:
+        """Start the filter on a frame's measurement (P1 seen): the angle is measured, the
+        speed and acceleration come from the wide prior."""
+        y, jj, orth, dof, geom = meas
+        self._noise_sum += orth
+        self._noise_dof += dof
+        r = self._noise_sum / self._noise_dof / jj
+        sw, sa = _INITIAL_STD
+        h1, h2 = self._h
+        self._x = []
+        for ca, _ in self._noise_terms:
+            # theta = y - h1 omega - h2 alpha, with omega and alpha still unknown.
+            va = sa * sa if ca else _PINNED_VAR
+            p00 = r + h1 * h1 * sw * sw + h2 * h2 * va
+            self._x.append([y, 0.0, 0.0, p00, -h1 * sw * sw, -h2 * va, sw * sw, 0.0, va])
+        self._mu = [1.0 / len(self.modes)] * len(self.modes)
+        self._age = self._since = self._rejected = 0
+        self._accepted = True
+        if self.calibrate:
+            self._calibration_update(jj, geom)
+        self._combine()
 
     def _step(self, row: list[float]) -> None:
         """Advance the IMM filter by one frame (floats only: this is the hot path).
@@ -622,20 +814,20 @@ class KalmanEstimator(Estimator):
         Each mode's moments are a flat list ``[theta, omega, alpha, p00, p01, p02, p11, p12,
         p22]`` (the upper triangle of its covariance).
         """
+        row = self._prepare(row)
+        self._accepted = False
         n_modes = len(self.modes)
+        if self._x is not None and self._since > self._max_coast:
+            # Lost for longer than the coast bound: start again from the data, as at frame 0
+            # (the prediction no longer knows the turns made meanwhile).
+            self._x = None
         if self._x is None:
             if not (math.isfinite(row[0]) and math.isfinite(row[1])):
                 return  # no angle to start from before P1 is seen
-            y, r = self._measure(row, math.atan2(row[1], row[0]), None)  # type: ignore[misc]
-            sw, sa = _INITIAL_STD
-            h1, h2 = self._h
-            self._x = []
-            for ca, _ in self._noise_terms:
-                # theta = y - h1 omega - h2 alpha, with omega and alpha still unknown.
-                va = sa * sa if ca else _PINNED_VAR
-                p00 = r + h1 * h1 * sw * sw + h2 * h2 * va
-                self._x.append([y, 0.0, 0.0, p00, -h1 * sw * sw, -h2 * va, sw * sw, 0.0, va])
-            self._combine()
+            meas = self._measure(row, math.atan2(row[1], row[0]))
+            if self.gate and not self._consistent(meas[2], meas[3], meas[4]):  # type: ignore[index]
+                return
+            self._start(meas)  # type: ignore[arg-type]
             return
         dt = self._dt
         h = 0.5 * dt * dt
@@ -702,22 +894,35 @@ class KalmanEstimator(Estimator):
                 ]
             pred.append(x)
             theta_lin += cj * x[0]
+        self._age += 1
         h1, h2 = self._h
+        theta_pred = theta_lin
         if h1 != 0.0:  # the exposure's mean angle theta + h1 omega + h2 alpha
             omega = 0.0
             for j in range(n_modes):
                 x = pred[j]
                 theta_lin += c[j] * (h1 * x[1] + h2 * x[2])
                 omega += c[j] * x[1]
-            meas = self._measure(row, theta_lin, None, omega)
+            meas = self._measure(row, theta_lin, omega)
         else:
             # 3. One scalar angle measurement for all modes, linearised at the predicted angle.
-            meas = self._measure(row, theta_lin, None)
+            meas = self._measure(row, theta_lin)
+        if meas is not None and self.gate:
+            meas = self._gated(meas, pred, c, theta_pred, theta_lin)
+            if meas == "restart":
+                if math.isfinite(row[0]) and math.isfinite(row[1]):
+                    self._start(self._measure(row, math.atan2(row[1], row[0])))  # type: ignore[arg-type]
+                    return
+                meas = None  # no angle to restart from: predict on
         if meas is None:
             self._x, self._mu = pred, c
+            self._since += 1
             self._combine()
             return
-        y, r = meas
+        y, jj, orth, dof, geom = meas
+        self._noise_sum += orth
+        self._noise_dof += dof
+        r = self._noise_sum / self._noise_dof / jj
         logl = [0.0] * n_modes
         for j in range(n_modes):
             x = pred[j]
@@ -747,7 +952,87 @@ class KalmanEstimator(Estimator):
         total = sum(post)
         self._x = pred
         self._mu = [v / total for v in post] if total > 0 else c
+        self._since = self._rejected = 0
+        self._accepted = True
+        if self.calibrate:
+            self._calibration_update(jj, geom)
         self._combine()
+
+    def _gated(self, meas: tuple, pred: list, c: list, theta_pred: float, theta_lin: float):
+        """The measurement if it passes the gate, None when it is treated as lost, or
+        ``"restart"`` after ``_GATE_RESTART`` consecutive rejections (the prediction, not the
+        data, is what is wrong then)."""
+        y, jj, orth, dof, geom = meas
+        ok = self._consistent(orth, dof, geom)
+        if ok:
+            var = self._noise_sum / self._noise_dof / jj
+            for j, x in enumerate(pred):
+                d = x[0] - theta_pred
+                var += c[j] * (x[3] + d * d)
+            nu = y - theta_lin
+            ok = nu * nu <= _GATE_SIGMA * _GATE_SIGMA * var
+        if ok:
+            return meas
+        self._rejected += 1
+        if self._rejected >= _GATE_RESTART:
+            return "restart"
+        return None
+
+    def _calibration_update(self, jj: float, geom: tuple) -> None:
+        """One recursive Gauss-Newton step of the plane correction from this frame.
+
+        The points in the current mechanism frame are modelled as ``(I + D) p(theta)``; the
+        4 entries of ``D`` are a static parameter with information matrix ``L``. The frame's
+        residual ``e`` [mm] is linear in ``D`` and in the angle; projecting out the angle (its
+        part along ``g = dp/dtheta``) leaves what only the calibration explains, so the
+        filter's angle and this update use disjoint parts of the frame:
+        ``L += (B - c c' / jj) / s``, ``D = L^-1 (u - c b / jj) / s`` with ``B`` the
+        regressors' quadratic form, ``c`` their cross term with ``g`` and ``u`` with ``e``
+        (all in ``R0^-1``). The map absorbs ``D`` and the filter's angle moves by what the
+        remapped points will say, ``-c.D / jj``, so the forces do not step.
+        """
+        see1, see2, p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y, e1x, e1y, e2x, e2y, b = geom
+        if see1 and see2:
+            w11 = w22 = 2.0 / 3.0
+            w12 = -1.0 / 3.0
+        else:
+            w11 = w22 = 0.5
+            w12 = 0.0
+        # Each joint's regressor weighted by R0^-1.
+        a1x, a1y = w11 * p1x + w12 * p2x, w11 * p1y + w12 * p2y
+        a2x, a2y = w12 * p1x + w22 * p2x, w12 * p1y + w22 * p2y
+        q00 = a1x * p1x + a2x * p2x
+        q01 = a1x * p1y + a2x * p2y
+        q11 = a1y * p1y + a2y * p2y
+        cc = (a1x * g1x + a2x * g2x, a1y * g1x + a2y * g2x,
+              a1x * g1y + a2x * g2y, a1y * g1y + a2y * g2y)  # fmt: skip
+        uu = (a1x * e1x + a2x * e2x, a1y * e1x + a2y * e2x,
+              a1x * e1y + a2x * e2y, a1y * e1y + a2y * e2y)  # fmt: skip
+        inv_s = self._noise_dof / self._noise_sum
+        bj = b / jj
+        info = self._cal_info
+        block = (q00, q01, 0.0, 0.0, q11, 0.0, 0.0, q00, q01, q11)
+        for k, (i, j) in enumerate(_CAL_UPPER):
+            info[k] += (block[k] - cc[i] * cc[j] / jj) * inv_s
+        eta = [(uu[i] - cc[i] * bj) * inv_s for i in range(4)]
+        chol = _cholesky4(info)
+        d0, d1, d2, d3 = _solve4(chol, eta)
+        v = _solve4(chol, list(cc))
+        self._cal_theta_var = (cc[0] * v[0] + cc[1] * v[1] + cc[2] * v[2] + cc[3] * v[3]) / (
+            jj * jj
+        )
+        # measured = M (I + D) true: M and M^-1 absorb D.
+        m0, m1, m2, m3 = self._cal_map
+        self._cal_map = (m0 * (1.0 + d0) + m1 * d2, m0 * d1 + m1 * (1.0 + d3),
+                         m2 * (1.0 + d0) + m3 * d2, m2 * d1 + m3 * (1.0 + d3))  # fmt: skip
+        det = (1.0 + d0) * (1.0 + d3) - d1 * d2
+        i0, i1, i2, i3 = (1.0 + d3) / det, -d1 / det, -d2 / det, (1.0 + d0) / det
+        n0, n1, n2, n3 = self._cal_inv
+        self._cal_inv = (i0 * n0 + i1 * n2, i0 * n1 + i1 * n3,
+                         i2 * n0 + i3 * n2, i2 * n1 + i3 * n3)  # fmt: skip
+        shift = -(cc[0] * d0 + cc[1] * d1 + cc[2] * d2 + cc[3] * d3) / jj
+        for x in self._x:  # type: ignore[union-attr]
+            x[0] += shift
 
     def _combine(self) -> None:
         """Moment-matched state and covariance of the mode mixture."""
@@ -793,7 +1078,7 @@ class KalmanEstimator(Estimator):
         # Noise from the whole run (offline): the forward filter's last estimate.
         finite = fwd["noise_std_mm"][np.isfinite(fwd["noise_std_mm"])]
         noise_var = float(finite[-1]) ** 2 if finite.size else _NOISE_PRIOR_MM**2
-        out = self._rts(pts, q, noise_var)
+        out = self._rts(pts, q, noise_var, fwd["measurement_accepted"])
         if out is None:
             return {**fwd, "mode_probabilities": mu_s}
         dt = self._dt
@@ -810,7 +1095,7 @@ class KalmanEstimator(Estimator):
                 np.convolve(ok, kernel, "same"), 1e-12
             )
             q = np.maximum(np.r_[local[:1], local] / dt, _EM_FLOOR_Q)
-            out = self._rts(pts, q, noise_var)
+            out = self._rts(pts, q, noise_var, fwd["measurement_accepted"])
         xs, ps, _ = out  # type: ignore[misc]
         return {
             "state": xs,
@@ -820,11 +1105,12 @@ class KalmanEstimator(Estimator):
             "noise_std_mm": np.where(np.isfinite(xs[:, 0]), math.sqrt(noise_var), np.nan),
         }
 
-    def _rts(self, pts: np.ndarray, q: np.ndarray, noise_var: float):
+    def _rts(self, pts: np.ndarray, q: np.ndarray, noise_var: float, use: np.ndarray):
         """Kalman filter and Rauch-Tung-Striebel smoother on the accelerating model with the
         process noise ``q[k]`` [rad^2/s^5] into frame k. Returns the smoothed means (n, 3),
         covariances (n, 3, 3) and lag-one covariances cov(x_k, x_{k-1}) (n, 3, 3), or None when
-        P1 is never seen."""
+        P1 is never seen. ``use`` (n,): the frames whose measurement the forward filter
+        accepted (the others are treated as lost)."""
         n = pts.shape[0]
         dt = self._dt
         h = 0.5 * dt * dt
@@ -842,7 +1128,10 @@ class KalmanEstimator(Estimator):
             if x is None:
                 if not (math.isfinite(row[0]) and math.isfinite(row[1])):
                     continue
-                y, r = self._measure(row, math.atan2(row[1], row[0]), noise_var)  # type: ignore[misc]
+                if not use[k]:
+                    continue
+                y, jj = self._measure(row, math.atan2(row[1], row[0]))[:2]  # type: ignore[index]
+                r = noise_var / jj
                 x = np.array([y, 0.0, 0.0])
                 # theta = y - h1 omega - h2 alpha, with omega and alpha still unknown.
                 p = np.diag([0.0, _INITIAL_STD[0] ** 2, _INITIAL_STD[1] ** 2])
@@ -855,9 +1144,9 @@ class KalmanEstimator(Estimator):
             x = F @ x
             p = F @ p @ F.T + (q[k] * dt) * GG
             xp[k], pp[k] = x, p
-            meas = self._measure(row, float(H @ x), noise_var, float(x[1]))
+            meas = self._measure(row, float(H @ x), float(x[1])) if use[k] else None
             if meas is not None:
-                y, r = meas
+                y, r = meas[0], noise_var / meas[1]
                 ph = p @ H
                 s = float(H @ ph) + r
                 gain = ph / s
@@ -874,6 +1163,43 @@ class KalmanEstimator(Estimator):
             ps[k] = pf[k] + gain @ (ps[k + 1] - pp[k + 1]) @ gain.T
             cross[k + 1] = ps[k + 1] @ gain.T
         return xs, ps, cross
+
+
+#: Upper-triangle entries of the calibration's 4 x 4 information matrix, in storage order.
+_CAL_UPPER = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3))
+
+
+def _cholesky4(a: list[float]) -> list[list[float]]:
+    """Lower Cholesky factor of a 4 x 4 symmetric positive-definite matrix given by its upper
+    triangle in :data:`_CAL_UPPER` order (floats: the calibration update runs every frame)."""
+    m = [[0.0] * 4 for _ in range(4)]
+    for k, (i, j) in enumerate(_CAL_UPPER):
+        m[i][j] = m[j][i] = a[k]
+    low = [[0.0] * 4 for _ in range(4)]
+    for i in range(4):
+        for j in range(i + 1):
+            acc = m[i][j]
+            for k in range(j):
+                acc -= low[i][k] * low[j][k]
+            low[i][j] = math.sqrt(max(acc, 1e-300)) if i == j else acc / low[j][j]
+    return low
+
+
+def _solve4(low: list[list[float]], b: list[float]) -> list[float]:
+    """``A x = b`` with ``A = low low'`` (:func:`_cholesky4`)."""
+    y = [0.0] * 4
+    for i in range(4):
+        acc = b[i]
+        for k in range(i):
+            acc -= low[i][k] * y[k]
+        y[i] = acc / low[i][i]
+    x = [0.0] * 4
+    for i in range(3, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, 4):
+            acc -= low[k][i] * x[k]
+        x[i] = acc / low[i][i]
+    return x
 
 
 def _full_cov(p) -> np.ndarray:

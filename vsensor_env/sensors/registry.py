@@ -274,14 +274,19 @@ register_sensor(
 
 def _kalman(smoother: bool) -> Callable[..., SensorPipeline]:
     def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
-        from vsensor_env.sensors.kalman import KalmanEstimator
+        from vsensor_env.sensors.kalman import KALMAN_ONLINE, KalmanEstimator
 
         entry = _REGISTRY["kalman-smoother" if smoother else "kalman"]
+        if smoother:  # offline: the batch self-calibration fitted on the whole run
+            steps: tuple = (SelfCalibration(mechanism),)
+        else:  # causal: the camera correction estimated with the crank state, from frame 0
+            steps = ()
+            options = {**KALMAN_ONLINE, **options}
         return SensorPipeline(
             KalmanEstimator(mechanism, frame_rate=frame_rate, smoother=smoother, **options),
             mechanism=mechanism,
             frame_rate=frame_rate,
-            steps=(SelfCalibration(mechanism),),
+            steps=steps,
             name=entry.name,
             description=entry.description,
         )
@@ -321,6 +326,8 @@ def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
                 f"sensor 'structured' is a trained file: it takes no options {options} "
                 "(only exposure_s)"
             )
+        from vsensor_env.sensors.structured import with_joint_calibration
+
         sensor = SensorPipeline.load(path)
         if type(mechanism) is not type(sensor.mechanism):
             raise ValueError(
@@ -328,6 +335,10 @@ def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
                 f"other {sensor.mechanism.type}s only, not to a {mechanism.type}; use 'kalman' "
                 "or train a learned sensor on this mechanism's data"
             )
+        # The file's filter on the built-in kalman sensor's settings: the camera correction
+        # estimated with the crank state from frame 0 instead of the batch refits (the same
+        # networks: they read the filter's state).
+        sensor = with_joint_calibration(sensor)
         if _mechanism_mismatch(sensor.mechanism, mechanism) or not math.isclose(
             frame_rate, sensor.frame_rate, rel_tol=1e-6
         ):

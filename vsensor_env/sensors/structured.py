@@ -55,7 +55,7 @@ from vsensor_env.datasets.windows import episode_runs
 from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics
 from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator
+from vsensor_env.sensors.kalman import DEFAULT_MODES, KALMAN_ONLINE, KalmanEstimator
 from vsensor_env.sensors.pipeline import (
     N_FORCES,
     Estimator,
@@ -76,6 +76,7 @@ __all__ = [
     "retarget_sensor",
     "structured_sensor",
     "train_structured",
+    "with_joint_calibration",
 ]
 
 #: What the network corrects.
@@ -243,6 +244,10 @@ class StructuredEstimator(Estimator):
         modes: the filter's IMM motion modes (:data:`~vsensor_env.sensors.kalman.
             DEFAULT_MODES`).
         exposure_s: the camera's exposure [s] the filter models (motion blur; 0: none).
+        calibrate: the filter estimates the camera's plane correction jointly with the crank
+            state (rows as measured; :class:`~vsensor_env.sensors.kalman.KalmanEstimator`);
+            False: rows are already self-calibrated by a pipeline step.
+        window: the filter's start-up window [frames] before estimates are given.
 
     Untrained, the correction is zero: the forces are the filter's. ``fit_runs`` trains it.
     """
@@ -265,6 +270,8 @@ class StructuredEstimator(Estimator):
         std_hidden: Sequence[int] = (32,),
         modes: Sequence[Mapping[str, Any]] = DEFAULT_MODES,
         exposure_s: float = 0.0,
+        calibrate: bool = False,
+        window: int = 1,
     ) -> None:
         if not isinstance(mechanism, Linkage):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
@@ -289,13 +296,14 @@ class StructuredEstimator(Estimator):
         self.hidden = tuple(int(h) for h in hidden)
         self.correct = correct
         self.std_hidden = tuple(int(h) for h in std_hidden)
-        self.window = 1
         self.causal = True
         # The filter models the camera's exposure (motion blur) as the kalman sensor does; the
         # correction sees its state, so it needs no retraining for it.
         self._kalman = KalmanEstimator(
-            mechanism, frame_rate=self.frame_rate, modes=modes, exposure_s=exposure_s
-        )
+            mechanism, frame_rate=self.frame_rate, modes=modes, exposure_s=exposure_s,
+            calibrate=calibrate, window=window,
+        )  # fmt: skip
+        self.window = self._kalman.window
         self._lag_dt = self.lags / self.frame_rate
         n_out = 3 if correct == "state" else N_FORCES
         n_in = self.n_features
@@ -323,6 +331,11 @@ class StructuredEstimator(Estimator):
         return self._kalman.exposure_s
 
     @property
+    def calibrate(self) -> bool:
+        """Whether its filter estimates the camera's plane correction (no pipeline step)."""
+        return self._kalman.calibrate
+
+    @property
     def n_features(self) -> int:
         return len(self.inputs) * len(self.lags) + 2 + len(self.modes)
 
@@ -347,7 +360,7 @@ class StructuredEstimator(Estimator):
         state = run["state"]
         n = state.shape[0]
         valid = np.isfinite(state[:, 0])
-        out: dict[str, np.ndarray] = {"valid": valid, "state": state}
+        out: dict[str, np.ndarray] = {"valid": valid, "state": state, "output_ok": run["output_ok"]}
         if with_std:
             out["kalman_std"] = kal.forces_of_run(run, return_std=True)[1]
         if not valid.any():
@@ -417,7 +430,7 @@ class StructuredEstimator(Estimator):
         if return_std and not self.supports_std:
             raise ValueError("this structured sensor has no trained std head")
         run = self._run_inputs(pts, return_std)
-        valid = run["valid"]
+        valid = run["valid"] & run["output_ok"]  # the filter's start-up window and coast bound
         forces, std = _nan_forces(pts.shape[0]), _nan_forces(pts.shape[0])
         if valid.any():
             forces[valid] = self._head(run["x"][valid], run["state"][valid])
@@ -456,6 +469,9 @@ class StructuredEstimator(Estimator):
         age = min(float(self._age), self.history) / self.history
         glob = np.array([*kal.mode_probabilities, math.log(sigma / _THETA_S), age])
         self._age += 1
+        if not kal.output_ok:  # the history moves on, the estimate is withheld
+            nan = _nan_forces()
+            return (nan, nan.copy()) if return_std else nan
         x = _features(hist[self.lags], glob, self._lag_dt, self.inputs)
         net = _mlp_forward(self.params, (x - self.x_mean) / self.x_scale)
         th, w, al = st
@@ -602,6 +618,8 @@ class StructuredEstimator(Estimator):
             "std_hidden": list(self.std_hidden),
             "modes": [dict(m) for m in self.modes],
             "exposure_s": self.exposure_s,
+            "calibrate": self.calibrate,
+            "window": self.window,
         }
 
     def state(self) -> dict[str, Any]:
@@ -835,19 +853,50 @@ def structured_sensor(
     description: str = "",
     **config: Any,
 ) -> SensorPipeline:
-    """An (untrained) structured sensor: the camera self-calibration step, then
-    :class:`StructuredEstimator` (``config``: its keyword arguments)."""
+    """An (untrained) structured sensor: :class:`StructuredEstimator` (``config``: its keyword
+    arguments) on the built-in ``kalman`` sensor's filter settings (the camera correction
+    estimated with the crank state, the start-up window); with ``calibrate=False``, the
+    camera self-calibration step before it instead."""
     mech = FourBarMechanism() if mechanism is None else mechanism
-    est = StructuredEstimator(mech, frame_rate=frame_rate, **config)
+    est = StructuredEstimator(mech, frame_rate=frame_rate, **{**KALMAN_ONLINE, **config})
     return SensorPipeline(
         est,
         mechanism=mech,
         frame_rate=frame_rate,
-        steps=(SelfCalibration(mech),),
+        steps=() if est.calibrate else (SelfCalibration(mech),),
         name=name,
         description=description
         or f"kalman filter + learned {est.correct} correction over {est.history} frames + "
-        "closed-form inverse dynamics, self-calibrated points",
+        "closed-form inverse dynamics"
+        + (", camera correction estimated with the crank state" if est.calibrate
+           else ", self-calibrated points"),
+    )  # fmt: skip
+
+
+def with_joint_calibration(sensor: SensorPipeline) -> SensorPipeline:
+    """A structured sensor whose filter estimates the camera correction jointly with the crank
+    state from the first frame (the built-in ``kalman`` sensor's settings) instead of a
+    ``SelfCalibration`` step that refits and restarts; the same trained networks."""
+    est = sensor.estimator
+    if not isinstance(est, StructuredEstimator):
+        raise ValueError(
+            f"sensor {sensor.name!r} ({type(est).__name__}) is not a structured sensor"
+        )
+    if est.calibrate:
+        return sensor
+    new = type(est).from_config(
+        {**est.config(), **KALMAN_ONLINE}, mechanism=sensor.mechanism,
+        frame_rate=sensor.frame_rate, state=est.state(),
+    )  # fmt: skip
+    return SensorPipeline(
+        new,
+        mechanism=sensor.mechanism,
+        frame_rate=sensor.frame_rate,
+        steps=[s for s in sensor.steps if not isinstance(s, SelfCalibration)],
+        name=sensor.name,
+        description=sensor.description,
+        info=sensor.info,
+        machine=sensor.machine,
     )
 
 
