@@ -12,8 +12,6 @@ and GRU models, caching, figures, JSON report).
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -22,6 +20,7 @@ import torch
 
 import zoo
 from vsensor_env import datasets
+from vsensor_env.apps.args import parse_dataclass_args
 from vsensor_env.evaluation.metrics import (
     PAPER_TABLE6_RMSE,
     common_finite_mask,
@@ -51,21 +50,15 @@ class Args:
 
 
 def parse_args() -> Args:
-    """argparse generated from the dataclass fields (tyro-like, without the dependency)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, action="store_true")
-        else:
-            kind = float if f.type in ("float", float) else int
-            parser.add_argument(flag, type=kind, default=f.default)
-    return Args(**vars(parser.parse_args()))
+    # --smoke: tiny sizes; flags given on the command line still win
+    return parse_dataclass_args(
+        Args,
+        description=__doc__.splitlines()[0],
+        smoke=dict(seconds=40.0, max_epochs=2, patience=2),
+    )
 
 
 args = parse_args()
-if args.smoke:
-    args.seconds, args.max_epochs, args.patience = 40.0, 2, 2
 torch.set_num_threads(args.threads)
 t0 = time.perf_counter()
 

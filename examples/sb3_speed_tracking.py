@@ -1,9 +1,10 @@
 """Train PPO (Stable-Baselines3) to follow a crank-speed profile with a torque motor.
 
 CleanRL-style: one readable file, run top to bottom. The task is ``FourBarVisionSpeedTracking-v0``
-(:mod:`vsensor_env.rl`): the agent sees only the camera (stacked tracked points, the crank angle
-and speed measured from them) and the target speed, and sets the crank motor torque; the reward
-penalises the speed error and the ground reactions.
+(:mod:`vsensor_env.envs.speed_tracking_v0`), made with ``gym.make``: the agent sees only the
+camera (stacked tracked points, the crank angle and speed measured from them) and the target
+speed, and sets the crank motor torque; the reward penalises the speed error and the ground
+reactions. Evaluation is stable-baselines3's own ``evaluate_policy``.
 
     python examples/sb3_speed_tracking.py                 # ~100k steps, a couple of minutes
     python examples/sb3_speed_tracking.py --smoke         # a few seconds, for CI
@@ -15,11 +16,11 @@ seeded evaluation episodes (same target profiles).
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import sys
 import time
 from dataclasses import dataclass
+
+from vsensor_env.apps.args import parse_dataclass_args
 
 
 @dataclass
@@ -51,42 +52,45 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    for f in dataclasses.fields(Args):
-        if f.type in ("bool", bool):
-            parser.add_argument(f"--{f.name.replace('_', '-')}", action="store_true")
-        else:
-            kind = {"int": int, "float": float, "str": str}[str(f.type)]
-            parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default)
-    args = Args(**vars(parser.parse_args(argv)))
-    if args.smoke:
-        args.total_timesteps, args.n_envs, args.n_steps = 512, 2, 128
-        args.batch_size, args.n_epochs, args.eval_episodes = 64, 1, 1
-        args.episode_seconds = 1.0
-    return args
+    # --smoke: tiny sizes; flags given on the command line still win
+    return parse_dataclass_args(
+        Args,
+        argv,
+        description=__doc__.split("\n\n")[0],
+        smoke=dict(
+            total_timesteps=512,
+            n_envs=2,
+            n_steps=128,
+            batch_size=64,
+            n_epochs=1,
+            eval_episodes=1,
+            episode_seconds=1.0,
+        ),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
 
+    import gymnasium as gym
     import numpy as np
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
 
-    from vsensor_env.apps.rl import evaluate_policy
-    from vsensor_env.envs.speed_tracking_v0 import make_speed_tracking_env
+    import vsensor_env  # noqa: F401  (registers FourBarVisionSpeedTracking-v0)
 
     torch.set_num_threads(args.threads)
+    env_id = "FourBarVisionSpeedTracking-v0"
+    # gym.make's own time limit, in frames (60 fps), and the task's reward weight
     env_kwargs = {
-        "episode_seconds": args.episode_seconds,
+        "max_episode_steps": round(args.episode_seconds * 60),
         "reaction_penalty": args.reaction_penalty,
     }
 
-    # 1. Training envs: n_envs copies in this process, seeded seed .. seed + n_envs - 1.
-    vec_env = make_vec_env(
-        make_speed_tracking_env, n_envs=args.n_envs, seed=args.seed, env_kwargs=env_kwargs
-    )
+    # 1. Training envs: n_envs copies of gym.make(env_id) in this process, seeds seed + i.
+    vec_env = make_vec_env(env_id, n_envs=args.n_envs, seed=args.seed, env_kwargs=env_kwargs)
 
     # 2. PPO with a small MLP policy.
     model = PPO(
@@ -109,13 +113,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.save:
         model.save(args.save)
 
-    # 3. Evaluation on seeded episodes that training never used (seed 10_000 + i).
-    eval_env = make_speed_tracking_env(**env_kwargs)
-    rng = np.random.default_rng(args.seed)
+    # 3. Evaluation with SB3's evaluate_policy on episodes that training never used: the eval
+    #    env is re-seeded (10_000) before each policy, so all see the same target profiles.
+    eval_env = make_vec_env(env_id, n_envs=1, env_kwargs=env_kwargs)
+    space = gym.make(env_id).action_space
+    space.seed(args.seed)
+
+    class Baseline:
+        """A policy that ignores what it sees: SB3's predict() signature."""
+
+        def __init__(self, act):
+            self.act = act
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=False):
+            return np.stack([self.act() for _ in range(len(obs))]), state
+
     policies = {
-        "trained": lambda obs: model.predict(obs, deterministic=True)[0],
-        "zero": lambda obs: np.zeros(1, np.float32),
-        "random": lambda obs: rng.uniform(-1.0, 1.0, 1).astype(np.float32),
+        "trained": model,
+        "zero": Baseline(lambda: np.zeros(space.shape, space.dtype)),
+        "random": Baseline(space.sample),
     }
     print(
         f"PPO, {args.total_timesteps} steps in {train_s:.1f} s "
@@ -123,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"mean return over {args.eval_episodes} episode(s) of {args.episode_seconds} s:")
     for name, policy in policies.items():
-        mean, std, _ = evaluate_policy(policy, eval_env, args.eval_episodes, seed=10_000)
+        eval_env.seed(10_000)
+        mean, std = evaluate_policy(policy, eval_env, n_eval_episodes=args.eval_episodes)
         print(f"  {name:8s} {mean:9.2f} +- {std:.2f}")
     return 0
 

@@ -16,11 +16,11 @@ seeded evaluation episodes.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import sys
 import time
 from dataclasses import dataclass
+
+from vsensor_env.apps.args import parse_dataclass_args
 
 
 @dataclass
@@ -49,18 +49,21 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    for f in dataclasses.fields(Args):
-        if f.type in ("bool", bool):
-            parser.add_argument(f"--{f.name.replace('_', '-')}", action="store_true")
-        else:
-            kind = {"int": int, "float": float, "str": str}[str(f.type)]
-            parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default)
-    args = Args(**vars(parser.parse_args(argv)))
-    if args.smoke:
-        args.num_envs, args.total_timesteps, args.n_steps = 16, 1024, 32
-        args.batch_size, args.n_epochs, args.episode_steps, args.eval_envs = 256, 1, 40, 4
-    return args
+    # --smoke: tiny sizes; flags given on the command line still win
+    return parse_dataclass_args(
+        Args,
+        argv,
+        description=__doc__.split("\n\n")[0],
+        smoke=dict(
+            num_envs=16,
+            total_timesteps=1024,
+            n_steps=32,
+            batch_size=256,
+            n_epochs=1,
+            episode_steps=40,
+            eval_envs=4,
+        ),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

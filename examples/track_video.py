@@ -15,11 +15,11 @@ the truth, and a plot is written. The same as ``vsensor render`` then ``vsensor 
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+
+from vsensor_env.apps.args import parse_dataclass_args
 
 
 @dataclass
@@ -43,18 +43,13 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, action="store_true")
-        else:
-            kind = {"int": int, "float": float, "str": str}[str(f.type)]
-            parser.add_argument(flag, type=kind, default=f.default)
-    args = Args(**vars(parser.parse_args(argv)))
-    if args.smoke:
-        args.seconds, args.width, args.height = 2.0, 1120, 600
-    return args
+    # --smoke: tiny sizes; flags given on the command line still win
+    return parse_dataclass_args(
+        Args,
+        argv,
+        description=__doc__.split("\n\n")[0],
+        smoke=dict(seconds=2.0, width=1120, height=600),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

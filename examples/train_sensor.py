@@ -11,10 +11,9 @@ inside a Gymnasium env, where its streaming estimates equal its batch ones.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -22,6 +21,7 @@ import torch
 
 import zoo
 from vsensor_env import datasets
+from vsensor_env.apps.args import parse_dataclass_args
 from vsensor_env.envs.wrappers import MeasurementUncertainty, MotionLawFollower
 from vsensor_env.evaluation.metrics import common_finite_mask, force_metrics, metrics_table
 from vsensor_env.physics.motion import Steps
@@ -57,30 +57,14 @@ class Args:
     threads: int = 1
     """torch threads (set on purpose: small networks run fastest on one)"""
     out: str = "runs/sensor.pt"
-    """where to save the sensor file"""
+    """where to save the sensor file (its folder is created)"""
     smoke: bool = False
     """tiny run that finishes in seconds (CI)"""
 
 
-def parse_args() -> Args:
-    # argparse from the dataclass fields, so the dataclass stays the single source of truth
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, action="store_true")
-        else:
-            cast = {"int": int, "float": float, "str": str}[str(f.type)]
-            parser.add_argument(flag, type=cast, default=f.default, help=f"default: {f.default}")
-    args = Args(**vars(parser.parse_args()))
-    if args.smoke:  # small enough for CI: a few seconds on one core
-        args = dataclasses.replace(
-            args, data="", window=10, n_neurons=16, max_epochs=3, patience=3, time_budget=30.0
-        )
-    return args
-
-
-args = parse_args()
+# --smoke: a few seconds on one core; flags given on the command line still win
+SMOKE = dict(window=10, n_neurons=16, max_epochs=3, patience=3, time_budget=30.0)
+args = parse_dataclass_args(Args, description=__doc__.splitlines()[0], smoke=SMOKE)
 torch.set_num_threads(args.threads)
 
 # 1. Training data: per-frame points (n, 4) mm and true reactions (n, 4) N, in episodes.
@@ -108,6 +92,7 @@ train_sensor(sensor, train, time_budget_s=args.time_budget, source="training dat
 print(f"{sensor.name}: {sensor.info['epochs']} epochs in {time.perf_counter() - t0:.1f} s")
 
 # 4. One file: architecture, weights, scalers, preprocessing, mechanism, frame rate, versions.
+Path(args.out).parent.mkdir(parents=True, exist_ok=True)
 sensor.save(args.out)
 sensor = SensorPipeline.load(args.out)
 print(f"saved and reloaded {args.out}: {sensor.to_dict()['steps']}")

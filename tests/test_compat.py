@@ -62,3 +62,25 @@ def test_renamed_arguments_keep_their_old_spelling_with_a_warning(tmp_path):
     for call in (render_video, track_video):
         with pytest.raises(ValueError, match="give frame_rate= only"):
             call(tmp_path / "x.mp4", 1.0, frame_rate=30.0, fps=30.0)
+
+
+def test_no_docstring_or_doc_points_at_a_deprecated_module_path() -> None:
+    """Sphinx roles and dotted names (``vsensor_env.camera.CameraPose``) use the new paths;
+    only the compatibility layer itself names the old ones."""
+    import re
+    from pathlib import Path
+
+    from vsensor_env._compat import MOVED
+
+    root = Path(__file__).resolve().parents[1]
+    old = "|".join(re.escape(k) for k in sorted(MOVED, key=len, reverse=True))
+    pattern = re.compile(rf"(:\w+:`~?({old})(?![\w])|(?<![\w.])({old})\.[A-Za-z_]\w*)")
+    hits = []
+    globs = ("vsensor_env/**/*.py", "zoo/*.py", "examples/*.py", "docs/*.md", "README.md")
+    for path in [p for g in globs for p in root.glob(g)]:
+        if path.name == "_compat.py":
+            continue
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            if pattern.search(line):
+                hits.append(f"{path.relative_to(root)}:{i}: {line.strip()}")
+    assert not hits, "deprecated module paths:\n" + "\n".join(hits)

@@ -21,7 +21,8 @@ KNOWN: dict[str, tuple[list[str], list[str]]] = {
     "sb3_speed_tracking.py": ([], ["PPO,", "trained", "zero", "random"]),
     "sb3_vector_env.py": ([], ["env steps/s", "PPO,", "trained", "2 rev/s", "random"]),
     "track_video.py": (["--out-dir", "{tmp}/tv"], ["tracking error", "RMSE"]),
-    "train_sensor.py": (["--out", "{tmp}/s.pt"], ["NRMSE", "equal to batch"]),
+    # no --out: the default runs/sensor.pt in a fresh folder (it crashed: no runs/)
+    "train_sensor.py": ([], ["NRMSE", "equal to batch", "saved and reloaded runs/sensor.pt"]),
     "reproduce_paper.py": (
         [],
         ["Multibody", "R²", "| Model 2 (paper) | 2.384 |", "Model 2 beats Model 1 on:"],

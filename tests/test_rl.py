@@ -130,3 +130,21 @@ def test_ppo_beats_zero_and_random_policies():
     from vsensor_env.benchmarks.rl import main
 
     assert main(["--steps", "60000", "--episodes", "5"]) == 0
+
+
+@pytest.mark.filterwarnings("ignore:.*infinity:UserWarning")
+def test_gym_make_max_episode_steps_is_the_one_time_limit():
+    """gym.make's max_episode_steps ends the episode where env.spec says (it ended at 300)."""
+    env = gym.make(TASK_ID, max_episode_steps=320)
+    assert env.spec.max_episode_steps == 320
+    env.reset(seed=0)
+    zero = np.zeros(1, np.float32)
+    steps, truncated = 0, False
+    while not truncated:
+        _, _, terminated, truncated, _ = env.step(zero)
+        steps += 1
+        assert not terminated
+    assert steps == 320
+    assert gym.make(TASK_ID).spec.max_episode_steps == 300
+    with pytest.raises(ValueError, match="max_episode_steps=N"):
+        gym.make(TASK_ID, episode_seconds=10.0)

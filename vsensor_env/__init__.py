@@ -43,12 +43,13 @@ def _register() -> None:
             entry_point="vsensor_env.envs.slider_crank_v0:SliderCrankVisionEnv",
             max_episode_steps=1800,
         )
-    # Reinforcement-learning task (torque control, speed tracking); the factory adds its own
-    # time limit. See vsensor_env.envs.speed_tracking_v0.
+    # Reinforcement-learning task (torque control, speed tracking): 5 s episodes at 60 fps,
+    # gym.make's max_episode_steps is the one time limit. See vsensor_env.envs.speed_tracking_v0.
     if "FourBarVisionSpeedTracking-v0" not in registry:
         register(
             id="FourBarVisionSpeedTracking-v0",
-            entry_point="vsensor_env.envs.speed_tracking_v0:make_speed_tracking_env",
+            entry_point="vsensor_env.envs.speed_tracking_v0:make_registered_env",
+            max_episode_steps=300,
         )
 
 

@@ -1,7 +1,7 @@
 """Video in and out: render the env to a compressed video, and measure forces from a video.
 
 ``render_video`` runs ``FourBarVision-v0`` along a crank-speed law, draws every frame with
-:class:`~vsensor_env.render.FrameRenderer` at the chosen camera, and writes
+:class:`~vsensor_env.vision.render.FrameRenderer` at the chosen camera, and writes
 
 * ``<stem>.mp4`` (OpenCV ``VideoWriter``, ``mp4v`` codec: lossy, 4:2:0 chroma, like real footage),
 * ``<stem>_truth.csv``: per frame the time, the true reactions, the crank state, the true pixel
@@ -18,8 +18,8 @@ The three are written under temporary names and moved into place together at the
 interrupted render leaves none of them half-written (and an existing set untouched).
 
 ``track_video`` reads a video with OpenCV, HSV-tracks the three markers
-(:class:`~vsensor_env.tracking.MarkerTracker`), calibrates px -> mm from the known crank length,
-runs a sensor (:class:`~vsensor_env.sensors.pipeline.SensorPipeline`: a sensor file or a
+(:class:`~vsensor_env.vision.tracking.MarkerTracker`), calibrates px -> mm from the known crank
+length, runs a sensor (:class:`~vsensor_env.sensors.pipeline.SensorPipeline`: a sensor file or a
 built-in name) on the measured points, and returns everything in a :class:`TrackReport`.
 
 **Lens.** With a machine whose lens distorts, the tracked centroids are undistorted

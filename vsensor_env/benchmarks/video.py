@@ -6,7 +6,7 @@ the decoder one thread), measures in frames per second (median of ``--repeats`` 
 
 * decode: ``cv2.VideoCapture.read`` alone;
 * decode + track: decoding plus the HSV marker tracker (the target is >= 60 fps at 2240 x 1200);
-* end to end: :func:`vsensor_env.video.track_video` (decode, track, px -> mm calibration, the
+* end to end: :func:`vsensor_env.apps.video.track_video` (decode, track, px -> mm calibration, the
   force estimator on every frame) plus writing the forces CSV.
 
 It also prints the tracking error against the rendered ground truth (px) after compression.

@@ -167,7 +167,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     r"""A crank-driven four-bar linkage seen by a camera; the task is to know its ground forces.
 
     ## Description
-    A pymunk model of a planar four-bar linkage (:class:`~vsensor_env.mechanism.FourBarMechanism`)
+    A pymunk model of a planar four-bar linkage
+    (:class:`~vsensor_env.physics.mechanism.FourBarMechanism`)
     whose crank is driven by a speed command (as the paper imposes a motion law) or by a motor
     torque. An analytic orthographic camera (the paper's Table 1 pose) watches it; markers at
     the crank pivot P0, the crank-coupler joint P1 and the coupler-rocker joint P2 are located in
@@ -237,7 +238,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     | ``render_mode`` | ``None`` | ``"rgb_array"`` |
     | ``frame_rate`` | 60 | camera frames per second [Hz], one step per frame |
     | ``width``, ``height`` | 2240, 1200 | image resolution [px] (the AFOV stays 28 deg) |
-    | ``camera_pose`` | Table 1 | :class:`~vsensor_env.camera.CameraPose` or dict (mm, deg) |
+    | ``camera_pose`` | Table 1 | :class:`~vsensor_env.vision.camera.CameraPose` or dict (mm, deg) |
     | ``camera_model`` | ``"orthographic"`` | the paper's camera, or ``"pinhole"`` (perspective) |
     | ``focal_length_px`` | ``None`` | pinhole focal length [px]; default from the 28 deg AFOV |
     | ``afov_deg`` | 28 | horizontal field of view [deg] (pinhole: when no focal length) |
@@ -566,7 +567,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     def set_camera_pose(self, pose: CameraPose | dict[str, float]) -> None:
         """Move the camera; the px -> mm calibration is redone at once.
 
-        Used by :class:`~vsensor_env.wrappers.CameraPoseUncertainty` before each reset.
+        Used by :class:`~vsensor_env.envs.wrappers.CameraPoseUncertainty` before each reset.
         """
         # Same intrinsics at every pose; a pinhole focal length, if given, overrides the AFOV.
         self._camera = make_camera(

@@ -31,7 +31,7 @@ def make_uncertain_env(
         uncertainty: ``"paper"`` (Table 3, default), ``"paper_test"`` (Table 5 fixed camera and
             dL, 2 px centroid noise), ``None``/``"none"`` (no wrapper), or a mapping of
             :class:`MeasurementUncertainty` keyword arguments (missing ones keep Table 3).
-        env_kwargs: passed to :class:`~vsensor_env.env.FourBarVisionEnv`.
+        env_kwargs: passed to :class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv`.
 
     ``gym.make`` adds its usual wrappers (checker, order enforcing, time limit) outside.
     """

@@ -20,7 +20,7 @@ does not hold a constant speed: the torque has to follow the crank angle.
 * the target: ``omega*(t) / (1 rev/s)``, ``(omega*(t + dt) - omega*(t)) / (1 rev/s)`` (where
   the profile goes next) and the error ``(omega*(t) - omega_cam) / (1 rev/s)``;
 * with ``force_sensor``: the virtual sensor's estimate ``[F_xA, F_yA, F_xB, F_yB] / 10 N``
-  (0 until its window is full), from :class:`~vsensor_env.sensor.VirtualForceSensor`.
+  (0 until its window is full), from :class:`~vsensor_env.sensors.online.VirtualForceSensor`.
 
 ## Actions
 ``Box(-1, 1, (1,))``: motor torque ``a * max_torque`` [N m] (default 2 N m; about 1.5 N m peaks
@@ -36,7 +36,9 @@ numbers while it learns. Error of 0.2 rev/s costs 0.01 per step with the default
 
 ## Episodes
 Start at a uniform random crank angle at the target's initial speed; truncated after
-``episode_seconds`` (default 5 s = 300 frames at 60 fps). With ``terminate_when_unhealthy``
+300 frames (5 s at 60 fps): ``gym.make(TASK_ID, max_episode_steps=N)`` sets N frames, as the
+spec says; :func:`make_speed_tracking_env` takes ``episode_seconds`` instead. With
+``terminate_when_unhealthy``
 (default, as in Gymnasium's MuJoCo tasks) an episode terminates, with reward -1, at the first
 frame whose physics no longer holds (``info["physics_ok"]`` False: a crank driven so fast that
 the simulator's substeps cannot resolve it); its reactions and points would not be physical.
@@ -62,6 +64,7 @@ __all__ = [
     "POINTS_SCALE_MM",
     "TASK_ID",
     "SpeedTrackingObservation",
+    "make_registered_env",
     "make_speed_tracking_env",
 ]
 
@@ -81,10 +84,10 @@ class SpeedTrackingObservation(gym.Wrapper):
 
     Arguments:
         env: a ``FourBarVision-v0`` env with ``obs_mode="points"`` and ``control="torque"``,
-            optionally wrapped by :class:`~vsensor_env.sensor.VirtualForceSensor`.
+            optionally wrapped by :class:`~vsensor_env.sensors.online.VirtualForceSensor`.
         n_frames: point frames stacked (>= 2: the speed needs two).
         target: ``None`` (a fresh random multi-sine every episode) or a fixed speed [rad/s],
-            callable or :class:`~vsensor_env.motion.MotionLaw`.
+            callable or :class:`~vsensor_env.physics.motion.MotionLaw`.
         min_speed, max_speed: bounds of the random profiles [rad/s].
         max_frequency: highest frequency of the random profiles [Hz].
         reward_clip: see the module docstring (> 0).
@@ -211,7 +214,7 @@ class SpeedTrackingObservation(gym.Wrapper):
 
 def make_speed_tracking_env(
     *,
-    episode_seconds: float = 5.0,
+    episode_seconds: float | None = 5.0,
     n_frames: int = 3,
     target: float | MotionLaw | Any = None,
     min_speed: float = 1.0 * REV_PER_S,
@@ -229,15 +232,16 @@ def make_speed_tracking_env(
     ``force_sensor`` (a sensor: a built-in name such as ``"multibody"``, a sensor file or a
     :class:`~vsensor_env.sensors.pipeline.SensorPipeline`) adds the virtual
     sensor's estimates to the observation. Other keyword arguments go to
-    :class:`~vsensor_env.env.FourBarVisionEnv` (``obs_mode`` and ``control`` are fixed).
+    :class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` (``obs_mode`` and ``control`` are
+    fixed). ``episode_seconds=None``: no time limit (gym.make adds its own).
     """
     from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
 
     for name in ("obs_mode", "control"):
         if name in env_kwargs:
             raise ValueError(f"{name} is fixed by the speed-tracking task; do not pass it")
-    if not (math.isfinite(episode_seconds) and episode_seconds > 0):
-        raise ValueError(f"episode_seconds={episode_seconds!r} must be positive")
+    if episode_seconds is not None and not (math.isfinite(episode_seconds) and episode_seconds > 0):
+        raise ValueError(f"episode_seconds={episode_seconds!r} must be positive (or None)")
     env: gym.Env = FourBarVisionEnv(
         obs_mode="points",
         control="torque",
@@ -262,5 +266,20 @@ def make_speed_tracking_env(
         force_key=force_key,
         terminate_when_unhealthy=terminate_when_unhealthy,
     )
+    if episode_seconds is None:
+        return env
     steps = max(1, int(round(episode_seconds * env.unwrapped.frame_rate)))
     return gym.wrappers.TimeLimit(env, max_episode_steps=steps)
+
+
+def make_registered_env(**kwargs: Any) -> gym.Env:
+    """``gym.make("FourBarVisionSpeedTracking-v0", ...)``'s entry point: the task without a
+    time limit of its own, so that gym.make's ``max_episode_steps`` (default 300 frames, 5 s
+    at 60 fps) is the one limit, as ``env.spec`` says."""
+    if "episode_seconds" in kwargs:
+        raise ValueError(
+            f"episode_seconds={kwargs['episode_seconds']!r}: with gym.make the episode length "
+            "is gym.make(..., max_episode_steps=N) in frames (300 = 5 s at 60 fps); "
+            "episode_seconds is for make_speed_tracking_env"
+        )
+    return make_speed_tracking_env(episode_seconds=None, **kwargs)

@@ -199,7 +199,7 @@ class CameraPoseUncertainty(_UncertaintyWrapper):
 
     Arguments:
         dXc, dYc, dZc: camera position deviations [mm] (specs, see the module docstring).
-        droll: roll deviation [deg] (sign convention: :mod:`vsensor_env.camera`).
+        droll: roll deviation [deg] (sign convention: :mod:`vsensor_env.vision.camera`).
         dXt, dZt: target deviations [mm]; the target stays in the mechanism plane.
         out_of_frame: ``"resample"`` (default) or ``"keep"``.
         margin_px: frame margin of the in-frame check [px]; default the marker radius.

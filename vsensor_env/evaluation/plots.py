@@ -63,7 +63,7 @@ def plot_motion_law(
     """Crank speed against time and its amplitude spectrum, side by side (paper Figs. 6-7).
 
     Speeds are shown in rev/s; the spectrum has the mean removed (see
-    :func:`vsensor_env.motion.spectrum`). ``max_frequency_hz`` crops the frequency axis.
+    :func:`vsensor_env.physics.motion.spectrum`). ``max_frequency_hz`` crops the frequency axis.
     """
     t = np.asarray(time_s, dtype=float)
     w = np.asarray(speed_rad_s, dtype=float)

@@ -1,7 +1,7 @@
 """Closed-form kinematics and Newton-Euler inverse dynamics of the four-bar, vectorised over time.
 
 This is the independent reference against which the pymunk simulation is checked, and the core
-of the paper's multibody virtual sensor (:mod:`vsensor_env.baselines`).
+of the paper's multibody virtual sensor (:mod:`vsensor_env.sensors.multibody`).
 
 Unknowns of the planar Newton-Euler system (9 linear equations, 3 per body):
 

@@ -11,9 +11,9 @@ The crank is driven in one of two ways:
 Reactions. ``Constraint.impulse`` in pymunk is only a magnitude, so the force vectors are derived
 from pymunk's own dynamics: each dynamic body's velocity before and after the last substep gives
 its linear and angular acceleration, and the same 9 Newton-Euler equations as the closed form
-(:func:`vsensor_env.dynamics.solve_newton_euler`) are solved with those accelerations and the
-bodies' own lever arms. The crank's acceleration is the prescribed one (speed control) or its own
-velocity change (torque control). Forces are sampled at the frame instant, not averaged.
+(:func:`vsensor_env.physics.dynamics.solve_newton_euler`) are solved with those accelerations and
+the bodies' own lever arms. The crank's acceleration is the prescribed one (speed control) or its
+own velocity change (torque control). Forces are sampled at the frame instant, not averaged.
 
 Time staggering. pymunk moves the bodies with their current velocities first and then solves the
 joints for the new velocities (symplectic Euler). After a substep the positions belong to its end

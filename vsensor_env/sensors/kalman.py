@@ -1,7 +1,7 @@
 """State-estimation virtual sensor: an adaptive Kalman filter (causal) and smoother (offline).
 
 The four-bar has one degree of freedom, so its ground reactions are a closed-form function of
-the crank angle, speed and acceleration (:func:`vsensor_env.dynamics.inverse_dynamics`).
+the crank angle, speed and acceleration (:func:`vsensor_env.physics.dynamics.inverse_dynamics`).
 :class:`KalmanEstimator` estimates that state from the tracked joints and turns it into forces.
 
 Model (frame k at t = k / fps, dt = 1 / fps; docs/kalman.md has the derivation):

@@ -7,7 +7,7 @@ horizontal angular field of view (AFOV) fixes the visible width ``2 d tan(AFOV /
 target distance ``d = |T - C|``, so moving the camera away zooms out even though the projection
 is orthographic. At the Table 1 pose the view is about 1.52 m wide (about 0.68 mm/px).
 
-Conventions (used by :mod:`vsensor_env.render` and :mod:`vsensor_env.tracking` too):
+Conventions (used by :mod:`vsensor_env.vision.render` and :mod:`vsensor_env.vision.tracking` too):
 
 * World frame: X right, Y away from the standard camera (into the scene), **Z up**; mm.
 * The mechanism plane (x right, y up, metres, A at the origin) maps to the world plane

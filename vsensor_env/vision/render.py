@@ -1,6 +1,6 @@
 """Synthetic camera frames of the four-bar: background, links, ground pivots and three markers.
 
-The frames feed the HSV tracker (:mod:`vsensor_env.tracking`), so they are drawn for it:
+The frames feed the HSV tracker (:mod:`vsensor_env.vision.tracking`), so they are drawn for it:
 
 * The markers at P0 (= A), P1 and P2 are fully saturated discs of distinct hues (red, green,
   blue by default); everything else (background, links, pivots) is grey, with no chroma. An
@@ -8,7 +8,7 @@ The frames feed the HSV tracker (:mod:`vsensor_env.tracking`), so they are drawn
   ``max(R, G, B) - min(R, G, B)`` is exactly ``alpha * 255`` whatever the grey: the tracker
   weighs pixels by it and gets the centroid of the disc's coverage to about 0.02 px.
 * Drawing uses ``cv2.LINE_AA`` with :data:`SHIFT` fractional bits, so positions are sub-pixel.
-* Pixel coordinates follow :mod:`vsensor_env.camera`: pixel centres at half-integers, so a
+* Pixel coordinates follow :mod:`vsensor_env.vision.camera`: pixel centres at half-integers, so a
   point ``(u, v)`` is drawn by OpenCV at ``(u - 0.5, v - 0.5)``.
 
 **Lens distortion.** With a distorting lens (:class:`~vsensor_env.vision.camera.Lens`) the
@@ -716,7 +716,7 @@ class FrameRenderer:
     def render_state(self, p1_m: Any, p2_m: Any, *, full: bool = False, **kwargs: Any):
         """Frame from mechanism-plane joint positions [m] (needs ``mechanism``).
 
-        The mechanism is placed as :func:`vsensor_env.camera.mechanism_to_world` does by
+        The mechanism is placed as :func:`vsensor_env.vision.camera.mechanism_to_world` does by
         default; ``full=True`` uses :meth:`render_full`, otherwise :meth:`render` (``kwargs``).
         """
         if self.mechanism is None:

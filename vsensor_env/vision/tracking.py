@@ -12,7 +12,7 @@ Tracking, per marker:
    marker's and its chroma, saturation and value pass the thresholds. Its weight is its
    **chroma** ``max(R, G, B) - min(R, G, B)`` (= S x V): for a saturated marker blended over a
    grey scene this is exactly the anti-aliased coverage, so the weighted centroid is sub-pixel
-   accurate (about 0.02 px RMS on :mod:`vsensor_env.render` frames) where a binary mask's
+   accurate (about 0.02 px RMS on :mod:`vsensor_env.vision.render` frames) where a binary mask's
    moments would be quantised.
 3. A blob that reaches the ROI's edge is re-measured once in a larger ROI centred on it.
 4. Without a prediction, or when the ROI holds nothing, a full-frame search on a decimated
@@ -25,7 +25,8 @@ is found; the blob touches the frame border (it may be cut off); its area is bel
 disc (two blobs of one colour in the ROI). The reference area is ``pi r^2`` from
 ``expected_radius_px`` if given, else learnt from the accepted detections (a running mean).
 
-Coordinates follow :mod:`vsensor_env.camera`: pixel centres at half-integers, u right, v down.
+Coordinates follow :mod:`vsensor_env.vision.camera`: pixel centres at half-integers, u right,
+v down.
 """
 
 from __future__ import annotations
