@@ -455,6 +455,8 @@ class TrackReport:
     #: (n, 4) 1-sigma std of the forces [N] (NaN where none), or None when the sensor does not
     #: report one (``supports_std``).
     forces_std: np.ndarray | None = None
+    #: (n, 3) the tracker's confidence in each marker [0, 1] (0 where lost); None: not known.
+    confidence: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -644,7 +646,7 @@ def track_video(
     from vsensor_env.measurement.chain import px_to_points_mm
 
     fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="track_video")
-    from vsensor_env.vision.tracking import MarkerTracker
+    from vsensor_env.vision.tracking import FootageTracker
 
     if crank_length_mm is not None and not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
         raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
@@ -710,8 +712,12 @@ def track_video(
     expected = count if count > 0 else None
     if max_frames is not None and expected is not None:
         expected = min(expected, int(max_frames))
-    tracker = MarkerTracker(colors=_bgr_colors(hues, hue_tol_deg, min_chroma))
-    centroids, visible = [], []
+    mech = pipeline.mechanism
+    tracker = FootageTracker(
+        colors=_bgr_colors(hues, hue_tol_deg, min_chroma),
+        coupler_to_crank=mech.coupler_length / mech.crank_length,
+    )
+    centroids, visible, confidence = [], [], []
     frame = None
     try:
         while max_frames is None or len(centroids) < max_frames:
@@ -728,6 +734,7 @@ def track_video(
             result = tracker.track(frame)
             centroids.append(result.centroids)
             visible.append(result.visible)
+            confidence.append(result.confidence)
     finally:
         cap.release()
     decode_track_s = time.perf_counter() - start
@@ -794,6 +801,7 @@ def track_video(
         total_s=time.perf_counter() - start,
         undistorted_px=undistorted,
         forces_std=std,
+        confidence=np.array(confidence),
     )
 
 
@@ -918,14 +926,16 @@ def _lost_marker_messages(vis: np.ndarray, fps: float, forces: np.ndarray) -> li
 
 def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
     """``frame, time_s, F_xA_N..F_yB_N, [F_xA_std_N..F_yB_std_N,] visible_P0..P2,
-    u0_px..v2_px, x1_mm..y2_mm`` (the std columns when the sensor reports one, and
-    ``u0_undist_px..v2_undist_px`` last when the centroids were undistorted)."""
+    [confidence_P0..P2,] u0_px..v2_px, x1_mm..y2_mm`` (the std columns when the sensor reports
+    one, the tracker's confidences when known, and ``u0_undist_px..v2_undist_px`` last when the
+    centroids were undistorted)."""
     path = Path(path)
     und = report.undistorted_px
     std = report.forces_std
+    conf = report.confidence
     with replace_on_success(path) as (tmp,), tmp.open("w", newline="") as fh:
         rows = csv.writer(fh)
-        rows.writerow(forces_csv_header(std is not None, und is not None))
+        rows.writerow(forces_csv_header(std is not None, und is not None, conf is not None))
         for k in range(report.n_frames):
             rows.writerow(
                 forces_csv_row(
@@ -937,17 +947,19 @@ def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
                     report.points_px[k],
                     report.points_mm[k],
                     None if und is None else und[k],
+                    confidence=None if conf is None else conf[k],
                 )  # fmt: skip
             )
     return path
 
 
-def forces_csv_header(has_std: bool, undistorted: bool) -> list[str]:
+def forces_csv_header(has_std: bool, undistorted: bool, confidence: bool = False) -> list[str]:
     """The columns of :func:`write_forces_csv` (also those of a live stream's CSV)."""
     return (
         ["frame", "time_s", *FORCE_COLUMNS]
         + (list(STD_COLUMNS) if has_std else [])
         + [f"visible_{m}" for m in MARKERS]
+        + ([f"confidence_{m}" for m in MARKERS] if confidence else [])
         + [*PX_COLUMNS, *MM_COLUMNS]
         + (list(UNDIST_PX_COLUMNS) if undistorted else [])
     )
@@ -962,14 +974,18 @@ def forces_csv_row(
     points_px: np.ndarray,
     points_mm: np.ndarray,
     undistorted_px: np.ndarray | None = None,
+    *,
+    confidence: np.ndarray | None = None,
 ) -> list:
     """One row of :func:`forces_csv_header`'s columns, formatted as ``vsensor track`` writes
-    them (forces to 1 uN, pixels and mm to 4 decimals, "nan" where there is none)."""
+    them (forces to 1 uN, pixels and mm to 4 decimals, confidences to 3, "nan" where there is
+    none)."""
     return (
         [int(frame), f"{time_s:.6f}"]
         + [_fmt(v) for v in forces]
         + ([] if std is None else [_fmt(v) for v in std])
         + [int(v) for v in visible]
+        + ([] if confidence is None else [f"{v:.3f}" for v in confidence])
         + [_fmt(v, 4) for v in np.ravel(points_px)]
         + [_fmt(v, 4) for v in points_mm]
         + ([] if undistorted_px is None else [_fmt(v, 4) for v in np.ravel(undistorted_px)])

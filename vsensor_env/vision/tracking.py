@@ -31,15 +31,17 @@ v down.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 
 __all__ = [
     "DEFAULT_COLORS",
+    "FootageTracker",
     "MarkerColor",
     "MarkerTracker",
     "TrackResult",
@@ -134,13 +136,21 @@ class TrackResult:
     ``centroids`` (3, 2) [px, float; NaN where not visible], ``visible`` (3,) bool,
     ``area_px`` (3,) coverage-weighted blob areas [px^2] (NaN where none), ``method`` per marker:
     ``"roi"``, ``"search"`` (found by the full-frame search), or why it is lost: ``"missing"``,
-    ``"border"``, ``"partial"``, ``"ambiguous"``.
+    ``"border"``, ``"partial"``, ``"ambiguous"`` (and, for :class:`FootageTracker`,
+    ``"off-linkage"``: a blob where the marker cannot be, ``"unsure"``: below the least
+    confidence). ``confidence`` (3,) in [0, 1]: how sure the tracker is of each centroid (0
+    where lost; 1 for every visible marker of :class:`MarkerTracker`).
     """
 
     centroids: np.ndarray
     visible: np.ndarray
     area_px: np.ndarray
     method: tuple[str, str, str]
+    confidence: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.confidence is None:
+            object.__setattr__(self, "confidence", self.visible.astype(float))
 
     @property
     def lost(self) -> np.ndarray:
@@ -151,6 +161,30 @@ class TrackResult:
         return bool(self.visible.all())
 
 
+@functools.lru_cache(maxsize=256)
+def _hue_offsets(units: int) -> np.ndarray:
+    """Signed hue distance [deg] of each OpenCV full-range hue value from ``units``."""
+    return ((np.arange(256) - units + 128) % 256 - 128) / _HUE_UNITS_PER_DEG
+
+
+def _check_frame(frame_rgb: Any, predicted_px: Any) -> np.ndarray | None:
+    """The (3, 2) predicted positions (or None), after checking the frame's type."""
+    if (
+        not isinstance(frame_rgb, np.ndarray)
+        or frame_rgb.ndim != 3
+        or frame_rgb.shape[2] != 3
+        or frame_rgb.dtype != np.uint8
+    ):
+        got = getattr(frame_rgb, "shape", type(frame_rgb).__name__)
+        raise ValueError(f"frame_rgb must be an (H, W, 3) uint8 RGB array; got {got}")
+    if predicted_px is None:
+        return None
+    pred = np.asarray(predicted_px, dtype=float)
+    if pred.shape != (3, 2):
+        raise ValueError(f"predicted_px must have shape (3, 2); got {pred.shape}")
+    return pred
+
+
 @dataclass
 class _Blob:
     centroid: np.ndarray
@@ -158,6 +192,8 @@ class _Blob:
     spread_ratio: float
     touches_roi: bool
     touches_frame: bool
+    hue_offset_deg: float = 0.0  # mean hue relative to the colour class (when measured)
+    hue_var_deg2: float = 0.0  # the spread of its pixels' hues
 
 
 @dataclass
@@ -183,6 +219,8 @@ class MarkerTracker:
     _ref_area: list[float | None] = field(init=False, repr=False)
     _history: list[list[np.ndarray]] = field(init=False, repr=False)
     _luts: dict = field(init=False, repr=False, default_factory=dict)
+    #: Whether blobs get their mean hue measured (the colour model of FootageTracker uses it).
+    _measure_hue: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         self.colors = tuple(self.colors)
@@ -207,6 +245,10 @@ class MarkerTracker:
         self._history = [[], [], []]
 
     # ------------------------------------------------------------------ measurement
+    def _balanced(self, rgb: np.ndarray) -> np.ndarray:
+        """The pixels as the colour gates see them (a colour correction hook: none here)."""
+        return rgb
+
     def _hue_lut(self, color: MarkerColor) -> np.ndarray:
         lut = self._luts.get(color)
         if lut is None:
@@ -259,7 +301,8 @@ class MarkerTracker:
         y0, y1 = max(0, cv - half), min(h, cv + half + 1)
         if x0 >= x1 or y0 >= y1:
             return None
-        weights = self._gate_weights(self._planes(frame[y0:y1, x0:x1]), color)
+        planes = self._planes(self._balanced(frame[y0:y1, x0:x1]))
+        weights = self._gate_weights(planes, color)
         m = cv2.moments(weights)
         m00 = m["m00"]
         if m00 <= 0:
@@ -279,27 +322,52 @@ class MarkerTracker:
         touches_frame = rx0 == 0 or ry0 == 0 or rx1 == w - 1 or ry1 == h - 1
         # OpenCV's moments put pixel centres at integers; ours are at half-integers.
         centroid = np.array([x0 + cx + 0.5, y0 + cy + 0.5])
-        return _Blob(centroid, area, spread, bool(touches_roi), bool(touches_frame))
+        hue = self._blob_hue(planes[1], weights, color, m00) if self._measure_hue else (0.0, 0.0)
+        return _Blob(centroid, area, spread, bool(touches_roi), bool(touches_frame), *hue)
 
-    def _search(self, frame: np.ndarray, color: MarkerColor, cache: dict) -> np.ndarray | None:
-        """Centre [px] of the largest blob of ``color`` in the decimated frame, or None."""
+    @staticmethod
+    def _blob_hue(hsv: np.ndarray, weights: np.ndarray, color, m00: float):
+        """Chroma-weighted mean [deg] and variance [deg^2] of a blob's pixel hues, relative to
+        ``color``'s hue."""
+        hist = np.bincount(
+            cv2.extractChannel(hsv, 0).ravel(), weights=weights.ravel(), minlength=256
+        )
+        off = _hue_offsets(int(round(color.hue_deg * _HUE_UNITS_PER_DEG)) % 256)
+        mean = float(hist @ off) / m00
+        return mean, max(float(hist @ (off * off)) / m00 - mean * mean, 0.0)
+
+    def _color(self, i: int) -> MarkerColor:
+        """The colour class marker ``i`` is segmented with now."""
+        return self.colors[i]
+
+    def _search(self, frame: np.ndarray, i: int, cache: dict) -> np.ndarray | None:
+        """Centre [px] of the largest blob of marker ``i``'s colour in the decimated frame."""
+        stats, cents = self._components(frame, self._color(i), cache)
+        if stats is None:
+            return None
+        best = int(np.argmax(stats[:, cv2.CC_STAT_AREA]))
+        return (cents[best] + 0.5) * cache["step"]
+
+    def _components(self, frame: np.ndarray, color: MarkerColor, cache: dict):
+        """Stats and centroids (decimated px) of the blobs of ``color`` in the decimated
+        frame (background row dropped), or ``(None, None)`` when there is none."""
         if "planes" not in cache:
             h, w = frame.shape[:2]
             s = self.search_stride
             size = (max(1, w // s), max(1, h // s))
             # Nearest-neighbour decimation is ~0.1 ms (INTER_AREA ~2.6 ms, a strided copy 0.7).
             small = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST)
-            cache["planes"] = self._planes(small, exact=False)
+            cache["small"] = small
+            cache["planes"] = self._planes(self._balanced(small), exact=False)
             cache["step"] = np.array([w / size[0], h / size[1]])
         weights = self._gate_weights(cache["planes"], color)
         if cv2.countNonZero(weights) == 0:
-            return None  # connectedComponents costs ~0.7 ms even on an empty mask
+            return None, None  # connectedComponents costs ~0.7 ms even on an empty mask
         mask = cv2.compare(weights, 0, cv2.CMP_GT)
         n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if n <= 1:
-            return None
-        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        return (cents[best] + 0.5) * cache["step"]
+            return None, None
+        return stats[1:], cents[1:]
 
     def _half_size(self, i: int) -> int:
         half = self.roi_half_size_px
@@ -326,13 +394,13 @@ class MarkerTracker:
         return "ok"
 
     def _track_one(self, frame, i: int, predicted, cache: dict) -> tuple[_Blob | None, str]:
-        color = self.colors[i]
+        color = self._color(i)
         half = self._half_size(i)
         blob, method = None, "roi"
         if predicted is not None and np.all(np.isfinite(predicted)):
             blob = self._measure(frame, predicted, half, color)
         if blob is None:
-            centre = self._search(frame, color, cache)
+            centre = self._search(frame, i, cache)
             if centre is None:
                 return None, "missing"
             method = "search"
@@ -354,18 +422,7 @@ class MarkerTracker:
             predicted_px: optional (3, 2) predicted positions [px] (NaN rows: no prediction);
                 by default extrapolated from the previous calls.
         """
-        if (
-            not isinstance(frame_rgb, np.ndarray)
-            or frame_rgb.ndim != 3
-            or frame_rgb.shape[2] != 3
-            or frame_rgb.dtype != np.uint8
-        ):
-            got = getattr(frame_rgb, "shape", type(frame_rgb).__name__)
-            raise ValueError(f"frame_rgb must be an (H, W, 3) uint8 RGB array; got {got}")
-        if predicted_px is not None:
-            pred = np.asarray(predicted_px, dtype=float)
-            if pred.shape != (3, 2):
-                raise ValueError(f"predicted_px must have shape (3, 2); got {pred.shape}")
+        pred = _check_frame(frame_rgb, predicted_px)
         centroids = np.full((3, 2), np.nan)
         areas = np.full(3, np.nan)
         visible = np.zeros(3, bool)
@@ -396,3 +453,369 @@ class MarkerTracker:
                 self._history[i] = []
             methods.append(method)
         return TrackResult(centroids, visible, areas, tuple(methods))  # type: ignore[arg-type]
+
+
+# ====================================================================== real footage
+#: Hue gate of a learnt colour model: the marker's mean hue +- (``_HUE_SIGMAS`` x its pixels'
+#: hue std + ``_HUE_MARGIN_DEG``), at least ``_MIN_HUE_TOL_DEG``, at most the colour's own.
+_HUE_SIGMAS = 2.5
+_HUE_MARGIN_DEG = 8.0
+_MIN_HUE_TOL_DEG = 15.0
+#: Per-frame rates of the running colour model and white balance: slow light changes only.
+_COLOR_RATE = 0.05
+_BALANCE_RATE = 0.2
+#: Decimation of the frame for the white balance, and gains treated as none (|g - 1| below).
+_BALANCE_STRIDE = 8
+_BALANCE_DEADBAND = 0.03
+_BALANCE_EVERY = 4  # frames between two estimates
+#: Candidates per colour the acquisition weighs, and what a disc-like blob is.
+_CANDIDATES = 6
+_MAX_ASPECT = 2.5
+_MIN_FILL = 0.35
+#: Accepted area of a searched blob relative to the marker's reference area.
+_SEARCH_AREA_RANGE = (0.25, 4.0)
+#: Spread ratio up to which a blob counts as a clean disc (blur widens it a little).
+_CLEAN_SPREAD = 1.25
+#: Accepted positions kept for the learnt geometry (P0's place, |P1 - P0|, |P2 - P1|).
+_PIVOT_FRAMES = 15
+_LENGTH_FRAMES = 300
+
+
+@dataclass
+class FootageTracker(MarkerTracker):
+    """Tracks the three markers in real footage (cluttered scene, colour casts, compression).
+
+    The measurement of a marker is :class:`MarkerTracker`'s (chroma-weighted sub-pixel
+    centroid in a region of interest); around it:
+
+    * **White balance.** Each frame, the grey-world gains of its least coloured half (the
+      decimated frame's pixels of below-median chroma: the greys of the machine and the scene)
+      are blended into running gains, and every colour gate sees the corrected pixels: a warm
+      cast turns grey links orange, close to a red marker's hue, and this turns them grey
+      again. A flat grey render gets gains of exactly 1 (nothing changes).
+    * **Colour model learnt from the footage.** Each marker's hue (the chroma-weighted mean of
+      its pixels, and their spread) is learnt from its accepted detections with a running
+      mean (rate ``_COLOR_RATE`` per frame: slow light changes are followed); the hue gate
+      narrows from the colour's ``hue_tol_deg`` to the learnt mean +- (2.5 std + 8 deg), at
+      least 15 deg (a narrower gate cuts the codec's smeared rim unevenly).
+    * **Search gated by the linkage.** P0 is the fixed crank pivot: once its place is learnt
+      (median of its last accepted positions) it is looked for there only, never elsewhere;
+      P1 must lie at ``radius_band`` x the learnt median |P1 - P0| from P0 (the crank circle,
+      an ellipse in an oblique view, lies in that band), P2 likewise from P1. A full-frame
+      search only (re)acquires, and takes the candidate that passes these gates with the
+      marker's size, not the largest blob. The first frame's acquisition picks the three blobs
+      (one per colour) of most similar size whose distances fit ``coupler_to_crank``.
+    * **Confidence.** Per marker and frame, in [0, 1]: the least of the geometric gate, the
+      blob's shape (spread), its area against the learnt one, and its hue against the model.
+      Below ``min_confidence`` the marker is reported lost ("unsure", or "off-linkage" when
+      the gate refuses it), never as a confident wrong point.
+
+    Arguments (beside :class:`MarkerTracker`'s):
+        coupler_to_crank: the linkage's coupler length over its crank length (in the
+            mechanism plane), for the acquisition; None: by blob size and shape only.
+        white_balance: correct colour casts (above).
+        learn_colors: learn each marker's hue from the footage (above).
+        min_confidence: least confidence of a reported marker.
+        pivot_gate: how far P0 may stray from its learnt place [crank radii] (camera shake).
+        radius_band: accepted |P1 - P0| and |P2 - P1| relative to their learnt medians.
+    """
+
+    coupler_to_crank: float | None = None
+    white_balance: bool = True
+    learn_colors: bool = True
+    min_confidence: float = 0.5
+    pivot_gate: float = 0.25
+    radius_band: tuple[float, float] = (0.6, 1.6)
+    _measure_hue: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.coupler_to_crank is not None and not (
+            math.isfinite(self.coupler_to_crank) and self.coupler_to_crank > 0
+        ):
+            raise ValueError(f"coupler_to_crank={self.coupler_to_crank!r} must be positive")
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise ValueError(f"min_confidence={self.min_confidence!r} must lie in [0, 1]")
+        if not self.pivot_gate > 0:
+            raise ValueError(f"pivot_gate={self.pivot_gate!r} must be positive")
+        lo, hi = self.radius_band
+        if not 0 < lo < 1 < hi:
+            raise ValueError(f"radius_band={self.radius_band!r} must be (lo, hi), 0 < lo < 1 < hi")
+
+    def reset(self) -> None:
+        """Forget the previous positions, the learnt areas, colours, geometry and balance."""
+        super().reset()
+        self._gains: np.ndarray | None = None
+        self._gain_scalar: tuple[float, ...] | None = None
+        self._frames_seen = 0
+        self._models: list[tuple[float, float] | None] = [None, None, None]
+        self._learnt: list[MarkerColor] = list(self.colors)
+        self._home: np.ndarray | None = None
+        self._pivot_fixed = False
+        self._pivots: list[np.ndarray] = []
+        self._lengths: tuple[list[float], list[float]] = ([], [])
+        self._medians: list[float | None] = [None, None]
+        self._length_updates = [0, 0]
+
+    # ------------------------------------------------------------------ colour
+    @property
+    def gains(self) -> np.ndarray:
+        """The white-balance gains now applied to the frame's three channels."""
+        return np.ones(3) if self._gains is None else self._gains.copy()
+
+    def _balanced(self, rgb: np.ndarray) -> np.ndarray:
+        if self._gain_scalar is None:
+            return rgb
+        return cv2.multiply(rgb, self._gain_scalar)
+
+    def _update_white_balance(self, frame: np.ndarray) -> None:
+        self._frames_seen += 1
+        if (self._frames_seen - 1) % _BALANCE_EVERY:
+            return  # the light changes slowly; the gains are a running mean anyway
+        h, w = frame.shape[:2]
+        size = (max(1, w // _BALANCE_STRIDE), max(1, h // _BALANCE_STRIDE))
+        small = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST)
+        a, b, c = cv2.split(small)
+        hi, lo = cv2.max(cv2.max(a, b), c), cv2.min(cv2.min(a, b), c)
+        chroma = cv2.subtract(hi, lo)
+        # Neither dark (a dark pixel's tint is the codec's, not the light's) nor clipped.
+        usable = cv2.inRange(hi, 64, 239)
+        if cv2.countNonZero(usable) < 50:
+            return
+        median = float(np.median(chroma[usable > 0]))
+        grey = cv2.bitwise_and(usable, cv2.compare(chroma, median, cv2.CMP_LE))
+        means = np.array(cv2.mean(small, mask=grey)[:3])
+        if not (means > 1.0).all():
+            return
+        gains = np.clip(means.mean() / means, 0.25, 4.0)
+        if self._gains is not None:
+            gains = (1.0 - _BALANCE_RATE) * self._gains + _BALANCE_RATE * gains
+        self._gains = gains
+        still = np.abs(gains - 1.0).max() < _BALANCE_DEADBAND
+        self._gain_scalar = None if still else (*(float(g) for g in gains), 0.0)
+
+    def _color(self, i: int) -> MarkerColor:
+        return self._learnt[i]
+
+    def _model_color(self, i: int) -> MarkerColor:
+        base, model = self.colors[i], self._models[i]
+        if model is None:
+            return base
+        hue, var = model
+        tol = _HUE_SIGMAS * math.sqrt(var) + _HUE_MARGIN_DEG
+        tol = min(base.hue_tol_deg, max(_MIN_HUE_TOL_DEG, tol))
+        return replace(base, hue_deg=float(round(hue) % 360), hue_tol_deg=float(round(tol)))
+
+    def _learn_color(self, i: int, color: MarkerColor, blob: _Blob) -> None:
+        hue = color.hue_deg + blob.hue_offset_deg
+        model = self._models[i]
+        if model is None:
+            self._models[i] = (hue % 360.0, blob.hue_var_deg2)
+        else:
+            mean, var = model
+            d = (hue - mean + 180.0) % 360.0 - 180.0
+            rate = _COLOR_RATE
+            var = (1 - rate) * var + rate * blob.hue_var_deg2
+            self._models[i] = ((mean + rate * d) % 360.0, var)
+        color = self._model_color(i)
+        if color != self._learnt[i]:
+            self._learnt[i] = color
+
+    # ------------------------------------------------------------------ geometry
+    def _pivot_home(self) -> np.ndarray | None:
+        """P0's learnt place, once it has proved fixed (None before)."""
+        return self._home if self._pivot_fixed else None
+
+    def _gate(self, i: int, centre: np.ndarray, found: list) -> float:
+        """1 where marker ``i`` may be at ``centre`` given the linkage, 0 where it cannot."""
+        crank = self._medians[0]
+        if i == 0:
+            home = self._pivot_home()
+            if home is None or crank is None:
+                return 1.0
+            d = math.hypot(*(centre - home)) / (self.pivot_gate * crank)
+            return min(1.0, max(0.0, 2.0 - 2.0 * d))  # 1 within half the gate, 0 outside it
+        ref = found[i - 1]
+        if ref is None and i == 1:
+            ref = self._pivot_home()
+        length = self._medians[i - 1]
+        if ref is None or length is None:
+            return 1.0
+        ratio = math.hypot(*(centre - ref)) / length
+        lo, hi = self.radius_band
+        return 1.0 if lo <= ratio <= hi else 0.0
+
+    def _learn_geometry(self, i: int, centre: np.ndarray, found: list) -> None:
+        if i == 0:
+            self._pivots = [*self._pivots[-(_PIVOT_FRAMES - 1) :], centre]
+            if len(self._pivots) >= 3:
+                self._home = np.median(self._pivots, axis=0)
+            crank = self._medians[0]
+            if not self._pivot_fixed and crank is not None and len(self._pivots) == _PIVOT_FRAMES:
+                # Probation: P0 is gated to its place only once it has kept still there (with
+                # swapped colours it moves, and the geometry check must see that).
+                spread = np.abs(np.asarray(self._pivots) - self._home).max()
+                self._pivot_fixed = bool(spread <= 0.5 * self.pivot_gate * crank)
+            return
+        if found[i - 1] is None:
+            return
+        lengths = self._lengths[i - 1]
+        d = centre - found[i - 1]
+        lengths.append(math.hypot(d[0], d[1]))
+        if len(lengths) > _LENGTH_FRAMES:
+            del lengths[0]
+        self._length_updates[i - 1] += 1
+        if len(lengths) >= 3 and (len(lengths) < 30 or self._length_updates[i - 1] % 8 == 0):
+            self._medians[i - 1] = float(np.median(lengths))  # every 8th frame: it moves slowly
+
+    # ------------------------------------------------------------------ search
+    def _candidates(self, frame: np.ndarray, i: int, cache: dict):
+        """Disc-like blobs of marker ``i``'s colour: (centres [px], areas [px^2])."""
+        stats, cents = self._components(frame, self._color(i), cache)
+        if stats is None:
+            return np.empty((0, 2)), np.empty(0)
+        step = cache["step"]
+        w, h = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]
+        area = stats[:, cv2.CC_STAT_AREA].astype(float)
+        aspect = np.maximum(w, h) / np.maximum(np.minimum(w, h), 1)
+        tiny = np.maximum(w, h) <= 2
+        disc = tiny | ((aspect <= _MAX_ASPECT) & (area >= _MIN_FILL * w * h))
+        return (cents[disc] + 0.5) * step, area[disc] * step[0] * step[1]
+
+    def _search(self, frame: np.ndarray, i: int, cache: dict) -> np.ndarray | None:
+        """The candidate of marker ``i``'s colour that the linkage allows, of the marker's
+        size (the largest while no size is learnt), or None."""
+        centres, areas = self._candidates(frame, i, cache)
+        ref = self._ref_area[i]
+        best, best_cost = None, math.inf
+        for centre, area in zip(centres, areas):
+            if ref is not None and not (
+                _SEARCH_AREA_RANGE[0] <= area / ref <= _SEARCH_AREA_RANGE[1]
+            ):
+                continue
+            if self._gate(i, centre, cache["found"]) <= 0.0:
+                continue
+            cost = -area if ref is None else abs(math.log(area / ref))
+            if cost < best_cost:
+                best, best_cost = centre, cost
+        return best
+
+    def _acquire(self, frame: np.ndarray, cache: dict) -> list:
+        """Seeds for P0, P1, P2 (None where no blob): the candidates (one per colour) of most
+        alike size whose distances fit the linkage."""
+        from itertools import product
+
+        options = []
+        for i in range(3):
+            centres, areas = self._candidates(frame, i, cache)
+            top = np.argsort(-areas)[:_CANDIDATES]
+            options.append([(centres[k], areas[k]) for k in top] or [None])
+        best, best_cost = [None, None, None], math.inf
+        for combo in product(*options):
+            cost = self._acquisition_cost(combo)
+            if cost < best_cost:
+                best, best_cost = [None if c is None else c[0] for c in combo], cost
+        return best
+
+    def _acquisition_cost(self, combo: tuple) -> float:
+        seen = [c for c in combo if c is not None]
+        if not seen:
+            return math.inf
+        logs = np.log([a for _, a in seen])
+        cost = float(np.abs(logs - logs.mean()).sum()) + 5.0 * (3 - len(seen))
+        p0, p1, p2 = combo
+        if p0 is not None and p1 is not None:
+            crank = float(np.linalg.norm(p1[0] - p0[0]))
+            if crank < 3.0 * math.sqrt(p0[1] / math.pi):
+                cost += 10.0  # the markers would overlap
+            if p2 is not None and self.coupler_to_crank is not None and crank > 0:
+                coupler = float(np.linalg.norm(p2[0] - p1[0]))
+                cost += abs(math.log(max(coupler, 1e-9) / crank / self.coupler_to_crank))
+        return cost
+
+    # ------------------------------------------------------------------ per frame
+    def _confidence(self, i: int, blob: _Blob, color: MarkerColor, found: list) -> float:
+        gate = self._gate(i, blob.centroid, found)
+        top = self.max_spread_ratio
+        shape = (top - blob.spread_ratio) / (top - _CLEAN_SPREAD)
+        ref = self._ref_area[i]
+        size = 1.0
+        if ref is not None:
+            ratio = blob.area / ref
+            size = min((ratio - self.min_area_ratio) / (0.85 - self.min_area_ratio), 3.0 - ratio)
+        hue = 2.0 - 2.0 * abs(blob.hue_offset_deg) / color.hue_tol_deg
+        return float(min(1.0, max(0.0, min(gate, shape, size, hue))))
+
+    def _guess(self, i: int, seeds: list | None) -> np.ndarray | None:
+        if i == 0:
+            home = self._pivot_home()
+            if home is not None:
+                return home
+        guess = self._predict(i)
+        if guess is None and seeds is not None:
+            guess = seeds[i]
+        return guess
+
+    def _verdict(self, i: int, blob: _Blob, found: list) -> tuple[str, float]:
+        verdict = self._judge(i, blob)
+        if verdict != "ok":
+            return verdict, 0.0
+        conf = self._confidence(i, blob, self._color(i), found)
+        if conf >= self.min_confidence:
+            return "ok", conf
+        return ("off-linkage" if self._gate(i, blob.centroid, found) <= 0 else "unsure"), conf
+
+    def track(self, frame_rgb: np.ndarray, predicted_px: Any = None) -> TrackResult:
+        """Marker centroids and confidences in an (H, W, 3) uint8 RGB frame (class docstring).
+
+        Arguments:
+            frame_rgb: the frame.
+            predicted_px: optional (3, 2) predicted positions [px] (NaN rows: none).
+        """
+        pred = _check_frame(frame_rgb, predicted_px)
+        if self.white_balance:
+            self._update_white_balance(frame_rgb)
+        found: list = [None, None, None]
+        cache: dict = {"found": found}
+        seeds = None
+        if pred is None and not any(self._history):
+            seeds = self._acquire(frame_rgb, cache)
+        centroids = np.full((3, 2), np.nan)
+        areas, confidence = np.full(3, np.nan), np.zeros(3)
+        visible = np.zeros(3, bool)
+        methods = []
+        for i in range(3):
+            guess = pred[i] if pred is not None else self._guess(i, seeds)
+            color = self._color(i)
+            blob, method = self._track_one(frame_rgb, i, guess, cache)
+            conf = 0.0
+            if blob is not None and method in ("roi", "search"):
+                verdict, conf = self._verdict(i, blob, found)
+                if verdict != "ok" and method == "roi":
+                    # The ROI may hold something else (a fragment, a distractor): search.
+                    other, how = self._track_one(frame_rgb, i, None, cache)
+                    if other is not None and how == "search":
+                        v2, c2 = self._verdict(i, other, found)
+                        if v2 == "ok":
+                            blob, method, verdict, conf = other, how, v2, c2
+                if verdict != "ok":
+                    method, conf = verdict, 0.0
+            if blob is not None:
+                areas[i] = blob.area
+            if method in ("roi", "search"):
+                centroids[i], visible[i], confidence[i] = blob.centroid, True, conf
+                self._accept(i, blob, color, found)
+                found[i] = blob.centroid
+            else:
+                self._history[i] = []
+            methods.append(method)
+        return TrackResult(centroids, visible, areas, tuple(methods), confidence)  # type: ignore[arg-type]
+
+    def _accept(self, i: int, blob: _Blob, color: MarkerColor, found: list) -> None:
+        ref = self._ref_area[i]
+        if self.expected_radius_px is None:
+            self._ref_area[i] = blob.area if ref is None else 0.9 * ref + 0.1 * blob.area
+        self._history[i] = [*self._history[i][-1:], blob.centroid]
+        if self.learn_colors:
+            self._learn_color(i, color, blob)
+        self._learn_geometry(i, blob.centroid, found)
