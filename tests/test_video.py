@@ -102,7 +102,9 @@ def test_a_crank_length_that_does_not_match_the_video_is_refused(clip):
     from vsensor_env.apps.video import MarkerGeometryError
 
     # The px -> mm scale is fitted on the crank; with 800 mm the coupler comes out 3 m long.
-    with pytest.raises(MarkerGeometryError, match=r"marker P2 is 299\d-30\d\d mm from P1.*--crank"):
+    with pytest.raises(
+        MarkerGeometryError, match=r"marker P2 is (299\d|300\d)-30\d\d mm from P1.*--crank"
+    ):
         track_video(clip.video, "multibody", crank_length_mm=800.0)
 
 

@@ -100,15 +100,6 @@ MM_COLUMNS = ("x1_mm", "y1_mm", "x2_mm", "y2_mm")
 #: base; 13-bit sizes).
 MAX_VIDEO_FPS = 65535
 MAX_VIDEO_SIDE_PX = 8191
-#: Geometry checks of the tracked markers (:func:`check_marker_geometry`). On rendered videos
-#: with the right colours (Table 1, 3 and 5 poses, orthographic and pinhole) P0 moves at most
-#: 0.003 crank lengths, |P1 - P0| spreads by at most 9 % (foreshortening of a tilted view) and
-#: |P2 - P1| is within 4 % of the coupler; a swapped pair of colours gives 28-112 %, 54 % and
-#: 70-93 % off respectively.
-P0_MOTION_LIMIT = 0.1  # 95th-percentile distance of P0 from its median, in crank lengths
-CRANK_RADIUS_SPREAD_LIMIT = 0.25  # (95th - 5th percentile) / median of |P1 - P0|
-COUPLER_LENGTH_TOLERANCE = 0.2  # |P2 - P1| (5th and 95th percentiles) vs the coupler length
-_GEOMETRY_MIN_FRAMES = 10
 
 
 class MarkerGeometryError(ValueError):
@@ -769,7 +760,7 @@ def track_video(
             crank_length_mm=crank_length_mm,
             coupler_length_mm=1000.0 * pipeline.mechanism.coupler_length,
             marker_colors=marker_colors,
-            revolutions=calibration_revolutions,
+            linkage=pipeline.mechanism,
         )
     has_std = pipeline.supports_std
     std = np.full((n, 4), np.nan) if has_std else None
@@ -805,63 +796,27 @@ def track_video(
     )
 
 
-def _geometry_problem(
-    px: np.ndarray, crank_length_mm: float, coupler_length_mm: float, revolutions: float
-) -> str | None:
-    """What is wrong with ``px`` (n, 3, 2) as P0, P1, P2 of the linkage, or None."""
-    from vsensor_env.measurement.chain import revolution_window, scale_from_revolution
-
-    both = np.isfinite(px).all(axis=(1, 2))
-    if both.sum() < _GEOMETRY_MIN_FRAMES:
-        return None  # too little to judge; the lost-marker messages say why
-    p = px[both]
-    radius = np.linalg.norm(p[:, 1] - p[:, 0], axis=1)
-    r_med = float(np.median(radius))
-    if not r_med > 0:
-        return "markers P0 and P1 are found at the same place"
-    motion = np.linalg.norm(p[:, 0] - np.median(p[:, 0], axis=0), axis=1)
-    moved = float(np.percentile(motion, 95)) / r_med
-    if moved > P0_MOTION_LIMIT:
-        return (
-            f"marker P0 moves by {moved:.2f} crank lengths in the image, but P0 is the fixed "
-            f"crank pivot (limit {P0_MOTION_LIMIT})"
-        )
-    lo, hi = np.percentile(radius, [5, 95])
-    spread = float(hi - lo) / r_med
-    if spread > CRANK_RADIUS_SPREAD_LIMIT:
-        return (
-            f"marker P1 does not circle P0 at a constant radius: |P1 - P0| varies by "
-            f"{100 * spread:.0f} % (limit {100 * CRANK_RADIUS_SPREAD_LIMIT:.0f} %)"
-        )
-    idx, _ = revolution_window(px[:, 0], px[:, 1], revolutions=revolutions)
-    mm_per_px = scale_from_revolution(px[idx, 0], px[idx, 1], crank_length_mm)
-    coupler = np.linalg.norm(p[:, 2] - p[:, 1], axis=1) * mm_per_px
-    c_lo, c_hi = (float(v) for v in np.percentile(coupler, [5, 95]))
-    tol = COUPLER_LENGTH_TOLERANCE
-    if c_lo < (1 - tol) * coupler_length_mm or c_hi > (1 + tol) * coupler_length_mm:
-        return (
-            f"marker P2 is {c_lo:.4g}-{c_hi:.4g} mm from P1 (with the px -> mm scale of the "
-            f"{crank_length_mm:.4g} mm crank), but the coupler is {coupler_length_mm:.4g} mm "
-            f"(tolerance {100 * tol:.0f} %)"
-        )
-    return None
-
-
 def check_marker_geometry(
     points_px: np.ndarray,
     *,
     crank_length_mm: float,
     coupler_length_mm: float,
     marker_colors: str | Sequence[Any] | None = None,
-    revolutions: float = 1.0,
+    linkage: Any = None,
 ) -> None:
     """Raise :class:`MarkerGeometryError` unless the tracked P0, P1, P2 (n, 3, 2) px move like
-    the linkage: P0 (nearly) fixed, P1 circling it at a constant radius, and P2 at the coupler
-    length from P1 with the px -> mm scale fitted on the crank (limits in the module
-    constants). The message names the marker that looks wrong and, when another order of the
+    the linkage: P0 fixed, P1 on an ellipse about it (a circle seen by the camera), and P2 at
+    the coupler length from P1, on the rocker's circle about B, in the plane rectified from
+    that ellipse, within limits scaled by the video's tracking noise
+    (:func:`vsensor_env.measurement.marker_geometry.geometry_problem`; ``linkage`` the
+    mechanism). The message names the marker that looks wrong and, when another order of the
     same colours passes, the ``marker_colors`` to use."""
+    from vsensor_env.measurement.marker_geometry import geometry_problem
+
     px = np.asarray(points_px, dtype=float)
-    problem = _geometry_problem(px, crank_length_mm, coupler_length_mm, revolutions)
+    lengths = {"crank_length_mm": crank_length_mm, "coupler_length_mm": coupler_length_mm,
+               "linkage": linkage}  # fmt: skip
+    problem = geometry_problem(px, **lengths)
     if problem is None:
         return
     from itertools import permutations
@@ -870,8 +825,7 @@ def check_marker_geometry(
     tokens = [t.strip() for t in spec.split(",")] if isinstance(spec, str) else list(spec)
 
     def fits_linkage(order: tuple[int, ...]) -> bool:
-        tracks = px[:, list(order)]
-        return _geometry_problem(tracks, crank_length_mm, coupler_length_mm, revolutions) is None
+        return geometry_problem(px[:, list(order)], **lengths) is None
 
     fits = [order for order in permutations(range(3)) if order != (0, 1, 2) and fits_linkage(order)]
     if len(fits) == 1:
@@ -879,8 +833,10 @@ def check_marker_geometry(
         hint = f"the colours look swapped: the video fits --marker-colors {colors}"
     else:
         hint = (
-            "check --marker-colors (P0,P1,P2 order), --crank-length-mm and the sensor's "
-            f"mechanism (crank {crank_length_mm:.4g} mm, coupler {coupler_length_mm:.4g} mm)"
+            "check --marker-colors (P0,P1,P2 order); if the colours are right, the video shows "
+            "another linkage than the sensor's: give the machine filmed (--machine, or "
+            "--crank-length-mm) or a sensor made for it (now: crank "
+            f"{crank_length_mm:.4g} mm, coupler {coupler_length_mm:.4g} mm)"
         )
     raise MarkerGeometryError(
         f"the tracked markers do not move like the linkage ({problem}); {hint}; no forces are "

@@ -318,12 +318,11 @@ class MultibodySensor(Estimator):
         """Estimated (n, 3) crank angle [rad], speed [rad/s], acceleration [rad/s^2]."""
         pts = _as_points(points_mm)
         n = pts.shape[0]
-        theta = self._angles_batch(pts)
+        theta, raw = self._angles_batch(pts, self.frame_rate)
         fs = self.frame_rate
         omega = np.zeros(n)
         alpha = np.zeros(n)
         if n >= 2:
-            raw = np.diff(theta) * fs
             omega[1:], _ = lfilter(self._b, self._a, raw, zi=self._zi_unit * raw[0])
             alpha[2:] = np.diff(omega[1:]) * fs
         return np.stack([theta, omega, alpha], axis=1)
@@ -350,23 +349,24 @@ class MultibodySensor(Estimator):
                              "call it with return_std=False")  # fmt: skip
 
     @staticmethod
-    def _angles_batch(pts: np.ndarray) -> np.ndarray:
+    def _angles_batch(pts: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
+        """The unwrapped angle (n,) and the filter's raw speed input (n - 1,) of a run."""
         raw = np.arctan2(pts[:, 1], pts[:, 0])
         if np.all(np.isfinite(raw)):
             d = (np.diff(raw) + np.pi) % (2.0 * np.pi) - np.pi
-            return np.cumsum(np.concatenate([raw[:1], d]))
+            theta = np.cumsum(np.concatenate([raw[:1], d]))
+            return theta, np.diff(theta) * fs
         # Lost markers: the same sequential rule as the streaming sensor.
-        theta = np.empty(raw.shape[0])
-        prev = prev2 = None
+        unwrap = _CrankUnwrapper(fs)
+        theta, rate = np.empty(raw.shape[0]), np.empty(raw.shape[0])
         for k, r in enumerate(raw):
-            prev, prev2, theta[k] = _next_angle(r, prev, prev2)
-        return theta
+            theta[k], rate[k] = unwrap.step(r)
+        return theta, rate[1:]
 
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
         """Forget the history: the next :meth:`update` is frame 0 of a new run."""
-        self._theta: float | None = None
-        self._theta_prev2: float | None = None
+        self._unwrap = _CrankUnwrapper(self.frame_rate)
         self._omega = 0.0
         self._zi: np.ndarray | None = None
         self._n_seen = 0
@@ -379,13 +379,11 @@ class MultibodySensor(Estimator):
         """Feed one frame [x1, y1, x2, y2] mm; returns (angle, speed, acceleration) now."""
         row = _as_row(points_row)
         r = math.atan2(row[1], row[0]) if np.all(np.isfinite(row[:2])) else math.nan
-        prev = self._theta
-        self._theta, self._theta_prev2, theta = _next_angle(r, self._theta, self._theta_prev2)
+        theta, raw = self._unwrap.step(r)
         k = self._n_seen
         self._n_seen += 1
         if k == 0:
             return np.array([theta, 0.0, 0.0])
-        raw = (theta - prev) * self.frame_rate
         b, a = self._b, self._a
         if self._zi is None:
             self._zi = self._zi_unit * raw
@@ -459,22 +457,51 @@ class MultibodySensor(Estimator):
         return forces, np.array(std)
 
 
-def _next_angle(
-    raw: float, prev: float | None, prev2: float | None
-) -> tuple[float, float | None, float]:
-    """Unwrap one angle sample; a lost sample (NaN) extrapolates at the last raw speed.
+#: Speeds [rad/s] between seen frames averaged into the speed held through a gap.
+_HOLD_FRAMES = 4
 
-    Returns ``(new prev, new prev2, theta)``.
+
+class _CrankUnwrapper:
+    """The crank angle unwrapped frame by frame, and the raw speed the derivative filter gets.
+
+    Through a gap (P1 lost) the angle is extrapolated at the speed held from before it (the
+    mean of the last :data:`_HOLD_FRAMES` frame-to-frame speeds) and the filter is fed that
+    speed; the frame that finds P1 again is unwrapped about the extrapolation and feeds the
+    filter the gap's mean speed, ``(theta - theta_last_seen) / (gap + 1) fs``. The filter thus
+    sees the real change of speed over the gap, not the extrapolation's error: no restart and no
+    spike after a reacquisition (a spike of ``error x fs`` in the speed, differentiated once
+    more, gave accelerations hundreds of newtons off).
     """
-    if prev is None:
-        theta = 0.0 if not math.isfinite(raw) else raw
-        return theta, None, theta
-    if math.isfinite(raw):
-        d = (raw - _wrap_ref(prev) + math.pi) % (2.0 * math.pi) - math.pi
-        theta = prev + d
-    else:
-        theta = prev + (prev - prev2 if prev2 is not None else 0.0)
-    return theta, prev, theta
+
+    def __init__(self, frame_rate: float) -> None:
+        self.fs = float(frame_rate)
+        self.theta: float | None = None  # the last angle given (extrapolated in a gap)
+        self.seen: float | None = None  # the last measured angle
+        self.gap = 0
+        self.speeds: list[float] = []
+
+    def step(self, raw: float) -> tuple[float, float]:
+        """``(theta, speed fed to the filter)`` for one raw angle (NaN: lost) [rad, rad/s]."""
+        if self.theta is None or (self.seen is None and math.isfinite(raw)):
+            self.theta = raw if math.isfinite(raw) else 0.0
+            if math.isfinite(raw):
+                self.seen = self.theta
+            return self.theta, 0.0
+        if not math.isfinite(raw):
+            hold = sum(self.speeds) / len(self.speeds) if self.speeds else 0.0
+            self.theta += hold / self.fs
+            self.gap += 1
+            return self.theta, hold
+        d = (raw - _wrap_ref(self.theta) + math.pi) % (2.0 * math.pi) - math.pi
+        theta = self.theta + d
+        if self.gap:
+            speed = (theta - self.seen) * self.fs / (self.gap + 1)
+            self.speeds = [speed]
+        else:
+            speed = (theta - self.theta) * self.fs
+            self.speeds = [*self.speeds[-(_HOLD_FRAMES - 1) :], speed]
+        self.theta, self.seen, self.gap = theta, theta, 0
+        return theta, speed
 
 
 def _wrap_ref(theta: float) -> float:
