@@ -194,6 +194,7 @@ class _Blob:
     touches_frame: bool
     hue_offset_deg: float = 0.0  # mean hue relative to the colour class (when measured)
     hue_var_deg2: float = 0.0  # the spread of its pixels' hues
+    disc_spread: float = 1.0  # the spread ratio against its pixel count (shading-proof)
 
 
 @dataclass
@@ -323,7 +324,11 @@ class MarkerTracker:
         # OpenCV's moments put pixel centres at integers; ours are at half-integers.
         centroid = np.array([x0 + cx + 0.5, y0 + cy + 0.5])
         hue = self._blob_hue(planes[1], weights, color, m00) if self._measure_hue else (0.0, 0.0)
-        return _Blob(centroid, area, spread, bool(touches_roi), bool(touches_frame), *hue)
+        # The same second moment against the disc of the blob's pixel count: unlike the
+        # weighted area, that does not shrink when light falls off across the marker.
+        moment = (m["mu20"] + m["mu02"]) / m00
+        disc = moment / (max(cv2.countNonZero(weights), 1) / (2.0 * math.pi))
+        return _Blob(centroid, area, spread, bool(touches_roi), bool(touches_frame), *hue, disc)
 
     @staticmethod
     def _blob_hue(hsv: np.ndarray, weights: np.ndarray, color, m00: float):
@@ -734,10 +739,15 @@ class FootageTracker(MarkerTracker):
         return cost
 
     # ------------------------------------------------------------------ per frame
+    def _judge(self, i: int, blob: _Blob) -> str:
+        # A marker shaded by a lamp on one side weighs its dim half less: judge its shape by
+        # its pixels, not its weights.
+        return super()._judge(i, replace(blob, spread_ratio=blob.disc_spread))
+
     def _confidence(self, i: int, blob: _Blob, color: MarkerColor, found: list) -> float:
         gate = self._gate(i, blob.centroid, found)
         top = self.max_spread_ratio
-        shape = (top - blob.spread_ratio) / (top - _CLEAN_SPREAD)
+        shape = (top - blob.disc_spread) / (top - _CLEAN_SPREAD)
         ref = self._ref_area[i]
         size = 1.0
         if ref is not None:
