@@ -383,3 +383,16 @@ def test_a_dataset_records_and_reproduces_its_imaging():
     ]
     np.testing.assert_array_equal(runs[0]["points"], runs[1]["points"])
     assert runs[0]["metadata"]["generation"]["env_kwargs"]["imaging"] == kwargs["imaging"]
+
+
+def test_the_coupler_in_front_hides_p0_where_it_crosses_it(clip):
+    from vsensor_env.apps.imaging_suite import ImagingScenario, _under_front_bar
+
+    rep = clip("bar_in_front=coupler", seconds=2.0)
+    report = track_video(rep.video, "multibody", check_geometry=False)
+    truth = read_csv_columns(rep.truth_csv)
+    under = _under_front_bar(truth, ImagingScenario("x", "x", "bar_in_front=coupler"))
+    assert 3 <= under.sum() < 0.3 * under.size  # it crosses P0 once a revolution
+    err = np.linalg.norm(report.points_px[:, 0] - _truth_px(rep)[:, 0], axis=1)
+    spoiled = ~report.visible[:, 0] | (np.nan_to_num(err, nan=99.0) > 1.0)
+    assert spoiled[under].mean() >= 0.5 and not spoiled[~under].any()

@@ -12,7 +12,9 @@ located per frame [%] (all three found; in occlusion scenarios, on the frames ou
 occlusion), the NRMSE's ratio to the same video without the effect (``clean`` for colour
 markers, ``aruco-clean`` for fiducials), and the frames with a *confident wrong* force (error
 above 5 % of peak-to-peak and outside the sensor's reported 2 sigma, or any such error for a
-sensor without a std).
+sensor without a std). A marker counts as located when the tracker finds it within 3 marker
+radii of where the camera shows it (the truth at its row's time under a rolling shutter, plus
+the vibration's amplitude): a distractor taken for a marker is not located.
 
 Videos are cached under ``DIR/videos`` with their definition and re-rendered when it changes,
 so re-running the suite after a tracker change re-tracks the same videos. The frames are
@@ -24,6 +26,7 @@ scenario.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -83,6 +86,8 @@ def imaging_scenarios() -> list[ImagingScenario]:
          "vibration_px=2,vibration_deg=0.2"),
         ("occlusion", "a foreign object hides P1 for 0.5 s from t = 3 s",
          "occlusion_marker=P1,occlusion_start_s=3,occlusion_s=0.5"),
+        ("bar-occlusion", "the coupler in front of the crank hides P0 where it crosses it",
+         "bar_in_front=coupler"),
         ("rolling-shutter", "rolling shutter, 30 ms readout", "readout_s=0.03"),
         ("phone", "the phone video: photo, light, cast, noise, JPEG, defocus, vibration",
          "phone"),
@@ -128,6 +133,58 @@ def _video(scenario: ImagingScenario, folder: Path, log: Callable[[str], None]):
     return video, truth, seconds
 
 
+def _under_front_bar(truth: dict[str, np.ndarray], scenario: ImagingScenario) -> np.ndarray:
+    """(n,) True on the frames where the scenario's front bar covers part of a marker it
+    does not carry (only the crank and the coupler: the rocker never crosses a marker of the
+    default linkage)."""
+    from vsensor_env.apps.video import PX_COLUMNS
+    from vsensor_env.vision.imaging import as_imaging
+    from vsensor_env.vision.markers import DEFAULT_MARKER_RADIUS_MM
+    from vsensor_env.vision.render import DEFAULT_LINK_WIDTH_MM
+
+    px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    spec = as_imaging(scenario.imaging)
+    bar = None if spec is None else spec.bar_in_front
+    ends = {"crank": (0, 1, 2), "coupler": (1, 2, 0)}.get(bar)
+    if ends is None:
+        return np.zeros(px.shape[0], bool)
+    i, j, hidden = ends
+    a, b, p = px[:, i], px[:, j], px[:, hidden]
+    d = b - a
+    u = np.clip(np.sum((p - a) * d, axis=1) / np.sum(d * d, axis=1), 0.0, 1.0)
+    dist = np.linalg.norm(p - (a + u[:, None] * d), axis=1)
+    scale = _machine(scenario.markers).camera().scale_mm_per_px
+    reach = (DEFAULT_MARKER_RADIUS_MM + DEFAULT_LINK_WIDTH_MM / 2.0) / scale + 2.0
+    return dist < reach
+
+
+def _near_truth(report: Any, truth: dict[str, np.ndarray], scenario: ImagingScenario):
+    """(n, 3) True where a tracked marker is within 3 marker radii of where the camera shows
+    it: the truth at its row's time under a rolling shutter, give or take the vibration."""
+    from vsensor_env.apps.video import PX_COLUMNS
+    from vsensor_env.vision.imaging import as_imaging
+
+    n = report.n_frames
+    px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    spec = as_imaging(scenario.imaging)
+    from vsensor_env.vision.markers import DEFAULT_MARKER_RADIUS_MM
+
+    tolerance = 3.0 * DEFAULT_MARKER_RADIUS_MM / _machine(scenario.markers).camera().scale_mm_per_px
+    if spec is not None:
+        tolerance += (
+            spec.vibration_px + math.radians(spec.vibration_deg) * math.hypot(WIDTH, HEIGHT) / 2.0
+        )
+        if spec.readout_s > 0:  # the truth at t + readout * v / H, interpolated between frames
+            t = truth["time_s"]
+            shifted = t[:, None] + spec.readout_s * px[..., 1] / HEIGHT
+            px = np.stack(
+                [np.stack([np.interp(shifted[:, j], t, px[:, j, a]) for a in (0, 1)], -1)
+                 for j in range(3)], axis=1,
+            )  # fmt: skip
+    dist = np.linalg.norm(report.points_px - px[:n], axis=-1)
+    return np.nan_to_num(dist, nan=np.inf) <= tolerance
+
+
 def _score(report: Any, truth: dict[str, np.ndarray], scenario: ImagingScenario) -> dict:
     from vsensor_env.apps.benchmark import WARMUP_FRAMES
     from vsensor_env.apps.video import FORCE_COLUMNS
@@ -136,16 +193,19 @@ def _score(report: Any, truth: dict[str, np.ndarray], scenario: ImagingScenario)
     n = report.n_frames
     ref = np.stack([truth[c][:n] for c in FORCE_COLUMNS], axis=1)
     t = np.arange(n) / report.fps
-    counted = np.ones(n, bool)
+    counted = np.ones(n, bool)  # frames on which markers can be seen
     if scenario.occlusion is not None:
         start, length = scenario.occlusion
         counted = ~((t >= start) & (t < start + length))
-    located = float(report.visible[counted].all(axis=1).mean())
+    counted &= ~_under_front_bar(truth, scenario)[:n]
+    right = _near_truth(report, truth, scenario)
+    located = float((report.visible & right)[counted].all(axis=1).mean())
     pred, std = report.forces, report.forces_std
     scored = np.arange(n) >= WARMUP_FRAMES
     valid = scored & np.all(np.isfinite(pred), axis=1)
     out: dict[str, Any] = {
         "located_pct": 100.0 * located,
+        "found_pct": 100.0 * float(report.visible[counted].all(axis=1).mean()),
         "estimate_fraction": float(valid.sum() / max(1, scored.sum())),
         "messages": list(report.messages),
     }
@@ -197,9 +257,20 @@ def run_imaging_suite(
         described.append({**sc.description(), "render_s": render_s})
         for sensor in sensors:
             t0 = time.perf_counter()
+            machine = _machine(sc.markers)
             try:
-                report = track_video(video, sensor, machine=_machine(sc.markers))
-            except (MarkerGeometryError, ValueError) as exc:
+                report = track_video(video, sensor, machine=machine)
+            except MarkerGeometryError as exc:
+                # Refused, as a user's run would be; the markers located come from a run
+                # without the check (its forces are not scored).
+                unchecked = track_video(video, sensor, machine=machine, check_geometry=False)
+                located = _score(unchecked, truth, sc)["located_pct"]
+                results[sensor][sc.name] = {
+                    "located_pct": located,
+                    "reason": f"refused: {str(exc).splitlines()[0]}",
+                }
+                continue
+            except ValueError as exc:
                 results[sensor][sc.name] = {"reason": f"failed: {str(exc).splitlines()[0]}"}
                 continue
             res = _score(report, truth, sc)
@@ -244,7 +315,8 @@ def render_imaging_table(report: dict[str, Any]) -> str:
         "",
         *([f"Made with `{report['command']}`", ""] if report.get("command") else []),
         "Videos through the real mp4 encoder and decoder, tracked as `vsensor track` does. "
-        "Markers located: frames with all three markers found [%] (occlusion: outside it). "
+        "Markers located: frames with all three markers found within 3 marker radii of where "
+        "the camera shows them [%] (occlusion: outside it). "
         "NRMSE: worst force [% of peak-to-peak] after the warm-up, where the sensor gives an "
         "estimate, and its ratio to the same video without the effect; in brackets the share "
         "of frames with an estimate when below 100 %. Wrong: frames with an error above 5 % of "
@@ -290,9 +362,11 @@ def effect_figure(path: str | Path, *, seed: int = SEED) -> Path:
         spec = as_imaging(sc.imaging)
         machine = _machine(sc.markers)
         env = FourBarVisionEnv(machine=machine, exposure_s=0.0 if spec is None else spec.exposure_s)
-        env.reset(seed=seed, options={"crank_angle": 1.0, "crank_speed": 15.0})
+        angle = _crossing_angle(env.unwrapped.mechanism) if sc.name == "bar-occlusion" else 1.0
+        env.reset(seed=seed, options={"crank_angle": angle, "crank_speed": 15.0})
         cam, mech = env.unwrapped.camera, env.unwrapped.mechanism
-        renderer = FrameRenderer(cam, mech, fiducials=machine.fiducials)
+        front = {"front_bar": spec.bar_in_front} if spec is not None else {}
+        renderer = FrameRenderer(cam, mech, fiducials=machine.fiducials, **front)
         t = 3.2 if sc.name == "occlusion" else 0.5
         if spec is None:
             frame = renderer.render(env.unwrapped.exposed_joint_pixels(), copy=True)
@@ -304,7 +378,9 @@ def effect_figure(path: str | Path, *, seed: int = SEED) -> Path:
                 from vsensor_env.vision.imaging import marker_paths_px
 
                 scene = model.background(marker_paths_px(cam, mech), renderer.background_color)
-                renderer = FrameRenderer(cam, mech, background=scene, fiducials=machine.fiducials)
+                renderer = FrameRenderer(
+                    cam, mech, background=scene, fiducials=machine.fiducials, **front
+                )
             for k in range(3):  # a few frames in: flicker, steps and vibration under way
                 frame = model.render(renderer, env.unwrapped.exposed_joint_pixels, t + k / 60)
         env.close()
@@ -312,9 +388,9 @@ def effect_figure(path: str | Path, *, seed: int = SEED) -> Path:
         cx, cy = (int(v) for v in pts.mean(axis=0))
         x0, y0 = max(0, min(WIDTH - 560, cx - 280)), max(0, min(HEIGHT - 330, cy - 165))
         crop = frame[y0 : y0 + 330, x0 : x0 + 560]
-        tile = cv2.resize(crop, (392, 231), interpolation=cv2.INTER_AREA)
-        cv2.rectangle(tile, (0, 0), (392, 22), (0, 0, 0), -1)
-        cv2.putText(tile, sc.name, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+        tile = cv2.resize(crop, (336, 198), interpolation=cv2.INTER_AREA)
+        cv2.rectangle(tile, (0, 0), (336, 20), (0, 0, 0), -1)
+        cv2.putText(tile, sc.name, (5, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
                     cv2.LINE_AA)  # fmt: skip
         tiles.append(tile)
     cols = 4
@@ -325,3 +401,15 @@ def effect_figure(path: str | Path, *, seed: int = SEED) -> Path:
     path = Path(path)
     cv2.imwrite(str(path), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     return path
+
+
+def _crossing_angle(mechanism: Any) -> float:
+    """The crank angle [rad] at which the coupler passes closest to A (over P0's marker)."""
+    from vsensor_env.physics.dynamics import kinematics
+
+    theta = np.linspace(0.0, 2.0 * math.pi, 3600, endpoint=False)
+    kin = kinematics(mechanism, theta)
+    p1, p2 = np.asarray(kin.p1), np.asarray(kin.p2)
+    d = p2 - p1
+    u = np.clip(np.sum(-p1 * d, axis=1) / np.sum(d * d, axis=1), 0.0, 1.0)
+    return float(theta[np.argmin(np.linalg.norm(p1 + u[:, None] * d, axis=1))])

@@ -294,6 +294,8 @@ def render_video(
     colors = {} if base.marker_colors is None else {"marker_colors": base.marker_colors}
     if fiducials is not None:
         colors["fiducials"] = fiducials
+    if imaging is not None and imaging.bar_in_front is not None:
+        colors["front_bar"] = imaging.bar_in_front
     renderer = FrameRenderer(cam, mech, **colors)
     model = None
     if imaging is not None:

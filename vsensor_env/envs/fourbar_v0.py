@@ -890,7 +890,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             marker_radius_px=r.marker_radius_px, marker_colors=r.marker_colors,
             seed=self._imaging_seed,
         )  # fmt: skip
-        if self.imaging.background is not None or self.imaging.distractors:
+        spec = self.imaging
+        if spec.background is not None or spec.distractors or spec.bar_in_front is not None:
             from vsensor_env.vision.imaging import marker_paths_px
 
             swept = marker_paths_px(self._camera, self.mechanism)
@@ -898,7 +899,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             self._renderer = FrameRenderer(
                 self._camera, self.mechanism, read_noise=self.pixel_noise,
                 noise_rng=self._noise_rng, background=model.background(swept, r.background_color),
-                **colors,
+                front_bar=spec.bar_in_front, **colors,
             )  # fmt: skip
         self._imaging_model = model
 

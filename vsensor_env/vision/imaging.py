@@ -14,7 +14,9 @@ Effects, in the order a camera applies them (:data:`EFFECTS` lists the keys):
 scene              ``background`` (a real photograph: :data:`BACKGROUNDS`, or an image file),
                    ``distractors`` (marker-coloured objects in the scene, static),
                    ``occlusion_marker`` / ``occlusion_start_s`` / ``occlusion_s`` (a dark
-                   foreign object over one marker for a while), ``shading`` (fraction of the
+                   foreign object over one marker for a while), ``bar_in_front`` (that bar,
+                   crank, coupler or rocker, lies in front and hides the markers it does not
+                   carry where it crosses them), ``shading`` (fraction of the
                    light lost across each marker disc: a lamp on one side)
 timing             ``exposure_s`` (motion blur: the exposure, averaged over it),
                    ``readout_s`` (rolling shutter: row ``v`` is exposed at
@@ -58,6 +60,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vsensor_env.vision.render import FRONT_BARS
+
 __all__ = [
     "BACKGROUNDS",
     "EFFECTS",
@@ -74,6 +78,7 @@ __all__ = [
 BACKGROUNDS = ("coffee", "astronaut", "chelsea", "rocket", "brick")
 _BACKGROUND_DIR = Path(__file__).with_name("backgrounds")
 MARKER_NAMES = ("P0", "P1", "P2")
+_TEXT_FIELDS = ("background", "occlusion_marker", "bar_in_front", "chroma")
 CHROMA_MODES = {
     "420": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
     "422": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
@@ -125,6 +130,7 @@ class Imaging:
     occlusion_marker: str | None = None
     occlusion_start_s: float = 1.0
     occlusion_s: float = 0.0
+    bar_in_front: str | None = None
     shading: float = 0.0
     exposure_s: float = 0.0
     readout_s: float = 0.0
@@ -146,7 +152,7 @@ class Imaging:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("background", "occlusion_marker", "chroma"):
+            if f.name in _TEXT_FIELDS:
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float | np.number):
                 raise ValueError(f"imaging {f.name}={value!r} must be a number")
@@ -176,6 +182,10 @@ class Imaging:
         if self.occlusion_marker is not None and self.occlusion_marker not in MARKER_NAMES:
             raise ValueError(
                 f"imaging occlusion_marker={self.occlusion_marker!r} must be one of {MARKER_NAMES}"
+            )
+        if self.bar_in_front is not None and self.bar_in_front not in FRONT_BARS:
+            raise ValueError(
+                f"imaging bar_in_front={self.bar_in_front!r} must be one of {FRONT_BARS}"
             )
         if self.background is not None:
             _background_path(self.background)  # fails now, not at the first frame
@@ -231,7 +241,7 @@ def _check_range(value: Any, name: str, lo: float, hi: float, *, integer: bool =
 
 
 def _parse_value(key: str, raw: str) -> Any:
-    if key in ("background", "occlusion_marker", "chroma"):
+    if key in _TEXT_FIELDS:
         return None if raw in ("none", "off", "") else raw
     try:
         number = float(raw)

@@ -75,6 +75,7 @@ from vsensor_env.vision.markers import (
 
 __all__ = [
     "DEFAULT_LINK_WIDTH_MM",
+    "FRONT_BARS",
     "SHIFT",
     "FrameRenderer",
     "LensWarp",
@@ -83,6 +84,10 @@ __all__ = [
     "lens_warp",
 ]
 
+#: Bars that may lie in front of the others (``FrameRenderer(front_bar=...)``), and the
+#: markers each carries on its own pins (drawn in front of it): 0 = P0, 1 = P1, 2 = P2.
+FRONT_BARS = ("crank", "coupler", "rocker")
+FRONT_BARS_CARRY = {"crank": (0, 1), "coupler": (1, 2), "rocker": (2,)}
 #: Grey levels of a printed fiducial's ink and paper.
 _FIDUCIAL_BLACK, _FIDUCIAL_WHITE = 25.0, 235.0
 #: Fractional bits of the fixed-point coordinates passed to OpenCV (1/256 px).
@@ -307,6 +312,9 @@ class FrameRenderer:
         fiducials: draw these printed ArUco/AprilTag markers at P0, P1, P2 instead of the
             colour discs (:class:`~vsensor_env.vision.markers.FiducialMarkers`: dictionary,
             size in mm at the camera's scale, ids, orientation as mounted).
+        front_bar: ``"crank"``, ``"coupler"`` or ``"rocker"``: that bar lies in front of the
+            others and hides the markers it does not carry where it crosses them (each joint's
+            marker sits on its pin, in front of the bars it joins); None: markers on top.
 
     Raises:
         ValueError: for bad sizes or colours; in particular when a marker colour is not fully
@@ -330,6 +338,7 @@ class FrameRenderer:
         read_noise: float = 0.0,
         noise_rng: np.random.Generator | None = None,
         fiducials: FiducialMarkers | None = None,
+        front_bar: str | None = None,
     ) -> None:
         self.camera = OrthographicCamera(STANDARD_POSE) if camera is None else camera
         self.mechanism = mechanism
@@ -397,6 +406,9 @@ class FrameRenderer:
         # Extra pixels around each primitive's exact extent that anti-aliasing may touch.
         self._pad = 3
 
+        if front_bar not in (None, *FRONT_BARS):
+            raise ValueError(f"front_bar={front_bar!r} must be None or one of {FRONT_BARS}")
+        self.front_bar = front_bar
         self.fiducials = fiducials
         self._fiducial_images: list[tuple[np.ndarray, float]] = []
         if fiducials is not None:
@@ -545,19 +557,31 @@ class FrameRenderer:
         a, p1, p2, b = pts
         w = self.link_width_px
         self._rects = []
-        self._line(img, a, p1, self.link_color, w)
-        self._line(img, p1, p2, self.link_color, w)
-        self._line(img, p2, b, self.link_color, w)
+        bars = {"crank": (a, p1), "coupler": (p1, p2), "rocker": (p2, b)}
+        for name, (p, q) in bars.items():
+            if name != self.front_bar:
+                self._line(img, p, q, self.link_color, w)
         self._disc(img, a, self.pivot_radius_px, self.pivot_color)
         self._disc(img, b, self.pivot_radius_px, self.pivot_color)
+        carried = FRONT_BARS_CARRY.get(self.front_bar, (0, 1, 2))
+        behind = [k for k in range(3) if k not in carried]
+        self._draw_markers(img, pts, behind)
+        if self.front_bar is not None:
+            self._line(img, *bars[self.front_bar], self.link_color, w)
+        self._draw_markers(img, pts, [k for k in range(3) if k in carried])
+
+    def _draw_markers(self, img: np.ndarray, pts: np.ndarray, which: list[int]) -> None:
+        a, p1, p2, b = pts
         if self.fiducials is not None:
             # As mounted: P0 on the ground, P1 on the crank, P2 on the rocker.
             for k, (point, base) in enumerate(((a, None), (p1, a), (p2, b))):
-                angle = 0.0 if base is None else math.atan2(*(point - base)[::-1])
-                self._fiducial(img, point, angle, self._fiducial_images[k])
+                if k in which:
+                    angle = 0.0 if base is None else math.atan2(*(point - base)[::-1])
+                    self._fiducial(img, point, angle, self._fiducial_images[k])
             return
-        for point, color in zip((a, p1, p2), self.marker_colors):
-            self._disc(img, point, self.marker_radius_px, color)
+        for k, (point, color) in enumerate(zip((a, p1, p2), self.marker_colors)):
+            if k in which:
+                self._disc(img, point, self.marker_radius_px, color)
 
     @staticmethod
     def _make_fiducials(
