@@ -26,7 +26,7 @@ def vsensor(*args: str, cwd: Path) -> None:
 
 def main() -> None:
     names = ("numpy", "gymnasium", "pymunk", "torch", "stable-baselines3", "optuna",
-             "opencv-python-headless", "matplotlib", "scipy", "tqdm")  # fmt: skip
+             "opencv-python-headless", "matplotlib", "scipy", "tqdm", "tomlkit")  # fmt: skip
     print("versions:", ", ".join(f"{n} {version(n)}" for n in names), flush=True)
     # gymnasium: every registered id, and the native vector env
     ids = [k for k in gym.registry if k.startswith("FourBarVision")]
@@ -62,6 +62,17 @@ def main() -> None:
         vsensor("track", "demo.mp4", "--sensor", "kalman", "--out", "forces.csv",
                 "--plot", "forces.png", cwd=work)  # fmt: skip
         assert (work / "best.json").is_file() and (work / "forces.png").is_file()
+        # tomlkit: a calibration written into a commented machine file
+        from vsensor_env.commands.calibrate_camera import _write_calibrated
+        from vsensor_env.machine import Machine
+
+        vsensor("init", "--out", "m.toml", cwd=work)
+        path = work / "m.toml"
+        path.write_text(path.read_text().replace('model = "orthographic"', 'model = "pinhole"', 1))
+        machine = Machine.from_file(path).with_camera(focal_px=1200.0)
+        _write_calibrated(machine, path, source=path, header="Camera calibrated by the smoke test")
+        assert Machine.from_file(path).to_dict() == machine.to_dict()
+        assert "# [m] A to B" in path.read_text()
     print("minimum-versions smoke test: ok")
 
 

@@ -368,3 +368,16 @@ def test_dropout_specs_are_checked():
             dropout_spec(bad)
     with pytest.raises(ValueError, match="bool"):
         FourBarVisionEnv().set_lost_markers([1, 0, 0])
+
+
+def test_camera_pose_keys_not_given_are_off_like_centroid_noise():
+    """The README's Table 5 camera: the two given deviations and nothing else (dZc was drawn
+    from Table 3, +1537 mm in one run); no keys at all: Table 3, as CentroidNoise()."""
+    env = CameraPoseUncertainty(FourBarVisionEnv(), droll=Fixed(4.6), dXc=Fixed(-809.8))
+    _, info = env.reset(seed=1)
+    got = info["uncertainty"]["camera_offset"]
+    assert got == {"dXc": -809.8, "dYc": 0.0, "dZc": 0.0, "droll": 4.6, "dXt": 0.0, "dZt": 0.0}
+    _, info = CameraPoseUncertainty(FourBarVisionEnv()).reset(seed=1)
+    assert all(v != 0.0 for v in info["uncertainty"]["camera_offset"].values())
+    _, info = CentroidNoise(FourBarVisionEnv(), noise={"du1": Fixed(1.0)}).reset(seed=1)
+    assert np.count_nonzero(info["uncertainty"]["centroid_offsets_px"]) == 1

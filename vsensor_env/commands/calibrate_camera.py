@@ -52,7 +52,6 @@ def run(args: argparse.Namespace) -> int:
 
     from vsensor_env.apps.calibration import calibrate_source, calibrated_machine
     from vsensor_env.commands._io import check_output
-    from vsensor_env.machine import write_machine
     from vsensor_env.vision.checkerboard import board_from_spec
 
     machine = machine_from_args(args)
@@ -74,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         f"Camera calibrated by vsensor calibrate-camera from {args.source}: "
         f"{result.views} views, {result.rms_px:.3f} px RMS reprojection error."
     )
-    write_machine(updated, out, header=header)
+    _write_calibrated(updated, out, source=Path(args.machine), header=header)
     k = ", ".join(f"{n} {v:.5g}" for n, v in result.distortion_dict().items())
     print(
         f"{result.views} views ({len(result.skipped)} without the board); focal "
@@ -85,3 +84,23 @@ def run(args: argparse.Namespace) -> int:
     print(f"reprojection error {result.rms_px:.4f} px RMS (worst view {worst:.4f} px)")
     print(f"wrote {out}")
     return 0
+
+
+def _write_calibrated(machine, out, *, source, header: str) -> None:
+    """The calibrated machine into ``out``: the user's TOML file edited in place (their
+    comments kept) when the input is TOML, else the file written whole."""
+    from vsensor_env._files import replace_on_success
+    from vsensor_env.machine import write_machine
+    from vsensor_env.machine.files import updated_machine_toml
+
+    text = None
+    if source.suffix.lower() != ".json" and out.suffix.lower() != ".json":
+        keys = {"camera": ("focal_px", "principal_px", "distortion", "calibration")}
+        text = updated_machine_toml(
+            source.read_text(encoding="utf-8"), machine, keys=keys, header=header
+        )
+    if text is None:
+        write_machine(machine, out, header=header)
+        return
+    with replace_on_success(out) as (tmp,):
+        tmp.write_text(text, encoding="utf-8")

@@ -215,7 +215,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     control RK4 on the crank's equation of motion (pymunk converges to it as its substep
     shrinks). It is the backend of the vector env (:mod:`vsensor_env.envs.vector`), whose env
     ``i`` equals this env with ``physics="analytic"`` and the same seed, and it lets
-    :meth:`step_many` compute the physics of all frames at once in speed control.
+    :meth:`step_many` compute the physics of all frames at once in speed control. It is not
+    the fast choice for ONE env stepped frame by frame: a batch of one pays numpy's per-call
+    overhead, about 2.6x pymunk's time per step (690 against 260 us on this project's 2-core
+    machine); its speed is in batches (the vector env,
+    :meth:`step_many`, ``datasets.generate(..., physics="analytic")``).
 
     ## Starting State
     The crank angle is uniform in [0, 2 pi) (from the env's seeded generator), the crank speed

@@ -191,11 +191,26 @@ class _UncertaintyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return out
 
 
+class _Table3:
+    """The default of :class:`CameraPoseUncertainty`'s deviations: Table 3 when none is given."""
+
+    def __repr__(self) -> str:
+        return "TABLE3"
+
+
+_TABLE3 = _Table3()
+
+
 class CameraPoseUncertainty(_UncertaintyWrapper):
     """Camera position [mm], roll [deg] and target [mm] deviations, drawn at each reset.
 
     Deviations are taken around the pose the env has when the wrapper is built (Table 1 for
-    the default env), so they never accumulate over episodes. Defaults: Table 3.
+    the default env), so they never accumulate over episodes.
+
+    With no deviation given, all six follow Table 3. Give some and the others are **off**, as
+    in :class:`CentroidNoise`'s mapping: ``droll=Fixed(4.6), dXc=Fixed(-809.8)`` is exactly
+    that camera, not those two plus Table 3's random rest. To keep Table 3 for the others,
+    pass them: ``**{k: TABLE3[k] for k in POSE_OFFSETS}, droll=Fixed(4.6)``.
 
     Arguments:
         dXc, dYc, dZc: camera position deviations [mm] (specs, see the module docstring).
@@ -210,12 +225,12 @@ class CameraPoseUncertainty(_UncertaintyWrapper):
         self,
         env: gym.Env,
         *,
-        dXc: SpecLike = TABLE3["dXc"],
-        dYc: SpecLike = TABLE3["dYc"],
-        dZc: SpecLike = TABLE3["dZc"],
-        droll: SpecLike = TABLE3["droll"],
-        dXt: SpecLike = TABLE3["dXt"],
-        dZt: SpecLike = TABLE3["dZt"],
+        dXc: SpecLike | _Table3 = _TABLE3,
+        dYc: SpecLike | _Table3 = _TABLE3,
+        dZc: SpecLike | _Table3 = _TABLE3,
+        droll: SpecLike | _Table3 = _TABLE3,
+        dXt: SpecLike | _Table3 = _TABLE3,
+        dZt: SpecLike | _Table3 = _TABLE3,
         out_of_frame: str = "resample",
         margin_px: float | None = None,
         max_attempts: int = 1000,
@@ -225,6 +240,8 @@ class CameraPoseUncertainty(_UncertaintyWrapper):
             out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts,
         )  # fmt: skip
         specs = dict(dXc=dXc, dYc=dYc, dZc=dZc, droll=droll, dXt=dXt, dZt=dZt)
+        given = {k: v for k, v in specs.items() if v is not _TABLE3}
+        specs = given if given else {k: TABLE3[k] for k in specs}  # absent keys: off
         source = CameraPoseSource(
             specs, out_of_frame=out_of_frame, margin_px=margin_px, max_attempts=max_attempts
         )

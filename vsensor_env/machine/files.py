@@ -15,7 +15,7 @@ from vsensor_env.vision.camera import DISTORTION_KEYS
 if TYPE_CHECKING:  # the Machine reads its files with this module
     from vsensor_env.machine.description import Machine
 
-__all__ = ["machine_toml", "read_machine_data", "write_machine"]
+__all__ = ["machine_toml", "read_machine_data", "updated_machine_toml", "write_machine"]
 
 
 def read_machine_data(path: str | os.PathLike) -> dict[str, Any]:
@@ -168,6 +168,49 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
              "size_mm": "[mm] printed black square", "ids": "P0, P1, P2"}  # fmt: skip
     out += [_line(k, d["markers"][k], notes[k]) for k in notes if k in d["markers"]]
     return "\n".join(out) + "\n"
+
+
+def updated_machine_toml(text: str, machine: Machine, *, keys: dict[str, tuple[str, ...]],
+                         header: str = "") -> str | None:  # fmt: skip
+    """The user's TOML machine file ``text`` with ``machine``'s values of ``keys`` (table ->
+    key names, e.g. ``{"camera": ("focal_px", ...)}``) written in, and everything else (their
+    comments, order, commented-out lines) as it was; tomlkit edits the document in place.
+
+    ``header`` replaces an earlier comment line of the same first word at the top. None when
+    the result would not read back as ``machine`` (then rewrite the file whole).
+    """
+    import tomlkit
+
+    doc = tomlkit.parse(text)
+    new = machine.to_dict()
+    for table, names in keys.items():
+        target = doc.setdefault(table, tomlkit.table())
+        for name in names:
+            value = new[table].get(name)
+            if value is None:
+                target.pop(name, None)
+            elif isinstance(value, dict) and isinstance(target.get(name), dict):
+                for k, v in value.items():  # key by key: the table's comments stay
+                    target[name][k] = v
+            else:
+                target[name] = value
+    out = tomlkit.dumps(doc)
+    if header:
+        first = header.split()[0]
+        lines = out.splitlines(keepends=True)
+        top = 0
+        while top < len(lines) and lines[top].startswith("#"):
+            top += 1
+        kept = [ln for ln in lines[:top] if not ln.startswith(f"# {first} ")]
+        out = "".join(kept + [f"# {h}\n" for h in header.splitlines()] + lines[top:])
+    from vsensor_env.machine.description import Machine
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    back = Machine.from_dict(tomllib.loads(out), source=machine.source)
+    return out if back.to_dict() == new else None
 
 
 def write_machine(machine: Machine, path: str | os.PathLike, *, header: str = "") -> Path:
