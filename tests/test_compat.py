@@ -84,3 +84,15 @@ def test_no_docstring_or_doc_points_at_a_deprecated_module_path() -> None:
             if pattern.search(line):
                 hits.append(f"{path.relative_to(root)}:{i}: {line.strip()}")
     assert not hits, "deprecated module paths:\n" + "\n".join(hits)
+
+
+def test_python_dash_m_vsensor_env_is_the_command_line() -> None:
+    import subprocess
+    import sys
+
+    import vsensor_env
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "vsensor_env", "--version"], capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and proc.stdout.strip().endswith(vsensor_env.__version__)

@@ -158,7 +158,14 @@ def test_cli_tune_then_train_from_best_json(data, tmp_path: Path, capsys) -> Non
     assert best["model"] == "mlp" and best["n_trials"] == 2 and best["params"]["max_epochs"] == 3
     assert tune_cmd.run(_parser().parse_args(tune)) == 0  # resumes the same study
     assert json.loads(out.read_text())["n_trials"] == 4
+    other = [*tune, "--study-name", "other", "--trials", "1"]  # another study: --force
+    with pytest.raises(ValueError, match="holds the result of another study.*--force"):
+        tune_cmd.run(_parser().parse_args(other))
+    assert json.loads(out.read_text())["n_trials"] == 4
+    assert tune_cmd.run(_parser().parse_args([*other, "--force"])) == 0
+    assert json.loads(out.read_text())["study_name"] == "other"
 
+    best = json.loads(out.read_text())
     model_path = tmp_path / "model.pt"
     train = ["train", "--data", str(windows), "--params", str(out), "--out", str(model_path)]
     assert train_cmd.run(_parser().parse_args([*train, "--quiet", "--test-fraction", "0.2"])) == 0

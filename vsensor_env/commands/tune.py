@@ -79,6 +79,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     add_device_argument(p, what="the trials train")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument(
+        "--force", action="store_true",
+        help="replace an existing --out written by another study (resuming its own study "
+        "updates it without --force)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -105,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     storage = args.storage or default_storage(out)
     check_out_path(out, storage, data=args.data)
+    study_name = args.study_name or f"vsensor-{model}-{Path(args.data).stem}"
+    _check_replace(out, study_name, storage, force=args.force)
     for note in check_storage(storage):
         logging.getLogger("zoo.tuning").warning(note)
 
@@ -116,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         X=X,
         y=y,
         storage=storage,
-        study_name=args.study_name or f"vsensor-{model}-{Path(args.data).stem}",
+        study_name=study_name,
         space=space,
         k=args.k,
         aggregate=args.aggregate,
@@ -152,6 +159,28 @@ def run(args: argparse.Namespace) -> int:
         return 1
     _report(study, cfg, args, out)
     return 0
+
+
+def _check_replace(out: Path, study_name: str, storage: str, *, force: bool) -> None:
+    """An existing ``--out`` is replaced only by the study that wrote it (a resumed run
+    updates its own result) or with ``--force``."""
+    import json
+
+    from zoo.tuning import masked_url
+
+    if force or not out.is_file():
+        return
+    try:
+        old = json.loads(out.read_text(encoding="utf-8"))
+    except (ValueError, OSError, UnicodeDecodeError):
+        old = None
+    same = isinstance(old, dict) and (old.get("study_name"), old.get("storage")) == (
+        study_name, masked_url(storage))  # fmt: skip
+    if not same:
+        raise ValueError(
+            f"--out {str(out)!r} exists and holds the result of another study (not "
+            f"{study_name!r} in {masked_url(storage)!r}); pass --force to replace it"
+        )
 
 
 class _NoteHandler(logging.Handler):
