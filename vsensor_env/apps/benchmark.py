@@ -484,8 +484,11 @@ def _score(entry: _Entry, sensor: Any, data: Mapping[str, Any]) -> dict[str, Any
     seconds = time.perf_counter() - t0
     ref = np.asarray(data["reactions"], dtype=float)
     index = run_frames(data)
-    warm = score_estimates(ref, pred, std, run_frame=index, warmup_frames=WARMUP_FRAMES)
-    first = score_estimates(ref, pred, std, run_frame=index, warmup_frames=0)
+    names = sensor.mechanism.reaction_names
+    warm = score_estimates(
+        ref, pred, std, run_frame=index, warmup_frames=WARMUP_FRAMES, names=names
+    )
+    first = score_estimates(ref, pred, std, run_frame=index, warmup_frames=0, names=names)
     valid = warm["mask"]
     out: dict[str, Any] = {"applicable": True, **_cell_result(warm), "predict_seconds": seconds}
     out["from_frame_0"] = _cell_result(first)
@@ -493,7 +496,7 @@ def _score(entry: _Entry, sensor: Any, data: Mapping[str, Any]) -> dict[str, Any
         out.update(applicable=False, reason="fewer than 2 estimates after the warm-up")
         return out
     if std is not None:
-        out["reliability"] = reliability_curve(ref[valid], pred[valid], std[valid])
+        out["reliability"] = reliability_curve(ref[valid], pred[valid], std[valid], names=names)
         ok0 = first["mask"]
         out["_z"] = np.abs(pred[ok0] - ref[ok0]) / std[ok0]  # pooled from frame 0, not written
     out["_pred"], out["_valid"], out["_std"] = pred, valid, std
@@ -509,9 +512,9 @@ def _latency(entry: _Entry, sensor: Any, data: Mapping[str, Any], repeats: int) 
     return {**figs, "frames": len(rows), "repeats": repeats, "frame_rate_hz": sensor.frame_rate}
 
 
-def _pooled_reliability(z: list[np.ndarray]) -> dict[str, Any]:
+def _pooled_reliability(z: list[np.ndarray], names: Any) -> dict[str, Any]:
     zz = np.vstack(z)
-    return reliability_curve(np.zeros_like(zz), zz, np.ones_like(zz))
+    return reliability_curve(np.zeros_like(zz), zz, np.ones_like(zz), names=names)
 
 
 # ------------------------------------------------------------------------------- running
@@ -675,7 +678,10 @@ def run_benchmark(
             report["summary"][e.label]["mean_coverage_2sigma"] = float(
                 np.mean([c["coverage_2sigma"] for c in calib])
             )
-            report["summary"][e.label]["reliability_pooled"] = _pooled_reliability(z_pool[e.label])
+            forces = [k for k in cells[0]["metrics"] if k != "mean"]
+            report["summary"][e.label]["reliability_pooled"] = _pooled_reliability(
+                z_pool[e.label], forces
+            )
     figures = _figures(out, chosen, plot_data, report) if plots else []
     if plots:
         report["figures"] = [path.name for path, _ in figures]

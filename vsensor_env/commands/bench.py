@@ -27,6 +27,7 @@ TARGETS: dict[str, str] = {
     "rl": "vsensor_env.benchmarks.rl",
     "sensors": "vsensor_env.benchmarks.sensors",
     "tune": "vsensor_env.benchmarks.tune",
+    "slider-crank": "vsensor_env.benchmarks.slider_crank",
 }
 
 

@@ -80,7 +80,6 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env.apps.benchmark import run_frames
     from vsensor_env.commands._io import check_device, check_output_folder, check_threads
     from vsensor_env.evaluation.metrics import (
-        FORCE_NAMES,
         calibration_table,
         metrics_table,
         reliability_curve,
@@ -122,7 +121,10 @@ def run(args: argparse.Namespace) -> int:
         pred, std = sensor.predict_dataset(data), None
     ref = data["reactions"]
     index = run_frames(data)
-    score = score_estimates(ref, pred, run_frame=index, warmup_frames=args.warmup_frames)
+    names = sensor.mechanism.reaction_names
+    score = score_estimates(
+        ref, pred, run_frame=index, warmup_frames=args.warmup_frames, names=names
+    )
     if "metrics" not in score:
         raise ValueError(f"sensor {sensor.name!r} gave fewer than 2 estimates on {path.name}")
     label = Path(spec).stem if Path(spec).is_file() else spec
@@ -133,11 +135,13 @@ def run(args: argparse.Namespace) -> int:
     # The std's calibration on the frames that have one (e.g. not a multibody run's frame 0).
     with_std = None
     if std is not None:
-        scored = score_estimates(ref, pred, std, run_frame=index, warmup_frames=args.warmup_frames)
+        scored = score_estimates(
+            ref, pred, std, run_frame=index, warmup_frames=args.warmup_frames, names=names
+        )
         with_std = scored["mask"]
     if with_std is not None and "calibration" in scored:
-        curve = reliability_curve(ref[with_std], pred[with_std], std[with_std])
-        for force in (*FORCE_NAMES, "mean"):
+        curve = reliability_curve(ref[with_std], pred[with_std], std[with_std], names=names)
+        for force in (*names, "mean"):
             results[label][force].update(scored["calibration"][force])
     meta = {
         "data": str(path),

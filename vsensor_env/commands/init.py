@@ -4,6 +4,7 @@ The template describes the default linkage and the paper's Table 1 camera, so it
 exactly the default env. Edit it, then ``vsensor check machine.toml``. Example::
 
     vsensor init --out machine.toml
+    vsensor init --type slider-crank --out press.toml
 
 ``docs/your_machine.md`` walks through every key and the whole workflow.
 """
@@ -26,6 +27,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", required=True, help="machine file to write (.toml; .json: JSON)")
+    p.add_argument(
+        "--type",
+        choices=("four-bar", "slider-crank"),
+        default="four-bar",
+        help="the mechanism: a four-bar linkage (default) or a slider-crank (press, pump)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
 
 
@@ -34,6 +41,6 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env.machine import Machine, write_machine
 
     out = check_output(args.out, force=args.force)
-    write_machine(Machine.default(), out)
-    print(f"wrote {out}: the default machine; edit it, then: vsensor check {out}")
+    write_machine(Machine.default(args.type), out)
+    print(f"wrote {out}: the default {args.type} machine; edit it, then: vsensor check {out}")
     return 0

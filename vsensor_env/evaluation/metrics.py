@@ -84,33 +84,42 @@ PAPER_TABLE6_RMSE: dict[str, tuple[float, float, float, float]] = {
 }
 
 
-def _as_forces(name: str, array: Any) -> np.ndarray:
+def _forces_of(metrics: Mapping[str, Any]) -> tuple[str, ...]:
+    """The force names of a :func:`force_metrics` / :func:`calibration_metrics` result, in
+    order (every key but ``"mean"``)."""
+    return tuple(k for k in metrics if k != "mean")
+
+
+def _as_forces(name: str, array: Any, names: Sequence[str] = FORCE_NAMES) -> np.ndarray:
     arr = np.asarray(array, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != len(FORCE_NAMES):
+    if arr.ndim != 2 or arr.shape[1] != len(names):
         raise ValueError(
-            f"{name} must have shape (n, {len(FORCE_NAMES)}) with columns {FORCE_NAMES}, "
-            f"got {arr.shape}"
+            f"{name} must have shape (n, {len(names)}) with columns {tuple(names)}, got {arr.shape}"
         )
     return arr
 
 
-def force_metrics(y_true: Any, y_pred: Any) -> dict[str, dict[str, float]]:
+def force_metrics(
+    y_true: Any, y_pred: Any, *, names: Sequence[str] = FORCE_NAMES
+) -> dict[str, dict[str, float]]:
     """Per-force RMSE [N], NRMSE [% of the reference peak-to-peak], R^2 and MAE [N].
 
     Arguments:
         y_true: reference reactions (n, 4) [N].
         y_pred: estimated reactions (n, 4) [N], same frames.
+        names: the forces' names, one per column (default the four-bar's; a linkage's own
+            ``reaction_names`` for another mechanism).
 
     Returns:
         ``{"F_xA": {"rmse", "nrmse_pct", "r2", "mae"}, ..., "mean": {...}}``; ``"mean"`` averages
-        each metric over the four forces.
+        each metric over the forces.
 
     Raises:
         ValueError: for mismatched shapes, fewer than 2 frames, non-finite values, or a
             reference force that is constant (NRMSE and R^2 would be undefined).
     """
-    t = _as_forces("y_true", y_true)
-    p = _as_forces("y_pred", y_pred)
+    t = _as_forces("y_true", y_true, names)
+    p = _as_forces("y_pred", y_pred, names)
     if t.shape != p.shape:
         raise ValueError(f"y_true {t.shape} and y_pred {p.shape} must have the same shape")
     if t.shape[0] < 2:
@@ -129,24 +138,26 @@ def force_metrics(y_true: Any, y_pred: Any) -> dict[str, dict[str, float]]:
     ss_tot = np.sum((t - t.mean(axis=0)) ** 2, axis=0)
     flat = (ptp <= 0) | (ss_tot <= 0)
     if flat.any():
-        names = [FORCE_NAMES[i] for i in np.flatnonzero(flat)]
-        raise ValueError(f"reference forces {names} are constant: NRMSE and R^2 are undefined")
+        flat_names = [names[i] for i in np.flatnonzero(flat)]
+        raise ValueError(f"reference forces {flat_names} are constant: NRMSE and R^2 are undefined")
     r2 = 1.0 - np.sum(err**2, axis=0) / ss_tot
     out: dict[str, dict[str, float]] = {}
-    for i, name in enumerate(FORCE_NAMES):
+    for i, name in enumerate(names):
         out[name] = {
             "rmse": float(rmse[i]),
             "nrmse_pct": float(100.0 * rmse[i] / ptp[i]),
             "r2": float(r2[i]),
             "mae": float(mae[i]),
         }
-    out["mean"] = {m: float(np.mean([out[f][m] for f in FORCE_NAMES])) for m in METRIC_NAMES}
+    out["mean"] = {m: float(np.mean([out[f][m] for f in names])) for m in METRIC_NAMES}
     return out
 
 
-def _check_std_inputs(y_true: Any, y_pred: Any, y_std: Any) -> tuple[np.ndarray, ...]:
-    t, p, s = (_as_forces(n, a) for n, a in (("y_true", y_true), ("y_pred", y_pred),
-                                             ("y_std", y_std)))  # fmt: skip
+def _check_std_inputs(
+    y_true: Any, y_pred: Any, y_std: Any, names: Sequence[str] = FORCE_NAMES
+) -> tuple[np.ndarray, ...]:
+    t, p, s = (_as_forces(n, a, names) for n, a in (("y_true", y_true), ("y_pred", y_pred),
+                                                    ("y_std", y_std)))  # fmt: skip
     if not (t.shape == p.shape == s.shape):
         raise ValueError(
             f"y_true {t.shape}, y_pred {p.shape} and y_std {s.shape} must have the same shape"
@@ -165,7 +176,9 @@ def _check_std_inputs(y_true: Any, y_pred: Any, y_std: Any) -> tuple[np.ndarray,
     return t, p, s
 
 
-def calibration_metrics(y_true: Any, y_pred: Any, y_std: Any) -> dict[str, dict[str, float]]:
+def calibration_metrics(
+    y_true: Any, y_pred: Any, y_std: Any, *, names: Sequence[str] = FORCE_NAMES
+) -> dict[str, dict[str, float]]:
     """Per-force coverage of the 1- and 2-sigma intervals, their mean widths [N] and the mean
     Gaussian NLL [nats] (module docstring).
 
@@ -173,15 +186,16 @@ def calibration_metrics(y_true: Any, y_pred: Any, y_std: Any) -> dict[str, dict[
         y_true: reference reactions (n, 4) [N].
         y_pred: estimated reactions (n, 4) [N].
         y_std: their 1-sigma standard deviations (n, 4) [N], positive.
+        names: the forces' names (as :func:`force_metrics`).
 
     Returns:
         ``{"F_xA": {name: value for name in CALIBRATION_NAMES}, ..., "mean": {...}}``.
     """
-    t, p, s = _check_std_inputs(y_true, y_pred, y_std)
+    t, p, s = _check_std_inputs(y_true, y_pred, y_std, names)
     z = np.abs(p - t) / s
     nll = 0.5 * np.log(2.0 * np.pi * s * s) + 0.5 * z * z
     out: dict[str, dict[str, float]] = {}
-    for i, name in enumerate(FORCE_NAMES):
+    for i, name in enumerate(names):
         out[name] = {
             "coverage_1sigma": float(np.mean(z[:, i] <= 1.0)),
             "coverage_2sigma": float(np.mean(z[:, i] <= 2.0)),
@@ -189,12 +203,17 @@ def calibration_metrics(y_true: Any, y_pred: Any, y_std: Any) -> dict[str, dict[
             "width_2sigma": float(4.0 * np.mean(s[:, i])),
             "nll": float(np.mean(nll[:, i])),
         }
-    out["mean"] = {m: float(np.mean([out[f][m] for f in FORCE_NAMES])) for m in CALIBRATION_NAMES}
+    out["mean"] = {m: float(np.mean([out[f][m] for f in names])) for m in CALIBRATION_NAMES}
     return out
 
 
 def reliability_curve(
-    y_true: Any, y_pred: Any, y_std: Any, *, levels: Sequence[float] = RELIABILITY_LEVELS
+    y_true: Any,
+    y_pred: Any,
+    y_std: Any,
+    *,
+    levels: Sequence[float] = RELIABILITY_LEVELS,
+    names: Sequence[str] = FORCE_NAMES,
 ) -> dict[str, Any]:
     """Observed against nominal coverage of central Gaussian intervals, per force.
 
@@ -208,7 +227,7 @@ def reliability_curve(
     """
     from statistics import NormalDist
 
-    t, p, s = _check_std_inputs(y_true, y_pred, y_std)
+    t, p, s = _check_std_inputs(y_true, y_pred, y_std, names)
     lv = [float(v) for v in levels]
     if not lv or not all(0.0 < v < 1.0 for v in lv):
         raise ValueError(f"levels={levels!r} must be nominal coverages in (0, 1)")
@@ -216,7 +235,7 @@ def reliability_curve(
     zq = np.array([NormalDist().inv_cdf((1.0 + v) / 2.0) for v in lv])
     observed = np.mean(z[None, :, :] <= zq[:, None, None], axis=1)  # (levels, 4)
     out: dict[str, Any] = {"levels": lv}
-    for i, name in enumerate(FORCE_NAMES):
+    for i, name in enumerate(names):
         out[name] = [float(v) for v in observed[:, i]]
     out["mean"] = [float(v) for v in observed.mean(axis=1)]
     return out
@@ -236,7 +255,7 @@ def calibration_table(metrics: Mapping[str, Mapping[str, float]]) -> str:
         "| calibration | " + " | ".join(head[n] for n in CALIBRATION_NAMES) + " |",
         "|---|" + "---:|" * len(CALIBRATION_NAMES),
     ]
-    for force in (*FORCE_NAMES, "mean"):
+    for force in (*_forces_of(metrics), "mean"):
         cells = [
             f"{100 * metrics[force][n]:.1f}"
             if n.startswith("coverage")
@@ -260,6 +279,7 @@ def score_estimates(
     *,
     run_frame: Any = None,
     warmup_frames: int = 0,
+    names: Sequence[str] = FORCE_NAMES,
 ) -> dict[str, Any]:
     """A sensor's estimates scored the one way the benchmark, ``vsensor evaluate`` and
     ``vsensor track --truth`` score them.
@@ -268,7 +288,7 @@ def score_estimates(
     (``run_frame`` (n,): each frame's index in its run; None: one run from frame 0) where the
     estimate is finite (and, with ``y_std``, its std finite and positive). NRMSE is in % of
     each force's peak-to-peak over those frames (:func:`force_metrics`); "worst" is the
-    largest of the four.
+    largest of them. ``names`` names the forces (default the four-bar's four).
 
     Returns:
         ``{"warmup_frames", "first_frame", "candidate_frames", "scored_frames",
@@ -278,8 +298,8 @@ def score_estimates(
         ``"worst_nrmse_pct"`` and, with a std, ``"calibration"``
         (:func:`calibration_metrics`).
     """
-    t = _as_forces("y_true", y_true)
-    p = _as_forces("y_pred", y_pred)
+    t = _as_forces("y_true", y_true, names)
+    p = _as_forces("y_pred", y_pred, names)
     if t.shape != p.shape:
         raise ValueError(f"y_true {t.shape} and y_pred {p.shape} must have the same shape")
     if isinstance(warmup_frames, bool) or int(warmup_frames) != warmup_frames or warmup_frames < 0:
@@ -292,7 +312,7 @@ def score_estimates(
     mask = candidate & np.all(np.isfinite(p), axis=1)
     s = None
     if y_std is not None:
-        s = _as_forces("y_std", y_std)
+        s = _as_forces("y_std", y_std, names)
         with np.errstate(invalid="ignore"):
             mask &= np.all(np.isfinite(s) & (s > 0), axis=1)
     out: dict[str, Any] = {
@@ -305,11 +325,11 @@ def score_estimates(
     }
     if mask.sum() < 2:
         return out
-    m = force_metrics(t[mask], p[mask])
-    worst = max(FORCE_NAMES, key=lambda f: m[f]["nrmse_pct"])
+    m = force_metrics(t[mask], p[mask], names=names)
+    worst = max(names, key=lambda f: m[f]["nrmse_pct"])
     out.update(metrics=m, worst_force=worst, worst_nrmse_pct=m[worst]["nrmse_pct"])
     if s is not None:
-        out["calibration"] = calibration_metrics(t[mask], p[mask], s[mask])
+        out["calibration"] = calibration_metrics(t[mask], p[mask], s[mask], names=names)
     return out
 
 
@@ -373,10 +393,11 @@ def metrics_table(
         digits = {"rmse": 3, "nrmse_pct": 2, "r2": 4, "mae": 3}[metric]
     unit = METRIC_UNITS[metric]
     label = {"rmse": "RMSE", "nrmse_pct": "NRMSE", "r2": "R²", "mae": "MAE"}[metric]
-    header = f"| {label} | " + " | ".join(f"{f} [{unit}]" for f in FORCE_NAMES) + " |"
-    lines = [header, "|---|" + "---:|" * len(FORCE_NAMES)]
+    forces = _forces_of(next(iter(results.values()))) if results else FORCE_NAMES
+    header = f"| {label} | " + " | ".join(f"{f} [{unit}]" for f in forces) + " |"
+    lines = [header, "|---|" + "---:|" * len(forces)]
     for name, res in results.items():
-        cells = [f"{res[f][metric]:.{digits}f}" for f in FORCE_NAMES]
+        cells = [f"{res[f][metric]:.{digits}f}" for f in forces]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     for name, values in (reference or {}).items():
         cells = [f"{v:.{digits}f}" for v in values]
@@ -395,7 +416,8 @@ def ratio_rows(
         if name not in results:
             raise ValueError(f"estimator {name!r} is not in the results ({list(results)})")
     return tuple(
-        results[numerator][f][metric] / results[denominator][f][metric] for f in FORCE_NAMES
+        results[numerator][f][metric] / results[denominator][f][metric]
+        for f in _forces_of(results[numerator])
     )
 
 

@@ -34,7 +34,8 @@ from vsensor_env.evaluation.metrics import (  # noqa: E402
 )
 from vsensor_env.physics.motion import REV_PER_S, spectrum  # noqa: E402
 
-_LABELS = {"F_xA": "$F_{xA}$", "F_yA": "$F_{yA}$", "F_xB": "$F_{xB}$", "F_yB": "$F_{yB}$"}
+_LABELS = {"F_xA": "$F_{xA}$", "F_yA": "$F_{yA}$", "F_xB": "$F_{xB}$", "F_yB": "$F_{yB}$",
+           "F_N": "$F_N$"}  # fmt: skip
 
 
 def _save(fig: Any, path: str | Path) -> Path:
@@ -96,8 +97,10 @@ def plot_force_predictions(
     label: str = "estimate",
     title: str = "",
     y_std: Any = None,
+    names: Any = None,
 ) -> Path:
-    """The four reactions [N]: reference against an estimate, RMSE in each title (Figs. 8-9).
+    """The reactions [N]: reference against an estimate, RMSE in each title (Figs. 8-9);
+    ``names`` names the columns (default the four-bar's four).
 
     Frames where the estimate is NaN (no estimate: a warm-up, a lost marker) are gaps in its
     line, and the RMSE is over the other frames. ``y_std`` (n, 4) [N], the estimate's 1-sigma
@@ -105,10 +108,13 @@ def plot_force_predictions(
     t = np.asarray(time_s, dtype=float)
     ref = np.asarray(y_true, dtype=float)
     est = np.asarray(y_pred, dtype=float)
-    if ref.shape != est.shape or ref.shape != (t.size, 4):
+    if names is None:
+        names = FORCE_NAMES if ref.ndim == 2 and ref.shape[1] == 4 else None
+    width = len(names) if names is not None else -1
+    if ref.shape != est.shape or ref.shape != (t.size, width):
         raise ValueError(
-            f"y_true {ref.shape} and y_pred {est.shape} must both be ({t.size}, 4) for "
-            f"{t.size} times"
+            f"y_true {ref.shape} and y_pred {est.shape} must both be ({t.size}, {width}) for "
+            f"{t.size} times (names: one per force)"
         )
     std = None if y_std is None else np.asarray(y_std, dtype=float)
     if std is not None and std.shape != est.shape:
@@ -116,15 +122,17 @@ def plot_force_predictions(
     ok = common_finite_mask(est)
     if ok.sum() < 2:
         raise ValueError("y_pred has fewer than 2 frames with an estimate to plot")
-    m = force_metrics(ref[ok], est[ok])
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
-    for i, (ax, name) in enumerate(zip(axes.ravel(), FORCE_NAMES, strict=True)):
+    m = force_metrics(ref[ok], est[ok], names=names)
+    fig, axes = plt.subplots(2, (len(names) + 1) // 2, figsize=(11, 6), sharex=True)
+    for ax in axes.ravel()[len(names) :]:
+        ax.set_visible(False)
+    for i, (ax, name) in enumerate(zip(axes.ravel(), names)):
         ax.plot(t, ref[:, i], lw=1.2, color="k", label="reference")
         ax.plot(t, est[:, i], lw=0.8, color="tab:red", label=label)
         if std is not None:
             lo, hi = est[:, i] - 2.0 * std[:, i], est[:, i] + 2.0 * std[:, i]
             ax.fill_between(t, lo, hi, color="tab:red", alpha=0.25, lw=0, label="±2σ")
-        ax.set_title(f"{_LABELS[name]}: RMSE = {m[name]['rmse']:.3f} N")
+        ax.set_title(f"{_LABELS.get(name, name)}: RMSE = {m[name]['rmse']:.3f} N")
         ax.set_ylabel("force [N]")
         ax.grid(alpha=0.3)
     for ax in axes[1]:
@@ -152,9 +160,10 @@ def plot_r2_comparison(
     if not results:
         raise ValueError("results must name at least one estimator")
     names = list(results)
-    r2 = np.array([[results[n][f]["r2"] for f in FORCE_NAMES] for n in names])
+    forces = [f for f in results[names[0]] if f != "mean"]
+    r2 = np.array([[results[n][f]["r2"] for f in forces] for n in names])
     lo = float(min(0.9, r2.min() - 0.02)) if floor is None else float(floor)
-    x = np.arange(len(FORCE_NAMES))
+    x = np.arange(len(forces))
     width = 0.8 / len(names)
     fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(names) + 5), 3.8))
     for k, name in enumerate(names):
@@ -169,7 +178,7 @@ def plot_r2_comparison(
                 fontsize=7,
                 rotation=90,
             )
-    ax.set_xticks(x, [_LABELS[f] for f in FORCE_NAMES])
+    ax.set_xticks(x, [_LABELS.get(f, f) for f in forces])
     ax.set_ylim(lo, 1.0 + 0.25 * (1.0 - lo))
     ax.set_ylabel("R² [-]")
     ax.set_title(title)
@@ -192,12 +201,13 @@ def plot_reliability(
     """
     if not curves:
         raise ValueError("curves must hold at least one reliability curve")
-    fig, axes = plt.subplots(1, len(FORCE_NAMES), figsize=(13, 3.6), sharey=True)
-    for ax, name in zip(axes, FORCE_NAMES, strict=True):
+    forces = [k for k in next(iter(curves.values())) if k not in ("levels", "mean")]
+    fig, axes = plt.subplots(1, len(forces), figsize=(13, 3.6), sharey=True)
+    for ax, name in zip(axes, forces, strict=True):
         ax.plot([0, 1], [0, 1], color="k", lw=0.8, ls="--", label="calibrated")
         for label, curve in curves.items():
             ax.plot(curve["levels"], curve[name], marker=".", lw=1.0, label=label)
-        ax.set_title(_LABELS[name])
+        ax.set_title(_LABELS.get(name, name))
         ax.set_xlabel("nominal coverage")
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)

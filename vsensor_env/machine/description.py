@@ -23,6 +23,7 @@ from vsensor_env.machine.schema import (
     MachineFileError,
     Reader,
 )
+from vsensor_env.machine.slider_crank import build_slider_crank, read_slider_crank
 from vsensor_env.physics.mechanism import (
     DEFAULT_SECTION,
     STEEL_DENSITY,
@@ -124,8 +125,19 @@ class Machine:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def default(cls) -> Machine:
-        """The default linkage and the paper's Table 1 camera (what ``vsensor init`` writes)."""
+    def default(cls, linkage: str = "four-bar") -> Machine:
+        """The default linkage (``"four-bar"``, or ``"slider-crank"``: the default
+        :class:`~vsensor_env.physics.slider_crank.SliderCrankMechanism`) and the paper's Table 1
+        camera: what ``vsensor init [--type ...]`` writes."""
+        if linkage == "slider-crank":
+            from_defaults = {"type": linkage, "crank_length": 0.08, "rod_length": 0.3,
+                             "offset": 0.02}  # fmt: skip
+            return cls(
+                {"name": "default slider-crank", "mechanism": from_defaults},
+                source="the default slider-crank machine",
+            )
+        if linkage != "four-bar":
+            raise ValueError(f"linkage={linkage!r} must be 'four-bar' or 'slider-crank'")
         return cls({}, source="the default machine")
 
     @classmethod
@@ -275,7 +287,13 @@ class Machine:
         default = FourBarMechanism()
         if raw is None:  # no [mechanism] at all: the default linkage of uniform steel bars
             raw = {k: getattr(default, k) for k in LENGTH_KEYS}
+        kind = raw.get("type", "four-bar") if isinstance(raw, Mapping) else "four-bar"
+        if kind == "slider-crank":
+            return read_slider_crank(r, dict(raw))
+        if kind != "four-bar":
+            raise r.fail("mechanism.type", f"{kind!r}; allowed: {SCHEMA['mechanism']['type']}")
         m = r.table(raw, "mechanism")
+        m.pop("type", None)
         if "pivot_a" in m and r.numbers("mechanism.pivot_a", m["pivot_a"], 2) != [0.0, 0.0]:
             raise r.fail(
                 "mechanism.pivot_a",
@@ -340,7 +358,9 @@ class Machine:
         return out
 
     @staticmethod
-    def _build_mechanism(r: Reader, m: dict[str, Any]) -> FourBarMechanism:
+    def _build_mechanism(r: Reader, m: dict[str, Any]) -> Any:
+        if m.get("type") == "slider-crank":
+            return build_slider_crank(r, m)
         lengths = {k: m[k] for k in LENGTH_KEYS}
         if "bars" in m:
             section, density = tuple(m["bars"]["section"]), m["bars"]["density"]

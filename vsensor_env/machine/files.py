@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from vsensor_env._files import parse_nested, read_text_file, replace_on_success
 from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, POSE_KEYS, MachineFileError
+from vsensor_env.machine.slider_crank import slider_crank_toml
 from vsensor_env.vision.camera import DISTORTION_KEYS
 
 if TYPE_CHECKING:  # the Machine reads its files with this module
@@ -85,8 +86,9 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
     m, c, drive = d["mechanism"], d["camera"], d["drive"]
     mech = machine.mechanism
     explicit = "masses" in m
+    kind = m.get("type", "four-bar")
     out = [
-        "# FourBarVision machine file: one four-bar linkage, its camera and its markers.",
+        f"# FourBarVision machine file: one {kind} linkage, its camera and its markers.",
         "# Check it with `vsensor check FILE`. Keys and ranges: docs/your_machine.md.",
         "# SI units (m, kg, s) unless a key or its comment says otherwise; unknown keys are",
         "# errors.",
@@ -95,6 +97,17 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
         _line("version", FORMAT_VERSION),
         _line("name", d["name"]),
         "",
+    ]
+    if kind == "slider-crank":
+        out += slider_crank_toml(m, mech, _line)
+    else:
+        out += _four_bar_toml(m, mech, explicit)
+    out += _camera_drive_markers_toml(d, c, drive)
+    return "\n".join(out) + "\n"
+
+
+def _four_bar_toml(m: dict[str, Any], mech: Any, explicit: bool) -> list[str]:
+    out = [
         "[mechanism]",
         "# The mechanism plane has x right along A -> B and y up; A (P0, the crank's pivot)",
         "# is the origin, B (the rocker's) is at (ground_length, 0): both follow from the",
@@ -127,11 +140,15 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
             _line("section", m["bars"]["section"], "[m] in-plane width x thickness"),
             _line("density", m["bars"]["density"], "[kg/m^3] steel 7850, aluminium 2700"),
         ]
+    return out
+
+
+def _camera_drive_markers_toml(d: dict[str, Any], c: dict[str, Any], drive: dict[str, Any]):
     pinhole = c["model"] == "pinhole"
     # Commented-out examples show the values in force: the AFOV's focal length, the centre.
     focal = c.get("focal_px", round(c["width"] / 2 / math.tan(math.radians(c["afov_deg"]) / 2), 1))
     centre = c.get("principal_px", [(c["width"] - 1) / 2, (c["height"] - 1) / 2])
-    out += [
+    out = [
         "",
         "[camera]",
         _line("model", c["model"], '"orthographic" (the paper\'s) or "pinhole"'),
@@ -167,7 +184,7 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
     notes = {"type": '"color" or "aruco"', "dictionary": "cv2.aruco dictionary",
              "size_mm": "[mm] printed black square", "ids": "P0, P1, P2"}  # fmt: skip
     out += [_line(k, d["markers"][k], notes[k]) for k in notes if k in d["markers"]]
-    return "\n".join(out) + "\n"
+    return out
 
 
 def updated_machine_toml(text: str, machine: Machine, *, keys: dict[str, tuple[str, ...]],

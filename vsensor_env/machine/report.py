@@ -11,12 +11,12 @@ import numpy as np
 
 from vsensor_env.machine.description import Machine, grashof_class
 from vsensor_env.machine.schema import LENGTH_KEYS
+from vsensor_env.machine.slider_crank import slider_crank_report
 from vsensor_env.physics.mechanism import LINK_NAMES
 from vsensor_env.physics.motion import REV_PER_S
+from vsensor_env.physics.slider_crank import SliderCrankMechanism
 
 __all__ = ["format_report", "machine_report", "render_preview"]
-
-_FORCES = ("F_xA", "F_yA", "F_xB", "F_yB")
 
 
 def machine_report(machine: Machine, *, speed_rev_s: float = 2.0) -> dict[str, Any]:
@@ -24,7 +24,8 @@ def machine_report(machine: Machine, *, speed_rev_s: float = 2.0) -> dict[str, A
     transmission angle, the drive's range, the reactions at a constant ``speed_rev_s`` (peaks
     over a revolution, closed-form inverse dynamics), and the camera's scale and coverage."""
     from vsensor_env.measurement.chain import calibrate_mm_per_px
-    from vsensor_env.physics.dynamics import inverse_dynamics, kinematics
+    from vsensor_env.physics.dynamics import kinematics
+    from vsensor_env.physics.joints import inverse_dynamics
     from vsensor_env.uncertainty.sources import swept_marker_points_mm
     from vsensor_env.vision.markers import DEFAULT_MARKER_RADIUS_MM
 
@@ -32,9 +33,20 @@ def machine_report(machine: Machine, *, speed_rev_s: float = 2.0) -> dict[str, A
     theta = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
     omega = speed_rev_s * REV_PER_S
     dyn = inverse_dynamics(mech, theta, omega, 0.0)
-    kin = kinematics(mech, theta, omega, 0.0)
-    # Transmission angle: between the coupler and the rocker at P2 (90 deg is best).
-    mu = np.degrees(np.arccos(np.cos(kin.coupler_angle - kin.rocker_angle)))
+    if isinstance(mech, SliderCrankMechanism):
+        linkage = slider_crank_report(mech)
+    else:
+        kin = kinematics(mech, theta, omega, 0.0)
+        # Transmission angle: between the coupler and the rocker at P2 (90 deg is best).
+        mu = np.degrees(np.arccos(np.cos(kin.coupler_angle - kin.rocker_angle)))
+        linkage = {
+            "linkage": grashof_class(*(getattr(mech, k) for k in LENGTH_KEYS))[0],
+            "lengths_m": {k: getattr(mech, k) for k in LENGTH_KEYS},
+            "masses_kg": dict(zip(LINK_NAMES, mech.masses)),
+            "inertias_kg_m2": dict(zip(LINK_NAMES, mech.inertias)),
+            "transmission_angle_deg": [float(mu.min()), float(mu.max())],
+        }
+    forces = mech.reaction_names
     lo, hi = machine.crank_speed_range
     camera = machine.camera()
     swept = camera.project(swept_marker_points_mm(mech))
@@ -43,16 +55,12 @@ def machine_report(machine: Machine, *, speed_rev_s: float = 2.0) -> dict[str, A
     report: dict[str, Any] = {
         "name": machine.name,
         "source": machine.source,
-        "linkage": grashof_class(*(getattr(mech, k) for k in LENGTH_KEYS))[0],
-        "lengths_m": {k: getattr(mech, k) for k in LENGTH_KEYS},
-        "masses_kg": dict(zip(LINK_NAMES, mech.masses)),
-        "inertias_kg_m2": dict(zip(LINK_NAMES, mech.inertias)),
-        "transmission_angle_deg": [float(mu.min()), float(mu.max())],
+        **linkage,
         "crank_speed_range_rev_s": [lo / REV_PER_S, hi / REV_PER_S],
         "max_turn_per_frame_deg": 360.0 * max(abs(lo), abs(hi)) / REV_PER_S / machine.frame_rate,
         "forces_at_rev_s": float(speed_rev_s),
-        "peak_forces_N": dict(zip(_FORCES, np.abs(dyn.reactions).max(0).tolist())),
-        "peak_to_peak_N": dict(zip(_FORCES, np.ptp(dyn.reactions, 0).tolist())),
+        "peak_forces_N": dict(zip(forces, np.abs(dyn.reactions).max(0).tolist())),
+        "peak_to_peak_N": dict(zip(forces, np.ptp(dyn.reactions, 0).tolist())),
         "peak_torque_N_m": float(np.abs(dyn.torque).max()),
         "camera": {
             "model": machine.camera_model,
@@ -118,16 +126,15 @@ def render_preview(machine: Machine, path: str | os.PathLike, *, crank_angle: fl
     ``crank_angle`` [rad], with the paths of P1 and P2 over a revolution in thin grey."""
     import cv2
 
-    from vsensor_env.physics.dynamics import kinematics
     from vsensor_env.vision.camera import joint_points_px
     from vsensor_env.vision.render import FrameRenderer
 
     mech, camera = machine.mechanism, machine.camera()
     renderer = FrameRenderer(camera, mech, marker_colors=machine.marker_colors)
-    now = kinematics(mech, np.array([crank_angle]))
-    frame = renderer.render_full(joint_points_px(camera, mech, now.p1, now.p2)[0])
-    turn = kinematics(mech, np.linspace(0.0, 2.0 * np.pi, 361))
-    paths = joint_points_px(camera, mech, turn.p1, turn.p2)
+    now = mech.joint_positions(np.array([crank_angle]))
+    frame = renderer.render_full(joint_points_px(camera, mech, now[:, 1], now[:, 2])[0])
+    turn = mech.joint_positions(np.linspace(0.0, 2.0 * np.pi, 361))
+    paths = joint_points_px(camera, mech, turn[:, 1], turn[:, 2])
     for j in (1, 2):  # OpenCV draws with integer pixel centres, here in 1/16 px
         pts = np.round((paths[:, j] - 0.5) * 16).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(frame, [pts], False, (200, 200, 200), 1, cv2.LINE_AA, 4)

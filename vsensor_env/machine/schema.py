@@ -16,6 +16,7 @@ __all__ = [
     "LENGTH_KEYS",
     "POSE_KEYS",
     "SCHEMA",
+    "SLIDER_CRANK_KEYS",
     "MachineFileError",
     "Reader",
     "allowed",
@@ -37,6 +38,23 @@ CAMERA_DEFAULTS: dict[str, Any] = {
 #: The drive's command range when ``[drive]`` does not say [rev/s].
 DRIVE_DEFAULTS: dict[str, float] = {"min_crank_speed_rev_s": 0.0, "max_crank_speed_rev_s": 4.0}
 
+#: The ``[mechanism]`` keys of a slider-crank (``type = "slider-crank"``).
+SLIDER_CRANK_KEYS: dict[str, str] = {
+    "type": '"slider-crank"',
+    "crank_length": "a length in (0, 50] m (A to P1)",
+    "rod_length": "a length in (0, 50] m (P1 to P2), > crank_length + |offset|",
+    "offset": "a distance in [-50, 50] m of the guide line from A, along the guide's normal",
+    "guide_angle_deg": "an angle in [-360, 360] deg: the guide's direction from +x",
+    "gravity": "2 numbers [m/s^2] with |g| <= 100",
+    "slider_size": "2 sizes in (0, 10] m (block length along the guide, height across)",
+    "slider_mass": "a mass in (0, 1e5] kg (the slider with its pin); with [mechanism.bars]",
+    "masses": "3 masses in (0, 1e5] kg (crank, rod, slider)",
+    "inertias": "2 inertias in (0, 1e5] kg m^2 (crank, rod) about each centre of mass",
+    "com_fractions": "2 numbers in [-1, 2] (centre of mass along the crank from A, the rod "
+    "from P1)",
+    "bars": "table",
+}
+
 #: Every key of a machine file: table -> {key: what it allows}. A value ``"table"`` is a
 #: sub-table with an entry of its own. Keys not listed here are errors.
 SCHEMA: dict[str, dict[str, str]] = {
@@ -50,6 +68,8 @@ SCHEMA: dict[str, dict[str, str]] = {
         "markers": "table",
     },
     "mechanism": {
+        "type": '"four-bar" (the default) or "slider-crank" (its own keys: the table '
+        '"mechanism (slider-crank)")',
         **{k: "a length in (0, 50] m" for k in LENGTH_KEYS},
         "branch": "+1 or -1",
         "gravity": "2 numbers [m/s^2] with |g| <= 100",
@@ -78,6 +98,7 @@ SCHEMA: dict[str, dict[str, str]] = {
         "readout_s": "a rolling-shutter readout time in [0, 1] s: row v is exposed at "
         "t + readout_s * v / height (0: a global shutter)",
     },
+    "mechanism (slider-crank)": SLIDER_CRANK_KEYS,
     "camera.distortion": {k: "a number in [-10, 10] (pinhole only)" for k in DISTORTION_KEYS},
     "camera.pose": {
         k: "a finite angle [deg]" if k == "roll" else "a finite position [mm]" for k in POSE_KEYS
