@@ -53,7 +53,7 @@ def _fidelity(seconds: float) -> bool:
     laws = {
         "multi-sine seed 3": MultiSine.random(3),
         "Steps (paper test law)": Steps(),
-        "chirp": Chirp(),
+        "chirp 0.1-2 Hz": Chirp(2 * REV_PER_S, 1 * REV_PER_S, 0.1, 2.0, seconds),
         "constant 3 rev/s": ConstantSpeed(3 * REV_PER_S),
     }
     print(f"fidelity: pymunk vs closed form, {seconds:g} s each (% of half peak-to-peak)")
