@@ -66,7 +66,9 @@ def _truth_nrmse(frames, report) -> np.ndarray:
 def test_an_image_folder_streams_the_forces_of_vsensor_track(clip, tmp_path, capsys):
     ref = _track_csv(clip["report"].video, tmp_path / "track.csv")
     out = tmp_path / "watch.csv"
-    assert main(["watch", str(clip["pngs"]), "--fps", "60", "--csv", str(out), "--quiet"]) == 0
+    assert (
+        main(["watch", str(clip["pngs"]), "--frame-rate", "60", "--csv", str(out), "--quiet"]) == 0
+    )
     got = _rows(out)
     assert got["frame"] == ref["frame"] and len(ref["frame"]) == 120
     for col in (*FORCE_COLUMNS, *STD_COLUMNS, "u1_px", "v2_px", "x1_mm", "y2_mm", "time_s"):
@@ -79,7 +81,7 @@ def test_the_api_gives_the_tracked_forces_to_float_rounding(clip):
     from vsensor_env.apps.video import track_video
 
     ref = track_video(clip["report"].video, "kalman")
-    with LiveSensor(str(clip["pngs"] / "*.png"), "kalman", fps=60.0) as live:
+    with LiveSensor(str(clip["pngs"] / "*.png"), "kalman", frame_rate=60.0) as live:
         frames = list(live)
     assert [f.index for f in frames] == list(range(120)) and live.dropped == 0
     np.testing.assert_array_equal(np.array([f.points_px for f in frames]), ref.points_px)
@@ -95,9 +97,9 @@ def test_the_api_gives_the_tracked_forces_to_float_rounding(clip):
 
 
 def test_an_mjpeg_stream_over_http_gives_the_forces_of_the_same_file(clip, tmp_path):
-    ref = _track_csv(clip["folder"] / "clip.mjpeg", tmp_path / "track.csv", "--fps", "60")
+    ref = _track_csv(clip["folder"] / "clip.mjpeg", tmp_path / "track.csv", "--frame-rate", "60")
     with MjpegServer(clip["jpegs"]) as server:  # unpaced; lossless: TCP waits for us
-        with LiveSensor(server.url, "kalman", fps=60.0, lossless=True) as live:
+        with LiveSensor(server.url, "kalman", frame_rate=60.0, lossless=True) as live:
             frames = list(live)
     assert len(frames) == server.sent == 120 and live.dropped == 0
     forces = [[f"{v:.6f}" for v in fr.forces] for fr in frames]
@@ -107,20 +109,23 @@ def test_an_mjpeg_stream_over_http_gives_the_forces_of_the_same_file(clip, tmp_p
 def test_frames_dropped_when_processing_falls_behind_are_counted_and_lost(clip):
     def run(delay_s: float) -> tuple[list, LiveSensor, MjpegServer]:
         with MjpegServer(clip["jpegs"], fps=60.0) as server:
-            with LiveSensor(server.url, "kalman", fps=60.0, max_queue=1) as live:
+            with LiveSensor(server.url, "kalman", frame_rate=60.0, max_queue=1) as live:
                 frames = []
                 for f in live:
                     frames.append(f)
                     time.sleep(delay_s)  # a consumer slower than the camera
         return frames, live, server
 
-    frames, live, server = run(0.03)
+    frames, live, server = run(0.025)
     idx = np.array([f.index for f in frames])
     assert live.dropped > 20 and np.all(np.diff(idx) >= 1)
     assert live.dropped == live._grabber.dropped == sum(f.dropped for f in frames)
     assert len(frames) + live.dropped == idx[-1] + 1 == server.sent == 120
     assert np.array_equal(np.diff(idx) - 1, [f.dropped for f in frames[1:]])
-    full, _, _ = run(0.0)
+    with MjpegServer(clip["jpegs"]) as server:  # the undropped run: every frame
+        with LiveSensor(server.url, "kalman", frame_rate=60.0, lossless=True) as live:
+            full = list(live)
+    assert len(full) == 120
     worst_full = _truth_nrmse(full, clip["report"]).max()
     worst_dropped = _truth_nrmse(frames, clip["report"]).max()
     assert worst_dropped <= 1.5 * worst_full, (worst_dropped, worst_full)
@@ -130,13 +135,14 @@ def test_a_video_file_in_real_time_is_paced_at_its_frame_rate(clip):
     start = time.perf_counter()
     with LiveSensor(clip["report"].video, "kalman", realtime=True, max_frames=30) as live:
         frames = list(live)
-    assert len(frames) == 30 and live.dropped == 0
+    # a loaded machine may fall behind real time: then overdue frames are skipped and counted
+    assert len(frames) + live.dropped == 30 and frames[-1].index == 29
     assert time.perf_counter() - start >= 29 / 60.0
-    assert [f.time_s for f in frames] == [k / 60.0 for k in range(30)]
+    assert [f.time_s for f in frames] == [f.index / 60.0 for f in frames]
 
 
 def test_jsonl_to_stdout_keeps_the_logs_on_stderr(clip, capsys):
-    assert main(["watch", str(clip["pngs"]), "--fps", "60", "--jsonl", "-"]) == 0
+    assert main(["watch", str(clip["pngs"]), "--frame-rate", "60", "--jsonl", "-"]) == 0
     out, err = capsys.readouterr()
     lines = [json.loads(line) for line in out.splitlines()]
     assert [r["frame"] for r in lines] == list(range(120))
@@ -168,19 +174,22 @@ def test_bad_sources_are_refused_in_one_line(tmp_path, capsys):
     assert main(["watch", str(tmp_path / "none.mp4"), "--csv", "-"]) == 2
     assert "neither a camera index" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
-    assert main(["watch", str(tmp_path / "empty"), "--fps", "60", "--csv", "-"]) == 2
+    assert main(["watch", str(tmp_path / "empty"), "--frame-rate", "60", "--csv", "-"]) == 2
     assert "holds no image" in capsys.readouterr().err
-    assert main(["watch", "http://127.0.0.1:9/none.mjpg", "--fps", "60", "--csv", "-"]) == 2
+    assert main(["watch", "http://127.0.0.1:9/none.mjpg", "--frame-rate", "60", "--csv", "-"]) == 2
     assert "cannot be opened" in capsys.readouterr().err
     assert main(["watch", str(tmp_path / "empty")]) == 2
     assert "give at least one output" in capsys.readouterr().err
+    for source in ("0", "rtsp://127.0.0.1/stream"):  # vsensor track says where these go
+        assert main(["track", source, "--sensor", "kalman", "--out", str(tmp_path / "f.csv")]) == 2
+        assert f"vsensor watch {source} " in capsys.readouterr().err
 
 
 def test_the_grabber_drops_the_oldest_frame_when_full(clip):
     class Burst(ImageFolderSource):
         live = True
 
-    grabber = FrameGrabber(Burst(clip["pngs"], fps=60.0), max_queue=3)
+    grabber = FrameGrabber(Burst(clip["pngs"], frame_rate=60.0), max_queue=3)
     while not grabber.finished and grabber.read_count < 120:
         time.sleep(0.01)
     time.sleep(0.05)

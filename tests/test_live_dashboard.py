@@ -119,11 +119,13 @@ def test_the_dashboard_page_updates_in_a_headless_browser(tmp_path):
 
     class Replay(ImageFolderSource):
         def __init__(self, folder):
-            super().__init__(folder, fps=60.0, realtime=True)
+            super().__init__(folder, frame_rate=60.0, realtime=True)
             self.files = self.files * 60
 
-    dashboard = Dashboard(port=0).start(sensor="kalman", source="a running machine", fps=60.0)
-    live = LiveSensor(Replay(folder), "kalman", fps=60.0, preview=dashboard.show)
+    dashboard = Dashboard(port=0).start(
+        sensor="kalman", source="a running machine", frame_rate=60.0
+    )
+    live = LiveSensor(Replay(folder), "kalman", frame_rate=60.0, preview=dashboard.show)
     runner = threading.Thread(target=lambda: [None for _ in live], daemon=True)
     runner.start()
     driver = _WebDriver(tmp_path / "profile")

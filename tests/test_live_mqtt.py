@@ -73,7 +73,16 @@ def test_every_frame_arrives_in_order_through_a_real_broker(clip, broker, tmp_pa
     try:
         out = tmp_path / "w.jsonl"
         url = f"mqtt://127.0.0.1:{broker}/plant/linkage1"
-        argv = ["watch", str(clip["pngs"]), "--fps", "60", "--mqtt", url, "--jsonl", str(out)]
+        argv = [
+            "watch",
+            str(clip["pngs"]),
+            "--frame-rate",
+            "60",
+            "--mqtt",
+            url,
+            "--jsonl",
+            str(out),
+        ]
         assert main(argv) == 0
         deadline = time.time() + 10
         while time.time() < deadline and sum(t == "plant/linkage1" for t, _ in sub.messages) < 120:
@@ -89,7 +98,7 @@ def test_every_frame_arrives_in_order_through_a_real_broker(clip, broker, tmp_pa
 
 def test_an_unreachable_broker_is_one_line(clip, capsys):  # noqa: F811
     url = f"mqtt://127.0.0.1:{_free_port()}/x"
-    assert main(["watch", str(clip["pngs"]), "--fps", "60", "--mqtt", url]) == 2
+    assert main(["watch", str(clip["pngs"]), "--frame-rate", "60", "--mqtt", url]) == 2
     assert "cannot reach the MQTT broker" in capsys.readouterr().err
-    assert main(["watch", str(clip["pngs"]), "--fps", "60", "--mqtt", "tcp://h/x"]) == 2
+    assert main(["watch", str(clip["pngs"]), "--frame-rate", "60", "--mqtt", "tcp://h/x"]) == 2
     assert "mqtt://HOST[:PORT]/TOPIC" in capsys.readouterr().err

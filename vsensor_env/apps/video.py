@@ -83,6 +83,7 @@ __all__ = [
     "track_video",
     "truth_paths",
     "video_sensor",
+    "video_tracker",
     "write_forces_csv",
 ]
 
@@ -502,12 +503,35 @@ def _bgr_colors(hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float
     )
 
 
+def video_tracker(
+    hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float, mechanism: Any
+) -> Any:
+    """The marker tracker of :func:`track_video` (BGR frames), also that of ``vsensor watch``:
+    one construction, so a live stream tracks exactly as a recorded video."""
+    from vsensor_env.vision.tracking import FootageTracker
+
+    return FootageTracker(
+        colors=_bgr_colors(hues_deg, hue_tol_deg, min_chroma),
+        coupler_to_crank=mechanism.coupler_length / mechanism.crank_length,
+    )
+
+
 def open_video(video: str | Path):
     import cv2
 
+    text = str(video)
+    if text.isdigit() or "://" in text:  # Path() would mangle rtsp://host into rtsp:/host
+        what = "a camera index" if text.isdigit() else "a stream URL"
+        raise ValueError(
+            f"video {text!r} is {what}: vsensor track reads recorded files; vsensor watch "
+            f"{text} --sensor ... --csv forces.csv reads cameras and streams live"
+        )
     path = Path(video)
     if path.is_dir():
-        raise ValueError(f"video {str(path)!r} is a directory; give a video file")
+        raise ValueError(
+            f"video {str(path)!r} is a directory; give a video file (vsensor watch reads a "
+            "folder of images)"
+        )
     if not path.is_file():
         raise FileNotFoundError(f"video {str(path)!r} does not exist")
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, 1])
@@ -525,20 +549,20 @@ def open_video(video: str | Path):
 def video_sensor(
     sensor: Any,
     *,
-    fps: float,
+    frame_rate: float,
     machine: Any = None,
     preprocess: str | None = None,
     offline: bool = False,
     source: str,
     messages: list[str],
 ) -> tuple[Any, str]:
-    """``(pipeline, name)``: the sensor for footage at ``fps`` [Hz] of ``machine`` (None: the
+    """``(pipeline, name)``: the sensor for footage at ``frame_rate`` [Hz] of ``machine`` (None: the
     default linkage), its offline form if asked, checked to need nothing but the points; a
     machine mismatch worth knowing is appended to ``messages``."""
     from vsensor_env.sensors.registry import load_sensor
 
     pipeline = load_sensor(
-        sensor, frame_rate=fps, source=source, preprocess=preprocess,
+        sensor, frame_rate=frame_rate, source=source, preprocess=preprocess,
         mechanism=None if machine is None else machine.mechanism,
     )  # fmt: skip
     name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
@@ -639,7 +663,6 @@ def track_video(
     from vsensor_env.measurement.chain import px_to_points_mm
 
     fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="track_video")
-    from vsensor_env.vision.tracking import FootageTracker
 
     if crank_length_mm is not None and not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
         raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
@@ -692,7 +715,7 @@ def track_video(
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
         pipeline, name = video_sensor(
-            sensor, fps=fps, machine=machine, preprocess=preprocess, offline=offline,
+            sensor, frame_rate=fps, machine=machine, preprocess=preprocess, offline=offline,
             source=f"{str(video)!r}", messages=messages,
         )  # fmt: skip
         if crank_length_mm is None:
@@ -705,11 +728,7 @@ def track_video(
     expected = count if count > 0 else None
     if max_frames is not None and expected is not None:
         expected = min(expected, int(max_frames))
-    mech = pipeline.mechanism
-    tracker = FootageTracker(
-        colors=_bgr_colors(hues, hue_tol_deg, min_chroma),
-        coupler_to_crank=mech.coupler_length / mech.crank_length,
-    )
+    tracker = video_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism)
     centroids, visible, confidence = [], [], []
     frame = None
     try:

@@ -1,7 +1,7 @@
 """``vsensor bench live``: latency from a frame's arrival to its forces, on a 60 fps source.
 
 Renders a ``--seconds`` long ``--width`` x ``--height`` mp4v video (``vsensor render``) and
-plays it in real time at ``--fps`` (:class:`~vsensor_env.live.LiveSensor` with
+plays it in real time at ``--frame-rate`` (:class:`~vsensor_env.live.LiveSensor` with
 ``realtime=True``: each frame falls due at ``k / fps`` like a camera's, and is dropped if
 processing is still behind when the queue is full). On ONE core (the process pinned to one CPU:
 the reading thread and processing share it; OpenCV, torch and the decoder get one thread) it
@@ -36,7 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=10.0, help="video length [s]")
     p.add_argument("--width", type=int, default=2240, help="[px]")
     p.add_argument("--height", type=int, default=1200, help="[px]")
-    p.add_argument("--fps", type=float, default=60.0, help="source frame rate [Hz]")
+    p.add_argument(
+        "--frame-rate", "--fps", dest="frame_rate", type=float, default=60.0,
+        help="source frame rate [Hz]",
+    )  # fmt: skip
     p.add_argument("--sensor", default="kalman", help="a causal sensor (name or file)")
     p.add_argument("--repeats", type=int, default=3, help="runs (each figure: their median)")
     p.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")
@@ -61,11 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         rep = render_video(
             Path(tmp) / "live.mp4", args.seconds, width=args.width, height=args.height,
-            fps=args.fps, seed=0,
+            frame_rate=args.frame_rate, seed=0,
         )  # fmt: skip
         print(
             f"source: {rep.n_frames} frames, {args.width}x{args.height} px mp4v played in real "
-            f"time at {args.fps:g} fps; sensor {args.sensor}; {pin}, 1 OpenCV/torch/decoder "
+            f"time at {args.frame_rate:g} fps; sensor {args.sensor}; {pin}, 1 OpenCV/torch/decoder "
             "thread"
         )
         figures: dict[str, list[float]] = {"p50": [], "p95": [], "p99": [], "max": []}
@@ -110,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"frames dropped per run: {drops} of {rep.n_frames} (target 0)")
         print(
             f"process CPU time per source frame (everything, both threads): {med(cpu):.2f} ms "
-            f"(a {args.fps:g} fps source leaves {1000.0 / args.fps:.1f} ms); the latency and the "
-            "drops above also count the time other processes hold the core"
+            f"(a {args.frame_rate:g} fps source leaves {1000.0 / args.frame_rate:.1f} ms); the "
+            "latency and the drops above also count the time other processes hold the core"
         )
     return 0

@@ -49,7 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite existing --csv/--jsonl")
     p.add_argument(
-        "--fps", type=float, default=None,
+        "--frame-rate", "--fps", dest="frame_rate", type=float, default=None,
         help="frame rate [Hz]; default the machine's, else what the source states",
     )  # fmt: skip
     p.add_argument(
@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
 
         dashboard = Dashboard(port=args.dashboard, host=args.host)
     live = LiveSensor(
-        args.source, args.sensor, fps=args.fps, realtime=args.realtime,
+        args.source, args.sensor, frame_rate=args.frame_rate, realtime=args.realtime,
         lossless=True if args.lossless else None, max_queue=args.max_queue,
         machine=machine_from_args(args), crank_length_mm=args.crank_length_mm,
         marker_colors=args.marker_colors, calibration_revolutions=args.calibration_revolutions,
@@ -168,10 +168,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         outputs = _outputs(args, live)
         if dashboard is not None:
-            dashboard.start(sensor=live.sensor_name, source=live.source.name, fps=live.fps)
+            dashboard.start(
+                sensor=live.sensor_name, source=live.source.name, frame_rate=live.frame_rate
+            )
             print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
         print(
-            f"watching {live.source.name} at {live.fps:g} fps with {live.sensor_name} "
+            f"watching {live.source.name} at {live.frame_rate:g} fps with {live.sensor_name} "
             "(Ctrl-C stops)",
             file=sys.stderr,
             flush=True,

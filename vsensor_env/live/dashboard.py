@@ -80,7 +80,7 @@ class Dashboard:
         return f"http://{self.host}:{self.port}/"
 
     def start(self, **info: Any) -> Dashboard:
-        """Serve in a background thread; ``info`` (sensor, source, fps) is shown on the page."""
+        """Serve in a background thread; ``info`` (sensor, source, ...) goes into the state."""
         self.info = {k: v for k, v in info.items()}
         self._thread = threading.Thread(
             target=self._server.serve_forever, name="vsensor-dashboard", daemon=True

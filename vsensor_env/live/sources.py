@@ -4,7 +4,7 @@
 ``frames/``, ``'frames/*.png'``, ``clip.mp4``) and returns a :class:`FrameSource`. Every source
 gives BGR ``uint8`` frames (what OpenCV decodes; the tracker reads them as they are) with
 
-* ``time_s``: the frame's time [s] from the source: ``k / fps`` for a file or a folder (as
+* ``time_s``: the frame's time [s] from the source: ``k / frame_rate`` for a file or a folder (as
   ``vsensor track`` has it), the stream's presentation time where OpenCV reports one
   (``CAP_PROP_POS_MSEC``, RTSP), else the arrival time since the first frame (cameras,
   HTTP/MJPEG);
@@ -73,10 +73,10 @@ class FrameSource:
     #: what it is, for messages (URLs with their password masked)
     name: str = "source"
     #: frame rate [Hz] the source states (None: it does not say)
-    fps: float | None = None
+    frame_rate: float | None = None
     #: frames come whether they are read or not (cameras, streams, paced files)
     live: bool = False
-    #: what ``time_s`` is: "frame" (k / fps), "source" (the stream's own clock: its gaps are
+    #: what ``time_s`` is: "frame" (k / frame_rate), "source" (the stream's own clock: its gaps are
     #: lost frames) or "arrival" (when the frame came)
     timestamps: str = "frame"
     #: CPU time the last read spent on frames it skipped (a paced file behind real time)
@@ -104,22 +104,24 @@ def _mask(url: str) -> str:
 
 
 class _Pacer:
-    """Holds frame k back until ``start + k / fps`` (real-time playback), and says when the
+    """Holds frame k back until ``start + k / frame_rate`` (real-time playback), and says when the
     reader is so late that the next frame is due already (then a camera would have lost this
     one: the source skips it)."""
 
-    def __init__(self, fps: float) -> None:
-        self.fps = fps
+    def __init__(self, frame_rate: float) -> None:
+        self.frame_rate = frame_rate
         self.start: float | None = None
 
     def late(self, k: int) -> bool:
-        return self.start is not None and time.perf_counter() > self.start + (k + 1) / self.fps
+        return (
+            self.start is not None and time.perf_counter() > self.start + (k + 1) / self.frame_rate
+        )
 
     def due(self, k: int) -> float:
         now = time.perf_counter()
         if self.start is None:
-            self.start = now - k / self.fps
-        due = self.start + k / self.fps
+            self.start = now - k / self.frame_rate
+        due = self.start + k / self.frame_rate
         if due > now:
             time.sleep(due - now)
         return due
@@ -151,7 +153,7 @@ class CaptureSource(FrameSource):
 
     live = True
 
-    def __init__(self, spec: int | str, *, fps: float | None = None) -> None:
+    def __init__(self, spec: int | str, *, frame_rate: float | None = None) -> None:
         import cv2
 
         self.spec = spec
@@ -173,7 +175,7 @@ class CaptureSource(FrameSource):
         stated = self._cap.get(cv2.CAP_PROP_FPS)
         # FFMPEG reports 25 fps for streams that state nothing (MJPEG over HTTP): not a fact.
         trusted = isinstance(spec, int) or str(spec).lower().startswith(("rtsp", "rtmp"))
-        self.fps = fps or (float(stated) if trusted and 0 < stated < 1e4 else None)
+        self.frame_rate = frame_rate or (float(stated) if trusted and 0 < stated < 1e4 else None)
         self._stamps = str(spec).lower().startswith("rtsp")
         self.timestamps = "source" if self._stamps else "arrival"
         self._t0: float | None = None
@@ -201,9 +203,11 @@ class CaptureSource(FrameSource):
 
 
 class VideoFileSource(FrameSource):
-    """A video file, frame k at ``k / fps``; ``realtime=True`` plays it at that rate."""
+    """A video file, frame k at ``k / frame_rate``; ``realtime=True`` plays it at that rate."""
 
-    def __init__(self, path: str | Path, *, fps: float | None = None, realtime: bool = False):
+    def __init__(
+        self, path: str | Path, *, frame_rate: float | None = None, realtime: bool = False
+    ):
         import cv2
 
         from vsensor_env.apps.video import open_video
@@ -211,11 +215,15 @@ class VideoFileSource(FrameSource):
         self.name = str(path)
         self._cap = open_video(path)
         stated = self._cap.get(cv2.CAP_PROP_FPS)
-        self.fps = fps or (float(stated) if math.isfinite(stated) and stated > 0 else None)
+        self.frame_rate = frame_rate or (
+            float(stated) if math.isfinite(stated) and stated > 0 else None
+        )
         self.live = bool(realtime)
-        if realtime and not self.fps:
-            raise ValueError(f"{self.name!r} does not state its frame rate; give fps (--fps)")
-        self._pacer = _Pacer(self.fps) if realtime else None
+        if realtime and not self.frame_rate:
+            raise ValueError(
+                f"{self.name!r} does not state its frame rate; give frame_rate (--frame-rate)"
+            )
+        self._pacer = _Pacer(self.frame_rate) if realtime else None
         self._k = 0
 
     def read(self, out: np.ndarray | None = None):
@@ -234,7 +242,7 @@ class VideoFileSource(FrameSource):
             return None
         self._k += 1
         k = self._k - 1
-        return image, k / self.fps if self.fps else float(k), arrival, k
+        return image, k / self.frame_rate if self.frame_rate else float(k), arrival, k
 
     def close(self) -> None:
         self._cap.release()
@@ -246,9 +254,11 @@ def _natural_key(path: Path) -> list:
 
 class ImageFolderSource(FrameSource):
     """Image files in name order (``frame2`` before ``frame10``): a folder, or a glob pattern
-    (``'frames/*.png'``). Frame k at ``k / fps``; ``realtime=True`` paces them."""
+    (``'frames/*.png'``). Frame k at ``k / frame_rate``; ``realtime=True`` paces them."""
 
-    def __init__(self, spec: str | Path, *, fps: float | None = None, realtime: bool = False):
+    def __init__(
+        self, spec: str | Path, *, frame_rate: float | None = None, realtime: bool = False
+    ):
         spec = str(spec)
         if Path(spec).is_dir():
             files = [p for p in Path(spec).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
@@ -262,11 +272,11 @@ class ImageFolderSource(FrameSource):
             )
         self.name = spec
         self.files = sorted(files, key=_natural_key)
-        self.fps = fps
+        self.frame_rate = frame_rate
         self.live = bool(realtime)
-        if realtime and not fps:
-            raise ValueError(f"{spec!r}: images have no frame rate; give fps (--fps)")
-        self._pacer = _Pacer(fps) if realtime else None
+        if realtime and not frame_rate:
+            raise ValueError(f"{spec!r}: images have no frame rate; give frame_rate (--frame-rate)")
+        self._pacer = _Pacer(frame_rate) if realtime else None
         self._k = 0
 
     def read(self, out: np.ndarray | None = None):
@@ -283,33 +293,33 @@ class ImageFolderSource(FrameSource):
             raise ValueError(f"{str(path)!r} is not an image OpenCV can read")
         self._k += 1
         k = self._k - 1
-        return image, k / self.fps if self.fps else float(k), arrival, k
+        return image, k / self.frame_rate if self.frame_rate else float(k), arrival, k
 
 
 def open_source(
-    spec: str | int, *, fps: float | None = None, realtime: bool = False
+    spec: str | int, *, frame_rate: float | None = None, realtime: bool = False
 ) -> FrameSource:
     """The source ``spec`` names (module docstring): an int or digits (camera index), a URL,
     a folder or glob pattern of images, or a video file."""
     if isinstance(spec, int) or (isinstance(spec, str) and spec.isdigit()):
-        return CaptureSource(int(spec), fps=fps)
+        return CaptureSource(int(spec), frame_rate=frame_rate)
     spec = str(spec)
     if _URL.match(spec):
         if spec.lower().startswith("file://"):
             spec = spec[len("file://") :]
         else:
-            return CaptureSource(spec, fps=fps)
+            return CaptureSource(spec, frame_rate=frame_rate)
     path = Path(spec)
     if path.is_dir() or any(ch in spec for ch in "*?["):
-        return ImageFolderSource(spec, fps=fps, realtime=realtime)
+        return ImageFolderSource(spec, frame_rate=frame_rate, realtime=realtime)
     if path.suffix.lower() in IMAGE_SUFFIXES and path.is_file():
-        return ImageFolderSource(spec, fps=fps, realtime=realtime)
+        return ImageFolderSource(spec, frame_rate=frame_rate, realtime=realtime)
     if not path.exists():
         raise FileNotFoundError(
             f"source {spec!r} is neither a camera index (0, 1, ...), a URL (rtsp://, "
             "http://), a folder or pattern of images, nor an existing video file"
         )
-    return VideoFileSource(path, fps=fps, realtime=realtime)
+    return VideoFileSource(path, frame_rate=frame_rate, realtime=realtime)
 
 
 class FrameGrabber:

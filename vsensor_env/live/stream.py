@@ -4,7 +4,7 @@
 
     from vsensor_env.live import LiveSensor
 
-    with LiveSensor("rtsp://cam.local/stream", sensor="kalman", fps=60) as live:
+    with LiveSensor("rtsp://cam.local/stream", sensor="kalman", frame_rate=60) as live:
         for frame in live:                       # one LiveFrame per processed frame
             frame.time_s, frame.forces, frame.forces_std, frame.dropped
             frame.points_px, frame.visible, frame.confidence, frame.calibration.state
@@ -167,7 +167,8 @@ class LiveSensor:
             :func:`~vsensor_env.live.sources.open_source` reads: a camera index, a URL, a
             folder or pattern of images, a video file.
         sensor: a built-in sensor name, a sensor file or a pipeline; it must be causal.
-        fps: the source's frame rate [Hz]; default the machine's, else what the source states.
+        frame_rate: the source's frame rate [Hz]; default the machine's, else what the source
+            states.
         realtime: play a file or folder at its frame rate (like a camera) instead of as fast
             as it is processed.
         lossless: never drop a frame (wait for processing); default: only for a file or folder
@@ -189,7 +190,7 @@ class LiveSensor:
         source: FrameSource | str | int,
         sensor: Any = "kalman",
         *,
-        fps: float | None = None,
+        frame_rate: float | None = None,
         realtime: bool = False,
         lossless: bool | None = None,
         max_queue: int = 4,
@@ -206,9 +207,8 @@ class LiveSensor:
         keep_image: bool = False,
         preview: Callable[[np.ndarray, LiveFrame], None] | None = None,
     ) -> None:
-        from vsensor_env.apps.video import _bgr_colors, video_sensor
+        from vsensor_env.apps.video import video_sensor, video_tracker
         from vsensor_env.vision.markers import parse_marker_colors
-        from vsensor_env.vision.tracking import MarkerTracker
 
         if crank_length_mm is not None and not (
             math.isfinite(crank_length_mm) and crank_length_mm > 0
@@ -222,8 +222,8 @@ class LiveSensor:
             raise ValueError(f"calibration_timeout_s={calibration_timeout_s!r} must be > 0 s")
         if max_frames is not None and max_frames < 1:
             raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
-        if fps is not None and not (math.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps={fps!r} Hz must be positive")
+        if frame_rate is not None and not (math.isfinite(frame_rate) and frame_rate > 0):
+            raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
         self.messages: list[str] = []
         self.camera = None
         if machine is not None:
@@ -234,25 +234,27 @@ class LiveSensor:
             self.camera = machine.camera()
             if marker_colors is None:
                 marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
-            if fps is None:
-                fps = machine.frame_rate
+            if frame_rate is None:
+                frame_rate = machine.frame_rate
         hues = parse_marker_colors(marker_colors)
         self.machine = machine
         # The sensor is loaded (and warmed up) before a live source opens: frames that pile up
         # during seconds of loading would arrive in one burst and be dropped. Only a source
         # whose frame rate is needed first is opened first.
         opened = None
-        if fps is None:
+        if frame_rate is None:
             opened = self._open(source, None, realtime)
-            fps = opened.fps
-            if fps is None:
+            frame_rate = opened.frame_rate
+            if frame_rate is None:
                 opened.close()
-                raise ValueError(f"{opened.name} does not state its frame rate; give fps (--fps)")
-        self.fps = float(fps)
+                raise ValueError(
+                    f"{opened.name} does not state its frame rate; give frame_rate (--frame-rate)"
+                )
+        self.frame_rate = float(frame_rate)
         name = opened.name if opened is not None else str(getattr(source, "name", source))
         try:
             self.sensor, self.sensor_name = video_sensor(
-                sensor, fps=self.fps, machine=machine, preprocess=preprocess,
+                sensor, frame_rate=self.frame_rate, machine=machine, preprocess=preprocess,
                 source=name, messages=self.messages,
             )  # fmt: skip
             if not self.sensor.causal:
@@ -261,12 +263,12 @@ class LiveSensor:
                     "source needs a causal sensor (record, then vsensor track --offline)"
                 )
             _warm_up(self.sensor)
-            self.source = opened or self._open(source, self.fps, realtime)
+            self.source = opened or self._open(source, self.frame_rate, realtime)
         except BaseException:
             if opened is not None:
                 opened.close()
             raise
-        self.source.fps = self.source.fps or self.fps
+        self.source.frame_rate = self.source.frame_rate or self.frame_rate
         self.crank_length_mm = (
             1000.0 * self.sensor.mechanism.crank_length
             if crank_length_mm is None
@@ -281,7 +283,7 @@ class LiveSensor:
         self.preview = preview
         self.lossless = (not self.source.live) if lossless is None else bool(lossless)
         self.max_queue = max_queue
-        self.tracker = MarkerTracker(colors=_bgr_colors(hues, hue_tol_deg, min_chroma))
+        self.tracker = video_tracker(hues, hue_tol_deg, min_chroma, self.sensor.mechanism)
         self.calibration = Calibration("calibrating")
         self.frames = 0  # frames yielded
         self.dropped = 0  # frames missing (dropped or lost by the source)
@@ -290,10 +292,10 @@ class LiveSensor:
         self._iterating = False
 
     @staticmethod
-    def _open(source: Any, fps: float | None, realtime: bool) -> FrameSource:
+    def _open(source: Any, frame_rate: float | None, realtime: bool) -> FrameSource:
         if isinstance(source, FrameSource):
             return source
-        return open_source(source, fps=fps, realtime=realtime)
+        return open_source(source, frame_rate=frame_rate, realtime=realtime)
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -356,7 +358,7 @@ class LiveSensor:
         else:  # a stream's own clock also shows the frames it lost on the way
             if self._first_time is None:
                 self._first_time = grabbed.time_s
-            slot = int(round((grabbed.time_s - self._first_time) * self.fps))
+            slot = int(round((grabbed.time_s - self._first_time) * self.frame_rate))
         self._last_slot = slot = max(slot, self._last_slot + 1)
         return slot
 
