@@ -71,7 +71,8 @@ def test_an_image_folder_streams_the_forces_of_vsensor_track(clip, tmp_path, cap
     )
     got = _rows(out)
     assert got["frame"] == ref["frame"] and len(ref["frame"]) == 120
-    for col in (*FORCE_COLUMNS, *STD_COLUMNS, "u1_px", "v2_px", "x1_mm", "y2_mm", "time_s"):
+    columns = (*FORCE_COLUMNS, *STD_COLUMNS, "u1_px", "v2_px", "x1_mm", "y2_mm", "time_s")
+    for col in (*columns, "confidence_P0", "confidence_P2"):
         assert got[col] == ref[col], col  # exactly what vsensor track writes
     assert set(got["dropped"]) == {"0"} and set(got["calibration"]) == {"calibrated"}
     assert "120 frames, 0 dropped" in capsys.readouterr().err
@@ -136,7 +137,7 @@ def test_a_video_file_in_real_time_is_paced_at_its_frame_rate(clip):
     with LiveSensor(clip["report"].video, "kalman", realtime=True, max_frames=30) as live:
         frames = list(live)
     # a loaded machine may fall behind real time: then overdue frames are skipped and counted
-    assert len(frames) + live.dropped == 30 and frames[-1].index == 29
+    assert len(frames) + live.dropped == 30
     assert time.perf_counter() - start >= 29 / 60.0
     assert [f.time_s for f in frames] == [f.index / 60.0 for f in frames]
 

@@ -5,8 +5,9 @@ at the end (``close``; also as a context manager). Each frame is written whole a
 reader (``tail -f``, a pipe, a plant program) sees it at once and an interrupted run leaves a
 file of complete rows.
 
-* :class:`CsvOutput`: the columns of ``vsensor track``'s forces CSV, formatted the same way,
-  then ``dropped`` (frames missing right before the row), ``calibration`` and ``latency_ms``.
+* :class:`CsvOutput`: the columns of ``vsensor track``'s forces CSV (the tracker's
+  per-marker confidence included), formatted the same way, then ``dropped`` (frames missing
+  right before the row), ``calibration`` and ``latency_ms``.
 * :class:`JsonLinesOutput`: one JSON object per line (:meth:`LiveFrame.to_dict`; NaN as null).
 * :class:`MqttOutput`: the same JSON object published per frame to an MQTT broker
   (``paho-mqtt``, the ``live`` extra), QoS 1 by default so that the broker acknowledges each
@@ -25,6 +26,8 @@ import sys
 from pathlib import Path
 from typing import IO, Any
 from urllib.parse import urlsplit
+
+import numpy as np
 
 __all__ = ["CsvOutput", "JsonLinesOutput", "MqttOutput", "parse_mqtt_url"]
 
@@ -52,24 +55,30 @@ def _open(path: str | Path) -> tuple[IO[str], bool]:
 class CsvOutput(_Output):
     """CSV rows flushed per frame (module docstring)."""
 
-    def __init__(self, path: str | Path, *, has_std: bool, undistorted: bool = False) -> None:
+    def __init__(
+        self, path: str | Path, *, has_std: bool, undistorted: bool = False, confidence=True
+    ) -> None:
         from vsensor_env.apps.video import forces_csv_header
 
         self._fh, self._owned = _open(path)
         self._rows = csv.writer(self._fh)
-        self._undistorted = undistorted
+        self._undistorted, self._confidence = undistorted, confidence
         self._rows.writerow(
-            forces_csv_header(has_std, undistorted) + ["dropped", "calibration", "latency_ms"]
+            forces_csv_header(has_std, undistorted, confidence)
+            + ["dropped", "calibration", "latency_ms"]
         )
         self._fh.flush()
 
     def write(self, frame: Any) -> None:
         from vsensor_env.apps.video import forces_csv_row
 
+        conf = None
+        if self._confidence:
+            conf = np.full(3, np.nan) if frame.confidence is None else frame.confidence
         row = forces_csv_row(
             frame.index, frame.time_s, frame.forces, frame.forces_std, frame.visible,
             frame.points_px, frame.points_mm,
-            frame.undistorted_px if self._undistorted else None,
+            frame.undistorted_px if self._undistorted else None, confidence=conf,
         )  # fmt: skip
         self._rows.writerow(
             row + [frame.dropped, frame.calibration.state, f"{1000.0 * frame.latency_s:.3f}"]

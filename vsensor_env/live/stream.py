@@ -331,6 +331,7 @@ class LiveSensor:
         self._held_since: float | None = None
         self._last_index = self._last_slot = -1
         self._tracks: list[tuple[int, np.ndarray]] = []
+        limit = None
         self._first_time: float | None = None
         try:
             while not self._stop.is_set():
@@ -340,6 +341,7 @@ class LiveSensor:
                         break
                     continue
                 if self.max_frames is not None and grabbed.seq >= self.max_frames:
+                    limit = self.max_frames  # the frames skipped before it count as dropped
                     break
                 tracked = self._track(grabbed)
                 if self.calibration.state == "calibrated":
@@ -349,6 +351,8 @@ class LiveSensor:
                 self._grabber.recycle(grabbed.image)
             if self._held:  # the source ended or was stopped during calibration
                 yield from self._calibrate(final=True)
+            if limit is not None:
+                self.dropped += max(0, limit - 1 - self._last_index)
         finally:
             self._grabber.close()
 
@@ -496,7 +500,7 @@ class LiveSensor:
                 check_marker_geometry(
                     px, crank_length_mm=self.crank_length_mm,
                     coupler_length_mm=1000.0 * self.sensor.mechanism.coupler_length,
-                    marker_colors=self.marker_colors, revolutions=self.revolutions,
+                    marker_colors=self.marker_colors, linkage=self.sensor.mechanism,
                 )  # fmt: skip
             self.calibration = Calibration("calibrated", mm, int(idx.size), turned)
         for k, t in enumerate(held):
