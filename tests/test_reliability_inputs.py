@@ -208,3 +208,56 @@ def test_calibrate_camera_rejects_frames_without_a_board_quickly(tmp_path, files
     assert "[calibrate-camera] image 2/2: no board" in err
     assert "board was found in 0 image(s)" in err
     assert not (tmp_path / "cal.toml").exists()
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory) -> Path:
+    video = tmp_path_factory.mktemp("clip") / "demo.mp4"
+    assert main(["render", "--out", str(video), "--seconds", "1", "--width", "640",
+                 "--height", "360"]) == 0  # fmt: skip
+    return video
+
+
+def _rewrite(src: Path, dst: Path, *, fps: float | None = None, flip: int | None = None) -> Path:
+    """``src`` re-encoded (mp4v) at container rate ``fps``, mirrored by ``cv2.flip(flip)``."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(src))
+    rate = cap.get(cv2.CAP_PROP_FPS) if fps is None else fps
+    frames = []
+    while (got := cap.read())[0]:
+        frames.append(got[1] if flip is None else cv2.flip(got[1], flip))
+    cap.release()
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(dst), cv2.VideoWriter_fourcc(*"mp4v"), rate, (w, h))
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    return dst
+
+
+@pytest.mark.parametrize(
+    "case, message",
+    [
+        ("mirrored", "the video looks mirrored left-right"),
+        ("container-1fps", "the video's container says 1 Hz; a tracked video must be between 10"),
+        ("--fps 1e9", "fps = 1e+09 Hz; a tracked video must be between 10 and 65535 fps"),
+    ],
+)
+def test_track_refuses_mirrored_videos_and_implausible_rates(clip, tmp_path, capsys, case, message):
+    """Probe 14: a mirrored video gave 52 % errors without a word; a container saying 1 fps
+    failed on a filter's Nyquist limit, --fps 1e9 with an out-of-memory error. (Flipped upside
+    down, the default linkage, B on P0's horizontal, keeps every length: no geometry can tell.)"""
+    video, extra = clip, []
+    if case == "mirrored":
+        video = _rewrite(clip, tmp_path / "m.mp4", flip=1)
+    elif case == "container-1fps":
+        video = _rewrite(clip, tmp_path / "slow.mp4", fps=1.0)
+    else:
+        extra = ["--fps", "1e9"]
+    out = tmp_path / "f.csv"
+    assert main(["track", str(video), "--sensor", "multibody", "--out", str(out), *extra]) == 2
+    assert message in _error(capsys)
+    assert not out.exists()
+    if case == "mirrored":  # the same video as recorded passes
+        assert main(["track", str(clip), "--sensor", "multibody", "--out", str(out)]) == 0

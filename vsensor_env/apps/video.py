@@ -100,6 +100,10 @@ MM_COLUMNS = ("x1_mm", "y1_mm", "x2_mm", "y2_mm")
 #: Highest frame rate [Hz] and frame side [px] OpenCV's mp4v encoder accepts (a 16-bit time
 #: base; 13-bit sizes).
 MAX_VIDEO_FPS = 65535
+#: Frame rates [Hz] a tracked video may have (decided in issue 26): below, the sensors' 3 Hz
+#: filters and the crank tracking (up to 3 rev/s) cannot work; above, the mp4v limit, and a
+#: rate no camera records (--fps 1e9 tried to allocate 75 GB).
+TRACK_FPS_RANGE = (10.0, float(MAX_VIDEO_FPS))
 MAX_VIDEO_SIDE_PX = 8191
 
 
@@ -463,6 +467,47 @@ class TrackReport:
         return not ended_early and bool(self.visible.all())
 
 
+def _check_track_fps(fps: float, *, stated: bool) -> None:
+    """Refuse a frame rate outside :data:`TRACK_FPS_RANGE` (``stated``: the container's)."""
+    lo, hi = TRACK_FPS_RANGE
+    if not lo <= fps <= hi:
+        where = "the video's container says" if stated else "fps ="
+        fix = "; pass the true rate with --fps" if stated else ""
+        raise ValueError(
+            f"{where} {fps:g} Hz; a tracked video must be between {lo:g} and {hi:g} fps{fix}"
+        )
+
+
+def check_not_mirrored(points_mm: np.ndarray, mechanism: Any) -> None:
+    """Raise :class:`MarkerGeometryError` when the tracked points fit the linkage only flipped
+    left-right or upside down (a mirrored video, or a camera mounted behind the machine):
+    P2 must stay at the rocker length from B, and a mirror image moves B (decided in issue
+    26: refused, since the forces of the mirrored linkage are not the machine's)."""
+    rocker = getattr(mechanism, "rocker_length", None)
+    pts = np.asarray(points_mm, float)
+    ok = np.isfinite(pts).all(axis=1)
+    if rocker is None or ok.sum() < _GEOMETRY_MIN_FRAMES:
+        return
+    b = 1000.0 * np.asarray(mechanism.pivot_b, float)
+    p2 = pts[ok, 2:4]
+
+    def misfit(flip: np.ndarray) -> float:
+        dist = np.linalg.norm(p2 * flip - b, axis=1)
+        return float(np.median(np.abs(dist / (1000.0 * rocker) - 1.0)))
+
+    direct = misfit(np.array([1.0, 1.0]))
+    for flip, how in (((-1.0, 1.0), "left-right"), ((1.0, -1.0), "upside down")):
+        flipped = misfit(np.array(flip))
+        if direct > 0.15 and flipped < 0.05:
+            raise MarkerGeometryError(
+                f"the video looks mirrored {how}: P2 keeps the {1000 * rocker:.4g} mm rocker "
+                f"length from B only in the mirror image (median misfit {100 * flipped:.1f} %, "
+                f"{100 * direct:.0f} % as recorded); un-mirror the video (e.g. ffmpeg -vf "
+                f"{'hflip' if how == 'left-right' else 'vflip'}) or view the machine from the "
+                "front; no forces are reported (--no-geometry-check skips this test)"
+            )
+
+
 def _check_written_video(path: Path, shown: Path, n_frames: int) -> None:
     """Re-open the encoded video and check that it holds ``n_frames`` readable frames, the
     last one included: OpenCV's writer reports no write error (a full disk or a file-size
@@ -704,6 +749,7 @@ def track_video(
                     f"frame_rate={fps:g} Hz overrides the {container_fps:g} Hz the video states: "
                     "speeds and accelerations, so the forces, are computed at that rate"
                 )
+        _check_track_fps(fps, stated=not user_fps and machine is None)
         if camera is not None:
             size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
             if size != (camera.width, camera.height) and all(size):
@@ -783,6 +829,7 @@ def track_video(
             marker_colors=marker_colors,
             linkage=pipeline.mechanism,
         )
+        check_not_mirrored(points_mm, pipeline.mechanism)
     has_std = pipeline.supports_std
     std = np.full((n, 4), np.nan) if has_std else None
     if math.isfinite(mm_per_px):

@@ -19,6 +19,13 @@ default) returns a :class:`FourBarVisionVectorEnv`. It is N copies of the single
   env; centroid offsets are drawn in blocks of :data:`CENTROID_BLOCK` frames per env (a
   generator fills sequentially, so a block equals that many single draws).
 
+  A reset under uncertainty therefore costs what the single env's does, per env (issue 26
+  measured it, ``FourBarVisionPaper-v0``: about 2.5 ms per env against 0.03 ms without
+  uncertainty, loaded machine): four seeded generators, a pose drawn by rejection against the
+  frame, the camera built from it and the crank-length calibration, each in env ``i``'s own
+  stream order, which is what keeps env ``i`` equal to the single env. Kept on purpose: it is
+  once per episode, about 5 % of the 1800 steps' cost (33 us per env per step).
+
 So env ``i`` equals ``gym.make(id, physics="analytic", **kwargs)`` reset with seed ``seed + i``
 (a test checks observations, rewards, truncations and every info entry against Gymnasium's
 ``SyncVectorEnv`` of those single envs, autoresets included).
