@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from vsensor_env._files import file_label, path_inside, replace_on_success
 from vsensor_env.datasets.format import dataset_frame_rate, dataset_mechanism
 from vsensor_env.evaluation.metrics import (
     FORCE_NAMES,
@@ -449,7 +450,8 @@ def reproduce(
                 "label": label, "model": model_name, "window": window, "params": params,
                 "dataset": k, "training_law": "paper", "source": f"Dataset {k}",
                 "preprocess": "none", "mode": "window",
-                "max_epochs": prof.max_epochs, "file": f"{label.replace(' ', '').lower()}.pt",
+                "max_epochs": prof.max_epochs,
+                "file": f"{file_label(label.replace(' ', '').lower())}.pt",
                 "description": f"paper protocol: {model_name} on Dataset {k}, "
                 + ("tuned hyperparameters" if (tuned or {}).get(key) else "Table 4"),
             }
@@ -466,7 +468,7 @@ def reproduce(
                 "params": dict(spec.params), "dataset": 2, "training_law": spec.training_law,
                 "source": source, "preprocess": spec.preprocess,
                 "mode": spec.mode, "max_epochs": spec.max_epochs or prof.zoo_max_epochs,
-                "file": f"{spec.label.lower()}.pt",
+                "file": f"{file_label(spec.label.lower())}.pt",
                 "description": f"ours: {spec.model} on {source}, trained on {how}"
                 + (", camera self-calibrated points" if cal else ""),
             }
@@ -577,8 +579,9 @@ def reproduce(
             "cpus": os.cpu_count(),
         },
     }
-    (out / "report.json").write_text(json.dumps(report, indent=2))
-    (out / "report.md").write_text(render_markdown(report))
+    with replace_on_success(out / "report.json", out / "report.md") as (js, md):
+        js.write_text(json.dumps(report, indent=2))  # both whole, or neither
+        md.write_text(render_markdown(report))
     log(f"done in {timings['total_s']:.1f} s: {out / 'report.md'}")
     return report
 
@@ -682,7 +685,7 @@ def _figures(
                 t3,
                 ref,
                 e.predictions[mask],
-                out / f"forces_{slug}.png",
+                path_inside(out, f"forces_{file_label(slug)}.png"),
                 label=e.label,
                 title=f"{e.label} on Dataset 3",
             ).name
