@@ -486,7 +486,9 @@ def check_not_mirrored(points_mm: np.ndarray, mechanism: Any) -> None:
     rocker = getattr(mechanism, "rocker_length", None)
     pts = np.asarray(points_mm, float)
     ok = np.isfinite(pts).all(axis=1)
-    if rocker is None or ok.sum() < _GEOMETRY_MIN_FRAMES:
+    from vsensor_env.measurement.marker_geometry import MIN_FRAMES
+
+    if rocker is None or ok.sum() < MIN_FRAMES:
         return
     b = 1000.0 * np.asarray(mechanism.pivot_b, float)
     p2 = pts[ok, 2:4]
@@ -822,6 +824,7 @@ def track_video(
         points_mm = np.full((n, 4), np.nan)
 
     if check_geometry and math.isfinite(mm_per_px):
+        check_not_mirrored(points_mm, pipeline.mechanism)  # first: the specific diagnosis
         check_marker_geometry(
             px,
             crank_length_mm=crank_length_mm,
@@ -829,7 +832,6 @@ def track_video(
             marker_colors=marker_colors,
             linkage=pipeline.mechanism,
         )
-        check_not_mirrored(points_mm, pipeline.mechanism)
     has_std = pipeline.supports_std
     std = np.full((n, 4), np.nan) if has_std else None
     if math.isfinite(mm_per_px):
