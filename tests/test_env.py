@@ -320,3 +320,14 @@ def test_pinhole_camera_option():
         FourBarVisionEnv(camera_model="fisheye")
     with pytest.raises(ValueError, match="pinhole"):
         FourBarVisionEnv(focal_length_px=1000.0)
+
+
+@pytest.mark.parametrize("env_id", sorted(k for k in gym.registry if "Vision" in k))
+def test_render_mode_human_is_the_same_on_every_id(env_id):
+    """gym.make wraps every id in HumanRendering (two ids raised, one worked)."""
+    from gymnasium.wrappers import HumanRendering
+
+    env = gym.make(env_id, render_mode="human")
+    assert isinstance(env, HumanRendering) and env.render_mode == "human"
+    assert env.unwrapped.render_mode == "rgb_array"
+    env.close()

@@ -197,7 +197,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
     A marker outside the frame (or not found by the tracker) is flagged in ``info["visible"]``;
     with ``lost_marker="nan"`` (default) the affected coordinates are NaN, with ``"hold"`` they
-    keep their last measured value.
+    keep their last measured value. A NaN observation lies outside ``observation_space`` (a
+    Box holds no NaN: ``observation_space.contains(obs)`` is False for it, on purpose: a lost
+    marker is not a measurement); give a policy ``lost_marker="hold"`` or check ``visible``.
 
     ## Rewards
     Speed tracking, a simple default for control experiments:
@@ -1056,3 +1058,11 @@ def _hold_last(points: np.ndarray, last: np.ndarray) -> np.ndarray:
     idx = np.where(np.isnan(out), 0, np.arange(out.shape[0])[:, None])
     np.maximum.accumulate(idx, axis=0, out=idx)
     return out[idx, np.arange(out.shape[1])][1:]
+
+
+def renders_like_the_env(entry_point: Any) -> Any:
+    """Give a function entry point the env's ``metadata``: gym.make reads it to wrap
+    ``render_mode="human"`` in ``HumanRendering`` (needs pygame: the ``render`` extra), the
+    same on every id built on :class:`FourBarVisionEnv`."""
+    entry_point.metadata = FourBarVisionEnv.metadata
+    return entry_point

@@ -13,6 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from vsensor_env.envs.fourbar_v0 import renders_like_the_env
 from vsensor_env.envs.wrappers import MeasurementUncertainty
 from vsensor_env.uncertainty.tables import paper_test_kwargs
 
@@ -22,6 +23,7 @@ __all__ = ["PRESETS", "make_uncertain_env", "uncertainty_kwargs"]
 PRESETS = ("paper", "paper_test", "none")
 
 
+@renders_like_the_env
 def make_uncertain_env(
     *, uncertainty: str | Mapping[str, Any] | None = "paper", **env_kwargs: Any
 ) -> gym.Env:

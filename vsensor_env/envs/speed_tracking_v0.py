@@ -56,6 +56,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from vsensor_env.envs.fourbar_v0 import renders_like_the_env
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
 
 __all__ = [
@@ -272,6 +273,7 @@ def make_speed_tracking_env(
     return gym.wrappers.TimeLimit(env, max_episode_steps=steps)
 
 
+@renders_like_the_env
 def make_registered_env(**kwargs: Any) -> gym.Env:
     """``gym.make("FourBarVisionSpeedTracking-v0", ...)``'s entry point: the task without a
     time limit of its own, so that gym.make's ``max_episode_steps`` (default 300 frames, 5 s
