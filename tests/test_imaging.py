@@ -396,3 +396,13 @@ def test_the_coupler_in_front_hides_p0_where_it_crosses_it(clip):
     err = np.linalg.norm(report.points_px[:, 0] - _truth_px(rep)[:, 0], axis=1)
     spoiled = ~report.visible[:, 0] | (np.nan_to_num(err, nan=99.0) > 1.0)
     assert spoiled[under].mean() >= 0.5 and not spoiled[~under].any()
+
+
+def test_a_machine_with_a_rolling_shutter_renders_it(tmp_path):
+    from vsensor_env.machine import Machine
+
+    machine = Machine({"camera": {"width": W, "height": H, "readout_s": 0.02}})
+    rep = render_video(tmp_path / "rs.mp4", 0.1, machine=machine, seed=SEED)
+    assert json.loads(rep.meta_json.read_text())["imaging"] == {"readout_s": 0.02}
+    with pytest.raises(ValueError, match="contradicts the machine's camera"):
+        render_video(tmp_path / "x.mp4", 0.1, machine=machine, imaging="readout_s=0.01")
