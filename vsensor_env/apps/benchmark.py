@@ -11,7 +11,8 @@ from a seed on the one dataset path (:func:`vsensor_env.datasets.simulate_datase
   estimate, the calibration metrics and reliability curves, the per-frame ``update`` latency
   (p50/p99, one core), the suite version and every scenario's full description (what
   :func:`Scenario.generate` needs to regenerate it exactly);
-* ``forces_<scenario>.png`` (the best non-reference sensor against the truth) and
+* ``forces_<scenario>.png`` (the best non-reference sensor among those that estimated nearly
+  as many frames as any, against the truth) and
   ``reliability_<sensor>.png`` (observed against nominal coverage, all scenarios pooled).
 
 Scenarios are cached under ``DIR/scenarios`` as dataset files and regenerated when their
@@ -458,6 +459,25 @@ def run_frames(data: Mapping[str, Any]) -> np.ndarray:
     return np.arange(episode.size) - np.asarray(data["episode_start"])[episode]
 
 
+#: A sensor with estimates on a share of frames this much lower is never the scenario's
+#: figure, whatever its NRMSE on the frames it did estimate.
+FIGURE_SHARE_MARGIN = 0.05
+
+
+def _estimated_share(res: Mapping[str, Any]) -> float:
+    return res["estimated_frames"] / max(res["scored_frames"], 1)
+
+
+def _shown_before(candidate: tuple[float, float], best: tuple[float, float]) -> bool:
+    """Whether ``candidate`` (share of frames estimated, worst NRMSE %) is the better sensor to
+    draw than ``best``: more frames first (a sensor that estimates 43 % of the frames does not
+    beat one that estimates all of them), then the lower NRMSE."""
+    (share, nrmse), (best_share, best_nrmse) = candidate, best
+    if abs(share - best_share) > FIGURE_SHARE_MARGIN:
+        return share > best_share
+    return nrmse < best_nrmse
+
+
 def _scored_frames(data: Mapping[str, Any]) -> np.ndarray:
     """Frames at least :data:`WARMUP_FRAMES` after the start of their run."""
     return run_frames(data) >= WARMUP_FRAMES
@@ -571,6 +591,7 @@ def run_benchmark(
     z_pool: dict[str, list[np.ndarray]] = {e.label: [] for e in entries}
     described, timings = [], {"generate_s": {}, "score_s": {}}
     plot_data: dict[str, tuple] = {}
+    plot_rank: dict[str, tuple[float, float]] = {}  # (share of frames estimated, NRMSE)
     for scenario in chosen:
         data, gen_s, cached = _load_or_generate(scenario, cache, say)
         timings["generate_s"][scenario.name] = gen_s
@@ -602,7 +623,9 @@ def run_benchmark(
             results[e.label][scenario.name] = res
             if pred is not None and not e.reference:
                 best = plot_data.get(scenario.name)
-                if best is None or res["worst_nrmse_pct"] < best[1]:
+                rank = (_estimated_share(res), res["worst_nrmse_pct"])
+                if best is None or _shown_before(rank, plot_rank[scenario.name]):
+                    plot_rank[scenario.name] = rank
                     truth = (np.asarray(data["time"]), np.asarray(data["reactions"]),
                              _scored_frames(data))  # fmt: skip
                     plot_data[scenario.name] = (

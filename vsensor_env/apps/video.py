@@ -50,7 +50,7 @@ import csv
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -1042,28 +1042,46 @@ def plot_forces(report: TrackReport, path: str | Path, *, truth_csv: str | Path 
     import matplotlib.pyplot as plt
 
     truth = read_csv_columns(truth_csv) if truth_csv is not None else None
-    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
-    for j, (ax, col) in enumerate(zip(axes, FORCE_COLUMNS)):
-        if truth is not None:
-            ax.plot(truth["time_s"], truth[col], color="0.6", lw=2, label="truth")
-        ax.plot(report.time_s, report.forces[:, j], color="C0", lw=1, label=report.sensor)
-        if report.forces_std is not None:
-            two = 2.0 * report.forces_std[:, j]
-            ax.fill_between(report.time_s, report.forces[:, j] - two,
-                            report.forces[:, j] + two, color="C0", alpha=0.25, lw=0,
-                            label="±2σ")  # fmt: skip
-        lost = ~report.visible.all(axis=1)
-        if lost.any():
-            ax.plot(report.time_s[lost], np.zeros(lost.sum()), "r|", ms=6, label="marker lost")
-        ax.set_ylabel(col.replace("_N", " [N]"))
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{report.video.name}: ground reactions from video ({report.sensor})")
-    fig.tight_layout()
+    fig = forces_figure(report, truth)
     try:
         with replace_on_success(path) as (tmp,):  # whole or not at all
             fig.savefig(tmp, dpi=100, format=Path(path).suffix[1:] or "png")
     finally:
         plt.close(fig)
     return Path(path)
+
+
+#: Width of the track plot [inch per second of video], between 9 and 30 inches: a 20 s
+#: video crammed into 9 inches hid its ±2σ band.
+PLOT_INCH_PER_S = 1.2
+
+
+def forces_figure(report: TrackReport, truth: Mapping[str, np.ndarray] | None = None):
+    """The figure of :func:`plot_forces`: one axis per force; 'marker lost' ticks sit at the
+    foot of each axis (axes coordinates), so they never stretch its force range."""
+    import matplotlib.pyplot as plt
+
+    duration = float(report.time_s[-1] - report.time_s[0]) if report.n_frames > 1 else 1.0
+    width = min(30.0, max(9.0, PLOT_INCH_PER_S * duration))
+    fig, axes = plt.subplots(4, 1, figsize=(width, 8), sharex=True)
+    lost = ~report.visible.all(axis=1)
+    for j, (ax, col) in enumerate(zip(axes, FORCE_COLUMNS)):
+        if truth is not None:
+            ax.plot(truth["time_s"], truth[col], color="0.6", lw=2, label="truth")
+        if report.forces_std is not None:
+            two = 2.0 * report.forces_std[:, j]
+            ax.fill_between(report.time_s, report.forces[:, j] - two,
+                            report.forces[:, j] + two, color="C1", alpha=0.35, lw=0,
+                            label="±2σ")  # fmt: skip
+        ax.plot(report.time_s, report.forces[:, j], color="C0", lw=0.8, label=report.sensor)
+        if lost.any():
+            ax.plot(report.time_s[lost], np.full(lost.sum(), 0.02), "r|", ms=6,
+                    transform=ax.get_xaxis_transform(), label="marker lost")  # fmt: skip
+        ax.set_ylabel(col.replace("_N", " [N]"))
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlim(report.time_s[0], report.time_s[-1])
+    fig.suptitle(f"{report.video.name}: ground reactions from video ({report.sensor})")
+    fig.tight_layout()
+    return fig

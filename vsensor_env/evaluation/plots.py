@@ -183,7 +183,8 @@ def plot_r2_comparison(
     ax.set_ylabel("R² [-]")
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8, ncol=2)
+    # beside the axes, not on them: inside, it covered the F_yB bars
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
     return _save(fig, path)
 
 
