@@ -66,6 +66,7 @@ from vsensor_env.vision.markers import marker_rgb, parse_marker_colors
 
 __all__ = [
     "FORCE_COLUMNS",
+    "force_columns",
     "MARKERS",
     "MM_COLUMNS",
     "PX_COLUMNS",
@@ -91,6 +92,14 @@ UNCERTAINTIES = ("none", "paper", "paper_test")
 #: The default linkage's (the four-bar's) markers and force columns [N].
 MARKERS = FourBarMechanism.marker_names
 FORCE_COLUMNS = tuple(f"{name}_N" for name in FourBarMechanism.reaction_names)
+
+
+def force_columns(names: Sequence[str] = FourBarMechanism.reaction_names) -> tuple[str, ...]:
+    """CSV columns of a linkage's reactions (its ``reaction_names``): ``F_xA_N``, ...; the
+    four-bar's are :data:`FORCE_COLUMNS`."""
+    return tuple(f"{name}_N" for name in names)
+
+
 #: 1-sigma std of each force [N], written after the forces for sensors that report one.
 STD_COLUMNS = tuple(c.replace("_N", "_std_N") for c in FORCE_COLUMNS)
 PX_COLUMNS = ("u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px")
@@ -322,7 +331,8 @@ def render_video(
         )
     truth_csv, meta_json = truth_paths(out)
     bgr = np.empty((base.height, base.width, 3), np.uint8)
-    header = ["frame", "time_s", *FORCE_COLUMNS, "crank_angle_rad", "crank_speed_rad_s"]
+    header = ["frame", "time_s", *force_columns(mech.reaction_names), "crank_angle_rad",
+              "crank_speed_rad_s"]  # fmt: skip
     header += [*PX_COLUMNS, "in_frame_P0", "in_frame_P1", "in_frame_P2", *MM_COLUMNS]
     if cam.lens is not None:
         header += list(UNDIST_PX_COLUMNS)
@@ -455,6 +465,8 @@ class TrackReport:
     forces_std: np.ndarray | None = None
     #: (n, 3) the tracker's confidence in each marker [0, 1] (0 where lost); None: not known.
     confidence: np.ndarray | None = None
+    #: Names of the columns of ``forces`` (the sensor's linkage's ``reaction_names``).
+    force_names: tuple[str, ...] = FourBarMechanism.reaction_names
 
     @property
     def n_frames(self) -> int:
@@ -559,7 +571,7 @@ def video_tracker(
 
     return FootageTracker(
         colors=_bgr_colors(hues_deg, hue_tol_deg, min_chroma),
-        coupler_to_crank=mechanism.coupler_length / mechanism.crank_length,
+        coupler_to_crank=_p1_p2_length(mechanism) / mechanism.crank_length,
     )
 
 
@@ -828,12 +840,13 @@ def track_video(
         check_marker_geometry(
             px,
             crank_length_mm=crank_length_mm,
-            coupler_length_mm=1000.0 * pipeline.mechanism.coupler_length,
+            coupler_length_mm=1000.0 * _p1_p2_length(pipeline.mechanism),
             marker_colors=marker_colors,
             linkage=pipeline.mechanism,
         )
     has_std = pipeline.supports_std
-    std = np.full((n, 4), np.nan) if has_std else None
+    width = len(pipeline.mechanism.reaction_names)
+    std = np.full((n, width), np.nan) if has_std else None
     if math.isfinite(mm_per_px):
         if has_std:
             forces, std = pipeline.predict(points_mm, return_std=True)
@@ -841,7 +854,7 @@ def track_video(
             forces = pipeline.predict(points_mm)
     else:
         # No points at all: NaN, not whatever an estimator extrapolates from nothing.
-        forces = np.full((n, 4), np.nan)
+        forces = np.full((n, width), np.nan)
     messages += _lost_marker_messages(vis, fps, forces)
     if not np.isfinite(forces).any():
         messages.append("no frame gave a force estimate")
@@ -863,7 +876,14 @@ def track_video(
         undistorted_px=undistorted,
         forces_std=std,
         confidence=np.array(confidence),
+        force_names=tuple(pipeline.mechanism.reaction_names),
     )
+
+
+def _p1_p2_length(mechanism: Any) -> float:
+    """The link between the markers P1 and P2 [m] (a four-bar's coupler, a slider-crank's rod)."""
+    p = mechanism.joint_positions(0.0)
+    return float(np.hypot(*(p[2] - p[1])))
 
 
 def check_marker_geometry(
@@ -961,7 +981,10 @@ def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
     conf = report.confidence
     with replace_on_success(path) as (tmp,), tmp.open("w", newline="") as fh:
         rows = csv.writer(fh)
-        rows.writerow(forces_csv_header(std is not None, und is not None, conf is not None))
+        rows.writerow(
+            forces_csv_header(std is not None, und is not None, conf is not None,
+                              names=report.force_names)
+        )  # fmt: skip
         for k in range(report.n_frames):
             rows.writerow(
                 forces_csv_row(
@@ -979,11 +1002,19 @@ def write_forces_csv(report: TrackReport, path: str | Path) -> Path:
     return path
 
 
-def forces_csv_header(has_std: bool, undistorted: bool, confidence: bool = False) -> list[str]:
-    """The columns of :func:`write_forces_csv` (also those of a live stream's CSV)."""
+def forces_csv_header(
+    has_std: bool,
+    undistorted: bool,
+    confidence: bool = False,
+    *,
+    names: Sequence[str] = FourBarMechanism.reaction_names,
+) -> list[str]:
+    """The columns of :func:`write_forces_csv` (also those of a live stream's CSV); ``names``
+    the linkage's reactions."""
+    columns = force_columns(names)
     return (
-        ["frame", "time_s", *FORCE_COLUMNS]
-        + (list(STD_COLUMNS) if has_std else [])
+        ["frame", "time_s", *columns]
+        + ([c.replace("_N", "_std_N") for c in columns] if has_std else [])
         + [f"visible_{m}" for m in MARKERS]
         + ([f"confidence_{m}" for m in MARKERS] if confidence else [])
         + [*PX_COLUMNS, *MM_COLUMNS]
@@ -1034,7 +1065,7 @@ def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def plot_forces(report: TrackReport, path: str | Path, *, truth_csv: str | Path | None = None):
-    """PNG of the four estimated reactions over time, with their ±2-sigma band when the
+    """PNG of the estimated reactions over time, with their ±2-sigma band when the
     sensor reports a std (and the truth, if given)."""
     import matplotlib
 
@@ -1063,9 +1094,10 @@ def forces_figure(report: TrackReport, truth: Mapping[str, np.ndarray] | None = 
 
     duration = float(report.time_s[-1] - report.time_s[0]) if report.n_frames > 1 else 1.0
     width = min(30.0, max(9.0, PLOT_INCH_PER_S * duration))
-    fig, axes = plt.subplots(4, 1, figsize=(width, 8), sharex=True)
+    columns = force_columns(report.force_names)
+    fig, axes = plt.subplots(len(columns), 1, figsize=(width, 2 * len(columns)), sharex=True)
     lost = ~report.visible.all(axis=1)
-    for j, (ax, col) in enumerate(zip(axes, FORCE_COLUMNS)):
+    for j, (ax, col) in enumerate(zip(axes, columns)):
         if truth is not None:
             ax.plot(truth["time_s"], truth[col], color="0.6", lw=2, label="truth")
         if report.forces_std is not None:

@@ -9,6 +9,8 @@
   (the paper's step law, Table 5 camera error, 2 px noise) of the slider-crank and of the
   four-bar, NRMSE [% of each force's peak-to-peak] over every estimated frame from frame 0,
   mean over ``--seeds``; the slider-crank's ratio to the four-bar's.
+* ``--video``: ``kalman`` through a rendered mp4 (the step law, Table 5 camera error; real
+  encode, decode and HSV tracking), on both mechanisms, against points mode on seed 0.
 * ``--model2-seconds S``: also trains the paper's Model 2 (Table 4 preset) on the slider-crank's
   Dataset 2 for at most S seconds of one core and scores it on the same tests (slow: the paper's
   3000 s dataset, ~1 s an epoch).
@@ -100,6 +102,37 @@ def _d3_scores(mechanism, seeds: int, sensors: dict) -> dict[str, np.ndarray]:
     return {k: np.mean(v, axis=0) for k, v in scores.items()}
 
 
+def _video(kind: str, seconds: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
+    """kalman's NRMSE [%] through a rendered, tracked video of a Dataset-3-like run, and in
+    points mode on Dataset 3 seed 0."""
+    import tempfile
+    from pathlib import Path
+
+    from vsensor_env.apps.video import (
+        force_columns,
+        read_csv_columns,
+        render_video,
+        track_video,
+        truth_paths,
+    )
+    from vsensor_env.datasets.generation import generate
+    from vsensor_env.machine import Machine
+    from vsensor_env.physics.motion import Steps
+    from vsensor_env.sensors.registry import make_sensor
+
+    machine = Machine.default(kind)
+    mech = machine.mechanism
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / f"{kind}.mp4"
+        render_video(out, seconds, uncertainty="paper_test", machine=machine, law=Steps(), seed=0)
+        report = track_video(out, "kalman", machine=machine)
+        truth = read_csv_columns(truth_paths(out)[0])
+    true = np.stack([truth[c] for c in force_columns(mech.reaction_names)], 1)[: report.n_frames]
+    d3 = generate(3, seed=0, mechanism=mech, progress=False)
+    points = make_sensor("kalman", mechanism=mech).predict_dataset(d3)
+    return _nrmse(report.forces, true), _nrmse(points, d3["reactions"])
+
+
 def _model2(mechanism, budget_s: float):
     import torch
 
@@ -133,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--seconds", type=float, default=20.0, help="per fidelity run (default 20)")
     p.add_argument("--seeds", type=int, default=5, help="Dataset-3 seeds (default 5: 0-4)")
+    p.add_argument("--video", action="store_true", help="also through rendered videos (slow)")
     p.add_argument(
         "--model2-seconds", type=float, default=None,
         help="also train Model 2 on the slider-crank's Dataset 2 for at most this long",
@@ -171,6 +205,16 @@ def main(argv: list[str] | None = None) -> int:
     if "model2" in s_scores:
         r2 = s_scores["kalman"].max() / s_scores["model2"].max()
         print(f"  kalman / Model 2 worst force on the slider-crank: {r2:.2f} (target <= 0.5)")
+    if args.video:
+        print("\nthrough a rendered video (Steps law, Table 5 camera, 15 s; kalman, frame 0 on)")
+        for kind in ("slider-crank", "four-bar"):
+            video, points = _video(kind)
+            print(
+                f"  {kind:12s} video worst {video.max():.3f} % ("
+                + " / ".join(f"{x:.3f}" for x in video)
+                + f"), points mode seed 0 worst "
+                f"{points.max():.3f} %: ratio {video.max() / points.max():.2f} (target <= 1.5)"
+            )
     return 0 if ok else 1
 
 

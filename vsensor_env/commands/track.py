@@ -78,8 +78,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _read_truth(path: str) -> dict:
-    """The ground-truth CSV of ``vsensor render`` (time and the four forces), checked."""
-    from vsensor_env.apps.video import FORCE_COLUMNS, read_csv_columns
+    """The ground-truth CSV of ``vsensor render`` (time and the linkage's forces), checked
+    for the time here and for the sensor's forces once the sensor is known."""
+    from vsensor_env.apps.video import read_csv_columns
 
     if not Path(path).is_file():
         what = "is a directory" if Path(path).is_dir() else "does not exist"
@@ -90,7 +91,7 @@ def _read_truth(path: str) -> dict:
         raise ValueError(
             f"--truth {path!r} is not a numeric CSV (the *_truth.csv of vsensor render): {exc}"
         ) from exc
-    missing = [c for c in ("time_s", *FORCE_COLUMNS) if c not in truth]
+    missing = [c for c in ("time_s", "F_xA_N") if c not in truth]
     if missing:
         raise ValueError(f"--truth {path!r} has no column(s) {missing} (vsensor render's CSV has)")
     return truth
@@ -99,9 +100,9 @@ def _read_truth(path: str) -> dict:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from vsensor_env.apps.video import FORCE_COLUMNS, plot_forces, track_video, write_forces_csv
+    from vsensor_env.apps.video import force_columns, plot_forces, track_video, write_forces_csv
     from vsensor_env.commands._io import PLOT_SUFFIXES, check_not_input, check_output, check_suffix
-    from vsensor_env.evaluation.metrics import FORCE_NAMES, score_estimates, scored_frames_text
+    from vsensor_env.evaluation.metrics import score_estimates, scored_frames_text
 
     sensor = args.sensor or args.model
     inputs = {"video": args.video, "--truth": args.truth, "--machine": args.machine,
@@ -145,16 +146,23 @@ def run(args: argparse.Namespace) -> int:
     if truth is not None:
         m = min(n, truth["time_s"].shape[0])
         _print_centroid_errors(report, truth, m)
-        true = np.stack([truth[c][:m] for c in FORCE_COLUMNS], axis=1)
+        columns = force_columns(report.force_names)
+        missing = [c for c in columns if c not in truth]
+        if missing:
+            raise ValueError(
+                f"--truth {args.truth!r} has no column(s) {missing}: it is not the truth of a "
+                f"{' / '.join(report.force_names)} linkage (the sensor's)"
+            )
+        true = np.stack([truth[c][:m] for c in columns], axis=1)
         # The benchmark's scoring, from frame 0 (what this run gave).
-        score = score_estimates(true, report.forces[:m])
+        score = score_estimates(true, report.forces[:m], names=report.force_names)
         if "metrics" in score:
             print(
                 f"RMSE vs truth over {scored_frames_text(score)}: "
                 + ", ".join(
                     f"{c[:-2]} {score['metrics'][f]['rmse']:.3f} N "
                     f"({score['metrics'][f]['nrmse_pct']:.1f} % p-p)"
-                    for c, f in zip(FORCE_COLUMNS, FORCE_NAMES)
+                    for c, f in zip(columns, report.force_names)
                 )
             )
     if args.plot:
