@@ -121,3 +121,40 @@ def test_predict_through_is_bounded_then_nan():
     assert np.isfinite(unbounded.predict_run(pts)).all()
     with pytest.raises(ValueError, match="max_coast_s"):
         KalmanEstimator(FourBarMechanism(), max_coast_s=-1.0)
+
+
+def test_the_fixed_pivot_is_held_at_the_mean_of_its_measured_positions():
+    """measurement.chain.hold_pivot: one frame, envs side by side and a run of frames agree."""
+    from vsensor_env.measurement.chain import NO_PIVOT, hold_pivot
+
+    nan = math.nan
+    u0 = np.array([nan, 10.0, 12.0, nan, nan, 14.0])
+    v0 = np.array([nan, 20.0, 22.0, nan, nan, 18.0])
+    rest = tuple(np.full(6, 1.0) for _ in range(4))
+    (hu, hv, *others), state = hold_pivot((u0, v0, *rest), NO_PIVOT, along_time=True)
+    np.testing.assert_array_equal(hu, [nan, 10.0, 12.0, 11.0, 11.0, 14.0])
+    np.testing.assert_array_equal(hv, [nan, 20.0, 22.0, 21.0, 21.0, 18.0])
+    assert state == (36.0, 60.0, 3) and all(o is r for o, r in zip(others, rest))
+    held, frames = NO_PIVOT, []
+    for k in range(6):  # frame by frame, as the env steps
+        px, held = hold_pivot((float(u0[k]), float(v0[k]), 1.0, 1.0, 1.0, 1.0), held)
+        frames.append(px[:2])
+    np.testing.assert_array_equal(np.array(frames), np.stack([hu, hv], 1))
+    # Envs side by side: each its own pivot.
+    px, state = hold_pivot(
+        (u0[3:], v0[3:]), (np.array([3.0, 0.0, 1.0]), np.zeros(3), np.array([3, 0, 1]))
+    )
+    np.testing.assert_array_equal(px[0], [1.0, nan, 14.0])
+    np.testing.assert_array_equal(state[2], [3, 0, 2])
+
+
+def test_a_lost_pivot_no_longer_hides_the_joints_in_the_env():
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+    from vsensor_env.envs.wrappers import MarkerDropout
+
+    env = MarkerDropout(FourBarVisionEnv(), rate_hz=4.0, mean_duration_s=0.2, markers=[0])
+    env.reset(seed=1)
+    rows = [env.step(np.array([12.0], dtype=np.float32))[4] for _ in range(240)]
+    lost = np.array([not i["visible"][0] for i in rows])
+    points = np.array([i["points"] for i in rows])
+    assert lost.sum() > 10 and np.isfinite(points).all()

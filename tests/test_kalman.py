@@ -290,11 +290,12 @@ def test_exposure_model_removes_the_blur_lag():
 
 
 # --------------------------------------------------------------------- dropouts (issue 18)
-def test_interval_widens_through_a_dropout_and_narrows_after_it():
-    """The benchmark's dropout scenario (bursts of one lost marker; a lost P0 hides both
-    joints): against the same run without the dropouts, the std grows through every burst
-    that hides both joints for 5 frames or more, and 10 frames after it is narrower than at
-    its end and, over the bursts, back to the std without dropouts (the median ratio)."""
+def test_a_lost_pivot_is_held_and_the_interval_stays_narrow():
+    """The benchmark's dropout scenario (bursts of one lost marker). A lost P0 no longer hides
+    both joints: the measurement chain holds it at the mean of its measured positions (a fixed
+    pivot), so through every burst of 5 frames or more the std stays within 1.2x of the std
+    without the dropouts, and the error over the run within 1.1x. (Both joints really lost widen the
+    interval: test_lost_markers_widen_the_interval_and_recover.)"""
     from vsensor_env.apps.benchmark import suite_scenarios
     from vsensor_env.measurement.chain import px_to_points_mm
     from vsensor_env.sensors.registry import make_sensor
@@ -304,18 +305,21 @@ def test_interval_widens_through_a_dropout_and_narrows_after_it():
         data["true_px"] + data["centroid_offsets_px"], float(data["episode_mm_per_px"][0])
     )  # what the camera saw before the markers were hidden
     sensor = make_sensor("kalman")
-    _, std = sensor.predict(data["points"], return_std=True)
-    _, ref = sensor.predict(full, return_std=True)
+    pred, std = sensor.predict(data["points"], return_std=True)
+    ref_pred, ref = sensor.predict(full, return_std=True)
     ratio = std / ref
-    blind = ~data["visible"][:, 0]  # P0 lost: no joint relative to it
+    blind = ~data["visible"][:, 0]
+    assert np.isfinite(data["points"][blind]).all()  # P1, P2 still measured
     edges = np.flatnonzero(np.diff(np.r_[0, blind.astype(int), 0])).reshape(-1, 2)
     bursts = [(a, b) for a, b in edges if b - a >= 5 and b + 10 < len(blind)]
     assert len(bursts) >= 5
-    end = np.array([ratio[b - 1].min() for _, b in bursts])  # the last lost frame
-    after = np.array([ratio[b + 10].max() for _, b in bursts])  # 10 frames after recovery
-    assert np.all(end > 1.4), end
-    assert np.all(after < end), (after, end)
-    assert np.median(after) < 1.1, after
+    end = np.array([ratio[b - 1].max() for _, b in bursts])
+    assert np.all(end < 1.2), end
+    truth = data["reactions"]
+    err = force_metrics(truth[2:], pred[2:])
+    err_ref = force_metrics(truth[2:], ref_pred[2:])
+    for f in ("F_xA", "F_yA", "F_xB", "F_yB"):
+        assert err[f]["nrmse_pct"] < 1.1 * err_ref[f]["nrmse_pct"], f
 
 
 @pytest.mark.parametrize("mech", [MECH, OTHER], ids=["default", "other"])

@@ -342,12 +342,19 @@ def test_dropout_hides_markers_and_keeps_the_other_streams():
     np.testing.assert_array_equal(
         a["uncertainty"]["centroid_offsets_px"], b["uncertainty"]["centroid_offsets_px"]
     )
-    hidden1 = lost[:, 0] | lost[:, 1]  # P0 or P1 lost: x1, y1 are NaN
-    hidden2 = lost[:, 0] | lost[:, 2]
+    # P1 (P2) lost: x1, y1 (x2, y2) are NaN. A lost P0 is held at its last measured position
+    # (a fixed pivot), so it hides nothing once it has been seen.
+    never = np.arange(len(lost)) < np.argmax(~lost[:, 0])
+    hidden1 = lost[:, 1] | never
+    hidden2 = lost[:, 2] | never
     np.testing.assert_array_equal(np.isnan(b["points"][:, 0]), hidden1)
     np.testing.assert_array_equal(np.isnan(b["points"][:, 2]), hidden2)
     ok = ~lost.any(axis=1)
     np.testing.assert_array_equal(a["points"][ok], b["points"][ok])
+    held = lost[:, 0] & ~lost[:, 1] & ~lost[:, 2] & ~never
+    assert held.sum() > 5
+    # Referenced to the mean of P0's measured positions: off by one frame's P0 noise (2 px).
+    assert np.abs(b["points"][held] - a["points"][held]).max() < 12.0
     np.testing.assert_array_equal(a["reactions"], b["reactions"])
 
 

@@ -831,7 +831,7 @@ def track_video(
         px, crank_length_mm, revolutions=calibration_revolutions, messages=messages
     )
     if math.isfinite(mm_per_px):
-        points_mm = px_to_points_mm(px, mm_per_px)
+        points_mm = px_to_points_mm(px, mm_per_px, hold_pivot_px=True)  # P0 is fixed
     else:
         points_mm = np.full((n, 4), np.nan)
 

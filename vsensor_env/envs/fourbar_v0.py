@@ -23,6 +23,7 @@ from gymnasium import spaces, utils
 
 from vsensor_env.machine import CAMERA_DEFAULTS, DRIVE_DEFAULTS, as_machine
 from vsensor_env.measurement.chain import (
+    NO_PIVOT,
     calibrate_mm_per_px,
     measure,
     stack_components,
@@ -197,9 +198,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
     A marker outside the frame (or not found by the tracker) is flagged in ``info["visible"]``;
     with ``lost_marker="nan"`` (default) the affected coordinates are NaN, with ``"hold"`` they
-    keep their last measured value. A NaN observation lies outside ``observation_space`` (a
-    Box holds no NaN: ``observation_space.contains(obs)`` is False for it, on purpose: a lost
-    marker is not a measurement); give a policy ``lost_marker="hold"`` or check ``visible``.
+    keep their last measured value. P0 is a fixed pivot: while it is lost, P1 and P2 are
+    referenced to the mean of its measured positions (not NaN). A NaN observation lies outside
+    ``observation_space`` (a Box holds no NaN: ``observation_space.contains(obs)`` is False for
+    it, on purpose: a lost marker is not a measurement); give a policy ``lost_marker="hold"`` or
+    check ``visible``.
 
     ## Rewards
     Speed tracking, a simple default for control experiments:
@@ -297,6 +300,10 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
     ## Version History
     * v0: initial version (orthographic camera of the paper; optional pinhole camera).
+      Observation change (issue 22): P0 is a fixed pivot, so while it is hidden (a dropout, a
+      tracker that lost it) the points are referenced to the mean of its measured positions
+      instead of being NaN; ``info["visible"]`` and ``info["measured_px"]`` still report it
+      lost. Runs without a lost P0 are unchanged, bit for bit.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
@@ -534,6 +541,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._tracker = None
         self._frame: np.ndarray | None = None
         self._last_points = np.full(4, np.nan)
+        self._pivot_px = NO_PIVOT  # P0's measured positions so far (the chain's hold_pivot)
         self._state: FrameState | None = None
         self.set_camera_pose(_as_pose(camera_pose))
 
@@ -679,6 +687,7 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             self._imaging_model = None  # rebuilt with the renderer, seeded
         self._state = self.simulation.reset(float(angle), float(speed), 0.0)
         self._last_points = np.full(4, np.nan)
+        self._pivot_px = NO_PIVOT
         if self._tracker is not None:
             self._tracker.reset()
         obs, info = self._observe(self._state)
@@ -954,8 +963,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self.mm_per_px,
             offsets_px=self._take_offsets(None), found=self._take_found(found, None),
-            undistort=self._undistort,
+            undistort=self._undistort, pivot_px=self._pivot_px,
         )  # fmt: skip
+        self._pivot_px = m.pivot_px
         points = np.array(m.points)
         if self.lost_marker == "hold" and not all(m.visible):
             bad = np.isnan(points)
@@ -994,8 +1004,9 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self.mm_per_px,
             offsets_px=self._take_offsets(n), found=self._take_found(found, n),
-            undistort=self._undistort,
+            undistort=self._undistort, pivot_px=self._pivot_px, along_time=True,
         )  # fmt: skip
+        self._pivot_px = m.pivot_px
         points = np.stack(m.points, -1)
         if self.lost_marker == "hold":
             points = _hold_last(points, self._last_points)

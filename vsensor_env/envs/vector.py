@@ -188,6 +188,7 @@ class FourBarVisionVectorEnv(VectorEnv):
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
         self._last_points = np.full((n, 4), np.nan)
+        self._pivot_px = (np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64))  # P0 held
         self._obs: np.ndarray | None = None
         self._all = _read_only(np.ones(n, dtype=bool))
         self._health = PhysicsHealth(proto.mechanism)
@@ -361,6 +362,7 @@ class FourBarVisionVectorEnv(VectorEnv):
             self._refresh_camera()
         self._batch.reset(angles, speed, 0.0, mask=None if full else mask)
         self._last_points = np.where(mask[:, None], np.nan, self._last_points)
+        self._pivot_px = tuple(np.where(mask, 0, h) for h in self._pivot_px)
 
     def _refresh_camera(self) -> None:
         """The batched projection and the info arrays of the cameras in force (new arrays,
@@ -418,8 +420,9 @@ class FourBarVisionVectorEnv(VectorEnv):
             offsets_px = tuple(offsets.reshape(self.num_envs, 6).T.copy())
         m = measure(
             true, width=proto.width, height=proto.height, mm_per_px=self._mm,
-            offsets_px=offsets_px, undistort=proto._undistort,
+            offsets_px=offsets_px, undistort=proto._undistort, pivot_px=self._pivot_px,
         )  # fmt: skip
+        self._pivot_px = m.pivot_px
         points = np.stack(m.points, -1)
         if proto.lost_marker == "hold":
             points = np.where(np.isnan(points), self._last_points, points)

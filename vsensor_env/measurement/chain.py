@@ -11,7 +11,9 @@ the video tracker all call these functions:
 3. undistorts the measured centroids when the lens distorts (``undistort``: the camera's
    :meth:`~vsensor_env.vision.camera.PlaneProjection.undistort`, OpenCV's inverse), and
 4. converts px -> mm with the crank-length scale and references P1, P2 to the measured P0,
-   x right and y up (:func:`points_mm`).
+   x right and y up (:func:`points_mm`). P0 is a fixed pivot: while it is hidden, the chain
+   references the points to the mean of its measured positions (``pivot_px``,
+   :func:`hold_pivot`), so a lost P0 does not hide P1 and P2.
 
 The scale is ``mm_per_px = L / mean |P1 - P0|_px`` over a crank revolution
 (:func:`scale_from_revolution`): fitted on tracked frames of a video, or on the camera's
@@ -40,6 +42,8 @@ __all__ = [
     "CALIBRATION_SAMPLES",
     "Measurement",
     "calibrate_mm_per_px",
+    "NO_PIVOT",
+    "hold_pivot",
     "measure",
     "points_mm",
     "px_to_points_mm",
@@ -59,12 +63,15 @@ class Measurement(NamedTuple):
 
     ``measured_px``: ``(u0, v0, u1, v1, u2, v2)`` [px] after noise, NaN where hidden;
     ``visible``: ``(P0, P1, P2)`` bools; ``points``: ``(x1, y1, x2, y2)`` [mm] of P1, P2
-    relative to the measured P0, x right, y up (NaN where a marker is hidden).
+    relative to the measured P0 (its last measured position while it is hidden, when the pivot
+    is held), x right, y up (NaN where a marker is hidden); ``pivot_px``: the held pivot's state
+    after this frame (or run of frames; :func:`hold_pivot`), None when no pivot is held.
     """
 
     measured_px: tuple[Any, Any, Any, Any, Any, Any]
     visible: tuple[Any, Any, Any]
     points: tuple[Any, Any, Any, Any]
+    pivot_px: tuple[Any, Any, Any] | None = None
 
 
 def _hide(value: Any, visible: Any) -> Any:
@@ -102,6 +109,56 @@ def points_mm(px: tuple[Any, ...], mm_per_px: float) -> tuple[Any, Any, Any, Any
     return ((u1 - u0) * s, (v0 - v1) * s, (u2 - u0) * s, (v0 - v2) * s)
 
 
+#: The state of a held pivot before P0 was ever seen: sums of u0, v0 and their count.
+NO_PIVOT = (0.0, 0.0, 0)
+
+
+def hold_pivot(
+    px: tuple[Any, ...], held: tuple[Any, Any, Any], *, along_time: bool = False
+) -> tuple[tuple[Any, ...], tuple[Any, Any, Any]]:
+    """The fixed pivot P0 held where it is hidden: ``(u0, v0, ...)`` with a NaN P0 replaced by
+    the mean of its measured positions so far (P0 does not move: the mean is its best
+    position, without one frame's centroid noise frozen into a whole dropout), and the new
+    state.
+
+    ``held`` is ``(sum u0, sum v0, count)`` of the frames it was seen in (:data:`NO_PIVOT`
+    before any; a P0 never seen stays NaN). ``px`` holds floats (one frame), arrays over envs
+    (one frame each; ``held`` per env), or with ``along_time`` arrays over consecutive frames
+    of one run.
+    """
+    u0, v0 = px[0], px[1]
+    su, sv, count = held
+    if along_time:
+        u0, v0 = np.asarray(u0, dtype=float), np.asarray(v0, dtype=float)
+        seen = np.isfinite(u0) & np.isfinite(v0)
+        cu = su + np.cumsum(np.where(seen, u0, 0.0))
+        cv = sv + np.cumsum(np.where(seen, v0, 0.0))
+        cn = count + np.cumsum(seen)
+        if u0.size == 0:
+            return px, held
+        state = (float(cu[-1]), float(cv[-1]), int(cn[-1]))
+        if seen.all():
+            return px, state
+        with np.errstate(invalid="ignore", divide="ignore"):
+            hu = np.where(seen, u0, np.where(cn > 0, cu / cn, np.nan))
+            hv = np.where(seen, v0, np.where(cn > 0, cv / cn, np.nan))
+        return (hu, hv, *px[2:]), state
+    if isinstance(u0, float):
+        if math.isfinite(u0) and math.isfinite(v0):
+            return px, (su + u0, sv + v0, count + 1)
+        if count == 0:
+            return px, held
+        return (su / count, sv / count, *px[2:]), held
+    seen = np.isfinite(u0) & np.isfinite(v0)
+    su = su + np.where(seen, u0, 0.0)
+    sv = sv + np.where(seen, v0, 0.0)
+    count = count + seen
+    with np.errstate(invalid="ignore", divide="ignore"):
+        hu = np.where(seen, u0, np.where(count > 0, su / count, np.nan))
+        hv = np.where(seen, v0, np.where(count > 0, sv / count, np.nan))
+    return (hu, hv, *px[2:]), (su, sv, count)
+
+
 def measure(
     true_px: tuple[Any, ...],
     *,
@@ -111,6 +168,8 @@ def measure(
     offsets_px: tuple[Any, ...] | None = None,
     found: tuple[Any, Any, Any] | None = None,
     undistort: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None = None,
+    pivot_px: tuple[Any, Any, Any] | None = None,
+    along_time: bool = False,
 ) -> Measurement:
     """One pass of the chain (module docstring) over floats or arrays.
 
@@ -124,6 +183,10 @@ def measure(
         found: per marker, whether the tracker found it (None: all found).
         undistort: maps the six measured image components to those of the ideal lens before
             px -> mm (None: an ideal lens). ``measured_px`` stays in image pixels.
+        pivot_px: hold the fixed pivot: the state of :func:`hold_pivot` (sums of P0's measured
+            ``u0, v0`` [px, ideal lens] and their count; :data:`NO_PIVOT` at the start of a run):
+            a hidden P0 is replaced by the mean of its measured positions (``along_time``: the
+            arrays are consecutive frames of one run). None: a hidden P0 hides the points.
     """
     u = list(true_px)
     vis = [in_frame(u[2 * i], u[2 * i + 1], width, height) for i in range(3)]
@@ -135,7 +198,10 @@ def measure(
     hide = [v if not isinstance(v, np.ndarray) or not v.all() else True for v in vis]
     measured = tuple(_hide(u[k], hide[k // 2]) for k in range(6))
     ideal = measured if undistort is None else undistort(measured)
-    return Measurement(measured, tuple(vis), points_mm(ideal, mm_per_px))  # type: ignore[arg-type]
+    held = None
+    if pivot_px is not None:
+        ideal, held = hold_pivot(ideal, pivot_px, along_time=along_time)
+    return Measurement(measured, tuple(vis), points_mm(ideal, mm_per_px), held)  # type: ignore[arg-type]
 
 
 def stack_px(px: tuple[Any, ...]) -> np.ndarray:
@@ -154,11 +220,19 @@ def unstack_px(px: Any) -> tuple[np.ndarray, ...]:
     return tuple(arr[..., i, j] for i in range(3) for j in range(2))
 
 
-def px_to_points_mm(measured_px: Any, mm_per_px: float) -> np.ndarray:
-    """(..., 3, 2) measured P0, P1, P2 [px] -> (..., 4) ``[x1, y1, x2, y2]`` mm relative to P0."""
+def px_to_points_mm(
+    measured_px: Any, mm_per_px: float, *, hold_pivot_px: bool = False
+) -> np.ndarray:
+    """(..., 3, 2) measured P0, P1, P2 [px] -> (..., 4) ``[x1, y1, x2, y2]`` mm relative to P0.
+
+    ``hold_pivot_px``: the rows are consecutive frames (n, 3, 2) of one run, and a hidden P0
+    is held at the mean of its measured positions (:func:`hold_pivot`)."""
     if not (math.isfinite(mm_per_px) and mm_per_px > 0):
         raise ValueError(f"mm_per_px={mm_per_px!r} must be a positive scale")
-    return np.stack(points_mm(unstack_px(measured_px), mm_per_px), -1)
+    px = unstack_px(measured_px)
+    if hold_pivot_px:
+        px, _ = hold_pivot(px, NO_PIVOT, along_time=True)
+    return np.stack(points_mm(px, mm_per_px), -1)
 
 
 def scale_from_revolution(p0_px: Any, p1_px: Any, crank_length_mm: float) -> float:
