@@ -109,11 +109,13 @@ def main(argv: list[str] | None = None) -> int:
     mech = linkage_from_dict(data["metadata"]["mechanism"])
     fs = float(data["metadata"]["frame_rate"])
     raw = list(data["points"])
-    # The kalman estimator alone, on points in the mechanism frame (the self-calibration map
-    # fitted on the run, as the pipeline's step gives after its last refit).
+    # The kalman estimator alone (no joint calibration), on points in the mechanism frame (the
+    # self-calibration map fitted on the run).
     mapped = list(fit_plane_calibration(data["points"], mech).to_mechanism(data["points"]))
     cases = {
-        "kalman": (KalmanEstimator(mech, frame_rate=fs), mapped, True),
+        "kalman-estimator": (KalmanEstimator(mech, frame_rate=fs), mapped, True),
+        # The built-in sensor: the camera correction estimated with the crank state per frame.
+        "kalman": (make_sensor("kalman", mechanism=mech, frame_rate=fs), raw, True),
         "multibody": (MultibodySensor(mech, frame_rate=fs), raw, True),
         "multibody-cal": (make_sensor("multibody-cal", mechanism=mech, frame_rate=fs), raw, True),
         "structured": (make_sensor("structured", mechanism=mech, frame_rate=fs), raw, True),
