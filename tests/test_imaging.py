@@ -406,3 +406,18 @@ def test_a_machine_with_a_rolling_shutter_renders_it(tmp_path):
     assert json.loads(rep.meta_json.read_text())["imaging"] == {"readout_s": 0.02}
     with pytest.raises(ValueError, match="contradicts the machine's camera"):
         render_video(tmp_path / "x.mp4", 0.1, machine=machine, imaging="readout_s=0.01")
+
+
+def test_h264_through_libx264_is_decoded_by_opencv_and_tracked(clip):
+    rep = clip("noise=2,h264_crf=32")
+    cap = cv2.VideoCapture(str(rep.video))
+    fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little")
+    cap.release()
+    assert fourcc == b"h264" and json.loads(rep.meta_json.read_text())["codec"] == "h264"
+    h264, mp4v = _frames(rep.video), _frames(clip("noise=2").video)
+    assert (
+        h264.shape == mp4v.shape and rep.video.stat().st_size < clip("noise=2").video.stat().st_size
+    )
+    assert np.abs(h264.astype(int) - mp4v).mean() > 0.3  # another encoder's losses
+    report = track_video(rep.video, "multibody", check_geometry=False)
+    assert report.n_frames == rep.n_frames

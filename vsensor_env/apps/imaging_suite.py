@@ -80,6 +80,8 @@ def imaging_scenarios() -> list[ImagingScenario]:
         ("noise", "sensor noise, 4 grey levels", "noise=4"),
         ("jpeg", "JPEG quality 25, 4:2:0 chroma, over 2 grey levels of noise",
          "noise=2,jpeg_quality=25"),
+        ("h264", "H.264 (libx264, CRF 32, 4:2:0) instead of mp4v, over 2 grey levels of noise",
+         "noise=2,h264_crf=32"),
         ("defocus", "defocus: a 2 px disc", "defocus_px=2"),
         ("motion-blur", "1/120 s exposure", "exposure_s=0.008333"),
         ("vibration", "camera vibration +-2 px and +-0.2 deg at about 8 Hz",
@@ -97,7 +99,7 @@ def imaging_scenarios() -> list[ImagingScenario]:
         occ = (3.0, 0.5) if name == "occlusion" else None
         out.append(ImagingScenario(name, title, spec, occlusion=occ))
     for name, title, spec in effects:
-        if name in ("clean", "noise", "jpeg", "motion-blur", "vibration", "phone"):
+        if name in ("clean", "noise", "jpeg", "h264", "motion-blur", "vibration", "phone"):
             out.append(ImagingScenario(f"aruco-{name}", f"ArUco markers; {title}", spec, "aruco"))
     return out
 

@@ -339,15 +339,9 @@ def render_video(
     # Written under temporary names and moved into place only when complete: an interrupted
     # render (Ctrl-C) leaves neither a partial video nor a partial truth CSV.
     with replace_on_success(out, truth_csv, meta_json) as (tmp_video, tmp_truth, tmp_meta):
-        writer = cv2.VideoWriter(
-            str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (base.width, base.height)
-        )
+        crf = 0 if imaging is None else imaging.h264_crf
+        writer = _video_writer(tmp_video, out, float(fps), (base.width, base.height), crf)
         try:
-            if not writer.isOpened():
-                raise ValueError(
-                    f"OpenCV cannot write {str(out)!r} with the mp4v codec (use a .mp4, .mkv "
-                    "or .avi name)"
-                )
             with tmp_truth.open("w", newline="") as fh:
                 rows = csv.writer(fh)
                 rows.writerow(header)
@@ -383,7 +377,7 @@ def render_video(
             "fps": float(fps),
             "width": base.width,
             "height": base.height,
-            "codec": "mp4v",
+            "codec": "h264" if crf else "mp4v",
             "camera_model": base.camera_model,
             "camera_pose": pose.to_dict(),
             "focal_length_px": getattr(cam, "focal_px", None),
@@ -417,6 +411,62 @@ def render_video(
         pose.to_dict(),
         time.perf_counter() - start,
     )
+
+
+class _H264Writer:
+    """``cv2.VideoWriter``'s ``write``/``release`` over PyAV's libx264 encoder (BGR frames in,
+    4:2:0 H.264 at a constant rate factor out): OpenCV's pip wheel has no H.264 encoder."""
+
+    def __init__(self, path: Path, fps: float, size: tuple[int, int], crf: int) -> None:
+        try:
+            import av
+        except ImportError:
+            raise ValueError(
+                "imaging h264_crf needs PyAV (the libx264 encoder): pip install "
+                "'fourbarvision[video]' (or av)"
+            ) from None
+        from fractions import Fraction
+
+        formats = {".mp4": "mp4", ".mkv": "matroska", ".mov": "mov"}
+        if path.suffix.lower() not in formats:
+            raise ValueError(f"H.264 video {str(path)!r} must be .mp4, .mkv or .mov")
+        self._av = av
+        self._container = av.open(str(path), "w", format=formats[path.suffix.lower()])
+        rate = Fraction(fps).limit_denominator(1001)
+        self._stream = self._container.add_stream("libx264", rate=rate)
+        self._stream.width, self._stream.height = size
+        self._stream.pix_fmt = "yuv420p"
+        self._stream.options = {"crf": str(int(crf)), "preset": "veryfast", "threads": "1"}
+
+    def write(self, bgr: np.ndarray) -> None:
+        frame = self._av.VideoFrame.from_ndarray(bgr, format="bgr24")
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+
+    def release(self) -> None:
+        if self._container is None:
+            return
+        try:
+            for packet in self._stream.encode():  # flush the encoder's delayed frames
+                self._container.mux(packet)
+        finally:
+            self._container.close()
+            self._container = None
+
+
+def _video_writer(tmp: Path, out: Path, fps: float, size: tuple[int, int], h264_crf: int):
+    """The writer of a rendered video: OpenCV's mp4v, or libx264 for ``h264_crf`` > 0."""
+    import cv2
+
+    if h264_crf:
+        return _H264Writer(tmp, fps, size, h264_crf)
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    if not writer.isOpened():
+        writer.release()
+        raise ValueError(
+            f"OpenCV cannot write {str(out)!r} with the mp4v codec (use a .mp4, .mkv or .avi name)"
+        )
+    return writer
 
 
 def _as_fiducials(value: Any, machine: Any):

@@ -31,7 +31,10 @@ light and sensor   ``gradient`` (brightness varies by +-gradient across the fram
                    Poisson times), ``red_gain`` / ``blue_gain`` (white-balance cast),
                    ``noise`` (Gaussian sensor noise, grey levels)
 encoder            ``jpeg_quality`` (1-100) with ``chroma`` subsampling ("420", "422", "444"):
-                   each frame through ``cv2.imencode``/``imdecode``, before the video encoder
+                   each frame through ``cv2.imencode``/``imdecode``, before the video encoder;
+                   ``h264_crf`` (1-51): the video is written as H.264 by libx264 (PyAV, the
+                   ``video`` extra) at that constant rate factor, 4:2:0, instead of ``mp4v``
+                   (phones record at about 20-28; 35 and above is heavy compression)
 =================  ====================================================================
 
 A spec string (``vsensor render --imaging``) is ``key=value`` pairs separated by commas, and
@@ -148,6 +151,7 @@ class Imaging:
     noise: float = 0.0
     jpeg_quality: int = 0
     chroma: str = "420"
+    h264_crf: int = 0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -177,6 +181,7 @@ class Imaging:
         _check_range(self.blue_gain, "blue_gain", 0.1, 4.0)
         _check_range(self.noise, "noise", 0.0, 64.0)
         _check_range(self.jpeg_quality, "jpeg_quality", 0, 100, integer=True)
+        _check_range(self.h264_crf, "h264_crf", 0, 51, integer=True)
         if self.chroma not in CHROMA_MODES:
             raise ValueError(f"imaging chroma={self.chroma!r} must be one of {list(CHROMA_MODES)}")
         if self.occlusion_marker is not None and self.occlusion_marker not in MARKER_NAMES:
@@ -247,7 +252,8 @@ def _parse_value(key: str, raw: str) -> Any:
         number = float(raw)
     except ValueError:
         raise ValueError(f"imaging {key}={raw!r} must be a number") from None
-    return int(number) if key in ("distractors", "jpeg_quality") and number.is_integer() else number
+    whole = key in ("distractors", "jpeg_quality", "h264_crf") and number.is_integer()
+    return int(number) if whole else number
 
 
 #: Keys of a spec string (the :class:`Imaging` fields).
