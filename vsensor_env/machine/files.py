@@ -220,13 +220,12 @@ def updated_machine_toml(text: str, machine: Machine, *, keys: dict[str, tuple[s
             top += 1
         kept = [ln for ln in lines[:top] if not ln.startswith(f"# {first} ")]
         out = "".join(kept + [f"# {h}\n" for h in header.splitlines()] + lines[top:])
-    from vsensor_env.machine.description import Machine
-
     try:
         import tomllib
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
-    back = Machine.from_dict(tomllib.loads(out), source=machine.source)
+    # The machine's own class reads it back: importing it here would close an import cycle.
+    back = type(machine).from_dict(tomllib.loads(out), source=machine.source)
     return out if back.to_dict() == new else None
 
 
