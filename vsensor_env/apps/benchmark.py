@@ -738,9 +738,11 @@ def _figures(out: Path, chosen, plot_data, report) -> list[tuple[Path, Callable[
         shown = np.where(valid[:, None], pred, np.nan)[scored]  # gaps where it gave none
         band = None if std is None else np.where(valid[:, None], std, np.nan)[scored]
         path = path_inside(out, f"forces_{file_label(scenario.name)}.png")
+        scores = report["results"].get(label, {}).get(scenario.name, {})
+        names = [k for k in scores.get("metrics", {}) if k != "mean"] or None  # the linkage's
         draw = partial(
             plots.plot_force_predictions, t[scored], reactions[scored], shown,
-            label=label, y_std=band,
+            label=label, y_std=band, names=names,
             title=f"{scenario.name}: {label} (best non-reference sensor, worst-force NRMSE "
             f"{worst:.2f} %" + (", ±2σ band" if band is not None else "") + ")",
         )  # fmt: skip
