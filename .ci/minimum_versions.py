@@ -1,5 +1,6 @@
-"""Print pip requirements that pin every runtime dependency of pyproject.toml to the minimum it
-declares (``name>=X`` -> ``name==X``), for the dependencies whose markers hold here.
+"""Print pip requirements that pin every runtime dependency of pyproject.toml (the core and
+the ``all`` extras) to the minimum it declares (``name>=X`` -> ``name==X``), for the
+dependencies whose markers hold here.
 
 torch is left out: its minimum on the package index is a CUDA build of several GiB; the
 minimum-versions job installs the CPU wheel this project's machines keep (TORCH_SPEC) instead.
@@ -22,8 +23,12 @@ LEFT_OUT = {"torch"}
 
 
 def minimum_pins(pyproject: Path) -> list[str]:
-    deps = tomllib.loads(pyproject.read_text())["project"]["dependencies"]
-    pins = []
+    project = tomllib.loads(pyproject.read_text())["project"]
+    extras = project.get("optional-dependencies", {})
+    deps = list(project["dependencies"])
+    for line in extras.get("all", []):  # "fourbarvision[learned,tune,rl]"
+        deps += [d for extra in Requirement(line).extras for d in extras[extra]]
+    pins: list[str] = []
     for line in deps:
         req = Requirement(line)
         if req.marker is not None and not req.marker.evaluate():
@@ -33,7 +38,9 @@ def minimum_pins(pyproject: Path) -> list[str]:
         floors = [s.version for s in req.specifier if s.operator == ">="]
         if len(floors) != 1 or not re.fullmatch(r"[0-9][0-9.]*", floors[0]):
             raise SystemExit(f"{line!r}: declare exactly one numeric lower bound (>=X)")
-        pins.append(f"{req.name}=={floors[0]}")
+        pin = f"{req.name}=={floors[0]}"
+        if pin not in pins:
+            pins.append(pin)
     return pins
 
 

@@ -96,6 +96,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        from vsensor_env._extras import missing_extra_message
+
+        message = missing_extra_message(exc, f"vsensor {args.command}")
+        if message is None:
+            raise
+        print(f"vsensor {args.command}: error: {message}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as exc:
         # Bad input, or a file that cannot be read or written (missing, unreadable, a disk
         # that is full): a clear message instead of a traceback. Printable: messages quote

@@ -116,6 +116,8 @@ def add_device_argument(p: argparse.ArgumentParser, *, what: str = "learned mode
 
 def check_device(device: str) -> str:
     """``--device``, checked up front (before any work) with the fix in the message."""
+    if device == "cpu":  # always there; and the physics sensors run without torch
+        return device
     from zoo.base import resolve_device
 
     try:

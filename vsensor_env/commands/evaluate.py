@@ -74,8 +74,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
     from vsensor_env import datasets
     from vsensor_env.apps.benchmark import run_frames
     from vsensor_env.commands._io import check_device, check_output_folder, check_threads
@@ -91,7 +89,12 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env.sensors.registry import load_sensor
 
     check_threads(args.threads)
-    torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
+    try:  # learned sensors only: the physics ones run without torch (the [learned] extra)
+        import torch
+    except ModuleNotFoundError:
+        torch = None
+    if torch is not None:
+        torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
     if args.out:
         sensor_file = args.sensor or args.model or args.estimator
         check_output_folder(

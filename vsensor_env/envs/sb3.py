@@ -29,9 +29,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from stable_baselines3.common.vec_env import VecEnv
 
+from vsensor_env._extras import require_extra
 from vsensor_env.envs.vector import FourBarVisionVectorEnv
+
+VecEnv = require_extra(
+    "stable_baselines3.common.vec_env", what="vsensor_env.envs.sb3 (SB3VecEnv)"
+).VecEnv
 
 __all__ = ["SB3VecEnv"]
 

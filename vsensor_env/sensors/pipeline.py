@@ -732,7 +732,9 @@ class SensorPipeline:
 
 
 def _read_payload(path: Path) -> dict[str, Any]:
-    import torch
+    from vsensor_env._extras import require_extra
+
+    torch = require_extra("torch", what=f"the learned sensor {str(path)!r}")
 
     if path.is_dir():
         raise SensorFileError(f"{str(path)!r} is a directory, not a sensor file")
