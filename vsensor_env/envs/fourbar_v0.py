@@ -341,21 +341,28 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         camera_config: Mapping[str, Any] | None = None,
         imaging: Any = None,
     ) -> None:
+        # The plant arguments, named once: pickled as given and resolved against the machine.
+        given = {
+            "mechanism": mechanism,
+            "frame_rate": frame_rate,
+            "width": width,
+            "height": height,
+            "camera_pose": camera_pose,
+            "camera_model": camera_model,
+            "focal_length_px": focal_length_px,
+            "afov_deg": afov_deg,
+            "principal_px": principal_px,
+            "distortion": distortion,
+            "marker_colors": marker_colors,
+            "min_crank_speed": min_crank_speed,
+            "max_crank_speed": max_crank_speed,
+        }
         utils.EzPickle.__init__(
             self,
             machine=machine,
-            mechanism=mechanism,
             obs_mode=obs_mode,
             control=control,
             render_mode=render_mode,
-            frame_rate=frame_rate,
-            width=width,
-            height=height,
-            camera_pose=camera_pose,
-            camera_model=camera_model,
-            focal_length_px=focal_length_px,
-            min_crank_speed=min_crank_speed,
-            max_crank_speed=max_crank_speed,
             max_torque=max_torque,
             initial_crank_speed=initial_crank_speed,
             target_speed=target_speed,
@@ -366,30 +373,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             iterations=iterations,
             exposure_s=exposure_s,
             pixel_noise=pixel_noise,
-            afov_deg=afov_deg,
-            principal_px=principal_px,
-            distortion=distortion,
-            marker_colors=marker_colors,
             camera_config=camera_config,
             imaging=imaging,
+            **given,
         )
-        plant = plant_arguments(
-            machine,
-            camera_config,
-            mechanism=mechanism,
-            frame_rate=frame_rate,
-            width=width,
-            height=height,
-            camera_pose=camera_pose,
-            camera_model=camera_model,
-            focal_length_px=focal_length_px,
-            afov_deg=afov_deg,
-            principal_px=principal_px,
-            distortion=distortion,
-            marker_colors=marker_colors,
-            min_crank_speed=min_crank_speed,
-            max_crank_speed=max_crank_speed,
-        )
+        plant = plant_arguments(machine, camera_config, **given)
         mechanism, frame_rate = plant["mechanism"], plant["frame_rate"]
         width, height = plant["width"], plant["height"]
         camera_model, camera_pose = plant["camera_model"], plant["camera_pose"]

@@ -186,7 +186,8 @@ class Estimator:
     supports_std: ClassVar[bool] = False
 
     def predict_run(self, points: np.ndarray, *, return_std: bool = False, **inputs: Any):
-        """Forces (n, 4) [N] for ONE run of (preprocessed) points (n, 4) [mm]."""
+        """Forces (n, F) [N], F the linkage's reactions, for ONE run of (preprocessed) points
+        (n, 4) [mm]."""
         raise NotImplementedError
 
     def reset(self) -> None:
@@ -194,7 +195,7 @@ class Estimator:
         raise NotImplementedError
 
     def update(self, row: np.ndarray, *, return_std: bool = False, **inputs: Any):
-        """Forces (4,) [N] for ONE more frame (4,) [mm]."""
+        """Forces (F,) [N] for ONE more frame (4,) [mm]."""
         raise NotImplementedError
 
     def restart(self, history: np.ndarray, *, return_std: bool = False, **inputs: Any):
@@ -518,8 +519,9 @@ class SensorPipeline:
             )
 
     def predict(self, points: Any, *, episode: Any = None, return_std: bool = False, **inputs: Any):
-        """Forces (n, 4) [N] for every frame of points (n, 4) [mm], NaN where there is no
-        estimate; with ``return_std`` also their 1-sigma std (n, 4) [N].
+        """Forces (n, F) [N], in the order of :attr:`reaction_names`, for every frame of points
+        (n, 4) [mm], NaN where there is no estimate; with ``return_std`` also their 1-sigma std
+        (n, F) [N].
 
         ``episode`` (n,) splits the frames into runs (each its own camera pose and
         calibration); without it the points are one run.
@@ -558,8 +560,8 @@ class SensorPipeline:
         self.estimator.reset()
 
     def update(self, row: Any, *, return_std: bool = False, **inputs: Any):
-        """Forces (4,) [N] for ONE more frame ``[x1, y1, x2, y2]`` mm (NaN: lost); with
-        ``return_std`` also their std (4,) [N]. Equal to :meth:`predict` frame by frame."""
+        """Forces (F,) [N] for ONE more frame ``[x1, y1, x2, y2]`` mm (NaN: lost); with
+        ``return_std`` also their std (F,) [N]. Equal to :meth:`predict` frame by frame."""
         if not self.causal:
             raise ValueError(
                 f"sensor {self.name!r} is offline (non-causal): it needs the whole run; use "
@@ -623,7 +625,7 @@ class SensorPipeline:
         episode: Any = None,
         epoch_callback: Callable[[int, float, float], None] | None = None,
     ) -> SensorPipeline:
-        """Train the estimator (learned sensors) on points (n, 4) mm and true reactions (n, 4)
+        """Train the estimator (learned sensors) on points (n, 4) mm and true reactions (n, F)
         N, through the preprocessing steps; returns self."""
         fit = getattr(self.estimator, "fit_runs", None)
         if fit is None:
