@@ -41,6 +41,7 @@ def _register() -> None:
         register(
             id="SliderCrankVision-v0",
             entry_point="vsensor_env.envs.slider_crank_v0:SliderCrankVisionEnv",
+            vector_entry_point="vsensor_env.envs.slider_crank_v0:make_slider_crank_vector_env",
             max_episode_steps=1800,
         )
     # Reinforcement-learning task (torque control, speed tracking): 5 s episodes at 60 fps,

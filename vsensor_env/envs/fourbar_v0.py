@@ -480,11 +480,6 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             self.marker_colors = marker_rgb(marker_colors)
 
         self.physics = physics
-        if physics == "analytic" and not isinstance(self.mechanism, FourBarMechanism):
-            raise ValueError(
-                f"physics='analytic' models the four-bar only; use physics='pymunk' for a "
-                f"{self.mechanism.type}"
-            )
         if physics == "analytic":
             if control == "torque" and substeps is None:  # enough RK4 steps for max_torque
                 need = torque_substeps(self.mechanism, self.frame_rate, self.max_torque)

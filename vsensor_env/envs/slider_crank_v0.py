@@ -9,10 +9,13 @@ its default mechanism.
 
 from __future__ import annotations
 
+from typing import Any
+
 from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+from vsensor_env.envs.vector import FourBarVisionVectorEnv
 from vsensor_env.physics.slider_crank import SliderCrankMechanism
 
-__all__ = ["SliderCrankVisionEnv"]
+__all__ = ["SliderCrankVisionEnv", "make_slider_crank_vector_env"]
 
 
 class SliderCrankVisionEnv(FourBarVisionEnv):
@@ -47,8 +50,9 @@ class SliderCrankVisionEnv(FourBarVisionEnv):
     ## Arguments
     Those of :class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv`; ``mechanism`` is a
     ``SliderCrankMechanism`` (or any registered linkage, or its ``to_dict()``) and defaults to
-    ``SliderCrankMechanism()``. ``physics="pymunk"`` only (the analytic backend models the
-    four-bar).
+    ``SliderCrankMechanism()``. ``physics="analytic"`` is the closed form (within 0.0012 % RMS
+    of pymunk's reactions on the step law), the backend of the native vector env
+    (``gym.make_vec("SliderCrankVision-v0", num_envs=N)``) and of the SB3 adapter.
 
     ## Info
     As ``FourBarVision-v0``, with ``reactions`` (3,) ``[F_xA, F_yA, F_N]`` N: the crank
@@ -62,3 +66,12 @@ class SliderCrankVisionEnv(FourBarVisionEnv):
     @staticmethod
     def _default_mechanism() -> SliderCrankMechanism:
         return SliderCrankMechanism()
+
+
+def make_slider_crank_vector_env(num_envs: int = 1, **kwargs: Any) -> FourBarVisionVectorEnv:
+    """Vector entry point of ``SliderCrankVision-v0``: the native vector env
+    (:class:`~vsensor_env.envs.vector.FourBarVisionVectorEnv`, the analytic backend) on a
+    slider-crank (``SliderCrankMechanism()`` unless a ``mechanism`` or ``machine`` is given)."""
+    if "mechanism" not in kwargs and kwargs.get("machine") is None:
+        kwargs["mechanism"] = SliderCrankMechanism()
+    return FourBarVisionVectorEnv(num_envs, **kwargs)

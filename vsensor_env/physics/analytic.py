@@ -67,7 +67,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from vsensor_env.physics.dynamics import crank_equation, forward_dynamics, inverse_dynamics
+from vsensor_env.physics.joints import crank_equation, forward_dynamics, inverse_dynamics
+from vsensor_env.physics.linkage import linkage_types
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import MotionLaw
 from vsensor_env.physics.simulation import (
@@ -213,8 +214,8 @@ class AnalyticBatch:
         control: str = "speed",
     ) -> None:
         self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
-        if not isinstance(self.mechanism, FourBarMechanism):
-            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
+        if getattr(type(self.mechanism), "type", None) not in linkage_types():
+            raise ValueError(f"mechanism={mechanism!r} must be a linkage ({linkage_types()})")
         self.num_envs = _positive_int("num_envs", num_envs)
         frame_rate = _finite("frame_rate", frame_rate)
         if frame_rate <= 0:

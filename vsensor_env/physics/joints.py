@@ -14,7 +14,14 @@ import numpy as np
 from vsensor_env.physics import dynamics, slider_crank
 from vsensor_env.physics.mechanism import FourBarMechanism
 
-__all__ = ["ground_reactions", "inverse_dynamics", "joint_path", "moving_joints"]
+__all__ = [
+    "crank_equation",
+    "forward_dynamics",
+    "ground_reactions",
+    "inverse_dynamics",
+    "joint_path",
+    "moving_joints",
+]
 
 
 def _closed_form(mechanism: Any) -> ModuleType:
@@ -53,3 +60,13 @@ def ground_reactions(mechanism: Any, crank_angle, crank_speed=0.0, crank_acceler
 def joint_path(mechanism: Any, crank_angle) -> tuple:
     """``(p1x, p1y, p2x, p2y, dp1x, dp1y, dp2x, dp2y)`` of the mechanism."""
     return _closed_form(mechanism).joint_path(mechanism, crank_angle)
+
+
+def crank_equation(mechanism: Any, crank_angle, crank_speed=0.0):
+    """The mechanism's ``(inertia, bias)``: ``tau = inertia * alpha + bias``."""
+    return _closed_form(mechanism).crank_equation(mechanism, crank_angle, crank_speed)
+
+
+def forward_dynamics(mechanism: Any, crank_angle, crank_speed, torque):
+    """The mechanism's ``(alpha, forces)`` for a drive torque."""
+    return _closed_form(mechanism).forward_dynamics(mechanism, crank_angle, crank_speed, torque)

@@ -52,6 +52,7 @@ import numpy as np
 import pymunk
 from pymunk._chipmunk_cffi import lib as _cp
 
+from vsensor_env.physics import slider_crank
 from vsensor_env.physics.dynamics import kinematics, solve_newton_euler
 from vsensor_env.physics.linkage import DEFAULT_LINKAGE_TYPE
 from vsensor_env.physics.mechanism import FourBarMechanism
@@ -108,6 +109,14 @@ def _speed_scales(mechanism: FourBarMechanism) -> tuple[float, float, float]:
     ratio = max(1.0, float(np.abs(kin.coupler_speed).max()), float(np.abs(kin.rocker_speed).max()))
     inertia, bias = crank_equation(mechanism, th, 0.0)
     return ratio, float(np.min(inertia)), float(np.max(np.abs(bias)))
+
+
+def _mechanism_scales(mechanism: Any) -> tuple[float, float, float]:
+    """:func:`_speed_scales` of a four-bar, :func:`~vsensor_env.physics.slider_crank.
+    speed_scales` of a slider-crank."""
+    if isinstance(mechanism, FourBarMechanism):
+        return _speed_scales(mechanism)
+    return slider_crank.speed_scales(mechanism)
 
 
 class PhysicsHealth:
@@ -212,8 +221,9 @@ class FrameSimulation:
 
     def _scales(self) -> tuple[float, float, float]:
         """``(link ratio, least reduced inertia, largest static torque)`` of the mechanism (see
-        ``_speed_scales``); a simulation of another mechanism overrides it."""
-        return _speed_scales(self.mechanism)
+        ``_speed_scales``; a slider-crank's :func:`~vsensor_env.physics.slider_crank.
+        speed_scales`)."""
+        return _mechanism_scales(self.mechanism)
 
     @property
     def state(self) -> FrameState:
@@ -273,7 +283,7 @@ class FrameSimulation:
 def torque_substeps(mechanism: FourBarMechanism, frame_rate: float, max_torque: float) -> int:
     """The fewest substeps per frame at which :meth:`FrameSimulation.check_torque` accepts
     ``max_torque`` [N m] at ``frame_rate`` [Hz]."""
-    ratio, inertia, bias = _speed_scales(mechanism)
+    ratio, inertia, bias = _mechanism_scales(mechanism)
     gain = (abs(float(max_torque)) + bias) / inertia / float(frame_rate)
     return max(1, math.ceil(gain * ratio / (MAX_SUBSTEP_ROTATION * float(frame_rate)) - 1e-12))
 

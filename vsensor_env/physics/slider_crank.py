@@ -34,6 +34,7 @@ slider, which only translates): ``F_A`` (2), ``F_12`` the crank's force on the r
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -50,12 +51,14 @@ __all__ = [
     "SliderCrankKinematics",
     "SliderCrankMechanism",
     "crank_equation",
+    "forward_dynamics",
     "ground_reactions",
     "inverse_dynamics",
     "joint_path",
     "kinematics",
     "mechanical_energy",
     "solve_newton_euler",
+    "speed_scales",
 ]
 
 #: Default slider block: length along the guide x height across it x depth [m] (40 x 30 x 30 mm).
@@ -476,6 +479,32 @@ def crank_equation(mechanism: SliderCrankMechanism, crank_angle, crank_speed=0.0
     tau0 = inverse_dynamics(mechanism, th, w, 0.0).torque
     tau1 = inverse_dynamics(mechanism, th, w, 1.0).torque
     return tau1 - tau0, tau0
+
+
+def forward_dynamics(
+    mechanism: SliderCrankMechanism, crank_angle, crank_speed, torque
+) -> tuple[np.ndarray, InverseDynamics]:
+    """Crank acceleration [rad/s^2] a drive torque [N m] produces, and the forces then (as the
+    four-bar's :func:`vsensor_env.physics.dynamics.forward_dynamics`): ``tau = M alpha + b``."""
+    th, w, tau = _state(crank_angle, crank_speed, torque)
+    inertia, bias = crank_equation(mechanism, th, w)
+    alpha = (tau - bias) / inertia
+    forces = inverse_dynamics(mechanism, th, w, alpha)
+    return alpha, InverseDynamics(forces.reactions, forces.joint_p1, forces.joint_p2,
+                                  np.asarray(tau), forces.p1, forces.p2)  # fmt: skip
+
+
+@functools.lru_cache(maxsize=64)
+def speed_scales(mechanism: SliderCrankMechanism) -> tuple[float, float, float]:
+    """``(link ratio, least reduced inertia [kg m^2], largest static torque [N m])`` over a
+    revolution, what a simulation's substep checks (the four-bar's
+    ``simulation._speed_scales``): the rod turns at most ``r / sqrt(l^2 - (r + |e|)^2)`` times
+    as fast as the crank."""
+    th = np.linspace(0.0, 2.0 * np.pi, 721)
+    kin = kinematics(mechanism, th, np.ones_like(th))
+    ratio = max(1.0, float(np.abs(kin.rod_speed).max()))
+    inertia, bias = crank_equation(mechanism, th, 0.0)
+    return ratio, float(np.min(inertia)), float(np.max(np.abs(bias)))
 
 
 def mechanical_energy(mechanism: SliderCrankMechanism, kin: SliderCrankKinematics) -> np.ndarray:

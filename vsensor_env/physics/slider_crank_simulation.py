@@ -18,10 +18,8 @@ form over laws the settings were not tuned on.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from typing import Any
 
-import numpy as np
 import pymunk
 from pymunk._chipmunk_cffi import lib as _cp
 
@@ -35,24 +33,11 @@ from vsensor_env.physics.simulation import (
 )
 from vsensor_env.physics.slider_crank import (
     SliderCrankMechanism,
-    crank_equation,
     kinematics,
     solve_newton_euler,
 )
 
 __all__ = ["SliderCrankSimulation"]
-
-
-@lru_cache(maxsize=64)
-def _speed_scales(mechanism: SliderCrankMechanism) -> tuple[float, float, float]:
-    """``(link ratio, least reduced inertia [kg m^2], largest static torque [N m])`` over a
-    revolution (as the four-bar's ``_speed_scales``): the rod turns at most ``r / sqrt(l^2 -
-    (r + |e|)^2)`` times as fast as the crank."""
-    th = np.linspace(0.0, 2.0 * np.pi, 721)
-    kin = kinematics(mechanism, th, np.ones_like(th))
-    ratio = max(1.0, float(np.abs(kin.rod_speed).max()))
-    inertia, bias = crank_equation(mechanism, th, 0.0)
-    return ratio, float(np.min(inertia)), float(np.max(np.abs(bias)))
 
 
 @register_simulation(SliderCrankMechanism.type)
@@ -91,9 +76,6 @@ class SliderCrankSimulation(PymunkCrankSimulation):
         l, f2 = m.rod_length, m.com_fractions[1]
         self._k_p1, self._k_p2 = -f2 * l, (1.0 - f2) * l  # rod anchors, from its centre
         self._c_a, self._c_p1 = -f1 * a, (1.0 - f1) * a  # dynamic crank, from its centre
-
-    def _scales(self) -> tuple[float, float, float]:
-        return _speed_scales(self.mechanism)
 
     # ------------------------------------------------------------------ copies
     _CFFI_HANDLES = ("_cp_space", "_cp_crank", "_cp_rod", "_cp_slider")
