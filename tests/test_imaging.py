@@ -332,7 +332,7 @@ def test_imaging_suite_renders_tracks_and_scores_against_the_clean_video(tmp_pat
     assert 0.0 < clean["worst_nrmse_pct"] < 1.0 and noise["ratio_to_clean"] > 0
     assert (tmp_path / "videos" / "noise.mp4").is_file()
     table = (tmp_path / "imaging.md").read_text()
-    assert "| noise | sensor noise, 4 grey levels | 100.0 |" in table
+    assert "| noise | sensor noise, 4 grey levels | 100.0 |" in table and "from frame 0" in table
     # Cached videos are re-tracked, not re-rendered.
     again = imaging_suite.run_imaging_suite(["kalman"], tmp_path, scenarios=["noise"])
     assert again["suite"]["scenarios"][0]["render_s"] == 0.0

@@ -5,9 +5,11 @@ Each scenario is a video rendered by :func:`~vsensor_env.apps.video.render_video
 imaging effect (:mod:`vsensor_env.vision.imaging`), or the combined ``phone`` preset, written
 as mp4 (OpenCV's ``mp4v`` encoder), decoded and tracked by
 :func:`~vsensor_env.apps.video.track_video` for every sensor asked for, and scored against the
-render's truth with the benchmark's scoring: the worst-force NRMSE [% of each force's
-peak-to-peak] on the frames after :data:`~vsensor_env.apps.benchmark.WARMUP_FRAMES` where the
-sensor gives an estimate, with the share of those frames that have one. Beside it: the markers
+render's truth with the benchmark's scoring
+(:func:`~vsensor_env.evaluation.metrics.score_estimates`): the worst-force NRMSE [% of each
+force's peak-to-peak] on the frames after :data:`~vsensor_env.apps.benchmark.WARMUP_FRAMES`
+where the sensor gives an estimate, with the share of those frames that have one, and the
+same from frame 0. Beside it: the markers
 located per frame [%] (all three found; in occlusion scenarios, on the frames outside the
 occlusion), the NRMSE's ratio to the same video without the effect (``clean`` for colour
 markers, ``aruco-clean`` for fiducials), and the frames with a *confident wrong* force (error
@@ -190,7 +192,7 @@ def _near_truth(report: Any, truth: dict[str, np.ndarray], scenario: ImagingScen
 def _score(report: Any, truth: dict[str, np.ndarray], scenario: ImagingScenario) -> dict:
     from vsensor_env.apps.benchmark import WARMUP_FRAMES
     from vsensor_env.apps.video import FORCE_COLUMNS
-    from vsensor_env.evaluation.metrics import FORCE_NAMES, force_metrics
+    from vsensor_env.evaluation.metrics import score_estimates
 
     n = report.n_frames
     ref = np.stack([truth[c][:n] for c in FORCE_COLUMNS], axis=1)
@@ -203,25 +205,29 @@ def _score(report: Any, truth: dict[str, np.ndarray], scenario: ImagingScenario)
     right = _near_truth(report, truth, scenario)
     located = float((report.visible & right)[counted].all(axis=1).mean())
     pred, std = report.forces, report.forces_std
-    scored = np.arange(n) >= WARMUP_FRAMES
-    valid = scored & np.all(np.isfinite(pred), axis=1)
+    # The one scoring function of the benchmark, vsensor evaluate and vsensor track --truth.
+    warm = score_estimates(ref, pred, std, warmup_frames=WARMUP_FRAMES)
+    first = score_estimates(ref, pred, std, warmup_frames=0)
     out: dict[str, Any] = {
         "located_pct": 100.0 * located,
         "found_pct": 100.0 * float(report.visible[counted].all(axis=1).mean()),
-        "estimate_fraction": float(valid.sum() / max(1, scored.sum())),
+        "estimate_fraction": warm["estimate_fraction"],
         "messages": list(report.messages),
     }
-    if valid.sum() < 2:
+    if "worst_nrmse_pct" not in warm:
         out["reason"] = "fewer than 2 estimates after the warm-up"
         return out
-    m = force_metrics(ref[valid], pred[valid])
-    worst = max(FORCE_NAMES, key=lambda f: m[f]["nrmse_pct"])
+    valid = warm["mask"]
     err = np.abs(pred[valid] - ref[valid])
     wrong = err > WRONG_FRACTION * np.ptp(ref[valid], axis=0)
     if std is not None:
-        wrong &= ~(err <= 2.0 * np.where(np.isfinite(std[valid]), std[valid], 0.0))
-    out.update(metrics=m, worst_force=worst, worst_nrmse_pct=m[worst]["nrmse_pct"],
-               confident_wrong_frames=int(wrong.any(axis=1).sum()))  # fmt: skip
+        wrong &= ~(err <= 2.0 * std[valid])
+    out.update(
+        metrics=warm["metrics"], worst_force=warm["worst_force"],
+        worst_nrmse_pct=warm["worst_nrmse_pct"],
+        worst_nrmse_pct_from_frame_0=first.get("worst_nrmse_pct"),
+        confident_wrong_frames=int(wrong.any(axis=1).sum()),
+    )  # fmt: skip
     return out
 
 
@@ -321,13 +327,14 @@ def render_imaging_table(report: dict[str, Any]) -> str:
         "the camera shows them [%] (occlusion: outside it). "
         "NRMSE: worst force [% of peak-to-peak] after the warm-up, where the sensor gives an "
         "estimate, and its ratio to the same video without the effect; in brackets the share "
-        "of frames with an estimate when below 100 %. Wrong: frames with an error above 5 % of "
-        "peak-to-peak outside the reported 2 sigma.",
+        "of frames with an estimate when below 100 %; the same NRMSE from frame 0. Wrong: "
+        "frames with an error above 5 % of peak-to-peak outside the reported 2 sigma.",
         "",
         "| scenario | what | " + " | ".join(
-            f"{s}: located [%] | {s}: NRMSE [%] | {s}: wrong" for s in sensors
+            f"{s}: located [%] | {s}: NRMSE [%] | {s}: from frame 0 [%] | {s}: wrong"
+            for s in sensors
         ) + " |",
-        "|---|---|" + "---:|---:|---:|" * len(sensors),
+        "|---|---|" + "---:|---:|---:|---:|" * len(sensors),
     ]  # fmt: skip
     for sc in report["suite"]["scenarios"]:
         cells = []
@@ -338,9 +345,11 @@ def render_imaging_table(report: dict[str, Any]) -> str:
             frac = res.get("estimate_fraction")
             if "worst_nrmse_pct" in res and frac is not None and frac < 0.9995:
                 nrmse += f" [{100 * frac:.0f} %]"
+            first = res.get("worst_nrmse_pct_from_frame_0")
             cells += [
                 "-" if located is None else f"{located:.1f}",
                 nrmse.replace("|", "/"),
+                "-" if first is None else f"{first:.2f}",
                 str(res.get("confident_wrong_frames", "-")),
             ]
         lines.append(f"| {sc['name']} | {sc['title'].replace('|', '/')} | " + " | ".join(cells)
