@@ -1,8 +1,10 @@
 """The closed form of any linkage by its type: marker positions, ground reactions and the joint
 path, where the four-bar's functions (:mod:`vsensor_env.physics.dynamics`) and the slider-crank's
 (:mod:`vsensor_env.physics.slider_crank`) meet behind one signature. Sensors, the measurement
-chain and the env call these, so they hold no mechanism of their own; once the four-bar
-implements the linkage protocol itself (issue 23, part 1) they reduce to its methods."""
+chain and the env call these, so they hold no mechanism of their own. The linkage protocol's
+methods answer the same questions on arrays; these add what per-frame estimators and the
+analytic backend need beyond it (float fast paths, the joint path with its derivatives, the
+crank's equation of motion and forward dynamics)."""
 
 from __future__ import annotations
 
