@@ -120,7 +120,8 @@ def test_evaluate_under_a_file_size_limit_leaves_no_truncated_figure(tmp_path, d
     out = tmp_path / "ev"
     proc = _vsensor("evaluate", "--sensor", "multibody", "--data", str(d3), "--out", str(out),
                     fsize=30_000)  # fmt: skip
-    _one_line_error(proc, "evaluate")
+    line = _one_line_error(proc, "evaluate")
+    assert "reliability.png': File too large" in line and "nothing was written" in line, line
     assert not out.exists() or list(out.iterdir()) == []  # nothing, not part of it
     assert main(["evaluate", "--sensor", "multibody", "--data", str(d3), "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == [

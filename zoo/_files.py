@@ -10,19 +10,37 @@ wins and the other gets :class:`OutputExistsError`, never a silent replace.
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["OutputExistsError", "replace_on_success"]
+__all__ = ["NoRoomError", "OutputExistsError", "replace_on_success"]
+
+
+#: Write errors that mean "no room": a full disk, a quota, a file-size limit.
+_NO_SPACE = {errno.ENOSPC, errno.EFBIG, getattr(errno, "EDQUOT", errno.ENOSPC)}
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+class NoRoomError(OSError):
+    """No room to write (a full disk, a quota, a file-size limit): nothing was written."""
+
+    def __init__(self, code: int, reason: str, outputs: Sequence[Path]) -> None:
+        shown = ", ".join(repr(str(f)) for f in outputs)
+        super().__init__(
+            code,
+            f"cannot write {shown}: {reason} (is the disk full, or a file-size limit set?); "
+            "nothing was written",
+        )
+        self.reason = reason
 
 
 class OutputExistsError(FileExistsError):
@@ -80,7 +98,14 @@ def replace_on_success(
             )
             os.close(fd)
             temps.append(Path(tmp))
-        yield list(temps)
+        try:
+            yield list(temps)
+        except OSError as exc:
+            if exc.errno not in _NO_SPACE or (exc.filename and not isinstance(exc, NoRoomError)):
+                raise
+            # The writer's errno names no file: say which outputs (the outermost block's, when
+            # these are nested) and that none is kept.
+            raise NoRoomError(exc.errno, getattr(exc, "reason", exc.strerror), finals) from None
         mode = 0o666 & ~_umask() if mode is None else mode
         for tmp in temps:
             fd = os.open(tmp, os.O_RDONLY)
