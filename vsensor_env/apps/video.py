@@ -533,8 +533,8 @@ def _check_track_fps(fps: float, *, stated: bool) -> None:
     """Refuse a frame rate outside :data:`TRACK_FPS_RANGE` (``stated``: the container's)."""
     lo, hi = TRACK_FPS_RANGE
     if not lo <= fps <= hi:
-        where = "the video's container says" if stated else "fps ="
-        fix = "; pass the true rate with --fps" if stated else ""
+        where = "the video's container says" if stated else "the frame rate is"
+        fix = "; pass the true rate with --frame-rate" if stated else ""
         raise ValueError(
             f"{where} {fps:g} Hz; a tracked video must be between {lo:g} and {hi:g} fps{fix}"
         )
