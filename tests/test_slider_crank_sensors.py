@@ -58,3 +58,16 @@ def test_a_learned_sensor_trains_on_slider_crank_data(d3, tmp_path):
     np.testing.assert_array_equal(same.predict_dataset(d3), pred)
     with pytest.raises(ValueError, match="estimates 3 forces but the four-bar has 4"):
         sensor_from_regressor(reg, preprocess="none", mechanism=FourBarMechanism())
+
+
+def test_a_carried_gru_trains_on_slider_crank_runs(d3):
+    import zoo
+    from vsensor_env.sensors.registry import sensor_from_regressor
+    from vsensor_env.sensors.training import train_sensor
+
+    reg = zoo.make("gru", n_neurons=8, burn_in=10, max_epochs=2, threads=1)
+    sensor = sensor_from_regressor(reg, preprocess="none", mechanism=MECH, mode="carry")
+    train_sensor(sensor, d3, source="test")
+    assert reg.n_outputs_ == 3
+    pred = sensor.predict_dataset(d3)
+    assert pred.shape == (360, 3) and np.isfinite(pred[10:]).all()

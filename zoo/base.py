@@ -259,9 +259,11 @@ def check_runs(
             raise ValueError(f"{name}[{i}] must be a (points, reactions) pair")
         pts = _check_points(run[0], f"{name}[{i}] points", n_features)
         y = _as_numeric(run[1], f"{name}[{i}] reactions")
-        if y.shape != (pts.shape[0], N_OUTPUTS):
+        # The forces' width: the first run's (a linkage's reactions), the same for every run.
+        width = out[0][1].shape[1] if out else (y.shape[1] if y.ndim == 2 else N_OUTPUTS)
+        if y.shape != (pts.shape[0], width) or width < 1:
             raise ValueError(
-                f"{name}[{i}] reactions must have shape ({pts.shape[0]}, {N_OUTPUTS}) "
+                f"{name}[{i}] reactions must have shape ({pts.shape[0]}, {width}) "
                 f"= [F_xA, F_yA, F_xB, F_yB] per frame, got shape {y.shape}"
             )
         y = y.astype(np.float64, copy=False)
@@ -1043,7 +1045,12 @@ class RecurrentRegressor(ZooRegressor):
                     "val_runs, or another val_fraction"
                 )
         self._set_threads()
-        self._start_fit(w, int(n_features), "sequences", n_outputs=(N_OUTPUTS, False))
+        outputs = int(runs[0][1].shape[1])  # the linkage's reactions (4 for a four-bar)
+        if val is not None and val and val[0][1].shape[1] != outputs:
+            raise ValueError(
+                f"val_runs have {val[0][1].shape[1]} forces per frame, the runs {outputs}"
+            )
+        self._start_fit(w, int(n_features), "sequences", n_outputs=(outputs, False))
         self.x_scaler_ = MinMaxScaler().fit(np.concatenate([p for p, _ in train]))
         self.y_scaler_ = MinMaxScaler().fit(np.concatenate([y[w - 1 :] for _, y in train]))
         xs = [self.x_scaler_.transform(p).astype(np.float32) for p, _ in train]
@@ -1099,12 +1106,12 @@ class RecurrentRegressor(ZooRegressor):
                 out, h = module.forward_sequence(x[:, t0 : t0 + chunk], h)
                 err = ((out - y[:, t0 : t0 + chunk]).abs().sum(-1) * m).sum()
                 opt.zero_grad(set_to_none=True)
-                (err / (k * N_OUTPUTS)).backward()
+                (err / (k * self.n_outputs_)).backward()
                 opt.step()
                 h = h.detach()  # truncation: no gradient into earlier chunks
                 total += err.item()
                 count += k
-        return total / (count * N_OUTPUTS)
+        return total / (count * self.n_outputs_)
 
     @torch.inference_mode()
     def _sequence_outputs(self, xs: Sequence[np.ndarray]) -> list[np.ndarray]:
@@ -1122,7 +1129,7 @@ class RecurrentRegressor(ZooRegressor):
             n_frames = int(lengths[idx].max())
             dev = next(module.parameters()).device
             x = _pad([xs[j] for j in idx], n_frames).to(dev)
-            out = torch.empty(len(idx), n_frames, N_OUTPUTS, device=dev)
+            out = torch.empty(len(idx), n_frames, self.n_outputs_, device=dev)
             h = None
             for t0 in range(0, n_frames, step):
                 out[:, t0 : t0 + step], h = module.forward_sequence(x[:, t0 : t0 + step], h)
@@ -1136,7 +1143,7 @@ class RecurrentRegressor(ZooRegressor):
         outs = self._sequence_outputs(xs)
         err = sum(float(np.abs(o[skip:] - y[skip:]).sum()) for o, y in zip(outs, ys))
         count = sum(max(0, y.shape[0] - skip) for y in ys)
-        return err / (count * N_OUTPUTS)
+        return err / (count * self.n_outputs_)
 
     def predict_sequences(self, runs: Sequence[Any]) -> list[np.ndarray]:
         """Forces ``(n, 4)`` [N] at every frame of each run of points ``(n, features)`` mm.
