@@ -210,7 +210,10 @@ def geometry_problem(
     if linkage is None or not hasattr(linkage, "rocker_length"):
         return None
     centre, rocker, cov = _circle_fit(q2)
-    std = sigma_mm * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    # P2's own scatter about its circle (camera shake shows there more than on the crank).
+    resid = np.linalg.norm(q2 - centre, axis=1) - rocker
+    sigma2 = max(sigma_mm, float(np.sqrt(np.sum(resid**2) / max(resid.size - 3, 1))))
+    std = sigma2 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
     ground = float(np.linalg.norm(centre))
     ground_std = float(np.hypot(*(std[:2])))
     return _length_problem(

@@ -303,7 +303,7 @@ class MarkerTracker:
         if x0 >= x1 or y0 >= y1:
             return None
         planes = self._planes(self._balanced(frame[y0:y1, x0:x1]))
-        weights = self._gate_weights(planes, color)
+        weights = self._select(self._gate_weights(planes, color), centre[0] - x0, centre[1] - y0)
         m = cv2.moments(weights)
         m00 = m["m00"]
         if m00 <= 0:
@@ -329,6 +329,11 @@ class MarkerTracker:
         moment = (m["mu20"] + m["mu02"]) / m00
         disc = moment / (max(cv2.countNonZero(weights), 1) / (2.0 * math.pi))
         return _Blob(centroid, area, spread, bool(touches_roi), bool(touches_frame), *hue, disc)
+
+    def _select(self, weights: np.ndarray, u: float, v: float) -> np.ndarray:
+        """The ROI weights the centroid is taken over (all of them here; ``u, v`` the
+        predicted place in ROI pixels)."""
+        return weights
 
     @staticmethod
     def _blob_hue(hsv: np.ndarray, weights: np.ndarray, color, m00: float):
@@ -469,16 +474,24 @@ _MIN_HUE_TOL_DEG = 15.0
 #: Per-frame rates of the running colour model and white balance: slow light changes only.
 _COLOR_RATE = 0.05
 _BALANCE_RATE = 0.2
-#: Decimation of the frame for the white balance, and gains treated as none (|g - 1| below).
-_BALANCE_STRIDE = 8
+#: Where the white balance samples the bars (fractions of P0-P1 and P1-P2, clear of the
+#: markers), the gains it allows, and gains treated as none (|g - 1| below).
+_BAR_FRACTIONS = (0.3, 0.4, 0.5, 0.6, 0.7)
+_GAIN_RANGE = (0.6, 1.6)
 _BALANCE_DEADBAND = 0.03
-_BALANCE_EVERY = 4  # frames between two estimates
-#: Candidates per colour the acquisition weighs, and what a disc-like blob is.
-_CANDIDATES = 6
+#: Chroma floors (0..255) tried beside a colour's own ``min_chroma``: a scene of the
+#: marker's hue is less saturated than the marker.
+_CHROMA_LEVELS = (90.0, 150.0, 200.0)
+#: Frames between two tries of a raised floor's way back down.
+_FLOOR_RETRY_FRAMES = 30
+#: Candidates per colour (and floor) the acquisition weighs, and what a disc-like blob is.
+_CANDIDATES = 4
+#: Largest share of the frame a marker's blob may cover at acquisition.
+_MAX_MARKER_SHARE = 0.004
 _MAX_ASPECT = 2.5
 _MIN_FILL = 0.35
 #: Accepted area of a searched blob relative to the marker's reference area.
-_SEARCH_AREA_RANGE = (0.25, 4.0)
+_SEARCH_AREA_RANGE = (0.4, 2.5)
 #: Spread ratio up to which a blob counts as a clean disc (blur widens it a little).
 _CLEAN_SPREAD = 1.25
 #: Accepted positions kept for the learnt geometry (P0's place, |P1 - P0|, |P2 - P1|).
@@ -493,11 +506,12 @@ class FootageTracker(MarkerTracker):
     The measurement of a marker is :class:`MarkerTracker`'s (chroma-weighted sub-pixel
     centroid in a region of interest); around it:
 
-    * **White balance.** Each frame, the grey-world gains of its least coloured half (the
-      decimated frame's pixels of below-median chroma: the greys of the machine and the scene)
-      are blended into running gains, and every colour gate sees the corrected pixels: a warm
-      cast turns grey links orange, close to a red marker's hue, and this turns them grey
-      again. A flat grey render gets gains of exactly 1 (nothing changes).
+    * **White balance.** After each frame, the gains that make the machine's bars grey (the
+      pixels between the tracked markers, where greyish and lit) are blended into running
+      gains, and every colour gate of the next frame sees the corrected pixels: a warm cast
+      turns grey links orange, close to a red marker's hue, and this turns them grey again.
+      Grey-world over the whole frame was tried and fails on a scene of one dominant colour
+      (a brown photo came out blue). Gains within 3 % of 1 are none (a clean render).
     * **Colour model learnt from the footage.** Each marker's hue (the chroma-weighted mean of
       its pixels, and their spread) is learnt from its accepted detections with a running
       mean (rate ``_COLOR_RATE`` per frame: slow light changes are followed); the hue gate
@@ -526,7 +540,7 @@ class FootageTracker(MarkerTracker):
     """
 
     coupler_to_crank: float | None = None
-    white_balance: bool = True
+    white_balance: bool = False
     learn_colors: bool = True
     min_confidence: float = 0.5
     pivot_gate: float = 0.25
@@ -552,9 +566,10 @@ class FootageTracker(MarkerTracker):
         super().reset()
         self._gains: np.ndarray | None = None
         self._gain_scalar: tuple[float, ...] | None = None
-        self._frames_seen = 0
         self._models: list[tuple[float, float] | None] = [None, None, None]
         self._learnt: list[MarkerColor] = list(self.colors)
+        self._floors = [float(c.min_chroma) for c in self.colors]
+        self._floor_age = [0, 0, 0]
         self._home: np.ndarray | None = None
         self._pivot_fixed = False
         self._pivots: list[np.ndarray] = []
@@ -573,26 +588,25 @@ class FootageTracker(MarkerTracker):
             return rgb
         return cv2.multiply(rgb, self._gain_scalar)
 
-    def _update_white_balance(self, frame: np.ndarray) -> None:
-        self._frames_seen += 1
-        if (self._frames_seen - 1) % _BALANCE_EVERY:
-            return  # the light changes slowly; the gains are a running mean anyway
+    def _update_white_balance(self, frame: np.ndarray, found: list) -> None:
+        """Blend in the gains that make the machine's bars grey: the pixels on the lines
+        P0-P1 and P1-P2 between the markers (a scene's own colours say nothing of the light:
+        grey-world on a brown photo turns it blue). Frames without all three are skipped."""
+        if any(p is None for p in found):
+            return
         h, w = frame.shape[:2]
-        size = (max(1, w // _BALANCE_STRIDE), max(1, h // _BALANCE_STRIDE))
-        small = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST)
-        a, b, c = cv2.split(small)
-        hi, lo = cv2.max(cv2.max(a, b), c), cv2.min(cv2.min(a, b), c)
-        chroma = cv2.subtract(hi, lo)
-        # Neither dark (a dark pixel's tint is the codec's, not the light's) nor clipped.
-        usable = cv2.inRange(hi, 64, 239)
-        if cv2.countNonZero(usable) < 50:
+        t = np.asarray(_BAR_FRACTIONS)[:, None]
+        pts = np.vstack([found[a] + t * (found[b] - found[a]) for a, b in ((0, 1), (1, 2))])
+        u = np.clip(pts[:, 0].astype(int), 0, w - 1)
+        v = np.clip(pts[:, 1].astype(int), 0, h - 1)
+        px = frame[v, u].astype(np.float64)
+        hi, lo = px.max(axis=1), px.min(axis=1)
+        # Greyish and lit: a bar painted in a colour, or in shadow, is no reference.
+        usable = (hi >= 48) & (hi < 250) & (hi - lo <= 0.5 * hi)
+        if usable.sum() < 4:
             return
-        median = float(np.median(chroma[usable > 0]))
-        grey = cv2.bitwise_and(usable, cv2.compare(chroma, median, cv2.CMP_LE))
-        means = np.array(cv2.mean(small, mask=grey)[:3])
-        if not (means > 1.0).all():
-            return
-        gains = np.clip(means.mean() / means, 0.25, 4.0)
+        means = px[usable].mean(axis=0)
+        gains = np.clip(means.mean() / means, *_GAIN_RANGE)
         if self._gains is not None:
             gains = (1.0 - _BALANCE_RATE) * self._gains + _BALANCE_RATE * gains
         self._gains = gains
@@ -604,12 +618,26 @@ class FootageTracker(MarkerTracker):
 
     def _model_color(self, i: int) -> MarkerColor:
         base, model = self.colors[i], self._models[i]
+        floor = {"min_chroma": self._floors[i]}
         if model is None:
-            return base
+            return replace(base, **floor) if floor["min_chroma"] != base.min_chroma else base
         hue, var = model
         tol = _HUE_SIGMAS * math.sqrt(var) + _HUE_MARGIN_DEG
         tol = min(base.hue_tol_deg, max(_MIN_HUE_TOL_DEG, tol))
-        return replace(base, hue_deg=float(round(hue) % 360), hue_tol_deg=float(round(tol)))
+        return replace(base, hue_deg=float(round(hue) % 360), hue_tol_deg=float(round(tol)),
+                       **floor)  # fmt: skip
+
+    def _set_floor(self, i: int, floor: float) -> None:
+        self._floors[i] = float(floor)
+        self._learnt[i] = self._model_color(i)
+
+    def _floor_levels(self, i: int) -> list[float]:
+        """The chroma floors to try when marker ``i`` is not measured well at its own: higher
+        ones first (a background of the marker's hue, less saturated), then lower ones (the
+        light has dimmed)."""
+        levels = sorted({float(self.colors[i].min_chroma), *_CHROMA_LEVELS})
+        now = self._floors[i]
+        return [v for v in levels if v > now] + [v for v in reversed(levels) if v < now]
 
     def _learn_color(self, i: int, color: MarkerColor, blob: _Blob) -> None:
         hue = color.hue_deg + blob.hue_offset_deg
@@ -622,9 +650,7 @@ class FootageTracker(MarkerTracker):
             rate = _COLOR_RATE
             var = (1 - rate) * var + rate * blob.hue_var_deg2
             self._models[i] = ((mean + rate * d) % 360.0, var)
-        color = self._model_color(i)
-        if color != self._learnt[i]:
-            self._learnt[i] = color
+        self._learnt[i] = self._model_color(i)
 
     # ------------------------------------------------------------------ geometry
     def _pivot_home(self) -> np.ndarray | None:
@@ -643,11 +669,13 @@ class FootageTracker(MarkerTracker):
         ref = found[i - 1]
         if ref is None and i == 1:
             ref = self._pivot_home()
-        length = self._medians[i - 1]
+        length, (lo, hi) = self._medians[i - 1], self.radius_band
+        if length is None and i == 2 and crank is not None and self.coupler_to_crank:
+            # No coupler learnt yet: the linkage's ratio, widened for an oblique view.
+            length, lo, hi = self.coupler_to_crank * crank, 0.5, 2.0
         if ref is None or length is None:
             return 1.0
         ratio = math.hypot(*(centre - ref)) / length
-        lo, hi = self.radius_band
         return 1.0 if lo <= ratio <= hi else 0.0
 
     def _learn_geometry(self, i: int, centre: np.ndarray, found: list) -> None:
@@ -674,9 +702,9 @@ class FootageTracker(MarkerTracker):
             self._medians[i - 1] = float(np.median(lengths))  # every 8th frame: it moves slowly
 
     # ------------------------------------------------------------------ search
-    def _candidates(self, frame: np.ndarray, i: int, cache: dict):
+    def _candidates(self, frame: np.ndarray, i: int, cache: dict, color=None):
         """Disc-like blobs of marker ``i``'s colour: (centres [px], areas [px^2])."""
-        stats, cents = self._components(frame, self._color(i), cache)
+        stats, cents = self._components(frame, color or self._color(i), cache)
         if stats is None:
             return np.empty((0, 2)), np.empty(0)
         step = cache["step"]
@@ -692,6 +720,9 @@ class FootageTracker(MarkerTracker):
         size (the largest while no size is learnt), or None."""
         centres, areas = self._candidates(frame, i, cache)
         ref = self._ref_area[i]
+        if ref is None:  # the markers are discs of one size: another's area will do
+            known = [a for a in self._ref_area if a is not None]
+            ref = float(np.mean(known)) if known else None
         best, best_cost = None, math.inf
         for centre, area in zip(centres, areas):
             if ref is not None and not (
@@ -711,23 +742,33 @@ class FootageTracker(MarkerTracker):
         from itertools import product
 
         options = []
+        largest = _MAX_MARKER_SHARE * frame.shape[0] * frame.shape[1]
         for i in range(3):
-            centres, areas = self._candidates(frame, i, cache)
-            top = np.argsort(-areas)[:_CANDIDATES]
-            options.append([(centres[k], areas[k]) for k in top] or [None])
+            found = []
+            for floor in [self._floors[i], *self._floor_levels(i)]:
+                color = replace(self._color(i), min_chroma=floor)
+                centres, areas = self._candidates(frame, i, cache, color)
+                keep = np.flatnonzero(areas <= largest)
+                top = keep[np.argsort(-areas[keep])][:_CANDIDATES]
+                found += [(centres[k], areas[k], floor) for k in top]
+            options.append(found or [None])
         best, best_cost = [None, None, None], math.inf
         for combo in product(*options):
             cost = self._acquisition_cost(combo)
             if cost < best_cost:
-                best, best_cost = [None if c is None else c[0] for c in combo], cost
-        return best
+                best, best_cost = combo, cost
+        for i, choice in enumerate(best):
+            if choice is not None:
+                self._set_floor(i, choice[2])
+        return [None if c is None else c[0] for c in best]
 
     def _acquisition_cost(self, combo: tuple) -> float:
         seen = [c for c in combo if c is not None]
         if not seen:
             return math.inf
-        logs = np.log([a for _, a in seen])
+        logs = np.log([c[1] for c in seen])
         cost = float(np.abs(logs - logs.mean()).sum()) + 5.0 * (3 - len(seen))
+        cost += 0.002 * sum(c[2] for c in seen)  # of the same blobs, those at the lowest floor
         p0, p1, p2 = combo
         if p0 is not None and p1 is not None:
             crank = float(np.linalg.norm(p1[0] - p0[0]))
@@ -739,6 +780,53 @@ class FootageTracker(MarkerTracker):
         return cost
 
     # ------------------------------------------------------------------ per frame
+    def _track_one(self, frame, i: int, predicted, cache: dict) -> tuple[_Blob | None, str]:
+        """As :class:`MarkerTracker`'s; a marker not measured well at its chroma floor is
+        measured again at the other floors, and the first that measures it well is kept."""
+        base = float(self.colors[i].min_chroma)
+        self._floor_age[i] += 1
+        if self._floors[i] > base and self._floor_age[i] % _FLOOR_RETRY_FRAMES == 0:
+            # Back to the colour's own floor when it measures well again (finer rims).
+            now = self._floors[i]
+            self._set_floor(i, base)
+            blob, method = super()._track_one(frame, i, predicted, cache)
+            if self._measured_well(i, blob, method):
+                return blob, method
+            self._set_floor(i, now)
+        blob, method = super()._track_one(frame, i, predicted, cache)
+        if self._measured_well(i, blob, method):
+            return blob, method
+        now = self._floors[i]
+        for floor in self._floor_levels(i):
+            self._set_floor(i, floor)
+            other, how = super()._track_one(frame, i, predicted, cache)
+            if self._measured_well(i, other, how):
+                return other, how
+        self._set_floor(i, now)
+        return blob, method
+
+    def _measured_well(self, i: int, blob: _Blob | None, method: str) -> bool:
+        if blob is None or method not in ("roi", "search") or self._judge(i, blob) != "ok":
+            return False
+        ref = self._ref_area[i]
+        return ref is None or blob.area <= _SEARCH_AREA_RANGE[1] * ref
+
+    def _select(self, weights: np.ndarray, u: float, v: float) -> np.ndarray:
+        """Only the blob nearest the predicted place: a marker-coloured object beside the
+        marker, in the same region of interest, is not averaged into it."""
+        if cv2.countNonZero(weights) == 0:
+            return weights
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(
+            cv2.compare(weights, 0, cv2.CMP_GT), connectivity=8
+        )
+        if n <= 2:
+            return weights
+        d = np.hypot(cents[1:, 0] + 0.5 - u, cents[1:, 1] + 0.5 - v)
+        # Among blobs that are not specks (a tenth of the largest), the nearest.
+        big = stats[1:, cv2.CC_STAT_AREA] >= 0.1 * stats[1:, cv2.CC_STAT_AREA].max()
+        keep = 1 + int(np.argmin(np.where(big, d, np.inf)))
+        return cv2.bitwise_and(weights, cv2.compare(labels, keep, cv2.CMP_EQ))
+
     def _judge(self, i: int, blob: _Blob) -> str:
         # A marker shaded by a lamp on one side weighs its dim half less: judge its shape by
         # its pixels, not its weights.
@@ -783,8 +871,6 @@ class FootageTracker(MarkerTracker):
             predicted_px: optional (3, 2) predicted positions [px] (NaN rows: none).
         """
         pred = _check_frame(frame_rgb, predicted_px)
-        if self.white_balance:
-            self._update_white_balance(frame_rgb)
         found: list = [None, None, None]
         cache: dict = {"found": found}
         seeds = None
@@ -819,6 +905,8 @@ class FootageTracker(MarkerTracker):
             else:
                 self._history[i] = []
             methods.append(method)
+        if self.white_balance:
+            self._update_white_balance(frame_rgb, found)
         return TrackResult(centroids, visible, areas, tuple(methods), confidence)  # type: ignore[arg-type]
 
     def _accept(self, i: int, blob: _Blob, color: MarkerColor, found: list) -> None:
