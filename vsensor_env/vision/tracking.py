@@ -496,6 +496,7 @@ _SEARCH_AREA_RANGE = (0.4, 2.5)
 _CLEAN_SPREAD = 1.25
 #: Accepted positions kept for the learnt geometry (P0's place, |P1 - P0|, |P2 - P1|).
 _PIVOT_FRAMES = 15
+_PROBE_FRAMES = 600
 _LENGTH_FRAMES = 300
 
 
@@ -572,6 +573,8 @@ class FootageTracker(MarkerTracker):
         self._floor_age = [0, 0, 0]
         self._home: np.ndarray | None = None
         self._pivot_fixed = False
+        self._probe: list[np.ndarray] = []
+        self._turn, self._last_angle = 0.0, None
         self._pivots: list[np.ndarray] = []
         self._lengths: tuple[list[float], list[float]] = ([], [])
         self._medians: list[float | None] = [None, None]
@@ -669,27 +672,42 @@ class FootageTracker(MarkerTracker):
         ref = found[i - 1]
         if ref is None and i == 1:
             ref = self._pivot_home()
+        # Gates learnt from the video itself, never from the linkage: with swapped colours
+        # the markers must still be tracked, for the geometry check to refuse them.
         length, (lo, hi) = self._medians[i - 1], self.radius_band
-        if length is None and i == 2 and crank is not None and self.coupler_to_crank:
-            # No coupler learnt yet: the linkage's ratio, widened for an oblique view.
-            length, lo, hi = self.coupler_to_crank * crank, 0.5, 2.0
         if ref is None or length is None:
             return 1.0
         ratio = math.hypot(*(centre - ref)) / length
         return 1.0 if lo <= ratio <= hi else 0.0
+
+    def _probe_pivot(self, centre: np.ndarray) -> None:
+        """Probation: P0 is gated to its place only once it has kept still there while the
+        crank turned half a revolution (with swapped colours the "P0" marker moves, if only
+        slowly at the end of a rocker's swing, and the geometry check must see that)."""
+        if self._pivot_fixed:
+            return
+        self._probe = [*self._probe[-(_PROBE_FRAMES - 1) :], centre]
+        crank = self._medians[0]
+        if crank is None:
+            return
+        probe = np.asarray(self._probe)
+        if np.abs(probe - np.median(probe, axis=0)).max() > 0.5 * self.pivot_gate * crank:
+            self._probe, self._turn, self._last_angle = [centre], 0.0, None
 
     def _learn_geometry(self, i: int, centre: np.ndarray, found: list) -> None:
         if i == 0:
             self._pivots = [*self._pivots[-(_PIVOT_FRAMES - 1) :], centre]
             if len(self._pivots) >= 3:
                 self._home = np.median(self._pivots, axis=0)
-            crank = self._medians[0]
-            if not self._pivot_fixed and crank is not None and len(self._pivots) == _PIVOT_FRAMES:
-                # Probation: P0 is gated to its place only once it has kept still there (with
-                # swapped colours it moves, and the geometry check must see that).
-                spread = np.abs(np.asarray(self._pivots) - self._home).max()
-                self._pivot_fixed = bool(spread <= 0.5 * self.pivot_gate * crank)
+            self._probe_pivot(centre)
             return
+        if i == 1 and found[0] is not None and not self._pivot_fixed:
+            angle = math.atan2(centre[1] - found[0][1], centre[0] - found[0][0])
+            if self._last_angle is not None:
+                self._turn += abs((angle - self._last_angle + math.pi) % (2 * math.pi) - math.pi)
+            self._last_angle = angle
+            if self._turn >= math.pi and len(self._probe) >= _PIVOT_FRAMES:
+                self._pivot_fixed = True
         if found[i - 1] is None:
             return
         lengths = self._lengths[i - 1]
