@@ -134,3 +134,14 @@ def test_footage_tracker_rejects_bad_arguments():
         FootageTracker(min_confidence=2.0)
     with pytest.raises(ValueError, match="radius_band"):
         FootageTracker(radius_band=(1.2, 2.0))
+
+
+@pytest.mark.parametrize("spec", ["background=coffee", "background=brick,distractors=3"])
+def test_real_photo_backgrounds_and_distractors_are_tracked(tmp_path, spec):
+    """A marker on a background of its own hue (the red mug of 'coffee'), marker-coloured
+    objects beside the markers: every marker on every frame, no wrong point."""
+    rep = render_video(tmp_path / "photo.mp4", 1.0, width=W, height=H, seed=3, imaging=spec)
+    report = track_video(rep.video, "kalman")
+    assert report.visible.all()
+    err = report.points_px - _truth_px(rep.video)
+    assert np.abs(err).max() < 1.0 and np.sqrt(np.mean(err**2)) < 0.2

@@ -515,6 +515,9 @@ class TrackReport:
     forces_std: np.ndarray | None = None
     #: (n, 3) the tracker's confidence in each marker [0, 1] (0 where lost); None: not known.
     confidence: np.ndarray | None = None
+    #: (n, 3) when each marker was seen after its frame's time [s] (a rolling shutter's row
+    #: offset; ``points_mm`` are resampled to the frame times); None: a global shutter.
+    marker_time_s: np.ndarray | None = None
     #: Names of the columns of ``forces`` (the sensor's linkage's ``reaction_names``).
     force_names: tuple[str, ...] = FourBarMechanism.reaction_names
 
@@ -737,6 +740,7 @@ def track_video(
     check_geometry: bool = True,
     offline: bool = False,
     fps: float | None = None,
+    readout_s: float | None = None,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -763,6 +767,10 @@ def track_video(
         check_geometry: before any force is estimated, check that the tracked markers move
             like the sensor's linkage (:func:`check_marker_geometry`); swapped or wrong marker
             colours raise :class:`MarkerGeometryError` instead of giving wrong forces.
+        readout_s: the camera's rolling-shutter readout time [s] (row ``v`` exposed at
+            ``t + readout_s v / height``); default the machine's ``camera.readout_s``, else
+            0 (a global shutter). Each marker's track is resampled to the frame times
+            (:mod:`vsensor_env.measurement.rolling_shutter`) before the sensor.
         offline: the video is a recording: run the sensor's non-causal counterpart over all
             of it (:meth:`~vsensor_env.sensors.pipeline.SensorPipeline.offline`; ``kalman``
             becomes its smoother). A sensor without one raises ``ValueError``.
@@ -854,6 +862,7 @@ def track_video(
                 messages.append(f"frame {len(centroids)} is not 8-bit colour; stopping there")
                 break
             result = tracker.track(frame)
+            rows = frame.shape[0]
             centroids.append(result.centroids)
             visible.append(result.visible)
             confidence.append(result.confidence)
@@ -884,6 +893,16 @@ def track_video(
         points_mm = px_to_points_mm(px, mm_per_px, hold_pivot_px=True)  # P0 is fixed
     else:
         points_mm = np.full((n, 4), np.nan)
+    marker_time = None
+    if readout_s is None:
+        readout_s = 0.0 if machine is None else machine.readout_s
+    if readout_s > 0:
+        from vsensor_env.measurement.rolling_shutter import marker_time_offsets, to_frame_times
+
+        # The rows as the sensor read them (distorted image), the points at the frame times.
+        marker_time = marker_time_offsets(image_px, readout_s, rows)
+        if math.isfinite(mm_per_px):
+            points_mm = to_frame_times(points_mm, marker_time, fps)
 
     if check_geometry and math.isfinite(mm_per_px):
         check_not_mirrored(points_mm, pipeline.mechanism)  # first: the specific diagnosis
@@ -925,6 +944,7 @@ def track_video(
         total_s=time.perf_counter() - start,
         undistorted_px=undistorted,
         forces_std=std,
+        marker_time_s=marker_time,
         confidence=np.array(confidence),
         force_names=tuple(pipeline.mechanism.reaction_names),
     )

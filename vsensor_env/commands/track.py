@@ -69,6 +69,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument(
+        "--readout-s", type=float, default=None,
+        help="rolling-shutter readout time [s]: each marker is taken at its row's time "
+        "(default: the machine's camera.readout_s, else 0, a global shutter)",
+    )  # fmt: skip
     add_machine_argument(p)
     p.add_argument(
         "--no-geometry-check", action="store_true",
@@ -127,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         max_frames=args.max_frames,
         machine=machine,
         check_geometry=not args.no_geometry_check,
+        readout_s=args.readout_s,
         offline=args.offline,
     )
     write_forces_csv(report, args.out)

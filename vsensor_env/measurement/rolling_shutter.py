@@ -1,0 +1,100 @@
+"""Rolling shutter as a measurement model: each marker is seen at its own row's time.
+
+A rolling-shutter camera exposes row ``v`` (px from the top edge) at ``t_k + readout_s v / H``
+(frame k at ``t_k = k / fps``, H rows). A marker's centroid is therefore a sample of its path
+at its own time, ``t_k + delta``; treating it as a sample at ``t_k`` is a timing error that
+grows with the speed (3.1 % worst force for ``kalman`` at a 13 ms readout with perfectly
+tracked markers). The per-marker times are known from the rows, so the chain resamples each
+moving marker's track to the frame times before any sensor sees it:
+
+* P1 moves on the crank circle about P0 (the origin of the chain's mm frame), P2 on the
+  rocker's circle about B: each is written in polar coordinates about its pivot (B fitted as
+  the centre of P2's path), angle unwrapped, and both the angle and the radius are
+  interpolated in time with a cubic spline through the marker's own sample times, then
+  evaluated at the frame times. For a constant speed the angle is linear in time, so the
+  resampling is exact up to the spline's O(dt^4) error; the radius absorbs an oblique view's
+  ellipse.
+* Only frames where the marker was seen are resampled (a spline never bridges a gap: each run
+  of consecutive seen frames is its own); runs of fewer than 4 frames are interpolated
+  linearly.
+
+This is offline (a spline through the whole run), as ``vsensor track`` processes a recording;
+the readout time comes from the machine file (``[camera] readout_s``) or ``--readout-s``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["marker_time_offsets", "to_frame_times"]
+
+
+def marker_time_offsets(points_px: Any, readout_s: float, height: int) -> np.ndarray:
+    """(n, 3) time [s] after its frame's time at which each tracked marker was exposed:
+    ``readout_s * v / height`` for its image row ``v`` [px] (NaN where lost)."""
+    px = np.asarray(points_px, dtype=float)
+    if not (np.isfinite(readout_s) and 0.0 <= readout_s <= 1.0):
+        raise ValueError(f"readout_s={readout_s!r} s must lie in [0, 1]")
+    if not height > 0:
+        raise ValueError(f"height={height!r} px must be positive")
+    return readout_s * px[..., 1] / float(height)
+
+
+def _runs(seen: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], seen.astype(int), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def _resample(values: np.ndarray, times: np.ndarray, at: np.ndarray) -> np.ndarray:
+    from scipy.interpolate import CubicSpline
+
+    if values.shape[0] >= 4:
+        return CubicSpline(times, values, axis=0, extrapolate=True)(at)
+    if values.shape[0] >= 2:
+        return np.stack([np.interp(at, times, v) for v in values.T], axis=1)
+    return values.copy()
+
+
+def _polar_resample(xy: np.ndarray, centre: np.ndarray, times: np.ndarray, at: np.ndarray):
+    rel = xy - centre
+    angle = np.unwrap(np.arctan2(rel[:, 1], rel[:, 0]))
+    radius = np.hypot(rel[:, 0], rel[:, 1])
+    out = _resample(np.column_stack([angle, radius]), times, at)
+    return centre + out[:, 1:2] * np.column_stack([np.cos(out[:, 0]), np.sin(out[:, 0])])
+
+
+def _path_centre(xy: np.ndarray) -> np.ndarray:
+    """Centre [mm] of the circle through a marker's path (Kasa fit)."""
+    x, y = xy[:, 0], xy[:, 1]
+    design = np.column_stack([x, y, np.ones_like(x)])
+    coef, *_ = np.linalg.lstsq(design, x * x + y * y, rcond=None)
+    return coef[:2] / 2.0
+
+
+def to_frame_times(points_mm: Any, offsets_s: Any, frame_rate: float) -> np.ndarray:
+    """Points (n, 4) ``[x1, y1, x2, y2]`` mm relative to P0, each marker seen at
+    ``k / frame_rate + offsets_s[k, i]`` (``offsets_s`` (n, 3) for P0, P1, P2, or (n, 2) for
+    P1, P2), resampled to the frame times ``k / frame_rate`` (module docstring)."""
+    pts = np.asarray(points_mm, dtype=float)
+    off = np.asarray(offsets_s, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 4:
+        raise ValueError(f"points_mm must have shape (n, 4); got {pts.shape}")
+    if off.shape not in ((pts.shape[0], 3), (pts.shape[0], 2)):
+        raise ValueError(f"offsets_s must be ({pts.shape[0]}, 3) or (n, 2), not {off.shape}")
+    off = off[:, -2:]
+    if not (np.isfinite(frame_rate) and frame_rate > 0):
+        raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
+    t = np.arange(pts.shape[0]) / float(frame_rate)
+    out = pts.copy()
+    for j, cols in enumerate((slice(0, 2), slice(2, 4))):
+        xy = pts[:, cols]
+        seen = np.isfinite(xy).all(axis=1) & np.isfinite(off[:, j])
+        if seen.sum() < 2:
+            continue
+        centre = np.zeros(2) if j == 0 else _path_centre(xy[seen])
+        for a, b in _runs(seen):
+            times = t[a:b] + off[a:b, j]
+            out[a:b, cols] = _polar_resample(xy[a:b], centre, times, t[a:b])
+    return out
