@@ -616,12 +616,21 @@ def _bgr_colors(hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float
 
 
 def video_tracker(
-    hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float, mechanism: Any
+    hues_deg: Sequence[float],
+    hue_tol_deg: float,
+    min_chroma: float,
+    mechanism: Any,
+    *,
+    fiducials: Any = None,
 ) -> Any:
     """The marker tracker of :func:`track_video` (BGR frames), also that of ``vsensor watch``:
-    one construction, so a live stream tracks exactly as a recorded video."""
-    from vsensor_env.vision.tracking import FootageTracker
+    one construction, so a live stream tracks exactly as a recorded video. With
+    ``fiducials`` (:class:`~vsensor_env.vision.markers.FiducialMarkers`) the printed markers
+    are found by id (:class:`~vsensor_env.vision.tracking.FiducialTracker`)."""
+    from vsensor_env.vision.tracking import FiducialTracker, FootageTracker
 
+    if fiducials is not None:
+        return FiducialTracker(fiducials, bgr=True)
     return FootageTracker(
         colors=_bgr_colors(hues_deg, hue_tol_deg, min_chroma),
         coupler_to_crank=_p1_p2_length(mechanism) / mechanism.crank_length,
@@ -741,6 +750,7 @@ def track_video(
     offline: bool = False,
     fps: float | None = None,
     readout_s: float | None = None,
+    fiducials: Any = None,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -767,6 +777,10 @@ def track_video(
         check_geometry: before any force is estimated, check that the tracked markers move
             like the sensor's linkage (:func:`check_marker_geometry`); swapped or wrong marker
             colours raise :class:`MarkerGeometryError` instead of giving wrong forces.
+        fiducials: printed ArUco/AprilTag markers (``"aruco"`` or a
+            :class:`~vsensor_env.vision.markers.FiducialMarkers`), found by id with OpenCV's
+            aruco detector instead of the colour tracker; default the machine's
+            ``[markers]``, else colour discs.
         readout_s: the camera's rolling-shutter readout time [s] (row ``v`` exposed at
             ``t + readout_s v / height``); default the machine's ``camera.readout_s``, else
             0 (a global shutter). Each marker's track is resampled to the frame times
@@ -846,7 +860,8 @@ def track_video(
     expected = count if count > 0 else None
     if max_frames is not None and expected is not None:
         expected = min(expected, int(max_frames))
-    tracker = video_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism)
+    tracker = video_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism,
+                            fiducials=_as_fiducials(fiducials, machine))  # fmt: skip
     centroids, visible, confidence = [], [], []
     frame = None
     try:

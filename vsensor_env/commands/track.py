@@ -70,6 +70,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument(
+        "--markers", choices=("color", "aruco"), default=None,
+        help="marker type: colour discs, or printed ArUco fiducials found by id (default: the "
+        "machine's [markers] type, else color)",
+    )  # fmt: skip
+    p.add_argument(
         "--readout-s", type=float, default=None,
         help="rolling-shutter readout time [s]: each marker is taken at its row's time "
         "(default: the machine's camera.readout_s, else 0, a global shutter)",
@@ -133,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         machine=machine,
         check_geometry=not args.no_geometry_check,
         readout_s=args.readout_s,
+        fiducials=args.markers,
         offline=args.offline,
     )
     write_forces_csv(report, args.out)

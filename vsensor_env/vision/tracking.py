@@ -41,6 +41,7 @@ import numpy as np
 
 __all__ = [
     "DEFAULT_COLORS",
+    "FiducialTracker",
     "FootageTracker",
     "MarkerColor",
     "MarkerTracker",
@@ -935,3 +936,114 @@ class FootageTracker(MarkerTracker):
         if self.learn_colors:
             self._learn_color(i, color, blob)
         self._learn_geometry(i, blob.centroid, found)
+
+
+# ====================================================================== printed fiducials
+#: Side of the region of interest a fiducial is looked for in, in marker sides.
+_FIDUCIAL_ROI_SIDES = 2.5
+
+
+class FiducialTracker:
+    """Finds the printed ArUco/AprilTag markers at P0, P1, P2 by id, with OpenCV's own
+    detector (``cv2.aruco.ArucoDetector``, sub-pixel corner refinement); same interface as
+    :class:`MarkerTracker`.
+
+    Each marker's centre is where the diagonals of its four refined corners cross (the
+    projection of the square's centre, exact under perspective). A marker is looked for in a
+    region of interest around its predicted place (a constant-velocity extrapolation; P0 at
+    its last place), and in the whole frame only when that fails (to acquire, or after a
+    loss). Its confidence is 1 when found with its id, 0 when lost: a wrong id or a partly
+    hidden code is not decoded at all, so a found marker is not a confident wrong point.
+
+    Arguments:
+        fiducials: the :class:`~vsensor_env.vision.markers.FiducialMarkers` (dictionary, ids).
+        bgr: frames are BGR (as OpenCV decodes them) rather than RGB.
+    """
+
+    def __init__(self, fiducials: Any, *, bgr: bool = False) -> None:
+        import cv2.aruco as aruco
+
+        self.fiducials = fiducials
+        self.bgr = bool(bgr)
+        params = aruco.DetectorParameters()
+        params.cornerRefinementMethod = aruco.CORNER_REFINE_SUBPIX
+        self._detector = aruco.ArucoDetector(fiducials.aruco_dictionary(), params)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous positions and the learnt marker size."""
+        self._history: list[list[np.ndarray]] = [[], [], []]
+        self._side_px: float | None = None
+
+    def _detect(self, gray: np.ndarray, x0: int = 0, y0: int = 0) -> dict[int, np.ndarray]:
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None:
+            return {}
+        out = {}
+        for c, i in zip(corners, ids.ravel()):
+            # OpenCV's corners put pixel centres at integers; ours are at half-integers.
+            out[int(i)] = c.reshape(4, 2) + [x0 + 0.5, y0 + 0.5]
+        return out
+
+    @staticmethod
+    def _centre(corners: np.ndarray) -> np.ndarray:
+        """Where the diagonals 0-2 and 1-3 cross."""
+        p, r = corners[0], corners[2] - corners[0]
+        q, s = corners[1], corners[3] - corners[1]
+        den = r[0] * s[1] - r[1] * s[0]
+        if abs(den) < 1e-12:
+            return corners.mean(axis=0)
+        t = ((q - p)[0] * s[1] - (q - p)[1] * s[0]) / den
+        return p + t * r
+
+    def _predict(self, i: int) -> np.ndarray | None:
+        hist = self._history[i]
+        if not hist:
+            return None
+        if i == 0 or len(hist) == 1:
+            return hist[-1]
+        return 2.0 * hist[-1] - hist[-2]
+
+    def track(self, frame_rgb: np.ndarray, predicted_px: Any = None) -> TrackResult:
+        """Marker centres and confidences in an (H, W, 3) uint8 frame (class docstring)."""
+        pred = _check_frame(frame_rgb, predicted_px)
+        code = cv2.COLOR_BGR2GRAY if self.bgr else cv2.COLOR_RGB2GRAY
+        h, w = frame_rgb.shape[:2]
+        found: dict[int, np.ndarray] = {}
+        ids = self.fiducials.ids
+        for i in range(3):
+            guess = pred[i] if pred is not None else self._predict(i)
+            if guess is None or self._side_px is None or not np.all(np.isfinite(guess)):
+                continue
+            half = int(math.ceil(_FIDUCIAL_ROI_SIDES * self._side_px))
+            u, v = int(guess[0]), int(guess[1])
+            x0, y0 = max(0, u - half), max(0, v - half)
+            x1, y1 = min(w, u + half + 1), min(h, v + half + 1)
+            if x1 - x0 < 8 or y1 - y0 < 8:
+                continue
+            gray = cv2.cvtColor(frame_rgb[y0:y1, x0:x1], code)
+            hit = self._detect(gray, x0, y0).get(ids[i])
+            if hit is not None:
+                found[ids[i]] = hit
+        methods = ["roi" if ids[i] in found else "" for i in range(3)]
+        if len(found) < 3:
+            full = self._detect(cv2.cvtColor(frame_rgb, code))
+            for i in range(3):
+                if ids[i] not in found and ids[i] in full:
+                    found[ids[i]], methods[i] = full[ids[i]], "search"
+        centroids = np.full((3, 2), np.nan)
+        areas = np.full(3, np.nan)
+        for i in range(3):
+            corners = found.get(ids[i])
+            if corners is None:
+                methods[i] = "missing"
+                self._history[i] = []
+                continue
+            centroids[i] = self._centre(corners)
+            area = 0.5 * abs(np.cross(corners[2] - corners[0], corners[3] - corners[1]))
+            areas[i] = area
+            side = math.sqrt(area)
+            self._side_px = side if self._side_px is None else 0.9 * self._side_px + 0.1 * side
+            self._history[i] = [*self._history[i][-1:], centroids[i]]
+        visible = np.isfinite(centroids).all(axis=1)
+        return TrackResult(centroids, visible, areas, tuple(methods), visible.astype(float))  # type: ignore[arg-type]
