@@ -506,6 +506,9 @@ class TrackReport:
     sensor: str
     messages: list[str] = field(default_factory=list)
     decode_track_s: float = math.nan
+    #: CPU time of this process over the decoding and tracking [s] (other processes' load
+    #: does not count; a single-threaded decoder and tracker make it their cost).
+    decode_track_cpu_s: float = math.nan
     total_s: float = math.nan
     #: (n, 3, 2) the tracked centroids undistorted (pixels of an ideal lens), or None when
     #: the camera has no lens distortion; the forces come from these.
@@ -856,6 +859,7 @@ def track_video(
         cap.release()
         raise
     start = time.perf_counter()
+    cpu_start = time.process_time()
     count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     expected = count if count > 0 else None
     if max_frames is not None and expected is not None:
@@ -884,6 +888,7 @@ def track_video(
     finally:
         cap.release()
     decode_track_s = time.perf_counter() - start
+    decode_track_cpu_s = time.process_time() - cpu_start
     n = len(centroids)
     if n == 0:
         raise ValueError(f"no frame could be decoded from {str(video)!r}")
@@ -956,6 +961,7 @@ def track_video(
         sensor=name,
         messages=messages,
         decode_track_s=decode_track_s,
+        decode_track_cpu_s=decode_track_cpu_s,
         total_s=time.perf_counter() - start,
         undistorted_px=undistorted,
         forces_std=std,

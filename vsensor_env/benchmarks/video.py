@@ -5,11 +5,14 @@ render``), then, on ONE core (the process is pinned to one CPU, OpenCV and torch
 the decoder one thread), measures in frames per second (median of ``--repeats`` runs):
 
 * decode: ``cv2.VideoCapture.read`` alone;
-* decode + track: decoding plus the HSV marker tracker (the target is >= 60 fps at 2240 x 1200);
+* decode + track: decoding plus the marker tracker (FootageTracker; the target is >= 120 fps
+  at 2240 x 1200);
 * end to end: :func:`vsensor_env.apps.video.track_video` (decode, track, px -> mm calibration, the
   force estimator on every frame) plus writing the forces CSV.
 
-It also prints the tracking error against the rendered ground truth (px) after compression.
+Each figure is given per wall-clock second and per CPU second of this process (the second is
+the frames' own cost when other processes load the machine). It also prints the tracking
+error against the rendered ground truth (px) after compression.
 """
 
 from __future__ import annotations
@@ -83,32 +86,44 @@ def main(argv: list[str] | None = None) -> int:
         track_video(rep.video, args.model, max_frames=5)  # warm-up: imports, model load
 
         # Interleaved repeats, so that load from other processes hits all figures alike.
+        # Wall-clock and this process's CPU time (the machine may be loaded by others).
         decode, decode_track, end_to_end = [], [], []
+        decode_cpu, decode_track_cpu, end_to_end_cpu = [], [], []
         report = None
         for _ in range(args.repeats):
             cap = open_video(rep.video)
             frame, k = None, 0
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             while True:
                 ok, frame = cap.read(frame)
                 if not ok:
                     break
                 k += 1
             decode.append(k / (time.perf_counter() - start))
+            decode_cpu.append(k / (time.process_time() - cpu))
             cap.release()
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             report = track_video(rep.video, args.model)
             write_forces_csv(report, folder / "forces.csv")
             end_to_end.append(report.n_frames / (time.perf_counter() - start))
+            end_to_end_cpu.append(report.n_frames / (time.process_time() - cpu))
             decode_track.append(report.n_frames / report.decode_track_s)
+            decode_track_cpu.append(report.n_frames / report.decode_track_cpu_s)
 
         truth = read_csv_columns(rep.truth_csv)
         true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
         err = report.points_px - true_px[: report.n_frames]
         med = statistics.median
-        print(f"decode only:        {med(decode):7.1f} frames/s")
-        print(f"decode + track:     {med(decode_track):7.1f} frames/s (target >= 60)")
-        print(f"end to end ({report.sensor}): {med(end_to_end):7.1f} frames/s")
+        print("                    wall-clock   per CPU second (this process)")
+        print(f"decode only:        {med(decode):7.1f}      {med(decode_cpu):7.1f} frames/s")
+        print(
+            f"decode + track:     {med(decode_track):7.1f}      {med(decode_track_cpu):7.1f} "
+            "frames/s (target >= 120)"
+        )
+        print(
+            f"end to end ({report.sensor}): {med(end_to_end):7.1f}      "
+            f"{med(end_to_end_cpu):7.1f} frames/s"
+        )
         print(
             f"tracking error after compression: RMS {np.sqrt(np.nanmean(err**2)):.3f} px, "
             f"max {np.nanmax(np.abs(err)):.3f} px, lost markers "
