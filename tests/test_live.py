@@ -199,3 +199,26 @@ def test_the_grabber_drops_the_oldest_frame_when_full(clip):
         got.append(frame.seq)
     grabber.close()
     assert got == [117, 118, 119] and grabber.dropped == 117
+
+
+def test_watch_serves_the_dashboard_while_it_runs(clip, capsys, monkeypatch):
+    import urllib.request
+
+    from vsensor_env.live.dashboard import Dashboard
+
+    seen = {}
+    start = Dashboard.start
+
+    def start_and_read(self, **info):  # read the page while the watch runs
+        start(self, **info)
+        seen["page"] = urllib.request.urlopen(self.url, timeout=10).read().decode()
+        seen["info"] = info
+        return self
+
+    monkeypatch.setattr(Dashboard, "start", start_and_read)
+    argv = ["watch", str(clip["pngs"]), "--frame-rate", "60", "--dashboard", "0", "--quiet"]
+    assert main(argv) == 0
+    script = seen["page"].split("<script>")[1]
+    assert '<canvas id="plot"' in seen["page"] and "http" not in script  # nothing external
+    assert seen["info"]["sensor"] == "kalman"
+    assert "dashboard: http://127.0.0.1:" in capsys.readouterr().err
