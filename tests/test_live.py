@@ -114,7 +114,8 @@ def test_frames_dropped_when_processing_falls_behind_are_counted_and_lost(clip):
                 frames = []
                 for f in live:
                     frames.append(f)
-                    time.sleep(delay_s)  # a consumer slower than the camera
+                    if not f.held:  # a consumer slower than the camera, once it streams
+                        time.sleep(delay_s)
         return frames, live, server
 
     frames, live, server = run(0.025)
