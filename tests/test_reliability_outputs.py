@@ -207,3 +207,37 @@ def test_sigterm_during_render_leaves_no_partial_files(tmp_path):
     assert proc.returncode == 128 + signal.SIGTERM
     assert "terminated (SIGTERM)" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_render_never_replaces_a_video_written_meanwhile(tmp_path, monkeypatch, capsys):
+    from vsensor_env.vision.render import FrameRenderer
+
+    video, draw, calls = tmp_path / "r.mkv", FrameRenderer.render, []
+
+    def while_another_run_finishes(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            video.write_bytes(b"theirs")
+        return draw(self, *args, **kwargs)
+
+    monkeypatch.setattr(FrameRenderer, "render", while_another_run_finishes)
+    assert main([*RENDER, "--out", str(video)]) == 2
+    assert "r.mkv' was written by another run while this one worked" in capsys.readouterr().err
+    assert video.read_bytes() == b"theirs"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mkv"]  # none of the three
+
+
+def test_sensor_and_metrics_commits_never_replace_another_runs_file(tmp_path):
+    from vsensor_env.evaluation.metrics import write_metrics
+    from vsensor_env.sensors.registry import make_sensor
+
+    theirs = tmp_path / "s.pt"
+    theirs.write_bytes(b"theirs")
+    with pytest.raises(OutputExistsError):
+        make_sensor("multibody").save(theirs, overwrite=False)
+    assert theirs.read_bytes() == b"theirs"
+    (tmp_path / "metrics.json").write_text("theirs")
+    with pytest.raises(OutputExistsError):
+        write_metrics(tmp_path, {}, overwrite=False)
+    assert (tmp_path / "metrics.json").read_text() == "theirs"
+    assert not (tmp_path / "metrics.md").exists()

@@ -192,6 +192,7 @@ def render_video(
     imaging: Any = None,
     fiducials: Any = None,
     fps: float | None = None,
+    overwrite: bool = True,
 ) -> RenderReport:
     """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
 
@@ -218,6 +219,8 @@ def render_video(
         fiducials: printed ArUco/AprilTag markers instead of colour discs
             (:class:`~vsensor_env.vision.markers.FiducialMarkers`, or ``"aruco"`` for the
             default ones); default: the machine's ``[markers] type``, else colour discs.
+        overwrite: False: files that another run wrote meanwhile are never replaced
+            (:class:`~vsensor_env._files.OutputExistsError`, none of the three is written).
     """
     import cv2
 
@@ -338,7 +341,8 @@ def render_video(
         header += list(UNDIST_PX_COLUMNS)
     # Written under temporary names and moved into place only when complete: an interrupted
     # render (Ctrl-C) leaves neither a partial video nor a partial truth CSV.
-    with replace_on_success(out, truth_csv, meta_json) as (tmp_video, tmp_truth, tmp_meta):
+    files = replace_on_success(out, truth_csv, meta_json, overwrite=overwrite)
+    with files as (tmp_video, tmp_truth, tmp_meta):
         crf = 0 if imaging is None else imaging.h264_crf
         writer = _video_writer(tmp_video, out, float(fps), (base.width, base.height), crf)
         try:

@@ -177,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
             figures = [("reliability.png", draw)]
         md, js = write_metrics(
             args.out, results, title=f"{label} on {path.name}", meta=meta,
-            appendix=appendix, figures=figures,
+            appendix=appendix, figures=figures, overwrite=args.force,
         )  # fmt: skip
         print(f"wrote {md} and {js}")
         if figures:

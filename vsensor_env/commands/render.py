@@ -159,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         machine=machine,
         imaging=args.imaging,
         fiducials=args.marker_type,
+        overwrite=args.force,  # checked again at commit time: another run's is never replaced
     )
     print(
         f"wrote {report.video} ({report.n_frames} frames, {report.width}x{report.height} px, "

@@ -274,6 +274,6 @@ def run(args: argparse.Namespace) -> int:
         sensor = _train_on_windows(args, model, windows, window)
     else:
         sensor = _train_on_dataset(args, model, window)
-    sensor.save(out)
+    sensor.save(out, overwrite=args.force)  # checked again at commit time
     print(f"wrote {out} (a sensor: vsensor evaluate --sensor {out} --data ...)")
     return 0

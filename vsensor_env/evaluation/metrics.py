@@ -438,9 +438,11 @@ def write_metrics(
     stem: str = "metrics",
     appendix: str = "",
     figures: Sequence[tuple[str, Callable[[Path], Any]]] = (),
+    overwrite: bool = True,
 ) -> tuple[Path, Path]:
     """Write ``<stem>.md`` (RMSE, NRMSE, R^2, MAE tables, then ``appendix``), ``<stem>.json``
-    and ``figures`` (``(file name, draw(path))``) under ``out_dir``, all whole or none.
+    and ``figures`` (``(file name, draw(path))``) under ``out_dir``, all whole or none;
+    ``overwrite=False``: metrics files another run wrote meanwhile are never replaced.
 
     Returns the two paths.
     """
@@ -459,7 +461,9 @@ def write_metrics(
     text = json.dumps(record, indent=2, default=_json_default)
     figure_paths = [path_inside(out, name) for name, _ in figures]
     # All whole, or none (a full disk or a file-size limit leaves no truncated figure).
-    with replace_on_success(md_path, json_path, *figure_paths) as (md_tmp, json_tmp, *tmps):
+    keep = [overwrite, overwrite] + [True] * len(figure_paths)
+    files = replace_on_success(md_path, json_path, *figure_paths, overwrite=keep)
+    with files as (md_tmp, json_tmp, *tmps):
         md_tmp.write_text("\n".join(parts) + appendix)
         json_tmp.write_text(text)
         for (_, draw), tmp in zip(figures, tmps):

@@ -654,8 +654,9 @@ class SensorPipeline:
             "machine": self.machine,
         }
 
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the sensor to ONE file, atomically (module docstring); returns the path."""
+    def save(self, path: str | os.PathLike, *, overwrite: bool = True) -> Path:
+        """Write the sensor to ONE file, atomically (module docstring); returns the path.
+        ``overwrite=False``: a file that another run wrote meanwhile is never replaced."""
         import torch
 
         path = Path(path)
@@ -689,7 +690,7 @@ class SensorPipeline:
             },
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         }
-        with replace_on_success(path) as (tmp,):
+        with replace_on_success(path, overwrite=overwrite) as (tmp,):
             try:
                 torch.save(payload, tmp)
             except RuntimeError as exc:  # torch's writer names no errno: a full disk, a limit
