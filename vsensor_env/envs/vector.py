@@ -9,7 +9,8 @@ default) returns a :class:`FourBarVisionVectorEnv`. It is N copies of the single
   kinematic crank and the closed-form reactions; torque control: RK4 on the crank equation);
 * **camera**: :class:`~vsensor_env.vision.camera.PlaneProjection` whose nine coefficients are
   (N,) arrays, one camera pose per env (its arithmetic is float/array generic);
-* **measurement**: :func:`~vsensor_env.measurement.chain.measure` on (N,) arrays;
+* **measurement**: :func:`~vsensor_env.measurement.chain.measure` on (N,) arrays, each env
+  holding its fixed pivot P0 where it is hidden, as the single env does (its Version History);
 * **reward, actions, spaces, validation**: a prototype single env (``self.prototype``) whose
   methods take arrays (``command_for_action``, the reward);
 * **uncertainty**: N sets of the seeded sources of
