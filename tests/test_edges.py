@@ -158,3 +158,20 @@ def test_a_lost_pivot_no_longer_hides_the_joints_in_the_env():
     lost = np.array([not i["visible"][0] for i in rows])
     points = np.array([i["points"] for i in rows])
     assert lost.sum() > 10 and np.isfinite(points).all()
+
+
+def test_track_says_what_the_output_holds_where_markers_are_lost_for_good(d3):
+    """Issue 26, item 4: the message matches the forces (kalman predicts 1 s, then NaN)."""
+    from vsensor_env.apps.video import _lost_marker_messages
+
+    pts = d3["points"][:240].copy()
+    pts[60:] = np.nan
+    forces = make_sensor("kalman").predict(pts)
+    vis = np.ones((240, 3), dtype=bool)
+    vis[60:] = False
+    (first, *_) = _lost_marker_messages(vis, 60.0, forces)
+    assert first.startswith("marker P0 lost for good from frame 60")
+    assert "predicts forces through its first 60 frames (1.00 s, not measured), NaN after" in first
+    assert np.isfinite(forces[60:120]).all() and np.isnan(forces[120:]).all()
+    nan_msgs = _lost_marker_messages(vis, 60.0, np.where(vis[:, :1], forces, np.nan))
+    assert nan_msgs[0].endswith("forces there are NaN")
