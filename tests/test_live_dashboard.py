@@ -109,9 +109,11 @@ return {updates: Number(p.dataset.updates), points: Number(p.dataset.points),
 
 
 def test_the_dashboard_page_updates_in_a_headless_browser(tmp_path):
-    # Two crank turns at a constant 2 rev/s, played again and again: a machine that keeps
-    # running, with no jump where the loop closes.
-    rep = render_video(tmp_path / "loop.mkv", 1.0, width=560, height=300, law=4 * np.pi)
+    # Two crank turns at a constant 2 rev/s filmed at 30 fps, played again and again: a
+    # machine that keeps running, with no jump where the loop closes.
+    rep = render_video(
+        tmp_path / "loop.mkv", 1.0, width=560, height=300, law=4 * np.pi, frame_rate=30.0
+    )
     folder = tmp_path / "frames"
     folder.mkdir()
     for k, frame in enumerate(decode_frames(rep.video)):
@@ -119,13 +121,13 @@ def test_the_dashboard_page_updates_in_a_headless_browser(tmp_path):
 
     class Replay(ImageFolderSource):
         def __init__(self, folder):
-            super().__init__(folder, frame_rate=60.0, realtime=True)
-            self.files = self.files * 60
+            super().__init__(folder, frame_rate=30.0, realtime=True)
+            self.files = self.files * 120
 
     dashboard = Dashboard(port=0).start(
-        sensor="kalman", source="a running machine", frame_rate=60.0
+        sensor="kalman", source="a running machine", frame_rate=30.0
     )
-    live = LiveSensor(Replay(folder), "kalman", frame_rate=60.0, preview=dashboard.show)
+    live = LiveSensor(Replay(folder), "kalman", frame_rate=30.0, preview=dashboard.show)
     runner = threading.Thread(target=lambda: [None for _ in live], daemon=True)
     runner.start()
     driver = _WebDriver(tmp_path / "profile")

@@ -62,6 +62,7 @@ class Dashboard:
         self._image: np.ndarray | None = None
         self._image_points: list = []  # the tracked points of the frame in _image [px]
         self._image_at = 0.0
+        self._image_size = [0, 0]
         self.history_s = float(history_s)
         self.info: dict[str, Any] = {}
         try:
@@ -94,9 +95,9 @@ class Dashboard:
         self._server.server_close()
 
     # ------------------------------------------------------------------ fed per frame
-    def show(self, image: np.ndarray, frame: Any) -> None:
-        """Take a processed frame (``LiveSensor(preview=...)``): cheap; the image is only
-        downscaled (not encoded) and at most every 0.1 s."""
+    def show(self, image: np.ndarray | None, frame: Any) -> None:
+        """Take a processed frame (``LiveSensor(preview=...)``): cheap; the image (None: keep
+        the last one) is only downscaled (not encoded) and at most every 0.1 s."""
         now = time.perf_counter()
         record = [frame.index, frame.time_s, *_nums(frame.forces)]
         std = frame.forces_std
@@ -118,9 +119,14 @@ class Dashboard:
                 "tracker": list(frame.tracker),
                 "calibration": frame.calibration.to_dict(),
                 "dropped_total": frame.dropped_total,
-                "image_size": [int(image.shape[1]), int(image.shape[0])],
+                "image_size": self._image_size
+                if image is None
+                else [image.shape[1], image.shape[0]],
             }
-            due = self._image is None or now - self._image_at >= _IMAGE_PERIOD_S
+            self._image_size = self._latest["image_size"]
+            due = image is not None and (
+                self._image is None or now - self._image_at >= _IMAGE_PERIOD_S
+            )
         if due:
             self._set_image(image, now, self._latest["points_px"], self._latest["visible"])
 

@@ -182,7 +182,8 @@ class LiveSensor:
         max_frames: stop after this many source frames (None: until the source ends).
         keep_image: give each yielded frame its image (the latest one only; a copy).
         preview: called as ``preview(image, frame)`` for every processed frame as soon as it
-            is tracked, held calibration frames included (forces NaN): a dashboard's view.
+            is tracked, held calibration frames included (forces NaN), and again for those
+            when they get their forces (``image`` None then): a dashboard's view.
     """
 
     def __init__(
@@ -451,7 +452,7 @@ class LiveSensor:
         forces, std = (out[0], out[1]) if self.has_std else (out, None)
         cpu = t.cpu_s + time.thread_time() - cpu
         frame = self._frame(t, points, np.asarray(forces, float), std, image, held, cpu)
-        if self.preview is not None and image is not None:
+        if self.preview is not None:  # held frames too, once they have forces (no image)
             self.preview(image, frame)
         return frame
 
