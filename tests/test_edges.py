@@ -98,10 +98,10 @@ def test_a_1e300_row_is_lost_not_fatal(d3):
     assert _worst_after(pred, ref, 100) < 1.1 * _worst_after(sensor.predict(d3["points"]), ref, 100)
 
 
-def test_predict_through_is_bounded_then_nan():
+def test_predict_through_is_bounded_then_nan(d3):
     """Issue 26, item 4: a lost run is predicted for max_coast_s, then NaN; the estimates come
     back with the markers."""
-    data = suite_scenarios("default", names=["D3-s0"])[0].generate()
+    data = d3
     pts = data["points"].copy()
     pts[300:500] = np.nan
     est = KalmanEstimator(FourBarMechanism(), frame_rate=60.0, calibrate=True)
