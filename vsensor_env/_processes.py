@@ -1,7 +1,7 @@
 """Work spread over spawned worker processes that neither a dead worker nor a Ctrl-C can hang.
 
 :func:`run_in_processes` is the one implementation: dataset generation (``generate
---workers``) and ``reproduce --jobs`` both run their tasks through it.
+--workers``) and ``reproduce --workers`` both run their tasks through it.
 """
 
 from __future__ import annotations

@@ -273,7 +273,7 @@ def _run_training_jobs(
 
     return run_in_processes(
         _train_job, jobs, workers, on_done=lambda i, info: report(jobs[i], info),
-        what="training worker", item="job", flag="--jobs",
+        what="training worker", item="job", flag="--workers",
     )  # fmt: skip
 
 

@@ -22,10 +22,13 @@ MAX_STEPS = 200_000
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
     p = argparse.ArgumentParser(prog="vsensor bench rl", description=__doc__)
     p.add_argument("--steps", type=int, default=60_000, help=f"training steps (<= {MAX_STEPS})")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per policy")
-    p.add_argument("--n-envs", type=int, default=8, help="training envs (in-process)")
+    p.add_argument("--num-envs", type=int, default=8, help="training envs (in-process)")
+    add_deprecated_alias(p, "--n-envs", "--num-envs", type=int)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument(
@@ -41,8 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if not 1 <= args.steps <= MAX_STEPS:
         raise ValueError(f"--steps={args.steps} must be in 1..{MAX_STEPS}")
-    if args.episodes < 1 or args.n_envs < 1 or args.threads < 1:
-        raise ValueError("--episodes, --n-envs and --threads must be >= 1")
+    if args.episodes < 1 or args.num_envs < 1 or args.threads < 1:
+        raise ValueError("--episodes, --num-envs and --threads must be >= 1")
     if not 0 <= args.margin < 1:
         raise ValueError(f"--margin={args.margin} must be in [0, 1)")
 
@@ -55,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     from vsensor_env.envs.speed_tracking_v0 import TASK_ID, make_speed_tracking_env
 
     torch.set_num_threads(args.threads)
-    vec_env = make_vec_env(make_speed_tracking_env, n_envs=args.n_envs, seed=args.seed)
+    vec_env = make_vec_env(make_speed_tracking_env, n_envs=args.num_envs, seed=args.seed)
     # The tuned settings of examples/sb3_speed_tracking.py.
     model = PPO(
         "MlpPolicy",
@@ -85,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         results[name] = evaluate_policy(policy, env, args.episodes, seed=10_000)[:2]
         rms[name] = speed_tracking_rms(policy, env, args.episodes, seed=10_000)
 
-    print(f"{TASK_ID}: PPO, {args.steps} steps, {args.n_envs} envs, {args.threads} thread(s)")
+    print(f"{TASK_ID}: PPO, {args.steps} steps, {args.num_envs} envs, {args.threads} thread(s)")
     print(f"training wall time: {train_s:.1f} s ({args.steps / train_s:.0f} steps/s)")
     print(
         f"mean return over {args.episodes} episodes of 5 s = 300 steps "

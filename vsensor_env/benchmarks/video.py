@@ -31,11 +31,16 @@ __all__ = [
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
     p = argparse.ArgumentParser(prog="vsensor bench video", description=__doc__)
     p.add_argument("--seconds", type=float, default=5.0, help="video length [s]")
     p.add_argument("--width", type=int, default=2240, help="[px]")
     p.add_argument("--height", type=int, default=1200, help="[px]")
-    p.add_argument("--model", default="multibody", help="'multibody' or a zoo checkpoint")
+    p.add_argument(
+        "--sensor", default="multibody", help="a sensor name or file (default multibody)"
+    )
+    add_deprecated_alias(p, "--model", "--sensor")
     p.add_argument("--repeats", type=int, default=3, help="runs per figure (median)")
     p.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")
     p.add_argument("--keep", default=None, help="folder to keep the video in (default: temp)")
@@ -83,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{rep.video.stat().st_size / 1e6:.1f} MB; rendered + encoded at "
             f"{n / rep.wall_s:.0f} frames/s; {pin}, 1 OpenCV/torch/decoder thread"
         )
-        track_video(rep.video, args.model, max_frames=5)  # warm-up: imports, model load
+        track_video(rep.video, args.sensor, max_frames=5)  # warm-up: imports, model load
 
         # Interleaved repeats, so that load from other processes hits all figures alike.
         # Wall-clock and this process's CPU time (the machine may be loaded by others).

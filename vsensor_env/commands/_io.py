@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -135,3 +137,27 @@ def check_threads(threads: int, *, flag: str = "--threads") -> int:
     if not 1 <= threads <= cpus:
         raise ValueError(f"{flag}={threads} must be between 1 and {cpus} (the CPUs available)")
     return threads
+
+
+class _DeprecatedOption(argparse.Action):
+    """An old spelling of an option: does what the new one does, and says so on stderr."""
+
+    def __init__(self, option_strings, dest, *, new: str, **kwargs) -> None:
+        self.new = new
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(f"{parser.prog}: warning: {option_string} is deprecated; use {self.new}",
+              file=sys.stderr)  # fmt: skip
+        setattr(namespace, self.dest, self.const if self.nargs == 0 else values)
+
+
+def add_deprecated_alias(
+    p: Any, old: str, new: str, *, dest: str | None = None, flag: bool = False, type: Any = None
+) -> None:
+    """Keep ``old`` working as a hidden spelling of ``new`` (one vocabulary across commands:
+    ``--workers``, ``--num-envs``, ``--sensor``, ``--quiet``), with a warning."""
+    dest = dest or new.lstrip("-").replace("-", "_")
+    kwargs: dict[str, Any] = {"nargs": 0, "const": True} if flag else {"type": type}
+    p.add_argument(old, dest=dest, action=_DeprecatedOption, new=new, help=argparse.SUPPRESS,
+                   default=argparse.SUPPRESS, **kwargs)  # fmt: skip

@@ -26,7 +26,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("machine", help="machine file (.toml or .json)")
+    p.add_argument("machine_file", nargs="?", metavar="MACHINE", help="machine file (.toml/.json)")
+    p.add_argument("--machine", help="the same, as every other command takes it")
     p.add_argument(
         "--preview", default=None,
         help="preview PNG (default: MACHINE_preview.png next to the file, replaced each time)",
@@ -42,6 +43,10 @@ def run(args: argparse.Namespace) -> int:
 
     from vsensor_env.commands._io import IMAGE_SUFFIXES, check_output, check_suffix
     from vsensor_env.machine import Machine, format_report, machine_report, render_preview
+
+    if (args.machine is None) == (args.machine_file is None):
+        raise ValueError("give the machine file once: vsensor check FILE or --machine FILE")
+    args.machine = args.machine or args.machine_file
 
     machine = Machine.from_file(args.machine)
     if not (args.speed > 0):

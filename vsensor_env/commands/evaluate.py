@@ -19,7 +19,8 @@ user of the sensor gets), or from ``--warmup-frames N`` on; the scoring is the b
 (``vsensor_env.evaluation.metrics.score_estimates``) and the first line printed says which
 frames were scored.
 
-``--model`` and ``--estimator`` are the first release's names for ``--sensor``. A bare zoo
+``--model`` and ``--estimator`` are the first release's names for ``--sensor`` (deprecated: they
+warn). A bare zoo
 regressor checkpoint is not a sensor (it does not record its preprocessing): pass
 ``--preprocess none`` or ``--preprocess self-calibrate`` with it to say which.
 """
@@ -30,7 +31,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vsensor_env.commands._io import add_device_argument
+from vsensor_env.commands._io import add_deprecated_alias, add_device_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -48,8 +49,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--sensor", help="sensor file, or a built-in name (vsensor sensors)")
-    what.add_argument("--model", help=argparse.SUPPRESS)  # old name of --sensor
-    what.add_argument("--estimator", help=argparse.SUPPRESS)  # old name of --sensor
+    add_deprecated_alias(what, "--model", "--sensor")
+    add_deprecated_alias(what, "--estimator", "--sensor")
     p.add_argument("--data", required=True, help="dataset file (e.g. Dataset 3, .npz)")
     p.add_argument(
         "--preprocess",
@@ -96,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     if torch is not None:
         torch.set_num_threads(args.threads)  # on purpose: one sample at a time is fastest on one
     if args.out:
-        sensor_file = args.sensor or args.model or args.estimator
+        sensor_file = args.sensor
         check_output_folder(
             args.out, ("metrics.md", "metrics.json"), force=args.force,
             what="metrics.md/.json", inputs={"--data": args.data, "--sensor": sensor_file},
@@ -106,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     machine = machine_from_args(args)
     if machine is not None:
         datasets.check_machine_matches(machine, data, path.name)
-    spec = args.sensor or args.model or args.estimator
+    spec = args.sensor
     sensor = load_sensor(
         spec,
         preprocess=args.preprocess,

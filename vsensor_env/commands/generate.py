@@ -18,6 +18,7 @@ import argparse
 import time
 from pathlib import Path
 
+from vsensor_env.commands._io import add_deprecated_alias
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -79,7 +80,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "and ramps (0.4-3.2 rev/s, up to 90 rad/s^2)",
     )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_deprecated_alias(p, "--no-progress", "--quiet", flag=True)
     add_machine_argument(p)
 
 
@@ -94,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     data = datasets.generate(
         args.dataset, seed=args.seed, seconds=args.seconds, episode_seconds=args.episode_seconds,
-        mode=args.mode, workers=args.workers, progress=not args.no_progress,
+        mode=args.mode, workers=args.workers, progress=not args.quiet,
         physics=args.physics, training_law=args.training_law, machine=machine,
     )  # fmt: skip
     generated = time.perf_counter() - start

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from vsensor_env.commands._io import add_device_argument
+from vsensor_env.commands._io import add_deprecated_alias, add_device_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -60,11 +60,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--cutoff-hz", type=float, default=None, help="multibody sensor low-pass cutoff [Hz]"
     )
     p.add_argument(
-        "--jobs",
+        "--workers",
         type=int,
         default=None,
         help="learned sensors trained at once, one process each (default: 2, or 1 on one core)",
     )
+    add_deprecated_alias(p, "--jobs", "--workers", type=int)
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     add_machine_argument(p)
     p.add_argument("--force", action="store_true", help="overwrite a previous run in --out")
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         time_budget_s=args.time_budget,
         cutoff_hz=DEFAULT_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz,
         plots=not args.no_plots,
-        jobs=args.jobs if args.jobs is not None else min(2, os.cpu_count() or 1),
+        jobs=args.workers if args.workers is not None else min(2, os.cpu_count() or 1),
         machine=machine_from_args(args),
     )
     f = report["findings"]

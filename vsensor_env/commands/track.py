@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from vsensor_env.commands._io import add_deprecated_alias
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -32,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("video", help="video file")
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--sensor", help="sensor file, or a built-in name (vsensor sensors)")
-    what.add_argument("--model", help=argparse.SUPPRESS)  # old name of --sensor
+    add_deprecated_alias(what, "--model", "--sensor")
     p.add_argument(
         "--preprocess",
         choices=("none", "self-calibrate"),
@@ -114,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     from vsensor_env.commands._io import PLOT_SUFFIXES, check_not_input, check_output, check_suffix
     from vsensor_env.evaluation.metrics import score_estimates, scored_frames_text
 
-    sensor = args.sensor or args.model
+    sensor = args.sensor
     inputs = {"video": args.video, "--truth": args.truth, "--machine": args.machine,
               "--sensor": sensor if sensor and Path(sensor).is_file() else None}  # fmt: skip
     if args.plot:
@@ -126,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     truth = _read_truth(args.truth) if args.truth else None  # a bad file fails now too
     report = track_video(
         args.video,
-        args.sensor or args.model,
+        args.sensor,
         preprocess=args.preprocess,
         crank_length_mm=args.crank_length_mm,
         marker_colors=args.marker_colors,
