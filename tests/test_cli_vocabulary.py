@@ -43,3 +43,13 @@ def test_check_takes_the_machine_like_every_other_command(tmp_path, capsys) -> N
     assert '"grashof' in capsys.readouterr().out.lower()
     assert main(["check"]) == 2  # neither: a one-line error
     assert "give the machine file once" in capsys.readouterr().err
+
+
+def test_help_texts_are_plain_text_and_keep_line_continuations() -> None:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.choices and "train" in a.choices)
+    for name, command in sub.choices.items():
+        text = command.format_help()
+        assert "``" not in text and ":class:`" not in text and ":func:`" not in text, name
+    train = sub.choices["train"].format_help()
+    assert "--preprocess self-calibrate \\\n        --set n_neurons=64" in train

@@ -56,7 +56,23 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # command not built yet
             raise
         module.add_parser(sub)
+    for command in sub.choices.values():  # help texts are read in a terminal, not Sphinx
+        command.description = plain_text(command.description)
+        command.epilog = plain_text(command.epilog)
     return parser
+
+
+def plain_text(text: str | None) -> str | None:
+    """reStructuredText markup of the command docstrings as plain text: ``code`` -> code,
+    :class:`~a.b.C` -> C, :mod:`a.b` -> a.b, a literal block's ``::`` -> ``:``."""
+    if not text:
+        return text
+    import re
+
+    text = re.sub(r":\w+:`~[\w.]*?\.?(\w+)`", r"\1", text)  # :class:`~pkg.mod.Name` -> Name
+    text = re.sub(r":\w+:`([^`]+)`", r"\1", text)
+    text = re.sub(r"``([^`]+)``", r"\1", text)
+    return re.sub(r"::\n", ":\n", text)
 
 
 class Terminated(KeyboardInterrupt):

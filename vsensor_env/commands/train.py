@@ -1,4 +1,4 @@
-"""``vsensor train``: train a learned sensor (preprocessing + a zoo regressor) into ONE file.
+r"""``vsensor train``: train a learned sensor (preprocessing + a zoo regressor) into ONE file.
 
 The file is a sensor (:class:`~vsensor_env.sensors.pipeline.SensorPipeline`) that every tool
 takes: ``vsensor evaluate --sensor``, ``vsensor track --sensor``, ``vsensor benchmark``,
