@@ -4,6 +4,8 @@ decoded with OpenCV, tracked as `vsensor track` does."""
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from vsensor_env.apps.video import (
     FORCE_COLUMNS,
     PX_COLUMNS,
     _bgr_colors,
+    calibrate_markers,
     read_csv_columns,
     render_video,
     track_video,
@@ -145,3 +148,28 @@ def test_real_photo_backgrounds_and_distractors_are_tracked(tmp_path, spec):
     assert report.visible.all()
     err = report.points_px - _truth_px(rep.video)
     assert np.abs(err).max() < 1.0 and np.sqrt(np.mean(err**2)) < 0.2
+
+
+def test_calibrate_markers_learns_the_colours_and_track_starts_from_them(phone, tmp_path, capsys):
+    from vsensor_env.cli import main
+
+    model_file = tmp_path / "markers.json"
+    assert (
+        main(["calibrate-markers", str(phone), "--out", str(model_file), "--max-frames", "40"]) == 0
+    )
+    assert "wrote" in capsys.readouterr().out
+    model = json.loads(model_file.read_text())
+    hues = [model["markers"][m]["hue_deg"] for m in ("P0", "P1", "P2")]
+    assert (
+        abs((hues[0] + 180) % 360 - 180) < 12
+        and abs(hues[1] - 120) < 12
+        and abs(hues[2] - 240) < 12
+    )
+    assert all(15 <= model["markers"][m]["hue_tol_deg"] <= 25 for m in ("P0", "P1", "P2"))
+    report = track_video(phone, "kalman", marker_model=model_file)
+    assert report.visible.all()
+    with pytest.raises(ValueError, match="not a marker model"):
+        track_video(phone, "kalman", marker_model={"format": "x"})
+    # A clip whose markers are not there is refused, naming the marker.
+    with pytest.raises(ValueError, match="marker P0 is located on only 0 %"):
+        calibrate_markers(phone, marker_colors="yellow,green,blue", max_frames=20)

@@ -35,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "init": "vsensor_env.commands.init",
     "check": "vsensor_env.commands.check",
     "calibrate-camera": "vsensor_env.commands.calibrate_camera",
+    "calibrate-markers": "vsensor_env.commands.calibrate_markers",
     "export": "vsensor_env.commands.export",
 }
 

@@ -84,6 +84,7 @@ __all__ = [
     "track_video",
     "truth_paths",
     "video_sensor",
+    "calibrate_markers",
     "video_tracker",
     "write_forces_csv",
 ]
@@ -629,6 +630,7 @@ def video_tracker(
     mechanism: Any,
     *,
     fiducials: Any = None,
+    marker_model: Any = None,
 ) -> Any:
     """The marker tracker of :func:`track_video` (BGR frames), also that of ``vsensor watch``:
     one construction, so a live stream tracks exactly as a recorded video. With
@@ -638,10 +640,110 @@ def video_tracker(
 
     if fiducials is not None:
         return FiducialTracker(fiducials, bgr=True)
+    colors = _bgr_colors(hues_deg, hue_tol_deg, min_chroma)
+    if marker_model is not None:
+        colors = _model_colors(marker_model, bgr=True)
     return FootageTracker(
-        colors=_bgr_colors(hues_deg, hue_tol_deg, min_chroma),
+        colors=colors,
         coupler_to_crank=_p1_p2_length(mechanism) / mechanism.crank_length,
     )
+
+
+#: ``format`` of a marker-model file (``vsensor calibrate-markers``).
+MARKER_MODEL_FORMAT = "fourbarvision-marker-model"
+
+
+def _model_colors(model: Any, *, bgr: bool) -> tuple:
+    """The three MarkerColor of a marker model (a dict or a JSON file), hues for BGR frames
+    when ``bgr`` (see :func:`_bgr_colors`)."""
+    from vsensor_env.vision.tracking import MarkerColor
+
+    source = "the marker model"
+    if isinstance(model, str | Path):
+        source = repr(str(model))
+        try:
+            model = json.loads(Path(model).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"marker model {source} cannot be read as JSON: {exc}") from None
+    if not isinstance(model, dict) or model.get("format") != MARKER_MODEL_FORMAT:
+        raise ValueError(
+            f"{source} is not a marker model (format {MARKER_MODEL_FORMAT!r}); make one with "
+            "vsensor calibrate-markers CLIP --out markers.json"
+        )
+    out = []
+    for name in MARKERS:
+        entry = model.get("markers", {}).get(name)
+        try:
+            hue = float(entry["hue_deg"])
+            color = MarkerColor(name, ((240.0 - hue) if bgr else hue) % 360.0,
+                                hue_tol_deg=float(entry["hue_tol_deg"]),
+                                min_chroma=float(entry["min_chroma"]))  # fmt: skip
+        except (TypeError, KeyError, ValueError) as exc:
+            raise ValueError(
+                f"{source}: markers.{name} needs hue_deg, hue_tol_deg and min_chroma ({exc})"
+            ) from None
+        out.append(color)
+    return tuple(out)
+
+
+def calibrate_markers(
+    clip: str | Path,
+    *,
+    marker_colors: str | Sequence[Any] | None = None,
+    machine: Any = None,
+    max_frames: int = 120,
+    hue_tol_deg: float = 25.0,
+    min_chroma: float = 40.0,
+) -> dict[str, Any]:
+    """The colour model of the three markers learnt from a short clip of the machine running
+    (the footage tracker's learnt hues, hue gates and chroma floors), as a marker-model dict
+    for ``track_video(marker_model=...)`` / ``vsensor track --marker-model``.
+
+    Raises ``ValueError`` when a marker is located on fewer than 90 % of the clip's frames
+    (the model would be learnt from too little)."""
+    from vsensor_env.physics.mechanism import FourBarMechanism
+
+    if isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 10:
+        raise ValueError(f"max_frames={max_frames!r} must be an integer >= 10")
+    mechanism = FourBarMechanism()
+    if machine is not None:
+        from vsensor_env.machine import as_machine
+        from vsensor_env.vision.markers import rgb_hue_deg
+
+        machine = as_machine(machine)
+        mechanism = machine.mechanism
+        if marker_colors is None:
+            marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
+    hues = parse_marker_colors(marker_colors)
+    tracker = video_tracker(hues, hue_tol_deg, min_chroma, mechanism)
+    cap = open_video(clip)
+    seen, frame = [], None
+    try:
+        while len(seen) < max_frames:
+            ok, frame = cap.read(frame)
+            if not ok or frame is None:
+                break
+            seen.append(tracker.track(frame).visible)
+    finally:
+        cap.release()
+    if not seen:
+        raise ValueError(f"no frame could be decoded from {str(clip)!r}")
+    located = np.mean(seen, axis=0)
+    if (located < 0.9).any():
+        worst = int(np.argmin(located))
+        raise ValueError(
+            f"marker {MARKERS[worst]} is located on only {100 * located[worst]:.0f} % of the "
+            f"{len(seen)} frames of {str(clip)!r} (90 % needed): check --marker-colors and the "
+            "light, or film the clip again"
+        )
+    markers = {}
+    for name, color in zip(MARKERS, tracker.learnt_colors()):
+        hue = round((240.0 - color.hue_deg) % 360.0, 2)  # back from the BGR frames' hues
+        markers[name] = {"hue_deg": hue, "hue_tol_deg": color.hue_tol_deg,
+                         "min_chroma": color.min_chroma}  # fmt: skip
+    return {"format": MARKER_MODEL_FORMAT, "version": 1, "clip": Path(clip).name,
+            "frames": len(seen), "located": [round(float(v), 4) for v in located],
+            "markers": markers}  # fmt: skip
 
 
 def open_video(video: str | Path):
@@ -758,6 +860,7 @@ def track_video(
     fps: float | None = None,
     readout_s: float | None = None,
     fiducials: Any = None,
+    marker_model: Any = None,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -784,6 +887,9 @@ def track_video(
         check_geometry: before any force is estimated, check that the tracked markers move
             like the sensor's linkage (:func:`check_marker_geometry`); swapped or wrong marker
             colours raise :class:`MarkerGeometryError` instead of giving wrong forces.
+        marker_model: a colour model of the markers from a calibration clip
+            (:func:`calibrate_markers`; a dict or its JSON file): the tracker starts from it
+            instead of the nominal colours (and goes on learning).
         fiducials: printed ArUco/AprilTag markers (``"aruco"`` or a
             :class:`~vsensor_env.vision.markers.FiducialMarkers`), found by id with OpenCV's
             aruco detector instead of the colour tracker; default the machine's
@@ -869,7 +975,8 @@ def track_video(
     if max_frames is not None and expected is not None:
         expected = min(expected, int(max_frames))
     tracker = video_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism,
-                            fiducials=_as_fiducials(fiducials, machine))  # fmt: skip
+                            fiducials=_as_fiducials(fiducials, machine),
+                            marker_model=marker_model)  # fmt: skip
     centroids, visible, confidence = [], [], []
     frame = None
     try:

@@ -71,6 +71,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument(
+        "--marker-model", default=None,
+        help="colour model of the markers from a calibration clip (vsensor calibrate-markers)",
+    )  # fmt: skip
+    p.add_argument(
         "--markers", choices=("color", "aruco"), default=None,
         help="marker type: colour discs, or printed ArUco fiducials found by id (default: the "
         "machine's [markers] type, else color)",
@@ -140,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
         check_geometry=not args.no_geometry_check,
         readout_s=args.readout_s,
         fiducials=args.markers,
+        marker_model=args.marker_model,
         offline=args.offline,
     )
     write_forces_csv(report, args.out)

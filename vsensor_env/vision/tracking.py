@@ -656,6 +656,11 @@ class FootageTracker(MarkerTracker):
             self._models[i] = ((mean + rate * d) % 360.0, var)
         self._learnt[i] = self._model_color(i)
 
+    def learnt_colors(self) -> tuple[MarkerColor, ...]:
+        """The colour classes the tracker segments with now (the learnt hue and gate, the
+        chroma floor): what ``vsensor calibrate-markers`` saves."""
+        return tuple(self._learnt)
+
     # ------------------------------------------------------------------ geometry
     def _pivot_home(self) -> np.ndarray | None:
         """P0's learnt place, once it has proved fixed (None before)."""
