@@ -59,6 +59,10 @@ def _users_inputs(argv: list[str]) -> None:
         board = ["--board", "9x6", "--square-mm", "30", "--views", "8"]
         assert main(["render", "--checkerboard", *board, "--machine", machine,
                      "--out", argv[1]]) == 0  # fmt: skip
+    if cmd == "calibrate-markers" and not Path(argv[1]).exists():  # a clip of the machine
+        machine = argv[argv.index("--machine") + 1] if "--machine" in argv else None
+        extra = ["--machine", machine] if machine else []
+        assert main(["render", *extra, "--seconds", "2", "--out", argv[1]]) == 0
     if cmd == "track" and not Path(argv[1]).exists():
         machine = argv[argv.index("--machine") + 1] if "--machine" in argv else None
         extra = ["--machine", machine] if machine else []
