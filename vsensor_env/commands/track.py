@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from vsensor_env.commands._io import add_deprecated_alias
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
@@ -92,10 +93,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
 
 
-def _read_truth(path: str) -> dict:
-    """The ground-truth CSV of ``vsensor render`` (time and the linkage's forces), checked
-    for the time here and for the sensor's forces once the sensor is known."""
-    from vsensor_env.apps.video import read_csv_columns
+def _force_names(machine: Any, sensor: str | None) -> tuple[str, ...]:
+    """The reactions the run will report, known before tracking: the machine's linkage's, a
+    sensor file's, else the default four-bar's (what a built-in sensor is made for)."""
+    from vsensor_env.physics.mechanism import FourBarMechanism
+
+    if machine is not None:
+        return tuple(machine.mechanism.reaction_names)
+    if sensor and Path(sensor).is_file():
+        try:
+            from vsensor_env.sensors.pipeline import SensorPipeline
+
+            return tuple(SensorPipeline.load(sensor).mechanism.reaction_names)
+        except (ValueError, OSError, KeyError):
+            pass  # not a sensor file: track_video says why, in its own words
+    return tuple(FourBarMechanism.reaction_names)
+
+
+def _read_truth(path: str, names: tuple[str, ...]) -> dict:
+    """The ground-truth CSV of ``vsensor render`` (time and the linkage's forces ``names``),
+    checked."""
+    from vsensor_env.apps.video import force_columns, read_csv_columns
 
     if not Path(path).is_file():
         what = "is a directory" if Path(path).is_dir() else "does not exist"
@@ -106,7 +124,7 @@ def _read_truth(path: str) -> dict:
         raise ValueError(
             f"--truth {path!r} is not a numeric CSV (the *_truth.csv of vsensor render): {exc}"
         ) from exc
-    missing = [c for c in ("time_s", "F_xA_N") if c not in truth]
+    missing = [c for c in ("time_s", *force_columns(names)) if c not in truth]
     if missing:
         raise ValueError(f"--truth {path!r} has no column(s) {missing} (vsensor render's CSV has)")
     return truth
@@ -128,7 +146,8 @@ def run(args: argparse.Namespace) -> int:
         check_output(args.plot, force=args.force, inputs=inputs, flag="--plot")
     check_output(args.out, force=args.force, inputs=inputs)  # before the work, not after it
     machine = machine_from_args(args)
-    truth = _read_truth(args.truth) if args.truth else None  # a bad file fails now too
+    # A bad file fails now too, before the work.
+    truth = _read_truth(args.truth, _force_names(machine, sensor)) if args.truth else None
     report = track_video(
         args.video,
         args.sensor,
@@ -167,10 +186,7 @@ def run(args: argparse.Namespace) -> int:
         columns = force_columns(report.force_names)
         missing = [c for c in columns if c not in truth]
         if missing:
-            raise ValueError(
-                f"--truth {args.truth!r} has no column(s) {missing}: it is not the truth of a "
-                f"{' / '.join(report.force_names)} linkage (the sensor's)"
-            )
+            raise ValueError(f"--truth {args.truth!r} has no column(s) {missing} (the sensor's)")
         true = np.stack([truth[c][:m] for c in columns], axis=1)
         # The benchmark's scoring, from frame 0 (what this run gave).
         score = score_estimates(true, report.forces[:m], names=report.force_names)
