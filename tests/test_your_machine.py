@@ -99,6 +99,10 @@ def test_your_machine_workflow(tmp_path, capsys, monkeypatch):
     assert main([*track, "--sensor", "sensor.pt", "--out", "trained.csv"]) == 0
     trained = read_csv_columns("trained.csv")
     assert np.isfinite(trained["F_xA_N"][10:]).all()
-    # Without the machine the built-in sensor uses the default linkage: far off.
-    assert main(["track", "test.mp4", "--sensor", "kalman", "--out", "default.csv"]) == 0
-    assert _nrmse(Path("default.csv"), Path("test_truth.csv")) > 5 * kalman
+    # Without the machine the built-in sensor assumes the default linkage, whose forces would
+    # be far off: the marker-geometry check refuses the run and names the fix (issue 26).
+    capsys.readouterr()
+    assert main(["track", "test.mp4", "--sensor", "kalman", "--out", "default.csv"]) == 2
+    err = capsys.readouterr().err
+    assert "do not move like the linkage" in err and "--machine" in err
+    assert not Path("default.csv").exists()
