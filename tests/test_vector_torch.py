@@ -123,3 +123,23 @@ def test_float32_physics_agrees_with_float64() -> None:
     span = float(a["reactions"].abs().max())
     assert float((a["reactions"] - b["reactions"].double()).abs().max()) < 1e-5 * span
     assert float((a["points"] - b["points"].double()).abs().max()) < 1e-3  # mm
+
+
+def test_the_fixed_pivot_is_held_on_tensors_as_on_arrays() -> None:
+    """A hidden P0 is held at the mean of its measured pixels (the chain's hold_pivot) by the
+    same sums on tensors as on numpy arrays, envs by env, frame after frame."""
+    from vsensor_env.measurement.chain import NO_PIVOT, hold_pivot
+
+    rng = np.random.default_rng(0)
+    n = 32
+    state_np = tuple(np.zeros(n) if k < 2 else np.zeros(n, np.int64) for k in range(3))
+    state_t = tuple(torch.as_tensor(s) for s in state_np)
+    for _ in range(20):
+        px = [rng.normal(500, 3, n) for _ in range(6)]
+        hidden = rng.random(n) < 0.4
+        px[0][hidden] = px[1][hidden] = np.nan
+        out_np, state_np = hold_pivot(tuple(px), state_np)
+        out_t, state_t = hold_pivot(tuple(torch.as_tensor(p) for p in px), state_t)
+        for a, b in zip(out_np, out_t, strict=True):
+            np.testing.assert_allclose(b.numpy(), a, rtol=1e-12, equal_nan=True)
+    assert NO_PIVOT[2] == 0

@@ -428,6 +428,11 @@ class FourBarVisionVectorEnv(VectorEnv):
         if proto.lost_marker == "hold":
             points = np.where(np.isnan(points), self._last_points, points)
         self._last_points = points
+        return points.astype(np.float32), self._info(state, true, m, points, offsets)
+
+    def _info(self, state: BatchState, true: tuple, m: Any, points: Any, offsets: Any) -> dict:
+        """The batched info of one step, every entry with its ``_key`` mask (numpy arrays, or
+        the torch backend's tensors)."""
         a = self._all
         info = _batch_info(
             state, true, m, points, camera={**self._camera_info, **{"_" + k: a for k in POSE_KEYS}},
@@ -446,7 +451,7 @@ class FourBarVisionVectorEnv(VectorEnv):
             unc.update({"_" + k: a for k in list(unc)})
             info["uncertainty"] = unc
         info.update({"_" + k: a for k in list(info)})
-        return points.astype(np.float32), info
+        return info
 
 
 def _masked(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:

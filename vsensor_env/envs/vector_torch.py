@@ -43,14 +43,12 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
-from vsensor_env.envs.fourbar_v0 import _batch_info
 from vsensor_env.envs.vector import FourBarVisionVectorEnv, _masked
 from vsensor_env.measurement.chain import measure
 from vsensor_env.physics.analytic import TABLE_SIZE, BatchState, _crank_table, rk4_crank
 from vsensor_env.physics.dynamics import _forces, _loop, _torch_fns
 from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.uncertainty.tables import POSE_OFFSETS
-from vsensor_env.vision.camera import POSE_KEYS, PlaneProjection
+from vsensor_env.vision.camera import PlaneProjection
 from zoo.base import resolve_device
 
 __all__ = ["RNGS", "FourBarVisionTorchVectorEnv"]
@@ -114,6 +112,10 @@ class FourBarVisionTorchVectorEnv(FourBarVisionVectorEnv):
         self._frames = np.zeros(self.num_envs, dtype=np.int64)  # since each env's reset
         nan = torch.full((self.num_envs, 4), float("nan"), **self._like)
         self._last_points_t = nan
+        zeros = torch.zeros(self.num_envs, **self._like)
+        # The fixed pivot held while hidden: sums of P0's measured pixels and their count.
+        self._pivot_t = (zeros, zeros.clone(), torch.zeros(self.num_envs, dtype=torch.int64,
+                                                           device=self.device))  # fmt: skip
 
     def _check_supported(self, dtype: torch.dtype) -> None:
         if not isinstance(self.mechanism, FourBarMechanism):
@@ -241,6 +243,8 @@ class FourBarVisionTorchVectorEnv(FourBarVisionVectorEnv):
         self._last_points_t = self._last_points_t.masked_fill(
             self._tensor(mask, torch.bool)[:, None], float("nan")
         )
+        new = self._tensor(mask, torch.bool)
+        self._pivot_t = tuple(h.masked_fill(new, 0) for h in self._pivot_t)
 
     def _commands_t(self, actions: Any) -> torch.Tensor:
         """(N,) speed commands [rad/s] or torques [N m] from (N, 1) actions on the device."""
@@ -342,8 +346,9 @@ class FourBarVisionTorchVectorEnv(FourBarVisionVectorEnv):
         offsets_px = None if offsets is None else tuple(offsets.reshape(n, 6).T)
         m = measure(
             true, width=proto.width, height=proto.height, mm_per_px=self._mm_t,
-            offsets_px=offsets_px,
+            offsets_px=offsets_px, pivot_px=self._pivot_t,
         )  # fmt: skip
+        self._pivot_t = m.pivot_px
         points = torch.stack(m.points, -1)
         if proto.lost_marker == "hold":
             points = torch.where(torch.isnan(points), self._last_points_t, points)
@@ -353,25 +358,7 @@ class FourBarVisionTorchVectorEnv(FourBarVisionVectorEnv):
         host = BatchState(time_s, s.crank_angle, s.crank_speed, s.crank_acceleration,
                           s.reactions, s.joint_p1, s.joint_p2, s.motor_torque, s.p1, s.p2,
                           zeros)  # fmt: skip
-        a = self._all
-        info = _batch_info(
-            host, true, m, points, camera={**self._camera_info, **{"_" + k: a for k in POSE_KEYS}},
-            mm_per_px=self._mm_info, health=self._health,
-        )  # fmt: skip
-        info["crank"].update({"_" + k: a for k in ("angle", "speed", "acceleration")})
-        if self._pose_sources is not None:
-            unc = {
-                **self._report,
-                "camera_offset": {
-                    **self._report["camera_offset"],
-                    **{"_" + k: a for k in POSE_OFFSETS},
-                },
-                "centroid_offsets_px": offsets,
-            }
-            unc.update({"_" + k: a for k in list(unc)})
-            info["uncertainty"] = unc
-        info.update({"_" + k: a for k in list(info)})
-        return points.to(torch.float32), info
+        return points.to(torch.float32), self._info(host, true, m, points, offsets)
 
 
 def _masked_t(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:

@@ -149,6 +149,15 @@ def hold_pivot(
         if count == 0:
             return px, held
         return (su / count, sv / count, *px[2:]), held
+    if _is_tensor(u0):  # the torch vector env: the same sums on its device
+        seen = u0.isfinite() & v0.isfinite()
+        su = su + u0.where(seen, u0.new_tensor(0.0))
+        sv = sv + v0.where(seen, v0.new_tensor(0.0))
+        count = count + seen
+        nan = u0.new_tensor(math.nan)
+        hu = u0.where(seen, (su / count).where(count > 0, nan))
+        hv = v0.where(seen, (sv / count).where(count > 0, nan))
+        return (hu, hv, *px[2:]), (su, sv, count)
     seen = np.isfinite(u0) & np.isfinite(v0)
     su = su + np.where(seen, u0, 0.0)
     sv = sv + np.where(seen, v0, 0.0)
