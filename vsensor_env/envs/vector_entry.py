@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from vsensor_env._extras import require_extra
 from vsensor_env.envs.vector import FourBarVisionVectorEnv
 
 __all__ = ["BACKENDS", "paper_vector_env", "vector_env"]
@@ -30,6 +31,7 @@ def vector_env(num_envs: int = 1, *, backend: str = "numpy", **kwargs: Any) -> A
             )
         return FourBarVisionVectorEnv(num_envs, **kwargs)
     if backend == "torch":
+        require_extra("torch", what="the vector env's torch backend")
         from vsensor_env.envs.vector_torch import FourBarVisionTorchVectorEnv
 
         return FourBarVisionTorchVectorEnv(num_envs, **kwargs)
