@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from vsensor_env._files import parse_nested, read_text_file, replace_on_success
 from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, POSE_KEYS, MachineFileError
-from vsensor_env.machine.slider_crank import slider_crank_toml
+from vsensor_env.machine.slider_crank import SLIDER_CRANK_MASS_NOTES, slider_crank_toml
 from vsensor_env.vision.camera import DISTORTION_KEYS
 
 if TYPE_CHECKING:  # the Machine reads its files with this module
@@ -100,6 +100,7 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
     ]
     if kind == "slider-crank":
         out += slider_crank_toml(m, mech, _line)
+        out += _mass_lines(m, mech, explicit, SLIDER_CRANK_MASS_NOTES)
     else:
         out += _four_bar_toml(m, mech, explicit)
     out += _camera_drive_markers_toml(d, c, drive)
@@ -122,17 +123,23 @@ def _four_bar_toml(m: dict[str, Any], mech: Any, explicit: bool) -> list[str]:
         "# inertias from physics.mechanism.uniform_bar, centres of mass mid-link) OR these",
         "# three keys (then delete [mechanism.bars]):",
     ]
-    values = {
-        "masses": m["masses"] if explicit else [float(f"{v:.6g}") for v in mech.masses],
-        "inertias": m["inertias"] if explicit else [float(f"{v:.6g}") for v in mech.inertias],
-        "com_fractions": m["com_fractions"] if explicit else list(mech.com_fractions),
-    }
     notes = {
         "masses": "[kg] crank, coupler, rocker",
         "inertias": "[kg m^2] about each centre of mass",
         "com_fractions": "along each link from A, P1, B",
     }
-    out += [_line(k, v, notes[k], off=not explicit) for k, v in values.items()]
+    return out + _mass_lines(m, mech, explicit, notes)
+
+
+def _mass_lines(m: dict[str, Any], mech: Any, explicit: bool, notes: dict[str, str]) -> list[str]:
+    """The mass keys of any linkage's ``[mechanism]`` (commented out when the masses come
+    from ``[mechanism.bars]``), then that table; ``notes`` says what each key holds."""
+    values = {
+        "masses": m["masses"] if explicit else [float(f"{v:.6g}") for v in mech.masses],
+        "inertias": m["inertias"] if explicit else [float(f"{v:.6g}") for v in mech.inertias],
+        "com_fractions": m["com_fractions"] if explicit else list(mech.com_fractions),
+    }
+    out = [_line(k, v, notes[k], off=not explicit) for k, v in values.items()]
     if not explicit:
         out += [
             "",

@@ -153,25 +153,15 @@ def slider_crank_toml(m: dict[str, Any], mech: SliderCrankMechanism, line: Any) 
         "# Masses and inertias: EITHER uniform bars ([mechanism.bars] below, with slider_mass)",
         "# OR these three keys (then delete [mechanism.bars] and slider_mass):",
     ]  # fmt: skip
-    values = {
-        "masses": m["masses"] if explicit else [float(f"{v:.6g}") for v in mech.masses],
-        "inertias": m["inertias"] if explicit else [float(f"{v:.6g}") for v in mech.inertias],
-        "com_fractions": m["com_fractions"] if explicit else list(mech.com_fractions),
-    }
-    notes = {
-        "masses": "[kg] crank, rod, slider",
-        "inertias": "[kg m^2] crank, rod about each centre of mass",
-        "com_fractions": "along the crank from A, the rod from P1",
-    }
-    out += [line(k, v, notes[k], off=not explicit) for k, v in values.items()]
-    if not explicit:
-        out += [
-            "",
-            "[mechanism.bars]",
-            line("section", m["bars"]["section"], "[m] in-plane width x thickness"),
-            line("density", m["bars"]["density"], "[kg/m^3] steel 7850, aluminium 2700"),
-        ]
     return out
+
+
+#: The notes of the mass keys that follow :func:`slider_crank_toml`'s lines in a machine file.
+SLIDER_CRANK_MASS_NOTES = {
+    "masses": "[kg] crank, rod, slider",
+    "inertias": "[kg m^2] crank, rod about each centre of mass",
+    "com_fractions": "along the crank from A, the rod from P1",
+}
 
 
 def slider_crank_report(mech: SliderCrankMechanism) -> dict[str, Any]:
