@@ -289,14 +289,58 @@ def torque_substeps(mechanism: FourBarMechanism, frame_rate: float, max_torque: 
 
 
 class PymunkCrankSimulation(FrameSimulation):
-    """What the pymunk models of the mechanisms share: the settings, and the kinematic crank
-    driven through its joint P1 along chords (module notes), by a speed ramp
-    (:meth:`step_speed`) or a motion law (:meth:`step_law`).
+    """One pymunk stepping for every mechanism: the settings, the space built at a crank
+    state (:meth:`reset`), the kinematic crank driven through its joint P1 along chords (module
+    notes) by a speed ramp (:meth:`step_speed`) or a motion law (:meth:`step_law`), the motor
+    torque (:meth:`step_torque`), the finite-difference accelerations of every dynamic body
+    over the last substep, and copies (pickle, deepcopy).
 
-    A subclass builds its space in ``reset`` (setting ``_space``, ``_frame``, ``_theta``,
-    ``_speed``, ``_accel``, ``_law``, ``_law_cache``) and implements ``_run_crank(plan,
-    theta_end, end_speed, end_acc)``, which steps one frame with the crank placed per ``plan``.
+    A mechanism's model says only what is its own:
+
+    * ``_kinematics(mechanism, angle, speed, acceleration)``: its closed-form kinematics (a
+      result with ``com_pos``, ``com_vel``, ``com_acc`` of shape (bodies, 2), crank first, and
+      ``crank_speed``);
+    * ``_link_bodies(kin, half)``: ``(mass, moment, angle, angular speed, angular
+      acceleration)`` of each dynamic body after the crank, in the order of ``com_pos``;
+    * ``_joints()``: its pymunk joints on ``_crank``, ``_links`` and the static body;
+    * ``_make_state(acc, alpha, angle, speed, accel, applied_torque)``: the
+      :class:`FrameState` from each body's centre-of-mass acceleration ``acc`` (pairs) and
+      angular acceleration ``alpha``, crank first, by its Newton-Euler elimination with the
+      bodies' own lever arms.
     """
+
+    _CFFI_HANDLES = ("_cp_space", "_cp_crank", "_cp_links")
+    #: The mechanism class the model simulates (its default instance when None is given).
+    mechanism_type: type
+    _kinematics: Any
+
+    def __init__(
+        self,
+        mechanism: Any = None,
+        *,
+        frame_rate: float = 60.0,
+        substeps: int = DEFAULT_SUBSTEPS,
+        iterations: int = DEFAULT_ITERATIONS,
+        error_bias: float = 0.0,
+        control: str = "speed",
+    ) -> None:
+        """Arguments:
+        mechanism: the mechanism; defaults to :attr:`mechanism_type`'s defaults.
+        frame_rate: frames per second [Hz]; one call to a ``step_*`` method advances one frame.
+        substeps: pymunk steps per frame (constant length ``1 / (frame_rate * substeps)``).
+        iterations: pymunk solver iterations per step.
+        error_bias: pymunk joint error left after one second; 0 corrects it fully each step.
+        control: ``"speed"`` (kinematic crank following a speed law) or ``"torque"``.
+        """
+        kind = self.mechanism_type
+        self.mechanism = mechanism if mechanism is not None else kind()
+        if not isinstance(self.mechanism, kind):
+            raise ValueError(f"mechanism={mechanism!r} must be a {kind.__name__}")
+        self._init_settings(frame_rate, substeps, iterations, error_bias, control)
+        self._init_anchors()
+
+    def _init_anchors(self) -> None:
+        """Set the constant body-local anchors the model's joints and lever arms use."""
 
     def _init_settings(self, frame_rate, substeps, iterations, error_bias, control) -> None:
         frame_rate = _finite("frame_rate", frame_rate)
@@ -423,6 +467,171 @@ class PymunkCrankSimulation(FrameSimulation):
         theta_end = theta[n::n][:nb].tolist()
         return frame, plans, theta_end, end_speed.tolist(), end_acc.tolist()
 
+    # ------------------------------------------------------------------ copies
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle and deepcopy support: the pymunk space travels whole (bodies, joints, time
+        step). pymunk does not save its joints' accumulated impulses (the solver's warm start),
+        so a copy would start its next substep cold while the original starts warm; copying
+        therefore restarts the joints of the original too (fresh ones, same order), and the
+        two continue identically. The cost is one cold substep for the original, a change of
+        about 1e-11 N (speed control) to 1e-7 N (torque control) in its next frame."""
+        if self._space is not None:
+            space = self._space
+            space.remove(*list(space.constraints))
+            space.add(*self._joints())
+        return {k: v for k, v in self.__dict__.items() if k not in self._CFFI_HANDLES}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self._space is not None:
+            self._bind()
+
+    def _bind(self) -> None:
+        """The C handles the per-substep calls use."""
+        self._cp_space = self._space._space
+        self._cp_crank = self._crank._body
+        self._cp_links = tuple(body._body for body in self._links)
+
+    # ------------------------------------------------------------------ building
+    def reset(
+        self, crank_angle: float = 0.0, crank_speed: float = 0.0, crank_acceleration: float = 0.0
+    ) -> FrameState:
+        """Build a fresh pymunk space with the mechanism assembled at the given crank state.
+
+        The dynamic bodies start with the velocities that the crank state implies (in speed
+        mode half a substep ahead, as pymunk's integrator expects), so no transient is excited.
+        In torque mode ``crank_acceleration`` only sets the reported initial state. Time
+        restarts at 0.
+        """
+        angle = _finite("crank_angle", crank_angle)
+        speed = _finite("crank_speed", crank_speed)
+        accel = _finite("crank_acceleration", crank_acceleration)
+        self.check_speed(speed, what="crank_speed")
+        m, h = self.mechanism, self.dt
+        kin = self._kinematics(m, angle, speed, accel)
+        if self.control == "speed":
+            # Velocities half a substep ahead of the positions (see the module notes).
+            half = self._kinematics(
+                m, angle + 0.5 * h * speed + 0.125 * h * h * accel, speed + 0.5 * h * accel, accel
+            )
+        else:
+            # The torque, and so the acceleration, is unknown until the first step: staggering
+            # with a guessed acceleration would put the mechanism on another energy level.
+            half = kin
+        space = pymunk.Space()
+        space.gravity = m.gravity
+        space.iterations = self.iterations
+        if self.control == "speed":
+            # Reference point at P1: the crank's only joint is at its origin (module notes).
+            a = m.crank_length
+            crank = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            crank.position = (a * math.cos(angle), a * math.sin(angle))
+            crank.velocity = (-a * speed * math.sin(angle), a * speed * math.cos(angle))
+            crank.angular_velocity = speed
+        else:
+            crank = pymunk.Body(m.masses[0], m.inertias[0])
+            crank.position = tuple(kin.com_pos[0])
+            crank.velocity = tuple(half.com_vel[0])
+            crank.angular_velocity = float(half.crank_speed)
+        crank.angle = angle
+        links, alpha = [], [accel]
+        for i, (mass, moment, body_angle, body_speed, body_acc) in enumerate(
+            self._link_bodies(kin, half), 1
+        ):
+            body = pymunk.Body(mass, moment)
+            body.position = tuple(kin.com_pos[i])
+            body.angle = body_angle
+            body.velocity = tuple(half.com_vel[i])
+            body.angular_velocity = body_speed
+            links.append(body)
+            alpha.append(body_acc)
+        self._space, self._crank, self._links = space, crank, tuple(links)
+        space.add(crank, *links, *self._joints())
+        self._bind()
+        self._frame = 0
+        self._theta = angle  # speed mode: the crank angle at the frame instant [rad]
+        self._speed = speed
+        self._accel = accel
+        self._law = None
+        self._law_cache = None
+        # Accelerations at t=0 come from the closed form: no pymunk step has happened yet.
+        acc = tuple((float(a[0]), float(a[1])) for a in kin.com_acc)
+        self._state = self._make_state(acc, tuple(alpha), angle, speed, accel, None)
+        return self._state
+
+    # ------------------------------------------------------------------ stepping
+    def step_torque(self, torque: float) -> FrameState:
+        """Advance one frame with a constant motor torque [N m] on the crank (``torque`` mode).
+
+        The reported crank acceleration is the crank's own velocity change over the last
+        substep, and its speed the mean of the speeds around that substep (the frame instant).
+        """
+        self._require("torque")
+        torque = _finite("torque", torque)
+        sp, h, step, set_torque = self._cp_space, self.dt, _cp.cpSpaceStep, _cp.cpBodySetTorque
+        cb, links = self._cp_crank, self._cp_links
+        get_v, get_w = _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
+        for _ in range(self.substeps - 1):
+            set_torque(cb, torque)  # pymunk clears body torques after every step
+            step(sp, h)
+        v1, w1 = get_v(cb), get_w(cb)
+        before = [(get_v(b), get_w(b)) for b in links]
+        set_torque(cb, torque)
+        step(sp, h)
+        self._frame += 1
+        nv1, nw1 = get_v(cb), get_w(cb)
+        al1 = (nw1 - w1) / h
+        speed = 0.5 * (w1 + nw1)
+        self._speed, self._accel = speed, al1
+        acc, alpha = self._link_accelerations(before, ((nv1.x - v1.x) / h, (nv1.y - v1.y) / h), al1)
+        self._state = self._make_state(acc, alpha, _cp.cpBodyGetAngle(cb), speed, al1, torque)
+        return self._state
+
+    def _run_crank(
+        self, plan: tuple[list, list], theta_end: float, end_speed: float, end_acc: float
+    ) -> FrameState:
+        """Step one frame with the kinematic crank placed per ``plan``: lists of positions and
+        velocities, one per substep, where position + h velocity is the exact P1 at the
+        substep's end and velocity is the chord of the following substep."""
+        sp, h, step = self._cp_space, self.dt, _cp.cpSpaceStep
+        cb, links = self._cp_crank, self._cp_links
+        set_p, set_v = _cp.cpBodySetPosition, _cp.cpBodySetVelocity
+        get_v, get_w = _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
+        pos, vel = plan
+        last = len(pos) - 1
+        for p, v in zip(pos[:last], vel[:last]):
+            set_p(cb, p)
+            set_v(cb, v)
+            step(sp, h)
+        before = [(get_v(b), get_w(b)) for b in links]
+        set_p(cb, pos[last])
+        set_v(cb, vel[last])
+        step(sp, h)
+        # The crank's rotation does not act on its joint (at its origin); keep it in step for
+        # anyone who draws the pymunk space.
+        _cp.cpBodySetAngle(cb, theta_end)
+        _cp.cpBodySetAngularVelocity(cb, end_speed)
+        self._frame += 1
+        self._theta, self._speed, self._accel = theta_end, end_speed, end_acc
+        f1a = self.mechanism.com_fractions[0] * self.mechanism.crank_length
+        ct, st = math.cos(theta_end), math.sin(theta_end)
+        w = end_speed
+        crank_acc = (f1a * (-end_acc * st - w * w * ct), f1a * (end_acc * ct - w * w * st))
+        acc, alpha = self._link_accelerations(before, crank_acc, end_acc)
+        self._state = self._make_state(acc, alpha, theta_end, end_speed, end_acc, None)
+        return self._state
+
+    def _link_accelerations(self, before: list, crank_acc: tuple, crank_alpha: float):
+        """``(acc, alpha)`` of every body, crank first: each dynamic link's velocity change
+        over the last substep (``before`` holds its velocities at that substep's start)."""
+        h, get_v, get_w = self.dt, _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
+        acc, alpha = [crank_acc], [crank_alpha]
+        for body, (v, w) in zip(self._cp_links, before):
+            nv = get_v(body)
+            acc.append(((nv.x - v.x) / h, (nv.y - v.y) / h))
+            alpha.append((get_w(body) - w) / h)
+        return tuple(acc), tuple(alpha)
+
 
 # pymunk model class of each linkage type, filled by @register_simulation in each model's module.
 _SIMULATIONS: dict[str, type[PymunkCrankSimulation]] = {}
@@ -450,35 +659,16 @@ def pymunk_simulation(mechanism: Any = None, **settings: Any) -> PymunkCrankSimu
 
 @register_simulation(DEFAULT_LINKAGE_TYPE)
 class FourBarSimulation(PymunkCrankSimulation):
-    """A pymunk four-bar stepped one camera frame at a time.
-
-    Arguments:
-        mechanism: the linkage; defaults to :class:`FourBarMechanism`'s defaults.
-        frame_rate: frames per second [Hz]; one call to a ``step_*`` method advances one frame.
-        substeps: pymunk steps per frame (constant length ``1 / (frame_rate * substeps)``).
-        iterations: pymunk solver iterations per step.
-        error_bias: pymunk joint error left after one second; 0 corrects it fully each step.
-        control: ``"speed"`` (kinematic crank following a speed law) or ``"torque"``.
+    """A pymunk four-bar stepped one camera frame at a time (the arguments of
+    :class:`PymunkCrankSimulation`, which does the stepping).
 
     The physics is built afresh by :meth:`reset`, which must be called first. Stepping before
     it, or with the method of the other control mode, raises :class:`SimulationUsageError`.
     """
 
-    def __init__(
-        self,
-        mechanism: FourBarMechanism | None = None,
-        *,
-        frame_rate: float = 60.0,
-        substeps: int = DEFAULT_SUBSTEPS,
-        iterations: int = DEFAULT_ITERATIONS,
-        error_bias: float = 0.0,
-        control: str = "speed",
-    ) -> None:
-        self.mechanism = mechanism if mechanism is not None else FourBarMechanism()
-        if not isinstance(self.mechanism, FourBarMechanism):
-            raise ValueError(f"mechanism={mechanism!r} must be a FourBarMechanism")
-        self._init_settings(frame_rate, substeps, iterations, error_bias, control)
+    mechanism_type = FourBarMechanism
 
+    def _init_anchors(self) -> None:
         # Body-local anchor abscissae [m] (every anchor lies on its link's x axis), constant.
         m = self.mechanism
         a, c, r = m.crank_length, m.coupler_length, m.rocker_length
@@ -487,237 +677,43 @@ class FourBarSimulation(PymunkCrankSimulation):
         self._r_p2, self._r_b = (1.0 - f3) * r, -f3 * r  # rocker, from its centre of mass
         self._c_a, self._c_p1 = -f1 * a, (1.0 - f1) * a  # dynamic crank, from its centre
 
-    # ------------------------------------------------------------------ copies
-    _CFFI_HANDLES = ("_cp_space", "_cp_crank", "_cp_coupler", "_cp_rocker")
+    _kinematics = staticmethod(kinematics)
 
-    def __getstate__(self) -> dict[str, Any]:
-        """Pickle and deepcopy support: the pymunk space travels whole (bodies, joints, time
-        step). pymunk does not save its joints' accumulated impulses (the solver's warm start),
-        so a copy would start its next substep cold while the original starts warm; copying
-        therefore restarts the joints of the original too (fresh ones, same order), and the
-        two continue identically. The cost is one cold substep for the original, a change of
-        about 1e-11 N (speed control) to 1e-7 N (torque control) in its next frame."""
-        if self._space is not None:
-            self._restart_joints()
-        return {k: v for k, v in self.__dict__.items() if k not in self._CFFI_HANDLES}
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        if self._space is not None:
-            self._cp_space = self._space._space
-            self._cp_crank = self._crank._body
-            self._cp_coupler = self._coupler._body
-            self._cp_rocker = self._rocker._body
-
-    def _restart_joints(self) -> None:
-        space = self._space
-        old = list(space.constraints)
-        space.remove(*old)
-        fresh = []
-        for joint in old:
-            new = pymunk.PivotJoint(joint.a, joint.b, joint.anchor_a, joint.anchor_b)
-            new.error_bias = joint.error_bias
-            fresh.append(new)
-        space.add(*fresh)
-
-    # ------------------------------------------------------------------ building
-    def reset(
-        self, crank_angle: float = 0.0, crank_speed: float = 0.0, crank_acceleration: float = 0.0
-    ) -> FrameState:
-        """Build a fresh pymunk space with the linkage assembled at the given crank state.
-
-        The dynamic bodies start with the velocities that the crank state implies (in speed
-        mode half a substep ahead, as pymunk's integrator expects), so no transient is excited.
-        In torque mode ``crank_acceleration`` only sets the reported initial state. Time
-        restarts at 0.
-        """
-        angle = _finite("crank_angle", crank_angle)
-        speed = _finite("crank_speed", crank_speed)
-        accel = _finite("crank_acceleration", crank_acceleration)
-        self.check_speed(speed, what="crank_speed")
+    def _link_bodies(self, kin: Any, half: Any) -> list[tuple[float, float, float, float, float]]:
+        """The coupler and the rocker: mass, moment, angle, angular speed and acceleration."""
         m = self.mechanism
-        a = m.crank_length
-        h = self.dt
-        kin = kinematics(m, angle, speed, accel)
-        if self.control == "speed":
-            # Velocities half a substep ahead of the positions (see the module notes).
-            half = kinematics(
-                m, angle + 0.5 * h * speed + 0.125 * h * h * accel, speed + 0.5 * h * accel, accel
-            )
-        else:
-            # The torque, and so the acceleration, is unknown until the first step: staggering
-            # with a guessed acceleration would put the mechanism on another energy level.
-            half = kin
+        return [
+            (m.masses[1], m.inertias[1], float(kin.coupler_angle), float(half.coupler_speed),
+             float(kin.coupler_acceleration)),
+            (m.masses[2], m.inertias[2], float(kin.rocker_angle), float(half.rocker_speed),
+             float(kin.rocker_acceleration)),
+        ]  # fmt: skip
 
-        space = pymunk.Space()
-        space.gravity = m.gravity
-        space.iterations = self.iterations
-
-        if self.control == "speed":
-            crank = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-            # Reference point at P1: the crank's only joint is at its origin (module notes).
-            crank.position = (a * math.cos(angle), a * math.sin(angle))
-            crank.velocity = (-a * speed * math.sin(angle), a * speed * math.cos(angle))
-            crank.angle = angle
-            crank.angular_velocity = speed
-            crank_p1_local = (0.0, 0.0)
-        else:
-            crank = pymunk.Body(m.masses[0], m.inertias[0])
-            crank.position = tuple(kin.com_pos[0])
-            crank.angle = angle
-            crank.velocity = tuple(half.com_vel[0])
-            crank.angular_velocity = float(half.crank_speed)
-            crank_p1_local = (self._c_p1, 0.0)
-        coupler = pymunk.Body(m.masses[1], m.inertias[1])
-        coupler.position = tuple(kin.com_pos[1])
-        coupler.angle = float(kin.coupler_angle)
-        coupler.velocity = tuple(half.com_vel[1])
-        coupler.angular_velocity = float(half.coupler_speed)
-        rocker = pymunk.Body(m.masses[2], m.inertias[2])
-        rocker.position = tuple(kin.com_pos[2])
-        rocker.angle = float(kin.rocker_angle)
-        rocker.velocity = tuple(half.com_vel[2])
-        rocker.angular_velocity = float(half.rocker_speed)
-
+    def _joints(self) -> list[pymunk.Constraint]:
+        m, static, crank = self.mechanism, self._space.static_body, self._crank
+        coupler, rocker = self._links
+        crank_p1 = (0.0, 0.0) if self.control == "speed" else (self._c_p1, 0.0)
         joints = [
-            pymunk.PivotJoint(crank, coupler, crank_p1_local, (self._k_p1, 0.0)),
+            pymunk.PivotJoint(crank, coupler, crank_p1, (self._k_p1, 0.0)),
             pymunk.PivotJoint(coupler, rocker, (self._k_p2, 0.0), (self._r_p2, 0.0)),
-            pymunk.PivotJoint(space.static_body, rocker, m.pivot_b, (self._r_b, 0.0)),
+            pymunk.PivotJoint(static, rocker, m.pivot_b, (self._r_b, 0.0)),
         ]
         if self.control == "torque":
-            joints.append(pymunk.PivotJoint(space.static_body, crank, m.pivot_a, (self._c_a, 0.0)))
+            joints.append(pymunk.PivotJoint(static, crank, m.pivot_a, (self._c_a, 0.0)))
         for joint in joints:
             joint.error_bias = self.error_bias
-        space.add(crank, coupler, rocker, *joints)
-
-        self._space, self._crank, self._coupler, self._rocker = space, crank, coupler, rocker
-        self._cp_space = space._space
-        self._cp_crank, self._cp_coupler, self._cp_rocker = crank._body, coupler._body, rocker._body
-        self._frame = 0
-        self._theta = angle  # speed mode: the crank angle at the frame instant [rad]
-        self._speed = speed
-        self._accel = accel
-        self._law = None
-        self._law_cache = None
-        # Accelerations at t=0 come from the closed form: no pymunk step has happened yet.
-        acc = kin.com_acc
-        self._state = self._make_state(
-            float(acc[0, 0]),
-            float(acc[0, 1]),
-            float(acc[1, 0]),
-            float(acc[1, 1]),
-            float(acc[2, 0]),
-            float(acc[2, 1]),
-            accel,
-            float(kin.coupler_acceleration),
-            float(kin.rocker_acceleration),
-            angle,
-            speed,
-            accel,
-            None,
-        )
-        return self._state
-
-    def step_torque(self, torque: float) -> FrameState:
-        """Advance one frame with a constant motor torque [N m] on the crank (``torque`` mode).
-
-        The reported crank acceleration is the crank's own velocity change over the last
-        substep, and its speed the mean of the speeds around that substep (the frame instant).
-        """
-        self._require("torque")
-        torque = _finite("torque", torque)
-        sp, h, step, set_torque = self._cp_space, self.dt, _cp.cpSpaceStep, _cp.cpBodySetTorque
-        cb, kb, rb = self._cp_crank, self._cp_coupler, self._cp_rocker
-        get_v, get_w = _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
-        for _ in range(self.substeps - 1):
-            set_torque(cb, torque)  # pymunk clears body torques after every step
-            step(sp, h)
-        v1, w1 = get_v(cb), get_w(cb)
-        v2, w2 = get_v(kb), get_w(kb)
-        v3, w3 = get_v(rb), get_w(rb)
-        set_torque(cb, torque)
-        step(sp, h)
-        self._frame += 1
-        nv1, nw1 = get_v(cb), get_w(cb)
-        nv2, nv3 = get_v(kb), get_v(rb)
-        al1 = (nw1 - w1) / h
-        speed = 0.5 * (w1 + nw1)
-        self._speed, self._accel = speed, al1
-        self._state = self._make_state(
-            (nv1.x - v1.x) / h,
-            (nv1.y - v1.y) / h,
-            (nv2.x - v2.x) / h,
-            (nv2.y - v2.y) / h,
-            (nv3.x - v3.x) / h,
-            (nv3.y - v3.y) / h,
-            al1,
-            (get_w(kb) - w2) / h,
-            (get_w(rb) - w3) / h,
-            _cp.cpBodyGetAngle(cb),
-            speed,
-            al1,
-            torque,
-        )
-        return self._state
+        return joints
 
     # ------------------------------------------------------------------ internals
-    def _run_crank(
-        self, plan: tuple[list, list], theta_end: float, end_speed: float, end_acc: float
-    ) -> FrameState:
-        """Step one frame with the kinematic crank placed per ``plan``: lists of positions and
-        velocities, one per substep, where position + h velocity is the exact P1 at the
-        substep's end and velocity is the chord of the following substep."""
-        sp, h, step = self._cp_space, self.dt, _cp.cpSpaceStep
-        cb, kb, rb = self._cp_crank, self._cp_coupler, self._cp_rocker
-        set_p, set_v = _cp.cpBodySetPosition, _cp.cpBodySetVelocity
-        get_v, get_w = _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
-        pos, vel = plan
-        last = len(pos) - 1
-        for p, v in zip(pos[:last], vel[:last]):
-            set_p(cb, p)
-            set_v(cb, v)
-            step(sp, h)
-        v2, w2 = get_v(kb), get_w(kb)
-        v3, w3 = get_v(rb), get_w(rb)
-        set_p(cb, pos[last])
-        set_v(cb, vel[last])
-        step(sp, h)
-        # The crank's rotation does not act on its joint (at its origin); keep it in step for
-        # anyone who draws the pymunk space.
-        _cp.cpBodySetAngle(cb, theta_end)
-        _cp.cpBodySetAngularVelocity(cb, end_speed)
-        self._frame += 1
-        self._theta, self._speed, self._accel = theta_end, end_speed, end_acc
-        nv2, nv3 = get_v(kb), get_v(rb)
-        f1a = self.mechanism.com_fractions[0] * self.mechanism.crank_length
-        ct, st = math.cos(theta_end), math.sin(theta_end)
-        w = end_speed
-        self._state = self._make_state(
-            f1a * (-end_acc * st - w * w * ct),
-            f1a * (end_acc * ct - w * w * st),
-            (nv2.x - v2.x) / h,
-            (nv2.y - v2.y) / h,
-            (nv3.x - v3.x) / h,
-            (nv3.y - v3.y) / h,
-            end_acc,
-            (get_w(kb) - w2) / h,
-            (get_w(rb) - w3) / h,
-            theta_end,
-            end_speed,
-            end_acc,
-            None,
-        )
-        return self._state
 
-    def _make_state(
-        self, a1x, a1y, a2x, a2y, a3x, a3y, al1, al2, al3, angle, speed, accel, applied_torque
-    ) -> FrameState:
+    def _make_state(self, acc, alpha, angle, speed, accel, applied_torque) -> FrameState:
         m = self.mechanism
         get_p, get_a = _cp.cpBodyGetPosition, _cp.cpBodyGetAngle
         cos, sin, hypot = math.cos, math.sin, math.hypot
         # World anchors from each body's own pose: anchor = position + x_local (cos, sin).
-        kp, kth = get_p(self._cp_coupler), get_a(self._cp_coupler)
-        rp, rth = get_p(self._cp_rocker), get_a(self._cp_rocker)
+        coupler, rocker = self._cp_links
+        kp, kth = get_p(coupler), get_a(coupler)
+        rp, rth = get_p(rocker), get_a(rocker)
         kc, ks, rc, rs = cos(kth), sin(kth), cos(rth), sin(rth)
         k1x, k1y = self._k_p1 * kc, self._k_p1 * ks  # coupler P1 arm
         k2x, k2y = self._k_p2 * kc, self._k_p2 * ks  # coupler P2 arm
@@ -746,9 +742,7 @@ class FourBarSimulation(PymunkCrankSimulation):
             "rocker_p2": (r2x, r2y),
             "rocker_b": (rbx, rby),
         }
-        fa, f12, f23, fb, tau = solve_newton_euler(
-            m, arms, ((a1x, a1y), (a2x, a2y), (a3x, a3y)), (al1, al2, al3)
-        )
+        fa, f12, f23, fb, tau = solve_newton_euler(m, arms, acc, alpha)
         q1x, q1y = kp.x + k1x, kp.y + k1y  # coupler's end of P1
         q2x, q2y = kp.x + k2x, kp.y + k2y  # coupler's end of P2
         s2x, s2y = rp.x + r2x, rp.y + r2y  # rocker's end of P2
