@@ -85,10 +85,11 @@ def _as_pose(pose: CameraPose | dict[str, float] | None) -> CameraPose:
 
 
 def _reach_mm(mechanism: Any) -> float:
-    """A bound [mm] on the measured points of ``mechanism``: four times its extent."""
-    if isinstance(mechanism, FourBarMechanism):
-        m = mechanism
-        return 4000.0 * (m.ground_length + m.coupler_length + m.rocker_length + m.crank_length)
+    """A bound [mm] on the measured points of ``mechanism``: four times its ``reach()`` where
+    it has one, else four times its extent."""
+    reach = getattr(mechanism, "reach", None)
+    if reach is not None:
+        return 4000.0 * reach()
     x0, y0, x1, y1 = mechanism.swept_bounds()
     return 4000.0 * max(x1 - x0, y1 - y0)
 

@@ -370,7 +370,7 @@ class FourBarVisionVectorEnv(VectorEnv):
         so infos handed out before keep their values)."""
         proto = self.prototype
         self._projection = PlaneProjection(  # a pose moves the camera, the lens stays
-            tuple(self._h), proto.width, proto.height, proto._projection.ground_length,
+            tuple(self._h), proto.width, proto.height, proto._projection.pivot_b,
             lens=proto._projection.lens,
         )  # fmt: skip
         self._camera_info = {k: _read_only(self._pose[j].copy()) for j, k in enumerate(POSE_KEYS)}

@@ -236,8 +236,9 @@ class FourBarVisionTorchVectorEnv(FourBarVisionVectorEnv):
             ), None)  # fmt: skip
         self._frames = np.where(mask, 0, self._frames)
         h = torch.as_tensor(self._h, **self._like)
+        proto = self.prototype
         self._projection_t = PlaneProjection(
-            tuple(h), self.prototype.width, self.prototype.height, self.mechanism.ground_length
+            tuple(h), proto.width, proto.height, proto._projection.pivot_b
         )
         self._mm_t = torch.as_tensor(self._mm, **self._like)
         self._last_points_t = self._last_points_t.masked_fill(

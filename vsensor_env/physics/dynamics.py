@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -55,6 +56,7 @@ __all__ = [
     "mechanical_energy",
     "newton_euler_matrix",
     "solve_newton_euler",
+    "speed_scales",
 ]
 
 
@@ -548,3 +550,17 @@ def mechanical_energy(mechanism: FourBarMechanism, kin: Kinematics) -> np.ndarra
     kinetic = 0.5 * np.sum(masses * v2 + inertias * w**2, axis=-1)
     potential = -np.sum(masses * (kin.com_pos[..., 0] * gx + kin.com_pos[..., 1] * gy), axis=-1)
     return kinetic + potential
+
+
+@lru_cache(maxsize=64)
+def speed_scales(mechanism: FourBarMechanism) -> tuple[float, float, float]:
+    """``(link ratio, least reduced inertia [kg m^2], largest static torque [N m])`` over a
+    crank revolution: the faster of coupler and rocker turns ``ratio`` times as fast as the
+    crank (at least 1), and the crank equation ``tau = M alpha + G`` at rest bounds the
+    torque's effect (what :meth:`vsensor_env.physics.simulation.FrameSimulation.check_speed`
+    and ``check_torque`` use)."""
+    th = np.linspace(0.0, 2.0 * np.pi, 721)
+    kin = kinematics(mechanism, th, np.ones_like(th), np.zeros_like(th))
+    ratio = max(1.0, float(np.abs(kin.coupler_speed).max()), float(np.abs(kin.rocker_speed).max()))
+    inertia, bias = crank_equation(mechanism, th, 0.0)
+    return ratio, float(np.min(inertia)), float(np.max(np.abs(bias)))

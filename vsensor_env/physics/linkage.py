@@ -19,12 +19,14 @@ Adding a mechanism is one new module plus its registration (``docs/architecture.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from types import ModuleType
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
 __all__ = [
     "DEFAULT_LINKAGE_TYPE",
+    "ClosedFormMethods",
     "Linkage",
     "as_linkage",
     "linkage_from_dict",
@@ -87,6 +89,42 @@ class Linkage(Protocol):
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable SI description with the key ``"type"`` set to :attr:`type`."""
         ...
+
+
+class ClosedFormMethods:
+    """Optional methods of the protocol, taken from a closed-form module: where a mechanism
+    provides them (:func:`vsensor_env.physics.joints` and the simulations ask with
+    ``getattr``), they replace what the protocol's own methods would derive, with float fast
+    paths for per-frame estimators. A mechanism without them still works everywhere.
+
+    ``closed_form`` is the module whose functions take the mechanism first:
+    ``inverse_dynamics``, ``ground_reactions``, ``joint_path``, ``crank_equation``,
+    ``forward_dynamics`` and ``speed_scales`` (see :mod:`vsensor_env.physics.joints` for
+    what each returns).
+    """
+
+    closed_form: ClassVar[ModuleType]
+
+    def inverse_dynamics(self, crank_angle, crank_speed=0.0, crank_acceleration=0.0):
+        return self.closed_form.inverse_dynamics(self, crank_angle, crank_speed, crank_acceleration)
+
+    def ground_reactions(self, crank_angle, crank_speed=0.0, crank_acceleration=0.0):
+        return self.closed_form.ground_reactions(self, crank_angle, crank_speed, crank_acceleration)
+
+    def joint_path(self, crank_angle):
+        return self.closed_form.joint_path(self, crank_angle)
+
+    def crank_equation(self, crank_angle, crank_speed=0.0):
+        return self.closed_form.crank_equation(self, crank_angle, crank_speed)
+
+    def forward_dynamics(self, crank_angle, crank_speed, torque):
+        return self.closed_form.forward_dynamics(self, crank_angle, crank_speed, torque)
+
+    def speed_scales(self) -> tuple[float, float, float]:
+        """``(link ratio, least reduced inertia [kg m^2], largest static torque [N m])`` over a
+        revolution: what a simulation's substep checks
+        (:meth:`vsensor_env.physics.simulation.FrameSimulation.check_speed`)."""
+        return self.closed_form.speed_scales(self)
 
 
 # Filled by each mechanism module's @register_linkage; vsensor_env.physics imports the built-in

@@ -19,12 +19,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import Any, ClassVar
 
 import numpy as np
 
 from vsensor_env.physics import dynamics
-from vsensor_env.physics.linkage import register_linkage
+from vsensor_env.physics.linkage import ClosedFormMethods, register_linkage
 
 __all__ = [
     "DEFAULT_SECTION",
@@ -66,7 +67,7 @@ _DEFAULT_MASSES, _DEFAULT_INERTIAS = _default_masses_inertias()
 
 @register_linkage
 @dataclass(frozen=True)
-class FourBarMechanism:
+class FourBarMechanism(ClosedFormMethods):
     """A planar four-bar linkage driven at the crank.
 
     Arguments:
@@ -95,6 +96,7 @@ class FourBarMechanism:
     marker_names: ClassVar[tuple[str, ...]] = ("P0", "P1", "P2")
     fixed_markers: ClassVar[tuple[str, ...]] = ("P0",)
     reaction_names: ClassVar[tuple[str, ...]] = ("F_xA", "F_yA", "F_xB", "F_yB")
+    closed_form: ClassVar[ModuleType] = dynamics
 
     ground_length: float = 0.30
     crank_length: float = 0.08
@@ -210,6 +212,17 @@ class FourBarMechanism:
     ) -> np.ndarray:
         """Drive torque on the crank [N m], shape S."""
         return dynamics.inverse_dynamics(self, crank_angle, crank_speed, crank_acceleration).torque
+
+    def moving_joints(self, crank_angle: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(p1, p2)`` [m], shape ``S + (2,)`` each (:func:`vsensor_env.physics.joints.
+        moving_joints`)."""
+        kin = dynamics.kinematics(self, crank_angle)
+        return np.asarray(kin.p1), np.asarray(kin.p2)
+
+    def reach(self) -> float:
+        """A bound [m] on the distance between any two points of the linkage: the sum of its
+        four lengths (what the env's observation bound is built from)."""
+        return self.ground_length + self.coupler_length + self.rocker_length + self.crank_length
 
     def swept_bounds(self, *, samples: int = 4096) -> tuple[float, float, float, float]:
         """``(x_min, y_min, x_max, y_max)`` [m] of the pivots, the P1 circle and the P2 arc."""

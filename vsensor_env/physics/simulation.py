@@ -52,7 +52,7 @@ import numpy as np
 import pymunk
 from pymunk._chipmunk_cffi import lib as _cp
 
-from vsensor_env.physics import slider_crank
+from vsensor_env.physics import joints
 from vsensor_env.physics.dynamics import kinematics, solve_newton_euler
 from vsensor_env.physics.linkage import DEFAULT_LINKAGE_TYPE
 from vsensor_env.physics.mechanism import FourBarMechanism
@@ -97,26 +97,31 @@ class PhysicsWarning(RuntimeWarning):
     reactions and observations of those frames are not physical."""
 
 
-@lru_cache(maxsize=64)
-def _speed_scales(mechanism: FourBarMechanism) -> tuple[float, float, float]:
+def _mechanism_scales(mechanism: Any) -> tuple[float, float, float]:
     """``(link ratio, least reduced inertia [kg m^2], largest static torque [N m])`` over a
     crank revolution: the fastest link turns ``ratio`` times as fast as the crank (at least
-    1), and the crank equation ``tau = M alpha + G`` at rest bounds the torque's effect."""
-    from vsensor_env.physics.dynamics import crank_equation
+    1), and the crank equation ``tau = M alpha + G`` at rest bounds the torque's effect. The
+    mechanism's own ``speed_scales()`` where it has one, else :func:`_protocol_scales`."""
+    own = getattr(mechanism, "speed_scales", None)
+    return own() if own is not None else _protocol_scales(mechanism)
 
+
+@lru_cache(maxsize=64)
+def _protocol_scales(mechanism: Any) -> tuple[float, float, float]:
+    """:func:`_mechanism_scales` from the linkage protocol alone: the link ratio is the fastest
+    turning of the line between any two markers (a rigid link's rate where they share one)."""
     th = np.linspace(0.0, 2.0 * np.pi, 721)
-    kin = kinematics(mechanism, th, np.ones_like(th), np.zeros_like(th))
-    ratio = max(1.0, float(np.abs(kin.coupler_speed).max()), float(np.abs(kin.rocker_speed).max()))
-    inertia, bias = crank_equation(mechanism, th, 0.0)
+    pos, jac = mechanism.joint_positions(th), mechanism.joint_jacobian(th)
+    ratio = 1.0
+    for i in range(pos.shape[-2]):
+        for j in range(i + 1, pos.shape[-2]):
+            d, dd = pos[:, j] - pos[:, i], jac[:, j] - jac[:, i]
+            r2 = np.sum(d * d, -1)
+            if np.min(r2) > 1e-18:
+                rate = (d[:, 0] * dd[:, 1] - d[:, 1] * dd[:, 0]) / r2
+                ratio = max(ratio, float(np.abs(rate).max()))
+    inertia, bias = joints.crank_equation(mechanism, th, 0.0)
     return ratio, float(np.min(inertia)), float(np.max(np.abs(bias)))
-
-
-def _mechanism_scales(mechanism: Any) -> tuple[float, float, float]:
-    """:func:`_speed_scales` of a four-bar, :func:`~vsensor_env.physics.slider_crank.
-    speed_scales` of a slider-crank."""
-    if isinstance(mechanism, FourBarMechanism):
-        return _speed_scales(mechanism)
-    return slider_crank.speed_scales(mechanism)
 
 
 class PhysicsHealth:
@@ -220,9 +225,8 @@ class FrameSimulation:
         raise NotImplementedError
 
     def _scales(self) -> tuple[float, float, float]:
-        """``(link ratio, least reduced inertia, largest static torque)`` of the mechanism (see
-        ``_speed_scales``; a slider-crank's :func:`~vsensor_env.physics.slider_crank.
-        speed_scales`)."""
+        """``(link ratio, least reduced inertia, largest static torque)`` of the mechanism
+        (:func:`_mechanism_scales`)."""
         return _mechanism_scales(self.mechanism)
 
     @property

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -43,7 +44,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.physics.dynamics import InverseDynamics
-from vsensor_env.physics.linkage import register_linkage
+from vsensor_env.physics.linkage import ClosedFormMethods, register_linkage
 from vsensor_env.physics.mechanism import STEEL_DENSITY, uniform_bar
 
 __all__ = [
@@ -78,7 +79,7 @@ _DEFAULT_MASSES, _DEFAULT_INERTIAS = _default_masses_inertias()
 
 @register_linkage
 @dataclass(frozen=True)
-class SliderCrankMechanism:
+class SliderCrankMechanism(ClosedFormMethods):
     """A planar slider-crank (crank, connecting rod, slider on a straight guide) driven at the
     crank.
 
@@ -591,3 +592,7 @@ def joint_path(mechanism: SliderCrankMechanism, crank_angle) -> tuple:
         return p1x, p1y, p2x, p2y, -p1y, p1x, ds * ux, ds * uy
     p, d = mechanism.joint_positions(crank_angle), mechanism.joint_jacobian(crank_angle)
     return tuple(a[..., j, k] for a in (p, d) for j in (1, 2) for k in (0, 1))
+
+
+# The closed form of this module behind the protocol's optional methods (ClosedFormMethods).
+SliderCrankMechanism.closed_form = sys.modules[__name__]

@@ -65,6 +65,7 @@ __all__ = [
     "markers_visible",
     "mechanism_to_world",
     "placement_origin_mm",
+    "second_pivot",
     "swept_bounds_m",
     "world_to_mechanism",
 ]
@@ -752,6 +753,14 @@ def world_to_mechanism(
     return np.stack([(pts[..., 0] - x0) / 1000.0, (pts[..., 2] - z0) / 1000.0], -1)
 
 
+def second_pivot(mechanism: Any) -> tuple[float, float]:
+    """The mechanism's second ground pivot B [m] where it has one (its ``pivot_b``: a
+    four-bar's rocker pivot), else A, the origin: the fourth point of
+    :func:`joint_points_px`."""
+    bx, by = getattr(mechanism, "pivot_b", (0.0, 0.0))
+    return (float(bx), float(by))
+
+
 @dataclass(frozen=True)
 class PlaneProjection:
     """Mechanism-plane points [m] to pixels [px] for one camera and one placement of the linkage.
@@ -769,7 +778,7 @@ class PlaneProjection:
     h: tuple[float, float, float, float, float, float, float, float, float]
     width: int
     height: int
-    ground_length: float
+    pivot_b: tuple[float, float]
     lens: Lens | None = None
 
     @classmethod
@@ -802,7 +811,7 @@ class PlaneProjection:
             tuple(float(v) for v in h) + (1.0,),  # type: ignore[arg-type]
             camera.width,
             camera.height,
-            getattr(mechanism, "ground_length", 0.0),  # a four-bar's B; 0 (A) for others
+            second_pivot(mechanism),
             camera.lens,
         )
 
@@ -856,8 +865,8 @@ class PlaneProjection:
 
     @property
     def pivot_b_px(self) -> tuple[float, float]:
-        """Pixels of the rocker pivot B."""
-        return self(self.ground_length, 0.0)
+        """Pixels of the second ground pivot B (:func:`second_pivot`)."""
+        return self(*self.pivot_b)
 
 
 def joint_points_px(
