@@ -1010,17 +1010,25 @@ class KalmanEstimator(Estimator):
               a1x * e1y + a2x * e2y, a1y * e1y + a2y * e2y)  # fmt: skip
         inv_s = self._noise_dof / self._noise_sum
         bj = b / jj
+        c0, c1, c2, c3 = cc
+        # L += (B - c c' / jj) / s, entry by entry in _CAL_UPPER order (B = I2 kron Q).
         info = self._cal_info
-        block = (q00, q01, 0.0, 0.0, q11, 0.0, 0.0, q00, q01, q11)
-        for k, (i, j) in enumerate(_CAL_UPPER):
-            info[k] += (block[k] - cc[i] * cc[j] / jj) * inv_s
-        eta = [(uu[i] - cc[i] * bj) * inv_s for i in range(4)]
-        chol = _cholesky4(info)
-        d0, d1, d2, d3 = _solve4(chol, eta)
-        v = _solve4(chol, list(cc))
-        self._cal_theta_var = (cc[0] * v[0] + cc[1] * v[1] + cc[2] * v[2] + cc[3] * v[3]) / (
-            jj * jj
-        )
+        info[0] += (q00 - c0 * c0 / jj) * inv_s
+        info[1] += (q01 - c0 * c1 / jj) * inv_s
+        info[2] += (0.0 - c0 * c2 / jj) * inv_s
+        info[3] += (0.0 - c0 * c3 / jj) * inv_s
+        info[4] += (q11 - c1 * c1 / jj) * inv_s
+        info[5] += (0.0 - c1 * c2 / jj) * inv_s
+        info[6] += (0.0 - c1 * c3 / jj) * inv_s
+        info[7] += (q00 - c2 * c2 / jj) * inv_s
+        info[8] += (q01 - c2 * c3 / jj) * inv_s
+        info[9] += (q11 - c3 * c3 / jj) * inv_s
+        eta = ((uu[0] - c0 * bj) * inv_s, (uu[1] - c1 * bj) * inv_s,
+               (uu[2] - c2 * bj) * inv_s, (uu[3] - c3 * bj) * inv_s)  # fmt: skip
+        low = _cholesky4(info)
+        d0, d1, d2, d3 = _solve4(low, eta)
+        v = _solve4(low, cc)
+        self._cal_theta_var = (c0 * v[0] + c1 * v[1] + c2 * v[2] + c3 * v[3]) / (jj * jj)
         # measured = M (I + D) true: M and M^-1 absorb D.
         m0, m1, m2, m3 = self._cal_map
         self._cal_map = (m0 * (1.0 + d0) + m1 * d2, m0 * d1 + m1 * (1.0 + d3),
@@ -1030,7 +1038,7 @@ class KalmanEstimator(Estimator):
         n0, n1, n2, n3 = self._cal_inv
         self._cal_inv = (i0 * n0 + i1 * n2, i0 * n1 + i1 * n3,
                          i2 * n0 + i3 * n2, i2 * n1 + i3 * n3)  # fmt: skip
-        shift = -(cc[0] * d0 + cc[1] * d1 + cc[2] * d2 + cc[3] * d3) / jj
+        shift = -(c0 * d0 + c1 * d1 + c2 * d2 + c3 * d3) / jj
         for x in self._x:  # type: ignore[union-attr]
             x[0] += shift
 
@@ -1169,37 +1177,43 @@ class KalmanEstimator(Estimator):
 _CAL_UPPER = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3))
 
 
-def _cholesky4(a: list[float]) -> list[list[float]]:
+def _cholesky4(a: list[float]) -> tuple[float, ...]:
     """Lower Cholesky factor of a 4 x 4 symmetric positive-definite matrix given by its upper
-    triangle in :data:`_CAL_UPPER` order (floats: the calibration update runs every frame)."""
-    m = [[0.0] * 4 for _ in range(4)]
-    for k, (i, j) in enumerate(_CAL_UPPER):
-        m[i][j] = m[j][i] = a[k]
-    low = [[0.0] * 4 for _ in range(4)]
-    for i in range(4):
-        for j in range(i + 1):
-            acc = m[i][j]
-            for k in range(j):
-                acc -= low[i][k] * low[j][k]
-            low[i][j] = math.sqrt(max(acc, 1e-300)) if i == j else acc / low[j][j]
-    return low
+    triangle in :data:`_CAL_UPPER` order, as its lower triangle row by row ``(l00, l10, l11,
+    l20, l21, l22, l30, l31, l32, l33)``. Written out (no loops, no lists): the calibration
+    update runs every frame; the operations are those of the textbook row-by-row loop, in its
+    order, so the result is the same to the bit."""
+    a00, a01, a02, a03, a11, a12, a13, a22, a23, a33 = a
+    # Each pivot floored at 1e-300 as max(v, 1e-300) would (NaN stays NaN).
+    l00 = math.sqrt(1e-300 if a00 < 1e-300 else a00)
+    l10 = a01 / l00
+    v = a11 - l10 * l10
+    l11 = math.sqrt(1e-300 if v < 1e-300 else v)
+    l20 = a02 / l00
+    l21 = (a12 - l20 * l10) / l11
+    v = a22 - l20 * l20 - l21 * l21
+    l22 = math.sqrt(1e-300 if v < 1e-300 else v)
+    l30 = a03 / l00
+    l31 = (a13 - l30 * l10) / l11
+    l32 = (a23 - l30 * l20 - l31 * l21) / l22
+    v = a33 - l30 * l30 - l31 * l31 - l32 * l32
+    l33 = math.sqrt(1e-300 if v < 1e-300 else v)
+    return l00, l10, l11, l20, l21, l22, l30, l31, l32, l33
 
 
-def _solve4(low: list[list[float]], b: list[float]) -> list[float]:
-    """``A x = b`` with ``A = low low'`` (:func:`_cholesky4`)."""
-    y = [0.0] * 4
-    for i in range(4):
-        acc = b[i]
-        for k in range(i):
-            acc -= low[i][k] * y[k]
-        y[i] = acc / low[i][i]
-    x = [0.0] * 4
-    for i in range(3, -1, -1):
-        acc = y[i]
-        for k in range(i + 1, 4):
-            acc -= low[k][i] * x[k]
-        x[i] = acc / low[i][i]
-    return x
+def _solve4(low: tuple[float, ...], b) -> tuple[float, float, float, float]:
+    """``A x = b`` with ``A = low low'`` (:func:`_cholesky4`): forward, then back
+    substitution."""
+    l00, l10, l11, l20, l21, l22, l30, l31, l32, l33 = low
+    y0 = b[0] / l00
+    y1 = (b[1] - l10 * y0) / l11
+    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
+    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    x3 = y3 / l33
+    x2 = (y2 - l32 * x3) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return x0, x1, x2, x3
 
 
 def _full_cov(p) -> np.ndarray:
