@@ -12,24 +12,20 @@ from typing import Any
 import numpy as np
 
 from vsensor_env.machine.files import read_machine_data
+from vsensor_env.machine.four_bar import FOUR_BAR_SECTION, grashof_class
 from vsensor_env.machine.schema import (
     CAMERA_DEFAULTS,
     DRIVE_DEFAULTS,
     FORMAT,
     FORMAT_VERSION,
-    LENGTH_KEYS,
     POSE_KEYS,
     SCHEMA,
     MachineFileError,
     Reader,
 )
-from vsensor_env.machine.slider_crank import build_slider_crank, read_slider_crank
-from vsensor_env.physics.mechanism import (
-    DEFAULT_SECTION,
-    STEEL_DENSITY,
-    FourBarMechanism,
-    uniform_bar,
-)
+from vsensor_env.machine.sections import mechanism_section
+from vsensor_env.machine.slider_crank import SLIDER_CRANK_SECTION
+from vsensor_env.physics.linkage import DEFAULT_LINKAGE_TYPE, Linkage, linkage_types
 from vsensor_env.physics.motion import REV_PER_S
 from vsensor_env.vision.camera import (
     DISTORTION_KEYS,
@@ -48,30 +44,8 @@ __all__ = [
 ]
 
 _DEFAULT_COLORS = ["red", "green", "blue"]
-
-
-def grashof_class(
-    ground_length: float, crank_length: float, coupler_length: float, rocker_length: float
-) -> tuple[str, bool]:
-    """``(description, grashof)``: the linkage's class by Grashof's rule (shortest ``s`` plus
-    longest ``l`` against the other two, ``p + q``) and which link is the shortest."""
-    links = {
-        "ground": ground_length,
-        "crank": crank_length,
-        "coupler": coupler_length,
-        "rocker": rocker_length,
-    }
-    ordered = sorted(links.values())
-    s_l, p_q = ordered[0] + ordered[3], ordered[1] + ordered[2]
-    if s_l > p_q:
-        return f"non-Grashof (s + l = {s_l:.4g} > p + q = {p_q:.4g} m): no link turns fully", False
-    kind = {
-        "crank": "crank-rocker",
-        "ground": "double-crank (drag link)",
-        "coupler": "double-rocker",
-        "rocker": "rocker-crank",
-    }[min(links, key=links.get)]
-    return f"Grashof {kind} (s + l = {s_l:.4g} <= p + q = {p_q:.4g} m)", True
+#: The machine-file sections of the built-in linkages (importing them registers them).
+BUILT_IN_SECTIONS = (FOUR_BAR_SECTION, SLIDER_CRANK_SECTION)
 
 
 class Machine:
@@ -129,16 +103,15 @@ class Machine:
         """The default linkage (``"four-bar"``, or ``"slider-crank"``: the default
         :class:`~vsensor_env.physics.slider_crank.SliderCrankMechanism`) and the paper's Table 1
         camera: what ``vsensor init [--type ...]`` writes."""
-        if linkage == "slider-crank":
-            from_defaults = {"type": linkage, "crank_length": 0.08, "rod_length": 0.3,
-                             "offset": 0.02}  # fmt: skip
-            return cls(
-                {"name": "default slider-crank", "mechanism": from_defaults},
-                source="the default slider-crank machine",
-            )
-        if linkage != "four-bar":
-            raise ValueError(f"linkage={linkage!r} must be 'four-bar' or 'slider-crank'")
-        return cls({}, source="the default machine")
+        if linkage == DEFAULT_LINKAGE_TYPE:
+            return cls({}, source="the default machine")
+        if linkage not in linkage_types():
+            allowed = " or ".join(repr(t) for t in linkage_types())
+            raise ValueError(f"linkage={linkage!r} must be {allowed}")
+        return cls(
+            {"name": f"default {linkage}", "mechanism": dict(mechanism_section(linkage).default)},
+            source=f"the default {linkage} machine",
+        )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, source: str = "machine") -> Machine:
@@ -284,112 +257,14 @@ class Machine:
 
     @staticmethod
     def _read_mechanism(r: Reader, raw: Any) -> dict[str, Any]:
-        default = FourBarMechanism()
-        if raw is None:  # no [mechanism] at all: the default linkage of uniform steel bars
-            raw = {k: getattr(default, k) for k in LENGTH_KEYS}
-        kind = raw.get("type", "four-bar") if isinstance(raw, Mapping) else "four-bar"
-        if kind == "slider-crank":
-            return read_slider_crank(r, dict(raw))
-        if kind != "four-bar":
-            raise r.fail("mechanism.type", f"{kind!r}; allowed: {SCHEMA['mechanism']['type']}")
-        m = r.table(raw, "mechanism")
-        m.pop("type", None)
-        if "pivot_a" in m and r.numbers("mechanism.pivot_a", m["pivot_a"], 2) != [0.0, 0.0]:
-            raise r.fail(
-                "mechanism.pivot_a",
-                f"{m['pivot_a']!r}; allowed: [0, 0] (A, the crank's pivot, is the origin)",
-            )
-        if "pivot_b" in m:
-            bx, by = r.numbers("mechanism.pivot_b", m["pivot_b"], 2)
-            if by != 0.0 or ("ground_length" in m and not math.isclose(bx, m["ground_length"])):
-                raise r.fail(
-                    "mechanism.pivot_b",
-                    f"{m['pivot_b']!r}; allowed: [ground_length, 0] (x runs along A -> B; "
-                    "give a tilted ground line by turning mechanism.gravity)",
-                )
-            m.setdefault("ground_length", bx)
-        out: dict[str, Any] = {}
-        for key in LENGTH_KEYS:
-            if key not in m:
-                raise r.fail(f"mechanism.{key}", f"missing; allowed: {SCHEMA['mechanism'][key]}")
-            out[key] = r.number(f"mechanism.{key}", m[key], 0.0, 50.0)
-        branch = m.get("branch", 1)
-        if isinstance(branch, bool) or branch not in (1, -1):
-            raise r.fail("mechanism.branch", f"{branch!r}; allowed: +1 or -1")
-        out["branch"] = int(branch)
-        gravity = r.numbers(
-            "mechanism.gravity", m.get("gravity", list(default.gravity)), 2, -100.0, 100.0,
-            closed=True,
-        )  # fmt: skip
-        if math.hypot(*gravity) > 100.0:
-            raise r.fail(
-                "mechanism.gravity", f"{gravity!r}; allowed: {SCHEMA['mechanism']['gravity']}"
-            )
-        out["gravity"] = gravity
-        explicit = [k for k in ("masses", "inertias", "com_fractions") if k in m]
-        if explicit and "bars" in m:
-            raise r.fail(
-                "mechanism.bars",
-                f"given together with mechanism.{explicit[0]}; allowed: EITHER "
-                "[mechanism.bars] (uniform bars) OR masses and inertias (and com_fractions)",
-            )
-        if explicit:
-            for key in ("masses", "inertias"):
-                if key not in m:
-                    raise r.fail(
-                        f"mechanism.{key}",
-                        f"missing (masses and inertias go together); allowed: "
-                        f"{SCHEMA['mechanism'][key]}",
-                    )
-                out[key] = r.numbers(f"mechanism.{key}", m[key], 3, 0.0, 1e5)
-            out["com_fractions"] = r.numbers(
-                "mechanism.com_fractions", m.get("com_fractions", [0.5] * 3), 3, -1.0, 2.0,
-                closed=True,
-            )  # fmt: skip
-        else:
-            bars = r.table(m.get("bars", {}), "mechanism.bars")
-            section = bars.get("section", list(DEFAULT_SECTION))
-            out["bars"] = {
-                "section": r.numbers("mechanism.bars.section", section, 2, 0.0, 1.0),
-                "density": r.number(
-                    "mechanism.bars.density", bars.get("density", STEEL_DENSITY), 0.0, 30000.0
-                ),
-            }
-        return out
+        if raw is None:  # no [mechanism] at all: the default linkage
+            raw = dict(mechanism_section(DEFAULT_LINKAGE_TYPE).default)
+        kind = raw.get("type", DEFAULT_LINKAGE_TYPE) if isinstance(raw, Mapping) else None
+        return mechanism_section(kind or DEFAULT_LINKAGE_TYPE, reader=r).read(r, raw)
 
     @staticmethod
     def _build_mechanism(r: Reader, m: dict[str, Any]) -> Any:
-        if m.get("type") == "slider-crank":
-            return build_slider_crank(r, m)
-        lengths = {k: m[k] for k in LENGTH_KEYS}
-        if "bars" in m:
-            section, density = tuple(m["bars"]["section"]), m["bars"]["density"]
-            links = ("crank_length", "coupler_length", "rocker_length")
-            props = [uniform_bar(lengths[k], section, density) for k in links]
-            masses, inertias = tuple(p[0] for p in props), tuple(p[1] for p in props)
-            com = (0.5, 0.5, 0.5)
-        else:
-            masses, inertias, com = (tuple(m[k]) for k in ("masses", "inertias", "com_fractions"))
-        text, grashof = grashof_class(*lengths.values())
-        listing = ", ".join(f"{k} = {v:g}" for k, v in lengths.items())
-        if not grashof:
-            raise r.fail(
-                "mechanism",
-                f"{text} ({listing}): the crank cannot turn full revolutions; allowed: a "
-                "Grashof linkage (shortest + longest link <= the sum of the other two) whose "
-                "crank or ground link is the shortest",
-            )
-        try:
-            return FourBarMechanism(
-                **lengths, masses=masses, inertias=inertias, com_fractions=com,
-                gravity=tuple(m["gravity"]), branch=m["branch"],
-            )  # fmt: skip
-        except ValueError as exc:
-            raise r.fail(
-                "mechanism",
-                f"{text}: {exc}; allowed: lengths with which the crank turns full revolutions "
-                "(Grashof, the crank or the ground link the shortest, off the change point)",
-            ) from None
+        return mechanism_section(m.get("type", DEFAULT_LINKAGE_TYPE)).build(r, m)
 
     @staticmethod
     def _read_camera(r: Reader, raw: Any) -> dict[str, Any]:
@@ -569,7 +444,7 @@ class Machine:
             )
 
 
-def _swept_text(camera, mechanism: FourBarMechanism) -> str:
+def _swept_text(camera, mechanism: Linkage) -> str:
     """Where P0, the P1 circle and the P2 arc land in the frame, in words."""
     from vsensor_env.uncertainty.sources import FRAME_CHECK_SAMPLES, swept_marker_points_mm
 

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from vsensor_env._files import parse_nested, read_text_file, replace_on_success
 from vsensor_env.machine.schema import FORMAT, FORMAT_VERSION, POSE_KEYS, MachineFileError
-from vsensor_env.machine.slider_crank import SLIDER_CRANK_MASS_NOTES, slider_crank_toml
+from vsensor_env.machine.sections import mechanism_section
 from vsensor_env.vision.camera import DISTORTION_KEYS
 
 if TYPE_CHECKING:  # the Machine reads its files with this module
@@ -86,7 +86,7 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
     m, c, drive = d["mechanism"], d["camera"], d["drive"]
     mech = machine.mechanism
     explicit = "masses" in m
-    kind = m.get("type", "four-bar")
+    kind = m.get("type", mech.type)
     out = [
         f"# FourBarVision machine file: one {kind} linkage, its camera and its markers.",
         "# Check it with `vsensor check FILE`. Keys and ranges: docs/your_machine.md.",
@@ -98,37 +98,12 @@ def machine_toml(machine: Machine, *, header: str = "") -> str:
         _line("name", d["name"]),
         "",
     ]
-    if kind == "slider-crank":
-        out += slider_crank_toml(m, mech, _line)
-        out += _mass_lines(m, mech, explicit, SLIDER_CRANK_MASS_NOTES)
-    else:
-        out += _four_bar_toml(m, mech, explicit)
+    section = mechanism_section(kind)
+    out += section.toml(m, mech, _line)
+    if section.mass_notes is not None:
+        out += _mass_lines(m, mech, explicit, section.mass_notes)
     out += _camera_drive_markers_toml(d, c, drive)
     return "\n".join(out) + "\n"
-
-
-def _four_bar_toml(m: dict[str, Any], mech: Any, explicit: bool) -> list[str]:
-    out = [
-        "[mechanism]",
-        "# The mechanism plane has x right along A -> B and y up; A (P0, the crank's pivot)",
-        "# is the origin, B (the rocker's) is at (ground_length, 0): both follow from the",
-        "# lengths (older files may still list pivot_a and pivot_b; they are checked).",
-        _line("ground_length", m["ground_length"], "[m] A to B"),
-        _line("crank_length", m["crank_length"], "[m] A to P1"),
-        _line("coupler_length", m["coupler_length"], "[m] P1 to P2"),
-        _line("rocker_length", m["rocker_length"], "[m] B to P2"),
-        _line("branch", m["branch"], "+1: P2 left of the line P1 -> B (open), -1 crossed"),
-        _line("gravity", m["gravity"], "[m/s^2] in the plane (tilted ground: turn it)"),
-        "# Masses and inertias: EITHER uniform bars ([mechanism.bars] below: masses and",
-        "# inertias from physics.mechanism.uniform_bar, centres of mass mid-link) OR these",
-        "# three keys (then delete [mechanism.bars]):",
-    ]
-    notes = {
-        "masses": "[kg] crank, coupler, rocker",
-        "inertias": "[kg m^2] about each centre of mass",
-        "com_fractions": "along each link from A, P1, B",
-    }
-    return out + _mass_lines(m, mech, explicit, notes)
 
 
 def _mass_lines(m: dict[str, Any], mech: Any, explicit: bool, notes: dict[str, str]) -> list[str]:

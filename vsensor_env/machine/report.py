@@ -9,12 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.machine.description import Machine, grashof_class
-from vsensor_env.machine.schema import LENGTH_KEYS
-from vsensor_env.machine.slider_crank import slider_crank_report
-from vsensor_env.physics.mechanism import LINK_NAMES
+from vsensor_env.machine.description import Machine
+from vsensor_env.machine.sections import mechanism_section
 from vsensor_env.physics.motion import REV_PER_S
-from vsensor_env.physics.slider_crank import SliderCrankMechanism
 
 __all__ = ["format_report", "machine_report", "render_preview"]
 
@@ -24,7 +21,6 @@ def machine_report(machine: Machine, *, speed_rev_s: float = 2.0) -> dict[str, A
     transmission angle, the drive's range, the reactions at a constant ``speed_rev_s`` (peaks
     over a revolution, closed-form inverse dynamics), and the camera's scale and coverage."""
     from vsensor_env.measurement.chain import calibrate_mm_per_px
-    from vsensor_env.physics.dynamics import kinematics
     from vsensor_env.physics.joints import inverse_dynamics
     from vsensor_env.uncertainty.sources import swept_marker_points_mm
     from vsensor_env.vision.markers import DEFAULT_MARKER_RADIUS_MM
@@ -33,19 +29,7 @@ def machine_report(machine: Machine, *, speed_rev_s: float = 2.0) -> dict[str, A
     theta = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
     omega = speed_rev_s * REV_PER_S
     dyn = inverse_dynamics(mech, theta, omega, 0.0)
-    if isinstance(mech, SliderCrankMechanism):
-        linkage = slider_crank_report(mech)
-    else:
-        kin = kinematics(mech, theta, omega, 0.0)
-        # Transmission angle: between the coupler and the rocker at P2 (90 deg is best).
-        mu = np.degrees(np.arccos(np.cos(kin.coupler_angle - kin.rocker_angle)))
-        linkage = {
-            "linkage": grashof_class(*(getattr(mech, k) for k in LENGTH_KEYS))[0],
-            "lengths_m": {k: getattr(mech, k) for k in LENGTH_KEYS},
-            "masses_kg": dict(zip(LINK_NAMES, mech.masses)),
-            "inertias_kg_m2": dict(zip(LINK_NAMES, mech.inertias)),
-            "transmission_angle_deg": [float(mu.min()), float(mu.max())],
-        }
+    linkage = mechanism_section(mech.type).report(mech)
     forces = mech.reaction_names
     lo, hi = machine.crank_speed_range
     camera = machine.camera()
@@ -100,12 +84,12 @@ def format_report(report: Mapping[str, Any]) -> list[str]:
         lens = f"lens k1, k2, p1, p2, k3 = {coeffs} (corners move {cam['corner_shift_px']:.1f} px)"
     focal = "" if cam["focal_px"] is None else f", focal {cam['focal_px']:.1f} px"
     u0, v0, u1, v1 = cam["swept_area_px"]
-    mu0, mu1 = report["transmission_angle_deg"]
+    angle = report.get("transmission_angle_deg")
     return [
         f"{report['source']}: {report['name']!r}",
         f"linkage: {report['linkage']}",
         f"  lengths [m]: {lengths}; masses [kg]: {masses}",
-        f"  transmission angle {mu0:.1f}..{mu1:.1f} deg",
+        *([] if angle is None else [f"  transmission angle {angle[0]:.1f}..{angle[1]:.1f} deg"]),
         f"drive: crank speed {lo:g}..{hi:g} rev/s, at most {report['max_turn_per_frame_deg']:.1f}"
         " deg of crank turn per frame",
         f"forces at {report['forces_at_rev_s']:g} rev/s (closed-form inverse dynamics): peak |F| "

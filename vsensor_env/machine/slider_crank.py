@@ -29,10 +29,12 @@ from typing import Any
 import numpy as np
 
 from vsensor_env.machine.schema import SLIDER_CRANK_KEYS, Reader
+from vsensor_env.machine.sections import MechanismSection, register_mechanism_section
 from vsensor_env.physics.mechanism import DEFAULT_SECTION, STEEL_DENSITY, uniform_bar
 from vsensor_env.physics.slider_crank import SliderCrankMechanism
 
 __all__ = [
+    "SLIDER_CRANK_SECTION",
     "build_slider_crank",
     "read_slider_crank",
     "slider_crank_report",
@@ -182,3 +184,21 @@ def slider_crank_report(mech: SliderCrankMechanism) -> dict[str, Any]:
         "inertias_kg_m2": dict(zip(("crank", "rod"), mech.inertias)),
         "transmission_angle_deg": [float(mu.min()), float(mu.max())],
     }
+
+
+SLIDER_CRANK_SECTION = register_mechanism_section(
+    MechanismSection(
+        SliderCrankMechanism.type,
+        read_slider_crank,
+        build_slider_crank,
+        slider_crank_toml,
+        slider_crank_report,
+        default={
+            "type": SliderCrankMechanism.type,
+            "crank_length": 0.08,
+            "rod_length": 0.3,
+            "offset": 0.02,
+        },  # fmt: skip
+        mass_notes=SLIDER_CRANK_MASS_NOTES,
+    )
+)
