@@ -39,7 +39,7 @@ def test_pixels_mode_draws_the_slider_and_tracks_its_pin():
     np.testing.assert_allclose(info["measured_px"], info["points_px"], atol=0.1)
     frame = env.render()
     renderer = env.unwrapped._renderer
-    g0, g1, along, across = renderer._slider
+    (g0, g1), (_, along, across) = renderer._guides[0], renderer._blocks[0]
     # Block corners (inside by 2 px) are link-grey; the guide's middle is pivot-grey.
     p2 = info["points_px"][2]
     for corner in (p2 + 0.8 * (along + across), p2 - 0.8 * (along + across)):

@@ -19,6 +19,7 @@ Adding a mechanism is one new module plus its registration (``docs/architecture.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -28,6 +29,8 @@ __all__ = [
     "DEFAULT_LINKAGE_TYPE",
     "ClosedFormMethods",
     "Linkage",
+    "LinkageDrawing",
+    "linkage_drawing",
     "as_linkage",
     "linkage_from_dict",
     "linkage_types",
@@ -89,6 +92,44 @@ class Linkage(Protocol):
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable SI description with the key ``"type"`` set to :attr:`type`."""
         ...
+
+
+@dataclass(frozen=True)
+class LinkageDrawing:
+    """What a renderer draws of a linkage besides its markers, in the mechanism plane [m].
+
+    Points are indices into ``(P0, P1, P2, B)``: the three markers and the second ground
+    pivot B (:func:`vsensor_env.vision.camera.second_pivot`; A where there is none).
+
+    Attributes:
+        bars: ``(name, i, j)``: a link drawn from point i to point j, in the link colour (a
+            renderer's ``front_bar`` names one; it hides the markers it does not carry).
+        pivots: points drawn as ground-pivot discs.
+        mounts: for each marker, the point its printed fiducial is turned from (the marker
+            then lies along the line from that point), or None (not turned).
+        guides: fixed segments ``((x0, y0), (x1, y1))`` [m] in the pivot colour (a slider's
+            guide), drawn first.
+        blocks: ``(i, centre, half_along, half_across)``: a rectangle that moves with point
+            i, its half axes measured [m] from ``centre``, a point of the plane where the
+            block stands at some instant (the camera's scale there sizes it).
+    """
+
+    bars: tuple[tuple[str, int, int], ...]
+    pivots: tuple[int, ...] = (0,)
+    mounts: tuple[int | None, ...] = (None, 0, 1)
+    guides: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = ()
+    blocks: tuple[tuple[int, Any, Any, Any], ...] = ()
+
+
+def linkage_drawing(linkage: Any) -> LinkageDrawing:
+    """The linkage's own ``drawing()``, or links between consecutive markers and a pivot
+    disc at A for one without."""
+    own = getattr(linkage, "drawing", None)
+    if own is not None:
+        return own()
+    names = linkage.marker_names
+    bars = tuple((f"{names[i]}-{names[i + 1]}", i, i + 1) for i in range(len(names) - 1))
+    return LinkageDrawing(bars)
 
 
 class ClosedFormMethods:

@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.physics import dynamics
-from vsensor_env.physics.linkage import ClosedFormMethods, register_linkage
+from vsensor_env.physics.linkage import ClosedFormMethods, LinkageDrawing, register_linkage
 
 __all__ = [
     "DEFAULT_SECTION",
@@ -218,6 +218,12 @@ class FourBarMechanism(ClosedFormMethods):
         moving_joints`)."""
         kin = dynamics.kinematics(self, crank_angle)
         return np.asarray(kin.p1), np.asarray(kin.p2)
+
+    def drawing(self) -> LinkageDrawing:
+        """Crank A-P1, coupler P1-P2 and rocker P2-B; pivots A and B; the P1 fiducial turns
+        with the crank, the P2 one with the rocker."""
+        bars = (("crank", 0, 1), ("coupler", 1, 2), ("rocker", 2, 3))
+        return LinkageDrawing(bars, pivots=(0, 3), mounts=(None, 0, 3))
 
     def reach(self) -> float:
         """A bound [m] on the distance between any two points of the linkage: the sum of its

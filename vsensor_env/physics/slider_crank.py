@@ -44,7 +44,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.physics.dynamics import InverseDynamics
-from vsensor_env.physics.linkage import ClosedFormMethods, register_linkage
+from vsensor_env.physics.linkage import ClosedFormMethods, LinkageDrawing, register_linkage
 from vsensor_env.physics.mechanism import STEEL_DENSITY, uniform_bar
 
 __all__ = [
@@ -248,6 +248,23 @@ class SliderCrankMechanism(ClosedFormMethods):
         x = np.concatenate([corners[:, 0], [-r, r]])
         y = np.concatenate([corners[:, 1], [-r, r]])
         return (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
+
+    def drawing(self) -> LinkageDrawing:
+        """Crank A-P1 and rod P1-P2, pivot A, the guide (under the block, past both dead
+        centres) and the slider block around the piston pin P2 (sized at mid-stroke)."""
+        r, l, e = self.crank_length, self.rod_length, self.offset
+        u, n = np.array(self.guide_direction), np.array(self.guide_normal)
+        half_len, half_h = 0.5 * self.slider_size[0], 0.5 * self.slider_size[1]
+        s0, s1 = math.sqrt((l - r) ** 2 - e * e), math.sqrt((l + r) ** 2 - e * e)
+        mid = 0.5 * (s0 + s1) * u + e * n
+        guide = ((s0 - 2.0 * half_len) * u + (e - half_h) * n,
+                 (s1 + 2.0 * half_len) * u + (e - half_h) * n)  # fmt: skip
+        return LinkageDrawing(
+            (("crank", 0, 1), ("rod", 1, 2)),
+            mounts=(None, 0, None),
+            guides=(guide,),
+            blocks=((2, mid, half_len * u, half_h * n),),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable SI description, tagged ``"type": "slider-crank"``."""

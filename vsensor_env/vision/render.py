@@ -57,8 +57,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.physics.slider_crank import SliderCrankMechanism
+from vsensor_env.physics.linkage import Linkage, as_linkage, linkage_drawing
 from vsensor_env.vision.camera import (
     STANDARD_POSE,
     Lens,
@@ -326,7 +325,7 @@ class FrameRenderer:
     def __init__(
         self,
         camera: OrthographicCamera | PinholeCamera | None = None,
-        mechanism: FourBarMechanism | None = None,
+        mechanism: Linkage | None = None,
         *,
         marker_radius_px: float | None = None,
         link_width_px: int | None = None,
@@ -406,8 +405,6 @@ class FrameRenderer:
         # Extra pixels around each primitive's exact extent that anti-aliasing may touch.
         self._pad = 3
 
-        if front_bar not in (None, *FRONT_BARS):
-            raise ValueError(f"front_bar={front_bar!r} must be None or one of {FRONT_BARS}")
         self.front_bar = front_bar
         self.fiducials = fiducials
         self._fiducial_images: list[tuple[np.ndarray, float]] = []
@@ -418,45 +415,34 @@ class FrameRenderer:
             raise ValueError(f"read_noise={read_noise!r} grey levels must lie in [0, 64]")
         self._noisy: np.ndarray | None = None
         self.set_noise_rng(noise_rng)
-        self._slider = None
-        if isinstance(mechanism, SliderCrankMechanism):
-            self._slider = self._slider_geometry(mechanism)
+        # What the linkage looks like (links, pivots, guides, blocks): its own drawing(); the
+        # default four-bar's without a mechanism.
+        self._drawing = linkage_drawing(as_linkage(mechanism))
+        bar_names = tuple(name for name, _, _ in self._drawing.bars)
+        if front_bar is not None and front_bar not in bar_names:
+            raise ValueError(f"front_bar={front_bar!r} must be None or one of {bar_names}")
+        self._guides, self._blocks = self._fixed_geometry(as_linkage(mechanism))
 
-    def _slider_geometry(self, m: SliderCrankMechanism) -> tuple[np.ndarray, ...]:
-        """Canvas pixels of the guide's ends and the slider block's half axes (along and
-        across the guide, at mid-stroke), fixed for a camera: the block moves with P2."""
-        r, l, e = m.crank_length, m.rod_length, m.offset
-        u, n = np.array(m.guide_direction), np.array(m.guide_normal)
-        half_len, half_h = 0.5 * m.slider_size[0], 0.5 * m.slider_size[1]
-        s0, s1 = math.sqrt((l - r) ** 2 - e * e), math.sqrt((l + r) ** 2 - e * e)
-        mid = 0.5 * (s0 + s1) * u + e * n
-        plane = np.array([
-            (s0 - 2.0 * half_len) * u + (e - half_h) * n,  # guide under the block, past
-            (s1 + 2.0 * half_len) * u + (e - half_h) * n,  # both dead centres
-            mid, mid + half_len * u, mid + half_h * n,
-        ])  # fmt: skip
-        px = np.asarray(self.camera.project(mechanism_to_world(plane, m)), dtype=float)
+    def _fixed_geometry(self, linkage: Any) -> tuple[list, list]:
+        """Canvas pixels of the drawing's guides' ends, and its blocks' point index and half
+        axes (at their reference centre), fixed for a camera: a block moves with its point."""
+        d = self._drawing
+        refs = [(c, c + along, c + across) for _, c, along, across in d.blocks]
+        plane = [p for guide in d.guides for p in guide] + [p for ref in refs for p in ref]
+        if not plane:
+            return [], []
+        px = np.asarray(
+            self.camera.project(mechanism_to_world(np.array(plane), linkage)), dtype=float
+        )
         if self._warp is not None:
             px = self._warp.to_canvas(px)
-        return px[0], px[1], px[3] - px[2], px[4] - px[2]
-
-    def _draw_slider(self, img: np.ndarray, pts: np.ndarray) -> None:
-        a, p1, p2 = pts[0], pts[1], pts[2]
-        g0, g1, along, across = self._slider
-        w = self.link_width_px
-        self._rects = []
-        self._line(img, g0, g1, self.pivot_color, w)
-        if np.all(np.isfinite(p2)):
-            corners = np.array([p2 - along - across, p2 + along - across,
-                                p2 + along + across, p2 - along + across])  # fmt: skip
-            fixed = np.array([self._fixed(*c) for c in corners], dtype=np.int32)
-            cv2.fillConvexPoly(img, fixed, self.link_color, cv2.LINE_AA, SHIFT)
-            self._rect(*corners.min(axis=0), *corners.max(axis=0), 1.0)
-        self._line(img, a, p1, self.link_color, w)
-        self._line(img, p1, p2, self.link_color, w)
-        self._disc(img, a, self.pivot_radius_px, self.pivot_color)
-        for point, color in zip((a, p1, p2), self.marker_colors):
-            self._disc(img, point, self.marker_radius_px, color)
+        n = 2 * len(d.guides)
+        guides = [(px[2 * i], px[2 * i + 1]) for i in range(len(d.guides))]
+        blocks = [
+            (k, px[n + 3 * i + 1] - px[n + 3 * i], px[n + 3 * i + 2] - px[n + 3 * i])
+            for i, (k, _, _, _) in enumerate(d.blocks)
+        ]
+        return guides, blocks
 
     def set_noise_rng(self, rng: np.random.Generator | None) -> None:
         """Use ``rng`` for the sensor noise from the next frame on (the bank is redrawn)."""
@@ -551,37 +537,45 @@ class FrameRenderer:
         self._rect(c[0], c[1], c[0], c[1], radius + 1.0)
 
     def _draw(self, img: np.ndarray, pts: np.ndarray) -> None:
-        if self._slider is not None:
-            self._draw_slider(img, pts)
-            return
-        a, p1, p2, b = pts
-        w = self.link_width_px
+        d, w = self._drawing, self.link_width_px
         self._rects = []
-        bars = {"crank": (a, p1), "coupler": (p1, p2), "rocker": (p2, b)}
-        for name, (p, q) in bars.items():
-            if name != self.front_bar:
-                self._line(img, p, q, self.link_color, w)
-        self._disc(img, a, self.pivot_radius_px, self.pivot_color)
-        self._disc(img, b, self.pivot_radius_px, self.pivot_color)
-        carried = FRONT_BARS_CARRY.get(self.front_bar, (0, 1, 2))
-        behind = [k for k in range(3) if k not in carried]
-        self._draw_markers(img, pts, behind)
-        if self.front_bar is not None:
-            self._line(img, *bars[self.front_bar], self.link_color, w)
+        for g0, g1 in self._guides:
+            self._line(img, g0, g1, self.pivot_color, w)
+        for k, along, across in self._blocks:
+            c = pts[k]
+            if np.all(np.isfinite(c)):
+                corners = np.array([c - along - across, c + along - across,
+                                    c + along + across, c - along + across])  # fmt: skip
+                fixed = np.array([self._fixed(*p) for p in corners], dtype=np.int32)
+                cv2.fillConvexPoly(img, fixed, self.link_color, cv2.LINE_AA, SHIFT)
+                self._rect(*corners.min(axis=0), *corners.max(axis=0), 1.0)
+        front = None
+        for name, i, j in d.bars:
+            if name == self.front_bar:
+                front = (i, j)
+            else:
+                self._line(img, pts[i], pts[j], self.link_color, w)
+        for k in d.pivots:
+            self._disc(img, pts[k], self.pivot_radius_px, self.pivot_color)
+        # A bar in front hides the markers it does not carry (module notes).
+        carried = (0, 1, 2) if front is None else tuple(k for k in front if k < 3)
+        self._draw_markers(img, pts, [k for k in range(3) if k not in carried])
+        if front is not None:
+            self._line(img, pts[front[0]], pts[front[1]], self.link_color, w)
         self._draw_markers(img, pts, [k for k in range(3) if k in carried])
 
     def _draw_markers(self, img: np.ndarray, pts: np.ndarray, which: list[int]) -> None:
-        a, p1, p2, b = pts
         if self.fiducials is not None:
-            # As mounted: P0 on the ground, P1 on the crank, P2 on the rocker.
-            for k, (point, base) in enumerate(((a, None), (p1, a), (p2, b))):
+            # As mounted: each marker turns with the link it sits on (the drawing's mounts).
+            for k, base in enumerate(self._drawing.mounts):
                 if k in which:
-                    angle = 0.0 if base is None else math.atan2(*(point - base)[::-1])
+                    point = pts[k]
+                    angle = 0.0 if base is None else math.atan2(*(point - pts[base])[::-1])
                     self._fiducial(img, point, angle, self._fiducial_images[k])
             return
-        for k, (point, color) in enumerate(zip((a, p1, p2), self.marker_colors)):
+        for k, color in enumerate(self.marker_colors):
             if k in which:
-                self._disc(img, point, self.marker_radius_px, color)
+                self._disc(img, pts[k], self.marker_radius_px, color)
 
     @staticmethod
     def _make_fiducials(
@@ -652,9 +646,9 @@ class FrameRenderer:
         grow = max(self.marker_radius_px, self.pivot_radius_px, self.link_width_px / 2.0) + 2.0
         for src, scale in self._fiducial_images:  # a turned square: its half-diagonal
             grow = max(grow, 0.5 * src.shape[0] * scale * math.sqrt(2.0) + 3.0)
-        if self._slider is not None:  # the block around P2, and the guide drawn every time
-            g0, g1, along, across = self._slider
+        for g0, g1 in self._guides:  # drawn every time
             finite = np.vstack([finite, g0, g1])
+        for _, along, across in self._blocks:  # around their point
             grow = max(grow, float(np.abs(along).sum() + np.abs(across).sum()) + 2.0)
         self._rects = []
         self._rect(*finite.min(axis=0), *finite.max(axis=0), grow)
