@@ -245,7 +245,8 @@ def _train_job(job: Mapping[str, Any]) -> dict[str, Any]:
         frame_rate=dataset_frame_rate(data), window=job["window"], mode=job["mode"],
         name=job["label"], description=job["description"],
     )  # fmt: skip
-    train_sensor(sensor, data, time_budget_s=job["time_budget_s"], source=job["source"])
+    train_sensor(sensor, data, time_budget_s=job["time_budget_s"], source=job["source"],
+                 progress=job.get("progress", True))  # fmt: skip
     sensor.machine = job.get("machine")
     sensor.save(Path(job["models"]) / job["file"])
     return dict(sensor.info)
@@ -366,6 +367,7 @@ def reproduce(
     plots: bool = True,
     jobs: int = 1,
     machine: Any = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Run the whole reproduction into ``out_dir``; returns the report dict (also saved).
 
@@ -373,7 +375,8 @@ def reproduce(
     threads (the 2-core default machine: ``jobs=2``), on ``device`` (``"cpu"``, ``"cuda"``,
     ...: :func:`zoo.base.resolve_device`). ``machine`` (a
     :class:`~vsensor_env.machine.Machine`) runs the paper's protocol on that machine's linkage
-    and camera; the paper's numbers are then only loosely comparable.
+    and camera; the paper's numbers are then only loosely comparable. ``progress``: a line
+    per stage and each training's epoch bar on stderr (``vsensor reproduce --quiet``: none).
     """
     t0 = time.perf_counter()
     prof = PROFILES[profile] if isinstance(profile, str) else profile
@@ -395,7 +398,8 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
 
     def log(msg: str) -> None:
-        _log(msg, t0)
+        if progress:
+            _log(msg, t0)
 
     import torch
 
@@ -474,7 +478,7 @@ def reproduce(
             }
         )  # fmt: skip
     common = {"patience": prof.patience, "seed": seed, "threads": n_threads, "device": device,
-              "time_budget_s": prof.time_budget_s, "cache": str(cache),
+              "time_budget_s": prof.time_budget_s, "cache": str(cache), "progress": progress,
               "models": str(models_dir),
               "machine": None if machine is None else machine.to_dict()}  # fmt: skip
     n_jobs = min(jobs, len(train_jobs))

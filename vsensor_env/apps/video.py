@@ -194,6 +194,7 @@ def render_video(
     fiducials: Any = None,
     fps: float | None = None,
     overwrite: bool = True,
+    progress: bool = False,
 ) -> RenderReport:
     """Write a video of the env, its ground-truth CSV and its metadata (module docstring).
 
@@ -222,9 +223,11 @@ def render_video(
             default ones); default: the machine's ``[markers] type``, else colour discs.
         overwrite: False: files that another run wrote meanwhile are never replaced
             (:class:`~vsensor_env._files.OutputExistsError`, none of the three is written).
+        progress: a progress bar over the frames on stderr (:mod:`vsensor_env._progress`).
     """
     import cv2
 
+    from vsensor_env._progress import progress_bar
     from vsensor_env.vision.imaging import Imaging, ImagingModel, as_imaging, marker_paths_px
     from vsensor_env.vision.render import FrameRenderer
 
@@ -346,6 +349,7 @@ def render_video(
     with files as (tmp_video, tmp_truth, tmp_meta):
         crf = 0 if imaging is None else imaging.h264_crf
         writer = _video_writer(tmp_video, out, float(fps), (base.width, base.height), crf)
+        bar = progress_bar(n_frames, desc="render", unit="frame", enabled=progress)
         try:
             with tmp_truth.open("w", newline="") as fh:
                 rows = csv.writer(fh)
@@ -372,7 +376,9 @@ def render_video(
                     if cam.lens is not None:  # where an ideal lens would show the markers
                         row += [f"{v:.4f}" for v in cam.undistort_px(info["points_px"]).ravel()]
                     rows.writerow(row)
+                    bar.update()
         finally:
+            bar.close()
             writer.release()
             env.close()
         _check_written_video(tmp_video, out, n_frames)
@@ -694,13 +700,18 @@ def calibrate_markers(
     max_frames: int = 120,
     hue_tol_deg: float = 25.0,
     min_chroma: float = 40.0,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """The colour model of the three markers learnt from a short clip of the machine running
     (the footage tracker's learnt hues, hue gates and chroma floors), as a marker-model dict
     for ``track_video(marker_model=...)`` / ``vsensor track --marker-model``.
 
     Raises ``ValueError`` when a marker is located on fewer than 90 % of the clip's frames
-    (the model would be learnt from too little)."""
+    (the model would be learnt from too little). ``progress``: a bar over the frames on stderr.
+    """
+    import cv2
+
+    from vsensor_env._progress import progress_bar
     from vsensor_env.physics.mechanism import FourBarMechanism
 
     if isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 10:
@@ -718,13 +729,18 @@ def calibrate_markers(
     tracker = video_tracker(hues, hue_tol_deg, min_chroma, mechanism)
     cap = open_video(clip)
     seen, frame = [], None
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    total = min(count, max_frames) if count > 0 else max_frames
+    bar = progress_bar(total, desc="calibrate-markers", unit="frame", enabled=progress)
     try:
         while len(seen) < max_frames:
             ok, frame = cap.read(frame)
             if not ok or frame is None:
                 break
             seen.append(tracker.track(frame).visible)
+            bar.update()
     finally:
+        bar.close()
         cap.release()
     if not seen:
         raise ValueError(f"no frame could be decoded from {str(clip)!r}")
@@ -861,6 +877,7 @@ def track_video(
     readout_s: float | None = None,
     fiducials: Any = None,
     marker_model: Any = None,
+    progress: bool = False,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -901,9 +918,12 @@ def track_video(
         offline: the video is a recording: run the sensor's non-causal counterpart over all
             of it (:meth:`~vsensor_env.sensors.pipeline.SensorPipeline.offline`; ``kalman``
             becomes its smoother). A sensor without one raises ``ValueError``.
+        progress: a progress bar over the decoded frames on stderr
+            (:mod:`vsensor_env._progress`).
     """
     import cv2
 
+    from vsensor_env._progress import progress_bar
     from vsensor_env.measurement.chain import px_to_points_mm
 
     fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="track_video")
@@ -979,6 +999,7 @@ def track_video(
                             marker_model=marker_model)  # fmt: skip
     centroids, visible, confidence = [], [], []
     frame = None
+    bar = progress_bar(expected, desc="track", unit="frame", enabled=progress)
     try:
         while max_frames is None or len(centroids) < max_frames:
             try:
@@ -996,7 +1017,9 @@ def track_video(
             centroids.append(result.centroids)
             visible.append(result.visible)
             confidence.append(result.confidence)
+            bar.update()
     finally:
+        bar.close()
         cap.release()
     decode_track_s = time.perf_counter() - start
     decode_track_cpu_s = time.process_time() - cpu_start

@@ -15,7 +15,9 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "PLOT_SUFFIXES",
     "VIDEO_SUFFIXES",
+    "add_deprecated_alias",
     "add_device_argument",
+    "add_quiet_argument",
     "check_device",
     "check_not_input",
     "check_output",
@@ -104,6 +106,17 @@ def check_output_folder(
         for name in names:
             check_output(folder / name, force=force)
     return folder
+
+
+#: What ``--quiet`` means, on every command.
+QUIET_HELP = "no progress output on stderr (results, warnings and errors are still printed)"
+
+
+def add_quiet_argument(p: argparse.ArgumentParser) -> None:
+    """``--quiet``, the one switch for progress output (bars, status and stage lines on
+    stderr), with the same meaning on every command; a command that prints no progress takes
+    it too, so that scripts can pass it to any command."""
+    p.add_argument("--quiet", action="store_true", help=QUIET_HELP)
 
 
 def add_device_argument(p: argparse.ArgumentParser, *, what: str = "learned models train") -> None:

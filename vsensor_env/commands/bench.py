@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from vsensor_env.commands._io import add_quiet_argument
+
 __all__ = [
     "TARGETS",
     "add_parser",
@@ -38,6 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
     )
     p.add_argument("target", choices=sorted(TARGETS), help="what to benchmark")
+    add_quiet_argument(p)
     p.add_argument("options", nargs=argparse.REMAINDER, help="options of the target")
 
 
@@ -46,4 +49,6 @@ def run(args: argparse.Namespace) -> int:
         module = importlib.import_module(TARGETS[args.target])
     except ModuleNotFoundError as exc:
         raise ValueError(f"benchmark {args.target!r} is not available: {exc}") from exc
-    return int(module.main(list(args.options)) or 0)
+    # The targets print figures, no progress: --quiet (before or after TARGET) has nothing to
+    # turn off there, and is taken so that scripts can pass it to every command.
+    return int(module.main([o for o in args.options if o != "--quiet"]) or 0)

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import sys
 from pathlib import Path
 
-from vsensor_env.commands._io import add_device_argument
+from vsensor_env.commands._io import add_device_argument, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -64,6 +65,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--force", action="store_true", help="overwrite an existing leaderboard in --out"
     )
     add_machine_argument(p)
+    add_quiet_argument(p)
+
+
+def _logger(args: argparse.Namespace):
+    """The stage lines on stderr (nothing with ``--quiet``)."""
+    if args.quiet:
+        return lambda msg: None
+    return lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True)
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -81,8 +90,6 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
     from vsensor_env.apps.benchmark import run_benchmark
     from vsensor_env.commands._io import check_device, check_output_folder
 
@@ -103,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         device=check_device(args.device),
         command=command_line(args),
-        log=lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True),
+        log=_logger(args),
         machine=machine_from_args(args),
         overwrite=args.force,  # checked again at commit time: another run's is never replaced
     )
@@ -115,8 +122,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_imaging(args: argparse.Namespace) -> int:
-    import sys
-
     from vsensor_env.apps.imaging_suite import render_imaging_table, run_imaging_suite
     from vsensor_env.commands._io import check_output_folder
 
@@ -127,7 +132,7 @@ def _run_imaging(args: argparse.Namespace) -> int:
     )
     report = run_imaging_suite(
         args.sensor, out, scenarios=args.scenario, command=command_line(args),
-        log=lambda msg: print(f"[benchmark] {msg}", file=sys.stderr, flush=True),
+        log=_logger(args),
     )  # fmt: skip
     print(render_imaging_table(report))
     print(f"wrote {out / 'imaging.md'} and {out / 'imaging.json'}")

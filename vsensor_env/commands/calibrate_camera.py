@@ -17,7 +17,9 @@ your own are not kept). Examples::
 from __future__ import annotations
 
 import argparse
+import sys
 
+from vsensor_env.commands._io import add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -44,10 +46,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--k3", action="store_true", help="also estimate k3 (wide-angle lenses)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     add_machine_argument(p)
+    add_quiet_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
     from pathlib import Path
 
     from vsensor_env.apps.calibration import calibrate_source, calibrated_machine
@@ -66,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     board = board_from_spec(args.board, args.square_mm)
     result = calibrate_source(
         args.source, board, every=args.every, fix_k3=not args.k3,
-        log=lambda msg: print(f"[calibrate-camera] {msg}", file=sys.stderr, flush=True),
+        log=None if args.quiet else _log,
     )  # fmt: skip
     updated = calibrated_machine(machine, result, board, args.source)
     header = (
@@ -84,6 +86,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"reprojection error {result.rms_px:.4f} px RMS (worst view {worst:.4f} px)")
     print(f"wrote {out}")
     return 0
+
+
+def _log(msg: str) -> None:
+    print(f"[calibrate-camera] {msg}", file=sys.stderr, flush=True)
 
 
 def _write_calibrated(machine, out, *, source, header: str) -> None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from vsensor_env.commands._io import add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -41,6 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--max-frames", type=int, default=120, help="frames to learn from")
     add_machine_argument(p)
+    add_quiet_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         marker_colors=args.marker_colors,
         machine=machine_from_args(args),
         max_frames=args.max_frames,
+        progress=not args.quiet,
     )
     with replace_on_success(args.out) as (tmp,):
         tmp.write_text(json.dumps(model, indent=2))

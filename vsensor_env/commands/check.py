@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 
+from vsensor_env.commands._io import add_quiet_argument
+
 __all__ = [
     "add_parser",
     "run",
@@ -35,6 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=2.0, help="crank speed [rev/s] of the forces")
     p.add_argument("--json", action="store_true", help="print the figures as JSON instead")
     p.add_argument("--force", action="store_true", help="overwrite an existing --preview file")
+    add_quiet_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:

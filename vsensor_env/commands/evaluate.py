@@ -31,7 +31,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vsensor_env.commands._io import add_deprecated_alias, add_device_argument
+from vsensor_env.commands._io import add_deprecated_alias, add_device_argument, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -71,6 +71,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out", default=None, help="folder for metrics.md and metrics.json (default: print only)"
     )
     add_machine_argument(p)
+    add_quiet_argument(p)
     p.add_argument("--force", action="store_true", help="overwrite metrics files in --out")
 
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from vsensor_env.commands._io import add_quiet_argument
+
 __all__ = [
     "add_parser",
     "run",
@@ -36,6 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="file to write (default: the sensor's name with .onnx, .torchscript.pt or .json)",
     )
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    add_quiet_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:

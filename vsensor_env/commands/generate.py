@@ -18,7 +18,7 @@ import argparse
 import time
 from pathlib import Path
 
-from vsensor_env.commands._io import add_deprecated_alias
+from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -80,7 +80,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "and ramps (0.4-3.2 rev/s, up to 90 rad/s^2)",
     )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_argument(p)
     add_deprecated_alias(p, "--no-progress", "--quiet", flag=True)
     add_machine_argument(p)
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 
+from vsensor_env.commands._io import add_quiet_argument
+
 __all__ = [
     "add_parser",
     "run",
@@ -34,6 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the mechanism: a four-bar linkage (default) or a slider-crank (press, pump)",
     )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    add_quiet_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 
+from vsensor_env.commands._io import add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -82,6 +83,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     add_machine_argument(p)
+    add_quiet_argument(p)
     board = p.add_argument_group("checkerboard views (--checkerboard)")
     board.add_argument(
         "--checkerboard", action="store_true", help="render checkerboard views instead"
@@ -160,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
         imaging=args.imaging,
         fiducials=args.marker_type,
         overwrite=args.force,  # checked again at commit time: another run's is never replaced
+        progress=not args.quiet,
     )
     print(
         f"wrote {report.video} ({report.n_frames} frames, {report.width}x{report.height} px, "

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from vsensor_env.commands._io import add_deprecated_alias, add_device_argument
+from vsensor_env.commands._io import add_deprecated_alias, add_device_argument, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -68,6 +68,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_deprecated_alias(p, "--jobs", "--workers", type=int)
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     add_machine_argument(p)
+    add_quiet_argument(p)
     p.add_argument("--force", action="store_true", help="overwrite a previous run in --out")
 
 
@@ -93,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         jobs=args.workers if args.workers is not None else min(2, os.cpu_count() or 1),
         machine=machine_from_args(args),
+        progress=not args.quiet,
     )
     f = report["findings"]
     print(f"report: {args.out}/report.md")

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from vsensor_env.commands._io import add_quiet_argument
+
 __all__ = [
     "add_parser",
     "run",
@@ -12,7 +14,8 @@ __all__ = [
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    sub.add_parser("sensors", help="list the sensors available by name", description=__doc__)
+    p = sub.add_parser("sensors", help="list the sensors available by name", description=__doc__)
+    add_quiet_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vsensor_env.commands._io import add_deprecated_alias
+from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -86,6 +86,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(default: the machine's camera.readout_s, else 0, a global shutter)",
     )  # fmt: skip
     add_machine_argument(p)
+    add_quiet_argument(p)
     p.add_argument(
         "--no-geometry-check", action="store_true",
         help="skip the check that the tracked markers move like the linkage (P0 fixed, P1 on a "
@@ -165,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         fiducials=args.markers,
         marker_model=args.marker_model,
         offline=args.offline,
+        progress=not args.quiet,
     )
     write_forces_csv(report, args.out)
     for message in report.messages:

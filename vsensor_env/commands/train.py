@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from vsensor_env._files import parse_nested, read_text_file
-from vsensor_env.commands._io import add_device_argument, check_device
+from vsensor_env.commands._io import add_device_argument, add_quiet_argument, check_device
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -82,7 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     add_device_argument(p)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_argument(p)
     add_machine_argument(p)
 
 

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vsensor_env.commands._io import add_device_argument, check_device
+from vsensor_env.commands._io import add_device_argument, add_quiet_argument, check_device
 
 __all__ = [
     "add_parser",
@@ -78,7 +78,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     add_device_argument(p, what="the trials train")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_quiet_argument(p)
     p.add_argument(
         "--force", action="store_true",
         help="replace an existing --out written by another study (resuming its own study "

@@ -9,6 +9,7 @@ import signal
 import sys
 import time
 
+from vsensor_env.commands._io import add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -63,7 +64,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--max-queue", type=int, default=4, help="frames queued before the oldest is dropped"
     )
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    p.add_argument("--quiet", action="store_true", help="no status line on stderr")
+    add_quiet_argument(p)
     p.add_argument("--crank-length-mm", type=float, default=None, help="crank length [mm]")
     p.add_argument("--marker-colors", default=None, help="P0,P1,P2 colours (as vsensor track)")
     p.add_argument(

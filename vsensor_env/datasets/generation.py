@@ -142,9 +142,9 @@ def _run_episode(task: dict[str, Any], progress: Callable[[int], None] | None = 
 def _run_tasks(tasks: list[dict], workers: int, progress: bool, total: int, label: str) -> list:
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from vsensor_env._progress import progress_bar
 
-        bar = tqdm(total=total, unit="frame", desc=label, smoothing=0.1)
+        bar = progress_bar(total, unit="frame", desc=label)
     try:
         if workers == 1 or len(tasks) == 1:
             update = bar.update if bar is not None else None
