@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "calibrate-camera": "vsensor_env.commands.calibrate_camera",
     "calibrate-markers": "vsensor_env.commands.calibrate_markers",
     "export": "vsensor_env.commands.export",
+    "completion": "vsensor_env.commands.completion",
 }
 
 
