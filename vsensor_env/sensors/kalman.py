@@ -503,19 +503,18 @@ class KalmanEstimator(Estimator):
         self._noise_sum = _NOISE_PRIOR_MM**2 * _NOISE_PRIOR_DOF
         self._noise_dof = _NOISE_PRIOR_DOF
         self._state: tuple[float, float, float] | None = None
-        self._cov: tuple[float, ...] | None = None
         self._age = 0  # frames since the filter started (its first frame: 0)
         self._since = 0  # frames since the last accepted measurement
         self._rejected = 0  # consecutive frames rejected by the innovation gate alone
         self._accepted = False  # whether the last frame's measurement was used
         # Joint calibration: the inverse plane map (measured -> mechanism frame), the
         # information matrix of its correction (4 x 4, the upper triangle in _CAL_UPPER
-        # order) and the angle variance it leaves [rad^2].
+        # order) and what the angle variance it leaves needs (_cal_theta_var).
         self._cal_inv = (1.0, 0.0, 0.0, 1.0)
         self._cal_map = (1.0, 0.0, 0.0, 1.0)
         prior = 1.0 / _CAL_PRIOR_STD**2
         self._cal_info = [prior, 0.0, 0.0, 0.0, prior, 0.0, 0.0, prior, 0.0, prior]
-        self._cal_theta_var = 0.0
+        self._cal_terms: tuple | None = None  # (Cholesky factor of L, c, jj) of the last update
 
     def update(self, row: Any, *, return_std: bool = False):
         """One frame ``[x1, y1, x2, y2]`` mm -> reactions (4,) N [, their 1-sigma std (4,) N].
@@ -545,6 +544,17 @@ class KalmanEstimator(Estimator):
         if z.shape != (4,):
             raise ValueError(f"row must have 4 values [x1, y1, x2, y2] mm, got {np.shape(row)}")
         self._step(z.tolist())
+
+    @property
+    def _cal_theta_var(self) -> float:
+        """The angle variance [rad^2] the calibration's remaining uncertainty leaves, ``c' L^-1
+        c / jj^2`` at its last update (0 before one). Only the std needs it: it is computed
+        when asked, not every frame."""
+        if self._cal_terms is None:
+            return 0.0
+        low, cc, jj = self._cal_terms
+        v = _solve4(low, cc)
+        return (cc[0] * v[0] + cc[1] * v[1] + cc[2] * v[2] + cc[3] * v[3]) / (jj * jj)
 
     @property
     def output_ok(self) -> bool:
@@ -671,7 +681,7 @@ class KalmanEstimator(Estimator):
                 accepted[k] = self._accepted
                 if self._state is not None:
                     state[k] = self._state
-                    cov[k] = _full_cov(self._cov)
+                    cov[k] = _full_cov(self._mixture_cov())
                     mu[k] = self._mu
                     moments[k] = self._x
                     noise[k] = self.noise_std_mm
@@ -725,8 +735,9 @@ class KalmanEstimator(Estimator):
         iterations = _MAX_ITERATIONS if see1 else 1
         for it in range(iterations):
             p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y = joint_path(mech, lin)
-            e1x, e1y = x1 - 1000.0 * p1x, y1 - 1000.0 * p1y
-            e2x, e2y = x2 - 1000.0 * p2x, y2 - 1000.0 * p2y
+            p1x, p1y, p2x, p2y = 1000.0 * p1x, 1000.0 * p1y, 1000.0 * p2x, 1000.0 * p2y  # mm
+            e1x, e1y = x1 - p1x, y1 - p1y
+            e2x, e2y = x2 - p2x, y2 - p2y
             g1x, g1y, g2x, g2y = 1000.0 * g1x, 1000.0 * g1y, 1000.0 * g2x, 1000.0 * g2y
             if see1 and see2:
                 # Quadratic forms in R0^-1 = [[2I, -I], [-I, 2I]] / 3.
@@ -755,8 +766,7 @@ class KalmanEstimator(Estimator):
             p1x = p1y = g1x = g1y = e1x = e1y = 0.0
         if not see2:
             p2x = p2y = g2x = g2y = e2x = e2y = 0.0
-        geom = (see1, see2, 1000.0 * p1x, 1000.0 * p1y, 1000.0 * p2x, 1000.0 * p2y,
-                g1x, g1y, g2x, g2y, e1x, e1y, e2x, e2y, b)  # fmt: skip
+        geom = (see1, see2, p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y, e1x, e1y, e2x, e2y, b)
         return lin + step, jj, max(ee - b * step, 0.0), dof, geom
 
     def _prepare(self, row: list[float]) -> list[float]:
@@ -1027,8 +1037,7 @@ class KalmanEstimator(Estimator):
                (uu[2] - c2 * bj) * inv_s, (uu[3] - c3 * bj) * inv_s)  # fmt: skip
         low = _cholesky4(info)
         d0, d1, d2, d3 = _solve4(low, eta)
-        v = _solve4(low, cc)
-        self._cal_theta_var = (c0 * v[0] + c1 * v[1] + c2 * v[2] + c3 * v[3]) / (jj * jj)
+        self._cal_terms = (low, cc, jj)
         # measured = M (I + D) true: M and M^-1 absorb D.
         m0, m1, m2, m3 = self._cal_map
         self._cal_map = (m0 * (1.0 + d0) + m1 * d2, m0 * d1 + m1 * (1.0 + d3),
@@ -1043,18 +1052,28 @@ class KalmanEstimator(Estimator):
             x[0] += shift
 
     def _combine(self) -> None:
-        """Moment-matched state and covariance of the mode mixture."""
+        """Moment-matched state of the mode mixture (its covariance: :meth:`_mixture_cov`)."""
         X, mu = self._x, self._mu
+        self._mixed = (X, mu)  # what _mixture_cov reads (_x is dropped at the coast bound)
         if len(mu) == 1:
             x = X[0]
             self._state = (x[0], x[1], x[2])
-            self._cov = tuple(x[3:])
             return
         th = om = al = 0.0
         for m, x in zip(mu, X):
             th += m * x[0]
             om += m * x[1]
             al += m * x[2]
+        self._state = (th, om, al)
+
+    def _mixture_cov(self) -> tuple[float, ...]:
+        """Moment-matched covariance (upper triangle) of the mode mixture about
+        :attr:`crank_state` (the batch path needs it; streaming forces and their std do not).
+        """
+        X, mu = self._mixed
+        if len(mu) == 1:
+            return tuple(X[0][3:])
+        th, om, al = self._state
         p00 = p01 = p02 = p11 = p12 = p22 = 0.0
         for m, x in zip(mu, X):
             d0, d1, d2 = x[0] - th, x[1] - om, x[2] - al
@@ -1064,8 +1083,7 @@ class KalmanEstimator(Estimator):
             p11 += m * (x[6] + d1 * d1)
             p12 += m * (x[7] + d1 * d2)
             p22 += m * (x[8] + d2 * d2)
-        self._state = (th, om, al)
-        self._cov = (p00, p01, p02, p11, p12, p22)
+        return (p00, p01, p02, p11, p12, p22)
 
     # ------------------------------------------------------------------ smoother
     def _smooth(self, pts: np.ndarray, fwd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -569,10 +569,14 @@ class SensorPipeline:
             )
         self._check_std(return_std)
         r = _as_row(row)
-        missing = [k for k in self.requires if k not in inputs]
-        if missing:
-            raise ValueError(f"sensor {self.name!r} needs {missing} beside the points")
+        requires = self.requires
+        if requires:
+            missing = [k for k in requires if k not in inputs]
+            if missing:
+                raise ValueError(f"sensor {self.name!r} needs {missing} beside the points")
         self._count += 1
+        if not self._maps:  # no preprocessing step: the row goes to the estimator as it is
+            return self.estimator.update(r, return_std=return_std, **inputs)
         pending = bool(self._events) and self._count <= self._events[-1]
         if pending:
             self._history.append(r)
