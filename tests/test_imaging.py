@@ -421,3 +421,18 @@ def test_h264_through_libx264_is_decoded_by_opencv_and_tracked(clip):
     assert np.abs(h264.astype(int) - mp4v).mean() > 0.3  # another encoder's losses
     report = track_video(rep.video, "multibody", check_geometry=False)
     assert report.n_frames == rep.n_frames
+
+
+def test_imaging_suite_tells_track_the_exposure_and_readout_through_the_machine(
+    tmp_path, monkeypatch
+):
+    from vsensor_env.apps import imaging_suite
+
+    scenarios = {s.name: s for s in imaging_suite.imaging_scenarios()}
+    blur = imaging_suite._machine(scenarios["motion-blur"])
+    assert blur.exposure_s == pytest.approx(0.008333) and blur.readout_s == 0.0
+    assert imaging_suite._machine(scenarios["rolling-shutter"]).readout_s == 0.03
+    assert imaging_suite._machine(scenarios["clean"]).exposure_s == 0.0
+    monkeypatch.setattr(imaging_suite, "SECONDS", 1.5)
+    report = imaging_suite.run_imaging_suite(["kalman"], tmp_path, scenarios=["motion-blur"])
+    assert report["results"]["kalman"]["motion-blur"]["worst_nrmse_pct"] < 0.5  # 3 % untold

@@ -106,13 +106,23 @@ def imaging_scenarios() -> list[ImagingScenario]:
     return out
 
 
-def _machine(markers: str):
+def _machine(scenario: ImagingScenario):
+    """The scenario's machine file, as its user would write it: the camera's resolution,
+    marker type and what the camera's data sheet states (exposure and rolling-shutter
+    readout, ``camera.exposure_s`` / ``camera.readout_s``), which renders the effect and
+    tells ``track`` its model."""
     from vsensor_env.machine import Machine
+    from vsensor_env.vision.imaging import as_imaging
 
-    data: dict[str, Any] = {"camera": {"width": WIDTH, "height": HEIGHT}}
-    if markers == "aruco":
+    camera: dict[str, Any] = {"width": WIDTH, "height": HEIGHT}
+    spec = as_imaging(scenario.imaging)
+    for key in ("exposure_s", "readout_s"):
+        if spec is not None and getattr(spec, key) > 0:
+            camera[key] = getattr(spec, key)
+    data: dict[str, Any] = {"camera": camera}
+    if scenario.markers == "aruco":
         data["markers"] = {"type": "aruco"}
-    return Machine(data, source=f"the imaging suite's {markers} camera")
+    return Machine(data, source=f"the imaging suite's {scenario.name} camera")
 
 
 def _video(scenario: ImagingScenario, folder: Path, log: Callable[[str], None]):
@@ -129,7 +139,7 @@ def _video(scenario: ImagingScenario, folder: Path, log: Callable[[str], None]):
     t0 = time.perf_counter()
     for path in (video, truth, meta):
         path.unlink(missing_ok=True)
-    render_video(video, SECONDS, seed=SEED, machine=_machine(scenario.markers),
+    render_video(video, SECONDS, seed=SEED, machine=_machine(scenario),
                  imaging=scenario.imaging)  # fmt: skip
     desc_path.write_text(json.dumps(desc, indent=2))
     seconds = time.perf_counter() - t0
@@ -157,7 +167,7 @@ def _under_front_bar(truth: dict[str, np.ndarray], scenario: ImagingScenario) ->
     d = b - a
     u = np.clip(np.sum((p - a) * d, axis=1) / np.sum(d * d, axis=1), 0.0, 1.0)
     dist = np.linalg.norm(p - (a + u[:, None] * d), axis=1)
-    scale = _machine(scenario.markers).camera().scale_mm_per_px
+    scale = _machine(scenario).camera().scale_mm_per_px
     reach = (DEFAULT_MARKER_RADIUS_MM + DEFAULT_LINK_WIDTH_MM / 2.0) / scale + 2.0
     return dist < reach
 
@@ -173,7 +183,7 @@ def _near_truth(report: Any, truth: dict[str, np.ndarray], scenario: ImagingScen
     spec = as_imaging(scenario.imaging)
     from vsensor_env.vision.markers import DEFAULT_MARKER_RADIUS_MM
 
-    tolerance = 3.0 * DEFAULT_MARKER_RADIUS_MM / _machine(scenario.markers).camera().scale_mm_per_px
+    tolerance = 3.0 * DEFAULT_MARKER_RADIUS_MM / _machine(scenario).camera().scale_mm_per_px
     if spec is not None:
         tolerance += (
             spec.vibration_px + math.radians(spec.vibration_deg) * math.hypot(WIDTH, HEIGHT) / 2.0
@@ -265,7 +275,7 @@ def run_imaging_suite(
         described.append({**sc.description(), "render_s": render_s})
         for sensor in sensors:
             t0 = time.perf_counter()
-            machine = _machine(sc.markers)
+            machine = _machine(sc)
             try:
                 report = track_video(video, sensor, machine=machine)
             except MarkerGeometryError as exc:
@@ -371,7 +381,7 @@ def effect_figure(path: str | Path, *, seed: int = SEED) -> Path:
     shown.append(next(s for s in imaging_scenarios() if s.name == "aruco-phone"))
     for sc in shown:
         spec = as_imaging(sc.imaging)
-        machine = _machine(sc.markers)
+        machine = _machine(sc)
         env = FourBarVisionEnv(machine=machine, exposure_s=0.0 if spec is None else spec.exposure_s)
         angle = _crossing_angle(env.unwrapped.mechanism) if sc.name == "bar-occlusion" else 1.0
         env.reset(seed=seed, options={"crank_angle": angle, "crank_speed": 15.0})

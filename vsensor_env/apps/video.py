@@ -217,7 +217,8 @@ def render_video(
         imaging: what a real camera adds (:class:`~vsensor_env.vision.imaging.Imaging`, a
             spec string such as ``"background=coffee,noise=3,jpeg_quality=30"`` or a dict),
             seeded by ``seed``; None: the renderer's ideal frames, bit for bit. A machine's
-            ``[camera] readout_s`` renders its rolling shutter.
+            ``[camera] readout_s`` renders its rolling shutter, ``exposure_s`` its motion
+            blur.
         fiducials: printed ArUco/AprilTag markers instead of colour discs
             (:class:`~vsensor_env.vision.markers.FiducialMarkers`, or ``"aruco"`` for the
             default ones); default: the machine's ``[markers] type``, else colour discs.
@@ -277,14 +278,16 @@ def render_video(
     n_frames = max(1, int(round(seconds * fps)))
     imaging = as_imaging(imaging)
     fiducials = _as_fiducials(fiducials, machine)
-    readout = 0.0 if machine is None else machine.readout_s
-    if readout > 0:  # the machine's camera has a rolling shutter
-        if imaging is not None and imaging.readout_s not in (0.0, readout):
-            raise ValueError(
-                f"imaging readout_s={imaging.readout_s:g} s contradicts the machine's camera "
-                f"(camera.readout_s = {readout:g} s); edit the machine file instead"
-            )
-        imaging = replace(imaging or Imaging(), readout_s=readout)
+    for key in ("readout_s", "exposure_s"):  # the machine's camera: its shutter and exposure
+        stated = 0.0 if machine is None else getattr(machine, key)
+        if stated > 0:
+            given = 0.0 if imaging is None else getattr(imaging, key)
+            if given not in (0.0, stated):
+                raise ValueError(
+                    f"imaging {key}={given:g} s contradicts the machine's camera "
+                    f"(camera.{key} = {stated:g} s); edit the machine file instead"
+                )
+            imaging = replace(imaging or Imaging(), **{key: stated})
     if imaging is not None and imaging.exposure_s > 1.0 / fps:
         raise ValueError(
             f"imaging exposure_s={imaging.exposure_s:g} s is longer than a frame (1 / {fps:g} Hz)"
@@ -801,17 +804,38 @@ def video_sensor(
     offline: bool = False,
     source: str,
     messages: list[str],
+    exposure_s: float = 0.0,
 ) -> tuple[Any, str]:
     """``(pipeline, name)``: the sensor for footage at ``frame_rate`` [Hz] of ``machine`` (None: the
     default linkage), its offline form if asked, checked to need nothing but the points; a
-    machine mismatch worth knowing is appended to ``messages``."""
-    from vsensor_env.sensors.registry import load_sensor
+    machine mismatch worth knowing is appended to ``messages``. With ``exposure_s`` > 0 [s]
+    (the camera's exposure: motion blur) a sensor that models it is told it
+    (:func:`~vsensor_env.sensors.registry.with_exposure`); one that does not gets a message."""
+    from vsensor_env.sensors.registry import load_sensor, models_exposure, with_exposure
 
+    if not (math.isfinite(exposure_s) and 0.0 <= exposure_s <= 1.0 / frame_rate):
+        raise ValueError(
+            f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = "
+            f"{1.0 / frame_rate:.6g}] s (a frame is exposed at most for as long as it lasts)"
+        )
     pipeline = load_sensor(
         sensor, frame_rate=frame_rate, source=source, preprocess=preprocess,
         mechanism=None if machine is None else machine.mechanism,
     )  # fmt: skip
     name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
+    if exposure_s > 0:
+        if models_exposure(pipeline):
+            if not isinstance(sensor, str | Path):  # never change the caller's own sensor
+                import copy
+
+                pipeline = copy.deepcopy(pipeline)
+            with_exposure(pipeline, exposure_s)
+        else:
+            messages.append(
+                f"sensor {pipeline.name!r} does not model the camera's {1000 * exposure_s:g} ms "
+                "exposure: its motion blur lags the points by about half of it (kalman, "
+                "kalman-smoother and structured model it)"
+            )
     if offline and pipeline.causal:
         pipeline = pipeline.offline()
         name = f"{name} (offline: {pipeline.name})"
@@ -878,6 +902,7 @@ def track_video(
     fiducials: Any = None,
     marker_model: Any = None,
     progress: bool = False,
+    exposure_s: float | None = None,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -915,6 +940,11 @@ def track_video(
             ``t + readout_s v / height``); default the machine's ``camera.readout_s``, else
             0 (a global shutter). Each marker's track is resampled to the frame times
             (:mod:`vsensor_env.measurement.rolling_shutter`) before the sensor.
+        exposure_s: the camera's exposure time [s] (each frame integrates
+            ``[t - exposure_s, t]``: motion blur); default the machine's
+            ``camera.exposure_s``, else 0 (not modelled). Sensors that model it (kalman,
+            kalman-smoother, structured) take it into their measurement model; for others a
+            message says it is not modelled.
         offline: the video is a recording: run the sensor's non-causal counterpart over all
             of it (:meth:`~vsensor_env.sensors.pipeline.SensorPipeline.offline`; ``kalman``
             becomes its smoother). A sensor without one raises ``ValueError``.
@@ -979,9 +1009,11 @@ def track_video(
                 )
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
+        if exposure_s is None:
+            exposure_s = 0.0 if machine is None else machine.exposure_s
         pipeline, name = video_sensor(
             sensor, frame_rate=fps, machine=machine, preprocess=preprocess, offline=offline,
-            source=f"{str(video)!r}", messages=messages,
+            source=f"{str(video)!r}", messages=messages, exposure_s=float(exposure_s),
         )  # fmt: skip
         if crank_length_mm is None:
             crank_length_mm = 1000.0 * pipeline.mechanism.crank_length

@@ -85,6 +85,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="rolling-shutter readout time [s]: each marker is taken at its row's time "
         "(default: the machine's camera.readout_s, else 0, a global shutter)",
     )  # fmt: skip
+    p.add_argument(
+        "--exposure-s", type=float, default=None,
+        help="exposure time [s] of each frame: the sensors model its motion blur (default: "
+        "the machine's camera.exposure_s, else 0, not modelled)",
+    )  # fmt: skip
     add_machine_argument(p)
     add_quiet_argument(p)
     p.add_argument(
@@ -163,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         machine=machine,
         check_geometry=not args.no_geometry_check,
         readout_s=args.readout_s,
+        exposure_s=args.exposure_s,
         fiducials=args.markers,
         marker_model=args.marker_model,
         offline=args.offline,

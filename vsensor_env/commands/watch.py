@@ -73,6 +73,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--no-geometry-check", action="store_true", help="as for vsensor track")
+    p.add_argument(
+        "--exposure-s", type=float, default=None,
+        help="exposure time [s] of each frame, as for vsensor track (default: the machine's "
+        "camera.exposure_s, else 0)",
+    )  # fmt: skip
     add_machine_argument(p)
 
 
@@ -155,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
         marker_colors=args.marker_colors, calibration_revolutions=args.calibration_revolutions,
         hue_tol_deg=args.hue_tol_deg, min_chroma=args.min_chroma,
         check_geometry=not args.no_geometry_check, max_frames=args.max_frames,
+        exposure_s=args.exposure_s,
         preview=None if dashboard is None else dashboard.show,
     )  # fmt: skip
     stopped_by: list[str] = []

@@ -159,6 +159,13 @@ class _Tracked:
     cpu_s: float = 0.0
 
 
+def _exposure(exposure_s: float | None, machine: Any) -> float:
+    """The camera's exposure [s]: as given, else the machine's ``camera.exposure_s``, else 0."""
+    if exposure_s is None:
+        return 0.0 if machine is None else machine.exposure_s
+    return float(exposure_s)
+
+
 class LiveSensor:
     """Forces from a live source, frame by frame (module docstring); iterate over it.
 
@@ -175,7 +182,7 @@ class LiveSensor:
             read as fast as it is processed. A camera cannot wait: its driver drops instead.
         max_queue: frames queued between the reading thread and processing (latest win).
         machine, preprocess, crank_length_mm, marker_colors, calibration_revolutions,
-        hue_tol_deg, min_chroma, check_geometry: as for
+        hue_tol_deg, min_chroma, check_geometry, exposure_s: as for
             :func:`~vsensor_env.apps.video.track_video`.
         calibration_timeout_s: calibrate with what there is when no revolution completes in
             this time (module docstring).
@@ -207,6 +214,7 @@ class LiveSensor:
         max_frames: int | None = None,
         keep_image: bool = False,
         preview: Callable[[np.ndarray, LiveFrame], None] | None = None,
+        exposure_s: float | None = None,
     ) -> None:
         from vsensor_env.apps.video import video_sensor, video_tracker
         from vsensor_env.vision.markers import parse_marker_colors
@@ -257,6 +265,7 @@ class LiveSensor:
             self.sensor, self.sensor_name = video_sensor(
                 sensor, frame_rate=self.frame_rate, machine=machine, preprocess=preprocess,
                 source=name, messages=self.messages,
+                exposure_s=_exposure(exposure_s, machine),
             )  # fmt: skip
             if not self.sensor.causal:
                 raise ValueError(

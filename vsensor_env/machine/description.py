@@ -85,6 +85,9 @@ class Machine:
             )
         #: Rolling-shutter readout time [s] (``[camera] readout_s``; 0: a global shutter).
         self.readout_s = float(self._data["camera"].get("readout_s", 0.0))
+        #: Exposure time [s] of each frame (``[camera] exposure_s``; 0: not stated, no blur
+        #: modelled): the rendered motion blur, and what the sensors' measurement model takes.
+        self.exposure_s = float(self._data["camera"].get("exposure_s", 0.0))
         self._check_drive(r)
         self._check_camera(r)
         self._frozen = True
@@ -317,6 +320,12 @@ class Machine:
             out["calibration"] = r.table(c["calibration"], "camera.calibration")
         if "readout_s" in c:
             out["readout_s"] = r.number("camera.readout_s", c["readout_s"], 0.0, 1.0, closed=True)
+        if "exposure_s" in c:  # a frame cannot be exposed for longer than it lasts
+            out["exposure_s"] = r.number(
+                "camera.exposure_s", c["exposure_s"], 0.0, 1.0 / out["frame_rate"], closed=True,
+                what=f"an exposure time in [0, 1 / camera.frame_rate = "
+                f"{1.0 / out['frame_rate']:.6g}] s (0: no motion blur modelled)",
+            )  # fmt: skip
         return out
 
     @staticmethod

@@ -144,6 +144,8 @@ def _camera_drive_markers_toml(d: dict[str, Any], c: dict[str, Any], drive: dict
         "# (principal_px: OpenCV's pixel centres are integers; default: the image centre)",
         _line("readout_s", c.get("readout_s", 0.0), "[s] rolling shutter: row v at "
               "t + readout_s v / height", off="readout_s" not in c),
+        *([_line("exposure_s", c["exposure_s"], "[s] exposure: motion blur over "
+                 "[t - exposure_s, t]")] if "exposure_s" in c else []),
         "",
         "[camera.distortion]  # OpenCV's k1, k2, p1, p2, k3" + ("" if pinhole else " (pinhole)"),
         *(_line(k, c["distortion"][k]) for k in DISTORTION_KEYS),

@@ -97,6 +97,8 @@ SCHEMA: dict[str, dict[str, str]] = {
         "calibration": "table",
         "readout_s": "a rolling-shutter readout time in [0, 1] s: row v is exposed at "
         "t + readout_s * v / height (0: a global shutter)",
+        "exposure_s": "an exposure time in [0, 1 / frame_rate] s: each frame integrates the "
+        "light over [t - exposure_s, t] (motion blur; 0: none modelled)",
     },
     "mechanism (slider-crank)": SLIDER_CRANK_KEYS,
     "camera.distortion": {k: "a number in [-10, 10] (pinhole only)" for k in DISTORTION_KEYS},

@@ -33,8 +33,10 @@ __all__ = [
     "available_sensors",
     "load_sensor",
     "make_sensor",
+    "models_exposure",
     "register_sensor",
     "sensor_from_regressor",
+    "with_exposure",
 ]
 
 #: Preprocessing choices for a regressor turned into a sensor.
@@ -220,6 +222,32 @@ def sensor_from_regressor(
     )
 
 
+def models_exposure(sensor: SensorPipeline) -> bool:
+    """True when the sensor's estimator models the camera's exposure (motion blur) in its
+    measurement model (``exposure_s`` in its config: kalman, its smoother, structured)."""
+    return "exposure_s" in sensor.estimator.config()
+
+
+def with_exposure(sensor: SensorPipeline, exposure_s: float) -> SensorPipeline:
+    """``sensor`` with its estimator's measurement model set to the camera's exposure
+    ``exposure_s`` [s] (the centroid of a blurred marker is its mean position over
+    ``[t - exposure_s, t]``), its learned state kept; returned reset. A sensor that does not
+    model the exposure (:func:`models_exposure` False) raises ``ValueError``."""
+    if not models_exposure(sensor):
+        raise ValueError(
+            f"sensor {sensor.name!r} does not model the camera's exposure (motion blur); "
+            "kalman, kalman-smoother and structured do"
+        )
+    est = sensor.estimator
+    if est.config()["exposure_s"] != float(exposure_s):
+        sensor.estimator = type(est).from_config(
+            {**est.config(), "exposure_s": float(exposure_s)}, mechanism=sensor.mechanism,
+            frame_rate=sensor.frame_rate, state=est.state(),
+        )  # fmt: skip
+    sensor.reset()
+    return sensor
+
+
 # ---------------------------------------------------------------------- built-in sensors
 def _multibody(calibrate: bool) -> Callable[..., SensorPipeline]:
     def build(mechanism: FourBarMechanism, frame_rate: float, **options: Any) -> SensorPipeline:
@@ -348,12 +376,7 @@ def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
             # inverse dynamics and self-calibration; the history keeps its duration.
             sensor = retarget_sensor(sensor, mechanism=mechanism, frame_rate=frame_rate)
         if exposure_s is not None:  # the camera's motion blur, modelled by its filter
-            est = sensor.estimator
-            sensor.estimator = type(est).from_config(
-                {**est.config(), "exposure_s": float(exposure_s)}, mechanism=sensor.mechanism,
-                frame_rate=sensor.frame_rate, state=est.state(),
-            )  # fmt: skip
-            sensor.reset()
+            with_exposure(sensor, float(exposure_s))
         return sensor
 
     return build
