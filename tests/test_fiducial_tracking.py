@@ -24,6 +24,8 @@ def test_aruco_markers_are_found_by_id_and_give_the_forces(tmp_path):
     assert report.visible.all() and (report.confidence == 1.0).all()
     err = report.points_px - true_px
     assert np.sqrt(np.mean(err**2)) < 0.5 and np.abs(err).max() < 2.0  # px, sub-pixel corners
+    # The printed pattern aligned to the frame (ECC): every pixel of the marker weighs in.
+    assert np.sqrt(np.mean(err**2)) < 0.1 and np.abs(err).max() < 0.4
     nrmse = np.sqrt(np.mean((report.forces[30:] - forces[30:]) ** 2, axis=0)) / np.ptp(forces, 0)
     assert nrmse.max() < 0.01
     # Read as colour discs, the same video has no marker colours at all.

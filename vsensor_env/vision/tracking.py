@@ -946,19 +946,140 @@ class FootageTracker(MarkerTracker):
 # ====================================================================== printed fiducials
 #: Side of the region of interest a fiducial is looked for in, in marker sides.
 _FIDUCIAL_ROI_SIDES = 2.5
+#: Template pixels per marker cell (the printed pattern the refinement aligns).
+_TEMPLATE_PX_PER_CELL = 8
+#: Smoothing [image px, Gaussian sigma] of the template for the fine alignment (a camera's
+#: pixel integrates light over its area) and of both images for the coarse one (a wider
+#: basin from a prediction alone).
+_FINE_SIGMA_PX, _COARSE_SIGMA_PX = 0.35, 1.5
+#: ECC correlation of the aligned pattern that gives full confidence, and none; a marker
+#: below confidence 0.5 (halfway) is reported lost.
+_RHO_FULL, _RHO_NONE = 0.9, 0.5
+#: Frames a marker may go undetected and still be aligned from its extrapolated pose.
+_MAX_PREDICTED_FRAMES = 2
+#: Accepted size of a found marker relative to the learnt side, and the largest ratio of its
+#: diagonals (a square seen obliquely stays within it).
+_SIDE_RANGE = (0.8, 1.25)
+_MAX_DIAGONAL_RATIO = 1.3
+#: Largest shift [marker sides] and turn [rad] of an aligned pose from where it started.
+_MAX_SHIFT_SIDES, _MAX_TURN_RAD = 0.5, 0.35
+#: The search of a marker the detector missed and its extrapolated pose did not find: turns
+#: of its last pose [rad] (each way, per frame since, at most three frames' worth) in steps,
+#: and shifts up to ``_SEARCH_SIDES`` marker sides, scored by normalised correlation; the
+#: least score a candidate needs before it is aligned.
+_SEARCH_TURN_RAD, _SEARCH_STEP_RAD, _SEARCH_SIDES = 0.45, 0.06, 1.25
+_MIN_SEARCH_SCORE = 0.5
+
+
+def _homogeneous(g: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points (n, 2) mapped by the 3 x 3 homography ``g``."""
+    q = np.c_[pts, np.ones(len(pts))] @ g.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def _translation(x: float, y: float) -> np.ndarray:
+    return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class _FiducialPattern:
+    """A marker's printed pattern (black square and its one-cell white quiet zone) in template
+    coordinates: the images the refinement aligns, the mask of the printed area, the square's
+    corners (detector order) and centre."""
+
+    fine: np.ndarray
+    coarse: np.ndarray
+    mask: np.ndarray
+    corners: np.ndarray
+    centre: np.ndarray
+
+    @classmethod
+    def make(cls, fiducials: Any, marker_id: int, side_px: float) -> _FiducialPattern:
+        bits, ppc = fiducials.bits, _TEMPLATE_PX_PER_CELL
+        cells = bits + 2
+        black = cv2.aruco.generateImageMarker(
+            fiducials.aruco_dictionary(), marker_id, cells * ppc, borderBits=1
+        )
+        img = cv2.copyMakeBorder(black, ppc, ppc, ppc, ppc, cv2.BORDER_CONSTANT, value=255)
+        img = img.astype(np.float32)
+        n = img.shape[0]
+        mask = np.zeros((n, n), np.uint8)
+        mask[ppc // 2 : n - ppc // 2, ppc // 2 : n - ppc // 2] = 255  # clear of the scene
+        scale = cells * ppc / max(side_px, 1.0)  # template px per image px
+        a, b = ppc - 0.5, ppc * (cells + 1) - 0.5
+        corners = np.array([[a, a], [b, a], [b, b], [a, b]])
+        return cls(
+            fine=cv2.GaussianBlur(img, (0, 0), _FINE_SIGMA_PX * scale),
+            coarse=cv2.GaussianBlur(img, (0, 0), _COARSE_SIGMA_PX * scale),
+            mask=mask,
+            corners=corners,
+            centre=np.full(2, n / 2.0 - 0.5),
+        )
+
+
+@dataclass
+class _FiducialPose:
+    """Where a marker's pattern is in one frame: ``g`` maps template to image coordinates
+    (OpenCV's, pixel centres at integers)."""
+
+    g: np.ndarray
+    frame: int
+
+    def centre(self, pattern: _FiducialPattern) -> np.ndarray:
+        return _homogeneous(self.g, pattern.centre[None])[0]
+
+    def corners(self, pattern: _FiducialPattern) -> np.ndarray:
+        return _homogeneous(self.g, pattern.corners)
+
+    def angle(self, pattern: _FiducialPattern) -> float:
+        c = _homogeneous(self.g, np.stack([pattern.centre, pattern.centre + [1.0, 0.0]]))
+        d = c[1] - c[0]
+        return math.atan2(d[1], d[0])
+
+
+def _quad_side(corners: np.ndarray) -> float:
+    """Mean side [px] of a quadrilateral (4, 2)."""
+    return float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
+
+
+def _square_enough(corners: np.ndarray) -> bool:
+    """A convex quadrilateral whose diagonals are about equal (a square, obliquely)."""
+    d1 = np.linalg.norm(corners[2] - corners[0])
+    d2 = np.linalg.norm(corners[3] - corners[1])
+    if min(d1, d2) <= 0:
+        return False
+    return max(d1, d2) / min(d1, d2) <= _MAX_DIAGONAL_RATIO and bool(
+        cv2.isContourConvex(corners.astype(np.float32))
+    )
 
 
 class FiducialTracker:
     """Finds the printed ArUco/AprilTag markers at P0, P1, P2 by id, with OpenCV's own
-    detector (``cv2.aruco.ArucoDetector``, sub-pixel corner refinement); same interface as
+    detector (``cv2.aruco.ArucoDetector``) and OpenCV's area-based alignment
+    (``cv2.findTransformECC``) of each marker's known pattern; same interface as
     :class:`MarkerTracker`.
 
-    Each marker's centre is where the diagonals of its four refined corners cross (the
-    projection of the square's centre, exact under perspective). A marker is looked for in a
-    region of interest around its predicted place (a constant-velocity extrapolation; P0 at
-    its last place), and in the whole frame only when that fails (to acquire, or after a
-    loss). Its confidence is 1 when found with its id, 0 when lost: a wrong id or a partly
-    hidden code is not decoded at all, so a found marker is not a confident wrong point.
+    Per frame and marker:
+
+    1. **Detect** it by id in a region of interest around its predicted place (the whole frame
+       to acquire, or after a loss). A detection whose square is not the marker's learnt size
+       (``_SIDE_RANGE``) or not square (``_MAX_DIAGONAL_RATIO``), or that is not where the
+       marker can be, is not used.
+    2. **Align** the marker's printed pattern (its id's bits, black square and white quiet
+       zone, drawn by ``cv2.aruco.generateImageMarker``) to the frame with
+       ``cv2.findTransformECC`` (a homography), starting from the detected corners, or, when
+       the detector could not decode it (motion blur, compression), from the pose extrapolated
+       from the last two frames (the marker's rigid motion repeated: exact for a constant
+       turn about its pivot), for up to ``_MAX_PREDICTED_FRAMES`` frames without a detection.
+    3. The centre is the pattern's centre under the aligned homography: every pixel of the
+       marker weighs in, about 0.02-0.04 px RMS on clean renders where the four
+       detector corners give about 0.3 px (a one-cell quiet zone leaves cornerSubPix no
+       clean window). Under motion blur it is the pose that matches the smeared pattern best:
+       the middle of the exposure, as the colour centroid.
+    4. The **confidence** is the alignment's correlation: 1 at ``_RHO_FULL`` and above, 0 at
+       ``_RHO_NONE``; below 0.5, or when the aligned pose moved, turned or changed size more
+       than a marker can between frames, the marker is reported lost (``"unsure"``), never as
+       a confident wrong point.
 
     Arguments:
         fiducials: the :class:`~vsensor_env.vision.markers.FiducialMarkers` (dictionary, ids).
@@ -973,51 +1094,156 @@ class FiducialTracker:
         params = aruco.DetectorParameters()
         params.cornerRefinementMethod = aruco.CORNER_REFINE_SUBPIX
         self._detector = aruco.ArucoDetector(fiducials.aruco_dictionary(), params)
+        # A second, permissive pass for markers the first cannot decode (blur, compression):
+        # every correctable bit corrected, the cells' margins ignored. Its detections count
+        # only once the marker's own pattern aligns to them (the confidence).
+        permissive = aruco.DetectorParameters()
+        permissive.cornerRefinementMethod = aruco.CORNER_REFINE_SUBPIX
+        permissive.errorCorrectionRate = 1.0
+        permissive.perspectiveRemoveIgnoredMarginPerCell = 0.3
+        self._permissive = aruco.ArucoDetector(fiducials.aruco_dictionary(), permissive)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous positions and the learnt marker size."""
-        self._history: list[list[np.ndarray]] = [[], [], []]
+        """Forget the previous poses and the learnt marker size."""
+        self._poses: list[list[_FiducialPose]] = [[], [], []]
+        self._patterns: list[_FiducialPattern | None] = [None, None, None]
         self._side_px: float | None = None
+        self._frame = -1
 
     def _detect(self, gray: np.ndarray, x0: int = 0, y0: int = 0) -> dict[int, np.ndarray]:
-        corners, ids, _ = self._detector.detectMarkers(gray)
-        if ids is None:
-            return {}
-        out = {}
-        for c, i in zip(corners, ids.ravel()):
-            # OpenCV's corners put pixel centres at integers; ours are at half-integers.
-            out[int(i)] = c.reshape(4, 2) + [x0 + 0.5, y0 + 0.5]
+        """Detected corners by id (the frame's coordinates), the permissive pass for the ids
+        the first one misses."""
+        out: dict[int, np.ndarray] = {}
+        for detector in (self._detector, self._permissive):
+            corners, ids, _ = detector.detectMarkers(gray)
+            if ids is not None:
+                for c, i in zip(corners, ids.ravel()):
+                    out.setdefault(int(i), c.reshape(4, 2) + [x0, y0])
+            if all(i in out for i in self.fiducials.ids):
+                break
         return out
 
-    @staticmethod
-    def _centre(corners: np.ndarray) -> np.ndarray:
-        """Where the diagonals 0-2 and 1-3 cross."""
-        p, r = corners[0], corners[2] - corners[0]
-        q, s = corners[1], corners[3] - corners[1]
-        den = r[0] * s[1] - r[1] * s[0]
-        if abs(den) < 1e-12:
-            return corners.mean(axis=0)
-        t = ((q - p)[0] * s[1] - (q - p)[1] * s[0]) / den
-        return p + t * r
-
-    def _predict(self, i: int) -> np.ndarray | None:
-        hist = self._history[i]
-        if not hist:
+    def _predict(self, i: int) -> _FiducialPose | None:
+        """The pose extrapolated to this frame from the last two consecutive ones."""
+        poses = self._poses[i]
+        if not poses:
             return None
-        if i == 0 or len(hist) == 1:
-            return hist[-1]
-        return 2.0 * hist[-1] - hist[-2]
+        last = poses[-1]
+        ahead = self._frame - last.frame
+        if ahead > _MAX_PREDICTED_FRAMES + 1:
+            return None
+        if i == 0 or len(poses) < 2 or last.frame - poses[-2].frame != 1:
+            return _FiducialPose(last.g, self._frame)
+        step = last.g @ np.linalg.inv(poses[-2].g)  # the last frame's motion, repeated
+        return _FiducialPose(np.linalg.matrix_power(step, ahead) @ last.g, self._frame)
+
+    def _plausible(self, corners: np.ndarray) -> bool:
+        side = _quad_side(corners)
+        if self._side_px is not None:
+            lo, hi = _SIDE_RANGE
+            if not lo * self._side_px <= side <= hi * self._side_px:
+                return False
+        return _square_enough(corners)
+
+    def _pattern(self, i: int) -> _FiducialPattern:
+        if self._patterns[i] is None:
+            side = self._side_px if self._side_px is not None else 20.0
+            self._patterns[i] = _FiducialPattern.make(self.fiducials, self.fiducials.ids[i], side)
+        return self._patterns[i]  # type: ignore[return-value]
+
+    def _align(self, gray: np.ndarray, i: int, start: _FiducialPose, coarse: bool):
+        """``(pose, rho)`` of marker ``i``'s pattern aligned from ``start``, or None."""
+        pattern = self._pattern(i)
+        corners = start.corners(pattern)
+        side = _quad_side(corners)
+        half = int(math.ceil(0.75 * side * (self.fiducials.bits + 4) / (self.fiducials.bits + 2)))
+        u, v = (int(round(c)) for c in start.centre(pattern))
+        h, w = gray.shape
+        x0, y0, x1, y1 = u - half, v - half, u + half + 1, v + half + 1
+        if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+            return None  # at the frame's edge: maybe cut off
+        roi = gray[y0:y1, x0:x1]
+        # ECC's warp maps the ROI's pixels into the template (the template is the warped one).
+        warp = (np.linalg.inv(start.g) @ _translation(x0, y0)).astype(np.float32)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
+        try:
+            if coarse:
+                blurred = cv2.GaussianBlur(roi, (0, 0), _COARSE_SIGMA_PX)
+                _, warp = cv2.findTransformECC(
+                    blurred, pattern.coarse, warp, cv2.MOTION_HOMOGRAPHY, crit, pattern.mask, 1
+                )
+            rho, warp = cv2.findTransformECC(
+                roi, pattern.fine, warp, cv2.MOTION_HOMOGRAPHY, crit, pattern.mask, 1
+            )
+        except cv2.error:  # did not converge
+            return None
+        g = _translation(x0, y0) @ np.linalg.inv(warp.astype(float))
+        return _FiducialPose(g / g[2, 2], self._frame), float(rho)
+
+    def _search(self, gray: np.ndarray, i: int, start: _FiducialPose, turn_rad: float):
+        """The best of ``start``'s pose turned about its centre (+-``turn_rad``) and shifted
+        (up to ``_SEARCH_SIDES`` sides), by normalised correlation of the pattern's middle
+        (a patch inside the printed square at every turn), or None below the least score."""
+        pattern = self._pattern(i)
+        side = _quad_side(start.corners(pattern))
+        centre = start.centre(pattern)
+        cells = self.fiducials.bits + 2
+        inner = int(0.5 * side * (cells + 2) / cells / math.sqrt(2.0))  # inscribed, any turn
+        reach = int(math.ceil(_SEARCH_SIDES * side)) + inner
+        u, v = (int(round(c)) for c in centre)
+        h, w = gray.shape
+        x0, y0, x1, y1 = u - reach, v - reach, u + reach + 1, v + reach + 1
+        if inner < 4 or x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+            return None
+        region = gray[y0:y1, x0:x1]
+        best = (-1.0, None)
+        for turn in np.arange(-turn_rad, turn_rad + 1e-9, _SEARCH_STEP_RAD):
+            c, s_ = math.cos(turn), math.sin(turn)
+            rot = _translation(u, v) @ np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])
+            g = rot @ _translation(-u, -v) @ start.g
+            patch = cv2.warpPerspective(
+                pattern.fine, _translation(inner - u, inner - v) @ g, (2 * inner + 1,) * 2,
+                flags=cv2.INTER_LINEAR,
+            )  # fmt: skip
+            score = cv2.matchTemplate(region, patch, cv2.TM_CCOEFF_NORMED)
+            _, top, _, (px, py) = cv2.minMaxLoc(score)
+            if top > best[0]:
+                shift = _translation(x0 + px + inner - u, y0 + py + inner - v)
+                best = (top, shift @ g)
+        if best[1] is None or best[0] < _MIN_SEARCH_SCORE:
+            return None
+        return _FiducialPose(best[1], self._frame)
+
+    def _consistent(self, i: int, pose: _FiducialPose, ref: _FiducialPose) -> bool:
+        """The aligned pose is the same marker as ``ref`` (its prediction or detection) moved
+        by what a marker can move: not shifted, turned or resized beyond the limits."""
+        pattern = self._pattern(i)
+        side = _quad_side(pose.corners(pattern))
+        if not self._plausible(pose.corners(pattern)):
+            return False
+        shift = np.linalg.norm(pose.centre(pattern) - ref.centre(pattern))
+        turn = abs((pose.angle(pattern) - ref.angle(pattern) + math.pi) % (2 * math.pi) - math.pi)
+        return bool(shift <= _MAX_SHIFT_SIDES * side and turn <= _MAX_TURN_RAD)
 
     def track(self, frame_rgb: np.ndarray, predicted_px: Any = None) -> TrackResult:
-        """Marker centres and confidences in an (H, W, 3) uint8 frame (class docstring)."""
+        """Marker centres and confidences in an (H, W, 3) uint8 frame (class docstring).
+
+        ``predicted_px`` (3, 2), when given, centres the detector's regions of interest; the
+        alignment starts from the marker's own extrapolated pose."""
         pred = _check_frame(frame_rgb, predicted_px)
+        self._frame += 1
         code = cv2.COLOR_BGR2GRAY if self.bgr else cv2.COLOR_RGB2GRAY
-        h, w = frame_rgb.shape[:2]
-        found: dict[int, np.ndarray] = {}
+        gray8 = cv2.cvtColor(frame_rgb, code)
+        h, w = gray8.shape
         ids = self.fiducials.ids
+        starts = [self._predict(i) for i in range(3)]
+        detected: dict[int, np.ndarray] = {}
+        methods = ["missing"] * 3
         for i in range(3):
-            guess = pred[i] if pred is not None else self._predict(i)
+            guess = pred[i] if pred is not None else None
+            if guess is None and starts[i] is not None:
+                guess = starts[i].centre(self._pattern(i))
             if guess is None or self._side_px is None or not np.all(np.isfinite(guess)):
                 continue
             half = int(math.ceil(_FIDUCIAL_ROI_SIDES * self._side_px))
@@ -1026,29 +1252,70 @@ class FiducialTracker:
             x1, y1 = min(w, u + half + 1), min(h, v + half + 1)
             if x1 - x0 < 8 or y1 - y0 < 8:
                 continue
-            gray = cv2.cvtColor(frame_rgb[y0:y1, x0:x1], code)
-            hit = self._detect(gray, x0, y0).get(ids[i])
-            if hit is not None:
-                found[ids[i]] = hit
-        methods = ["roi" if ids[i] in found else "" for i in range(3)]
-        if len(found) < 3:
-            full = self._detect(cv2.cvtColor(frame_rgb, code))
+            hit = self._detect(gray8[y0:y1, x0:x1], x0, y0).get(ids[i])
+            if hit is not None and self._plausible(hit):
+                detected[i], methods[i] = hit, "roi"
+        if any(i not in detected and starts[i] is None for i in range(3)):
+            full = self._detect(gray8)
             for i in range(3):
-                if ids[i] not in found and ids[i] in full:
-                    found[ids[i]], methods[i] = full[ids[i]], "search"
+                hit = full.get(ids[i])
+                if i not in detected and starts[i] is None and hit is not None:
+                    if self._plausible(hit):
+                        detected[i], methods[i] = hit, "search"
+        if self._side_px is None and detected:
+            self._side_px = float(np.median([_quad_side(c) for c in detected.values()]))
+        gray = gray8.astype(np.float32)
         centroids = np.full((3, 2), np.nan)
         areas = np.full(3, np.nan)
+        confidence = np.zeros(3)
         for i in range(3):
-            corners = found.get(ids[i])
-            if corners is None:
-                methods[i] = "missing"
-                self._history[i] = []
+            pose, conf = None, 0.0
+            pattern = self._pattern(i) if self._side_px is not None else None
+            if i in detected and pattern is not None:
+                start = _FiducialPose(
+                    cv2.getPerspectiveTransform(
+                        pattern.corners.astype(np.float32), detected[i].astype(np.float32)
+                    ).astype(float),
+                    self._frame,
+                )
+                pose, conf = self._refined(gray, i, start, coarse=False)
+            elif starts[i] is not None and pattern is not None:
+                pose, conf = self._refined(gray, i, starts[i], coarse=True)
+                if pose is None:
+                    pose, conf = self._searched(gray, i)
+                methods[i] = "aligned" if pose is not None else "unsure"
+            if pose is None:  # the last pose is kept: searched from for a few frames
+                if methods[i] in ("roi", "search"):
+                    methods[i] = "unsure"
                 continue
-            centroids[i] = self._centre(corners)
-            area = 0.5 * abs(np.cross(corners[2] - corners[0], corners[3] - corners[1]))
-            areas[i] = area
-            side = math.sqrt(area)
-            self._side_px = side if self._side_px is None else 0.9 * self._side_px + 0.1 * side
-            self._history[i] = [*self._history[i][-1:], centroids[i]]
+            corners = pose.corners(pattern)  # type: ignore[arg-type]
+            centroids[i] = pose.centre(pattern) + 0.5  # ours: pixel centres at half-integers
+            d1, d2 = corners[2] - corners[0], corners[3] - corners[1]
+            areas[i] = 0.5 * abs(d1[0] * d2[1] - d1[1] * d2[0])
+            confidence[i] = conf
+            side = _quad_side(corners)
+            self._side_px = 0.9 * self._side_px + 0.1 * side  # type: ignore[operator]
+            self._poses[i] = [*self._poses[i][-1:], pose]
         visible = np.isfinite(centroids).all(axis=1)
-        return TrackResult(centroids, visible, areas, tuple(methods), visible.astype(float))  # type: ignore[arg-type]
+        return TrackResult(centroids, visible, areas, tuple(methods), confidence)  # type: ignore[arg-type]
+
+    def _searched(self, gray: np.ndarray, i: int):
+        """``(pose, confidence)`` of marker ``i`` searched for around its last pose."""
+        last = self._poses[i][-1]
+        ahead = min(self._frame - last.frame, 3)
+        found = self._search(gray, i, _FiducialPose(last.g, self._frame), _SEARCH_TURN_RAD * ahead)
+        if found is None:
+            return None, 0.0
+        return self._refined(gray, i, found, coarse=True)
+
+    def _refined(self, gray: np.ndarray, i: int, start: _FiducialPose, *, coarse: bool):
+        """``(pose, confidence)`` of marker ``i`` aligned from ``start``; ``(None, 0)`` when
+        the alignment fails, is unsure, or lands where the marker cannot be."""
+        out = self._align(gray, i, start, coarse)
+        if out is None:
+            return None, 0.0
+        pose, rho = out
+        conf = float(np.clip((rho - _RHO_NONE) / (_RHO_FULL - _RHO_NONE), 0.0, 1.0))
+        if conf < 0.5 or not self._consistent(i, pose, start):
+            return None, 0.0
+        return pose, conf
