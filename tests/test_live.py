@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -95,6 +96,34 @@ def test_the_api_gives_the_tracked_forces_to_float_rounding(clip):
     assert f.visible.all() and f.tracker == ("roi", "roi", "roi") and f.latency_s > 0
     record = json.loads(json.dumps(f.to_dict(), allow_nan=False))
     assert record["frame"] == 119 and len(record["forces_N"]) == 4
+
+
+def test_a_lost_p0_is_held_in_a_live_stream_as_vsensor_track_holds_it(clip, tmp_path, capsys):
+    from vsensor_env.apps.video import track_video
+
+    # P0 painted over (an occlusion) in frames during and after the px -> mm calibration, in
+    # a lossless video: both commands read the same frames.
+    frames = decode_frames(clip["report"].video)
+    p0 = track_video(clip["report"].video, "kalman").points_px[:, 0]
+    background = [int(c) for c in np.median(frames[0].reshape(-1, 3), axis=0)]
+    hidden = [*range(30, 40), *range(90, 100)]
+    for k in hidden:
+        cv2.circle(frames[k], (int(round(p0[k, 0])), int(round(p0[k, 1]))), 9, background, -1)
+    video = tmp_path / "p0_hidden.mkv"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 60.0, (W, H))
+    for f in frames:
+        writer.write(f)
+    writer.release()
+    ref = _track_csv(video, tmp_path / "track.csv")
+    out = tmp_path / "watch.csv"
+    assert main(["watch", str(video), "--csv", str(out), "--quiet"]) == 0
+    got = _rows(out)
+    lost = [k for k, u in enumerate(ref["u0_px"]) if not math.isfinite(float(u or "nan"))]
+    assert lost == hidden  # P0 is lost there, P1 and P2 are not
+    assert all(math.isfinite(float(ref["x1_mm"][k])) for k in hidden)  # held: P1 still in mm
+    assert got["frame"] == ref["frame"] and len(ref["frame"]) == 120
+    for col in (*FORCE_COLUMNS, *STD_COLUMNS, "u0_px", "x1_mm", "y1_mm", "x2_mm", "y2_mm"):
+        assert got[col] == ref[col], col
 
 
 def test_an_mjpeg_stream_over_http_gives_the_forces_of_the_same_file(clip, tmp_path):

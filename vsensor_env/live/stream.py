@@ -11,8 +11,10 @@
 
 It is ``vsensor track``'s data path, frame by frame: the same decode (OpenCV), the same HSV
 tracker (:class:`~vsensor_env.vision.tracking.MarkerTracker`, reading BGR frames), the same lens
-undistortion, px -> mm calibration (:func:`~vsensor_env.apps.video.calibrate_scale`), marker
-geometry check and sensor (:func:`~vsensor_env.apps.video.video_sensor`), run through the
+undistortion, px -> mm calibration (:func:`~vsensor_env.apps.video.calibrate_scale`), fixed-pivot
+hold (a hidden P0 is held at the mean of its measured positions so far:
+:func:`~vsensor_env.measurement.chain.held_points_mm`, frame by frame), marker geometry check and
+sensor (:func:`~vsensor_env.apps.video.video_sensor`), run through the
 sensor's streaming path (``update``), which gives ``predict``'s numbers. On a file read with
 no frame dropped the forces are those of ``vsensor track`` (to the last digit it writes).
 
@@ -82,7 +84,8 @@ class LiveFrame:
     #: (3,) tracking confidence per marker in [0, 1] where the tracker reports one, else None
     confidence: np.ndarray | None
     tracker: tuple[str, ...]  # per marker: how it was found ("roi", "search") or why it is lost
-    points_mm: np.ndarray  # (4,) [x1, y1, x2, y2] mm relative to P0 (NaN before calibration)
+    #: (4,) [x1, y1, x2, y2] mm relative to P0 (held while hidden; NaN before calibration)
+    points_mm: np.ndarray
     forces: np.ndarray  # (4,) N
     forces_std: np.ndarray | None  # (4,) 1-sigma N, for sensors that report one
     dropped: int  # frames missing right before this one (each given to the sensor as lost)
@@ -332,11 +335,14 @@ class LiveSensor:
 
     # ------------------------------------------------------------------ the loop
     def __iter__(self) -> Iterator[LiveFrame]:
+        from vsensor_env.measurement.chain import NO_PIVOT
+
         if self._iterating:
             raise RuntimeError("a LiveSensor is iterated once")
         self._iterating = True
         self._grabber = FrameGrabber(self.source, max_queue=self.max_queue, lossless=self.lossless)
         self.sensor.reset()
+        self._pivot = NO_PIVOT  # P0's measured positions so far (the chain's hold_pivot)
         self._held: list[_Tracked] = []
         self._held_since: float | None = None
         self._last_index = self._last_slot = -1
@@ -446,7 +452,7 @@ class LiveSensor:
 
     def _estimate(self, t: _Tracked, image=None, held: bool = False) -> LiveFrame:
         """Forces for a tracked frame, after telling the sensor about the frames missing."""
-        from vsensor_env.measurement.chain import px_to_points_mm
+        from vsensor_env.measurement.chain import held_points_mm
 
         cpu = time.thread_time()
         nan = np.full(4, np.nan)
@@ -454,7 +460,10 @@ class LiveSensor:
             self.sensor.update(nan, return_std=self.has_std)  # a lost frame
         px = t.px if t.undist is None else t.undist
         if math.isfinite(self.calibration.mm_per_px):
-            points = px_to_points_mm(px, self.calibration.mm_per_px)
+            # P0 is a fixed pivot: a hidden P0 is held as vsensor track holds it.
+            points, self._pivot = held_points_mm(px[None], self.calibration.mm_per_px,
+                                                 self._pivot)  # fmt: skip
+            points = points[0]
             out = self.sensor.update(points, return_std=self.has_std)
         else:
             points, out = nan, ((nan, nan) if self.has_std else nan)

@@ -43,6 +43,7 @@ __all__ = [
     "Measurement",
     "calibrate_mm_per_px",
     "NO_PIVOT",
+    "held_points_mm",
     "hold_pivot",
     "measure",
     "points_mm",
@@ -235,13 +236,31 @@ def px_to_points_mm(
     """(..., 3, 2) measured P0, P1, P2 [px] -> (..., 4) ``[x1, y1, x2, y2]`` mm relative to P0.
 
     ``hold_pivot_px``: the rows are consecutive frames (n, 3, 2) of one run, and a hidden P0
-    is held at the mean of its measured positions (:func:`hold_pivot`)."""
+    is held at the mean of its measured positions (:func:`held_points_mm`)."""
+    if hold_pivot_px:
+        return held_points_mm(measured_px, mm_per_px)[0]
+    _check_scale(mm_per_px)
+    return np.stack(points_mm(unstack_px(measured_px), mm_per_px), -1)
+
+
+def held_points_mm(
+    measured_px: Any, mm_per_px: float, pivot_px: tuple[Any, Any, Any] = NO_PIVOT
+) -> tuple[np.ndarray, tuple[Any, Any, Any]]:
+    """Consecutive frames (n, 3, 2) [px] of one run -> their (n, 4) points [mm] with a hidden
+    P0 held at the mean of its measured positions (:func:`hold_pivot`), and the held pivot's
+    state after them.
+
+    ``pivot_px``: the state after the run's earlier frames (:data:`NO_PIVOT` at its start). A
+    stream passes each call's state to the next, frame by frame, and gets the numbers that one
+    call on the whole run gives (``vsensor watch`` and ``vsensor track``)."""
+    _check_scale(mm_per_px)
+    px, held = hold_pivot(unstack_px(measured_px), pivot_px, along_time=True)
+    return np.stack(points_mm(px, mm_per_px), -1), held
+
+
+def _check_scale(mm_per_px: float) -> None:
     if not (math.isfinite(mm_per_px) and mm_per_px > 0):
         raise ValueError(f"mm_per_px={mm_per_px!r} must be a positive scale")
-    px = unstack_px(measured_px)
-    if hold_pivot_px:
-        px, _ = hold_pivot(px, NO_PIVOT, along_time=True)
-    return np.stack(points_mm(px, mm_per_px), -1)
 
 
 def scale_from_revolution(p0_px: Any, p1_px: Any, crank_length_mm: float) -> float:
