@@ -71,3 +71,17 @@ def test_a_carried_gru_trains_on_slider_crank_runs(d3):
     assert reg.n_outputs_ == 3
     pred = sensor.predict_dataset(d3)
     assert pred.shape == (360, 3) and np.isfinite(pred[10:]).all()
+
+
+def test_cli_train_reports_its_test_episodes_with_the_slider_cranks_forces(tmp_path, capsys):
+    from vsensor_env.cli import main
+    from vsensor_env.datasets import save
+
+    data = generate(2, seed=0, seconds=12, episode_seconds=4, mechanism=SliderCrankMechanism(),
+                    progress=False)  # fmt: skip
+    save(tmp_path / "d2.npz", data)
+    args = ["train", "--data", str(tmp_path / "d2.npz"), "--out", str(tmp_path / "s.pt"),
+            "--max-epochs", "2", "--test-fraction", "0.34", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    line = [t for t in capsys.readouterr().out.splitlines() if t.startswith("test (")][0]
+    assert "F_N" in line and "F_xB" not in line

@@ -73,7 +73,9 @@ OPTIMIZERS: dict[str, str] = {
 }
 OPTIMIZER_NAMES: tuple[str, ...] = tuple(OPTIMIZERS.values())
 
-#: Number of outputs: [F_xA, F_yA, F_xB, F_yB].
+#: Number of outputs of a checkpoint that does not record it (files written before the zoo
+#: learned its width from the targets: a four-bar's [F_xA, F_yA, F_xB, F_yB]). A model's own
+#: width is ``n_outputs_``, learned from y in fit.
 N_OUTPUTS = 4
 
 #: Signature of the per-epoch hook: (epoch, train_loss, val_loss) in normalised MAE.

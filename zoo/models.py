@@ -34,7 +34,6 @@ from torch import nn
 from zoo.base import (
     MAX_LAYERS,
     MAX_WIDTH,
-    N_OUTPUTS,
     RecurrentRegressor,
     ZooRegressor,
     _require_int,
@@ -138,7 +137,7 @@ def _from_valid_checkpoint(payload: dict[str, Any], source: str, device: str) ->
 
 # ---------------------------------------------------------------------------------- MLP
 class _MLP(nn.Module):
-    def __init__(self, n_in: int, n_layers: int, n_neurons: int, n_out: int = N_OUTPUTS) -> None:
+    def __init__(self, n_in: int, n_layers: int, n_neurons: int, n_out: int) -> None:
         super().__init__()
         layers: list[nn.Module] = [nn.Flatten()]
         width = n_in
@@ -233,7 +232,7 @@ class _CNN1D(nn.Module):
         n_layers: int,
         channels: int,
         kernel_size: int,
-        n_out: int = N_OUTPUTS,
+        n_out: int,
     ) -> None:
         super().__init__()
         convs: list[nn.Module] = []
@@ -342,7 +341,7 @@ class CNN1DRegressor(ZooRegressor):
 
 # ---------------------------------------------------------------------------------- GRU
 class _GRU(nn.Module):
-    def __init__(self, n_features: int, n_layers: int, hidden: int, n_out: int = N_OUTPUTS) -> None:
+    def __init__(self, n_features: int, n_layers: int, hidden: int, n_out: int) -> None:
         super().__init__()
         self.gru = nn.GRU(n_features, hidden, num_layers=n_layers, batch_first=True)
         self.head = nn.Linear(hidden, n_out)

@@ -565,14 +565,15 @@ def check_not_mirrored(points_mm: np.ndarray, mechanism: Any) -> None:
     left-right or upside down (a mirrored video, or a camera mounted behind the machine):
     P2 must stay at the rocker length from B, and a mirror image moves B (decided in issue
     26: refused, since the forces of the mirrored linkage are not the machine's)."""
-    rocker = getattr(mechanism, "rocker_length", None)
+    from vsensor_env.measurement.marker_geometry import MIN_FRAMES, pivot_circle
+
+    circle = pivot_circle(mechanism)
     pts = np.asarray(points_mm, float)
     ok = np.isfinite(pts).all(axis=1)
-    from vsensor_env.measurement.marker_geometry import MIN_FRAMES
-
-    if rocker is None or ok.sum() < MIN_FRAMES:
+    if circle is None or ok.sum() < MIN_FRAMES:
         return
-    b = 1000.0 * np.asarray(mechanism.pivot_b, float)
+    rocker = circle[1]
+    b = 1000.0 * np.asarray(circle[0], float)
     p2 = pts[ok, 2:4]
 
     def misfit(flip: np.ndarray) -> float:
@@ -654,7 +655,7 @@ def video_tracker(
         colors = _model_colors(marker_model, bgr=True)
     return FootageTracker(
         colors=colors,
-        coupler_to_crank=_p1_p2_length(mechanism) / mechanism.crank_length,
+        coupler_to_crank=p1_p2_length(mechanism) / mechanism.crank_length,
     )
 
 
@@ -1095,7 +1096,7 @@ def track_video(
         check_marker_geometry(
             px,
             crank_length_mm=crank_length_mm,
-            coupler_length_mm=1000.0 * _p1_p2_length(pipeline.mechanism),
+            coupler_length_mm=1000.0 * p1_p2_length(pipeline.mechanism),
             marker_colors=marker_colors,
             linkage=pipeline.mechanism,
         )
@@ -1137,7 +1138,7 @@ def track_video(
     )
 
 
-def _p1_p2_length(mechanism: Any) -> float:
+def p1_p2_length(mechanism: Any) -> float:
     """The link between the markers P1 and P2 [m] (a four-bar's coupler, a slider-crank's rod)."""
     p = mechanism.joint_positions(0.0)
     return float(np.hypot(*(p[2] - p[1])))

@@ -234,8 +234,9 @@ def _train_on_dataset(args: argparse.Namespace, model: Any, window: int):
         sel = ~train_sel
         pred = sensor.predict(data["points"][sel], episode=data["episode"][sel])
         ok = common_finite_mask(pred)
-        m = force_metrics(data["reactions"][sel][ok], pred[ok])
-        per = ", ".join(f"{k} {m[k]['nrmse_pct']:.2f}" for k in ("F_xA", "F_yA", "F_xB", "F_yB"))
+        names = sensor.reaction_names
+        m = force_metrics(data["reactions"][sel][ok], pred[ok], names=names)
+        per = ", ".join(f"{k} {m[k]['nrmse_pct']:.2f}" for k in names)
         print(f"test ({n_test} episode(s), {int(ok.sum())} frames): NRMSE % {per}")
         sensor.info["test"] = {"episodes": n_test, "metrics": m}
     return sensor

@@ -34,8 +34,11 @@ from vsensor_env.evaluation.metrics import (  # noqa: E402
 )
 from vsensor_env.physics.motion import REV_PER_S, spectrum  # noqa: E402
 
-_LABELS = {"F_xA": "$F_{xA}$", "F_yA": "$F_{yA}$", "F_xB": "$F_{xB}$", "F_yB": "$F_{yB}$",
-           "F_N": "$F_N$"}  # fmt: skip
+
+def _label(name: str) -> str:
+    """A force's name as mathtext: ``F_xA`` -> ``$F_{xA}$``."""
+    head, _, tail = name.partition("_")
+    return f"${head}_{{{tail}}}$" if tail else name
 
 
 def _save(fig: Any, path: str | Path) -> Path:
@@ -132,7 +135,7 @@ def plot_force_predictions(
         if std is not None:
             lo, hi = est[:, i] - 2.0 * std[:, i], est[:, i] + 2.0 * std[:, i]
             ax.fill_between(t, lo, hi, color="tab:red", alpha=0.25, lw=0, label="±2σ")
-        ax.set_title(f"{_LABELS.get(name, name)}: RMSE = {m[name]['rmse']:.3f} N")
+        ax.set_title(f"{_label(name)}: RMSE = {m[name]['rmse']:.3f} N")
         ax.set_ylabel("force [N]")
         ax.grid(alpha=0.3)
     for ax in axes[1]:
@@ -178,7 +181,7 @@ def plot_r2_comparison(
                 fontsize=7,
                 rotation=90,
             )
-    ax.set_xticks(x, [_LABELS.get(f, f) for f in forces])
+    ax.set_xticks(x, [_label(f) for f in forces])
     ax.set_ylim(lo, 1.0 + 0.25 * (1.0 - lo))
     ax.set_ylabel("R² [-]")
     ax.set_title(title)
@@ -208,7 +211,7 @@ def plot_reliability(
         ax.plot([0, 1], [0, 1], color="k", lw=0.8, ls="--", label="calibrated")
         for label, curve in curves.items():
             ax.plot(curve["levels"], curve[name], marker=".", lw=1.0, label=label)
-        ax.set_title(_LABELS.get(name, name))
+        ax.set_title(_label(name))
         ax.set_xlabel("nominal coverage")
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)

@@ -502,7 +502,7 @@ class LiveSensor:
             yield from self._calibrate(final=not done)
 
     def _calibrate(self, *, final: bool) -> Iterator[LiveFrame]:
-        from vsensor_env.apps.video import calibrate_scale, check_marker_geometry
+        from vsensor_env.apps.video import calibrate_scale, check_marker_geometry, p1_p2_length
 
         px = self._held_px()
         notes: list[str] = []
@@ -518,7 +518,7 @@ class LiveSensor:
             if self.check_geometry:
                 check_marker_geometry(
                     px, crank_length_mm=self.crank_length_mm,
-                    coupler_length_mm=1000.0 * self.sensor.mechanism.coupler_length,
+                    coupler_length_mm=1000.0 * p1_p2_length(self.sensor.mechanism),
                     marker_colors=self.marker_colors, linkage=self.sensor.mechanism,
                 )  # fmt: skip
             self.calibration = Calibration("calibrated", mm, int(idx.size), turned)

@@ -108,6 +108,7 @@ def generic_section(kind: str) -> MechanismSection:
         d = mech.to_dict()
         lengths = {k: v for k, v in d.items() if k.endswith("length") and _is_number(v)}
         masses = {str(i): m for i, m in enumerate(d.get("masses", []))}
+        masses.update({k: v for k, v in d.items() if k.endswith("mass") and _is_number(v)})
         return {"linkage": kind, "lengths_m": lengths, "masses_kg": masses}
 
     return MechanismSection(kind, read, build, toml, report)

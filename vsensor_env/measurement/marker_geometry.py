@@ -33,6 +33,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from vsensor_env.vision.camera import second_pivot
+
 __all__ = [
     "CENTRE_LIMIT",
     "LENGTH_SIGMAS",
@@ -44,6 +46,7 @@ __all__ = [
     "Ellipse",
     "fit_ellipse",
     "geometry_problem",
+    "pivot_circle",
 ]
 
 #: 95th-percentile distance of P0 from its median [crank lengths]; swapped colours: >= 0.3.
@@ -144,6 +147,19 @@ def _length_problem(name: str, got: float, want: float, std: float, what: str) -
     )
 
 
+def pivot_circle(linkage: Any) -> tuple[tuple[float, float], float] | None:
+    """``(B [m], radius [m])`` when the linkage's marker P2 turns on a circle about its second
+    ground pivot B (:func:`~vsensor_env.vision.camera.second_pivot`: a four-bar's rocker
+    pivot, so the radius is the rocker), from its joint positions over a revolution; None
+    when P2 does not (a slider-crank's piston pin)."""
+    b = np.array(second_pivot(linkage))
+    p2 = np.asarray(linkage.joint_positions(np.linspace(0.0, 2.0 * np.pi, 64)))[:, 2]
+    radius = np.hypot(*(p2 - b).T)
+    if not np.ptp(radius) <= 1e-9 * max(float(radius.max()), 1e-12):
+        return None
+    return (float(b[0]), float(b[1])), float(np.median(radius))
+
+
 def _crank_turn(v1: np.ndarray) -> float:
     angle = np.unwrap(np.arctan2(v1[:, 1], v1[:, 0]))
     return float(angle.max() - angle.min()) if angle.size else 0.0
@@ -153,8 +169,8 @@ def geometry_problem(
     points_px: Any, *, crank_length_mm: float, coupler_length_mm: float, linkage: Any = None
 ) -> str | None:
     """What is wrong with ``points_px`` (n, 3, 2) as P0, P1, P2 of the linkage (module
-    docstring), or None. ``linkage``: the mechanism, for the rocker and ground checks of a
-    four-bar (``rocker_length`` and ``ground_length`` [m]); None checks the coupler only."""
+    docstring), or None. ``linkage``: the mechanism, for the rocker and ground checks where
+    P2 turns about a pivot B (:func:`pivot_circle`); None checks the coupler only."""
     px = np.asarray(points_px, dtype=float)
     both = np.isfinite(px).all(axis=(1, 2))
     if both.sum() < MIN_FRAMES:
@@ -207,8 +223,10 @@ def geometry_problem(
             f"{100 * (np.median(coupler) / coupler_length_mm - 1):+.1f} %, limit "
             f"{100 * limit:.1f} % at this video's tracking noise)"
         )
-    if linkage is None or not hasattr(linkage, "rocker_length"):
+    circle = None if linkage is None else pivot_circle(linkage)
+    if circle is None:
         return None
+    pivot_b, rocker_m = circle
     centre, rocker, cov = _circle_fit(q2)
     # P2's own scatter about its circle (camera shake shows there more than on the crank).
     resid = np.linalg.norm(q2 - centre, axis=1) - rocker
@@ -216,13 +234,14 @@ def geometry_problem(
     std = sigma2 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
     ground = float(np.linalg.norm(centre))
     ground_std = float(np.hypot(*(std[:2])))
+    ground_m = math.hypot(*pivot_b)
     return _length_problem(
-        "rocker", rocker, 1000.0 * linkage.rocker_length, float(std[2]),
+        "rocker", rocker, 1000.0 * rocker_m, float(std[2]),
         "the radius of marker P2's path about its pivot B",
-    ) or _length_problem(
-        "ground link", ground, 1000.0 * linkage.ground_length, ground_std,
+    ) or (ground_m > 0 and _length_problem(
+        "ground link", ground, 1000.0 * ground_m, ground_std,
         "the distance of P2's pivot B from P0",
-    )  # fmt: skip
+    )) or None  # fmt: skip
 
 
 def _short_video_problem(v1, v2, radius, r_med, crank_length_mm, coupler_length_mm):
