@@ -152,7 +152,10 @@ def default_lags(history: int, dense: int, stride: int) -> tuple[int, ...]:
 
 def _angle_noise(noise_std_mm, crank_length_m: float):
     """Std [rad] of P1's measured angle: the filter's centroid noise of P1 - P0 across the
-    crank (variance 2 s^2 per coordinate)."""
+    crank (variance 2 s^2 per coordinate). A float gives a float (the streaming path: numpy's
+    scalar arithmetic costs microseconds), with the same operations."""
+    if isinstance(noise_std_mm, float):
+        return math.sqrt(2.0) * noise_std_mm / (1000.0 * crank_length_m)
     return np.sqrt(2.0) * np.asarray(noise_std_mm) / (1000.0 * crank_length_m)
 
 
