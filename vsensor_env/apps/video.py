@@ -26,6 +26,11 @@ built-in name) on the measured points, and returns everything in a :class:`Track
 (``cv2.undistortPoints``, back to the pixels of the same camera with an ideal lens) before the
 calibration and the px -> mm conversion: the chain then sees what the training data saw.
 
+**Camera vibration.** The chain is relative to P0, so a shaking camera's translation cancels;
+its rotation is taken out about P0 with the rocker pivot B's circle
+(:mod:`~vsensor_env.measurement.stabilise`), only when the camera shakes and turns: a still
+camera's centroids are used as tracked.
+
 **Calibration rule.** ``mm_per_px = crank_length_mm / mean |P1 - P0|`` over the frames of the
 first ``calibration_revolutions`` crank revolution(s) in which both markers are tracked (the end
 of a revolution is where the unwrapped image angle of ``P1 - P0`` has turned by 2 pi). Averaging
@@ -532,6 +537,9 @@ class TrackReport:
     forces_std: np.ndarray | None = None
     #: (n, 3) the tracker's confidence in each marker [0, 1] (0 where lost); None: not known.
     confidence: np.ndarray | None = None
+    #: (n,) the vibrating camera's rotation [rad, image axes] removed from the points about P0
+    #: (:mod:`~vsensor_env.measurement.stabilise`); None: a still camera, nothing removed.
+    camera_rotation_rad: np.ndarray | None = None
     #: (n, 3) when each marker was seen after its frame's time [s] (a rolling shutter's row
     #: offset; ``points_mm`` are resampled to the frame times); None: a global shutter.
     marker_time_s: np.ndarray | None = None
@@ -904,6 +912,7 @@ def track_video(
     marker_model: Any = None,
     progress: bool = False,
     exposure_s: float | None = None,
+    stabilise: bool = True,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
 
@@ -946,6 +955,9 @@ def track_video(
             ``camera.exposure_s``, else 0 (not modelled). Sensors that model it (kalman,
             kalman-smoother, structured) take it into their measurement model; for others a
             message says it is not modelled.
+        stabilise: take a vibrating camera's rotation out of the points, about P0, with the
+            rocker pivot's circle (:mod:`vsensor_env.measurement.stabilise`; a still
+            camera's points are left as they are).
         offline: the video is a recording: run the sensor's non-causal counterpart over all
             of it (:meth:`~vsensor_env.sensors.pipeline.SensorPipeline.offline`; ``kalman``
             becomes its smoother). A sensor without one raises ``ValueError``.
@@ -1071,6 +1083,13 @@ def track_video(
     if camera is not None and camera.lens is not None:
         undistorted = camera.undistort_px(image_px)
     px = image_px if undistorted is None else undistorted
+    # A vibrating camera's rotation, taken out about P0 with the rocker pivot B's circle (its
+    # translation cancels relative to P0); a still camera's points are left as they are.
+    camera_rotation = None
+    if stabilise:
+        from vsensor_env.measurement.stabilise import remove_camera_rotation
+
+        px, camera_rotation = remove_camera_rotation(px)
 
     # px -> mm from the crank length over the first revolution(s).
     mm_per_px, cal_idx, _ = calibrate_scale(
@@ -1134,6 +1153,7 @@ def track_video(
         forces_std=std,
         marker_time_s=marker_time,
         confidence=np.array(confidence),
+        camera_rotation_rad=camera_rotation,
         force_names=tuple(pipeline.mechanism.reaction_names),
     )
 

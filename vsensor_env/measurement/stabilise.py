@@ -1,0 +1,125 @@
+"""Camera rotation removed from tracked markers, using what is fixed on the machine.
+
+A camera that vibrates moves and turns the whole image. The chain works relative to P0, the
+crank's ground pivot, so the image's translation cancels; its rotation does not: it turns
+P0 -> P1 and P0 -> P2 together, which reads as a crank-angle error at the vibration's
+frequency, and the accelerations (so the forces) amplify it.
+
+The rocker's ground pivot B is fixed on the machine too, and P2 stays on a circle about it.
+B and the rocker's radius are the circle fitted to P2 relative to P0 over the run (the
+vibration averages out of the fit). In each frame, the triangle P0, B, P2 has known sides
+|P0 B| and |B P2| and the measured |P0 P2|, so the angle at P0 between B and P2 is known,
+and the measured direction of P0 -> P2 gives the camera's rotation:
+``delta = angle(P2 - P0) - angle(B) -+ acos((|P2|^2 + |B|^2 - r^2) / (2 |P2| |B|))``.
+
+What of that angle follows the crank (an oblique camera turns the circle into an ellipse,
+a lens bends it) is periodic in the crank angle: the part explained by a few harmonics of
+the crank angle is removed first, so only the rotation that follows time, not the linkage,
+is taken out. It is applied only to a camera that shakes (P0 moving by more than
+:data:`MIN_PIVOT_SHAKE_PX` in the image) and turns (RMS above :data:`MIN_ROTATION_RMS_DEG`):
+a still camera's video is returned unchanged, bit for bit (an oblique camera's view leaves
+up to ~0.04 deg of the crank's higher harmonics in the estimate: not a rotation to remove).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "MIN_PIVOT_SHAKE_PX", "MIN_ROTATION_RMS_DEG", "camera_rotation", "pivot_shake_px",
+    "remove_camera_rotation",
+]  # fmt: skip
+
+#: A camera rotation [deg RMS] below this is left alone (tracking noise gives ~0.015 deg).
+MIN_ROTATION_RMS_DEG = 0.05
+#: P0 shaking less than this [px RMS] is a still camera (tracking noise gives ~0.05 px).
+MIN_PIVOT_SHAKE_PX = 0.2
+#: Crank-angle harmonics taken as the camera's fixed view of the linkage, not its motion.
+_HARMONICS = 2
+#: Frames where the triangle P0, B, P2 is too flat to give the rotation (|sin| below this).
+_MIN_SIN = 0.2
+
+
+def _fit_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares circle (Kasa) through (m, 2) points: centre, radius."""
+    a = np.column_stack([2.0 * points, np.ones(len(points))])
+    rhs = np.sum(points**2, axis=1)
+    (cx, cy, c), *_ = np.linalg.lstsq(a, rhs, rcond=None)
+    centre = np.array([cx, cy])
+    return centre, float(math.sqrt(max(c + centre @ centre, 0.0)))
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def camera_rotation(px: np.ndarray) -> np.ndarray:
+    """(n,) the camera's rotation [rad] per frame (image axes), from (n, 3, 2) tracked P0, P1,
+    P2 [px] (module docstring); 0 on frames that cannot give it (a marker lost, a flat
+    triangle), and 0 everywhere when fewer than 30 frames can."""
+    px = np.asarray(px, float)
+    n = px.shape[0]
+    out = np.zeros(n)
+    ok = np.isfinite(px).all(axis=(1, 2))
+    if ok.sum() < 30:
+        return out
+    rel1 = px[ok, 1] - px[ok, 0]
+    rel2 = px[ok, 2] - px[ok, 0]
+    crank = np.arctan2(rel1[:, 1], rel1[:, 0])
+    delta = np.zeros(len(rel2))
+    for _ in range(2):  # the fit, then again on the de-rotated points
+        c, s = np.cos(delta), np.sin(delta)
+        x, y = rel2[:, 0], rel2[:, 1]
+        turned = np.column_stack([c * x + s * y, -s * x + c * y])
+        b, radius = _fit_circle(turned)
+        dist_b = float(np.linalg.norm(b))
+        rho = np.linalg.norm(rel2, axis=1)
+        cos_p0 = (rho**2 + dist_b**2 - radius**2) / (2.0 * rho * dist_b)
+        usable = np.abs(cos_p0) <= math.sqrt(1.0 - _MIN_SIN**2)
+        psi = np.arctan2(rel2[:, 1], rel2[:, 0]) - math.atan2(b[1], b[0])
+        side = np.sign(np.median(_wrap(psi)))  # P2 keeps to one side of the ground line
+        delta = np.where(usable, _wrap(psi - side * np.arccos(np.clip(cos_p0, -1.0, 1.0))), 0.0)
+        if usable.sum() < 30:
+            return out
+        # Remove what follows the crank angle (the camera's fixed view of the linkage).
+        k = np.arange(1, _HARMONICS + 1)
+        basis = np.column_stack(
+            [np.ones(len(crank)), np.cos(np.outer(crank, k)), np.sin(np.outer(crank, k))]
+        )
+        coef, *_ = np.linalg.lstsq(basis[usable], delta[usable], rcond=None)
+        delta = np.where(usable, delta - basis @ coef, 0.0)
+    out[np.flatnonzero(ok)] = delta
+    return out
+
+
+def pivot_shake_px(px: np.ndarray) -> float:
+    """How much the fixed pivot P0 moves in the image [px RMS about its median]: a still
+    camera's is the tracking noise; a vibrating camera's its shake (0 without 3 frames)."""
+    p0 = np.asarray(px, float)[:, 0]
+    p0 = p0[np.isfinite(p0).all(axis=1)]
+    if len(p0) < 3:
+        return 0.0
+    return float(np.sqrt(np.mean(np.sum((p0 - np.median(p0, axis=0)) ** 2, axis=1))))
+
+
+def remove_camera_rotation(px: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(px, rotation)``: (n, 3, 2) tracked P0, P1, P2 [px] with the camera's rotation about
+    P0 removed, and the (n,) rotation taken out [rad]; the input itself and None when the
+    camera is still (module docstring)."""
+    px = np.asarray(px, float)
+    if pivot_shake_px(px) < MIN_PIVOT_SHAKE_PX:  # a still camera
+        return px, None
+    delta = camera_rotation(px)
+    moving = delta != 0.0
+    if not moving.any() or math.degrees(math.sqrt(np.mean(delta[moving] ** 2))) < (
+        MIN_ROTATION_RMS_DEG
+    ):
+        return px, None
+    c, s = np.cos(delta)[:, None], np.sin(delta)[:, None]
+    rel = px[:, 1:] - px[:, :1]
+    out = px.copy()
+    out[:, 1:, 0] = px[:, :1, 0] + c * rel[..., 0] + s * rel[..., 1]
+    out[:, 1:, 1] = px[:, :1, 1] - s * rel[..., 0] + c * rel[..., 1]
+    return out, delta
