@@ -15,8 +15,10 @@ and the measured direction of P0 -> P2 gives the camera's rotation:
 What of that angle follows the crank (an oblique camera turns the circle into an ellipse,
 a lens bends it) is periodic in the crank angle: the part explained by a few harmonics of
 the crank angle is removed first, so only the rotation that follows time, not the linkage,
-is taken out. It is applied only to a camera that shakes (P0 moving by more than
-:data:`MIN_PIVOT_SHAKE_PX` in the image) and turns (RMS above :data:`MIN_ROTATION_RMS_DEG`):
+is taken out, shrunk by the share of its variance that the tracking noise explains (the
+centroid noise read from the crank radius |P1 - P0|, which no camera motion changes). It is
+applied only to a camera that shakes (P0 moving by more than :data:`MIN_PIVOT_SHAKE_PX` in
+the image) and turns (RMS above :data:`MIN_ROTATION_RMS_DEG` beyond the noise):
 a still camera's video is returned unchanged, bit for bit (an oblique camera's view leaves
 up to ~0.04 deg of the crank's higher harmonics in the estimate: not a rotation to remove).
 """
@@ -59,12 +61,20 @@ def camera_rotation(px: np.ndarray) -> np.ndarray:
     """(n,) the camera's rotation [rad] per frame (image axes), from (n, 3, 2) tracked P0, P1,
     P2 [px] (module docstring); 0 on frames that cannot give it (a marker lost, a flat
     triangle), and 0 everywhere when fewer than 30 frames can."""
+    return _rotation(px)[0]
+
+
+def _rotation(px: np.ndarray) -> tuple[np.ndarray, float]:
+    """:func:`camera_rotation` and the mean variance [rad^2] the tracking noise gives it: the
+    centroid noise from the frame-to-frame change of the crank radius |P1 - P0| (which no
+    camera motion changes), through the triangle's sensitivity to |P0 P2| and P2's
+    direction."""
     px = np.asarray(px, float)
     n = px.shape[0]
     out = np.zeros(n)
     ok = np.isfinite(px).all(axis=(1, 2))
     if ok.sum() < 30:
-        return out
+        return out, 0.0
     rel1 = px[ok, 1] - px[ok, 0]
     rel2 = px[ok, 2] - px[ok, 0]
     crank = np.arctan2(rel1[:, 1], rel1[:, 0])
@@ -82,7 +92,7 @@ def camera_rotation(px: np.ndarray) -> np.ndarray:
         side = np.sign(np.median(_wrap(psi)))  # P2 keeps to one side of the ground line
         delta = np.where(usable, _wrap(psi - side * np.arccos(np.clip(cos_p0, -1.0, 1.0))), 0.0)
         if usable.sum() < 30:
-            return out
+            return out, 0.0
         # Remove what follows the crank angle (the camera's fixed view of the linkage).
         k = np.arange(1, _HARMONICS + 1)
         basis = np.column_stack(
@@ -91,7 +101,14 @@ def camera_rotation(px: np.ndarray) -> np.ndarray:
         coef, *_ = np.linalg.lstsq(basis[usable], delta[usable], rcond=None)
         delta = np.where(usable, delta - basis @ coef, 0.0)
     out[np.flatnonzero(ok)] = delta
-    return out
+    # Per-axis centroid noise: each radius change holds P0's and P1's radial noise, twice.
+    sigma2 = float(np.var(np.diff(np.linalg.norm(rel1, axis=1)))) / 4.0
+    sin_p0 = np.sqrt(np.maximum(1.0 - cos_p0**2, _MIN_SIN**2))
+    d_cos = 1.0 / (2.0 * dist_b) - (dist_b**2 - radius**2) / (2.0 * rho**2 * dist_b)
+    # delta = psi -+ acos(cos_p0): P2's direction (P0's and P2's perpendicular noise) and
+    # |P0 P2| (their radial noise) through acos.
+    var = 2.0 * sigma2 * (1.0 / rho**2 + (d_cos / sin_p0) ** 2)
+    return out, float(np.mean(var[usable]))
 
 
 def pivot_shake_px(px: np.ndarray) -> float:
@@ -111,12 +128,17 @@ def remove_camera_rotation(px: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
     px = np.asarray(px, float)
     if pivot_shake_px(px) < MIN_PIVOT_SHAKE_PX:  # a still camera
         return px, None
-    delta = camera_rotation(px)
+    delta, noise_var = _rotation(px)
     moving = delta != 0.0
-    if not moving.any() or math.degrees(math.sqrt(np.mean(delta[moving] ** 2))) < (
-        MIN_ROTATION_RMS_DEG
-    ):
+    if not moving.any():
         return px, None
+    # What the tracking noise adds is not the camera's: keep the share of the estimate's
+    # variance above it (a Wiener gain), and nothing when what is left is insignificant.
+    total = float(np.mean(delta[moving] ** 2))
+    signal = max(total - noise_var, 0.0)
+    if math.degrees(math.sqrt(signal)) < MIN_ROTATION_RMS_DEG:
+        return px, None
+    delta = delta * (signal / total)
     c, s = np.cos(delta)[:, None], np.sin(delta)[:, None]
     rel = px[:, 1:] - px[:, :1]
     out = px.copy()
