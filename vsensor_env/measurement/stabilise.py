@@ -18,7 +18,8 @@ the crank angle is removed first, so only the rotation that follows time, not th
 is taken out, shrunk by the share of its variance that the tracking noise explains (the
 centroid noise read from the crank radius |P1 - P0|, which no camera motion changes). It is
 applied only to a camera that shakes (P0 moving by more than :data:`MIN_PIVOT_SHAKE_PX` in
-the image) and turns (RMS above :data:`MIN_ROTATION_RMS_DEG` beyond the noise):
+the image) and turns (RMS above :data:`MIN_ROTATION_RMS_DEG` beyond the noise, and well
+above the noise):
 a still camera's video is returned unchanged, bit for bit (an oblique camera's view leaves
 up to ~0.04 deg of the crank's higher harmonics in the estimate: not a rotation to remove).
 """
@@ -40,6 +41,9 @@ MIN_ROTATION_RMS_DEG = 0.05
 MIN_PIVOT_SHAKE_PX = 0.2
 #: Crank-angle harmonics taken as the camera's fixed view of the linkage, not its motion.
 _HARMONICS = 2
+#: The camera's rotation is removed only when its variance is this many times the noise's: a
+#: weaker one, half noise, costs more than it gives (the phone preset's 0.1 deg: 0.48 -> 0.50 %).
+_MIN_SNR = 4.0
 #: Frames where the triangle P0, B, P2 is too flat to give the rotation (|sin| below this).
 _MIN_SIN = 0.2
 
@@ -136,7 +140,7 @@ def remove_camera_rotation(px: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
     # variance above it (a Wiener gain), and nothing when what is left is insignificant.
     total = float(np.mean(delta[moving] ** 2))
     signal = max(total - noise_var, 0.0)
-    if math.degrees(math.sqrt(signal)) < MIN_ROTATION_RMS_DEG:
+    if math.degrees(math.sqrt(signal)) < MIN_ROTATION_RMS_DEG or signal < _MIN_SNR * noise_var:
         return px, None
     delta = delta * (signal / total)
     c, s = np.cos(delta)[:, None], np.sin(delta)[:, None]
