@@ -43,8 +43,9 @@ def test_bash_completes_commands_options_and_choices(bash_script) -> None:
     assert _complete(bash_script, "track", "--sen") == ["--sensor"]
     assert _complete(bash_script, "generate", "--dataset", "") == ["1", "2", "3"]
     assert _complete(bash_script, "completion", "") == ["bash", "zsh", "fish"]
-    assert "physics" in _complete(bash_script, "bench", "")
-    assert _complete(bash_script, "bench", "physics", "") == []  # the target is given
+    assert "physics" in _complete(bash_script, "perf", "")
+    assert _complete(bash_script, "perf", "physics", "") == []  # the target is given
+    assert _complete(bash_script, "be") == ["benchmark"]  # not the old name bench
     assert _complete(bash_script, "render", "--qu") == ["--quiet"]
     # Deprecated spellings are not offered; options are the command's own.
     assert _complete(bash_script, "generate", "--no-") == []

@@ -109,17 +109,17 @@ def test_calibrate_camera_quiet_drops_the_image_lines(tmp_path, capsys) -> None:
     assert "[calibrate-camera]" not in err and len(err.strip().splitlines()) == 1  # the error
 
 
-def test_bench_takes_quiet_before_or_after_its_target(tmp_path, monkeypatch, capsys) -> None:
-    from vsensor_env.commands import bench
+def test_perf_takes_quiet_before_or_after_its_target(tmp_path, monkeypatch, capsys) -> None:
+    from vsensor_env.commands import perf
 
     # A target that prints what it was given (the real ones print figures, no progress).
     (tmp_path / "probe_target.py").write_text("def main(argv):\n    print(argv)\n    return 0\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setitem(bench.TARGETS, "probe", "probe_target")
-    for argv in (["bench", "--quiet", "physics", "--seconds", "1"],
-                 ["bench", "physics", "--seconds", "1", "--quiet"]):  # fmt: skip
+    monkeypatch.setitem(perf.TARGETS, "probe", "probe_target")
+    for argv in (["perf", "--quiet", "physics", "--seconds", "1"],
+                 ["perf", "physics", "--seconds", "1", "--quiet"]):  # fmt: skip
         assert build_parser().parse_args(argv).target == "physics"
         args = build_parser().parse_args(argv)
         args.target = "probe"
-        assert bench.run(args) == 0
+        assert perf.run(args) == 0
         assert capsys.readouterr().out.strip() == "['--seconds', '1']"

@@ -241,7 +241,7 @@ def _rewrite(src: Path, dst: Path, *, fps: float | None = None, flip: int | None
     [
         ("mirrored", "the video looks mirrored left-right"),
         ("container-1fps", "the video's container says 1 Hz; a tracked video must be between 10"),
-        ("--fps 1e9", "frame rate is 1e+09 Hz; a tracked video must be between 10 and 65535"),
+        ("rate-1e9", "frame rate is 1e+09 Hz; a tracked video must be between 10 and 65535"),
     ],
 )
 def test_track_refuses_mirrored_videos_and_implausible_rates(clip, tmp_path, capsys, case, message):
@@ -254,7 +254,7 @@ def test_track_refuses_mirrored_videos_and_implausible_rates(clip, tmp_path, cap
     elif case == "container-1fps":
         video = _rewrite(clip, tmp_path / "slow.mp4", fps=1.0)
     else:
-        extra = ["--fps", "1e9"]
+        extra = ["--frame-rate", "1e9"]
     out = tmp_path / "f.csv"
     assert main(["track", str(video), "--sensor", "multibody", "--out", str(out), *extra]) == 2
     assert message in _error(capsys)

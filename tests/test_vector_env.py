@@ -230,7 +230,7 @@ def test_speed_control_reactions_match_pymunk(law):
 
 def _pd_rollout(env, seconds=3.0, speed=4.0 * math.pi):
     """PD control about a 2 rev/s ramp plus gravity compensation, on each env's own state
-    (the loop of ``vsensor bench analytic``); reactions of env 0."""
+    (the loop of ``vsensor perf analytic``); reactions of env 0."""
     base = env.unwrapped
     single = isinstance(base, FourBarVisionEnv)
     mech = base.mechanism
@@ -253,7 +253,7 @@ def _pd_rollout(env, seconds=3.0, speed=4.0 * math.pi):
 def test_torque_control_reactions_match_converged_pymunk():
     """pymunk converges to the analytic trajectory at first order in its substep: at 320
     substeps within 0.1 % RMS, and the Richardson extrapolation 2 R(320) - R(160) within
-    0.01 % (at pymunk's default 20 substeps it is ~1 % off, see ``vsensor bench analytic``)."""
+    0.01 % (at pymunk's default 20 substeps it is ~1 % off, see ``vsensor perf analytic``)."""
     vec = gym.make_vec("FourBarVision-v0", num_envs=2, control="torque", max_episode_steps=None)
     out = _pd_rollout(vec)
     fine = {n: _pd_rollout(FourBarVisionEnv(control="torque", substeps=n)) for n in (160, 320)}

@@ -157,7 +157,7 @@ def test_tune_never_prints_or_writes_the_password(postgres_url: str, tmp_path, c
     assert "S3CRET" not in out.read_text()
     assert json.loads(out.read_text())["storage"].startswith("postgresql://postgres:***@")
     assert stat.S_IMODE(out.stat().st_mode) == 0o600
-    # vsensor bench tune --study URL@NAME parses the URL (it split at the first @).
+    # vsensor perf tune --study URL@NAME parses the URL (it split at the first @).
     study = json.loads(out.read_text())["study_name"]
     assert main(["bench", "tune", "--study", f"{url}@{study}"]) in (0, 2)
     printed = capsys.readouterr()

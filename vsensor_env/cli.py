@@ -21,7 +21,6 @@ __all__ = [
 
 #: subcommand -> module providing ``add_parser(subparsers)`` and ``run(args)``.
 COMMANDS: dict[str, str] = {
-    "bench": "vsensor_env.commands.bench",
     "generate": "vsensor_env.commands.generate",
     "train": "vsensor_env.commands.train",
     "tune": "vsensor_env.commands.tune",
@@ -32,12 +31,14 @@ COMMANDS: dict[str, str] = {
     "watch": "vsensor_env.commands.watch",
     "sensors": "vsensor_env.commands.sensors",
     "benchmark": "vsensor_env.commands.benchmark",
+    "perf": "vsensor_env.commands.perf",
     "init": "vsensor_env.commands.init",
     "check": "vsensor_env.commands.check",
     "calibrate-camera": "vsensor_env.commands.calibrate_camera",
     "calibrate-markers": "vsensor_env.commands.calibrate_markers",
     "export": "vsensor_env.commands.export",
     "completion": "vsensor_env.commands.completion",
+    "bench": "vsensor_env.commands.perf",  # the old name of perf: warns
 }
 
 
@@ -50,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module_name in COMMANDS.values():
+    for module_name in dict.fromkeys(COMMANDS.values()):  # a module adds its old names too
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:

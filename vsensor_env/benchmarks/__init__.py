@@ -1,1 +1,1 @@
-"""Benchmarks run by ``vsensor bench TARGET``; each prints its figures (medians)."""
+"""Benchmarks run by ``vsensor perf TARGET``; each prints its figures (medians)."""

@@ -1,9 +1,9 @@
-"""``vsensor bench analytic``: the batched analytic physics against pymunk, and its throughput.
+"""``vsensor perf analytic``: the batched analytic physics against pymunk, and its throughput.
 
 * Speed control: the analytic backend and pymunk driven by the same per-frame speed commands
   (a multi-sine and the Steps law), reactions compared as RMS and max % of each component's half
   peak-to-peak. Target: RMS <= 0.01 %.
-* Torque control: both under the PD + gravity-compensation loop of ``vsensor bench physics``
+* Torque control: both under the PD + gravity-compensation loop of ``vsensor perf physics``
   (each controller sees its own backend's state, so neither drifts away). pymunk converges to
   the analytic trajectory at first order in its substep; shown at 20 (the env default), 160
   and 320 substeps, plus the Richardson extrapolation ``2 R(320) - R(160)``. Target: RMS <= 0.1 %
@@ -62,7 +62,7 @@ def run_speed_commands(sim, law, frames: int) -> dict[str, np.ndarray]:
 
 def run_pd(sim, seconds: float, speed: float = 4 * math.pi) -> dict[str, np.ndarray]:
     """PD control of ``sim``'s crank angle about a ramp at ``speed`` [rad/s], plus gravity
-    compensation: the torque-mode loop of ``vsensor bench physics``, for either backend."""
+    compensation: the torque-mode loop of ``vsensor perf physics``, for either backend."""
     from vsensor_env.physics.dynamics import inverse_dynamics
     from vsensor_env.physics.simulation import states_to_arrays
 
@@ -189,9 +189,11 @@ def _pymunk_reference(frames: int, repeats: int) -> dict[str, float]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
     p = argparse.ArgumentParser(
-        prog="vsensor bench analytic",
+        prog="vsensor perf analytic",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -210,8 +212,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="short check: 10 s fidelity, 3 repeats")
     p.add_argument("--no-fidelity", action="store_true", help="throughput only")
     p.add_argument("--seed", type=int, default=1, help="seed of the multi-sine law (default 1)")
-    p.add_argument("--json", metavar="PATH", help="also write the figures to PATH as JSON")
-    args = p.parse_args(argv)
+    p.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
+    add_deprecated_alias(p, "--json", "--out")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.quick:
         args.seconds, args.repeats = min(args.seconds, 10.0), min(args.repeats, 3)
     if args.seconds <= 0 or args.repeats < 1 or args.frames < 1 or min(args.sizes) < 1:
@@ -220,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     from vsensor_env.physics.analytic import DEFAULT_TORQUE_SUBSTEPS, TABLE_SIZE
 
     print(
-        f"vsensor bench analytic: torque control RK4 x {DEFAULT_TORQUE_SUBSTEPS} per 60 Hz frame, "
+        f"vsensor perf analytic: torque control RK4 x {DEFAULT_TORQUE_SUBSTEPS} per 60 Hz frame, "
         f"crank table of {TABLE_SIZE} angles"
     )
     results: dict[str, Any] = {
@@ -292,8 +299,8 @@ def main(argv: list[str] | None = None) -> int:
 
     results["passed"] = bool(passed)
     print(f"\n{'PASS' if passed else 'FAIL'}")
-    if args.json:
-        with open(args.json, "w") as fh:
+    if args.out:
+        with open(args.out, "w") as fh:
             json.dump(results, fh, indent=2)
-        print(f"figures written to {args.json}")
+        print(f"figures written to {args.out}")
     return 0 if passed else 1

@@ -1,4 +1,4 @@
-"""``vsensor bench datasets``: dataset generation speed against the paper-scale targets.
+"""``vsensor perf datasets``: dataset generation speed against the paper-scale targets.
 
 * Dataset 2 in points mode (180,000 frames, 100 episodes) on one core: median of
   ``--repeats`` runs against the 30 s target; also the save time and the file size.
@@ -45,8 +45,8 @@ def _timed_dataset2(seconds: float, repeats: int, physics: str):
     return data, wall, statistics.median(cpu)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="vsensor bench datasets", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vsensor perf datasets", description=__doc__)
     p.add_argument("--repeats", type=int, default=3, help="Dataset 2 runs (median; default 3)")
     p.add_argument(
         "--seconds",
@@ -66,7 +66,11 @@ def main(argv: list[str] | None = None) -> int:
         default=1,
         help="workers for an extra parallel pixels-mode run (default 1: none)",
     )
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.repeats < 1 or args.seconds <= 0 or args.pixel_seconds <= 0 or args.workers < 1:
         raise ValueError("--repeats, --seconds, --pixel-seconds and --workers must be positive")
 

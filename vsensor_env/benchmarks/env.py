@@ -1,4 +1,4 @@
-"""``vsensor bench env``: environment speed and tracking accuracy.
+"""``vsensor perf env``: environment speed and tracking accuracy.
 
 Prints (medians of repeats):
 
@@ -335,9 +335,11 @@ def _status(ok: bool) -> str:
     return "PASS" if ok else "FAIL"
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
     parser = argparse.ArgumentParser(
-        prog="vsensor bench env",
+        prog="vsensor perf env",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -359,7 +361,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--backend-steps", type=int, default=300, help="steps per round of the backend timing"
     )
-    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
+    add_deprecated_alias(parser, "--json", "--out")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if min(args.steps, args.frames, args.repeats, args.num_envs, args.vector_repeats) < 1:
         parser.error(
@@ -376,15 +384,15 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(1)  # on purpose: the CPU figures are per core
         report, ok = _backend_report(args)
-        if args.json:
-            with open(args.json, "w") as fh:
+        if args.out:
+            with open(args.out, "w") as fh:
                 json.dump({"backend": report}, fh, indent=2)
         return 0 if ok else 1
 
     if args.vector_only:
         vector, ok = _vector_report(args)
-        if args.json:
-            with open(args.json, "w") as fh:
+        if args.out:
+            with open(args.out, "w") as fh:
                 json.dump({"vector": vector}, fh, indent=2)
         return 0 if ok else 1
 
@@ -430,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{_status(checks[2])}"
     )
     figures["vector"], ok = _vector_report(args)
-    if args.json:
-        with open(args.json, "w") as fh:
+    if args.out:
+        with open(args.out, "w") as fh:
             json.dump(figures, fh, indent=2)
     return 0 if ok and all(checks) else 1

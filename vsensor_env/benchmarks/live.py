@@ -1,4 +1,4 @@
-"""``vsensor bench live``: latency from a frame's arrival to its forces, on a 60 fps source.
+"""``vsensor perf live``: latency from a frame's arrival to its forces, on a 60 fps source.
 
 Renders a ``--seconds`` long ``--width`` x ``--height`` mp4v video (``vsensor render``) and
 plays it in real time at ``--frame-rate`` (:class:`~vsensor_env.live.LiveSensor` with
@@ -32,14 +32,17 @@ __all__ = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vsensor bench live", description=__doc__)
+    from vsensor_env.commands._io import add_deprecated_alias
+
+    p = argparse.ArgumentParser(prog="vsensor perf live", description=__doc__)
     p.add_argument("--seconds", type=float, default=10.0, help="video length [s]")
     p.add_argument("--width", type=int, default=2240, help="[px]")
     p.add_argument("--height", type=int, default=1200, help="[px]")
     p.add_argument(
-        "--frame-rate", "--fps", dest="frame_rate", type=float, default=60.0,
+        "--frame-rate", dest="frame_rate", type=float, default=60.0,
         help="source frame rate [Hz]",
     )  # fmt: skip
+    add_deprecated_alias(p, "--fps", "--frame-rate", type=float)
     p.add_argument("--sensor", default="kalman", help="a causal sensor (name or file)")
     p.add_argument("--repeats", type=int, default=3, help="runs (each figure: their median)")
     p.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")

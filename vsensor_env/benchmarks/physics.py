@@ -1,4 +1,4 @@
-"""``vsensor bench physics``: fidelity, loop closure and speed of the pymunk four-bar.
+"""``vsensor perf physics``: fidelity, loop closure and speed of the pymunk four-bar.
 
 * Fidelity: pymunk's reactions against the closed-form Newton-Euler reactions evaluated at the
   simulated crank state, RMS and max error in % of each component's half peak-to-peak, for
@@ -210,9 +210,11 @@ def _sweep(law, seconds: float, settings: dict) -> list[dict[str, Any]]:
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
     p = argparse.ArgumentParser(
-        prog="vsensor bench physics",
+        prog="vsensor perf physics",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -241,8 +243,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--substeps", type=int, default=None, help="override the default substeps")
     p.add_argument("--iterations", type=int, default=None, help="override the default iterations")
     p.add_argument("--seed", type=int, default=0, help="seed of the multi-sine law (default 0)")
-    p.add_argument("--json", metavar="PATH", help="also write the figures to PATH as JSON")
-    args = p.parse_args(argv)
+    p.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
+    add_deprecated_alias(p, "--json", "--out")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.quick:
         args.seconds, args.hours, args.repeats = min(args.seconds, 20.0), min(args.hours, 0.05), 3
     if args.seconds <= 0 or args.hours <= 0 or args.repeats < 1 or args.frames < 1:
@@ -261,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     mech = FourBarMechanism()
     law = MultiSine.random(args.seed)
     print(
-        f"vsensor bench physics: substeps={probe.substeps}, iterations={probe.iterations}, "
+        f"vsensor perf physics: substeps={probe.substeps}, iterations={probe.iterations}, "
         f"error_bias={probe.error_bias}, frame_rate={probe.frame_rate:g} Hz "
         f"(substep {probe.dt * 1e3:.4f} ms)"
     )
@@ -354,8 +361,8 @@ def main(argv: list[str] | None = None) -> int:
 
     results["passed"] = bool(passed)
     print(f"\n{_verdict(passed)}")
-    if args.json:
-        with open(args.json, "w") as fh:
+    if args.out:
+        with open(args.out, "w") as fh:
             json.dump(results, fh, indent=2)
-        print(f"figures written to {args.json}")
+        print(f"figures written to {args.out}")
     return 0 if passed else 1

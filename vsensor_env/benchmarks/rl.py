@@ -1,4 +1,4 @@
-"""``vsensor bench rl``: train PPO on the speed-tracking task and compare it with baselines.
+"""``vsensor perf rl``: train PPO on the speed-tracking task and compare it with baselines.
 
 Trains Stable-Baselines3 PPO on ``FourBarVisionSpeedTracking-v0`` on the CPU (at most 200k
 steps) and prints the trained policy's mean return against a zero-torque policy and a uniformly
@@ -24,7 +24,7 @@ MAX_STEPS = 200_000
 def build_parser() -> argparse.ArgumentParser:
     from vsensor_env.commands._io import add_deprecated_alias
 
-    p = argparse.ArgumentParser(prog="vsensor bench rl", description=__doc__)
+    p = argparse.ArgumentParser(prog="vsensor perf rl", description=__doc__)
     p.add_argument("--steps", type=int, default=60_000, help=f"training steps (<= {MAX_STEPS})")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per policy")
     p.add_argument("--num-envs", type=int, default=8, help="training envs (in-process)")

@@ -1,4 +1,4 @@
-"""``vsensor bench sensors``: streaming latency of the physics-based force sensors.
+"""``vsensor perf sensors``: streaming latency of the physics-based force sensors.
 
 Feeds Dataset 3 (``generate(3, seed=0)``, 900 frames) one frame at a time to each sensor's
 ``update(row)`` and prints the per-frame latency p50/p99 [us] (one thread; the median over
@@ -73,7 +73,7 @@ def latency_percentiles(
     **kwargs: Any,
 ) -> dict:
     """p50 and p99 [us] of the per-frame ``update`` time over a run, each the median over
-    ``repeats`` runs (``vsensor bench sensors`` and ``vsensor benchmark`` use it)."""
+    ``repeats`` runs (``vsensor perf sensors`` and ``vsensor benchmark`` use it)."""
     runs = [_latencies_us(sensor, rows, frame_inputs, **kwargs) for _ in range(repeats)]
     return {
         "p50_us": statistics.median(float(np.percentile(r, 50)) for r in runs),
@@ -85,14 +85,22 @@ def _status(ok: bool) -> str:
     return "PASS" if ok else "FAIL"
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
     parser = argparse.ArgumentParser(
-        prog="vsensor bench sensors",
+        prog="vsensor perf sensors",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--repeats", type=int, default=7, help="runs per sensor (median)")
-    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
+    add_deprecated_alias(parser, "--json", "--out")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be positive")
@@ -156,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
             f"  {name} with std {ratio:.2f}x its p50 (target <= {TARGET_STD_RATIO:.0f}x) "
             f"{_status(ratio <= TARGET_STD_RATIO)}"
         )
-    if args.json:
-        with open(args.json, "w") as fh:
+    if args.out:
+        with open(args.out, "w") as fh:
             json.dump(figures, fh, indent=2)
     return 0 if ok_p50 and ok_ratio and ok_learned else 1

@@ -1,4 +1,4 @@
-"""``vsensor bench slider-crank``: the second mechanism's fidelity and accuracy figures.
+"""``vsensor perf slider-crank``: the second mechanism's fidelity and accuracy figures.
 
 * Fidelity: the pymunk slider-crank's reactions against the closed form at the simulated crank
   state, RMS and max error in % of each component's half peak-to-peak, on laws the settings
@@ -158,9 +158,9 @@ def _model2(mechanism, budget_s: float):
     return sensor
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="vsensor bench slider-crank",
+        prog="vsensor perf slider-crank",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -171,7 +171,11 @@ def main(argv: list[str] | None = None) -> int:
         "--model2-seconds", type=float, default=None,
         help="also train Model 2 on the slider-crank's Dataset 2 for at most this long",
     )  # fmt: skip
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if not (args.seconds > 0 and args.seeds >= 1):
         raise ValueError("--seconds must be positive and --seeds at least 1")
     if args.model2_seconds is not None and not (

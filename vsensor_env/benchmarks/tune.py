@@ -1,4 +1,4 @@
-"""``vsensor bench tune``: what a hyperparameter search costs (paper: 1000 TPE trials, 3-fold CV).
+"""``vsensor perf tune``: what a hyperparameter search costs (paper: 1000 TPE trials, 3-fold CV).
 
 Two parts, either or both:
 
@@ -164,8 +164,10 @@ def _best_within(curve: list[tuple[float, float]], budget_s: float) -> float:
     return min((v for s, v in curve if s <= budget_s), default=float("inf"))
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="vsensor bench tune", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
+    parser = argparse.ArgumentParser(prog="vsensor perf tune", description=__doc__)
     parser.add_argument("--data", default=None, help="dataset for the epoch-cost part")
     parser.add_argument("--configs", type=int, default=30, help="prior draws (default: 30)")
     parser.add_argument(
@@ -185,8 +187,13 @@ def main(argv: list[str] | None = None) -> int:
         default=[1, 4, 16],
         help="machines sharing one study, comma-separated (default: 1,4,16)",
     )
-    parser.add_argument("--json", default=None, help="also write the figures to this file")
-    args = parser.parse_args(argv)
+    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
+    add_deprecated_alias(parser, "--json", "--out")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if not args.data and not args.study:
         raise ValueError("give --data FILE (epoch costs) and/or --study STORAGE (trial costs)")
     results: dict[str, Any] = {}
@@ -200,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             best = _best_within(r["curve"], common)
             r["best_at_common_budget"] = best
             print(f"  {r['storage']} ({r['pruner'] or 'pruner not recorded'}): {best:.5f}")
-    if args.json:
-        with open(args.json, "w") as f:
+    if args.out:
+        with open(args.out, "w") as f:
             json.dump(results, f, indent=2)
     return 0
 

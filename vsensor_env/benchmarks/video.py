@@ -1,4 +1,4 @@
-"""``vsensor bench video``: decode + track and end-to-end frame rates on a rendered video.
+"""``vsensor perf video``: decode + track and end-to-end frame rates on a rendered video.
 
 Renders a ``--seconds`` long ``--width`` x ``--height`` mp4v video of the env (``vsensor
 render``), then, on ONE core (the process is pinned to one CPU, OpenCV and torch get one thread,
@@ -33,7 +33,7 @@ __all__ = [
 def build_parser() -> argparse.ArgumentParser:
     from vsensor_env.commands._io import add_deprecated_alias
 
-    p = argparse.ArgumentParser(prog="vsensor bench video", description=__doc__)
+    p = argparse.ArgumentParser(prog="vsensor perf video", description=__doc__)
     p.add_argument("--seconds", type=float, default=5.0, help="video length [s]")
     p.add_argument("--width", type=int, default=2240, help="[px]")
     p.add_argument("--height", type=int, default=1200, help="[px]")

@@ -1,4 +1,4 @@
-"""``vsensor bench zoo``: inference latency and throughput of the zoo models (and training time).
+"""``vsensor perf zoo``: inference latency and throughput of the zoo models (and training time).
 
 Per model (the paper's Table 4 Model 2 MLP, 10 x 88 over a window of 5; ``cnn1d`` and ``gru``
 with their defaults), it prints single-frame latency p50/p99 of
@@ -8,7 +8,7 @@ with their defaults), it prints single-frame latency p50/p99 of
 * ``stream_step(frame)`` (GRU): one recurrent step with a carried state,
 
 as medians over ``--rounds`` rounds of ``--repeats`` calls, then the batch throughput of
-``predict`` in samples/s. ``--train-data PATH`` also times training Table 4 Model 2 on that
+``predict`` in samples/s. ``--data PATH`` also times training Table 4 Model 2 on that
 dataset. ``--gru-epoch-data PATH`` times one training epoch of the full profile's GRU (1 x 64)
 on that dataset both ways: over overlapping 30-frame windows (every frame read 30 times) and on
 whole runs with truncated BPTT (``fit_sequences``; target: >= 10x less time per epoch). Latency
@@ -82,22 +82,34 @@ def _models(X: np.ndarray, y: np.ndarray, threads: int, device: str) -> dict[str
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="vsensor bench zoo", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_deprecated_alias
+
+    parser = argparse.ArgumentParser(prog="vsensor perf zoo", description=__doc__)
     parser.add_argument("--repeats", type=int, default=2000, help="calls per round")
     parser.add_argument("--rounds", type=int, default=5, help="rounds (medians are reported)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for latency")
     parser.add_argument("--batch", type=int, default=8192, help="throughput batch size")
-    parser.add_argument("--train-data", default=None, help="dataset to time Model 2 training")
-    parser.add_argument("--train-epochs", type=int, default=1000, help="paper: 1000")
+    parser.add_argument("--data", default=None, help="dataset to time Model 2 training")
+    add_deprecated_alias(parser, "--train-data", "--data")
+    parser.add_argument(
+        "--max-epochs", type=int, default=1000,
+        help="epochs of that training (paper: 1000)",
+    )  # fmt: skip
+    add_deprecated_alias(parser, "--train-epochs", "--max-epochs", type=int)
     parser.add_argument(
         "--gru-epoch-data", default=None, help="dataset to time a GRU epoch: windows vs runs"
     )
-    parser.add_argument("--json", default=None, help="also write the figures to this file")
+    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
+    add_deprecated_alias(parser, "--json", "--out")
     parser.add_argument(
         "--device", default="cpu", help="torch paths on: cpu (default), cuda, cuda:N, mps, auto"
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.repeats < 10 or args.rounds < 1:
         raise ValueError("--repeats must be >= 10 and --rounds >= 1")
 
@@ -148,13 +160,13 @@ def main(argv: list[str] | None = None) -> int:
         verdict = "ok" if p50 <= TARGET_US else "MISSED"
         print(f"target p50 <= {TARGET_US:.0f} us, {model_name} {path}: {p50:.1f} us {verdict}")
 
-    if args.train_data:
+    if args.data:
         from vsensor_env.datasets.windows import load_windows
         from zoo.models import make
         from zoo.presets import preset
 
-        Xd, yd, _ = load_windows(args.train_data, window=5)
-        model = make("mlp", **preset("paper-model2")["params"], max_epochs=args.train_epochs)
+        Xd, yd, _ = load_windows(args.data, window=5)
+        model = make("mlp", **preset("paper-model2")["params"], max_epochs=args.max_epochs)
         model.set_params(threads=torch.get_num_threads())
         t0 = time.perf_counter()
         model.fit(Xd, yd)
@@ -175,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         results["gru_epoch"] = _gru_epoch(args.gru_epoch_data, args.rounds)
         if device != "cpu":
             results["gru_epoch_device"] = _gru_epoch_on(args.gru_epoch_data, args.rounds, device)
-    if args.json:
-        with open(args.json, "w") as f:
+    if args.out:
+        with open(args.out, "w") as f:
             json.dump(results, f, indent=2)
     return 0
 

@@ -166,11 +166,19 @@ class _DeprecatedOption(argparse.Action):
 
 
 def add_deprecated_alias(
-    p: Any, old: str, new: str, *, dest: str | None = None, flag: bool = False, type: Any = None
+    p: Any,
+    old: str,
+    new: str,
+    *,
+    dest: str | None = None,
+    flag: bool = False,
+    type: Any = None,
+    const: Any = True,
 ) -> None:
     """Keep ``old`` working as a hidden spelling of ``new`` (one vocabulary across commands:
-    ``--workers``, ``--num-envs``, ``--sensor``, ``--quiet``), with a warning."""
-    dest = dest or new.lstrip("-").replace("-", "_")
-    kwargs: dict[str, Any] = {"nargs": 0, "const": True} if flag else {"type": type}
+    ``--workers``, ``--num-envs``, ``--sensor``, ``--quiet``), with a warning. ``flag``: ``old``
+    takes no value and sets ``const`` (``--no-prune`` is ``--pruner none``)."""
+    dest = dest or new.split()[0].lstrip("-").replace("-", "_")
+    kwargs: dict[str, Any] = {"nargs": 0, "const": const} if flag else {"type": type}
     p.add_argument(old, dest=dest, action=_DeprecatedOption, new=new, help=argparse.SUPPRESS,
                    default=argparse.SUPPRESS, **kwargs)  # fmt: skip

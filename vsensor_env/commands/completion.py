@@ -58,12 +58,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _commands(parser: argparse.ArgumentParser) -> list[_Command]:
-    """The subcommands of ``parser`` with their visible options (argparse's own tree)."""
+    """The listed subcommands of ``parser`` with their visible options (argparse's tree)."""
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     helps = {a.dest: a.help or "" for a in sub._choices_actions}
     out = []
     for name, command in sub.choices.items():
-        c = _Command(name, helps.get(name, ""))
+        if name not in helps:
+            continue  # an old name of a command (bench): not offered
+        c = _Command(name, helps[name])
         for action in command._actions:
             if action.help == argparse.SUPPRESS:
                 continue  # deprecated spellings: not offered

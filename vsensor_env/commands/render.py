@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from vsensor_env.commands._io import add_quiet_argument
+from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -57,9 +57,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--width", type=int, default=None, help="[px] (default 2240)")
     p.add_argument("--height", type=int, default=None, help="[px] (default 1200)")
     p.add_argument(
-        "--frame-rate", "--fps", dest="frame_rate", type=float, default=None,
-        help="frame rate [Hz] (default 60; --fps is the old spelling)",
+        "--frame-rate", dest="frame_rate", type=float, default=None,
+        help="frame rate [Hz] (default 60)",
     )  # fmt: skip
+    add_deprecated_alias(p, "--fps", "--frame-rate", type=float)
     p.add_argument("--seed", type=int, default=0, help="seeds the law, start angle and pose")
     p.add_argument(
         "--marker-colors",

@@ -61,9 +61,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--plot", default=None, help="PNG of the forces over time")
     p.add_argument(
-        "--frame-rate", "--fps", dest="frame_rate", type=float, default=None,
-        help="frame rate [Hz]; default: the machine's, else the file's (--fps: old spelling)",
+        "--frame-rate", dest="frame_rate", type=float, default=None,
+        help="frame rate [Hz]; default: the machine's, else the file's",
     )  # fmt: skip
+    add_deprecated_alias(p, "--fps", "--frame-rate", type=float)
     p.add_argument("--truth", default=None, help="ground-truth CSV (vsensor render) to compare")
     p.add_argument(
         "--calibration-revolutions", type=float, default=1.0, help="crank turns averaged"
@@ -76,10 +77,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="colour model of the markers from a calibration clip (vsensor calibrate-markers)",
     )  # fmt: skip
     p.add_argument(
-        "--markers", choices=("color", "aruco"), default=None,
+        "--marker-type", choices=("color", "aruco"), default=None,
         help="marker type: colour discs, or printed ArUco fiducials found by id (default: the "
         "machine's [markers] type, else color)",
     )  # fmt: skip
+    add_deprecated_alias(p, "--markers", "--marker-type")
     p.add_argument(
         "--readout-s", type=float, default=None,
         help="rolling-shutter readout time [s]: each marker is taken at its row's time "
@@ -169,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
         check_geometry=not args.no_geometry_check,
         readout_s=args.readout_s,
         exposure_s=args.exposure_s,
-        fiducials=args.markers,
+        fiducials=args.marker_type,
         marker_model=args.marker_model,
         offline=args.offline,
         progress=not args.quiet,

@@ -258,7 +258,9 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.data).is_dir():
         raise ValueError(f"data file {args.data!r} is a directory; give a .npz file")
     if not Path(args.data).is_file():
-        raise FileNotFoundError(f"data file {args.data!r} does not exist")
+        from vsensor_env.datasets.format import missing_data_file
+
+        raise missing_data_file(args.data, "data file")
     params_file = args.params if args.params and Path(args.params).is_file() else None
     inputs = {
         "--data": args.data,

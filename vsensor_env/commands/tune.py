@@ -22,7 +22,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vsensor_env.commands._io import add_device_argument, add_quiet_argument, check_device
+from vsensor_env.commands._io import (
+    add_deprecated_alias,
+    add_device_argument,
+    add_quiet_argument,
+    check_device,
+)
 
 __all__ = [
     "add_parser",
@@ -71,10 +76,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"sha: successive halving on fold 0; median: Optuna's median pruner; none "
         f"(default: {DEFAULT_PRUNER}; see zoo.tuning)",
     )
-    p.add_argument("--no-prune", action="store_true", help="same as --pruner none")
+    add_deprecated_alias(p, "--no-prune", "--pruner none", dest="pruner", flag=True, const="none")
     p.add_argument(
-        "--timeout", type=float, default=None, help="start no new trial after this many seconds"
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="wall-time cap on the study [s]: no new trial starts after it (default: none)",
     )
+    add_deprecated_alias(p, "--timeout", "--time-budget", type=float)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     add_device_argument(p, what="the trials train")
@@ -106,7 +116,9 @@ def run(args: argparse.Namespace) -> int:
     if args.trials < 1 or args.workers < 1:
         raise ValueError(f"--trials {args.trials} and --workers {args.workers} must be >= 1")
     if not Path(args.data).is_file():
-        raise FileNotFoundError(f"data file {args.data!r} does not exist")
+        from vsensor_env.datasets.format import missing_data_file
+
+        raise missing_data_file(args.data, "data file")
     out = Path(args.out)
     storage = args.storage or default_storage(out)
     check_out_path(out, storage, data=args.data)
@@ -135,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         n_startup_trials=args.startup_trials,
-        pruner="none" if args.no_prune else args.pruner,
-        timeout=args.timeout,
+        pruner=args.pruner,
+        timeout=args.time_budget,
         verbose=not args.quiet,
     )
     if not args.quiet:

@@ -9,7 +9,7 @@ import signal
 import sys
 import time
 
-from vsensor_env.commands._io import add_quiet_argument
+from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -50,9 +50,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite existing --csv/--jsonl")
     p.add_argument(
-        "--frame-rate", "--fps", dest="frame_rate", type=float, default=None,
+        "--frame-rate", dest="frame_rate", type=float, default=None,
         help="frame rate [Hz]; default the machine's, else what the source states",
     )  # fmt: skip
+    add_deprecated_alias(p, "--fps", "--frame-rate", type=float)
     p.add_argument(
         "--realtime", action="store_true", help="play a file or folder at its frame rate"
     )

@@ -36,6 +36,7 @@ __all__ = [
     "dataset_frame_rate",
     "dataset_mechanism",
     "load",
+    "missing_data_file",
     "save",
 ]
 
@@ -124,6 +125,18 @@ def save(path: str | os.PathLike, data: Mapping[str, Any], *, overwrite: bool = 
     return path
 
 
+def missing_data_file(path: str | os.PathLike, what: str = "dataset file") -> FileNotFoundError:
+    """The error for a ``--data`` file that does not exist; ``--data 2`` (the paper's dataset
+    number, which ``vsensor generate --dataset`` takes) says how to make that file."""
+    hint = ""
+    if str(path) in ("1", "2", "3"):
+        hint = (
+            f"; --data takes a dataset file: make Dataset {path} with "
+            f"vsensor generate --dataset {path} --out d{path}.npz"
+        )
+    return FileNotFoundError(f"{what} {str(path)!r} does not exist{hint}")
+
+
 def load(path: str | os.PathLike) -> dict[str, Any]:
     """Read a dataset written by :func:`save`; arrays plus the ``metadata`` dict.
 
@@ -137,7 +150,7 @@ def load(path: str | os.PathLike) -> dict[str, Any]:
     if path.is_dir():
         raise ValueError(f"dataset file {str(path)!r} is a directory; give a .npz file")
     if not path.is_file():
-        raise FileNotFoundError(f"dataset file {str(path)!r} does not exist")
+        raise missing_data_file(path)
     name = str(path)
     if not zipfile.is_zipfile(path):  # also catches truncation: the zip directory is at the end
         raise ValueError(f"{name}: truncated or corrupt dataset file (not a complete .npz archive)")

@@ -14,7 +14,7 @@ frame); the images are not stored.
 ``env_kwargs={"physics": ...}``). With the analytic backend the episode's ``step_many`` computes
 the physics of all its frames in one closed-form pass (the commands are known in advance), and
 Dataset 2 takes about a second on one core instead of about ten; its reactions agree with
-pymunk's within 0.01 % RMS of each component's half peak-to-peak (``vsensor bench datasets``).
+pymunk's within 0.01 % RMS of each component's half peak-to-peak (``vsensor perf datasets``).
 
 **Episodes.** Episode ``e`` covers law time ``t0_e = e * episode_seconds``; its crank angle
 starts where one continuous run of the law would be (the commanded speed ramps integrated as

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from vsensor_env.datasets.format import FRAME_ARRAYS, load
+from vsensor_env.datasets.format import FRAME_ARRAYS, load, missing_data_file
 
 __all__ = [
     "check_ready_windows",
@@ -152,7 +152,7 @@ def _load_windows_raw(path: Path, window: int) -> tuple[np.ndarray, np.ndarray, 
     if path.is_dir():
         raise ValueError(f"data file {str(path)!r} is a directory; give a .npz file")
     if not path.is_file():
-        raise FileNotFoundError(f"data file {str(path)!r} does not exist")
+        raise missing_data_file(path, "data file")
     ready = read_ready_windows(path)
     if ready is not None:
         return ready[0], ready[1], {"source": str(path)}

@@ -34,7 +34,7 @@ by construction.
   pymunk in torque mode converges to this trajectory at first order in its substep (symplectic
   Euler): under the same PD loop at 2 rev/s its reactions are up to 1.3 % RMS off (worst
   component) at its default 20 substeps, 0.08 % at 320, and the Richardson extrapolation of 160
-  and 320 substeps is within 0.003 % (``vsensor bench analytic``). pymunk's 0.08 % figure is
+  and 320 substeps is within 0.003 % (``vsensor perf analytic``). pymunk's 0.08 % figure is
   the consistency of its reactions with its own crank state, not the accuracy of the
   trajectory.
 

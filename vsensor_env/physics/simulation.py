@@ -28,7 +28,7 @@ chord instead of the tangent: this removes the crank's centripetal term (a w^2) 
 drift, which otherwise dominates the loop-closure error. What remains is the coupler's and
 rocker's own rotation over a substep, ``h^2 w^2 r / 2``.
 
-Fidelity settings (``vsensor bench physics``): ``error_bias=0`` makes pymunk remove the whole joint
+Fidelity settings (``vsensor perf physics``): ``error_bias=0`` makes pymunk remove the whole joint
 error at every substep; 20 substeps of a 60 Hz frame and 10 solver iterations keep the speed-mode
 reactions within 0.01 % RMS (0.05 % max) of the closed form and the joints within 0.003 mm at
 3 rev/s. Torque mode is less exact, about 0.08 % RMS under PD control at 2 rev/s, falling as
@@ -76,7 +76,7 @@ __all__ = [
 ]
 
 CONTROLS = ("speed", "torque")
-#: Default pymunk steps per frame and solver iterations (see ``vsensor bench physics --sweep``).
+#: Default pymunk steps per frame and solver iterations (see ``vsensor perf physics --sweep``).
 DEFAULT_SUBSTEPS = 20
 DEFAULT_ITERATIONS = 10
 #: Frames of a motion law evaluated per vectorised call (amortises numpy overhead).

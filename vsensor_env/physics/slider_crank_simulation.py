@@ -10,7 +10,7 @@ pin P2, a ``GrooveJoint`` holds on the guide line.
 Reactions: each dynamic body's velocity change over the last substep gives its acceleration,
 and the closed form's own Newton-Euler elimination
 (:func:`vsensor_env.physics.slider_crank.solve_newton_euler`) is solved with those accelerations
-and the bodies' own lever arms. ``vsensor bench physics``-style figures (``python -m
+and the bodies' own lever arms. ``vsensor perf physics``-style figures (``python -m
 vsensor_env.benchmarks.slider_crank``): within 0.01 % RMS of half peak-to-peak of the closed
 form over laws the settings were not tuned on.
 """
