@@ -14,8 +14,9 @@ from vsensor_env.sensors.registry import available_sensors, make_sensor
 MECHANISMS = {"four-bar": FourBarMechanism(), "slider-crank": SliderCrankMechanism()}
 #: Another linkage of each type: what the mismatch check offers the sensor.
 OTHERS = {"four-bar": SliderCrankMechanism(), "slider-crank": FourBarMechanism()}
-#: Trained on a four-bar's data: refused, with a one-line error, for a slider-crank.
-FOUR_BAR_ONLY = {"paper-model2", "structured"}
+#: Trained on a four-bar's data: refused, with a one-line error, for a slider-crank
+#: (structured retargets: its physics head takes any linkage).
+FOUR_BAR_ONLY = {"paper-model2"}
 NAMES = [entry.name for entry in available_sensors()]
 
 

@@ -150,3 +150,20 @@ def test_training_lowers_the_force_error_and_calibrates_a_std():
     np.testing.assert_array_equal(sensor.estimator.x_mean, x_mean)
     train_structured(sensor, d2, epochs=1, std_epochs=1, val_fraction=0.25, lr=0.0)
     assert not np.abs(sensor.estimator.params[-1][0]).any()
+
+
+def test_retargeting_to_another_reaction_set_keeps_the_state_correction_only():
+    from vsensor_env.physics.slider_crank import SliderCrankMechanism
+    from vsensor_env.sensors.structured import StructuredEstimator, _torch_closed_form
+
+    four_bar, slider = FourBarMechanism(), SliderCrankMechanism()
+    est = StructuredEstimator(four_bar)
+    est.std_params = [(np.zeros((est.n_features + 4, 1)), np.zeros(1))]  # a std head per force
+    moved = est.retarget(slider)
+    assert moved.n_forces == 3 and moved.force_scale.shape == (3,) and not moved.supports_std
+    assert [w.shape for w, _ in moved.params] == [w.shape for w, _ in est.params]
+    with pytest.raises(ValueError, match="cannot retarget to a slider-crank"):
+        StructuredEstimator(four_bar, correct="forces").retarget(slider)
+    with pytest.raises(ValueError, match="needs the mechanism's reactions in torch"):
+        _torch_closed_form(slider)
+    assert _torch_closed_form(four_bar) is not None

@@ -5,7 +5,8 @@
   were not tuned on (the four-bar's defaults: 20 substeps, 10 iterations), on the default and
   on a tilted, offset, off-centre mechanism; and the third reference, the energy balance: the
   closed form's drive power against the rate of its mechanical energy.
-* Accuracy: ``kalman`` (and ``multibody-cal``, ``kalman-smoother``) on Dataset-3-like tests
+* Accuracy: ``kalman`` (and ``multibody-cal``, ``kalman-smoother``, and ``structured``, the
+  shipped four-bar sensor retargeted) on Dataset-3-like tests
   (the paper's step law, Table 5 camera error, 2 px noise) of the slider-crank and of the
   four-bar, NRMSE [% of each force's peak-to-peak] over every estimated frame from frame 0,
   mean over ``--seeds``; the slider-crank's ratio to the four-bar's.
@@ -188,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
 
     ok = _fidelity(args.seconds)
     slider, four_bar = SliderCrankMechanism(), FourBarMechanism()
-    names = {"kalman": None, "kalman-smoother": None, "multibody-cal": None}
+    # structured: the shipped four-bar sensor retargeted (its state correction; no std head).
+    names = {"kalman": None, "kalman-smoother": None, "multibody-cal": None, "structured": None}
     if args.model2_seconds is not None:
         print("\nModel 2 on the slider-crank (paper Table 4 preset)")
         names["model2"] = _model2(slider, args.model2_seconds)
@@ -197,14 +199,16 @@ def main(argv: list[str] | None = None) -> int:
         "frame 0 (estimated frames), mean over seeds"
     )
     s_scores = _d3_scores(slider, args.seeds, names)
-    f_scores = _d3_scores(four_bar, args.seeds, {"kalman": None})
+    f_scores = _d3_scores(four_bar, args.seeds, {"kalman": None, "structured": None})
     for name, v in s_scores.items():
         print(f"  slider-crank {name:16s} F_xA/F_yA/F_N " + " / ".join(f"{x:.3f}" for x in v)
               + f"   worst {v.max():.3f}")  # fmt: skip
-    v = f_scores["kalman"]
-    print(f"  four-bar     {'kalman':16s} F_xA/F_yA/F_xB/F_yB " + " / ".join(f"{x:.3f}" for x in v)
-          + f"   worst {v.max():.3f}")  # fmt: skip
-    ratio = s_scores["kalman"].max() / v.max()
+    for name, v in f_scores.items():
+        print(f"  four-bar     {name:16s} F_xA/F_yA/F_xB/F_yB " + " / ".join(f"{x:.3f}" for x in v)
+              + f"   worst {v.max():.3f}")  # fmt: skip
+    ratio = s_scores["kalman"].max() / f_scores["kalman"].max()
+    r_s = s_scores["structured"].max() / s_scores["kalman"].max()
+    print(f"  structured (retargeted) / kalman worst force on the slider-crank: {r_s:.2f}")
     print(f"  kalman worst force, slider-crank / four-bar: {ratio:.2f} (target <= 1.5)")
     if "model2" in s_scores:
         r2 = s_scores["kalman"].max() / s_scores["model2"].max()

@@ -8,9 +8,13 @@ lens into it. The whole workflow is in ``docs/your_machine.md``.
 
 The file is TOML (read with ``tomllib``), or JSON with the same structure. Its tables:
 
-* ``[mechanism]``: the four lengths [m], ``branch``, ``gravity``, the pivots, and EITHER
-  ``masses``, ``inertias`` and ``com_fractions`` OR ``[mechanism.bars]`` (``section``,
-  ``density``), from which :func:`~vsensor_env.physics.mechanism.uniform_bar` derives them;
+* ``[mechanism]``: ``type`` (``"four-bar"``, the default, or ``"slider-crank"``), then the
+  type's own keys (:mod:`~vsensor_env.machine.sections`): a four-bar's four lengths [m],
+  ``branch``, ``gravity``, the pivots, and EITHER ``masses``, ``inertias`` and
+  ``com_fractions`` OR ``[mechanism.bars]`` (``section``, ``density``), from which
+  :func:`~vsensor_env.physics.mechanism.uniform_bar` derives them; a slider-crank's crank,
+  rod, offset, guide angle and slider (:mod:`~vsensor_env.machine.slider_crank`); another
+  registered linkage's ``to_dict()`` keys;
 * ``[camera]``: ``model`` (orthographic | pinhole), ``width``, ``height`` [px],
   ``frame_rate`` [Hz], ``afov_deg``, the pinhole ``focal_px`` and ``principal_px`` (OpenCV's
   convention, pixel centres at integers), ``[camera.distortion]`` (OpenCV's ``k1, k2, p1, p2,
@@ -24,7 +28,9 @@ The file is TOML (read with ``tomllib``), or JSON with the same structure. Its t
 
 Modules: :mod:`~vsensor_env.machine.schema` (keys and checks),
 :mod:`~vsensor_env.machine.description` (:class:`Machine`), :mod:`~vsensor_env.machine.files`
-(read and write), :mod:`~vsensor_env.machine.report` (``vsensor check``'s figures, preview).
+(read and write), :mod:`~vsensor_env.machine.report` (``vsensor check``'s figures, preview),
+:mod:`~vsensor_env.machine.sections` with :mod:`~vsensor_env.machine.four_bar` and
+:mod:`~vsensor_env.machine.slider_crank` (each type's ``[mechanism]``).
 """
 
 from __future__ import annotations

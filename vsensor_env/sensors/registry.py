@@ -357,12 +357,6 @@ def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
         from vsensor_env.sensors.structured import with_joint_calibration
 
         sensor = SensorPipeline.load(path)
-        if type(mechanism) is not type(sensor.mechanism):
-            raise ValueError(
-                f"sensor 'structured' was trained on a {sensor.mechanism.type} and retargets to "
-                f"other {sensor.mechanism.type}s only, not to a {mechanism.type}; use 'kalman' "
-                "or train a learned sensor on this mechanism's data"
-            )
         # The file's filter on the built-in kalman sensor's settings: the camera correction
         # estimated with the crank state from frame 0 instead of the batch refits (the same
         # networks: they read the filter's state).
@@ -373,7 +367,8 @@ def _shipped_structured(path: Path) -> Callable[..., SensorPipeline]:
             from vsensor_env.sensors.structured import retarget_sensor
 
             # The physics head takes any linkage: same networks, this mechanism's filter,
-            # inverse dynamics and self-calibration; the history keeps its duration.
+            # inverse dynamics and self-calibration; the history keeps its duration. Another
+            # reaction set (a slider-crank) keeps the state correction, not the std head.
             sensor = retarget_sensor(sensor, mechanism=mechanism, frame_rate=frame_rate)
         if exposure_s is not None:  # the camera's motion blur, modelled by its filter
             with_exposure(sensor, float(exposure_s))
@@ -389,7 +384,7 @@ register_sensor(
     description="ours, pretrained and shipped: the kalman filter's crank state corrected by a "
     "small MLP over 96 frames of its output, closed-form inverse dynamics; trained on a "
     "randomised-law Dataset 2 (60 fps, default linkage), retargeted to any other linkage or "
-    "frame rate without retraining; with std",
+    "frame rate without retraining; with std (not on another reaction set: a slider-crank)",
     build=_shipped_structured(_STRUCTURED_FILE),
     path=_STRUCTURED_FILE,
 )

@@ -52,12 +52,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.datasets.windows import episode_runs
-from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics
+from vsensor_env.physics.joints import ground_reactions, inverse_dynamics
 from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.kalman import DEFAULT_MODES, KALMAN_ONLINE, KalmanEstimator
 from vsensor_env.sensors.pipeline import (
-    N_FORCES,
     Estimator,
     SelfCalibration,
     SensorPipeline,
@@ -308,17 +307,18 @@ class StructuredEstimator(Estimator):
         )  # fmt: skip
         self.window = self._kalman.window
         self._lag_dt = self.lags / self.frame_rate
-        n_out = 3 if correct == "state" else N_FORCES
+        n_forces = self.n_forces
+        n_out = 3 if correct == "state" else n_forces
         n_in = self.n_features
         self.params = [
             (np.zeros((w_in, w_out)), np.zeros(w_out))
             for w_in, w_out in zip((n_in, *self.hidden), (*self.hidden, n_out))
         ]
         self.x_mean, self.x_scale = np.zeros(n_in), np.ones(n_in)
-        self.force_scale = np.ones(N_FORCES)
+        self.force_scale = np.ones(n_forces)
         self.std_params: list[tuple[np.ndarray, np.ndarray]] | None = None
-        self.std_mean, self.std_scale = np.zeros(n_in + N_FORCES), np.ones(n_in + N_FORCES)
-        self.std_calibration = np.ones(N_FORCES)
+        self.std_mean, self.std_scale = np.zeros(n_in + n_forces), np.ones(n_in + n_forces)
+        self.std_calibration = np.ones(n_forces)
         self.training_info: dict[str, Any] = {}
         self.reset()
 
@@ -337,6 +337,11 @@ class StructuredEstimator(Estimator):
     def calibrate(self) -> bool:
         """Whether its filter estimates the camera's plane correction (no pipeline step)."""
         return self._kalman.calibrate
+
+    @property
+    def n_forces(self) -> int:
+        """The number of the mechanism's ground reactions (its ``reaction_names``)."""
+        return len(self.mechanism.reaction_names)
 
     @property
     def n_features(self) -> int:
@@ -434,7 +439,7 @@ class StructuredEstimator(Estimator):
             raise ValueError("this structured sensor has no trained std head")
         run = self._run_inputs(pts, return_std)
         valid = run["valid"] & run["output_ok"]  # the filter's start-up window and coast bound
-        forces, std = _nan_forces(pts.shape[0]), _nan_forces(pts.shape[0])
+        forces, std = (_nan_forces(pts.shape[0], self.n_forces) for _ in range(2))
         if valid.any():
             forces[valid] = self._head(run["x"][valid], run["state"][valid])
             if return_std:
@@ -459,7 +464,7 @@ class StructuredEstimator(Estimator):
             kal.advance(r)  # the filter's own forces are not needed
         st = kal.crank_state
         if st is None:
-            nan = _nan_forces()
+            nan = _nan_forces(forces=self.n_forces)
             return (nan, nan.copy()) if return_std else nan
         sigma = _angle_noise(kal.noise_std_mm, self.mechanism.crank_length)
         raw = self._raw_row(r, st, sigma)
@@ -473,7 +478,7 @@ class StructuredEstimator(Estimator):
         glob = np.array([*kal.mode_probabilities, math.log(sigma / _THETA_S), age])
         self._age += 1
         if not kal.output_ok:  # the history moves on, the estimate is withheld
-            nan = _nan_forces()
+            nan = _nan_forces(forces=self.n_forces)
             return (nan, nan.copy()) if return_std else nan
         x = _features(hist[self.lags], glob, self._lag_dt, self.inputs)
         net = _mlp_forward(self.params, (x - self.x_mean) / self.x_scale)
@@ -494,15 +499,30 @@ class StructuredEstimator(Estimator):
     ) -> StructuredEstimator:
         """The same trained networks with the physics head (and filter) of another linkage,
         and optionally another frame rate: then the lags and the history keep their times
-        (``round(lag * new / old)`` frames; at a lower rate some lags repeat)."""
+        (``round(lag * new / old)`` frames; at a lower rate some lags repeat). A linkage with
+        other reactions (a slider-crank from a four-bar) keeps the state correction only: the
+        std head, learned per force, is dropped (``supports_std`` is then False)."""
         fps = self.frame_rate if frame_rate is None else float(frame_rate)
         config = self.config()
         ratio = fps / self.frame_rate
         if ratio != 1.0:
             config["lags"] = [int(round(v * ratio)) for v in self.lags]
             config["history"] = max(int(round(self.history * ratio)), 1)
+        state = self.state()
+        names = tuple(mechanism.reaction_names)
+        if names != tuple(self.mechanism.reaction_names):
+            # The state correction carries over (it sees no force); a force correction or a
+            # std head learned per force of another reaction set does not.
+            if self.correct != "state":
+                raise ValueError(
+                    f"a correct={self.correct!r} structured sensor learned corrections of "
+                    f"{', '.join(self.mechanism.reaction_names)}: it cannot retarget to a "
+                    f"{mechanism.type} ({', '.join(names)}); only correct='state' can"
+                )
+            state = {k: v for k, v in state.items() if not k.startswith("std_")}
+            state["force_scale"] = np.ones(len(names))
         new = type(self).from_config(config, mechanism=mechanism, frame_rate=fps,
-                                     state=self.state())  # fmt: skip
+                                     state=state)  # fmt: skip
         new.training_info = {**self.training_info, "retargeted_from": self.mechanism.to_dict()}
         return new
 
@@ -684,11 +704,29 @@ def _batches(n: int, size: int, gen) -> list:
     return [perm[i : i + size] for i in range(0, n, size)]
 
 
+def _torch_closed_form(mechanism: Linkage) -> Callable[..., Any]:
+    """The mechanism's differentiable reactions (its closed-form module's
+    ``ground_reactions_torch``), which training runs end to end through.
+
+    Raises:
+        ValueError: for a mechanism without one (train on a four-bar and retarget instead).
+    """
+    module = getattr(type(mechanism), "closed_form", None)
+    fn = getattr(module, "ground_reactions_torch", None)
+    if fn is None:
+        raise ValueError(
+            f"training a structured sensor needs the mechanism's reactions in torch, which a "
+            f"{mechanism.type} does not provide; retarget a trained one (retarget_sensor, or "
+            "make_sensor('structured', mechanism=...)) or train a zoo sensor on its data"
+        )
+    return fn
+
+
 def _train_mean(est, arrays, train, val, cfg, budget, epoch_callback) -> dict[str, Any]:
     """Stage 1: the correction MLP, end to end through the torch inverse dynamics."""
     import torch
 
-    from vsensor_env.physics.dynamics import ground_reactions_torch
+    ground_reactions_torch = _torch_closed_form(est.mechanism)
 
     def tensors(mask):
         xs = (arrays["x"][mask] - est.x_mean) / est.x_scale
@@ -720,7 +758,9 @@ def _train_mean(est, arrays, train, val, cfg, budget, epoch_callback) -> dict[st
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(cfg["seed"]))
-        module = _torch_mlp(est.n_features, est.hidden, 3 if est.correct == "state" else 4)
+        module = _torch_mlp(
+            est.n_features, est.hidden, 3 if est.correct == "state" else est.n_forces
+        )
         if cfg["fine_tune"]:
             _load_module(module, est.params)
         gen = torch.Generator().manual_seed(int(cfg["seed"]))
@@ -799,7 +839,7 @@ def _train_std(est, arrays, train, val, cfg, budget) -> dict[str, Any]:
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(cfg["seed"]) + 1)
-        module = _torch_mlp(zs.shape[1], est.std_hidden, N_FORCES)
+        module = _torch_mlp(zs.shape[1], est.std_hidden, est.n_forces)
         with torch.no_grad():  # start at the residuals' overall spread
             module[-1].bias.copy_(torch.log(torch.sqrt((rtr**2).mean(0))))
         gen = torch.Generator().manual_seed(int(cfg["seed"]) + 1)
@@ -826,7 +866,7 @@ def _train_std(est, arrays, train, val, cfg, budget) -> dict[str, Any]:
                 break
         module.load_state_dict(best_state)
     est.std_params = _module_params(module)
-    est.std_calibration = np.ones(N_FORCES)
+    est.std_calibration = np.ones(est.n_forces)
     sigma = est._std(x[val], arrays["kstd"][val])
     est.std_calibration = _calibration_scale(np.abs(resid[val] * est.force_scale) / sigma)
     return {"std_epochs": epochs, "val_nll": best,
