@@ -30,3 +30,31 @@ def test_aruco_markers_are_found_by_id_and_give_the_forces(tmp_path):
     assert nrmse.max() < 0.01
     # Read as colour discs, the same video has no marker colours at all.
     assert not track_video(rep.video, "kalman", check_geometry=False).visible[:, 0].any()
+
+
+def test_motion_blurred_aruco_markers_give_no_confident_wrong_point(tmp_path):
+    # 1/120 s at 60 fps: the crank's marker smears over about 1.5 of its 6 cells, where the
+    # detector decodes it on few frames; the pattern, smeared by the last frame's motion, is
+    # aligned instead. A point is either right (the middle of the exposure) or lost.
+    exposure = 1.0 / 120.0
+    rep = render_video(tmp_path / "blur.mp4", 1.5, width=1120, height=600, seed=1,
+                       fiducials="aruco", imaging=f"exposure_s={exposure}")  # fmt: skip
+    truth = read_csv_columns(rep.truth_csv)
+    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    forces = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
+    report = track_video(rep.video, "kalman", fiducials="aruco", exposure_s=exposure)
+    assert report.visible[:, 0].all() and report.visible[:, 2].all()
+    # P1, never decoded on the first frames, is taken from its undecoded square and then kept.
+    first = int(np.argmax(report.visible.all(axis=1)))
+    assert first < 30 and report.visible[first:].all()
+    # The middle of the exposure [t - 1/120 s, t]: a quarter of a frame before the instant.
+    mid = true_px[1:] - 0.25 * (true_px[1:] - true_px[:-1])
+    err = np.linalg.norm(report.points_px[1:] - mid, axis=-1)[report.visible[1:]]
+    assert err.max() < 1.5  # px (the marker is 22 px across)
+    assert (report.confidence[~report.visible] == 0).all()
+    # No confident wrong force: an error above 5 % of peak-to-peak lies within 2 sigma.
+    valid = np.isfinite(report.forces).all(axis=1)
+    valid[:30] = False
+    wrong = np.abs(report.forces - forces) > 0.05 * np.ptp(forces, axis=0)
+    covered = np.abs(report.forces - forces) <= 2.0 * report.forces_std
+    assert valid.sum() > 30 and not (wrong & ~covered)[valid].any()

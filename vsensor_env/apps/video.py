@@ -649,15 +649,17 @@ def video_tracker(
     *,
     fiducials: Any = None,
     marker_model: Any = None,
+    exposure_fraction: float = 0.0,
 ) -> Any:
     """The marker tracker of :func:`track_video` (BGR frames), also that of ``vsensor watch``:
     one construction, so a live stream tracks exactly as a recorded video. With
     ``fiducials`` (:class:`~vsensor_env.vision.markers.FiducialMarkers`) the printed markers
-    are found by id (:class:`~vsensor_env.vision.tracking.FiducialTracker`)."""
+    are found by id (:class:`~vsensor_env.vision.tracking.FiducialTracker`, told the
+    camera's ``exposure_fraction``: exposure time over frame period, for the motion blur)."""
     from vsensor_env.vision.tracking import FiducialTracker, FootageTracker
 
     if fiducials is not None:
-        return FiducialTracker(fiducials, bgr=True)
+        return FiducialTracker(fiducials, bgr=True, exposure_fraction=exposure_fraction)
     colors = _bgr_colors(hues_deg, hue_tol_deg, min_chroma)
     if marker_model is not None:
         colors = _model_colors(marker_model, bgr=True)
@@ -1041,7 +1043,8 @@ def track_video(
         expected = min(expected, int(max_frames))
     tracker = video_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism,
                             fiducials=_as_fiducials(fiducials, machine),
-                            marker_model=marker_model)  # fmt: skip
+                            marker_model=marker_model,
+                            exposure_fraction=min(1.0, exposure_s * fps))  # fmt: skip
     centroids, visible, confidence = [], [], []
     frame = None
     bar = progress_bar(expected, desc="track", unit="frame", enabled=progress)

@@ -969,6 +969,11 @@ _MAX_SHIFT_SIDES, _MAX_TURN_RAD = 0.5, 0.35
 #: least score a candidate needs before it is aligned.
 _SEARCH_TURN_RAD, _SEARCH_STEP_RAD, _SEARCH_SIDES = 0.45, 0.06, 1.25
 _MIN_SEARCH_SCORE = 0.5
+#: The least alignment correlation of the sharp pattern on a square the detector found but
+#: could not decode, for a marker never seen yet (or lost) to be taken from it.
+_RHO_ACQUIRE = 0.8
+#: Undecoded squares tried per marker and frame (the nearest to the learnt size first).
+_MAX_CANDIDATES = 8
 
 
 def _homogeneous(g: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -992,6 +997,8 @@ class _FiducialPattern:
     mask: np.ndarray
     corners: np.ndarray
     centre: np.ndarray
+    raw: np.ndarray  # the unsmoothed pattern
+    scale: float  # template px per image px
 
     @classmethod
     def make(cls, fiducials: Any, marker_id: int, side_px: float) -> _FiducialPattern:
@@ -1014,6 +1021,26 @@ class _FiducialPattern:
             mask=mask,
             corners=corners,
             centre=np.full(2, n / 2.0 - 0.5),
+            raw=img,
+            scale=scale,
+        )
+
+    def smeared(self, motions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(fine, coarse, mask)`` of the pattern averaged over ``motions`` (template to
+        template homographies over the exposure: motion blur); the mask keeps the pixels
+        inside the printed area at every instant."""
+        n = self.raw.shape[0]
+        acc = np.zeros_like(self.raw)
+        mask = np.full_like(self.mask, 255)
+        for m in motions:
+            acc += cv2.warpPerspective(self.raw, m, (n, n), borderMode=cv2.BORDER_REPLICATE)
+            mask = np.minimum(mask, cv2.warpPerspective(self.mask, m, (n, n),
+                                                        flags=cv2.INTER_NEAREST))  # fmt: skip
+        acc /= len(motions)
+        return (
+            cv2.GaussianBlur(acc, (0, 0), _FINE_SIGMA_PX * self.scale),
+            cv2.GaussianBlur(acc, (0, 0), _COARSE_SIGMA_PX * self.scale),
+            mask,
         )
 
 
@@ -1081,16 +1108,30 @@ class FiducialTracker:
        than a marker can between frames, the marker is reported lost (``"unsure"``), never as
        a confident wrong point.
 
+    With ``exposure_fraction`` > 0 (the camera's exposure over the frame period), the pattern
+    aligned is the printed one smeared by the marker's motion over the exposure (the last
+    frame's motion, a fraction of it centred on the frame's pose): a blurred marker then
+    matches its pattern as well as a sharp one, and its centre is the middle of the exposure.
+
     Arguments:
         fiducials: the :class:`~vsensor_env.vision.markers.FiducialMarkers` (dictionary, ids).
         bgr: frames are BGR (as OpenCV decodes them) rather than RGB.
+        exposure_fraction: the exposure time over the frame period, in [0, 1] (0: sharp).
     """
 
-    def __init__(self, fiducials: Any, *, bgr: bool = False) -> None:
+    def __init__(
+        self, fiducials: Any, *, bgr: bool = False, exposure_fraction: float = 0.0
+    ) -> None:
         import cv2.aruco as aruco
 
+        if not (math.isfinite(exposure_fraction) and 0.0 <= exposure_fraction <= 1.0):
+            raise ValueError(
+                f"exposure_fraction={exposure_fraction!r} must be in [0, 1] (the exposure "
+                "time over the frame period)"
+            )
         self.fiducials = fiducials
         self.bgr = bool(bgr)
+        self.exposure_fraction = float(exposure_fraction)
         params = aruco.DetectorParameters()
         params.cornerRefinementMethod = aruco.CORNER_REFINE_SUBPIX
         self._detector = aruco.ArucoDetector(fiducials.aruco_dictionary(), params)
@@ -1110,13 +1151,15 @@ class FiducialTracker:
         self._patterns: list[_FiducialPattern | None] = [None, None, None]
         self._side_px: float | None = None
         self._frame = -1
+        self._rejected: list[np.ndarray] = []
 
     def _detect(self, gray: np.ndarray, x0: int = 0, y0: int = 0) -> dict[int, np.ndarray]:
         """Detected corners by id (the frame's coordinates), the permissive pass for the ids
         the first one misses."""
         out: dict[int, np.ndarray] = {}
         for detector in (self._detector, self._permissive):
-            corners, ids, _ = detector.detectMarkers(gray)
+            corners, ids, rejected = detector.detectMarkers(gray)
+            self._rejected = [c.reshape(4, 2) + [x0, y0] for c in rejected]
             if ids is not None:
                 for c, i in zip(corners, ids.ravel()):
                     out.setdefault(int(i), c.reshape(4, 2) + [x0, y0])
@@ -1152,6 +1195,35 @@ class FiducialTracker:
             self._patterns[i] = _FiducialPattern.make(self.fiducials, self.fiducials.ids[i], side)
         return self._patterns[i]  # type: ignore[return-value]
 
+    def _last_motion(self, i: int) -> np.ndarray | None:
+        """The image motion (3 x 3) of marker ``i`` from its last-but-one to its last frame."""
+        poses = self._poses[i]
+        if len(poses) < 2 or poses[-1].frame - poses[-2].frame != 1:
+            return None
+        return poses[-1].g @ np.linalg.inv(poses[-2].g)
+
+    def _appearance(self, i: int, g: np.ndarray):
+        """``(fine, coarse, mask)``: marker ``i``'s pattern as the camera records it at pose
+        ``g``: smeared over the exposure by the last frame's motion, else sharp."""
+        pattern = self._pattern(i)
+        motion = self._last_motion(i) if self.exposure_fraction > 0 else None
+        if motion is None:
+            return pattern.fine, pattern.coarse, pattern.mask
+        import scipy.linalg
+
+        log = np.real(scipy.linalg.logm(motion))
+        g_inv = np.linalg.inv(g)
+        half = 0.5 * self.exposure_fraction
+        ends = [g_inv @ scipy.linalg.expm(a * log) @ g for a in (-half, half)]
+        travel = np.max(np.linalg.norm(
+            _homogeneous(ends[1], pattern.corners) - _homogeneous(ends[0], pattern.corners), axis=1
+        ))  # fmt: skip
+        if not np.isfinite(travel) or travel < 1.0:
+            return pattern.fine, pattern.coarse, pattern.mask
+        m = int(min(24, math.ceil(travel) + 1))
+        steps = [half * (2.0 * (k + 0.5) / m - 1.0) for k in range(m)]
+        return pattern.smeared([g_inv @ scipy.linalg.expm(a * log) @ g for a in steps])
+
     def _align(self, gray: np.ndarray, i: int, start: _FiducialPose, coarse: bool):
         """``(pose, rho)`` of marker ``i``'s pattern aligned from ``start``, or None."""
         pattern = self._pattern(i)
@@ -1167,15 +1239,14 @@ class FiducialTracker:
         # ECC's warp maps the ROI's pixels into the template (the template is the warped one).
         warp = (np.linalg.inv(start.g) @ _translation(x0, y0)).astype(np.float32)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
+        fine, rough, mask = self._appearance(i, start.g)
         try:
             if coarse:
                 blurred = cv2.GaussianBlur(roi, (0, 0), _COARSE_SIGMA_PX)
                 _, warp = cv2.findTransformECC(
-                    blurred, pattern.coarse, warp, cv2.MOTION_HOMOGRAPHY, crit, pattern.mask, 1
+                    blurred, rough, warp, cv2.MOTION_HOMOGRAPHY, crit, mask, 1
                 )
-            rho, warp = cv2.findTransformECC(
-                roi, pattern.fine, warp, cv2.MOTION_HOMOGRAPHY, crit, pattern.mask, 1
-            )
+            rho, warp = cv2.findTransformECC(roi, fine, warp, cv2.MOTION_HOMOGRAPHY, crit, mask, 1)
         except cv2.error:  # did not converge
             return None
         g = _translation(x0, y0) @ np.linalg.inv(warp.astype(float))
@@ -1197,13 +1268,14 @@ class FiducialTracker:
         if inner < 4 or x0 < 0 or y0 < 0 or x1 > w or y1 > h:
             return None
         region = gray[y0:y1, x0:x1]
+        fine = self._appearance(i, start.g)[0]
         best = (-1.0, None)
         for turn in np.arange(-turn_rad, turn_rad + 1e-9, _SEARCH_STEP_RAD):
             c, s_ = math.cos(turn), math.sin(turn)
             rot = _translation(u, v) @ np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])
             g = rot @ _translation(-u, -v) @ start.g
             patch = cv2.warpPerspective(
-                pattern.fine, _translation(inner - u, inner - v) @ g, (2 * inner + 1,) * 2,
+                fine, _translation(inner - u, inner - v) @ g, (2 * inner + 1,) * 2,
                 flags=cv2.INTER_LINEAR,
             )  # fmt: skip
             score = cv2.matchTemplate(region, patch, cv2.TM_CCOEFF_NORMED)
@@ -1265,6 +1337,17 @@ class FiducialTracker:
         if self._side_px is None and detected:
             self._side_px = float(np.median([_quad_side(c) for c in detected.values()]))
         gray = gray8.astype(np.float32)
+        acquired = {}
+        if self._side_px is not None and any(
+            i not in detected and starts[i] is None for i in range(3)
+        ):
+            for i in range(3):
+                if i not in detected and starts[i] is None:
+                    taken = [c.mean(axis=0) for c in detected.values()]
+                    taken += [st.centre(self._pattern(k)) for k, st in enumerate(starts) if st]
+                    pose = self._undecoded(gray, i, taken)
+                    if pose is not None:
+                        acquired[i], methods[i] = pose, "search"
         centroids = np.full((3, 2), np.nan)
         areas = np.full(3, np.nan)
         confidence = np.zeros(3)
@@ -1279,6 +1362,8 @@ class FiducialTracker:
                     self._frame,
                 )
                 pose, conf = self._refined(gray, i, start, coarse=False)
+            elif i in acquired:
+                pose, conf = self._refined(gray, i, acquired[i], coarse=False)
             elif starts[i] is not None and pattern is not None:
                 pose, conf = self._refined(gray, i, starts[i], coarse=True)
                 if pose is None:
@@ -1298,6 +1383,34 @@ class FiducialTracker:
             self._poses[i] = [*self._poses[i][-1:], pose]
         visible = np.isfinite(centroids).all(axis=1)
         return TrackResult(centroids, visible, areas, tuple(methods), confidence)  # type: ignore[arg-type]
+
+    def _undecoded(self, gray: np.ndarray, i: int, taken: list) -> _FiducialPose | None:
+        """Marker ``i`` from the squares the detector found but could not decode (motion
+        blur): its sharp pattern aligned to each, in each of the four orientations; the best
+        if it correlates at least ``_RHO_ACQUIRE``. Squares of the wrong size or where
+        another marker is are skipped."""
+        pattern = self._pattern(i)
+        side = self._side_px
+        quads = []
+        for quad in self._rejected:
+            centre = quad.mean(axis=0)
+            if not self._plausible(quad):
+                continue
+            if any(np.linalg.norm(centre - c) < side for c in taken):  # type: ignore[operator]
+                continue
+            quads.append((abs(_quad_side(quad) - side), quad))  # type: ignore[operator]
+        best: tuple[float, _FiducialPose | None] = (_RHO_ACQUIRE, None)
+        for _, quad in sorted(quads, key=lambda q: q[0])[:_MAX_CANDIDATES]:
+            for turn in range(4):
+                g = cv2.getPerspectiveTransform(
+                    pattern.corners.astype(np.float32),
+                    np.roll(quad, -turn, axis=0).astype(np.float32),
+                ).astype(float)
+                start = _FiducialPose(g, self._frame)
+                out = self._align(gray, i, start, False)
+                if out is not None and out[1] >= best[0] and self._consistent(i, out[0], start):
+                    best = (out[1], out[0])
+        return best[1]
 
     def _searched(self, gray: np.ndarray, i: int):
         """``(pose, confidence)`` of marker ``i`` searched for around its last pose."""
