@@ -43,19 +43,15 @@ class EccentricCrank:
     fixed_markers: ClassVar[tuple[str, ...]] = ("P0",)
     reaction_names: ClassVar[tuple[str, ...]] = ("F_xA", "F_yA")
 
-    crank_length: float = 0.08
-    pin2_radius: float = 0.05
-    pin2_angle: float = 2.0
-    mass: float = 1.5
-    inertia: float = 4e-3
-    com_distance: float = 0.02
-    com_angle: float = 0.5
-    gravity: tuple[float, float] = (0.0, -9.81)
-
     @staticmethod
     def _on_disc(radius: float, angle: float, theta: Any) -> np.ndarray:
         theta = np.asarray(theta, float)
         return np.stack([radius * np.cos(theta + angle), radius * np.sin(theta + angle)], -1)
+
+    # Geometry [m, rad], and the kinematics it gives.
+    crank_length: float = 0.08
+    pin2_radius: float = 0.05
+    pin2_angle: float = 2.0
 
     def joint_positions(self, crank_angle: Any) -> np.ndarray:
         th = np.asarray(crank_angle, float)
@@ -68,6 +64,14 @@ class EccentricCrank:
         pins = (self._on_disc(self.crank_length, q, th),
                 self._on_disc(self.pin2_radius, self.pin2_angle + q, th))  # fmt: skip
         return np.stack([np.zeros(th.shape + (2,)), *pins], -2)
+
+    # Inertia [kg, kg m^2; the centre of mass: m from A, rad ahead of the crank line], gravity,
+    # and the Newton-Euler closed form they give.
+    mass: float = 1.5
+    inertia: float = 4e-3
+    com_distance: float = 0.02
+    com_angle: float = 0.5
+    gravity: tuple[float, float] = (0.0, -9.81)
 
     def _centre(self, th, w, al):
         c = self._on_disc(self.com_distance, self.com_angle, th)

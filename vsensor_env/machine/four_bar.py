@@ -162,24 +162,29 @@ def build_four_bar(r: Reader, m: dict[str, Any]) -> FourBarMechanism:
         ) from None
 
 
+#: The ``[mechanism]`` keys a four-bar file lists, in order, with their comments.
+_KEY_NOTES = {
+    "ground_length": "[m] A to B",
+    "crank_length": "[m] A to P1",
+    "coupler_length": "[m] P1 to P2",
+    "rocker_length": "[m] B to P2",
+    "branch": "+1: P2 left of the line P1 -> B (open), -1 crossed",
+    "gravity": "[m/s^2] in the plane (tilted ground: turn it)",
+}
+
+
 def four_bar_toml(m: dict[str, Any], mech: Any, line: Any) -> list[str]:
     """The ``[mechanism]`` lines of a four-bar machine file before its mass keys."""
-    out = [
+    return [
         "[mechanism]",
         "# The mechanism plane has x right along A -> B and y up; A (P0, the crank's pivot)",
         "# is the origin, B (the rocker's) is at (ground_length, 0): both follow from the",
         "# lengths (older files may still list pivot_a and pivot_b; they are checked).",
-        line("ground_length", m["ground_length"], "[m] A to B"),
-        line("crank_length", m["crank_length"], "[m] A to P1"),
-        line("coupler_length", m["coupler_length"], "[m] P1 to P2"),
-        line("rocker_length", m["rocker_length"], "[m] B to P2"),
-        line("branch", m["branch"], "+1: P2 left of the line P1 -> B (open), -1 crossed"),
-        line("gravity", m["gravity"], "[m/s^2] in the plane (tilted ground: turn it)"),
+        *(line(key, m[key], note) for key, note in _KEY_NOTES.items()),
         "# Masses and inertias: EITHER uniform bars ([mechanism.bars] below: masses and",
         "# inertias from physics.mechanism.uniform_bar, centres of mass mid-link) OR these",
         "# three keys (then delete [mechanism.bars]):",
     ]
-    return out
 
 
 _FOUR_BAR_MASS_NOTES = {
@@ -204,14 +209,7 @@ def four_bar_report(mech: FourBarMechanism) -> dict[str, Any]:
     }
 
 
-FOUR_BAR_SECTION = register_mechanism_section(
-    MechanismSection(
-        FourBarMechanism.type,
-        read_four_bar,
-        build_four_bar,
-        four_bar_toml,
-        four_bar_report,
-        default={k: getattr(FourBarMechanism(), k) for k in LENGTH_KEYS},
-        mass_notes=_FOUR_BAR_MASS_NOTES,
-    )
-)
+FOUR_BAR_SECTION = register_mechanism_section(MechanismSection(
+    FourBarMechanism.type, read_four_bar, build_four_bar, four_bar_toml, four_bar_report,
+    default={k: getattr(FourBarMechanism(), k) for k in LENGTH_KEYS},
+    mass_notes=_FOUR_BAR_MASS_NOTES))  # fmt: skip

@@ -186,19 +186,8 @@ def slider_crank_report(mech: SliderCrankMechanism) -> dict[str, Any]:
     }
 
 
-SLIDER_CRANK_SECTION = register_mechanism_section(
-    MechanismSection(
-        SliderCrankMechanism.type,
-        read_slider_crank,
-        build_slider_crank,
-        slider_crank_toml,
-        slider_crank_report,
-        default={
-            "type": SliderCrankMechanism.type,
-            "crank_length": 0.08,
-            "rod_length": 0.3,
-            "offset": 0.02,
-        },  # fmt: skip
-        mass_notes=SLIDER_CRANK_MASS_NOTES,
-    )
-)
+SLIDER_CRANK_SECTION = register_mechanism_section(MechanismSection(
+    SliderCrankMechanism.type, read_slider_crank, build_slider_crank, slider_crank_toml,
+    slider_crank_report, mass_notes=SLIDER_CRANK_MASS_NOTES,
+    default={"type": SliderCrankMechanism.type, "crank_length": 0.08, "rod_length": 0.3,
+             "offset": 0.02}))  # fmt: skip
