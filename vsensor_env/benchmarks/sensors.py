@@ -4,9 +4,10 @@ Feeds Dataset 3 (``generate(3, seed=0)``, 900 frames) one frame at a time to eac
 ``update(row)`` and prints the per-frame latency p50/p99 [us] (one thread; the median over
 repeats of each repeat's percentile), with and without ``return_std``:
 
-* ``kalman``: :class:`vsensor_env.sensors.kalman.KalmanEstimator` (the causal IMM filter), on
-  the points mapped into the mechanism frame by the self-calibration map (fitted on the run),
-  as its pipeline feeds it after the last refit;
+* ``kalman``: the built-in sensor (the causal IMM filter with the camera correction estimated
+  jointly with the crank state, from the first frame) on the raw points, and
+  ``kalman-estimator``: :class:`vsensor_env.sensors.kalman.KalmanEstimator` alone, on the points
+  mapped into the mechanism frame by the self-calibration map fitted on the run;
 * ``multibody``: the paper's multibody sensor
   (:class:`vsensor_env.sensors.multibody.MultibodySensor`) on the raw points, and
   ``multibody-cal``, its pipeline with the online self-calibration step (its p99 includes the
