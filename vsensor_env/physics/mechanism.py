@@ -16,7 +16,6 @@ reactions ``[F_xA, F_yA, F_xB, F_yB]``, computed by the closed form of
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import ModuleType
@@ -25,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.physics import dynamics
+from vsensor_env.physics._fields import check_bodies, check_finite, check_lengths, normalise_fields
 from vsensor_env.physics.linkage import ClosedFormMethods, LinkageDrawing, register_linkage
 
 __all__ = [
@@ -41,6 +41,7 @@ STEEL_DENSITY = 7850.0
 DEFAULT_SECTION = (0.030, 0.012)
 
 LINK_NAMES = ("crank", "coupler", "rocker")
+_LENGTHS = ("ground_length", "crank_length", "coupler_length", "rocker_length")
 
 
 def uniform_bar(
@@ -109,38 +110,16 @@ class FourBarMechanism(ClosedFormMethods):
     branch: int = 1
 
     def __post_init__(self) -> None:
-        # Normalise sequences to float tuples so that the dataclass stays hashable and comparable.
-        for name, size in (("masses", 3), ("inertias", 3), ("com_fractions", 3), ("gravity", 2)):
-            value = getattr(self, name)
-            try:
-                items = tuple(float(v) for v in value)
-            except TypeError as exc:
-                raise ValueError(f"{name}={value!r} must be a sequence of {size} numbers") from exc
-            if len(items) != size:
-                raise ValueError(f"{name}={value!r} must have {size} entries, got {len(items)}")
-            object.__setattr__(self, name, items)
-        for name in ("ground_length", "crank_length", "coupler_length", "rocker_length"):
-            object.__setattr__(self, name, float(getattr(self, name)))
+        # Float tuples and floats, so that the dataclass stays hashable and comparable.
+        sizes = {"masses": 3, "inertias": 3, "com_fractions": 3, "gravity": 2}
+        normalise_fields(self, sizes, _LENGTHS)
         self._validate()
 
     # ------------------------------------------------------------------ validation
     def _validate(self) -> None:
-        for name in ("ground_length", "crank_length", "coupler_length", "rocker_length"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f"{name}={value!r} m must be a positive finite length")
-        for name in ("masses", "inertias"):
-            for link, value in zip(LINK_NAMES, getattr(self, name)):
-                if not math.isfinite(value) or value <= 0:
-                    raise ValueError(
-                        f"{name}[{link}]={value!r} must be positive and finite "
-                        f"({'kg' if name == 'masses' else 'kg m^2'})"
-                    )
-        for link, value in zip(LINK_NAMES, self.com_fractions):
-            if not math.isfinite(value):
-                raise ValueError(f"com_fractions[{link}]={value!r} must be finite")
-        if not all(math.isfinite(g) for g in self.gravity):
-            raise ValueError(f"gravity={self.gravity!r} must be finite")
+        check_lengths(self, _LENGTHS)
+        check_bodies(self, LINK_NAMES, {"masses": "kg", "inertias": "kg m^2"})
+        check_finite(self, LINK_NAMES)
         if (
             isinstance(self.branch, bool)
             or not isinstance(self.branch, int)

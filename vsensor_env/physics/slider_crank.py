@@ -43,6 +43,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from vsensor_env.physics._fields import check_bodies, check_finite, check_lengths, normalise_fields
 from vsensor_env.physics.dynamics import InverseDynamics
 from vsensor_env.physics.linkage import ClosedFormMethods, LinkageDrawing, register_linkage
 from vsensor_env.physics.mechanism import STEEL_DENSITY, uniform_bar
@@ -124,42 +125,18 @@ class SliderCrankMechanism(ClosedFormMethods):
     slider_size: tuple[float, float] = DEFAULT_SLIDER_SIZE[:2]
 
     def __post_init__(self) -> None:
-        sizes = (("masses", 3), ("inertias", 2), ("com_fractions", 2), ("gravity", 2))
-        for name, size in (*sizes, ("slider_size", 2)):
-            value = getattr(self, name)
-            try:
-                items = tuple(float(v) for v in value)
-            except TypeError as exc:
-                raise ValueError(f"{name}={value!r} must be a sequence of {size} numbers") from exc
-            if len(items) != size:
-                raise ValueError(f"{name}={value!r} must have {size} entries, got {len(items)}")
-            object.__setattr__(self, name, items)
-        for name in ("crank_length", "rod_length", "offset", "guide_angle"):
-            try:
-                object.__setattr__(self, name, float(getattr(self, name)))
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"{name}={getattr(self, name)!r} must be a number") from exc
+        sizes = {"masses": 3, "inertias": 2, "com_fractions": 2, "gravity": 2, "slider_size": 2}
+        normalise_fields(self, sizes, ("crank_length", "rod_length", "offset", "guide_angle"))
         self._validate()
 
     def _validate(self) -> None:
-        for name in ("crank_length", "rod_length"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f"{name}={value!r} m must be a positive finite length")
+        check_lengths(self, ("crank_length", "rod_length"))
         for name in ("offset", "guide_angle"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be finite")
-        for name, unit in (("masses", "kg"), ("inertias", "kg m^2"), ("slider_size", "m")):
-            for body, value in zip(_BODY_NAMES, getattr(self, name)):
-                if not math.isfinite(value) or value <= 0:
-                    raise ValueError(
-                        f"{name}[{body}]={value!r} must be positive and finite ({unit})"
-                    )
-        for body, value in zip(_BODY_NAMES, self.com_fractions):
-            if not math.isfinite(value):
-                raise ValueError(f"com_fractions[{body}]={value!r} must be finite")
-        if not all(math.isfinite(g) for g in self.gravity):
-            raise ValueError(f"gravity={self.gravity!r} must be finite")
+        units = {"masses": "kg", "inertias": "kg m^2", "slider_size": "m"}
+        check_bodies(self, _BODY_NAMES, units)
+        check_finite(self, _BODY_NAMES)
         r, l, e = self.crank_length, self.rod_length, self.offset
         # The rod reaches the guide at every crank angle only if l > r + |e|; at equality the
         # rod stands normal to the guide once a turn and the piston force becomes unbounded.
