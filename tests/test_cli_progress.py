@@ -123,3 +123,29 @@ def test_perf_takes_quiet_before_or_after_its_target(tmp_path, monkeypatch, caps
         args.target = "probe"
         assert perf.run(args) == 0
         assert capsys.readouterr().out.strip() == "['--seconds', '1']"
+
+
+def test_benchmark_stage_lines_follow_quiet(capsys) -> None:
+    import argparse as ap
+
+    from vsensor_env.commands.benchmark import _logger
+
+    _logger(ap.Namespace(quiet=False))("scenario 1/2")
+    assert capsys.readouterr().err == "[benchmark] scenario 1/2\n"
+    _logger(ap.Namespace(quiet=True))("scenario 1/2")
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "argv",
+    [["benchmark", "--sensor", "multibody", "--suite", "smoke", "--no-plots"],  # ~14 s
+     ["reproduce", "--smoke", "--no-plots"]],  # ~50 s
+    ids=["benchmark", "reproduce"],
+)  # fmt: skip
+def test_long_commands_print_nothing_on_stderr_with_quiet(tmp_path, capsys, argv) -> None:
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 0
+    assert "[" in capsys.readouterr().err  # their stage lines, e.g. [reproduce 0.1 s] ...
+    assert main([*argv, "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and captured.out
