@@ -336,3 +336,20 @@ def test_reaction_table_matches_the_exact_jacobian(mech):
         assert np.max(np.abs(got - want) / np.ptp(want, axis=0)) < 1e-5
     one = table.jacobian(float(th[0]), float(w[0]), float(al[0]))
     np.testing.assert_allclose(np.array(one), np.array([b[0] for b in batch]), rtol=1e-12)
+
+
+def test_calibration_cholesky_and_solve_match_numpy():
+    # The joint calibration's 4 x 4 factor and solves are written out by hand (the per-frame
+    # path): checked against numpy on well and badly conditioned information matrices.
+    from vsensor_env.sensors.kalman import _CAL_UPPER, _cholesky4, _solve4
+
+    rng = np.random.default_rng(7)
+    for scale in (1.0, 1e3, 1e6):
+        g = rng.normal(size=(4, 4))
+        a = g @ g.T + np.diag([25.0, 1.0, 1.0 / scale, 1.0]) * scale
+        low = np.zeros((4, 4))
+        low[np.tril_indices(4)] = _cholesky4([float(a[i, j]) for i, j in _CAL_UPPER])
+        np.testing.assert_allclose(low, np.linalg.cholesky(a), rtol=1e-12, atol=1e-12 * scale)
+        b = rng.normal(size=4)
+        x = _solve4(_cholesky4([float(a[i, j]) for i, j in _CAL_UPPER]), b.tolist())
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9)
