@@ -1240,15 +1240,24 @@ class FiducialTracker:
         warp = (np.linalg.inv(start.g) @ _translation(x0, y0)).astype(np.float32)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
         fine, rough, mask = self._appearance(i, start.g)
-        try:
-            if coarse:
-                blurred = cv2.GaussianBlur(roi, (0, 0), _COARSE_SIGMA_PX)
-                _, warp = cv2.findTransformECC(
-                    blurred, rough, warp, cv2.MOTION_HOMOGRAPHY, crit, mask, 1
-                )
-            rho, warp = cv2.findTransformECC(roi, fine, warp, cv2.MOTION_HOMOGRAPHY, crit, mask, 1)
-        except cv2.error:  # did not converge
+        start_warp = warp / warp[2, 2]
+        # Tried in turn until one converges: as asked; both images smoothed first (a wider
+        # basin); an affine warp (fewer parameters: steadier on compression noise).
+        tries = [(coarse, cv2.MOTION_HOMOGRAPHY), (True, cv2.MOTION_HOMOGRAPHY)][int(coarse) :]
+        for smooth_first, motion in [*tries, (True, cv2.MOTION_AFFINE)]:
+            warp = start_warp.copy() if motion == cv2.MOTION_HOMOGRAPHY else start_warp[:2].copy()
+            try:
+                if smooth_first:
+                    blurred = cv2.GaussianBlur(roi, (0, 0), _COARSE_SIGMA_PX)
+                    _, warp = cv2.findTransformECC(blurred, rough, warp, motion, crit, mask, 1)
+                rho, warp = cv2.findTransformECC(roi, fine, warp, motion, crit, mask, 1)
+                break
+            except cv2.error:  # did not converge
+                continue
+        else:
             return None
+        if warp.shape[0] == 2:
+            warp = np.vstack([warp, [0.0, 0.0, 1.0]])
         g = _translation(x0, y0) @ np.linalg.inv(warp.astype(float))
         return _FiducialPose(g / g[2, 2], self._frame), float(rho)
 
