@@ -63,6 +63,15 @@ def test_render_shows_progress_and_quiet_turns_it_off(tmp_path, video, capsys) -
     assert captured.err == "" and "wrote" in captured.out
 
 
+def test_checkerboard_views_show_progress(tmp_path, capsys) -> None:
+    args = ["render", "--checkerboard", "--camera", "pinhole", "--width", "320", "--height",
+            "240", "--views", "2"]  # fmt: skip
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    assert "2/2" in _bar(capsys.readouterr().err, "render:")
+    assert main([*args, "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+
+
 def test_track_shows_progress_and_quiet_turns_it_off(tmp_path, video, capsys) -> None:
     capsys.readouterr()
     args = ["track", str(video), "--sensor", "multibody", "--out"]

@@ -65,16 +65,19 @@ def render_checkerboard(
     views: int = 20,
     seed: int = 0,
     fps: float = 30.0,
+    progress: bool = False,
 ) -> CheckerboardReport:
     """Checkerboard views as ``camera`` sees them (lens included), for ``calibrate-camera``.
 
     ``out`` is a video (``.mp4``, ``.avi``, ``.mkv``: one view per frame) or a folder (PNG
     images ``view_000.png`` ...; lossless, the better test). A JSON file next to it
     (``<stem>_meta.json``, or ``board_meta.json`` in the folder) holds the true camera, in the
-    machine file's terms, the board and its poses.
+    machine file's terms, the board and its poses. ``progress``: a bar over the views on
+    stderr (:mod:`vsensor_env._progress`).
     """
     import cv2
 
+    from vsensor_env._progress import progress_bar
     from vsensor_env.vision.camera import PinholeCamera
 
     if not isinstance(camera, PinholeCamera):
@@ -104,6 +107,7 @@ def render_checkerboard(
         out.mkdir(parents=True, exist_ok=True)
         meta_json = out / "board_meta.json"
         writer = None
+    bar = progress_bar(len(poses), desc="render", unit="view", enabled=progress)
     try:
         for i, pose in enumerate(poses):
             bgr = cv2.cvtColor(render_board(camera, board, pose), cv2.COLOR_RGB2BGR)
@@ -111,7 +115,9 @@ def render_checkerboard(
                 writer.write(bgr)
             elif not cv2.imwrite(str(out / f"view_{i:03d}.png"), bgr):
                 raise ValueError(f"OpenCV cannot write {str(out / f'view_{i:03d}.png')!r}")
+            bar.update()
     finally:
+        bar.close()
         if writer is not None:
             writer.release()
     cu, cv = camera.principal_px

@@ -121,8 +121,9 @@ def _checkerboard(args: argparse.Namespace, machine) -> int:
     if args.square_mm is None and hasattr(camera, "focal_px"):
         board = default_board(camera, board.cols, board.rows)
     report = render_checkerboard(
-        out, camera, board=board, views=args.views, seed=args.seed, fps=fps
-    )
+        out, camera, board=board, views=args.views, seed=args.seed, fps=fps,
+        progress=not args.quiet,
+    )  # fmt: skip
     b = report.board
     print(
         f"wrote {report.out}: {report.views} views of a {b.cols} x {b.rows} board of "
