@@ -45,6 +45,9 @@ def test_bash_completes_commands_options_and_choices(bash_script) -> None:
     assert _complete(bash_script, "completion", "") == ["bash", "zsh", "fish"]
     assert "physics" in _complete(bash_script, "perf", "")
     assert _complete(bash_script, "perf", "physics", "") == []  # the target is given
+    assert _complete(bash_script, "perf", "physics", "--ho") == ["--hours"]  # its options
+    assert _complete(bash_script, "perf", "env", "--backend", "") == ["numpy", "torch"]
+    assert _complete(bash_script, "perf", "--q") == ["--quiet"]
     assert _complete(bash_script, "be") == ["benchmark"]  # not the old name bench
     assert _complete(bash_script, "render", "--qu") == ["--quiet"]
     # Deprecated spellings are not offered; options are the command's own.

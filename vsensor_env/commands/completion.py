@@ -37,6 +37,7 @@ class _Command:
     values: dict[str, list[str]] = field(default_factory=dict)  # option -> choices ([]: any)
     helps: dict[str, str] = field(default_factory=dict)  # option -> its help line
     positional: list[str] = field(default_factory=list)  # choices of the first positional
+    targets: dict[str, _Command] = field(default_factory=dict)  # perf TARGET -> its options
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -58,29 +59,43 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _commands(parser: argparse.ArgumentParser) -> list[_Command]:
-    """The listed subcommands of ``parser`` with their visible options (argparse's tree)."""
+    """The listed subcommands of ``parser`` with their visible options (argparse's tree);
+    ``perf``'s targets with theirs (each target parses its own options)."""
+    import importlib
+
+    from vsensor_env.commands.perf import TARGETS
+
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     helps = {a.dest: a.help or "" for a in sub._choices_actions}
     out = []
     for name, command in sub.choices.items():
         if name not in helps:
             continue  # an old name of a command (bench): not offered
-        c = _Command(name, helps[name])
-        for action in command._actions:
-            if action.help == argparse.SUPPRESS:
-                continue  # deprecated spellings: not offered
-            if not action.option_strings:
-                if action.choices and not c.positional:
-                    c.positional = [str(v) for v in action.choices]
-                continue
-            for option in action.option_strings:
-                c.helps[option] = (action.help or "").split(". ")[0].replace("%%", "%")
-                if action.nargs == 0:
-                    c.flags.append(option)
-                else:
-                    c.values[option] = [str(v) for v in action.choices or ()]
+        c = _command(name, helps[name], command)
+        if name == "perf":
+            for target, module in TARGETS.items():
+                target_parser = importlib.import_module(module).build_parser()
+                c.targets[target] = _command(target, "", target_parser)
         out.append(c)
     return out
+
+
+def _command(name: str, help: str, parser: argparse.ArgumentParser) -> _Command:
+    c = _Command(name, help)
+    for action in parser._actions:
+        if action.help == argparse.SUPPRESS:
+            continue  # deprecated spellings: not offered
+        if not action.option_strings:
+            if action.choices and not c.positional:
+                c.positional = [str(v) for v in action.choices]
+            continue
+        for option in action.option_strings:
+            c.helps[option] = (action.help or "").split(". ")[0].replace("%%", "%")
+            if action.nargs == 0:
+                c.flags.append(option)
+            else:
+                c.values[option] = [str(v) for v in action.choices or ()]
+    return c
 
 
 def completion_script(parser: argparse.ArgumentParser, shell: str) -> str:
@@ -118,22 +133,22 @@ def _bash(prog: str, commands: list[_Command]) -> str:
     ]
     for c in commands:
         lines.append(f"        {c.name})")
-        lines.append(f"            opts={_words(sorted({*c.flags, *c.values}))}")
-        with_choices = {o: v for o, v in c.values.items() if v}
-        if with_choices or c.values:
-            lines.append('            case "$prev" in')
-            for option, values in with_choices.items():
-                lines.append(f"                {option}) choices={_words(values)} ;;")
-            plain = [o for o, v in c.values.items() if not v]
-            if plain:  # a value of any kind (mostly a file): the shell's default completion
-                lines.append(f"                {'|'.join(plain)}) return 0 ;;")
-            lines.append("            esac")
+        lines += _bash_options(c, "            ")
         if c.positional:
-            # the word right after the command (bench TARGET, completion SHELL)
+            # the word right after the command (perf TARGET, completion SHELL)
             lines.append(
                 f'            [[ -z "$choices" && $i -eq $((COMP_CWORD - 1)) ]] && '
                 f"choices={_words(c.positional)}"
             )
+        if c.targets:  # perf TARGET ...: the target's own options
+            lines.append(
+                '            [[ $i -lt $((COMP_CWORD - 1)) ]] && case "${COMP_WORDS[i+1]}" in'
+            )
+            for target in c.targets.values():
+                lines.append(f"                {target.name})")
+                lines += _bash_options(target, "                    ")
+                lines.append("                    ;;")
+            lines.append("            esac")
         lines.append("            ;;")
     lines += [
         "    esac",
@@ -148,6 +163,21 @@ def _bash(prog: str, commands: list[_Command]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _bash_options(c: _Command, indent: str) -> list[str]:
+    """Bash lines that set ``opts`` (and ``choices`` after an option that has them)."""
+    lines = [f"{indent}opts={_words(sorted({*c.flags, *c.values}))}"]
+    if c.values:
+        lines.append(f'{indent}case "$prev" in')
+        for option, values in c.values.items():
+            if values:
+                lines.append(f"{indent}    {option}) choices={_words(values)} ;;")
+        plain = [o for o, v in c.values.items() if not v]
+        if plain:  # a value of any kind (mostly a file): the shell's default completion
+            lines.append(f"{indent}    {'|'.join(plain)}) return 0 ;;")
+        lines.append(f"{indent}esac")
+    return lines
 
 
 def _fish(prog: str, commands: list[_Command]) -> str:
