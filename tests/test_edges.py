@@ -175,3 +175,43 @@ def test_track_says_what_the_output_holds_where_markers_are_lost_for_good(d3):
     assert np.isfinite(forces[60:120]).all() and np.isnan(forces[120:]).all()
     nan_msgs = _lost_marker_messages(vis, 60.0, np.where(vis[:, :1], forces, np.nan))
     assert nan_msgs[0].endswith("forces there are NaN")
+
+
+def test_a_cyclic_load_is_learned_as_harmonics_of_the_crank_angle():
+    """A speed ripple once per revolution (ripple-2hz: 2 rev/s, +-0.25 rev/s at 2 Hz): the
+    default kalman learns the load's first harmonic (about 19 rad/s^2, the fit of the true
+    acceleration on cos/sin of the angle) and tracks the ripple far better than the filter
+    without it; a crank without a cyclic load keeps its figure."""
+    data = suite_scenarios("default", names=["ripple-2hz"])[0].generate()
+    ref, crank = data["reactions"], data["crank"]
+    sensor = make_sensor("kalman")
+    assert sensor.estimator.harmonics == 1
+    est = sensor.estimator
+    est.reset()
+    for row in data["points"]:
+        est.update(row)
+    th = crank[:, 0]
+    true = np.linalg.lstsq(np.stack([np.cos(th), np.sin(th)], 1), crank[:, 2], rcond=None)[0]
+    np.testing.assert_allclose(est._harmonic, true, atol=2.5)  # learned within 2.5 rad/s^2
+    with_load = score_estimates(ref, sensor.predict_dataset(data))["worst_nrmse_pct"]
+    plain = make_sensor("kalman", harmonics=0).predict_dataset(data)
+    without = score_estimates(ref, plain)["worst_nrmse_pct"]
+    assert with_load < 0.5 * without and with_load < 3.2, (with_load, without)
+    # Streaming equals batch with the load model too.
+    est.reset()
+    stream = np.array([est.update(row) for row in data["points"][:200]])
+    np.testing.assert_allclose(stream, sensor.predict_dataset(data)[:200], rtol=0, atol=1e-9)
+
+
+def test_harmonics_are_checked_and_an_old_config_has_none():
+    mech = FourBarMechanism()
+    for bad in (-1, 5, 1.5, True):
+        with pytest.raises(ValueError, match="harmonics"):
+            KalmanEstimator(mech, harmonics=bad)
+    with pytest.raises(ValueError, match="harmonic_memory_s"):
+        KalmanEstimator(mech, harmonics=1, harmonic_memory_s=0.0)
+    est = KalmanEstimator(mech, harmonics=2, harmonic_memory_s=3.0)
+    again = KalmanEstimator.from_config(est.to_dict(), mechanism=mech, frame_rate=60.0)
+    assert (again.harmonics, again.harmonic_memory_s) == (2, 3.0)
+    old = {k: v for k, v in est.to_dict().items() if not k.startswith("harmonic")}
+    assert KalmanEstimator.from_config(old, mechanism=mech, frame_rate=60.0).harmonics == 0

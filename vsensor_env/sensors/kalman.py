@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -125,10 +126,24 @@ _GATE_RESTART = 5
 _RANGE_REACH = 3.0
 #: Default bound [s] of predicting through frames without a measurement; then NaN.
 DEFAULT_MAX_COAST_S = 1.0
+#: Cyclic load (``harmonics``): the memory [s] of the learned harmonic coefficients, the most
+#: harmonics, and the crank speed [rad/s] below which the load term fades out (a crank at
+#: rest has no cyclic acceleration: ``(omega / _LOAD_FADE_RAD_S)^2``, capped at 1).
+DEFAULT_HARMONIC_MEMORY_S = 2.0
+_MAX_HARMONICS = 4
+_LOAD_FADE_RAD_S = 3.0
+#: Half-width [frames] of the quadratic fit the cyclic load is learned from, and the least
+#: response of that fit to a harmonic for it to be learned.
+_SG_HALF = 5
+_SG_MIN_GAIN = 0.3
+#: How many times its noise variance a harmonic's squared amplitude is shrunk against.
+_LOAD_SIGNIFICANCE = 16.0
+#: Weight [frames] of the coefficients' prior (zero) in the least-squares start.
+_LOAD_PRIOR_SAMPLES = 1.0
 #: The built-in causal ``kalman`` sensor's settings beyond the estimator's defaults: the camera
 #: correction estimated jointly with the crank state from the first frame, and estimates from
 #: the third frame of a run on (two frames measure a speed; one frame does not).
-KALMAN_ONLINE: dict[str, Any] = {"calibrate": True, "window": 3}
+KALMAN_ONLINE: dict[str, Any] = {"calibrate": True, "window": 3, "harmonics": 1}
 #: Upper-triangle entries of a 3 x 3 covariance, in the order the filter stores them.
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
@@ -370,6 +385,8 @@ class KalmanEstimator(Estimator):
         window: int = 1,
         max_coast_s: float | None = DEFAULT_MAX_COAST_S,
         gate: bool = True,
+        harmonics: int = 0,
+        harmonic_memory_s: float = DEFAULT_HARMONIC_MEMORY_S,
     ) -> None:
         if not isinstance(mechanism, Linkage):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
@@ -397,6 +414,21 @@ class KalmanEstimator(Estimator):
             raise ValueError(
                 f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = {1.0 / fs:g}]"
             )
+        if (
+            isinstance(harmonics, bool)
+            or not isinstance(harmonics, int)
+            or not (0 <= harmonics <= _MAX_HARMONICS)
+        ):
+            raise ValueError(
+                f"harmonics={harmonics!r} must be a whole number in [0, {_MAX_HARMONICS}]"
+            )
+        hm = harmonic_memory_s
+        if (
+            isinstance(hm, bool)
+            or not isinstance(hm, int | float)
+            or not (math.isfinite(hm) and hm > 0)
+        ):
+            raise ValueError(f"harmonic_memory_s={hm!r} s must be a positive number")
         self.mechanism = mechanism
         self.frame_rate = float(fs)
         self.exposure_s = float(e)
@@ -406,6 +438,12 @@ class KalmanEstimator(Estimator):
         self.window = int(window)
         self.max_coast_s = None if max_coast_s is None else float(max_coast_s)
         self.gate = bool(gate)
+        self.harmonics = int(harmonics)
+        self.harmonic_memory_s = float(hm)
+        # LMS gain of the harmonic coefficients: memory harmonic_memory_s; the 2 is 1 / the
+        # mean square of a cosine over a revolution.
+        self._harmonic_gain = 2.0 * (1.0 - math.exp(-1.0 / (self.frame_rate * hm)))
+        self._sg_weights = _sg_weights(1.0 / self.frame_rate)
         self.causal = not self.smoother
         # Frames predicted through before the output is NaN (a hair over: 0.5 s at 60 fps is
         # 30 frames, not 29).
@@ -452,6 +490,8 @@ class KalmanEstimator(Estimator):
             "window": self.window,
             "max_coast_s": self.max_coast_s,
             "gate": self.gate,
+            "harmonics": self.harmonics,
+            "harmonic_memory_s": self.harmonic_memory_s,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -482,6 +522,8 @@ class KalmanEstimator(Estimator):
             window=int(config.get("window", 1)),
             max_coast_s=config.get("max_coast_s"),
             gate=bool(config.get("gate", True)),
+            harmonics=int(config.get("harmonics", 0)),
+            harmonic_memory_s=float(config.get("harmonic_memory_s", DEFAULT_HARMONIC_MEMORY_S)),
         )
 
     from_dict = from_config
@@ -491,7 +533,9 @@ class KalmanEstimator(Estimator):
         if self.smoother:
             return self
         return type(self).from_config(
-            {**self.config(), "smoother": True, "window": 1}, mechanism=self.mechanism,
+            # The smoother sees the whole run: the cyclic load is in its smoothed acceleration.
+            {**self.config(), "smoother": True, "window": 1, "harmonics": 0},
+            mechanism=self.mechanism,
             frame_rate=self.frame_rate,
         )  # fmt: skip
 
@@ -515,6 +559,17 @@ class KalmanEstimator(Estimator):
         prior = 1.0 / _CAL_PRIOR_STD**2
         self._cal_info = [prior, 0.0, 0.0, 0.0, prior, 0.0, 0.0, prior, 0.0, prior]
         self._cal_terms: tuple | None = None  # (Cholesky factor of L, c, jj) of the last update
+        # Cyclic load: the coefficients (cos h theta, sin h theta per harmonic h) [rad/s^2]
+        # and the acceleration they gave at the last prediction.
+        self._harmonic = [0.0] * (2 * self.harmonics)
+        self._load_last = 0.0
+        # The last frames' angle measurements [rad] and (cos, sin) of their predicted angle,
+        # the load's fade and the speed [rad/s] there.
+        self._load_history: tuple[list[float], list[Any]] = ([], [])
+        self._load_at = (1.0, 0.0, 0.0, 0.0)
+        self._load_count = 0
+        self._load_gain = 1.0
+        self._load_err2 = 0.0
 
     def update(self, row: Any, *, return_std: bool = False):
         """One frame ``[x1, y1, x2, y2]`` mm -> reactions (4,) N [, their 1-sigma std (4,) N].
@@ -814,6 +869,8 @@ class KalmanEstimator(Estimator):
         self._mu = [1.0 / len(self.modes)] * len(self.modes)
         self._age = self._since = self._rejected = 0
         self._accepted = True
+        self._load_last = 0.0  # the load fades in with the speed, from 0
+        self._load_history = ([], [])
         if self.calibrate:
             self._calibration_update(jj, geom)
         self._combine()
@@ -845,6 +902,11 @@ class KalmanEstimator(Estimator):
         c = [0.0] * n_modes
         pred = []
         theta_lin = 0.0
+        if self.harmonics:
+            # The load over the coming frame interval: at its middle angle.
+            load = self._load(self._state[0] + 0.5 * self._state[1] * dt, self._state[1])
+            step_load = load - self._load_last
+            self._load_last = load
         for j in range(n_modes):
             # 1. Mixing: each mode starts from the probability-weighted blend of all modes.
             into = self._into[j]
@@ -902,6 +964,14 @@ class KalmanEstimator(Estimator):
                     0.0,
                     q22,
                 ]
+            if self.harmonics:
+                # The cyclic load's part of the acceleration: the accelerating modes' alpha
+                # moves with it (their random walk is around it), the constant-speed mode's
+                # alpha is it.
+                u = step_load if ca else load
+                x[0] += u * h
+                x[1] += u * dt
+                x[2] += u
             pred.append(x)
             theta_lin += cj * x[0]
         self._age += 1
@@ -928,6 +998,8 @@ class KalmanEstimator(Estimator):
             self._x, self._mu = pred, c
             self._since += 1
             self._combine()
+            if self.harmonics:
+                self._learn_load(math.nan)
             return
         y, jj, orth, dof, geom = meas
         self._noise_sum += orth
@@ -967,6 +1039,8 @@ class KalmanEstimator(Estimator):
         if self.calibrate:
             self._calibration_update(jj, geom)
         self._combine()
+        if self.harmonics:
+            self._learn_load(y)
 
     def _gated(self, meas: tuple, pred: list, c: list, theta_pred: float, theta_lin: float):
         """The measurement if it passes the gate, None when it is treated as lost, or
@@ -1050,6 +1124,78 @@ class KalmanEstimator(Estimator):
         shift = -(c0 * d0 + c1 * d1 + c2 * d2 + c3 * d3) / jj
         for x in self._x:  # type: ignore[union-attr]
             x[0] += shift
+
+    def _load(self, theta: float, omega: float) -> float:
+        """The cyclic load's acceleration [rad/s^2] at a crank angle and speed: the learned
+        harmonics of the angle, faded out towards standstill."""
+        fade = omega * omega / (_LOAD_FADE_RAD_S * _LOAD_FADE_RAD_S)
+        if fade > 1.0:
+            fade = 1.0
+        coef = self._harmonic
+        # Each harmonic shrunk by its amplitude's significance against the coefficients'
+        # noise (James-Stein-like): a load that is not there stays (almost) out.
+        noise = _LOAD_SIGNIFICANCE * self._load_gain * self._load_err2
+        c1, s1 = math.cos(theta), math.sin(theta)
+        self._load_at = (c1, s1, fade, omega)  # for _learn_load
+        cos_h, sin_h = c1, s1
+        load = 0.0
+        for k in range(self.harmonics):
+            if k:  # cos/sin of (k + 1) theta by angle addition
+                cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
+            a, b = coef[2 * k], coef[2 * k + 1]
+            amp2 = a * a + b * b
+            if amp2 > 0.0:
+                load += (a * cos_h + b * sin_h) * amp2 / (amp2 + noise)
+        return fade * load
+
+    def _learn_load(self, y: float) -> None:
+        """Learn the harmonic coefficients from the frames' angle measurements ``y`` (NaN:
+        none): the acceleration of a quadratic fit to the last ``2 L + 1`` of them
+        (Savitzky-Golay, independent of the filter's own motion model) at the window's
+        centre, regressed on the harmonics of the filter's angle there by least mean squares
+        (memory ``harmonic_memory_s``). The fit damps a harmonic of ``x`` rad per frame by
+        ``_sg_gain(x)``; the regression undoes it."""
+        ys, states = self._load_history
+        ys.append(y)
+        states.append(self._load_at)
+        size = len(self._sg_weights)
+        if len(ys) > size:
+            del ys[0], states[0]
+        elif len(ys) < size:
+            return
+        acc = sum(map(operator.mul, self._sg_weights, ys))
+        if not math.isfinite(acc):
+            return  # a frame of the window was lost
+        # The harmonics at the window's centre frame: _load saw the middle of the interval
+        # before it, half a frame (d rad) earlier.
+        c0, s0, fade, omega = states[size // 2]
+        d = 0.5 * omega * self._dt
+        cd, sd = 1.0 - 0.5 * d * d, d - d * d * d / 6.0
+        c1, s1 = c0 * cd - s0 * sd, s0 * cd + c0 * sd
+        coef = self._harmonic
+        cos_h, sin_h = c1, s1
+        regressors = []
+        model = 0.0
+        x1 = abs(omega) * self._dt
+        for k in range(self.harmonics):
+            if k:
+                cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
+            g = _sg_gain((k + 1) * x1)
+            rc, rs = fade * g * cos_h, fade * g * sin_h
+            regressors.append((g, rc, rs))
+            model += coef[2 * k] * rc + coef[2 * k + 1] * rs
+        # Least-squares averaging at the start (gain 2 / n), then the memory's gain.
+        self._load_count += 1
+        gain = max(self._harmonic_gain, 2.0 / (self._load_count + _LOAD_PRIOR_SAMPLES))
+        self._load_gain = gain
+        err = acc - model
+        self._load_err2 += min(gain, 1.0) * (err * err - self._load_err2)
+        e = gain * err
+        for k, (g, rc, rs) in enumerate(regressors):
+            if g < _SG_MIN_GAIN:
+                continue  # too fast a harmonic for the window: not learned
+            coef[2 * k] += e * rc / (g * g)
+            coef[2 * k + 1] += e * rs / (g * g)
 
     def _combine(self) -> None:
         """Moment-matched state of the mode mixture (its covariance: :meth:`_mixture_cov`)."""
@@ -1234,6 +1380,38 @@ def _solve4(low: tuple[float, ...], b) -> tuple[float, float, float, float]:
     return x0, x1, x2, x3
 
 
+def _sg_weights(dt: float) -> tuple[float, ...]:
+    """Weights of the acceleration [rad/s^2] at the centre of a least-squares quadratic
+    through ``2 _SG_HALF + 1`` angles [rad] ``dt`` apart (oldest first)."""
+    i = np.arange(-_SG_HALF, _SG_HALF + 1, dtype=float)
+    d = i * i - np.mean(i * i)
+    return tuple((2.0 * d / np.sum(d * d) / (dt * dt)).tolist())
+
+
+def _sg_gain_table() -> np.ndarray:
+    i = np.arange(-_SG_HALF, _SG_HALF + 1, dtype=float)
+    d = i * i - np.mean(i * i)
+    w = 2.0 * d / np.sum(d * d)
+    x = np.linspace(0.0, math.pi, _SG_TABLE + 1)
+    resp = np.cos(np.outer(x, i)) @ w
+    x2 = np.where(x > 0, x * x, 1.0)
+    return np.where(x > 0, -resp / x2, 1.0)
+
+
+_SG_TABLE = 512
+
+
+def _sg_gain(x: float) -> float:
+    """Response of the quadratic fit's acceleration to ``cos(x k)`` (``x`` rad per frame)
+    relative to the true ``-x^2 cos``: 1 for slow harmonics, less for fast ones."""
+    if x >= math.pi:
+        return 0.0
+    u = x * (_SG_TABLE / math.pi)
+    i = int(u)
+    t = _SG_GAIN[i]
+    return t + (u - i) * (_SG_GAIN[i + 1] - t)
+
+
 def _full_cov(p) -> np.ndarray:
     """Upper triangle (6 floats, or 6 arrays of one shape) -> covariance (..., 3, 3)."""
     p00, p01, p02, p11, p12, p22 = p
@@ -1248,3 +1426,6 @@ def _as_points(points: Any) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[1] != 4:
         raise ValueError(f"points must have shape (n, 4) as [x1, y1, x2, y2] mm, got {arr.shape}")
     return arr
+
+
+_SG_GAIN = _sg_gain_table().tolist()

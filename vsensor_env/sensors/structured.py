@@ -250,6 +250,8 @@ class StructuredEstimator(Estimator):
             state (rows as measured; :class:`~vsensor_env.sensors.kalman.KalmanEstimator`);
             False: rows are already self-calibrated by a pipeline step.
         window: the filter's start-up window [frames] before estimates are given.
+        harmonics: crank-angle harmonics of a cyclic load the filter learns (0: none;
+            :class:`~vsensor_env.sensors.kalman.KalmanEstimator`).
 
     Untrained, the correction is zero: the forces are the filter's. ``fit_runs`` trains it.
     """
@@ -274,6 +276,7 @@ class StructuredEstimator(Estimator):
         exposure_s: float = 0.0,
         calibrate: bool = False,
         window: int = 1,
+        harmonics: int = 0,
     ) -> None:
         if not isinstance(mechanism, Linkage):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
@@ -303,7 +306,7 @@ class StructuredEstimator(Estimator):
         # correction sees its state, so it needs no retraining for it.
         self._kalman = KalmanEstimator(
             mechanism, frame_rate=self.frame_rate, modes=modes, exposure_s=exposure_s,
-            calibrate=calibrate, window=window,
+            calibrate=calibrate, window=window, harmonics=harmonics,
         )  # fmt: skip
         self.window = self._kalman.window
         self._lag_dt = self.lags / self.frame_rate
@@ -643,6 +646,7 @@ class StructuredEstimator(Estimator):
             "exposure_s": self.exposure_s,
             "calibrate": self.calibrate,
             "window": self.window,
+            "harmonics": self._kalman.harmonics,
         }
 
     def state(self) -> dict[str, Any]:
@@ -928,7 +932,9 @@ def with_joint_calibration(sensor: SensorPipeline) -> SensorPipeline:
     if est.calibrate:
         return sensor
     new = type(est).from_config(
-        {**est.config(), **KALMAN_ONLINE}, mechanism=sensor.mechanism,
+        # The file's cyclic-load harmonics: its networks were trained on that filter.
+        {**est.config(), **KALMAN_ONLINE, "harmonics": est.config()["harmonics"]},
+        mechanism=sensor.mechanism,
         frame_rate=sensor.frame_rate, state=est.state(),
     )  # fmt: skip
     return SensorPipeline(
