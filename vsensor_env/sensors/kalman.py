@@ -17,6 +17,13 @@ Model (frame k at t = k / fps, dt = 1 / fps; docs/kalman.md has the derivation):
 
   Each mode has a mean sojourn time; the mode probabilities follow the innovation likelihoods,
   so the process noise adapts online: low in holds, high through fast transitions.
+* Cyclic load (``harmonics``, 1 in the built-in sensor): a load that repeats every revolution
+  makes the speed ripple at harmonics of the crank angle. The acceleration is modelled as
+  ``U(theta) + r`` with ``U`` a few learned harmonics of the angle: the accelerating modes'
+  random walk is around ``U``, the constant-speed mode's acceleration is ``U``. ``U`` is learned
+  from the angle measurements themselves (the acceleration of a quadratic fit to the last 11,
+  regressed on the harmonics by least mean squares), not from the filter's belief, and each
+  harmonic is shrunk by its significance (:meth:`KalmanEstimator._learn_load`).
 * Measurement: P1 and P2 [mm] through the exact kinematics,
   ``z = 1000 (p1(theta), p2(theta)) + v``. Points are P - P0, so the centroid noise of P0 is in
   all four coordinates: ``cov(v) = s R0`` with ``R0 = [[2I, I], [I, 2I]]`` (equal, independent
@@ -363,6 +370,9 @@ class KalmanEstimator(Estimator):
             (None: no bound).
         gate: treat a frame as lost when it is inconsistent with the linkage or with the
             predicted motion (innovation gating) or outside the linkage's reach.
+        harmonics: crank-angle harmonics of a cyclic load to learn and predict (0: none; the
+            built-in ``kalman`` sensor uses 1).
+        harmonic_memory_s: memory [s] of the learned load's coefficients.
 
     Input rows are ``[x1, y1, x2, y2]`` mm (in the mechanism frame unless ``calibrate``),
     NaN for a lost joint. ``update(row)`` streams one frame (the filter only);
