@@ -572,13 +572,13 @@ class KalmanEstimator(Estimator):
         # Cyclic load: the coefficients (cos h theta, sin h theta per harmonic h) [rad/s^2]
         # and the acceleration they gave at the last prediction.
         self._harmonic = [0.0] * (2 * self.harmonics)
+        self._load_coef = [0.0] * (2 * self.harmonics)  # shrunk (_learn_load)
         self._load_last = 0.0
         # The last frames' angle measurements [rad] and (cos, sin) of their predicted angle,
         # the load's fade and the speed [rad/s] there.
         self._load_history: tuple[list[float], list[Any]] = ([], [])
         self._load_at = (1.0, 0.0, 0.0, 0.0)
         self._load_count = 0
-        self._load_gain = 1.0
         self._load_err2 = 0.0
 
     def update(self, row: Any, *, return_std: bool = False):
@@ -1141,21 +1141,14 @@ class KalmanEstimator(Estimator):
         fade = omega * omega / (_LOAD_FADE_RAD_S * _LOAD_FADE_RAD_S)
         if fade > 1.0:
             fade = 1.0
-        coef = self._harmonic
-        # Each harmonic shrunk by its amplitude's significance against the coefficients'
-        # noise (James-Stein-like): a load that is not there stays (almost) out.
-        noise = _LOAD_SIGNIFICANCE * self._load_gain * self._load_err2
         c1, s1 = math.cos(theta), math.sin(theta)
         self._load_at = (c1, s1, fade, omega)  # for _learn_load
+        coef = self._load_coef
+        load = coef[0] * c1 + coef[1] * s1
         cos_h, sin_h = c1, s1
-        load = 0.0
-        for k in range(self.harmonics):
-            if k:  # cos/sin of (k + 1) theta by angle addition
-                cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
-            a, b = coef[2 * k], coef[2 * k + 1]
-            amp2 = a * a + b * b
-            if amp2 > 0.0:
-                load += (a * cos_h + b * sin_h) * amp2 / (amp2 + noise)
+        for k in range(1, self.harmonics):  # cos/sin of (k + 1) theta by angle addition
+            cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
+            load += coef[2 * k] * cos_h + coef[2 * k + 1] * sin_h
         return fade * load
 
     def _learn_load(self, y: float) -> None:
@@ -1183,29 +1176,48 @@ class KalmanEstimator(Estimator):
         cd, sd = 1.0 - 0.5 * d * d, d - d * d * d / 6.0
         c1, s1 = c0 * cd - s0 * sd, s0 * cd + c0 * sd
         coef = self._harmonic
-        cos_h, sin_h = c1, s1
-        regressors = []
-        model = 0.0
         x1 = abs(omega) * self._dt
-        for k in range(self.harmonics):
-            if k:
-                cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
-            g = _sg_gain((k + 1) * x1)
-            rc, rs = fade * g * cos_h, fade * g * sin_h
-            regressors.append((g, rc, rs))
-            model += coef[2 * k] * rc + coef[2 * k + 1] * rs
-        # Least-squares averaging at the start (gain 2 / n), then the memory's gain.
         self._load_count += 1
+        # Least-squares averaging at the start (gain 2 / n), then the memory's gain.
         gain = max(self._harmonic_gain, 2.0 / (self._load_count + _LOAD_PRIOR_SAMPLES))
-        self._load_gain = gain
-        err = acc - model
-        self._load_err2 += min(gain, 1.0) * (err * err - self._load_err2)
-        e = gain * err
-        for k, (g, rc, rs) in enumerate(regressors):
-            if g < _SG_MIN_GAIN:
-                continue  # too fast a harmonic for the window: not learned
-            coef[2 * k] += e * rc / (g * g)
-            coef[2 * k + 1] += e * rs / (g * g)
+        if self.harmonics == 1:  # the built-in sensor's: the loops below, written out
+            g = _sg_gain(x1)
+            rc, rs = fade * g * c1, fade * g * s1
+            err = acc - (coef[0] * rc + coef[1] * rs)
+            self._load_err2 += min(gain, 1.0) * (err * err - self._load_err2)
+            if g >= _SG_MIN_GAIN:
+                e = gain * err / (g * g)
+                coef[0] += e * rc
+                coef[1] += e * rs
+        else:
+            cos_h, sin_h = c1, s1
+            regressors = []
+            model = 0.0
+            for k in range(self.harmonics):
+                if k:
+                    cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
+                g = _sg_gain((k + 1) * x1)
+                rc, rs = fade * g * cos_h, fade * g * sin_h
+                regressors.append((g, rc, rs))
+                model += coef[2 * k] * rc + coef[2 * k + 1] * rs
+            err = acc - model
+            self._load_err2 += min(gain, 1.0) * (err * err - self._load_err2)
+            for k, (g, rc, rs) in enumerate(regressors):
+                if g < _SG_MIN_GAIN:
+                    continue  # too fast a harmonic for the window: not learned
+                e = gain * err / (g * g)
+                coef[2 * k] += e * rc
+                coef[2 * k + 1] += e * rs
+        # The coefficients _load uses: each harmonic shrunk by its amplitude's significance
+        # against the coefficients' noise (James-Stein-like): a load that is not there stays
+        # (almost) out.
+        noise = _LOAD_SIGNIFICANCE * gain * self._load_err2
+        used = self._load_coef
+        for k in range(self.harmonics):
+            a, b = coef[2 * k], coef[2 * k + 1]
+            amp2 = a * a + b * b
+            shrink = amp2 / (amp2 + noise) if amp2 > 0.0 else 0.0
+            used[2 * k], used[2 * k + 1] = a * shrink, b * shrink
 
     def _combine(self) -> None:
         """Moment-matched state of the mode mixture (its covariance: :meth:`_mixture_cov`)."""
