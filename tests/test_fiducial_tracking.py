@@ -44,9 +44,9 @@ def test_motion_blurred_aruco_markers_give_no_confident_wrong_point(tmp_path):
     forces = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
     report = track_video(rep.video, "kalman", fiducials="aruco", exposure_s=exposure)
     assert report.visible[:, 0].all() and report.visible[:, 2].all()
-    # P1, never decoded on the first frames, is taken from its undecoded square and then kept.
+    # P1, rarely decoded, is taken from its square on the first frames and then kept.
     first = int(np.argmax(report.visible.all(axis=1)))
-    assert first < 30 and report.visible[first:].all()
+    assert first < 5 and report.visible[first:].all()
     # The middle of the exposure [t - 1/120 s, t]: a quarter of a frame before the instant.
     mid = true_px[1:] - 0.25 * (true_px[1:] - true_px[:-1])
     err = np.linalg.norm(report.points_px[1:] - mid, axis=-1)[report.visible[1:]]

@@ -970,8 +970,9 @@ _MAX_SHIFT_SIDES, _MAX_TURN_RAD = 0.5, 0.35
 _SEARCH_TURN_RAD, _SEARCH_STEP_RAD, _SEARCH_SIDES = 0.45, 0.06, 1.25
 _MIN_SEARCH_SCORE = 0.5
 #: The least alignment correlation of the sharp pattern on a square the detector found but
-#: could not decode, for a marker never seen yet (or lost) to be taken from it.
-_RHO_ACQUIRE = 0.8
+#: could not decode, for a marker never seen yet (or lost) to be taken from it, and by how
+#: much it must beat the other markers' patterns on the same square (which marker it is).
+_RHO_ACQUIRE, _RHO_MARGIN = 0.75, 0.05
 #: Undecoded squares tried per marker and frame (the nearest to the learnt size first).
 _MAX_CANDIDATES = 8
 
@@ -1142,6 +1143,8 @@ class FiducialTracker:
         permissive.cornerRefinementMethod = aruco.CORNER_REFINE_SUBPIX
         permissive.errorCorrectionRate = 1.0
         permissive.perspectiveRemoveIgnoredMarginPerCell = 0.3
+        permissive.adaptiveThreshConstant = 3.0  # a smeared border is a weak edge
+        permissive.polygonalApproxAccuracyRate = 0.08  # with rounded corners
         self._permissive = aruco.ArucoDetector(fiducials.aruco_dictionary(), permissive)
         self.reset()
 
@@ -1224,7 +1227,9 @@ class FiducialTracker:
         steps = [half * (2.0 * (k + 0.5) / m - 1.0) for k in range(m)]
         return pattern.smeared([g_inv @ scipy.linalg.expm(a * log) @ g for a in steps])
 
-    def _align(self, gray: np.ndarray, i: int, start: _FiducialPose, coarse: bool):
+    def _align(
+        self, gray: np.ndarray, i: int, start: _FiducialPose, coarse: bool, *, sharp: bool = False
+    ):
         """``(pose, rho)`` of marker ``i``'s pattern aligned from ``start``, or None."""
         pattern = self._pattern(i)
         corners = start.corners(pattern)
@@ -1239,7 +1244,9 @@ class FiducialTracker:
         # ECC's warp maps the ROI's pixels into the template (the template is the warped one).
         warp = (np.linalg.inv(start.g) @ _translation(x0, y0)).astype(np.float32)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
-        fine, rough, mask = self._appearance(i, start.g)
+        fine, rough, mask = (
+            (pattern.fine, pattern.coarse, pattern.mask) if sharp else self._appearance(i, start.g)
+        )
         start_warp = warp / warp[2, 2]
         # Tried in turn until one converges: as asked; both images smoothed first (a wider
         # basin); an affine warp (fewer parameters: steadier on compression noise).
@@ -1397,8 +1404,8 @@ class FiducialTracker:
         """Marker ``i`` from the squares the detector found but could not decode (motion
         blur): its sharp pattern aligned to each, in each of the four orientations; the best
         if it correlates at least ``_RHO_ACQUIRE``. Squares of the wrong size or where
-        another marker is are skipped."""
-        pattern = self._pattern(i)
+        another marker is are skipped, and so is a square another marker's pattern fits as
+        well (within ``_RHO_MARGIN``)."""
         side = self._side_px
         quads = []
         for quad in self._rejected:
@@ -1408,18 +1415,33 @@ class FiducialTracker:
             if any(np.linalg.norm(centre - c) < side for c in taken):  # type: ignore[operator]
                 continue
             quads.append((abs(_quad_side(quad) - side), quad))  # type: ignore[operator]
-        best: tuple[float, _FiducialPose | None] = (_RHO_ACQUIRE, None)
+        best: tuple[float, _FiducialPose | None, np.ndarray | None] = (_RHO_ACQUIRE, None, None)
         for _, quad in sorted(quads, key=lambda q: q[0])[:_MAX_CANDIDATES]:
-            for turn in range(4):
-                g = cv2.getPerspectiveTransform(
-                    pattern.corners.astype(np.float32),
-                    np.roll(quad, -turn, axis=0).astype(np.float32),
-                ).astype(float)
-                start = _FiducialPose(g, self._frame)
-                out = self._align(gray, i, start, False)
-                if out is not None and out[1] >= best[0] and self._consistent(i, out[0], start):
-                    best = (out[1], out[0])
+            rho, pose = self._best_orientation(gray, i, quad)
+            if pose is not None and rho >= best[0]:
+                best = (rho, pose, quad)
+        if best[1] is None:
+            return None
+        others = [self._best_orientation(gray, k, best[2])[0] for k in range(3) if k != i]
+        if max(others) > best[0] - _RHO_MARGIN:
+            return None  # as like another marker's pattern: not sure which it is
         return best[1]
+
+    def _best_orientation(self, gray: np.ndarray, i: int, quad: np.ndarray):
+        """``(rho, pose)`` of marker ``i``'s sharp pattern aligned to ``quad`` in the best of
+        its four orientations (``(-1, None)`` if none aligns where it started)."""
+        pattern = self._pattern(i)
+        best: tuple[float, _FiducialPose | None] = (-1.0, None)
+        for turn in range(4):
+            g = cv2.getPerspectiveTransform(
+                pattern.corners.astype(np.float32),
+                np.roll(quad, -turn, axis=0).astype(np.float32),
+            ).astype(float)
+            start = _FiducialPose(g, self._frame)
+            out = self._align(gray, i, start, False, sharp=True)
+            if out is not None and out[1] > best[0] and self._consistent(i, out[0], start):
+                best = (out[1], out[0])
+        return best
 
     def _searched(self, gray: np.ndarray, i: int):
         """``(pose, confidence)`` of marker ``i`` searched for around its last pose."""
