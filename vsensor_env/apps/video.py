@@ -1125,11 +1125,14 @@ def track_video(
     has_std = pipeline.supports_std
     width = len(pipeline.mechanism.reaction_names)
     std = np.full((n, width), np.nan) if has_std else None
+    conf = np.array(confidence)
+    # The tracker's confidence widens a marker's measurement std in the sensors that take it.
+    extra = {"confidence": conf} if "confidence" in pipeline.accepts else {}
     if math.isfinite(mm_per_px):
         if has_std:
-            forces, std = pipeline.predict(points_mm, return_std=True)
+            forces, std = pipeline.predict(points_mm, return_std=True, **extra)
         else:
-            forces = pipeline.predict(points_mm)
+            forces = pipeline.predict(points_mm, **extra)
     else:
         # No points at all: NaN, not whatever an estimator extrapolates from nothing.
         forces = np.full((n, width), np.nan)
@@ -1155,7 +1158,7 @@ def track_video(
         undistorted_px=undistorted,
         forces_std=std,
         marker_time_s=marker_time,
-        confidence=np.array(confidence),
+        confidence=conf,
         camera_rotation_rad=camera_rotation,
         force_names=tuple(pipeline.mechanism.reaction_names),
     )

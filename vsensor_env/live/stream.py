@@ -464,7 +464,11 @@ class LiveSensor:
             points, self._pivot = held_points_mm(px[None], self.calibration.mm_per_px,
                                                  self._pivot)  # fmt: skip
             points = points[0]
-            out = self.sensor.update(points, return_std=self.has_std)
+            # The tracker's confidence widens a marker's std in sensors that take it.
+            extra = {}
+            if t.confidence is not None and "confidence" in self.sensor.accepts:
+                extra["confidence"] = t.confidence
+            out = self.sensor.update(points, return_std=self.has_std, **extra)
         else:
             points, out = nan, ((nan, nan) if self.has_std else nan)
         forces, std = (out[0], out[1]) if self.has_std else (out, None)

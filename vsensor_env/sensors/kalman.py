@@ -151,6 +151,37 @@ _LOAD_PRIOR_SAMPLES = 1.0
 #: correction estimated jointly with the crank state from the first frame, and estimates from
 #: the third frame of a run on (two frames measure a speed; one frame does not).
 KALMAN_ONLINE: dict[str, Any] = {"calibrate": True, "window": 3, "harmonics": 1}
+#: The tracker's confidence in a marker [0, 1] below which its centroid variance stops growing:
+#: a marker at confidence c counts with variance 1 / c^2 (2x the std at the tracker's 0.5).
+_MIN_CONFIDENCE = 0.25
+
+
+def marker_variance_factors(confidence: Any) -> tuple[float, float, float] | None:
+    """The centroid variance of P0, P1, P2 as multiples of the filter's noise, from the
+    tracker's per-marker confidence (3,) in [0, 1]: ``1 / c^2`` for ``0 < c < 1`` (at least
+    :data:`_MIN_CONFIDENCE`), 1 for a fully confident marker and for one not measured
+    (``c = 0``: lost, its coordinates NaN; or P0 held at its fixed place). None when all
+    are 1 (the filter's own model, bit for bit)."""
+    if confidence is None:
+        return None
+    c = [float(v) for v in np.asarray(confidence, dtype=float).reshape(-1)]
+    if len(c) != 3:
+        raise ValueError(f"confidence must have 3 values (P0, P1, P2), got {len(c)}")
+    out = tuple(1.0 / max(v, _MIN_CONFIDENCE) ** 2 if 0.0 < v < 1.0 else 1.0 for v in c)
+    return None if out == (1.0, 1.0, 1.0) else out  # type: ignore[return-value]
+
+
+def _confidence_rows(confidence: Any, n: int) -> list | None:
+    """Per-frame :func:`marker_variance_factors` of a run's (n, 3) confidences (None: all 1)."""
+    if confidence is None:
+        return None
+    conf = np.asarray(confidence, dtype=float)
+    if conf.shape != (n, 3):
+        raise ValueError(f"confidence must have shape ({n}, 3) (P0, P1, P2), got {conf.shape}")
+    rows = [marker_variance_factors(c) for c in conf]
+    return None if all(r is None for r in rows) else rows
+
+
 #: Upper-triangle entries of a 3 x 3 covariance, in the order the filter stores them.
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
@@ -382,6 +413,9 @@ class KalmanEstimator(Estimator):
     type_name: ClassVar[str] = "kalman"
     kind: ClassVar[str] = "physics"
     supports_std: ClassVar[bool] = True
+    #: Optional per-frame inputs: the tracker's confidence in P0, P1, P2 widens a marker's
+    #: measurement std (:func:`marker_variance_factors`).
+    accepts: ClassVar[tuple[str, ...]] = ("confidence",)
 
     def __init__(
         self,
@@ -552,6 +586,7 @@ class KalmanEstimator(Estimator):
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
         """Forget the run: the next :meth:`update` is its frame 0."""
+        self._var: tuple[float, float, float] | None = None  # this frame's marker variances
         self._x: list[list[float]] | None = None  # per mode: state and covariance (_step)
         self._mu: list[float] = [1.0 / len(self.modes)] * len(self.modes)
         self._noise_sum = _NOISE_PRIOR_MM**2 * _NOISE_PRIOR_DOF
@@ -581,16 +616,17 @@ class KalmanEstimator(Estimator):
         self._load_count = 0
         self._load_err2 = 0.0
 
-    def update(self, row: Any, *, return_std: bool = False):
+    def update(self, row: Any, *, return_std: bool = False, confidence: Any = None):
         """One frame ``[x1, y1, x2, y2]`` mm -> reactions (4,) N [, their 1-sigma std (4,) N].
 
         NaN before the first frame whose P1 is seen. The smoother raises (it is offline).
+        ``confidence``: the tracker's (3,) confidence in P0, P1, P2 (None: full).
         """
         if self.smoother:
             raise RuntimeError(
                 "the Kalman smoother is offline: it needs the whole run, use predict_run(points)"
             )
-        self.advance(row)
+        self.advance(row, confidence=confidence)
         if not self.output_ok:
             nan = np.full(len(self.mechanism.reaction_names), np.nan)
             return (nan, nan.copy()) if return_std else nan
@@ -602,12 +638,13 @@ class KalmanEstimator(Estimator):
                  for m, x in zip(self._mu, self._x)]  # fmt: skip
         return _forces_and_std(self.mechanism, reaction_table(self.mechanism), th, w, al, comps)
 
-    def advance(self, row: Any) -> None:
+    def advance(self, row: Any, *, confidence: Any = None) -> None:
         """Advance the filter by one frame ``[x1, y1, x2, y2]`` mm without computing forces
         (for a sensor that reads :attr:`crank_state` and makes its own)."""
         z = np.asarray(row, dtype=float).reshape(-1)
         if z.shape != (4,):
             raise ValueError(f"row must have 4 values [x1, y1, x2, y2] mm, got {np.shape(row)}")
+        self._var = marker_variance_factors(confidence)
         self._step(z.tolist())
 
     @property
@@ -660,20 +697,22 @@ class KalmanEstimator(Estimator):
         return self._state
 
     # ------------------------------------------------------------------ batch
-    def crank_state_run(self, points: Any) -> dict[str, np.ndarray]:
+    def crank_state_run(self, points: Any, *, confidence: Any = None) -> dict[str, np.ndarray]:
         """One run (n, 4) mm -> ``{"state": (n, 3) angle rad, speed rad/s, acceleration
         rad/s^2, "cov": (n, 3, 3), "mode_probabilities": (n, modes), "noise_std_mm": (n,)}``.
 
         The filter adds each mode's ``"mode_states"`` (n, modes, 3) and ``"mode_covs"``
         (n, modes, 3, 3); the smoother its per-frame ``"process_noise"`` (n,) [rad^2/s^5].
-        Rows before the first frame with P1 seen are NaN.
+        Rows before the first frame with P1 seen are NaN. ``confidence`` (n, 3): the
+        tracker's confidence in P0, P1, P2 per frame (None: full).
         """
         pts = _as_points(points)
-        fwd = self._forward(pts)
+        var = _confidence_rows(confidence, pts.shape[0])
+        fwd = self._forward(pts, var=var)
         if not self.smoother:
             return fwd
         if not self.calibrate:
-            return self._smooth(pts, fwd)
+            return self._smooth(pts, fwd, var)
         # Offline, the camera correction is the batch fit on the whole run (what the offline
         # SelfCalibration step fits: the same forces as the built-in kalman-smoother), or the
         # forward pass's last map when the run is too short to fit.
@@ -690,13 +729,16 @@ class KalmanEstimator(Estimator):
         saved = self.calibrate
         self.calibrate = False
         try:
-            return {**self._smooth(mapped, self._forward(mapped)), "plane_map": cal.matrix}
+            smoothed = self._smooth(mapped, self._forward(mapped, var=var), var)
+            return {**smoothed, "plane_map": cal.matrix}
         finally:
             self.calibrate = saved
 
-    def predict_run(self, points: Any, *, return_std: bool = False):
-        """One run (n, 4) mm -> reactions (n, 4) N [, 1-sigma std (n, 4) N]."""
-        return self.forces_of_run(self.crank_state_run(points), return_std=return_std)
+    def predict_run(self, points: Any, *, return_std: bool = False, confidence: Any = None):
+        """One run (n, 4) mm -> reactions (n, 4) N [, 1-sigma std (n, 4) N]; ``confidence``
+        (n, 3) as for :meth:`crank_state_run`."""
+        run = self.crank_state_run(points, confidence=confidence)
+        return self.forces_of_run(run, return_std=return_std)
 
     def forces_of_run(self, run: dict[str, np.ndarray], *, return_std: bool = False):
         """Reactions (n, 4) N [, 1-sigma std (n, 4) N] of a :meth:`crank_state_run` result
@@ -721,10 +763,13 @@ class KalmanEstimator(Estimator):
                 std[ok] = force_std(self.mechanism, s, cov[ok])
         return (forces, std) if return_std else forces
 
-    def _forward(self, pts: np.ndarray, *, reverse: bool = False) -> dict[str, np.ndarray]:
+    def _forward(
+        self, pts: np.ndarray, *, reverse: bool = False, var: list | None = None
+    ) -> dict[str, np.ndarray]:
         """The causal filter over a run, from a fresh state (leaves the streaming state
         untouched). ``reverse``: the rows are in reverse time order (the smoother's backward
         pass: the speed changes sign, so the exposure's mean angle is theta - h1 omega + ...).
+        ``var``: per frame, the markers' variance factors (:func:`_confidence_rows`).
         """
         saved = self.__dict__.copy()
         try:
@@ -742,6 +787,8 @@ class KalmanEstimator(Estimator):
             accepted = np.zeros(n, dtype=bool)
             cal_var = np.zeros(n)
             for k, row in enumerate(pts.tolist()):
+                if var is not None:
+                    self._var = var[k]
                 self._step(row)
                 accepted[k] = self._accepted
                 if self._state is not None:
@@ -789,6 +836,11 @@ class KalmanEstimator(Estimator):
             return None
         mech = self.mechanism
         lin = theta
+        var = self._var  # the markers' variances from the tracker's confidence (None: 1)
+        if var is not None:
+            v0, v1, v2 = var
+            det = v0 * v1 + v0 * v2 + v1 * v2
+            w11, w12, w22 = (v0 + v2) / det, -v0 / det, (v0 + v1) / det
         if self._blur > 0.0 and omega != 0.0:
             c = 1000.0 * self._blur * omega * omega
             d0 = joint_path(mech, lin)
@@ -804,7 +856,23 @@ class KalmanEstimator(Estimator):
             e1x, e1y = x1 - p1x, y1 - p1y
             e2x, e2y = x2 - p2x, y2 - p2y
             g1x, g1y, g2x, g2y = 1000.0 * g1x, 1000.0 * g1y, 1000.0 * g2x, 1000.0 * g2y
-            if see1 and see2:
+            if see1 and see2 and var is not None:
+                # Quadratic forms in R^-1 for P0, P1, P2 variances v0, v1, v2 (relative to
+                # P0: cov = [[v0 + v1, v0], [v0, v0 + v2]] I).
+                jj = (
+                    w11 * (g1x * g1x + g1y * g1y)
+                    + 2.0 * w12 * (g1x * g2x + g1y * g2y)
+                    + w22 * (g2x * g2x + g2y * g2y)
+                )
+                b = (w11 * (g1x * e1x + g1y * e1y) + w12 * (g1x * e2x + g1y * e2y + g2x * e1x
+                     + g2y * e1y) + w22 * (g2x * e2x + g2y * e2y))  # fmt: skip
+                ee = (
+                    w11 * (e1x * e1x + e1y * e1y)
+                    + 2.0 * w12 * (e1x * e2x + e1y * e2y)
+                    + w22 * (e2x * e2x + e2y * e2y)
+                )
+                dof = 3.0
+            elif see1 and see2:
                 # Quadratic forms in R0^-1 = [[2I, -I], [-I, 2I]] / 3.
                 jj = (2.0 * (g1x * g1x + g1y * g1y + g2x * g2x + g2y * g2y)
                       - 2.0 * (g1x * g2x + g1y * g2y)) / 3.0  # fmt: skip
@@ -814,14 +882,16 @@ class KalmanEstimator(Estimator):
                       - 2.0 * (e1x * e2x + e1y * e2y)) / 3.0  # fmt: skip
                 dof = 3.0
             elif see1:
-                jj = 0.5 * (g1x * g1x + g1y * g1y)
-                b = 0.5 * (g1x * e1x + g1y * e1y)
-                ee = 0.5 * (e1x * e1x + e1y * e1y)
+                w = 0.5 if var is None else 1.0 / (var[0] + var[1])
+                jj = w * (g1x * g1x + g1y * g1y)
+                b = w * (g1x * e1x + g1y * e1y)
+                ee = w * (e1x * e1x + e1y * e1y)
                 dof = 1.0
             else:
-                jj = 0.5 * (g2x * g2x + g2y * g2y)
-                b = 0.5 * (g2x * e2x + g2y * e2y)
-                ee = 0.5 * (e2x * e2x + e2y * e2y)
+                w = 0.5 if var is None else 1.0 / (var[0] + var[2])
+                jj = w * (g2x * g2x + g2y * g2y)
+                b = w * (g2x * e2x + g2y * e2y)
+                ee = w * (e2x * e2x + e2y * e2y)
                 dof = 1.0
             step = b / jj
             if abs(step) <= _RELINEARISE_RAD or it == iterations - 1:
@@ -1254,12 +1324,14 @@ class KalmanEstimator(Estimator):
         return (p00, p01, p02, p11, p12, p22)
 
     # ------------------------------------------------------------------ smoother
-    def _smooth(self, pts: np.ndarray, fwd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _smooth(
+        self, pts: np.ndarray, fwd: dict[str, np.ndarray], var: list | None = None
+    ) -> dict[str, np.ndarray]:
         """Fixed-interval smoother: smoothed mode probabilities -> process noise per frame ->
         Rauch-Tung-Striebel on the accelerating model, then expectation-maximisation of that
         process noise from the smoothed acceleration increments."""
         # The same filter backwards in time (the model is reversible: omega changes sign).
-        bwd = self._forward(pts[::-1].copy(), reverse=True)
+        bwd = self._forward(pts[::-1].copy(), reverse=True, var=None if var is None else var[::-1])
         mu_f, mu_b = fwd["mode_probabilities"], bwd["mode_probabilities"][::-1]
         both = mu_f * mu_b
         total = both.sum(axis=1, keepdims=True)
@@ -1272,7 +1344,7 @@ class KalmanEstimator(Estimator):
         # Noise from the whole run (offline): the forward filter's last estimate.
         finite = fwd["noise_std_mm"][np.isfinite(fwd["noise_std_mm"])]
         noise_var = float(finite[-1]) ** 2 if finite.size else _NOISE_PRIOR_MM**2
-        out = self._rts(pts, q, noise_var, fwd["measurement_accepted"])
+        out = self._rts(pts, q, noise_var, fwd["measurement_accepted"], var)
         if out is None:
             return {**fwd, "mode_probabilities": mu_s}
         dt = self._dt
@@ -1289,7 +1361,7 @@ class KalmanEstimator(Estimator):
                 np.convolve(ok, kernel, "same"), 1e-12
             )
             q = np.maximum(np.r_[local[:1], local] / dt, _EM_FLOOR_Q)
-            out = self._rts(pts, q, noise_var, fwd["measurement_accepted"])
+            out = self._rts(pts, q, noise_var, fwd["measurement_accepted"], var)
         xs, ps, _ = out  # type: ignore[misc]
         return {
             "state": xs,
@@ -1299,7 +1371,10 @@ class KalmanEstimator(Estimator):
             "noise_std_mm": np.where(np.isfinite(xs[:, 0]), math.sqrt(noise_var), np.nan),
         }
 
-    def _rts(self, pts: np.ndarray, q: np.ndarray, noise_var: float, use: np.ndarray):
+    def _rts(
+        self, pts: np.ndarray, q: np.ndarray, noise_var: float, use: np.ndarray,
+        var: list | None = None,
+    ):  # fmt: skip
         """Kalman filter and Rauch-Tung-Striebel smoother on the accelerating model with the
         process noise ``q[k]`` [rad^2/s^5] into frame k. Returns the smoothed means (n, 3),
         covariances (n, 3, 3) and lag-one covariances cov(x_k, x_{k-1}) (n, 3, 3), or None when
@@ -1318,7 +1393,10 @@ class KalmanEstimator(Estimator):
         pp = np.full((n, 3, 3), np.nan)
         x = p = None
         start = None
+        saved_var = self._var
         for k, row in enumerate(pts.tolist()):
+            if var is not None:
+                self._var = var[k]
             if x is None:
                 if not (math.isfinite(row[0]) and math.isfinite(row[1])):
                     continue
@@ -1347,6 +1425,7 @@ class KalmanEstimator(Estimator):
                 x = x + gain * (y - float(H @ x))
                 p = p - np.outer(gain, ph)
             xf[k], pf[k] = x, p
+        self._var = saved_var
         if start is None:
             return None
         xs, ps = xf.copy(), pf.copy()

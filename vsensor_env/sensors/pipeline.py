@@ -183,6 +183,9 @@ class Estimator:
     window: int = 1
     causal: bool = True
     requires: tuple[str, ...] = ()
+    #: Optional per-frame inputs it takes beside the points (e.g. ``("confidence",)``: the
+    #: tracker's (n, 3) confidence in P0, P1, P2, which widens a marker's measurement std).
+    accepts: tuple[str, ...] = ()
     supports_std: ClassVar[bool] = False
 
     def predict_run(self, points: np.ndarray, *, return_std: bool = False, **inputs: Any):
@@ -382,6 +385,11 @@ class SensorPipeline:
         return tuple(getattr(self.estimator, "requires", ()))
 
     @property
+    def accepts(self) -> tuple[str, ...]:
+        """Optional per-frame inputs of its estimator (:attr:`Estimator.accepts`)."""
+        return tuple(getattr(self.estimator, "accepts", ()))
+
+    @property
     def supports_std(self) -> bool:
         """Whether ``return_std=True`` gives a 1-sigma std (the estimator reports one)."""
         return bool(getattr(self.estimator, "supports_std", False))
@@ -503,7 +511,7 @@ class SensorPipeline:
             )
         out = {}
         for key, value in inputs.items():
-            if key not in self.requires:
+            if key not in self.requires and key not in self.accepts:
                 raise ValueError(f"sensor {self.name!r} takes no input {key!r}")
             arr = np.asarray(value, dtype=float)
             if arr.shape[0] != n:

@@ -257,6 +257,9 @@ class StructuredEstimator(Estimator):
     """
 
     type_name: ClassVar[str] = "structured"
+    #: Optional per-frame input: the tracker's confidence in P0, P1, P2, for its filter
+    #: (:attr:`~vsensor_env.sensors.kalman.KalmanEstimator.accepts`).
+    accepts: ClassVar[tuple[str, ...]] = ("confidence",)
     kind: ClassVar[str] = "learned"
 
     def __init__(
@@ -363,11 +366,13 @@ class StructuredEstimator(Estimator):
         )
 
     # ------------------------------------------------------------------ one run, batch
-    def _run_inputs(self, points: np.ndarray, with_std: bool) -> dict[str, np.ndarray]:
+    def _run_inputs(
+        self, points: np.ndarray, with_std: bool, confidence: Any = None
+    ) -> dict[str, np.ndarray]:
         """The filter over one run and the features of every frame (``valid``: frames with a
-        filter state)."""
+        filter state); ``confidence`` (n, 3): the tracker's, for the filter."""
         kal = self._kalman
-        run = kal.crank_state_run(points)
+        run = kal.crank_state_run(points, confidence=confidence)
         state = run["state"]
         n = state.shape[0]
         valid = np.isfinite(state[:, 0])
@@ -440,7 +445,7 @@ class StructuredEstimator(Estimator):
         pts = _as_points(points)
         if return_std and not self.supports_std:
             raise ValueError("this structured sensor has no trained std head")
-        run = self._run_inputs(pts, return_std)
+        run = self._run_inputs(pts, return_std, inputs.get("confidence"))
         valid = run["valid"] & run["output_ok"]  # the filter's start-up window and coast bound
         forces, std = (_nan_forces(pts.shape[0], self.n_forces) for _ in range(2))
         if valid.any():
@@ -461,10 +466,11 @@ class StructuredEstimator(Estimator):
         if return_std and not self.supports_std:
             raise ValueError("this structured sensor has no trained std head")
         kal = self._kalman
+        conf = inputs.get("confidence")
         if return_std:
-            kalman_std = kal.update(r, return_std=True)[1]
+            kalman_std = kal.update(r, return_std=True, confidence=conf)[1]
         else:
-            kal.advance(r)  # the filter's own forces are not needed
+            kal.advance(r, confidence=conf)  # the filter's own forces are not needed
         st = kal.crank_state
         if st is None:
             nan = _nan_forces(forces=self.n_forces)
