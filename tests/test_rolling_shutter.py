@@ -54,3 +54,9 @@ def test_rolling_shutter_video_is_as_accurate_as_a_global_shutter(tmp_path):
     assert worst(modelled) < 0.005 and worst(modelled) < 0.25 * worst(ignored)
     assert modelled.marker_time_s.shape == (modelled.n_frames, 3)
     assert np.nanmax(modelled.marker_time_s) <= READOUT_S
+    # Not given: fitted from the video's own markers, to a fraction of a millisecond.
+    fitted = track_video(rep.video, "kalman", readout_s="fit")
+    assert abs(fitted.readout_s - READOUT_S) < 0.0005 and worst(fitted) < 0.005
+    assert any("readout fitted from the video" in m for m in fitted.messages)
+    with pytest.raises(ValueError, match="'fit'"):
+        track_video(rep.video, "kalman", readout_s="guess")

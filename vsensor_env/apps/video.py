@@ -537,6 +537,8 @@ class TrackReport:
     forces_std: np.ndarray | None = None
     #: (n, 3) the tracker's confidence in each marker [0, 1] (0 where lost); None: not known.
     confidence: np.ndarray | None = None
+    #: The rolling-shutter readout time [s] the markers were resampled with (0: none).
+    readout_s: float = 0.0
     #: (n,) the vibrating camera's rotation [rad, image axes] removed from the points about P0
     #: (:mod:`~vsensor_env.measurement.stabilise`); None: a still camera, nothing removed.
     camera_rotation_rad: np.ndarray | None = None
@@ -909,7 +911,7 @@ def track_video(
     check_geometry: bool = True,
     offline: bool = False,
     fps: float | None = None,
-    readout_s: float | None = None,
+    readout_s: float | str | None = None,
     fiducials: Any = None,
     marker_model: Any = None,
     progress: bool = False,
@@ -950,7 +952,9 @@ def track_video(
             ``[markers]``, else colour discs.
         readout_s: the camera's rolling-shutter readout time [s] (row ``v`` exposed at
             ``t + readout_s v / height``); default the machine's ``camera.readout_s``, else
-            0 (a global shutter). Each marker's track is resampled to the frame times
+            0 (a global shutter); ``"fit"``: fitted from the video
+            (:func:`~vsensor_env.measurement.rolling_shutter.fit_readout_s`, a message says
+            the value). Each marker's track is resampled to the frame times
             (:mod:`vsensor_env.measurement.rolling_shutter`) before the sensor.
         exposure_s: the camera's exposure time [s] (each frame integrates
             ``[t - exposure_s, t]``: motion blur); default the machine's
@@ -979,6 +983,8 @@ def track_video(
         raise ValueError(f"calibration_revolutions={calibration_revolutions!r} must be positive")
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
+    if isinstance(readout_s, str) and readout_s != "fit":
+        raise ValueError(f"readout_s={readout_s!r} must be a time [s] or 'fit'")
     camera = None
     if machine is not None:
         from vsensor_env.machine import as_machine
@@ -1105,6 +1111,17 @@ def track_video(
     marker_time = None
     if readout_s is None:
         readout_s = 0.0 if machine is None else machine.readout_s
+    if readout_s == "fit":
+        readout_s = 0.0
+        if math.isfinite(mm_per_px):
+            from vsensor_env.measurement.rolling_shutter import fit_readout_s
+
+            readout_s = fit_readout_s(points_mm, image_px, rows, fps, pipeline.mechanism)
+            messages.append(
+                f"rolling-shutter readout fitted from the video: {1000 * readout_s:.2f} ms"
+                + (" (a global shutter)" if readout_s == 0 else "")
+                + "; put it in the machine file (camera.readout_s) to skip the fit"
+            )
     if readout_s > 0:
         from vsensor_env.measurement.rolling_shutter import marker_time_offsets, to_frame_times
 
@@ -1158,6 +1175,7 @@ def track_video(
         undistorted_px=undistorted,
         forces_std=std,
         marker_time_s=marker_time,
+        readout_s=float(readout_s),
         confidence=conf,
         camera_rotation_rad=camera_rotation,
         force_names=tuple(pipeline.mechanism.reaction_names),

@@ -83,9 +83,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     add_deprecated_alias(p, "--markers", "--marker-type")
     p.add_argument(
-        "--readout-s", type=float, default=None,
-        help="rolling-shutter readout time [s]: each marker is taken at its row's time "
-        "(default: the machine's camera.readout_s, else 0, a global shutter)",
+        "--readout-s", type=_readout, default=None, metavar="SECONDS|fit",
+        help="rolling-shutter readout time [s]: each marker is taken at its row's time; "
+        "'fit': fitted from the video (default: the machine's camera.readout_s, else 0, a "
+        "global shutter)",
     )  # fmt: skip
     p.add_argument(
         "--exposure-s", type=float, default=None,
@@ -99,6 +100,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="skip the check that the tracked markers move like the linkage (P0 fixed, P1 on a "
         "circle about it, P2 at the coupler length): it catches swapped marker colours",
     )  # fmt: skip
+
+
+def _readout(text: str) -> float | str:
+    """``--readout-s``: a time [s] or ``fit``."""
+    if text == "fit":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is neither a readout time [s] nor 'fit'"
+        ) from None
 
 
 def _force_names(machine: Any, sensor: str | None) -> tuple[str, ...]:

@@ -19,7 +19,10 @@ moving marker's track to the frame times before any sensor sees it:
   linearly.
 
 This is offline (a spline through the whole run), as ``vsensor track`` processes a recording;
-the readout time comes from the machine file (``[camera] readout_s``) or ``--readout-s``.
+the readout time comes from the machine file (``[camera] readout_s``) or ``--readout-s``,
+or is fitted from the video (``--readout-s fit``, :func:`fit_readout_s`): the readout whose
+resampled points the linkage explains best, the ``kalman`` filter's own estimate of the
+centroid noise (what the crank angle cannot explain) being smallest.
 """
 
 from __future__ import annotations
@@ -28,7 +31,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["marker_time_offsets", "to_frame_times"]
+__all__ = ["fit_readout_s", "marker_time_offsets", "to_frame_times"]
+
+#: Frames the readout fit looks at (the first 8 s at 60 fps: enough turns, a second of work).
+FIT_FRAMES = 480
 
 
 def marker_time_offsets(points_px: Any, readout_s: float, height: int) -> np.ndarray:
@@ -98,3 +104,54 @@ def to_frame_times(points_mm: Any, offsets_s: Any, frame_rate: float) -> np.ndar
             times = t[a:b] + off[a:b, j]
             out[a:b, cols] = _polar_resample(xy[a:b], centre, times, t[a:b])
     return out
+
+
+def fit_readout_s(
+    points_mm: Any,
+    points_px: Any,
+    height: int,
+    frame_rate: float,
+    mechanism: Any,
+    *,
+    max_readout_s: float | None = None,
+) -> float:
+    """The readout time [s] that best explains a video's tracked markers: the one whose
+    resampled points (:func:`to_frame_times`) leave the ``kalman`` filter the smallest
+    centroid noise (its estimate from what the crank angle cannot explain) over the first
+    :data:`FIT_FRAMES` frames. A marker seen at the wrong time is off the linkage by its speed
+    times the error, so the noise is least at the true readout (a sharp V). Searched over
+    ``[0, max_readout_s]`` (default 2.5 frame times); 0 (a global shutter) unless a readout
+    explains the markers clearly better.
+
+    Arguments:
+        points_mm: (n, 4) ``[x1, y1, x2, y2]`` mm relative to P0, as tracked (each marker at
+            its row's time).
+        points_px: (n, 3, 2) the tracked centroids in the image (their rows) [px].
+        height: the image height [px]. frame_rate: [Hz].
+        mechanism: the linkage the filter knows.
+    """
+    from scipy.optimize import minimize_scalar
+
+    from vsensor_env.sensors.kalman import KALMAN_ONLINE, KalmanEstimator
+
+    pts = np.asarray(points_mm, dtype=float)[:FIT_FRAMES]
+    px = np.asarray(points_px, dtype=float)[:FIT_FRAMES]
+    top = 2.5 / frame_rate if max_readout_s is None else float(max_readout_s)
+    top = min(top, 1.0)
+    kalman = KalmanEstimator(mechanism, frame_rate=frame_rate, **KALMAN_ONLINE)
+
+    def noise(readout_s: float) -> float:
+        p = pts
+        if readout_s > 0:
+            p = to_frame_times(pts, marker_time_offsets(px, readout_s, height), frame_rate)
+        est = kalman.crank_state_run(p)["noise_std_mm"]
+        est = est[np.isfinite(est)]
+        return float(est[-1]) if est.size else np.inf
+
+    at_zero = noise(0.0)
+    if not np.isfinite(at_zero):
+        return 0.0
+    best = minimize_scalar(noise, bounds=(0.0, top), method="bounded",
+                           options={"xatol": 1e-4 * top})  # fmt: skip
+    # A global shutter's markers: the fit finds noise, not a readout.
+    return float(best.x) if best.fun < 0.9 * at_zero else 0.0
