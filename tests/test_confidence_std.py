@@ -80,3 +80,18 @@ def test_smoother_takes_the_confidence_and_other_sensors_refuse_it():
     assert err[0] < 0.85 * err[1]
     with pytest.raises(ValueError, match="takes no input 'confidence'"):
         make_sensor("multibody").predict(pts, confidence=conf)
+
+
+def test_calibrating_filter_stays_finite_with_gaps_and_unsure_markers():
+    """The joint camera calibration weighs a frame as the angle does (a fiducial track: P1
+    lost in runs, every confidence a little under 1)."""
+    pts, conf, ref, _ = _run()
+    gone = (np.arange(len(pts)) // 20) % 3 == 1
+    pts[gone, :2] = np.nan
+    conf[gone, 1] = 0.0
+    conf[~gone, 1] = 0.97
+    sensor = make_sensor("kalman")
+    blind = sensor.predict(pts)
+    told = sensor.predict(pts, confidence=conf)
+    assert np.isfinite(told).all(axis=1).sum() == np.isfinite(blind).all(axis=1).sum() > 200
+    np.testing.assert_allclose(told, blind, rtol=0.05, atol=0.05 * np.ptp(ref))

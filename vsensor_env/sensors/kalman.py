@@ -171,6 +171,18 @@ def marker_variance_factors(confidence: Any) -> tuple[float, float, float] | Non
     return None if out == (1.0, 1.0, 1.0) else out  # type: ignore[return-value]
 
 
+def _marker_weights(var: tuple[float, float, float], see1: bool, see2: bool) -> tuple:
+    """``(w11, w12, w22)``: R^-1 of the P0-relative points P1, P2 for marker variances
+    ``var`` (P0, P1, P2, in units of the noise), cov = [[v0 + v1, v0], [v0, v0 + v2]] with
+    both seen; one seen: its own ``1 / (v0 + vi)``. All 1: ``(2/3, -1/3, 2/3)``, the
+    filter's R0^-1."""
+    v0, v1, v2 = var
+    if see1 and see2:
+        det = v0 * v1 + v0 * v2 + v1 * v2
+        return (v0 + v2) / det, -v0 / det, (v0 + v1) / det
+    return 1.0 / (v0 + v1), 0.0, 1.0 / (v0 + v2)
+
+
 def _confidence_rows(confidence: Any, n: int) -> list | None:
     """Per-frame :func:`marker_variance_factors` of a run's (n, 3) confidences (None: all 1)."""
     if confidence is None:
@@ -838,9 +850,7 @@ class KalmanEstimator(Estimator):
         lin = theta
         var = self._var  # the markers' variances from the tracker's confidence (None: 1)
         if var is not None:
-            v0, v1, v2 = var
-            det = v0 * v1 + v0 * v2 + v1 * v2
-            w11, w12, w22 = (v0 + v2) / det, -v0 / det, (v0 + v1) / det
+            w11, w12, w22 = _marker_weights(var, see1, see2)
         if self._blur > 0.0 and omega != 0.0:
             c = 1000.0 * self._blur * omega * omega
             d0 = joint_path(mech, lin)
@@ -882,13 +892,13 @@ class KalmanEstimator(Estimator):
                       - 2.0 * (e1x * e2x + e1y * e2y)) / 3.0  # fmt: skip
                 dof = 3.0
             elif see1:
-                w = 0.5 if var is None else 1.0 / (var[0] + var[1])
+                w = 0.5 if var is None else w11
                 jj = w * (g1x * g1x + g1y * g1y)
                 b = w * (g1x * e1x + g1y * e1y)
                 ee = w * (e1x * e1x + e1y * e1y)
                 dof = 1.0
             else:
-                w = 0.5 if var is None else 1.0 / (var[0] + var[2])
+                w = 0.5 if var is None else w22
                 jj = w * (g2x * g2x + g2y * g2y)
                 b = w * (g2x * e2x + g2y * e2y)
                 ee = w * (e2x * e2x + e2y * e2y)
@@ -1156,7 +1166,9 @@ class KalmanEstimator(Estimator):
         remapped points will say, ``-c.D / jj``, so the forces do not step.
         """
         see1, see2, p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y, e1x, e1y, e2x, e2y, b = geom
-        if see1 and see2:
+        if self._var is not None:  # the tracker's confidence: the weights _measure used
+            w11, w12, w22 = _marker_weights(self._var, see1, see2)
+        elif see1 and see2:
             w11 = w22 = 2.0 / 3.0
             w12 = -1.0 / 3.0
         else:
