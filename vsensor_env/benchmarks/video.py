@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             decode_cpu.append(k / (time.process_time() - cpu))
             cap.release()
             start, cpu = time.perf_counter(), time.process_time()
-            report = track_video(rep.video, args.model)
+            report = track_video(rep.video, args.sensor)
             write_forces_csv(report, folder / "forces.csv")
             end_to_end.append(report.n_frames / (time.perf_counter() - start))
             end_to_end_cpu.append(report.n_frames / (time.process_time() - cpu))
