@@ -979,7 +979,7 @@ _MAX_CANDIDATES = 8
 
 def _homogeneous(g: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Points (n, 2) mapped by the 3 x 3 homography ``g``."""
-    q = np.c_[pts, np.ones(len(pts))] @ g.T
+    q = pts @ g[:, :2].T + g[:, 2]
     return q[:, :2] / q[:, 2:3]
 
 
@@ -1156,9 +1156,12 @@ class FiducialTracker:
         self._frame = -1
         self._rejected: list[np.ndarray] = []
 
-    def _detect(self, gray: np.ndarray, x0: int = 0, y0: int = 0) -> dict[int, np.ndarray]:
-        """Detected corners by id (the frame's coordinates), the permissive pass for the ids
-        the first one misses."""
+    def _detect(
+        self, gray: np.ndarray, x0: int = 0, y0: int = 0, wanted: Any = None
+    ) -> dict[int, np.ndarray]:
+        """Detected corners by id (the frame's coordinates), the permissive pass when the
+        first one misses one of the ``wanted`` ids (default: all three)."""
+        wanted = self.fiducials.ids if wanted is None else wanted
         out: dict[int, np.ndarray] = {}
         for detector in (self._detector, self._permissive):
             corners, ids, rejected = detector.detectMarkers(gray)
@@ -1166,7 +1169,7 @@ class FiducialTracker:
             if ids is not None:
                 for c, i in zip(corners, ids.ravel()):
                     out.setdefault(int(i), c.reshape(4, 2) + [x0, y0])
-            if all(i in out for i in self.fiducials.ids):
+            if all(i in out for i in wanted):
                 break
         return out
 
@@ -1340,7 +1343,7 @@ class FiducialTracker:
             x1, y1 = min(w, u + half + 1), min(h, v + half + 1)
             if x1 - x0 < 8 or y1 - y0 < 8:
                 continue
-            hit = self._detect(gray8[y0:y1, x0:x1], x0, y0).get(ids[i])
+            hit = self._detect(gray8[y0:y1, x0:x1], x0, y0, (ids[i],)).get(ids[i])
             if hit is not None and self._plausible(hit):
                 detected[i], methods[i] = hit, "roi"
         if any(i not in detected and starts[i] is None for i in range(3)):
