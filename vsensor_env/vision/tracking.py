@@ -1457,12 +1457,16 @@ class FiducialTracker:
 
     def _refined(self, gray: np.ndarray, i: int, start: _FiducialPose, *, coarse: bool):
         """``(pose, confidence)`` of marker ``i`` aligned from ``start``; ``(None, 0)`` when
-        the alignment fails, is unsure, or lands where the marker cannot be."""
-        out = self._align(gray, i, start, coarse)
-        if out is None:
-            return None, 0.0
-        pose, rho = out
-        conf = float(np.clip((rho - _RHO_NONE) / (_RHO_FULL - _RHO_NONE), 0.0, 1.0))
-        if conf < 0.5 or not self._consistent(i, pose, start):
-            return None, 0.0
-        return pose, conf
+        the alignment fails, is unsure, or lands where the marker cannot be. A smeared pattern
+        that does not fit is tried sharp (a stated exposure longer than the real one, or a
+        marker that stopped)."""
+        smeared = self.exposure_fraction > 0 and self._last_motion(i) is not None
+        for sharp in (False, True) if smeared else (False,):
+            out = self._align(gray, i, start, coarse, sharp=sharp)
+            if out is None:
+                continue
+            pose, rho = out
+            conf = float(np.clip((rho - _RHO_NONE) / (_RHO_FULL - _RHO_NONE), 0.0, 1.0))
+            if conf >= 0.5 and self._consistent(i, pose, start):
+                return pose, conf
+        return None, 0.0
