@@ -49,12 +49,12 @@ _MIN_SIN = 0.2
 
 
 def _fit_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares circle (Kasa) through (m, 2) points: centre, radius."""
-    a = np.column_stack([2.0 * points, np.ones(len(points))])
-    rhs = np.sum(points**2, axis=1)
-    (cx, cy, c), *_ = np.linalg.lstsq(a, rhs, rcond=None)
-    centre = np.array([cx, cy])
-    return centre, float(math.sqrt(max(c + centre @ centre, 0.0)))
+    """Least-squares circle (Kasa) through (m, 2) points: the rolling-shutter chain's centre
+    of a marker's path, and the radius the same fit gives (RMS distance to that centre)."""
+    from vsensor_env.measurement.rolling_shutter import _path_centre
+
+    centre = _path_centre(points)
+    return centre, float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
