@@ -579,7 +579,7 @@ class PymunkCrankSimulation(FrameSimulation):
             set_torque(cb, torque)  # pymunk clears body torques after every step
             step(sp, h)
         v1, w1 = get_v(cb), get_w(cb)
-        before = [(get_v(b), get_w(b)) for b in links]
+        before = tuple(map(get_v, links)), tuple(map(get_w, links))
         set_torque(cb, torque)
         step(sp, h)
         self._frame += 1
@@ -607,7 +607,7 @@ class PymunkCrankSimulation(FrameSimulation):
             set_p(cb, p)
             set_v(cb, v)
             step(sp, h)
-        before = [(get_v(b), get_w(b)) for b in links]
+        before = tuple(map(get_v, links)), tuple(map(get_w, links))
         set_p(cb, pos[last])
         set_v(cb, vel[last])
         step(sp, h)
@@ -625,15 +625,16 @@ class PymunkCrankSimulation(FrameSimulation):
         self._state = self._make_state(acc, alpha, theta_end, end_speed, end_acc, None)
         return self._state
 
-    def _link_accelerations(self, before: list, crank_acc: tuple, crank_alpha: float):
+    def _link_accelerations(self, before: tuple, crank_acc: tuple, crank_alpha: float):
         """``(acc, alpha)`` of every body, crank first: each dynamic link's velocity change
-        over the last substep (``before`` holds its velocities at that substep's start)."""
-        h, get_v, get_w = self.dt, _cp.cpBodyGetVelocity, _cp.cpBodyGetAngularVelocity
+        over the last substep (``before``: the links' velocities and angular velocities at
+        that substep's start)."""
+        h, links = self.dt, self._cp_links
         acc, alpha = [crank_acc], [crank_alpha]
-        for body, (v, w) in zip(self._cp_links, before):
-            nv = get_v(body)
+        for v, w, nv, nw in zip(*before, map(_cp.cpBodyGetVelocity, links),
+                                map(_cp.cpBodyGetAngularVelocity, links)):  # fmt: skip
             acc.append(((nv.x - v.x) / h, (nv.y - v.y) / h))
-            alpha.append((get_w(body) - w) / h)
+            alpha.append((nw - w) / h)
         return tuple(acc), tuple(alpha)
 
 
