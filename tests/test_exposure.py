@@ -45,6 +45,11 @@ def test_machine_exposure_blurs_the_render_and_track_models_it(tmp_path, capsys)
     modelled = worst("machine.csv")  # the machine file's exposure
     ignored = worst("ignored.csv", "--exposure-s", "0")  # the flag overrides it
     assert modelled < 0.005 and modelled < 0.3 * ignored
+    from vsensor_env.live.stream import LiveSensor
+
+    for given, told in ((None, EXPOSURE_S), (0.0, 0.0)):  # vsensor watch: the same owner
+        with LiveSensor(rep.video, "kalman", machine=machine, exposure_s=given) as live:
+            assert live.sensor.estimator.exposure_s == told
     capsys.readouterr()
     assert main(["track", str(rep.video), "--sensor", "multibody", "--machine",
                  str(machine_file), "--out", str(tmp_path / "mb.csv")]) == 0  # fmt: skip
