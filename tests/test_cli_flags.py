@@ -155,3 +155,15 @@ def test_data_given_a_dataset_number_says_how_to_make_the_file(
     assert main([command, "--data", "2", *extra]) == 2
     err = capsys.readouterr().err
     assert "--data takes a dataset file: make Dataset 2 with vsensor generate --dataset 2" in err
+
+
+def test_perf_out_is_never_overwritten_without_force(tmp_path, capsys) -> None:
+    """As every command's --out: checked before the work, replaced only with --force."""
+    existing = tmp_path / "figures.json"
+    existing.write_text("{}")
+    for target in ("physics", "analytic", "env", "sensors", "tune", "zoo"):
+        assert main(["perf", target, "--out", str(existing)]) == 2, target
+        assert "exists; pass --force to overwrite it" in capsys.readouterr().err, target
+    assert main(["perf", "physics", "--out", str(tmp_path / "no" / "f.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert existing.read_text() == "{}"

@@ -190,7 +190,7 @@ def _pymunk_reference(frames: int, repeats: int) -> dict[str, float]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import add_figures_out_argument
 
     p = argparse.ArgumentParser(
         prog="vsensor perf analytic",
@@ -212,13 +212,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="short check: 10 s fidelity, 3 repeats")
     p.add_argument("--no-fidelity", action="store_true", help="throughput only")
     p.add_argument("--seed", type=int, default=1, help="seed of the multi-sine law (default 1)")
-    p.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
-    add_deprecated_alias(p, "--json", "--out")
+    add_figures_out_argument(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.out:  # before the work, not after it
+        from vsensor_env.commands._io import check_output
+
+        check_output(args.out, force=args.force)
     if args.quick:
         args.seconds, args.repeats = min(args.seconds, 10.0), min(args.repeats, 3)
     if args.seconds <= 0 or args.repeats < 1 or args.frames < 1 or min(args.sizes) < 1:

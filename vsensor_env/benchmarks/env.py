@@ -336,7 +336,7 @@ def _status(ok: bool) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import add_figures_out_argument
 
     parser = argparse.ArgumentParser(
         prog="vsensor perf env",
@@ -361,14 +361,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--backend-steps", type=int, default=300, help="steps per round of the backend timing"
     )
-    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
-    add_deprecated_alias(parser, "--json", "--out")
+    add_figures_out_argument(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.out:  # before the work, not after it
+        from vsensor_env.commands._io import check_output
+
+        check_output(args.out, force=args.force)
     if min(args.steps, args.frames, args.repeats, args.num_envs, args.vector_repeats) < 1:
         parser.error(
             "--steps, --frames, --repeats, --num-envs and --vector-repeats must be positive"

@@ -211,7 +211,7 @@ def _sweep(law, seconds: float, settings: dict) -> list[dict[str, Any]]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import add_figures_out_argument
 
     p = argparse.ArgumentParser(
         prog="vsensor perf physics",
@@ -243,13 +243,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--substeps", type=int, default=None, help="override the default substeps")
     p.add_argument("--iterations", type=int, default=None, help="override the default iterations")
     p.add_argument("--seed", type=int, default=0, help="seed of the multi-sine law (default 0)")
-    p.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
-    add_deprecated_alias(p, "--json", "--out")
+    add_figures_out_argument(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.out:  # before the work, not after it
+        from vsensor_env.commands._io import check_output
+
+        check_output(args.out, force=args.force)
     if args.quick:
         args.seconds, args.hours, args.repeats = min(args.seconds, 20.0), min(args.hours, 0.05), 3
     if args.seconds <= 0 or args.hours <= 0 or args.repeats < 1 or args.frames < 1:

@@ -87,7 +87,7 @@ def _status(ok: bool) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import add_figures_out_argument
 
     parser = argparse.ArgumentParser(
         prog="vsensor perf sensors",
@@ -95,14 +95,17 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--repeats", type=int, default=7, help="runs per sensor (median)")
-    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
-    add_deprecated_alias(parser, "--json", "--out")
+    add_figures_out_argument(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.out:  # before the work, not after it
+        from vsensor_env.commands._io import check_output
+
+        check_output(args.out, force=args.force)
     if args.repeats < 1:
         parser.error("--repeats must be positive")
     os.environ.setdefault("OMP_NUM_THREADS", "1")

@@ -165,7 +165,7 @@ def _best_within(curve: list[tuple[float, float]], budget_s: float) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import add_figures_out_argument
 
     parser = argparse.ArgumentParser(prog="vsensor perf tune", description=__doc__)
     parser.add_argument("--data", default=None, help="dataset for the epoch-cost part")
@@ -187,13 +187,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=[1, 4, 16],
         help="machines sharing one study, comma-separated (default: 1,4,16)",
     )
-    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
-    add_deprecated_alias(parser, "--json", "--out")
+    add_figures_out_argument(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.out:  # before the work, not after it
+        from vsensor_env.commands._io import check_output
+
+        check_output(args.out, force=args.force)
     if not args.data and not args.study:
         raise ValueError("give --data FILE (epoch costs) and/or --study STORAGE (trial costs)")
     results: dict[str, Any] = {}

@@ -83,7 +83,7 @@ def _models(X: np.ndarray, y: np.ndarray, threads: int, device: str) -> dict[str
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import add_deprecated_alias, add_figures_out_argument
 
     parser = argparse.ArgumentParser(prog="vsensor perf zoo", description=__doc__)
     parser.add_argument("--repeats", type=int, default=2000, help="calls per round")
@@ -100,8 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--gru-epoch-data", default=None, help="dataset to time a GRU epoch: windows vs runs"
     )
-    parser.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
-    add_deprecated_alias(parser, "--json", "--out")
+    add_figures_out_argument(parser)
     parser.add_argument(
         "--device", default="cpu", help="torch paths on: cpu (default), cuda, cuda:N, mps, auto"
     )
@@ -110,6 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.out:  # before the work, not after it
+        from vsensor_env.commands._io import check_output
+
+        check_output(args.out, force=args.force)
     if args.repeats < 10 or args.rounds < 1:
         raise ValueError("--repeats must be >= 10 and --rounds >= 1")
 

@@ -17,6 +17,7 @@ __all__ = [
     "VIDEO_SUFFIXES",
     "add_deprecated_alias",
     "add_device_argument",
+    "add_figures_out_argument",
     "add_quiet_argument",
     "check_device",
     "check_not_input",
@@ -117,6 +118,14 @@ def add_quiet_argument(p: argparse.ArgumentParser) -> None:
     stderr), with the same meaning on every command; a command that prints no progress takes
     it too, so that scripts can pass it to any command."""
     p.add_argument("--quiet", action="store_true", help=QUIET_HELP)
+
+
+def add_figures_out_argument(p: argparse.ArgumentParser) -> None:
+    """``--out PATH`` of a ``vsensor perf`` target (its figures as JSON; ``--json PATH`` is the
+    old spelling) and ``--force``; check it with :func:`check_output` before the work."""
+    p.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
+    add_deprecated_alias(p, "--json", "--out")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
 
 
 def add_device_argument(p: argparse.ArgumentParser, *, what: str = "learned models train") -> None:
