@@ -5,7 +5,7 @@ commands, options and choices this version has (deprecated spellings are left ou
 extra package is needed. Install it once::
 
     vsensor completion bash > ~/.local/share/bash-completion/completions/vsensor
-    vsensor completion zsh > "${fpath[1]}/_vsensor"           # or: source <(vsensor completion zsh)
+    echo 'source <(vsensor completion zsh)' >> ~/.zshrc      # zsh runs it with bashcompinit
     vsensor completion fish > ~/.config/fish/completions/vsensor.fish
 """
 
