@@ -90,6 +90,9 @@ __all__ = [
     "truth_paths",
     "video_sensor",
     "calibrate_markers",
+    "camera_exposure_s",
+    "camera_readout_s",
+    "camera_tracker",
     "video_tracker",
     "write_forces_csv",
 ]
@@ -671,6 +674,50 @@ def video_tracker(
     )
 
 
+def camera_exposure_s(exposure_s: float | None, machine: Any) -> float:
+    """The camera's exposure [s] as track and watch take it: as given, else the machine's
+    ``camera.exposure_s``, else 0 (not modelled)."""
+    if exposure_s is None:
+        return 0.0 if machine is None else float(machine.exposure_s)
+    return float(exposure_s)
+
+
+def camera_readout_s(readout_s: float | str | None, machine: Any) -> float | str:
+    """The camera's rolling-shutter readout [s] as track and watch take it: as given (a time
+    or ``"fit"``), else the machine's ``camera.readout_s``, else 0 (a global shutter)."""
+    if isinstance(readout_s, str):
+        if readout_s != "fit":
+            raise ValueError(f"readout_s={readout_s!r} must be a time [s] or 'fit'")
+        return readout_s
+    if readout_s is None:
+        return 0.0 if machine is None else float(machine.readout_s)
+    return float(readout_s)
+
+
+def camera_tracker(
+    hues_deg: Sequence[float],
+    hue_tol_deg: float,
+    min_chroma: float,
+    mechanism: Any,
+    *,
+    machine: Any = None,
+    fiducials: Any = None,
+    marker_model: Any = None,
+    exposure_s: float = 0.0,
+    frame_rate: float,
+) -> Any:
+    """The tracker ``vsensor track`` (:func:`track_video`) and ``vsensor watch``
+    (:class:`~vsensor_env.live.LiveSensor`) build for a camera: the markers given
+    (``fiducials``: ``"aruco"``, ``"color"`` or a FiducialMarkers), else the machine's
+    ``[markers]``; a colour ``marker_model``; the exposure as a fraction of the frame period
+    (:func:`video_tracker`). One construction, so a live stream tracks as a recording."""
+    return video_tracker(
+        hues_deg, hue_tol_deg, min_chroma, mechanism,
+        fiducials=_as_fiducials(fiducials, machine), marker_model=marker_model,
+        exposure_fraction=min(1.0, exposure_s * frame_rate),
+    )  # fmt: skip
+
+
 #: ``format`` of a marker-model file (``vsensor calibrate-markers``).
 MARKER_MODEL_FORMAT = "fourbarvision-marker-model"
 
@@ -983,8 +1030,7 @@ def track_video(
         raise ValueError(f"calibration_revolutions={calibration_revolutions!r} must be positive")
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
-    if isinstance(readout_s, str) and readout_s != "fit":
-        raise ValueError(f"readout_s={readout_s!r} must be a time [s] or 'fit'")
+    camera_readout_s(readout_s, None)  # a bad value fails before the work
     camera = None
     if machine is not None:
         from vsensor_env.machine import as_machine
@@ -1030,11 +1076,10 @@ def track_video(
                 )
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
-        if exposure_s is None:
-            exposure_s = 0.0 if machine is None else machine.exposure_s
+        exposure_s = camera_exposure_s(exposure_s, machine)
         pipeline, name = video_sensor(
             sensor, frame_rate=fps, machine=machine, preprocess=preprocess, offline=offline,
-            source=f"{str(video)!r}", messages=messages, exposure_s=float(exposure_s),
+            source=f"{str(video)!r}", messages=messages, exposure_s=exposure_s,
         )  # fmt: skip
         if crank_length_mm is None:
             crank_length_mm = 1000.0 * pipeline.mechanism.crank_length
@@ -1047,10 +1092,9 @@ def track_video(
     expected = count if count > 0 else None
     if max_frames is not None and expected is not None:
         expected = min(expected, int(max_frames))
-    tracker = video_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism,
-                            fiducials=_as_fiducials(fiducials, machine),
-                            marker_model=marker_model,
-                            exposure_fraction=min(1.0, exposure_s * fps))  # fmt: skip
+    tracker = camera_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism, machine=machine,
+                             fiducials=fiducials, marker_model=marker_model,
+                             exposure_s=exposure_s, frame_rate=fps)  # fmt: skip
     centroids, visible, confidence = [], [], []
     frame = None
     bar = progress_bar(expected, desc="track", unit="frame", enabled=progress)
@@ -1109,8 +1153,7 @@ def track_video(
     else:
         points_mm = np.full((n, 4), np.nan)
     marker_time = None
-    if readout_s is None:
-        readout_s = 0.0 if machine is None else machine.readout_s
+    readout_s = camera_readout_s(readout_s, machine)
     if readout_s == "fit":
         readout_s = 0.0
         if math.isfinite(mm_per_px):

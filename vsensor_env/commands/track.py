@@ -11,6 +11,8 @@ from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
+    "add_exposure_argument",
+    "add_marker_arguments",
     "add_parser",
     "run",
 ]
@@ -72,6 +74,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    add_marker_arguments(p)
+    p.add_argument(
+        "--readout-s", type=_readout, default=None, metavar="SECONDS|fit",
+        help="rolling-shutter readout time [s]: each marker is taken at its row's time; "
+        "'fit': fitted from the video (default: the machine's camera.readout_s, else 0, a "
+        "global shutter)",
+    )  # fmt: skip
+    add_exposure_argument(p)
+    add_machine_argument(p)
+    add_quiet_argument(p)
+    p.add_argument(
+        "--no-geometry-check", action="store_true",
+        help="skip the check that the tracked markers move like the linkage (P0 fixed, P1 on a "
+        "circle about it, P2 at the coupler length): it catches swapped marker colours",
+    )  # fmt: skip
+
+
+def add_marker_arguments(p: argparse.ArgumentParser) -> None:
+    """``--marker-model`` and ``--marker-type`` (``--markers`` its old name), as track and watch
+    take them: one tracker construction (vsensor_env.apps.video.camera_tracker)."""
     p.add_argument(
         "--marker-model", default=None,
         help="colour model of the markers from a calibration clip (vsensor calibrate-markers)",
@@ -82,23 +104,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "machine's [markers] type, else color)",
     )  # fmt: skip
     add_deprecated_alias(p, "--markers", "--marker-type")
-    p.add_argument(
-        "--readout-s", type=_readout, default=None, metavar="SECONDS|fit",
-        help="rolling-shutter readout time [s]: each marker is taken at its row's time; "
-        "'fit': fitted from the video (default: the machine's camera.readout_s, else 0, a "
-        "global shutter)",
-    )  # fmt: skip
+
+
+def add_exposure_argument(p: argparse.ArgumentParser) -> None:
+    """``--exposure-s``, as track and watch take it."""
     p.add_argument(
         "--exposure-s", type=float, default=None,
-        help="exposure time [s] of each frame: the sensors model its motion blur (default: "
-        "the machine's camera.exposure_s, else 0, not modelled)",
-    )  # fmt: skip
-    add_machine_argument(p)
-    add_quiet_argument(p)
-    p.add_argument(
-        "--no-geometry-check", action="store_true",
-        help="skip the check that the tracked markers move like the linkage (P0 fixed, P1 on a "
-        "circle about it, P2 at the coupler length): it catches swapped marker colours",
+        help="exposure time [s] of each frame: the tracker and the sensors model its motion "
+        "blur (default: the machine's camera.exposure_s, else 0, not modelled)",
     )  # fmt: skip
 
 

@@ -11,6 +11,7 @@ import time
 
 from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+from vsensor_env.commands.track import add_exposure_argument, add_marker_arguments
 
 __all__ = [
     "add_parser",
@@ -74,11 +75,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--no-geometry-check", action="store_true", help="as for vsensor track")
-    p.add_argument(
-        "--exposure-s", type=float, default=None,
-        help="exposure time [s] of each frame, as for vsensor track (default: the machine's "
-        "camera.exposure_s, else 0)",
-    )  # fmt: skip
+    add_marker_arguments(p)
+    add_exposure_argument(p)
     add_machine_argument(p)
 
 
@@ -161,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         marker_colors=args.marker_colors, calibration_revolutions=args.calibration_revolutions,
         hue_tol_deg=args.hue_tol_deg, min_chroma=args.min_chroma,
         check_geometry=not args.no_geometry_check, max_frames=args.max_frames,
-        exposure_s=args.exposure_s,
+        exposure_s=args.exposure_s, fiducials=args.marker_type, marker_model=args.marker_model,
         preview=None if dashboard is None else dashboard.show,
     )  # fmt: skip
     stopped_by: list[str] = []

@@ -162,13 +162,6 @@ class _Tracked:
     cpu_s: float = 0.0
 
 
-def _exposure(exposure_s: float | None, machine: Any) -> float:
-    """The camera's exposure [s]: as given, else the machine's ``camera.exposure_s``, else 0."""
-    if exposure_s is None:
-        return 0.0 if machine is None else machine.exposure_s
-    return float(exposure_s)
-
-
 class LiveSensor:
     """Forces from a live source, frame by frame (module docstring); iterate over it.
 
@@ -185,8 +178,9 @@ class LiveSensor:
             read as fast as it is processed. A camera cannot wait: its driver drops instead.
         max_queue: frames queued between the reading thread and processing (latest win).
         machine, preprocess, crank_length_mm, marker_colors, calibration_revolutions,
-        hue_tol_deg, min_chroma, check_geometry, exposure_s: as for
-            :func:`~vsensor_env.apps.video.track_video`.
+        hue_tol_deg, min_chroma, check_geometry, exposure_s, fiducials, marker_model: as
+            for :func:`~vsensor_env.apps.video.track_video` (the same tracker:
+            :func:`~vsensor_env.apps.video.camera_tracker`).
         calibration_timeout_s: calibrate with what there is when no revolution completes in
             this time (module docstring).
         max_frames: stop after this many source frames (None: until the source ends).
@@ -218,8 +212,10 @@ class LiveSensor:
         keep_image: bool = False,
         preview: Callable[[np.ndarray, LiveFrame], None] | None = None,
         exposure_s: float | None = None,
+        fiducials: Any = None,
+        marker_model: Any = None,
     ) -> None:
-        from vsensor_env.apps.video import video_sensor, video_tracker
+        from vsensor_env.apps.video import camera_exposure_s, camera_tracker, video_sensor
         from vsensor_env.vision.markers import parse_marker_colors
 
         if crank_length_mm is not None and not (
@@ -264,11 +260,18 @@ class LiveSensor:
                 )
         self.frame_rate = float(frame_rate)
         name = opened.name if opened is not None else str(getattr(source, "name", source))
+        exposure_s = camera_exposure_s(exposure_s, machine)
         try:
             self.sensor, self.sensor_name = video_sensor(
                 sensor, frame_rate=self.frame_rate, machine=machine, preprocess=preprocess,
                 source=name, messages=self.messages,
-                exposure_s=_exposure(exposure_s, machine),
+                exposure_s=exposure_s,
+            )  # fmt: skip
+            # Built before the source opens too: a bad marker model fails at once.
+            self.tracker = camera_tracker(
+                hues, hue_tol_deg, min_chroma, self.sensor.mechanism, machine=machine,
+                fiducials=fiducials, marker_model=marker_model, exposure_s=exposure_s,
+                frame_rate=self.frame_rate,
             )  # fmt: skip
             if not self.sensor.causal:
                 raise ValueError(
@@ -296,7 +299,6 @@ class LiveSensor:
         self.preview = preview
         self.lossless = (not self.source.live) if lossless is None else bool(lossless)
         self.max_queue = max_queue
-        self.tracker = video_tracker(hues, hue_tol_deg, min_chroma, self.sensor.mechanism)
         self.calibration = Calibration("calibrating")
         self.frames = 0  # frames yielded
         self.dropped = 0  # frames missing (dropped or lost by the source)

@@ -1,0 +1,85 @@
+"""vsensor watch tracks a live stream as vsensor track tracks the recording: the machine's
+ArUco fiducials, a marker model and the camera's exposure (motion blur) reach the live tracker
+and sensor the same way, so watch's CSV equals track's on the same frames (real mp4s)."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from vsensor_env.apps.video import FORCE_COLUMNS, STD_COLUMNS, render_video
+from vsensor_env.cli import main
+
+# Columns compared: forces, std, the tracker's confidences, pixels, mm, time.
+COLUMNS = (
+    *FORCE_COLUMNS, *STD_COLUMNS, "confidence_P0", "confidence_P1", "confidence_P2",
+    "u0_px", "v0_px", "u1_px", "v1_px", "u2_px", "v2_px", "x1_mm", "y1_mm", "x2_mm", "y2_mm",
+    "time_s",
+)  # fmt: skip
+EXPOSURE_S = 1.0 / 120.0
+
+
+def _rows(path) -> dict:
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: [r[k] for r in rows] for k in rows[0]}
+
+
+def _machine(path, **camera) -> str:
+    lines = ["[camera]", "width = 1120", "height = 600"]
+    lines += [f"{k} = {v!r}" for k, v in camera.items()]
+    path.write_text("\n".join([*lines, "", "[markers]", 'type = "aruco"', ""]))
+    return str(path)
+
+
+def _track_and_watch(video, tmp_path, *flags) -> tuple[dict, dict]:
+    track, watch = tmp_path / "track.csv", tmp_path / "watch.csv"
+    common = ["--sensor", "kalman", *flags, "--quiet"]
+    assert main(["track", str(video), "--out", str(track), *common]) == 0
+    assert main(["watch", str(video), "--csv", str(watch), *common]) == 0
+    return _rows(track), _rows(watch)
+
+
+def _assert_same(ref: dict, got: dict, n: int) -> None:
+    assert got["frame"] == ref["frame"] and len(ref["frame"]) == n
+    for col in COLUMNS:
+        assert got[col] == ref[col], col  # exactly what vsensor track writes
+    assert set(got["dropped"]) == {"0"} and set(got["calibration"]) == {"calibrated"}
+
+
+@pytest.fixture(scope="module")
+def aruco(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("aruco")
+    return render_video(folder / "aruco.mp4", 1.5, width=1120, height=600, seed=3,
+                        fiducials="aruco").video  # fmt: skip
+
+
+def test_watch_tracks_a_machines_aruco_fiducials_as_track_does(aruco, tmp_path):
+    ref, got = _track_and_watch(aruco, tmp_path, "--machine", _machine(tmp_path / "m.toml"))
+    _assert_same(ref, got, 90)
+    assert set(got["confidence_P1"]) == {"1.000"}  # the aligned fiducials, not colour discs
+    # --marker-type aruco without a machine: the same tracker.
+    (tmp_path / "flag").mkdir()
+    ref2, got2 = _track_and_watch(aruco, tmp_path / "flag", "--marker-type", "aruco")
+    _assert_same(ref2, got2, 90)
+    assert got2["u1_px"] == got["u1_px"]
+
+
+def test_watch_with_a_marker_model_tracks_as_track_does(tmp_path):
+    video = render_video(tmp_path / "clip.mp4", 1.5, width=560, height=300, seed=5).video
+    model = tmp_path / "markers.json"
+    assert main(["calibrate-markers", str(video), "--out", str(model), "--quiet"]) == 0
+    ref, got = _track_and_watch(video, tmp_path, "--marker-model", str(model))
+    _assert_same(ref, got, 90)
+
+
+def test_watch_models_the_exposure_of_a_blurred_aruco_clip_as_track_does(tmp_path):
+    video = render_video(tmp_path / "blur.mp4", 1.5, width=1120, height=600, seed=1,
+                         fiducials="aruco", imaging=f"exposure_s={EXPOSURE_S}").video  # fmt: skip
+    machine = _machine(tmp_path / "m.toml", exposure_s=EXPOSURE_S)
+    ref, got = _track_and_watch(video, tmp_path, "--machine", machine)
+    _assert_same(ref, got, 90)
+    # Told the exposure, every marker is found from the first frames on (aruco.md: without it
+    # the crank's smeared marker is lost on about a quarter of the frames).
+    assert all(c != "0.000" for c in got["confidence_P1"][5:])
