@@ -1,11 +1,14 @@
 """vsensor watch tracks a live stream as vsensor track tracks the recording: the machine's
 ArUco fiducials, a marker model and the camera's exposure (motion blur) reach the live tracker
-and sensor the same way, so watch's CSV equals track's on the same frames (real mp4s)."""
+and sensor the same way, so watch's CSV equals track's on the same frames (real mp4s); a
+rolling shutter's markers, resampled over the run by track, are resampled causally by watch,
+as accurately."""
 
 from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 
 from vsensor_env.apps.video import FORCE_COLUMNS, STD_COLUMNS, render_video
@@ -83,3 +86,30 @@ def test_watch_models_the_exposure_of_a_blurred_aruco_clip_as_track_does(tmp_pat
     # Told the exposure, every marker is found from the first frames on (aruco.md: without it
     # the crank's smeared marker is lost on about a quarter of the frames).
     assert all(c != "0.000" for c in got["confidence_P1"][5:])
+
+
+def test_watch_takes_a_rolling_shutters_markers_at_the_frame_time(tmp_path):
+    # track resamples with a spline over the whole run; watch on the line through each
+    # marker's last two samples (causal), with the rocker pivot fitted on the calibration.
+    from vsensor_env.apps.video import read_csv_columns, track_video
+    from vsensor_env.live import LiveSensor
+
+    rep = render_video(tmp_path / "rs.mp4", 2.0, width=560, height=300, seed=3,
+                       imaging="readout_s=0.013")  # fmt: skip
+    truth = read_csv_columns(rep.truth_csv)
+    true = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
+
+    def worst(forces) -> float:  # worst-force NRMSE [%] after the filter's first half second
+        err = forces[30:] - true[30:]
+        return float(np.max(np.sqrt(np.mean(err**2, axis=0)) / np.ptp(true, axis=0)) * 100)
+
+    ref = track_video(rep.video, "kalman", readout_s=0.013)
+    got = {}
+    for readout in (0.0, 0.013):
+        with LiveSensor(rep.video, "kalman", readout_s=readout) as live:
+            got[readout] = np.array([f.forces for f in live])
+    assert got[0.013].shape == ref.forces.shape
+    # track 0.28 %, watch 0.32 %, watch without the readout 4.95 %
+    assert worst(got[0.013]) < 1.5 * worst(ref.forces) and worst(got[0.013]) < 0.1 * worst(got[0])
+    with pytest.raises(ValueError, match="fit"):
+        LiveSensor(rep.video, "kalman", readout_s="fit")

@@ -75,12 +75,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     add_marker_arguments(p)
-    p.add_argument(
-        "--readout-s", type=_readout, default=None, metavar="SECONDS|fit",
-        help="rolling-shutter readout time [s]: each marker is taken at its row's time; "
-        "'fit': fitted from the video (default: the machine's camera.readout_s, else 0, a "
-        "global shutter)",
-    )  # fmt: skip
+    add_readout_argument(p)
     add_exposure_argument(p)
     add_machine_argument(p)
     add_quiet_argument(p)
@@ -112,6 +107,18 @@ def add_exposure_argument(p: argparse.ArgumentParser) -> None:
         "--exposure-s", type=float, default=None,
         help="exposure time [s] of each frame: the tracker and the sensors model its motion "
         "blur (default: the machine's camera.exposure_s, else 0, not modelled)",
+    )  # fmt: skip
+
+
+def add_readout_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> None:
+    """``--readout-s``, as track and watch take it (watch: a time only, ``fit`` needs a
+    recording)."""
+    p.add_argument(
+        "--readout-s", type=_readout, default=None,
+        metavar="SECONDS|fit" if fit else "SECONDS",
+        help="rolling-shutter readout time [s]: each marker is taken at its row's time"
+        + ("; 'fit': fitted from the video" if fit else "")
+        + " (default: the machine's camera.readout_s, else 0, a global shutter)",
     )  # fmt: skip
 
 

@@ -11,7 +11,11 @@ import time
 
 from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
-from vsensor_env.commands.track import add_exposure_argument, add_marker_arguments
+from vsensor_env.commands.track import (
+    add_exposure_argument,
+    add_marker_arguments,
+    add_readout_argument,
+)
 
 __all__ = [
     "add_parser",
@@ -77,6 +81,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-geometry-check", action="store_true", help="as for vsensor track")
     add_marker_arguments(p)
     add_exposure_argument(p)
+    add_readout_argument(p, fit=False)
     add_machine_argument(p)
 
 
@@ -160,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         hue_tol_deg=args.hue_tol_deg, min_chroma=args.min_chroma,
         check_geometry=not args.no_geometry_check, max_frames=args.max_frames,
         exposure_s=args.exposure_s, fiducials=args.marker_type, marker_model=args.marker_model,
+        readout_s=args.readout_s,
         preview=None if dashboard is None else dashboard.show,
     )  # fmt: skip
     stopped_by: list[str] = []

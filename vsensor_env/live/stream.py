@@ -181,6 +181,10 @@ class LiveSensor:
         hue_tol_deg, min_chroma, check_geometry, exposure_s, fiducials, marker_model: as
             for :func:`~vsensor_env.apps.video.track_video` (the same tracker:
             :func:`~vsensor_env.apps.video.camera_tracker`).
+        readout_s: the rolling-shutter readout [s], as for ``track_video`` but a time only
+            (``"fit"`` needs a recording); each marker is taken at the frame time causally
+            (:class:`~vsensor_env.measurement.rolling_shutter.FrameTimeResampler`, its pivot
+            fitted on the calibration frames) where ``track_video`` fits a spline over the run.
         calibration_timeout_s: calibrate with what there is when no revolution completes in
             this time (module docstring).
         max_frames: stop after this many source frames (None: until the source ends).
@@ -214,8 +218,14 @@ class LiveSensor:
         exposure_s: float | None = None,
         fiducials: Any = None,
         marker_model: Any = None,
+        readout_s: float | None = None,
     ) -> None:
-        from vsensor_env.apps.video import camera_exposure_s, camera_tracker, video_sensor
+        from vsensor_env.apps.video import (
+            camera_exposure_s,
+            camera_readout_s,
+            camera_tracker,
+            video_sensor,
+        )
         from vsensor_env.vision.markers import parse_marker_colors
 
         if crank_length_mm is not None and not (
@@ -232,6 +242,15 @@ class LiveSensor:
             raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
         if frame_rate is not None and not (math.isfinite(frame_rate) and frame_rate > 0):
             raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
+        readout_s = camera_readout_s(readout_s, None)  # checked before the machine loads
+        if readout_s == "fit":
+            raise ValueError(
+                "readout_s='fit' fits the rolling-shutter readout over a recording; a live "
+                "stream takes it as a time (camera.readout_s, --readout-s SECONDS): vsensor "
+                "track --readout-s fit on a clip of the machine prints it"
+            )
+        if not (math.isfinite(readout_s) and 0.0 <= readout_s <= 1.0):
+            raise ValueError(f"readout_s={readout_s!r} s must lie in [0, 1]")
         self.messages: list[str] = []
         self.camera = None
         if machine is not None:
@@ -261,6 +280,7 @@ class LiveSensor:
         self.frame_rate = float(frame_rate)
         name = opened.name if opened is not None else str(getattr(source, "name", source))
         exposure_s = camera_exposure_s(exposure_s, machine)
+        self.readout_s = float(camera_readout_s(readout_s, machine))
         try:
             self.sensor, self.sensor_name = video_sensor(
                 sensor, frame_rate=self.frame_rate, machine=machine, preprocess=preprocess,
@@ -345,6 +365,7 @@ class LiveSensor:
         self._grabber = FrameGrabber(self.source, max_queue=self.max_queue, lossless=self.lossless)
         self.sensor.reset()
         self._pivot = NO_PIVOT  # P0's measured positions so far (the chain's hold_pivot)
+        self._resample = None  # the rolling shutter's causal resampling, once calibrated
         self._held: list[_Tracked] = []
         self._held_since: float | None = None
         self._last_index = self._last_slot = -1
@@ -466,6 +487,12 @@ class LiveSensor:
             points, self._pivot = held_points_mm(px[None], self.calibration.mm_per_px,
                                                  self._pivot)  # fmt: skip
             points = points[0]
+            if self._resample is not None:  # each marker from its row's time to the frame's
+                from vsensor_env.measurement.rolling_shutter import marker_time_offsets
+
+                rows = t.grabbed.image.shape[0]
+                offsets = marker_time_offsets(t.px, self.readout_s, rows)
+                points = self._resample(points, offsets, t.index)
             # The tracker's confidence widens a marker's std in sensors that take it.
             extra = {}
             if t.confidence is not None and "confidence" in self.sensor.accepts:
@@ -507,6 +534,26 @@ class LiveSensor:
         if done or now - self._held_since > self.calibration_timeout_s:
             yield from self._calibrate(final=not done)
 
+    def _live_corrections(self, px: np.ndarray, mm_per_px: float) -> None:
+        """What of track's whole-run corrections a stream does, set up on the calibration
+        frames ``px`` (docs/your_machine.md, "Filming your machine"): the rolling shutter's causal
+        resampling (P2's pivot fitted on them); a shaking camera is reported, not corrected."""
+        from vsensor_env.measurement.chain import held_points_mm
+        from vsensor_env.measurement.stabilise import MIN_PIVOT_SHAKE_PX, pivot_shake_px
+
+        if self.readout_s > 0:
+            from vsensor_env.measurement.rolling_shutter import FrameTimeResampler, path_centre
+
+            points, _ = held_points_mm(px, mm_per_px)
+            self._resample = FrameTimeResampler(self.frame_rate, path_centre(points))
+        shake = pivot_shake_px(px)
+        if shake >= MIN_PIVOT_SHAKE_PX:
+            self.messages.append(
+                f"P0 moves {shake:.2f} px RMS in the first frames: the camera shakes; a live "
+                "stream does not take its rotation out (vsensor track fits it over the whole "
+                "recording): fix the camera"
+            )
+
     def _calibrate(self, *, final: bool) -> Iterator[LiveFrame]:
         from vsensor_env.apps.video import calibrate_scale, check_marker_geometry, p1_p2_length
 
@@ -528,6 +575,7 @@ class LiveSensor:
                     marker_colors=self.marker_colors, linkage=self.sensor.mechanism,
                 )  # fmt: skip
             self.calibration = Calibration("calibrated", mm, int(idx.size), turned)
+            self._live_corrections(px, mm)
         for k, t in enumerate(held):
             # Only the frame in hand still owns its buffer (the others went back to the grabber).
             last = k == len(held) - 1 and not final

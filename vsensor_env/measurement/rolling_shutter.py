@@ -18,6 +18,13 @@ moving marker's track to the frame times before any sensor sees it:
   of consecutive seen frames is its own); runs of fewer than 4 frames are interpolated
   linearly.
 
+A live stream (``vsensor watch``) cannot wait for the next frame: :class:`FrameTimeResampler`
+takes each moving marker at the frame time on the cubic (in angle and radius about its pivot,
+in time) through its last four samples, this frame's and the three before (the frame time lies
+between the last two for a readout under a frame period; fewer samples after a gap or at the
+start), with B fitted on the calibration revolution. ``kalman`` on a 13 ms readout (1120 x 600,
+4 s, seed 3): 0.206 % worst force streamed, as with the spline (0.206 %); 4.99 % without.
+
 This is offline (a spline through the whole run), as ``vsensor track`` processes a recording;
 the readout time comes from the machine file (``[camera] readout_s``) or ``--readout-s``,
 or is fitted from the video (``--readout-s fit``, :func:`fit_readout_s`): the readout whose
@@ -27,11 +34,14 @@ centroid noise (what the crank angle cannot explain) being smallest.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-__all__ = ["fit_readout_s", "marker_time_offsets", "to_frame_times"]
+__all__ = [
+    "FrameTimeResampler", "fit_readout_s", "marker_time_offsets", "path_centre", "to_frame_times",
+]  # fmt: skip
 
 #: Frames the readout fit looks at (the first 8 s at 60 fps: enough turns, a second of work).
 FIT_FRAMES = 480
@@ -104,6 +114,74 @@ def to_frame_times(points_mm: Any, offsets_s: Any, frame_rate: float) -> np.ndar
             times = t[a:b] + off[a:b, j]
             out[a:b, cols] = _polar_resample(xy[a:b], centre, times, t[a:b])
     return out
+
+
+#: Samples the causal resampling passes a polynomial through (4: a cubic in time; 2, a line,
+#: gave 0.39 % on the figure in the module docstring, 3 gave 0.22 %).
+_CAUSAL_ORDER = 4
+
+
+class FrameTimeResampler:
+    """The causal counterpart of :func:`to_frame_times` for a stream (module docstring): call
+    it frame by frame with the frame's points [mm], its marker time offsets [s] and its index.
+
+    Arguments:
+        frame_rate: [Hz].
+        rocker_centre_mm: P2's pivot B [mm] relative to P0 in the chain's frame (the centre of
+            P2's path, e.g. :func:`path_centre` of the calibration frames' P2).
+    """
+
+    def __init__(self, frame_rate: float, rocker_centre_mm: Any) -> None:
+        if not (np.isfinite(frame_rate) and frame_rate > 0):
+            raise ValueError(f"frame_rate={frame_rate!r} Hz must be positive")
+        self.frame_rate = float(frame_rate)
+        self.centres = (np.zeros(2), np.asarray(rocker_centre_mm, dtype=float))
+        # per moving marker, its last samples (index, time, unwrapped angle, radius), oldest first
+        self._last: list[list[tuple[int, float, float, float]]] = [[], []]
+
+    def __call__(self, points_mm: Any, offsets_s: Any, index: int) -> np.ndarray:
+        """The (4,) points ``[x1, y1, x2, y2]`` [mm] at frame ``index``'s time, from those seen
+        at ``index / frame_rate + offsets_s`` ((3,) for P0, P1, P2 or (2,) for P1, P2). A
+        marker not seen in the previous frame is used as seen (a run of one frame)."""
+        pts = np.asarray(points_mm, dtype=float)
+        off = np.asarray(offsets_s, dtype=float)[-2:]
+        out = pts.copy()
+        t = index / self.frame_rate
+        for j, centre in enumerate(self.centres):
+            xy = pts[2 * j : 2 * j + 2]
+            if not (np.isfinite(xy).all() and np.isfinite(off[j])):
+                self._last[j] = []
+                continue
+            dx, dy = float(xy[0] - centre[0]), float(xy[1] - centre[1])
+            angle, radius = math.atan2(dy, dx), math.hypot(dx, dy)
+            seen_at = t + float(off[j])
+            run = self._last[j]
+            if run and run[-1][0] != index - 1:
+                run = []  # a gap: a new run
+            if run:  # unwrapped from the last sample's angle
+                last = run[-1][2]
+                angle = last + (angle - last + math.pi) % (2.0 * math.pi) - math.pi
+            run = [*run[-(_CAUSAL_ORDER - 1) :], (index, seen_at, angle, radius)]
+            self._last[j] = run
+            if len(run) > 1:  # Lagrange through the run's last samples, at the frame time
+                a = r = 0.0
+                for m, (_, tm, am, rm) in enumerate(run):
+                    w = 1.0
+                    for q, (_, tq, _, _) in enumerate(run):
+                        if q != m:
+                            w *= (t - tq) / (tm - tq)
+                    a += w * am
+                    r += w * rm
+                out[2 * j] = centre[0] + r * math.cos(a)
+                out[2 * j + 1] = centre[1] + r * math.sin(a)
+        return out
+
+
+def path_centre(points_mm: Any) -> np.ndarray:
+    """P2's pivot B [mm]: the centre of the circle through P2's seen points of (n, 4) points
+    ``[x1, y1, x2, y2]`` [mm] relative to P0 (what :func:`to_frame_times` fits over a run)."""
+    xy = np.asarray(points_mm, dtype=float)[:, 2:4]
+    return _path_centre(xy[np.isfinite(xy).all(axis=1)])
 
 
 def fit_readout_s(
