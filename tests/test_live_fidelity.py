@@ -113,3 +113,22 @@ def test_watch_takes_a_rolling_shutters_markers_at_the_frame_time(tmp_path):
     assert worst(got[0.013]) < 1.5 * worst(ref.forces) and worst(got[0.013]) < 0.1 * worst(got[0])
     with pytest.raises(ValueError, match="fit"):
         LiveSensor(rep.video, "kalman", readout_s="fit")
+
+
+def test_watch_refuses_a_mirrored_video_as_track_does(tmp_path, capsys):
+    import cv2
+
+    rep = render_video(tmp_path / "clip.mp4", 1.0, width=560, height=300, seed=3)
+    cap = cv2.VideoCapture(str(rep.video))
+    writer = cv2.VideoWriter(str(tmp_path / "m.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 60.0,
+                             (560, 300))  # fmt: skip
+    while (got := cap.read())[0]:
+        writer.write(cv2.flip(got[1], 1))
+    cap.release()
+    writer.release()
+    capsys.readouterr()
+    for cmd in (["track", "--out"], ["watch", "--csv"]):
+        out = tmp_path / f"{cmd[0]}.csv"
+        args = [cmd[0], str(tmp_path / "m.mp4"), cmd[1], str(out), "--sensor", "kalman"]
+        assert main([*args, "--quiet"]) == 2
+        assert "the video looks mirrored left-right" in capsys.readouterr().err, cmd[0]

@@ -555,7 +555,13 @@ class LiveSensor:
             )
 
     def _calibrate(self, *, final: bool) -> Iterator[LiveFrame]:
-        from vsensor_env.apps.video import calibrate_scale, check_marker_geometry, p1_p2_length
+        from vsensor_env.apps.video import (
+            calibrate_scale,
+            check_marker_geometry,
+            check_not_mirrored,
+            p1_p2_length,
+        )
+        from vsensor_env.measurement.chain import held_points_mm
 
         px = self._held_px()
         notes: list[str] = []
@@ -568,7 +574,8 @@ class LiveSensor:
             self.messages += [f"{n} in the first {len(held)} frames; retrying" for n in notes]
         else:
             self.messages += notes
-            if self.check_geometry:
+            if self.check_geometry:  # as vsensor track checks, on the calibration frames
+                check_not_mirrored(held_points_mm(px, mm)[0], self.sensor.mechanism)
                 check_marker_geometry(
                     px, crank_length_mm=self.crank_length_mm,
                     coupler_length_mm=1000.0 * p1_p2_length(self.sensor.mechanism),
