@@ -1187,7 +1187,19 @@ def track_video(
     std = np.full((n, width), np.nan) if has_std else None
     conf = np.array(confidence)
     # The tracker's confidence widens a marker's measurement std in the sensors that take it.
-    extra = {"confidence": conf} if "confidence" in pipeline.accepts else {}
+    extra = {}
+    if "confidence" in pipeline.accepts:
+        from vsensor_env.measurement.marker_noise import noise_weighted_confidence
+
+        # A marker tracked noisier than the others (a codec) counts with its own noise.
+        weights, noise = noise_weighted_confidence(px, conf)
+        if noise is not None:
+            messages.append(
+                "the markers are tracked with unequal noise ("
+                + ", ".join(f"{m} {s:.2f}" for m, s in zip(MARKERS, noise))
+                + " px RMS); the sensor weighs each with its own"
+            )
+        extra = {"confidence": weights}
     if math.isfinite(mm_per_px):
         if has_std:
             forces, std = pipeline.predict(points_mm, return_std=True, **extra)
