@@ -2,7 +2,8 @@
 ArUco fiducials, a marker model and the camera's exposure (motion blur) reach the live tracker
 and sensor the same way, so watch's CSV equals track's on the same frames (real mp4s); a
 rolling shutter's markers, resampled over the run by track, are resampled causally by watch,
-as accurately."""
+as accurately; a shaking camera's rotation, fitted over the run by track, is fitted on the
+first frames by watch."""
 
 from __future__ import annotations
 
@@ -132,3 +133,23 @@ def test_watch_refuses_a_mirrored_video_as_track_does(tmp_path, capsys):
         args = [cmd[0], str(tmp_path / "m.mp4"), cmd[1], str(out), "--sensor", "kalman"]
         assert main([*args, "--quiet"]) == 2
         assert "the video looks mirrored left-right" in capsys.readouterr().err, cmd[0]
+
+
+def test_watch_takes_a_shaking_cameras_rotation_out(tmp_path):
+    # track fits the rotation over the whole run; watch on the first 2 s, then frame by frame.
+    from vsensor_env.apps.video import read_csv_columns
+    from vsensor_env.live import LiveSensor
+    from vsensor_env.live.stream import STABILISER_FRAMES
+
+    rep = render_video(tmp_path / "vib.mp4", 3.0, width=1120, height=600, seed=3,
+                       imaging="vibration_px=2,vibration_deg=0.2")  # fmt: skip
+    truth = read_csv_columns(rep.truth_csv)
+    true = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)[STABILISER_FRAMES:]
+    worst, notes = {}, {}
+    for stabilise in (False, True):
+        with LiveSensor(rep.video, "kalman", stabilise=stabilise) as live:
+            forces = np.array([f.forces for f in live])[STABILISER_FRAMES:]
+        err = np.sqrt(np.mean((forces - true) ** 2, axis=0)) / np.ptp(true, axis=0)
+        worst[stabilise], notes[stabilise] = float(err.max()), live.messages
+    assert worst[True] < 0.7 * worst[False]  # from frame 120: 0.35 -> 0.17 %
+    assert any("rotation about P0 is taken out from frame 120" in m for m in notes[True])

@@ -9,14 +9,19 @@
             frame.time_s, frame.forces, frame.forces_std, frame.dropped
             frame.points_px, frame.visible, frame.confidence, frame.calibration.state
 
-It is ``vsensor track``'s data path, frame by frame: the same decode (OpenCV), the same HSV
-tracker (:class:`~vsensor_env.vision.tracking.MarkerTracker`, reading BGR frames), the same lens
+It is ``vsensor track``'s data path, frame by frame: the same decode (OpenCV), the same tracker
+(:func:`~vsensor_env.apps.video.camera_tracker`: the machine's colour discs or ArUco fiducials,
+a marker model, the camera's exposure; its per-marker confidence into the sensor), the same lens
 undistortion, px -> mm calibration (:func:`~vsensor_env.apps.video.calibrate_scale`), fixed-pivot
 hold (a hidden P0 is held at the mean of its measured positions so far:
 :func:`~vsensor_env.measurement.chain.held_points_mm`, frame by frame), marker geometry check and
 sensor (:func:`~vsensor_env.apps.video.video_sensor`), run through the
 sensor's streaming path (``update``), which gives ``predict``'s numbers. On a file read with
 no frame dropped the forces are those of ``vsensor track`` (to the last digit it writes).
+Two of track's steps fit the whole recording; a stream does them causally: a rolling shutter's
+readout (:class:`~vsensor_env.measurement.rolling_shutter.FrameTimeResampler`) and a shaking
+camera's rotation (:class:`~vsensor_env.measurement.stabilise.RotationStabiliser`, fitted on the
+first :data:`STABILISER_FRAMES` frames), so there the forces are close to track's, not equal.
 
 **Calibration.** The px -> mm scale needs the first crank revolution (``calibration_revolutions``)
 with P0 and P1 tracked. Until then frames are held (their points only; the ``preview`` callback
@@ -148,6 +153,11 @@ def _warm_up(sensor: Any) -> None:
     sensor.reset()
 
 
+#: Frames a shaking camera's rotation is fitted on before it is taken out (2 s at 60 fps):
+#: the calibration revolution alone is often under the 30 usable frames the fit needs.
+STABILISER_FRAMES = 120
+
+
 @dataclass
 class _Tracked:
     """A tracked frame waiting for its forces."""
@@ -185,6 +195,9 @@ class LiveSensor:
             (``"fit"`` needs a recording); each marker is taken at the frame time causally
             (:class:`~vsensor_env.measurement.rolling_shutter.FrameTimeResampler`, its pivot
             fitted on the calibration frames) where ``track_video`` fits a spline over the run.
+        stabilise: take a shaking camera's rotation out, as ``track_video`` does, with B's
+            circle, the crank harmonics and the gain fitted on the first
+            :data:`STABILISER_FRAMES` frames instead of the whole run (applied from there on).
         calibration_timeout_s: calibrate with what there is when no revolution completes in
             this time (module docstring).
         max_frames: stop after this many source frames (None: until the source ends).
@@ -219,6 +232,7 @@ class LiveSensor:
         fiducials: Any = None,
         marker_model: Any = None,
         readout_s: float | None = None,
+        stabilise: bool = True,
     ) -> None:
         from vsensor_env.apps.video import (
             camera_exposure_s,
@@ -313,6 +327,7 @@ class LiveSensor:
         self.marker_colors = marker_colors
         self.revolutions = float(calibration_revolutions)
         self.check_geometry = bool(check_geometry)
+        self.stabilise = bool(stabilise)
         self.calibration_timeout_s = float(calibration_timeout_s)
         self.max_frames = max_frames
         self.keep_image = bool(keep_image)
@@ -366,6 +381,8 @@ class LiveSensor:
         self.sensor.reset()
         self._pivot = NO_PIVOT  # P0's measured positions so far (the chain's hold_pivot)
         self._resample = None  # the rolling shutter's causal resampling, once calibrated
+        self._stabilise = None  # a shaking camera's rotation removal, once fitted
+        self._shaken: list[np.ndarray] | None = None  # frames of a shaking camera, to fit it
         self._held: list[_Tracked] = []
         self._held_since: float | None = None
         self._last_index = self._last_slot = -1
@@ -482,6 +499,12 @@ class LiveSensor:
         for _ in range(t.index - self._last_index - 1):
             self.sensor.update(nan, return_std=self.has_std)  # a lost frame
         px = t.px if t.undist is None else t.undist
+        if self._stabilise is not None:  # a shaking camera's rotation, about P0
+            px = self._stabilise(px)
+        elif self._shaken is not None:  # frames to fit it on
+            self._shaken.append(px)
+            if len(self._shaken) >= STABILISER_FRAMES:
+                self._fit_stabiliser()
         if math.isfinite(self.calibration.mm_per_px):
             # P0 is a fixed pivot: a hidden P0 is held as vsensor track holds it.
             points, self._pivot = held_points_mm(px[None], self.calibration.mm_per_px,
@@ -535,9 +558,11 @@ class LiveSensor:
             yield from self._calibrate(final=not done)
 
     def _live_corrections(self, px: np.ndarray, mm_per_px: float) -> None:
-        """What of track's whole-run corrections a stream does, set up on the calibration
-        frames ``px`` (docs/your_machine.md, "Filming your machine"): the rolling shutter's causal
-        resampling (P2's pivot fitted on them); a shaking camera is reported, not corrected."""
+        """Track's whole-run corrections as a stream does them, fitted on the calibration
+        frames ``px`` (docs/your_machine.md, "Filming your machine"): the rolling shutter's
+        causal resampling (P2's pivot fitted on them) and a shaking camera's rotation removal
+        (:class:`~vsensor_env.measurement.stabilise.RotationStabiliser`, fitted on the first
+        :data:`STABILISER_FRAMES` frames of a camera whose P0 shakes in these)."""
         from vsensor_env.measurement.chain import held_points_mm
         from vsensor_env.measurement.stabilise import MIN_PIVOT_SHAKE_PX, pivot_shake_px
 
@@ -546,12 +571,19 @@ class LiveSensor:
 
             points, _ = held_points_mm(px, mm_per_px)
             self._resample = FrameTimeResampler(self.frame_rate, path_centre(points))
-        shake = pivot_shake_px(px)
-        if shake >= MIN_PIVOT_SHAKE_PX:
+        if self.stabilise and pivot_shake_px(px) >= MIN_PIVOT_SHAKE_PX:
+            self._shaken = []  # the frames from the first on (the held ones are estimated next)
+
+    def _fit_stabiliser(self) -> None:
+        from vsensor_env.measurement.stabilise import RotationStabiliser
+
+        frames, self._shaken = np.array(self._shaken), None
+        self._stabilise = RotationStabiliser.fit(frames)
+        if self._stabilise is not None:
             self.messages.append(
-                f"P0 moves {shake:.2f} px RMS in the first frames: the camera shakes; a live "
-                "stream does not take its rotation out (vsensor track fits it over the whole "
-                "recording): fix the camera"
+                f"the camera shakes: its rotation about P0 is taken out from frame "
+                f"{len(frames)} on (fitted on the first {len(frames)} frames; vsensor track "
+                "fits it over the whole recording)"
             )
 
     def _calibrate(self, *, final: bool) -> Iterator[LiveFrame]:

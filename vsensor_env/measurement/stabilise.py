@@ -27,12 +27,13 @@ up to ~0.04 deg of the crank's higher harmonics in the estimate: not a rotation 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 __all__ = [
     "MIN_PIVOT_SHAKE_PX", "MIN_ROTATION_RMS_DEG", "camera_rotation", "pivot_shake_px",
-    "remove_camera_rotation",
+    "RotationStabiliser", "remove_camera_rotation",
 ]  # fmt: skip
 
 #: A camera rotation [deg RMS] below this is left alone (tracking noise gives ~0.015 deg).
@@ -68,17 +69,40 @@ def camera_rotation(px: np.ndarray) -> np.ndarray:
     return _rotation(px)[0]
 
 
-def _rotation(px: np.ndarray) -> tuple[np.ndarray, float]:
-    """:func:`camera_rotation` and the mean variance [rad^2] the tracking noise gives it: the
-    centroid noise from the frame-to-frame change of the crank radius |P1 - P0| (which no
-    camera motion changes), through the triangle's sensitivity to |P0 P2| and P2's
-    direction."""
+def _triangle_delta(rel2: np.ndarray, b: np.ndarray, radius: float, side: Any = None):
+    """The rotation per frame from the triangle P0, B, P2 (P2 - P0 ``rel2`` (m, 2) [px], B's
+    circle ``b``, ``radius``; ``side``: which side of the ground line P2 keeps, None: from
+    the frames): ``(delta, usable, cos_p0, rho, dist_b, side)``."""
+    dist_b = float(np.linalg.norm(b))
+    rho = np.linalg.norm(rel2, axis=1)
+    cos_p0 = (rho**2 + dist_b**2 - radius**2) / (2.0 * rho * dist_b)
+    usable = np.abs(cos_p0) <= math.sqrt(1.0 - _MIN_SIN**2)
+    psi = np.arctan2(rel2[:, 1], rel2[:, 0]) - math.atan2(b[1], b[0])
+    if side is None:
+        side = np.sign(np.median(_wrap(psi)))  # P2 keeps to one side of the ground line
+    delta = np.where(usable, _wrap(psi - side * np.arccos(np.clip(cos_p0, -1.0, 1.0))), 0.0)
+    return delta, usable, cos_p0, rho, dist_b, side
+
+
+def _crank_basis(crank: np.ndarray) -> np.ndarray:
+    """The crank-angle harmonics the camera's fixed view of the linkage is fitted on."""
+    k = np.arange(1, _HARMONICS + 1)
+    return np.column_stack(
+        [np.ones(len(crank)), np.cos(np.outer(crank, k)), np.sin(np.outer(crank, k))]
+    )
+
+
+def _rotation(px: np.ndarray) -> tuple[np.ndarray, float, tuple | None]:
+    """:func:`camera_rotation`, the mean variance [rad^2] the tracking noise gives it (the
+    centroid noise from the frame-to-frame change of the crank radius |P1 - P0|, which no
+    camera motion changes, through the triangle's sensitivity to |P0 P2| and P2's
+    direction), and the fitted model ``(b, radius, side, coef)`` (None: no fit)."""
     px = np.asarray(px, float)
     n = px.shape[0]
     out = np.zeros(n)
     ok = np.isfinite(px).all(axis=(1, 2))
     if ok.sum() < 30:
-        return out, 0.0
+        return out, 0.0, None
     rel1 = px[ok, 1] - px[ok, 0]
     rel2 = px[ok, 2] - px[ok, 0]
     crank = np.arctan2(rel1[:, 1], rel1[:, 0])
@@ -88,20 +112,11 @@ def _rotation(px: np.ndarray) -> tuple[np.ndarray, float]:
         x, y = rel2[:, 0], rel2[:, 1]
         turned = np.column_stack([c * x + s * y, -s * x + c * y])
         b, radius = _fit_circle(turned)
-        dist_b = float(np.linalg.norm(b))
-        rho = np.linalg.norm(rel2, axis=1)
-        cos_p0 = (rho**2 + dist_b**2 - radius**2) / (2.0 * rho * dist_b)
-        usable = np.abs(cos_p0) <= math.sqrt(1.0 - _MIN_SIN**2)
-        psi = np.arctan2(rel2[:, 1], rel2[:, 0]) - math.atan2(b[1], b[0])
-        side = np.sign(np.median(_wrap(psi)))  # P2 keeps to one side of the ground line
-        delta = np.where(usable, _wrap(psi - side * np.arccos(np.clip(cos_p0, -1.0, 1.0))), 0.0)
+        delta, usable, cos_p0, rho, dist_b, side = _triangle_delta(rel2, b, radius)
         if usable.sum() < 30:
-            return out, 0.0
+            return out, 0.0, None
         # Remove what follows the crank angle (the camera's fixed view of the linkage).
-        k = np.arange(1, _HARMONICS + 1)
-        basis = np.column_stack(
-            [np.ones(len(crank)), np.cos(np.outer(crank, k)), np.sin(np.outer(crank, k))]
-        )
+        basis = _crank_basis(crank)
         coef, *_ = np.linalg.lstsq(basis[usable], delta[usable], rcond=None)
         delta = np.where(usable, delta - basis @ coef, 0.0)
     out[np.flatnonzero(ok)] = delta
@@ -112,7 +127,7 @@ def _rotation(px: np.ndarray) -> tuple[np.ndarray, float]:
     # delta = psi -+ acos(cos_p0): P2's direction (P0's and P2's perpendicular noise) and
     # |P0 P2| (their radial noise) through acos.
     var = 2.0 * sigma2 * (1.0 / rho**2 + (d_cos / sin_p0) ** 2)
-    return out, float(np.mean(var[usable]))
+    return out, float(np.mean(var[usable])), (b, radius, side, coef)
 
 
 def pivot_shake_px(px: np.ndarray) -> float:
@@ -125,27 +140,73 @@ def pivot_shake_px(px: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((p0 - np.median(p0, axis=0)) ** 2, axis=1))))
 
 
-def remove_camera_rotation(px: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(px, rotation)``: (n, 3, 2) tracked P0, P1, P2 [px] with the camera's rotation about
-    P0 removed, and the (n,) rotation taken out [rad]; the input itself and None when the
-    camera is still (module docstring)."""
-    px = np.asarray(px, float)
+def _gain(px: np.ndarray) -> tuple[np.ndarray, float, tuple] | None:
+    """``(delta, gain, model)`` of :func:`_rotation` when the camera shakes and turns
+    significantly, None otherwise (module docstring)."""
     if pivot_shake_px(px) < MIN_PIVOT_SHAKE_PX:  # a still camera
-        return px, None
-    delta, noise_var = _rotation(px)
+        return None
+    delta, noise_var, model = _rotation(px)
     moving = delta != 0.0
     if not moving.any():
-        return px, None
+        return None
     # What the tracking noise adds is not the camera's: keep the share of the estimate's
     # variance above it (a Wiener gain), and nothing when what is left is insignificant.
     total = float(np.mean(delta[moving] ** 2))
     signal = max(total - noise_var, 0.0)
     if math.degrees(math.sqrt(signal)) < MIN_ROTATION_RMS_DEG or signal < _MIN_SNR * noise_var:
-        return px, None
-    delta = delta * (signal / total)
+        return None
+    return delta, signal / total, model
+
+
+def _derotate(px: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """(n, 3, 2) points with P1 and P2 turned by -``delta`` (n,) [rad] about P0."""
     c, s = np.cos(delta)[:, None], np.sin(delta)[:, None]
     rel = px[:, 1:] - px[:, :1]
     out = px.copy()
     out[:, 1:, 0] = px[:, :1, 0] + c * rel[..., 0] + s * rel[..., 1]
     out[:, 1:, 1] = px[:, :1, 1] - s * rel[..., 0] + c * rel[..., 1]
-    return out, delta
+    return out
+
+
+def remove_camera_rotation(px: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(px, rotation)``: (n, 3, 2) tracked P0, P1, P2 [px] with the camera's rotation about
+    P0 removed, and the (n,) rotation taken out [rad]; the input itself and None when the
+    camera is still (module docstring)."""
+    px = np.asarray(px, float)
+    fitted = _gain(px)
+    if fitted is None:
+        return px, None
+    delta, gain, _ = fitted
+    delta = delta * gain
+    return _derotate(px, delta), delta
+
+
+class RotationStabiliser:
+    """A stream's :func:`remove_camera_rotation`, causal: B's circle, P2's side, the crank
+    harmonics and the gain fitted on the stream's first frames (``vsensor watch``: the
+    calibration revolution, :meth:`fit`), then each frame's rotation from its own triangle
+    P0, B, P2 (:meth:`__call__`)."""
+
+    def __init__(self, model: tuple, gain: float) -> None:
+        self.b, self.radius, self.side, self.coef = model
+        self.gain = float(gain)
+
+    @classmethod
+    def fit(cls, px: np.ndarray) -> RotationStabiliser | None:
+        """Fitted on (n, 3, 2) frames [px]; None where :func:`remove_camera_rotation` would
+        leave them as they are (a still camera, no significant rotation, too few frames)."""
+        fitted = _gain(np.asarray(px, float))
+        return None if fitted is None else cls(fitted[2], fitted[1])
+
+    def __call__(self, px: np.ndarray) -> np.ndarray:
+        """One frame's (3, 2) P0, P1, P2 [px] with the camera's rotation about P0 removed (as
+        tracked where a marker is lost or the triangle is too flat)."""
+        px = np.asarray(px, float)
+        if not np.isfinite(px).all():
+            return px
+        rel1 = px[1] - px[0]
+        delta, usable, *_ = _triangle_delta(px[None, 2] - px[None, 0], self.b, self.radius,
+                                            self.side)  # fmt: skip
+        basis = _crank_basis(np.array([math.atan2(rel1[1], rel1[0])]))
+        delta = np.where(usable, delta - basis @ self.coef, 0.0) * self.gain
+        return _derotate(px[None], delta)[0]
