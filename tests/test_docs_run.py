@@ -1,4 +1,4 @@
-"""The README and docs/your_machine.md run as written, from an empty folder.
+"""The README, docs/your_machine.md and the package-index page run as written, from an empty folder.
 
 Every ```python block of the README and every `vsensor` line of the ```bash blocks of both run
 as a new user would run them. Durations are shortened only with options the commands have
@@ -151,3 +151,31 @@ def test_your_machine_doc_lines_run(tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(rest)
     for block in sections:
         run_lines(vsensor_lines(block), shorten={"generate": ["--seconds", "20"]})
+
+
+PACKAGE_INDEX = ROOT / "docs" / "package_index.md"
+
+
+def test_package_index_page_is_the_declared_readme_without_relative_links() -> None:
+    """The index renders the declared readme alone: README.md's relative links and images
+    would break there, so the page it shows has none."""
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert project["readme"] == "docs/package_index.md"
+    text = PACKAGE_INDEX.read_text()
+    targets = re.findall(r"\]\(([^)]*)\)", text) + re.findall(r"<img[^>]*src=\"([^\"]*)", text)
+    assert [t for t in targets if not t.startswith(("https://", "http://"))] == []
+
+
+def test_package_index_page_runs_as_written(tmp_path, monkeypatch) -> None:
+    """Its commands and its Python block, from an empty folder (reproduce is the README's
+    main job, run by the slow quick-start test)."""
+    monkeypatch.chdir(tmp_path)
+    (bash,) = [b for b in fenced(PACKAGE_INDEX, "bash") if "vsensor" in b]
+    lines = [argv for argv in vsensor_lines(bash) if argv[0] != "reproduce"]
+    assert [argv[0] for argv in lines] == ["init", "check", "render", "track"]
+    run_lines(lines, shorten={"render": ["--seconds", "3"]})
+    assert Path("forces.csv").is_file()
+    (python,) = fenced(PACKAGE_INDEX, "python")
+    _run_python(python, tmp_path, timeout=300)
