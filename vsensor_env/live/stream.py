@@ -22,6 +22,8 @@ Two of track's steps fit the whole recording; a stream does them causally: a rol
 readout (:class:`~vsensor_env.measurement.rolling_shutter.FrameTimeResampler`) and a shaking
 camera's rotation (:class:`~vsensor_env.measurement.stabilise.RotationStabiliser`, fitted on the
 first :data:`STABILISER_FRAMES` frames), so there the forces are close to track's, not equal.
+Track's per-marker noise weights (:mod:`~vsensor_env.measurement.marker_noise`, a codec's
+unequal noise read over the run) are not applied: read on the first frames they did not help.
 
 **Calibration.** The px -> mm scale needs the first crank revolution (``calibration_revolutions``)
 with P0 and P1 tracked. Until then frames are held (their points only; the ``preview`` callback
