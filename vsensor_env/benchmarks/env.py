@@ -367,11 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.out:  # before the work, not after it
-        from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import parse_figures_args
 
-        check_output(args.out, force=args.force)
+    args = parse_figures_args(parser, argv)
     if min(args.steps, args.frames, args.repeats, args.num_envs, args.vector_repeats) < 1:
         parser.error(
             "--steps, --frames, --repeats, --num-envs and --vector-repeats must be positive"

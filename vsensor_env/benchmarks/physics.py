@@ -248,11 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.out:  # before the work, not after it
-        from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import parse_figures_args
 
-        check_output(args.out, force=args.force)
+    args = parse_figures_args(build_parser(), argv)
     if args.quick:
         args.seconds, args.hours, args.repeats = min(args.seconds, 20.0), min(args.hours, 0.05), 3
     if args.seconds <= 0 or args.hours <= 0 or args.repeats < 1 or args.frames < 1:

@@ -101,11 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.out:  # before the work, not after it
-        from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import parse_figures_args
 
-        check_output(args.out, force=args.force)
+    args = parse_figures_args(parser, argv)
     if args.repeats < 1:
         parser.error("--repeats must be positive")
     os.environ.setdefault("OMP_NUM_THREADS", "1")

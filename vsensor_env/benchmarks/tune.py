@@ -192,11 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.out:  # before the work, not after it
-        from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import parse_figures_args
 
-        check_output(args.out, force=args.force)
+    args = parse_figures_args(build_parser(), argv)
     if not args.data and not args.study:
         raise ValueError("give --data FILE (epoch costs) and/or --study STORAGE (trial costs)")
     results: dict[str, Any] = {}

@@ -108,11 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.out:  # before the work, not after it
-        from vsensor_env.commands._io import check_output
+    from vsensor_env.commands._io import parse_figures_args
 
-        check_output(args.out, force=args.force)
+    args = parse_figures_args(build_parser(), argv)
     if args.repeats < 10 or args.rounds < 1:
         raise ValueError("--repeats must be >= 10 and --rounds >= 1")
 

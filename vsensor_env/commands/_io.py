@@ -25,6 +25,7 @@ __all__ = [
     "check_output_folder",
     "check_suffix",
     "check_threads",
+    "parse_figures_args",
 ]
 
 from vsensor_env._files import VIDEO_SUFFIXES
@@ -122,10 +123,21 @@ def add_quiet_argument(p: argparse.ArgumentParser) -> None:
 
 def add_figures_out_argument(p: argparse.ArgumentParser) -> None:
     """``--out PATH`` of a ``vsensor perf`` target (its figures as JSON; ``--json PATH`` is the
-    old spelling) and ``--force``; check it with :func:`check_output` before the work."""
+    old spelling) and ``--force``; parse them with :func:`parse_figures_args`."""
     p.add_argument("--out", metavar="PATH", help="also write the figures to PATH as JSON")
     add_deprecated_alias(p, "--json", "--out")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+
+
+def parse_figures_args(
+    parser: argparse.ArgumentParser, argv: list[str] | None
+) -> argparse.Namespace:
+    """A ``vsensor perf`` target's arguments, its ``--out`` checked before the work (refused
+    when it exists without ``--force``), not found taken at the end of a long run."""
+    args = parser.parse_args(argv)
+    if args.out:
+        check_output(args.out, force=args.force)
+    return args
 
 
 def add_device_argument(p: argparse.ArgumentParser, *, what: str = "learned models train") -> None:
