@@ -158,3 +158,27 @@ def test_long_commands_print_nothing_on_stderr_with_quiet(tmp_path, capsys, argv
     assert main([*argv, "--out", str(tmp_path / "b"), "--quiet"]) == 0
     captured = capsys.readouterr()
     assert captured.err == "" and captured.out
+
+
+def test_train_shows_epochs_and_quiet_turns_them_off(tmp_path, capsys) -> None:
+    data = tmp_path / "d2.npz"
+    assert main(["generate", "--dataset", "2", "--seconds", "10", "--out", str(data),
+                 "--quiet"]) == 0  # fmt: skip
+    train = ["train", "--data", str(data), "--model", "mlp", "--max-epochs", "2"]
+    capsys.readouterr()
+    assert main([*train, "--out", str(tmp_path / "a.pt")]) == 0
+    assert "2/2" in _bar(capsys.readouterr().err, "mlp:")
+    assert main([*train, "--out", str(tmp_path / "b.pt"), "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert "epoch" not in captured.err and "wrote" in captured.out
+
+
+def test_a_one_sensor_command_refuses_a_second_sensor(tmp_path, capsys) -> None:
+    """argparse keeps the last of a repeated option: evaluate scored only the second."""
+    for argv in (["evaluate", "--data", "d.npz"], ["track", "v.mp4"], ["watch", "v.mp4"]):
+        with pytest.raises(SystemExit) as stop:
+            main([*argv, "--sensor", "kalman", "--sensor", "multibody"])
+        assert stop.value.code == 2
+        err = capsys.readouterr().err
+        assert "--sensor given twice ('kalman' and 'multibody')" in err, argv
+        assert "vsensor benchmark --sensor A --sensor B" in err

@@ -32,7 +32,7 @@ __all__ = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import OneSensor, add_deprecated_alias
 
     p = argparse.ArgumentParser(prog="vsensor perf live", description=__doc__)
     p.add_argument("--seconds", type=float, default=10.0, help="video length [s]")
@@ -43,7 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="source frame rate [Hz]",
     )  # fmt: skip
     add_deprecated_alias(p, "--fps", "--frame-rate", type=float)
-    p.add_argument("--sensor", default="kalman", help="a causal sensor (name or file)")
+    p.add_argument(
+        "--sensor", action=OneSensor, default="kalman", help="a causal sensor (name or file)"
+    )
     p.add_argument("--repeats", type=int, default=3, help="runs (each figure: their median)")
     p.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")
     return p

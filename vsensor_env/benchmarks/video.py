@@ -31,14 +31,17 @@ __all__ = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_deprecated_alias
+    from vsensor_env.commands._io import OneSensor, add_deprecated_alias
 
     p = argparse.ArgumentParser(prog="vsensor perf video", description=__doc__)
     p.add_argument("--seconds", type=float, default=5.0, help="video length [s]")
     p.add_argument("--width", type=int, default=2240, help="[px]")
     p.add_argument("--height", type=int, default=1200, help="[px]")
     p.add_argument(
-        "--sensor", default="multibody", help="a sensor name or file (default multibody)"
+        "--sensor",
+        action=OneSensor,
+        default="multibody",
+        help="a sensor name or file (default multibody)",
     )
     add_deprecated_alias(p, "--model", "--sensor")
     p.add_argument("--repeats", type=int, default=3, help="runs per figure (median)")

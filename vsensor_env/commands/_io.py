@@ -13,6 +13,7 @@ from typing import Any
 
 __all__ = [
     "IMAGE_SUFFIXES",
+    "OneSensor",
     "PLOT_SUFFIXES",
     "VIDEO_SUFFIXES",
     "add_deprecated_alias",
@@ -184,6 +185,31 @@ class _DeprecatedOption(argparse.Action):
         print(f"{parser.prog}: warning: {option_string} is deprecated; use {self.new}",
               file=sys.stderr)  # fmt: skip
         setattr(namespace, self.dest, self.const if self.nargs == 0 else values)
+
+
+class _DefaultName(str):
+    """A default sensor name as an object of its own (a typed ``kalman`` may be the same
+    interned string as the default)."""
+
+
+class OneSensor(argparse.Action):
+    """``--sensor`` of a command that runs one sensor (track, evaluate, watch, perf video and
+    live): given twice, argparse would keep the last one without a word, and a user comparing
+    two sensors would get one; so a second is refused with the command that compares."""
+
+    def __init__(self, option_strings, dest, *, default: Any = None, **kwargs) -> None:
+        if isinstance(default, str):  # its own object, so that `is` tells it from a typed value
+            default = _DefaultName(default)
+        super().__init__(option_strings, dest, default=default, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        first = getattr(namespace, self.dest, None)
+        if first is not None and first is not self.default:
+            parser.error(
+                f"{option_string} given twice ({first!r} and {values!r}): this command runs "
+                "one sensor; compare several with vsensor benchmark --sensor A --sensor B"
+            )
+        setattr(namespace, self.dest, values)
 
 
 def add_deprecated_alias(

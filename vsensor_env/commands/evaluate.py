@@ -31,7 +31,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from vsensor_env.commands._io import add_deprecated_alias, add_device_argument, add_quiet_argument
+from vsensor_env.commands._io import (
+    OneSensor,
+    add_deprecated_alias,
+    add_device_argument,
+    add_quiet_argument,
+)
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -48,7 +53,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     what = p.add_mutually_exclusive_group(required=True)
-    what.add_argument("--sensor", help="sensor file, or a built-in name (vsensor sensors)")
+    what.add_argument(
+        "--sensor", action=OneSensor, help="sensor file, or a built-in name (vsensor sensors)"
+    )
     add_deprecated_alias(what, "--model", "--sensor")
     add_deprecated_alias(what, "--estimator", "--sensor")
     p.add_argument("--data", required=True, help="dataset file (e.g. Dataset 3, .npz)")

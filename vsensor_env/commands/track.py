@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
+from vsensor_env.commands._io import OneSensor, add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 
 __all__ = [
@@ -35,7 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("video", help="video file")
     what = p.add_mutually_exclusive_group(required=True)
-    what.add_argument("--sensor", help="sensor file, or a built-in name (vsensor sensors)")
+    what.add_argument(
+        "--sensor", action=OneSensor, help="sensor file, or a built-in name (vsensor sensors)"
+    )
     add_deprecated_alias(what, "--model", "--sensor")
     p.add_argument(
         "--preprocess",

@@ -228,7 +228,8 @@ def _train_on_dataset(args: argparse.Namespace, model: Any, window: int):
         f"{int(train_sel.sum())} frames of {args.data}"
     )
     t0 = time.perf_counter()
-    train_sensor(sensor, train, time_budget_s=args.time_budget, source=str(args.data))
+    train_sensor(sensor, train, time_budget_s=args.time_budget, source=str(args.data),
+                 progress=not args.quiet)  # fmt: skip
     _report_fit(model, time.perf_counter() - t0)
     if n_test:
         sel = ~train_sel

@@ -9,7 +9,7 @@ import signal
 import sys
 import time
 
-from vsensor_env.commands._io import add_deprecated_alias, add_quiet_argument
+from vsensor_env.commands._io import OneSensor, add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
 from vsensor_env.commands.track import (
     add_exposure_argument,
@@ -41,7 +41,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("source", help="camera index, stream URL, image folder/pattern, or video")
-    p.add_argument("--sensor", default="kalman", help="sensor file or built-in name (causal)")
+    p.add_argument(
+        "--sensor", action=OneSensor, default="kalman", help="sensor file or built-in name (causal)"
+    )
     p.add_argument("--csv", default=None, help="CSV of the forces, a row per frame (- : stdout)")
     p.add_argument("--jsonl", default=None, help="JSON lines, one per frame (- : stdout)")
     p.add_argument("--mqtt", default=None, help="publish each frame: mqtt://HOST[:PORT]/TOPIC")
