@@ -252,3 +252,22 @@ def test_watch_serves_the_dashboard_while_it_runs(clip, capsys, monkeypatch):
     assert '<canvas id="plot"' in seen["page"] and "http" not in script  # nothing external
     assert seen["info"]["sensor"] == "kalman"
     assert "dashboard: http://127.0.0.1:" in capsys.readouterr().err
+
+
+def test_a_slow_cpu_calibrates_a_file_on_the_same_frames(clip):
+    """The calibration timeout runs in the frames' own time: a file held up by a slow CPU
+    (here a preview that takes 50 ms a frame: 1 s of wall clock by frame 20, before the first
+    revolution ends in the source time at frame 30 or so)
+    still calibrates on the first revolution, as on a fast one (it took ``now`` before)."""
+
+    def slow(image, frame) -> None:
+        time.sleep(0.05)
+
+    with LiveSensor(str(clip["pngs"] / "*.png"), "kalman", frame_rate=60.0) as live:
+        fast = list(live)
+    with LiveSensor(str(clip["pngs"] / "*.png"), "kalman", frame_rate=60.0, preview=slow,
+                    calibration_timeout_s=1.0) as live:  # fmt: skip
+        slow_frames = list(live)
+    assert fast[-1].calibration.frames / 60.0 < 1.0  # the revolution ends before the timeout
+    assert slow_frames[-1].calibration == fast[-1].calibration
+    np.testing.assert_array_equal([f.forces for f in slow_frames], [f.forces for f in fast])

@@ -29,8 +29,10 @@ unequal noise read over the run) are not applied: read on the first frames they 
 with P0 and P1 tracked. Until then frames are held (their points only; the ``preview`` callback
 sees each one at once, with NaN forces); when the revolution completes, they are run through
 the sensor and yielded in order, then every frame is yielded as it is processed. If no
-revolution completes within ``calibration_timeout_s`` (a stopped machine), or the source ends
-or is stopped first, the frames so far calibrate as ``vsensor track`` does on a short video
+revolution completes within ``calibration_timeout_s`` of source time (a stopped machine; the
+frames' own times, so that a file calibrates on the same frames however slow the CPU), or the
+source ends or is stopped first, the frames so far calibrate as ``vsensor track`` does on a short
+video
 (a message says so); with fewer than three usable frames the held frames are yielded with NaN
 forces and calibration goes on.
 
@@ -540,8 +542,8 @@ class LiveSensor:
         from vsensor_env.measurement.chain import revolution_window
 
         now = time.perf_counter()
-        if not self._held:
-            self._held_since = now
+        if not self._held:  # in the source's time: a file calibrates the same on any CPU
+            self._held_since = t.grabbed.time_s
         self._held.append(t)
         px = self._held_px()
         idx, turned = revolution_window(px[:, 0], px[:, 1], revolutions=self.revolutions)
@@ -556,7 +558,7 @@ class LiveSensor:
             )  # fmt: skip
             self.preview(t.grabbed.image, pending)
         done = idx.size >= 3 and turned >= self.revolutions * (1.0 - 1e-9)
-        if done or now - self._held_since > self.calibration_timeout_s:
+        if done or t.grabbed.time_s - self._held_since > self.calibration_timeout_s:
             yield from self._calibrate(final=not done)
 
     def _live_corrections(self, px: np.ndarray, mm_per_px: float) -> None:
