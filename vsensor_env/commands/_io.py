@@ -133,8 +133,8 @@ def add_figures_out_argument(p: argparse.ArgumentParser) -> None:
 def parse_figures_args(
     parser: argparse.ArgumentParser, argv: list[str] | None
 ) -> argparse.Namespace:
-    """A ``vsensor perf`` target's arguments, its ``--out`` checked before the work (refused
-    when it exists without ``--force``), not found taken at the end of a long run."""
+    """A ``vsensor perf`` target's arguments, with its ``--out`` checked before the work: an
+    existing file without ``--force`` is refused at once, not after a long run."""
     args = parser.parse_args(argv)
     if args.out:
         check_output(args.out, force=args.force)
