@@ -448,25 +448,13 @@ class KalmanEstimator(Estimator):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
         if isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= 60:
             raise ValueError(f"window={window!r} must be a whole number of frames in [1, 60]")
-        if max_coast_s is not None and (
-            isinstance(max_coast_s, bool)
-            or not isinstance(max_coast_s, int | float)
-            or not (math.isfinite(max_coast_s) and max_coast_s >= 0)
-        ):
+        if max_coast_s is not None and not (_is_real(max_coast_s) and max_coast_s >= 0):
             raise ValueError(f"max_coast_s={max_coast_s!r} s must be None or a number >= 0")
         fs = frame_rate
-        if (
-            isinstance(fs, bool)
-            or not isinstance(fs, int | float)
-            or not (math.isfinite(fs) and fs > 0)
-        ):
+        if not (_is_real(fs) and fs > 0):
             raise ValueError(f"frame_rate={frame_rate!r} Hz must be a positive number")
         e = exposure_s
-        if (
-            isinstance(e, bool)
-            or not isinstance(e, int | float)
-            or not (math.isfinite(e) and 0.0 <= e <= 1.0 / fs)
-        ):
+        if not (_is_real(e) and 0.0 <= e <= 1.0 / fs):
             raise ValueError(
                 f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = {1.0 / fs:g}]"
             )
@@ -479,11 +467,7 @@ class KalmanEstimator(Estimator):
                 f"harmonics={harmonics!r} must be a whole number in [0, {_MAX_HARMONICS}]"
             )
         hm = harmonic_memory_s
-        if (
-            isinstance(hm, bool)
-            or not isinstance(hm, int | float)
-            or not (math.isfinite(hm) and hm > 0)
-        ):
+        if not (_is_real(hm) and hm > 0):
             raise ValueError(f"harmonic_memory_s={hm!r} s must be a positive number")
         self.mechanism = mechanism
         self.frame_rate = float(fs)
@@ -1452,6 +1436,11 @@ class KalmanEstimator(Estimator):
 
 #: Upper-triangle entries of the calibration's 4 x 4 information matrix, in storage order.
 _CAL_UPPER = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3))
+
+
+def _is_real(value: Any) -> bool:
+    """A finite int or float, not a bool (the constructor's checks of its physical numbers)."""
+    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
 
 
 def _cholesky4(a: list[float]) -> tuple[float, ...]:
