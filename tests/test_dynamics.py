@@ -173,3 +173,21 @@ def test_torch_ground_reactions_equal_numpy_and_are_differentiable(mech):
     np.testing.assert_allclose(args[2].grad.numpy(), dfa, rtol=1e-9, atol=1e-12)
     small = [a.detach()[:4].clone().requires_grad_() for a in args]
     assert torch.autograd.gradcheck(lambda a, b, c: ground_reactions_torch(mech, a, b, c), small)
+
+
+def test_float_functions_equal_the_closed_form_to_the_bit(mech):
+    """The written-out float path and reactions (the Kalman filter's per-frame path) do the same
+    operations as ``_loop`` and the elimination: equal to the bit, and the same error."""
+    from vsensor_env.physics.joints import float_functions, ground_reactions, joint_path
+
+    path, reactions = float_functions(mech)
+    rng = np.random.default_rng(3)
+    states = zip(*(rng.uniform(-lim, lim, 2000).tolist() for lim in (40.0, 30.0, 300.0)))
+    for th, w, al in [(0.0, 0.0, 0.0), (np.pi, -1.0, 0.0), *states]:
+        assert path(th) == joint_path(mech, th)
+        assert reactions(th, w, al) == ground_reactions(mech, th, w, al)
+    for bad in ((np.nan, 1.0, 0.0), (0.0, np.inf, 0.0), (0.0, 1.0, -np.inf)):
+        with pytest.raises(ValueError, match="must be finite"):
+            reactions(*bad)
+    with pytest.raises(ValueError, match="must be finite"):
+        path(np.nan)

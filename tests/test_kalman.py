@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -139,6 +141,21 @@ def test_batch_equals_streaming_with_lost_markers():
     np.testing.assert_allclose(np.array([est.update(row) for row in pts]), forces, rtol=1e-12)
     assert np.isnan(forces[:3]).all() and np.isfinite(forces[3:]).all()
     assert est.window == 1 and est.causal
+
+
+def test_a_copied_or_pickled_filter_goes_on_exactly_as_the_original():
+    """The per-frame float functions are closures: a copy rebuilds them from the mechanism."""
+    th, _, _ = _smooth_motion(200)
+    pts = _points(MECH, th, np.random.default_rng(5))
+    est = KalmanEstimator(MECH, frame_rate=FS, calibrate=True, window=3, harmonics=1)
+    for row in pts[:100]:
+        est.update(row)
+    clones = [pickle.loads(pickle.dumps(est)), copy.deepcopy(est)]
+    for row in pts[100:]:
+        want = est.update(row, return_std=True)
+        for clone in clones:
+            got = clone.update(row, return_std=True)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
 
 def test_lost_markers_widen_the_interval_and_recover():

@@ -26,7 +26,9 @@ One crank state given as Python floats takes a fast path through the same formul
 uses ``math``'s elementary functions instead of numpy's (chosen from the input type), so one
 sample costs microseconds instead of numpy's per-call overhead. :func:`ground_reactions` (the
 reactions alone) and :func:`joint_path` (P1, P2 and their derivatives in the crank angle)
-return floats for floats, for per-frame state estimators (:mod:`vsensor_env.sensors.kalman`).
+return floats for floats; :func:`float_functions` gives both for one mechanism as plain
+functions of floats, written out with its constants bound (bit-identical, about half the cost),
+for per-frame state estimators (:mod:`vsensor_env.sensors.kalman`).
 :func:`ground_reactions_torch` runs the same formulas on torch tensors (differentiable), for
 learned sensors whose network estimates the crank state (:mod:`vsensor_env.sensors.structured`).
 """
@@ -47,6 +49,7 @@ __all__ = [
     "InverseDynamics",
     "Kinematics",
     "crank_equation",
+    "float_functions",
     "forward_dynamics",
     "ground_reactions",
     "inverse_dynamics",
@@ -491,6 +494,96 @@ def joint_path(mechanism: FourBarMechanism, crank_angle) -> tuple:
     # P1 turns about A with the crank, P2 about B with the rocker (w3 per unit crank speed).
     return (lp.p1x, lp.p1y, lp.p2x, lp.p2y, -lp.p1y, lp.p1x, -r * lp.w3 * lp.s3,
             r * lp.w3 * lp.c3)  # fmt: skip
+
+
+def float_functions(mechanism: FourBarMechanism) -> tuple:
+    """``(path, reactions)``: :func:`joint_path` and :func:`ground_reactions` of one float crank
+    state as two plain functions of floats, for the per-frame path of state estimators.
+
+    ``path(theta)`` and ``reactions(theta, omega, alpha)`` run ``_loop``'s and
+    :func:`solve_newton_euler`'s formulas written out for floats with the mechanism's constants
+    bound once, and only the terms their outputs need (the path skips the accelerations, the
+    reactions the torque). Each operation is the one ``_loop`` and the elimination do, in their
+    order, so the results are the same to the bit (tests/test_dynamics.py checks); a non-finite
+    state raises the same error.
+    """
+    cos, sin, sqrt, isfinite = math.cos, math.sin, math.sqrt, math.isfinite
+    a, c, r = mechanism.crank_length, mechanism.coupler_length, mechanism.rocker_length
+    bx, by = mechanism.pivot_b
+    branch = mechanism.branch
+    cc_rr, cc = c * c - r * r, c * c
+    f1, f2, f3 = mechanism.com_fractions
+    k2, k3 = f2 * c, f3 * r
+    m1, m2, m3 = mechanism.masses
+    _, i2, i3 = mechanism.inertias
+    gx, gy = mechanism.gravity
+    q1, q2 = f2 * c, (1.0 - f2) * c  # the coupler's arms (_ideal_arms)
+    r2, rb = (1.0 - f3) * r, f3 * r  # the rocker's
+
+    def path(theta: float) -> tuple:
+        if not isfinite(theta):
+            raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+        ct, st = cos(theta), sin(theta)
+        p1x, p1y = a * ct, a * st
+        dx, dy = bx - p1x, by - p1y
+        d2 = dx * dx + dy * dy
+        dist = sqrt(d2)
+        s = (cc_rr + d2) / (2.0 * dist)
+        v = cc - s * s
+        h = branch * sqrt(0.0 if 0.0 > v else v) / dist
+        s = s / dist
+        p2x = p1x + s * dx - h * dy
+        p2y = p1y + s * dy + h * dx
+        c2, s2 = (p2x - p1x) / c, (p2y - p1y) / c
+        c3, s3 = (p2x - bx) / r, (p2y - by) / r
+        w3 = a * (st * c2 - ct * s2) / (r * (s3 * c2 - c3 * s2))  # per unit crank speed
+        return p1x, p1y, p2x, p2y, -p1y, p1x, -r * w3 * s3, r * w3 * c3
+
+    def reactions(theta: float, omega: float, alpha: float) -> tuple:
+        if not (isfinite(theta) and isfinite(omega) and isfinite(alpha)):
+            raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+        ct, st = cos(theta), sin(theta)
+        p1x, p1y = a * ct, a * st
+        dx, dy = bx - p1x, by - p1y
+        d2 = dx * dx + dy * dy
+        dist = sqrt(d2)
+        s = (cc_rr + d2) / (2.0 * dist)
+        v = cc - s * s
+        h = branch * sqrt(0.0 if 0.0 > v else v) / dist
+        s = s / dist
+        p2x = p1x + s * dx - h * dy
+        p2y = p1y + s * dy + h * dx
+        c2, s2 = (p2x - p1x) / c, (p2y - p1y) / c
+        c3, s3 = (p2x - bx) / r, (p2y - by) / r
+        s32 = s3 * c2 - c3 * s2
+        aw = a * omega
+        w2 = aw * (st * c3 - ct * s3) / (c * s32)
+        w3 = aw * (st * c2 - ct * s2) / (r * s32)
+        ww, ww2, ww3 = omega * omega, w2 * w2, w3 * w3
+        a1x = -a * (alpha * st + ww * ct)
+        a1y = a * (alpha * ct - ww * st)
+        rx = c * ww2 * c2 - r * ww3 * c3 - a1x
+        ry = c * ww2 * s2 - r * ww3 * s3 - a1y
+        al2 = (rx * c3 + ry * s3) / (c * s32)
+        al3 = (rx * c2 + ry * s2) / (r * s32)
+        # solve_newton_euler on these accelerations and _ideal_arms' arms (negating a product
+        # is exact, so -(-x * y) is written x * y).
+        n1x, n1y = m1 * (f1 * a1x - gx), m1 * (f1 * a1y - gy)
+        n2x = m2 * (a1x - k2 * (al2 * s2 + ww2 * c2) - gx)
+        n2y = m2 * (a1y + k2 * (al2 * c2 - ww2 * s2) - gy)
+        n3x = m3 * (-k3 * (al3 * s3 + ww3 * c3) - gx)
+        n3y = m3 * (k3 * (al3 * c3 - ww3 * s3) - gy)
+        q1x, q1y, rbx, rby = q1 * c2, q1 * s2, rb * c3, rb * s3  # minus the arms
+        u3x, u3y = r2 * c3 + rbx, r2 * s3 + rby
+        mom3 = i3 * al3 + (rbx * n3y - rby * n3x)
+        u2x, u2y = q2 * c2 + q1x, q2 * s2 + q1y
+        mom2 = i2 * al2 + (q1x * n2y - q1y * n2x)
+        det = u2x * u3y - u2y * u3x
+        f23x = -(mom3 * u2x + mom2 * u3x) / det
+        f23y = -(mom3 * u2y + mom2 * u3y) / det
+        return n1x + (n2x + f23x), n1y + (n2y + f23y), n3x - f23x, n3y - f23y
+
+    return path, reactions
 
 
 def _unit_pass(m: FourBarMechanism, th: np.ndarray, w: np.ndarray):

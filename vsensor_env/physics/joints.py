@@ -11,6 +11,7 @@ entry here.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,7 @@ from vsensor_env.physics.linkage import linkage_types
 
 __all__ = [
     "crank_equation",
+    "float_functions",
     "forward_dynamics",
     "ground_reactions",
     "inverse_dynamics",
@@ -88,6 +90,16 @@ def joint_path(mechanism: Any, crank_angle) -> tuple:
     if type(crank_angle) in _SCALARS:
         return tuple(float(v) for v in parts)
     return parts
+
+
+def float_functions(mechanism: Any) -> tuple:
+    """``(path, reactions)``: :func:`joint_path` of a float angle and :func:`ground_reactions`
+    of a float state as plain functions of floats, for per-frame estimators (the mechanism's
+    closed form's written-out ones where it has them, the same numbers)."""
+    own = getattr(getattr(mechanism, "closed_form", None), "float_functions", None)
+    if own is not None:
+        return own(mechanism)
+    return functools.partial(joint_path, mechanism), functools.partial(ground_reactions, mechanism)
 
 
 def crank_equation(mechanism: Any, crank_angle, crank_speed=0.0):

@@ -66,7 +66,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from vsensor_env.physics.joints import ground_reactions, inverse_dynamics, joint_path
+from vsensor_env.physics.joints import (
+    float_functions,
+    ground_reactions,
+    inverse_dynamics,
+)
 from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.pipeline import Estimator
@@ -379,7 +383,7 @@ def _mixture_std(d, comps):
 
 
 def _forces_and_std(
-    mechanism: FourBarMechanism,
+    reactions: Any,
     table: ReactionTable,
     th: float,
     w: float,
@@ -387,10 +391,11 @@ def _forces_and_std(
     comps: list[tuple],
 ) -> tuple[np.ndarray, np.ndarray]:
     """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic (the
-    Jacobian from the table)."""
+    Jacobian from the table; ``reactions``: the mechanism's float reactions,
+    :func:`~vsensor_env.physics.joints.float_functions`)."""
     dth, dw, dal = table.jacobian(th, w, al)
     std = [_mixture_std(c, comps) for c in zip(dth, dw, dal)]
-    return np.array(ground_reactions(mechanism, th, w, al)), np.array(std)
+    return np.array(reactions(th, w, al)), np.array(std)
 
 
 class KalmanEstimator(Estimator):
@@ -470,6 +475,9 @@ class KalmanEstimator(Estimator):
         if not (_is_real(hm) and hm > 0):
             raise ValueError(f"harmonic_memory_s={hm!r} s must be a positive number")
         self.mechanism = mechanism
+        # The joint path and the reactions of one float state, with the linkage's constants
+        # bound once (the per-frame path; dropped when pickled, see __getstate__).
+        self._path, self._reactions = float_functions(mechanism)
         self.frame_rate = float(fs)
         self.exposure_s = float(e)
         self.smoother = bool(smoother)
@@ -518,6 +526,16 @@ class KalmanEstimator(Estimator):
                 terms = (q * dt**3 / 3.0, q * dt * dt / 2.0, 0.0, q * dt, 0.0, _PINNED_VAR)
             self._noise_terms.append((m["kind"] == "accelerating", terms))
         self.reset()
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The float functions are closures (not picklable): rebuilt from the mechanism.
+        state = self.__dict__.copy()
+        del state["_path"], state["_reactions"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._path, self._reactions = float_functions(self.mechanism)
 
     # ------------------------------------------------------------------ config
     def config(self) -> dict[str, Any]:
@@ -628,11 +646,11 @@ class KalmanEstimator(Estimator):
             return (nan, nan.copy()) if return_std else nan
         th, w, al = self._state
         if not return_std:
-            return np.array(ground_reactions(self.mechanism, th, w, al))
+            return np.array(self._reactions(th, w, al))
         cv = self._cal_theta_var  # the calibration's share of the angle's uncertainty
         comps = [(m, x[0] - th, x[1] - w, x[2] - al, x[3] + cv, *x[4:])
                  for m, x in zip(self._mu, self._x)]  # fmt: skip
-        return _forces_and_std(self.mechanism, reaction_table(self.mechanism), th, w, al, comps)
+        return _forces_and_std(self._reactions, reaction_table(self.mechanism), th, w, al, comps)
 
     def advance(self, row: Any, *, confidence: Any = None) -> None:
         """Advance the filter by one frame ``[x1, y1, x2, y2]`` mm without computing forces
@@ -830,22 +848,22 @@ class KalmanEstimator(Estimator):
         see2 = math.isfinite(x2) and math.isfinite(y2)
         if not (see1 or see2):
             return None
-        mech = self.mechanism
+        path = self._path
         lin = theta
         var = self._var  # the markers' variances from the tracker's confidence (None: 1)
         if var is not None:
             w11, w12, w22 = _marker_weights(var, see1, see2)
         if self._blur > 0.0 and omega != 0.0:
             c = 1000.0 * self._blur * omega * omega
-            d0 = joint_path(mech, lin)
-            d1 = joint_path(mech, lin + _CURVATURE_STEP)
+            d0 = path(lin)
+            d1 = path(lin + _CURVATURE_STEP)
             x1 -= c * (d1[4] - d0[4]) / _CURVATURE_STEP
             y1 -= c * (d1[5] - d0[5]) / _CURVATURE_STEP
             x2 -= c * (d1[6] - d0[6]) / _CURVATURE_STEP
             y2 -= c * (d1[7] - d0[7]) / _CURVATURE_STEP
         iterations = _MAX_ITERATIONS if see1 else 1
         for it in range(iterations):
-            p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y = joint_path(mech, lin)
+            p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y = path(lin)
             p1x, p1y, p2x, p2y = 1000.0 * p1x, 1000.0 * p1y, 1000.0 * p2x, 1000.0 * p2y  # mm
             e1x, e1y = x1 - p1x, y1 - p1y
             e2x, e2y = x2 - p2x, y2 - p2y
