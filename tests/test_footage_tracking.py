@@ -14,13 +14,13 @@ from footage import behind, cast, clutter, noisy, reencode
 from vsensor_env.apps.video import (
     FORCE_COLUMNS,
     PX_COLUMNS,
-    _bgr_colors,
     calibrate_markers,
     read_csv_columns,
     render_video,
     track_video,
     write_forces_csv,
 )
+from vsensor_env.vision.camera_tracking import footage_colors
 from vsensor_env.vision.tracking import FootageTracker, MarkerTracker
 
 W, H = 1120, 600
@@ -68,7 +68,7 @@ def _track_frames(video, tracker) -> list:
 
 
 def test_phone_video_is_tracked_on_every_frame_where_hsv_fails(phone):
-    colors = _bgr_colors((0.0, 120.0, 240.0), 25.0, 40.0)
+    colors = footage_colors((0.0, 120.0, 240.0), 25.0, 40.0)
     plain = _track_frames(phone, MarkerTracker(colors=colors))
     # The old rule: the cast turns the grey links orange around the red P0 (ambiguous).
     assert np.mean([r.visible[0] for r in plain]) < 0.6
@@ -110,7 +110,7 @@ def test_a_hidden_pivot_is_lost_not_taken_from_a_red_object_elsewhere(clean, tmp
         return frame
 
     video = reencode(clean.video, tmp_path / "hidden.mp4", hide)
-    colors = _bgr_colors((0.0, 120.0, 240.0), 25.0, 40.0)
+    colors = footage_colors((0.0, 120.0, 240.0), 25.0, 40.0)
     results = _track_frames(video, FootageTracker(colors=colors, coupler_to_crank=3.0))
     seen = np.array([r.visible for r in results])
     assert not seen[40:60, 0].any() and seen[:40].all() and seen[60:].all()
@@ -119,7 +119,7 @@ def test_a_hidden_pivot_is_lost_not_taken_from_a_red_object_elsewhere(clean, tmp
 
 
 def test_footage_tracker_on_a_clean_render_matches_the_hsv_tracker(clean):
-    colors = _bgr_colors((0.0, 120.0, 240.0), 25.0, 40.0)
+    colors = footage_colors((0.0, 120.0, 240.0), 25.0, 40.0)
     plain = _track_frames(clean.video, MarkerTracker(colors=colors))
     footage = _track_frames(clean.video, FootageTracker(colors=colors))
     truth = _truth_px(clean.video)

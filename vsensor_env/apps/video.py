@@ -67,6 +67,15 @@ from vsensor_env._files import VIDEO_SUFFIXES, replace_on_success
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.motion import REV_PER_S, MotionLaw, MultiSine, as_law
 from vsensor_env.vision.camera import CAMERA_MODELS
+from vsensor_env.vision.camera_tracking import (
+    FOOTAGE_HUE_TOL_DEG,
+    FOOTAGE_MIN_CHROMA,
+    MARKER_MODEL_FORMAT,
+    as_fiducials,
+    camera_tracker,
+    p1_p2_length,
+    video_tracker,
+)
 from vsensor_env.vision.markers import marker_rgb, parse_marker_colors
 
 __all__ = [
@@ -285,7 +294,7 @@ def render_video(
         raise FileNotFoundError(f"output folder {str(out.parent)!r} does not exist")
     n_frames = max(1, int(round(seconds * fps)))
     imaging = as_imaging(imaging)
-    fiducials = _as_fiducials(fiducials, machine)
+    fiducials = as_fiducials(fiducials, machine)
     for key in ("readout_s", "exposure_s"):  # the machine's camera: its shutter and exposure
         stated = 0.0 if machine is None else getattr(machine, key)
         if stated > 0:
@@ -491,25 +500,6 @@ def _video_writer(tmp: Path, out: Path, fps: float, size: tuple[int, int], h264_
     return writer
 
 
-def _as_fiducials(value: Any, machine: Any):
-    from vsensor_env.vision.markers import FiducialMarkers
-
-    if value is None:
-        return None if machine is None else machine.fiducials
-    if machine is not None:
-        raise ValueError(
-            f"the machine {machine.source!r} sets the markers; do not also give fiducials "
-            '(set [markers] type = "aruco" in the machine file instead)'
-        )
-    if isinstance(value, FiducialMarkers):
-        return value
-    if value == "aruco":
-        return FiducialMarkers()
-    if value == "color":
-        return None
-    raise ValueError(f"fiducials={value!r} must be a FiducialMarkers, 'aruco' or 'color'")
-
-
 # ====================================================================== tracking
 @dataclass
 class TrackReport:
@@ -634,46 +624,6 @@ def _check_written_video(path: Path, shown: Path, n_frames: int) -> None:
         )
 
 
-def _bgr_colors(hues_deg: Sequence[float], hue_tol_deg: float, min_chroma: float):
-    from vsensor_env.vision.tracking import MarkerColor
-
-    # OpenCV decodes to BGR. Reading BGR as RGB swaps R and B, which maps hue h to 240 - h and
-    # keeps chroma, S and V: tracking the BGR frame with mapped hues saves a full-frame
-    # conversion (about 3 ms at 2240 x 1200) per frame.
-    return tuple(
-        MarkerColor(name, (240.0 - h) % 360.0, hue_tol_deg=hue_tol_deg, min_chroma=min_chroma)
-        for name, h in zip(MARKERS, hues_deg)
-    )
-
-
-def video_tracker(
-    hues_deg: Sequence[float],
-    hue_tol_deg: float,
-    min_chroma: float,
-    mechanism: Any,
-    *,
-    fiducials: Any = None,
-    marker_model: Any = None,
-    exposure_fraction: float = 0.0,
-) -> Any:
-    """The marker tracker of :func:`track_video` (BGR frames), also that of ``vsensor watch``:
-    one construction, so a live stream tracks exactly as a recorded video. With
-    ``fiducials`` (:class:`~vsensor_env.vision.markers.FiducialMarkers`) the printed markers
-    are found by id (:class:`~vsensor_env.vision.tracking.FiducialTracker`, told the
-    camera's ``exposure_fraction``: exposure time over frame period, for the motion blur)."""
-    from vsensor_env.vision.tracking import FiducialTracker, FootageTracker
-
-    if fiducials is not None:
-        return FiducialTracker(fiducials, bgr=True, exposure_fraction=exposure_fraction)
-    colors = _bgr_colors(hues_deg, hue_tol_deg, min_chroma)
-    if marker_model is not None:
-        colors = _model_colors(marker_model, bgr=True)
-    return FootageTracker(
-        colors=colors,
-        coupler_to_crank=p1_p2_length(mechanism) / mechanism.crank_length,
-    )
-
-
 def camera_exposure_s(exposure_s: float | None, machine: Any) -> float:
     """The camera's exposure [s] as track and watch take it: as given, else the machine's
     ``camera.exposure_s``, else 0 (not modelled)."""
@@ -694,75 +644,14 @@ def camera_readout_s(readout_s: float | str | None, machine: Any) -> float | str
     return float(readout_s)
 
 
-def camera_tracker(
-    hues_deg: Sequence[float],
-    hue_tol_deg: float,
-    min_chroma: float,
-    mechanism: Any,
-    *,
-    machine: Any = None,
-    fiducials: Any = None,
-    marker_model: Any = None,
-    exposure_s: float = 0.0,
-    frame_rate: float,
-) -> Any:
-    """The tracker ``vsensor track`` (:func:`track_video`) and ``vsensor watch``
-    (:class:`~vsensor_env.live.LiveSensor`) build for a camera: the markers given
-    (``fiducials``: ``"aruco"``, ``"color"`` or a FiducialMarkers), else the machine's
-    ``[markers]``; a colour ``marker_model``; the exposure as a fraction of the frame period
-    (:func:`video_tracker`). One construction, so a live stream tracks as a recording."""
-    return video_tracker(
-        hues_deg, hue_tol_deg, min_chroma, mechanism,
-        fiducials=_as_fiducials(fiducials, machine), marker_model=marker_model,
-        exposure_fraction=min(1.0, exposure_s * frame_rate),
-    )  # fmt: skip
-
-
-#: ``format`` of a marker-model file (``vsensor calibrate-markers``).
-MARKER_MODEL_FORMAT = "fourbarvision-marker-model"
-
-
-def _model_colors(model: Any, *, bgr: bool) -> tuple:
-    """The three MarkerColor of a marker model (a dict or a JSON file), hues for BGR frames
-    when ``bgr`` (see :func:`_bgr_colors`)."""
-    from vsensor_env.vision.tracking import MarkerColor
-
-    source = "the marker model"
-    if isinstance(model, str | Path):
-        source = repr(str(model))
-        try:
-            model = json.loads(Path(model).read_text())
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"marker model {source} cannot be read as JSON: {exc}") from None
-    if not isinstance(model, dict) or model.get("format") != MARKER_MODEL_FORMAT:
-        raise ValueError(
-            f"{source} is not a marker model (format {MARKER_MODEL_FORMAT!r}); make one with "
-            "vsensor calibrate-markers CLIP --out markers.json"
-        )
-    out = []
-    for name in MARKERS:
-        entry = model.get("markers", {}).get(name)
-        try:
-            hue = float(entry["hue_deg"])
-            color = MarkerColor(name, ((240.0 - hue) if bgr else hue) % 360.0,
-                                hue_tol_deg=float(entry["hue_tol_deg"]),
-                                min_chroma=float(entry["min_chroma"]))  # fmt: skip
-        except (TypeError, KeyError, ValueError) as exc:
-            raise ValueError(
-                f"{source}: markers.{name} needs hue_deg, hue_tol_deg and min_chroma ({exc})"
-            ) from None
-        out.append(color)
-    return tuple(out)
-
-
 def calibrate_markers(
     clip: str | Path,
     *,
     marker_colors: str | Sequence[Any] | None = None,
     machine: Any = None,
     max_frames: int = 120,
-    hue_tol_deg: float = 25.0,
-    min_chroma: float = 40.0,
+    hue_tol_deg: float = FOOTAGE_HUE_TOL_DEG,
+    min_chroma: float = FOOTAGE_MIN_CHROMA,
     progress: bool = False,
 ) -> dict[str, Any]:
     """The colour model of the three markers learnt from a short clip of the machine running
@@ -951,8 +840,8 @@ def track_video(
     marker_colors: str | Sequence[Any] | None = None,
     frame_rate: float | None = None,
     calibration_revolutions: float = 1.0,
-    hue_tol_deg: float = 25.0,
-    min_chroma: float = 40.0,
+    hue_tol_deg: float = FOOTAGE_HUE_TOL_DEG,
+    min_chroma: float = FOOTAGE_MIN_CHROMA,
     max_frames: int | None = None,
     machine: Any = None,
     check_geometry: bool = True,
@@ -1235,12 +1124,6 @@ def track_video(
         camera_rotation_rad=camera_rotation,
         force_names=tuple(pipeline.mechanism.reaction_names),
     )
-
-
-def p1_p2_length(mechanism: Any) -> float:
-    """The link between the markers P1 and P2 [m] (a four-bar's coupler, a slider-crank's rod)."""
-    p = mechanism.joint_positions(0.0)
-    return float(np.hypot(*(p[2] - p[1])))
 
 
 def check_marker_geometry(

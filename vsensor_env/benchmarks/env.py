@@ -14,6 +14,10 @@ Prints (medians of repeats):
   and through the env in pixels mode (physics included);
 * the noise-free tracking error against the projected truth, in px RMS.
 
+``--imaging SPEC`` instead runs the pixels mode with that imaging model (real footage: the
+footage tracker, as ``vsensor track``), and prints the frames with all three markers located,
+the tracking error and the step rate, beside the plain HSV tracker's figures on the same frames.
+
 Targets (one core): >= 10,000 steps/s in points mode (issue 3), >= 240 frames/s render +
 track, <= 0.1 px RMS; vector env (issue 17) >= 1,000,000 env steps/s for
 ``FourBarVisionPaper-v0`` at N = 1024 and >= 100x the single env's steps/s (same id, default
@@ -48,6 +52,7 @@ __all__ = [
     "TARGET_VECTOR_RATIO",
     "TARGET_VECTOR_SPS",
     "VECTOR_IDS",
+    "imaging_pixels_figures",
     "main",
     "render_track_figures",
 ]
@@ -331,6 +336,60 @@ def _pixels_mode(steps: int, repeats: int) -> tuple[list[float], float, float]:
     return rates, float(np.sqrt(np.nanmean(err**2))), float(np.nanmax(np.abs(err)))
 
 
+def imaging_pixels_figures(
+    imaging: str,
+    n_frames: int = 600,
+    width: int = 2240,
+    height: int = 1200,
+    *,
+    seed: int = 0,
+) -> dict[str, float]:
+    """The env's pixels mode with an ``imaging`` spec (real footage, tracked by the footage
+    tracker as ``vsensor track`` tracks it), ``n_frames`` steps of a varying crank speed:
+    the env's steps/s (medians of wall and CPU time per step: physics, imaging, tracking),
+    the fraction of frames with all three markers located (``located_pct``), the tracking
+    error of the located markers against the env's true projection (``rms_px``, ``max_px``)
+    and the mean confidence; and, for comparison, the plain HSV tracker (the pixels mode's
+    before issue 21) on the same frames: ``hsv_located_pct`` and ``hsv_wrong_pct`` (markers it
+    reported more than 3 marker radii from the truth, in % of the markers it reported)."""
+    from vsensor_env.envs.fourbar_v0 import FourBarVisionEnv
+    from vsensor_env.vision.tracking import MarkerTracker
+
+    env = FourBarVisionEnv(obs_mode="pixels", width=width, height=height, imaging=imaging)
+    obs, info = env.reset(seed=seed)
+    radius = env._renderer.marker_radius_px
+    hsv = MarkerTracker(expected_radius_px=radius)
+    steps, frames, wall, cpu = [info], [hsv.track(obs)], [], []
+    for k in range(1, n_frames):
+        w, c = time.perf_counter(), time.process_time()
+        obs, _, _, _, info = env.step(np.array([np.sin(0.05 * k)], np.float32))
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+        steps.append(info)
+        frames.append(hsv.track(obs))  # outside the env's timing
+    env.close()
+    visible = np.array([i["visible"] for i in steps])
+    err = np.array([i["measured_px"] - i["points_px"] for i in steps])[visible]
+    truth = np.array([i["points_px"] for i in steps])
+    hsv_vis = np.array([r.visible for r in frames])
+    hsv_err = np.hypot(*(np.array([r.centroids for r in frames]) - truth).transpose(2, 0, 1))
+    wrong = hsv_vis & ~(np.nan_to_num(hsv_err, nan=np.inf) <= 3.0 * radius)
+    return {
+        "imaging": imaging,
+        "steps_per_s": 1.0 / float(np.median(wall)) if wall else float("nan"),
+        "steps_per_cpu_s": 1.0 / float(np.median(cpu)) if cpu else float("nan"),
+        "located_pct": 100.0 * float(visible.all(axis=1).mean()),
+        "rms_px": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        "max_px": float(np.abs(err).max()) if err.size else float("nan"),
+        "confidence_mean": float(np.mean([i["confidence"] for i in steps])),
+        "hsv_located_pct": 100.0 * float(hsv_vis.all(axis=1).mean()),
+        "hsv_wrong_pct": 100.0 * float(wrong.sum() / max(1, hsv_vis.sum())),
+        "n_frames": int(n_frames),
+        "width": int(width),
+        "height": int(height),
+    }
+
+
 def _status(ok: bool) -> str:
     return "PASS" if ok else "FAIL"
 
@@ -361,8 +420,34 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--backend-steps", type=int, default=300, help="steps per round of the backend timing"
     )
+    parser.add_argument(
+        "--imaging", metavar="SPEC", action="append", default=None,
+        help="only the pixels mode with this imaging spec (repeatable; e.g. phone or "
+        "background=coffee,distractors=1): the footage tracker's located frames and error, "
+        "against the HSV tracker's on the same frames (imaging_pixels_figures)",
+    )  # fmt: skip
     add_figures_out_argument(parser)
     return parser
+
+
+def _imaging_report(args: argparse.Namespace) -> tuple[list[dict], bool]:
+    """``--imaging``: the footage-tracked pixels mode of each spec; ok when every spec has all
+    three markers located on >= 99 % of the frames (issue 21)."""
+    rows = [imaging_pixels_figures(spec, n_frames=args.frames) for spec in args.imaging]
+    print(f"FourBarVision-v0 pixels mode with imaging, 2240 x 1200, {args.frames} frames")
+    for r in rows:
+        ok = r["located_pct"] >= 99.0
+        print(
+            f"  {r['imaging']}: all three located {r['located_pct']:.1f} % of frames, "
+            f"{r['rms_px']:.3f} px RMS ({r['max_px']:.3f} max), confidence "
+            f"{r['confidence_mean']:.3f}; {r['steps_per_s']:,.1f} steps/s "
+            f"({r['steps_per_cpu_s']:,.1f} per CPU s)  {_status(ok)}"
+        )
+        print(
+            f"    HSV tracker on the same frames: all three {r['hsv_located_pct']:.1f} %, "
+            f"{r['hsv_wrong_pct']:.1f} % of its markers wrong (> 3 marker radii off)"
+        )
+    return rows, all(r["located_pct"] >= 99.0 for r in rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -388,6 +473,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.out:
             with open(args.out, "w") as fh:
                 json.dump({"backend": report}, fh, indent=2)
+        return 0 if ok else 1
+
+    if args.imaging:
+        rows, ok = _imaging_report(args)
+        if args.out:
+            with open(args.out, "w") as fh:
+                json.dump({"imaging": rows}, fh, indent=2)
         return 0 if ok else 1
 
     if args.vector_only:

@@ -194,7 +194,12 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
       and P2 relative to the measured P0 in mm (x right, y up in the image), the paper's per-frame
       model input. Computed from the analytic projection without rendering (the fast path).
     * ``obs_mode="pixels"``: the rendered ``uint8`` frame ``(height, width, 3)``; the tracked
-      points are in ``info["points"]``.
+      points are in ``info["points"]``. With ``imaging`` the frames are real footage and are
+      tracked as ``vsensor track`` tracks a video
+      (:func:`~vsensor_env.vision.camera_tracking.camera_tracker`: the footage tracker, with
+      a colour model learnt from the frames, search gated by the linkage and a per-marker
+      confidence); an ideal render (no ``imaging``) is tracked by the plain HSV tracker
+      (:class:`~vsensor_env.vision.tracking.MarkerTracker`, exact on a flat background).
     * ``obs_mode="dict"``: ``{"points": ..., "pixels": ...}``.
 
     A marker outside the frame (or not found by the tracker) is flagged in ``info["visible"]``;
@@ -294,10 +299,12 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
     ``reactions`` (4,) [F_xA, F_yA, F_xB, F_yB] N (ground on mechanism); ``crank``:
     ``{"angle" [rad, unwrapped], "speed" [rad/s], "acceleration" [rad/s^2]}`` at the same instant;
     ``motor_torque`` [N m]; ``time`` [s]; ``points_px`` (3, 2) true pixel positions of P0, P1, P2;
-    ``points`` (4,) measured [x1, y1, x2, y2] mm; ``visible`` (3,) bool; ``camera`` (the pose in
-    force: Xc, Yc, Zc, roll, Xt, Yt, Zt in mm and deg); ``mm_per_px`` (the calibration);
-    ``loop_closure_error`` [m]; ``physics_ok`` (False once that error passes 1 % of the crank
-    length: the frame is not physical; a ``PhysicsWarning`` says so once).
+    ``points`` (4,) measured [x1, y1, x2, y2] mm; ``visible`` (3,) bool; ``confidence`` (3,)
+    in [0, 1] (pixels and dict modes only: the tracker's confidence in each marker, 0 where it
+    is lost; what ``confidence=`` of the kalman, kalman-smoother and structured sensors takes);
+    ``camera`` (the pose in force: Xc, Yc, Zc, roll, Xt, Yt, Zt in mm and deg); ``mm_per_px``
+    (the calibration); ``loop_closure_error`` [m]; ``physics_ok`` (False once that error passes
+    1 % of the crank length: the frame is not physical; a ``PhysicsWarning`` says so once).
 
     ## Version History
     * v0: initial version (orthographic camera of the paper; optional pinhole camera).
@@ -305,6 +312,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
       tracker that lost it) the points are referenced to the mean of its measured positions
       instead of being NaN; ``info["visible"]`` and ``info["measured_px"]`` still report it
       lost. Runs without a lost P0 are unchanged, bit for bit.
+      Observation change (issue 21): in pixels and dict modes with ``imaging``, the frames are
+      tracked by ``vsensor track``'s footage tracker instead of the plain HSV tracker (which
+      lost P0 on a real-photo background and took a marker-coloured object for a marker);
+      ``info["confidence"]`` is new in those modes. Without ``imaging`` the observations are
+      unchanged, bit for bit.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
@@ -906,14 +918,35 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         """The rendered frame (the renderer's buffer) and the tracker's result on it."""
         frame = self._camera_frame(state)
         if self._tracker is None:
-            from vsensor_env.vision.tracking import DEFAULT_COLORS, MarkerTracker, tracker_colors
-
-            # A distorting lens changes the discs' areas across the frame: learn them instead.
-            radius = None if self._camera.lens is not None else self._renderer.marker_radius_px
-            colors = tracker_colors(self.marker_colors) if self.marker_colors else DEFAULT_COLORS
-            self._tracker = MarkerTracker(colors=colors, expected_radius_px=radius)
+            self._tracker = self._make_tracker()
         self._frame = frame
         return frame, self._tracker.track(frame)
+
+    def _make_tracker(self) -> Any:
+        """The tracker of the rendered frames. With an imaging model the frames are real
+        footage, and they get the tracker ``vsensor track`` builds for it
+        (:func:`~vsensor_env.vision.camera_tracking.camera_tracker`: the footage tracker,
+        its per-marker confidence in ``info["confidence"]``); an ideal render (flat
+        background, exact colours) keeps the plain HSV tracker, exact there."""
+        if self.imaging is not None:
+            from vsensor_env.vision.camera_tracking import (
+                FOOTAGE_HUE_TOL_DEG,
+                FOOTAGE_MIN_CHROMA,
+                camera_tracker,
+            )
+            from vsensor_env.vision.markers import rgb_hue_deg
+
+            hues = [rgb_hue_deg(c) for c in self._renderer.marker_colors]
+            return camera_tracker(
+                hues, FOOTAGE_HUE_TOL_DEG, FOOTAGE_MIN_CHROMA, self.mechanism,
+                exposure_s=self.exposure_s, frame_rate=self.frame_rate, bgr=False,
+            )  # fmt: skip
+        from vsensor_env.vision.tracking import DEFAULT_COLORS, MarkerTracker, tracker_colors
+
+        # A distorting lens changes the discs' areas across the frame: learn them instead.
+        radius = None if self._camera.lens is not None else self._renderer.marker_radius_px
+        colors = tracker_colors(self.marker_colors) if self.marker_colors else DEFAULT_COLORS
+        return MarkerTracker(colors=colors, expected_radius_px=radius)
 
     def _take_found(self, found: Any, n: int | None):
         """The tracker's verdicts (or all True) less the markers set lost for these frames."""
@@ -939,11 +972,12 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
 
     def _observe(self, state: FrameState):
         true = self._projection.joints(*state.p1, *state.p2)
-        frame, found, source = None, None, true
+        frame, found, source, confidence = None, None, true, None
         if self.obs_mode != "points":
             frame, result = self._render_and_track(state)
             source = tuple(float(v) for v in np.asarray(result.centroids, dtype=float).ravel())
             found = tuple(bool(v) for v in result.visible)
+            confidence = np.asarray(result.confidence, dtype=float)
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self.mm_per_px,
             offsets_px=self._take_offsets(None), found=self._take_found(found, None),
@@ -973,18 +1007,21 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             "loop_closure_error": state.loop_closure_error,
             "physics_ok": self._health.check(state.loop_closure_error, state.time),
         }
+        if confidence is not None:  # the tracker's, 0 where the marker is lost
+            info["confidence"] = np.where(info["visible"], confidence, 0.0)
         return self._obs(points.astype(np.float32), frame), info
 
     def _observe_many(self, states: BatchState, frames: list, tracked: list):
         n = states.time.shape[0]
         p1, p2 = states.p1, states.p2
         true = self._projection.joints(p1[:, 0], p1[:, 1], p2[:, 0], p2[:, 1])
-        source, found = true, None
+        source, found, confidence = true, None, None
         if self.obs_mode != "points":
             centroids = np.array([np.asarray(r.centroids, dtype=float) for r in tracked])
             source = unstack_px(centroids.reshape(n, 3, 2))
             vis = np.array([r.visible for r in tracked], dtype=bool).reshape(n, 3)
             found = (vis[:, 0], vis[:, 1], vis[:, 2])
+            confidence = np.array([r.confidence for r in tracked], dtype=float).reshape(n, 3)
         m = measure(
             source, width=self.width, height=self.height, mm_per_px=self.mm_per_px,
             offsets_px=self._take_offsets(n), found=self._take_found(found, n),
@@ -1000,6 +1037,8 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
             states, true, m, points, camera=dict(self._pose_dict), mm_per_px=self.mm_per_px,
             health=self._health,
         )  # fmt: skip
+        if self.obs_mode != "points":
+            info["confidence"] = np.where(info["visible"], confidence, 0.0)
         pixels = np.array(frames) if frames else None
         return self._obs(points.astype(np.float32), pixels), info
 
