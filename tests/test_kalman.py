@@ -370,3 +370,19 @@ def test_calibration_cholesky_and_solve_match_numpy():
         b = rng.normal(size=4)
         x = _solve4(_cholesky4([float(a[i, j]) for i, j in _CAL_UPPER]), b.tolist())
         np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9)
+
+
+def test_three_mode_mixing_is_the_general_mixing_written_out():
+    # The built-in three-mode IMM mixes with _mix3 (written out); any other count with _mix.
+    from vsensor_env.sensors.kalman import _mix, _mix3
+
+    est = KalmanEstimator(MECH, frame_rate=FS)
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        X = [rng.normal(size=9).tolist() for _ in range(3)]
+        mu = rng.dirichlet(np.ones(3)).tolist()
+        assert _mix3(est._into, est._noise_terms, X, mu) == _mix(est._into, est._noise_terms, X, mu)
+    # The constant-speed mode pins its alpha: its blend has no acceleration moments.
+    assert est._noise_terms[0][0] is False  # DEFAULT_MODES[0] is constant_speed
+    _, _, _, al, _, _, p02, _, p12, p22, *_ = _mix(est._into, est._noise_terms, X, mu)[0]
+    assert (al, p02, p12, p22) == (0.0, 0.0, 0.0, 0.0)

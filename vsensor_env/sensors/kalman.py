@@ -512,6 +512,7 @@ class KalmanEstimator(Estimator):
         # Per mode: transition probabilities into it (a column), and its process noise terms.
         self._into = [[self._trans[i][j] for i in range(n_modes)] for j in range(n_modes)]
         h = 0.5 * dt * dt
+        self._dt_terms = (h, 2.0 * dt, dt * dt)  # the prediction's products of dt
         # Exposure [t - e, t]: the centroid sees the mean angle over it,
         # theta - omega e / 2 + alpha e^2 / 6 (alpha is constant over the frame interval).
         self._h = (-0.5 * self.exposure_s, self.exposure_s**2 / 6.0)
@@ -988,84 +989,14 @@ class KalmanEstimator(Estimator):
                 return
             self._start(meas)  # type: ignore[arg-type]
             return
-        dt = self._dt
-        h = 0.5 * dt * dt
-        X, mu = self._x, self._mu
-        c = [0.0] * n_modes
-        pred = []
-        theta_lin = 0.0
+        load = step_load = 0.0
         if self.harmonics:
             # The load over the coming frame interval: at its middle angle.
-            load = self._load(self._state[0] + 0.5 * self._state[1] * dt, self._state[1])
+            th, om = self._state[0], self._state[1]
+            load = self._load(th + 0.5 * om * self._dt, om)
             step_load = load - self._load_last
             self._load_last = load
-        for j in range(n_modes):
-            # 1. Mixing: each mode starts from the probability-weighted blend of all modes.
-            into = self._into[j]
-            cj = 0.0
-            for i in range(n_modes):
-                cj += into[i] * mu[i]
-            c[j] = cj
-            if n_modes == 1:
-                th, om, al, p00, p01, p02, p11, p12, p22 = X[0]
-            else:
-                th = om = al = 0.0
-                ws = [into[i] * mu[i] / cj for i in range(n_modes)]
-                for i in range(n_modes):
-                    wi, xi = ws[i], X[i]
-                    th += wi * xi[0]
-                    om += wi * xi[1]
-                    al += wi * xi[2]
-                p00 = p01 = p02 = p11 = p12 = p22 = 0.0
-                for i in range(n_modes):
-                    wi, xi = ws[i], X[i]
-                    d0, d1, d2 = xi[0] - th, xi[1] - om, xi[2] - al
-                    p00 += wi * (xi[3] + d0 * d0)
-                    p01 += wi * (xi[4] + d0 * d1)
-                    p02 += wi * (xi[5] + d0 * d2)
-                    p11 += wi * (xi[6] + d1 * d1)
-                    p12 += wi * (xi[7] + d1 * d2)
-                    p22 += wi * (xi[8] + d2 * d2)
-            # 2. Prediction with the mode's motion model.
-            ca, (q00, q01, q02, q11, q12, q22) = self._noise_terms[j]
-            if ca:  # F = [[1, dt, h], [0, 1, dt], [0, 0, 1]]
-                r00 = p00 + dt * p01 + h * p02
-                r01 = p01 + dt * p11 + h * p12
-                r02 = p02 + dt * p12 + h * p22
-                r12 = p12 + dt * p22
-                x = [
-                    th + om * dt + al * h,
-                    om + al * dt,
-                    al,
-                    r00 + dt * r01 + h * r02 + q00,
-                    r01 + dt * r02 + q01,
-                    r02 + q02,
-                    p11 + dt * p12 + dt * r12 + q11,
-                    r12 + q12,
-                    p22 + q22,
-                ]
-            else:  # F = [[1, dt, 0], [0, 1, 0], [0, 0, 0]]
-                x = [
-                    th + om * dt,
-                    om,
-                    0.0,
-                    p00 + 2.0 * dt * p01 + dt * dt * p11 + q00,
-                    p01 + dt * p11 + q01,
-                    0.0,
-                    p11 + q11,
-                    0.0,
-                    q22,
-                ]
-            if self.harmonics:
-                # The cyclic load's part of the acceleration: the accelerating modes' alpha
-                # moves with it (their random walk is around it), the constant-speed mode's
-                # alpha is it.
-                u = step_load if ca else load
-                x[0] += u * h
-                x[1] += u * dt
-                x[2] += u
-            pred.append(x)
-            theta_lin += cj * x[0]
+        pred, c, theta_lin = self._predict(load, step_load)
         self._age += 1
         h1, h2 = self._h
         theta_pred = theta_lin
@@ -1133,6 +1064,56 @@ class KalmanEstimator(Estimator):
         self._combine()
         if self.harmonics:
             self._learn_load(y)
+
+    def _predict(self, load: float, step_load: float) -> tuple[list, list, float]:
+        """IMM mixing, then each mode's prediction over the coming frame interval: the modes'
+        predicted moments, their probabilities before the measurement and the predicted angle.
+
+        ``load``: the cyclic load's acceleration over the interval, the constant-speed mode's
+        alpha; ``step_load``: its change since the last frame, which the accelerating modes'
+        alpha moves with (their random walk is around the load). Both 0 without ``harmonics``.
+        """
+        dt, h, dt2, dtdt = self._dt, self._dt_terms[0], self._dt_terms[1], self._dt_terms[2]
+        mix = _mix3 if len(self._mu) == 3 else _mix
+        pred = []
+        c = []
+        theta_lin = 0.0
+        for cj, th, om, al, p00, p01, p02, p11, p12, p22, ca, q in mix(
+            self._into, self._noise_terms, self._x, self._mu
+        ):
+            q00, q01, q02, q11, q12, q22 = q
+            if ca:  # F = [[1, dt, h], [0, 1, dt], [0, 0, 1]]
+                r00 = p00 + dt * p01 + h * p02
+                r01 = p01 + dt * p11 + h * p12
+                r02 = p02 + dt * p12 + h * p22
+                r12 = p12 + dt * p22
+                x = [
+                    th + om * dt + al * h + step_load * h,
+                    om + al * dt + step_load * dt,
+                    al + step_load,
+                    r00 + dt * r01 + h * r02 + q00,
+                    r01 + dt * r02 + q01,
+                    r02 + q02,
+                    p11 + dt * p12 + dt * r12 + q11,
+                    r12 + q12,
+                    p22 + q22,
+                ]
+            else:  # F = [[1, dt, 0], [0, 1, 0], [0, 0, 0]]: alpha is the load
+                x = [
+                    th + om * dt + load * h,
+                    om + load * dt,
+                    0.0 + load,
+                    p00 + dt2 * p01 + dtdt * p11 + q00,
+                    p01 + dt * p11 + q01,
+                    0.0,
+                    p11 + q11,
+                    0.0,
+                    q22,
+                ]
+            pred.append(x)
+            c.append(cj)
+            theta_lin += cj * x[0]
+        return pred, c, theta_lin
 
     def _gated(self, meas: tuple, pred: list, c: list, theta_pred: float, theta_lin: float):
         """The measurement if it passes the gate, None when it is treated as lost, or
@@ -1454,6 +1435,77 @@ class KalmanEstimator(Estimator):
 
 #: Upper-triangle entries of the calibration's 4 x 4 information matrix, in storage order.
 _CAL_UPPER = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3))
+
+
+def _mix(into: list, noise_terms: list, X: list, mu: list) -> list[tuple]:
+    """IMM mixing: per mode, the probability ``c`` of being in it after the transition and the
+    probability-weighted blend of all modes' moments it starts from, as ``(c, theta, omega,
+    alpha, p00, p01, p02, p11, p12, p22, accelerating, noise_terms)``. A constant-speed mode
+    pins its alpha, so its blend skips the acceleration's moments (zeros)."""
+    n_modes = len(mu)
+    out = []
+    for j in range(n_modes):
+        ca, terms = noise_terms[j]
+        row = into[j]
+        a = [row[i] * mu[i] for i in range(n_modes)]
+        cj = 0.0
+        for v in a:
+            cj += v
+        if n_modes == 1:
+            out.append((cj, *X[0], ca, terms))
+            continue
+        ws = [v / cj for v in a]
+        th = om = al = 0.0
+        for wi, xi in zip(ws, X):
+            th += wi * xi[0]
+            om += wi * xi[1]
+            if ca:
+                al += wi * xi[2]
+        p00 = p01 = p02 = p11 = p12 = p22 = 0.0
+        for wi, xi in zip(ws, X):
+            d0, d1 = xi[0] - th, xi[1] - om
+            p00 += wi * (xi[3] + d0 * d0)
+            p01 += wi * (xi[4] + d0 * d1)
+            p11 += wi * (xi[6] + d1 * d1)
+            if ca:
+                d2 = xi[2] - al
+                p02 += wi * (xi[5] + d0 * d2)
+                p12 += wi * (xi[7] + d1 * d2)
+                p22 += wi * (xi[8] + d2 * d2)
+        out.append((cj, th, om, al, p00, p01, p02, p11, p12, p22, ca, terms))
+    return out
+
+
+def _mix3(into: list, noise_terms: list, X: list, mu: list) -> list[tuple]:
+    """:func:`_mix` for three modes (the built-in sensors'), written out: the same operations in
+    the same order."""
+    x0, x1, x2 = X
+    m0, m1, m2 = mu
+    t00, t01, t02, t03, t04, t05, t06, t07, t08 = x0
+    t10, t11, t12, t13, t14, t15, t16, t17, t18 = x1
+    t20, t21, t22, t23, t24, t25, t26, t27, t28 = x2
+    out = []
+    for (i0, i1, i2), (ca, terms) in zip(into, noise_terms):
+        a0, a1, a2 = i0 * m0, i1 * m1, i2 * m2
+        cj = a0 + a1 + a2
+        w0, w1, w2 = a0 / cj, a1 / cj, a2 / cj
+        th = w0 * t00 + w1 * t10 + w2 * t20
+        om = w0 * t01 + w1 * t11 + w2 * t21
+        e0, e1, e2 = t00 - th, t10 - th, t20 - th
+        f0, f1, f2 = t01 - om, t11 - om, t21 - om
+        p00 = w0 * (t03 + e0 * e0) + w1 * (t13 + e1 * e1) + w2 * (t23 + e2 * e2)
+        p01 = w0 * (t04 + e0 * f0) + w1 * (t14 + e1 * f1) + w2 * (t24 + e2 * f2)
+        p11 = w0 * (t06 + f0 * f0) + w1 * (t16 + f1 * f1) + w2 * (t26 + f2 * f2)
+        if ca:
+            al = w0 * t02 + w1 * t12 + w2 * t22
+            g0, g1, g2 = t02 - al, t12 - al, t22 - al
+            p02 = w0 * (t05 + e0 * g0) + w1 * (t15 + e1 * g1) + w2 * (t25 + e2 * g2)
+            p12 = w0 * (t07 + f0 * g0) + w1 * (t17 + f1 * g1) + w2 * (t27 + f2 * g2)
+            p22 = w0 * (t08 + g0 * g0) + w1 * (t18 + g1 * g1) + w2 * (t28 + g2 * g2)
+        else:
+            al = p02 = p12 = p22 = 0.0
+        out.append((cj, th, om, al, p00, p01, p02, p11, p12, p22, ca, terms))
+    return out
 
 
 def _is_real(value: Any) -> bool:
