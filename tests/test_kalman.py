@@ -386,3 +386,25 @@ def test_three_mode_mixing_is_the_general_mixing_written_out():
     assert est._noise_terms[0][0] is False  # DEFAULT_MODES[0] is constant_speed
     _, _, _, al, _, _, p02, _, p12, p22, *_ = _mix(est._into, est._noise_terms, X, mu)[0]
     assert (al, p02, p12, p22) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_noise_estimate_forgets_the_residuals_of_an_uncorrected_camera():
+    """An oblique camera (measured = M true, M 15 % off the identity) on 0.04 mm noise: the
+    first frames' residuals are millimetres under the nominal map. The noise estimate keeps
+    what the corrected map leaves, so it comes down towards the noise, and the angle is not
+    held back by a measurement noise taken tens of times too large (before: 0.36 mm and
+    2.0e-3 rad; the prior's 1 mm still fades as 1/n, hence 0.12 mm here)."""
+    n, sigma_mm = 1800, 0.04
+    th, _, _ = _smooth_motion(n)
+    m = np.array([[1.15, -0.06], [0.03, 0.85]])
+    true = _clean(MECH, th)
+    pts = np.concatenate([true[:, :2] @ m.T, true[:, 2:] @ m.T], axis=1)
+    pts += _noise(np.random.default_rng(7), n, sigma_mm)
+    est = KalmanEstimator(MECH, frame_rate=FS, calibrate=True)
+    angle = []
+    for row in pts:
+        est.advance(row)
+        angle.append(est.crank_state[0])
+    np.testing.assert_allclose(est.plane_map, m, atol=1e-3)
+    assert est.noise_std_mm < 0.15
+    assert np.sqrt(np.mean((np.array(angle)[300:] - th[300:]) ** 2)) < 1e-3  # rad

@@ -99,6 +99,15 @@ DEFAULT_MODES: tuple[dict[str, Any], ...] = (
 #: first frames; the data take over after that.
 _NOISE_PRIOR_MM = 1.0
 _NOISE_PRIOR_DOF = 3.0
+#: The noise estimate is the a-posteriori residual (what the camera correction cannot explain;
+#: the a-priori residuals of the first frames, under a camera still being corrected, would
+#: stay in it for the whole run). While the map is still far off, the filter hands over to it
+#: from the a-priori residuals with this time constant [s], and the correction's own first
+#: steps are damped the same way with ``_CAL_DAMPING_S`` [s] (Levenberg-Marquardt-like).
+_NOISE_HANDOVER_S = 0.25
+_CAL_DAMPING_S = 0.05
+#: Floor of the a-posteriori noise variance [mm^2 per degree of freedom].
+_NOISE_FLOOR_MM2 = 1e-6
 #: Initial standard deviations of speed [rad/s] and acceleration [rad/s^2].
 _INITIAL_STD = (30.0, 50.0)
 #: Gauss-Newton on the frame's points re-linearises while its step exceeds this [rad]: at
@@ -604,7 +613,9 @@ class KalmanEstimator(Estimator):
         self._var: tuple[float, float, float] | None = None  # this frame's marker variances
         self._x: list[list[float]] | None = None  # per mode: state and covariance (_step)
         self._mu: list[float] = [1.0 / len(self.modes)] * len(self.modes)
+        # Sums of the a-posteriori and a-priori orthogonal residuals [mm^2] over noise_dof.
         self._noise_sum = _NOISE_PRIOR_MM**2 * _NOISE_PRIOR_DOF
+        self._noise_apriori = self._noise_sum
         self._noise_dof = _NOISE_PRIOR_DOF
         self._state: tuple[float, float, float] | None = None
         self._age = 0  # frames since the filter started (its first frame: 0)
@@ -949,8 +960,9 @@ class KalmanEstimator(Estimator):
         speed and acceleration come from the wide prior."""
         y, jj, orth, dof, geom = meas
         self._noise_sum += orth
+        self._noise_apriori += orth
         self._noise_dof += dof
-        r = self._noise_sum / self._noise_dof / jj
+        r = self._start_up_noise(_NOISE_HANDOVER_S) / jj
         sw, sa = _INITIAL_STD
         h1, h2 = self._h
         self._x = []
@@ -1026,8 +1038,9 @@ class KalmanEstimator(Estimator):
             return
         y, jj, orth, dof, geom = meas
         self._noise_sum += orth
+        self._noise_apriori += orth
         self._noise_dof += dof
-        r = self._noise_sum / self._noise_dof / jj
+        r = self._start_up_noise(_NOISE_HANDOVER_S) / jj
         logl = [0.0] * n_modes
         for j in range(n_modes):
             x = pred[j]
@@ -1135,6 +1148,17 @@ class KalmanEstimator(Estimator):
             return "restart"
         return None
 
+    def _start_up_noise(self, tau_s: float) -> float:
+        """The noise variance [mm^2 per degree of freedom] at this frame: the a-posteriori
+        estimate, plus the a-priori excess faded out with the filter's age (time constant
+        ``tau_s`` [s]; equal without ``calibrate``)."""
+        post = self._noise_sum / self._noise_dof
+        age_s = self._age * self._dt
+        # exp(-30): nothing left, and no exp on the hot path after the start.
+        if not self.calibrate or age_s >= 30.0 * tau_s:
+            return post
+        return post + math.exp(-age_s / tau_s) * (self._noise_apriori / self._noise_dof - post)
+
     def _calibration_update(self, jj: float, geom: tuple) -> None:
         """One recursive Gauss-Newton step of the plane correction from this frame.
 
@@ -1167,7 +1191,7 @@ class KalmanEstimator(Estimator):
               a1x * g1y + a2x * g2y, a1y * g1y + a2y * g2y)  # fmt: skip
         uu = (a1x * e1x + a2x * e2x, a1y * e1x + a2y * e2x,
               a1x * e1y + a2x * e2y, a1y * e1y + a2y * e2y)  # fmt: skip
-        inv_s = self._noise_dof / self._noise_sum
+        inv_s = 1.0 / self._start_up_noise(_CAL_DAMPING_S)
         bj = b / jj
         c0, c1, c2, c3 = cc
         # L += (B - c c' / jj) / s, entry by entry in _CAL_UPPER order (B = I2 kron Q).
@@ -1186,6 +1210,10 @@ class KalmanEstimator(Estimator):
                (uu[2] - c2 * bj) * inv_s, (uu[3] - c3 * bj) * inv_s)  # fmt: skip
         low = _cholesky4(info)
         d0, d1, d2, d3 = _solve4(low, eta)
+        # Recursive least squares' a-posteriori residual: the new D lowers the run's weighted
+        # residual by eta.d (in units of s).
+        drop = (eta[0] * d0 + eta[1] * d1 + eta[2] * d2 + eta[3] * d3) / inv_s
+        self._noise_sum = max(self._noise_sum - drop, _NOISE_FLOOR_MM2 * self._noise_dof)
         self._cal_terms = (low, cc, jj)
         # measured = M (I + D) true: M and M^-1 absorb D.
         m0, m1, m2, m3 = self._cal_map
