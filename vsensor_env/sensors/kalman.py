@@ -152,9 +152,11 @@ DEFAULT_MAX_COAST_S = 1.0
 DEFAULT_HARMONIC_MEMORY_S = 2.0
 _MAX_HARMONICS = 4
 _LOAD_FADE_RAD_S = 3.0
+_LOAD_FADE_SQ = _LOAD_FADE_RAD_S * _LOAD_FADE_RAD_S
 #: Half-width [frames] of the quadratic fit the cyclic load is learned from, and the least
 #: response of that fit to a harmonic for it to be learned.
 _SG_HALF = 5
+_SG_SIZE = 2 * _SG_HALF + 1
 _SG_MIN_GAIN = 0.3
 #: How many times its noise variance a harmonic's squared amplitude is shrunk against.
 _LOAD_SIGNIFICANCE = 16.0
@@ -1231,7 +1233,7 @@ class KalmanEstimator(Estimator):
     def _load(self, theta: float, omega: float) -> float:
         """The cyclic load's acceleration [rad/s^2] at a crank angle and speed: the learned
         harmonics of the angle, faded out towards standstill."""
-        fade = omega * omega / (_LOAD_FADE_RAD_S * _LOAD_FADE_RAD_S)
+        fade = omega * omega / _LOAD_FADE_SQ
         if fade > 1.0:
             fade = 1.0
         c1, s1 = math.cos(theta), math.sin(theta)
@@ -1254,57 +1256,66 @@ class KalmanEstimator(Estimator):
         ys, states = self._load_history
         ys.append(y)
         states.append(self._load_at)
-        size = len(self._sg_weights)
-        if len(ys) > size:
+        n = len(ys)
+        if n > _SG_SIZE:
             del ys[0], states[0]
-        elif len(ys) < size:
+        elif n < _SG_SIZE:
             return
         acc = sum(map(operator.mul, self._sg_weights, ys))
         if not math.isfinite(acc):
             return  # a frame of the window was lost
         # The harmonics at the window's centre frame: _load saw the middle of the interval
         # before it, half a frame (d rad) earlier.
-        c0, s0, fade, omega = states[size // 2]
-        d = 0.5 * omega * self._dt
+        c0, s0, fade, omega = states[_SG_HALF]
+        dt = self._dt
+        d = 0.5 * omega * dt
         cd, sd = 1.0 - 0.5 * d * d, d - d * d * d / 6.0
         c1, s1 = c0 * cd - s0 * sd, s0 * cd + c0 * sd
         coef = self._harmonic
-        x1 = abs(omega) * self._dt
+        x1 = abs(omega) * dt
         self._load_count += 1
         # Least-squares averaging at the start (gain 2 / n), then the memory's gain.
-        gain = max(self._harmonic_gain, 2.0 / (self._load_count + _LOAD_PRIOR_SAMPLES))
+        gain = 2.0 / (self._load_count + _LOAD_PRIOR_SAMPLES)
+        if not gain > self._harmonic_gain:
+            gain = self._harmonic_gain
+        rate = 1.0 if 1.0 < gain else gain  # the residual's running mean: min(gain, 1)
         if self.harmonics == 1:  # the built-in sensor's: the loops below, written out
             g = _sg_gain(x1)
             rc, rs = fade * g * c1, fade * g * s1
             err = acc - (coef[0] * rc + coef[1] * rs)
-            self._load_err2 += min(gain, 1.0) * (err * err - self._load_err2)
+            self._load_err2 += rate * (err * err - self._load_err2)
             if g >= _SG_MIN_GAIN:
                 e = gain * err / (g * g)
                 coef[0] += e * rc
                 coef[1] += e * rs
-        else:
-            cos_h, sin_h = c1, s1
-            regressors = []
-            model = 0.0
-            for k in range(self.harmonics):
-                if k:
-                    cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
-                g = _sg_gain((k + 1) * x1)
-                rc, rs = fade * g * cos_h, fade * g * sin_h
-                regressors.append((g, rc, rs))
-                model += coef[2 * k] * rc + coef[2 * k + 1] * rs
-            err = acc - model
-            self._load_err2 += min(gain, 1.0) * (err * err - self._load_err2)
-            for k, (g, rc, rs) in enumerate(regressors):
-                if g < _SG_MIN_GAIN:
-                    continue  # too fast a harmonic for the window: not learned
-                e = gain * err / (g * g)
-                coef[2 * k] += e * rc
-                coef[2 * k + 1] += e * rs
-        # The coefficients _load uses: each harmonic shrunk by its amplitude's significance
-        # against the coefficients' noise (James-Stein-like): a load that is not there stays
-        # (almost) out.
-        noise = _LOAD_SIGNIFICANCE * gain * self._load_err2
+            # The coefficients _load uses: shrunk by the amplitude's significance against the
+            # coefficients' noise (James-Stein-like): a load that is not there stays (almost)
+            # out.
+            a, b = coef
+            amp2 = a * a + b * b
+            noise = _LOAD_SIGNIFICANCE * gain * self._load_err2
+            shrink = amp2 / (amp2 + noise) if amp2 > 0.0 else 0.0
+            self._load_coef = [a * shrink, b * shrink]
+            return
+        cos_h, sin_h = c1, s1
+        regressors = []
+        model = 0.0
+        for k in range(self.harmonics):
+            if k:
+                cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
+            g = _sg_gain((k + 1) * x1)
+            rc, rs = fade * g * cos_h, fade * g * sin_h
+            regressors.append((g, rc, rs))
+            model += coef[2 * k] * rc + coef[2 * k + 1] * rs
+        err = acc - model
+        self._load_err2 += rate * (err * err - self._load_err2)
+        for k, (g, rc, rs) in enumerate(regressors):
+            if g < _SG_MIN_GAIN:
+                continue  # too fast a harmonic for the window: not learned
+            e = gain * err / (g * g)
+            coef[2 * k] += e * rc
+            coef[2 * k + 1] += e * rs
+        noise = _LOAD_SIGNIFICANCE * gain * self._load_err2  # each harmonic shrunk as above
         used = self._load_coef
         for k in range(self.harmonics):
             a, b = coef[2 * k], coef[2 * k + 1]
@@ -1599,6 +1610,7 @@ def _sg_gain_table() -> np.ndarray:
 
 
 _SG_TABLE = 512
+_SG_SCALE = _SG_TABLE / math.pi  # table entries per rad
 
 
 def _sg_gain(x: float) -> float:
@@ -1606,7 +1618,7 @@ def _sg_gain(x: float) -> float:
     relative to the true ``-x^2 cos``: 1 for slow harmonics, less for fast ones."""
     if x >= math.pi:
         return 0.0
-    u = x * (_SG_TABLE / math.pi)
+    u = x * _SG_SCALE
     i = int(u)
     t = _SG_GAIN[i]
     return t + (u - i) * (_SG_GAIN[i + 1] - t)
