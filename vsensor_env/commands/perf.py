@@ -34,6 +34,7 @@ TARGETS: dict[str, str] = {
     "sensors": "vsensor_env.benchmarks.sensors",
     "tune": "vsensor_env.benchmarks.tune",
     "slider-crank": "vsensor_env.benchmarks.slider_crank",
+    "start-limit": "vsensor_env.benchmarks.start_limit",
 }
 
 

@@ -1,0 +1,159 @@
+"""``vsensor perf start-limit``: how close ``kalman`` gets, at the start of a run, to what any
+causal estimator can do there (issue 22, "the first revolution").
+
+On the default suite's constant-speed scenarios (``const-1rps``, ``const-3rps``,
+``turning-short``: the same runs, seeds and 2 px centroid noise) it scores, with the
+benchmark's own scoring function (:func:`~vsensor_env.evaluation.metrics.score_estimates`),
+from frame 0 and after the 30-frame warm-up:
+
+- ``kalman``, the built-in sensor, as the benchmark runs it;
+- ``camera-known``: the same filter given the true camera (the points mapped through the plane
+  map fitted on the noise-free projection; no calibration left to learn);
+- ``line-fit``, a bound: the camera known *and* the speed known to be constant. At frame k the
+  crank angle and speed are the least-squares line through the angles measured at frames
+  0..k (each frame's angle fitted to both joints), the acceleration 0. For a constant speed
+  under white angle noise that line is the best unbiased causal estimate, so no causal sensor
+  that does not know the speed beforehand can beat its figure from frame 0.
+
+What it shows: from frame 0 even the bound is 1.6-2.6x its own post-warm-up figure on these
+runs, because the first frames' speed comes from a few noisy angles; a sensor's start is
+judged against the bound's figure from frame 0, not against its own steady state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SCENARIOS", "build_parser", "line_fit_forces", "main", "start_figures"]
+
+#: The default-suite scenarios whose motion is a constant speed (where the bound applies).
+SCENARIOS = ("const-1rps", "const-3rps", "turning-short")
+#: Gauss-Newton iterations of each frame's angle on both joints.
+_ANGLE_ITERATIONS = 5
+
+
+def _true_map(points_mm: np.ndarray, path_mm: np.ndarray) -> np.ndarray:
+    """The 2 x 2 plane map ``measured = M @ true`` fitted on the joints' true paths [mm]."""
+    true = np.concatenate([path_mm[:, :2], path_mm[:, 2:]])
+    measured = np.concatenate([points_mm[:, :2], points_mm[:, 2:]])
+    ok = np.isfinite(measured).all(axis=1)
+    m_t, *_ = np.linalg.lstsq(true[ok], measured[ok], rcond=None)  # measured = true @ M'
+    return m_t.T
+
+
+def _path_mm(mechanism: Any, crank_angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    from vsensor_env.physics.joints import joint_path
+
+    parts = joint_path(mechanism, crank_angle)
+    return 1000.0 * np.stack(parts[:4], axis=1), 1000.0 * np.stack(parts[4:], axis=1)
+
+
+def _measured_angles(mechanism: Any, points_mm: np.ndarray) -> np.ndarray:
+    """Each frame's crank angle [rad] fitted to P1 and P2 (points in the mechanism frame)."""
+    theta = np.unwrap(np.arctan2(points_mm[:, 1], points_mm[:, 0]))
+    for _ in range(_ANGLE_ITERATIONS):
+        path, slope = _path_mm(mechanism, theta)
+        theta = theta + ((points_mm - path) * slope).sum(1) / (slope * slope).sum(1)
+    return theta
+
+
+def line_fit_forces(mechanism: Any, points_mm: np.ndarray, frame_rate: float) -> np.ndarray:
+    """The bound's reactions (n, forces) [N]: at frame k, the crank state of the least-squares
+    line through the angles of frames 0..k (NaN at frames 0 and 1)."""
+    from vsensor_env.physics.joints import ground_reactions
+
+    theta = _measured_angles(mechanism, points_mm)
+    n = theta.size
+    t = np.arange(n) / frame_rate
+    # Running sums of the normal equations of theta = a + b t.
+    s_t, s_tt = np.cumsum(t), np.cumsum(t * t)
+    s_y, s_ty = np.cumsum(theta), np.cumsum(t * theta)
+    count = np.arange(1, n + 1, dtype=float)
+    det = count * s_tt - s_t * s_t
+    with np.errstate(invalid="ignore", divide="ignore"):
+        speed = (count * s_ty - s_t * s_y) / det
+        offset = (s_y - speed * s_t) / count
+    angle = offset + speed * t
+    out = np.full((n, len(mechanism.reaction_names)), np.nan)
+    out[2:] = np.stack(ground_reactions(mechanism, angle[2:], speed[2:], np.zeros(n - 2)), -1)
+    return out
+
+
+def _score(data: Any, forces: np.ndarray, names: Any) -> tuple[float, float]:
+    from vsensor_env.apps.benchmark import WARMUP_FRAMES, run_frames
+    from vsensor_env.evaluation.metrics import score_estimates
+
+    ref = np.asarray(data["reactions"], dtype=float)
+    index = run_frames(data)
+    first = score_estimates(ref, forces, run_frame=index, warmup_frames=0, names=names)
+    warm = score_estimates(ref, forces, run_frame=index, warmup_frames=WARMUP_FRAMES, names=names)
+    return first["worst_nrmse_pct"], warm["worst_nrmse_pct"]
+
+
+def start_figures(names: tuple[str, ...] = SCENARIOS) -> dict[str, dict[str, tuple]]:
+    """``{scenario: {estimator: (worst NRMSE % from frame 0, after the warm-up)}}``."""
+    from vsensor_env.apps.benchmark import default_scenarios
+    from vsensor_env.physics.linkage import linkage_from_dict
+    from vsensor_env.sensors.kalman import KALMAN_ONLINE, KalmanEstimator
+    from vsensor_env.sensors.registry import make_sensor
+
+    chosen = {s.name: s for s in default_scenarios() if s.name in names}
+    unknown = sorted(set(names) - set(chosen))
+    if unknown:
+        raise ValueError(f"scenarios {unknown} are not in the default suite")
+    out: dict[str, dict[str, tuple]] = {}
+    for name in names:
+        data = chosen[name].generate()
+        mech = linkage_from_dict(data["metadata"]["mechanism"])
+        fs = float(data["metadata"]["frame_rate"])
+        points = np.asarray(data["points"], dtype=float)
+        truth_path, _ = _path_mm(mech, np.asarray(data["crank"], dtype=float)[:, 0])
+        m = _true_map(points, truth_path)
+        inv = np.linalg.inv(m)
+        known = np.concatenate([points[:, :2] @ inv.T, points[:, 2:] @ inv.T], axis=1)
+        names_f = mech.reaction_names
+        filt = {k: v for k, v in KALMAN_ONLINE.items() if k != "calibrate"}
+        out[name] = {
+            "kalman": _score(
+                data, make_sensor("kalman", mechanism=mech, frame_rate=fs).predict(points), names_f
+            ),
+            "camera-known": _score(
+                data, KalmanEstimator(mech, frame_rate=fs, **filt).predict_run(known), names_f
+            ),
+            "line-fit": _score(data, line_fit_forces(mech, known, fs), names_f),
+        }
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from vsensor_env.commands._io import add_figures_out_argument
+
+    parser = argparse.ArgumentParser(
+        prog="vsensor perf start-limit",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_figures_out_argument(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from vsensor_env.commands._io import parse_figures_args
+
+    args = parse_figures_args(build_parser(), argv)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    figures = start_figures()
+    print("worst-force NRMSE [%] from frame 0 / after the 30-frame warm-up (ratio)")
+    print(f"  {'scenario':14s} {'kalman':>20s} {'camera-known':>20s} {'line-fit bound':>20s}")
+    for name, row in figures.items():
+        cells = [f"{a:.2f} / {b:.2f} ({a / b:.2f}x)" for a, b in row.values()]
+        print(f"  {name:14s} " + " ".join(f"{c:>20s}" for c in cells))
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump({k: {e: list(v) for e, v in r.items()} for k, r in figures.items()}, fh)
+    return 0
