@@ -138,6 +138,7 @@ _CAL_PRIOR_STD = 0.2
 #: uncertainty, or when its angle innovation exceeds ``_GATE_SIGMA`` predicted stds.
 _GATE_RESIDUAL = 25.0
 _GATE_SIGMA = 6.0
+_GATE_SIGMA_SQ = _GATE_SIGMA * _GATE_SIGMA
 #: After this many consecutive frames rejected by the innovation gate alone (the residual
 #: test passed: the frame is consistent with the linkage) the filter restarts from the data.
 _GATE_RESTART = 5
@@ -672,7 +673,7 @@ class KalmanEstimator(Estimator):
         z = np.asarray(row, dtype=float).reshape(-1)
         if z.shape != (4,):
             raise ValueError(f"row must have 4 values [x1, y1, x2, y2] mm, got {np.shape(row)}")
-        self._var = marker_variance_factors(confidence)
+        self._var = None if confidence is None else marker_variance_factors(confidence)
         self._step(z.tolist())
 
     @property
@@ -1043,32 +1044,25 @@ class KalmanEstimator(Estimator):
         self._noise_apriori += orth
         self._noise_dof += dof
         r = self._start_up_noise(_NOISE_HANDOVER_S) / jj
-        logl = [0.0] * n_modes
-        for j in range(n_modes):
-            x = pred[j]
+        log, logl = math.log, []
+        for j, (th, om, al, p00, p01, p02, p11, p12, p22) in enumerate(pred):
             if h1 != 0.0:  # P H' with H = (1, h1, h2)
-                a0 = x[3] + h1 * x[4] + h2 * x[5]
-                a1 = x[4] + h1 * x[6] + h2 * x[7]
-                a2 = x[5] + h1 * x[7] + h2 * x[8]
+                a0 = p00 + h1 * p01 + h2 * p02
+                a1 = p01 + h1 * p11 + h2 * p12
+                a2 = p02 + h1 * p12 + h2 * p22
                 s = a0 + h1 * a1 + h2 * a2 + r
-                nu = y - x[0] - h1 * x[1] - h2 * x[2]
+                nu = y - th - h1 * om - h2 * al
             else:
-                a0, a1, a2 = x[3], x[4], x[5]
+                a0, a1, a2 = p00, p01, p02
                 s = a0 + r
-                nu = y - x[0]
+                nu = y - th
             k0, k1, k2 = a0 / s, a1 / s, a2 / s
-            x[0] += k0 * nu
-            x[1] += k1 * nu
-            x[2] += k2 * nu
-            x[3] -= k0 * a0
-            x[4] -= k0 * a1
-            x[5] -= k0 * a2
-            x[6] -= k1 * a1
-            x[7] -= k1 * a2
-            x[8] -= k2 * a2
-            logl[j] = -0.5 * (nu * nu / s + math.log(s))
+            pred[j] = [th + k0 * nu, om + k1 * nu, al + k2 * nu, p00 - k0 * a0, p01 - k0 * a1,
+                       p02 - k0 * a2, p11 - k1 * a1, p12 - k1 * a2, p22 - k2 * a2]  # fmt: skip
+            logl.append(-0.5 * (nu * nu / s + log(s)))
         top = max(logl)
-        post = [c[j] * math.exp(logl[j] - top) for j in range(n_modes)]
+        exp = math.exp
+        post = [cj * exp(v - top) for cj, v in zip(c, logl)]
         total = sum(post)
         self._x = pred
         self._mu = [v / total for v in post] if total > 0 else c
@@ -1138,11 +1132,11 @@ class KalmanEstimator(Estimator):
         ok = self._consistent(orth, dof, geom)
         if ok:
             var = self._noise_sum / self._noise_dof / jj
-            for j, x in enumerate(pred):
+            for cj, x in zip(c, pred):
                 d = x[0] - theta_pred
-                var += c[j] * (x[3] + d * d)
+                var += cj * (x[3] + d * d)
             nu = y - theta_lin
-            ok = nu * nu <= _GATE_SIGMA * _GATE_SIGMA * var
+            ok = nu * nu <= _GATE_SIGMA_SQ * var
         if ok:
             return meas
         self._rejected += 1

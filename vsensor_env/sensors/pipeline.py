@@ -575,11 +575,11 @@ class SensorPipeline:
                 f"sensor {self.name!r} is offline (non-causal): it needs the whole run; use "
                 "predict() (or vsensor track --offline)"
             )
-        self._check_std(return_std)
+        if return_std:
+            self._check_std(return_std)
         r = _as_row(row)
-        requires = self.requires
-        if requires:
-            missing = [k for k in requires if k not in inputs]
+        if getattr(self.estimator, "requires", ()):  # self.requires, without building a tuple
+            missing = [k for k in self.requires if k not in inputs]
             if missing:
                 raise ValueError(f"sensor {self.name!r} needs {missing} beside the points")
         self._count += 1
