@@ -38,6 +38,8 @@ import math
 import os
 import statistics
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -450,6 +452,18 @@ def _imaging_report(args: argparse.Namespace) -> tuple[list[dict], bool]:
     return rows, all(r["located_pct"] >= 99.0 for r in rows)
 
 
+def _one_report(
+    args: argparse.Namespace, key: str, report: Callable[[argparse.Namespace], tuple[Any, bool]]
+) -> int:
+    """Run one ``report(args) -> (figures, ok)``, write ``{key: figures}`` to ``--out`` if given;
+    the exit status (1 where a figure misses its target)."""
+    figures, ok = report(args)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump({key: figures}, fh, indent=2)
+    return 0 if ok else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     from vsensor_env.commands._io import parse_figures_args
@@ -469,25 +483,11 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(1)  # on purpose: the CPU figures are per core
-        report, ok = _backend_report(args)
-        if args.out:
-            with open(args.out, "w") as fh:
-                json.dump({"backend": report}, fh, indent=2)
-        return 0 if ok else 1
-
+        return _one_report(args, "backend", _backend_report)
     if args.imaging:
-        rows, ok = _imaging_report(args)
-        if args.out:
-            with open(args.out, "w") as fh:
-                json.dump({"imaging": rows}, fh, indent=2)
-        return 0 if ok else 1
-
+        return _one_report(args, "imaging", _imaging_report)
     if args.vector_only:
-        vector, ok = _vector_report(args)
-        if args.out:
-            with open(args.out, "w") as fh:
-                json.dump({"vector": vector}, fh, indent=2)
-        return 0 if ok else 1
+        return _one_report(args, "vector", _vector_report)
 
     points = _single_runner("FourBarVision-v0", "pymunk", args.steps)
     sps = _interleaved({"points": points}, args.repeats)["points"]
