@@ -1191,17 +1191,19 @@ class KalmanEstimator(Estimator):
         bj = b / jj
         c0, c1, c2, c3 = cc
         # L += (B - c c' / jj) / s, entry by entry in _CAL_UPPER order (B = I2 kron Q).
-        info = self._cal_info
-        info[0] += (q00 - c0 * c0 / jj) * inv_s
-        info[1] += (q01 - c0 * c1 / jj) * inv_s
-        info[2] += (0.0 - c0 * c2 / jj) * inv_s
-        info[3] += (0.0 - c0 * c3 / jj) * inv_s
-        info[4] += (q11 - c1 * c1 / jj) * inv_s
-        info[5] += (0.0 - c1 * c2 / jj) * inv_s
-        info[6] += (0.0 - c1 * c3 / jj) * inv_s
-        info[7] += (q00 - c2 * c2 / jj) * inv_s
-        info[8] += (q01 - c2 * c3 / jj) * inv_s
-        info[9] += (q11 - c3 * c3 / jj) * inv_s
+        i0, i1, i2, i3, i4, i5, i6, i7, i8, i9 = self._cal_info
+        self._cal_info = info = [
+            i0 + (q00 - c0 * c0 / jj) * inv_s,
+            i1 + (q01 - c0 * c1 / jj) * inv_s,
+            i2 + (0.0 - c0 * c2 / jj) * inv_s,
+            i3 + (0.0 - c0 * c3 / jj) * inv_s,
+            i4 + (q11 - c1 * c1 / jj) * inv_s,
+            i5 + (0.0 - c1 * c2 / jj) * inv_s,
+            i6 + (0.0 - c1 * c3 / jj) * inv_s,
+            i7 + (q00 - c2 * c2 / jj) * inv_s,
+            i8 + (q01 - c2 * c3 / jj) * inv_s,
+            i9 + (q11 - c3 * c3 / jj) * inv_s,
+        ]
         eta = ((uu[0] - c0 * bj) * inv_s, (uu[1] - c1 * bj) * inv_s,
                (uu[2] - c2 * bj) * inv_s, (uu[3] - c3 * bj) * inv_s)  # fmt: skip
         low = _cholesky4(info)
@@ -1324,6 +1326,12 @@ class KalmanEstimator(Estimator):
         if len(mu) == 1:
             x = X[0]
             self._state = (x[0], x[1], x[2])
+            return
+        if len(mu) == 3:  # the built-in modes: the loop below, written out
+            (m0, m1, m2), (x0, x1, x2) = mu, X
+            self._state = (m0 * x0[0] + m1 * x1[0] + m2 * x2[0],
+                           m0 * x0[1] + m1 * x1[1] + m2 * x2[1],
+                           m0 * x0[2] + m1 * x1[2] + m2 * x2[2])  # fmt: skip
             return
         th = om = al = 0.0
         for m, x in zip(mu, X):
