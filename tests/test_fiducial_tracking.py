@@ -58,3 +58,28 @@ def test_motion_blurred_aruco_markers_give_no_confident_wrong_point(tmp_path):
     wrong = np.abs(report.forces - forces) > 0.05 * np.ptp(forces, axis=0)
     covered = np.abs(report.forces - forces) <= 2.0 * report.forces_std
     assert valid.sum() > 30 and not (wrong & ~covered)[valid].any()
+
+
+def test_after_dropped_frames_a_fiducials_pose_is_extrapolated_over_the_gap(tmp_path):
+    # A live source that falls behind drops frames; told the frame's index, the tracker
+    # extrapolates each marker's pose over the gap (or searches afresh) instead of taking it
+    # one frame on, so every sixth frame of a turning crank is still tracked to sub-pixel.
+    import cv2
+    import pytest
+
+    from vsensor_env.vision.markers import FiducialMarkers
+    from vsensor_env.vision.tracking import FiducialTracker
+
+    rep = render_video(tmp_path / "aruco.mp4", 2.0, width=1120, height=600, seed=2,
+                       fiducials="aruco")  # fmt: skip
+    truth = read_csv_columns(rep.truth_csv)
+    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    cap = cv2.VideoCapture(str(rep.video))
+    frames = [cap.read()[1] for _ in range(len(true_px))]
+    tracker = FiducialTracker(FiducialMarkers(), bgr=True)
+    tracked = list(range(0, len(frames), 6))
+    got = np.array([tracker.track(frames[k], frame_index=k).centroids for k in tracked])
+    err = np.linalg.norm(got - true_px[tracked], axis=-1)
+    assert np.isfinite(err).all() and err.max() < 0.2  # px
+    with pytest.raises(ValueError, match="frame_index=6 must follow the previous frame's 114"):
+        tracker.track(frames[0], frame_index=6)

@@ -442,7 +442,7 @@ class LiveSensor:
             )
         cpu = time.thread_time()
         index = self._index(grabbed)
-        result = self.tracker.track(image, self._predict(index))
+        result = self._track_frame(image, index)
         conf = getattr(result, "confidence", None)  # per-marker confidence, where reported
         undist = None
         if cam is not None and cam.lens is not None:
@@ -453,6 +453,16 @@ class LiveSensor:
             grabbed, index, result.centroids, undist, result.visible,
             None if conf is None else np.asarray(conf, dtype=float), tuple(result.method), cpu,
         )  # fmt: skip
+
+    def _track_frame(self, image: np.ndarray, index: int) -> Any:
+        """The tracker's result for frame ``index``, told of a gap: a colour tracker by the
+        positions extrapolated over it (:meth:`_predict`), a fiducial tracker, which
+        extrapolates each marker's pose itself, by the frame's index too."""
+        from vsensor_env.vision.tracking import FiducialTracker
+
+        if isinstance(self.tracker, FiducialTracker):
+            return self.tracker.track(image, self._predict(index), frame_index=index)
+        return self.tracker.track(image, self._predict(index))
 
     def _predict(self, index: int) -> np.ndarray | None:
         """Where the markers are expected after a gap: the tracker's own constant-velocity

@@ -1306,6 +1306,18 @@ class FiducialTracker:
             return None
         return _FiducialPose(best[1], self._frame)
 
+    def _next_frame(self, frame_index: int | None) -> int:
+        if frame_index is None:
+            return self._frame + 1
+        if isinstance(frame_index, bool) or not isinstance(frame_index, int | np.integer):
+            raise TypeError(f"frame_index={frame_index!r} must be a whole number (or None)")
+        if frame_index <= self._frame:
+            raise ValueError(
+                f"frame_index={frame_index} must follow the previous frame's {self._frame}; "
+                "call reset() before tracking a new stream"
+            )
+        return int(frame_index)
+
     def _consistent(self, i: int, pose: _FiducialPose, ref: _FiducialPose) -> bool:
         """The aligned pose is the same marker as ``ref`` (its prediction or detection) moved
         by what a marker can move: not shifted, turned or resized beyond the limits."""
@@ -1317,13 +1329,18 @@ class FiducialTracker:
         turn = abs((pose.angle(pattern) - ref.angle(pattern) + math.pi) % (2 * math.pi) - math.pi)
         return bool(shift <= _MAX_SHIFT_SIDES * side and turn <= _MAX_TURN_RAD)
 
-    def track(self, frame_rgb: np.ndarray, predicted_px: Any = None) -> TrackResult:
+    def track(
+        self, frame_rgb: np.ndarray, predicted_px: Any = None, *, frame_index: int | None = None
+    ) -> TrackResult:
         """Marker centres and confidences in an (H, W, 3) uint8 frame (class docstring).
 
         ``predicted_px`` (3, 2), when given, centres the detector's regions of interest; the
-        alignment starts from the marker's own extrapolated pose."""
+        alignment starts from the marker's own extrapolated pose. ``frame_index`` is the
+        frame's place in the stream (default: the previous call's plus one): after frames
+        dropped by a live source, a marker's pose is extrapolated over the gap, or, beyond
+        ``_MAX_PREDICTED_FRAMES``, searched for afresh, rather than taken one frame on."""
         pred = _check_frame(frame_rgb, predicted_px)
-        self._frame += 1
+        self._frame = self._next_frame(frame_index)
         code = cv2.COLOR_BGR2GRAY if self.bgr else cv2.COLOR_RGB2GRAY
         gray8 = cv2.cvtColor(frame_rgb, code)
         h, w = gray8.shape
