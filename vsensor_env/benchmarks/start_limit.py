@@ -29,7 +29,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SCENARIOS", "build_parser", "line_fit_forces", "main", "start_figures"]
+__all__ = [
+    "SCENARIOS", "build_parser", "camera_known_points", "line_fit_forces", "main",
+    "measured_crank_angles", "score_from_frame_0", "start_figures",
+]  # fmt: skip
 
 #: The default-suite scenarios whose motion is a constant speed (where the bound applies).
 SCENARIOS = ("const-1rps", "const-3rps", "turning-short")
@@ -46,6 +49,16 @@ def _true_map(points_mm: np.ndarray, path_mm: np.ndarray) -> np.ndarray:
     return m_t.T
 
 
+def camera_known_points(mechanism: Any, data: Any) -> np.ndarray:
+    """A scenario's (n, 4) measured points [mm] as a sensor given the true camera sees them:
+    mapped back through the plane map fitted on the joints' noise-free paths, so only the
+    centroid noise (and lost frames) is left."""
+    points = np.asarray(data["points"], dtype=float)
+    truth_path, _ = _path_mm(mechanism, np.asarray(data["crank"], dtype=float)[:, 0])
+    inv = np.linalg.inv(_true_map(points, truth_path))
+    return np.concatenate([points[:, :2] @ inv.T, points[:, 2:] @ inv.T], axis=1)
+
+
 def _path_mm(mechanism: Any, crank_angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     from vsensor_env.physics.joints import joint_path
 
@@ -53,7 +66,7 @@ def _path_mm(mechanism: Any, crank_angle: np.ndarray) -> tuple[np.ndarray, np.nd
     return 1000.0 * np.stack(parts[:4], axis=1), 1000.0 * np.stack(parts[4:], axis=1)
 
 
-def _measured_angles(mechanism: Any, points_mm: np.ndarray) -> np.ndarray:
+def measured_crank_angles(mechanism: Any, points_mm: np.ndarray) -> np.ndarray:
     """Each frame's crank angle [rad] fitted to P1 and P2 (points in the mechanism frame)."""
     theta = np.unwrap(np.arctan2(points_mm[:, 1], points_mm[:, 0]))
     for _ in range(_ANGLE_ITERATIONS):
@@ -67,7 +80,7 @@ def line_fit_forces(mechanism: Any, points_mm: np.ndarray, frame_rate: float) ->
     line through the angles of frames 0..k (NaN at frames 0 and 1)."""
     from vsensor_env.physics.joints import ground_reactions
 
-    theta = _measured_angles(mechanism, points_mm)
+    theta = measured_crank_angles(mechanism, points_mm)
     n = theta.size
     t = np.arange(n) / frame_rate
     # Running sums of the normal equations of theta = a + b t.
@@ -84,7 +97,9 @@ def line_fit_forces(mechanism: Any, points_mm: np.ndarray, frame_rate: float) ->
     return out
 
 
-def _score(data: Any, forces: np.ndarray, names: Any) -> tuple[float, float]:
+def score_from_frame_0(data: Any, forces: np.ndarray, names: Any) -> tuple[float, float]:
+    """Worst-force NRMSE [%] of ``forces`` on a scenario from frame 0 and after the warm-up,
+    by the benchmark's scoring function."""
     from vsensor_env.apps.benchmark import WARMUP_FRAMES, run_frames
     from vsensor_env.evaluation.metrics import score_estimates
 
@@ -112,20 +127,17 @@ def start_figures(names: tuple[str, ...] = SCENARIOS) -> dict[str, dict[str, tup
         mech = linkage_from_dict(data["metadata"]["mechanism"])
         fs = float(data["metadata"]["frame_rate"])
         points = np.asarray(data["points"], dtype=float)
-        truth_path, _ = _path_mm(mech, np.asarray(data["crank"], dtype=float)[:, 0])
-        m = _true_map(points, truth_path)
-        inv = np.linalg.inv(m)
-        known = np.concatenate([points[:, :2] @ inv.T, points[:, 2:] @ inv.T], axis=1)
+        known = camera_known_points(mech, data)
         names_f = mech.reaction_names
         filt = {k: v for k, v in KALMAN_ONLINE.items() if k != "calibrate"}
         out[name] = {
-            "kalman": _score(
+            "kalman": score_from_frame_0(
                 data, make_sensor("kalman", mechanism=mech, frame_rate=fs).predict(points), names_f
             ),
-            "camera-known": _score(
+            "camera-known": score_from_frame_0(
                 data, KalmanEstimator(mech, frame_rate=fs, **filt).predict_run(known), names_f
             ),
-            "line-fit": _score(data, line_fit_forces(mech, known, fs), names_f),
+            "line-fit": score_from_frame_0(data, line_fit_forces(mech, known, fs), names_f),
         }
     return out
 

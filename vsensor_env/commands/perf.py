@@ -35,6 +35,7 @@ TARGETS: dict[str, str] = {
     "tune": "vsensor_env.benchmarks.tune",
     "slider-crank": "vsensor_env.benchmarks.slider_crank",
     "start-limit": "vsensor_env.benchmarks.start_limit",
+    "transient-limit": "vsensor_env.benchmarks.transient_limit",
 }
 
 
