@@ -1,6 +1,7 @@
 """vsensor watch tracks a live stream as vsensor track tracks the recording: the machine's
-ArUco fiducials, a marker model and the camera's exposure (motion blur) reach the live tracker
-and sensor the same way, so watch's CSV equals track's on the same frames (real mp4s); a
+ArUco fiducials, a marker model, the camera's exposure (motion blur) and each marker's own
+tracking noise (a codec's) reach the live tracker and sensor the same way, so watch's CSV
+equals track's on the same frames (real mp4s); a
 rolling shutter's markers, resampled over the run by track, are resampled causally by watch,
 as accurately; a shaking camera's rotation, fitted over the run by track, is fitted on the
 first frames by watch."""
@@ -87,6 +88,21 @@ def test_watch_models_the_exposure_of_a_blurred_aruco_clip_as_track_does(tmp_pat
     # Told the exposure, every marker is found from the first frames on (aruco.md: without it
     # the crank's smeared marker is lost on about a quarter of the frames).
     assert all(c != "0.000" for c in got["confidence_P1"][5:])
+
+
+def test_watch_weighs_a_codecs_noisier_marker_as_track_does(tmp_path):
+    # H.264 at CRF 32 scatters the green P1 (the grey bar's luma) more than P0 and P2, and the
+    # footage tracker's confidence varies from frame to frame: each marker's noise, read
+    # causally, and the confidence reach the sensor live as they do over the recording.
+    from vsensor_env.apps.video import track_video
+
+    video = render_video(tmp_path / "h264.mp4", 3.0, width=560, height=300, seed=3,
+                         imaging="noise=2,h264_crf=32").video  # fmt: skip
+    assert any("unequal noise" in m for m in track_video(video, "kalman").messages)
+    ref, got = _track_and_watch(video, tmp_path)
+    _assert_same(ref, got, 180)
+    partly = [(0.0 < float(c) < 1.0) for k in "012" for c in got[f"confidence_P{k}"]]
+    assert sum(partly) >= 20  # markers the tracker is not sure of
 
 
 def test_watch_takes_a_rolling_shutters_markers_at_the_frame_time(tmp_path):

@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 from vsensor_env.apps.video import PX_COLUMNS, read_csv_columns, render_video, track_video
-from vsensor_env.measurement.marker_noise import marker_noise_px, noise_weighted_confidence
+from vsensor_env.measurement.marker_noise import (
+    MarkerNoiseWeights,
+    marker_noise_px,
+    noise_weighted_confidence,
+)
 
 
 def _circling(n: int, sigma, seed: int = 0, shake_px: float = 0.0) -> np.ndarray:
@@ -40,16 +44,31 @@ def test_each_markers_noise_is_read_from_the_track_through_motion_and_shake():
     weighted, noise = noise_weighted_confidence(px, conf)
     assert noise is not None and int(np.argmax(noise)) == 1
     assert np.all(weighted[:, 0] == 1.0)  # the least noisy marker keeps its confidence
+    assert np.all(weighted[:, 2] == conf[:, 2])  # and so does one not noisier beyond doubt
     assert np.all(weighted[500:530, 1] == 0.0)  # lost stays lost
-    assert 0.25 < weighted[0, 1] < 0.4 and weighted[7, 2] == pytest.approx(0.5 * weighted[0, 2])
+    # Read causally (as vsensor watch reads a stream): the first frames, before a reading
+    # has enough differences, keep the tracker's confidence; then P1 is weighed apart.
+    assert np.all(weighted[:60] == conf[:60]) and np.all(weighted[120:500, 1] < 0.45)
+    assert 0.25 < weighted[-1, 1] < 0.4 and weighted[7, 2] == pytest.approx(0.5 * weighted[0, 2])
     assert marker_noise_px(px[:20]) is None  # too few frames
+    # Frame by frame, as a stream feeds it, the same numbers.
+    live = MarkerNoiseWeights()
+    np.testing.assert_array_equal([live.weigh(p, c) for p, c in zip(px, conf)], weighted)
+    # An offline sensor's reading, once over the whole run, weighs P1 apart from frame 0.
+    whole, noise = noise_weighted_confidence(px, conf, causal=False)
+    assert noise is not None and int(np.argmax(noise)) == 1
+    assert np.all(whole[:, 0] == 1.0) and np.all(whole[:, 2] == conf[:, 2])
+    assert np.all(whole[:500, 1] == whole[0, 1]) and 0.25 < whole[0, 1] < 0.4
+    assert np.all(whole[500:530, 1] == 0.0)
 
 
 def test_alike_or_small_noise_leaves_the_confidence_alone():
     conf = np.ones((1200, 3))
     for sigma in ((0.2, 0.22, 0.21), (0.03, 0.09, 0.05)):  # alike; below the floor
-        weighted, noise = noise_weighted_confidence(_circling(1200, sigma, seed=1), conf)
-        assert weighted is conf and noise is None
+        for causal in (True, False):
+            px = _circling(1200, sigma, seed=1)
+            weighted, noise = noise_weighted_confidence(px, conf, causal=causal)
+            assert weighted is conf and noise is None
 
 
 def test_h264_video_weighs_its_noisier_marker_apart(tmp_path):

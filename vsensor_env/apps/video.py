@@ -1078,16 +1078,13 @@ def track_video(
     # The tracker's confidence widens a marker's measurement std in the sensors that take it.
     extra = {}
     if "confidence" in pipeline.accepts:
-        from vsensor_env.measurement.marker_noise import noise_weighted_confidence
+        from vsensor_env.measurement.marker_noise import noise_message, noise_weighted_confidence
 
-        # A marker tracked noisier than the others (a codec) counts with its own noise.
-        weights, noise = noise_weighted_confidence(px, conf)
+        # A marker tracked noisier than the others (a codec) counts with its own noise, read
+        # causally as vsensor watch reads it (an offline sensor: over the whole recording).
+        weights, noise = noise_weighted_confidence(px, conf, causal=pipeline.causal)
         if noise is not None:
-            messages.append(
-                "the markers are tracked with unequal noise ("
-                + ", ".join(f"{m} {s:.2f}" for m, s in zip(MARKERS, noise))
-                + " px RMS); the sensor weighs each with its own"
-            )
+            messages.append(noise_message(noise))
         extra = {"confidence": weights}
     if math.isfinite(mm_per_px):
         if has_std:

@@ -22,8 +22,9 @@ Two of track's steps fit the whole recording; a stream does them causally: a rol
 readout (:class:`~vsensor_env.measurement.rolling_shutter.FrameTimeResampler`) and a shaking
 camera's rotation (:class:`~vsensor_env.measurement.stabilise.RotationStabiliser`, fitted on the
 first :data:`STABILISER_FRAMES` frames), so there the forces are close to track's, not equal.
-Track's per-marker noise weights (:mod:`~vsensor_env.measurement.marker_noise`, a codec's
-unequal noise read over the run) are not applied: read on the first frames they did not help.
+Each marker's own tracking noise (a codec's unequal noise) weighs it in the sensor as in
+``vsensor track``, by the same causal reading frame by frame
+(:class:`~vsensor_env.measurement.marker_noise.MarkerNoiseWeights`).
 
 **Calibration.** The px -> mm scale needs the first crank revolution (``calibration_revolutions``)
 with P0 and P1 tracked. Until then frames are held (their points only; the ``preview`` callback
@@ -389,6 +390,11 @@ class LiveSensor:
         self._shaken: list[np.ndarray] | None = None  # frames of a shaking camera, to fit it
         self._held: list[_Tracked] = []
         self._held_since: float | None = None
+        self._noise = None  # each marker's tracking noise, for sensors that take a confidence
+        if "confidence" in self.sensor.accepts:
+            from vsensor_env.measurement.marker_noise import MarkerNoiseWeights
+
+            self._noise = MarkerNoiseWeights()
         self._last_index = self._last_slot = -1
         self._tracks: list[tuple[int, np.ndarray]] = []
         limit = None
@@ -512,6 +518,8 @@ class LiveSensor:
         nan = np.full(4, np.nan)
         for _ in range(t.index - self._last_index - 1):
             self.sensor.update(nan, return_std=self.has_std)  # a lost frame
+            if self._noise is not None:
+                self._noise.weigh(np.full((3, 2), np.nan), np.zeros(3))
         px = t.px if t.undist is None else t.undist
         if self._stabilise is not None:  # a shaking camera's rotation, about P0
             px = self._stabilise(px)
@@ -519,6 +527,7 @@ class LiveSensor:
             self._shaken.append(px)
             if len(self._shaken) >= STABILISER_FRAMES:
                 self._fit_stabiliser()
+        extra = self._confidence(t, px)
         if math.isfinite(self.calibration.mm_per_px):
             # P0 is a fixed pivot: a hidden P0 is held as vsensor track holds it.
             points, self._pivot = held_points_mm(px[None], self.calibration.mm_per_px,
@@ -530,10 +539,6 @@ class LiveSensor:
                 rows = t.grabbed.image.shape[0]
                 offsets = marker_time_offsets(t.px, self.readout_s, rows)
                 points = self._resample(points, offsets, t.index)
-            # The tracker's confidence widens a marker's std in sensors that take it.
-            extra = {}
-            if t.confidence is not None and "confidence" in self.sensor.accepts:
-                extra["confidence"] = t.confidence
             out = self.sensor.update(points, return_std=self.has_std, **extra)
         else:
             points, out = nan, ((nan, nan) if self.has_std else nan)
@@ -543,6 +548,23 @@ class LiveSensor:
         if self.preview is not None:  # held frames too, once they have forces (no image)
             self.preview(image, frame)
         return frame
+
+    def _confidence(self, t: _Tracked, px: np.ndarray) -> dict[str, Any]:
+        """The sensor's per-frame ``confidence`` input (empty for a sensor that does not take
+        it): the tracker's, each marker weighed with its own tracking noise read so far
+        (:class:`~vsensor_env.measurement.marker_noise.MarkerNoiseWeights`, the code
+        ``vsensor track`` runs over the recording), which widens its std."""
+        if self._noise is None or t.confidence is None:
+            return {}
+        was = self._noise.first_frame
+        weighted = self._noise.weigh(px, t.confidence)
+        if was is None and self._noise.first_frame is not None:
+            from vsensor_env.measurement.marker_noise import noise_message
+
+            self.messages.append(
+                f"{noise_message(self._noise.weighed_noise)} (from frame {t.index} on)"
+            )
+        return {"confidence": weighted}
 
     # ------------------------------------------------------------------ calibration
     def _held_px(self) -> np.ndarray:

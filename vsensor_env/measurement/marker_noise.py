@@ -15,22 +15,39 @@ P2 - P1) give the three variances. Differences of pairs cancel a shaking camera'
 translation. The robust spread (median absolute deviation) ignores glitches and occlusion
 edges; gaps drop out (NaN).
 
-:func:`noise_weighted_confidence` folds the noise into the tracker's confidence, which the
+:class:`MarkerNoiseWeights` folds the noise into the tracker's confidence, which the
 sensors that take it (kalman, kalman-smoother, structured) turn into a marker variance
-(``1 / c^2``): the least noisy marker keeps its confidence, a noisier one gets it times
-``sigma_min / sigma_i``. It applies only where tracking noise is large enough to matter
-(the noisiest marker above :data:`NOISE_FLOOR_PX`) and the markers differ by at least
-:data:`MIN_NOISE_RATIO`: a sharp video's points and forces stay bit for bit those of the
-sensors' own model.
+(``1 / c^2``): a marker noisier than the least noisy one by :data:`MIN_NOISE_RATIO`, beyond
+the reading's sampling error, gets its confidence times ``sigma_min / sigma_i``; the others
+keep theirs. It applies only where tracking noise is large enough to matter (the noisiest
+marker above :data:`NOISE_FLOOR_PX`): a sharp video's points and forces stay bit for bit those
+of the sensors' own model.
+
+For a causal sensor the noise is read causally, frame by frame: every
+:data:`NOISE_REFRESH_FRAMES` frames from the last :data:`NOISE_WINDOW_FRAMES` (the frame in hand
+included), and that reading weighs the frames until the next one. ``vsensor watch`` does it on
+the stream as it comes, ``vsensor track`` over the recording with the same code
+(:func:`noise_weighted_confidence`), so the two give the same forces. An offline sensor
+(kalman-smoother), which ``watch`` cannot run, has it read once over the whole recording.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
 
-__all__ = ["MIN_NOISE_RATIO", "NOISE_FLOOR_PX", "marker_noise_px", "noise_weighted_confidence"]
+__all__ = [
+    "MIN_NOISE_RATIO",
+    "NOISE_FLOOR_PX",
+    "NOISE_REFRESH_FRAMES",
+    "NOISE_WINDOW_FRAMES",
+    "MarkerNoiseWeights",
+    "marker_noise_px",
+    "noise_message",
+    "noise_weighted_confidence",
+]
 
 #: Order of the time difference and its gain on white noise's variance (binomial(8, 4)).
 _ORDER, _GAIN = 4, 70.0
@@ -41,51 +58,145 @@ _MIN_SAMPLES = 30
 #: suite's JPEG video (0.05 / 0.15 / 0.12 px) was weighted too and went 0.38 -> 0.40 %: a
 #: still P0 shows little frame-to-frame noise while its codec error is a steady offset.
 NOISE_FLOOR_PX = 0.2
-#: Ratio of the noisiest to the least noisy marker's std below which they count as alike.
+#: A marker counts as noisier than the least noisy one, and is weighed apart, where its std
+#: exceeds that one's by this ratio beyond the reading's sampling error (below).
 MIN_NOISE_RATIO = 1.25
+#: Relative standard error of a pair's variance read from N 4th differences (both coordinates
+#: counted): 3.2 / sqrt(N), measured on white noise (neighbouring differences are correlated);
+#: and the standard errors a marker's variance must clear. Without it, readings of markers
+#: alike at 0.20 / 0.21 / 0.22 px weighed them apart in all 24 synthetic runs tried (1200
+#: frames, 600-frame windows); with it in none, while a 0.40 px marker among 0.12 / 0.18 px
+#: ones is weighed apart from frame 90 on.
+_VARIANCE_SE, _SIGNIFICANCE = 3.2, 2.0
+#: Frames between two readings of the noise, and the frames a reading uses (10 s at 60 fps: a
+#: stream's cost per reading stays bounded, and a change of the light or codec is followed).
+NOISE_REFRESH_FRAMES = 30
+NOISE_WINDOW_FRAMES = 600
 
 
-def _pair_variance(a: np.ndarray, b: np.ndarray) -> float:
+def _pair_variance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
     """Robust variance [px^2] of one coordinate's noise in ``a - b`` (n, 2), both markers'
-    noise together; NaN with too few samples."""
+    noise together (NaN with too few samples), and the number of differences it is read from
+    (both coordinates)."""
     d = np.diff(a - b, n=_ORDER, axis=0)
     d = d[np.isfinite(d).all(axis=1)]
     if d.shape[0] < _MIN_SAMPLES:
-        return float("nan")
+        return float("nan"), 0
     mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
-    return float(np.mean((1.4826 * mad) ** 2) / _GAIN)
+    return float(np.mean((1.4826 * mad) ** 2) / _GAIN), 2 * d.shape[0]
+
+
+def _marker_variances(points_px: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(3,) each marker's noise variance [px^2] and (3,) its standard error, or None."""
+    px = np.asarray(points_px, dtype=float)
+    if px.ndim != 3 or px.shape[1:] != (3, 2):
+        raise ValueError(f"points_px must have shape (n, 3, 2), got {px.shape}")
+    (s01, n01), (s02, n02), (s12, n12) = (
+        _pair_variance(px[:, 1], px[:, 0]),
+        _pair_variance(px[:, 2], px[:, 0]),
+        _pair_variance(px[:, 2], px[:, 1]),
+    )
+    if not np.isfinite([s01, s02, s12]).all():
+        return None
+    var = np.array([s01 + s02 - s12, s01 + s12 - s02, s02 + s12 - s01]) / 2.0
+    # A pair's sampling error can make the split negative: no marker is noise-free.
+    var = np.maximum(var, 0.05 * max(s01, s02, s12))
+    # Each marker's variance is half a signed sum of the three pairs'; the pairs' errors are
+    # correlated through the marker they share (Gaussian: cov(s_ab, s_ac) ~ v_a^2), which
+    # leaves var(v_a) ~ (2 v_a^2 + v_a (v_b + v_c) + v_b v_c) / 2 per unit of a pair's.
+    b, c = var[[1, 0, 0]], var[[2, 2, 1]]
+    spread = 2.0 * var**2 + var * (b + c) + b * c
+    se = _VARIANCE_SE / np.sqrt(2.0 * min(n01, n02, n12)) * np.sqrt(spread)
+    return var, se
 
 
 def marker_noise_px(points_px: Any) -> np.ndarray | None:
     """(3,) each marker's centroid noise std per coordinate [px] from a run's consecutive
     tracked points (n, 3, 2) (NaN where lost), or None when a pair has fewer than 30 frames
     of 5 in a row."""
-    px = np.asarray(points_px, dtype=float)
-    if px.ndim != 3 or px.shape[1:] != (3, 2):
-        raise ValueError(f"points_px must have shape (n, 3, 2), got {px.shape}")
-    s01 = _pair_variance(px[:, 1], px[:, 0])
-    s02 = _pair_variance(px[:, 2], px[:, 0])
-    s12 = _pair_variance(px[:, 2], px[:, 1])
-    if not np.isfinite([s01, s02, s12]).all():
+    read = _marker_variances(points_px)
+    return None if read is None else np.sqrt(read[0])
+
+
+def _noise_factor(read: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """(3,) each marker's weight: ``sigma_min / sigma_i`` for a marker noisier than the least
+    noisy one beyond the reading's error, 1 for the others; None where the noise is below
+    :data:`NOISE_FLOOR_PX` or no marker is noisier (module docstring)."""
+    if read is None:
         return None
-    var = np.array([s01 + s02 - s12, s01 + s12 - s02, s02 + s12 - s01]) / 2.0
-    # A pair's sampling error can make the split negative: no marker is noise-free.
-    var = np.maximum(var, 0.05 * max(s01, s02, s12))
-    return np.sqrt(var)
+    var, se = read
+    least = int(np.argmin(var))
+    if np.sqrt(var.max()) < NOISE_FLOOR_PX:
+        return None
+    bound = MIN_NOISE_RATIO**2 * (var[least] + _SIGNIFICANCE * se[least])
+    apart = var - _SIGNIFICANCE * se >= bound
+    if not apart.any():
+        return None
+    return np.where(apart, np.sqrt(var[least] / var), 1.0)
+
+
+class MarkerNoiseWeights:
+    """Each marker's noise read causally from the points tracked so far, folded into the
+    tracker's confidence frame by frame (module docstring); one per run, fed every frame in
+    order (a frame with no points as NaN: gaps drop out)."""
+
+    def __init__(self) -> None:
+        self._points: deque[np.ndarray] = deque(maxlen=NOISE_WINDOW_FRAMES)
+        self._frames = 0
+        self._factor: np.ndarray | None = None
+        #: (3,) the noise [px] of the last reading that weighed the markers apart.
+        self.weighed_noise: np.ndarray | None = None
+        #: The first frame weighed apart (None: none yet).
+        self.first_frame: int | None = None
+
+    def weigh(self, points_px: Any, confidence: Any) -> Any:
+        """The confidence (3,) of this frame's markers (``points_px`` (3, 2), NaN where lost)
+        with their noise folded in; ``confidence`` itself (the same object) while the markers
+        count as alike."""
+        self._points.append(np.asarray(points_px, dtype=float))
+        k, self._frames = self._frames, self._frames + 1
+        if k and k % NOISE_REFRESH_FRAMES == 0:
+            read = _marker_variances(np.array(self._points))
+            self._factor = _noise_factor(read)
+            if self._factor is not None:
+                self.weighed_noise = np.sqrt(read[0])
+        if self._factor is None:
+            return confidence
+        if self.first_frame is None:
+            self.first_frame = k
+        conf = np.asarray(confidence, dtype=float)
+        return np.where(conf > 0, conf * self._factor, 0.0)
+
+
+def noise_message(noise: Any) -> str:
+    """What a run says when its markers are weighed apart with ``noise`` (3,) [px]."""
+    named = ", ".join(f"P{i} {float(v):.2f}" for i, v in enumerate(noise))
+    return (
+        f"the markers are tracked with unequal noise ({named} px RMS); the sensor weighs each "
+        "with its own"
+    )
 
 
 def noise_weighted_confidence(
-    points_px: Any, confidence: Any
+    points_px: Any, confidence: Any, *, causal: bool = True
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(confidence, noise)``: the tracker's (n, 3) confidences with each marker's noise
-    folded in (module docstring), and the (3,) noise [px] it used; the confidences as given
-    (the same object) and None where the markers are not weighted apart."""
-    conf = np.asarray(confidence, dtype=float)
-    noise = marker_noise_px(points_px)
-    if noise is None:
+    """``(confidence, noise)``: a run's (n, 3) tracker confidences with each marker's noise
+    folded in, and the (3,) noise [px] of the last reading that weighed the markers apart; the
+    confidences as given (the same object) and None where they are never weighed apart.
+
+    ``causal`` (a causal sensor, which ``vsensor watch`` can run): read as
+    :class:`MarkerNoiseWeights` reads a stream, frame by frame over the run's (n, 3, 2)
+    points. Otherwise (an offline sensor, which needs the whole run anyway): one reading over
+    the whole run weighs every frame, by the same rule."""
+    if not causal:
+        read = _marker_variances(points_px)
+        factor = _noise_factor(read)
+        if read is None or factor is None:
+            return confidence, None
+        conf = np.asarray(confidence, dtype=float)
+        return np.where(conf > 0, conf * factor, 0.0), np.sqrt(read[0])
+    weights = MarkerNoiseWeights()
+    rows = [weights.weigh(p, c) for p, c in zip(np.asarray(points_px, float), confidence)]
+    if weights.first_frame is None:
         return confidence, None
-    top, least = float(noise.max()), float(noise.min())
-    if top < NOISE_FLOOR_PX or top < MIN_NOISE_RATIO * least:
-        return confidence, None
-    factor = least / noise
-    return np.where(conf > 0, conf * factor, 0.0), noise
+    return np.array([np.asarray(r, dtype=float) for r in rows]), weights.weighed_noise
