@@ -542,6 +542,8 @@ def float_functions(mechanism: FourBarMechanism) -> tuple:
     def reactions(theta: float, omega: float, alpha: float) -> tuple:
         if not (isfinite(theta) and isfinite(omega) and isfinite(alpha)):
             raise ValueError("crank_angle, crank_speed and crank_acceleration must be finite")
+        # path's position solution, repeated on purpose: a shared helper (a call and a 10-tuple)
+        # costs 70-150 ns a call, about 0.2 us of each kalman frame.
         ct, st = cos(theta), sin(theta)
         p1x, p1y = a * ct, a * st
         dx, dy = bx - p1x, by - p1y
