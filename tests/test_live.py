@@ -79,6 +79,25 @@ def test_an_image_folder_streams_the_forces_of_vsensor_track(clip, tmp_path, cap
     assert "120 frames, 0 dropped" in capsys.readouterr().err
 
 
+def test_watch_scores_against_the_truth_as_track_does_and_refuses_a_bad_truth(
+    clip, tmp_path, capsys
+):
+    truth, video = str(clip["report"].truth_csv), str(clip["report"].video)
+    track = ["track", video, "--sensor", "kalman", "--out", str(tmp_path / "t.csv")]
+    assert main([*track, "--truth", truth]) == 0
+    want = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("RMSE vs truth")]
+    argv = ["watch", str(clip["pngs"]), "--frame-rate", "60", "--quiet"]
+    assert main([*argv, "--csv", str(tmp_path / "w.csv"), "--truth", truth]) == 0
+    got = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("RMSE vs truth")]
+    assert len(want) == 1 and got == want  # the same frames, forces and scoring
+    assert "from frame 0 (the first estimate at frame 2)" in got[0]
+    # A truth that is not one fails before the run, and is never overwritten by an output.
+    assert main([*argv, "--csv", "-", "--truth", str(tmp_path / "none.csv")]) == 2
+    assert "--truth" in capsys.readouterr().err
+    assert main([*argv, "--csv", truth, "--force", "--truth", truth]) == 2
+    assert "--csv" in capsys.readouterr().err and Path(truth).stat().st_size > 1000
+
+
 def test_the_api_gives_the_tracked_forces_to_float_rounding(clip):
     from vsensor_env.apps.video import track_video
 

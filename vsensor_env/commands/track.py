@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from vsensor_env.commands._io import OneSensor, add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+from vsensor_env.commands._truth import read_truth, run_force_names, truth_score_text
 
 __all__ = [
     "add_exposure_argument",
@@ -136,49 +136,11 @@ def _readout(text: str) -> float | str:
         ) from None
 
 
-def _force_names(machine: Any, sensor: str | None) -> tuple[str, ...]:
-    """The reactions the run will report, known before tracking: the machine's linkage's, a
-    sensor file's, else the default four-bar's (what a built-in sensor is made for)."""
-    from vsensor_env.physics.mechanism import FourBarMechanism
-
-    if machine is not None:
-        return tuple(machine.mechanism.reaction_names)
-    if sensor and Path(sensor).is_file():
-        try:
-            from vsensor_env.sensors.pipeline import SensorPipeline
-
-            return tuple(SensorPipeline.load(sensor).mechanism.reaction_names)
-        except (ValueError, OSError, KeyError):
-            pass  # not a sensor file: track_video says why, in its own words
-    return tuple(FourBarMechanism.reaction_names)
-
-
-def _read_truth(path: str, names: tuple[str, ...]) -> dict:
-    """The ground-truth CSV of ``vsensor render`` (time and the linkage's forces ``names``),
-    checked."""
-    from vsensor_env.apps.video import force_columns, read_csv_columns
-
-    if not Path(path).is_file():
-        what = "is a directory" if Path(path).is_dir() else "does not exist"
-        raise FileNotFoundError(f"--truth {path!r} {what}")
-    try:
-        truth = read_csv_columns(path)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(
-            f"--truth {path!r} is not a numeric CSV (the *_truth.csv of vsensor render): {exc}"
-        ) from exc
-    missing = [c for c in ("time_s", *force_columns(names)) if c not in truth]
-    if missing:
-        raise ValueError(f"--truth {path!r} has no column(s) {missing} (vsensor render's CSV has)")
-    return truth
-
-
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from vsensor_env.apps.video import force_columns, plot_forces, track_video, write_forces_csv
+    from vsensor_env.apps.video import plot_forces, track_video, write_forces_csv
     from vsensor_env.commands._io import PLOT_SUFFIXES, check_not_input, check_output, check_suffix
-    from vsensor_env.evaluation.metrics import score_estimates, scored_frames_text
 
     sensor = args.sensor
     inputs = {"video": args.video, "--truth": args.truth, "--machine": args.machine,
@@ -190,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.out, force=args.force, inputs=inputs)  # before the work, not after it
     machine = machine_from_args(args)
     # A bad file fails now too, before the work.
-    truth = _read_truth(args.truth, _force_names(machine, sensor)) if args.truth else None
+    truth = read_truth(args.truth, run_force_names(machine, sensor)) if args.truth else None
     report = track_video(
         args.video,
         args.sensor,
@@ -226,24 +188,10 @@ def run(args: argparse.Namespace) -> int:
         f"end to end {n / report.total_s:.0f} frames/s; forces: {args.out}"
     )
     if truth is not None:
-        m = min(n, truth["time_s"].shape[0])
-        _print_centroid_errors(report, truth, m)
-        columns = force_columns(report.force_names)
-        missing = [c for c in columns if c not in truth]
-        if missing:
-            raise ValueError(f"--truth {args.truth!r} has no column(s) {missing} (the sensor's)")
-        true = np.stack([truth[c][:m] for c in columns], axis=1)
-        # The benchmark's scoring, from frame 0 (what this run gave).
-        score = score_estimates(true, report.forces[:m], names=report.force_names)
-        if "metrics" in score:
-            print(
-                f"RMSE vs truth over {scored_frames_text(score)}: "
-                + ", ".join(
-                    f"{c[:-2]} {score['metrics'][f]['rmse']:.3f} N "
-                    f"({score['metrics'][f]['nrmse_pct']:.1f} % p-p)"
-                    for c, f in zip(columns, report.force_names)
-                )
-            )
+        _print_centroid_errors(report, truth, min(n, truth["time_s"].shape[0]))
+        line = truth_score_text(truth, report.forces, report.force_names, flag="--truth")
+        if line:
+            print(line)
     if args.plot:
         plot_forces(report, args.plot, truth_csv=args.truth)
         print(f"plot: {args.plot}")

@@ -8,9 +8,11 @@ import math
 import signal
 import sys
 import time
+from typing import Any
 
 from vsensor_env.commands._io import OneSensor, add_deprecated_alias, add_quiet_argument
 from vsensor_env.commands._machine import add_machine_argument, machine_from_args
+from vsensor_env.commands._truth import read_truth, run_force_names, truth_score_text
 from vsensor_env.commands.track import (
     add_exposure_argument,
     add_marker_arguments,
@@ -81,6 +83,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hue-tol-deg", type=float, default=25.0, help="accepted hue distance")
     p.add_argument("--min-chroma", type=float, default=40.0, help="least marker chroma 0..255")
     p.add_argument("--no-geometry-check", action="store_true", help="as for vsensor track")
+    p.add_argument(
+        "--truth", default=None,
+        help="ground-truth CSV of a rendered source (vsensor render's *_truth.csv): at the "
+        "end the forces are scored against it by frame, as vsensor track --truth scores them",
+    )  # fmt: skip
     add_marker_arguments(p)
     add_exposure_argument(p)
     add_readout_argument(p, fit=False)
@@ -151,9 +158,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--csv and --jsonl are both {args.csv!r}; give two files")
     if args.csv == "-" and args.jsonl == "-":
         raise ValueError("--csv - and --jsonl - would mix on stdout; send one to a file")
-    for path in (args.csv, args.jsonl):
+    for flag, path in (("--csv", args.csv), ("--jsonl", args.jsonl)):
         if path and path != "-":
-            check_output(path, force=args.force)
+            check_output(path, force=args.force, inputs={"--truth": args.truth}, flag=flag)
+    machine = machine_from_args(args)
+    # A bad truth file fails now, before the run.
+    truth = read_truth(args.truth, run_force_names(machine, args.sensor)) if args.truth else None
     dashboard = None
     if args.dashboard is not None:
         from vsensor_env.live.dashboard import Dashboard
@@ -162,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     live = LiveSensor(
         args.source, args.sensor, frame_rate=args.frame_rate, realtime=args.realtime,
         lossless=True if args.lossless else None, max_queue=args.max_queue,
-        machine=machine_from_args(args), crank_length_mm=args.crank_length_mm,
+        machine=machine, crank_length_mm=args.crank_length_mm,
         marker_colors=args.marker_colors, calibration_revolutions=args.calibration_revolutions,
         hue_tol_deg=args.hue_tol_deg, min_chroma=args.min_chroma,
         check_geometry=not args.no_geometry_check, max_frames=args.max_frames,
@@ -179,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     status = _Status(args.quiet)
     outputs = []
+    estimates: dict[int, Any] = {}  # the forces by frame, for --truth
     try:
         outputs = _outputs(args, live)
         if dashboard is not None:
@@ -197,6 +208,8 @@ def run(args: argparse.Namespace) -> int:
                 for out in outputs:
                     out.write(frame)
                 status.update(frame)
+                if truth is not None:
+                    estimates[frame.index] = frame.forces
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
@@ -212,4 +225,18 @@ def run(args: argparse.Namespace) -> int:
         f"{1000.0 * _median(status.latencies):.1f} ms; {how}",
         file=sys.stderr,
     )
+    if truth is not None and estimates:
+        line = truth_score_text(truth, _by_frame(estimates), live.sensor.mechanism.reaction_names)
+        print(line or "no frame has an estimate to score against --truth", file=sys.stderr)
     return 0 if live.frames else 1
+
+
+def _by_frame(estimates: dict[int, Any]) -> Any:
+    """(last frame + 1, forces) [N]: each frame's forces at its index, NaN for frames dropped
+    (the sensor gave them no estimate either)."""
+    import numpy as np
+
+    rows = np.full((max(estimates) + 1, len(next(iter(estimates.values())))), np.nan)
+    for index, forces in estimates.items():
+        rows[index] = forces
+    return rows
