@@ -16,7 +16,12 @@ from linkages import OTHER_MECHANISM as OTHER
 from vsensor_env.evaluation.metrics import force_metrics
 from vsensor_env.physics.dynamics import ground_reactions, inverse_dynamics, joint_path, kinematics
 from vsensor_env.physics.mechanism import FourBarMechanism
-from vsensor_env.sensors.kalman import DEFAULT_MODES, KalmanEstimator, force_std
+from vsensor_env.sensors.kalman import (
+    DEFAULT_MODES,
+    KalmanEstimator,
+    force_std,
+    reaction_jacobian,
+)
 
 MECH = FourBarMechanism()
 FS = 60.0
@@ -171,7 +176,9 @@ def test_lost_markers_widen_the_interval_and_recover():
     ref_forces, ref_std = est.predict_run(full, return_std=True)
     ratio = std / ref_std  # the same frames without the gaps
     assert np.all(ratio[299] < 1.01)
-    assert np.all(ratio[311] > 1.5)  # wider at the end of the gap
+    # Wider at the end of the gap: by 1.2-5x here (the force least moved by the angle least;
+    # over 20 noise seeds its median is 1.9x).
+    assert np.all(ratio[311] > 1.2)
     assert np.all(ratio[330:340] < 1.2)  # and narrow again within a few frames after it
     assert np.all(ratio[400:430].mean(axis=0) > 1.05)  # one joint alone measures less
     assert np.isfinite(forces).all()  # estimates through the gaps, from the prediction
@@ -217,6 +224,68 @@ def test_std_covers_the_error(smoother):
     else:
         assert np.all((one > 0.55) & (one < 0.85)), one
         assert np.all((two > 0.85) & (two < 0.995)), two
+
+
+def _mixture_mass(est, run, forces, std, k):
+    """Per frame and force, the share of the filter's mode mixture within +- k std of its
+    force estimate (each mode's Gaussian through the reactions' Jacobian at the combined
+    state, as the filter's std is linearised)."""
+    from scipy.stats import norm
+
+    ok = run["output_ok"]
+    state = run["state"][ok]
+    _, *jac = reaction_jacobian(MECH, state[:, 0], state[:, 1], state[:, 2])
+    d = np.stack([np.stack(c, axis=-1) for c in jac], axis=-1)  # (n, 4 forces, 3)
+    mass = np.zeros((len(state), forces.shape[1]))
+    for j in range(len(est.modes)):
+        cov = run["mode_covs"][ok, j].copy()
+        cov[:, 0, 0] += run["cal_theta_var"][ok]
+        m = np.einsum("nfk,nk->nf", d, run["mode_states"][ok, j] - state)
+        sd = np.sqrt(np.einsum("nfk,nkl,nfl->nf", d, cov, d))
+        w = run["mode_probabilities"][ok, j, None]
+        lim = k * std[ok]
+        mass += w * (norm.cdf((lim - m) / sd) - norm.cdf((-lim - m) / sd))
+    return mass
+
+
+def test_std_is_the_mode_mixtures_central_interval():
+    """The std is the sigma whose +- 1.5 sigma holds 86.6 % of the mode mixture, as for one
+    Gaussian; in a constant-speed hold that is the constant-speed mode's own interval, not
+    widened by the improbable accelerating modes' width (the mean-absolute-deviation rule
+    before it was 1.1-1.2x wider there, its 1 sigma covering 82-89 % of a constant-speed
+    run's frames)."""
+    n = 600
+    th = 0.4 + 2.0 * np.pi * 1.5 * np.arange(n) / FS  # 1.5 rev/s
+    pts = _points(MECH, th, np.random.default_rng(11))
+    est = KalmanEstimator(MECH, frame_rate=FS)
+    run = est.crank_state_run(pts)
+    forces, std = est.forces_of_run(run, return_std=True)
+    mass = _mixture_mass(est, run, forces, std, 1.5)[120:]  # the hold, settled
+    assert np.abs(mass - math.erf(1.5 / math.sqrt(2.0))).max() < 1e-3, mass.min()
+    # The constant-speed mode's own std (about the combined estimate): what the hold's
+    # interval is, where that mode has most of the probability.
+    ok = run["output_ok"]
+    x = run["mode_states"][ok, 0]
+    own = force_std(MECH, x, run["mode_covs"][ok, 0])[120:]
+    ratio = std[ok][120:] / own
+    assert np.median(run["mode_probabilities"][ok, 0][120:]) > 0.95
+    assert 0.97 < np.median(ratio) < 1.04, np.median(ratio, axis=0)
+    old = KalmanEstimator(MECH, frame_rate=FS, mixture_std="mean_abs")
+    assert np.median(old.forces_of_run(run, return_std=True)[1][ok][120:] / own) > 1.08
+    with pytest.raises(ValueError, match="mixture_std"):
+        KalmanEstimator(MECH, mixture_std="variance")
+
+
+@pytest.mark.parametrize("n_modes", [2, 3])
+def test_central_std_streams_as_in_batch(n_modes):
+    """The float path (written out for three modes, a loop otherwise) and the array path."""
+    th, _, _ = _smooth_motion(300)
+    pts = _points(MECH, th, np.random.default_rng(12))
+    est = KalmanEstimator(MECH, frame_rate=FS, modes=DEFAULT_MODES[:n_modes])
+    _, std = est.predict_run(pts, return_std=True)
+    est.reset()
+    streamed = np.array([est.update(row, return_std=True)[1] for row in pts])
+    np.testing.assert_allclose(streamed, std, rtol=1e-9)
 
 
 def test_force_std_matches_a_numerical_jacobian():

@@ -38,8 +38,8 @@ Model (frame k at t = k / fps, dt = 1 / fps; docs/kalman.md has the derivation):
 * Forces: ``inverse_dynamics(theta, omega, alpha)`` of the combined state. Their standard
   deviation propagates each mode's mean and covariance through the Jacobian of the inverse
   dynamics (linear in ``alpha`` and in ``omega^2`` at a fixed angle, so two of its three
-  columns are exact) and reports the mixture's mean-absolute-deviation scale
-  (see :func:`_mixture_std`).
+  columns are exact) and reports the Gaussian-equivalent std of the mixture's central
+  interval (the sigma whose +- 1.5 sigma holds the mixture's 86.6 %, see :func:`_mixture_std`).
 
 The smoother (``smoother=True``, offline) runs the IMM forwards and backwards in time, takes the
 normalised product of the two mode probabilities as each frame's smoothed mode probability and
@@ -81,6 +81,7 @@ __all__ = [
     "DEFAULT_MODES",
     "MODE_KINDS",
     "KalmanEstimator",
+    "MIXTURE_STD_RULES",
     "force_std",
     "reaction_jacobian",
 ]
@@ -338,7 +339,7 @@ class ReactionTable:
         )
 
 
-def _mixture_std_batch(d, state, mode_states, mode_covs, weights) -> np.ndarray:
+def _mixture_std_batch(d, state, mode_states, mode_covs, weights, rule="central") -> np.ndarray:
     """Arrays: the Jacobian ``d`` (3 arrays (n, 4)), combined states (n, 3), per-mode means
     (n, M, 3), covariances (n, M, 3, 3) and weights (n, M) (None: one mode) -> std (n, 4)."""
     comps = []
@@ -348,7 +349,7 @@ def _mixture_std_batch(d, state, mode_states, mode_covs, weights) -> np.ndarray:
         # Each entry as a column, to broadcast against the (n, 4) forces.
         c = [mode_covs[:, j, a, b, None] for a, b in _UPPER]
         comps.append((mu, dx[:, 0, None], dx[:, 1, None], dx[:, 2, None], *c))
-    return _mixture_std(d, comps)
+    return _mixture_std(d, comps, rule)
 
 
 def _jacobian_samples(mechanism: FourBarMechanism, th, w, al) -> tuple:
@@ -372,26 +373,194 @@ def _jacobian(f0, fa, fw, ft, w_safe) -> tuple:
     return (ft - f0) / _ANGLE_STEP, 2.0 * (f0 - fw) / w_safe, fa - f0
 
 
-def _mixture_std(d, comps):
+#: How the std of a force sums up the IMM's modes (:func:`_mixture_std`).
+MIXTURE_STD_RULES = ("central", "mean_abs")
+
+
+def _mixture_std(d, comps, rule: str = "central"):
     """Scale of a reaction under a mixture of Gaussian states (floats or arrays).
 
     ``comps``: per mode ``(weight, dtheta, domega, dalpha, c00, c01, c02, c11, c12, c22)``, its
-    mean minus the combined state and its covariance. Returns ``sum_j w_j sqrt(v_j + m_j^2)``
-    (``m_j``, ``v_j``: mode j's offset and variance of the force): the Gaussian-equivalent std
-    of the mixture's mean absolute deviation. For one mode it is the usual std; for the IMM it
-    is not dominated by improbable modes, as the mixture variance is (their spread gives the
-    mixture heavy tails, and a Gaussian interval from its variance covers far more than 68 %).
+    mean minus the combined state and its covariance. Each mode gives the force an offset
+    ``m_j`` from the combined estimate and a variance ``v_j``. For one mode the scale is the
+    usual std ``sqrt(v + m^2)``. For several, ``rule``:
+
+    * ``"central"``: the Gaussian-equivalent std of the mixture's central interval, the
+      ``sigma`` whose ``+- 1.5 sigma`` about the estimate holds the mixture's 86.6 %, as it
+      does for one Gaussian (:func:`_central_std`). The coverage is scored at 1 and 2 sigma;
+      a heavy-tailed mixture cannot match a Gaussian at both, so it is matched between them.
+    * ``"mean_abs"``: ``sum_j w_j sqrt(v_j + m_j^2)``, the mixture's mean-absolute-deviation
+      scale (the rule before the central interval; the ``structured`` sensor's std network
+      was trained on it). Where one mode dominates, the improbable wide modes still add their
+      weight times their width, so the interval is wider than the mixture's.
     """
     d_th, d_w, d_al = d
     # The quadratic form d' P d from the products of d, shared by the modes.
     tt, ww, aa = d_th * d_th, d_w * d_w, d_al * d_al
     tw, ta, wa = 2.0 * d_th * d_w, 2.0 * d_th * d_al, 2.0 * d_w * d_al
-    total = 0.0
+    modes = []
     for mu, e_th, e_w, e_al, c00, c01, c02, c11, c12, c22 in comps:
         m = d_th * e_th + d_w * e_w + d_al * e_al
         v = tt * c00 + ww * c11 + aa * c22 + tw * c01 + ta * c02 + wa * c12
-        total = total + mu * (v + m * m) ** 0.5
-    return total
+        modes.append((mu, m, v))
+    if len(modes) == 1 or rule == "mean_abs":
+        total = 0.0
+        for mu, m, v in modes:
+            total = total + mu * (v + m * m) ** 0.5
+        return total
+    if not isinstance(modes[0][1], float):
+        return _central_std_batch(modes)
+    if len(modes) == 3:
+        return _central_std3(*modes[0], *modes[1], *modes[2])
+    return _central_std(modes)
+
+
+#: The central interval (:func:`_mixture_std`): matched to a Gaussian's at this many sigma,
+#: the mass of that interval; Newton's iterations stop after a step below this fraction of
+#: the half-width (the root is then about the step's square off: within 0.1 % on the
+#: benchmark's runs, at 2-3 evaluations per force).
+_CENTRAL_K = 1.5
+_CENTRAL_MASS = math.erf(_CENTRAL_K / math.sqrt(2.0))
+_CENTRAL_TOL = 1e-2
+_CENTRAL_MAX_ITERATIONS = 60
+#: Floor of a mode's force variance [N^2] (a mode that does not move the force).
+_CENTRAL_MIN_VAR = 1e-24
+#: Beyond |m| + this many s every mode holds more than the mass: an upper bracket.
+_CENTRAL_EDGE = 3.5
+_INV_SQRT2 = 1.0 / math.sqrt(2.0)
+_SLOPE = _INV_SQRT2 / math.sqrt(math.pi)
+
+
+def _central_std(modes: list[tuple[float, float, float]]) -> float:
+    """Floats: modes ``(weight, offset m, variance v)`` of a force about its estimate -> the
+    std ``t / K`` of the central interval ``[-t, t]`` holding ``_CENTRAL_MASS`` of the mixture.
+
+    ``t`` solves ``sum_j w_j (Phi((t - m_j) / s_j) - Phi((-t - m_j) / s_j)) = mass``: Newton's
+    method inside a bracket (bisection when a step leaves it), from ``K`` times the weighted
+    geometric mean of the modes' ``sqrt(v + m^2)``, to ``_CENTRAL_TOL``.
+    """
+    erf, exp = math.erf, math.exp
+    terms = []
+    t = 1.0
+    hi = 0.0
+    for mu, m, v in modes:
+        if v < _CENTRAL_MIN_VAR:
+            v = _CENTRAL_MIN_VAR
+        s = math.sqrt(v)
+        c = _INV_SQRT2 / s
+        terms.append((mu, m, c, mu * _SLOPE / s))
+        t *= (v + m * m) ** (0.5 * mu)
+        edge = abs(m) + _CENTRAL_EDGE * s
+        if edge > hi:
+            hi = edge
+    t *= _CENTRAL_K
+    lo = 0.0
+    if t > hi:
+        t = 0.5 * hi
+    twice = 2.0 * _CENTRAL_MASS
+    for _ in range(_CENTRAL_MAX_ITERATIONS):
+        excess = -twice
+        slope = 0.0
+        for mu, m, c, w in terms:
+            a, b = (t - m) * c, (t + m) * c
+            excess += mu * (erf(a) + erf(b))
+            slope += w * (exp(-a * a) + exp(-b * b))
+        if excess > 0.0:
+            hi = t
+        else:
+            lo = t
+        new = t - 0.5 * excess / slope if slope > 0.0 else -1.0
+        if not lo <= new <= hi:
+            new = 0.5 * (lo + hi)
+        elif abs(new - t) <= _CENTRAL_TOL * new:
+            return new / _CENTRAL_K
+        t = new
+    return t / _CENTRAL_K
+
+
+def _central_std3(w0, m0, v0, w1, m1, v1, w2, m2, v2) -> float:
+    """:func:`_central_std` of three modes, written out (the built-in sensor's hot path with
+    ``return_std``): the same arithmetic."""
+    erf, exp, sqrt = math.erf, math.exp, math.sqrt
+    floor = _CENTRAL_MIN_VAR
+    v0, v1, v2 = (v0 if v0 >= floor else floor), (v1 if v1 >= floor else floor), (
+        v2 if v2 >= floor else floor)  # fmt: skip
+    s0, s1, s2 = sqrt(v0), sqrt(v1), sqrt(v2)
+    c0, c1, c2 = _INV_SQRT2 / s0, _INV_SQRT2 / s1, _INV_SQRT2 / s2
+    g0, g1, g2 = w0 * _SLOPE / s0, w1 * _SLOPE / s1, w2 * _SLOPE / s2
+    k = _CENTRAL_EDGE
+    hi = max(abs(m0) + k * s0, abs(m1) + k * s1, abs(m2) + k * s2)
+    t = 1.0 * (v0 + m0 * m0) ** (0.5 * w0)
+    t *= (v1 + m1 * m1) ** (0.5 * w1)
+    t *= (v2 + m2 * m2) ** (0.5 * w2)
+    t *= _CENTRAL_K
+    lo = 0.0
+    if t > hi:
+        t = 0.5 * hi
+    twice = 2.0 * _CENTRAL_MASS
+    for _ in range(_CENTRAL_MAX_ITERATIONS):
+        a0, b0 = (t - m0) * c0, (t + m0) * c0
+        a1, b1 = (t - m1) * c1, (t + m1) * c1
+        a2, b2 = (t - m2) * c2, (t + m2) * c2
+        excess = ((-twice + w0 * (erf(a0) + erf(b0))) + w1 * (erf(a1) + erf(b1))) + w2 * (
+            erf(a2) + erf(b2))  # fmt: skip
+        slope = ((0.0 + g0 * (exp(-a0 * a0) + exp(-b0 * b0))) + g1 * (exp(-a1 * a1) + exp(
+            -b1 * b1))) + g2 * (exp(-a2 * a2) + exp(-b2 * b2))  # fmt: skip
+        if excess > 0.0:
+            hi = t
+        else:
+            lo = t
+        new = t - 0.5 * excess / slope if slope > 0.0 else -1.0
+        if not lo <= new <= hi:
+            new = 0.5 * (lo + hi)
+        elif abs(new - t) <= _CENTRAL_TOL * new:
+            return new / _CENTRAL_K
+        t = new
+    return t / _CENTRAL_K
+
+
+def _central_std_batch(modes: list[tuple]) -> np.ndarray:
+    """:func:`_central_std` on arrays (weights (n, 1), offsets and variances (n, F)): the same
+    iterations, each element frozen at the step that meets the tolerance."""
+    from scipy.special import erf
+
+    shape = np.shape(modes[0][1])
+    mu = np.stack([np.broadcast_to(np.asarray(w, dtype=float), shape) for w, _, _ in modes])
+    m = np.stack([np.asarray(x, dtype=float) for _, x, _ in modes])
+    v = np.maximum(np.stack([np.asarray(x, dtype=float) for _, _, x in modes]), _CENTRAL_MIN_VAR)
+    s = np.sqrt(v)
+    c = _INV_SQRT2 / s
+    g = mu * _SLOPE / s
+    hi = np.max(np.abs(m) + _CENTRAL_EDGE * s, axis=0)
+    t = np.ones(shape)
+    for j in range(len(modes)):
+        t = t * (v[j] + m[j] * m[j]) ** (0.5 * mu[j])
+    t = t * _CENTRAL_K
+    t = np.where(t > hi, 0.5 * hi, t)
+    lo = np.zeros(shape)
+    out = np.full(shape, np.nan)
+    active = np.ones(shape, dtype=bool)
+    twice = 2.0 * _CENTRAL_MASS
+    for _ in range(_CENTRAL_MAX_ITERATIONS):
+        a, b = (t - m) * c, (t + m) * c
+        excess = np.full(shape, -twice)
+        slope = np.zeros(shape)
+        for j in range(len(modes)):  # in mode order, as the float path sums
+            excess = excess + mu[j] * (erf(a[j]) + erf(b[j]))
+            slope = slope + g[j] * (np.exp(-a[j] * a[j]) + np.exp(-b[j] * b[j]))
+        above = excess > 0.0
+        hi = np.where(above, t, hi)
+        lo = np.where(above, lo, t)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            new = np.where(slope > 0.0, t - 0.5 * excess / slope, -1.0)
+        inside = (lo <= new) & (new <= hi)
+        done = active & inside & (np.abs(new - t) <= _CENTRAL_TOL * new)
+        out = np.where(done, new / _CENTRAL_K, out)
+        active &= ~done
+        if not active.any():
+            return out
+        t = np.where(inside, new, 0.5 * (lo + hi))
+    return np.where(active, t / _CENTRAL_K, out)
 
 
 def _forces_and_std(
@@ -401,12 +570,13 @@ def _forces_and_std(
     w: float,
     al: float,
     comps: list[tuple],
+    rule: str = "central",
 ) -> tuple[np.ndarray, np.ndarray]:
     """One state (floats) -> reactions (4,) and their std (4,), with float arithmetic (the
     Jacobian from the table; ``reactions``: the mechanism's float reactions,
-    :func:`~vsensor_env.physics.joints.float_functions`)."""
+    :func:`~vsensor_env.physics.joints.float_functions`; ``rule``: :func:`_mixture_std`)."""
     dth, dw, dal = table.jacobian(th, w, al)
-    std = [_mixture_std(c, comps) for c in zip(dth, dw, dal)]
+    std = [_mixture_std(c, comps, rule) for c in zip(dth, dw, dal)]
     return np.array(reactions(th, w, al)), np.array(std)
 
 
@@ -433,6 +603,9 @@ class KalmanEstimator(Estimator):
         harmonics: crank-angle harmonics of a cyclic load to learn and predict (0: none; the
             built-in ``kalman`` sensor uses 1).
         harmonic_memory_s: memory [s] of the learned load's coefficients.
+        mixture_std: how the forces' std sums up the modes (:data:`MIXTURE_STD_RULES`):
+            ``"central"``, the std of the mixture's central interval (its ``+- 1.5 sigma``
+            holds 86.6 %), or ``"mean_abs"``, the rule before it (see ``_mixture_std``).
 
     Input rows are ``[x1, y1, x2, y2]`` mm (in the mechanism frame unless ``calibrate``),
     NaN for a lost joint. ``update(row)`` streams one frame (the filter only);
@@ -460,6 +633,7 @@ class KalmanEstimator(Estimator):
         gate: bool = True,
         harmonics: int = 0,
         harmonic_memory_s: float = DEFAULT_HARMONIC_MEMORY_S,
+        mixture_std: str = "central",
     ) -> None:
         if not isinstance(mechanism, Linkage):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
@@ -486,6 +660,10 @@ class KalmanEstimator(Estimator):
         hm = harmonic_memory_s
         if not (_is_real(hm) and hm > 0):
             raise ValueError(f"harmonic_memory_s={hm!r} s must be a positive number")
+        if mixture_std not in MIXTURE_STD_RULES:
+            raise ValueError(
+                f"mixture_std={mixture_std!r} must be one of {', '.join(MIXTURE_STD_RULES)}"
+            )
         self.mechanism = mechanism
         # The joint path and the reactions of one float state, with the linkage's constants
         # bound once (the per-frame path; dropped when pickled, see __getstate__).
@@ -500,6 +678,7 @@ class KalmanEstimator(Estimator):
         self.gate = bool(gate)
         self.harmonics = int(harmonics)
         self.harmonic_memory_s = float(hm)
+        self.mixture_std = mixture_std
         # LMS gain of the harmonic coefficients: memory harmonic_memory_s; the 2 is 1 / the
         # mean square of a cosine over a revolution.
         self._harmonic_gain = 2.0 * (1.0 - math.exp(-1.0 / (self.frame_rate * hm)))
@@ -563,6 +742,7 @@ class KalmanEstimator(Estimator):
             "gate": self.gate,
             "harmonics": self.harmonics,
             "harmonic_memory_s": self.harmonic_memory_s,
+            "mixture_std": self.mixture_std,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -580,7 +760,8 @@ class KalmanEstimator(Estimator):
     ) -> KalmanEstimator:
         """Rebuild from :meth:`config` (or :meth:`to_dict`). A file written before the joint
         calibration, the start-up window and the coast bound existed gets their old behaviour
-        (``calibrate=False``, ``window=1``, no coast bound)."""
+        (``calibrate=False``, ``window=1``, no coast bound); one written before the central-
+        interval std gets it (the std only: the estimates are the same)."""
         if config.get("estimator", "kalman") != "kalman":
             raise ValueError(f"config['estimator']={config.get('estimator')!r} must be 'kalman'")
         return cls(
@@ -595,6 +776,7 @@ class KalmanEstimator(Estimator):
             gate=bool(config.get("gate", True)),
             harmonics=int(config.get("harmonics", 0)),
             harmonic_memory_s=float(config.get("harmonic_memory_s", DEFAULT_HARMONIC_MEMORY_S)),
+            mixture_std=config.get("mixture_std", "central"),
         )
 
     from_dict = from_config
@@ -665,7 +847,8 @@ class KalmanEstimator(Estimator):
         cv = self._cal_theta_var  # the calibration's share of the angle's uncertainty
         comps = [(m, x[0] - th, x[1] - w, x[2] - al, x[3] + cv, *x[4:])
                  for m, x in zip(self._mu, self._x)]  # fmt: skip
-        return _forces_and_std(self._reactions, reaction_table(self.mechanism), th, w, al, comps)
+        table = reaction_table(self.mechanism)
+        return _forces_and_std(self._reactions, table, th, w, al, comps, self.mixture_std)
 
     def advance(self, row: Any, *, confidence: Any = None) -> None:
         """Advance the filter by one frame ``[x1, y1, x2, y2]`` mm without computing forces
@@ -786,8 +969,9 @@ class KalmanEstimator(Estimator):
                 covs = run["mode_covs"][ok].copy()
                 covs[:, :, 0, 0] += run["cal_theta_var"][ok, None]
                 std[ok] = _mixture_std_batch(
-                    d, s, run["mode_states"][ok], covs, run["mode_probabilities"][ok]
-                )
+                    d, s, run["mode_states"][ok], covs, run["mode_probabilities"][ok],
+                    self.mixture_std,
+                )  # fmt: skip
             elif return_std:
                 std[ok] = force_std(self.mechanism, s, cov[ok])
         return (forces, std) if return_std else forces

@@ -307,9 +307,11 @@ class StructuredEstimator(Estimator):
         self.causal = True
         # The filter models the camera's exposure (motion blur) as the kalman sensor does; the
         # correction sees its state, so it needs no retraining for it.
+        # Its std network was trained on the filter's mean-absolute-deviation std (an input
+        # that must not change under it).
         self._kalman = KalmanEstimator(
             mechanism, frame_rate=self.frame_rate, modes=modes, exposure_s=exposure_s,
-            calibrate=calibrate, window=window, harmonics=harmonics,
+            calibrate=calibrate, window=window, harmonics=harmonics, mixture_std="mean_abs",
         )  # fmt: skip
         self.window = self._kalman.window
         self._lag_dt = self.lags / self.frame_rate
