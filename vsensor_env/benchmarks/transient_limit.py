@@ -141,15 +141,9 @@ def transient_figures(names: tuple[str, ...] = SCENARIOS) -> dict[str, dict[str,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vsensor_env.commands._io import add_figures_out_argument
+    from vsensor_env.commands._io import figures_parser
 
-    parser = argparse.ArgumentParser(
-        prog="vsensor perf transient-limit",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    add_figures_out_argument(parser)
-    return parser
+    return figures_parser("vsensor perf transient-limit", __doc__)
 
 
 def main(argv: list[str] | None = None) -> int:

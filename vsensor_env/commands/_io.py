@@ -130,6 +130,16 @@ def add_figures_out_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
 
 
+def figures_parser(prog: str, description: str | None) -> argparse.ArgumentParser:
+    """The parser of a ``vsensor perf`` target with no options but ``--out``/``--force``: its
+    module docstring as the description, kept as written."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    add_figures_out_argument(parser)
+    return parser
+
+
 def parse_figures_args(
     parser: argparse.ArgumentParser, argv: list[str] | None
 ) -> argparse.Namespace:
