@@ -1251,7 +1251,7 @@ def forces_csv_header(
     columns = force_columns(names)
     return (
         ["frame", "time_s", *columns]
-        + ([c.replace("_N", "_std_N") for c in columns] if has_std else [])
+        + ([f"{name}_std_N" for name in names] if has_std else [])  # F_N: F_N_std_N
         + [f"visible_{m}" for m in MARKERS]
         + ([f"confidence_{m}" for m in MARKERS] if confidence else [])
         + [*PX_COLUMNS, *MM_COLUMNS]

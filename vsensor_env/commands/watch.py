@@ -101,7 +101,8 @@ def _outputs(args: argparse.Namespace, live) -> list:
     try:
         if args.csv:
             undistorted = live.camera is not None and live.camera.lens is not None
-            outputs.append(CsvOutput(args.csv, has_std=live.has_std, undistorted=undistorted))
+            outputs.append(CsvOutput(args.csv, has_std=live.has_std, undistorted=undistorted,
+                                     names=live.sensor.mechanism.reaction_names))  # fmt: skip
         if args.jsonl:
             outputs.append(JsonLinesOutput(args.jsonl))
         if args.mqtt:

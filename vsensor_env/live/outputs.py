@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 from urllib.parse import urlsplit
@@ -56,15 +57,26 @@ class CsvOutput(_Output):
     """CSV rows flushed per frame (module docstring)."""
 
     def __init__(
-        self, path: str | Path, *, has_std: bool, undistorted: bool = False, confidence=True
+        self,
+        path: str | Path,
+        *,
+        has_std: bool,
+        undistorted: bool = False,
+        confidence=True,
+        names: Sequence[str] | None = None,
     ) -> None:
+        """``names``: the linkage's reactions, the force columns (None: the four-bar's; a
+        slider-crank has three)."""
         from vsensor_env.apps.video import forces_csv_header
+        from vsensor_env.physics.mechanism import FourBarMechanism
+
+        names = FourBarMechanism.reaction_names if names is None else tuple(names)
 
         self._fh, self._owned = _open(path)
         self._rows = csv.writer(self._fh)
         self._undistorted, self._confidence = undistorted, confidence
         self._rows.writerow(
-            forces_csv_header(has_std, undistorted, confidence)
+            forces_csv_header(has_std, undistorted, confidence, names=names)
             + ["dropped", "calibration", "latency_ms"]
         )
         self._fh.flush()

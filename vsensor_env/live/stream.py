@@ -149,10 +149,10 @@ def _nums(a: Any) -> list[float | None]:
 
 def _warm_up(sensor: Any) -> None:
     """One-time costs (tables, caches) paid now rather than at the first frames."""
-    from vsensor_env.physics.dynamics import kinematics
+    from vsensor_env.physics.joints import joint_path
 
-    k = kinematics(sensor.mechanism, np.zeros(1))
-    row = 1000.0 * np.array([k.p1[0, 0], k.p1[0, 1], k.p2[0, 0], k.p2[0, 1]])
+    # P1 and P2 [mm] at crank angle 0 on the sensor's own linkage (a four-bar or another).
+    row = 1000.0 * np.array(joint_path(sensor.mechanism, 0.0)[:4])
     for _ in range(max(2, sensor.window)):
         sensor.update(row, return_std=sensor.supports_std)
     sensor.reset()
@@ -540,8 +540,9 @@ class LiveSensor:
                 offsets = marker_time_offsets(t.px, self.readout_s, rows)
                 points = self._resample(points, offsets, t.index)
             out = self.sensor.update(points, return_std=self.has_std, **extra)
-        else:
-            points, out = nan, ((nan, nan) if self.has_std else nan)
+        else:  # no estimate: NaN for each of the linkage's reactions (not always four)
+            none = np.full(len(self.sensor.mechanism.reaction_names), np.nan)
+            points, out = nan, ((none, none.copy()) if self.has_std else none)
         forces, std = (out[0], out[1]) if self.has_std else (out, None)
         cpu = t.cpu_s + time.thread_time() - cpu
         frame = self._frame(t, points, np.asarray(forces, float), std, image, held, cpu)
@@ -582,9 +583,10 @@ class LiveSensor:
         self.calibration = Calibration("calibrating", frames=int(idx.size), revolutions=turned)
         if self.preview is not None:
             nan = np.full(4, np.nan)
-            std = nan if self.has_std else None
+            none = np.full(len(self.sensor.mechanism.reaction_names), np.nan)
+            std = none.copy() if self.has_std else None
             pending = LiveFrame(
-                t.index, t.grabbed.time_s, t.px, t.visible, t.confidence, t.tracker, nan, nan,
+                t.index, t.grabbed.time_s, t.px, t.visible, t.confidence, t.tracker, nan, none,
                 std, 0, self.dropped, self.calibration, now - t.grabbed.arrival, t.undist,
                 held=True,
             )  # fmt: skip
