@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from vsensor_env.benchmarks.start_limit import line_fit_forces
+from vsensor_env.benchmarks.start_limit import line_fit_forces, measured_crank_angles
 from vsensor_env.physics.joints import ground_reactions, joint_path
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.physics.slider_crank import SliderCrankMechanism
@@ -23,6 +23,25 @@ def test_line_fit_is_exact_on_a_noise_free_constant_speed(mech):
     assert np.isnan(got[:2]).all()  # a line needs two angles
     want = np.stack(ground_reactions(mech, theta, np.full(90, 9.0), np.zeros(90)), -1)
     np.testing.assert_allclose(got[2:], want[2:], atol=1e-6)
+
+
+def test_lost_frames_are_skipped_not_unwrapped_through_or_fatal():
+    # Frames with a joint lost (NaN, as the dropout scenario has them) around angles near pi:
+    # NaN there, the angles of the others as measured (not turned by 2 pi after a gap), and
+    # the line through the frames seen gives the bound on every frame after the first two.
+    mech = FourBarMechanism()
+    theta = 2.9 + 9.0 * np.arange(90) / FS
+    points = 1000.0 * np.stack(joint_path(mech, theta)[:4], axis=1)
+    lost = np.zeros(90, bool)
+    lost[[0, 3, 4, 20, 21, 22, 50]] = True
+    points[lost, 2:] = np.nan
+    got = measured_crank_angles(mech, points)
+    assert np.isnan(got[lost]).all()
+    np.testing.assert_allclose(got[~lost], theta[~lost], atol=1e-9)
+    forces = line_fit_forces(mech, points, FS)
+    want = np.stack(ground_reactions(mech, theta, np.full(90, 9.0), np.zeros(90)), -1)
+    assert np.isnan(forces[:2]).all()  # frame 0 is lost: frame 2 is the second seen
+    np.testing.assert_allclose(forces[2:], want[2:], atol=1e-6)
 
 
 def test_line_fit_averages_the_angle_noise_down_like_a_regression():

@@ -65,3 +65,13 @@ def test_perf_transient_limit_prints_and_writes_the_figures(tmp_path, capsys):
     # 10 % of peak-to-peak at the corners: the onset of a jump at 2 px noise.
     assert figures["accel-corners"]["schedule-told"][2] > 10.0
     assert figures["steps-fast"]["schedule-told"][2] > 10.0
+
+
+def test_the_schedule_told_filter_skips_lost_frames():
+    # The dropout scenario loses joints for whole frames: the told filter predicts over them
+    # (its angles were turned by 2 pi after a gap near pi before: 25 % from frame 0).
+    from vsensor_env.benchmarks.transient_limit import transient_figures
+
+    row = transient_figures(("dropout",))["dropout"]
+    told, kalman = row["schedule-told"], row["kalman"]
+    assert told[0] < 1.5 * kalman[0] and told[2] < 10.0, row

@@ -67,33 +67,43 @@ def _path_mm(mechanism: Any, crank_angle: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def measured_crank_angles(mechanism: Any, points_mm: np.ndarray) -> np.ndarray:
-    """Each frame's crank angle [rad] fitted to P1 and P2 (points in the mechanism frame)."""
-    theta = np.unwrap(np.arctan2(points_mm[:, 1], points_mm[:, 0]))
+    """Each frame's crank angle [rad] fitted to P1 and P2 (points in the mechanism frame),
+    NaN where a joint is lost: the frames with both are unwrapped in order, so a lost frame
+    neither stops the fit nor turns the angles after it by a multiple of 2 pi."""
+    seen = np.isfinite(points_mm).all(axis=1)
+    points = points_mm[seen]
+    theta = np.unwrap(np.arctan2(points[:, 1], points[:, 0]))
     for _ in range(_ANGLE_ITERATIONS):
         path, slope = _path_mm(mechanism, theta)
-        theta = theta + ((points_mm - path) * slope).sum(1) / (slope * slope).sum(1)
-    return theta
+        theta = theta + ((points - path) * slope).sum(1) / (slope * slope).sum(1)
+    out = np.full(len(points_mm), np.nan)
+    out[seen] = theta
+    return out
 
 
 def line_fit_forces(mechanism: Any, points_mm: np.ndarray, frame_rate: float) -> np.ndarray:
     """The bound's reactions (n, forces) [N]: at frame k, the crank state of the least-squares
-    line through the angles of frames 0..k (NaN at frames 0 and 1)."""
+    line through the angles of frames 0..k (those with both joints seen; NaN at frames 0 and 1
+    and until two frames are seen)."""
     from vsensor_env.physics.joints import ground_reactions
 
     theta = measured_crank_angles(mechanism, points_mm)
     n = theta.size
+    seen = np.isfinite(theta)
     t = np.arange(n) / frame_rate
-    # Running sums of the normal equations of theta = a + b t.
-    s_t, s_tt = np.cumsum(t), np.cumsum(t * t)
-    s_y, s_ty = np.cumsum(theta), np.cumsum(t * theta)
-    count = np.arange(1, n + 1, dtype=float)
+    t_seen, y = np.where(seen, t, 0.0), np.where(seen, theta, 0.0)
+    # Running sums of the normal equations of theta = a + b t, over the frames seen.
+    s_t, s_tt = np.cumsum(t_seen), np.cumsum(t_seen * t_seen)
+    s_y, s_ty = np.cumsum(y), np.cumsum(t_seen * y)
+    count = np.cumsum(seen).astype(float)
     det = count * s_tt - s_t * s_t
     with np.errstate(invalid="ignore", divide="ignore"):
         speed = (count * s_ty - s_t * s_y) / det
         offset = (s_y - speed * s_t) / count
     angle = offset + speed * t
+    ok = np.isfinite(angle) & np.isfinite(speed) & (np.arange(n) >= 2)
     out = np.full((n, len(mechanism.reaction_names)), np.nan)
-    out[2:] = np.stack(ground_reactions(mechanism, angle[2:], speed[2:], np.zeros(n - 2)), -1)
+    out[ok] = np.stack(ground_reactions(mechanism, angle[ok], speed[ok], np.zeros(ok.sum())), -1)
     return out
 
 

@@ -96,10 +96,7 @@ def _schedule_told(mech: Any, data: Any, reactions: np.ndarray, fs: float) -> tu
     from vsensor_env.benchmarks.start_limit import camera_known_points, measured_crank_angles
 
     crank = np.asarray(data["crank"], dtype=float)
-    known = camera_known_points(mech, data)
-    lost = ~np.isfinite(known).all(axis=1)
-    angles = measured_crank_angles(mech, np.where(lost[:, None], 0.0, known))
-    angles[lost] = np.nan
+    angles = measured_crank_angles(mech, camera_known_points(mech, data))  # NaN: lost
     noise_var = float(np.nanvar(angles - crank[:, 0]))  # told the truth
     change = np.zeros(len(crank))
     change[1:] = np.diff(crank[:, 2]) ** 2
