@@ -79,3 +79,16 @@ def test_an_ideal_render_reports_full_confidence_where_a_marker_is_seen():
     np.testing.assert_array_equal(_stack(infos, "confidence"), _stack(infos, "visible"))
     _, _, points = _rollout(None, steps=1, obs_mode="points")
     assert "confidence" not in points[0]  # no tracker in points mode
+
+
+@pytest.mark.parametrize("other", [["--vector-only"], ["--backend", "torch"]])
+def test_perf_env_refuses_two_reports_at_once(other, capsys):
+    # --imaging, --vector-only and --backend torch are separate reports: given two, one of
+    # them would be skipped without a word.
+    from vsensor_env.benchmarks.env import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--imaging", "phone", "--frames", "2", *other])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--imaging" in err and other[0] in err and "give one of them" in err

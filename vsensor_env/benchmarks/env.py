@@ -473,6 +473,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(
             "--steps, --frames, --repeats, --num-envs and --vector-repeats must be positive"
         )
+    modes = [f for f, on in (("--backend torch", args.backend == "torch"),
+                             ("--imaging", bool(args.imaging)),
+                             ("--vector-only", args.vector_only)) if on]  # fmt: skip
+    if len(modes) > 1:  # each is a report of its own: one would silently be skipped
+        parser.error(f"{' and '.join(modes)} are separate reports; give one of them")
     # One core, on purpose: the targets are per core.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import cv2
