@@ -477,3 +477,30 @@ def test_noise_estimate_forgets_the_residuals_of_an_uncorrected_camera():
     np.testing.assert_allclose(est.plane_map, m, atol=1e-3)
     assert est.noise_std_mm < 0.15
     assert np.sqrt(np.mean((np.array(angle)[300:] - th[300:]) ** 2)) < 1e-3  # rad
+
+
+def test_a_restart_keeps_the_noise_estimate_it_has_learned():
+    """Lost for longer than the coast bound, the filter starts again from the data but keeps
+    the camera correction: its noise is the a-posteriori one, not handed over afresh from the
+    a-priori residuals of the uncorrected start (before: 9x the variance for the first
+    frames, the angle 1.4x noisier for 0.5 s after the restart than before the loss)."""
+    from vsensor_env.sensors.kalman import _NOISE_HANDOVER_S
+
+    n = 2400
+    th, _, _ = _smooth_motion(n)
+    m = np.array([[1.15, -0.06], [0.03, 0.85]])
+    true = _clean(MECH, th)
+    pts = np.concatenate([true[:, :2] @ m.T, true[:, 2:] @ m.T], axis=1)
+    pts += _noise(np.random.default_rng(7), n, 0.04)
+    pts[1500:1580] = np.nan  # 1.33 s: beyond the 1 s coast bound
+    est = KalmanEstimator(MECH, frame_rate=FS, calibrate=True)
+    angle = []
+    for k, row in enumerate(pts):
+        est.advance(row)
+        angle.append(np.nan if est.crank_state is None else est.crank_state[0])
+        if k == 1580:  # the restart
+            posterior = est._noise_sum / est._noise_dof
+            assert est._start_up_noise(_NOISE_HANDOVER_S) == posterior
+    err = (np.array(angle) - th + np.pi) % (2.0 * np.pi) - np.pi
+    after, before = (np.sqrt(np.mean(err[a:b] ** 2)) for a, b in ((1582, 1612), (1400, 1500)))
+    assert after < 1.15 * before, (after, before)

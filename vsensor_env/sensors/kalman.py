@@ -804,6 +804,9 @@ class KalmanEstimator(Estimator):
         self._noise_dof = _NOISE_PRIOR_DOF
         self._state: tuple[float, float, float] | None = None
         self._age = 0  # frames since the filter started (its first frame: 0)
+        # Frames since its first start: a restart (coast bound, gate) keeps the calibration and
+        # the noise estimate, so the start-up handover (_start_up_noise) is not run again.
+        self._run_age = 0
         self._since = 0  # frames since the last accepted measurement
         self._rejected = 0  # consecutive frames rejected by the innovation gate alone
         self._accepted = False  # whether the last frame's measurement was used
@@ -1197,6 +1200,7 @@ class KalmanEstimator(Estimator):
             self._load_last = load
         pred, c, theta_lin = self._predict(load, step_load)
         self._age += 1
+        self._run_age += 1
         h1, h2 = self._h
         theta_pred = theta_lin
         if h1 != 0.0:  # the exposure's mean angle theta + h1 omega + h2 alpha
@@ -1330,10 +1334,10 @@ class KalmanEstimator(Estimator):
 
     def _start_up_noise(self, tau_s: float) -> float:
         """The noise variance [mm^2 per degree of freedom] at this frame: the a-posteriori
-        estimate, plus the a-priori excess faded out with the filter's age (time constant
+        estimate, plus the a-priori excess faded out from the run's first start (time constant
         ``tau_s`` [s]; equal without ``calibrate``)."""
         post = self._noise_sum / self._noise_dof
-        age_s = self._age * self._dt
+        age_s = self._run_age * self._dt
         # exp(-30): nothing left, and no exp on the hot path after the start.
         if not self.calibrate or age_s >= 30.0 * tau_s:
             return post
