@@ -71,6 +71,21 @@ def test_alike_or_small_noise_leaves_the_confidence_alone():
             assert weighted is conf and noise is None
 
 
+def test_points_and_confidences_of_other_lengths_or_shapes_are_refused():
+    # Before: 1200 frames of points with 900 confidences gave 900 weights (the causal reading
+    # of the first 900 frames; the whole-run reading's factor spread over 900 rows), and a
+    # stream's frame of four points failed only at the 30th frame, naming a (31, 4, 2) window.
+    px = _circling(1200, (0.12, 0.5, 0.18), seed=0)
+    for causal in (True, False):
+        with pytest.raises(ValueError, match="1200 frames and confidence 900"):
+            noise_weighted_confidence(px, np.ones((900, 3)), causal=causal)
+    live = MarkerNoiseWeights()
+    with pytest.raises(ValueError, match=r"\(3, 2\) and confidence \(3,\).*\(4, 2\) and \(3,\)"):
+        live.weigh(np.zeros((4, 2)), np.ones(3))
+    with pytest.raises(ValueError, match=r"got \(3, 2\) and \(2,\)"):
+        live.weigh(np.zeros((3, 2)), np.ones(2))
+
+
 def test_h264_video_weighs_its_noisier_marker_apart(tmp_path):
     # The imaging suite's h264 video, shortened: green P1 has the grey bar's luma, and
     # libx264's luma-driven coding scatters it about twice as much as P0 and P2.

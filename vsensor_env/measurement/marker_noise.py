@@ -153,7 +153,13 @@ class MarkerNoiseWeights:
         """The confidence (3,) of this frame's markers (``points_px`` (3, 2), NaN where lost)
         with their noise folded in; ``confidence`` itself (the same object) while the markers
         count as alike."""
-        self._points.append(np.asarray(points_px, dtype=float))
+        px = np.asarray(points_px, dtype=float)
+        if px.shape != (3, 2) or np.shape(confidence) != (3,):
+            raise ValueError(
+                f"points_px must have shape (3, 2) and confidence (3,) (P0, P1, P2), got "
+                f"{px.shape} and {np.shape(confidence)}"
+            )
+        self._points.append(px)
         k, self._frames = self._frames, self._frames + 1
         if k and k % NOISE_REFRESH_FRAMES == 0:
             read = _marker_variances(np.array(self._points))
@@ -188,6 +194,12 @@ def noise_weighted_confidence(
     :class:`MarkerNoiseWeights` reads a stream, frame by frame over the run's (n, 3, 2)
     points. Otherwise (an offline sensor, which needs the whole run anyway): one reading over
     the whole run weighs every frame, by the same rule."""
+    n_points, n_conf = np.shape(points_px)[:1], np.shape(confidence)[:1]
+    if n_points != n_conf:  # one weight per frame: not read from more or fewer points
+        raise ValueError(
+            f"points_px has {n_points[0] if n_points else 'no'} frames and confidence "
+            f"{n_conf[0] if n_conf else 'no'}: give one row of each per frame"
+        )
     if not causal:
         read = _marker_variances(points_px)
         factor = _noise_factor(read)
