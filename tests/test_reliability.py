@@ -255,6 +255,11 @@ def test_track_checks_plot_and_truth_before_tracking(tmp_path, monkeypatch, caps
     (tmp_path / "other.csv").write_text("time_s,F_xA_N\n0,1\n")
     assert main([*args, "--truth", str(tmp_path / "other.csv")]) == 2
     assert "has no column(s) ['F_yA_N'" in capsys.readouterr().err
+    # A header alone: before, nothing was scored and nothing said (watch: "no frame has an
+    # estimate", which was not the reason).
+    (tmp_path / "empty.csv").write_text("time_s,F_xA_N,F_yA_N,F_xB_N,F_yB_N\n")
+    assert main([*args, "--truth", str(tmp_path / "empty.csv")]) == 2
+    assert "has no rows" in capsys.readouterr().err
     monkeypatch.undo()
     assert main(["track", str(tmp_path), "--sensor", "multibody", "--out", "x.csv"]) == 2
     assert "is a directory" in capsys.readouterr().err

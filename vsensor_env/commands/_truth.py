@@ -46,6 +46,8 @@ def read_truth(path: str, names: tuple[str, ...], *, flag: str = "--truth") -> d
     missing = [c for c in ("time_s", *force_columns(names)) if c not in truth]
     if missing:
         raise ValueError(f"{flag} {path!r} has no column(s) {missing} (vsensor render's CSV has)")
+    if truth["time_s"].size == 0:  # else nothing is scored, without a word (track)
+        raise ValueError(f"{flag} {path!r} has no rows: give vsensor render's whole *_truth.csv")
     return truth
 
 
