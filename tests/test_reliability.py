@@ -379,3 +379,22 @@ def test_an_impossible_size_is_a_one_line_error(tmp_path, capsys):
     assert main(["generate", "--dataset", "3", "--seconds", "1e12", "--out", str(out)]) == 2
     assert "error: out of memory (Unable to allocate" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_perf_figures_are_written_whole_or_not_at_all(tmp_path):
+    # A figure json cannot hold (a numpy scalar a perf target forgot to convert) fails while
+    # json.dump is half-way through: the --out file is then absent, or as it was, never cut.
+    import json
+
+    from vsensor_env.commands._io import write_figures
+
+    out = tmp_path / "figures.json"
+    with pytest.raises(TypeError):
+        write_figures(out, {"kalman_p50_us": 47.2, "bad": np.float32(1.0)})
+    assert list(tmp_path.iterdir()) == []
+    out.write_text('{"old": 1}')
+    with pytest.raises(TypeError):
+        write_figures(out, {"kalman_p50_us": 47.2, "bad": np.float32(1.0)})
+    assert out.read_text() == '{"old": 1}' and list(tmp_path.iterdir()) == [out]
+    write_figures(out, {"kalman_p50_us": 47.2})
+    assert json.loads(out.read_text()) == {"kalman_p50_us": 47.2}

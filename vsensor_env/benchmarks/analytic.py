@@ -19,7 +19,6 @@ Exit status 0 when every target is met, 1 otherwise.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 import time
@@ -217,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vsensor_env.commands._io import parse_figures_args
+    from vsensor_env.commands._io import parse_figures_args, write_figures
 
     args = parse_figures_args(build_parser(), argv)
     if args.quick:
@@ -301,7 +300,6 @@ def main(argv: list[str] | None = None) -> int:
     results["passed"] = bool(passed)
     print(f"\n{'PASS' if passed else 'FAIL'}")
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(results, fh, indent=2)
+        write_figures(args.out, results)
         print(f"figures written to {args.out}")
     return 0 if passed else 1

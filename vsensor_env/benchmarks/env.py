@@ -33,7 +33,6 @@ GPU): >= 5e7 env steps/s at N = 65536 and >= 20x the numpy backend.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -457,16 +456,17 @@ def _one_report(
 ) -> int:
     """Run one ``report(args) -> (figures, ok)``, write ``{key: figures}`` to ``--out`` if given;
     the exit status (1 where a figure misses its target)."""
+    from vsensor_env.commands._io import write_figures
+
     figures, ok = report(args)
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump({key: figures}, fh, indent=2)
+        write_figures(args.out, {key: figures})
     return 0 if ok else 1
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    from vsensor_env.commands._io import parse_figures_args
+    from vsensor_env.commands._io import parse_figures_args, write_figures
 
     args = parse_figures_args(parser, argv)
     if min(args.steps, args.frames, args.repeats, args.num_envs, args.vector_repeats) < 1:
@@ -537,6 +537,5 @@ def main(argv: list[str] | None = None) -> int:
     )
     figures["vector"], ok = _vector_report(args)
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(figures, fh, indent=2)
+        write_figures(args.out, figures)
     return 0 if ok and all(checks) else 1

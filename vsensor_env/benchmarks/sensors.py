@@ -25,7 +25,6 @@ sensor's streaming ``update``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
@@ -101,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    from vsensor_env.commands._io import parse_figures_args
+    from vsensor_env.commands._io import parse_figures_args, write_figures
 
     args = parse_figures_args(parser, argv)
     if args.repeats < 1:
@@ -167,6 +166,5 @@ def main(argv: list[str] | None = None) -> int:
             f"{_status(ratio <= TARGET_STD_RATIO)}"
         )
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(figures, fh, indent=2)
+        write_figures(args.out, figures)
     return 0 if ok_p50 and ok_ratio and ok_learned else 1

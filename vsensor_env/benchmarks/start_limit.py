@@ -23,7 +23,6 @@ judged against the bound's figure from frame 0, not against its own steady state
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from typing import Any
 
@@ -159,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vsensor_env.commands._io import parse_figures_args
+    from vsensor_env.commands._io import parse_figures_args, write_figures
 
     args = parse_figures_args(build_parser(), argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -170,6 +169,5 @@ def main(argv: list[str] | None = None) -> int:
         cells = [f"{a:.2f} / {b:.2f} ({a / b:.2f}x)" for a, b in row.values()]
         print(f"  {name:14s} " + " ".join(f"{c:>20s}" for c in cells))
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump({k: {e: list(v) for e, v in r.items()} for k, r in figures.items()}, fh)
+        write_figures(args.out, {k: {e: list(v) for e, v in r.items()} for k, r in figures.items()})
     return 0

@@ -23,7 +23,6 @@ the angle measured at 2 px shows an acceleration change only after several frame
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from typing import Any
 
@@ -144,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vsensor_env.commands._io import parse_figures_args
+    from vsensor_env.commands._io import parse_figures_args, write_figures
 
     args = parse_figures_args(build_parser(), argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -159,6 +158,5 @@ def main(argv: list[str] | None = None) -> int:
         scales = " / ".join(f"{s:g}" for s in row["scales"])
         print(f"  {name:14s} {cells[0]:>22s} {cells[1]:>24s}  {scales}")
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump({k: {e: list(v) for e, v in r.items()} for k, r in figures.items()}, fh)
+        write_figures(args.out, {k: {e: list(v) for e, v in r.items()} for k, r in figures.items()})
     return 0

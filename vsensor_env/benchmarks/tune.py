@@ -21,7 +21,6 @@ they do not depend on how loaded a shared machine is.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from typing import Any
 
@@ -192,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vsensor_env.commands._io import parse_figures_args
+    from vsensor_env.commands._io import parse_figures_args, write_figures
 
     args = parse_figures_args(build_parser(), argv)
     if not args.data and not args.study:
@@ -209,8 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             r["best_at_common_budget"] = best
             print(f"  {r['storage']} ({r['pruner'] or 'pruner not recorded'}): {best:.5f}")
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(results, f, indent=2)
+        write_figures(args.out, results)
     return 0
 
 

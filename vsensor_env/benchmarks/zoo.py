@@ -23,7 +23,6 @@ next to the same epochs on one CPU core). The numpy paths stay on the CPU.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from collections.abc import Callable
@@ -108,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vsensor_env.commands._io import parse_figures_args
+    from vsensor_env.commands._io import parse_figures_args, write_figures
 
     args = parse_figures_args(build_parser(), argv)
     if args.repeats < 10 or args.rounds < 1:
@@ -189,8 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         if device != "cpu":
             results["gru_epoch_device"] = _gru_epoch_on(args.gru_epoch_data, args.rounds, device)
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(results, f, indent=2)
+        write_figures(args.out, results)
     return 0
 
 

@@ -27,6 +27,7 @@ __all__ = [
     "check_suffix",
     "check_threads",
     "parse_figures_args",
+    "write_figures",
 ]
 
 from vsensor_env._files import VIDEO_SUFFIXES
@@ -149,6 +150,18 @@ def parse_figures_args(
     if args.out:
         check_output(args.out, force=args.force)
     return args
+
+
+def write_figures(out: str | os.PathLike, figures: Any) -> None:
+    """A ``vsensor perf`` target's ``figures`` as JSON at ``out``, whole or not at all: a value
+    JSON cannot hold (or a full disk) raises and leaves no half-written file behind."""
+    import json
+
+    from vsensor_env._files import replace_on_success
+
+    with replace_on_success(out) as (tmp,):
+        with open(tmp, "w") as fh:
+            json.dump(figures, fh, indent=2)
 
 
 def add_device_argument(p: argparse.ArgumentParser, *, what: str = "learned models train") -> None:
