@@ -60,6 +60,77 @@ def test_motion_blurred_aruco_markers_give_no_confident_wrong_point(tmp_path):
     assert valid.sum() > 30 and not (wrong & ~covered)[valid].any()
 
 
+def test_a_fast_smeared_crank_marker_is_found_on_its_circle_from_the_first_frame(tmp_path):
+    # Seed 1 starts at 15 rad/s: at 1/120 s the crank's marker smears over about 2 of its 6
+    # cells, smoothly (the renderer draws a fiducial at instants 0.5 px apart), and OpenCV's
+    # detector finds no square of it to start from. Told the crank length in marker sides,
+    # the tracker finds it on its circle about P0, with the smeared pattern.
+    import cv2
+
+    from vsensor_env.vision.markers import FiducialMarkers
+    from vsensor_env.vision.tracking import FiducialTracker
+
+    exposure = 1.0 / 120.0
+    rep = render_video(tmp_path / "fast.mp4", 0.5, width=1120, height=600, seed=1,
+                       fiducials="aruco", imaging=f"exposure_s={exposure}")  # fmt: skip
+    truth = read_csv_columns(rep.truth_csv)
+    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    assert truth["crank_speed_rad_s"][0] > 14.5
+    cap = cv2.VideoCapture(str(rep.video))
+    frames = [cap.read()[1] for _ in range(5)]
+    # The detector alone: P0 and P2, not P1.
+    alone = FiducialTracker(FiducialMarkers(), bgr=True, exposure_fraction=0.5)
+    assert not any(alone.track(f).visible[1] for f in frames)
+    report = track_video(rep.video, "kalman", fiducials="aruco", exposure_s=exposure)
+    assert report.visible.all() and (report.confidence[:, 1] > 0.5).all()
+    # At the middle of the exposure [t - 1/120 s, t]: a quarter of a frame before the instant
+    # (frame 0 from the next frame's motion).
+    step = np.diff(true_px, axis=0)
+    mid = true_px - 0.25 * np.concatenate([step[:1], step])
+    err = np.linalg.norm(report.points_px - mid, axis=-1)
+    assert err[:, 1].max() < 1.0 and err.max() < 1.5  # px (the marker is 22 px across)
+
+
+def test_a_hidden_crank_marker_is_searched_on_its_circle_every_eleventh_frame(tmp_path):
+    # The search on P1's circle costs several frames' tracking: with P1 covered, after the
+    # frames its pose is extrapolated over, one search finds nothing and the next 10 frames
+    # skip it. Uncovered, P1 is detected again at once, and a later loss searches at once.
+    import cv2
+
+    from vsensor_env.physics.mechanism import FourBarMechanism
+    from vsensor_env.vision.markers import FiducialMarkers
+    from vsensor_env.vision.tracking import _MAX_PREDICTED_FRAMES, FiducialTracker
+
+    rep = render_video(tmp_path / "aruco.mp4", 1.0, width=1120, height=600, seed=3,
+                       fiducials="aruco")  # fmt: skip
+    truth = read_csv_columns(rep.truth_csv)
+    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    cap = cv2.VideoCapture(str(rep.video))
+    frames = [cap.read()[1] for _ in range(len(true_px))]
+
+    class Counted(FiducialTracker):
+        searched: list[int] = []
+
+        def _orbit_strip(self, gray, pivot, radius):
+            self.searched.append(self._frame)
+            return super()._orbit_strip(gray, pivot, radius)
+
+    markers = FiducialMarkers()
+    sides = FourBarMechanism().crank_length * 1e3 / markers.size_mm
+    tracker = Counted(markers, bgr=True, crank_sides=sides)
+    hidden = list(range(10, 40)) + list(range(50, 55))
+    seen = []
+    for k, frame in enumerate(frames[:55]):
+        if k in hidden:
+            frame = frame.copy()
+            cv2.circle(frame, tuple(int(c) for c in true_px[k, 1]), 30, (128, 128, 128), -1)
+        seen.append(bool(tracker.track(frame).visible[1]))
+    ahead = _MAX_PREDICTED_FRAMES + 1  # frames its pose is extrapolated over: no search
+    first = 10 + ahead
+    assert tracker.searched == [first, first + 11, first + 22, 50 + ahead]
+    assert not any(seen[k] for k in range(first, 40)) and all(seen[40:50])
+
+
 def test_after_dropped_frames_a_fiducials_pose_is_extrapolated_over_the_gap(tmp_path):
     # A live source that falls behind drops frames; told the frame's index, the tracker
     # extrapolates each marker's pose over the gap (or searches afresh) instead of taking it

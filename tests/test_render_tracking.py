@@ -328,6 +328,23 @@ def test_motion_blur_is_the_average_of_the_exposure():
     np.testing.assert_array_equal(renderer.render(pts[0]), sharp)
 
 
+def test_a_blurred_fiducial_is_a_smooth_smear():
+    # The env's instants are about 2 px of marker motion apart: right for a disc's centroid,
+    # but a printed fiducial's cells would show as faint copies (up to 23 grey levels off the
+    # smear of a continuous exposure). Fiducials are drawn at instants 0.5 px apart instead.
+    from vsensor_env.vision.markers import FiducialMarkers
+
+    renderer = FrameRenderer(CAM, MECH, fiducials=FiducialMarkers())
+    n = 360 * 16  # 1/16 deg apart
+    pts = revolution_px(n)[np.arange(9) * 16]  # 9 instants 1 deg (2 px at P1) apart
+    blurred = renderer.render(pts, copy=True).astype(int)
+    # The same exposure, [-0.5, 8.5] deg, as 72 instants 1/8 deg apart.
+    dense = revolution_px(n)[(np.arange(72) * 2 - 7) % n]
+    reference = FrameRenderer(CAM, MECH, fiducials=FiducialMarkers()).render(dense).astype(int)
+    assert np.abs(blurred - reference).max() <= 2
+    # Colour discs are drawn at the instants given, as before (the test above).
+
+
 def test_sensor_noise_is_seeded_gaussian():
     def frames(seed):
         r = FrameRenderer(CAM, MECH, read_noise=3.0, noise_rng=np.random.default_rng(seed))

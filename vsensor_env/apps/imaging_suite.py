@@ -41,7 +41,8 @@ from vsensor_env._files import replace_on_success
 
 __all__ = ["IMAGING_SUITE_VERSION", "ImagingScenario", "imaging_scenarios", "run_imaging_suite"]
 
-IMAGING_SUITE_VERSION = 1
+#: 2: a motion-blurred fiducial is drawn as a smooth smear (instants 0.5 px apart), not copies.
+IMAGING_SUITE_VERSION = 2
 WIDTH, HEIGHT, SECONDS, SEED = 1120, 600, 8.0, 1
 #: Error above this share of peak-to-peak counts as wrong (issue 21's confident-wrong rule).
 WRONG_FRACTION = 0.05

@@ -134,11 +134,15 @@ def video_tracker(
     """The marker tracker of a camera's frames (BGR when ``bgr``; module docstring). With
     ``fiducials`` (:class:`~vsensor_env.vision.markers.FiducialMarkers`) the printed markers
     are found by id (:class:`~vsensor_env.vision.tracking.FiducialTracker`, told the
-    camera's ``exposure_fraction``: exposure time over frame period, for the motion blur)."""
+    camera's ``exposure_fraction``: exposure time over frame period, for the motion blur, and
+    the crank length in marker sides, where to look for a crank marker too smeared to detect)."""
     from vsensor_env.vision.tracking import FiducialTracker, FootageTracker
 
     if fiducials is not None:
-        return FiducialTracker(fiducials, bgr=bgr, exposure_fraction=exposure_fraction)
+        return FiducialTracker(
+            fiducials, bgr=bgr, exposure_fraction=exposure_fraction,
+            crank_sides=mechanism.crank_length * 1e3 / fiducials.size_mm,
+        )  # fmt: skip
     colors = footage_colors(hues_deg, hue_tol_deg, min_chroma, bgr=bgr)
     if marker_model is not None:
         colors = marker_model_colors(marker_model, bgr=bgr)

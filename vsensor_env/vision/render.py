@@ -31,7 +31,10 @@ one disc (below 0.01 px for k1 = -0.2 at 1920 x 1080; the tests measure it).
   the position at ``t`` by ``w e / 2`` of arc (half the exposure) and lies at radius
   ``r sin(w e / 2) / (w e / 2) ~ r (1 - (w e)^2 / 24)``: a small pull towards the centre
   (0.12 px for the crank pin at 3 rev/s and e = 1/120 s). The env computes the instants from
-  the crank state (:class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` ``exposure_s``).
+  the crank state (:class:`~vsensor_env.envs.fourbar_v0.FourBarVisionEnv` ``exposure_s``),
+  about 2 px of marker motion apart: enough for a disc's centroid, but a printed fiducial's
+  cells would show as faint copies, so fiducials are drawn at instants interpolated between
+  the given ones, at most 0.5 px apart (a smooth smear, as a camera records it).
 * *Sensor noise.* ``read_noise`` [grey levels]: zero-mean Gaussian noise added to every
   channel of every pixel, then clipped to 0..255 (saturation). Drawing 8 M fresh normals per
   2240 x 1200 frame costs about 40 ms, so the renderer draws a seeded bank of rounded normals
@@ -98,6 +101,29 @@ DEFAULT_LINK_WIDTH_MM = 20.0
 _CLIP_PAD_PX = 64.0
 # Tile size [px] on which LensWarp merges the regions it warps again.
 _WARP_TILE_PX = 32
+#: Largest motion [px] of a joint between the instants a blurred fiducial is drawn at: its
+#: cells smear smoothly (at the env's 2 px they would leave faint copies).
+_FIDUCIAL_BLUR_STEP_PX = 0.5
+#: Most instants one blurred frame averages (their sum of 0..255 must fit uint16).
+_MAX_BLUR_INSTANTS = 257
+
+
+def _finer_instants(pts: np.ndarray, step_px: float) -> np.ndarray:
+    """The joints ``pts`` (m, 4, 2), at the midpoints of m equal parts of the exposure, at
+    the midpoints of ``k m`` equal parts instead (linear interpolation between the given
+    instants, extended linearly to the ends), ``k`` the least for which no joint moves more
+    than ``step_px`` between instants (at most :data:`_MAX_BLUR_INSTANTS` in all)."""
+    m = pts.shape[0]
+    steps = np.hypot(*np.moveaxis(np.diff(pts, axis=0), -1, 0))
+    travel = float(np.nanmax(steps)) if np.isfinite(steps).any() else 0.0
+    k = max(1, min(_MAX_BLUR_INSTANTS // m, math.ceil(travel / step_px)))
+    if k == 1:
+        return pts
+    # Instant j of the k m is at index (j + 0.5) / k - 0.5 of the given ones.
+    x = (np.arange(k * m) + 0.5) / k - 0.5
+    lo = np.clip(np.floor(x).astype(int), 0, m - 2)
+    frac = (x - lo)[:, None, None]
+    return pts[lo] + frac * (pts[lo + 1] - pts[lo])
 
 
 class LensWarp:
@@ -655,7 +681,10 @@ class FrameRenderer:
         return self._rects[0] if self._rects else None
 
     def _blur(self, buf: np.ndarray, pts: np.ndarray) -> None:
-        """Draw the average of the frames of ``pts`` (m, 4, 2) into ``buf`` (motion blur)."""
+        """Draw the average of the frames of ``pts`` (m, 4, 2) into ``buf`` (motion blur);
+        fiducials at instants at most :data:`_FIDUCIAL_BLUR_STEP_PX` apart (module notes)."""
+        if self.fiducials is not None:
+            pts = _finer_instants(pts, _FIDUCIAL_BLUR_STEP_PX)
         box = self._extent(pts)
         if box is None:
             self._rects = []

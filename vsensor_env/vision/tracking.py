@@ -975,6 +975,17 @@ _MIN_SEARCH_SCORE = 0.5
 _RHO_ACQUIRE, _RHO_MARGIN = 0.75, 0.05
 #: Undecoded squares tried per marker and frame (the nearest to the learnt size first).
 _MAX_CANDIDATES = 8
+#: The crank marker's search on its circle about P0 (``crank_sides``): the radial slack
+#: [marker sides] each way, the smears tried (arc the marker travels over the exposure
+#: [marker sides]: a fast crank's speed is not known before it is found), and the best
+#: places (distinct turns or orientations) aligned.
+_ORBIT_SLACK_SIDES = 0.3
+_ORBIT_SMEARS_SIDES = (0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
+_ORBIT_PLACES = 4
+#: Frames without P1 that skip the search on its circle after one that found nothing: a
+#: search costs several frames' tracking (about 30 ms on a sharp 1120 x 600 frame, 150 ms
+#: with the smeared patterns), too much to pay on every frame P1 is hidden.
+_ORBIT_RETRY_FRAMES = 10
 
 
 def _homogeneous(g: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -985,6 +996,24 @@ def _homogeneous(g: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def _translation(x: float, y: float) -> np.ndarray:
     return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
+
+
+def _rotation_about(centre: np.ndarray, angle: float) -> np.ndarray:
+    """The image motion (3 x 3) turning by ``angle`` [rad, image axes] about ``centre``."""
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return _translation(*centre) @ rot @ _translation(*(-centre))
+
+
+def _orbit_pose(pattern: Any, pivot: np.ndarray, radius: float, turn: float, quarter: int):
+    """The template-to-image homography of a marker of ``pattern`` centred at ``radius``
+    [px] from ``pivot`` at ``turn`` [rad, image axes], its x axis along the radius turned by
+    ``quarter`` quarter turns."""
+    a, s = turn + 0.5 * math.pi * quarter, 1.0 / pattern.scale
+    c, n = math.cos(a) * s, math.sin(a) * s
+    centre = pivot + radius * np.array([math.cos(turn), math.sin(turn)])
+    rot = np.array([[c, -n, 0.0], [n, c, 0.0], [0.0, 0.0, 1.0]])
+    return _translation(*centre) @ rot @ _translation(*(-pattern.centre))
 
 
 @dataclass
@@ -1114,14 +1143,38 @@ class FiducialTracker:
     frame's motion, a fraction of it centred on the frame's pose): a blurred marker then
     matches its pattern as well as a sharp one, and its centre is the middle of the exposure.
 
+    A crank marker already fast when the recording starts can be smeared beyond anything the
+    detector finds a square in. Told ``crank_sides`` (the crank length over the marker's
+    ``size_mm``), the tracker then looks for P1 where it can be: on its circle about P0 (found
+    this frame), turned with the crank (the marker's x axis along P0 -> P1, or a quarter turn
+    of it), smeared along the circle by one of a few arcs (``_ORBIT_SMEARS_SIDES``), scored by
+    normalised correlation in the unrolled annulus (``cv2.matchTemplate``: the crank's turn is
+    a shift there, its blur a smear along it); the best places are aligned with ECC under the
+    same rules as an undecoded square (correlation >= ``_RHO_ACQUIRE``, ``_RHO_MARGIN`` above
+    the other markers' patterns). The next frame searches it again: two poses give its motion.
+    The search runs only while P1 has no pose to start from (not on a frame where it is
+    detected or extrapolated), and after one that finds nothing the next
+    ``_ORBIT_RETRY_FRAMES`` frames without P1 skip it (a search costs several frames'
+    tracking). It assumes what the renderer draws and most mounts give: the camera square on
+    to the linkage (a circle in the image at the scale of P0's marker, within
+    ``_ORBIT_SLACK_SIDES``) and the marker's sides along and across the crank; otherwise it
+    may find nothing, and P1 waits for the detector as without ``crank_sides``.
+
     Arguments:
         fiducials: the :class:`~vsensor_env.vision.markers.FiducialMarkers` (dictionary, ids).
         bgr: frames are BGR (as OpenCV decodes them) rather than RGB.
         exposure_fraction: the exposure time over the frame period, in [0, 1] (0: sharp).
+        crank_sides: the crank length (P0 to P1) over the marker side ``fiducials.size_mm``;
+            None: P1 is found by the detector alone.
     """
 
     def __init__(
-        self, fiducials: Any, *, bgr: bool = False, exposure_fraction: float = 0.0
+        self,
+        fiducials: Any,
+        *,
+        bgr: bool = False,
+        exposure_fraction: float = 0.0,
+        crank_sides: float | None = None,
     ) -> None:
         import cv2.aruco as aruco
 
@@ -1133,6 +1186,12 @@ class FiducialTracker:
         self.fiducials = fiducials
         self.bgr = bool(bgr)
         self.exposure_fraction = float(exposure_fraction)
+        if crank_sides is not None and not (math.isfinite(crank_sides) and crank_sides > 0):
+            raise ValueError(
+                f"crank_sides={crank_sides!r} must be a positive length ratio (the crank "
+                "length over the marker size), or None"
+            )
+        self.crank_sides = None if crank_sides is None else float(crank_sides)
         params = aruco.DetectorParameters()
         params.cornerRefinementMethod = aruco.CORNER_REFINE_SUBPIX
         self._detector = aruco.ArucoDetector(fiducials.aruco_dictionary(), params)
@@ -1155,6 +1214,8 @@ class FiducialTracker:
         self._side_px: float | None = None
         self._frame = -1
         self._rejected: list[np.ndarray] = []
+        self._orbited = -2  # the last frame P1 was found on its circle
+        self._orbit_wait = 0  # frames without P1 before its circle is searched again
 
     def _detect(
         self, gray: np.ndarray, x0: int = 0, y0: int = 0, wanted: Any = None
@@ -1208,11 +1269,13 @@ class FiducialTracker:
             return None
         return poses[-1].g @ np.linalg.inv(poses[-2].g)
 
-    def _appearance(self, i: int, g: np.ndarray):
+    def _appearance(self, i: int, g: np.ndarray, motion: np.ndarray | None = None):
         """``(fine, coarse, mask)``: marker ``i``'s pattern as the camera records it at pose
-        ``g``: smeared over the exposure by the last frame's motion, else sharp."""
+        ``g``: smeared over the exposure by ``motion`` (a frame's image motion, 3 x 3) or
+        else the last frame's motion, else sharp."""
         pattern = self._pattern(i)
-        motion = self._last_motion(i) if self.exposure_fraction > 0 else None
+        if motion is None and self.exposure_fraction > 0:
+            motion = self._last_motion(i)
         if motion is None:
             return pattern.fine, pattern.coarse, pattern.mask
         import scipy.linalg
@@ -1231,9 +1294,17 @@ class FiducialTracker:
         return pattern.smeared([g_inv @ scipy.linalg.expm(a * log) @ g for a in steps])
 
     def _align(
-        self, gray: np.ndarray, i: int, start: _FiducialPose, coarse: bool, *, sharp: bool = False
+        self,
+        gray: np.ndarray,
+        i: int,
+        start: _FiducialPose,
+        coarse: bool,
+        *,
+        sharp: bool = False,
+        motion: np.ndarray | None = None,
     ):
-        """``(pose, rho)`` of marker ``i``'s pattern aligned from ``start``, or None."""
+        """``(pose, rho)`` of marker ``i``'s pattern aligned from ``start`` (smeared by
+        ``motion``, else by its last motion, unless ``sharp``), or None."""
         pattern = self._pattern(i)
         corners = start.corners(pattern)
         side = _quad_side(corners)
@@ -1248,7 +1319,9 @@ class FiducialTracker:
         warp = (np.linalg.inv(start.g) @ _translation(x0, y0)).astype(np.float32)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
         fine, rough, mask = (
-            (pattern.fine, pattern.coarse, pattern.mask) if sharp else self._appearance(i, start.g)
+            (pattern.fine, pattern.coarse, pattern.mask)
+            if sharp
+            else self._appearance(i, start.g, motion)
         )
         start_warp = warp / warp[2, 2]
         # Tried in turn until one converges: as asked; both images smoothed first (a wider
@@ -1346,6 +1419,8 @@ class FiducialTracker:
         h, w = gray8.shape
         ids = self.fiducials.ids
         starts = [self._predict(i) for i in range(3)]
+        if self._orbited == self._frame - 1 and self._last_motion(1) is None:
+            starts[1] = None  # found on its circle, speed unknown: searched again
         detected: dict[int, np.ndarray] = {}
         methods = ["missing"] * 3
         for i in range(3):
@@ -1384,6 +1459,12 @@ class FiducialTracker:
                     pose = self._undecoded(gray, i, taken)
                     if pose is not None:
                         acquired[i], methods[i] = pose, "search"
+        motions: dict[int, np.ndarray] = {}
+        if 1 not in detected and 1 not in acquired and starts[1] is None:
+            found = self._orbit_search(gray, detected, acquired, starts)
+            if found is not None:
+                acquired[1], motions[1] = found
+                methods[1], self._orbited = "search", self._frame
         centroids = np.full((3, 2), np.nan)
         areas = np.full(3, np.nan)
         confidence = np.zeros(3)
@@ -1399,7 +1480,9 @@ class FiducialTracker:
                 )
                 pose, conf = self._refined(gray, i, start, coarse=False)
             elif i in acquired:
-                pose, conf = self._refined(gray, i, acquired[i], coarse=False)
+                pose, conf = self._refined(
+                    gray, i, acquired[i], coarse=False, motion=motions.get(i)
+                )
             elif starts[i] is not None and pattern is not None:
                 pose, conf = self._refined(gray, i, starts[i], coarse=True)
                 if pose is None:
@@ -1418,6 +1501,8 @@ class FiducialTracker:
             self._side_px = 0.9 * self._side_px + 0.1 * side  # type: ignore[operator]
             self._poses[i] = [*self._poses[i][-1:], pose]
         visible = np.isfinite(centroids).all(axis=1)
+        if visible[1]:
+            self._orbit_wait = 0  # lost again later: its circle is searched at once
         return TrackResult(centroids, visible, areas, tuple(methods), confidence)  # type: ignore[arg-type]
 
     def _undecoded(self, gray: np.ndarray, i: int, taken: list) -> _FiducialPose | None:
@@ -1447,6 +1532,136 @@ class FiducialTracker:
             return None  # as like another marker's pattern: not sure which it is
         return best[1]
 
+    def _orbit_search(self, gray: np.ndarray, detected: dict, acquired: dict, starts: list):
+        """``(pose, motion)`` of P1 found on its circle about P0 (class docstring): its start
+        pose, aligned, and the image motion per frame its smear says (either way round), or
+        None where P0 is not found this frame or no place aligns surely."""
+        if self.crank_sides is None or self._side_px is None:
+            return None
+        if self._orbit_wait > 0:
+            self._orbit_wait -= 1
+            return None
+        centres = {}
+        for k in (0, 2):
+            if k in detected:
+                centres[k] = detected[k].mean(axis=0)
+            elif k in acquired or starts[k] is not None:
+                centres[k] = (acquired.get(k) or starts[k]).centre(self._pattern(k))
+        if 0 not in centres:
+            return None
+        pivot, side = centres[0], self._side_px
+        radius = self.crank_sides * side
+        strip, rows = self._orbit_strip(gray, pivot, radius)
+        if strip is None:
+            return None
+        self._orbit_wait = _ORBIT_RETRY_FRAMES  # unless found, below
+        step = 1.0 / radius  # rad per column of the unrolled annulus: 1 px of arc
+        slack = int(round(_ORBIT_SLACK_SIDES * side))
+        places = []
+        smears = [a * side * step for a in _ORBIT_SMEARS_SIDES if a == 0 or self.exposure_fraction]
+        for quarter in range(4):
+            for smear_rad, (tmpl, mask, centre_col) in zip(
+                smears, self._orbit_templates(radius, rows, quarter, smears)
+            ):
+                if tmpl is None:
+                    continue
+                score = cv2.matchTemplate(strip, tmpl, cv2.TM_CCOEFF_NORMED, mask=mask)
+                score = np.nan_to_num(score, nan=-1.0, posinf=-1.0, neginf=-1.0)
+                _, top, _, (x, y) = cv2.minMaxLoc(score)
+                turn = ((x + centre_col) * step) % (2.0 * math.pi)
+                places.append((top, quarter, smear_rad, turn, y - slack))
+        places.sort(key=lambda p: -p[0])
+        best: tuple[float, Any] = (_RHO_ACQUIRE, None)
+        tried: list[tuple[int, float]] = []
+        for _, quarter, smear_rad, turn, dr in places:
+            d_turn = [abs((turn - t + math.pi) % (2 * math.pi) - math.pi) for q, t in tried
+                      if q == quarter]  # fmt: skip
+            if any(d < 0.5 * side / radius for d in d_turn):
+                continue
+            if len(tried) == _ORBIT_PLACES:
+                break
+            tried.append((quarter, turn))
+            g = _orbit_pose(self._pattern(1), pivot, radius + dr, turn, quarter)
+            start = _FiducialPose(g, self._frame)
+            centre = start.centre(self._pattern(1))
+            if any(np.linalg.norm(centre - c) < side for c in centres.values()):
+                continue
+            motion = None
+            if smear_rad > 0:
+                motion = _rotation_about(pivot, smear_rad / self.exposure_fraction)
+            out = self._align(gray, 1, start, False, motion=motion)
+            if out is None or out[1] < best[0] or not self._consistent(1, out[0], start):
+                continue
+            best = (out[1], (out[0], motion))
+        if best[1] is None:
+            return None
+        pose, motion = best[1]
+        for k in (0, 2):  # as like another marker's pattern: not sure which it is
+            other = self._align(gray, k, pose, False, motion=motion)
+            if other is not None and other[1] > best[0] - _RHO_MARGIN:
+                return None
+        self._orbit_wait = 0
+        return pose, motion
+
+    def _orbit_strip(self, gray: np.ndarray, pivot: np.ndarray, radius: float):
+        """The annulus about ``pivot`` that holds a marker at ``radius`` [px], unrolled
+        (rows: radius outwards from ``rows[0]``; columns: 1 px of arc at ``radius``, once
+        round and a marker's width more), and its rows' radii; ``(None, None)`` when the
+        marker would overlap the pivot's."""
+        side = self._side_px
+        cells = self.fiducials.bits + 2
+        half = 0.5 * side * (cells + 2) / cells  # the printed area, quiet zone included
+        slack = int(round(_ORBIT_SLACK_SIDES * side))
+        inner = radius - half - slack
+        if inner < 2.0 * half:
+            return None, None
+        rows = inner + np.arange(2 * slack + int(math.ceil(2.0 * half)) + 1)
+        step = 1.0 / radius
+        wrap = int(math.ceil(2.0 * (half + side) / inner / step))  # the template's width
+        theta = np.arange(int(math.ceil(2.0 * math.pi / step)) + wrap) * step
+        map_u = (pivot[0] + rows[:, None] * np.cos(theta)).astype(np.float32)
+        map_v = (pivot[1] + rows[:, None] * np.sin(theta)).astype(np.float32)
+        strip = cv2.remap(gray, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return strip, rows
+
+    def _orbit_templates(self, radius: float, rows: np.ndarray, quarter: int, smears: list):
+        """``(image, mask, centre column)`` of P1's pattern unrolled as :meth:`_orbit_strip`
+        does, centred at turn 0 and ``radius``, turned by ``quarter`` quarter turns, for each
+        smear along the circle in ``smears`` [rad]: a running mean along the turn of the
+        sharp pattern unrolled at a quarter column. The mask keeps the printed area at every
+        instant; ``(None, None, 0)`` where the smear leaves less than a quarter of it."""
+        pattern = self._pattern(1)
+        cells = self.fiducials.bits + 2
+        half = 0.5 * self._side_px * (cells + 2) / cells  # type: ignore[operator]
+        slack = int(round(_ORBIT_SLACK_SIDES * self._side_px))  # type: ignore[operator]
+        rho = rows[slack : len(rows) - slack, None]
+        step, sub = 1.0 / radius, 4
+        reach = half * math.sqrt(2.0) / rho[0, 0]  # the printed area's half-width [rad]
+        fine = int(math.ceil((reach + max(smears)) / step)) * sub + sub
+        phi = (np.arange(2 * fine + 1) - fine) * (step / sub)
+        g_inv = np.linalg.inv(_orbit_pose(pattern, np.zeros(2), radius, 0.0, quarter))
+        x, y = rho * np.cos(phi), rho * np.sin(phi)
+        w = g_inv[2, 0] * x + g_inv[2, 1] * y + g_inv[2, 2]
+        mu = ((g_inv[0, 0] * x + g_inv[0, 1] * y + g_inv[0, 2]) / w).astype(np.float32)
+        mv = ((g_inv[1, 0] * x + g_inv[1, 1] * y + g_inv[1, 2]) / w).astype(np.float32)
+        sharp = cv2.remap(pattern.fine, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        inside = cv2.remap(pattern.mask, mu, mv, cv2.INTER_NEAREST, borderValue=0) > 0
+        zero = np.zeros((rho.size, 1))
+        sums = np.hstack([zero, np.cumsum(sharp, axis=1, dtype=float)])
+        counts = np.hstack([zero, np.cumsum(inside, axis=1, dtype=float)])
+        out = []
+        for smear in smears:
+            n = max(1, int(round(smear / (step / sub))))  # quarter columns averaged
+            centre_col = int(math.ceil((reach + 0.5 * smear) / step))
+            lo = fine + (np.arange(2 * centre_col + 1) - centre_col) * sub - n // 2
+            image = ((sums[:, lo + n] - sums[:, lo]) / n).astype(np.float32)
+            mask = (counts[:, lo + n] - counts[:, lo]) == n
+            if np.count_nonzero(mask) < 0.25 * (2.0 * half) ** 2:
+                out.append((None, None, 0))
+            else:
+                out.append((image, mask.astype(np.float32), centre_col))
+        return out
+
     def _best_orientation(self, gray: np.ndarray, i: int, quad: np.ndarray):
         """``(rho, pose)`` of marker ``i``'s sharp pattern aligned to ``quad`` in the best of
         its four orientations (``(-1, None)`` if none aligns where it started)."""
@@ -1472,14 +1687,24 @@ class FiducialTracker:
             return None, 0.0
         return self._refined(gray, i, found, coarse=True)
 
-    def _refined(self, gray: np.ndarray, i: int, start: _FiducialPose, *, coarse: bool):
-        """``(pose, confidence)`` of marker ``i`` aligned from ``start``; ``(None, 0)`` when
-        the alignment fails, is unsure, or lands where the marker cannot be. A smeared pattern
-        that does not fit is tried sharp (a stated exposure longer than the real one, or a
-        marker that stopped)."""
-        smeared = self.exposure_fraction > 0 and self._last_motion(i) is not None
+    def _refined(
+        self,
+        gray: np.ndarray,
+        i: int,
+        start: _FiducialPose,
+        *,
+        coarse: bool,
+        motion: np.ndarray | None = None,
+    ):
+        """``(pose, confidence)`` of marker ``i`` aligned from ``start`` (smeared by
+        ``motion``, else by its last motion); ``(None, 0)`` when the alignment fails, is
+        unsure, or lands where the marker cannot be. A smeared pattern that does not fit is
+        tried sharp (a stated exposure longer than the real one, or a marker that stopped)."""
+        smeared = self.exposure_fraction > 0 and (
+            motion is not None or self._last_motion(i) is not None
+        )
         for sharp in (False, True) if smeared else (False,):
-            out = self._align(gray, i, start, coarse, sharp=sharp)
+            out = self._align(gray, i, start, coarse, sharp=sharp, motion=motion)
             if out is None:
                 continue
             pose, rho = out
