@@ -955,7 +955,9 @@ _FINE_SIGMA_PX, _COARSE_SIGMA_PX = 0.35, 1.5
 #: ECC correlation of the aligned pattern that gives full confidence, and none; a marker
 #: below confidence 0.5 (halfway) is reported lost.
 _RHO_FULL, _RHO_NONE = 0.9, 0.5
-#: Frames a marker may go undetected and still be aligned from its extrapolated pose.
+#: Frames in a row a marker may be lost (neither detected nor aligned: no pose) with its
+#: pose still extrapolated to the next one: ``_predict`` reaches up to this plus one frames
+#: past the last pose, so a marker is aligned from its extrapolated pose on up to 3 frames.
 _MAX_PREDICTED_FRAMES = 2
 #: Accepted size of a found marker relative to the learnt side, and the largest ratio of its
 #: diagonals (a square seen obliquely stays within it).
@@ -1127,7 +1129,9 @@ class FiducialTracker:
        ``cv2.findTransformECC`` (a homography), starting from the detected corners, or, when
        the detector could not decode it (motion blur, compression), from the pose extrapolated
        from the last two frames (the marker's rigid motion repeated: exact for a constant
-       turn about its pivot), for up to ``_MAX_PREDICTED_FRAMES`` frames without a detection.
+       turn about its pivot). Each aligned frame is a pose to extrapolate from again; a
+       marker lost (no pose) is extrapolated from its last pose over up to
+       ``_MAX_PREDICTED_FRAMES + 1`` (3) frames past it, then searched for afresh.
     3. The centre is the pattern's centre under the aligned homography: every pixel of the
        marker weighs in, about 0.02-0.04 px RMS on clean renders where the four
        detector corners give about 0.3 px (a one-cell quiet zone leaves cornerSubPix no
