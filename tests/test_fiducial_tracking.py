@@ -60,6 +60,53 @@ def test_motion_blurred_aruco_markers_give_no_confident_wrong_point(tmp_path):
     assert valid.sum() > 30 and not (wrong & ~covered)[valid].any()
 
 
+def _confident_wrong_frames(report, forces: np.ndarray) -> int:
+    """Frames after the warm-up whose error exceeds 5 % of peak-to-peak outside 2 sigma."""
+    valid = np.isfinite(report.forces).all(axis=1)
+    valid[:30] = False
+    err = np.abs(report.forces - forces)
+    wrong = (err > 0.05 * np.ptp(forces[30:], axis=0)) & ~(err <= 2.0 * report.forces_std)
+    return int(wrong[valid].any(axis=1).sum())
+
+
+def test_an_unstated_exposure_is_fitted_from_the_markers_smear(tmp_path):
+    # A user filming a real machine often does not know the exposure. Not told it, kalman
+    # takes the blurred markers (the middle of the exposure, half of it late) for the frame
+    # time and gives confident wrong forces; the pattern smeared by the marker's own motion
+    # over the right fraction of a frame fits best, so track fits the exposure and uses it.
+    exposure = 1.0 / 120.0
+    rep = render_video(tmp_path / "blur.mp4", 1.25, width=1120, height=600, seed=1,
+                       fiducials="aruco", imaging=f"exposure_s={exposure}")  # fmt: skip
+    truth = read_csv_columns(rep.truth_csv)
+    forces = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
+    report = track_video(rep.video, "kalman", fiducials="aruco")
+    assert abs(report.exposure_s / exposure - 1.0) < 0.05
+    assert any("motion-blurred and no exposure was stated" in m for m in report.messages)
+    assert _confident_wrong_frames(report, forces) == 0
+    # Stated sharp (0), the same video gives what an unstated exposure gave before the fit.
+    sharp = track_video(rep.video, "kalman", fiducials="aruco", exposure_s=0.0)
+    assert sharp.exposure_s == 0.0 and _confident_wrong_frames(sharp, forces) >= 3
+
+
+def test_the_exposure_fit_finds_sharp_markers_sharp_and_needs_fiducials(tmp_path):
+    import cv2
+    import pytest
+
+    from vsensor_env.vision.markers import FiducialMarkers
+    from vsensor_env.vision.tracking import FiducialTracker, fit_exposure_fraction
+
+    rep = render_video(tmp_path / "sharp.mp4", 0.5, width=1120, height=600, seed=1,
+                       fiducials="aruco")  # fmt: skip
+    cap = cv2.VideoCapture(str(rep.video))
+    frames = [cap.read()[1] for _ in range(30)]
+    fraction, n = fit_exposure_fraction(FiducialTracker(FiducialMarkers(), bgr=True), frames)
+    assert fraction == 0.0 and n >= 8
+    with pytest.raises(ValueError, match="a tracker told no exposure"):
+        fit_exposure_fraction(FiducialTracker(FiducialMarkers(), exposure_fraction=0.5), frames)
+    with pytest.raises(ValueError, match="'fit' needs printed fiducial markers"):
+        track_video(rep.video, "kalman", exposure_s="fit")
+
+
 def test_a_fast_smeared_crank_marker_is_found_on_its_circle_from_the_first_frame(tmp_path):
     # Seed 1 starts at 15 rad/s: at 1/120 s the crank's marker smears over about 2 of its 6
     # cells, smoothly (the renderer draws a fiducial at instants 0.5 px apart), and OpenCV's

@@ -100,6 +100,8 @@ __all__ = [
     "video_sensor",
     "calibrate_markers",
     "camera_exposure_s",
+    "fits_exposure",
+    "fitted_exposure_s",
     "camera_readout_s",
     "camera_tracker",
     "video_tracker",
@@ -532,6 +534,8 @@ class TrackReport:
     confidence: np.ndarray | None = None
     #: The rolling-shutter readout time [s] the markers were resampled with (0: none).
     readout_s: float = 0.0
+    #: The exposure [s] the tracker and the sensor modelled, stated or fitted (0: none).
+    exposure_s: float = 0.0
     #: (n,) the vibrating camera's rotation [rad, image axes] removed from the points about P0
     #: (:mod:`~vsensor_env.measurement.stabilise`); None: a still camera, nothing removed.
     camera_rotation_rad: np.ndarray | None = None
@@ -630,6 +634,46 @@ def camera_exposure_s(exposure_s: float | None, machine: Any) -> float:
     if exposure_s is None:
         return 0.0 if machine is None else float(machine.exposure_s)
     return float(exposure_s)
+
+
+def fits_exposure(exposure_s: float | str | None, machine: Any) -> bool:
+    """Whether ``vsensor track`` fits the exposure from the video (:func:`fitted_exposure_s`):
+    asked (``"fit"``), or stated nowhere (neither given nor in the machine file's
+    ``[camera]``). Any other string is refused."""
+    if isinstance(exposure_s, str):
+        if exposure_s != "fit":
+            raise ValueError(f"exposure_s={exposure_s!r} must be a time [s] or 'fit'")
+        return True
+    return exposure_s is None and (machine is None or not machine.exposure_stated)
+
+
+def fitted_exposure_s(video: str | Path, make_tracker: Any, frame_rate: float, max_frames: int):
+    """``(exposure_s, n)``: the exposure [s] fitted from how the printed markers in the first
+    ``max_frames`` frames of ``video`` are smeared by their own motion
+    (:func:`~vsensor_env.vision.tracking.fit_exposure_fraction`, tracked by
+    ``make_tracker()``, a fresh tracker told no exposure), and the marker-frames it rests
+    on; 0 on sharp footage, or where no marker moved enough (n = 0)."""
+    from vsensor_env.vision.tracking import fit_exposure_fraction
+
+    cap = open_video(video)
+
+    def frames():
+        for _ in range(max_frames):
+            ok, frame = cap.read()
+            if not ok or frame is None:
+                return
+            yield frame
+
+    try:
+        fraction, n = fit_exposure_fraction(make_tracker(), frames())
+    finally:
+        cap.release()
+    return fraction / frame_rate, n
+
+
+#: Seconds at the start of a video over which ``vsensor track`` fits an unstated exposure
+#: (it stops as soon as enough markers moved: about 10 frames of a running machine).
+EXPOSURE_FIT_SECONDS = 2.0
 
 
 def camera_readout_s(readout_s: float | str | None, machine: Any) -> float | str:
@@ -851,7 +895,7 @@ def track_video(
     fiducials: Any = None,
     marker_model: Any = None,
     progress: bool = False,
-    exposure_s: float | None = None,
+    exposure_s: float | str | None = None,
     stabilise: bool = True,
 ) -> TrackReport:
     """Track a video and estimate the reactions at every frame (see the module docstring).
@@ -894,9 +938,13 @@ def track_video(
             (:mod:`vsensor_env.measurement.rolling_shutter`) before the sensor.
         exposure_s: the camera's exposure time [s] (each frame integrates
             ``[t - exposure_s, t]``: motion blur); default the machine's
-            ``camera.exposure_s``, else 0 (not modelled). Sensors that model it (kalman,
-            kalman-smoother, structured) take it into their measurement model; for others a
-            message says it is not modelled.
+            ``camera.exposure_s``. Sensors that model it (kalman, kalman-smoother,
+            structured) take it into their measurement model; for others a message says it
+            is not modelled. ``"fit"``, and printed fiducials whose exposure is stated
+            nowhere: fitted from how the markers are smeared over the first
+            :data:`EXPOSURE_FIT_SECONDS` (:func:`fitted_exposure_s`; a message gives the
+            value where they are smeared, 0 where they are sharp). Colour discs stated
+            nowhere: 0 (not modelled); ``"fit"`` needs fiducials.
         stabilise: take a vibrating camera's rotation out of the points, about P0, with the
             rocker pivot's circle (:mod:`vsensor_env.measurement.stabilise`; a still
             camera's points are left as they are).
@@ -920,6 +968,7 @@ def track_video(
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
     camera_readout_s(readout_s, None)  # a bad value fails before the work
+    fits_exposure(exposure_s, None)
     camera = None
     if machine is not None:
         from vsensor_env.machine import as_machine
@@ -965,11 +1014,33 @@ def track_video(
                 )
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
-        exposure_s = camera_exposure_s(exposure_s, machine)
+        fit = fits_exposure(exposure_s, machine)
+        printed = as_fiducials(fiducials, machine) is not None
+        if exposure_s == "fit" and not printed:
+            raise ValueError(
+                "exposure_s='fit' needs printed fiducial markers (the fit reads how their "
+                "pattern is smeared); for colour discs state the exposure [s]"
+            )
+        asked = exposure_s == "fit"
+        exposure_s = 0.0 if fit else camera_exposure_s(exposure_s, machine)
+        said = len(messages)
         pipeline, name = video_sensor(
             sensor, frame_rate=fps, machine=machine, preprocess=preprocess, offline=offline,
             source=f"{str(video)!r}", messages=messages, exposure_s=exposure_s,
         )  # fmt: skip
+        if fit and printed:
+            fitted: list[str] = []
+            exposure_s = _fit_exposure(video, asked, pipeline, fps, max_frames, fitted,
+                                       hues=hues, hue_tol_deg=hue_tol_deg, min_chroma=min_chroma,
+                                       machine=machine, fiducials=fiducials)  # fmt: skip
+            if exposure_s > 0:  # the sensor made again, told it (its messages once)
+                del messages[said:]
+                pipeline, name = video_sensor(
+                    sensor, frame_rate=fps, machine=machine, preprocess=preprocess,
+                    offline=offline, source=f"{str(video)!r}", messages=messages,
+                    exposure_s=exposure_s,
+                )  # fmt: skip
+            messages += fitted
         if crank_length_mm is None:
             crank_length_mm = 1000.0 * pipeline.mechanism.crank_length
     except BaseException:
@@ -1117,10 +1188,45 @@ def track_video(
         forces_std=std,
         marker_time_s=marker_time,
         readout_s=float(readout_s),
+        exposure_s=float(exposure_s),
         confidence=conf,
         camera_rotation_rad=camera_rotation,
         force_names=tuple(pipeline.mechanism.reaction_names),
     )
+
+
+def _fit_exposure(
+    video, asked: bool, pipeline, fps: float, max_frames, messages: list, **tracker_kw
+) -> float:
+    """The exposure [s] track models where it fits it (:func:`fits_exposure`; ``asked``:
+    ``"fit"`` was given), with a message that gives a fitted value (0 on sharp footage: a
+    message only if asked)."""
+    from vsensor_env.vision.tracking import _FIT_MIN_TRAVEL_PX
+
+    kw = dict(tracker_kw)
+    hues, tol, chroma = kw.pop("hues"), kw.pop("hue_tol_deg"), kw.pop("min_chroma")
+    frames = int(math.ceil(EXPOSURE_FIT_SECONDS * fps))
+    if max_frames is not None:
+        frames = min(frames, int(max_frames))
+    exposure, n = fitted_exposure_s(
+        video, lambda: camera_tracker(hues, tol, chroma, pipeline.mechanism, frame_rate=fps, **kw),
+        fps, frames,
+    )  # fmt: skip
+    if exposure > 0:
+        why = "" if asked else " and no exposure was stated"
+        messages.append(
+            f"the markers are motion-blurred{why}: exposure {1000 * exposure:.2f} ms fitted "
+            f"from their smear ({n} marker-frames); put it in the machine file "
+            "(camera.exposure_s) or pass --exposure-s to skip the fit"
+        )
+    elif asked:
+        messages.append(
+            f"exposure fitted from the markers' smear: 0 (sharp, {n} marker-frames)"
+            if n
+            else f"the exposure could not be fitted: no marker moved {_FIT_MIN_TRAVEL_PX:g} px "
+            f"a frame in the first {frames} frames; the motion blur is not modelled"
+        )
+    return exposure
 
 
 def check_marker_geometry(

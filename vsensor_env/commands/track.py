@@ -103,13 +103,34 @@ def add_marker_arguments(p: argparse.ArgumentParser) -> None:
     add_deprecated_alias(p, "--markers", "--marker-type")
 
 
-def add_exposure_argument(p: argparse.ArgumentParser) -> None:
-    """``--exposure-s``, as track and watch take it."""
+def add_exposure_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> None:
+    """``--exposure-s``, as track and watch take it (watch: a time only, the fit reads the
+    recording's first frames)."""
+    default = (
+        "the machine's camera.exposure_s, else fitted from printed markers' smear, else 0, "
+        "not modelled"
+        if fit
+        else "the machine's camera.exposure_s, else 0, not modelled"
+    )
     p.add_argument(
-        "--exposure-s", type=float, default=None,
+        "--exposure-s", type=_exposure if fit else float, default=None,
+        metavar="SECONDS|fit" if fit else "SECONDS",
         help="exposure time [s] of each frame: the tracker and the sensors model its motion "
-        "blur (default: the machine's camera.exposure_s, else 0, not modelled)",
+        + "blur" + ("; 'fit': fitted from the printed markers' smear" if fit else "")
+        + f" (default: {default})",
     )  # fmt: skip
+
+
+def _exposure(text: str) -> float | str:
+    """``--exposure-s``: a time [s] or ``fit``."""
+    if text == "fit":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is neither an exposure time [s] nor 'fit'"
+        ) from None
 
 
 def add_readout_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> None:

@@ -88,6 +88,9 @@ class Machine:
         #: Exposure time [s] of each frame (``[camera] exposure_s``; 0: not stated, no blur
         #: modelled): the rendered motion blur, and what the sensors' measurement model takes.
         self.exposure_s = float(self._data["camera"].get("exposure_s", 0.0))
+        #: Whether the file states the exposure (``exposure_s = 0`` states a sharp camera):
+        #: where it does not, ``vsensor track`` fits it from printed markers' smear.
+        self.exposure_stated = "exposure_s" in self._data["camera"]
         self._check_drive(r)
         self._check_camera(r)
         self._frozen = True

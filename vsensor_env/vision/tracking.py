@@ -46,6 +46,7 @@ __all__ = [
     "MarkerColor",
     "MarkerTracker",
     "TrackResult",
+    "fit_exposure_fraction",
     "tracker_colors",
 ]
 
@@ -984,6 +985,16 @@ _MAX_CANDIDATES = 8
 _ORBIT_SLACK_SIDES = 0.3
 _ORBIT_SMEARS_SIDES = (0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
 _ORBIT_PLACES = 4
+#: The exposure fit (:func:`fit_exposure_fraction`): the exposure fractions tried, the least
+#: travel [px] over a frame of a marker's corners for its smear to tell them apart (a
+#: step of 0.2 smears it 1 px more), the marker-frames it averages, and by how much the
+#: best smeared pattern's mean correlation must beat the sharp one's for the markers to be
+#: taken as smeared (on the imaging suite's six sharp ArUco videos the best smear's gain is
+#: -0.031 to +0.004, the phone video's defocus and vibration the most; 1/120 s gives 0.045).
+_FIT_FRACTIONS = tuple(k / 5.0 for k in range(6))
+_FIT_MIN_TRAVEL_PX = 5.0
+_FIT_SAMPLES = 8
+_FIT_MIN_GAIN = 0.02
 #: Frames without P1 that skip the search on its circle after one that found nothing: a
 #: search costs several frames' tracking (about 30 ms on a sharp 1120 x 600 frame, 150 ms
 #: with the smeared patterns), too much to pay on every frame P1 is hidden.
@@ -1273,20 +1284,28 @@ class FiducialTracker:
             return None
         return poses[-1].g @ np.linalg.inv(poses[-2].g)
 
-    def _appearance(self, i: int, g: np.ndarray, motion: np.ndarray | None = None):
+    def _appearance(
+        self,
+        i: int,
+        g: np.ndarray,
+        motion: np.ndarray | None = None,
+        fraction: float | None = None,
+    ):
         """``(fine, coarse, mask)``: marker ``i``'s pattern as the camera records it at pose
-        ``g``: smeared over the exposure by ``motion`` (a frame's image motion, 3 x 3) or
-        else the last frame's motion, else sharp."""
+        ``g``: smeared over the exposure (``fraction`` of the frame period, default the
+        tracker's) by ``motion`` (a frame's image motion, 3 x 3) or else the last frame's
+        motion, else sharp."""
         pattern = self._pattern(i)
-        if motion is None and self.exposure_fraction > 0:
+        fraction = self.exposure_fraction if fraction is None else fraction
+        if motion is None and fraction > 0:
             motion = self._last_motion(i)
-        if motion is None:
+        if motion is None or fraction <= 0:
             return pattern.fine, pattern.coarse, pattern.mask
         import scipy.linalg
 
         log = np.real(scipy.linalg.logm(motion))
         g_inv = np.linalg.inv(g)
-        half = 0.5 * self.exposure_fraction
+        half = 0.5 * fraction
         ends = [g_inv @ scipy.linalg.expm(a * log) @ g for a in (-half, half)]
         travel = np.max(np.linalg.norm(
             _homogeneous(ends[1], pattern.corners) - _homogeneous(ends[0], pattern.corners), axis=1
@@ -1306,9 +1325,11 @@ class FiducialTracker:
         *,
         sharp: bool = False,
         motion: np.ndarray | None = None,
+        fraction: float | None = None,
     ):
         """``(pose, rho)`` of marker ``i``'s pattern aligned from ``start`` (smeared by
-        ``motion``, else by its last motion, unless ``sharp``), or None."""
+        ``motion``, else by its last motion, over ``fraction`` of the frame period, default
+        the tracker's exposure, unless ``sharp``), or None."""
         pattern = self._pattern(i)
         corners = start.corners(pattern)
         side = _quad_side(corners)
@@ -1325,7 +1346,7 @@ class FiducialTracker:
         fine, rough, mask = (
             (pattern.fine, pattern.coarse, pattern.mask)
             if sharp
-            else self._appearance(i, start.g, motion)
+            else self._appearance(i, start.g, motion, fraction)
         )
         start_warp = warp / warp[2, 2]
         # Tried in turn until one converges: as asked; both images smoothed first (a wider
@@ -1716,3 +1737,71 @@ class FiducialTracker:
             if conf >= 0.5 and self._consistent(i, pose, start):
                 return pose, conf
         return None, 0.0
+
+    def smear_correlations(self, frame_rgb: np.ndarray) -> list[np.ndarray]:
+        """After :meth:`track` of ``frame_rgb``: for each marker with a pose in it whose
+        corners moved at least ``_FIT_MIN_TRAVEL_PX`` over the last frame, the alignment
+        correlation of its pattern smeared by that motion over each exposure fraction of
+        ``_FIT_FRACTIONS`` (0: the sharp pattern), aligned from that pose; NaN where an
+        alignment fails. What :func:`fit_exposure_fraction` averages."""
+        code = cv2.COLOR_BGR2GRAY if self.bgr else cv2.COLOR_RGB2GRAY
+        gray = cv2.cvtColor(frame_rgb, code).astype(np.float32)
+        out = []
+        for i in range(3):
+            poses, motion = self._poses[i], self._last_motion(i)
+            if not poses or poses[-1].frame != self._frame or motion is None:
+                continue
+            corners = poses[-1].corners(self._pattern(i))
+            if np.max(np.linalg.norm(_homogeneous(motion, corners) - corners, axis=1)) < (
+                _FIT_MIN_TRAVEL_PX
+            ):
+                continue
+            rho = np.full(len(_FIT_FRACTIONS), np.nan)
+            for k, fraction in enumerate(_FIT_FRACTIONS):
+                aligned = self._align(gray, i, poses[-1], False, motion=motion, fraction=fraction)
+                if aligned is not None:
+                    rho[k] = aligned[1]
+            out.append(rho)
+        return out
+
+
+def fit_exposure_fraction(
+    tracker: FiducialTracker, frames: Any, *, samples: int = _FIT_SAMPLES
+) -> tuple[float, int]:
+    """``(fraction, n)``: the camera's exposure over the frame period, fitted from how the
+    printed markers are smeared by their own motion, and the marker-frames it rests on.
+
+    ``frames`` (an iterable of frames) are tracked by ``tracker`` (a fresh one, told no
+    exposure) until ``samples`` marker-frames moved enough to show a smear
+    (:meth:`FiducialTracker.smear_correlations`); each exposure fraction of
+    ``_FIT_FRACTIONS`` is scored by its mean correlation over them, and the best is refined
+    by a parabola through it and its neighbours. A blur is the marker's image averaged over
+    the exposure, so the pattern smeared over the right fraction fits best. 0 where the best
+    beats the sharp pattern by less than ``_FIT_MIN_GAIN`` (sharp footage: compression and
+    noise alone never smear a pattern along its motion), or where no marker moved enough
+    (n = 0: nothing to fit)."""
+    if tracker.exposure_fraction != 0:
+        raise ValueError(
+            f"tracker.exposure_fraction={tracker.exposure_fraction!r}: the fit needs a tracker "
+            "told no exposure (0), so that its poses come from the sharp pattern"
+        )
+    curves: list[np.ndarray] = []
+    for frame in frames:
+        tracker.track(frame)
+        curves += [c for c in tracker.smear_correlations(frame) if np.isfinite(c[0])]
+        if len(curves) >= samples:
+            break
+    if not curves:
+        return 0.0, 0
+    mean = np.nanmean(np.array(curves), axis=0)
+    best = int(np.nanargmax(mean))
+    if best == 0 or mean[best] - mean[0] < _FIT_MIN_GAIN:
+        return 0.0, len(curves)
+    fraction = _FIT_FRACTIONS[best]
+    if 0 < best < len(mean) - 1 and np.all(np.isfinite(mean[best - 1 : best + 2])):
+        a, b, c = mean[best - 1 : best + 2]
+        curvature = a - 2.0 * b + c
+        if curvature < 0:  # a peak: its vertex, within half a step of the best
+            step = _FIT_FRACTIONS[1] - _FIT_FRACTIONS[0]
+            fraction += step * float(np.clip(0.5 * (a - c) / curvature, -0.5, 0.5))
+    return float(np.clip(fraction, 0.0, 1.0)), len(curves)
