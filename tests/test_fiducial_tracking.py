@@ -88,7 +88,7 @@ def test_an_unstated_exposure_is_fitted_from_the_markers_smear(tmp_path):
     assert sharp.exposure_s == 0.0 and _confident_wrong_frames(sharp, forces) >= 3
 
 
-def test_the_exposure_fit_finds_sharp_markers_sharp_and_needs_fiducials(tmp_path):
+def test_the_exposure_fit_finds_sharp_markers_sharp(tmp_path):
     import cv2
     import pytest
 
@@ -103,8 +103,6 @@ def test_the_exposure_fit_finds_sharp_markers_sharp_and_needs_fiducials(tmp_path
     assert fraction == 0.0 and n >= 8
     with pytest.raises(ValueError, match="a tracker told no exposure"):
         fit_exposure_fraction(FiducialTracker(FiducialMarkers(), exposure_fraction=0.5), frames)
-    with pytest.raises(ValueError, match="'fit' needs printed fiducial markers"):
-        track_video(rep.video, "kalman", exposure_s="fit")
 
 
 def test_a_fast_smeared_crank_marker_is_found_on_its_circle_from_the_first_frame(tmp_path):

@@ -648,9 +648,9 @@ def fits_exposure(exposure_s: float | str | None, machine: Any) -> bool:
 
 
 def fitted_exposure_s(video: str | Path, make_tracker: Any, frame_rate: float, max_frames: int):
-    """``(exposure_s, n)``: the exposure [s] fitted from how the printed markers in the first
-    ``max_frames`` frames of ``video`` are smeared by their own motion
-    (:func:`~vsensor_env.vision.tracking.fit_exposure_fraction`, tracked by
+    """``(exposure_s, n)``: the exposure [s] fitted from how the markers (printed fiducials
+    or colour discs) in the first ``max_frames`` frames of ``video`` are smeared by their own
+    motion (:func:`~vsensor_env.vision.tracking.fit_exposure_fraction`, tracked by
     ``make_tracker()``, a fresh tracker told no exposure), and the marker-frames it rests
     on; 0 on sharp footage, or where no marker moved enough (n = 0)."""
     from vsensor_env.vision.tracking import fit_exposure_fraction
@@ -940,11 +940,11 @@ def track_video(
             ``[t - exposure_s, t]``: motion blur); default the machine's
             ``camera.exposure_s``. Sensors that model it (kalman, kalman-smoother,
             structured) take it into their measurement model; for others a message says it
-            is not modelled. ``"fit"``, and printed fiducials whose exposure is stated
-            nowhere: fitted from how the markers are smeared over the first
-            :data:`EXPOSURE_FIT_SECONDS` (:func:`fitted_exposure_s`; a message gives the
-            value where they are smeared, 0 where they are sharp). Colour discs stated
-            nowhere: 0 (not modelled); ``"fit"`` needs fiducials.
+            is not modelled. ``"fit"``, and an exposure stated nowhere: fitted from how the
+            markers are smeared over the first :data:`EXPOSURE_FIT_SECONDS`
+            (:func:`fitted_exposure_s`: a printed pattern's smear, a colour disc's
+            elongation along its motion; a message gives the value where they are smeared,
+            0 where they are sharp).
         stabilise: take a vibrating camera's rotation out of the points, about P0, with the
             rocker pivot's circle (:mod:`vsensor_env.measurement.stabilise`; a still
             camera's points are left as they are).
@@ -1015,12 +1015,6 @@ def track_video(
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
         fit = fits_exposure(exposure_s, machine)
-        printed = as_fiducials(fiducials, machine) is not None
-        if exposure_s == "fit" and not printed:
-            raise ValueError(
-                "exposure_s='fit' needs printed fiducial markers (the fit reads how their "
-                "pattern is smeared); for colour discs state the exposure [s]"
-            )
         asked = exposure_s == "fit"
         exposure_s = 0.0 if fit else camera_exposure_s(exposure_s, machine)
         said = len(messages)
@@ -1028,7 +1022,7 @@ def track_video(
             sensor, frame_rate=fps, machine=machine, preprocess=preprocess, offline=offline,
             source=f"{str(video)!r}", messages=messages, exposure_s=exposure_s,
         )  # fmt: skip
-        if fit and printed:
+        if fit:
             fitted: list[str] = []
             exposure_s = _fit_exposure(video, asked, pipeline, fps, max_frames, fitted,
                                        hues=hues, hue_tol_deg=hue_tol_deg, min_chroma=min_chroma,

@@ -107,8 +107,8 @@ def add_exposure_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> No
     """``--exposure-s``, as track and watch take it (watch: a time only, the fit reads the
     recording's first frames)."""
     default = (
-        "the machine's camera.exposure_s, else fitted from printed markers' smear, else 0, "
-        "not modelled"
+        "the machine's camera.exposure_s, else fitted from the markers' smear, 0 where they "
+        "are sharp"
         if fit
         else "the machine's camera.exposure_s, else 0, not modelled"
     )
@@ -116,7 +116,7 @@ def add_exposure_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> No
         "--exposure-s", type=_exposure if fit else float, default=None,
         metavar="SECONDS|fit" if fit else "SECONDS",
         help="exposure time [s] of each frame: the tracker and the sensors model its motion "
-        + "blur" + ("; 'fit': fitted from the printed markers' smear" if fit else "")
+        + "blur" + ("; 'fit': fitted from the markers' smear" if fit else "")
         + f" (default: {default})",
     )  # fmt: skip
 

@@ -500,6 +500,21 @@ _CLEAN_SPREAD = 1.25
 _PIVOT_FRAMES = 15
 _PROBE_FRAMES = 600
 _LENGTH_FRAMES = 300
+#: The exposure fit of colour discs (:meth:`FootageTracker.smear_moments`): the marker's mask
+#: is grown by this many px and weighed by chroma without the chroma floor, so the faint ends
+#: of a smear (a coverage below ``min_chroma`` over the marker's chroma) count too: with the
+#: floor alone 1/60 s at 60 fps fitted about 13.6 ms, grown by 4 px 16.3 ms. The marker-frames
+#: the fit takes the median over, and the least smear [px] (the median travel over a frame
+#: times the fitted fraction) taken as a smear: the imaging suite's 16 sharp colour videos
+#: show 0 to 1.6 px, other sharp clips up to 2.0 px (the codec's edges and the pixel grid; a
+#: lossless clip 0.7 to 1.0 px), 1/240 s at 14 px a frame 3.7 px. A smear under 3 px lags
+#: the centroid by under 1.5 px, which gave no confident wrong force.
+_DISC_FIT_GROW_PX = 4
+_DISC_FIT_SAMPLES = 32
+_DISC_FIT_MIN_SMEAR_PX = 3.0
+#: The blob area, relative to the marker's learnt one, of a blob the fit takes: a partly
+#: hidden marker is smaller, one merged with a blob of its colour larger.
+_DISC_FIT_AREA_RANGE = (0.8, 1.25)
 
 
 @dataclass
@@ -933,6 +948,59 @@ class FootageTracker(MarkerTracker):
         if self.white_balance:
             self._update_white_balance(frame_rgb, found)
         return TrackResult(centroids, visible, areas, tuple(methods), confidence)  # type: ignore[arg-type]
+
+    def smear_moments(self, frame_rgb: np.ndarray) -> list[tuple[float, float]]:
+        """After :meth:`track` of ``frame_rgb``: ``(excess, travel)`` for each marker accepted
+        in it and in the frame before that moved at least ``_FIT_MIN_TRAVEL_PX`` between them
+        (``travel`` [px]), its blob whole (clear of its region's and the frame's edges, of
+        the learnt area: not clipped, not merged with another blob). ``excess`` [px^2] is
+        the blob's chroma-weighted second moment along that motion less the one across it:
+        a disc of radius r smeared over a straight path of length L has r^2 / 4 + L^2 / 12
+        along it and r^2 / 4 across, so ``excess = L^2 / 12``. What
+        :func:`fit_exposure_fraction` takes the median of for colour discs."""
+        out = []
+        for i in range(3):
+            hist = self._history[i]
+            if len(hist) < 2 or self._ref_area[i] is None:
+                continue
+            motion = hist[-1] - hist[-2]
+            travel = float(np.hypot(*motion))
+            if travel < _FIT_MIN_TRAVEL_PX:
+                continue
+            cov = self._smear_covariance(frame_rgb, i, hist[-1])
+            if cov is not None:
+                along = motion / travel
+                across = np.array([-along[1], along[0]])
+                out.append((float(along @ cov @ along - across @ cov @ across), travel))
+        return out
+
+    def _smear_covariance(self, frame: np.ndarray, i: int, centre: np.ndarray):
+        """The (2, 2) chroma-weighted covariance [px^2] of marker ``i``'s blob at ``centre``
+        over its mask grown by ``_DISC_FIT_GROW_PX`` without the chroma floor (the faint ends
+        of a smear), or None where it is clipped or its area is not the marker's."""
+        h, w = frame.shape[:2]
+        half = self._half_size(i)
+        cu, cv = int(math.floor(centre[0])), int(math.floor(centre[1]))
+        x0, x1 = max(0, cu - half), min(w, cu + half + 1)
+        y0, y1 = max(0, cv - half), min(h, cv + half + 1)
+        if x1 - x0 < 2 * half + 1 or y1 - y0 < 2 * half + 1:
+            return None  # too near the frame's edge for the whole blob and its rim
+        color = self._color(i)
+        planes = self._planes(self._balanced(frame[y0:y1, x0:x1]))
+        gated = self._select(self._gate_weights(planes, color), centre[0] - x0, centre[1] - y0)
+        area = cv2.moments(gated)["m00"] / 255.0
+        if not _DISC_FIT_AREA_RANGE[0] <= area / self._ref_area[i] <= _DISC_FIT_AREA_RANGE[1]:
+            return None
+        size = 2 * _DISC_FIT_GROW_PX + 1
+        mask = cv2.dilate(cv2.compare(gated, 0, cv2.CMP_GT), np.ones((size, size), np.uint8))
+        bx, by, bw, bh = cv2.boundingRect(mask)
+        if bx == 0 or by == 0 or bx + bw == x1 - x0 or by + bh == y1 - y0:
+            return None  # the grown mask reaches the region's edge: clipped or merged
+        faint = replace(color, min_chroma=0.0, min_saturation=0.0, min_value=0.0)
+        m = cv2.moments(cv2.bitwise_and(self._gate_weights(planes, faint), mask))
+        if m["m00"] <= 0:
+            return None
+        return np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"]
 
     def _accept(self, i: int, blob: _Blob, color: MarkerColor, found: list) -> None:
         ref = self._ref_area[i]
@@ -1766,7 +1834,7 @@ class FiducialTracker:
 
 
 def fit_exposure_fraction(
-    tracker: FiducialTracker, frames: Any, *, samples: int = _FIT_SAMPLES
+    tracker: FiducialTracker | FootageTracker, frames: Any, *, samples: int = _FIT_SAMPLES
 ) -> tuple[float, int]:
     """``(fraction, n)``: the camera's exposure over the frame period, fitted from how the
     printed markers are smeared by their own motion, and the marker-frames it rests on.
@@ -1779,7 +1847,14 @@ def fit_exposure_fraction(
     the exposure, so the pattern smeared over the right fraction fits best. 0 where the best
     beats the sharp pattern by less than ``_FIT_MIN_GAIN`` (sharp footage: compression and
     noise alone never smear a pattern along its motion), or where no marker moved enough
-    (n = 0: nothing to fit)."""
+    (n = 0: nothing to fit).
+
+    Colour discs (a :class:`FootageTracker`) are fitted from their blobs' shape instead
+    (:meth:`FootageTracker.smear_moments`): over ``_DISC_FIT_SAMPLES`` marker-frames, the
+    fraction is ``sqrt(12 median(excess / travel^2))`` (a smear's length over the frame's
+    travel), 0 where the median travel times it is under ``_DISC_FIT_MIN_SMEAR_PX``."""
+    if isinstance(tracker, FootageTracker):
+        return _fit_disc_exposure_fraction(tracker, frames)
     if tracker.exposure_fraction != 0:
         raise ValueError(
             f"tracker.exposure_fraction={tracker.exposure_fraction!r}: the fit needs a tracker "
@@ -1805,3 +1880,21 @@ def fit_exposure_fraction(
             step = _FIT_FRACTIONS[1] - _FIT_FRACTIONS[0]
             fraction += step * float(np.clip(0.5 * (a - c) / curvature, -0.5, 0.5))
     return float(np.clip(fraction, 0.0, 1.0)), len(curves)
+
+
+def _fit_disc_exposure_fraction(tracker: FootageTracker, frames: Any) -> tuple[float, int]:
+    """:func:`fit_exposure_fraction` of colour discs, from their blobs' second moments."""
+    samples: list[tuple[float, float]] = []
+    for frame in frames:
+        tracker.track(frame)
+        samples += tracker.smear_moments(frame)
+        if len(samples) >= _DISC_FIT_SAMPLES:
+            break
+    if not samples:
+        return 0.0, 0
+    excess, travel = np.array(samples).T
+    # The median of the ratio, not of its root: on sharp discs the excess is noise about 0.
+    fraction = math.sqrt(12.0 * max(float(np.median(excess / travel**2)), 0.0))
+    if fraction * float(np.median(travel)) < _DISC_FIT_MIN_SMEAR_PX:
+        return 0.0, len(samples)
+    return min(fraction, 1.0), len(samples)
