@@ -80,3 +80,13 @@ def reencode(
     for src, dst in zip(truth_paths(video), truth_paths(out)):
         shutil.copy(src, dst)
     return Path(out)
+
+
+def confident_wrong_frames(report, forces: np.ndarray, *, warm_up: int = 30) -> int:
+    """Frames of a ``track_video`` report after ``warm_up`` whose error exceeds 5 % of the true
+    ``forces``' peak-to-peak outside the reported 2 sigma (issue 21's confident wrong force)."""
+    valid = np.isfinite(report.forces).all(axis=1)
+    valid[:warm_up] = False
+    err = np.abs(report.forces - forces)
+    wrong = (err > 0.05 * np.ptp(forces[warm_up:], axis=0)) & ~(err <= 2.0 * report.forces_std)
+    return int(wrong[valid].any(axis=1).sum())

@@ -6,20 +6,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from footage import confident_wrong_frames
 
 from vsensor_env.apps.video import FORCE_COLUMNS, read_csv_columns, render_video, track_video
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.vision.camera_tracking import camera_tracker
 from vsensor_env.vision.tracking import fit_exposure_fraction
-
-
-def _confident_wrong_frames(report, forces: np.ndarray) -> int:
-    """Frames after the warm-up whose error exceeds 5 % of peak-to-peak outside 2 sigma."""
-    valid = np.isfinite(report.forces).all(axis=1)
-    valid[:30] = False
-    err = np.abs(report.forces - forces)
-    wrong = (err > 0.05 * np.ptp(forces[30:], axis=0)) & ~(err <= 2.0 * report.forces_std)
-    return int(wrong[valid].any(axis=1).sum())
 
 
 def test_an_unstated_exposure_of_colour_discs_is_fitted_from_their_smear(tmp_path):
@@ -33,10 +25,10 @@ def test_an_unstated_exposure_of_colour_discs_is_fitted_from_their_smear(tmp_pat
     report = track_video(rep.video, "kalman")
     assert abs(report.exposure_s / exposure - 1.0) < 0.1
     assert any("motion-blurred and no exposure was stated" in m for m in report.messages)
-    assert _confident_wrong_frames(report, forces) == 0
+    assert confident_wrong_frames(report, forces) == 0
     # Stated sharp (0), the same video gives what an unstated exposure gave before the fit.
     sharp = track_video(rep.video, "kalman", exposure_s=0.0)
-    assert sharp.exposure_s == 0.0 and _confident_wrong_frames(sharp, forces) >= 3
+    assert sharp.exposure_s == 0.0 and confident_wrong_frames(sharp, forces) >= 3
 
 
 def test_sharp_colour_discs_fit_to_no_exposure(tmp_path):

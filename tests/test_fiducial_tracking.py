@@ -4,6 +4,7 @@ own aruco detector, the rest of the chain unchanged."""
 from __future__ import annotations
 
 import numpy as np
+from footage import confident_wrong_frames
 
 from vsensor_env.apps.video import (
     FORCE_COLUMNS,
@@ -60,15 +61,6 @@ def test_motion_blurred_aruco_markers_give_no_confident_wrong_point(tmp_path):
     assert valid.sum() > 30 and not (wrong & ~covered)[valid].any()
 
 
-def _confident_wrong_frames(report, forces: np.ndarray) -> int:
-    """Frames after the warm-up whose error exceeds 5 % of peak-to-peak outside 2 sigma."""
-    valid = np.isfinite(report.forces).all(axis=1)
-    valid[:30] = False
-    err = np.abs(report.forces - forces)
-    wrong = (err > 0.05 * np.ptp(forces[30:], axis=0)) & ~(err <= 2.0 * report.forces_std)
-    return int(wrong[valid].any(axis=1).sum())
-
-
 def test_an_unstated_exposure_is_fitted_from_the_markers_smear(tmp_path):
     # A user filming a real machine often does not know the exposure. Not told it, kalman
     # takes the blurred markers (the middle of the exposure, half of it late) for the frame
@@ -82,10 +74,10 @@ def test_an_unstated_exposure_is_fitted_from_the_markers_smear(tmp_path):
     report = track_video(rep.video, "kalman", fiducials="aruco")
     assert abs(report.exposure_s / exposure - 1.0) < 0.05
     assert any("motion-blurred and no exposure was stated" in m for m in report.messages)
-    assert _confident_wrong_frames(report, forces) == 0
+    assert confident_wrong_frames(report, forces) == 0
     # Stated sharp (0), the same video gives what an unstated exposure gave before the fit.
     sharp = track_video(rep.video, "kalman", fiducials="aruco", exposure_s=0.0)
-    assert sharp.exposure_s == 0.0 and _confident_wrong_frames(sharp, forces) >= 3
+    assert sharp.exposure_s == 0.0 and confident_wrong_frames(sharp, forces) >= 3
 
 
 def test_the_exposure_fit_finds_sharp_markers_sharp(tmp_path):

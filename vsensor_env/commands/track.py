@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from vsensor_env.commands._io import OneSensor, add_deprecated_alias, add_quiet_argument
@@ -113,7 +114,7 @@ def add_exposure_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> No
         else "the machine's camera.exposure_s, else 0, not modelled"
     )
     p.add_argument(
-        "--exposure-s", type=_exposure if fit else float, default=None,
+        "--exposure-s", type=_seconds_or_fit("an exposure time") if fit else float, default=None,
         metavar="SECONDS|fit" if fit else "SECONDS",
         help="exposure time [s] of each frame: the tracker and the sensors model its motion "
         + "blur" + ("; 'fit': fitted from the markers' smear" if fit else "")
@@ -121,40 +122,31 @@ def add_exposure_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> No
     )  # fmt: skip
 
 
-def _exposure(text: str) -> float | str:
-    """``--exposure-s``: a time [s] or ``fit``."""
-    if text == "fit":
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is neither an exposure time [s] nor 'fit'"
-        ) from None
+def _seconds_or_fit(what: str) -> Callable[[str], float | str]:
+    """The argparse type of ``--exposure-s`` / ``--readout-s``: a time [s] or ``fit``
+    (``what``: the time named in the error, e.g. "an exposure time")."""
+
+    def parse(text: str) -> float | str:
+        if text == "fit":
+            return text
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is neither {what} [s] nor 'fit'") from None
+
+    return parse
 
 
 def add_readout_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> None:
     """``--readout-s``, as track and watch take it (watch: a time only, ``fit`` needs a
     recording)."""
     p.add_argument(
-        "--readout-s", type=_readout, default=None,
+        "--readout-s", type=_seconds_or_fit("a readout time"), default=None,
         metavar="SECONDS|fit" if fit else "SECONDS",
         help="rolling-shutter readout time [s]: each marker is taken at its row's time"
         + ("; 'fit': fitted from the video" if fit else "")
         + " (default: the machine's camera.readout_s, else 0, a global shutter)",
     )  # fmt: skip
-
-
-def _readout(text: str) -> float | str:
-    """``--readout-s``: a time [s] or ``fit``."""
-    if text == "fit":
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is neither a readout time [s] nor 'fit'"
-        ) from None
 
 
 def run(args: argparse.Namespace) -> int:
