@@ -196,11 +196,29 @@ def test_a_cyclic_load_is_learned_as_harmonics_of_the_crank_angle():
     with_load = score_estimates(ref, sensor.predict_dataset(data))["worst_nrmse_pct"]
     plain = make_sensor("kalman", harmonics=0).predict_dataset(data)
     without = score_estimates(ref, plain)["worst_nrmse_pct"]
-    assert with_load < 0.5 * without and with_load < 3.2, (with_load, without)
+    assert with_load < 0.5 * without and with_load < 2.5, (with_load, without)
     # Streaming equals batch with the load model too.
     est.reset()
     stream = np.array([est.update(row) for row in data["points"][:200]])
     np.testing.assert_allclose(stream, sensor.predict_dataset(data)[:200], rtol=0, atol=1e-9)
+
+
+def test_the_load_learner_sees_its_window_on_the_current_camera_map():
+    """The camera correction moves the learner's 11 past angles with the map (each by its own
+    frame's slope): in the first frames, while the map still moves by tens of mrad, the window
+    is what the raw points say through the current map, within 5 mrad (not remapped: 58 mrad at
+    frame 12, 26 at frame 20)."""
+    data = suite_scenarios("default", names=["ripple-2hz"])[0].generate()
+    points = np.asarray(data["points"], dtype=float)
+    est = make_sensor("kalman").estimator
+    est.reset()
+    for k in range(21):
+        est.update(points[k])
+        if k in (12, 20):
+            ys = est._load_history[0]
+            rows = points[k + 1 - len(ys) : k + 1]
+            again = [est._measure(est._prepare(r.tolist()), y)[0] for r, y in zip(rows, ys)]
+            assert len(ys) == 11 and np.max(np.abs(np.subtract(again, ys))) < 5e-3, k
 
 
 def test_harmonics_are_checked_and_an_old_config_has_none():

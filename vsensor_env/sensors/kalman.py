@@ -23,7 +23,9 @@ Model (frame k at t = k / fps, dt = 1 / fps; docs/kalman.md has the derivation):
   random walk is around ``U``, the constant-speed mode's acceleration is ``U``. ``U`` is learned
   from the angle measurements themselves (the acceleration of a quadratic fit to the last 11,
   regressed on the harmonics by least mean squares), not from the filter's belief, and each
-  harmonic is shrunk by its significance (:meth:`KalmanEstimator._learn_load`).
+  harmonic is shrunk by its significance (:meth:`KalmanEstimator._learn_load`). With the camera
+  correction the 11 angles are kept on its current map: its early, noisy steps would otherwise
+  reach the fits as an acceleration twice per revolution.
 * Measurement: P1 and P2 [mm] through the exact kinematics,
   ``z = 1000 (p1(theta), p2(theta)) + v``. Points are P - P0, so the centroid noise of P0 is in
   all four coordinates: ``cov(v) = s R0`` with ``R0 = [[2I, I], [I, 2I]]`` (equal, independent
@@ -171,6 +173,13 @@ KALMAN_ONLINE: dict[str, Any] = {"calibrate": True, "window": 3, "harmonics": 1}
 #: The tracker's confidence in a marker [0, 1] below which its centroid variance stops growing:
 #: a marker at confidence c counts with variance 1 / c^2 (2x the std at the tracker's 0.5).
 _MIN_CONFIDENCE = 0.25
+#: A camera correction moves the cyclic load's window of past angles with it
+#: (:meth:`KalmanEstimator._calibration_update`) while it moves the frame's angle by more than
+#: this fraction of the angle's noise std: about the first second of a run (55 frames of the
+#: benchmark's). Later corrections are smaller still, and carrying them back is as good as not
+#: (the same scores over 20 noise seeds of three scenarios) for a loop of 11 frames each frame.
+_REMAP_MIN = 0.01
+_REMAP_MIN_SQ = _REMAP_MIN * _REMAP_MIN
 
 
 def marker_variance_factors(confidence: Any) -> tuple[float, float, float] | None:
@@ -823,9 +832,10 @@ class KalmanEstimator(Estimator):
         self._harmonic = [0.0] * (2 * self.harmonics)
         self._load_coef = [0.0] * (2 * self.harmonics)  # shrunk (_learn_load)
         self._load_last = 0.0
-        # The last frames' angle measurements [rad] and (cos, sin) of their predicted angle,
-        # the load's fade and the speed [rad/s] there.
-        self._load_history: tuple[list[float], list[Any]] = ([], [])
+        # The last frames' angle measurements [rad] (on the current camera map), (cos, sin) of
+        # their predicted angle, the load's fade and the speed [rad/s] there, and how each
+        # angle moves with a correction of the map (c / jj of its frame; None: not remapped).
+        self._load_history: tuple[list[float], list[Any], list[Any]] = ([], [], [])
         self._load_at = (1.0, 0.0, 0.0, 0.0)
         self._load_count = 0
         self._load_err2 = 0.0
@@ -1165,7 +1175,7 @@ class KalmanEstimator(Estimator):
         self._age = self._since = self._rejected = 0
         self._accepted = True
         self._load_last = 0.0  # the load fades in with the speed, from 0
-        self._load_history = ([], [])
+        self._load_history = ([], [], [])
         if self.calibrate:
             self._calibration_update(jj, geom)
         self._combine()
@@ -1256,11 +1266,11 @@ class KalmanEstimator(Estimator):
         self._mu = [v / total for v in post] if total > 0 else c
         self._since = self._rejected = 0
         self._accepted = True
-        if self.calibrate:
-            self._calibration_update(jj, geom)
+        shift, slope = self._calibration_update(jj, geom) if self.calibrate else (0.0, None)
         self._combine()
         if self.harmonics:
-            self._learn_load(y)
+            # y was read through the map before this frame's update: y + shift on the new one.
+            self._learn_load(y + shift, slope)
 
     def _predict(self, load: float, step_load: float) -> tuple[list, list, float]:
         """IMM mixing, then each mode's prediction over the coming frame interval: the modes'
@@ -1343,7 +1353,7 @@ class KalmanEstimator(Estimator):
             return post
         return post + math.exp(-age_s / tau_s) * (self._noise_apriori / self._noise_dof - post)
 
-    def _calibration_update(self, jj: float, geom: tuple) -> None:
+    def _calibration_update(self, jj: float, geom: tuple) -> tuple[float, tuple]:
         """One recursive Gauss-Newton step of the plane correction from this frame.
 
         The points in the current mechanism frame are modelled as ``(I + D) p(theta)``; the
@@ -1354,7 +1364,12 @@ class KalmanEstimator(Estimator):
         ``L += (B - c c' / jj) / s``, ``D = L^-1 (u - c b / jj) / s`` with ``B`` the
         regressors' quadratic form, ``c`` their cross term with ``g`` and ``u`` with ``e``
         (all in ``R0^-1``). The map absorbs ``D`` and the filter's angle moves by what the
-        remapped points will say, ``-c.D / jj``, so the forces do not step.
+        remapped points will say, ``-c.D / jj``, so the forces do not step. The cyclic load's
+        window of past angles moves the same way, each by its own frame's ``-c.D / jj``: the
+        learner's quadratic fits see the angles on one map, not the map's noisy early steps
+        (twice per revolution) as acceleration; once a correction moves the angle by less than
+        ``_REMAP_MIN`` of its noise std, the window is left as it is. Returns this frame's
+        shift [rad] and ``c / jj``.
         """
         see1, see2, p1x, p1y, p2x, p2y, g1x, g1y, g2x, g2y, e1x, e1y, e2x, e2y, b = geom
         if self._var is not None:  # the tracker's confidence: the weights _measure used
@@ -1413,6 +1428,13 @@ class KalmanEstimator(Estimator):
         shift = -(c0 * d0 + c1 * d1 + c2 * d2 + c3 * d3) / jj
         for x in self._x:  # type: ignore[union-attr]
             x[0] += shift
+        # (shift / the angle's noise std)^2, with the a-posteriori noise s: s / jj is its variance.
+        if shift * shift * jj * self._noise_dof >= _REMAP_MIN_SQ * self._noise_sum:
+            ys, _, slopes = self._load_history
+            for i, v in enumerate(slopes):
+                if v is not None:
+                    ys[i] -= v[0] * d0 + v[1] * d1 + v[2] * d2 + v[3] * d3
+        return shift, (c0 / jj, c1 / jj, c2 / jj, c3 / jj)
 
     def _load(self, theta: float, omega: float) -> float:
         """The cyclic load's acceleration [rad/s^2] at a crank angle and speed: the learned
@@ -1430,19 +1452,21 @@ class KalmanEstimator(Estimator):
             load += coef[2 * k] * cos_h + coef[2 * k + 1] * sin_h
         return fade * load
 
-    def _learn_load(self, y: float) -> None:
+    def _learn_load(self, y: float, slope: tuple | None = None) -> None:
         """Learn the harmonic coefficients from the frames' angle measurements ``y`` (NaN:
         none): the acceleration of a quadratic fit to the last ``2 L + 1`` of them
         (Savitzky-Golay, independent of the filter's own motion model) at the window's
         centre, regressed on the harmonics of the filter's angle there by least mean squares
         (memory ``harmonic_memory_s``). The fit damps a harmonic of ``x`` rad per frame by
-        ``_sg_gain(x)``; the regression undoes it."""
-        ys, states = self._load_history
+        ``_sg_gain(x)``; the regression undoes it. ``slope``: how ``y`` moves with a later
+        correction of the camera map (:meth:`_calibration_update`; None: it does not)."""
+        ys, states, slopes = self._load_history
         ys.append(y)
         states.append(self._load_at)
+        slopes.append(slope)
         n = len(ys)
         if n > _SG_SIZE:
-            del ys[0], states[0]
+            del ys[0], states[0], slopes[0]
         elif n < _SG_SIZE:
             return
         acc = sum(map(operator.mul, self._sg_weights, ys))
