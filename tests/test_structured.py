@@ -167,3 +167,43 @@ def test_retargeting_to_another_reaction_set_keeps_the_state_correction_only():
     with pytest.raises(ValueError, match="needs the mechanism's reactions in torch"):
         _torch_closed_form(slider)
     assert _torch_closed_form(four_bar) is not None
+
+
+def test_the_correction_sees_the_motion_net_of_the_filters_cyclic_load():
+    """Under a load once per revolution (ripple-2hz's law, 3 s) the harmonic filter predicts
+    the ripple: the network's speed and acceleration inputs are the filter's minus the load's
+    share (``cyclic_load``), so a correction learned on motion without such a load does not
+    read the ripple as a transient; batch equals streaming with it."""
+    from vsensor_env.apps.benchmark import REV_PER_S
+    from vsensor_env.physics.motion import MultiSine
+    from vsensor_env.sensors.structured import _ALPHA_S, _OMEGA_S
+
+    law = MultiSine(2.0 * REV_PER_S, (0.25 * REV_PER_S,), (2.0,), (0.0,))
+    data = datasets.simulate_dataset(law, seconds=3.0, uncertainty=paper_test_kwargs(), seed=1,
+                                     physics="analytic")  # fmt: skip
+    sensor = structured_sensor(history=20, dense=6, stride=3, hidden=(16,))
+    est = sensor.estimator
+    assert est._kalman.harmonics == 1
+    _randomise(est, seed=2)
+    pts = data["points"]
+    run = est._kalman.crank_state_run(pts)
+    load = run["cyclic_load"]
+    assert np.abs(load[-60:, 1]).max() > 10.0  # the learned load: about 20 rad/s^2 by now
+    x = est._run_inputs(pts, False)["x"]
+    n_lags = len(est.lags)
+    speed, accel = x[:, :n_lags], x[:, n_lags : 2 * n_lags]
+    np.testing.assert_allclose(accel[:, 0], (run["state"][:, 2] - load[:, 1]) / _ALPHA_S)
+    ripple = run["state"][:, 1] - load[:, 0]
+    np.testing.assert_allclose(speed[:, 3], (np.r_[[ripple[0]] * 3, ripple[:-3]] - ripple)
+                               / _OMEGA_S, atol=1e-12)  # fmt: skip
+    # Net of the load the motion is nearly steady: over the last second the filter's speed
+    # spans 3.1 rad/s and its acceleration 39 rad/s^2, the inputs 0.3 and 4 (seed 1).
+    assert np.ptp(ripple[-60:]) < 0.2 * np.ptp(run["state"][-60:, 1])
+    assert np.ptp(accel[-60:, 0]) * _ALPHA_S < 0.2 * np.ptp(run["state"][-60:, 2])
+    batch = sensor.predict(pts)
+    sensor.reset()
+    stream = np.array([sensor.update(r) for r in pts])
+    np.testing.assert_allclose(stream, batch, rtol=0, atol=1e-9)
+    # The shipped-file filter (no harmonics) has no load: its inputs are the filter's own.
+    plain = StructuredEstimator(FourBarMechanism(), harmonics=0, calibrate=True, window=3)
+    assert not plain._kalman.crank_state_run(pts)["cyclic_load"].any()

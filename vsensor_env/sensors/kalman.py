@@ -921,13 +921,41 @@ class KalmanEstimator(Estimator):
         :meth:`update`; None before the first frame whose P1 is seen."""
         return self._state
 
+    @property
+    def cyclic_load(self) -> tuple[float, float]:
+        """The learned cyclic load's share of the current crank state (``harmonics``):
+        ``(speed rad/s, acceleration rad/s^2)``, the acceleration ``U(theta)`` and the speed
+        ripple it drives, ``sum_h (a_h sin h theta - b_h cos h theta) / (h omega)`` (the
+        integral of ``U`` over the angle at the current speed and fade). (0, 0) without
+        harmonics, before the first state or at standstill; it moves no estimate (the
+        ``structured`` sensor's correction sees the motion net of it)."""
+        st = self._state
+        if not self.harmonics or st is None:
+            return 0.0, 0.0
+        theta, omega = st[0], st[1]
+        fade = min(omega * omega / _LOAD_FADE_SQ, 1.0)
+        if fade == 0.0:
+            return 0.0, 0.0
+        coef = self._load_coef
+        c1, s1 = math.cos(theta), math.sin(theta)
+        cos_h, sin_h = c1, s1
+        load = ripple = 0.0
+        for k in range(self.harmonics):
+            if k:  # cos/sin of (k + 1) theta by angle addition, as in _load
+                cos_h, sin_h = cos_h * c1 - sin_h * s1, sin_h * c1 + cos_h * s1
+            a, b = coef[2 * k], coef[2 * k + 1]
+            load += a * cos_h + b * sin_h
+            ripple += (a * sin_h - b * cos_h) / (k + 1)
+        return fade * ripple / omega, fade * load
+
     # ------------------------------------------------------------------ batch
     def crank_state_run(self, points: Any, *, confidence: Any = None) -> dict[str, np.ndarray]:
         """One run (n, 4) mm -> ``{"state": (n, 3) angle rad, speed rad/s, acceleration
         rad/s^2, "cov": (n, 3, 3), "mode_probabilities": (n, modes), "noise_std_mm": (n,)}``.
 
         The filter adds each mode's ``"mode_states"`` (n, modes, 3) and ``"mode_covs"``
-        (n, modes, 3, 3); the smoother its per-frame ``"process_noise"`` (n,) [rad^2/s^5].
+        (n, modes, 3, 3) and ``"cyclic_load"`` (n, 2) (:attr:`cyclic_load`); the smoother its
+        per-frame ``"process_noise"`` (n,) [rad^2/s^5].
         Rows before the first frame with P1 seen are NaN. ``confidence`` (n, 3): the
         tracker's confidence in P0, P1, P2 per frame (None: full).
         """
@@ -1012,6 +1040,7 @@ class KalmanEstimator(Estimator):
             output_ok = np.zeros(n, dtype=bool)
             accepted = np.zeros(n, dtype=bool)
             cal_var = np.zeros(n)
+            load = np.zeros((n, 2))
             for k, row in enumerate(pts.tolist()):
                 if var is not None:
                     self._var = var[k]
@@ -1025,6 +1054,8 @@ class KalmanEstimator(Estimator):
                     noise[k] = self.noise_std_mm
                     output_ok[k] = self.output_ok
                     cal_var[k] = self._cal_theta_var
+                    if self.harmonics:
+                        load[k] = self.cyclic_load
             plane_map = self.plane_map
         finally:
             self.__dict__.update(saved)
@@ -1039,6 +1070,7 @@ class KalmanEstimator(Estimator):
             "mode_states": moments[:, :, :3],
             "mode_covs": _full_cov(tuple(moments[:, :, 3 + i] for i in range(6))),
             "noise_std_mm": noise,
+            "cyclic_load": load,
         }
 
     # ------------------------------------------------------------------ one frame
