@@ -207,3 +207,27 @@ def test_the_correction_sees_the_motion_net_of_the_filters_cyclic_load():
     # The shipped-file filter (no harmonics) has no load: its inputs are the filter's own.
     plain = StructuredEstimator(FourBarMechanism(), harmonics=0, calibrate=True, window=3)
     assert not plain._kalman.crank_state_run(pts)["cyclic_load"].any()
+
+
+def test_a_file_from_before_net_of_load_keeps_the_inputs_it_was_trained_on():
+    """A harmonic filter's file saved before ``net_of_load`` (no such key in its config) loads
+    with the inputs as they were; new sensors and saved configs carry True."""
+    from vsensor_env.apps.benchmark import REV_PER_S
+    from vsensor_env.physics.motion import MultiSine
+
+    law = MultiSine(2.0 * REV_PER_S, (0.25 * REV_PER_S,), (2.0,), (0.0,))
+    data = datasets.simulate_dataset(law, seconds=2.0, uncertainty=paper_test_kwargs(), seed=1,
+                                     physics="analytic")  # fmt: skip
+    est = structured_sensor(history=20, dense=6, stride=3, hidden=(16,)).estimator
+    assert est.net_of_load and est.config()["net_of_load"] is True
+    old_config = {k: v for k, v in est.config().items() if k != "net_of_load"}
+    old = StructuredEstimator.from_config(old_config, mechanism=est.mechanism, frame_rate=60.0)
+    assert old.net_of_load is False and old._kalman.harmonics == 1
+    pts = data["points"]
+    run = old._kalman.crank_state_run(pts)
+    x_old, x_new = old._run_inputs(pts, False)["x"], est._run_inputs(pts, False)["x"]
+    n_lags = len(est.lags)
+    from vsensor_env.sensors.structured import _ALPHA_S
+
+    np.testing.assert_allclose(x_old[:, n_lags], run["state"][:, 2] / _ALPHA_S)
+    assert np.abs(x_new[-30:, n_lags] - x_old[-30:, n_lags]).max() * _ALPHA_S > 5.0

@@ -265,6 +265,9 @@ class StructuredEstimator(Estimator):
         window: the filter's start-up window [frames] before estimates are given.
         harmonics: crank-angle harmonics of a cyclic load the filter learns (0: none;
             :class:`~vsensor_env.sensors.kalman.KalmanEstimator`).
+        net_of_load: the correction's inputs are the filter's motion net of its learned cyclic
+            load (:func:`_load_state`; no effect without ``harmonics``). A file saved before
+            this option loads with False, the inputs its networks were trained on.
 
     Untrained, the correction is zero: the forces are the filter's. ``fit_runs`` trains it.
     """
@@ -293,6 +296,7 @@ class StructuredEstimator(Estimator):
         calibrate: bool = False,
         window: int = 1,
         harmonics: int = 0,
+        net_of_load: bool = True,
     ) -> None:
         if not isinstance(mechanism, Linkage):
             raise ValueError(f"mechanism={mechanism!r} must be a linkage (e.g. FourBarMechanism)")
@@ -318,6 +322,7 @@ class StructuredEstimator(Estimator):
         self.correct = correct
         self.std_hidden = tuple(int(h) for h in std_hidden)
         self.causal = True
+        self.net_of_load = bool(net_of_load)
         # The filter models the camera's exposure (motion blur) as the kalman sensor does; the
         # correction sees its state, so it needs no retraining for it.
         # Its std network was trained on the filter's mean-absolute-deviation std (an input
@@ -398,7 +403,9 @@ class StructuredEstimator(Estimator):
             out["x"] = np.zeros((n, self.n_features))
             return out
         first = int(np.argmax(valid))
-        raw = self._raw_rows(points, state - _load_state(run["cyclic_load"]), run["noise_std_mm"])
+        if self.net_of_load:
+            state = state - _load_state(run["cyclic_load"])
+        raw = self._raw_rows(points, state, run["noise_std_mm"])
         k = np.arange(n)
         idx = np.maximum(k[:, None] - self.lags[None, :], first)
         idx[~valid] = first
@@ -492,7 +499,7 @@ class StructuredEstimator(Estimator):
             nan = _nan_forces(forces=self.n_forces)
             return (nan, nan.copy()) if return_std else nan
         sigma = _angle_noise(kal.noise_std_mm, self.mechanism.crank_length)
-        if kal.harmonics:
+        if self.net_of_load and kal.harmonics:
             w_load, a_load = kal.cyclic_load
             raw = self._raw_row(r, (st[0], st[1] - w_load, st[2] - a_load), sigma)
         else:
@@ -673,6 +680,7 @@ class StructuredEstimator(Estimator):
             "calibrate": self.calibrate,
             "window": self.window,
             "harmonics": self._kalman.harmonics,
+            "net_of_load": self.net_of_load,
         }
 
     def state(self) -> dict[str, Any]:
@@ -706,7 +714,8 @@ class StructuredEstimator(Estimator):
         frame_rate: float,
         state: Mapping[str, Any] | None = None,
     ) -> StructuredEstimator:
-        est = cls(mechanism, frame_rate=frame_rate, **config)
+        # Files from before ``net_of_load`` were trained on the filter's motion as it is.
+        est = cls(mechanism, frame_rate=frame_rate, **{"net_of_load": False, **config})
         if state:
             params = _params_from_state(state["params"])
             shapes = [w.shape for w, _ in est.params]
