@@ -101,6 +101,7 @@ __all__ = [
     "calibrate_markers",
     "camera_exposure_s",
     "fits_exposure",
+    "exposure_fit_message",
     "fitted_exposure_s",
     "camera_readout_s",
     "camera_tracker",
@@ -804,7 +805,7 @@ def video_sensor(
     machine mismatch worth knowing is appended to ``messages``. With ``exposure_s`` > 0 [s]
     (the camera's exposure: motion blur) a sensor that models it is told it
     (:func:`~vsensor_env.sensors.registry.with_exposure`); one that does not gets a message."""
-    from vsensor_env.sensors.registry import load_sensor, models_exposure, with_exposure
+    from vsensor_env.sensors.registry import load_sensor
 
     if not (math.isfinite(exposure_s) and 0.0 <= exposure_s <= 1.0 / frame_rate):
         raise ValueError(
@@ -817,18 +818,8 @@ def video_sensor(
     )  # fmt: skip
     name = str(sensor) if isinstance(sensor, str | Path) else pipeline.name
     if exposure_s > 0:
-        if models_exposure(pipeline):
-            if not isinstance(sensor, str | Path):  # never change the caller's own sensor
-                import copy
-
-                pipeline = copy.deepcopy(pipeline)
-            with_exposure(pipeline, exposure_s)
-        else:
-            messages.append(
-                f"sensor {pipeline.name!r} does not model the camera's {1000 * exposure_s:g} ms "
-                "exposure: its motion blur lags the points by about half of it (kalman, "
-                "kalman-smoother and structured model it)"
-            )
+        pipeline = told_exposure(pipeline, exposure_s, messages,
+                                 own=isinstance(sensor, str | Path))  # fmt: skip
     if offline and pipeline.causal:
         pipeline = pipeline.offline()
         name = f"{name} (offline: {pipeline.name})"
@@ -844,6 +835,26 @@ def video_sensor(
             "state); a video does not have it"
         )
     return pipeline, name
+
+
+def told_exposure(pipeline: Any, exposure_s: float, messages: list[str], *, own: bool) -> Any:
+    """``pipeline`` told the camera's exposure ``exposure_s`` > 0 [s] where it models it
+    (:func:`~vsensor_env.sensors.registry.with_exposure`: a copy unless it is ``own``, made
+    here, so that a caller's sensor is never changed), else as it is with a message."""
+    from vsensor_env.sensors.registry import models_exposure, with_exposure
+
+    if not models_exposure(pipeline):
+        messages.append(
+            f"sensor {pipeline.name!r} does not model the camera's {1000 * exposure_s:g} ms "
+            "exposure: its motion blur lags the points by about half of it (kalman, "
+            "kalman-smoother and structured model it)"
+        )
+        return pipeline
+    if not own:
+        import copy
+
+        pipeline = copy.deepcopy(pipeline)
+    return with_exposure(pipeline, exposure_s)
 
 
 def calibrate_scale(
@@ -1195,8 +1206,6 @@ def _fit_exposure(
     """The exposure [s] track models where it fits it (:func:`fits_exposure`; ``asked``:
     ``"fit"`` was given), with a message that gives a fitted value (0 on sharp footage: a
     message only if asked)."""
-    from vsensor_env.vision.tracking import _FIT_MIN_TRAVEL_PX
-
     kw = dict(tracker_kw)
     hues, tol, chroma = kw.pop("hues"), kw.pop("hue_tol_deg"), kw.pop("min_chroma")
     frames = int(math.ceil(EXPOSURE_FIT_SECONDS * fps))
@@ -1206,21 +1215,34 @@ def _fit_exposure(
         video, lambda: camera_tracker(hues, tol, chroma, pipeline.mechanism, frame_rate=fps, **kw),
         fps, frames,
     )  # fmt: skip
-    if exposure > 0:
+    message = exposure_fit_message(exposure, n, frames, asked=asked)
+    if message:
+        messages.append(message)
+    return exposure
+
+
+def exposure_fit_message(exposure_s: float, n: int, frames: int, *, asked: bool) -> str | None:
+    """What track and watch say of an exposure fitted (:func:`fits_exposure`): the value
+    ``exposure_s`` [s] from ``n`` marker-frames and where to state it; on sharp markers (0),
+    or where none moved enough in the ``frames`` read, a message only if ``asked``
+    (``"fit"`` was given)."""
+    from vsensor_env.vision.tracking import _FIT_MIN_TRAVEL_PX
+
+    if exposure_s > 0:
         why = "" if asked else " and no exposure was stated"
-        messages.append(
-            f"the markers are motion-blurred{why}: exposure {1000 * exposure:.2f} ms fitted "
+        return (
+            f"the markers are motion-blurred{why}: exposure {1000 * exposure_s:.2f} ms fitted "
             f"from their smear ({n} marker-frames); put it in the machine file "
             "(camera.exposure_s) or pass --exposure-s to skip the fit"
         )
-    elif asked:
-        messages.append(
-            f"exposure fitted from the markers' smear: 0 (sharp, {n} marker-frames)"
-            if n
-            else f"the exposure could not be fitted: no marker moved {_FIT_MIN_TRAVEL_PX:g} px "
-            f"a frame in the first {frames} frames; the motion blur is not modelled"
-        )
-    return exposure
+    if not asked:
+        return None
+    return (
+        f"exposure fitted from the markers' smear: 0 (sharp, {n} marker-frames)"
+        if n
+        else f"the exposure could not be fitted: no marker moved {_FIT_MIN_TRAVEL_PX:g} px "
+        f"a frame in the first {frames} frames; the motion blur is not modelled"
+    )
 
 
 def check_marker_geometry(

@@ -89,7 +89,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "end the forces are scored against it by frame, as vsensor track --truth scores them",
     )  # fmt: skip
     add_marker_arguments(p)
-    add_exposure_argument(p, fit=False)
+    add_exposure_argument(p)
     add_readout_argument(p, fit=False)
     add_machine_argument(p)
 

@@ -233,16 +233,19 @@ class LiveSensor:
         max_frames: int | None = None,
         keep_image: bool = False,
         preview: Callable[[np.ndarray, LiveFrame], None] | None = None,
-        exposure_s: float | None = None,
+        exposure_s: float | str | None = None,
         fiducials: Any = None,
         marker_model: Any = None,
         readout_s: float | None = None,
         stabilise: bool = True,
     ) -> None:
+        from pathlib import Path
+
         from vsensor_env.apps.video import (
             camera_exposure_s,
             camera_readout_s,
             camera_tracker,
+            fits_exposure,
             video_sensor,
         )
         from vsensor_env.vision.markers import parse_marker_colors
@@ -270,6 +273,7 @@ class LiveSensor:
             )
         if not (math.isfinite(readout_s) and 0.0 <= readout_s <= 1.0):
             raise ValueError(f"readout_s={readout_s!r} s must lie in [0, 1]")
+        fits_exposure(exposure_s, None)  # a bad value fails before the machine loads
         self.messages: list[str] = []
         self.camera = None
         if machine is not None:
@@ -298,7 +302,14 @@ class LiveSensor:
                 )
         self.frame_rate = float(frame_rate)
         name = opened.name if opened is not None else str(getattr(source, "name", source))
-        exposure_s = camera_exposure_s(exposure_s, machine)
+        # As vsensor track: an exposure asked to be fitted, or stated nowhere, is fitted on the
+        # frames held for the calibration (:meth:`_end_exposure_fit`); until then none.
+        self._fits_exposure = fits_exposure(exposure_s, machine)
+        self._fit_asked = exposure_s == "fit"
+        exposure_s = 0.0 if self._fits_exposure else camera_exposure_s(exposure_s, machine)
+        #: The exposure [s] the tracker and the sensor model, stated or fitted (0: none).
+        self.exposure_s = float(exposure_s)
+        self._own_sensor = isinstance(sensor, str | Path)  # made here: told in place
         self.readout_s = float(camera_readout_s(readout_s, machine))
         try:
             self.sensor, self.sensor_name = video_sensor(
@@ -390,6 +401,11 @@ class LiveSensor:
         self._shaken: list[np.ndarray] | None = None  # frames of a shaking camera, to fit it
         self._held: list[_Tracked] = []
         self._held_since: float | None = None
+        self._exposure_fit = None  # the exposure fitted on the opening frames, where unstated
+        if self._fits_exposure:
+            from vsensor_env.vision.tracking import ExposureFit
+
+            self._exposure_fit = ExposureFit(self.tracker)
         self._noise = None  # each marker's tracking noise, for sensors that take a confidence
         if "confidence" in self.sensor.accepts:
             from vsensor_env.measurement.marker_noise import MarkerNoiseWeights
@@ -449,6 +465,11 @@ class LiveSensor:
         cpu = time.thread_time()
         index = self._index(grabbed)
         result = self._track_frame(image, index)
+        if self._exposure_fit is not None and (
+            not self._tracks or index == self._tracks[-1][0] + 1
+        ):  # a smear over one frame's motion: not after a gap (its motion spans several)
+            if self._exposure_fit.add(image):
+                self._end_exposure_fit()
         conf = getattr(result, "confidence", None)  # per-marker confidence, where reported
         undist = None
         if cam is not None and cam.lens is not None:
@@ -612,6 +633,26 @@ class LiveSensor:
         if self.stabilise and pivot_shake_px(px) >= MIN_PIVOT_SHAKE_PX:
             self._shaken = []  # the frames from the first on (the held ones are estimated next)
 
+    def _end_exposure_fit(self) -> None:
+        """The exposure fitted on the frames so far (:class:`~vsensor_env.vision.tracking.
+        ExposureFit`, as ``vsensor track`` fits it), told to the sensor (warmed up again) and
+        the tracker before the sensor has seen a frame, and said as track says it."""
+        from vsensor_env.apps.video import exposure_fit_message, told_exposure
+        from vsensor_env.vision.tracking import FiducialTracker
+
+        fit, self._exposure_fit = self._exposure_fit, None
+        fraction, n = fit.result()
+        exposure = fraction / self.frame_rate
+        if exposure > 0:
+            self.sensor = told_exposure(self.sensor, exposure, self.messages, own=self._own_sensor)
+            _warm_up(self.sensor)
+            if isinstance(self.tracker, FiducialTracker):  # aligns smeared patterns from now on
+                self.tracker.exposure_fraction = min(1.0, exposure * self.frame_rate)
+            self.exposure_s = exposure
+        message = exposure_fit_message(exposure, n, fit.frames, asked=self._fit_asked)
+        if message:
+            self.messages.append(message)
+
     def _fit_stabiliser(self) -> None:
         from vsensor_env.measurement.stabilise import RotationStabiliser
 
@@ -633,6 +674,8 @@ class LiveSensor:
         )
         from vsensor_env.measurement.chain import held_points_mm
 
+        if self._exposure_fit is not None:  # the sensor told it before its first frame
+            self._end_exposure_fit()
         px = self._held_px()
         notes: list[str] = []
         mm, idx, turned = calibrate_scale(

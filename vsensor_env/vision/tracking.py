@@ -41,6 +41,7 @@ import numpy as np
 
 __all__ = [
     "DEFAULT_COLORS",
+    "ExposureFit",
     "FiducialTracker",
     "FootageTracker",
     "MarkerColor",
@@ -1852,22 +1853,63 @@ def fit_exposure_fraction(
     Colour discs (a :class:`FootageTracker`) are fitted from their blobs' shape instead
     (:meth:`FootageTracker.smear_moments`): over ``_DISC_FIT_SAMPLES`` marker-frames, the
     fraction is ``sqrt(12 median(excess / travel^2))`` (a smear's length over the frame's
-    travel), 0 where the median travel times it is under ``_DISC_FIT_MIN_SMEAR_PX``."""
-    if isinstance(tracker, FootageTracker):
-        return _fit_disc_exposure_fraction(tracker, frames)
-    if tracker.exposure_fraction != 0:
-        raise ValueError(
-            f"tracker.exposure_fraction={tracker.exposure_fraction!r}: the fit needs a tracker "
-            "told no exposure (0), so that its poses come from the sharp pattern"
-        )
-    curves: list[np.ndarray] = []
+    travel), 0 where the median travel times it is under ``_DISC_FIT_MIN_SMEAR_PX``.
+
+    The fit frame by frame, for a stream that tracks its frames itself: :class:`ExposureFit`."""
+    fit = ExposureFit(tracker, samples=samples)
     for frame in frames:
         tracker.track(frame)
-        curves += [c for c in tracker.smear_correlations(frame) if np.isfinite(c[0])]
-        if len(curves) >= samples:
+        if fit.add(frame):
             break
-    if not curves:
-        return 0.0, 0
+    return fit.result()
+
+
+class ExposureFit:
+    """:func:`fit_exposure_fraction` one frame at a time: after ``tracker`` (a fresh one, told
+    no exposure) tracks a frame, :meth:`add` takes its markers' smear and says whether the fit
+    has what it needs; :meth:`result` is then ``(fraction, n)``. ``vsensor watch`` fits a
+    stream with it on its own tracker, so no frame is tracked twice or kept for the fit."""
+
+    def __init__(self, tracker: FiducialTracker | FootageTracker, *, samples: int = _FIT_SAMPLES):
+        discs = isinstance(tracker, FootageTracker)
+        if not discs and tracker.exposure_fraction != 0:
+            raise ValueError(
+                f"tracker.exposure_fraction={tracker.exposure_fraction!r}: the fit needs a tracker "
+                "told no exposure (0), so that its poses come from the sharp pattern"
+            )
+        self.tracker = tracker
+        self.frames = 0  # frames added
+        self._needed = _DISC_FIT_SAMPLES if discs else int(samples)
+        self._samples: list[Any] = []  # (excess, travel) per disc, else a correlation curve
+
+    def add(self, frame: np.ndarray) -> bool:
+        """Take the smear of the markers in ``frame``, just tracked by the tracker; True once
+        there are enough marker-frames (more frames change nothing)."""
+        if self.done:
+            return True
+        self.frames += 1
+        if isinstance(self.tracker, FootageTracker):
+            self._samples += self.tracker.smear_moments(frame)
+        else:
+            curves = self.tracker.smear_correlations(frame)
+            self._samples += [c for c in curves if np.isfinite(c[0])]
+        return self.done
+
+    @property
+    def done(self) -> bool:
+        return len(self._samples) >= self._needed
+
+    def result(self) -> tuple[float, int]:
+        """``(fraction, n)`` from the marker-frames so far (:func:`fit_exposure_fraction`)."""
+        if not self._samples:
+            return 0.0, 0
+        if isinstance(self.tracker, FootageTracker):
+            return _disc_exposure_fraction(self._samples)
+        return _pattern_exposure_fraction(self._samples)
+
+
+def _pattern_exposure_fraction(curves: list[np.ndarray]) -> tuple[float, int]:
+    """:func:`fit_exposure_fraction` of printed patterns, from their smear correlations."""
     mean = np.nanmean(np.array(curves), axis=0)
     best = int(np.nanargmax(mean))
     if best == 0 or mean[best] - mean[0] < _FIT_MIN_GAIN:
@@ -1882,16 +1924,8 @@ def fit_exposure_fraction(
     return float(np.clip(fraction, 0.0, 1.0)), len(curves)
 
 
-def _fit_disc_exposure_fraction(tracker: FootageTracker, frames: Any) -> tuple[float, int]:
+def _disc_exposure_fraction(samples: list[tuple[float, float]]) -> tuple[float, int]:
     """:func:`fit_exposure_fraction` of colour discs, from their blobs' second moments."""
-    samples: list[tuple[float, float]] = []
-    for frame in frames:
-        tracker.track(frame)
-        samples += tracker.smear_moments(frame)
-        if len(samples) >= _DISC_FIT_SAMPLES:
-            break
-    if not samples:
-        return 0.0, 0
     excess, travel = np.array(samples).T
     # The median of the ratio, not of its root: on sharp discs the excess is noise about 0.
     fraction = math.sqrt(12.0 * max(float(np.median(excess / travel**2)), 0.0))
