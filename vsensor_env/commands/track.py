@@ -104,21 +104,15 @@ def add_marker_arguments(p: argparse.ArgumentParser) -> None:
     add_deprecated_alias(p, "--markers", "--marker-type")
 
 
-def add_exposure_argument(p: argparse.ArgumentParser, *, fit: bool = True) -> None:
-    """``--exposure-s``, as track and watch take it (watch: a time only, the fit reads the
-    recording's first frames)."""
-    default = (
-        "the machine's camera.exposure_s, else fitted from the markers' smear, 0 where they "
-        "are sharp"
-        if fit
-        else "the machine's camera.exposure_s, else 0, not modelled"
-    )
+def add_exposure_argument(p: argparse.ArgumentParser) -> None:
+    """``--exposure-s``, as track and watch take it: a time, or ``fit`` (track fits it on the
+    recording's first frames, watch on the frames it holds for the px -> mm calibration)."""
     p.add_argument(
-        "--exposure-s", type=_seconds_or_fit("an exposure time") if fit else float, default=None,
-        metavar="SECONDS|fit" if fit else "SECONDS",
+        "--exposure-s", type=_seconds_or_fit("an exposure time"), default=None,
+        metavar="SECONDS|fit",
         help="exposure time [s] of each frame: the tracker and the sensors model its motion "
-        + "blur" + ("; 'fit': fitted from the markers' smear" if fit else "")
-        + f" (default: {default})",
+        "blur; 'fit': fitted from the markers' smear on the first frames (default: the "
+        "machine's camera.exposure_s, else fitted, 0 where they are sharp)",
     )  # fmt: skip
 
 

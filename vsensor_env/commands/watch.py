@@ -38,8 +38,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "http://.../video.mjpg), a folder or quoted pattern of images, or a video file "
             "(--realtime plays it at its frame rate). The same tracking, calibration and sensor "
             "as vsensor track; the first crank revolution calibrates px -> mm before the first "
-            "forces. When processing falls behind, frames are dropped (counted, and given to "
-            "the sensor as lost frames). Ctrl-C or SIGTERM stops cleanly. Logs go to stderr."
+            "forces, and on the same frames an exposure stated nowhere is fitted from the "
+            "markers' smear (as vsensor track fits it). When processing falls behind, frames "
+            "are dropped (counted, and given to the sensor as lost frames). Ctrl-C or SIGTERM "
+            "stops cleanly. Logs go to stderr."
         ),
     )
     p.add_argument("source", help="camera index, stream URL, image folder/pattern, or video")
@@ -190,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     status = _Status(args.quiet)
     outputs = []
+    said = 0  # live.messages printed so far
     estimates: dict[int, Any] = {}  # the forces by frame, for --truth
     try:
         outputs = _outputs(args, live)
@@ -211,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
                 status.update(frame)
                 if truth is not None:
                     estimates[frame.index] = frame.forces
+                said = _warn(live.messages, said)  # a stream may run for hours: say it now
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
@@ -218,8 +222,7 @@ def run(args: argparse.Namespace) -> int:
             out.close()
         if dashboard is not None:
             dashboard.close()
-    for message in live.messages:
-        print(f"vsensor watch: warning: {message}", file=sys.stderr)
+    _warn(live.messages, said)
     how = f"stopped by {stopped_by[0]}" if stopped_by else "source ended"
     print(
         f"{live.source.name}: {live.frames} frames, {live.dropped} dropped, median latency "
@@ -230,6 +233,13 @@ def run(args: argparse.Namespace) -> int:
         line = truth_score_text(truth, _by_frame(estimates), live.sensor.mechanism.reaction_names)
         print(line or "no frame has an estimate to score against --truth", file=sys.stderr)
     return 0 if live.frames else 1
+
+
+def _warn(messages: list[str], said: int) -> int:
+    """Print the ``messages`` from index ``said`` on as warnings; how many are printed now."""
+    for message in messages[said:]:
+        print(f"vsensor watch: warning: {message}", file=sys.stderr, flush=True)
+    return len(messages)
 
 
 def _by_frame(estimates: dict[int, Any]) -> Any:
