@@ -79,14 +79,30 @@ def test_watch_with_a_marker_model_tracks_as_track_does(tmp_path):
     _assert_same(ref, got, 90)
 
 
-def test_watch_models_the_exposure_of_a_blurred_aruco_clip_as_track_does(tmp_path):
-    video = render_video(tmp_path / "blur.mp4", 1.5, width=1120, height=600, seed=1,
-                         fiducials="aruco", imaging=f"exposure_s={EXPOSURE_S}").video  # fmt: skip
+@pytest.fixture(scope="module")
+def blurred_aruco(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("blur")
+    return render_video(folder / "blur.mp4", 1.5, width=1120, height=600, seed=1,
+                        fiducials="aruco", imaging=f"exposure_s={EXPOSURE_S}").video  # fmt: skip
+
+
+def test_watch_models_the_exposure_of_a_blurred_aruco_clip_as_track_does(blurred_aruco, tmp_path):
     machine = _machine(tmp_path / "m.toml", exposure_s=EXPOSURE_S)
-    ref, got = _track_and_watch(video, tmp_path, "--machine", machine)
+    ref, got = _track_and_watch(blurred_aruco, tmp_path, "--machine", machine)
     _assert_same(ref, got, 90)
     # Told the exposure, every marker is found from the first frames on (aruco.md: without it
     # the crank's smeared marker is lost on about a quarter of the frames).
+    assert all(c != "0.000" for c in got["confidence_P1"][5:])
+
+
+def test_watch_fits_an_unstated_exposure_of_a_blurred_aruco_clip_as_track_does(
+    blurred_aruco, tmp_path
+):
+    # Stated nowhere, the exposure is fitted on the first frames (held for the calibration),
+    # and those frames are tracked again told it, as track tracks the whole clip told it.
+    machine = _machine(tmp_path / "m.toml")
+    ref, got = _track_and_watch(blurred_aruco, tmp_path, "--machine", machine, "--max-frames", "40")
+    _assert_same(ref, got, 40)
     assert all(c != "0.000" for c in got["confidence_P1"][5:])
 
 

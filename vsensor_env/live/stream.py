@@ -158,6 +158,12 @@ def _warm_up(sensor: Any) -> None:
     sensor.reset()
 
 
+#: Frames of a fiducial stream kept while an unstated exposure is fitted, to be tracked again
+#: told it, as track tracks them (the fit takes 5 to 10 frames of a running machine: 7 on the
+#: imaging suite's aruco-motion-blur); past them (a slow start) the tracker is told from then
+#: on. Colour discs are tracked alike whatever the exposure: none kept.
+FIT_KEPT_FRAMES = 15
+
 #: Frames a shaking camera's rotation is fitted on before it is taken out (2 s at 60 fps):
 #: the calibration revolution alone is often under the 30 usable frames the fit needs.
 STABILISER_FRAMES = 120
@@ -318,11 +324,12 @@ class LiveSensor:
                 exposure_s=exposure_s,
             )  # fmt: skip
             # Built before the source opens too: a bad marker model fails at once.
-            self.tracker = camera_tracker(
+            self._make_tracker = lambda exposure: camera_tracker(
                 hues, hue_tol_deg, min_chroma, self.sensor.mechanism, machine=machine,
-                fiducials=fiducials, marker_model=marker_model, exposure_s=exposure_s,
+                fiducials=fiducials, marker_model=marker_model, exposure_s=exposure,
                 frame_rate=self.frame_rate,
             )  # fmt: skip
+            self.tracker = self._make_tracker(exposure_s)
             if not self.sensor.causal:
                 raise ValueError(
                     f"sensor {self.sensor.name!r} is offline (it needs the whole run); a live "
@@ -402,10 +409,13 @@ class LiveSensor:
         self._held: list[_Tracked] = []
         self._held_since: float | None = None
         self._exposure_fit = None  # the exposure fitted on the opening frames, where unstated
+        self._kept: list[_Tracked] | None = None  # the fit's frames, to be tracked again
         if self._fits_exposure:
-            from vsensor_env.vision.tracking import ExposureFit
+            from vsensor_env.vision.tracking import ExposureFit, FiducialTracker
 
             self._exposure_fit = ExposureFit(self.tracker)
+            if isinstance(self.tracker, FiducialTracker):  # colour discs: tracked alike
+                self._kept = []
         self._noise = None  # each marker's tracking noise, for sensors that take a confidence
         if "confidence" in self.sensor.accepts:
             from vsensor_env.measurement.marker_noise import MarkerNoiseWeights
@@ -426,11 +436,13 @@ class LiveSensor:
                     limit = self.max_frames  # the frames skipped before it count as dropped
                     break
                 tracked = self._track(grabbed)
+                kept = self._kept is not None and bool(self._kept)  # its image still needed
                 if self.calibration.state == "calibrated":
                     yield self._estimate(tracked, image=grabbed.image)
                 else:
                     yield from self._hold(tracked)
-                self._grabber.recycle(grabbed.image)
+                if not kept:  # a kept frame's buffer is left to the garbage collector
+                    self._grabber.recycle(grabbed.image)
             if self._held:  # the source ended or was stopped during calibration
                 yield from self._calibrate(final=True)
             if limit is not None:
@@ -462,14 +474,16 @@ class LiveSensor:
                 f"the machine's camera is {cam.width} x {cam.height} px; the intrinsics are "
                 "for that resolution"
             )
+        tracked = self._tracked(grabbed, self._index(grabbed))
+        if self._exposure_fit is not None:
+            tracked = self._fit_exposure(tracked)
+        return tracked
+
+    def _tracked(self, grabbed: GrabbedFrame, index: int) -> _Tracked:
+        """Frame ``index`` tracked by the tracker."""
         cpu = time.thread_time()
-        index = self._index(grabbed)
-        result = self._track_frame(image, index)
-        if self._exposure_fit is not None and (
-            not self._tracks or index == self._tracks[-1][0] + 1
-        ):  # a smear over one frame's motion: not after a gap (its motion spans several)
-            if self._exposure_fit.add(image):
-                self._end_exposure_fit()
+        cam = self.camera
+        result = self._track_frame(grabbed.image, index)
         conf = getattr(result, "confidence", None)  # per-marker confidence, where reported
         undist = None
         if cam is not None and cam.lens is not None:
@@ -633,25 +647,47 @@ class LiveSensor:
         if self.stabilise and pivot_shake_px(px) >= MIN_PIVOT_SHAKE_PX:
             self._shaken = []  # the frames from the first on (the held ones are estimated next)
 
-    def _end_exposure_fit(self) -> None:
+    def _fit_exposure(self, t: _Tracked) -> _Tracked:
+        """Frame ``t``'s markers' smear into the exposure fit (not after a gap: its motion
+        spans several frames), kept (a fiducial tracker's, up to :data:`FIT_KEPT_FRAMES`) to
+        be tracked again told the exposure; ``t`` as it is to be held (tracked again where
+        the fit ends with it)."""
+        last = self._tracks[-2][0] if len(self._tracks) > 1 else t.index - 1
+        done = self._exposure_fit.add(t.grabbed.image) if last == t.index - 1 else False
+        if self._kept is not None:
+            self._kept.append(t)
+            if len(self._kept) > FIT_KEPT_FRAMES:  # a slow start: told from the fit on
+                self._kept = None
+        return self._end_exposure_fit(t) if done else t
+
+    def _end_exposure_fit(self, current: _Tracked | None = None) -> _Tracked | None:
         """The exposure fitted on the frames so far (:class:`~vsensor_env.vision.tracking.
         ExposureFit`, as ``vsensor track`` fits it), told to the sensor (warmed up again) and
-        the tracker before the sensor has seen a frame, and said as track says it."""
+        the tracker before the sensor has seen a frame, and said as track says it. A fiducial
+        tracker's kept frames (the fit's, from the first) are tracked again by a fresh
+        tracker told it, as track tracks them, in the held frames and ``current``, returned."""
         from vsensor_env.apps.video import exposure_fit_message, told_exposure
         from vsensor_env.vision.tracking import FiducialTracker
 
         fit, self._exposure_fit = self._exposure_fit, None
+        kept, self._kept = self._kept, None
         fraction, n = fit.result()
         exposure = fraction / self.frame_rate
         if exposure > 0:
             self.sensor = told_exposure(self.sensor, exposure, self.messages, own=self._own_sensor)
             _warm_up(self.sensor)
-            if isinstance(self.tracker, FiducialTracker):  # aligns smeared patterns from now on
+            if kept:  # the frames from the first, as track tracks them told the exposure
+                self.tracker, self._tracks = self._make_tracker(exposure), []
+                again = {id(k): self._tracked(k.grabbed, k.index) for k in kept}
+                self._held = [again.get(id(h), h) for h in self._held]
+                current = again.get(id(current), current)
+            elif isinstance(self.tracker, FiducialTracker):  # aligns smeared patterns from now
                 self.tracker.exposure_fraction = min(1.0, exposure * self.frame_rate)
             self.exposure_s = exposure
         message = exposure_fit_message(exposure, n, fit.frames, asked=self._fit_asked)
         if message:
             self.messages.append(message)
+        return current
 
     def _fit_stabiliser(self) -> None:
         from vsensor_env.measurement.stabilise import RotationStabiliser
