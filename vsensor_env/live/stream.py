@@ -24,7 +24,11 @@ camera's rotation (:class:`~vsensor_env.measurement.stabilise.RotationStabiliser
 first :data:`STABILISER_FRAMES` frames), so there the forces are close to track's, not equal.
 Each marker's own tracking noise (a codec's unequal noise) weighs it in the sensor as in
 ``vsensor track``, by the same causal reading frame by frame
-(:class:`~vsensor_env.measurement.marker_noise.MarkerNoiseWeights`).
+(:class:`~vsensor_env.measurement.marker_noise.MarkerNoiseWeights`). An exposure stated
+nowhere (or ``"fit"``) is fitted from the markers' smear as track fits it, on the frames held
+for the calibration (:class:`~vsensor_env.vision.tracking.ExposureFit`, on the live tracker's
+own frames), and told to the sensor and the tracker before the sensor's first frame (a
+fiducial stream's fit frames, :data:`FIT_KEPT_FRAMES` at most, are tracked again told it).
 
 **Calibration.** The px -> mm scale needs the first crank revolution (``calibration_revolutions``)
 with P0 and P1 tracked. Until then frames are held (their points only; the ``preview`` callback
@@ -201,7 +205,8 @@ class LiveSensor:
         machine, preprocess, crank_length_mm, marker_colors, calibration_revolutions,
         hue_tol_deg, min_chroma, check_geometry, exposure_s, fiducials, marker_model: as
             for :func:`~vsensor_env.apps.video.track_video` (the same tracker:
-            :func:`~vsensor_env.apps.video.camera_tracker`).
+            :func:`~vsensor_env.apps.video.camera_tracker`); an exposure to fit is fitted on
+            the calibration frames (module docstring; :attr:`exposure_s` gives it).
         readout_s: the rolling-shutter readout [s], as for ``track_video`` but a time only
             (``"fit"`` needs a recording); each marker is taken at the frame time causally
             (:class:`~vsensor_env.measurement.rolling_shutter.FrameTimeResampler`, its pivot
