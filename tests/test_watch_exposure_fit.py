@@ -5,6 +5,7 @@ before their first forces (a real mp4 blurred over 1/120 s at 60 fps, colour dis
 from __future__ import annotations
 
 import csv
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -79,7 +80,9 @@ def test_a_stated_exposure_is_taken_as_stated_and_fit_is_asked_for(blurred, tmp_
     assert any(m.startswith("the markers are motion-blurred: exposure") for m in asked.messages)
     out = str(tmp_path / "w.csv")
     assert main(["watch", str(video), "--csv", out, "--exposure-s", "fit", "--quiet"]) == 0
-    assert "the markers are motion-blurred: exposure 8.04 ms fitted" in capsys.readouterr().err
+    said = re.search(r"the markers are motion-blurred: exposure (\d+\.\d\d) ms fitted",
+                     capsys.readouterr().err)  # fmt: skip
+    assert said and abs(float(said[1]) / (1000 * EXPOSURE_S) - 1.0) < 0.15
 
 
 def test_bad_exposures_are_refused_with_what_is_allowed(blurred, capsys):

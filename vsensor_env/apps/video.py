@@ -98,6 +98,7 @@ __all__ = [
     "track_video",
     "truth_paths",
     "video_sensor",
+    "told_exposure",
     "calibrate_markers",
     "camera_exposure_s",
     "fits_exposure",
