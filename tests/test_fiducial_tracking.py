@@ -15,11 +15,31 @@ from vsensor_env.apps.video import (
 )
 
 
+def _aruco_clip(path, seconds: float, *, seed: int, exposure_s: float = 0.0):
+    """An ArUco clip of ``seconds`` at 1120 x 600 px rendered into a real mp4 (blurred over
+    ``exposure_s``): its render report and ground-truth columns."""
+    imaging = {"imaging": f"exposure_s={exposure_s}"} if exposure_s else {}
+    rep = render_video(path, seconds, width=1120, height=600, seed=seed, fiducials="aruco",
+                       **imaging)  # fmt: skip
+    return rep, read_csv_columns(rep.truth_csv)
+
+
+def _true_px(truth) -> np.ndarray:
+    """The markers' true image positions (frames, 3, 2) [px]."""
+    return np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+
+
+def _frames(video, n: int) -> list:
+    """The first ``n`` frames of ``video``, decoded (BGR)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(video))
+    return [cap.read()[1] for _ in range(n)]
+
+
 def test_aruco_markers_are_found_by_id_and_give_the_forces(tmp_path):
-    rep = render_video(tmp_path / "aruco.mp4", 1.5, width=1120, height=600, seed=3,
-                       fiducials="aruco")  # fmt: skip
-    truth = read_csv_columns(rep.truth_csv)
-    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    rep, truth = _aruco_clip(tmp_path / "aruco.mp4", 1.5, seed=3)
+    true_px = _true_px(truth)
     forces = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
     report = track_video(rep.video, "kalman", fiducials="aruco")
     assert report.visible.all() and (report.confidence == 1.0).all()
@@ -38,10 +58,8 @@ def test_motion_blurred_aruco_markers_give_no_confident_wrong_point(tmp_path):
     # detector decodes it on few frames; the pattern, smeared by the last frame's motion, is
     # aligned instead. A point is either right (the middle of the exposure) or lost.
     exposure = 1.0 / 120.0
-    rep = render_video(tmp_path / "blur.mp4", 1.5, width=1120, height=600, seed=1,
-                       fiducials="aruco", imaging=f"exposure_s={exposure}")  # fmt: skip
-    truth = read_csv_columns(rep.truth_csv)
-    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    rep, truth = _aruco_clip(tmp_path / "blur.mp4", 1.5, seed=1, exposure_s=exposure)
+    true_px = _true_px(truth)
     forces = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
     report = track_video(rep.video, "kalman", fiducials="aruco", exposure_s=exposure)
     assert report.visible[:, 0].all() and report.visible[:, 2].all()
@@ -67,9 +85,7 @@ def test_an_unstated_exposure_is_fitted_from_the_markers_smear(tmp_path):
     # time and gives confident wrong forces; the pattern smeared by the marker's own motion
     # over the right fraction of a frame fits best, so track fits the exposure and uses it.
     exposure = 1.0 / 120.0
-    rep = render_video(tmp_path / "blur.mp4", 1.25, width=1120, height=600, seed=1,
-                       fiducials="aruco", imaging=f"exposure_s={exposure}")  # fmt: skip
-    truth = read_csv_columns(rep.truth_csv)
+    rep, truth = _aruco_clip(tmp_path / "blur.mp4", 1.25, seed=1, exposure_s=exposure)
     forces = np.stack([truth[c] for c in FORCE_COLUMNS], axis=1)
     report = track_video(rep.video, "kalman", fiducials="aruco")
     assert abs(report.exposure_s / exposure - 1.0) < 0.05
@@ -81,16 +97,13 @@ def test_an_unstated_exposure_is_fitted_from_the_markers_smear(tmp_path):
 
 
 def test_the_exposure_fit_finds_sharp_markers_sharp(tmp_path):
-    import cv2
     import pytest
 
     from vsensor_env.vision.markers import FiducialMarkers
     from vsensor_env.vision.tracking import FiducialTracker, fit_exposure_fraction
 
-    rep = render_video(tmp_path / "sharp.mp4", 0.5, width=1120, height=600, seed=1,
-                       fiducials="aruco")  # fmt: skip
-    cap = cv2.VideoCapture(str(rep.video))
-    frames = [cap.read()[1] for _ in range(30)]
+    rep, _ = _aruco_clip(tmp_path / "sharp.mp4", 0.5, seed=1)
+    frames = _frames(rep.video, 30)
     fraction, n = fit_exposure_fraction(FiducialTracker(FiducialMarkers(), bgr=True), frames)
     assert fraction == 0.0 and n >= 8
     with pytest.raises(ValueError, match="a tracker told no exposure"):
@@ -102,19 +115,14 @@ def test_a_fast_smeared_crank_marker_is_found_on_its_circle_from_the_first_frame
     # cells, smoothly (the renderer draws a fiducial at instants 0.5 px apart), and OpenCV's
     # detector finds no square of it to start from. Told the crank length in marker sides,
     # the tracker finds it on its circle about P0, with the smeared pattern.
-    import cv2
-
     from vsensor_env.vision.markers import FiducialMarkers
     from vsensor_env.vision.tracking import FiducialTracker
 
     exposure = 1.0 / 120.0
-    rep = render_video(tmp_path / "fast.mp4", 0.5, width=1120, height=600, seed=1,
-                       fiducials="aruco", imaging=f"exposure_s={exposure}")  # fmt: skip
-    truth = read_csv_columns(rep.truth_csv)
-    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
+    rep, truth = _aruco_clip(tmp_path / "fast.mp4", 0.5, seed=1, exposure_s=exposure)
+    true_px = _true_px(truth)
     assert truth["crank_speed_rad_s"][0] > 14.5
-    cap = cv2.VideoCapture(str(rep.video))
-    frames = [cap.read()[1] for _ in range(5)]
+    frames = _frames(rep.video, 5)
     # The detector alone: P0 and P2, not P1.
     alone = FiducialTracker(FiducialMarkers(), bgr=True, exposure_fraction=0.5)
     assert not any(alone.track(f).visible[1] for f in frames)
@@ -138,12 +146,9 @@ def test_a_hidden_crank_marker_is_searched_on_its_circle_every_eleventh_frame(tm
     from vsensor_env.vision.markers import FiducialMarkers
     from vsensor_env.vision.tracking import _MAX_PREDICTED_FRAMES, FiducialTracker
 
-    rep = render_video(tmp_path / "aruco.mp4", 1.0, width=1120, height=600, seed=3,
-                       fiducials="aruco")  # fmt: skip
-    truth = read_csv_columns(rep.truth_csv)
-    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
-    cap = cv2.VideoCapture(str(rep.video))
-    frames = [cap.read()[1] for _ in range(len(true_px))]
+    rep, truth = _aruco_clip(tmp_path / "aruco.mp4", 1.0, seed=3)
+    true_px = _true_px(truth)
+    frames = _frames(rep.video, len(true_px))
 
     class Counted(FiducialTracker):
         searched: list[int] = []
@@ -172,18 +177,14 @@ def test_after_dropped_frames_a_fiducials_pose_is_extrapolated_over_the_gap(tmp_
     # A live source that falls behind drops frames; told the frame's index, the tracker
     # extrapolates each marker's pose over the gap (or searches afresh) instead of taking it
     # one frame on, so every sixth frame of a turning crank is still tracked to sub-pixel.
-    import cv2
     import pytest
 
     from vsensor_env.vision.markers import FiducialMarkers
     from vsensor_env.vision.tracking import FiducialTracker
 
-    rep = render_video(tmp_path / "aruco.mp4", 2.0, width=1120, height=600, seed=2,
-                       fiducials="aruco")  # fmt: skip
-    truth = read_csv_columns(rep.truth_csv)
-    true_px = np.stack([truth[c] for c in PX_COLUMNS], axis=1).reshape(-1, 3, 2)
-    cap = cv2.VideoCapture(str(rep.video))
-    frames = [cap.read()[1] for _ in range(len(true_px))]
+    rep, truth = _aruco_clip(tmp_path / "aruco.mp4", 2.0, seed=2)
+    true_px = _true_px(truth)
+    frames = _frames(rep.video, len(true_px))
     tracker = FiducialTracker(FiducialMarkers(), bgr=True)
     tracked = list(range(0, len(frames), 6))
     got = np.array([tracker.track(frames[k], frame_index=k).centroids for k in tracked])
