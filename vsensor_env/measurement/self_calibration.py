@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from vsensor_env.physics.joints import moving_joints
 from vsensor_env.physics.mechanism import FourBarMechanism
@@ -119,6 +118,8 @@ def fit_plane_calibration(
         r2 = q2 - (1000.0 * p2 @ m.T + t)
         prior = (p - p0) / prior_std * _CAL_NOISE_MM
         return np.concatenate([r1.ravel(), r2.ravel(), prior])
+
+    from scipy.optimize import least_squares  # here: scipy.optimize takes 0.7 s to import
 
     sol = least_squares(residuals, p0, x_scale=np.array([0.05] * 4 + [2.0] * 2), method="lm")
     m = sol.x[:4].reshape(2, 2)

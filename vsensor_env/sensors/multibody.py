@@ -57,7 +57,6 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy.signal import butter, group_delay, lfilter, lfilter_zi
 
 from vsensor_env.physics.joints import ground_reactions, inverse_dynamics
 from vsensor_env.physics.mechanism import FourBarMechanism
@@ -179,6 +178,8 @@ class MultibodySensor(Estimator):
         self.frame_rate = fs
         self.cutoff_hz = fc
         self.order = int(order)
+        from scipy.signal import butter, lfilter_zi  # here: scipy.signal takes 1.7 s to import
+
         b, a = butter(self.order, fc, btype="low", fs=fs)
         self._b, self._a = b, a
         self._zi_unit = lfilter_zi(b, a)
@@ -199,6 +200,8 @@ class MultibodySensor(Estimator):
         """What white angle noise of unit variance does to the estimates (module docstring):
         the covariance ``N`` of (angle, speed, acceleration) as its upper triangle, the
         variances of the acceleration and of the jerk estimate, and the group delay [s]."""
+        from scipy.signal import group_delay, lfilter
+
         fs = self.frame_rate
         n = max(int(_IMPULSE_S * fs), 64)
         imp = np.zeros(n)
@@ -323,6 +326,8 @@ class MultibodySensor(Estimator):
         omega = np.zeros(n)
         alpha = np.zeros(n)
         if n >= 2:
+            from scipy.signal import lfilter
+
             omega[1:], _ = lfilter(self._b, self._a, raw, zi=self._zi_unit * raw[0])
             alpha[2:] = np.diff(omega[1:]) * fs
         return np.stack([theta, omega, alpha], axis=1)
