@@ -99,3 +99,41 @@ def test_shipped_structured_sensor_takes_the_cameras_exposure_for_its_filter(tmp
     assert again.estimator.exposure_s == pytest.approx(1 / 120)
     with pytest.raises(ValueError, match="exposure_s"):
         make_sensor("structured", exposure_s=1.0)  # longer than a 60 fps frame
+
+
+def test_shipped_structured_sensor_runs_the_cyclic_load_filter_net_of_the_load():
+    """The shipped networks were trained on a filter without the cyclic load; the built-in
+    sensor runs them on ``kalman``'s harmonic filter, reading its motion net of the learned
+    load. Under a cyclic load that halves the error against the file's own filter; a file
+    whose networks were trained on a harmonic filter keeps its filter and inputs."""
+    from vsensor_env.apps.benchmark import REV_PER_S
+    from vsensor_env.evaluation.metrics import score_estimates
+    from vsensor_env.physics.motion import MultiSine
+    from vsensor_env.sensors import SensorPipeline
+    from vsensor_env.sensors.structured import StructuredEstimator, with_joint_calibration
+    from vsensor_env.uncertainty.tables import paper_test_kwargs
+
+    sensor = make_sensor("structured")
+    est = sensor.estimator
+    assert est._kalman.harmonics == 1 and est.net_of_load
+    file_filter = SensorPipeline(
+        StructuredEstimator.from_config({**est.config(), "harmonics": 0}, mechanism=est.mechanism,
+                                        frame_rate=60.0, state=est.state()),
+        mechanism=sensor.mechanism, frame_rate=60.0,
+    )  # fmt: skip
+    law = MultiSine(2.0 * REV_PER_S, (0.25 * REV_PER_S,), (2.0,), (0.0,))
+    data = datasets.simulate_dataset(law, seconds=6.0, uncertainty=paper_test_kwargs(), seed=3,
+                                     physics="analytic")  # fmt: skip
+    worst = [
+        score_estimates(data["reactions"], s.predict_dataset(data))["worst_nrmse_pct"]
+        for s in (sensor, file_filter)
+    ]
+    assert worst[0] < 0.5 * worst[1], worst  # 1.81 against 5.50 % (seed 3)
+    # A file trained on a harmonic filter (here: two harmonics, inputs as they are) keeps both.
+    own = StructuredEstimator.from_config(
+        {**est.config(), "harmonics": 2, "net_of_load": False, "calibrate": False},
+        mechanism=est.mechanism, frame_rate=60.0, state=est.state(),
+    )  # fmt: skip
+    kept = with_joint_calibration(SensorPipeline(own, mechanism=est.mechanism, frame_rate=60.0))
+    assert kept.estimator._kalman.harmonics == 2 and not kept.estimator.net_of_load
+    assert kept.estimator.calibrate

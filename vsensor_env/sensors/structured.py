@@ -54,7 +54,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vsensor_env.datasets.windows import episode_runs
-from vsensor_env.physics.joints import ground_reactions, inverse_dynamics
+from vsensor_env.physics.joints import inverse_dynamics
 from vsensor_env.physics.linkage import Linkage
 from vsensor_env.physics.mechanism import FourBarMechanism
 from vsensor_env.sensors.kalman import DEFAULT_MODES, KALMAN_ONLINE, KalmanEstimator
@@ -519,11 +519,14 @@ class StructuredEstimator(Estimator):
         x = _features(hist[self.lags], glob, self._lag_dt, self.inputs)
         net = _mlp_forward(self.params, (x - self.x_mean) / self.x_scale)
         th, w, al = st
+        # The filter's float reactions: ground_reactions' numbers to the bit, without its array
+        # path's per-call cost (test_dynamics).
+        reactions = kal._reactions
         if self.correct == "state":
             th, w, al = th + _S0 * net[0], w + _S1 * net[1], al + _S2 * net[2]
-            forces = np.array(ground_reactions(self.mechanism, th, w, al))
+            forces = np.array(reactions(float(th), float(w), float(al)))
         else:
-            forces = np.array(ground_reactions(self.mechanism, th, w, al))
+            forces = np.array(reactions(th, w, al))
             forces += net * (_FORCE_STEP * self.force_scale)
         if not return_std:
             return forces
@@ -957,8 +960,15 @@ def structured_sensor(
 
 def with_joint_calibration(sensor: SensorPipeline) -> SensorPipeline:
     """A structured sensor whose filter estimates the camera correction jointly with the crank
-    state from the first frame (the built-in ``kalman`` sensor's settings) instead of a
-    ``SelfCalibration`` step that refits and restarts; the same trained networks."""
+    state from the first frame and learns the cyclic load (the built-in ``kalman`` sensor's
+    settings) instead of a ``SelfCalibration`` step that refits and restarts; the same trained
+    networks.
+
+    Networks trained on a filter without the load (``harmonics`` 0, the shipped file) read the
+    filter's motion net of the learned load (``net_of_load``): without a cyclic load that is the
+    motion they were trained on, and under one they no longer take the predicted ripple for a
+    transient (docs/learned.md). Networks trained on a harmonic filter keep theirs.
+    """
     est = sensor.estimator
     if not isinstance(est, StructuredEstimator):
         raise ValueError(
@@ -966,12 +976,14 @@ def with_joint_calibration(sensor: SensorPipeline) -> SensorPipeline:
         )
     if est.calibrate:
         return sensor
+    config = {**est.config(), **KALMAN_ONLINE}
+    if est.config()["harmonics"]:
+        config["harmonics"] = est.config()["harmonics"]  # the filter the networks know
+    else:
+        config["net_of_load"] = True
     new = type(est).from_config(
-        # The file's cyclic-load harmonics: its networks were trained on that filter.
-        {**est.config(), **KALMAN_ONLINE, "harmonics": est.config()["harmonics"]},
-        mechanism=sensor.mechanism,
-        frame_rate=sensor.frame_rate, state=est.state(),
-    )  # fmt: skip
+        config, mechanism=sensor.mechanism, frame_rate=sensor.frame_rate, state=est.state()
+    )
     return SensorPipeline(
         new,
         mechanism=sensor.mechanism,
