@@ -966,87 +966,25 @@ def track_video(
         progress: a progress bar over the decoded frames on stderr
             (:mod:`vsensor_env._progress`).
     """
-    import cv2
-
-    from vsensor_env._progress import progress_bar
-    from vsensor_env.measurement.chain import px_to_points_mm
-
     fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="track_video")
-
-    if crank_length_mm is not None and not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
-        raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
-    if not (math.isfinite(calibration_revolutions) and calibration_revolutions > 0):
-        raise ValueError(f"calibration_revolutions={calibration_revolutions!r} must be positive")
-    if max_frames is not None and max_frames < 1:
-        raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
-    camera_readout_s(readout_s, None)  # a bad value fails before the work
-    fits_exposure(exposure_s, None)
-    camera = None
-    if machine is not None:
-        from vsensor_env.machine import as_machine
-        from vsensor_env.vision.markers import rgb_hue_deg
-
-        machine = as_machine(machine)
-        camera = machine.camera()
-        if marker_colors is None:
-            marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
+    _check_track_arguments(crank_length_mm, calibration_revolutions, max_frames, readout_s,
+                           exposure_s)  # fmt: skip
+    machine, camera, marker_colors = _machine_defaults(machine, marker_colors)
     hues = parse_marker_colors(marker_colors)
     cap = open_video(video)
     messages: list[str] = []
     try:
-        container_fps = cap.get(cv2.CAP_PROP_FPS)
-        user_fps = fps is not None
-        if fps is None and machine is not None:
-            fps = machine.frame_rate
-            if math.isfinite(container_fps) and abs(container_fps - fps) > 1e-3 * fps:
-                messages.append(
-                    f"the video's container says {container_fps:g} fps, the machine file "
-                    f"{fps:g} fps; the machine's is used (pass frame_rate to override)"
-                )
-        if fps is None:
-            if not (math.isfinite(container_fps) and container_fps > 0):
-                raise ValueError(f"{str(video)!r} does not state its frame rate; pass frame_rate")
-            fps = float(container_fps)
-        elif not (math.isfinite(fps) and fps > 0):
-            raise ValueError(f"frame_rate={fps!r} Hz must be positive")
-        elif user_fps and math.isfinite(container_fps) and container_fps > 0:
-            if abs(fps / container_fps - 1.0) > 0.01:  # velocities scale with fps, forces ~ fps^2
-                messages.append(
-                    f"frame_rate={fps:g} Hz overrides the {container_fps:g} Hz the video states: "
-                    "speeds and accelerations, so the forces, are computed at that rate"
-                )
-        _check_track_fps(fps, stated=not user_fps and machine is None)
+        fps = _track_frame_rate(cap, video, fps, machine, messages)
         if camera is not None:
-            size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
-            if size != (camera.width, camera.height) and all(size):
-                raise ValueError(
-                    f"{str(video)!r} is {size[0]} x {size[1]} px but the machine's camera "
-                    f"(camera.width, camera.height) is {camera.width} x {camera.height} px; "
-                    "the intrinsics are for that resolution"
-                )
+            _check_video_size(cap, video, camera)
         # Load the sensor before decoding: a bad file fails at once, and the one-time
         # import and load costs stay out of the frame rates.
-        fit = fits_exposure(exposure_s, machine)
-        asked = exposure_s == "fit"
-        exposure_s = 0.0 if fit else camera_exposure_s(exposure_s, machine)
-        said = len(messages)
-        pipeline, name = video_sensor(
-            sensor, frame_rate=fps, machine=machine, preprocess=preprocess, offline=offline,
-            source=f"{str(video)!r}", messages=messages, exposure_s=exposure_s,
+        pipeline, name, exposure_s = _track_sensor(
+            video, sensor, exposure_s, frame_rate=fps, machine=machine, preprocess=preprocess,
+            offline=offline, max_frames=max_frames, messages=messages,
+            tracker_kw=dict(hues=hues, hue_tol_deg=hue_tol_deg, min_chroma=min_chroma,
+                            machine=machine, fiducials=fiducials),
         )  # fmt: skip
-        if fit:
-            fitted: list[str] = []
-            exposure_s = _fit_exposure(video, asked, pipeline, fps, max_frames, fitted,
-                                       hues=hues, hue_tol_deg=hue_tol_deg, min_chroma=min_chroma,
-                                       machine=machine, fiducials=fiducials)  # fmt: skip
-            if exposure_s > 0:  # the sensor made again, told it (its messages once)
-                del messages[said:]
-                pipeline, name = video_sensor(
-                    sensor, frame_rate=fps, machine=machine, preprocess=preprocess,
-                    offline=offline, source=f"{str(video)!r}", messages=messages,
-                    exposure_s=exposure_s,
-                )  # fmt: skip
-            messages += fitted
         if crank_length_mm is None:
             crank_length_mm = 1000.0 * pipeline.mechanism.crank_length
     except BaseException:
@@ -1054,15 +992,191 @@ def track_video(
         raise
     start = time.perf_counter()
     cpu_start = time.process_time()
+    expected = _expected_frames(cap, max_frames)
+    tracker = camera_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism, machine=machine,
+                             fiducials=fiducials, marker_model=marker_model,
+                             exposure_s=exposure_s, frame_rate=fps)  # fmt: skip
+    frames = _track_frames(cap, tracker, max_frames, expected, messages, progress=progress)
+    frames.decode_track_s = time.perf_counter() - start
+    frames.decode_track_cpu_s = time.process_time() - cpu_start
+    _check_decoded(frames, video, fps, messages)
+    chain = _measurement_chain(
+        frames, camera, crank_length_mm, fps, pipeline.mechanism, machine, messages,
+        stabilise=stabilise, revolutions=calibration_revolutions, readout_s=readout_s,
+    )  # fmt: skip
+    if check_geometry and math.isfinite(chain.mm_per_px):
+        _check_tracked_geometry(chain, crank_length_mm, marker_colors, pipeline.mechanism)
+    forces, std = _sensor_forces(pipeline, chain, frames.confidence, messages)
+    messages += _lost_marker_messages(frames.visible, fps, forces)
+    if not np.isfinite(forces).any():
+        messages.append("no frame gave a force estimate")
+    return _track_report(video, fps, frames, chain, forces, std, pipeline=pipeline, name=name,
+                         messages=messages, exposure_s=exposure_s,
+                         total_s=time.perf_counter() - start)  # fmt: skip
+
+
+def _check_track_arguments(
+    crank_length_mm: float | None,
+    calibration_revolutions: float,
+    max_frames: int | None,
+    readout_s: float | str | None,
+    exposure_s: float | str | None,
+) -> None:
+    """Refuse a crank length, calibration span, frame count, readout or exposure that cannot
+    be, before any file is read."""
+    if crank_length_mm is not None and not (math.isfinite(crank_length_mm) and crank_length_mm > 0):
+        raise ValueError(f"crank_length_mm={crank_length_mm!r} must be a positive length")
+    if not (math.isfinite(calibration_revolutions) and calibration_revolutions > 0):
+        raise ValueError(f"calibration_revolutions={calibration_revolutions!r} must be positive")
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"max_frames={max_frames!r} must be >= 1 or None")
+    camera_readout_s(readout_s, None)
+    fits_exposure(exposure_s, None)
+
+
+def _machine_defaults(
+    machine: Any, marker_colors: str | Sequence[Any] | None
+) -> tuple[Any, Any, str | Sequence[Any] | None]:
+    """``(machine, its camera, marker colours)``: the machine loaded, its camera (None without
+    a machine) and its marker colours as hues [deg] where none are given."""
+    if machine is None:
+        return None, None, marker_colors
+    from vsensor_env.machine import as_machine
+    from vsensor_env.vision.markers import rgb_hue_deg
+
+    machine = as_machine(machine)
+    camera = machine.camera()
+    if marker_colors is None:
+        marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
+    return machine, camera, marker_colors
+
+
+def _track_frame_rate(
+    cap: Any, video: str | Path, fps: float | None, machine: Any, messages: list[str]
+) -> float:
+    """The frame rate [Hz] the video is tracked at: given, else the machine's, else the
+    container's; a given or machine rate the container contradicts gets a message."""
+    import cv2
+
+    container_fps = cap.get(cv2.CAP_PROP_FPS)
+    user_fps = fps is not None
+    if fps is None and machine is not None:
+        fps = machine.frame_rate
+        if math.isfinite(container_fps) and abs(container_fps - fps) > 1e-3 * fps:
+            messages.append(
+                f"the video's container says {container_fps:g} fps, the machine file "
+                f"{fps:g} fps; the machine's is used (pass frame_rate to override)"
+            )
+    if fps is None:
+        if not (math.isfinite(container_fps) and container_fps > 0):
+            raise ValueError(f"{str(video)!r} does not state its frame rate; pass frame_rate")
+        fps = float(container_fps)
+    elif not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"frame_rate={fps!r} Hz must be positive")
+    elif user_fps and math.isfinite(container_fps) and container_fps > 0:
+        if abs(fps / container_fps - 1.0) > 0.01:  # velocities scale with fps, forces ~ fps^2
+            messages.append(
+                f"frame_rate={fps:g} Hz overrides the {container_fps:g} Hz the video states: "
+                "speeds and accelerations, so the forces, are computed at that rate"
+            )
+    _check_track_fps(fps, stated=not user_fps and machine is None)
+    return fps
+
+
+def _check_video_size(cap: Any, video: str | Path, camera: Any) -> None:
+    """Refuse a video whose frame size [px] is not the machine camera's: its intrinsics hold
+    for that resolution only."""
+    import cv2
+
+    size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    if size != (camera.width, camera.height) and all(size):
+        raise ValueError(
+            f"{str(video)!r} is {size[0]} x {size[1]} px but the machine's camera "
+            f"(camera.width, camera.height) is {camera.width} x {camera.height} px; "
+            "the intrinsics are for that resolution"
+        )
+
+
+def _track_sensor(
+    video: str | Path,
+    sensor: Any,
+    exposure_s: float | str | None,
+    *,
+    frame_rate: float,
+    machine: Any,
+    preprocess: str | None,
+    offline: bool,
+    max_frames: int | None,
+    messages: list[str],
+    tracker_kw: dict[str, Any],
+) -> tuple[Any, str, float]:
+    """``(pipeline, name, exposure_s)``: the sensor for the video and the camera's exposure
+    [s] it models, stated or fitted from the markers' smear (:func:`fits_exposure`)."""
+    fit = fits_exposure(exposure_s, machine)
+    asked = exposure_s == "fit"
+    exposure_s = 0.0 if fit else camera_exposure_s(exposure_s, machine)
+    said = len(messages)
+
+    def made(exposure: float) -> tuple[Any, str]:
+        return video_sensor(
+            sensor, frame_rate=frame_rate, machine=machine, preprocess=preprocess,
+            offline=offline, source=f"{str(video)!r}", messages=messages, exposure_s=exposure,
+        )  # fmt: skip
+
+    pipeline, name = made(exposure_s)
+    if fit:
+        fitted: list[str] = []
+        exposure_s = _fit_exposure(video, asked, pipeline, frame_rate, max_frames, fitted,
+                                   **tracker_kw)  # fmt: skip
+        if exposure_s > 0:  # the sensor made again, told it (its messages once)
+            del messages[said:]
+            pipeline, name = made(exposure_s)
+        messages.extend(fitted)
+    return pipeline, name, exposure_s
+
+
+def _expected_frames(cap: Any, max_frames: int | None) -> int | None:
+    """How many frames will be decoded: the container's count, at most ``max_frames``; None
+    where the container does not say."""
+    import cv2
+
     count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     expected = count if count > 0 else None
     if max_frames is not None and expected is not None:
         expected = min(expected, int(max_frames))
-    tracker = camera_tracker(hues, hue_tol_deg, min_chroma, pipeline.mechanism, machine=machine,
-                             fiducials=fiducials, marker_model=marker_model,
-                             exposure_s=exposure_s, frame_rate=fps)  # fmt: skip
+    return expected
+
+
+@dataclass
+class _Frames:
+    """The markers tracked in each decoded frame, and what decoding and tracking them cost."""
+
+    image_px: np.ndarray  # (n, 3, 2) centroids in the image [px], NaN where lost
+    visible: np.ndarray  # (n, 3) bool
+    confidence: np.ndarray  # (n, 3) [0, 1]
+    rows: int | None  # the frames' height [px] (None: no frame decoded)
+    expected: int | None
+    decode_track_s: float = math.nan
+    decode_track_cpu_s: float = math.nan
+
+
+def _track_frames(
+    cap: Any,
+    tracker: Any,
+    max_frames: int | None,
+    expected: int | None,
+    messages: list[str],
+    *,
+    progress: bool,
+) -> _Frames:
+    """The markers found by ``tracker`` in each frame decoded from ``cap`` (released here),
+    until the video ends, stops decoding or ``max_frames`` were read."""
+    import cv2
+
+    from vsensor_env._progress import progress_bar
+
     centroids, visible, confidence = [], [], []
-    frame = None
+    frame, rows = None, None
     bar = progress_bar(expected, desc="track", unit="frame", enabled=progress)
     try:
         while max_frames is None or len(centroids) < max_frames:
@@ -1085,73 +1199,148 @@ def track_video(
     finally:
         bar.close()
         cap.release()
-    decode_track_s = time.perf_counter() - start
-    decode_track_cpu_s = time.process_time() - cpu_start
-    n = len(centroids)
+    return _Frames(np.array(centroids), np.array(visible), np.array(confidence), rows, expected)
+
+
+def _check_decoded(frames: _Frames, video: str | Path, fps: float, messages: list[str]) -> None:
+    """Refuse a video that gave no frame; say so where it ended before the frames expected."""
+    n = frames.image_px.shape[0]
     if n == 0:
         raise ValueError(f"no frame could be decoded from {str(video)!r}")
+    expected = frames.expected
     if expected is not None and n < expected:
         messages.append(
             f"the video ended early: {n} of {expected} frames decoded "
             f"({n / fps:.2f} of {expected / fps:.2f} s); results cover the frames read"
         )
-    image_px = np.array(centroids)
-    vis = np.array(visible)
+
+
+@dataclass(frozen=True)
+class _Chain:
+    """The tracked pixels turned into the sensor's input: points [mm] relative to P0 at the
+    frame times, and each step's by-products."""
+
+    px: np.ndarray  # (n, 3, 2) the pixels the chain read: undistorted, camera rotation out
+    undistorted: np.ndarray | None  # (n, 3, 2) an ideal lens's pixels; None: no distortion
+    camera_rotation: np.ndarray | None  # (n,) [rad] removed about P0; None: a still camera
+    mm_per_px: float  # NaN: not calibrated
+    calibration_frames: int
+    points_mm: np.ndarray  # (n, 4) [x1, y1, x2, y2] mm relative to P0, NaN where unknown
+    marker_time: np.ndarray | None  # (n, 3) [s] rolling-shutter row offsets; None: global
+    readout_s: float
+
+
+def _measurement_chain(
+    frames: _Frames,
+    camera: Any,
+    crank_length_mm: float,
+    fps: float,
+    mechanism: Any,
+    machine: Any,
+    messages: list[str],
+    *,
+    stabilise: bool,
+    revolutions: float,
+    readout_s: float | str | None,
+) -> _Chain:
+    """The tracked centroids as the sensor reads them: through an ideal lens, the camera's
+    rotation taken out, px -> mm on the crank length, resampled to the frame times."""
+    from vsensor_env.measurement.chain import px_to_points_mm
+
+    image_px = frames.image_px
+    px, undistorted, camera_rotation = _still_ideal_px(image_px, camera, stabilise=stabilise)
+    # px -> mm from the crank length over the first revolution(s).
+    mm_per_px, cal_idx, _ = calibrate_scale(px, crank_length_mm, revolutions=revolutions,
+                                            messages=messages)  # fmt: skip
+    if math.isfinite(mm_per_px):
+        points_mm = px_to_points_mm(px, mm_per_px, hold_pivot_px=True)  # P0 is fixed
+    else:
+        points_mm = np.full((px.shape[0], 4), np.nan)
+    readout_s = camera_readout_s(readout_s, machine)
+    if readout_s == "fit":
+        readout_s = 0.0
+        if math.isfinite(mm_per_px):
+            readout_s = _fitted_readout_s(points_mm, image_px, frames.rows, fps, mechanism,
+                                          messages)  # fmt: skip
+    marker_time = None
+    if readout_s > 0:
+        from vsensor_env.measurement.rolling_shutter import marker_time_offsets, to_frame_times
+
+        # The rows as the sensor read them (distorted image), the points at the frame times.
+        marker_time = marker_time_offsets(image_px, readout_s, frames.rows)
+        if math.isfinite(mm_per_px):
+            points_mm = to_frame_times(points_mm, marker_time, fps)
+    return _Chain(px, undistorted, camera_rotation, mm_per_px, int(cal_idx.size), points_mm,
+                  marker_time, float(readout_s))  # fmt: skip
+
+
+def _still_ideal_px(
+    image_px: np.ndarray, camera: Any, *, stabilise: bool
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """``(px, undistorted, camera_rotation)``: the centroids [px] an ideal lens on a still
+    camera would show, the undistorted ones (None: no distortion) and the camera's rotation
+    [rad] taken out about P0 (None: not stabilised, or a still camera)."""
     # Behind a distorting lens, the chain reads the centroids an ideal lens would show.
     undistorted = None
     if camera is not None and camera.lens is not None:
         undistorted = camera.undistort_px(image_px)
     px = image_px if undistorted is None else undistorted
-    # A vibrating camera's rotation, taken out about P0 with the rocker pivot B's circle (its
-    # translation cancels relative to P0); a still camera's points are left as they are.
-    camera_rotation = None
-    if stabilise:
-        from vsensor_env.measurement.stabilise import remove_camera_rotation
+    if not stabilise:
+        return px, undistorted, None
+    from vsensor_env.measurement.stabilise import remove_camera_rotation
 
-        px, camera_rotation = remove_camera_rotation(px)
+    # A vibrating camera's translation cancels relative to P0; its rotation is taken out
+    # with the rocker pivot B's circle (a still camera's points are left as they are).
+    px, camera_rotation = remove_camera_rotation(px)
+    return px, undistorted, camera_rotation
 
-    # px -> mm from the crank length over the first revolution(s).
-    mm_per_px, cal_idx, _ = calibrate_scale(
-        px, crank_length_mm, revolutions=calibration_revolutions, messages=messages
+
+def _fitted_readout_s(
+    points_mm: np.ndarray,
+    image_px: np.ndarray,
+    rows: int,
+    fps: float,
+    mechanism: Any,
+    messages: list[str],
+) -> float:
+    """The rolling-shutter readout [s] whose resampled points the linkage explains best
+    (:func:`~vsensor_env.measurement.rolling_shutter.fit_readout_s`), with a message that
+    gives it."""
+    from vsensor_env.measurement.rolling_shutter import fit_readout_s
+
+    readout_s = fit_readout_s(points_mm, image_px, rows, fps, mechanism)
+    messages.append(
+        f"rolling-shutter readout fitted from the video: {1000 * readout_s:.2f} ms"
+        + (" (a global shutter)" if readout_s == 0 else "")
+        + "; put it in the machine file (camera.readout_s) to skip the fit"
     )
-    if math.isfinite(mm_per_px):
-        points_mm = px_to_points_mm(px, mm_per_px, hold_pivot_px=True)  # P0 is fixed
-    else:
-        points_mm = np.full((n, 4), np.nan)
-    marker_time = None
-    readout_s = camera_readout_s(readout_s, machine)
-    if readout_s == "fit":
-        readout_s = 0.0
-        if math.isfinite(mm_per_px):
-            from vsensor_env.measurement.rolling_shutter import fit_readout_s
+    return readout_s
 
-            readout_s = fit_readout_s(points_mm, image_px, rows, fps, pipeline.mechanism)
-            messages.append(
-                f"rolling-shutter readout fitted from the video: {1000 * readout_s:.2f} ms"
-                + (" (a global shutter)" if readout_s == 0 else "")
-                + "; put it in the machine file (camera.readout_s) to skip the fit"
-            )
-    if readout_s > 0:
-        from vsensor_env.measurement.rolling_shutter import marker_time_offsets, to_frame_times
 
-        # The rows as the sensor read them (distorted image), the points at the frame times.
-        marker_time = marker_time_offsets(image_px, readout_s, rows)
-        if math.isfinite(mm_per_px):
-            points_mm = to_frame_times(points_mm, marker_time, fps)
+def _check_tracked_geometry(
+    chain: _Chain, crank_length_mm: float, marker_colors: Any, mechanism: Any
+) -> None:
+    """Refuse markers that do not move like the sensor's linkage: mirrored first (the specific
+    diagnosis), then swapped or wrong colours, or lengths that do not match."""
+    check_not_mirrored(chain.points_mm, mechanism)
+    check_marker_geometry(
+        chain.px,
+        crank_length_mm=crank_length_mm,
+        coupler_length_mm=1000.0 * p1_p2_length(mechanism),
+        marker_colors=marker_colors,
+        linkage=mechanism,
+    )
 
-    if check_geometry and math.isfinite(mm_per_px):
-        check_not_mirrored(points_mm, pipeline.mechanism)  # first: the specific diagnosis
-        check_marker_geometry(
-            px,
-            crank_length_mm=crank_length_mm,
-            coupler_length_mm=1000.0 * p1_p2_length(pipeline.mechanism),
-            marker_colors=marker_colors,
-            linkage=pipeline.mechanism,
-        )
-    has_std = pipeline.supports_std
+
+def _sensor_forces(
+    pipeline: Any, chain: _Chain, confidence: np.ndarray, messages: list[str]
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(forces, std)`` [N]: the sensor run over the points, each marker weighted by the
+    tracker's confidence where it takes it; NaN where px -> mm is not calibrated."""
+    n = chain.points_mm.shape[0]
     width = len(pipeline.mechanism.reaction_names)
+    has_std = pipeline.supports_std
     std = np.full((n, width), np.nan) if has_std else None
-    conf = np.array(confidence)
     # The tracker's confidence widens a marker's measurement std in the sensors that take it.
     extra = {}
     if "confidence" in pipeline.accepts:
@@ -1159,44 +1348,57 @@ def track_video(
 
         # A marker tracked noisier than the others (a codec) counts with its own noise, read
         # causally as vsensor watch reads it (an offline sensor: over the whole recording).
-        weights, noise = noise_weighted_confidence(px, conf, causal=pipeline.causal)
+        weights, noise = noise_weighted_confidence(chain.px, confidence, causal=pipeline.causal)
         if noise is not None:
             messages.append(noise_message(noise))
         extra = {"confidence": weights}
-    if math.isfinite(mm_per_px):
-        if has_std:
-            forces, std = pipeline.predict(points_mm, return_std=True, **extra)
-        else:
-            forces = pipeline.predict(points_mm, **extra)
-    else:
+    if not math.isfinite(chain.mm_per_px):
         # No points at all: NaN, not whatever an estimator extrapolates from nothing.
-        forces = np.full((n, width), np.nan)
-    messages += _lost_marker_messages(vis, fps, forces)
-    if not np.isfinite(forces).any():
-        messages.append("no frame gave a force estimate")
+        return np.full((n, width), np.nan), std
+    if has_std:
+        return pipeline.predict(chain.points_mm, return_std=True, **extra)
+    return pipeline.predict(chain.points_mm, **extra), std
+
+
+def _track_report(
+    video: str | Path,
+    fps: float,
+    frames: _Frames,
+    chain: _Chain,
+    forces: np.ndarray,
+    std: np.ndarray | None,
+    *,
+    pipeline: Any,
+    name: str,
+    messages: list[str],
+    exposure_s: float,
+    total_s: float,
+) -> TrackReport:
+    """What :func:`track_video` measured, frame by frame, as a :class:`TrackReport`."""
+    n = frames.image_px.shape[0]
     return TrackReport(
         video=Path(video),
         fps=float(fps),
         time_s=np.arange(n) / fps,
-        points_px=image_px,
-        visible=vis,
-        points_mm=points_mm,
+        points_px=frames.image_px,
+        visible=frames.visible,
+        points_mm=chain.points_mm,
         forces=forces,
-        mm_per_px=mm_per_px,
-        calibration_frames=int(cal_idx.size),
-        expected_frames=expected,
+        mm_per_px=chain.mm_per_px,
+        calibration_frames=chain.calibration_frames,
+        expected_frames=frames.expected,
         sensor=name,
         messages=messages,
-        decode_track_s=decode_track_s,
-        decode_track_cpu_s=decode_track_cpu_s,
-        total_s=time.perf_counter() - start,
-        undistorted_px=undistorted,
+        decode_track_s=frames.decode_track_s,
+        decode_track_cpu_s=frames.decode_track_cpu_s,
+        total_s=total_s,
+        undistorted_px=chain.undistorted,
         forces_std=std,
-        marker_time_s=marker_time,
-        readout_s=float(readout_s),
+        marker_time_s=chain.marker_time,
+        readout_s=chain.readout_s,
         exposure_s=float(exposure_s),
-        confidence=conf,
-        camera_rotation_rad=camera_rotation,
+        confidence=frames.confidence,
+        camera_rotation_rad=chain.camera_rotation,
         force_names=tuple(pipeline.mechanism.reaction_names),
     )
 
