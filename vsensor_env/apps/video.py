@@ -58,7 +58,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -77,6 +77,10 @@ from vsensor_env.vision.camera_tracking import (
     video_tracker,
 )
 from vsensor_env.vision.markers import marker_rgb, parse_marker_colors
+
+if TYPE_CHECKING:  # loaded where a video is rendered: importing this module stays light
+    from vsensor_env.vision.imaging import Imaging, ImagingModel
+    from vsensor_env.vision.render import FrameRenderer
 
 __all__ = [
     "FORCE_COLUMNS",
@@ -247,30 +251,94 @@ def render_video(
             (:class:`~vsensor_env._files.OutputExistsError`, none of the three is written).
         progress: a progress bar over the frames on stderr (:mod:`vsensor_env._progress`).
     """
-    import cv2
-
-    from vsensor_env._progress import progress_bar
-    from vsensor_env.vision.imaging import Imaging, ImagingModel, as_imaging, marker_paths_px
-    from vsensor_env.vision.render import FrameRenderer
+    from vsensor_env.vision.imaging import as_imaging
 
     fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="render_video")
     if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty={uncertainty!r} must be one of {UNCERTAINTIES}")
     given = {"camera": camera, "focal_length_px": focal_length_px, "width": width,
              "height": height, "frame_rate": fps, "marker_colors": marker_colors}  # fmt: skip
-    if machine is not None:
-        from vsensor_env.machine import as_machine
-
-        machine = as_machine(machine)
-        clash = [k for k, v in given.items() if v is not None]
-        if clash:
-            raise ValueError(
-                f"the machine {machine.source!r} sets the camera; do not also give "
-                f"{', '.join(clash)} (edit the machine file instead)"
-            )
-        fps = machine.frame_rate
+    machine, fps = _render_machine(machine, given, fps)
     camera = camera or "orthographic"
     fps = 60.0 if fps is None else fps
+    _check_render_arguments(seconds, fps, camera, seed, width=width, height=height)
+    out = _render_path(out)
+    n_frames = max(1, int(round(seconds * fps)))
+    imaging = as_imaging(imaging)
+    fiducials = as_fiducials(fiducials, machine)
+    imaging = _camera_imaging(imaging, machine, fps)
+    law = _render_law(law, seed)
+    start = time.perf_counter()
+    env_camera = _env_camera(camera, focal_length_px, width, height, fps, marker_colors)
+    exposure = 0.0 if imaging is None else imaging.exposure_s
+    env = _build_env(uncertainty, law, float(seconds), machine, env_camera, exposure)
+    base = env.unwrapped
+    _, info = env.reset(seed=seed)
+    # The env's camera (pose drawn by the wrapper at reset) and its crank-length calibration.
+    pose, cam, mm_per_px = base.camera_pose, base.camera, base.mm_per_px
+    renderer, model = _frame_renderer(base, imaging, fiducials, seed)
+    _check_markers_apart(env, mm_per_px, renderer)
+    truth_csv, meta_json = truth_paths(out)
+    # Written under temporary names and moved into place only when complete: an interrupted
+    # render (Ctrl-C) leaves neither a partial video nor a partial truth CSV.
+    files = replace_on_success(out, truth_csv, meta_json, overwrite=overwrite)
+    with files as (tmp_video, tmp_truth, tmp_meta):
+        crf = 0 if imaging is None else imaging.h264_crf
+        writer = _video_writer(tmp_video, out, float(fps), (base.width, base.height), crf)
+        _render_frames(env, info, renderer, model, writer, tmp_truth, n_frames, progress=progress)
+        _check_written_video(tmp_video, out, n_frames)
+        meta = _render_meta(
+            out, base, pose, cam, mm_per_px, renderer, n_frames=n_frames, fps=float(fps),
+            crf=crf, machine=machine, uncertainty=uncertainty, seed=seed, law=law,
+            fiducials=fiducials, imaging=imaging,
+        )  # fmt: skip
+        tmp_meta.write_text(json.dumps(meta, indent=2))
+    return RenderReport(out, truth_csv, meta_json, n_frames, float(fps), base.width, base.height,
+                        base.camera_model, pose.to_dict(), time.perf_counter() - start)  # fmt: skip
+
+
+def _env_camera(
+    camera: str,
+    focal_length_px: float | None,
+    width: int | None,
+    height: int | None,
+    fps: float,
+    marker_colors: Sequence[Any] | str | None,
+) -> dict[str, Any]:
+    """The env's camera settings: model, focal length [px], frame size [px] (default
+    2240 x 1200), frame rate [Hz] and marker colours (RGB; None: the env's)."""
+    return {
+        "width": 2240 if width is None else int(width),
+        "height": 1200 if height is None else int(height),
+        "frame_rate": float(fps),
+        "camera_model": camera,
+        "focal_length_px": focal_length_px,
+        "marker_colors": None if marker_colors is None else marker_rgb(marker_colors),
+    }
+
+
+def _render_machine(machine: Any, given: dict[str, Any], fps: float | None) -> tuple[Any, Any]:
+    """``(machine, frame rate [Hz])``: the machine loaded and its frame rate, refusing the
+    camera arguments it sets; without a machine, none and ``fps`` as given."""
+    if machine is None:
+        return None, fps
+    from vsensor_env.machine import as_machine
+
+    machine = as_machine(machine)
+    clash = [k for k, v in given.items() if v is not None]
+    if clash:
+        raise ValueError(
+            f"the machine {machine.source!r} sets the camera; do not also give "
+            f"{', '.join(clash)} (edit the machine file instead)"
+        )
+    return machine, machine.frame_rate
+
+
+def _check_render_arguments(
+    seconds: float, fps: float, camera: str, seed: Any, *, width: Any, height: Any
+) -> None:
+    """Refuse a camera model, duration, frame rate [Hz], seed or frame side [px] that cannot
+    be rendered or that the mp4v encoder cannot take."""
     if camera not in CAMERA_MODELS:
         raise ValueError(f"camera={camera!r} must be one of {CAMERA_MODELS}")
     if not (math.isfinite(seconds) and seconds > 0):
@@ -286,6 +354,11 @@ def render_video(
             raise ValueError(
                 f"{name}={side} px: the mp4v encoder takes at most {MAX_VIDEO_SIDE_PX} px"
             )
+
+
+def _render_path(out: str | Path) -> Path:
+    """The video file to write, refused where it is not a video container's name, is a
+    folder, or lies in a folder that does not exist."""
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise ValueError(
@@ -296,9 +369,15 @@ def render_video(
         raise ValueError(f"{str(out)!r} is a directory; give a video file name")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"output folder {str(out.parent)!r} does not exist")
-    n_frames = max(1, int(round(seconds * fps)))
-    imaging = as_imaging(imaging)
-    fiducials = as_fiducials(fiducials, machine)
+    return out
+
+
+def _camera_imaging(imaging: Imaging | None, machine: Any, fps: float) -> Imaging | None:
+    """What the camera adds to the frames: ``imaging`` with the machine camera's rolling
+    shutter and exposure [s], refused where it contradicts them or exposes longer than a
+    frame."""
+    from vsensor_env.vision.imaging import Imaging
+
     for key in ("readout_s", "exposure_s"):  # the machine's camera: its shutter and exposure
         stated = 0.0 if machine is None else getattr(machine, key)
         if stated > 0:
@@ -313,46 +392,49 @@ def render_video(
         raise ValueError(
             f"imaging exposure_s={imaging.exposure_s:g} s is longer than a frame (1 / {fps:g} Hz)"
         )
-    law = (
-        MultiSine.random(seed, min_speed=0.5 * REV_PER_S, max_speed=3.0 * REV_PER_S)
-        if law is None
-        else as_law(law)
-    )
-    start = time.perf_counter()
-    env_camera = {
-        "width": 2240 if width is None else int(width),
-        "height": 1200 if height is None else int(height),
-        "frame_rate": float(fps),
-        "camera_model": camera,
-        "focal_length_px": focal_length_px,
-        "marker_colors": None if marker_colors is None else marker_rgb(marker_colors),
-    }
-    exposure = 0.0 if imaging is None else imaging.exposure_s
-    env = _build_env(uncertainty, law, float(seconds), machine, env_camera, exposure)
-    base = env.unwrapped
-    mech = base.mechanism
-    _, info = env.reset(seed=seed)
-    # The env's camera (pose drawn by the wrapper at reset) and its crank-length calibration.
-    pose = base.camera_pose
-    cam = base.camera
-    mm_per_px = base.mm_per_px
+    return imaging
+
+
+def _render_law(law: MotionLaw | Any, seed: int) -> MotionLaw:
+    """The crank-speed law to drive: as given, else a random multi-sine of 0.5 to 3 rev/s
+    drawn with ``seed`` (the paper's kind)."""
+    if law is None:
+        return MultiSine.random(seed, min_speed=0.5 * REV_PER_S, max_speed=3.0 * REV_PER_S)
+    return as_law(law)
+
+
+def _frame_renderer(
+    base: Any, imaging: Imaging | None, fiducials: Any, seed: int
+) -> tuple[FrameRenderer, ImagingModel | None]:
+    """``(renderer, model)``: what draws the env's frames at its camera (its markers, bars and
+    any background scene), and what a real camera adds to them (None: ideal frames)."""
+    from vsensor_env.vision.imaging import ImagingModel, marker_paths_px
+    from vsensor_env.vision.render import FrameRenderer
+
+    cam, mech = base.camera, base.mechanism
     colors = {} if base.marker_colors is None else {"marker_colors": base.marker_colors}
     if fiducials is not None:
         colors["fiducials"] = fiducials
     if imaging is not None and imaging.bar_in_front is not None:
         colors["front_bar"] = imaging.bar_in_front
     renderer = FrameRenderer(cam, mech, **colors)
-    model = None
-    if imaging is not None:
-        model = ImagingModel(
-            imaging, width=base.width, height=base.height,
-            marker_radius_px=renderer.marker_radius_px, marker_colors=renderer.marker_colors,
-            seed=seed,
-        )  # fmt: skip
-        if imaging.background is not None or imaging.distractors:
-            scene = model.background(marker_paths_px(cam, mech), renderer.background_color)
-            renderer = FrameRenderer(cam, mech, background=scene, **colors)
-    crank_px = 1000.0 * mech.crank_length / mm_per_px
+    if imaging is None:
+        return renderer, None
+    model = ImagingModel(
+        imaging, width=base.width, height=base.height,
+        marker_radius_px=renderer.marker_radius_px, marker_colors=renderer.marker_colors,
+        seed=seed,
+    )  # fmt: skip
+    if imaging.background is not None or imaging.distractors:
+        scene = model.background(marker_paths_px(cam, mech), renderer.background_color)
+        renderer = FrameRenderer(cam, mech, background=scene, **colors)
+    return renderer, model
+
+
+def _check_markers_apart(env: Any, mm_per_px: float, renderer: FrameRenderer) -> None:
+    """Refuse (closing ``env``) a camera at which the crank [px] is shorter than two markers:
+    P0 and P1 would overlap."""
+    crank_px = 1000.0 * env.unwrapped.mechanism.crank_length / mm_per_px
     if crank_px < 2.0 * renderer.marker_radius_px + 2.0:
         env.close()
         raise ValueError(
@@ -360,92 +442,128 @@ def render_video(
             f"({2 * renderer.marker_radius_px:.3g} px): P0 and P1 would overlap; use a longer "
             "focal length or a larger frame"
         )
-    truth_csv, meta_json = truth_paths(out)
-    bgr = np.empty((base.height, base.width, 3), np.uint8)
+
+
+def _truth_header(mech: Any, cam: Any) -> list[str]:
+    """The truth CSV's columns: time, true reactions [N], crank state, marker pixels and
+    points [mm], and an ideal lens's pixels behind a distorting one."""
     header = ["frame", "time_s", *force_columns(mech.reaction_names), "crank_angle_rad",
               "crank_speed_rad_s"]  # fmt: skip
     header += [*PX_COLUMNS, "in_frame_P0", "in_frame_P1", "in_frame_P2", *MM_COLUMNS]
     if cam.lens is not None:
         header += list(UNDIST_PX_COLUMNS)
-    # Written under temporary names and moved into place only when complete: an interrupted
-    # render (Ctrl-C) leaves neither a partial video nor a partial truth CSV.
-    files = replace_on_success(out, truth_csv, meta_json, overwrite=overwrite)
-    with files as (tmp_video, tmp_truth, tmp_meta):
-        crf = 0 if imaging is None else imaging.h264_crf
-        writer = _video_writer(tmp_video, out, float(fps), (base.width, base.height), crf)
-        bar = progress_bar(n_frames, desc="render", unit="frame", enabled=progress)
-        try:
-            with tmp_truth.open("w", newline="") as fh:
-                rows = csv.writer(fh)
-                rows.writerow(header)
-                for k in range(n_frames):
-                    if k:
-                        _, _, _, _, info = env.step(None)
-                    # The env's own projection (P0, P1, P2, B) and its noise-free measurement.
-                    if model is None:
-                        rgb = renderer.render(base.joint_pixels())
-                    else:
-                        rgb = model.render(renderer, base.exposed_joint_pixels, info["time"])
-                    cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR, dst=bgr)
-                    writer.write(bgr)
-                    crank = info["crank"]
-                    row = (
-                        [k, f"{info['time']:.6f}"]
-                        + [f"{v:.6f}" for v in info["reactions"]]
-                        + [f"{crank['angle']:.6f}", f"{crank['speed']:.6f}"]
-                        + [f"{v:.4f}" for v in info["points_px"].ravel()]
-                        + [int(v) for v in info["visible"]]
-                        + [_fmt(v, 4) for v in info["points"]]
-                    )
-                    if cam.lens is not None:  # where an ideal lens would show the markers
-                        row += [f"{v:.4f}" for v in cam.undistort_px(info["points_px"]).ravel()]
-                    rows.writerow(row)
-                    bar.update()
-        finally:
-            bar.close()
-            writer.release()
-            env.close()
-        _check_written_video(tmp_video, out, n_frames)
-        meta = {
-            "video": out.name,
-            "n_frames": n_frames,
-            "fps": float(fps),
-            "width": base.width,
-            "height": base.height,
-            "codec": "h264" if crf else "mp4v",
-            "camera_model": base.camera_model,
-            "camera_pose": pose.to_dict(),
-            "focal_length_px": getattr(cam, "focal_px", None),
-            "principal_px": getattr(cam, "principal_px", None),
-            "distortion": None if cam.lens is None else list(cam.lens.coefficients),
-            "machine": None if machine is None else machine.to_dict(),
-            "uncertainty": uncertainty,
-            "seed": seed,
-            "law": law.to_dict(),
-            "mechanism": mech.to_dict(),
-            "crank_length_mm": mech.crank_length * 1000.0,
-            "mm_per_px": mm_per_px,
-            "marker_radius_px": renderer.marker_radius_px,
-            "marker_colors_rgb": [list(c) for c in renderer.marker_colors],
-            "pixel_convention": "pixel centres at half-integers, u right, v down",
-        }
-        if fiducials is not None:
-            meta["markers"] = fiducials.to_dict()
-        if imaging is not None:  # what the camera added, and its seed
-            meta["imaging"] = imaging.to_dict()
-        tmp_meta.write_text(json.dumps(meta, indent=2))
-    return RenderReport(
-        out,
-        truth_csv,
-        meta_json,
-        n_frames,
-        float(fps),
-        base.width,
-        base.height,
-        base.camera_model,
-        pose.to_dict(),
-        time.perf_counter() - start,
+    return header
+
+
+def _truth_row(k: int, info: Mapping[str, Any], cam: Any) -> list[Any]:
+    """Frame ``k``'s row of the truth CSV, from the env's ``info`` (columns of
+    :func:`_truth_header`)."""
+    crank = info["crank"]
+    row = (
+        [k, f"{info['time']:.6f}"]
+        + [f"{v:.6f}" for v in info["reactions"]]
+        + [f"{crank['angle']:.6f}", f"{crank['speed']:.6f}"]
+        + [f"{v:.4f}" for v in info["points_px"].ravel()]
+        + [int(v) for v in info["visible"]]
+        + [_fmt(v, 4) for v in info["points"]]
     )
+    if cam.lens is not None:  # where an ideal lens would show the markers
+        row += [f"{v:.4f}" for v in cam.undistort_px(info["points_px"]).ravel()]
+    return row
+
+
+def _render_frames(
+    env: Any,
+    info: Mapping[str, Any],
+    renderer: FrameRenderer,
+    model: ImagingModel | None,
+    writer: Any,
+    truth_csv: Path,
+    n_frames: int,
+    *,
+    progress: bool,
+) -> None:
+    """Step the env through ``n_frames`` frames from its reset (``info``): each drawn,
+    encoded by ``writer`` and its ground truth written as a row of ``truth_csv``; the env
+    closed and the writer released at the end."""
+    import cv2
+
+    from vsensor_env._progress import progress_bar
+
+    base = env.unwrapped
+    cam = base.camera
+    bgr = np.empty((base.height, base.width, 3), np.uint8)
+    bar = progress_bar(n_frames, desc="render", unit="frame", enabled=progress)
+    try:
+        with truth_csv.open("w", newline="") as fh:
+            rows = csv.writer(fh)
+            rows.writerow(_truth_header(base.mechanism, cam))
+            for k in range(n_frames):
+                if k:
+                    _, _, _, _, info = env.step(None)
+                # The env's own projection (P0, P1, P2, B) and its noise-free measurement.
+                if model is None:
+                    rgb = renderer.render(base.joint_pixels())
+                else:
+                    rgb = model.render(renderer, base.exposed_joint_pixels, info["time"])
+                cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR, dst=bgr)
+                writer.write(bgr)
+                rows.writerow(_truth_row(k, info, cam))
+                bar.update()
+    finally:
+        bar.close()
+        writer.release()
+        env.close()
+
+
+def _render_meta(
+    out: Path,
+    base: Any,
+    pose: Any,
+    cam: Any,
+    mm_per_px: float,
+    renderer: FrameRenderer,
+    *,
+    n_frames: int,
+    fps: float,
+    crf: int,
+    machine: Any,
+    uncertainty: str,
+    seed: int,
+    law: MotionLaw,
+    fiducials: Any,
+    imaging: Imaging | None,
+) -> dict[str, Any]:
+    """The metadata JSON of a rendered video: camera (model, pose, focal length, lens), law,
+    mechanism, markers, and what the camera added."""
+    meta = {
+        "video": out.name,
+        "n_frames": n_frames,
+        "fps": fps,
+        "width": base.width,
+        "height": base.height,
+        "codec": "h264" if crf else "mp4v",
+        "camera_model": base.camera_model,
+        "camera_pose": pose.to_dict(),
+        "focal_length_px": getattr(cam, "focal_px", None),
+        "principal_px": getattr(cam, "principal_px", None),
+        "distortion": None if cam.lens is None else list(cam.lens.coefficients),
+        "machine": None if machine is None else machine.to_dict(),
+        "uncertainty": uncertainty,
+        "seed": seed,
+        "law": law.to_dict(),
+        "mechanism": base.mechanism.to_dict(),
+        "crank_length_mm": base.mechanism.crank_length * 1000.0,
+        "mm_per_px": mm_per_px,
+        "marker_radius_px": renderer.marker_radius_px,
+        "marker_colors_rgb": [list(c) for c in renderer.marker_colors],
+        "pixel_convention": "pixel centres at half-integers, u right, v down",
+    }
+    if fiducials is not None:
+        meta["markers"] = fiducials.to_dict()
+    if imaging is not None:  # what the camera added, and its seed
+        meta["imaging"] = imaging.to_dict()
+    return meta
 
 
 class _H264Writer:
