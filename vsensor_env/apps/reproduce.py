@@ -353,6 +353,22 @@ class EstimatorResult:
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class _Run:
+    """One reproduction's checked settings: where it writes, its sizes, seed and training."""
+
+    out: Path
+    prof: Profile
+    seed: int
+    tuned: Mapping[str, Any] | None
+    threads: int
+    device: str
+    cutoff_hz: float
+    jobs: int
+    machine: Any
+    progress: bool
+
+
 def reproduce(
     out_dir: str | Path,
     *,
@@ -379,6 +395,48 @@ def reproduce(
     per stage and each training's epoch bar on stderr (``vsensor reproduce --quiet``: none).
     """
     t0 = time.perf_counter()
+    prof = _profile_in_force(profile, time_budget_s, max_epochs)
+    _check_jobs(jobs)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def log(msg: str) -> None:
+        if progress:
+            _log(msg, t0)
+
+    run = _Run(
+        out=out, prof=prof, seed=seed, tuned=tuned, threads=_torch_threads(threads),
+        device=device, cutoff_hz=cutoff_hz, jobs=jobs, machine=machine, progress=progress,
+    )  # fmt: skip
+    log(f"profile {prof.name!r}, seed {seed}, torch threads {run.threads}, output {out}")
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    data = _datasets(run, log)
+    timings["datasets_s"] = time.perf_counter() - t
+    test = data[3]
+    mech, fs = dataset_mechanism(test), dataset_frame_rate(test)
+    estimators = _trained_estimators(run, test, log, timings)
+    estimators += _multibody_estimators(mech, fs, test, cutoff_hz)
+    estimators.append(_ours(mech, fs, test))
+    log("evaluating on Dataset 3")
+    mask, results = _evaluate(test, estimators)
+    findings = summarise(results)
+    timings["total_s"] = time.perf_counter() - t0
+    _save_predictions(out, test, mask, estimators)
+    figures = _figures(out, data, estimators, mask, results) if plots else []
+    trained = [out / e.settings["sensor_file"] for e in estimators if "sensor_file" in e.settings]
+    suite = "smoke" if prof.name == "smoke" else "quick"
+    leaderboard = _leaderboard(out, trained, suite, plots, log, machine)
+    report = _report(run, test, mask, estimators, findings, figures, leaderboard, timings)
+    _write_report(out, report)
+    log(f"done in {timings['total_s']:.1f} s: {out / 'report.md'}")
+    return report
+
+
+def _profile_in_force(
+    profile: str | Profile, time_budget_s: float | None, max_epochs: int | None
+) -> Profile:
+    """The run's sizes: the named (or given) profile with the time budget [s] and epoch cap."""
     prof = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
         raise ValueError(f"profile={profile!r} must be one of {sorted(PROFILES)}")
@@ -392,15 +450,17 @@ def reproduce(
             max_epochs=int(max_epochs),
             zoo_max_epochs=min(prof.zoo_max_epochs, int(max_epochs)),
         )
+    return prof
+
+
+def _check_jobs(jobs: Any) -> None:
+    """Refuse a count of training processes that is not a positive integer."""
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs={jobs!r} must be a positive integer (training processes)")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
 
-    def log(msg: str) -> None:
-        if progress:
-            _log(msg, t0)
 
+def _torch_threads(threads: int | None) -> int:
+    """The torch threads of this process (None: 1), checked and set."""
     import torch
 
     # One thread by default: these small networks are call-overhead bound, and on a shared
@@ -409,19 +469,21 @@ def reproduce(
     if n_threads < 1:
         raise ValueError(f"threads={threads!r} must be at least 1")
     torch.set_num_threads(n_threads)  # on purpose: 2-core CI and shared machines
-    log(f"profile {prof.name!r}, seed {seed}, torch threads {n_threads}, output {out}")
+    return n_threads
 
-    timings: dict[str, float] = {}
-    t = time.perf_counter()
+
+def _datasets(run: _Run, log: Callable[[str], None]) -> dict[int, dict[str, Any]]:
+    """Datasets 1-3 of the paper's law, and Dataset 2 of every other law the zoo trains on."""
+    prof = run.prof
     data = {
         k: load_or_generate(
-            out,
+            run.out,
             k,
-            seed=seed + k - 1,
+            seed=run.seed + k - 1,
             seconds=prof.train_seconds if k < 3 else prof.test_seconds,
             workers=prof.workers,
             log=log,
-            machine=machine,
+            machine=run.machine,
         )
         for k in (1, 2, 3)
     }
@@ -429,63 +491,71 @@ def reproduce(
     # scenario at equal training time); Models 1-2 keep the paper's Dataset 2.
     for law in sorted({spec.training_law for spec in prof.zoo} - {"paper"}):
         load_or_generate(
-            out, 2, seed=seed + 1, seconds=prof.train_seconds, workers=prof.workers, log=log,
-            machine=machine, training_law=law,
+            run.out, 2, seed=run.seed + 1, seconds=prof.train_seconds, workers=prof.workers,
+            log=log, machine=run.machine, training_law=law,
         )  # fmt: skip
-    timings["datasets_s"] = time.perf_counter() - t
-    test = data[3]
-    mech, fs = dataset_mechanism(test), dataset_frame_rate(test)
-    n_test = np.asarray(test["points"]).shape[0]
-    estimators: list[EstimatorResult] = []
-    models_dir = out / "models"
-    models_dir.mkdir(parents=True, exist_ok=True)
+    return data
 
+
+def _paper_job(label: str, run: _Run) -> dict[str, Any]:
+    """The training job of Model 1 or Model 2: Table 4 (or tuned) on the paper's dataset."""
+    model_name, window, params = _paper_params(label, run.tuned)
+    key = {"Model 1": "model1", "Model 2": "model2"}[label]
+    k = PAPER_MODELS[label][1]
+    return {
+        "label": label, "model": model_name, "window": window, "params": params,
+        "dataset": k, "training_law": "paper", "source": f"Dataset {k}",
+        "preprocess": "none", "mode": "window",
+        "max_epochs": run.prof.max_epochs,
+        "file": f"{file_label(label.replace(' ', '').lower())}.pt",
+        "description": f"paper protocol: {model_name} on Dataset {k}, "
+        + ("tuned hyperparameters" if (run.tuned or {}).get(key) else "Table 4"),
+    }  # fmt: skip
+
+
+def _zoo_job(spec: ZooSpec, prof: Profile) -> dict[str, Any]:
+    """The training job of one of our zoo sensors, on Dataset 2 of its training law."""
+    cal = spec.preprocess == "self-calibrate"
+    how = "whole runs (TBPTT)" if spec.mode == "carry" else f"{spec.window}-frame windows"
+    source = "Dataset 2" + ("" if spec.training_law == "paper" else f" ({spec.training_law} law)")
+    return {
+        "label": spec.label, "model": spec.model, "window": spec.window,
+        "params": dict(spec.params), "dataset": 2, "training_law": spec.training_law,
+        "source": source, "preprocess": spec.preprocess,
+        "mode": spec.mode, "max_epochs": spec.max_epochs or prof.zoo_max_epochs,
+        "file": f"{file_label(spec.label.lower())}.pt",
+        "description": f"ours: {spec.model} on {source}, trained on {how}"
+        + (", camera self-calibrated points" if cal else ""),
+    }  # fmt: skip
+
+
+def _job_settings(run: _Run) -> dict[str, Any]:
+    """What every training job shares: patience, seed, threads, device, budget and folders."""
+    return {"patience": run.prof.patience, "seed": run.seed, "threads": run.threads,
+            "device": run.device, "time_budget_s": run.prof.time_budget_s,
+            "cache": str(run.out / "datasets"), "progress": run.progress,
+            "models": str(run.out / "models"),
+            "machine": None if run.machine is None else run.machine.to_dict()}  # fmt: skip
+
+
+def _trained_estimators(
+    run: _Run, test: Mapping[str, Any], log: Callable[[str], None], timings: dict[str, float]
+) -> list[EstimatorResult]:
+    """Models 1-2 and the zoo sensors, trained, saved, reloaded and run on Dataset 3."""
+    models_dir = run.out / "models"
+    models_dir.mkdir(parents=True, exist_ok=True)
     # Every learned sensor is one training job; jobs run in `jobs` worker processes (one
     # torch thread each), so the paper-scale run trains its models to patience in about the
     # time one core took for half of them.
-    cache = out / "datasets"
-    train_jobs: list[dict[str, Any]] = []
-    for label in ("Model 1", "Model 2"):
-        model_name, window, params = _paper_params(label, tuned)
-        key = {"Model 1": "model1", "Model 2": "model2"}[label]
-        k = PAPER_MODELS[label][1]
-        train_jobs.append(
-            {
-                "label": label, "model": model_name, "window": window, "params": params,
-                "dataset": k, "training_law": "paper", "source": f"Dataset {k}",
-                "preprocess": "none", "mode": "window",
-                "max_epochs": prof.max_epochs,
-                "file": f"{file_label(label.replace(' ', '').lower())}.pt",
-                "description": f"paper protocol: {model_name} on Dataset {k}, "
-                + ("tuned hyperparameters" if (tuned or {}).get(key) else "Table 4"),
-            }
-        )  # fmt: skip
-    for spec in prof.zoo:
-        cal = spec.preprocess == "self-calibrate"
-        how = "whole runs (TBPTT)" if spec.mode == "carry" else f"{spec.window}-frame windows"
-        source = "Dataset 2" + (
-            "" if spec.training_law == "paper" else f" ({spec.training_law} law)"
-        )
-        train_jobs.append(
-            {
-                "label": spec.label, "model": spec.model, "window": spec.window,
-                "params": dict(spec.params), "dataset": 2, "training_law": spec.training_law,
-                "source": source, "preprocess": spec.preprocess,
-                "mode": spec.mode, "max_epochs": spec.max_epochs or prof.zoo_max_epochs,
-                "file": f"{file_label(spec.label.lower())}.pt",
-                "description": f"ours: {spec.model} on {source}, trained on {how}"
-                + (", camera self-calibrated points" if cal else ""),
-            }
-        )  # fmt: skip
-    common = {"patience": prof.patience, "seed": seed, "threads": n_threads, "device": device,
-              "time_budget_s": prof.time_budget_s, "cache": str(cache), "progress": progress,
-              "models": str(models_dir),
-              "machine": None if machine is None else machine.to_dict()}  # fmt: skip
-    n_jobs = min(jobs, len(train_jobs))
+    train_jobs = [_paper_job(label, run) for label in ("Model 1", "Model 2")]
+    train_jobs += [_zoo_job(spec, run.prof) for spec in run.prof.zoo]
+    common = _job_settings(run)
+    n_jobs = min(run.jobs, len(train_jobs))
     log(f"training {len(train_jobs)} sensors in {n_jobs} process(es)")
     t = time.perf_counter()
     done = _run_training_jobs([{**j, **common} for j in train_jobs], n_jobs, log)
     timings["training_s"] = time.perf_counter() - t
+    estimators = []
     for job, result in zip(train_jobs, done, strict=True):
         sensor = SensorPipeline.load(models_dir / job["file"])
         settings = {
@@ -504,7 +574,14 @@ def reproduce(
                 result["train_seconds"],
             )
         )
+    return estimators
 
+
+def _multibody_estimators(
+    mech: FourBarMechanism, fs: float, test: Mapping[str, Any], cutoff_hz: float
+) -> list[EstimatorResult]:
+    """The paper's multibody sensor and ours with self-calibration, run on Dataset 3."""
+    estimators = []
     for label, name, desc in (
         (
             "Multibody",
@@ -522,41 +599,56 @@ def reproduce(
                 label, desc, None, None, pred, sensor.to_dict(), time.perf_counter() - t
             )
         )
-    estimators.append(_ours(mech, fs, test))
-    log("evaluating on Dataset 3")
+    return estimators
 
+
+def _evaluate(
+    test: Mapping[str, Any], estimators: list[EstimatorResult]
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Each estimator's force metrics on the Dataset 3 frames where every one of them is finite:
+    (that frame mask, the metrics by label); the metrics are also set on each estimator."""
     ref = np.asarray(test["reactions"], dtype=float)
     mask = common_finite_mask(*(e.predictions for e in estimators))
     for e in estimators:
         e.metrics = force_metrics(ref[mask], e.predictions[mask])
-    results = {e.label: e.metrics for e in estimators}
-    findings = summarise(results)
-    timings["total_s"] = time.perf_counter() - t0
+    return mask, {e.label: e.metrics for e in estimators}
 
+
+def _save_predictions(
+    out: Path, test: Mapping[str, Any], mask: np.ndarray, estimators: list[EstimatorResult]
+) -> None:
+    """``predictions.npz``: Dataset 3's time [s], reference forces [N], the mask, each estimate."""
     np.savez_compressed(
         out / "predictions.npz",
         time=np.asarray(test["time"]),
-        reference=ref,
+        reference=np.asarray(test["reactions"], dtype=float),
         mask=mask,
         **{e.label: e.predictions for e in estimators},
     )
-    figures: list[str] = []
-    if plots:
-        figures = _figures(out, data, estimators, mask, results)
-    trained = [out / e.settings["sensor_file"] for e in estimators if "sensor_file" in e.settings]
-    suite = "smoke" if prof.name == "smoke" else "quick"
-    leaderboard = _leaderboard(out, trained, suite, plots, log, machine)
-    report = {
-        "profile": asdict(prof),
-        "seed": seed,
-        "machine": None if machine is None else machine.to_dict(),
-        "threads": n_threads,
-        "cutoff_hz": cutoff_hz,
-        "tuned": dict(tuned) if tuned else None,
+
+
+def _report(
+    run: _Run,
+    test: Mapping[str, Any],
+    mask: np.ndarray,
+    estimators: list[EstimatorResult],
+    findings: dict[str, Any],
+    figures: list[str],
+    leaderboard: dict[str, Any],
+    timings: dict[str, float],
+) -> dict[str, Any]:
+    """The report dict (``report.json``): settings, Dataset 3, estimators, findings, timings."""
+    return {
+        "profile": asdict(run.prof),
+        "seed": run.seed,
+        "machine": None if run.machine is None else run.machine.to_dict(),
+        "threads": run.threads,
+        "cutoff_hz": run.cutoff_hz,
+        "tuned": dict(run.tuned) if run.tuned else None,
         "test": {
-            "frames": int(n_test),
+            "frames": int(np.asarray(test["points"]).shape[0]),
             "evaluated_frames": int(mask.sum()),
-            "frame_rate_hz": fs,
+            "frame_rate_hz": dataset_frame_rate(test),
             "metadata": _jsonable(test.get("metadata", {})),
         },
         "estimators": {
@@ -583,11 +675,13 @@ def reproduce(
             "cpus": os.cpu_count(),
         },
     }
+
+
+def _write_report(out: Path, report: Mapping[str, Any]) -> None:
+    """``report.json`` and ``report.md`` in ``out``."""
     with replace_on_success(out / "report.json", out / "report.md") as (js, md):
         js.write_text(json.dumps(report, indent=2))  # both whole, or neither
         md.write_text(render_markdown(report))
-    log(f"done in {timings['total_s']:.1f} s: {out / 'report.md'}")
-    return report
 
 
 def _ours(mech: FourBarMechanism, fs: float, test: Mapping[str, Any]) -> EstimatorResult:
