@@ -41,6 +41,7 @@ from vsensor_env.physics.simulation import (
     DEFAULT_SUBSTEPS,
     FrameState,
     PhysicsHealth,
+    PymunkCrankSimulation,
     pymunk_simulation,
     torque_substeps,
 )
@@ -163,6 +164,128 @@ def plant_arguments(
 #: The most RK4 steps per frame the analytic torque mode picks by itself; a torque that needs
 #: more is refused (pass ``substeps`` to insist).
 _MAX_AUTO_RK4_SUBSTEPS = 64
+
+
+def _check_choices(
+    obs_mode: str,
+    control: str,
+    render_mode: str | None,
+    render_modes: list[str],
+    plant: Mapping[str, Any],
+    physics: str,
+    lost_marker: str,
+) -> None:
+    """Refuse an observation mode, control, render mode, camera lens, physics backend or
+    lost-marker policy that the env does not have."""
+    if obs_mode not in OBS_MODES:
+        raise ValueError(f"obs_mode={obs_mode!r} must be one of {OBS_MODES}")
+    if control not in CONTROLS:
+        raise ValueError(f"control={control!r} must be one of {CONTROLS}")
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"render_mode={render_mode!r} must be None or one of {render_modes}")
+    _check_lens(plant)
+    if physics not in PHYSICS:
+        raise ValueError(f"physics={physics!r} must be one of {PHYSICS}")
+    if lost_marker not in LOST_MARKER_POLICIES:
+        raise ValueError(f"lost_marker={lost_marker!r} must be one of {LOST_MARKER_POLICIES}")
+
+
+def _check_lens(plant: Mapping[str, Any]) -> None:
+    """Refuse an unknown camera model, a focal length [px] that is not positive, or a pinhole
+    lens argument (focal length, principal point, distortion) on another model."""
+    camera_model, focal_length_px = plant["camera_model"], plant["focal_length_px"]
+    if camera_model not in CAMERA_MODELS:
+        raise ValueError(f"camera_model={camera_model!r} must be one of {CAMERA_MODELS}")
+    if focal_length_px is not None:
+        if camera_model != "pinhole":
+            raise ValueError(f"focal_length_px={focal_length_px!r} needs camera_model='pinhole'")
+        if not (math.isfinite(focal_length_px) and focal_length_px > 0):
+            raise ValueError(f"focal_length_px={focal_length_px!r} px must be positive")
+    for name in ("principal_px", "distortion"):
+        value = plant[name]
+        if value is not None and camera_model != "pinhole":
+            raise ValueError(f"{name}={value!r} needs camera_model='pinhole'")
+
+
+def _check_magnitudes(
+    plant: Mapping[str, Any],
+    max_torque: float,
+    initial_crank_speed: float,
+    reaction_penalty: float,
+) -> None:
+    """Refuse an image size [px], frame rate [Hz], torque [N m], crank speed [rad/s] or reaction
+    weight out of its range."""
+    for name in ("width", "height"):
+        value = plant[name]
+        if int(value) != value or value < 16:
+            raise ValueError(f"{name}={value!r} px must be an integer >= 16")
+    for name, value in (("frame_rate", plant["frame_rate"]), ("max_torque", max_torque)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name}={value!r} must be positive and finite")
+    low, high = plant["min_crank_speed"], plant["max_crank_speed"]
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise ValueError(f"need finite min_crank_speed < max_crank_speed, got {low}, {high} rad/s")
+    if not math.isfinite(initial_crank_speed):
+        raise ValueError(f"initial_crank_speed={initial_crank_speed!r} must be finite")
+    if not (math.isfinite(reaction_penalty) and reaction_penalty >= 0):
+        raise ValueError(f"reaction_penalty={reaction_penalty!r} must be >= 0")
+
+
+def _exposure_in_force(exposure_s: float, imaging: Any, frame_rate: float) -> float:
+    """The exposure [s] of rendered frames: the argument's or the imaging's (they may not
+    disagree), within one frame period."""
+    if imaging is not None and imaging.exposure_s > 0:
+        if exposure_s not in (0.0, imaging.exposure_s):
+            raise ValueError(
+                f"exposure_s={exposure_s!r} s and imaging exposure_s="
+                f"{imaging.exposure_s!r} s disagree; give one of them"
+            )
+        exposure_s = imaging.exposure_s
+    if not (math.isfinite(exposure_s) and 0.0 <= exposure_s <= 1.0 / frame_rate):
+        raise ValueError(
+            f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = {1.0 / frame_rate:.6g}]"
+        )
+    return exposure_s
+
+
+def _simulation(
+    mechanism: Linkage,
+    frame_rate: float,
+    control: str,
+    max_torque: float,
+    *,
+    physics: str,
+    substeps: int | None,
+    iterations: int,
+) -> AnalyticSimulation | PymunkCrankSimulation:
+    """The multibody model stepped once per camera frame [Hz]: the closed form, or pymunk's."""
+    if physics == "analytic":
+        if control == "torque" and substeps is None:  # enough RK4 steps for max_torque
+            need = torque_substeps(mechanism, frame_rate, max_torque)
+            substeps = min(max(DEFAULT_TORQUE_SUBSTEPS, need), _MAX_AUTO_RK4_SUBSTEPS)
+        return AnalyticSimulation(
+            mechanism, frame_rate=frame_rate, substeps=substeps, control=control
+        )
+    return pymunk_simulation(
+        mechanism,
+        frame_rate=frame_rate,
+        substeps=DEFAULT_SUBSTEPS if substeps is None else substeps,
+        iterations=iterations,
+        control=control,
+    )
+
+
+def _observation_space(obs_mode: str, mechanism: Any, width: int, height: int) -> spaces.Space:
+    """The observations' space: points within the linkage's reach [mm], frames of width x
+    height [px], or both."""
+    reach_mm = _reach_mm(mechanism)
+    points_space = spaces.Box(-reach_mm, reach_mm, shape=(4,), dtype=np.float32)
+    if obs_mode == "points":  # no frame-sized bound arrays (8 MB each) in points mode
+        return points_space
+    pixels_space = spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8)
+    if obs_mode == "pixels":
+        return pixels_space
+    return spaces.Dict({"points": points_space, "pixels": pixels_space})
 
 
 class FourBarVisionEnv(gym.Env, utils.EzPickle):
@@ -354,163 +477,99 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         camera_config: Mapping[str, Any] | None = None,
         imaging: Any = None,
     ) -> None:
-        # The plant arguments, named once: pickled as given and resolved against the machine.
-        given = {
-            "mechanism": mechanism,
-            "frame_rate": frame_rate,
-            "width": width,
-            "height": height,
-            "camera_pose": camera_pose,
-            "camera_model": camera_model,
-            "focal_length_px": focal_length_px,
-            "afov_deg": afov_deg,
-            "principal_px": principal_px,
-            "distortion": distortion,
-            "marker_colors": marker_colors,
-            "min_crank_speed": min_crank_speed,
-            "max_crank_speed": max_crank_speed,
-        }
-        utils.EzPickle.__init__(
-            self,
-            machine=machine,
-            obs_mode=obs_mode,
-            control=control,
-            render_mode=render_mode,
-            max_torque=max_torque,
-            initial_crank_speed=initial_crank_speed,
-            target_speed=target_speed,
-            reaction_penalty=reaction_penalty,
-            lost_marker=lost_marker,
-            physics=physics,
-            substeps=substeps,
-            iterations=iterations,
-            exposure_s=exposure_s,
-            pixel_noise=pixel_noise,
-            camera_config=camera_config,
-            imaging=imaging,
-            **given,
-        )
+        # The arguments as given, before any is resolved: EzPickle rebuilds the env from them.
+        # Taken first, while the parameters are the only locals.
+        arguments = dict(locals())
+        del arguments["self"]
+        given = {k: arguments.pop(k) for k in PLANT_DEFAULTS}  # the plant's, named once
+        utils.EzPickle.__init__(self, **arguments, **given)
         plant = plant_arguments(machine, camera_config, **given)
-        mechanism, frame_rate = plant["mechanism"], plant["frame_rate"]
-        width, height = plant["width"], plant["height"]
-        camera_model, camera_pose = plant["camera_model"], plant["camera_pose"]
-        focal_length_px, afov_deg = plant["focal_length_px"], plant["afov_deg"]
-        principal_px, distortion = plant["principal_px"], plant["distortion"]
-        marker_colors = plant["marker_colors"]
-        min_crank_speed, max_crank_speed = plant["min_crank_speed"], plant["max_crank_speed"]
-        self.mechanism = self._default_mechanism() if mechanism is None else as_linkage(mechanism)
-        if obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode={obs_mode!r} must be one of {OBS_MODES}")
-        if control not in CONTROLS:
-            raise ValueError(f"control={control!r} must be one of {CONTROLS}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode={render_mode!r} must be None or one of "
-                f"{self.metadata['render_modes']}"
-            )
-        if camera_model not in CAMERA_MODELS:
-            raise ValueError(f"camera_model={camera_model!r} must be one of {CAMERA_MODELS}")
-        if focal_length_px is not None:
-            if camera_model != "pinhole":
-                raise ValueError(
-                    f"focal_length_px={focal_length_px!r} needs camera_model='pinhole'"
-                )
-            if not (math.isfinite(focal_length_px) and focal_length_px > 0):
-                raise ValueError(f"focal_length_px={focal_length_px!r} px must be positive")
-        for name, value in (("principal_px", principal_px), ("distortion", distortion)):
-            if value is not None and camera_model != "pinhole":
-                raise ValueError(f"{name}={value!r} needs camera_model='pinhole'")
-        if physics not in PHYSICS:
-            raise ValueError(f"physics={physics!r} must be one of {PHYSICS}")
-        if lost_marker not in LOST_MARKER_POLICIES:
-            raise ValueError(f"lost_marker={lost_marker!r} must be one of {LOST_MARKER_POLICIES}")
-        for name, value in (("width", width), ("height", height)):
-            if int(value) != value or value < 16:
-                raise ValueError(f"{name}={value!r} px must be an integer >= 16")
-        for name, value in (("frame_rate", frame_rate), ("max_torque", max_torque)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}={value!r} must be positive and finite")
-        if not (
-            math.isfinite(min_crank_speed)
-            and math.isfinite(max_crank_speed)
-            and min_crank_speed < max_crank_speed
-        ):
-            raise ValueError(
-                f"need finite min_crank_speed < max_crank_speed, got {min_crank_speed}, "
-                f"{max_crank_speed} rad/s"
-            )
-        if not math.isfinite(initial_crank_speed):
-            raise ValueError(f"initial_crank_speed={initial_crank_speed!r} must be finite")
-        if not (math.isfinite(reaction_penalty) and reaction_penalty >= 0):
-            raise ValueError(f"reaction_penalty={reaction_penalty!r} must be >= 0")
+        mech = plant["mechanism"]
+        self.mechanism = self._default_mechanism() if mech is None else as_linkage(mech)
+        modes = self.metadata["render_modes"]
+        _check_choices(obs_mode, control, render_mode, modes, plant, physics, lost_marker)
+        _check_magnitudes(plant, max_torque, initial_crank_speed, reaction_penalty)
+        self._set_frame_effects(imaging, exposure_s, pixel_noise, plant["frame_rate"])
+        self.obs_mode, self.control, self.render_mode = obs_mode, control, render_mode
+        self.lost_marker = lost_marker
+        self._set_frame_rate(plant["frame_rate"])
+        self._set_drive(plant, max_torque, initial_crank_speed, target_speed, reaction_penalty)
+        self._set_camera_intrinsics(plant)
+        self._set_simulation(physics, substeps, iterations)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = _observation_space(
+            obs_mode, self.mechanism, self.width, self.height
+        )
+        self._init_measurement()
+        self.set_camera_pose(_as_pose(plant["camera_pose"]))
+
+    # ------------------------------------------------------------------ construction
+    def _set_frame_effects(
+        self, imaging: Any, exposure_s: float, pixel_noise: float, frame_rate: float
+    ) -> None:
+        """The rendered frames' real-camera effects, exposure [s] and sensor noise [grey
+        levels]; their generators are seeded by the first reset."""
         from vsensor_env.vision.imaging import as_imaging
 
         self.imaging = as_imaging(imaging)
-        if self.imaging is not None and self.imaging.exposure_s > 0:
-            if exposure_s not in (0.0, self.imaging.exposure_s):
-                raise ValueError(
-                    f"exposure_s={exposure_s!r} s and imaging exposure_s="
-                    f"{self.imaging.exposure_s!r} s disagree; give one of them"
-                )
-            exposure_s = self.imaging.exposure_s
-        if not (math.isfinite(exposure_s) and 0.0 <= exposure_s <= 1.0 / frame_rate):
-            raise ValueError(
-                f"exposure_s={exposure_s!r} s must lie in [0, 1 / frame_rate = "
-                f"{1.0 / frame_rate:.6g}]"
-            )
+        exposure_s = _exposure_in_force(exposure_s, self.imaging, frame_rate)
         if not (math.isfinite(pixel_noise) and 0.0 <= pixel_noise <= 64.0):
             raise ValueError(f"pixel_noise={pixel_noise!r} grey levels must lie in [0, 64]")
-
-        self.obs_mode = obs_mode
-        self.control = control
-        self.render_mode = render_mode
-        self.frame_rate = float(frame_rate)
-        self.dt = 1.0 / self.frame_rate
-        self.metadata = {**type(self).metadata, "render_fps": int(round(self.frame_rate))}
-        self.width, self.height = int(width), int(height)
-        self.min_crank_speed = float(min_crank_speed)
-        self.max_crank_speed = float(max_crank_speed)
-        self.max_torque = float(max_torque)
-        self.initial_crank_speed = float(initial_crank_speed)
-        self.target_speed = as_law(target_speed)
-        self.reaction_penalty = float(reaction_penalty)
-        self.lost_marker = lost_marker
-        self.camera_model = camera_model
-        self.focal_length_px = focal_length_px
         self.exposure_s = float(exposure_s)
         self.pixel_noise = float(pixel_noise)
         self._noise_rng: np.random.Generator | None = None
         self._imaging_seed: int | None = None
         self._imaging_model = None
-        self._lost: np.ndarray | None = None
-        self.afov_deg = float(afov_deg)
+
+    def _set_frame_rate(self, frame_rate: float) -> None:
+        """One step per camera frame: the frame rate [Hz], the step dt [s] and the render fps."""
+        self.frame_rate = float(frame_rate)
+        self.dt = 1.0 / self.frame_rate
+        self.metadata = {**type(self).metadata, "render_fps": int(round(self.frame_rate))}
+
+    def _set_drive(
+        self,
+        plant: Mapping[str, Any],
+        max_torque: float,
+        initial_crank_speed: float,
+        target_speed: Any,
+        reaction_penalty: float,
+    ) -> None:
+        """The crank drive's range [rad/s, N m] and start speed, and the reward's target speed
+        and reaction weight."""
+        self.min_crank_speed = float(plant["min_crank_speed"])
+        self.max_crank_speed = float(plant["max_crank_speed"])
+        self.max_torque = float(max_torque)
+        self.initial_crank_speed = float(initial_crank_speed)
+        self.target_speed = as_law(target_speed)
+        self.reaction_penalty = float(reaction_penalty)
+
+    def _set_camera_intrinsics(self, plant: Mapping[str, Any]) -> None:
+        """The camera's image size [px], model and lens, and the marker colours it sees."""
+        self.width, self.height = int(plant["width"]), int(plant["height"])
+        self.camera_model = plant["camera_model"]
+        self.focal_length_px = plant["focal_length_px"]
+        self.afov_deg = float(plant["afov_deg"])
+        principal_px = plant["principal_px"]
         self.principal_px = None if principal_px is None else tuple(principal_px)
-        self.distortion = distortion
+        self.distortion = plant["distortion"]
         self.marker_colors = None
-        if marker_colors is not None:
+        if plant["marker_colors"] is not None:
             from vsensor_env.vision.markers import marker_rgb
 
-            self.marker_colors = marker_rgb(marker_colors)
+            self.marker_colors = marker_rgb(plant["marker_colors"])
 
+    def _set_simulation(self, physics: str, substeps: int | None, iterations: int) -> None:
+        """The multibody model stepped once per frame, refused if its substep cannot resolve
+        the drive; and the watch on its loop closure."""
         self.physics = physics
-        if physics == "analytic":
-            if control == "torque" and substeps is None:  # enough RK4 steps for max_torque
-                need = torque_substeps(self.mechanism, self.frame_rate, self.max_torque)
-                substeps = min(max(DEFAULT_TORQUE_SUBSTEPS, need), _MAX_AUTO_RK4_SUBSTEPS)
-            self.simulation = AnalyticSimulation(
-                self.mechanism, frame_rate=self.frame_rate, substeps=substeps, control=control
-            )
-        else:
-            self.simulation = pymunk_simulation(
-                self.mechanism,
-                frame_rate=self.frame_rate,
-                substeps=DEFAULT_SUBSTEPS if substeps is None else substeps,
-                iterations=iterations,
-                control=control,
-            )
+        self.simulation = _simulation(
+            self.mechanism, self.frame_rate, self.control, self.max_torque,
+            physics=physics, substeps=substeps, iterations=iterations,
+        )  # fmt: skip
         # The fastest crank this env can drive must be one the substep resolves (at once, not
         # as NaN observations later); the analytic backend's speed mode has no limit.
-        if control == "speed":
+        if self.control == "speed":
             for name in ("min_crank_speed", "max_crank_speed"):
                 self.simulation.check_speed(getattr(self, name), what=name)
         else:
@@ -518,19 +577,11 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self.simulation.check_speed(self.initial_crank_speed, what="initial_crank_speed")
         # info["physics_ok"] watches what happens at run time.
         self._health = PhysicsHealth(self.mechanism)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        reach_mm = _reach_mm(self.mechanism)
-        points_space = spaces.Box(-reach_mm, reach_mm, shape=(4,), dtype=np.float32)
-        if obs_mode == "points":  # no frame-sized bound arrays (8 MB each) in points mode
-            self.observation_space = points_space
-        else:
-            pixels_space = spaces.Box(0, 255, shape=(self.height, self.width, 3), dtype=np.uint8)
-            self.observation_space = (
-                pixels_space
-                if obs_mode == "pixels"
-                else spaces.Dict({"points": points_space, "pixels": pixels_space})
-            )
 
+    def _init_measurement(self) -> None:
+        """The measurement chain before the first reset: the true crank length assumed, no
+        offsets or lost markers set, no frame, renderer, tracker or state yet."""
+        self._lost: np.ndarray | None = None
         self._assumed_crank_length = self.mechanism.crank_length
         self._centroid_offsets: np.ndarray | None = None
         self._renderer = None
@@ -539,7 +590,6 @@ class FourBarVisionEnv(gym.Env, utils.EzPickle):
         self._last_points = np.full(4, np.nan)
         self._pivot_px = NO_PIVOT  # P0's measured positions so far (the chain's hold_pivot)
         self._state: FrameState | None = None
-        self.set_camera_pose(_as_pose(camera_pose))
 
     @staticmethod
     def _default_mechanism() -> Any:
