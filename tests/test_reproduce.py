@@ -175,3 +175,11 @@ def test_one_sensor_file_gives_the_same_forces_in_every_tool(smoke_dir, tmp_path
     for _ in range(len(test["time"]) - 1):
         online.append(env.step(None)[-1]["reactions_estimate"])
     np.testing.assert_allclose(np.array(online), reported, rtol=0, atol=1e-6, equal_nan=True)
+
+
+def test_an_unknown_profile_is_refused_with_the_names_allowed(tmp_path):
+    from vsensor_env.apps.reproduce import reproduce
+
+    with pytest.raises(ValueError, match=r"profile='bogus' must be one of \['full', "):
+        reproduce(tmp_path / "out", profile="bogus")
+    assert not (tmp_path / "out").exists()  # refused before anything is written

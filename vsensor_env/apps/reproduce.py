@@ -437,9 +437,9 @@ def _profile_in_force(
     profile: str | Profile, time_budget_s: float | None, max_epochs: int | None
 ) -> Profile:
     """The run's sizes: the named (or given) profile with the time budget [s] and epoch cap."""
-    prof = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
         raise ValueError(f"profile={profile!r} must be one of {sorted(PROFILES)}")
+    prof = PROFILES[profile] if isinstance(profile, str) else profile
     if time_budget_s is not None:
         if not time_budget_s > 0:
             raise ValueError(f"time_budget_s={time_budget_s!r} must be positive (seconds)")
