@@ -110,6 +110,7 @@ __all__ = [
     "fitted_exposure_s",
     "camera_readout_s",
     "camera_tracker",
+    "machine_defaults",
     "video_tracker",
     "write_forces_csv",
 ]
@@ -832,15 +833,8 @@ def calibrate_markers(
 
     if isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 10:
         raise ValueError(f"max_frames={max_frames!r} must be an integer >= 10")
-    mechanism = FourBarMechanism()
-    if machine is not None:
-        from vsensor_env.machine import as_machine
-        from vsensor_env.vision.markers import rgb_hue_deg
-
-        machine = as_machine(machine)
-        mechanism = machine.mechanism
-        if marker_colors is None:
-            marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
+    machine, _, marker_colors = machine_defaults(machine, marker_colors)
+    mechanism = FourBarMechanism() if machine is None else machine.mechanism
     hues = parse_marker_colors(marker_colors)
     tracker = video_tracker(hues, hue_tol_deg, min_chroma, mechanism)
     cap = open_video(clip)
@@ -1087,7 +1081,7 @@ def track_video(
     fps = renamed_argument(frame_rate, fps, name="frame_rate", old_name="fps", where="track_video")
     _check_track_arguments(crank_length_mm, calibration_revolutions, max_frames, readout_s,
                            exposure_s)  # fmt: skip
-    machine, camera, marker_colors = _machine_defaults(machine, marker_colors)
+    machine, camera, marker_colors = machine_defaults(machine, marker_colors)
     hues = parse_marker_colors(marker_colors)
     cap = open_video(video)
     messages: list[str] = []
@@ -1152,11 +1146,13 @@ def _check_track_arguments(
     fits_exposure(exposure_s, None)
 
 
-def _machine_defaults(
+def machine_defaults(
     machine: Any, marker_colors: str | Sequence[Any] | None
 ) -> tuple[Any, Any, str | Sequence[Any] | None]:
-    """``(machine, its camera, marker colours)``: the machine loaded, its camera (None without
-    a machine) and its marker colours as hues [deg] where none are given."""
+    """``(machine, its camera, marker colours)``: the machine loaded (a file or a
+    :class:`~vsensor_env.machine.Machine`), its camera (None without a machine) and its marker
+    colours as hues [deg] where none are given: what track, watch and calibrate-markers take
+    from a machine before they track."""
     if machine is None:
         return None, None, marker_colors
     from vsensor_env.machine import as_machine

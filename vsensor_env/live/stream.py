@@ -257,6 +257,7 @@ class LiveSensor:
             camera_readout_s,
             camera_tracker,
             fits_exposure,
+            machine_defaults,
             video_sensor,
         )
         from vsensor_env.vision.markers import parse_marker_colors
@@ -286,17 +287,9 @@ class LiveSensor:
             raise ValueError(f"readout_s={readout_s!r} s must lie in [0, 1]")
         fits_exposure(exposure_s, None)  # a bad value fails before the machine loads
         self.messages: list[str] = []
-        self.camera = None
-        if machine is not None:
-            from vsensor_env.machine import as_machine
-            from vsensor_env.vision.markers import rgb_hue_deg
-
-            machine = as_machine(machine)
-            self.camera = machine.camera()
-            if marker_colors is None:
-                marker_colors = [rgb_hue_deg(c) for c in machine.marker_colors]
-            if frame_rate is None:
-                frame_rate = machine.frame_rate
+        machine, self.camera, marker_colors = machine_defaults(machine, marker_colors)
+        if machine is not None and frame_rate is None:
+            frame_rate = machine.frame_rate
         hues = parse_marker_colors(marker_colors)
         self.machine = machine
         # The sensor is loaded (and warmed up) before a live source opens: frames that pile up
