@@ -434,7 +434,7 @@ class LiveSensor:
                     limit = self.max_frames  # the frames skipped before it count as dropped
                     break
                 tracked = self._track(grabbed)
-                kept = self._kept is not None and bool(self._kept)  # its image still needed
+                kept = bool(self._kept)  # its image still needed (None: no frames kept)
                 if self.calibration.state == "calibrated":
                     yield self._estimate(tracked, image=grabbed.image)
                 else:

@@ -976,9 +976,10 @@ def with_joint_calibration(sensor: SensorPipeline) -> SensorPipeline:
         )
     if est.calibrate:
         return sensor
-    config = {**est.config(), **KALMAN_ONLINE}
-    if est.config()["harmonics"]:
-        config["harmonics"] = est.config()["harmonics"]  # the filter the networks know
+    trained = est.config()
+    config = {**trained, **KALMAN_ONLINE}
+    if trained["harmonics"]:
+        config["harmonics"] = trained["harmonics"]  # the filter the networks know
     else:
         config["net_of_load"] = True
     new = type(est).from_config(
