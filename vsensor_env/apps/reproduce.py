@@ -284,6 +284,10 @@ _RUN_KEYS = (
 )  # fmt: skip
 
 
+#: The key of Model 1 / Model 2 in a tuned-parameters file (:func:`read_tuned`).
+_TUNED_KEYS = {"Model 1": "model1", "Model 2": "model2"}
+
+
 def _paper_params(which: str, tuned: Mapping[str, Any] | None) -> tuple[str, int, dict]:
     """(model, window, params) of Model 1 / Model 2: Table 4, or the tuned ones if given."""
     import zoo
@@ -291,8 +295,7 @@ def _paper_params(which: str, tuned: Mapping[str, Any] | None) -> tuple[str, int
     preset_name, _ = PAPER_MODELS[which]
     p = zoo.preset(preset_name)
     model, window, params = p["model"], int(p["window"]), dict(p["params"])
-    key = {"Model 1": "model1", "Model 2": "model2"}[which]
-    entry = (tuned or {}).get(key)
+    entry = (tuned or {}).get(_TUNED_KEYS[which])
     if entry:
         raw = entry.get("params", entry)
         params.update({k: v for k, v in raw.items() if k not in _RUN_KEYS})
@@ -323,10 +326,9 @@ def read_tuned(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"tuned parameters file {str(p)!r} is not valid JSON: {exc}") from None
     if not isinstance(data, dict) or not data:
         raise ValueError(f"{str(p)!r} must hold a non-empty JSON object of hyperparameters")
+    keys = set(_TUNED_KEYS.values())
     tuned = (
-        {k: data[k] for k in ("model1", "model2") if k in data}
-        if {"model1", "model2"} & set(data)
-        else {"model2": data}
+        {k: data[k] for k in sorted(keys) if k in data} if keys & set(data) else {"model2": data}
     )
     for key, entry in tuned.items():  # checked now, not after the datasets are generated
         if not isinstance(entry, dict):
@@ -336,7 +338,7 @@ def read_tuned(path: str | Path) -> dict[str, Any]:
             )
         if not isinstance(entry.get("params", {}), dict):
             raise ValueError(f'{str(p)!r}: {key!r}\'s "params" must be a JSON object')
-        _paper_params({"model1": "Model 1", "model2": "Model 2"}[key], tuned)
+        _paper_params(next(m for m, k in _TUNED_KEYS.items() if k == key), tuned)
     return tuned
 
 
@@ -500,7 +502,6 @@ def _datasets(run: _Run, log: Callable[[str], None]) -> dict[int, dict[str, Any]
 def _paper_job(label: str, run: _Run) -> dict[str, Any]:
     """The training job of Model 1 or Model 2: Table 4 (or tuned) on the paper's dataset."""
     model_name, window, params = _paper_params(label, run.tuned)
-    key = {"Model 1": "model1", "Model 2": "model2"}[label]
     k = PAPER_MODELS[label][1]
     return {
         "label": label, "model": model_name, "window": window, "params": params,
@@ -509,7 +510,7 @@ def _paper_job(label: str, run: _Run) -> dict[str, Any]:
         "max_epochs": run.prof.max_epochs,
         "file": f"{file_label(label.replace(' ', '').lower())}.pt",
         "description": f"paper protocol: {model_name} on Dataset {k}, "
-        + ("tuned hyperparameters" if (run.tuned or {}).get(key) else "Table 4"),
+        + ("tuned hyperparameters" if (run.tuned or {}).get(_TUNED_KEYS[label]) else "Table 4"),
     }  # fmt: skip
 
 
